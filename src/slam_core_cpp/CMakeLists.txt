@@ -1,0 +1,49 @@
+cmake_minimum_required(VERSION 3.10)
+project(slam_core_cpp LANGUAGES CXX)
+
+# The core library knows nothing of ROS: catkin is only used, when present, to place the Python module in the
+# devel/install space. Without catkin this is a plain CMake project (module in <build>/python/slam_core).
+option(SLAM_CORE_STANDALONE "Build without catkin even where catkin is installed" OFF)
+if(NOT SLAM_CORE_STANDALONE)
+  find_package(catkin QUIET)
+endif()
+
+set(CMAKE_CXX_STANDARD 14)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+
+find_package(Eigen3 REQUIRED NO_MODULE)
+find_package(PCL REQUIRED COMPONENTS common sample_consensus filters)
+find_package(pybind11 CONFIG REQUIRED)
+
+if(catkin_FOUND)
+  catkin_python_setup()
+  catkin_package(INCLUDE_DIRS include LIBRARIES slam_core DEPENDS EIGEN3 PCL)
+  set(SLAM_CORE_PY_DIR ${CATKIN_DEVEL_PREFIX}/${CATKIN_GLOBAL_PYTHON_DESTINATION}/slam_core)
+else()
+  set(SLAM_CORE_PY_DIR ${CMAKE_BINARY_DIR}/python/slam_core)
+endif()
+
+file(GLOB SLAM_CORE_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
+add_library(slam_core STATIC ${SLAM_CORE_SOURCES})
+target_include_directories(slam_core PUBLIC
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> $<INSTALL_INTERFACE:include>)
+target_include_directories(slam_core SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
+target_compile_definitions(slam_core PRIVATE ${PCL_DEFINITIONS})
+target_link_libraries(slam_core PUBLIC Eigen3::Eigen PRIVATE ${PCL_LIBRARIES})
+target_compile_options(slam_core PRIVATE -Wall -Wextra)
+
+file(GLOB SLAM_CORE_BINDINGS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bindings/*.cpp)
+pybind11_add_module(_core ${SLAM_CORE_BINDINGS})
+target_link_libraries(_core PRIVATE slam_core)
+set_target_properties(_core PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${SLAM_CORE_PY_DIR})
+
+if(catkin_FOUND)
+  install(TARGETS slam_core ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION})
+  install(DIRECTORY include/slam_core/ DESTINATION ${CATKIN_GLOBAL_INCLUDE_DESTINATION}/slam_core)
+  install(TARGETS _core LIBRARY DESTINATION ${CATKIN_GLOBAL_PYTHON_DESTINATION}/slam_core)
+endif()

@@ -1,0 +1,5 @@
+#include "bindings.hpp"
+
+namespace slam_core_bindings {
+void init_grid(pybind11::module_& /*m*/) {}
+}  // namespace slam_core_bindings

@@ -1,0 +1,103 @@
+#include <pybind11/eigen.h>
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+
+#include "bindings.hpp"
+#include "slam_core/line_extraction.hpp"
+
+namespace py = pybind11;
+using namespace slam_core;
+
+namespace slam_core_bindings {
+namespace {
+
+using RowMatrixXd = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
+/// Lines packed as arrays: rho (n), alpha (n), covariance (n, 3) = [var_rho, cov_rho_alpha, var_alpha],
+/// endpoints (n, 4) = [x0, y0, x1, y1], num_points (n), residual_rms (n).
+py::tuple pack(const std::vector<LineSegment>& lines) {
+  const Eigen::Index n = static_cast<Eigen::Index>(lines.size());
+  Eigen::VectorXd rho(n), alpha(n), rms(n);
+  Eigen::VectorXi support(n);
+  RowMatrixXd cov(n, 3), ends(n, 4);
+  for (Eigen::Index i = 0; i < n; ++i) {
+    const auto& l = lines[static_cast<std::size_t>(i)];
+    rho(i) = l.rho;
+    alpha(i) = l.alpha;
+    cov.row(i) << l.covariance(0, 0), l.covariance(0, 1), l.covariance(1, 1);
+    ends.row(i) << l.start(0), l.start(1), l.end(0), l.end(1);
+    support(i) = l.num_points;
+    rms(i) = l.residual_rms;
+  }
+  return py::make_tuple(rho, alpha, cov, ends, support, rms);
+}
+
+}  // namespace
+
+void init_lines(py::module_& m) {
+  py::enum_<LineMethod>(m, "LineMethod")
+      .value("split_and_merge", LineMethod::kSplitAndMerge)
+      .value("ransac", LineMethod::kRansac);
+
+  py::class_<LineExtractorConfig>(m, "LineExtractorConfig")
+      .def(py::init<>())
+      .def_readwrite("method", &LineExtractorConfig::method)
+      .def_readwrite("split_thres", &LineExtractorConfig::split_thres)
+      .def_readwrite("inter_thres", &LineExtractorConfig::inter_thres)
+      .def_readwrite("min_points", &LineExtractorConfig::min_points)
+      .def_readwrite("dist_thres", &LineExtractorConfig::dist_thres)
+      .def_readwrite("ang_thres", &LineExtractorConfig::ang_thres)
+      .def_readwrite("range_sigma", &LineExtractorConfig::range_sigma)
+      .def_readwrite("min_length", &LineExtractorConfig::min_length)
+      .def_readwrite("max_beams", &LineExtractorConfig::max_beams)
+      .def_readwrite("ransac_dist_thres", &LineExtractorConfig::ransac_dist_thres)
+      .def_readwrite("ransac_max_iterations", &LineExtractorConfig::ransac_max_iterations)
+      .def_readwrite("max_lines", &LineExtractorConfig::max_lines);
+
+  py::class_<LineExtractor>(m, "LineExtractor")
+      .def(py::init<const LineExtractorConfig&>(), py::arg("config"))
+      .def(
+          "extract",
+          [](const LineExtractor& self, py::array_t<float, py::array::c_style | py::array::forcecast> ranges,
+             double angle_min, double angle_increment, double range_min, double range_max, double mount_x,
+             double mount_y, double mount_theta, bool upside_down) {
+            if (ranges.ndim() != 1) throw std::invalid_argument("ranges must be a 1-D array");
+            const ScanGeometry geometry{angle_min, angle_increment, range_min, range_max};
+            const SensorMount mount{mount_x, mount_y, mount_theta, upside_down};
+            std::vector<LineSegment> lines;
+            {
+              py::gil_scoped_release release;
+              lines = self.extract(ranges.data(), static_cast<std::size_t>(ranges.shape(0)), geometry, mount);
+            }
+            return pack(lines);
+          },
+          py::arg("ranges"), py::arg("angle_min"), py::arg("angle_increment"), py::arg("range_min"),
+          py::arg("range_max"), py::arg("mount_x") = 0.0, py::arg("mount_y") = 0.0, py::arg("mount_theta") = 0.0,
+          py::arg("upside_down") = false,
+          "Extract lines; returns (rho, alpha, covariance[n,3], endpoints[n,4], num_points, residual_rms).")
+      .def(
+          "extract_from_points",
+          [](const LineExtractor& self, const RowMatrixXd& points, double origin_x, double origin_y) {
+            if (points.cols() != 2) throw std::invalid_argument("points must have shape (n, 2)");
+            std::vector<Eigen::Vector2d> pts(static_cast<std::size_t>(points.rows()));
+            for (Eigen::Index i = 0; i < points.rows(); ++i) pts[static_cast<std::size_t>(i)] = points.row(i).transpose();
+            return pack(self.extract_from_points(pts, Eigen::Vector2d(origin_x, origin_y)));
+          },
+          py::arg("points"), py::arg("origin_x") = 0.0, py::arg("origin_y") = 0.0,
+          "Extract lines from ordered points (robot frame) seen from the sensor at (origin_x, origin_y).");
+
+  m.def(
+      "fit_line_tls",
+      [](const RowMatrixXd& points, double origin_x, double origin_y, double range_sigma) {
+        if (points.cols() != 2 || points.rows() < 2) throw std::invalid_argument("points must have shape (n>=2, 2)");
+        std::vector<Eigen::Vector2d> pts(static_cast<std::size_t>(points.rows()));
+        for (Eigen::Index i = 0; i < points.rows(); ++i) pts[static_cast<std::size_t>(i)] = points.row(i).transpose();
+        return pack({fit_line_tls(pts.data(), static_cast<int>(pts.size()), Eigen::Vector2d(origin_x, origin_y),
+                                  range_sigma)});
+      },
+      py::arg("points"), py::arg("origin_x") = 0.0, py::arg("origin_y") = 0.0, py::arg("range_sigma") = 0.01,
+      "Total-least-squares line fit with its (rho, alpha) covariance; same packing as LineExtractor.extract.");
+}
+
+}  // namespace slam_core_bindings

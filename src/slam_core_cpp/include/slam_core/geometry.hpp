@@ -1,0 +1,36 @@
+// SE(2) helpers shared by every part of the core. Angles in [rad], wrapped to (-pi, pi].
+#pragma once
+
+#include <Eigen/Core>
+#include <cmath>
+
+namespace slam_core {
+
+constexpr double kPi = 3.14159265358979323846;
+
+/// Wrap an angle to (-pi, pi].
+inline double wrap_angle(double a) {
+  a = std::fmod(a + kPi, 2.0 * kPi);
+  if (a <= 0.0) a += 2.0 * kPi;
+  return a - kPi;
+}
+
+/// A planar pose x = [x, y, theta] ([m], [m], [rad]).
+using Pose2 = Eigen::Vector3d;
+
+/// a ⊕ b: b expressed in a's frame, composed onto a.
+inline Pose2 compose(const Pose2& a, const Pose2& b) {
+  const double c = std::cos(a(2)), s = std::sin(a(2));
+  return Pose2(a(0) + c * b(0) - s * b(1), a(1) + s * b(0) + c * b(1), wrap_angle(a(2) + b(2)));
+}
+
+/// ⊖a.
+inline Pose2 inverse(const Pose2& a) {
+  const double c = std::cos(a(2)), s = std::sin(a(2));
+  return Pose2(-c * a(0) - s * a(1), s * a(0) - c * a(1), wrap_angle(-a(2)));
+}
+
+/// ⊖a ⊕ b: the motion from a to b expressed in a's frame.
+inline Pose2 between(const Pose2& a, const Pose2& b) { return compose(inverse(a), b); }
+
+}  // namespace slam_core

@@ -1,0 +1,233 @@
+#include "slam_core/line_extraction.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+#include <utility>
+
+#include "slam_core/geometry.hpp"
+
+namespace slam_core {
+namespace {
+
+void require(bool ok, const std::string& what) {
+  if (!ok) throw std::invalid_argument(what);
+}
+
+double point_line_distance(const Eigen::Vector2d& p, double rho, double alpha) {
+  return std::abs(p(0) * std::cos(alpha) + p(1) * std::sin(alpha) - rho);
+}
+
+/// Distance of p from the chord a-b (from a when the chord is degenerate).
+double chord_distance(const Eigen::Vector2d& p, const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
+  const Eigen::Vector2d ab = b - a;
+  const double len = ab.norm();
+  if (len < 1e-12) return (p - a).norm();
+  return std::abs(ab(0) * (p(1) - a(1)) - ab(1) * (p(0) - a(0))) / len;
+}
+
+/// Difference of two line orientations, modulo pi, in [0, pi/2].
+double orientation_difference(double alpha_a, double alpha_b) {
+  double d = std::fmod(std::abs(wrap_angle(alpha_a - alpha_b)), kPi);
+  return std::min(d, kPi - d);
+}
+
+}  // namespace
+
+std::vector<Eigen::Vector2d> scan_to_points(const float* ranges, std::size_t num_ranges,
+                                            const ScanGeometry& g, const SensorMount& mount, int max_beams) {
+  require(std::isfinite(g.angle_min) && std::isfinite(g.angle_increment),
+          "angle_min and angle_increment must be finite");
+  require(g.angle_increment != 0.0, "angle_increment must not be zero");
+  require(std::abs(g.angle_increment) * static_cast<double>(num_ranges) <= 2.0 * kPi + 1e-3 ||
+              num_ranges <= 1,
+          "beams cover more than 2*pi: angle_increment * len(ranges) = " +
+              std::to_string(std::abs(g.angle_increment) * static_cast<double>(num_ranges)) + " rad");
+  require(std::isfinite(g.range_min) && std::isfinite(g.range_max) && g.range_min >= 0.0 &&
+              g.range_max > g.range_min,
+          "need finite 0 <= range_min < range_max, got range_min=" + std::to_string(g.range_min) +
+              " range_max=" + std::to_string(g.range_max));
+  require(num_ranges <= static_cast<std::size_t>(max_beams),
+          "scan has " + std::to_string(num_ranges) + " beams, more than max_beams=" + std::to_string(max_beams));
+  require(std::isfinite(mount.x) && std::isfinite(mount.y) && std::isfinite(mount.theta),
+          "sensor mount pose must be finite");
+
+  const double c = std::cos(mount.theta), s = std::sin(mount.theta);
+  const double mirror = mount.upside_down ? -1.0 : 1.0;
+  std::vector<Eigen::Vector2d> points;
+  points.reserve(num_ranges);
+  for (std::size_t i = 0; i < num_ranges; ++i) {
+    const double r = ranges[i];
+    if (!std::isfinite(r) || r < g.range_min || r > g.range_max) continue;
+    const double phi = mirror * (g.angle_min + static_cast<double>(i) * g.angle_increment);
+    const double xs = r * std::cos(phi), ys = r * std::sin(phi);
+    points.emplace_back(mount.x + c * xs - s * ys, mount.y + s * xs + c * ys);
+  }
+  return points;
+}
+
+LineSegment fit_line_tls(const Eigen::Vector2d* pts, int n, const Eigen::Vector2d& sensor_origin,
+                         double range_sigma) {
+  LineSegment line;
+  line.num_points = n;
+  if (n < 2) return line;
+  Eigen::Vector2d centroid = Eigen::Vector2d::Zero();
+  for (int i = 0; i < n; ++i) centroid += pts[i];
+  centroid /= n;
+  double sxx = 0.0, syy = 0.0, sxy = 0.0;
+  for (int i = 0; i < n; ++i) {
+    const Eigen::Vector2d d = pts[i] - centroid;
+    sxx += d(0) * d(0);
+    syy += d(1) * d(1);
+    sxy += d(0) * d(1);
+  }
+  // Minimiser of sum((n . (p - c))^2) over unit normals n = [cos alpha, sin alpha].
+  double alpha = 0.5 * std::atan2(-2.0 * sxy, syy - sxx);
+  double rho = centroid(0) * std::cos(alpha) + centroid(1) * std::sin(alpha);
+  if (rho < 0.0) {
+    rho = -rho;
+    alpha += kPi;
+  }
+  alpha = wrap_angle(alpha);
+  const Eigen::Vector2d normal(std::cos(alpha), std::sin(alpha));
+  const Eigen::Vector2d direction(-normal(1), normal(0));
+
+  double sum_sq_residual = 0.0, sum_sq_along = 0.0, sum_sq_normal_noise = 0.0;
+  for (int i = 0; i < n; ++i) {
+    const double residual = normal.dot(pts[i]) - rho;
+    sum_sq_residual += residual * residual;
+    const double along = direction.dot(pts[i] - centroid);
+    sum_sq_along += along * along;
+    const Eigen::Vector2d beam = pts[i] - sensor_origin;
+    const double beam_len = beam.norm();
+    const double cos_incidence = beam_len > 1e-12 ? normal.dot(beam) / beam_len : 1.0;
+    sum_sq_normal_noise += range_sigma * range_sigma * cos_incidence * cos_incidence;
+  }
+  // Normal noise per point: the range noise projected on the normal, or the residual spread (model error).
+  const double sigma_sq_model = sum_sq_normal_noise / n;
+  const double sigma_sq_residual = n > 2 ? sum_sq_residual / (n - 2) : 0.0;
+  const double sigma_sq = std::max({sigma_sq_model, sigma_sq_residual, 1e-12});
+  const double var_alpha = sigma_sq / std::max(sum_sq_along, 1e-12);
+  const double drho_dalpha = direction.dot(centroid);
+  line.rho = rho;
+  line.alpha = alpha;
+  line.covariance << sigma_sq / n + drho_dalpha * drho_dalpha * var_alpha, drho_dalpha * var_alpha,
+      drho_dalpha * var_alpha, var_alpha;
+  line.start = pts[0] - (normal.dot(pts[0]) - rho) * normal;
+  line.end = pts[n - 1] - (normal.dot(pts[n - 1]) - rho) * normal;
+  line.residual_rms = std::sqrt(sum_sq_residual / n);
+  return line;
+}
+
+LineExtractor::LineExtractor(const LineExtractorConfig& config) : config_(config) {
+  const auto& c = config_;
+  require(c.method == LineMethod::kSplitAndMerge || c.method == LineMethod::kRansac, "unknown line method");
+  require(c.split_thres > 0.0, "split_thres must be > 0");
+  require(c.inter_thres > 0.0, "inter_thres must be > 0");
+  require(c.min_points >= 2, "min_points must be >= 2");
+  require(c.dist_thres >= 0.0, "dist_thres must be >= 0");
+  require(c.ang_thres >= 0.0 && c.ang_thres <= kPi / 2, "ang_thres must be in [0, pi/2]");
+  require(c.range_sigma > 0.0, "range_sigma must be > 0");
+  require(c.min_length >= 0.0, "min_length must be >= 0");
+  require(c.max_beams > 0, "max_beams must be > 0");
+  require(c.ransac_dist_thres > 0.0, "ransac_dist_thres must be > 0");
+  require(c.ransac_max_iterations > 0, "ransac_max_iterations must be > 0");
+  require(c.max_lines > 0, "max_lines must be > 0");
+}
+
+std::vector<LineSegment> LineExtractor::extract(const float* ranges, std::size_t num_ranges,
+                                                const ScanGeometry& geometry, const SensorMount& mount) const {
+  const auto points = scan_to_points(ranges, num_ranges, geometry, mount, config_.max_beams);
+  return extract_from_points(points, Eigen::Vector2d(mount.x, mount.y));
+}
+
+std::vector<LineSegment> LineExtractor::extract_from_points(const std::vector<Eigen::Vector2d>& points,
+                                                            const Eigen::Vector2d& sensor_origin) const {
+  if (static_cast<int>(points.size()) < config_.min_points) return {};
+  return config_.method == LineMethod::kRansac ? ransac(points, sensor_origin)
+                                               : split_and_merge(points, sensor_origin);
+}
+
+bool LineExtractor::keep(const LineSegment& line) const {
+  return line.num_points >= config_.min_points && (line.end - line.start).norm() >= config_.min_length;
+}
+
+std::vector<LineSegment> LineExtractor::split_and_merge(const std::vector<Eigen::Vector2d>& points,
+                                                        const Eigen::Vector2d& sensor_origin) const {
+  const int n = static_cast<int>(points.size());
+  using Range = std::pair<int, int>;  // inclusive point indices [first, last]
+
+  // 1. Clusters: break where consecutive points are farther apart than inter_thres.
+  std::vector<Range> clusters;
+  int first = 0;
+  for (int i = 1; i <= n; ++i) {
+    if (i == n || (points[i] - points[i - 1]).norm() > config_.inter_thres) {
+      clusters.emplace_back(first, i - 1);
+      first = i;
+    }
+  }
+
+  // 2. Split each cluster at its farthest point from the chord (explicit stack: no recursion depth limit).
+  std::vector<Range> pieces;
+  std::vector<Range> stack;
+  for (const Range& cluster : clusters) {
+    if (cluster.second - cluster.first + 1 < 2) continue;
+    stack.push_back(cluster);
+    while (!stack.empty()) {
+      const Range r = stack.back();
+      stack.pop_back();
+      double worst = -1.0;
+      int worst_index = -1;
+      for (int i = r.first + 1; i < r.second; ++i) {
+        const double d = chord_distance(points[i], points[r.first], points[r.second]);
+        if (d > worst) {
+          worst = d;
+          worst_index = i;
+        }
+      }
+      if (worst_index >= 0 && worst > config_.split_thres) {
+        stack.emplace_back(worst_index, r.second);  // popped after the left part: pieces stay in scan order
+        stack.emplace_back(r.first, worst_index);
+      } else {
+        pieces.push_back(r);
+      }
+    }
+  }
+
+  // 3. Merge consecutive pieces that are close, nearly parallel, and still one line within split_thres.
+  auto fit = [&](const Range& r) {
+    return fit_line_tls(points.data() + r.first, r.second - r.first + 1, sensor_origin, config_.range_sigma);
+  };
+  auto max_residual = [&](const Range& r, const LineSegment& line) {
+    double worst = 0.0;
+    for (int i = r.first; i <= r.second; ++i) worst = std::max(worst, point_line_distance(points[i], line.rho, line.alpha));
+    return worst;
+  };
+  std::vector<std::pair<Range, LineSegment>> merged;
+  for (const Range& piece : pieces) {
+    LineSegment line = fit(piece);
+    if (!merged.empty()) {
+      auto& previous = merged.back();
+      const double gap = (points[piece.first] - points[previous.first.second]).norm();
+      if (gap < config_.dist_thres &&
+          orientation_difference(previous.second.alpha, line.alpha) < config_.ang_thres) {
+        const Range joined(previous.first.first, piece.second);
+        const LineSegment joined_line = fit(joined);
+        if (max_residual(joined, joined_line) <= config_.split_thres) {
+          previous = {joined, joined_line};
+          continue;
+        }
+      }
+    }
+    merged.emplace_back(piece, line);
+  }
+
+  std::vector<LineSegment> lines;
+  for (const auto& m : merged) {
+    if (keep(m.second)) lines.push_back(m.second);
+  }
+  return lines;
+}
+
+}  // namespace slam_core

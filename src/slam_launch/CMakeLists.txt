@@ -1,0 +1,5 @@
+cmake_minimum_required(VERSION 3.10)
+project(slam_launch)
+find_package(catkin REQUIRED)
+catkin_package()
+install(DIRECTORY launch DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
