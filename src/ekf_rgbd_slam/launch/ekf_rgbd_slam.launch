@@ -1,0 +1,24 @@
+<!-- The SLAM node. Included by slam_launch's robot/bag/sim front-ends; usable on its own. -->
+<launch>
+  <arg name="scan_topic" default="scan" doc="sensor_msgs/LaserScan input"/>
+  <arg name="odom_topic" default="odom" doc="nav_msgs/Odometry input (only with input/odometry: topic)"/>
+  <arg name="base_frame" default="base_link"/>
+  <arg name="odom_frame" default="odom"/>
+  <arg name="map_frame" default="map"/>
+  <arg name="config" default="$(find ekf_rgbd_slam)/config/kinect.yaml" doc="YAML of the node's private parameters"/>
+  <arg name="rviz" default="false"/>
+  <arg name="rviz_config" default="$(find ekf_rgbd_slam)/rviz/ekf_rgbd_slam.rviz"/>
+  <arg name="node_name" default="ekf_rgbd_slam"/>
+  <arg name="output" default="screen"/>
+
+  <node pkg="ekf_rgbd_slam" type="ekf_rgbd_slam_node" name="$(arg node_name)" output="$(arg output)" required="false">
+    <rosparam command="load" file="$(arg config)"/>
+    <param name="base_frame" value="$(arg base_frame)"/>
+    <param name="odom_frame" value="$(arg odom_frame)"/>
+    <param name="map_frame" value="$(arg map_frame)"/>
+    <remap from="scan" to="$(arg scan_topic)"/>
+    <remap from="odom" to="$(arg odom_topic)"/>
+  </node>
+
+  <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" args="-d $(arg rviz_config)"/>
+</launch>

@@ -1,0 +1,130 @@
+"""The one typed configuration tree of the SLAM node and the offline runner.
+
+Top level: slam_gmapping's parameter names where the meaning carries over (so a GMapping launch file's <param>s
+work), then namespaces for our own parts: `input`, `output`, `extractor` (slam_core.lines), `ekf` (slam_core.ekf),
+`grid` (slam_core.grid beyond GMapping's names) and `depth` (slam_core.depth). The node's private parameters, the
+shipped YAML files and this tree match key for key; an unknown key is an error naming it. GMapping parameters that
+have no meaning for an EKF (particles, scan-matcher settings, ...) are accepted and reported as ignored.
+"""
+import dataclasses
+import math
+import os
+
+from slam_core.depth import DepthToScanConfig
+from slam_core.ekf import EkfConfig
+from slam_core.grid import GridConfig
+from slam_core.lines import LineExtractorConfig
+
+from ekf_rgbd_slam import typed_config
+
+# slam_gmapping parameters that do not apply to an EKF over line features: accepted, reported, ignored.
+GMAPPING_IGNORED = (
+    "particles", "sigma", "kernelSize", "lstep", "astep", "iterations", "lsigma", "ogain", "lskip", "minimumScore",
+    "srr", "srt", "str", "stt", "resampleThreshold", "llsamplerange", "llsamplestep", "lasamplerange",
+    "lasamplestep", "minimum_score", "occ_thresh_free",
+)
+
+# GridConfig fields set from GMapping's top-level names; the rest of GridConfig forms the `grid` namespace.
+_GRID_FROM_GMAPPING = ("resolution", "xmin", "ymin", "xmax", "ymax", "max_urange", "occ_thresh")
+
+GridParams = dataclasses.make_dataclass(
+    "GridParams",
+    [(f.name, f.type, dataclasses.field(default=f.default)) for f in dataclasses.fields(GridConfig)
+     if f.name not in _GRID_FROM_GMAPPING],
+    frozen=True)
+GridParams.__doc__ = "The occupancy grid's parameters beyond GMapping's (see slam_core.grid.GridConfig)."
+
+
+@dataclasses.dataclass(frozen=True)
+class InputConfig:
+    source: str = "scan"  # "scan": sensor_msgs/LaserScan on `scan`; "depth": depth image + camera_info; "points": PointCloud2
+    odometry: str = "tf"  # "tf": odom_frame -> base_frame at each scan's stamp (GMapping); "topic": nav_msgs/Odometry on `odom`
+    tf_timeout: float = 0.2  # [s] wait this long for tf at a scan's stamp before warning and skipping the scan
+    max_tilt: float = math.radians(10.0)  # [rad] warn when the sensor's z axis is further than this from vertical
+
+    def __post_init__(self):
+        if self.source not in ("scan", "depth", "points"):
+            raise ValueError("input.source must be scan, depth or points, not %r" % self.source)
+        if self.odometry not in ("tf", "topic"):
+            raise ValueError("input.odometry must be tf or topic, not %r" % self.odometry)
+
+
+@dataclasses.dataclass(frozen=True)
+class OutputConfig:
+    path_max_poses: int = 20000  # poses kept for ~path and the trajectory files (bounded memory)
+    path_publish_period: float = 1.0  # [s] ~path publishing period (0 disables)
+    marker_publish_period: float = 0.5  # [s] ~markers publishing period (0 disables)
+    map_file_prefix: str = "ekf_rgbd_slam_map"  # ~save_map default: relative paths are under ROS_HOME (~/.ros)
+
+
+@dataclasses.dataclass(frozen=True)
+class SlamConfig:
+    # --- slam_gmapping's names ---
+    base_frame: str = "base_link"  # robot frame
+    map_frame: str = "map"
+    odom_frame: str = "odom"
+    map_update_interval: float = 5.0  # [s] publish `map` at most this often
+    transform_publish_period: float = 0.05  # [s] map -> odom broadcast period; 0 disables
+    tf_delay: float = -1.0  # [s] map -> odom is stamped now + tf_delay; < 0 means = transform_publish_period (GMapping)
+    delta: float = 0.05  # [m] grid resolution
+    xmin: float = -10.0  # [m] initial map extent (GMapping: -100); the grid grows when scans leave it
+    ymin: float = -10.0  # [m]
+    xmax: float = 10.0  # [m]
+    ymax: float = 10.0  # [m]
+    maxUrange: float = 0.0  # [m] usable range for the grid: longer beams clear free space up to it; 0 = maxRange
+    maxRange: float = 0.0  # [m] readings beyond are no-returns; 0 = the scan's range_max
+    occ_thresh: float = 0.25  # P(occupied) above which a cell is published 100
+    linearUpdate: float = 0.1  # [m] integrate a scan into the grid after this much travel (GMapping: 1.0)
+    angularUpdate: float = 0.1  # [rad] ... or this much rotation (GMapping: 0.5)
+    temporalUpdate: float = -1.0  # [s] ... or this much time; < 0 off
+    throttle_scans: int = 1  # process every n-th scan
+    # --- our namespaces ---
+    input: InputConfig = InputConfig()
+    output: OutputConfig = OutputConfig()
+    extractor: LineExtractorConfig = LineExtractorConfig()
+    ekf: EkfConfig = EkfConfig()
+    grid: GridParams = GridParams()
+    depth: DepthToScanConfig = DepthToScanConfig()
+
+    def __post_init__(self):
+        if self.throttle_scans < 1:
+            raise ValueError("throttle_scans must be >= 1")
+        if self.delta <= 0.0:
+            raise ValueError("delta must be > 0")
+        if not (self.xmin < self.xmax and self.ymin < self.ymax):
+            raise ValueError("need xmin < xmax and ymin < ymax")
+
+    @property
+    def effective_tf_delay(self):
+        return self.transform_publish_period if self.tf_delay < 0.0 else self.tf_delay
+
+    def effective_range_max(self, scan_range_max):
+        """maxRange, or the scan's own range_max when maxRange is 0 (GMapping's default)."""
+        return min(scan_range_max, self.maxRange) if self.maxRange > 0.0 else scan_range_max
+
+    def grid_config(self, scan_range_max):
+        """The slam_core GridConfig; maxUrange defaults from the first scan, as in GMapping."""
+        range_max = self.effective_range_max(scan_range_max)
+        max_urange = min(self.maxUrange, range_max) if self.maxUrange > 0.0 else range_max
+        return GridConfig(resolution=self.delta, xmin=self.xmin, ymin=self.ymin, xmax=self.xmax, ymax=self.ymax,
+                          max_urange=max_urange, occ_thresh=self.occ_thresh, **typed_config.to_dict(self.grid))
+
+
+def load_config(params=None, yaml_path=None):
+    """SlamConfig from an optional YAML file overlaid by a params dict (e.g. rospy.get_param('~')).
+
+    Returns (config, ignored) where ignored lists the GMapping parameter names given that do not apply.
+    """
+    data = {}
+    if yaml_path:
+        data = typed_config.to_dict(typed_config.load_yaml(SlamConfig, yaml_path))
+    params = dict(params or {})
+    ignored = sorted(k for k in params if k in GMAPPING_IGNORED)
+    for key in ignored:
+        params.pop(key)
+    return typed_config.from_dict(SlamConfig, typed_config.merge(data, params)), ignored
+
+
+def config_dir():
+    """The shipped config folder (src/ekf_rgbd_slam/config)."""
+    return os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "config")

@@ -1,0 +1,187 @@
+"""ROS message <-> numpy conversions: free functions, no master needed (unit-tested with real message classes).
+
+Planar poses are (x, y, theta) [m, m, rad]; a 3x3 pose covariance is over (x, y, theta).
+"""
+import math
+
+import numpy as np
+from geometry_msgs.msg import Point, Pose, PoseStamped, PoseWithCovarianceStamped, Quaternion, TransformStamped
+from nav_msgs.msg import MapMetaData, OccupancyGrid, Path
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from ekf_rgbd_slam.pipeline import ScanInput, SensorMount
+
+# A sensor whose z axis is within this of vertical counts as planar; beyond it the scan is not a horizontal slice.
+PLANAR_TOLERANCE = math.radians(10.0)
+
+
+def scan_from_msg(msg):
+    """sensor_msgs/LaserScan -> ScanInput (ranges float32; NaN/inf stay as they are: the core treats them as no-return)."""
+    return ScanInput(msg.header.stamp.to_sec(), np.asarray(msg.ranges, dtype=np.float32), msg.angle_min,
+                     msg.angle_increment, msg.range_min, msg.range_max)
+
+
+def yaw_from_quaternion(q):
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def quaternion_from_yaw(yaw):
+    return Quaternion(0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw))
+
+
+def rotation_matrix(q):
+    x, y, z, w = q.x, q.y, q.z, q.w
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def pose2_from_transform(transform):
+    """geometry_msgs/Transform -> (x, y, yaw) (the planar part)."""
+    t = transform.translation
+    return np.array([t.x, t.y, yaw_from_quaternion(transform.rotation)])
+
+
+def pose2_from_pose(pose):
+    """geometry_msgs/Pose -> (x, y, yaw)."""
+    return np.array([pose.position.x, pose.position.y, yaw_from_quaternion(pose.orientation)])
+
+
+def mount_from_transform(transform):
+    """Scan frame -> base frame transform as a SensorMount; returns (mount, tilt [rad]).
+
+    A sensor rolled by pi (z axis down) mirrors its beams: upside_down=True, theta = the heading of its x axis.
+    tilt is the angle between the sensor's z axis and the vertical (0 for a level sensor, upright or inverted).
+    """
+    r = rotation_matrix(transform.rotation)
+    upside_down = r[2, 2] < 0.0
+    theta = math.atan2(r[1, 0], r[0, 0])
+    tilt = math.acos(min(1.0, abs(r[2, 2])))
+    t = transform.translation
+    return SensorMount(t.x, t.y, theta, bool(upside_down)), tilt
+
+
+def pose_msg(pose):
+    x, y, theta = pose
+    return Pose(position=Point(x, y, 0.0), orientation=quaternion_from_yaw(theta))
+
+
+def transform_msg(parent, child, pose, stamp):
+    msg = TransformStamped()
+    msg.header.frame_id, msg.header.stamp, msg.child_frame_id = parent, stamp, child
+    msg.transform.translation.x, msg.transform.translation.y = pose[0], pose[1]
+    msg.transform.rotation = quaternion_from_yaw(pose[2])
+    return msg
+
+
+def pose_with_covariance_msg(pose, covariance3, frame, stamp):
+    """PoseWithCovarianceStamped: the 6x6 covariance over (x, y, z, roll, pitch, yaw) gets the (x, y, yaw) block."""
+    msg = PoseWithCovarianceStamped()
+    msg.header.frame_id, msg.header.stamp = frame, stamp
+    msg.pose.pose = pose_msg(pose)
+    cov6 = np.zeros((6, 6))
+    idx = [0, 1, 5]
+    cov6[np.ix_(idx, idx)] = covariance3
+    msg.pose.covariance = cov6.ravel().tolist()
+    return msg
+
+
+def map_metadata_msg(info, stamp):
+    meta = MapMetaData()
+    meta.map_load_time = stamp
+    meta.resolution = info.resolution
+    meta.width, meta.height = info.width, info.height
+    meta.origin.position.x, meta.origin.position.y = info.origin_x, info.origin_y
+    meta.origin.orientation.w = 1.0
+    return meta
+
+
+def occupancy_grid_msg(data, info, frame, stamp):
+    """nav_msgs/OccupancyGrid as GMapping publishes it: row-major, -1/0/100, origin = lower-left corner."""
+    msg = OccupancyGrid()
+    msg.header.frame_id, msg.header.stamp = frame, stamp
+    msg.info = map_metadata_msg(info, stamp)
+    msg.data = np.asarray(data, dtype=np.int8).tolist()
+    return msg
+
+
+def path_msg(trajectory, frame, stamp):
+    """nav_msgs/Path from (stamp, x, y, theta) rows."""
+    import rospy
+    msg = Path()
+    msg.header.frame_id, msg.header.stamp = frame, stamp
+    for t, x, y, theta in trajectory:
+        p = PoseStamped()
+        p.header.frame_id, p.header.stamp = frame, rospy.Time.from_sec(t)
+        p.pose = pose_msg((x, y, theta))
+        msg.poses.append(p)
+    return msg
+
+
+def _color(r, g, b, a=1.0):
+    return ColorRGBA(r, g, b, a)
+
+
+def _marker(ns, marker_id, marker_type, frame, stamp, width, color):
+    m = Marker()
+    m.header.frame_id, m.header.stamp = frame, stamp
+    m.ns, m.id, m.type, m.action = ns, marker_id, marker_type, Marker.ADD
+    m.pose.orientation.w = 1.0
+    m.scale.x = width
+    m.color = color
+    return m
+
+
+def segments_marker(ns, endpoints, frame, stamp, width, color, marker_id=0):
+    """LINE_LIST from (n, 2, 2) endpoints."""
+    m = _marker(ns, marker_id, Marker.LINE_LIST, frame, stamp, width, color)
+    for (x0, y0), (x1, y1) in np.asarray(endpoints, dtype=float).reshape(-1, 2, 2):
+        m.points.append(Point(x0, y0, 0.0))
+        m.points.append(Point(x1, y1, 0.0))
+    return m
+
+
+def covariance_ellipse(covariance2, n_sigma=2.0):
+    """(semi-axis a, semi-axis b, angle of a [rad]) of the n-sigma ellipse of a 2x2 covariance (eigen-decomposition)."""
+    values, vectors = np.linalg.eigh(0.5 * (covariance2 + covariance2.T))
+    values = np.clip(values, 0.0, None)
+    major = vectors[:, 1]
+    return n_sigma * math.sqrt(values[1]), n_sigma * math.sqrt(values[0]), math.atan2(major[1], major[0])
+
+
+def pose_ellipse_marker(pose, covariance3, frame, stamp, n_sigma=2.0):
+    """A flat cylinder: the n-sigma ellipse of the (x, y) covariance, centred on the pose."""
+    a, b, angle = covariance_ellipse(np.asarray(covariance3)[:2, :2], n_sigma)
+    m = _marker("pose_uncertainty", 0, Marker.CYLINDER, frame, stamp, max(2 * a, 1e-3), _color(0.9, 0.2, 0.9, 0.5))
+    m.pose.position.x, m.pose.position.y = pose[0], pose[1]
+    m.pose.orientation = quaternion_from_yaw(angle)
+    m.scale.y, m.scale.z = max(2 * b, 1e-3), 0.01
+    return m
+
+
+def feature_band_endpoints(features, n_sigma=2.0):
+    """Each feature's extent shifted by +-n_sigma * sigma_rho along its normal: a band showing its uncertainty."""
+    out = []
+    for rho_var, alpha, ends in zip(features.covariance[:, 0, 0], features.alpha, features.extents):
+        offset = n_sigma * math.sqrt(max(rho_var, 0.0)) * np.array([math.cos(alpha), math.sin(alpha)])
+        out.append(ends + offset)
+        out.append(ends - offset)
+    return np.asarray(out).reshape(-1, 2, 2)
+
+
+def slam_markers(features, tentative, scan_lines, pose, pose_covariance, map_frame, base_frame, stamp):
+    """MarkerArray: line map (features along their extents), tentative features, this scan's lines (base frame),
+    the pose uncertainty ellipse and the features' 2-sigma bands."""
+    arr = MarkerArray()
+    arr.markers.append(segments_marker("line_map", features.extents, map_frame, stamp, 0.05, _color(0.1, 0.4, 1.0)))
+    arr.markers.append(segments_marker("tentative_features", tentative.extents, map_frame, stamp, 0.02,
+                                       _color(0.6, 0.6, 0.6, 0.8)))
+    if scan_lines is not None:
+        arr.markers.append(segments_marker("scan_lines", scan_lines.endpoints, base_frame, stamp, 0.03,
+                                           _color(1.0, 0.5, 0.0)))
+    arr.markers.append(pose_ellipse_marker(pose, pose_covariance, map_frame, stamp))
+    arr.markers.append(segments_marker("feature_uncertainty", feature_band_endpoints(features), map_frame, stamp,
+                                       0.01, _color(0.1, 0.8, 0.9, 0.7)))
+    return arr

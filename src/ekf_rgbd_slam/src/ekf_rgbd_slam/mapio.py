@@ -1,0 +1,103 @@
+"""map_saver-format map files (NAME.pgm + NAME.yaml), written atomically, and the map_server reading rule.
+
+map_saver (map_server, noetic-devel): P5 PGM, first image row = top of the map; cell -> pixel:
+0..25 (free) -> 254, >= 65 (occupied) -> 0, anything else including -1 (unknown) -> 205. YAML keys: image,
+resolution, origin [x, y, yaw], negate 0, occupied_thresh 0.65, free_thresh 0.196. We write `image` relative to
+the YAML file (map_server resolves it against the YAML's folder), so the pair can be moved together.
+"""
+import math
+import os
+import tempfile
+
+import numpy as np
+import yaml
+
+FREE_MAX = 25  # map_saver's threshold_free
+OCCUPIED_MIN = 65  # map_saver's threshold_occupied
+
+
+def atomic_write(path, data, mode="wb"):
+    """Write `data` to `path` via a temp file in the same folder and os.replace: readers never see half a file."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=folder)
+    try:
+        with os.fdopen(fd, mode) as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def occupancy_to_pgm_pixels(data, width, height):
+    """OccupancyGrid data (row-major, row 0 at the bottom) -> (height, width) uint8 image, row 0 at the top."""
+    cells = np.asarray(data, dtype=np.int16).reshape(height, width)
+    pixels = np.full(cells.shape, 205, dtype=np.uint8)
+    pixels[(cells >= 0) & (cells <= FREE_MAX)] = 254
+    pixels[cells >= OCCUPIED_MIN] = 0
+    return pixels[::-1]
+
+
+def save_map(prefix, data, width, height, resolution, origin_x, origin_y, origin_yaw=0.0):
+    """Write PREFIX.pgm and PREFIX.yaml exactly as map_saver does; returns (pgm_path, yaml_path)."""
+    pgm_path, yaml_path = prefix + ".pgm", prefix + ".yaml"
+    pixels = occupancy_to_pgm_pixels(data, width, height)
+    header = "P5\n# CREATOR: map_saver.cpp %.3f m/pix\n%d %d\n255\n" % (resolution, width, height)
+    atomic_write(pgm_path, header.encode("ascii") + pixels.tobytes())
+    text = ("image: %s\nresolution: %f\norigin: [%f, %f, %f]\nnegate: 0\noccupied_thresh: 0.65\n"
+            "free_thresh: 0.196\n\n") % (os.path.basename(pgm_path), resolution, origin_x, origin_y, origin_yaw)
+    atomic_write(yaml_path, text.encode("ascii"))
+    return pgm_path, yaml_path
+
+
+def read_pgm(path):
+    """A binary (P5) PGM as a (height, width) uint8 array."""
+    with open(path, "rb") as f:
+        raw = f.read()
+    tokens, pos = [], 0
+    while len(tokens) < 4:
+        while raw[pos:pos + 1].isspace():
+            pos += 1
+        if raw[pos:pos + 1] == b"#":
+            pos = raw.index(b"\n", pos) + 1
+            continue
+        end = pos
+        while not raw[end:end + 1].isspace():
+            end += 1
+        tokens.append(raw[pos:end])
+        pos = end
+    if tokens[0] != b"P5":
+        raise ValueError("%s: not a binary PGM (P5)" % path)
+    width, height, maxval = int(tokens[1]), int(tokens[2]), int(tokens[3])
+    pixels = np.frombuffer(raw[pos + 1:pos + 1 + width * height], dtype=np.uint8)
+    if maxval != 255 or pixels.size != width * height:
+        raise ValueError("%s: truncated or not 8-bit" % path)
+    return pixels.reshape(height, width)
+
+
+def load_map_as_map_server(yaml_path):
+    """Read a map pair the way map_server (trinary mode) does: returns (data int8 row-major bottom row first,
+    width, height, resolution, origin [x, y, yaw])."""
+    with open(yaml_path) as f:
+        meta = yaml.safe_load(f)
+    for key in ("image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh"):
+        if key not in meta:
+            raise ValueError("%s: missing key %r" % (yaml_path, key))
+    image = meta["image"]
+    if not os.path.isabs(image):
+        image = os.path.join(os.path.dirname(os.path.abspath(yaml_path)), image)
+    pixels = read_pgm(image).astype(np.float64)
+    occ = (255.0 - pixels) / 255.0 if not meta["negate"] else pixels / 255.0
+    cells = np.full(occ.shape, -1, dtype=np.int8)
+    cells[occ > meta["occupied_thresh"]] = 100
+    cells[occ < meta["free_thresh"]] = 0
+    height, width = cells.shape
+    return cells[::-1].reshape(-1), width, height, float(meta["resolution"]), [float(v) for v in meta["origin"]]
+
+
+def yaw_to_quaternion(yaw):
+    return (0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0))

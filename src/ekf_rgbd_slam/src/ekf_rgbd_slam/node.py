@@ -1,0 +1,259 @@
+"""ekf_rgbd_slam_node: the rospy bridge. Each scan callback reads: convert -> SlamPipeline -> publish.
+
+A drop-in for slam_gmapping: same topics (scan, map, map_metadata, ~entropy), same dynamic_map service, same
+map -> odom broadcast from its own thread every transform_publish_period, stamped now + tf_delay, and the same
+parameter names where they apply. See README.md for every topic, service, frame and parameter.
+"""
+import os
+import threading
+
+import numpy as np
+import rospy
+import tf2_ros
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from map_msgs.srv import SaveMap, SaveMapResponse
+from nav_msgs.msg import MapMetaData, OccupancyGrid, Odometry, Path
+from nav_msgs.srv import GetMap, GetMapResponse
+from sensor_msgs.msg import LaserScan
+from std_msgs.msg import Float64
+from std_srvs.srv import Empty, EmptyResponse
+from visualization_msgs.msg import MarkerArray
+
+from ekf_rgbd_slam import conversions, mapio
+from ekf_rgbd_slam.config import load_config
+from ekf_rgbd_slam.odometry_buffer import OdometryBuffer
+from ekf_rgbd_slam.pipeline import SlamPipeline
+from ekf_rgbd_slam.typed_config import ConfigError
+
+WARN_PERIOD = 5.0  # [s] one message per problem kind per this period
+
+
+class SlamNode:
+    def __init__(self):
+        try:
+            self.config, ignored = load_config(rospy.get_param("~", {}))
+        except ConfigError as err:
+            rospy.logfatal("ekf_rgbd_slam: bad parameter: %s", err)
+            raise SystemExit(2)
+        if ignored:
+            rospy.loginfo("ekf_rgbd_slam: GMapping parameters ignored (no meaning for an EKF): %s", ", ".join(ignored))
+        c = self.config
+        self.pipeline = SlamPipeline(c)
+        self.lock = threading.Lock()
+        self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(60.0))
+        self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
+        self.tf_broadcaster = tf2_ros.TransformBroadcaster()
+        self.odometry_buffer = OdometryBuffer() if c.input.odometry == "topic" else None
+        self.map_msg = None
+        self.last_map_stamp = None
+        self.last_marker_wall = self.last_path_wall = 0.0
+        self.beam_count = None
+        self.scan_frame = None
+
+        self.map_pub = rospy.Publisher("map", OccupancyGrid, queue_size=1, latch=True)
+        self.metadata_pub = rospy.Publisher("map_metadata", MapMetaData, queue_size=1, latch=True)
+        self.entropy_pubs = [rospy.Publisher("~entropy", Float64, queue_size=10),
+                             rospy.Publisher("entropy", Float64, queue_size=10)]
+        self.pose_pub = rospy.Publisher("~pose", PoseWithCovarianceStamped, queue_size=10)
+        self.path_pub = rospy.Publisher("~path", Path, queue_size=1, latch=True)
+        self.marker_pub = rospy.Publisher("~markers", MarkerArray, queue_size=1)
+        rospy.Service("dynamic_map", GetMap, self.handle_dynamic_map)
+        rospy.Service("~save_map", SaveMap, self.handle_save_map)
+        rospy.Service("~reset", Empty, self.handle_reset)
+        if self.odometry_buffer is not None:
+            rospy.Subscriber("odom", Odometry, self.handle_odometry, queue_size=100)
+        # queue_size=1: scans that arrive while one is processed are dropped, never queued up.
+        rospy.Subscriber("scan", LaserScan, self.handle_scan, queue_size=1, buff_size=1 << 24)
+        if c.transform_publish_period > 0.0:
+            threading.Thread(target=self.publish_transform_loop, name="map_to_odom", daemon=True).start()
+        rospy.loginfo("ekf_rgbd_slam: waiting for scans on %s (frames %s -> %s -> %s, odometry from %s)",
+                      rospy.resolve_name("scan"), c.map_frame, c.odom_frame, c.base_frame, c.input.odometry)
+
+    # -- inputs ----------------------------------------------------------------------------------------------------
+    def handle_odometry(self, msg):
+        self.odometry_buffer.add(msg.header.stamp.to_sec(), conversions.pose2_from_pose(msg.pose.pose))
+
+    def odometry_at(self, stamp):
+        """odom -> base pose at the scan's stamp, or None (with a rate-limited warning naming what is missing)."""
+        c = self.config
+        if self.odometry_buffer is not None:
+            pose = self.odometry_buffer.interpolate(stamp.to_sec())
+            if pose is None:
+                rospy.logwarn_throttle(WARN_PERIOD, "ekf_rgbd_slam: no odometry on %s around scan time %.3f (%s)" % (
+                    rospy.resolve_name("odom"), stamp.to_sec(), self.odometry_buffer.describe()))
+            return pose
+        try:
+            t = self.tf_buffer.lookup_transform(c.odom_frame, c.base_frame, stamp, rospy.Duration(c.input.tf_timeout))
+        except (tf2_ros.LookupException, tf2_ros.ConnectivityException, tf2_ros.ExtrapolationException) as err:
+            rospy.logwarn_throttle(WARN_PERIOD, "ekf_rgbd_slam: missing transform %s -> %s at scan time %.3f: %s" % (
+                c.odom_frame, c.base_frame, stamp.to_sec(), err))
+            return None
+        return conversions.pose2_from_transform(t.transform)
+
+    def mount_of(self, frame, stamp):
+        c = self.config
+        try:
+            t = self.tf_buffer.lookup_transform(c.base_frame, frame, stamp, rospy.Duration(c.input.tf_timeout))
+        except (tf2_ros.LookupException, tf2_ros.ConnectivityException, tf2_ros.ExtrapolationException) as err:
+            rospy.logwarn_throttle(WARN_PERIOD, "ekf_rgbd_slam: missing transform %s -> %s (the scan's frame): %s" % (
+                c.base_frame, frame, err))
+            return None
+        mount, tilt = conversions.mount_from_transform(t.transform)
+        if tilt > c.input.max_tilt:
+            rospy.logwarn_throttle(WARN_PERIOD, "ekf_rgbd_slam: scan frame %s is tilted %.1f deg from level; "
+                                   "the scan is used as if it were horizontal" % (frame, np.degrees(tilt)))
+        return mount
+
+    def check_scan(self, msg, scan):
+        if self.beam_count is not None and len(scan.ranges) != self.beam_count:
+            rospy.logwarn("ekf_rgbd_slam: beam count changed from %d to %d; continuing with the new scans",
+                          self.beam_count, len(scan.ranges))
+        self.beam_count = len(scan.ranges)
+        if self.scan_frame is not None and msg.header.frame_id != self.scan_frame:
+            rospy.logwarn_throttle(WARN_PERIOD, "ekf_rgbd_slam: scan frame changed from %s to %s" % (
+                self.scan_frame, msg.header.frame_id))
+        self.scan_frame = msg.header.frame_id
+        valid = np.isfinite(scan.ranges) & (scan.ranges >= scan.range_min) & (scan.ranges <= scan.range_max)
+        if not valid.any():
+            rospy.logwarn_throttle(WARN_PERIOD, "ekf_rgbd_slam: scan at %.3f has no valid range (%d beams NaN, inf "
+                                   "or outside [range_min, range_max]); used as no-returns" % (
+                                       scan.stamp, len(scan.ranges)))
+
+    def handle_scan(self, msg):
+        scan = conversions.scan_from_msg(msg)
+        self.check_scan(msg, scan)
+        odom_pose = self.odometry_at(msg.header.stamp)
+        if odom_pose is None:
+            return
+        mount = self.mount_of(msg.header.frame_id, msg.header.stamp)
+        if mount is None:
+            return
+        with self.lock:
+            try:
+                result = self.pipeline.process_scan(scan, odom_pose, mount)
+            except ValueError as err:
+                rospy.logwarn_throttle(WARN_PERIOD, "ekf_rgbd_slam: scan at %.3f rejected: %s" % (scan.stamp, err))
+                return
+            if result.status == "time_jump":
+                self.after_time_jump(scan.stamp)
+                result = self.pipeline.process_scan(scan, odom_pose, mount)
+            if result.status != "processed":
+                if result.status == "out_of_order":
+                    rospy.logwarn_throttle(WARN_PERIOD, "ekf_rgbd_slam: scan at %.3f is older than the previous one;"
+                                           " dropped" % scan.stamp)
+                return
+            self.publish_outputs(msg.header.stamp, result)
+
+    def after_time_jump(self, stamp):
+        """A bag restarted or looped: keep what was mapped (saved to files), then start afresh."""
+        prefix = self.backup_prefix()
+        try:
+            saved = "saved to %s.pgm/.yaml/.ekf.npz" % prefix
+            self.save_files(prefix)
+        except (OSError, ValueError) as err:
+            saved = "not saved (%s)" % err
+        rospy.logwarn("ekf_rgbd_slam: time moved backwards (scan at %.3f, previous %.3f): the map so far is %s; "
+                      "filter, map and tf buffer reset" % (stamp, self.pipeline.last_stamp, saved))
+        self.pipeline.reset()
+        self.tf_buffer.clear()
+        if self.odometry_buffer is not None:
+            self.odometry_buffer.clear()
+        self.map_msg = None
+        self.last_map_stamp = None
+
+    def backup_prefix(self):
+        return os.path.join(os.environ.get("ROS_HOME", os.path.expanduser("~/.ros")), "ekf_rgbd_slam_before_reset")
+
+    # -- outputs ---------------------------------------------------------------------------------------------------
+    def publish_outputs(self, stamp, result):
+        c = self.config
+        slam = self.pipeline.slam
+        entropy = Float64(slam.entropy)
+        for pub in self.entropy_pubs:
+            pub.publish(entropy)
+        self.pose_pub.publish(conversions.pose_with_covariance_msg(result.pose, slam.pose_covariance, c.map_frame,
+                                                                   stamp))
+        if self.last_map_stamp is None or (stamp - self.last_map_stamp).to_sec() >= c.map_update_interval:
+            self.publish_map(stamp)
+        wall = rospy.get_time()
+        if c.output.marker_publish_period > 0 and abs(wall - self.last_marker_wall) >= c.output.marker_publish_period:
+            self.last_marker_wall = wall
+            self.marker_pub.publish(conversions.slam_markers(
+                slam.features(), slam.tentative_features(), result.lines, result.pose, slam.pose_covariance,
+                c.map_frame, c.base_frame, stamp))
+        if c.output.path_publish_period > 0 and abs(wall - self.last_path_wall) >= c.output.path_publish_period:
+            self.last_path_wall = wall
+            self.path_pub.publish(conversions.path_msg(self.pipeline.trajectory, c.map_frame, stamp))
+
+    def publish_map(self, stamp):
+        occupancy = self.pipeline.occupancy()
+        if occupancy is None:
+            return
+        data, info = occupancy
+        self.map_msg = conversions.occupancy_grid_msg(data, info, self.config.map_frame, stamp)
+        self.map_pub.publish(self.map_msg)
+        self.metadata_pub.publish(self.map_msg.info)
+        self.last_map_stamp = stamp
+
+    def publish_transform_loop(self):
+        c = self.config
+        rate_period = rospy.Duration(c.transform_publish_period)
+        while not rospy.is_shutdown():
+            with self.lock:
+                map_to_odom = self.pipeline.map_to_odom.copy()
+            now = rospy.Time.now()
+            if not now.is_zero():  # sim time before the first /clock
+                self.tf_broadcaster.sendTransform(conversions.transform_msg(
+                    c.map_frame, c.odom_frame, map_to_odom, now + rospy.Duration(c.effective_tf_delay)))
+            try:
+                rospy.sleep(rate_period)
+            except rospy.exceptions.ROSTimeMovedBackwardsException:
+                rospy.logwarn_throttle(WARN_PERIOD, "ekf_rgbd_slam: ROS time moved backwards (bag restarted?)")
+            except rospy.exceptions.ROSInterruptException:
+                return
+
+    # -- services --------------------------------------------------------------------------------------------------
+    def handle_dynamic_map(self, _request):
+        with self.lock:
+            if self.map_msg is None:
+                self.publish_map(rospy.Time.now())
+            if self.map_msg is None:
+                raise rospy.ServiceException("no map yet: no scan has been processed")
+            return GetMapResponse(self.map_msg)
+
+    def handle_save_map(self, request):
+        prefix = request.filename.data or self.config.output.map_file_prefix
+        if not os.path.isabs(prefix):
+            prefix = os.path.join(os.environ.get("ROS_HOME", os.path.expanduser("~/.ros")), prefix)
+        with self.lock:
+            try:
+                written = self.save_files(prefix)
+            except (OSError, ValueError) as err:
+                raise rospy.ServiceException("could not save the map to %s: %s" % (prefix, err))
+        rospy.loginfo("ekf_rgbd_slam: map saved: %s", ", ".join(written))
+        return SaveMapResponse()
+
+    def save_files(self, prefix):
+        occupancy = self.pipeline.occupancy()
+        if occupancy is None:
+            raise ValueError("no map yet: no scan has been processed")
+        data, info = occupancy
+        written = list(mapio.save_map(prefix, data, info.width, info.height, info.resolution, info.origin_x,
+                                      info.origin_y))
+        self.pipeline.slam.save(prefix + ".ekf.npz")
+        written.append(prefix + ".ekf.npz")
+        return written
+
+    def handle_reset(self, _request):
+        with self.lock:
+            self.pipeline.reset()
+            self.map_msg = None
+            self.last_map_stamp = None
+        rospy.loginfo("ekf_rgbd_slam: reset on request")
+        return EmptyResponse()
+
+
+def main():
+    rospy.init_node("ekf_rgbd_slam")
+    SlamNode()
+    rospy.spin()

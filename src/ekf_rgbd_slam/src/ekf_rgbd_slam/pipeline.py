@@ -1,0 +1,149 @@
+"""The SLAM pipeline, ROS-free: one planar scan at a time -> EKF (predict, observe) -> occupancy grid.
+
+The online node and the offline bag runner both drive this class, so they produce the same trajectory from the
+same input. Frames: the EKF estimates the robot (base_frame) pose in map_frame; odometry poses are odom_frame ->
+base_frame at each scan's stamp; the odometry increment between two scans is u = (-)o_{k-1} (+) o_k (robot frame).
+map -> odom = (map -> base) (+) (odom -> base)^-1 (REP 105).
+"""
+import collections
+import math
+import time
+
+import numpy as np
+
+from slam_core.ekf import EkfSlam, ViewCone
+from slam_core.geometry import between, compose, inverse
+from slam_core.grid import OccupancyGrid
+from slam_core.lines import LineExtractor
+
+
+class ScanInput(collections.namedtuple("ScanInput", "stamp ranges angle_min angle_increment range_min range_max")):
+    """One planar scan: stamp [s], ranges [m] (NaN/inf = no return), beam i at angle_min + i * angle_increment."""
+
+
+class SensorMount(collections.namedtuple("SensorMount", "x y theta upside_down")):
+    """The scan frame's pose in base_frame ([m], [m], [rad]); upside_down when its z axis points down."""
+
+
+IDENTITY_MOUNT = SensorMount(0.0, 0.0, 0.0, False)
+
+
+class StepResult(collections.namedtuple("StepResult", "status pose lines observation grid_updated seconds")):
+    """What one process_scan call did. status: 'processed', 'throttled', 'out_of_order', 'time_jump'."""
+
+
+class SlamPipeline:
+    """EKF line SLAM + occupancy grid over a stream of (scan, odometry pose, sensor mount)."""
+
+    # A scan older than the previous one by more than this is a restart (bag loop), not jitter.
+    TIME_JUMP_BACK = 1.0  # [s]
+
+    def __init__(self, config):
+        self.config = config
+        self.extractor = LineExtractor(config.extractor)
+        self.reset()
+
+    # -- state ---------------------------------------------------------------------------------------------------
+    def reset(self):
+        """Forget everything: a fresh filter at the map origin and an empty grid."""
+        self.slam = EkfSlam(self.config.ekf)
+        self.grid = None  # made at the first scan, when maxUrange is known
+        self.max_urange = None  # [m]
+        self.last_stamp = None
+        self.last_odom = None
+        self.last_grid_odom = None
+        self.last_grid_stamp = None
+        self.scan_count = 0
+        self.processed_count = 0
+        self.map_to_odom = np.zeros(3)
+        self.trajectory = collections.deque(maxlen=self.config.output.path_max_poses)  # (stamp, x, y, theta)
+        self.odometry = collections.deque(maxlen=self.config.output.path_max_poses)
+        self.last_lines = None
+        self.step_seconds = collections.deque(maxlen=1000)
+
+    @property
+    def pose(self):
+        return np.asarray(self.slam.pose)
+
+    @property
+    def has_map(self):
+        return self.grid is not None
+
+    # -- the step ------------------------------------------------------------------------------------------------
+    def process_scan(self, scan, odom_pose, mount=IDENTITY_MOUNT):
+        """Process one scan given the odometry pose (odom -> base at scan.stamp) and the sensor mount."""
+        odom_pose = np.asarray(odom_pose, dtype=float)
+        if not np.all(np.isfinite(odom_pose)):
+            raise ValueError("odometry pose is not finite: %s" % (odom_pose,))
+        if self.last_stamp is not None:
+            if scan.stamp < self.last_stamp - self.TIME_JUMP_BACK:
+                # The caller saves what it wants, then calls reset() and feeds the scan again.
+                return StepResult("time_jump", self.pose, None, None, False, 0.0)
+            if scan.stamp <= self.last_stamp:
+                return StepResult("out_of_order", self.pose, None, None, False, 0.0)
+        self.scan_count += 1
+        if (self.scan_count - 1) % self.config.throttle_scans:
+            return StepResult("throttled", self.pose, None, None, False, 0.0)
+        t0 = time.perf_counter()
+        range_max = self.config.effective_range_max(scan.range_max)
+        if range_max != scan.range_max:
+            scan = scan._replace(range_max=range_max)
+        if self.grid is None:
+            grid_config = self.config.grid_config(scan.range_max)
+            self.grid = OccupancyGrid(grid_config)
+            self.max_urange = grid_config.max_urange
+        if self.last_odom is not None:
+            self.slam.predict(between(self.last_odom, odom_pose))
+        self.last_odom = odom_pose
+        self.last_stamp = scan.stamp
+
+        lines = self.extractor.extract(scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
+                                       scan.range_max, sensor_pose=(mount.x, mount.y, mount.theta),
+                                       upside_down=mount.upside_down)
+        observation = self.slam.observe(lines, view=self._view_cone(scan, mount))
+        pose = self.pose
+        self.map_to_odom = compose(pose, inverse(odom_pose))
+
+        grid_updated = False
+        if self._grid_due(scan.stamp, odom_pose):
+            self.grid.integrate_scan(pose, scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
+                                     scan.range_max, sensor_pose=(mount.x, mount.y, mount.theta),
+                                     upside_down=mount.upside_down)
+            self.last_grid_odom, self.last_grid_stamp = odom_pose, scan.stamp
+            grid_updated = True
+
+        self.trajectory.append((scan.stamp, pose[0], pose[1], pose[2]))
+        self.odometry.append((scan.stamp, odom_pose[0], odom_pose[1], odom_pose[2]))
+        self.last_lines = lines
+        self.processed_count += 1
+        seconds = time.perf_counter() - t0
+        self.step_seconds.append(seconds)
+        return StepResult("processed", pose, lines, observation, grid_updated, seconds)
+
+    def _grid_due(self, stamp, odom_pose):
+        """GMapping's rule: integrate after linearUpdate [m] or angularUpdate [rad] of motion, or temporalUpdate [s]."""
+        if self.last_grid_odom is None:
+            return True
+        c = self.config
+        moved = between(self.last_grid_odom, odom_pose)
+        if math.hypot(moved[0], moved[1]) >= c.linearUpdate or abs(moved[2]) >= c.angularUpdate:
+            return True
+        return c.temporalUpdate >= 0.0 and stamp - self.last_grid_stamp >= c.temporalUpdate
+
+    def _view_cone(self, scan, mount):
+        """The sensor's field of view in the robot frame, for pruning features predicted visible but unseen."""
+        angle_max = scan.angle_min + scan.angle_increment * max(len(scan.ranges) - 1, 0)
+        centre = 0.5 * (scan.angle_min + angle_max)
+        half_fov = 0.5 * abs(angle_max - scan.angle_min)
+        heading = mount.theta + (-centre if mount.upside_down else centre)
+        return ViewCone(mount.x, mount.y, heading, half_fov, min(scan.range_max, self.max_urange))
+
+    # -- outputs ---------------------------------------------------------------------------------------------------
+    def occupancy(self):
+        """(data int8 row-major, GridInfo) or None before the first scan."""
+        if self.grid is None:
+            return None
+        return self.grid.to_ros_data(), self.grid.info
+
+    def mean_step_seconds(self):
+        return float(np.mean(self.step_seconds)) if self.step_seconds else float("nan")

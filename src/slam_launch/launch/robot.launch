@@ -1,0 +1,20 @@
+<!-- On a robot: the driver publishes scan and odom -> base tf; this starts the SLAM node (and rviz if asked).
+     TurtleBot 2 + Kinect: run depthimage_to_laserscan (turtlebot_bringup 3dsensor.launch) or set config:=
+     .../kinect_depth.yaml to map from the depth image directly. -->
+<launch>
+  <arg name="scan_topic" default="scan"/>
+  <arg name="base_frame" default="base_footprint"/>
+  <arg name="odom_frame" default="odom"/>
+  <arg name="map_frame" default="map"/>
+  <arg name="config" default="$(find ekf_rgbd_slam)/config/kinect.yaml"/>
+  <arg name="rviz" default="false"/>
+
+  <include file="$(find ekf_rgbd_slam)/launch/ekf_rgbd_slam.launch">
+    <arg name="scan_topic" value="$(arg scan_topic)"/>
+    <arg name="base_frame" value="$(arg base_frame)"/>
+    <arg name="odom_frame" value="$(arg odom_frame)"/>
+    <arg name="map_frame" value="$(arg map_frame)"/>
+    <arg name="config" value="$(arg config)"/>
+    <arg name="rviz" value="$(arg rviz)"/>
+  </include>
+</launch>

@@ -1,0 +1,86 @@
+"""Message <-> numpy conversions with real ROS message classes (no master)."""
+import math
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import Quaternion, Transform, Vector3
+from sensor_msgs.msg import LaserScan
+
+import rospy
+from ekf_rgbd_slam import conversions
+from ekf_rgbd_slam.odometry_buffer import OdometryBuffer
+from slam_core import LineExtractor
+
+
+def quaternion_rpy(roll, pitch, yaw):
+    cr, sr, cp, sp = math.cos(roll / 2), math.sin(roll / 2), math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return Quaternion(sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy,
+                      cr * cp * cy + sr * sp * sy)
+
+
+def test_scan_from_msg_keeps_invalid_values():
+    msg = LaserScan(angle_min=-1.0, angle_increment=0.5, range_min=0.1, range_max=5.0,
+                    ranges=[1.0, float("nan"), float("inf"), 7.0])
+    msg.header.stamp = rospy.Time(12, 500000000)
+    scan = conversions.scan_from_msg(msg)
+    assert scan.stamp == 12.5 and scan.ranges.dtype == np.float32
+    assert np.isnan(scan.ranges[1]) and np.isinf(scan.ranges[2])
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.7, -2.9, math.pi])
+def test_level_mount(yaw):
+    mount, tilt = conversions.mount_from_transform(Transform(Vector3(0.1, -0.2, 0.3), quaternion_rpy(0, 0, yaw)))
+    assert not mount.upside_down and tilt == pytest.approx(0.0, abs=1e-9)
+    assert (mount.x, mount.y) == (0.1, -0.2)
+    assert math.cos(mount.theta - yaw) == pytest.approx(1.0)
+
+
+def test_upside_down_mount_mirrors_beams():
+    """A sensor rolled by pi sees a wall on the robot's left (y = +1) at negative beam angles."""
+    mount, tilt = conversions.mount_from_transform(Transform(Vector3(0, 0, 0), quaternion_rpy(math.pi, 0, 0)))
+    assert mount.upside_down and tilt == pytest.approx(0.0, abs=1e-9)
+    angles = -math.pi / 2 + math.radians(1.0) * np.arange(181)
+    with np.errstate(divide="ignore"):
+        ranges = np.where(np.sin(-angles) > 0.05, 1.0 / np.sin(-angles), np.inf)  # wall y = +1 in the base frame
+    lines = LineExtractor().extract(ranges, -math.pi / 2, math.radians(1.0), 0.05, 30.0,
+                                    sensor_pose=(mount.x, mount.y, mount.theta), upside_down=mount.upside_down)
+    assert len(lines) == 1
+    assert lines.rho[0] == pytest.approx(1.0, abs=1e-6)
+    assert lines.alpha[0] == pytest.approx(math.pi / 2, abs=1e-6)
+
+
+def test_tilt_is_reported():
+    _, tilt = conversions.mount_from_transform(Transform(Vector3(0, 0, 0), quaternion_rpy(0, 0.3, 0)))
+    assert tilt == pytest.approx(0.3)
+
+
+def test_covariance_ellipse_axes():
+    a, b, angle = conversions.covariance_ellipse(np.diag([4.0, 1.0]), n_sigma=2.0)
+    assert (a, b) == pytest.approx((4.0, 2.0))
+    assert math.sin(angle) == pytest.approx(0.0, abs=1e-12)
+    rot = np.array([[math.cos(0.5), -math.sin(0.5)], [math.sin(0.5), math.cos(0.5)]])
+    a, b, angle = conversions.covariance_ellipse(rot @ np.diag([9.0, 1.0]) @ rot.T, n_sigma=1.0)
+    assert (a, b) == pytest.approx((3.0, 1.0))
+    assert math.tan(angle) == pytest.approx(math.tan(0.5))
+
+
+def test_pose_with_covariance_layout():
+    cov = np.array([[1.0, 0.1, 0.2], [0.1, 2.0, 0.3], [0.2, 0.3, 3.0]])
+    msg = conversions.pose_with_covariance_msg((1.0, 2.0, 0.5), cov, "map", rospy.Time(1))
+    cov6 = np.array(msg.pose.covariance).reshape(6, 6)
+    assert cov6[0, 0] == 1.0 and cov6[1, 1] == 2.0 and cov6[5, 5] == 3.0 and cov6[0, 5] == 0.2 and cov6[2, 2] == 0.0
+    assert conversions.yaw_from_quaternion(msg.pose.pose.orientation) == pytest.approx(0.5)
+
+
+def test_odometry_buffer_interpolates_on_se2():
+    buf = OdometryBuffer()
+    buf.add(1.0, (0.0, 0.0, 0.0))
+    buf.add(2.0, (1.0, 0.0, math.pi / 2))
+    mid = buf.interpolate(1.5)
+    assert mid[2] == pytest.approx(math.pi / 4)
+    assert buf.interpolate(0.5) is None
+    assert buf.interpolate(2.02)[0] == pytest.approx(1.0)
+    assert buf.interpolate(3.0) is None
+    buf.add(0.1, (5.0, 5.0, 0.0))  # time moved backwards by more than 1 s: a new run
+    assert buf.interpolate(2.0) is None and buf.interpolate(0.1)[0] == 5.0

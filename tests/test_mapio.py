@@ -1,0 +1,43 @@
+"""map_saver-format output: exact bytes and the map_server reading rule."""
+import os
+
+import numpy as np
+import yaml
+
+from ekf_rgbd_slam import mapio
+
+
+def test_pgm_and_yaml_are_map_saver_format(tmp_path):
+    width, height = 4, 3
+    cells = np.array([[-1, 0, 25, 26],     # bottom row (y = 0)
+                      [64, 65, 100, 0],
+                      [100, -1, -1, 0]], dtype=np.int8)  # top row
+    pgm, yml = mapio.save_map(str(tmp_path / "m"), cells.ravel(), width, height, 0.05, -1.5, 2.25, 0.0)
+    raw = open(pgm, "rb").read()
+    header = b"P5\n# CREATOR: map_saver.cpp 0.050 m/pix\n4 3\n255\n"
+    assert raw.startswith(header)
+    pixels = np.frombuffer(raw[len(header):], dtype=np.uint8).reshape(height, width)
+    # First image row is the top of the map.
+    assert pixels.tolist() == [[0, 205, 205, 254], [205, 0, 0, 254], [205, 254, 254, 205]]
+    meta = yaml.safe_load(open(yml))
+    assert meta == {"image": "m.pgm", "resolution": 0.05, "origin": [-1.5, 2.25, 0.0], "negate": 0,
+                    "occupied_thresh": 0.65, "free_thresh": 0.196}
+    assert open(yml).read().startswith("image: m.pgm\nresolution: 0.050000\norigin: [-1.500000, 2.250000, 0.000000]")
+
+
+def test_round_trip_through_map_server_rule(tmp_path):
+    rng = np.random.default_rng(3)
+    width, height = 37, 21
+    cells = rng.choice(np.array([-1, 0, 100], dtype=np.int8), size=width * height)
+    _, yml = mapio.save_map(str(tmp_path / "sub" / "map"), cells, width, height, 0.1, 0.0, 0.0)
+    data, w, h, res, origin = mapio.load_map_as_map_server(yml)
+    assert (w, h, res, origin) == (width, height, 0.1, [0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(data, cells)
+
+
+def test_atomic_write_replaces_and_leaves_no_temp(tmp_path):
+    path = tmp_path / "f.txt"
+    mapio.atomic_write(str(path), b"old")
+    mapio.atomic_write(str(path), b"new")
+    assert path.read_bytes() == b"new"
+    assert os.listdir(tmp_path) == ["f.txt"]
