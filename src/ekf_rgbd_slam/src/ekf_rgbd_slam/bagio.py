@@ -1,0 +1,367 @@
+"""Reading ROS 1 bags (format 2.0) with rosbags into a time-ordered stream of typed events, without ROS.
+
+    with open_bag("run.bag", scan_topic="scan") as bag:
+        print(bag.topics, bag.duration)
+        for ev in bag.messages():          # a generator: the bag is never loaded whole
+            if isinstance(ev, ScanEvent): ...
+
+Events come in bag-time order: ScanEvent (sensor_msgs/LaserScan), OdomEvent (from `odom_topic` nav_msgs/Odometry, or,
+when odom_topic is None, from every odom_frame -> base_frame transform on /tf), TfEvent (one per transform on /tf and
+/tf_static), GroundTruthEvent (optional topic: nav_msgs/Odometry, geometry_msgs/PoseStamped,
+PoseWithCovarianceStamped or TransformStamped). Stamps are integer nanoseconds (`*_ns`); `.stamp` gives seconds.
+Topic names match with or without the leading slash.
+
+Message types are decoded with rosbags' ROS 1 Noetic store (plus tf2_msgs/TFMessage) when the bag's md5 matches it,
+else from the definition stored in the bag: old bags whose definitions name `roslib/Header` still read.
+Every failure is a BagError subclass whose message names the file (and the topic): BagNotFoundError,
+BagVersionError (not format 2.0), BagTruncatedError (cut short or never indexed), BagIndexError (an index rosbags
+cannot read), BagTopicError (a topic that is not there; lists those that are), BagReadError (a record that fails).
+"""
+import dataclasses
+import math
+import os
+import struct
+from typing import Dict, Optional, Tuple
+
+import numpy as np
+
+TF_MESSAGE_MSG = "geometry_msgs/TransformStamped[] transforms\n"
+_REWRITE_HINT = ("rewrite it with ROS's `rosbag filter IN.bag OUT.bag True` (or `rosbag reindex IN.bag` for a bag "
+                 "that was never closed)")
+
+
+class BagError(Exception):
+    """A bag that cannot be read as asked; the message names the file and, where it applies, the topic."""
+
+
+class BagNotFoundError(BagError):
+    pass
+
+
+class BagVersionError(BagError):
+    pass
+
+
+class BagTruncatedError(BagError):
+    pass
+
+
+class BagIndexError(BagError):
+    pass
+
+
+class BagTopicError(BagError):
+    pass
+
+
+class BagReadError(BagError):
+    pass
+
+
+def ros1_typestore():
+    """ROS 1 Noetic type store plus tf2_msgs/TFMessage (which the stock store lacks)."""
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+    store = get_typestore(Stores.ROS1_NOETIC)
+    store.register(get_types_from_msg(TF_MESSAGE_MSG, "tf2_msgs/msg/TFMessage"))
+    return store
+
+
+def yaw_from_quaternion(qx, qy, qz, qw):
+    """Rotation about z [rad] of a quaternion (exact for yaw-only rotations)."""
+    return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ScanEvent:
+    stamp_ns: int  # [ns] header.stamp
+    bag_time_ns: int  # [ns]
+    topic: str
+    frame_id: str
+    angle_min: float  # [rad]
+    angle_increment: float  # [rad]
+    range_min: float  # [m]
+    range_max: float  # [m]
+    ranges: np.ndarray  # [m] float32, +inf = no return (REP 117)
+    intensities: np.ndarray  # float32, empty if none
+
+    @property
+    def stamp(self):
+        return self.stamp_ns * 1e-9
+
+    def bearings(self):
+        """Beam bearings [rad] in the scan frame."""
+        return self.angle_min + self.angle_increment * np.arange(len(self.ranges), dtype=np.float64)
+
+
+@dataclasses.dataclass(frozen=True)
+class OdomEvent:
+    stamp_ns: int  # [ns]
+    bag_time_ns: int  # [ns]
+    frame_id: str  # odom frame
+    child_frame_id: str  # base frame
+    x: float  # [m]
+    y: float  # [m]
+    theta: float  # [rad]
+    source: str  # "topic" or "tf"
+
+    @property
+    def stamp(self):
+        return self.stamp_ns * 1e-9
+
+
+@dataclasses.dataclass(frozen=True)
+class TfEvent:
+    stamp_ns: int  # [ns]
+    bag_time_ns: int  # [ns]
+    parent: str
+    child: str
+    translation: Tuple[float, float, float]  # [m]
+    rotation: Tuple[float, float, float, float]  # quaternion x y z w
+    static: bool  # from /tf_static
+
+    @property
+    def stamp(self):
+        return self.stamp_ns * 1e-9
+
+    @property
+    def yaw(self):
+        return yaw_from_quaternion(*self.rotation)
+
+
+@dataclasses.dataclass(frozen=True)
+class GroundTruthEvent:
+    stamp_ns: int  # [ns]
+    bag_time_ns: int  # [ns]
+    frame_id: str
+    x: float  # [m]
+    y: float  # [m]
+    theta: float  # [rad]
+
+    @property
+    def stamp(self):
+        return self.stamp_ns * 1e-9
+
+
+@dataclasses.dataclass(frozen=True)
+class TopicInfo:
+    msgtype: str  # ROS 1 name, e.g. sensor_msgs/LaserScan
+    count: int
+
+
+def _ros1_name(msgtype):
+    return msgtype.replace("/msg/", "/")
+
+
+def _check_header(path):
+    """Version and index checks rosbags reports only vaguely (or by a bare assert)."""
+    size = os.path.getsize(path)
+    with open(path, "rb") as f:
+        magic = f.readline(64)
+        if not magic.startswith(b"#ROSBAG V"):
+            raise BagVersionError("%s: not a ROS bag (first line %r)" % (path, magic[:20]))
+        version = magic[len(b"#ROSBAG V"):].strip().decode("ascii", "replace")
+        if version != "2.0":
+            raise BagVersionError("%s: bag format version %s is not supported (only 2.0); %s"
+                                  % (path, version, _REWRITE_HINT))
+        raw = f.read(4)
+        if len(raw) < 4:
+            raise BagTruncatedError("%s: truncated inside the bag header (%d bytes)" % (path, size))
+        (header_len,) = struct.unpack("<I", raw)
+        header = f.read(header_len)
+        if len(header) < header_len:
+            raise BagTruncatedError("%s: truncated inside the bag header (%d bytes)" % (path, size))
+    fields, i = {}, 0
+    while i + 4 <= len(header):
+        (n,) = struct.unpack_from("<I", header, i)
+        name, _, value = header[i + 4:i + 4 + n].partition(b"=")
+        fields[name] = value
+        i += 4 + n
+    index_pos = struct.unpack("<Q", fields[b"index_pos"])[0] if len(fields.get(b"index_pos", b"")) == 8 else None
+    if index_pos is None:
+        raise BagIndexError("%s: bag header has no index_pos; %s" % (path, _REWRITE_HINT))
+    if index_pos == 0:
+        raise BagTruncatedError("%s: bag was never indexed (recording cut short?); run `rosbag reindex %s`"
+                                % (path, path))
+    if index_pos >= size:
+        raise BagTruncatedError("%s: truncated: %d bytes, but its index starts at byte %d; the end of the recording "
+                                "is missing (a copy cut short?)" % (path, size, index_pos))
+
+
+class Bag:
+    """An open ROS 1 bag; use open_bag(). Context manager; `.messages()` is a generator of events."""
+
+    def __init__(self, path, scan_topic="scan", odom_topic=None, tf_topic="/tf", tf_static_topic="/tf_static",
+                 ground_truth_topic=None, odom_frame="odom", base_frame="base_link"):
+        from rosbags.rosbag1 import Reader, ReaderError
+        self.path = str(path)
+        if not os.path.isfile(self.path):
+            raise BagNotFoundError("%s: no such bag file" % self.path)
+        _check_header(self.path)
+        self._reader = Reader(self.path)
+        try:
+            self._reader.open()
+        except (ReaderError, AssertionError, struct.error) as e:
+            what = str(e) or "index size mismatch"
+            raise BagIndexError("%s: rosbags cannot read the bag's index (%s); %s" % (self.path, what, _REWRITE_HINT)) \
+                from None
+        try:
+            self._init_topics(scan_topic, odom_topic, tf_topic, tf_static_topic, ground_truth_topic)
+        except BagError:
+            self._reader.close()
+            raise
+        self._store = ros1_typestore()
+        self.odom_frame, self.base_frame = odom_frame, base_frame
+
+    def _init_topics(self, scan_topic, odom_topic, tf_topic, tf_static_topic, ground_truth_topic):
+        self.topics = {t: TopicInfo(_ros1_name(i.msgtype), i.msgcount) for t, i in sorted(self._reader.topics.items())}
+        self.scan_topic = self._topic(scan_topic, ("sensor_msgs/LaserScan",))
+        self.odom_topic = self._topic(odom_topic, ("nav_msgs/Odometry",)) if odom_topic else None
+        self.tf_topics = [t for t in (self._find(tf_topic), self._find(tf_static_topic)) if t is not None]
+        for t in self.tf_topics:
+            self._topic(t, ("tf2_msgs/TFMessage", "tf/tfMessage"))
+        self.ground_truth_topic = self._topic(ground_truth_topic, (
+            "nav_msgs/Odometry", "geometry_msgs/PoseStamped", "geometry_msgs/PoseWithCovarianceStamped",
+            "geometry_msgs/TransformStamped")) if ground_truth_topic else None
+        self._static_topic = self._find(tf_static_topic)
+
+    def _find(self, topic):
+        if topic is None:
+            return None
+        for name in (topic, "/" + topic.lstrip("/"), topic.lstrip("/")):
+            if name in self.topics:
+                return name
+        return None
+
+    def _topic(self, topic, msgtypes):
+        name = self._find(topic)
+        if name is None:
+            listing = ", ".join("%s (%s, %d msgs)" % (t, i.msgtype, i.count) for t, i in self.topics.items())
+            raise BagTopicError("%s: no topic %r; the bag has: %s" % (self.path, topic, listing or "no topics"))
+        if self.topics[name].msgtype not in msgtypes:
+            raise BagTopicError("%s: topic %s is %s, expected %s"
+                                % (self.path, name, self.topics[name].msgtype, " or ".join(msgtypes)))
+        return name
+
+    def _register(self, conn):
+        """Make conn's type decodable: the stock definition if the md5 matches, else the bag's own text."""
+        from rosbags.typesys import get_types_from_msg
+        if conn.msgtype in self._store.fielddefs:
+            if self._store.generate_msgdef(conn.msgtype)[1] == conn.digest:
+                return
+            raise BagReadError("%s: topic %s: type %s has md5 %s, not the ROS Noetic %s"
+                               % (self.path, conn.topic, conn.msgtype, conn.digest,
+                                  self._store.generate_msgdef(conn.msgtype)[1]))
+        try:
+            self._store.register(get_types_from_msg(conn.msgdef.data, conn.msgtype))
+        except Exception as e:
+            raise BagReadError("%s: topic %s: cannot decode type %s (%s)" % (self.path, conn.topic, conn.msgtype, e)) \
+                from None
+
+    @property
+    def start_time(self):
+        """[s] bag time of the first message."""
+        return self._reader.start_time * 1e-9
+
+    @property
+    def end_time(self):
+        return self._reader.end_time * 1e-9
+
+    @property
+    def duration(self):
+        """[s]"""
+        return self._reader.duration * 1e-9
+
+    @property
+    def scan_count(self):
+        return self.topics[self.scan_topic].count
+
+    def messages(self, start=None, end=None):
+        """Events with bag time in [start, end) (absolute [s]; None = open), in bag-time order."""
+        from rosbags.rosbag1 import ReaderError
+        wanted = {self.scan_topic, self.odom_topic, self.ground_truth_topic} | set(self.tf_topics)
+        conns = [c for c in self._reader.connections if c.topic in wanted]
+        for c in conns:
+            self._register(c)
+        start_ns = None if start is None else int(round(start * 1e9))
+        end_ns = None if end is None else int(round(end * 1e9))
+        it = self._reader.messages(connections=conns, start=start_ns, stop=end_ns)
+        while True:
+            try:
+                conn, t_ns, raw = next(it)
+                msg = self._store.deserialize_ros1(raw, conn.msgtype)
+            except StopIteration:
+                return
+            except (ReaderError, AssertionError, struct.error, ValueError, IndexError) as e:
+                raise BagReadError("%s: a record cannot be read (%s); %s" % (self.path, e, _REWRITE_HINT)) from None
+            for ev in self._events(conn.topic, t_ns, msg):
+                yield ev
+
+    def _events(self, topic, t_ns, msg):
+        if topic == self.scan_topic:
+            yield ScanEvent(_ns(msg.header.stamp), t_ns, topic, msg.header.frame_id, float(msg.angle_min),
+                            float(msg.angle_increment), float(msg.range_min), float(msg.range_max),
+                            np.asarray(msg.ranges, dtype=np.float32), np.asarray(msg.intensities, dtype=np.float32))
+        elif topic in self.tf_topics:
+            for tr in msg.transforms:
+                t, q = tr.transform.translation, tr.transform.rotation
+                ev = TfEvent(_ns(tr.header.stamp), t_ns, tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/"),
+                             (t.x, t.y, t.z), (q.x, q.y, q.z, q.w), topic == self._static_topic)
+                yield ev
+                if self.odom_topic is None and (ev.parent, ev.child) == (self.odom_frame, self.base_frame):
+                    yield OdomEvent(ev.stamp_ns, t_ns, ev.parent, ev.child, t.x, t.y, ev.yaw, "tf")
+        else:
+            # Odometry and ground truth share the pose layouts; both topics may be the same one.
+            pose, frame = _pose_of(msg)
+            if topic == self.odom_topic:
+                yield OdomEvent(_ns(msg.header.stamp), t_ns, frame, getattr(msg, "child_frame_id", ""), pose[0],
+                                pose[1], pose[2], "topic")
+            if topic == self.ground_truth_topic:
+                yield GroundTruthEvent(_ns(msg.header.stamp), t_ns, frame, pose[0], pose[1], pose[2])
+
+    def close(self):
+        self._reader.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _ns(stamp):
+    return int(stamp.sec) * 1000000000 + int(stamp.nanosec)
+
+
+def _pose_of(msg):
+    """(x, y, yaw) and frame of Odometry / PoseStamped / PoseWithCovarianceStamped / TransformStamped."""
+    if hasattr(msg, "transform"):
+        p, q = msg.transform.translation, msg.transform.rotation
+    else:
+        pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
+        p, q = pose.position, pose.orientation
+    return (p.x, p.y, yaw_from_quaternion(q.x, q.y, q.z, q.w)), msg.header.frame_id
+
+
+def open_bag(path, scan_topic="scan", odom_topic=None, tf_topic="/tf", tf_static_topic="/tf_static",
+             ground_truth_topic=None, odom_frame="odom", base_frame="base_link"):
+    """Open a ROS 1 bag for reading events; raises a BagError subclass naming the file (and topic) if it cannot."""
+    return Bag(path, scan_topic, odom_topic, tf_topic, tf_static_topic, ground_truth_topic, odom_frame, base_frame)
+
+
+def time_references(path, topic):
+    """{header.stamp [ns]: time_ref [ns]} of a sensor_msgs/TimeReference topic (e.g. /carmen/ipc_timestamp)."""
+    from rosbags.rosbag1 import Reader
+    path = str(path)
+    if not os.path.isfile(path):
+        raise BagNotFoundError("%s: no such bag file" % path)
+    _check_header(path)
+    store = ros1_typestore()
+    with Reader(path) as r:
+        conns = [c for c in r.connections if c.topic in (topic, "/" + topic.lstrip("/"))]
+        if not conns:
+            raise BagTopicError("%s: no topic %r; the bag has: %s" % (path, topic, ", ".join(sorted(r.topics))))
+        out = {}
+        for conn, _, raw in r.messages(connections=conns):
+            msg = store.deserialize_ros1(raw, conn.msgtype)
+            out[_ns(msg.header.stamp)] = _ns(msg.time_ref)
+    return out
