@@ -202,6 +202,10 @@ class Bag:
             self._reader.open()
         except (ReaderError, AssertionError, struct.error) as e:
             what = str(e) or "index size mismatch"
+            if "Could not read" in what:  # rosbags' words for a short read: the file ends early
+                raise BagTruncatedError("%s: truncated: the file ends inside its index (%d bytes; %s); the end of "
+                                        "the recording is missing" % (self.path, os.path.getsize(self.path), what)) \
+                    from None
             raise BagIndexError("%s: rosbags cannot read the bag's index (%s); %s" % (self.path, what, _REWRITE_HINT)) \
                 from None
         try:
