@@ -80,6 +80,20 @@ def test_flaser_rlaser_odom_and_unknown_records(tmp_path):
     assert front_scan.ranges.tolist() == [1.0, 2.0, math.inf, 3.0]  # 90 m >= 80 m: no return
 
 
+def test_moving_mount_goes_on_tf_per_scan(tmp_path):
+    p = tmp_path / "moving.log"
+    p.write_text("FLASER 2 1.0 2.0 0.1 0.0 0.0 0.0 0.0 0.0 1.0 host 1.0\n"
+                 "FLASER 2 1.0 2.0 1.3 1.0 0.2 1.0 1.0 0.0 2.0 host 2.0\n")
+    out = tmp_path / "moving.bag"
+    assert carmen.write_bag(carmen.read_log(str(p)), str(out)).static_mounts == ()
+    with bagio.open_bag(str(out)) as bag:
+        assert "/tf_static" not in bag.topics
+        mounts = [e for e in bag.messages() if isinstance(e, bagio.TfEvent) and e.child == "laser"]
+    assert [(m.parent, m.static) for m in mounts] == [("base_link", False)] * 2
+    assert [m.translation[0] for m in mounts] == [pytest.approx(0.1), pytest.approx(0.3)]
+    assert mounts[1].yaw == pytest.approx(0.2)
+
+
 @pytest.mark.parametrize("bad, what", [
     ("ROBOTLASER1 0 -1.57 3.14 0.0174 50 0.1 0 3 1.0 2.0", "ends before"),
     ("ROBOTLASER1 0 -1.57 3.14 0.0174 50 0.1 0 2 1.0 2,5 0", "'2,5'"),

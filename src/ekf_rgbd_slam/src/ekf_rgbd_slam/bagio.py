@@ -21,7 +21,7 @@ import dataclasses
 import math
 import os
 import struct
-from typing import Dict, Optional, Tuple
+from typing import Tuple
 
 import numpy as np
 

@@ -59,7 +59,8 @@ class Pose2D:
         """`other` expressed in the frame of this pose (self^-1 * other)."""
         c, s = math.cos(self.theta), math.sin(self.theta)
         dx, dy = other.x - self.x, other.y - self.y
-        return Pose2D(c * dx + s * dy, -s * dx + c * dy, wrap_angle(other.theta - self.theta))
+        # + 0.0 turns -0.0 into 0.0, so a zero mount does not print as -0.0 in `rostopic echo`
+        return Pose2D(c * dx + s * dy + 0.0, -s * dx + c * dy + 0.0, wrap_angle(other.theta - self.theta) + 0.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -249,13 +250,13 @@ class _Msgs:
 
     def odometry(self, seq, ns, pose, tv, rv):
         g = "geometry_msgs/msg/"
-        zero6 = np.zeros(36, dtype=np.float64)
+        zero_cov = np.zeros(36, dtype=np.float64)  # unknown: CARMEN logs no covariance
         v3 = self.t[g + "Vector3"]
         twist = self.t[g + "Twist"](linear=v3(x=tv, y=0.0, z=0.0), angular=v3(x=0.0, y=0.0, z=rv))
         return self.t["nav_msgs/msg/Odometry"](
             header=self.header(seq, ns, ODOM_FRAME), child_frame_id=BASE_FRAME,
-            pose=self.t[g + "PoseWithCovariance"](pose=self.pose(pose), covariance=zero6),
-            twist=self.t[g + "TwistWithCovariance"](twist=twist, covariance=zero6.copy()))
+            pose=self.t[g + "PoseWithCovariance"](pose=self.pose(pose), covariance=zero_cov),
+            twist=self.t[g + "TwistWithCovariance"](twist=twist, covariance=zero_cov.copy()))
 
     def scan(self, seq, ns, frame, rec):
         r = np.asarray(rec.ranges, dtype=np.float32)

@@ -17,7 +17,6 @@ import math
 import os
 import sys
 import tempfile
-from typing import Dict
 
 import numpy as np
 
