@@ -1,5 +1,202 @@
+#include <pybind11/eigen.h>
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+
+#include <stdexcept>
+
 #include "bindings.hpp"
+#include "slam_core/ekf_slam.hpp"
+
+namespace py = pybind11;
+using namespace slam_core;
 
 namespace slam_core_bindings {
-void init_ekf(pybind11::module_& /*m*/) {}
+namespace {
+
+using RowMatrixXd = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
+/// Lines packed like slam_core.lines: rho (n), alpha (n), covariance (n, 3) = [var_rho, cov, var_alpha],
+/// endpoints (n, 4) = [x0, y0, x1, y1] (robot frame).
+std::vector<LineSegment> unpack_lines(const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha, const RowMatrixXd& cov3,
+                                      const RowMatrixXd& ends) {
+  const Eigen::Index n = rho.size();
+  if (alpha.size() != n || cov3.rows() != n || ends.rows() != n || (n > 0 && (cov3.cols() != 3 || ends.cols() != 4))) {
+    throw std::invalid_argument("observe: lines must be rho (n), alpha (n), covariance (n, 3), endpoints (n, 4)");
+  }
+  std::vector<LineSegment> lines(static_cast<std::size_t>(n));
+  for (Eigen::Index i = 0; i < n; ++i) {
+    LineSegment& l = lines[static_cast<std::size_t>(i)];
+    l.rho = rho(i);
+    l.alpha = alpha(i);
+    l.covariance << cov3(i, 0), cov3(i, 1), cov3(i, 1), cov3(i, 2);
+    l.start << ends(i, 0), ends(i, 1);
+    l.end << ends(i, 2), ends(i, 3);
+  }
+  return lines;
+}
+
+}  // namespace
+
+void init_ekf(py::module_& m) {
+  py::enum_<Association>(m, "Association")
+      .value("nearest_neighbour", Association::kNearestNeighbour)
+      .value("jcbb", Association::kJcbb);
+  py::enum_<MeasurementNoise>(m, "MeasurementNoise")
+      .value("line", MeasurementNoise::kLine)
+      .value("constant", MeasurementNoise::kConstant);
+
+  py::class_<EkfConfig>(m, "EkfConfig")
+      .def(py::init<>())
+      .def_readwrite("motion_k_d", &EkfConfig::motion_k_d)
+      .def_readwrite("motion_k_theta", &EkfConfig::motion_k_theta)
+      .def_readwrite("motion_k_d_theta", &EkfConfig::motion_k_d_theta)
+      .def_readwrite("initial_sigma_xy", &EkfConfig::initial_sigma_xy)
+      .def_readwrite("initial_sigma_theta", &EkfConfig::initial_sigma_theta)
+      .def_readwrite("gate_confidence", &EkfConfig::gate_confidence)
+      .def_readwrite("association", &EkfConfig::association)
+      .def_readwrite("jcbb_max_nodes", &EkfConfig::jcbb_max_nodes)
+      .def_readwrite("min_observations", &EkfConfig::min_observations)
+      .def_readwrite("tentative_timeout", &EkfConfig::tentative_timeout)
+      .def_readwrite("max_tentative", &EkfConfig::max_tentative)
+      .def_readwrite("prune_miss_limit", &EkfConfig::prune_miss_limit)
+      .def_readwrite("extent_margin", &EkfConfig::extent_margin)
+      .def_readwrite("merge_enabled", &EkfConfig::merge_enabled)
+      .def_readwrite("merge_confidence", &EkfConfig::merge_confidence)
+      .def_readwrite("merge_max_gap", &EkfConfig::merge_max_gap)
+      .def_readwrite("measurement_noise", &EkfConfig::measurement_noise)
+      .def_readwrite("constant_var_rho", &EkfConfig::constant_var_rho)
+      .def_readwrite("constant_var_alpha", &EkfConfig::constant_var_alpha)
+      .def_readwrite("noise_inflation", &EkfConfig::noise_inflation)
+      .def_readwrite("var_floor_rho", &EkfConfig::var_floor_rho)
+      .def_readwrite("var_floor_alpha", &EkfConfig::var_floor_alpha)
+      .def_readwrite("max_features", &EkfConfig::max_features);
+
+  py::class_<ViewCone>(m, "ViewCone")
+      .def(py::init([](double ox, double oy, double heading, double half_fov, double max_range) {
+             return ViewCone{ox, oy, heading, half_fov, max_range};
+           }),
+           py::arg("origin_x"), py::arg("origin_y"), py::arg("heading"), py::arg("half_fov"), py::arg("max_range"));
+
+  py::class_<ObserveResult>(m, "ObserveResult")
+      .def_readonly("matched_lines", &ObserveResult::matched_lines)
+      .def_readonly("matched_feature_ids", &ObserveResult::matched_feature_ids)
+      .def_readonly("mahalanobis_sq", &ObserveResult::mahalanobis_sq)
+      .def_readonly("num_new_tentative", &ObserveResult::num_new_tentative)
+      .def_readonly("promoted_ids", &ObserveResult::promoted_ids)
+      .def_readonly("rejected_lines", &ObserveResult::rejected_lines)
+      .def_readonly("num_merged", &ObserveResult::num_merged)
+      .def_readonly("num_pruned", &ObserveResult::num_pruned);
+
+  py::class_<EkfSnapshot>(m, "EkfSnapshot")
+      .def(py::init<>())
+      .def_readwrite("state", &EkfSnapshot::state)
+      .def_readwrite("covariance", &EkfSnapshot::covariance)
+      .def_readwrite("feature_ids", &EkfSnapshot::feature_ids)
+      .def_readwrite("feature_extents", &EkfSnapshot::feature_extents)
+      .def_readwrite("feature_hits", &EkfSnapshot::feature_hits)
+      .def_readwrite("feature_misses", &EkfSnapshot::feature_misses)
+      .def_readwrite("tentative_ids", &EkfSnapshot::tentative_ids)
+      .def_readwrite("tentative_lines", &EkfSnapshot::tentative_lines)
+      .def_readwrite("tentative_extents", &EkfSnapshot::tentative_extents)
+      .def_readwrite("tentative_counts", &EkfSnapshot::tentative_counts)
+      .def_readwrite("tentative_last_seen", &EkfSnapshot::tentative_last_seen)
+      .def_readwrite("next_id", &EkfSnapshot::next_id)
+      .def_readwrite("scan_count", &EkfSnapshot::scan_count)
+      .def_readwrite("num_matched_last", &EkfSnapshot::num_matched_last);
+
+  py::class_<EkfSlam>(m, "EkfSlam")
+      .def(py::init([](const EkfConfig& c, double x, double y, double theta) {
+             return EkfSlam(c, Pose2(x, y, theta));
+           }),
+           py::arg("config"), py::arg("x"), py::arg("y"), py::arg("theta"))
+      .def("reset", [](EkfSlam& s, double x, double y, double th) { s.reset(Pose2(x, y, th)); }, py::arg("x"),
+           py::arg("y"), py::arg("theta"))
+      .def("predict", &EkfSlam::predict, py::arg("u"), "Odometry increment [u_x, u_y, u_theta] in the previous frame.")
+      .def(
+          "observe",
+          [](EkfSlam& s, const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha, const RowMatrixXd& cov3,
+             const RowMatrixXd& ends, const ViewCone* view) { return s.observe(unpack_lines(rho, alpha, cov3, ends), view); },
+          py::arg("rho"), py::arg("alpha"), py::arg("covariance"), py::arg("endpoints"), py::arg("view") = nullptr,
+          "Associate, update and augment with robot-frame lines; view (robot frame) enables pruning.")
+      .def_property_readonly("state", [](const EkfSlam& s) { return Eigen::VectorXd(s.state()); })
+      .def_property_readonly("covariance", [](const EkfSlam& s) { return Eigen::MatrixXd(s.covariance()); })
+      .def_property_readonly("pose", [](const EkfSlam& s) { return Eigen::Vector3d(s.state().head<3>()); })
+      .def_property_readonly("pose_covariance",
+                             [](const EkfSlam& s) { return Eigen::Matrix3d(s.covariance().topLeftCorner<3, 3>()); })
+      .def(
+          "features",
+          [](const EkfSlam& s) {
+            const int n = s.num_features();
+            Eigen::Matrix<std::int64_t, Eigen::Dynamic, 1> ids(n);
+            Eigen::VectorXd rho(n), alpha(n);
+            RowMatrixXd cov(n, 4), ext(n, 4);
+            for (int j = 0; j < n; ++j) {
+              const auto& f = s.features()[static_cast<std::size_t>(j)];
+              const int r = 3 + 2 * j;
+              ids(j) = f.id;
+              rho(j) = s.state()(r);
+              alpha(j) = s.state()(r + 1);
+              cov.row(j) << s.covariance()(r, r), s.covariance()(r, r + 1), s.covariance()(r + 1, r),
+                  s.covariance()(r + 1, r + 1);
+              ext.row(j) << f.end0(0), f.end0(1), f.end1(0), f.end1(1);
+            }
+            return py::make_tuple(ids, rho, alpha, cov, ext);
+          },
+          "(ids, rho, alpha, covariance (n, 4), extents (n, 4)) in the map frame.")
+      .def(
+          "tentative_features",
+          [](const EkfSlam& s) {
+            const int n = s.num_tentative();
+            Eigen::Matrix<std::int64_t, Eigen::Dynamic, 1> ids(n);
+            Eigen::VectorXd rho(n), alpha(n);
+            RowMatrixXd cov(n, 4), ext(n, 4);
+            for (int j = 0; j < n; ++j) {
+              const auto& t = s.tentatives()[static_cast<std::size_t>(j)];
+              ids(j) = t.id;
+              rho(j) = t.m(0);
+              alpha(j) = t.m(1);
+              cov.row(j) << t.C(0, 0), t.C(0, 1), t.C(1, 0), t.C(1, 1);
+              ext.row(j) << t.end0(0), t.end0(1), t.end1(0), t.end1(1);
+            }
+            return py::make_tuple(ids, rho, alpha, cov, ext);
+          },
+          "Same layout as features().")
+      .def_property_readonly("num_features", &EkfSlam::num_features)
+      .def_property_readonly("num_tentative", &EkfSlam::num_tentative)
+      .def_property_readonly("num_matched_last", &EkfSlam::num_matched_last)
+      .def_property_readonly("entropy", &EkfSlam::entropy)
+      .def("snapshot", &EkfSlam::snapshot)
+      .def("restore", &EkfSlam::restore, py::arg("snapshot"));
+
+  m.def(
+      "ekf_motion_model",
+      [](const Eigen::Vector3d& x_r, const Eigen::Vector3d& u) {
+        Eigen::Matrix3d J_f_x, J_f_u;
+        const Pose2 x = motion_model(x_r, u, &J_f_x, &J_f_u);
+        return py::make_tuple(Eigen::Vector3d(x), J_f_x, J_f_u);
+      },
+      py::arg("x_r"), py::arg("u"), "(x_r (+) u, J_f_x, J_f_u)");
+  m.def(
+      "ekf_measurement_model",
+      [](const Eigen::Vector3d& x_r, const Eigen::Vector2d& m_j) {
+        Eigen::Matrix<double, 2, 3> J_h_xr;
+        Eigen::Matrix2d J_h_mj;
+        const Eigen::Vector2d z = measurement_model(x_r, m_j, &J_h_xr, &J_h_mj);
+        return py::make_tuple(z, J_h_xr, J_h_mj);
+      },
+      py::arg("x_r"), py::arg("m_j"), "(h(x_r, m_j), J_h_xr, J_h_mj)");
+  m.def(
+      "ekf_augmentation_model",
+      [](const Eigen::Vector3d& x_r, const Eigen::Vector2d& z) {
+        Eigen::Matrix<double, 2, 3> J_g_xr;
+        Eigen::Matrix2d J_g_z;
+        const Eigen::Vector2d mj = augmentation_model(x_r, z, &J_g_xr, &J_g_z);
+        return py::make_tuple(mj, J_g_xr, J_g_z);
+      },
+      py::arg("x_r"), py::arg("z"), "(g(x_r, z), J_g_xr, J_g_z)");
+  m.def("ekf_motion_noise", &motion_noise, py::arg("config"), py::arg("u"), "Process noise Q of increment u.");
+  m.def("chi2_quantile_even", &chi2_quantile_even, py::arg("dof"), py::arg("p"));
+}
+
 }  // namespace slam_core_bindings

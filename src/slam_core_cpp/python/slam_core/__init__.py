@@ -9,3 +9,6 @@ from pkgutil import extend_path
 __path__ = extend_path(__path__, __name__)  # noqa: F821
 
 from slam_core.lines import LineExtractor, LineExtractorConfig, LineSet, fit_line_tls  # noqa: E402,F401
+from slam_core.ekf import EkfConfig, EkfSlam, FeatureSet, ObserveResult, ViewCone  # noqa: E402,F401
+from slam_core.grid import GridConfig, GridInfo, IntegrateResult, OccupancyGrid  # noqa: E402,F401
+from slam_core.depth import DepthToScan, DepthToScanConfig, VirtualScan  # noqa: E402,F401

@@ -1,0 +1,207 @@
+// EKF SLAM with a map of infinite lines (Hessian normal form), as in docs/ekf_line_slam.md.
+//
+// State x = [x, y, theta, rho_1, alpha_1, ..., rho_n, alpha_n] in the map frame ([m], [m], [rad], then [m], [rad]
+// per feature), covariance P (3+2n)^2. Features keep rho >= 0 and alpha in (-pi, pi]. Observations are lines in the
+// robot frame with their own 2x2 covariance of (rho, alpha). A line enters the state only after min_observations
+// sightings (tentative candidates live outside the state). Every public mutator validates its input first and throws
+// std::invalid_argument (ValueError in Python) without touching the filter when the input is bad.
+#pragma once
+
+#include <Eigen/Core>
+#include <cstdint>
+#include <vector>
+
+#include "slam_core/geometry.hpp"
+#include "slam_core/line_extraction.hpp"
+
+namespace slam_core {
+
+enum class Association { kNearestNeighbour = 0, kJcbb = 1 };
+enum class MeasurementNoise { kLine = 0, kConstant = 1 };
+
+struct EkfConfig {
+  // Process noise of one odometry increment u = [u_x, u_y, u_theta], proportional to the motion (zero motion adds
+  // zero noise): var(u_x) = var(u_y) = motion_k_d * |d|, var(u_theta) = motion_k_theta * |u_theta| + motion_k_d_theta
+  // * |d|, with d = hypot(u_x, u_y).
+  double motion_k_d = 0.01;          // [m^2/m] translation variance per metre travelled
+  double motion_k_theta = 0.01;      // [rad^2/rad] heading variance per radian turned
+  double motion_k_d_theta = 0.001;   // [rad^2/m] heading variance per metre travelled
+  double initial_sigma_xy = 0.0;     // [m] standard deviation of the initial x and y (0: the map frame is the start)
+  double initial_sigma_theta = 0.0;  // [rad] standard deviation of the initial heading
+  double gate_confidence = 0.95;     // chi^2 gate probability, 2 dof per line: 0.95 -> 5.991
+  Association association = Association::kNearestNeighbour;
+  int jcbb_max_nodes = 5000;         // JCBB search-tree nodes per scan (bounds the work; best so far is kept)
+  int min_observations = 3;          // sightings before a tentative line becomes a state feature (1: at once)
+  int tentative_timeout = 5;         // [scans] tentative lines not seen for this many scans are dropped
+  int max_tentative = 200;           // bound on the tentative list
+  int prune_miss_limit = 10;         // prune a feature predicted visible and unmatched this many scans in a row (0: off)
+  double extent_margin = 0.5;        // [m] a match needs the observed segment to overlap the feature's extent +- this
+  bool merge_enabled = true;         // merge two features once they are compatible (the same wall added twice)
+  double merge_confidence = 0.99;    // chi^2 probability (2 dof) of the merge test on the feature difference
+  double merge_max_gap = 0.3;        // [m] ... and their extents must overlap or be at most this far apart
+  MeasurementNoise measurement_noise = MeasurementNoise::kLine;  // R from each line's fit, or the constant below
+  double constant_var_rho = 4e-4;    // [m^2] constant R variance of rho (only with measurement_noise = constant)
+  double constant_var_alpha = 3e-4;  // [rad^2] constant R variance of alpha (ditto)
+  double noise_inflation = 1.0;      // R is multiplied by this (model error on real data), >= 1 ...
+  double var_floor_rho = 1e-4;       // [m^2] ... and its rho variance raised to at least this ((1 cm)^2) ...
+  double var_floor_alpha = 3e-5;     // [rad^2] ... and its alpha variance to at least this (~(0.3 deg)^2)
+  int max_features = 1000;           // state size cap: no feature is added beyond it
+};
+
+/// A field of view in the robot frame used to predict which features should have been seen (for pruning).
+struct ViewCone {
+  double origin_x = 0.0;  // [m] sensor position in the robot frame
+  double origin_y = 0.0;  // [m]
+  double heading = 0.0;   // [rad] optical axis in the robot frame
+  double half_fov = kPi;  // [rad]
+  double max_range = 0.0; // [m]
+};
+
+struct ObserveResult {
+  std::vector<int> matched_lines;          // indices into the observed lines
+  std::vector<std::int64_t> matched_feature_ids;
+  std::vector<double> mahalanobis_sq;      // D^2 of each match
+  int num_new_tentative = 0;
+  std::vector<std::int64_t> promoted_ids;  // tentative lines that entered the state this scan (their new ids)
+  std::vector<int> rejected_lines;         // inside some gate but not taken (mutual exclusion, JCBB, caps)
+  int num_merged = 0;
+  int num_pruned = 0;
+};
+
+/// The whole filter as plain arrays (save/load, tests). Rows of the per-feature arrays follow the state order.
+struct EkfSnapshot {
+  Eigen::VectorXd state;
+  Eigen::MatrixXd covariance;
+  std::vector<std::int64_t> feature_ids;
+  Eigen::MatrixXd feature_extents;  // (n, 4): x0, y0, x1, y1 in the map frame [m]
+  std::vector<int> feature_hits;
+  std::vector<int> feature_misses;
+  std::vector<std::int64_t> tentative_ids;
+  Eigen::MatrixXd tentative_lines;  // (t, 5): rho, alpha, var_rho, cov_rho_alpha, var_alpha (map frame)
+  Eigen::MatrixXd tentative_extents;  // (t, 4)
+  std::vector<int> tentative_counts;
+  std::vector<std::int64_t> tentative_last_seen;
+  std::int64_t next_id = 0;
+  std::int64_t scan_count = 0;
+  int num_matched_last = 0;
+};
+
+// The models, with their Jacobians (exposed for the finite-difference tests).
+/// x_r (+) u and J_f_x, J_f_u.
+Pose2 motion_model(const Pose2& x_r, const Eigen::Vector3d& u, Eigen::Matrix3d* J_f_x, Eigen::Matrix3d* J_f_u);
+/// Expected robot-frame line of map line m from x_r, flipped to rho >= 0 (J rows flipped with it).
+Eigen::Vector2d measurement_model(const Pose2& x_r, const Eigen::Vector2d& m, Eigen::Matrix<double, 2, 3>* J_h_xr,
+                                  Eigen::Matrix2d* J_h_mj);
+/// Map line of robot-frame line z seen from x_r, flipped to rho >= 0.
+Eigen::Vector2d augmentation_model(const Pose2& x_r, const Eigen::Vector2d& z, Eigen::Matrix<double, 2, 3>* J_g_xr,
+                                   Eigen::Matrix2d* J_g_z);
+/// Process noise Q of increment u (motion-proportional).
+Eigen::Matrix3d motion_noise(const EkfConfig& config, const Eigen::Vector3d& u);
+/// chi^2 quantile for an even number of degrees of freedom (exact CDF, bisection); dof 2: -2 ln(1 - p).
+double chi2_quantile_even(int dof, double p);
+
+class EkfSlam {
+ public:
+  /// Throws std::invalid_argument naming the first bad config field.
+  EkfSlam(const EkfConfig& config, const Pose2& initial_pose);
+
+  void reset(const Pose2& pose);
+  void predict(const Eigen::Vector3d& u);
+  /// lines in the robot frame; view (robot frame) enables pruning when given.
+  ObserveResult observe(const std::vector<LineSegment>& lines, const ViewCone* view);
+
+  const EkfConfig& config() const { return config_; }
+  const Eigen::VectorXd& state() const { return x_; }
+  const Eigen::MatrixXd& covariance() const { return P_; }
+  int num_features() const { return static_cast<int>(features_.size()); }
+  int num_tentative() const { return static_cast<int>(tentative_.size()); }
+  int num_matched_last() const { return num_matched_last_; }
+  /// 1/2 ln((2 pi e)^3 det P_rr) [nats]; -inf when P_rr is singular (e.g. at the start with zero initial sigma).
+  double entropy() const;
+
+  /// A state feature's bookkeeping (its rho, alpha live in the state).
+  struct Feature {
+    std::int64_t id;
+    Eigen::Vector2d end0, end1;  // extent endpoints in the map frame [m]
+    int hits;
+    int misses;
+  };
+  /// A candidate line outside the state.
+  struct Tentative {
+    std::int64_t id;
+    Eigen::Vector2d m;            // (rho, alpha) map frame
+    Eigen::Matrix2d C;            // its covariance
+    Eigen::Vector2d end0, end1;
+    int count;
+    std::int64_t last_seen;
+  };
+  const std::vector<Feature>& features() const { return features_; }
+  const std::vector<Tentative>& tentatives() const { return tentative_; }
+
+  EkfSnapshot snapshot() const;
+  /// Throws std::invalid_argument if the snapshot is inconsistent (sizes, non-finite values, asymmetric P).
+  void restore(const EkfSnapshot& s);
+
+ private:
+  // One observation prepared for association: normalised line (rho >= 0), effective R, robot-frame endpoints.
+  struct Obs {
+    Eigen::Vector2d z;
+    Eigen::Matrix2d R;
+    Eigen::Vector2d end0, end1;
+  };
+  // An individually compatible (observation, feature) pair, linearised at the prior.
+  struct Candidate {
+    int obs;
+    int feature;  // index into features_
+    double d2;
+    Eigen::Vector2d v;  // innovation, angle wrapped
+    Eigen::Matrix<double, 2, 3> J_h_xr;
+    Eigen::Matrix2d J_h_mj;
+  };
+  // Two rows of H: their non-zero columns and the coefficients there.
+  struct SparseBlock {
+    std::vector<int> cols;
+    Eigen::Matrix<double, 2, Eigen::Dynamic> coeffs;
+  };
+  struct NewFeature {
+    std::int64_t id;
+    Eigen::Vector2d z;  // robot frame
+    Eigen::Matrix2d R;
+    Eigen::Vector2d end0, end1;  // map frame
+    int hits;
+  };
+
+  int n_state() const { return static_cast<int>(x_.size()); }
+  int index_of(std::int64_t id) const;
+  Obs prepare(const LineSegment& line, int index) const;
+  Candidate linearize(const Obs& o, int obs_index, int feature, const Eigen::Matrix3d& P_rr) const;
+  bool overlaps(const Eigen::Vector2d& a_map, const Eigen::Vector2d& b_map, const Eigen::Vector2d& m,
+                const Eigen::Vector2d& e0, const Eigen::Vector2d& e1) const;
+  std::vector<Candidate> nearest_neighbour(std::vector<Candidate> gated, int num_obs) const;
+  std::vector<Candidate> jcbb(const std::vector<Candidate>& gated, const std::vector<Obs>& obs) const;
+  double joint_d2(const std::vector<const Candidate*>& pairs, const std::vector<Obs>& obs) const;
+  /// x += K v, P -= K S K^T with H given by sparse blocks: O(N m) + O(N^2 m). Throws before any change when S is not
+  /// positive definite.
+  void sparse_update(const std::vector<SparseBlock>& blocks, const Eigen::VectorXd& v, const Eigen::MatrixXd& R);
+  void normalise_feature(int j);
+  /// Extent (e0, e1) grown to cover segment (a, b), all projected on line m.
+  void grow_extent(Eigen::Vector2d* e0, Eigen::Vector2d* e1, const Eigen::Vector2d& m, const Eigen::Vector2d& a,
+                   const Eigen::Vector2d& b) const;
+  void augment(const std::vector<NewFeature>& news);
+  void remove_features(std::vector<int> indices);
+  int merge_features(const std::vector<std::int64_t>& touched);
+  bool predicted_visible(const Feature& f, const ViewCone& view) const;
+
+  EkfConfig config_;
+  double gate_;        // chi^2 gate for one line
+  double merge_gate_;  // chi^2 gate for the merge test
+  Eigen::VectorXd x_;
+  Eigen::MatrixXd P_;
+  std::vector<Feature> features_;
+  std::vector<Tentative> tentative_;
+  std::int64_t next_id_ = 0;
+  std::int64_t scan_count_ = 0;
+  int num_matched_last_ = 0;
+};
+
+}  // namespace slam_core

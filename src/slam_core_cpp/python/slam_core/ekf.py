@@ -1,0 +1,255 @@
+"""EKF SLAM with a map of infinite lines (docs/ekf_line_slam.md); the estimator runs in C++ (slam_core._core).
+
+State x = [x, y, theta, rho_1, alpha_1, ..., rho_n, alpha_n] in the map frame ([m], [m], [rad], then [m], [rad] per
+feature, rho >= 0, angles in (-pi, pi]) with covariance P (3+2n)^2. predict(u) takes the odometry increment
+u = [u_x, u_y, u_theta] expressed in the previous robot frame; observe(lines) takes lines in the robot frame with
+their own (rho, alpha) covariance. New lines stay tentative (outside the state) until seen min_observations times.
+Bad input raises ValueError and leaves the filter unchanged.
+"""
+import dataclasses
+import json
+import os
+import tempfile
+from typing import NamedTuple, Optional, Sequence
+
+import numpy as np
+
+from slam_core import _core
+from slam_core._cpp import to_cpp
+from slam_core.lines import LineSet
+
+_ASSOCIATION = {"nearest_neighbour": _core.Association.nearest_neighbour, "jcbb": _core.Association.jcbb}
+_NOISE = {"line": _core.MeasurementNoise.line, "constant": _core.MeasurementNoise.constant}
+
+
+@dataclasses.dataclass(frozen=True)
+class EkfConfig:
+    # Process noise proportional to the motion, d = hypot(u_x, u_y): var(u_x) = var(u_y) = motion_k_d * d,
+    # var(u_theta) = motion_k_theta * |u_theta| + motion_k_d_theta * d. Zero motion adds zero noise.
+    motion_k_d: float = 0.01  # [m^2/m] translation variance per metre travelled
+    motion_k_theta: float = 0.01  # [rad^2/rad] heading variance per radian turned
+    motion_k_d_theta: float = 0.001  # [rad^2/m] heading variance per metre travelled
+    initial_sigma_xy: float = 0.0  # [m] std of the initial x, y (0: the map frame is the start pose)
+    initial_sigma_theta: float = 0.0  # [rad] std of the initial heading
+    gate_confidence: float = 0.95  # chi^2 gate probability, 2 dof per line (0.95 -> 5.991)
+    association: str = "nearest_neighbour"  # "nearest_neighbour" (with mutual exclusion) | "jcbb"
+    jcbb_max_nodes: int = 5000  # JCBB search-tree nodes per scan (bounds the work)
+    min_observations: int = 3  # sightings before a tentative line enters the state (1: at once)
+    tentative_timeout: int = 5  # [scans] tentative lines unseen for this long are dropped
+    max_tentative: int = 200  # bound on the tentative list
+    prune_miss_limit: int = 10  # prune a feature predicted visible but unmatched this many scans in a row (0: off)
+    extent_margin: float = 0.5  # [m] the observed segment must overlap the feature's extent grown by this
+    merge_enabled: bool = True  # merge two features that became compatible (the same wall added twice)
+    merge_confidence: float = 0.99  # chi^2 probability (2 dof) of the merge test on the feature difference
+    merge_max_gap: float = 0.3  # [m] ... and their extents must overlap or be at most this far apart
+    measurement_noise: str = "line"  # "line": R from each line's fit | "constant": the variances below
+    constant_var_rho: float = 4e-4  # [m^2] constant R variance of rho ((2 cm)^2)
+    constant_var_alpha: float = 3e-4  # [rad^2] constant R variance of alpha (~(1 deg)^2)
+    noise_inflation: float = 1.0  # R is multiplied by this (model error on real data) ...
+    var_floor_rho: float = 1e-4  # [m^2] ... then its rho variance raised to at least this ((1 cm)^2) ...
+    var_floor_alpha: float = 3e-5  # [rad^2] ... and its alpha variance to at least this (~(0.3 deg)^2)
+    max_features: int = 1000  # state size cap: no feature is added beyond it
+
+    def to_cpp(self):
+        return to_cpp(self, _core.EkfConfig, enums={"association": _ASSOCIATION, "measurement_noise": _NOISE})
+
+
+class ViewCone(NamedTuple):
+    """Where the sensor looks, in the robot frame (features inside it that go unmatched count as misses)."""
+
+    origin_x: float  # [m]
+    origin_y: float  # [m]
+    heading: float  # [rad]
+    half_fov: float  # [rad]
+    max_range: float  # [m]
+
+
+class ObserveResult(NamedTuple):
+    matched_lines: np.ndarray  # (k,) indices of the observed lines that updated the filter
+    matched_feature_ids: np.ndarray  # (k,) the feature each one matched
+    mahalanobis_sq: np.ndarray  # (k,) D^2 of each match
+    num_new_tentative: int  # lines that started a tentative candidate
+    promoted_ids: np.ndarray  # ids of features that entered the state this scan
+    rejected_lines: np.ndarray  # inside a gate but not taken (mutual exclusion, JCBB), or no room (caps)
+    num_merged: int
+    num_pruned: int
+
+
+class FeatureSet(NamedTuple):
+    """n map lines (map frame)."""
+
+    ids: np.ndarray  # (n,) int64
+    rho: np.ndarray  # (n,) [m]
+    alpha: np.ndarray  # (n,) [rad]
+    covariance: np.ndarray  # (n, 2, 2) of (rho, alpha)
+    extents: np.ndarray  # (n, 2, 2): [i, 0] and [i, 1] the visible endpoints [m]
+
+    def __len__(self):
+        return int(self.ids.shape[0])
+
+
+def _feature_set(packed):
+    ids, rho, alpha, cov4, ext = packed
+    n = ids.shape[0]
+    return FeatureSet(ids.astype(np.int64), rho, alpha, cov4.reshape(n, 2, 2), ext.reshape(n, 2, 2))
+
+
+def _line_arrays(lines: LineSet):
+    rho = np.ascontiguousarray(lines.rho, dtype=np.float64).ravel()
+    n = rho.shape[0]
+    alpha = np.ascontiguousarray(lines.alpha, dtype=np.float64).ravel()
+    cov = np.asarray(lines.covariance, dtype=np.float64).reshape(n, 2, 2)
+    if n and not np.allclose(cov[:, 0, 1], cov[:, 1, 0], rtol=1e-9, atol=1e-15):
+        raise ValueError("observe: line covariances must be symmetric")
+    cov3 = np.stack([cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]], axis=1).reshape(n, 3)
+    ends = np.asarray(lines.endpoints, dtype=np.float64).reshape(n, 4)
+    return rho, alpha, np.ascontiguousarray(cov3), np.ascontiguousarray(ends)
+
+
+_SNAPSHOT_FIELDS = ("state", "covariance", "feature_ids", "feature_extents", "feature_hits", "feature_misses",
+                    "tentative_ids", "tentative_lines", "tentative_extents", "tentative_counts",
+                    "tentative_last_seen", "next_id", "scan_count", "num_matched_last")
+
+
+class EkfSlam:
+    """The line-map EKF. All arrays returned are copies."""
+
+    def __init__(self, config: EkfConfig = EkfConfig(), initial_pose: Sequence[float] = (0.0, 0.0, 0.0)):
+        self.config = config
+        x, y, theta = (float(v) for v in initial_pose)
+        self._impl = _core.EkfSlam(config.to_cpp(), x, y, theta)
+
+    def reset(self, pose: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
+        x, y, theta = (float(v) for v in pose)
+        self._impl.reset(x, y, theta)
+
+    def predict(self, u) -> None:
+        """u = [u_x [m], u_y [m], u_theta [rad]]: odometry increment in the previous robot frame."""
+        u = np.asarray(u, dtype=np.float64).ravel()
+        if u.shape != (3,):
+            raise ValueError("predict: u must have 3 entries [u_x, u_y, u_theta], got shape %s" % (u.shape,))
+        self._impl.predict(u)
+
+    def observe(self, lines: LineSet, view: Optional[ViewCone] = None) -> ObserveResult:
+        """Associate, update and augment with robot-frame lines; `view` (robot frame) enables pruning."""
+        rho, alpha, cov3, ends = _line_arrays(lines)
+        cone = None if view is None else _core.ViewCone(*(float(v) for v in view))
+        r = self._impl.observe(rho, alpha, cov3, ends, cone)
+        return ObserveResult(np.asarray(r.matched_lines, dtype=np.int64),
+                             np.asarray(r.matched_feature_ids, dtype=np.int64),
+                             np.asarray(r.mahalanobis_sq, dtype=np.float64), int(r.num_new_tentative),
+                             np.asarray(r.promoted_ids, dtype=np.int64), np.asarray(r.rejected_lines, dtype=np.int64),
+                             int(r.num_merged), int(r.num_pruned))
+
+    @property
+    def pose(self) -> np.ndarray:
+        return self._impl.pose
+
+    @property
+    def pose_covariance(self) -> np.ndarray:
+        return self._impl.pose_covariance
+
+    @property
+    def state(self) -> np.ndarray:
+        return self._impl.state
+
+    @property
+    def covariance(self) -> np.ndarray:
+        return self._impl.covariance
+
+    def features(self) -> FeatureSet:
+        return _feature_set(self._impl.features())
+
+    def tentative_features(self) -> FeatureSet:
+        return _feature_set(self._impl.tentative_features())
+
+    @property
+    def num_features(self) -> int:
+        return self._impl.num_features
+
+    @property
+    def num_tentative(self) -> int:
+        return self._impl.num_tentative
+
+    @property
+    def num_matched_last(self) -> int:
+        return self._impl.num_matched_last
+
+    @property
+    def entropy(self) -> float:
+        """1/2 ln((2 pi e)^3 det P_rr) [nats]; -inf while P_rr is singular."""
+        return self._impl.entropy
+
+    def get_snapshot(self) -> dict:
+        """The whole filter as a dict of arrays (what save() writes)."""
+        s = self._impl.snapshot()
+        return {name: np.asarray(getattr(s, name)) for name in _SNAPSHOT_FIELDS}
+
+    def set_snapshot(self, snapshot: dict) -> None:
+        """Replace the whole filter; ValueError (filter unchanged) if the arrays are inconsistent."""
+        s = _core.EkfSnapshot()
+        n_tent = np.asarray(snapshot["tentative_ids"]).size
+        shapes = {"feature_extents": (-1, 4), "tentative_lines": (n_tent, 5), "tentative_extents": (n_tent, 4)}
+        for name in _SNAPSHOT_FIELDS:
+            value = np.asarray(snapshot[name])
+            if name in shapes:
+                value = value.reshape(shapes[name]).astype(np.float64)
+            elif name in ("next_id", "scan_count", "num_matched_last"):
+                value = int(value)
+            elif name in ("state", "covariance"):
+                value = value.astype(np.float64)
+            else:
+                value = [int(v) for v in value.ravel()]
+            setattr(s, name, value)
+        self._impl.restore(s)
+
+    def save(self, path) -> None:
+        """Write the filter and its config to a .npz atomically (temp file in the same directory + os.replace)."""
+        path = os.fspath(path)
+        arrays = self.get_snapshot()
+        arrays["config_json"] = np.array(json.dumps(dataclasses.asdict(self.config)))
+        fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), suffix=".npz.tmp")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.savez(f, **arrays)
+            os.replace(tmp, path)
+        except BaseException:
+            os.unlink(tmp)
+            raise
+
+    @classmethod
+    def load(cls, path) -> "EkfSlam":
+        with np.load(os.fspath(path), allow_pickle=False) as data:
+            config = EkfConfig(**json.loads(str(data["config_json"])))
+            arrays = {name: data[name] for name in _SNAPSHOT_FIELDS}
+        slam = cls(config)
+        slam.set_snapshot(arrays)
+        return slam
+
+
+def motion_model(x_r, u):
+    """(x_r (+) u, J_f_x, J_f_u)."""
+    return _core.ekf_motion_model(np.asarray(x_r, float), np.asarray(u, float))
+
+
+def measurement_model(x_r, m_j):
+    """(h(x_r, m_j) robot-frame line with rho >= 0, J_h_xr (2, 3), J_h_mj (2, 2))."""
+    return _core.ekf_measurement_model(np.asarray(x_r, float), np.asarray(m_j, float))
+
+
+def augmentation_model(x_r, z):
+    """(g(x_r, z) map-frame line with rho >= 0, J_g_xr (2, 3), J_g_z (2, 2))."""
+    return _core.ekf_augmentation_model(np.asarray(x_r, float), np.asarray(z, float))
+
+
+def motion_noise(config: EkfConfig, u) -> np.ndarray:
+    """Process noise Q (3, 3) of increment u."""
+    return _core.ekf_motion_noise(config.to_cpp(), np.asarray(u, float))
+
+
+def chi2_quantile_even(dof: int, p: float) -> float:
+    return _core.chi2_quantile_even(int(dof), float(p))
+
+
+__all__ = ["EkfConfig", "EkfSlam", "ViewCone", "ObserveResult", "FeatureSet", "motion_model", "measurement_model",
+           "augmentation_model", "motion_noise", "chi2_quantile_even"]

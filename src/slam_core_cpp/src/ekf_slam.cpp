@@ -1,0 +1,394 @@
+// EKF line-map SLAM: models, prediction, sparse update, augmentation, state bookkeeping (see ekf_slam.hpp).
+#include "slam_core/ekf_slam.hpp"
+
+#include <Eigen/Cholesky>
+#include <Eigen/LU>
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+#include <string>
+
+namespace slam_core {
+
+namespace {
+
+void require(bool ok, const std::string& what) {
+  if (!ok) throw std::invalid_argument(what);
+}
+
+bool finite_probability(double p) { return std::isfinite(p) && p > 0.0 && p < 1.0; }
+
+}  // namespace
+
+Pose2 motion_model(const Pose2& x_r, const Eigen::Vector3d& u, Eigen::Matrix3d* J_f_x, Eigen::Matrix3d* J_f_u) {
+  const double c = std::cos(x_r(2)), s = std::sin(x_r(2));
+  if (J_f_x) {
+    *J_f_x << 1.0, 0.0, -s * u(0) - c * u(1),
+              0.0, 1.0, c * u(0) - s * u(1),
+              0.0, 0.0, 1.0;
+  }
+  if (J_f_u) {
+    *J_f_u << c, -s, 0.0,
+              s, c, 0.0,
+              0.0, 0.0, 1.0;
+  }
+  return compose(x_r, u);
+}
+
+Eigen::Vector2d measurement_model(const Pose2& x_r, const Eigen::Vector2d& m, Eigen::Matrix<double, 2, 3>* J_h_xr,
+                                  Eigen::Matrix2d* J_h_mj) {
+  const double c = std::cos(m(1)), s = std::sin(m(1));
+  Eigen::Vector2d z(m(0) - x_r(0) * c - x_r(1) * s, wrap_angle(m(1) - x_r(2)));
+  Eigen::Matrix<double, 2, 3> Jxr;
+  Eigen::Matrix2d Jm;
+  Jxr << -c, -s, 0.0, 0.0, 0.0, -1.0;
+  Jm << 1.0, x_r(0) * s - x_r(1) * c, 0.0, 1.0;
+  if (z(0) < 0.0) {  // the robot is on the other side of the line: same line, opposite normal
+    z << -z(0), wrap_angle(z(1) + kPi);
+    Jxr.row(0) *= -1.0;
+    Jm.row(0) *= -1.0;
+  }
+  if (J_h_xr) *J_h_xr = Jxr;
+  if (J_h_mj) *J_h_mj = Jm;
+  return z;
+}
+
+Eigen::Vector2d augmentation_model(const Pose2& x_r, const Eigen::Vector2d& z, Eigen::Matrix<double, 2, 3>* J_g_xr,
+                                   Eigen::Matrix2d* J_g_z) {
+  const double alpha = wrap_angle(z(1) + x_r(2));
+  const double c = std::cos(alpha), s = std::sin(alpha);
+  Eigen::Vector2d m(z(0) + x_r(0) * c + x_r(1) * s, alpha);
+  const double drho_dalpha = x_r(1) * c - x_r(0) * s;
+  Eigen::Matrix<double, 2, 3> Jxr;
+  Eigen::Matrix2d Jz;
+  Jxr << c, s, drho_dalpha, 0.0, 0.0, 1.0;
+  Jz << 1.0, drho_dalpha, 0.0, 1.0;
+  if (m(0) < 0.0) {
+    m << -m(0), wrap_angle(m(1) + kPi);
+    Jxr.row(0) *= -1.0;
+    Jz.row(0) *= -1.0;
+  }
+  if (J_g_xr) *J_g_xr = Jxr;
+  if (J_g_z) *J_g_z = Jz;
+  return m;
+}
+
+Eigen::Matrix3d motion_noise(const EkfConfig& config, const Eigen::Vector3d& u) {
+  const double d = std::hypot(u(0), u(1));
+  const double var_xy = config.motion_k_d * d;
+  const double var_theta = config.motion_k_theta * std::abs(u(2)) + config.motion_k_d_theta * d;
+  return Eigen::Vector3d(var_xy, var_xy, var_theta).asDiagonal();
+}
+
+double chi2_quantile_even(int dof, double p) {
+  require(dof > 0 && dof % 2 == 0, "chi2_quantile_even: dof must be a positive even number");
+  require(finite_probability(p), "chi2_quantile_even: p must be in (0, 1)");
+  if (dof == 2) return -2.0 * std::log1p(-p);
+  const int k = dof / 2;
+  // CDF(x) = 1 - exp(-x/2) sum_{i<k} (x/2)^i / i!
+  auto cdf = [k](double x) {
+    const double h = 0.5 * x;
+    double term = 1.0, sum = 1.0;
+    for (int i = 1; i < k; ++i) {
+      term *= h / i;
+      sum += term;
+    }
+    return 1.0 - std::exp(-h) * sum;
+  };
+  double lo = 0.0, hi = static_cast<double>(dof);
+  while (cdf(hi) < p) hi *= 2.0;
+  for (int it = 0; it < 200 && hi - lo > 1e-12 * hi; ++it) {
+    const double mid = 0.5 * (lo + hi);
+    (cdf(mid) < p ? lo : hi) = mid;
+  }
+  return 0.5 * (lo + hi);
+}
+
+EkfSlam::EkfSlam(const EkfConfig& c, const Pose2& initial_pose) : config_(c) {
+  auto nonneg = [](double v) { return std::isfinite(v) && v >= 0.0; };
+  require(nonneg(c.motion_k_d), "motion_k_d must be finite and >= 0");
+  require(nonneg(c.motion_k_theta), "motion_k_theta must be finite and >= 0");
+  require(nonneg(c.motion_k_d_theta), "motion_k_d_theta must be finite and >= 0");
+  require(nonneg(c.initial_sigma_xy), "initial_sigma_xy must be finite and >= 0");
+  require(nonneg(c.initial_sigma_theta), "initial_sigma_theta must be finite and >= 0");
+  require(finite_probability(c.gate_confidence), "gate_confidence must be in (0, 1)");
+  require(c.association == Association::kNearestNeighbour || c.association == Association::kJcbb,
+          "association must be nearest_neighbour or jcbb");
+  require(c.jcbb_max_nodes >= 1, "jcbb_max_nodes must be >= 1");
+  require(c.min_observations >= 1, "min_observations must be >= 1");
+  require(c.tentative_timeout >= 1, "tentative_timeout must be >= 1");
+  require(c.max_tentative >= 0, "max_tentative must be >= 0");
+  require(c.prune_miss_limit >= 0, "prune_miss_limit must be >= 0");
+  require(nonneg(c.extent_margin), "extent_margin must be finite and >= 0");
+  require(finite_probability(c.merge_confidence), "merge_confidence must be in (0, 1)");
+  require(nonneg(c.merge_max_gap), "merge_max_gap must be finite and >= 0");
+  require(c.measurement_noise == MeasurementNoise::kLine || c.measurement_noise == MeasurementNoise::kConstant,
+          "measurement_noise must be line or constant");
+  require(std::isfinite(c.constant_var_rho) && c.constant_var_rho > 0.0, "constant_var_rho must be > 0 (a variance)");
+  require(std::isfinite(c.constant_var_alpha) && c.constant_var_alpha > 0.0,
+          "constant_var_alpha must be > 0 (a variance)");
+  require(std::isfinite(c.noise_inflation) && c.noise_inflation > 0.0, "noise_inflation must be > 0");
+  require(nonneg(c.var_floor_rho), "var_floor_rho must be finite and >= 0");
+  require(nonneg(c.var_floor_alpha), "var_floor_alpha must be finite and >= 0");
+  require(c.max_features >= 0, "max_features must be >= 0");
+  gate_ = chi2_quantile_even(2, c.gate_confidence);
+  merge_gate_ = chi2_quantile_even(2, c.merge_confidence);
+  reset(initial_pose);
+}
+
+void EkfSlam::reset(const Pose2& pose) {
+  require(pose.allFinite(), "reset: pose must be finite");
+  x_ = Eigen::VectorXd(3);
+  x_ << pose(0), pose(1), wrap_angle(pose(2));
+  const double vxy = config_.initial_sigma_xy * config_.initial_sigma_xy;
+  P_ = Eigen::Vector3d(vxy, vxy, config_.initial_sigma_theta * config_.initial_sigma_theta).asDiagonal();
+  features_.clear();
+  tentative_.clear();
+  next_id_ = 0;
+  scan_count_ = 0;
+  num_matched_last_ = 0;
+}
+
+void EkfSlam::predict(const Eigen::Vector3d& u) {
+  require(u.allFinite(), "predict: odometry increment contains NaN or inf");
+  Eigen::Matrix3d J_f_x, J_f_u;
+  const Pose2 x_new = motion_model(x_.head<3>(), u, &J_f_x, &J_f_u);
+  const Eigen::Matrix3d Q = motion_noise(config_, u);
+  const Eigen::Matrix3d P_rr = P_.topLeftCorner<3, 3>();
+  P_.topLeftCorner<3, 3>() = J_f_x * P_rr * J_f_x.transpose() + J_f_u * Q * J_f_u.transpose();
+  const int nm = n_state() - 3;
+  if (nm > 0) {
+    const Eigen::MatrixXd P_rm = J_f_x * P_.topRightCorner(3, nm);
+    P_.topRightCorner(3, nm) = P_rm;
+    P_.bottomLeftCorner(nm, 3) = P_rm.transpose();
+  }
+  x_.head<3>() = x_new;
+}
+
+double EkfSlam::entropy() const {
+  const double det = P_.topLeftCorner<3, 3>().determinant();
+  if (!(det > 0.0)) return -std::numeric_limits<double>::infinity();
+  return 0.5 * (3.0 * std::log(2.0 * kPi * std::exp(1.0)) + std::log(det));
+}
+
+void EkfSlam::sparse_update(const std::vector<SparseBlock>& blocks, const Eigen::VectorXd& v,
+                            const Eigen::MatrixXd& R) {
+  const int N = n_state();
+  const int m = static_cast<int>(v.size());
+  // P H^T from the few non-zero columns of each block: O(N m).
+  Eigen::MatrixXd PHt = Eigen::MatrixXd::Zero(N, m);
+  for (std::size_t b = 0; b < blocks.size(); ++b) {
+    const SparseBlock& blk = blocks[b];
+    for (std::size_t k = 0; k < blk.cols.size(); ++k) {
+      PHt.middleCols(2 * b, 2).noalias() += P_.col(blk.cols[k]) * blk.coeffs.col(static_cast<Eigen::Index>(k)).transpose();
+    }
+  }
+  // S = H P H^T + R: O(m^2).
+  Eigen::MatrixXd S = R;
+  for (std::size_t b = 0; b < blocks.size(); ++b) {
+    const SparseBlock& blk = blocks[b];
+    for (std::size_t k = 0; k < blk.cols.size(); ++k) {
+      S.middleRows(2 * b, 2).noalias() +=
+          blk.coeffs.col(static_cast<Eigen::Index>(k)) * PHt.row(blk.cols[k]);
+    }
+  }
+  S = 0.5 * (S + S.transpose()).eval();
+  const Eigen::LLT<Eigen::MatrixXd> llt(S);
+  if (llt.info() != Eigen::Success || !S.allFinite()) {
+    throw std::invalid_argument("update: innovation covariance S is not positive definite (singular S)");
+  }
+  // P <- P - PHt S^-1 PHt^T = P - W W^T with W = PHt L^-T: the symmetric form of Joseph's for the optimal gain.
+  const Eigen::MatrixXd Wt = llt.matrixL().solve(PHt.transpose());  // m x N
+  const Eigen::VectorXd y = llt.matrixL().solve(v);
+  x_.noalias() += Wt.transpose() * y;
+  P_.selfadjointView<Eigen::Lower>().rankUpdate(Wt.transpose(), -1.0);
+  for (int j = 1; j < N; ++j)
+    for (int i = 0; i < j; ++i) P_(i, j) = P_(j, i);
+  x_(2) = wrap_angle(x_(2));
+  for (int j = 0; j < num_features(); ++j) normalise_feature(j);
+}
+
+void EkfSlam::normalise_feature(int j) {
+  const int r = 3 + 2 * j;
+  x_(r + 1) = wrap_angle(x_(r + 1));
+  if (x_(r) < 0.0) {  // (-rho, alpha) is (rho, alpha + pi): d rho' / d rho = -1
+    x_(r) = -x_(r);
+    x_(r + 1) = wrap_angle(x_(r + 1) + kPi);
+    P_.row(r) *= -1.0;
+    P_.col(r) *= -1.0;
+  }
+}
+
+void EkfSlam::grow_extent(Eigen::Vector2d* e0, Eigen::Vector2d* e1, const Eigen::Vector2d& m,
+                          const Eigen::Vector2d& a, const Eigen::Vector2d& b) const {
+  const Eigen::Vector2d n(std::cos(m(1)), std::sin(m(1)));
+  const Eigen::Vector2d t(-n(1), n(0));
+  const double s[4] = {t.dot(*e0), t.dot(*e1), t.dot(a), t.dot(b)};
+  const double lo = *std::min_element(s, s + 4), hi = *std::max_element(s, s + 4);
+  *e0 = m(0) * n + lo * t;
+  *e1 = m(0) * n + hi * t;
+}
+
+void EkfSlam::augment(const std::vector<NewFeature>& news) {
+  if (news.empty()) return;
+  const int N0 = n_state();
+  const int k = static_cast<int>(news.size());
+  const int N1 = N0 + 2 * k;
+  const Pose2 pose = x_.head<3>();
+  std::vector<Eigen::Matrix<double, 2, 3>> J_g_xr(news.size());
+  std::vector<Eigen::Vector2d> m(news.size());
+  std::vector<Eigen::Matrix2d> P_new(news.size());
+  for (int a = 0; a < k; ++a) {
+    Eigen::Matrix2d J_g_z;
+    m[a] = augmentation_model(pose, news[a].z, &J_g_xr[a], &J_g_z);
+    // Each new line brings its own R: the new blocks are correlated only through the pose.
+    P_new[a] = J_g_xr[a] * P_.topLeftCorner<3, 3>() * J_g_xr[a].transpose() + J_g_z * news[a].R * J_g_z.transpose();
+  }
+  x_.conservativeResize(N1);
+  P_.conservativeResize(N1, N1);
+  const Eigen::MatrixXd P_r_old = P_.topLeftCorner(3, N0);
+  for (int a = 0; a < k; ++a) {
+    const int ra = N0 + 2 * a;
+    x_.segment<2>(ra) = m[a];
+    const Eigen::MatrixXd P_new_old = J_g_xr[a] * P_r_old;
+    P_.block(ra, 0, 2, N0) = P_new_old;
+    P_.block(0, ra, N0, 2) = P_new_old.transpose();
+    for (int b = 0; b < a; ++b) {
+      const int rb = N0 + 2 * b;
+      const Eigen::Matrix2d P_ab = J_g_xr[a] * P_.topLeftCorner<3, 3>() * J_g_xr[b].transpose();
+      P_.block<2, 2>(ra, rb) = P_ab;
+      P_.block<2, 2>(rb, ra) = P_ab.transpose();
+    }
+    P_.block<2, 2>(ra, ra) = 0.5 * (P_new[a] + P_new[a].transpose());
+    Feature f;
+    f.id = news[a].id;
+    f.end0 = news[a].end0;
+    f.end1 = news[a].end1;
+    grow_extent(&f.end0, &f.end1, m[a], f.end0, f.end1);
+    f.hits = news[a].hits;
+    f.misses = 0;
+    features_.push_back(f);
+  }
+}
+
+void EkfSlam::remove_features(std::vector<int> indices) {
+  if (indices.empty()) return;
+  std::sort(indices.begin(), indices.end());
+  indices.erase(std::unique(indices.begin(), indices.end()), indices.end());
+  const int N = n_state();
+  std::vector<char> drop(static_cast<std::size_t>(N), 0);
+  for (int j : indices) drop[3 + 2 * j] = drop[4 + 2 * j] = 1;
+  std::vector<int> keep;
+  for (int i = 0; i < N; ++i)
+    if (!drop[i]) keep.push_back(i);
+  const int K = static_cast<int>(keep.size());
+  // In-place compaction: targets never lie after their sources in column-major order.
+  for (int cn = 0; cn < K; ++cn) {
+    const int co = keep[cn];
+    for (int rn = 0; rn < K; ++rn) P_(rn, cn) = P_(keep[rn], co);
+    x_(cn) = x_(co);
+  }
+  P_.conservativeResize(K, K);
+  x_.conservativeResize(K);
+  std::vector<Feature> kept;
+  std::size_t next = 0;
+  for (int j = 0; j < num_features(); ++j) {
+    if (next < indices.size() && indices[next] == j) {
+      ++next;
+      continue;
+    }
+    kept.push_back(features_[j]);
+  }
+  features_.swap(kept);
+}
+
+EkfSnapshot EkfSlam::snapshot() const {
+  EkfSnapshot s;
+  s.state = x_;
+  s.covariance = P_;
+  const int n = num_features();
+  s.feature_extents.resize(n, 4);
+  for (int j = 0; j < n; ++j) {
+    const Feature& f = features_[j];
+    s.feature_ids.push_back(f.id);
+    s.feature_extents.row(j) << f.end0(0), f.end0(1), f.end1(0), f.end1(1);
+    s.feature_hits.push_back(f.hits);
+    s.feature_misses.push_back(f.misses);
+  }
+  const int t = num_tentative();
+  s.tentative_lines.resize(t, 5);
+  s.tentative_extents.resize(t, 4);
+  for (int i = 0; i < t; ++i) {
+    const Tentative& c = tentative_[i];
+    s.tentative_ids.push_back(c.id);
+    s.tentative_lines.row(i) << c.m(0), c.m(1), c.C(0, 0), c.C(0, 1), c.C(1, 1);
+    s.tentative_extents.row(i) << c.end0(0), c.end0(1), c.end1(0), c.end1(1);
+    s.tentative_counts.push_back(c.count);
+    s.tentative_last_seen.push_back(c.last_seen);
+  }
+  s.next_id = next_id_;
+  s.scan_count = scan_count_;
+  s.num_matched_last = num_matched_last_;
+  return s;
+}
+
+void EkfSlam::restore(const EkfSnapshot& s) {
+  const Eigen::Index N = s.state.size();
+  require(N >= 3 && (N - 3) % 2 == 0, "restore: state must have 3 + 2n entries");
+  const int n = static_cast<int>((N - 3) / 2);
+  require(s.covariance.rows() == N && s.covariance.cols() == N, "restore: covariance must be (3+2n, 3+2n)");
+  require(s.state.allFinite() && s.covariance.allFinite(), "restore: state or covariance not finite");
+  const double scale = std::max(1.0, s.covariance.cwiseAbs().maxCoeff());
+  require((s.covariance - s.covariance.transpose()).cwiseAbs().maxCoeff() <= 1e-9 * scale,
+          "restore: covariance is not symmetric");
+  require((s.covariance.diagonal().array() >= 0.0).all(), "restore: covariance has a negative variance");
+  require(static_cast<int>(s.feature_ids.size()) == n && s.feature_extents.rows() == n &&
+              s.feature_extents.cols() == 4 && static_cast<int>(s.feature_hits.size()) == n &&
+              static_cast<int>(s.feature_misses.size()) == n,
+          "restore: per-feature arrays must have n rows (extents (n, 4))");
+  require(s.feature_extents.allFinite(), "restore: feature extents not finite");
+  const std::size_t t = s.tentative_ids.size();
+  require(s.tentative_lines.rows() == static_cast<Eigen::Index>(t) && s.tentative_lines.cols() == 5 &&
+              s.tentative_extents.rows() == static_cast<Eigen::Index>(t) && s.tentative_extents.cols() == 4 &&
+              s.tentative_counts.size() == t && s.tentative_last_seen.size() == t,
+          "restore: tentative arrays must have t rows (lines (t, 5), extents (t, 4))");
+  require(s.tentative_lines.allFinite() && s.tentative_extents.allFinite(), "restore: tentative lines not finite");
+  std::int64_t max_id = -1;
+  for (auto id : s.feature_ids) max_id = std::max(max_id, id);
+  for (auto id : s.tentative_ids) max_id = std::max(max_id, id);
+  require(s.next_id > max_id, "restore: next_id must exceed every stored id");
+
+  x_ = s.state;
+  P_ = 0.5 * (s.covariance + s.covariance.transpose());
+  features_.clear();
+  for (int j = 0; j < n; ++j) {
+    Feature f;
+    f.id = s.feature_ids[j];
+    f.end0 = s.feature_extents.row(j).head<2>().transpose();
+    f.end1 = s.feature_extents.row(j).tail<2>().transpose();
+    f.hits = s.feature_hits[j];
+    f.misses = s.feature_misses[j];
+    features_.push_back(f);
+  }
+  x_(2) = wrap_angle(x_(2));
+  for (int j = 0; j < n; ++j) normalise_feature(j);
+  tentative_.clear();
+  for (std::size_t i = 0; i < t; ++i) {
+    Tentative c;
+    const auto row = s.tentative_lines.row(static_cast<Eigen::Index>(i));
+    c.id = s.tentative_ids[i];
+    c.m << row(0), wrap_angle(row(1));
+    c.C << row(2), row(3), row(3), row(4);
+    c.end0 = s.tentative_extents.row(static_cast<Eigen::Index>(i)).head<2>().transpose();
+    c.end1 = s.tentative_extents.row(static_cast<Eigen::Index>(i)).tail<2>().transpose();
+    c.count = s.tentative_counts[i];
+    c.last_seen = s.tentative_last_seen[i];
+    tentative_.push_back(c);
+  }
+  next_id_ = s.next_id;
+  scan_count_ = s.scan_count;
+  num_matched_last_ = s.num_matched_last;
+}
+
+}  // namespace slam_core

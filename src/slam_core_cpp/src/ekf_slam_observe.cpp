@@ -1,0 +1,427 @@
+// EKF line-map SLAM: one scan = gating + association (nearest neighbour with mutual exclusion, or JCBB) + update,
+// extents, merging, pruning, tentative lines and augmentation.
+#include <Eigen/Cholesky>
+#include <Eigen/LU>
+#include <algorithm>
+#include <array>
+#include <functional>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+#include <string>
+
+#include "slam_core/ekf_slam.hpp"
+
+namespace slam_core {
+
+namespace {
+
+Eigen::Vector2d to_map(const Pose2& pose, const Eigen::Vector2d& p) {
+  const double c = std::cos(pose(2)), s = std::sin(pose(2));
+  return Eigen::Vector2d(pose(0) + c * p(0) - s * p(1), pose(1) + s * p(0) + c * p(1));
+}
+
+/// v^T S^-1 v for a 2x2 S; +inf when S is not positive definite.
+double mahalanobis_sq(const Eigen::Vector2d& v, const Eigen::Matrix2d& S) {
+  const double det = S(0, 0) * S(1, 1) - S(0, 1) * S(1, 0);
+  if (!(det > 0.0) || !(S(0, 0) > 0.0)) return std::numeric_limits<double>::infinity();
+  return (S(1, 1) * v(0) * v(0) - (S(0, 1) + S(1, 0)) * v(0) * v(1) + S(0, 0) * v(1) * v(1)) / det;
+}
+
+/// The interval of a segment's endpoints along the direction of line m.
+void along(const Eigen::Vector2d& m, const Eigen::Vector2d& a, const Eigen::Vector2d& b, double* lo, double* hi) {
+  const Eigen::Vector2d t(-std::sin(m(1)), std::cos(m(1)));
+  const double sa = t.dot(a), sb = t.dot(b);
+  *lo = std::min(sa, sb);
+  *hi = std::max(sa, sb);
+}
+
+/// Distance between two intervals along line m (0 when they overlap).
+double gap_along(const Eigen::Vector2d& m, const Eigen::Vector2d& a0, const Eigen::Vector2d& a1,
+                 const Eigen::Vector2d& b0, const Eigen::Vector2d& b1) {
+  double alo, ahi, blo, bhi;
+  along(m, a0, a1, &alo, &ahi);
+  along(m, b0, b1, &blo, &bhi);
+  return std::max(0.0, std::max(blo - ahi, alo - bhi));
+}
+
+}  // namespace
+
+EkfSlam::Obs EkfSlam::prepare(const LineSegment& line, int index) const {
+  const std::string where = "observe: line " + std::to_string(index) + ": ";
+  if (!std::isfinite(line.rho) || !std::isfinite(line.alpha)) throw std::invalid_argument(where + "rho/alpha not finite");
+  if (!line.start.allFinite() || !line.end.allFinite()) throw std::invalid_argument(where + "endpoints not finite");
+  Obs o;
+  o.z << line.rho, wrap_angle(line.alpha);
+  Eigen::Matrix2d R;
+  if (config_.measurement_noise == MeasurementNoise::kLine) {
+    if (!line.covariance.allFinite()) throw std::invalid_argument(where + "covariance not finite");
+    R = 0.5 * (line.covariance + line.covariance.transpose());
+  } else {
+    R = Eigen::Vector2d(config_.constant_var_rho, config_.constant_var_alpha).asDiagonal();
+  }
+  if (o.z(0) < 0.0) {  // same line with a non-negative rho; cov(rho, alpha) changes sign with rho
+    o.z << -o.z(0), wrap_angle(o.z(1) + kPi);
+    R(0, 1) = R(1, 0) = -R(0, 1);
+  }
+  R *= config_.noise_inflation;
+  R(0, 0) = std::max(R(0, 0), config_.var_floor_rho);
+  R(1, 1) = std::max(R(1, 1), config_.var_floor_alpha);
+  if (!(R(0, 0) > 0.0) || !(R(0, 0) * R(1, 1) - R(0, 1) * R(1, 0) > 0.0)) {
+    throw std::invalid_argument(where + "measurement covariance R (after inflation and floor) is not positive definite");
+  }
+  o.R = R;
+  o.end0 = line.start;
+  o.end1 = line.end;
+  return o;
+}
+
+EkfSlam::Candidate EkfSlam::linearize(const Obs& o, int obs_index, int j, const Eigen::Matrix3d& P_rr) const {
+  Candidate c;
+  c.obs = obs_index;
+  c.feature = j;
+  const int r = 3 + 2 * j;
+  const Eigen::Vector2d zh = measurement_model(x_.head<3>(), x_.segment<2>(r), &c.J_h_xr, &c.J_h_mj);
+  c.v << o.z(0) - zh(0), wrap_angle(o.z(1) - zh(1));
+  if (std::abs(c.v(1)) > 0.5 * kPi) {  // line through (near) the robot: compare with the opposite-normal form
+    c.v << o.z(0) + zh(0), wrap_angle(o.z(1) - zh(1) - kPi);
+    c.J_h_xr.row(0) *= -1.0;
+    c.J_h_mj.row(0) *= -1.0;
+  }
+  const Eigen::Matrix<double, 3, 2> P_rj = P_.block<3, 2>(0, r);
+  const Eigen::Matrix2d cross = c.J_h_xr * P_rj * c.J_h_mj.transpose();
+  const Eigen::Matrix2d S = c.J_h_xr * P_rr * c.J_h_xr.transpose() + cross + cross.transpose() +
+                            c.J_h_mj * P_.block<2, 2>(r, r) * c.J_h_mj.transpose() + o.R;
+  c.d2 = mahalanobis_sq(c.v, S);
+  return c;
+}
+
+bool EkfSlam::overlaps(const Eigen::Vector2d& a_map, const Eigen::Vector2d& b_map, const Eigen::Vector2d& m,
+                       const Eigen::Vector2d& e0, const Eigen::Vector2d& e1) const {
+  return gap_along(m, a_map, b_map, e0, e1) <= config_.extent_margin;
+}
+
+std::vector<EkfSlam::Candidate> EkfSlam::nearest_neighbour(std::vector<Candidate> gated, int num_obs) const {
+  // Mutual exclusion: take pairs by increasing D^2, each observation and each feature at most once.
+  std::sort(gated.begin(), gated.end(), [](const Candidate& a, const Candidate& b) { return a.d2 < b.d2; });
+  std::vector<char> obs_used(static_cast<std::size_t>(num_obs), 0), feat_used(features_.size(), 0);
+  std::vector<Candidate> out;
+  for (const Candidate& c : gated) {
+    if (obs_used[c.obs] || feat_used[c.feature]) continue;
+    obs_used[c.obs] = feat_used[c.feature] = 1;
+    out.push_back(c);
+  }
+  return out;
+}
+
+double EkfSlam::joint_d2(const std::vector<const Candidate*>& pairs, const std::vector<Obs>& obs) const {
+  const int p = static_cast<int>(pairs.size());
+  Eigen::MatrixXd S(2 * p, 2 * p);
+  Eigen::VectorXd v(2 * p);
+  auto H_of = [](const Candidate& c) {
+    Eigen::Matrix<double, 2, 5> H;
+    H << c.J_h_xr, c.J_h_mj;
+    return H;
+  };
+  auto cols_of = [](const Candidate& c) {
+    return std::array<int, 5>{{0, 1, 2, 3 + 2 * c.feature, 4 + 2 * c.feature}};
+  };
+  for (int a = 0; a < p; ++a) {
+    const auto Ha = H_of(*pairs[a]);
+    const auto ca = cols_of(*pairs[a]);
+    v.segment<2>(2 * a) = pairs[a]->v;
+    for (int b = 0; b <= a; ++b) {
+      const auto Hb = H_of(*pairs[b]);
+      const auto cb = cols_of(*pairs[b]);
+      Eigen::Matrix<double, 5, 5> Pab;
+      for (int i = 0; i < 5; ++i)
+        for (int k = 0; k < 5; ++k) Pab(i, k) = P_(ca[i], cb[k]);
+      Eigen::Matrix2d Sab = Ha * Pab * Hb.transpose();
+      if (a == b) Sab += obs[pairs[a]->obs].R;
+      S.block<2, 2>(2 * a, 2 * b) = Sab;
+      S.block<2, 2>(2 * b, 2 * a) = Sab.transpose();
+    }
+  }
+  const Eigen::LLT<Eigen::MatrixXd> llt(S);
+  if (llt.info() != Eigen::Success) return std::numeric_limits<double>::infinity();
+  return v.dot(llt.solve(v));
+}
+
+std::vector<EkfSlam::Candidate> EkfSlam::jcbb(const std::vector<Candidate>& gated, const std::vector<Obs>& obs) const {
+  const int num_obs = static_cast<int>(obs.size());
+  std::vector<std::vector<const Candidate*>> options(static_cast<std::size_t>(num_obs));
+  for (const Candidate& c : gated) options[c.obs].push_back(&c);
+  for (auto& o : options)
+    std::sort(o.begin(), o.end(), [](const Candidate* a, const Candidate* b) { return a->d2 < b->d2; });
+  std::vector<double> joint_gate(static_cast<std::size_t>(num_obs) + 1, 0.0);
+  for (int p = 1; p <= num_obs; ++p) joint_gate[p] = chi2_quantile_even(2 * p, config_.gate_confidence);
+
+  std::vector<const Candidate*> current, best;
+  double best_d2 = std::numeric_limits<double>::infinity();
+  std::vector<char> feat_used(features_.size(), 0);
+  int nodes = 0;
+  // Depth-first over observations; branch: each compatible unused feature, then "no match".
+  std::function<void(int, double)> search = [&](int i, double d2) {
+    if (++nodes > config_.jcbb_max_nodes) return;
+    if (i == num_obs) {
+      if (current.size() > best.size() || (current.size() == best.size() && d2 < best_d2)) {
+        best = current;
+        best_d2 = d2;
+      }
+      return;
+    }
+    for (const Candidate* c : options[i]) {
+      if (feat_used[c->feature]) continue;
+      current.push_back(c);
+      const double jd2 = joint_d2(current, obs);
+      if (jd2 < joint_gate[current.size()]) {
+        feat_used[c->feature] = 1;
+        search(i + 1, jd2);
+        feat_used[c->feature] = 0;
+      }
+      current.pop_back();
+    }
+    const std::size_t still_possible = current.size() + static_cast<std::size_t>(num_obs - i - 1);
+    if (still_possible >= best.size()) search(i + 1, d2);
+  };
+  search(0, 0.0);
+  std::vector<Candidate> out;
+  for (const Candidate* c : best) out.push_back(*c);
+  return out;
+}
+
+bool EkfSlam::predicted_visible(const Feature& f, const ViewCone& view) const {
+  const double c = std::cos(x_(2)), s = std::sin(x_(2));
+  constexpr int kSamples = 9;
+  for (int k = 0; k < kSamples; ++k) {
+    const Eigen::Vector2d p = f.end0 + (f.end1 - f.end0) * (static_cast<double>(k) / (kSamples - 1));
+    const Eigen::Vector2d d = p - x_.head<2>();
+    const Eigen::Vector2d rel(c * d(0) + s * d(1) - view.origin_x, -s * d(0) + c * d(1) - view.origin_y);
+    if (rel.norm() > view.max_range) continue;
+    if (std::abs(wrap_angle(std::atan2(rel(1), rel(0)) - view.heading)) <= view.half_fov) return true;
+  }
+  return false;
+}
+
+int EkfSlam::index_of(std::int64_t id) const {
+  for (int j = 0; j < num_features(); ++j)
+    if (features_[j].id == id) return j;
+  return -1;
+}
+
+int EkfSlam::merge_features(const std::vector<std::int64_t>& touched) {
+  int merged = 0;
+  for (std::int64_t id : touched) {
+    for (int j = 0; j < num_features(); ++j) {
+      const int i = index_of(id);
+      if (i < 0) break;
+      if (j == i) continue;
+      const int ri = 3 + 2 * i, rj = 3 + 2 * j;
+      const Eigen::Vector2d mi = x_.segment<2>(ri), mj = x_.segment<2>(rj);
+      // h = m_i - f(m_j), f the identity or the opposite-normal form (-rho, alpha + pi) for lines near the origin.
+      const bool flip = std::abs(wrap_angle(mi(1) - mj(1))) > 0.5 * kPi;
+      const Eigen::Vector2d d = flip ? Eigen::Vector2d(mi(0) + mj(0), wrap_angle(mi(1) - mj(1) - kPi))
+                                     : Eigen::Vector2d(mi(0) - mj(0), wrap_angle(mi(1) - mj(1)));
+      const Eigen::Matrix2d J_h_mj = flip ? Eigen::Matrix2d(Eigen::Vector2d(1.0, -1.0).asDiagonal())
+                                          : Eigen::Matrix2d(-Eigen::Matrix2d::Identity());
+      const Eigen::Matrix2d P_ij = P_.block<2, 2>(ri, rj);
+      const Eigen::Matrix2d S = P_.block<2, 2>(ri, ri) + J_h_mj * P_.block<2, 2>(rj, rj) * J_h_mj.transpose() +
+                                P_ij * J_h_mj.transpose() + J_h_mj * P_ij.transpose();
+      const double d2 = mahalanobis_sq(d, S);
+      const bool near_in_state = S.norm() <= 1e-12;  // numerically the same line already
+      if (!(d2 < merge_gate_) && !(near_in_state && d.norm() < 1e-6)) continue;
+      if (gap_along(mi, features_[i].end0, features_[i].end1, features_[j].end0, features_[j].end1) >
+          config_.merge_max_gap) {
+        continue;
+      }
+      // Fuse through the constraint m_i = f(m_j) (an observation with a tiny noise), then drop m_j.
+      SparseBlock blk;
+      blk.cols = {ri, ri + 1, rj, rj + 1};
+      blk.coeffs.resize(2, 4);
+      blk.coeffs << Eigen::Matrix2d::Identity(), J_h_mj;
+      try {
+        sparse_update({blk}, -d, 1e-10 * Eigen::Matrix2d::Identity());
+      } catch (const std::invalid_argument&) {
+        // S of a perfectly correlated pair: nothing left to fuse, removing m_j is exact.
+      }
+      Feature& fi = features_[i];
+      grow_extent(&fi.end0, &fi.end1, x_.segment<2>(ri), features_[j].end0, features_[j].end1);
+      fi.hits += features_[j].hits;
+      remove_features({j});
+      ++merged;
+      j = -1;  // indices shifted: rescan
+    }
+  }
+  return merged;
+}
+
+ObserveResult EkfSlam::observe(const std::vector<LineSegment>& lines, const ViewCone* view) {
+  if (view) {
+    if (!std::isfinite(view->origin_x) || !std::isfinite(view->origin_y) || !std::isfinite(view->heading) ||
+        !std::isfinite(view->half_fov) || !std::isfinite(view->max_range) || view->half_fov <= 0.0 ||
+        view->max_range <= 0.0) {
+      throw std::invalid_argument("observe: view cone must be finite with half_fov > 0 and max_range > 0");
+    }
+  }
+  std::vector<Obs> obs;
+  obs.reserve(lines.size());
+  for (std::size_t i = 0; i < lines.size(); ++i) obs.push_back(prepare(lines[i], static_cast<int>(i)));
+  const int num_obs = static_cast<int>(obs.size());
+
+  // 1. Gating against the state features with the prior.
+  const Pose2 prior_pose = x_.head<3>();
+  const Eigen::Matrix3d P_rr = P_.topLeftCorner<3, 3>();
+  std::vector<Candidate> gated;
+  std::vector<char> in_gate(static_cast<std::size_t>(num_obs), 0);
+  for (int i = 0; i < num_obs; ++i) {
+    const Eigen::Vector2d a = to_map(prior_pose, obs[i].end0), b = to_map(prior_pose, obs[i].end1);
+    for (int j = 0; j < num_features(); ++j) {
+      Candidate c = linearize(obs[i], i, j, P_rr);
+      if (!(c.d2 < gate_)) continue;
+      if (!overlaps(a, b, x_.segment<2>(3 + 2 * j), features_[j].end0, features_[j].end1)) continue;
+      in_gate[i] = 1;
+      gated.push_back(c);
+    }
+  }
+  const std::vector<Candidate> pairs =
+      config_.association == Association::kJcbb ? jcbb(gated, obs) : nearest_neighbour(gated, num_obs);
+
+  // 2. Stacked sparse update (throws, state untouched, if S is singular).
+  if (!pairs.empty()) {
+    const int m = 2 * static_cast<int>(pairs.size());
+    std::vector<SparseBlock> blocks(pairs.size());
+    Eigen::VectorXd v(m);
+    Eigen::MatrixXd R = Eigen::MatrixXd::Zero(m, m);
+    for (std::size_t k = 0; k < pairs.size(); ++k) {
+      const Candidate& c = pairs[k];
+      const int r = 3 + 2 * c.feature;
+      blocks[k].cols = {0, 1, 2, r, r + 1};
+      blocks[k].coeffs.resize(2, 5);
+      blocks[k].coeffs << c.J_h_xr, c.J_h_mj;
+      v.segment<2>(2 * k) = c.v;
+      R.block<2, 2>(2 * k, 2 * k) = obs[c.obs].R;
+    }
+    sparse_update(blocks, v, R);
+  }
+  ++scan_count_;
+  ObserveResult res;
+  const Pose2 pose = x_.head<3>();
+  std::vector<char> matched(static_cast<std::size_t>(num_obs), 0);
+  std::vector<std::int64_t> matched_ids;
+  for (const Candidate& c : pairs) {
+    Feature& f = features_[c.feature];
+    grow_extent(&f.end0, &f.end1, x_.segment<2>(3 + 2 * c.feature), to_map(pose, obs[c.obs].end0),
+                to_map(pose, obs[c.obs].end1));
+    ++f.hits;
+    f.misses = 0;
+    matched[c.obs] = 1;
+    matched_ids.push_back(f.id);
+    res.matched_lines.push_back(c.obs);
+    res.matched_feature_ids.push_back(f.id);
+    res.mahalanobis_sq.push_back(c.d2);
+  }
+  num_matched_last_ = static_cast<int>(pairs.size());
+
+  // 3. Merge features that became compatible, then prune those seen as missing (not on an empty scan: dropout).
+  if (config_.merge_enabled) res.num_merged = merge_features(matched_ids);
+  if (view && config_.prune_miss_limit > 0 && num_obs > 0) {
+    std::vector<int> prune;
+    for (int j = 0; j < num_features(); ++j) {
+      Feature& f = features_[j];
+      if (std::find(matched_ids.begin(), matched_ids.end(), f.id) != matched_ids.end()) continue;
+      if (!predicted_visible(f, *view)) continue;
+      if (++f.misses >= config_.prune_miss_limit) prune.push_back(j);
+    }
+    res.num_pruned = static_cast<int>(prune.size());
+    remove_features(prune);
+  }
+
+  // 4. Lines outside every gate: tentative candidates (map frame), promoted after min_observations sightings.
+  std::vector<NewFeature> news;
+  std::vector<int> free_lines;
+  for (int i = 0; i < num_obs; ++i) {
+    if (matched[i]) continue;
+    if (in_gate[i]) {
+      res.rejected_lines.push_back(i);
+    } else {
+      free_lines.push_back(i);
+    }
+  }
+  struct FreeLine {
+    Eigen::Vector2d m, a, b;
+    Eigen::Matrix2d C;
+  };
+  std::vector<FreeLine> fl(free_lines.size());
+  struct TentativePair {
+    int f, t;
+    double d2;
+  };
+  std::vector<TentativePair> tpairs;
+  for (std::size_t k = 0; k < free_lines.size(); ++k) {
+    const Obs& o = obs[free_lines[k]];
+    Eigen::Matrix<double, 2, 3> J_g_xr;
+    Eigen::Matrix2d J_g_z;
+    fl[k].m = augmentation_model(pose, o.z, &J_g_xr, &J_g_z);
+    fl[k].C = J_g_xr * P_.topLeftCorner<3, 3>() * J_g_xr.transpose() + J_g_z * o.R * J_g_z.transpose();
+    fl[k].a = to_map(pose, o.end0);
+    fl[k].b = to_map(pose, o.end1);
+    for (std::size_t t = 0; t < tentative_.size(); ++t) {
+      const Tentative& c = tentative_[t];
+      Eigen::Vector2d d(fl[k].m(0) - c.m(0), wrap_angle(fl[k].m(1) - c.m(1)));
+      if (std::abs(d(1)) > 0.5 * kPi) d << fl[k].m(0) + c.m(0), wrap_angle(fl[k].m(1) - c.m(1) - kPi);
+      const double d2 = mahalanobis_sq(d, fl[k].C + c.C);
+      if (d2 < gate_ && overlaps(fl[k].a, fl[k].b, c.m, c.end0, c.end1)) {
+        tpairs.push_back({static_cast<int>(k), static_cast<int>(t), d2});
+      }
+    }
+  }
+  std::sort(tpairs.begin(), tpairs.end(), [](const TentativePair& a, const TentativePair& b) { return a.d2 < b.d2; });
+  std::vector<int> free_to_tentative(free_lines.size(), -1);
+  std::vector<char> t_used(tentative_.size(), 0);
+  for (const TentativePair& p : tpairs) {
+    if (free_to_tentative[p.f] >= 0 || t_used[p.t]) continue;
+    free_to_tentative[p.f] = p.t;
+    t_used[p.t] = 1;
+  }
+  std::vector<char> t_drop(tentative_.size(), 0);
+  const std::size_t n_tentative_before = tentative_.size();
+  for (std::size_t k = 0; k < free_lines.size(); ++k) {
+    const Obs& o = obs[free_lines[k]];
+    const int t = free_to_tentative[k];
+    const bool room = num_features() + static_cast<int>(news.size()) < config_.max_features;
+    if (t >= 0) {
+      Tentative& c = tentative_[t];
+      ++c.count;
+      c.last_seen = scan_count_;
+      grow_extent(&c.end0, &c.end1, fl[k].m, c.end0, c.end1);
+      grow_extent(&c.end0, &c.end1, fl[k].m, fl[k].a, fl[k].b);
+      c.m = fl[k].m;
+      c.C = fl[k].C;
+      if (c.count >= config_.min_observations && room) {
+        news.push_back({c.id, o.z, o.R, c.end0, c.end1, c.count});
+        res.promoted_ids.push_back(c.id);
+        t_drop[t] = 1;
+      }
+    } else if (config_.min_observations <= 1 && room) {
+      news.push_back({next_id_, o.z, o.R, fl[k].a, fl[k].b, 1});
+      res.promoted_ids.push_back(next_id_++);
+    } else if (config_.min_observations > 1 && static_cast<int>(tentative_.size()) < config_.max_tentative) {
+      tentative_.push_back({next_id_++, fl[k].m, fl[k].C, fl[k].a, fl[k].b, 1, scan_count_});
+      ++res.num_new_tentative;
+    } else {
+      res.rejected_lines.push_back(free_lines[k]);
+    }
+  }
+  augment(news);
+  std::vector<Tentative> kept;
+  for (std::size_t t = 0; t < tentative_.size(); ++t) {
+    if (t < n_tentative_before && t_drop[t]) continue;
+    if (scan_count_ - tentative_[t].last_seen >= config_.tentative_timeout) continue;
+    kept.push_back(tentative_[t]);
+  }
+  tentative_.swap(kept);
+  std::sort(res.rejected_lines.begin(), res.rejected_lines.end());
+  return res;
+}
+
+}  // namespace slam_core
