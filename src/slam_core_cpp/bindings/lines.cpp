@@ -3,6 +3,9 @@
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
+#include <cmath>
+#include <stdexcept>
+
 #include "bindings.hpp"
 #include "slam_core/line_extraction.hpp"
 
@@ -15,12 +18,13 @@ namespace {
 using RowMatrixXd = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
 /// Lines packed as arrays: rho (n), alpha (n), covariance (n, 3) = [var_rho, cov_rho_alpha, var_alpha],
-/// endpoints (n, 4) = [x0, y0, x1, y1], num_points (n), residual_rms (n).
+/// endpoints (n, 4) = [x0, y0, x1, y1], num_points (n), residual_rms (n), index_span (n, 2) = [first, last].
 py::tuple pack(const std::vector<LineSegment>& lines) {
   const Eigen::Index n = static_cast<Eigen::Index>(lines.size());
   Eigen::VectorXd rho(n), alpha(n), rms(n);
   Eigen::VectorXi support(n);
   RowMatrixXd cov(n, 3), ends(n, 4);
+  Eigen::Matrix<int, Eigen::Dynamic, 2, Eigen::RowMajor> span(n, 2);
   for (Eigen::Index i = 0; i < n; ++i) {
     const auto& l = lines[static_cast<std::size_t>(i)];
     rho(i) = l.rho;
@@ -29,8 +33,9 @@ py::tuple pack(const std::vector<LineSegment>& lines) {
     ends.row(i) << l.start(0), l.start(1), l.end(0), l.end(1);
     support(i) = l.num_points;
     rms(i) = l.residual_rms;
+    span.row(i) << l.first_index, l.last_index;
   }
-  return py::make_tuple(rho, alpha, cov, ends, support, rms);
+  return py::make_tuple(rho, alpha, cov, ends, support, rms, span);
 }
 
 }  // namespace
@@ -75,14 +80,20 @@ void init_lines(py::module_& m) {
           py::arg("ranges"), py::arg("angle_min"), py::arg("angle_increment"), py::arg("range_min"),
           py::arg("range_max"), py::arg("mount_x") = 0.0, py::arg("mount_y") = 0.0, py::arg("mount_theta") = 0.0,
           py::arg("upside_down") = false,
-          "Extract lines; returns (rho, alpha, covariance[n,3], endpoints[n,4], num_points, residual_rms).")
+          "Extract lines; returns (rho, alpha, covariance[n,3], endpoints[n,4], num_points, residual_rms, "
+          "index_span[n,2]).")
       .def(
           "extract_from_points",
           [](const LineExtractor& self, const RowMatrixXd& points, double origin_x, double origin_y) {
             if (points.cols() != 2) throw std::invalid_argument("points must have shape (n, 2)");
             std::vector<Eigen::Vector2d> pts(static_cast<std::size_t>(points.rows()));
             for (Eigen::Index i = 0; i < points.rows(); ++i) pts[static_cast<std::size_t>(i)] = points.row(i).transpose();
-            return pack(self.extract_from_points(pts, Eigen::Vector2d(origin_x, origin_y)));
+            std::vector<LineSegment> lines;
+            {
+              py::gil_scoped_release release;
+              lines = self.extract_from_points(pts, Eigen::Vector2d(origin_x, origin_y));
+            }
+            return pack(lines);
           },
           py::arg("points"), py::arg("origin_x") = 0.0, py::arg("origin_y") = 0.0,
           "Extract lines from ordered points (robot frame) seen from the sensor at (origin_x, origin_y).");
@@ -91,6 +102,8 @@ void init_lines(py::module_& m) {
       "fit_line_tls",
       [](const RowMatrixXd& points, double origin_x, double origin_y, double range_sigma) {
         if (points.cols() != 2 || points.rows() < 2) throw std::invalid_argument("points must have shape (n>=2, 2)");
+        if (!points.allFinite()) throw std::invalid_argument("points must be finite");
+        if (!(range_sigma > 0.0) || !std::isfinite(range_sigma)) throw std::invalid_argument("range_sigma must be > 0");
         std::vector<Eigen::Vector2d> pts(static_cast<std::size_t>(points.rows()));
         for (Eigen::Index i = 0; i < points.rows(); ++i) pts[static_cast<std::size_t>(i)] = points.row(i).transpose();
         return pack({fit_line_tls(pts.data(), static_cast<int>(pts.size()), Eigen::Vector2d(origin_x, origin_y),

@@ -36,33 +36,43 @@ double orientation_difference(double alpha_a, double alpha_b) {
 }  // namespace
 
 std::vector<Eigen::Vector2d> scan_to_points(const float* ranges, std::size_t num_ranges,
-                                            const ScanGeometry& g, const SensorMount& mount, int max_beams) {
+                                            const ScanGeometry& g, const SensorMount& mount, int max_beams,
+                                            std::vector<int>* beam_indices) {
+  require(num_ranges <= static_cast<std::size_t>(std::max(max_beams, 0)),
+          "scan has " + std::to_string(num_ranges) + " beams, more than max_beams=" + std::to_string(max_beams));
   require(std::isfinite(g.angle_min) && std::isfinite(g.angle_increment),
           "angle_min and angle_increment must be finite");
   require(g.angle_increment != 0.0, "angle_increment must not be zero");
-  require(std::abs(g.angle_increment) * static_cast<double>(num_ranges) <= 2.0 * kPi + 1e-3 ||
-              num_ranges <= 1,
-          "beams cover more than 2*pi: angle_increment * len(ranges) = " +
-              std::to_string(std::abs(g.angle_increment) * static_cast<double>(num_ranges)) + " rad");
+  // The fan from the first to the last beam may close the circle (drivers differ by one increment) but no more:
+  // a wider one is an increment in the wrong unit.
+  const double fan = std::abs(g.angle_increment) * static_cast<double>(num_ranges > 0 ? num_ranges - 1 : 0);
+  require(fan <= 2.0 * kPi + std::abs(g.angle_increment) + 1e-6,
+          "beams cover more than 2*pi: |angle_increment| * (len(ranges) - 1) = " + std::to_string(fan) + " rad");
   require(std::isfinite(g.range_min) && std::isfinite(g.range_max) && g.range_min >= 0.0 &&
               g.range_max > g.range_min,
           "need finite 0 <= range_min < range_max, got range_min=" + std::to_string(g.range_min) +
               " range_max=" + std::to_string(g.range_max));
-  require(num_ranges <= static_cast<std::size_t>(max_beams),
-          "scan has " + std::to_string(num_ranges) + " beams, more than max_beams=" + std::to_string(max_beams));
-  require(std::isfinite(mount.x) && std::isfinite(mount.y) && std::isfinite(mount.theta),
-          "sensor mount pose must be finite");
+  require(std::isfinite(mount.x) && std::isfinite(mount.y) && std::isfinite(mount.theta) &&
+              std::abs(mount.x) <= LineExtractor::kMaxCoordinate &&
+              std::abs(mount.y) <= LineExtractor::kMaxCoordinate,
+          "sensor mount pose must be finite and within 1e12 m");
 
   const double c = std::cos(mount.theta), s = std::sin(mount.theta);
+  // Upside down = rolled by pi about x: the sensor's y axis is the robot's -y, which mirrors the bearings.
   const double mirror = mount.upside_down ? -1.0 : 1.0;
   std::vector<Eigen::Vector2d> points;
   points.reserve(num_ranges);
+  if (beam_indices) {
+    beam_indices->clear();
+    beam_indices->reserve(num_ranges);
+  }
   for (std::size_t i = 0; i < num_ranges; ++i) {
     const double r = ranges[i];
     if (!std::isfinite(r) || r < g.range_min || r > g.range_max) continue;
     const double phi = mirror * (g.angle_min + static_cast<double>(i) * g.angle_increment);
     const double xs = r * std::cos(phi), ys = r * std::sin(phi);
     points.emplace_back(mount.x + c * xs - s * ys, mount.y + s * xs + c * ys);
+    if (beam_indices) beam_indices->push_back(static_cast<int>(i));
   }
   return points;
 }
@@ -71,6 +81,8 @@ LineSegment fit_line_tls(const Eigen::Vector2d* pts, int n, const Eigen::Vector2
                          double range_sigma) {
   LineSegment line;
   line.num_points = n;
+  line.first_index = 0;
+  line.last_index = n - 1;
   if (n < 2) return line;
   Eigen::Vector2d centroid = Eigen::Vector2d::Zero();
   for (int i = 0; i < n; ++i) centroid += pts[i];
@@ -93,32 +105,48 @@ LineSegment fit_line_tls(const Eigen::Vector2d* pts, int n, const Eigen::Vector2
   const Eigen::Vector2d normal(std::cos(alpha), std::sin(alpha));
   const Eigen::Vector2d direction(-normal(1), normal(0));
 
-  double sum_sq_residual = 0.0, sum_sq_along = 0.0, sum_sq_normal_noise = 0.0;
+  // First-order propagation: a normal offset e_i of point i moves the fit by
+  // d(alpha)/d(e_i) = -t_i / sum(t^2) and d(rho)/d(e_i) = 1/n + (direction . centroid) d(alpha)/d(e_i),
+  // t_i = direction . (p_i - centroid); e_i has variance (range_sigma cos(incidence_i))^2.
+  double sum_sq_residual = 0.0, sum_sq_along = 0.0, sum_var = 0.0, sum_var_t = 0.0, sum_var_t_sq = 0.0;
   for (int i = 0; i < n; ++i) {
     const double residual = normal.dot(pts[i]) - rho;
     sum_sq_residual += residual * residual;
-    const double along = direction.dot(pts[i] - centroid);
-    sum_sq_along += along * along;
+    const double t = direction.dot(pts[i] - centroid);
+    sum_sq_along += t * t;
     const Eigen::Vector2d beam = pts[i] - sensor_origin;
     const double beam_len = beam.norm();
     const double cos_incidence = beam_len > 1e-12 ? normal.dot(beam) / beam_len : 1.0;
-    sum_sq_normal_noise += range_sigma * range_sigma * cos_incidence * cos_incidence;
+    const double var = range_sigma * range_sigma * cos_incidence * cos_incidence;
+    sum_var += var;
+    sum_var_t += var * t;
+    sum_var_t_sq += var * t * t;
   }
-  // Normal noise per point: the range noise projected on the normal, or the residual spread (model error).
-  const double sigma_sq_model = sum_sq_normal_noise / n;
-  const double sigma_sq_residual = n > 2 ? sum_sq_residual / (n - 2) : 0.0;
-  const double sigma_sq = std::max({sigma_sq_model, sigma_sq_residual, 1e-12});
-  const double var_alpha = sigma_sq / std::max(sum_sq_along, 1e-12);
+  // Residuals wider than the range noise explains (model error, unmodelled noise) scale the covariance up.
+  const double var_residual = n > 2 ? sum_sq_residual / (n - 2) : 0.0;
+  const double scale = std::max(1.0, var_residual / std::max(sum_var / n, 1e-300));
   const double drho_dalpha = direction.dot(centroid);
+  double var_alpha, cov_e_alpha;
+  if (sum_sq_along > 1e-18) {
+    var_alpha = scale * sum_var_t_sq / (sum_sq_along * sum_sq_along);
+    cov_e_alpha = -scale * sum_var_t / (n * sum_sq_along);
+  } else {
+    var_alpha = kPi * kPi / 3.0;  // all points coincide: the direction is unknown (uniform on (-pi, pi])
+    cov_e_alpha = 0.0;
+  }
+  // Variance of the normal offset at the centroid, floored so that the matrix stays positive definite.
+  const double var_e = std::max(scale * sum_var / (static_cast<double>(n) * n), 1e-24);
   line.rho = rho;
   line.alpha = alpha;
-  line.covariance << sigma_sq / n + drho_dalpha * drho_dalpha * var_alpha, drho_dalpha * var_alpha,
-      drho_dalpha * var_alpha, var_alpha;
+  line.covariance << var_e + 2.0 * drho_dalpha * cov_e_alpha + drho_dalpha * drho_dalpha * var_alpha,
+      cov_e_alpha + drho_dalpha * var_alpha, cov_e_alpha + drho_dalpha * var_alpha, var_alpha;
   line.start = pts[0] - (normal.dot(pts[0]) - rho) * normal;
   line.end = pts[n - 1] - (normal.dot(pts[n - 1]) - rho) * normal;
   line.residual_rms = std::sqrt(sum_sq_residual / n);
   return line;
 }
+
+constexpr double LineExtractor::kMaxCoordinate;
 
 LineExtractor::LineExtractor(const LineExtractorConfig& config) : config_(config) {
   const auto& c = config_;
@@ -138,15 +166,44 @@ LineExtractor::LineExtractor(const LineExtractorConfig& config) : config_(config
 
 std::vector<LineSegment> LineExtractor::extract(const float* ranges, std::size_t num_ranges,
                                                 const ScanGeometry& geometry, const SensorMount& mount) const {
-  const auto points = scan_to_points(ranges, num_ranges, geometry, mount, config_.max_beams);
-  return extract_from_points(points, Eigen::Vector2d(mount.x, mount.y));
+  std::vector<int> beam_indices;
+  const auto points = scan_to_points(ranges, num_ranges, geometry, mount, config_.max_beams, &beam_indices);
+  // A full circle has no ends: a wall across its seam is one line (merged across it, first_index > last_index).
+  const bool closed = std::abs(geometry.angle_increment) * (static_cast<double>(num_ranges) + 0.5) >= 2.0 * kPi;
+  return extract_valid(points, beam_indices, Eigen::Vector2d(mount.x, mount.y), closed);
 }
 
 std::vector<LineSegment> LineExtractor::extract_from_points(const std::vector<Eigen::Vector2d>& points,
                                                             const Eigen::Vector2d& sensor_origin) const {
+  require(points.size() <= static_cast<std::size_t>(config_.max_beams),
+          "got " + std::to_string(points.size()) + " points, more than max_beams=" +
+              std::to_string(config_.max_beams));
+  require(sensor_origin.allFinite() && sensor_origin.cwiseAbs().maxCoeff() <= kMaxCoordinate,
+          "sensor origin must be finite and within 1e12 m");
+  std::vector<Eigen::Vector2d> valid;
+  std::vector<int> indices;
+  valid.reserve(points.size());
+  indices.reserve(points.size());
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    if (!points[i].allFinite()) continue;
+    require(points[i].cwiseAbs().maxCoeff() <= kMaxCoordinate, "point " + std::to_string(i) + " is beyond 1e12 m");
+    valid.push_back(points[i]);
+    indices.push_back(static_cast<int>(i));
+  }
+  return extract_valid(valid, indices, sensor_origin, /*closed=*/false);
+}
+
+std::vector<LineSegment> LineExtractor::extract_valid(const std::vector<Eigen::Vector2d>& points,
+                                                      const std::vector<int>& indices,
+                                                      const Eigen::Vector2d& sensor_origin, bool closed) const {
   if (static_cast<int>(points.size()) < config_.min_points) return {};
-  return config_.method == LineMethod::kRansac ? ransac(points, sensor_origin)
-                                               : split_and_merge(points, sensor_origin);
+  auto lines = config_.method == LineMethod::kRansac ? ransac(points, sensor_origin, closed)
+                                                     : split_and_merge(points, sensor_origin, closed);
+  for (auto& line : lines) {
+    line.first_index = indices[static_cast<std::size_t>(line.first_index)];
+    line.last_index = indices[static_cast<std::size_t>(line.last_index)];
+  }
+  return lines;
 }
 
 bool LineExtractor::keep(const LineSegment& line) const {
@@ -154,7 +211,7 @@ bool LineExtractor::keep(const LineSegment& line) const {
 }
 
 std::vector<LineSegment> LineExtractor::split_and_merge(const std::vector<Eigen::Vector2d>& points,
-                                                        const Eigen::Vector2d& sensor_origin) const {
+                                                        const Eigen::Vector2d& sensor_origin, bool closed) const {
   const int n = static_cast<int>(points.size());
   using Range = std::pair<int, int>;  // inclusive point indices [first, last]
 
@@ -168,11 +225,13 @@ std::vector<LineSegment> LineExtractor::split_and_merge(const std::vector<Eigen:
     }
   }
 
-  // 2. Split each cluster at its farthest point from the chord (explicit stack: no recursion depth limit).
+  // 2. Split each cluster at its farthest point k from the chord while that is farther than split_thres, into
+  // [first, k] and [k + 1, last] or [first, k - 1] and [k, last]: k goes with the side whose chord it is nearer
+  // (a corner point of the other wall would bias a short piece's fit). Explicit stack: no recursion depth limit;
+  // pieces come out in scan order.
   std::vector<Range> pieces;
   std::vector<Range> stack;
   for (const Range& cluster : clusters) {
-    if (cluster.second - cluster.first + 1 < 2) continue;
     stack.push_back(cluster);
     while (!stack.empty()) {
       const Range r = stack.back();
@@ -187,17 +246,26 @@ std::vector<LineSegment> LineExtractor::split_and_merge(const std::vector<Eigen:
         }
       }
       if (worst_index >= 0 && worst > config_.split_thres) {
-        stack.emplace_back(worst_index, r.second);  // popped after the left part: pieces stay in scan order
-        stack.emplace_back(r.first, worst_index);
+        const Eigen::Vector2d& p = points[worst_index];
+        const double left = chord_distance(p, points[r.first], points[worst_index - 1]);
+        const double right = chord_distance(p, points[worst_index + 1], points[r.second]);
+        const int split = left <= right ? worst_index : worst_index - 1;  // last index of the left part
+        stack.emplace_back(split + 1, r.second);
+        stack.emplace_back(r.first, split);
       } else {
         pieces.push_back(r);
       }
     }
   }
 
-  // 3. Merge consecutive pieces that are close, nearly parallel, and still one line within split_thres.
+  // 3. Merge consecutive pieces whose gap is below dist_thres and whose directions differ by less than ang_thres,
+  // when the joined fit still holds every point within split_thres (single points have no direction: never merged).
   auto fit = [&](const Range& r) {
-    return fit_line_tls(points.data() + r.first, r.second - r.first + 1, sensor_origin, config_.range_sigma);
+    LineSegment line = fit_line_tls(points.data() + r.first, r.second - r.first + 1, sensor_origin,
+                                    config_.range_sigma);
+    line.first_index = r.first;
+    line.last_index = r.second;
+    return line;
   };
   auto max_residual = [&](const Range& r, const LineSegment& line) {
     double worst = 0.0;
@@ -207,7 +275,7 @@ std::vector<LineSegment> LineExtractor::split_and_merge(const std::vector<Eigen:
   std::vector<std::pair<Range, LineSegment>> merged;
   for (const Range& piece : pieces) {
     LineSegment line = fit(piece);
-    if (!merged.empty()) {
+    if (!merged.empty() && line.num_points >= 2 && merged.back().second.num_points >= 2) {
       auto& previous = merged.back();
       const double gap = (points[piece.first] - points[previous.first.second]).norm();
       if (gap < config_.dist_thres &&
@@ -221,6 +289,26 @@ std::vector<LineSegment> LineExtractor::split_and_merge(const std::vector<Eigen:
       }
     }
     merged.emplace_back(piece, line);
+  }
+  if (closed && merged.size() >= 2) {  // the same test across the seam, from the last point to the first
+    auto& head = merged.front();
+    const auto& tail = merged.back();
+    if (head.second.num_points >= 2 && tail.second.num_points >= 2 &&
+        (points[0] - points[n - 1]).norm() < config_.dist_thres &&
+        orientation_difference(head.second.alpha, tail.second.alpha) < config_.ang_thres) {
+      std::vector<Eigen::Vector2d> joined(points.begin() + tail.first.first, points.end());
+      joined.insert(joined.end(), points.begin(), points.begin() + head.first.second + 1);
+      LineSegment line = fit_line_tls(joined.data(), static_cast<int>(joined.size()), sensor_origin,
+                                      config_.range_sigma);
+      double worst = 0.0;
+      for (const auto& p : joined) worst = std::max(worst, point_line_distance(p, line.rho, line.alpha));
+      if (worst <= config_.split_thres) {
+        line.first_index = tail.first.first;
+        line.last_index = head.first.second;
+        head = {Range(tail.first.first, head.first.second), line};
+        merged.pop_back();
+      }
+    }
   }
 
   std::vector<LineSegment> lines;

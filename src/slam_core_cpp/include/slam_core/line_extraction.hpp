@@ -1,7 +1,9 @@
 // Line extraction from one planar scan: split-and-merge (iterative end-point fit) and sequential RANSAC (PCL).
 //
 // Input: a LaserScan's ranges, beam i at angle angle_min + i * angle_increment in the sensor frame, and the sensor's
-// mount pose in the robot frame. NaN, +-inf, r < range_min and r > range_max are no-returns.
+// mount pose in the robot frame. NaN, +-inf, r < range_min and r > range_max are no-returns. A negative
+// angle_increment is a legal clockwise scan; zero, a fan wider than 2*pi, range_min >= range_max or more than
+// max_beams beams are refused (std::invalid_argument). An empty or all-invalid scan gives no lines.
 // Output: lines in the robot frame in Hessian normal form (rho, alpha): p . [cos alpha, sin alpha] = rho, rho >= 0,
 // alpha in (-pi, pi], each refit by total least squares with the 2x2 covariance of (rho, alpha), its endpoints
 // (projections of the first and last supporting points) and its support.
@@ -55,15 +57,22 @@ struct LineSegment {
   Eigen::Vector2d end = Eigen::Vector2d::Zero();       // [m] last supporting point projected on the line
   int num_points = 0;
   double residual_rms = 0.0;                           // [m] RMS point-to-line distance
+  // First and last supporting point: beam indices for extract(), point indices for extract_from_points().
+  // Split-and-merge supports every valid point between them; RANSAC its inliers among them. In a full-circle
+  // scan a line may run across the last beam to the first: then first_index > last_index.
+  int first_index = 0;
+  int last_index = 0;
 };
 
 /// Valid beams as points in the robot frame, in beam order; throws std::invalid_argument on absurd input.
+/// beam_indices, when given, receives each point's beam index.
 std::vector<Eigen::Vector2d> scan_to_points(const float* ranges, std::size_t num_ranges,
                                             const ScanGeometry& geometry, const SensorMount& mount,
-                                            int max_beams);
+                                            int max_beams, std::vector<int>* beam_indices = nullptr);
 
-/// Total-least-squares line through pts[0..n), with the covariance of (rho, alpha) for points whose noise is
-/// range_sigma along the beam from sensor_origin (or the fit's residual spread, whichever is larger).
+/// Total-least-squares line through pts[0..n), n >= 2, with the first-order covariance of (rho, alpha) for
+/// independent points whose noise is range_sigma along the beam from sensor_origin; when the residuals are wider
+/// than that model (model error), the covariance is scaled up to match them. Indices are 0 and n - 1.
 LineSegment fit_line_tls(const Eigen::Vector2d* pts, int n, const Eigen::Vector2d& sensor_origin,
                          double range_sigma);
 
@@ -77,15 +86,22 @@ class LineExtractor {
   std::vector<LineSegment> extract(const float* ranges, std::size_t num_ranges, const ScanGeometry& geometry,
                                    const SensorMount& mount) const;
 
-  /// Lines from points already in the robot frame, in scan order (used by extract()).
+  /// Lines from points already in the robot frame, in scan order. Non-finite points are no-returns; coordinates
+  /// beyond kMaxCoordinate are refused (std::invalid_argument).
   std::vector<LineSegment> extract_from_points(const std::vector<Eigen::Vector2d>& points,
                                                const Eigen::Vector2d& sensor_origin) const;
 
+  static constexpr double kMaxCoordinate = 1e12;  // [m] keeps every sum of squares finite
+
  private:
+  /// Lines from valid points; indices[k] is point k's index reported in first_index / last_index.
+  /// closed: the points go round a full circle, the last one next to the first.
+  std::vector<LineSegment> extract_valid(const std::vector<Eigen::Vector2d>& points, const std::vector<int>& indices,
+                                         const Eigen::Vector2d& sensor_origin, bool closed) const;
   std::vector<LineSegment> split_and_merge(const std::vector<Eigen::Vector2d>& points,
-                                           const Eigen::Vector2d& sensor_origin) const;
-  std::vector<LineSegment> ransac(const std::vector<Eigen::Vector2d>& points,
-                                  const Eigen::Vector2d& sensor_origin) const;
+                                           const Eigen::Vector2d& sensor_origin, bool closed) const;
+  std::vector<LineSegment> ransac(const std::vector<Eigen::Vector2d>& points, const Eigen::Vector2d& sensor_origin,
+                                  bool closed) const;
   bool keep(const LineSegment& line) const;
 
   LineExtractorConfig config_;
