@@ -54,6 +54,7 @@ void init_ekf(py::module_& m) {
       .def_readwrite("initial_sigma_xy", &EkfConfig::initial_sigma_xy)
       .def_readwrite("initial_sigma_theta", &EkfConfig::initial_sigma_theta)
       .def_readwrite("gate_confidence", &EkfConfig::gate_confidence)
+      .def_readwrite("new_feature_confidence", &EkfConfig::new_feature_confidence)
       .def_readwrite("association", &EkfConfig::association)
       .def_readwrite("jcbb_max_nodes", &EkfConfig::jcbb_max_nodes)
       .def_readwrite("min_observations", &EkfConfig::min_observations)

@@ -113,6 +113,8 @@ EkfSlam::EkfSlam(const EkfConfig& c, const Pose2& initial_pose) : config_(c) {
   require(nonneg(c.initial_sigma_xy), "initial_sigma_xy must be finite and >= 0");
   require(nonneg(c.initial_sigma_theta), "initial_sigma_theta must be finite and >= 0");
   require(finite_probability(c.gate_confidence), "gate_confidence must be in (0, 1)");
+  require(finite_probability(c.new_feature_confidence) && c.new_feature_confidence >= c.gate_confidence,
+          "new_feature_confidence must be in [gate_confidence, 1)");
   require(c.association == Association::kNearestNeighbour || c.association == Association::kJcbb,
           "association must be nearest_neighbour or jcbb");
   require(c.jcbb_max_nodes >= 1, "jcbb_max_nodes must be >= 1");
@@ -133,6 +135,7 @@ EkfSlam::EkfSlam(const EkfConfig& c, const Pose2& initial_pose) : config_(c) {
   require(nonneg(c.var_floor_alpha), "var_floor_alpha must be finite and >= 0");
   require(c.max_features >= 0, "max_features must be >= 0");
   gate_ = chi2_quantile_even(2, c.gate_confidence);
+  new_gate_ = chi2_quantile_even(2, c.new_feature_confidence);
   merge_gate_ = chi2_quantile_even(2, c.merge_confidence);
   reset(initial_pose);
 }

@@ -272,15 +272,15 @@ ObserveResult EkfSlam::observe(const std::vector<LineSegment>& lines, const View
   const Pose2 prior_pose = x_.head<3>();
   const Eigen::Matrix3d P_rr = P_.topLeftCorner<3, 3>();
   std::vector<Candidate> gated;
-  std::vector<char> in_gate(static_cast<std::size_t>(num_obs), 0);
+  std::vector<char> near_feature(static_cast<std::size_t>(num_obs), 0);
   for (int i = 0; i < num_obs; ++i) {
     const Eigen::Vector2d a = to_map(prior_pose, obs[i].end0), b = to_map(prior_pose, obs[i].end1);
     for (int j = 0; j < num_features(); ++j) {
       Candidate c = linearize(obs[i], i, j, P_rr);
-      if (!(c.d2 < gate_)) continue;
+      if (!(c.d2 < new_gate_)) continue;
       if (!overlaps(a, b, x_.segment<2>(3 + 2 * j), features_[j].end0, features_[j].end1)) continue;
-      in_gate[i] = 1;
-      gated.push_back(c);
+      near_feature[i] = 1;
+      if (c.d2 < gate_) gated.push_back(c);
     }
   }
   const std::vector<Candidate> pairs =
@@ -336,12 +336,12 @@ ObserveResult EkfSlam::observe(const std::vector<LineSegment>& lines, const View
     remove_features(prune);
   }
 
-  // 4. Lines outside every gate: tentative candidates (map frame), promoted after min_observations sightings.
+  // 4. Lines far from every feature: tentative candidates (map frame), promoted after min_observations sightings.
   std::vector<NewFeature> news;
   std::vector<int> free_lines;
   for (int i = 0; i < num_obs; ++i) {
     if (matched[i]) continue;
-    if (in_gate[i]) {
+    if (near_feature[i]) {
       res.rejected_lines.push_back(i);
     } else {
       free_lines.push_back(i);

@@ -29,6 +29,8 @@ struct EkfConfig {
   double initial_sigma_xy = 0.0;     // [m] standard deviation of the initial x and y (0: the map frame is the start)
   double initial_sigma_theta = 0.0;  // [rad] standard deviation of the initial heading
   double gate_confidence = 0.95;     // chi^2 gate probability, 2 dof per line: 0.95 -> 5.991
+  double new_feature_confidence = 0.999;  // an unmatched line this close (chi^2 13.8) to a feature is rejected, not
+                                          // added: the 5 % of true matches outside the gate would duplicate walls
   Association association = Association::kNearestNeighbour;
   int jcbb_max_nodes = 5000;         // JCBB search-tree nodes per scan (bounds the work; best so far is kept)
   int min_observations = 3;          // sightings before a tentative line becomes a state feature (1: at once)
@@ -63,7 +65,7 @@ struct ObserveResult {
   std::vector<double> mahalanobis_sq;      // D^2 of each match
   int num_new_tentative = 0;
   std::vector<std::int64_t> promoted_ids;  // tentative lines that entered the state this scan (their new ids)
-  std::vector<int> rejected_lines;         // inside some gate but not taken (mutual exclusion, JCBB, caps)
+  std::vector<int> rejected_lines;         // near a feature but not matched (gate, exclusion, JCBB), or caps
   int num_merged = 0;
   int num_pruned = 0;
 };
@@ -194,6 +196,7 @@ class EkfSlam {
 
   EkfConfig config_;
   double gate_;        // chi^2 gate for one line
+  double new_gate_;    // no new feature from a line with a feature inside this
   double merge_gate_;  // chi^2 gate for the merge test
   Eigen::VectorXd x_;
   Eigen::MatrixXd P_;

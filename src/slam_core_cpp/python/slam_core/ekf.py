@@ -32,6 +32,8 @@ class EkfConfig:
     initial_sigma_xy: float = 0.0  # [m] std of the initial x, y (0: the map frame is the start pose)
     initial_sigma_theta: float = 0.0  # [rad] std of the initial heading
     gate_confidence: float = 0.95  # chi^2 gate probability, 2 dof per line (0.95 -> 5.991)
+    new_feature_confidence: float = 0.999  # unmatched lines this close (chi^2 13.8) to a feature are rejected, not
+    # added: the 5 % of true matches that fall outside the gate would otherwise duplicate walls
     association: str = "nearest_neighbour"  # "nearest_neighbour" (with mutual exclusion) | "jcbb"
     jcbb_max_nodes: int = 5000  # JCBB search-tree nodes per scan (bounds the work)
     min_observations: int = 3  # sightings before a tentative line enters the state (1: at once)
@@ -70,7 +72,7 @@ class ObserveResult(NamedTuple):
     mahalanobis_sq: np.ndarray  # (k,) D^2 of each match
     num_new_tentative: int  # lines that started a tentative candidate
     promoted_ids: np.ndarray  # ids of features that entered the state this scan
-    rejected_lines: np.ndarray  # inside a gate but not taken (mutual exclusion, JCBB), or no room (caps)
+    rejected_lines: np.ndarray  # near a feature (new_feature_confidence) but not matched, or no room (caps)
     num_merged: int
     num_pruned: int
 

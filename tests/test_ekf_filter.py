@@ -1,0 +1,351 @@
+"""EKF line-SLAM behaviour: prediction, data association cases, bookkeeping (tentative, extents, pruning, merging),
+bad input, long-run covariance health, save/load."""
+import math
+
+import numpy as np
+import pytest
+
+from slam_core import LineSet
+from slam_core.ekf import EkfConfig, EkfSlam, ViewCone
+
+R_DEFAULT = np.diag([1e-4, 1e-4])  # [m^2], [rad^2]
+
+
+def lines(rows, R=R_DEFAULT):
+    """rows: (rho, alpha, [[x0, y0], [x1, y1]]) robot frame."""
+    n = len(rows)
+    return LineSet(np.array([r[0] for r in rows], float), np.array([r[1] for r in rows], float),
+                   np.array([R] * n, float).reshape(n, 2, 2), np.array([r[2] for r in rows], float).reshape(n, 2, 2),
+                   np.full(n, 50), np.zeros(n))
+
+
+def wall_x(rho, y0=-1.0, y1=1.0):
+    """Wall x = rho ahead (alpha = 0) in the robot frame."""
+    return (rho, 0.0, [[rho, y0], [rho, y1]])
+
+
+def wrap(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def immediate(**kw):
+    return EkfConfig(min_observations=1, **kw)
+
+
+def assert_symmetric_psd(P):
+    np.testing.assert_array_equal(P, P.T)
+    assert np.linalg.eigvalsh(P).min() >= -1e-12 * max(1.0, np.abs(P).max())
+
+
+def test_standing_still_does_not_grow_pose_covariance():
+    slam = EkfSlam(EkfConfig(initial_sigma_xy=0.1, initial_sigma_theta=0.05))
+    slam.observe(lines([wall_x(2.0), (1.5, math.pi / 2, [[-1, 1.5], [1, 1.5]])]))
+    P0 = slam.covariance
+    for _ in range(10000):
+        slam.predict(np.zeros(3))
+    np.testing.assert_array_equal(slam.covariance, P0)
+
+
+def test_prediction_grows_with_distance_and_only_touches_robot_rows():
+    slam = EkfSlam(immediate())
+    slam.observe(lines([wall_x(2.0), (1.5, math.pi / 2, [[-1, 1.5], [1, 1.5]])]))
+    P0 = slam.covariance
+    slam.predict([0.5, 0.0, 0.1])
+    P1 = slam.covariance
+    np.testing.assert_array_equal(P1[3:, 3:], P0[3:, 3:])
+    assert P1[0, 0] > P0[0, 0] and P1[2, 2] > P0[2, 2]
+    np.testing.assert_allclose(slam.pose, [0.5, 0.0, 0.1])
+
+
+def test_features_tentative_until_min_observations_then_promoted():
+    slam = EkfSlam(EkfConfig(min_observations=3))
+    obs = lines([wall_x(2.0)])
+    r1, r2 = slam.observe(obs), slam.observe(obs)
+    assert (r1.num_new_tentative, slam.num_features, slam.num_tentative) == (1, 0, 1)
+    assert r2.num_new_tentative == 0 and len(r2.promoted_ids) == 0
+    r3 = slam.observe(obs)
+    assert list(r3.promoted_ids) == [slam.features().ids[0]]
+    assert (slam.num_features, slam.num_tentative) == (1, 0)
+    r4 = slam.observe(obs)
+    assert list(r4.matched_feature_ids) == list(r3.promoted_ids) and slam.num_matched_last == 1
+
+
+def test_extents_grow_from_matched_segments_in_map_frame():
+    slam = EkfSlam(immediate(), initial_pose=(1.0, 2.0, math.pi / 2))
+    slam.observe(lines([wall_x(2.0, -1.0, 1.0)]))  # the wall y = 4, x in [0, 2]
+    slam.observe(lines([wall_x(2.0, -3.0, 0.0)]))  # ... seen further to the right: x up to 4
+    ext = slam.features().extents[0]
+    np.testing.assert_allclose(sorted(ext[:, 0]), [0.0, 4.0], atol=1e-6)
+    np.testing.assert_allclose(ext[:, 1], [4.0, 4.0], atol=1e-6)
+
+
+def test_parallel_walls_30cm_apart_are_kept_apart():
+    slam = EkfSlam(immediate())
+    slam.observe(lines([wall_x(2.0), wall_x(2.3)]))
+    assert slam.num_features == 2
+    ids = slam.features().ids
+    for k in range(20):
+        slam.predict([0.05, 0.0, 0.0])
+        d = 0.05 * (k + 1)
+        res = slam.observe(lines([wall_x(2.3 - d + 0.005), wall_x(2.0 - d - 0.005)]))
+        np.testing.assert_array_equal(res.matched_lines, [0, 1] if res.matched_lines[0] == 0 else [1, 0])
+        assert dict(zip(res.matched_lines, res.matched_feature_ids)) == {0: ids[1], 1: ids[0]}
+    assert slam.num_features == 2
+    np.testing.assert_allclose(sorted(slam.features().rho), [2.0, 2.3], atol=0.01)
+
+
+def test_two_observations_compete_for_one_feature_smallest_d2_wins():
+    slam = EkfSlam(immediate())
+    slam.observe(lines([wall_x(2.0)]))
+    res = slam.observe(lines([wall_x(2.012), wall_x(2.004)]))
+    assert list(res.matched_lines) == [1] and list(res.rejected_lines) == [0]
+    assert slam.num_features == 1 and slam.num_tentative == 0
+
+
+def test_corridor_seen_from_both_ends_keeps_one_feature_per_wall():
+    slam = EkfSlam(immediate())
+    corridor = [(1.0, math.pi / 2, [[0.0, 1.0], [8.0, 1.0]]), (1.0, -math.pi / 2, [[0.0, -1.0], [8.0, -1.0]]),
+                (8.0, 0.0, [[8.0, -1.0], [8.0, 1.0]])]
+    slam.observe(lines(corridor))
+    ids = slam.features().ids.copy()
+    for _ in range(7):
+        slam.predict([1.0, 0.0, 0.0])
+    slam.predict([0.0, 0.0, math.pi])  # at x = 7, looking back
+    # Now the wall y = +1 is on the robot's right (alpha -pi/2), y = -1 on its left, the end wall x = 8 behind.
+    back = [(1.0, -math.pi / 2, [[1.0, -1.0], [-7.0, -1.0]]), (1.0, math.pi / 2, [[1.0, 1.0], [-7.0, 1.0]]),
+            (1.0, math.pi, [[-1.0, 1.0], [-1.0, -1.0]])]
+    res = slam.observe(lines(back))
+    assert dict(zip(res.matched_lines, res.matched_feature_ids)) == {0: ids[0], 1: ids[1], 2: ids[2]}
+    assert slam.num_features == 3 and res.num_new_tentative == 0
+
+
+def test_wall_after_a_180_degree_turn_is_the_same_feature():
+    slam = EkfSlam(immediate())
+    slam.observe(lines([wall_x(3.0)]))
+    fid = slam.features().ids[0]
+    slam.predict([0.0, 0.0, math.pi])
+    res = slam.observe(lines([(3.0, math.pi, [[-3.0, 1.0], [-3.0, -1.0]])]))
+    assert list(res.matched_feature_ids) == [fid] and slam.num_features == 1
+    slam.predict([0.0, 0.0, math.pi])
+    assert list(slam.observe(lines([wall_x(3.0)])).matched_feature_ids) == [fid]
+
+
+@pytest.mark.parametrize("association", ["nearest_neighbour", "jcbb"])
+def test_feature_at_alpha_near_pi_matches_from_both_sides_of_the_cut(association):
+    slam = EkfSlam(immediate(association=association))
+    slam.observe(lines([(2.0, math.pi - 0.002, [[-2.0, 1.0], [-2.0, -1.0]])]))
+    for k in range(10):
+        a = math.pi - 0.002 if k % 2 else -math.pi + 0.002
+        res = slam.observe(lines([(2.0, a, [[-2.0, 1.0], [-2.0, -1.0]])]))
+        assert len(res.matched_lines) == 1 and res.mahalanobis_sq[0] < 1.0
+    f = slam.features()
+    assert len(f) == 1 and -math.pi < f.alpha[0] <= math.pi
+    assert abs(wrap(f.alpha[0] - math.pi)) < 1e-3
+
+
+def test_collinear_wall_beyond_the_extent_margin_is_a_new_feature():
+    slam = EkfSlam(immediate(extent_margin=0.5))
+    slam.observe(lines([wall_x(2.0, -1.0, 1.0)]))
+    res = slam.observe(lines([wall_x(2.0, 2.0, 4.0)]))  # same line, other side of a 1 m door
+    assert len(res.matched_lines) == 0 and slam.num_features == 2
+    res = slam.observe(lines([wall_x(2.0, 1.2, 1.8)]))  # within the margin of the first
+    assert len(res.matched_lines) == 1
+
+
+@pytest.mark.parametrize("association", ["nearest_neighbour", "jcbb"])
+def test_jcbb_resolves_parallel_walls_that_fool_nearest_neighbour(association):
+    # Walls x = 2.0 and x = 2.3; after 1 m of uncertain motion (sigma_x 0.1 m) the robot really moved 0.84 m. Line 0
+    # (x = 2.0) is individually closer to the x = 2.3 wall's prediction: NN takes that and loses line 1; JCBB finds
+    # the jointly compatible pairing (a common 0.16 m shift).
+    slam = EkfSlam(immediate(association=association, motion_k_d=0.01))
+    slam.observe(lines([wall_x(2.0), wall_x(2.3)]))
+    ids = slam.features().ids
+    slam.predict([1.0, 0.0, 0.0])
+    res = slam.observe(lines([wall_x(1.16), wall_x(1.46)]))
+    pairs = dict(zip(res.matched_lines, res.matched_feature_ids))
+    if association == "jcbb":
+        assert pairs == {0: ids[0], 1: ids[1]} and len(res.rejected_lines) == 0
+        assert slam.pose[0] == pytest.approx(0.84, abs=0.01)
+    else:
+        assert pairs == {0: ids[1]} and list(res.rejected_lines) == [1]
+
+
+def test_pruning_of_features_predicted_visible_but_never_matched():
+    slam = EkfSlam(immediate(prune_miss_limit=3))
+    slam.observe(lines([wall_x(2.0), (1.5, math.pi / 2, [[-1, 1.5], [1, 1.5]])]))
+    view = ViewCone(0.0, 0.0, 0.0, math.radians(30), 5.0)  # sees the wall ahead, not the one to the left
+    total = 0
+    for _ in range(3):
+        total += slam.observe(lines([(1.5, math.pi / 2, [[-1, 1.5], [1, 1.5]])]), view=view).num_pruned
+    assert total == 1 and slam.num_features == 1
+    assert abs(slam.features().alpha[0] - math.pi / 2) < 1e-6
+
+
+def test_merge_of_the_same_wall_added_twice():
+    slam = EkfSlam(immediate(initial_sigma_xy=0.5, merge_enabled=True))
+    slam.observe(lines([wall_x(2.0)]))
+    snap = slam.get_snapshot()
+    # Duplicate feature 0 as a second, uncorrelated copy 3 cm away (what a missed loop closure leaves).
+    P = snap["covariance"]
+    n = P.shape[0]
+    P2 = np.zeros((n + 2, n + 2))
+    P2[:n, :n] = P
+    P2[n:, n:] = P[3:5, 3:5]
+    snap.update(state=np.concatenate([snap["state"], [2.03, 0.0]]), covariance=P2,
+                feature_ids=np.array([0, 7]), feature_extents=np.vstack([snap["feature_extents"]] * 2),
+                feature_hits=np.array([1, 1]), feature_misses=np.array([0, 0]), next_id=np.array(8))
+    slam.set_snapshot(snap)
+    assert slam.num_features == 2
+    res = slam.observe(lines([wall_x(2.01)]))
+    assert res.num_merged == 1 and slam.num_features == 1
+    assert_symmetric_psd(slam.covariance)
+    assert abs(slam.features().rho[0] - 2.01) < 0.03
+
+
+def test_no_merge_of_distinct_parallel_walls():
+    slam = EkfSlam(immediate(merge_enabled=True, initial_sigma_xy=0.05))
+    slam.observe(lines([wall_x(2.0), wall_x(2.3)]))
+    for _ in range(5):
+        assert slam.observe(lines([wall_x(2.0), wall_x(2.3)])).num_merged == 0
+    assert slam.num_features == 2
+
+
+def test_max_features_caps_the_state():
+    slam = EkfSlam(immediate(max_features=2))
+    res = slam.observe(lines([wall_x(2.0), (1.5, math.pi / 2, [[-1, 1.5], [1, 1.5]]),
+                              (1.5, -math.pi / 2, [[-1, -1.5], [1, -1.5]])]))
+    assert slam.num_features == 2 and list(res.rejected_lines) == [2]
+
+
+@pytest.mark.parametrize("bad", [
+    lambda: lines([wall_x(2.01), (float("nan"), 0.0, [[2, -1], [2, 1]])]),
+    lambda: lines([wall_x(2.01), (2.0, float("inf"), [[2, -1], [2, 1]])]),
+    lambda: lines([wall_x(2.01), wall_x(2.0)], R=np.array([[np.nan, 0], [0, 1e-4]])),
+    lambda: lines([wall_x(2.01), (2.0, 0.0, [[np.nan, -1], [2, 1]])]),
+])
+def test_bad_lines_raise_and_leave_the_filter_unchanged(bad):
+    slam = EkfSlam(immediate(initial_sigma_xy=0.1))
+    slam.observe(lines([wall_x(2.0)]))
+    before = slam.get_snapshot()
+    with pytest.raises(ValueError):
+        slam.observe(bad())  # the first line is valid and would match: nothing of it may be applied
+    after = slam.get_snapshot()
+    for k in before:
+        np.testing.assert_array_equal(before[k], after[k], err_msg=k)
+
+
+def test_singular_measurement_noise_raises_with_a_clear_message():
+    slam = EkfSlam(immediate(var_floor_rho=0.0, var_floor_alpha=0.0))
+    with pytest.raises(ValueError, match="not positive definite"):
+        slam.observe(lines([wall_x(2.0)], R=np.zeros((2, 2))))
+    assert slam.num_features == 0 and slam.num_tentative == 0
+
+
+def test_non_finite_increment_raises_and_leaves_state():
+    slam = EkfSlam(immediate())
+    slam.predict([0.1, 0.0, 0.0])
+    for u in ([np.nan, 0, 0], [0, np.inf, 0], [0, 0, -np.inf]):
+        with pytest.raises(ValueError, match="NaN or inf"):
+            slam.predict(u)
+    with pytest.raises(ValueError):
+        slam.predict([0.1, 0.0])
+    np.testing.assert_array_equal(slam.pose, [0.1, 0.0, 0.0])
+
+
+def test_empty_scan_is_a_no_op_update():
+    slam = EkfSlam(immediate(initial_sigma_xy=0.1))
+    slam.observe(lines([wall_x(2.0)]))
+    x, P = slam.state, slam.covariance
+    res = slam.observe(lines([]), view=ViewCone(0, 0, 0, math.pi, 10.0))
+    assert len(res.matched_lines) == 0 and res.num_pruned == 0 and slam.num_matched_last == 0
+    np.testing.assert_array_equal(slam.state, x)
+    np.testing.assert_array_equal(slam.covariance, P)
+
+
+def test_bad_config_raises_naming_the_field():
+    for kw, name in [(dict(gate_confidence=1.0), "gate_confidence"), (dict(min_observations=0), "min_observations"),
+                     (dict(constant_var_rho=0.0), "constant_var_rho"), (dict(motion_k_d=-1.0), "motion_k_d")]:
+        with pytest.raises(ValueError, match=name):
+            EkfSlam(EkfConfig(**kw))
+    with pytest.raises(KeyError):
+        EkfSlam(EkfConfig(association="icp"))
+
+
+def test_constant_measurement_noise_uses_variances():
+    slam = EkfSlam(immediate(measurement_noise="constant", constant_var_rho=0.04, constant_var_alpha=0.01,
+                             var_floor_rho=0.0, var_floor_alpha=0.0))
+    slam.observe(lines([wall_x(2.0)], R=np.eye(2) * 1e-6))  # ignored in constant mode
+    np.testing.assert_allclose(slam.features().covariance[0], np.diag([0.04, 0.01]), atol=1e-12)
+
+
+def test_floor_and_inflation_of_line_noise():
+    slam = EkfSlam(immediate(noise_inflation=4.0, var_floor_rho=1e-3, var_floor_alpha=0.0))
+    slam.observe(lines([wall_x(2.0)], R=np.diag([1e-5, 1e-4])))
+    np.testing.assert_allclose(slam.features().covariance[0], np.diag([1e-3, 4e-4]), atol=1e-15)
+
+
+def test_entropy_of_the_pose_gaussian():
+    slam = EkfSlam(EkfConfig(initial_sigma_xy=0.1, initial_sigma_theta=0.05))
+    expected = 0.5 * math.log((2 * math.pi * math.e) ** 3 * 0.01 * 0.01 * 0.0025)
+    assert slam.entropy == pytest.approx(expected, rel=1e-12)
+    assert EkfSlam(EkfConfig()).entropy == -math.inf
+
+
+def test_covariance_symmetric_psd_after_10000_updates():
+    rng = np.random.default_rng(0)
+    # A 1-in-1000 line outside the new-feature gate starts a duplicate, which pruning removes again.
+    slam = EkfSlam(EkfConfig(min_observations=1, prune_miss_limit=5))
+    view = ViewCone(0.0, 0.0, 0.0, math.pi, 10.0)
+    walls = [(3.0, 0.0), (2.0, math.pi / 2), (2.5, math.pi), (1.5, -math.pi / 2), (4.0, 0.7)]
+    pose = np.zeros(3)
+    for k in range(10000):
+        if k:
+            slam.predict([0.0, 0.0, 0.01])
+            pose[2] = wrap(pose[2] + 0.01)
+        obs = []
+        for rho, alpha in walls:
+            a = wrap(alpha - pose[2])
+            obs.append((rho + 0.01 * rng.standard_normal(), wrap(a + 0.01 * rng.standard_normal()),
+                        [[rho * math.cos(a) + 5 * math.sin(a), rho * math.sin(a) - 5 * math.cos(a)],
+                         [rho * math.cos(a) - 5 * math.sin(a), rho * math.sin(a) + 5 * math.cos(a)]]))
+        slam.observe(lines(obs), view=view)
+    assert len(walls) <= slam.num_features <= len(walls) + 2 and slam.num_matched_last == len(walls)
+    assert_symmetric_psd(slam.covariance)
+    assert np.all(np.isfinite(slam.state))
+
+
+def test_save_load_roundtrip(tmp_path):
+    slam = EkfSlam(EkfConfig(min_observations=2, initial_sigma_xy=0.1), initial_pose=(1.0, -1.0, 0.3))
+    slam.observe(lines([wall_x(2.0), (1.5, math.pi / 2, [[-1, 1.5], [1, 1.5]])]))
+    slam.observe(lines([wall_x(2.0)]))
+    slam.predict([0.2, 0.0, 0.05])
+    path = tmp_path / "filter.npz"
+    slam.save(path)
+    assert list(tmp_path.iterdir()) == [path]  # the temp file was renamed, not left behind
+    loaded = EkfSlam.load(path)
+    assert loaded.config == slam.config
+    a, b = slam.get_snapshot(), loaded.get_snapshot()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    scan = lines([(1.8, 0.0, [[1.8, -1], [1.8, 1]]), (1.5, math.pi / 2, [[-1, 1.5], [1, 1.5]])])
+    r1, r2 = slam.observe(scan), loaded.observe(scan)
+    np.testing.assert_array_equal(r1.matched_feature_ids, r2.matched_feature_ids)
+    np.testing.assert_array_equal(slam.state, loaded.state)
+
+
+def test_set_snapshot_rejects_inconsistent_arrays():
+    slam = EkfSlam(immediate())
+    slam.observe(lines([wall_x(2.0)]))
+    snap = slam.get_snapshot()
+    bad = dict(snap, covariance=snap["covariance"][:3, :3])
+    with pytest.raises(ValueError, match="covariance"):
+        slam.set_snapshot(bad)
+    assert slam.num_features == 1
+
+
+def test_reset():
+    slam = EkfSlam(immediate())
+    slam.observe(lines([wall_x(2.0)]))
+    slam.reset((1.0, 2.0, 4.0))
+    np.testing.assert_allclose(slam.pose, [1.0, 2.0, wrap(4.0)])
+    assert slam.num_features == 0 and slam.state.shape == (3,)
