@@ -1,0 +1,93 @@
+"""Log-odds occupancy grid in the map frame, exported like slam_gmapping's nav_msgs/OccupancyGrid.
+
+Cell (ix, iy) covers x in [origin_x + ix * resolution, origin_x + (ix + 1) * resolution) (same in y); data is
+row-major, index iy * width + ix, origin = lower-left corner of cell (0, 0), identity orientation. Export: -1 never
+observed, 100 where P(occ) > occ_thresh, else 0.
+
+Each scan updates a cell at most once: hit cells by log_odds_hit, cells a beam crosses (exact traversal, end cell
+excluded) and no beam of this scan hit by log_odds_miss, clamped to [log_odds_min, log_odds_max]. Beams longer than
+max_urange are free up to it without a hit; no-returns (NaN, +inf, > range_max) free up to no_return_clear_range
+(0 = ignored); -inf ("too close", REP 117) and r < range_min are ignored. The grid grows by grow_margin when a scan
+leaves it (old cells keep their world coordinates, the origin moves) unless that would exceed max_cells.
+"""
+import dataclasses
+from typing import NamedTuple, Tuple
+
+import numpy as np
+
+from slam_core import _core
+from slam_core._cpp import to_cpp
+
+
+@dataclasses.dataclass(frozen=True)
+class GridConfig:
+    resolution: float = 0.05  # [m] cell side (GMapping's delta)
+    xmin: float = -10.0  # [m] initial extent in the map frame (grows when scans leave it)
+    ymin: float = -10.0  # [m]
+    xmax: float = 10.0  # [m]
+    ymax: float = 10.0  # [m]
+    max_urange: float = 8.0  # [m] longer beams are free up to here, without a hit
+    no_return_clear_range: float = 0.0  # [m] no-return beams clear free space this far (0 = off)
+    log_odds_hit: float = 2.0  # added to a hit cell (P = 0.88)
+    log_odds_miss: float = -1.2  # below logit(0.25) = -1.10: one free look exports 0, like GMapping's counts
+    log_odds_min: float = -4.0  # clamps keep cells able to change within a few scans
+    log_odds_max: float = 4.0
+    occ_thresh: float = 0.25  # P(occ) above this exports as 100 (GMapping's occ_thresh)
+    grow_margin: float = 5.0  # [m] extra extent added beyond a scan that leaves the grid
+    max_cells: int = 16777216  # growth beyond this many cells is refused (4096^2 cells, 128 MB)
+    max_beams: int = 100000  # scans with more beams are refused with ValueError
+
+    def to_cpp(self):
+        return to_cpp(self, _core.GridConfig)
+
+
+class GridInfo(NamedTuple):
+    width: int  # cells along x
+    height: int  # cells along y
+    resolution: float  # [m]
+    origin_x: float  # [m] lower-left corner of cell (0, 0) in the map frame
+    origin_y: float  # [m]
+
+
+class IntegrateResult(NamedTuple):
+    grown: bool  # the extent grew: read info again (origin and size changed)
+    growth_refused: bool  # the scan left the grid and growing would exceed max_cells: those parts were dropped
+
+
+class OccupancyGrid:
+    """Raises ValueError for a bad config or absurd scans (non-finite pose, zero increment, too many beams,
+    range_min >= range_max); NaN/inf ranges are no-returns."""
+
+    def __init__(self, config: GridConfig = GridConfig()):
+        self.config = config
+        self._impl = _core.OccupancyGrid(config.to_cpp())
+
+    def integrate_scan(self, pose: Tuple[float, float, float], ranges, angle_min: float, angle_increment: float,
+                       range_min: float, range_max: float,
+                       sensor_pose: Tuple[float, float, float] = (0.0, 0.0, 0.0),
+                       upside_down: bool = False) -> IntegrateResult:
+        """pose (x [m], y [m], theta [rad]) of the robot in the map frame; ranges [m], beam i at
+        angle_min + i * angle_increment [rad] in the sensor frame; sensor_pose (x, y, theta) in the robot frame."""
+        x, y, theta = pose
+        mx, my, mtheta = sensor_pose
+        grown, refused = self._impl.integrate_scan(
+            float(x), float(y), float(theta), np.asarray(ranges, dtype=np.float32), float(angle_min),
+            float(angle_increment), float(range_min), float(range_max), float(mx), float(my), float(mtheta),
+            bool(upside_down))
+        return IntegrateResult(grown, refused)
+
+    @property
+    def info(self) -> GridInfo:
+        return GridInfo(*self._impl.info())
+
+    def to_ros_data(self) -> np.ndarray:
+        """nav_msgs/OccupancyGrid.data: int8 (height * width,), row-major, values -1 / 0 / 100."""
+        return self._impl.to_ros_data()
+
+    def log_odds(self) -> np.ndarray:
+        """(height, width) float32 copy; 0 where never observed."""
+        return self._impl.log_odds()
+
+    def reset(self) -> None:
+        """Back to the configured extent, every cell unknown."""
+        self._impl.reset()

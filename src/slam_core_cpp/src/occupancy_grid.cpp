@@ -1,0 +1,247 @@
+#include "slam_core/occupancy_grid.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+#include <string>
+
+namespace slam_core {
+namespace {
+
+void require(bool ok, const std::string& what) {
+  if (!ok) throw std::invalid_argument(what);
+}
+
+constexpr double kMaxAbsCoordinate = 1e9;  // [m] keeps cell indices far from int64 overflow
+
+struct Beam {
+  double end_x, end_y;  // end point in cell units (cell (i, j) spans [i, i + 1) x [j, j + 1))
+  bool hit;
+};
+
+std::int64_t floor_cell(double c) { return static_cast<std::int64_t>(std::floor(c)); }
+
+}  // namespace
+
+OccupancyGrid::OccupancyGrid(const GridConfig& config) : config_(config) {
+  const auto& c = config_;
+  require(std::isfinite(c.resolution) && c.resolution > 0.0, "resolution must be > 0");
+  require(std::isfinite(c.xmin) && std::isfinite(c.xmax) && c.xmax > c.xmin, "need xmin < xmax");
+  require(std::isfinite(c.ymin) && std::isfinite(c.ymax) && c.ymax > c.ymin, "need ymin < ymax");
+  require(std::abs(c.xmin) < kMaxAbsCoordinate && std::abs(c.xmax) < kMaxAbsCoordinate &&
+              std::abs(c.ymin) < kMaxAbsCoordinate && std::abs(c.ymax) < kMaxAbsCoordinate,
+          "extent must lie within 1e9 m of the origin");
+  require(std::isfinite(c.max_urange) && c.max_urange > 0.0, "max_urange must be > 0");
+  require(std::isfinite(c.no_return_clear_range) && c.no_return_clear_range >= 0.0,
+          "no_return_clear_range must be >= 0");
+  require(std::isfinite(c.log_odds_hit) && c.log_odds_hit > 0.0, "log_odds_hit must be > 0");
+  require(std::isfinite(c.log_odds_miss) && c.log_odds_miss < 0.0, "log_odds_miss must be < 0");
+  require(std::isfinite(c.log_odds_min) && std::isfinite(c.log_odds_max) && c.log_odds_min < 0.0 &&
+              c.log_odds_max > 0.0,
+          "need log_odds_min < 0 < log_odds_max");
+  require(c.occ_thresh > 0.0 && c.occ_thresh < 1.0, "occ_thresh must be in (0, 1)");
+  require(std::isfinite(c.grow_margin) && c.grow_margin >= 0.0, "grow_margin must be >= 0");
+  require(c.max_cells > 0 && c.max_cells <= std::numeric_limits<std::int32_t>::max(),
+          "max_cells must be in [1, 2^31 - 1]");
+  require(c.max_beams > 0, "max_beams must be > 0");
+  const double w = std::ceil((c.xmax - c.xmin) / c.resolution - 1e-6);
+  const double h = std::ceil((c.ymax - c.ymin) / c.resolution - 1e-6);
+  require(w * h <= static_cast<double>(c.max_cells),
+          "initial extent has " + std::to_string(w * h) + " cells, more than max_cells=" +
+              std::to_string(c.max_cells));
+  reset();
+}
+
+void OccupancyGrid::reset() {
+  const auto& c = config_;
+  width_ = std::max(1, static_cast<int>(std::ceil((c.xmax - c.xmin) / c.resolution - 1e-6)));
+  height_ = std::max(1, static_cast<int>(std::ceil((c.ymax - c.ymin) / c.resolution - 1e-6)));
+  origin_x_ = c.xmin;
+  origin_y_ = c.ymin;
+  const std::size_t n = static_cast<std::size_t>(width_) * static_cast<std::size_t>(height_);
+  log_odds_.assign(n, 0.0f);
+  touched_.assign(n, 0u);
+  scan_stamp_ = 0;
+}
+
+GridInfo OccupancyGrid::info() const {
+  return GridInfo{width_, height_, config_.resolution, origin_x_, origin_y_};
+}
+
+void OccupancyGrid::next_scan_stamp() {
+  // The stamp lives in the upper 31 bits; on wrap-around keep only "observed" (stamp 1, no hit).
+  if (scan_stamp_ >= (std::numeric_limits<std::uint32_t>::max() >> 1)) {
+    for (auto& t : touched_) t = t != 0u ? 2u : 0u;
+    scan_stamp_ = 1;
+  }
+  ++scan_stamp_;
+}
+
+bool OccupancyGrid::grow_to_cover(std::int64_t min_cx, std::int64_t min_cy, std::int64_t max_cx,
+                                  std::int64_t max_cy) {
+  const std::int64_t margin = static_cast<std::int64_t>(std::ceil(config_.grow_margin / config_.resolution));
+  const std::int64_t add_left = min_cx < 0 ? -min_cx + margin : 0;
+  const std::int64_t add_bottom = min_cy < 0 ? -min_cy + margin : 0;
+  const std::int64_t add_right = max_cx >= width_ ? max_cx - width_ + 1 + margin : 0;
+  const std::int64_t add_top = max_cy >= height_ ? max_cy - height_ + 1 + margin : 0;
+  const std::int64_t new_w = width_ + add_left + add_right;
+  const std::int64_t new_h = height_ + add_bottom + add_top;
+  // Compared in double: new_w * new_h can overflow int64 for absurd poses.
+  if (static_cast<double>(new_w) * static_cast<double>(new_h) > static_cast<double>(config_.max_cells)) {
+    return false;
+  }
+  const std::size_t n = static_cast<std::size_t>(new_w * new_h);
+  std::vector<float> log_odds(n, 0.0f);
+  std::vector<std::uint32_t> touched(n, 0u);
+  for (int y = 0; y < height_; ++y) {
+    const std::size_t src = static_cast<std::size_t>(y) * static_cast<std::size_t>(width_);
+    const std::size_t dst = static_cast<std::size_t>((y + add_bottom) * new_w + add_left);
+    std::copy_n(log_odds_.begin() + src, width_, log_odds.begin() + dst);
+    std::copy_n(touched_.begin() + src, width_, touched.begin() + dst);
+  }
+  log_odds_.swap(log_odds);
+  touched_.swap(touched);
+  width_ = static_cast<int>(new_w);
+  height_ = static_cast<int>(new_h);
+  // Whole cells: old content keeps its world coordinates exactly.
+  origin_x_ -= static_cast<double>(add_left) * config_.resolution;
+  origin_y_ -= static_cast<double>(add_bottom) * config_.resolution;
+  return true;
+}
+
+IntegrateResult OccupancyGrid::integrate_scan(const Pose2& robot_pose, const float* ranges,
+                                              std::size_t num_ranges, const ScanGeometry& geometry,
+                                              const SensorMount& mount) {
+  const auto& c = config_;
+  require(robot_pose.allFinite(), "robot pose must be finite");
+  require(std::abs(robot_pose(0)) < kMaxAbsCoordinate && std::abs(robot_pose(1)) < kMaxAbsCoordinate,
+          "robot pose must lie within 1e9 m of the origin");
+  require(std::isfinite(geometry.range_min) && std::isfinite(geometry.range_max) &&
+              geometry.range_min >= 0.0 && geometry.range_max > geometry.range_min,
+          "need finite 0 <= range_min < range_max, got range_min=" + std::to_string(geometry.range_min) +
+              " range_max=" + std::to_string(geometry.range_max));
+
+  // Each beam as the length it is integrated with (NaN = ignored), so scan_to_points does the geometry.
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  const bool clear_no_return = c.no_return_clear_range > 0.0;
+  std::vector<float> length(num_ranges);
+  std::vector<bool> is_hit(num_ranges);
+  for (std::size_t i = 0; i < num_ranges; ++i) {
+    const double r = ranges[i];
+    const bool no_return = std::isnan(r) || r > geometry.range_max;  // +inf included
+    if (no_return) {
+      length[i] = clear_no_return ? static_cast<float>(c.no_return_clear_range) : nan;
+      is_hit[i] = false;
+    } else if (r < geometry.range_min) {  // -inf included
+      length[i] = nan;
+      is_hit[i] = false;
+    } else {
+      is_hit[i] = r <= c.max_urange;
+      length[i] = static_cast<float>(std::min(r, c.max_urange));
+    }
+  }
+  // The margin covers the float rounding of the lengths: every finite length must pass.
+  const ScanGeometry lengths_geometry{geometry.angle_min, geometry.angle_increment, 0.0,
+                                      std::max(c.max_urange, c.no_return_clear_range) * (1.0 + 1e-6) + 1e-6};
+  const auto points = scan_to_points(length.data(), num_ranges, lengths_geometry, mount, c.max_beams);
+
+  const Pose2 sensor = compose(robot_pose, Pose2(mount.x, mount.y, 0.0));
+  const double cos_t = std::cos(robot_pose(2)), sin_t = std::sin(robot_pose(2));
+  const double inv_res = 1.0 / c.resolution;
+
+  // Points are in beam order over the beams with a finite length.
+  const std::size_t num_finite = static_cast<std::size_t>(
+      std::count_if(length.begin(), length.end(), [](float l) { return !std::isnan(l); }));
+  if (num_finite != points.size()) throw std::logic_error("occupancy grid: beam/point bookkeeping mismatch");
+  std::vector<Beam> beams;
+  beams.reserve(points.size());
+  std::vector<Eigen::Vector2d> ends_map;
+  ends_map.reserve(points.size() + 1);
+  ends_map.push_back(sensor.head<2>());
+  std::size_t k = 0;
+  for (std::size_t i = 0; i < num_ranges; ++i) {
+    if (std::isnan(length[i])) continue;
+    const Eigen::Vector2d& p = points[k++];
+    ends_map.emplace_back(robot_pose(0) + cos_t * p(0) - sin_t * p(1), robot_pose(1) + sin_t * p(0) + cos_t * p(1));
+    beams.push_back(Beam{0, 0, is_hit[i]});
+  }
+
+  IntegrateResult result;
+  std::int64_t min_cx = std::numeric_limits<std::int64_t>::max(), min_cy = min_cx;
+  std::int64_t max_cx = std::numeric_limits<std::int64_t>::min(), max_cy = max_cx;
+  for (const auto& e : ends_map) {
+    const std::int64_t cx = floor_cell((e(0) - origin_x_) * inv_res), cy = floor_cell((e(1) - origin_y_) * inv_res);
+    min_cx = std::min(min_cx, cx);
+    max_cx = std::max(max_cx, cx);
+    min_cy = std::min(min_cy, cy);
+    max_cy = std::max(max_cy, cy);
+  }
+  if (min_cx < 0 || min_cy < 0 || max_cx >= width_ || max_cy >= height_) {
+    result.grown = grow_to_cover(min_cx, min_cy, max_cx, max_cy);
+    result.growth_refused = !result.grown;
+  }
+  // Cell units after any growth.
+  const double sx = (ends_map[0](0) - origin_x_) * inv_res, sy = (ends_map[0](1) - origin_y_) * inv_res;
+  for (std::size_t b = 0; b < beams.size(); ++b) {
+    beams[b].end_x = (ends_map[b + 1](0) - origin_x_) * inv_res;
+    beams[b].end_y = (ends_map[b + 1](1) - origin_y_) * inv_res;
+  }
+
+  next_scan_stamp();
+  const std::uint32_t free_mark = scan_stamp_ << 1, hit_mark = free_mark | 1u;
+  const float hit = static_cast<float>(c.log_odds_hit), miss = static_cast<float>(c.log_odds_miss);
+  const float lo = static_cast<float>(c.log_odds_min), hi = static_cast<float>(c.log_odds_max);
+  const std::int64_t w = width_, h = height_;
+
+  // Hits first, so that no beam of this scan frees a cell another beam of it hit.
+  for (const Beam& beam : beams) {
+    const std::int64_t ex = floor_cell(beam.end_x), ey = floor_cell(beam.end_y);
+    if (!beam.hit || ex < 0 || ey < 0 || ex >= w || ey >= h) continue;
+    const std::size_t idx = static_cast<std::size_t>(ey * w + ex);
+    if (touched_[idx] == hit_mark) continue;
+    touched_[idx] = hit_mark;
+    log_odds_[idx] = std::min(hi, log_odds_[idx] + hit);
+  }
+  const double inf = std::numeric_limits<double>::infinity();
+  const std::int64_t start_x = floor_cell(sx), start_y = floor_cell(sy);
+  for (const Beam& beam : beams) {
+    // Every cell the segment crosses (Amanatides-Woo), end cell excluded: unlike Bresenham, a dense fan of
+    // beams leaves no holes.
+    const double dx = beam.end_x - sx, dy = beam.end_y - sy;
+    const std::int64_t step_x = dx > 0.0 ? 1 : -1, step_y = dy > 0.0 ? 1 : -1;
+    std::int64_t x = start_x, y = start_y;
+    const double t_delta_x = dx != 0.0 ? 1.0 / std::abs(dx) : inf;
+    const double t_delta_y = dy != 0.0 ? 1.0 / std::abs(dy) : inf;
+    double t_max_x = dx > 0.0 ? (x + 1 - sx) * t_delta_x : dx < 0.0 ? (sx - x) * t_delta_x : inf;
+    double t_max_y = dy > 0.0 ? (y + 1 - sy) * t_delta_y : dy < 0.0 ? (sy - y) * t_delta_y : inf;
+    // A fixed number of cell steps always ends in the end cell, whatever the rounding at cell corners.
+    std::int64_t steps = std::abs(floor_cell(beam.end_x) - x) + std::abs(floor_cell(beam.end_y) - y);
+    for (; steps > 0; --steps) {
+      if (x >= 0 && y >= 0 && x < w && y < h) {
+        const std::size_t idx = static_cast<std::size_t>(y * w + x);
+        if ((touched_[idx] >> 1) != scan_stamp_) {
+          touched_[idx] = free_mark;
+          log_odds_[idx] = std::max(lo, log_odds_[idx] + miss);
+        }
+      }
+      if (t_max_x < t_max_y) {
+        t_max_x += t_delta_x;
+        x += step_x;
+      } else {
+        t_max_y += t_delta_y;
+        y += step_y;
+      }
+    }
+  }
+  return result;
+}
+
+void OccupancyGrid::to_ros_data(std::int8_t* out) const {
+  const float occ_log_odds = static_cast<float>(std::log(config_.occ_thresh / (1.0 - config_.occ_thresh)));
+  for (std::size_t i = 0; i < log_odds_.size(); ++i) {
+    out[i] = touched_[i] == 0u ? std::int8_t{-1} : (log_odds_[i] > occ_log_odds ? std::int8_t{100} : std::int8_t{0});
+  }
+}
+
+}  // namespace slam_core
