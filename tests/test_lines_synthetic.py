@@ -148,10 +148,11 @@ def test_door_in_a_wall_with_a_room_behind():
     assert len(match(lines, 5.0, 0.0)) == 1  # the wall seen through the door
 
 
+@pytest.mark.parametrize("method", ["split_and_merge", "ransac"])
 @pytest.mark.parametrize("gap, expected", [(0.5, 2), (0.2, 1)])
-def test_collinear_walls_split_only_at_gaps_wider_than_inter_thres(gap, expected):
+def test_collinear_walls_split_only_at_gaps_wider_than_inter_thres(gap, expected, method):
     walls = [[2.5, -2.0, 2.5, 0.0], [2.5, gap, 2.5, 2.5]]
-    lines = extract(simulate_scan(walls, beams(LIDAR)), LIDAR)
+    lines = extract(simulate_scan(walls, beams(LIDAR)), LIDAR, LineExtractorConfig(method=method))
     assert len(lines) == expected
     assert len(match(lines, 2.5, 0.0)) == expected
     if expected == 2:
