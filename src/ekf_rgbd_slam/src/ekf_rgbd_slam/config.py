@@ -61,8 +61,8 @@ class OutputConfig:
 class SlamConfig:
     # --- slam_gmapping's names ---
     base_frame: str = "base_link"  # robot frame
-    map_frame: str = "map"
-    odom_frame: str = "odom"
+    map_frame: str = "map"  # the map frame: `map` messages, map -> odom tf, ~pose, ~path
+    odom_frame: str = "odom"  # odometry frame: odom_frame -> base_frame is read from tf
     map_update_interval: float = 5.0  # [s] publish `map` at most this often
     transform_publish_period: float = 0.05  # [s] map -> odom broadcast period; 0 disables
     tf_delay: float = -1.0  # [s] map -> odom is stamped now + tf_delay; < 0 means = transform_publish_period (GMapping)

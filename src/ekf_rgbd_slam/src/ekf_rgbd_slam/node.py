@@ -7,7 +7,6 @@ parameter names where they apply. See README.md for every topic, service, frame 
 import os
 import threading
 
-import numpy as np
 import rospy
 import tf2_ros
 from geometry_msgs.msg import PoseWithCovarianceStamped
@@ -21,11 +20,11 @@ from visualization_msgs.msg import MarkerArray
 
 from ekf_rgbd_slam import conversions, mapio
 from ekf_rgbd_slam.config import load_config
+from ekf_rgbd_slam.frontend import RateLimitedLog, ScanFrontend
 from ekf_rgbd_slam.odometry_buffer import OdometryBuffer
-from ekf_rgbd_slam.pipeline import SlamPipeline
 from ekf_rgbd_slam.typed_config import ConfigError
 
-WARN_PERIOD = 5.0  # [s] one message per problem kind per this period
+WARN_PERIOD = 5.0  # [s] at most one message per problem kind per this period
 
 
 class SlamNode:
@@ -38,17 +37,17 @@ class SlamNode:
         if ignored:
             rospy.loginfo("ekf_rgbd_slam: GMapping parameters ignored (no meaning for an EKF): %s", ", ".join(ignored))
         c = self.config
-        self.pipeline = SlamPipeline(c)
         self.lock = threading.Lock()
         self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(60.0))
         self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
         self.tf_broadcaster = tf2_ros.TransformBroadcaster()
         self.odometry_buffer = OdometryBuffer() if c.input.odometry == "topic" else None
+        warn = RateLimitedLog(lambda message: rospy.logwarn("ekf_rgbd_slam: " + message), WARN_PERIOD)
+        self.frontend = ScanFrontend(c, self.tf_buffer, warn, self.odometry_buffer, on_time_jump=self.after_time_jump)
+        self.pipeline = self.frontend.pipeline
         self.map_msg = None
         self.last_map_stamp = None
         self.last_marker_wall = self.last_path_wall = 0.0
-        self.beam_count = None
-        self.scan_frame = None
 
         self.map_pub = rospy.Publisher("map", OccupancyGrid, queue_size=1, latch=True)
         self.metadata_pub = rospy.Publisher("map_metadata", MapMetaData, queue_size=1, latch=True)
@@ -73,88 +72,27 @@ class SlamNode:
     def handle_odometry(self, msg):
         self.odometry_buffer.add(msg.header.stamp.to_sec(), conversions.pose2_from_pose(msg.pose.pose))
 
-    def odometry_at(self, stamp):
-        """odom -> base pose at the scan's stamp, or None (with a rate-limited warning naming what is missing)."""
-        c = self.config
-        if self.odometry_buffer is not None:
-            pose = self.odometry_buffer.interpolate(stamp.to_sec())
-            if pose is None:
-                rospy.logwarn_throttle(WARN_PERIOD, "ekf_rgbd_slam: no odometry on %s around scan time %.3f (%s)" % (
-                    rospy.resolve_name("odom"), stamp.to_sec(), self.odometry_buffer.describe()))
-            return pose
-        try:
-            t = self.tf_buffer.lookup_transform(c.odom_frame, c.base_frame, stamp, rospy.Duration(c.input.tf_timeout))
-        except (tf2_ros.LookupException, tf2_ros.ConnectivityException, tf2_ros.ExtrapolationException) as err:
-            rospy.logwarn_throttle(WARN_PERIOD, "ekf_rgbd_slam: missing transform %s -> %s at scan time %.3f: %s" % (
-                c.odom_frame, c.base_frame, stamp.to_sec(), err))
-            return None
-        return conversions.pose2_from_transform(t.transform)
-
-    def mount_of(self, frame, stamp):
-        c = self.config
-        try:
-            t = self.tf_buffer.lookup_transform(c.base_frame, frame, stamp, rospy.Duration(c.input.tf_timeout))
-        except (tf2_ros.LookupException, tf2_ros.ConnectivityException, tf2_ros.ExtrapolationException) as err:
-            rospy.logwarn_throttle(WARN_PERIOD, "ekf_rgbd_slam: missing transform %s -> %s (the scan's frame): %s" % (
-                c.base_frame, frame, err))
-            return None
-        mount, tilt = conversions.mount_from_transform(t.transform)
-        if tilt > c.input.max_tilt:
-            rospy.logwarn_throttle(WARN_PERIOD, "ekf_rgbd_slam: scan frame %s is tilted %.1f deg from level; "
-                                   "the scan is used as if it were horizontal" % (frame, np.degrees(tilt)))
-        return mount
-
-    def check_scan(self, msg, scan):
-        if self.beam_count is not None and len(scan.ranges) != self.beam_count:
-            rospy.logwarn("ekf_rgbd_slam: beam count changed from %d to %d; continuing with the new scans",
-                          self.beam_count, len(scan.ranges))
-        self.beam_count = len(scan.ranges)
-        if self.scan_frame is not None and msg.header.frame_id != self.scan_frame:
-            rospy.logwarn_throttle(WARN_PERIOD, "ekf_rgbd_slam: scan frame changed from %s to %s" % (
-                self.scan_frame, msg.header.frame_id))
-        self.scan_frame = msg.header.frame_id
-        valid = np.isfinite(scan.ranges) & (scan.ranges >= scan.range_min) & (scan.ranges <= scan.range_max)
-        if not valid.any():
-            rospy.logwarn_throttle(WARN_PERIOD, "ekf_rgbd_slam: scan at %.3f has no valid range (%d beams NaN, inf "
-                                   "or outside [range_min, range_max]); used as no-returns" % (
-                                       scan.stamp, len(scan.ranges)))
-
     def handle_scan(self, msg):
-        scan = conversions.scan_from_msg(msg)
-        self.check_scan(msg, scan)
-        odom_pose = self.odometry_at(msg.header.stamp)
-        if odom_pose is None:
-            return
-        mount = self.mount_of(msg.header.frame_id, msg.header.stamp)
-        if mount is None:
-            return
+        c = self.config
+        if self.odometry_buffer is None:
+            # Give late tf a moment (GMapping's MessageFilter waits too); the front-end then names what is missing.
+            self.tf_buffer.can_transform(c.odom_frame, c.base_frame, msg.header.stamp,
+                                         rospy.Duration(c.input.tf_timeout))
         with self.lock:
-            try:
-                result = self.pipeline.process_scan(scan, odom_pose, mount)
-            except ValueError as err:
-                rospy.logwarn_throttle(WARN_PERIOD, "ekf_rgbd_slam: scan at %.3f rejected: %s" % (scan.stamp, err))
-                return
-            if result.status == "time_jump":
-                self.after_time_jump(scan.stamp)
-                result = self.pipeline.process_scan(scan, odom_pose, mount)
-            if result.status != "processed":
-                if result.status == "out_of_order":
-                    rospy.logwarn_throttle(WARN_PERIOD, "ekf_rgbd_slam: scan at %.3f is older than the previous one;"
-                                           " dropped" % scan.stamp)
-                return
-            self.publish_outputs(msg.header.stamp, result)
+            result = self.frontend.process(msg)
+            if result is not None and result.status == "processed":
+                self.publish_outputs(msg.header.stamp, result)
 
     def after_time_jump(self, stamp):
         """A bag restarted or looped: keep what was mapped (saved to files), then start afresh."""
         prefix = self.backup_prefix()
         try:
-            saved = "saved to %s.pgm/.yaml/.ekf.npz" % prefix
             self.save_files(prefix)
+            saved = "saved to %s.pgm/.yaml/.ekf.npz" % prefix
         except (OSError, ValueError) as err:
             saved = "not saved (%s)" % err
         rospy.logwarn("ekf_rgbd_slam: time moved backwards (scan at %.3f, previous %.3f): the map so far is %s; "
                       "filter, map and tf buffer reset" % (stamp, self.pipeline.last_stamp, saved))
-        self.pipeline.reset()
         self.tf_buffer.clear()
         if self.odometry_buffer is not None:
             self.odometry_buffer.clear()

@@ -92,7 +92,10 @@ class SlamPipeline:
             grid_config = self.config.grid_config(scan.range_max)
             self.grid = OccupancyGrid(grid_config)
             self.max_urange = grid_config.max_urange
-        if self.last_odom is not None:
+        if self.last_odom is None:
+            # Start the map at the first odometry pose (as GMapping does): map -> odom is identity until corrected.
+            self.slam.reset(pose=odom_pose)
+        else:
             self.slam.predict(between(self.last_odom, odom_pose))
         self.last_odom = odom_pose
         self.last_stamp = scan.stamp

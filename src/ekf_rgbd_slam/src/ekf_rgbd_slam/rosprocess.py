@@ -1,4 +1,4 @@
-"""Real ROS processes for the ROS-level tests: a roscore on a free port, roslaunch/rosbag subprocesses, Xvfb.
+"""Real ROS processes: a roscore on a free port, roslaunch/rosbag subprocesses, Xvfb (demo and ROS-level tests).
 
 Each RosMaster gets its own port and ROS_HOME/ROS_LOG_DIR, so test runs never share a master or logs.
 """

@@ -1,0 +1,118 @@
+"""Scan messages + tf -> SlamPipeline: the part of the node that the offline runner shares.
+
+Both the rospy node and the offline bag runner hand this class the same genpy messages (the runner deserializes
+the bag's raw bytes with the ROS message classes) and a tf2 BufferCore (tf2_ros.Buffer online, a plain
+tf2.BufferCore filled from the bag offline), so on the same bag they compute the same trajectory.
+"""
+import time
+
+import numpy as np
+import tf2_py as tf2
+
+from ekf_rgbd_slam import conversions
+from ekf_rgbd_slam.pipeline import SlamPipeline
+
+TF_ERRORS = (tf2.LookupException, tf2.ConnectivityException, tf2.ExtrapolationException, tf2.InvalidArgumentException)
+
+
+class RateLimitedLog:
+    """One message per `key` per `period` seconds (wall clock); counts what it suppressed."""
+
+    def __init__(self, sink, period=5.0):
+        self.sink = sink
+        self.period = period
+        self._last = {}
+        self._suppressed = {}
+
+    def __call__(self, key, message):
+        now = time.monotonic()
+        last = self._last.get(key)
+        if last is not None and now - last < self.period:
+            self._suppressed[key] = self._suppressed.get(key, 0) + 1
+            return
+        skipped = self._suppressed.pop(key, 0)
+        self._last[key] = now
+        self.sink(message + (" (%d similar messages suppressed)" % skipped if skipped else ""))
+
+
+class ScanFrontend:
+    """Look up odometry and the sensor mount for each LaserScan, check it, and run the pipeline."""
+
+    def __init__(self, config, tf_core, warn, odometry_buffer=None, on_time_jump=None):
+        self.config = config
+        self.pipeline = SlamPipeline(config)
+        self.tf = tf_core
+        self.warn = warn
+        self.odometry_buffer = odometry_buffer
+        self.on_time_jump = on_time_jump
+        self.beam_count = None
+        self.scan_frame = None
+
+    def odometry_at(self, stamp):
+        """odom -> base pose at `stamp` (rospy/genpy Time), or None with a warning naming what is missing."""
+        c = self.config
+        if self.odometry_buffer is not None:
+            pose = self.odometry_buffer.interpolate(stamp.to_sec())
+            if pose is None:
+                self.warn("odom", "no odometry message around scan time %.3f (%s)" % (
+                    stamp.to_sec(), self.odometry_buffer.describe()))
+            return pose
+        try:
+            t = self.tf.lookup_transform_core(c.odom_frame, c.base_frame, stamp)
+        except TF_ERRORS as err:
+            self.warn("tf_odom", "missing transform %s -> %s at scan time %.3f: %s" % (
+                c.odom_frame, c.base_frame, stamp.to_sec(), err))
+            return None
+        return conversions.pose2_from_transform(t.transform)
+
+    def mount_of(self, frame, stamp):
+        c = self.config
+        try:
+            t = self.tf.lookup_transform_core(c.base_frame, frame, stamp)
+        except TF_ERRORS as err:
+            self.warn("tf_mount", "missing transform %s -> %s (the scan's frame) at %.3f: %s" % (
+                c.base_frame, frame or "''", stamp.to_sec(), err))
+            return None
+        mount, tilt = conversions.mount_from_transform(t.transform)
+        if tilt > c.input.max_tilt:
+            self.warn("tilt", "scan frame %s is tilted %.1f deg from level; the scan is used as if it were "
+                      "horizontal" % (frame, np.degrees(tilt)))
+        return mount
+
+    def check_scan(self, msg, scan):
+        if self.beam_count is not None and len(scan.ranges) != self.beam_count:
+            self.warn("beams", "beam count changed from %d to %d; continuing with the new scans" % (
+                self.beam_count, len(scan.ranges)))
+        self.beam_count = len(scan.ranges)
+        if self.scan_frame is not None and msg.header.frame_id != self.scan_frame:
+            self.warn("frame", "scan frame changed from %s to %s" % (self.scan_frame, msg.header.frame_id))
+        self.scan_frame = msg.header.frame_id
+        with np.errstate(invalid="ignore"):
+            valid = np.isfinite(scan.ranges) & (scan.ranges >= scan.range_min) & (scan.ranges <= scan.range_max)
+        if not valid.any():
+            self.warn("no_valid", "scan at %.3f has no valid range (%d beams NaN, inf or outside [range_min, "
+                      "range_max]); used as no-returns" % (scan.stamp, len(scan.ranges)))
+
+    def process(self, msg):
+        """One sensor_msgs/LaserScan; returns the pipeline's StepResult, or None when it could not be used."""
+        scan = conversions.scan_from_msg(msg)
+        self.check_scan(msg, scan)
+        odom_pose = self.odometry_at(msg.header.stamp)
+        if odom_pose is None:
+            return None
+        mount = self.mount_of(msg.header.frame_id, msg.header.stamp)
+        if mount is None:
+            return None
+        try:
+            result = self.pipeline.process_scan(scan, odom_pose, mount)
+            if result.status == "time_jump":
+                if self.on_time_jump is not None:
+                    self.on_time_jump(scan.stamp)
+                self.pipeline.reset()
+                result = self.pipeline.process_scan(scan, odom_pose, mount)
+        except ValueError as err:
+            self.warn("rejected", "scan at %.3f rejected: %s" % (scan.stamp, err))
+            return None
+        if result.status == "out_of_order":
+            self.warn("order", "scan at %.3f is not newer than the previous one; dropped" % scan.stamp)
+        return result

@@ -1,0 +1,197 @@
+"""Offline runner: the node's pipeline over a ROS 1 bag read with rosbags, no roscore.
+
+The bag's transforms go into a real tf2 BufferCore and each scan becomes the same sensor_msgs/LaserScan the node
+receives, processed by the same ScanFrontend, so online (bag.launch) and offline results agree. A scan is held
+back until odometry newer than its stamp has been read (what the node's tf wait does online).
+
+    scripts/slam_offline BAG [--config YAML] [--out DIR] [--scan-topic scan] [--odom-topic odom]
+                             [--base-frame base_footprint] [--start S] [--end S]
+                             [--ground-truth-topic ground_truth | --ground-truth-tum FILE]
+"""
+import argparse
+import collections
+import dataclasses
+import os
+import sys
+import time
+
+import rospy
+import tf2_py as tf2
+from geometry_msgs.msg import TransformStamped
+from sensor_msgs.msg import LaserScan
+
+from ekf_rgbd_slam import bagio, outputs
+from ekf_rgbd_slam.config import load_config
+from ekf_rgbd_slam.frontend import RateLimitedLog, ScanFrontend
+from ekf_rgbd_slam.odometry_buffer import OdometryBuffer
+from ekf_rgbd_slam.trajectory import read_tum
+from ekf_rgbd_slam.typed_config import ConfigError
+
+def _time(stamp_ns):
+    return rospy.Time(stamp_ns // 1000000000, stamp_ns % 1000000000)
+
+
+def transform_msg(ev):
+    msg = TransformStamped()
+    msg.header.stamp, msg.header.frame_id, msg.child_frame_id = _time(ev.stamp_ns), ev.parent, ev.child
+    t, q = msg.transform.translation, msg.transform.rotation
+    t.x, t.y, t.z = ev.translation
+    q.x, q.y, q.z, q.w = ev.rotation
+    return msg
+
+
+def scan_msg(ev):
+    msg = LaserScan()
+    msg.header.stamp, msg.header.frame_id = _time(ev.stamp_ns), ev.frame_id
+    msg.angle_min, msg.angle_increment = ev.angle_min, ev.angle_increment
+    msg.angle_max = ev.angle_min + ev.angle_increment * max(len(ev.ranges) - 1, 0)
+    msg.range_min, msg.range_max = ev.range_min, ev.range_max
+    msg.ranges = ev.ranges
+    return msg
+
+
+class OfflineRun:
+    """Feed bag events to a ScanFrontend in the node's order; collect ground truth."""
+
+    def __init__(self, config, warn):
+        self.config = config
+        self.tf = tf2.BufferCore(rospy.Duration(120.0))
+        self.odometry_buffer = OdometryBuffer() if config.input.odometry == "topic" else None
+        self.frontend = ScanFrontend(config, self.tf, warn, self.odometry_buffer, on_time_jump=self._time_jump)
+        self.pending = collections.deque()
+        self.latest_odometry = None
+        self.ground_truth = []
+        self.resets = 0
+
+    def _time_jump(self, stamp):
+        self.resets += 1
+        self.tf.clear()
+
+    def feed(self, ev):
+        if isinstance(ev, bagio.TfEvent):
+            msg = transform_msg(ev)
+            if ev.static:
+                self.tf.set_transform_static(msg, "bag")
+            else:
+                self.tf.set_transform(msg, "bag")
+        elif isinstance(ev, bagio.OdomEvent):
+            if self.odometry_buffer is not None and ev.source == "topic":
+                self.odometry_buffer.add(ev.stamp, (ev.x, ev.y, ev.theta))
+            self.latest_odometry = ev.stamp_ns
+        elif isinstance(ev, bagio.GroundTruthEvent):
+            self.ground_truth.append((ev.stamp, ev.x, ev.y, ev.theta))
+        elif isinstance(ev, bagio.ScanEvent):
+            self.pending.append(ev)
+        while self.pending and self.latest_odometry is not None and self.latest_odometry >= self.pending[0].stamp_ns:
+            self.frontend.process(scan_msg(self.pending.popleft()))
+
+    def finish(self):
+        while self.pending:
+            self.frontend.process(scan_msg(self.pending.popleft()))
+
+
+def run_bag(bag_path, config, out_dir, scan_topic="scan", odom_topic=None, start=None, end=None,
+            ground_truth_topic=None, ground_truth_tum=None, progress=True, title=None):
+    """Map a bag; write the result folder (see outputs.py). Raises bagio.BagError for unreadable bags."""
+    from tqdm import tqdm
+
+    warnings = []
+
+    def warn(message):
+        warnings.append(message)
+        tqdm.write("warning: " + message, file=sys.stderr)
+
+    if odom_topic and config.input.odometry != "topic":
+        config = dataclasses.replace(config, input=dataclasses.replace(config.input, odometry="topic"))
+    run = OfflineRun(config, RateLimitedLog(warn))
+    wall0 = time.perf_counter()
+    with bagio.open_bag(bag_path, scan_topic=scan_topic, odom_topic=odom_topic, ground_truth_topic=ground_truth_topic,
+                        odom_frame=config.odom_frame, base_frame=config.base_frame) as bag:
+        total = bag.scan_count
+        bar = tqdm(total=total, unit="scan", desc=os.path.basename(bag_path), disable=not progress)
+        t0 = bag.start_time
+        for ev in bag.messages(start=None if start is None else t0 + start, end=None if end is None else t0 + end):
+            run.feed(ev)
+            if isinstance(ev, bagio.ScanEvent):
+                bar.update(1)
+        run.finish()
+        bar.close()
+        duration = bag.duration
+    wall = time.perf_counter() - wall0
+    pipeline = run.frontend.pipeline
+    if pipeline.processed_count == 0:
+        raise bagio.BagError("%s: no scan on %s could be processed (%d warnings; first: %s)" % (
+            bag_path, scan_topic, len(warnings), warnings[0] if warnings else "none"))
+    ground_truth = None
+    if ground_truth_tum:
+        ground_truth = read_tum(ground_truth_tum)
+    elif run.ground_truth:
+        ground_truth = outputs.trajectory_of(run.ground_truth)
+    metrics = {"bag": os.path.abspath(bag_path), "bag_duration_s": duration, "wall_time_s": wall,
+               "real_time_factor": duration / wall if wall > 0 else float("inf"), "time_resets": run.resets,
+               "warnings": len(warnings)}
+    return outputs.write_run(out_dir, pipeline, metrics, ground_truth, title or os.path.basename(bag_path))
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("bag")
+    parser.add_argument("--config", help="YAML of the node's parameters (default: config/kinect.yaml)")
+    parser.add_argument("--param", action="append", default=[], metavar="KEY=YAML",
+                        help="override one parameter, e.g. --param base_frame=base_link --param ekf.gate_confidence=0.99")
+    parser.add_argument("--out", default="output/offline", help="result folder")
+    parser.add_argument("--scan-topic", default="scan")
+    parser.add_argument("--odom-topic", default=None, help="nav_msgs/Odometry topic; default: odometry from /tf")
+    parser.add_argument("--base-frame", default=None)
+    parser.add_argument("--odom-frame", default=None)
+    parser.add_argument("--start", type=float, default=None, help="[s] start this far into the bag")
+    parser.add_argument("--end", type=float, default=None, help="[s] stop this far into the bag")
+    gt = parser.add_mutually_exclusive_group()
+    gt.add_argument("--ground-truth-topic", default=None)
+    gt.add_argument("--ground-truth-tum", default=None)
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+
+    import yaml
+    from ekf_rgbd_slam.config import config_dir
+    params = {}
+    for item in args.param:
+        key, _, value = item.partition("=")
+        node = params
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = yaml.safe_load(value)
+    for key, value in (("base_frame", args.base_frame), ("odom_frame", args.odom_frame)):
+        if value:
+            params[key] = value
+    try:
+        config, ignored = load_config(params, args.config or os.path.join(config_dir(), "kinect.yaml"))
+    except (ConfigError, OSError) as err:
+        print("error: %s" % err, file=sys.stderr)
+        return 2
+    try:
+        result = run_bag(args.bag, config, args.out, args.scan_topic, args.odom_topic, args.start, args.end,
+                         args.ground_truth_topic, args.ground_truth_tum, progress=not args.no_progress)
+    except bagio.BagError as err:
+        print("error: %s" % err, file=sys.stderr)
+        return 1
+    print_summary(result)
+    return 0
+
+
+def print_summary(result):
+    m = result["metrics"]
+    print("wrote %s: %s" % (result["out_dir"], ", ".join(result["files"])))
+    print("scans %d, features %d, final entropy %.2f, mean step %.2f ms" % (
+        m["scans_processed"], m["features"], m["final_entropy"], m["mean_step_ms"]))
+    if "real_time_factor" in m:
+        print("bag %.1f s in %.1f s wall: %.0fx real time" % (m["bag_duration_s"], m["wall_time_s"],
+                                                               m["real_time_factor"]))
+    if "ate_rmse_estimate" in m:
+        print("ATE RMSE: estimate %.3f m, odometry %.3f m (ratio %.2f) over %.1f m of ground truth" % (
+            m["ate_rmse_estimate"], m["ate_rmse_odometry"], m["ate_ratio"], m["ground_truth_length"]))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

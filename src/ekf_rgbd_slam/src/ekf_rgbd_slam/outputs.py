@@ -1,0 +1,120 @@
+"""The result folder of a SLAM run (demo and offline runner): written whole or not at all.
+
+Files: map.pgm + map.yaml (map_saver format), lines.yaml (the line map), trajectory_estimate.tum,
+trajectory_odometry.tum, trajectory_ground_truth.tum (when known), map.png (map, line features, trajectories),
+metrics.json, and filter.ekf.npz (the whole filter state, loadable with slam_core.ekf.EkfSlam.load).
+"""
+import json
+import os
+import shutil
+import tempfile
+
+import numpy as np
+import yaml
+
+from ekf_rgbd_slam import mapio
+from ekf_rgbd_slam.trajectory import Trajectory2D, write_tum
+
+
+def trajectory_of(rows):
+    """Trajectory2D from (stamp, x, y, theta) rows."""
+    rows = np.asarray(list(rows), dtype=np.float64).reshape(-1, 4)
+    return Trajectory2D(rows[:, 0], rows[:, 1:])
+
+
+def line_map_dict(features):
+    return {"frame": "map", "features": [
+        {"id": int(i), "rho": float(r), "alpha": float(a), "covariance": c.tolist(), "extent": e.tolist()}
+        for i, r, a, c, e in zip(features.ids, features.rho, features.alpha, features.covariance, features.extents)]}
+
+
+def accuracy_metrics(estimate, odometry, ground_truth):
+    """ATE RMSE [m] of the estimate and of odometry against ground truth (SE(2)-aligned, evo)."""
+    from ekf_rgbd_slam import scoring
+    out = {}
+    for name, traj in (("estimate", estimate), ("odometry", odometry)):
+        score = scoring.ate(ground_truth, traj, align="se2", max_dt=0.02)
+        out["ate_rmse_%s" % name] = score.rmse
+        out["ate_max_%s" % name] = score.max
+        out["ate_matched_%s" % name] = score.matched
+    out["ate_ratio"] = out["ate_rmse_estimate"] / max(out["ate_rmse_odometry"], 1e-12)
+    steps = np.diff(ground_truth.poses[:, :2], axis=0)
+    out["ground_truth_length"] = float(np.sum(np.hypot(steps[:, 0], steps[:, 1])))
+    return out
+
+
+def plot_run(path, occupancy, features, estimate, odometry, ground_truth, title):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(10, 8), dpi=110)
+    if occupancy is not None:
+        data, info = occupancy
+        cells = np.asarray(data).reshape(info.height, info.width)
+        image = np.full(cells.shape, 0.8)
+        image[cells == 0] = 1.0
+        image[cells == 100] = 0.0
+        ax.imshow(image, cmap="gray", vmin=0, vmax=1, origin="lower", interpolation="nearest",
+                  extent=(info.origin_x, info.origin_x + info.width * info.resolution,
+                          info.origin_y, info.origin_y + info.height * info.resolution))
+    for k, ends in enumerate(features.extents):
+        ax.plot(ends[:, 0], ends[:, 1], color="tab:blue", lw=1.5, alpha=0.8, label="line features" if k == 0 else None)
+    if ground_truth is not None:
+        ax.plot(ground_truth.poses[:, 0], ground_truth.poses[:, 1], color="tab:green", lw=1.2, label="ground truth")
+    ax.plot(odometry.poses[:, 0], odometry.poses[:, 1], color="tab:orange", lw=1.0, ls="--", label="odometry")
+    ax.plot(estimate.poses[:, 0], estimate.poses[:, 1], color="tab:red", lw=1.2, label="EKF estimate")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def write_run(out_dir, pipeline, metrics, ground_truth=None, title="ekf_rgbd_slam"):
+    """The result folder of an in-process SlamPipeline run (offline runner)."""
+    metrics = dict(metrics, scans_processed=pipeline.processed_count, mean_step_ms=1e3 * pipeline.mean_step_seconds())
+    return write_results(out_dir, pipeline.occupancy(), pipeline.slam, trajectory_of(pipeline.trajectory),
+                         trajectory_of(pipeline.odometry), ground_truth, metrics, title)
+
+
+def write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, metrics, title):
+    """Write the result folder: everything is produced in a temporary folder first, then moved in file by file
+    (os.replace), so a failure leaves out_dir as it was. slam: an EkfSlam (its features and state are saved)."""
+    features = slam.features()
+    metrics = dict(metrics)
+    metrics.update({"features": int(slam.num_features), "tentative_features": int(slam.num_tentative),
+                    "final_entropy": float(slam.entropy)})
+    if ground_truth is not None and len(ground_truth) >= 3 and len(estimate) >= 3:
+        metrics.update(accuracy_metrics(estimate, odometry, ground_truth))
+
+    os.makedirs(out_dir, exist_ok=True)
+    staging = tempfile.mkdtemp(prefix=".staging-", dir=out_dir)
+    try:
+        names = []
+        if occupancy is not None:
+            data, info = occupancy
+            mapio.save_map(os.path.join(staging, "map"), data, info.width, info.height, info.resolution,
+                           info.origin_x, info.origin_y)
+            names += ["map.pgm", "map.yaml"]
+        with open(os.path.join(staging, "lines.yaml"), "w") as f:
+            yaml.safe_dump(line_map_dict(features), f, sort_keys=False)
+        write_tum(os.path.join(staging, "trajectory_estimate.tum"), estimate)
+        write_tum(os.path.join(staging, "trajectory_odometry.tum"), odometry)
+        names += ["lines.yaml", "trajectory_estimate.tum", "trajectory_odometry.tum"]
+        if ground_truth is not None:
+            write_tum(os.path.join(staging, "trajectory_ground_truth.tum"), ground_truth)
+            names.append("trajectory_ground_truth.tum")
+        slam.save(os.path.join(staging, "filter.ekf.npz"))
+        plot_run(os.path.join(staging, "map.png"), occupancy, features, estimate, odometry, ground_truth, title)
+        with open(os.path.join(staging, "metrics.json"), "w") as f:
+            json.dump(metrics, f, indent=2, sort_keys=True)
+        names += ["filter.ekf.npz", "map.png", "metrics.json"]
+        for name in names:
+            os.replace(os.path.join(staging, name), os.path.join(out_dir, name))
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return {"out_dir": out_dir, "files": names, "metrics": metrics}
