@@ -159,7 +159,8 @@ void EkfSlam::predict(const Eigen::Vector3d& u) {
   const Pose2 x_new = motion_model(x_.head<3>(), u, &J_f_x, &J_f_u);
   const Eigen::Matrix3d Q = motion_noise(config_, u);
   const Eigen::Matrix3d P_rr = P_.topLeftCorner<3, 3>();
-  P_.topLeftCorner<3, 3>() = J_f_x * P_rr * J_f_x.transpose() + J_f_u * Q * J_f_u.transpose();
+  const Eigen::Matrix3d P_rr_new = J_f_x * P_rr * J_f_x.transpose() + J_f_u * Q * J_f_u.transpose();
+  P_.topLeftCorner<3, 3>() = 0.5 * (P_rr_new + P_rr_new.transpose());
   const int nm = n_state() - 3;
   if (nm > 0) {
     const Eigen::MatrixXd P_rm = J_f_x * P_.topRightCorner(3, nm);
@@ -206,8 +207,7 @@ void EkfSlam::sparse_update(const std::vector<SparseBlock>& blocks, const Eigen:
   const Eigen::VectorXd y = llt.matrixL().solve(v);
   x_.noalias() += Wt.transpose() * y;
   P_.selfadjointView<Eigen::Lower>().rankUpdate(Wt.transpose(), -1.0);
-  for (int j = 1; j < N; ++j)
-    for (int i = 0; i < j; ++i) P_(i, j) = P_(j, i);
+  P_.triangularView<Eigen::StrictlyUpper>() = P_.transpose();
   x_(2) = wrap_angle(x_(2));
   for (int j = 0; j < num_features(); ++j) normalise_feature(j);
 }

@@ -212,9 +212,8 @@ int EkfSlam::index_of(std::int64_t id) const {
 int EkfSlam::merge_features(const std::vector<std::int64_t>& touched) {
   int merged = 0;
   for (std::int64_t id : touched) {
-    for (int j = 0; j < num_features(); ++j) {
-      const int i = index_of(id);
-      if (i < 0) break;
+    int i = index_of(id);
+    for (int j = 0; i >= 0 && j < num_features(); ++j) {
       if (j == i) continue;
       const int ri = 3 + 2 * i, rj = 3 + 2 * j;
       const Eigen::Vector2d mi = x_.segment<2>(ri), mj = x_.segment<2>(rj);
@@ -222,6 +221,11 @@ int EkfSlam::merge_features(const std::vector<std::int64_t>& touched) {
       const bool flip = std::abs(wrap_angle(mi(1) - mj(1))) > 0.5 * kPi;
       const Eigen::Vector2d d = flip ? Eigen::Vector2d(mi(0) + mj(0), wrap_angle(mi(1) - mj(1) - kPi))
                                      : Eigen::Vector2d(mi(0) - mj(0), wrap_angle(mi(1) - mj(1)));
+      // Cheap necessary condition first: D^2 >= d_k^2 / S_kk for each component.
+      const double sgn = flip ? 1.0 : -1.0;
+      const double S00 = P_(ri, ri) + P_(rj, rj) + 2.0 * sgn * P_(ri, rj);
+      const double S11 = P_(ri + 1, ri + 1) + P_(rj + 1, rj + 1) - 2.0 * P_(ri + 1, rj + 1);
+      if (d(0) * d(0) > merge_gate_ * S00 + 1e-12 || d(1) * d(1) > merge_gate_ * S11 + 1e-12) continue;
       const Eigen::Matrix2d J_h_mj = flip ? Eigen::Matrix2d(Eigen::Vector2d(1.0, -1.0).asDiagonal())
                                           : Eigen::Matrix2d(-Eigen::Matrix2d::Identity());
       const Eigen::Matrix2d P_ij = P_.block<2, 2>(ri, rj);
@@ -249,6 +253,7 @@ int EkfSlam::merge_features(const std::vector<std::int64_t>& touched) {
       fi.hits += features_[j].hits;
       remove_features({j});
       ++merged;
+      i = index_of(id);
       j = -1;  // indices shifted: rescan
     }
   }
