@@ -15,10 +15,6 @@ void require(bool ok, const std::string& what) {
   if (!ok) throw std::invalid_argument(what);
 }
 
-double point_line_distance(const Eigen::Vector2d& p, double rho, double alpha) {
-  return std::abs(p(0) * std::cos(alpha) + p(1) * std::sin(alpha) - rho);
-}
-
 /// Distance of p from the chord a-b (from a when the chord is degenerate).
 double chord_distance(const Eigen::Vector2d& p, const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
   const Eigen::Vector2d ab = b - a;
@@ -66,11 +62,24 @@ std::vector<Eigen::Vector2d> scan_to_points(const float* ranges, std::size_t num
     beam_indices->clear();
     beam_indices->reserve(num_ranges);
   }
+  // Beam directions by rotating the previous one by the increment (exact sin/cos every kReseed beams keeps the
+  // rounding below 1e-13 rad): the trigonometry would otherwise dominate the extraction time.
+  constexpr std::size_t kReseed = 64;
+  const double cos_step = std::cos(mirror * g.angle_increment), sin_step = std::sin(mirror * g.angle_increment);
+  double cos_phi = 1.0, sin_phi = 0.0;
   for (std::size_t i = 0; i < num_ranges; ++i) {
+    if (i % kReseed == 0) {
+      const double phi = mirror * (g.angle_min + static_cast<double>(i) * g.angle_increment);
+      cos_phi = std::cos(phi);
+      sin_phi = std::sin(phi);
+    } else {
+      const double c_next = cos_phi * cos_step - sin_phi * sin_step;
+      sin_phi = sin_phi * cos_step + cos_phi * sin_step;
+      cos_phi = c_next;
+    }
     const double r = ranges[i];
     if (!std::isfinite(r) || r < g.range_min || r > g.range_max) continue;
-    const double phi = mirror * (g.angle_min + static_cast<double>(i) * g.angle_increment);
-    const double xs = r * std::cos(phi), ys = r * std::sin(phi);
+    const double xs = r * cos_phi, ys = r * sin_phi;
     points.emplace_back(mount.x + c * xs - s * ys, mount.y + s * xs + c * ys);
     if (beam_indices) beam_indices->push_back(static_cast<int>(i));
   }
@@ -115,9 +124,9 @@ LineSegment fit_line_tls(const Eigen::Vector2d* pts, int n, const Eigen::Vector2
     const double t = direction.dot(pts[i] - centroid);
     sum_sq_along += t * t;
     const Eigen::Vector2d beam = pts[i] - sensor_origin;
-    const double beam_len = beam.norm();
-    const double cos_incidence = beam_len > 1e-12 ? normal.dot(beam) / beam_len : 1.0;
-    const double var = range_sigma * range_sigma * cos_incidence * cos_incidence;
+    const double beam_sq = beam.squaredNorm(), beam_normal = normal.dot(beam);
+    const double cos_sq_incidence = beam_sq > 1e-24 ? beam_normal * beam_normal / beam_sq : 1.0;
+    const double var = range_sigma * range_sigma * cos_sq_incidence;
     sum_var += var;
     sum_var_t += var * t;
     sum_var_t_sq += var * t * t;
@@ -236,15 +245,21 @@ std::vector<LineSegment> LineExtractor::split_and_merge(const std::vector<Eigen:
     while (!stack.empty()) {
       const Range r = stack.back();
       stack.pop_back();
+      // Farthest point: compare |ab x (p - a)| and divide by |ab| once (chord_distance's formula).
+      const Eigen::Vector2d& a = points[r.first];
+      const Eigen::Vector2d ab = points[r.second] - a;
+      const double chord_length = ab.norm();
       double worst = -1.0;
       int worst_index = -1;
       for (int i = r.first + 1; i < r.second; ++i) {
-        const double d = chord_distance(points[i], points[r.first], points[r.second]);
+        const Eigen::Vector2d& p = points[i];
+        const double d = chord_length < 1e-12 ? (p - a).norm() : std::abs(ab(0) * (p(1) - a(1)) - ab(1) * (p(0) - a(0)));
         if (d > worst) {
           worst = d;
           worst_index = i;
         }
       }
+      if (chord_length >= 1e-12) worst /= chord_length;
       if (worst_index >= 0 && worst > config_.split_thres) {
         const Eigen::Vector2d& p = points[worst_index];
         const double left = chord_distance(p, points[r.first], points[worst_index - 1]);
@@ -268,8 +283,9 @@ std::vector<LineSegment> LineExtractor::split_and_merge(const std::vector<Eigen:
     return line;
   };
   auto max_residual = [&](const Range& r, const LineSegment& line) {
+    const Eigen::Vector2d normal(std::cos(line.alpha), std::sin(line.alpha));
     double worst = 0.0;
-    for (int i = r.first; i <= r.second; ++i) worst = std::max(worst, point_line_distance(points[i], line.rho, line.alpha));
+    for (int i = r.first; i <= r.second; ++i) worst = std::max(worst, std::abs(normal.dot(points[i]) - line.rho));
     return worst;
   };
   std::vector<std::pair<Range, LineSegment>> merged;
@@ -300,8 +316,9 @@ std::vector<LineSegment> LineExtractor::split_and_merge(const std::vector<Eigen:
       joined.insert(joined.end(), points.begin(), points.begin() + head.first.second + 1);
       LineSegment line = fit_line_tls(joined.data(), static_cast<int>(joined.size()), sensor_origin,
                                       config_.range_sigma);
+      const Eigen::Vector2d normal(std::cos(line.alpha), std::sin(line.alpha));
       double worst = 0.0;
-      for (const auto& p : joined) worst = std::max(worst, point_line_distance(p, line.rho, line.alpha));
+      for (const auto& p : joined) worst = std::max(worst, std::abs(normal.dot(p) - line.rho));
       if (worst <= config_.split_thres) {
         line.first_index = tail.first.first;
         line.last_index = head.first.second;

@@ -87,8 +87,9 @@ class LineExtractor:
         """ranges [m], beam i at angle_min + i * angle_increment [rad]; sensor_pose (x, y, theta) in the robot
         frame; upside_down for a sensor whose z axis points down."""
         x, y, theta = sensor_pose
-        with np.errstate(over="ignore"):  # beyond float32 is +-inf: a no-return
-            ranges = np.asarray(ranges, dtype=np.float32)
+        if not (isinstance(ranges, np.ndarray) and ranges.dtype == np.float32):
+            with np.errstate(over="ignore"):  # beyond float32 is +-inf: a no-return
+                ranges = np.asarray(ranges, dtype=np.float32)
         if ranges.ndim != 1:
             raise ValueError("ranges must be 1-D, got shape %s" % (ranges.shape,))
         return _unpack(self._impl.extract(ranges, float(angle_min),
