@@ -163,9 +163,13 @@ VirtualScan DepthToScan::from_depth(const Depth* depth, int width, int height, c
               k.fx > 0.0 && k.fy > 0.0,
           "need finite intrinsics with fx, fy > 0");
   const CameraInMount cam = camera_in_mount(T_robot_camera);
-  // Beams through the centres of the first and last columns of a level camera.
-  const int num_bins = config_.num_bins > 0 ? config_.num_bins : width;
-  const AngularBins bins(-std::atan2(width - 1 - k.cx, k.fx), std::atan2(k.cx, k.fx), num_bins);
+  // Beams through the centres of the first and last columns of a level camera. By default the increment is the
+  // widest angle between neighbouring columns (at the principal point), so no bin falls between two columns.
+  const double angle_min = -std::atan2(width - 1 - k.cx, k.fx), angle_max = std::atan2(k.cx, k.fx);
+  const int num_bins = config_.num_bins > 0
+                           ? config_.num_bins
+                           : 1 + static_cast<int>(std::floor((angle_max - angle_min) / (2.0 * std::atan2(0.5, k.fx))));
+  const AngularBins bins(angle_min, angle_max, num_bins);
   update_pixel_rays(width, height, k, T_robot_camera, bins.angle_min, bins.angle_increment, num_bins);
 
   const float height_offset = static_cast<float>(cam.height);

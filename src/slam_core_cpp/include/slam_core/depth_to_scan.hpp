@@ -25,7 +25,8 @@ struct DepthToScanConfig {
   double range_min = 0.45;             // [m] planar distance from the mount (camera's minimum depth)
   double range_max = 10.0;             // [m]
   double voxel_size = 0.0;             // [m] pcl::VoxelGrid leaf for the in-band points (0 = off)
-  int num_bins = 0;                    // bins of a depth image's scan (0 = one per image column), <= 32767
+  int num_bins = 0;                    // bins of a depth image's scan, <= 32767 (0 = the most that leaves no
+                                       // bin between two columns: field of view / (1 / fx), e.g. 575 for 640 px)
   std::int64_t max_points = 10000000;  // larger images / clouds are refused (error), bounding the work
 };
 
@@ -50,7 +51,8 @@ class DepthToScan {
 
   const DepthToScanConfig& config() const { return config_; }
 
-  /// depth_mm: 16UC1 millimetres (0 = no return), row-major height x width.
+  /// depth_mm: 16UC1 millimetres (0 = no return), row-major height x width. Beams span the centres of the first
+  /// and last columns of a level camera.
   VirtualScan from_depth_image(const std::uint16_t* depth_mm, int width, int height,
                                const PinholeIntrinsics& intrinsics, const Eigen::Matrix4d& T_robot_camera);
   /// depth_m: 32FC1 metres (0, NaN, inf = no return), row-major height x width.

@@ -25,7 +25,8 @@ class DepthToScanConfig:
     range_min: float = 0.45  # [m] planar distance from the mount (camera's minimum depth)
     range_max: float = 10.0  # [m]
     voxel_size: float = 0.0  # [m] pcl::VoxelGrid leaf for the in-band points (0 = off)
-    num_bins: int = 0  # bins of a depth image's scan (0 = one per image column)
+    num_bins: int = 0  # bins of a depth image's scan, <= 32767 (0 = the most that leaves no bin between two
+    #                    columns: field of view / (1 / fx) [rad], e.g. 575 for a 640 px wide image with fx = 525)
     max_points: int = 10000000  # larger images / clouds are refused with ValueError
 
     def to_cpp(self):
@@ -65,7 +66,7 @@ class DepthToScan:
 
     def from_depth_image(self, depth, fx: float, fy: float, cx: float, cy: float, camera_pose) -> VirtualScan:
         """depth (H, W): uint16 [mm] (16UC1) or float32 [m] (32FC1; float64 is cast); intrinsics [px].
-        One bin per column (or config.num_bins) across the columns' field of view."""
+        Beams from the last column's centre ray to the first's (level camera), config.num_bins of them."""
         depth = np.asarray(depth)
         if depth.dtype == np.uint16:
             convert = self._impl.from_depth_image_mm
