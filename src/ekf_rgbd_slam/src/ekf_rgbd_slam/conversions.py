@@ -63,6 +63,40 @@ def mount_from_transform(transform):
     return SensorMount(t.x, t.y, theta, bool(upside_down)), tilt
 
 
+def transform_matrix(transform):
+    """geometry_msgs/Transform -> 4x4 homogeneous matrix."""
+    m = np.eye(4)
+    m[:3, :3] = rotation_matrix(transform.rotation)
+    m[:3, 3] = (transform.translation.x, transform.translation.y, transform.translation.z)
+    return m
+
+
+_DEPTH_ENCODINGS = {"16UC1": np.uint16, "mono16": np.uint16, "32FC1": np.float32}
+
+
+def depth_image_to_array(msg):
+    """sensor_msgs/Image of a depth camera -> (H, W) uint16 [mm] (16UC1) or float32 [m] (32FC1), honouring
+    step (row padding) and is_bigendian; ValueError for other encodings or a data size that does not fit."""
+    dtype = _DEPTH_ENCODINGS.get(msg.encoding)
+    if dtype is None:
+        raise ValueError("unsupported depth encoding %r (need 16UC1 or 32FC1)" % msg.encoding)
+    dt = np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<")
+    row_bytes = msg.width * dt.itemsize
+    if msg.step < row_bytes or len(msg.data) < msg.step * msg.height:
+        raise ValueError("image data (%d bytes, step %d) does not hold %dx%d %s pixels" % (
+            len(msg.data), msg.step, msg.width, msg.height, msg.encoding))
+    raw = np.frombuffer(msg.data, dtype=np.uint8, count=msg.step * msg.height).reshape(msg.height, msg.step)
+    return np.ascontiguousarray(raw[:, :row_bytes]).view(dt).reshape(msg.height, msg.width).astype(dtype)
+
+
+def camera_intrinsics(info_msg):
+    """(fx, fy, cx, cy) [px] from sensor_msgs/CameraInfo's K; ValueError if K is unset."""
+    k = info_msg.K
+    if len(k) != 9 or k[0] <= 0.0 or k[4] <= 0.0:
+        raise ValueError("camera_info has no intrinsics (K = %s)" % (list(k),))
+    return float(k[0]), float(k[4]), float(k[2]), float(k[5])
+
+
 def pose_msg(pose):
     x, y, theta = pose
     return Pose(position=Point(x, y, 0.0), orientation=quaternion_from_yaw(theta))

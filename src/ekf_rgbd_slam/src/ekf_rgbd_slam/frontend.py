@@ -8,9 +8,10 @@ import time
 
 import numpy as np
 import tf2_py as tf2
+from slam_core.depth import DepthToScan
 
 from ekf_rgbd_slam import conversions
-from ekf_rgbd_slam.pipeline import SlamPipeline
+from ekf_rgbd_slam.pipeline import ScanInput, SensorMount, SlamPipeline
 
 TF_ERRORS = (tf2.LookupException, tf2.ConnectivityException, tf2.ExtrapolationException, tf2.InvalidArgumentException)
 
@@ -41,6 +42,7 @@ class ScanFrontend:
     def __init__(self, config, tf_core, warn, odometry_buffer=None, on_time_jump=None):
         self.config = config
         self.pipeline = SlamPipeline(config)
+        self.depth = DepthToScan(config.depth) if config.input.source == "depth" else None
         self.tf = tf_core
         self.warn = warn
         self.odometry_buffer = odometry_buffer
@@ -103,6 +105,38 @@ class ScanFrontend:
         mount = self.mount_of(msg.header.frame_id, msg.header.stamp)
         if mount is None:
             return None
+        return self._run(scan, odom_pose, mount)
+
+    def process_depth(self, image_msg, info_msg):
+        """A depth image (16UC1 [mm] or 32FC1 [m]) and its CameraInfo: turned into a planar scan in the robot
+        frame by the core (height band, nearest return per bearing), then the same pipeline as a LaserScan."""
+        stamp = image_msg.header.stamp
+        try:
+            depth = conversions.depth_image_to_array(image_msg)
+            fx, fy, cx, cy = conversions.camera_intrinsics(info_msg)
+        except ValueError as err:
+            self.warn("depth_format", "depth image at %.3f rejected: %s" % (stamp.to_sec(), err))
+            return None
+        odom_pose = self.odometry_at(stamp)
+        if odom_pose is None:
+            return None
+        frame = image_msg.header.frame_id
+        try:
+            t = self.tf.lookup_transform_core(self.config.base_frame, frame, stamp)
+        except TF_ERRORS as err:
+            self.warn("tf_mount", "missing transform %s -> %s (the depth image's frame) at %.3f: %s" % (
+                self.config.base_frame, frame or "''", stamp.to_sec(), err))
+            return None
+        try:
+            virtual = self.depth.from_depth_image(depth, fx, fy, cx, cy, conversions.transform_matrix(t.transform))
+        except ValueError as err:
+            self.warn("depth_rejected", "depth image at %.3f rejected: %s" % (stamp.to_sec(), err))
+            return None
+        scan = ScanInput(stamp.to_sec(), virtual.ranges, virtual.angle_min, virtual.angle_increment,
+                         virtual.range_min, virtual.range_max)
+        return self._run(scan, odom_pose, SensorMount(virtual.mount[0], virtual.mount[1], virtual.mount[2], False))
+
+    def _run(self, scan, odom_pose, mount):
         try:
             result = self.pipeline.process_scan(scan, odom_pose, mount)
             if result.status == "time_jump":

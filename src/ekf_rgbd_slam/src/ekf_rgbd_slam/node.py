@@ -54,6 +54,7 @@ class SlamNode:
         self.entropy_pubs = [rospy.Publisher("~entropy", Float64, queue_size=10),
                              rospy.Publisher("entropy", Float64, queue_size=10)]
         self.pose_pub = rospy.Publisher("~pose", PoseWithCovarianceStamped, queue_size=10)
+        self.processing_time_pub = rospy.Publisher("~processing_time", Float64, queue_size=10)
         self.path_pub = rospy.Publisher("~path", Path, queue_size=1, latch=True)
         self.marker_pub = rospy.Publisher("~markers", MarkerArray, queue_size=1)
         rospy.Service("dynamic_map", GetMap, self.handle_dynamic_map)
@@ -62,7 +63,15 @@ class SlamNode:
         if self.odometry_buffer is not None:
             rospy.Subscriber("odom", Odometry, self.handle_odometry, queue_size=100)
         # queue_size=1: scans that arrive while one is processed are dropped, never queued up.
-        rospy.Subscriber("scan", LaserScan, self.handle_scan, queue_size=1, buff_size=1 << 24)
+        if c.input.source == "depth":
+            import message_filters
+            from sensor_msgs.msg import CameraInfo, Image
+            image_sub = message_filters.Subscriber("depth/image", Image, queue_size=1, buff_size=1 << 24)
+            info_sub = message_filters.Subscriber("depth/camera_info", CameraInfo, queue_size=1)
+            self.depth_sync = message_filters.TimeSynchronizer([image_sub, info_sub], 5)
+            self.depth_sync.registerCallback(self.handle_depth)
+        else:
+            rospy.Subscriber("scan", LaserScan, self.handle_scan, queue_size=1, buff_size=1 << 24)
         if c.transform_publish_period > 0.0:
             threading.Thread(target=self.publish_transform_loop, name="map_to_odom", daemon=True).start()
         rospy.loginfo("ekf_rgbd_slam: waiting for scans on %s (frames %s -> %s -> %s, odometry from %s)",
@@ -72,16 +81,25 @@ class SlamNode:
     def handle_odometry(self, msg):
         self.odometry_buffer.add(msg.header.stamp.to_sec(), conversions.pose2_from_pose(msg.pose.pose))
 
-    def handle_scan(self, msg):
+    def wait_for_odometry_tf(self, stamp):
+        """Give late tf a moment (GMapping's MessageFilter waits too); the front-end then names what is missing."""
         c = self.config
         if self.odometry_buffer is None:
-            # Give late tf a moment (GMapping's MessageFilter waits too); the front-end then names what is missing.
-            self.tf_buffer.can_transform(c.odom_frame, c.base_frame, msg.header.stamp,
-                                         rospy.Duration(c.input.tf_timeout))
+            self.tf_buffer.can_transform(c.odom_frame, c.base_frame, stamp, rospy.Duration(c.input.tf_timeout))
+
+    def handle_scan(self, msg):
+        self.wait_for_odometry_tf(msg.header.stamp)
         with self.lock:
             result = self.frontend.process(msg)
             if result is not None and result.status == "processed":
                 self.publish_outputs(msg.header.stamp, result)
+
+    def handle_depth(self, image_msg, info_msg):
+        self.wait_for_odometry_tf(image_msg.header.stamp)
+        with self.lock:
+            result = self.frontend.process_depth(image_msg, info_msg)
+            if result is not None and result.status == "processed":
+                self.publish_outputs(image_msg.header.stamp, result)
 
     def after_time_jump(self, stamp):
         """A bag restarted or looped: keep what was mapped (saved to files), then start afresh."""
@@ -111,6 +129,7 @@ class SlamNode:
             pub.publish(entropy)
         self.pose_pub.publish(conversions.pose_with_covariance_msg(result.pose, slam.pose_covariance, c.map_frame,
                                                                    stamp))
+        self.processing_time_pub.publish(Float64(result.seconds))
         if self.last_map_stamp is None or (stamp - self.last_map_stamp).to_sec() >= c.map_update_interval:
             self.publish_map(stamp)
         wall = rospy.get_time()
