@@ -84,3 +84,42 @@ def test_odometry_buffer_interpolates_on_se2():
     assert buf.interpolate(3.0) is None
     buf.add(0.1, (5.0, 5.0, 0.0))  # time moved backwards by more than 1 s: a new run
     assert buf.interpolate(2.0) is None and buf.interpolate(0.1)[0] == 5.0
+
+
+def _image(array, encoding, big_endian=False, pad=0):
+    from sensor_msgs.msg import Image
+    dt = array.dtype.newbyteorder(">" if big_endian else "<")
+    rows = [np.ascontiguousarray(row.astype(dt)).tobytes() + b"\0" * pad for row in array]
+    return Image(height=array.shape[0], width=array.shape[1], encoding=encoding, is_bigendian=int(big_endian),
+                 step=array.shape[1] * array.dtype.itemsize + pad, data=b"".join(rows))
+
+
+@pytest.mark.parametrize("big_endian", [False, True])
+@pytest.mark.parametrize("pad", [0, 6])
+def test_depth_image_to_array_16uc1_and_32fc1(big_endian, pad):
+    mm = np.arange(12, dtype=np.uint16).reshape(3, 4) * 500
+    out = conversions.depth_image_to_array(_image(mm, "16UC1", big_endian, pad))
+    assert out.dtype == np.uint16 and np.array_equal(out, mm)
+    metres = (mm / 1000.0).astype(np.float32)
+    metres[1, 2] = np.nan
+    out = conversions.depth_image_to_array(_image(metres, "32FC1", big_endian, pad))
+    assert out.dtype == np.float32 and np.array_equal(out, metres, equal_nan=True)
+
+
+def test_depth_image_rejects_bad_input():
+    with pytest.raises(ValueError, match="rgb8"):
+        conversions.depth_image_to_array(_image(np.zeros((2, 2), np.uint16), "rgb8"))
+    short = _image(np.zeros((2, 2), np.uint16), "16UC1")
+    short.data = short.data[:-1]
+    with pytest.raises(ValueError, match="does not hold"):
+        conversions.depth_image_to_array(short)
+
+
+def test_camera_intrinsics_and_transform_matrix():
+    from sensor_msgs.msg import CameraInfo
+    info = CameraInfo(K=[525.0, 0, 319.5, 0, 526.0, 239.5, 0, 0, 1])
+    assert conversions.camera_intrinsics(info) == (525.0, 526.0, 319.5, 239.5)
+    with pytest.raises(ValueError, match="intrinsics"):
+        conversions.camera_intrinsics(CameraInfo())
+    m = conversions.transform_matrix(Transform(Vector3(1, 2, 3), quaternion_rpy(0, 0, math.pi / 2)))
+    np.testing.assert_allclose(m @ [1, 0, 0, 1], [1, 3, 3, 1], atol=1e-12)
