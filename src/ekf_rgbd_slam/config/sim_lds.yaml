@@ -1,0 +1,41 @@
+# Simulator: TurtleBot 3 style 360 deg LDS lidar (360 beams, 0.12-3.5 m, 5 Hz) on the TurtleBot 2 base.
+# Keys mirror ekf_rgbd_slam.sim.SimConfig; unknown keys are errors.
+world: office            # worlds/NAME.yaml or a path
+seed: 0
+dt: 0.02                 # physics and odometry step [s]
+start_time: 100.0        # sim time of the first frame [s]
+use_route: true          # follow the world's route (a cmd_vel overrides it)
+laps: 1
+duration: 0.0            # [s], 0 = until the route is finished
+cmd_vel_timeout: 0.5     # [s]
+robot:
+  track_width: 0.230     # [m]
+  radius: 0.177          # [m]
+  base_link_z: 0.0102    # base_footprint -> base_link [m]
+  max_linear_speed: 0.5  # [m/s]
+  max_angular_speed: 1.0 # [rad/s]
+  max_linear_accel: 0.6  # [m/s^2]
+  max_angular_accel: 2.0 # [rad/s^2]
+odometry_noise:
+  left_scale_error: 0.0005   # [-]
+  right_scale_error: 0.0002  # [-]
+  track_width_error: 0.003   # [-]
+  slip_sigma: 0.001          # [m / sqrt(m)]
+follower:
+  cruise_speed: 0.4          # [m/s]
+  max_angular_speed: 1.0     # [rad/s]
+  heading_gain: 2.0          # [1/s]
+  turn_in_place_angle: 0.8   # [rad]
+  waypoint_tolerance: 0.15   # [m]
+  final_slowdown_distance: 0.6  # [m]
+sensor:
+  frame_id: base_scan
+  num_beams: 360
+  angle_min: 0.0                  # [rad]
+  angle_max: 6.265732014659643    # 359 deg [rad]
+  range_min: 0.12        # [m]
+  range_max: 3.5         # [m]
+  rate: 5.0              # [Hz]
+  mount: [-0.032, 0.0, 0.172, 0.0]    # x, y, z [m], yaw [rad] in base_link
+  range_sigma: [0.01, 0.01, 0.0]      # sigma(r) = s0 + s1 r + s2 r^2 [m]
+  dropout_probability: 0.02

@@ -1,0 +1,148 @@
+"""rospy bridge of the simulator: publishes sim time and the robot's sensor streams.
+
+Published: /clock (rosgraph_msgs/Clock; set /use_sim_time true for the other nodes), `odom` (nav_msgs/Odometry,
+odom -> base_footprint, every step), tf odom -> base_footprint, static tf base_footprint -> base_link -> sensor
+frame, `scan` (sensor_msgs/LaserScan at the sensor rate), `ground_truth` (nav_msgs/Odometry of the TRUE pose in
+`map` = the start pose's frame; not on tf), `~done` (std_msgs/Bool, latched, true once the route/duration ends).
+Subscribed: `cmd_vel` (geometry_msgs/Twist): the first one switches the route off for good.
+Private params: ~config (sim YAML path; default config/sim_<~sensor>.yaml), ~sensor (kinect | lds | lidar270),
+~world, ~seed, ~use_route, ~laps, ~duration (override the YAML), ~speed (real-time factor, 0 = as fast as
+possible: only for consumers that keep up), ~exit_when_done (shut down when done; else keep running standing still).
+"""
+import math
+import threading
+import time
+
+import rospy
+import tf2_ros
+from geometry_msgs.msg import Quaternion, TransformStamped, Twist
+from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import LaserScan
+from std_msgs.msg import Bool
+
+from ekf_rgbd_slam.typed_config import from_dict, merge, to_dict
+
+from .simulator import (BASE_FRAME, BASE_LINK_FRAME, MAP_FRAME, ODOM_FRAME, SimConfig, Simulator, load_sim_config,
+                        stamp_ns)
+
+OVERRIDABLE = ("world", "seed", "use_route", "laps", "duration")
+
+
+def ros_time(ns):
+    secs, nsecs = divmod(ns, 1000000000)
+    return rospy.Time(secs, nsecs)
+
+
+def yaw_quaternion(yaw):
+    return Quaternion(x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw))
+
+
+def transform_msg(stamp, parent, child, x, y, z, yaw):
+    msg = TransformStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = parent
+    msg.child_frame_id = child
+    msg.transform.translation.x, msg.transform.translation.y, msg.transform.translation.z = x, y, z
+    msg.transform.rotation = yaw_quaternion(yaw)
+    return msg
+
+
+def odometry_msg(stamp, parent, child, pose, twist):
+    msg = Odometry()
+    msg.header.stamp = stamp
+    msg.header.frame_id = parent
+    msg.child_frame_id = child
+    msg.pose.pose.position.x, msg.pose.pose.position.y = pose[0], pose[1]
+    msg.pose.pose.orientation = yaw_quaternion(pose[2])
+    msg.twist.twist.linear.x, msg.twist.twist.angular.z = twist
+    return msg
+
+
+def laser_scan_msg(stamp, scan):
+    msg = LaserScan()
+    msg.header.stamp = stamp
+    msg.header.frame_id = scan.frame_id
+    msg.angle_min, msg.angle_max, msg.angle_increment = scan.angle_min, scan.angle_max, scan.angle_increment
+    msg.scan_time = scan.scan_time
+    msg.range_min, msg.range_max = scan.range_min, scan.range_max
+    msg.ranges = scan.ranges.astype("float32").tolist()
+    return msg
+
+
+def config_from_params():
+    """SimConfig from ~config / ~sensor, then the overridable private params (strictly typed)."""
+    path = rospy.get_param("~config", "") or rospy.get_param("~sensor", "kinect")
+    config = load_sim_config(path)
+    overrides = {name: rospy.get_param("~" + name) for name in OVERRIDABLE if rospy.has_param("~" + name)}
+    return from_dict(SimConfig, merge(to_dict(config), overrides))
+
+
+class SimNode:
+    def __init__(self, config, speed, exit_when_done):
+        self.sim = Simulator(config)
+        self.speed = speed
+        self.exit_when_done = exit_when_done
+        self._lock = threading.Lock()
+        self.clock_pub = rospy.Publisher("/clock", Clock, queue_size=10)
+        self.odom_pub = rospy.Publisher("odom", Odometry, queue_size=50)
+        self.scan_pub = rospy.Publisher("scan", LaserScan, queue_size=10)
+        self.truth_pub = rospy.Publisher("ground_truth", Odometry, queue_size=50)
+        self.done_pub = rospy.Publisher("~done", Bool, queue_size=1, latch=True)
+        self.tf = tf2_ros.TransformBroadcaster()
+        self.static_tf = tf2_ros.StaticTransformBroadcaster()
+        rospy.Subscriber("cmd_vel", Twist, self._on_cmd_vel, queue_size=10)
+
+    def _on_cmd_vel(self, msg):
+        with self._lock:
+            self.sim.set_cmd_vel(msg.linear.x, msg.angular.z)
+
+    def _publish(self, frame):
+        stamp = ros_time(stamp_ns(frame.stamp))
+        self.clock_pub.publish(Clock(clock=stamp))
+        x, y, th = frame.odom_pose
+        self.tf.sendTransform(transform_msg(stamp, ODOM_FRAME, BASE_FRAME, x, y, 0.0, th))
+        self.odom_pub.publish(odometry_msg(stamp, ODOM_FRAME, BASE_FRAME, frame.odom_pose, frame.odom_twist))
+        self.truth_pub.publish(odometry_msg(stamp, MAP_FRAME, BASE_FRAME, frame.ground_truth, frame.true_twist))
+        if frame.scan is not None:
+            self.scan_pub.publish(laser_scan_msg(stamp, frame.scan))
+
+    def spin(self):
+        c = self.sim.config
+        first = self.sim.first_frame()
+        stamp = ros_time(stamp_ns(first.stamp))
+        mx, my, mz, myaw = c.sensor.mount
+        self.static_tf.sendTransform([
+            transform_msg(stamp, BASE_FRAME, BASE_LINK_FRAME, 0.0, 0.0, c.robot.base_link_z, 0.0),
+            transform_msg(stamp, BASE_LINK_FRAME, c.sensor.frame_id, mx, my, mz, myaw)])
+        self.done_pub.publish(Bool(data=False))
+        self._publish(first)
+        wall_start = time.time()
+        done = False
+        while not rospy.is_shutdown():
+            with self._lock:
+                frame = self.sim.step()
+                finished = self.sim.finished
+            self._publish(frame)
+            if finished and not done:
+                done = True
+                self.done_pub.publish(Bool(data=True))
+                rospy.loginfo("simulation finished at sim time %.2f s", frame.stamp)
+                if self.exit_when_done:
+                    rospy.signal_shutdown("simulation finished")
+                    break
+            if self.speed > 0.0:
+                ahead = wall_start + (frame.stamp - c.start_time) / self.speed - time.time()
+                if ahead > 0.0:
+                    time.sleep(ahead)
+
+
+def main():
+    rospy.init_node("ekf_rgbd_slam_sim")
+    config = config_from_params()
+    speed = float(rospy.get_param("~speed", 1.0))
+    if speed <= 0.0:
+        rospy.logwarn("~speed 0: running as fast as possible; slow consumers will drop messages")
+    rospy.loginfo("simulating world %s with sensor frame %s, seed %d", config.world, config.sensor.frame_id,
+                  config.seed)
+    SimNode(config, speed, bool(rospy.get_param("~exit_when_done", True))).spin()

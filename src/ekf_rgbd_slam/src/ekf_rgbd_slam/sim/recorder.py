@@ -1,0 +1,158 @@
+"""Record a simulator run offline into a ROS 1 bag (rosbags, no ROS needed) and a TUM ground-truth file.
+
+Topics: /scan (sensor_msgs/LaserScan, at the sensor rate), /odom (nav_msgs/Odometry odom -> base_footprint,
+every step), /tf (odom -> base_footprint, every step), /tf_static (latched, once: base_footprint -> base_link ->
+sensor frame), /ground_truth (nav_msgs/Odometry map -> base_footprint, every step; `map` is the start pose's frame).
+The bag is a pure function of the SimConfig (byte-identical for the same seed) and is written to a temporary
+file next to the target, then moved into place.
+"""
+import dataclasses
+import math
+import os
+from typing import Dict
+
+import numpy as np
+from rosbags.rosbag1 import Writer
+from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+from .simulator import BASE_FRAME, BASE_LINK_FRAME, MAP_FRAME, ODOM_FRAME, Simulator, stamp_ns
+
+TF_MESSAGE_MSG = "geometry_msgs/TransformStamped[] transforms\n"
+CALLER_ID = "/ekf_rgbd_slam_sim"
+TOPICS = {
+    "/scan": "sensor_msgs/msg/LaserScan",
+    "/odom": "nav_msgs/msg/Odometry",
+    "/tf": "tf2_msgs/msg/TFMessage",
+    "/tf_static": "tf2_msgs/msg/TFMessage",
+    "/ground_truth": "nav_msgs/msg/Odometry",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class RecordSummary:
+    path: str
+    tum_path: str  # "" when no TUM file was written
+    duration: float  # sim time covered [s]
+    distance: float  # true path length [m]
+    counts: Dict[str, int]  # messages per topic
+
+
+def make_typestore():
+    """The ROS 1 Noetic store plus tf2_msgs/TFMessage (absent from it)."""
+    store = get_typestore(Stores.ROS1_NOETIC)
+    store.register(get_types_from_msg(TF_MESSAGE_MSG, "tf2_msgs/msg/TFMessage"))
+    return store
+
+
+class _Messages:
+    """rosbags message constructors for one typestore."""
+
+    def __init__(self, store):
+        self.t = store.types
+
+    def time(self, ns):
+        return self.t["builtin_interfaces/msg/Time"](sec=ns // 1000000000, nanosec=ns % 1000000000)
+
+    def header(self, ns, frame_id):
+        return self.t["std_msgs/msg/Header"](seq=0, stamp=self.time(ns), frame_id=frame_id)
+
+    def transform(self, ns, parent, child, x, y, z, yaw):
+        t = self.t
+        return t["geometry_msgs/msg/TransformStamped"](
+            header=self.header(ns, parent), child_frame_id=child,
+            transform=t["geometry_msgs/msg/Transform"](
+                translation=t["geometry_msgs/msg/Vector3"](x=x, y=y, z=z), rotation=self.quaternion(yaw)))
+
+    def quaternion(self, yaw):
+        return self.t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw))
+
+    def tf(self, transforms):
+        return self.t["tf2_msgs/msg/TFMessage"](transforms=transforms)
+
+    def odometry(self, ns, parent, child, pose, twist):
+        t = self.t
+        zeros = np.zeros(36, dtype=np.float64)
+        return t["nav_msgs/msg/Odometry"](
+            header=self.header(ns, parent), child_frame_id=child,
+            pose=t["geometry_msgs/msg/PoseWithCovariance"](
+                pose=t["geometry_msgs/msg/Pose"](position=t["geometry_msgs/msg/Point"](x=pose[0], y=pose[1], z=0.0),
+                                                 orientation=self.quaternion(pose[2])),
+                covariance=zeros),
+            twist=t["geometry_msgs/msg/TwistWithCovariance"](
+                twist=t["geometry_msgs/msg/Twist"](linear=t["geometry_msgs/msg/Vector3"](x=twist[0], y=0.0, z=0.0),
+                                                   angular=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=twist[1])),
+                covariance=zeros))
+
+    def laser_scan(self, ns, scan):
+        return self.t["sensor_msgs/msg/LaserScan"](
+            header=self.header(ns, scan.frame_id), angle_min=scan.angle_min, angle_max=scan.angle_max,
+            angle_increment=scan.angle_increment, time_increment=0.0, scan_time=scan.scan_time,
+            range_min=scan.range_min, range_max=scan.range_max, ranges=scan.ranges.astype(np.float32),
+            intensities=np.zeros(0, dtype=np.float32))
+
+
+def static_transforms(msgs, ns, config):
+    """base_footprint -> base_link -> sensor frame, the mount the scans are generated from."""
+    mx, my, mz, myaw = config.sensor.mount
+    return [msgs.transform(ns, BASE_FRAME, BASE_LINK_FRAME, 0.0, 0.0, config.robot.base_link_z, 0.0),
+            msgs.transform(ns, BASE_LINK_FRAME, config.sensor.frame_id, mx, my, mz, myaw)]
+
+
+def record_bag(config, bag_path, tum_path=None, world=None):
+    """Run Simulator(config, world) to the end and write the bag (and a TUM file of /ground_truth)."""
+    store = make_typestore()
+    msgs = _Messages(store)
+    sim = Simulator(config, world)
+    directory = os.path.dirname(os.path.abspath(bag_path))
+    tmp_bag = os.path.join(directory, ".%s.tmp%d" % (os.path.basename(bag_path), os.getpid()))
+    tmp_tum = tum_path + ".tmp%d" % os.getpid() if tum_path else None
+    if os.path.exists(tmp_bag):
+        os.remove(tmp_bag)
+    counts = {topic: 0 for topic in TOPICS}
+    distance = 0.0
+    last = None
+    writer = Writer(tmp_bag)
+    tum = open(tmp_tum, "w") if tmp_tum else None
+    try:
+        writer.open()
+        conns = {topic: writer.add_connection(topic, msgtype, typestore=store, callerid=CALLER_ID,
+                                              latching=1 if topic == "/tf_static" else None)
+                 for topic, msgtype in TOPICS.items()}
+
+        def write(topic, ns, msg):
+            writer.write(conns[topic], ns, store.serialize_ros1(msg, TOPICS[topic]))
+            counts[topic] += 1
+
+        for frame in sim.run():
+            ns = stamp_ns(frame.stamp)
+            if last is None:
+                write("/tf_static", ns, msgs.tf(static_transforms(msgs, ns, config)))
+            else:
+                distance += math.hypot(frame.true_pose[0] - last[0], frame.true_pose[1] - last[1])
+            last = frame.true_pose
+            x, y, th = frame.odom_pose
+            write("/tf", ns, msgs.tf([msgs.transform(ns, ODOM_FRAME, BASE_FRAME, x, y, 0.0, th)]))
+            write("/odom", ns, msgs.odometry(ns, ODOM_FRAME, BASE_FRAME, frame.odom_pose, frame.odom_twist))
+            write("/ground_truth", ns, msgs.odometry(ns, MAP_FRAME, BASE_FRAME, frame.ground_truth,
+                                                     frame.true_twist))
+            if frame.scan is not None:
+                write("/scan", ns, msgs.laser_scan(ns, frame.scan))
+            if tum is not None:
+                gx, gy, gth = frame.ground_truth
+                tum.write("%.9f %.9f %.9f 0 0 0 %.9f %.9f\n" % (
+                    ns * 1e-9, gx, gy, math.sin(0.5 * gth), math.cos(0.5 * gth)))
+        writer.close()
+    except BaseException:
+        if writer.bio:
+            writer.close()
+        os.remove(tmp_bag)
+        if tum is not None:
+            tum.close()
+            os.remove(tmp_tum)
+        raise
+    if tum is not None:
+        tum.close()
+        os.replace(tmp_tum, tum_path)
+    os.replace(tmp_bag, bag_path)
+    return RecordSummary(path=bag_path, tum_path=tum_path or "", duration=sim.time - config.start_time,
+                         distance=distance, counts=counts)
