@@ -26,13 +26,9 @@ py::tuple from_depth_image(DepthToScan& self, py::array_t<Depth, py::array::c_st
                            double cx, double cy, const Eigen::Matrix4d& camera_pose) {
   if (depth.ndim() != 2) throw std::invalid_argument("depth must be a 2-D (height, width) array");
   const PinholeIntrinsics intrinsics{fx, fy, cx, cy};
-  VirtualScan scan;
-  {
-    py::gil_scoped_release release;
-    scan = self.from_depth_image(depth.data(), static_cast<int>(depth.shape(1)), static_cast<int>(depth.shape(0)),
-                                 intrinsics, camera_pose);
-  }
-  return pack(scan);
+  // The GIL stays held: the per-pixel ray cache must not be rebuilt by two Python threads at once.
+  return pack(self.from_depth_image(depth.data(), static_cast<int>(depth.shape(1)), static_cast<int>(depth.shape(0)),
+                                    intrinsics, camera_pose));
 }
 
 }  // namespace

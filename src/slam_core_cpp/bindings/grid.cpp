@@ -42,12 +42,9 @@ void init_grid(py::module_& m) {
             if (ranges.ndim() != 1) throw std::invalid_argument("ranges must be a 1-D array");
             const ScanGeometry geometry{angle_min, angle_increment, range_min, range_max};
             const SensorMount mount{mount_x, mount_y, mount_theta, upside_down};
-            IntegrateResult r;
-            {
-              py::gil_scoped_release release;
-              r = self.integrate_scan(Pose2(x, y, theta), ranges.data(), static_cast<std::size_t>(ranges.shape(0)),
-                                      geometry, mount);
-            }
+            // The GIL stays held: rospy callback threads may read the grid (to_ros_data) while another integrates.
+            const IntegrateResult r = self.integrate_scan(
+                Pose2(x, y, theta), ranges.data(), static_cast<std::size_t>(ranges.shape(0)), geometry, mount);
             return py::make_tuple(r.grown, r.growth_refused);
           },
           py::arg("x"), py::arg("y"), py::arg("theta"), py::arg("ranges"), py::arg("angle_min"),

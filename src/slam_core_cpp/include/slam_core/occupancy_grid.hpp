@@ -31,8 +31,8 @@ struct GridConfig {
   double log_odds_hit = 2.0;              // added to a hit cell (P = 0.88)
   double log_odds_miss = -1.2;            // below logit(occ_thresh = 0.25) = -1.10: one free look exports 0,
                                           // like GMapping's hit/visit count
-  double log_odds_min = -4.0;             // clamps keep cells able to change within a few scans
-  double log_odds_max = 4.0;
+  double log_odds_min = -4.0;             // lower clamp: 2 hits turn the freest cell occupied
+  double log_odds_max = 4.0;              // upper clamp: 5 free looks clear the most certain wall
   double occ_thresh = 0.25;               // P(occ) above this exports as 100 (GMapping's occ_thresh)
   double grow_margin = 5.0;               // [m] extra extent added beyond a scan that leaves the grid
   std::int64_t max_cells = 16777216;      // growth beyond this many cells is refused (4096^2, 128 MB)

@@ -30,8 +30,8 @@ class GridConfig:
     no_return_clear_range: float = 0.0  # [m] no-return beams clear free space this far (0 = off)
     log_odds_hit: float = 2.0  # added to a hit cell (P = 0.88)
     log_odds_miss: float = -1.2  # below logit(0.25) = -1.10: one free look exports 0, like GMapping's counts
-    log_odds_min: float = -4.0  # clamps keep cells able to change within a few scans
-    log_odds_max: float = 4.0
+    log_odds_min: float = -4.0  # lower clamp: 2 hits turn the freest cell occupied
+    log_odds_max: float = 4.0  # upper clamp: 5 free looks clear the most certain wall
     occ_thresh: float = 0.25  # P(occ) above this exports as 100 (GMapping's occ_thresh)
     grow_margin: float = 5.0  # [m] extra extent added beyond a scan that leaves the grid
     max_cells: int = 16777216  # growth beyond this many cells is refused (4096^2 cells, 128 MB)
@@ -56,7 +56,8 @@ class IntegrateResult(NamedTuple):
 
 class OccupancyGrid:
     """Raises ValueError for a bad config or absurd scans (non-finite pose, zero increment, too many beams,
-    range_min >= range_max); NaN/inf ranges are no-returns."""
+    range_min >= range_max); NaN/inf ranges are no-returns. Calls hold the GIL: one grid may be shared between
+    threads (e.g. a scan callback integrating and a timer publishing)."""
 
     def __init__(self, config: GridConfig = GridConfig()):
         self.config = config
