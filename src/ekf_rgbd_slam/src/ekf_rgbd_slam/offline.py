@@ -110,6 +110,11 @@ def run_bag(bag_path, config, out_dir, scan_topic="scan", odom_topic=None, start
         total = bag.scan_count
         bar = tqdm(total=total, unit="scan", desc=os.path.basename(bag_path), disable=not progress)
         t0 = bag.start_time
+        if start:
+            # /tf_static is latched: a subscriber joining mid-bag still gets it, so read it from before the window.
+            for ev in bag.messages(end=t0 + start):
+                if isinstance(ev, bagio.TfEvent) and ev.static:
+                    run.feed(ev)
         for ev in bag.messages(start=None if start is None else t0 + start, end=None if end is None else t0 + end):
             run.feed(ev)
             if isinstance(ev, bagio.ScanEvent):

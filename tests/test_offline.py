@@ -1,0 +1,111 @@
+"""The offline runner (no roscore): outputs, accuracy on a simulator bag, and bad input."""
+import dataclasses
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+from ekf_rgbd_slam import mapio, offline
+from ekf_rgbd_slam.config import config_dir, load_config
+from ekf_rgbd_slam.sim.recorder import record_bag
+from ekf_rgbd_slam.sim.simulator import load_sim_config
+from ekf_rgbd_slam.trajectory import read_tum
+
+KINECT = os.path.join(config_dir(), "kinect.yaml")
+
+
+@pytest.fixture(scope="module")
+def office_bag(tmp_path_factory):
+    """The demo's office world, Kinect-like sensor, default odometry noise: the whole route (>= 100 m)."""
+    path = str(tmp_path_factory.mktemp("bags") / "office_kinect.bag")
+    summary = record_bag(load_sim_config("kinect"), path)
+    assert summary.distance >= 100.0
+    return path
+
+
+@pytest.fixture(scope="module")
+def office_run(office_bag, tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("run"))
+    config, _ = load_config({}, KINECT)
+    return offline.run_bag(office_bag, config, out, ground_truth_topic="/ground_truth", progress=False)
+
+
+def test_outputs_are_complete_and_consistent(office_run):
+    out = office_run["out_dir"]
+    for name in ("map.pgm", "map.yaml", "lines.yaml", "trajectory_estimate.tum", "trajectory_odometry.tum",
+                 "trajectory_ground_truth.tum", "map.png", "metrics.json", "filter.ekf.npz"):
+        assert os.path.getsize(os.path.join(out, name)) > 0, name
+    assert not [n for n in os.listdir(out) if n.startswith(".")], "staging left behind"
+    data, width, height, resolution, _ = mapio.load_map_as_map_server(os.path.join(out, "map.yaml"))
+    assert resolution == 0.05 and width * height == data.size
+    assert (data == 100).sum() > 500 and (data == 0).sum() > 10 * (data == 100).sum() / 2
+    metrics = json.load(open(os.path.join(out, "metrics.json")))
+    estimate = read_tum(os.path.join(out, "trajectory_estimate.tum"))
+    assert len(estimate) == metrics["scans_processed"] > 4000
+    assert np.all(np.diff(estimate.stamps) > 0)
+    assert metrics["features"] >= 20 and np.isfinite(metrics["final_entropy"])
+
+
+def test_accuracy_on_the_office_route(office_run):
+    """Issue 5's acceptance numbers on the recorded demo route: ATE <= 0.05 m and <= 0.25 x odometry's."""
+    m = office_run["metrics"]
+    assert m["ground_truth_length"] >= 100.0
+    assert m["ate_rmse_odometry"] > 0.1  # the odometry noise is real
+    assert m["ate_rmse_estimate"] <= 0.05, m
+    assert m["ate_rmse_estimate"] <= 0.25 * m["ate_rmse_odometry"], m
+
+
+def _main(args, capsys):
+    code = offline.main(args + ["--no-progress"])
+    return code, capsys.readouterr().err
+
+
+def test_missing_bag(tmp_path, capsys):
+    code, err = _main([str(tmp_path / "nope.bag"), "--out", str(tmp_path / "o")], capsys)
+    assert code == 1 and "nope.bag" in err and "no such" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_truncated_bag(office_bag, tmp_path, capsys):
+    cut = tmp_path / "cut.bag"
+    raw = open(office_bag, "rb").read()
+    cut.write_bytes(raw[: len(raw) // 3])
+    code, err = _main([str(cut), "--out", str(tmp_path / "o")], capsys)
+    assert code == 1 and "cut.bag" in err and "truncated" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_unsupported_version(office_bag, tmp_path, capsys):
+    old = tmp_path / "old.bag"
+    raw = open(office_bag, "rb").read()
+    old.write_bytes(raw.replace(b"#ROSBAG V2.0", b"#ROSBAG V1.2", 1))
+    code, err = _main([str(old), "--out", str(tmp_path / "o")], capsys)
+    assert code == 1 and "old.bag" in err and "1.2" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_no_scan_topic(office_bag, tmp_path, capsys):
+    code, err = _main([office_bag, "--scan-topic", "/front_laser", "--out", str(tmp_path / "o")], capsys)
+    assert code == 1 and "/front_laser" in err and "/scan" in err  # names the missing topic and those there
+    assert not (tmp_path / "o").exists()
+
+
+def test_real_bag_with_bad_index(shared_data, tmp_path, capsys):
+    code, err = _main([str(shared_data / "bags" / "laser_scan_matcher_demo.bag"), "--out", str(tmp_path / "o")],
+                      capsys)
+    assert code == 1 and "laser_scan_matcher_demo.bag" in err and "index" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_unknown_config_key(office_bag, tmp_path, capsys):
+    code, err = _main([office_bag, "--param", "ekf.gate_confidance=0.9", "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and "ekf.gate_confidance" in err
+
+
+def test_start_end_window(office_bag, tmp_path):
+    config, _ = load_config({}, KINECT)
+    result = offline.run_bag(office_bag, config, str(tmp_path), start=10.0, end=40.0, progress=False)
+    m = result["metrics"]
+    assert 250 <= m["scans_processed"] <= 310  # 30 s of 10 Hz scans
