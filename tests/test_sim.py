@@ -39,6 +39,17 @@ def test_nearest_of_two_walls_in_either_order():
         assert np.isinf(cast_rays((0.0, 0.0), [0.4], order, max_range=5.0)[0])
 
 
+def test_narrow_fan_culling_changes_no_range():
+    # a 58 deg fan culls segments by bearing; each beam must equal the same beam cast without culling
+    segments = load_world("office").segments
+    rng = np.random.default_rng(5)
+    fan = np.linspace(-0.5, 0.5, 64)
+    for x, y, th in zip(rng.uniform(0.5, 19.5, 40), rng.uniform(0.5, 14.5, 40), rng.uniform(-np.pi, np.pi, 40)):
+        narrow = cast_rays((x, y), fan + th, segments, 10.0)
+        wide = cast_rays((x, y), np.r_[fan + th, th + np.pi], segments, 10.0)[:-1]  # 180+ deg: no culling
+        np.testing.assert_array_equal(narrow, wide)
+
+
 def test_beam_angle_convention_and_mount():
     # three beams: right (-90 deg), forward, left (+90 deg); walls at y = 2 (left) and x = 4 (front)
     cfg = SensorConfig(frame_id="laser", num_beams=3, angle_min=-math.pi / 2, angle_max=math.pi / 2,

@@ -55,6 +55,10 @@ class Scan:
     frame_id: str
 
 
+def _wrap(a):
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
 def cast_rays(origin, angles, segments, max_range=math.inf):
     """Range [m] along each world-frame angle from origin (x, y) to the nearest segment; inf when none is hit
     within max_range. segments: (N, 4) [x0, y0, x1, y1]."""
@@ -66,13 +70,21 @@ def cast_rays(origin, angles, segments, max_range=math.inf):
     seg = np.asarray(segments, dtype=float)
     px, py = seg[:, 0] - ox, seg[:, 1] - oy
     sx, sy = seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1]
+    keep = np.ones(px.shape, dtype=bool)
     if math.isfinite(max_range):
         # cull segments whose closest point is out of reach
         t = np.clip(-(px * sx + py * sy) / np.maximum(sx * sx + sy * sy, 1e-300), 0.0, 1.0)
-        keep = np.hypot(px + t * sx, py + t * sy) <= max_range
-        px, py, sx, sy = px[keep], py[keep], sx[keep], sy[keep]
-        if px.size == 0:
-            return out
+        keep &= np.hypot(px + t * sx, py + t * sy) <= max_range
+    fov_mid = 0.5 * (angles.max() + angles.min())
+    fov_half = 0.5 * (angles.max() - angles.min())
+    if fov_half < 0.5 * math.pi:
+        # narrow fan (a depth camera): cull segments whose bearing interval misses it
+        b0 = np.arctan2(py, px)
+        d = _wrap(np.arctan2(py + sy, px + sx) - b0)
+        keep &= np.abs(_wrap(b0 + 0.5 * d - fov_mid)) <= 0.5 * np.abs(d) + fov_half + 1e-9
+    px, py, sx, sy = px[keep], py[keep], sx[keep], sy[keep]
+    if px.size == 0:
+        return out
     dx, dy = np.cos(angles)[:, None], np.sin(angles)[:, None]
     # o + r d = p + u s  =>  r = (p x s) / (d x s),  u = (p x d) / (d x s)
     denom = dx * sy - dy * sx

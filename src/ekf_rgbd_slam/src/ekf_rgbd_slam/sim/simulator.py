@@ -15,7 +15,7 @@ from ekf_rgbd_slam.typed_config import ConfigError, load_yaml
 from .robot import DiffDriveRobot, OdometryNoiseConfig, RobotConfig, wrap_angle
 from .route import FollowerConfig, WaypointFollower
 from .sensors import RangeSensor, Scan, SensorConfig
-from .world import World, load_world, package_path
+from .world import load_world, package_path
 
 # frame and topic names shared by the node and the recorder
 MAP_FRAME = "map"
