@@ -212,6 +212,32 @@ def test_from_points_organized_and_unorganized_match_the_depth_image():
     np.testing.assert_array_equal(unorganized.ranges, organized.ranges)
 
 
+@pytest.mark.parametrize("pose, num_bins", [
+    (dict(yaw=0.4, pitch=0.2, roll=0.1), 0),
+    (dict(yaw=-1.0, pitch=-0.1, roll=math.pi), 0),  # upside down: beam angles grow along a row
+    (dict(yaw=2.5, pitch=0.3, roll=-0.3), 1500),  # finer bins than columns: rows skip bins
+])
+def test_moving_camera_cache_matches_a_fresh_converter_and_the_point_path(pose, num_bins):
+    config = DepthToScanConfig(num_bins=num_bins)
+    T0 = camera_pose(0.0, 0.0, 0.5)
+    T = camera_pose(0.1, 0.2, 0.5, **pose)
+    psi = pose["yaw"] + 0.2
+    depth = render(T, planes=[wall(psi, 3.0), FLOOR, CEILING], boxes=[TABLE_TOP] + LEGS).astype(np.float32)
+    reused = DepthToScan(config)
+    reused.from_depth_image(render(T0, planes=[wall(0.0, 3.0)]).astype(np.float32), FX, FY, CX, CY, T0)
+    vs = reused.from_depth_image(depth, FX, FY, CX, CY, T)
+    fresh = DepthToScan(config).from_depth_image(depth, FX, FY, CX, CY, T)
+    np.testing.assert_array_equal(vs.ranges, fresh.ranges)
+    n = len(vs.ranges)
+    assert n == (num_bins or 575)
+    points = DepthToScan(config).from_points(optical_points(depth), T, vs.angle_min,
+                                             vs.angle_min + (n - 1) * vs.angle_increment, n)
+    finite = np.isfinite(vs.ranges)
+    assert finite.sum() > 0.5 * n
+    np.testing.assert_array_equal(np.isfinite(points.ranges), finite)
+    np.testing.assert_allclose(points.ranges[finite], vs.ranges[finite], atol=0.005)
+
+
 def test_from_points_full_circle_bins():
     # Points on a circle of radius 2 m around a level camera, all around (behind it too): every bin 2 m.
     T = camera_pose(0.0, 0.0, 0.3)

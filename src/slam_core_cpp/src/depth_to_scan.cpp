@@ -136,12 +136,35 @@ void DepthToScan::update_pixel_rays(int width, int height, const PinholeIntrinsi
   r.row.resize(static_cast<std::size_t>(height));
   for (int u = 0; u < width; ++u) r.column[u] = R.col(0) * static_cast<float>((u - k.cx) / k.fx);
   for (int v = 0; v < height; ++v) r.row[v] = R.col(1) * static_cast<float>((v - k.cy) / k.fy) + R.col(2);
+  // Bin b is the wedge from edge[b] to edge[b + 1], narrower than pi: two cross products test membership.
+  std::vector<Eigen::Vector2d> edge(static_cast<std::size_t>(num_bins) + 1);
+  for (int b = 0; b <= num_bins; ++b) {
+    const double a = angle_min + (b - 0.5) * angle_increment;
+    edge[b] = Eigen::Vector2d(std::cos(a), std::sin(a));
+  }
+  auto in_bin = [&](int b, double x, double y) {
+    return b >= 0 && b < num_bins && edge[b](0) * y - edge[b](1) * x >= 0.0 &&
+           edge[b + 1](0) * y - edge[b + 1](1) * x < 0.0;
+  };
   r.bin.resize(static_cast<std::size_t>(width) * static_cast<std::size_t>(height));
   for (int v = 0; v < height; ++v) {
+    int b = -1;
     for (int u = 0; u < width; ++u) {
-      // The direction of a pixel's point in the mount frame does not depend on its depth.
+      // The direction of a pixel's point in the mount frame does not depend on its depth. Along a row it turns
+      // monotonically (a line's direction seen from a point off it), mostly by less than a bin: try the previous
+      // pixel's bin and its neighbours before the atan2.
       const Eigen::Vector3f ray = r.column[u] + r.row[v];
-      r.bin[static_cast<std::size_t>(v) * width + u] = static_cast<std::int16_t>(bins.index(ray(0), ray(1)));
+      const double x = ray(0), y = ray(1);
+      if (!in_bin(b, x, y)) {
+        if (in_bin(b - 1, x, y)) {
+          --b;
+        } else if (in_bin(b + 1, x, y)) {
+          ++b;
+        } else {
+          b = bins.index(x, y);
+        }
+      }
+      r.bin[static_cast<std::size_t>(v) * width + u] = static_cast<std::int16_t>(b);
     }
   }
   r.width = width;

@@ -59,7 +59,7 @@ def _pose(camera_pose):
 class DepthToScan:
     """Raises ValueError for a bad config or input (wrong shapes, non-rigid camera_pose, a camera looking
     straight up or down, more than max_points pixels/points). from_depth_image caches per-pixel rays for the last
-    (image size, intrinsics, camera_pose): a fixed camera pays the ~10 ms cache build once; calls hold the GIL, so
+    (image size, intrinsics, camera_pose): a moving camera pays a ~1.5 ms rebuild per pose; calls hold the GIL, so
     one converter may be shared between threads."""
 
     def __init__(self, config: DepthToScanConfig = DepthToScanConfig()):
