@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Benchmark of depth image -> virtual scan: C++ (slam_core.depth, Python call included) vs a NumPy version of the
 same conversion, on a rendered 640x480 depth image (wall, floor, table) from a tilted, offset camera; plus one
-640-beam OccupancyGrid.integrate_scan. Prints median/min/max and ratios side by side with the targets; writes
+640-beam OccupancyGrid.integrate_scan. The C++ converter caches per-pixel rays per camera pose: timed
+with a fixed pose and with a pose that changes on every call. Prints median/min/max and ratios side by side with the targets; writes
 bench_results/depth.json. Run from the repo root after `source scripts/env.sh` (or with PYTHONPATH set).
 
 numpy_depth_to_scan below is a NumPy ORACLE used only by this benchmark (the algorithm lives in C++); the run
@@ -108,6 +109,12 @@ def main():
     conv.from_depth_image(depth_m, FX, FY, CX, CY, T)
     cpp_m = timed_ms(lambda: conv.from_depth_image(depth_m, FX, FY, CX, CY, T), REPEATS_CPP)
     cpp_mm = timed_ms(lambda: conv.from_depth_image(depth_mm, FX, FY, CX, CY, T), REPEATS_CPP)
+    # A camera whose pose changes every frame rebuilds the per-pixel ray cache on every call.
+    T_other = camera_pose(0.1, 0.0, 0.5, yaw=0.21, pitch=0.15)
+    poses = [T, T_other]
+    moving_calls = iter(range(10 ** 9))
+    cpp_moving = timed_ms(lambda: conv.from_depth_image(depth_m, FX, FY, CX, CY, poses[next(moving_calls) % 2]),
+                          REPEATS_CPP)
     num_bins = len(vs.ranges)
     oracle = lambda: numpy_depth_to_scan(depth_m, T, config, vs.angle_min, vs.angle_increment, num_bins)  # noqa
     numpy_m = timed_ms(oracle, REPEATS_NUMPY)
@@ -133,6 +140,7 @@ def main():
         "depth_to_scan_cpp_32fc1": cpp_m,
         "depth_to_scan_cpp_16uc1": cpp_mm,
         "depth_to_scan_cpp_first_call_ms": first_call_ms,
+        "depth_to_scan_cpp_32fc1_moving_camera": cpp_moving,
         "depth_to_scan_numpy_32fc1": numpy_m,
         "ratio_numpy_over_cpp_median": numpy_m["median_ms"] / cpp_m["median_ms"],
         "target_cpp_median_ms": TARGET_DEPTH_MS,
@@ -143,6 +151,7 @@ def main():
     }
     print("%-34s %9s %9s %9s" % ("depth 640x480 -> scan", "median", "min", "max"))
     for name, r in (("C++ 32FC1 (Python call incl.)", cpp_m), ("C++ 16UC1 (Python call incl.)", cpp_mm),
+                    ("C++ 32FC1, pose changes per call", cpp_moving),
                     ("NumPy oracle 32FC1", numpy_m), ("grid integrate 640 beams", grid_cpp)):
         print("%-34s %7.3fms %7.3fms %7.3fms" % (name, r["median_ms"], r["min_ms"], r["max_ms"]))
     print("C++ first call (ray cache) %.2f ms; NumPy / C++ median = %.1fx; target C++ <= %.1f ms: %s"
