@@ -223,3 +223,38 @@ def test_every_shipped_world_and_sim_config_loads():
     assert lds.angle_increment == pytest.approx(math.radians(1.0))
     assert (wide.frame_id, wide.num_beams, wide.range_min, wide.range_max) == ("laser", 1081, 0.05, 30.0)
     assert wide.angle_increment == pytest.approx(math.radians(0.25))
+
+
+def _write_map(tmp_path, occupied, negate=0):
+    rows, cols = occupied.shape
+    pixels = np.where(occupied, 0, 254).astype(np.uint8)[::-1]  # map_saver: first image row = top of the map
+    if negate:
+        pixels = 255 - pixels
+    (tmp_path / "m.pgm").write_bytes(b"P5\n# map_saver\n%d %d\n255\n" % (cols, rows) + pixels.tobytes())
+    (tmp_path / "m.yaml").write_text("image: m.pgm\nresolution: 0.05\norigin: [-1.0, -0.5, 0.0]\nnegate: %d\n"
+                                     "occupied_thresh: 0.65\nfree_thresh: 0.196\n" % negate)
+    return str(tmp_path / "m.yaml")
+
+
+@pytest.mark.parametrize("negate", [0, 1])
+def test_map_server_world(tmp_path, negate):
+    occupied = np.zeros((40, 60), dtype=bool)  # 3 m x 2 m, row 0 = bottom
+    occupied[0, :] = occupied[-1, :] = occupied[:, 0] = occupied[:, -1] = True
+    occupied[10:14, 40:44] = True  # a 0.2 m block: x in [1.0, 1.2], y in [0.0, 0.2] (origin -1, -0.5)
+    world = load_world(_write_map(tmp_path, occupied, negate))
+    assert world.route.shape == (0, 2)
+    east_inner = -1.0 + 59 * 0.05
+    north_inner = -0.5 + 39 * 0.05
+    r = cast_rays((0.0, 0.5), [0.0, math.pi / 2, math.pi], world.segments)
+    np.testing.assert_allclose(r, [east_inner, north_inner - 0.5, 1.0 - 0.05], atol=1e-9)
+    assert cast_rays((0.0, 0.1), [0.0], world.segments)[0] == pytest.approx(1.0, abs=1e-9)  # the block
+    # the borders are merged into long runs: 4 outer-inner pairs + 4 block sides
+    assert len(world.segments) == 12
+
+
+def test_map_server_world_unknown_key(tmp_path):
+    path = _write_map(tmp_path, np.ones((2, 2), dtype=bool))
+    with open(path, "a") as f:
+        f.write("resolutoin: 0.1\n")
+    with pytest.raises(ConfigError, match="resolutoin"):
+        load_world(path)
