@@ -1,7 +1,9 @@
 """The bag recorder: readable by rosbags and by ROS's own rosbag (API and `rosbag info`), deterministic by seed."""
 import dataclasses
 import math
+import pathlib
 import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -129,3 +131,17 @@ def test_lds_sensor_recording(tmp_path):
     with rosbag.Bag(str(tmp_path / "lds.bag")) as bag:
         _, scan, _ = next(bag.read_messages(topics=["/scan"]))
     assert scan.header.frame_id == "base_scan" and len(scan.ranges) == 360
+
+
+def test_sim_record_cli(tmp_path):
+    script = str(pathlib.Path(__file__).resolve().parents[1] / "scripts" / "sim_record")
+    out = subprocess.run([sys.executable, script, "--world", "corridor", "--sensor", "lidar270", "--duration", "1",
+                          "--seed", "3", "-o", str(tmp_path / "c.bag"), "--tum", str(tmp_path / "c.tum")],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, universal_newlines=True)
+    assert out.returncode == 0, out.stderr
+    assert "/scan 26" in out.stdout  # 25 Hz over 1 s, plus the first frame
+    assert len((tmp_path / "c.tum").read_text().splitlines()) == 51
+    bad = subprocess.run([sys.executable, script, "--world", "nowhere", "-o", str(tmp_path / "d.bag")],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, universal_newlines=True)
+    assert bad.returncode == 2 and "nowhere" in bad.stderr
+    assert not (tmp_path / "d.bag").exists()
