@@ -13,3 +13,170 @@ def shared_data():
     if not SHARED_DATA.is_dir():
         pytest.fail("real data not found at %s (set EKF_RGBD_SLAM_DATA)" % SHARED_DATA)
     return SHARED_DATA
+
+
+# --- ROS-level tests (tests/test_ros_*.py): one roscore and one rospy node for the whole session ---------------------
+# rospy can init once per process, so every ROS test shares `ros`. The master has /use_sim_time set before anything
+# starts: every run plays a bag with --clock (or runs the simulator), and each run starts its own SLAM node.
+SLAM_NODE = "/ekf_rgbd_slam"
+
+
+class RosKit:
+    """Start/stop roslaunch and rosbag processes against the session master, read their logs, craft bags."""
+
+    def __init__(self, master, rospy):
+        self.master = master
+        self.rospy = rospy
+        self.home = master.home
+
+    def spawn(self, argv, name):
+        return self.master.spawn(argv, name)
+
+    def launch(self, package, launch_file, *args, name=None):
+        return self.spawn(["roslaunch", "--wait", package, launch_file] + list(args), name or launch_file)
+
+    def play(self, bag, *options, name="rosbag_play"):
+        return self.spawn(["rosbag", "play", "--clock"] + list(options) + [str(bag)], name)
+
+    def stop(self, proc):
+        self.master.stop(proc, timeout=20.0)
+        # A killed node may stay registered (until the next one of that name replaces it) but no longer answers.
+        from ekf_rgbd_slam.rosprocess import wait_for
+        wait_for(lambda: not self.node_alive(SLAM_NODE), 20.0, what="%s to stop" % SLAM_NODE)
+
+    @staticmethod
+    def log(proc):
+        with open(proc.log_path, errors="replace") as f:
+            return f.read()
+
+    def _master_api(self):
+        import rosgraph
+        return rosgraph.Master("/pytest_kit", master_uri=self.master.env["ROS_MASTER_URI"])
+
+    def node_registered(self, node):
+        import rosgraph
+        try:
+            self._master_api().lookupNode(node)
+            return True
+        except rosgraph.MasterError:
+            return False
+
+    def node_alive(self, node=SLAM_NODE):
+        """The node is registered and answers its XML-RPC getPid (a dead process would not)."""
+        import xmlrpc.client
+        import rosgraph
+        try:
+            uri = self._master_api().lookupNode(node)
+            code, _msg, pid = xmlrpc.client.ServerProxy(uri).getPid("/pytest_kit")
+            return code == 1 and pid > 0
+        except (rosgraph.MasterError, OSError):
+            return False
+
+    def subscribers(self, topic):
+        _pubs, subs, _srvs = self._master_api().getSystemState()
+        return next((nodes for name, nodes in subs if name == topic), [])
+
+    def wait_slam_ready(self, node=SLAM_NODE, timeout=60.0):
+        """The SLAM node is up: subscribed to /scan and serving dynamic_map."""
+        from ekf_rgbd_slam.rosprocess import wait_for
+        wait_for(lambda: self.node_alive(node) and node in self.subscribers("/scan"), timeout,
+                 what="%s up and subscribed to /scan" % node)
+        self.rospy.wait_for_service("/dynamic_map", timeout=timeout)
+
+    def unpause(self, player="/player", timeout=30.0):
+        from std_srvs.srv import SetBool
+        self.rospy.wait_for_service(player + "/pause_playback", timeout=timeout)
+        self.rospy.ServiceProxy(player + "/pause_playback", SetBool)(False)
+
+    def collect(self, topic, msg_type):
+        return TopicLog(self.rospy, topic, msg_type)
+
+
+class TopicLog:
+    """Every message received on a topic, with the sim time of arrival; unregister() when done."""
+
+    def __init__(self, rospy, topic, msg_type):
+        self.messages = []
+        self.rospy = rospy
+        self.sub = rospy.Subscriber(topic, msg_type, self._add, queue_size=1000)
+
+    def _add(self, msg):
+        self.messages.append(msg)
+
+    def __len__(self):
+        return len(self.messages)
+
+    def unregister(self):
+        self.sub.unregister()
+
+
+@pytest.fixture(scope="session")
+def ros():
+    from ekf_rgbd_slam.rosprocess import RosMaster, init_test_node
+    master = RosMaster()
+    master.set_param("/use_sim_time", True)
+    rospy = init_test_node(master)
+    yield RosKit(master, rospy)
+    master.close()
+    rospy.signal_shutdown("tests done")
+
+
+def record_sim_bag(path, *options):
+    """scripts/sim_record (deterministic) into `path`; returns the path."""
+    import subprocess
+    import sys
+    subprocess.run([sys.executable, str(REPO / "scripts" / "sim_record"), "-o", str(path)] + list(options),
+                   check=True, stdout=subprocess.DEVNULL, timeout=300)
+    return path
+
+
+def rewrite_bag(src, dst, edit=None, tail=None):
+    """Copy bag `src` to `dst` through edit(topic, t_ns, msg) -> [(topic, t_ns, msg), ...] (rosbags messages of
+    the simulator's typestore), then append tail() -> [(topic, t_ns, msg)], called after the copy. Messages are
+    written in time order."""
+    from rosbags.rosbag1 import Reader, Writer
+    from ekf_rgbd_slam.sim.recorder import CALLER_ID, TOPICS, make_typestore
+    store = make_typestore()
+    out = []
+    with Reader(str(src)) as reader:
+        for conn, t_ns, raw in reader.messages():
+            msg = store.deserialize_ros1(raw, conn.msgtype)
+            out.extend(edit(conn.topic, t_ns, msg) if edit else [(conn.topic, t_ns, msg)])
+    out.extend(tail() if tail else [])
+    out.sort(key=lambda item: item[1])
+    if os.path.exists(str(dst)):
+        os.remove(str(dst))
+    with Writer(str(dst)) as writer:
+        conns = {topic: writer.add_connection(topic, msgtype, typestore=store, callerid=CALLER_ID,
+                                              latching=1 if topic == "/tf_static" else None)
+                 for topic, msgtype in TOPICS.items()}
+        for topic, t_ns, msg in out:
+            writer.write(conns[topic], t_ns, store.serialize_ros1(msg, TOPICS[topic]))
+    return dst
+
+
+def restamp(msg, t_ns):
+    """A copy of a stamped rosbags message (or TFMessage: every transform) with header.stamp = t_ns."""
+    import dataclasses
+    stamp = dataclasses.replace(msg.header.stamp if hasattr(msg, "header") else msg.transforms[0].header.stamp,
+                                sec=t_ns // 1000000000, nanosec=t_ns % 1000000000)
+    if hasattr(msg, "header"):
+        return dataclasses.replace(msg, header=dataclasses.replace(msg.header, stamp=stamp))
+    return dataclasses.replace(msg, transforms=[
+        dataclasses.replace(t, header=dataclasses.replace(t.header, stamp=stamp)) for t in msg.transforms])
+
+
+def read_tum(path):
+    """TUM file -> (N, 4) array of t [s], x, y, yaw [rad]."""
+    import numpy as np
+    rows = np.loadtxt(str(path), ndmin=2)
+    return np.column_stack([rows[:, 0], rows[:, 1], rows[:, 2], 2.0 * np.arctan2(rows[:, 6], rows[:, 7])])
+
+
+@pytest.fixture(scope="session")
+def office_bag(tmp_path_factory):
+    """60 s of the simulated office with the Kinect-class scan, plus its ground truth (TUM, map frame)."""
+    folder = tmp_path_factory.mktemp("office_bag")
+    bag = record_sim_bag(folder / "office60.bag", "--sensor", "kinect", "--world", "office", "--seed", "0",
+                         "--duration", "60", "--tum", str(folder / "office60.tum"))
+    return bag, folder / "office60.tum"

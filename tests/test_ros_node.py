@@ -1,0 +1,247 @@
+"""The SLAM node under a real roscore: a simulated office bag through bag.launch, then its topics, tf and services.
+
+One run (module fixture) plays 60 s of the office with the Kinect-class scan at 3x, plus a 6 s stationary tail (the
+robot stands still, so the grid stops changing and the last `map` holds every integrated scan: `map`, dynamic_map
+and ~save_map must then agree cell for cell). The SLAM's map frame starts at the first odometry pose, which is the
+simulator's ground-truth frame here, so ~pose is compared with the bag's ground truth directly.
+"""
+import math
+import os
+
+import numpy as np
+import pytest
+
+from conftest import SLAM_NODE, read_tum, restamp, rewrite_bag
+
+rospy = pytest.importorskip("rospy")
+import tf2_ros  # noqa: E402
+from geometry_msgs.msg import PoseWithCovarianceStamped  # noqa: E402
+from map_msgs.srv import SaveMap  # noqa: E402
+from nav_msgs.msg import MapMetaData, OccupancyGrid  # noqa: E402
+from nav_msgs.srv import GetMap  # noqa: E402
+from std_msgs.msg import Float64, String  # noqa: E402
+
+from ekf_rgbd_slam import mapio  # noqa: E402
+from ekf_rgbd_slam.config import config_dir, load_config  # noqa: E402
+from ekf_rgbd_slam.rosprocess import wait_for  # noqa: E402
+
+RATE = 3.0  # playback speed
+TAIL = 6.0  # [s] stationary tail: > map_update_interval (5 s), so one more `map` is published after the last motion
+# Final-pose tolerance. Measured with the EKF of commit 6511914..dda9de8 (60 s office, kinect): 0.47 m position error
+# over 21.9 m driven (odometry alone: 0.13 m). max(3x measured, 0.5 m) = 1.4 m: holds while the filter is tuned,
+# fails if ~pose stops tracking (the robot ends 5.6 m from the start) or the heading is lost.
+FINAL_POSITION_TOLERANCE = 1.4  # [m]
+FINAL_YAW_TOLERANCE = math.radians(15.0)  # [rad]
+
+
+def yaw_of(q):
+    return 2.0 * math.atan2(q.z, q.w)
+
+
+def with_stationary_tail(src, dst, seconds):
+    """The bag plus `seconds` more of every topic repeating its last message (robot at rest), same rates."""
+    last = {}
+    periods = {"/scan": 100000000, "/tf": 20000000, "/odom": 20000000, "/ground_truth": 20000000}  # [ns]
+
+    def keep_last(topic, t_ns, msg):
+        last[topic] = (t_ns, msg)
+        return [(topic, t_ns, msg)]
+
+    def tail():
+        out = []
+        for topic, period in periods.items():
+            t0, msg = last[topic]
+            out.extend((topic, t0 + k * period, restamp(msg, t0 + k * period))
+                       for k in range(1, int(round(seconds * 1e9 / period)) + 1))
+        return out
+
+    rewrite_bag(src, dst, keep_last, tail)
+    return dst, last["/scan"][0] * 1e-9 + seconds
+
+
+class Run:
+    pass
+
+
+@pytest.fixture(scope="module")
+def office_run(ros, office_bag, tmp_path_factory):
+    bag, tum = office_bag
+    folder = tmp_path_factory.mktemp("office_run")
+    tail_bag, end_stamp = with_stationary_tail(bag, folder / "office_tail.bag", TAIL)
+    run = Run()
+    run.ground_truth = read_tum(tum)
+    run.end_stamp = end_stamp
+    run.folder = folder
+    run.poses = ros.collect("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped)
+    run.entropy_private = ros.collect("/ekf_rgbd_slam/entropy", Float64)
+    run.entropy = ros.collect("/entropy", Float64)
+    run.processing_time = ros.collect("/ekf_rgbd_slam/processing_time", Float64)
+    run.maps = ros.collect("/map", OccupancyGrid)
+    run.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(300.0))
+    listener = tf2_ros.TransformListener(run.tf_buffer)
+    run.proc = ros.launch("slam_launch", "bag.launch", "bag:=%s" % tail_bag, "rate:=%g" % RATE, "delay:=0",
+                          "player_args:=--pause", name="bag_launch")
+    try:
+        ros.wait_slam_ready()
+        ros.unpause()
+        wait_for(lambda: run.poses.messages and run.poses.messages[-1].header.stamp.to_sec() > end_stamp - 1.0,
+                 150.0, what="poses up to the end of the bag (%.1f)" % end_stamp)
+        wait_for(lambda: run.maps.messages and run.maps.messages[-1].header.stamp.to_sec() > end_stamp - TAIL,
+                 30.0, what="a map from the stationary tail")
+        run.config, _ = load_config(yaml_path=os.path.join(config_dir(), "kinect.yaml"))
+        yield run
+    finally:
+        for log in (run.poses, run.entropy_private, run.entropy, run.processing_time, run.maps):
+            log.unregister()
+        listener.unregister()
+        run.log = ros.log(run.proc)
+        ros.stop(run.proc)
+
+
+def test_dynamic_map_before_any_scan_fails_cleanly(ros):
+    """Node up, no bag: dynamic_map answers with an error (not a hang, not an empty map), the node stays up."""
+    proc = ros.launch("ekf_rgbd_slam", "ekf_rgbd_slam.launch", "base_frame:=base_footprint", name="no_bag")
+    try:
+        ros.wait_slam_ready()
+        get_map = rospy.ServiceProxy("/dynamic_map", GetMap)
+        with pytest.raises(rospy.ServiceException) as err:
+            get_map()
+        assert "no map yet" in str(err.value)
+        save = rospy.ServiceProxy("/ekf_rgbd_slam/save_map", SaveMap)
+        with pytest.raises(rospy.ServiceException):
+            save(String(data=str(ros.home) + "/never_written"))
+        assert not os.path.exists(str(ros.home) + "/never_written.pgm")
+        assert ros.node_alive()
+    finally:
+        ros.stop(proc)
+
+
+def test_every_scan_is_processed_and_published(office_run):
+    scans = int(60 * 10 + TAIL * 10)
+    stamps = np.array([m.header.stamp.to_sec() for m in office_run.poses.messages])
+    assert len(stamps) >= 0.9 * scans  # queue_size 1 may drop a few at 3x
+    assert np.all(np.diff(stamps) > 0)
+    assert stamps[0] == pytest.approx(100.0, abs=0.5)  # the first scans were not missed (player started paused)
+    assert all(m.header.frame_id == "map" for m in office_run.poses.messages)
+    cov = np.array(office_run.poses.messages[-1].pose.covariance).reshape(6, 6)
+    assert np.all(np.isfinite(cov)) and cov[0, 0] > 0 and cov[1, 1] > 0 and cov[5, 5] > 0
+    assert np.allclose(cov, cov.T)
+
+
+def test_entropy_and_processing_time(office_run):
+    private = np.array([m.data for m in office_run.entropy_private.messages])
+    public = np.array([m.data for m in office_run.entropy.messages])
+    assert len(private) >= 0.9 * len(office_run.poses) and len(public) == pytest.approx(len(private), abs=5)
+    # From the second scan on (the first one: see test_first_entropy_is_finite).
+    assert np.all(np.isfinite(private[1:])) and np.all(np.isfinite(public[1:]))
+    assert np.ptp(private[1:]) > 0  # it moves with the covariance
+    seconds = np.array([m.data for m in office_run.processing_time.messages])
+    assert len(seconds) >= 0.9 * len(office_run.poses)
+    assert np.all(seconds > 0) and np.all(seconds < 5.0)
+
+
+@pytest.mark.xfail(strict=True, reason="known bug: the filter starts with a zero pose covariance, so the entropy "
+                   "published for the first scan is -inf (slam_gmapping's is always finite)")
+def test_first_entropy_is_finite(office_run):
+    assert math.isfinite(office_run.entropy_private.messages[0].data)
+
+
+def check_map(msg, delta):
+    info = msg.info
+    assert msg.header.frame_id == "map"
+    assert info.resolution == pytest.approx(delta, rel=1e-6)
+    assert info.width * info.height == len(msg.data)
+    data = np.array(msg.data, dtype=np.int16)
+    values, counts = np.unique(data, return_counts=True)
+    assert set(values) <= {-1, 0, 100}
+    count = dict(zip(values.tolist(), counts.tolist()))
+    # 22 m driven through corridor and rooms: thousands of free cells, hundreds of wall cells, unknown elsewhere.
+    assert count.get(0, 0) > 5000 and count.get(100, 0) > 500 and count.get(-1, 0) > 0
+    assert count.get(100, 0) < count.get(0, 0)
+    return data
+
+
+def test_map_and_metadata_latched_and_consistent(ros, office_run):
+    """A subscriber that connects after the last publication still gets both (latched), and they agree."""
+    late_map = rospy.wait_for_message("/map", OccupancyGrid, timeout=10.0)
+    late_meta = rospy.wait_for_message("/map_metadata", MapMetaData, timeout=10.0)
+    data = check_map(late_map, office_run.config.delta)
+    assert late_meta == late_map.info
+    assert late_map.header.stamp == office_run.maps.messages[-1].header.stamp
+    assert np.array_equal(data, np.array(office_run.maps.messages[-1].data, dtype=np.int16))
+    # The map covers where the robot went (ground truth in the map frame) with free cells.
+    info = late_map.info
+    grid = data.reshape(info.height, info.width)
+    gt = office_run.ground_truth[::50]
+    cols = ((gt[:, 1] - info.origin.position.x) / info.resolution).astype(int)
+    rows = ((gt[:, 2] - info.origin.position.y) / info.resolution).astype(int)
+    inside = (cols >= 0) & (cols < info.width) & (rows >= 0) & (rows < info.height)
+    assert inside.all()
+    # Mapped around the robot's path: known (free or occupied) within 0.5 m of most ground-truth positions.
+    r = int(0.5 / info.resolution)
+    known = [np.any(grid[max(i - r, 0):i + r + 1, max(j - r, 0):j + r + 1] >= 0) for i, j in zip(rows, cols)]
+    assert np.mean(known) > 0.9
+    # Maps were published about every map_update_interval of sim time (5 s), not every scan.
+    stamps = np.array([m.header.stamp.to_sec() for m in office_run.maps.messages])
+    assert len(stamps) >= 10 and np.all(np.diff(stamps) >= office_run.config.map_update_interval - 1e-6)
+
+
+def test_dynamic_map_returns_the_published_map(office_run):
+    response = rospy.ServiceProxy("/dynamic_map", GetMap)()
+    last = office_run.maps.messages[-1]
+    assert response.map.info == last.info
+    assert response.map.header.frame_id == "map"
+    assert np.array_equal(np.array(response.map.data), np.array(last.data))
+
+
+def test_map_to_odom_at_scan_stamps(office_run):
+    """The test's own tf2 buffer resolves map -> odom at (almost) every scan stamp, and map -> odom -> base_footprint
+    equals ~pose there to within a few cm (the correction moves a little between its 20 Hz broadcasts)."""
+    buf = office_run.tf_buffer
+    found, errors = 0, []
+    messages = office_run.poses.messages[10:]
+    for msg in messages:
+        stamp = msg.header.stamp
+        try:
+            t = buf.lookup_transform("map", "base_footprint", stamp)
+        except (tf2_ros.LookupException, tf2_ros.ExtrapolationException, tf2_ros.ConnectivityException):
+            continue
+        found += 1
+        p = msg.pose.pose
+        errors.append(math.hypot(t.transform.translation.x - p.position.x, t.transform.translation.y - p.position.y))
+    assert found >= 0.95 * len(messages)
+    assert buf.can_transform("map", "odom", messages[-1].header.stamp)
+    assert np.median(errors) < 0.02 and np.percentile(errors, 95) < 0.1
+
+
+def test_final_pose_matches_ground_truth(office_run):
+    final = office_run.poses.messages[-1]
+    t = final.header.stamp.to_sec()
+    gt = office_run.ground_truth
+    assert t > gt[-1, 0]  # in the stationary tail: the robot is at the last ground-truth pose
+    x, y, yaw = gt[-1, 1:]
+    p = final.pose.pose
+    position_error = math.hypot(p.position.x - x, p.position.y - y)
+    yaw_error = abs(math.atan2(math.sin(yaw_of(p.orientation) - yaw), math.cos(yaw_of(p.orientation) - yaw)))
+    print("final pose error: %.3f m, %.2f deg" % (position_error, math.degrees(yaw_error)))
+    assert position_error < FINAL_POSITION_TOLERANCE
+    assert yaw_error < FINAL_YAW_TOLERANCE
+
+
+def test_save_map_writes_what_map_server_reads(ros, office_run):
+    prefix = str(office_run.folder / "saved" / "office")
+    rospy.ServiceProxy("/ekf_rgbd_slam/save_map", SaveMap)(String(data=prefix))
+    for suffix in (".pgm", ".yaml", ".ekf.npz"):
+        assert os.path.getsize(prefix + suffix) > 0
+    data, width, height, resolution, origin = mapio.load_map_as_map_server(prefix + ".yaml")
+    last = office_run.maps.messages[-1]
+    assert (width, height) == (last.info.width, last.info.height)
+    assert resolution == pytest.approx(last.info.resolution, rel=1e-6)
+    assert origin[:2] == pytest.approx([last.info.origin.position.x, last.info.origin.position.y], abs=1e-6)
+    assert origin[2] == pytest.approx(0.0)
+    assert np.array_equal(data, np.array(last.data, dtype=np.int8))
+    # A relative prefix goes under ROS_HOME, like map_saver's working directory.
+    rospy.ServiceProxy("/ekf_rgbd_slam/save_map", SaveMap)(String(data="relative_map"))
+    assert os.path.isfile(os.path.join(ros.home, "relative_map.yaml"))
+    assert ros.node_alive(SLAM_NODE)
+
