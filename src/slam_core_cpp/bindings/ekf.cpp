@@ -61,6 +61,7 @@ void init_ekf(py::module_& m) {
       .def_readwrite("tentative_timeout", &EkfConfig::tentative_timeout)
       .def_readwrite("max_tentative", &EkfConfig::max_tentative)
       .def_readwrite("prune_miss_limit", &EkfConfig::prune_miss_limit)
+      .def_readwrite("prune_range_margin", &EkfConfig::prune_range_margin)
       .def_readwrite("extent_margin", &EkfConfig::extent_margin)
       .def_readwrite("merge_enabled", &EkfConfig::merge_enabled)
       .def_readwrite("merge_confidence", &EkfConfig::merge_confidence)
@@ -74,10 +75,14 @@ void init_ekf(py::module_& m) {
       .def_readwrite("max_features", &EkfConfig::max_features);
 
   py::class_<ViewCone>(m, "ViewCone")
-      .def(py::init([](double ox, double oy, double heading, double half_fov, double max_range) {
-             return ViewCone{ox, oy, heading, half_fov, max_range};
+      .def(py::init([](double ox, double oy, double heading, double half_fov, double max_range,
+                       std::vector<double> ranges, double beam_angle_min, double beam_angle_increment) {
+             return ViewCone{ox, oy, heading, half_fov, max_range, std::move(ranges), beam_angle_min,
+                             beam_angle_increment};
            }),
-           py::arg("origin_x"), py::arg("origin_y"), py::arg("heading"), py::arg("half_fov"), py::arg("max_range"));
+           py::arg("origin_x"), py::arg("origin_y"), py::arg("heading"), py::arg("half_fov"), py::arg("max_range"),
+           py::arg("ranges") = std::vector<double>(), py::arg("beam_angle_min") = 0.0,
+           py::arg("beam_angle_increment") = 0.0);
 
   py::class_<ObserveResult>(m, "ObserveResult")
       .def_readonly("matched_lines", &ObserveResult::matched_lines)

@@ -122,6 +122,7 @@ EkfSlam::EkfSlam(const EkfConfig& c, const Pose2& initial_pose) : config_(c) {
   require(c.tentative_timeout >= 1, "tentative_timeout must be >= 1");
   require(c.max_tentative >= 0, "max_tentative must be >= 0");
   require(c.prune_miss_limit >= 0, "prune_miss_limit must be >= 0");
+  require(nonneg(c.prune_range_margin), "prune_range_margin must be finite and >= 0");
   require(nonneg(c.extent_margin), "extent_margin must be finite and >= 0");
   require(finite_probability(c.merge_confidence), "merge_confidence must be in (0, 1)");
   require(nonneg(c.merge_max_gap), "merge_max_gap must be finite and >= 0");

@@ -192,15 +192,32 @@ std::vector<EkfSlam::Candidate> EkfSlam::jcbb(const std::vector<Candidate>& gate
 
 bool EkfSlam::predicted_visible(const Feature& f, const ViewCone& view) const {
   const double c = std::cos(x_(2)), s = std::sin(x_(2));
-  constexpr int kSamples = 9;
-  for (int k = 0; k < kSamples; ++k) {
-    const Eigen::Vector2d p = f.end0 + (f.end1 - f.end0) * (static_cast<double>(k) / (kSamples - 1));
+  const bool with_scan = !view.ranges.empty() && view.beam_angle_increment != 0.0;
+  const int num_beams = static_cast<int>(view.ranges.size());
+  // Samples about every 10 cm along the extent (2 to 33).
+  const int samples = std::min(33, std::max(2, static_cast<int>(std::ceil((f.end1 - f.end0).norm() / 0.1)) + 1));
+  int through = 0, hit = 0;
+  for (int k = 0; k < samples; ++k) {
+    const Eigen::Vector2d p = f.end0 + (f.end1 - f.end0) * (static_cast<double>(k) / (samples - 1));
     const Eigen::Vector2d d = p - x_.head<2>();
     const Eigen::Vector2d rel(c * d(0) + s * d(1) - view.origin_x, -s * d(0) + c * d(1) - view.origin_y);
-    if (rel.norm() > view.max_range) continue;
-    if (std::abs(wrap_angle(std::atan2(rel(1), rel(0)) - view.heading)) <= view.half_fov) return true;
+    const double r_pred = rel.norm();
+    if (r_pred > view.max_range) continue;
+    const double bearing = std::atan2(rel(1), rel(0));
+    if (std::abs(wrap_angle(bearing - view.heading)) > view.half_fov) continue;
+    if (!with_scan) return true;
+    const int i = static_cast<int>(
+        std::lround(wrap_angle(bearing - view.beam_angle_min) / view.beam_angle_increment));
+    if (i < 0 || i >= num_beams) continue;
+    const double r_meas = view.ranges[static_cast<std::size_t>(i)];
+    if (!std::isfinite(r_meas) || r_meas <= 0.0) continue;  // no return: no evidence either way
+    if (r_meas > r_pred + config_.prune_range_margin) {
+      ++through;  // the beam went past where the wall should be
+    } else if (r_meas >= r_pred - config_.prune_range_margin) {
+      ++hit;  // something is there (the line may just not have been extracted)
+    }               // else occluded by something nearer
   }
-  return false;
+  return through >= 2 && through > hit;
 }
 
 int EkfSlam::index_of(std::int64_t id) const {
@@ -266,6 +283,10 @@ ObserveResult EkfSlam::observe(const std::vector<LineSegment>& lines, const View
         !std::isfinite(view->half_fov) || !std::isfinite(view->max_range) || view->half_fov <= 0.0 ||
         view->max_range <= 0.0) {
       throw std::invalid_argument("observe: view cone must be finite with half_fov > 0 and max_range > 0");
+    }
+    if (!view->ranges.empty() && (!std::isfinite(view->beam_angle_min) ||
+                                  !std::isfinite(view->beam_angle_increment) || view->beam_angle_increment == 0.0)) {
+      throw std::invalid_argument("observe: view ranges need a finite beam_angle_min and a non-zero increment");
     }
   }
   std::vector<Obs> obs;

@@ -37,6 +37,8 @@ struct EkfConfig {
   int tentative_timeout = 5;         // [scans] tentative lines not seen for this many scans are dropped
   int max_tentative = 200;           // bound on the tentative list
   int prune_miss_limit = 10;         // prune a feature predicted visible and unmatched this many scans in a row (0: off)
+  double prune_range_margin = 0.2;   // [m] with the scan in the view, a miss needs beams passing this far beyond the
+                                     // feature (a beam ending before it is occlusion, not absence)
   double extent_margin = 0.5;        // [m] a match needs the observed segment to overlap the feature's extent +- this
   bool merge_enabled = true;         // merge two features once they are compatible (the same wall added twice)
   double merge_confidence = 0.99;    // chi^2 probability (2 dof) of the merge test on the feature difference
@@ -51,12 +53,18 @@ struct EkfConfig {
 };
 
 /// A field of view in the robot frame used to predict which features should have been seen (for pruning).
+/// With the scan's ranges given, a feature counts as missed only where beams went through it (occlusion-aware);
+/// without them, wherever it lies inside the cone.
 struct ViewCone {
   double origin_x = 0.0;  // [m] sensor position in the robot frame
   double origin_y = 0.0;  // [m]
   double heading = 0.0;   // [rad] optical axis in the robot frame
   double half_fov = kPi;  // [rad]
   double max_range = 0.0; // [m]
+  std::vector<double> ranges;       // [m] beam i from the origin at beam_angle_min + i * beam_angle_increment (robot
+                                    // frame); NaN/inf or <= 0 = no return. Empty: cone only.
+  double beam_angle_min = 0.0;      // [rad]
+  double beam_angle_increment = 0.0;  // [rad], may be negative (upside-down mount)
 };
 
 struct ObserveResult {

@@ -40,6 +40,8 @@ class EkfConfig:
     tentative_timeout: int = 5  # [scans] tentative lines unseen for this long are dropped
     max_tentative: int = 200  # bound on the tentative list
     prune_miss_limit: int = 10  # prune a feature predicted visible but unmatched this many scans in a row (0: off)
+    prune_range_margin: float = 0.2  # [m] with the scan in the view, a miss needs beams passing this far beyond the
+    # feature (a beam ending before it is occlusion, not absence)
     extent_margin: float = 0.5  # [m] the observed segment must overlap the feature's extent grown by this
     merge_enabled: bool = True  # merge two features that became compatible (the same wall added twice)
     merge_confidence: float = 0.99  # chi^2 probability (2 dof) of the merge test on the feature difference
@@ -57,13 +59,17 @@ class EkfConfig:
 
 
 class ViewCone(NamedTuple):
-    """Where the sensor looks, in the robot frame (features inside it that go unmatched count as misses)."""
+    """Where the sensor looks, in the robot frame. Without ranges, features inside it that go unmatched count as
+    misses; with the scan's ranges, only where its beams went through them (a nearer return is occlusion)."""
 
     origin_x: float  # [m]
     origin_y: float  # [m]
     heading: float  # [rad]
     half_fov: float  # [rad]
     max_range: float  # [m]
+    ranges: Optional[np.ndarray] = None  # [m] beam i from the origin at beam_angle_min + i * beam_angle_increment
+    beam_angle_min: float = 0.0  # [rad] robot frame
+    beam_angle_increment: float = 0.0  # [rad] robot frame, negative for an upside-down mount
 
 
 class ObserveResult(NamedTuple):
@@ -135,7 +141,11 @@ class EkfSlam:
     def observe(self, lines: LineSet, view: Optional[ViewCone] = None) -> ObserveResult:
         """Associate, update and augment with robot-frame lines; `view` (robot frame) enables pruning."""
         rho, alpha, cov3, ends = _line_arrays(lines)
-        cone = None if view is None else _core.ViewCone(*(float(v) for v in view))
+        cone = None
+        if view is not None:
+            ranges = [] if view.ranges is None else np.asarray(view.ranges, dtype=np.float64).ravel()
+            cone = _core.ViewCone(*(float(v) for v in view[:5]), ranges, float(view.beam_angle_min),
+                                  float(view.beam_angle_increment))
         r = self._impl.observe(rho, alpha, cov3, ends, cone)
         return ObserveResult(np.asarray(r.matched_lines, dtype=np.int64),
                              np.asarray(r.matched_feature_ids, dtype=np.int64),
