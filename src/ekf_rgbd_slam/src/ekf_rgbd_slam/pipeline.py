@@ -134,12 +134,17 @@ class SlamPipeline:
         return c.temporalUpdate >= 0.0 and stamp - self.last_grid_stamp >= c.temporalUpdate
 
     def _view_cone(self, scan, mount):
-        """The sensor's field of view in the robot frame, for pruning features predicted visible but unseen."""
+        """The sensor's field of view in the robot frame, with the scan's ranges so that pruning counts a feature
+        as missed only where beams went through it (walls behind other walls are occluded, not missing)."""
         angle_max = scan.angle_min + scan.angle_increment * max(len(scan.ranges) - 1, 0)
         centre = 0.5 * (scan.angle_min + angle_max)
         half_fov = 0.5 * abs(angle_max - scan.angle_min)
-        heading = mount.theta + (-centre if mount.upside_down else centre)
-        return ViewCone(mount.x, mount.y, heading, half_fov, min(scan.range_max, self.max_urange))
+        sign = -1.0 if mount.upside_down else 1.0
+        ranges = np.array(scan.ranges, dtype=np.float64)
+        with np.errstate(invalid="ignore"):
+            ranges[~((ranges >= scan.range_min) & (ranges <= scan.range_max))] = np.nan  # no returns
+        return ViewCone(mount.x, mount.y, mount.theta + sign * centre, half_fov, min(scan.range_max, self.max_urange),
+                        ranges, mount.theta + sign * scan.angle_min, sign * scan.angle_increment)
 
     # -- outputs ---------------------------------------------------------------------------------------------------
     def occupancy(self):
