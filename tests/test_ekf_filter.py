@@ -181,6 +181,46 @@ def test_pruning_of_features_predicted_visible_but_never_matched():
     assert abs(slam.features().alpha[0] - math.pi / 2) < 1e-6
 
 
+def _scan_view(ranges_of_bearing, half_fov=math.radians(30), n=61, max_range=5.0):
+    """A view cone with n beams over +-half_fov whose ranges come from ranges_of_bearing(bearing)."""
+    bearings = np.linspace(-half_fov, half_fov, n)
+    return ViewCone(0.0, 0.0, 0.0, half_fov, max_range, np.array([ranges_of_bearing(b) for b in bearings]),
+                    -half_fov, bearings[1] - bearings[0])
+
+
+@pytest.mark.parametrize("case, pruned", [("occluded", 0), ("through", 1), ("hit", 0), ("no_return", 0)])
+def test_pruning_with_the_scan_counts_a_miss_only_where_beams_go_through(case, pruned):
+    # A wall x = 3 in the state; the scan sees an occluder at 1 m, the empty space behind it, the wall itself (not
+    # extracted as a line) or nothing at all: only beams passing beyond the wall are evidence that it is missing.
+    slam = EkfSlam(immediate(prune_miss_limit=3, prune_range_margin=0.2))
+    slam.observe(lines([wall_x(3.0)]))
+    range_at = {"occluded": lambda b: 1.0 / math.cos(b), "through": lambda b: 4.5,
+                "hit": lambda b: 3.0 / math.cos(b), "no_return": lambda b: float("nan")}[case]
+    view = _scan_view(range_at)
+    unrelated = lines([(1.5, math.pi / 2, [[-1, 1.5], [1, 1.5]])])  # a non-empty scan (empty ones never prune)
+    total = sum(slam.observe(unrelated, view=view).num_pruned for _ in range(3))
+    assert total == pruned
+    assert (3.0 in np.round(slam.features().rho, 6)) == (pruned == 0)
+
+
+def test_pruning_with_the_scan_ignores_a_wall_hidden_behind_a_nearer_one():
+    # Two parallel walls ahead (x = 2 and x = 4, the far one behind the near one): the near one is matched every
+    # scan, the far one is never seen but is occluded by it, so it stays; a cone-only view prunes it.
+    for with_scan, expected in ((True, 2), (False, 1)):
+        slam = EkfSlam(immediate(prune_miss_limit=3, merge_enabled=False))
+        slam.observe(lines([wall_x(2.0), wall_x(4.0)]))
+        view = _scan_view(lambda b: 2.0 / math.cos(b)) if with_scan else ViewCone(0.0, 0.0, 0.0, math.radians(30), 5.0)
+        for _ in range(4):
+            slam.observe(lines([wall_x(2.0)]), view=view)
+        assert slam.num_features == expected
+
+
+def test_view_with_ranges_needs_a_beam_increment():
+    slam = EkfSlam(immediate())
+    with pytest.raises(ValueError, match="increment"):
+        slam.observe(lines([wall_x(2.0)]), view=ViewCone(0.0, 0.0, 0.0, 0.5, 5.0, np.ones(5), 0.0, 0.0))
+
+
 def test_merge_of_the_same_wall_added_twice():
     slam = EkfSlam(immediate(initial_sigma_xy=0.5, merge_enabled=True))
     slam.observe(lines([wall_x(2.0)]))
