@@ -181,7 +181,7 @@ def test_scans_are_generated_from_the_mount_pose():
         a = cfg.sensor.beam_angles()[ok] + syaw
         pts = np.c_[sx + frame.scan.ranges[ok] * np.cos(a), sy + frame.scan.ranges[ok] * np.sin(a)]
         assert ok.mean() > 0.5
-        assert np.max(sim.world.distance_to_walls(pts)) < 1e-9
+        assert np.max(sim.world.distance_to_walls(pts, sim.scan_segments)) < 1e-9  # walls + what crosses its height
 
 
 def test_the_depth_camera_sees_walls_along_the_office_route():

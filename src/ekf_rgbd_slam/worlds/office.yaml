@@ -2,6 +2,8 @@
 # 1.2 m doors, wall pillars in the corridor and furniture (desks, cabinets, columns) in the rooms.
 # The route leaves the corridor into every room, circles the room's furniture and comes back out, so the
 # corridor is driven twice (east, then west) and every room is a small loop: about 160 m per lap.
+# Walls, polygons and boxes are 2.5 m high. Tables, a bench and a low box are NOT at the Kinect scan's height
+# (0.31 m): the planar scan sees only table and bench legs and misses the box; the depth camera sees them all.
 name: office
 start: [1.5, 7.5, 0.0]
 walls:
@@ -58,6 +60,19 @@ boxes:
   # room NE
   - [19.3, 13.5, 19.9, 14.9]
   - [14.1, 10.5, 14.6, 11.5]
+wall_height: 2.5
+tables:
+  # room S1: desk against the south wall, straight ahead when the route runs south along x = 1.2
+  - {box: [0.3, 0.15, 2.0, 0.9], top: [0.70, 0.75], leg: 0.05}
+  # room S1: bench along the east partition
+  - {box: [4.55, 2.0, 4.95, 3.6], top: [0.40, 0.45], leg: 0.05}
+  # room S2: free-standing table south of the column
+  - {box: [6.6, 1.65, 8.4, 2.3], top: [0.70, 0.75], leg: 0.05}
+  # room N (middle): table west of the two columns
+  - {box: [9.9, 11.9, 10.5, 13.0], top: [0.70, 0.75], leg: 0.05}
+obstacles:
+  # room S1: a low box on the floor by the west wall
+  - {footprint: [[0.15, 3.6], [0.6, 3.6], [0.6, 4.1], [0.15, 4.1]], z: [0.0, 0.15]}
 route:
   - [1.5, 7.5]
   # S1

@@ -1,8 +1,10 @@
-"""The fixed-step simulator core (no ROS): world + robot + route follower (or cmd_vel) + one range sensor.
+"""The fixed-step simulator core (no ROS): world + robot + route follower (or cmd_vel) + one range sensor
+(+ an optional depth camera).
 
 Every step of dt [s] yields a Frame (odometry rate = 1/dt); every round(1/(rate*dt)) steps the Frame carries a
-Scan taken at the step's true pose. Sim time is start_time + k*dt (k integer, no drift). Randomness comes from
-two streams spawned from `seed` (odometry, sensor), so a run is a pure function of its config.
+Scan taken at the step's true pose, and likewise a DepthImage at the depth camera's rate when it is enabled.
+Sim time is start_time + k*dt (k integer, no drift). Randomness comes from streams spawned from `seed`
+(odometry, sensor, depth camera), so a run is a pure function of its config.
 """
 import dataclasses
 import math
@@ -14,7 +16,7 @@ from ekf_rgbd_slam.typed_config import ConfigError, load_yaml
 
 from .robot import DiffDriveRobot, OdometryNoiseConfig, RobotConfig, wrap_angle
 from .route import FollowerConfig, WaypointFollower
-from .sensors import RangeSensor, Scan, SensorConfig
+from .sensors import DepthCamera, DepthCameraConfig, DepthImage, RangeSensor, Scan, SensorConfig
 from .world import load_world, package_path
 
 # frame and topic names shared by the node and the recorder
@@ -38,14 +40,18 @@ class SimConfig:
     odometry_noise: OdometryNoiseConfig = OdometryNoiseConfig()
     follower: FollowerConfig = FollowerConfig()
     sensor: SensorConfig = SensorConfig()
+    depth_camera: DepthCameraConfig = DepthCameraConfig()
 
     def __post_init__(self):
         if self.dt <= 0.0 or self.laps < 1 or self.duration < 0.0 or self.start_time < 0.0:
             raise ValueError("need dt > 0, laps >= 1, duration >= 0, start_time >= 0")
-        steps = 1.0 / (self.sensor.rate * self.dt)
-        if abs(steps - round(steps)) > 1e-6 or round(steps) < 1:
-            raise ValueError("sensor.rate (%g Hz) must divide the step rate 1/dt (%g Hz)" % (self.sensor.rate,
-                                                                                           1.0 / self.dt))
+        for name, rate in (("sensor", self.sensor.rate), ("depth_camera", self.depth_camera.rate)):
+            steps = 1.0 / (rate * self.dt)
+            if abs(steps - round(steps)) > 1e-6 or round(steps) < 1:
+                raise ValueError("%s.rate (%g Hz) must divide the step rate 1/dt (%g Hz)" % (name, rate, 1.0 / self.dt))
+        cam = self.depth_camera
+        if cam.enabled and cam.frame_id == self.sensor.frame_id and cam.mount != self.sensor.mount:
+            raise ValueError("sensor and depth_camera share frame %s but not their mount" % cam.frame_id)
 
 
 def sim_config_path(sensor):
@@ -71,6 +77,7 @@ class Frame:
     odom_twist: Tuple[float, float]  # measured (v [m/s], omega [rad/s]) in base_footprint
     true_twist: Tuple[float, float]  # applied (v, omega)
     scan: Optional[Scan]  # None between sensor ticks
+    depth: Optional[DepthImage] = None  # None between depth camera ticks or when it is disabled
 
 
 def stamp_ns(stamp):
@@ -89,12 +96,19 @@ class Simulator:
     def __init__(self, config=SimConfig(), world=None):
         self.config = config
         self.world = world if world is not None else load_world(config.world)
-        odom_seed, sensor_seed = np.random.SeedSequence(config.seed).spawn(2)
+        # spawn(3)[:2] == spawn(2): adding the camera's stream left the odometry and scan streams unchanged
+        odom_seed, sensor_seed, depth_seed = np.random.SeedSequence(config.seed).spawn(3)
         self.robot = DiffDriveRobot(config.robot, config.odometry_noise, self.world.start,
                                     np.random.default_rng(odom_seed))
         self.sensor = RangeSensor(config.sensor, np.random.default_rng(sensor_seed))
         self.follower = WaypointFollower(self.world.route, config.follower, config.laps)
         self.scan_every = int(round(1.0 / (config.sensor.rate * config.dt)))
+        self.scan_segments = self.world.segments_at_height(config.robot.base_link_z + config.sensor.mount[2])
+        self.depth_camera = None
+        if config.depth_camera.enabled:
+            self.depth_camera = DepthCamera(config.depth_camera, config.robot.base_link_z,
+                                            np.random.default_rng(depth_seed))
+            self.depth_every = int(round(1.0 / (config.depth_camera.rate * config.dt)))
         self.step_index = 0
         self._manual = None  # (v, omega, stamp) of the last cmd_vel
         self._start = tuple(float(v) for v in self.world.start)
@@ -127,14 +141,15 @@ class Simulator:
 
     def first_frame(self):
         """The frame at start_time before any motion (with a scan)."""
-        return self._frame(with_scan=True)
+        return self._frame(with_scan=True, with_depth=True)
 
     def step(self):
         """Advance one dt and return the new Frame."""
         v, w = self._command()
         self.robot.step(v, w, self.config.dt)
         self.step_index += 1
-        return self._frame(with_scan=self.step_index % self.scan_every == 0)
+        return self._frame(with_scan=self.step_index % self.scan_every == 0,
+                           with_depth=self.depth_camera is not None and self.step_index % self.depth_every == 0)
 
     def run(self):
         """first_frame(), then step() until finished."""
@@ -142,8 +157,9 @@ class Simulator:
         while not self.finished:
             yield self.step()
 
-    def _frame(self, with_scan):
+    def _frame(self, with_scan, with_depth):
         r = self.robot
-        scan = self.sensor.measure(r.true_pose, self.world.segments) if with_scan else None
+        scan = self.sensor.measure(r.true_pose, self.scan_segments) if with_scan else None
+        depth = self.depth_camera.measure(r.true_pose, self.world) if with_depth and self.depth_camera else None
         return Frame(stamp=self.time, true_pose=r.true_pose, ground_truth=relative_pose(self._start, r.true_pose),
-                     odom_pose=r.odom_pose, odom_twist=r.odom_twist, true_twist=r.velocity, scan=scan)
+                     odom_pose=r.odom_pose, odom_twist=r.odom_twist, true_twist=r.velocity, scan=scan, depth=depth)

@@ -1,10 +1,16 @@
-"""Worlds: walls as line segments, loaded strictly from YAML, each with its start pose and scripted route.
+"""Worlds: walls as line segments plus 3D obstacles, loaded strictly from YAML, with a start pose and a route.
 
 A world file (worlds/NAME.yaml) has
   name, start [x, y, yaw] [m, m, rad], walls (open polylines, lists of [x, y] [m]),
   polygons (closed outlines: pillars, cabinets), boxes ([x_min, y_min, x_max, y_max] [m]),
+  wall_height [m] (walls, polygons and boxes all stand from the floor z = 0 up to it),
+  obstacles (vertical prisms {footprint: convex polygon [[x, y], ...], z: [z_min, z_max]} [m], e.g. a shelf),
+  tables ({box: [x_min, y_min, x_max, y_max], top: [z_min, z_max], leg: side [m]}: a top slab on four square legs
+  in the corners, i.e. five prisms),
   route (waypoints [x, y] [m]; the robot returns to the first one at the end of every lap).
-All geometry ends up in one (N, 4) array of segments [x0, y0, x1, y1] used by the ray caster.
+Walls end up in one (N, 4) array of segments [x0, y0, x1, y1] used by the ray caster. A planar scan at height z
+sees the walls and the prisms whose z range contains z (like a Kinect's depthimage_to_laserscan row: it misses a
+table top above it and a low box below it); the depth camera sees everything (sensors.DepthCamera).
 A map_server map (YAML with `image`, `resolution`, `origin`, ...) also loads: the outlines of its occupied cells
 become the walls; it has no route (drive it with cmd_vel) and starts at the map origin's (0, 0, 0).
 """
@@ -20,6 +26,53 @@ from ekf_rgbd_slam.typed_config import ConfigError, from_dict, load_yaml
 Point = Tuple[float, float]
 
 
+def _is_convex_ccw(points):
+    p = np.asarray(points, dtype=float)
+    e = np.roll(p, -1, axis=0) - p
+    cross = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
+    return bool(np.all(cross > 0.0))
+
+
+@dataclasses.dataclass(frozen=True)
+class PrismConfig:
+    footprint: Tuple[Point, ...] = ()  # convex polygon, either orientation [m]
+    z: Tuple[float, float] = (0.0, 0.0)  # [z_min, z_max] [m] above the floor
+
+    def __post_init__(self):
+        if len(self.footprint) < 3 or not (_is_convex_ccw(self.footprint) or _is_convex_ccw(self.footprint[::-1])):
+            raise ValueError("an obstacle footprint must be a convex polygon of >= 3 points, got %r" % (
+                self.footprint,))
+        if not 0.0 <= self.z[0] < self.z[1]:
+            raise ValueError("an obstacle needs 0 <= z_min < z_max, got %r" % (self.z,))
+
+
+@dataclasses.dataclass(frozen=True)
+class TableConfig:
+    box: Tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # outline of the top [x_min, y_min, x_max, y_max] [m]
+    top: Tuple[float, float] = (0.70, 0.75)  # [z_min, z_max] of the top slab [m]; legs stand from 0 to z_min
+    leg: float = 0.05  # side of the square legs [m]
+
+    def __post_init__(self):
+        x0, y0, x1, y1 = self.box
+        if not (x1 - x0 > 2.0 * self.leg and y1 - y0 > 2.0 * self.leg and self.leg > 0.0):
+            raise ValueError("a table needs a box wider than two legs and leg > 0, got %r" % (self,))
+        if not 0.0 < self.top[0] < self.top[1]:
+            raise ValueError("a table needs 0 < top z_min < z_max, got %r" % (self.top,))
+
+
+def box_footprint(x0, y0, x1, y1):
+    return ((x0, y0), (x1, y0), (x1, y1), (x0, y1))
+
+
+def table_prisms(table):
+    """The top slab and the four legs of a table."""
+    x0, y0, x1, y1 = table.box
+    a = table.leg
+    legs = [PrismConfig(box_footprint(x, y, x + a, y + a), (0.0, table.top[0]))
+            for x in (x0, x1 - a) for y in (y0, y1 - a)]
+    return [PrismConfig(box_footprint(x0, y0, x1, y1), table.top)] + legs
+
+
 @dataclasses.dataclass(frozen=True)
 class WorldConfig:
     name: str = ""
@@ -27,9 +80,14 @@ class WorldConfig:
     walls: Tuple[Tuple[Point, ...], ...] = ()  # open polylines [m]
     polygons: Tuple[Tuple[Point, ...], ...] = ()  # closed outlines [m]
     boxes: Tuple[Tuple[float, float, float, float], ...] = ()  # axis-aligned [x_min, y_min, x_max, y_max] [m]
+    wall_height: float = 2.5  # [m] height of walls, polygons and boxes
+    obstacles: Tuple[PrismConfig, ...] = ()
+    tables: Tuple[TableConfig, ...] = ()
     route: Tuple[Point, ...] = ()  # waypoints [m]
 
     def __post_init__(self):
+        if self.wall_height <= 0.0:
+            raise ValueError("wall_height must be > 0")
         for line in self.walls:
             if len(line) < 2:
                 raise ValueError("a wall polyline needs at least 2 points, got %r" % (line,))
@@ -48,8 +106,37 @@ def _polyline_segments(points, closed):
     return np.hstack([p[:-1], p[1:]])
 
 
+class Prisms:
+    """Convex vertical prisms as padded edge arrays: for prism i, edge j runs from a[i, j] to b[i, j]
+    (counter-clockwise; padding edges repeat the last real edge), between heights z[i, 0] and z[i, 1] [m]."""
+
+    def __init__(self, prisms):
+        n_edges = max([len(p.footprint) for p in prisms] or [3])
+        self.a = np.zeros((len(prisms), n_edges, 2))
+        self.b = np.zeros((len(prisms), n_edges, 2))
+        self.z = np.zeros((len(prisms), 2))
+        for i, prism in enumerate(prisms):
+            pts = np.asarray(prism.footprint, dtype=float)
+            if not _is_convex_ccw(pts):
+                pts = pts[::-1]
+            nxt = np.roll(pts, -1, axis=0)
+            self.a[i, :len(pts)], self.b[i, :len(pts)] = pts, nxt
+            self.a[i, len(pts):], self.b[i, len(pts):] = pts[-1], nxt[-1]
+            self.z[i] = prism.z
+        self.footprints = [np.asarray(p.footprint, dtype=float) for p in prisms]
+
+    def __len__(self):
+        return len(self.z)
+
+    def segments(self, mask=None):
+        """Footprint outlines (M, 4) [x0, y0, x1, y1] of the prisms selected by mask (all by default)."""
+        keep = np.ones(len(self), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        parts = [_polyline_segments(self.footprints[i], True) for i in np.nonzero(keep)[0]]
+        return np.vstack(parts) if parts else np.zeros((0, 4))
+
+
 class World:
-    """The geometry (segments, (N, 4) [m]) and the scripted route of one world."""
+    """The geometry (wall segments (N, 4) [m], obstacle prisms) and the scripted route of one world."""
 
     def __init__(self, config):
         self.config = config
@@ -60,16 +147,33 @@ class World:
         self.segments = np.vstack(parts) if parts else np.zeros((0, 4))
         self.start = np.asarray(config.start, dtype=float)
         self.route = np.asarray(config.route, dtype=float).reshape(-1, 2)
+        self.wall_height = config.wall_height
+        prisms = list(config.obstacles)
+        for table in config.tables:
+            prisms += table_prisms(table)
+        self.prisms = Prisms(prisms)
+        self._segments_at = {}
+
+    def segments_at_height(self, z):
+        """What a planar scan at height z [m] hits: walls (if z is below wall_height) and the outlines of the
+        obstacle prisms whose [z_min, z_max] contains z."""
+        z = float(z)
+        if z not in self._segments_at:
+            walls = self.segments if 0.0 <= z <= self.wall_height else np.zeros((0, 4))
+            crossing = (self.prisms.z[:, 0] <= z) & (z <= self.prisms.z[:, 1])
+            self._segments_at[z] = np.vstack([walls, self.prisms.segments(crossing)])
+        return self._segments_at[z]
 
     @property
     def name(self):
         return self.config.name
 
-    def distance_to_walls(self, points):
-        """Distance [m] from each point (M, 2) to the nearest segment."""
+    def distance_to_walls(self, points, segments=None):
+        """Distance [m] from each point (M, 2) to the nearest wall segment (or of the given (N, 4) segments)."""
         pts = np.asarray(points, dtype=float).reshape(-1, 2)
-        a = self.segments[:, :2]
-        ab = self.segments[:, 2:] - a
+        segments = self.segments if segments is None else segments
+        a = segments[:, :2]
+        ab = segments[:, 2:] - a
         ap = pts[:, None, :] - a[None, :, :]
         t = np.clip(np.sum(ap * ab, axis=2) / np.maximum(np.sum(ab * ab, axis=1), 1e-12), 0.0, 1.0)
         closest = a[None] + t[..., None] * ab[None]
