@@ -1,0 +1,252 @@
+#!/usr/bin/env python3
+"""Benchmark of the running node: per-scan latency and CPU while `roslaunch slam_launch bag.launch` plays a bag
+through a real roscore (ekf_rgbd_slam.rosprocess.RosMaster).
+
+  python3 scripts/bench_node.py --bag10 SIM10HZ.bag --bag30 SIM30HZ.bag --intel-bag INTEL.bag [--repeats 3]
+
+A probe node in this process (wall clock, not sim time) stamps, with time.perf_counter() at callback entry:
+  t_scan(s)  /scan with header stamp s arrives (the node receives it at the same moment: same publisher);
+  t_pose(s)  /ekf_rgbd_slam/pose stamped s arrives (published right after the pipeline step, inside the lock
+             under which the node also updates the map -> odom it broadcasts);
+  t_tf(s)    the first map -> odom /tf message that arrives after t_pose(s) (the broadcast thread's next tick,
+             every transform_publish_period, carries the updated transform).
+Latency to estimate = t_pose - t_scan ("the node's latency"; target applies to it); latency to tf = t_tf - t_scan
+(adds up to one transform_publish_period by design, as in GMapping). Scans the node dropped (queue_size=1 while it
+is busy) have no pose and count as dropped. The node's own ~processing_time (pipeline seconds) is reported too.
+CPU = (utime + stime of the node process from /proc/<pid>/stat) / wall time, between the first and the last scan
+seen by the probe, in % of one core.
+Writes bench_results/node.json.
+"""
+import argparse
+import json
+import os
+import pathlib
+import sys
+import threading
+import time
+import xmlrpc.client
+
+import numpy as np
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+TARGET_P99_MS = 5.0
+TARGET_CPU_PERCENT_10HZ = 10.0
+FAST_RATE = 1000.0  # rosbag play -r: far beyond what the player can keep up with = as fast as possible
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def process_cpu_seconds(pid):
+    with open("/proc/%d/stat" % pid) as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime, stime (fields 14, 15 of proc(5))
+
+
+class Probe:
+    def __init__(self, rospy):
+        from geometry_msgs.msg import PoseWithCovarianceStamped
+        from sensor_msgs.msg import LaserScan
+        from std_msgs.msg import Float64
+        from tf2_msgs.msg import TFMessage
+        self.lock = threading.Lock()
+        self.reset()
+        rospy.Subscriber("/scan", LaserScan, self.on_scan, queue_size=1000, buff_size=1 << 24)
+        rospy.Subscriber("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped, self.on_pose, queue_size=1000)
+        rospy.Subscriber("/ekf_rgbd_slam/processing_time", Float64, self.on_processing_time, queue_size=1000)
+        rospy.Subscriber("/tf", TFMessage, self.on_tf, queue_size=10000)
+
+    def reset(self):
+        with self.lock:
+            self.scans, self.poses, self.tf_after = {}, {}, {}
+            self.waiting_for_tf = []
+            self.processing = []
+
+    def on_scan(self, msg):
+        now = time.perf_counter()
+        with self.lock:
+            self.scans.setdefault(msg.header.stamp.to_nsec(), now)
+
+    def on_pose(self, msg):
+        now = time.perf_counter()
+        with self.lock:
+            key = msg.header.stamp.to_nsec()
+            self.poses[key] = now
+            self.waiting_for_tf.append(key)
+
+    def on_processing_time(self, msg):
+        with self.lock:
+            self.processing.append(msg.data)
+
+    def on_tf(self, msg):
+        now = time.perf_counter()
+        if any(t.header.frame_id.lstrip("/") == "map" and t.child_frame_id.lstrip("/") == "odom"
+               for t in msg.transforms):
+            with self.lock:
+                for key in self.waiting_for_tf:
+                    self.tf_after[key] = now
+                self.waiting_for_tf = []
+
+
+def node_pid(master_uri, name="/ekf_rgbd_slam"):
+    import rosgraph
+    uri = rosgraph.Master("/bench_probe", master_uri=master_uri).lookupNode(name)
+    return xmlrpc.client.ServerProxy(uri).getPid("/bench_probe")[2]
+
+
+def percentiles_ms(seconds):
+    ms = np.asarray(seconds) * 1e3
+    if len(ms) == 0:
+        return None
+    return {"median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)), "min_ms": float(ms.min()),
+            "max_ms": float(ms.max()), "n": int(len(ms))}
+
+
+def play(master, probe, bag, rate, launch_args, idle_s=2.0, first_scan_timeout=60.0):
+    """One roslaunch bag.launch run; per-scan latencies and CPU of the node."""
+    from ekf_rgbd_slam.rosprocess import wait_for
+    probe.reset()
+    launch = master.spawn(["roslaunch", "slam_launch", "bag.launch", "bag:=%s" % os.path.abspath(bag), "rate:=%g" % rate,
+                           "rviz:=false", "delay:=3.0"] + launch_args, "bench_launch")
+    try:
+        pid = wait_for(lambda: _try_pid(master), 30.0, 0.2, "the node to register")
+        cpu_samples = []  # (wall, cpu seconds)
+        deadline = time.perf_counter() + first_scan_timeout
+        while not probe.scans and time.perf_counter() < deadline:
+            cpu_samples.append((time.perf_counter(), process_cpu_seconds(pid)))
+            time.sleep(0.05)
+        if not probe.scans:
+            raise RuntimeError("no /scan within %.0f s; see %s" % (first_scan_timeout, launch.log_path))
+        while True:
+            cpu_samples.append((time.perf_counter(), process_cpu_seconds(pid)))
+            with probe.lock:
+                last_scan = max(probe.scans.values())
+            if time.perf_counter() - last_scan > idle_s:
+                break
+            time.sleep(0.05)
+        time.sleep(0.3)  # the last pose and tf
+    finally:
+        master.stop(launch)
+    with probe.lock:
+        scans, poses, tf_after = dict(probe.scans), dict(probe.poses), dict(probe.tf_after)
+        processing = list(probe.processing)
+    first, last = min(scans.values()), max(scans.values())
+    window = [(w, c) for w, c in cpu_samples if first - 0.06 <= w <= last + 0.06]
+    cpu = 100.0 * (window[-1][1] - window[0][1]) / (window[-1][0] - window[0][0]) if len(window) > 1 else None
+    to_pose = [poses[k] - t for k, t in scans.items() if k in poses]
+    to_tf = [tf_after[k] - t for k, t in scans.items() if k in tf_after]
+    return {"rate": rate, "scans_seen": len(scans), "scans_processed": len(to_pose),
+            "processed_fraction": len(to_pose) / len(scans), "wall_s": last - first,
+            "scan_rate_hz": (len(scans) - 1) / (last - first) if last > first else None,
+            "cpu_percent_one_core": cpu, "latency_to_estimate": percentiles_ms(to_pose),
+            "latency_to_tf": percentiles_ms(to_tf), "processing_time": percentiles_ms(processing),
+            "per_scan": {"stamp_ns": [k for k in sorted(scans) if k in poses],
+                         "to_estimate_ms": [round(1e3 * (poses[k] - scans[k]), 4) for k in sorted(scans)
+                                            if k in poses]}}
+
+
+def _try_pid(master):
+    try:
+        return node_pid(master.env["ROS_MASTER_URI"])
+    except Exception:  # noqa: BLE001 - not registered yet
+        return None
+
+
+def combine(runs):
+    """Median (min-max) over repeated runs of each run's median and p99 latency, CPU and processed fraction."""
+    out = {"runs": len(runs)}
+    for key in ("latency_to_estimate", "latency_to_tf", "processing_time"):
+        for stat in ("median_ms", "p99_ms"):
+            values = [r[key][stat] for r in runs if r[key]]
+            if values:
+                out["%s_%s" % (key, stat)] = {"median": float(np.median(values)), "min": float(min(values)),
+                                              "max": float(max(values))}
+    for key in ("cpu_percent_one_core", "processed_fraction", "scan_rate_hz", "wall_s"):
+        values = [r[key] for r in runs if r[key] is not None]
+        out[key] = {"median": float(np.median(values)), "min": float(min(values)), "max": float(max(values))}
+    return out
+
+
+def print_row(name, c):
+    e, tf, p = c["latency_to_estimate_median_ms"], c["latency_to_estimate_p99_ms"], c.get("latency_to_tf_p99_ms")
+    print("  %-22s %4d run(s) %6.1f Hz: to estimate median %6.2f ms p99 %6.2f ms (%.2f-%.2f), to tf p99 %6.2f ms,"
+          " CPU %5.1f %%, processed %3.0f %%" % (
+              name, c["runs"], c["scan_rate_hz"]["median"], e["median"], tf["median"], tf["min"], tf["max"],
+              p["median"] if p else float("nan"), c["cpu_percent_one_core"]["median"],
+              100 * c["processed_fraction"]["median"]))
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--bag10", required=True, help="simulator bag, Kinect-like scans at 10 Hz")
+    parser.add_argument("--bag30", required=True, help="simulator bag, Kinect-like scans at 30 Hz")
+    parser.add_argument("--intel-bag", help="Intel lab log as a bag: latency with 200+ features")
+    parser.add_argument("--intel-rate", type=float, default=20.0)
+    parser.add_argument("--intel-duration", type=float, default=0.0, help="[s] of the Intel bag to play; 0 = all")
+    parser.add_argument("--intel-features", help="pipeline.json with the offline per-scan feature counts")
+    parser.add_argument("--repeats", type=int, default=3, help="runs of the 10x and fastest playback")
+    parser.add_argument("--out", default=str(REPO / "bench_results" / "node.json"))
+    args = parser.parse_args(argv)
+
+    from ekf_rgbd_slam.rosprocess import RosMaster, init_test_node
+    master = RosMaster()
+    results = {"targets": {"latency_p99_ms_max": TARGET_P99_MS, "cpu_percent_10hz_max": TARGET_CPU_PERCENT_10HZ},
+               "definition": __doc__.split("\n\n", 2)[2].split("Writes")[0].strip(), "runs": {}}
+    try:
+        rospy = init_test_node(master, "bench_probe")  # before bag.launch sets /use_sim_time: the probe uses wall time
+        probe = Probe(rospy)
+        time.sleep(0.5)
+        plan = [("sim10_1x", args.bag10, 1.0, 1), ("sim10_10x", args.bag10, 10.0, args.repeats),
+                ("sim10_fastest", args.bag10, FAST_RATE, args.repeats), ("sim30_1x", args.bag30, 1.0, 1),
+                # diagnosis: the same 1x run with /clock at 1 kHz instead of rosbag's 100 Hz (see the report)
+                ("sim10_1x_clock1khz", args.bag10, 1.0, 1, ["player_args:=--hz=1000"])]
+        if args.intel_bag:
+            extra = ["config:=%s" % (REPO / "src/ekf_rgbd_slam/config/sick_lms.yaml"), "base_frame:=base_link"]
+            if args.intel_duration > 0:
+                extra.append("player_args:=-u %g" % args.intel_duration)
+            plan.append(("intel_%gx" % args.intel_rate, args.intel_bag, args.intel_rate, 1, extra))
+        print("node latency and CPU (bag.launch through a roscore; wall-clock probe)")
+        for item in plan:
+            name, bag, rate, repeats = item[:4]
+            runs = [play(master, probe, bag, rate, item[4] if len(item) > 4 else []) for _ in range(repeats)]
+            c = combine(runs)
+            c["bag"], c["rate"] = os.path.basename(bag), rate
+            c["per_run"] = [{k: v for k, v in r.items() if k != "per_scan"} for r in runs]
+            if name.startswith("intel") and args.intel_features:
+                c["with_200_features"] = intel_200(runs[0], args.intel_features)
+            results["runs"][name] = c
+            print_row(name, c)
+            sys.stdout.flush()
+    finally:
+        master.close()
+    targets_line(results)
+    out = pathlib.Path(args.out)
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps(results, indent=1) + "\n")
+    print("wrote", out)
+
+
+def intel_200(run, pipeline_json):
+    """Latency of the Intel scans whose map (in the offline run of the same log) had >= 200 features."""
+    steps = json.load(open(pipeline_json))["step_vs_features"]["per_scan"]
+    features = dict(zip(steps["stamp_ns"], steps["features"]))
+    latencies = [ms / 1e3 for k, ms in zip(run["per_scan"]["stamp_ns"], run["per_scan"]["to_estimate_ms"])
+                 if features.get(k, 0) >= 200]
+    return percentiles_ms(latencies)
+
+
+def targets_line(results):
+    runs = results["runs"]
+    intel = next((v for k, v in runs.items() if k.startswith("intel")), None)
+    at_200 = intel.get("with_200_features") if intel else None
+    p99 = at_200["p99_ms"] if at_200 else runs["sim10_1x"]["latency_to_estimate_p99_ms"]["median"]
+    where = "Intel log, scans with >= 200 features" if at_200 else "sim 10 Hz 1x"
+    cpu = runs["sim10_1x"]["cpu_percent_one_core"]["median"]
+    results["meets_targets"] = {"latency_p99": p99 <= TARGET_P99_MS, "cpu_10hz": cpu <= TARGET_CPU_PERCENT_10HZ}
+    results["target_values"] = {"latency_p99_ms": p99, "latency_p99_where": where, "cpu_percent_10hz": cpu}
+    print("  target: latency p99 <= %.0f ms at 200 features (%s): %.2f ms -> %s" % (
+        TARGET_P99_MS, where, p99, "met" if p99 <= TARGET_P99_MS else "MISSED"))
+    print("  target: CPU <= %.0f %% of one core at 10 Hz: %.1f %% -> %s" % (
+        TARGET_CPU_PERCENT_10HZ, cpu, "met" if cpu <= TARGET_CPU_PERCENT_10HZ else "MISSED"))
+
+
+if __name__ == "__main__":
+    main()
