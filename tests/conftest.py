@@ -29,8 +29,18 @@ class RosKit:
         self.rospy = rospy
         self.home = master.home
 
-    def spawn(self, argv, name):
-        return self.master.spawn(argv, name)
+    def spawn(self, argv, name, env=None):
+        """A child process logging to ROS_HOME/NAME.N.log, in the master's environment (or `env`), stopped at the
+        end of the session."""
+        if env is None:
+            return self.master.spawn(argv, name)
+        import subprocess
+        log_path = os.path.join(self.home, "%s.%d.log" % (name, len(self.master.processes)))
+        log = open(log_path, "w")
+        proc = subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        proc.log_path = log_path
+        self.master.processes.append((proc, log))
+        return proc
 
     def launch(self, package, launch_file, *args, name=None):
         return self.spawn(["roslaunch", "--wait", package, launch_file] + list(args), name or launch_file)
