@@ -2,6 +2,8 @@
 <launch>
   <arg name="scan_topic" default="scan" doc="sensor_msgs/LaserScan input"/>
   <arg name="odom_topic" default="odom" doc="nav_msgs/Odometry input (only with input/odometry: topic)"/>
+  <arg name="depth_image_topic" default="depth/image" doc="sensor_msgs/Image input (only with input/source: depth)"/>
+  <arg name="depth_info_topic" default="depth/camera_info" doc="sensor_msgs/CameraInfo of the depth images"/>
   <arg name="base_frame" default="base_link"/>
   <arg name="odom_frame" default="odom"/>
   <arg name="map_frame" default="map"/>
@@ -18,6 +20,8 @@
     <param name="map_frame" value="$(arg map_frame)"/>
     <remap from="scan" to="$(arg scan_topic)"/>
     <remap from="odom" to="$(arg odom_topic)"/>
+    <remap from="depth/image" to="$(arg depth_image_topic)"/>
+    <remap from="depth/camera_info" to="$(arg depth_info_topic)"/>
   </node>
 
   <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" args="-d $(arg rviz_config)"/>

@@ -1,7 +1,8 @@
 <!-- The built-in simulator + the SLAM node (+ rviz). Headless: rviz:=false. Drive it yourself: use_route:=false and
-     publish geometry_msgs/Twist on /cmd_vel (e.g. teleop_twist_keyboard); the first command stops the route. -->
+     publish geometry_msgs/Twist on /cmd_vel (e.g. teleop_twist_keyboard); the first command stops the route.
+     sensor:=kinect_depth maps the camera's depth images (camera/depth/image_raw + camera_info) instead of a scan. -->
 <launch>
-  <arg name="sensor" default="kinect" doc="kinect | lds | lidar270"/>
+  <arg name="sensor" default="kinect" doc="kinect | kinect_depth | lds | lidar270"/>
   <arg name="world" default="office" doc="office | corridor | path of a world YAML"/>
   <arg name="seed" default="0"/>
   <arg name="speed" default="1.0" doc="simulated time per wall-clock second"/>
@@ -27,6 +28,8 @@
   <include file="$(find ekf_rgbd_slam)/launch/ekf_rgbd_slam.launch">
     <arg name="base_frame" value="base_footprint"/>
     <arg name="config" value="$(arg config)"/>
+    <arg name="depth_image_topic" value="camera/depth/image_raw"/>
+    <arg name="depth_info_topic" value="camera/depth/camera_info"/>
     <arg name="rviz" value="$(arg rviz)"/>
   </include>
 </launch>

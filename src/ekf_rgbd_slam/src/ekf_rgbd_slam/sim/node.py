@@ -4,6 +4,9 @@ Published: /clock (rosgraph_msgs/Clock; set /use_sim_time true for the other nod
 odom -> base_footprint, every step), tf odom -> base_footprint, static tf base_footprint -> base_link -> sensor
 frame, `scan` (sensor_msgs/LaserScan at the sensor rate), `ground_truth` (nav_msgs/Odometry of the TRUE pose in
 `map` = the start pose's frame; not on tf), `~done` (std_msgs/Bool, latched, true once the route/duration ends).
+With depth_camera.enabled: `camera/depth/image_raw` (sensor_msgs/Image 16UC1 [mm], 0 = no return, like a Kinect's
+openni driver) and `camera/depth/camera_info` (K, P, plumb_bob with zero distortion) with identical stamps, and
+static tf base_link -> camera frame -> camera_depth_optical_frame (REP 103 optical rotation).
 Subscribed: `cmd_vel` (geometry_msgs/Twist): the first one switches the route off for good.
 Private params: ~config (sim YAML path; default config/sim_<~sensor>.yaml), ~sensor (kinect | lds | lidar270),
 ~world, ~seed, ~use_route, ~laps, ~duration (override the YAML), ~speed (real-time factor, 0 = as fast as
@@ -18,13 +21,14 @@ import tf2_ros
 from geometry_msgs.msg import Quaternion, TransformStamped, Twist
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import LaserScan
+from sensor_msgs.msg import CameraInfo, Image, LaserScan
 from std_msgs.msg import Bool
 
 from ekf_rgbd_slam.typed_config import from_dict, merge, to_dict
 
-from .simulator import (BASE_FRAME, BASE_LINK_FRAME, MAP_FRAME, ODOM_FRAME, SimConfig, Simulator, load_sim_config,
-                        stamp_ns)
+from .sensors import depth_to_mm
+from .simulator import (BASE_FRAME, MAP_FRAME, ODOM_FRAME, SimConfig, Simulator, load_sim_config, stamp_ns,
+                        static_transform_specs)
 
 OVERRIDABLE = ("world", "seed", "use_route", "laps", "duration")
 
@@ -38,13 +42,14 @@ def yaw_quaternion(yaw):
     return Quaternion(x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw))
 
 
-def transform_msg(stamp, parent, child, x, y, z, yaw):
+def transform_msg(stamp, parent, child, x, y, z, yaw, quaternion=None):
+    """A transform rotated by yaw [rad] about z, or by quaternion (x, y, z, w) when given."""
     msg = TransformStamped()
     msg.header.stamp = stamp
     msg.header.frame_id = parent
     msg.child_frame_id = child
     msg.transform.translation.x, msg.transform.translation.y, msg.transform.translation.z = x, y, z
-    msg.transform.rotation = yaw_quaternion(yaw)
+    msg.transform.rotation = yaw_quaternion(yaw) if quaternion is None else Quaternion(*quaternion)
     return msg
 
 
@@ -70,6 +75,28 @@ def laser_scan_msg(stamp, scan):
     return msg
 
 
+def depth_image_msgs(stamp, image):
+    """(sensor_msgs/Image 16UC1 [mm], sensor_msgs/CameraInfo) of a DepthImage, same header."""
+    mm = depth_to_mm(image.depth)
+    msg = Image()
+    msg.header.stamp = stamp
+    msg.header.frame_id = image.frame_id
+    msg.height, msg.width = mm.shape
+    msg.encoding = "16UC1"
+    msg.is_bigendian = 0
+    msg.step = 2 * msg.width
+    msg.data = mm.astype("<u2").tobytes()
+    info = CameraInfo()
+    info.header = msg.header
+    info.height, info.width = msg.height, msg.width
+    info.distortion_model = "plumb_bob"
+    info.D = [0.0] * 5
+    info.K = [image.fx, 0.0, image.cx, 0.0, image.fy, image.cy, 0.0, 0.0, 1.0]
+    info.R = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    info.P = [image.fx, 0.0, image.cx, 0.0, 0.0, image.fy, image.cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+    return msg, info
+
+
 def config_from_params():
     """SimConfig from ~config / ~sensor, then the overridable private params (strictly typed)."""
     path = rospy.get_param("~config", "") or rospy.get_param("~sensor", "kinect")
@@ -89,6 +116,9 @@ class SimNode:
         self.scan_pub = rospy.Publisher("scan", LaserScan, queue_size=10)
         self.truth_pub = rospy.Publisher("ground_truth", Odometry, queue_size=50)
         self.done_pub = rospy.Publisher("~done", Bool, queue_size=1, latch=True)
+        if config.depth_camera.enabled:
+            self.depth_pub = rospy.Publisher("camera/depth/image_raw", Image, queue_size=2)
+            self.depth_info_pub = rospy.Publisher("camera/depth/camera_info", CameraInfo, queue_size=2)
         self.tf = tf2_ros.TransformBroadcaster()
         self.static_tf = tf2_ros.StaticTransformBroadcaster()
         rospy.Subscriber("cmd_vel", Twist, self._on_cmd_vel, queue_size=10)
@@ -106,15 +136,16 @@ class SimNode:
         self.truth_pub.publish(odometry_msg(stamp, MAP_FRAME, BASE_FRAME, frame.ground_truth, frame.true_twist))
         if frame.scan is not None:
             self.scan_pub.publish(laser_scan_msg(stamp, frame.scan))
+        if frame.depth is not None:
+            image, info = depth_image_msgs(stamp, frame.depth)
+            self.depth_pub.publish(image)
+            self.depth_info_pub.publish(info)
 
     def spin(self):
         c = self.sim.config
         first = self.sim.first_frame()
         stamp = ros_time(stamp_ns(first.stamp))
-        mx, my, mz, myaw = c.sensor.mount
-        self.static_tf.sendTransform([
-            transform_msg(stamp, BASE_FRAME, BASE_LINK_FRAME, 0.0, 0.0, c.robot.base_link_z, 0.0),
-            transform_msg(stamp, BASE_LINK_FRAME, c.sensor.frame_id, mx, my, mz, myaw)])
+        self.static_tf.sendTransform([transform_msg(stamp, *t) for t in static_transform_specs(c)])
         self.done_pub.publish(Bool(data=False))
         self._publish(first)
         wall_start = time.time()

@@ -3,6 +3,9 @@
 Topics: /scan (sensor_msgs/LaserScan, at the sensor rate), /odom (nav_msgs/Odometry odom -> base_footprint,
 every step), /tf (odom -> base_footprint, every step), /tf_static (latched, once: base_footprint -> base_link ->
 sensor frame), /ground_truth (nav_msgs/Odometry map -> base_footprint, every step; `map` is the start pose's frame).
+With depth_camera.enabled (and record_bag(..., depth=True), the default then) also /camera/depth/image_raw
+(sensor_msgs/Image 16UC1 [mm]) and /camera/depth/camera_info with the same stamps, and the camera's static tf
+(about 0.6 MB per 640x480 image: 6 MB per simulated second at 10 Hz).
 The bag is a pure function of the SimConfig (byte-identical for the same seed) and is written to a temporary
 file next to the target, then moved into place.
 """
@@ -15,7 +18,8 @@ import numpy as np
 from rosbags.rosbag1 import Writer
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
-from .simulator import BASE_FRAME, BASE_LINK_FRAME, MAP_FRAME, ODOM_FRAME, Simulator, stamp_ns
+from .sensors import depth_to_mm
+from .simulator import BASE_FRAME, MAP_FRAME, ODOM_FRAME, Simulator, stamp_ns, static_transform_specs
 
 TF_MESSAGE_MSG = "geometry_msgs/TransformStamped[] transforms\n"
 CALLER_ID = "/ekf_rgbd_slam_sim"
@@ -25,6 +29,10 @@ TOPICS = {
     "/tf": "tf2_msgs/msg/TFMessage",
     "/tf_static": "tf2_msgs/msg/TFMessage",
     "/ground_truth": "nav_msgs/msg/Odometry",
+}
+DEPTH_TOPICS = {
+    "/camera/depth/image_raw": "sensor_msgs/msg/Image",
+    "/camera/depth/camera_info": "sensor_msgs/msg/CameraInfo",
 }
 
 
@@ -56,12 +64,13 @@ class _Messages:
     def header(self, ns, frame_id):
         return self.t["std_msgs/msg/Header"](seq=0, stamp=self.time(ns), frame_id=frame_id)
 
-    def transform(self, ns, parent, child, x, y, z, yaw):
+    def transform(self, ns, parent, child, x, y, z, yaw, quaternion=None):
         t = self.t
+        rotation = self.quaternion(yaw) if quaternion is None else t["geometry_msgs/msg/Quaternion"](*quaternion)
         return t["geometry_msgs/msg/TransformStamped"](
             header=self.header(ns, parent), child_frame_id=child,
             transform=t["geometry_msgs/msg/Transform"](
-                translation=t["geometry_msgs/msg/Vector3"](x=x, y=y, z=z), rotation=self.quaternion(yaw)))
+                translation=t["geometry_msgs/msg/Vector3"](x=x, y=y, z=z), rotation=rotation))
 
     def quaternion(self, yaw):
         return self.t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw))
@@ -91,15 +100,33 @@ class _Messages:
             intensities=np.zeros(0, dtype=np.float32))
 
 
+    def depth_image(self, ns, image):
+        t = self.t
+        mm = depth_to_mm(image.depth)
+        header = self.header(ns, image.frame_id)
+        height, width = mm.shape
+        msg = t["sensor_msgs/msg/Image"](header=header, height=height, width=width, encoding="16UC1", is_bigendian=0,
+                                         step=2 * width, data=np.frombuffer(mm.astype("<u2").tobytes(), np.uint8))
+        info = t["sensor_msgs/msg/CameraInfo"](
+            header=header, height=height, width=width, distortion_model="plumb_bob", D=np.zeros(5),
+            K=np.array([image.fx, 0.0, image.cx, 0.0, image.fy, image.cy, 0.0, 0.0, 1.0]), R=np.eye(3).ravel(),
+            P=np.array([image.fx, 0.0, image.cx, 0.0, 0.0, image.fy, image.cy, 0.0, 0.0, 0.0, 1.0, 0.0]),
+            binning_x=0, binning_y=0,
+            roi=t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
+        return msg, info
+
+
 def static_transforms(msgs, ns, config):
-    """base_footprint -> base_link -> sensor frame, the mount the scans are generated from."""
-    mx, my, mz, myaw = config.sensor.mount
-    return [msgs.transform(ns, BASE_FRAME, BASE_LINK_FRAME, 0.0, 0.0, config.robot.base_link_z, 0.0),
-            msgs.transform(ns, BASE_LINK_FRAME, config.sensor.frame_id, mx, my, mz, myaw)]
+    """base_footprint -> base_link -> sensor frame (and the depth camera's frames): the mounts the data come from."""
+    return [msgs.transform(ns, *spec) for spec in static_transform_specs(config)]
 
 
-def record_bag(config, bag_path, tum_path=None, world=None):
-    """Run Simulator(config, world) to the end and write the bag (and a TUM file of /ground_truth)."""
+def record_bag(config, bag_path, tum_path=None, world=None, depth=None):
+    """Run Simulator(config, world) to the end and write the bag (and a TUM file of /ground_truth); depth images
+    are written when depth (default: config.depth_camera.enabled) and the camera is enabled."""
+    topics = dict(TOPICS)
+    if config.depth_camera.enabled and depth is not False:
+        topics.update(DEPTH_TOPICS)
     store = make_typestore()
     msgs = _Messages(store)
     sim = Simulator(config, world)
@@ -108,7 +135,7 @@ def record_bag(config, bag_path, tum_path=None, world=None):
     tmp_tum = tum_path + ".tmp%d" % os.getpid() if tum_path else None
     if os.path.exists(tmp_bag):
         os.remove(tmp_bag)
-    counts = {topic: 0 for topic in TOPICS}
+    counts = {topic: 0 for topic in topics}
     distance = 0.0
     last = None
     writer = Writer(tmp_bag)
@@ -117,10 +144,10 @@ def record_bag(config, bag_path, tum_path=None, world=None):
         writer.open()
         conns = {topic: writer.add_connection(topic, msgtype, typestore=store, callerid=CALLER_ID,
                                               latching=1 if topic == "/tf_static" else None)
-                 for topic, msgtype in TOPICS.items()}
+                 for topic, msgtype in topics.items()}
 
         def write(topic, ns, msg):
-            writer.write(conns[topic], ns, store.serialize_ros1(msg, TOPICS[topic]))
+            writer.write(conns[topic], ns, store.serialize_ros1(msg, topics[topic]))
             counts[topic] += 1
 
         for frame in sim.run():
@@ -137,6 +164,10 @@ def record_bag(config, bag_path, tum_path=None, world=None):
                                                      frame.true_twist))
             if frame.scan is not None:
                 write("/scan", ns, msgs.laser_scan(ns, frame.scan))
+            if frame.depth is not None and "/camera/depth/image_raw" in topics:
+                image, info = msgs.depth_image(ns, frame.depth)
+                write("/camera/depth/image_raw", ns, image)
+                write("/camera/depth/camera_info", ns, info)
             if tum is not None:
                 gx, gy, gth = frame.ground_truth
                 tum.write("%.9f %.9f %.9f 0 0 0 %.9f %.9f\n" % (

@@ -16,7 +16,7 @@ from ekf_rgbd_slam.typed_config import ConfigError, load_yaml
 
 from .robot import DiffDriveRobot, OdometryNoiseConfig, RobotConfig, wrap_angle
 from .route import FollowerConfig, WaypointFollower
-from .sensors import DepthCamera, DepthCameraConfig, DepthImage, RangeSensor, Scan, SensorConfig
+from .sensors import Q_BODY_OPTICAL, DepthCamera, DepthCameraConfig, DepthImage, RangeSensor, Scan, SensorConfig
 from .world import load_world, package_path
 
 # frame and topic names shared by the node and the recorder
@@ -52,6 +52,20 @@ class SimConfig:
         cam = self.depth_camera
         if cam.enabled and cam.frame_id == self.sensor.frame_id and cam.mount != self.sensor.mount:
             raise ValueError("sensor and depth_camera share frame %s but not their mount" % cam.frame_id)
+
+
+def static_transform_specs(config):
+    """(parent, child, x, y, z, yaw, quaternion or None) of every static transform, shared with the recorder."""
+    mx, my, mz, myaw = config.sensor.mount
+    specs = [(BASE_FRAME, BASE_LINK_FRAME, 0.0, 0.0, config.robot.base_link_z, 0.0, None),
+             (BASE_LINK_FRAME, config.sensor.frame_id, mx, my, mz, myaw, None)]
+    cam = config.depth_camera
+    if cam.enabled:
+        cx, cy, cz, cyaw = cam.mount
+        if cam.frame_id != config.sensor.frame_id:
+            specs.append((BASE_LINK_FRAME, cam.frame_id, cx, cy, cz, cyaw, None))
+        specs.append((cam.frame_id, cam.optical_frame_id, 0.0, 0.0, 0.0, 0.0, Q_BODY_OPTICAL))
+    return specs
 
 
 def sim_config_path(sensor):
