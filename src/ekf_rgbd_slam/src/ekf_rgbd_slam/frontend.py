@@ -127,14 +127,18 @@ class ScanFrontend:
             self.warn("tf_mount", "missing transform %s -> %s (the depth image's frame) at %.3f: %s" % (
                 self.config.base_frame, frame or "''", stamp.to_sec(), err))
             return None
+        t0 = time.perf_counter()
         try:
             virtual = self.depth.from_depth_image(depth, fx, fy, cx, cy, conversions.transform_matrix(t.transform))
         except ValueError as err:
             self.warn("depth_rejected", "depth image at %.3f rejected: %s" % (stamp.to_sec(), err))
             return None
+        convert_seconds = time.perf_counter() - t0
         scan = ScanInput(stamp.to_sec(), virtual.ranges, virtual.angle_min, virtual.angle_increment,
                          virtual.range_min, virtual.range_max)
-        return self._run(scan, odom_pose, SensorMount(virtual.mount[0], virtual.mount[1], virtual.mount[2], False))
+        result = self._run(scan, odom_pose, SensorMount(virtual.mount[0], virtual.mount[1], virtual.mount[2], False))
+        # ~processing_time of a depth frame includes its conversion to a scan
+        return result if result is None else result._replace(seconds=result.seconds + convert_seconds)
 
     def _run(self, scan, odom_pose, mount):
         try:
