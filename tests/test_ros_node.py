@@ -27,11 +27,11 @@ from ekf_rgbd_slam.rosprocess import wait_for  # noqa: E402
 
 RATE = 3.0  # playback speed
 TAIL = 6.0  # [s] stationary tail: > map_update_interval (5 s), so one more `map` is published after the last motion
-# Final-pose tolerance. Measured with the EKF of commit 6511914..dda9de8 (60 s office, kinect): 0.47 m position error
-# over 21.9 m driven (odometry alone: 0.13 m). max(3x measured, 0.5 m) = 1.4 m: holds while the filter is tuned,
-# fails if ~pose stops tracking (the robot ends 5.6 m from the start) or the heading is lost.
-FINAL_POSITION_TOLERANCE = 1.4  # [m]
-FINAL_YAW_TOLERANCE = math.radians(15.0)  # [rad]
+# Final-pose tolerance, max(3x measured, 0.5 m). Measured (60 s office, kinect, 21.9 m driven; odometry alone ends
+# 0.13 m off): 0.034 m / 0.05 deg with the EKF in the tree today (earlier states: 0.47 m; one work-in-progress
+# state lost the heading at t = 147 s and ended 2.2 m / 18 deg off, which this must catch).
+FINAL_POSITION_TOLERANCE = 0.5  # [m]
+FINAL_YAW_TOLERANCE = math.radians(5.0)  # [rad]
 
 
 def yaw_of(q):
@@ -245,3 +245,34 @@ def test_save_map_writes_what_map_server_reads(ros, office_run):
     assert os.path.isfile(os.path.join(ros.home, "relative_map.yaml"))
     assert ros.node_alive(SLAM_NODE)
 
+
+
+def test_sim_launch_end_to_end(ros, office_run):
+    """sim.launch headless at 3x for 30 s of sim time: the node maps the simulator's scans and its final pose is
+    within the same tolerance of the simulator's /ground_truth."""
+    ros.stop(office_run.proc)  # the bag run's node has the same name (the module fixture outlives this test)
+    from nav_msgs.msg import Odometry
+    from std_msgs.msg import Bool
+    poses = ros.collect("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped)
+    truth = ros.collect("/ground_truth", Odometry)
+    proc = ros.launch("slam_launch", "sim.launch", "rviz:=false", "speed:=3", "duration:=30", name="sim_launch")
+    try:
+        done = wait_for(lambda: rospy.wait_for_message("/simulator/done", Bool, timeout=150.0).data, 150.0,
+                        what="the simulator to finish")
+        assert done
+        wait_for(lambda: len(poses) > 0, 5.0, what="poses")
+        assert len(poses) >= 0.5 * 30 * 10  # at 3x on two cores some scans may be dropped, not most
+        last = poses.messages[-1]
+        t = last.header.stamp.to_sec()
+        gt = min(truth.messages, key=lambda m: abs(m.header.stamp.to_sec() - t))
+        assert abs(gt.header.stamp.to_sec() - t) < 0.25  # ~0.1 m at 0.4 m/s, well inside the tolerance
+        p, g = last.pose.pose.position, gt.pose.pose.position
+        error = math.hypot(p.x - g.x, p.y - g.y)
+        print("sim.launch final pose error: %.3f m after %d poses" % (error, len(poses)))
+        assert error < FINAL_POSITION_TOLERANCE
+        assert math.hypot(g.x, g.y) > 2.0  # the robot did drive away from the start
+        assert rospy.ServiceProxy("/dynamic_map", GetMap)().map.info.width > 0
+    finally:
+        poses.unregister()
+        truth.unregister()
+        ros.stop(proc)
