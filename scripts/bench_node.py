@@ -4,7 +4,8 @@ through a real roscore (ekf_rgbd_slam.rosprocess.RosMaster).
 
   python3 scripts/bench_node.py --bag10 SIM10HZ.bag --bag30 SIM30HZ.bag --intel-bag INTEL.bag [--repeats 3]
 
-A probe node in this process (wall clock, not sim time) stamps, with time.perf_counter() at callback entry:
+A probe node in this process (wall clock, not sim time; tcp_nodelay subscriptions) stamps, with
+time.perf_counter() at callback entry:
   t_scan(s)  /scan with header stamp s arrives (the node receives it at the same moment: same publisher);
   t_pose(s)  /ekf_rgbd_slam/pose stamped s arrives (published right after the pipeline step, inside the lock
              under which the node also updates the map -> odom it broadcasts);
@@ -49,10 +50,12 @@ class Probe:
         from tf2_msgs.msg import TFMessage
         self.lock = threading.Lock()
         self.reset()
-        rospy.Subscriber("/scan", LaserScan, self.on_scan, queue_size=1000, buff_size=1 << 24)
-        rospy.Subscriber("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped, self.on_pose, queue_size=1000)
-        rospy.Subscriber("/ekf_rgbd_slam/processing_time", Float64, self.on_processing_time, queue_size=1000)
-        rospy.Subscriber("/tf", TFMessage, self.on_tf, queue_size=10000)
+        rospy.Subscriber("/scan", LaserScan, self.on_scan, queue_size=1000, buff_size=1 << 24, tcp_nodelay=True)
+        rospy.Subscriber("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped, self.on_pose, queue_size=1000,
+                         tcp_nodelay=True)
+        rospy.Subscriber("/ekf_rgbd_slam/processing_time", Float64, self.on_processing_time, queue_size=1000,
+                         tcp_nodelay=True)
+        rospy.Subscriber("/tf", TFMessage, self.on_tf, queue_size=10000, tcp_nodelay=True)
 
     def reset(self):
         with self.lock:
@@ -104,8 +107,8 @@ def play(master, probe, bag, rate, launch_args, idle_s=2.0, first_scan_timeout=6
     """One roslaunch bag.launch run; per-scan latencies and CPU of the node."""
     from ekf_rgbd_slam.rosprocess import wait_for
     probe.reset()
-    launch = master.spawn(["roslaunch", "slam_launch", "bag.launch", "bag:=%s" % os.path.abspath(bag), "rate:=%g" % rate,
-                           "rviz:=false", "delay:=3.0"] + launch_args, "bench_launch")
+    launch = master.spawn(["roslaunch", "slam_launch", "bag.launch", "bag:=%s" % os.path.abspath(bag),
+                           "rate:=%g" % rate, "rviz:=false", "delay:=3.0"] + launch_args, "bench_launch")
     try:
         pid = wait_for(lambda: _try_pid(master), 30.0, 0.2, "the node to register")
         cpu_samples = []  # (wall, cpu seconds)

@@ -8,9 +8,9 @@
 2. Step time vs features: the same OfflineRun over the Intel log in-process, recording each processed scan's
    pipeline seconds (StepResult.seconds) and the map's feature count; p50/p99 per feature-count band.
 3. Memory: the simulator (office route, Kinect-like 640 beams at 10 Hz) driving SlamPipeline in-process for `hours`
-   of sim time; RSS (/proc/self/status VmRSS) sampled every 100 scans. Growth = peak RSS - RSS after the first
-   lap (when the office grid has its full extent), reported next to the grid's own size (cells x 8 bytes: float32
-   log odds + uint32 last-update stamp per cell).
+   of sim time; RSS (/proc/self/status VmRSS) sampled every 100 scans, in a fresh interpreter. Growth = peak RSS -
+   RSS after the first scan; beyond the grid = growth - the grid's own growth (cells x 8 bytes: float32 log odds +
+   uint32 last-update stamp per cell).
 Writes bench_results/pipeline.json. Run from the repo root after `source scripts/env.sh`.
 """
 import argparse
@@ -103,7 +103,6 @@ def step_time_vs_features(bag, yaml_name, base_frame):
 def profile_intel(bag, yaml_name, base_frame, top=12):
     """cProfile of one offline run: the functions with the most cumulative/own time (for where time goes)."""
     import cProfile
-    import io
     import pstats
     from ekf_rgbd_slam.offline import run_bag
     config = load_node_config(yaml_name, base_frame)
@@ -121,8 +120,6 @@ def profile_intel(bag, yaml_name, base_frame, top=12):
             str(REPO)) else os.path.basename(filename), line, name), "calls": calls, "own_s": own,
             "cumulative_s": cumulative})
     rows.sort(key=lambda r: -r["own_s"])
-    text = io.StringIO()
-    pstats.Stats(profiler, stream=text).sort_stats("tottime").print_stats(top)
     return {"total_s": total, "top_own_time": rows[:top]}
 
 

@@ -44,7 +44,8 @@ def machine():
         compiler_version = "?"
     return {"cpu": cpu, "cores": os.cpu_count(), "memory_gb": round(mem_kb / 1048576.0, 1), "os": os_name,
             "python": sys.version.split()[0], "numpy": np.__version__, "compiler": compiler_version,
-            "build_type": build_type, "cxx_flags": cxx_flags}
+            "build_type": build_type, "cxx_flags": cxx_flags,
+            "load_average_1_5_15min": [round(v, 2) for v in os.getloadavg()]}  # other users of the cores
 
 
 def load(name):
@@ -91,7 +92,9 @@ def markdown(result):
     md = ["# Benchmarks (`make bench`)", "",
           "Machine: %s, %d cores, %.0f GB, %s; Python %s, numpy %s; %s, %s `%s`." % (
               m["cpu"], m["cores"], m["memory_gb"], m["os"], m["python"], m["numpy"], m["compiler"],
-              m["build_type"], m["cxx_flags"]), "",
+              m["build_type"], m["cxx_flags"]),
+          "Load average at the end of the run (1/5/15 min, other processes on the same cores): %s." % (
+              " / ".join("%.1f" % v for v in m["load_average_1_5_15min"])), "",
           "Each figure: median (min-max) over runs or repetitions; ratios are from the same run.", "",
           "## Targets", "", "| what | target | measured | |", "|---|---|---|---|"]
     md += ["| %s | %s | %s | %s |" % (w, t, v, verdict(ok)) for w, t, v, ok in r["targets"]]
@@ -117,8 +120,8 @@ def markdown(result):
         md += ["", "## Node, bag.launch through a roscore (wall-clock probe)", "",
                "Latency = probe receives the scan -> probe receives `~pose` of that scan (to estimate) or the next "
                "map->odom /tf after it (to tf; adds up to one transform_publish_period).", "",
-               "| run | scans/s | to estimate median ms | p99 ms | to tf p99 ms | ~processing_time p99 ms | CPU % one core "
-               "| processed |", "|---|---|---|---|---|---|---|---|"]
+               "| run | scans/s | to estimate median ms | p99 ms | to tf p99 ms | ~processing_time p99 ms "
+               "| CPU % one core | processed |", "|---|---|---|---|---|---|---|---|"]
         for name, c in r["node"]["runs"].items():
             md.append("| %s | %.0f | %s | %s | %s | %s | %s | %.0f %% |" % (
                 name, c["scan_rate_hz"]["median"], mmm(c["latency_to_estimate_median_ms"]),
@@ -144,8 +147,8 @@ def markdown(result):
         mem = p["memory"]
         md += ["", "## Memory, %.0f h simulated in-process (office route, 640 beams at 10 Hz, %d scans)" % (
             mem["sim_hours"], mem["scans"]), "",
-            "| RSS first scan | peak | growth | grid growth | growth beyond grid | features max (cap) | covariance at max |"
-            " path poses (cap) |", "|---|---|---|---|---|---|---|---|",
+            "| RSS first scan | peak | growth | grid growth | growth beyond grid | features max (cap) "
+            "| covariance at max | path poses (cap) |", "|---|---|---|---|---|---|---|---|",
             "| %.1f MB | %.1f MB | %.1f MB | %.1f MB | %.1f MB | %d (%d) | %.1f MB | %d (%d) |" % (
                 mem["rss_first_scan_mb"], mem["rss_peak_mb"], mem["rss_growth_mb"], mem["grid_growth_to_peak_mb"],
                 mem["rss_growth_beyond_grid_mb"], mem["max_features_seen"], mem["max_features"],
