@@ -64,6 +64,7 @@ def depth_run(ros):
 
 
 def _at(messages, stamps):
+    """Poses of `messages` at `stamps` (all inside the messages' time span)."""
     t = np.array([m.header.stamp.to_sec() for m in messages])
     xyt = np.array([pose2_from_pose(m.pose.pose) for m in messages])
     idx = np.clip(np.searchsorted(t, stamps), 0, len(t) - 1)
@@ -77,6 +78,10 @@ def test_depth_images_are_mapped_and_pose_follows_ground_truth(depth_run):
     stamps = np.array([m.header.stamp.to_sec() for m in run.poses.messages])
     estimate = np.array([pose2_from_pose(m.pose.pose) for m in run.poses.messages])
     assert len(stamps) >= 0.8 * DURATION * load_sim_config("kinect_depth").depth_camera.rate
+    # our subscriptions may connect a moment after the node's: compare where all three streams were received
+    first = max(run.truth.messages[0].header.stamp.to_sec(), run.odom.messages[0].header.stamp.to_sec())
+    assert first - stamps[0] < 5.0
+    stamps, estimate = stamps[stamps >= first], estimate[stamps >= first]
     truth = _at(run.truth.messages, stamps)
     odom = _at(run.odom.messages, stamps)  # odom frame = map frame at the start
     odom_error = np.hypot(*(odom[:, :2] - truth[:, :2]).T)
@@ -107,13 +112,15 @@ def test_the_map_has_the_desk_top_that_a_scan_at_camera_height_misses(depth_run)
     start = world.start  # map = start pose frame (yaw 0 here)
     assert start[2] == 0.0
     grid = depth_run.maps.messages[-1]
-    # the desk's free edge (y = y1) between its legs, and the cells 10-20 cm inside it under the top
+    # the desk's free edge (y = y1) between its legs, within the estimate's position error (up to 0.36 m measured,
+    # while the desk is in view): a scan at 0.31 m would leave these cells free (it sees the wall at y = 0 through
+    # the desk and the legs at the ends of this edge)
     xs = np.arange(x0 + 0.15, x1 - 0.15, 0.05)
-    edge = np.array([(x, y) for x in xs for y in np.arange(y1 - 0.10, y1 + 0.11, 0.05)]) - start[:2]
+    edge = np.array([(x, y) for x in xs for y in np.arange(y1 - 0.25, y1 + 0.26, 0.05)]) - start[:2]
     occupied = _cells(grid, edge) == 100
     columns = occupied.reshape(len(xs), -1).any(axis=1)
     print("desk edge: %d of %d columns have an occupied cell" % (columns.sum(), len(xs)))
     assert columns.mean() > 0.8
     # in front of the desk (where the robot drove) is free
-    front = np.array([(x, y1 + 0.35) for x in xs]) - start[:2]
+    front = np.array([(x, y1 + 0.45) for x in xs]) - start[:2]
     assert np.mean(_cells(grid, front) == 0) > 0.8
