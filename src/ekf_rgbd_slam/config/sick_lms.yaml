@@ -1,2 +1,17 @@
 # SLAM node parameters for 180 deg SICK LMS-class lidars (the CARMEN logs: Intel Research Lab etc.).
 base_frame: base_link
+ekf:
+  # Motion noise fitted on the Intel log: its odometry increments vs the reference's over 10 records
+  # (output/intel_diag/motion_calib.py: k_d 0.0006, k_theta 1e-5, k_d_theta 6e-5), about doubled for margin.
+  # The log's "odometry" is chained scan matching, far better than the wheel-odometry defaults assumed.
+  motion_k_d: 0.001         # [m^2/m]
+  motion_k_theta: 0.0001    # [rad^2/rad]
+  motion_k_d_theta: 0.0001  # [rad^2/m]
+  # Lines of two scans compared through the reference pose (output/intel_diag/line_errors.py): errors are ~2x the
+  # TLS sigma for short segments and level off at ~1.6 cm / ~0.55 deg per line for long ones (clutter, corners).
+  noise_inflation: 4.0
+  var_floor_rho: 2.5e-4     # [m^2]   (1.6 cm)^2
+  var_floor_alpha: 1.0e-4   # [rad^2] (0.57 deg)^2
+  # Clutter lines (chairs, desks) come and go: drop unconfirmed features sooner, and match only nearby extents.
+  prune_miss_limit: 5
+  extent_margin: 0.2        # [m]
