@@ -110,7 +110,7 @@ def play(master, probe, bag, rate, launch_args, idle_s=2.0, first_scan_timeout=6
     launch = master.spawn(["roslaunch", "slam_launch", "bag.launch", "bag:=%s" % os.path.abspath(bag),
                            "rate:=%g" % rate, "rviz:=false", "delay:=3.0"] + launch_args, "bench_launch")
     try:
-        pid = wait_for(lambda: _try_pid(master), 30.0, 0.2, "the node to register")
+        pid = wait_for(lambda: _try_pid(master), 90.0, 0.2, "the node to register")
         cpu_samples = []  # (wall, cpu seconds)
         deadline = time.perf_counter() + first_scan_timeout
         while not probe.scans and time.perf_counter() < deadline:
