@@ -313,13 +313,14 @@ def test_bad_config_raises_naming_the_field():
 
 def test_constant_measurement_noise_uses_variances():
     slam = EkfSlam(immediate(measurement_noise="constant", constant_var_rho=0.04, constant_var_alpha=0.01,
-                             var_floor_rho=0.0, var_floor_alpha=0.0))
+                             var_floor_rho=0.0, var_floor_alpha=0.0, initial_sigma_xy=0.0, initial_sigma_theta=0.0))
     slam.observe(lines([wall_x(2.0)], R=np.eye(2) * 1e-6))  # ignored in constant mode
     np.testing.assert_allclose(slam.features().covariance[0], np.diag([0.04, 0.01]), atol=1e-12)
 
 
 def test_floor_and_inflation_of_line_noise():
-    slam = EkfSlam(immediate(noise_inflation=4.0, var_floor_rho=1e-3, var_floor_alpha=0.0))
+    slam = EkfSlam(immediate(noise_inflation=4.0, var_floor_rho=1e-3, var_floor_alpha=0.0, initial_sigma_xy=0.0,
+                             initial_sigma_theta=0.0))
     slam.observe(lines([wall_x(2.0)], R=np.diag([1e-5, 1e-4])))
     np.testing.assert_allclose(slam.features().covariance[0], np.diag([1e-3, 4e-4]), atol=1e-15)
 
@@ -328,7 +329,8 @@ def test_entropy_of_the_pose_gaussian():
     slam = EkfSlam(EkfConfig(initial_sigma_xy=0.1, initial_sigma_theta=0.05))
     expected = 0.5 * math.log((2 * math.pi * math.e) ** 3 * 0.01 * 0.01 * 0.0025)
     assert slam.entropy == pytest.approx(expected, rel=1e-12)
-    assert EkfSlam(EkfConfig()).entropy == -math.inf
+    assert EkfSlam(EkfConfig(initial_sigma_xy=0.0, initial_sigma_theta=0.0)).entropy == -math.inf
+    assert math.isfinite(EkfSlam(EkfConfig()).entropy)  # the default start is nearly, not exactly, certain
 
 
 def test_covariance_symmetric_psd_after_10000_updates():

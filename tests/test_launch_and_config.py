@@ -96,8 +96,8 @@ def test_launch_parameters_load_strictly(path):
     params = node_params(config, node)
     slam, _ignored = load_config(params)
     assert (slam.map_frame, slam.odom_frame) == ("map", "odom")
-    expected_base = "base_link" if path.name == "ekf_rgbd_slam.launch" else "base_footprint"
-    assert slam.base_frame == expected_base
+    # Every front-end's default config is kinect.yaml (base_footprint); empty frame args leave the YAML's frames.
+    assert slam.base_frame == "base_footprint"
     if path.name in ("bag.launch", "sim.launch"):
         assert config.params["/use_sim_time"].value is True
     slam_nodes = [n for n in config.nodes if n.type == "ekf_rgbd_slam_node"]

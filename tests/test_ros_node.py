@@ -140,8 +140,6 @@ def test_entropy_and_processing_time(office_run):
     assert np.all(seconds > 0) and np.all(seconds < 5.0)
 
 
-@pytest.mark.xfail(strict=True, reason="known bug: the filter starts with a zero pose covariance, so the entropy "
-                   "published for the first scan is -inf (slam_gmapping's is always finite)")
 def test_first_entropy_is_finite(office_run):
     assert math.isfinite(office_run.entropy_private.messages[0].data)
 

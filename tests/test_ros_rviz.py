@@ -135,8 +135,6 @@ def display_name_colours(rgb):
     return red, blue
 
 
-@pytest.mark.xfail(strict=True, reason="known bug (cause not found yet): rviz shows 'SLAM markers: Status: Error' "
-                   "at the end of the office bag although the markers pass rviz's checks above")
 def test_no_display_in_error(rviz_run):
     import matplotlib.image
     rgb = (matplotlib.image.imread(str(rviz_run["screenshot"]))[..., :3] * 255.0).round()

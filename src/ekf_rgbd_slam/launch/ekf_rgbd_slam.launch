@@ -4,9 +4,10 @@
   <arg name="odom_topic" default="odom" doc="nav_msgs/Odometry input (only with input/odometry: topic)"/>
   <arg name="depth_image_topic" default="depth/image" doc="sensor_msgs/Image input (only with input/source: depth)"/>
   <arg name="depth_info_topic" default="depth/camera_info" doc="sensor_msgs/CameraInfo of the depth images"/>
-  <arg name="base_frame" default="base_link"/>
-  <arg name="odom_frame" default="odom"/>
-  <arg name="map_frame" default="map"/>
+  <!-- Frames: empty = the value in the config YAML (whose defaults are GMapping's: base_link, odom, map). -->
+  <arg name="base_frame" default=""/>
+  <arg name="odom_frame" default=""/>
+  <arg name="map_frame" default=""/>
   <arg name="config" default="$(find ekf_rgbd_slam)/config/kinect.yaml" doc="YAML of the node's private parameters"/>
   <arg name="rviz" default="false"/>
   <arg name="rviz_config" default="$(find ekf_rgbd_slam)/rviz/ekf_rgbd_slam.rviz"/>
@@ -15,9 +16,9 @@
 
   <node pkg="ekf_rgbd_slam" type="ekf_rgbd_slam_node" name="$(arg node_name)" output="$(arg output)" required="false">
     <rosparam command="load" file="$(arg config)"/>
-    <param name="base_frame" value="$(arg base_frame)"/>
-    <param name="odom_frame" value="$(arg odom_frame)"/>
-    <param name="map_frame" value="$(arg map_frame)"/>
+    <param if="$(eval base_frame != '')" name="base_frame" value="$(arg base_frame)"/>
+    <param if="$(eval odom_frame != '')" name="odom_frame" value="$(arg odom_frame)"/>
+    <param if="$(eval map_frame != '')" name="map_frame" value="$(arg map_frame)"/>
     <remap from="scan" to="$(arg scan_topic)"/>
     <remap from="odom" to="$(arg odom_topic)"/>
     <remap from="depth/image" to="$(arg depth_image_topic)"/>

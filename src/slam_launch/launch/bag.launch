@@ -7,9 +7,9 @@
   <arg name="start" default="0.0" doc="[s] start this far into the bag"/>
   <arg name="delay" default="2.0" doc="[s] wait before playing, so the node is subscribed"/>
   <arg name="scan_topic" default="scan"/>
-  <arg name="base_frame" default="base_footprint"/>
-  <arg name="odom_frame" default="odom"/>
-  <arg name="map_frame" default="map"/>
+  <arg name="base_frame" default="" doc="empty: the config YAML's base_frame"/>
+  <arg name="odom_frame" default="" doc="empty: the config YAML's odom_frame"/>
+  <arg name="map_frame" default="" doc="empty: the config YAML's map_frame"/>
   <arg name="config" default="$(find ekf_rgbd_slam)/config/kinect.yaml"/>
   <arg name="rviz" default="false"/>
   <arg name="player_args" default="" doc="more rosbag play options, e.g. --loop"/>

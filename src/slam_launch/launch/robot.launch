@@ -3,9 +3,9 @@
      .../kinect_depth.yaml to map from the depth image directly. -->
 <launch>
   <arg name="scan_topic" default="scan"/>
-  <arg name="base_frame" default="base_footprint"/>
-  <arg name="odom_frame" default="odom"/>
-  <arg name="map_frame" default="map"/>
+  <arg name="base_frame" default="" doc="empty: the config YAML's base_frame"/>
+  <arg name="odom_frame" default="" doc="empty: the config YAML's odom_frame"/>
+  <arg name="map_frame" default="" doc="empty: the config YAML's map_frame"/>
   <arg name="config" default="$(find ekf_rgbd_slam)/config/kinect.yaml"/>
   <arg name="rviz" default="false"/>
 

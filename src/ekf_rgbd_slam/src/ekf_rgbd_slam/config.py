@@ -39,7 +39,7 @@ GridParams.__doc__ = "The occupancy grid's parameters beyond GMapping's (see sla
 class InputConfig:
     source: str = "scan"  # "scan": sensor_msgs/LaserScan on `scan`; "depth": `depth/image` + `depth/camera_info`
     odometry: str = "tf"  # "tf": odom_frame -> base_frame at each scan's stamp (GMapping); "topic": nav_msgs/Odometry on `odom`
-    tf_timeout: float = 0.2  # [s] wait this long for tf at a scan's stamp before warning and skipping the scan
+    tf_timeout: float = 0.2  # [s] (ROS time) wait for tf at a scan's stamp before warning and skipping the scan
     max_tilt: float = math.radians(10.0)  # [rad] warn when the sensor's z axis is further than this from vertical
 
     def __post_init__(self):

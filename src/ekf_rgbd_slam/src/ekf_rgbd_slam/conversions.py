@@ -169,11 +169,14 @@ def _marker(ns, marker_id, marker_type, frame, stamp, width, color):
 
 
 def segments_marker(ns, endpoints, frame, stamp, width, color, marker_id=0):
-    """LINE_LIST from (n, 2, 2) endpoints."""
+    """LINE_LIST from (n, 2, 2) endpoints; with none, a DELETE (rviz rejects an empty LINE_LIST, and the
+    previous one must not linger)."""
     m = _marker(ns, marker_id, Marker.LINE_LIST, frame, stamp, width, color)
     for (x0, y0), (x1, y1) in np.asarray(endpoints, dtype=float).reshape(-1, 2, 2):
         m.points.append(Point(x0, y0, 0.0))
         m.points.append(Point(x1, y1, 0.0))
+    if not m.points:
+        m.action = Marker.DELETE
     return m
 
 

@@ -6,6 +6,7 @@ parameter names where they apply. See README.md for every topic, service, frame 
 """
 import os
 import threading
+import time
 
 import rospy
 import tf2_ros
@@ -25,6 +26,7 @@ from ekf_rgbd_slam.odometry_buffer import OdometryBuffer
 from ekf_rgbd_slam.typed_config import ConfigError
 
 WARN_PERIOD = 5.0  # [s] at most one message per problem kind per this period
+TF_POLL_PERIOD = 0.0005  # [s] wall-clock polling while a scan waits for its transforms
 
 
 class SlamNode:
@@ -66,12 +68,13 @@ class SlamNode:
         if c.input.source == "depth":
             import message_filters
             from sensor_msgs.msg import CameraInfo, Image
-            image_sub = message_filters.Subscriber("depth/image", Image, queue_size=1, buff_size=1 << 24)
+            image_sub = message_filters.Subscriber("depth/image", Image, queue_size=1, buff_size=1 << 24,
+                                                   tcp_nodelay=True)
             info_sub = message_filters.Subscriber("depth/camera_info", CameraInfo, queue_size=1)
             self.depth_sync = message_filters.TimeSynchronizer([image_sub, info_sub], 5)
             self.depth_sync.registerCallback(self.handle_depth)
         else:
-            rospy.Subscriber("scan", LaserScan, self.handle_scan, queue_size=1, buff_size=1 << 24)
+            rospy.Subscriber("scan", LaserScan, self.handle_scan, queue_size=1, buff_size=1 << 24, tcp_nodelay=True)
         if c.transform_publish_period > 0.0:
             threading.Thread(target=self.publish_transform_loop, name="map_to_odom", daemon=True).start()
         rospy.loginfo("ekf_rgbd_slam: waiting for scans on %s (frames %s -> %s -> %s, odometry from %s)",
@@ -81,21 +84,33 @@ class SlamNode:
     def handle_odometry(self, msg):
         self.odometry_buffer.add(msg.header.stamp.to_sec(), conversions.pose2_from_pose(msg.pose.pose))
 
-    def wait_for_odometry_tf(self, stamp):
-        """Give late tf a moment (GMapping's MessageFilter waits too); the front-end then names what is missing."""
+    def wait_for_tf(self, sensor_frame, stamp):
+        """Give late tf a moment (GMapping's MessageFilter waits too); the front-end then names what is missing.
+
+        The timeout is in ROS time (bag time under /use_sim_time), but the polling sleeps on the wall clock:
+        tf2_ros's own wait sleeps in ROS time, which under sim time only wakes with the next /clock message and
+        so added up to a clock period of latency to every scan. A stopped clock (paused bag) ends the wait after
+        tf_timeout + 1 s of wall time."""
         c = self.config
+        needed = [(c.base_frame, sensor_frame)]
         if self.odometry_buffer is None:
-            self.tf_buffer.can_transform(c.odom_frame, c.base_frame, stamp, rospy.Duration(c.input.tf_timeout))
+            needed.append((c.odom_frame, c.base_frame))
+        deadline = rospy.Time.now() + rospy.Duration(c.input.tf_timeout)
+        wall_deadline = time.monotonic() + c.input.tf_timeout + 1.0
+        while not all(self.tf_buffer.can_transform_core(target, source, stamp)[0] for target, source in needed):
+            if rospy.Time.now() >= deadline or time.monotonic() >= wall_deadline or rospy.is_shutdown():
+                return
+            time.sleep(TF_POLL_PERIOD)
 
     def handle_scan(self, msg):
-        self.wait_for_odometry_tf(msg.header.stamp)
+        self.wait_for_tf(msg.header.frame_id, msg.header.stamp)
         with self.lock:
             result = self.frontend.process(msg)
             if result is not None and result.status == "processed":
                 self.publish_outputs(msg.header.stamp, result)
 
     def handle_depth(self, image_msg, info_msg):
-        self.wait_for_odometry_tf(image_msg.header.stamp)
+        self.wait_for_tf(image_msg.header.frame_id, image_msg.header.stamp)
         with self.lock:
             result = self.frontend.process_depth(image_msg, info_msg)
             if result is not None and result.status == "processed":

@@ -26,8 +26,8 @@ struct EkfConfig {
   double motion_k_d = 0.01;          // [m^2/m] translation variance per metre travelled
   double motion_k_theta = 0.01;      // [rad^2/rad] heading variance per radian turned
   double motion_k_d_theta = 0.001;   // [rad^2/m] heading variance per metre travelled
-  double initial_sigma_xy = 0.0;     // [m] standard deviation of the initial x and y (0: the map frame is the start)
-  double initial_sigma_theta = 0.0;  // [rad] standard deviation of the initial heading
+  double initial_sigma_xy = 0.001;   // [m] standard deviation of the initial x and y (not 0: finite entropy)
+  double initial_sigma_theta = 0.001;  // [rad] standard deviation of the initial heading
   double gate_confidence = 0.95;     // chi^2 gate probability, 2 dof per line: 0.95 -> 5.991
   double new_feature_confidence = 0.999;  // an unmatched line this close (chi^2 13.8) to a feature is rejected, not
                                           // added: the 5 % of true matches outside the gate would duplicate walls

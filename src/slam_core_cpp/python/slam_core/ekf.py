@@ -29,8 +29,8 @@ class EkfConfig:
     motion_k_d: float = 0.01  # [m^2/m] translation variance per metre travelled
     motion_k_theta: float = 0.01  # [rad^2/rad] heading variance per radian turned
     motion_k_d_theta: float = 0.001  # [rad^2/m] heading variance per metre travelled
-    initial_sigma_xy: float = 0.0  # [m] std of the initial x, y (0: the map frame is the start pose)
-    initial_sigma_theta: float = 0.0  # [rad] std of the initial heading
+    initial_sigma_xy: float = 0.001  # [m] std of the initial x, y (small, not 0: the entropy stays finite)
+    initial_sigma_theta: float = 0.001  # [rad] std of the initial heading
     gate_confidence: float = 0.95  # chi^2 gate probability, 2 dof per line (0.95 -> 5.991)
     new_feature_confidence: float = 0.999  # unmatched lines this close (chi^2 13.8) to a feature are rejected, not
     # added: the 5 % of true matches that fall outside the gate would otherwise duplicate walls
