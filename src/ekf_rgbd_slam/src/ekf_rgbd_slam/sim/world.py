@@ -21,6 +21,7 @@ from typing import Tuple
 import numpy as np
 import yaml
 
+from ekf_rgbd_slam import mapio
 from ekf_rgbd_slam.typed_config import ConfigError, from_dict, load_yaml
 
 Point = Tuple[float, float]
@@ -212,29 +213,6 @@ class MapServerConfig:
     mode: str = "trinary"
 
 
-def read_pgm(path):
-    """A binary (P5, 8-bit) PGM as a (rows, cols) uint8 array, first row = top of the image."""
-    with open(path, "rb") as f:
-        data = f.read()
-    tokens = []
-    pos = 0
-    while len(tokens) < 4:
-        while data[pos:pos + 1].isspace():
-            pos += 1
-        if data[pos:pos + 1] == b"#":
-            pos = data.index(b"\n", pos) + 1
-            continue
-        end = pos
-        while not data[end:end + 1].isspace():
-            end += 1
-        tokens.append(data[pos:end])
-        pos = end
-    if tokens[0] != b"P5" or int(tokens[3]) > 255:
-        raise ConfigError("%s: only 8-bit binary PGM (P5) maps are supported" % path)
-    cols, rows = int(tokens[1]), int(tokens[2])
-    return np.frombuffer(data, dtype=np.uint8, count=rows * cols, offset=pos + 1).reshape(rows, cols)
-
-
 def _runs(mask):
     """(line index, start, end) of the runs of True along axis 1 of a 2D mask."""
     padded = np.pad(mask, ((0, 0), (1, 1))).astype(np.int8)
@@ -266,7 +244,10 @@ def load_map_server_world(path):
         raise ConfigError("%s: %s" % (path, err))
     if cfg.origin[2] != 0.0:
         raise ConfigError("%s: origin yaw %g is not supported (must be 0)" % (path, cfg.origin[2]))
-    image = read_pgm(os.path.join(os.path.dirname(os.path.abspath(path)), cfg.image))
+    try:
+        image = mapio.read_pgm(os.path.join(os.path.dirname(os.path.abspath(path)), cfg.image))
+    except (OSError, ValueError) as err:
+        raise ConfigError("%s: cannot read the map image: %s" % (path, err))
     value = image.astype(float) / 255.0
     p_occupied = value if cfg.negate else 1.0 - value
     occupied = (p_occupied > cfg.occupied_thresh)[::-1]  # row 0 = bottom of the map
