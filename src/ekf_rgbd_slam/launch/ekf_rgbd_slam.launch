@@ -14,7 +14,8 @@
   <arg name="node_name" default="ekf_rgbd_slam"/>
   <arg name="output" default="screen"/>
 
-  <node pkg="ekf_rgbd_slam" type="ekf_rgbd_slam_node" name="$(arg node_name)" output="$(arg output)" required="false">
+  <!-- clear_params: keys left on a long-lived roscore by an earlier run (another config) must not leak in. -->
+  <node pkg="ekf_rgbd_slam" type="ekf_rgbd_slam_node" name="$(arg node_name)" output="$(arg output)" clear_params="true">
     <rosparam command="load" file="$(arg config)"/>
     <param if="$(eval base_frame != '')" name="base_frame" value="$(arg base_frame)"/>
     <param if="$(eval odom_frame != '')" name="odom_frame" value="$(arg odom_frame)"/>

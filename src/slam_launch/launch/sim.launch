@@ -14,7 +14,8 @@
   <arg name="rviz" default="true"/>
 
   <param name="/use_sim_time" value="true"/>
-  <node pkg="ekf_rgbd_slam" type="ekf_rgbd_slam_sim" name="simulator" output="screen" required="$(arg exit_when_done)">
+  <node pkg="ekf_rgbd_slam" type="ekf_rgbd_slam_sim" name="simulator" output="screen" required="$(arg exit_when_done)"
+        clear_params="true">
     <param name="sensor" value="$(arg sensor)"/>
     <param name="world" value="$(arg world)"/>
     <param name="seed" value="$(arg seed)"/>
