@@ -17,23 +17,37 @@ namespace {
 
 using RowMatrixXd = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
-/// Lines packed as arrays: rho (n), alpha (n), covariance (n, 3) = [var_rho, cov_rho_alpha, var_alpha],
-/// endpoints (n, 4) = [x0, y0, x1, y1], num_points (n), residual_rms (n), index_span (n, 2) = [first, last].
+/// Lines packed as arrays: rho (n), alpha (n), covariance (n, 2, 2), endpoints (n, 2, 2) = [[x0, y0], [x1, y1]],
+/// num_points (n), residual_rms (n), index_span (n, 2) = [first, last].
 py::tuple pack(const std::vector<LineSegment>& lines) {
-  const Eigen::Index n = static_cast<Eigen::Index>(lines.size());
-  Eigen::VectorXd rho(n), alpha(n), rms(n);
-  Eigen::VectorXi support(n);
-  RowMatrixXd cov(n, 3), ends(n, 4);
-  Eigen::Matrix<int, Eigen::Dynamic, 2, Eigen::RowMajor> span(n, 2);
-  for (Eigen::Index i = 0; i < n; ++i) {
+  // Built in their final shapes here, so the Python wrapper does no per-call reshaping.
+  const py::ssize_t n = static_cast<py::ssize_t>(lines.size());
+  py::array_t<double> rho(n), alpha(n), rms(n);
+  py::array_t<double> cov({n, py::ssize_t(2), py::ssize_t(2)}), ends({n, py::ssize_t(2), py::ssize_t(2)});
+  py::array_t<int> support(n), span({n, py::ssize_t(2)});
+  auto r = rho.mutable_unchecked<1>();
+  auto a = alpha.mutable_unchecked<1>();
+  auto q = rms.mutable_unchecked<1>();
+  auto c = cov.mutable_unchecked<3>();
+  auto e = ends.mutable_unchecked<3>();
+  auto k = support.mutable_unchecked<1>();
+  auto f = span.mutable_unchecked<2>();
+  for (py::ssize_t i = 0; i < n; ++i) {
     const auto& l = lines[static_cast<std::size_t>(i)];
-    rho(i) = l.rho;
-    alpha(i) = l.alpha;
-    cov.row(i) << l.covariance(0, 0), l.covariance(0, 1), l.covariance(1, 1);
-    ends.row(i) << l.start(0), l.start(1), l.end(0), l.end(1);
-    support(i) = l.num_points;
-    rms(i) = l.residual_rms;
-    span.row(i) << l.first_index, l.last_index;
+    r(i) = l.rho;
+    a(i) = l.alpha;
+    c(i, 0, 0) = l.covariance(0, 0);
+    c(i, 0, 1) = l.covariance(0, 1);
+    c(i, 1, 0) = l.covariance(1, 0);
+    c(i, 1, 1) = l.covariance(1, 1);
+    e(i, 0, 0) = l.start(0);
+    e(i, 0, 1) = l.start(1);
+    e(i, 1, 0) = l.end(0);
+    e(i, 1, 1) = l.end(1);
+    k(i) = l.num_points;
+    q(i) = l.residual_rms;
+    f(i, 0) = l.first_index;
+    f(i, 1) = l.last_index;
   }
   return py::make_tuple(rho, alpha, cov, ends, support, rms, span);
 }

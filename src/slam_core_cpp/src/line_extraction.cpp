@@ -227,8 +227,9 @@ std::vector<LineSegment> LineExtractor::split_and_merge(const std::vector<Eigen:
   // 1. Clusters: break where consecutive points are farther apart than inter_thres.
   std::vector<Range> clusters;
   int first = 0;
+  const double inter_thres_sq = config_.inter_thres * config_.inter_thres;
   for (int i = 1; i <= n; ++i) {
-    if (i == n || (points[i] - points[i - 1]).norm() > config_.inter_thres) {
+    if (i == n || (points[i] - points[i - 1]).squaredNorm() > inter_thres_sq) {
       clusters.emplace_back(first, i - 1);
       first = i;
     }

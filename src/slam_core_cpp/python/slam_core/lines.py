@@ -66,13 +66,7 @@ class LineSet(NamedTuple):
 
 
 def _unpack(packed):
-    rho, alpha, cov3, ends, support, rms, span = packed
-    n = rho.shape[0]
-    covariance = np.empty((n, 2, 2))
-    covariance[:, 0, 0] = cov3[:, 0]
-    covariance[:, 0, 1] = covariance[:, 1, 0] = cov3[:, 1]
-    covariance[:, 1, 1] = cov3[:, 2]
-    return LineSet(rho, alpha, covariance, ends.reshape(n, 2, 2), support, rms, span)
+    return LineSet(*packed)
 
 
 class LineExtractor:
