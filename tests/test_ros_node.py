@@ -72,6 +72,7 @@ def office_run(ros, office_bag, tmp_path_factory):
     run.ground_truth = read_tum(tum)
     run.end_stamp = end_stamp
     run.folder = folder
+    run.bag = tail_bag
     run.poses = ros.collect("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped)
     run.entropy_private = ros.collect("/ekf_rgbd_slam/entropy", Float64)
     run.entropy = ros.collect("/entropy", Float64)
@@ -224,6 +225,31 @@ def test_final_pose_matches_ground_truth(office_run):
     print("final pose error: %.3f m, %.2f deg" % (position_error, math.degrees(yaw_error)))
     assert position_error < FINAL_POSITION_TOLERANCE
     assert yaw_error < FINAL_YAW_TOLERANCE
+
+
+def test_online_and_offline_runs_agree(office_run):
+    """Issue 6: the offline runner (rosbags + tf2 BufferCore, no roscore) and the node on the same bag give the same
+    trajectory. They share the front-end and pipeline; what differs is scheduling (the node may drop a scan while
+    busy at 3x), so the poses agree to a few millimetres, not bit for bit."""
+    from ekf_rgbd_slam import offline
+    result = offline.run_bag(str(office_run.bag), office_run.config, str(office_run.folder / "offline"),
+                             progress=False)
+    est = read_tum(os.path.join(result["out_dir"], "trajectory_estimate.tum"))
+    index = {round(t, 3): row for t, row in zip(est[:, 0], est[:, 1:4])}
+    diffs = []
+    for m in office_run.poses.messages:
+        row = index.get(round(m.header.stamp.to_sec(), 3))
+        if row is not None:
+            p = m.pose.pose
+            diffs.append((math.hypot(p.position.x - row[0], p.position.y - row[1]),
+                          abs(math.atan2(math.sin(yaw_of(p.orientation) - row[2]),
+                                         math.cos(yaw_of(p.orientation) - row[2])))))
+    diffs = np.array(diffs)
+    assert len(diffs) >= 0.9 * len(office_run.poses.messages)  # the same scan stamps
+    print("online vs offline: median %.4f m, p95 %.4f m, max %.4f m" % (
+        np.median(diffs[:, 0]), np.percentile(diffs[:, 0], 95), diffs[:, 0].max()))
+    assert np.median(diffs[:, 0]) < 0.005 and np.percentile(diffs[:, 0], 95) < 0.02 and diffs[:, 0].max() < 0.05
+    assert np.percentile(diffs[:, 1], 95) < math.radians(0.5)
 
 
 def test_save_map_writes_what_map_server_reads(ros, office_run):

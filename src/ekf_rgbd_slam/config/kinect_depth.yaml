@@ -9,3 +9,9 @@ depth:
   max_height: 1.0        # [m]
   range_min: 0.45        # [m] planar distance (the camera's minimum depth)
   range_max: 10.0        # [m]
+extractor:
+  # The same camera and noise as kinect.yaml's scan: keep its measured settings (see there).
+  min_length: 0.8   # [m]
+  min_points: 30
+ekf:
+  noise_inflation: 6.25

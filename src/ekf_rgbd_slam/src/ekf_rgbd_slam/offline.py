@@ -60,14 +60,16 @@ class OfflineRun:
         self.frontend = ScanFrontend(config, self.tf, warn, self.odometry_buffer, on_time_jump=self._time_jump)
         self.pending = collections.deque()
         self.latest_odometry = None
+        self.latest_bag_time = None
         self.ground_truth = []
         self.resets = 0
 
-    def _time_jump(self, stamp):
+    def _time_jump(self, _stamp):
         self.resets += 1
         self.tf.clear()
 
     def feed(self, ev):
+        self.latest_bag_time = ev.bag_time_ns
         if isinstance(ev, bagio.TfEvent):
             msg = transform_msg(ev)
             if ev.static:
@@ -82,7 +84,10 @@ class OfflineRun:
             self.ground_truth.append((ev.stamp, ev.x, ev.y, ev.theta))
         elif isinstance(ev, bagio.ScanEvent):
             self.pending.append(ev)
-        while self.pending and self.latest_odometry is not None and self.latest_odometry >= self.pending[0].stamp_ns:
+        # A scan waits for odometry past its stamp and for everything recorded at its own bag time (the latched
+        # /tf_static of a recording's first instant may come right after the first scan).
+        while (self.pending and self.latest_odometry is not None and self.latest_odometry >= self.pending[0].stamp_ns
+               and self.latest_bag_time > self.pending[0].bag_time_ns):
             self.frontend.process(scan_msg(self.pending.popleft()))
 
     def finish(self):
