@@ -76,23 +76,32 @@ EkfSlam::Obs EkfSlam::prepare(const LineSegment& line, int index) const {
   return o;
 }
 
-EkfSlam::Candidate EkfSlam::linearize(const Obs& o, int obs_index, int j, const Eigen::Matrix3d& P_rr) const {
+EkfSlam::Predicted EkfSlam::predict_measurement(int j, const Eigen::Matrix3d& P_rr) const {
+  Predicted p;
+  const int r = 3 + 2 * j;
+  p.zh = measurement_model(x_.head<3>(), x_.segment<2>(r), &p.J_h_xr, &p.J_h_mj);
+  const Eigen::Matrix<double, 3, 2> P_rj = P_.block<3, 2>(0, r);
+  const Eigen::Matrix2d cross = p.J_h_xr * P_rj * p.J_h_mj.transpose();
+  p.HPHt = p.J_h_xr * P_rr * p.J_h_xr.transpose() + cross + cross.transpose() +
+           p.J_h_mj * P_.block<2, 2>(r, r) * p.J_h_mj.transpose();
+  return p;
+}
+
+EkfSlam::Candidate EkfSlam::linearize(const Obs& o, int obs_index, int j, const Predicted& p) const {
   Candidate c;
   c.obs = obs_index;
   c.feature = j;
-  const int r = 3 + 2 * j;
-  const Eigen::Vector2d zh = measurement_model(x_.head<3>(), x_.segment<2>(r), &c.J_h_xr, &c.J_h_mj);
-  c.v << o.z(0) - zh(0), wrap_angle(o.z(1) - zh(1));
+  c.J_h_xr = p.J_h_xr;
+  c.J_h_mj = p.J_h_mj;
+  Eigen::Matrix2d HPHt = p.HPHt;
+  c.v << o.z(0) - p.zh(0), wrap_angle(o.z(1) - p.zh(1));
   if (std::abs(c.v(1)) > 0.5 * kPi) {  // line through (near) the robot: compare with the opposite-normal form
-    c.v << o.z(0) + zh(0), wrap_angle(o.z(1) - zh(1) - kPi);
+    c.v << o.z(0) + p.zh(0), wrap_angle(o.z(1) - p.zh(1) - kPi);
     c.J_h_xr.row(0) *= -1.0;
     c.J_h_mj.row(0) *= -1.0;
+    HPHt(0, 1) = HPHt(1, 0) = -HPHt(0, 1);  // H' = diag(-1, 1) H
   }
-  const Eigen::Matrix<double, 3, 2> P_rj = P_.block<3, 2>(0, r);
-  const Eigen::Matrix2d cross = c.J_h_xr * P_rj * c.J_h_mj.transpose();
-  const Eigen::Matrix2d S = c.J_h_xr * P_rr * c.J_h_xr.transpose() + cross + cross.transpose() +
-                            c.J_h_mj * P_.block<2, 2>(r, r) * c.J_h_mj.transpose() + o.R;
-  c.d2 = mahalanobis_sq(c.v, S);
+  c.d2 = mahalanobis_sq(c.v, HPHt + o.R);
   return c;
 }
 
@@ -299,10 +308,13 @@ ObserveResult EkfSlam::observe(const std::vector<LineSegment>& lines, const View
   const Eigen::Matrix3d P_rr = P_.topLeftCorner<3, 3>();
   std::vector<Candidate> gated;
   std::vector<char> near_feature(static_cast<std::size_t>(num_obs), 0);
+  std::vector<Predicted> predicted;
+  predicted.reserve(static_cast<std::size_t>(num_features()));
+  for (int j = 0; j < num_features(); ++j) predicted.push_back(predict_measurement(j, P_rr));
   for (int i = 0; i < num_obs; ++i) {
     const Eigen::Vector2d a = to_map(prior_pose, obs[i].end0), b = to_map(prior_pose, obs[i].end1);
     for (int j = 0; j < num_features(); ++j) {
-      Candidate c = linearize(obs[i], i, j, P_rr);
+      Candidate c = linearize(obs[i], i, j, predicted[static_cast<std::size_t>(j)]);
       if (!(c.d2 < new_gate_)) continue;
       if (!overlaps(a, b, x_.segment<2>(3 + 2 * j), features_[j].end0, features_[j].end1)) continue;
       near_feature[i] = 1;

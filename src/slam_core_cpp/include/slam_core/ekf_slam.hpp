@@ -168,6 +168,14 @@ class EkfSlam {
     Eigen::Matrix<double, 2, 3> J_h_xr;
     Eigen::Matrix2d J_h_mj;
   };
+  // What gating needs of feature j from the prior, the same for every observed line: h_j(x), its Jacobians and
+  // H_j P H_j^T (2x2, without R). Computed once per feature and scan.
+  struct Predicted {
+    Eigen::Vector2d zh;
+    Eigen::Matrix<double, 2, 3> J_h_xr;
+    Eigen::Matrix2d J_h_mj;
+    Eigen::Matrix2d HPHt;
+  };
   // Two rows of H: their non-zero columns and the coefficients there.
   struct SparseBlock {
     std::vector<int> cols;
@@ -184,7 +192,8 @@ class EkfSlam {
   int n_state() const { return static_cast<int>(x_.size()); }
   int index_of(std::int64_t id) const;
   Obs prepare(const LineSegment& line, int index) const;
-  Candidate linearize(const Obs& o, int obs_index, int feature, const Eigen::Matrix3d& P_rr) const;
+  Predicted predict_measurement(int feature, const Eigen::Matrix3d& P_rr) const;
+  Candidate linearize(const Obs& o, int obs_index, int feature, const Predicted& p) const;
   bool overlaps(const Eigen::Vector2d& a_map, const Eigen::Vector2d& b_map, const Eigen::Vector2d& m,
                 const Eigen::Vector2d& e0, const Eigen::Vector2d& e1) const;
   std::vector<Candidate> nearest_neighbour(std::vector<Candidate> gated, int num_obs) const;
