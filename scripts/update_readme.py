@@ -1,21 +1,57 @@
 #!/usr/bin/env python3
-"""Regenerate the README's parameter tables from the config tree (run under `source scripts/env.sh`)."""
+"""Regenerate the README's generated parts (run under `source scripts/env.sh`): the parameter tables from the
+config tree, and the performance section from bench_results/results.md (written by `make bench`)."""
 import pathlib
 import re
 import sys
 
 from ekf_rgbd_slam.config_doc import markdown_tables
 
-README = pathlib.Path(__file__).resolve().parents[1] / "README.md"
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+RESULTS = ROOT / "bench_results" / "results.md"
+
+PERFORMANCE_INTRO = """`make bench` (about 10 minutes) writes `bench_results/results.{{json,md,png}}` with the machine's description; every
+figure is the median (min-max) of several runs, ratios are from the same run. Quoted from the last run on this
+2-core machine ({load}).
+
+Node latency is measured by a probe node: wall-clock time from receiving a scan to receiving the `~pose` of that
+scan. The Intel row plays the log at 20x (27 scans/s with 200-400 features), so scans queue behind 1-5 ms steps and
+some are dropped (queue size 1); at the simulator's 10 and 30 Hz, 1x and 10x, every scan is processed.
+"""
+
+
+def section(text, title):
+    """The '## title' section of results.md (up to the next '## '), headed one level lower."""
+    match = re.search(r"^## %s.*?(?=^## |\Z)" % re.escape(title), text, flags=re.S | re.M)
+    return match.group(0).replace("## ", "#### ", 1) if match else ""
+
+
+def performance():
+    text = RESULTS.read_text()
+    load = re.search(r"^Load average.*$", text, flags=re.M)
+    load = load.group(0).rstrip(".") if load else "load not recorded"
+    parts = [PERFORMANCE_INTRO.format(load=load[0].lower() + load[1:])]
+    for title in ("Targets", "Line extraction", "EKF scan step", "Node,", "Offline runner", "Memory"):
+        parts.append(section(text, title))
+    parts.append("![benchmarks](bench_results/results.png)\n")
+    return "\n".join(p.rstrip() + "\n" for p in parts if p)
+
+
+def replace(text, begin, end, body):
+    return re.sub(r"(%s\n).*?(%s)" % (re.escape(begin), re.escape(end)), lambda m: m.group(1) + body + m.group(2),
+                  text, flags=re.S)
 
 
 def main():
     text = README.read_text()
-    new = re.sub(r"(<!-- BEGIN PARAMETER TABLES \(generated\) -->\n).*?(<!-- END PARAMETER TABLES -->)",
-                 lambda m: m.group(1) + markdown_tables() + "\n" + m.group(2), text, flags=re.S)
+    new = replace(text, "<!-- BEGIN PARAMETER TABLES (generated) -->", "<!-- END PARAMETER TABLES -->",
+                  markdown_tables() + "\n")
+    if RESULTS.exists():
+        new = replace(new, "<!-- BEGIN PERFORMANCE -->", "<!-- END PERFORMANCE -->", performance())
     if new != text:
         README.write_text(new)
-        print("README.md: parameter tables updated")
+        print("README.md updated")
     return 0
 
 
