@@ -97,3 +97,16 @@ def test_real_scans_lines_are_supported_by_their_points(shared_data, method):
             # endpoints are on the line at the first and last supporting points
             assert np.abs(lines.endpoints[i] @ normal - lines.rho[i]).max() < 1e-9
     assert sum(counts.values()) >= 60, counts
+
+
+def test_python_api_from_system_python_after_sourcing_devel(shared_data):
+    """Issue 2: after `source devel/setup.bash`, /usr/bin/python3 (no venv) imports the API and extracts a real
+    Intel scan. Run in a clean environment so nothing of this test process leaks in."""
+    import subprocess
+    from conftest import REPO
+    out = subprocess.run(
+        ["env", "-i", "PATH=/usr/bin:/bin", "HOME=/tmp", "bash", "-c",
+         "source devel/setup.bash && /usr/bin/python3 scripts/intel_lines.py 0"],
+        cwd=str(REPO), capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "split_and_merge: 12 lines" in out.stdout and "ransac:" in out.stdout
