@@ -8,6 +8,8 @@
   <arg name="map_frame" default="" doc="empty: the config YAML's map_frame"/>
   <arg name="config" default="$(find ekf_rgbd_slam)/config/kinect.yaml"/>
   <arg name="rviz" default="false"/>
+  <arg name="depth_image_topic" default="/camera/depth/image_raw" doc="used with a depth config (input/source: depth)"/>
+  <arg name="depth_info_topic" default="/camera/depth/camera_info"/>
 
   <include file="$(find ekf_rgbd_slam)/launch/ekf_rgbd_slam.launch">
     <arg name="scan_topic" value="$(arg scan_topic)"/>
@@ -16,5 +18,7 @@
     <arg name="map_frame" value="$(arg map_frame)"/>
     <arg name="config" value="$(arg config)"/>
     <arg name="rviz" value="$(arg rviz)"/>
+    <arg name="depth_image_topic" value="$(arg depth_image_topic)"/>
+    <arg name="depth_info_topic" value="$(arg depth_info_topic)"/>
   </include>
 </launch>
