@@ -34,20 +34,26 @@ double orientation_difference(double alpha_a, double alpha_b) {
 std::vector<Eigen::Vector2d> scan_to_points(const float* ranges, std::size_t num_ranges,
                                             const ScanGeometry& g, const SensorMount& mount, int max_beams,
                                             std::vector<int>* beam_indices) {
-  require(num_ranges <= static_cast<std::size_t>(std::max(max_beams, 0)),
-          "scan has " + std::to_string(num_ranges) + " beams, more than max_beams=" + std::to_string(max_beams));
+  // Messages are built only on failure: this runs for every scan.
+  if (num_ranges > static_cast<std::size_t>(std::max(max_beams, 0))) {
+    require(false, "scan has " + std::to_string(num_ranges) + " beams, more than max_beams=" +
+                       std::to_string(max_beams));
+  }
   require(std::isfinite(g.angle_min) && std::isfinite(g.angle_increment),
           "angle_min and angle_increment must be finite");
   require(g.angle_increment != 0.0, "angle_increment must not be zero");
   // The fan from the first to the last beam may close the circle (drivers differ by one increment) but no more:
   // a wider one is an increment in the wrong unit.
   const double fan = std::abs(g.angle_increment) * static_cast<double>(num_ranges > 0 ? num_ranges - 1 : 0);
-  require(fan <= 2.0 * kPi + std::abs(g.angle_increment) + 1e-6,
-          "beams cover more than 2*pi: |angle_increment| * (len(ranges) - 1) = " + std::to_string(fan) + " rad");
-  require(std::isfinite(g.range_min) && std::isfinite(g.range_max) && g.range_min >= 0.0 &&
-              g.range_max > g.range_min,
-          "need finite 0 <= range_min < range_max, got range_min=" + std::to_string(g.range_min) +
-              " range_max=" + std::to_string(g.range_max));
+  if (!(fan <= 2.0 * kPi + std::abs(g.angle_increment) + 1e-6)) {
+    require(false, "beams cover more than 2*pi: |angle_increment| * (len(ranges) - 1) = " + std::to_string(fan) +
+                       " rad");
+  }
+  if (!(std::isfinite(g.range_min) && std::isfinite(g.range_max) && g.range_min >= 0.0 &&
+        g.range_max > g.range_min)) {
+    require(false, "need finite 0 <= range_min < range_max, got range_min=" + std::to_string(g.range_min) +
+                       " range_max=" + std::to_string(g.range_max));
+  }
   require(std::isfinite(mount.x) && std::isfinite(mount.y) && std::isfinite(mount.theta) &&
               std::abs(mount.x) <= LineExtractor::kMaxCoordinate &&
               std::abs(mount.y) <= LineExtractor::kMaxCoordinate,
@@ -184,9 +190,10 @@ std::vector<LineSegment> LineExtractor::extract(const float* ranges, std::size_t
 
 std::vector<LineSegment> LineExtractor::extract_from_points(const std::vector<Eigen::Vector2d>& points,
                                                             const Eigen::Vector2d& sensor_origin) const {
-  require(points.size() <= static_cast<std::size_t>(config_.max_beams),
-          "got " + std::to_string(points.size()) + " points, more than max_beams=" +
-              std::to_string(config_.max_beams));
+  if (points.size() > static_cast<std::size_t>(config_.max_beams)) {
+    require(false, "got " + std::to_string(points.size()) + " points, more than max_beams=" +
+                       std::to_string(config_.max_beams));
+  }
   require(sensor_origin.allFinite() && sensor_origin.cwiseAbs().maxCoeff() <= kMaxCoordinate,
           "sensor origin must be finite and within 1e12 m");
   std::vector<Eigen::Vector2d> valid;
@@ -195,7 +202,7 @@ std::vector<LineSegment> LineExtractor::extract_from_points(const std::vector<Ei
   indices.reserve(points.size());
   for (std::size_t i = 0; i < points.size(); ++i) {
     if (!points[i].allFinite()) continue;
-    require(points[i].cwiseAbs().maxCoeff() <= kMaxCoordinate, "point " + std::to_string(i) + " is beyond 1e12 m");
+    if (points[i].cwiseAbs().maxCoeff() > kMaxCoordinate) require(false, "point " + std::to_string(i) + " is beyond 1e12 m");
     valid.push_back(points[i]);
     indices.push_back(static_cast<int>(i));
   }
