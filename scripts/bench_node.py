@@ -128,6 +128,11 @@ def play(master, probe, bag, rate, launch_args, idle_s=2.0, first_scan_timeout=6
         time.sleep(0.3)  # the last pose and tf
     finally:
         master.stop(launch)
+    return summarize(probe, cpu_samples, rate)
+
+
+def summarize(probe, cpu_samples, rate):
+    """Per-scan latencies (probe) and the node's CPU share over the scans' wall-clock span."""
     with probe.lock:
         scans, poses, tf_after = dict(probe.scans), dict(probe.poses), dict(probe.tf_after)
         processing = list(probe.processing)
@@ -144,6 +149,35 @@ def play(master, probe, bag, rate, launch_args, idle_s=2.0, first_scan_timeout=6
             "per_scan": {"stamp_ns": [k for k in sorted(scans) if k in poses],
                          "to_estimate_ms": [round(1e3 * (poses[k] - scans[k]), 4) for k in sorted(scans)
                                             if k in poses]}}
+
+
+def play_warm_then_1x(master, probe, bag, warm_until, measure_for, warm_rate, launch_args):
+    """The node maps the bag's first `warm_until` seconds at `warm_rate`, then the same node (same map, time going
+    on) gets the next `measure_for` seconds at 1x, where the latencies are taken: the per-scan cost at the map
+    size reached, without the queueing that fast playback adds."""
+    from ekf_rgbd_slam.rosprocess import wait_for
+    probe.reset()
+    master.set_param("/use_sim_time", True)
+    node = master.spawn(["roslaunch", "ekf_rgbd_slam", "ekf_rgbd_slam.launch"] + launch_args, "bench_node")
+    try:
+        pid = wait_for(lambda: _try_pid(master), 90.0, 0.2, "the node to register")
+        time.sleep(2.0)  # subscribed
+        warm = master.spawn(["rosbag", "play", "--clock", "-q", "-r", "%g" % warm_rate, "-u", "%g" % warm_until,
+                             os.path.abspath(bag)], "bench_warm")
+        warm.wait(timeout=3.0 * warm_until / warm_rate + 60.0)
+        time.sleep(1.0)
+        probe.reset()
+        measure = master.spawn(["rosbag", "play", "--clock", "-q", "-s", "%g" % warm_until, "-u", "%g" % measure_for,
+                                os.path.abspath(bag)], "bench_measure")
+        cpu_samples = []
+        while measure.poll() is None:
+            cpu_samples.append((time.perf_counter(), process_cpu_seconds(pid)))
+            time.sleep(0.05)
+        time.sleep(0.5)
+        cpu_samples.append((time.perf_counter(), process_cpu_seconds(pid)))
+    finally:
+        master.stop(node)
+    return summarize(probe, cpu_samples, 1.0)
 
 
 def _try_pid(master):
@@ -185,6 +219,9 @@ def main(argv=None):
     parser.add_argument("--intel-rate", type=float, default=20.0)
     parser.add_argument("--intel-duration", type=float, default=0.0, help="[s] of the Intel bag to play; 0 = all")
     parser.add_argument("--intel-features", help="pipeline.json with the offline per-scan feature counts")
+    parser.add_argument("--intel-warm-until", type=float, default=750.0,
+                        help="[s] of the Intel bag mapped at --intel-rate before the 1x latency window")
+    parser.add_argument("--intel-measure-for", type=float, default=90.0, help="[s] of the 1x latency window")
     parser.add_argument("--repeats", type=int, default=3, help="runs of the 10x and fastest playback")
     parser.add_argument("--out", default=str(REPO / "bench_results" / "node.json"))
     args = parser.parse_args(argv)
@@ -206,10 +243,17 @@ def main(argv=None):
             if args.intel_duration > 0:
                 extra.append("player_args:=-u %g" % args.intel_duration)
             plan.append(("intel_%gx" % args.intel_rate, args.intel_bag, args.intel_rate, 1, extra))
+        if args.intel_bag:
+            # The target's case: >= 200 features at the log's own rate (warm-up at 20x to get there).
+            plan.append(("intel_1x_after_warmup", args.intel_bag, 1.0, 1, extra[:2], "warm"))
         print("node latency and CPU (bag.launch through a roscore; wall-clock probe)")
         for item in plan:
             name, bag, rate, repeats = item[:4]
-            runs = [play(master, probe, bag, rate, item[4] if len(item) > 4 else []) for _ in range(repeats)]
+            if len(item) > 5 and item[5] == "warm":
+                runs = [play_warm_then_1x(master, probe, bag, args.intel_warm_until, args.intel_measure_for,
+                                          args.intel_rate, item[4]) for _ in range(repeats)]
+            else:
+                runs = [play(master, probe, bag, rate, item[4] if len(item) > 4 else []) for _ in range(repeats)]
             c = combine(runs)
             c["bag"], c["rate"] = os.path.basename(bag), rate
             c["per_run"] = [{k: v for k, v in r.items() if k != "per_scan"} for r in runs]
@@ -238,10 +282,11 @@ def intel_200(run, pipeline_json):
 
 def targets_line(results):
     runs = results["runs"]
-    intel = next((v for k, v in runs.items() if k.startswith("intel")), None)
+    intel = runs.get("intel_1x_after_warmup") or next((v for k, v in runs.items() if k.startswith("intel")), None)
     at_200 = intel.get("with_200_features") if intel else None
     p99 = at_200["p99_ms"] if at_200 else runs["sim10_1x"]["latency_to_estimate_p99_ms"]["median"]
-    where = "Intel log, scans with >= 200 features" if at_200 else "sim 10 Hz 1x"
+    where = ("Intel log at 1x after a 20x warm-up, scans with >= 200 features" if "intel_1x_after_warmup" in runs
+             else "Intel log, scans with >= 200 features") if at_200 else "sim 10 Hz 1x"
     cpu = runs["sim10_1x"]["cpu_percent_one_core"]["median"]
     results["meets_targets"] = {"latency_p99": p99 <= TARGET_P99_MS, "cpu_10hz": cpu <= TARGET_CPU_PERCENT_10HZ}
     results["target_values"] = {"latency_p99_ms": p99, "latency_p99_where": where, "cpu_percent_10hz": cpu}

@@ -123,3 +123,19 @@ def test_camera_intrinsics_and_transform_matrix():
         conversions.camera_intrinsics(CameraInfo())
     m = conversions.transform_matrix(Transform(Vector3(1, 2, 3), quaternion_rpy(0, 0, math.pi / 2)))
     np.testing.assert_allclose(m @ [1, 0, 0, 1], [1, 3, 3, 1], atol=1e-12)
+
+
+def test_occupancy_grid_msg_is_byte_identical_to_the_plain_message():
+    import io
+    from nav_msgs.msg import OccupancyGrid
+    from slam_core.grid import GridInfo
+    data = np.array([-1, 0, 100, 0, -1, 100], dtype=np.int8)
+    msg = conversions.occupancy_grid_msg(data, GridInfo(3, 2, 0.05, -1.0, 2.0), "map", rospy.Time(7))
+    plain = OccupancyGrid(header=msg.header, info=msg.info, data=data.tolist())
+    fast, slow = io.BytesIO(), io.BytesIO()
+    msg.serialize(fast)
+    plain.serialize(slow)
+    assert fast.getvalue() == slow.getvalue()
+    back = OccupancyGrid()
+    back.deserialize(fast.getvalue())
+    assert list(back.data) == data.tolist() and back.info.origin.position.y == 2.0

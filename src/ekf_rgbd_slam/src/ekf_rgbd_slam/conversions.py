@@ -6,7 +6,8 @@ import math
 
 import numpy as np
 from geometry_msgs.msg import Point, Pose, PoseStamped, PoseWithCovarianceStamped, Quaternion, TransformStamped
-from nav_msgs.msg import MapMetaData, OccupancyGrid, Path
+from nav_msgs.msg import MapMetaData, OccupancyGrid
+from rospy.numpy_msg import numpy_msg
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -132,25 +133,24 @@ def map_metadata_msg(info, stamp):
     return meta
 
 
+# The grid's int8[] is serialized straight from the numpy array (rospy's numpy_msg): packing it element by element
+# took ~20 ms for an 800k-cell map, inside the scan callback. Same bytes on the wire; subscribers see a plain message.
+OccupancyGridNumpy = numpy_msg(OccupancyGrid)
+
+
 def occupancy_grid_msg(data, info, frame, stamp):
     """nav_msgs/OccupancyGrid as GMapping publishes it: row-major, -1/0/100, origin = lower-left corner."""
-    msg = OccupancyGrid()
+    msg = OccupancyGridNumpy()
     msg.header.frame_id, msg.header.stamp = frame, stamp
     msg.info = map_metadata_msg(info, stamp)
-    msg.data = np.asarray(data, dtype=np.int8).tolist()
+    msg.data = np.asarray(data, dtype=np.int8)
     return msg
 
 
-def path_msg(trajectory, frame, stamp):
-    """nav_msgs/Path from (stamp, x, y, theta) rows."""
-    import rospy
-    msg = Path()
+def pose_stamped_msg(pose, frame, stamp):
+    msg = PoseStamped()
     msg.header.frame_id, msg.header.stamp = frame, stamp
-    for t, x, y, theta in trajectory:
-        p = PoseStamped()
-        p.header.frame_id, p.header.stamp = frame, rospy.Time.from_sec(t)
-        p.pose = pose_msg((x, y, theta))
-        msg.poses.append(p)
+    msg.pose = pose_msg(pose)
     return msg
 
 

@@ -12,7 +12,7 @@ import rospy
 import tf2_ros
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from map_msgs.srv import SaveMap, SaveMapResponse
-from nav_msgs.msg import MapMetaData, OccupancyGrid, Odometry, Path
+from nav_msgs.msg import MapMetaData, Odometry, Path
 from nav_msgs.srv import GetMap, GetMapResponse
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Float64
@@ -50,8 +50,11 @@ class SlamNode:
         self.map_msg = None
         self.last_map_stamp = None
         self.last_marker_wall = self.last_path_wall = 0.0
+        # ~path grows by one pose per scan (rebuilding it from the trajectory each period cost O(path) per publish).
+        self.path = Path()
+        self.path.header.frame_id = c.map_frame
 
-        self.map_pub = rospy.Publisher("map", OccupancyGrid, queue_size=1, latch=True)
+        self.map_pub = rospy.Publisher("map", conversions.OccupancyGridNumpy, queue_size=1, latch=True)
         self.metadata_pub = rospy.Publisher("map_metadata", MapMetaData, queue_size=1, latch=True)
         self.entropy_pubs = [rospy.Publisher("~entropy", Float64, queue_size=10),
                              rospy.Publisher("entropy", Float64, queue_size=10)]
@@ -131,6 +134,7 @@ class SlamNode:
             self.odometry_buffer.clear()
         self.map_msg = None
         self.last_map_stamp = None
+        del self.path.poses[:]
 
     def backup_prefix(self):
         return os.path.join(os.environ.get("ROS_HOME", os.path.expanduser("~/.ros")), "ekf_rgbd_slam_before_reset")
@@ -153,9 +157,13 @@ class SlamNode:
             self.marker_pub.publish(conversions.slam_markers(
                 slam.features(), slam.tentative_features(), result.lines, result.pose, slam.pose_covariance,
                 c.map_frame, c.base_frame, stamp))
+        self.path.poses.append(conversions.pose_stamped_msg(result.pose, c.map_frame, stamp))
+        if len(self.path.poses) > c.output.path_max_poses:
+            del self.path.poses[:len(self.path.poses) - c.output.path_max_poses]
         if c.output.path_publish_period > 0 and abs(wall - self.last_path_wall) >= c.output.path_publish_period:
             self.last_path_wall = wall
-            self.path_pub.publish(conversions.path_msg(self.pipeline.trajectory, c.map_frame, stamp))
+            self.path.header.stamp = stamp
+            self.path_pub.publish(self.path)
 
     def publish_map(self, stamp):
         occupancy = self.pipeline.occupancy()
@@ -221,6 +229,7 @@ class SlamNode:
             self.pipeline.reset()
             self.map_msg = None
             self.last_map_stamp = None
+            del self.path.poses[:]
         rospy.loginfo("ekf_rgbd_slam: reset on request")
         return EmptyResponse()
 
