@@ -16,8 +16,10 @@ figure is the median (min-max) of several runs, ratios are from the same run. Qu
 2-core machine ({load}).
 
 Node latency is measured by a probe node: wall-clock time from receiving a scan to receiving the `~pose` of that
-scan. The Intel row plays the log at 20x (27 scans/s with 200-400 features), so scans queue behind 1-5 ms steps and
-some are dropped (queue size 1); at the simulator's 10 and 30 Hz, 1x and 10x, every scan is processed.
+scan. The target's case (>= 200 features) is `intel_1x_after_warmup`: the node maps the Intel log's first 750 s at
+20x, then gets the next 90 s at the log's own rate (see its `~processing_time` column for the pipeline's share; the
+rest is rospy overhead). `intel_20x` plays the whole log at 20x (27 scans/s), so scans queue behind the steps and
+some are dropped (queue size 1).
 """
 
 
