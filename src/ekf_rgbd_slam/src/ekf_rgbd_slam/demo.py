@@ -9,6 +9,7 @@ metrics.json. Prints a summary.
 """
 import argparse
 import os
+import signal
 import sys
 import tempfile
 import time
@@ -124,6 +125,8 @@ def main(argv=None):
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="output/demo")
     args = parser.parse_args(argv)
+    # SIGTERM (kill, a CI timeout) must run the cleanup too: roscore and roslaunch live in their own sessions.
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     try:
         result = run_demo(args.sensor, args.world, args.speed, args.seed, args.out)
     except RuntimeError as err:
