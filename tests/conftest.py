@@ -145,8 +145,9 @@ def rewrite_bag(src, dst, edit=None, tail=None):
     the simulator's typestore), then append tail() -> [(topic, t_ns, msg)], called after the copy. Messages are
     written in time order."""
     from rosbags.rosbag1 import Reader, Writer
-    from ekf_rgbd_slam.sim.recorder import CALLER_ID, TOPICS, make_typestore
-    store = make_typestore()
+    from ekf_rgbd_slam.bagio import ros1_typestore
+    from ekf_rgbd_slam.sim.recorder import CALLER_ID, TOPICS
+    store = ros1_typestore()
     out = []
     with Reader(str(src)) as reader:
         for conn, t_ns, raw in reader.messages():

@@ -8,6 +8,7 @@ import pytest
 import yaml
 
 from ekf_rgbd_slam import bagio, carmen
+from slam_core.geometry import wrap_angle
 
 N_RECORDS = 30  # the Intel log's first records; its ipc_timestamp runs backwards at record 20
 
@@ -160,7 +161,7 @@ def test_round_trip_with_rosbags(small_log, small_bag):
         assert scan.angle_increment == pytest.approx(rec.angular_res, abs=1e-7)
         assert odom.source == "tf" and odom.stamp_ns == scan.stamp_ns
         assert (odom.x, odom.y) == (pytest.approx(rec.robot_pose.x), pytest.approx(rec.robot_pose.y))
-        assert carmen.wrap_angle(odom.theta - rec.robot_pose.theta) == pytest.approx(0.0, abs=1e-12)
+        assert wrap_angle(odom.theta - rec.robot_pose.theta) == pytest.approx(0.0, abs=1e-12)
     assert np.isinf(scans[0].ranges).sum() == sum(r >= 50.0 for r in log.records[0].ranges) > 0
 
 

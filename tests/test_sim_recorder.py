@@ -12,7 +12,8 @@ import yaml
 from rosbags.highlevel import AnyReader
 
 from ekf_rgbd_slam.sim import SimConfig, load_sim_config, load_world
-from ekf_rgbd_slam.sim.recorder import make_typestore, record_bag
+from ekf_rgbd_slam.bagio import ros1_typestore
+from ekf_rgbd_slam.sim.recorder import record_bag
 from ekf_rgbd_slam.sim.sensors import mount_pose_2d
 
 DURATION = 6.0  # [s]
@@ -50,7 +51,7 @@ def test_same_seed_is_byte_identical_other_seed_differs(recorded, tmp_path):
 
 def test_readable_by_rosbags_with_frames(recorded):
     config, out, _ = recorded
-    store = make_typestore()
+    store = ros1_typestore()
     with AnyReader([out / "a.bag"], default_typestore=store) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
         assert counts == EXPECTED

@@ -33,6 +33,7 @@ import tempfile
 from typing import Dict, Tuple, Union
 
 import numpy as np
+from slam_core.geometry import between, wrap_angle
 
 from . import bagio
 from .trajectory import Trajectory2D
@@ -57,10 +58,9 @@ class Pose2D:
 
     def inverse_compose(self, other):
         """`other` expressed in the frame of this pose (self^-1 * other)."""
-        c, s = math.cos(self.theta), math.sin(self.theta)
-        dx, dy = other.x - self.x, other.y - self.y
+        x, y, theta = between((self.x, self.y, self.theta), (other.x, other.y, other.theta))
         # + 0.0 turns -0.0 into 0.0, so a zero mount does not print as -0.0 in `rostopic echo`
-        return Pose2D(c * dx + s * dy + 0.0, -s * dx + c * dy + 0.0, wrap_angle(other.theta - self.theta) + 0.0)
+        return Pose2D(x + 0.0, y + 0.0, theta + 0.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,11 +104,6 @@ class CarmenLog:
     @property
     def lasers(self):
         return [r for r in self.records if isinstance(r, LaserRecord)]
-
-
-def wrap_angle(a):
-    """Angle in [-pi, pi). [rad]"""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def seconds_to_ns(token):

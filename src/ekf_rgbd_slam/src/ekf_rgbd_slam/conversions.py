@@ -23,6 +23,13 @@ def scan_from_msg(msg):
                      msg.angle_increment, msg.range_min, msg.range_max)
 
 
+def time_from_ns(stamp_ns):
+    """Integer nanoseconds -> rospy/genpy Time (exact)."""
+    import rospy
+    secs, nsecs = divmod(int(stamp_ns), 1000000000)
+    return rospy.Time(secs, nsecs)
+
+
 def yaw_from_quaternion(q):
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 

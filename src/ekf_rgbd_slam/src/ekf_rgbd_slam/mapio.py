@@ -5,7 +5,6 @@ map_saver (map_server, noetic-devel): P5 PGM, first image row = top of the map; 
 resolution, origin [x, y, yaw], negate 0, occupied_thresh 0.65, free_thresh 0.196. We write `image` relative to
 the YAML file (map_server resolves it against the YAML's folder), so the pair can be moved together.
 """
-import math
 import os
 import tempfile
 
@@ -98,6 +97,3 @@ def load_map_as_map_server(yaml_path):
     height, width = cells.shape
     return cells[::-1].reshape(-1), width, height, float(meta["resolution"]), [float(v) for v in meta["origin"]]
 
-
-def yaw_to_quaternion(yaw):
-    return (0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0))

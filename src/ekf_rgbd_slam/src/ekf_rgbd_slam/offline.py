@@ -21,19 +21,16 @@ from geometry_msgs.msg import TransformStamped
 from sensor_msgs.msg import LaserScan
 
 from ekf_rgbd_slam import bagio, outputs
+from ekf_rgbd_slam.conversions import time_from_ns
 from ekf_rgbd_slam.config import load_config
 from ekf_rgbd_slam.frontend import RateLimitedLog, ScanFrontend
 from ekf_rgbd_slam.odometry_buffer import OdometryBuffer
 from ekf_rgbd_slam.trajectory import read_tum
 from ekf_rgbd_slam.typed_config import ConfigError
 
-def _time(stamp_ns):
-    return rospy.Time(stamp_ns // 1000000000, stamp_ns % 1000000000)
-
-
 def transform_msg(ev):
     msg = TransformStamped()
-    msg.header.stamp, msg.header.frame_id, msg.child_frame_id = _time(ev.stamp_ns), ev.parent, ev.child
+    msg.header.stamp, msg.header.frame_id, msg.child_frame_id = time_from_ns(ev.stamp_ns), ev.parent, ev.child
     t, q = msg.transform.translation, msg.transform.rotation
     t.x, t.y, t.z = ev.translation
     q.x, q.y, q.z, q.w = ev.rotation
@@ -42,7 +39,7 @@ def transform_msg(ev):
 
 def scan_msg(ev):
     msg = LaserScan()
-    msg.header.stamp, msg.header.frame_id = _time(ev.stamp_ns), ev.frame_id
+    msg.header.stamp, msg.header.frame_id = time_from_ns(ev.stamp_ns), ev.frame_id
     msg.angle_min, msg.angle_increment = ev.angle_min, ev.angle_increment
     msg.angle_max = ev.angle_min + ev.angle_increment * max(len(ev.ranges) - 1, 0)
     msg.range_min, msg.range_max = ev.range_min, ev.range_max

@@ -12,7 +12,6 @@ Private params: ~config (sim YAML path; default config/sim_<~sensor>.yaml), ~sen
 ~world, ~seed, ~use_route, ~laps, ~duration (override the YAML), ~speed (real-time factor, 0 = as fast as
 possible: only for consumers that keep up), ~exit_when_done (shut down when done; else keep running standing still).
 """
-import math
 import threading
 import time
 
@@ -24,6 +23,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, LaserScan
 from std_msgs.msg import Bool
 
+from ekf_rgbd_slam.conversions import quaternion_from_yaw, time_from_ns
 from ekf_rgbd_slam.typed_config import from_dict, merge, to_dict
 
 from .sensors import depth_to_mm
@@ -33,15 +33,6 @@ from .simulator import (BASE_FRAME, MAP_FRAME, ODOM_FRAME, SimConfig, Simulator,
 OVERRIDABLE = ("world", "seed", "use_route", "laps", "duration")
 
 
-def ros_time(ns):
-    secs, nsecs = divmod(ns, 1000000000)
-    return rospy.Time(secs, nsecs)
-
-
-def yaw_quaternion(yaw):
-    return Quaternion(x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw))
-
-
 def transform_msg(stamp, parent, child, x, y, z, yaw, quaternion=None):
     """A transform rotated by yaw [rad] about z, or by quaternion (x, y, z, w) when given."""
     msg = TransformStamped()
@@ -49,7 +40,7 @@ def transform_msg(stamp, parent, child, x, y, z, yaw, quaternion=None):
     msg.header.frame_id = parent
     msg.child_frame_id = child
     msg.transform.translation.x, msg.transform.translation.y, msg.transform.translation.z = x, y, z
-    msg.transform.rotation = yaw_quaternion(yaw) if quaternion is None else Quaternion(*quaternion)
+    msg.transform.rotation = quaternion_from_yaw(yaw) if quaternion is None else Quaternion(*quaternion)
     return msg
 
 
@@ -59,7 +50,7 @@ def odometry_msg(stamp, parent, child, pose, twist):
     msg.header.frame_id = parent
     msg.child_frame_id = child
     msg.pose.pose.position.x, msg.pose.pose.position.y = pose[0], pose[1]
-    msg.pose.pose.orientation = yaw_quaternion(pose[2])
+    msg.pose.pose.orientation = quaternion_from_yaw(pose[2])
     msg.twist.twist.linear.x, msg.twist.twist.angular.z = twist
     return msg
 
@@ -128,7 +119,7 @@ class SimNode:
             self.sim.set_cmd_vel(msg.linear.x, msg.angular.z)
 
     def _publish(self, frame):
-        stamp = ros_time(stamp_ns(frame.stamp))
+        stamp = time_from_ns(stamp_ns(frame.stamp))
         self.clock_pub.publish(Clock(clock=stamp))
         x, y, th = frame.odom_pose
         self.tf.sendTransform(transform_msg(stamp, ODOM_FRAME, BASE_FRAME, x, y, 0.0, th))
@@ -144,7 +135,7 @@ class SimNode:
     def spin(self):
         c = self.sim.config
         first = self.sim.first_frame()
-        stamp = ros_time(stamp_ns(first.stamp))
+        stamp = time_from_ns(stamp_ns(first.stamp))
         self.static_tf.sendTransform([transform_msg(stamp, *t) for t in static_transform_specs(c)])
         self.done_pub.publish(Bool(data=False))
         self._publish(first)

@@ -16,12 +16,12 @@ from typing import Dict
 
 import numpy as np
 from rosbags.rosbag1 import Writer
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+from ekf_rgbd_slam.bagio import ros1_typestore
 
 from .sensors import depth_to_mm
 from .simulator import BASE_FRAME, MAP_FRAME, ODOM_FRAME, Simulator, stamp_ns, static_transform_specs
 
-TF_MESSAGE_MSG = "geometry_msgs/TransformStamped[] transforms\n"
 CALLER_ID = "/ekf_rgbd_slam_sim"
 TOPICS = {
     "/scan": "sensor_msgs/msg/LaserScan",
@@ -43,13 +43,6 @@ class RecordSummary:
     duration: float  # sim time covered [s]
     distance: float  # true path length [m]
     counts: Dict[str, int]  # messages per topic
-
-
-def make_typestore():
-    """The ROS 1 Noetic store plus tf2_msgs/TFMessage (absent from it)."""
-    store = get_typestore(Stores.ROS1_NOETIC)
-    store.register(get_types_from_msg(TF_MESSAGE_MSG, "tf2_msgs/msg/TFMessage"))
-    return store
 
 
 class _Messages:
@@ -127,7 +120,7 @@ def record_bag(config, bag_path, tum_path=None, world=None, depth=None):
     topics = dict(TOPICS)
     if config.depth_camera.enabled and depth is not False:
         topics.update(DEPTH_TOPICS)
-    store = make_typestore()
+    store = ros1_typestore()
     msgs = _Messages(store)
     sim = Simulator(config, world)
     directory = os.path.dirname(os.path.abspath(bag_path))

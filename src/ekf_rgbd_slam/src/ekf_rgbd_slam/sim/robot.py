@@ -11,6 +11,7 @@ import dataclasses
 import math
 
 import numpy as np
+from slam_core.geometry import wrap_angle
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,10 +33,6 @@ class OdometryNoiseConfig:
     right_scale_error: float = 0.0002  # same for the right wheel [-]
     track_width_error: float = 0.003  # odometry track width = true * (1 + this) [-]
     slip_sigma: float = 0.001  # per-wheel distance noise [m / sqrt(m)]: variance = slip_sigma^2 * |d|
-
-
-def wrap_angle(a):
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def integrate_arc(pose, d_center, d_theta):

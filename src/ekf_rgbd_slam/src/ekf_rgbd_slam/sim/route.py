@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from .robot import wrap_angle
+from slam_core.geometry import wrap_angle
 
 
 @dataclasses.dataclass(frozen=True)

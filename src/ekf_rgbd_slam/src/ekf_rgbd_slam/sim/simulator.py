@@ -11,10 +11,11 @@ import math
 from typing import Optional, Tuple
 
 import numpy as np
+from slam_core.geometry import between
 
 from ekf_rgbd_slam.typed_config import ConfigError, load_yaml
 
-from .robot import DiffDriveRobot, OdometryNoiseConfig, RobotConfig, wrap_angle
+from .robot import DiffDriveRobot, OdometryNoiseConfig, RobotConfig
 from .route import FollowerConfig, WaypointFollower
 from .sensors import Q_BODY_OPTICAL, DepthCamera, DepthCameraConfig, DepthImage, RangeSensor, Scan, SensorConfig
 from .world import load_world, package_path
@@ -99,13 +100,6 @@ def stamp_ns(stamp):
     return int(round(stamp * 1e9))
 
 
-def relative_pose(origin, pose):
-    """origin^-1 (+) pose for SE(2) tuples."""
-    dx, dy = pose[0] - origin[0], pose[1] - origin[1]
-    c, s = math.cos(origin[2]), math.sin(origin[2])
-    return (c * dx + s * dy, -s * dx + c * dy, wrap_angle(pose[2] - origin[2]))
-
-
 class Simulator:
     def __init__(self, config=SimConfig(), world=None):
         self.config = config
@@ -175,5 +169,5 @@ class Simulator:
         r = self.robot
         scan = self.sensor.measure(r.true_pose, self.scan_segments) if with_scan else None
         depth = self.depth_camera.measure(r.true_pose, self.world) if with_depth and self.depth_camera else None
-        return Frame(stamp=self.time, true_pose=r.true_pose, ground_truth=relative_pose(self._start, r.true_pose),
+        return Frame(stamp=self.time, true_pose=r.true_pose, ground_truth=tuple(between(self._start, r.true_pose)),
                      odom_pose=r.odom_pose, odom_twist=r.odom_twist, true_twist=r.velocity, scan=scan, depth=depth)
