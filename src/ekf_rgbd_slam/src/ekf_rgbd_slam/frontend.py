@@ -67,15 +67,21 @@ class ScanFrontend:
             return None
         return conversions.pose2_from_transform(t.transform)
 
+    def sensor_transform(self, frame, stamp, what):
+        """base_frame <- the sensor's frame at `stamp` (geometry_msgs/Transform), or None with a warning."""
+        try:
+            return self.tf.lookup_transform_core(self.config.base_frame, frame, stamp).transform
+        except TF_ERRORS as err:
+            self.warn("tf_mount", "missing transform %s -> %s (the %s's frame) at %.3f: %s" % (
+                self.config.base_frame, frame or "''", what, stamp.to_sec(), err))
+            return None
+
     def mount_of(self, frame, stamp):
         c = self.config
-        try:
-            t = self.tf.lookup_transform_core(c.base_frame, frame, stamp)
-        except TF_ERRORS as err:
-            self.warn("tf_mount", "missing transform %s -> %s (the scan's frame) at %.3f: %s" % (
-                c.base_frame, frame or "''", stamp.to_sec(), err))
+        transform = self.sensor_transform(frame, stamp, "scan")
+        if transform is None:
             return None
-        mount, tilt = conversions.mount_from_transform(t.transform)
+        mount, tilt = conversions.mount_from_transform(transform)
         if tilt > c.input.max_tilt:
             self.warn("tilt", "scan frame %s is tilted %.1f deg from level; the scan is used as if it were "
                       "horizontal" % (frame, np.degrees(tilt)))
@@ -120,16 +126,12 @@ class ScanFrontend:
         odom_pose = self.odometry_at(stamp)
         if odom_pose is None:
             return None
-        frame = image_msg.header.frame_id
-        try:
-            t = self.tf.lookup_transform_core(self.config.base_frame, frame, stamp)
-        except TF_ERRORS as err:
-            self.warn("tf_mount", "missing transform %s -> %s (the depth image's frame) at %.3f: %s" % (
-                self.config.base_frame, frame or "''", stamp.to_sec(), err))
+        transform = self.sensor_transform(image_msg.header.frame_id, stamp, "depth image")
+        if transform is None:
             return None
         t0 = time.perf_counter()
         try:
-            virtual = self.depth.from_depth_image(depth, fx, fy, cx, cy, conversions.transform_matrix(t.transform))
+            virtual = self.depth.from_depth_image(depth, fx, fy, cx, cy, conversions.transform_matrix(transform))
         except ValueError as err:
             self.warn("depth_rejected", "depth image at %.3f rejected: %s" % (stamp.to_sec(), err))
             return None

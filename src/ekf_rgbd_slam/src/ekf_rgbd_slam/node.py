@@ -137,7 +137,7 @@ class SlamNode:
         del self.path.poses[:]
 
     def backup_prefix(self):
-        return os.path.join(os.environ.get("ROS_HOME", os.path.expanduser("~/.ros")), "ekf_rgbd_slam_before_reset")
+        return os.path.join(ros_home(), "ekf_rgbd_slam_before_reset")
 
     # -- outputs ---------------------------------------------------------------------------------------------------
     def publish_outputs(self, stamp, result):
@@ -204,7 +204,7 @@ class SlamNode:
     def handle_save_map(self, request):
         prefix = request.filename.data or self.config.output.map_file_prefix
         if not os.path.isabs(prefix):
-            prefix = os.path.join(os.environ.get("ROS_HOME", os.path.expanduser("~/.ros")), prefix)
+            prefix = os.path.join(ros_home(), prefix)
         with self.lock:
             try:
                 written = self.save_files(prefix)
@@ -232,6 +232,11 @@ class SlamNode:
             del self.path.poses[:]
         rospy.loginfo("ekf_rgbd_slam: reset on request")
         return EmptyResponse()
+
+
+def ros_home():
+    """Where ROS keeps per-user files ($ROS_HOME, default ~/.ros): relative map paths go there."""
+    return os.environ.get("ROS_HOME", os.path.expanduser("~/.ros"))
 
 
 def main():

@@ -58,7 +58,6 @@ class SlamPipeline:
         self.map_to_odom = np.zeros(3)
         self.trajectory = collections.deque(maxlen=self.config.output.path_max_poses)  # (stamp, x, y, theta)
         self.odometry = collections.deque(maxlen=self.config.output.path_max_poses)
-        self.last_lines = None
         self.step_seconds = collections.deque(maxlen=1000)
 
     @property
@@ -117,7 +116,6 @@ class SlamPipeline:
 
         self.trajectory.append((scan.stamp, pose[0], pose[1], pose[2]))
         self.odometry.append((scan.stamp, odom_pose[0], odom_pose[1], odom_pose[2]))
-        self.last_lines = lines
         self.processed_count += 1
         seconds = time.perf_counter() - t0
         self.step_seconds.append(seconds)
