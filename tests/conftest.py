@@ -178,10 +178,11 @@ def restamp(msg, t_ns):
 
 
 def read_tum(path):
-    """TUM file -> (N, 4) array of t [s], x, y, yaw [rad]."""
+    """TUM file -> (N, 4) array of t [s], x, y, yaw [rad] (the package's reader, as an array)."""
     import numpy as np
-    rows = np.loadtxt(str(path), ndmin=2)
-    return np.column_stack([rows[:, 0], rows[:, 1], rows[:, 2], 2.0 * np.arctan2(rows[:, 6], rows[:, 7])])
+    from ekf_rgbd_slam.trajectory import read_tum as read_trajectory
+    trajectory = read_trajectory(str(path))
+    return np.column_stack([trajectory.stamps, trajectory.poses])
 
 
 @pytest.fixture(scope="session")
