@@ -65,8 +65,11 @@ def targets(lines, ekf, pipeline, node):
     rows = []  # (what, target, measured, pass)
     if node:
         v = node["target_values"]
-        rows.append(("node latency p99, scan -> estimate (%s)" % v["latency_p99_where"], "<= 5 ms",
-                     "%.2f ms" % v["latency_p99_ms"], v["latency_p99_ms"] <= 5.0))
+        measured = "%.2f ms" % v["latency_p99_ms"]
+        if "latency_p99_ms_all_scans" in v:
+            measured += " (all scans: %.2f ms)" % v["latency_p99_ms_all_scans"]
+        rows.append(("node latency p99, scan -> estimate (%s)" % v["latency_p99_where"], "<= 5 ms", measured,
+                     v["latency_p99_ms"] <= 5.0))
         rows.append(("node CPU, 10 Hz Kinect-like scans at 1x", "<= 10 % of one core",
                      "%.1f %%" % v["cpu_percent_10hz"], v["cpu_percent_10hz"] <= 10.0))
     if pipeline:
@@ -129,8 +132,13 @@ def markdown(result):
                 mmm(c["latency_to_tf_p99_ms"]) if "latency_to_tf_p99_ms" in c else "-",
                 mmm(c["processing_time_p99_ms"]), mmm(c["cpu_percent_one_core"], "%.1f"),
                 100 * c["processed_fraction"]["median"]))
-            if c.get("with_200_features"):
-                w = c["with_200_features"]
+            w = c.get("with_200_features")
+            if w and "idle_p99_ms" in w:
+                md.append("| %s, scans with >= 200 features | | %s | %s | | | | %d scans |" % (
+                    name, mmm(w["median_ms"]), mmm(w["p99_ms"]), w["n"]))
+                md.append("| %s, same, arriving >= 50 ms after the previous scan | | %s | %s | | | | %d scans |" % (
+                    name, mmm(w["idle_median_ms"]), mmm(w["idle_p99_ms"]), w["n_idle"]))
+            elif w:
                 md.append("| %s, scans with >= 200 features | | %.2f | %.2f | | | | %d scans |" % (
                     name, w["median_ms"], w["p99_ms"], w["n"]))
     if r.get("pipeline"):

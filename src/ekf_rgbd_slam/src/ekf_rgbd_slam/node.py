@@ -5,8 +5,10 @@ map -> odom broadcast from its own thread every transform_publish_period, stampe
 parameter names where they apply. See README.md for every topic, service, frame and parameter.
 """
 import os
+import sys
 import threading
 import time
+import warnings
 
 import rospy
 import tf2_ros
@@ -26,7 +28,10 @@ from ekf_rgbd_slam.odometry_buffer import OdometryBuffer
 from ekf_rgbd_slam.typed_config import ConfigError
 
 WARN_PERIOD = 5.0  # [s] at most one message per problem kind per this period
-TF_POLL_PERIOD = 0.0005  # [s] wall-clock polling while a scan waits for its transforms
+TF_POLL_PERIOD = 0.0001  # [s] wall-clock polling while a scan waits for its transforms
+# [s] Python's GIL hand-over period (default 5 ms). A thread that becomes ready (a scan arriving, a queued message to
+# write) waits up to this long while another thread of the node runs Python code; 1 ms bounds that wait.
+GIL_SWITCH_INTERVAL = 0.001
 
 
 class SlamNode:
@@ -58,7 +63,11 @@ class SlamNode:
         self.metadata_pub = rospy.Publisher("map_metadata", MapMetaData, queue_size=1, latch=True)
         self.entropy_pubs = [rospy.Publisher("~entropy", Float64, queue_size=10),
                              rospy.Publisher("entropy", Float64, queue_size=10)]
-        self.pose_pub = rospy.Publisher("~pose", PoseWithCovarianceStamped, queue_size=10)
+        # The estimate is written to the socket by the scan callback itself (queue_size None: synchronous publish),
+        # not by a queue thread that waits for the GIL while the callback goes on with the map, markers and path.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", SyntaxWarning)  # rospy's advice to set queue_size; None is meant here
+            self.pose_pub = rospy.Publisher("~pose", PoseWithCovarianceStamped, queue_size=None)
         self.processing_time_pub = rospy.Publisher("~processing_time", Float64, queue_size=10)
         self.path_pub = rospy.Publisher("~path", Path, queue_size=1, latch=True)
         self.marker_pub = rospy.Publisher("~markers", MarkerArray, queue_size=1)
@@ -143,11 +152,12 @@ class SlamNode:
     def publish_outputs(self, stamp, result):
         c = self.config
         slam = self.pipeline.slam
+        # The estimate first: it is what the latency is about (map -> odom is already updated under the lock).
+        self.pose_pub.publish(conversions.pose_with_covariance_msg(result.pose, slam.pose_covariance, c.map_frame,
+                                                                   stamp))
         entropy = Float64(slam.entropy)
         for pub in self.entropy_pubs:
             pub.publish(entropy)
-        self.pose_pub.publish(conversions.pose_with_covariance_msg(result.pose, slam.pose_covariance, c.map_frame,
-                                                                   stamp))
         self.processing_time_pub.publish(Float64(result.seconds))
         if self.last_map_stamp is None or (stamp - self.last_map_stamp).to_sec() >= c.map_update_interval:
             self.publish_map(stamp)
@@ -240,6 +250,7 @@ def ros_home():
 
 
 def main():
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL)
     rospy.init_node("ekf_rgbd_slam")
     SlamNode()
     rospy.spin()
