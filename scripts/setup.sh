@@ -16,7 +16,7 @@ if [ -f /opt/ros/noetic/setup.bash ]; then
   pkgs=(ros-noetic-ros-base ros-noetic-rospy ros-noetic-roslaunch ros-noetic-rosbag ros-noetic-rostest
         ros-noetic-tf2-ros ros-noetic-nav-msgs ros-noetic-sensor-msgs ros-noetic-visualization-msgs
         ros-noetic-std-srvs ros-noetic-map-msgs ros-noetic-rviz ros-noetic-message-filters
-        python3-catkin-tools python3-numpy python3-yaml python3-matplotlib python3-venv python3-pip
+        python3-catkin-tools python3-numpy python3-yaml python3-matplotlib python3-scipy python3-venv python3-pip
         pybind11-dev libeigen3-dev libpcl-dev xvfb imagemagick build-essential cmake)
 else
   ros_flavour=debian
@@ -25,7 +25,7 @@ else
         python3-std-srvs python3-map-msgs python3-tf2-msgs python3-message-filters python3-rosservice
         python3-rostopic python3-rosnode python3-rosgraph-msgs
         libtf2-ros-dev rosbash rviz
-        python3-numpy python3-yaml python3-matplotlib python3-venv python3-pip
+        python3-numpy python3-yaml python3-matplotlib python3-scipy python3-venv python3-pip
         pybind11-dev libeigen3-dev libpcl-dev xvfb imagemagick build-essential cmake)
 fi
 

@@ -238,6 +238,8 @@ def test_merge_of_the_same_wall_added_twice():
     assert slam.num_features == 2
     res = slam.observe(lines([wall_x(2.01)]))
     assert res.num_merged == 1 and slam.num_features == 1
+    kept = int(slam.features().ids[0])
+    assert res.merged_ids.tolist() == [[7 if kept == 0 else 0, kept]]
     assert_symmetric_psd(slam.covariance)
     assert abs(slam.features().rho[0] - 2.01) < 0.03
 
@@ -323,6 +325,19 @@ def test_floor_and_inflation_of_line_noise():
                              initial_sigma_theta=0.0))
     slam.observe(lines([wall_x(2.0)], R=np.diag([1e-5, 1e-4])))
     np.testing.assert_allclose(slam.features().covariance[0], np.diag([1e-3, 4e-4]), atol=1e-15)
+
+
+def test_matches_report_the_measurement_the_update_used():
+    """matched_z / matched_covariance: the line normalised to rho >= 0 and its R after inflation and floors (what
+    fixed-map smoothing re-uses); an observation given with rho < 0 comes back flipped, its covariance sign too."""
+    slam = EkfSlam(immediate(noise_inflation=4.0, var_floor_rho=1e-3, var_floor_alpha=0.0))
+    slam.observe(lines([wall_x(2.0)]))
+    R = np.array([[1e-5, 2e-6], [2e-6, 1e-4]])
+    res = slam.observe(lines([(-2.0, math.pi, [[2.0, -1.0], [2.0, 1.0]])], R=R))
+    assert res.matched_lines.tolist() == [0]
+    np.testing.assert_allclose(res.matched_z[0], [2.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(res.matched_covariance[0], [[1e-3, -8e-6], [-8e-6, 4e-4]], atol=1e-15)
+    assert res.merged_ids.shape == (0, 2)
 
 
 def test_entropy_of_the_pose_gaussian():

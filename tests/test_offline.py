@@ -35,7 +35,8 @@ def office_run(office_bag, tmp_path_factory):
 def test_outputs_are_complete_and_consistent(office_run):
     out = office_run["out_dir"]
     for name in ("map.pgm", "map.yaml", "lines.yaml", "trajectory_estimate.tum", "trajectory_odometry.tum",
-                 "trajectory_ground_truth.tum", "map.png", "metrics.json", "filter.ekf.npz"):
+                 "trajectory_smoothed.tum", "trajectory_ground_truth.tum", "map.png", "metrics.json",
+                 "filter.ekf.npz"):
         assert os.path.getsize(os.path.join(out, name)) > 0, name
     assert not [n for n in os.listdir(out) if n.startswith(".")], "staging left behind"
     data, width, height, resolution, _ = mapio.load_map_as_map_server(os.path.join(out, "map.yaml"))
@@ -45,6 +46,8 @@ def test_outputs_are_complete_and_consistent(office_run):
     estimate = read_tum(os.path.join(out, "trajectory_estimate.tum"))
     assert len(estimate) == metrics["scans_processed"] > 4000
     assert np.all(np.diff(estimate.stamps) > 0)
+    smoothed = read_tum(os.path.join(out, "trajectory_smoothed.tum"))
+    assert np.array_equal(smoothed.stamps, estimate.stamps)
     assert metrics["features"] >= 20 and np.isfinite(metrics["final_entropy"])
 
 
@@ -55,6 +58,16 @@ def test_accuracy_on_the_office_route(office_run):
     assert m["ate_rmse_odometry"] > 0.1  # the odometry noise is real
     assert m["ate_rmse_estimate"] <= 0.05, m
     assert m["ate_rmse_estimate"] <= 0.25 * m["ate_rmse_odometry"], m
+    # Re-estimated against the final map, the early poses take the loop closures' corrections too.
+    assert m["ate_rmse_smoothed"] <= 0.6 * m["ate_rmse_estimate"], m
+    assert m["smoothing_matches_used"] > 1000 and m["smoothing_iterations"] >= 1
+
+
+def test_no_smooth_writes_no_smoothed_trajectory(office_bag, tmp_path):
+    config, _ = load_config({}, KINECT)
+    result = offline.run_bag(office_bag, config, str(tmp_path), end=20.0, progress=False, smooth=False)
+    assert "trajectory_smoothed.tum" not in result["files"]
+    assert not os.path.exists(str(tmp_path / "trajectory_smoothed.tum"))
 
 
 def _main(args, capsys):

@@ -235,7 +235,7 @@ int EkfSlam::index_of(std::int64_t id) const {
   return -1;
 }
 
-int EkfSlam::merge_features(const std::vector<std::int64_t>& touched) {
+int EkfSlam::merge_features(const std::vector<std::int64_t>& touched, std::vector<std::int64_t>* merged_ids) {
   int merged = 0;
   for (std::int64_t id : touched) {
     int i = index_of(id);
@@ -277,6 +277,7 @@ int EkfSlam::merge_features(const std::vector<std::int64_t>& touched) {
       Feature& fi = features_[i];
       grow_extent(&fi.end0, &fi.end1, x_.segment<2>(ri), features_[j].end0, features_[j].end1);
       fi.hits += features_[j].hits;
+      merged_ids->insert(merged_ids->end(), {features_[j].id, fi.id});
       remove_features({j});
       ++merged;
       i = index_of(id);
@@ -357,11 +358,14 @@ ObserveResult EkfSlam::observe(const std::vector<LineSegment>& lines, const View
     res.matched_lines.push_back(c.obs);
     res.matched_feature_ids.push_back(f.id);
     res.mahalanobis_sq.push_back(c.d2);
+    const Obs& o = obs[c.obs];
+    res.matched_z.insert(res.matched_z.end(), {o.z(0), o.z(1)});
+    res.matched_R.insert(res.matched_R.end(), {o.R(0, 0), o.R(0, 1), o.R(1, 1)});
   }
   num_matched_last_ = static_cast<int>(pairs.size());
 
   // 3. Merge features that became compatible, then prune those seen as missing (not on an empty scan: dropout).
-  if (config_.merge_enabled) res.num_merged = merge_features(matched_ids);
+  if (config_.merge_enabled) res.num_merged = merge_features(matched_ids, &res.merged_ids);
   if (view && config_.prune_miss_limit > 0 && num_obs > 0) {
     std::vector<int> prune;
     for (int j = 0; j < num_features(); ++j) {

@@ -1,7 +1,9 @@
 """The result folder of a SLAM run (demo and offline runner): written whole or not at all.
 
-Files: map.pgm + map.yaml (map_saver format), lines.yaml (the line map), trajectory_estimate.tum,
-trajectory_odometry.tum, trajectory_ground_truth.tum (when known), map.png (map, line features, trajectories),
+Files: map.pgm + map.yaml (map_saver format), lines.yaml (the line map), trajectory_estimate.tum (the filtered
+poses, as the node publishes them), trajectory_smoothed.tum (offline runs: re-estimated against the final map, see
+smoothing.py), trajectory_odometry.tum, trajectory_ground_truth.tum (when known), map.png (map, line features,
+trajectories),
 metrics.json, and filter.ekf.npz (the whole filter state, loadable with slam_core.ekf.EkfSlam.load).
 """
 import json
@@ -12,7 +14,7 @@ import tempfile
 import numpy as np
 import yaml
 
-from ekf_rgbd_slam import mapio
+from ekf_rgbd_slam import mapio, scoring
 from ekf_rgbd_slam.trajectory import Trajectory2D, write_tum
 
 
@@ -30,7 +32,6 @@ def line_map_dict(features):
 
 def accuracy_metrics(estimate, odometry, ground_truth):
     """ATE RMSE [m] of the estimate and of odometry against ground truth (SE(2)-aligned, evo)."""
-    from ekf_rgbd_slam import scoring
     out = {}
     for name, traj in (("estimate", estimate), ("odometry", odometry)):
         score = scoring.ate(ground_truth, traj, align="se2", max_dt=0.02)
@@ -74,22 +75,33 @@ def plot_run(path, occupancy, features, estimate, odometry, ground_truth, title)
     plt.close(fig)
 
 
-def write_run(out_dir, pipeline, metrics, ground_truth=None, title="ekf_rgbd_slam"):
-    """The result folder of an in-process SlamPipeline run (offline runner)."""
+def write_run(out_dir, pipeline, metrics, ground_truth=None, title="ekf_rgbd_slam", smoothed=None):
+    """The result folder of an in-process SlamPipeline run (offline runner); smoothed: what
+    pipeline.smoothed_trajectory() returned, or None."""
     metrics = dict(metrics, scans_processed=pipeline.processed_count, mean_step_ms=1e3 * pipeline.mean_step_seconds())
+    if smoothed is not None:
+        poses, result = smoothed
+        smoothed = trajectory_of(poses)
+        metrics.update({"smoothing_iterations": result.iterations, "smoothing_matches_used": result.matches_used,
+                        "smoothing_matches_downweighted": result.matches_downweighted})
     return write_results(out_dir, pipeline.occupancy(), pipeline.slam, trajectory_of(pipeline.trajectory),
-                         trajectory_of(pipeline.odometry), ground_truth, metrics, title)
+                         trajectory_of(pipeline.odometry), ground_truth, metrics, title, smoothed)
 
 
-def write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, metrics, title):
+def write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, metrics, title, smoothed=None):
     """Write the result folder: everything is produced in a temporary folder first, then moved in file by file
-    (os.replace), so a failure leaves out_dir as it was. slam: an EkfSlam (its features and state are saved)."""
+    (os.replace), so a failure leaves out_dir as it was. slam: an EkfSlam (its features and state are saved);
+    smoothed: the trajectory re-estimated against the final map (offline runs), written next to the estimate."""
     features = slam.features()
     metrics = dict(metrics)
     metrics.update({"features": int(slam.num_features), "tentative_features": int(slam.num_tentative),
                     "final_entropy": float(slam.entropy)})
     if ground_truth is not None and len(ground_truth) >= 3 and len(estimate) >= 3:
         metrics.update(accuracy_metrics(estimate, odometry, ground_truth))
+        if smoothed is not None and len(smoothed) >= 3:
+            score = scoring.ate(ground_truth, smoothed, align="se2", max_dt=0.02)
+            metrics.update({"ate_rmse_smoothed": score.rmse, "ate_max_smoothed": score.max,
+                            "ate_matched_smoothed": score.matched})
 
     os.makedirs(out_dir, exist_ok=True)
     staging = tempfile.mkdtemp(prefix=".staging-", dir=out_dir)
@@ -105,6 +117,9 @@ def write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, me
         write_tum(os.path.join(staging, "trajectory_estimate.tum"), estimate)
         write_tum(os.path.join(staging, "trajectory_odometry.tum"), odometry)
         names += ["lines.yaml", "trajectory_estimate.tum", "trajectory_odometry.tum"]
+        if smoothed is not None:
+            write_tum(os.path.join(staging, "trajectory_smoothed.tum"), smoothed)
+            names.append("trajectory_smoothed.tum")
         if ground_truth is not None:
             write_tum(os.path.join(staging, "trajectory_ground_truth.tum"), ground_truth)
             names.append("trajectory_ground_truth.tum")

@@ -16,6 +16,8 @@ from slam_core.geometry import between, compose, inverse
 from slam_core.grid import OccupancyGrid
 from slam_core.lines import LineExtractor
 
+from ekf_rgbd_slam.smoothing import MatchLog, smooth_trajectory
+
 
 class ScanInput(collections.namedtuple("ScanInput", "stamp ranges angle_min angle_increment range_min range_max")):
     """One planar scan: stamp [s], ranges [m] (NaN/inf = no return), beam i at angle_min + i * angle_increment."""
@@ -38,9 +40,12 @@ class SlamPipeline:
     # A scan older than the previous one by more than this is a restart (bag loop), not jitter.
     TIME_JUMP_BACK = 1.0  # [s]
 
-    def __init__(self, config):
+    def __init__(self, config, record_matches=False):
+        """record_matches: keep a smoothing.MatchLog of every scan (odometry increment, the filter's line matches)
+        for smoothed_trajectory(); its memory grows with the run (offline runs, not the node)."""
         self.config = config
         self.extractor = LineExtractor(config.extractor)
+        self.record_matches = record_matches
         self.reset()
 
     # -- state ---------------------------------------------------------------------------------------------------
@@ -59,6 +64,7 @@ class SlamPipeline:
         self.trajectory = collections.deque(maxlen=self.config.output.path_max_poses)  # (stamp, x, y, theta)
         self.odometry = collections.deque(maxlen=self.config.output.path_max_poses)
         self.step_seconds = collections.deque(maxlen=1000)
+        self.match_log = MatchLog() if self.record_matches else None
 
     @property
     def pose(self):
@@ -91,11 +97,13 @@ class SlamPipeline:
             grid_config = self.config.grid_config(scan.range_max)
             self.grid = OccupancyGrid(grid_config)
             self.max_urange = grid_config.max_urange
+        increment = None
         if self.last_odom is None:
             # Start the map at the first odometry pose (as GMapping does): map -> odom is identity until corrected.
             self.slam.reset(pose=odom_pose)
         else:
-            self.slam.predict(between(self.last_odom, odom_pose))
+            increment = between(self.last_odom, odom_pose)
+            self.slam.predict(increment)
         self.last_odom = odom_pose
         self.last_stamp = scan.stamp
 
@@ -103,6 +111,8 @@ class SlamPipeline:
                                        scan.range_max, sensor_pose=(mount.x, mount.y, mount.theta),
                                        upside_down=mount.upside_down)
         observation = self.slam.observe(lines, view=self._view_cone(scan, mount))
+        if self.match_log is not None:
+            self.match_log.add(increment, observation)
         pose = self.pose
         self.map_to_odom = compose(pose, inverse(odom_pose))
 
@@ -150,6 +160,15 @@ class SlamPipeline:
         if self.grid is None:
             return None
         return self.grid.to_ros_data(), self.grid.info
+
+    def smoothed_trajectory(self):
+        """(trajectory [(stamp, x, y, theta)], smoothing.SmoothingResult): the poses re-estimated against the final
+        map; None without a match log, or when output/path_max_poses capped the trajectory."""
+        if not self.match_log or len(self.match_log) != len(self.trajectory):
+            return None
+        poses = np.array([p[1:] for p in self.trajectory])
+        result = smooth_trajectory(poses, self.match_log, self.slam.features(), self.config.ekf)
+        return [(p[0], x, y, theta) for p, (x, y, theta) in zip(self.trajectory, result.poses)], result
 
     def mean_step_seconds(self):
         return float(np.mean(self.step_seconds)) if self.step_seconds else float("nan")

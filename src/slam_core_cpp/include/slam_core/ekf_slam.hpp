@@ -71,6 +71,9 @@ struct ObserveResult {
   std::vector<int> matched_lines;          // indices into the observed lines
   std::vector<std::int64_t> matched_feature_ids;
   std::vector<double> mahalanobis_sq;      // D^2 of each match
+  std::vector<double> matched_z;           // 2 per match: the line (rho >= 0, alpha) the update used, robot frame
+  std::vector<double> matched_R;           // 3 per match: its R (after inflation and floors) as r00, r01, r11
+  std::vector<std::int64_t> merged_ids;    // 2 per merge: the feature removed, then the one it was merged into
   int num_new_tentative = 0;
   std::vector<std::int64_t> promoted_ids;  // tentative lines that entered the state this scan (their new ids)
   std::vector<int> rejected_lines;         // near a feature but not matched (gate, exclusion, JCBB), or caps
@@ -208,7 +211,8 @@ class EkfSlam {
                    const Eigen::Vector2d& b) const;
   void augment(const std::vector<NewFeature>& news);
   void remove_features(std::vector<int> indices);
-  int merge_features(const std::vector<std::int64_t>& touched);
+  /// Merges features that became compatible with a touched one; appends (removed id, kept id) to *merged_ids.
+  int merge_features(const std::vector<std::int64_t>& touched, std::vector<std::int64_t>* merged_ids);
   bool predicted_visible(const Feature& f, const ViewCone& view) const;
 
   EkfConfig config_;

@@ -81,6 +81,9 @@ class ObserveResult(NamedTuple):
     rejected_lines: np.ndarray  # near a feature (new_feature_confidence) but not matched, or no room (caps)
     num_merged: int
     num_pruned: int
+    matched_z: np.ndarray  # (k, 2) the line (rho >= 0, alpha) each match's update used (robot frame)
+    matched_covariance: np.ndarray  # (k, 2, 2) its R (after noise_inflation and the variance floors)
+    merged_ids: np.ndarray  # (m, 2) int64: [removed feature, the feature it was merged into], in merge order
 
 
 class FeatureSet(NamedTuple):
@@ -94,6 +97,11 @@ class FeatureSet(NamedTuple):
 
     def __len__(self):
         return int(self.ids.shape[0])
+
+
+def _symmetric_2x2(r3):
+    """(n, 3) rows r00, r01, r11 -> (n, 2, 2)."""
+    return np.stack([r3[:, [0, 1]], r3[:, [1, 2]]], axis=1)
 
 
 def _feature_set(packed):
@@ -151,7 +159,10 @@ class EkfSlam:
                              np.asarray(r.matched_feature_ids, dtype=np.int64),
                              np.asarray(r.mahalanobis_sq, dtype=np.float64), int(r.num_new_tentative),
                              np.asarray(r.promoted_ids, dtype=np.int64), np.asarray(r.rejected_lines, dtype=np.int64),
-                             int(r.num_merged), int(r.num_pruned))
+                             int(r.num_merged), int(r.num_pruned),
+                             np.asarray(r.matched_z, dtype=np.float64).reshape(-1, 2),
+                             _symmetric_2x2(np.asarray(r.matched_R, dtype=np.float64).reshape(-1, 3)),
+                             np.asarray(r.merged_ids, dtype=np.int64).reshape(-1, 2))
 
     @property
     def pose(self) -> np.ndarray:
