@@ -38,6 +38,7 @@ TARGET_CPU_PERCENT_10HZ = 10.0
 # [s] a scan that arrives sooner than this after the previous one queues behind that one's step (the Intel log has
 # pairs 1 ms apart where carmen_to_bag made its backwards-running stamps monotonic); "idle arrivals" leave them out.
 IDLE_GAP_S = 0.05
+PROBE_GIL_SWITCH_INTERVAL = 0.0005  # [s]
 FAST_RATE = 1000.0  # rosbag play -r: far beyond what the player can keep up with = as fast as possible
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
@@ -240,6 +241,9 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     from ekf_rgbd_slam.rosprocess import RosMaster, init_test_node
+    # The probe's own threads (/scan, /tf, ~pose receivers) hand the GIL over every 0.5 ms instead of Python's 5 ms,
+    # so that its receive stamps do not add up to 5 ms of its own to the node's latency.
+    sys.setswitchinterval(PROBE_GIL_SWITCH_INTERVAL)
     master = RosMaster()
     results = {"targets": {"latency_p99_ms_max": TARGET_P99_MS, "cpu_percent_10hz_max": TARGET_CPU_PERCENT_10HZ},
                "definition": __doc__.split("\n\n", 2)[2].split("Writes")[0].strip(), "runs": {}}

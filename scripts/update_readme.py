@@ -11,15 +11,18 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 RESULTS = ROOT / "bench_results" / "results.md"
 
-PERFORMANCE_INTRO = """`make bench` (about 10 minutes) writes `bench_results/results.{{json,md,png}}` with the machine's description; every
+PERFORMANCE_INTRO = """`make bench` (about 20 minutes) writes `bench_results/results.{{json,md,png}}` with the machine's description; every
 figure is the median (min-max) of several runs, ratios are from the same run. Quoted from the last run on this
 2-core machine ({load}).
 
 Node latency is measured by a probe node: wall-clock time from receiving a scan to receiving the `~pose` of that
 scan. The target's case (>= 200 features) is `intel_1x_after_warmup`: the node maps the Intel log's first 750 s at
 20x, then gets the next 90 s at the log's own rate (see its `~processing_time` column for the pipeline's share; the
-rest is rospy overhead). `intel_20x` plays the whole log at 20x (27 scans/s), so scans queue behind the steps and
-some are dropped (queue size 1).
+rest is rospy: receiving, converting, publishing). The target is read on the scans that arrive >= 50 ms after the
+previous one. The log also has pairs of scans 1 ms apart (where `carmen_to_bag` made its backwards-running stamps
+monotonic); the second of a pair waits for the first one's step, which no real 1-2 Hz laser does to a node, so the
+p99 over all scans is given next to it. `intel_20x` plays the whole log at 20x (27 scans/s), so scans queue behind the
+steps and some are dropped (queue size 1).
 """
 
 

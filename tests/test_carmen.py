@@ -137,6 +137,22 @@ def test_bag_clock_monotonic_and_original_stamps_kept(small_log, small_bag):
     assert sum(mapping[s] != s for s in stamps) == summary.stamps_adjusted
 
 
+def test_estimate_restamped_to_the_original_stamps(small_log, small_bag, tmp_path):
+    """What score_intel does: a TUM estimate stamped with bag stamps goes back to each record's ipc_timestamp
+    (through a TUM file's 6 decimals); poses at stamps the bag does not know are left out."""
+    from ekf_rgbd_slam.trajectory import Trajectory2D, read_tum, write_tum
+    bag_path, _ = small_bag
+    with bagio.open_bag(str(bag_path)) as bag:
+        stamps = np.array([e.stamp_ns for e in bag.messages() if isinstance(e, bagio.ScanEvent)]) * 1e-9
+    poses = np.column_stack([np.arange(len(stamps)), np.zeros(len(stamps)), np.zeros(len(stamps))])
+    path = str(tmp_path / "est.tum")
+    write_tum(path, Trajectory2D(np.append(stamps, stamps[-1] + 5.0), np.vstack([poses, [[99.0, 0.0, 0.0]]])))
+    restamped = carmen.restamped_to_original(read_tum(path), str(bag_path))
+    ipc = [r.ipc_stamp_ns * 1e-9 for r in carmen.read_log(str(small_log)).records]
+    np.testing.assert_allclose(restamped.stamps, ipc, atol=1e-6)
+    np.testing.assert_array_equal(restamped.poses[:, 0], np.arange(len(stamps)))  # the extra pose is dropped
+
+
 def _expected_ranges(rec):
     r = np.asarray(rec.ranges, dtype=np.float32)
     r[np.asarray(rec.ranges) >= rec.max_range] = np.inf

@@ -70,6 +70,14 @@ def test_no_smooth_writes_no_smoothed_trajectory(office_bag, tmp_path):
     assert not os.path.exists(str(tmp_path / "trajectory_smoothed.tum"))
 
 
+def test_capped_trajectory_is_not_smoothed_and_says_so(office_bag, tmp_path, capsys):
+    config, _ = load_config({"output": {"path_max_poses": 50}}, KINECT)
+    result = offline.run_bag(office_bag, config, str(tmp_path), end=20.0, progress=False)
+    assert "trajectory_smoothed.tum" not in result["files"]
+    assert result["metrics"]["warnings"] == 1
+    assert "capped at output/path_max_poses = 50" in capsys.readouterr().err
+
+
 def _main(args, capsys):
     code = offline.main(args + ["--no-progress"])
     return code, capsys.readouterr().err

@@ -348,6 +348,17 @@ def original_stamps(bag_path, topic=IPC_STAMP_TOPIC):
     return bagio.time_references(bag_path, topic)
 
 
+def restamped_to_original(traj, bag_path):
+    """Trajectory2D `traj` (stamped with a converted bag's scan header stamps) with every stamp replaced by the
+    record's original ipc_timestamp [s], as relations and references of the log use; poses without one are left out.
+    Stamps are matched to the microsecond (TUM files carry 6 decimals)."""
+    mapping = {int(round(k * 1e-3)): v for k, v in original_stamps(bag_path).items()}
+    keys = np.round(traj.stamps * 1e6).astype(np.int64)
+    keep = np.array([k in mapping for k in keys], dtype=bool)
+    stamps = np.array([mapping[k] * 1e-9 for k in keys[keep]])
+    return Trajectory2D(stamps, traj.poses[keep])
+
+
 def odometry_trajectory(log):
     """The robot poses of the log's laser records, stamped with their ORIGINAL ipc_timestamp [s], in file order."""
     lasers = log.lasers

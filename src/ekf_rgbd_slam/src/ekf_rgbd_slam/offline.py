@@ -131,6 +131,9 @@ def run_bag(bag_path, config, out_dir, scan_topic="scan", odom_topic=None, start
             bag_path, scan_topic, len(warnings), warnings[0] if warnings else "none"))
     mapped = time.perf_counter()
     smoothed = pipeline.smoothed_trajectory() if smooth else None
+    if smooth and smoothed is None:
+        warn("no smoothed trajectory: the trajectory was capped at output/path_max_poses = %d poses of %d scans "
+             "(raise it to smooth the whole run)" % (config.output.path_max_poses, pipeline.processed_count))
     done = time.perf_counter()
     wall = done - wall0  # the real-time factor counts the smoothing too
     ground_truth = None

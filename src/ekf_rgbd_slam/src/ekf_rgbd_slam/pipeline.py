@@ -65,6 +65,7 @@ class SlamPipeline:
         self.odometry = collections.deque(maxlen=self.config.output.path_max_poses)
         self.step_seconds = collections.deque(maxlen=1000)
         self.match_log = MatchLog() if self.record_matches else None
+        self.pending_grid = None  # (pose, scan, mount) of a defer_grid step
 
     @property
     def pose(self):
@@ -75,8 +76,11 @@ class SlamPipeline:
         return self.grid is not None
 
     # -- the step ------------------------------------------------------------------------------------------------
-    def process_scan(self, scan, odom_pose, mount=IDENTITY_MOUNT):
-        """Process one scan given the odometry pose (odom -> base at scan.stamp) and the sensor mount."""
+    def process_scan(self, scan, odom_pose, mount=IDENTITY_MOUNT, defer_grid=False):
+        """Process one scan given the odometry pose (odom -> base at scan.stamp) and the sensor mount.
+
+        defer_grid: leave the scan's grid integration (when due) to integrate_pending_grid(), so that a caller can
+        publish the estimate first (the node); the result's seconds then leave it out."""
         odom_pose = np.asarray(odom_pose, dtype=float)
         if not np.all(np.isfinite(odom_pose)):
             raise ValueError("odometry pose is not finite: %s" % (odom_pose,))
@@ -118,9 +122,9 @@ class SlamPipeline:
 
         grid_updated = False
         if self._grid_due(scan.stamp, odom_pose):
-            self.grid.integrate_scan(pose, scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
-                                     scan.range_max, sensor_pose=(mount.x, mount.y, mount.theta),
-                                     upside_down=mount.upside_down)
+            self.pending_grid = (pose, scan, mount)
+            if not defer_grid:
+                self.integrate_pending_grid()
             self.last_grid_odom, self.last_grid_stamp = odom_pose, scan.stamp
             grid_updated = True
 
@@ -130,6 +134,16 @@ class SlamPipeline:
         seconds = time.perf_counter() - t0
         self.step_seconds.append(seconds)
         return StepResult("processed", pose, lines, observation, grid_updated, seconds)
+
+    def integrate_pending_grid(self):
+        """Integrate the scan a defer_grid step left for the grid, if any."""
+        if self.pending_grid is None:
+            return
+        pose, scan, mount = self.pending_grid
+        self.pending_grid = None
+        self.grid.integrate_scan(pose, scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
+                                 scan.range_max, sensor_pose=(mount.x, mount.y, mount.theta),
+                                 upside_down=mount.upside_down)
 
     def _grid_due(self, stamp, odom_pose):
         """GMapping's rule: integrate after linearUpdate [m] or angularUpdate [rad] of motion, or temporalUpdate [s]."""
@@ -157,6 +171,7 @@ class SlamPipeline:
     # -- outputs ---------------------------------------------------------------------------------------------------
     def occupancy(self):
         """(data int8 row-major, GridInfo) or None before the first scan."""
+        self.integrate_pending_grid()
         if self.grid is None:
             return None
         return self.grid.to_ros_data(), self.grid.info
