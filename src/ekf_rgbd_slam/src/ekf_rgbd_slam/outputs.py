@@ -44,7 +44,7 @@ def accuracy_metrics(estimate, odometry, ground_truth):
     return out
 
 
-def plot_run(path, occupancy, features, estimate, odometry, ground_truth, title):
+def plot_run(path, occupancy, features, estimate, odometry, ground_truth, title, smoothed=None):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -65,6 +65,9 @@ def plot_run(path, occupancy, features, estimate, odometry, ground_truth, title)
         ax.plot(ground_truth.poses[:, 0], ground_truth.poses[:, 1], color="tab:green", lw=1.2, label="ground truth")
     ax.plot(odometry.poses[:, 0], odometry.poses[:, 1], color="tab:orange", lw=1.0, ls="--", label="odometry")
     ax.plot(estimate.poses[:, 0], estimate.poses[:, 1], color="tab:red", lw=1.2, label="EKF estimate")
+    if smoothed is not None:
+        ax.plot(smoothed.poses[:, 0], smoothed.poses[:, 1], color="tab:purple", lw=0.8,
+                label="smoothed (against the final map)")
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -124,7 +127,8 @@ def write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, me
             write_tum(os.path.join(staging, "trajectory_ground_truth.tum"), ground_truth)
             names.append("trajectory_ground_truth.tum")
         slam.save(os.path.join(staging, "filter.ekf.npz"))
-        plot_run(os.path.join(staging, "map.png"), occupancy, features, estimate, odometry, ground_truth, title)
+        plot_run(os.path.join(staging, "map.png"), occupancy, features, estimate, odometry, ground_truth, title,
+                 smoothed)
         with open(os.path.join(staging, "metrics.json"), "w") as f:
             json.dump(metrics, f, indent=2, sort_keys=True)
         names += ["filter.ekf.npz", "map.png", "metrics.json"]
