@@ -25,6 +25,8 @@ log "depth image -> scan (scripts/bench_depth.py)"
 python3 scripts/bench_depth.py
 log "offline runner, step vs features, memory (scripts/bench_pipeline.py)"
 python3 scripts/bench_pipeline.py --sim-bag "$tmp/sim10.bag" --intel-bag "$tmp/intel.bag" --runs 3 --hours 2
+log "pipeline step back to back vs after idling (scripts/bench_idle.py)"
+python3 scripts/bench_idle.py --intel-bag "$tmp/intel.bag"
 log "node latency and CPU through a roscore (scripts/bench_node.py)"
 python3 scripts/bench_node.py --bag10 "$tmp/sim10.bag" --bag30 "$tmp/sim30.bag" --intel-bag "$tmp/intel.bag" \
   --intel-rate 20 --intel-features bench_results/pipeline.json --repeats 3

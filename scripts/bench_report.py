@@ -2,7 +2,7 @@
 """Merge the benchmark JSONs of one `make bench` run into bench_results/results.json, results.md and results.png.
 
 Inputs (bench_results/): lines.json (bench_lines.py), ekf.json (bench_ekf.py), depth.json (bench_depth.py),
-pipeline.json (bench_pipeline.py), node.json (bench_node.py). Adds the machine's description and every target
+pipeline.json (bench_pipeline.py), idle.json (bench_idle.py), node.json (bench_node.py). Adds the machine's description and every target
 next to its measured value with pass/fail. Run from the repo root after `source scripts/env.sh`.
 """
 import json
@@ -161,6 +161,16 @@ def markdown(result):
                 mem["rss_first_scan_mb"], mem["rss_peak_mb"], mem["rss_growth_mb"], mem["grid_growth_to_peak_mb"],
                 mem["rss_growth_beyond_grid_mb"], mem["max_features_seen"], mem["max_features"],
                 mem["covariance_mb_at_max_features_seen"], mem["trajectory_poses_at_end"], mem["path_max_poses"])]
+    if r.get("idle"):
+        i = r["idle"]
+        md += ["", "## Pipeline step after idling (bench_idle, Intel log, %d features, %d scans)" % (
+            i["features"], i["scans"]), "",
+            "The same steps from the same filter state: back to back as in the offline runner, after %.1f s of "
+            "sleep each as at a laser's 1-2 Hz, and after writing 64 MB (caches cleared, no sleep)." % i["idle_s"], "",
+            "| case | median ms | p99 ms | median / back to back | p99 / back to back |", "|---|---|---|---|---|"]
+        for name, c in i["cases"].items():
+            md.append("| %s | %.3f | %.3f | %.2f | %.2f |" % (name.replace("_", " "), c["median_ms"], c["p99_ms"],
+                                                             c["median_ratio"], c["p99_ratio"]))
     if r.get("depth"):
         d = r["depth"]
         md += ["", "Depth 640x480 -> scan (bench_depth): C++ %.3f ms median, NumPy %.1fx slower; grid integrate "
@@ -228,9 +238,10 @@ def plot(result, path):
 
 
 def main():
-    lines, ekf, depth, pipeline, node = (load(n) for n in ("lines.json", "ekf.json", "depth.json", "pipeline.json",
-                                                          "node.json"))
-    result = {"machine": machine(), "lines": lines, "ekf": ekf, "depth": depth, "pipeline": pipeline, "node": node}
+    lines, ekf, depth, pipeline, idle, node = (load(n) for n in ("lines.json", "ekf.json", "depth.json",
+                                                                "pipeline.json", "idle.json", "node.json"))
+    result = {"machine": machine(), "lines": lines, "ekf": ekf, "depth": depth, "pipeline": pipeline, "idle": idle,
+              "node": node}
     result["targets"] = targets(lines, ekf, pipeline, node)
     if pipeline:  # the per-scan series stay in pipeline.json
         pipeline["step_vs_features"].pop("per_scan", None)

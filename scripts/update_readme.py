@@ -22,7 +22,9 @@ rest is rospy: receiving, converting, publishing). The target is read on the sca
 previous one. The log also has pairs of scans 1 ms apart (where `carmen_to_bag` made its backwards-running stamps
 monotonic); the second of a pair waits for the first one's step, which no real 1-2 Hz laser does to a node, so the
 p99 over all scans is given next to it. `intel_20x` plays the whole log at 20x (27 scans/s), so scans queue behind the
-steps and some are dropped (queue size 1).
+steps and some are dropped (queue size 1). At 1x the node's pipeline step takes 2-3x what the offline runner's does
+at the same map size: on this virtual machine a step after 0.5 s of sleep runs 3x slower than back to back, and
+clearing the caches explains only 1.4x of it ("Pipeline step after idling" below).
 """
 
 
@@ -37,7 +39,8 @@ def performance():
     load = re.search(r"^Load average.*$", text, flags=re.M)
     load = load.group(0).rstrip(".") if load else "load not recorded"
     parts = [PERFORMANCE_INTRO.format(load=load[0].lower() + load[1:])]
-    for title in ("Targets", "Line extraction", "EKF scan step", "Node,", "Offline runner", "Memory"):
+    for title in ("Targets", "Line extraction", "EKF scan step", "Node,", "Pipeline step after idling", "Offline runner",
+                  "Memory"):
         parts.append(section(text, title))
     parts.append("![benchmarks](bench_results/results.png)\n")
     return "\n".join(p.rstrip() + "\n" for p in parts if p)
