@@ -201,6 +201,10 @@ def _try_pid(master):
         return None
 
 
+def median_min_max(values):
+    return {"median": float(np.median(values)), "min": float(min(values)), "max": float(max(values))}
+
+
 def combine(runs):
     """Median (min-max) over repeated runs of each run's median and p99 latency, CPU and processed fraction."""
     out = {"runs": len(runs)}
@@ -208,11 +212,9 @@ def combine(runs):
         for stat in ("median_ms", "p99_ms"):
             values = [r[key][stat] for r in runs if r[key]]
             if values:
-                out["%s_%s" % (key, stat)] = {"median": float(np.median(values)), "min": float(min(values)),
-                                              "max": float(max(values))}
+                out["%s_%s" % (key, stat)] = median_min_max(values)
     for key in ("cpu_percent_one_core", "processed_fraction", "scan_rate_hz", "wall_s"):
-        values = [r[key] for r in runs if r[key] is not None]
-        out[key] = {"median": float(np.median(values)), "min": float(min(values)), "max": float(max(values))}
+        out[key] = median_min_max([r[key] for r in runs if r[key] is not None])
     return out
 
 
@@ -307,12 +309,13 @@ def combine_200(per_run):
     per_run = [r for r in per_run if r and r.get("idle_arrivals")]
     if not per_run:
         return None
-    stat = lambda values: {"median": float(np.median(values)), "min": float(min(values)), "max": float(max(values))}
+    idle = [r["idle_arrivals"] for r in per_run]
     return {"runs": len(per_run), "n": int(np.median([r["n"] for r in per_run])),
-            "n_idle": int(np.median([r["idle_arrivals"]["n"] for r in per_run])),
-            "median_ms": stat([r["median_ms"] for r in per_run]), "p99_ms": stat([r["p99_ms"] for r in per_run]),
-            "idle_median_ms": stat([r["idle_arrivals"]["median_ms"] for r in per_run]),
-            "idle_p99_ms": stat([r["idle_arrivals"]["p99_ms"] for r in per_run]), "per_run": per_run}
+            "n_idle": int(np.median([r["n"] for r in idle])),
+            "median_ms": median_min_max([r["median_ms"] for r in per_run]),
+            "p99_ms": median_min_max([r["p99_ms"] for r in per_run]),
+            "idle_median_ms": median_min_max([r["median_ms"] for r in idle]),
+            "idle_p99_ms": median_min_max([r["p99_ms"] for r in idle]), "per_run": per_run}
 
 
 def targets_line(results):

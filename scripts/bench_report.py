@@ -2,8 +2,8 @@
 """Merge the benchmark JSONs of one `make bench` run into bench_results/results.json, results.md and results.png.
 
 Inputs (bench_results/): lines.json (bench_lines.py), ekf.json (bench_ekf.py), depth.json (bench_depth.py),
-pipeline.json (bench_pipeline.py), idle.json (bench_idle.py), node.json (bench_node.py). Adds the machine's description and every target
-next to its measured value with pass/fail. Run from the repo root after `source scripts/env.sh`.
+pipeline.json (bench_pipeline.py), idle.json (bench_idle.py), node.json (bench_node.py). Adds the machine's
+description and every target next to its measured value with pass/fail. Run from the repo root after `source scripts/env.sh`.
 """
 import json
 import os
@@ -133,14 +133,11 @@ def markdown(result):
                 mmm(c["processing_time_p99_ms"]), mmm(c["cpu_percent_one_core"], "%.1f"),
                 100 * c["processed_fraction"]["median"]))
             w = c.get("with_200_features")
-            if w and "idle_p99_ms" in w:
+            if w:
                 md.append("| %s, scans with >= 200 features | | %s | %s | | | | %d scans |" % (
                     name, mmm(w["median_ms"]), mmm(w["p99_ms"]), w["n"]))
                 md.append("| %s, same, arriving >= 50 ms after the previous scan | | %s | %s | | | | %d scans |" % (
                     name, mmm(w["idle_median_ms"]), mmm(w["idle_p99_ms"]), w["n_idle"]))
-            elif w:
-                md.append("| %s, scans with >= 200 features | | %.2f | %.2f | | | | %d scans |" % (
-                    name, w["median_ms"], w["p99_ms"], w["n"]))
     if r.get("pipeline"):
         p = r["pipeline"]
         md += ["", "## Offline runner (`python3 -m ekf_rgbd_slam.offline`)", "",

@@ -50,18 +50,9 @@ def run_one(job):
     return name, out
 
 
-def nested(key, value):
-    params = {}
-    node = params
-    parts = key.split(".")
-    for part in parts[:-1]:
-        node = node.setdefault(part, {})
-    node[parts[-1]] = value
-    return params
-
-
 def main(argv=None):
     from tqdm import tqdm
+    from ekf_rgbd_slam.config import set_dotted
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--bag", help="the Intel log converted by carmen_to_bag (default: converted here)")
     parser.add_argument("--log", default=str(DATA / "carmen" / "intel-lab.openloop.log"))
@@ -77,7 +68,7 @@ def main(argv=None):
             subprocess.run([sys.executable, str(REPO / "scripts" / "carmen_to_bag"), args.log, bag], check=True,
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         jobs = [("sick_lms.yaml", {}, bag, args.relations, args.config)]
-        jobs += [("%s = %g" % (key, value), nested(key, value), bag, args.relations, args.config)
+        jobs += [("%s = %g" % (key, value), set_dotted({}, key, value), bag, args.relations, args.config)
                  for key, values in VARIATIONS for value in values]
         with multiprocessing.Pool(args.jobs) as pool:
             results = dict(tqdm(pool.imap(run_one, jobs), total=len(jobs), unit="run", desc="intel sensitivity"))

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from ekf_rgbd_slam import smoothing
+from ekf_rgbd_slam.scoring import wrap_angle
 from slam_core.ekf import EkfConfig, measurement_model
 from slam_core.geometry import between, compose
 
@@ -21,7 +22,7 @@ def numeric_jacobian(f, x, eps=1e-6):
         d = np.zeros_like(x)
         d[i] = eps
         diff = np.asarray(f(x + d)) - np.asarray(f(x - d))
-        diff[-1] = smoothing._wrap(diff[-1]) if len(diff) == 3 else diff[-1]
+        diff[-1] = wrap_angle(diff[-1]) if len(diff) == 3 else diff[-1]
         cols.append(diff / (2 * eps))
     return np.stack(cols, axis=1)
 
@@ -46,11 +47,11 @@ def test_line_residual_matches_the_filter_model_and_its_jacobian(through):
         h = np.asarray(measurement_model(x, m)[0])
         z = h + rng.normal(0, 0.01, 2)
         if through:  # the same line with the opposite normal (a line through, or close to, the robot)
-            z = np.array([-z[0], smoothing._wrap(z[1] + math.pi)])
+            z = np.array([-z[0], wrap_angle(z[1] + math.pi)])
         r, J, J_m = smoothing._line_residuals(x[None], m[None], z[None])
-        expected = np.array([z[0] - h[0], smoothing._wrap(z[1] - h[1])])
+        expected = np.array([z[0] - h[0], wrap_angle(z[1] - h[1])])
         if through:
-            expected = np.array([z[0] + h[0], smoothing._wrap(z[1] - h[1] - math.pi)])
+            expected = np.array([z[0] + h[0], wrap_angle(z[1] - h[1] - math.pi)])
         np.testing.assert_allclose(r[0], expected, atol=1e-9)
 
         def residual(v):
@@ -110,7 +111,7 @@ def test_smoothing_pulls_a_drifting_trajectory_onto_the_map():
     result = smoothing.smooth_trajectory(odometry, log, features, config)
     assert position_rmse(odometry, truth) > 0.2  # the drift is real
     assert position_rmse(result.poses, truth) < 0.03, position_rmse(result.poses, truth)
-    heading = np.abs(smoothing._wrap(result.poses[:, 2] - truth[:, 2]))
+    heading = np.abs(wrap_angle(result.poses[:, 2] - truth[:, 2]))
     assert np.degrees(heading).max() < 2.0
     assert result.cost_final < 0.1 * result.cost_initial
     assert result.matches_used == 4 * len(truth)

@@ -203,21 +203,6 @@ bool EkfSlam::predicted_visible(const Feature& f, const ViewCone& view) const {
   const double c = std::cos(x_(2)), s = std::sin(x_(2));
   const bool with_scan = !view.ranges.empty() && view.beam_angle_increment != 0.0;
   const int num_beams = static_cast<int>(view.ranges.size());
-  // Cheap exits that the per-sample tests below would reach anyway: the whole segment out of range (the nearest
-  // point of a segment is an endpoint or the foot of the perpendicular), or behind the sensor with a cone of at most
-  // 180 deg (a half-plane holds the whole segment when it holds both endpoints).
-  {
-    auto sensor_frame = [&](const Eigen::Vector2d& p) {
-      const Eigen::Vector2d d = p - x_.head<2>();
-      return Eigen::Vector2d(c * d(0) + s * d(1) - view.origin_x, -s * d(0) + c * d(1) - view.origin_y);
-    };
-    const Eigen::Vector2d a = sensor_frame(f.end0), b = sensor_frame(f.end1);
-    const Eigen::Vector2d ab = b - a;
-    const double t = ab.squaredNorm() > 0.0 ? std::min(1.0, std::max(0.0, -a.dot(ab) / ab.squaredNorm())) : 0.0;
-    if ((a + t * ab).norm() > view.max_range) return false;
-    const Eigen::Vector2d facing(std::cos(view.heading), std::sin(view.heading));
-    if (view.half_fov <= 0.5 * kPi && a.dot(facing) < 0.0 && b.dot(facing) < 0.0) return false;
-  }
   // Samples about every 10 cm along the extent (2 to 33).
   const int samples = std::min(33, std::max(2, static_cast<int>(std::ceil((f.end1 - f.end0).norm() / 0.1)) + 1));
   int through = 0, hit = 0;
@@ -252,8 +237,6 @@ int EkfSlam::index_of(std::int64_t id) const {
 
 int EkfSlam::merge_features(const std::vector<std::int64_t>& touched, std::vector<std::int64_t>* merged_ids) {
   int merged = 0;
-  // Standard deviations of every feature parameter, contiguous: the first test of a pair reads no P off-diagonal.
-  Eigen::VectorXd sigma = P_.diagonal().cwiseMax(0.0).cwiseSqrt();
   for (std::int64_t id : touched) {
     int i = index_of(id);
     for (int j = 0; i >= 0 && j < num_features(); ++j) {
@@ -264,9 +247,6 @@ int EkfSlam::merge_features(const std::vector<std::int64_t>& touched, std::vecto
       const bool flip = std::abs(wrap_angle(mi(1) - mj(1))) > 0.5 * kPi;
       const Eigen::Vector2d d = flip ? Eigen::Vector2d(mi(0) + mj(0), wrap_angle(mi(1) - mj(1) - kPi))
                                      : Eigen::Vector2d(mi(0) - mj(0), wrap_angle(mi(1) - mj(1)));
-      // S_kk <= (sigma_i + sigma_j)^2 (Cauchy-Schwarz): pairs failing the test below with that bound fail it anyway.
-      const double b0 = sigma(ri) + sigma(rj), b1 = sigma(ri + 1) + sigma(rj + 1);
-      if (d(0) * d(0) > merge_gate_ * b0 * b0 + 1e-12 || d(1) * d(1) > merge_gate_ * b1 * b1 + 1e-12) continue;
       // Cheap necessary condition first: D^2 >= d_k^2 / S_kk for each component.
       const double sgn = flip ? 1.0 : -1.0;
       const double S00 = P_(ri, ri) + P_(rj, rj) + 2.0 * sgn * P_(ri, rj);
@@ -299,7 +279,6 @@ int EkfSlam::merge_features(const std::vector<std::int64_t>& touched, std::vecto
       fi.hits += features_[j].hits;
       merged_ids->insert(merged_ids->end(), {features_[j].id, fi.id});
       remove_features({j});
-      sigma = P_.diagonal().cwiseMax(0.0).cwiseSqrt();
       ++merged;
       i = index_of(id);
       j = -1;  // indices shifted: rescan

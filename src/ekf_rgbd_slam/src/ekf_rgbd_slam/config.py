@@ -125,6 +125,16 @@ def load_config(params=None, yaml_path=None):
     return typed_config.from_dict(SlamConfig, typed_config.merge(data, params)), ignored
 
 
+def set_dotted(params, key, value):
+    """params["a"]["b"] = value for key "a.b" (the nested form load_config takes); returns params."""
+    node = params
+    parts = key.split(".")
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+    node[parts[-1]] = value
+    return params
+
+
 def config_dir():
     """The shipped config folder (src/ekf_rgbd_slam/config)."""
     return os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "config")

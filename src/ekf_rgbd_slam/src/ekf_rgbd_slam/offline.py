@@ -169,15 +169,11 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     import yaml
-    from ekf_rgbd_slam.config import config_dir
+    from ekf_rgbd_slam.config import config_dir, set_dotted
     params = {}
     for item in args.param:
         key, _, value = item.partition("=")
-        node = params
-        parts = key.split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = yaml.safe_load(value)
+        set_dotted(params, key, yaml.safe_load(value))
     for key, value in (("base_frame", args.base_frame), ("odom_frame", args.odom_frame)):
         if value:
             params[key] = value

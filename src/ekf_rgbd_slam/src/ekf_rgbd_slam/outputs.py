@@ -30,10 +30,14 @@ def line_map_dict(features):
         for i, r, a, c, e in zip(features.ids, features.rho, features.alpha, features.covariance, features.extents)]}
 
 
-def accuracy_metrics(estimate, odometry, ground_truth):
-    """ATE RMSE [m] of the estimate and of odometry against ground truth (SE(2)-aligned, evo)."""
+def accuracy_metrics(estimate, odometry, ground_truth, smoothed=None):
+    """ATE RMSE [m] of the estimate, of odometry and of the smoothed trajectory (when given) against ground truth
+    (SE(2)-aligned, evo)."""
     out = {}
-    for name, traj in (("estimate", estimate), ("odometry", odometry)):
+    named = [("estimate", estimate), ("odometry", odometry)]
+    if smoothed is not None:
+        named.append(("smoothed", smoothed))
+    for name, traj in named:
         score = scoring.ate(ground_truth, traj, align="se2", max_dt=0.02)
         out["ate_rmse_%s" % name] = score.rmse
         out["ate_max_%s" % name] = score.max
@@ -82,13 +86,14 @@ def write_run(out_dir, pipeline, metrics, ground_truth=None, title="ekf_rgbd_sla
     """The result folder of an in-process SlamPipeline run (offline runner); smoothed: what
     pipeline.smoothed_trajectory() returned, or None."""
     metrics = dict(metrics, scans_processed=pipeline.processed_count, mean_step_ms=1e3 * pipeline.mean_step_seconds())
+    smoothed_trajectory = None
     if smoothed is not None:
         poses, result = smoothed
-        smoothed = trajectory_of(poses)
+        smoothed_trajectory = trajectory_of(poses)
         metrics.update({"smoothing_iterations": result.iterations, "smoothing_matches_used": result.matches_used,
                         "smoothing_matches_downweighted": result.matches_downweighted})
     return write_results(out_dir, pipeline.occupancy(), pipeline.slam, trajectory_of(pipeline.trajectory),
-                         trajectory_of(pipeline.odometry), ground_truth, metrics, title, smoothed)
+                         trajectory_of(pipeline.odometry), ground_truth, metrics, title, smoothed_trajectory)
 
 
 def write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, metrics, title, smoothed=None):
@@ -100,11 +105,7 @@ def write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, me
     metrics.update({"features": int(slam.num_features), "tentative_features": int(slam.num_tentative),
                     "final_entropy": float(slam.entropy)})
     if ground_truth is not None and len(ground_truth) >= 3 and len(estimate) >= 3:
-        metrics.update(accuracy_metrics(estimate, odometry, ground_truth))
-        if smoothed is not None and len(smoothed) >= 3:
-            score = scoring.ate(ground_truth, smoothed, align="se2", max_dt=0.02)
-            metrics.update({"ate_rmse_smoothed": score.rmse, "ate_max_smoothed": score.max,
-                            "ate_matched_smoothed": score.matched})
+        metrics.update(accuracy_metrics(estimate, odometry, ground_truth, smoothed))
 
     os.makedirs(out_dir, exist_ok=True)
     staging = tempfile.mkdtemp(prefix=".staging-", dir=out_dir)

@@ -21,6 +21,8 @@ from scipy.linalg import solveh_banded
 
 from slam_core.ekf import motion_noise
 
+from ekf_rgbd_slam.scoring import relative_pose, wrap_angle
+
 HUBER_K = math.sqrt(5.991)  # [Mahalanobis] lines beyond the 95 % chi^2 (2 dof) radius are down-weighted
 ODOMETRY_VAR_FLOOR = np.array([1e-6, 1e-6, 1e-6])  # [m^2, m^2, rad^2] standing still is not infinitely certain
 FIRST_POSE_VAR = np.array([1e-6, 1e-6, 1e-6])  # [m^2, m^2, rad^2] prior on the first pose at its filtered value
@@ -58,6 +60,18 @@ class MatchLog:
         return feature_id
 
 
+class _Linearization(NamedTuple):
+    e: np.ndarray  # (T-1, 3) odometry residuals, with A, B (T-1, 3, 3) their Jacobians by x[k-1] and x[k]
+    A: np.ndarray
+    B: np.ndarray
+    r: np.ndarray  # (n, 2) line residuals, J (n, 2, 3) by their pose, Wh (n, 2, 2) Huber-weighted information
+    J: np.ndarray
+    Wh: np.ndarray
+    d: np.ndarray  # (n,) Mahalanobis distance of each line residual
+    p0: np.ndarray  # (3,) first pose minus its prior
+    cost: float
+
+
 class SmoothingResult(NamedTuple):
     poses: np.ndarray  # (T, 3) x, y, theta
     iterations: int
@@ -67,15 +81,11 @@ class SmoothingResult(NamedTuple):
     cost_final: float
 
 
-def _wrap(a):
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
-
-
 def _between_and_jacobians(a, b):
     """e = between(a, b) for pose arrays (n, 3), with de/da and de/db (n, 3, 3)."""
     c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
     dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
-    e = np.stack([c * dx + s * dy, -s * dx + c * dy, _wrap(b[:, 2] - a[:, 2])], axis=1)
+    e = relative_pose(a, b)
     n = len(a)
     A = np.zeros((n, 3, 3))
     A[:, 0, 0], A[:, 0, 1], A[:, 0, 2] = -c, -s, -s * dx + c * dy
@@ -91,19 +101,19 @@ def _line_residuals(x, m, z):
     and dh/dm (n, 2, 2); the same opposite-normal conventions as the filter (h with rho >= 0; a residual angle beyond
     90 deg compares with the opposite normal)."""
     c, s = np.cos(m[:, 1]), np.sin(m[:, 1])
-    h = np.stack([m[:, 0] - x[:, 0] * c - x[:, 1] * s, _wrap(m[:, 1] - x[:, 2])], axis=1)
+    h = np.stack([m[:, 0] - x[:, 0] * c - x[:, 1] * s, wrap_angle(m[:, 1] - x[:, 2])], axis=1)
     n = len(x)
     J_x = np.zeros((n, 2, 3))  # dh/dx
     J_x[:, 0, 0], J_x[:, 0, 1], J_x[:, 1, 2] = -c, -s, -1.0
     J_m = np.zeros((n, 2, 2))
     J_m[:, 0, 0], J_m[:, 0, 1], J_m[:, 1, 1] = 1.0, x[:, 0] * s - x[:, 1] * c, 1.0
     behind = h[:, 0] < 0.0
-    h[behind] = np.stack([-h[behind, 0], _wrap(h[behind, 1] + np.pi)], axis=1)
+    h[behind] = np.stack([-h[behind, 0], wrap_angle(h[behind, 1] + np.pi)], axis=1)
     J_x[behind, 0] *= -1.0
     J_m[behind, 0] *= -1.0
-    r = np.stack([z[:, 0] - h[:, 0], _wrap(z[:, 1] - h[:, 1])], axis=1)
+    r = np.stack([z[:, 0] - h[:, 0], wrap_angle(z[:, 1] - h[:, 1])], axis=1)
     through = np.abs(r[:, 1]) > 0.5 * np.pi
-    r[through] = np.stack([z[through, 0] + h[through, 0], _wrap(z[through, 1] - h[through, 1] - np.pi)], axis=1)
+    r[through] = np.stack([z[through, 0] + h[through, 0], wrap_angle(z[through, 1] - h[through, 1] - np.pi)], axis=1)
     J_x[through, 0] *= -1.0
     J_m[through, 0] *= -1.0
     return r, -J_x, J_m
@@ -150,7 +160,7 @@ def smooth_trajectory(poses, log, features, ekf_config, max_iterations=10, toler
     def linearize(x):
         e, A, B = _between_and_jacobians(x[:-1], x[1:])
         e = e - u
-        e[:, 2] = _wrap(e[:, 2])
+        e[:, 2] = wrap_angle(e[:, 2])
         r, J, J_m = _line_residuals(x[k_obs], m, z)
         S = R + J_m @ P_m @ np.transpose(J_m, (0, 2, 1))
         W = np.linalg.inv(S)
@@ -159,11 +169,12 @@ def smooth_trajectory(poses, log, features, ekf_config, max_iterations=10, toler
         huber = np.where(d > HUBER_K, HUBER_K / np.maximum(d, 1e-12), 1.0)
         cost = 0.5 * np.einsum("ni,nij,nj->", e, omega_odo, e) + np.sum(
             np.where(d > HUBER_K, HUBER_K * d - 0.5 * HUBER_K ** 2, 0.5 * d2))
-        p0 = np.array([x[0, 0] - x0[0], x[0, 1] - x0[1], _wrap(x[0, 2] - x0[2])])
+        p0 = np.array([x[0, 0] - x0[0], x[0, 1] - x0[1], wrap_angle(x[0, 2] - x0[2])])
         cost += 0.5 * float(np.sum(p0 ** 2 / FIRST_POSE_VAR))
-        return e, A, B, r, J, W * huber[:, None, None], d, cost, p0
+        return _Linearization(e, A, B, r, J, W * huber[:, None, None], d, p0, cost)
 
-    def normal_equations(e, A, B, r, J, Wh, p0):
+    def normal_equations(lin):
+        e, A, B, r, J, Wh, _, p0, _ = lin
         diag = np.zeros((T, 3, 3))
         grad = np.zeros((T, 3))
         At_O = np.transpose(A, (0, 2, 1)) @ omega_odo
@@ -180,26 +191,24 @@ def smooth_trajectory(poses, log, features, ekf_config, max_iterations=10, toler
         grad[0] += p0 / FIRST_POSE_VAR
         return diag, upper, grad
 
-    state = linearize(x)
-    cost_initial = cost = state[7]
+    lin = linearize(x)
+    cost_initial = lin.cost
     iterations = 0
     for iterations in range(1, max_iterations + 1):
-        e, A, B, r, J, Wh, d, cost, p0 = state
-        diag, upper, grad = normal_equations(e, A, B, r, J, Wh, p0)
+        diag, upper, grad = normal_equations(lin)
         delta = -solveh_banded(_to_band(diag, upper), grad.ravel()).reshape(T, 3)
         step = 1.0
         while True:  # halve the step until the cost does not grow (Gauss-Newton with a simple line search)
             trial = x + step * delta
-            trial[:, 2] = _wrap(trial[:, 2])
-            trial_state = linearize(trial)
-            if trial_state[7] <= cost or step < 1e-3:
+            trial[:, 2] = wrap_angle(trial[:, 2])
+            trial_lin = linearize(trial)
+            if trial_lin.cost <= lin.cost or step < 1e-3:
                 break
             step *= 0.5
-        if trial_state[7] > cost:
+        if trial_lin.cost > lin.cost:
             break
-        x, state = trial, trial_state
+        x, lin = trial, trial_lin
         if np.max(np.abs(step * delta)) < tolerance:
             break
-    d = state[6]
-    return SmoothingResult(x, iterations, int(len(k_obs)), float(np.mean(d > HUBER_K)) if len(d) else 0.0,
-                           float(cost_initial), float(state[7]))
+    return SmoothingResult(x, iterations, int(len(k_obs)), float(np.mean(lin.d > HUBER_K)) if len(lin.d) else 0.0,
+                           float(cost_initial), float(lin.cost))

@@ -19,6 +19,8 @@ from typing import Tuple
 
 import numpy as np
 
+from ekf_rgbd_slam.scoring import wrap_angle
+
 
 @dataclasses.dataclass(frozen=True)
 class SensorConfig:
@@ -62,10 +64,6 @@ class Scan:
     frame_id: str
 
 
-def _wrap(a):
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
-
-
 def cast_rays(origin, angles, segments, max_range=math.inf):
     """Range [m] along each world-frame angle from origin (x, y) to the nearest segment; inf when none is hit
     within max_range. segments: (N, 4) [x0, y0, x1, y1]."""
@@ -87,8 +85,8 @@ def cast_rays(origin, angles, segments, max_range=math.inf):
     if fov_half < 0.5 * math.pi:
         # narrow fan (a depth camera): cull segments whose bearing interval misses it
         b0 = np.arctan2(py, px)
-        d = _wrap(np.arctan2(py + sy, px + sx) - b0)
-        keep &= np.abs(_wrap(b0 + 0.5 * d - fov_mid)) <= 0.5 * np.abs(d) + fov_half + 1e-9
+        d = wrap_angle(np.arctan2(py + sy, px + sx) - b0)
+        keep &= np.abs(wrap_angle(b0 + 0.5 * d - fov_mid)) <= 0.5 * np.abs(d) + fov_half + 1e-9
     px, py, sx, sy = px[keep], py[keep], sx[keep], sy[keep]
     if px.size == 0:
         return out
