@@ -406,3 +406,125 @@ def test_reset():
     slam.reset((1.0, 2.0, 4.0))
     np.testing.assert_allclose(slam.pose, [1.0, 2.0, wrap(4.0)])
     assert slam.num_features == 0 and slam.state.shape == (3,)
+
+
+def noisy_walls(walls, pose, rng, sigma=0.01):
+    """Robot-frame lines of map walls (rho, alpha) seen from pose (x = y = 0), 10 m long, with noise."""
+    obs = []
+    for rho, alpha in walls:
+        a = wrap(alpha - pose[2])
+        r = rho + sigma * rng.standard_normal()
+        a = wrap(a + sigma * rng.standard_normal())
+        obs.append((r, a, [[r * math.cos(a) + 5 * math.sin(a), r * math.sin(a) - 5 * math.cos(a)],
+                           [r * math.cos(a) - 5 * math.sin(a), r * math.sin(a) + 5 * math.cos(a)]]))
+    return lines(obs)
+
+
+def test_observe_in_two_halves_is_observe():
+    """observe_begin + observe_end leave the filter bit for bit where observe does, through pruning, merging and
+    features whose rho the update flips through 0; in between, pose and pose_covariance are the posterior."""
+    config = EkfConfig(min_observations=2, prune_miss_limit=3, initial_sigma_xy=0.05)
+    whole, halves = EkfSlam(config), EkfSlam(config)
+    view = ViewCone(0.0, 0.0, 0.0, math.pi, 10.0)
+    rng = np.random.default_rng(3)
+    walls = [(3.0, 0.0), (2.0, math.pi / 2), (0.004, 2.0), (2.5, math.pi)]  # the third passes through the robot
+    pose, flips, merged, pruned = np.zeros(3), 0, 0, 0
+    for k in range(300):
+        if k:
+            for slam in (whole, halves):
+                slam.predict([0.0, 0.0, 0.02])
+            pose[2] = wrap(pose[2] + 0.02)
+        seen = walls if k % 50 < 40 else walls[:2]  # the others go missing for a while: pruned, added again
+        if k == 150:  # a second, uncorrelated copy of a wall 2 cm away (a missed loop closure): merged
+            snap = whole.get_snapshot()
+            n = snap["covariance"].shape[0]
+            P = np.zeros((n + 2, n + 2))
+            P[:n, :n], P[n:, n:] = snap["covariance"], snap["covariance"][3:5, 3:5]
+            snap.update(state=np.concatenate([snap["state"], snap["state"][3:5] + [0.02, 0.0]]), covariance=P,
+                        feature_ids=np.append(snap["feature_ids"], snap["next_id"]),
+                        feature_extents=np.vstack([snap["feature_extents"], snap["feature_extents"][:1]]),
+                        feature_hits=np.append(snap["feature_hits"], 1),
+                        feature_misses=np.append(snap["feature_misses"], 0), next_id=snap["next_id"] + 1)
+            for slam in (whole, halves):
+                slam.set_snapshot(snap)
+        obs = noisy_walls(seen, pose, rng)
+        r_whole = whole.observe(obs, view=view)
+        before = halves.features() if halves.num_features else None
+        halves.observe_begin(obs)
+        pose, pose_covariance = halves.pose, halves.pose_covariance
+        r_halves = halves.observe_end(view=view)
+        merged += r_halves.num_merged
+        pruned += r_halves.num_pruned
+        if not r_halves.num_merged:  # a merge moves the pose a little more
+            np.testing.assert_array_equal(pose, whole.pose)
+            np.testing.assert_allclose(pose_covariance, halves.pose_covariance, rtol=1e-9, atol=1e-15)
+        for a, b in zip(r_whole, r_halves):
+            np.testing.assert_array_equal(a, b)
+        after = halves.features()
+        if before is not None:
+            same = np.intersect1d(before.ids, after.ids)
+            da = wrap(after.alpha[np.isin(after.ids, same)] - before.alpha[np.isin(before.ids, same)])
+            flips += int(np.sum(np.abs(da) > 2.0))
+    s_whole, s_halves = whole.get_snapshot(), halves.get_snapshot()
+    for name in s_whole:
+        np.testing.assert_array_equal(s_whole[name], s_halves[name], err_msg=name)
+    assert flips >= 1 and merged >= 1 and pruned >= 1, "not covered: flips %d, merges %d, prunes %d" % (
+        flips, merged, pruned)
+
+
+def test_between_the_halves_what_needs_the_covariance_raises():
+    slam = EkfSlam(immediate())
+    slam.observe(lines([wall_x(2.0)]))
+    slam.predict([0.1, 0.0, 0.0])
+    slam.observe_begin(lines([wall_x(1.9)]))
+    assert slam.observe_pending
+    for call in (lambda: slam.covariance, slam.features, slam.get_snapshot, lambda: slam.predict(np.zeros(3)),
+                 lambda: slam.observe(lines([])), lambda: slam.observe_begin(lines([]))):
+        with pytest.raises(RuntimeError, match="observe_end"):
+            call()
+    with pytest.raises(ValueError, match="increment"):  # a bad view: still pending, nothing changed
+        slam.observe_end(view=ViewCone(0.0, 0.0, 0.0, 0.5, 5.0, np.ones(5), 0.0, 0.0))
+    assert slam.observe_pending
+    assert len(slam.observe_end().matched_lines) == 1 and not slam.observe_pending
+    with pytest.raises(RuntimeError, match="observe_begin"):
+        slam.observe_end()
+    slam.observe_begin(lines([wall_x(1.9)]))
+    slam.reset()  # drops the pending half
+    assert not slam.observe_pending and slam.num_features == 0
+
+
+def test_the_two_halves_are_the_dense_kalman_update():
+    """x+ = x + K v and P+ = P - K S K^T from the prior, the reported z and R and the model's Jacobians, in NumPy;
+    between the halves the pose and P_rr are already these."""
+    from slam_core.ekf import measurement_model
+    slam = EkfSlam(immediate(initial_sigma_xy=0.05, initial_sigma_theta=0.02))
+    walls = [(3.0, 0.0), (2.0, math.pi / 2), (2.5, math.pi), (1.5, -2.0)]
+    rng = np.random.default_rng(5)
+    slam.observe(noisy_walls(walls, np.zeros(3), rng))
+    slam.predict([0.0, 0.0, 0.05])
+    x, P = slam.state, slam.covariance
+    obs = noisy_walls(walls, np.array([0.0, 0.0, 0.05]), rng)
+    slam.observe_begin(obs)
+    pose_between, pose_covariance_between = slam.pose, slam.pose_covariance
+    res = slam.observe_end()
+    m = len(res.matched_lines)
+    assert m >= 3 and res.num_merged == 0 and slam.num_features == len(walls)
+    ids = list(slam.features().ids)
+    H, v = np.zeros((2 * m, x.size)), np.zeros(2 * m)
+    for k, (fid, z) in enumerate(zip(res.matched_feature_ids, res.matched_z)):
+        r = 3 + 2 * ids.index(fid)
+        zh, J_h_xr, J_h_mj = measurement_model(x[:3], x[r:r + 2])
+        H[2 * k:2 * k + 2, :3], H[2 * k:2 * k + 2, r:r + 2] = J_h_xr, J_h_mj
+        v[2 * k:2 * k + 2] = z[0] - zh[0], wrap(z[1] - zh[1])
+    R = np.zeros((v.size, v.size))
+    for k, Rk in enumerate(res.matched_covariance):
+        R[2 * k:2 * k + 2, 2 * k:2 * k + 2] = Rk
+    S = H @ P @ H.T + R
+    K = P @ H.T @ np.linalg.inv(S)
+    x_post, P_post = x + K @ v, P - K @ S @ K.T
+    x_post[2::2] = wrap(x_post[2::2])
+    np.testing.assert_allclose(slam.state, x_post, atol=1e-12)
+    np.testing.assert_allclose(slam.covariance, P_post, atol=1e-12)
+    np.testing.assert_allclose(pose_between, x_post[:3], atol=1e-12)
+    np.testing.assert_allclose(pose_covariance_between, P_post[:3, :3], atol=1e-12)
+    assert np.abs(x_post - x).max() > 1e-4, "the update must move the state for the test to mean anything"

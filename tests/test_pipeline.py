@@ -1,5 +1,5 @@
-"""SlamPipeline without ROS: deferring the grid integration (what the node does to publish the estimate first)
-changes when the grid is written, not what is in it."""
+"""SlamPipeline without ROS: deferring the second half of a step (what the node does to publish the estimate first)
+changes when the covariance, the map and the grid are updated, not what they become."""
 import math
 
 import numpy as np
@@ -24,31 +24,41 @@ def run(defer):
     snapshots = []
     for k in range(6):
         x = 0.05 * k
-        result = pipeline.process_scan(room_scan(0.1 * k, x), (x, 0.0, 0.0), defer_grid=defer)
+        result = pipeline.process_scan(room_scan(0.1 * k, x), (x, 0.0, 0.0), defer=defer)
         assert result.status == "processed" and result.grid_updated
         if defer:
-            assert pipeline.pending_grid is not None
+            assert result.observation is None and pipeline.slam.observe_pending
             before = pipeline.grid.to_ros_data().copy()
-            pipeline.integrate_pending_grid()
-            assert pipeline.pending_grid is None
+            finished = pipeline.finish_step()
+            assert finished.observation is not None and not pipeline.slam.observe_pending
+            np.testing.assert_array_equal(finished.pose, result.pose)
+            assert finished.seconds >= result.seconds
+            assert pipeline.finish_step() is None
             if k == 0:
                 assert not np.any(before == 100), "nothing may be in the grid before the first integration"
-        snapshots.append(pipeline.grid.to_ros_data().copy())
+        snapshots.append((pipeline.grid.to_ros_data().copy(), pipeline.slam.get_snapshot()))
     return pipeline, snapshots
 
 
-def test_deferred_grid_integration_gives_the_same_map():
+def test_deferred_step_gives_the_same_map_and_filter():
     immediate, a = run(False)
     deferred, b = run(True)
-    for grid_a, grid_b in zip(a, b):
+    for (grid_a, ekf_a), (grid_b, ekf_b) in zip(a, b):
         np.testing.assert_array_equal(grid_a, grid_b)
-    assert (a[-1] == 100).sum() > 100
-    np.testing.assert_allclose(np.array(immediate.trajectory), np.array(deferred.trajectory))
+        for name in ekf_a:
+            np.testing.assert_array_equal(ekf_a[name], ekf_b[name], err_msg=name)
+    assert (a[-1][0] == 100).sum() > 100 and len(a[-1][1]["feature_ids"]) >= 3
+    np.testing.assert_array_equal(np.array(immediate.trajectory), np.array(deferred.trajectory))
 
 
-def test_occupancy_integrates_a_pending_scan():
+def test_calls_that_need_the_map_finish_a_deferred_step():
     config, _ = load_config({})
-    pipeline = SlamPipeline(config)
-    pipeline.process_scan(room_scan(0.0, 0.0), (0.0, 0.0, 0.0), defer_grid=True)
+    pipeline = SlamPipeline(config, record_matches=True)
+    pipeline.process_scan(room_scan(0.0, 0.0), (0.0, 0.0, 0.0), defer=True)
     data, _ = pipeline.occupancy()
-    assert pipeline.pending_grid is None and (np.asarray(data) == 100).sum() > 100
+    assert pipeline.pending_step is None and (np.asarray(data) == 100).sum() > 100
+    pipeline.process_scan(room_scan(0.1, 0.02), (0.02, 0.0, 0.0), defer=True)
+    assert pipeline.smoothed_trajectory() is not None and pipeline.pending_step is None
+    pipeline.process_scan(room_scan(0.2, 0.04), (0.04, 0.0, 0.0), defer=True)
+    result = pipeline.process_scan(room_scan(0.3, 0.06), (0.06, 0.0, 0.0))  # finishes the one before first
+    assert result.observation is not None and len(pipeline.match_log) == len(pipeline.trajectory) == 4

@@ -128,11 +128,19 @@ void init_ekf(py::module_& m) {
              const RowMatrixXd& ends, const ViewCone* view) { return s.observe(unpack_lines(rho, alpha, cov3, ends), view); },
           py::arg("rho"), py::arg("alpha"), py::arg("covariance"), py::arg("endpoints"), py::arg("view") = nullptr,
           "Associate, update and augment with robot-frame lines; view (robot frame) enables pruning.")
+      .def(
+          "observe_begin",
+          [](EkfSlam& s, const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha, const RowMatrixXd& cov3,
+             const RowMatrixXd& ends) { s.observe_begin(unpack_lines(rho, alpha, cov3, ends)); },
+          py::arg("rho"), py::arg("alpha"), py::arg("covariance"), py::arg("endpoints"),
+          "Gating, association and the mean update: the pose is the posterior afterwards; observe_end completes.")
+      .def("observe_end", &EkfSlam::observe_end, py::arg("view") = nullptr,
+           "P's update, extents, merging, pruning (view), tentative lines and augmentation.")
+      .def_property_readonly("observe_pending", &EkfSlam::observe_pending)
       .def_property_readonly("state", [](const EkfSlam& s) { return Eigen::VectorXd(s.state()); })
       .def_property_readonly("covariance", [](const EkfSlam& s) { return Eigen::MatrixXd(s.covariance()); })
       .def_property_readonly("pose", [](const EkfSlam& s) { return Eigen::Vector3d(s.state().head<3>()); })
-      .def_property_readonly("pose_covariance",
-                             [](const EkfSlam& s) { return Eigen::Matrix3d(s.covariance().topLeftCorner<3, 3>()); })
+      .def_property_readonly("pose_covariance", &EkfSlam::pose_covariance)
       .def(
           "features",
           [](const EkfSlam& s) {

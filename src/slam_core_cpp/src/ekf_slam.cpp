@@ -152,9 +152,24 @@ void EkfSlam::reset(const Pose2& pose) {
   next_id_ = 0;
   scan_count_ = 0;
   num_matched_last_ = 0;
+  pending_ = PendingObserve();
+}
+
+void EkfSlam::require_not_pending(const char* what) const {
+  if (pending_.active) throw std::logic_error(std::string(what) + ": call observe_end() first (an observe is pending)");
+}
+
+const Eigen::MatrixXd& EkfSlam::covariance() const {
+  require_not_pending("covariance");
+  return P_;
+}
+
+Eigen::Matrix3d EkfSlam::pose_covariance() const {
+  return pending_.active ? pending_.P_rr : Eigen::Matrix3d(P_.topLeftCorner<3, 3>());
 }
 
 void EkfSlam::predict(const Eigen::Vector3d& u) {
+  require_not_pending("predict");
   require(u.allFinite(), "predict: odometry increment contains NaN or inf");
   Eigen::Matrix3d J_f_x, J_f_u;
   const Pose2 x_new = motion_model(x_.head<3>(), u, &J_f_x, &J_f_u);
@@ -172,13 +187,13 @@ void EkfSlam::predict(const Eigen::Vector3d& u) {
 }
 
 double EkfSlam::entropy() const {
-  const double det = P_.topLeftCorner<3, 3>().determinant();
+  const double det = pose_covariance().determinant();
   if (!(det > 0.0)) return -std::numeric_limits<double>::infinity();
   return 0.5 * (3.0 * std::log(2.0 * kPi * std::exp(1.0)) + std::log(det));
 }
 
-void EkfSlam::sparse_update(const std::vector<SparseBlock>& blocks, const Eigen::VectorXd& v,
-                            const Eigen::MatrixXd& R) {
+EkfSlam::CovarianceUpdate EkfSlam::update_mean(const std::vector<SparseBlock>& blocks, const Eigen::VectorXd& v,
+                                                const Eigen::MatrixXd& R) {
   const int N = n_state();
   const int m = static_cast<int>(v.size());
   // P H^T from the few non-zero columns of each block: O(N m).
@@ -203,25 +218,48 @@ void EkfSlam::sparse_update(const std::vector<SparseBlock>& blocks, const Eigen:
   if (llt.info() != Eigen::Success || !S.allFinite()) {
     throw std::invalid_argument("update: innovation covariance S is not positive definite (singular S)");
   }
-  // P <- P - PHt S^-1 PHt^T = P - W W^T with W = PHt L^-T: the symmetric form of Joseph's for the optimal gain.
-  const Eigen::MatrixXd Wt = llt.matrixL().solve(PHt.transpose());  // m x N
+  // K v = PHt S^-1 v = W y with W = PHt L^-T, y = L^-1 v.
+  CovarianceUpdate u;
+  u.Wt = llt.matrixL().solve(PHt.transpose());  // m x N
   const Eigen::VectorXd y = llt.matrixL().solve(v);
-  x_.noalias() += Wt.transpose() * y;
-  P_.selfadjointView<Eigen::Lower>().rankUpdate(Wt.transpose(), -1.0);
-  P_.triangularView<Eigen::StrictlyUpper>() = P_.transpose();
+  x_.noalias() += u.Wt.transpose() * y;
   x_(2) = wrap_angle(x_(2));
-  for (int j = 0; j < num_features(); ++j) normalise_feature(j);
+  for (int j = 0; j < num_features(); ++j)
+    if (normalise_feature_mean(j)) u.flipped.push_back(j);
+  return u;
+}
+
+void EkfSlam::update_covariance(const CovarianceUpdate& u) {
+  // P <- P - PHt S^-1 PHt^T = P - W W^T: the symmetric form of Joseph's for the optimal gain.
+  if (u.Wt.rows() == 0) return;  // nothing matched
+  P_.selfadjointView<Eigen::Lower>().rankUpdate(u.Wt.transpose(), -1.0);
+  P_.triangularView<Eigen::StrictlyUpper>() = P_.transpose();
+  for (int j : u.flipped) flip_covariance(j);
+}
+
+void EkfSlam::sparse_update(const std::vector<SparseBlock>& blocks, const Eigen::VectorXd& v,
+                            const Eigen::MatrixXd& R) {
+  update_covariance(update_mean(blocks, v, R));
+}
+
+bool EkfSlam::normalise_feature_mean(int j) {
+  const int r = 3 + 2 * j;
+  x_(r + 1) = wrap_angle(x_(r + 1));
+  if (x_(r) >= 0.0) return false;
+  // (-rho, alpha) is (rho, alpha + pi): d rho' / d rho = -1
+  x_(r) = -x_(r);
+  x_(r + 1) = wrap_angle(x_(r + 1) + kPi);
+  return true;
+}
+
+void EkfSlam::flip_covariance(int j) {
+  const int r = 3 + 2 * j;
+  P_.row(r) *= -1.0;
+  P_.col(r) *= -1.0;
 }
 
 void EkfSlam::normalise_feature(int j) {
-  const int r = 3 + 2 * j;
-  x_(r + 1) = wrap_angle(x_(r + 1));
-  if (x_(r) < 0.0) {  // (-rho, alpha) is (rho, alpha + pi): d rho' / d rho = -1
-    x_(r) = -x_(r);
-    x_(r + 1) = wrap_angle(x_(r + 1) + kPi);
-    P_.row(r) *= -1.0;
-    P_.col(r) *= -1.0;
-  }
+  if (normalise_feature_mean(j)) flip_covariance(j);
 }
 
 void EkfSlam::grow_extent(Eigen::Vector2d* e0, Eigen::Vector2d* e1, const Eigen::Vector2d& m,
@@ -308,6 +346,7 @@ void EkfSlam::remove_features(std::vector<int> indices) {
 }
 
 EkfSnapshot EkfSlam::snapshot() const {
+  require_not_pending("snapshot");
   EkfSnapshot s;
   s.state = x_;
   s.covariance = P_;
@@ -363,6 +402,7 @@ void EkfSlam::restore(const EkfSnapshot& s) {
   for (auto id : s.tentative_ids) max_id = std::max(max_id, id);
   require(s.next_id > max_id, "restore: next_id must exceed every stored id");
 
+  pending_ = PendingObserve();
   x_ = s.state;
   P_ = 0.5 * (s.covariance + s.covariance.transpose());
   features_.clear();

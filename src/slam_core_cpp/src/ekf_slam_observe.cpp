@@ -287,18 +287,26 @@ int EkfSlam::merge_features(const std::vector<std::int64_t>& touched, std::vecto
   return merged;
 }
 
-ObserveResult EkfSlam::observe(const std::vector<LineSegment>& lines, const ViewCone* view) {
-  if (view) {
-    if (!std::isfinite(view->origin_x) || !std::isfinite(view->origin_y) || !std::isfinite(view->heading) ||
-        !std::isfinite(view->half_fov) || !std::isfinite(view->max_range) || view->half_fov <= 0.0 ||
-        view->max_range <= 0.0) {
-      throw std::invalid_argument("observe: view cone must be finite with half_fov > 0 and max_range > 0");
-    }
-    if (!view->ranges.empty() && (!std::isfinite(view->beam_angle_min) ||
-                                  !std::isfinite(view->beam_angle_increment) || view->beam_angle_increment == 0.0)) {
-      throw std::invalid_argument("observe: view ranges need a finite beam_angle_min and a non-zero increment");
-    }
+void EkfSlam::validate_view(const ViewCone& view) {
+  if (!std::isfinite(view.origin_x) || !std::isfinite(view.origin_y) || !std::isfinite(view.heading) ||
+      !std::isfinite(view.half_fov) || !std::isfinite(view.max_range) || view.half_fov <= 0.0 ||
+      view.max_range <= 0.0) {
+    throw std::invalid_argument("observe: view cone must be finite with half_fov > 0 and max_range > 0");
   }
+  if (!view.ranges.empty() && (!std::isfinite(view.beam_angle_min) || !std::isfinite(view.beam_angle_increment) ||
+                               view.beam_angle_increment == 0.0)) {
+    throw std::invalid_argument("observe: view ranges need a finite beam_angle_min and a non-zero increment");
+  }
+}
+
+ObserveResult EkfSlam::observe(const std::vector<LineSegment>& lines, const ViewCone* view) {
+  if (view) validate_view(*view);  // before observe_begin changes anything
+  observe_begin(lines);
+  return observe_end(view);
+}
+
+void EkfSlam::observe_begin(const std::vector<LineSegment>& lines) {
+  require_not_pending("observe_begin");
   std::vector<Obs> obs;
   obs.reserve(lines.size());
   for (std::size_t i = 0; i < lines.size(); ++i) obs.push_back(prepare(lines[i], static_cast<int>(i)));
@@ -322,10 +330,11 @@ ObserveResult EkfSlam::observe(const std::vector<LineSegment>& lines, const View
       if (c.d2 < gate_) gated.push_back(c);
     }
   }
-  const std::vector<Candidate> pairs =
+  std::vector<Candidate> pairs =
       config_.association == Association::kJcbb ? jcbb(gated, obs) : nearest_neighbour(gated, num_obs);
 
-  // 2. Stacked sparse update (throws, state untouched, if S is singular).
+  // 2. Stacked mean update (throws, state untouched, if S is singular).
+  CovarianceUpdate update;
   if (!pairs.empty()) {
     const int m = 2 * static_cast<int>(pairs.size());
     std::vector<SparseBlock> blocks(pairs.size());
@@ -340,9 +349,30 @@ ObserveResult EkfSlam::observe(const std::vector<LineSegment>& lines, const View
       v.segment<2>(2 * k) = c.v;
       R.block<2, 2>(2 * k, 2 * k) = obs[c.obs].R;
     }
-    sparse_update(blocks, v, R);
+    update = update_mean(blocks, v, R);
   }
   ++scan_count_;
+  num_matched_last_ = static_cast<int>(pairs.size());
+  // P_rr - W_r W_r^T (W_r: W's pose rows), what update_covariance will make of P_rr.
+  pending_.P_rr = P_rr;
+  if (!pairs.empty()) pending_.P_rr.noalias() -= update.Wt.leftCols<3>().transpose() * update.Wt.leftCols<3>();
+  pending_.obs = std::move(obs);
+  pending_.pairs = std::move(pairs);
+  pending_.near_feature = std::move(near_feature);
+  pending_.update = std::move(update);
+  pending_.active = true;
+}
+
+ObserveResult EkfSlam::observe_end(const ViewCone* view) {
+  if (!pending_.active) throw std::logic_error("observe_end: no observe_begin() before it");
+  if (view) validate_view(*view);
+  pending_.active = false;
+  update_covariance(pending_.update);
+  const std::vector<Obs> obs = std::move(pending_.obs);
+  const std::vector<Candidate> pairs = std::move(pending_.pairs);
+  const std::vector<char> near_feature = std::move(pending_.near_feature);
+  pending_ = PendingObserve();
+  const int num_obs = static_cast<int>(obs.size());
   ObserveResult res;
   const Pose2 pose = x_.head<3>();
   std::vector<char> matched(static_cast<std::size_t>(num_obs), 0);
@@ -362,7 +392,6 @@ ObserveResult EkfSlam::observe(const std::vector<LineSegment>& lines, const View
     res.matched_z.insert(res.matched_z.end(), {o.z(0), o.z(1)});
     res.matched_R.insert(res.matched_R.end(), {o.R(0, 0), o.R(0, 1), o.R(1, 1)});
   }
-  num_matched_last_ = static_cast<int>(pairs.size());
 
   // 3. Merge features that became compatible, then prune those seen as missing (not on an empty scan: dropout).
   if (config_.merge_enabled) res.num_merged = merge_features(matched_ids, &res.merged_ids);

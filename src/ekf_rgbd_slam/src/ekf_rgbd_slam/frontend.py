@@ -101,9 +101,9 @@ class ScanFrontend:
             self.warn("no_valid", "scan at %.3f has no valid range (%d beams NaN, inf or outside [range_min, "
                       "range_max]); used as no-returns" % (scan.stamp, len(scan.ranges)))
 
-    def process(self, msg, defer_grid=False):
+    def process(self, msg, defer=False):
         """One sensor_msgs/LaserScan; returns the pipeline's StepResult, or None when it could not be used.
-        defer_grid: see SlamPipeline.process_scan."""
+        defer: see SlamPipeline.process_scan."""
         scan = conversions.scan_from_msg(msg)
         self.check_scan(msg, scan)
         odom_pose = self.odometry_at(msg.header.stamp)
@@ -112,9 +112,9 @@ class ScanFrontend:
         mount = self.mount_of(msg.header.frame_id, msg.header.stamp)
         if mount is None:
             return None
-        return self._run(scan, odom_pose, mount, defer_grid)
+        return self._run(scan, odom_pose, mount, defer)
 
-    def process_depth(self, image_msg, info_msg, defer_grid=False):
+    def process_depth(self, image_msg, info_msg, defer=False):
         """A depth image (16UC1 [mm] or 32FC1 [m]) and its CameraInfo: turned into a planar scan in the robot
         frame by the core (height band, nearest return per bearing), then the same pipeline as a LaserScan."""
         stamp = image_msg.header.stamp
@@ -140,18 +140,18 @@ class ScanFrontend:
         scan = ScanInput(stamp.to_sec(), virtual.ranges, virtual.angle_min, virtual.angle_increment,
                          virtual.range_min, virtual.range_max)
         result = self._run(scan, odom_pose, SensorMount(virtual.mount[0], virtual.mount[1], virtual.mount[2], False),
-                           defer_grid)
+                           defer)
         # ~processing_time of a depth frame includes its conversion to a scan
         return result if result is None else result._replace(seconds=result.seconds + convert_seconds)
 
-    def _run(self, scan, odom_pose, mount, defer_grid=False):
+    def _run(self, scan, odom_pose, mount, defer=False):
         try:
-            result = self.pipeline.process_scan(scan, odom_pose, mount, defer_grid)
+            result = self.pipeline.process_scan(scan, odom_pose, mount, defer)
             if result.status == "time_jump":
                 if self.on_time_jump is not None:
                     self.on_time_jump(scan.stamp)
                 self.pipeline.reset()
-                result = self.pipeline.process_scan(scan, odom_pose, mount, defer_grid)
+                result = self.pipeline.process_scan(scan, odom_pose, mount, defer)
         except ValueError as err:
             self.warn("rejected", "scan at %.3f rejected: %s" % (scan.stamp, err))
             return None

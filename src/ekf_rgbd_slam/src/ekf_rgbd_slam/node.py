@@ -117,14 +117,14 @@ class SlamNode:
     def handle_scan(self, msg):
         self.wait_for_tf(msg.header.frame_id, msg.header.stamp)
         with self.lock:
-            result = self.frontend.process(msg, defer_grid=True)
+            result = self.frontend.process(msg, defer=True)
             if result is not None and result.status == "processed":
                 self.publish_outputs(msg.header.stamp, result)
 
     def handle_depth(self, image_msg, info_msg):
         self.wait_for_tf(image_msg.header.frame_id, image_msg.header.stamp)
         with self.lock:
-            result = self.frontend.process_depth(image_msg, info_msg, defer_grid=True)
+            result = self.frontend.process_depth(image_msg, info_msg, defer=True)
             if result is not None and result.status == "processed":
                 self.publish_outputs(image_msg.header.stamp, result)
 
@@ -152,12 +152,14 @@ class SlamNode:
     def publish_outputs(self, stamp, result):
         c = self.config
         slam = self.pipeline.slam
-        # The estimate first: it is what the latency is about (map -> odom is already updated under the lock).
+        # The estimate first: it is what the latency is about (map -> odom is already updated under the lock). The
+        # step was deferred after the EKF's mean update; its covariance update, map management and grid come after.
         self.pose_pub.publish(conversions.pose_with_covariance_msg(result.pose, slam.pose_covariance, c.map_frame,
                                                                    stamp))
-        grid_start = time.perf_counter()
-        self.pipeline.integrate_pending_grid()
-        result = result._replace(seconds=result.seconds + time.perf_counter() - grid_start)
+        finish_start = time.perf_counter()
+        finished = self.pipeline.finish_step()
+        result = result._replace(observation=finished.observation,
+                                 seconds=result.seconds + time.perf_counter() - finish_start)
         entropy = Float64(slam.entropy)
         for pub in self.entropy_pubs:
             pub.publish(entropy)

@@ -34,6 +34,9 @@ class StepResult(collections.namedtuple("StepResult", "status pose lines observa
     """What one process_scan call did. status: 'processed', 'throttled', 'out_of_order', 'time_jump'."""
 
 
+_PendingStep = collections.namedtuple("_PendingStep", "scan mount pose lines increment grid_due seconds")
+
+
 class SlamPipeline:
     """EKF line SLAM + occupancy grid over a stream of (scan, odometry pose, sensor mount)."""
 
@@ -65,7 +68,7 @@ class SlamPipeline:
         self.odometry = collections.deque(maxlen=self.config.output.path_max_poses)
         self.step_seconds = collections.deque(maxlen=1000)
         self.match_log = MatchLog() if self.record_matches else None
-        self.pending_grid = None  # (pose, scan, mount) of a defer_grid step
+        self.pending_step = None  # _PendingStep of a deferred process_scan
 
     @property
     def pose(self):
@@ -76,11 +79,14 @@ class SlamPipeline:
         return self.grid is not None
 
     # -- the step ------------------------------------------------------------------------------------------------
-    def process_scan(self, scan, odom_pose, mount=IDENTITY_MOUNT, defer_grid=False):
+    def process_scan(self, scan, odom_pose, mount=IDENTITY_MOUNT, defer=False):
         """Process one scan given the odometry pose (odom -> base at scan.stamp) and the sensor mount.
 
-        defer_grid: leave the scan's grid integration (when due) to integrate_pending_grid(), so that a caller can
-        publish the estimate first (the node); the result's seconds then leave it out."""
+        defer: return as soon as the pose estimate is known (predict, line extraction, association and the EKF's
+        mean update), with observation None; finish_step() then does the rest (the EKF's covariance update, merging,
+        pruning, new features, the grid) and returns the complete result. The node publishes the estimate in
+        between. Any other call that needs the map finishes a deferred step first."""
+        self.finish_step()
         odom_pose = np.asarray(odom_pose, dtype=float)
         if not np.all(np.isfinite(odom_pose)):
             raise ValueError("odometry pose is not finite: %s" % (odom_pose,))
@@ -114,36 +120,42 @@ class SlamPipeline:
         lines = self.extractor.extract(scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
                                        scan.range_max, sensor_pose=(mount.x, mount.y, mount.theta),
                                        upside_down=mount.upside_down)
-        observation = self.slam.observe(lines, view=self._view_cone(scan, mount))
-        if self.match_log is not None:
-            self.match_log.add(increment, observation)
+        self.slam.observe_begin(lines)
+        # The trajectory holds what the node publishes: the pose after this scan's matches. A merge in finish_step
+        # moves the pose a little more; the next scan's pose carries that.
         pose = self.pose
         self.map_to_odom = compose(pose, inverse(odom_pose))
-
-        grid_updated = False
-        if self._grid_due(scan.stamp, odom_pose):
-            self.pending_grid = (pose, scan, mount)
-            if not defer_grid:
-                self.integrate_pending_grid()
+        grid_due = self._grid_due(scan.stamp, odom_pose)
+        if grid_due:
             self.last_grid_odom, self.last_grid_stamp = odom_pose, scan.stamp
-            grid_updated = True
-
         self.trajectory.append((scan.stamp, pose[0], pose[1], pose[2]))
         self.odometry.append((scan.stamp, odom_pose[0], odom_pose[1], odom_pose[2]))
         self.processed_count += 1
         seconds = time.perf_counter() - t0
-        self.step_seconds.append(seconds)
-        return StepResult("processed", pose, lines, observation, grid_updated, seconds)
+        self.pending_step = _PendingStep(scan, mount, pose, lines, increment, grid_due, seconds)
+        if defer:
+            return StepResult("processed", pose, lines, None, grid_due, seconds)
+        return self.finish_step()
 
-    def integrate_pending_grid(self):
-        """Integrate the scan a defer_grid step left for the grid, if any."""
-        if self.pending_grid is None:
-            return
-        pose, scan, mount = self.pending_grid
-        self.pending_grid = None
-        self.grid.integrate_scan(pose, scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
-                                 scan.range_max, sensor_pose=(mount.x, mount.y, mount.theta),
-                                 upside_down=mount.upside_down)
+    def finish_step(self):
+        """Complete a deferred process_scan: the StepResult with its observation, seconds covering both halves;
+        None when nothing is pending."""
+        step = self.pending_step
+        if step is None:
+            return None
+        self.pending_step = None
+        t0 = time.perf_counter()
+        observation = self.slam.observe_end(view=self._view_cone(step.scan, step.mount))
+        if self.match_log is not None:
+            self.match_log.add(step.increment, observation)
+        if step.grid_due:
+            self.grid.integrate_scan(step.pose, step.scan.ranges, step.scan.angle_min, step.scan.angle_increment,
+                                     step.scan.range_min, step.scan.range_max,
+                                     sensor_pose=(step.mount.x, step.mount.y, step.mount.theta),
+                                     upside_down=step.mount.upside_down)
+        seconds = step.seconds + time.perf_counter() - t0
+        self.step_seconds.append(seconds)
+        return StepResult("processed", step.pose, step.lines, observation, step.grid_due, seconds)
 
     def _grid_due(self, stamp, odom_pose):
         """GMapping's rule: integrate after linearUpdate [m] or angularUpdate [rad] of motion, or temporalUpdate [s]."""
@@ -171,7 +183,7 @@ class SlamPipeline:
     # -- outputs ---------------------------------------------------------------------------------------------------
     def occupancy(self):
         """(data int8 row-major, GridInfo) or None before the first scan."""
-        self.integrate_pending_grid()
+        self.finish_step()
         if self.grid is None:
             return None
         return self.grid.to_ros_data(), self.grid.info
@@ -179,6 +191,7 @@ class SlamPipeline:
     def smoothed_trajectory(self):
         """(trajectory [(stamp, x, y, theta)], smoothing.SmoothingResult): the poses re-estimated against the final
         map; None without a match log, or when output/path_max_poses capped the trajectory."""
+        self.finish_step()
         if not self.match_log or len(self.match_log) != len(self.trajectory):
             return None
         poses = np.array([p[1:] for p in self.trajectory])

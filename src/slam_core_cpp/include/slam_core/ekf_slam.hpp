@@ -120,12 +120,24 @@ class EkfSlam {
 
   void reset(const Pose2& pose);
   void predict(const Eigen::Vector3d& u);
-  /// lines in the robot frame; view (robot frame) enables pruning when given.
+  /// lines in the robot frame; view (robot frame) enables pruning when given. observe_begin + observe_end.
   ObserveResult observe(const std::vector<LineSegment>& lines, const ViewCone* view);
+  /// The first half of observe, all the pose estimate needs: gating, association and the mean update x += K v, in
+  /// O(N m + N m^2) for m matched rows. Afterwards state() and pose_covariance() are the posterior; covariance(),
+  /// snapshot(), predict() and observe*() throw std::logic_error until observe_end(). A caller publishes the
+  /// estimate in between (the node: its latency is the first half alone).
+  void observe_begin(const std::vector<LineSegment>& lines);
+  /// The rest: P -= K S K^T (O(N^2 m)), extents, merging, pruning (view), tentative lines and augmentation.
+  /// Throws std::invalid_argument for a bad view (still pending), std::logic_error without observe_begin.
+  ObserveResult observe_end(const ViewCone* view);
+  bool observe_pending() const { return pending_.active; }
 
   const EkfConfig& config() const { return config_; }
   const Eigen::VectorXd& state() const { return x_; }
-  const Eigen::MatrixXd& covariance() const { return P_; }
+  /// Throws std::logic_error between observe_begin and observe_end (P is not updated yet).
+  const Eigen::MatrixXd& covariance() const;
+  /// P_rr, the posterior one also between observe_begin and observe_end.
+  Eigen::Matrix3d pose_covariance() const;
   int num_features() const { return static_cast<int>(features_.size()); }
   int num_tentative() const { return static_cast<int>(tentative_.size()); }
   int num_matched_last() const { return num_matched_last_; }
@@ -202,10 +214,27 @@ class EkfSlam {
   std::vector<Candidate> nearest_neighbour(std::vector<Candidate> gated, int num_obs) const;
   std::vector<Candidate> jcbb(const std::vector<Candidate>& gated, const std::vector<Obs>& obs) const;
   double joint_d2(const std::vector<const Candidate*>& pairs, const std::vector<Obs>& obs) const;
-  /// x += K v, P -= K S K^T with H given by sparse blocks: O(N m) + O(N^2 m). Throws before any change when S is not
-  /// positive definite.
+  // What P's update needs once the mean is updated: W^T = L^-1 (P H^T)^T (m x N, L L^T = S) and the features whose
+  // (rho, alpha) the mean update flipped to rho >= 0.
+  struct CovarianceUpdate {
+    Eigen::MatrixXd Wt;
+    std::vector<int> flipped;
+  };
+  /// x += K v with H given by sparse blocks: O(N m + N m^2). Throws before any change when S is not positive
+  /// definite.
+  CovarianceUpdate update_mean(const std::vector<SparseBlock>& blocks, const Eigen::VectorXd& v,
+                               const Eigen::MatrixXd& R);
+  /// P -= K S K^T = W W^T: O(N^2 m).
+  void update_covariance(const CovarianceUpdate& u);
+  /// Both.
   void sparse_update(const std::vector<SparseBlock>& blocks, const Eigen::VectorXd& v, const Eigen::MatrixXd& R);
+  /// Wraps alpha_j; returns true when rho_j < 0 was flipped to (-rho, alpha + pi) in x (P's row and column still
+  /// to be negated: flip_covariance).
+  bool normalise_feature_mean(int j);
+  void flip_covariance(int j);
   void normalise_feature(int j);
+  void require_not_pending(const char* what) const;
+  static void validate_view(const ViewCone& view);
   /// Extent (e0, e1) grown to cover segment (a, b), all projected on line m.
   void grow_extent(Eigen::Vector2d* e0, Eigen::Vector2d* e1, const Eigen::Vector2d& m, const Eigen::Vector2d& a,
                    const Eigen::Vector2d& b) const;
@@ -223,6 +252,16 @@ class EkfSlam {
   Eigen::MatrixXd P_;
   std::vector<Feature> features_;
   std::vector<Tentative> tentative_;
+  // Between observe_begin and observe_end.
+  struct PendingObserve {
+    bool active = false;
+    std::vector<Obs> obs;
+    std::vector<Candidate> pairs;
+    std::vector<char> near_feature;  // per observation: within new_gate_ of some feature
+    CovarianceUpdate update;
+    Eigen::Matrix3d P_rr;  // posterior
+  };
+  PendingObserve pending_;
   std::int64_t next_id_ = 0;
   std::int64_t scan_count_ = 0;
   int num_matched_last_ = 0;

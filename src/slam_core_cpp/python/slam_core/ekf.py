@@ -122,6 +122,23 @@ def _line_arrays(lines: LineSet):
     return rho, alpha, np.ascontiguousarray(cov3), np.ascontiguousarray(ends)
 
 
+def _view_cone(view: Optional[ViewCone]):
+    if view is None:
+        return None
+    ranges = [] if view.ranges is None else np.asarray(view.ranges, dtype=np.float64).ravel()
+    return _core.ViewCone(*(float(v) for v in view[:5]), ranges, float(view.beam_angle_min),
+                          float(view.beam_angle_increment))
+
+
+def _observe_result(r) -> ObserveResult:
+    return ObserveResult(np.asarray(r.matched_lines, dtype=np.int64), np.asarray(r.matched_feature_ids, dtype=np.int64),
+                         np.asarray(r.mahalanobis_sq, dtype=np.float64), int(r.num_new_tentative),
+                         np.asarray(r.promoted_ids, dtype=np.int64), np.asarray(r.rejected_lines, dtype=np.int64),
+                         int(r.num_merged), int(r.num_pruned), np.asarray(r.matched_z, dtype=np.float64).reshape(-1, 2),
+                         _symmetric_2x2(np.asarray(r.matched_R, dtype=np.float64).reshape(-1, 3)),
+                         np.asarray(r.merged_ids, dtype=np.int64).reshape(-1, 2))
+
+
 _SNAPSHOT_FIELDS = ("state", "covariance", "feature_ids", "feature_extents", "feature_hits", "feature_misses",
                     "tentative_ids", "tentative_lines", "tentative_extents", "tentative_counts",
                     "tentative_last_seen", "next_id", "scan_count", "num_matched_last")
@@ -148,21 +165,22 @@ class EkfSlam:
 
     def observe(self, lines: LineSet, view: Optional[ViewCone] = None) -> ObserveResult:
         """Associate, update and augment with robot-frame lines; `view` (robot frame) enables pruning."""
-        rho, alpha, cov3, ends = _line_arrays(lines)
-        cone = None
-        if view is not None:
-            ranges = [] if view.ranges is None else np.asarray(view.ranges, dtype=np.float64).ravel()
-            cone = _core.ViewCone(*(float(v) for v in view[:5]), ranges, float(view.beam_angle_min),
-                                  float(view.beam_angle_increment))
-        r = self._impl.observe(rho, alpha, cov3, ends, cone)
-        return ObserveResult(np.asarray(r.matched_lines, dtype=np.int64),
-                             np.asarray(r.matched_feature_ids, dtype=np.int64),
-                             np.asarray(r.mahalanobis_sq, dtype=np.float64), int(r.num_new_tentative),
-                             np.asarray(r.promoted_ids, dtype=np.int64), np.asarray(r.rejected_lines, dtype=np.int64),
-                             int(r.num_merged), int(r.num_pruned),
-                             np.asarray(r.matched_z, dtype=np.float64).reshape(-1, 2),
-                             _symmetric_2x2(np.asarray(r.matched_R, dtype=np.float64).reshape(-1, 3)),
-                             np.asarray(r.merged_ids, dtype=np.int64).reshape(-1, 2))
+        return _observe_result(self._impl.observe(*_line_arrays(lines), _view_cone(view)))
+
+    def observe_begin(self, lines: LineSet) -> None:
+        """observe in two halves, for a caller that publishes the pose in between: this one does the gating, the
+        association and the mean update x += K v (O(N m)); pose and pose_covariance are then the posterior, and
+        covariance, features(), get_snapshot(), predict and observe raise RuntimeError until observe_end."""
+        self._impl.observe_begin(*_line_arrays(lines))
+
+    def observe_end(self, view: Optional[ViewCone] = None) -> ObserveResult:
+        """The rest of observe: P -= K S K^T (O(N^2 m)), extents, merging, pruning (view), new features."""
+        return _observe_result(self._impl.observe_end(_view_cone(view)))
+
+    @property
+    def observe_pending(self) -> bool:
+        """Between observe_begin and observe_end."""
+        return self._impl.observe_pending
 
     @property
     def pose(self) -> np.ndarray:
