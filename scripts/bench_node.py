@@ -25,6 +25,7 @@ import argparse
 import json
 import os
 import pathlib
+import struct
 import sys
 import threading
 import time
@@ -41,6 +42,7 @@ IDLE_GAP_S = 0.05
 PROBE_GIL_SWITCH_INTERVAL = 0.0005  # [s]
 FAST_RATE = 1000.0  # rosbag play -r: far beyond what the player can keep up with = as fast as possible
 CLK_TCK = os.sysconf("SC_CLK_TCK")
+HEADER_STAMP = struct.Struct("<II")  # secs, nsecs
 
 
 def process_cpu_seconds(pid):
@@ -52,12 +54,13 @@ def process_cpu_seconds(pid):
 class Probe:
     def __init__(self, rospy):
         from geometry_msgs.msg import PoseWithCovarianceStamped
-        from sensor_msgs.msg import LaserScan
         from std_msgs.msg import Float64
         from tf2_msgs.msg import TFMessage
         self.lock = threading.Lock()
         self.reset()
-        rospy.Subscriber("/scan", LaserScan, self.on_scan, queue_size=1000, buff_size=1 << 24, tcp_nodelay=True)
+        # Raw bytes: the stamp is read from the header without deserializing the ranges, so that the probe keeps up
+        # with the fastest playback (a LaserScan subscriber fell behind there, and its scans arrived after their poses).
+        rospy.Subscriber("/scan", rospy.AnyMsg, self.on_scan, queue_size=1000, buff_size=1 << 24, tcp_nodelay=True)
         rospy.Subscriber("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped, self.on_pose, queue_size=1000,
                          tcp_nodelay=True)
         rospy.Subscriber("/ekf_rgbd_slam/processing_time", Float64, self.on_processing_time, queue_size=1000,
@@ -72,8 +75,9 @@ class Probe:
 
     def on_scan(self, msg):
         now = time.perf_counter()
+        secs, nsecs = HEADER_STAMP.unpack_from(msg._buff, 4)  # std_msgs/Header: uint32 seq, then the stamp
         with self.lock:
-            self.scans.setdefault(msg.header.stamp.to_nsec(), now)
+            self.scans.setdefault(secs * 1000000000 + nsecs, now)
 
     def on_pose(self, msg):
         now = time.perf_counter()
@@ -149,6 +153,8 @@ def summarize(probe, cpu_samples, rate):
     to_pose = [poses[k] - t for k, t in scans.items() if k in poses]
     to_tf = [tf_after[k] - t for k, t in scans.items() if k in tf_after]
     return {"rate": rate, "scans_seen": len(scans), "scans_processed": len(to_pose),
+            # the probe received the pose before the scan: it was behind, and those latencies are too short
+            "probe_behind": int(sum(1 for d in to_pose if d < 0.0)),
             "processed_fraction": len(to_pose) / len(scans), "wall_s": last - first,
             "scan_rate_hz": (len(scans) - 1) / (last - first) if last > first else None,
             "cpu_percent_one_core": cpu, "latency_to_estimate": percentiles_ms(to_pose),
@@ -215,16 +221,19 @@ def combine(runs):
                 out["%s_%s" % (key, stat)] = median_min_max(values)
     for key in ("cpu_percent_one_core", "processed_fraction", "scan_rate_hz", "wall_s"):
         out[key] = median_min_max([r[key] for r in runs if r[key] is not None])
+    out["probe_behind"] = sum(r.get("probe_behind", 0) for r in runs)
     return out
 
 
 def print_row(name, c):
-    e, tf, p = c["latency_to_estimate_median_ms"], c["latency_to_estimate_p99_ms"], c.get("latency_to_tf_p99_ms")
+    median, p99, tf_p99 = (c["latency_to_estimate_median_ms"], c["latency_to_estimate_p99_ms"],
+                           c.get("latency_to_tf_p99_ms"))
     print("  %-22s %4d run(s) %6.1f Hz: to estimate median %6.2f ms p99 %6.2f ms (%.2f-%.2f), to tf p99 %6.2f ms,"
-          " CPU %5.1f %%, processed %3.0f %%" % (
-              name, c["runs"], c["scan_rate_hz"]["median"], e["median"], tf["median"], tf["min"], tf["max"],
-              p["median"] if p else float("nan"), c["cpu_percent_one_core"]["median"],
-              100 * c["processed_fraction"]["median"]))
+          " CPU %5.1f %%, processed %3.0f %%%s" % (
+              name, c["runs"], c["scan_rate_hz"]["median"], median["median"], p99["median"], p99["min"], p99["max"],
+              tf_p99["median"] if tf_p99 else float("nan"), c["cpu_percent_one_core"]["median"],
+              100 * c["processed_fraction"]["median"],
+              ", probe behind %d times" % c["probe_behind"] if c["probe_behind"] else ""))
 
 
 def main(argv=None):
@@ -293,7 +302,7 @@ def main(argv=None):
 def intel_200(run, pipeline_json):
     """Latency of the Intel scans whose map (in the offline run of the same log) had >= 200 features: all of them,
     and those that arrived with the node idle (>= IDLE_GAP_S after the previous scan)."""
-    steps = json.load(open(pipeline_json))["step_vs_features"]["per_scan"]
+    steps = json.loads(pathlib.Path(pipeline_json).read_text())["step_vs_features"]["per_scan"]
     features = dict(zip(steps["stamp_ns"], steps["features"]))
     rows = [(ms / 1e3, gap) for k, ms, gap in zip(run["per_scan"]["stamp_ns"], run["per_scan"]["to_estimate_ms"],
                                                   run["per_scan"]["arrival_gap_ms"]) if features.get(k, 0) >= 200]

@@ -138,6 +138,11 @@ def markdown(result):
                     name, mmm(w["median_ms"]), mmm(w["p99_ms"]), w["n"]))
                 md.append("| %s, same, arriving >= 50 ms after the previous scan | | %s | %s | | | | %d scans |" % (
                     name, mmm(w["idle_median_ms"]), mmm(w["idle_p99_ms"]), w["n_idle"]))
+        behind = ["%s (%d)" % (name, c["probe_behind"]) for name, c in r["node"]["runs"].items()
+                  if c.get("probe_behind")]
+        if behind:
+            md += ["", "The probe received some poses before their scans, so it was behind and those latencies are too "
+                   "short: %s." % ", ".join(behind)]
     if r.get("pipeline"):
         p = r["pipeline"]
         md += ["", "## Offline runner (`python3 -m ekf_rgbd_slam.offline`)", "",

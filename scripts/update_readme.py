@@ -17,8 +17,10 @@ figure is the median (min-max) of several runs, ratios are from the same run. Qu
 
 Node latency is measured by a probe node: wall-clock time from receiving a scan to receiving the `~pose` of that
 scan. The target's case (>= 200 features) is `intel_1x_after_warmup`: the node maps the Intel log's first 750 s at
-20x, then gets the next 90 s at the log's own rate (see its `~processing_time` column for the pipeline's share; the
-rest is rospy: receiving, converting, publishing). The target is read on the scans that arrive >= 50 ms after the
+20x, then gets the next 90 s at the log's own rate. The node publishes `~pose` halfway through its step: after line
+extraction, association and the EKF's mean update, before the covariance update (O(n^2)), merging, pruning, new
+features and the grid. `~processing_time` is the whole step, so its p99 can exceed the latency; the rest of the
+latency is rospy (receiving, converting, publishing). The target is read on the scans that arrive >= 50 ms after the
 previous one. The log also has pairs of scans 1 ms apart (where `carmen_to_bag` made its backwards-running stamps
 monotonic); the second of a pair waits for the first one's step, which no real 1-2 Hz laser does to a node, so the
 p99 over all scans is given next to it. `intel_20x` plays the whole log at 20x (27 scans/s), so scans queue behind the
