@@ -23,10 +23,14 @@ features and the grid. `~processing_time` is the whole step, so its p99 can exce
 latency is rospy (receiving, converting, publishing). The target is read on the scans that arrive >= 50 ms after the
 previous one. The log also has pairs of scans 1 ms apart (where `carmen_to_bag` made its backwards-running stamps
 monotonic); the second of a pair waits for the first one's step, which no real 1-2 Hz laser does to a node, so the
-p99 over all scans is given next to it. `intel_20x` plays the whole log at 20x (27 scans/s), so scans queue behind the
-steps and some are dropped (queue size 1). At 1x the node's pipeline step takes 2-3x what the offline runner's does
-at the same map size: on this virtual machine a step after 0.5 s of sleep runs 3x slower than back to back, and
-clearing the caches explains only 1.4x of it ("Pipeline step after idling" below).
+p99 over all scans is given next to it. The probe is a rospy node as well, and its receive times jitter by up to
+~2 ms: a scan it receives late makes that latency too short (a pose received before its scan is counted under the
+node table). In one run checked against the node's own callback-entry times (a temporary diagnostic, not in the
+code), the idle-arrival p99 was 3.94 ms measured from the node's receipt of the scan and 3.91 ms from the probe's.
+`intel_20x` plays the whole log at 20x (27 scans/s), so scans queue behind the steps and some are dropped (queue size
+1). At 1x the node's pipeline step takes 2-3x what the offline runner's does at the same map size: on this virtual
+machine a step after 0.5 s of sleep runs 3x slower than back to back, and clearing the caches explains only 1.4x of
+it ("Pipeline step after idling" below).
 """
 
 
