@@ -450,9 +450,9 @@ def test_observe_in_two_halves_is_observe():
         obs = noisy_walls(seen, pose, rng)
         r_whole = whole.observe(obs, view=view)
         before = halves.features() if halves.num_features else None
-        halves.observe_begin(obs)
+        halves.observe_begin(obs, view=view)
         pose, pose_covariance = halves.pose, halves.pose_covariance
-        r_halves = halves.observe_end(view=view)
+        r_halves = halves.observe_end()
         merged += r_halves.num_merged
         pruned += r_halves.num_pruned
         if not r_halves.num_merged:  # a merge moves the pose a little more
@@ -476,15 +476,18 @@ def test_between_the_halves_what_needs_the_covariance_raises():
     slam = EkfSlam(immediate())
     slam.observe(lines([wall_x(2.0)]))
     slam.predict([0.1, 0.0, 0.0])
+    before = slam.get_snapshot()
+    with pytest.raises(ValueError, match="increment"):  # a bad view: refused before anything changes
+        slam.observe_begin(lines([wall_x(1.9)]), view=ViewCone(0.0, 0.0, 0.0, 0.5, 5.0, np.ones(5), 0.0, 0.0))
+    assert not slam.observe_pending
+    for name, value in slam.get_snapshot().items():
+        np.testing.assert_array_equal(value, before[name], err_msg=name)
     slam.observe_begin(lines([wall_x(1.9)]))
     assert slam.observe_pending
     for call in (lambda: slam.covariance, slam.features, slam.get_snapshot, lambda: slam.predict(np.zeros(3)),
                  lambda: slam.observe(lines([])), lambda: slam.observe_begin(lines([]))):
         with pytest.raises(RuntimeError, match="observe_end"):
             call()
-    with pytest.raises(ValueError, match="increment"):  # a bad view: still pending, nothing changed
-        slam.observe_end(view=ViewCone(0.0, 0.0, 0.0, 0.5, 5.0, np.ones(5), 0.0, 0.0))
-    assert slam.observe_pending
     assert len(slam.observe_end().matched_lines) == 1 and not slam.observe_pending
     with pytest.raises(RuntimeError, match="observe_begin"):
         slam.observe_end()

@@ -3,6 +3,7 @@ changes when the covariance, the map and the grid are updated, not what they bec
 import math
 
 import numpy as np
+import pytest
 
 from ekf_rgbd_slam.config import load_config
 from ekf_rgbd_slam.pipeline import ScanInput, SlamPipeline
@@ -62,3 +63,21 @@ def test_calls_that_need_the_map_finish_a_deferred_step():
     pipeline.process_scan(room_scan(0.2, 0.04), (0.04, 0.0, 0.0), defer=True)
     result = pipeline.process_scan(room_scan(0.3, 0.06), (0.06, 0.0, 0.0))  # finishes the one before first
     assert result.observation is not None and len(pipeline.match_log) == len(pipeline.trajectory) == 4
+
+
+@pytest.mark.parametrize("bad", ["one_beam", "zero_increment"])
+def test_a_scan_the_filter_refuses_leaves_the_pipeline_working(bad):
+    """A one-beam scan has no field of view (the filter refuses its view) and a zero increment no beam directions
+    (the extractor refuses it): ValueError before the filter's update, nothing left pending, the next scan is
+    processed and matched."""
+    config, _ = load_config({})
+    pipeline = SlamPipeline(config)
+    for k in range(4):  # past min_observations: the walls are state features
+        pipeline.process_scan(room_scan(0.1 * k, 0.0), (0.0, 0.0, 0.0))
+    good = room_scan(0.5, 0.0)
+    scan = good._replace(ranges=good.ranges[:1]) if bad == "one_beam" else good._replace(angle_increment=0.0)
+    with pytest.raises(ValueError, match="view cone" if bad == "one_beam" else "angle_increment"):
+        pipeline.process_scan(scan, (0.0, 0.0, 0.0), defer=True)
+    assert not pipeline.slam.observe_pending and pipeline.pending_step is None
+    result = pipeline.process_scan(room_scan(0.6, 0.02), (0.02, 0.0, 0.0))
+    assert result.status == "processed" and len(result.observation.matched_lines) >= 3

@@ -131,11 +131,11 @@ void init_ekf(py::module_& m) {
       .def(
           "observe_begin",
           [](EkfSlam& s, const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha, const RowMatrixXd& cov3,
-             const RowMatrixXd& ends) { s.observe_begin(unpack_lines(rho, alpha, cov3, ends)); },
-          py::arg("rho"), py::arg("alpha"), py::arg("covariance"), py::arg("endpoints"),
+             const RowMatrixXd& ends, const ViewCone* view) { s.observe_begin(unpack_lines(rho, alpha, cov3, ends), view); },
+          py::arg("rho"), py::arg("alpha"), py::arg("covariance"), py::arg("endpoints"), py::arg("view") = nullptr,
           "Gating, association and the mean update: the pose is the posterior afterwards; observe_end completes.")
-      .def("observe_end", &EkfSlam::observe_end, py::arg("view") = nullptr,
-           "P's update, extents, merging, pruning (view), tentative lines and augmentation.")
+      .def("observe_end", &EkfSlam::observe_end,
+           "P's update, extents, merging, pruning (observe_begin's view), tentative lines and augmentation.")
       .def_property_readonly("observe_pending", &EkfSlam::observe_pending)
       .def_property_readonly("state", [](const EkfSlam& s) { return Eigen::VectorXd(s.state()); })
       .def_property_readonly("covariance", [](const EkfSlam& s) { return Eigen::MatrixXd(s.covariance()); })

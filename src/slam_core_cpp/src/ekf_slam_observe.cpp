@@ -300,13 +300,13 @@ void EkfSlam::validate_view(const ViewCone& view) {
 }
 
 ObserveResult EkfSlam::observe(const std::vector<LineSegment>& lines, const ViewCone* view) {
-  if (view) validate_view(*view);  // before observe_begin changes anything
-  observe_begin(lines);
-  return observe_end(view);
+  observe_begin(lines, view);
+  return observe_end();
 }
 
-void EkfSlam::observe_begin(const std::vector<LineSegment>& lines) {
+void EkfSlam::observe_begin(const std::vector<LineSegment>& lines, const ViewCone* view) {
   require_not_pending("observe_begin");
+  if (view) validate_view(*view);
   std::vector<Obs> obs;
   obs.reserve(lines.size());
   for (std::size_t i = 0; i < lines.size(); ++i) obs.push_back(prepare(lines[i], static_cast<int>(i)));
@@ -360,17 +360,20 @@ void EkfSlam::observe_begin(const std::vector<LineSegment>& lines) {
   pending_.pairs = std::move(pairs);
   pending_.near_feature = std::move(near_feature);
   pending_.update = std::move(update);
+  pending_.has_view = view != nullptr;
+  if (view) pending_.view = *view;
   pending_.active = true;
 }
 
-ObserveResult EkfSlam::observe_end(const ViewCone* view) {
+ObserveResult EkfSlam::observe_end() {
   if (!pending_.active) throw std::logic_error("observe_end: no observe_begin() before it");
-  if (view) validate_view(*view);
   pending_.active = false;
   update_covariance(pending_.update);
   const std::vector<Obs> obs = std::move(pending_.obs);
   const std::vector<Candidate> pairs = std::move(pending_.pairs);
   const std::vector<char> near_feature = std::move(pending_.near_feature);
+  const ViewCone view_cone = std::move(pending_.view);
+  const ViewCone* view = pending_.has_view ? &view_cone : nullptr;
   pending_ = PendingObserve();
   const int num_obs = static_cast<int>(obs.size());
   ObserveResult res;

@@ -120,7 +120,7 @@ class SlamPipeline:
         lines = self.extractor.extract(scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
                                        scan.range_max, sensor_pose=(mount.x, mount.y, mount.theta),
                                        upside_down=mount.upside_down)
-        self.slam.observe_begin(lines)
+        self.slam.observe_begin(lines, view=self._view_cone(scan, mount))
         # The trajectory holds what the node publishes: the pose after this scan's matches. A merge in finish_step
         # moves the pose a little more; the next scan's pose carries that.
         pose = self.pose
@@ -145,7 +145,7 @@ class SlamPipeline:
             return None
         self.pending_step = None
         t0 = time.perf_counter()
-        observation = self.slam.observe_end(view=self._view_cone(step.scan, step.mount))
+        observation = self.slam.observe_end()
         if self.match_log is not None:
             self.match_log.add(step.increment, observation)
         if step.grid_due:

@@ -123,13 +123,14 @@ class EkfSlam {
   /// lines in the robot frame; view (robot frame) enables pruning when given. observe_begin + observe_end.
   ObserveResult observe(const std::vector<LineSegment>& lines, const ViewCone* view);
   /// The first half of observe, all the pose estimate needs: gating, association and the mean update x += K v, in
-  /// O(N m + N m^2) for m matched rows. Afterwards state() and pose_covariance() are the posterior; covariance(),
-  /// snapshot(), predict() and observe*() throw std::logic_error until observe_end(). A caller publishes the
-  /// estimate in between (the node: its latency is the first half alone).
-  void observe_begin(const std::vector<LineSegment>& lines);
-  /// The rest: P -= K S K^T (O(N^2 m)), extents, merging, pruning (view), tentative lines and augmentation.
-  /// Throws std::invalid_argument for a bad view (still pending), std::logic_error without observe_begin.
-  ObserveResult observe_end(const ViewCone* view);
+  /// O(N m + N m^2) for m matched rows. Bad lines or view throw std::invalid_argument before any change. Afterwards
+  /// state() and pose_covariance() are the posterior; covariance(), snapshot(), predict() and observe*() throw
+  /// std::logic_error until observe_end(). A caller publishes the estimate in between (the node: its latency is the
+  /// first half alone).
+  void observe_begin(const std::vector<LineSegment>& lines, const ViewCone* view);
+  /// The rest: P -= K S K^T (O(N^2 m)), extents, merging, pruning (the view given to observe_begin), tentative
+  /// lines and augmentation. Throws std::logic_error without observe_begin.
+  ObserveResult observe_end();
   bool observe_pending() const { return pending_.active; }
 
   const EkfConfig& config() const { return config_; }
@@ -260,6 +261,8 @@ class EkfSlam {
     std::vector<char> near_feature;  // per observation: within new_gate_ of some feature
     CovarianceUpdate update;
     Eigen::Matrix3d P_rr;  // posterior
+    bool has_view = false;
+    ViewCone view;
   };
   PendingObserve pending_;
   std::int64_t next_id_ = 0;

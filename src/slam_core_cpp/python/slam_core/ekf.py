@@ -167,15 +167,17 @@ class EkfSlam:
         """Associate, update and augment with robot-frame lines; `view` (robot frame) enables pruning."""
         return _observe_result(self._impl.observe(*_line_arrays(lines), _view_cone(view)))
 
-    def observe_begin(self, lines: LineSet) -> None:
-        """observe in two halves, for a caller that publishes the pose in between: this one does the gating, the
-        association and the mean update x += K v (O(N m)); pose and pose_covariance are then the posterior, and
-        covariance, features(), get_snapshot(), predict and observe raise RuntimeError until observe_end."""
-        self._impl.observe_begin(*_line_arrays(lines))
+    def observe_begin(self, lines: LineSet, view: Optional[ViewCone] = None) -> None:
+        """observe in two halves, for a caller that publishes the pose in between: this one checks the input (bad
+        lines or view: ValueError, filter unchanged) and does the gating, the association and the mean update
+        x += K v (O(N m)); pose and pose_covariance are then the posterior, and covariance, features(),
+        get_snapshot(), predict and observe raise RuntimeError until observe_end."""
+        self._impl.observe_begin(*_line_arrays(lines), _view_cone(view))
 
-    def observe_end(self, view: Optional[ViewCone] = None) -> ObserveResult:
-        """The rest of observe: P -= K S K^T (O(N^2 m)), extents, merging, pruning (view), new features."""
-        return _observe_result(self._impl.observe_end(_view_cone(view)))
+    def observe_end(self) -> ObserveResult:
+        """The rest of observe: P -= K S K^T (O(N^2 m)), extents, merging, pruning (observe_begin's view), new
+        features."""
+        return _observe_result(self._impl.observe_end())
 
     @property
     def observe_pending(self) -> bool:
