@@ -30,7 +30,9 @@ code), the idle-arrival p99 was 3.94 ms measured from the node's receipt of the 
 `intel_20x` plays the whole log at 20x (27 scans/s), so scans queue behind the steps and some are dropped (queue size
 1). At 1x the node's pipeline step takes 2-3x what the offline runner's does at the same map size: on this virtual
 machine a step after 0.5 s of sleep runs 3x slower than back to back, and clearing the caches explains only 1.4x of
-it ("Pipeline step after idling" below).
+it ("Pipeline step after idling" below). That table's back-to-back row is also a speed reference for the run: this
+virtual machine's speed changes by up to 1.5x within an hour (the same step took 0.79-1.27 ms back to back in three
+runs on 2026-12-13, and the offline runner gave 610x and 492x on one commit), so compare runs by it.
 """
 
 
