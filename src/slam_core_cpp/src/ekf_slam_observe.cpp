@@ -367,14 +367,13 @@ void EkfSlam::observe_begin(const std::vector<LineSegment>& lines, const ViewCon
 
 ObserveResult EkfSlam::observe_end() {
   if (!pending_.active) throw std::logic_error("observe_end: no observe_begin() before it");
-  pending_.active = false;
-  update_covariance(pending_.update);
-  const std::vector<Obs> obs = std::move(pending_.obs);
-  const std::vector<Candidate> pairs = std::move(pending_.pairs);
-  const std::vector<char> near_feature = std::move(pending_.near_feature);
-  const ViewCone view_cone = std::move(pending_.view);
-  const ViewCone* view = pending_.has_view ? &view_cone : nullptr;
+  const PendingObserve begun = std::move(pending_);
   pending_ = PendingObserve();
+  update_covariance(begun.update);
+  const std::vector<Obs>& obs = begun.obs;
+  const std::vector<Candidate>& pairs = begun.pairs;
+  const std::vector<char>& near_feature = begun.near_feature;
+  const ViewCone* view = begun.has_view ? &begun.view : nullptr;
   const int num_obs = static_cast<int>(obs.size());
   ObserveResult res;
   const Pose2 pose = x_.head<3>();
