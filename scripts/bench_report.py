@@ -3,7 +3,8 @@
 
 Inputs (bench_results/): lines.json (bench_lines.py), ekf.json (bench_ekf.py), depth.json (bench_depth.py),
 pipeline.json (bench_pipeline.py), idle.json (bench_idle.py), node.json (bench_node.py). Adds the machine's
-description and every target next to its measured value with pass/fail. Run from the repo root after `source scripts/env.sh`.
+description and every target next to its measured value with pass/fail. Run from the repo root after
+`source scripts/env.sh`.
 """
 import json
 import os

@@ -3,8 +3,7 @@
 Files: map.pgm + map.yaml (map_saver format), lines.yaml (the line map), trajectory_estimate.tum (the filtered
 poses, as the node publishes them), trajectory_smoothed.tum (offline runs: re-estimated against the final map, see
 smoothing.py), trajectory_odometry.tum, trajectory_ground_truth.tum (when known), map.png (map, line features,
-trajectories),
-metrics.json, and filter.ekf.npz (the whole filter state, loadable with slam_core.ekf.EkfSlam.load).
+trajectories), metrics.json, and filter.ekf.npz (the whole filter state, loadable with slam_core.ekf.EkfSlam.load).
 """
 import json
 import os
