@@ -11,4 +11,4 @@ from .route import FollowerConfig, WaypointFollower, route_length
 from .sensors import (DepthCamera, DepthCameraConfig, DepthImage, RangeSensor, Scan, SensorConfig, cast_rays,
                       depth_to_mm)
 from .simulator import Frame, SimConfig, Simulator, load_sim_config, sim_config_path
-from .world import PrismConfig, TableConfig, World, WorldConfig, load_world, world_path
+from .world import FloorConfig, PrismConfig, TableConfig, World, WorldConfig, load_world, world_path

@@ -6,6 +6,7 @@ Odometry error model (per wheel, per step):
   d_odo = (1 + scale_error) * d_true + n,  n ~ N(0, slip_sigma^2 * |d_true|)
 i.e. a systematic wheel-radius bias plus slip whose variance grows with the distance rolled (Borenstein's model),
 and the odometry integrates with a track width b * (1 + track_width_error). Standing still adds no error.
+A floor (World.floors, e.g. carpet) can scale both odometry readings by a further (1 + floor_scale_error).
 """
 import dataclasses
 import math
@@ -78,8 +79,9 @@ class DiffDriveRobot:
         dw = c.max_angular_accel * dt
         return float(np.clip(v_cmd, v0 - dv, v0 + dv)), float(np.clip(w_cmd, w0 - dw, w0 + dw))
 
-    def step(self, v_cmd, w_cmd, dt):
-        """Advance dt [s] under the command (clipped to speed and acceleration limits)."""
+    def step(self, v_cmd, w_cmd, dt, floor_scale_error=0.0):
+        """Advance dt [s] under the command (clipped to speed and acceleration limits) on a floor whose
+        odometry scale error is floor_scale_error [-]."""
         v, w = self._limit(v_cmd, w_cmd, dt)
         self.velocity = (v, w)
         b = self.config.track_width
@@ -90,6 +92,8 @@ class DiffDriveRobot:
             self.odom_twist = (0.0, 0.0)
             return
         o_left, o_right = noisy_wheel_distances(d_left, d_right, self.noise, self._rng)
+        if floor_scale_error:  # skipped on plain floors, so their readings stay bit-identical
+            o_left, o_right = (1.0 + floor_scale_error) * o_left, (1.0 + floor_scale_error) * o_right
         b_odo = b * (1.0 + self.noise.track_width_error)
         d_center = 0.5 * float(o_left + o_right)
         d_theta = float(o_right - o_left) / b_odo

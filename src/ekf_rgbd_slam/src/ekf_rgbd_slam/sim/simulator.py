@@ -154,7 +154,8 @@ class Simulator:
     def step(self):
         """Advance one dt and return the new Frame."""
         v, w = self._command()
-        self.robot.step(v, w, self.config.dt)
+        x, y, _ = self.robot.true_pose
+        self.robot.step(v, w, self.config.dt, self.world.floor_scale_error(x, y))
         self.step_index += 1
         return self._frame(with_scan=self.step_index % self.scan_every == 0,
                            with_depth=self.depth_camera is not None and self.step_index % self.depth_every == 0)

@@ -7,7 +7,10 @@ A world file (worlds/NAME.yaml) has
   obstacles (vertical prisms {footprint: convex polygon [[x, y], ...], z: [z_min, z_max]} [m], e.g. a shelf),
   tables ({box: [x_min, y_min, x_max, y_max], top: [z_min, z_max], leg: side [m]}: a top slab on four square legs
   in the corners, i.e. five prisms),
-  route (waypoints [x, y] [m]; the robot returns to the first one at the end of every lap).
+  route (waypoints [x, y] [m]; the robot returns to the first one at the end of every lap),
+  floors ({box: [x_min, y_min, x_max, y_max], scale_error: s}: floor patches, e.g. carpet, on which the wheel
+  odometry over-reads both wheels' distances by the fraction s on top of the robot's own errors; the first box
+  containing the robot counts).
 Walls end up in one (N, 4) array of segments [x0, y0, x1, y1] used by the ray caster. A planar scan at height z
 sees the walls and the prisms whose z range contains z (like a Kinect's depthimage_to_laserscan row: it misses a
 table top above it and a low box below it); the depth camera sees everything (sensors.DepthCamera).
@@ -75,6 +78,18 @@ def table_prisms(table):
 
 
 @dataclasses.dataclass(frozen=True)
+class FloorConfig:
+    box: Tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # [x_min, y_min, x_max, y_max] [m]
+    scale_error: float = 0.0  # odometry reads (1 + this) * each wheel's distance here [-] (carpet: wheels sink)
+
+    def __post_init__(self):
+        if not (self.box[2] > self.box[0] and self.box[3] > self.box[1]):
+            raise ValueError("a floor box needs x_max > x_min and y_max > y_min, got %r" % (self.box,))
+        if not -1.0 < self.scale_error < 1.0:
+            raise ValueError("a floor's scale_error must be in (-1, 1), got %r" % (self.scale_error,))
+
+
+@dataclasses.dataclass(frozen=True)
 class WorldConfig:
     name: str = ""
     start: Tuple[float, float, float] = (0.0, 0.0, 0.0)  # robot start pose in the world [m, m, rad]
@@ -85,6 +100,7 @@ class WorldConfig:
     obstacles: Tuple[PrismConfig, ...] = ()
     tables: Tuple[TableConfig, ...] = ()
     route: Tuple[Point, ...] = ()  # waypoints [m]
+    floors: Tuple[FloorConfig, ...] = ()  # patches with their own odometry scale error
 
     def __post_init__(self):
         if self.wall_height <= 0.0:
@@ -154,6 +170,14 @@ class World:
             prisms += table_prisms(table)
         self.prisms = Prisms(prisms)
         self._segments_at = {}
+
+    def floor_scale_error(self, x, y):
+        """The odometry scale error [-] of the floor at (x, y) [m]: the first floor box containing it, else 0."""
+        for floor in self.config.floors:
+            x0, y0, x1, y1 = floor.box
+            if x0 <= x <= x1 and y0 <= y <= y1:
+                return floor.scale_error
+        return 0.0
 
     def segments_at_height(self, z):
         """What a planar scan at height z [m] hits: walls (if z is below wall_height) and the outlines of the
