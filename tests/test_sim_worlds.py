@@ -53,8 +53,8 @@ def test_route_stays_in_free_space(name):
 
 def test_loop_world_has_a_loop_of_150_m():
     world = load_world("loop")
-    assert route_cycles(world.route) == pytest.approx([160.0, 44.0])  # the ring, then out along it and back
-    assert route_length(world.route) == pytest.approx(204.0)
+    assert route_cycles(world.route) == pytest.approx([160.0, 24.0])  # the ring, then out along it and back
+    assert route_length(world.route) == pytest.approx(184.0)
 
 
 def test_campus_route_has_three_loops_of_300_m():

@@ -1,15 +1,15 @@
 # A ring building for loop closure (the keyframe back end): a 2 m wide corridor ring around an inner block
 # (64 m x 40 m outside), rooms on both sides behind 1 m doors, wall pillars, cabinets and a bench in the
-# corridor. The corridor centre line is the rectangle (6, 6)-(58, 34): the route starts near the south-west
-# corner, drives once around the ring (160 m, closing the loop when it passes the start again), goes on
-# 22 m along the first corridor over the walls it mapped at the start, then turns and drives back (204 m in all).
+# corridor. The corridor centre line is the rectangle (6, 6)-(58, 34): the route starts in the west corridor
+# heading south, drives once around the ring (160 m, closing the loop when it passes the start again), goes on
+# 12 m along the first corridor over the walls it mapped at the start, then turns and drives back (184 m in all).
 # With a 3.5 m lidar (sim_lds.yaml) most of the corridor shows only its two long walls, so motion along it is
 # dead-reckoned. The carpet of the north corridor (floors) makes the odometry over-read by 10 % there: 5.2 m of
 # drift along x when the loop closes (plus the robot's own errors), far outside the filter's gate
 # (sqrt(motion_k_d * 160 m) = 1.3 m at most), so the filter cannot re-identify the walls of the start and only a
-# loop-closing back end can.
+# loop-closing back end can: the filter maps the west corridor a second time, 5 m west of the first.
 name: loop
-start: [8.0, 6.0, 0.0]
+start: [6.0, 20.0, -1.5707963267948966]
 wall_height: 2.5
 walls:
   - [[0, 0], [64, 0], [64, 40], [0, 40], [0, 0]]  # outside walls
@@ -131,10 +131,10 @@ floors:
   # thick carpet in the north corridor: the wheels sink in and the odometry over-reads them by 10 %
   - {box: [5.0, 33.0, 59.0, 35.0], scale_error: 0.10}
 route:
-  - [8.0, 6.0]
+  - [6.0, 20.0]
+  - [6.0, 6.0]
   - [58.0, 6.0]
   - [58.0, 34.0]
   - [6.0, 34.0]
-  - [6.0, 6.0]
-  - [8.0, 6.0]  # the loop closes here
-  - [30.0, 6.0]
+  - [6.0, 20.0]  # the loop closes here
+  - [6.0, 8.0]
