@@ -35,7 +35,7 @@ def office_run(office_bag, tmp_path_factory):
 def test_outputs_are_complete_and_consistent(office_run):
     out = office_run["out_dir"]
     for name in ("map.pgm", "map.yaml", "lines.yaml", "trajectory_estimate.tum", "trajectory_odometry.tum",
-                 "trajectory_smoothed.tum", "trajectory_ground_truth.tum", "map.png", "metrics.json",
+                 "trajectory_optimized.tum", "trajectory_ground_truth.tum", "map.png", "metrics.json",
                  "filter.ekf.npz"):
         assert os.path.getsize(os.path.join(out, name)) > 0, name
     assert not [n for n in os.listdir(out) if n.startswith(".")], "staging left behind"
@@ -46,8 +46,9 @@ def test_outputs_are_complete_and_consistent(office_run):
     estimate = read_tum(os.path.join(out, "trajectory_estimate.tum"))
     assert len(estimate) == metrics["scans_processed"] > 4000
     assert np.all(np.diff(estimate.stamps) > 0)
-    smoothed = read_tum(os.path.join(out, "trajectory_smoothed.tum"))
-    assert np.array_equal(smoothed.stamps, estimate.stamps)
+    optimized = read_tum(os.path.join(out, "trajectory_optimized.tum"))
+    assert np.array_equal(optimized.stamps, estimate.stamps)
+    assert metrics["keyframes"] >= 200 and metrics["bundle_solves"] >= metrics["keyframes"]
     assert metrics["features"] >= 20 and np.isfinite(metrics["final_entropy"])
 
 
@@ -58,24 +59,27 @@ def test_accuracy_on_the_office_route(office_run):
     assert m["ate_rmse_odometry"] > 0.1  # the odometry noise is real
     assert m["ate_rmse_estimate"] <= 0.05, m
     assert m["ate_rmse_estimate"] <= 0.25 * m["ate_rmse_odometry"], m
-    # Re-estimated against the final map, the early poses take the loop closures' corrections too.
-    assert m["ate_rmse_smoothed"] <= 0.6 * m["ate_rmse_estimate"], m
-    assert m["smoothing_matches_used"] > 1000 and m["smoothing_iterations"] >= 1
+    # Bundle-adjusted at the end, the early poses take the loop closures' corrections too.
+    assert m["ate_rmse_optimized"] <= 0.6 * m["ate_rmse_estimate"], m
 
 
-def test_no_smooth_writes_no_smoothed_trajectory(office_bag, tmp_path):
-    config, _ = load_config({}, KINECT)
-    result = offline.run_bag(office_bag, config, str(tmp_path), end=20.0, progress=False, smooth=False)
-    assert "trajectory_smoothed.tum" not in result["files"]
-    assert not os.path.exists(str(tmp_path / "trajectory_smoothed.tum"))
+def test_backend_off_writes_no_optimized_trajectory(office_bag, tmp_path):
+    config, _ = load_config({"backend": {"enabled": False}}, KINECT)
+    result = offline.run_bag(office_bag, config, str(tmp_path), end=20.0, progress=False)
+    assert "trajectory_optimized.tum" not in result["files"]
+    assert not os.path.exists(str(tmp_path / "trajectory_optimized.tum"))
+    assert "keyframes" not in result["metrics"]
 
 
-def test_capped_trajectory_is_not_smoothed_and_says_so(office_bag, tmp_path, capsys):
+def test_optimized_trajectory_is_complete_when_the_path_is_capped(office_bag, tmp_path):
+    """output/path_max_poses bounds ~path and trajectory_estimate.tum; the back end keeps every scan's pose
+    relative to its keyframe, so the optimized trajectory still covers the whole run."""
     config, _ = load_config({"output": {"path_max_poses": 50}}, KINECT)
     result = offline.run_bag(office_bag, config, str(tmp_path), end=20.0, progress=False)
-    assert "trajectory_smoothed.tum" not in result["files"]
-    assert result["metrics"]["warnings"] == 1
-    assert "capped at output/path_max_poses = 50" in capsys.readouterr().err
+    optimized = read_tum(str(tmp_path / "trajectory_optimized.tum"))
+    estimate = read_tum(str(tmp_path / "trajectory_estimate.tum"))
+    assert len(estimate) == 50
+    assert len(optimized) == result["metrics"]["scans_processed"] > 50
 
 
 def _main(args, capsys):

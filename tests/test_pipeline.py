@@ -20,7 +20,7 @@ def room_scan(stamp, x, half=2.0, beams=360):
 
 
 def run(defer):
-    config, _ = load_config({"linearUpdate": 0.0, "angularUpdate": 0.0})
+    config, _ = load_config({"linearUpdate": 0.0, "angularUpdate": 0.0, "backend": {"enabled": False}})
     pipeline = SlamPipeline(config)
     snapshots = []
     for k in range(6):
@@ -54,15 +54,15 @@ def test_deferred_step_gives_the_same_map_and_filter():
 
 def test_calls_that_need_the_map_finish_a_deferred_step():
     config, _ = load_config({})
-    pipeline = SlamPipeline(config, record_matches=True)
+    pipeline = SlamPipeline(config)
     pipeline.process_scan(room_scan(0.0, 0.0), (0.0, 0.0, 0.0), defer=True)
     data, _ = pipeline.occupancy()
     assert pipeline.pending_step is None and (np.asarray(data) == 100).sum() > 100
     pipeline.process_scan(room_scan(0.1, 0.02), (0.02, 0.0, 0.0), defer=True)
-    assert pipeline.smoothed_trajectory() is not None and pipeline.pending_step is None
+    assert pipeline.optimized_trajectory() is not None and pipeline.pending_step is None
     pipeline.process_scan(room_scan(0.2, 0.04), (0.04, 0.0, 0.0), defer=True)
     result = pipeline.process_scan(room_scan(0.3, 0.06), (0.06, 0.0, 0.0))  # finishes the one before first
-    assert result.observation is not None and len(pipeline.match_log) == len(pipeline.trajectory) == 4
+    assert result.observation is not None and len(pipeline.optimized_trajectory()) == len(pipeline.trajectory) == 4
 
 
 @pytest.mark.parametrize("bad", ["one_beam", "zero_increment"])

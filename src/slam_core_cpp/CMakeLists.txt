@@ -19,10 +19,12 @@ set(CMAKE_POSITION_INDEPENDENT_CODE ON)
 find_package(Eigen3 REQUIRED NO_MODULE)
 find_package(PCL REQUIRED COMPONENTS common sample_consensus filters)
 find_package(pybind11 CONFIG REQUIRED)
+# Ceres: the API shared by 1.14 (Ubuntu 20.04) and 2.x (Debian 12).
+find_package(Ceres REQUIRED)
 
 if(catkin_FOUND)
   catkin_python_setup()
-  catkin_package(INCLUDE_DIRS include LIBRARIES slam_core DEPENDS EIGEN3 PCL)
+  catkin_package(INCLUDE_DIRS include LIBRARIES slam_core DEPENDS EIGEN3 PCL CERES)
   set(SLAM_CORE_PY_DIR ${CATKIN_DEVEL_PREFIX}/${CATKIN_GLOBAL_PYTHON_DESTINATION}/slam_core)
 else()
   set(SLAM_CORE_PY_DIR ${CMAKE_BINARY_DIR}/python/slam_core)
@@ -32,9 +34,9 @@ file(GLOB SLAM_CORE_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.
 add_library(slam_core STATIC ${SLAM_CORE_SOURCES})
 target_include_directories(slam_core PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> $<INSTALL_INTERFACE:include>)
-target_include_directories(slam_core SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
+target_include_directories(slam_core SYSTEM PRIVATE ${PCL_INCLUDE_DIRS} ${CERES_INCLUDE_DIRS})
 target_compile_definitions(slam_core PRIVATE ${PCL_DEFINITIONS})
-target_link_libraries(slam_core PUBLIC Eigen3::Eigen PRIVATE ${PCL_LIBRARIES})
+target_link_libraries(slam_core PUBLIC Eigen3::Eigen PRIVATE ${PCL_LIBRARIES} ${CERES_LIBRARIES})
 target_compile_options(slam_core PRIVATE -Wall -Wextra)
 
 file(GLOB SLAM_CORE_BINDINGS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bindings/*.cpp)

@@ -14,9 +14,11 @@
   <build_depend>pybind11-dev</build_depend>
   <build_depend>eigen</build_depend>
   <build_depend>libpcl-all-dev</build_depend>
+  <build_depend>libceres-dev</build_depend>
   <build_export_depend>eigen</build_export_depend>
   <build_export_depend>libpcl-all-dev</build_export_depend>
   <exec_depend>libpcl-all</exec_depend>
+  <exec_depend>libceres-dev</exec_depend>
   <exec_depend condition="$ROS_PYTHON_VERSION == 3">python3-numpy</exec_depend>
   <test_depend condition="$ROS_PYTHON_VERSION == 3">python3-pytest</test_depend>
 </package>

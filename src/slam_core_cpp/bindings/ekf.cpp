@@ -12,12 +12,7 @@ namespace py = pybind11;
 using namespace slam_core;
 
 namespace slam_core_bindings {
-namespace {
 
-using RowMatrixXd = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-
-/// Lines packed like slam_core.lines: rho (n), alpha (n), covariance (n, 3) = [var_rho, cov, var_alpha],
-/// endpoints (n, 4) = [x0, y0, x1, y1] (robot frame).
 std::vector<LineSegment> unpack_lines(const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha, const RowMatrixXd& cov3,
                                       const RowMatrixXd& ends) {
   const Eigen::Index n = rho.size();
@@ -35,8 +30,6 @@ std::vector<LineSegment> unpack_lines(const Eigen::VectorXd& rho, const Eigen::V
   }
   return lines;
 }
-
-}  // namespace
 
 void init_ekf(py::module_& m) {
   py::enum_<Association>(m, "Association")

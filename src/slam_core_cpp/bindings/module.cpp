@@ -17,4 +17,5 @@ PYBIND11_MODULE(_core, m) {
   slam_core_bindings::init_ekf(m);
   slam_core_bindings::init_grid(m);
   slam_core_bindings::init_depth(m);
+  slam_core_bindings::init_backend(m);
 }

@@ -47,30 +47,36 @@ double gap_along(const Eigen::Vector2d& m, const Eigen::Vector2d& a0, const Eige
 
 }  // namespace
 
-EkfSlam::Obs EkfSlam::prepare(const LineSegment& line, int index) const {
-  const std::string where = "observe: line " + std::to_string(index) + ": ";
+void effective_measurement(const EkfConfig& config, const LineSegment& line, const std::string& where,
+                           Eigen::Vector2d* z_out, Eigen::Matrix2d* R_out) {
   if (!std::isfinite(line.rho) || !std::isfinite(line.alpha)) throw std::invalid_argument(where + "rho/alpha not finite");
-  if (!line.start.allFinite() || !line.end.allFinite()) throw std::invalid_argument(where + "endpoints not finite");
-  Obs o;
-  o.z << line.rho, wrap_angle(line.alpha);
+  Eigen::Vector2d z(line.rho, wrap_angle(line.alpha));
   Eigen::Matrix2d R;
-  if (config_.measurement_noise == MeasurementNoise::kLine) {
+  if (config.measurement_noise == MeasurementNoise::kLine) {
     if (!line.covariance.allFinite()) throw std::invalid_argument(where + "covariance not finite");
     R = 0.5 * (line.covariance + line.covariance.transpose());
   } else {
-    R = Eigen::Vector2d(config_.constant_var_rho, config_.constant_var_alpha).asDiagonal();
+    R = Eigen::Vector2d(config.constant_var_rho, config.constant_var_alpha).asDiagonal();
   }
-  if (o.z(0) < 0.0) {  // same line with a non-negative rho; cov(rho, alpha) changes sign with rho
-    o.z << -o.z(0), wrap_angle(o.z(1) + kPi);
+  if (z(0) < 0.0) {  // same line with a non-negative rho; cov(rho, alpha) changes sign with rho
+    z << -z(0), wrap_angle(z(1) + kPi);
     R(0, 1) = R(1, 0) = -R(0, 1);
   }
-  R *= config_.noise_inflation;
-  R(0, 0) = std::max(R(0, 0), config_.var_floor_rho);
-  R(1, 1) = std::max(R(1, 1), config_.var_floor_alpha);
+  R *= config.noise_inflation;
+  R(0, 0) = std::max(R(0, 0), config.var_floor_rho);
+  R(1, 1) = std::max(R(1, 1), config.var_floor_alpha);
   if (!(R(0, 0) > 0.0) || !(R(0, 0) * R(1, 1) - R(0, 1) * R(1, 0) > 0.0)) {
     throw std::invalid_argument(where + "measurement covariance R (after inflation and floor) is not positive definite");
   }
-  o.R = R;
+  *z_out = z;
+  *R_out = R;
+}
+
+EkfSlam::Obs EkfSlam::prepare(const LineSegment& line, int index) const {
+  const std::string where = "observe: line " + std::to_string(index) + ": ";
+  Obs o;
+  effective_measurement(config_, line, where, &o.z, &o.R);
+  if (!line.start.allFinite() || !line.end.allFinite()) throw std::invalid_argument(where + "endpoints not finite");
   o.end0 = line.start;
   o.end1 = line.end;
   return o;

@@ -2,7 +2,7 @@
 
 Top level: slam_gmapping's parameter names where the meaning carries over (so a GMapping launch file's <param>s
 work), then namespaces for our own parts: `input`, `output`, `extractor` (slam_core.lines), `ekf` (slam_core.ekf),
-`grid` (slam_core.grid beyond GMapping's names) and `depth` (slam_core.depth). The node's private parameters, the
+`grid` (slam_core.grid beyond GMapping's names), `depth` (slam_core.depth) and `backend` (slam_core.backend). The node's private parameters, the
 shipped YAML files and this tree match key for key; an unknown key is an error naming it. GMapping parameters that
 have no meaning for an EKF (particles, scan-matcher settings, ...) are accepted and reported as ignored.
 """
@@ -10,6 +10,7 @@ import dataclasses
 import math
 import os
 
+from slam_core.backend import BackendConfig
 from slam_core.depth import DepthToScanConfig
 from slam_core.ekf import EkfConfig
 from slam_core.grid import GridConfig
@@ -85,6 +86,7 @@ class SlamConfig:
     ekf: EkfConfig = EkfConfig()
     grid: GridParams = GridParams()
     depth: DepthToScanConfig = DepthToScanConfig()
+    backend: BackendConfig = BackendConfig()
 
     def __post_init__(self):
         if self.throttle_scans < 1:

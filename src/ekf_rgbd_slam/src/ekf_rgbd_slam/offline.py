@@ -50,12 +50,11 @@ def scan_msg(ev):
 class OfflineRun:
     """Feed bag events to a ScanFrontend in the node's order; collect ground truth."""
 
-    def __init__(self, config, warn, smooth=True):
+    def __init__(self, config, warn):
         self.config = config
         self.tf = tf2.BufferCore(rospy.Duration(120.0))
         self.odometry_buffer = OdometryBuffer() if config.input.odometry == "topic" else None
-        self.frontend = ScanFrontend(config, self.tf, warn, self.odometry_buffer, on_time_jump=self._time_jump,
-                                     record_matches=smooth)
+        self.frontend = ScanFrontend(config, self.tf, warn, self.odometry_buffer, on_time_jump=self._time_jump)
         self.pending = collections.deque()
         self.latest_odometry = None
         self.latest_bag_time = None
@@ -94,7 +93,7 @@ class OfflineRun:
 
 
 def run_bag(bag_path, config, out_dir, scan_topic="scan", odom_topic=None, start=None, end=None,
-            ground_truth_topic=None, ground_truth_tum=None, progress=True, title=None, smooth=True):
+            ground_truth_topic=None, ground_truth_tum=None, progress=True, title=None):
     """Map a bag; write the result folder (see outputs.py). Raises bagio.BagError for unreadable bags."""
     from tqdm import tqdm
 
@@ -106,7 +105,7 @@ def run_bag(bag_path, config, out_dir, scan_topic="scan", odom_topic=None, start
 
     if odom_topic and config.input.odometry != "topic":
         config = dataclasses.replace(config, input=dataclasses.replace(config.input, odometry="topic"))
-    run = OfflineRun(config, RateLimitedLog(warn), smooth=smooth)
+    run = OfflineRun(config, RateLimitedLog(warn))
     wall0 = time.perf_counter()
     with bagio.open_bag(bag_path, scan_topic=scan_topic, odom_topic=odom_topic, ground_truth_topic=ground_truth_topic,
                         odom_frame=config.odom_frame, base_frame=config.base_frame) as bag:
@@ -130,12 +129,10 @@ def run_bag(bag_path, config, out_dir, scan_topic="scan", odom_topic=None, start
         raise bagio.BagError("%s: no scan on %s could be processed (%d warnings; first: %s)" % (
             bag_path, scan_topic, len(warnings), warnings[0] if warnings else "none"))
     mapped = time.perf_counter()
-    smoothed = pipeline.smoothed_trajectory() if smooth else None
-    if smooth and smoothed is None:
-        warn("no smoothed trajectory: the trajectory was capped at output/path_max_poses = %d poses of %d scans "
-             "(raise it to smooth the whole run)" % (config.output.path_max_poses, pipeline.processed_count))
+    pipeline.finalize()
+    optimized = pipeline.optimized_trajectory()
     done = time.perf_counter()
-    wall = done - wall0  # the real-time factor counts the smoothing too
+    wall = done - wall0  # the real-time factor counts the final optimization too
     ground_truth = None
     if ground_truth_tum:
         ground_truth = read_tum(ground_truth_tum)
@@ -143,8 +140,8 @@ def run_bag(bag_path, config, out_dir, scan_topic="scan", odom_topic=None, start
         ground_truth = outputs.trajectory_of(run.ground_truth)
     metrics = {"bag": os.path.abspath(bag_path), "bag_duration_s": duration, "wall_time_s": wall,
                "real_time_factor": duration / wall if wall > 0 else float("inf"), "time_resets": run.resets,
-               "warnings": len(warnings), "smoothing_s": done - mapped}
-    return outputs.write_run(out_dir, pipeline, metrics, ground_truth, title or os.path.basename(bag_path), smoothed)
+               "warnings": len(warnings), "final_optimization_s": done - mapped}
+    return outputs.write_run(out_dir, pipeline, metrics, ground_truth, title or os.path.basename(bag_path), optimized)
 
 
 def main(argv=None):
@@ -163,8 +160,6 @@ def main(argv=None):
     gt = parser.add_mutually_exclusive_group()
     gt.add_argument("--ground-truth-topic", default=None)
     gt.add_argument("--ground-truth-tum", default=None)
-    parser.add_argument("--no-smooth", action="store_true",
-                        help="do not write trajectory_smoothed.tum (the trajectory re-estimated against the final map)")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
 
@@ -184,8 +179,7 @@ def main(argv=None):
         return 2
     try:
         result = run_bag(args.bag, config, args.out, args.scan_topic, args.odom_topic, args.start, args.end,
-                         args.ground_truth_topic, args.ground_truth_tum, progress=not args.no_progress,
-                         smooth=not args.no_smooth)
+                         args.ground_truth_topic, args.ground_truth_tum, progress=not args.no_progress)
     except bagio.BagError as err:
         print("error: %s" % err, file=sys.stderr)
         return 1
@@ -204,8 +198,8 @@ def print_summary(result):
     if "ate_rmse_estimate" in m:
         print("ATE RMSE: estimate %.3f m, odometry %.3f m (ratio %.2f) over %.1f m of ground truth" % (
             m["ate_rmse_estimate"], m["ate_rmse_odometry"], m["ate_ratio"], m["ground_truth_length"]))
-    if "ate_rmse_smoothed" in m:
-        print("ATE RMSE: smoothed %.3f m" % m["ate_rmse_smoothed"])
+    if "ate_rmse_optimized" in m:
+        print("ATE RMSE: optimized %.3f m" % m["ate_rmse_optimized"])
 
 
 if __name__ == "__main__":

@@ -1,8 +1,8 @@
 """The result folder of a SLAM run (demo and offline runner): written whole or not at all.
 
 Files: map.pgm + map.yaml (map_saver format), lines.yaml (the line map), trajectory_estimate.tum (the filtered
-poses, as the node publishes them), trajectory_smoothed.tum (offline runs: re-estimated against the final map, see
-smoothing.py), trajectory_odometry.tum, trajectory_ground_truth.tum (when known), map.png (map, line features,
+poses, as the node publishes them), trajectory_optimized.tum (offline runs with the back end: every scan through its
+keyframe's bundle-adjusted pose), trajectory_odometry.tum, trajectory_ground_truth.tum (when known), map.png (map, line features,
 trajectories), metrics.json, and filter.ekf.npz (the whole filter state, loadable with slam_core.ekf.EkfSlam.load).
 """
 import json
@@ -29,13 +29,13 @@ def line_map_dict(features):
         for i, r, a, c, e in zip(features.ids, features.rho, features.alpha, features.covariance, features.extents)]}
 
 
-def accuracy_metrics(estimate, odometry, ground_truth, smoothed=None):
-    """ATE RMSE [m] of the estimate, of odometry and of the smoothed trajectory (when given) against ground truth
+def accuracy_metrics(estimate, odometry, ground_truth, optimized=None):
+    """ATE RMSE [m] of the estimate, of odometry and of the optimized trajectory (when given) against ground truth
     (SE(2)-aligned, evo)."""
     out = {}
     named = [("estimate", estimate), ("odometry", odometry)]
-    if smoothed is not None:
-        named.append(("smoothed", smoothed))
+    if optimized is not None:
+        named.append(("optimized", optimized))
     for name, traj in named:
         score = scoring.ate(ground_truth, traj, align="se2", max_dt=0.02)
         out["ate_rmse_%s" % name] = score.rmse
@@ -47,7 +47,7 @@ def accuracy_metrics(estimate, odometry, ground_truth, smoothed=None):
     return out
 
 
-def plot_run(path, occupancy, features, estimate, odometry, ground_truth, title, smoothed=None):
+def plot_run(path, occupancy, features, estimate, odometry, ground_truth, title, optimized=None):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -68,9 +68,9 @@ def plot_run(path, occupancy, features, estimate, odometry, ground_truth, title,
         ax.plot(ground_truth.poses[:, 0], ground_truth.poses[:, 1], color="tab:green", lw=1.2, label="ground truth")
     ax.plot(odometry.poses[:, 0], odometry.poses[:, 1], color="tab:orange", lw=1.0, ls="--", label="odometry")
     ax.plot(estimate.poses[:, 0], estimate.poses[:, 1], color="tab:red", lw=1.2, label="EKF estimate")
-    if smoothed is not None:
-        ax.plot(smoothed.poses[:, 0], smoothed.poses[:, 1], color="tab:purple", lw=0.8,
-                label="smoothed (against the final map)")
+    if optimized is not None:
+        ax.plot(optimized.poses[:, 0], optimized.poses[:, 1], color="tab:purple", lw=0.8,
+                label="optimized (keyframe bundle adjustment)")
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -81,30 +81,26 @@ def plot_run(path, occupancy, features, estimate, odometry, ground_truth, title,
     plt.close(fig)
 
 
-def write_run(out_dir, pipeline, metrics, ground_truth=None, title="ekf_rgbd_slam", smoothed=None):
-    """The result folder of an in-process SlamPipeline run (offline runner); smoothed: what
-    pipeline.smoothed_trajectory() returned, or None."""
+def write_run(out_dir, pipeline, metrics, ground_truth=None, title="ekf_rgbd_slam", optimized=None):
+    """The result folder of an in-process SlamPipeline run (offline runner); optimized: what
+    pipeline.optimized_trajectory() returned, or None."""
     metrics = dict(metrics, scans_processed=pipeline.processed_count, mean_step_ms=1e3 * pipeline.mean_step_seconds())
-    smoothed_trajectory = None
-    if smoothed is not None:
-        poses, result = smoothed
-        smoothed_trajectory = trajectory_of(poses)
-        metrics.update({"smoothing_iterations": result.iterations, "smoothing_matches_used": result.matches_used,
-                        "smoothing_matches_downweighted": result.matches_downweighted})
+    metrics.update(pipeline.backend_metrics())
     return write_results(out_dir, pipeline.occupancy(), pipeline.slam, trajectory_of(pipeline.trajectory),
-                         trajectory_of(pipeline.odometry), ground_truth, metrics, title, smoothed_trajectory)
+                         trajectory_of(pipeline.odometry), ground_truth, metrics, title,
+                         None if optimized is None else trajectory_of(optimized))
 
 
-def write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, metrics, title, smoothed=None):
+def write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, metrics, title, optimized=None):
     """Write the result folder: everything is produced in a temporary folder first, then moved in file by file
     (os.replace), so a failure leaves out_dir as it was. slam: an EkfSlam (its features and state are saved);
-    smoothed: the trajectory re-estimated against the final map (offline runs), written next to the estimate."""
+    optimized: the bundle-adjusted trajectory (offline runs with the back end), written next to the estimate."""
     features = slam.features()
     metrics = dict(metrics)
     metrics.update({"features": int(slam.num_features), "tentative_features": int(slam.num_tentative),
                     "final_entropy": float(slam.entropy)})
     if ground_truth is not None and len(ground_truth) >= 3 and len(estimate) >= 3:
-        metrics.update(accuracy_metrics(estimate, odometry, ground_truth, smoothed))
+        metrics.update(accuracy_metrics(estimate, odometry, ground_truth, optimized))
 
     os.makedirs(out_dir, exist_ok=True)
     staging = tempfile.mkdtemp(prefix=".staging-", dir=out_dir)
@@ -120,15 +116,15 @@ def write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, me
         write_tum(os.path.join(staging, "trajectory_estimate.tum"), estimate)
         write_tum(os.path.join(staging, "trajectory_odometry.tum"), odometry)
         names += ["lines.yaml", "trajectory_estimate.tum", "trajectory_odometry.tum"]
-        if smoothed is not None:
-            write_tum(os.path.join(staging, "trajectory_smoothed.tum"), smoothed)
-            names.append("trajectory_smoothed.tum")
+        if optimized is not None:
+            write_tum(os.path.join(staging, "trajectory_optimized.tum"), optimized)
+            names.append("trajectory_optimized.tum")
         if ground_truth is not None:
             write_tum(os.path.join(staging, "trajectory_ground_truth.tum"), ground_truth)
             names.append("trajectory_ground_truth.tum")
         slam.save(os.path.join(staging, "filter.ekf.npz"))
         plot_run(os.path.join(staging, "map.png"), occupancy, features, estimate, odometry, ground_truth, title,
-                 smoothed)
+                 optimized)
         with open(os.path.join(staging, "metrics.json"), "w") as f:
             json.dump(metrics, f, indent=2, sort_keys=True)
         names += ["filter.ekf.npz", "map.png", "metrics.json"]

@@ -1,9 +1,14 @@
-"""The SLAM pipeline, ROS-free: one planar scan at a time -> EKF (predict, observe) -> occupancy grid.
+"""The SLAM pipeline, ROS-free: one planar scan at a time -> EKF (predict, observe) -> keyframe back end -> grid.
 
 The online node and the offline bag runner both drive this class, so they produce the same trajectory from the
 same input. Frames: the EKF estimates the robot (base_frame) pose in map_frame; odometry poses are odom_frame ->
 base_frame at each scan's stamp; the odometry increment between two scans is u = (-)o_{k-1} (+) o_k (robot frame).
 map -> odom = (map -> base) (+) (odom -> base)^-1 (REP 105).
+
+With the keyframe back end (config backend/enabled), each keyframe is bundle-adjusted (slam_core.backend) and the
+filter continues from the result; the grid then holds the keyframes' scans and is re-rendered at their optimized
+poses whenever an optimization moves them. The solve and the render run where solve_bundle()/render() are called:
+in this thread (offline, deterministic) unless the caller hands them to a worker (BackendWorker, the node).
 """
 import collections
 import math
@@ -11,12 +16,11 @@ import time
 
 import numpy as np
 
+from slam_core import backend as kf_backend
 from slam_core.ekf import EkfSlam, ViewCone
 from slam_core.geometry import between, compose, inverse
 from slam_core.grid import OccupancyGrid
 from slam_core.lines import LineExtractor
-
-from ekf_rgbd_slam.smoothing import MatchLog, smooth_trajectory
 
 
 class ScanInput(collections.namedtuple("ScanInput", "stamp ranges angle_min angle_increment range_min range_max")):
@@ -43,12 +47,9 @@ class SlamPipeline:
     # A scan older than the previous one by more than this is a restart (bag loop), not jitter.
     TIME_JUMP_BACK = 1.0  # [s]
 
-    def __init__(self, config, record_matches=False):
-        """record_matches: keep a smoothing.MatchLog of every scan (odometry increment, the filter's line matches)
-        for smoothed_trajectory(); its memory grows with the run (offline runs, not the node)."""
+    def __init__(self, config):
         self.config = config
         self.extractor = LineExtractor(config.extractor)
-        self.record_matches = record_matches
         self.reset()
 
     # -- state ---------------------------------------------------------------------------------------------------
@@ -67,8 +68,13 @@ class SlamPipeline:
         self.trajectory = collections.deque(maxlen=self.config.output.path_max_poses)  # (stamp, x, y, theta)
         self.odometry = collections.deque(maxlen=self.config.output.path_max_poses)
         self.step_seconds = collections.deque(maxlen=1000)
-        self.match_log = MatchLog() if self.record_matches else None
         self.pending_step = None  # _PendingStep of a deferred process_scan
+        self.backend = (kf_backend.KeyframeBackend(self.config.backend, self.config.ekf)
+                        if self.config.backend.enabled else None)
+        self.backend_events = collections.deque(maxlen=100)  # (stamp, what) of loop closures, for logs
+        self.backend_seconds = 0.0
+        self.render_seconds = 0.0
+        self.renders = 0
 
     @property
     def pose(self):
@@ -125,7 +131,9 @@ class SlamPipeline:
         # moves the pose a little more; the next scan's pose carries that.
         pose = self.pose
         self.map_to_odom = compose(pose, inverse(odom_pose))
-        grid_due = self._grid_due(scan.stamp, odom_pose)
+        # With the back end the grid holds the keyframes' scans (decided in finish_step), so that it can be
+        # re-rendered at their optimized poses.
+        grid_due = self.backend is None and self._grid_due(scan.stamp, odom_pose)
         if grid_due:
             self.last_grid_odom, self.last_grid_stamp = odom_pose, scan.stamp
         self.trajectory.append((scan.stamp, pose[0], pose[1], pose[2]))
@@ -146,16 +154,76 @@ class SlamPipeline:
         self.pending_step = None
         t0 = time.perf_counter()
         observation = self.slam.observe_end()
-        if self.match_log is not None:
-            self.match_log.add(step.increment, observation)
-        if step.grid_due:
-            self.grid.integrate_scan(step.pose, step.scan.ranges, step.scan.angle_min, step.scan.angle_increment,
+        grid_due, grid_pose = step.grid_due, step.pose
+        if self.backend is not None:
+            scan, mount = step.scan, step.mount
+            grid_due = self.backend.add_scan(scan.stamp, step.increment, self.slam, step.lines, observation,
+                                             scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
+                                             scan.range_max, (mount.x, mount.y, mount.theta), mount.upside_down)
+            if grid_due and self.optimize():
+                grid_due = False  # the re-render included this keyframe
+            if grid_due:
+                grid_pose = self.backend.keyframe_poses()[-1, 1:]
+        if grid_due:
+            self.grid.integrate_scan(grid_pose, step.scan.ranges, step.scan.angle_min, step.scan.angle_increment,
                                      step.scan.range_min, step.scan.range_max,
                                      sensor_pose=(step.mount.x, step.mount.y, step.mount.theta),
                                      upside_down=step.mount.upside_down)
         seconds = step.seconds + time.perf_counter() - t0
         self.step_seconds.append(seconds)
-        return StepResult("processed", step.pose, step.lines, observation, step.grid_due, seconds)
+        return StepResult("processed", step.pose, step.lines, observation, step.grid_due or grid_due, seconds)
+
+    # -- the back end ----------------------------------------------------------------------------------------------
+    def optimize(self, global_=False):
+        """Bundle-adjust (local, or global when asked or due), let the filter continue from the result, and
+        re-render the grid when keyframes moved. Returns True when the grid was re-rendered."""
+        if self.backend is None or self.backend.num_keyframes == 0:
+            return False
+        t0 = time.perf_counter()
+        rerender = False
+        for _ in range(2):  # an accepted loop closure asks for a global solve at once
+            result = kf_backend.solve(self.backend.make_job(global_ or self.backend.global_due))
+            correction = self.backend.apply(result)
+            if result.global_ or result.loop.accepted:
+                # A local solve only re-linearizes recent keyframes; the filter, which saw every scan, keeps its
+                # own estimate then.
+                self.backend.correct_filter(self.slam, correction)
+            rerender = rerender or correction.rerender
+            if result.loop.accepted:
+                self.backend_events.append((self.last_stamp, "loop closed at keyframe %d: %d lines, score %.2f, "
+                                            "correction %.2f m" % (result.loop.keyframe, result.loop.num_lines,
+                                                                   result.loop.score,
+                                                                   math.hypot(*result.loop.correction[:2]))))
+            if not self.backend.global_due:
+                break
+        if self.last_odom is not None:
+            self.map_to_odom = compose(self.pose, inverse(self.last_odom))
+        self.backend_seconds += time.perf_counter() - t0
+        if rerender:
+            self.rerender()
+        return rerender
+
+    def rerender(self):
+        """The grid from the keyframes' scans at their current poses."""
+        t0 = time.perf_counter()
+        self.grid = kf_backend.render(self.grid.config, self.backend.render_job())
+        self.render_seconds += time.perf_counter() - t0
+        self.renders += 1
+
+    def finalize(self):
+        """End of a run (offline): a global bundle adjustment and the grid at its poses."""
+        self.finish_step()
+        if self.backend is not None and self.backend.num_keyframes > 1:
+            self.optimize(global_=True)
+            self.rerender()
+
+    def optimized_trajectory(self):
+        """[(stamp, x, y, theta)] of every processed scan through its keyframe's optimized pose; None without
+        the back end."""
+        self.finish_step()
+        if self.backend is None:
+            return None
+        return [tuple(row) for row in self.backend.trajectory()]
 
     def _grid_due(self, stamp, odom_pose):
         """GMapping's rule: integrate after linearUpdate [m] or angularUpdate [rad] of motion, or temporalUpdate [s]."""
@@ -188,15 +256,16 @@ class SlamPipeline:
             return None
         return self.grid.to_ros_data(), self.grid.info
 
-    def smoothed_trajectory(self):
-        """(trajectory [(stamp, x, y, theta)], smoothing.SmoothingResult): the poses re-estimated against the final
-        map; None without a match log, or when output/path_max_poses capped the trajectory."""
-        self.finish_step()
-        if not self.match_log or len(self.match_log) != len(self.trajectory):
-            return None
-        poses = np.array([p[1:] for p in self.trajectory])
-        result = smooth_trajectory(poses, self.match_log, self.slam.features(), self.config.ekf)
-        return [(p[0], x, y, theta) for p, (x, y, theta) in zip(self.trajectory, result.poses)], result
+    def backend_metrics(self):
+        """The back end's counts and times for metrics.json ({} without it)."""
+        if self.backend is None:
+            return {}
+        c = self.backend.counters
+        return {"keyframes": self.backend.num_keyframes, "landmarks": self.backend.num_landmarks,
+                "keyframe_scan_bytes": self.backend.scan_bytes, "loops_accepted": c.loops_accepted,
+                "loops_proposed": c.loops_proposed, "loops_unconfirmed": c.loops_rejected,
+                "keyframes_dropped": c.keyframes_dropped, "bundle_solves": c.solves,
+                "backend_s": self.backend_seconds, "grid_renders": self.renders, "grid_render_s": self.render_seconds}
 
     def mean_step_seconds(self):
         return float(np.mean(self.step_seconds)) if self.step_seconds else float("nan")

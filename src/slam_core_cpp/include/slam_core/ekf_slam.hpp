@@ -9,6 +9,7 @@
 
 #include <Eigen/Core>
 #include <cstdint>
+#include <string>
 #include <vector>
 
 #include "slam_core/geometry.hpp"
@@ -110,6 +111,10 @@ Eigen::Vector2d augmentation_model(const Pose2& x_r, const Eigen::Vector2d& z, E
                                    Eigen::Matrix2d* J_g_z);
 /// Process noise Q of increment u (motion-proportional).
 Eigen::Matrix3d motion_noise(const EkfConfig& config, const Eigen::Vector3d& u);
+/// The line as the filter uses it: z normalised to rho >= 0 and its R (from the fit or constant, inflated, floored).
+/// Throws std::invalid_argument (prefixed with `where`) for non-finite input or an R that is not positive definite.
+void effective_measurement(const EkfConfig& config, const LineSegment& line, const std::string& where,
+                           Eigen::Vector2d* z, Eigen::Matrix2d* R);
 /// chi^2 quantile for an even number of degrees of freedom (exact CDF, bisection); dof 2: -2 ln(1 - p).
 double chi2_quantile_even(int dof, double p);
 
@@ -163,6 +168,19 @@ class EkfSlam {
   };
   const std::vector<Feature>& features() const { return features_; }
   const std::vector<Tentative>& tentatives() const { return tentative_; }
+
+  /// A back end's correction of a feature: its mean and extent (map frame).
+  struct FeatureCorrection {
+    std::int64_t id;
+    Eigen::Vector2d m;
+    Eigen::Vector2d end0, end1;
+  };
+  /// Continue from a back end's solution: first merges (removed id, kept id): a feature of the removed id is
+  /// dropped when the kept one is in the state, else renamed; then the pose and every feature and tentative line
+  /// move rigidly by `delta` (map frame: x <- delta (+) x, P rotated with it), and the corrected features take the
+  /// back end's means and extents. P is kept otherwise (first-order valid around the new means).
+  void apply_correction(const Pose2& delta, const std::vector<std::pair<std::int64_t, std::int64_t>>& merges,
+                        const std::vector<FeatureCorrection>& corrections);
 
   EkfSnapshot snapshot() const;
   /// Throws std::invalid_argument if the snapshot is inconsistent (sizes, non-finite values, asymmetric P).

@@ -1,0 +1,211 @@
+#include <pybind11/eigen.h>
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+
+#include <stdexcept>
+
+#include "bindings.hpp"
+#include "slam_core/keyframe_backend.hpp"
+
+namespace py = pybind11;
+using namespace slam_core;
+
+namespace slam_core_bindings {
+
+void init_backend(py::module_& m) {
+  py::class_<BackendConfig>(m, "BackendConfig")
+      .def(py::init<>())
+      .def_readwrite("keyframe_distance", &BackendConfig::keyframe_distance)
+      .def_readwrite("keyframe_angle", &BackendConfig::keyframe_angle)
+      .def_readwrite("keyframe_landmark_change", &BackendConfig::keyframe_landmark_change)
+      .def_readwrite("odometry_var_floor_xy", &BackendConfig::odometry_var_floor_xy)
+      .def_readwrite("odometry_var_floor_theta", &BackendConfig::odometry_var_floor_theta)
+      .def_readwrite("huber_delta", &BackendConfig::huber_delta)
+      .def_readwrite("local_window", &BackendConfig::local_window)
+      .def_readwrite("max_iterations", &BackendConfig::max_iterations)
+      .def_readwrite("global_every", &BackendConfig::global_every)
+      .def_readwrite("global_on_reobservation", &BackendConfig::global_on_reobservation)
+      .def_readwrite("global_min_gap", &BackendConfig::global_min_gap)
+      .def_readwrite("loop_closure", &BackendConfig::loop_closure)
+      .def_readwrite("loop_detect_spacing", &BackendConfig::loop_detect_spacing)
+      .def_readwrite("loop_min_travel", &BackendConfig::loop_min_travel)
+      .def_readwrite("loop_search_radius", &BackendConfig::loop_search_radius)
+      .def_readwrite("loop_search_growth", &BackendConfig::loop_search_growth)
+      .def_readwrite("loop_search_radius_max", &BackendConfig::loop_search_radius_max)
+      .def_readwrite("loop_search_angle", &BackendConfig::loop_search_angle)
+      .def_readwrite("loop_min_lines", &BackendConfig::loop_min_lines)
+      .def_readwrite("loop_gate_confidence", &BackendConfig::loop_gate_confidence)
+      .def_readwrite("loop_pose_sigma_xy", &BackendConfig::loop_pose_sigma_xy)
+      .def_readwrite("loop_pose_sigma_theta", &BackendConfig::loop_pose_sigma_theta)
+      .def_readwrite("loop_extent_margin", &BackendConfig::loop_extent_margin)
+      .def_readwrite("loop_verify_tolerance", &BackendConfig::loop_verify_tolerance)
+      .def_readwrite("loop_min_score", &BackendConfig::loop_min_score)
+      .def_readwrite("loop_min_gain", &BackendConfig::loop_min_gain)
+      .def_readwrite("loop_confirm_xy", &BackendConfig::loop_confirm_xy)
+      .def_readwrite("loop_confirm_theta", &BackendConfig::loop_confirm_theta)
+      .def_readwrite("loop_confirmations", &BackendConfig::loop_confirmations)
+      .def_readwrite("rerender_xy", &BackendConfig::rerender_xy)
+      .def_readwrite("rerender_theta", &BackendConfig::rerender_theta)
+      .def_readwrite("max_keyframes", &BackendConfig::max_keyframes);
+
+  py::class_<BundleJob>(m, "BundleJob")
+      .def_readonly("num_keyframes", &BundleJob::num_keyframes)
+      .def_readonly("global_", &BundleJob::global)
+      .def_property_readonly("num_solved", [](const BundleJob& j) { return j.keyframes.size(); });
+
+  py::class_<LoopClosure>(m, "LoopClosure")
+      .def_readonly("accepted", &LoopClosure::accepted)
+      .def_readonly("proposed", &LoopClosure::proposed)
+      .def_readonly("keyframe", &LoopClosure::keyframe)
+      .def_property_readonly("pose", [](const LoopClosure& l) { return Eigen::Vector3d(l.pose); })
+      .def_property_readonly("correction", [](const LoopClosure& l) { return Eigen::Vector3d(l.correction); })
+      .def_readonly("num_lines", &LoopClosure::num_lines)
+      .def_readonly("score", &LoopClosure::score)
+      .def_readonly("score_at_estimate", &LoopClosure::score_at_estimate)
+      .def_readonly("confirmations", &LoopClosure::confirmations)
+      .def_readonly("anchor_keyframe", &LoopClosure::anchor_keyframe)
+      .def_readonly("associations", &LoopClosure::associations);
+
+  py::class_<BundleResult>(m, "BundleResult")
+      .def_readonly("num_keyframes", &BundleResult::num_keyframes)
+      .def_readonly("loop", &BundleResult::loop)
+      .def_readonly("global_", &BundleResult::global)
+      .def_readonly("converged", &BundleResult::converged)
+      .def_readonly("iterations", &BundleResult::iterations)
+      .def_readonly("initial_cost", &BundleResult::initial_cost)
+      .def_readonly("final_cost", &BundleResult::final_cost)
+      .def_readonly("num_observations", &BundleResult::num_observations)
+      .def_readonly("num_outliers", &BundleResult::num_outliers)
+      .def_property_readonly("num_solved", [](const BundleResult& r) { return r.indices.size(); });
+
+  py::class_<BackendCorrection>(m, "BackendCorrection")
+      .def_readonly("applied", &BackendCorrection::applied)
+      .def_readonly("max_shift_xy", &BackendCorrection::max_shift_xy)
+      .def_readonly("max_shift_theta", &BackendCorrection::max_shift_theta)
+      .def_readonly("rerender", &BackendCorrection::rerender)
+      .def_readonly("merges", &BackendCorrection::merges);
+
+  py::class_<BackendCounters>(m, "BackendCounters")
+      .def_readonly("keyframes_dropped", &BackendCounters::keyframes_dropped)
+      .def_readonly("loops_proposed", &BackendCounters::loops_proposed)
+      .def_readonly("loops_accepted", &BackendCounters::loops_accepted)
+      .def_readonly("loops_rejected", &BackendCounters::loops_rejected)
+      .def_readonly("solves", &BackendCounters::solves);
+
+  /// The keyframes' poses and scans at one instant, for a render on another thread.
+  struct RenderJob {
+    std::vector<Pose2> poses;
+    std::vector<std::shared_ptr<const CompactScan>> scans;
+  };
+  py::class_<RenderJob>(m, "RenderJob").def_property_readonly("num_keyframes", [](const RenderJob& j) {
+    return j.poses.size();
+  });
+
+  py::class_<KeyframeBackend>(m, "KeyframeBackend")
+      .def(py::init<const BackendConfig&, const EkfConfig&>(), py::arg("config"), py::arg("ekf_config"))
+      .def(
+          "add_scan",
+          [](KeyframeBackend& b, double stamp, const Eigen::Vector3d& u, const EkfSlam& ekf, const Eigen::VectorXd& rho,
+             const Eigen::VectorXd& alpha, const RowMatrixXd& cov3, const RowMatrixXd& ends,
+             const std::vector<int>& matched_lines, const std::vector<std::int64_t>& matched_ids,
+             const std::vector<std::int64_t>& merged_ids, const std::vector<std::int64_t>& promoted_ids,
+             py::array_t<float, py::array::c_style | py::array::forcecast> ranges,
+             double angle_min, double angle_increment, double range_min, double range_max, double mount_x,
+             double mount_y, double mount_theta, bool upside_down) {
+            if (ranges.ndim() != 1) throw std::invalid_argument("add_scan: ranges must be a 1-D array");
+            if (matched_lines.size() != matched_ids.size()) {
+              throw std::invalid_argument("add_scan: one feature id per matched line");
+            }
+            ObserveResult observed;
+            observed.matched_lines = matched_lines;
+            observed.matched_feature_ids = matched_ids;
+            observed.merged_ids = merged_ids;
+            observed.promoted_ids = promoted_ids;
+            return b.add_scan(stamp, u, ekf, unpack_lines(rho, alpha, cov3, ends), observed, ranges.data(),
+                              static_cast<std::size_t>(ranges.shape(0)),
+                              ScanGeometry{angle_min, angle_increment, range_min, range_max},
+                              SensorMount{mount_x, mount_y, mount_theta, upside_down});
+          },
+          py::arg("stamp"), py::arg("u"), py::arg("ekf"), py::arg("rho"), py::arg("alpha"), py::arg("covariance"),
+          py::arg("endpoints"), py::arg("matched_lines"), py::arg("matched_feature_ids"), py::arg("merged_ids"),
+          py::arg("promoted_ids"), py::arg("ranges"), py::arg("angle_min"), py::arg("angle_increment"), py::arg("range_min"),
+          py::arg("range_max"), py::arg("mount_x"), py::arg("mount_y"), py::arg("mount_theta"),
+          py::arg("upside_down"), "One processed scan (after observe_end); True when it became a keyframe.")
+      .def("make_job", &KeyframeBackend::make_job, py::arg("global_"))
+      .def("apply", &KeyframeBackend::apply, py::arg("result"))
+      .def(
+          "correct_filter", [](KeyframeBackend& b, EkfSlam& ekf, const BackendCorrection& c) { b.correct_filter(&ekf, c); },
+          py::arg("ekf"), py::arg("correction"))
+      .def_property_readonly("global_due", &KeyframeBackend::global_due)
+      .def_property_readonly("counters", &KeyframeBackend::counters)
+      .def_property_readonly("num_keyframes", [](const KeyframeBackend& b) { return b.keyframes().size(); })
+      .def_property_readonly("num_landmarks", [](const KeyframeBackend& b) { return b.landmarks().size(); })
+      .def("trajectory", &KeyframeBackend::trajectory, "(n, 4): stamp, x, y, theta of every scan")
+      .def(
+          "keyframe_poses",
+          [](const KeyframeBackend& b) {
+            RowMatrixXd out(static_cast<Eigen::Index>(b.keyframes().size()), 4);
+            for (std::size_t k = 0; k < b.keyframes().size(); ++k) {
+              const Keyframe& kf = b.keyframes()[k];
+              out.row(static_cast<Eigen::Index>(k)) << kf.stamp, kf.pose(0), kf.pose(1), kf.pose(2);
+            }
+            return out;
+          },
+          "(K, 4): stamp, x, y, theta of every keyframe")
+      .def(
+          "landmarks",
+          [](const KeyframeBackend& b) {
+            const Eigen::Index n = static_cast<Eigen::Index>(b.landmarks().size());
+            Eigen::Matrix<std::int64_t, Eigen::Dynamic, 1> ids(n);
+            RowMatrixXd m(n, 2), ext(n, 4);
+            Eigen::Index i = 0;
+            for (const auto& kv : b.landmarks()) {
+              ids(i) = kv.first;
+              m.row(i) << kv.second.m(0), kv.second.m(1);
+              ext.row(i) << kv.second.end0(0), kv.second.end0(1), kv.second.end1(0), kv.second.end1(1);
+              ++i;
+            }
+            return py::make_tuple(ids, m, ext);
+          },
+          "(ids (n,), (rho, alpha) (n, 2), extents (n, 4)) [map]")
+      .def("resolve", &KeyframeBackend::resolve, py::arg("id"))
+      .def_property_readonly("scan_bytes", &KeyframeBackend::scan_bytes)
+      .def("render_job",
+           [](const KeyframeBackend& b) {
+             RenderJob j;
+             for (const Keyframe& kf : b.keyframes()) {
+               j.poses.push_back(kf.pose);
+               j.scans.push_back(kf.scan);
+             }
+             return j;
+           })
+      .def("reset", &KeyframeBackend::reset);
+
+  m.def("solve_bundle", &solve_bundle, py::arg("job"), py::call_guard<py::gil_scoped_release>(),
+        "The bundle adjustment of a job (loop detection first); releases the GIL.");
+  m.def(
+      "render_keyframes",
+      [](const GridConfig& config, const RenderJob& job) { return render_keyframes(config, job.poses, job.scans); },
+      py::arg("config"), py::arg("job"), py::call_guard<py::gil_scoped_release>(),
+      "A fresh grid with the job's keyframe scans integrated at their poses; releases the GIL.");
+  m.def(
+      "backend_odometry_residual",
+      [](const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& u) {
+        Eigen::Matrix3d J_r_a, J_r_b;
+        const Eigen::Vector3d r = odometry_residual(a, b, u, &J_r_a, &J_r_b);
+        return py::make_tuple(r, J_r_a, J_r_b);
+      },
+      py::arg("a"), py::arg("b"), py::arg("u"), "(r, J_r_a, J_r_b) of the odometry factor (unwhitened)");
+  m.def(
+      "backend_line_residual",
+      [](const Eigen::Vector3d& x, const Eigen::Vector2d& mj, const Eigen::Vector2d& z) {
+        Eigen::Matrix<double, 2, 3> J_r_x;
+        Eigen::Matrix2d J_r_m;
+        const Eigen::Vector2d r = line_residual(x, mj, z, &J_r_x, &J_r_m);
+        return py::make_tuple(r, J_r_x, J_r_m);
+      },
+      py::arg("x"), py::arg("m_j"), py::arg("z"), "(r, J_r_x, J_r_m) of the line factor (unwhitened)");
+}
+
+}  // namespace slam_core_bindings

@@ -1,0 +1,176 @@
+"""Keyframe bundle adjustment behind the EKF (C++ with Ceres: slam_core._core.KeyframeBackend).
+
+Keyframe poses x_k = (x, y, theta) and line landmarks m_j = (rho, alpha) in the map frame; odometry factors between
+consecutive keyframes (the filter's motion noise composed), line factors r = z - h(x_k, m_j) with the EKF's own
+measurement model and R (Huber; Cauchy for observations added by a loop closure); the first keyframe fixes the gauge.
+A loop closure the filter's gate cannot see is found by RANSAC over line pairs against landmarks last seen long ago,
+verified against the old keyframes' raw scans and confirmed by the next keyframe.
+
+Use: add_scan() after each EkfSlam.observe_end(); when it returns True (a keyframe), make_job() -> solve() (any
+thread: the GIL is released) -> apply() -> correct_filter(); render_job() -> render() for a grid at the optimized
+poses.
+"""
+import dataclasses
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from slam_core import _core
+from slam_core.ekf import EkfConfig, EkfSlam, ObserveResult, _line_arrays
+from slam_core.grid import GridConfig, OccupancyGrid
+from slam_core.lines import LineSet
+
+
+@dataclasses.dataclass(frozen=True)
+class BackendConfig:
+    enabled: bool = True  # the keyframe back end (false: the filter alone)
+    keyframe_distance: float = 0.25  # [m] a keyframe after this much travel ...
+    keyframe_angle: float = math.radians(10.0)  # [rad] ... or this much rotation ...
+    keyframe_landmark_change: float = 0.5  # ... or when this fraction of the last keyframe's landmarks goes unseen
+    odometry_var_floor_xy: float = 1e-6  # [m^2] odometry factor variance floor (zero motion has zero noise)
+    odometry_var_floor_theta: float = 1e-6  # [rad^2]
+    huber_delta: float = math.sqrt(5.991464547107979)  # whitened line residual where Huber turns linear (95 % chi^2)
+    local_window: int = 0  # keyframes re-optimized at each keyframe (0: none; the filter is locally consistent)
+    max_iterations: int = 10  # Ceres iterations per solve
+    global_every: int = 0  # a global BA every this many keyframes (0: only after loops and at the end)
+    global_on_reobservation: bool = False  # a global BA when the filter itself sees an old landmark again ...
+    global_min_gap: int = 25  # [keyframes] ... at most once per this many keyframes
+    loop_closure: bool = True  # the back end's own loop detection (independent of the filter's gate) ...
+    loop_detect_spacing: float = 1.0  # [m] ... tried every this much travel (and at each keyframe while confirming)
+    loop_min_travel: float = 10.0  # [m] candidates: landmarks last seen at least this far back along the path
+    loop_search_radius: float = 1.0  # [m] hypotheses within this of the keyframe's estimate ...
+    loop_search_growth: float = 0.05  # [m/m] ... plus this per metre travelled since the landmark was seen ...
+    loop_search_radius_max: float = 4.0  # [m] ... at most this
+    loop_search_angle: float = 0.35  # [rad] heading window (grows by loop_search_growth rad per m)
+    loop_min_lines: int = 3  # compatible lines a hypothesis needs
+    loop_gate_confidence: float = 0.99  # chi^2 (2 dof) gate of a line against a landmark under a hypothesis
+    loop_pose_sigma_xy: float = 0.05  # [m] pose uncertainty added to R when scoring a hypothesis
+    loop_pose_sigma_theta: float = 0.02  # [rad]
+    loop_extent_margin: float = 0.5  # [m] the observed segment must overlap the landmark's extent +- this
+    loop_verify_tolerance: float = 0.1  # [m] a beam endpoint is explained within this of an old keyframe's endpoint
+    loop_min_score: float = 0.8  # fraction of endpoints (where old keyframes saw anything) that must be explained
+    loop_min_gain: float = 0.2  # ... and this much more than at the current estimate (else nothing to close)
+    loop_confirm_xy: float = 0.3  # [m] the next keyframe's hypothesis must agree to within this ...
+    loop_confirm_theta: float = 0.05  # [rad] ... and this
+    loop_confirmations: int = 2  # further keyframes that must agree before a closure is accepted
+    rerender_xy: float = 0.05  # [m] re-render the grid when a keyframe moved more than this ...
+    rerender_theta: float = 0.0087  # [rad] ... or turned more than this
+    max_keyframes: int = 100000  # keyframe store bound: beyond it no keyframe is added (warned, counted)
+
+    def to_cpp(self):
+        out = _core.BackendConfig()
+        for f in dataclasses.fields(self):
+            if f.name != "enabled":
+                setattr(out, f.name, getattr(self, f.name))
+        return out
+
+
+class BackendCounters(NamedTuple):
+    keyframes_dropped: int  # max_keyframes reached
+    loops_proposed: int  # verified hypotheses
+    loops_accepted: int  # verified and confirmed: merged and optimized
+    loops_rejected: int  # verified but not (yet) confirmed
+    solves: int
+
+
+def solve(job):
+    """The bundle adjustment of a job from make_job() (loop detection first): a BundleResult. Releases the GIL."""
+    return _core.solve_bundle(job)
+
+
+def render(config: GridConfig, job) -> OccupancyGrid:
+    """A fresh grid with the keyframe scans of render_job() at their poses. Releases the GIL."""
+    grid = OccupancyGrid.__new__(OccupancyGrid)
+    grid.config = config
+    grid._impl = _core.render_keyframes(config.to_cpp(), job)
+    return grid
+
+
+class KeyframeBackend:
+    def __init__(self, config: BackendConfig, ekf_config: EkfConfig):
+        self.config = config
+        self._impl = _core.KeyframeBackend(config.to_cpp(), ekf_config.to_cpp())
+
+    def add_scan(self, stamp: float, increment, ekf: EkfSlam, lines: LineSet, observed: ObserveResult, ranges,
+                 angle_min: float, angle_increment: float, range_min: float, range_max: float,
+                 sensor_pose=(0.0, 0.0, 0.0), upside_down: bool = False) -> bool:
+        """One processed scan (after observe_end): increment = odometry since the previous scan (robot frame; any
+        value for the first scan). True when the scan became a keyframe."""
+        u = np.zeros(3) if increment is None else np.asarray(increment, dtype=np.float64)
+        mx, my, mtheta = sensor_pose
+        return self._impl.add_scan(
+            float(stamp), u, ekf._impl, *_line_arrays(lines), [int(i) for i in observed.matched_lines],
+            [int(i) for i in observed.matched_feature_ids], [int(i) for i in np.ravel(observed.merged_ids)],
+            [int(i) for i in observed.promoted_ids],
+            np.asarray(ranges, dtype=np.float32), float(angle_min), float(angle_increment), float(range_min),
+            float(range_max), float(mx), float(my), float(mtheta), bool(upside_down))
+
+    def make_job(self, global_: bool = False):
+        return self._impl.make_job(bool(global_))
+
+    def apply(self, result):
+        """Write a solve back; returns the BackendCorrection (max_shift_xy, rerender, merges)."""
+        return self._impl.apply(result)
+
+    def correct_filter(self, ekf: EkfSlam, correction) -> None:
+        """The filter continues from the back end's pose and landmarks (after apply)."""
+        self._impl.correct_filter(ekf._impl, correction)
+
+    def render_job(self):
+        return self._impl.render_job()
+
+    @property
+    def global_due(self) -> bool:
+        return self._impl.global_due
+
+    @property
+    def counters(self) -> BackendCounters:
+        c = self._impl.counters
+        return BackendCounters(c.keyframes_dropped, c.loops_proposed, c.loops_accepted, c.loops_rejected, c.solves)
+
+    @property
+    def num_keyframes(self) -> int:
+        return self._impl.num_keyframes
+
+    @property
+    def num_landmarks(self) -> int:
+        return self._impl.num_landmarks
+
+    @property
+    def scan_bytes(self) -> int:
+        return self._impl.scan_bytes
+
+    def trajectory(self) -> np.ndarray:
+        """(n, 4): stamp, x, y, theta of every scan, through its keyframe's optimized pose."""
+        return np.asarray(self._impl.trajectory())
+
+    def keyframe_poses(self) -> np.ndarray:
+        """(K, 4): stamp, x, y, theta."""
+        return np.asarray(self._impl.keyframe_poses())
+
+    def landmarks(self):
+        """(ids (n,), (rho, alpha) (n, 2), extents (n, 2, 2)) in the map frame."""
+        ids, m, ext = self._impl.landmarks()
+        return np.asarray(ids, dtype=np.int64), np.asarray(m), np.asarray(ext).reshape(-1, 2, 2)
+
+    def resolve(self, feature_id: int) -> int:
+        """The landmark a (possibly merged) id belongs to now."""
+        return self._impl.resolve(int(feature_id))
+
+    def reset(self) -> None:
+        self._impl.reset()
+
+
+def odometry_residual(a, b, u):
+    """(r, J_r_a, J_r_b): r = between(a, b) (-) u, angle wrapped (unwhitened)."""
+    return _core.backend_odometry_residual(np.asarray(a, float), np.asarray(b, float), np.asarray(u, float))
+
+
+def line_residual(x, m_j, z):
+    """(r, J_r_x, J_r_m): r = z - h(x, m_j), angle wrapped (unwhitened)."""
+    return _core.backend_line_residual(np.asarray(x, float), np.asarray(m_j, float), np.asarray(z, float))
+
+
+__all__ = ["BackendConfig", "BackendCounters", "KeyframeBackend", "solve", "render", "odometry_residual",
+           "line_residual"]

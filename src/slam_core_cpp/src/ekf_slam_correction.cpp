@@ -1,0 +1,92 @@
+// EKF: continuing from a back end's solution (see EkfSlam::apply_correction).
+#include <cmath>
+#include <stdexcept>
+#include <unordered_map>
+
+#include "slam_core/ekf_slam.hpp"
+
+namespace slam_core {
+namespace {
+
+/// Line m (map frame) moved rigidly by delta: alpha' = alpha + delta_theta, rho' = rho + t . n(alpha'); rho' may
+/// come out negative (the caller normalises, flipping the covariance with it).
+Eigen::Vector2d move_line(const Pose2& delta, const Eigen::Vector2d& m) {
+  const double alpha = wrap_angle(m(1) + delta(2));
+  return Eigen::Vector2d(m(0) + delta(0) * std::cos(alpha) + delta(1) * std::sin(alpha), alpha);
+}
+
+/// m in the representation nearest `like` ((rho, alpha) or (-rho, alpha + pi)), so that P stays valid.
+Eigen::Vector2d same_representation(const Eigen::Vector2d& m, const Eigen::Vector2d& like) {
+  if (std::abs(wrap_angle(m(1) - like(1))) <= 0.5 * kPi) return m;
+  return Eigen::Vector2d(-m(0), wrap_angle(m(1) + kPi));
+}
+
+Eigen::Vector2d move_point(const Pose2& delta, const Eigen::Vector2d& p) {
+  const double c = std::cos(delta(2)), s = std::sin(delta(2));
+  return Eigen::Vector2d(delta(0) + c * p(0) - s * p(1), delta(1) + s * p(0) + c * p(1));
+}
+
+}  // namespace
+
+void EkfSlam::apply_correction(const Pose2& delta, const std::vector<std::pair<std::int64_t, std::int64_t>>& merges,
+                               const std::vector<FeatureCorrection>& corrections) {
+  require_not_pending("apply_correction");
+  if (!delta.allFinite()) throw std::invalid_argument("apply_correction: delta must be finite");
+  for (const auto& c : corrections) {
+    if (!c.m.allFinite() || !c.end0.allFinite() || !c.end1.allFinite()) {
+      throw std::invalid_argument("apply_correction: feature " + std::to_string(c.id) + " is not finite");
+    }
+  }
+  for (const auto& mg : merges) {
+    const int removed = index_of(mg.first);
+    if (removed < 0) continue;
+    const int kept = index_of(mg.second);
+    if (kept >= 0) {
+      features_[kept].hits += features_[removed].hits;
+      remove_features({removed});
+    } else {
+      features_[removed].id = mg.second;
+    }
+  }
+  // Pose and P: x_r <- delta (+) x_r is a rotation of (x, y) by delta_theta plus a shift.
+  const double c = std::cos(delta(2)), s = std::sin(delta(2));
+  Eigen::Matrix3d J = Eigen::Matrix3d::Identity();
+  J.topLeftCorner<2, 2>() << c, -s, s, c;
+  x_.head<3>() = compose(delta, Pose2(x_.head<3>()));
+  const int nm = n_state() - 3;
+  const Eigen::Matrix3d P_rr = J * P_.topLeftCorner<3, 3>() * J.transpose();
+  P_.topLeftCorner<3, 3>() = 0.5 * (P_rr + P_rr.transpose());
+  if (nm > 0) {
+    const Eigen::MatrixXd P_rm = J * P_.topRightCorner(3, nm);
+    P_.topRightCorner(3, nm) = P_rm;
+    P_.bottomLeftCorner(nm, 3) = P_rm.transpose();
+  }
+  std::unordered_map<std::int64_t, const FeatureCorrection*> by_id;
+  for (const auto& fc : corrections) by_id[fc.id] = &fc;
+  for (int j = 0; j < num_features(); ++j) {
+    const int r = 3 + 2 * j;
+    Feature& f = features_[j];
+    const auto it = by_id.find(f.id);
+    if (it != by_id.end()) {
+      x_.segment<2>(r) = same_representation(it->second->m, x_.segment<2>(r));
+      f.end0 = it->second->end0;
+      f.end1 = it->second->end1;
+    } else {
+      x_.segment<2>(r) = move_line(delta, x_.segment<2>(r));
+      f.end0 = move_point(delta, f.end0);
+      f.end1 = move_point(delta, f.end1);
+    }
+    normalise_feature(j);
+  }
+  for (Tentative& t : tentative_) {
+    t.m = move_line(delta, t.m);
+    if (t.m(0) < 0.0) {
+      t.m << -t.m(0), wrap_angle(t.m(1) + kPi);
+      t.C(0, 1) = t.C(1, 0) = -t.C(0, 1);
+    }
+    t.end0 = move_point(delta, t.end0);
+    t.end1 = move_point(delta, t.end1);
+  }
+}
+
+}  // namespace slam_core

@@ -1,0 +1,536 @@
+// Keyframe store, bookkeeping and filter feedback (see keyframe_backend.hpp); the solve is in
+// keyframe_bundle.cpp, loop detection in keyframe_loop.cpp.
+#include "slam_core/keyframe_backend.hpp"
+
+#include <Eigen/Cholesky>
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+#include <string>
+#include <unordered_set>
+
+namespace slam_core {
+namespace {
+
+void require(bool ok, const std::string& what) {
+  if (!ok) throw std::invalid_argument("BackendConfig: " + what);
+}
+
+/// Along-line coordinate of p on line m (tangent t = (-sin alpha, cos alpha)).
+double along_line(const Eigen::Vector2d& m, const Eigen::Vector2d& p) {
+  return -std::sin(m(1)) * p(0) + std::cos(m(1)) * p(1);
+}
+
+Eigen::Vector2d on_line(const Eigen::Vector2d& m, double s) {
+  const Eigen::Vector2d n(std::cos(m(1)), std::sin(m(1)));
+  return m(0) * n + s * Eigen::Vector2d(-n(1), n(0));
+}
+
+Eigen::Vector2d to_map(const Pose2& x, const Eigen::Vector2d& p) {
+  const double c = std::cos(x(2)), s = std::sin(x(2));
+  return Eigen::Vector2d(x(0) + c * p(0) - s * p(1), x(1) + s * p(0) + c * p(1));
+}
+
+Eigen::Vector2d normalised_line(Eigen::Vector2d m) {
+  m(1) = wrap_angle(m(1));
+  if (m(0) < 0.0) m << -m(0), wrap_angle(m(1) + kPi);
+  return m;
+}
+
+}  // namespace
+
+std::vector<float> CompactScan::ranges() const {
+  std::vector<float> r(ranges_mm.size());
+  for (std::size_t i = 0; i < r.size(); ++i) {
+    r[i] = ranges_mm[i] == kNoReturn ? std::numeric_limits<float>::quiet_NaN() : 1e-3f * ranges_mm[i];
+  }
+  return r;
+}
+
+Eigen::Vector3d odometry_residual(const Pose2& a, const Pose2& b, const Eigen::Vector3d& u, Eigen::Matrix3d* J_r_a,
+                                  Eigen::Matrix3d* J_r_b) {
+  const double c = std::cos(a(2)), s = std::sin(a(2));
+  const Eigen::Vector2d dp = b.head<2>() - a.head<2>();
+  const Eigen::Vector2d d(c * dp(0) + s * dp(1), -s * dp(0) + c * dp(1));  // R(a)^T (p_b - p_a)
+  const Eigen::Vector3d r(d(0) - u(0), d(1) - u(1), wrap_angle(b(2) - a(2) - u(2)));
+  if (J_r_a) {
+    *J_r_a << -c, -s, -s * dp(0) + c * dp(1),
+              s, -c, -c * dp(0) - s * dp(1),
+              0.0, 0.0, -1.0;
+  }
+  if (J_r_b) {
+    *J_r_b << c, s, 0.0,
+              -s, c, 0.0,
+              0.0, 0.0, 1.0;
+  }
+  return r;
+}
+
+Eigen::Vector2d line_residual(const Pose2& x, const Eigen::Vector2d& m, const Eigen::Vector2d& z,
+                              Eigen::Matrix<double, 2, 3>* J_r_x, Eigen::Matrix2d* J_r_m) {
+  Eigen::Matrix<double, 2, 3> J_h_xr;
+  Eigen::Matrix2d J_h_mj;
+  const Eigen::Vector2d zh = measurement_model(x, m, &J_h_xr, &J_h_mj);
+  if (J_r_x) *J_r_x = -J_h_xr;
+  if (J_r_m) *J_r_m = -J_h_mj;
+  return Eigen::Vector2d(z(0) - zh(0), wrap_angle(z(1) - zh(1)));
+}
+
+Eigen::MatrixXd whitening(const Eigen::MatrixXd& C) {
+  const Eigen::LLT<Eigen::MatrixXd> llt(0.5 * (C + C.transpose()));
+  if (llt.info() != Eigen::Success) throw std::invalid_argument("whitening: covariance is not positive definite");
+  // C = L L^T -> C^-1 = L^-T L^-1: the whitening matrix is L^-1 (lower triangular).
+  return llt.matrixL().solve(Eigen::MatrixXd::Identity(C.rows(), C.cols()));
+}
+
+OccupancyGrid render_keyframes(const GridConfig& config, const std::vector<Pose2>& poses,
+                               const std::vector<std::shared_ptr<const CompactScan>>& scans) {
+  if (poses.size() != scans.size()) throw std::invalid_argument("render_keyframes: one scan per pose");
+  OccupancyGrid grid(config);
+  for (std::size_t k = 0; k < poses.size(); ++k) {
+    if (!scans[k]) continue;
+    const std::vector<float> r = scans[k]->ranges();
+    grid.integrate_scan(poses[k], r.data(), r.size(), scans[k]->geometry, scans[k]->mount);
+  }
+  return grid;
+}
+
+KeyframeBackend::KeyframeBackend(const BackendConfig& c, const EkfConfig& ekf_config)
+    : config_(c), ekf_config_(ekf_config) {
+  auto pos = [](double v) { return std::isfinite(v) && v > 0.0; };
+  auto nonneg = [](double v) { return std::isfinite(v) && v >= 0.0; };
+  require(pos(c.keyframe_distance), "keyframe_distance must be > 0");
+  require(pos(c.keyframe_angle), "keyframe_angle must be > 0");
+  require(c.keyframe_landmark_change > 0.0 && c.keyframe_landmark_change <= 1.0,
+          "keyframe_landmark_change must be in (0, 1]");
+  require(pos(c.odometry_var_floor_xy) && pos(c.odometry_var_floor_theta), "odometry variance floors must be > 0");
+  require(pos(c.huber_delta), "huber_delta must be > 0");
+  require(c.local_window >= 0, "local_window must be >= 0");
+  require(c.max_iterations > 0, "max_iterations must be > 0");
+  require(c.global_every >= 0, "global_every must be >= 0");
+  require(c.global_min_gap >= 0, "global_min_gap must be >= 0");
+  require(nonneg(c.loop_min_travel), "loop_min_travel must be >= 0");
+  require(pos(c.loop_search_radius) && nonneg(c.loop_search_growth) && pos(c.loop_search_radius_max),
+          "loop search radius, growth and maximum must be > 0 (growth >= 0)");
+  require(pos(c.loop_search_angle), "loop_search_angle must be > 0");
+  require(c.loop_min_lines >= 2, "loop_min_lines must be >= 2");
+  require(c.loop_gate_confidence > 0.0 && c.loop_gate_confidence < 1.0, "loop_gate_confidence must be in (0, 1)");
+  require(nonneg(c.loop_pose_sigma_xy) && nonneg(c.loop_pose_sigma_theta), "loop pose sigmas must be >= 0");
+  require(nonneg(c.loop_extent_margin), "loop_extent_margin must be >= 0");
+  require(pos(c.loop_verify_tolerance), "loop_verify_tolerance must be > 0");
+  require(c.loop_min_score > 0.0 && c.loop_min_score <= 1.0, "loop_min_score must be in (0, 1]");
+  require(c.loop_min_gain >= 0.0 && c.loop_min_gain <= 1.0, "loop_min_gain must be in [0, 1]");
+  require(pos(c.loop_confirm_xy) && pos(c.loop_confirm_theta), "loop_confirm_xy/theta must be > 0");
+  require(c.loop_confirmations >= 0, "loop_confirmations must be >= 0");
+  require(nonneg(c.rerender_xy) && nonneg(c.rerender_theta), "rerender thresholds must be >= 0");
+  require(c.max_keyframes > 0, "max_keyframes must be > 0");
+  require(nonneg(c.loop_detect_spacing), "loop_detect_spacing must be >= 0");
+}
+
+void KeyframeBackend::reset() {
+  keyframes_.clear();
+  landmarks_.clear();
+  alias_.clear();
+  scans_.clear();
+  since_.setZero();
+  since_cov_.setZero();
+  since_distance_ = 0.0;
+  started_ = false;
+  global_due_ = false;
+  last_global_ = 0;
+  last_detection_path_ = -1e300;
+  pending_confirmations_ = 0;
+  pending_correction_.setZero();
+  counters_ = BackendCounters();
+}
+
+std::int64_t KeyframeBackend::resolve(std::int64_t id) const {
+  for (int hops = 0; hops < 1000000; ++hops) {
+    const auto it = alias_.find(id);
+    if (it == alias_.end()) return id;
+    id = it->second;
+  }
+  return id;
+}
+
+bool KeyframeBackend::keyframe_due(const Eigen::Vector3d& since, const ObserveResult& observed) const {
+  if (std::hypot(since(0), since(1)) >= config_.keyframe_distance || std::abs(since(2)) >= config_.keyframe_angle) {
+    return true;
+  }
+  const Keyframe& last = keyframes_.back();
+  std::unordered_set<std::int64_t> seen;
+  for (std::int64_t id : observed.matched_feature_ids) seen.insert(resolve(id));
+  int had = 0, lost = 0;
+  for (const KeyframeLine& l : last.lines) {
+    if (l.landmark_id < 0) continue;
+    ++had;
+    if (!seen.count(resolve(l.landmark_id))) ++lost;
+  }
+  return had > 0 && lost >= config_.keyframe_landmark_change * had;
+}
+
+void KeyframeBackend::update_extent(std::int64_t id, const Pose2& pose, const KeyframeLine& line) {
+  Landmark& lm = landmarks_[id];
+  const double a = along_line(lm.m, to_map(pose, line.end0)), b = along_line(lm.m, to_map(pose, line.end1));
+  double lo = std::min(a, b), hi = std::max(a, b);
+  if (lm.end0 != lm.end1) {
+    const double e0 = along_line(lm.m, lm.end0), e1 = along_line(lm.m, lm.end1);
+    lo = std::min({lo, e0, e1});
+    hi = std::max({hi, e0, e1});
+  }
+  lm.end0 = on_line(lm.m, lo);
+  lm.end1 = on_line(lm.m, hi);
+}
+
+void KeyframeBackend::recompute_extents() {
+  for (auto& kv : landmarks_) kv.second.end0 = kv.second.end1 = Eigen::Vector2d::Zero();
+  for (const Keyframe& kf : keyframes_) {
+    for (const KeyframeLine& l : kf.lines) {
+      if (l.landmark_id >= 0 && landmarks_.count(l.landmark_id)) update_extent(l.landmark_id, kf.pose, l);
+    }
+  }
+}
+
+bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const EkfSlam& ekf,
+                               const std::vector<LineSegment>& lines, const ObserveResult& observed,
+                               const float* ranges, std::size_t num_ranges, const ScanGeometry& geometry,
+                               const SensorMount& mount) {
+  if (!u.allFinite()) throw std::invalid_argument("add_scan: odometry increment is not finite");
+  if (!std::isfinite(stamp)) throw std::invalid_argument("add_scan: stamp is not finite");
+  const Pose2 filter_pose = ekf.state().head<3>();
+  // The filter's merges: the removed feature's observations belong to the kept one from now on.
+  for (std::size_t k = 0; k + 1 < observed.merged_ids.size(); k += 2) {
+    const std::int64_t removed = resolve(observed.merged_ids[k]), kept = resolve(observed.merged_ids[k + 1]);
+    if (removed == kept) continue;
+    alias_[removed] = kept;
+    const auto it = landmarks_.find(removed);
+    if (it != landmarks_.end()) {
+      Landmark moved = it->second;
+      landmarks_.erase(it);
+      auto kt = landmarks_.find(kept);
+      if (kt == landmarks_.end()) {
+        landmarks_[kept] = moved;
+      } else {
+        kt->second.first_keyframe = std::min(kt->second.first_keyframe, moved.first_keyframe);
+        kt->second.last_keyframe = std::max(kt->second.last_keyframe, moved.last_keyframe);
+      }
+    }
+    for (Keyframe& kf : keyframes_) {
+      for (KeyframeLine& l : kf.lines) {
+        if (l.landmark_id == removed) l.landmark_id = kept;
+      }
+    }
+  }
+  if (started_) {
+    Eigen::Matrix3d J_f_x, J_f_u;
+    const Eigen::Matrix3d Q = motion_noise(ekf_config_, u);
+    since_ = motion_model(since_, u, &J_f_x, &J_f_u);
+    since_cov_ = J_f_x * since_cov_ * J_f_x.transpose() + J_f_u * Q * J_f_u.transpose();
+    since_distance_ += std::hypot(u(0), u(1));
+  }
+  auto record_scan = [&]() {
+    const Keyframe& kf = keyframes_.back();
+    scans_.push_back(ScanRecord{stamp, static_cast<int>(keyframes_.size()) - 1, between(kf.filter_pose, filter_pose)});
+  };
+  if (started_ && !keyframe_due(since_, observed)) {
+    record_scan();
+    return false;
+  }
+  if (started_ && static_cast<int>(keyframes_.size()) >= config_.max_keyframes) {
+    ++counters_.keyframes_dropped;
+    record_scan();
+    return false;
+  }
+  Keyframe kf;
+  kf.stamp = stamp;
+  kf.filter_pose = filter_pose;
+  if (started_) {
+    const Keyframe& prev = keyframes_.back();
+    kf.pose = compose(prev.pose, between(prev.filter_pose, filter_pose));
+    kf.odometry = since_;
+    kf.odometry_covariance = since_cov_;
+    kf.odometry_covariance(0, 0) += config_.odometry_var_floor_xy;
+    kf.odometry_covariance(1, 1) += config_.odometry_var_floor_xy;
+    kf.odometry_covariance(2, 2) += config_.odometry_var_floor_theta;
+    kf.path_length = prev.path_length + since_distance_;
+  } else {
+    kf.pose = filter_pose;
+  }
+  const int index = static_cast<int>(keyframes_.size());
+  std::unordered_map<std::int64_t, int> state_index;
+  for (int j = 0; j < ekf.num_features(); ++j) state_index[ekf.features()[j].id] = j;
+  kf.lines.resize(lines.size());
+  for (std::size_t i = 0; i < lines.size(); ++i) {
+    KeyframeLine& l = kf.lines[i];
+    effective_measurement(ekf_config_, lines[i], "add_scan: line " + std::to_string(i) + ": ", &l.z, &l.R);
+    l.end0 = lines[i].start;
+    l.end1 = lines[i].end;
+  }
+  for (std::size_t k = 0; k < observed.matched_lines.size(); ++k) {
+    const int i = observed.matched_lines[k];
+    if (i < 0 || i >= static_cast<int>(lines.size())) continue;
+    const std::int64_t id = resolve(observed.matched_feature_ids[k]);
+    KeyframeLine& l = kf.lines[static_cast<std::size_t>(i)];
+    l.landmark_id = id;
+    const auto si = state_index.find(id);
+    auto lt = landmarks_.find(id);
+    if (lt == landmarks_.end()) {
+      Landmark lm;
+      lm.m = si != state_index.end() ? Eigen::Vector2d(ekf.state().segment<2>(3 + 2 * si->second))
+                                     : augmentation_model(kf.pose, l.z, nullptr, nullptr);
+      lm.first_keyframe = index;
+      lt = landmarks_.emplace(id, lm).first;
+    } else {
+      if (si != state_index.end()) lt->second.m = ekf.state().segment<2>(3 + 2 * si->second);
+      // An EKF-closed loop: an old landmark seen again far along the path; the keyframes between want a global BA.
+      const int last = lt->second.last_keyframe;
+      if (config_.global_on_reobservation && last >= 0 && kf.path_length - keyframes_[static_cast<std::size_t>(last)].path_length >=
+                           config_.loop_min_travel &&
+          index - last_global_ >= config_.global_min_gap) {
+        global_due_ = true;
+      }
+    }
+    lt->second.last_keyframe = index;
+  }
+  // Features this scan promoted came from its unmatched lines: attach each to the line it matches in the map.
+  for (std::int64_t pid : observed.promoted_ids) {
+    const auto si = state_index.find(pid);
+    if (si == state_index.end()) continue;
+    const Eigen::Vector2d m = ekf.state().segment<2>(3 + 2 * si->second);
+    int best = -1;
+    double best_d = 1.0;
+    for (std::size_t i = 0; i < kf.lines.size(); ++i) {
+      if (kf.lines[i].landmark_id >= 0) continue;
+      const Eigen::Vector2d g = augmentation_model(filter_pose, kf.lines[i].z, nullptr, nullptr);
+      const double d = std::abs(g(0) - m(0)) / 0.05 + std::abs(wrap_angle(g(1) - m(1))) / 0.02;
+      if (d < best_d) {
+        best_d = d;
+        best = static_cast<int>(i);
+      }
+    }
+    if (best < 0) continue;
+    kf.lines[static_cast<std::size_t>(best)].landmark_id = pid;
+    Landmark& lm = landmarks_[pid];
+    lm.m = m;
+    if (lm.first_keyframe < 0) lm.first_keyframe = index;
+    lm.last_keyframe = index;
+  }
+  auto scan = std::make_shared<CompactScan>();
+  scan->geometry = geometry;
+  scan->mount = mount;
+  scan->ranges_mm.resize(num_ranges);
+  for (std::size_t i = 0; i < num_ranges; ++i) {
+    const double r = ranges[i];
+    const bool valid = std::isfinite(r) && r >= geometry.range_min && r <= geometry.range_max && r < 65.5345;
+    scan->ranges_mm[i] = valid ? static_cast<std::uint16_t>(std::lround(r * 1000.0)) : CompactScan::kNoReturn;
+  }
+  kf.scan = scan;
+  keyframes_.push_back(std::move(kf));
+  for (const KeyframeLine& l : keyframes_.back().lines) {
+    if (l.landmark_id >= 0) update_extent(l.landmark_id, keyframes_.back().pose, l);
+  }
+  if (config_.global_every > 0 && index > 0 && index % config_.global_every == 0) global_due_ = true;
+  started_ = true;
+  since_.setZero();
+  since_cov_.setZero();
+  since_distance_ = 0.0;
+  scans_.push_back(ScanRecord{stamp, index, Pose2::Zero()});
+  return true;
+}
+
+BundleJob KeyframeBackend::make_job(bool global) const {
+  BundleJob job;
+  job.config = config_;
+  const int K = static_cast<int>(keyframes_.size());
+  job.num_keyframes = K;
+  job.global = global;
+  // Detection every loop_detect_spacing of travel, and at each keyframe while a hypothesis awaits confirmation.
+  job.detect_loop = config_.loop_closure && K > 1 &&
+                    (pending_confirmations_ > 0 ||
+                     keyframes_.back().path_length - last_detection_path_ >= config_.loop_detect_spacing);
+  job.pending_confirmations = pending_confirmations_;
+  job.pending_correction = pending_correction_;
+  job.landmarks = landmarks_;
+  job.all_poses.reserve(K);
+  job.all_path_lengths.reserve(K);
+  job.all_scans.reserve(K);
+  for (const Keyframe& kf : keyframes_) {
+    job.all_poses.push_back(kf.pose);
+    job.all_path_lengths.push_back(kf.path_length);
+    job.all_scans.push_back(kf.scan);
+  }
+  if (K == 0) return job;
+  // Gauge: every keyframe up to the first one that observes two landmarks is held (before it the keyframes are
+  // tied to the map by odometry alone, and the whole solution could turn about them).
+  int gauge = 0;
+  while (gauge + 1 < K) {
+    int observed = 0;
+    for (const KeyframeLine& l : keyframes_[gauge].lines) observed += l.landmark_id >= 0 ? 1 : 0;
+    if (observed >= 2) break;
+    ++gauge;
+  }
+  const int first_free = std::max(gauge + 1, global ? 1 : std::max(1, K - config_.local_window));
+  std::vector<char> in_job(static_cast<std::size_t>(K), 0), constant(static_cast<std::size_t>(K), 1);
+  if (global) {
+    std::fill(in_job.begin(), in_job.end(), 1);
+  } else if (config_.local_window > 0) {
+    std::unordered_set<std::int64_t> window_landmarks;
+    for (int k = first_free; k < K; ++k) {
+      for (const KeyframeLine& l : keyframes_[k].lines) {
+        if (l.landmark_id >= 0) window_landmarks.insert(l.landmark_id);
+      }
+    }
+    for (int k = 0; k < K; ++k) {
+      if (k >= first_free - 1) {
+        in_job[k] = 1;
+        continue;
+      }
+      for (const KeyframeLine& l : keyframes_[k].lines) {
+        if (l.landmark_id >= 0 && window_landmarks.count(l.landmark_id)) {
+          in_job[k] = 1;
+          break;
+        }
+      }
+    }
+  }
+  in_job[K - 1] = 1;  // loop detection works on the newest keyframe
+  for (int k = std::max(first_free, 1); k < K; ++k) constant[k] = 0;
+  for (int k = 0; k < K; ++k) {
+    if (!in_job[k]) continue;
+    job.keyframes.push_back(keyframes_[k]);
+    job.indices.push_back(k);
+    job.constant.push_back(constant[k]);
+  }
+  return job;
+}
+
+BackendCorrection KeyframeBackend::apply(const BundleResult& r) {
+  BackendCorrection c;
+  const int K = r.num_keyframes;
+  if (K <= 0 || K > static_cast<int>(keyframes_.size())) return c;
+  if (r.loop_detection_ran) last_detection_path_ = keyframes_[K - 1].path_length;
+  ++counters_.solves;
+  const Pose2 before = keyframes_[K - 1].pose;
+  c.last_keyframe_before = before;
+  std::vector<Pose2> old(static_cast<std::size_t>(K));
+  for (int k = 0; k < K; ++k) old[k] = keyframes_[k].pose;
+  if (r.loop.proposed) ++counters_.loops_proposed;
+  pending_confirmations_ = r.loop.proposed && !r.loop.accepted ? r.loop.confirmations : 0;
+  pending_correction_ = r.loop.correction;
+  if (r.loop.accepted) {
+    ++counters_.loops_accepted;
+    const int kc = r.loop.keyframe, ko = r.loop.anchor_keyframe;
+    Keyframe& kf = keyframes_[static_cast<std::size_t>(kc)];
+    for (const auto& a : r.loop.associations) {
+      KeyframeLine& l = kf.lines[static_cast<std::size_t>(a.first)];
+      const std::int64_t kept = resolve(a.second);
+      const std::int64_t removed = l.landmark_id >= 0 ? resolve(l.landmark_id) : -1;
+      l.loop = true;
+      l.landmark_id = kept;
+      if (removed >= 0 && removed != kept) {
+        alias_[removed] = kept;
+        c.merges.emplace_back(removed, kept);
+        const auto it = landmarks_.find(removed);
+        if (it != landmarks_.end()) {
+          landmarks_[kept].last_keyframe = std::max(landmarks_[kept].last_keyframe, it->second.last_keyframe);
+          landmarks_.erase(it);
+        }
+        for (Keyframe& other : keyframes_) {
+          for (KeyframeLine& ol : other.lines) {
+            if (ol.landmark_id == removed) ol.landmark_id = kept;
+          }
+        }
+      }
+      landmarks_[kept].last_keyframe = std::max(landmarks_[kept].last_keyframe, kc);
+    }
+    // Initial guess for the global BA: the correction spread along the path from the anchor to the keyframe,
+    // rotating about the anchor (so that the loop's residuals start small and robust kernels do not reject it).
+    const Pose2 delta = r.loop.correction;
+    const Eigen::Vector2d q = keyframes_[static_cast<std::size_t>(ko)].pose.head<2>();
+    const double cd = std::cos(delta(2)), sd = std::sin(delta(2));
+    const Eigen::Vector2d t_about = Eigen::Vector2d(cd * q(0) - sd * q(1), sd * q(0) + cd * q(1)) +
+                                    delta.head<2>() - q;
+    const double span = std::max(1e-9, keyframes_[kc].path_length - keyframes_[ko].path_length);
+    for (int k = ko + 1; k < K; ++k) {
+      const double f = k >= kc ? 1.0 : (keyframes_[k].path_length - keyframes_[ko].path_length) / span;
+      const double cf = std::cos(f * delta(2)), sf = std::sin(f * delta(2));
+      Pose2& x = keyframes_[k].pose;
+      const Eigen::Vector2d p = x.head<2>() - q;
+      x.head<2>() = q + Eigen::Vector2d(cf * p(0) - sf * p(1), sf * p(0) + cf * p(1)) + f * t_about;
+      x(2) = wrap_angle(x(2) + f * delta(2));
+    }
+    // Landmarks first seen after the anchor move with their newest observer.
+    for (auto& kv : landmarks_) {
+      Landmark& lm = kv.second;
+      if (lm.first_keyframe <= ko || lm.last_keyframe < 0) continue;
+      for (const KeyframeLine& l : keyframes_[static_cast<std::size_t>(lm.last_keyframe)].lines) {
+        if (l.landmark_id == kv.first) {
+          lm.m = augmentation_model(keyframes_[static_cast<std::size_t>(lm.last_keyframe)].pose, l.z, nullptr,
+                                    nullptr);
+          break;
+        }
+      }
+    }
+    global_due_ = true;
+  } else {
+    for (std::size_t i = 0; i < r.indices.size(); ++i) keyframes_[r.indices[i]].pose = r.poses[i];
+    for (const auto& kv : r.landmarks) {
+      const auto it = landmarks_.find(resolve(kv.first));
+      if (it != landmarks_.end()) it->second.m = normalised_line(kv.second);
+    }
+    if (r.global) {
+      global_due_ = false;
+      last_global_ = K;
+    }
+  }
+  if (r.loop.proposed && !r.loop.accepted) ++counters_.loops_rejected;
+  const Pose2 after = keyframes_[K - 1].pose;
+  const Pose2 delta = compose(after, inverse(before));
+  for (std::size_t k = K; k < keyframes_.size(); ++k) keyframes_[k].pose = compose(delta, keyframes_[k].pose);
+  for (int k = 0; k < K; ++k) {
+    c.max_shift_xy = std::max(c.max_shift_xy, (keyframes_[k].pose.head<2>() - old[k].head<2>()).norm());
+    c.max_shift_theta = std::max(c.max_shift_theta, std::abs(wrap_angle(keyframes_[k].pose(2) - old[k](2))));
+  }
+  c.rerender = c.max_shift_xy > config_.rerender_xy || c.max_shift_theta > config_.rerender_theta;
+  recompute_extents();
+  c.applied = true;
+  c.last_keyframe_after = after;
+  return c;
+}
+
+void KeyframeBackend::correct_filter(EkfSlam* ekf, const BackendCorrection& c) {
+  if (!c.applied || keyframes_.empty()) return;
+  Keyframe& newest = keyframes_.back();
+  const Pose2 filter_now = ekf->state().head<3>();
+  const Pose2 corrected = compose(newest.pose, between(newest.filter_pose, filter_now));
+  const Pose2 delta = compose(corrected, inverse(filter_now));
+  std::vector<EkfSlam::FeatureCorrection> corrections;
+  corrections.reserve(landmarks_.size());
+  for (const auto& f : ekf->features()) {
+    const auto it = landmarks_.find(resolve(f.id));
+    if (it == landmarks_.end() || it->second.end0 == it->second.end1) continue;
+    corrections.push_back(EkfSlam::FeatureCorrection{it->first, it->second.m, it->second.end0, it->second.end1});
+  }
+  ekf->apply_correction(delta, c.merges, corrections);
+  // The filter's frame is the back end's again: scans after this are recorded relative to the corrected pose.
+  for (Keyframe& kf : keyframes_) kf.filter_pose = compose(delta, kf.filter_pose);
+}
+
+Eigen::MatrixXd KeyframeBackend::trajectory() const {
+  Eigen::MatrixXd t(static_cast<Eigen::Index>(scans_.size()), 4);
+  for (std::size_t i = 0; i < scans_.size(); ++i) {
+    const ScanRecord& s = scans_[i];
+    const Pose2 p = compose(keyframes_[static_cast<std::size_t>(s.keyframe)].pose, s.relative);
+    t.row(static_cast<Eigen::Index>(i)) << s.stamp, p(0), p(1), p(2);
+  }
+  return t;
+}
+
+std::size_t KeyframeBackend::scan_bytes() const {
+  std::size_t b = 0;
+  for (const Keyframe& kf : keyframes_) b += kf.scan ? kf.scan->bytes() : 0;
+  return b;
+}
+
+}  // namespace slam_core

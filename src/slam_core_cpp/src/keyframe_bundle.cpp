@@ -1,0 +1,455 @@
+// The keyframe bundle adjustment (Ceres) and its loop-closure detection (see keyframe_backend.hpp).
+// Written against the Ceres API shared by 1.14 (Ubuntu 20.04 / Noetic) and 2.x.
+#include <ceres/ceres.h>
+
+#include <Eigen/Cholesky>
+#include <Eigen/LU>
+#include <algorithm>
+#include <cmath>
+#include <unordered_map>
+#include <unordered_set>
+
+#include "slam_core/keyframe_backend.hpp"
+
+namespace slam_core {
+namespace {
+
+using RowMatrix3d = Eigen::Matrix<double, 3, 3, Eigen::RowMajor>;
+using RowMatrix23d = Eigen::Matrix<double, 2, 3, Eigen::RowMajor>;
+using RowMatrix2d = Eigen::Matrix<double, 2, 2, Eigen::RowMajor>;
+
+/// Odometry between two keyframes, whitened by L (L^T L = Sigma^-1).
+class OdometryFactor : public ceres::SizedCostFunction<3, 3, 3> {
+ public:
+  OdometryFactor(const Eigen::Vector3d& u, const Eigen::Matrix3d& L) : u_(u), L_(L) {}
+  bool Evaluate(double const* const* p, double* residuals, double** jacobians) const override {
+    const Pose2 a(p[0][0], p[0][1], p[0][2]), b(p[1][0], p[1][1], p[1][2]);
+    Eigen::Matrix3d J_r_a, J_r_b;
+    const Eigen::Vector3d r = odometry_residual(a, b, u_, &J_r_a, &J_r_b);
+    Eigen::Map<Eigen::Vector3d> out(residuals);
+    out = L_ * r;
+    if (jacobians && jacobians[0]) {
+      Eigen::Map<RowMatrix3d> J(jacobians[0]);
+      J = L_ * J_r_a;
+    }
+    if (jacobians && jacobians[1]) {
+      Eigen::Map<RowMatrix3d> J(jacobians[1]);
+      J = L_ * J_r_b;
+    }
+    return true;
+  }
+
+ private:
+  Eigen::Vector3d u_;
+  Eigen::Matrix3d L_;
+};
+
+/// A keyframe's line against its landmark through the EKF's h(x, m), whitened by L (L^T L = R^-1).
+class LineFactor : public ceres::SizedCostFunction<2, 3, 2> {
+ public:
+  LineFactor(const Eigen::Vector2d& z, const Eigen::Matrix2d& L) : z_(z), L_(L) {}
+  bool Evaluate(double const* const* p, double* residuals, double** jacobians) const override {
+    const Pose2 x(p[0][0], p[0][1], p[0][2]);
+    const Eigen::Vector2d m(p[1][0], p[1][1]);
+    Eigen::Matrix<double, 2, 3> J_r_x;
+    Eigen::Matrix2d J_r_m;
+    const Eigen::Vector2d r = line_residual(x, m, z_, &J_r_x, &J_r_m);
+    Eigen::Map<Eigen::Vector2d> out(residuals);
+    out = L_ * r;
+    if (jacobians && jacobians[0]) {
+      Eigen::Map<RowMatrix23d> J(jacobians[0]);
+      J = L_ * J_r_x;
+    }
+    if (jacobians && jacobians[1]) {
+      Eigen::Map<RowMatrix2d> J(jacobians[1]);
+      J = L_ * J_r_m;
+    }
+    return true;
+  }
+
+ private:
+  Eigen::Vector2d z_;
+  Eigen::Matrix2d L_;
+};
+
+Eigen::Vector2d to_map(const Pose2& x, const Eigen::Vector2d& p) {
+  const double c = std::cos(x(2)), s = std::sin(x(2));
+  return Eigen::Vector2d(x(0) + c * p(0) - s * p(1), x(1) + s * p(0) + c * p(1));
+}
+
+double point_segment_distance(const Eigen::Vector2d& p, const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
+  const Eigen::Vector2d ab = b - a;
+  const double len2 = ab.squaredNorm();
+  const double t = len2 > 0.0 ? std::min(1.0, std::max(0.0, (p - a).dot(ab) / len2)) : 0.0;
+  return (a + t * ab - p).norm();
+}
+
+double along(const Eigen::Vector2d& m, const Eigen::Vector2d& p) { return -std::sin(m(1)) * p(0) + std::cos(m(1)) * p(1); }
+
+// -- loop detection ------------------------------------------------------------------------------------------------
+
+struct Candidate {
+  std::int64_t id;
+  const Landmark* lm;
+  double travel;  // [m] along the path since it was last seen
+};
+
+struct Hypothesis {
+  Pose2 pose = Pose2::Zero();
+  std::vector<std::pair<int, int>> pairs;  // (line index, candidate index)
+  double cost = 0.0;                       // sum of D^2
+};
+
+/// Lines of the keyframe compatible with candidates at pose x (greedy by D^2, one candidate per line and vice versa).
+Hypothesis score_pose(const Pose2& x, const std::vector<KeyframeLine>& lines, const std::vector<Candidate>& cands,
+                      const BackendConfig& cfg, double gate) {
+  struct Pair {
+    double d2;
+    int line, cand;
+  };
+  std::vector<Pair> ok;
+  const Eigen::Matrix3d P = Eigen::Vector3d(cfg.loop_pose_sigma_xy * cfg.loop_pose_sigma_xy,
+                                            cfg.loop_pose_sigma_xy * cfg.loop_pose_sigma_xy,
+                                            cfg.loop_pose_sigma_theta * cfg.loop_pose_sigma_theta)
+                                .asDiagonal();
+  for (int i = 0; i < static_cast<int>(lines.size()); ++i) {
+    const KeyframeLine& l = lines[static_cast<std::size_t>(i)];
+    const Eigen::Vector2d a = to_map(x, l.end0), b = to_map(x, l.end1);
+    for (int c = 0; c < static_cast<int>(cands.size()); ++c) {
+      const Landmark& lm = *cands[static_cast<std::size_t>(c)].lm;
+      Eigen::Matrix<double, 2, 3> J_r_x;
+      const Eigen::Vector2d r = line_residual(x, lm.m, l.z, &J_r_x, nullptr);
+      if (std::abs(r(1)) > 0.3 || std::abs(r(0)) > 1.0) continue;
+      const Eigen::Matrix2d S = l.R + J_r_x * P * J_r_x.transpose();
+      const double d2 = r.dot(S.ldlt().solve(r));
+      if (!(d2 < gate)) continue;
+      // Overlap along the line, with a margin.
+      const double s0 = along(lm.m, lm.end0), s1 = along(lm.m, lm.end1);
+      const double t0 = along(lm.m, a), t1 = along(lm.m, b);
+      const double lo = std::min(s0, s1) - cfg.loop_extent_margin, hi = std::max(s0, s1) + cfg.loop_extent_margin;
+      if (std::max(t0, t1) < lo || std::min(t0, t1) > hi) continue;
+      ok.push_back(Pair{d2, i, c});
+    }
+  }
+  std::sort(ok.begin(), ok.end(), [](const Pair& p, const Pair& q) { return p.d2 < q.d2; });
+  Hypothesis h;
+  h.pose = x;
+  std::unordered_set<int> used_line, used_cand;
+  for (const Pair& p : ok) {
+    if (used_line.count(p.line) || used_cand.count(p.cand)) continue;
+    used_line.insert(p.line);
+    used_cand.insert(p.cand);
+    h.pairs.emplace_back(p.line, p.cand);
+    h.cost += p.d2;
+  }
+  return h;
+}
+
+/// Gauss-Newton on the pose alone from the hypothesis' line pairs.
+Pose2 refine_pose(Pose2 x, const Hypothesis& h, const std::vector<KeyframeLine>& lines,
+                  const std::vector<Candidate>& cands) {
+  for (int it = 0; it < 5; ++it) {
+    Eigen::Matrix3d H = Eigen::Matrix3d::Zero();
+    Eigen::Vector3d g = Eigen::Vector3d::Zero();
+    for (const auto& pc : h.pairs) {
+      const KeyframeLine& l = lines[static_cast<std::size_t>(pc.first)];
+      Eigen::Matrix<double, 2, 3> J;
+      const Eigen::Vector2d r = line_residual(x, cands[static_cast<std::size_t>(pc.second)].lm->m, l.z, &J, nullptr);
+      const Eigen::Matrix2d W = l.R.inverse();
+      H += J.transpose() * W * J;
+      g += J.transpose() * W * r;
+    }
+    const Eigen::FullPivLU<Eigen::Matrix3d> lu(H);
+    if (lu.rank() < 3) break;
+    const Eigen::Vector3d dx = -lu.solve(g);
+    x += dx;
+    x(2) = wrap_angle(x(2));
+    if (dx.norm() < 1e-9) break;
+  }
+  return x;
+}
+
+/// Beam endpoints of a keyframe in the map frame.
+std::vector<Eigen::Vector2d> endpoints(const Pose2& x, const CompactScan& scan) {
+  const std::vector<float> r = scan.ranges();
+  std::vector<Eigen::Vector2d> out;
+  std::vector<Eigen::Vector2d> pts;
+  try {
+    pts = scan_to_points(r.data(), r.size(), scan.geometry, scan.mount, 1 << 30);
+  } catch (const std::invalid_argument&) {
+    return out;
+  }
+  out.reserve(pts.size());
+  for (const auto& p : pts) out.push_back(to_map(x, p));
+  return out;
+}
+
+struct CellHash {
+  std::size_t operator()(const std::pair<std::int64_t, std::int64_t>& c) const {
+    return std::hash<std::int64_t>()(c.first * 73856093LL ^ c.second * 19349663LL);
+  }
+};
+
+/// Fraction of the keyframe's endpoints (at pose x) within tolerance of the old keyframes' endpoints, counted over
+/// the endpoints that lie where the old keyframes saw anything (within 1 m of an old endpoint).
+double verify(const Pose2& x, const CompactScan& scan, const std::vector<int>& old, const BundleJob& job) {
+  const double tol = job.config.loop_verify_tolerance;
+  const double coarse = 1.0;
+  std::unordered_set<std::pair<std::int64_t, std::int64_t>, CellHash> fine_cells, coarse_cells;
+  for (int k : old) {
+    if (!job.all_scans[static_cast<std::size_t>(k)]) continue;
+    for (const auto& p : endpoints(job.all_poses[static_cast<std::size_t>(k)], *job.all_scans[k])) {
+      fine_cells.emplace(static_cast<std::int64_t>(std::floor(p(0) / tol)),
+                         static_cast<std::int64_t>(std::floor(p(1) / tol)));
+      coarse_cells.emplace(static_cast<std::int64_t>(std::floor(p(0) / coarse)),
+                           static_cast<std::int64_t>(std::floor(p(1) / coarse)));
+    }
+  }
+  int considered = 0, explained = 0;
+  for (const auto& p : endpoints(x, scan)) {
+    const std::int64_t cx = static_cast<std::int64_t>(std::floor(p(0) / coarse));
+    const std::int64_t cy = static_cast<std::int64_t>(std::floor(p(1) / coarse));
+    if (!coarse_cells.count({cx, cy})) continue;
+    ++considered;
+    const std::int64_t fx = static_cast<std::int64_t>(std::floor(p(0) / tol));
+    const std::int64_t fy = static_cast<std::int64_t>(std::floor(p(1) / tol));
+    bool hit = false;
+    for (int dx = -1; dx <= 1 && !hit; ++dx) {
+      for (int dy = -1; dy <= 1 && !hit; ++dy) hit = fine_cells.count({fx + dx, fy + dy}) > 0;
+    }
+    explained += hit ? 1 : 0;
+  }
+  return considered >= 20 ? static_cast<double>(explained) / considered : 0.0;
+}
+
+LoopClosure detect_loop(const BundleJob& job) {
+  LoopClosure out;
+  const BackendConfig& cfg = job.config;
+  const int c = job.num_keyframes - 1;
+  const Keyframe* kf = nullptr;
+  for (std::size_t i = 0; i < job.indices.size(); ++i) {
+    if (job.indices[i] == c) kf = &job.keyframes[i];
+  }
+  if (!kf || !kf->scan || static_cast<int>(kf->lines.size()) < cfg.loop_min_lines) return out;
+  const Pose2 est = kf->pose;
+  const double path_c = job.all_path_lengths[static_cast<std::size_t>(c)];
+  double reach = 0.0;
+  std::unordered_set<std::int64_t> seen_now;
+  for (const KeyframeLine& l : kf->lines) {
+    reach = std::max({reach, l.end0.norm(), l.end1.norm()});
+    if (l.landmark_id >= 0) seen_now.insert(l.landmark_id);
+  }
+  std::vector<Candidate> cands;
+  for (const auto& kv : job.landmarks) {
+    const Landmark& lm = kv.second;
+    if (lm.last_keyframe < 0 || lm.last_keyframe >= c || seen_now.count(kv.first)) continue;
+    const double travel = path_c - job.all_path_lengths[static_cast<std::size_t>(lm.last_keyframe)];
+    if (travel < cfg.loop_min_travel) continue;
+    const double radius = std::min(cfg.loop_search_radius_max, cfg.loop_search_radius + cfg.loop_search_growth * travel);
+    if (point_segment_distance(est.head<2>(), lm.end0, lm.end1) > reach + radius) continue;
+    cands.push_back(Candidate{kv.first, &lm, travel});
+  }
+  if (static_cast<int>(cands.size()) < cfg.loop_min_lines) return out;
+  std::sort(cands.begin(), cands.end(), [&](const Candidate& a, const Candidate& b) {
+    return point_segment_distance(est.head<2>(), a.lm->end0, a.lm->end1) <
+           point_segment_distance(est.head<2>(), b.lm->end0, b.lm->end1);
+  });
+  if (cands.size() > 40) cands.resize(40);
+  // The longest lines make the hypotheses.
+  std::vector<int> order(kf->lines.size());
+  for (std::size_t i = 0; i < order.size(); ++i) order[i] = static_cast<int>(i);
+  std::sort(order.begin(), order.end(), [&](int a, int b) {
+    return (kf->lines[a].end1 - kf->lines[a].end0).norm() > (kf->lines[b].end1 - kf->lines[b].end0).norm();
+  });
+  if (order.size() > 6) order.resize(6);
+  const double gate = chi2_quantile_even(2, cfg.loop_gate_confidence);
+  const double min_sin = std::sin(20.0 * kPi / 180.0);
+  Hypothesis best;
+  for (std::size_t oi = 0; oi < order.size(); ++oi) {
+    for (std::size_t oj = oi + 1; oj < order.size(); ++oj) {
+      const KeyframeLine& li = kf->lines[order[oi]];
+      const KeyframeLine& lj = kf->lines[order[oj]];
+      if (std::abs(std::sin(li.z(1) - lj.z(1))) < min_sin) continue;
+      for (std::size_t a = 0; a < cands.size(); ++a) {
+        const Eigen::Vector2d& ma = cands[a].lm->m;
+        for (std::size_t b = 0; b < cands.size(); ++b) {
+          if (a == b) continue;
+          const Eigen::Vector2d& mb = cands[b].lm->m;
+          if (std::abs(std::sin(ma(1) - mb(1))) < min_sin) continue;
+          // The angle between the two lines must match (up to the normals' sides) before any pose is solved.
+          if (std::abs(std::sin(mb(1) - ma(1) - lj.z(1) + li.z(1))) > 0.1) continue;
+          const double travel = std::max(cands[a].travel, cands[b].travel);
+          const double radius =
+              std::min(cfg.loop_search_radius_max, cfg.loop_search_radius + cfg.loop_search_growth * travel);
+          const double angle = cfg.loop_search_angle + cfg.loop_search_growth * travel;
+          for (int flip_a = 0; flip_a < 2; ++flip_a) {
+            // h: alpha_z = alpha_m - theta (+ pi when the robot sees the line from its far side).
+            const double theta = wrap_angle(ma(1) + flip_a * kPi - li.z(1));
+            if (std::abs(wrap_angle(theta - est(2))) > angle) continue;
+            const double e = wrap_angle(mb(1) - theta - lj.z(1));
+            int flip_b;
+            if (std::abs(e) < 0.1) {
+              flip_b = 0;
+            } else if (std::abs(wrap_angle(e - kPi)) < 0.1) {
+              flip_b = 1;
+            } else {
+              continue;
+            }
+            // p . n_m = rho_m -/+ rho_z for both lines.
+            Eigen::Matrix2d A;
+            A << std::cos(ma(1)), std::sin(ma(1)), std::cos(mb(1)), std::sin(mb(1));
+            const Eigen::Vector2d rhs(ma(0) + (flip_a ? li.z(0) : -li.z(0)), mb(0) + (flip_b ? lj.z(0) : -lj.z(0)));
+            const Eigen::Vector2d p = A.partialPivLu().solve(rhs);
+            if ((p - est.head<2>()).norm() > radius) continue;
+            const Hypothesis h = score_pose(Pose2(p(0), p(1), theta), kf->lines, cands, cfg, gate);
+            if (h.pairs.size() > best.pairs.size() ||
+                (h.pairs.size() == best.pairs.size() && !h.pairs.empty() && h.cost < best.cost)) {
+              best = h;
+            }
+          }
+        }
+      }
+    }
+  }
+  if (static_cast<int>(best.pairs.size()) < cfg.loop_min_lines) return out;
+  const Pose2 refined = refine_pose(best.pose, best, kf->lines, cands);
+  const Hypothesis final_h = score_pose(refined, kf->lines, cands, cfg, gate);
+  if (static_cast<int>(final_h.pairs.size()) < cfg.loop_min_lines) return out;
+  // Verification against the raw scans of old keyframes near the hypothesis.
+  std::vector<std::pair<double, int>> near;
+  int anchor = -1;
+  for (const auto& pc : final_h.pairs) anchor = std::max(anchor, cands[static_cast<std::size_t>(pc.second)].lm->last_keyframe);
+  for (int k = 0; k < c; ++k) {
+    if (path_c - job.all_path_lengths[static_cast<std::size_t>(k)] < cfg.loop_min_travel) continue;
+    const double d = (job.all_poses[static_cast<std::size_t>(k)].head<2>() - refined.head<2>()).norm();
+    if (d < std::max(2.0, reach)) near.emplace_back(d, k);
+  }
+  std::sort(near.begin(), near.end());
+  if (near.size() > 10) near.resize(10);
+  std::vector<int> old;
+  for (const auto& dk : near) old.push_back(dk.second);
+  if (old.empty() || anchor < 0) return out;
+  out.score = verify(refined, *kf->scan, old, job);
+  // The hypothesis must explain the scan better than the estimate does: where the estimate already agrees with the
+  // old keyframes there is nothing to close (and self-similar corridors offer shifted look-alikes).
+  out.score_at_estimate = verify(est, *kf->scan, old, job);
+  out.keyframe = c;
+  out.pose = refined;
+  out.correction = compose(refined, inverse(est));
+  out.num_lines = static_cast<int>(final_h.pairs.size());
+  out.anchor_keyframe = anchor;
+  for (const auto& pc : final_h.pairs) out.associations.emplace_back(pc.first, cands[static_cast<std::size_t>(pc.second)].id);
+  if (out.score < cfg.loop_min_score || out.score - out.score_at_estimate < cfg.loop_min_gain) {
+    return out;  // proposed stays false: rejected by verification
+  }
+  out.proposed = true;
+  const Pose2 diff = compose(out.correction, inverse(job.pending_correction));
+  const bool agrees = job.pending_confirmations > 0 && std::hypot(diff(0), diff(1)) <= cfg.loop_confirm_xy &&
+                      std::abs(diff(2)) <= cfg.loop_confirm_theta;
+  out.confirmations = agrees ? job.pending_confirmations + 1 : 1;
+  out.accepted = out.confirmations > cfg.loop_confirmations;
+  return out;
+}
+
+}  // namespace
+
+BundleResult solve_bundle(const BundleJob& job) {
+  BundleResult res;
+  res.num_keyframes = job.num_keyframes;
+  res.global = job.global;
+  if (job.keyframes.empty()) return res;
+  if (job.detect_loop) {
+    res.loop_detection_ran = true;
+    res.loop = detect_loop(job);
+    if (res.loop.accepted) return res;  // apply() merges, spreads the correction and asks for a global BA
+  }
+  const int n = static_cast<int>(job.keyframes.size());
+  std::vector<Pose2> poses(static_cast<std::size_t>(n));
+  for (int i = 0; i < n; ++i) poses[i] = job.keyframes[i].pose;
+  std::unordered_map<std::int64_t, Eigen::Vector2d> lms;
+  std::unordered_set<std::int64_t> free_landmarks;
+  for (int i = 0; i < n; ++i) {
+    for (const KeyframeLine& l : job.keyframes[i].lines) {
+      if (l.landmark_id < 0) continue;
+      const auto it = job.landmarks.find(l.landmark_id);
+      if (it == job.landmarks.end()) continue;
+      lms.emplace(l.landmark_id, it->second.m);
+      if (!job.constant[i]) free_landmarks.insert(l.landmark_id);
+    }
+  }
+  ceres::Problem problem;
+  for (int i = 0; i < n; ++i) {
+    problem.AddParameterBlock(poses[i].data(), 3);
+    if (job.constant[i]) problem.SetParameterBlockConstant(poses[i].data());
+  }
+  for (int i = 1; i < n; ++i) {
+    if (job.indices[i] != job.indices[i - 1] + 1) continue;
+    if (job.constant[i] && job.constant[i - 1]) continue;
+    const Keyframe& kf = job.keyframes[i];
+    problem.AddResidualBlock(new OdometryFactor(kf.odometry, whitening(kf.odometry_covariance)), nullptr,
+                             poses[i - 1].data(), poses[i].data());
+  }
+  int observations = 0;
+  struct LineTerm {
+    int keyframe;
+    const KeyframeLine* line;
+    Eigen::Matrix2d L;
+    const Eigen::Vector2d* m;
+  };
+  std::vector<LineTerm> line_terms;
+  for (int i = 0; i < n; ++i) {
+    for (const KeyframeLine& l : job.keyframes[i].lines) {
+      if (l.landmark_id < 0 || !free_landmarks.count(l.landmark_id)) continue;
+      auto it = lms.find(l.landmark_id);
+      if (it == lms.end()) continue;
+      ceres::LossFunction* loss = l.loop ? static_cast<ceres::LossFunction*>(new ceres::CauchyLoss(job.config.huber_delta))
+                                         : new ceres::HuberLoss(job.config.huber_delta);
+      const Eigen::Matrix2d L = whitening(l.R);
+      problem.AddResidualBlock(new LineFactor(l.z, L), loss, poses[i].data(), it->second.data());
+      line_terms.push_back(LineTerm{i, &l, L, &it->second});
+      ++observations;
+    }
+  }
+  for (auto& kv : lms) {
+    if (!free_landmarks.count(kv.first) && problem.HasParameterBlock(kv.second.data())) {
+      problem.SetParameterBlockConstant(kv.second.data());
+    }
+  }
+  res.num_observations = observations;
+  bool any_free = false;
+  for (int i = 0; i < n; ++i) any_free = any_free || !job.constant[i];
+  if (any_free && observations + n > 1) {
+    ceres::Solver::Options options;
+    options.linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
+    if (!ceres::IsSparseLinearAlgebraLibraryTypeAvailable(options.sparse_linear_algebra_library_type)) {
+      options.linear_solver_type = ceres::DENSE_QR;
+    }
+    options.max_num_iterations = job.config.max_iterations;
+    options.num_threads = 1;
+    options.logging_type = ceres::SILENT;
+    options.minimizer_progress_to_stdout = false;
+    ceres::Solver::Summary summary;
+    ceres::Solve(options, &problem, &summary);
+    res.converged = summary.termination_type == ceres::CONVERGENCE;
+    res.iterations = static_cast<int>(summary.iterations.size());
+    res.initial_cost = summary.initial_cost;
+    res.final_cost = summary.final_cost;
+    const double radius2 = job.config.huber_delta * job.config.huber_delta;
+    for (const LineTerm& t : line_terms) {
+      const Eigen::Vector2d r = t.L * line_residual(poses[t.keyframe], *t.m, t.line->z, nullptr, nullptr);
+      if (r.squaredNorm() > radius2) ++res.num_outliers;
+    }
+  }
+  res.indices = job.indices;
+  res.poses.resize(static_cast<std::size_t>(n));
+  for (int i = 0; i < n; ++i) {
+    res.poses[i] = poses[i];
+    res.poses[i](2) = wrap_angle(poses[i](2));
+  }
+  for (const auto& kv : lms) {
+    if (free_landmarks.count(kv.first)) res.landmarks.emplace(kv.first, kv.second);
+  }
+  return res;
+}
+
+}  // namespace slam_core

@@ -1,0 +1,195 @@
+"""The keyframe back end (slam_core.backend): factor Jacobians, the solve on a synthetic loop, gauge, robust loss."""
+import math
+
+import numpy as np
+import pytest
+
+from slam_core import backend as kf
+from slam_core.ekf import EkfConfig, EkfSlam, ObserveResult, measurement_model
+from slam_core.geometry import between, compose
+from slam_core.lines import LineSet
+
+
+def numeric_jacobian(f, x, eps=1e-6):
+    x = np.asarray(x, dtype=float)
+    cols = []
+    for i in range(x.size):
+        d = np.zeros_like(x)
+        d[i] = eps
+        diff = np.asarray(f(x + d)) - np.asarray(f(x - d))
+        diff[-1] = math.remainder(diff[-1], 2 * math.pi) if diff.size in (2, 3) else diff[-1]
+        cols.append(diff / (2 * eps))
+    return np.stack(cols, axis=1)
+
+
+@pytest.mark.parametrize("a,b,u", [
+    ((0.3, -1.2, 0.4), (1.1, -0.7, 0.9), (0.5, 0.2, 0.1)),
+    ((2.0, 1.0, 3.1), (1.5, 1.2, -3.0), (0.3, -0.1, 0.05)),  # across +-pi
+    ((-4.0, 2.0, -1.7), (-4.5, 1.1, -2.2), (0.0, 0.0, 0.0)),
+])
+def test_odometry_factor_jacobians_match_finite_differences(a, b, u):
+    r, J_r_a, J_r_b = kf.odometry_residual(a, b, u)
+    d = between(np.array(a), np.array(b))
+    np.testing.assert_allclose(r[:2], d[:2] - np.array(u[:2]), atol=1e-12)
+    assert abs(math.remainder(r[2] - (d[2] - u[2]), 2 * math.pi)) < 1e-12
+    np.testing.assert_allclose(J_r_a, numeric_jacobian(lambda x: kf.odometry_residual(x, b, u)[0], a), atol=1e-6)
+    np.testing.assert_allclose(J_r_b, numeric_jacobian(lambda x: kf.odometry_residual(a, x, u)[0], b), atol=1e-6)
+
+
+@pytest.mark.parametrize("x,m,z", [
+    ((1.0, 2.0, 0.3), (4.0, 0.2), (2.6, -0.1)),     # the robot on the origin's side of the line
+    ((5.0, 1.0, -0.5), (2.0, 0.1), (2.9, 2.7)),     # on the far side: h flips to rho >= 0
+    ((0.2, -0.1, 3.0), (0.05, 1.4), (0.2, -1.5)),   # a line through the origin's neighbourhood
+])
+def test_line_factor_is_the_ekf_model_with_its_jacobians(x, m, z):
+    r, J_r_x, J_r_m = kf.line_residual(x, m, z)
+    zh, J_h_xr, J_h_mj = measurement_model(x, m)
+    assert zh[0] >= 0.0
+    np.testing.assert_allclose(r[0], z[0] - zh[0], atol=1e-12)
+    assert abs(math.remainder(r[1] - (z[1] - zh[1]), 2 * math.pi)) < 1e-12
+    np.testing.assert_allclose(J_r_x, -J_h_xr, atol=0)
+    np.testing.assert_allclose(J_r_m, -J_h_mj, atol=0)
+    np.testing.assert_allclose(J_r_x, numeric_jacobian(lambda p: kf.line_residual(p, m, z)[0], x), atol=1e-6)
+    np.testing.assert_allclose(J_r_m, numeric_jacobian(lambda p: kf.line_residual(x, p, z)[0], m), atol=1e-6)
+
+
+# A 12 x 8 m room (map lines (rho, alpha), the room centred on the origin) and pillars' faces.
+WORLD = np.array([(6.0, 0.0), (6.0, math.pi), (4.0, math.pi / 2), (4.0, -math.pi / 2),
+                  (2.0, 0.0), (2.5, math.pi / 2), (1.5, math.pi)])
+SIGMA_Z = np.array([0.01, 0.005])  # [m], [rad]
+
+
+def circle_route(steps=240, radius=3.0):
+    t = np.linspace(0.0, 2.0 * math.pi, steps)
+    return np.stack([radius * np.cos(t), 0.6 * radius * np.sin(t), t + math.pi / 2], axis=1)
+
+
+def observe(pose, rng):
+    rows = []
+    for m in WORLD:
+        z = measurement_model(pose, m)[0] + rng.normal(0.0, SIGMA_Z)
+        if z[0] < 0.3:
+            continue
+        foot = z[0] * np.array([math.cos(z[1]), math.sin(z[1])])
+        t = np.array([-math.sin(z[1]), math.cos(z[1])])
+        rows.append((z[0], z[1], np.stack([foot - 1.5 * t, foot + 1.5 * t])))
+    n = len(rows)
+    cov = np.tile(np.diag(SIGMA_Z ** 2), (n, 1, 1))
+    return LineSet(np.array([r[0] for r in rows]), np.array([r[1] for r in rows]), cov,
+                   np.array([r[2] for r in rows]), np.full(n, 50), np.zeros(n))
+
+
+def run_synthetic(config=kf.BackendConfig(loop_closure=False), corrupt=None, seed=3):
+    """The filter and the back end over the synthetic route with drifting odometry; returns (truth, filter poses,
+    backend, filter). corrupt(k, observed) may rewrite the filter's result handed to the back end at scan k."""
+    rng = np.random.default_rng(seed)
+    truth = circle_route()
+    ekf_config = EkfConfig(min_observations=1, motion_k_d=0.004, motion_k_theta=0.004, motion_k_d_theta=0.004,
+                           prune_miss_limit=0)
+    ekf = EkfSlam(ekf_config, truth[0])
+    backend = kf.KeyframeBackend(config, ekf_config)
+    filtered = []
+    for k, pose in enumerate(truth):
+        u = None
+        if k:
+            u = between(truth[k - 1], pose) + rng.normal(0.0, [0.01, 0.01, 0.01])
+            ekf.predict(u)
+        lines = observe(pose, rng)
+        observed = ekf.observe(lines)
+        filtered.append(ekf.pose.copy())
+        if corrupt is not None:
+            observed = corrupt(k, observed)
+        backend.add_scan(0.1 * k, u, ekf, lines, observed, np.full(10, 3.0), -0.5, 0.1, 0.1, 10.0)
+    return truth, np.array(filtered), backend, ekf
+
+
+def solve_global(backend):
+    result = kf.solve(backend.make_job(global_=True))
+    return result, backend.apply(result)
+
+
+def keyframe_errors(backend, truth):
+    poses = backend.keyframe_poses()
+    idx = np.rint(poses[:, 0] / 0.1).astype(int)
+    return np.hypot(*(poses[:, 1:3] - truth[idx, :2]).T)
+
+
+def odometry_errors(backend, truth, seed=3):
+    """The keyframes' position error of dead reckoning with the same noise draws as run_synthetic."""
+    rng = np.random.default_rng(seed)
+    pose, dead = truth[0].copy(), [truth[0].copy()]
+    for k in range(1, len(truth)):
+        rng.normal(0.0, SIGMA_Z, size=(len(WORLD), 2))  # keep the draws aligned with run_synthetic's order
+        pose = compose(pose, between(truth[k - 1], truth[k]) + rng.normal(0.0, [0.01, 0.01, 0.01]))
+        dead.append(pose)
+    dead = np.array(dead)
+    idx = np.rint(backend.keyframe_poses()[:, 0] / 0.1).astype(int)
+    return np.hypot(*(dead[idx, :2] - truth[idx, :2]).T)
+
+
+def test_global_bundle_adjustment_beats_the_filter_and_holds_the_gauge():
+    truth, filtered, backend, _ = run_synthetic()
+    before = keyframe_errors(backend, truth)
+    first = backend.keyframe_poses()[0].copy()
+    result, correction = solve_global(backend)
+    after = keyframe_errors(backend, truth)
+    assert backend.num_keyframes >= 40 and result.num_observations >= 6 * backend.num_keyframes
+    assert result.final_cost <= result.initial_cost, (result.initial_cost, result.final_cost)
+    np.testing.assert_array_equal(backend.keyframe_poses()[0], first)  # gauge: the first keyframe is held
+    # Measured (seed 3): odometry alone drifts to ~0.3 m; the filter's keyframe poses are 0.010 m off on average,
+    # the optimized ones 0.013 m (keyframes carry less than every scan here, where the filter is consistent).
+    odometry = odometry_errors(backend, truth)
+    assert odometry.mean() > 0.1
+    assert after.mean() < 0.02 and after.mean() < 0.1 * odometry.mean(), (after.mean(), odometry.mean())
+    assert after.mean() < 1.5 * before.mean(), (before.mean(), after.mean())
+    assert correction.applied and correction.max_shift_xy > 0.0
+    # Every scan's pose through its keyframe, the whole route.
+    trajectory = backend.trajectory()
+    assert len(trajectory) == len(truth)
+    err = np.hypot(*(trajectory[:, 1:3] - truth[:, :2]).T)
+    assert err.mean() < 1.5 * np.hypot(*(filtered[:, :2] - truth[:, :2]).T).mean()
+
+
+def test_a_wrong_association_is_absorbed_by_the_robust_loss():
+    """One keyframe line handed to the back end with the id of another wall: Huber keeps the solve near the
+    clean one (without a robust loss the same error would pull the poses by the full residual's weight)."""
+    _, _, clean, _ = run_synthetic()
+    solve_global(clean)
+
+    def corrupt(k, observed):
+        if k != 120 or len(observed.matched_feature_ids) < 2:
+            return observed
+        ids = observed.matched_feature_ids.copy()
+        ids[0], ids[1] = ids[1], ids[0]  # two walls swapped: residuals of metres
+        return observed._replace(matched_feature_ids=ids)
+
+    truth, _, dirty, _ = run_synthetic(corrupt=corrupt)
+    result, _ = solve_global(dirty)
+    assert result.num_outliers >= 2
+    shift = np.hypot(*(dirty.keyframe_poses()[:, 1:3] - clean.keyframe_poses()[:, 1:3]).T)
+    assert shift.max() < 0.05, shift.max()
+    assert keyframe_errors(dirty, truth).mean() < 0.02
+
+
+def test_filter_continues_from_the_back_end():
+    truth, _, backend, ekf = run_synthetic()
+    before = np.hypot(*(ekf.pose[:2] - truth[-1, :2]))
+    _, correction = solve_global(backend)
+    backend.correct_filter(ekf, correction)
+    ids, means, _ = backend.landmarks()
+    by_id = dict(zip(ids.tolist(), means))
+    features = ekf.features()
+    shared = [i for i, fid in enumerate(features.ids) if int(fid) in by_id]
+    assert len(shared) == len(features) >= 5
+    for i in shared:  # the filter's map is the back end's now
+        np.testing.assert_allclose([features.rho[i], features.alpha[i]], by_id[int(features.ids[i])], atol=1e-9)
+    after = np.hypot(*(ekf.pose[:2] - truth[-1, :2]))
+    assert after <= before + 1e-3, (before, after)
+    assert np.all(np.linalg.eigvalsh(ekf.covariance) > -1e-12)
+
+
+def test_config_is_checked():
+    with pytest.raises(ValueError, match="keyframe_distance"):
+        kf.KeyframeBackend(kf.BackendConfig(keyframe_distance=0.0), EkfConfig())
+    with pytest.raises(ValueError, match="loop_min_score"):
+        kf.KeyframeBackend(kf.BackendConfig(loop_min_score=1.5), EkfConfig())
