@@ -95,12 +95,13 @@ void init_backend(py::module_& m) {
 
   /// The keyframes' poses and scans at one instant, for a render on another thread.
   struct RenderJob {
+    std::size_t first = 0;
     std::vector<Pose2> poses;
     std::vector<std::shared_ptr<const CompactScan>> scans;
   };
-  py::class_<RenderJob>(m, "RenderJob").def_property_readonly("num_keyframes", [](const RenderJob& j) {
-    return j.poses.size();
-  });
+  py::class_<RenderJob>(m, "RenderJob")
+      .def_readonly("first", &RenderJob::first)
+      .def_property_readonly("num_keyframes", [](const RenderJob& j) { return j.poses.size(); });
 
   py::class_<KeyframeBackend>(m, "KeyframeBackend")
       .def(py::init<const BackendConfig&, const EkfConfig&>(), py::arg("config"), py::arg("ekf_config"))
@@ -171,15 +172,18 @@ void init_backend(py::module_& m) {
           "(ids (n,), (rho, alpha) (n, 2), extents (n, 4)) [map]")
       .def("resolve", &KeyframeBackend::resolve, py::arg("id"))
       .def_property_readonly("scan_bytes", &KeyframeBackend::scan_bytes)
-      .def("render_job",
-           [](const KeyframeBackend& b) {
-             RenderJob j;
-             for (const Keyframe& kf : b.keyframes()) {
-               j.poses.push_back(kf.pose);
-               j.scans.push_back(kf.scan);
-             }
-             return j;
-           })
+      .def(
+          "render_job",
+          [](const KeyframeBackend& b, std::size_t first) {
+            RenderJob j;
+            j.first = first;
+            for (std::size_t k = first; k < b.keyframes().size(); ++k) {
+              j.poses.push_back(b.keyframes()[k].pose);
+              j.scans.push_back(b.keyframes()[k].scan);
+            }
+            return j;
+          },
+          py::arg("first") = 0, "Poses and (shared) scans of keyframes first.. for a render on another thread")
       .def("reset", &KeyframeBackend::reset);
 
   m.def("solve_bundle", &solve_bundle, py::arg("job"), py::call_guard<py::gil_scoped_release>(),
@@ -189,6 +193,16 @@ void init_backend(py::module_& m) {
       [](const GridConfig& config, const RenderJob& job) { return render_keyframes(config, job.poses, job.scans); },
       py::arg("config"), py::arg("job"), py::call_guard<py::gil_scoped_release>(),
       "A fresh grid with the job's keyframe scans integrated at their poses; releases the GIL.");
+  m.def(
+      "integrate_keyframes",
+      [](OccupancyGrid& grid, const RenderJob& job) {
+        for (std::size_t k = 0; k < job.poses.size(); ++k) {
+          if (!job.scans[k]) continue;
+          const std::vector<float> r = job.scans[k]->ranges();
+          grid.integrate_scan(job.poses[k], r.data(), r.size(), job.scans[k]->geometry, job.scans[k]->mount);
+        }
+      },
+      py::arg("grid"), py::arg("job"), "The job's keyframe scans added to an existing grid (GIL held).");
   m.def(
       "backend_odometry_residual",
       [](const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& u) {

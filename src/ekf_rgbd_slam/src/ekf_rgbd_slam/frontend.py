@@ -39,9 +39,9 @@ class RateLimitedLog:
 class ScanFrontend:
     """Look up odometry and the sensor mount for each LaserScan, check it, and run the pipeline."""
 
-    def __init__(self, config, tf_core, warn, odometry_buffer=None, on_time_jump=None):
+    def __init__(self, config, tf_core, warn, odometry_buffer=None, on_time_jump=None, background=False):
         self.config = config
-        self.pipeline = SlamPipeline(config)
+        self.pipeline = SlamPipeline(config, background=background)
         self.depth = DepthToScan(config.depth) if config.input.source == "depth" else None
         self.tf = tf_core
         self.warn = warn

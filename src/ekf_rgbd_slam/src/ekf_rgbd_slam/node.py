@@ -50,7 +50,10 @@ class SlamNode:
         self.tf_broadcaster = tf2_ros.TransformBroadcaster()
         self.odometry_buffer = OdometryBuffer() if c.input.odometry == "topic" else None
         warn = RateLimitedLog(lambda message: rospy.logwarn("ekf_rgbd_slam: " + message), WARN_PERIOD)
-        self.frontend = ScanFrontend(c, self.tf_buffer, warn, self.odometry_buffer, on_time_jump=self.after_time_jump)
+        self.warn = warn
+        # The back end's solves and grid renders run on a worker thread (GIL released), off the scan callback.
+        self.frontend = ScanFrontend(c, self.tf_buffer, warn, self.odometry_buffer, on_time_jump=self.after_time_jump,
+                                     background=True)
         self.pipeline = self.frontend.pipeline
         self.map_msg = None
         self.last_map_stamp = None
@@ -160,6 +163,10 @@ class SlamNode:
         finished = self.pipeline.finish_step()
         result = result._replace(observation=finished.observation,
                                  seconds=result.seconds + time.perf_counter() - finish_start)
+        while self.pipeline.backend_events:
+            rospy.loginfo("ekf_rgbd_slam: %s" % self.pipeline.backend_events.popleft()[1])
+        while self.pipeline.backend_errors:
+            self.warn("backend", self.pipeline.backend_errors.popleft())
         entropy = Float64(slam.entropy)
         for pub in self.entropy_pubs:
             pub.publish(entropy)

@@ -7,11 +7,14 @@ map -> odom = (map -> base) (+) (odom -> base)^-1 (REP 105).
 
 With the keyframe back end (config backend/enabled), each keyframe is bundle-adjusted (slam_core.backend) and the
 filter continues from the result; the grid then holds the keyframes' scans and is re-rendered at their optimized
-poses whenever an optimization moves them. The solve and the render run where solve_bundle()/render() are called:
-in this thread (offline, deterministic) unless the caller hands them to a worker (BackendWorker, the node).
+poses whenever an optimization moves them. Offline (background=False) the solve and the render run in the calling
+thread at each keyframe (deterministic). The node passes background=True: they run on a worker thread with the GIL
+released, and their results are taken at the next step (a solve still running then is left to finish; the next
+keyframe's solve waits for it).
 """
 import collections
 import math
+import threading
 import time
 
 import numpy as np
@@ -41,20 +44,65 @@ class StepResult(collections.namedtuple("StepResult", "status pose lines observa
 _PendingStep = collections.namedtuple("_PendingStep", "scan mount pose lines increment grid_due seconds")
 
 
+class BackendWorker:
+    """One background task at a time (a bundle solve or a grid render): the C++ releases the GIL."""
+
+    def __init__(self):
+        self.thread = None
+        self.kind = None
+        self.output = None
+        self.error = None
+
+    @property
+    def busy(self):
+        return self.thread is not None and self.thread.is_alive()
+
+    @property
+    def done(self):
+        return self.thread is not None and not self.thread.is_alive()
+
+    def start(self, kind, fn, *args):
+        def run():
+            try:
+                self.output = fn(*args)
+            except Exception as err:  # handed to the pipeline's thread, which reports it
+                self.error = err
+
+        self.kind, self.output, self.error = kind, None, None
+        self.thread = threading.Thread(target=run, name="ekf_rgbd_slam_backend", daemon=True)
+        self.thread.start()
+
+    def take(self):
+        """(kind, output, error) of a finished task, once."""
+        self.thread.join()
+        out = (self.kind, self.output, self.error)
+        self.thread, self.kind, self.output, self.error = None, None, None, None
+        return out
+
+    def wait(self):
+        if self.thread is not None:
+            self.thread.join()
+
+
 class SlamPipeline:
     """EKF line SLAM + occupancy grid over a stream of (scan, odometry pose, sensor mount)."""
 
     # A scan older than the previous one by more than this is a restart (bag loop), not jitter.
     TIME_JUMP_BACK = 1.0  # [s]
 
-    def __init__(self, config):
+    def __init__(self, config, background=False):
         self.config = config
         self.extractor = LineExtractor(config.extractor)
+        self.background = background
+        self.worker = BackendWorker() if background else None
         self.reset()
 
     # -- state ---------------------------------------------------------------------------------------------------
     def reset(self):
         """Forget everything: a fresh filter at the map origin and an empty grid."""
+        if self.worker is not None:
+            self.worker.wait()
+            self.worker = BackendWorker()
         self.slam = EkfSlam(self.config.ekf)
         self.grid = None  # made at the first scan, when maxUrange is known
         self.max_urange = None  # [m]
@@ -75,6 +123,8 @@ class SlamPipeline:
         self.backend_seconds = 0.0
         self.render_seconds = 0.0
         self.renders = 0
+        self.backend_errors = collections.deque(maxlen=100)  # messages of failed solves/renders, for logs
+        self.render_due = False
 
     @property
     def pose(self):
@@ -154,6 +204,8 @@ class SlamPipeline:
         self.pending_step = None
         t0 = time.perf_counter()
         observation = self.slam.observe_end()
+        if self.worker is not None:
+            self.collect_background()
         grid_due, grid_pose = step.grid_due, step.pose
         if self.backend is not None:
             scan, mount = step.scan, step.mount
@@ -175,47 +227,88 @@ class SlamPipeline:
 
     # -- the back end ----------------------------------------------------------------------------------------------
     def optimize(self, global_=False):
-        """Bundle-adjust (local, or global when asked or due), let the filter continue from the result, and
-        re-render the grid when keyframes moved. Returns True when the grid was re-rendered."""
+        """Bundle-adjust (loop detection; a global solve when asked or due), let the filter continue from the
+        result, and re-render the grid when keyframes moved. In the background: hands the solve to the worker and
+        returns False. Returns True when the grid was re-rendered here."""
         if self.backend is None or self.backend.num_keyframes == 0:
             return False
-        t0 = time.perf_counter()
+        if self.worker is not None:
+            if not self.worker.busy:
+                self.collect_background()
+                self.worker.start("solve", kf_backend.solve, self.backend.make_job(global_ or self.backend.global_due))
+            return False
         rerender = False
         for _ in range(2):  # an accepted loop closure asks for a global solve at once
+            t0 = time.perf_counter()
             result = kf_backend.solve(self.backend.make_job(global_ or self.backend.global_due))
-            correction = self.backend.apply(result)
-            if result.global_ or result.loop.accepted:
-                # A local solve only re-linearizes recent keyframes; the filter, which saw every scan, keeps its
-                # own estimate then.
-                self.backend.correct_filter(self.slam, correction)
-            rerender = rerender or correction.rerender
-            if result.loop.accepted:
-                self.backend_events.append((self.last_stamp, "loop closed at keyframe %d: %d lines, score %.2f, "
-                                            "correction %.2f m" % (result.loop.keyframe, result.loop.num_lines,
-                                                                   result.loop.score,
-                                                                   math.hypot(*result.loop.correction[:2]))))
+            self.backend_seconds += time.perf_counter() - t0
+            rerender = self._apply_solve(result) or rerender
             if not self.backend.global_due:
                 break
-        if self.last_odom is not None:
-            self.map_to_odom = compose(self.pose, inverse(self.last_odom))
-        self.backend_seconds += time.perf_counter() - t0
         if rerender:
             self.rerender()
         return rerender
 
+    def _apply_solve(self, result):
+        """Write a solve back and correct the filter; True when the grid should be re-rendered."""
+        correction = self.backend.apply(result)
+        if result.global_ or result.loop.accepted:
+            # A local solve only re-linearizes recent keyframes; the filter, which saw every scan, keeps its own
+            # estimate then.
+            self.backend.correct_filter(self.slam, correction)
+        if result.loop.accepted:
+            self.backend_events.append((self.last_stamp, "loop closed at keyframe %d: %d lines, score %.2f, "
+                                        "correction %.2f m" % (result.loop.keyframe, result.loop.num_lines,
+                                                               result.loop.score,
+                                                               math.hypot(*result.loop.correction[:2]))))
+        if self.last_odom is not None:
+            self.map_to_odom = compose(self.pose, inverse(self.last_odom))
+        return correction.rerender
+
+    def collect_background(self):
+        """Take a finished background task: apply a solve (then start the global solve or the render it asks
+        for), or swap in a rendered grid with the keyframes added since integrated."""
+        if self.worker is None or not self.worker.done:
+            return
+        kind, output, error = self.worker.take()
+        if error is not None:
+            self.backend_errors.append("back end %s failed: %s" % (kind, error))
+            return
+        if kind == "solve":
+            self.render_due = self._apply_solve(output) or self.render_due
+            if self.backend.global_due:
+                self.worker.start("solve", kf_backend.solve, self.backend.make_job(True))
+            elif self.render_due:
+                self.render_due = False
+                job = self.backend.render_job()
+                self.worker.start("render", kf_backend.render, self.grid.config, job)
+        elif kind == "render":
+            grid, rendered = output
+            newer = self.backend.render_job(rendered)
+            kf_backend.integrate(grid, newer)
+            self.grid = grid
+            self.renders += 1
+
     def rerender(self):
         """The grid from the keyframes' scans at their current poses."""
         t0 = time.perf_counter()
-        self.grid = kf_backend.render(self.grid.config, self.backend.render_job())
+        self.grid = kf_backend.render(self.grid.config, self.backend.render_job())[0]
         self.render_seconds += time.perf_counter() - t0
         self.renders += 1
 
     def finalize(self):
         """End of a run (offline): a global bundle adjustment and the grid at its poses."""
         self.finish_step()
+        if self.worker is not None:
+            self.worker.wait()
+            self.collect_background()
+            self.worker.wait()
+            self.collect_background()
         if self.backend is not None and self.backend.num_keyframes > 1:
+            worker, self.worker = self.worker, None
             self.optimize(global_=True)
             self.rerender()
+            self.worker = worker
 
     def optimized_trajectory(self):
         """[(stamp, x, y, theta)] of every processed scan through its keyframe's optimized pose; None without

@@ -79,12 +79,17 @@ def solve(job):
     return _core.solve_bundle(job)
 
 
-def render(config: GridConfig, job) -> OccupancyGrid:
-    """A fresh grid with the keyframe scans of render_job() at their poses. Releases the GIL."""
+def render(config: GridConfig, job):
+    """(grid, n): a fresh grid with the n keyframe scans of render_job() at their poses. Releases the GIL."""
     grid = OccupancyGrid.__new__(OccupancyGrid)
     grid.config = config
     grid._impl = _core.render_keyframes(config.to_cpp(), job)
-    return grid
+    return grid, job.first + job.num_keyframes
+
+
+def integrate(grid: OccupancyGrid, job) -> None:
+    """The keyframe scans of render_job(first) added to an existing grid at their poses."""
+    _core.integrate_keyframes(grid._impl, job)
 
 
 class KeyframeBackend:
@@ -117,8 +122,9 @@ class KeyframeBackend:
         """The filter continues from the back end's pose and landmarks (after apply)."""
         self._impl.correct_filter(ekf._impl, correction)
 
-    def render_job(self):
-        return self._impl.render_job()
+    def render_job(self, first: int = 0):
+        """The poses and scans of keyframes first.. now (the scans are shared, not copied)."""
+        return self._impl.render_job(int(first))
 
     @property
     def global_due(self) -> bool:
