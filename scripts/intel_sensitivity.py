@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """How much the Intel result depends on the tuning: relation errors (Kümmerle et al. 2009) of the filtered and the
-smoothed trajectory for sick_lms.yaml and for each setting changed on its own.
+optimized (keyframe bundle adjustment) trajectory for sick_lms.yaml and for each setting changed on its own.
 
   python3 scripts/intel_sensitivity.py [--bag INTEL.bag] [--jobs 2]
 
@@ -43,7 +43,7 @@ def run_one(job):
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         offline.run_bag(bag, config, tmp, progress=False)
-        for trajectory in ("estimate", "smoothed"):
+        for trajectory in ("estimate", "optimized"):
             est = restamped_to_original(read_tum(os.path.join(tmp, "trajectory_%s.tum" % trajectory)), bag)
             out[trajectory] = {s.section: (s.trans_mean, float(np.degrees(s.rot_mean)))
                                for s in scoring.score_relations(est, relations)}
@@ -74,7 +74,7 @@ def main(argv=None):
             results = dict(tqdm(pool.imap(run_one, jobs), total=len(jobs), unit="run", desc="intel sensitivity"))
     names = [job[0] for job in jobs]
     summary = {}
-    for trajectory in ("estimate", "smoothed"):
+    for trajectory in ("estimate", "optimized"):
         loops = np.array([results[n][trajectory]["loop"][0] for n in names])
         summary[trajectory] = {"loop_median_m": float(np.median(loops)), "loop_min_m": float(loops.min()),
                                "loop_max_m": float(loops.max()), "meets_target": int(np.sum(loops <= TARGET_M)),
@@ -86,13 +86,13 @@ def main(argv=None):
     md = ["# Intel lab log: sensitivity of the relation errors to the tuning", "",
           "Offline runner on the converted log, `sick_lms.yaml` and each setting changed on its own; translational "
           "relation error mean [m] (rotational [deg]). *Estimate*: the filtered poses (what the node publishes); "
-          "*smoothed*: `trajectory_smoothed.tum` (re-estimated against the final map).", "",
-          "| setting | loop, estimate | loop, smoothed | local, estimate | local, smoothed |", "|---|---|---|---|---|"]
+          "*optimized*: `trajectory_optimized.tum` (keyframe bundle adjustment).", "",
+          "| setting | loop, estimate | loop, optimized | local, estimate | local, optimized |", "|---|---|---|---|---|"]
     for n in names:
         r = results[n]
         md.append("| %s | %.3f (%.2f) | %.3f (%.2f) | %.3f | %.3f |" % (
-            n, r["estimate"]["loop"][0], r["estimate"]["loop"][1], r["smoothed"]["loop"][0],
-            r["smoothed"]["loop"][1], r["estimate"]["local"][0], r["smoothed"]["local"][0]))
+            n, r["estimate"]["loop"][0], r["estimate"]["loop"][1], r["optimized"]["loop"][0],
+            r["optimized"]["loop"][1], r["estimate"]["local"][0], r["optimized"]["local"][0]))
     md.append("")
     for trajectory, s in summary.items():
         md.append("- %s: loop error median %.3f m (%.3f-%.3f); <= %.2f m in %d of %d settings" % (

@@ -45,6 +45,8 @@ void init_backend(py::module_& m) {
       .def_readwrite("loop_confirm_xy", &BackendConfig::loop_confirm_xy)
       .def_readwrite("loop_confirm_theta", &BackendConfig::loop_confirm_theta)
       .def_readwrite("loop_confirmations", &BackendConfig::loop_confirmations)
+      .def_readwrite("closure_max_new_outlier_fraction", &BackendConfig::closure_max_new_outlier_fraction)
+      .def_readwrite("closure_max_cost_ratio", &BackendConfig::closure_max_cost_ratio)
       .def_readwrite("rerender_xy", &BackendConfig::rerender_xy)
       .def_readwrite("rerender_theta", &BackendConfig::rerender_theta)
       .def_readwrite("max_keyframes", &BackendConfig::max_keyframes);
@@ -91,6 +93,7 @@ void init_backend(py::module_& m) {
       .def_readonly("loops_proposed", &BackendCounters::loops_proposed)
       .def_readonly("loops_accepted", &BackendCounters::loops_accepted)
       .def_readonly("loops_rejected", &BackendCounters::loops_rejected)
+      .def_readonly("loops_rolled_back", &BackendCounters::loops_rolled_back)
       .def_readonly("solves", &BackendCounters::solves);
 
   /// The keyframes' poses and scans at one instant, for a render on another thread.
@@ -133,8 +136,11 @@ void init_backend(py::module_& m) {
           py::arg("promoted_ids"), py::arg("ranges"), py::arg("angle_min"), py::arg("angle_increment"), py::arg("range_min"),
           py::arg("range_max"), py::arg("mount_x"), py::arg("mount_y"), py::arg("mount_theta"),
           py::arg("upside_down"), "One processed scan (after observe_end); True when it became a keyframe.")
-      .def("make_job", &KeyframeBackend::make_job, py::arg("global_"))
+      .def("make_job", &KeyframeBackend::make_job, py::arg("global_"), py::arg("detect") = true)
       .def("apply", &KeyframeBackend::apply, py::arg("result"))
+      .def("finish_closure", &KeyframeBackend::finish_closure, py::arg("before"), py::arg("after"))
+      .def_property_readonly("closure_pending", &KeyframeBackend::closure_pending)
+      .def_property_readonly("last_closure_check", &KeyframeBackend::last_closure_check)
       .def(
           "correct_filter", [](KeyframeBackend& b, EkfSlam& ekf, const BackendCorrection& c) { b.correct_filter(&ekf, c); },
           py::arg("ekf"), py::arg("correction"))

@@ -68,9 +68,15 @@ void EkfSlam::apply_correction(const Pose2& delta, const std::vector<std::pair<s
     Feature& f = features_[j];
     const auto it = by_id.find(f.id);
     if (it != by_id.end()) {
-      x_.segment<2>(r) = same_representation(it->second->m, x_.segment<2>(r));
-      f.end0 = it->second->end0;
-      f.end1 = it->second->end1;
+      // The filter's extent (grown at every scan, the back end's only at keyframes) moves with the line: its
+      // endpoints projected on the corrected line, grown to cover the back end's extent.
+      const Eigen::Vector2d old_m = x_.segment<2>(r);
+      Eigen::Vector2d e0 = move_point(delta, f.end0), e1 = move_point(delta, f.end1);
+      x_.segment<2>(r) = same_representation(it->second->m, old_m);
+      const Eigen::Vector2d m = x_.segment<2>(r);
+      grow_extent(&e0, &e1, m, it->second->end0, it->second->end1);
+      f.end0 = e0;
+      f.end1 = e1;
     } else {
       x_.segment<2>(r) = move_line(delta, x_.segment<2>(r));
       f.end0 = move_point(delta, f.end0);

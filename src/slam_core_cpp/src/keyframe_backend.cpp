@@ -123,6 +123,10 @@ KeyframeBackend::KeyframeBackend(const BackendConfig& c, const EkfConfig& ekf_co
   require(c.loop_min_gain >= 0.0 && c.loop_min_gain <= 1.0, "loop_min_gain must be in [0, 1]");
   require(pos(c.loop_confirm_xy) && pos(c.loop_confirm_theta), "loop_confirm_xy/theta must be > 0");
   require(c.loop_confirmations >= 0, "loop_confirmations must be >= 0");
+  require(c.closure_max_new_outlier_fraction >= 0.0 && c.closure_max_new_outlier_fraction <= 1.0,
+          "closure_max_new_outlier_fraction must be in [0, 1]");
+  require(std::isfinite(c.closure_max_cost_ratio) && c.closure_max_cost_ratio >= 1.0,
+          "closure_max_cost_ratio must be >= 1");
   require(nonneg(c.rerender_xy) && nonneg(c.rerender_theta), "rerender thresholds must be >= 0");
   require(c.max_keyframes > 0, "max_keyframes must be > 0");
   require(nonneg(c.loop_detect_spacing), "loop_detect_spacing must be >= 0");
@@ -142,6 +146,8 @@ void KeyframeBackend::reset() {
   last_detection_path_ = -1e300;
   pending_confirmations_ = 0;
   pending_correction_.setZero();
+  snapshot_.reset();
+  closure_merges_.clear();
   counters_ = BackendCounters();
 }
 
@@ -339,14 +345,14 @@ bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const Ekf
   return true;
 }
 
-BundleJob KeyframeBackend::make_job(bool global) const {
+BundleJob KeyframeBackend::make_job(bool global, bool detect) const {
   BundleJob job;
   job.config = config_;
   const int K = static_cast<int>(keyframes_.size());
   job.num_keyframes = K;
   job.global = global;
   // Detection every loop_detect_spacing of travel, and at each keyframe while a hypothesis awaits confirmation.
-  job.detect_loop = config_.loop_closure && K > 1 &&
+  job.detect_loop = detect && config_.loop_closure && K > 1 &&
                     (pending_confirmations_ > 0 ||
                      keyframes_.back().path_length - last_detection_path_ >= config_.loop_detect_spacing);
   job.pending_confirmations = pending_confirmations_;
@@ -420,6 +426,7 @@ BackendCorrection KeyframeBackend::apply(const BundleResult& r) {
   pending_correction_ = r.loop.correction;
   if (r.loop.accepted) {
     ++counters_.loops_accepted;
+    snapshot_ = std::make_unique<Snapshot>(Snapshot{keyframes_, landmarks_, alias_});
     const int kc = r.loop.keyframe, ko = r.loop.anchor_keyframe;
     Keyframe& kf = keyframes_[static_cast<std::size_t>(kc)];
     for (const auto& a : r.loop.associations) {
@@ -473,6 +480,8 @@ BackendCorrection KeyframeBackend::apply(const BundleResult& r) {
       }
     }
     global_due_ = true;
+    closure_merges_ = c.merges;
+    c.merges.clear();  // handed to the filter by finish_closure, once the closure has held
   } else {
     for (std::size_t i = 0; i < r.indices.size(); ++i) keyframes_[r.indices[i]].pose = r.poses[i];
     for (const auto& kv : r.landmarks) {
@@ -496,6 +505,35 @@ BackendCorrection KeyframeBackend::apply(const BundleResult& r) {
   recompute_extents();
   c.applied = true;
   c.last_keyframe_after = after;
+  return c;
+}
+
+BackendCorrection KeyframeBackend::finish_closure(const BundleResult& before, const BundleResult& after) {
+  if (!snapshot_) return apply(after);
+  // A closure that holds costs about what its new constraints are worth; a wrong one strains the whole map: its
+  // solve leaves many more line residuals beyond the Huber radius, or a much larger cost.
+  const int new_outliers = after.num_outliers - before.num_outliers;
+  const double cost_per_obs_before = before.final_cost / std::max(1, before.num_observations);
+  const double cost_per_obs_after = after.final_cost / std::max(1, after.num_observations);
+  const double max_new = std::max(10.0, config_.closure_max_new_outlier_fraction * after.num_observations);
+  const bool holds = new_outliers <= max_new &&
+                     cost_per_obs_after <= config_.closure_max_cost_ratio * cost_per_obs_before;
+  last_closure_check_ = {static_cast<double>(new_outliers), cost_per_obs_before, cost_per_obs_after};
+  if (!holds) {
+    keyframes_ = std::move(snapshot_->keyframes);
+    landmarks_ = std::move(snapshot_->landmarks);
+    alias_ = std::move(snapshot_->alias);
+    snapshot_.reset();
+    closure_merges_.clear();
+    global_due_ = false;
+    ++counters_.loops_rolled_back;
+    return BackendCorrection();
+  }
+  snapshot_.reset();
+  BackendCorrection c = apply(after);
+  c.merges = std::move(closure_merges_);
+  closure_merges_.clear();
+  c.rerender = true;
   return c;
 }
 

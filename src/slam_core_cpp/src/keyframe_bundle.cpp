@@ -343,7 +343,9 @@ LoopClosure detect_loop(const BundleJob& job) {
     return out;  // proposed stays false: rejected by verification
   }
   out.proposed = true;
-  const Pose2 diff = compose(out.correction, inverse(job.pending_correction));
+  // Agreement: the earlier correction applied to this keyframe's estimate lands where this hypothesis does (a
+  // difference of corrections in the map frame would grow with the distance from the map origin).
+  const Pose2 diff = between(compose(job.pending_correction, est), refined);
   const bool agrees = job.pending_confirmations > 0 && std::hypot(diff(0), diff(1)) <= cfg.loop_confirm_xy &&
                       std::abs(diff(2)) <= cfg.loop_confirm_theta;
   out.confirmations = agrees ? job.pending_confirmations + 1 : 1;

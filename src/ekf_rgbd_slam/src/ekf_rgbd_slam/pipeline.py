@@ -125,6 +125,7 @@ class SlamPipeline:
         self.renders = 0
         self.backend_errors = collections.deque(maxlen=100)  # messages of failed solves/renders, for logs
         self.render_due = False
+        self.closure = None  # a loop closure being checked in the background: [accepted result, solve without]
 
     @property
     def pose(self):
@@ -237,33 +238,49 @@ class SlamPipeline:
                 self.collect_background()
                 self.worker.start("solve", kf_backend.solve, self.backend.make_job(global_ or self.backend.global_due))
             return False
-        rerender = False
-        for _ in range(2):  # an accepted loop closure asks for a global solve at once
-            t0 = time.perf_counter()
-            result = kf_backend.solve(self.backend.make_job(global_ or self.backend.global_due))
-            self.backend_seconds += time.perf_counter() - t0
-            rerender = self._apply_solve(result) or rerender
-            if not self.backend.global_due:
-                break
+        t0 = time.perf_counter()
+        result = kf_backend.solve(self.backend.make_job(global_ or self.backend.global_due))
+        if result.loop.accepted:
+            # A closure is kept only if the global solve with it is consistent with the one without it.
+            before = kf_backend.solve(self.backend.make_job(True, detect=False))
+            self.backend.apply(result)
+            after = kf_backend.solve(self.backend.make_job(True, detect=False))
+            rerender = self._finish_closure(result, before, after)
+        else:
+            rerender = self._apply_solve(result)
+        self.backend_seconds += time.perf_counter() - t0
         if rerender:
             self.rerender()
         return rerender
 
+    def _finish_closure(self, accepted, before, after):
+        correction = self.backend.finish_closure(before, after)
+        new_outliers, cost_without, cost_with = self.backend.last_closure_check
+        loop = accepted.loop
+        what = "loop closure at keyframe %d (%d lines, score %.2f, correction %.2f m): %s (global solve: %+d " \
+               "outlying lines, cost per line %.2f -> %.2f)" % (
+                   loop.keyframe, loop.num_lines, loop.score, math.hypot(*loop.correction[:2]),
+                   "kept" if correction.applied else "rolled back", new_outliers, cost_without, cost_with)
+        self.backend_events.append((self.last_stamp, what))
+        if not correction.applied:
+            return False
+        self.backend.correct_filter(self.slam, correction)
+        self._update_map_to_odom()
+        return True
+
     def _apply_solve(self, result):
-        """Write a solve back and correct the filter; True when the grid should be re-rendered."""
+        """Write a solve back and correct the filter after a global one; True when the grid should be re-rendered."""
         correction = self.backend.apply(result)
-        if result.global_ or result.loop.accepted:
+        if result.global_:
             # A local solve only re-linearizes recent keyframes; the filter, which saw every scan, keeps its own
             # estimate then.
             self.backend.correct_filter(self.slam, correction)
-        if result.loop.accepted:
-            self.backend_events.append((self.last_stamp, "loop closed at keyframe %d: %d lines, score %.2f, "
-                                        "correction %.2f m" % (result.loop.keyframe, result.loop.num_lines,
-                                                               result.loop.score,
-                                                               math.hypot(*result.loop.correction[:2]))))
+            self._update_map_to_odom()
+        return correction.rerender
+
+    def _update_map_to_odom(self):
         if self.last_odom is not None:
             self.map_to_odom = compose(self.pose, inverse(self.last_odom))
-        return correction.rerender
 
     def collect_background(self):
         """Take a finished background task: apply a solve (then start the global solve or the render it asks
@@ -274,8 +291,20 @@ class SlamPipeline:
         if error is not None:
             self.backend_errors.append("back end %s failed: %s" % (kind, error))
             return
-        if kind == "solve":
+        if kind == "solve" and output.loop.accepted:
+            self.closure = [output]  # the global solve without it first, then apply, then the one with it
+            self.worker.start("closure_before", kf_backend.solve, self.backend.make_job(True, detect=False))
+        elif kind == "closure_before":
+            self.closure.append(output)
+            self.backend.apply(self.closure[0])
+            self.worker.start("closure_after", kf_backend.solve, self.backend.make_job(True, detect=False))
+        elif kind == "closure_after":
+            accepted, before = self.closure
+            self.closure = None
+            self.render_due = self._finish_closure(accepted, before, output) or self.render_due
+        elif kind == "solve":
             self.render_due = self._apply_solve(output) or self.render_due
+        if kind in ("solve", "closure_after") and not self.worker.busy:
             if self.backend.global_due:
                 self.worker.start("solve", kf_backend.solve, self.backend.make_job(True))
             elif self.render_due:
@@ -299,9 +328,7 @@ class SlamPipeline:
     def finalize(self):
         """End of a run (offline): a global bundle adjustment and the grid at its poses."""
         self.finish_step()
-        if self.worker is not None:
-            self.worker.wait()
-            self.collect_background()
+        while self.worker is not None and self.worker.thread is not None:
             self.worker.wait()
             self.collect_background()
         if self.backend is not None and self.backend.num_keyframes > 1:
@@ -354,9 +381,10 @@ class SlamPipeline:
         if self.backend is None:
             return {}
         c = self.backend.counters
-        return {"keyframes": self.backend.num_keyframes, "landmarks": self.backend.num_landmarks,
+        return {"backend_events": ["%.3f %s" % e for e in self.backend_events], "keyframes": self.backend.num_keyframes, "landmarks": self.backend.num_landmarks,
                 "keyframe_scan_bytes": self.backend.scan_bytes, "loops_accepted": c.loops_accepted,
                 "loops_proposed": c.loops_proposed, "loops_unconfirmed": c.loops_rejected,
+                "loops_rolled_back": c.loops_rolled_back,
                 "keyframes_dropped": c.keyframes_dropped, "bundle_solves": c.solves,
                 "backend_s": self.backend_seconds, "grid_renders": self.renders, "grid_render_s": self.render_seconds}
 

@@ -47,8 +47,8 @@ struct BackendConfig {
   double loop_detect_spacing = 1.0;      // [m] ... tried every this much travel (and while confirming)
   double loop_min_travel = 10.0;         // [m] candidates: landmarks last seen at least this far back on the path
   double loop_search_radius = 1.0;       // [m] hypotheses within this of the keyframe's estimate ...
-  double loop_search_growth = 0.05;      // [m/m] ... plus this per metre travelled since the landmark was seen ...
-  double loop_search_radius_max = 4.0;   // [m] ... at most this
+  double loop_search_growth = 0.1;       // [m/m] ... plus this per metre travelled since the landmark was seen ...
+  double loop_search_radius_max = 8.0;   // [m] ... at most this
   double loop_search_angle = 0.35;       // [rad] heading window (also grows, at growth / 1 m per rad)
   int loop_min_lines = 3;                // compatible lines a hypothesis needs
   double loop_gate_confidence = 0.99;    // chi^2 (2 dof) gate of a line against a landmark under a hypothesis
@@ -62,6 +62,9 @@ struct BackendConfig {
   double loop_confirm_xy = 0.3;          // [m] the next keyframe's hypothesis must agree to within this ...
   double loop_confirm_theta = 0.05;      // [rad] ... and this
   int loop_confirmations = 2;            // further keyframes that must agree before a closure is accepted
+  double closure_max_new_outlier_fraction = 0.01;  // a closure is rolled back when its global solve has more new
+                                         // outlying lines than this fraction of the lines (at least 10) ...
+  double closure_max_cost_ratio = 4.0;   // ... or a cost per observation this many times the solve without it
   double rerender_xy = 0.05;             // [m] re-render the grid when a keyframe moved more than this ...
   double rerender_theta = 0.0087;        // [rad] ... or turned more than this
   bool global_on_reobservation = false;  // a global BA when the filter itself re-observes an old landmark ...
@@ -171,6 +174,7 @@ struct BackendCounters {
   std::int64_t loops_proposed = 0;
   std::int64_t loops_accepted = 0;
   std::int64_t loops_rejected = 0;      // hypotheses that failed verification or confirmation
+  std::int64_t loops_rolled_back = 0;   // accepted, but the global solve with them was inconsistent
   std::int64_t solves = 0;
 };
 
@@ -205,11 +209,21 @@ class KeyframeBackend {
 
   /// A job for the newest keyframe: local BA (global after an EKF-closed loop, every global_every keyframes, or
   /// when global), with loop detection when enabled.
-  BundleJob make_job(bool global) const;
+  BundleJob make_job(bool global, bool detect = true) const;
   /// global_due() after an accepted loop closure, an EKF-closed loop (an old landmark seen again), or
   /// global_every keyframes.
-  /// Write a result back (keyframes added since the job move rigidly with the job's newest keyframe).
+  /// Write a result back (keyframes added since the job move rigidly with the job's newest keyframe). An
+  /// accepted loop closure is applied tentatively (merged, the correction spread): the caller solves the global
+  /// problem before (`before`, from a job made before this apply) and after it and calls finish_closure.
   BackendCorrection apply(const BundleResult& result);
+  /// Keep the tentative closure when the global solve with it (`after`) is consistent with the one without it
+  /// (`before`): at most closure_max_new_outlier_fraction of the lines (>= 10) more outlying and a cost per
+  /// observation at most closure_max_cost_ratio times larger. Otherwise everything is rolled back (not applied; counted). Returns the
+  /// correction for the filter, with the closure's merges.
+  BackendCorrection finish_closure(const BundleResult& before, const BundleResult& after);
+  bool closure_pending() const { return static_cast<bool>(snapshot_); }
+  /// (new outliers, cost per observation before, after) of the last closure check.
+  const std::vector<double>& last_closure_check() const { return last_closure_check_; }
 
   /// The filter after a correction: pose = corrected keyframe (+) the filter's motion since it; landmark means and
   /// extents from the back end; merges applied; features and tentative lines the back end does not know moved
@@ -251,6 +265,14 @@ class KeyframeBackend {
   bool global_due_ = false;
   int last_global_ = 0;  // keyframe count at the last global BA
   double last_detection_path_ = -1e300;  // [m] path length at the last loop detection
+  struct Snapshot {
+    std::vector<Keyframe> keyframes;
+    std::unordered_map<std::int64_t, Landmark> landmarks;
+    std::unordered_map<std::int64_t, std::int64_t> alias;
+  };
+  std::unique_ptr<Snapshot> snapshot_;  // the state before a tentative loop closure
+  std::vector<std::pair<std::int64_t, std::int64_t>> closure_merges_;
+  std::vector<double> last_closure_check_;
   int pending_confirmations_ = 0;  // verified hypotheses waiting for confirmation
   Pose2 pending_correction_ = Pose2::Zero();
   BackendCounters counters_;

@@ -40,8 +40,8 @@ class BackendConfig:
     loop_detect_spacing: float = 1.0  # [m] ... tried every this much travel (and at each keyframe while confirming)
     loop_min_travel: float = 10.0  # [m] candidates: landmarks last seen at least this far back along the path
     loop_search_radius: float = 1.0  # [m] hypotheses within this of the keyframe's estimate ...
-    loop_search_growth: float = 0.05  # [m/m] ... plus this per metre travelled since the landmark was seen ...
-    loop_search_radius_max: float = 4.0  # [m] ... at most this
+    loop_search_growth: float = 0.1  # [m/m] ... plus this per metre travelled since the landmark was seen ...
+    loop_search_radius_max: float = 8.0  # [m] ... at most this
     loop_search_angle: float = 0.35  # [rad] heading window (grows by loop_search_growth rad per m)
     loop_min_lines: int = 3  # compatible lines a hypothesis needs
     loop_gate_confidence: float = 0.99  # chi^2 (2 dof) gate of a line against a landmark under a hypothesis
@@ -54,6 +54,9 @@ class BackendConfig:
     loop_confirm_xy: float = 0.3  # [m] the next keyframe's hypothesis must agree to within this ...
     loop_confirm_theta: float = 0.05  # [rad] ... and this
     loop_confirmations: int = 2  # further keyframes that must agree before a closure is accepted
+    closure_max_new_outlier_fraction: float = 0.01  # an accepted closure is rolled back when its global solve has
+    # more new outlying lines (beyond the Huber radius) than this fraction of all lines (at least 10) ...
+    closure_max_cost_ratio: float = 4.0  # ... or a cost per observation this many times the solve without it
     rerender_xy: float = 0.05  # [m] re-render the grid when a keyframe moved more than this ...
     rerender_theta: float = 0.0087  # [rad] ... or turned more than this
     max_keyframes: int = 100000  # keyframe store bound: beyond it no keyframe is added (warned, counted)
@@ -71,6 +74,7 @@ class BackendCounters(NamedTuple):
     loops_proposed: int  # verified hypotheses
     loops_accepted: int  # verified and confirmed: merged and optimized
     loops_rejected: int  # verified but not (yet) confirmed
+    loops_rolled_back: int  # accepted, then undone: the global solve with them was inconsistent
     solves: int
 
 
@@ -111,12 +115,27 @@ class KeyframeBackend:
             np.asarray(ranges, dtype=np.float32), float(angle_min), float(angle_increment), float(range_min),
             float(range_max), float(mx), float(my), float(mtheta), bool(upside_down))
 
-    def make_job(self, global_: bool = False):
-        return self._impl.make_job(bool(global_))
+    def make_job(self, global_: bool = False, detect: bool = True):
+        """A solve of the newest keyframe's problem (global: every keyframe); detect: with loop detection."""
+        return self._impl.make_job(bool(global_), bool(detect))
 
     def apply(self, result):
         """Write a solve back; returns the BackendCorrection (max_shift_xy, rerender, merges)."""
         return self._impl.apply(result)
+
+    def finish_closure(self, before, after):
+        """Keep or roll back a tentatively applied loop closure from the global solves without (before) and with
+        it (after); the correction for the filter (applied False when rolled back)."""
+        return self._impl.finish_closure(before, after)
+
+    @property
+    def closure_pending(self) -> bool:
+        return self._impl.closure_pending
+
+    @property
+    def last_closure_check(self):
+        """(new outliers, cost per observation without, with) of the last closure check."""
+        return tuple(self._impl.last_closure_check)
 
     def correct_filter(self, ekf: EkfSlam, correction) -> None:
         """The filter continues from the back end's pose and landmarks (after apply)."""
@@ -133,7 +152,8 @@ class KeyframeBackend:
     @property
     def counters(self) -> BackendCounters:
         c = self._impl.counters
-        return BackendCounters(c.keyframes_dropped, c.loops_proposed, c.loops_accepted, c.loops_rejected, c.solves)
+        return BackendCounters(c.keyframes_dropped, c.loops_proposed, c.loops_accepted, c.loops_rejected,
+                               c.loops_rolled_back, c.solves)
 
     @property
     def num_keyframes(self) -> int:

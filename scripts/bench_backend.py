@@ -1,0 +1,157 @@
+#!/usr/bin/env python3
+"""Accuracy of the filter and of the keyframe back end side by side, on simulator worlds and the real CARMEN logs.
+
+  python3 scripts/bench_backend.py [--only intel,office_kinect,...] [--out bench_results/backend]
+
+Simulator rows: the recorded bag through the offline runner; ATE RMSE of the filtered estimate (what the node
+publishes), of the optimized trajectory and of odometry, and the map (rendered at the optimized poses) scored against
+the world's true walls (ekf_rgbd_slam.map_scoring); the loop world also with the back end off, where the filter alone
+maps its first corridor twice. CARMEN rows: Kümmerle relations (loop and local translational mean) of estimate,
+optimized and odometry, with one config for every log (sick_lms.yaml); the Intel map scored against the reference
+grid. Writes OUT.json and OUT.md.
+"""
+import argparse
+import dataclasses
+import json
+import os
+import pathlib
+import sys
+import tempfile
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+DATA = REPO.parent / "shared" / "data"
+CONFIGS = REPO / "src" / "ekf_rgbd_slam" / "config"
+
+# (row, world, sim sensor config, slam config, seed, overrides)
+SIM_CASES = [
+    ("office_kinect", "office", "kinect", "kinect.yaml", 0, {}),
+    ("office_kinect_seed1", "office", "kinect", "kinect.yaml", 1, {}),
+    ("office_lds", "office", "lds", "lds.yaml", 0, {}),
+    ("office_lidar270", "office", "lidar270", "lidar270.yaml", 0, {}),
+    ("corridor_kinect", "corridor", "kinect", "kinect.yaml", 0, {}),
+    ("loop_lds", "loop", "lds", "lds.yaml", 0, {}),
+    ("loop_lds_filter_only", "loop", "lds", "lds.yaml", 0, {"backend": {"enabled": False}}),
+]
+# (row, log, reference name, carmen_to_bag options)
+CARMEN_CASES = [
+    ("intel", "intel-lab.openloop.log", "intel-lab", []),
+    ("orebro", "orebro.log", "orebro", ["--flaser-max-range", "32.7"]),
+    ("edmonton", "edmonton.log", "edmonton", []),
+]
+
+
+def run_sim(case, tmp):
+    from ekf_rgbd_slam import map_scoring, offline
+    from ekf_rgbd_slam.config import load_config
+    from ekf_rgbd_slam.sim.recorder import record_bag
+    from ekf_rgbd_slam.sim.simulator import load_sim_config
+    from ekf_rgbd_slam.sim.world import load_world
+    from ekf_rgbd_slam.trajectory import read_tum
+    name, world, sensor, slam_yaml, seed, overrides = case
+    bag = os.path.join(tmp, "%s_%s_%d.bag" % (world, sensor, seed))
+    if not os.path.exists(bag):
+        record_bag(dataclasses.replace(load_sim_config(sensor), world=world, seed=seed), bag)
+    config, _ = load_config(dict(overrides, base_frame="base_footprint"), str(CONFIGS / slam_yaml))
+    out = os.path.join(tmp, name)
+    result = offline.run_bag(bag, config, out, ground_truth_topic="/ground_truth", progress=False)
+    m = result["metrics"]
+    row = {k: m.get(k) for k in ("ate_rmse_estimate", "ate_rmse_optimized", "ate_rmse_odometry",
+                                 "ground_truth_length", "loops_accepted", "keyframes", "real_time_factor")}
+    best = "optimized" if os.path.exists(os.path.join(out, "trajectory_optimized.tum")) else "estimate"
+    reference = map_scoring.world_reference(load_world(world), config.delta)
+    score = map_scoring.score_map(os.path.join(out, "map.yaml"), read_tum(os.path.join(out, "trajectory_%s.tum" % best)),
+                                  read_tum(os.path.join(out, "trajectory_ground_truth.tum")), reference)
+    row["map"] = {"mean_m": score.mean, "p95_m": score.p95, "ghost_fraction": score.ghost_fraction}
+    return name, row
+
+
+def run_carmen(case, tmp):
+    import subprocess
+    from ekf_rgbd_slam import map_scoring, offline, scoring
+    from ekf_rgbd_slam.carmen import read_log, restamped_to_original
+    from ekf_rgbd_slam.config import load_config
+    from ekf_rgbd_slam.trajectory import read_tum
+    name, log, ref, options = case
+    bag = os.path.join(tmp, name + ".bag")
+    subprocess.run([sys.executable, str(REPO / "scripts" / "carmen_to_bag"), "--no-progress"] + options +
+                   [str(DATA / "carmen" / log), bag], check=True, stdout=subprocess.DEVNULL)
+    config, _ = load_config({}, str(CONFIGS / "sick_lms.yaml"))
+    out = os.path.join(tmp, name)
+    result = offline.run_bag(bag, config, out, progress=False)
+    relations = scoring.read_relations(str(DATA / "reference" / (ref + ".relations")))
+    row = {"loops_accepted": result["metrics"].get("loops_accepted"),
+           "real_time_factor": result["metrics"]["real_time_factor"]}
+    for trajectory in ("estimate", "optimized", "odometry"):
+        est = restamped_to_original(read_tum(os.path.join(out, "trajectory_%s.tum" % trajectory)), bag)
+        row[trajectory] = {s.section: s.trans_mean for s in scoring.score_relations(est, relations)}
+    if name == "intel":
+        reference_traj = read_tum(str(DATA / "reference" / (ref + ".tum")))
+        reference = map_scoring.carmen_reference(read_log(str(DATA / "carmen" / log)), reference_traj,
+                                                 config.grid_config(50.0), progress=False)
+        est = restamped_to_original(read_tum(os.path.join(out, "trajectory_optimized.tum")), bag)
+        score = map_scoring.score_map(os.path.join(out, "map.yaml"), est, reference_traj, reference)
+        ref_score = map_scoring.score_reference_grid(reference)
+        row["map"] = {"mean_m": score.mean, "p95_m": score.p95, "ghost_fraction": score.ghost_fraction,
+                      "coverage": score.coverage}
+        row["reference_grid_map"] = {"mean_m": ref_score.mean, "p95_m": ref_score.p95,
+                                     "ghost_fraction": ref_score.ghost_fraction, "coverage": ref_score.coverage}
+    return name, row
+
+
+def markdown(results):
+    md = ["# Filter and keyframe back end, side by side", "",
+          "Simulator: ATE RMSE [m] of the filtered estimate (what the node publishes), the optimized trajectory and "
+          "odometry; the map (at the optimized poses) against the world's true walls.", "",
+          "| run | estimate | optimized | odometry | loops closed by the back end | map mean [m] | map p95 [m] | "
+          "ghost cells |", "|---|---|---|---|---|---|---|---|"]
+    fmt = lambda v: "-" if v is None else "%.3f" % v  # noqa: E731
+    for name, r in results.items():
+        if "ate_rmse_estimate" not in r:
+            continue
+        md.append("| %s | %s | %s | %s | %s | %.3f | %.3f | %.1f %% |" % (
+            name, fmt(r["ate_rmse_estimate"]), fmt(r["ate_rmse_optimized"]), fmt(r["ate_rmse_odometry"]),
+            "-" if r["loops_accepted"] is None else r["loops_accepted"], r["map"]["mean_m"], r["map"]["p95_m"],
+            100 * r["map"]["ghost_fraction"]))
+    md += ["", "CARMEN logs, `sick_lms.yaml` for all: Kümmerle relations, translational mean [m], loop (local).", "",
+           "| log | estimate | optimized | odometry | loops closed by the back end | x real time |",
+           "|---|---|---|---|---|---|"]
+    for name, r in results.items():
+        if "estimate" not in r:
+            continue
+        cell = lambda t: "%.3f (%.3f)" % (r[t]["loop"], r[t]["local"])  # noqa: E731
+        md.append("| %s | %s | %s | %s | %d | %.0f |" % (name, cell("estimate"), cell("optimized"), cell("odometry"),
+                                                        r["loops_accepted"], r["real_time_factor"]))
+    if "intel" in results and "map" in results["intel"]:
+        md += ["", "Intel map against the reference walls (endpoints of >= 2 scans at the reference poses):", "",
+               "| map | mean [m] | p95 [m] | ghosts > 0.25 m | coverage |", "|---|---|---|---|---|"]
+        for label, key in (("ours (optimized poses)", "map"), ("reference grid", "reference_grid_map")):
+            s = results["intel"][key]
+            md.append("| %s | %.4f | %.3f | %.2f %% | %.1f %% |" % (label, s["mean_m"], s["p95_m"],
+                                                                   100 * s["ghost_fraction"], 100 * s["coverage"]))
+    return "\n".join(md) + "\n"
+
+
+def main(argv=None):
+    from tqdm import tqdm
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", help="comma-separated row names")
+    parser.add_argument("--out", default=str(REPO / "bench_results" / "backend"))
+    args = parser.parse_args(argv)
+    only = set(args.only.split(",")) if args.only else None
+    cases = [("sim", c) for c in SIM_CASES] + [("carmen", c) for c in CARMEN_CASES]
+    cases = [c for c in cases if only is None or c[1][0] in only]
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for kind, case in tqdm(cases, unit="run", desc="backend bench"):
+            name, row = (run_sim if kind == "sim" else run_carmen)(case, tmp)
+            results[name] = row
+            tqdm.write("%s: %s" % (name, json.dumps(row)))
+    out = pathlib.Path(args.out)
+    out.parent.mkdir(exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps(results, indent=1) + "\n")
+    out.with_suffix(".md").write_text(markdown(results))
+    print(markdown(results))
+
+
+if __name__ == "__main__":
+    main()
