@@ -30,5 +30,7 @@ python3 scripts/bench_idle.py --intel-bag "$tmp/intel.bag"
 log "node latency and CPU through a roscore (scripts/bench_node.py)"
 python3 scripts/bench_node.py --bag10 "$tmp/sim10.bag" --bag30 "$tmp/sim30.bag" --intel-bag "$tmp/intel.bag" \
   --intel-rate 20 --intel-features bench_results/pipeline.json --repeats 3
+log "filter vs keyframe back end: simulator worlds and CARMEN logs (scripts/bench_backend.py)"
+python3 scripts/bench_backend.py
 log "report (scripts/bench_report.py)"
 python3 scripts/bench_report.py

@@ -17,7 +17,7 @@ if [ -f /opt/ros/noetic/setup.bash ]; then
         ros-noetic-tf2-ros ros-noetic-nav-msgs ros-noetic-sensor-msgs ros-noetic-visualization-msgs
         ros-noetic-std-srvs ros-noetic-map-msgs ros-noetic-rviz ros-noetic-message-filters
         python3-catkin-tools python3-numpy python3-yaml python3-matplotlib python3-scipy python3-venv python3-pip
-        pybind11-dev libeigen3-dev libpcl-dev xvfb imagemagick build-essential cmake)
+        pybind11-dev libeigen3-dev libpcl-dev libceres-dev xvfb imagemagick build-essential cmake)
 else
   ros_flavour=debian
   pkgs=(ros-core-dev python3-rospy python3-roslaunch python3-rosbag python3-rostest python3-tf2-ros
@@ -26,7 +26,7 @@ else
         python3-rostopic python3-rosnode python3-rosgraph-msgs
         libtf2-ros-dev rosbash rviz
         python3-numpy python3-yaml python3-matplotlib python3-scipy python3-venv python3-pip
-        pybind11-dev libeigen3-dev libpcl-dev xvfb imagemagick build-essential cmake)
+        pybind11-dev libeigen3-dev libpcl-dev libceres-dev xvfb imagemagick build-essential cmake)
 fi
 
 missing=()
