@@ -56,7 +56,8 @@ def run_sim(case, tmp):
     result = offline.run_bag(bag, config, out, ground_truth_topic="/ground_truth", progress=False)
     m = result["metrics"]
     row = {k: m.get(k) for k in ("ate_rmse_estimate", "ate_rmse_optimized", "ate_rmse_odometry",
-                                 "ground_truth_length", "loops_accepted", "keyframes", "real_time_factor")}
+                                 "ground_truth_length", "loops_closed", "loops_rolled_back", "keyframes",
+                                 "real_time_factor")}
     best = "optimized" if os.path.exists(os.path.join(out, "trajectory_optimized.tum")) else "estimate"
     reference = map_scoring.world_reference(load_world(world), config.delta)
     score = map_scoring.score_map(os.path.join(out, "map.yaml"), read_tum(os.path.join(out, "trajectory_%s.tum" % best)),
@@ -79,7 +80,8 @@ def run_carmen(case, tmp):
     out = os.path.join(tmp, name)
     result = offline.run_bag(bag, config, out, progress=False)
     relations = scoring.read_relations(str(DATA / "reference" / (ref + ".relations")))
-    row = {"loops_accepted": result["metrics"].get("loops_accepted"),
+    row = {"loops_closed": result["metrics"].get("loops_closed"),
+           "loops_rolled_back": result["metrics"].get("loops_rolled_back"),
            "real_time_factor": result["metrics"]["real_time_factor"]}
     for trajectory in ("estimate", "optimized", "odometry"):
         est = restamped_to_original(read_tum(os.path.join(out, "trajectory_%s.tum" % trajectory)), bag)
@@ -98,29 +100,35 @@ def run_carmen(case, tmp):
     return name, row
 
 
+def loops(row):
+    if row.get("loops_closed") is None:
+        return "-"
+    return "%d (%d)" % (row["loops_closed"], row["loops_rolled_back"])
+
+
 def markdown(results):
     md = ["# Filter and keyframe back end, side by side", "",
           "Simulator: ATE RMSE [m] of the filtered estimate (what the node publishes), the optimized trajectory and "
           "odometry; the map (at the optimized poses) against the world's true walls.", "",
-          "| run | estimate | optimized | odometry | loops closed by the back end | map mean [m] | map p95 [m] | "
-          "ghost cells |", "|---|---|---|---|---|---|---|---|"]
+          "| run | estimate | optimized | odometry | loops closed by the back end (rolled back) | map mean [m] | "
+          "map p95 [m] | ghost cells |", "|---|---|---|---|---|---|---|---|"]
     fmt = lambda v: "-" if v is None else "%.3f" % v  # noqa: E731
     for name, r in results.items():
         if "ate_rmse_estimate" not in r:
             continue
         md.append("| %s | %s | %s | %s | %s | %.3f | %.3f | %.1f %% |" % (
             name, fmt(r["ate_rmse_estimate"]), fmt(r["ate_rmse_optimized"]), fmt(r["ate_rmse_odometry"]),
-            "-" if r["loops_accepted"] is None else r["loops_accepted"], r["map"]["mean_m"], r["map"]["p95_m"],
+            loops(r), r["map"]["mean_m"], r["map"]["p95_m"],
             100 * r["map"]["ghost_fraction"]))
     md += ["", "CARMEN logs, `sick_lms.yaml` for all: Kümmerle relations, translational mean [m], loop (local).", "",
-           "| log | estimate | optimized | odometry | loops closed by the back end | x real time |",
+           "| log | estimate | optimized | odometry | loops closed by the back end (rolled back) | x real time |",
            "|---|---|---|---|---|---|"]
     for name, r in results.items():
         if "estimate" not in r:
             continue
         cell = lambda t: "%.3f (%.3f)" % (r[t]["loop"], r[t]["local"])  # noqa: E731
-        md.append("| %s | %s | %s | %s | %d | %.0f |" % (name, cell("estimate"), cell("optimized"), cell("odometry"),
-                                                        r["loops_accepted"], r["real_time_factor"]))
+        md.append("| %s | %s | %s | %s | %s | %.0f |" % (name, cell("estimate"), cell("optimized"), cell("odometry"),
+                                                        loops(r), r["real_time_factor"]))
     if "intel" in results and "map" in results["intel"]:
         md += ["", "Intel map against the reference walls (endpoints of >= 2 scans at the reference poses):", "",
                "| map | mean [m] | p95 [m] | ghosts > 0.25 m | coverage |", "|---|---|---|---|---|"]

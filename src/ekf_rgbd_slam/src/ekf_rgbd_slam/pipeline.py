@@ -382,6 +382,7 @@ class SlamPipeline:
             return {}
         c = self.backend.counters
         return {"backend_events": ["%.3f %s" % e for e in self.backend_events], "keyframes": self.backend.num_keyframes, "landmarks": self.backend.num_landmarks,
+                "loops_closed": c.loops_accepted - c.loops_rolled_back,
                 "keyframe_scan_bytes": self.backend.scan_bytes, "loops_accepted": c.loops_accepted,
                 "loops_proposed": c.loops_proposed, "loops_unconfirmed": c.loops_rejected,
                 "loops_rolled_back": c.loops_rolled_back,

@@ -59,9 +59,9 @@ struct BackendConfig {
   double loop_min_score = 0.8;           // fraction of the keyframe's endpoints (in the old keyframes' area)
                                          // explained by the old keyframes' scans
   double loop_min_gain = 0.2;            // ... and by this much more than at the current estimate
-  double loop_confirm_xy = 0.3;          // [m] the next keyframe's hypothesis must agree to within this ...
-  double loop_confirm_theta = 0.05;      // [rad] ... and this
-  int loop_confirmations = 2;            // further keyframes that must agree before a closure is accepted
+  double loop_confirm_xy = 0.6;          // [m] the next keyframe's hypothesis must agree to within this ...
+  double loop_confirm_theta = 0.15;      // [rad] ... and this
+  int loop_confirmations = 1;            // further keyframes that must agree before a closure is accepted
   double closure_max_new_outlier_fraction = 0.01;  // a closure is rolled back when its global solve has more new
                                          // outlying lines than this fraction of the lines (at least 10) ...
   double closure_max_cost_ratio = 4.0;   // ... or a cost per observation this many times the solve without it

@@ -51,9 +51,9 @@ class BackendConfig:
     loop_verify_tolerance: float = 0.1  # [m] a beam endpoint is explained within this of an old keyframe's endpoint
     loop_min_score: float = 0.8  # fraction of endpoints (where old keyframes saw anything) that must be explained
     loop_min_gain: float = 0.2  # ... and this much more than at the current estimate (else nothing to close)
-    loop_confirm_xy: float = 0.3  # [m] the next keyframe's hypothesis must agree to within this ...
-    loop_confirm_theta: float = 0.05  # [rad] ... and this
-    loop_confirmations: int = 2  # further keyframes that must agree before a closure is accepted
+    loop_confirm_xy: float = 0.6  # [m] the next keyframe's hypothesis must agree to within this ...
+    loop_confirm_theta: float = 0.15  # [rad] ... and this
+    loop_confirmations: int = 1  # further keyframes that must agree before a closure is accepted
     closure_max_new_outlier_fraction: float = 0.01  # an accepted closure is rolled back when its global solve has
     # more new outlying lines (beyond the Huber radius) than this fraction of all lines (at least 10) ...
     closure_max_cost_ratio: float = 4.0  # ... or a cost per observation this many times the solve without it
