@@ -59,6 +59,25 @@ else
   log "venv: up to date"
 fi
 
+# The Noetic check's interpreter (scripts/noetic_check.sh): Python 3.8 (pyenv's) with Noetic's numpy, scipy and
+# pybind11 from requirements-noetic.txt. Not needed where python3 is already 3.8 (then the main build is the check).
+noetic_venv=build_noetic/venv38
+py38=$(ls -d "$(pyenv root 2>/dev/null || echo /nonexistent)"/versions/3.8*/bin/python3.8 2>/dev/null | tail -n 1 || true)
+want=$(sha256sum requirements-noetic.txt | awk '{print $1}')
+if [ -z "$py38" ]; then
+  log "no pyenv Python 3.8: the Noetic check (tests/test_noetic_compat.py) will be skipped"
+elif [ "$(cat "$noetic_venv/.requirements.sha256" 2>/dev/null)" != "$want" ]; then
+  log "creating $noetic_venv from $py38 (requirements-noetic.txt)"
+  rm -rf "$noetic_venv"
+  "$py38" -m venv "$noetic_venv"
+  "$noetic_venv/bin/python3" -m pip install -q --disable-pip-version-check -r requirements-noetic.txt \
+    > "$noetic_venv/pip.log" 2>&1 || {
+    tail -n 30 "$noetic_venv/pip.log"; log "pip install failed; see $noetic_venv/pip.log"; exit 1; }
+  echo "$want" > "$noetic_venv/.requirements.sha256"
+else
+  log "Noetic check venv: up to date"
+fi
+
 # Build. catkin_make is incremental; Release for the C++ core.
 if [ "$ros_flavour" = noetic ]; then
   set +u; source /opt/ros/noetic/setup.bash; set -u

@@ -8,6 +8,13 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 SHARED_DATA = pathlib.Path(os.environ.get("EKF_RGBD_SLAM_DATA", REPO.parent / "shared" / "data"))
 
 
+def array_equal_nan(a, b):
+    """np.array_equal(a, b, equal_nan=True), which needs numpy >= 1.19 (Noetic's is 1.17)."""
+    import numpy as np
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and bool(np.all((a == b) | (np.isnan(a) & np.isnan(b))))
+
+
 @pytest.fixture(scope="session")
 def shared_data():
     if not SHARED_DATA.is_dir():

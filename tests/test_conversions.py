@@ -9,6 +9,7 @@ from sensor_msgs.msg import LaserScan
 import rospy
 from ekf_rgbd_slam import conversions
 from ekf_rgbd_slam.odometry_buffer import OdometryBuffer
+from conftest import array_equal_nan
 from slam_core import LineExtractor
 
 
@@ -103,7 +104,7 @@ def test_depth_image_to_array_16uc1_and_32fc1(big_endian, pad):
     metres = (mm / 1000.0).astype(np.float32)
     metres[1, 2] = np.nan
     out = conversions.depth_image_to_array(_image(metres, "32FC1", big_endian, pad))
-    assert out.dtype == np.float32 and np.array_equal(out, metres, equal_nan=True)
+    assert out.dtype == np.float32 and array_equal_nan(out, metres)
 
 
 def test_depth_image_rejects_bad_input():

@@ -14,6 +14,7 @@ from ekf_rgbd_slam.sim.robot import noisy_wheel_distances
 from ekf_rgbd_slam.sim.sensors import mount_pose_2d
 from ekf_rgbd_slam.sim.world import package_path
 from ekf_rgbd_slam.typed_config import ConfigError, load_yaml
+from conftest import array_equal_nan
 
 WALL_X3 = np.array([[3.0, -50.0, 3.0, 50.0]])
 NOISELESS = dict(range_sigma=(0.0, 0.0, 0.0), dropout_probability=0.0)
@@ -131,7 +132,7 @@ def _frames(config):
 def _same(a, b):
     if a.true_pose != b.true_pose or a.odom_pose != b.odom_pose or (a.scan is None) != (b.scan is None):
         return False
-    return a.scan is None or np.array_equal(a.scan.ranges, b.scan.ranges, equal_nan=True)
+    return a.scan is None or array_equal_nan(a.scan.ranges, b.scan.ranges)
 
 
 def test_deterministic_by_seed():

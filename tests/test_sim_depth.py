@@ -13,6 +13,7 @@ from ekf_rgbd_slam.sim import (DepthCamera, DepthCameraConfig, PrismConfig, Rang
                                Simulator, TableConfig, World, WorldConfig, depth_to_mm, load_sim_config, load_world)
 from ekf_rgbd_slam.sim.sensors import Q_BODY_OPTICAL, R_BODY_OPTICAL
 from ekf_rgbd_slam.typed_config import ConfigError
+from conftest import array_equal_nan
 
 BASE_LINK_Z = 0.0102  # [m]
 NOISELESS = dict(range_sigma=(0.0, 0.0, 0.0), dropout_probability=0.0)
@@ -168,13 +169,13 @@ def test_deterministic_by_seed_and_scan_streams_unchanged():
     b = [f for f in Simulator(base).run() if f.depth is not None]
     c = [f for f in Simulator(dataclasses.replace(base, seed=1)).run() if f.depth is not None]
     assert len(a) == len(b) == 11  # 10 Hz over 1 s, plus the first frame
-    assert all(np.array_equal(x.depth.depth, y.depth.depth, equal_nan=True) for x, y in zip(a, b))
-    assert not np.array_equal(a[5].depth.depth, c[5].depth.depth, equal_nan=True)
+    assert all(array_equal_nan(x.depth.depth, y.depth.depth) for x, y in zip(a, b))
+    assert not array_equal_nan(a[5].depth.depth, c[5].depth.depth)
     # enabling the camera leaves the odometry and scan streams of a seed as they were
     off = [f for f in Simulator(dataclasses.replace(base, depth_camera=DepthCameraConfig())).run()]
     on = list(Simulator(base).run())
     assert all(x.odom_pose == y.odom_pose for x, y in zip(off, on))
-    assert all((x.scan is None and y.scan is None) or np.array_equal(x.scan.ranges, y.scan.ranges, equal_nan=True)
+    assert all((x.scan is None and y.scan is None) or array_equal_nan(x.scan.ranges, y.scan.ranges)
                for x, y in zip(off, on))
     assert all(f.depth is None for f in off)
 
