@@ -1,4 +1,5 @@
 from catkin_pkg.python_setup import generate_distutils_setup
-from setuptools import setup
+from setuptools import find_packages, setup
 
-setup(**generate_distutils_setup(packages=["ekf_rgbd_slam"], package_dir={"": "src"}))
+# Every subpackage (ekf_rgbd_slam.sim, ...): the install space must hold the whole tree.
+setup(**generate_distutils_setup(packages=find_packages("src"), package_dir={"": "src"}))

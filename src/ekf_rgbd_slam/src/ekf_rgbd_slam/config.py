@@ -8,14 +8,13 @@ have no meaning for an EKF (particles, scan-matcher settings, ...) are accepted 
 """
 import dataclasses
 import math
-import os
 
 from slam_core.depth import DepthToScanConfig
 from slam_core.ekf import EkfConfig
 from slam_core.grid import GridConfig
 from slam_core.lines import LineExtractorConfig
 
-from ekf_rgbd_slam import typed_config
+from ekf_rgbd_slam import package_path, typed_config
 
 # slam_gmapping parameters that do not apply to an EKF over line features: accepted, reported, ignored.
 GMAPPING_IGNORED = (
@@ -136,5 +135,5 @@ def set_dotted(params, key, value):
 
 
 def config_dir():
-    """The shipped config folder (src/ekf_rgbd_slam/config)."""
-    return os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "config")
+    """The shipped config folder (src/ekf_rgbd_slam/config, or share/ekf_rgbd_slam/config when installed)."""
+    return package_path("config")

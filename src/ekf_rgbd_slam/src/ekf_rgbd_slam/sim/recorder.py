@@ -9,6 +9,7 @@ With depth_camera.enabled (and record_bag(..., depth=True), the default then) al
 The bag is a pure function of the SimConfig (byte-identical for the same seed) and is written to a temporary
 file next to the target, then moved into place.
 """
+import argparse
 import dataclasses
 import math
 import os
@@ -18,9 +19,11 @@ import numpy as np
 from rosbags.rosbag1 import Writer
 
 from ekf_rgbd_slam.bagio import ros1_typestore
+from ekf_rgbd_slam.typed_config import ConfigError
 
 from .sensors import depth_to_mm
-from .simulator import BASE_FRAME, MAP_FRAME, ODOM_FRAME, Simulator, stamp_ns, static_transform_specs
+from .simulator import (BASE_FRAME, MAP_FRAME, ODOM_FRAME, Simulator, load_sim_config, stamp_ns,
+                        static_transform_specs)
 
 CALLER_ID = "/ekf_rgbd_slam_sim"
 TOPICS = {
@@ -180,3 +183,30 @@ def record_bag(config, bag_path, tum_path=None, world=None, depth=None):
     os.replace(tmp_bag, bag_path)
     return RecordSummary(path=bag_path, tum_path=tum_path or "", duration=sim.time - config.start_time,
                          distance=distance, counts=counts)
+
+
+def main(argv=None):
+    """The sim_record tool: sim_record -o BAG [--sensor kinect] [--world office] [--seed 0] [--tum GT.tum]."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("-o", "--output", required=True, help="bag path to write (replaced atomically)")
+    parser.add_argument("--config", help="a sim_*.yaml (default: the shipped config of --sensor)")
+    parser.add_argument("--sensor", default="kinect", help="kinect | lds | lidar270 (default kinect)")
+    parser.add_argument("--world", help="world name (office, corridor) or YAML path")
+    parser.add_argument("--seed", type=int)
+    parser.add_argument("--laps", type=int)
+    parser.add_argument("--duration", type=float, help="[s] sim time; 0 = until the route ends")
+    parser.add_argument("--tum", help="also write the ground truth (map frame) as a TUM trajectory")
+    args = parser.parse_args(argv)
+    try:
+        config = load_sim_config(args.config or args.sensor)
+        overrides = {k: v for k, v in (("world", args.world), ("seed", args.seed), ("laps", args.laps),
+                                       ("duration", args.duration)) if v is not None}
+        config = dataclasses.replace(config, **overrides)
+        summary = record_bag(config, args.output, args.tum)
+    except (ConfigError, ValueError) as err:
+        parser.error(str(err))
+    print("wrote %s: %.1f s, %.1f m, %s" % (summary.path, summary.duration, summary.distance,
+                                           ", ".join("%s %d" % kv for kv in sorted(summary.counts.items()))))
+    if summary.tum_path:
+        print("wrote %s" % summary.tum_path)
+    return 0

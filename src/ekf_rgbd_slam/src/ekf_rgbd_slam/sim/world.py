@@ -21,7 +21,7 @@ from typing import Tuple
 import numpy as np
 import yaml
 
-from ekf_rgbd_slam import mapio
+from ekf_rgbd_slam import mapio, package_path
 from ekf_rgbd_slam.typed_config import ConfigError, from_dict, load_yaml
 
 Point = Tuple[float, float]
@@ -179,20 +179,6 @@ class World:
         t = np.clip(np.sum(ap * ab, axis=2) / np.maximum(np.sum(ab * ab, axis=1), 1e-12), 0.0, 1.0)
         closest = a[None] + t[..., None] * ab[None]
         return np.min(np.linalg.norm(pts[:, None, :] - closest, axis=2), axis=1)
-
-
-def _package_dir():
-    here = os.path.dirname(os.path.abspath(__file__))
-    candidate = os.path.normpath(os.path.join(here, "..", "..", ".."))
-    if os.path.isdir(os.path.join(candidate, "worlds")):
-        return candidate
-    import rospkg  # installed layout: the share directory is elsewhere
-    return rospkg.RosPack().get_path("ekf_rgbd_slam")
-
-
-def package_path(*parts):
-    """A path inside the ekf_rgbd_slam package (worlds/, config/)."""
-    return os.path.join(_package_dir(), *parts)
 
 
 def world_path(name_or_path):
