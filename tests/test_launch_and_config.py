@@ -32,6 +32,7 @@ LAUNCH_FILES = {
     LAUNCH / "sim.launch": (["rviz:=false"], ["/simulator", "/ekf_rgbd_slam"], "/ekf_rgbd_slam"),
     LAUNCH / "gmapping_demo.launch": ([], ["/slam_gmapping"], "/slam_gmapping"),
 }
+RVIZ_INCLUDE = LAUNCH / "includes" / "rviz.launch.xml"  # rviz only, no SLAM node: checked on its own
 SLAM_CONFIGS = sorted(p for p in glob.glob(os.path.join(config_dir(), "*.yaml"))
                       if not os.path.basename(p).startswith("sim_"))
 SIM_CONFIGS = sorted(glob.glob(os.path.join(config_dir(), "sim_*.yaml")))
@@ -41,7 +42,26 @@ WORLDS = sorted(glob.glob(str(PKG / "worlds" / "*.yaml")))
 def test_every_launch_file_is_listed():
     shipped = set(glob.glob(str(REPO / "src" / "*" / "launch" / "**" / "*.launch"), recursive=True) +
                   glob.glob(str(REPO / "src" / "*" / "launch" / "**" / "*.launch.xml"), recursive=True))
-    assert shipped == {str(p) for p in LAUNCH_FILES}
+    assert shipped == {str(p) for p in LAUNCH_FILES} | {str(RVIZ_INCLUDE)}
+
+
+@pytest.mark.parametrize("front_end", ["robot.launch", "sim.launch", "gmapping_demo.launch"])
+def test_front_ends_start_rviz_on_request(front_end):
+    def packages(flag):
+        return {n.package for n in load_launch(LAUNCH / front_end, ["rviz:=" + flag]).nodes}
+    assert "rviz" in packages("true") and "rviz" not in packages("false")
+
+
+@pytest.mark.parametrize("node_name", ["ekf_rgbd_slam", "slam_gmapping"])
+def test_rviz_follows_the_slam_node_name(node_name):
+    """The config's topics of the node (ekf_rgbd_slam/pose, ...) are remapped to the node actually running."""
+    with open(str(RVIZ)) as f:
+        private = {v for k, v in rviz_values(yaml.safe_load(f)) if k.endswith("Topic")
+                   and str(v).startswith("ekf_rgbd_slam/")}
+    assert {"ekf_rgbd_slam/pose", "ekf_rgbd_slam/path", "ekf_rgbd_slam/markers"} <= private
+    rviz, = [n for n in load_launch(RVIZ_INCLUDE, ["node_name:=" + node_name]).nodes if n.package == "rviz"]
+    remaps = dict(rviz.remap_args)
+    assert {remaps[t] for t in private} == {node_name + t[len("ekf_rgbd_slam"):] for t in private}
 
 
 def load_launch(path, args):

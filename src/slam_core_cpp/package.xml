@@ -11,12 +11,17 @@
   <license>BSD-3-Clause</license>
 
   <buildtool_depend>catkin</buildtool_depend>
+  <build_depend condition="$ROS_PYTHON_VERSION == 3">python3-setuptools</build_depend>
   <build_depend>pybind11-dev</build_depend>
   <build_depend>eigen</build_depend>
   <build_depend>libpcl-all-dev</build_depend>
+  <build_depend>libceres-dev</build_depend>
   <build_export_depend>eigen</build_export_depend>
   <build_export_depend>libpcl-all-dev</build_export_depend>
-  <exec_depend>libpcl-all</exec_depend>
+  <!-- Only the PCL libraries linked (find_package(PCL COMPONENTS ...)): libpcl-all would pull VTK and Qt. -->
+  <exec_depend>libpcl-common</exec_depend>
+  <exec_depend>libpcl-filters</exec_depend>
+  <exec_depend>libpcl-sample-consensus</exec_depend>
+  <exec_depend>libceres-dev</exec_depend>
   <exec_depend condition="$ROS_PYTHON_VERSION == 3">python3-numpy</exec_depend>
-  <test_depend condition="$ROS_PYTHON_VERSION == 3">python3-pytest</test_depend>
 </package>

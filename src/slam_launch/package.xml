@@ -8,6 +8,5 @@
   <buildtool_depend>catkin</buildtool_depend>
   <exec_depend>ekf_rgbd_slam</exec_depend>
   <exec_depend>rosbag</exec_depend>
-  <exec_depend>rviz</exec_depend>
-  <exec_depend>tf2_ros</exec_depend>
+  <exec_depend>rviz</exec_depend>  <!-- rviz:=true; the robot needs it only with that -->
 </package>

@@ -1,4 +1,4 @@
-<!-- The SLAM node. Included by slam_launch's robot/bag/sim front-ends; usable on its own. -->
+<!-- The SLAM node. Included by slam_launch's robot/bag/sim front-ends (which add rviz); usable on its own. -->
 <launch>
   <arg name="scan_topic" default="scan" doc="sensor_msgs/LaserScan input"/>
   <arg name="odom_topic" default="odom" doc="nav_msgs/Odometry input (only with input/odometry: topic)"/>
@@ -9,8 +9,6 @@
   <arg name="odom_frame" default=""/>
   <arg name="map_frame" default=""/>
   <arg name="config" default="$(find ekf_rgbd_slam)/config/kinect.yaml" doc="YAML of the node's private parameters"/>
-  <arg name="rviz" default="false"/>
-  <arg name="rviz_config" default="$(find ekf_rgbd_slam)/rviz/ekf_rgbd_slam.rviz"/>
   <arg name="node_name" default="ekf_rgbd_slam"/>
   <arg name="output" default="screen"/>
 
@@ -25,6 +23,4 @@
     <remap from="depth/image" to="$(arg depth_image_topic)"/>
     <remap from="depth/camera_info" to="$(arg depth_info_topic)"/>
   </node>
-
-  <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" args="-d $(arg rviz_config)"/>
 </launch>

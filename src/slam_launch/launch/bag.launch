@@ -24,6 +24,7 @@
     <arg name="odom_frame" value="$(arg odom_frame)"/>
     <arg name="map_frame" value="$(arg map_frame)"/>
     <arg name="config" value="$(arg config)"/>
-    <arg name="rviz" value="$(arg rviz)"/>
   </include>
+
+  <include if="$(arg rviz)" file="$(dirname)/includes/rviz.launch.xml"/>
 </launch>

@@ -17,8 +17,9 @@
     <arg name="odom_frame" value="$(arg odom_frame)"/>
     <arg name="map_frame" value="$(arg map_frame)"/>
     <arg name="config" value="$(arg config)"/>
-    <arg name="rviz" value="$(arg rviz)"/>
     <arg name="depth_image_topic" value="$(arg depth_image_topic)"/>
     <arg name="depth_info_topic" value="$(arg depth_info_topic)"/>
   </include>
+
+  <include if="$(arg rviz)" file="$(dirname)/includes/rviz.launch.xml"/>
 </launch>
