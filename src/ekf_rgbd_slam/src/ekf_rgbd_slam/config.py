@@ -17,10 +17,12 @@ from slam_core.lines import LineExtractorConfig
 from ekf_rgbd_slam import package_path, typed_config
 
 # slam_gmapping parameters that do not apply to an EKF over line features: accepted, reported, ignored.
+# inverted_laser: an upside-down sensor is read from tf (as slam_gmapping does since it dropped the parameter);
+# minUrange: later slam_gmapping versions only.
 GMAPPING_IGNORED = (
     "particles", "sigma", "kernelSize", "lstep", "astep", "iterations", "lsigma", "ogain", "lskip", "minimumScore",
     "srr", "srt", "str", "stt", "resampleThreshold", "llsamplerange", "llsamplestep", "lasamplerange",
-    "lasamplestep", "minimum_score", "occ_thresh_free",
+    "lasamplestep", "minimum_score", "occ_thresh_free", "inverted_laser", "minUrange",
 )
 
 # GridConfig fields set from GMapping's top-level names; the rest of GridConfig forms the `grid` namespace.

@@ -61,8 +61,9 @@ class SlamNode:
 
         self.map_pub = rospy.Publisher("map", conversions.OccupancyGridNumpy, queue_size=1, latch=True)
         self.metadata_pub = rospy.Publisher("map_metadata", MapMetaData, queue_size=1, latch=True)
-        self.entropy_pubs = [rospy.Publisher("~entropy", Float64, queue_size=10),
-                             rospy.Publisher("entropy", Float64, queue_size=10)]
+        # Latched, as GMapping's ~entropy.
+        self.entropy_pubs = [rospy.Publisher("~entropy", Float64, queue_size=10, latch=True),
+                             rospy.Publisher("entropy", Float64, queue_size=10, latch=True)]
         # The estimate is written to the socket by the scan callback itself (queue_size None: synchronous publish),
         # not by a queue thread that waits for the GIL while the callback goes on with the map, markers and path.
         with warnings.catch_warnings():
