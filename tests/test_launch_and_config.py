@@ -31,7 +31,9 @@ LAUNCH_FILES = {
     LAUNCH / "bag.launch": (["bag:=/tmp/x.bag"], ["/player", "/ekf_rgbd_slam"], "/ekf_rgbd_slam"),
     LAUNCH / "sim.launch": (["rviz:=false"], ["/simulator", "/ekf_rgbd_slam"], "/ekf_rgbd_slam"),
     LAUNCH / "gmapping_demo.launch": ([], ["/slam_gmapping"], "/slam_gmapping"),
+    LAUNCH / "offboard_workstation.launch": (["rviz:=false"], ["/ekf_rgbd_slam"], "/ekf_rgbd_slam"),
 }
+OFFBOARD_ROBOT = LAUNCH / "offboard_robot.launch"  # the robot side: no SLAM node, checked on its own
 RVIZ_INCLUDE = LAUNCH / "includes" / "rviz.launch.xml"  # rviz only, no SLAM node: checked on its own
 SLAM_CONFIGS = sorted(p for p in glob.glob(os.path.join(config_dir(), "*.yaml"))
                       if not os.path.basename(p).startswith("sim_"))
@@ -42,10 +44,18 @@ WORLDS = sorted(glob.glob(str(PKG / "worlds" / "*.yaml")))
 def test_every_launch_file_is_listed():
     shipped = set(glob.glob(str(REPO / "src" / "*" / "launch" / "**" / "*.launch"), recursive=True) +
                   glob.glob(str(REPO / "src" / "*" / "launch" / "**" / "*.launch.xml"), recursive=True))
-    assert shipped == {str(p) for p in LAUNCH_FILES} | {str(RVIZ_INCLUDE)}
+    assert shipped == {str(p) for p in LAUNCH_FILES} | {str(RVIZ_INCLUDE), str(OFFBOARD_ROBOT)}
 
 
-@pytest.mark.parametrize("front_end", ["robot.launch", "sim.launch", "gmapping_demo.launch"])
+@pytest.mark.parametrize("args, node", [([], "/simulator"), (["bag:=/tmp/x.bag"], "/player")])
+def test_offboard_robot_side_starts_the_stand_in(args, node):
+    config = load_launch(OFFBOARD_ROBOT, args)
+    assert [n.namespace + n.name for n in config.nodes] == [node]
+    assert config.params["/use_sim_time"].value is True
+
+
+@pytest.mark.parametrize("front_end", ["robot.launch", "sim.launch", "gmapping_demo.launch",
+                                       "offboard_workstation.launch"])
 def test_front_ends_start_rviz_on_request(front_end):
     def packages(flag):
         return {n.package for n in load_launch(LAUNCH / front_end, ["rviz:=" + flag]).nodes}

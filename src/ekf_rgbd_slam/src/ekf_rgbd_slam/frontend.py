@@ -13,6 +13,8 @@ from slam_core.depth import DepthToScan
 from ekf_rgbd_slam import conversions
 from ekf_rgbd_slam.pipeline import ScanInput, SensorMount, SlamPipeline
 
+# [s] (sensor time) a longer gap between scans is reported: the sensor, its driver or the network stopped for a while.
+SCAN_GAP_WARN = 2.0
 TF_ERRORS = (tf2.LookupException, tf2.ConnectivityException, tf2.ExtrapolationException, tf2.InvalidArgumentException)
 
 
@@ -145,6 +147,10 @@ class ScanFrontend:
         return result if result is None else result._replace(seconds=result.seconds + convert_seconds)
 
     def _run(self, scan, odom_pose, mount, defer=False):
+        last = self.pipeline.last_stamp
+        if last is not None and scan.stamp - last > SCAN_GAP_WARN:
+            self.warn("gap", "no scan for %.1f s (%.3f to %.3f): sensor, driver or network outage? Mapping goes on, "
+                      "odometry bridges the gap" % (scan.stamp - last, last, scan.stamp))
         try:
             result = self.pipeline.process_scan(scan, odom_pose, mount, defer)
             if result.status == "time_jump":
