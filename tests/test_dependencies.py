@@ -24,7 +24,8 @@ MODULE_KEYS = {
     "numpy": "python3-numpy", "scipy": "python3-scipy", "yaml": "python3-yaml", "matplotlib": "python3-matplotlib",
     "rospkg": "python3-rospkg", "rosbags": "python3-rosbags-pip", "tqdm": "python3-tqdm",
     "evo": "python3-evo-pip",  # not in rosdistro's rosdep: rosdep/ekf_rgbd_slam.yaml defines it
-    "pytest": "python3-pytest", "hypothesis": "python3-hypothesis", "slam_core": "slam_core_cpp",
+    "pytest": "python3-pytest", "hypothesis": "python3-hypothesis", "catkin_pkg": "python3-catkin-pkg",
+    "slam_core": "slam_core_cpp",
 }
 # CMake package -> (build keys, exec keys). PCL: only the libraries linked (no VTK/Qt of libpcl-all).
 CMAKE_KEYS = {

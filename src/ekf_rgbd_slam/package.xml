@@ -49,4 +49,5 @@
   <test_depend condition="$ROS_PYTHON_VERSION == 3">python3-pytest</test_depend>
   <test_depend condition="$ROS_PYTHON_VERSION == 3">python3-pytest-timeout</test_depend>
   <test_depend condition="$ROS_PYTHON_VERSION == 3">python3-hypothesis</test_depend>
+  <test_depend condition="$ROS_PYTHON_VERSION == 3">python3-catkin-pkg</test_depend>
 </package>
