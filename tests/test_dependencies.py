@@ -48,10 +48,7 @@ DECLARED_WITHOUT_IMPORT = {
         "rosbash": "rosrun in the install-space test",
         "rviz": "the rviz test runs the shipped config",
     },
-    "slam_core_cpp": {
-        # The lead's Ceres back-end: declared before its find_package lands (merge order of the branches).
-        "libceres-dev": "Ceres (slam_core_cpp back-end, being added)",
-    },
+    "slam_core_cpp": {},
     "slam_launch": {},
 }
 # Started or included by a launch file only on request and not available on Noetic: not declared.

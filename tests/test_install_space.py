@@ -76,9 +76,7 @@ def test_nothing_comes_from_the_workspace(install_space):
         assert str(REPO / hidden) not in out, out
     programs = sorted(os.listdir(str(install_space.root / "lib" / "ekf_rgbd_slam")))
     assert {"ekf_rgbd_slam_node", "ekf_rgbd_slam_sim", "slam_offline", "carmen_to_bag", "score_trajectory",
-            "sim_record"} <= set(programs)
-    if (REPO / "scripts" / "score_map").exists():
-        assert "score_map" in programs
+            "score_map", "sim_record"} <= set(programs)
     share = install_space.root / "share"
     for folder in ("ekf_rgbd_slam/launch", "ekf_rgbd_slam/config", "ekf_rgbd_slam/rviz", "ekf_rgbd_slam/worlds",
                    "slam_launch/launch"):
@@ -89,13 +87,17 @@ def test_tools_by_rosrun(install_space):
     out = install_space.run(
         "rosrun ekf_rgbd_slam sim_record --world office --sensor kinect --duration 20 -o small.bag --tum gt.tum && "
         "rosrun ekf_rgbd_slam slam_offline small.bag --out run --ground-truth-tum gt.tum --no-progress && "
-        "rosrun ekf_rgbd_slam score_trajectory run/trajectory_estimate.tum --reference gt.tum --json score.json")
+        "rosrun ekf_rgbd_slam score_trajectory run/trajectory_estimate.tum --reference gt.tum --json score.json && "
+        "rosrun ekf_rgbd_slam score_map run/map.yaml run/trajectory_estimate.tum --world office --reference gt.tum "
+        "--no-reference-row --no-progress --json map_score.json")
     work = install_space.work
     metrics = json.loads((work / "run" / "metrics.json").read_text())
     assert metrics["scans_processed"] > 150, out
     assert metrics["ate_rmse_estimate"] < 0.2, out
     score = json.loads((work / "score.json").read_text())
     assert score["ate"]["rmse"] == pytest.approx(metrics["ate_rmse_estimate"], abs=0.05), out
+    row, = json.loads((work / "map_score.json").read_text())["rows"]
+    assert row["occupied"] > 500 and row["mean"] < 0.2, out  # 20 s of the office: walls drawn where they are
 
 
 def test_carmen_to_bag_by_rosrun(install_space, shared_data):

@@ -24,6 +24,7 @@ from ekf_rgbd_slam.typed_config import ConfigError
 from .sensors import depth_to_mm
 from .simulator import (BASE_FRAME, MAP_FRAME, ODOM_FRAME, Simulator, load_sim_config, stamp_ns,
                         static_transform_specs)
+from .world import World, load_world
 
 CALLER_ID = "/ekf_rgbd_slam_sim"
 TOPICS = {
@@ -191,18 +192,24 @@ def main(argv=None):
     parser.add_argument("-o", "--output", required=True, help="bag path to write (replaced atomically)")
     parser.add_argument("--config", help="a sim_*.yaml (default: the shipped config of --sensor)")
     parser.add_argument("--sensor", default="kinect", help="kinect | lds | lidar270 (default kinect)")
-    parser.add_argument("--world", help="world name (office, corridor) or YAML path")
+    parser.add_argument("--world", help="world name (office, corridor, loop, campus) or YAML path")
     parser.add_argument("--seed", type=int)
     parser.add_argument("--laps", type=int)
     parser.add_argument("--duration", type=float, help="[s] sim time; 0 = until the route ends")
     parser.add_argument("--tum", help="also write the ground truth (map frame) as a TUM trajectory")
+    parser.add_argument("--no-floors", action="store_true",
+                        help="ignore the world's floor patches (e.g. the loop world's carpet): robot errors only")
     args = parser.parse_args(argv)
     try:
         config = load_sim_config(args.config or args.sensor)
         overrides = {k: v for k, v in (("world", args.world), ("seed", args.seed), ("laps", args.laps),
                                        ("duration", args.duration)) if v is not None}
         config = dataclasses.replace(config, **overrides)
-        summary = record_bag(config, args.output, args.tum)
+        world = None
+        if args.no_floors:
+            world = load_world(config.world)
+            world = World(dataclasses.replace(world.config, floors=()))
+        summary = record_bag(config, args.output, args.tum, world=world)
     except (ConfigError, ValueError) as err:
         parser.error(str(err))
     print("wrote %s: %.1f s, %.1f m, %s" % (summary.path, summary.duration, summary.distance,
