@@ -193,8 +193,7 @@ def test_trajectory_matches_the_single_host_run(offboard_run, office_bag):
     from ekf_rgbd_slam import offline
     from ekf_rgbd_slam.config import config_dir, load_config
     config, _ = load_config(yaml_path=os.path.join(config_dir(), "kinect.yaml"))
-    result = offline.run_bag(str(office_bag[0]), config, str(offboard_run.folder / "single_host"), progress=False,
-                             smooth=False)
+    result = offline.run_bag(str(office_bag[0]), config, str(offboard_run.folder / "single_host"), progress=False)
     single = read_tum(os.path.join(result["out_dir"], "trajectory_estimate.tum"))
     last = received(offboard_run, "/ekf_rgbd_slam/pose")[-1]
     row = single[np.argmin(abs(single[:, 0] - stamp(last)))]

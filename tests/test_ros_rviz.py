@@ -43,6 +43,24 @@ def classify(rgb, tolerance=12.0):
     return share
 
 
+def test_rviz_follows_a_slam_node_named_slam_gmapping(ros):
+    """slam_launch's rviz include under node_name:=slam_gmapping (GMapping's launch files name the node so): rviz
+    subscribes to that node's pose, path and markers. Runs before rviz_run (one /rviz at a time)."""
+    env = dict(ros.master.env)
+    xvfb = Xvfb(env)
+    include = REPO / "src" / "slam_launch" / "launch" / "includes" / "rviz.launch.xml"
+    rviz = ros.spawn(["roslaunch", "--wait", str(include), "node_name:=slam_gmapping"], "rviz_gmapping", env=env)
+    try:
+        for topic in ("/slam_gmapping/pose", "/slam_gmapping/path", "/slam_gmapping/markers"):
+            wait_for(lambda: "/rviz" in ros.subscribers(topic), 90.0, what="rviz subscribed to " + topic)
+        assert not [t for t in ("/ekf_rgbd_slam/pose", "/ekf_rgbd_slam/path", "/ekf_rgbd_slam/markers")
+                    if "/rviz" in ros.subscribers(t)]
+    finally:
+        ros.master.stop(rviz)
+        wait_for(lambda: not ros.node_alive("/rviz"), 20.0, what="rviz to stop")
+        xvfb.close()
+
+
 @pytest.fixture(scope="module")
 def rviz_run(ros, office_bag):
     bag, _tum = office_bag
