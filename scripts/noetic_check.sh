@@ -26,4 +26,6 @@ cmake --build "$build" -j2 > "$ws/build_noetic/build.log" 2>&1 || { grep -E -B2 
 "$py" -c "import sys, numpy, scipy, pybind11
 print('noetic_check: Python %d.%d.%d, numpy %s, scipy %s, pybind11 %s' % (sys.version_info[:3] + (numpy.__version__, scipy.__version__, pybind11.__version__)))"
 export PYTHONPATH="$ws/src/slam_core_cpp/python:$build/python:$ws/src/ekf_rgbd_slam/src"
-exec "$py" -m pytest -p no:cacheprovider -q "${tests[@]}" "$@"
+# The one test that runs /usr/bin/python3 on the main devel space by design is not a Python 3.8 check.
+exec "$py" -m pytest -p no:cacheprovider -q "${tests[@]}" \
+  --deselect tests/test_lines_real.py::test_python_api_from_system_python_after_sourcing_devel "$@"
