@@ -8,6 +8,13 @@
 
 #include "slam_core/line_extraction.hpp"
 
+// pybind11 2.6 renamed the module class to module_; Noetic's 2.4 only has module.
+#if PYBIND11_VERSION_MAJOR == 2 && PYBIND11_VERSION_MINOR < 6
+namespace pybind11 {
+using module_ = module;
+}  // namespace pybind11
+#endif
+
 namespace slam_core_bindings {
 using RowMatrixXd = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 

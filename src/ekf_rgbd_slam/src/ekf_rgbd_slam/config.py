@@ -8,7 +8,6 @@ have no meaning for an EKF (particles, scan-matcher settings, ...) are accepted 
 """
 import dataclasses
 import math
-import os
 
 from slam_core.backend import BackendConfig
 from slam_core.depth import DepthToScanConfig
@@ -16,13 +15,15 @@ from slam_core.ekf import EkfConfig
 from slam_core.grid import GridConfig
 from slam_core.lines import LineExtractorConfig
 
-from ekf_rgbd_slam import typed_config
+from ekf_rgbd_slam import package_path, typed_config
 
 # slam_gmapping parameters that do not apply to an EKF over line features: accepted, reported, ignored.
+# inverted_laser: an upside-down sensor is read from tf (as slam_gmapping does since it dropped the parameter);
+# minUrange: later slam_gmapping versions only.
 GMAPPING_IGNORED = (
     "particles", "sigma", "kernelSize", "lstep", "astep", "iterations", "lsigma", "ogain", "lskip", "minimumScore",
     "srr", "srt", "str", "stt", "resampleThreshold", "llsamplerange", "llsamplestep", "lasamplerange",
-    "lasamplestep", "minimum_score", "occ_thresh_free",
+    "lasamplestep", "minimum_score", "occ_thresh_free", "inverted_laser", "minUrange",
 )
 
 # GridConfig fields set from GMapping's top-level names; the rest of GridConfig forms the `grid` namespace.
@@ -138,5 +139,5 @@ def set_dotted(params, key, value):
 
 
 def config_dir():
-    """The shipped config folder (src/ekf_rgbd_slam/config)."""
-    return os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "config")
+    """The shipped config folder (src/ekf_rgbd_slam/config, or share/ekf_rgbd_slam/config when installed)."""
+    return package_path("config")
