@@ -117,7 +117,13 @@ void init_lines(py::module_& m) {
       [](const RowMatrixXd& points, double origin_x, double origin_y, double range_sigma) {
         if (points.cols() != 2 || points.rows() < 2) throw std::invalid_argument("points must have shape (n>=2, 2)");
         if (!points.allFinite()) throw std::invalid_argument("points must be finite");
-        if (!(range_sigma > 0.0) || !std::isfinite(range_sigma)) throw std::invalid_argument("range_sigma must be > 0");
+        // Beyond this the sums of squares overflow (NaN lines past ~1e154 m).
+        if (points.cwiseAbs().maxCoeff() > LineExtractor::kMaxCoordinate || !std::isfinite(origin_x) ||
+            !std::isfinite(origin_y) || std::abs(origin_x) > LineExtractor::kMaxCoordinate ||
+            std::abs(origin_y) > LineExtractor::kMaxCoordinate) {
+          throw std::invalid_argument("points and origin must lie within 1e12 m");
+        }
+        if (!(range_sigma > 0.0) || !(range_sigma <= 1e6)) throw std::invalid_argument("range_sigma must be in (0, 1e6]");
         std::vector<Eigen::Vector2d> pts(static_cast<std::size_t>(points.rows()));
         for (Eigen::Index i = 0; i < points.rows(); ++i) pts[static_cast<std::size_t>(i)] = points.row(i).transpose();
         return pack({fit_line_tls(pts.data(), static_cast<int>(pts.size()), Eigen::Vector2d(origin_x, origin_y),

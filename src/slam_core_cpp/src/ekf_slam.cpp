@@ -19,6 +19,20 @@ void require(bool ok, const std::string& what) {
 
 bool finite_probability(double p) { return std::isfinite(p) && p > 0.0 && p < 1.0; }
 
+// Bounds that keep the filter far from overflow and from covariances too ill-conditioned to stay PSD.
+constexpr double kMaxIncrementXy = 1e6;     // [m] one odometry increment
+constexpr double kMaxIncrementTheta = 1e3;  // [rad]
+constexpr double kMaxPosition = 1e8;        // [m] |x|, |y| of the robot (the grid refuses beyond 1e9)
+constexpr double kPsdTolerance = 1e-9;      // eigenvalues of P down to -this * max|P| count as rounding
+constexpr std::int64_t kMaxId = std::int64_t{1} << 62;
+
+bool is_psd(const Eigen::MatrixXd& P) {
+  const double scale = std::max(1e-300, P.cwiseAbs().maxCoeff());
+  const Eigen::MatrixXd shifted =
+      P + Eigen::MatrixXd::Identity(P.rows(), P.cols()) * (kPsdTolerance * scale);
+  return Eigen::LLT<Eigen::MatrixXd>(shifted).info() == Eigen::Success;
+}
+
 }  // namespace
 
 Pose2 motion_model(const Pose2& x_r, const Eigen::Vector3d& u, Eigen::Matrix3d* J_f_x, Eigen::Matrix3d* J_f_u) {
@@ -131,7 +145,8 @@ EkfSlam::EkfSlam(const EkfConfig& c, const Pose2& initial_pose) : config_(c) {
   require(std::isfinite(c.constant_var_rho) && c.constant_var_rho > 0.0, "constant_var_rho must be > 0 (a variance)");
   require(std::isfinite(c.constant_var_alpha) && c.constant_var_alpha > 0.0,
           "constant_var_alpha must be > 0 (a variance)");
-  require(std::isfinite(c.noise_inflation) && c.noise_inflation > 0.0, "noise_inflation must be > 0");
+  require(std::isfinite(c.noise_inflation) && c.noise_inflation > 0.0 && c.noise_inflation <= 1e6,
+          "noise_inflation must be in (0, 1e6]");
   require(nonneg(c.var_floor_rho), "var_floor_rho must be finite and >= 0");
   require(nonneg(c.var_floor_alpha), "var_floor_alpha must be finite and >= 0");
   require(c.max_features >= 0, "max_features must be >= 0");
@@ -142,7 +157,8 @@ EkfSlam::EkfSlam(const EkfConfig& c, const Pose2& initial_pose) : config_(c) {
 }
 
 void EkfSlam::reset(const Pose2& pose) {
-  require(pose.allFinite(), "reset: pose must be finite");
+  require(pose.allFinite() && std::abs(pose(0)) <= kMaxPosition && std::abs(pose(1)) <= kMaxPosition,
+          "reset: pose must be finite, |x|, |y| <= 1e8 m");
   x_ = Eigen::VectorXd(3);
   x_ << pose(0), pose(1), wrap_angle(pose(2));
   const double vxy = config_.initial_sigma_xy * config_.initial_sigma_xy;
@@ -171,15 +187,22 @@ Eigen::Matrix3d EkfSlam::pose_covariance() const {
 void EkfSlam::predict(const Eigen::Vector3d& u) {
   require_not_pending("predict");
   require(u.allFinite(), "predict: odometry increment contains NaN or inf");
+  require(std::abs(u(0)) <= kMaxIncrementXy && std::abs(u(1)) <= kMaxIncrementXy &&
+              std::abs(u(2)) <= kMaxIncrementTheta,
+          "predict: odometry increment (" + std::to_string(u(0)) + ", " + std::to_string(u(1)) + ", " +
+              std::to_string(u(2)) + ") is beyond 1e6 m / 1e3 rad");
   Eigen::Matrix3d J_f_x, J_f_u;
   const Pose2 x_new = motion_model(x_.head<3>(), u, &J_f_x, &J_f_u);
+  require(std::abs(x_new(0)) <= kMaxPosition && std::abs(x_new(1)) <= kMaxPosition,
+          "predict: the increment takes the robot beyond 1e8 m from the map origin");
   const Eigen::Matrix3d Q = motion_noise(config_, u);
   const Eigen::Matrix3d P_rr = P_.topLeftCorner<3, 3>();
   const Eigen::Matrix3d P_rr_new = J_f_x * P_rr * J_f_x.transpose() + J_f_u * Q * J_f_u.transpose();
-  P_.topLeftCorner<3, 3>() = 0.5 * (P_rr_new + P_rr_new.transpose());
   const int nm = n_state() - 3;
+  const Eigen::MatrixXd P_rm = J_f_x * P_.topRightCorner(3, nm);
+  require(P_rr_new.allFinite() && P_rm.allFinite(), "predict: the covariance would overflow");
+  P_.topLeftCorner<3, 3>() = 0.5 * (P_rr_new + P_rr_new.transpose());
   if (nm > 0) {
-    const Eigen::MatrixXd P_rm = J_f_x * P_.topRightCorner(3, nm);
     P_.topRightCorner(3, nm) = P_rm;
     P_.bottomLeftCorner(nm, 3) = P_rm.transpose();
   }
@@ -386,6 +409,10 @@ void EkfSlam::restore(const EkfSnapshot& s) {
   require((s.covariance - s.covariance.transpose()).cwiseAbs().maxCoeff() <= 1e-9 * scale,
           "restore: covariance is not symmetric");
   require((s.covariance.diagonal().array() >= 0.0).all(), "restore: covariance has a negative variance");
+  require(is_psd(0.5 * (s.covariance + s.covariance.transpose())),
+          "restore: covariance is not positive semi-definite");
+  require(std::abs(s.state(0)) <= kMaxPosition && std::abs(s.state(1)) <= kMaxPosition,
+          "restore: robot position beyond 1e8 m");
   require(static_cast<int>(s.feature_ids.size()) == n && s.feature_extents.rows() == n &&
               s.feature_extents.cols() == 4 && static_cast<int>(s.feature_hits.size()) == n &&
               static_cast<int>(s.feature_misses.size()) == n,
@@ -397,10 +424,25 @@ void EkfSlam::restore(const EkfSnapshot& s) {
               s.tentative_counts.size() == t && s.tentative_last_seen.size() == t,
           "restore: tentative arrays must have t rows (lines (t, 5), extents (t, 4))");
   require(s.tentative_lines.allFinite() && s.tentative_extents.allFinite(), "restore: tentative lines not finite");
-  std::int64_t max_id = -1;
-  for (auto id : s.feature_ids) max_id = std::max(max_id, id);
-  for (auto id : s.tentative_ids) max_id = std::max(max_id, id);
+  for (std::size_t i = 0; i < t; ++i) {
+    const auto row = s.tentative_lines.row(static_cast<Eigen::Index>(i));
+    require(row(2) > 0.0 && row(2) * row(4) - row(3) * row(3) > 0.0,
+            "restore: tentative line " + std::to_string(i) + " covariance is not positive definite");
+  }
+  const auto non_negative = [](const auto& v) {
+    return std::all_of(v.begin(), v.end(), [](std::int64_t c) { return c >= 0; });
+  };
+  require(non_negative(s.feature_hits) && non_negative(s.feature_misses) && non_negative(s.tentative_counts) &&
+              non_negative(s.tentative_last_seen) && s.scan_count >= 0 && s.num_matched_last >= 0,
+          "restore: counters must be >= 0");
+  std::vector<std::int64_t> ids(s.feature_ids.begin(), s.feature_ids.end());
+  ids.insert(ids.end(), s.tentative_ids.begin(), s.tentative_ids.end());
+  std::sort(ids.begin(), ids.end());
+  require(std::adjacent_find(ids.begin(), ids.end()) == ids.end(), "restore: duplicate feature ids");
+  require(ids.empty() || ids.front() >= 0, "restore: feature ids must be >= 0");
+  const std::int64_t max_id = ids.empty() ? -1 : ids.back();
   require(s.next_id > max_id, "restore: next_id must exceed every stored id");
+  require(s.next_id <= kMaxId, "restore: next_id beyond 2^62");
 
   pending_ = PendingObserve();
   x_ = s.state;

@@ -16,6 +16,10 @@ namespace slam_core {
 
 namespace {
 
+constexpr double kMaxLineCoordinate = 1e6;  // [m] rho and endpoints of an observed line (robot frame)
+constexpr double kMaxVarRho = 1e6;          // [m^2] R of an observed line
+constexpr double kMaxVarAlpha = 10.0;       // [rad^2] (a uniform alpha has pi^2 / 3)
+
 Eigen::Vector2d to_map(const Pose2& pose, const Eigen::Vector2d& p) {
   const double c = std::cos(pose(2)), s = std::sin(pose(2));
   return Eigen::Vector2d(pose(0) + c * p(0) - s * p(1), pose(1) + s * p(0) + c * p(1));
@@ -51,6 +55,10 @@ EkfSlam::Obs EkfSlam::prepare(const LineSegment& line, int index) const {
   const std::string where = "observe: line " + std::to_string(index) + ": ";
   if (!std::isfinite(line.rho) || !std::isfinite(line.alpha)) throw std::invalid_argument(where + "rho/alpha not finite");
   if (!line.start.allFinite() || !line.end.allFinite()) throw std::invalid_argument(where + "endpoints not finite");
+  if (std::abs(line.rho) > kMaxLineCoordinate || line.start.cwiseAbs().maxCoeff() > kMaxLineCoordinate ||
+      line.end.cwiseAbs().maxCoeff() > kMaxLineCoordinate) {
+    throw std::invalid_argument(where + "rho or endpoints beyond 1e6 m");
+  }
   Obs o;
   o.z << line.rho, wrap_angle(line.alpha);
   Eigen::Matrix2d R;
@@ -69,6 +77,10 @@ EkfSlam::Obs EkfSlam::prepare(const LineSegment& line, int index) const {
   R(1, 1) = std::max(R(1, 1), config_.var_floor_alpha);
   if (!(R(0, 0) > 0.0) || !(R(0, 0) * R(1, 1) - R(0, 1) * R(1, 0) > 0.0)) {
     throw std::invalid_argument(where + "measurement covariance R (after inflation and floor) is not positive definite");
+  }
+  // A feature this uncertain would, once a precise line updates it, lose P's positive definiteness to rounding.
+  if (R(0, 0) > kMaxVarRho || R(1, 1) > kMaxVarAlpha) {
+    throw std::invalid_argument(where + "measurement covariance R beyond var(rho) 1e6 m^2 / var(alpha) 10 rad^2");
   }
   o.R = R;
   o.end0 = line.start;

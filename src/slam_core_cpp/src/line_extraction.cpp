@@ -175,8 +175,10 @@ LineExtractor::LineExtractor(const LineExtractorConfig& config) : config_(config
   require(c.min_length >= 0.0, "min_length must be >= 0");
   require(c.max_beams > 0, "max_beams must be > 0");
   require(c.ransac_dist_thres > 0.0, "ransac_dist_thres must be > 0");
-  require(c.ransac_max_iterations > 0, "ransac_max_iterations must be > 0");
-  require(c.max_lines > 0, "max_lines must be > 0");
+  // Upper bounds keep one scan's work bounded (2^31 iterations took 38 s).
+  require(c.ransac_max_iterations > 0 && c.ransac_max_iterations <= 100000,
+          "ransac_max_iterations must be in [1, 100000]");
+  require(c.max_lines > 0 && c.max_lines <= 10000, "max_lines must be in [1, 10000]");
 }
 
 std::vector<LineSegment> LineExtractor::extract(const float* ranges, std::size_t num_ranges,

@@ -14,13 +14,38 @@ void require(bool ok, const std::string& what) {
 }
 
 constexpr double kMaxAbsCoordinate = 1e9;  // [m] keeps cell indices far from int64 overflow
+constexpr double kMaxCellIndex = 4.0e18;   // |cell index| saturates here, below int64's 9.2e18
 
 struct Beam {
   double end_x, end_y;  // end point in cell units (cell (i, j) spans [i, i + 1) x [j, j + 1))
   bool hit;
 };
 
-std::int64_t floor_cell(double c) { return static_cast<std::int64_t>(std::floor(c)); }
+/// Saturating: an end point far outside the grid must not overflow the cast (undefined behaviour).
+std::int64_t floor_cell(double c) {
+  return static_cast<std::int64_t>(std::floor(std::max(-kMaxCellIndex, std::min(kMaxCellIndex, c))));
+}
+
+/// Liang-Barsky: the part [t0, t1] of s + t (e - s), t in [0, 1], inside [lo, hi_x] x [lo, hi_y]; false if none.
+bool clip_to_box(double sx, double sy, double ex, double ey, double lo_xy, double hi_x, double hi_y, double* t0,
+                 double* t1) {
+  const double d[2] = {ex - sx, ey - sy};
+  const double lo[2] = {lo_xy - sx, lo_xy - sy}, hi[2] = {hi_x - sx, hi_y - sy};  // d * t must stay in [lo, hi]
+  *t0 = 0.0;
+  *t1 = 1.0;
+  for (int k = 0; k < 2; ++k) {
+    if (d[k] == 0.0) {
+      if (lo[k] > 0.0 || hi[k] < 0.0) return false;
+      continue;
+    }
+    double a = lo[k] / d[k], b = hi[k] / d[k];
+    if (a > b) std::swap(a, b);
+    *t0 = std::max(*t0, a);
+    *t1 = std::min(*t1, b);
+    if (*t0 > *t1) return false;
+  }
+  return true;
+}
 
 }  // namespace
 
@@ -41,7 +66,9 @@ OccupancyGrid::OccupancyGrid(const GridConfig& config) : config_(config) {
               c.log_odds_max > 0.0,
           "need log_odds_min < 0 < log_odds_max");
   require(c.occ_thresh > 0.0 && c.occ_thresh < 1.0, "occ_thresh must be in (0, 1)");
-  require(std::isfinite(c.grow_margin) && c.grow_margin >= 0.0, "grow_margin must be >= 0");
+  require(std::isfinite(c.grow_margin) && c.grow_margin >= 0.0 &&
+              c.grow_margin / c.resolution <= static_cast<double>(std::numeric_limits<std::int32_t>::max()),
+          "grow_margin must be >= 0 and at most 2^31 - 1 cells");
   require(c.max_cells > 0 && c.max_cells <= std::numeric_limits<std::int32_t>::max(),
           "max_cells must be in [1, 2^31 - 1]");
   require(c.max_beams > 0, "max_beams must be > 0");
@@ -80,17 +107,21 @@ void OccupancyGrid::next_scan_stamp() {
 
 bool OccupancyGrid::grow_to_cover(std::int64_t min_cx, std::int64_t min_cy, std::int64_t max_cx,
                                   std::int64_t max_cy) {
-  const std::int64_t margin = static_cast<std::int64_t>(std::ceil(config_.grow_margin / config_.resolution));
-  const std::int64_t add_left = min_cx < 0 ? -min_cx + margin : 0;
-  const std::int64_t add_bottom = min_cy < 0 ? -min_cy + margin : 0;
-  const std::int64_t add_right = max_cx >= width_ ? max_cx - width_ + 1 + margin : 0;
-  const std::int64_t add_top = max_cy >= height_ ? max_cy - height_ + 1 + margin : 0;
-  const std::int64_t new_w = width_ + add_left + add_right;
-  const std::int64_t new_h = height_ + add_bottom + add_top;
-  // Compared in double: new_w * new_h can overflow int64 for absurd poses.
-  if (static_cast<double>(new_w) * static_cast<double>(new_h) > static_cast<double>(config_.max_cells)) {
+  // In double first: for an end point far away the sizes overflow int64.
+  const double margin = std::ceil(config_.grow_margin / config_.resolution);
+  const auto add = [margin](double outside) { return outside > 0.0 ? outside + margin : 0.0; };
+  const double add_left_d = add(-static_cast<double>(min_cx)), add_bottom_d = add(-static_cast<double>(min_cy));
+  const double add_right_d = add(static_cast<double>(max_cx) - width_ + 1);
+  const double add_top_d = add(static_cast<double>(max_cy) - height_ + 1);
+  if ((width_ + add_left_d + add_right_d) * (height_ + add_bottom_d + add_top_d) >
+      static_cast<double>(config_.max_cells)) {
     return false;
   }
+  // Now all below max_cells <= 2^31 - 1: exact in int64.
+  const std::int64_t add_left = static_cast<std::int64_t>(add_left_d);
+  const std::int64_t add_bottom = static_cast<std::int64_t>(add_bottom_d);
+  const std::int64_t new_w = width_ + add_left + static_cast<std::int64_t>(add_right_d);
+  const std::int64_t new_h = height_ + add_bottom + static_cast<std::int64_t>(add_top_d);
   const std::size_t n = static_cast<std::size_t>(new_w * new_h);
   std::vector<float> log_odds(n, 0.0f);
   std::vector<std::uint32_t> touched(n, 0u);
@@ -131,19 +162,21 @@ IntegrateResult OccupancyGrid::integrate_scan(const Pose2& robot_pose, const flo
     const double r = ranges[i];
     const bool no_return = std::isnan(r) || r > geometry.range_max;  // +inf included
     if (no_return) {
-      length[i] = clear_no_return ? static_cast<float>(c.no_return_clear_range) : nan;
+      length[i] = clear_no_return ? static_cast<float>(std::min(c.no_return_clear_range, kMaxAbsCoordinate)) : nan;
       is_hit[i] = false;
     } else if (r < geometry.range_min) {  // -inf included
       length[i] = nan;
       is_hit[i] = false;
     } else {
-      is_hit[i] = r <= c.max_urange;
-      length[i] = static_cast<float>(std::min(r, c.max_urange));
+      is_hit[i] = r <= std::min(c.max_urange, kMaxAbsCoordinate);
+      // Beyond kMaxAbsCoordinate a beam cannot end in any grid this config allows.
+      length[i] = static_cast<float>(std::min({r, c.max_urange, kMaxAbsCoordinate}));
     }
   }
   // The margin covers the float rounding of the lengths: every finite length must pass.
-  const ScanGeometry lengths_geometry{geometry.angle_min, geometry.angle_increment, 0.0,
-                                      std::max(c.max_urange, c.no_return_clear_range) * (1.0 + 1e-6) + 1e-6};
+  const ScanGeometry lengths_geometry{
+      geometry.angle_min, geometry.angle_increment, 0.0,
+      std::min(std::max(c.max_urange, c.no_return_clear_range), kMaxAbsCoordinate) * (1.0 + 1e-6) + 1e-6};
   const auto points = scan_to_points(length.data(), num_ranges, lengths_geometry, mount, c.max_beams);
 
   const Pose2 sensor = compose(robot_pose, Pose2(mount.x, mount.y, 0.0));
@@ -204,19 +237,27 @@ IntegrateResult OccupancyGrid::integrate_scan(const Pose2& robot_pose, const flo
     log_odds_[idx] = std::min(hi, log_odds_[idx] + hit);
   }
   const double inf = std::numeric_limits<double>::infinity();
-  const std::int64_t start_x = floor_cell(sx), start_y = floor_cell(sy);
   for (const Beam& beam : beams) {
+    // Only the part inside the grid is walked: the work per beam is bounded by the grid's size, not the beam's
+    // length (a refused growth leaves long beams mostly outside).
+    // The box is one cell wider than the grid all round: a clipped end then lies in an outside cell, so the
+    // end-cell exclusion never drops an inside one.
+    double t0, t1;
+    if (!clip_to_box(sx, sy, beam.end_x, beam.end_y, -1.0, w + 1.0, h + 1.0, &t0, &t1)) continue;
+    const double bx = t0 > 0.0 ? sx + t0 * (beam.end_x - sx) : sx, by = t0 > 0.0 ? sy + t0 * (beam.end_y - sy) : sy;
+    const double ex = t1 < 1.0 ? sx + t1 * (beam.end_x - sx) : beam.end_x;
+    const double ey = t1 < 1.0 ? sy + t1 * (beam.end_y - sy) : beam.end_y;
     // Every cell the segment crosses (Amanatides-Woo), end cell excluded: unlike Bresenham, a dense fan of
     // beams leaves no holes.
-    const double dx = beam.end_x - sx, dy = beam.end_y - sy;
+    const double dx = ex - bx, dy = ey - by;
     const std::int64_t step_x = dx > 0.0 ? 1 : -1, step_y = dy > 0.0 ? 1 : -1;
-    std::int64_t x = start_x, y = start_y;
+    std::int64_t x = floor_cell(bx), y = floor_cell(by);
     const double t_delta_x = dx != 0.0 ? 1.0 / std::abs(dx) : inf;
     const double t_delta_y = dy != 0.0 ? 1.0 / std::abs(dy) : inf;
-    double t_max_x = dx > 0.0 ? (x + 1 - sx) * t_delta_x : dx < 0.0 ? (sx - x) * t_delta_x : inf;
-    double t_max_y = dy > 0.0 ? (y + 1 - sy) * t_delta_y : dy < 0.0 ? (sy - y) * t_delta_y : inf;
+    double t_max_x = dx > 0.0 ? (x + 1 - bx) * t_delta_x : dx < 0.0 ? (bx - x) * t_delta_x : inf;
+    double t_max_y = dy > 0.0 ? (y + 1 - by) * t_delta_y : dy < 0.0 ? (by - y) * t_delta_y : inf;
     // A fixed number of cell steps always ends in the end cell, whatever the rounding at cell corners.
-    std::int64_t steps = std::abs(floor_cell(beam.end_x) - x) + std::abs(floor_cell(beam.end_y) - y);
+    std::int64_t steps = std::abs(floor_cell(ex) - x) + std::abs(floor_cell(ey) - y);
     for (; steps > 0; --steps) {
       if (x >= 0 && y >= 0 && x < w && y < h) {
         const std::size_t idx = static_cast<std::size_t>(y * w + x);

@@ -41,6 +41,7 @@ class InputConfig:
     odometry: str = "tf"  # "tf": odom_frame -> base_frame at each scan's stamp (GMapping); "topic": nav_msgs/Odometry on `odom`
     tf_timeout: float = 0.2  # [s] (ROS time) wait for tf at a scan's stamp before warning and skipping the scan
     max_tilt: float = math.radians(10.0)  # [rad] warn when the sensor's z axis is further than this from vertical
+    step_budget: float = 1.0  # [s] (wall) a scan step taking longer is logged with where its time went (0 = off)
 
     def __post_init__(self):
         if self.source not in ("scan", "depth"):
@@ -54,7 +55,16 @@ class OutputConfig:
     path_max_poses: int = 20000  # poses kept for ~path and the trajectory files (bounded memory)
     path_publish_period: float = 1.0  # [s] ~path publishing period (0 disables)
     marker_publish_period: float = 0.5  # [s] ~markers publishing period (0 disables)
-    map_file_prefix: str = "ekf_rgbd_slam_map"  # ~save_map default: relative paths are under ROS_HOME (~/.ros)
+    map_file_prefix: str = "ekf_rgbd_slam_map"  # ~save_map default name, under map_dir
+    map_dir: str = ""  # folder of ~save_map files and time-jump backups ("" = ROS_HOME, default ~/.ros)
+    allow_absolute_paths: bool = False  # ~save_map may then write an absolute path anywhere the node can
+    max_backups: int = 5  # time-jump backups kept in map_dir (the oldest are deleted; 0 = none written)
+
+    def __post_init__(self):
+        if self.max_backups < 0:
+            raise ValueError("output.max_backups must be >= 0")
+        if self.path_max_poses < 1:
+            raise ValueError("output.path_max_poses must be >= 1")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,7 +132,24 @@ def load_config(params=None, yaml_path=None):
     ignored = sorted(k for k in params if k in GMAPPING_IGNORED)
     for key in ignored:
         params.pop(key)
-    return typed_config.from_dict(SlamConfig, typed_config.merge(data, params)), ignored
+    config = typed_config.from_dict(SlamConfig, typed_config.merge(data, params))
+    check_cores(config)
+    return config, ignored
+
+
+def check_cores(config):
+    """Build each core once, so that a value only the C++ side checks is a ConfigError naming its namespace."""
+    from slam_core.depth import DepthToScan
+    from slam_core.ekf import EkfSlam
+    from slam_core.grid import OccupancyGrid
+    from slam_core.lines import LineExtractor
+    for namespace, build in (("ekf", lambda: EkfSlam(config.ekf)), ("extractor", lambda: LineExtractor(config.extractor)),
+                             ("depth", lambda: DepthToScan(config.depth)),
+                             ("grid", lambda: OccupancyGrid(config.grid_config(config.maxRange or 1.0)))):
+        try:
+            build()
+        except ValueError as err:
+            raise typed_config.ConfigError("%s: %s" % (namespace, err)) from None
 
 
 def set_dotted(params, key, value):

@@ -4,6 +4,7 @@ Both the rospy node and the offline bag runner hand this class the same genpy me
 the bag's raw bytes with the ROS message classes) and a tf2 BufferCore (tf2_ros.Buffer online, a plain
 tf2.BufferCore filled from the bag offline), so on the same bag they compute the same trajectory.
 """
+import re
 import time
 
 import numpy as np
@@ -16,16 +17,28 @@ from ekf_rgbd_slam.pipeline import ScanInput, SensorMount, SlamPipeline
 TF_ERRORS = (tf2.LookupException, tf2.ConnectivityException, tf2.ExtrapolationException, tf2.InvalidArgumentException)
 
 
+_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?|\b(nan|inf)\b")
+
+
+def cause_of(text):
+    """The kind of a message: its text with the numbers taken out, so that every value of one problem shares a
+    rate-limit key and different problems do not."""
+    return _NUMBER.sub("#", str(text))
+
+
 class RateLimitedLog:
-    """One message per `key` per `period` seconds (wall clock); counts what it suppressed."""
+    """One message per cause (`key`) per `period` seconds (wall clock); counts every message per cause, and the
+    next message of a cause says how many were suppressed since its last one."""
 
     def __init__(self, sink, period=5.0):
         self.sink = sink
         self.period = period
         self._last = {}
-        self._suppressed = {}
+        self._suppressed = {}  # key -> suppressed since the last message of that key
+        self.counts = {}  # key -> every message of that key, reported or not
 
     def __call__(self, key, message):
+        self.counts[key] = self.counts.get(key, 0) + 1
         now = time.monotonic()
         last = self._last.get(key)
         if last is not None and now - last < self.period:
@@ -33,7 +46,21 @@ class RateLimitedLog:
             return
         skipped = self._suppressed.pop(key, 0)
         self._last[key] = now
-        self.sink(message + (" (%d similar messages suppressed)" % skipped if skipped else ""))
+        self.sink(message + (" (%d similar suppressed)" % skipped if skipped else ""))
+
+    def flush(self):
+        """Report the suppressed counts not yet reported (at the end of a run)."""
+        for key, skipped in sorted(self._suppressed.items()):
+            self.sink("%s: %d similar suppressed" % (key, skipped))
+        self._suppressed.clear()
+
+    @property
+    def total(self):
+        return sum(self.counts.values())
+
+    def table(self):
+        """{cause: count} of every message, for metrics.json."""
+        return dict(sorted(self.counts.items()))
 
 
 class ScanFrontend:
@@ -41,7 +68,7 @@ class ScanFrontend:
 
     def __init__(self, config, tf_core, warn, odometry_buffer=None, on_time_jump=None, record_matches=False):
         self.config = config
-        self.pipeline = SlamPipeline(config, record_matches=record_matches)
+        self.pipeline = SlamPipeline(config, record_matches=record_matches, notice=warn)
         self.depth = DepthToScan(config.depth) if config.input.source == "depth" else None
         self.tf = tf_core
         self.warn = warn
@@ -153,7 +180,7 @@ class ScanFrontend:
                 self.pipeline.reset()
                 result = self.pipeline.process_scan(scan, odom_pose, mount, defer)
         except ValueError as err:
-            self.warn("rejected", "scan at %.3f rejected: %s" % (scan.stamp, err))
+            self.warn("rejected: " + cause_of(err), "scan at %.3f rejected: %s" % (scan.stamp, err))
             return None
         if result.status == "out_of_order":
             self.warn("order", "scan at %.3f is not newer than the previous one; dropped" % scan.stamp)

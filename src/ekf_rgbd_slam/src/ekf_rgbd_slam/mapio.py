@@ -6,25 +6,28 @@ resolution, origin [x, y, yaw], negate 0, occupied_thresh 0.65, free_thresh 0.19
 the YAML file (map_server resolves it against the YAML's folder), so the pair can be moved together.
 """
 import os
-import tempfile
 
 import numpy as np
 import yaml
+
+from ekf_rgbd_slam import saveset
 
 FREE_MAX = 25  # map_saver's threshold_free
 OCCUPIED_MIN = 65  # map_saver's threshold_occupied
 
 
 def atomic_write(path, data, mode="wb"):
-    """Write `data` to `path` via a temp file in the same folder and os.replace: readers never see half a file."""
+    """Write `data` to `path` via a temp file in the same folder and os.replace: readers never see half a file.
+    The file gets the mode open() would give it (0644 under umask 022, as map_saver's)."""
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=folder)
+    tmp = saveset.temp_path(path)
     try:
-        with os.fdopen(fd, mode) as f:
+        with open(tmp, mode) as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, saveset.file_mode())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -41,16 +44,21 @@ def occupancy_to_pgm_pixels(data, width, height):
     return pixels[::-1]
 
 
-def save_map(prefix, data, width, height, resolution, origin_x, origin_y, origin_yaw=0.0):
-    """Write PREFIX.pgm and PREFIX.yaml exactly as map_saver does; returns (pgm_path, yaml_path)."""
-    pgm_path, yaml_path = prefix + ".pgm", prefix + ".yaml"
+def map_file_contents(prefix, data, width, height, resolution, origin_x, origin_y, origin_yaw=0.0):
+    """(PREFIX.pgm bytes, PREFIX.yaml bytes) exactly as map_saver writes them."""
     pixels = occupancy_to_pgm_pixels(data, width, height)
     header = "P5\n# CREATOR: map_saver.cpp %.3f m/pix\n%d %d\n255\n" % (resolution, width, height)
-    atomic_write(pgm_path, header.encode("ascii") + pixels.tobytes())
     text = ("image: %s\nresolution: %f\norigin: [%f, %f, %f]\nnegate: 0\noccupied_thresh: 0.65\n"
-            "free_thresh: 0.196\n\n") % (os.path.basename(pgm_path), resolution, origin_x, origin_y, origin_yaw)
-    atomic_write(yaml_path, text.encode("ascii"))
-    return pgm_path, yaml_path
+            "free_thresh: 0.196\n\n") % (os.path.basename(prefix) + ".pgm", resolution, origin_x, origin_y, origin_yaw)
+    return header.encode("ascii") + pixels.tobytes(), text.encode("ascii")
+
+
+def save_map(prefix, data, width, height, resolution, origin_x, origin_y, origin_yaw=0.0):
+    """Write PREFIX.pgm and PREFIX.yaml exactly as map_saver does; returns (pgm_path, yaml_path)."""
+    pgm, text = map_file_contents(prefix, data, width, height, resolution, origin_x, origin_y, origin_yaw)
+    atomic_write(prefix + ".pgm", pgm)
+    atomic_write(prefix + ".yaml", text)
+    return prefix + ".pgm", prefix + ".yaml"
 
 
 def read_pgm(path):

@@ -4,10 +4,13 @@ A drop-in for slam_gmapping: same topics (scan, map, map_metadata, ~entropy), sa
 map -> odom broadcast from its own thread every transform_publish_period, stamped now + tf_delay, and the same
 parameter names where they apply. See README.md for every topic, service, frame and parameter.
 """
+import contextlib
+import glob
 import os
 import sys
 import threading
 import time
+import traceback
 import warnings
 
 import rospy
@@ -21,13 +24,16 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Empty, EmptyResponse
 from visualization_msgs.msg import MarkerArray
 
-from ekf_rgbd_slam import conversions, mapio
+from ekf_rgbd_slam import conversions, mapio, saveset
 from ekf_rgbd_slam.config import load_config
-from ekf_rgbd_slam.frontend import RateLimitedLog, ScanFrontend
+from ekf_rgbd_slam.frontend import RateLimitedLog, ScanFrontend, cause_of
+from ekf_rgbd_slam.watchdog import StepWatchdog
 from ekf_rgbd_slam.odometry_buffer import OdometryBuffer
 from ekf_rgbd_slam.typed_config import ConfigError
 
 WARN_PERIOD = 5.0  # [s] at most one message per problem kind per this period
+SERVICE_LOCK_TIMEOUT = 2.0  # [s] a service waits this long for a running scan step, then fails with "busy"
+BACKUP_STEM = "ekf_rgbd_slam_before_reset_"  # + wall time + counter: the map saved when time jumps back
 TF_POLL_PERIOD = 0.0001  # [s] wall-clock polling while a scan waits for its transforms
 # [s] Python's GIL hand-over period (default 5 ms). A thread that becomes ready (a scan arriving, a queued message to
 # write) waits up to this long while another thread of the node runs Python code; 1 ms bounds that wait.
@@ -49,8 +55,14 @@ class SlamNode:
         self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
         self.tf_broadcaster = tf2_ros.TransformBroadcaster()
         self.odometry_buffer = OdometryBuffer() if c.input.odometry == "topic" else None
-        warn = RateLimitedLog(lambda message: rospy.logwarn("ekf_rgbd_slam: " + message), WARN_PERIOD)
-        self.frontend = ScanFrontend(c, self.tf_buffer, warn, self.odometry_buffer, on_time_jump=self.after_time_jump)
+        self.warn = RateLimitedLog(lambda message: rospy.logwarn("ekf_rgbd_slam: " + message), WARN_PERIOD)
+        rospy.on_shutdown(self.warn.flush)
+        self.map_dir = c.output.map_dir or ros_home()
+        for line in saveset.recover(self.map_dir):
+            rospy.logwarn("ekf_rgbd_slam: %s", line)
+        self.frontend = ScanFrontend(c, self.tf_buffer, self.warn, self.odometry_buffer,
+                                     on_time_jump=self.after_time_jump)
+        self.watchdog = StepWatchdog(c.input.step_budget, self.warn)
         self.pipeline = self.frontend.pipeline
         self.map_msg = None
         self.last_map_stamp = None
@@ -115,27 +127,52 @@ class SlamNode:
             time.sleep(TF_POLL_PERIOD)
 
     def handle_scan(self, msg):
-        self.wait_for_tf(msg.header.frame_id, msg.header.stamp)
-        with self.lock:
-            result = self.frontend.process(msg, defer=True)
-            if result is not None and result.status == "processed":
-                self.publish_outputs(msg.header.stamp, result)
+        self.guarded_step(msg.header, lambda: self.frontend.process(msg, defer=True), len(msg.ranges))
 
     def handle_depth(self, image_msg, info_msg):
-        self.wait_for_tf(image_msg.header.frame_id, image_msg.header.stamp)
-        with self.lock:
-            result = self.frontend.process_depth(image_msg, info_msg, defer=True)
-            if result is not None and result.status == "processed":
-                self.publish_outputs(image_msg.header.stamp, result)
+        self.guarded_step(image_msg.header, lambda: self.frontend.process_depth(image_msg, info_msg, defer=True),
+                          image_msg.width * image_msg.height)
+
+    def guarded_step(self, header, process, size):
+        """One input: tf wait, the pipeline, publishing, each timed for the watchdog. An unexpected exception is one
+        rate-limited warning per cause (with its traceback the first time), not a traceback per message."""
+        step = self.watchdog.start(header.stamp.to_sec(), size)
+        try:
+            with step.phase("tf wait"):
+                self.wait_for_tf(header.frame_id, header.stamp)
+            with step.phase("waiting for the previous step"):
+                self.lock.acquire()
+            try:
+                with step.phase("filter"):
+                    result = process()
+                if result is not None and result.status == "processed":
+                    self.publish_outputs(header.stamp, result, step)
+            finally:
+                self.lock.release()
+        except Exception as err:  # noqa: B902 (the callback must survive anything; the cause is reported)
+            cause = "callback: %s: %s" % (type(err).__name__, cause_of(err))
+            first = cause not in self.warn.counts
+            self.warn(cause, "input at %.3f failed: %s: %s%s" % (
+                header.stamp.to_sec(), type(err).__name__, err, "\n" + traceback.format_exc() if first else ""))
+        finally:
+            self.watchdog.finish(step, "features %d, grid %s" % (self.pipeline.slam.num_features, self.grid_size()))
+
+    def grid_size(self):
+        grid = self.pipeline.grid
+        return "none" if grid is None else "%d x %d cells" % grid.info[:2]
 
     def after_time_jump(self, stamp):
         """A bag restarted or looped: keep what was mapped (saved to files), then start afresh."""
-        prefix = self.backup_prefix()
-        try:
-            self.save_files(prefix)
-            saved = "saved to %s.pgm/.yaml/.ekf.npz" % prefix
-        except (OSError, ValueError) as err:
-            saved = "not saved (%s)" % err
+        if self.config.output.max_backups == 0:
+            saved = "not saved (output/max_backups = 0)"
+        else:
+            prefix = self.backup_prefix()
+            try:
+                self.save_files(prefix)
+                saved = "saved to %s.pgm/.yaml/.ekf.npz" % prefix
+                self.prune_backups()
+            except (OSError, ValueError) as err:
+                saved = "not saved (%s)" % err
         rospy.logwarn("ekf_rgbd_slam: time moved backwards (scan at %.3f, previous %.3f): the map so far is %s; "
                       "filter, map and tf buffer reset" % (stamp, self.pipeline.last_stamp, saved))
         self.tf_buffer.clear()
@@ -146,10 +183,21 @@ class SlamNode:
         del self.path.poses[:]
 
     def backup_prefix(self):
-        return os.path.join(ros_home(), "ekf_rgbd_slam_before_reset")
+        """A fresh name per jump (wall time, then a counter): each backup is kept, not overwritten."""
+        stem = os.path.join(self.map_dir, BACKUP_STEM + time.strftime("%Y%m%dT%H%M%S"))
+        n = 0
+        while os.path.exists("%s_%03d%s" % (stem, n, saveset.MANIFEST_SUFFIX)):
+            n += 1
+        return "%s_%03d" % (stem, n)
+
+    def prune_backups(self):
+        manifests = sorted(glob.glob(os.path.join(glob.escape(self.map_dir), BACKUP_STEM + "*" +
+                                                  saveset.MANIFEST_SUFFIX)))
+        for manifest in manifests[:max(0, len(manifests) - self.config.output.max_backups)]:
+            saveset.remove_set(manifest[:-len(saveset.MANIFEST_SUFFIX)])
 
     # -- outputs ---------------------------------------------------------------------------------------------------
-    def publish_outputs(self, stamp, result):
+    def publish_outputs(self, stamp, result, step):
         c = self.config
         slam = self.pipeline.slam
         # The estimate first: it is what the latency is about (map -> odom is already updated under the lock). The
@@ -157,7 +205,8 @@ class SlamNode:
         self.pose_pub.publish(conversions.pose_with_covariance_msg(result.pose, slam.pose_covariance, c.map_frame,
                                                                    stamp))
         finish_start = time.perf_counter()
-        finished = self.pipeline.finish_step()
+        with step.phase("map update (EKF covariance, grid)"):
+            finished = self.pipeline.finish_step()
         result = result._replace(observation=finished.observation,
                                  seconds=result.seconds + time.perf_counter() - finish_start)
         entropy = Float64(slam.entropy)
@@ -165,7 +214,8 @@ class SlamNode:
             pub.publish(entropy)
         self.processing_time_pub.publish(Float64(result.seconds))
         if self.last_map_stamp is None or (stamp - self.last_map_stamp).to_sec() >= c.map_update_interval:
-            self.publish_map(stamp)
+            with step.phase("map publishing"):
+                self.publish_map(stamp)
         wall = rospy.get_time()
         if c.output.marker_publish_period > 0 and abs(wall - self.last_marker_wall) >= c.output.marker_publish_period:
             self.last_marker_wall = wall
@@ -194,8 +244,8 @@ class SlamNode:
         c = self.config
         rate_period = rospy.Duration(c.transform_publish_period)
         while not rospy.is_shutdown():
-            with self.lock:
-                map_to_odom = self.pipeline.map_to_odom.copy()
+            # No lock: the pipeline replaces map_to_odom whole, and tf must go on during a long scan step.
+            map_to_odom = self.pipeline.map_to_odom.copy()
             now = rospy.Time.now()
             if not now.is_zero():  # sim time before the first /clock
                 self.tf_broadcaster.sendTransform(conversions.transform_msg(
@@ -209,18 +259,34 @@ class SlamNode:
 
     # -- services --------------------------------------------------------------------------------------------------
     def handle_dynamic_map(self, _request):
-        with self.lock:
+        map_msg = self.map_msg  # the last published map answers at once, even while a scan step runs
+        if map_msg is not None:
+            return GetMapResponse(map_msg)
+        with self.locked("dynamic_map"):
             if self.map_msg is None:
                 self.publish_map(rospy.Time.now())
             if self.map_msg is None:
                 raise rospy.ServiceException("no map yet: no scan has been processed")
             return GetMapResponse(self.map_msg)
 
+    @contextlib.contextmanager
+    def locked(self, service):
+        """The pipeline's lock for a service; a step that holds it too long makes the service fail, not hang."""
+        if not self.lock.acquire(timeout=SERVICE_LOCK_TIMEOUT):
+            raise rospy.ServiceException("%s: busy, a scan step has been running for %.1f s" % (
+                service, self.watchdog.running_seconds()))
+        try:
+            yield
+        finally:
+            self.lock.release()
+
     def handle_save_map(self, request):
-        prefix = request.filename.data or self.config.output.map_file_prefix
-        if not os.path.isabs(prefix):
-            prefix = os.path.join(ros_home(), prefix)
-        with self.lock:
+        try:
+            prefix = save_path(request.filename.data or self.config.output.map_file_prefix, self.map_dir,
+                               self.config.output.allow_absolute_paths)
+        except ValueError as err:
+            raise rospy.ServiceException("~save_map: %s" % err)
+        with self.locked("~save_map"):
             try:
                 written = self.save_files(prefix)
             except (OSError, ValueError) as err:
@@ -229,24 +295,48 @@ class SlamNode:
         return SaveMapResponse()
 
     def save_files(self, prefix):
+        """PREFIX.pgm, .yaml, .ekf.npz (+ .manifest.json) as one set: a kill leaves the old set or the new one."""
         occupancy = self.pipeline.occupancy()
         if occupancy is None:
             raise ValueError("no map yet: no scan has been processed")
         data, info = occupancy
-        written = list(mapio.save_map(prefix, data, info.width, info.height, info.resolution, info.origin_x,
-                                      info.origin_y))
-        self.pipeline.slam.save(prefix + ".ekf.npz")
-        written.append(prefix + ".ekf.npz")
-        return written
+        pgm, text = mapio.map_file_contents(prefix, data, info.width, info.height, info.resolution, info.origin_x,
+                                            info.origin_y)
+        return saveset.write_set(prefix, {".pgm": lambda path: write_bytes(path, pgm),
+                                          ".yaml": lambda path: write_bytes(path, text),
+                                          ".ekf.npz": self.pipeline.slam.save})
 
     def handle_reset(self, _request):
-        with self.lock:
+        with self.locked("~reset"):
             self.pipeline.reset()
             self.map_msg = None
             self.last_map_stamp = None
             del self.path.poses[:]
         rospy.loginfo("ekf_rgbd_slam: reset on request")
         return EmptyResponse()
+
+
+def write_bytes(path, data):
+    with open(path, "wb") as f:
+        f.write(data)
+
+
+def save_path(name, map_dir, allow_absolute):
+    """Where ~save_map writes `name`: under map_dir; absolute only when allowed; no `..`; the folder must exist."""
+    if "\0" in name:
+        raise ValueError("file name contains a NUL byte")
+    if os.pardir in name.replace("\\", "/").split("/"):
+        raise ValueError("%r: '..' is not allowed in a map name" % name)
+    if os.path.isabs(name) and not allow_absolute:
+        raise ValueError("%r: absolute paths are refused (set output/allow_absolute_paths to allow them); relative "
+                         "names go under output/map_dir = %s" % (name, map_dir))
+    prefix = os.path.normpath(os.path.join(map_dir, name))
+    folder = os.path.dirname(prefix)
+    if not os.path.isdir(folder):
+        raise ValueError("folder %s does not exist (it is not created)" % folder)
+    if not os.path.basename(prefix):
+        raise ValueError("%r names a folder, not a map" % name)
+    return prefix
 
 
 def ros_home():

@@ -43,10 +43,12 @@ class SlamPipeline:
     # A scan older than the previous one by more than this is a restart (bag loop), not jitter.
     TIME_JUMP_BACK = 1.0  # [s]
 
-    def __init__(self, config, record_matches=False):
+    def __init__(self, config, record_matches=False, notice=None):
         """record_matches: keep a smoothing.MatchLog of every scan (odometry increment, the filter's line matches)
-        for smoothed_trajectory(); its memory grows with the run (offline runs, not the node)."""
+        for smoothed_trajectory(); its memory grows with the run (offline runs, not the node).
+        notice(key, message): told when a scan is only partly used (grid growth refused, map full)."""
         self.config = config
+        self.notice = notice or (lambda key, message: None)
         self.extractor = LineExtractor(config.extractor)
         self.record_matches = record_matches
         self.reset()
@@ -69,6 +71,8 @@ class SlamPipeline:
         self.step_seconds = collections.deque(maxlen=1000)
         self.match_log = MatchLog() if self.record_matches else None
         self.pending_step = None  # _PendingStep of a deferred process_scan
+        self.grid_growth_refused = 0  # scans that left the grid when it could not grow (grid/max_cells)
+        self.lines_refused_max_features = 0  # lines not added because the map was full (ekf/max_features)
 
     @property
     def pose(self):
@@ -107,19 +111,27 @@ class SlamPipeline:
             grid_config = self.config.grid_config(scan.range_max)
             self.grid = OccupancyGrid(grid_config)
             self.max_urange = grid_config.max_urange
+        # Before any state change: a scan the extractor refuses (bad geometry) changes nothing.
+        lines = self.extractor.extract(scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
+                                       scan.range_max, sensor_pose=(mount.x, mount.y, mount.theta),
+                                       upside_down=mount.upside_down)
         increment = None
         if self.last_odom is None:
             # Start the map at the first odometry pose (as GMapping does): map -> odom is identity until corrected.
             self.slam.reset(pose=odom_pose)
         else:
             increment = between(self.last_odom, odom_pose)
-            self.slam.predict(increment)
+            try:
+                self.slam.predict(increment)
+            except ValueError as err:
+                # An absurd jump (odometry reset or glitch): drop this scan and re-anchor, so that the next scan's
+                # increment starts from here instead of every later scan being refused too.
+                self.last_odom, self.last_stamp = odom_pose, scan.stamp
+                raise ValueError("odometry jumped by (%.3g m, %.3g m, %.3g rad) since the previous scan: %s; scan "
+                                 "dropped, odometry re-anchored" % (increment[0], increment[1], increment[2], err))
         self.last_odom = odom_pose
         self.last_stamp = scan.stamp
 
-        lines = self.extractor.extract(scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
-                                       scan.range_max, sensor_pose=(mount.x, mount.y, mount.theta),
-                                       upside_down=mount.upside_down)
         self.slam.observe_begin(lines, view=self._view_cone(scan, mount))
         # The trajectory holds what the node publishes: the pose after this scan's matches. A merge in finish_step
         # moves the pose a little more; the next scan's pose carries that.
@@ -149,13 +161,34 @@ class SlamPipeline:
         if self.match_log is not None:
             self.match_log.add(step.increment, observation)
         if step.grid_due:
-            self.grid.integrate_scan(step.pose, step.scan.ranges, step.scan.angle_min, step.scan.angle_increment,
-                                     step.scan.range_min, step.scan.range_max,
-                                     sensor_pose=(step.mount.x, step.mount.y, step.mount.theta),
-                                     upside_down=step.mount.upside_down)
+            self._integrate(step)
+        self._check_caps(observation)
         seconds = step.seconds + time.perf_counter() - t0
         self.step_seconds.append(seconds)
         return StepResult("processed", step.pose, step.lines, observation, step.grid_due, seconds)
+
+    def _integrate(self, step):
+        try:
+            result = self.grid.integrate_scan(step.pose, step.scan.ranges, step.scan.angle_min,
+                                              step.scan.angle_increment, step.scan.range_min, step.scan.range_max,
+                                              sensor_pose=(step.mount.x, step.mount.y, step.mount.theta),
+                                              upside_down=step.mount.upside_down)
+        except ValueError as err:  # the filter has taken the scan already; only the grid misses it
+            self.notice("grid_rejected", "scan at %.3f not added to the grid: %s" % (step.scan.stamp, err))
+            return
+        if result.growth_refused:
+            self.grid_growth_refused += 1
+            info = self.grid.info
+            self.notice("grid_growth_refused", "scan at %.3f leaves the grid (%d x %d cells at %.3f, %.1f) and "
+                        "growing it would exceed grid/max_cells = %d: the parts outside are dropped (%d scans so "
+                        "far)" % (step.scan.stamp, info.width, info.height, info.origin_x, info.origin_y,
+                                  self.grid.config.max_cells, self.grid_growth_refused))
+
+    def _check_caps(self, observation):
+        if observation.rejected_lines.size and self.slam.num_features >= self.config.ekf.max_features:
+            self.lines_refused_max_features += int(observation.rejected_lines.size)
+            self.notice("ekf_max_features", "the map holds ekf/max_features = %d features: new lines are refused "
+                        "(%d so far)" % (self.config.ekf.max_features, self.lines_refused_max_features))
 
     def _grid_due(self, stamp, odom_pose):
         """GMapping's rule: integrate after linearUpdate [m] or angularUpdate [rad] of motion, or temporalUpdate [s]."""
@@ -184,7 +217,7 @@ class SlamPipeline:
     def occupancy(self):
         """(data int8 row-major, GridInfo) or None before the first scan."""
         self.finish_step()
-        if self.grid is None:
+        if self.grid is None or self.processed_count == 0:  # every scan so far rejected: no map, not an empty one
             return None
         return self.grid.to_ros_data(), self.grid.info
 

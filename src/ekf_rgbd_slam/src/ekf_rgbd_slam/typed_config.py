@@ -5,6 +5,7 @@ field's type (int for int, float or int for float, str, bool, nested dataclass, 
 is immutable. Dumping gives back the same dict, so a config round-trips through YAML and the parameter server.
 """
 import dataclasses
+import math
 import typing
 
 import yaml
@@ -44,6 +45,8 @@ def _coerce(value, tp, path):
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError("%s: expected a number, got %r" % (path, value))
+        if not math.isfinite(value):
+            raise ConfigError("%s: expected a finite number, got %r" % (path, value))
         return float(value)
     if tp is str:
         if not isinstance(value, str):
@@ -98,11 +101,14 @@ def merge(base, override):
 
 def load_yaml(cls, path):
     """Load dataclass `cls` from a YAML file; errors name the file and the key."""
-    with open(path) as f:
-        try:
-            data = yaml.safe_load(f)
-        except yaml.YAMLError as err:
-            raise ConfigError("%s: not valid YAML: %s" % (path, err))
+    with open(path, "rb") as f:
+        raw = f.read()
+    try:
+        data = yaml.safe_load(raw.decode("utf-8"))
+    except UnicodeDecodeError as err:
+        raise ConfigError("%s: not a text (UTF-8) file: byte %d is 0x%02x" % (path, err.start, raw[err.start]))
+    except yaml.YAMLError as err:
+        raise ConfigError("%s: not valid YAML: %s" % (path, err))
     if data is not None and not isinstance(data, dict):
         raise ConfigError("%s: the top level must be a mapping" % path)
     try:

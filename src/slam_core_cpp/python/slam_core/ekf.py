@@ -10,6 +10,7 @@ import dataclasses
 import json
 import os
 import tempfile
+import zipfile
 from typing import NamedTuple, Optional, Sequence
 
 import numpy as np
@@ -231,19 +232,26 @@ class EkfSlam:
     def set_snapshot(self, snapshot: dict) -> None:
         """Replace the whole filter; ValueError (filter unchanged) if the arrays are inconsistent."""
         s = _core.EkfSnapshot()
-        n_tent = np.asarray(snapshot["tentative_ids"]).size
-        shapes = {"feature_extents": (-1, 4), "tentative_lines": (n_tent, 5), "tentative_extents": (n_tent, 4)}
-        for name in _SNAPSHOT_FIELDS:
-            value = np.asarray(snapshot[name])
-            if name in shapes:
-                value = value.reshape(shapes[name]).astype(np.float64)
-            elif name in ("next_id", "scan_count", "num_matched_last"):
-                value = int(value)
-            elif name in ("state", "covariance"):
-                value = value.astype(np.float64)
-            else:
-                value = [int(v) for v in value.ravel()]
-            setattr(s, name, value)
+        try:
+            n_tent = np.asarray(snapshot["tentative_ids"]).size
+            shapes = {"feature_extents": (-1, 4), "tentative_lines": (n_tent, 5), "tentative_extents": (n_tent, 4)}
+            for name in _SNAPSHOT_FIELDS:
+                value = _real_array(name, snapshot[name])
+                if name in shapes:
+                    value = value.reshape(shapes[name]).astype(np.float64)
+                elif name in ("state", "covariance"):
+                    value = value.astype(np.float64)
+                else:
+                    value = _integers(name, value)
+                    if name in ("next_id", "scan_count", "num_matched_last"):
+                        if len(value) != 1:
+                            raise ValueError("set_snapshot: %s must be one integer" % name)
+                        value = value[0]
+                setattr(s, name, value)
+        except KeyError as err:
+            raise ValueError("set_snapshot: missing field %s" % err) from None
+        except (TypeError, OverflowError) as err:  # e.g. a count beyond int32
+            raise ValueError("set_snapshot: %s" % err) from None
         self._impl.restore(s)
 
     def save(self, path) -> None:
@@ -251,10 +259,15 @@ class EkfSlam:
         path = os.fspath(path)
         arrays = self.get_snapshot()
         arrays["config_json"] = np.array(json.dumps(dataclasses.asdict(self.config)))
-        fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), suffix=".npz.tmp")
+        # Named .NAME.PID.XXXX.tmp: ekf_rgbd_slam's save recovery removes those of killed processes.
+        fd, tmp = tempfile.mkstemp(prefix=".%s.%d." % (os.path.basename(path), os.getpid()), suffix=".tmp",
+                                   dir=os.path.dirname(os.path.abspath(path)))
         try:
             with os.fdopen(fd, "wb") as f:
                 np.savez(f, **arrays)
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)  # as open() would create it, not mkstemp's 0600
             os.replace(tmp, path)
         except BaseException:
             os.unlink(tmp)
@@ -262,12 +275,35 @@ class EkfSlam:
 
     @classmethod
     def load(cls, path) -> "EkfSlam":
-        with np.load(os.fspath(path), allow_pickle=False) as data:
-            config = EkfConfig(**json.loads(str(data["config_json"])))
-            arrays = {name: data[name] for name in _SNAPSHOT_FIELDS}
+        """ValueError naming the file for anything that is not a filter saved by save()."""
+        path = os.fspath(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                config = EkfConfig(**json.loads(str(data["config_json"])))
+                arrays = {name: data[name] for name in _SNAPSHOT_FIELDS}
+        except (KeyError, TypeError, ValueError, EOFError, zipfile.BadZipFile) as err:
+            raise ValueError("%s: not a saved EkfSlam filter (%s)" % (path, err)) from None
         slam = cls(config)
         slam.set_snapshot(arrays)
         return slam
+
+
+def _real_array(name, value):
+    """value as a numeric array; complex, object and string arrays are refused (astype would drop or fail)."""
+    array = np.asarray(value)
+    if array.dtype.kind not in "biuf":
+        raise ValueError("set_snapshot: %s must be a real numeric array, got dtype %s" % (name, array.dtype))
+    return array
+
+
+def _integers(name, array):
+    """The entries of an integer field; floats only when they hold whole numbers."""
+    flat = array.ravel()
+    if flat.dtype.kind == "f" and not np.all(np.isfinite(flat) & (flat == np.round(flat))):
+        raise ValueError("set_snapshot: %s must hold integers" % name)
+    if flat.dtype.kind == "f" and flat.size and np.max(np.abs(flat)) >= 2.0 ** 63:
+        raise ValueError("set_snapshot: %s beyond int64" % name)
+    return [int(v) for v in flat]
 
 
 def motion_model(x_r, u):
