@@ -85,7 +85,7 @@ def _main(args, capsys):
 
 def test_missing_bag(tmp_path, capsys):
     code, err = _main([str(tmp_path / "nope.bag"), "--out", str(tmp_path / "o")], capsys)
-    assert code == 1 and "nope.bag" in err and "no such" in err
+    assert code == 2 and "nope.bag" in err and "no such" in err
     assert not (tmp_path / "o").exists()
 
 
@@ -94,7 +94,7 @@ def test_truncated_bag(office_bag, tmp_path, capsys):
     raw = open(office_bag, "rb").read()
     cut.write_bytes(raw[: len(raw) // 3])
     code, err = _main([str(cut), "--out", str(tmp_path / "o")], capsys)
-    assert code == 1 and "cut.bag" in err and "truncated" in err
+    assert code == 2 and "cut.bag" in err and "truncated" in err
     assert not (tmp_path / "o").exists()
 
 
@@ -103,20 +103,22 @@ def test_unsupported_version(office_bag, tmp_path, capsys):
     raw = open(office_bag, "rb").read()
     old.write_bytes(raw.replace(b"#ROSBAG V2.0", b"#ROSBAG V1.2", 1))
     code, err = _main([str(old), "--out", str(tmp_path / "o")], capsys)
-    assert code == 1 and "old.bag" in err and "1.2" in err
+    assert code == 2 and "old.bag" in err and "1.2" in err
     assert not (tmp_path / "o").exists()
 
 
 def test_no_scan_topic(office_bag, tmp_path, capsys):
     code, err = _main([office_bag, "--scan-topic", "/front_laser", "--out", str(tmp_path / "o")], capsys)
-    assert code == 1 and "/front_laser" in err and "/scan" in err  # names the missing topic and those there
+    assert code == 2 and "/front_laser" in err and "/scan" in err  # names the missing topic and those there
     assert not (tmp_path / "o").exists()
 
 
 def test_real_bag_with_bad_index(shared_data, tmp_path, capsys):
+    # rosbags refuses its index, ROS's rosbag reads it: its 360 scans are read, and refused for want of odometry
     code, err = _main([str(shared_data / "bags" / "laser_scan_matcher_demo.bag"), "--out", str(tmp_path / "o")],
                       capsys)
-    assert code == 1 and "laser_scan_matcher_demo.bag" in err and "index" in err
+    assert code == 2 and "laser_scan_matcher_demo.bag" in err and "no scan on scan could be processed" in err
+    assert "360 warnings" in err and "odom" in err
     assert not (tmp_path / "o").exists()
 
 

@@ -14,8 +14,10 @@ Topic names match with or without the leading slash.
 Message types are decoded with rosbags' ROS 1 Noetic store (plus tf2_msgs/TFMessage) when the bag's md5 matches it,
 else from the definition stored in the bag: old bags whose definitions name `roslib/Header` still read.
 Every failure is a BagError subclass whose message names the file (and the topic): BagNotFoundError,
-BagVersionError (not format 2.0), BagTruncatedError (cut short or never indexed), BagIndexError (an index rosbags
-cannot read), BagTopicError (a topic that is not there; lists those that are), BagReadError (a record that fails).
+BagVersionError (not format 2.0), BagTruncatedError (cut short or never indexed), BagEmptyError (valid, but no
+messages), BagIndexError (an index neither rosbags nor, where ROS is installed, ROS's rosbag can read: the latter
+is tried when rosbags refuses one), BagTopicError (a topic that is not there; lists those that are), BagReadError (a
+record that fails). A message that does not decode is a BadRecordEvent in the stream, not an error.
 """
 import dataclasses
 import math
@@ -47,6 +49,10 @@ class BagTruncatedError(BagError):
 
 
 class BagIndexError(BagError):
+    pass
+
+
+class BagEmptyError(BagError):
     pass
 
 
@@ -143,6 +149,15 @@ class GroundTruthEvent:
 
 
 @dataclasses.dataclass(frozen=True)
+class BadRecordEvent:
+    """A message that does not decode as its type (a damaged record); the rest of the bag goes on."""
+
+    bag_time_ns: int  # [ns]
+    topic: str
+    error: str
+
+
+@dataclasses.dataclass(frozen=True)
 class TopicInfo:
     msgtype: str  # ROS 1 name, e.g. sensor_msgs/LaserScan
     count: int
@@ -157,12 +172,17 @@ def _check_header(path):
     size = os.path.getsize(path)
     with open(path, "rb") as f:
         magic = f.readline(64)
+        if magic.startswith(b"#ROSRECORD V"):
+            raise BagVersionError("%s: a ROS bag of the old format %s (#ROSRECORD, ROS before 1.1); only format 2.0 "
+                                  "is read: convert it with ROS's `rosbag fix %s NEW.bag`"
+                                  % (path, magic[len(b"#ROSRECORD V"):].strip().decode("ascii", "replace"), path))
         if not magic.startswith(b"#ROSBAG V"):
             raise BagVersionError("%s: not a ROS bag (first line %r)" % (path, magic[:20]))
         version = magic[len(b"#ROSBAG V"):].strip().decode("ascii", "replace")
         if version != "2.0":
             raise BagVersionError("%s: bag format version %s is not supported (only 2.0); %s"
-                                  % (path, version, _REWRITE_HINT))
+                                  % (path, version, "convert it with ROS's `rosbag fix %s NEW.bag`" % path
+                                     if version.startswith("1.") else _REWRITE_HINT))
         raw = f.read(4)
         if len(raw) < 4:
             raise BagTruncatedError("%s: truncated inside the bag header (%d bytes)" % (path, size))
@@ -182,6 +202,9 @@ def _check_header(path):
     if index_pos == 0:
         raise BagTruncatedError("%s: bag was never indexed (recording cut short?); run `rosbag reindex %s`"
                                 % (path, path))
+    counts = [struct.unpack("<I", fields[k])[0] for k in (b"conn_count", b"chunk_count") if len(fields.get(k, b"")) == 4]
+    if index_pos == size and counts == [0, 0]:
+        raise BagEmptyError("%s: a valid bag with no messages (no connections, no chunks)" % path)
     if index_pos >= size:
         raise BagTruncatedError("%s: truncated: %d bytes, but its index starts at byte %d; the end of the recording "
                                 "is missing (a copy cut short?)" % (path, size, index_pos))
@@ -198,6 +221,7 @@ class Bag:
             raise BagNotFoundError("%s: no such bag file" % self.path)
         _check_header(self.path)
         self._reader = Reader(self.path)
+        self.reader_name = "rosbags"
         try:
             self._reader.open()
         except (ReaderError, AssertionError, struct.error) as e:
@@ -206,8 +230,12 @@ class Bag:
                 raise BagTruncatedError("%s: truncated: the file ends inside its index (%d bytes; %s); the end of "
                                         "the recording is missing" % (self.path, os.path.getsize(self.path), what)) \
                     from None
-            raise BagIndexError("%s: rosbags cannot read the bag's index (%s); %s" % (self.path, what, _REWRITE_HINT)) \
-                from None
+            # Old bags whose index rosbags refuses but ROS's own reader takes (e.g. the 2010 scan_tools demo bag).
+            self._reader = _RosbagApiReader.open(self.path)
+            if self._reader is None:
+                raise BagIndexError("%s: rosbags cannot read the bag's index (%s) and ROS's rosbag Python API is not "
+                                    "installed; %s" % (self.path, what, _REWRITE_HINT)) from None
+            self.reader_name = "rosbag (ROS's Python API: rosbags refused the index: %s)" % what
         try:
             self._init_topics(scan_topic, odom_topic, tf_topic, tf_static_topic, ground_truth_topic)
         except BagError:
@@ -292,12 +320,17 @@ class Bag:
         while True:
             try:
                 conn, t_ns, raw = next(it)
-                msg = self._store.deserialize_ros1(raw, conn.msgtype)
             except StopIteration:
                 return
-            except (ReaderError, AssertionError, struct.error, ValueError, IndexError) as e:
-                raise BagReadError("%s: a record cannot be read (%s); %s" % (self.path, e, _REWRITE_HINT)) from None
-            for ev in self._events(conn.topic, t_ns, msg):
+            except Exception as e:  # noqa: B902 (rosbags raises many kinds on a damaged file)
+                raise BagReadError("%s: a record cannot be read (%s: %s); %s"
+                                   % (self.path, type(e).__name__, e, _REWRITE_HINT)) from None
+            try:
+                events = list(self._events(conn.topic, t_ns, self._store.deserialize_ros1(raw, conn.msgtype)))
+            except Exception as e:  # noqa: B902 (a damaged message: SerdeError, struct.error, IndexError, ...)
+                yield BadRecordEvent(t_ns, conn.topic, "%s: %s" % (type(e).__name__, e))
+                continue
+            for ev in events:
                 yield ev
 
     def _events(self, topic, t_ns, msg):
@@ -330,6 +363,64 @@ class Bag:
 
     def __exit__(self, *exc):
         self.close()
+
+
+class _RosbagApiReader:
+    """The part of rosbags' Reader that Bag uses, over ROS's rosbag Python API (raw messages, decoded by rosbags)."""
+
+    @dataclasses.dataclass(frozen=True)
+    class _Connection:
+        topic: str
+        msgtype: str  # rosbags' form: pkg/msg/Name
+        digest: str
+        msgdef: object  # .data: the definition text
+
+    @dataclasses.dataclass(frozen=True)
+    class _Topic:
+        msgtype: str
+        msgcount: int
+
+    @dataclasses.dataclass(frozen=True)
+    class _Text:
+        data: str
+
+    @classmethod
+    def open(cls, path):
+        """The reader, or None without ROS's rosbag module; BagIndexError when it cannot read the bag either."""
+        try:
+            import rosbag
+        except ImportError:
+            return None
+        try:
+            return cls(rosbag.Bag(path, skip_index=False))
+        except Exception as e:  # noqa: B902 (rosbag raises ROSBagException, struct.error, ...)
+            raise BagIndexError("%s: neither rosbags nor ROS's rosbag can read the bag's index (%s: %s); %s"
+                                % (path, type(e).__name__, e, _REWRITE_HINT)) from None
+
+    def __init__(self, bag):
+        self._bag = bag
+        by_topic = {}
+        for c in bag._connections.values():
+            msgtype = c.datatype.replace("/", "/msg/", 1)
+            by_topic.setdefault(c.topic, self._Connection(c.topic, msgtype, c.md5sum, self._Text(c.msg_def)))
+        self.connections = list(by_topic.values())
+        info = bag.get_type_and_topic_info().topics
+        self.topics = {t: self._Topic(by_topic[t].msgtype, info[t].message_count) for t in by_topic}
+        self.start_time = int(round(bag.get_start_time() * 1e9)) if self.topics else 0
+        self.end_time = int(round(bag.get_end_time() * 1e9)) if self.topics else 0
+        self.duration = self.end_time - self.start_time
+
+    def messages(self, connections, start=None, stop=None):
+        import rospy
+        by_topic = {c.topic: c for c in connections}
+        start_time = None if start is None else rospy.Time(nsecs=start)
+        end_time = None if stop is None else rospy.Time(nsecs=stop - 1)  # rosbags' stop is exclusive
+        for topic, raw, t in self._bag.read_messages(topics=list(by_topic), start_time=start_time,
+                                                     end_time=end_time, raw=True):
+            yield by_topic[topic], t.to_nsec(), raw[1]
+
+    def close(self):
+        self._bag.close()
 
 
 def _ns(stamp):

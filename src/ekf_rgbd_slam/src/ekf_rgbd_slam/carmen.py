@@ -35,13 +35,14 @@ from typing import Dict, Tuple, Union
 import numpy as np
 from slam_core.geometry import between, wrap_angle
 
-from . import bagio
+from . import bagio, outdir
 from .trajectory import Trajectory2D
 
 MIN_STAMP_STEP_NS = 1000000  # [ns] smallest step between consecutive bag stamps
 ODOM_FRAME = "odom"
 BASE_FRAME = "base_link"
 IPC_STAMP_TOPIC = "/carmen/ipc_timestamp"
+STALE_TEMP_BAG = r"^\.carmen_to_bag\.(?P<pid>\d+)\..*\.bag$"  # write_bag's temp file
 _SCAN_TOPIC_FRAME = {"FLASER": ("/scan", "laser"), "ROBOTLASER1": ("/scan", "laser"),
                      "RLASER": ("/rear_scan", "rear_laser")}
 
@@ -106,9 +107,16 @@ class CarmenLog:
         return [r for r in self.records if isinstance(r, LaserRecord)]
 
 
+MAX_STAMP_S = 2 ** 32  # ROS time's seconds are uint32
+
+
 def seconds_to_ns(token):
-    """Exact decimal seconds string -> integer [ns] (a float would lose ~100 ns at 1e9 s)."""
-    return int((decimal.Decimal(token) * 1000000000).to_integral_value(rounding=decimal.ROUND_HALF_EVEN))
+    """Exact decimal seconds string -> integer [ns] (a float would lose ~100 ns at 1e9 s); ValueError outside ROS
+    time [0, 2^32) s."""
+    seconds = decimal.Decimal(token)
+    if not seconds.is_finite() or not 0 <= seconds < MAX_STAMP_S:
+        raise ValueError("outside ROS time [0, 2^32) s")
+    return int((seconds * 1000000000).to_integral_value(rounding=decimal.ROUND_HALF_EVEN))
 
 
 class _Tokens:
@@ -123,9 +131,10 @@ class _Tokens:
         self.i += 1
         try:
             value = conv(tok)
-        except (ValueError, decimal.InvalidOperation):
-            raise CarmenParseError("%s: %s field %d (%s) is %r, not a number"
-                                   % (self.where, self.tokens[0], self.i, what, tok)) from None
+        except (ValueError, decimal.InvalidOperation) as err:
+            why = str(err) if conv is seconds_to_ns and "ROS time" in str(err) else "not a number"
+            raise CarmenParseError("%s: %s field %d (%s) is %r, %s"
+                                   % (self.where, self.tokens[0], self.i, what, tok, why)) from None
         if isinstance(value, float) and not math.isfinite(value):
             raise CarmenParseError("%s: %s field %d (%s) is %r, not finite" % (self.where, self.tokens[0], self.i, what, tok))
         return value
@@ -190,8 +199,13 @@ def parse_line(line, line_no, path="<log>", flaser_max_range=80.0):
 def read_log(path, flaser_max_range=80.0):
     """Parse a CARMEN log; raises CarmenParseError naming path:line for the first line that does not parse."""
     records, skipped = [], collections.Counter()
-    with open(path, "r") as f:
-        for line_no, line in enumerate(f, start=1):
+    with open(path, "rb") as f:
+        for line_no, raw in enumerate(f, start=1):
+            try:
+                line = raw.decode("utf-8")
+            except UnicodeDecodeError as err:
+                raise CarmenParseError("%s:%d: not text: byte 0x%02x at column %d is not UTF-8 (a binary or damaged "
+                                       "file?)" % (path, line_no, raw[err.start], err.start + 1)) from None
             rec = parse_line(line, line_no, path, flaser_max_range)
             if isinstance(rec, str):
                 skipped[rec] += 1
@@ -297,7 +311,7 @@ def write_bag(log, out_path, min_step_ns=MIN_STAMP_STEP_NS, progress=False):
     stamps, adjusted = monotonic_stamps([r.ipc_stamp_ns for r in log.records], min_step_ns)
     mounts = laser_mounts(log)
     out_dir = os.path.dirname(os.path.abspath(out_path))
-    fd, tmp = tempfile.mkstemp(prefix=".carmen_to_bag.", suffix=".bag", dir=out_dir)
+    fd, tmp = tempfile.mkstemp(prefix=".carmen_to_bag.%d." % os.getpid(), suffix=".bag", dir=out_dir)
     os.close(fd)
     os.unlink(tmp)  # the rosbags Writer refuses an existing file
     records = log.records
@@ -379,14 +393,24 @@ def main(argv=None):
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     try:
+        outdir.check_output_file(args.bag, "output bag")
+        if args.odometry_tum:
+            outdir.check_output_file(args.odometry_tum, "--odometry-tum")
         log = read_log(args.log, args.flaser_max_range)
-    except (CarmenParseError, OSError) as e:
+    except (CarmenParseError, OSError, outdir.OutputError) as e:
         print("carmen_to_bag: error: %s" % e, file=sys.stderr)
         return 2
     if not log.records:
         print("carmen_to_bag: error: %s has no ROBOTLASER1/FLASER/RLASER/ODOM records" % args.log, file=sys.stderr)
         return 2
-    s = write_bag(log, args.bag, int(round(args.min_step * 1e9)), progress=not args.no_progress)
+    folder = os.path.dirname(os.path.abspath(args.bag))
+    for name in outdir.remove_stale(folder, STALE_TEMP_BAG):
+        print("carmen_to_bag: removed %s, left by a killed conversion" % name, file=sys.stderr)
+    try:
+        s = write_bag(log, args.bag, int(round(args.min_step * 1e9)), progress=not args.no_progress)
+    except OSError as e:
+        print("carmen_to_bag: error: writing %s: %s" % (args.bag, e), file=sys.stderr)
+        return 2
     print("%s: %d records, %d scans -> %s" % (args.log, s.records, s.scans, args.bag))
     print("monotonic clock: %d of %d stamps moved forward to max(ipc_timestamp, previous + %.3f s); originals on %s"
           % (s.stamps_adjusted, s.records, args.min_step, IPC_STAMP_TOPIC))
@@ -398,3 +422,7 @@ def main(argv=None):
     if s.skipped:
         print("skipped records: %s" % ", ".join("%s x%d" % kv for kv in sorted(s.skipped.items())))
     return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -20,12 +20,12 @@ import tf2_py as tf2
 from geometry_msgs.msg import TransformStamped
 from sensor_msgs.msg import LaserScan
 
-from ekf_rgbd_slam import bagio, outputs
+from ekf_rgbd_slam import bagio, outdir, outputs
 from ekf_rgbd_slam.conversions import time_from_ns
 from ekf_rgbd_slam.config import load_config
 from ekf_rgbd_slam.frontend import RateLimitedLog, ScanFrontend
 from ekf_rgbd_slam.odometry_buffer import OdometryBuffer
-from ekf_rgbd_slam.trajectory import read_tum
+from ekf_rgbd_slam.trajectory import TumFormatError, read_tum
 from ekf_rgbd_slam.typed_config import ConfigError
 
 def transform_msg(ev):
@@ -82,6 +82,9 @@ class OfflineRun:
             self.ground_truth.append((ev.stamp, ev.x, ev.y, ev.theta))
         elif isinstance(ev, bagio.ScanEvent):
             self.pending.append(ev)
+        elif isinstance(ev, bagio.BadRecordEvent):
+            self.frontend.warn("bad_record " + ev.topic, "record on %s at bag time %.3f does not decode (%s); "
+                               "skipped" % (ev.topic, ev.bag_time_ns * 1e-9, ev.error))
         # A scan waits for odometry past its stamp and for everything recorded at its own bag time (the latched
         # /tf_static of a recording's first instant may come right after the first scan).
         while (self.pending and self.latest_odometry is not None and self.latest_odometry >= self.pending[0].stamp_ns
@@ -106,44 +109,58 @@ def run_bag(bag_path, config, out_dir, scan_topic="scan", odom_topic=None, start
 
     if odom_topic and config.input.odometry != "topic":
         config = dataclasses.replace(config, input=dataclasses.replace(config.input, odometry="topic"))
-    run = OfflineRun(config, RateLimitedLog(warn), smooth=smooth)
+    # Read first: a bad file must fail before the mapping, not after.
+    ground_truth = read_tum(ground_truth_tum) if ground_truth_tum else None
+    limited = RateLimitedLog(warn)
+    run = OfflineRun(config, limited, smooth=smooth)
     wall0 = time.perf_counter()
+    failed = []  # what failed during or after mapping: reported, and what was mapped is written all the same
     with bagio.open_bag(bag_path, scan_topic=scan_topic, odom_topic=odom_topic, ground_truth_topic=ground_truth_topic,
                         odom_frame=config.odom_frame, base_frame=config.base_frame) as bag:
         total = bag.scan_count
         bar = tqdm(total=total, unit="scan", desc=os.path.basename(bag_path), disable=not progress)
         t0 = bag.start_time
-        if start:
-            # /tf_static is latched: a subscriber joining mid-bag still gets it, so read it from before the window.
-            for ev in bag.messages(end=t0 + start):
-                if isinstance(ev, bagio.TfEvent) and ev.static:
-                    run.feed(ev)
-        for ev in bag.messages(start=None if start is None else t0 + start, end=None if end is None else t0 + end):
-            run.feed(ev)
-            if isinstance(ev, bagio.ScanEvent):
-                bar.update(1)
-        run.finish()
+        try:
+            if start:
+                # /tf_static is latched: a subscriber joining mid-bag still gets it, so read it from before the window.
+                for ev in bag.messages(end=t0 + start):
+                    if isinstance(ev, bagio.TfEvent) and ev.static:
+                        run.feed(ev)
+            for ev in bag.messages(start=None if start is None else t0 + start,
+                                   end=None if end is None else t0 + end):
+                run.feed(ev)
+                if isinstance(ev, bagio.ScanEvent):
+                    bar.update(1)
+            run.finish()
+        except Exception as err:  # noqa: B902 (a bad record or a bug mid-bag must not cost what was mapped)
+            failed.append("mapping stopped after %d scans: %s: %s" % (
+                run.frontend.pipeline.processed_count, type(err).__name__, err))
         bar.close()
         duration = bag.duration
+    limited.flush()
     pipeline = run.frontend.pipeline
     if pipeline.processed_count == 0:
-        raise bagio.BagError("%s: no scan on %s could be processed (%d warnings; first: %s)" % (
-            bag_path, scan_topic, len(warnings), warnings[0] if warnings else "none"))
+        raise bagio.BagError("%s: no scan on %s could be processed (%d warnings%s; first: %s)" % (
+            bag_path, scan_topic, limited.total, "; " + "; ".join(failed) if failed else "",
+            warnings[0] if warnings else "none"))
     mapped = time.perf_counter()
-    smoothed = pipeline.smoothed_trajectory() if smooth else None
-    if smooth and smoothed is None:
-        warn("no smoothed trajectory: the trajectory was capped at output/path_max_poses = %d poses of %d scans "
+    smoothed = None
+    if smooth:
+        try:
+            smoothed = pipeline.smoothed_trajectory()
+        except Exception as err:  # noqa: B902 (the map must be written whatever went wrong after mapping)
+            failed.append("smoothing: %s: %s" % (type(err).__name__, err))
+    if smooth and smoothed is None and not failed:
+        limited("smoothing_capped", "no smoothed trajectory: the trajectory was capped at output/path_max_poses = %d poses of %d scans "
              "(raise it to smooth the whole run)" % (config.output.path_max_poses, pipeline.processed_count))
     done = time.perf_counter()
     wall = done - wall0  # the real-time factor counts the smoothing too
-    ground_truth = None
-    if ground_truth_tum:
-        ground_truth = read_tum(ground_truth_tum)
-    elif run.ground_truth:
+    if ground_truth is None and run.ground_truth:
         ground_truth = outputs.trajectory_of(run.ground_truth)
     metrics = {"bag": os.path.abspath(bag_path), "bag_duration_s": duration, "wall_time_s": wall,
                "real_time_factor": duration / wall if wall > 0 else float("inf"), "time_resets": run.resets,
-               "warnings": len(warnings), "smoothing_s": done - mapped}
+               "warnings": limited.total, "warnings_by_cause": limited.table(), "smoothing_s": done - mapped,
+               "failed": failed}
     return outputs.write_run(out_dir, pipeline, metrics, ground_truth, title or os.path.basename(bag_path), smoothed)
 
 
@@ -168,29 +185,50 @@ def main(argv=None):
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
 
-    import yaml
-    from ekf_rgbd_slam.config import config_dir, set_dotted
-    params = {}
-    for item in args.param:
-        key, _, value = item.partition("=")
-        set_dotted(params, key, yaml.safe_load(value))
-    for key, value in (("base_frame", args.base_frame), ("odom_frame", args.odom_frame)):
-        if value:
-            params[key] = value
+    from ekf_rgbd_slam.config import config_dir
     try:
+        params = parse_params(args.param)
+        for key, value in (("base_frame", args.base_frame), ("odom_frame", args.odom_frame)):
+            if value:
+                params[key] = value
         config, ignored = load_config(params, args.config or os.path.join(config_dir(), "kinect.yaml"))
-    except (ConfigError, OSError) as err:
+        outdir.check_output_dir(args.out, "--out")
+    except (ConfigError, OSError, outdir.OutputError) as err:
         print("error: %s" % err, file=sys.stderr)
         return 2
+    for name in outdir.remove_stale(args.out, outdir.STAGING_DIR):
+        print("removed %s, left in %s by a killed run" % (name, args.out), file=sys.stderr)
     try:
         result = run_bag(args.bag, config, args.out, args.scan_topic, args.odom_topic, args.start, args.end,
                          args.ground_truth_topic, args.ground_truth_tum, progress=not args.no_progress,
                          smooth=not args.no_smooth)
-    except bagio.BagError as err:
+    except (bagio.BagError, TumFormatError, OSError) as err:
         print("error: %s" % err, file=sys.stderr)
-        return 1
+        return 2
     print_summary(result)
+    failed = result["metrics"].get("failed")
+    if failed:
+        print("error: %s; the map and trajectories mapped so far were written" % "; ".join(failed), file=sys.stderr)
+        return 1
     return 0
+
+
+def parse_params(items):
+    """--param KEY=YAML items -> the nested dict load_config takes; ConfigError naming the bad item."""
+    import yaml
+    from ekf_rgbd_slam.config import set_dotted
+    params = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError("--param %r: expected KEY=VALUE" % item)
+        try:
+            set_dotted(params, key, yaml.safe_load(value))
+        except yaml.YAMLError as err:
+            raise ConfigError("--param %s: value %r is not plain YAML (%s)" % (key, value, str(err).splitlines()[0]))
+        except (AttributeError, TypeError):
+            raise ConfigError("--param %s: %s is already a value, not a namespace" % (key, key.rsplit(".", 1)[0]))
+    return params
 
 
 def print_summary(result):

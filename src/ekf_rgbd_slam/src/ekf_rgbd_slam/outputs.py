@@ -81,6 +81,17 @@ def plot_run(path, occupancy, features, estimate, odometry, ground_truth, title,
     plt.close(fig)
 
 
+def attempt(failed, what, action):
+    """Run an optional step of writing results; a failure is recorded in `failed` (metrics.json's "failed") instead
+    of losing the rest. Returns whether it worked."""
+    try:
+        action()
+        return True
+    except Exception as err:  # noqa: B902 (any failure of an optional product must not cost the map)
+        failed.append("%s: %s: %s" % (what, type(err).__name__, err))
+        return False
+
+
 def write_run(out_dir, pipeline, metrics, ground_truth=None, title="ekf_rgbd_slam", smoothed=None):
     """The result folder of an in-process SlamPipeline run (offline runner); smoothed: what
     pipeline.smoothed_trajectory() returned, or None."""
@@ -101,13 +112,15 @@ def write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, me
     smoothed: the trajectory re-estimated against the final map (offline runs), written next to the estimate."""
     features = slam.features()
     metrics = dict(metrics)
+    failed = list(metrics.get("failed", []))
     metrics.update({"features": int(slam.num_features), "tentative_features": int(slam.num_tentative),
                     "final_entropy": float(slam.entropy)})
     if ground_truth is not None and len(ground_truth) >= 3 and len(estimate) >= 3:
-        metrics.update(accuracy_metrics(estimate, odometry, ground_truth, smoothed))
+        attempt(failed, "accuracy metrics", lambda: metrics.update(
+            accuracy_metrics(estimate, odometry, ground_truth, smoothed)))
 
     os.makedirs(out_dir, exist_ok=True)
-    staging = tempfile.mkdtemp(prefix=".staging-", dir=out_dir)
+    staging = tempfile.mkdtemp(prefix=".staging-%d-" % os.getpid(), dir=out_dir)
     try:
         names = []
         if occupancy is not None:
@@ -127,11 +140,15 @@ def write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, me
             write_tum(os.path.join(staging, "trajectory_ground_truth.tum"), ground_truth)
             names.append("trajectory_ground_truth.tum")
         slam.save(os.path.join(staging, "filter.ekf.npz"))
-        plot_run(os.path.join(staging, "map.png"), occupancy, features, estimate, odometry, ground_truth, title,
-                 smoothed)
+        names.append("filter.ekf.npz")
+        if attempt(failed, "plot", lambda: plot_run(os.path.join(staging, "map.png"), occupancy, features, estimate,
+                                                    odometry, ground_truth, title, smoothed)):
+            names.append("map.png")
+        if failed:
+            metrics["failed"] = failed
         with open(os.path.join(staging, "metrics.json"), "w") as f:
             json.dump(metrics, f, indent=2, sort_keys=True)
-        names += ["filter.ekf.npz", "map.png", "metrics.json"]
+        names.append("metrics.json")
         for name in names:
             os.replace(os.path.join(staging, name), os.path.join(out_dir, name))
     finally:

@@ -7,16 +7,15 @@ and removes the journal. A process killed before the journal was complete leaves
 journal is there and recover() (run at start and before every save) does the remaining renames. Temp files of a
 dead process that no journal names are removed. check_set() compares a set with its manifest.
 """
-import errno
 import glob
 import hashlib
 import json
 import os
-import re
 import tempfile
 
+from ekf_rgbd_slam import outdir
+
 MANIFEST_SUFFIX = ".manifest.json"
-_TEMP = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.[^.]+\.tmp$")
 
 
 def file_mode():
@@ -102,16 +101,6 @@ def write_set(prefix, writers):
     return [target for _temp, target in pairs]
 
 
-def _pid_alive(pid):
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except OSError as err:
-        return err.errno == errno.EPERM
-    return True
-
-
 def recover(folder):
     """Finish the saves a killed process committed, remove the temp files of dead processes; returns what was
     done, one line each."""
@@ -124,18 +113,7 @@ def recover(folder):
             done.append("completed the interrupted save %s" % journal)
         except (OSError, ValueError, KeyError, TypeError) as err:
             done.append("could not complete the interrupted save %s: %s" % (journal, err))
-    try:
-        names = os.listdir(folder)
-    except OSError:
-        return done
-    for name in names:
-        match = _TEMP.match(name)
-        if match and not _pid_alive(int(match.group("pid"))):
-            try:
-                os.unlink(os.path.join(folder, name))
-                done.append("removed %s, left by a killed save" % name)
-            except OSError:
-                pass
+    done += ["removed %s, left by a killed save" % name for name in outdir.remove_stale(folder, outdir.TEMP_FILE)]
     return done
 
 
