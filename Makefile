@@ -1,5 +1,5 @@
 # The two commands of the README: `make demo` and `make test`. Both set up and build first (idempotent).
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test bench fuzz clean
 
 setup:
 	@bash scripts/setup.sh
@@ -12,6 +12,10 @@ test: setup
 
 bench: setup
 	@bash scripts/bench.sh
+
+# 10^6 fuzzed inputs (tests/fuzz_hostile.py); the report goes to output/fuzz/report.json.
+fuzz: setup
+	@mkdir -p output/fuzz && bash -c 'source scripts/env.sh && python3 tests/fuzz_hostile.py --inputs 1000000 --seed 1 --json output/fuzz/report.json'
 
 clean:
 	rm -rf build devel install output

@@ -23,6 +23,7 @@ bool finite_probability(double p) { return std::isfinite(p) && p > 0.0 && p < 1.
 constexpr double kMaxIncrementXy = 1e6;     // [m] one odometry increment
 constexpr double kMaxIncrementTheta = 1e3;  // [rad]
 constexpr double kMaxPosition = 1e8;        // [m] |x|, |y| of the robot (the grid refuses beyond 1e9)
+constexpr double kMaxCovariance = 1e20;    // |P| entries ([m^2] at most (1e10 m)^2): far from overflow
 constexpr double kPsdTolerance = 1e-9;      // eigenvalues of P down to -this * max|P| count as rounding
 constexpr std::int64_t kMaxId = std::int64_t{1} << 62;
 
@@ -200,7 +201,9 @@ void EkfSlam::predict(const Eigen::Vector3d& u) {
   const Eigen::Matrix3d P_rr_new = J_f_x * P_rr * J_f_x.transpose() + J_f_u * Q * J_f_u.transpose();
   const int nm = n_state() - 3;
   const Eigen::MatrixXd P_rm = J_f_x * P_.topRightCorner(3, nm);
-  require(P_rr_new.allFinite() && P_rm.allFinite(), "predict: the covariance would overflow");
+  require(P_rr_new.allFinite() && P_rm.allFinite() && P_rr_new.cwiseAbs().maxCoeff() <= kMaxCovariance &&
+              (nm == 0 || P_rm.cwiseAbs().maxCoeff() <= kMaxCovariance),
+          "predict: the covariance would exceed 1e20");
   P_.topLeftCorner<3, 3>() = 0.5 * (P_rr_new + P_rr_new.transpose());
   if (nm > 0) {
     P_.topRightCorner(3, nm) = P_rm;
@@ -405,6 +408,7 @@ void EkfSlam::restore(const EkfSnapshot& s) {
   const int n = static_cast<int>((N - 3) / 2);
   require(s.covariance.rows() == N && s.covariance.cols() == N, "restore: covariance must be (3+2n, 3+2n)");
   require(s.state.allFinite() && s.covariance.allFinite(), "restore: state or covariance not finite");
+  require(N == 0 || s.covariance.cwiseAbs().maxCoeff() <= kMaxCovariance, "restore: covariance entries beyond 1e20");
   const double scale = std::max(1.0, s.covariance.cwiseAbs().maxCoeff());
   require((s.covariance - s.covariance.transpose()).cwiseAbs().maxCoeff() <= 1e-9 * scale,
           "restore: covariance is not symmetric");

@@ -51,7 +51,7 @@ bool clip_to_box(double sx, double sy, double ex, double ey, double lo_xy, doubl
 
 OccupancyGrid::OccupancyGrid(const GridConfig& config) : config_(config) {
   const auto& c = config_;
-  require(std::isfinite(c.resolution) && c.resolution > 0.0, "resolution must be > 0");
+  require(std::isfinite(c.resolution) && c.resolution >= 1e-6, "resolution must be >= 1e-6 m");
   require(std::isfinite(c.xmin) && std::isfinite(c.xmax) && c.xmax > c.xmin, "need xmin < xmax");
   require(std::isfinite(c.ymin) && std::isfinite(c.ymax) && c.ymax > c.ymin, "need ymin < ymax");
   require(std::abs(c.xmin) < kMaxAbsCoordinate && std::abs(c.xmax) < kMaxAbsCoordinate &&
@@ -148,6 +148,9 @@ IntegrateResult OccupancyGrid::integrate_scan(const Pose2& robot_pose, const flo
   require(robot_pose.allFinite(), "robot pose must be finite");
   require(std::abs(robot_pose(0)) < kMaxAbsCoordinate && std::abs(robot_pose(1)) < kMaxAbsCoordinate,
           "robot pose must lie within 1e9 m of the origin");
+  require(std::isfinite(mount.x) && std::isfinite(mount.y) && std::abs(mount.x) < kMaxAbsCoordinate &&
+              std::abs(mount.y) < kMaxAbsCoordinate,
+          "sensor mount must lie within 1e9 m of the robot");
   require(std::isfinite(geometry.range_min) && std::isfinite(geometry.range_max) &&
               geometry.range_min >= 0.0 && geometry.range_max > geometry.range_min,
           "need finite 0 <= range_min < range_max, got range_min=" + std::to_string(geometry.range_min) +
@@ -257,7 +260,8 @@ IntegrateResult OccupancyGrid::integrate_scan(const Pose2& robot_pose, const flo
     double t_max_x = dx > 0.0 ? (x + 1 - bx) * t_delta_x : dx < 0.0 ? (bx - x) * t_delta_x : inf;
     double t_max_y = dy > 0.0 ? (y + 1 - by) * t_delta_y : dy < 0.0 ? (by - y) * t_delta_y : inf;
     // A fixed number of cell steps always ends in the end cell, whatever the rounding at cell corners.
-    std::int64_t steps = std::abs(floor_cell(ex) - x) + std::abs(floor_cell(ey) - y);
+    // Bounded by the clip box whatever the rounding: never more than its perimeter's worth of cells.
+    std::int64_t steps = std::min(std::abs(floor_cell(ex) - x) + std::abs(floor_cell(ey) - y), w + h + 4);
     for (; steps > 0; --steps) {
       if (x >= 0 && y >= 0 && x < w && y < h) {
         const std::size_t idx = static_cast<std::size_t>(y * w + x);

@@ -71,8 +71,10 @@ class OccupancyGrid:
         angle_min + i * angle_increment [rad] in the sensor frame; sensor_pose (x, y, theta) in the robot frame."""
         x, y, theta = pose
         mx, my, mtheta = sensor_pose
+        with np.errstate(over="ignore"):  # beyond float32 is +-inf: a no-return
+            ranges = np.asarray(ranges, dtype=np.float32)
         grown, refused = self._impl.integrate_scan(
-            float(x), float(y), float(theta), np.asarray(ranges, dtype=np.float32), float(angle_min),
+            float(x), float(y), float(theta), ranges, float(angle_min),
             float(angle_increment), float(range_min), float(range_max), float(mx), float(my), float(mtheta),
             bool(upside_down))
         return IntegrateResult(grown, refused)
