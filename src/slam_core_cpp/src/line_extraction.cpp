@@ -51,8 +51,12 @@ std::vector<Eigen::Vector2d> scan_to_points(const float* ranges, std::size_t num
   }
   if (!(std::isfinite(g.range_min) && std::isfinite(g.range_max) && g.range_min >= 0.0 &&
         g.range_max > g.range_min)) {
-    require(false, "need finite 0 <= range_min < range_max, got range_min=" + std::to_string(g.range_min) +
-                       " range_max=" + std::to_string(g.range_max));
+    // One message per way of being wrong: the node rate-limits its warnings per message kind.
+    const std::string why = !(std::isfinite(g.range_min) && g.range_min >= 0.0) ? "range_min is not finite and >= 0"
+                            : !std::isfinite(g.range_max)                       ? "range_max is not finite"
+                                                                                : "range_min >= range_max";
+    require(false, "need finite 0 <= range_min < range_max (" + why + "), got range_min=" +
+                       std::to_string(g.range_min) + " range_max=" + std::to_string(g.range_max));
   }
   require(std::isfinite(mount.x) && std::isfinite(mount.y) && std::isfinite(mount.theta) &&
               std::abs(mount.x) <= LineExtractor::kMaxCoordinate &&
