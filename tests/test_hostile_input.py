@@ -277,7 +277,7 @@ def test_every_kind_of_bad_scan_is_reported_with_its_own_key():
     assert all(count == 5 for key, count in warn.log.counts.items() if key.startswith("rejected"))
     assert len(warn.lines) == 7
     warn.log.flush()
-    assert sum("4 similar suppressed" in line for line in warn.lines) == 7
+    assert sum(line.startswith("4 similar suppressed, the last: scan at ") for line in warn.lines) == 7
 
 
 def test_rate_limited_log_counts_what_it_suppressed():
@@ -289,6 +289,22 @@ def test_rate_limited_log_counts_what_it_suppressed():
     log("a", "problem a")
     assert lines == ["problem a", "problem a (3 similar suppressed)"]
     assert log.table() == {"a": 5} and log.total == 5
+
+
+def test_watchdog_names_where_a_slow_step_spent_its_time():
+    from ekf_rgbd_slam.watchdog import StepWatchdog
+    lines = []
+    watchdog = StepWatchdog(0.05, RateLimitedLog(lines.append))
+    step = watchdog.start(12.5, 640)
+    with step.phase("tf wait"):
+        pass
+    with step.phase("map update"):
+        time.sleep(0.1)
+    watchdog.finish(step, "grid 400 x 400 cells")
+    fast = watchdog.start(13.0, 640)
+    watchdog.finish(fast, "grid 400 x 400 cells")
+    assert len(lines) == 1 and "input at 12.500 took" in lines[0] and "over input/step_budget = 0.05 s" in lines[0]
+    assert "mostly map update" in lines[0] and "640 beams/pixels, grid 400 x 400 cells" in lines[0]
 
 
 def test_no_map_when_every_scan_was_rejected():

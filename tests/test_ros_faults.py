@@ -7,6 +7,7 @@ Faults are crafted into copies of a 30 s simulated office bag (sim time 100..130
 and a bag restart: the same bag played twice into one node (time jumps back ~15 s).
 """
 import dataclasses
+import glob
 import math
 import os
 
@@ -20,6 +21,7 @@ from geometry_msgs.msg import PoseWithCovarianceStamped  # noqa: E402
 from nav_msgs.msg import OccupancyGrid  # noqa: E402
 from nav_msgs.srv import GetMap  # noqa: E402
 
+from ekf_rgbd_slam import saveset  # noqa: E402
 from ekf_rgbd_slam.rosprocess import wait_for  # noqa: E402
 
 S = 1000000000  # [ns] per s
@@ -154,21 +156,22 @@ def test_beam_count_change_warned_once_and_mapping_goes_on(fault_run):
 @pytest.fixture(scope="module")
 def restart_run(ros, tmp_path_factory):
     bag = record_sim_bag(tmp_path_factory.mktemp("restart") / "office15.bag", "--duration", "15")
-    backups = [os.path.join(ros.home, "ekf_rgbd_slam_before_reset" + s) for s in (".pgm", ".yaml", ".ekf.npz")]
-    for path in backups:
-        if os.path.exists(path):
-            os.remove(path)
+    for path in glob.glob(os.path.join(ros.home, "ekf_rgbd_slam_before_reset_*")):
+        os.remove(path)
     run = run_node(ros, [(bag, 3.0), (bag, 3.0)], "restart")
-    run.backups = backups
+    run.backups = sorted(glob.glob(os.path.join(ros.home, "ekf_rgbd_slam_before_reset_*" + saveset.MANIFEST_SUFFIX)))
     return run
 
 
 def test_time_jump_warned_once_saved_and_mapping_restarts(restart_run):
     jumps = warnings_in(restart_run.log, "time moved backwards (scan at")
     assert len(jumps) == 1, restart_run.log
-    assert "ekf_rgbd_slam_before_reset" in jumps[0] and "not saved" not in jumps[0]
-    for path in restart_run.backups:
-        assert os.path.getsize(path) > 0
+    assert "ekf_rgbd_slam_before_reset_" in jumps[0] and "not saved" not in jumps[0]
+    assert len(restart_run.backups) == 1  # one set, its files as its manifest lists them
+    prefix = restart_run.backups[0][:-len(saveset.MANIFEST_SUFFIX)]
+    assert prefix in jumps[0] and saveset.check_set(prefix) == []
+    for suffix in (".pgm", ".yaml", ".ekf.npz"):
+        assert os.path.getsize(prefix + suffix) > 0
     stamps = stamps_of(restart_run.poses)
     back = np.flatnonzero(np.diff(stamps) < -1.0)
     assert len(back) == 1  # one restart ...

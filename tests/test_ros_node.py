@@ -7,6 +7,7 @@ simulator's ground-truth frame here, so ~pose is compared with the bag's ground 
 """
 import math
 import os
+import stat
 
 import numpy as np
 import pytest
@@ -21,7 +22,7 @@ from nav_msgs.msg import MapMetaData, OccupancyGrid  # noqa: E402
 from nav_msgs.srv import GetMap  # noqa: E402
 from std_msgs.msg import Float64, String  # noqa: E402
 
-from ekf_rgbd_slam import mapio  # noqa: E402
+from ekf_rgbd_slam import mapio, saveset  # noqa: E402
 from ekf_rgbd_slam.config import config_dir, load_config  # noqa: E402
 from ekf_rgbd_slam.rosprocess import wait_for  # noqa: E402
 
@@ -109,8 +110,8 @@ def test_dynamic_map_before_any_scan_fails_cleanly(ros):
             get_map()
         assert "no map yet" in str(err.value)
         save = rospy.ServiceProxy("/ekf_rgbd_slam/save_map", SaveMap)
-        with pytest.raises(rospy.ServiceException):
-            save(String(data=str(ros.home) + "/never_written"))
+        with pytest.raises(rospy.ServiceException, match="no map yet"):
+            save(String(data="never_written"))
         assert not os.path.exists(str(ros.home) + "/never_written.pgm")
         assert ros.node_alive()
     finally:
@@ -253,10 +254,13 @@ def test_online_and_offline_runs_agree(office_run):
 
 
 def test_save_map_writes_what_map_server_reads(ros, office_run):
-    prefix = str(office_run.folder / "saved" / "office")
-    rospy.ServiceProxy("/ekf_rgbd_slam/save_map", SaveMap)(String(data=prefix))
+    os.makedirs(os.path.join(ros.home, "saved"), exist_ok=True)
+    prefix = os.path.join(ros.home, "saved", "office")
+    rospy.ServiceProxy("/ekf_rgbd_slam/save_map", SaveMap)(String(data="saved/office"))
     for suffix in (".pgm", ".yaml", ".ekf.npz"):
         assert os.path.getsize(prefix + suffix) > 0
+        assert stat.S_IMODE(os.stat(prefix + suffix).st_mode) == 0o644  # as map_saver's, under umask 022
+    assert saveset.check_set(prefix) == []  # one set, as its manifest says
     data, width, height, resolution, origin = mapio.load_map_as_map_server(prefix + ".yaml")
     last = office_run.maps.messages[-1]
     assert (width, height) == (last.info.width, last.info.height)
@@ -267,6 +271,13 @@ def test_save_map_writes_what_map_server_reads(ros, office_run):
     # A relative prefix goes under ROS_HOME, like map_saver's working directory.
     rospy.ServiceProxy("/ekf_rgbd_slam/save_map", SaveMap)(String(data="relative_map"))
     assert os.path.isfile(os.path.join(ros.home, "relative_map.yaml"))
+    # Nothing outside it: no '..', no absolute path (without output/allow_absolute_paths), no folder made.
+    outside = str(office_run.folder / "escaped")
+    for name, why in (("../../escaped", "'..' is not allowed"), (outside, "absolute paths are refused"),
+                      ("no_such_folder/map", "does not exist")):
+        with pytest.raises(rospy.ServiceException, match=why):
+            rospy.ServiceProxy("/ekf_rgbd_slam/save_map", SaveMap)(String(data=name))
+    assert not os.path.exists(outside + ".pgm") and not os.path.exists(os.path.join(ros.home, "no_such_folder"))
     assert ros.node_alive(SLAM_NODE)
 
 

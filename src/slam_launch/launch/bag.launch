@@ -1,6 +1,6 @@
 <!-- Map a recorded bag: rosbag play with clock, /use_sim_time, the SLAM node, optional rviz.
      The node keeps running after the bag ends, so the map can still be saved:
-       rosservice call /ekf_rgbd_slam/save_map "filename: {data: '/tmp/mymap'}" -->
+       rosservice call /ekf_rgbd_slam/save_map "filename: {data: 'mymap'}" (under ~/.ros) -->
 <launch>
   <arg name="bag" doc="path of the ROS 1 bag to play"/>
   <arg name="rate" default="1.0" doc="playback rate factor"/>

@@ -80,9 +80,10 @@ def finish(rospy, recorder, out_dir, world, sensor, wall):
     from ekf_rgbd_slam import mapio
     from slam_core.grid import GridInfo
 
-    staging = tempfile.mkdtemp(prefix="demo_map_")
+    # Under the node's ROS_HOME (the demo master's): ~save_map writes nowhere else by default.
+    staging = tempfile.mkdtemp(prefix="demo_map_", dir=os.environ["ROS_HOME"])
     rospy.wait_for_service("/ekf_rgbd_slam/save_map", timeout=30)
-    rospy.ServiceProxy("/ekf_rgbd_slam/save_map", SaveMap)(String(os.path.join(staging, "map")))
+    rospy.ServiceProxy("/ekf_rgbd_slam/save_map", SaveMap)(String(os.path.join(os.path.basename(staging), "map")))
     data, width, height, resolution, origin = mapio.load_map_as_map_server(os.path.join(staging, "map.yaml"))
     occupancy = (data, GridInfo(width, height, resolution, origin[0], origin[1]))
     slam = EkfSlam.load(os.path.join(staging, "map.ekf.npz"))

@@ -35,6 +35,7 @@ class RateLimitedLog:
         self.period = period
         self._last = {}
         self._suppressed = {}  # key -> suppressed since the last message of that key
+        self._last_suppressed = {}  # key -> the latest of them
         self.counts = {}  # key -> every message of that key, reported or not
 
     def __call__(self, key, message):
@@ -43,6 +44,7 @@ class RateLimitedLog:
         last = self._last.get(key)
         if last is not None and now - last < self.period:
             self._suppressed[key] = self._suppressed.get(key, 0) + 1
+            self._last_suppressed[key] = message
             return
         skipped = self._suppressed.pop(key, 0)
         self._last[key] = now
@@ -51,7 +53,7 @@ class RateLimitedLog:
     def flush(self):
         """Report the suppressed counts not yet reported (at the end of a run)."""
         for key, skipped in sorted(self._suppressed.items()):
-            self.sink("%s: %d similar suppressed" % (key, skipped))
+            self.sink("%d similar suppressed, the last: %s" % (skipped, self._last_suppressed[key]))
         self._suppressed.clear()
 
     @property
