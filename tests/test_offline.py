@@ -74,7 +74,7 @@ def test_capped_trajectory_is_not_smoothed_and_says_so(office_bag, tmp_path, cap
     config, _ = load_config({"output": {"path_max_poses": 50}}, KINECT)
     result = offline.run_bag(office_bag, config, str(tmp_path), end=20.0, progress=False)
     assert "trajectory_smoothed.tum" not in result["files"]
-    assert result["metrics"]["warnings"] == 1
+    assert result["metrics"]["warnings"] == 1 and result["metrics"]["warnings_by_cause"] == {"smoothing_capped": 1}
     assert "capped at output/path_max_poses = 50" in capsys.readouterr().err
 
 
@@ -132,3 +132,26 @@ def test_start_end_window(office_bag, tmp_path):
     result = offline.run_bag(office_bag, config, str(tmp_path), start=10.0, end=40.0, progress=False)
     m = result["metrics"]
     assert 250 <= m["scans_processed"] <= 310  # 30 s of 10 Hz scans
+
+
+def test_a_failure_after_mapping_still_writes_the_map(office_bag, tmp_path, monkeypatch, capsys):
+    """A LinAlgError in smoothing exited 1 and wrote nothing: the whole run was lost."""
+    from ekf_rgbd_slam.pipeline import SlamPipeline
+
+    def broken(self):
+        raise np.linalg.LinAlgError("Singular matrix")
+    monkeypatch.setattr(SlamPipeline, "smoothed_trajectory", broken)
+    dead = os.fork()
+    if dead == 0:
+        os._exit(0)
+    os.waitpid(dead, 0)
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / (".staging-%d-abcd" % dead)).mkdir()  # left by a killed run
+    code, err = _main([office_bag, "--config", KINECT, "--out", str(out), "--end", "20"], capsys)
+    assert code == 1 and "smoothing: LinAlgError: Singular matrix" in err and "Traceback" not in err
+    for name in ("map.pgm", "map.yaml", "trajectory_estimate.tum", "trajectory_odometry.tum", "filter.ekf.npz"):
+        assert os.path.getsize(out / name) > 0, name
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["failed"] == ["smoothing: LinAlgError: Singular matrix"]
+    assert sorted(n for n in os.listdir(out) if n.startswith(".")) == []  # the stale staging folder is gone
