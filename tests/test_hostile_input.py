@@ -507,6 +507,16 @@ def test_kill_9_during_save_loops_leaves_consistent_sets(tmp_path):
         assert leftovers == [], leftovers
 
 
+def test_only_the_newest_backups_are_kept(tmp_path):
+    for k in range(7):
+        write_generation(str(tmp_path / ("backup_2026_%03d" % k)), k)
+    write_generation(str(tmp_path / "other"), 0)
+    saveset.keep_newest(str(tmp_path / "backup_"), 3)
+    assert sorted(os.listdir(tmp_path)) == sorted("%s%s" % (name, suffix) for name in (
+        "backup_2026_004", "backup_2026_005", "backup_2026_006", "other")
+        for suffix in (".pgm", ".yaml", ".ekf.npz", ".manifest.json"))
+
+
 def test_remove_stale_spares_running_processes(tmp_path):
     mine = tmp_path / (".x.%d.abc.tmp" % os.getpid())
     dead = subprocess.Popen(["true"])

@@ -143,9 +143,16 @@ def check_cores(config):
     from slam_core.ekf import EkfSlam
     from slam_core.grid import OccupancyGrid
     from slam_core.lines import LineExtractor
+    grid = config.grid_config(config.maxRange or 1.0)
+    cells = math.ceil((grid.xmax - grid.xmin) / grid.resolution - 1e-6) * \
+        math.ceil((grid.ymax - grid.ymin) / grid.resolution - 1e-6)
+    if cells > grid.max_cells:
+        raise typed_config.ConfigError("xmin/xmax/ymin/ymax at delta %g make %d cells, more than grid/max_cells = %d"
+                                       % (grid.resolution, cells, grid.max_cells))
+    # The grid probe gets a one-cell extent: the real one may be large (GMapping's default is 4000^2 cells).
+    probe = dataclasses.replace(grid, xmin=0.0, ymin=0.0, xmax=grid.resolution, ymax=grid.resolution)
     for namespace, build in (("ekf", lambda: EkfSlam(config.ekf)), ("extractor", lambda: LineExtractor(config.extractor)),
-                             ("depth", lambda: DepthToScan(config.depth)),
-                             ("grid", lambda: OccupancyGrid(config.grid_config(config.maxRange or 1.0)))):
+                             ("depth", lambda: DepthToScan(config.depth)), ("grid", lambda: OccupancyGrid(probe))):
         try:
             build()
         except ValueError as err:

@@ -5,7 +5,6 @@ map -> odom broadcast from its own thread every transform_publish_period, stampe
 parameter names where they apply. See README.md for every topic, service, frame and parameter.
 """
 import contextlib
-import glob
 import os
 import sys
 import threading
@@ -27,9 +26,9 @@ from visualization_msgs.msg import MarkerArray
 from ekf_rgbd_slam import conversions, mapio, saveset
 from ekf_rgbd_slam.config import load_config
 from ekf_rgbd_slam.frontend import RateLimitedLog, ScanFrontend, cause_of
-from ekf_rgbd_slam.watchdog import StepWatchdog
 from ekf_rgbd_slam.odometry_buffer import OdometryBuffer
 from ekf_rgbd_slam.typed_config import ConfigError
+from ekf_rgbd_slam.watchdog import StepWatchdog
 
 WARN_PERIOD = 5.0  # [s] at most one message per problem kind per this period
 SERVICE_LOCK_TIMEOUT = 2.0  # [s] a service waits this long for a running scan step, then fails with "busy"
@@ -191,10 +190,7 @@ class SlamNode:
         return "%s_%03d" % (stem, n)
 
     def prune_backups(self):
-        manifests = sorted(glob.glob(os.path.join(glob.escape(self.map_dir), BACKUP_STEM + "*" +
-                                                  saveset.MANIFEST_SUFFIX)))
-        for manifest in manifests[:max(0, len(manifests) - self.config.output.max_backups)]:
-            saveset.remove_set(manifest[:-len(saveset.MANIFEST_SUFFIX)])
+        saveset.keep_newest(os.path.join(self.map_dir, BACKUP_STEM), self.config.output.max_backups)
 
     # -- outputs ---------------------------------------------------------------------------------------------------
     def publish_outputs(self, stamp, result, step):

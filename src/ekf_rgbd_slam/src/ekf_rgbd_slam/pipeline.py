@@ -107,14 +107,14 @@ class SlamPipeline:
         range_max = self.config.effective_range_max(scan.range_max)
         if range_max != scan.range_max:
             scan = scan._replace(range_max=range_max)
-        if self.grid is None:
-            grid_config = self.config.grid_config(scan.range_max)
-            self.grid = OccupancyGrid(grid_config)
-            self.max_urange = grid_config.max_urange
         # Before any state change: a scan the extractor refuses (bad geometry) changes nothing.
         lines = self.extractor.extract(scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
                                        scan.range_max, sensor_pose=(mount.x, mount.y, mount.theta),
                                        upside_down=mount.upside_down)
+        if self.grid is None:
+            grid_config = self.config.grid_config(scan.range_max)
+            self.grid = OccupancyGrid(grid_config)
+            self.max_urange = grid_config.max_urange
         increment = None
         if self.last_odom is None:
             # Start the map at the first odometry pose (as GMapping does): map -> odom is identity until corrected.

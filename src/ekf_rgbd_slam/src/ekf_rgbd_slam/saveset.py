@@ -137,3 +137,10 @@ def remove_set(prefix):
         except FileNotFoundError:
             pass
     os.unlink(prefix + MANIFEST_SUFFIX)
+
+
+def keep_newest(stem, keep):
+    """Of the sets named STEM* (names that sort by age, oldest first), delete all but the newest `keep`."""
+    manifests = sorted(glob.glob(glob.escape(stem) + "*" + MANIFEST_SUFFIX))
+    for manifest in manifests[:max(0, len(manifests) - keep)]:
+        remove_set(manifest[:-len(MANIFEST_SUFFIX)])
