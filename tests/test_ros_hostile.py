@@ -23,6 +23,7 @@ from test_ros_faults import run_node, short_bag, stamps_of, warnings_in  # noqa:
 
 rospy = pytest.importorskip("rospy")
 from map_msgs.srv import SaveMap  # noqa: E402
+from nav_msgs.srv import GetMap  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
 from ekf_rgbd_slam import saveset  # noqa: E402
@@ -163,3 +164,27 @@ def test_kill_9_during_save_loop_leaves_consistent_sets(ros, short_bag):  # noqa
         assert [n for n in os.listdir(ros.home) if n.endswith(".tmp") or n.endswith(".journal")] == []
     finally:
         ros.stop(proc)
+
+
+def test_slow_steps_are_logged_with_their_phases(ros, short_bag, tmp_path):  # noqa: F811
+    """A step over input/step_budget (here 0.1 ms: every step) is one rate-limited warning naming its phases."""
+    import yaml
+    from ekf_rgbd_slam.config import config_dir
+    with open(os.path.join(config_dir(), "kinect.yaml")) as f:
+        params = yaml.safe_load(f)
+    params.setdefault("input", {})["step_budget"] = 1e-4
+    config = tmp_path / "tight_budget.yaml"
+    config.write_text(yaml.safe_dump(params))
+    proc = ros.launch("ekf_rgbd_slam", "ekf_rgbd_slam.launch", "base_frame:=base_footprint", "config:=%s" % config,
+                      name="tight_budget")
+    try:
+        ros.wait_slam_ready()
+        player = ros.play(short_bag, "-r", "2", "-u", "4", name="tight_budget_play")
+        wait_for(lambda: player.poll() is not None, 60.0, what="rosbag play")
+        assert rospy.ServiceProxy("/dynamic_map", GetMap)().map.info.width > 0
+    finally:
+        ros.stop(proc)
+    slow = warnings_in(ros.log(proc), "over input/step_budget = 0.0001 s")
+    assert 1 <= len(slow) <= 2, ros.log(proc)[-3000:]  # rate-limited: not one per scan
+    for phase in ("tf wait", "filter", "map update (EKF covariance, grid)", "640 beams/pixels", "features"):
+        assert phase in slow[0], phase

@@ -48,7 +48,7 @@ class StepWatchdog:
             return
         self.over_budget += 1
         slowest = max(step.phases, key=lambda p: p[1])[0] if step.phases else "unknown"
-        self.warn("step_budget", "input at %.3f took %.2f s, over input/step_budget = %.2f s (%d so far); mostly %s "
+        self.warn("step_budget", "input at %.3f took %.3f s, over input/step_budget = %g s (%d so far); mostly %s "
                   "(%s); %d beams/pixels, %s" % (
                       step.stamp, seconds, self.budget, self.over_budget, slowest,
                       ", ".join("%s %.3f s" % p for p in step.phases), step.size, state))
