@@ -67,7 +67,7 @@ def throughput(bag, yaml_name, base_frame, runs):
 def step_time_vs_features(bag, yaml_name, base_frame):
     """Per processed scan: (pipeline seconds, features after the step, scan stamp) over one OfflineRun."""
     from ekf_rgbd_slam import bagio
-    from ekf_rgbd_slam.frontend import RateLimitedLog
+    from ekf_rgbd_slam.ratelimit import RateLimitedLog
     from ekf_rgbd_slam.offline import OfflineRun
     config = load_node_config(yaml_name, base_frame)
     run = OfflineRun(config, RateLimitedLog(lambda message: None))

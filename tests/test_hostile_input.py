@@ -18,7 +18,7 @@ from slam_core.lines import LineExtractor, LineExtractorConfig, fit_line_tls
 
 from ekf_rgbd_slam import bagio, carmen, outdir, saveset
 from ekf_rgbd_slam.config import SlamConfig, load_config
-from ekf_rgbd_slam.frontend import RateLimitedLog, cause_of
+from ekf_rgbd_slam.ratelimit import RateLimitedLog, cause_of
 from ekf_rgbd_slam.pipeline import ScanInput, SlamPipeline
 from ekf_rgbd_slam.typed_config import ConfigError
 
@@ -127,6 +127,22 @@ def test_predict_refuses_leaving_the_mappable_world():
     with pytest.raises(ValueError, match="beyond 1e8 m"):
         slam.predict((1e6, 1e6, 0.0))
     assert_unchanged(slam, before)
+
+
+def test_pipeline_keeps_the_motion_of_a_scan_whose_lines_the_filter_refuses():
+    warn = Collect()
+    pipeline = SlamPipeline(SlamConfig(), notice=warn)
+    pipeline.process_scan(wall_scan(0.0), (0.0, 0.0, 0.0))
+    hopeless = pipeline.extractor.extract  # lines whose covariance is far beyond what the filter takes
+
+    def extract(*args, **kwargs):
+        lines = hopeless(*args, **kwargs)
+        return LineSet(lines.rho, lines.alpha, lines.covariance * 1e300, *lines[3:])
+    pipeline.extractor.extract = extract
+    result = pipeline.process_scan(wall_scan(0.1), (0.5, 0.0, 0.0))
+    assert result.status == "processed" and len(result.lines) == 0
+    assert pipeline.pose[0] == pytest.approx(0.5) and pipeline.slam.num_tentative >= 1
+    assert len(warn.lines) == 1 and "lines are not used" in warn.lines[0] and "beyond var" in warn.lines[0]
 
 
 @pytest.mark.parametrize("var", [1e300, 1e7])

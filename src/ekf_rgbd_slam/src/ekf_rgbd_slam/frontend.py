@@ -4,7 +4,6 @@ Both the rospy node and the offline bag runner hand this class the same genpy me
 the bag's raw bytes with the ROS message classes) and a tf2 BufferCore (tf2_ros.Buffer online, a plain
 tf2.BufferCore filled from the bag offline), so on the same bag they compute the same trajectory.
 """
-import re
 import time
 
 import numpy as np
@@ -13,56 +12,9 @@ from slam_core.depth import DepthToScan
 
 from ekf_rgbd_slam import conversions
 from ekf_rgbd_slam.pipeline import ScanInput, SensorMount, SlamPipeline
+from ekf_rgbd_slam.ratelimit import cause_of
 
 TF_ERRORS = (tf2.LookupException, tf2.ConnectivityException, tf2.ExtrapolationException, tf2.InvalidArgumentException)
-
-
-_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?|\b(nan|inf)\b")
-
-
-def cause_of(text):
-    """The kind of a message: its text with the numbers taken out, so that every value of one problem shares a
-    rate-limit key and different problems do not."""
-    return _NUMBER.sub("#", str(text))
-
-
-class RateLimitedLog:
-    """One message per cause (`key`) per `period` seconds (wall clock); counts every message per cause, and the
-    next message of a cause says how many were suppressed since its last one."""
-
-    def __init__(self, sink, period=5.0):
-        self.sink = sink
-        self.period = period
-        self._last = {}
-        self._suppressed = {}  # key -> suppressed since the last message of that key
-        self._last_suppressed = {}  # key -> the latest of them
-        self.counts = {}  # key -> every message of that key, reported or not
-
-    def __call__(self, key, message):
-        self.counts[key] = self.counts.get(key, 0) + 1
-        now = time.monotonic()
-        last = self._last.get(key)
-        if last is not None and now - last < self.period:
-            self._suppressed[key] = self._suppressed.get(key, 0) + 1
-            self._last_suppressed[key] = message
-            return
-        skipped = self._suppressed.pop(key, 0)
-        self._last[key] = now
-        self.sink(message + (" (%d similar suppressed)" % skipped if skipped else ""))
-
-    def flush(self):
-        """Report the suppressed counts not yet reported (at the end of a run)."""
-        for key, skipped in sorted(self._suppressed.items()):
-            self.sink("%d similar suppressed, the last: %s" % (skipped, self._last_suppressed[key]))
-        self._suppressed.clear()
-
-    @property
-    def total(self):
-        return sum(self.counts.values())
-
-    def table(self):
-        """{cause: count} of every message, for metrics.json."""
-        return dict(sorted(self.counts.items()))
 
 
 class ScanFrontend:

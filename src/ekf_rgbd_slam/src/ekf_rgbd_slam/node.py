@@ -25,7 +25,8 @@ from visualization_msgs.msg import MarkerArray
 
 from ekf_rgbd_slam import conversions, mapio, saveset
 from ekf_rgbd_slam.config import load_config
-from ekf_rgbd_slam.frontend import RateLimitedLog, ScanFrontend, cause_of
+from ekf_rgbd_slam.frontend import ScanFrontend
+from ekf_rgbd_slam.ratelimit import RateLimitedLog, cause_of
 from ekf_rgbd_slam.odometry_buffer import OdometryBuffer
 from ekf_rgbd_slam.typed_config import ConfigError
 from ekf_rgbd_slam.watchdog import StepWatchdog

@@ -23,7 +23,8 @@ from sensor_msgs.msg import LaserScan
 from ekf_rgbd_slam import bagio, outdir, outputs
 from ekf_rgbd_slam.conversions import time_from_ns
 from ekf_rgbd_slam.config import load_config
-from ekf_rgbd_slam.frontend import RateLimitedLog, ScanFrontend
+from ekf_rgbd_slam.frontend import ScanFrontend
+from ekf_rgbd_slam.ratelimit import RateLimitedLog
 from ekf_rgbd_slam.odometry_buffer import OdometryBuffer
 from ekf_rgbd_slam.trajectory import TumFormatError, read_tum
 from ekf_rgbd_slam.typed_config import ConfigError

@@ -14,8 +14,9 @@ import numpy as np
 from slam_core.ekf import EkfSlam, ViewCone
 from slam_core.geometry import between, compose, inverse
 from slam_core.grid import OccupancyGrid
-from slam_core.lines import LineExtractor
+from slam_core.lines import LineExtractor, LineSet
 
+from ekf_rgbd_slam.ratelimit import cause_of
 from ekf_rgbd_slam.smoothing import MatchLog, smooth_trajectory
 
 
@@ -28,6 +29,8 @@ class SensorMount(collections.namedtuple("SensorMount", "x y theta upside_down")
 
 
 IDENTITY_MOUNT = SensorMount(0.0, 0.0, 0.0, False)
+NO_LINES = LineSet(np.zeros(0), np.zeros(0), np.zeros((0, 2, 2)), np.zeros((0, 2, 2)), np.zeros(0, dtype=int),
+                   np.zeros(0), np.zeros((0, 2), dtype=int))
 
 
 class StepResult(collections.namedtuple("StepResult", "status pose lines observation grid_updated seconds")):
@@ -132,7 +135,17 @@ class SlamPipeline:
         self.last_odom = odom_pose
         self.last_stamp = scan.stamp
 
-        self.slam.observe_begin(lines, view=self._view_cone(scan, mount))
+        try:
+            self.slam.observe_begin(lines, view=self._view_cone(scan, mount))
+        except ValueError as err:
+            if not str(err).startswith("observe: line "):
+                raise
+            # The motion is good, the lines are not (e.g. a covariance the filter cannot hold): keep the one, drop
+            # the others; no view either, or every visible feature would count as missed.
+            self.notice("lines_refused: " + cause_of(err), "scan at %.3f: its %d lines are not used: %s" % (
+                scan.stamp, len(lines), err))
+            lines = NO_LINES
+            self.slam.observe_begin(lines)
         # The trajectory holds what the node publishes: the pose after this scan's matches. A merge in finish_step
         # moves the pose a little more; the next scan's pose carries that.
         pose = self.pose
