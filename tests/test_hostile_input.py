@@ -137,12 +137,12 @@ def test_pipeline_keeps_the_motion_of_a_scan_whose_lines_the_filter_refuses():
 
     def extract(*args, **kwargs):
         lines = hopeless(*args, **kwargs)
-        return LineSet(lines.rho, lines.alpha, lines.covariance * 1e300, *lines[3:])
+        return LineSet(lines.rho, lines.alpha, lines.covariance * 1e12, *lines[3:])
     pipeline.extractor.extract = extract
     result = pipeline.process_scan(wall_scan(0.1), (0.5, 0.0, 0.0))
     assert result.status == "processed" and len(result.lines) == 0
     assert pipeline.pose[0] == pytest.approx(0.5) and pipeline.slam.num_tentative >= 1
-    assert len(warn.lines) == 1 and "lines are not used" in warn.lines[0] and "beyond var" in warn.lines[0]
+    assert len(warn.lines) == 1 and "lines are not used: observe: line 0: measurement covariance R beyond var" in warn.lines[0]
 
 
 @pytest.mark.parametrize("var", [1e300, 1e7])
