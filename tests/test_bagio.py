@@ -112,10 +112,13 @@ def test_no_scan_topic_lists_topics(tmp_path):
         bagio.open_bag(str(p), scan_topic="chatter")
 
 
-def test_real_bag_with_bad_index_then_rewritten(shared_data, tmp_path):
+def test_real_bag_with_bad_index_then_rewritten(shared_data, tmp_path, monkeypatch):
     real = shared_data / "bags" / "laser_scan_matcher_demo.bag"
+    # Without ROS's rosbag module to fall back on: an error naming the file, the cause and the fix.
+    monkeypatch.setattr(bagio._RosbagApiReader, "open", classmethod(lambda cls, path: None))
     with pytest.raises(bagio.BagIndexError) as e:
         bagio.open_bag(str(real))
+    monkeypatch.undo()
     msg = str(e.value)
     assert msg.startswith(str(real)) and "index size mismatch" in msg and "rosbag filter" in msg
     if shutil.which("rosbag") is None:
