@@ -20,9 +20,9 @@ TF_ERRORS = (tf2.LookupException, tf2.ConnectivityException, tf2.ExtrapolationEx
 class ScanFrontend:
     """Look up odometry and the sensor mount for each LaserScan, check it, and run the pipeline."""
 
-    def __init__(self, config, tf_core, warn, odometry_buffer=None, on_time_jump=None, record_matches=False):
+    def __init__(self, config, tf_core, warn, odometry_buffer=None, on_time_jump=None):
         self.config = config
-        self.pipeline = SlamPipeline(config, record_matches=record_matches, notice=warn)
+        self.pipeline = SlamPipeline(config, notice=warn)
         self.depth = DepthToScan(config.depth) if config.input.source == "depth" else None
         self.tf = tf_core
         self.warn = warn

@@ -51,12 +51,11 @@ def scan_msg(ev):
 class OfflineRun:
     """Feed bag events to a ScanFrontend in the node's order; collect ground truth."""
 
-    def __init__(self, config, warn, smooth=True):
+    def __init__(self, config, warn):
         self.config = config
         self.tf = tf2.BufferCore(rospy.Duration(120.0))
         self.odometry_buffer = OdometryBuffer() if config.input.odometry == "topic" else None
-        self.frontend = ScanFrontend(config, self.tf, warn, self.odometry_buffer, on_time_jump=self._time_jump,
-                                     record_matches=smooth)
+        self.frontend = ScanFrontend(config, self.tf, warn, self.odometry_buffer, on_time_jump=self._time_jump)
         self.pending = collections.deque()
         self.latest_odometry = None
         self.latest_bag_time = None
@@ -98,7 +97,7 @@ class OfflineRun:
 
 
 def run_bag(bag_path, config, out_dir, scan_topic="scan", odom_topic=None, start=None, end=None,
-            ground_truth_topic=None, ground_truth_tum=None, progress=True, title=None, smooth=True):
+            ground_truth_topic=None, ground_truth_tum=None, progress=True, title=None):
     """Map a bag; write the result folder (see outputs.py). Raises bagio.BagError for unreadable bags."""
     from tqdm import tqdm
 
@@ -113,7 +112,7 @@ def run_bag(bag_path, config, out_dir, scan_topic="scan", odom_topic=None, start
     # Read first: a bad file must fail before the mapping, not after.
     ground_truth = read_tum(ground_truth_tum) if ground_truth_tum else None
     limited = RateLimitedLog(warn)
-    run = OfflineRun(config, limited, smooth=smooth)
+    run = OfflineRun(config, limited)
     wall0 = time.perf_counter()
     failed = []  # what failed during or after mapping: reported, and what was mapped is written all the same
     with bagio.open_bag(bag_path, scan_topic=scan_topic, odom_topic=odom_topic, ground_truth_topic=ground_truth_topic,
@@ -145,24 +144,21 @@ def run_bag(bag_path, config, out_dir, scan_topic="scan", odom_topic=None, start
             bag_path, scan_topic, limited.total, "; " + "; ".join(failed) if failed else "",
             warnings[0] if warnings else "none"))
     mapped = time.perf_counter()
-    smoothed = None
-    if smooth:
-        try:
-            smoothed = pipeline.smoothed_trajectory()
-        except Exception as err:  # noqa: B902 (the map must be written whatever went wrong after mapping)
-            failed.append("smoothing: %s: %s" % (type(err).__name__, err))
-    if smooth and smoothed is None and not failed:
-        limited("smoothing_capped", "no smoothed trajectory: the trajectory was capped at output/path_max_poses = %d poses of %d scans "
-             "(raise it to smooth the whole run)" % (config.output.path_max_poses, pipeline.processed_count))
+    optimized = None
+    try:
+        pipeline.finalize()
+        optimized = pipeline.optimized_trajectory()
+    except Exception as err:  # noqa: B902 (the map must be written whatever went wrong after mapping)
+        failed.append("final optimization: %s: %s" % (type(err).__name__, err))
     done = time.perf_counter()
-    wall = done - wall0  # the real-time factor counts the smoothing too
+    wall = done - wall0  # the real-time factor counts the final optimization too
     if ground_truth is None and run.ground_truth:
         ground_truth = outputs.trajectory_of(run.ground_truth)
     metrics = {"bag": os.path.abspath(bag_path), "bag_duration_s": duration, "wall_time_s": wall,
                "real_time_factor": duration / wall if wall > 0 else float("inf"), "time_resets": run.resets,
-               "warnings": limited.total, "warnings_by_cause": limited.table(), "smoothing_s": done - mapped,
+               "warnings": limited.total, "warnings_by_cause": limited.table(), "final_optimization_s": done - mapped,
                "failed": failed}
-    return outputs.write_run(out_dir, pipeline, metrics, ground_truth, title or os.path.basename(bag_path), smoothed)
+    return outputs.write_run(out_dir, pipeline, metrics, ground_truth, title or os.path.basename(bag_path), optimized)
 
 
 def main(argv=None):
@@ -181,8 +177,6 @@ def main(argv=None):
     gt = parser.add_mutually_exclusive_group()
     gt.add_argument("--ground-truth-topic", default=None)
     gt.add_argument("--ground-truth-tum", default=None)
-    parser.add_argument("--no-smooth", action="store_true",
-                        help="do not write trajectory_smoothed.tum (the trajectory re-estimated against the final map)")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
 
@@ -201,8 +195,7 @@ def main(argv=None):
         print("removed %s, left in %s by a killed run" % (name, args.out), file=sys.stderr)
     try:
         result = run_bag(args.bag, config, args.out, args.scan_topic, args.odom_topic, args.start, args.end,
-                         args.ground_truth_topic, args.ground_truth_tum, progress=not args.no_progress,
-                         smooth=not args.no_smooth)
+                         args.ground_truth_topic, args.ground_truth_tum, progress=not args.no_progress)
     except (bagio.BagError, TumFormatError, OSError) as err:
         print("error: %s" % err, file=sys.stderr)
         return 2
@@ -243,8 +236,8 @@ def print_summary(result):
     if "ate_rmse_estimate" in m:
         print("ATE RMSE: estimate %.3f m, odometry %.3f m (ratio %.2f) over %.1f m of ground truth" % (
             m["ate_rmse_estimate"], m["ate_rmse_odometry"], m["ate_ratio"], m["ground_truth_length"]))
-    if "ate_rmse_smoothed" in m:
-        print("ATE RMSE: smoothed %.3f m" % m["ate_rmse_smoothed"])
+    if "ate_rmse_optimized" in m:
+        print("ATE RMSE: optimized %.3f m" % m["ate_rmse_optimized"])
 
 
 if __name__ == "__main__":
