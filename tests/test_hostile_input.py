@@ -267,7 +267,8 @@ def test_huge_odometry_jump_is_one_named_warning_and_mapping_goes_on():
 
 def test_growth_refusal_is_warned_naming_max_cells():
     warn = Collect()
-    config = load_config({"grid": {"max_cells": 400 * 400 + 1}, "temporalUpdate": 0.0})[0]  # every scan
+    config = load_config({"grid": {"max_cells": 400 * 400 + 1}, "temporalUpdate": 0.0,  # every scan
+                          "backend": {"enabled": False}})[0]  # (with it, only keyframes)
     pipeline = SlamPipeline(config, notice=warn)
     run(pipeline, [(wall_scan(0.1 * k), (0.0 if k < 3 else 1e4, 0.0, 0.0)) for k in range(8)], warn)
     refused = [line for line in warn.lines if "grid/max_cells = 160001" in line]
