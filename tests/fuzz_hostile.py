@@ -1,8 +1,9 @@
 """Seeded property-based fuzzer (hypothesis) of the core's Python API and of the CARMEN and bag readers.
 
 Families: ekf (predict / observe / set_snapshot / save+load on one evolving filter), grid (integrate_scan under
-random configs), lines (extract, fit_line_tls), carmen (parse_line on mutated real records), bag (open_bag and
-messages() on byte-mutated bags). Each family runs in its own subprocess, so a crash (a signal) is counted, not
+random configs), lines (extract, fit_line_tls), pipeline (SlamPipeline.process_scan, keyframe back end on, with
+hostile scans and odometry), carmen (parse_line on mutated real records), bag (open_bag and messages() on
+byte-mutated bags). Each family runs in its own subprocess, so a crash (a signal) is counted, not
 fatal; the parent kills a child whose heartbeat stops (a hang) and goes on with a fresh seed.
 
 Counted per family: inputs tried, accepted, refused (the documented exception: ValueError, or BagError for bags),
@@ -27,8 +28,8 @@ import traceback
 PER_INPUT_LIMIT = 2.0  # [s] an input slower than this is a hang (the issue's target)
 SILENCE_LIMIT = 20.0  # [s] a child silent this long is killed (a true hang)
 BATCH = 2000  # hypothesis examples per @given run (bounds its per-run memory)
-FAMILIES = ("ekf", "grid", "lines", "carmen", "bag")
-SHARE = {"ekf": 0.4, "grid": 0.2, "lines": 0.2, "carmen": 0.15, "bag": 0.05}  # of --inputs
+FAMILIES = ("ekf", "grid", "lines", "pipeline", "carmen", "bag")
+SHARE = {"ekf": 0.35, "grid": 0.15, "lines": 0.15, "pipeline": 0.15, "carmen": 0.15, "bag": 0.05}  # of --inputs
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
@@ -355,6 +356,61 @@ def fuzz_lines(tally, examples, seed):
                                                          sigma)), describe)
 
     _hypothesis_run(action, body, examples, seed)
+
+
+# -- pipeline --
+
+def fuzz_pipeline(tally, examples, seed):
+    from hypothesis import strategies as st
+    from ekf_rgbd_slam.config import load_config
+    from ekf_rgbd_slam.pipeline import ScanInput, SensorMount, SlamPipeline
+
+    config = load_config({"grid": {"max_cells": 1 << 20}})[0]
+    state = {"pipeline": SlamPipeline(config), "stamp": 0.0, "odom": np.zeros(3), "calls": 0}
+    bearings = -1.57 + 0.0087 * np.arange(361)
+    with np.errstate(divide="ignore"):
+        room = np.minimum(np.abs(3.0 / np.cos(bearings)), np.abs(2.0 / np.sin(bearings))).astype(np.float32)
+    step = _hostile(st, [st.tuples(st.floats(-0.2, 0.2), st.floats(-0.05, 0.05), st.floats(-0.2, 0.2)),
+                         st.floats(0.0, 0.2), st.just(-1.57), st.just(0.0087), st.just(0.05), st.just(30.0),
+                         st.tuples(st.just(0.0), st.just(0.0), st.just(0.0))])
+    edit = st.tuples(st.integers(0, 360), st.integers(1, 40), st.one_of(st.sampled_from(EXTREME), st.floats()))
+    scan = st.tuples(step, st.lists(edit, max_size=3), st.sampled_from(["same", "long", "short", "empty"]))
+
+    def body(value):
+        (move, dt, angle_min, inc, rmin, rmax, mount), edits, beams = value
+        ranges = {"same": room, "long": np.tile(room, 30), "short": room[:3], "empty": room[:0]}[beams].copy()
+        for start, n, v in edits:
+            if ranges.size:
+                with np.errstate(over="ignore"):
+                    ranges[start % ranges.size:start % ranges.size + n] = np.float32(v)
+        with np.errstate(invalid="ignore", over="ignore"):
+            odom = state["odom"] + np.asarray(move, dtype=float)
+        if np.all(np.isfinite(odom)) and np.all(np.abs(odom[:2]) < 1e6):  # a hostile one is tried once, not kept
+            state["odom"] = odom
+        state["stamp"] += dt if math.isfinite(dt) and 0.0 <= dt < 1e3 else 0.1
+        pipeline = state["pipeline"]
+        scan_input = ScanInput(state["stamp"], ranges, angle_min, inc, rmin, rmax)
+
+        def call():
+            pipeline.process_scan(scan_input, odom, SensorMount(*mount, False))
+            out = psd_problems("P", pipeline.slam.covariance)
+            try:
+                type(pipeline.slam)(pipeline.slam.config).set_snapshot(pipeline.slam.get_snapshot())
+            except ValueError as err:
+                out.append("filter not loadable: %s" % err)
+            occupancy = pipeline.occupancy()
+            if occupancy is not None and occupancy[1].width * occupancy[1].height > 1 << 20:
+                out.append("grid beyond max_cells")
+            if not np.all(np.isfinite(pipeline.map_to_odom)):
+                out.append("map -> odom not finite")
+            return out
+        tally.run(call, lambda: repr(value)[:1000])
+        state["calls"] += 1
+        if state["calls"] % 300 == 0:
+            state["pipeline"] = SlamPipeline(config)
+            state["stamp"], state["odom"] = 0.0, np.zeros(3)
+
+    _hypothesis_run(scan, body, examples, seed)
 
 
 # -- carmen --
