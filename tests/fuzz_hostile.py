@@ -25,6 +25,8 @@ import tempfile
 import time
 import traceback
 
+import numpy as np
+
 PER_INPUT_LIMIT = 2.0  # [s] an input slower than this is a hang (the target)
 SILENCE_LIMIT = 20.0  # [s] a child silent this long is killed (a true hang)
 BATCH = 2000  # hypothesis examples per @given run (bounds its per-run memory)
@@ -622,8 +624,6 @@ def main(argv=None):
     bad = sum(report["total"][k] for k in keys[1:])
     return 1 if bad else 0
 
-
-import numpy as np  # noqa: E402 (after the docstring's constants; the parent needs none of the cores)
 
 if __name__ == "__main__":
     sys.exit(main())
