@@ -276,6 +276,20 @@ def test_growth_refusal_is_warned_naming_max_cells():
     assert warn.log.counts["grid_growth_refused"] == 8
 
 
+def test_a_full_map_is_warned_naming_max_features():
+    warn = Collect()
+    config = load_config({"ekf": {"max_features": 1, "min_observations": 1}})[0]
+    pipeline = SlamPipeline(config, notice=warn)
+    bearings = FAN[0] + FAN[1] * np.arange(181)
+    with np.errstate(divide="ignore"):
+        room = np.minimum(np.abs(3.0 / np.cos(bearings)), np.abs(2.0 / np.sin(bearings))).astype(np.float32)
+    for k in range(5):
+        pipeline.process_scan(ScanInput(0.1 * k, room, FAN[0], FAN[1], 0.1, 30.0), (0.0, 0.0, 0.0))
+    assert pipeline.slam.num_features == 1 and pipeline.lines_refused_max_features >= 2
+    full = [line for line in warn.lines if "ekf/max_features = 1" in line]
+    assert len(full) == 1 and warn.log.counts["ekf_max_features"] >= 1
+
+
 def test_every_kind_of_bad_scan_is_reported_with_its_own_key():
     """35 bad scans of 7 kinds gave 5 warnings; range_min > range_max, NaN angle_min, 10 000 beams never showed."""
     kinds = {"range_min > range_max": dict(range_min=5.0, range_max=1.0), "nan angle_min": dict(angle_min=math.nan),
