@@ -409,6 +409,13 @@ def fuzz_pipeline(tally, examples, seed):
         tally.run(call, lambda: repr(value)[:1000])
         state["calls"] += 1
         if state["calls"] % 300 == 0:
+            def finalize():  # the end of an offline run: global bundle adjustment and the grid re-rendered
+                pipeline.finalize()
+                trajectory = pipeline.optimized_trajectory()
+                if trajectory and not np.all(np.isfinite(np.asarray(trajectory, dtype=float))):
+                    return ["optimized trajectory not finite"]
+                return psd_problems("P after finalize", pipeline.slam.covariance)
+            tally.run(finalize, lambda: "finalize after %d scans" % state["calls"])
             state["pipeline"] = SlamPipeline(config)
             state["stamp"], state["odom"] = 0.0, np.zeros(3)
 
