@@ -451,12 +451,18 @@ def time_references(path, topic):
         raise BagNotFoundError("%s: no such bag file" % path)
     _check_header(path)
     store = ros1_typestore()
-    with Reader(path) as r:
-        conns = [c for c in r.connections if c.topic in (topic, "/" + topic.lstrip("/"))]
-        if not conns:
-            raise BagTopicError("%s: no topic %r; the bag has: %s" % (path, topic, ", ".join(sorted(r.topics))))
-        out = {}
-        for conn, _, raw in r.messages(connections=conns):
-            msg = store.deserialize_ros1(raw, conn.msgtype)
-            out[_ns(msg.header.stamp)] = _ns(msg.time_ref)
+    try:
+        with Reader(path) as r:
+            conns = [c for c in r.connections if c.topic in (topic, "/" + topic.lstrip("/"))]
+            if not conns:
+                raise BagTopicError("%s: no topic %r; the bag has: %s" % (path, topic, ", ".join(sorted(r.topics))))
+            out = {}
+            for conn, _, raw in r.messages(connections=conns):
+                msg = store.deserialize_ros1(raw, conn.msgtype)
+                out[_ns(msg.header.stamp)] = _ns(msg.time_ref)
+    except BagError:
+        raise
+    except Exception as e:  # noqa: B902 (rosbags raises many kinds on a damaged file)
+        raise BagReadError("%s: topic %s cannot be read (%s: %s); %s" % (path, topic, type(e).__name__, e,
+                                                                         _REWRITE_HINT)) from None
     return out
