@@ -78,7 +78,8 @@ def test_sensor_outside_a_full_grid_still_frees_what_its_beams_cross():
     assert free_cells(grid) > 4000 and np.sum(grid.to_ros_data() == 100) == 0
 
 
-@pytest.mark.parametrize("kwargs", [dict(resolution=1e-300), dict(grow_margin=1e300), dict(max_urange=math.inf)])
+@pytest.mark.parametrize("kwargs", [dict(resolution=1e-300), dict(resolution=1.7976931348623157e308),
+                                    dict(grow_margin=1e300), dict(max_urange=math.inf)])
 def test_grid_config_extremes_are_named_errors(kwargs):
     with pytest.raises(ValueError, match=list(kwargs)[0]):
         OccupancyGrid(GridConfig(**kwargs))

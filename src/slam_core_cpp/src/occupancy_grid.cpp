@@ -51,7 +51,9 @@ bool clip_to_box(double sx, double sy, double ex, double ey, double lo_xy, doubl
 
 OccupancyGrid::OccupancyGrid(const GridConfig& config) : config_(config) {
   const auto& c = config_;
-  require(std::isfinite(c.resolution) && c.resolution >= 1e-6, "resolution must be >= 1e-6 m");
+  // Bounds that keep cell indices and the origin finite (a 1.8e308 m cell made the origin inf when growing).
+  require(std::isfinite(c.resolution) && c.resolution >= 1e-6 && c.resolution <= 1e3,
+          "resolution must be in [1e-6, 1e3] m");
   require(std::isfinite(c.xmin) && std::isfinite(c.xmax) && c.xmax > c.xmin, "need xmin < xmax");
   require(std::isfinite(c.ymin) && std::isfinite(c.ymax) && c.ymax > c.ymin, "need ymin < ymax");
   require(std::abs(c.xmin) < kMaxAbsCoordinate && std::abs(c.xmax) < kMaxAbsCoordinate &&
@@ -259,8 +261,8 @@ IntegrateResult OccupancyGrid::integrate_scan(const Pose2& robot_pose, const flo
     const double t_delta_y = dy != 0.0 ? 1.0 / std::abs(dy) : inf;
     double t_max_x = dx > 0.0 ? (x + 1 - bx) * t_delta_x : dx < 0.0 ? (bx - x) * t_delta_x : inf;
     double t_max_y = dy > 0.0 ? (y + 1 - by) * t_delta_y : dy < 0.0 ? (by - y) * t_delta_y : inf;
-    // A fixed number of cell steps always ends in the end cell, whatever the rounding at cell corners.
-    // Bounded by the clip box whatever the rounding: never more than its perimeter's worth of cells.
+    // A fixed number of cell steps always ends in the end cell, whatever the rounding at cell corners; never more
+    // than the clip box's perimeter.
     std::int64_t steps = std::min(std::abs(floor_cell(ex) - x) + std::abs(floor_cell(ey) - y), w + h + 4);
     for (; steps > 0; --steps) {
       if (x >= 0 && y >= 0 && x < w && y < h) {
