@@ -224,7 +224,8 @@ class Bag:
         self.reader_name = "rosbags"
         try:
             self._reader.open()
-        except (ReaderError, AssertionError, struct.error) as e:
+        except (ReaderError, AssertionError, struct.error, ValueError, KeyError, IndexError) as e:
+            # ValueError covers UnicodeDecodeError: a damaged connection header (found by the fuzz suite).
             what = str(e) or "index size mismatch"
             if "Could not read" in what:  # rosbags' words for a short read: the file ends early
                 raise BagTruncatedError("%s: truncated: the file ends inside its index (%d bytes; %s); the end of "
