@@ -89,7 +89,7 @@ def _main(args, capsys):
 
 def test_missing_bag(tmp_path, capsys):
     code, err = _main([str(tmp_path / "nope.bag"), "--out", str(tmp_path / "o")], capsys)
-    assert code == 1 and "nope.bag" in err and "no such" in err
+    assert code == 2 and "nope.bag" in err and "no such" in err
     assert not (tmp_path / "o").exists()
 
 
@@ -98,7 +98,7 @@ def test_truncated_bag(office_bag, tmp_path, capsys):
     raw = open(office_bag, "rb").read()
     cut.write_bytes(raw[: len(raw) // 3])
     code, err = _main([str(cut), "--out", str(tmp_path / "o")], capsys)
-    assert code == 1 and "cut.bag" in err and "truncated" in err
+    assert code == 2 and "cut.bag" in err and "truncated" in err
     assert not (tmp_path / "o").exists()
 
 
@@ -107,20 +107,22 @@ def test_unsupported_version(office_bag, tmp_path, capsys):
     raw = open(office_bag, "rb").read()
     old.write_bytes(raw.replace(b"#ROSBAG V2.0", b"#ROSBAG V1.2", 1))
     code, err = _main([str(old), "--out", str(tmp_path / "o")], capsys)
-    assert code == 1 and "old.bag" in err and "1.2" in err
+    assert code == 2 and "old.bag" in err and "1.2" in err
     assert not (tmp_path / "o").exists()
 
 
 def test_no_scan_topic(office_bag, tmp_path, capsys):
     code, err = _main([office_bag, "--scan-topic", "/front_laser", "--out", str(tmp_path / "o")], capsys)
-    assert code == 1 and "/front_laser" in err and "/scan" in err  # names the missing topic and those there
+    assert code == 2 and "/front_laser" in err and "/scan" in err  # names the missing topic and those there
     assert not (tmp_path / "o").exists()
 
 
 def test_real_bag_with_bad_index(shared_data, tmp_path, capsys):
+    # rosbags refuses its index, ROS's rosbag reads it: its 360 scans are read, and refused for want of odometry
     code, err = _main([str(shared_data / "bags" / "laser_scan_matcher_demo.bag"), "--out", str(tmp_path / "o")],
                       capsys)
-    assert code == 1 and "laser_scan_matcher_demo.bag" in err and "index" in err
+    assert code == 2 and "laser_scan_matcher_demo.bag" in err and "no scan on scan could be processed" in err
+    assert "360 warnings" in err and "odom" in err
     assert not (tmp_path / "o").exists()
 
 
@@ -134,3 +136,28 @@ def test_start_end_window(office_bag, tmp_path):
     result = offline.run_bag(office_bag, config, str(tmp_path), start=10.0, end=40.0, progress=False)
     m = result["metrics"]
     assert 250 <= m["scans_processed"] <= 310  # 30 s of 10 Hz scans
+
+
+def test_a_failure_after_mapping_still_writes_the_map(office_bag, tmp_path, monkeypatch, capsys):
+    """A LinAlgError after mapping (then in smoothing, now the final bundle adjustment) exited 1 and wrote nothing:
+    the whole run was lost."""
+    from ekf_rgbd_slam.pipeline import SlamPipeline
+
+    def broken(self):
+        raise np.linalg.LinAlgError("Singular matrix")
+    monkeypatch.setattr(SlamPipeline, "finalize", broken)
+    dead = os.fork()
+    if dead == 0:
+        os._exit(0)
+    os.waitpid(dead, 0)
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / (".staging-%d-abcd" % dead)).mkdir()  # left by a killed run
+    code, err = _main([office_bag, "--config", KINECT, "--out", str(out), "--end", "20"], capsys)
+    assert code == 1 and "final optimization: LinAlgError: Singular matrix" in err and "Traceback" not in err
+    for name in ("map.pgm", "map.yaml", "trajectory_estimate.tum", "trajectory_odometry.tum", "filter.ekf.npz"):
+        assert os.path.getsize(out / name) > 0, name
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["failed"] == ["final optimization: LinAlgError: Singular matrix"]
+    assert "trajectory_optimized.tum" not in os.listdir(out)
+    assert sorted(n for n in os.listdir(out) if n.startswith(".")) == []  # the stale staging folder is gone

@@ -16,6 +16,10 @@ namespace slam_core {
 
 namespace {
 
+constexpr double kMaxLineCoordinate = 1e6;  // [m] rho and endpoints of an observed line (robot frame)
+constexpr double kMaxVarRho = 1e6;          // [m^2] R of an observed line
+constexpr double kMaxVarAlpha = 10.0;       // [rad^2] (a uniform alpha has pi^2 / 3)
+
 Eigen::Vector2d to_map(const Pose2& pose, const Eigen::Vector2d& p) {
   const double c = std::cos(pose(2)), s = std::sin(pose(2));
   return Eigen::Vector2d(pose(0) + c * p(0) - s * p(1), pose(1) + s * p(0) + c * p(1));
@@ -50,6 +54,7 @@ double gap_along(const Eigen::Vector2d& m, const Eigen::Vector2d& a0, const Eige
 void effective_measurement(const EkfConfig& config, const LineSegment& line, const std::string& where,
                            Eigen::Vector2d* z_out, Eigen::Matrix2d* R_out) {
   if (!std::isfinite(line.rho) || !std::isfinite(line.alpha)) throw std::invalid_argument(where + "rho/alpha not finite");
+  if (std::abs(line.rho) > kMaxLineCoordinate) throw std::invalid_argument(where + "rho beyond 1e6 m");
   Eigen::Vector2d z(line.rho, wrap_angle(line.alpha));
   Eigen::Matrix2d R;
   if (config.measurement_noise == MeasurementNoise::kLine) {
@@ -68,6 +73,10 @@ void effective_measurement(const EkfConfig& config, const LineSegment& line, con
   if (!(R(0, 0) > 0.0) || !(R(0, 0) * R(1, 1) - R(0, 1) * R(1, 0) > 0.0)) {
     throw std::invalid_argument(where + "measurement covariance R (after inflation and floor) is not positive definite");
   }
+  // A feature this uncertain would, once a precise line updates it, lose P's positive definiteness to rounding.
+  if (R(0, 0) > kMaxVarRho || R(1, 1) > kMaxVarAlpha) {
+    throw std::invalid_argument(where + "measurement covariance R beyond var(rho) 1e6 m^2 / var(alpha) 10 rad^2");
+  }
   *z_out = z;
   *R_out = R;
 }
@@ -77,6 +86,9 @@ EkfSlam::Obs EkfSlam::prepare(const LineSegment& line, int index) const {
   Obs o;
   effective_measurement(config_, line, where, &o.z, &o.R);
   if (!line.start.allFinite() || !line.end.allFinite()) throw std::invalid_argument(where + "endpoints not finite");
+  if (line.start.cwiseAbs().maxCoeff() > kMaxLineCoordinate || line.end.cwiseAbs().maxCoeff() > kMaxLineCoordinate) {
+    throw std::invalid_argument(where + "endpoints beyond 1e6 m");
+  }
   o.end0 = line.start;
   o.end1 = line.end;
   return o;

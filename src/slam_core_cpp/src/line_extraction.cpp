@@ -51,8 +51,12 @@ std::vector<Eigen::Vector2d> scan_to_points(const float* ranges, std::size_t num
   }
   if (!(std::isfinite(g.range_min) && std::isfinite(g.range_max) && g.range_min >= 0.0 &&
         g.range_max > g.range_min)) {
-    require(false, "need finite 0 <= range_min < range_max, got range_min=" + std::to_string(g.range_min) +
-                       " range_max=" + std::to_string(g.range_max));
+    // One message per way of being wrong: the node rate-limits its warnings per message kind.
+    const std::string why = !(std::isfinite(g.range_min) && g.range_min >= 0.0) ? "range_min is not finite and >= 0"
+                            : !std::isfinite(g.range_max)                       ? "range_max is not finite"
+                                                                                : "range_min >= range_max";
+    require(false, "need finite 0 <= range_min < range_max (" + why + "), got range_min=" +
+                       std::to_string(g.range_min) + " range_max=" + std::to_string(g.range_max));
   }
   require(std::isfinite(mount.x) && std::isfinite(mount.y) && std::isfinite(mount.theta) &&
               std::abs(mount.x) <= LineExtractor::kMaxCoordinate &&
@@ -175,8 +179,10 @@ LineExtractor::LineExtractor(const LineExtractorConfig& config) : config_(config
   require(c.min_length >= 0.0, "min_length must be >= 0");
   require(c.max_beams > 0, "max_beams must be > 0");
   require(c.ransac_dist_thres > 0.0, "ransac_dist_thres must be > 0");
-  require(c.ransac_max_iterations > 0, "ransac_max_iterations must be > 0");
-  require(c.max_lines > 0, "max_lines must be > 0");
+  // Upper bounds keep one scan's work bounded (2^31 iterations took 38 s).
+  require(c.ransac_max_iterations > 0 && c.ransac_max_iterations <= 100000,
+          "ransac_max_iterations must be in [1, 100000]");
+  require(c.max_lines > 0 && c.max_lines <= 10000, "max_lines must be in [1, 10000]");
 }
 
 std::vector<LineSegment> LineExtractor::extract(const float* ranges, std::size_t num_ranges,

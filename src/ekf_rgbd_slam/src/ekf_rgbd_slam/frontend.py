@@ -12,30 +12,11 @@ from slam_core.depth import DepthToScan
 
 from ekf_rgbd_slam import conversions
 from ekf_rgbd_slam.pipeline import ScanInput, SensorMount, SlamPipeline
+from ekf_rgbd_slam.ratelimit import cause_of
 
 # [s] (sensor time) a longer gap between scans is reported: the sensor, its driver or the network stopped for a while.
 SCAN_GAP_WARN = 2.0
 TF_ERRORS = (tf2.LookupException, tf2.ConnectivityException, tf2.ExtrapolationException, tf2.InvalidArgumentException)
-
-
-class RateLimitedLog:
-    """One message per `key` per `period` seconds (wall clock); counts what it suppressed."""
-
-    def __init__(self, sink, period=5.0):
-        self.sink = sink
-        self.period = period
-        self._last = {}
-        self._suppressed = {}
-
-    def __call__(self, key, message):
-        now = time.monotonic()
-        last = self._last.get(key)
-        if last is not None and now - last < self.period:
-            self._suppressed[key] = self._suppressed.get(key, 0) + 1
-            return
-        skipped = self._suppressed.pop(key, 0)
-        self._last[key] = now
-        self.sink(message + (" (%d similar messages suppressed)" % skipped if skipped else ""))
 
 
 class ScanFrontend:
@@ -43,7 +24,7 @@ class ScanFrontend:
 
     def __init__(self, config, tf_core, warn, odometry_buffer=None, on_time_jump=None, background=False):
         self.config = config
-        self.pipeline = SlamPipeline(config, background=background)
+        self.pipeline = SlamPipeline(config, notice=warn, background=background)
         self.depth = DepthToScan(config.depth) if config.input.source == "depth" else None
         self.tf = tf_core
         self.warn = warn
@@ -159,7 +140,7 @@ class ScanFrontend:
                 self.pipeline.reset()
                 result = self.pipeline.process_scan(scan, odom_pose, mount, defer)
         except ValueError as err:
-            self.warn("rejected", "scan at %.3f rejected: %s" % (scan.stamp, err))
+            self.warn("rejected: " + cause_of(err), "scan at %.3f rejected: %s" % (scan.stamp, err))
             return None
         if result.status == "out_of_order":
             self.warn("order", "scan at %.3f is not newer than the previous one; dropped" % scan.stamp)

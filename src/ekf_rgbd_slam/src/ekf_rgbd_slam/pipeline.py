@@ -23,7 +23,9 @@ from slam_core import backend as kf_backend
 from slam_core.ekf import EkfSlam, ViewCone
 from slam_core.geometry import between, compose, inverse
 from slam_core.grid import OccupancyGrid
-from slam_core.lines import LineExtractor
+from slam_core.lines import LineExtractor, LineSet
+
+from ekf_rgbd_slam.ratelimit import cause_of
 
 
 class ScanInput(collections.namedtuple("ScanInput", "stamp ranges angle_min angle_increment range_min range_max")):
@@ -35,6 +37,8 @@ class SensorMount(collections.namedtuple("SensorMount", "x y theta upside_down")
 
 
 IDENTITY_MOUNT = SensorMount(0.0, 0.0, 0.0, False)
+NO_LINES = LineSet(np.zeros(0), np.zeros(0), np.zeros((0, 2, 2)), np.zeros((0, 2, 2)), np.zeros(0, dtype=int),
+                   np.zeros(0), np.zeros((0, 2), dtype=int))
 
 
 class StepResult(collections.namedtuple("StepResult", "status pose lines observation grid_updated seconds")):
@@ -90,8 +94,11 @@ class SlamPipeline:
     # A scan older than the previous one by more than this is a restart (bag loop), not jitter.
     TIME_JUMP_BACK = 1.0  # [s]
 
-    def __init__(self, config, background=False):
+    def __init__(self, config, notice=None, background=False):
+        """notice(key, message): told when a scan is only partly used (grid growth refused, map full, lines
+        refused). background: the back end's solves and renders on a worker thread (the node)."""
         self.config = config
+        self.notice = notice or (lambda key, message: None)
         self.extractor = LineExtractor(config.extractor)
         self.background = background
         self.worker = BackendWorker() if background else None
@@ -117,6 +124,8 @@ class SlamPipeline:
         self.odometry = collections.deque(maxlen=self.config.output.path_max_poses)
         self.step_seconds = collections.deque(maxlen=1000)
         self.pending_step = None  # _PendingStep of a deferred process_scan
+        self.grid_growth_refused = 0  # scans that left the grid when it could not grow (grid/max_cells)
+        self.lines_refused_max_features = 0  # lines not added because the map was full (ekf/max_features)
         self.backend = (kf_backend.KeyframeBackend(self.config.backend, self.config.ekf)
                         if self.config.backend.enabled else None)
         self.backend_events = collections.deque(maxlen=100)  # (stamp, what) of loop closures, for logs
@@ -160,6 +169,10 @@ class SlamPipeline:
         range_max = self.config.effective_range_max(scan.range_max)
         if range_max != scan.range_max:
             scan = scan._replace(range_max=range_max)
+        # Before any state change: a scan the extractor refuses (bad geometry) changes nothing.
+        lines = self.extractor.extract(scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
+                                       scan.range_max, sensor_pose=(mount.x, mount.y, mount.theta),
+                                       upside_down=mount.upside_down)
         if self.grid is None:
             grid_config = self.config.grid_config(scan.range_max)
             self.grid = OccupancyGrid(grid_config)
@@ -170,14 +183,28 @@ class SlamPipeline:
             self.slam.reset(pose=odom_pose)
         else:
             increment = between(self.last_odom, odom_pose)
-            self.slam.predict(increment)
+            try:
+                self.slam.predict(increment)
+            except ValueError as err:
+                # An absurd jump (odometry reset or glitch): drop this scan and re-anchor, so that the next scan's
+                # increment starts from here instead of every later scan being refused too.
+                self.last_odom, self.last_stamp = odom_pose, scan.stamp
+                raise ValueError("odometry jumped by (%.3g m, %.3g m, %.3g rad) since the previous scan: %s; scan "
+                                 "dropped, odometry re-anchored" % (increment[0], increment[1], increment[2], err))
         self.last_odom = odom_pose
         self.last_stamp = scan.stamp
 
-        lines = self.extractor.extract(scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
-                                       scan.range_max, sensor_pose=(mount.x, mount.y, mount.theta),
-                                       upside_down=mount.upside_down)
-        self.slam.observe_begin(lines, view=self._view_cone(scan, mount))
+        try:
+            self.slam.observe_begin(lines, view=self._view_cone(scan, mount))
+        except ValueError as err:
+            if not str(err).startswith("observe: line "):
+                raise
+            # The motion is good, the lines are not (e.g. a covariance the filter cannot hold): keep the one, drop
+            # the others; no view either, or every visible feature would count as missed.
+            self.notice("lines_refused: " + cause_of(err), "scan at %.3f: its %d lines are not used: %s" % (
+                scan.stamp, len(lines), err))
+            lines = NO_LINES
+            self.slam.observe_begin(lines)
         # The trajectory holds what the node publishes: the pose after this scan's matches. A merge in finish_step
         # moves the pose a little more; the next scan's pose carries that.
         pose = self.pose
@@ -218,10 +245,8 @@ class SlamPipeline:
             if grid_due:
                 grid_pose = self.backend.keyframe_poses()[-1, 1:]
         if grid_due:
-            self.grid.integrate_scan(grid_pose, step.scan.ranges, step.scan.angle_min, step.scan.angle_increment,
-                                     step.scan.range_min, step.scan.range_max,
-                                     sensor_pose=(step.mount.x, step.mount.y, step.mount.theta),
-                                     upside_down=step.mount.upside_down)
+            self._integrate(step, grid_pose)
+        self._check_caps(observation)
         seconds = step.seconds + time.perf_counter() - t0
         self.step_seconds.append(seconds)
         return StepResult("processed", step.pose, step.lines, observation, step.grid_due or grid_due, seconds)
@@ -345,6 +370,29 @@ class SlamPipeline:
             return None
         return [tuple(row) for row in self.backend.trajectory()]
 
+    def _integrate(self, step, pose):
+        try:
+            result = self.grid.integrate_scan(pose, step.scan.ranges, step.scan.angle_min,
+                                              step.scan.angle_increment, step.scan.range_min, step.scan.range_max,
+                                              sensor_pose=(step.mount.x, step.mount.y, step.mount.theta),
+                                              upside_down=step.mount.upside_down)
+        except ValueError as err:  # the filter has taken the scan already; only the grid misses it
+            self.notice("grid_rejected", "scan at %.3f not added to the grid: %s" % (step.scan.stamp, err))
+            return
+        if result.growth_refused:
+            self.grid_growth_refused += 1
+            info = self.grid.info
+            self.notice("grid_growth_refused", "scan at %.3f leaves the grid (%d x %d cells at %.3f, %.1f) and "
+                        "growing it would exceed grid/max_cells = %d: the parts outside are dropped (%d scans so "
+                        "far)" % (step.scan.stamp, info.width, info.height, info.origin_x, info.origin_y,
+                                  self.grid.config.max_cells, self.grid_growth_refused))
+
+    def _check_caps(self, observation):
+        if observation.rejected_lines.size and self.slam.num_features >= self.config.ekf.max_features:
+            self.lines_refused_max_features += int(observation.rejected_lines.size)
+            self.notice("ekf_max_features", "the map holds ekf/max_features = %d features: new lines are refused "
+                        "(%d so far)" % (self.config.ekf.max_features, self.lines_refused_max_features))
+
     def _grid_due(self, stamp, odom_pose):
         """GMapping's rule: integrate after linearUpdate [m] or angularUpdate [rad] of motion, or temporalUpdate [s]."""
         if self.last_grid_odom is None:
@@ -372,7 +420,7 @@ class SlamPipeline:
     def occupancy(self):
         """(data int8 row-major, GridInfo) or None before the first scan."""
         self.finish_step()
-        if self.grid is None:
+        if self.grid is None or self.processed_count == 0:  # every scan so far rejected: no map, not an empty one
             return None
         return self.grid.to_ros_data(), self.grid.info
 
