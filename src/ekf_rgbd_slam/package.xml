@@ -28,6 +28,7 @@
   <exec_depend>tf2_ros</exec_depend>
   <exec_depend>tf2_py</exec_depend>
   <exec_depend>message_filters</exec_depend>
+  <exec_depend>rosbag</exec_depend>
   <exec_depend condition="$ROS_PYTHON_VERSION == 3">python3-numpy</exec_depend>
   <exec_depend condition="$ROS_PYTHON_VERSION == 3">python3-yaml</exec_depend>
   <exec_depend condition="$ROS_PYTHON_VERSION == 3">python3-rospkg</exec_depend>
@@ -40,7 +41,6 @@
   <exec_depend condition="$ROS_PYTHON_VERSION == 3">python3-evo-pip</exec_depend>
 
   <test_depend>rostest</test_depend>
-  <test_depend>rosbag</test_depend>
   <test_depend>roslaunch</test_depend>
   <test_depend>rosbash</test_depend>
   <test_depend>rviz</test_depend>
