@@ -5,11 +5,9 @@ offboard_workstation.launch (the SLAM node). Scans and tf cross the link one way
 other. Mid-run the link goes down for a few seconds: the node must survive, warn about the gap and map on when the
 link is back; its trajectory must still match the single-host one (the offline runner on the same bag).
 """
-import contextlib
 import math
 import os
 import shutil
-import signal
 import subprocess
 import time
 
@@ -17,6 +15,8 @@ import numpy as np
 import pytest
 
 from conftest import read_tum
+
+from ekf_rgbd_slam import rosprocess
 from ekf_rgbd_slam.rosprocess import wait_for
 
 RATE = 2.0  # bag playback rate
@@ -92,14 +92,7 @@ class Host:
 
     @staticmethod
     def stop(proc, timeout=20.0):
-        if proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGINT)
-            try:
-                proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait(5)
+        rosprocess.stop_process_group(proc, timeout)
 
     def close(self):
         for proc, log in reversed(self.processes):

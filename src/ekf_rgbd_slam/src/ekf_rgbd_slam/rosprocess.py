@@ -63,22 +63,27 @@ class RosMaster:
 
     @staticmethod
     def stop(proc, timeout=10.0):
-        if proc.poll() is not None:
-            return
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGINT)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(5)
+        stop_process_group(proc, timeout)
 
     def close(self):
         for proc, log in reversed(self.processes):
             self.stop(proc)
             log.close()
         self.processes = []
+
+
+def stop_process_group(proc, timeout=10.0):
+    """SIGINT to a child started in its own session, SIGKILL after timeout [s]."""
+    if proc.poll() is not None:
+        return
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGINT)
+    try:
+        proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(5)
 
 
 def init_test_node(master, name="pytest_probe"):
