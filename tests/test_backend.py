@@ -193,3 +193,19 @@ def test_config_is_checked():
         kf.KeyframeBackend(kf.BackendConfig(keyframe_distance=0.0), EkfConfig())
     with pytest.raises(ValueError, match="loop_min_score"):
         kf.KeyframeBackend(kf.BackendConfig(loop_min_score=1.5), EkfConfig())
+
+
+def test_a_full_keyframe_store_is_named():
+    """backend/max_keyframes reached: the pipeline says so (rate-limited notice naming the parameter)."""
+    from ekf_rgbd_slam.config import load_config
+    from ekf_rgbd_slam.pipeline import SlamPipeline
+    from test_pipeline import room_scan
+    config, _ = load_config({"backend": {"max_keyframes": 2, "keyframe_distance": 0.01}})
+    notices = []
+    pipeline = SlamPipeline(config, notice=lambda key, message: notices.append((key, message)))
+    for k in range(6):
+        pipeline.process_scan(room_scan(0.1 * k, 0.05 * k), (0.05 * k, 0.0, 0.0))
+    assert pipeline.backend.num_keyframes == 2
+    assert pipeline.backend.counters.keyframes_dropped == 4
+    assert [key for key, _ in notices].count("backend_max_keyframes") == 4
+    assert "backend/max_keyframes = 2" in notices[-1][1]

@@ -240,6 +240,10 @@ class SlamPipeline:
             grid_due = self.backend.add_scan(scan.stamp, step.increment, self.slam, step.lines, observation,
                                              scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
                                              scan.range_max, (mount.x, mount.y, mount.theta), mount.upside_down)
+            if not grid_due and self.backend.num_keyframes >= self.config.backend.max_keyframes:
+                self.notice("backend_max_keyframes", "the keyframe store holds backend/max_keyframes = %d keyframes: "
+                            "no keyframe is added (scans keep their poses through the last one, the grid no longer "
+                            "grows)" % self.config.backend.max_keyframes)
             if grid_due and self.optimize():
                 grid_due = False  # the re-render included this keyframe
             if grid_due:
