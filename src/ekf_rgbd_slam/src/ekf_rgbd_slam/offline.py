@@ -51,11 +51,12 @@ def scan_msg(ev):
 class OfflineRun:
     """Feed bag events to a ScanFrontend in the node's order; collect ground truth."""
 
-    def __init__(self, config, warn):
+    def __init__(self, config, warn, background=False):
         self.config = config
         self.tf = tf2.BufferCore(rospy.Duration(120.0))
         self.odometry_buffer = OdometryBuffer() if config.input.odometry == "topic" else None
-        self.frontend = ScanFrontend(config, self.tf, warn, self.odometry_buffer, on_time_jump=self._time_jump)
+        self.frontend = ScanFrontend(config, self.tf, warn, self.odometry_buffer, on_time_jump=self._time_jump,
+                                     background=background)
         self.pending = collections.deque()
         self.latest_odometry = None
         self.latest_bag_time = None
@@ -97,8 +98,9 @@ class OfflineRun:
 
 
 def run_bag(bag_path, config, out_dir, scan_topic="scan", odom_topic=None, start=None, end=None,
-            ground_truth_topic=None, ground_truth_tum=None, progress=True, title=None):
-    """Map a bag; write the result folder (see outputs.py). Raises bagio.BagError for unreadable bags."""
+            ground_truth_topic=None, ground_truth_tum=None, progress=True, title=None, background=False):
+    """Map a bag; write the result folder (see outputs.py). Raises bagio.BagError for unreadable bags.
+    background: the back end on a worker thread as in the node (results taken a scan or more later)."""
     from tqdm import tqdm
 
     warnings = []
@@ -112,7 +114,7 @@ def run_bag(bag_path, config, out_dir, scan_topic="scan", odom_topic=None, start
     # Read first: a bad file must fail before the mapping, not after.
     ground_truth = read_tum(ground_truth_tum) if ground_truth_tum else None
     limited = RateLimitedLog(warn)
-    run = OfflineRun(config, limited)
+    run = OfflineRun(config, limited, background=background)
     wall0 = time.perf_counter()
     failed = []  # what failed during or after mapping: reported, and what was mapped is written all the same
     with bagio.open_bag(bag_path, scan_topic=scan_topic, odom_topic=odom_topic, ground_truth_topic=ground_truth_topic,
