@@ -210,30 +210,3 @@ def test_a_full_keyframe_store_is_named():
     assert [key for key, _ in notices].count("backend_max_keyframes") == 4
     assert "backend/max_keyframes = 2" in notices[-1][1]
 
-
-@pytest.fixture(scope="module")
-def loop_bag(tmp_path_factory):
-    """The simulator's loop world (160 m corridor ring, 5.2 m of along-corridor drift at closure), LDS."""
-    import dataclasses
-    from ekf_rgbd_slam.sim.recorder import record_bag
-    from ekf_rgbd_slam.sim.simulator import load_sim_config
-    path = str(tmp_path_factory.mktemp("loop") / "loop_lds.bag")
-    record_bag(dataclasses.replace(load_sim_config("lds"), world="loop"), path)
-    return path
-
-
-def test_loop_closed_by_the_back_end_on_its_worker_thread(loop_bag, tmp_path):
-    """The node's way of running the back end (solves, the closure check and renders on a worker thread, results
-    taken at later scans) on the loop world, whose closure the filter's gate cannot see: the closure is kept, the
-    grid is re-rendered, and the optimized trajectory beats the filter alone by as much as the in-thread run does.
-    Measured: filter alone 2.27 m ATE, odometry 1.81 m, back end in-thread 0.91 m."""
-    import os
-    from ekf_rgbd_slam import offline
-    from ekf_rgbd_slam.config import config_dir, load_config
-    config, _ = load_config({"base_frame": "base_footprint"}, os.path.join(config_dir(), "lds.yaml"))
-    m = offline.run_bag(loop_bag, config, str(tmp_path), ground_truth_topic="/ground_truth", progress=False,
-                        background=True)["metrics"]
-    assert m["loops_closed"] >= 1 and m["grid_renders"] >= 2, m
-    assert not m.get("failed"), m
-    assert m["ate_rmse_optimized"] < 0.6 * m["ate_rmse_odometry"], m
-    assert m["ate_rmse_optimized"] < 1.2, m

@@ -161,3 +161,25 @@ def test_a_failure_after_mapping_still_writes_the_map(office_bag, tmp_path, monk
     assert metrics["failed"] == ["final optimization: LinAlgError: Singular matrix"]
     assert "trajectory_optimized.tum" not in os.listdir(out)
     assert sorted(n for n in os.listdir(out) if n.startswith(".")) == []  # the stale staging folder is gone
+
+
+@pytest.fixture(scope="module")
+def loop_bag(tmp_path_factory):
+    """The simulator's loop world (160 m corridor ring, 5.2 m of along-corridor drift at closure), LDS."""
+    path = str(tmp_path_factory.mktemp("loop") / "loop_lds.bag")
+    record_bag(dataclasses.replace(load_sim_config("lds"), world="loop"), path)
+    return path
+
+
+def test_loop_closed_by_the_back_end_on_its_worker_thread(loop_bag, tmp_path):
+    """The node's way of running the back end (solves, the closure check and renders on a worker thread, results
+    taken at later scans) on the loop world, whose closure the filter's gate cannot see: the closure is kept, the
+    grid is re-rendered, and the optimized trajectory beats the filter alone by as much as the in-thread run does.
+    Measured: filter alone 2.27 m ATE, odometry 1.81 m, back end in-thread 0.91 m."""
+    config, _ = load_config({"base_frame": "base_footprint"}, os.path.join(config_dir(), "lds.yaml"))
+    m = offline.run_bag(loop_bag, config, str(tmp_path), ground_truth_topic="/ground_truth", progress=False,
+                        background=True)["metrics"]
+    assert m["loops_closed"] >= 1 and m["grid_renders"] >= 2, m
+    assert not m.get("failed"), m
+    assert m["ate_rmse_optimized"] < 0.6 * m["ate_rmse_odometry"], m
+    assert m["ate_rmse_optimized"] < 1.2, m
