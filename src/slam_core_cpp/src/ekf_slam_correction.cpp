@@ -21,11 +21,6 @@ Eigen::Vector2d same_representation(const Eigen::Vector2d& m, const Eigen::Vecto
   return Eigen::Vector2d(-m(0), wrap_angle(m(1) + kPi));
 }
 
-Eigen::Vector2d move_point(const Pose2& delta, const Eigen::Vector2d& p) {
-  const double c = std::cos(delta(2)), s = std::sin(delta(2));
-  return Eigen::Vector2d(delta(0) + c * p(0) - s * p(1), delta(1) + s * p(0) + c * p(1));
-}
-
 }  // namespace
 
 void EkfSlam::apply_correction(const Pose2& delta, const std::vector<std::pair<std::int64_t, std::int64_t>>& merges,
@@ -71,7 +66,7 @@ void EkfSlam::apply_correction(const Pose2& delta, const std::vector<std::pair<s
       // The filter's extent (grown at every scan, the back end's only at keyframes) moves with the line: its
       // endpoints projected on the corrected line, grown to cover the back end's extent.
       const Eigen::Vector2d old_m = x_.segment<2>(r);
-      Eigen::Vector2d e0 = move_point(delta, f.end0), e1 = move_point(delta, f.end1);
+      Eigen::Vector2d e0 = transform_point(delta, f.end0), e1 = transform_point(delta, f.end1);
       x_.segment<2>(r) = same_representation(it->second->m, old_m);
       const Eigen::Vector2d m = x_.segment<2>(r);
       grow_extent(&e0, &e1, m, it->second->end0, it->second->end1);
@@ -79,8 +74,8 @@ void EkfSlam::apply_correction(const Pose2& delta, const std::vector<std::pair<s
       f.end1 = e1;
     } else {
       x_.segment<2>(r) = move_line(delta, x_.segment<2>(r));
-      f.end0 = move_point(delta, f.end0);
-      f.end1 = move_point(delta, f.end1);
+      f.end0 = transform_point(delta, f.end0);
+      f.end1 = transform_point(delta, f.end1);
     }
     normalise_feature(j);
   }
@@ -90,8 +85,8 @@ void EkfSlam::apply_correction(const Pose2& delta, const std::vector<std::pair<s
       t.m << -t.m(0), wrap_angle(t.m(1) + kPi);
       t.C(0, 1) = t.C(1, 0) = -t.C(0, 1);
     }
-    t.end0 = move_point(delta, t.end0);
-    t.end1 = move_point(delta, t.end1);
+    t.end0 = transform_point(delta, t.end0);
+    t.end1 = transform_point(delta, t.end1);
   }
 }
 

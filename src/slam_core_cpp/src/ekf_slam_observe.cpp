@@ -20,11 +20,6 @@ constexpr double kMaxLineCoordinate = 1e6;  // [m] rho and endpoints of an obser
 constexpr double kMaxVarRho = 1e6;          // [m^2] R of an observed line
 constexpr double kMaxVarAlpha = 10.0;       // [rad^2] (a uniform alpha has pi^2 / 3)
 
-Eigen::Vector2d to_map(const Pose2& pose, const Eigen::Vector2d& p) {
-  const double c = std::cos(pose(2)), s = std::sin(pose(2));
-  return Eigen::Vector2d(pose(0) + c * p(0) - s * p(1), pose(1) + s * p(0) + c * p(1));
-}
-
 /// v^T S^-1 v for a 2x2 S; +inf when S is not positive definite.
 double mahalanobis_sq(const Eigen::Vector2d& v, const Eigen::Matrix2d& S) {
   const double det = S(0, 0) * S(1, 1) - S(0, 1) * S(1, 0);
@@ -34,8 +29,7 @@ double mahalanobis_sq(const Eigen::Vector2d& v, const Eigen::Matrix2d& S) {
 
 /// The interval of a segment's endpoints along the direction of line m.
 void along(const Eigen::Vector2d& m, const Eigen::Vector2d& a, const Eigen::Vector2d& b, double* lo, double* hi) {
-  const Eigen::Vector2d t(-std::sin(m(1)), std::cos(m(1)));
-  const double sa = t.dot(a), sb = t.dot(b);
+  const double sa = along_line(m, a), sb = along_line(m, b);
   *lo = std::min(sa, sb);
   *hi = std::max(sa, sb);
 }
@@ -339,7 +333,7 @@ void EkfSlam::observe_begin(const std::vector<LineSegment>& lines, const ViewCon
   predicted.reserve(static_cast<std::size_t>(num_features()));
   for (int j = 0; j < num_features(); ++j) predicted.push_back(predict_measurement(j, P_rr));
   for (int i = 0; i < num_obs; ++i) {
-    const Eigen::Vector2d a = to_map(prior_pose, obs[i].end0), b = to_map(prior_pose, obs[i].end1);
+    const Eigen::Vector2d a = transform_point(prior_pose, obs[i].end0), b = transform_point(prior_pose, obs[i].end1);
     for (int j = 0; j < num_features(); ++j) {
       Candidate c = linearize(obs[i], i, j, predicted[static_cast<std::size_t>(j)]);
       if (!(c.d2 < new_gate_)) continue;
@@ -399,8 +393,8 @@ ObserveResult EkfSlam::observe_end() {
   std::vector<std::int64_t> matched_ids;
   for (const Candidate& c : pairs) {
     Feature& f = features_[c.feature];
-    grow_extent(&f.end0, &f.end1, x_.segment<2>(3 + 2 * c.feature), to_map(pose, obs[c.obs].end0),
-                to_map(pose, obs[c.obs].end1));
+    grow_extent(&f.end0, &f.end1, x_.segment<2>(3 + 2 * c.feature), transform_point(pose, obs[c.obs].end0),
+                transform_point(pose, obs[c.obs].end1));
     ++f.hits;
     f.misses = 0;
     matched[c.obs] = 1;
@@ -454,8 +448,8 @@ ObserveResult EkfSlam::observe_end() {
     Eigen::Matrix2d J_g_z;
     fl[k].m = augmentation_model(pose, o.z, &J_g_xr, &J_g_z);
     fl[k].C = J_g_xr * P_.topLeftCorner<3, 3>() * J_g_xr.transpose() + J_g_z * o.R * J_g_z.transpose();
-    fl[k].a = to_map(pose, o.end0);
-    fl[k].b = to_map(pose, o.end1);
+    fl[k].a = transform_point(pose, o.end0);
+    fl[k].b = transform_point(pose, o.end1);
     for (std::size_t t = 0; t < tentative_.size(); ++t) {
       const Tentative& c = tentative_[t];
       Eigen::Vector2d d(fl[k].m(0) - c.m(0), wrap_angle(fl[k].m(1) - c.m(1)));

@@ -17,19 +17,9 @@ void require(bool ok, const std::string& what) {
   if (!ok) throw std::invalid_argument("BackendConfig: " + what);
 }
 
-/// Along-line coordinate of p on line m (tangent t = (-sin alpha, cos alpha)).
-double along_line(const Eigen::Vector2d& m, const Eigen::Vector2d& p) {
-  return -std::sin(m(1)) * p(0) + std::cos(m(1)) * p(1);
-}
-
 Eigen::Vector2d on_line(const Eigen::Vector2d& m, double s) {
   const Eigen::Vector2d n(std::cos(m(1)), std::sin(m(1)));
   return m(0) * n + s * Eigen::Vector2d(-n(1), n(0));
-}
-
-Eigen::Vector2d to_map(const Pose2& x, const Eigen::Vector2d& p) {
-  const double c = std::cos(x(2)), s = std::sin(x(2));
-  return Eigen::Vector2d(x(0) + c * p(0) - s * p(1), x(1) + s * p(0) + c * p(1));
 }
 
 Eigen::Vector2d normalised_line(Eigen::Vector2d m) {
@@ -178,7 +168,7 @@ bool KeyframeBackend::keyframe_due(const Eigen::Vector3d& since, const ObserveRe
 
 void KeyframeBackend::update_extent(std::int64_t id, const Pose2& pose, const KeyframeLine& line) {
   Landmark& lm = landmarks_[id];
-  const double a = along_line(lm.m, to_map(pose, line.end0)), b = along_line(lm.m, to_map(pose, line.end1));
+  const double a = along_line(lm.m, transform_point(pose, line.end0)), b = along_line(lm.m, transform_point(pose, line.end1));
   double lo = std::min(a, b), hi = std::max(a, b);
   if (lm.end0 != lm.end1) {
     const double e0 = along_line(lm.m, lm.end0), e1 = along_line(lm.m, lm.end1);

@@ -72,19 +72,12 @@ class LineFactor : public ceres::SizedCostFunction<2, 3, 2> {
   Eigen::Matrix2d L_;
 };
 
-Eigen::Vector2d to_map(const Pose2& x, const Eigen::Vector2d& p) {
-  const double c = std::cos(x(2)), s = std::sin(x(2));
-  return Eigen::Vector2d(x(0) + c * p(0) - s * p(1), x(1) + s * p(0) + c * p(1));
-}
-
 double point_segment_distance(const Eigen::Vector2d& p, const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
   const Eigen::Vector2d ab = b - a;
   const double len2 = ab.squaredNorm();
   const double t = len2 > 0.0 ? std::min(1.0, std::max(0.0, (p - a).dot(ab) / len2)) : 0.0;
   return (a + t * ab - p).norm();
 }
-
-double along(const Eigen::Vector2d& m, const Eigen::Vector2d& p) { return -std::sin(m(1)) * p(0) + std::cos(m(1)) * p(1); }
 
 // -- loop detection ------------------------------------------------------------------------------------------------
 
@@ -114,7 +107,7 @@ Hypothesis score_pose(const Pose2& x, const std::vector<KeyframeLine>& lines, co
                                 .asDiagonal();
   for (int i = 0; i < static_cast<int>(lines.size()); ++i) {
     const KeyframeLine& l = lines[static_cast<std::size_t>(i)];
-    const Eigen::Vector2d a = to_map(x, l.end0), b = to_map(x, l.end1);
+    const Eigen::Vector2d a = transform_point(x, l.end0), b = transform_point(x, l.end1);
     for (int c = 0; c < static_cast<int>(cands.size()); ++c) {
       const Landmark& lm = *cands[static_cast<std::size_t>(c)].lm;
       Eigen::Matrix<double, 2, 3> J_r_x;
@@ -124,8 +117,8 @@ Hypothesis score_pose(const Pose2& x, const std::vector<KeyframeLine>& lines, co
       const double d2 = r.dot(S.ldlt().solve(r));
       if (!(d2 < gate)) continue;
       // Overlap along the line, with a margin.
-      const double s0 = along(lm.m, lm.end0), s1 = along(lm.m, lm.end1);
-      const double t0 = along(lm.m, a), t1 = along(lm.m, b);
+      const double s0 = along_line(lm.m, lm.end0), s1 = along_line(lm.m, lm.end1);
+      const double t0 = along_line(lm.m, a), t1 = along_line(lm.m, b);
       const double lo = std::min(s0, s1) - cfg.loop_extent_margin, hi = std::max(s0, s1) + cfg.loop_extent_margin;
       if (std::max(t0, t1) < lo || std::min(t0, t1) > hi) continue;
       ok.push_back(Pair{d2, i, c});
@@ -180,7 +173,7 @@ std::vector<Eigen::Vector2d> endpoints(const Pose2& x, const CompactScan& scan) 
     return out;
   }
   out.reserve(pts.size());
-  for (const auto& p : pts) out.push_back(to_map(x, p));
+  for (const auto& p : pts) out.push_back(transform_point(x, p));
   return out;
 }
 

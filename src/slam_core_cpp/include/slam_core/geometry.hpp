@@ -30,6 +30,17 @@ inline Pose2 inverse(const Pose2& a) {
   return Pose2(-c * a(0) - s * a(1), s * a(0) - c * a(1), wrap_angle(-a(2)));
 }
 
+/// Point p given in frame x, expressed in x's parent frame: R(x_theta) p + x_xy.
+inline Eigen::Vector2d transform_point(const Pose2& x, const Eigen::Vector2d& p) {
+  const double c = std::cos(x(2)), s = std::sin(x(2));
+  return Eigen::Vector2d(x(0) + c * p(0) - s * p(1), x(1) + s * p(0) + c * p(1));
+}
+
+/// Coordinate of point p along line m = (rho, alpha), i.e. p . t with t = (-sin alpha, cos alpha).
+inline double along_line(const Eigen::Vector2d& m, const Eigen::Vector2d& p) {
+  return -std::sin(m(1)) * p(0) + std::cos(m(1)) * p(1);
+}
+
 /// ⊖a ⊕ b: the motion from a to b expressed in a's frame.
 inline Pose2 between(const Pose2& a, const Pose2& b) { return compose(inverse(a), b); }
 
