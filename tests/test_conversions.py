@@ -8,7 +8,7 @@ from sensor_msgs.msg import LaserScan
 
 import rospy
 from ekf_rgbd_slam import conversions
-from ekf_rgbd_slam.odometry_buffer import OdometryBuffer
+from ekf_rgbd_slam.odometry_buffer import OdometryBuffer, SampleTimes
 from conftest import array_equal_nan
 from slam_core import LineExtractor
 
@@ -85,6 +85,20 @@ def test_odometry_buffer_interpolates_on_se2():
     assert buf.interpolate(3.0) is None
     buf.add(0.1, (5.0, 5.0, 0.0))  # time moved backwards by more than 1 s: a new run
     assert buf.interpolate(2.0) is None and buf.interpolate(0.1)[0] == 5.0
+
+
+def test_sample_times_bracket_a_stamp_between_samples():
+    times = SampleTimes(max_age=10.0)
+    for t in (1.0, 1.1, 1.2, 5.0):
+        times.add(t)
+    assert times.bracket(1.15) == (1.1, 1.2)
+    assert times.bracket(3.0) == (1.2, 5.0)  # inside an outage: the caller sees 3.8 s without odometry
+    assert times.bracket(1.1) is None and times.bracket(0.5) is None and times.bracket(5.5) is None
+    times.add(4.5)  # older than the newest by less than 1 s: ignored
+    times.add(14.0)  # 1.x are now older than max_age
+    assert times.bracket(3.0) is None and times.bracket(9.0) == (5.0, 14.0)
+    times.add(0.5)  # time moved backwards by more than 1 s: a new run
+    assert times.bracket(9.0) is None
 
 
 def _image(array, encoding, big_endian=False, pad=0):

@@ -183,3 +183,33 @@ def test_loop_closed_by_the_back_end_on_its_worker_thread(loop_bag, tmp_path):
     assert not m.get("failed"), m
     assert m["ate_rmse_optimized"] < 0.6 * m["ate_rmse_odometry"], m
     assert m["ate_rmse_optimized"] < 1.2, m
+
+
+def test_an_odometry_outage_skips_the_scans_inside_it(office_bag, tmp_path):
+    """tf odometry missing for 8 s (a network cut, a stalled base driver) while scans keep coming: the scans inside
+    the outage are skipped with a warning naming it, instead of being placed by interpolating the odometry over 8 s
+    of turns; the first scan after it takes the whole motion, which the cumulative odometry has right."""
+    from conftest import rewrite_bag
+    first = []
+    cut = (20.0, 28.0)  # [s] after the bag's start
+
+    def edit(topic, t_ns, msg):
+        first.append(t_ns) if not first else None
+        inside = cut[0] <= (t_ns - first[0]) * 1e-9 <= cut[1]
+        return [] if inside and topic in ("/tf", "/odom") else [(topic, t_ns, msg)]
+    bag = rewrite_bag(office_bag, tmp_path / "outage.bag", edit)
+    runs = {}
+    for name, gap in (("guarded", 0.5), ("interpolated", 1e9)):
+        config, _ = load_config({"input": {"max_odometry_gap": gap}}, KINECT)
+        runs[name] = offline.run_bag(str(bag), config, str(tmp_path / name), end=45.0,
+                                     ground_truth_topic="/ground_truth", progress=False)["metrics"]
+    guarded, interpolated = runs["guarded"], runs["interpolated"]
+    skipped = guarded["warnings_by_cause"]["odom_gap"]
+    assert 70 <= skipped <= 85, guarded["warnings_by_cause"]  # 8 s of a 10 Hz scan
+    assert "odom_gap" not in interpolated["warnings_by_cause"]
+    assert guarded["scans_processed"] == interpolated["scans_processed"] - skipped
+    # Measured: ATE 0.176 m guarded (0.032 m optimized), 1.58 m when the outage is interpolated (4.5 m off at the
+    # end). The guarded filter's 0.176 m is one association after the outage, made while the pose is 0.47 m
+    # uncertain (130.1 s: a far wall pulls the pose 0.22 m); the back end's robust solve does not follow it.
+    assert guarded["ate_rmse_estimate"] < 0.25 * interpolated["ate_rmse_estimate"], (guarded, interpolated)
+    assert guarded["ate_rmse_optimized"] <= 0.05, guarded

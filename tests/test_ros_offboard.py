@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import read_tum
+from conftest import read_tum, rewrite_bag
 
 from ekf_rgbd_slam import rosprocess
 from ekf_rgbd_slam.rosprocess import wait_for
@@ -22,7 +22,10 @@ from ekf_rgbd_slam.rosprocess import wait_for
 RATE = 2.0  # bag playback rate
 CUT_AFTER = 10.0  # [s] wall time into the playback when the link goes down
 CUT_FOR = 4.0  # [s] wall time it stays down
-POSITION_TOLERANCE = 0.5  # [m] final pose vs the single-host run; the cut loses ~8 s of scans (odometry bridges)
+# [m] every ~pose vs the single-host run on the scans the node processed (measured: 0.0000 m). Scans that came
+# after the cut but before odometry did are skipped by both (input/max_odometry_gap), not placed by interpolation.
+# The slack is for the back end, which solves on the node's worker thread and hands results over a scan or more later.
+POSITION_TOLERANCE = 0.03
 
 
 def netns_available():
@@ -182,13 +185,39 @@ def test_map_tf_and_pose_arrive_across_the_link_and_mapping_resumes(offboard_run
     assert max(stamp(m) for m in maps) > stamps[gap + 1]  # maps after the cut too
 
 
+def keep_processed_scans(bag, processed_stamps, out):
+    """A copy of `bag` without the scans the node never processed (those lost to the cut): the single-host run on
+    it sees what the workstation saw. Everything else (tf, odometry, clock) is copied as it is."""
+    keep = {round(t, 3) for t in processed_stamps}
+    dropped = []
+
+    def edit(topic, t_ns, msg):
+        if topic == "/scan" and round(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec, 3) not in keep:
+            dropped.append(t_ns)
+            return []
+        return [(topic, t_ns, msg)]
+    rewrite_bag(bag, out, edit)
+    return len(dropped)
+
+
 def test_trajectory_matches_the_single_host_run(offboard_run, office_bag):
+    """The off-board node's ~pose against the offline runner on the same scans (the ones that crossed the link):
+    the network changes what arrives, never what is computed from it."""
     from ekf_rgbd_slam import offline
     from ekf_rgbd_slam.config import config_dir, load_config
+    poses = received(offboard_run, "/ekf_rgbd_slam/pose")
+    stamps = np.array([stamp(p) for p in poses])
+    same_scans = offboard_run.folder / "same_scans.bag"
+    dropped = keep_processed_scans(office_bag[0], stamps, same_scans)
+    assert dropped >= 20  # the cut (~8 s of a 10 Hz scan at rate 2) is in it
     config, _ = load_config(yaml_path=os.path.join(config_dir(), "kinect.yaml"))
-    result = offline.run_bag(str(office_bag[0]), config, str(offboard_run.folder / "single_host"), progress=False)
+    result = offline.run_bag(str(same_scans), config, str(offboard_run.folder / "single_host"), progress=False,
+                             background=True)
     single = read_tum(os.path.join(result["out_dir"], "trajectory_estimate.tum"))
-    last = received(offboard_run, "/ekf_rgbd_slam/pose")[-1]
-    row = single[np.argmin(abs(single[:, 0] - stamp(last)))]
-    p = last.pose.pose.position
-    assert math.hypot(p.x - row[1], p.y - row[2]) < POSITION_TOLERANCE
+    rows = single[np.searchsorted(single[:, 0], stamps - 1e-4).clip(0, len(single) - 1)]
+    assert np.abs(rows[:, 0] - stamps).max() < 1e-3  # every ~pose has its scan in the single-host run
+    xy = np.array([[p.pose.pose.position.x, p.pose.pose.position.y] for p in poses])
+    err = np.hypot(*(xy - rows[:, 1:3]).T)
+    print("off-board vs single host on the same scans: mean %.4f m, p95 %.4f m, max %.4f m; %d scans lost to the cut"
+          % (err.mean(), np.percentile(err, 95), err.max(), dropped))
+    assert err.max() < POSITION_TOLERANCE, (err.mean(), np.percentile(err, 95), err.max())

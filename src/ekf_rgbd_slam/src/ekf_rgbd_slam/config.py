@@ -44,12 +44,15 @@ class InputConfig:
     tf_timeout: float = 0.2  # [s] (ROS time) wait for tf at a scan's stamp before warning and skipping the scan
     max_tilt: float = math.radians(10.0)  # [rad] warn when the sensor's z axis is further than this from vertical
     step_budget: float = 1.0  # [s] (wall) a scan step taking longer is logged with where its time went (0 = off)
+    max_odometry_gap: float = 0.5  # [s] a scan between odometry samples further apart is skipped (not interpolated)
 
     def __post_init__(self):
         if self.source not in ("scan", "depth"):
             raise ValueError("input.source must be scan or depth, not %r" % self.source)
         if self.odometry not in ("tf", "topic"):
             raise ValueError("input.odometry must be tf or topic, not %r" % self.odometry)
+        if not self.max_odometry_gap > 0.0:
+            raise ValueError("input.max_odometry_gap must be > 0, not %r" % self.max_odometry_gap)
 
 
 @dataclasses.dataclass(frozen=True)

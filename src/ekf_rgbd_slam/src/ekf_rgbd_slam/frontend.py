@@ -11,6 +11,7 @@ import tf2_py as tf2
 from slam_core.depth import DepthToScan
 
 from ekf_rgbd_slam import conversions
+from ekf_rgbd_slam.odometry_buffer import SampleTimes
 from ekf_rgbd_slam.pipeline import ScanInput, SensorMount, SlamPipeline
 from ekf_rgbd_slam.ratelimit import cause_of
 
@@ -29,13 +30,36 @@ class ScanFrontend:
         self.tf = tf_core
         self.warn = warn
         self.odometry_buffer = odometry_buffer
+        self.odometry_samples = SampleTimes()  # fed with every odometry sample's stamp (note_odometry)
         self.on_time_jump = on_time_jump
         self.beam_count = None
         self.scan_frame = None
 
+    def note_odometry(self, stamp):
+        """An odometry sample at `stamp` [s]: an odom_frame -> child transform on /tf, or a nav_msgs/Odometry."""
+        self.odometry_samples.add(stamp)
+
+    def note_transforms(self, transforms):
+        """geometry_msgs/TransformStamped of a /tf message: the odometry samples among them."""
+        odom = self.config.odom_frame.lstrip("/")
+        for t in transforms:
+            if t.header.frame_id.lstrip("/") == odom:
+                self.note_odometry(t.header.stamp.to_sec())
+
     def odometry_at(self, stamp):
-        """odom -> base pose at `stamp` (rospy/genpy Time), or None with a warning naming what is missing."""
+        """odom -> base pose at `stamp` (rospy/genpy Time), or None with a warning naming what is missing.
+
+        A pose that would be interpolated across an outage of the odometry (samples further apart than
+        input/max_odometry_gap around the scan) is refused: it would be a guess of the motion, not a measurement.
+        The next scan inside measured odometry takes the whole motion since the last used scan, which odometry
+        (cumulative) still has right."""
         c = self.config
+        around = self.odometry_samples.bracket(stamp.to_sec())
+        if around is not None and around[1] - around[0] > c.input.max_odometry_gap:
+            self.warn("odom_gap", "no odometry between %.3f and %.3f (%.1f s, input/max_odometry_gap = %g s): scan "
+                      "at %.3f skipped rather than placed by interpolating over the outage" % (
+                          around[0], around[1], around[1] - around[0], c.input.max_odometry_gap, stamp.to_sec()))
+            return None
         if self.odometry_buffer is not None:
             pose = self.odometry_buffer.interpolate(stamp.to_sec())
             if pose is None:

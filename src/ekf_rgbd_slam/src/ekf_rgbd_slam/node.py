@@ -21,6 +21,7 @@ from nav_msgs.srv import GetMap, GetMapResponse
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Float64
 from std_srvs.srv import Empty, EmptyResponse
+from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
 
 from ekf_rgbd_slam import conversions, mapio, saveset
@@ -52,7 +53,6 @@ class SlamNode:
         c = self.config
         self.lock = threading.Lock()
         self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(60.0))
-        self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
         self.tf_broadcaster = tf2_ros.TransformBroadcaster()
         self.odometry_buffer = OdometryBuffer() if c.input.odometry == "topic" else None
         self.warn = RateLimitedLog(lambda message: rospy.logwarn("ekf_rgbd_slam: " + message), WARN_PERIOD)
@@ -63,6 +63,9 @@ class SlamNode:
         # The back end's solves and grid renders run on a worker thread (GIL released), off the scan callback.
         self.frontend = ScanFrontend(c, self.tf_buffer, self.warn, self.odometry_buffer,
                                      on_time_jump=self.after_time_jump, background=True)
+        if c.input.odometry == "tf":  # before the listener: a sample's stamp is known once the buffer has it
+            rospy.Subscriber("/tf", TFMessage, self.handle_tf, queue_size=100)
+        self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
         self.watchdog = StepWatchdog(c.input.step_budget, self.warn)
         self.pipeline = self.frontend.pipeline
         self.map_msg = None
@@ -109,6 +112,10 @@ class SlamNode:
     # -- inputs ----------------------------------------------------------------------------------------------------
     def handle_odometry(self, msg):
         self.odometry_buffer.add(msg.header.stamp.to_sec(), conversions.pose2_from_pose(msg.pose.pose))
+        self.frontend.note_odometry(msg.header.stamp.to_sec())
+
+    def handle_tf(self, msg):
+        self.frontend.note_transforms(msg.transforms)
 
     def wait_for_tf(self, sensor_frame, stamp):
         """Give late tf a moment (GMapping's MessageFilter waits too); the front-end then names what is missing.
@@ -178,6 +185,7 @@ class SlamNode:
         rospy.logwarn("ekf_rgbd_slam: time moved backwards (scan at %.3f, previous %.3f): the map so far is %s; "
                       "filter, map and tf buffer reset" % (stamp, self.pipeline.last_stamp, saved))
         self.tf_buffer.clear()
+        self.frontend.odometry_samples.clear()
         if self.odometry_buffer is not None:
             self.odometry_buffer.clear()
         self.map_msg = None

@@ -1,10 +1,47 @@
-"""Odometry poses from a nav_msgs/Odometry stream, interpolated to a scan's stamp (the seed's odometry source)."""
+"""Odometry poses from a nav_msgs/Odometry stream, interpolated to a scan's stamp (the seed's odometry source), and
+the stamps of the odometry samples (either source) that say whether an interpolated pose is measured or guessed."""
 import bisect
 import collections
+import threading
 
 import numpy as np
 
 from slam_core.geometry import between, compose
+
+
+class SampleTimes:
+    """Stamps [s] of the odometry samples of the last `max_age` seconds (thread-safe: fed by a subscriber thread,
+    read by the scan callback). bracket(t) gives the two samples around t, so a pose interpolated over an outage
+    (seconds without odometry: a network cut, a stalled driver) can be told from one between neighbours."""
+
+    def __init__(self, max_age=60.0):
+        self.max_age = max_age
+        self._stamps = collections.deque()
+        self._lock = threading.Lock()
+
+    def add(self, stamp):
+        with self._lock:
+            if self._stamps and stamp <= self._stamps[-1]:
+                if stamp < self._stamps[-1] - 1.0:  # time moved backwards: a new run
+                    self._stamps.clear()
+                else:
+                    return
+            self._stamps.append(stamp)
+            while self._stamps[0] < stamp - self.max_age:
+                self._stamps.popleft()
+
+    def clear(self):
+        with self._lock:
+            self._stamps.clear()
+
+    def bracket(self, stamp):
+        """(t0, t1): the samples just before and after `stamp`, or None when `stamp` is a sample itself or is not
+        inside the known interval."""
+        with self._lock:
+            i = bisect.bisect_left(self._stamps, stamp)
+            if i == 0 or i == len(self._stamps) or self._stamps[i] == stamp:
+                return None
+            return self._stamps[i - 1], self._stamps[i]
 
 
 class OdometryBuffer:

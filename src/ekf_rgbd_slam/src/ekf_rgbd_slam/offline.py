@@ -66,6 +66,7 @@ class OfflineRun:
     def _time_jump(self, _stamp):
         self.resets += 1
         self.tf.clear()
+        self.frontend.odometry_samples.clear()
 
     def feed(self, ev):
         self.latest_bag_time = ev.bag_time_ns
@@ -75,9 +76,11 @@ class OfflineRun:
                 self.tf.set_transform_static(msg, "bag")
             else:
                 self.tf.set_transform(msg, "bag")
+                self.frontend.note_transforms((msg,))
         elif isinstance(ev, bagio.OdomEvent):
             if self.odometry_buffer is not None and ev.source == "topic":
                 self.odometry_buffer.add(ev.stamp, (ev.x, ev.y, ev.theta))
+                self.frontend.note_odometry(ev.stamp)
             self.latest_odometry = ev.stamp_ns
         elif isinstance(ev, bagio.GroundTruthEvent):
             self.ground_truth.append((ev.stamp, ev.x, ev.y, ev.theta))
