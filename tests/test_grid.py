@@ -40,11 +40,16 @@ def square_room_ranges(pose, half_size, num_beams):
 
 
 def test_square_room_walls_occupied_inside_free_outside_unknown():
-    grid = OccupancyGrid(GridConfig(resolution=RES, xmin=-5, ymin=-5, xmax=5, ymax=5, max_urange=8.0))
+    grid = OccupancyGrid(GridConfig(resolution=RES, xmin=-5, ymin=-5, xmax=5, ymax=5, max_urange=8.0,
+                                    grow_margin=1.0))
     pose = (0.02, -0.03, 0.3)
     ranges, angle_min, inc = square_room_ranges(pose, 3.0, 1440)
+    assert grid.info == GridInfo(200, 200, RES, -5.0, -5.0)  # before any scan: the configured extent
     result = grid.integrate_scan(pose, ranges, angle_min, inc, 0.1, 10.0)
-    assert not result.grown and not result.growth_refused
+    assert result.grown and not result.growth_refused
+    # Then the data's box (the room's walls at +-3 m, the -3 m ends a float32 rounding into cell -61) plus
+    # grow_margin (1 m = 20 cells), on the map frame's cell lattice.
+    assert grid.info == GridInfo(162, 162, RES, -81 * RES, -81 * RES)
     img = as_image(grid)
     assert set(np.unique(img)) <= {-1, 0, 100}
     x, y = cell_centres(grid.info)
@@ -65,7 +70,7 @@ def test_square_room_walls_occupied_inside_free_outside_unknown():
 
 
 def test_row_major_and_origin_with_a_wall_only_at_plus_x():
-    config = GridConfig(resolution=RES, xmin=-3.0, ymin=-2.0, xmax=5.0, ymax=2.0)
+    config = GridConfig(resolution=RES, xmin=-3.0, ymin=-2.0, xmax=5.0, ymax=2.0, grow_margin=0.5)
     grid = OccupancyGrid(config)
     assert grid.info == GridInfo(160, 80, RES, -3.0, -2.0)
     num_beams = 720
@@ -75,19 +80,22 @@ def test_row_major_and_origin_with_a_wall_only_at_plus_x():
         hit_y = r * np.sin(angles)
     ranges = np.where((np.cos(angles) > 0) & (np.abs(hit_y) <= 1.0), r, np.nan).astype(np.float32)
     grid.integrate_scan((0.0, 0.0, 0.0), ranges, -math.pi, 2.0 * math.pi / num_beams, 0.1, 10.0)
+    # The box of the data: the sensor's cell (0, 0) to the wall's cells x = 2.01 (cell 40), y in [-1, 1] (cells
+    # -20 .. 19: the top end rounds just below 1.0), plus 0.5 m (10 cells) all round.
+    assert grid.info == GridInfo(61, 60, RES, -0.5, -1.5)
     data = grid.to_ros_data()
-    assert data.dtype == np.int8 and data.shape == (160 * 80,)
-    img = data.reshape(80, 160)
+    assert data.dtype == np.int8 and data.shape == (61 * 60,)
+    img = data.reshape(60, 61)
     occ_rows, occ_cols = np.nonzero(img == 100)
-    # x = 2.01 m is column floor((2.01 + 3) / 0.05) = 100; y in [-1, 1] are rows 20 .. 59 (row = y index).
-    assert set(occ_cols) == {100}
-    assert occ_rows.min() == 20 and occ_rows.max() == 59
+    # x = 2.01 m is column floor((2.01 + 0.5) / 0.05) = 50; y in [-1, 1] are rows 10 .. 49 (row = y index).
+    assert set(occ_cols) == {50}
+    assert occ_rows.min() == 10 and occ_rows.max() == 49
     ix, iy = cell_of(grid.info, 2.01, 0.51)
-    assert (ix, iy) == (100, 50)
-    assert data[iy * 160 + ix] == 100
+    assert (ix, iy) == (50, 40)
+    assert data[iy * 61 + ix] == 100
     # Free between robot and wall, nothing seen behind the robot (-x).
-    assert data[40 * 160 + 80] == 0  # the cell at (1.0, 0.0)
-    assert (img[:, :60] == -1).all()
+    assert data[30 * 61 + 30] == 0  # the cell at (1.0, 0.0)
+    assert (img[:, :10] == -1).all()
 
 
 def test_growth_keeps_old_content_at_the_same_world_coordinates():
@@ -105,10 +113,12 @@ def test_growth_keeps_old_content_at_the_same_world_coordinates():
     result = grid.integrate_scan(corner, [float(np.hypot(*delta))], math.atan2(delta[1], delta[0]), 0.01, 0.1, 10.0)
     assert result.grown and not result.growth_refused
     info = grid.info
-    # The hit is 31 cells left of/below the old grid (cell -31), plus 20 cells of margin.
-    shift = 31 + 20
-    assert info.origin_x == pytest.approx(-2.0 - shift * RES, abs=1e-12)
-    assert info.origin_y == pytest.approx(-2.0 - shift * RES, abs=1e-12)
+    # The hit's cell is floor(-3.52 / 0.05) = -71, plus 20 cells of margin: the box now starts at cell -91, on
+    # the same lattice as before (whole cells), and reaches as far right and up as before.
+    assert info.origin_x == pytest.approx(-91 * RES, abs=1e-12)
+    assert info.origin_y == pytest.approx(-91 * RES, abs=1e-12)
+    shift = int(round((old_info.origin_x - info.origin_x) / RES))
+    assert shift > 0 and abs(old_info.origin_x - shift * RES - info.origin_x) < 1e-9
     assert (info.width, info.height) == (old_info.width + shift, old_info.height + shift)
     new_lo, new_img = grid.log_odds(), as_image(grid)
     # The new beam only crossed cells the room scan never saw: every observed old cell is unchanged.
@@ -128,10 +138,11 @@ def test_no_return_beams_clear_only_when_configured(clear_range):
     num_beams = 1440
     ranges = np.tile(np.array([np.nan, np.inf, 50.0], dtype=np.float32), num_beams // 3)
     result = grid.integrate_scan((0.0, 0.0, 0.0), ranges, -math.pi, 2.0 * math.pi / num_beams, 0.1, 10.0)
-    assert not result.grown
+    assert not result.growth_refused
     img = as_image(grid)
     x, y = cell_centres(grid.info)
     dist = np.hypot(x, y)
+    assert dist.max() > clear_range + 0.5  # the box covers what the beams cleared, and grow_margin more
     assert not (img == 100).any()
     if clear_range == 0.0:
         assert (img == -1).all()
@@ -168,7 +179,8 @@ def test_max_urange_clips_long_beams_to_free_space(wall_range, expect_walls):
 def test_growth_beyond_max_cells_is_refused_and_reported():
     config = GridConfig(resolution=RES, xmin=-1, ymin=-1, xmax=1, ymax=1, grow_margin=0.5, max_cells=2000)
     grid = OccupancyGrid(config)
-    result = grid.integrate_scan((0.01, 0.01, 0.0), [3.0], 0.0, 0.01, 0.1, 10.0)
+    # A first scan whose box (10 m beam: 221 x 21 cells) exceeds max_cells: the configured extent is the box.
+    result = grid.integrate_scan((0.01, 0.01, 0.0), [10.0], 0.0, 0.01, 0.1, 20.0)
     assert result.growth_refused and not result.grown
     assert grid.info == GridInfo(40, 40, RES, -1.0, -1.0)
     img = as_image(grid)
@@ -177,6 +189,30 @@ def test_growth_beyond_max_cells_is_refused_and_reported():
     assert not (img == 100).any()
     with pytest.raises(ValueError, match="max_cells"):
         OccupancyGrid(dataclasses.replace(config, max_cells=1599))
+    # Once the data has a box, a scan that would grow it past max_cells is refused the same way.
+    grid = OccupancyGrid(config)
+    assert grid.integrate_scan((0.01, 0.01, 0.0), [1.0], 0.0, 0.01, 0.1, 20.0).grown
+    boxed = grid.info
+    assert boxed.width * boxed.height <= 2000
+    result = grid.integrate_scan((0.01, 0.01, math.pi / 2), [10.0], 0.0, 0.01, 0.1, 20.0)
+    assert result.growth_refused and grid.info == boxed
+
+
+def test_memory_follows_the_observed_area_not_the_box():
+    """Two rooms 200 m apart: the published box spans both, the tiles only what the scans touched."""
+    grid = OccupancyGrid(GridConfig(resolution=RES, grow_margin=1.0))
+    for x0 in (0.0, 200.0):
+        pose = (x0 + 0.02, 0.03, 0.0)
+        ranges, angle_min, inc = square_room_ranges((0.02, 0.03, 0.0), 3.0, 720)
+        assert not grid.integrate_scan(pose, ranges, angle_min, inc, 0.1, 10.0).growth_refused
+    info = grid.info
+    assert info.width * RES > 200.0 and info.origin_x == pytest.approx(-4.0, abs=RES + 1e-9)
+    # Each room (8 m with the margin = 160 cells) touches at most 4 x 4 tiles of 64 x 64 cells.
+    assert grid.allocated_cells() <= 2 * 16 * 64 * 64 < info.width * info.height / 5
+    img = as_image(grid)
+    x, _ = cell_centres(info)
+    assert (img[(x > 10.0) & (x < 190.0)] == -1).all()  # nothing between the rooms
+    assert (img[np.abs(x - 200.0) < 2.5] == 0).sum() > 1000
 
 
 @pytest.mark.parametrize("occ_thresh, log_odds_min, last_occupied_miss", [
@@ -195,7 +231,9 @@ def test_occ_thresh_on_a_cell_hit_once_then_crossed(occ_thresh, log_odds_min, la
     assert grid.to_ros_data()[iy * w + ix] == 100
     assert grid.log_odds()[iy, ix] == pytest.approx(0.9)
     for k in range(1, 11):
-        grid.integrate_scan(pose, [2.02], 0.0, 0.01, 0.1, 10.0)
+        grid.integrate_scan(pose, [2.02], 0.0, 0.01, 0.1, 10.0)  # the first of them grows the box to the right
+        ix, iy = cell_of(grid.info, 1.03, 0.01)
+        w = grid.info.width
         assert grid.log_odds()[iy, ix] == pytest.approx(max(0.9 - 0.4 * k, log_odds_min), abs=1e-5)
         expected = 100 if k <= last_occupied_miss else 0
         assert grid.to_ros_data()[iy * w + ix] == expected, k
@@ -230,8 +268,9 @@ def test_sensor_mount_and_upside_down():
 def test_reset_returns_to_the_initial_unknown_grid():
     grid = OccupancyGrid(GridConfig(xmin=-1, ymin=-1, xmax=1, ymax=1, grow_margin=1.0))
     grid.integrate_scan((0.0, 0.0, 0.0), [3.0], 0.0, 0.01, 0.1, 10.0)
-    assert grid.info.width > 40
+    assert grid.info.width > 40 and grid.allocated_cells() > 0
     grid.reset()
+    assert grid.allocated_cells() == 0
     assert grid.info == GridInfo(40, 40, 0.05, -1.0, -1.0)
     assert (grid.to_ros_data() == -1).all()
     assert (grid.log_odds() == 0.0).all()

@@ -33,13 +33,14 @@ def free_cells(grid):
 
 def test_one_long_beam_walks_only_the_grid():
     """Was 70 s: 181 beams of 1e7 m under max_urange 1e9. Now the cells inside the grid are freed, nothing else."""
+    pose = (0.01, 0.02, 0.0)  # off the cell corners: no beam grazes a cell boundary
     grid = OccupancyGrid(GridConfig(max_urange=1e9))
-    result = grid.integrate_scan((0.0, 0.0, 0.0), np.full(181, 1e7), *FAN, 0.1, 1e9)
+    result = grid.integrate_scan(pose, np.full(181, 1e7), *FAN, 0.1, 1e9)
     assert result.growth_refused and not result.grown
-    assert grid.info[:2] == (400, 400) and grid.info.origin_x == -10.0
+    assert grid.info[:2] == (400, 400) and grid.info.origin_x == -10.0  # refused at once: the configured extent
     # The same cells as beams that end just past the grid's corner (15 m > 10 sqrt(2) m).
     short = OccupancyGrid(GridConfig(max_urange=15.0, max_cells=400 * 400))
-    assert short.integrate_scan((0.0, 0.0, 0.0), np.full(181, 1e7), *FAN, 0.1, 1e9).growth_refused
+    assert short.integrate_scan(pose, np.full(181, 1e7), *FAN, 0.1, 1e9).growth_refused
     assert free_cells(grid) > 40000
     np.testing.assert_array_equal(grid.to_ros_data(), short.to_ros_data())
 
@@ -49,7 +50,8 @@ def test_absurd_beams_leave_the_grid_usable(reading):
     """A beam of >= 5e17 m used to overflow the cell index (origin 4.6e17, nothing integrated after)."""
     grid = OccupancyGrid(GridConfig(max_urange=1e30))
     grid.integrate_scan((0.0, 0.0, 0.0), np.full(181, reading), *FAN, 0.1, 1e30)
-    assert grid.info.origin_x == -10.0 and grid.info.origin_y == -10.0
+    info = grid.info
+    assert abs(info.origin_x) <= 10.0 and abs(info.origin_y) <= 10.0 and info.width * info.height <= 400 * 400
     before = free_cells(grid)
     grid.integrate_scan((0.0, 0.0, math.pi), np.full(181, 5.0), *FAN, 0.1, 1e30)
     assert free_cells(grid) > before + 5000  # the next, sane scan is integrated
@@ -63,19 +65,30 @@ def test_clipped_walk_frees_the_same_cells_as_a_grid_that_grew():
     large = OccupancyGrid(GridConfig(max_urange=40.0, max_cells=1 << 24))
     assert small.integrate_scan(pose, ranges, *FAN, 0.1, 50.0).growth_refused
     assert large.integrate_scan(pose, ranges, *FAN, 0.1, 50.0).grown
-    info = large.info
-    ox, oy = int(round((-10.0 - info.origin_x) / 0.05)), int(round((-10.0 - info.origin_y) / 0.05))
-    window = large.to_ros_data().reshape(info.height, info.width)[oy:oy + 400, ox:ox + 400]
-    clipped = small.to_ros_data().reshape(400, 400)
+    clipped = small.to_ros_data().reshape(400, 400)  # the configured extent, -10 .. 10 m
     assert np.sum(clipped == 0) > 20000
-    np.testing.assert_array_equal(clipped, window)
+    info = large.info
+    grown = large.to_ros_data().reshape(info.height, info.width)
+    # The two boxes on the same cell lattice: compare where they overlap; the clipped one saw nothing elsewhere.
+    ox, oy = int(round((-10.0 - info.origin_x) / 0.05)), int(round((-10.0 - info.origin_y) / 0.05))
+    x0, y0, x1, y1 = max(ox, 0), max(oy, 0), min(ox + 400, info.width), min(oy + 400, info.height)
+    assert (x1 - x0) * (y1 - y0) > 400 * 200
+    np.testing.assert_array_equal(clipped[y0 - oy:y1 - oy, x0 - ox:x1 - ox], grown[y0:y1, x0:x1])
+    outside = np.ones_like(clipped, dtype=bool)
+    outside[y0 - oy:y1 - oy, x0 - ox:x1 - ox] = False
+    assert (clipped[outside] == -1).all()
 
 
 def test_sensor_outside_a_full_grid_still_frees_what_its_beams_cross():
-    grid = OccupancyGrid(GridConfig(max_cells=400 * 400))
+    grid = OccupancyGrid(GridConfig(max_cells=400 * 400, grow_margin=2.5))
+    # A full box first: a 360 deg scan whose box (+-7.9 m and the 2.5 m margin) exceeds max_cells leaves the
+    # configured extent of 400 x 400 cells as the box.
+    assert grid.integrate_scan((0.01, 0.02, 0.0), np.full(360, 7.9), -math.pi, math.pi / 180, 0.1, 40.0,
+                               ).growth_refused
+    before, walls = free_cells(grid), np.sum(grid.to_ros_data() == 100)
     result = grid.integrate_scan((15.0, 0.0, math.pi), np.full(181, 30.0), *FAN, 0.1, 40.0)
-    assert result.growth_refused
-    assert free_cells(grid) > 4000 and np.sum(grid.to_ros_data() == 100) == 0
+    assert result.growth_refused and grid.info[:2] == (400, 400)
+    assert free_cells(grid) > before + 100 and np.sum(grid.to_ros_data() == 100) <= walls
 
 
 @pytest.mark.parametrize("kwargs", [dict(resolution=1e-300), dict(resolution=1.7976931348623157e308),
@@ -273,8 +286,9 @@ def test_growth_refusal_is_warned_naming_max_cells():
     pipeline = SlamPipeline(config, notice=warn)
     run(pipeline, [(wall_scan(0.1 * k), (0.0 if k < 3 else 1e4, 0.0, 0.0)) for k in range(8)], warn)
     refused = [line for line in warn.lines if "grid/max_cells = 160001" in line]
-    assert len(refused) == 1 and pipeline.grid_growth_refused == 8
-    assert warn.log.counts["grid_growth_refused"] == 8
+    # The three scans at the origin fit in the box; the five 10 km away would grow it past max_cells.
+    assert len(refused) == 1 and pipeline.grid_growth_refused == 5
+    assert warn.log.counts["grid_growth_refused"] == 5
 
 
 def test_a_full_map_is_warned_naming_max_features():
@@ -289,6 +303,36 @@ def test_a_full_map_is_warned_naming_max_features():
     assert pipeline.slam.num_features == 1 and pipeline.lines_refused_max_features >= 2
     full = [line for line in warn.lines if "ekf/max_features = 1" in line]
     assert len(full) == 1 and warn.log.counts["ekf_max_features"] >= 1
+
+
+def room_scans(count, **kw):
+    bearings = FAN[0] + FAN[1] * np.arange(181)
+    with np.errstate(divide="ignore"):
+        room = np.minimum(np.abs(3.0 / np.cos(bearings)), np.abs(2.0 / np.sin(bearings))).astype(np.float32)
+    return [ScanInput(0.1 * k, room, FAN[0], FAN[1], 0.1, 30.0) for k in range(count)]
+
+
+def test_a_full_tentative_list_is_warned_naming_max_tentative():
+    warn = Collect()
+    config = load_config({"ekf": {"max_tentative": 1, "min_observations": 3}, "backend": {"enabled": False}})[0]
+    pipeline = SlamPipeline(config, notice=warn)
+    for scan in room_scans(2):
+        pipeline.process_scan(scan, (0.0, 0.0, 0.0))
+    assert pipeline.lines_refused_max_tentative >= 2
+    assert [line for line in warn.lines if "ekf/max_tentative = 1" in line]
+    assert pipeline.cap_metrics()["dropped_by_cap"]["ekf/max_tentative"] == pipeline.lines_refused_max_tentative
+
+
+def test_a_full_path_is_warned_naming_path_max_poses():
+    warn = Collect()
+    config = load_config({"output": {"path_max_poses": 3}})[0]
+    pipeline = SlamPipeline(config, notice=warn)
+    for scan in room_scans(7):
+        pipeline.process_scan(scan, (0.0, 0.0, 0.0))
+    pipeline.finish_step()
+    assert len(pipeline.trajectory) == 3 and pipeline.poses_dropped_path_max == 4
+    assert [line for line in warn.lines if "output/path_max_poses = 3" in line]
+    assert pipeline.cap_metrics()["dropped_by_cap"]["output/path_max_poses"] == 4
 
 
 def test_every_kind_of_bad_scan_is_reported_with_its_own_key():

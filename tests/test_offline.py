@@ -213,3 +213,29 @@ def test_an_odometry_outage_skips_the_scans_inside_it(office_bag, tmp_path):
     # uncertain (130.1 s: a far wall pulls the pose 0.22 m); the back end's robust solve does not follow it.
     assert guarded["ate_rmse_estimate"] < 0.25 * interpolated["ate_rmse_estimate"], (guarded, interpolated)
     assert guarded["ate_rmse_optimized"] <= 0.05, guarded
+
+
+def test_the_map_covers_the_data_not_the_odometry_origin(office_bag, tmp_path):
+    """A run whose first pose is 570 m from the odometry origin: the map starts at the data (it used to span the
+    570 m from the origin, almost all unknown). Its area is at most 1.2 x the bounding box of what was seen."""
+    from conftest import rewrite_bag
+    import dataclasses as dc
+
+    def shifted(t):
+        return dc.replace(t, transform=dc.replace(t.transform, translation=dc.replace(
+            t.transform.translation, x=t.transform.translation.x + 570.0)))
+
+    def edit(topic, t_ns, msg):
+        if topic == "/tf":
+            msg = dc.replace(msg, transforms=[shifted(t) if t.header.frame_id == "odom" else t
+                                              for t in msg.transforms])
+        return [(topic, t_ns, msg)]
+    bag = rewrite_bag(office_bag, tmp_path / "far.bag", edit)
+    config, _ = load_config({}, KINECT)
+    out = offline.run_bag(str(bag), config, str(tmp_path / "run"), end=60.0, progress=False)["out_dir"]
+    data, width, height, resolution, origin = mapio.load_map_as_map_server(os.path.join(out, "map.yaml"))
+    img = np.asarray(data).reshape(height, width)
+    rows, cols = np.nonzero(img != -1)
+    seen = (rows.max() - rows.min() + 1) * (cols.max() - cols.min() + 1)
+    assert origin[0] > 540.0, origin
+    assert width * height <= 1.2 * seen, (width, height, seen)

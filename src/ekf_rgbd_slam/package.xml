@@ -27,7 +27,6 @@
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>tf2_ros</exec_depend>
   <exec_depend>tf2_py</exec_depend>
-  <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>message_filters</exec_depend>
   <exec_depend>rosbag</exec_depend>
   <exec_depend condition="$ROS_PYTHON_VERSION == 3">python3-numpy</exec_depend>

@@ -59,7 +59,8 @@ void init_grid(py::module_& m) {
            "(width, height, resolution, origin_x, origin_y)")
       .def("to_ros_data",
            [](const OccupancyGrid& self) {
-             py::array_t<std::int8_t> out(static_cast<py::ssize_t>(self.log_odds().size()));
+             const GridInfo i = self.info();
+             py::array_t<std::int8_t> out(static_cast<py::ssize_t>(i.width) * static_cast<py::ssize_t>(i.height));
              self.to_ros_data(out.mutable_data());
              return out;
            },
@@ -68,10 +69,11 @@ void init_grid(py::module_& m) {
            [](const OccupancyGrid& self) {
              const GridInfo i = self.info();
              py::array_t<float> out({i.height, i.width});
-             std::copy(self.log_odds().begin(), self.log_odds().end(), out.mutable_data());
+             self.to_log_odds(out.mutable_data());
              return out;
            },
            "(height, width) float32 copy of the log odds.")
+      .def("allocated_cells", &OccupancyGrid::allocated_cells, "cells held in memory (tiles x 64^2)")
       .def("reset", &OccupancyGrid::reset);
 }
 

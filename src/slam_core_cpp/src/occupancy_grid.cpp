@@ -82,15 +82,35 @@ OccupancyGrid::OccupancyGrid(const GridConfig& config) : config_(config) {
   reset();
 }
 
+OccupancyGrid::OccupancyGrid(const OccupancyGrid& other)
+    : config_(other.config_),
+      has_data_(other.has_data_),
+      min_cx_(other.min_cx_),
+      min_cy_(other.min_cy_),
+      width_(other.width_),
+      height_(other.height_),
+      origin_x_(other.origin_x_),
+      origin_y_(other.origin_y_),
+      scan_stamp_(other.scan_stamp_) {
+  tiles_.reserve(other.tiles_.size());
+  for (const auto& kv : other.tiles_) tiles_.emplace(kv.first, std::unique_ptr<Tile>(new Tile(*kv.second)));
+}
+
+OccupancyGrid& OccupancyGrid::operator=(const OccupancyGrid& other) {
+  if (this != &other) *this = OccupancyGrid(other);
+  return *this;
+}
+
 void OccupancyGrid::reset() {
   const auto& c = config_;
   width_ = std::max(1, static_cast<int>(std::ceil((c.xmax - c.xmin) / c.resolution - 1e-6)));
   height_ = std::max(1, static_cast<int>(std::ceil((c.ymax - c.ymin) / c.resolution - 1e-6)));
   origin_x_ = c.xmin;
   origin_y_ = c.ymin;
-  const std::size_t n = static_cast<std::size_t>(width_) * static_cast<std::size_t>(height_);
-  log_odds_.assign(n, 0.0f);
-  touched_.assign(n, 0u);
+  has_data_ = false;
+  min_cx_ = min_cy_ = 0;
+  tiles_.clear();
+  cached_tile_ = nullptr;
   scan_stamp_ = 0;
 }
 
@@ -101,45 +121,63 @@ GridInfo OccupancyGrid::info() const {
 void OccupancyGrid::next_scan_stamp() {
   // The stamp lives in the upper 31 bits; on wrap-around keep only "observed" (stamp 1, no hit).
   if (scan_stamp_ >= (std::numeric_limits<std::uint32_t>::max() >> 1)) {
-    for (auto& t : touched_) t = t != 0u ? 2u : 0u;
+    for (auto& kv : tiles_) {
+      for (auto& t : kv.second->touched) t = t != 0u ? 2u : 0u;
+    }
     scan_stamp_ = 1;
   }
   ++scan_stamp_;
+}
+
+namespace {
+/// Floor division by the tile side (cells of negative index belong to negative tiles).
+std::int64_t tile_index(std::int64_t c) {
+  return c >= 0 ? c / kTileSide : -((-c - 1) / kTileSide) - 1;
+}
+}  // namespace
+
+OccupancyGrid::Tile* OccupancyGrid::tile_of(std::int64_t cx, std::int64_t cy, bool create, std::size_t* index) {
+  const std::pair<std::int64_t, std::int64_t> key(tile_index(cx), tile_index(cy));
+  *index = static_cast<std::size_t>((cy - key.second * kTileSide) * kTileSide + (cx - key.first * kTileSide));
+  if (cached_tile_ != nullptr && key == cached_key_) return cached_tile_;
+  auto it = tiles_.find(key);
+  if (it == tiles_.end()) {
+    if (!create) return nullptr;
+    it = tiles_.emplace(key, std::unique_ptr<Tile>(new Tile())).first;
+  }
+  cached_key_ = key;
+  cached_tile_ = it->second.get();
+  return cached_tile_;
+}
+
+const OccupancyGrid::Tile* OccupancyGrid::find_tile(std::int64_t cx, std::int64_t cy, std::size_t* index) const {
+  const std::pair<std::int64_t, std::int64_t> key(tile_index(cx), tile_index(cy));
+  *index = static_cast<std::size_t>((cy - key.second * kTileSide) * kTileSide + (cx - key.first * kTileSide));
+  const auto it = tiles_.find(key);
+  return it == tiles_.end() ? nullptr : it->second.get();
 }
 
 bool OccupancyGrid::grow_to_cover(std::int64_t min_cx, std::int64_t min_cy, std::int64_t max_cx,
                                   std::int64_t max_cy) {
   // In double first: for an end point far away the sizes overflow int64.
   const double margin = std::ceil(config_.grow_margin / config_.resolution);
-  const auto add = [margin](double outside) { return outside > 0.0 ? outside + margin : 0.0; };
-  const double add_left_d = add(-static_cast<double>(min_cx)), add_bottom_d = add(-static_cast<double>(min_cy));
-  const double add_right_d = add(static_cast<double>(max_cx) - width_ + 1);
-  const double add_top_d = add(static_cast<double>(max_cy) - height_ + 1);
-  if ((width_ + add_left_d + add_right_d) * (height_ + add_bottom_d + add_top_d) >
-      static_cast<double>(config_.max_cells)) {
-    return false;
+  double lo_x = static_cast<double>(min_cx) - margin, lo_y = static_cast<double>(min_cy) - margin;
+  double hi_x = static_cast<double>(max_cx) + margin, hi_y = static_cast<double>(max_cy) + margin;
+  if (has_data_) {
+    lo_x = std::min(lo_x, static_cast<double>(min_cx_));
+    lo_y = std::min(lo_y, static_cast<double>(min_cy_));
+    hi_x = std::max(hi_x, static_cast<double>(min_cx_ + width_ - 1));
+    hi_y = std::max(hi_y, static_cast<double>(min_cy_ + height_ - 1));
   }
-  // Now all below max_cells <= 2^31 - 1: exact in int64.
-  const std::int64_t add_left = static_cast<std::int64_t>(add_left_d);
-  const std::int64_t add_bottom = static_cast<std::int64_t>(add_bottom_d);
-  const std::int64_t new_w = width_ + add_left + static_cast<std::int64_t>(add_right_d);
-  const std::int64_t new_h = height_ + add_bottom + static_cast<std::int64_t>(add_top_d);
-  const std::size_t n = static_cast<std::size_t>(new_w * new_h);
-  std::vector<float> log_odds(n, 0.0f);
-  std::vector<std::uint32_t> touched(n, 0u);
-  for (int y = 0; y < height_; ++y) {
-    const std::size_t src = static_cast<std::size_t>(y) * static_cast<std::size_t>(width_);
-    const std::size_t dst = static_cast<std::size_t>((y + add_bottom) * new_w + add_left);
-    std::copy_n(log_odds_.begin() + src, width_, log_odds.begin() + dst);
-    std::copy_n(touched_.begin() + src, width_, touched.begin() + dst);
-  }
-  log_odds_.swap(log_odds);
-  touched_.swap(touched);
-  width_ = static_cast<int>(new_w);
-  height_ = static_cast<int>(new_h);
-  // Whole cells: old content keeps its world coordinates exactly.
-  origin_x_ -= static_cast<double>(add_left) * config_.resolution;
-  origin_y_ -= static_cast<double>(add_bottom) * config_.resolution;
+  if ((hi_x - lo_x + 1.0) * (hi_y - lo_y + 1.0) > static_cast<double>(config_.max_cells)) return false;
+  // Now all below max_cells <= 2^31 - 1 cells wide and high, within 1e9 m / 1e-6 m of the origin: exact in int64.
+  min_cx_ = static_cast<std::int64_t>(lo_x);
+  min_cy_ = static_cast<std::int64_t>(lo_y);
+  width_ = static_cast<int>(hi_x - lo_x + 1.0);
+  height_ = static_cast<int>(hi_y - lo_y + 1.0);
+  origin_x_ = static_cast<double>(min_cx_) * config_.resolution;
+  origin_y_ = static_cast<double>(min_cy_) * config_.resolution;
+  has_data_ = true;
   return true;
 }
 
@@ -205,25 +243,36 @@ IntegrateResult OccupancyGrid::integrate_scan(const Pose2& robot_pose, const flo
     beams.push_back(Beam{0, 0, is_hit[i]});
   }
 
+  // Lattice cells (cell k spans [k, k + 1) * resolution in the map frame).
   IntegrateResult result;
   std::int64_t min_cx = std::numeric_limits<std::int64_t>::max(), min_cy = min_cx;
   std::int64_t max_cx = std::numeric_limits<std::int64_t>::min(), max_cy = max_cx;
   for (const auto& e : ends_map) {
-    const std::int64_t cx = floor_cell((e(0) - origin_x_) * inv_res), cy = floor_cell((e(1) - origin_y_) * inv_res);
+    const std::int64_t cx = floor_cell(e(0) * inv_res), cy = floor_cell(e(1) * inv_res);
     min_cx = std::min(min_cx, cx);
     max_cx = std::max(max_cx, cx);
     min_cy = std::min(min_cy, cy);
     max_cy = std::max(max_cy, cy);
   }
-  if (min_cx < 0 || min_cy < 0 || max_cx >= width_ || max_cy >= height_) {
+  if (!has_data_ || min_cx < min_cx_ || min_cy < min_cy_ || max_cx >= min_cx_ + width_ ||
+      max_cy >= min_cy_ + height_) {
     result.grown = grow_to_cover(min_cx, min_cy, max_cx, max_cy);
     result.growth_refused = !result.grown;
+    if (!has_data_) {
+      // Refused at the first scan: the configured extent (on the lattice) is the box the beams are clipped to.
+      has_data_ = true;
+      min_cx_ = floor_cell(c.xmin * inv_res + 1e-6);
+      min_cy_ = floor_cell(c.ymin * inv_res + 1e-6);
+      origin_x_ = static_cast<double>(min_cx_) * c.resolution;
+      origin_y_ = static_cast<double>(min_cy_) * c.resolution;
+    }
   }
-  // Cell units after any growth.
-  const double sx = (ends_map[0](0) - origin_x_) * inv_res, sy = (ends_map[0](1) - origin_y_) * inv_res;
+  // Cell units of the box.
+  const double box_x = static_cast<double>(min_cx_), box_y = static_cast<double>(min_cy_);
+  const double sx = ends_map[0](0) * inv_res - box_x, sy = ends_map[0](1) * inv_res - box_y;
   for (std::size_t b = 0; b < beams.size(); ++b) {
-    beams[b].end_x = (ends_map[b + 1](0) - origin_x_) * inv_res;
-    beams[b].end_y = (ends_map[b + 1](1) - origin_y_) * inv_res;
+    beams[b].end_x = ends_map[b + 1](0) * inv_res - box_x;
+    beams[b].end_y = ends_map[b + 1](1) * inv_res - box_y;
   }
 
   next_scan_stamp();
@@ -236,10 +285,11 @@ IntegrateResult OccupancyGrid::integrate_scan(const Pose2& robot_pose, const flo
   for (const Beam& beam : beams) {
     const std::int64_t ex = floor_cell(beam.end_x), ey = floor_cell(beam.end_y);
     if (!beam.hit || ex < 0 || ey < 0 || ex >= w || ey >= h) continue;
-    const std::size_t idx = static_cast<std::size_t>(ey * w + ex);
-    if (touched_[idx] == hit_mark) continue;
-    touched_[idx] = hit_mark;
-    log_odds_[idx] = std::min(hi, log_odds_[idx] + hit);
+    std::size_t idx;
+    Tile* tile = tile_of(min_cx_ + ex, min_cy_ + ey, true, &idx);
+    if (tile->touched[idx] == hit_mark) continue;
+    tile->touched[idx] = hit_mark;
+    tile->log_odds[idx] = std::min(hi, tile->log_odds[idx] + hit);
   }
   const double inf = std::numeric_limits<double>::infinity();
   for (const Beam& beam : beams) {
@@ -266,10 +316,11 @@ IntegrateResult OccupancyGrid::integrate_scan(const Pose2& robot_pose, const flo
     std::int64_t steps = std::min(std::abs(floor_cell(ex) - x) + std::abs(floor_cell(ey) - y), w + h + 4);
     for (; steps > 0; --steps) {
       if (x >= 0 && y >= 0 && x < w && y < h) {
-        const std::size_t idx = static_cast<std::size_t>(y * w + x);
-        if ((touched_[idx] >> 1) != scan_stamp_) {
-          touched_[idx] = free_mark;
-          log_odds_[idx] = std::max(lo, log_odds_[idx] + miss);
+        std::size_t idx;
+        Tile* tile = tile_of(min_cx_ + x, min_cy_ + y, true, &idx);
+        if ((tile->touched[idx] >> 1) != scan_stamp_) {
+          tile->touched[idx] = free_mark;
+          tile->log_odds[idx] = std::max(lo, tile->log_odds[idx] + miss);
         }
       }
       if (t_max_x < t_max_y) {
@@ -284,11 +335,37 @@ IntegrateResult OccupancyGrid::integrate_scan(const Pose2& robot_pose, const flo
   return result;
 }
 
+template <typename T, typename F>
+void OccupancyGrid::export_box(T* out, T unknown, F value) const {
+  const std::size_t w = static_cast<std::size_t>(width_);
+  std::fill(out, out + w * static_cast<std::size_t>(height_), unknown);
+  if (!has_data_) return;
+  for (int iy = 0; iy < height_; ++iy) {
+    T* row = out + static_cast<std::size_t>(iy) * w;
+    // One tile lookup per run of cells in the same tile.
+    for (std::int64_t ix = 0; ix < width_;) {
+      const std::int64_t cx = min_cx_ + ix, cy = min_cy_ + iy;
+      const std::int64_t run = std::min<std::int64_t>(width_ - ix, kTileSide - (cx - tile_index(cx) * kTileSide));
+      std::size_t idx;
+      if (const Tile* tile = find_tile(cx, cy, &idx)) {
+        for (std::int64_t k = 0; k < run; ++k) {
+          const std::uint32_t touched = tile->touched[idx + static_cast<std::size_t>(k)];
+          if (touched != 0u) row[ix + k] = value(tile->log_odds[idx + static_cast<std::size_t>(k)]);
+        }
+      }
+      ix += run;
+    }
+  }
+}
+
 void OccupancyGrid::to_ros_data(std::int8_t* out) const {
   const float occ_log_odds = static_cast<float>(std::log(config_.occ_thresh / (1.0 - config_.occ_thresh)));
-  for (std::size_t i = 0; i < log_odds_.size(); ++i) {
-    out[i] = touched_[i] == 0u ? std::int8_t{-1} : (log_odds_[i] > occ_log_odds ? std::int8_t{100} : std::int8_t{0});
-  }
+  export_box(out, std::int8_t{-1},
+             [occ_log_odds](float l) { return l > occ_log_odds ? std::int8_t{100} : std::int8_t{0}; });
+}
+
+void OccupancyGrid::to_log_odds(float* out) const {
+  export_box(out, 0.0f, [](float l) { return l; });
 }
 
 }  // namespace slam_core

@@ -82,7 +82,7 @@ class SlamConfig:
     transform_publish_period: float = 0.05  # [s] map -> odom broadcast period; 0 disables
     tf_delay: float = -1.0  # [s] map -> odom is stamped now + tf_delay; < 0 means = transform_publish_period (GMapping)
     delta: float = 0.05  # [m] grid resolution
-    xmin: float = -10.0  # [m] initial map extent (GMapping: -100); the grid grows when scans leave it
+    xmin: float = -10.0  # [m] map extent before the first scan (GMapping: -100); then the data's bounding box
     ymin: float = -10.0  # [m]
     xmax: float = 10.0  # [m]
     ymax: float = 10.0  # [m]

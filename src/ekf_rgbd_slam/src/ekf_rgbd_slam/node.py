@@ -21,7 +21,6 @@ from nav_msgs.srv import GetMap, GetMapResponse
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Float64
 from std_srvs.srv import Empty, EmptyResponse
-from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
 
 from ekf_rgbd_slam import conversions, mapio, saveset
@@ -41,6 +40,20 @@ TF_POLL_PERIOD = 0.0001  # [s] wall-clock polling while a scan waits for its tra
 GIL_SWITCH_INTERVAL = 0.001
 
 
+
+class OdometrySampleBuffer(tf2_ros.Buffer):
+    """tf2_ros.Buffer that also hands every transform it takes to on_transform (the front end notes the stamps of
+    the odometry samples, to tell an outage from samples that are merely interpolated between)."""
+
+    def __init__(self, on_transform=None, **kwargs):
+        super().__init__(**kwargs)
+        self._on_transform = on_transform
+
+    def set_transform(self, transform, authority):
+        super().set_transform(transform, authority)
+        if self._on_transform is not None:
+            self._on_transform(transform)
+
 class SlamNode:
     def __init__(self):
         try:
@@ -52,7 +65,8 @@ class SlamNode:
             rospy.loginfo("ekf_rgbd_slam: GMapping parameters ignored (no meaning for an EKF): %s", ", ".join(ignored))
         c = self.config
         self.lock = threading.Lock()
-        self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(60.0))
+        self.tf_buffer = OdometrySampleBuffer(self.note_transform if c.input.odometry == "tf" else None,
+                                              cache_time=rospy.Duration(60.0))
         self.tf_broadcaster = tf2_ros.TransformBroadcaster()
         self.odometry_buffer = OdometryBuffer() if c.input.odometry == "topic" else None
         self.warn = RateLimitedLog(lambda message: rospy.logwarn("ekf_rgbd_slam: " + message), WARN_PERIOD)
@@ -63,8 +77,6 @@ class SlamNode:
         # The back end's solves and grid renders run on a worker thread (GIL released), off the scan callback.
         self.frontend = ScanFrontend(c, self.tf_buffer, self.warn, self.odometry_buffer,
                                      on_time_jump=self.after_time_jump, background=True)
-        if c.input.odometry == "tf":  # before the listener: a sample's stamp is known once the buffer has it
-            rospy.Subscriber("/tf", TFMessage, self.handle_tf, queue_size=100)
         self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
         self.watchdog = StepWatchdog(c.input.step_budget, self.warn)
         self.pipeline = self.frontend.pipeline
@@ -114,8 +126,10 @@ class SlamNode:
         self.odometry_buffer.add(msg.header.stamp.to_sec(), conversions.pose2_from_pose(msg.pose.pose))
         self.frontend.note_odometry(msg.header.stamp.to_sec())
 
-    def handle_tf(self, msg):
-        self.frontend.note_transforms(msg.transforms)
+    def note_transform(self, transform):
+        frontend = getattr(self, "frontend", None)  # tf may arrive before the front end exists
+        if frontend is not None:
+            frontend.note_transforms((transform,))
 
     def wait_for_tf(self, sensor_frame, stamp):
         """Give late tf a moment (GMapping's MessageFilter waits too); the front-end then names what is missing.

@@ -97,6 +97,7 @@ def write_run(out_dir, pipeline, metrics, ground_truth=None, title="ekf_rgbd_sla
     pipeline.optimized_trajectory() returned, or None."""
     metrics = dict(metrics, scans_processed=pipeline.processed_count, mean_step_ms=1e3 * pipeline.mean_step_seconds())
     metrics.update(pipeline.backend_metrics())
+    metrics.update(pipeline.cap_metrics())
     return write_results(out_dir, pipeline.occupancy(), pipeline.slam, trajectory_of(pipeline.trajectory),
                          trajectory_of(pipeline.odometry), ground_truth, metrics, title,
                          None if optimized is None else trajectory_of(optimized))

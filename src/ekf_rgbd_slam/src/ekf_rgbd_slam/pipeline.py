@@ -126,6 +126,8 @@ class SlamPipeline:
         self.pending_step = None  # _PendingStep of a deferred process_scan
         self.grid_growth_refused = 0  # scans that left the grid when it could not grow (grid/max_cells)
         self.lines_refused_max_features = 0  # lines not added because the map was full (ekf/max_features)
+        self.lines_refused_max_tentative = 0  # new lines not tracked because the tentative list was full
+        self.poses_dropped_path_max = 0  # oldest poses dropped from trajectory/odometry (output/path_max_poses)
         self.backend = (kf_backend.KeyframeBackend(self.config.backend, self.config.ekf)
                         if self.config.backend.enabled else None)
         self.backend_events = collections.deque(maxlen=100)  # (stamp, what) of loop closures, for logs
@@ -214,6 +216,12 @@ class SlamPipeline:
         grid_due = self.backend is None and self._grid_due(scan.stamp, odom_pose)
         if grid_due:
             self.last_grid_odom, self.last_grid_stamp = odom_pose, scan.stamp
+        if len(self.trajectory) == self.trajectory.maxlen:
+            self.poses_dropped_path_max += 1
+            self.notice("path_max_poses", "output/path_max_poses = %d reached: ~path and the estimate's trajectory "
+                        "keep the newest poses (%d dropped so far%s)" % (
+                            self.trajectory.maxlen, self.poses_dropped_path_max,
+                            "; the back end's trajectory_optimized.tum has every scan" if self.backend else ""))
         self.trajectory.append((scan.stamp, pose[0], pose[1], pose[2]))
         self.odometry.append((scan.stamp, odom_pose[0], odom_pose[1], odom_pose[2]))
         self.processed_count += 1
@@ -392,10 +400,17 @@ class SlamPipeline:
                                   self.grid.config.max_cells, self.grid_growth_refused))
 
     def _check_caps(self, observation):
-        if observation.rejected_lines.size and self.slam.num_features >= self.config.ekf.max_features:
+        if not observation.rejected_lines.size:
+            return
+        ekf = self.config.ekf
+        if self.slam.num_features >= ekf.max_features:
             self.lines_refused_max_features += int(observation.rejected_lines.size)
             self.notice("ekf_max_features", "the map holds ekf/max_features = %d features: new lines are refused "
-                        "(%d so far)" % (self.config.ekf.max_features, self.lines_refused_max_features))
+                        "(%d so far)" % (ekf.max_features, self.lines_refused_max_features))
+        elif ekf.min_observations > 1 and len(self.slam.tentative_features()) >= ekf.max_tentative:
+            self.lines_refused_max_tentative += int(observation.rejected_lines.size)
+            self.notice("ekf_max_tentative", "ekf/max_tentative = %d candidate lines are tracked: new lines are not "
+                        "(%d so far)" % (ekf.max_tentative, self.lines_refused_max_tentative))
 
     def _grid_due(self, stamp, odom_pose):
         """GMapping's rule: integrate after linearUpdate [m] or angularUpdate [rad] of motion, or temporalUpdate [s]."""
@@ -427,6 +442,15 @@ class SlamPipeline:
         if self.grid is None or self.processed_count == 0:  # every scan so far rejected: no map, not an empty one
             return None
         return self.grid.to_ros_data(), self.grid.info
+
+    def cap_metrics(self):
+        """What each bound dropped, for metrics.json (each also a named, rate-limited notice when it happens)."""
+        counts = {"grid/max_cells": self.grid_growth_refused, "ekf/max_features": self.lines_refused_max_features,
+                  "ekf/max_tentative": self.lines_refused_max_tentative,
+                  "output/path_max_poses": self.poses_dropped_path_max}
+        if self.backend is not None:
+            counts["backend/max_keyframes"] = self.backend.counters.keyframes_dropped
+        return {"dropped_by_cap": counts}
 
     def backend_metrics(self):
         """The back end's counts and times for metrics.json ({} without it)."""

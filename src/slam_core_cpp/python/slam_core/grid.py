@@ -7,8 +7,13 @@ observed, 100 where P(occ) > occ_thresh, else 0.
 Each scan updates a cell at most once: hit cells by log_odds_hit, cells a beam crosses (exact traversal, end cell
 excluded) and no beam of this scan hit by log_odds_miss, clamped to [log_odds_min, log_odds_max]. Beams longer than
 max_urange are free up to it without a hit; no-returns (NaN, +inf, > range_max) free up to no_return_clear_range
-(0 = ignored); -inf ("too close", REP 117) and r < range_min are ignored. The grid grows by grow_margin when a scan
-leaves it (old cells keep their world coordinates, the origin moves) unless that would exceed max_cells.
+(0 = ignored); -inf ("too close", REP 117) and r < range_min are ignored.
+
+Storage is sparse (tiles of 64 x 64 cells on the map frame's fixed cell lattice, created on first touch), so memory
+follows the observed area. The exported grid covers the data's bounding box (every scan's sensor position and beam
+ends) plus grow_margin, as the published map should (not the map frame's origin); before the first scan it is the
+configured extent xmin..xmax, all unknown. When a scan leaves the box, the box grows (cells keep their world
+coordinates, the origin moves) unless it would exceed max_cells: then the parts outside are dropped and reported.
 """
 import dataclasses
 from typing import NamedTuple, Tuple
@@ -22,7 +27,7 @@ from slam_core._cpp import to_cpp
 @dataclasses.dataclass(frozen=True)
 class GridConfig:
     resolution: float = 0.05  # [m] cell side (GMapping's delta)
-    xmin: float = -10.0  # [m] initial extent in the map frame (grows when scans leave it)
+    xmin: float = -10.0  # [m] extent of the map before the first scan (afterwards: the data's bounding box)
     ymin: float = -10.0  # [m]
     xmax: float = 10.0  # [m]
     ymax: float = 10.0  # [m]
@@ -33,8 +38,8 @@ class GridConfig:
     log_odds_min: float = -4.0  # lower clamp: 2 hits turn the freest cell occupied
     log_odds_max: float = 4.0  # upper clamp: 5 free looks clear the most certain wall
     occ_thresh: float = 0.25  # P(occ) above this exports as 100 (GMapping's occ_thresh)
-    grow_margin: float = 5.0  # [m] extra extent added beyond a scan that leaves the grid
-    max_cells: int = 16777216  # growth beyond this many cells is refused (4096^2 cells, 128 MB)
+    grow_margin: float = 0.5  # [m] the map reaches this far beyond the data
+    max_cells: int = 67108864  # cells the map's bounding box may reach (8192^2); memory: 32 KiB per touched tile
     max_beams: int = 100000  # scans with more beams are refused with ValueError
 
     def to_cpp(self):
@@ -90,6 +95,10 @@ class OccupancyGrid:
     def log_odds(self) -> np.ndarray:
         """(height, width) float32 copy; 0 where never observed."""
         return self._impl.log_odds()
+
+    def allocated_cells(self) -> int:
+        """Cells held in memory: 64 x 64 per tile a scan touched (8 bytes each)."""
+        return self._impl.allocated_cells()
 
     def reset(self) -> None:
         """Back to the configured extent, every cell unknown."""
