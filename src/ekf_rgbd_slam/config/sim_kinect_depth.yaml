@@ -42,6 +42,8 @@ sensor:
   dropout_probability: 0.01
 depth_camera:
   enabled: true
+  images: true           # camera/depth/image_raw + camera_info
+  points: false          # camera/depth/points (sensor_msgs/PointCloud2; see sim_kinect_points.yaml)
   frame_id: camera_depth_frame               # same frame and mount as the scan
   optical_frame_id: camera_depth_optical_frame
   width: 640             # [px]

@@ -4,6 +4,7 @@
   <arg name="odom_topic" default="odom" doc="nav_msgs/Odometry input (only with input/odometry: topic)"/>
   <arg name="depth_image_topic" default="depth/image" doc="sensor_msgs/Image input (only with input/source: depth)"/>
   <arg name="depth_info_topic" default="depth/camera_info" doc="sensor_msgs/CameraInfo of the depth images"/>
+  <arg name="points_topic" default="depth/points" doc="sensor_msgs/PointCloud2 input (only with input/source: points)"/>
   <!-- Frames: empty = the value in the config YAML (whose defaults are GMapping's: base_link, odom, map). -->
   <arg name="base_frame" default=""/>
   <arg name="odom_frame" default=""/>
@@ -22,5 +23,6 @@
     <remap from="odom" to="$(arg odom_topic)"/>
     <remap from="depth/image" to="$(arg depth_image_topic)"/>
     <remap from="depth/camera_info" to="$(arg depth_info_topic)"/>
+    <remap from="depth/points" to="$(arg points_topic)"/>
   </node>
 </launch>

@@ -7,6 +7,10 @@
   <arg name="start" default="0.0" doc="[s] start this far into the bag"/>
   <arg name="delay" default="2.0" doc="[s] wait before playing, so the node is subscribed"/>
   <arg name="scan_topic" default="scan"/>
+  <!-- A Kinect's topics (openni / the simulator), used with a depth or points config (input/source: depth, points) -->
+  <arg name="depth_image_topic" default="camera/depth/image_raw"/>
+  <arg name="depth_info_topic" default="camera/depth/camera_info"/>
+  <arg name="points_topic" default="camera/depth/points"/>
   <arg name="base_frame" default="" doc="empty: the config YAML's base_frame"/>
   <arg name="odom_frame" default="" doc="empty: the config YAML's odom_frame"/>
   <arg name="map_frame" default="" doc="empty: the config YAML's map_frame"/>
@@ -20,6 +24,9 @@
 
   <include file="$(find ekf_rgbd_slam)/launch/ekf_rgbd_slam.launch">
     <arg name="scan_topic" value="$(arg scan_topic)"/>
+    <arg name="depth_image_topic" value="$(arg depth_image_topic)"/>
+    <arg name="depth_info_topic" value="$(arg depth_info_topic)"/>
+    <arg name="points_topic" value="$(arg points_topic)"/>
     <arg name="base_frame" value="$(arg base_frame)"/>
     <arg name="odom_frame" value="$(arg odom_frame)"/>
     <arg name="map_frame" value="$(arg map_frame)"/>

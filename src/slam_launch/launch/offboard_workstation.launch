@@ -13,6 +13,7 @@
     <arg name="config" value="$(arg config)"/>
     <arg name="depth_image_topic" value="camera/depth/image_raw"/>
     <arg name="depth_info_topic" value="camera/depth/camera_info"/>
+    <arg name="points_topic" value="camera/depth/points"/>
   </include>
 
   <include if="$(arg rviz)" file="$(dirname)/includes/rviz.launch.xml"/>

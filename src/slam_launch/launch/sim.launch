@@ -1,8 +1,9 @@
 <!-- The built-in simulator + the SLAM node (+ rviz). Headless: rviz:=false. Drive it yourself: use_route:=false and
      publish geometry_msgs/Twist on /cmd_vel (e.g. teleop_twist_keyboard); the first command stops the route.
-     sensor:=kinect_depth maps the camera's depth images (camera/depth/image_raw + camera_info) instead of a scan. -->
+     sensor:=kinect_depth maps the camera's depth images (camera/depth/image_raw + camera_info) instead of a scan,
+     sensor:=kinect_points its point cloud (camera/depth/points). -->
 <launch>
-  <arg name="sensor" default="kinect" doc="kinect | kinect_depth | lds | lidar270"/>
+  <arg name="sensor" default="kinect" doc="kinect | kinect_depth | kinect_points | lds | lidar270"/>
   <arg name="world" default="office" doc="office | corridor | path of a world YAML"/>
   <arg name="seed" default="0"/>
   <arg name="speed" default="1.0" doc="simulated time per wall-clock second"/>
@@ -31,6 +32,7 @@
     <arg name="config" value="$(arg config)"/>
     <arg name="depth_image_topic" value="camera/depth/image_raw"/>
     <arg name="depth_info_topic" value="camera/depth/camera_info"/>
+    <arg name="points_topic" value="camera/depth/points"/>
   </include>
 
   <include if="$(arg rviz)" file="$(dirname)/includes/rviz.launch.xml"/>

@@ -5,7 +5,9 @@
         for ev in bag.messages():          # a generator: the bag is never loaded whole
             if isinstance(ev, ScanEvent): ...
 
-Events come in bag-time order: ScanEvent (sensor_msgs/LaserScan), OdomEvent (from `odom_topic` nav_msgs/Odometry, or,
+Events come in bag-time order: ScanEvent (sensor_msgs/LaserScan on `scan_topic`) or, when `scan_topic` holds a depth
+camera's data, CameraEvent (a sensor_msgs/Image paired by stamp with its CameraInfo, or a sensor_msgs/PointCloud2, as
+recorded: ROS's message classes deserialize them), OdomEvent (from `odom_topic` nav_msgs/Odometry, or,
 when odom_topic is None, from every odom_frame -> base_frame transform on /tf), TfEvent (one per transform on /tf and
 /tf_static), GroundTruthEvent (optional topic: nav_msgs/Odometry, geometry_msgs/PoseStamped,
 PoseWithCovarianceStamped or TransformStamped). Stamps are integer nanoseconds (`*_ns`); `.stamp` gives seconds.
@@ -19,6 +21,7 @@ messages), BagIndexError (an index neither rosbags nor, where ROS is installed, 
 is tried when rosbags refuses one), BagTopicError (a topic that is not there; lists those that are), BagReadError (a
 record that fails). A message that does not decode is a BadRecordEvent in the stream, not an error.
 """
+import collections
 import dataclasses
 import math
 import os
@@ -97,6 +100,29 @@ class ScanEvent:
     def bearings(self):
         """Beam bearings [rad] in the scan frame."""
         return self.angle_min + self.angle_increment * np.arange(len(self.ranges), dtype=np.float64)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class CameraEvent:
+    """A depth camera's input, serialized as recorded (ROS 1 wire format, what a subscriber receives): kind "depth",
+    a sensor_msgs/Image and the sensor_msgs/CameraInfo of the same stamp; kind "points", a sensor_msgs/PointCloud2."""
+
+    stamp_ns: int  # [ns] header.stamp
+    bag_time_ns: int  # [ns] of the later of image and camera_info
+    topic: str
+    frame_id: str
+    kind: str  # "depth" or "points"
+    raw: bytes  # the Image or PointCloud2
+    info_raw: bytes = b""  # the CameraInfo (kind "depth")
+
+    @property
+    def stamp(self):
+        return self.stamp_ns * 1e-9
+
+
+# The scan topic's message type -> the kind of input (the node's input/source).
+SCAN_KINDS = {"sensor_msgs/LaserScan": "scan", "sensor_msgs/Image": "depth", "sensor_msgs/PointCloud2": "points"}
+PAIR_QUEUE = 5  # images / camera_infos held back waiting for their partner (the node's TimeSynchronizer queue)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -214,7 +240,7 @@ class Bag:
     """An open ROS 1 bag; use open_bag(). Context manager; `.messages()` is a generator of events."""
 
     def __init__(self, path, scan_topic="scan", odom_topic=None, tf_topic="/tf", tf_static_topic="/tf_static",
-                 ground_truth_topic=None, odom_frame="odom", base_frame="base_link"):
+                 ground_truth_topic=None, odom_frame="odom", base_frame="base_link", camera_info_topic=None):
         from rosbags.rosbag1 import Reader, ReaderError
         self.path = str(path)
         if not os.path.isfile(self.path):
@@ -238,16 +264,22 @@ class Bag:
                                     "installed; %s" % (self.path, what, _REWRITE_HINT)) from None
             self.reader_name = "rosbag (ROS's Python API: rosbags refused the index: %s)" % what
         try:
-            self._init_topics(scan_topic, odom_topic, tf_topic, tf_static_topic, ground_truth_topic)
+            self._init_topics(scan_topic, odom_topic, tf_topic, tf_static_topic, ground_truth_topic, camera_info_topic)
         except BagError:
             self._reader.close()
             raise
         self._store = ros1_typestore()
         self.odom_frame, self.base_frame = odom_frame, base_frame
 
-    def _init_topics(self, scan_topic, odom_topic, tf_topic, tf_static_topic, ground_truth_topic):
+    def _init_topics(self, scan_topic, odom_topic, tf_topic, tf_static_topic, ground_truth_topic, camera_info_topic):
         self.topics = {t: TopicInfo(_ros1_name(i.msgtype), i.msgcount) for t, i in sorted(self._reader.topics.items())}
-        self.scan_topic = self._topic(scan_topic, ("sensor_msgs/LaserScan",))
+        self.scan_topic = self._topic(scan_topic, tuple(SCAN_KINDS))
+        self.scan_kind = SCAN_KINDS[self.topics[self.scan_topic].msgtype]  # "scan", "depth" or "points"
+        self.camera_info_topic = None
+        if self.scan_kind == "depth":
+            # image_transport's convention: the camera_info next to the image (camera/depth/image_raw -> .../camera_info)
+            self.camera_info_topic = self._topic(camera_info_topic or self.scan_topic.rsplit("/", 1)[0] + "/camera_info",
+                                                 ("sensor_msgs/CameraInfo",))
         self.odom_topic = self._topic(odom_topic, ("nav_msgs/Odometry",)) if odom_topic else None
         self.tf_topics = [t for t in (self._find(tf_topic), self._find(tf_static_topic)) if t is not None]
         for t in self.tf_topics:
@@ -311,7 +343,8 @@ class Bag:
     def messages(self, start=None, end=None):
         """Events with bag time in [start, end) (absolute [s]; None = open), in bag-time order."""
         from rosbags.rosbag1 import ReaderError
-        wanted = {self.scan_topic, self.odom_topic, self.ground_truth_topic} | set(self.tf_topics)
+        wanted = {self.scan_topic, self.camera_info_topic, self.odom_topic, self.ground_truth_topic} | set(self.tf_topics)
+        self._images, self._infos = collections.OrderedDict(), collections.OrderedDict()  # stamp -> waiting for its pair
         conns = [c for c in self._reader.connections if c.topic in wanted]
         for c in conns:
             self._register(c)
@@ -327,15 +360,20 @@ class Bag:
                 raise BagReadError("%s: a record cannot be read (%s: %s); %s"
                                    % (self.path, type(e).__name__, e, _REWRITE_HINT)) from None
             try:
-                events = list(self._events(conn.topic, t_ns, self._store.deserialize_ros1(raw, conn.msgtype)))
+                events = list(self._events(conn.topic, t_ns, self._store.deserialize_ros1(raw, conn.msgtype), raw))
             except Exception as e:  # noqa: B902 (a damaged message: SerdeError, struct.error, IndexError, ...)
                 yield BadRecordEvent(t_ns, conn.topic, "%s: %s" % (type(e).__name__, e))
                 continue
             for ev in events:
                 yield ev
 
-    def _events(self, topic, t_ns, msg):
-        if topic == self.scan_topic:
+    def _events(self, topic, t_ns, msg, raw):
+        if topic == self.scan_topic and self.scan_kind == "points":
+            yield CameraEvent(_ns(msg.header.stamp), t_ns, topic, msg.header.frame_id, "points", bytes(raw))
+        elif topic == self.scan_topic and self.scan_kind == "depth" or topic == self.camera_info_topic:
+            for ev in self._pair(topic, t_ns, msg, bytes(raw)):
+                yield ev
+        elif topic == self.scan_topic:
             yield ScanEvent(_ns(msg.header.stamp), t_ns, topic, msg.header.frame_id, float(msg.angle_min),
                             float(msg.angle_increment), float(msg.range_min), float(msg.range_max),
                             np.asarray(msg.ranges, dtype=np.float32), np.asarray(msg.intensities, dtype=np.float32))
@@ -355,6 +393,22 @@ class Bag:
                                 pose[1], pose[2], "topic")
             if topic == self.ground_truth_topic:
                 yield GroundTruthEvent(_ns(msg.header.stamp), t_ns, frame, pose[0], pose[1], pose[2])
+
+    def _pair(self, topic, t_ns, msg, raw):
+        """An image and its camera_info by exact stamp, as message_filters' TimeSynchronizer pairs them: each side
+        holds PAIR_QUEUE unmatched messages (the oldest is dropped), and a match drops everything older."""
+        stamp = _ns(msg.header.stamp)
+        mine, other = (self._images, self._infos) if topic == self.scan_topic else (self._infos, self._images)
+        mine[stamp] = (t_ns, msg.header.frame_id, raw)
+        while len(mine) > PAIR_QUEUE:
+            mine.popitem(last=False)
+        if stamp not in other:
+            return
+        (image_t, frame_id, image), (info_t, _, info) = self._images[stamp], self._infos[stamp]
+        for waiting in (self._images, self._infos):
+            for older in [s for s in waiting if s <= stamp]:
+                del waiting[older]
+        yield CameraEvent(stamp, max(image_t, info_t), self.scan_topic, frame_id, "depth", image, info)
 
     def close(self):
         self._reader.close()
@@ -439,9 +493,12 @@ def _pose_of(msg):
 
 
 def open_bag(path, scan_topic="scan", odom_topic=None, tf_topic="/tf", tf_static_topic="/tf_static",
-             ground_truth_topic=None, odom_frame="odom", base_frame="base_link"):
-    """Open a ROS 1 bag for reading events; raises a BagError subclass naming the file (and topic) if it cannot."""
-    return Bag(path, scan_topic, odom_topic, tf_topic, tf_static_topic, ground_truth_topic, odom_frame, base_frame)
+             ground_truth_topic=None, odom_frame="odom", base_frame="base_link", camera_info_topic=None):
+    """Open a ROS 1 bag for reading events; raises a BagError subclass naming the file (and topic) if it cannot.
+    scan_topic: sensor_msgs/LaserScan, sensor_msgs/Image (with camera_info_topic, default: the image topic's sibling
+    camera_info) or sensor_msgs/PointCloud2; `.scan_kind` says which ("scan", "depth", "points")."""
+    return Bag(path, scan_topic, odom_topic, tf_topic, tf_static_topic, ground_truth_topic, odom_frame, base_frame,
+               camera_info_topic)
 
 
 def time_references(path, topic):

@@ -2,13 +2,15 @@
 
 Top level: slam_gmapping's parameter names where the meaning carries over (so a GMapping launch file's <param>s
 work), then namespaces for our own parts: `input`, `output`, `extractor` (slam_core.lines), `ekf` (slam_core.ekf),
-`grid` (slam_core.grid beyond GMapping's names), `depth` (slam_core.depth) and `backend` (slam_core.backend). The node's private parameters, the
+`grid` (slam_core.grid beyond GMapping's names), `depth` (slam_core.depth: depth images and point clouds), `points`
+(the scan a point cloud is binned into) and `backend` (slam_core.backend). The node's private parameters, the
 shipped YAML files and this tree match key for key; an unknown key is an error naming it. GMapping parameters that
 have no meaning for an EKF (particles, scan-matcher settings, ...) are accepted and reported as ignored.
 """
 import dataclasses
 import math
 
+import numpy as np
 from slam_core.backend import BackendConfig
 from slam_core.depth import DepthToScanConfig
 from slam_core.ekf import EkfConfig
@@ -37,9 +39,12 @@ GridParams = dataclasses.make_dataclass(
 GridParams.__doc__ = "The occupancy grid's parameters beyond GMapping's (see slam_core.grid.GridConfig)."
 
 
+INPUT_SOURCES = ("scan", "depth", "points")
+
+
 @dataclasses.dataclass(frozen=True)
 class InputConfig:
-    source: str = "scan"  # "scan": sensor_msgs/LaserScan on `scan`; "depth": `depth/image` + `depth/camera_info`
+    source: str = "scan"  # "scan": sensor_msgs/LaserScan on `scan`; "depth": `depth/image` + `depth/camera_info`; "points": sensor_msgs/PointCloud2 on `depth/points`
     odometry: str = "tf"  # "tf": odom_frame -> base_frame at each scan's stamp (GMapping); "topic": nav_msgs/Odometry on `odom`
     tf_timeout: float = 0.2  # [s] (ROS time) wait for tf at a scan's stamp before warning and skipping the scan
     max_tilt: float = math.radians(10.0)  # [rad] warn when the sensor's z axis is further than this from vertical
@@ -47,12 +52,19 @@ class InputConfig:
     max_odometry_gap: float = 0.5  # [s] a scan between odometry samples further apart is skipped (not interpolated)
 
     def __post_init__(self):
-        if self.source not in ("scan", "depth"):
-            raise ValueError("input.source must be scan or depth, not %r" % self.source)
+        if self.source not in INPUT_SOURCES:
+            raise ValueError("input.source must be %s, not %r" % (" or ".join(INPUT_SOURCES), self.source))
         if self.odometry not in ("tf", "topic"):
             raise ValueError("input.odometry must be tf or topic, not %r" % self.odometry)
         if not self.max_odometry_gap > 0.0:
             raise ValueError("input.max_odometry_gap must be > 0, not %r" % self.max_odometry_gap)
+
+
+@dataclasses.dataclass(frozen=True)
+class PointsConfig:
+    angle_min: float = -0.5466981954942817  # [rad] first beam of a cloud's scan, from the camera's heading (left +); default: a depth image's from a 640 px Kinect (fx 525)
+    angle_max: float = 0.5466981954942817  # [rad] last beam; points outside [angle_min, angle_max] are not used
+    num_bins: int = 575  # beams from angle_min to angle_max (575: as depth/num_bins 0 gives that Kinect's images)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,6 +112,7 @@ class SlamConfig:
     ekf: EkfConfig = EkfConfig()
     grid: GridParams = GridParams()
     depth: DepthToScanConfig = DepthToScanConfig()
+    points: PointsConfig = PointsConfig()
     backend: BackendConfig = BackendConfig()
 
     def __post_init__(self):
@@ -143,6 +156,10 @@ def load_config(params=None, yaml_path=None):
     return config, ignored
 
 
+# A level camera's optical frame (z forward, x right, y down) in the robot frame: checks `points` against the core.
+LEVEL_OPTICAL_POSE = np.array([[0.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+
+
 def check_cores(config):
     """Build each core once, so that a value only the C++ side checks is a ConfigError naming its namespace."""
     from slam_core.depth import DepthToScan
@@ -157,8 +174,11 @@ def check_cores(config):
                                        % (grid.resolution, cells, grid.max_cells))
     # The grid probe gets a one-cell extent: the real one may be large (GMapping's default is 4000^2 cells).
     probe = dataclasses.replace(grid, xmin=0.0, ymin=0.0, xmax=grid.resolution, ymax=grid.resolution)
+    p = config.points
     for namespace, build in (("ekf", lambda: EkfSlam(config.ekf)), ("extractor", lambda: LineExtractor(config.extractor)),
-                             ("depth", lambda: DepthToScan(config.depth)), ("grid", lambda: OccupancyGrid(probe))):
+                             ("depth", lambda: DepthToScan(config.depth)), ("grid", lambda: OccupancyGrid(probe)),
+                             ("points", lambda: DepthToScan(config.depth).from_points(
+                                 np.zeros((0, 3)), LEVEL_OPTICAL_POSE, p.angle_min, p.angle_max, p.num_bins))):
         try:
             build()
         except ValueError as err:

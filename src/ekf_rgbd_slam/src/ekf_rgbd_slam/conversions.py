@@ -97,6 +97,40 @@ def depth_image_to_array(msg):
     return np.ascontiguousarray(raw[:, :row_bytes]).view(dt).reshape(msg.height, msg.width).astype(dtype)
 
 
+_FLOAT32 = 7  # sensor_msgs/PointField.FLOAT32
+
+
+def cloud_points(msg):
+    """sensor_msgs/PointCloud2 -> (height * width, 3) float32 x, y, z [m] in the cloud's frame (NaN = no return),
+    honouring each field's offset, point_step (padding), row_step and is_bigendian; ValueError naming what does not
+    fit: no x, y or z field, one that is not a single FLOAT32, or a point_step, row_step or data size that does not
+    hold the points."""
+    fields = {f.name: f for f in msg.fields}
+    offsets = []
+    for name in ("x", "y", "z"):
+        field = fields.get(name)
+        if field is None:
+            raise ValueError("no %s field (fields: %s)" % (name, ", ".join(sorted(fields)) or "none"))
+        if field.datatype != _FLOAT32 or field.count != 1:
+            raise ValueError("field %s has datatype %d and count %d; need one FLOAT32 (datatype 7)" % (
+                name, field.datatype, field.count))
+        if field.offset + 4 > msg.point_step:
+            raise ValueError("field %s at byte %d does not fit in point_step %d" % (name, field.offset, msg.point_step))
+        offsets.append(field.offset)
+    row_bytes = msg.width * msg.point_step
+    if msg.row_step < row_bytes or len(msg.data) < msg.row_step * msg.height:
+        raise ValueError("cloud data (%d bytes, row_step %d) does not hold %dx%d points of %d bytes" % (
+            len(msg.data), msg.row_step, msg.width, msg.height, msg.point_step))
+    f4 = ">f4" if msg.is_bigendian else "<f4"
+    point = np.dtype({"names": ["x", "y", "z"], "formats": [f4] * 3, "offsets": offsets, "itemsize": msg.point_step})
+    raw = np.frombuffer(msg.data, dtype=np.uint8, count=msg.row_step * msg.height).reshape(msg.height, msg.row_step)
+    records = np.ascontiguousarray(raw[:, :row_bytes]).view(point).reshape(-1)
+    out = np.empty((len(records), 3), dtype=np.float32)
+    for i, name in enumerate(("x", "y", "z")):
+        out[:, i] = records[name]
+    return out
+
+
 def camera_intrinsics(info_msg):
     """(fx, fy, cx, cy) [px] from sensor_msgs/CameraInfo's K; ValueError if K is unset."""
     k = info_msg.K

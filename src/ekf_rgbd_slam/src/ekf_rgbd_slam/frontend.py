@@ -21,12 +21,13 @@ TF_ERRORS = (tf2.LookupException, tf2.ConnectivityException, tf2.ExtrapolationEx
 
 
 class ScanFrontend:
-    """Look up odometry and the sensor mount for each LaserScan, check it, and run the pipeline."""
+    """Look up odometry and the sensor mount for each LaserScan (or depth image, or point cloud: turned into a scan
+    first), check it, and run the pipeline."""
 
     def __init__(self, config, tf_core, warn, odometry_buffer=None, on_time_jump=None, background=False):
         self.config = config
         self.pipeline = SlamPipeline(config, notice=warn, background=background)
-        self.depth = DepthToScan(config.depth) if config.input.source == "depth" else None
+        self.depth = DepthToScan(config.depth) if config.input.source in ("depth", "points") else None
         self.tf = tf_core
         self.warn = warn
         self.odometry_buffer = odometry_buffer
@@ -124,26 +125,52 @@ class ScanFrontend:
     def process_depth(self, image_msg, info_msg, defer=False):
         """A depth image (16UC1 [mm] or 32FC1 [m]) and its CameraInfo: turned into a planar scan in the robot
         frame by the core (height band, nearest return per bearing), then the same pipeline as a LaserScan."""
-        stamp = image_msg.header.stamp
         try:
             depth = conversions.depth_image_to_array(image_msg)
             fx, fy, cx, cy = conversions.camera_intrinsics(info_msg)
         except ValueError as err:
-            self.warn("depth_format", "depth image at %.3f rejected: %s" % (stamp.to_sec(), err))
+            self.warn("depth_format", "depth image at %.3f rejected: %s" % (image_msg.header.stamp.to_sec(), err))
             return None
+        return self._run_camera(image_msg.header, "depth image", "depth_rejected",
+                                lambda pose: self.depth.from_depth_image(depth, fx, fy, cx, cy, pose), "", defer)
+
+    def process_points(self, cloud_msg, defer=False):
+        """A sensor_msgs/PointCloud2 (x, y, z FLOAT32 in the camera's optical frame, organized or not): binned by
+        the core into the scan of `points/` (height band and ranges of `depth/`), then the same pipeline as a
+        LaserScan."""
+        try:
+            points = conversions.cloud_points(cloud_msg)
+        except ValueError as err:
+            self.warn("points_format", "point cloud at %.3f rejected: %s" % (cloud_msg.header.stamp.to_sec(), err))
+            return None
+        p = self.config.points
+        finite = int(np.count_nonzero(np.isfinite(points).all(axis=1)))
+        return self._run_camera(cloud_msg.header, "point cloud", "points_rejected",
+                                lambda pose: self.depth.from_points(points, pose, p.angle_min, p.angle_max, p.num_bins),
+                                " (%d of %d points finite)" % (finite, len(points)), defer)
+
+    def _run_camera(self, header, what, rejected, to_scan, detail, defer):
+        """The depth camera inputs: odometry and the camera pose at the stamp, to_scan(camera pose 4x4) -> the
+        core's VirtualScan, then the pipeline. detail: said when the scan has no return."""
+        stamp = header.stamp
         odom_pose = self.odometry_at(stamp)
         if odom_pose is None:
             return None
-        transform = self.sensor_transform(image_msg.header.frame_id, stamp, "depth image")
+        transform = self.sensor_transform(header.frame_id, stamp, what)
         if transform is None:
             return None
         t0 = time.perf_counter()
         try:
-            virtual = self.depth.from_depth_image(depth, fx, fy, cx, cy, conversions.transform_matrix(transform))
+            virtual = to_scan(conversions.transform_matrix(transform))
         except ValueError as err:
-            self.warn("depth_rejected", "depth image at %.3f rejected: %s" % (stamp.to_sec(), err))
+            self.warn(rejected, "%s at %.3f in frame %s rejected: %s" % (what, stamp.to_sec(), header.frame_id, err))
             return None
         convert_seconds = time.perf_counter() - t0
+        if not np.isfinite(virtual.ranges).any():
+            d = self.config.depth
+            self.warn("no_valid", "%s at %.3f has no return between %g and %g m above the floor and %g to %g m away%s;"
+                      " used as no-returns" % (what, stamp.to_sec(), d.min_height, d.max_height, d.range_min,
+                                               d.range_max, detail))
         scan = ScanInput(stamp.to_sec(), virtual.ranges, virtual.angle_min, virtual.angle_increment,
                          virtual.range_min, virtual.range_max)
         result = self._run(scan, odom_pose, SensorMount(virtual.mount[0], virtual.mount[1], virtual.mount[2], False),

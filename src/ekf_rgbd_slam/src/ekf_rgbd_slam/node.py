@@ -102,12 +102,20 @@ class SlamNode:
             info_sub = message_filters.Subscriber("depth/camera_info", CameraInfo, queue_size=1)
             self.depth_sync = message_filters.TimeSynchronizer([image_sub, info_sub], 5)
             self.depth_sync.registerCallback(self.handle_depth)
+            inputs = "depth images on %s" % rospy.resolve_name("depth/image")
+        elif c.input.source == "points":
+            from sensor_msgs.msg import PointCloud2
+            # 640x480 x 16 bytes = 4.9 MB per cloud: the receive buffer holds more than one
+            rospy.Subscriber("depth/points", PointCloud2, self.handle_points, queue_size=1, buff_size=1 << 25,
+                             tcp_nodelay=True)
+            inputs = "point clouds on %s" % rospy.resolve_name("depth/points")
         else:
             rospy.Subscriber("scan", LaserScan, self.handle_scan, queue_size=1, buff_size=1 << 24, tcp_nodelay=True)
+            inputs = "scans on %s" % rospy.resolve_name("scan")
         if c.transform_publish_period > 0.0:
             threading.Thread(target=self.publish_transform_loop, name="map_to_odom", daemon=True).start()
-        rospy.loginfo("ekf_rgbd_slam: waiting for scans on %s (frames %s -> %s -> %s, odometry from %s)",
-                      rospy.resolve_name("scan"), c.map_frame, c.odom_frame, c.base_frame, c.input.odometry)
+        rospy.loginfo("ekf_rgbd_slam: waiting for %s (frames %s -> %s -> %s, odometry from %s)",
+                      inputs, c.map_frame, c.odom_frame, c.base_frame, c.input.odometry)
 
     # -- inputs ----------------------------------------------------------------------------------------------------
     def handle_odometry(self, msg):
@@ -141,6 +149,9 @@ class SlamNode:
     def handle_depth(self, image_msg, info_msg):
         self.guarded_step(image_msg.header, lambda: self.frontend.process_depth(image_msg, info_msg, defer=True),
                           image_msg.width * image_msg.height)
+
+    def handle_points(self, msg):
+        self.guarded_step(msg.header, lambda: self.frontend.process_points(msg, defer=True), msg.width * msg.height)
 
     def guarded_step(self, header, process, size):
         """One input: tf wait, the pipeline, publishing, each timed for the watchdog. An unexpected exception is one

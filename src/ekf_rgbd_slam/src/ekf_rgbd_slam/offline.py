@@ -1,11 +1,14 @@
 """Offline runner: the node's pipeline over a ROS 1 bag read with rosbags, no roscore.
 
 The bag's transforms go into a real tf2 BufferCore and each scan becomes the same sensor_msgs/LaserScan the node
-receives, processed by the same ScanFrontend, so online (bag.launch) and offline results agree. A scan is held
-back until odometry newer than its stamp has been read (what the node's tf wait does online).
+receives, processed by the same ScanFrontend, so online (bag.launch) and offline results agree. A depth camera's
+bag works the same way: the scan topic's message type says what it holds (LaserScan, depth Image + CameraInfo,
+PointCloud2; the config's input/source follows it), and its messages, deserialized from the recorded bytes by ROS's
+message classes, go through the node's ScanFrontend.process_depth / process_points. A scan is held back until
+odometry newer than its stamp has been read (what the node's tf wait does online).
 
-    scripts/slam_offline BAG [--config YAML] [--out DIR] [--scan-topic scan] [--odom-topic odom]
-                             [--base-frame base_footprint] [--start S] [--end S]
+    scripts/slam_offline BAG [--config YAML] [--out DIR] [--scan-topic TOPIC [--camera-info-topic TOPIC]]
+                             [--odom-topic odom] [--base-frame base_footprint] [--start S] [--end S]
                              [--ground-truth-topic ground_truth | --ground-truth-tum FILE]
 """
 import argparse
@@ -15,10 +18,11 @@ import os
 import sys
 import time
 
+import genpy
 import rospy
 import tf2_py as tf2
 from geometry_msgs.msg import TransformStamped
-from sensor_msgs.msg import LaserScan
+from sensor_msgs.msg import CameraInfo, Image, LaserScan, PointCloud2
 
 from ekf_rgbd_slam import bagio, outdir, outputs
 from ekf_rgbd_slam.conversions import time_from_ns
@@ -28,6 +32,11 @@ from ekf_rgbd_slam.ratelimit import RateLimitedLog
 from ekf_rgbd_slam.odometry_buffer import OdometryBuffer
 from ekf_rgbd_slam.trajectory import TumFormatError, read_tum
 from ekf_rgbd_slam.typed_config import ConfigError
+
+# The scan topic when none is given, by input/source: LaserScan as the node names it, a Kinect's (openni, simulator)
+# depth topics as recorded (bag.launch's defaults too).
+DEFAULT_SCAN_TOPICS = {"scan": "scan", "depth": "camera/depth/image_raw", "points": "camera/depth/points"}
+
 
 def transform_msg(ev):
     msg = TransformStamped()
@@ -84,7 +93,7 @@ class OfflineRun:
             self.latest_odometry = ev.stamp_ns
         elif isinstance(ev, bagio.GroundTruthEvent):
             self.ground_truth.append((ev.stamp, ev.x, ev.y, ev.theta))
-        elif isinstance(ev, bagio.ScanEvent):
+        elif isinstance(ev, (bagio.ScanEvent, bagio.CameraEvent)):
             self.pending.append(ev)
         elif isinstance(ev, bagio.BadRecordEvent):
             self.frontend.warn("bad_record " + ev.topic, "record on %s at bag time %.3f does not decode (%s); "
@@ -93,16 +102,32 @@ class OfflineRun:
         # /tf_static of a recording's first instant may come right after the first scan).
         while (self.pending and self.latest_odometry is not None and self.latest_odometry >= self.pending[0].stamp_ns
                and self.latest_bag_time > self.pending[0].bag_time_ns):
-            self.frontend.process(scan_msg(self.pending.popleft()))
+            self.process(self.pending.popleft())
 
     def finish(self):
         while self.pending:
-            self.frontend.process(scan_msg(self.pending.popleft()))
+            self.process(self.pending.popleft())
+
+    def process(self, ev):
+        """One scan, depth image or point cloud, through the node's front end."""
+        if isinstance(ev, bagio.ScanEvent):
+            return self.frontend.process(scan_msg(ev))
+        try:
+            if ev.kind == "depth":
+                return self.frontend.process_depth(Image().deserialize(ev.raw), CameraInfo().deserialize(ev.info_raw))
+            return self.frontend.process_points(PointCloud2().deserialize(ev.raw))
+        except genpy.DeserializationError as err:
+            self.frontend.warn("bad_record " + ev.topic, "record on %s at bag time %.3f does not decode (%s); "
+                               "skipped" % (ev.topic, ev.bag_time_ns * 1e-9, err))
+            return None
 
 
-def run_bag(bag_path, config, out_dir, scan_topic="scan", odom_topic=None, start=None, end=None,
-            ground_truth_topic=None, ground_truth_tum=None, progress=True, title=None, background=False):
+def run_bag(bag_path, config, out_dir, scan_topic=None, odom_topic=None, start=None, end=None,
+            ground_truth_topic=None, ground_truth_tum=None, progress=True, title=None, background=False,
+            camera_info_topic=None):
     """Map a bag; write the result folder (see outputs.py). Raises bagio.BagError for unreadable bags.
+    scan_topic: LaserScan, depth Image or PointCloud2 (default: DEFAULT_SCAN_TOPICS[config.input.source]); its type
+    sets input/source. camera_info_topic: a depth image's (default: the image topic's sibling camera_info).
     background: the back end on a worker thread as in the node (results taken a scan or more later)."""
     from tqdm import tqdm
 
@@ -117,11 +142,18 @@ def run_bag(bag_path, config, out_dir, scan_topic="scan", odom_topic=None, start
     # Read first: a bad file must fail before the mapping, not after.
     ground_truth = read_tum(ground_truth_tum) if ground_truth_tum else None
     limited = RateLimitedLog(warn)
-    run = OfflineRun(config, limited, background=background)
     wall0 = time.perf_counter()
     failed = []  # what failed during or after mapping: reported, and what was mapped is written all the same
+    scan_topic = scan_topic or DEFAULT_SCAN_TOPICS[config.input.source]
     with bagio.open_bag(bag_path, scan_topic=scan_topic, odom_topic=odom_topic, ground_truth_topic=ground_truth_topic,
-                        odom_frame=config.odom_frame, base_frame=config.base_frame) as bag:
+                        odom_frame=config.odom_frame, base_frame=config.base_frame,
+                        camera_info_topic=camera_info_topic) as bag:
+        if bag.scan_kind != config.input.source:
+            tqdm.write("%s is %s: input/source %s (the config says %s)" % (
+                bag.scan_topic, bag.topics[bag.scan_topic].msgtype, bag.scan_kind, config.input.source),
+                file=sys.stderr)
+            config = dataclasses.replace(config, input=dataclasses.replace(config.input, source=bag.scan_kind))
+        run = OfflineRun(config, limited, background=background)
         total = bag.scan_count
         bar = tqdm(total=total, unit="scan", desc=os.path.basename(bag_path), disable=not progress)
         t0 = bag.start_time
@@ -134,7 +166,7 @@ def run_bag(bag_path, config, out_dir, scan_topic="scan", odom_topic=None, start
             for ev in bag.messages(start=None if start is None else t0 + start,
                                    end=None if end is None else t0 + end):
                 run.feed(ev)
-                if isinstance(ev, bagio.ScanEvent):
+                if isinstance(ev, (bagio.ScanEvent, bagio.CameraEvent)):
                     bar.update(1)
             run.finish()
         except Exception as err:  # noqa: B902 (a bad record or a bug mid-bag must not cost what was mapped)
@@ -173,7 +205,12 @@ def main(argv=None):
     parser.add_argument("--param", action="append", default=[], metavar="KEY=YAML",
                         help="override one parameter, e.g. --param base_frame=base_link --param ekf.gate_confidence=0.99")
     parser.add_argument("--out", default="output/offline", help="result folder")
-    parser.add_argument("--scan-topic", default="scan")
+    parser.add_argument("--scan-topic", default=None,
+                        help="sensor_msgs/LaserScan, depth sensor_msgs/Image or sensor_msgs/PointCloud2; its type "
+                             "sets input/source (default by input/source: scan, camera/depth/image_raw, "
+                             "camera/depth/points)")
+    parser.add_argument("--camera-info-topic", default=None,
+                        help="sensor_msgs/CameraInfo of a depth image topic (default: its sibling camera_info)")
     parser.add_argument("--odom-topic", default=None, help="nav_msgs/Odometry topic; default: odometry from /tf")
     parser.add_argument("--base-frame", default=None)
     parser.add_argument("--odom-frame", default=None)
@@ -200,7 +237,8 @@ def main(argv=None):
         print("removed %s, left in %s by a killed run" % (name, args.out), file=sys.stderr)
     try:
         result = run_bag(args.bag, config, args.out, args.scan_topic, args.odom_topic, args.start, args.end,
-                         args.ground_truth_topic, args.ground_truth_tum, progress=not args.no_progress)
+                         args.ground_truth_topic, args.ground_truth_tum, progress=not args.no_progress,
+                         camera_info_topic=args.camera_info_topic)
     except (bagio.BagError, TumFormatError, OSError) as err:
         print("error: %s" % err, file=sys.stderr)
         return 2

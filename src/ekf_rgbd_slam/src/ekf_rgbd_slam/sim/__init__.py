@@ -9,6 +9,6 @@ robot's start pose (where a SLAM node's map frame starts); `world` poses are the
 from .robot import DiffDriveRobot, OdometryNoiseConfig, RobotConfig
 from .route import FollowerConfig, WaypointFollower, route_length
 from .sensors import (DepthCamera, DepthCameraConfig, DepthImage, RangeSensor, Scan, SensorConfig, cast_rays,
-                      depth_to_mm)
+                      depth_points, depth_to_mm)
 from .simulator import Frame, SimConfig, Simulator, load_sim_config, sim_config_path
 from .world import FloorConfig, PrismConfig, TableConfig, World, WorldConfig, load_world, world_path

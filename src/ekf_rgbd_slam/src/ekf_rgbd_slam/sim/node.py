@@ -6,9 +6,12 @@ frame, `scan` (sensor_msgs/LaserScan at the sensor rate), `ground_truth` (nav_ms
 `map` = the start pose's frame; not on tf), `~done` (std_msgs/Bool, latched, true once the route/duration ends).
 With depth_camera.enabled: `camera/depth/image_raw` (sensor_msgs/Image 16UC1 [mm], 0 = no return, like a Kinect's
 openni driver) and `camera/depth/camera_info` (K, P, plumb_bob with zero distortion) with identical stamps, and
-static tf base_link -> camera frame -> camera_depth_optical_frame (REP 103 optical rotation).
+static tf base_link -> camera frame -> camera_depth_optical_frame (REP 103 optical rotation); with
+depth_camera.points also (or instead, without depth_camera.images) `camera/depth/points` (sensor_msgs/PointCloud2 of
+the same frames, organized, x y z float32 in the optical frame, as depth_image_proc's point_cloud_xyz makes it).
 Subscribed: `cmd_vel` (geometry_msgs/Twist): the first one switches the route off for good.
-Private params: ~config (sim YAML path; default config/sim_<~sensor>.yaml), ~sensor (kinect | lds | lidar270),
+Private params: ~config (sim YAML path; default config/sim_<~sensor>.yaml), ~sensor (kinect | kinect_depth |
+kinect_points | lds | lidar270),
 ~world, ~seed, ~use_route, ~laps, ~duration (override the YAML), ~speed (real-time factor, 0 = as fast as
 possible: only for consumers that keep up), ~exit_when_done (shut down when done; else keep running standing still).
 """
@@ -20,13 +23,13 @@ import tf2_ros
 from geometry_msgs.msg import Quaternion, TransformStamped, Twist
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import CameraInfo, Image, LaserScan
+from sensor_msgs.msg import CameraInfo, Image, LaserScan, PointCloud2, PointField
 from std_msgs.msg import Bool
 
 from ekf_rgbd_slam.conversions import quaternion_from_yaw, time_from_ns
 from ekf_rgbd_slam.typed_config import from_dict, merge, to_dict
 
-from .sensors import depth_to_mm
+from .sensors import POINT_FIELDS, POINT_STEP, depth_points, depth_to_mm
 from .simulator import (BASE_FRAME, MAP_FRAME, ODOM_FRAME, SimConfig, Simulator, load_sim_config, stamp_ns,
                         static_transform_specs)
 
@@ -88,6 +91,23 @@ def depth_image_msgs(stamp, image):
     return msg, info
 
 
+def point_cloud_msg(stamp, image):
+    """sensor_msgs/PointCloud2 of a DepthImage (sensors.depth_points), in the image's optical frame."""
+    cloud = depth_points(image)
+    msg = PointCloud2()
+    msg.header.stamp = stamp
+    msg.header.frame_id = image.frame_id
+    msg.height, msg.width = cloud.shape[:2]
+    msg.fields = [PointField(name=name, offset=offset, datatype=PointField.FLOAT32, count=1)
+                  for name, offset in POINT_FIELDS]
+    msg.is_bigendian = False
+    msg.point_step = POINT_STEP
+    msg.row_step = POINT_STEP * msg.width
+    msg.data = cloud.astype("<f4").tobytes()
+    msg.is_dense = False
+    return msg
+
+
 def config_from_params():
     """SimConfig from ~config / ~sensor, then the overridable private params (strictly typed)."""
     path = rospy.get_param("~config", "") or rospy.get_param("~sensor", "kinect")
@@ -107,9 +127,13 @@ class SimNode:
         self.scan_pub = rospy.Publisher("scan", LaserScan, queue_size=10)
         self.truth_pub = rospy.Publisher("ground_truth", Odometry, queue_size=50)
         self.done_pub = rospy.Publisher("~done", Bool, queue_size=1, latch=True)
-        if config.depth_camera.enabled:
+        cam = config.depth_camera
+        self.depth_pub = self.depth_info_pub = self.points_pub = None
+        if cam.enabled and cam.images:
             self.depth_pub = rospy.Publisher("camera/depth/image_raw", Image, queue_size=2)
             self.depth_info_pub = rospy.Publisher("camera/depth/camera_info", CameraInfo, queue_size=2)
+        if cam.enabled and cam.points:
+            self.points_pub = rospy.Publisher("camera/depth/points", PointCloud2, queue_size=2)
         self.tf = tf2_ros.TransformBroadcaster()
         self.static_tf = tf2_ros.StaticTransformBroadcaster()
         rospy.Subscriber("cmd_vel", Twist, self._on_cmd_vel, queue_size=10)
@@ -127,10 +151,12 @@ class SimNode:
         self.truth_pub.publish(odometry_msg(stamp, MAP_FRAME, BASE_FRAME, frame.ground_truth, frame.true_twist))
         if frame.scan is not None:
             self.scan_pub.publish(laser_scan_msg(stamp, frame.scan))
-        if frame.depth is not None:
+        if frame.depth is not None and self.depth_pub is not None:
             image, info = depth_image_msgs(stamp, frame.depth)
             self.depth_pub.publish(image)
             self.depth_info_pub.publish(info)
+        if frame.depth is not None and self.points_pub is not None:
+            self.points_pub.publish(point_cloud_msg(stamp, frame.depth))
 
     def spin(self):
         c = self.sim.config

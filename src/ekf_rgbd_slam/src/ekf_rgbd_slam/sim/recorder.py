@@ -3,9 +3,11 @@
 Topics: /scan (sensor_msgs/LaserScan, at the sensor rate), /odom (nav_msgs/Odometry odom -> base_footprint,
 every step), /tf (odom -> base_footprint, every step), /tf_static (latched, once: base_footprint -> base_link ->
 sensor frame), /ground_truth (nav_msgs/Odometry map -> base_footprint, every step; `map` is the start pose's frame).
-With depth_camera.enabled (and record_bag(..., depth=True), the default then) also /camera/depth/image_raw
-(sensor_msgs/Image 16UC1 [mm]) and /camera/depth/camera_info with the same stamps, and the camera's static tf
-(about 0.6 MB per 640x480 image: 6 MB per simulated second at 10 Hz).
+With depth_camera.enabled (and record_bag(..., depth=True), the default then) also the camera's static tf and,
+with depth_camera.images, /camera/depth/image_raw (sensor_msgs/Image 16UC1 [mm]) and /camera/depth/camera_info with
+the same stamps (about 0.6 MB per 640x480 image: 6 MB per simulated second at 10 Hz); with depth_camera.points,
+/camera/depth/points (sensor_msgs/PointCloud2 of the same frames: organized, optical frame, x y z float32 in 16 bytes
+per point, about 4.9 MB per 640x480 cloud).
 The bag is a pure function of the SimConfig (byte-identical for the same seed) and is written to a temporary
 file next to the target, then moved into place.
 """
@@ -21,7 +23,7 @@ from rosbags.rosbag1 import Writer
 from ekf_rgbd_slam.bagio import ros1_typestore
 from ekf_rgbd_slam.typed_config import ConfigError
 
-from .sensors import depth_to_mm
+from .sensors import POINT_FIELDS, POINT_STEP, depth_points, depth_to_mm
 from .simulator import (BASE_FRAME, MAP_FRAME, ODOM_FRAME, Simulator, load_sim_config, stamp_ns,
                         static_transform_specs)
 from .world import World, load_world
@@ -38,6 +40,8 @@ DEPTH_TOPICS = {
     "/camera/depth/image_raw": "sensor_msgs/msg/Image",
     "/camera/depth/camera_info": "sensor_msgs/msg/CameraInfo",
 }
+POINTS_TOPICS = {"/camera/depth/points": "sensor_msgs/msg/PointCloud2"}
+FLOAT32 = 7  # sensor_msgs/PointField.FLOAT32
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,6 +116,18 @@ class _Messages:
             roi=t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
         return msg, info
 
+    def point_cloud(self, ns, image):
+        """sensor_msgs/PointCloud2 of a DepthImage (sensors.depth_points), in the image's optical frame."""
+        t = self.t
+        cloud = depth_points(image)
+        height, width = cloud.shape[:2]
+        fields = [t["sensor_msgs/msg/PointField"](name=name, offset=offset, datatype=FLOAT32, count=1)
+                  for name, offset in POINT_FIELDS]
+        return t["sensor_msgs/msg/PointCloud2"](
+            header=self.header(ns, image.frame_id), height=height, width=width, fields=fields, is_bigendian=False,
+            point_step=POINT_STEP, row_step=POINT_STEP * width,
+            data=np.frombuffer(cloud.astype("<f4").tobytes(), np.uint8), is_dense=False)
+
 
 def static_transforms(msgs, ns, config):
     """base_footprint -> base_link -> sensor frame (and the depth camera's frames): the mounts the data come from."""
@@ -119,11 +135,14 @@ def static_transforms(msgs, ns, config):
 
 
 def record_bag(config, bag_path, tum_path=None, world=None, depth=None):
-    """Run Simulator(config, world) to the end and write the bag (and a TUM file of /ground_truth); depth images
-    are written when depth (default: config.depth_camera.enabled) and the camera is enabled."""
+    """Run Simulator(config, world) to the end and write the bag (and a TUM file of /ground_truth); the depth
+    camera's images and/or points (as config.depth_camera says) are written when depth (default: True) and the camera
+    is enabled."""
     topics = dict(TOPICS)
-    if config.depth_camera.enabled and depth is not False:
-        topics.update(DEPTH_TOPICS)
+    cam = config.depth_camera
+    if cam.enabled and depth is not False:
+        topics.update(DEPTH_TOPICS if cam.images else {})
+        topics.update(POINTS_TOPICS if cam.points else {})
     store = ros1_typestore()
     msgs = _Messages(store)
     sim = Simulator(config, world)
@@ -165,6 +184,8 @@ def record_bag(config, bag_path, tum_path=None, world=None, depth=None):
                 image, info = msgs.depth_image(ns, frame.depth)
                 write("/camera/depth/image_raw", ns, image)
                 write("/camera/depth/camera_info", ns, info)
+            if frame.depth is not None and "/camera/depth/points" in topics:
+                write("/camera/depth/points", ns, msgs.point_cloud(ns, frame.depth))
             if tum is not None:
                 gx, gy, gth = frame.ground_truth
                 tum.write("%.9f %.9f %.9f 0 0 0 %.9f %.9f\n" % (
@@ -191,7 +212,9 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("-o", "--output", required=True, help="bag path to write (replaced atomically)")
     parser.add_argument("--config", help="a sim_*.yaml (default: the shipped config of --sensor)")
-    parser.add_argument("--sensor", default="kinect", help="kinect | lds | lidar270 (default kinect)")
+    parser.add_argument("--sensor", default="kinect",
+                        help="kinect | kinect_depth (+ depth images) | kinect_points (+ PointCloud2) | lds | lidar270 "
+                             "(default kinect)")
     parser.add_argument("--world", help="world name (office, corridor, loop, campus) or YAML path")
     parser.add_argument("--seed", type=int)
     parser.add_argument("--laps", type=int)

@@ -12,6 +12,8 @@ y down (REP 103), pixel (u, v) looks along ((u - cx) / fx, (v - cy) / fy, 1). It
 of the floor (z = 0), the walls (each column's planar ray hit, kept where the hit lies between 0 and wall_height)
 and the obstacle prisms (ray-convex prism clipping per pixel); then noise sigma(d) on the depth as for the scan,
 dropouts, and NaN outside [range_min, range_max] or where nothing is hit (no ceiling: rays over the walls).
+depth_points turns an image into the organized point cloud a driver publishes next to it (depth_image_proc's
+point_cloud_xyz, openni's depth/points): the 16UC1 depth back-projected, x y z float32 padded to 16 bytes per point.
 """
 import dataclasses
 import math
@@ -142,7 +144,9 @@ Q_BODY_OPTICAL = (-0.5, 0.5, -0.5, 0.5)  # the same rotation as a quaternion (x,
 
 @dataclasses.dataclass(frozen=True)
 class DepthCameraConfig:
-    enabled: bool = False  # publish / record depth images
+    enabled: bool = False  # publish / record the camera (images and/or points below)
+    images: bool = True  # camera/depth/image_raw (16UC1 [mm]) + camera/depth/camera_info
+    points: bool = False  # camera/depth/points: the same frames as sensor_msgs/PointCloud2 (organized, optical frame)
     frame_id: str = "camera_depth_frame"  # camera body frame (x forward, y left, z up) at `mount`
     optical_frame_id: str = "camera_depth_optical_frame"  # the images' frame: z forward, x right, y down
     width: int = 640  # [px]
@@ -162,6 +166,8 @@ class DepthCameraConfig:
             raise ValueError("need 0 <= range_min < range_max, rate > 0")
         if not 0.0 <= self.dropout_probability < 1.0:
             raise ValueError("dropout_probability must be in [0, 1)")
+        if self.enabled and not (self.images or self.points):
+            raise ValueError("an enabled depth_camera needs images or points")
 
     @property
     def intrinsics(self):
@@ -193,6 +199,27 @@ def depth_to_mm(depth):
     """float depth [m] with NaN -> uint16 [mm] with 0 = no return (16UC1, as a Kinect's openni driver)."""
     mm = np.round(np.nan_to_num(depth, nan=0.0) * 1000.0)
     return np.clip(mm, 0, 65535).astype(np.uint16)
+
+
+# PointCloud2 layout of depth_points (PCL's PointXYZ): (name, byte offset) of float32 fields, bytes per point.
+POINT_FIELDS = (("x", 0), ("y", 4), ("z", 8))
+POINT_STEP = 16
+
+
+def depth_points(image):
+    """The organized cloud (height, width, 4) float32 of a DepthImage in its optical frame [m]: x y z and a zero pad
+    (POINT_STEP bytes per point), back-projected from the depth rounded to millimetres as the 16UC1 image carries it;
+    NaN x y z where the image has no return (depth_image_proc's point_cloud_xyz does the same)."""
+    depth = depth_to_mm(image.depth).astype(np.float32) * np.float32(0.001)
+    depth[depth == 0.0] = np.nan
+    height, width = depth.shape
+    x_per_depth = ((np.arange(width, dtype=np.float32) - np.float32(image.cx)) / np.float32(image.fx))[None, :]
+    y_per_depth = ((np.arange(height, dtype=np.float32) - np.float32(image.cy)) / np.float32(image.fy))[:, None]
+    cloud = np.zeros((height, width, POINT_STEP // 4), dtype=np.float32)
+    cloud[..., 0] = x_per_depth * depth
+    cloud[..., 1] = y_per_depth * depth
+    cloud[..., 2] = depth
+    return cloud
 
 
 def clip_rays_to_prisms(origin, directions, prisms):
