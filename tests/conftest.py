@@ -150,13 +150,14 @@ def record_sim_bag(path, *options):
 def rewrite_bag(src, dst, edit=None, tail=None):
     """Copy bag `src` to `dst` through edit(topic, t_ns, msg) -> [(topic, t_ns, msg), ...] (rosbags messages of
     the simulator's typestore), then append tail() -> [(topic, t_ns, msg)], called after the copy. Messages are
-    written in time order."""
+    written in time order, on the simulator's topics and those of `src`."""
     from rosbags.rosbag1 import Reader, Writer
     from ekf_rgbd_slam.bagio import ros1_typestore
     from ekf_rgbd_slam.sim.recorder import CALLER_ID, TOPICS
     store = ros1_typestore()
     out = []
     with Reader(str(src)) as reader:
+        topics = dict(TOPICS, **{c.topic: c.msgtype for c in reader.connections})
         for conn, t_ns, raw in reader.messages():
             msg = store.deserialize_ros1(raw, conn.msgtype)
             out.extend(edit(conn.topic, t_ns, msg) if edit else [(conn.topic, t_ns, msg)])
@@ -167,9 +168,9 @@ def rewrite_bag(src, dst, edit=None, tail=None):
     with Writer(str(dst)) as writer:
         conns = {topic: writer.add_connection(topic, msgtype, typestore=store, callerid=CALLER_ID,
                                               latching=1 if topic == "/tf_static" else None)
-                 for topic, msgtype in TOPICS.items()}
+                 for topic, msgtype in topics.items()}
         for topic, t_ns, msg in out:
-            writer.write(conns[topic], t_ns, store.serialize_ros1(msg, TOPICS[topic]))
+            writer.write(conns[topic], t_ns, store.serialize_ros1(msg, topics[topic]))
     return dst
 
 

@@ -130,6 +130,49 @@ def test_depth_image_rejects_bad_input():
         conversions.depth_image_to_array(short)
 
 
+def _cloud(xyz, big_endian=False, pad_row=0, order=("x", "y", "z"), step=16):
+    """An organized PointCloud2 of (H, W, 3) points: fields in `order` at 4-byte offsets, then padding (rgb, ...)."""
+    from sensor_msgs.msg import PointCloud2, PointField
+    height, width, _ = xyz.shape
+    f4 = ">f4" if big_endian else "<f4"
+    record = np.zeros((height, width, step // 4), dtype=f4)
+    for i, name in enumerate(order):
+        record[..., i] = xyz[..., "xyz".index(name)]
+    rows = [row.tobytes() + b"\xff" * pad_row for row in record]
+    fields = [PointField(name=name, offset=4 * i, datatype=PointField.FLOAT32, count=1) for i, name in enumerate(order)]
+    return PointCloud2(height=height, width=width, fields=fields, is_bigendian=big_endian, point_step=step,
+                       row_step=width * step + pad_row, data=b"".join(rows), is_dense=False)
+
+
+@pytest.mark.parametrize("big_endian", [False, True])
+@pytest.mark.parametrize("pad_row", [0, 12])
+@pytest.mark.parametrize("order, step", [(("x", "y", "z"), 16), (("z", "x", "y"), 32), (("x", "y", "z"), 12)])
+def test_cloud_points_honours_offsets_steps_and_byte_order(big_endian, pad_row, order, step):
+    xyz = np.arange(2 * 3 * 3, dtype=np.float32).reshape(2, 3, 3) * 0.25
+    xyz[1, 1] = np.nan
+    out = conversions.cloud_points(_cloud(xyz, big_endian, pad_row, order, step))
+    assert out.dtype == np.float32 and out.shape == (6, 3)
+    assert array_equal_nan(out, xyz.reshape(-1, 3))
+
+
+def test_cloud_points_rejects_bad_layouts():
+    from sensor_msgs.msg import PointField
+    xyz = np.zeros((2, 2, 3), np.float32)
+    for edit, match in [
+            (lambda m: m.fields.pop(), "no z field"),
+            (lambda m: setattr(m.fields[0], "datatype", PointField.FLOAT64), "field x has datatype 8"),
+            (lambda m: setattr(m.fields[1], "count", 3), "field y has datatype 7 and count 3"),
+            (lambda m: setattr(m, "point_step", 10), "field z at byte 8 does not fit in point_step 10"),
+            (lambda m: setattr(m, "row_step", 16), "row_step 16"),
+            (lambda m: setattr(m, "data", m.data[:-1]), "does not hold 2x2 points")]:
+        msg = _cloud(xyz)
+        edit(msg)
+        with pytest.raises(ValueError, match=match):
+            conversions.cloud_points(msg)
+    empty = _cloud(np.zeros((0, 0, 3), np.float32))
+    assert conversions.cloud_points(empty).shape == (0, 3)
+
+
 def test_camera_intrinsics_and_transform_matrix():
     from sensor_msgs.msg import CameraInfo
     info = CameraInfo(K=[525.0, 0, 319.5, 0, 526.0, 239.5, 0, 0, 1])

@@ -10,7 +10,8 @@ from slam_core.depth import DepthToScan, DepthToScanConfig
 
 from ekf_rgbd_slam.config import config_dir, load_config
 from ekf_rgbd_slam.sim import (DepthCamera, DepthCameraConfig, PrismConfig, RangeSensor, SensorConfig, SimConfig,
-                               Simulator, TableConfig, World, WorldConfig, depth_to_mm, load_sim_config, load_world)
+                               Simulator, TableConfig, World, WorldConfig, depth_points, depth_to_mm, load_sim_config,
+                               load_world)
 from ekf_rgbd_slam.sim.sensors import Q_BODY_OPTICAL, R_BODY_OPTICAL
 from ekf_rgbd_slam.typed_config import ConfigError
 from conftest import array_equal_nan
@@ -180,6 +181,30 @@ def test_deterministic_by_seed_and_scan_streams_unchanged():
     assert all(f.depth is None for f in off)
 
 
+def test_depth_points_back_project_the_millimetre_image():
+    image = camera().measure((0.0, 0.3, 0.2), wall_world(tables=(DESK,)))
+    cloud = depth_points(image)
+    assert cloud.shape == (480, 640, 4) and cloud.dtype == np.float32 and np.all(cloud[..., 3] == 0.0)
+    mm = depth_to_mm(image.depth)
+    valid = mm > 0
+    z = cloud[..., 2]
+    assert np.array_equal(np.isfinite(z), valid) and np.all(np.isnan(cloud[~valid][:, :3]))
+    np.testing.assert_allclose(z[valid], 0.001 * mm[valid], rtol=1e-6)
+    a, b = pixel_rays()
+    np.testing.assert_allclose(cloud[..., 0][valid], (a * z)[valid], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(cloud[..., 1][valid], (b * z)[valid], rtol=1e-5, atol=1e-6)
+    # binned as the image's own bins, the cloud gives the image's scan
+    pose = CAM.optical_pose(BASE_LINK_Z)
+    convert = DepthToScan(DepthToScanConfig())
+    from_image = convert.from_depth_image(mm, image.fx, image.fy, image.cx, image.cy, pose)
+    n = len(from_image.ranges)
+    from_points = convert.from_points(cloud[..., :3], pose, from_image.angle_min,
+                                      from_image.angle_min + (n - 1) * from_image.angle_increment, n)
+    assert np.array_equal(np.isnan(from_points.ranges), np.isnan(from_image.ranges))
+    np.testing.assert_allclose(from_points.ranges, from_image.ranges, atol=1e-5)
+    assert np.isfinite(from_image.ranges).mean() > 0.9
+
+
 def test_depth_to_mm():
     mm = depth_to_mm(np.array([[np.nan, 0.4504, 1.2346, 70.0]], dtype=np.float32))
     assert mm.dtype == np.uint16 and mm.tolist() == [[0, 450, 1235, 65535]]
@@ -222,5 +247,14 @@ def test_shipped_depth_configs():
     slam, ignored = load_config(yaml_path=str(config_dir() + "/kinect_depth.yaml"))
     assert ignored == [] and slam.input.source == "depth" and slam.base_frame == "base_footprint"
     assert (slam.depth.min_height, slam.depth.max_height) == (0.05, 1.0)
+    points = load_sim_config("kinect_points")
+    assert (points.depth_camera.images, points.depth_camera.points) == (False, True)
+    assert points == dataclasses.replace(sim, depth_camera=dataclasses.replace(sim.depth_camera, images=False,
+                                                                               points=True))
+    slam_points, _ = load_config(yaml_path=str(config_dir() + "/kinect_points.yaml"))
+    assert slam_points.input.source == "points" and slam_points.depth == slam.depth
+    assert dataclasses.replace(slam_points, input=slam.input, points=slam.points) == slam
+    with pytest.raises(ValueError, match="images or points"):
+        dataclasses.replace(sim.depth_camera, images=False)
     with pytest.raises(ValueError, match="share frame"):
         dataclasses.replace(sim, depth_camera=dataclasses.replace(sim.depth_camera, mount=(0.0, 0.0, 0.3, 0.0)))

@@ -134,6 +134,25 @@ def test_lds_sensor_recording(tmp_path):
     assert scan.header.frame_id == "base_scan" and len(scan.ranges) == 360
 
 
+def test_kinect_points_recording_is_what_a_ros_subscriber_reads(tmp_path):
+    """sim_record --sensor kinect_points: camera/depth/points as openni publishes it (organized, optical frame, x y z
+    FLOAT32 in 16 bytes per point), the depth_points of the same frames; no image topics."""
+    from ekf_rgbd_slam.conversions import cloud_points
+    from ekf_rgbd_slam.sim import Simulator, depth_points
+    config = dataclasses.replace(load_sim_config("kinect_points"), duration=0.2)
+    summary = record_bag(config, str(tmp_path / "points.bag"))
+    assert summary.counts["/camera/depth/points"] == 3 and "/camera/depth/image_raw" not in summary.counts
+    with rosbag.Bag(str(tmp_path / "points.bag")) as bag:
+        clouds = [msg for _, msg, _ in bag.read_messages(topics=["/camera/depth/points"])]
+    frames = [f.depth for f in Simulator(config).run() if f.depth is not None]
+    cloud = clouds[-1]
+    assert (cloud.header.frame_id, cloud.height, cloud.width, cloud.point_step) == \
+        ("camera_depth_optical_frame", 480, 640, 16)
+    assert [(f.name, f.offset, f.datatype, f.count) for f in cloud.fields] == [("x", 0, 7, 1), ("y", 4, 7, 1),
+                                                                             ("z", 8, 7, 1)]
+    np.testing.assert_array_equal(cloud_points(cloud), depth_points(frames[-1])[..., :3].reshape(-1, 3))
+
+
 def test_sim_record_cli(tmp_path):
     script = str(pathlib.Path(__file__).resolve().parents[1] / "scripts" / "sim_record")
     out = subprocess.run([sys.executable, script, "--world", "corridor", "--sensor", "lidar270", "--duration", "1",
