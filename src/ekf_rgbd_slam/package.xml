@@ -16,6 +16,7 @@
   <!-- The node and the simulator -->
   <exec_depend>slam_core_cpp</exec_depend>
   <exec_depend>rospy</exec_depend>
+  <exec_depend>genpy</exec_depend>
   <exec_depend>rosgraph</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
