@@ -140,3 +140,25 @@ def test_node_and_offline_runner_agree_and_beat_odometry(camera_run):
     assert ate < MAX_ATE_RATIO * ate_odometry
     m = run.offline_metrics
     assert m["ate_rmse_estimate"] < MAX_ATE_RATIO * m["ate_rmse_odometry"], m
+
+
+def test_sim_launch_with_the_kinect_points_sensor(ros):
+    """The simulator publishes camera/depth/points live (640x480 clouds, 4.9 MB each) and the node maps them."""
+    from std_msgs.msg import Bool
+    duration = 6.0
+    poses = ros.collect(SLAM_NODE + "/pose", PoseWithCovarianceStamped)
+    done = ros.collect("/simulator/done", Bool)
+    proc = ros.launch("slam_launch", "sim.launch", "rviz:=false", "sensor:=kinect_points", "duration:=%g" % duration,
+                      "exit_when_done:=false", name="sim_points")
+    try:
+        wait_for(lambda: ros.node_alive() and SLAM_NODE in ros.subscribers(TOPICS["points"]), 60.0,
+                 what="%s subscribed to %s" % (SLAM_NODE, TOPICS["points"]))
+        wait_for(lambda: any(m.data for m in done.messages), 3.0 * duration + 60.0, what="the simulator to finish")
+        log = ros.log(proc)
+    finally:
+        poses.unregister()
+        done.unregister()
+        ros.stop(proc)
+    print("sim.launch kinect_points: %d poses in %.0f s" % (len(poses), duration))
+    assert "rejected" not in log and "Traceback" not in log
+    assert len(poses) >= 0.5 * duration * 10.0  # 10 Hz; frames the node is busy for are dropped (queue size 1)
