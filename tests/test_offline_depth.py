@@ -78,6 +78,20 @@ def test_the_topic_type_sets_the_input_and_the_scan_path_is_unchanged(camera_bag
     assert m["scans_processed"] == FRAMES and m["warnings"] == 0
 
 
+def test_slam_offline_cli_on_a_depth_bag(camera_bag, tmp_path, capsys):
+    """kinect_depth.yaml's input/source depth picks camera/depth/image_raw and its camera_info; a wrong topic is
+    named with those the bag has."""
+    depth_yaml = os.path.join(config_dir(), "kinect_depth.yaml")
+    code = offline.main([camera_bag, "--config", depth_yaml, "--out", str(tmp_path / "o"), "--no-progress"])
+    out = capsys.readouterr().out
+    assert code == 0 and "scans %d," % FRAMES in out
+    code = offline.main([camera_bag, "--config", depth_yaml, "--scan-topic", "/camera/depth/image_raw",
+                         "--camera-info-topic", "/camera/info", "--out", str(tmp_path / "p"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 2 and "/camera/info" in err and "/camera/depth/camera_info (sensor_msgs/CameraInfo" in err
+    assert not (tmp_path / "p").exists()
+
+
 def test_camera_info_is_paired_by_stamp_as_the_node_does(camera_bag, tmp_path):
     """The node's TimeSynchronizer pairs image and camera_info by exact stamp, whichever comes first; an image
     without its camera_info is not used."""
