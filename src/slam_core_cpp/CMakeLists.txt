@@ -8,7 +8,9 @@ if(NOT SLAM_CORE_STANDALONE)
   find_package(catkin QUIET)
 endif()
 
-set(CMAKE_CXX_STANDARD 14)
+# C++17 (gcc 9 on Noetic has it): its aligned operator new keeps Eigen's fixed-size vectorizable members aligned
+# in std::vector and on the heap without Eigen::aligned_allocator (undefined behaviour under C++14 with AVX).
+set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
 set(CMAKE_CXX_EXTENSIONS OFF)
 if(NOT CMAKE_BUILD_TYPE)
@@ -42,6 +44,7 @@ target_compile_options(slam_core PRIVATE -Wall -Wextra)
 file(GLOB SLAM_CORE_BINDINGS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bindings/*.cpp)
 pybind11_add_module(_core ${SLAM_CORE_BINDINGS})
 target_link_libraries(_core PRIVATE slam_core)
+target_compile_options(_core PRIVATE -Wall -Wextra)
 set_target_properties(_core PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${SLAM_CORE_PY_DIR})
 
 if(catkin_FOUND)

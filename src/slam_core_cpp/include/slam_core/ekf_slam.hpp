@@ -278,7 +278,7 @@ class EkfSlam {
     std::vector<Candidate> pairs;
     std::vector<char> near_feature;  // per observation: within new_gate_ of some feature
     CovarianceUpdate update;
-    Eigen::Matrix3d P_rr;  // posterior
+    Eigen::Matrix3d P_rr = Eigen::Matrix3d::Zero();  // posterior
     bool has_view = false;
     ViewCone view;
   };
