@@ -51,6 +51,37 @@ void init_backend(py::module_& m) {
       .def_readwrite("rerender_theta", &BackendConfig::rerender_theta)
       .def_readwrite("max_keyframes", &BackendConfig::max_keyframes);
 
+  py::class_<BackendState>(m, "BackendState")
+      .def(py::init<>())
+      .def_readwrite("kf_stamp", &BackendState::kf_stamp)
+      .def_readwrite("kf_pose", &BackendState::kf_pose)
+      .def_readwrite("kf_filter_pose", &BackendState::kf_filter_pose)
+      .def_readwrite("kf_odometry", &BackendState::kf_odometry)
+      .def_readwrite("kf_odometry_covariance", &BackendState::kf_odometry_covariance)
+      .def_readwrite("kf_path_length", &BackendState::kf_path_length)
+      .def_readwrite("kf_num_lines", &BackendState::kf_num_lines)
+      .def_readwrite("kf_num_ranges", &BackendState::kf_num_ranges)
+      .def_readwrite("kf_scan_geometry", &BackendState::kf_scan_geometry)
+      .def_readwrite("kf_scan_mount", &BackendState::kf_scan_mount)
+      .def_readwrite("line_landmark", &BackendState::line_landmark)
+      .def_readwrite("line_z", &BackendState::line_z)
+      .def_readwrite("line_R", &BackendState::line_R)
+      .def_readwrite("line_ends", &BackendState::line_ends)
+      .def_readwrite("line_loop", &BackendState::line_loop)
+      .def_readwrite("scan_ranges_mm", &BackendState::scan_ranges_mm)
+      .def_readwrite("landmark_id", &BackendState::landmark_id)
+      .def_readwrite("landmark_m", &BackendState::landmark_m)
+      .def_readwrite("landmark_ends", &BackendState::landmark_ends)
+      .def_readwrite("landmark_keyframes", &BackendState::landmark_keyframes)
+      .def_readwrite("alias", &BackendState::alias)
+      .def_readwrite("record_stamp", &BackendState::record_stamp)
+      .def_readwrite("record_keyframe", &BackendState::record_keyframe)
+      .def_readwrite("record_relative", &BackendState::record_relative)
+      .def_readwrite("since", &BackendState::since)
+      .def_readwrite("since_covariance", &BackendState::since_covariance)
+      .def_readwrite("scalars", &BackendState::scalars)
+      .def_readwrite("flags", &BackendState::flags);
+
   py::class_<BundleJob>(m, "BundleJob")
       .def_readonly("num_keyframes", &BundleJob::num_keyframes)
       .def_readonly("global_", &BundleJob::global)
@@ -190,7 +221,12 @@ void init_backend(py::module_& m) {
             return j;
           },
           py::arg("first") = 0, "Poses and (shared) scans of keyframes first.. for a render on another thread")
-      .def("reset", &KeyframeBackend::reset);
+      .def("reset", &KeyframeBackend::reset)
+      .def("export_state", &KeyframeBackend::export_state, "The whole store as a BackendState (flat arrays)")
+      .def("import_state", &KeyframeBackend::import_state, py::arg("state"),
+           "Replace the whole store (ValueError naming the inconsistent field, store unchanged)")
+      .def("start_session", &KeyframeBackend::start_session,
+           "The next scan is a keyframe loosely linked to the previous one (a new session on the map)");
 
   m.def("solve_bundle", &solve_bundle, py::arg("job"), py::call_guard<py::gil_scoped_release>(),
         "The bundle adjustment of a job (loop detection first); releases the GIL.");

@@ -114,6 +114,10 @@ void init_ekf(py::module_& m) {
            py::arg("config"), py::arg("x"), py::arg("y"), py::arg("theta"))
       .def("reset", [](EkfSlam& s, double x, double y, double th) { s.reset(Pose2(x, y, th)); }, py::arg("x"),
            py::arg("y"), py::arg("theta"))
+      .def("set_pose", &EkfSlam::set_pose, py::arg("pose"), py::arg("pose_covariance"),
+           "The robot at pose with this covariance, uncorrelated with the map (kept).")
+      .def("restore_map", &EkfSlam::restore_map, py::arg("map"),
+           "Every feature back to the snapshot's (same ids), pose-map cross-covariance zero, tentatives dropped.")
       .def("predict", &EkfSlam::predict, py::arg("u"), "Odometry increment [u_x, u_y, u_theta] in the previous frame.")
       .def(
           "observe",

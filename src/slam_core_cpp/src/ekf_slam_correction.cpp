@@ -1,4 +1,5 @@
 // EKF: continuing from a back end's solution (see EkfSlam::apply_correction).
+#include <Eigen/Cholesky>
 #include <cmath>
 #include <stdexcept>
 #include <unordered_map>
@@ -88,6 +89,60 @@ void EkfSlam::apply_correction(const Pose2& delta, const std::vector<std::pair<s
     t.end0 = transform_point(delta, t.end0);
     t.end1 = transform_point(delta, t.end1);
   }
+}
+
+}  // namespace slam_core
+
+namespace slam_core {
+
+void EkfSlam::set_pose(const Pose2& pose, const Eigen::Matrix3d& pose_covariance) {
+  require_not_pending("set_pose");
+  if (!pose.allFinite() || std::abs(pose(0)) > 1e8 || std::abs(pose(1)) > 1e8) {
+    throw std::invalid_argument("set_pose: pose must be finite, |x|, |y| <= 1e8 m");
+  }
+  const Eigen::LLT<Eigen::Matrix3d> llt(pose_covariance);
+  if (!pose_covariance.allFinite() || (pose_covariance - pose_covariance.transpose()).cwiseAbs().maxCoeff() > 1e-12 ||
+      llt.info() != Eigen::Success) {
+    throw std::invalid_argument("set_pose: covariance must be symmetric positive definite");
+  }
+  x_.head<2>() = pose.head<2>();
+  x_(2) = wrap_angle(pose(2));
+  P_.topLeftCorner<3, 3>() = pose_covariance;
+  const Eigen::Index n = P_.rows() - 3;
+  P_.topRightCorner(3, n).setZero();
+  P_.bottomLeftCorner(n, 3).setZero();
+}
+
+void EkfSlam::restore_map(const EkfSnapshot& map) {
+  require_not_pending("restore_map");
+  const Eigen::Index N = x_.size();
+  if (map.state.size() != N || map.covariance.rows() != N || map.covariance.cols() != N ||
+      map.feature_ids.size() != features_.size() || map.feature_extents.rows() != static_cast<Eigen::Index>(features_.size()) ||
+      map.feature_hits.size() != features_.size() || map.feature_misses.size() != features_.size()) {
+    throw std::invalid_argument("restore_map: the filter has " + std::to_string(features_.size()) +
+                                " features, the map " + std::to_string(map.feature_ids.size()));
+  }
+  for (std::size_t j = 0; j < features_.size(); ++j) {
+    if (features_[j].id != map.feature_ids[j]) {
+      throw std::invalid_argument("restore_map: feature " + std::to_string(j) + " is " +
+                                  std::to_string(features_[j].id) + ", the map's " +
+                                  std::to_string(map.feature_ids[j]));
+    }
+  }
+  const Eigen::Index n = N - 3;
+  x_.tail(n) = map.state.tail(n);
+  P_.bottomRightCorner(n, n) = map.covariance.bottomRightCorner(n, n);
+  P_.topRightCorner(3, n).setZero();
+  P_.bottomLeftCorner(n, 3).setZero();
+  for (std::size_t j = 0; j < features_.size(); ++j) {
+    Feature& f = features_[j];
+    const Eigen::Index r = static_cast<Eigen::Index>(j);
+    f.end0 << map.feature_extents(r, 0), map.feature_extents(r, 1);
+    f.end1 << map.feature_extents(r, 2), map.feature_extents(r, 3);
+    f.hits = map.feature_hits[j];
+    f.misses = map.feature_misses[j];
+  }
+  tentative_.clear();
 }
 
 }  // namespace slam_core

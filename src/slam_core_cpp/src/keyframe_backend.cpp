@@ -22,6 +22,10 @@ Eigen::Vector2d on_line(const Eigen::Vector2d& m, double s) {
   return m(0) * n + s * Eigen::Vector2d(-n(1), n(0));
 }
 
+// [m], [rad] the odometry link between two sessions' keyframes (start_session).
+constexpr double kSessionLinkSigmaXy = 10.0;
+constexpr double kSessionLinkSigmaTheta = 3.0;
+
 Eigen::Vector2d normalised_line(Eigen::Vector2d m) {
   m(1) = wrap_angle(m(1));
   if (m(0) < 0.0) m << -m(0), wrap_angle(m(1) + kPi);
@@ -131,6 +135,7 @@ void KeyframeBackend::reset() {
   since_cov_.setZero();
   since_distance_ = 0.0;
   started_ = false;
+  session_break_ = false;
   global_due_ = false;
   last_global_ = 0;
   last_detection_path_ = -1e300;
@@ -229,7 +234,7 @@ bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const Ekf
     const Keyframe& kf = keyframes_.back();
     scans_.push_back(ScanRecord{stamp, static_cast<int>(keyframes_.size()) - 1, between(kf.filter_pose, filter_pose)});
   };
-  if (started_ && !keyframe_due(since_, observed)) {
+  if (started_ && !session_break_ && !keyframe_due(since_, observed)) {
     record_scan();
     return false;
   }
@@ -250,6 +255,14 @@ bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const Ekf
     kf.odometry_covariance(1, 1) += config_.odometry_var_floor_xy;
     kf.odometry_covariance(2, 2) += config_.odometry_var_floor_theta;
     kf.path_length = prev.path_length + since_distance_;
+    if (session_break_) {
+      // The robot was carried between the sessions: a loose link at the filter's estimate (it keeps the problem
+      // determined; the landmarks place the keyframe).
+      kf.odometry = between(prev.pose, kf.pose);
+      kf.odometry_covariance = Eigen::Vector3d(kSessionLinkSigmaXy * kSessionLinkSigmaXy,
+                                               kSessionLinkSigmaXy * kSessionLinkSigmaXy,
+                                               kSessionLinkSigmaTheta * kSessionLinkSigmaTheta).asDiagonal();
+    }
   } else {
     kf.pose = filter_pose;
   }
@@ -328,6 +341,7 @@ bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const Ekf
   }
   if (config_.global_every > 0 && index > 0 && index % config_.global_every == 0) global_due_ = true;
   started_ = true;
+  session_break_ = false;
   since_.setZero();
   since_cov_.setZero();
   since_distance_ = 0.0;
@@ -559,6 +573,17 @@ std::size_t KeyframeBackend::scan_bytes() const {
   std::size_t b = 0;
   for (const Keyframe& kf : keyframes_) b += kf.scan ? kf.scan->bytes() : 0;
   return b;
+}
+
+}  // namespace slam_core
+
+namespace slam_core {
+
+void KeyframeBackend::start_session() {
+  session_break_ = started_;
+  since_.setZero();
+  since_cov_.setZero();
+  since_distance_ = 0.0;
 }
 
 }  // namespace slam_core

@@ -2,12 +2,13 @@
 
 Top level: slam_gmapping's parameter names where the meaning carries over (so a GMapping launch file's <param>s
 work), then namespaces for our own parts: `input`, `output`, `extractor` (slam_core.lines), `ekf` (slam_core.ekf),
-`grid` (slam_core.grid beyond GMapping's names), `depth` (slam_core.depth) and `backend` (slam_core.backend). The node's private parameters, the
+`grid` (slam_core.grid beyond GMapping's names), `depth` (slam_core.depth), `backend` (slam_core.backend) and `map` (saved maps: continue / localization). The node's private parameters, the
 shipped YAML files and this tree match key for key; an unknown key is an error naming it. GMapping parameters that
 have no meaning for an EKF (particles, scan-matcher settings, ...) are accepted and reported as ignored.
 """
 import dataclasses
 import math
+import typing
 
 from slam_core.backend import BackendConfig
 from slam_core.depth import DepthToScanConfig
@@ -69,6 +70,25 @@ class OutputConfig:
             raise ValueError("output.path_max_poses must be >= 1")
 
 
+MODES = ("mapping", "continue", "localization")
+
+
+@dataclasses.dataclass(frozen=True)
+class MapConfig:
+    load_path: str = ""  # saved map to start from (mode continue / localization): the ~save_map prefix (PREFIX.slam.npz)
+    initial_pose: typing.Tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m, m, rad] the robot on the loaded map at the first scan (until ~set_pose or /initialpose)
+    initial_sigma_xy: float = 0.5  # [m] standard deviation of a given pose's x and y (initial_pose, ~set_pose, or /initialpose without covariance)
+    initial_sigma_theta: float = 0.35  # [rad] ... and of its heading
+    localized_min_lines: int = 3  # continue: a scan is on the map when it matched at least this many map lines ...
+    localized_scans: int = 5  # ... and mapping resumes after this many such scans in a row (no new landmark before)
+
+    def __post_init__(self):
+        if self.initial_sigma_xy <= 0.0 or self.initial_sigma_theta <= 0.0:
+            raise ValueError("map.initial_sigma_xy and map.initial_sigma_theta must be > 0")
+        if self.localized_min_lines < 1 or self.localized_scans < 1:
+            raise ValueError("map.localized_min_lines and map.localized_scans must be >= 1")
+
+
 @dataclasses.dataclass(frozen=True)
 class SlamConfig:
     # --- slam_gmapping's names ---
@@ -90,6 +110,7 @@ class SlamConfig:
     angularUpdate: float = 0.1  # [rad] ... or this much rotation (GMapping: 0.5)
     temporalUpdate: float = -1.0  # [s] ... or this much time; < 0 off
     throttle_scans: int = 1  # process every n-th scan
+    mode: str = "mapping"  # mapping: from scratch; continue: extend the map at map/load_path; localization: track the pose on it, map unchanged
     # --- our namespaces ---
     input: InputConfig = InputConfig()
     output: OutputConfig = OutputConfig()
@@ -98,8 +119,15 @@ class SlamConfig:
     grid: GridParams = GridParams()
     depth: DepthToScanConfig = DepthToScanConfig()
     backend: BackendConfig = BackendConfig()
+    map: MapConfig = MapConfig()
 
     def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError("mode must be one of %s, not %r" % (", ".join(MODES), self.mode))
+        if self.mode != "mapping" and not self.map.load_path:
+            raise ValueError("mode %s needs map/load_path (a map saved by ~save_map)" % self.mode)
+        if self.mode == "continue" and not self.backend.enabled:
+            raise ValueError("mode continue needs backend/enabled (the grid is re-rendered from the keyframes)")
         if self.throttle_scans < 1:
             raise ValueError("throttle_scans must be >= 1")
         if self.delta <= 0.0:

@@ -17,13 +17,15 @@ import tf2_ros
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from map_msgs.srv import SaveMap, SaveMapResponse
 from nav_msgs.msg import MapMetaData, Odometry, Path
-from nav_msgs.srv import GetMap, GetMapResponse
+from nav_msgs.srv import GetMap, GetMapResponse, SetMap, SetMapResponse
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Float64
 from std_srvs.srv import Empty, EmptyResponse
 from visualization_msgs.msg import MarkerArray
 
-from ekf_rgbd_slam import conversions, mapio, saveset
+import numpy as np
+
+from ekf_rgbd_slam import conversions, mapfile, saveset
 from ekf_rgbd_slam.config import load_config
 from ekf_rgbd_slam.frontend import ScanFrontend
 from ekf_rgbd_slam.ratelimit import RateLimitedLog, cause_of
@@ -61,8 +63,12 @@ class SlamNode:
         for line in saveset.recover(self.map_dir):
             rospy.logwarn("ekf_rgbd_slam: %s", line)
         # The back end's solves and grid renders run on a worker thread (GIL released), off the scan callback.
-        self.frontend = ScanFrontend(c, self.tf_buffer, self.warn, self.odometry_buffer,
-                                     on_time_jump=self.after_time_jump, background=True)
+        try:
+            self.frontend = ScanFrontend(c, self.tf_buffer, self.warn, self.odometry_buffer,
+                                         on_time_jump=self.after_time_jump, background=True)
+        except mapfile.MapFileError as err:
+            rospy.logfatal("ekf_rgbd_slam: mode %s: %s", c.mode, err)
+            raise SystemExit(2)
         self.watchdog = StepWatchdog(c.input.step_budget, self.warn)
         self.pipeline = self.frontend.pipeline
         self.map_msg = None
@@ -88,6 +94,8 @@ class SlamNode:
         rospy.Service("dynamic_map", GetMap, self.handle_dynamic_map)
         rospy.Service("~save_map", SaveMap, self.handle_save_map)
         rospy.Service("~reset", Empty, self.handle_reset)
+        rospy.Service("~set_pose", SetMap, self.handle_set_pose)
+        rospy.Subscriber("initialpose", PoseWithCovarianceStamped, self.handle_initial_pose, queue_size=1)
         if self.odometry_buffer is not None:
             rospy.Subscriber("odom", Odometry, self.handle_odometry, queue_size=100)
         # queue_size=1: scans that arrive while one is processed are dropped, never queued up.
@@ -103,6 +111,11 @@ class SlamNode:
             rospy.Subscriber("scan", LaserScan, self.handle_scan, queue_size=1, buff_size=1 << 24, tcp_nodelay=True)
         if c.transform_publish_period > 0.0:
             threading.Thread(target=self.publish_transform_loop, name="map_to_odom", daemon=True).start()
+        if c.mode != "mapping":
+            rospy.loginfo("ekf_rgbd_slam: mode %s on %s (%d landmarks), robot at (%.2f, %.2f, %.2f) until ~set_pose "
+                          "or /initialpose", c.mode, self.pipeline.saved_map.path, self.pipeline.slam.num_features,
+                          *c.map.initial_pose)
+            self.publish_map(rospy.Time.now())  # the loaded map, latched, before any scan
         rospy.loginfo("ekf_rgbd_slam: waiting for scans on %s (frames %s -> %s -> %s, odometry from %s)",
                       rospy.resolve_name("scan"), c.map_frame, c.odom_frame, c.base_frame, c.input.odometry)
 
@@ -208,6 +221,8 @@ class SlamNode:
             finished = self.pipeline.finish_step()
         result = result._replace(observation=finished.observation,
                                  seconds=result.seconds + time.perf_counter() - finish_start)
+        while self.pipeline.mode_events:
+            rospy.loginfo("ekf_rgbd_slam: %s" % self.pipeline.mode_events.popleft()[1])
         while self.pipeline.backend_events:
             rospy.loginfo("ekf_rgbd_slam: %s" % self.pipeline.backend_events.popleft()[1])
         while self.pipeline.backend_errors:
@@ -298,16 +313,41 @@ class SlamNode:
         return SaveMapResponse()
 
     def save_files(self, prefix):
-        """PREFIX.pgm, .yaml, .ekf.npz (+ .manifest.json) as one set: a kill leaves the old set or the new one."""
-        occupancy = self.pipeline.occupancy()
-        if occupancy is None:
+        """PREFIX.pgm, .yaml, .slam.npz (+ .manifest.json) as one set (mapfile.py): a kill leaves the old set or
+        the new one."""
+        arrays = self.pipeline.map_arrays()
+        if arrays is None:
             raise ValueError("no map yet: no scan has been processed")
-        data, info = occupancy
-        pgm, text = mapio.map_file_contents(prefix, data, info.width, info.height, info.resolution, info.origin_x,
-                                            info.origin_y)
-        return saveset.write_set(prefix, {".pgm": lambda path: write_bytes(path, pgm),
-                                          ".yaml": lambda path: write_bytes(path, text),
-                                          ".ekf.npz": self.pipeline.slam.save})
+        return mapfile.save(prefix, arrays, self.pipeline.occupancy())
+
+    def set_pose(self, msg, where):
+        """The robot at msg's pose (PoseWithCovarianceStamped in map_frame); its x, y, yaw covariance when given,
+        else map/initial_sigma_*. Returns the error message, or None."""
+        if msg.header.frame_id.lstrip("/") != self.config.map_frame:
+            return "%s: the pose must be in %s, not %r" % (where, self.config.map_frame, msg.header.frame_id)
+        pose = conversions.pose2_from_pose(msg.pose.pose)
+        full = np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)
+        covariance = full[np.ix_([0, 1, 5], [0, 1, 5])]
+        try:
+            with self.locked(where):
+                self.pipeline.set_pose(pose, covariance if np.any(covariance) else None)
+        except (ValueError, rospy.ServiceException) as err:
+            return "%s: %s" % (where, err)
+        rospy.loginfo("ekf_rgbd_slam: %s: robot at (%.3f, %.3f, %.3f) from the next scan", where, *pose)
+        return None
+
+    def handle_set_pose(self, request):
+        if request.map.data or request.map.info.width:
+            return SetMapResponse(success=False)  # the map is the loaded one; only initial_pose is read
+        error = self.set_pose(request.initial_pose, "~set_pose")
+        if error is not None:
+            self.warn("set_pose", error)
+        return SetMapResponse(success=error is None)
+
+    def handle_initial_pose(self, msg):
+        error = self.set_pose(msg, "/initialpose")
+        if error is not None:
+            self.warn("initialpose", error)
 
     def handle_reset(self, _request):
         with self.locked("~reset"):
@@ -317,11 +357,6 @@ class SlamNode:
             del self.path.poses[:]
         rospy.loginfo("ekf_rgbd_slam: reset on request")
         return EmptyResponse()
-
-
-def write_bytes(path, data):
-    with open(path, "wb") as f:
-        f.write(data)
 
 
 def save_path(name, map_dir, allow_absolute):

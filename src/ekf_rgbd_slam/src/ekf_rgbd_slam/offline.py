@@ -7,6 +7,10 @@ back until odometry newer than its stamp has been read (what the node's tf wait 
     scripts/slam_offline BAG [--config YAML] [--out DIR] [--scan-topic scan] [--odom-topic odom]
                              [--base-frame base_footprint] [--start S] [--end S]
                              [--ground-truth-topic ground_truth | --ground-truth-tum FILE]
+                             [--mode mapping|continue|localization --map PREFIX] [--initial-pose X Y THETA]
+
+The result folder holds the saved map (OUT/map.pgm, .yaml, .slam.npz, .manifest.json): `--mode continue --map
+OUT/map` extends it with another bag, `--mode localization --map OUT/map` localizes on it.
 """
 import argparse
 import collections
@@ -179,15 +183,22 @@ def main(argv=None):
     gt = parser.add_mutually_exclusive_group()
     gt.add_argument("--ground-truth-topic", default=None)
     gt.add_argument("--ground-truth-tum", default=None)
+    parser.add_argument("--mode", choices=("mapping", "continue", "localization"), default=None,
+                        help="as the parameter mode (default: the config's)")
+    parser.add_argument("--map", default=None, metavar="PREFIX", help="the saved map to load (map/load_path)")
+    parser.add_argument("--initial-pose", type=float, nargs=3, default=None, metavar=("X", "Y", "THETA"),
+                        help="the robot on the loaded map at the first scan (map/initial_pose)")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
 
-    from ekf_rgbd_slam.config import config_dir
+    from ekf_rgbd_slam.config import config_dir, set_dotted
+    from ekf_rgbd_slam.mapfile import MapFileError
     try:
         params = parse_params(args.param)
-        for key, value in (("base_frame", args.base_frame), ("odom_frame", args.odom_frame)):
+        for key, value in (("base_frame", args.base_frame), ("odom_frame", args.odom_frame), ("mode", args.mode),
+                           ("map.load_path", args.map), ("map.initial_pose", args.initial_pose)):
             if value:
-                params[key] = value
+                set_dotted(params, key, value)
         config, ignored = load_config(params, args.config or os.path.join(config_dir(), "kinect.yaml"))
         outdir.check_output_dir(args.out, "--out")
     except (ConfigError, OSError, outdir.OutputError) as err:
@@ -198,7 +209,7 @@ def main(argv=None):
     try:
         result = run_bag(args.bag, config, args.out, args.scan_topic, args.odom_topic, args.start, args.end,
                          args.ground_truth_topic, args.ground_truth_tum, progress=not args.no_progress)
-    except (bagio.BagError, TumFormatError, OSError) as err:
+    except (bagio.BagError, TumFormatError, OSError, MapFileError) as err:
         print("error: %s" % err, file=sys.stderr)
         return 2
     print_summary(result)

@@ -4,6 +4,8 @@ Files: map.pgm + map.yaml (map_saver format), lines.yaml (the line map), traject
 poses, as the node publishes them), trajectory_optimized.tum (offline runs with the back end: every scan through its
 keyframe's bundle-adjusted pose), trajectory_odometry.tum, trajectory_ground_truth.tum (when known), map.png (map, line features,
 trajectories), metrics.json, and filter.ekf.npz (the whole filter state, loadable with slam_core.ekf.EkfSlam.load).
+Offline runs also write the saved map (mapfile.py): map.pgm, map.yaml, map.slam.npz and map.manifest.json as one
+save set, loadable with mode continue / localization (map/load_path = OUT/map).
 """
 import json
 import os
@@ -13,7 +15,7 @@ import tempfile
 import numpy as np
 import yaml
 
-from ekf_rgbd_slam import mapio, scoring
+from ekf_rgbd_slam import mapfile, mapio, scoring
 from ekf_rgbd_slam.trajectory import Trajectory2D, write_tum
 
 
@@ -97,15 +99,23 @@ def write_run(out_dir, pipeline, metrics, ground_truth=None, title="ekf_rgbd_sla
     pipeline.optimized_trajectory() returned, or None."""
     metrics = dict(metrics, scans_processed=pipeline.processed_count, mean_step_ms=1e3 * pipeline.mean_step_seconds())
     metrics.update(pipeline.backend_metrics())
+    failed = list(metrics.get("failed", []))
+    map_arrays = []
+    attempt(failed, "saved map", lambda: map_arrays.append(pipeline.map_arrays()))
+    if failed:
+        metrics["failed"] = failed
     return write_results(out_dir, pipeline.occupancy(), pipeline.slam, trajectory_of(pipeline.trajectory),
                          trajectory_of(pipeline.odometry), ground_truth, metrics, title,
-                         None if optimized is None else trajectory_of(optimized))
+                         None if optimized is None else trajectory_of(optimized),
+                         map_arrays[0] if map_arrays else None)
 
 
-def write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, metrics, title, optimized=None):
+def write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, metrics, title, optimized=None,
+                  map_arrays=None):
     """Write the result folder: everything is produced in a temporary folder first, then moved in file by file
     (os.replace), so a failure leaves out_dir as it was. slam: an EkfSlam (its features and state are saved);
-    optimized: the bundle-adjusted trajectory (offline runs with the back end), written next to the estimate."""
+    optimized: the bundle-adjusted trajectory (offline runs with the back end), written next to the estimate;
+    map_arrays: the saved map's arrays (SlamPipeline.map_arrays), written with the grid as the set map.*."""
     features = slam.features()
     metrics = dict(metrics)
     failed = list(metrics.get("failed", []))
@@ -119,7 +129,9 @@ def write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, me
     staging = tempfile.mkdtemp(prefix=".staging-%d-" % os.getpid(), dir=out_dir)
     try:
         names = []
-        if occupancy is not None:
+        if occupancy is not None and map_arrays is not None:
+            names += [os.path.basename(p) for p in mapfile.save(os.path.join(staging, "map"), map_arrays, occupancy)]
+        elif occupancy is not None:
             data, info = occupancy
             mapio.save_map(os.path.join(staging, "map"), data, info.width, info.height, info.resolution,
                            info.origin_x, info.origin_y)

@@ -11,8 +11,21 @@ poses whenever an optimization moves them. Offline (background=False) the solve 
 thread at each keyframe (deterministic). The node passes background=True: they run on a worker thread with the GIL
 released, and their results are taken at the next step (a solve still running then is left to finish; the next
 keyframe's solve waits for it).
+
+Modes (config `mode`, the map from `map/load_path`, see mapfile.py): `mapping` starts from scratch; `continue`
+loads a saved map and keeps mapping into it, after first localizing on it (below) until `map/localized_scans`
+scans in a row matched at least `map/localized_min_lines` map lines, so that no landmark is added before the
+robot is found on the map; the back end then starts a new session (its first keyframe only loosely linked to the
+saved ones). `localization` tracks the pose on the loaded map and never changes it: the filter's features are
+put back to the loaded ones after every scan, with the pose-map cross-covariance zero (EkfSlam.restore_map), so
+each update is the pose-only EKF update in which the map's own covariance enters the innovation covariance
+S = H_x P_xx H_x^T + H_m P_mm H_m^T + R (the map as a known, uncertain, fixed input, as a map for AMCL is;
+correlations the pose builds up with the map over scans are not kept). No line is added (ekf max_features = the
+map's, merging and pruning off), no keyframe, no grid update: the published grid is the saved one. The pose on
+the map comes from `map/initial_pose`, or from set_pose() (the node's ~set_pose and /initialpose).
 """
 import collections
+import dataclasses
 import math
 import threading
 import time
@@ -25,6 +38,7 @@ from slam_core.geometry import between, compose, inverse
 from slam_core.grid import OccupancyGrid
 from slam_core.lines import LineExtractor, LineSet
 
+from ekf_rgbd_slam import mapfile
 from ekf_rgbd_slam.ratelimit import cause_of
 
 
@@ -102,6 +116,8 @@ class SlamPipeline:
         self.extractor = LineExtractor(config.extractor)
         self.background = background
         self.worker = BackendWorker() if background else None
+        # The loaded map (modes continue / localization): read and checked once; reset() starts from it again.
+        self.saved_map = mapfile.load(config.map.load_path) if config.mode != "mapping" else None
         self.reset()
 
     # -- state ---------------------------------------------------------------------------------------------------
@@ -135,6 +151,72 @@ class SlamPipeline:
         self.backend_errors = collections.deque(maxlen=100)  # messages of failed solves/renders, for logs
         self.render_due = False
         self.closure = None  # a loop closure being checked in the background: [accepted result, solve without]
+        self.mode_events = collections.deque(maxlen=100)  # (stamp, what): localized, pose set, for logs
+        self.map_reference = None  # localizing: the filter's features are put back to these after every scan
+        self.fixed_occupancy = None  # localization: the saved grid, published as it is
+        self.localized_count = 0  # continue: scans in a row on the map
+        c = self.config.map
+        self.pose_request = None  # (pose, covariance) the filter takes at the next scan
+        if self.saved_map is not None:
+            self._start_from(self.saved_map)
+            self.pose_request = (np.asarray(c.initial_pose, dtype=float), self._pose_covariance(None))
+
+    def _pose_covariance(self, covariance):
+        """A given pose's covariance, or map/initial_sigma_* when none is given."""
+        if covariance is not None:
+            return np.asarray(covariance, dtype=float).reshape(3, 3)
+        c = self.config.map
+        return np.diag([c.initial_sigma_xy ** 2, c.initial_sigma_xy ** 2, c.initial_sigma_theta ** 2])
+
+    def _start_from(self, saved):
+        """The filter, keyframe store and grid of a loaded map (everything built before anything is replaced, so a
+        map that does not fit leaves the pipeline as it was); then the localizing filter."""
+        try:
+            slam = EkfSlam(self.config.ekf)
+            slam.set_snapshot(saved.ekf)
+            backend = None
+            if self.backend is not None and saved.backend is not None:
+                backend = kf_backend.KeyframeBackend(self.config.backend, self.config.ekf)
+                backend.import_state(saved.backend)
+            elif self.config.mode == "continue":
+                raise ValueError("it has no keyframe store (saved without the back end): continue needs one")
+            localizer = EkfSlam(self.localization_ekf_config(slam.num_features))
+            localizer.set_snapshot(saved.ekf)
+            grid = None
+            if self.config.mode == "continue":
+                grid = kf_backend.render(saved.grid_config, backend.render_job())[0]
+        except (ValueError, RuntimeError) as err:
+            raise mapfile.MapFileError("%s: does not load: %s" % (saved.path, err)) from None
+        self.backend = backend if self.backend is not None else None
+        self.grid = grid
+        self.max_urange = saved.grid_config.max_urange
+        self.slam = localizer
+        self.map_reference = localizer.map_reference()
+        if self.config.mode == "localization":
+            self.fixed_occupancy = saved.occupancy
+
+    def localization_ekf_config(self, num_features):
+        """The filter's config while localizing: no line can be added (max_features = the map's), no merging,
+        no pruning; the rest as configured."""
+        return dataclasses.replace(self.config.ekf, max_features=num_features, merge_enabled=False,
+                                   prune_miss_limit=0)
+
+    @property
+    def localizing(self):
+        """The map is held fixed (localization mode, or continue before the robot is found on the map)."""
+        return self.map_reference is not None
+
+    def set_pose(self, pose, covariance=None):
+        """The robot is at pose (map frame) with this 3x3 covariance (None: map/initial_sigma_*), taken at the
+        next scan; in continue mode the map is held fixed again until the robot is found on it."""
+        pose = np.asarray(pose, dtype=float).reshape(3)
+        covariance = self._pose_covariance(covariance)
+        if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(covariance))):
+            raise ValueError("set_pose: pose and covariance must be finite")
+        eig = np.linalg.eigvalsh(0.5 * (covariance + covariance.T))
+        if eig[0] <= 0.0 or not np.allclose(covariance, covariance.T, atol=1e-12):
+            raise ValueError("set_pose: covariance must be symmetric positive definite (eigenvalues %s)" % eig)
+        self.pose_request = (pose, covariance)
 
     @property
     def pose(self):
@@ -173,14 +255,16 @@ class SlamPipeline:
         lines = self.extractor.extract(scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
                                        scan.range_max, sensor_pose=(mount.x, mount.y, mount.theta),
                                        upside_down=mount.upside_down)
-        if self.grid is None:
+        if self.grid is None and self.fixed_occupancy is None:
             grid_config = self.config.grid_config(scan.range_max)
             self.grid = OccupancyGrid(grid_config)
             self.max_urange = grid_config.max_urange
         increment = None
         if self.last_odom is None:
-            # Start the map at the first odometry pose (as GMapping does): map -> odom is identity until corrected.
-            self.slam.reset(pose=odom_pose)
+            if self.saved_map is None and self.pose_request is None:
+                # Start the map at the first odometry pose (as GMapping does): map -> odom is identity until
+                # corrected.
+                self.slam.reset(pose=odom_pose)
         else:
             increment = between(self.last_odom, odom_pose)
             try:
@@ -193,6 +277,16 @@ class SlamPipeline:
                                  "dropped, odometry re-anchored" % (increment[0], increment[1], increment[2], err))
         self.last_odom = odom_pose
         self.last_stamp = scan.stamp
+        if self.pose_request is not None:
+            pose, covariance = self.pose_request
+            self.pose_request = None
+            if self.config.mode == "continue" and not self.localizing:
+                self._hold_map()
+            if self.saved_map is None and self.processed_count == 0:
+                self.slam.reset(pose=pose)
+            self.slam.set_pose(pose, covariance)
+            self.localized_count = 0
+            self.mode_events.append((scan.stamp, "pose set to (%.3f, %.3f, %.3f)" % tuple(pose)))
 
         try:
             self.slam.observe_begin(lines, view=self._view_cone(scan, mount))
@@ -211,7 +305,7 @@ class SlamPipeline:
         self.map_to_odom = compose(pose, inverse(odom_pose))
         # With the back end the grid holds the keyframes' scans (decided in finish_step), so that it can be
         # re-rendered at their optimized poses.
-        grid_due = self.backend is None and self._grid_due(scan.stamp, odom_pose)
+        grid_due = self.backend is None and not self.localizing and self._grid_due(scan.stamp, odom_pose)
         if grid_due:
             self.last_grid_odom, self.last_grid_stamp = odom_pose, scan.stamp
         self.trajectory.append((scan.stamp, pose[0], pose[1], pose[2]))
@@ -235,7 +329,15 @@ class SlamPipeline:
         if self.worker is not None:
             self.collect_background()
         grid_due, grid_pose = step.grid_due, step.pose
-        if self.backend is not None:
+        if self.localizing:
+            self.slam.restore_map(self.map_reference)
+            grid_due = False
+            if self.config.mode == "continue":
+                on_map = len(observation.matched_lines) >= self.config.map.localized_min_lines
+                self.localized_count = self.localized_count + 1 if on_map else 0
+                if self.localized_count >= self.config.map.localized_scans:
+                    self._resume_mapping(step.scan.stamp)
+        elif self.backend is not None:
             scan, mount = step.scan, step.mount
             grid_due = self.backend.add_scan(scan.stamp, step.increment, self.slam, step.lines, observation,
                                              scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
@@ -250,10 +352,50 @@ class SlamPipeline:
                 grid_pose = self.backend.keyframe_poses()[-1, 1:]
         if grid_due:
             self._integrate(step, grid_pose)
-        self._check_caps(observation)
+        if not self.localizing:
+            self._check_caps(observation)
         seconds = step.seconds + time.perf_counter() - t0
         self.step_seconds.append(seconds)
         return StepResult("processed", step.pose, step.lines, observation, step.grid_due or grid_due, seconds)
+
+    # -- modes ---------------------------------------------------------------------------------------------------
+    def _hold_map(self):
+        """Continue mode after set_pose: the map fixed until the robot is found on it again."""
+        self.finish_background()
+        localizer = EkfSlam(self.localization_ekf_config(self.slam.num_features))
+        localizer.set_snapshot(self.slam.get_snapshot())
+        self.slam = localizer
+        self.map_reference = localizer.map_reference()
+
+    def _resume_mapping(self, stamp):
+        """Continue mode: the robot is on the map; the mapping filter from here, a new back end session."""
+        slam = EkfSlam(self.config.ekf)
+        slam.set_snapshot(self.slam.get_snapshot())
+        self.slam = slam
+        self.map_reference = None
+        self.backend.start_session()
+        self.mode_events.append((stamp, "on the map after %d scans matching >= %d map lines: mapping continues" % (
+            self.localized_count, self.config.map.localized_min_lines)))
+
+    def finish_background(self):
+        """Wait for the worker's tasks (a loop closure check included) and take their results."""
+        while self.worker is not None and self.worker.thread is not None:
+            self.worker.wait()
+            self.collect_background()
+
+    def map_arrays(self):
+        """The arrays of the saved map (mapfile.py) of everything now; None before the first scan."""
+        self.finish_step()
+        self.finish_background()
+        occupancy = self.occupancy()
+        if occupancy is None:
+            return None
+        if self.backend is not None and self.backend.closure_pending:
+            raise ValueError("a loop closure is being checked; save again in a moment")
+        grid_config = self.grid.config if self.grid is not None else self.saved_map.grid_config
+        return mapfile.map_arrays(self.slam.get_snapshot(), self.config.ekf,
+                                  self.backend.export_state() if self.backend is not None else None,
+                                  grid_config, occupancy)
 
     # -- the back end ----------------------------------------------------------------------------------------------
     def optimize(self, global_=False):
@@ -357,10 +499,9 @@ class SlamPipeline:
     def finalize(self):
         """End of a run (offline): a global bundle adjustment and the grid at its poses."""
         self.finish_step()
-        while self.worker is not None and self.worker.thread is not None:
-            self.worker.wait()
-            self.collect_background()
-        if self.backend is not None and self.backend.num_keyframes > 1:
+        self.finish_background()
+        if self.backend is not None and self.backend.num_keyframes > 1 and not (
+                self.localizing and self.config.mode == "localization"):
             worker, self.worker = self.worker, None
             self.optimize(global_=True)
             self.rerender()
@@ -370,8 +511,8 @@ class SlamPipeline:
         """[(stamp, x, y, theta)] of every processed scan through its keyframe's optimized pose; None without
         the back end."""
         self.finish_step()
-        if self.backend is None:
-            return None
+        if self.backend is None or self.config.mode == "localization":
+            return None  # localization: the keyframes are the saved map's
         return [tuple(row) for row in self.backend.trajectory()]
 
     def _integrate(self, step, pose):
@@ -424,8 +565,10 @@ class SlamPipeline:
     def occupancy(self):
         """(data int8 row-major, GridInfo) or None before the first scan."""
         self.finish_step()
-        if self.grid is None or self.processed_count == 0:  # every scan so far rejected: no map, not an empty one
-            return None
+        if self.fixed_occupancy is not None:
+            return self.fixed_occupancy
+        if self.grid is None or (self.processed_count == 0 and self.saved_map is None):
+            return None  # every scan so far rejected: no map, not an empty one
         return self.grid.to_ros_data(), self.grid.info
 
     def backend_metrics(self):

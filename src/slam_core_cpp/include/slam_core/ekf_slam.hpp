@@ -182,6 +182,16 @@ class EkfSlam {
   void apply_correction(const Pose2& delta, const std::vector<std::pair<std::int64_t, std::int64_t>>& merges,
                         const std::vector<FeatureCorrection>& corrections);
 
+  /// The robot at `pose` with covariance `pose_covariance`, uncorrelated with the map (a pose given from outside:
+  /// an initial guess, a relocalization); the map is kept. Throws std::invalid_argument for a non-finite pose or a
+  /// covariance that is not symmetric positive definite.
+  void set_pose(const Pose2& pose, const Eigen::Matrix3d& pose_covariance);
+  /// Localization on a fixed map: every feature's mean, covariance, extent and counts back to those of `map` (the
+  /// same feature ids in the same order), the pose-map cross-covariance zero, tentative lines dropped. The next
+  /// update is then the pose-only EKF update with the map's uncertainty in the innovation covariance.
+  /// Throws std::invalid_argument when the features are not those of `map` (nothing changed).
+  void restore_map(const EkfSnapshot& map);
+
   EkfSnapshot snapshot() const;
   /// Throws std::invalid_argument if the snapshot is inconsistent (sizes, non-finite values, asymmetric P).
   void restore(const EkfSnapshot& s);

@@ -168,6 +168,46 @@ struct BackendCorrection {
   std::vector<std::pair<std::int64_t, std::int64_t>> merges;
 };
 
+/// The whole keyframe store as flat arrays (saved maps): row k of the kf_* arrays is keyframe k, its lines are rows
+/// line_offset(k) .. of the line_* arrays (kf_num_lines), its scan ranges rows .. of scan_ranges_mm (kf_num_ranges);
+/// landmarks sorted by id; alias rows (merged id, kept id) sorted. export_state() and import_state() round-trip
+/// bit for bit.
+struct BackendState {
+  using RowMatrixXd = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  using VectorXi64 = Eigen::Matrix<std::int64_t, Eigen::Dynamic, 1>;
+  using RowMatrixXi64 = Eigen::Matrix<std::int64_t, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  Eigen::VectorXd kf_stamp;              // (K,)
+  RowMatrixXd kf_pose;                   // (K, 3) current estimate
+  RowMatrixXd kf_filter_pose;            // (K, 3)
+  RowMatrixXd kf_odometry;               // (K, 3)
+  RowMatrixXd kf_odometry_covariance;    // (K, 9) row-major 3x3
+  Eigen::VectorXd kf_path_length;        // (K,)
+  VectorXi64 kf_num_lines;               // (K,)
+  VectorXi64 kf_num_ranges;              // (K,), -1: no scan
+  RowMatrixXd kf_scan_geometry;          // (K, 4) angle_min, angle_increment, range_min, range_max
+  RowMatrixXd kf_scan_mount;             // (K, 4) x, y, theta, upside_down (0/1)
+  VectorXi64 line_landmark;              // (L,)
+  RowMatrixXd line_z;                    // (L, 2)
+  RowMatrixXd line_R;                    // (L, 4) row-major 2x2
+  RowMatrixXd line_ends;                 // (L, 4) end0, end1 (robot frame)
+  VectorXi64 line_loop;                  // (L,) 0/1
+  Eigen::Matrix<std::uint16_t, Eigen::Dynamic, 1> scan_ranges_mm;  // (sum of kf_num_ranges >= 0,)
+  VectorXi64 landmark_id;                // (N,)
+  RowMatrixXd landmark_m;                // (N, 2) rho, alpha
+  RowMatrixXd landmark_ends;             // (N, 4)
+  RowMatrixXi64 landmark_keyframes;      // (N, 2) first, last
+  RowMatrixXi64 alias;                   // (A, 2)
+  Eigen::VectorXd record_stamp;          // (S,) every scan: stamp, keyframe, pose relative to it
+  VectorXi64 record_keyframe;            // (S,)
+  RowMatrixXd record_relative;           // (S, 3)
+  Eigen::VectorXd since = Eigen::VectorXd::Zero(3);             // composed odometry since the last keyframe
+  Eigen::VectorXd since_covariance = Eigen::VectorXd::Zero(9);  // row-major 3x3
+  // since_distance, last_detection_path, pending_correction x, y, theta
+  Eigen::VectorXd scalars = Eigen::VectorXd::Zero(5);
+  // started, global_due, last_global, pending_confirmations, session_break, then the six counters
+  VectorXi64 flags = VectorXi64::Zero(11);
+};
+
 /// Bounds that were hit (never silent).
 struct BackendCounters {
   std::int64_t keyframes_dropped = 0;   // max_keyframes reached
@@ -241,6 +281,15 @@ class KeyframeBackend {
   std::size_t scan_bytes() const;
   void reset();
 
+  /// The whole store (throws std::logic_error while a loop closure is being checked).
+  BackendState export_state() const;
+  /// Replace the whole store; throws std::invalid_argument naming the first inconsistent field, the store
+  /// unchanged.
+  void import_state(const BackendState& s);
+  /// A new session on the same map (continue mode): the next scan becomes a keyframe whose odometry link to the
+  /// previous one is loose (the robot was moved between the sessions), and the odometry since is dropped.
+  void start_session();
+
  private:
   struct ScanRecord {
     double stamp;
@@ -262,6 +311,7 @@ class KeyframeBackend {
   Eigen::Matrix3d since_cov_ = Eigen::Matrix3d::Zero();
   double since_distance_ = 0.0;
   bool started_ = false;
+  bool session_break_ = false;  // start_session(): the next keyframe is loosely linked to the previous one
   bool global_due_ = false;
   int last_global_ = 0;  // keyframe count at the last global BA
   double last_detection_path_ = -1e300;  // [m] path length at the last loop detection

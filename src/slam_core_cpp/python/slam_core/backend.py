@@ -187,6 +187,51 @@ class KeyframeBackend:
     def reset(self) -> None:
         self._impl.reset()
 
+    def export_state(self) -> dict:
+        """The whole keyframe store as a dict of arrays (STATE_FIELDS); import_state() gives it back bit for bit.
+        RuntimeError while a loop closure is being checked."""
+        s = self._impl.export_state()
+        return {name: np.array(getattr(s, name), dtype=dtype) for name, (dtype, _cols) in STATE_FIELDS.items()}
+
+    def import_state(self, arrays: dict) -> None:
+        """Replace the whole store; ValueError naming the bad field (the store unchanged)."""
+        s = _core.BackendState()
+        for name, (dtype, cols) in STATE_FIELDS.items():
+            if name not in arrays:
+                raise ValueError("import_state: missing field %s" % name)
+            value = np.asarray(arrays[name])
+            if value.dtype.kind not in "biuf":
+                raise ValueError("import_state: %s must be numeric, got dtype %s" % (name, value.dtype))
+            if np.dtype(dtype).kind in "iu" and value.dtype.kind == "f":
+                raise ValueError("import_state: %s must hold integers, got dtype %s" % (name, value.dtype))
+            try:
+                value = value.astype(dtype, casting="same_kind" if np.dtype(dtype).kind == value.dtype.kind
+                                     else "unsafe")
+                value = value.reshape(-1, cols) if cols else value.reshape(-1)
+                setattr(s, name, value)
+            except (ValueError, TypeError) as err:
+                raise ValueError("import_state: %s: %s" % (name, err)) from None
+        self._impl.import_state(s)
+
+    def start_session(self) -> None:
+        """A new session on the same map: the next scan is a keyframe loosely linked to the previous one."""
+        self._impl.start_session()
+
+
+# BackendState's arrays: name -> (dtype, columns; 0 for a vector).
+STATE_FIELDS = {
+    "kf_stamp": (np.float64, 0), "kf_pose": (np.float64, 3), "kf_filter_pose": (np.float64, 3),
+    "kf_odometry": (np.float64, 3), "kf_odometry_covariance": (np.float64, 9), "kf_path_length": (np.float64, 0),
+    "kf_num_lines": (np.int64, 0), "kf_num_ranges": (np.int64, 0), "kf_scan_geometry": (np.float64, 4),
+    "kf_scan_mount": (np.float64, 4), "line_landmark": (np.int64, 0), "line_z": (np.float64, 2),
+    "line_R": (np.float64, 4), "line_ends": (np.float64, 4), "line_loop": (np.int64, 0),
+    "scan_ranges_mm": (np.uint16, 0), "landmark_id": (np.int64, 0), "landmark_m": (np.float64, 2),
+    "landmark_ends": (np.float64, 4), "landmark_keyframes": (np.int64, 2), "alias": (np.int64, 2),
+    "record_stamp": (np.float64, 0), "record_keyframe": (np.int64, 0), "record_relative": (np.float64, 3),
+    "since": (np.float64, 0), "since_covariance": (np.float64, 0), "scalars": (np.float64, 0),
+    "flags": (np.int64, 0),
+}
+
 
 def odometry_residual(a, b, u):
     """(r, J_r_a, J_r_b): r = between(a, b) (-) u, angle wrapped (unwhitened)."""
@@ -198,5 +243,5 @@ def line_residual(x, m_j, z):
     return _core.backend_line_residual(np.asarray(x, float), np.asarray(m_j, float), np.asarray(z, float))
 
 
-__all__ = ["BackendConfig", "BackendCounters", "KeyframeBackend", "solve", "render", "odometry_residual",
+__all__ = ["STATE_FIELDS", "BackendConfig", "BackendCounters", "KeyframeBackend", "solve", "render", "odometry_residual",
            "line_residual"]

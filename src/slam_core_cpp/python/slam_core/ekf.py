@@ -254,6 +254,20 @@ class EkfSlam:
             raise ValueError("set_snapshot: %s" % err) from None
         self._impl.restore(s)
 
+    def set_pose(self, pose, pose_covariance) -> None:
+        """The robot at pose (x, y, theta) with this 3x3 covariance, uncorrelated with the map (which is kept)."""
+        self._impl.set_pose(np.asarray(pose, dtype=np.float64), np.asarray(pose_covariance, dtype=np.float64))
+
+    def map_reference(self):
+        """The filter now, as the reference restore_map() returns the features to (an opaque core snapshot)."""
+        return self._impl.snapshot()
+
+    def restore_map(self, reference) -> None:
+        """Every feature's mean, covariance, extent and counts back to map_reference()'s, the pose-map
+        cross-covariance zero, tentative lines dropped (localization on a fixed map). ValueError when the features
+        are no longer the reference's."""
+        self._impl.restore_map(reference)
+
     def save(self, path) -> None:
         """Write the filter and its config to a .npz atomically (temp file in the same directory + os.replace)."""
         path = os.fspath(path)
