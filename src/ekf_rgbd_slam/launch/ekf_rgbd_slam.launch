@@ -9,6 +9,8 @@
   <arg name="odom_frame" default=""/>
   <arg name="map_frame" default=""/>
   <arg name="config" default="$(find ekf_rgbd_slam)/config/kinect.yaml" doc="YAML of the node's private parameters"/>
+  <arg name="mode" default="" doc="empty: the config YAML's mode (mapping); continue or localization need map"/>
+  <arg name="map" default="" doc="saved map prefix (map/load_path), e.g. ~/.ros/office for office.slam.npz"/>
   <arg name="node_name" default="ekf_rgbd_slam"/>
   <arg name="output" default="screen"/>
 
@@ -18,6 +20,8 @@
     <param if="$(eval base_frame != '')" name="base_frame" value="$(arg base_frame)"/>
     <param if="$(eval odom_frame != '')" name="odom_frame" value="$(arg odom_frame)"/>
     <param if="$(eval map_frame != '')" name="map_frame" value="$(arg map_frame)"/>
+    <param if="$(eval mode != '')" name="mode" value="$(arg mode)"/>
+    <param if="$(eval map != '')" name="map/load_path" value="$(arg map)"/>
     <remap from="scan" to="$(arg scan_topic)"/>
     <remap from="odom" to="$(arg odom_topic)"/>
     <remap from="depth/image" to="$(arg depth_image_topic)"/>

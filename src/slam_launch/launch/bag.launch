@@ -11,6 +11,8 @@
   <arg name="odom_frame" default="" doc="empty: the config YAML's odom_frame"/>
   <arg name="map_frame" default="" doc="empty: the config YAML's map_frame"/>
   <arg name="config" default="$(find ekf_rgbd_slam)/config/kinect.yaml"/>
+  <arg name="mode" default="" doc="empty: the config's (mapping); continue or localization need map"/>
+  <arg name="map" default="" doc="saved map prefix to continue or localize on (map/load_path)"/>
   <arg name="rviz" default="false"/>
   <arg name="player_args" default="" doc="more rosbag play options, e.g. --loop"/>
 
@@ -24,6 +26,8 @@
     <arg name="odom_frame" value="$(arg odom_frame)"/>
     <arg name="map_frame" value="$(arg map_frame)"/>
     <arg name="config" value="$(arg config)"/>
+    <arg name="mode" value="$(arg mode)"/>
+    <arg name="map" value="$(arg map)"/>
   </include>
 
   <include if="$(arg rviz)" file="$(dirname)/includes/rviz.launch.xml"/>

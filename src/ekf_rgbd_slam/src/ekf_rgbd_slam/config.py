@@ -79,14 +79,16 @@ class MapConfig:
     initial_pose: typing.Tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m, m, rad] the robot on the loaded map at the first scan (until ~set_pose or /initialpose)
     initial_sigma_xy: float = 0.5  # [m] standard deviation of a given pose's x and y (initial_pose, ~set_pose, or /initialpose without covariance)
     initial_sigma_theta: float = 0.35  # [rad] ... and of its heading
-    localized_min_lines: int = 3  # continue: a scan is on the map when it matched at least this many map lines ...
-    localized_scans: int = 5  # ... and mapping resumes after this many such scans in a row (no new landmark before)
+    localized_sigma_xy: float = 0.05  # [m] continue: the robot is on the map when its position standard deviation (largest axis) is below this ...
+    localized_sigma_theta: float = 0.02  # [rad] ... and its heading's below this ...
+    localized_scans: int = 5  # ... for this many scans in a row; mapping resumes then (no new landmark before)
 
     def __post_init__(self):
-        if self.initial_sigma_xy <= 0.0 or self.initial_sigma_theta <= 0.0:
-            raise ValueError("map.initial_sigma_xy and map.initial_sigma_theta must be > 0")
-        if self.localized_min_lines < 1 or self.localized_scans < 1:
-            raise ValueError("map.localized_min_lines and map.localized_scans must be >= 1")
+        if min(self.initial_sigma_xy, self.initial_sigma_theta, self.localized_sigma_xy,
+               self.localized_sigma_theta) <= 0.0:
+            raise ValueError("map.initial_sigma_* and map.localized_sigma_* must be > 0")
+        if self.localized_scans < 1:
+            raise ValueError("map.localized_scans must be >= 1")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -76,8 +76,9 @@ def checksum(arrays, prefixes=("ekf/", "kf/", "grid/")):
             value = value[3:]
         elif name == "ekf/covariance":
             value = np.ascontiguousarray(value[3:, 3:])
-        elif name in ("ekf/scan_count", "ekf/num_matched_last", "ekf/tentative_ids", "ekf/tentative_lines",
-                      "ekf/tentative_extents", "ekf/tentative_counts", "ekf/tentative_last_seen"):
+        elif name in ("ekf/scan_count", "ekf/num_matched_last", "ekf/next_id", "ekf/tentative_ids",
+                      "ekf/tentative_lines", "ekf/tentative_extents", "ekf/tentative_counts",
+                      "ekf/tentative_last_seen"):
             continue  # bookkeeping of the scans, not the map
         digest.update(name.encode())
         digest.update(str(value.dtype).encode() + str(value.shape).encode())

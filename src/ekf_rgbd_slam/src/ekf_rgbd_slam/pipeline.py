@@ -13,9 +13,10 @@ released, and their results are taken at the next step (a solve still running th
 keyframe's solve waits for it).
 
 Modes (config `mode`, the map from `map/load_path`, see mapfile.py): `mapping` starts from scratch; `continue`
-loads a saved map and keeps mapping into it, after first localizing on it (below) until `map/localized_scans`
-scans in a row matched at least `map/localized_min_lines` map lines, so that no landmark is added before the
-robot is found on the map; the back end then starts a new session (its first keyframe only loosely linked to the
+loads a saved map and keeps mapping into it, after first localizing on it (below) until the pose's standard
+deviations are below `map/localized_sigma_xy` / `_theta` for `map/localized_scans` scans in a row, so that no
+landmark is added before the robot is found on the map (a pose given with a small covariance, e.g. where the
+last session ended, is found at once); the back end then starts a new session (its first keyframe only loosely linked to the
 saved ones). `localization` tracks the pose on the loaded map and never changes it: the filter's features are
 put back to the loaded ones after every scan, with the pose-map cross-covariance zero (EkfSlam.restore_map), so
 each update is the pose-only EKF update in which the map's own covariance enters the innovation covariance
@@ -333,7 +334,10 @@ class SlamPipeline:
             self.slam.restore_map(self.map_reference)
             grid_due = False
             if self.config.mode == "continue":
-                on_map = len(observation.matched_lines) >= self.config.map.localized_min_lines
+                c = self.config.map
+                pose_covariance = self.slam.pose_covariance
+                on_map = (np.linalg.eigvalsh(pose_covariance[:2, :2])[-1] <= c.localized_sigma_xy ** 2 and
+                          pose_covariance[2, 2] <= c.localized_sigma_theta ** 2)
                 self.localized_count = self.localized_count + 1 if on_map else 0
                 if self.localized_count >= self.config.map.localized_scans:
                     self._resume_mapping(step.scan.stamp)
@@ -374,8 +378,9 @@ class SlamPipeline:
         self.slam = slam
         self.map_reference = None
         self.backend.start_session()
-        self.mode_events.append((stamp, "on the map after %d scans matching >= %d map lines: mapping continues" % (
-            self.localized_count, self.config.map.localized_min_lines)))
+        sigma = np.sqrt(np.diag(self.slam.pose_covariance))
+        self.mode_events.append((stamp, "on the map (pose sigma %.3f m, %.3f m, %.4f rad for %d scans): mapping "
+                                 "continues" % (sigma[0], sigma[1], sigma[2], self.localized_count)))
 
     def finish_background(self):
         """Wait for the worker's tasks (a loop closure check included) and take their results."""
@@ -573,8 +578,9 @@ class SlamPipeline:
 
     def backend_metrics(self):
         """The back end's counts and times for metrics.json ({} without it)."""
+        modes = {"mode_events": ["%.3f %s" % e for e in self.mode_events]} if self.config.mode != "mapping" else {}
         if self.backend is None:
-            return {}
+            return modes
         c = self.backend.counters
         return {"backend_events": ["%.3f %s" % e for e in self.backend_events], "keyframes": self.backend.num_keyframes, "landmarks": self.backend.num_landmarks,
                 "loops_closed": c.loops_accepted - c.loops_rolled_back,
@@ -582,7 +588,8 @@ class SlamPipeline:
                 "loops_proposed": c.loops_proposed, "loops_unconfirmed": c.loops_rejected,
                 "loops_rolled_back": c.loops_rolled_back,
                 "keyframes_dropped": c.keyframes_dropped, "bundle_solves": c.solves,
-                "backend_s": self.backend_seconds, "grid_renders": self.renders, "grid_render_s": self.render_seconds}
+                "backend_s": self.backend_seconds, "grid_renders": self.renders, "grid_render_s": self.render_seconds,
+                **modes}
 
     def mean_step_seconds(self):
         return float(np.mean(self.step_seconds)) if self.step_seconds else float("nan")

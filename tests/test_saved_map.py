@@ -1,0 +1,298 @@
+"""Saved maps (mapfile.py) and the modes continue / localization, offline on the simulated office route.
+
+The simulated office, Kinect-class scan, the whole route (438 s, 157 m): mapped whole; mapped to 219 s and saved,
+then continued from there on the rest of the bag; localized on the whole-bag map from a wrong initial guess.
+The SLAM map frame starts at the first odometry pose, which is the simulator's ground-truth frame: poses and maps
+compare with the ground truth and the world's walls directly (no alignment).
+"""
+import dataclasses
+import json
+import math
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+from slam_core import backend as kf_backend
+from slam_core.ekf import EkfSlam
+
+from ekf_rgbd_slam import map_scoring, mapfile, offline, saveset
+from ekf_rgbd_slam.config import config_dir, load_config
+from ekf_rgbd_slam.pipeline import SlamPipeline
+from ekf_rgbd_slam.sim.recorder import record_bag
+from ekf_rgbd_slam.sim.simulator import load_sim_config
+from ekf_rgbd_slam.sim.world import load_world
+from ekf_rgbd_slam.typed_config import ConfigError
+
+from conftest import read_tum
+
+KINECT = os.path.join(config_dir(), "kinect.yaml")
+HALF = 219.0  # [s] the first session ends here
+WRONG_GUESS = (0.8, 0.6, math.radians(20.0))  # 1 m and 20 deg from the true start pose (0, 0, 0)
+
+
+def config(**params):
+    params = dict({"output": {"path_max_poses": 100000}}, **params)
+    return load_config(params, KINECT)[0]
+
+
+@pytest.fixture(scope="module")
+def office_bag(tmp_path_factory):
+    path = str(tmp_path_factory.mktemp("bags") / "office_kinect.bag")
+    record_bag(load_sim_config("kinect"), path)
+    return path
+
+
+def run(bag, out, **kwargs):
+    cfg = config(**kwargs.pop("params", {}))
+    return offline.run_bag(bag, cfg, str(out), ground_truth_topic="/ground_truth", progress=False, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def whole(office_bag, tmp_path_factory):
+    return run(office_bag, tmp_path_factory.mktemp("whole"))
+
+
+@pytest.fixture(scope="module")
+def halfway(office_bag, tmp_path_factory):
+    return run(office_bag, tmp_path_factory.mktemp("half"), end=HALF)
+
+
+def last_pose(path):
+    return read_tum(path)[-1, 1:]
+
+
+@pytest.fixture(scope="module")
+def continued(office_bag, halfway, tmp_path_factory):
+    """The second half mapped into the first half's map, from where the first session ended (the robot did not
+    move in between: the pose is known to 1 cm / 0.3 deg)."""
+    prefix = os.path.join(halfway["out_dir"], "map")
+    start = last_pose(os.path.join(halfway["out_dir"], "trajectory_optimized.tum"))
+    return run(office_bag, tmp_path_factory.mktemp("continued"), start=HALF, params={
+        "mode": "continue", "map": {"load_path": prefix, "initial_pose": [float(v) for v in start],
+                                    "initial_sigma_xy": 0.01, "initial_sigma_theta": 0.005}})
+
+
+@pytest.fixture(scope="module")
+def localized(office_bag, whole, tmp_path_factory):
+    prefix = os.path.join(whole["out_dir"], "map")
+    return run(office_bag, tmp_path_factory.mktemp("localized"), params={
+        "mode": "localization", "map": {"load_path": prefix, "initial_pose": list(WRONG_GUESS)}})
+
+
+def loaded_arrays(prefix):
+    with np.load(prefix + mapfile.SUFFIX, allow_pickle=False) as data:
+        return {name: data[name] for name in data.files}
+
+
+def test_the_saved_map_is_one_consistent_set(whole):
+    out = whole["out_dir"]
+    prefix = os.path.join(out, "map")
+    assert saveset.check_set(prefix) == []
+    arrays = loaded_arrays(prefix)
+    assert int(arrays["format_version"]) == mapfile.FORMAT_VERSION
+    assert arrays["kf/kf_pose"].shape[0] == whole["metrics"]["keyframes"] >= 200
+    assert arrays["ekf/feature_ids"].size == whole["metrics"]["features"]
+    assert arrays["kf/scan_ranges_mm"].dtype == np.uint16
+    size = os.path.getsize(prefix + mapfile.SUFFIX)
+    print("saved map: %d keyframes, %d landmarks, %.2f MB" % (
+        arrays["kf/kf_pose"].shape[0], arrays["ekf/feature_ids"].size, size / 1e6))
+
+
+def test_load_then_save_is_bit_identical_in_landmarks_and_keyframes(whole):
+    """File -> EkfSlam.set_snapshot + KeyframeBackend.import_state -> get_snapshot / export_state: every array of
+    the filter and the keyframe store comes back with the same dtype, shape and bytes."""
+    saved = mapfile.load(os.path.join(whole["out_dir"], "map"))
+    cfg = config()
+    slam = EkfSlam(cfg.ekf)
+    slam.set_snapshot(saved.ekf)
+    store = kf_backend.KeyframeBackend(cfg.backend, cfg.ekf)
+    store.import_state(saved.backend)
+    for name, value in store.export_state().items():
+        original = saved.backend[name]
+        assert value.dtype == original.dtype and value.shape == original.shape, name
+        assert value.tobytes() == original.tobytes(), name
+    for name, value in slam.get_snapshot().items():
+        original = np.asarray(saved.ekf[name])
+        assert value.shape == original.shape and value.tobytes() == original.astype(value.dtype).tobytes(), name
+    # The re-rendered grid is the saved one.
+    grid, _ = kf_backend.render(saved.grid_config, store.render_job())
+    assert np.array_equal(grid.to_ros_data(), saved.occupancy[0])
+
+
+def test_a_bad_import_leaves_the_keyframe_store_as_it_was(whole):
+    saved = mapfile.load(os.path.join(whole["out_dir"], "map"))
+    cfg = config()
+    store = kf_backend.KeyframeBackend(cfg.backend, cfg.ekf)
+    store.import_state(saved.backend)
+    before = store.export_state()
+    for field, edit, message in (
+            ("kf_num_lines", lambda a: a + 1, "line_landmark must be"),
+            ("line_R", lambda a: -a, "R is not symmetric positive definite"),
+            ("record_keyframe", lambda a: a + 10 ** 6, "keyframe index out of range"),
+            ("kf_pose", lambda a: a * np.nan, "kf_pose is not finite"),
+            ("landmark_keyframes", lambda a: a.astype(np.float64), "must hold integers")):
+        bad = dict(saved.backend, **{field: edit(saved.backend[field].copy())})
+        with pytest.raises(ValueError, match=message):
+            store.import_state(bad)
+        after = store.export_state()
+        assert all(after[k].tobytes() == before[k].tobytes() for k in before), field
+
+
+def copy_set(prefix, folder):
+    os.makedirs(folder, exist_ok=True)
+    for suffix in (".pgm", ".yaml", mapfile.SUFFIX, saveset.MANIFEST_SUFFIX):
+        shutil.copy(prefix + suffix, os.path.join(folder, "map" + suffix))
+    return os.path.join(folder, "map")
+
+
+def test_corrupt_truncated_and_old_version_files_fail_naming_the_file(whole, tmp_path):
+    prefix = os.path.join(whole["out_dir"], "map")
+    original = open(prefix + mapfile.SUFFIX, "rb").read()
+
+    # Changed after saving: the manifest says so.
+    corrupt = copy_set(prefix, str(tmp_path / "corrupt"))
+    with open(corrupt + mapfile.SUFFIX, "r+b") as f:
+        f.seek(len(original) // 2)
+        f.write(b"\xff" * 16)
+    with pytest.raises(mapfile.MapFileError, match=r"corrupt/map\.slam\.npz: corrupt or changed since it was saved"):
+        mapfile.load(corrupt)
+
+    # Truncated, no manifest: the reader itself.
+    truncated = copy_set(prefix, str(tmp_path / "truncated"))
+    os.unlink(truncated + saveset.MANIFEST_SUFFIX)
+    with open(truncated + mapfile.SUFFIX, "wb") as f:
+        f.write(original[:len(original) // 3])
+    with pytest.raises(mapfile.MapFileError, match=r"truncated/map\.slam\.npz: truncated or not a saved map"):
+        mapfile.load(truncated)
+
+    # Another format version.
+    old = copy_set(prefix, str(tmp_path / "old"))
+    arrays = loaded_arrays(old)
+    arrays["format_version"] = np.array(0, dtype=np.int64)
+    saveset.write_set(old, {mapfile.SUFFIX: lambda path: np.savez(open(path, "wb"), **arrays)})
+    with pytest.raises(mapfile.MapFileError, match=r"old/map\.slam\.npz: format version 0, this build reads "
+                                                   r"version %d" % mapfile.FORMAT_VERSION):
+        mapfile.load(old)
+
+    # Consistent file, inconsistent content: the pipeline refuses it before replacing anything.
+    inconsistent = copy_set(prefix, str(tmp_path / "inconsistent"))
+    arrays = loaded_arrays(inconsistent)
+    arrays["kf/kf_num_ranges"] = arrays["kf/kf_num_ranges"] * 2
+    saveset.write_set(inconsistent, {mapfile.SUFFIX: lambda path: np.savez(open(path, "wb"), **arrays)})
+    with pytest.raises(mapfile.MapFileError, match=r"inconsistent/map\.slam\.npz: does not load: import_state: "
+                                                   r"scan_ranges_mm must hold"):
+        SlamPipeline(config(mode="continue", map={"load_path": inconsistent}))
+
+    missing = str(tmp_path / "nothing_here")
+    with pytest.raises(mapfile.MapFileError, match="nothing_here.slam.npz: no such file"):
+        mapfile.load(missing)
+    # The saved map is untouched by all this.
+    assert open(prefix + mapfile.SUFFIX, "rb").read() == original
+
+
+def test_modes_need_a_map_and_the_offline_runner_names_a_bad_one(office_bag, tmp_path, capsys):
+    with pytest.raises(ConfigError, match="mode localization needs map/load_path"):
+        config(mode="localization")
+    with pytest.raises(ConfigError, match="mode must be one of"):
+        config(mode="navigate")
+    assert offline.main([office_bag, "--out", str(tmp_path / "out"), "--mode", "localization", "--map",
+                         str(tmp_path / "absent"), "--no-progress"]) == 2
+    assert "absent.slam.npz: no such file" in capsys.readouterr().err
+    assert not os.path.exists(str(tmp_path / "out" / "map.pgm"))
+
+
+def world_walls(resolution):
+    cfg = load_sim_config("kinect")
+    world = load_world(cfg.world)
+    return map_scoring.world_reference(world, resolution, cfg.robot.base_link_z + cfg.sensor.mount[2]).walls
+
+
+def test_continue_on_a_map_saved_halfway_agrees_with_mapping_the_whole_bag(whole, halfway, continued):
+    events = continued["metrics"]["mode_events"]
+    assert len(events) == 2 and "mapping continues" in events[1], events
+    resumed = float(events[1].split()[0])
+    assert resumed - float(events[0].split()[0]) <= 1.0  # a known pose is on the map within a second
+    walls = world_walls(0.05)
+    scores = {}
+    for name, result in (("whole", whole), ("halfway", halfway), ("continued", continued)):
+        points, res = map_scoring.map_occupied_points(os.path.join(result["out_dir"], "map.yaml"))
+        scores[name] = map_scoring.score_points(points, walls)
+        print("%-9s occupied %5d, mean %.4f m, ghosts %.4f, coverage %.3f" % (
+            name, scores[name].occupied, scores[name].mean, scores[name].ghost_fraction, scores[name].coverage))
+    w, c = scores["whole"], scores["continued"]
+    assert scores["halfway"].coverage < w.coverage - 0.1  # the second half adds rooms ...
+    assert abs(c.coverage - w.coverage) <= 0.01  # ... which the continued map has as the whole one does
+    assert abs(c.mean - w.mean) <= 0.05 * 0.2  # within a fifth of a cell on average
+    assert c.ghost_fraction <= w.ghost_fraction + 0.005
+    # Cell for cell: the continued map's walls lie on the whole map's.
+    ours, _ = map_scoring.map_occupied_points(os.path.join(continued["out_dir"], "map.yaml"))
+    theirs, _ = map_scoring.map_occupied_points(os.path.join(whole["out_dir"], "map.yaml"))
+    lo = np.minimum(ours.min(axis=0), theirs.min(axis=0)) - 1.0
+    mask = np.zeros(tuple((np.ceil((np.maximum(ours.max(axis=0), theirs.max(axis=0)) + 1.0 - lo) / 0.05)
+                           .astype(int))[::-1]), dtype=bool)
+    ij = np.floor((theirs - lo) / 0.05).astype(int)
+    mask[ij[:, 1], ij[:, 0]] = True
+    against_whole = map_scoring.score_points(ours, map_scoring.Raster(mask, 0.05, lo[0], lo[1]))
+    print("continued vs whole: mean %.4f m, ghosts %.4f, coverage %.3f" % (
+        against_whole.mean, against_whole.ghost_fraction, against_whole.coverage))
+    assert against_whole.mean <= 0.05 and against_whole.coverage >= 0.95
+    # One map: the saved keyframe store holds both sessions, the landmarks are the first session's and more.
+    saved = loaded_arrays(os.path.join(continued["out_dir"], "map"))
+    first = loaded_arrays(os.path.join(halfway["out_dir"], "map"))
+    n_first = first["kf/kf_pose"].shape[0]
+    assert saved["kf/kf_pose"].shape[0] > 1.5 * n_first
+    assert set(first["ekf/feature_ids"]) <= set(saved["kf/landmark_id"]) | set(saved["kf/alias"][:, 0])
+
+
+def pose_errors(result):
+    truth = read_tum(os.path.join(result["out_dir"], "trajectory_ground_truth.tum"))
+    est = read_tum(os.path.join(result["out_dir"], "trajectory_estimate.tum"))
+    index = np.clip(np.searchsorted(truth[:, 0], est[:, 0]), 0, len(truth) - 1)
+    assert np.max(np.abs(truth[index, 0] - est[:, 0])) < 0.011
+    g = truth[index]
+    xy = np.hypot(est[:, 1] - g[:, 1], est[:, 2] - g[:, 2])
+    yaw = np.abs(np.arctan2(np.sin(est[:, 3] - g[:, 3]), np.cos(est[:, 3] - g[:, 3])))
+    return est[:, 0] - est[0, 0], xy, yaw
+
+
+def test_localization_from_a_wrong_guess_converges(localized):
+    """1 m / 20 deg off at the start: within 10 s of driving the error is below 5 cm and stays there (RMSE, p95;
+    the map itself is good to about 2 cm)."""
+    t, xy, yaw = pose_errors(localized)
+    assert xy[0] > 0.7
+    converged = t[np.argmax(xy <= 0.05)]
+    after = t >= converged
+    rmse = float(np.sqrt(np.mean(xy[after] ** 2)))
+    print("localization: converged after %.1f s; then RMSE %.4f m, p95 %.4f m, max %.4f m, yaw p95 %.4f rad; "
+          "mean step %.2f ms" % (converged, rmse, np.percentile(xy[after], 95), xy[after].max(),
+                                  np.percentile(yaw[after], 95), localized["metrics"]["mean_step_ms"]))
+    assert converged <= 10.0
+    assert rmse <= 0.05 and np.percentile(xy[after], 95) <= 0.05 and np.percentile(yaw[after], 95) <= 0.02
+    assert "trajectory_optimized.tum" not in localized["files"]  # no keyframes of its own
+
+
+def test_localization_never_changes_the_loaded_map(whole, localized):
+    before = loaded_arrays(os.path.join(whole["out_dir"], "map"))
+    after = loaded_arrays(os.path.join(localized["out_dir"], "map"))
+    assert mapfile.checksum(before) == mapfile.checksum(after)
+    assert after["ekf/feature_ids"].size == before["ekf/feature_ids"].size
+    for suffix in (".pgm", ".yaml"):
+        assert open(os.path.join(whole["out_dir"], "map" + suffix), "rb").read() == \
+            open(os.path.join(localized["out_dir"], "map" + suffix), "rb").read()
+    # ... while the pose moved over the whole route.
+    assert not np.array_equal(before["ekf/state"][:3], after["ekf/state"][:3])
+    metrics = json.load(open(os.path.join(localized["out_dir"], "metrics.json")))
+    assert metrics["features"] == before["ekf/feature_ids"].size
+
+
+def test_set_pose_is_checked_and_taken_at_the_next_scan(whole):
+    pipeline = SlamPipeline(config(mode="localization", map={"load_path": os.path.join(whole["out_dir"], "map")}))
+    with pytest.raises(ValueError, match="symmetric positive definite"):
+        pipeline.set_pose((1.0, 2.0, 0.0), -np.eye(3))
+    with pytest.raises(ValueError, match="finite"):
+        pipeline.set_pose((np.nan, 2.0, 0.0))
+    pipeline.set_pose((1.0, 2.0, 0.5), np.diag([0.04, 0.04, 0.01]))
+    assert pipeline.pose_request[0].tolist() == [1.0, 2.0, 0.5]
+    assert pipeline.occupancy() is not None  # the loaded map, before any scan
