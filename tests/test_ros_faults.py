@@ -170,7 +170,7 @@ def test_time_jump_warned_once_saved_and_mapping_restarts(restart_run):
     assert len(restart_run.backups) == 1  # one set, its files as its manifest lists them
     prefix = restart_run.backups[0][:-len(saveset.MANIFEST_SUFFIX)]
     assert prefix in jumps[0] and saveset.check_set(prefix) == []
-    for suffix in (".pgm", ".yaml", ".ekf.npz"):
+    for suffix in (".pgm", ".yaml", ".slam.npz"):
         assert os.path.getsize(prefix + suffix) > 0
     stamps = stamps_of(restart_run.poses)
     back = np.flatnonzero(np.diff(stamps) < -1.0)

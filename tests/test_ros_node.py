@@ -257,7 +257,7 @@ def test_save_map_writes_what_map_server_reads(ros, office_run):
     os.makedirs(os.path.join(ros.home, "saved"), exist_ok=True)
     prefix = os.path.join(ros.home, "saved", "office")
     rospy.ServiceProxy("/ekf_rgbd_slam/save_map", SaveMap)(String(data="saved/office"))
-    for suffix in (".pgm", ".yaml", ".ekf.npz"):
+    for suffix in (".pgm", ".yaml", ".slam.npz"):
         assert os.path.getsize(prefix + suffix) > 0
         assert stat.S_IMODE(os.stat(prefix + suffix).st_mode) == 0o644  # as map_saver's, under umask 022
     assert saveset.check_set(prefix) == []  # one set, as its manifest says
