@@ -56,7 +56,7 @@ def _format(value):
 def markdown_tables():
     rows = list(walk(SlamConfig))
     out = []
-    groups = [("", "GMapping's names (top level)")] + [
+    groups = [("", "Top level: GMapping's names, and `mode`")] + [
         (f.name + "/", "`%s/`" % f.name) for f in dataclasses.fields(SlamConfig)
         if dataclasses.is_dataclass(f.default)]
     for prefix, title in groups:
