@@ -9,6 +9,7 @@ odometry pose), so poses compare with the ground truth directly.
 import math
 import os
 import time
+import types
 
 import numpy as np
 import pytest
@@ -47,17 +48,13 @@ def pose_msg(pose, frame="map", sigma_xy=0.3, sigma_theta=0.2):
     return msg
 
 
-class Run:
-    pass
-
-
 @pytest.fixture(scope="module")
 def localization_run(ros, office_bag, tmp_path_factory):
     bag, tum = office_bag
     folder = tmp_path_factory.mktemp("localization")
     config, _ = load_config({}, os.path.join(config_dir(), "kinect.yaml"))
     offline.run_bag(str(bag), config, str(folder / "mapped"), progress=False, ground_truth_tum=str(tum))
-    run = Run()
+    run = types.SimpleNamespace()
     # The map's frame is the ground truth's to a few cm (the mapping run's own error): poses on the map compare
     # with the ground truth moved into the map's frame, by the SE(2) alignment of the mapping run's trajectory.
     truth = read_trajectory(str(tum))

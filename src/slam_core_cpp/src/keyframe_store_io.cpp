@@ -27,6 +27,13 @@ void require_finite(const M& m, const char* name) {
   require(m.allFinite(), std::string(name) + " is not finite");
 }
 
+/// A real array: its shape, and finite.
+template <typename M>
+void require_real(const M& m, Eigen::Index rows, Eigen::Index cols, const char* name) {
+  require_shape(m, rows, cols, name);
+  require_finite(m, name);
+}
+
 }  // namespace
 
 BackendState KeyframeBackend::export_state() const {
@@ -130,50 +137,37 @@ void KeyframeBackend::import_state(const BackendState& s) {
   const Eigen::Index K = s.kf_stamp.size();
   require(K <= config_.max_keyframes, std::to_string(K) + " keyframes, more than max_keyframes = " +
                                           std::to_string(config_.max_keyframes));
-  require_shape(s.kf_pose, K, 3, "kf_pose");
-  require_shape(s.kf_filter_pose, K, 3, "kf_filter_pose");
-  require_shape(s.kf_odometry, K, 3, "kf_odometry");
-  require_shape(s.kf_odometry_covariance, K, 9, "kf_odometry_covariance");
-  require_shape(s.kf_path_length, K, 1, "kf_path_length");
+  require_finite(s.kf_stamp, "kf_stamp");
+  require_real(s.kf_pose, K, 3, "kf_pose");
+  require_real(s.kf_filter_pose, K, 3, "kf_filter_pose");
+  require_real(s.kf_odometry, K, 3, "kf_odometry");
+  require_real(s.kf_odometry_covariance, K, 9, "kf_odometry_covariance");
+  require_real(s.kf_path_length, K, 1, "kf_path_length");
   require_shape(s.kf_num_lines, K, 1, "kf_num_lines");
   require_shape(s.kf_num_ranges, K, 1, "kf_num_ranges");
-  require_shape(s.kf_scan_geometry, K, 4, "kf_scan_geometry");
-  require_shape(s.kf_scan_mount, K, 4, "kf_scan_mount");
-  require_finite(s.kf_stamp, "kf_stamp");
-  require_finite(s.kf_pose, "kf_pose");
-  require_finite(s.kf_filter_pose, "kf_filter_pose");
-  require_finite(s.kf_odometry, "kf_odometry");
-  require_finite(s.kf_odometry_covariance, "kf_odometry_covariance");
-  require_finite(s.kf_path_length, "kf_path_length");
-  require_finite(s.kf_scan_geometry, "kf_scan_geometry");
-  require_finite(s.kf_scan_mount, "kf_scan_mount");
+  require_real(s.kf_scan_geometry, K, 4, "kf_scan_geometry");
+  require_real(s.kf_scan_mount, K, 4, "kf_scan_mount");
   require((s.kf_num_lines.array() >= 0).all(), "kf_num_lines must be >= 0");
   require((s.kf_num_ranges.array() >= -1).all(), "kf_num_ranges must be >= -1");
   const Eigen::Index L = s.kf_num_lines.sum();
   Eigen::Index R = 0;
   for (Eigen::Index k = 0; k < K; ++k) R += std::max<std::int64_t>(0, s.kf_num_ranges(k));
   require_shape(s.line_landmark, L, 1, "line_landmark");
-  require_shape(s.line_z, L, 2, "line_z");
-  require_shape(s.line_R, L, 4, "line_R");
-  require_shape(s.line_ends, L, 4, "line_ends");
+  require_real(s.line_z, L, 2, "line_z");
+  require_real(s.line_R, L, 4, "line_R");
+  require_real(s.line_ends, L, 4, "line_ends");
   require_shape(s.line_loop, L, 1, "line_loop");
-  require_finite(s.line_z, "line_z");
-  require_finite(s.line_R, "line_R");
-  require_finite(s.line_ends, "line_ends");
   require(s.scan_ranges_mm.size() == R, "scan_ranges_mm must hold " + std::to_string(R) + " ranges, holds " +
                                             std::to_string(s.scan_ranges_mm.size()));
   const Eigen::Index N = s.landmark_id.size();
-  require_shape(s.landmark_m, N, 2, "landmark_m");
-  require_shape(s.landmark_ends, N, 4, "landmark_ends");
+  require_real(s.landmark_m, N, 2, "landmark_m");
+  require_real(s.landmark_ends, N, 4, "landmark_ends");
   require_shape(s.landmark_keyframes, N, 2, "landmark_keyframes");
-  require_finite(s.landmark_m, "landmark_m");
-  require_finite(s.landmark_ends, "landmark_ends");
   require(s.alias.cols() == 2 || s.alias.rows() == 0, "alias must be (A, 2)");
   const Eigen::Index S = s.record_stamp.size();
   require_shape(s.record_keyframe, S, 1, "record_keyframe");
-  require_shape(s.record_relative, S, 3, "record_relative");
+  require_real(s.record_relative, S, 3, "record_relative");
   require_finite(s.record_stamp, "record_stamp");
-  require_finite(s.record_relative, "record_relative");
   require(s.since.size() == 3 && s.since.allFinite(), "since must be 3 finite values");
   require(s.since_covariance.size() == 9 && s.since_covariance.allFinite(), "since_covariance must be 9 finite values");
   require(s.scalars.size() == 5 && s.scalars.allFinite(),
