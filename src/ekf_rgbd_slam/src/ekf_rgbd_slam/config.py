@@ -82,13 +82,14 @@ class MapConfig:
     localized_sigma_xy: float = 0.05  # [m] continue: the robot is on the map when its position standard deviation (largest axis) is below this ...
     localized_sigma_theta: float = 0.02  # [rad] ... and its heading's below this ...
     localized_scans: int = 5  # ... for this many scans in a row; mapping resumes then (no new landmark before)
+    lost_scans: int = 30  # localizing: warn that the robot is lost when this many scans in a row had lines but matched none of the map's (0: off)
 
     def __post_init__(self):
         if min(self.initial_sigma_xy, self.initial_sigma_theta, self.localized_sigma_xy,
                self.localized_sigma_theta) <= 0.0:
             raise ValueError("map.initial_sigma_* and map.localized_sigma_* must be > 0")
-        if self.localized_scans < 1:
-            raise ValueError("map.localized_scans must be >= 1")
+        if self.localized_scans < 1 or self.lost_scans < 0:
+            raise ValueError("map.localized_scans must be >= 1 and map.lost_scans >= 0")
 
 
 @dataclasses.dataclass(frozen=True)

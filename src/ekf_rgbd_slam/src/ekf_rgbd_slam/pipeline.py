@@ -156,6 +156,8 @@ class SlamPipeline:
         self.map_reference = None  # localizing: the filter's features are put back to these after every scan
         self.fixed_occupancy = None  # localization: the saved grid, published as it is
         self.localized_count = 0  # continue: scans in a row on the map
+        self.unmatched_count = 0  # localizing: scans in a row whose lines matched nothing on the map
+        self.lost_count = 0  # times the robot was reported lost
         c = self.config.map
         self.pose_request = None  # (pose, covariance) the filter takes at the next scan
         if self.saved_map is not None:
@@ -333,6 +335,7 @@ class SlamPipeline:
         if self.localizing:
             self.slam.restore_map(self.map_reference)
             grid_due = False
+            self._check_lost(step, observation)
             if self.config.mode == "continue":
                 c = self.config.map
                 pose_covariance = self.slam.pose_covariance
@@ -370,6 +373,25 @@ class SlamPipeline:
         localizer.set_snapshot(self.slam.get_snapshot())
         self.slam = localizer
         self.map_reference = localizer.map_reference()
+
+    def _check_lost(self, step, observation):
+        """Localizing: map/lost_scans scans in a row with lines and no match on the map -> one warning (and a mode
+        event) per loss; a match ends it."""
+        lost_scans = self.config.map.lost_scans
+        if len(observation.matched_lines):
+            self.unmatched_count = 0
+            return
+        if len(step.lines) == 0 or lost_scans == 0:
+            return
+        self.unmatched_count += 1
+        if self.unmatched_count == lost_scans:
+            self.lost_count += 1
+            sigma = np.sqrt(np.diag(self.slam.pose_covariance))
+            what = ("lost: %d scans in a row matched none of their lines to the map (pose (%.2f, %.2f, %.2f), sigma "
+                    "%.2f m, %.2f rad); give the pose with ~set_pose or /initialpose" % (
+                        lost_scans, step.pose[0], step.pose[1], step.pose[2], max(sigma[0], sigma[1]), sigma[2]))
+            self.mode_events.append((step.scan.stamp, what))
+            self.notice("lost", "scan at %.3f: %s" % (step.scan.stamp, what))
 
     def _resume_mapping(self, stamp):
         """Continue mode: the robot is on the map; the mapping filter from here, a new back end session."""
@@ -578,7 +600,8 @@ class SlamPipeline:
 
     def backend_metrics(self):
         """The back end's counts and times for metrics.json ({} without it)."""
-        modes = {"mode_events": ["%.3f %s" % e for e in self.mode_events]} if self.config.mode != "mapping" else {}
+        modes = ({"mode_events": ["%.3f %s" % e for e in self.mode_events], "times_lost": self.lost_count}
+                 if self.config.mode != "mapping" else {})
         if self.backend is None:
             return modes
         c = self.backend.counters
