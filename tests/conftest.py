@@ -184,6 +184,23 @@ def restamp(msg, t_ns):
         dataclasses.replace(t, header=dataclasses.replace(t.header, stamp=stamp)) for t in msg.transforms])
 
 
+def tf_pose_errors(buf, messages, base_frame="base_footprint"):
+    """For each ~pose message whose stamp tf2 buffer `buf` resolves map -> base_frame at: the distance [m] between
+    the two. Returns (resolved count, errors)."""
+    import math
+    import tf2_ros
+    found, errors = 0, []
+    for msg in messages:
+        try:
+            t = buf.lookup_transform("map", base_frame, msg.header.stamp)
+        except (tf2_ros.LookupException, tf2_ros.ExtrapolationException, tf2_ros.ConnectivityException):
+            continue
+        found += 1
+        p = msg.pose.pose
+        errors.append(math.hypot(t.transform.translation.x - p.position.x, t.transform.translation.y - p.position.y))
+    return found, errors
+
+
 def read_tum(path):
     """TUM file -> (N, 4) array of t [s], x, y, yaw [rad] (the package's reader, as an array)."""
     import numpy as np

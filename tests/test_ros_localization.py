@@ -14,7 +14,7 @@ import types
 import numpy as np
 import pytest
 
-from conftest import SLAM_NODE, read_tum
+from conftest import SLAM_NODE, read_tum, tf_pose_errors
 
 rospy = pytest.importorskip("rospy")
 import tf2_ros  # noqa: E402
@@ -132,17 +132,8 @@ def test_initial_pose_is_taken_and_the_pose_tracks_the_ground_truth(ros, localiz
 
 
 def test_map_to_odom_is_broadcast_and_agrees_with_the_pose(localization_run):
-    buf = localization_run.tf_buffer
-    found, errors = 0, []
     messages = localization_run.poses.messages[10:]
-    for msg in messages:
-        try:
-            t = buf.lookup_transform("map", "base_footprint", msg.header.stamp)
-        except (tf2_ros.LookupException, tf2_ros.ExtrapolationException, tf2_ros.ConnectivityException):
-            continue
-        found += 1
-        p = msg.pose.pose
-        errors.append(math.hypot(t.transform.translation.x - p.position.x, t.transform.translation.y - p.position.y))
+    found, errors = tf_pose_errors(localization_run.tf_buffer, messages)
     assert found >= 0.95 * len(messages)
     assert np.median(errors) < 0.02 and np.percentile(errors, 95) < 0.1
 

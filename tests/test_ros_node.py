@@ -12,7 +12,7 @@ import stat
 import numpy as np
 import pytest
 
-from conftest import SLAM_NODE, read_tum, restamp, rewrite_bag
+from conftest import SLAM_NODE, read_tum, restamp, rewrite_bag, tf_pose_errors
 
 rospy = pytest.importorskip("rospy")
 import tf2_ros  # noqa: E402
@@ -198,17 +198,8 @@ def test_map_to_odom_at_scan_stamps(office_run):
     """The test's own tf2 buffer resolves map -> odom at (almost) every scan stamp, and map -> odom -> base_footprint
     equals ~pose there to within a few cm (the correction moves a little between its 20 Hz broadcasts)."""
     buf = office_run.tf_buffer
-    found, errors = 0, []
     messages = office_run.poses.messages[10:]
-    for msg in messages:
-        stamp = msg.header.stamp
-        try:
-            t = buf.lookup_transform("map", "base_footprint", stamp)
-        except (tf2_ros.LookupException, tf2_ros.ExtrapolationException, tf2_ros.ConnectivityException):
-            continue
-        found += 1
-        p = msg.pose.pose
-        errors.append(math.hypot(t.transform.translation.x - p.position.x, t.transform.translation.y - p.position.y))
+    found, errors = tf_pose_errors(buf, messages)
     assert found >= 0.95 * len(messages)
     assert buf.can_transform("map", "odom", messages[-1].header.stamp)
     assert np.median(errors) < 0.02 and np.percentile(errors, 95) < 0.1

@@ -5,7 +5,6 @@ then continued from there on the rest of the bag; localized on the whole-bag map
 The SLAM map frame starts at the first odometry pose, which is the simulator's ground-truth frame: poses and maps
 compare with the ground truth and the world's walls directly (no alignment).
 """
-import dataclasses
 import json
 import math
 import os
