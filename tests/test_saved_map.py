@@ -333,3 +333,25 @@ def test_a_kidnapped_robot_is_reported_lost_and_recovers_from_a_given_pose(offic
     print("kidnap: reported lost %.1f s after; 10-30 s after the pose was given again RMSE %.4f m, max %.4f m" % (
         recovered_at - kidnapped_at, rmse, max(errors)))
     assert len(errors) > 100 and rmse <= 0.05 and max(errors) <= 0.1
+
+
+def test_core_set_pose_and_restore_map_check_their_input(whole):
+    saved = mapfile.load(os.path.join(whole["out_dir"], "map"))
+    slam = EkfSlam(config().ekf)
+    slam.set_snapshot(saved.ekf)
+    reference = slam.map_reference()
+    before = slam.get_snapshot()
+    for pose, cov, message in (((np.nan, 0.0, 0.0), np.eye(3), "finite"),
+                               ((0.0, 0.0, 0.0), np.diag([1.0, -1.0, 1.0]), "positive definite"),
+                               ((0.0, 0.0, 0.0), np.array([[1.0, 0.5, 0], [0.0, 1.0, 0], [0, 0, 1.0]]), "symmetric")):
+        with pytest.raises(ValueError, match=message):
+            slam.set_pose(pose, cov)
+    slam.set_pose((1.0, 2.0, 3.0), np.diag([0.04, 0.04, 0.01]))
+    P = slam.covariance
+    assert np.all(P[:3, 3:] == 0.0) and np.array_equal(P[3:, 3:], before["covariance"][3:, 3:])
+    assert np.array_equal(slam.state[3:], before["state"][3:]) and slam.pose.tolist() == [1.0, 2.0, 3.0]
+    other = EkfSlam(config().ekf)
+    with pytest.raises(ValueError, match="restore_map: the filter has 0 features, the map %d" % slam.num_features):
+        other.restore_map(reference)
+    slam.restore_map(reference)
+    assert np.array_equal(slam.state[3:], before["state"][3:])
