@@ -12,7 +12,13 @@ for silence), violations (an accepted call left a state that breaks an invariant
 finite, the filter loadable by set_snapshot and save/load; grid within max_cells with -1/0/100 cells; lines finite
 with PSD covariances; parsed records finite; bag events well formed) and unexpected exceptions (any other type).
 
+An input slower than SLOW_RECORD s is saved for replay under --slow-dir (default output/fuzz/slow): its child's
+seed and index, its time and description (.txt) and, for the bag family, the mutated file itself (.bag);
+`--replay FILE.bag` times one saved bag alone.
+
     python3 tests/fuzz_hostile.py --inputs 10000 [--seed 0] [--family ekf ...] [--json report.json]
+    python3 tests/fuzz_hostile.py --family bag --inputs 50000 --seed 1   # one family alone: all --inputs go to it
+    python3 tests/fuzz_hostile.py --replay output/fuzz/slow/bag-seed1000-00123.bag
 """
 import argparse
 import json
@@ -28,18 +34,23 @@ import traceback
 import numpy as np
 
 PER_INPUT_LIMIT = 2.0  # [s] an input slower than this is a hang (the issue's target)
+SLOW_RECORD = 0.5  # [s] an input slower than this is saved for replay (well below a hang, to see the trend)
 SILENCE_LIMIT = 20.0  # [s] a child silent this long is killed (a true hang)
 BATCH = 2000  # hypothesis examples per @given run (bounds its per-run memory)
 FAMILIES = ("ekf", "grid", "lines", "pipeline", "carmen", "bag")
 SHARE = {"ekf": 0.35, "grid": 0.15, "lines": 0.15, "pipeline": 0.15, "carmen": 0.15, "bag": 0.05}  # of --inputs
 HERE = os.path.dirname(os.path.abspath(__file__))
+DEFAULT_SLOW_DIR = os.path.join(os.path.dirname(HERE), "output", "fuzz", "slow")
 
 
 # --- the child: one family ------------------------------------------------------------------------------------------
 
 class Tally:
-    def __init__(self, family):
+    def __init__(self, family, seed=0):
         self.family = family
+        self.seed = seed
+        self.slow_dir = os.environ.get("FUZZ_SLOW_DIR") or None
+        self.slow = 0  # inputs saved for replay
         self.counts = dict(inputs=0, accepted=0, refused=0, hangs=0, violations=0, unexpected=0)
         self.examples = []  # first few problems, as text
         self.slowest = 0.0
@@ -53,8 +64,9 @@ class Tally:
         if len(self.examples) < 10:
             self.examples.append("%s: %s" % (kind, text[:1500]))
 
-    def run(self, call, describe, refusals=(ValueError,)):
-        """call() returns a list of invariant violations (text) for an accepted input."""
+    def run(self, call, describe, refusals=(ValueError,), payload=None):
+        """call() returns a list of invariant violations (text) for an accepted input; payload() the input's bytes
+        (saved with a slow input)."""
         now = time.monotonic()
         if now - self.last_beat > 0.2:
             self.last_beat = now
@@ -76,8 +88,24 @@ class Tally:
             self.problem("unexpected", "%s <- %s" % (traceback.format_exc(limit=4), describe()))
         seconds = time.perf_counter() - t0
         self.slowest = max(self.slowest, seconds)
+        if seconds > SLOW_RECORD:
+            self.record_slow(seconds, describe, payload)
         if seconds > PER_INPUT_LIMIT:
             self.problem("hangs", "%.2f s <- %s" % (seconds, describe()))
+
+    def record_slow(self, seconds, describe, payload):
+        """family-seedS-NNNNN.txt (seed, index, seconds, description) and .bag (the bytes) under slow_dir."""
+        self.slow += 1
+        if self.slow_dir is None:
+            return
+        os.makedirs(self.slow_dir, exist_ok=True)
+        stem = os.path.join(self.slow_dir, "%s-seed%d-%05d" % (self.family, self.seed, self.counts["inputs"]))
+        with open(stem + ".txt", "w") as f:
+            f.write("family %s, child seed %d, input %d: %.3f s\n%s\n" % (
+                self.family, self.seed, self.counts["inputs"], seconds, describe()))
+        if payload is not None:
+            with open(stem + ".bag", "wb") as f:
+                f.write(payload())
 
 
 def _hypothesis_run(strategy, body, examples, seed):
@@ -492,6 +520,35 @@ def _small_bag(folder):
         return f.read()
 
 
+def read_bag(path):
+    """Every event of a bag, as the offline runner reads it; the ill-formed events found (text)."""
+    from ekf_rgbd_slam import bagio
+    out = []
+    with bagio.open_bag(path, scan_topic="scan", base_frame="base_link") as bag:
+        for ev in bag.messages():
+            if isinstance(ev, bagio.ScanEvent) and ev.ranges.dtype != np.float32:
+                out.append("scan ranges dtype %s" % ev.ranges.dtype)
+    return out
+
+
+def replay(path, repeats=3):
+    """Time one saved bag alone (after a warm-up import): the slowest of `repeats` reads and how it ended."""
+    from ekf_rgbd_slam import bagio
+    times, outcome = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        try:
+            problems = read_bag(path)
+            outcome = "accepted" + (" with violations %s" % problems if problems else "")
+        except bagio.BagError as err:
+            outcome = "refused: %s" % err
+        except Exception as err:  # noqa: B902 (reported, as the fuzzer would)
+            outcome = "unexpected %s: %s" % (type(err).__name__, err)
+        times.append(time.perf_counter() - t0)
+    print("%s: %s; %s" % (path, ", ".join("%.3f s" % t for t in times), outcome[:300]))
+    return max(times)
+
+
 def fuzz_bag(tally, examples, seed):
     from hypothesis import strategies as st
     from ekf_rgbd_slam import bagio
@@ -522,34 +579,29 @@ def fuzz_bag(tally, examples, seed):
         with open(path, "wb") as f:
             f.write(bytes(data))
 
-        def call():
-            out = []
-            with bagio.open_bag(path, scan_topic="scan", base_frame="base_link") as bag:
-                for ev in bag.messages():
-                    if isinstance(ev, bagio.ScanEvent) and ev.ranges.dtype != np.float32:
-                        out.append("scan ranges dtype %s" % ev.ranges.dtype)
-            return out
-        tally.run(call, lambda: repr(edits), refusals=(bagio.BagError,))
+        tally.run(lambda: read_bag(path), lambda: repr(edits), refusals=(bagio.BagError,),
+                  payload=lambda: bytes(data))
 
     _hypothesis_run(mutation, body, examples, seed)
 
 
 def child(family, examples, seed):
-    tally = Tally(family)
+    tally = Tally(family, seed)
     globals()["fuzz_" + family](tally, examples, seed)
-    print("RESULT " + json.dumps(dict(tally.counts, examples=tally.examples, slowest_s=tally.slowest)), flush=True)
+    print("RESULT " + json.dumps(dict(tally.counts, examples=tally.examples, slowest_s=tally.slowest,
+                                      slow=tally.slow)), flush=True)
 
 
 # --- the parent: one subprocess per family, restarted after a crash or hang --------------------------------------
 
-def run_family(family, examples, seed, python=sys.executable):
+def run_family(family, examples, seed, python=sys.executable, slow_dir=None):
     """Totals of one family over as many children as crashes and hangs need."""
     total = dict(inputs=0, accepted=0, refused=0, crashes=0, hangs=0, violations=0, unexpected=0)
-    report = {"examples": [], "slowest_s": 0.0, "children": 0}
+    report = {"examples": [], "slowest_s": 0.0, "children": 0, "slow_recorded": 0}
     remaining, k = examples, 0
     current = tempfile.NamedTemporaryFile(prefix="fuzz-current-%s-" % family, delete=False)
     current.close()
-    env = dict(os.environ, FUZZ_CURRENT_INPUT=current.name)
+    env = dict(os.environ, FUZZ_CURRENT_INPUT=current.name, FUZZ_SLOW_DIR=slow_dir or "")
     while remaining > 0:
         proc = subprocess.Popen([python, os.path.abspath(__file__), "--child", family, "--inputs", str(remaining),
                                  "--seed", str(seed * 1000 + k)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -576,6 +628,7 @@ def run_family(family, examples, seed, python=sys.executable):
                 total[key] += result[key]
             report["examples"] += result["examples"]
             report["slowest_s"] = max(report["slowest_s"], result["slowest_s"])
+            report["slow_recorded"] += result["slow"]
             remaining -= result["inputs"]
             if result["inputs"] == 0:
                 break  # hypothesis had nothing more to generate
@@ -600,11 +653,18 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--family", action="append", choices=FAMILIES)
     ap.add_argument("--json", help="write the report here")
+    ap.add_argument("--slow-dir", default=DEFAULT_SLOW_DIR,
+                    help="inputs slower than %g s are saved here for replay ('' = not saved)" % SLOW_RECORD)
+    ap.add_argument("--replay", nargs="+", metavar="BAG", help="time saved bag inputs alone, then exit")
     ap.add_argument("--child", choices=FAMILIES, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
         child(args.child, args.inputs, args.seed)
         return 0
+    if args.replay:
+        slowest = max(replay(path) for path in args.replay)
+        print("slowest %.3f s over %d bags" % (slowest, len(args.replay)))
+        return 1 if slowest > PER_INPUT_LIMIT else 0
     families = args.family or list(FAMILIES)
     share = sum(SHARE[f] for f in families)
     report = {"seed": args.seed, "families": {}}
@@ -612,12 +672,13 @@ def main(argv=None):
     for family in families:
         n = max(1, int(round(args.inputs * SHARE[family] / share)))
         t = time.monotonic()
-        r = run_family(family, n, args.seed)
+        r = run_family(family, n, args.seed, slow_dir=args.slow_dir)
         r["seconds"] = time.monotonic() - t
         report["families"][family] = r
         print("%-7s inputs %8d  accepted %8d  refused %8d  crashes %d  hangs %d  violations %d  unexpected %d  "
-              "(slowest %.3f s, %.0f s)" % (family, r["inputs"], r["accepted"], r["refused"], r["crashes"], r["hangs"],
-                                            r["violations"], r["unexpected"], r["slowest_s"], r["seconds"]),
+              "(slowest %.3f s, %d over %g s saved, %.0f s)" % (
+                  family, r["inputs"], r["accepted"], r["refused"], r["crashes"], r["hangs"], r["violations"],
+                  r["unexpected"], r["slowest_s"], r["slow_recorded"], SLOW_RECORD, r["seconds"]),
               flush=True)
         for example in r["examples"][:5]:
             print("    " + example.replace("\n", "\n    "))

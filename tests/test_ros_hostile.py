@@ -24,6 +24,7 @@ from test_ros_faults import run_node, short_bag, stamps_of, warnings_in  # noqa:
 rospy = pytest.importorskip("rospy")
 from map_msgs.srv import SaveMap  # noqa: E402
 from nav_msgs.srv import GetMap  # noqa: E402
+from rospy.numpy_msg import numpy_msg  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
 from ekf_rgbd_slam import saveset  # noqa: E402
@@ -188,3 +189,173 @@ def test_slow_steps_are_logged_with_their_phases(ros, short_bag, tmp_path):  # n
     assert 1 <= len(slow) <= 2, ros.log(proc)[-3000:]  # rate-limited: not one per scan
     for phase in ("tf wait", "filter", "map update (EKF covariance, grid)", "640 beams/pixels", "features"):
         assert phase in slow[0], phase
+
+
+# --- a long scan step: tf and services keep answering (the GIL is released in the core) ---------------------------
+LONG_STEPS = (101.0, 102.0)  # [s] sim time: scans replaced by 300 000-beam circles at a 2 mm grid (~5 s each here)
+LONG_BEAMS = 300000
+
+
+def long_scans(topic, t_ns, msg):
+    if topic == "/scan" and LONG_STEPS[0] <= t_ns / S < LONG_STEPS[1]:
+        ranges = np.full(LONG_BEAMS, min(3.9, 0.9 * msg.range_max), dtype=np.float32)
+        return [(topic, t_ns, dataclasses.replace(msg, angle_min=-np.pi, angle_increment=2 * np.pi / LONG_BEAMS,
+                                                  ranges=ranges, intensities=np.zeros(0, dtype=np.float32)))]
+    return [(topic, t_ns, msg)]
+
+
+class GetMapNumpy(GetMap):
+    """GetMap whose reply decodes into numpy: a 16 M-cell map as a tuple of ints held this process's GIL for
+    seconds, starving its /tf subscriber (the node was not the one stalling then)."""
+    _response_class = numpy_msg(GetMap._response_class)
+
+
+class Probe:
+    """Wall times of what the node sends during a run: map -> odom broadcasts, ~pose (the start of a step's map
+    update), ~processing_time (its end), and the service calls made as each long step's map update starts."""
+
+    def __init__(self, ros):
+        from geometry_msgs.msg import PoseWithCovarianceStamped
+        from std_msgs.msg import Float64
+        from tf2_msgs.msg import TFMessage
+        self.tf, self.poses, self.done, self.calls = [], [], [], []
+        self.lock = threading.Lock()
+        self.long_pose = threading.Event()
+        self.buffer = None
+        self.subs = [rospy.Subscriber("/tf", TFMessage, self._tf, queue_size=1000),
+                     rospy.Subscriber(SLAM_NODE + "/pose", PoseWithCovarianceStamped, self._pose, queue_size=100),
+                     rospy.Subscriber(SLAM_NODE + "/processing_time", Float64, self._done, queue_size=100)]
+
+    def _tf(self, msg):
+        if any(t.header.frame_id == "map" and t.child_frame_id == "odom" for t in msg.transforms):
+            self.tf.append(time.monotonic())
+
+    def _pose(self, msg):
+        self.poses.append((time.monotonic(), msg.header.stamp.to_sec()))
+        if LONG_STEPS[0] <= msg.header.stamp.to_sec() < LONG_STEPS[1]:
+            self.long_pose.set()
+
+    def _done(self, msg):
+        self.done.append(time.monotonic())
+
+    def call(self, name, fn):
+        t0 = time.monotonic()
+        try:
+            outcome = fn()
+        except rospy.ServiceException as err:
+            outcome = "error: %s" % err
+        with self.lock:
+            self.calls.append((name, t0, time.monotonic(), outcome))
+
+    def call_services_in_long_steps(self, stop):
+        """At each long step's ~pose: dynamic_map, ~save_map and a tf2 buffer lookup of map -> odom, each in its
+        own thread (a call that hangs must not hold up the others)."""
+        import tf2_ros
+        self.buffer = tf2_ros.Buffer(cache_time=rospy.Duration(60.0))
+        listener = tf2_ros.TransformListener(self.buffer)
+        dynamic_map = rospy.ServiceProxy("/dynamic_map", GetMapNumpy)
+        save_map = rospy.ServiceProxy(SLAM_NODE + "/save_map", SaveMap)
+
+        def lookups():  # the newest map -> odom the buffer holds, 20 times over a second
+            stamps = []
+            for _ in range(20):
+                try:
+                    stamps.append(self.buffer.lookup_transform("map", "odom", rospy.Time(0)).header.stamp.to_sec())
+                except tf2_ros.TransformException:
+                    pass
+                time.sleep(0.05)
+            return "lookups %d, stamps %s" % (len(set(stamps)), sorted(set(stamps)))
+
+        threads = []
+        while not stop.is_set():
+            if not self.long_pose.wait(0.1):
+                continue
+            self.long_pose.clear()
+            for name, fn in (("dynamic_map", lambda: "map %d cells" % len(dynamic_map().map.data)),
+                             ("save_map", lambda: save_map(String("long_step_map")) and "saved"),
+                             ("tf lookup", lookups)):
+                thread = threading.Thread(target=self.call, args=(name, fn), daemon=True)
+                thread.start()
+                threads.append(thread)
+        for thread in threads:
+            thread.join(30.0)
+        listener.unregister()
+
+    def unregister(self):
+        for sub in self.subs:
+            sub.unregister()
+
+    def map_updates(self):
+        """(start, end) wall times of each step's part after ~pose (EKF covariance, grid: the long C++ call)."""
+        out = []
+        for t_pose, stamp in self.poses:
+            end = next((t for t in self.done if t > t_pose), None)
+            if end is not None and LONG_STEPS[0] <= stamp < LONG_STEPS[1]:
+                out.append((t_pose, end))
+        return out
+
+
+def test_tf_and_services_answer_while_a_long_scan_step_runs(ros, short_bag, tmp_path):  # noqa: F811
+    """300 000-beam scans on a 2 mm grid: each map update is one long C++ call (~5 s here). While it runs, map -> odom
+    keeps being broadcast (and a tf2 buffer sees new stamps), dynamic_map answers from the last map and ~save_map
+    says "busy" (it needs the step's lock), before the step ends; the watchdog names the step's slow phase. With the
+    GIL held in the core (before), nothing answered until the call returned."""
+    import yaml
+    from ekf_rgbd_slam.config import config_dir
+    bag = rewrite_bag(short_bag, tmp_path / "long_steps.bag", long_scans)
+    with open(os.path.join(config_dir(), "kinect.yaml")) as f:
+        params = yaml.safe_load(f)
+    params.update(delta=0.002, xmin=-4.0, xmax=4.0, ymin=-4.0, ymax=4.0, temporalUpdate=0.0)
+    params.setdefault("extractor", {})["max_beams"] = 1000000
+    params["grid"] = dict(max_beams=1000000)
+    params["backend"] = dict(enabled=False)  # every scan goes into the grid (not only keyframes)
+    params["output"] = dict(map_dir=str(tmp_path))
+    config = tmp_path / "long_steps.yaml"
+    config.write_text(yaml.safe_dump(params))
+    probe = Probe(ros)
+    stop = threading.Event()
+    caller = threading.Thread(target=probe.call_services_in_long_steps, args=(stop,), daemon=True)
+    proc = ros.launch("ekf_rgbd_slam", "ekf_rgbd_slam.launch", "base_frame:=base_footprint", "config:=%s" % config,
+                      name="long_steps")
+    try:
+        ros.wait_slam_ready()
+        caller.start()
+        player = ros.play(bag, "-u", "16", name="long_steps_play")  # the clock runs all through the long steps
+        wait_for(lambda: player.poll() is not None, 120.0, what="rosbag play")
+        # The steps under way when the bag ends finish, then the node is idle.
+        wait_for(lambda: probe.done and len(probe.done) >= len(probe.poses), 60.0, what="the last step to end")
+        stop.set()
+        caller.join(60.0)
+    finally:
+        stop.set()
+        probe.unregister()
+        ros.stop(proc)
+    log = ros.log(proc)
+    updates = probe.map_updates()
+    assert updates, "no long step was processed: %s" % log[-3000:]
+    start, end = max(updates, key=lambda u: u[1] - u[0])
+    seconds = end - start
+    # The watchdog names the step and its slow phase.
+    slow = warnings_in(log, "over input/step_budget = 1 s")
+    assert slow and "mostly map update (EKF covariance, grid)" in slow[0] and "%d beams" % LONG_BEAMS in slow[0], \
+        log[-3000:]
+    # map -> odom went on during the longest map update: broadcasts all through it, none of the gaps a large part
+    # of it (a broadcast every transform_publish_period = 0.05 s is meant).
+    inside = [t for t in probe.tf if start < t < end]
+    gaps = np.diff([start] + inside + [end])
+    assert len(inside) >= 5 and gaps.max() < seconds / 4, (seconds, len(inside), gaps.max())
+    # Services: called as a long step's map update began; each answered before that step ended.
+    calls = {}
+    for name, t0, t1, outcome in probe.calls:
+        step = next(((s, e) for s, e in updates if s <= t0 < e), None)
+        if step is not None and step[1] - t0 > 3.0:  # the step outlasted ~save_map's 2 s lock timeout
+            calls.setdefault(name, []).append((t1 < step[1], outcome))
+    assert set(calls) == {"dynamic_map", "save_map", "tf lookup"}, probe.calls
+    for name, results in calls.items():
+        for answered_in_step, outcome in results:
+            assert answered_in_step, (name, outcome, probe.calls)
+    assert all(outcome.startswith("map ") for _, outcome in calls["dynamic_map"]), calls
+    assert all("busy, a scan step has been running" in outcome for _, outcome in calls["save_map"]), calls
+    # The tf2 buffer saw map -> odom advance during the step (the broadcasts are stamped with the advancing clock).
+    assert all(not outcome.startswith("lookups 0") and not outcome.startswith("lookups 1,")
+               for _, outcome in calls["tf lookup"]), calls

@@ -126,8 +126,10 @@ void init_backend(py::module_& m) {
             observed.matched_feature_ids = matched_ids;
             observed.merged_ids = merged_ids;
             observed.promoted_ids = promoted_ids;
-            return b.add_scan(stamp, u, ekf, unpack_lines(rho, alpha, cov3, ends), observed, ranges.data(),
-                              static_cast<std::size_t>(ranges.shape(0)),
+            const std::vector<float> r = copy_1d(ranges);
+            const std::vector<LineSegment> lines = unpack_lines(rho, alpha, cov3, ends);
+            py::gil_scoped_release release;  // pure C++ below; the result is a bool
+            return b.add_scan(stamp, u, ekf, lines, observed, r.data(), r.size(),
                               ScanGeometry{angle_min, angle_increment, range_min, range_max},
                               SensorMount{mount_x, mount_y, mount_theta, upside_down});
           },
@@ -136,19 +138,19 @@ void init_backend(py::module_& m) {
           py::arg("promoted_ids"), py::arg("ranges"), py::arg("angle_min"), py::arg("angle_increment"), py::arg("range_min"),
           py::arg("range_max"), py::arg("mount_x"), py::arg("mount_y"), py::arg("mount_theta"),
           py::arg("upside_down"), "One processed scan (after observe_end); True when it became a keyframe.")
-      .def("make_job", &KeyframeBackend::make_job, py::arg("global_"), py::arg("detect") = true)
-      .def("apply", &KeyframeBackend::apply, py::arg("result"))
-      .def("finish_closure", &KeyframeBackend::finish_closure, py::arg("before"), py::arg("after"))
+      .def("make_job", &KeyframeBackend::make_job, py::arg("global_"), py::arg("detect") = true, py::call_guard<py::gil_scoped_release>())
+      .def("apply", &KeyframeBackend::apply, py::arg("result"), py::call_guard<py::gil_scoped_release>())
+      .def("finish_closure", &KeyframeBackend::finish_closure, py::arg("before"), py::arg("after"), py::call_guard<py::gil_scoped_release>())
       .def_property_readonly("closure_pending", &KeyframeBackend::closure_pending)
       .def_property_readonly("last_closure_check", &KeyframeBackend::last_closure_check)
       .def(
           "correct_filter", [](KeyframeBackend& b, EkfSlam& ekf, const BackendCorrection& c) { b.correct_filter(&ekf, c); },
-          py::arg("ekf"), py::arg("correction"))
+          py::arg("ekf"), py::arg("correction"), py::call_guard<py::gil_scoped_release>())
       .def_property_readonly("global_due", &KeyframeBackend::global_due)
       .def_property_readonly("counters", &KeyframeBackend::counters)
       .def_property_readonly("num_keyframes", [](const KeyframeBackend& b) { return b.keyframes().size(); })
       .def_property_readonly("num_landmarks", [](const KeyframeBackend& b) { return b.landmarks().size(); })
-      .def("trajectory", &KeyframeBackend::trajectory, "(n, 4): stamp, x, y, theta of every scan")
+      .def("trajectory", &KeyframeBackend::trajectory, py::call_guard<py::gil_scoped_release>(), "(n, 4): stamp, x, y, theta of every scan")
       .def(
           "keyframe_poses",
           [](const KeyframeBackend& b) {
@@ -159,7 +161,7 @@ void init_backend(py::module_& m) {
             }
             return out;
           },
-          "(K, 4): stamp, x, y, theta of every keyframe")
+          py::call_guard<py::gil_scoped_release>(), "(K, 4): stamp, x, y, theta of every keyframe")
       .def(
           "landmarks",
           [](const KeyframeBackend& b) {
@@ -189,8 +191,8 @@ void init_backend(py::module_& m) {
             }
             return j;
           },
-          py::arg("first") = 0, "Poses and (shared) scans of keyframes first.. for a render on another thread")
-      .def("reset", &KeyframeBackend::reset);
+          py::arg("first") = 0, py::call_guard<py::gil_scoped_release>(), "Poses and (shared) scans of keyframes first.. for a render on another thread")
+      .def("reset", &KeyframeBackend::reset, py::call_guard<py::gil_scoped_release>());
 
   m.def("solve_bundle", &solve_bundle, py::arg("job"), py::call_guard<py::gil_scoped_release>(),
         "The bundle adjustment of a job (loop detection first); releases the GIL.");
@@ -208,7 +210,8 @@ void init_backend(py::module_& m) {
           grid.integrate_scan(job.poses[k], r.data(), r.size(), job.scans[k]->geometry, job.scans[k]->mount);
         }
       },
-      py::arg("grid"), py::arg("job"), "The job's keyframe scans added to an existing grid (GIL held).");
+      py::arg("grid"), py::arg("job"), py::call_guard<py::gil_scoped_release>(),
+      "The job's keyframe scans added to an existing grid; releases the GIL.");
   m.def(
       "backend_odometry_residual",
       [](const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& u) {

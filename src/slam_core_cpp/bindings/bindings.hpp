@@ -1,9 +1,11 @@
 // One init function per component, each defined in its own translation unit.
 #pragma once
 
+#include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
 
 #include <Eigen/Core>
+#include <stdexcept>
 #include <vector>
 
 #include "slam_core/line_extraction.hpp"
@@ -22,6 +24,13 @@ using RowMatrixXd = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen:
 /// endpoints (n, 4) = [x0, y0, x1, y1] (robot frame).
 std::vector<slam_core::LineSegment> unpack_lines(const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha,
                                                  const RowMatrixXd& cov3, const RowMatrixXd& ends);
+/// A 1-D array's elements copied out, so that the C++ work that follows may run with the GIL released.
+template <typename T>
+std::vector<T> copy_1d(const pybind11::array_t<T, pybind11::array::c_style | pybind11::array::forcecast>& a) {
+  if (a.ndim() != 1) throw std::invalid_argument("ranges must be a 1-D array");
+  return std::vector<T>(a.data(), a.data() + a.shape(0));
+}
+
 void init_backend(pybind11::module_& m);
 void init_lines(pybind11::module_& m);
 void init_ekf(pybind11::module_& m);

@@ -3,6 +3,7 @@
 #include <pybind11/pybind11.h>
 
 #include <cstdint>
+#include <vector>
 
 #include "bindings.hpp"
 #include "slam_core/depth_to_scan.hpp"
@@ -26,9 +27,15 @@ py::tuple from_depth_image(DepthToScan& self, py::array_t<Depth, py::array::c_st
                            double cx, double cy, const Eigen::Matrix4d& camera_pose) {
   if (depth.ndim() != 2) throw std::invalid_argument("depth must be a 2-D (height, width) array");
   const PinholeIntrinsics intrinsics{fx, fy, cx, cy};
-  // The GIL stays held: the per-pixel ray cache must not be rebuilt by two Python threads at once.
-  return pack(self.from_depth_image(depth.data(), static_cast<int>(depth.shape(1)), static_cast<int>(depth.shape(0)),
-                                    intrinsics, camera_pose));
+  const int width = static_cast<int>(depth.shape(1)), height = static_cast<int>(depth.shape(0));
+  const std::vector<Depth> pixels(depth.data(), depth.data() + depth.size());
+  VirtualScan scan;
+  {
+    // Pure C++ on the copied pixels; the Python wrapper's lock keeps the per-pixel ray cache to one thread.
+    py::gil_scoped_release release;
+    scan = self.from_depth_image(pixels.data(), width, height, intrinsics, camera_pose);
+  }
+  return pack(scan);
 }
 
 }  // namespace

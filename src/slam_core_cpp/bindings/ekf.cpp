@@ -32,6 +32,10 @@ std::vector<LineSegment> unpack_lines(const Eigen::VectorXd& rho, const Eigen::V
 }
 
 void init_ekf(py::module_& m) {
+  // The long calls (predict, observe, P's copies, entropy, snapshots) run with the GIL released: pure C++ on
+  // arguments already converted (Eigen, std::vector, C++ objects). The Python wrapper's lock keeps one filter to one
+  // thread at a time.
+  const auto kReleaseGil = py::call_guard<py::gil_scoped_release>();
   py::enum_<Association>(m, "Association")
       .value("nearest_neighbour", Association::kNearestNeighbour)
       .value("jcbb", Association::kJcbb);
@@ -113,25 +117,29 @@ void init_ekf(py::module_& m) {
            }),
            py::arg("config"), py::arg("x"), py::arg("y"), py::arg("theta"))
       .def("reset", [](EkfSlam& s, double x, double y, double th) { s.reset(Pose2(x, y, th)); }, py::arg("x"),
-           py::arg("y"), py::arg("theta"))
-      .def("predict", &EkfSlam::predict, py::arg("u"), "Odometry increment [u_x, u_y, u_theta] in the previous frame.")
+           py::arg("y"), py::arg("theta"), kReleaseGil)
+      .def("predict", &EkfSlam::predict, py::arg("u"), kReleaseGil, "Odometry increment [u_x, u_y, u_theta] in the previous frame.")
       .def(
           "observe",
           [](EkfSlam& s, const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha, const RowMatrixXd& cov3,
              const RowMatrixXd& ends, const ViewCone* view) { return s.observe(unpack_lines(rho, alpha, cov3, ends), view); },
           py::arg("rho"), py::arg("alpha"), py::arg("covariance"), py::arg("endpoints"), py::arg("view") = nullptr,
-          "Associate, update and augment with robot-frame lines; view (robot frame) enables pruning.")
+          kReleaseGil, "Associate, update and augment with robot-frame lines; view (robot frame) enables pruning.")
       .def(
           "observe_begin",
           [](EkfSlam& s, const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha, const RowMatrixXd& cov3,
              const RowMatrixXd& ends, const ViewCone* view) { s.observe_begin(unpack_lines(rho, alpha, cov3, ends), view); },
           py::arg("rho"), py::arg("alpha"), py::arg("covariance"), py::arg("endpoints"), py::arg("view") = nullptr,
-          "Gating, association and the mean update: the pose is the posterior afterwards; observe_end completes.")
-      .def("observe_end", &EkfSlam::observe_end,
+          kReleaseGil, "Gating, association and the mean update: the pose is the posterior afterwards; observe_end completes.")
+      .def("observe_end", &EkfSlam::observe_end, kReleaseGil,
            "P's update, extents, merging, pruning (observe_begin's view), tentative lines and augmentation.")
+      .def_static("validate_view", &EkfSlam::validate_view, py::arg("view"),
+                  "ValueError unless observe_begin would take the view.")
       .def_property_readonly("observe_pending", &EkfSlam::observe_pending)
-      .def_property_readonly("state", [](const EkfSlam& s) { return Eigen::VectorXd(s.state()); })
-      .def_property_readonly("covariance", [](const EkfSlam& s) { return Eigen::MatrixXd(s.covariance()); })
+      .def_property_readonly("state", py::cpp_function([](const EkfSlam& s) { return Eigen::VectorXd(s.state()); },
+                                                       kReleaseGil))
+      .def_property_readonly(
+          "covariance", py::cpp_function([](const EkfSlam& s) { return Eigen::MatrixXd(s.covariance()); }, kReleaseGil))
       .def_property_readonly("pose", [](const EkfSlam& s) { return Eigen::Vector3d(s.state().head<3>()); })
       .def_property_readonly("pose_covariance", &EkfSlam::pose_covariance)
       .def(
@@ -175,9 +183,9 @@ void init_ekf(py::module_& m) {
       .def_property_readonly("num_features", &EkfSlam::num_features)
       .def_property_readonly("num_tentative", &EkfSlam::num_tentative)
       .def_property_readonly("num_matched_last", &EkfSlam::num_matched_last)
-      .def_property_readonly("entropy", &EkfSlam::entropy)
-      .def("snapshot", &EkfSlam::snapshot)
-      .def("restore", &EkfSlam::restore, py::arg("snapshot"));
+      .def_property_readonly("entropy", py::cpp_function(&EkfSlam::entropy, kReleaseGil))
+      .def("snapshot", &EkfSlam::snapshot, kReleaseGil)
+      .def("restore", &EkfSlam::restore, py::arg("snapshot"), kReleaseGil);
 
   m.def(
       "ekf_motion_model",

@@ -39,12 +39,15 @@ void init_grid(py::module_& m) {
              py::array_t<float, py::array::c_style | py::array::forcecast> ranges, double angle_min,
              double angle_increment, double range_min, double range_max, double mount_x, double mount_y,
              double mount_theta, bool upside_down) {
-            if (ranges.ndim() != 1) throw std::invalid_argument("ranges must be a 1-D array");
             const ScanGeometry geometry{angle_min, angle_increment, range_min, range_max};
             const SensorMount mount{mount_x, mount_y, mount_theta, upside_down};
-            // The GIL stays held: rospy callback threads may read the grid (to_ros_data) while another integrates.
-            const IntegrateResult r = self.integrate_scan(
-                Pose2(x, y, theta), ranges.data(), static_cast<std::size_t>(ranges.shape(0)), geometry, mount);
+            const std::vector<float> r_copy = copy_1d(ranges);
+            IntegrateResult r;
+            {
+              // Pure C++ from here (the ranges are copied): the Python wrapper's lock keeps one grid to one thread.
+              py::gil_scoped_release release;
+              r = self.integrate_scan(Pose2(x, y, theta), r_copy.data(), r_copy.size(), geometry, mount);
+            }
             return py::make_tuple(r.grown, r.growth_refused);
           },
           py::arg("x"), py::arg("y"), py::arg("theta"), py::arg("ranges"), py::arg("angle_min"),
@@ -60,7 +63,11 @@ void init_grid(py::module_& m) {
       .def("to_ros_data",
            [](const OccupancyGrid& self) {
              py::array_t<std::int8_t> out(static_cast<py::ssize_t>(self.log_odds().size()));
-             self.to_ros_data(out.mutable_data());
+             std::int8_t* data = out.mutable_data();
+             {
+               py::gil_scoped_release release;  // `out` is not visible to any other thread yet
+               self.to_ros_data(data);
+             }
              return out;
            },
            "Row-major int8 cells: -1 unknown, 0 free, 100 occupied.")
@@ -68,11 +75,15 @@ void init_grid(py::module_& m) {
            [](const OccupancyGrid& self) {
              const GridInfo i = self.info();
              py::array_t<float> out({i.height, i.width});
-             std::copy(self.log_odds().begin(), self.log_odds().end(), out.mutable_data());
+             float* data = out.mutable_data();
+             {
+               py::gil_scoped_release release;
+               std::copy(self.log_odds().begin(), self.log_odds().end(), data);
+             }
              return out;
            },
            "(height, width) float32 copy of the log odds.")
-      .def("reset", &OccupancyGrid::reset);
+      .def("reset", &OccupancyGrid::reset, py::call_guard<py::gil_scoped_release>());
 }
 
 }  // namespace slam_core_bindings

@@ -7,6 +7,7 @@ import math
 import numpy as np
 from geometry_msgs.msg import Point, Pose, PoseStamped, PoseWithCovarianceStamped, Quaternion, TransformStamped
 from nav_msgs.msg import MapMetaData, OccupancyGrid
+from nav_msgs.srv import GetMapResponse
 from rospy.numpy_msg import numpy_msg
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
@@ -143,6 +144,9 @@ def map_metadata_msg(info, stamp):
 # The grid's int8[] is serialized straight from the numpy array (rospy's numpy_msg): packing it element by element
 # took ~20 ms for an 800k-cell map, inside the scan callback. Same bytes on the wire; subscribers see a plain message.
 OccupancyGridNumpy = numpy_msg(OccupancyGrid)
+# The same for dynamic_map's reply: GetMapResponse packs its nested map element by element (16 M cells: seconds with
+# the GIL held, so tf and every other thread of the node stalled while a client fetched the map).
+GetMapResponseNumpy = numpy_msg(GetMapResponse)
 
 
 def occupancy_grid_msg(data, info, frame, stamp):

@@ -17,7 +17,7 @@ import tf2_ros
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from map_msgs.srv import SaveMap, SaveMapResponse
 from nav_msgs.msg import MapMetaData, Odometry, Path
-from nav_msgs.srv import GetMap, GetMapResponse
+from nav_msgs.srv import GetMap
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Float64
 from std_srvs.srv import Empty, EmptyResponse
@@ -264,13 +264,13 @@ class SlamNode:
     def handle_dynamic_map(self, _request):
         map_msg = self.map_msg  # the last published map answers at once, even while a scan step runs
         if map_msg is not None:
-            return GetMapResponse(map_msg)
+            return conversions.GetMapResponseNumpy(map_msg)
         with self.locked("dynamic_map"):
             if self.map_msg is None:
                 self.publish_map(rospy.Time.now())
             if self.map_msg is None:
                 raise rospy.ServiceException("no map yet: no scan has been processed")
-            return GetMapResponse(self.map_msg)
+            return conversions.GetMapResponseNumpy(self.map_msg)
 
     @contextlib.contextmanager
     def locked(self, service):

@@ -1,6 +1,7 @@
 """Odometry poses from a nav_msgs/Odometry stream, interpolated to a scan's stamp (the seed's odometry source)."""
 import bisect
 import collections
+import threading
 
 import numpy as np
 
@@ -8,48 +9,62 @@ from slam_core.geometry import between, compose
 
 
 class OdometryBuffer:
-    """The last `max_age` seconds of (stamp, x, y, theta); interpolation on SE(2) between the two poses around t."""
+    """The last `max_age` seconds of (stamp, x, y, theta); interpolation on SE(2) between the two poses around t.
+
+    The node adds from the odometry subscriber's thread and reads from the scan callback's: a lock keeps the stamps
+    and poses consistent (a read between the two appends would pair a stamp with the wrong pose)."""
 
     def __init__(self, max_age=10.0, max_extrapolation=0.05):
         self.max_age = max_age  # [s]
         self.max_extrapolation = max_extrapolation  # [s] a scan this much after the newest odometry uses it as is
         self._stamps = collections.deque()
         self._poses = collections.deque()
+        self._lock = threading.Lock()
 
     def add(self, stamp, pose):
+        pose = np.asarray(pose, dtype=float)
+        with self._lock:
+            self._add(stamp, pose)
+
+    def _add(self, stamp, pose):
         if self._stamps and stamp <= self._stamps[-1]:
             if stamp < self._stamps[-1] - 1.0:  # time moved backwards: a new run
-                self.clear()
+                self._stamps.clear()
+                self._poses.clear()
             else:
                 return
         self._stamps.append(stamp)
-        self._poses.append(np.asarray(pose, dtype=float))
+        self._poses.append(pose)
         while self._stamps and self._stamps[0] < stamp - self.max_age:
             self._stamps.popleft()
             self._poses.popleft()
 
     def clear(self):
-        self._stamps.clear()
-        self._poses.clear()
+        with self._lock:
+            self._stamps.clear()
+            self._poses.clear()
 
     def interpolate(self, stamp):
         """The pose at `stamp`, or None when `stamp` is outside the buffered interval."""
-        if not self._stamps:
+        with self._lock:
+            stamps, poses = list(self._stamps), list(self._poses)
+        if not stamps:
             return None
-        stamps = list(self._stamps)
         if stamp > stamps[-1]:
-            return self._poses[-1].copy() if stamp - stamps[-1] <= self.max_extrapolation else None
+            return poses[-1].copy() if stamp - stamps[-1] <= self.max_extrapolation else None
         i = bisect.bisect_left(stamps, stamp)
         if stamps[i] == stamp:
-            return self._poses[i].copy()
+            return poses[i].copy()
         if i == 0:
             return None
         t0, t1 = stamps[i - 1], stamps[i]
-        p0, p1 = self._poses[i - 1], self._poses[i]
+        p0, p1 = poses[i - 1], poses[i]
         fraction = (stamp - t0) / (t1 - t0)
         return compose(p0, fraction * between(p0, p1))
 
     def describe(self):
-        if not self._stamps:
+        with self._lock:
+            first, last = (self._stamps[0], self._stamps[-1]) if self._stamps else (None, None)
+        if first is None:
             return "no odometry message received yet"
-        return "odometry covers %.3f .. %.3f" % (self._stamps[0], self._stamps[-1])
+        return "odometry covers %.3f .. %.3f" % (first, last)

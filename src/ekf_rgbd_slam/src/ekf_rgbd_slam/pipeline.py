@@ -173,8 +173,12 @@ class SlamPipeline:
         lines = self.extractor.extract(scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
                                        scan.range_max, sensor_pose=(mount.x, mount.y, mount.theta),
                                        upside_down=mount.upside_down)
-        if self.grid is None:
-            grid_config = self.config.grid_config(scan.range_max)
+        grid_config = self.config.grid_config(scan.range_max) if self.grid is None else None
+        # ... and so does a view cone the filter refuses (e.g. a one-beam scan: no field of view): refused before
+        # the predict, so the odometry since the last used scan goes into the next scan's increment.
+        view = self._view_cone(scan, mount, self.max_urange if grid_config is None else grid_config.max_urange)
+        EkfSlam.check_view(view)
+        if grid_config is not None:
             self.grid = OccupancyGrid(grid_config)
             self.max_urange = grid_config.max_urange
         increment = None
@@ -195,7 +199,7 @@ class SlamPipeline:
         self.last_stamp = scan.stamp
 
         try:
-            self.slam.observe_begin(lines, view=self._view_cone(scan, mount))
+            self.slam.observe_begin(lines, view=view)
         except ValueError as err:
             if not str(err).startswith("observe: line "):
                 raise
@@ -407,7 +411,7 @@ class SlamPipeline:
             return True
         return c.temporalUpdate >= 0.0 and stamp - self.last_grid_stamp >= c.temporalUpdate
 
-    def _view_cone(self, scan, mount):
+    def _view_cone(self, scan, mount, max_urange):
         """The sensor's field of view in the robot frame, with the scan's ranges so that pruning counts a feature
         as missed only where beams went through it (walls behind other walls are occluded, not missing)."""
         angle_max = scan.angle_min + scan.angle_increment * max(len(scan.ranges) - 1, 0)
@@ -417,7 +421,7 @@ class SlamPipeline:
         ranges = np.array(scan.ranges, dtype=np.float64)
         with np.errstate(invalid="ignore"):
             ranges[~((ranges >= scan.range_min) & (ranges <= scan.range_max))] = np.nan  # no returns
-        return ViewCone(mount.x, mount.y, mount.theta + sign * centre, half_fov, min(scan.range_max, self.max_urange),
+        return ViewCone(mount.x, mount.y, mount.theta + sign * centre, half_fov, min(scan.range_max, max_urange),
                         ranges, mount.theta + sign * scan.angle_min, sign * scan.angle_increment)
 
     # -- outputs ---------------------------------------------------------------------------------------------------

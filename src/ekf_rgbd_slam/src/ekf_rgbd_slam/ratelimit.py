@@ -1,5 +1,6 @@
 """Warnings rate-limited per cause, with the count of what was suppressed (node, offline runner, pipeline)."""
 import re
+import threading
 import time
 
 _NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?|\b(nan|inf)\b")
@@ -22,29 +23,35 @@ class RateLimitedLog:
         self._suppressed = {}  # key -> suppressed since the last message of that key
         self._last_suppressed = {}  # key -> the latest of them
         self.counts = {}  # key -> every message of that key, reported or not
+        self._lock = threading.Lock()  # the node warns from several threads and flushes from the shutdown hook
 
     def __call__(self, key, message):
-        self.counts[key] = self.counts.get(key, 0) + 1
-        now = time.monotonic()
-        last = self._last.get(key)
-        if last is not None and now - last < self.period:
-            self._suppressed[key] = self._suppressed.get(key, 0) + 1
-            self._last_suppressed[key] = message
-            return
-        skipped = self._suppressed.pop(key, 0)
-        self._last[key] = now
+        with self._lock:
+            self.counts[key] = self.counts.get(key, 0) + 1
+            now = time.monotonic()
+            last = self._last.get(key)
+            if last is not None and now - last < self.period:
+                self._suppressed[key] = self._suppressed.get(key, 0) + 1
+                self._last_suppressed[key] = message
+                return
+            skipped = self._suppressed.pop(key, 0)
+            self._last[key] = now
         self.sink(message + (" (%d similar suppressed)" % skipped if skipped else ""))
 
     def flush(self):
         """Report the suppressed counts not yet reported (at the end of a run)."""
-        for key, skipped in sorted(self._suppressed.items()):
-            self.sink("%d similar suppressed, the last: %s" % (skipped, self._last_suppressed[key]))
-        self._suppressed.clear()
+        with self._lock:
+            pending = [(skipped, self._last_suppressed[key]) for key, skipped in sorted(self._suppressed.items())]
+            self._suppressed.clear()
+        for skipped, message in pending:
+            self.sink("%d similar suppressed, the last: %s" % (skipped, message))
 
     @property
     def total(self):
-        return sum(self.counts.values())
+        with self._lock:
+            return sum(self.counts.values())
 
     def table(self):
         """{cause: count} of every message, for metrics.json."""
-        return dict(sorted(self.counts.items()))
+        with self._lock:
+            return dict(sorted(self.counts.items()))

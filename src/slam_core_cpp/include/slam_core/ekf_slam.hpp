@@ -133,6 +133,9 @@ class EkfSlam {
   /// std::logic_error until observe_end(). A caller publishes the estimate in between (the node: its latency is the
   /// first half alone).
   void observe_begin(const std::vector<LineSegment>& lines, const ViewCone* view);
+  /// std::invalid_argument unless observe_begin would take `view` (finite, half_fov > 0, max_range > 0, and a
+  /// finite non-zero beam increment when it has ranges): a caller can check before its predict.
+  static void validate_view(const ViewCone& view);
   /// The rest: P -= K S K^T (O(N^2 m)), extents, merging, pruning (the view given to observe_begin), tentative
   /// lines and augmentation. Throws std::logic_error without observe_begin.
   ObserveResult observe_end();
@@ -253,7 +256,6 @@ class EkfSlam {
   void flip_covariance(int j);
   void normalise_feature(int j);
   void require_not_pending(const char* what) const;
-  static void validate_view(const ViewCone& view);
   /// Extent (e0, e1) grown to cover segment (a, b), all projected on line m.
   void grow_extent(Eigen::Vector2d* e0, Eigen::Vector2d* e1, const Eigen::Vector2d& m, const Eigen::Vector2d& a,
                    const Eigen::Vector2d& b) const;

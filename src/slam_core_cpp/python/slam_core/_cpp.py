@@ -1,5 +1,6 @@
 """Conversion of the typed dataclass configs to their C++ mirrors (the private _core structs)."""
 import dataclasses
+import functools
 
 from slam_core import _core
 
@@ -26,4 +27,15 @@ def cpp_field_names(cpp_type):
     return sorted(n for n in dir(cpp_type()) if not n.startswith("_"))
 
 
-__all__ = ["to_cpp", "cpp_field_names", "_core"]
+def serialized(method):
+    """The method under the object's `_lock`: the C++ calls behind it release the GIL, so this lock (not the GIL)
+    keeps one object to one thread at a time. Cores shared between threads stay safe; distinct objects run in
+    parallel."""
+    @functools.wraps(method)
+    def locked(self, *args, **kwargs):
+        with self._lock:
+            return method(self, *args, **kwargs)
+    return locked
+
+
+__all__ = ["to_cpp", "cpp_field_names", "serialized", "_core"]

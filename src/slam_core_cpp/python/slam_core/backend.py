@@ -12,11 +12,13 @@ poses.
 """
 import dataclasses
 import math
+import threading
 from typing import NamedTuple
 
 import numpy as np
 
 from slam_core import _core
+from slam_core._cpp import serialized
 from slam_core.ekf import EkfConfig, EkfSlam, ObserveResult, _line_arrays
 from slam_core.grid import GridConfig, OccupancyGrid
 from slam_core.lines import LineSet
@@ -88,19 +90,23 @@ def render(config: GridConfig, job):
     grid = OccupancyGrid.__new__(OccupancyGrid)
     grid.config = config
     grid._impl = _core.render_keyframes(config.to_cpp(), job)
+    grid._lock = threading.Lock()
     return grid, job.first + job.num_keyframes
 
 
 def integrate(grid: OccupancyGrid, job) -> None:
     """The keyframe scans of render_job(first) added to an existing grid at their poses."""
-    _core.integrate_keyframes(grid._impl, job)
+    with grid._lock:
+        _core.integrate_keyframes(grid._impl, job)
 
 
 class KeyframeBackend:
     def __init__(self, config: BackendConfig, ekf_config: EkfConfig):
         self.config = config
         self._impl = _core.KeyframeBackend(config.to_cpp(), ekf_config.to_cpp())
+        self._lock = threading.Lock()  # then the filter's, where a call takes both
 
+    @serialized
     def add_scan(self, stamp: float, increment, ekf: EkfSlam, lines: LineSet, observed: ObserveResult, ranges,
                  angle_min: float, angle_increment: float, range_min: float, range_max: float,
                  sensor_pose=(0.0, 0.0, 0.0), upside_down: bool = False) -> bool:
@@ -108,82 +114,101 @@ class KeyframeBackend:
         value for the first scan). True when the scan became a keyframe."""
         u = np.zeros(3) if increment is None else np.asarray(increment, dtype=np.float64)
         mx, my, mtheta = sensor_pose
-        return self._impl.add_scan(
-            float(stamp), u, ekf._impl, *_line_arrays(lines), [int(i) for i in observed.matched_lines],
-            [int(i) for i in observed.matched_feature_ids], [int(i) for i in np.ravel(observed.merged_ids)],
-            [int(i) for i in observed.promoted_ids],
-            np.asarray(ranges, dtype=np.float32), float(angle_min), float(angle_increment), float(range_min),
-            float(range_max), float(mx), float(my), float(mtheta), bool(upside_down))
+        with ekf._lock:
+            return self._impl.add_scan(
+                float(stamp), u, ekf._impl, *_line_arrays(lines), [int(i) for i in observed.matched_lines],
+                [int(i) for i in observed.matched_feature_ids], [int(i) for i in np.ravel(observed.merged_ids)],
+                [int(i) for i in observed.promoted_ids],
+                np.asarray(ranges, dtype=np.float32), float(angle_min), float(angle_increment), float(range_min),
+                float(range_max), float(mx), float(my), float(mtheta), bool(upside_down))
 
+    @serialized
     def make_job(self, global_: bool = False, detect: bool = True):
         """A solve of the newest keyframe's problem (global: every keyframe); detect: with loop detection."""
         return self._impl.make_job(bool(global_), bool(detect))
 
+    @serialized
     def apply(self, result):
         """Write a solve back; returns the BackendCorrection (max_shift_xy, rerender, merges)."""
         return self._impl.apply(result)
 
+    @serialized
     def finish_closure(self, before, after):
         """Keep or roll back a tentatively applied loop closure from the global solves without (before) and with
         it (after); the correction for the filter (applied False when rolled back)."""
         return self._impl.finish_closure(before, after)
 
     @property
+    @serialized
     def closure_pending(self) -> bool:
         return self._impl.closure_pending
 
     @property
+    @serialized
     def last_closure_check(self):
         """(new outliers, cost per observation without, with) of the last closure check."""
         return tuple(self._impl.last_closure_check)
 
+    @serialized
     def correct_filter(self, ekf: EkfSlam, correction) -> None:
         """The filter continues from the back end's pose and landmarks (after apply)."""
-        self._impl.correct_filter(ekf._impl, correction)
+        with ekf._lock:
+            self._impl.correct_filter(ekf._impl, correction)
 
+    @serialized
     def render_job(self, first: int = 0):
         """The poses and scans of keyframes first.. now (the scans are shared, not copied)."""
         return self._impl.render_job(int(first))
 
     @property
+    @serialized
     def global_due(self) -> bool:
         return self._impl.global_due
 
     @property
+    @serialized
     def counters(self) -> BackendCounters:
         c = self._impl.counters
         return BackendCounters(c.keyframes_dropped, c.loops_proposed, c.loops_accepted, c.loops_rejected,
                                c.loops_rolled_back, c.solves)
 
     @property
+    @serialized
     def num_keyframes(self) -> int:
         return self._impl.num_keyframes
 
     @property
+    @serialized
     def num_landmarks(self) -> int:
         return self._impl.num_landmarks
 
     @property
+    @serialized
     def scan_bytes(self) -> int:
         return self._impl.scan_bytes
 
+    @serialized
     def trajectory(self) -> np.ndarray:
         """(n, 4): stamp, x, y, theta of every scan, through its keyframe's optimized pose."""
         return np.asarray(self._impl.trajectory())
 
+    @serialized
     def keyframe_poses(self) -> np.ndarray:
         """(K, 4): stamp, x, y, theta."""
         return np.asarray(self._impl.keyframe_poses())
 
+    @serialized
     def landmarks(self):
         """(ids (n,), (rho, alpha) (n, 2), extents (n, 2, 2)) in the map frame."""
         ids, m, ext = self._impl.landmarks()
         return np.asarray(ids, dtype=np.int64), np.asarray(m), np.asarray(ext).reshape(-1, 2, 2)
 
+    @serialized
     def resolve(self, feature_id: int) -> int:
         """The landmark a (possibly merged) id belongs to now."""
         return self._impl.resolve(int(feature_id))
 
+    @serialized
     def reset(self) -> None:
         self._impl.reset()
 

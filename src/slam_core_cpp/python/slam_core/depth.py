@@ -10,12 +10,13 @@ angle_min + i * angle_increment, spans half an increment either side and holds t
 range, NaN when empty. Depth 0, NaN and inf are no-returns.
 """
 import dataclasses
+import threading
 from typing import NamedTuple, Tuple
 
 import numpy as np
 
 from slam_core import _core
-from slam_core._cpp import to_cpp
+from slam_core._cpp import serialized, to_cpp
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,13 +60,15 @@ def _pose(camera_pose):
 class DepthToScan:
     """Raises ValueError for a bad config or input (wrong shapes, non-rigid camera_pose, a camera looking
     straight up or down, more than max_points pixels/points). from_depth_image caches per-pixel rays for the last
-    (image size, intrinsics, camera_pose): a moving camera pays a ~1.5 ms rebuild per pose; calls hold the GIL, so
-    one converter may be shared between threads."""
+    (image size, intrinsics, camera_pose): a moving camera pays a ~1.5 ms rebuild per pose; calls release the GIL and
+    take the converter's own lock, so one converter may be shared between threads."""
 
     def __init__(self, config: DepthToScanConfig = DepthToScanConfig()):
         self.config = config
         self._impl = _core.DepthToScan(config.to_cpp())
+        self._lock = threading.Lock()
 
+    @serialized
     def from_depth_image(self, depth, fx: float, fy: float, cx: float, cy: float, camera_pose) -> VirtualScan:
         """depth (H, W): uint16 [mm] (16UC1) or float32 [m] (32FC1; float64 is cast); intrinsics [px].
         Beams from the last column's centre ray to the first's (level camera), config.num_bins of them."""
@@ -80,6 +83,7 @@ class DepthToScan:
         return _unpack(convert(np.ascontiguousarray(depth), float(fx), float(fy), float(cx), float(cy),
                                _pose(camera_pose)))
 
+    @serialized
     def from_points(self, points, camera_pose, angle_min: float, angle_max: float, num_bins: int) -> VirtualScan:
         """points (N, 3) or organized (H, W, 3) in the optical frame [m], NaN = no return; num_bins >= 2 beams
         from angle_min to angle_max inclusive [rad] in the mount frame."""

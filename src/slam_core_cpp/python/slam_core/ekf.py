@@ -10,13 +10,14 @@ import dataclasses
 import json
 import os
 import tempfile
+import threading
 import zipfile
 from typing import NamedTuple, Optional, Sequence
 
 import numpy as np
 
 from slam_core import _core
-from slam_core._cpp import to_cpp
+from slam_core._cpp import serialized, to_cpp
 from slam_core.lines import LineSet
 
 _ASSOCIATION = {"nearest_neighbour": _core.Association.nearest_neighbour, "jcbb": _core.Association.jcbb}
@@ -146,17 +147,21 @@ _SNAPSHOT_FIELDS = ("state", "covariance", "feature_ids", "feature_extents", "fe
 
 
 class EkfSlam:
-    """The line-map EKF. All arrays returned are copies."""
+    """The line-map EKF. All arrays returned are copies. The long calls release the GIL; every call takes the
+    filter's own lock, so one filter may be shared between threads."""
 
     def __init__(self, config: EkfConfig = EkfConfig(), initial_pose: Sequence[float] = (0.0, 0.0, 0.0)):
         self.config = config
         x, y, theta = (float(v) for v in initial_pose)
         self._impl = _core.EkfSlam(config.to_cpp(), x, y, theta)
+        self._lock = threading.Lock()
 
+    @serialized
     def reset(self, pose: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
         x, y, theta = (float(v) for v in pose)
         self._impl.reset(x, y, theta)
 
+    @serialized
     def predict(self, u) -> None:
         """u = [u_x [m], u_y [m], u_theta [rad]]: odometry increment in the previous robot frame."""
         u = np.asarray(u, dtype=np.float64).ravel()
@@ -164,10 +169,12 @@ class EkfSlam:
             raise ValueError("predict: u must have 3 entries [u_x, u_y, u_theta], got shape %s" % (u.shape,))
         self._impl.predict(u)
 
+    @serialized
     def observe(self, lines: LineSet, view: Optional[ViewCone] = None) -> ObserveResult:
         """Associate, update and augment with robot-frame lines; `view` (robot frame) enables pruning."""
         return _observe_result(self._impl.observe(*_line_arrays(lines), _view_cone(view)))
 
+    @serialized
     def observe_begin(self, lines: LineSet, view: Optional[ViewCone] = None) -> None:
         """observe in two halves, for a caller that publishes the pose in between: this one checks the input (bad
         lines or view: ValueError, filter unchanged) and does the gating, the association and the mean update
@@ -175,60 +182,80 @@ class EkfSlam:
         get_snapshot(), predict and observe raise RuntimeError until observe_end."""
         self._impl.observe_begin(*_line_arrays(lines), _view_cone(view))
 
+    @staticmethod
+    def check_view(view: ViewCone) -> None:
+        """ValueError (the message observe_begin would give) unless observe_begin would take `view`: a caller can
+        refuse a scan before its predict, so that a refused scan changes nothing."""
+        _core.EkfSlam.validate_view(_view_cone(view))
+
+    @serialized
     def observe_end(self) -> ObserveResult:
         """The rest of observe: P -= K S K^T (O(N^2 m)), extents, merging, pruning (observe_begin's view), new
         features."""
         return _observe_result(self._impl.observe_end())
 
     @property
+    @serialized
     def observe_pending(self) -> bool:
         """Between observe_begin and observe_end."""
         return self._impl.observe_pending
 
     @property
+    @serialized
     def pose(self) -> np.ndarray:
         return self._impl.pose
 
     @property
+    @serialized
     def pose_covariance(self) -> np.ndarray:
         return self._impl.pose_covariance
 
     @property
+    @serialized
     def state(self) -> np.ndarray:
         return self._impl.state
 
     @property
+    @serialized
     def covariance(self) -> np.ndarray:
         return self._impl.covariance
 
+    @serialized
     def features(self) -> FeatureSet:
         return _feature_set(self._impl.features())
 
+    @serialized
     def tentative_features(self) -> FeatureSet:
         return _feature_set(self._impl.tentative_features())
 
     @property
+    @serialized
     def num_features(self) -> int:
         return self._impl.num_features
 
     @property
+    @serialized
     def num_tentative(self) -> int:
         return self._impl.num_tentative
 
     @property
+    @serialized
     def num_matched_last(self) -> int:
         return self._impl.num_matched_last
 
     @property
+    @serialized
     def entropy(self) -> float:
         """1/2 ln((2 pi e)^3 det P_rr) [nats]; -inf while P_rr is singular."""
         return self._impl.entropy
 
+    @serialized
     def get_snapshot(self) -> dict:
         """The whole filter as a dict of arrays (what save() writes)."""
         s = self._impl.snapshot()
         return {name: np.asarray(getattr(s, name)) for name in _SNAPSHOT_FIELDS}
 
+    @serialized
     def set_snapshot(self, snapshot: dict) -> None:
         """Replace the whole filter; ValueError (filter unchanged) if the arrays are inconsistent."""
         s = _core.EkfSnapshot()

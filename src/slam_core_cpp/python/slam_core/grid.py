@@ -11,12 +11,13 @@ max_urange are free up to it without a hit; no-returns (NaN, +inf, > range_max) 
 leaves it (old cells keep their world coordinates, the origin moves) unless that would exceed max_cells.
 """
 import dataclasses
+import threading
 from typing import NamedTuple, Tuple
 
 import numpy as np
 
 from slam_core import _core
-from slam_core._cpp import to_cpp
+from slam_core._cpp import serialized, to_cpp
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,13 +57,16 @@ class IntegrateResult(NamedTuple):
 
 class OccupancyGrid:
     """Raises ValueError for a bad config or absurd scans (non-finite pose, zero increment, too many beams,
-    range_min >= range_max); NaN/inf ranges are no-returns. Calls hold the GIL: one grid may be shared between
-    threads (e.g. a scan callback integrating and a timer publishing)."""
+    range_min >= range_max); NaN/inf ranges are no-returns. Calls release the GIL and take the grid's own lock:
+    one grid may be shared between threads (e.g. a scan callback integrating and a service exporting), and other
+    threads run while a long scan is integrated."""
 
     def __init__(self, config: GridConfig = GridConfig()):
         self.config = config
         self._impl = _core.OccupancyGrid(config.to_cpp())
+        self._lock = threading.Lock()
 
+    @serialized
     def integrate_scan(self, pose: Tuple[float, float, float], ranges, angle_min: float, angle_increment: float,
                        range_min: float, range_max: float,
                        sensor_pose: Tuple[float, float, float] = (0.0, 0.0, 0.0),
@@ -80,17 +84,21 @@ class OccupancyGrid:
         return IntegrateResult(grown, refused)
 
     @property
+    @serialized
     def info(self) -> GridInfo:
         return GridInfo(*self._impl.info())
 
+    @serialized
     def to_ros_data(self) -> np.ndarray:
         """nav_msgs/OccupancyGrid.data: int8 (height * width,), row-major, values -1 / 0 / 100."""
         return self._impl.to_ros_data()
 
+    @serialized
     def log_odds(self) -> np.ndarray:
         """(height, width) float32 copy; 0 where never observed."""
         return self._impl.log_odds()
 
+    @serialized
     def reset(self) -> None:
         """Back to the configured extent, every cell unknown."""
         self._impl.reset()
