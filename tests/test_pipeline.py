@@ -66,6 +66,41 @@ def test_calls_that_need_the_map_finish_a_deferred_step():
 
 
 @pytest.mark.parametrize("bad", ["one_beam", "zero_increment"])
+@pytest.mark.parametrize("first", [False, True])
+def test_a_refused_scan_changes_nothing(bad, first):
+    """A scan refused before the filter's update (no field of view, no beam directions) leaves the filter as it was:
+    not even predicted (the robot moved 0.3 m and turned by it), odometry, time, trajectory and grid untouched; the
+    next scan's increment covers the motion since the last scan used, so the same filter results as if the refused
+    scan had never come. As the first scan: no grid made from it either."""
+    config, _ = load_config({"backend": {"enabled": False}})
+
+    def state(p):
+        grid = None if p.grid is None else (tuple(p.grid.info), p.grid.to_ros_data().tolist())
+        odom = None if p.last_odom is None else p.last_odom.tolist()
+        return (p.slam.get_snapshot(), odom, p.last_stamp, list(p.trajectory), p.max_urange, grid, p.processed_count)
+
+    with_refusal, without = SlamPipeline(config), SlamPipeline(config)
+    for pipeline in (with_refusal, without):
+        for k in range(0 if first else 4):
+            pipeline.process_scan(room_scan(0.1 * k, 0.0), (0.0, 0.0, 0.0))
+    before = state(with_refusal)
+    good = room_scan(0.5, 0.3)
+    scan = good._replace(ranges=good.ranges[:1]) if bad == "one_beam" else good._replace(angle_increment=0.0)
+    with pytest.raises(ValueError, match="view cone" if bad == "one_beam" else "angle_increment"):
+        with_refusal.process_scan(scan, (0.3, 0.0, 0.3))
+    after = state(with_refusal)
+    for name in before[0]:
+        np.testing.assert_array_equal(before[0][name], after[0][name], err_msg=name)
+    assert after[1:] == before[1:]
+    for pipeline in (with_refusal, without):
+        result = pipeline.process_scan(room_scan(0.6, 0.35), (0.35, 0.0, 0.0))
+        assert result.status == "processed"
+    a, b = with_refusal.slam.get_snapshot(), without.slam.get_snapshot()
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+@pytest.mark.parametrize("bad", ["one_beam", "zero_increment"])
 def test_a_scan_the_filter_refuses_leaves_the_pipeline_working(bad):
     """A one-beam scan has no field of view (the filter refuses its view) and a zero increment no beam directions
     (the extractor refuses it): ValueError before the filter's update, nothing left pending, the next scan is
