@@ -7,8 +7,9 @@ byte-mutated bags). Each family runs in its own subprocess, so a crash (a signal
 fatal; the parent kills a child whose heartbeat stops (a hang) and goes on with a fresh seed.
 
 Counted per family: inputs tried, accepted, refused (the documented exception: ValueError, or BagError for bags),
-crashes (the child died by a signal or without a result), hangs (an input over PER_INPUT_LIMIT s, or a child killed
-for silence), violations (an accepted call left a state that breaks an invariant: filter P symmetric PSD and
+crashes (the child died by a signal or without a result), hangs (an input over PER_INPUT_LIMIT s of CPU or
+WALL_HANG_FACTOR times that of wall time, or a child killed for silence; over the limit in wall time only is
+`slow_wall`: the machine's load), violations (an accepted call left a state that breaks an invariant: filter P symmetric PSD and
 finite, the filter loadable by set_snapshot and save/load; grid within max_cells with -1/0/100 cells; lines finite
 with PSD covariances; parsed records finite; bag events well formed) and unexpected exceptions (any other type).
 
@@ -33,7 +34,12 @@ import traceback
 
 import numpy as np
 
-PER_INPUT_LIMIT = 2.0  # [s] an input slower than this is a hang (the issue's target)
+# [s] an input using more CPU than this is a hang (the issue's target). CPU time of the child, not wall time: on a
+# shared 2-core machine the wall time of an input counts everybody's load (inputs of 3 s wall replayed in 0.1 s).
+# Over the limit in wall time only is counted apart (slow_wall); over WALL_HANG_FACTOR times it, a hang anyway (a
+# wait that uses no CPU).
+PER_INPUT_LIMIT = 2.0
+WALL_HANG_FACTOR = 5.0
 SLOW_RECORD = 0.5  # [s] an input slower than this is saved for replay (well below a hang, to see the trend)
 SILENCE_LIMIT = 20.0  # [s] a child silent this long is killed (a true hang)
 BATCH = 2000  # hypothesis examples per @given run (bounds its per-run memory)
@@ -53,7 +59,9 @@ class Tally:
         self.slow = 0  # inputs saved for replay
         self.counts = dict(inputs=0, accepted=0, refused=0, hangs=0, violations=0, unexpected=0)
         self.examples = []  # first few problems, as text
-        self.slowest = 0.0
+        self.slowest = 0.0  # [s] wall
+        self.slowest_cpu = 0.0  # [s]
+        self.slow_wall = 0  # inputs over PER_INPUT_LIMIT in wall time but not in CPU time
         self.last_beat = 0.0
         # The input being tried, rewritten before each one: what the parent reports when the child hangs or dies.
         self.current_fd = os.open(os.environ["FUZZ_CURRENT_INPUT"], os.O_WRONLY | os.O_CREAT) \
@@ -76,7 +84,7 @@ class Tally:
             text = describe().encode("utf-8", "replace")[:4000]
             os.pwrite(self.current_fd, text, 0)
             os.ftruncate(self.current_fd, len(text))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             problems = call()
             self.counts["accepted"] += 1
@@ -86,14 +94,17 @@ class Tally:
             self.counts["refused"] += 1
         except Exception:  # noqa: B902 (anything else is what the fuzzer is for)
             self.problem("unexpected", "%s <- %s" % (traceback.format_exc(limit=4), describe()))
-        seconds = time.perf_counter() - t0
+        seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
         self.slowest = max(self.slowest, seconds)
+        self.slowest_cpu = max(self.slowest_cpu, cpu)
         if seconds > SLOW_RECORD:
-            self.record_slow(seconds, describe, payload)
-        if seconds > PER_INPUT_LIMIT:
-            self.problem("hangs", "%.2f s <- %s" % (seconds, describe()))
+            self.record_slow(seconds, cpu, describe, payload)
+        if cpu > PER_INPUT_LIMIT or seconds > WALL_HANG_FACTOR * PER_INPUT_LIMIT:
+            self.problem("hangs", "%.2f s (CPU %.2f s) <- %s" % (seconds, cpu, describe()))
+        elif seconds > PER_INPUT_LIMIT:
+            self.slow_wall += 1
 
-    def record_slow(self, seconds, describe, payload):
+    def record_slow(self, seconds, cpu, describe, payload):
         """family-seedS-NNNNN.txt (seed, index, seconds, description) and .bag (the bytes) under slow_dir."""
         self.slow += 1
         if self.slow_dir is None:
@@ -101,8 +112,8 @@ class Tally:
         os.makedirs(self.slow_dir, exist_ok=True)
         stem = os.path.join(self.slow_dir, "%s-seed%d-%05d" % (self.family, self.seed, self.counts["inputs"]))
         with open(stem + ".txt", "w") as f:
-            f.write("family %s, child seed %d, input %d: %.3f s\n%s\n" % (
-                self.family, self.seed, self.counts["inputs"], seconds, describe()))
+            f.write("family %s, child seed %d, input %d: %.3f s (CPU %.3f s)\n%s\n" % (
+                self.family, self.seed, self.counts["inputs"], seconds, cpu, describe()))
         if payload is not None:
             with open(stem + ".bag", "wb") as f:
                 f.write(payload())
@@ -589,7 +600,8 @@ def child(family, examples, seed):
     tally = Tally(family, seed)
     globals()["fuzz_" + family](tally, examples, seed)
     print("RESULT " + json.dumps(dict(tally.counts, examples=tally.examples, slowest_s=tally.slowest,
-                                      slow=tally.slow)), flush=True)
+                                      slowest_cpu_s=tally.slowest_cpu, slow=tally.slow, slow_wall=tally.slow_wall)),
+          flush=True)
 
 
 # --- the parent: one subprocess per family, restarted after a crash or hang --------------------------------------
@@ -597,7 +609,8 @@ def child(family, examples, seed):
 def run_family(family, examples, seed, python=sys.executable, slow_dir=None):
     """Totals of one family over as many children as crashes and hangs need."""
     total = dict(inputs=0, accepted=0, refused=0, crashes=0, hangs=0, violations=0, unexpected=0)
-    report = {"examples": [], "slowest_s": 0.0, "children": 0, "slow_recorded": 0}
+    report = {"examples": [], "slowest_s": 0.0, "slowest_cpu_s": 0.0, "children": 0, "slow_recorded": 0,
+              "slow_wall": 0}
     remaining, k = examples, 0
     current = tempfile.NamedTemporaryFile(prefix="fuzz-current-%s-" % family, delete=False)
     current.close()
@@ -628,7 +641,9 @@ def run_family(family, examples, seed, python=sys.executable, slow_dir=None):
                 total[key] += result[key]
             report["examples"] += result["examples"]
             report["slowest_s"] = max(report["slowest_s"], result["slowest_s"])
+            report["slowest_cpu_s"] = max(report["slowest_cpu_s"], result.get("slowest_cpu_s", 0.0))
             report["slow_recorded"] += result["slow"]
+            report["slow_wall"] += result.get("slow_wall", 0)
             remaining -= result["inputs"]
             if result["inputs"] == 0:
                 break  # hypothesis had nothing more to generate
@@ -676,9 +691,10 @@ def main(argv=None):
         r["seconds"] = time.monotonic() - t
         report["families"][family] = r
         print("%-7s inputs %8d  accepted %8d  refused %8d  crashes %d  hangs %d  violations %d  unexpected %d  "
-              "(slowest %.3f s, %d over %g s saved, %.0f s)" % (
+              "(slowest %.3f s, CPU %.3f s; %d over %g s wall only; %d over %g s saved; %.0f s)" % (
                   family, r["inputs"], r["accepted"], r["refused"], r["crashes"], r["hangs"], r["violations"],
-                  r["unexpected"], r["slowest_s"], r["slow_recorded"], SLOW_RECORD, r["seconds"]),
+                  r["unexpected"], r["slowest_s"], r["slowest_cpu_s"], r["slow_wall"], PER_INPUT_LIMIT,
+                  r["slow_recorded"], SLOW_RECORD, r["seconds"]),
               flush=True)
         for example in r["examples"][:5]:
             print("    " + example.replace("\n", "\n    "))
