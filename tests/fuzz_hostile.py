@@ -560,6 +560,79 @@ def replay(path, repeats=3):
     return max(times)
 
 
+def declared_length_bags(raw):
+    """(name, bytes) of the small bag with one declared size set to 10^8, 2^31 or 2^32 - 1: every record's header
+    and data length, the header's and index records' counts, the chunk's size, and (to 2^31 and 2^32 - 1) each 4-byte
+    word of the first 200 bytes of each of the first 6 messages (array and string lengths among them)."""
+    import struct
+
+    def with_u32(offset, value):
+        data = bytearray(raw)
+        struct.pack_into("<I", data, offset, value)
+        return bytes(data)
+
+    values = (10 ** 8, 2 ** 31, 2 ** 32 - 1)
+    pos, messages = 13, []  # after "#ROSBAG V2.0\n"
+    while pos + 4 <= len(raw):
+        header_len = struct.unpack_from("<I", raw, pos)[0]
+        header, data_at = raw[pos + 4:pos + 4 + header_len], pos + 4 + header_len
+        data_len = struct.unpack_from("<I", raw, data_at)[0]
+        i, fields = 0, {}
+        while i + 4 <= len(header):
+            n = struct.unpack_from("<I", header, i)[0]
+            name = header[i + 4:i + 4 + n].partition(b"=")[0]
+            fields[name] = pos + 4 + i + 4 + len(name) + 1  # where the value starts
+            i += 4 + n
+        for value in values:
+            yield "record at %d: header length %d" % (pos, value), with_u32(pos, value)
+            yield "record at %d: data length %d" % (pos, value), with_u32(data_at, value)
+            for name in (b"count", b"conn_count", b"chunk_count", b"size"):
+                if name in fields:
+                    yield "record at %d: %s %d" % (pos, name.decode(), value), with_u32(fields[name], value)
+        if header[header.find(b"op=") + 3:header.find(b"op=") + 4] == b"\x05":  # a chunk (uncompressed): its messages
+            inner = data_at + 4
+            while inner < data_at + 4 + data_len:
+                hl = struct.unpack_from("<I", raw, inner)[0]
+                h = raw[inner + 4:inner + 4 + hl]
+                dl = struct.unpack_from("<I", raw, inner + 4 + hl)[0]
+                if h[h.find(b"op=") + 3:h.find(b"op=") + 4] == b"\x02":
+                    messages.append((inner + 4 + hl + 4, dl))
+                inner += 4 + hl + 4 + dl
+        pos = data_at + 4 + data_len
+    for k, (start, length) in enumerate(messages[:6]):
+        for word in range(0, min(length - 3, 200), 4):
+            for value in values[1:]:
+                yield "message %d, word %d: %d" % (k, word, value), with_u32(start + word, value)
+
+
+def probe_declared_lengths(folder):
+    """Read every declared_length_bags() case; (cases, slowest CPU [s], slowest wall [s], problems)."""
+    from ekf_rgbd_slam import bagio
+    path = os.path.join(folder, "lengths.bag")
+    raw = _small_bag(folder)
+    read_bag(_write(path, raw))  # warm-up: the imports
+    cases, cpu_max, wall_max, problems = 0, 0.0, 0.0, []
+    for name, data in declared_length_bags(raw):
+        _write(path, data)
+        t0, c0 = time.perf_counter(), time.process_time()
+        try:
+            problems += ["%s: %s" % (name, p) for p in read_bag(path)]
+        except bagio.BagError:
+            pass
+        except Exception as err:  # noqa: B902 (an unexpected exception type is a problem)
+            problems.append("%s: %s: %s" % (name, type(err).__name__, err))
+        cases += 1
+        cpu_max = max(cpu_max, time.process_time() - c0)
+        wall_max = max(wall_max, time.perf_counter() - t0)
+    return cases, cpu_max, wall_max, problems
+
+
+def _write(path, data):
+    with open(path, "wb") as f:
+        f.write(data)
+    return path
+
+
 def fuzz_bag(tally, examples, seed):
     from hypothesis import strategies as st
     from ekf_rgbd_slam import bagio
@@ -671,11 +744,20 @@ def main(argv=None):
     ap.add_argument("--slow-dir", default=DEFAULT_SLOW_DIR,
                     help="inputs slower than %g s are saved here for replay ('' = not saved)" % SLOW_RECORD)
     ap.add_argument("--replay", nargs="+", metavar="BAG", help="time saved bag inputs alone, then exit")
+    ap.add_argument("--probe-lengths", action="store_true",
+                    help="read the small bag with each declared size set huge (declared_length_bags), then exit")
     ap.add_argument("--child", choices=FAMILIES, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
         child(args.child, args.inputs, args.seed)
         return 0
+    if args.probe_lengths:
+        cases, cpu, wall, problems = probe_declared_lengths(tempfile.mkdtemp(prefix="fuzz-lengths-"))
+        print("%d bags with a huge declared size: slowest %.3f s CPU, %.3f s wall; %d problems" % (
+            cases, cpu, wall, len(problems)))
+        for p in problems[:10]:
+            print("    " + p)
+        return 1 if problems or cpu > PER_INPUT_LIMIT else 0
     if args.replay:
         slowest = max(replay(path) for path in args.replay)
         print("slowest %.3f s over %d bags" % (slowest, len(args.replay)))

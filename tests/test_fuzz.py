@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+import fuzz_hostile
 from conftest import REPO
 
 
@@ -18,3 +19,12 @@ def test_ten_thousand_fuzzed_inputs_no_crash_hang_or_violation(tmp_path):
     for family, counts in report["families"].items():
         # Both sides of every family are exercised: accepted inputs (whose state is checked) and refusals.
         assert counts["accepted"] > 0.1 * counts["inputs"] and counts["refused"] > 0.1 * counts["inputs"], family
+
+
+def test_huge_declared_sizes_in_a_bag_are_refused_or_read_without_a_hang(tmp_path):
+    """Every record length, count and chunk size of a small bag, and the words of its first messages (array and
+    string lengths), set to 10^8 .. 2^32 - 1 in turn: each read ends refused (BagError) or accepted with well-formed
+    events, within the fuzzer's hang limit of CPU time (no read sized by a declared length)."""
+    cases, cpu, _wall, problems = fuzz_hostile.probe_declared_lengths(str(tmp_path))
+    assert cases > 500 and problems == []
+    assert cpu < fuzz_hostile.PER_INPUT_LIMIT, cpu
