@@ -14,6 +14,9 @@ using namespace slam_core;
 namespace slam_core_bindings {
 
 void init_backend(py::module_& m) {
+  // Pure C++ calls on converted arguments run with the GIL released; the Python wrapper's lock keeps one back end
+  // (and the filter it reads or corrects) to one thread at a time.
+  const auto kReleaseGil = py::call_guard<py::gil_scoped_release>();
   py::class_<BackendConfig>(m, "BackendConfig")
       .def(py::init<>())
       .def_readwrite("keyframe_distance", &BackendConfig::keyframe_distance)
@@ -138,19 +141,21 @@ void init_backend(py::module_& m) {
           py::arg("promoted_ids"), py::arg("ranges"), py::arg("angle_min"), py::arg("angle_increment"), py::arg("range_min"),
           py::arg("range_max"), py::arg("mount_x"), py::arg("mount_y"), py::arg("mount_theta"),
           py::arg("upside_down"), "One processed scan (after observe_end); True when it became a keyframe.")
-      .def("make_job", &KeyframeBackend::make_job, py::arg("global_"), py::arg("detect") = true, py::call_guard<py::gil_scoped_release>())
-      .def("apply", &KeyframeBackend::apply, py::arg("result"), py::call_guard<py::gil_scoped_release>())
-      .def("finish_closure", &KeyframeBackend::finish_closure, py::arg("before"), py::arg("after"), py::call_guard<py::gil_scoped_release>())
+      .def("make_job", &KeyframeBackend::make_job, py::arg("global_"), py::arg("detect") = true, kReleaseGil)
+      .def("apply", &KeyframeBackend::apply, py::arg("result"), kReleaseGil)
+      .def("finish_closure", &KeyframeBackend::finish_closure, py::arg("before"), py::arg("after"),
+           kReleaseGil)
       .def_property_readonly("closure_pending", &KeyframeBackend::closure_pending)
       .def_property_readonly("last_closure_check", &KeyframeBackend::last_closure_check)
       .def(
           "correct_filter", [](KeyframeBackend& b, EkfSlam& ekf, const BackendCorrection& c) { b.correct_filter(&ekf, c); },
-          py::arg("ekf"), py::arg("correction"), py::call_guard<py::gil_scoped_release>())
+          py::arg("ekf"), py::arg("correction"), kReleaseGil)
       .def_property_readonly("global_due", &KeyframeBackend::global_due)
       .def_property_readonly("counters", &KeyframeBackend::counters)
       .def_property_readonly("num_keyframes", [](const KeyframeBackend& b) { return b.keyframes().size(); })
       .def_property_readonly("num_landmarks", [](const KeyframeBackend& b) { return b.landmarks().size(); })
-      .def("trajectory", &KeyframeBackend::trajectory, py::call_guard<py::gil_scoped_release>(), "(n, 4): stamp, x, y, theta of every scan")
+      .def("trajectory", &KeyframeBackend::trajectory, kReleaseGil,
+           "(n, 4): stamp, x, y, theta of every scan")
       .def(
           "keyframe_poses",
           [](const KeyframeBackend& b) {
@@ -161,7 +166,7 @@ void init_backend(py::module_& m) {
             }
             return out;
           },
-          py::call_guard<py::gil_scoped_release>(), "(K, 4): stamp, x, y, theta of every keyframe")
+          kReleaseGil, "(K, 4): stamp, x, y, theta of every keyframe")
       .def(
           "landmarks",
           [](const KeyframeBackend& b) {
@@ -191,15 +196,16 @@ void init_backend(py::module_& m) {
             }
             return j;
           },
-          py::arg("first") = 0, py::call_guard<py::gil_scoped_release>(), "Poses and (shared) scans of keyframes first.. for a render on another thread")
-      .def("reset", &KeyframeBackend::reset, py::call_guard<py::gil_scoped_release>());
+          py::arg("first") = 0, kReleaseGil,
+          "Poses and (shared) scans of keyframes first.. for a render on another thread")
+      .def("reset", &KeyframeBackend::reset, kReleaseGil);
 
-  m.def("solve_bundle", &solve_bundle, py::arg("job"), py::call_guard<py::gil_scoped_release>(),
+  m.def("solve_bundle", &solve_bundle, py::arg("job"), kReleaseGil,
         "The bundle adjustment of a job (loop detection first); releases the GIL.");
   m.def(
       "render_keyframes",
       [](const GridConfig& config, const RenderJob& job) { return render_keyframes(config, job.poses, job.scans); },
-      py::arg("config"), py::arg("job"), py::call_guard<py::gil_scoped_release>(),
+      py::arg("config"), py::arg("job"), kReleaseGil,
       "A fresh grid with the job's keyframe scans integrated at their poses; releases the GIL.");
   m.def(
       "integrate_keyframes",
@@ -210,7 +216,7 @@ void init_backend(py::module_& m) {
           grid.integrate_scan(job.poses[k], r.data(), r.size(), job.scans[k]->geometry, job.scans[k]->mount);
         }
       },
-      py::arg("grid"), py::arg("job"), py::call_guard<py::gil_scoped_release>(),
+      py::arg("grid"), py::arg("job"), kReleaseGil,
       "The job's keyframe scans added to an existing grid; releases the GIL.");
   m.def(
       "backend_odometry_residual",

@@ -118,7 +118,8 @@ void init_ekf(py::module_& m) {
            py::arg("config"), py::arg("x"), py::arg("y"), py::arg("theta"))
       .def("reset", [](EkfSlam& s, double x, double y, double th) { s.reset(Pose2(x, y, th)); }, py::arg("x"),
            py::arg("y"), py::arg("theta"), kReleaseGil)
-      .def("predict", &EkfSlam::predict, py::arg("u"), kReleaseGil, "Odometry increment [u_x, u_y, u_theta] in the previous frame.")
+      .def("predict", &EkfSlam::predict, py::arg("u"), kReleaseGil,
+           "Odometry increment [u_x, u_y, u_theta] in the previous frame.")
       .def(
           "observe",
           [](EkfSlam& s, const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha, const RowMatrixXd& cov3,
@@ -130,7 +131,8 @@ void init_ekf(py::module_& m) {
           [](EkfSlam& s, const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha, const RowMatrixXd& cov3,
              const RowMatrixXd& ends, const ViewCone* view) { s.observe_begin(unpack_lines(rho, alpha, cov3, ends), view); },
           py::arg("rho"), py::arg("alpha"), py::arg("covariance"), py::arg("endpoints"), py::arg("view") = nullptr,
-          kReleaseGil, "Gating, association and the mean update: the pose is the posterior afterwards; observe_end completes.")
+          kReleaseGil,
+          "Gating, association and the mean update: the pose is the posterior afterwards; observe_end completes.")
       .def("observe_end", &EkfSlam::observe_end, kReleaseGil,
            "P's update, extents, merging, pruning (observe_begin's view), tentative lines and augmentation.")
       .def_static("validate_view", &EkfSlam::validate_view, py::arg("view"),
