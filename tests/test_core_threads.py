@@ -48,7 +48,8 @@ def test_other_threads_run_while_a_long_scan_is_integrated():
 
 
 def test_one_grid_shared_by_an_integrating_and_an_exporting_thread():
-    """Export and info while another thread integrates: no torn read (the lock), and the same grid in the end."""
+    """Export and info while another thread integrates (and grows the grid): each call sees a whole grid (the lock),
+    and the grid ends as it would alone."""
     shared, ranges, angle_min, increment = long_scan_grid(beams=4000, resolution=0.01)
     alone, _, _, _ = long_scan_grid(beams=4000, resolution=0.01)
     poses = [(0.1 * k, 0.05 * k, 0.1 * k) for k in range(10)]
@@ -60,6 +61,8 @@ def test_one_grid_shared_by_an_integrating_and_an_exporting_thread():
             try:
                 info = shared.info
                 data = shared.to_ros_data()
+                if shared.info != info:  # grown in between the two calls: each is whole, the pair is not
+                    continue
                 exports.append(data.size == info.width * info.height and set(np.unique(data)) <= {-1, 0, 100})
             except Exception as err:  # noqa: B902 (reported by the assert below)
                 errors.append(err)
