@@ -192,8 +192,10 @@ def test_slow_steps_are_logged_with_their_phases(ros, short_bag, tmp_path):  # n
 
 
 # --- a long scan step: tf and services keep answering (the GIL is released in the core) ---------------------------
-LONG_STEPS = (101.0, 102.0)  # [s] sim time: scans replaced by 300 000-beam circles at a 2 mm grid (~5 s each here)
-LONG_BEAMS = 300000
+LONG_STEPS = (101.0, 102.0)  # [s] sim time: scans replaced by 600 000-beam circles at a 2 mm grid (~5-10 s each here)
+LONG_BEAMS = 600000
+# [s] the time a call needs left in the step to be judged: ~save_map waits 2 s for the lock, the lookups take 1 s
+NEEDS = {"dynamic_map": 0.5, "save_map": 3.0, "tf lookup": 1.5}
 
 
 def long_scans(topic, t_ns, msg):
@@ -296,7 +298,7 @@ class Probe:
 
 
 def test_tf_and_services_answer_while_a_long_scan_step_runs(ros, short_bag, tmp_path):  # noqa: F811
-    """300 000-beam scans on a 2 mm grid: each map update is one long C++ call (~5 s here). While it runs, map -> odom
+    """600 000-beam scans on a 2 mm grid: each map update is one long C++ call (~5-10 s here). While it runs, map -> odom
     keeps being broadcast (and a tf2 buffer sees new stamps), dynamic_map answers from the last map and ~save_map
     says "busy" (it needs the step's lock), before the step ends; the watchdog names the step's slow phase. With the
     GIL held in the core (before), nothing answered until the call returned."""
@@ -320,8 +322,9 @@ def test_tf_and_services_answer_while_a_long_scan_step_runs(ros, short_bag, tmp_
     try:
         ros.wait_slam_ready()
         caller.start()
-        player = ros.play(bag, "-u", "16", name="long_steps_play")  # the clock runs all through the long steps
+        player = ros.play(bag, "-u", "28", name="long_steps_play")
         wait_for(lambda: player.poll() is not None, 120.0, what="rosbag play")
+        clock_stopped = time.monotonic()  # map -> odom advances with /clock only: steps after this are not judged
         # The steps under way when the bag ends finish, then the node is idle.
         wait_for(lambda: probe.done and len(probe.done) >= len(probe.poses), 60.0, what="the last step to end")
         stop.set()
@@ -331,8 +334,8 @@ def test_tf_and_services_answer_while_a_long_scan_step_runs(ros, short_bag, tmp_
         probe.unregister()
         ros.stop(proc)
     log = ros.log(proc)
-    updates = probe.map_updates()
-    assert updates, "no long step was processed: %s" % log[-3000:]
+    updates = [u for u in probe.map_updates() if u[1] < clock_stopped - 0.5]
+    assert updates, "no long step ended while the bag played: %s" % log[-3000:]
     start, end = max(updates, key=lambda u: u[1] - u[0])
     seconds = end - start
     # The watchdog names the step and its slow phase.
@@ -348,7 +351,7 @@ def test_tf_and_services_answer_while_a_long_scan_step_runs(ros, short_bag, tmp_
     calls = {}
     for name, t0, t1, outcome in probe.calls:
         step = next(((s, e) for s, e in updates if s <= t0 < e), None)
-        if step is not None and step[1] - t0 > 3.0:  # the step outlasted ~save_map's 2 s lock timeout
+        if step is not None and step[1] - t0 > NEEDS[name]:  # e.g. the step outlasted ~save_map's lock timeout
             calls.setdefault(name, []).append((t1 < step[1], outcome))
     assert set(calls) == {"dynamic_map", "save_map", "tf lookup"}, probe.calls
     for name, results in calls.items():
