@@ -7,12 +7,19 @@ byte-mutated bags). Each family runs in its own subprocess, so a crash (a signal
 fatal; the parent kills a child whose heartbeat stops (a hang) and goes on with a fresh seed.
 
 Counted per family: inputs tried, accepted, refused (the documented exception: ValueError, or BagError for bags),
-crashes (the child died by a signal or without a result), hangs (an input over PER_INPUT_LIMIT s, or a child killed
-for silence), violations (an accepted call left a state that breaks an invariant: filter P symmetric PSD and
+crashes (the child died by a signal or without a result), hangs (an input over PER_INPUT_LIMIT s of CPU or
+WALL_HANG_FACTOR times that of wall time, or a child killed for silence; over the limit in wall time only is
+`slow_wall`: the machine's load), violations (an accepted call left a state that breaks an invariant: filter P symmetric PSD and
 finite, the filter loadable by set_snapshot and save/load; grid within max_cells with -1/0/100 cells; lines finite
 with PSD covariances; parsed records finite; bag events well formed) and unexpected exceptions (any other type).
 
+An input slower than SLOW_RECORD s is saved for replay under --slow-dir (default output/fuzz/slow): its child's
+seed and index, its time and description (.txt) and, for the bag family, the mutated file itself (.bag);
+`--replay FILE.bag` times one saved bag alone.
+
     python3 tests/fuzz_hostile.py --inputs 10000 [--seed 0] [--family ekf ...] [--json report.json]
+    python3 tests/fuzz_hostile.py --family bag --inputs 50000 --seed 1   # one family alone: all --inputs go to it
+    python3 tests/fuzz_hostile.py --replay output/fuzz/slow/bag-seed1000-00123.bag
 """
 import argparse
 import json
@@ -27,22 +34,34 @@ import traceback
 
 import numpy as np
 
-PER_INPUT_LIMIT = 2.0  # [s] an input slower than this is a hang (the issue's target)
+# [s] an input using more CPU than this is a hang (the issue's target). CPU time of the child, not wall time: on a
+# shared 2-core machine the wall time of an input counts everybody's load (inputs of 3 s wall replayed in 0.1 s).
+# Over the limit in wall time only is counted apart (slow_wall); over WALL_HANG_FACTOR times it, a hang anyway (a
+# wait that uses no CPU).
+PER_INPUT_LIMIT = 2.0
+WALL_HANG_FACTOR = 5.0
+SLOW_RECORD = 0.5  # [s] an input slower than this is saved for replay (well below a hang, to see the trend)
 SILENCE_LIMIT = 20.0  # [s] a child silent this long is killed (a true hang)
 BATCH = 2000  # hypothesis examples per @given run (bounds its per-run memory)
 FAMILIES = ("ekf", "grid", "lines", "pipeline", "carmen", "bag")
 SHARE = {"ekf": 0.35, "grid": 0.15, "lines": 0.15, "pipeline": 0.15, "carmen": 0.15, "bag": 0.05}  # of --inputs
 HERE = os.path.dirname(os.path.abspath(__file__))
+DEFAULT_SLOW_DIR = os.path.join(os.path.dirname(HERE), "output", "fuzz", "slow")
 
 
 # --- the child: one family ------------------------------------------------------------------------------------------
 
 class Tally:
-    def __init__(self, family):
+    def __init__(self, family, seed=0):
         self.family = family
+        self.seed = seed
+        self.slow_dir = os.environ.get("FUZZ_SLOW_DIR") or None
+        self.slow = 0  # inputs saved for replay
         self.counts = dict(inputs=0, accepted=0, refused=0, hangs=0, violations=0, unexpected=0)
         self.examples = []  # first few problems, as text
-        self.slowest = 0.0
+        self.slowest = 0.0  # [s] wall
+        self.slowest_cpu = 0.0  # [s]
+        self.slow_wall = 0  # inputs over PER_INPUT_LIMIT in wall time but not in CPU time
         self.last_beat = 0.0
         # The input being tried, rewritten before each one: what the parent reports when the child hangs or dies.
         self.current_fd = os.open(os.environ["FUZZ_CURRENT_INPUT"], os.O_WRONLY | os.O_CREAT) \
@@ -53,8 +72,9 @@ class Tally:
         if len(self.examples) < 10:
             self.examples.append("%s: %s" % (kind, text[:1500]))
 
-    def run(self, call, describe, refusals=(ValueError,)):
-        """call() returns a list of invariant violations (text) for an accepted input."""
+    def run(self, call, describe, refusals=(ValueError,), payload=None):
+        """call() returns a list of invariant violations (text) for an accepted input; payload() the input's bytes
+        (saved with a slow input)."""
         now = time.monotonic()
         if now - self.last_beat > 0.2:
             self.last_beat = now
@@ -64,7 +84,7 @@ class Tally:
             text = describe().encode("utf-8", "replace")[:4000]
             os.pwrite(self.current_fd, text, 0)
             os.ftruncate(self.current_fd, len(text))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             problems = call()
             self.counts["accepted"] += 1
@@ -74,10 +94,29 @@ class Tally:
             self.counts["refused"] += 1
         except Exception:  # noqa: B902 (anything else is what the fuzzer is for)
             self.problem("unexpected", "%s <- %s" % (traceback.format_exc(limit=4), describe()))
-        seconds = time.perf_counter() - t0
+        seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
         self.slowest = max(self.slowest, seconds)
-        if seconds > PER_INPUT_LIMIT:
-            self.problem("hangs", "%.2f s <- %s" % (seconds, describe()))
+        self.slowest_cpu = max(self.slowest_cpu, cpu)
+        if seconds > SLOW_RECORD:
+            self.record_slow(seconds, cpu, describe, payload)
+        if cpu > PER_INPUT_LIMIT or seconds > WALL_HANG_FACTOR * PER_INPUT_LIMIT:
+            self.problem("hangs", "%.2f s (CPU %.2f s) <- %s" % (seconds, cpu, describe()))
+        elif seconds > PER_INPUT_LIMIT:
+            self.slow_wall += 1
+
+    def record_slow(self, seconds, cpu, describe, payload):
+        """family-seedS-NNNNN.txt (seed, index, seconds, description) and .bag (the bytes) under slow_dir."""
+        self.slow += 1
+        if self.slow_dir is None:
+            return
+        os.makedirs(self.slow_dir, exist_ok=True)
+        stem = os.path.join(self.slow_dir, "%s-seed%d-%05d" % (self.family, self.seed, self.counts["inputs"]))
+        with open(stem + ".txt", "w") as f:
+            f.write("family %s, child seed %d, input %d: %.3f s (CPU %.3f s)\n%s\n" % (
+                self.family, self.seed, self.counts["inputs"], seconds, cpu, describe()))
+        if payload is not None:
+            with open(stem + ".bag", "wb") as f:
+                f.write(payload())
 
 
 def _hypothesis_run(strategy, body, examples, seed):
@@ -492,6 +531,108 @@ def _small_bag(folder):
         return f.read()
 
 
+def read_bag(path):
+    """Every event of a bag, as the offline runner reads it; the ill-formed events found (text)."""
+    from ekf_rgbd_slam import bagio
+    out = []
+    with bagio.open_bag(path, scan_topic="scan", base_frame="base_link") as bag:
+        for ev in bag.messages():
+            if isinstance(ev, bagio.ScanEvent) and ev.ranges.dtype != np.float32:
+                out.append("scan ranges dtype %s" % ev.ranges.dtype)
+    return out
+
+
+def replay(path, repeats=3):
+    """Time one saved bag alone (after a warm-up import): the slowest of `repeats` reads and how it ended."""
+    from ekf_rgbd_slam import bagio
+    times, outcome = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        try:
+            problems = read_bag(path)
+            outcome = "accepted" + (" with violations %s" % problems if problems else "")
+        except bagio.BagError as err:
+            outcome = "refused: %s" % err
+        except Exception as err:  # noqa: B902 (reported, as the fuzzer would)
+            outcome = "unexpected %s: %s" % (type(err).__name__, err)
+        times.append(time.perf_counter() - t0)
+    print("%s: %s; %s" % (path, ", ".join("%.3f s" % t for t in times), outcome[:300]))
+    return max(times)
+
+
+def declared_length_bags(raw):
+    """(name, bytes) of the small bag with one declared size set to 10^8, 2^31 or 2^32 - 1: every record's header
+    and data length, the header's and index records' counts, the chunk's size, and (to 2^31 and 2^32 - 1) each 4-byte
+    word of the first 200 bytes of each of the first 6 messages (array and string lengths among them)."""
+    import struct
+
+    def with_u32(offset, value):
+        data = bytearray(raw)
+        struct.pack_into("<I", data, offset, value)
+        return bytes(data)
+
+    values = (10 ** 8, 2 ** 31, 2 ** 32 - 1)
+    pos, messages = 13, []  # after "#ROSBAG V2.0\n"
+    while pos + 4 <= len(raw):
+        header_len = struct.unpack_from("<I", raw, pos)[0]
+        header, data_at = raw[pos + 4:pos + 4 + header_len], pos + 4 + header_len
+        data_len = struct.unpack_from("<I", raw, data_at)[0]
+        i, fields = 0, {}
+        while i + 4 <= len(header):
+            n = struct.unpack_from("<I", header, i)[0]
+            name = header[i + 4:i + 4 + n].partition(b"=")[0]
+            fields[name] = pos + 4 + i + 4 + len(name) + 1  # where the value starts
+            i += 4 + n
+        for value in values:
+            yield "record at %d: header length %d" % (pos, value), with_u32(pos, value)
+            yield "record at %d: data length %d" % (pos, value), with_u32(data_at, value)
+            for name in (b"count", b"conn_count", b"chunk_count", b"size"):
+                if name in fields:
+                    yield "record at %d: %s %d" % (pos, name.decode(), value), with_u32(fields[name], value)
+        if header[header.find(b"op=") + 3:header.find(b"op=") + 4] == b"\x05":  # a chunk (uncompressed): its messages
+            inner = data_at + 4
+            while inner < data_at + 4 + data_len:
+                hl = struct.unpack_from("<I", raw, inner)[0]
+                h = raw[inner + 4:inner + 4 + hl]
+                dl = struct.unpack_from("<I", raw, inner + 4 + hl)[0]
+                if h[h.find(b"op=") + 3:h.find(b"op=") + 4] == b"\x02":
+                    messages.append((inner + 4 + hl + 4, dl))
+                inner += 4 + hl + 4 + dl
+        pos = data_at + 4 + data_len
+    for k, (start, length) in enumerate(messages[:6]):
+        for word in range(0, min(length - 3, 200), 4):
+            for value in values[1:]:
+                yield "message %d, word %d: %d" % (k, word, value), with_u32(start + word, value)
+
+
+def probe_declared_lengths(folder):
+    """Read every declared_length_bags() case; (cases, slowest CPU [s], slowest wall [s], problems)."""
+    from ekf_rgbd_slam import bagio
+    path = os.path.join(folder, "lengths.bag")
+    raw = _small_bag(folder)
+    read_bag(_write(path, raw))  # warm-up: the imports
+    cases, cpu_max, wall_max, problems = 0, 0.0, 0.0, []
+    for name, data in declared_length_bags(raw):
+        _write(path, data)
+        t0, c0 = time.perf_counter(), time.process_time()
+        try:
+            problems += ["%s: %s" % (name, p) for p in read_bag(path)]
+        except bagio.BagError:
+            pass
+        except Exception as err:  # noqa: B902 (an unexpected exception type is a problem)
+            problems.append("%s: %s: %s" % (name, type(err).__name__, err))
+        cases += 1
+        cpu_max = max(cpu_max, time.process_time() - c0)
+        wall_max = max(wall_max, time.perf_counter() - t0)
+    return cases, cpu_max, wall_max, problems
+
+
+def _write(path, data):
+    with open(path, "wb") as f:
+        f.write(data)
+    return path
+
+
 def fuzz_bag(tally, examples, seed):
     from hypothesis import strategies as st
     from ekf_rgbd_slam import bagio
@@ -522,34 +663,31 @@ def fuzz_bag(tally, examples, seed):
         with open(path, "wb") as f:
             f.write(bytes(data))
 
-        def call():
-            out = []
-            with bagio.open_bag(path, scan_topic="scan", base_frame="base_link") as bag:
-                for ev in bag.messages():
-                    if isinstance(ev, bagio.ScanEvent) and ev.ranges.dtype != np.float32:
-                        out.append("scan ranges dtype %s" % ev.ranges.dtype)
-            return out
-        tally.run(call, lambda: repr(edits), refusals=(bagio.BagError,))
+        tally.run(lambda: read_bag(path), lambda: repr(edits), refusals=(bagio.BagError,),
+                  payload=lambda: bytes(data))
 
     _hypothesis_run(mutation, body, examples, seed)
 
 
 def child(family, examples, seed):
-    tally = Tally(family)
+    tally = Tally(family, seed)
     globals()["fuzz_" + family](tally, examples, seed)
-    print("RESULT " + json.dumps(dict(tally.counts, examples=tally.examples, slowest_s=tally.slowest)), flush=True)
+    print("RESULT " + json.dumps(dict(tally.counts, examples=tally.examples, slowest_s=tally.slowest,
+                                      slowest_cpu_s=tally.slowest_cpu, slow=tally.slow, slow_wall=tally.slow_wall)),
+          flush=True)
 
 
 # --- the parent: one subprocess per family, restarted after a crash or hang --------------------------------------
 
-def run_family(family, examples, seed, python=sys.executable):
+def run_family(family, examples, seed, python=sys.executable, slow_dir=None):
     """Totals of one family over as many children as crashes and hangs need."""
     total = dict(inputs=0, accepted=0, refused=0, crashes=0, hangs=0, violations=0, unexpected=0)
-    report = {"examples": [], "slowest_s": 0.0, "children": 0}
+    report = {"examples": [], "slowest_s": 0.0, "slowest_cpu_s": 0.0, "children": 0, "slow_recorded": 0,
+              "slow_wall": 0}
     remaining, k = examples, 0
     current = tempfile.NamedTemporaryFile(prefix="fuzz-current-%s-" % family, delete=False)
     current.close()
-    env = dict(os.environ, FUZZ_CURRENT_INPUT=current.name)
+    env = dict(os.environ, FUZZ_CURRENT_INPUT=current.name, FUZZ_SLOW_DIR=slow_dir or "")
     while remaining > 0:
         proc = subprocess.Popen([python, os.path.abspath(__file__), "--child", family, "--inputs", str(remaining),
                                  "--seed", str(seed * 1000 + k)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -576,6 +714,9 @@ def run_family(family, examples, seed, python=sys.executable):
                 total[key] += result[key]
             report["examples"] += result["examples"]
             report["slowest_s"] = max(report["slowest_s"], result["slowest_s"])
+            report["slowest_cpu_s"] = max(report["slowest_cpu_s"], result.get("slowest_cpu_s", 0.0))
+            report["slow_recorded"] += result["slow"]
+            report["slow_wall"] += result.get("slow_wall", 0)
             remaining -= result["inputs"]
             if result["inputs"] == 0:
                 break  # hypothesis had nothing more to generate
@@ -600,11 +741,27 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--family", action="append", choices=FAMILIES)
     ap.add_argument("--json", help="write the report here")
+    ap.add_argument("--slow-dir", default=DEFAULT_SLOW_DIR,
+                    help="inputs slower than %g s are saved here for replay ('' = not saved)" % SLOW_RECORD)
+    ap.add_argument("--replay", nargs="+", metavar="BAG", help="time saved bag inputs alone, then exit")
+    ap.add_argument("--probe-lengths", action="store_true",
+                    help="read the small bag with each declared size set huge (declared_length_bags), then exit")
     ap.add_argument("--child", choices=FAMILIES, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
         child(args.child, args.inputs, args.seed)
         return 0
+    if args.probe_lengths:
+        cases, cpu, wall, problems = probe_declared_lengths(tempfile.mkdtemp(prefix="fuzz-lengths-"))
+        print("%d bags with a huge declared size: slowest %.3f s CPU, %.3f s wall; %d problems" % (
+            cases, cpu, wall, len(problems)))
+        for p in problems[:10]:
+            print("    " + p)
+        return 1 if problems or cpu > PER_INPUT_LIMIT else 0
+    if args.replay:
+        slowest = max(replay(path) for path in args.replay)
+        print("slowest %.3f s over %d bags" % (slowest, len(args.replay)))
+        return 1 if slowest > PER_INPUT_LIMIT else 0
     families = args.family or list(FAMILIES)
     share = sum(SHARE[f] for f in families)
     report = {"seed": args.seed, "families": {}}
@@ -612,12 +769,14 @@ def main(argv=None):
     for family in families:
         n = max(1, int(round(args.inputs * SHARE[family] / share)))
         t = time.monotonic()
-        r = run_family(family, n, args.seed)
+        r = run_family(family, n, args.seed, slow_dir=args.slow_dir)
         r["seconds"] = time.monotonic() - t
         report["families"][family] = r
         print("%-7s inputs %8d  accepted %8d  refused %8d  crashes %d  hangs %d  violations %d  unexpected %d  "
-              "(slowest %.3f s, %.0f s)" % (family, r["inputs"], r["accepted"], r["refused"], r["crashes"], r["hangs"],
-                                            r["violations"], r["unexpected"], r["slowest_s"], r["seconds"]),
+              "(slowest %.3f s, CPU %.3f s; %d over %g s wall only; %d over %g s saved; %.0f s)" % (
+                  family, r["inputs"], r["accepted"], r["refused"], r["crashes"], r["hangs"], r["violations"],
+                  r["unexpected"], r["slowest_s"], r["slowest_cpu_s"], r["slow_wall"], PER_INPUT_LIMIT,
+                  r["slow_recorded"], SLOW_RECORD, r["seconds"]),
               flush=True)
         for example in r["examples"][:5]:
             print("    " + example.replace("\n", "\n    "))

@@ -14,6 +14,9 @@ using namespace slam_core;
 namespace slam_core_bindings {
 
 void init_backend(py::module_& m) {
+  // Pure C++ calls on converted arguments run with the GIL released; the Python wrapper's lock keeps one back end
+  // (and the filter it reads or corrects) to one thread at a time.
+  const auto kReleaseGil = py::call_guard<py::gil_scoped_release>();
   py::class_<BackendConfig>(m, "BackendConfig")
       .def(py::init<>())
       .def_readwrite("keyframe_distance", &BackendConfig::keyframe_distance)
@@ -157,8 +160,10 @@ void init_backend(py::module_& m) {
             observed.matched_feature_ids = matched_ids;
             observed.merged_ids = merged_ids;
             observed.promoted_ids = promoted_ids;
-            return b.add_scan(stamp, u, ekf, unpack_lines(rho, alpha, cov3, ends), observed, ranges.data(),
-                              static_cast<std::size_t>(ranges.shape(0)),
+            const std::vector<float> r = copy_1d(ranges);
+            const std::vector<LineSegment> lines = unpack_lines(rho, alpha, cov3, ends);
+            py::gil_scoped_release release;  // pure C++ below; the result is a bool
+            return b.add_scan(stamp, u, ekf, lines, observed, r.data(), r.size(),
                               ScanGeometry{angle_min, angle_increment, range_min, range_max},
                               SensorMount{mount_x, mount_y, mount_theta, upside_down});
           },
@@ -167,19 +172,21 @@ void init_backend(py::module_& m) {
           py::arg("promoted_ids"), py::arg("ranges"), py::arg("angle_min"), py::arg("angle_increment"), py::arg("range_min"),
           py::arg("range_max"), py::arg("mount_x"), py::arg("mount_y"), py::arg("mount_theta"),
           py::arg("upside_down"), "One processed scan (after observe_end); True when it became a keyframe.")
-      .def("make_job", &KeyframeBackend::make_job, py::arg("global_"), py::arg("detect") = true)
-      .def("apply", &KeyframeBackend::apply, py::arg("result"))
-      .def("finish_closure", &KeyframeBackend::finish_closure, py::arg("before"), py::arg("after"))
+      .def("make_job", &KeyframeBackend::make_job, py::arg("global_"), py::arg("detect") = true, kReleaseGil)
+      .def("apply", &KeyframeBackend::apply, py::arg("result"), kReleaseGil)
+      .def("finish_closure", &KeyframeBackend::finish_closure, py::arg("before"), py::arg("after"),
+           kReleaseGil)
       .def_property_readonly("closure_pending", &KeyframeBackend::closure_pending)
       .def_property_readonly("last_closure_check", &KeyframeBackend::last_closure_check)
       .def(
           "correct_filter", [](KeyframeBackend& b, EkfSlam& ekf, const BackendCorrection& c) { b.correct_filter(&ekf, c); },
-          py::arg("ekf"), py::arg("correction"))
+          py::arg("ekf"), py::arg("correction"), kReleaseGil)
       .def_property_readonly("global_due", &KeyframeBackend::global_due)
       .def_property_readonly("counters", &KeyframeBackend::counters)
       .def_property_readonly("num_keyframes", [](const KeyframeBackend& b) { return b.keyframes().size(); })
       .def_property_readonly("num_landmarks", [](const KeyframeBackend& b) { return b.landmarks().size(); })
-      .def("trajectory", &KeyframeBackend::trajectory, "(n, 4): stamp, x, y, theta of every scan")
+      .def("trajectory", &KeyframeBackend::trajectory, kReleaseGil,
+           "(n, 4): stamp, x, y, theta of every scan")
       .def(
           "keyframe_poses",
           [](const KeyframeBackend& b) {
@@ -190,7 +197,7 @@ void init_backend(py::module_& m) {
             }
             return out;
           },
-          "(K, 4): stamp, x, y, theta of every keyframe")
+          kReleaseGil, "(K, 4): stamp, x, y, theta of every keyframe")
       .def(
           "landmarks",
           [](const KeyframeBackend& b) {
@@ -220,20 +227,21 @@ void init_backend(py::module_& m) {
             }
             return j;
           },
-          py::arg("first") = 0, "Poses and (shared) scans of keyframes first.. for a render on another thread")
-      .def("reset", &KeyframeBackend::reset)
-      .def("export_state", &KeyframeBackend::export_state, "The whole store as a BackendState (flat arrays)")
-      .def("import_state", &KeyframeBackend::import_state, py::arg("state"),
+          py::arg("first") = 0, kReleaseGil,
+          "Poses and (shared) scans of keyframes first.. for a render on another thread")
+      .def("reset", &KeyframeBackend::reset, kReleaseGil)
+      .def("export_state", &KeyframeBackend::export_state, kReleaseGil, "The whole store as a BackendState (flat arrays)")
+      .def("import_state", &KeyframeBackend::import_state, py::arg("state"), kReleaseGil,
            "Replace the whole store (ValueError naming the inconsistent field, store unchanged)")
-      .def("start_session", &KeyframeBackend::start_session,
+      .def("start_session", &KeyframeBackend::start_session, kReleaseGil,
            "The next scan is a keyframe loosely linked to the previous one (a new session on the map)");
 
-  m.def("solve_bundle", &solve_bundle, py::arg("job"), py::call_guard<py::gil_scoped_release>(),
+  m.def("solve_bundle", &solve_bundle, py::arg("job"), kReleaseGil,
         "The bundle adjustment of a job (loop detection first); releases the GIL.");
   m.def(
       "render_keyframes",
       [](const GridConfig& config, const RenderJob& job) { return render_keyframes(config, job.poses, job.scans); },
-      py::arg("config"), py::arg("job"), py::call_guard<py::gil_scoped_release>(),
+      py::arg("config"), py::arg("job"), kReleaseGil,
       "A fresh grid with the job's keyframe scans integrated at their poses; releases the GIL.");
   m.def(
       "integrate_keyframes",
@@ -244,7 +252,8 @@ void init_backend(py::module_& m) {
           grid.integrate_scan(job.poses[k], r.data(), r.size(), job.scans[k]->geometry, job.scans[k]->mount);
         }
       },
-      py::arg("grid"), py::arg("job"), "The job's keyframe scans added to an existing grid (GIL held).");
+      py::arg("grid"), py::arg("job"), kReleaseGil,
+      "The job's keyframe scans added to an existing grid; releases the GIL.");
   m.def(
       "backend_odometry_residual",
       [](const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& u) {

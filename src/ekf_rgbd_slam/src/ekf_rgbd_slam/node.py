@@ -312,13 +312,13 @@ class SlamNode:
     def handle_dynamic_map(self, _request):
         map_msg = self.map_msg  # the last published map answers at once, even while a scan step runs
         if map_msg is not None:
-            return GetMapResponse(map_msg)
+            return conversions.GetMapResponseNumpy(map_msg)
         with self.locked("dynamic_map"):
             if self.map_msg is None:
                 self.publish_map(rospy.Time.now())
             if self.map_msg is None:
                 raise rospy.ServiceException("no map yet: no scan has been processed")
-            return GetMapResponse(self.map_msg)
+            return conversions.GetMapResponseNumpy(self.map_msg)
 
     @contextlib.contextmanager
     def locked(self, service):
