@@ -31,6 +31,7 @@ SIM_CASES = [
     ("corridor_kinect", "corridor", "kinect", "kinect.yaml", 0, {}),
     ("loop_lds", "loop", "lds", "lds.yaml", 0, {}),
     ("loop_lds_filter_only", "loop", "lds", "lds.yaml", 0, {"backend": {"enabled": False}}),
+    ("campus_lds", "campus", "lds", "lds.yaml", 0, {}),  # 1.63 km, four loops (issue: campus scale)
 ]
 # (row, log, reference name, carmen_to_bag options)
 CARMEN_CASES = [
@@ -57,7 +58,10 @@ def run_sim(case, tmp):
     m = result["metrics"]
     row = {k: m.get(k) for k in ("ate_rmse_estimate", "ate_rmse_optimized", "ate_rmse_odometry",
                                  "ground_truth_length", "loops_closed", "loops_rolled_back", "keyframes",
-                                 "real_time_factor")}
+                                 "real_time_factor", "mean_step_ms", "grid_cells_allocated", "grid_cells_published",
+                                 "dropped_by_cap")}
+    row["keyframe_scan_bytes_per_keyframe"] = m["keyframe_scan_bytes"] / max(m["keyframes"], 1) \
+        if m.get("keyframes") else None
     best = "optimized" if os.path.exists(os.path.join(out, "trajectory_optimized.tum")) else "estimate"
     reference = map_scoring.world_reference(load_world(world), config.delta)
     score = map_scoring.score_map(os.path.join(out, "map.yaml"), read_tum(os.path.join(out, "trajectory_%s.tum" % best)),
@@ -111,15 +115,19 @@ def markdown(results):
           "Simulator: ATE RMSE [m] of the filtered estimate (what the node publishes), the optimized trajectory and "
           "odometry; the map (at the optimized poses) against the world's true walls.", "",
           "| run | estimate | optimized | odometry | loops closed by the back end (rolled back) | map mean [m] | "
-          "map p95 [m] | ghost cells |", "|---|---|---|---|---|---|---|---|"]
+          "map p95 [m] | ghost cells | grid memory / map box | scan bytes per keyframe | x real time |",
+          "|---|---|---|---|---|---|---|---|---|---|---|"]
     fmt = lambda v: "-" if v is None else "%.3f" % v  # noqa: E731
     for name, r in results.items():
         if "ate_rmse_estimate" not in r:
             continue
-        md.append("| %s | %s | %s | %s | %s | %.3f | %.3f | %.1f %% |" % (
+        memory = "-" if not r.get("grid_cells_published") else "%.0f %%" % (
+            100.0 * r["grid_cells_allocated"] / r["grid_cells_published"])
+        per_kf = "-" if r.get("keyframe_scan_bytes_per_keyframe") is None else "%.0f" % r["keyframe_scan_bytes_per_keyframe"]
+        md.append("| %s | %s | %s | %s | %s | %.3f | %.3f | %.1f %% | %s | %s | %.0f |" % (
             name, fmt(r["ate_rmse_estimate"]), fmt(r["ate_rmse_optimized"]), fmt(r["ate_rmse_odometry"]),
             loops(r), r["map"]["mean_m"], r["map"]["p95_m"],
-            100 * r["map"]["ghost_fraction"]))
+            100 * r["map"]["ghost_fraction"], memory, per_kf, r["real_time_factor"]))
     md += ["", "CARMEN logs, `sick_lms.yaml` for all: Kümmerle relations, translational mean [m], loop (local).", "",
            "| log | estimate | optimized | odometry | loops closed by the back end (rolled back) | x real time |",
            "|---|---|---|---|---|---|"]

@@ -101,7 +101,7 @@ def is_stdlib(module):
     return spec.origin.startswith(stdlib) and "-packages" not in spec.origin
 
 
-def module_keys(modules, own=("ekf_rgbd_slam", "conftest", "line_oracle")):
+def module_keys(modules, own=("ekf_rgbd_slam", "conftest", "line_oracle", "fuzz_hostile")):
     """rosdep keys of the imported modules, leaving out the standard library and the modules in `own`."""
     import rospkg
     keys = set()

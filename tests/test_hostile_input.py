@@ -332,7 +332,9 @@ def test_a_full_path_is_warned_naming_path_max_poses():
     pipeline.finish_step()
     assert len(pipeline.trajectory) == 3 and pipeline.poses_dropped_path_max == 4
     assert [line for line in warn.lines if "output/path_max_poses = 3" in line]
-    assert pipeline.cap_metrics()["dropped_by_cap"]["output/path_max_poses"] == 4
+    caps = pipeline.cap_metrics()
+    assert caps["dropped_by_cap"]["output/path_max_poses"] == 4
+    assert 0 < caps["grid_cells_allocated"] <= 4 * 64 * 64 and caps["grid_cells_published"] > 0  # one small room
 
 
 def test_every_kind_of_bad_scan_is_reported_with_its_own_key():

@@ -114,7 +114,8 @@ def test_odometry_jump_is_one_warning_and_the_map_goes_on(hostile_run):
 
 
 def test_grid_growth_refusal_is_warned(hostile_run):
-    refused = warnings_in(hostile_run.log, "growing it would exceed grid/max_cells = 16777216")
+    from slam_core.grid import GridConfig
+    refused = warnings_in(hostile_run.log, "growing it would exceed grid/max_cells = %d" % GridConfig().max_cells)
     assert 1 <= len(refused) <= 3  # rate-limited, not one per scan
 
 

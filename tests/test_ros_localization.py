@@ -82,6 +82,8 @@ def localization_run(ros, office_bag, tmp_path_factory):
         wait_for(lambda: initial.get_num_connections() > 0, 10.0, what="/initialpose connected")
         initial.publish(pose_msg(guess))
         time.sleep(0.5)  # (wall clock: sim time is paused) the callback takes it
+        # Latched, it would place every later node on this roscore (the session's) at the guess: gone now.
+        initial.unregister()
         ros.unpause()
         end = run.ground_truth[-1, 0]
         wait_for(lambda: run.poses.messages and run.poses.messages[-1].header.stamp.to_sec() > end - 1.0,

@@ -42,6 +42,7 @@
   <exec_depend condition="$ROS_PYTHON_VERSION == 3">python3-evo-pip</exec_depend>
 
   <test_depend>rostest</test_depend>
+  <test_depend>tf2_msgs</test_depend>
   <test_depend>roslaunch</test_depend>
   <test_depend>rosbash</test_depend>
   <test_depend>rviz</test_depend>

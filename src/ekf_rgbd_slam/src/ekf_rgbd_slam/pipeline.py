@@ -627,7 +627,11 @@ class SlamPipeline:
                   "output/path_max_poses": self.poses_dropped_path_max}
         if self.backend is not None:
             counts["backend/max_keyframes"] = self.backend.counters.keyframes_dropped
-        return {"dropped_by_cap": counts}
+        out = {"dropped_by_cap": counts}
+        if self.grid is not None:  # memory of the sparse grid: 8 bytes per cell of the tiles scans touched
+            out["grid_cells_allocated"] = self.grid.allocated_cells()
+            out["grid_cells_published"] = self.grid.info.width * self.grid.info.height
+        return out
 
     def backend_metrics(self):
         """The back end's counts and times for metrics.json ({} without it)."""
