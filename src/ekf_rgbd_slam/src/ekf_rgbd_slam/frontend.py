@@ -31,21 +31,21 @@ class ScanFrontend:
         self.tf = tf_core
         self.warn = warn
         self.odometry_buffer = odometry_buffer
-        self.odometry_samples = SampleTimes()  # fed with every odometry sample's stamp (note_odometry)
+        # The stamps of the odometry samples: the odometry buffer's own (topic), or fed from tf (note_transforms).
+        self.odometry_samples = odometry_buffer if odometry_buffer is not None else SampleTimes()
         self.on_time_jump = on_time_jump
         self.beam_count = None
         self.scan_frame = None
 
-    def note_odometry(self, stamp):
-        """An odometry sample at `stamp` [s]: an odom_frame -> child transform on /tf, or a nav_msgs/Odometry."""
-        self.odometry_samples.add(stamp)
-
     def note_transforms(self, transforms):
-        """geometry_msgs/TransformStamped of a /tf message: the odometry samples among them."""
+        """geometry_msgs/TransformStamped taken into tf: the odometry samples among them (odom_frame -> child).
+        Ignored with odometry from a topic, whose buffer holds its own samples."""
+        if self.odometry_buffer is not None:
+            return
         odom = self.config.odom_frame.lstrip("/")
         for t in transforms:
             if t.header.frame_id.lstrip("/") == odom:
-                self.note_odometry(t.header.stamp.to_sec())
+                self.odometry_samples.add(t.header.stamp.to_sec())
 
     def odometry_at(self, stamp):
         """odom -> base pose at `stamp` (rospy/genpy Time), or None with a warning naming what is missing.

@@ -67,8 +67,7 @@ class SlamNode:
             rospy.loginfo("ekf_rgbd_slam: GMapping parameters ignored (no meaning for an EKF): %s", ", ".join(ignored))
         c = self.config
         self.lock = threading.Lock()
-        self.tf_buffer = OdometrySampleBuffer(self.note_transform if c.input.odometry == "tf" else None,
-                                              cache_time=rospy.Duration(60.0))
+        self.tf_buffer = OdometrySampleBuffer(self.note_transform, cache_time=rospy.Duration(60.0))
         self.tf_broadcaster = tf2_ros.TransformBroadcaster()
         self.odometry_buffer = OdometryBuffer() if c.input.odometry == "topic" else None
         self.warn = RateLimitedLog(lambda message: rospy.logwarn("ekf_rgbd_slam: " + message), WARN_PERIOD)
@@ -145,7 +144,6 @@ class SlamNode:
     # -- inputs ----------------------------------------------------------------------------------------------------
     def handle_odometry(self, msg):
         self.odometry_buffer.add(msg.header.stamp.to_sec(), conversions.pose2_from_pose(msg.pose.pose))
-        self.frontend.note_odometry(msg.header.stamp.to_sec())
 
     def note_transform(self, transform):
         frontend = getattr(self, "frontend", None)  # tf may arrive before the front end exists
@@ -223,9 +221,7 @@ class SlamNode:
         rospy.logwarn("ekf_rgbd_slam: time moved backwards (scan at %.3f, previous %.3f): the map so far is %s; "
                       "filter, map and tf buffer reset" % (stamp, self.pipeline.last_stamp, saved))
         self.tf_buffer.clear()
-        self.frontend.odometry_samples.clear()
-        if self.odometry_buffer is not None:
-            self.odometry_buffer.clear()
+        self.frontend.odometry_samples.clear()  # (the odometry buffer itself with odometry from a topic)
         self.map_msg = None
         self.last_map_stamp = None
         del self.path.poses[:]

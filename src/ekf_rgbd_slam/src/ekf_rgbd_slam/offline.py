@@ -93,7 +93,6 @@ class OfflineRun:
         elif isinstance(ev, bagio.OdomEvent):
             if self.odometry_buffer is not None and ev.source == "topic":
                 self.odometry_buffer.add(ev.stamp, (ev.x, ev.y, ev.theta))
-                self.frontend.note_odometry(ev.stamp)
             self.latest_odometry = ev.stamp_ns
         elif isinstance(ev, bagio.GroundTruthEvent):
             self.ground_truth.append((ev.stamp, ev.x, ev.y, ev.theta))

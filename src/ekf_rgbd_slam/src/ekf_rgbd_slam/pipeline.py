@@ -582,7 +582,7 @@ class SlamPipeline:
             self.lines_refused_max_features += int(observation.rejected_lines.size)
             self.notice("ekf_max_features", "the map holds ekf/max_features = %d features: new lines are refused "
                         "(%d so far)" % (ekf.max_features, self.lines_refused_max_features))
-        elif ekf.min_observations > 1 and len(self.slam.tentative_features()) >= ekf.max_tentative:
+        elif ekf.min_observations > 1 and self.slam.num_tentative >= ekf.max_tentative:
             self.lines_refused_max_tentative += int(observation.rejected_lines.size)
             self.notice("ekf_max_tentative", "ekf/max_tentative = %d candidate lines are tracked: new lines are not "
                         "(%d so far)" % (ekf.max_tentative, self.lines_refused_max_tentative))
