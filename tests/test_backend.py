@@ -210,3 +210,93 @@ def test_a_full_keyframe_store_is_named():
     assert [key for key, _ in notices].count("backend_max_keyframes") == 4
     assert "backend/max_keyframes = 2" in notices[-1][1]
 
+
+
+def world_index(m):
+    """The WORLD line nearest to a landmark (rho, alpha)."""
+    d = np.abs(WORLD[:, 0] - m[0]) + 3.0 * np.abs(np.angle(np.exp(1j * (WORLD[:, 1] - m[1]))))
+    return int(np.argmin(d))
+
+
+def last_keyframe_lines(backend):
+    """(line index, landmark id) of the newest keyframe's matched lines."""
+    state = backend.export_state()
+    first = int(state["kf_num_lines"][:-1].sum())
+    ids = state["line_landmark"][first:]
+    return [(i, int(lid)) for i, lid in enumerate(ids) if lid >= 0]
+
+
+def check_closure(backend, keyframe, pose, associations):
+    """The pipeline's check of a closure: a global solve without it, the closure, a global solve with it."""
+    before = kf.solve(backend.make_job(global_=True, detect=False))
+    backend.propose_closure(keyframe, pose, associations)
+    assert backend.closure_pending
+    after = kf.solve(backend.make_job(global_=True, detect=False))
+    return backend.finish_closure(before, after)
+
+
+RELABELLED = 1000  # from scan 150 on the back end is handed new ids for the same walls: the filter "lost" them
+
+
+def relabel(k, observed):
+    if k < 150:
+        return observed
+    return observed._replace(matched_feature_ids=np.asarray(observed.matched_feature_ids) + RELABELLED)
+
+
+def test_an_injected_wrong_loop_closure_is_rolled_back_and_the_right_one_kept():
+    """Closures handed to the back end from outside its detector go through the same check as detected ones (a
+    global solve without and with the closure). The room is the same seen from a pose turned by pi about its
+    centre, each wall taken for the opposite one: the four walls fit that closure exactly, the pillars and the
+    odometry do not. It is rolled back and the map is as it was, bit for bit. The right closure, which gives the
+    newest keyframe's walls back the ids they had before scan 150, merges them and is kept."""
+    truth, _, backend, _ = run_synthetic(corrupt=relabel)
+    solve_global(backend)
+    ids, means, _ = backend.landmarks()
+    old_id = {world_index(m): int(i) for i, m in zip(ids, means) if i < RELABELLED}
+    assert len(old_id) == len(WORLD)
+    lines = last_keyframe_lines(backend)
+    assert len(lines) >= 5 and all(lid >= RELABELLED for _, lid in lines)
+    keyframe = backend.num_keyframes - 1
+    estimate = backend.keyframe_poses()[-1, 1:]
+    poses_before = backend.keyframe_poses().copy()
+    landmarks_before = backend.landmarks()
+
+    # Wrong: turned by pi about the room's centre, every line taken for the world line it would be from there.
+    turned = np.array([-estimate[0], -estimate[1], estimate[2] + math.pi])
+    landmark_m = dict(zip(ids.tolist(), means))
+    wrong = [(i, old_id[world_index((landmark_m[lid][0], landmark_m[lid][1] + math.pi))]) for i, lid in lines]
+    walls = [p for p, (_, lid) in zip(wrong, lines) if world_index(landmark_m[lid]) < 4]
+    assert len(walls) >= 3  # the walls alone would pass the detector's minimum of compatible lines
+    correction = check_closure(backend, keyframe, turned, wrong)
+    assert not correction.applied and not backend.closure_pending
+    new_outliers, cost_without, cost_with = backend.last_closure_check
+    # Measured: +150 outlying lines, cost per line 0.84 -> 68 (limits: 10 lines, 4x); the right closure: -1, 0.85.
+    assert new_outliers > 10 or cost_with > 4.0 * cost_without, backend.last_closure_check
+    assert backend.counters.loops_rolled_back == 1
+    np.testing.assert_array_equal(backend.keyframe_poses(), poses_before)
+    for got, want in zip(backend.landmarks(), landmarks_before):
+        np.testing.assert_array_equal(got, want)
+
+    # Right: the same keyframe at its estimate, its lines given their old ids.
+    right = [(i, old_id[world_index(landmark_m[lid])]) for i, lid in lines]
+    correction = check_closure(backend, keyframe, estimate, right)
+    assert correction.applied, backend.last_closure_check
+    assert len(correction.merges) == len(right)
+    assert {kept for _, kept in correction.merges} == {lid for _, lid in right}
+    assert backend.counters.loops_rolled_back == 1
+    assert keyframe_errors(backend, truth).mean() < 0.02
+
+
+def test_an_injected_closure_is_checked_for_what_it_names():
+    _, _, backend, _ = run_synthetic()
+    poses = backend.keyframe_poses().copy()
+    pose = poses[-1, 1:]
+    with pytest.raises(ValueError, match="keyframe 9999"):
+        backend.propose_closure(9999, pose, [(0, 0)])
+    with pytest.raises(ValueError, match="no line 99"):
+        backend.propose_closure(backend.num_keyframes - 1, pose, [(99, 0)])
+    with pytest.raises(ValueError, match="no landmark 123456"):
+        backend.propose_closure(backend.num_keyframes - 1, pose, [(0, 123456)])
+    assert not backend.closure_pending
+    np.testing.assert_array_equal(backend.keyframe_poses(), poses)

@@ -176,6 +176,9 @@ void init_backend(py::module_& m) {
       .def("apply", &KeyframeBackend::apply, py::arg("result"), kReleaseGil)
       .def("finish_closure", &KeyframeBackend::finish_closure, py::arg("before"), py::arg("after"),
            kReleaseGil)
+      .def("propose_closure", &KeyframeBackend::propose_closure, py::arg("keyframe"), py::arg("pose"),
+           py::arg("associations"), kReleaseGil,
+           "A loop closure from outside the detector, applied tentatively; check it as a detected one")
       .def_property_readonly("closure_pending", &KeyframeBackend::closure_pending)
       .def_property_readonly("last_closure_check", &KeyframeBackend::last_closure_check)
       .def(

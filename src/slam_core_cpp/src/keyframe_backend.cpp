@@ -541,6 +541,44 @@ BackendCorrection KeyframeBackend::finish_closure(const BundleResult& before, co
   return c;
 }
 
+BackendCorrection KeyframeBackend::propose_closure(int keyframe, const Pose2& pose,
+                                                  const std::vector<std::pair<int, std::int64_t>>& associations) {
+  const int K = static_cast<int>(keyframes_.size());
+  if (snapshot_) throw std::invalid_argument("propose_closure: a loop closure is already being checked");
+  if (keyframe < 0 || keyframe >= K) {
+    throw std::invalid_argument("propose_closure: keyframe " + std::to_string(keyframe) + " does not exist (" +
+                                std::to_string(K) + " keyframes)");
+  }
+  if (!pose.allFinite()) throw std::invalid_argument("propose_closure: pose is not finite");
+  if (associations.empty()) throw std::invalid_argument("propose_closure: no associations");
+  const Keyframe& kf = keyframes_[static_cast<std::size_t>(keyframe)];
+  BundleResult r;
+  r.num_keyframes = K;
+  LoopClosure& loop = r.loop;
+  for (const auto& a : associations) {
+    if (a.first < 0 || a.first >= static_cast<int>(kf.lines.size())) {
+      throw std::invalid_argument("propose_closure: keyframe " + std::to_string(keyframe) + " has no line " +
+                                  std::to_string(a.first));
+    }
+    const auto it = landmarks_.find(resolve(a.second));
+    if (it == landmarks_.end()) {
+      throw std::invalid_argument("propose_closure: no landmark " + std::to_string(a.second));
+    }
+    // The anchor: the newest keyframe before this one that saw an associated landmark (as the detector takes it).
+    const int last = it->second.last_keyframe < keyframe ? it->second.last_keyframe : it->second.first_keyframe;
+    loop.anchor_keyframe = std::max(loop.anchor_keyframe, std::min(last, keyframe - 1));
+  }
+  if (loop.anchor_keyframe < 0) throw std::invalid_argument("propose_closure: no keyframe before the closure");
+  loop.accepted = loop.proposed = true;
+  loop.keyframe = keyframe;
+  loop.pose = pose;
+  loop.correction = compose(pose, inverse(kf.pose));
+  loop.num_lines = static_cast<int>(associations.size());
+  loop.confirmations = 1;
+  loop.associations = associations;
+  return apply(r);
+}
+
 void KeyframeBackend::correct_filter(EkfSlam* ekf, const BackendCorrection& c) {
   if (!c.applied || keyframes_.empty()) return;
   Keyframe& newest = keyframes_.back();

@@ -261,6 +261,14 @@ class KeyframeBackend {
   /// observation at most closure_max_cost_ratio times larger. Otherwise everything is rolled back (not applied; counted). Returns the
   /// correction for the filter, with the closure's merges.
   BackendCorrection finish_closure(const BundleResult& before, const BundleResult& after);
+  /// A loop closure given from outside the detector (an operator's manual closure, or a test's injected one):
+  /// keyframe `keyframe` is at `pose` [map] and its lines (index into the keyframe's lines) belong to the given
+  /// landmarks. Applied tentatively exactly as a detected, verified and confirmed closure is: the caller runs the
+  /// same consistency check (a global solve before, this, a global solve after, finish_closure), which rolls a
+  /// wrong closure back. Throws std::invalid_argument naming a bad keyframe, line or landmark, or when a closure is
+  /// already pending; the store is then unchanged.
+  BackendCorrection propose_closure(int keyframe, const Pose2& pose,
+                                    const std::vector<std::pair<int, std::int64_t>>& associations);
   bool closure_pending() const { return static_cast<bool>(snapshot_); }
   /// (new outliers, cost per observation before, after) of the last closure check.
   const std::vector<double>& last_closure_check() const { return last_closure_check_; }

@@ -138,6 +138,16 @@ class KeyframeBackend:
         it (after); the correction for the filter (applied False when rolled back)."""
         return self._impl.finish_closure(before, after)
 
+    @serialized
+    def propose_closure(self, keyframe: int, pose, associations):
+        """A loop closure from outside the detector (a manual one, or a test's): keyframe `keyframe` is at `pose`
+        (x, y, theta) [map] and its lines belong to the landmarks in `associations` ((line index, landmark id)
+        pairs). Applied tentatively as a detected closure is; run the same check: a global solve made before this
+        call, then one after it, then finish_closure(before, after), which rolls a wrong closure back. ValueError
+        naming a bad keyframe, line or landmark (the store unchanged)."""
+        pairs = [(int(i), int(j)) for i, j in associations]
+        return self._impl.propose_closure(int(keyframe), np.asarray(pose, dtype=float), pairs)
+
     @property
     @serialized
     def closure_pending(self) -> bool:
