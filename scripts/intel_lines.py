@@ -8,22 +8,18 @@ import math
 import pathlib
 import sys
 
+from ekf_rgbd_slam.carmen import read_log
 from slam_core.lines import LineExtractor, LineExtractorConfig
 
 LOG = pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "carmen" / "intel-lab.openloop.log"
 
 
 def read_record(wanted):
-    record = -1
-    with open(str(LOG)) as log:
-        for line in log:
-            if line.startswith("ROBOTLASER1 "):
-                record += 1
-                if record == wanted:
-                    f = line.split()
-                    n = int(f[8])
-                    return [float(v) for v in f[9:9 + n]], float(f[2]), float(f[4]), float(f[5])
-    raise SystemExit("the log has only %d ROBOTLASER1 records" % (record + 1))
+    lasers = read_log(str(LOG)).lasers
+    if wanted >= len(lasers):
+        raise SystemExit("the log has only %d ROBOTLASER1 records" % len(lasers))
+    rec = lasers[wanted]
+    return list(rec.ranges), rec.start_angle, rec.angular_res, rec.max_range
 
 
 def main():

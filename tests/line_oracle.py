@@ -61,6 +61,7 @@ def fit_line_tls(pts, origin, range_sigma):
 
 
 def wrap_angle(a):
+    """(-pi, pi], restated from the core's geometry.hpp on purpose: the oracle shares no code with what it checks."""
     a = math.fmod(a + math.pi, 2 * math.pi)
     if a <= 0.0:
         a += 2 * math.pi

@@ -71,7 +71,7 @@ def test_pose_with_covariance_layout():
     msg = conversions.pose_with_covariance_msg((1.0, 2.0, 0.5), cov, "map", rospy.Time(1))
     cov6 = np.array(msg.pose.covariance).reshape(6, 6)
     assert cov6[0, 0] == 1.0 and cov6[1, 1] == 2.0 and cov6[5, 5] == 3.0 and cov6[0, 5] == 0.2 and cov6[2, 2] == 0.0
-    assert conversions.yaw_from_quaternion(msg.pose.pose.orientation) == pytest.approx(0.5)
+    assert conversions.yaw_from_quaternion_msg(msg.pose.pose.orientation) == pytest.approx(0.5)
 
 
 def test_odometry_buffer_interpolates_on_se2():

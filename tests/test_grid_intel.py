@@ -5,6 +5,8 @@ scan) that land within one cell of an occupied cell of the final map."""
 import numpy as np
 import pytest
 
+from ekf_rgbd_slam import carmen
+from ekf_rgbd_slam.trajectory import read_tum
 from slam_core.grid import GridConfig, OccupancyGrid
 
 MAX_URANGE = 25.0  # [m]
@@ -13,24 +15,12 @@ RANGE_MAX = 50.0  # [m] the SICK's max_range; the log's ~81 m readings are no-re
 
 def read_log(path):
     """(angle_min, angle_increment, ranges float32, odometry pose) per ROBOTLASER1 record."""
-    records = []
-    with open(path) as f:
-        for line in f:
-            if not line.startswith("ROBOTLASER1"):
-                continue
-            fields = line.split()
-            n = int(fields[8])
-            ranges = np.array(fields[9:9 + n], dtype=np.float32)
-            k = 9 + n
-            k += 1 + int(fields[k])  # remissions
-            odometry = tuple(float(v) for v in fields[k + 3:k + 6])  # robot_x, robot_y, robot_theta
-            records.append((float(fields[2]), float(fields[4]), ranges, odometry))
-    return records
+    return [(rec.start_angle, rec.angular_res, np.array(rec.ranges, dtype=np.float32), tuple(rec.robot_pose))
+            for rec in carmen.read_log(str(path)).lasers]
 
 
 def read_reference(path):
-    tum = np.loadtxt(path, comments="#")
-    return np.c_[tum[:, 1], tum[:, 2], 2.0 * np.arctan2(tum[:, 6], tum[:, 7])]
+    return read_tum(str(path)).poses
 
 
 def build_and_score(records, poses):

@@ -440,7 +440,7 @@ def test_bad_carmen_logs_are_one_line_errors(tmp_path, content, message):
 def test_stale_converter_temp_removed_at_next_start(tmp_path):
     dead = subprocess.Popen(["true"])
     dead.wait()
-    stale = tmp_path / (".carmen_to_bag.%d.abcd.bag" % dead.pid)
+    stale = tmp_path / (".o.bag.%d.abcd.tmp" % dead.pid)  # mapio.atomic_path's name
     stale.write_bytes(b"half a bag")
     log = tmp_path / "x.log"
     log.write_text("ODOM 0 0 0 0 0 0 1.0 h 1.0\nODOM 0.1 0 0 0 0 0 2.0 h 2.0\n")

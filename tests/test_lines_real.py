@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from ekf_rgbd_slam import carmen
 from slam_core.lines import LineExtractor, LineExtractorConfig
 
 INTEL_RECORDS = (0, 400, 800, 1200, 1600, 2000, 2400)  # record numbers (ROBOTLASER1 lines) to test
@@ -27,19 +28,9 @@ def load_json_scan(path):
 
 def load_intel_records(path, wanted):
     """{record number: (ranges, start_angle, angular_res, max_range)} for ROBOTLASER1 records."""
-    out, record = {}, -1
-    with open(str(path)) as log:
-        for line in log:
-            if not line.startswith("ROBOTLASER1 "):
-                continue
-            record += 1
-            if record in wanted:
-                f = line.split()
-                n = int(f[8])
-                out[record] = (np.array(f[9:9 + n], dtype=float), float(f[2]), float(f[4]), float(f[5]))
-            if record >= max(wanted):
-                break
-    return out
+    lasers = carmen.read_log(str(path)).lasers
+    return {k: (np.array(lasers[k].ranges), lasers[k].start_angle, lasers[k].angular_res, lasers[k].max_range)
+            for k in wanted if k < len(lasers)}
 
 
 def real_scans(shared_data):

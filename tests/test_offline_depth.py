@@ -20,9 +20,10 @@ from ekf_rgbd_slam.config import config_dir, load_config
 from ekf_rgbd_slam.frontend import ScanFrontend
 from ekf_rgbd_slam.ratelimit import RateLimitedLog
 from ekf_rgbd_slam.sim import DepthCamera, World, WorldConfig, load_sim_config
-from ekf_rgbd_slam.sim.node import point_cloud_msg, transform_msg
+from ekf_rgbd_slam.conversions import transform_msg
+from ekf_rgbd_slam.sim.node import point_cloud_msg, static_transform_msgs
 from ekf_rgbd_slam.sim.recorder import record_bag
-from ekf_rgbd_slam.sim.simulator import BASE_FRAME, ODOM_FRAME, static_transform_specs
+from ekf_rgbd_slam.sim.simulator import BASE_FRAME, ODOM_FRAME
 from ekf_rgbd_slam.trajectory import read_tum
 
 DURATION = 4.0  # [s]
@@ -131,10 +132,10 @@ class Frontend:
         self.messages = []
         self.warn = RateLimitedLog(self.messages.append)
         core = tf2.BufferCore(rospy.Duration(10.0))
-        for spec in static_transform_specs(SIM):
-            core.set_transform_static(transform_msg(STAMP, *spec), "test")
+        for msg in static_transform_msgs(STAMP, SIM):
+            core.set_transform_static(msg, "test")
         for t in (99.0, 101.0):
-            core.set_transform(transform_msg(rospy.Time(t), ODOM_FRAME, BASE_FRAME, 0.0, 0.0, 0.0, 0.0), "test")
+            core.set_transform(transform_msg(ODOM_FRAME, BASE_FRAME, (0.0, 0.0, 0.0), rospy.Time(t)), "test")
         self.frontend = ScanFrontend(kinect_config("points"), core, self.warn)
 
     def cloud(self, stamp=STAMP):

@@ -23,12 +23,13 @@ record that fails). A message that does not decode is a BadRecordEvent in the st
 """
 import collections
 import dataclasses
-import math
 import os
 import struct
 from typing import Tuple
 
 import numpy as np
+
+from ekf_rgbd_slam.yaw_quaternion import yaw_from_quaternion
 
 TF_MESSAGE_MSG = "geometry_msgs/TransformStamped[] transforms\n"
 _REWRITE_HINT = ("rewrite it with ROS's `rosbag filter IN.bag OUT.bag True` (or `rosbag reindex IN.bag` for a bag "
@@ -73,11 +74,6 @@ def ros1_typestore():
     store = get_typestore(Stores.ROS1_NOETIC)
     store.register(get_types_from_msg(TF_MESSAGE_MSG, "tf2_msgs/msg/TFMessage"))
     return store
-
-
-def yaw_from_quaternion(qx, qy, qz, qw):
-    """Rotation about z [rad] of a quaternion (exact for yaw-only rotations)."""
-    return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

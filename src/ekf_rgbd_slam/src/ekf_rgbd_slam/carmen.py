@@ -29,20 +29,20 @@ import decimal
 import math
 import os
 import sys
-import tempfile
 from typing import Dict, Tuple, Union
 
 import numpy as np
 from slam_core.geometry import between, wrap_angle
 
 from . import bagio, outdir
+from .mapio import atomic_path
+from .rosbags_msgs import BagMessages
 from .trajectory import Trajectory2D
 
 MIN_STAMP_STEP_NS = 1000000  # [ns] smallest step between consecutive bag stamps
 ODOM_FRAME = "odom"
 BASE_FRAME = "base_link"
 IPC_STAMP_TOPIC = "/carmen/ipc_timestamp"
-STALE_TEMP_BAG = r"^\.carmen_to_bag\.(?P<pid>\d+)\..*\.bag$"  # write_bag's temp file
 _SCAN_TOPIC_FRAME = {"FLASER": ("/scan", "laser"), "ROBOTLASER1": ("/scan", "laser"),
                      "RLASER": ("/rear_scan", "rear_laser")}
 
@@ -56,6 +56,10 @@ class Pose2D:
     x: float  # [m]
     y: float  # [m]
     theta: float  # [rad]
+
+    def __getitem__(self, i):
+        """pose[0], pose[1], pose[2] = x, y, theta, as the message builders read a pose."""
+        return (self.x, self.y, self.theta)[i]
 
     def inverse_compose(self, other):
         """`other` expressed in the frame of this pose (self^-1 * other)."""
@@ -228,58 +232,13 @@ def monotonic_stamps(stamps_ns, min_step_ns=MIN_STAMP_STEP_NS):
 
 # --- bag writing ---------------------------------------------------------------------------------------------------
 
-class _Msgs:
-    """Message constructors of one type store."""
-
-    def __init__(self, store):
-        self.t = store.types
-
-    def time(self, ns):
-        return self.t["builtin_interfaces/msg/Time"](sec=ns // 1000000000, nanosec=ns % 1000000000)
-
-    def header(self, seq, ns, frame):
-        return self.t["std_msgs/msg/Header"](seq=seq, stamp=self.time(ns), frame_id=frame)
-
-    def pose(self, p):
-        g = "geometry_msgs/msg/"
-        return self.t[g + "Pose"](position=self.t[g + "Point"](x=p.x, y=p.y, z=0.0),
-                                  orientation=self.quaternion(p.theta))
-
-    def quaternion(self, theta):
-        return self.t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(0.5 * theta), w=math.cos(0.5 * theta))
-
-    def transform(self, seq, ns, parent, child, p):
-        g = "geometry_msgs/msg/"
-        tr = self.t[g + "Transform"](translation=self.t[g + "Vector3"](x=p.x, y=p.y, z=0.0),
-                                     rotation=self.quaternion(p.theta))
-        return self.t[g + "TransformStamped"](header=self.header(seq, ns, parent), child_frame_id=child, transform=tr)
-
-    def tf(self, transforms):
-        return self.t["tf2_msgs/msg/TFMessage"](transforms=transforms)
-
-    def odometry(self, seq, ns, pose, tv, rv):
-        g = "geometry_msgs/msg/"
-        zero_cov = np.zeros(36, dtype=np.float64)  # unknown: CARMEN logs no covariance
-        v3 = self.t[g + "Vector3"]
-        twist = self.t[g + "Twist"](linear=v3(x=tv, y=0.0, z=0.0), angular=v3(x=0.0, y=0.0, z=rv))
-        return self.t["nav_msgs/msg/Odometry"](
-            header=self.header(seq, ns, ODOM_FRAME), child_frame_id=BASE_FRAME,
-            pose=self.t[g + "PoseWithCovariance"](pose=self.pose(pose), covariance=zero_cov),
-            twist=self.t[g + "TwistWithCovariance"](twist=twist, covariance=zero_cov.copy()))
-
-    def scan(self, seq, ns, frame, rec):
-        r = np.asarray(rec.ranges, dtype=np.float32)
-        r[np.asarray(rec.ranges) >= rec.max_range] = np.inf  # REP 117: no return -> +inf
-        intensities = np.asarray(rec.remissions if len(rec.remissions) == len(rec.ranges) else (), dtype=np.float32)
-        return self.t["sensor_msgs/msg/LaserScan"](
-            header=self.header(seq, ns, frame), angle_min=rec.start_angle,
-            angle_max=rec.start_angle + (len(r) - 1) * rec.angular_res, angle_increment=rec.angular_res,
-            time_increment=0.0, scan_time=0.0, range_min=0.0, range_max=rec.max_range, ranges=r,
-            intensities=intensities)
-
-    def time_reference(self, seq, ns, frame, original_ns):
-        return self.t["sensor_msgs/msg/TimeReference"](header=self.header(seq, ns, frame),
-                                                        time_ref=self.time(original_ns), source="ipc_timestamp")
+def scan_msg(msgs, seq, ns, frame, rec):
+    """sensor_msgs/LaserScan (rosbags) of a LaserRecord: readings at or beyond max_range are +inf (REP 117)."""
+    r = np.asarray(rec.ranges, dtype=np.float32)
+    r[np.asarray(rec.ranges) >= rec.max_range] = np.inf
+    intensities = rec.remissions if len(rec.remissions) == len(rec.ranges) else ()
+    return msgs.laser_scan(ns, frame, rec.start_angle, rec.start_angle + (len(r) - 1) * rec.angular_res,
+                           rec.angular_res, 0.0, rec.max_range, r, intensities, seq=seq)
 
 
 def laser_mounts(log):
@@ -304,55 +263,49 @@ class ConversionSummary:
 
 
 def write_bag(log, out_path, min_step_ns=MIN_STAMP_STEP_NS, progress=False):
-    """Write `log` (a CarmenLog) as a ROS 1 bag at out_path, atomically (temp file + os.replace)."""
+    """Write `log` (a CarmenLog) as a ROS 1 bag at out_path, atomically (mapio.atomic_path)."""
     from rosbags.rosbag1 import Writer
     store = bagio.ros1_typestore()
-    msgs = _Msgs(store)
+    msgs = BagMessages(store)
     stamps, adjusted = monotonic_stamps([r.ipc_stamp_ns for r in log.records], min_step_ns)
     mounts = laser_mounts(log)
-    out_dir = os.path.dirname(os.path.abspath(out_path))
-    fd, tmp = tempfile.mkstemp(prefix=".carmen_to_bag.%d." % os.getpid(), suffix=".bag", dir=out_dir)
-    os.close(fd)
-    os.unlink(tmp)  # the rosbags Writer refuses an existing file
     records = log.records
     if progress:
         from tqdm import tqdm
         records = tqdm(records, desc="writing %s" % os.path.basename(out_path), unit="rec")
-    try:
-        with Writer(tmp) as w:
-            conns = {}
+    with atomic_path(out_path, reserve=False) as tmp, Writer(tmp) as w:
+        conns = {}
 
-            def conn(topic, msgtype, latching=None):
-                if topic not in conns:
-                    conns[topic] = w.add_connection(topic, msgtype, typestore=store, latching=latching)
-                return conns[topic]
+        def conn(topic, msgtype, latching=None):
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, msgtype, typestore=store, latching=latching)
+            return conns[topic]
 
-            def write(topic, msgtype, ns, msg, latching=None):
-                w.write(conn(topic, msgtype, latching), ns, store.serialize_ros1(msg, msgtype))
+        def write(topic, msgtype, ns, msg, latching=None):
+            w.write(conn(topic, msgtype, latching), ns, store.serialize_ros1(msg, msgtype))
 
-            static = [msgs.transform(0, stamps[0], BASE_FRAME, frame, m) for frame, m in sorted(mounts.items())
-                      if m is not None] if stamps else []
-            if static:
-                write("/tf_static", "tf2_msgs/msg/TFMessage", stamps[0], msgs.tf(static), latching=1)
-            n_scans = collections.Counter()
-            for seq, (rec, ns) in enumerate(zip(records, stamps)):
-                robot = rec.robot_pose if isinstance(rec, LaserRecord) else rec.pose
-                tfs = [msgs.transform(seq, ns, ODOM_FRAME, BASE_FRAME, robot)]
-                write("/odom", "nav_msgs/msg/Odometry", ns, msgs.odometry(seq, ns, robot, rec.tv, rec.rv))
-                if isinstance(rec, LaserRecord):
-                    topic, frame = _SCAN_TOPIC_FRAME[rec.kind]
-                    if mounts[frame] is None:
-                        tfs.append(msgs.transform(seq, ns, BASE_FRAME, frame, robot.inverse_compose(rec.laser_pose)))
-                write("/tf", "tf2_msgs/msg/TFMessage", ns, msgs.tf(tfs))
-                if isinstance(rec, LaserRecord):
-                    write(topic, "sensor_msgs/msg/LaserScan", ns, msgs.scan(n_scans[topic], ns, frame, rec))
-                    write(IPC_STAMP_TOPIC, "sensor_msgs/msg/TimeReference", ns,
-                          msgs.time_reference(sum(n_scans.values()), ns, frame, rec.ipc_stamp_ns))
-                    n_scans[topic] += 1
-        os.replace(tmp, out_path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        static = [msgs.transform(stamps[0], BASE_FRAME, frame, m) for frame, m in sorted(mounts.items())
+                  if m is not None] if stamps else []
+        if static:
+            write("/tf_static", "tf2_msgs/msg/TFMessage", stamps[0], msgs.tf(static), latching=1)
+        n_scans = collections.Counter()
+        for seq, (rec, ns) in enumerate(zip(records, stamps)):
+            robot = rec.robot_pose if isinstance(rec, LaserRecord) else rec.pose
+            tfs = [msgs.transform(ns, ODOM_FRAME, BASE_FRAME, robot, seq=seq)]
+            write("/odom", "nav_msgs/msg/Odometry", ns,
+                  msgs.odometry(ns, ODOM_FRAME, BASE_FRAME, robot, (rec.tv, rec.rv), seq=seq))
+            if isinstance(rec, LaserRecord):
+                topic, frame = _SCAN_TOPIC_FRAME[rec.kind]
+                if mounts[frame] is None:
+                    mount = robot.inverse_compose(rec.laser_pose)
+                    tfs.append(msgs.transform(ns, BASE_FRAME, frame, mount, seq=seq))
+            write("/tf", "tf2_msgs/msg/TFMessage", ns, msgs.tf(tfs))
+            if isinstance(rec, LaserRecord):
+                write(topic, "sensor_msgs/msg/LaserScan", ns, scan_msg(msgs, n_scans[topic], ns, frame, rec))
+                write(IPC_STAMP_TOPIC, "sensor_msgs/msg/TimeReference", ns,
+                      msgs.time_reference(ns, frame, rec.ipc_stamp_ns, "ipc_timestamp",
+                                          seq=sum(n_scans.values())))
+                n_scans[topic] += 1
     return ConversionSummary(len(log.records), sum(n_scans.values()), adjusted,
                              tuple(f for f, m in sorted(mounts.items()) if m is not None), dict(log.skipped))
 
@@ -404,7 +357,7 @@ def main(argv=None):
         print("carmen_to_bag: error: %s has no ROBOTLASER1/FLASER/RLASER/ODOM records" % args.log, file=sys.stderr)
         return 2
     folder = os.path.dirname(os.path.abspath(args.bag))
-    for name in outdir.remove_stale(folder, STALE_TEMP_BAG):
+    for name in outdir.remove_stale(folder, outdir.TEMP_FILE):
         print("carmen_to_bag: removed %s, left by a killed conversion" % name, file=sys.stderr)
     try:
         s = write_bag(log, args.bag, int(round(args.min_step * 1e9)), progress=not args.no_progress)

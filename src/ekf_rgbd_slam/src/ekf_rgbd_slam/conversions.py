@@ -6,13 +6,15 @@ import math
 
 import numpy as np
 from geometry_msgs.msg import Point, Pose, PoseStamped, PoseWithCovarianceStamped, Quaternion, TransformStamped
-from nav_msgs.msg import MapMetaData, OccupancyGrid
+from nav_msgs.msg import MapMetaData, OccupancyGrid, Odometry
 from nav_msgs.srv import GetMapResponse
 from rospy.numpy_msg import numpy_msg
+from sensor_msgs.msg import CameraInfo, Image, LaserScan, PointCloud2, PointField
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ekf_rgbd_slam.pipeline import ScanInput, SensorMount
+from ekf_rgbd_slam.yaw_quaternion import quaternion_from_yaw, yaw_from_quaternion
 
 # A sensor whose z axis is within this of vertical counts as planar; beyond it the scan is not a horizontal slice.
 PLANAR_TOLERANCE = math.radians(10.0)
@@ -31,12 +33,14 @@ def time_from_ns(stamp_ns):
     return rospy.Time(secs, nsecs)
 
 
-def yaw_from_quaternion(q):
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+def yaw_from_quaternion_msg(q):
+    """geometry_msgs/Quaternion -> yaw [rad] (yaw_quaternion.yaw_from_quaternion)."""
+    return yaw_from_quaternion(q.x, q.y, q.z, q.w)
 
 
-def quaternion_from_yaw(yaw):
-    return Quaternion(0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw))
+def quaternion_msg(yaw):
+    """geometry_msgs/Quaternion of a rotation by yaw [rad] about z."""
+    return Quaternion(*quaternion_from_yaw(yaw))
 
 
 def rotation_matrix(q):
@@ -50,12 +54,12 @@ def rotation_matrix(q):
 def pose2_from_transform(transform):
     """geometry_msgs/Transform -> (x, y, yaw) (the planar part)."""
     t = transform.translation
-    return np.array([t.x, t.y, yaw_from_quaternion(transform.rotation)])
+    return np.array([t.x, t.y, yaw_from_quaternion_msg(transform.rotation)])
 
 
 def pose2_from_pose(pose):
     """geometry_msgs/Pose -> (x, y, yaw)."""
-    return np.array([pose.position.x, pose.position.y, yaw_from_quaternion(pose.orientation)])
+    return np.array([pose.position.x, pose.position.y, yaw_from_quaternion_msg(pose.orientation)])
 
 
 def mount_from_transform(transform):
@@ -142,14 +146,75 @@ def camera_intrinsics(info_msg):
 
 def pose_msg(pose):
     x, y, theta = pose
-    return Pose(position=Point(x, y, 0.0), orientation=quaternion_from_yaw(theta))
+    return Pose(position=Point(x, y, 0.0), orientation=quaternion_msg(theta))
 
 
-def transform_msg(parent, child, pose, stamp):
+def transform_msg(parent, child, pose, stamp, z=0.0, quaternion=None):
+    """TransformStamped parent -> child: translation (pose x, pose y, z) [m], rotation by pose theta [rad] about z,
+    or by `quaternion` (x, y, z, w) when given (then pose theta is not used)."""
     msg = TransformStamped()
     msg.header.frame_id, msg.header.stamp, msg.child_frame_id = parent, stamp, child
-    msg.transform.translation.x, msg.transform.translation.y = pose[0], pose[1]
-    msg.transform.rotation = quaternion_from_yaw(pose[2])
+    t = msg.transform.translation
+    t.x, t.y, t.z = pose[0], pose[1], z
+    msg.transform.rotation = quaternion_msg(pose[2]) if quaternion is None else Quaternion(*quaternion)
+    return msg
+
+
+def odometry_msg(parent, child, pose, twist, stamp):
+    """nav_msgs/Odometry parent -> child at pose (x, y, theta), twist (v [m/s], omega [rad/s]); no covariance."""
+    msg = Odometry()
+    msg.header.frame_id, msg.header.stamp, msg.child_frame_id = parent, stamp, child
+    msg.pose.pose = pose_msg(pose)
+    msg.twist.twist.linear.x, msg.twist.twist.angular.z = twist
+    return msg
+
+
+def laser_scan_msg(frame_id, stamp, angle_min, angle_increment, ranges, range_min, range_max, angle_max=None,
+                   scan_time=0.0):
+    """sensor_msgs/LaserScan; angle_max defaults to the last beam's bearing. `ranges` is stored as given."""
+    msg = LaserScan()
+    msg.header.frame_id, msg.header.stamp = frame_id, stamp
+    msg.angle_min, msg.angle_increment = angle_min, angle_increment
+    msg.angle_max = angle_min + angle_increment * max(len(ranges) - 1, 0) if angle_max is None else angle_max
+    msg.range_min, msg.range_max, msg.scan_time = range_min, range_max, scan_time
+    msg.ranges = ranges
+    return msg
+
+
+def depth_image_msgs(frame_id, stamp, depth_mm, fx, fy, cx, cy):
+    """(sensor_msgs/Image 16UC1, sensor_msgs/CameraInfo) with one header: (H, W) depth [mm] (0 = no return) of a
+    pinhole camera fx, fy, cx, cy [px] without distortion (plumb_bob, zero D)."""
+    msg = Image()
+    msg.header.frame_id, msg.header.stamp = frame_id, stamp
+    msg.height, msg.width = depth_mm.shape
+    msg.encoding = "16UC1"
+    msg.is_bigendian = 0
+    msg.step = 2 * msg.width
+    msg.data = np.asarray(depth_mm).astype("<u2").tobytes()
+    info = CameraInfo()
+    info.header = msg.header
+    info.height, info.width = msg.height, msg.width
+    info.distortion_model = "plumb_bob"
+    info.D = [0.0] * 5
+    info.K = [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0]
+    info.R = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    info.P = [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+    return msg, info
+
+
+def point_cloud_msg(frame_id, stamp, points, fields, point_step):
+    """sensor_msgs/PointCloud2, organized: `points` (H, W, point_step / 4) float32, fields ((name, byte offset), ...)
+    each one FLOAT32."""
+    msg = PointCloud2()
+    msg.header.frame_id, msg.header.stamp = frame_id, stamp
+    msg.height, msg.width = points.shape[:2]
+    msg.fields = [PointField(name=name, offset=offset, datatype=PointField.FLOAT32, count=1)
+                  for name, offset in fields]
+    msg.is_bigendian = False
+    msg.point_step = point_step
+    msg.row_step = point_step * msg.width
+    msg.data = np.asarray(points, dtype=np.float32).astype("<f4").tobytes()
+    msg.is_dense = False
     return msg
 
 
@@ -238,7 +303,7 @@ def pose_ellipse_marker(pose, covariance3, frame, stamp, n_sigma=2.0):
     a, b, angle = covariance_ellipse(np.asarray(covariance3)[:2, :2], n_sigma)
     m = _marker("pose_uncertainty", 0, Marker.CYLINDER, frame, stamp, max(2 * a, 1e-3), _color(0.9, 0.2, 0.9, 0.5))
     m.pose.position.x, m.pose.position.y = pose[0], pose[1]
-    m.pose.orientation = quaternion_from_yaw(angle)
+    m.pose.orientation = quaternion_msg(angle)
     m.scale.y, m.scale.z = max(2 * b, 1e-3), 0.01
     return m
 

@@ -20,7 +20,6 @@ import argparse
 import dataclasses
 import json
 import math
-import os
 import sys
 
 import numpy as np
@@ -286,10 +285,9 @@ def write_overlay_png(path, walls, points, title=""):
     ax.set_ylabel("y [m]")
     ax.set_title(title or "reference walls (grey), our occupied cells (red; dark red on a wall)")
     fig.tight_layout()
-    tmp = path + ".tmp.png"
-    fig.savefig(tmp, dpi=150)
+    with mapio.atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=150, format="png")
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def main(argv=None):

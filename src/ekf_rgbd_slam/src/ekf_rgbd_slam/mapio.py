@@ -1,10 +1,12 @@
-"""map_saver-format map files (NAME.pgm + NAME.yaml), written atomically, and the map_server reading rule.
+"""map_saver-format map files (NAME.pgm + NAME.yaml), written atomically, and the map_server reading rule; the
+package's atomic file writer (atomic_path, atomic_write), which every file we write goes through.
 
 map_saver (map_server, noetic-devel): P5 PGM, first image row = top of the map; cell -> pixel:
 0..25 (free) -> 254, >= 65 (occupied) -> 0, anything else including -1 (unknown) -> 205. YAML keys: image,
 resolution, origin [x, y, yaw], negate 0, occupied_thresh 0.65, free_thresh 0.196. We write `image` relative to
 the YAML file (map_server resolves it against the YAML's folder), so the pair can be moved together.
 """
+import contextlib
 import os
 
 import numpy as np
@@ -16,23 +18,38 @@ FREE_MAX = 25  # map_saver's threshold_free
 OCCUPIED_MIN = 65  # map_saver's threshold_occupied
 
 
-def atomic_write(path, data, mode="wb"):
-    """Write `data` to `path` via a temp file in the same folder and os.replace: readers never see half a file.
-    The file gets the mode open() would give it (0644 under umask 022, as map_saver's)."""
+@contextlib.contextmanager
+def atomic_path(path, reserve=True):
+    """The package's one atomic writer: yields a temp path next to `path` (saveset.temp_path) for the caller to
+    write the whole file to; then fsyncs it, gives it the mode open() would give it (0644 under umask 022, as
+    map_saver's) and moves it onto `path` (os.replace): readers never see half a file. On an error the temp file is
+    removed and `path` is left as it was. reserve=False: the temp file is not created, only named (for writers
+    that refuse an existing file, as rosbags' Writer does)."""
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     tmp = saveset.temp_path(path)
+    if not reserve:
+        os.unlink(tmp)
     try:
-        with open(tmp, mode) as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+        yield tmp
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
         os.chmod(tmp, saveset.file_mode())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def atomic_write(path, data, mode="wb"):
+    """Write `data` (bytes, or str with mode "w") to `path` atomically (atomic_path)."""
+    with atomic_path(path) as tmp:
+        with open(tmp, mode) as f:
+            f.write(data)
 
 
 def occupancy_to_pgm_pixels(data, width, height):

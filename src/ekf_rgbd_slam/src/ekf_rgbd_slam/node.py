@@ -12,6 +12,7 @@ import time
 import traceback
 import warnings
 
+import rospkg
 import rospy
 import tf2_ros
 from geometry_msgs.msg import PoseWithCovarianceStamped
@@ -72,7 +73,7 @@ class SlamNode:
         self.odometry_buffer = OdometryBuffer() if c.input.odometry == "topic" else None
         self.warn = RateLimitedLog(lambda message: rospy.logwarn("ekf_rgbd_slam: " + message), WARN_PERIOD)
         rospy.on_shutdown(self.warn.flush)
-        self.map_dir = c.output.map_dir or ros_home()
+        self.map_dir = c.output.map_dir or rospkg.get_ros_home()  # $ROS_HOME, default ~/.ros
         for line in saveset.recover(self.map_dir):
             rospy.logwarn("ekf_rgbd_slam: %s", line)
         # The back end's solves and grid renders run on a worker thread (GIL released), off the scan callback.
@@ -404,11 +405,6 @@ def save_path(name, map_dir, allow_absolute):
     if not os.path.basename(prefix):
         raise ValueError("%r names a folder, not a map" % name)
     return prefix
-
-
-def ros_home():
-    """Where ROS keeps per-user files ($ROS_HOME, default ~/.ros): relative map paths go there."""
-    return os.environ.get("ROS_HOME", os.path.expanduser("~/.ros"))
 
 
 def main():

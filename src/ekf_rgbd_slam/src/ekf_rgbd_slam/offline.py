@@ -25,11 +25,10 @@ import time
 import genpy
 import rospy
 import tf2_py as tf2
-from geometry_msgs.msg import TransformStamped
-from sensor_msgs.msg import CameraInfo, Image, LaserScan, PointCloud2
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
 from ekf_rgbd_slam import bagio, outdir, outputs
-from ekf_rgbd_slam.conversions import time_from_ns
+from ekf_rgbd_slam.conversions import laser_scan_msg, time_from_ns, transform_msg
 from ekf_rgbd_slam.config import load_config
 from ekf_rgbd_slam.frontend import ScanFrontend
 from ekf_rgbd_slam.ratelimit import RateLimitedLog
@@ -40,25 +39,6 @@ from ekf_rgbd_slam.typed_config import ConfigError
 # The scan topic when none is given, by input/source: LaserScan as the node names it, a Kinect's (openni, simulator)
 # depth topics as recorded (bag.launch's defaults too).
 DEFAULT_SCAN_TOPICS = {"scan": "scan", "depth": "camera/depth/image_raw", "points": "camera/depth/points"}
-
-
-def transform_msg(ev):
-    msg = TransformStamped()
-    msg.header.stamp, msg.header.frame_id, msg.child_frame_id = time_from_ns(ev.stamp_ns), ev.parent, ev.child
-    t, q = msg.transform.translation, msg.transform.rotation
-    t.x, t.y, t.z = ev.translation
-    q.x, q.y, q.z, q.w = ev.rotation
-    return msg
-
-
-def scan_msg(ev):
-    msg = LaserScan()
-    msg.header.stamp, msg.header.frame_id = time_from_ns(ev.stamp_ns), ev.frame_id
-    msg.angle_min, msg.angle_increment = ev.angle_min, ev.angle_increment
-    msg.angle_max = ev.angle_min + ev.angle_increment * max(len(ev.ranges) - 1, 0)
-    msg.range_min, msg.range_max = ev.range_min, ev.range_max
-    msg.ranges = ev.ranges
-    return msg
 
 
 class OfflineRun:
@@ -84,7 +64,9 @@ class OfflineRun:
     def feed(self, ev):
         self.latest_bag_time = ev.bag_time_ns
         if isinstance(ev, bagio.TfEvent):
-            msg = transform_msg(ev)
+            x, y, z = ev.translation
+            msg = transform_msg(ev.parent, ev.child, (x, y, 0.0), time_from_ns(ev.stamp_ns), z,
+                                ev.rotation)
             if ev.static:
                 self.tf.set_transform_static(msg, "bag")
             else:
@@ -114,7 +96,8 @@ class OfflineRun:
     def process(self, ev):
         """One scan, depth image or point cloud, through the node's front end."""
         if isinstance(ev, bagio.ScanEvent):
-            return self.frontend.process(scan_msg(ev))
+            return self.frontend.process(laser_scan_msg(ev.frame_id, time_from_ns(ev.stamp_ns), ev.angle_min,
+                                                        ev.angle_increment, ev.ranges, ev.range_min, ev.range_max))
         try:
             if ev.kind == "depth":
                 return self.frontend.process_depth(Image().deserialize(ev.raw), CameraInfo().deserialize(ev.info_raw))

@@ -1,7 +1,7 @@
 """Output places checked before any work starts, and the leftovers of killed processes cleaned up.
 
-Temp files and folders carry the writer's pid (`.NAME.PID.XXXX.tmp`, `.staging-PID-XXXX`, `.carmen_to_bag.PID.XXXX.bag`),
-so a later run removes those of dead processes and leaves a running one's alone.
+Temp files and folders carry the writer's pid (`.NAME.PID.XXXX.tmp`, `.staging-PID-XXXX`), so a later run
+removes those of dead processes and leaves a running one's alone.
 """
 import errno
 import os
@@ -85,5 +85,5 @@ def remove_stale(folder, pattern):
     return removed
 
 
-TEMP_FILE = r"^\..+\.(?P<pid>\d+)\.[^.]+\.tmp$"  # saveset.temp_path, mapio.atomic_write, EkfSlam.save
+TEMP_FILE = r"^\..+\.(?P<pid>\d+)\.[^.]+\.tmp$"  # saveset.temp_path (mapio.atomic_path), EkfSlam.save
 STAGING_DIR = r"^\.staging-(?P<pid>\d+)-"  # outputs.write_results

@@ -2,8 +2,8 @@
 
 Relation metric (../shared/data/README.md): for each relation `t_i t_j dx dy dtheta` (pose j in the frame of pose i),
 take the estimate's poses nearest in time to t_i and t_j (within max_dt, else the relation is missing), d = pose_j in
-the frame of pose_i; translational error = ||d_xy - z_xy|| [m], rotational error = |wrap(d_theta - z_theta)| [rad];
-mean and (population) std per section (`local`, `loop`) and the coverage = used / total.
+the frame of pose_i (slam_core.geometry.between); translational error = ||d_xy - z_xy|| [m], rotational error =
+|wrap(d_theta - z_theta)| [rad] (wrapped to (-pi, pi] by slam_core.geometry); mean and (population) std per section (`local`, `loop`) and the coverage = used / total.
 ATE: each estimated pose matched to the reference pose nearest in time (within max_dt), the estimate aligned to the
 reference without scale (se2: rotation about z + xy translation, Umeyama on xy; se3: evo's Umeyama; none), then evo's
 APE on the translation. RPE: evo's RPE over the matched pairs in the estimate's path order, every `delta` metres
@@ -14,13 +14,13 @@ import collections
 import dataclasses
 import json
 import math
-import os
 import sys
-import tempfile
 
 import numpy as np
+from slam_core.geometry import between, wrap_angle
 
 from . import trajectory as tj
+from .mapio import atomic_write
 
 
 class RelationsFormatError(ValueError):
@@ -64,11 +64,6 @@ def read_relations(path):
     return out
 
 
-def wrap_angle(a):
-    """Angles in [-pi, pi). [rad]"""
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
-
-
 def nearest_indices(stamps, query, max_dt):
     """For each query stamp, the index into `stamps` (any order) of the nearest one, or -1 if none within max_dt."""
     stamps = np.asarray(stamps, dtype=np.float64)
@@ -83,13 +78,6 @@ def nearest_indices(stamps, query, max_dt):
     idx = order[pick]
     idx[np.abs(stamps[idx] - query) > max_dt] = -1
     return idx
-
-
-def relative_pose(p_i, p_j):
-    """Poses j expressed in the frames of poses i; (K, 3) arrays of x, y, theta."""
-    c, s = np.cos(p_i[:, 2]), np.sin(p_i[:, 2])
-    dx, dy = p_j[:, 0] - p_i[:, 0], p_j[:, 1] - p_i[:, 1]
-    return np.column_stack([c * dx + s * dy, -s * dx + c * dy, wrap_angle(p_j[:, 2] - p_i[:, 2])])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,7 +100,7 @@ def relation_errors(est, rel, max_dt=0.05):
     i = nearest_indices(est.stamps, rel.t_i, max_dt)
     j = nearest_indices(est.stamps, rel.t_j, max_dt)
     used = (i >= 0) & (j >= 0)
-    d = relative_pose(est.poses[i[used]], est.poses[j[used]])
+    d = between(est.poses[i[used]], est.poses[j[used]])  # pose j in the frame of pose i
     z = rel.z[used]
     trans = np.hypot(d[:, 0] - z[:, 0], d[:, 1] - z[:, 1])
     rot = np.abs(wrap_angle(d[:, 2] - z[:, 2]))
@@ -266,8 +254,5 @@ def main(argv=None):
         doc = {"estimate": args.estimate, "relations": args.relations, "reference": args.reference,
                "max_dt": args.max_dt, "relation_scores": {r.section: _json_ready(r) for r in rel_scores},
                "ate": _json_ready(ate_s) if ate_s else None, "rpe": _json_ready(rpe_s) if rpe_s else None}
-        fd, tmp = tempfile.mkstemp(prefix=".score.", dir=os.path.dirname(os.path.abspath(args.json)))
-        with os.fdopen(fd, "w") as f:
-            json.dump(doc, f, indent=2)
-        os.replace(tmp, args.json)
+        atomic_write(args.json, json.dumps(doc, indent=2), "w")
     return 0

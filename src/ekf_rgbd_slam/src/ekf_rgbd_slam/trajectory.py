@@ -6,10 +6,11 @@ Only yaw is kept: reading a pose with roll or pitch (|qx|, |qy| > 1e-3 after nor
 """
 import dataclasses
 import math
-import os
-import tempfile
 
 import numpy as np
+
+from ekf_rgbd_slam.mapio import atomic_write
+from ekf_rgbd_slam.yaw_quaternion import quaternion_from_yaw, yaw_from_quaternion
 
 
 class TumFormatError(ValueError):
@@ -31,11 +32,6 @@ class Trajectory2D:
 
     def __len__(self):
         return len(self.stamps)
-
-
-def yaw_to_quaternion(theta):
-    """(qx, qy, qz, qw) of a rotation by theta [rad] about z."""
-    return 0.0, 0.0, math.sin(0.5 * theta), math.cos(0.5 * theta)
 
 
 def read_tum(path):
@@ -60,25 +56,18 @@ def read_tum(path):
             if abs(qx) > 1e-3 or abs(qy) > 1e-3:
                 raise TumFormatError("%s:%d: rotation is not about z only (qx=%g qy=%g)" % (path, line_no, qx, qy))
             stamps.append(t)
-            poses.append((x, y, math.atan2(2.0 * qw * qz, 1.0 - 2.0 * qz * qz)))
+            poses.append((x, y, yaw_from_quaternion(qx, qy, qz, qw)))
     return Trajectory2D(np.array(stamps), np.array(poses).reshape(-1, 3))
 
 
 def write_tum(path, traj, header=None):
-    """Write traj as TUM (z = 0), atomically; `header` lines are written as `# ` comments."""
-    out_dir = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tum.", dir=out_dir)
-    try:
-        with os.fdopen(fd, "w") as f:
-            for h in (header or "").splitlines():
-                f.write("# %s\n" % h)
-            for t, (x, y, th) in zip(traj.stamps, traj.poses):
-                qx, qy, qz, qw = yaw_to_quaternion(th)
-                f.write("%.6f %.6f %.6f 0 0 0 %.9f %.9f\n" % (t, x, y, qz, qw))
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    """Write traj as TUM (z = 0; stamps and positions to the microsecond and micrometre), atomically; `header`
+    lines are written as `# ` comments."""
+    lines = ["# %s\n" % h for h in (header or "").splitlines()]
+    for t, (x, y, th) in zip(traj.stamps, traj.poses):
+        _qx, _qy, qz, qw = quaternion_from_yaw(th)
+        lines.append("%.6f %.6f %.6f 0 0 0 %.9f %.9f\n" % (t, x, y, qz, qw))
+    atomic_write(path, "".join(lines), "w")
 
 
 def to_evo(traj):
@@ -86,6 +75,6 @@ def to_evo(traj):
     from evo.core.trajectory import PoseTrajectory3D
     n = len(traj)
     xyz = np.column_stack([traj.poses[:, 0], traj.poses[:, 1], np.zeros(n)])
-    half = 0.5 * traj.poses[:, 2]
-    wxyz = np.column_stack([np.cos(half), np.zeros(n), np.zeros(n), np.sin(half)])
+    qx, qy, qz, qw = quaternion_from_yaw(traj.poses[:, 2])
+    wxyz = np.column_stack([qw, qx, qy, qz])
     return PoseTrajectory3D(positions_xyz=xyz, orientations_quat_wxyz=wxyz, timestamps=traj.stamps.copy())

@@ -20,13 +20,14 @@ import time
 
 import rospy
 import tf2_ros
-from geometry_msgs.msg import Quaternion, TransformStamped, Twist
+from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import CameraInfo, Image, LaserScan, PointCloud2, PointField
+from sensor_msgs.msg import CameraInfo, Image, LaserScan, PointCloud2
 from std_msgs.msg import Bool
 
-from ekf_rgbd_slam.conversions import quaternion_from_yaw, time_from_ns
+from ekf_rgbd_slam import conversions
+from ekf_rgbd_slam.conversions import laser_scan_msg, odometry_msg, time_from_ns, transform_msg
 from ekf_rgbd_slam.typed_config import from_dict, merge, to_dict
 
 from .sensors import POINT_FIELDS, POINT_STEP, depth_points, depth_to_mm
@@ -36,76 +37,21 @@ from .simulator import (BASE_FRAME, MAP_FRAME, ODOM_FRAME, SimConfig, Simulator,
 OVERRIDABLE = ("world", "seed", "use_route", "laps", "duration")
 
 
-def transform_msg(stamp, parent, child, x, y, z, yaw, quaternion=None):
-    """A transform rotated by yaw [rad] about z, or by quaternion (x, y, z, w) when given."""
-    msg = TransformStamped()
-    msg.header.stamp = stamp
-    msg.header.frame_id = parent
-    msg.child_frame_id = child
-    msg.transform.translation.x, msg.transform.translation.y, msg.transform.translation.z = x, y, z
-    msg.transform.rotation = quaternion_from_yaw(yaw) if quaternion is None else Quaternion(*quaternion)
-    return msg
-
-
-def odometry_msg(stamp, parent, child, pose, twist):
-    msg = Odometry()
-    msg.header.stamp = stamp
-    msg.header.frame_id = parent
-    msg.child_frame_id = child
-    msg.pose.pose.position.x, msg.pose.pose.position.y = pose[0], pose[1]
-    msg.pose.pose.orientation = quaternion_from_yaw(pose[2])
-    msg.twist.twist.linear.x, msg.twist.twist.angular.z = twist
-    return msg
-
-
-def laser_scan_msg(stamp, scan):
-    msg = LaserScan()
-    msg.header.stamp = stamp
-    msg.header.frame_id = scan.frame_id
-    msg.angle_min, msg.angle_max, msg.angle_increment = scan.angle_min, scan.angle_max, scan.angle_increment
-    msg.scan_time = scan.scan_time
-    msg.range_min, msg.range_max = scan.range_min, scan.range_max
-    msg.ranges = scan.ranges.astype("float32").tolist()
-    return msg
+def static_transform_msgs(stamp, config):
+    """The simulator's static transforms (simulator.static_transform_specs) as TransformStamped."""
+    return [transform_msg(parent, child, (x, y, yaw), stamp, z, quaternion)
+            for parent, child, x, y, z, yaw, quaternion in static_transform_specs(config)]
 
 
 def depth_image_msgs(stamp, image):
     """(sensor_msgs/Image 16UC1 [mm], sensor_msgs/CameraInfo) of a DepthImage, same header."""
-    mm = depth_to_mm(image.depth)
-    msg = Image()
-    msg.header.stamp = stamp
-    msg.header.frame_id = image.frame_id
-    msg.height, msg.width = mm.shape
-    msg.encoding = "16UC1"
-    msg.is_bigendian = 0
-    msg.step = 2 * msg.width
-    msg.data = mm.astype("<u2").tobytes()
-    info = CameraInfo()
-    info.header = msg.header
-    info.height, info.width = msg.height, msg.width
-    info.distortion_model = "plumb_bob"
-    info.D = [0.0] * 5
-    info.K = [image.fx, 0.0, image.cx, 0.0, image.fy, image.cy, 0.0, 0.0, 1.0]
-    info.R = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
-    info.P = [image.fx, 0.0, image.cx, 0.0, 0.0, image.fy, image.cy, 0.0, 0.0, 0.0, 1.0, 0.0]
-    return msg, info
+    return conversions.depth_image_msgs(image.frame_id, stamp, depth_to_mm(image.depth), image.fx, image.fy,
+                                        image.cx, image.cy)
 
 
 def point_cloud_msg(stamp, image):
     """sensor_msgs/PointCloud2 of a DepthImage (sensors.depth_points), in the image's optical frame."""
-    cloud = depth_points(image)
-    msg = PointCloud2()
-    msg.header.stamp = stamp
-    msg.header.frame_id = image.frame_id
-    msg.height, msg.width = cloud.shape[:2]
-    msg.fields = [PointField(name=name, offset=offset, datatype=PointField.FLOAT32, count=1)
-                  for name, offset in POINT_FIELDS]
-    msg.is_bigendian = False
-    msg.point_step = POINT_STEP
-    msg.row_step = POINT_STEP * msg.width
-    msg.data = cloud.astype("<f4").tobytes()
-    msg.is_dense = False
-    return msg
+    return conversions.point_cloud_msg(image.frame_id, stamp, depth_points(image), POINT_FIELDS, POINT_STEP)
 
 
 def config_from_params():
@@ -145,12 +91,14 @@ class SimNode:
     def _publish(self, frame):
         stamp = time_from_ns(stamp_ns(frame.stamp))
         self.clock_pub.publish(Clock(clock=stamp))
-        x, y, th = frame.odom_pose
-        self.tf.sendTransform(transform_msg(stamp, ODOM_FRAME, BASE_FRAME, x, y, 0.0, th))
-        self.odom_pub.publish(odometry_msg(stamp, ODOM_FRAME, BASE_FRAME, frame.odom_pose, frame.odom_twist))
-        self.truth_pub.publish(odometry_msg(stamp, MAP_FRAME, BASE_FRAME, frame.ground_truth, frame.true_twist))
-        if frame.scan is not None:
-            self.scan_pub.publish(laser_scan_msg(stamp, frame.scan))
+        self.tf.sendTransform(transform_msg(ODOM_FRAME, BASE_FRAME, frame.odom_pose, stamp))
+        self.odom_pub.publish(odometry_msg(ODOM_FRAME, BASE_FRAME, frame.odom_pose, frame.odom_twist, stamp))
+        self.truth_pub.publish(odometry_msg(MAP_FRAME, BASE_FRAME, frame.ground_truth, frame.true_twist, stamp))
+        scan = frame.scan
+        if scan is not None:
+            self.scan_pub.publish(laser_scan_msg(scan.frame_id, stamp, scan.angle_min, scan.angle_increment,
+                                                 scan.ranges.astype("float32").tolist(), scan.range_min,
+                                                 scan.range_max, scan.angle_max, scan.scan_time))
         if frame.depth is not None and self.depth_pub is not None:
             image, info = depth_image_msgs(stamp, frame.depth)
             self.depth_pub.publish(image)
@@ -162,7 +110,7 @@ class SimNode:
         c = self.sim.config
         first = self.sim.first_frame()
         stamp = time_from_ns(stamp_ns(first.stamp))
-        self.static_tf.sendTransform([transform_msg(stamp, *t) for t in static_transform_specs(c)])
+        self.static_tf.sendTransform(static_transform_msgs(stamp, c))
         self.done_pub.publish(Bool(data=False))
         self._publish(first)
         wall_start = time.time()

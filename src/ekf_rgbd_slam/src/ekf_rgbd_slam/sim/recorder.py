@@ -14,13 +14,15 @@ file next to the target, then moved into place.
 import argparse
 import dataclasses
 import math
-import os
 from typing import Dict
 
 import numpy as np
 from rosbags.rosbag1 import Writer
 
 from ekf_rgbd_slam.bagio import ros1_typestore
+from ekf_rgbd_slam.mapio import atomic_path
+from ekf_rgbd_slam.rosbags_msgs import BagMessages
+from ekf_rgbd_slam.trajectory import Trajectory2D, write_tum
 from ekf_rgbd_slam.typed_config import ConfigError
 
 from .sensors import POINT_FIELDS, POINT_STEP, depth_points, depth_to_mm
@@ -41,7 +43,6 @@ DEPTH_TOPICS = {
     "/camera/depth/camera_info": "sensor_msgs/msg/CameraInfo",
 }
 POINTS_TOPICS = {"/camera/depth/points": "sensor_msgs/msg/PointCloud2"}
-FLOAT32 = 7  # sensor_msgs/PointField.FLOAT32
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,85 +54,10 @@ class RecordSummary:
     counts: Dict[str, int]  # messages per topic
 
 
-class _Messages:
-    """rosbags message constructors for one typestore."""
-
-    def __init__(self, store):
-        self.t = store.types
-
-    def time(self, ns):
-        return self.t["builtin_interfaces/msg/Time"](sec=ns // 1000000000, nanosec=ns % 1000000000)
-
-    def header(self, ns, frame_id):
-        return self.t["std_msgs/msg/Header"](seq=0, stamp=self.time(ns), frame_id=frame_id)
-
-    def transform(self, ns, parent, child, x, y, z, yaw, quaternion=None):
-        t = self.t
-        rotation = self.quaternion(yaw) if quaternion is None else t["geometry_msgs/msg/Quaternion"](*quaternion)
-        return t["geometry_msgs/msg/TransformStamped"](
-            header=self.header(ns, parent), child_frame_id=child,
-            transform=t["geometry_msgs/msg/Transform"](
-                translation=t["geometry_msgs/msg/Vector3"](x=x, y=y, z=z), rotation=rotation))
-
-    def quaternion(self, yaw):
-        return self.t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw))
-
-    def tf(self, transforms):
-        return self.t["tf2_msgs/msg/TFMessage"](transforms=transforms)
-
-    def odometry(self, ns, parent, child, pose, twist):
-        t = self.t
-        zeros = np.zeros(36, dtype=np.float64)
-        return t["nav_msgs/msg/Odometry"](
-            header=self.header(ns, parent), child_frame_id=child,
-            pose=t["geometry_msgs/msg/PoseWithCovariance"](
-                pose=t["geometry_msgs/msg/Pose"](position=t["geometry_msgs/msg/Point"](x=pose[0], y=pose[1], z=0.0),
-                                                 orientation=self.quaternion(pose[2])),
-                covariance=zeros),
-            twist=t["geometry_msgs/msg/TwistWithCovariance"](
-                twist=t["geometry_msgs/msg/Twist"](linear=t["geometry_msgs/msg/Vector3"](x=twist[0], y=0.0, z=0.0),
-                                                   angular=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=twist[1])),
-                covariance=zeros))
-
-    def laser_scan(self, ns, scan):
-        return self.t["sensor_msgs/msg/LaserScan"](
-            header=self.header(ns, scan.frame_id), angle_min=scan.angle_min, angle_max=scan.angle_max,
-            angle_increment=scan.angle_increment, time_increment=0.0, scan_time=scan.scan_time,
-            range_min=scan.range_min, range_max=scan.range_max, ranges=scan.ranges.astype(np.float32),
-            intensities=np.zeros(0, dtype=np.float32))
-
-
-    def depth_image(self, ns, image):
-        t = self.t
-        mm = depth_to_mm(image.depth)
-        header = self.header(ns, image.frame_id)
-        height, width = mm.shape
-        msg = t["sensor_msgs/msg/Image"](header=header, height=height, width=width, encoding="16UC1", is_bigendian=0,
-                                         step=2 * width, data=np.frombuffer(mm.astype("<u2").tobytes(), np.uint8))
-        info = t["sensor_msgs/msg/CameraInfo"](
-            header=header, height=height, width=width, distortion_model="plumb_bob", D=np.zeros(5),
-            K=np.array([image.fx, 0.0, image.cx, 0.0, image.fy, image.cy, 0.0, 0.0, 1.0]), R=np.eye(3).ravel(),
-            P=np.array([image.fx, 0.0, image.cx, 0.0, 0.0, image.fy, image.cy, 0.0, 0.0, 0.0, 1.0, 0.0]),
-            binning_x=0, binning_y=0,
-            roi=t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
-        return msg, info
-
-    def point_cloud(self, ns, image):
-        """sensor_msgs/PointCloud2 of a DepthImage (sensors.depth_points), in the image's optical frame."""
-        t = self.t
-        cloud = depth_points(image)
-        height, width = cloud.shape[:2]
-        fields = [t["sensor_msgs/msg/PointField"](name=name, offset=offset, datatype=FLOAT32, count=1)
-                  for name, offset in POINT_FIELDS]
-        return t["sensor_msgs/msg/PointCloud2"](
-            header=self.header(ns, image.frame_id), height=height, width=width, fields=fields, is_bigendian=False,
-            point_step=POINT_STEP, row_step=POINT_STEP * width,
-            data=np.frombuffer(cloud.astype("<f4").tobytes(), np.uint8), is_dense=False)
-
-
 def static_transforms(msgs, ns, config):
     """base_footprint -> base_link -> sensor frame (and the depth camera's frames): the mounts the data come from."""
-    return [msgs.transform(ns, *spec) for spec in static_transform_specs(config)]
+    return [msgs.transform(ns, parent, child, (x, y, yaw), z, quaternion)
+            for parent, child, x, y, z, yaw, quaternion in static_transform_specs(config)]
 
 
 def record_bag(config, bag_path, tum_path=None, world=None, depth=None):
@@ -144,20 +70,13 @@ def record_bag(config, bag_path, tum_path=None, world=None, depth=None):
         topics.update(DEPTH_TOPICS if cam.images else {})
         topics.update(POINTS_TOPICS if cam.points else {})
     store = ros1_typestore()
-    msgs = _Messages(store)
+    msgs = BagMessages(store)
     sim = Simulator(config, world)
-    directory = os.path.dirname(os.path.abspath(bag_path))
-    tmp_bag = os.path.join(directory, ".%s.tmp%d" % (os.path.basename(bag_path), os.getpid()))
-    tmp_tum = tum_path + ".tmp%d" % os.getpid() if tum_path else None
-    if os.path.exists(tmp_bag):
-        os.remove(tmp_bag)
     counts = {topic: 0 for topic in topics}
     distance = 0.0
     last = None
-    writer = Writer(tmp_bag)
-    tum = open(tmp_tum, "w") if tmp_tum else None
-    try:
-        writer.open()
+    truth = []  # (stamp [s], x, y, theta) of /ground_truth, for the TUM file
+    with atomic_path(bag_path, reserve=False) as tmp_bag, Writer(tmp_bag) as writer:
         conns = {topic: writer.add_connection(topic, msgtype, typestore=store, callerid=CALLER_ID,
                                               latching=1 if topic == "/tf_static" else None)
                  for topic, msgtype in topics.items()}
@@ -173,36 +92,27 @@ def record_bag(config, bag_path, tum_path=None, world=None, depth=None):
             else:
                 distance += math.hypot(frame.true_pose[0] - last[0], frame.true_pose[1] - last[1])
             last = frame.true_pose
-            x, y, th = frame.odom_pose
-            write("/tf", ns, msgs.tf([msgs.transform(ns, ODOM_FRAME, BASE_FRAME, x, y, 0.0, th)]))
+            write("/tf", ns, msgs.tf([msgs.transform(ns, ODOM_FRAME, BASE_FRAME, frame.odom_pose)]))
             write("/odom", ns, msgs.odometry(ns, ODOM_FRAME, BASE_FRAME, frame.odom_pose, frame.odom_twist))
             write("/ground_truth", ns, msgs.odometry(ns, MAP_FRAME, BASE_FRAME, frame.ground_truth,
                                                      frame.true_twist))
-            if frame.scan is not None:
-                write("/scan", ns, msgs.laser_scan(ns, frame.scan))
-            if frame.depth is not None and "/camera/depth/image_raw" in topics:
-                image, info = msgs.depth_image(ns, frame.depth)
+            truth.append((ns * 1e-9,) + tuple(frame.ground_truth))
+            scan = frame.scan
+            if scan is not None:
+                write("/scan", ns, msgs.laser_scan(ns, scan.frame_id, scan.angle_min, scan.angle_max,
+                                                   scan.angle_increment, scan.range_min, scan.range_max,
+                                                   scan.ranges, scan_time=scan.scan_time))
+            d = frame.depth
+            if d is not None and "/camera/depth/image_raw" in topics:
+                image, info = msgs.depth_image(ns, d.frame_id, depth_to_mm(d.depth), d.fx, d.fy, d.cx, d.cy)
                 write("/camera/depth/image_raw", ns, image)
                 write("/camera/depth/camera_info", ns, info)
-            if frame.depth is not None and "/camera/depth/points" in topics:
-                write("/camera/depth/points", ns, msgs.point_cloud(ns, frame.depth))
-            if tum is not None:
-                gx, gy, gth = frame.ground_truth
-                tum.write("%.9f %.9f %.9f 0 0 0 %.9f %.9f\n" % (
-                    ns * 1e-9, gx, gy, math.sin(0.5 * gth), math.cos(0.5 * gth)))
-        writer.close()
-    except BaseException:
-        if writer.bio:
-            writer.close()
-        os.remove(tmp_bag)
-        if tum is not None:
-            tum.close()
-            os.remove(tmp_tum)
-        raise
-    if tum is not None:
-        tum.close()
-        os.replace(tmp_tum, tum_path)
-    os.replace(tmp_bag, bag_path)
+            if d is not None and "/camera/depth/points" in topics:
+                write("/camera/depth/points", ns,
+                      msgs.point_cloud(ns, d.frame_id, depth_points(d), POINT_FIELDS, POINT_STEP))
+    if tum_path:
+        truth = np.array(truth).reshape(-1, 4)
+        write_tum(tum_path, Trajectory2D(truth[:, 0], truth[:, 1:]))
     return RecordSummary(path=bag_path, tum_path=tum_path or "", duration=sim.time - config.start_time,
                          distance=distance, counts=counts)
 

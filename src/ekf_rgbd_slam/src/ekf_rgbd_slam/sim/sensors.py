@@ -21,7 +21,7 @@ from typing import Tuple
 
 import numpy as np
 
-from ekf_rgbd_slam.scoring import wrap_angle
+from slam_core.geometry import wrap_angle
 
 
 @dataclasses.dataclass(frozen=True)
