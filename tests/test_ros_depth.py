@@ -20,16 +20,23 @@ from std_msgs.msg import Bool, Float64  # noqa: E402
 from ekf_rgbd_slam.conversions import pose2_from_pose  # noqa: E402
 from ekf_rgbd_slam.rosprocess import wait_for  # noqa: E402
 from ekf_rgbd_slam.sim import load_sim_config, load_world  # noqa: E402
+from slam_core.geometry import wrap_angle  # noqa: E402
 
 SPEED = 2.5
 DURATION = 40.0  # [s] sim time
 DEPTH_TOPIC = "/camera/depth/image_raw"
-# Pose tolerance. Measured over 4 runs (seed 0; frames dropped under load differ run to run): max position error
-# over the run 0.35-0.40 m (final 0.12-0.27 m), max yaw error 6.3-6.5 deg, over ~14 m driven (odometry alone:
-# 0.07-0.09 m; the filter is worse than odometry here, as on the scan path of test_ros_node). Tolerance 2x the
-# worst: holds while the filter is tuned, fails if ~pose stops following the robot (it goes > 5 m from the start).
-MAX_POSITION_ERROR = 0.8  # [m]
-MAX_YAW_ERROR = math.radians(13.0)  # [rad]
+# Pose vs ground truth, with odometry alone on the same run. Measured (seed 0, every image received; the offline
+# runner on the same route gives the same numbers): final position error 0.041 m (odometry alone 0.089 m), max
+# yaw error 2.4 deg; max position error over the run 0.36 m at t = 21 s (odometry 0.09 m). That maximum is an
+# estimator limitation, not plumbing: approaching room S1's desk, its top (0.70 m) leaves the camera's vertical
+# field of view (camera at 0.3 m, +-24.6 deg: under 0.87 m away) and the line the depth scan gives there jumps from
+# the desk edge to what is behind it; the filter takes it as the same line. With depth/max_height 0.35 (no table
+# tops) the maximum is 0.14 m, on the camera's scan 0.09 m. So only the final pose is asserted tighter than odometry.
+MAX_FINAL_POSITION_ERROR = 0.07  # [m] 1.7x measured, below odometry's 0.089
+MAX_FINAL_FRACTION_OF_ODOMETRY = 0.8  # final SLAM error / final odometry error (measured 0.46)
+MIN_ODOMETRY_FINAL_ERROR = 0.05  # [m] the odometry drifts at least this (else the comparison proves nothing)
+MAX_POSITION_ERROR = 0.5  # [m] over the run, 1.4x measured (the desk; worse than odometry, see above)
+MAX_YAW_ERROR = math.radians(4.0)  # [rad] 1.7x measured
 
 
 class Run:
@@ -86,7 +93,7 @@ def test_depth_images_are_mapped_and_pose_follows_ground_truth(depth_run):
     odom = _at(run.odom.messages, stamps)  # odom frame = map frame at the start
     odom_error = np.hypot(*(odom[:, :2] - truth[:, :2]).T)
     position_error = np.hypot(*(estimate[:, :2] - truth[:, :2]).T)
-    yaw_error = np.abs((estimate[:, 2] - truth[:, 2] + math.pi) % (2 * math.pi) - math.pi)
+    yaw_error = np.abs(wrap_angle(estimate[:, 2] - truth[:, 2]))
     print("depth run: %d poses, max position error %.3f m at %.1f s (final %.3f m; odometry max %.3f m, final %.3f m),"
           " max yaw error %.2f deg, processing %.2f ms mean, %.2f ms max" % (
               len(stamps), position_error.max(), stamps[np.argmax(position_error)] - stamps[0], position_error[-1],
@@ -94,6 +101,9 @@ def test_depth_images_are_mapped_and_pose_follows_ground_truth(depth_run):
               1e3 * np.mean([m.data for m in run.processing_time.messages]),
               1e3 * np.max([m.data for m in run.processing_time.messages])))
     assert np.max(np.hypot(*truth[:, :2].T)) > 5.0  # the robot did go somewhere
+    assert odom_error[-1] > MIN_ODOMETRY_FINAL_ERROR
+    assert position_error[-1] < MAX_FINAL_POSITION_ERROR
+    assert position_error[-1] < MAX_FINAL_FRACTION_OF_ODOMETRY * odom_error[-1]
     assert position_error.max() < MAX_POSITION_ERROR
     assert yaw_error.max() < MAX_YAW_ERROR
     assert len(run.maps) >= DURATION / 5.0 - 1
@@ -113,7 +123,7 @@ def test_the_map_has_the_desk_top_that_a_scan_at_camera_height_misses(depth_run)
     assert start[2] == 0.0
     grid = depth_run.maps.messages[-1]
     # the desk's free edge (y = y1) between its legs, within the estimate's position error (up to 0.36 m measured,
-    # while the desk is in view): a scan at 0.31 m would leave these cells free (it sees the wall at y = 0 through
+    # while the desk leaves the view): a scan at 0.31 m would leave these cells free (it sees the wall at y = 0 through
     # the desk and the legs at the ends of this edge)
     xs = np.arange(x0 + 0.15, x1 - 0.15, 0.05)
     edge = np.array([(x, y) for x in xs for y in np.arange(y1 - 0.25, y1 + 0.26, 0.05)]) - start[:2]

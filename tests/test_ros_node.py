@@ -24,19 +24,25 @@ from std_msgs.msg import Float64, String  # noqa: E402
 
 from ekf_rgbd_slam import mapio, saveset  # noqa: E402
 from ekf_rgbd_slam.config import config_dir, load_config  # noqa: E402
+from ekf_rgbd_slam.conversions import pose2_from_pose  # noqa: E402
 from ekf_rgbd_slam.rosprocess import wait_for  # noqa: E402
+from slam_core.geometry import wrap_angle  # noqa: E402
 
 RATE = 3.0  # playback speed
 TAIL = 6.0  # [s] stationary tail: > map_update_interval (5 s), so one more `map` is published after the last motion
-# Final-pose tolerance, max(3x measured, 0.5 m). Measured (60 s office, kinect, 21.9 m driven; odometry alone ends
-# 0.13 m off): 0.034 m / 0.05 deg with the EKF in the tree today (earlier states: 0.47 m; one work-in-progress
-# state lost the heading at t = 147 s and ended 2.2 m / 18 deg off, which this must catch).
-FINAL_POSITION_TOLERANCE = 0.5  # [m]
-FINAL_YAW_TOLERANCE = math.radians(5.0)  # [rad]
-
-
-def yaw_of(q):
-    return 2.0 * math.atan2(q.z, q.w)
+# Final pose vs ground truth, asserted together with odometry alone on the same bag (SLAM must beat dead reckoning).
+# Measured (60 s office, kinect, 21.9 m driven): SLAM 0.034 m / 0.03-0.05 deg; odometry alone 0.133 m / 0.49 deg.
+# Tolerances ~2.4x and ~5x the measured SLAM error, about half the odometry's (earlier states: 0.47 m; 2.2 m, 18 deg).
+FINAL_POSITION_TOLERANCE = 0.08  # [m]
+FINAL_YAW_TOLERANCE = math.radians(0.25)  # [rad]
+MIN_ODOMETRY_POSITION_ERROR = 0.1  # [m] the bag's odometry drifts at least this (else the comparison proves nothing)
+MIN_ODOMETRY_YAW_ERROR = math.radians(0.3)  # [rad]
+MAX_FRACTION_OF_ODOMETRY = 0.6  # SLAM's final position / yaw error over odometry's (measured 0.26 / 0.06-0.1)
+# sim.launch, 30 s at 3x: measured SLAM 0.053 m, odometry alone 0.047 m. Over 12 m the simulator's calibrated
+# odometry is as good as SLAM, so this run checks that ~pose follows the robot (~3x measured) and is not worse
+# than dead reckoning by more than 5 cm; SLAM beating odometry is test_final_pose_beats_odometry's (60 s bag).
+SIM_FINAL_POSITION_TOLERANCE = 0.15  # [m]
+SIM_MAX_EXCESS_OVER_ODOMETRY = 0.05  # [m]
 
 
 def with_stationary_tail(src, dst, seconds):
@@ -205,18 +211,34 @@ def test_map_to_odom_at_scan_stamps(office_run):
     assert np.median(errors) < 0.02 and np.percentile(errors, 95) < 0.1
 
 
-def test_final_pose_matches_ground_truth(office_run):
+def final_odometry(bag):
+    """The bag's last odom -> base_footprint pose (x, y, yaw) (odom = map = the start pose here)."""
+    from ekf_rgbd_slam import bagio
+    with bagio.open_bag(str(bag), odom_topic="odom", base_frame="base_footprint") as b:
+        last = [ev for ev in b.messages() if isinstance(ev, bagio.OdomEvent) and ev.source == "topic"][-1]
+    return last.x, last.y, last.theta
+
+
+def pose_errors(pose, reference):
+    """(position [m], |yaw| [rad]) of (x, y, yaw) against (x, y, yaw)."""
+    return math.hypot(pose[0] - reference[0], pose[1] - reference[1]), abs(wrap_angle(pose[2] - reference[2]))
+
+
+def test_final_pose_beats_odometry_against_ground_truth(office_run):
     final = office_run.poses.messages[-1]
     t = final.header.stamp.to_sec()
     gt = office_run.ground_truth
     assert t > gt[-1, 0]  # in the stationary tail: the robot is at the last ground-truth pose
-    x, y, yaw = gt[-1, 1:]
-    p = final.pose.pose
-    position_error = math.hypot(p.position.x - x, p.position.y - y)
-    yaw_error = abs(math.atan2(math.sin(yaw_of(p.orientation) - yaw), math.cos(yaw_of(p.orientation) - yaw)))
-    print("final pose error: %.3f m, %.2f deg" % (position_error, math.degrees(yaw_error)))
+    truth = gt[-1, 1:]
+    position_error, yaw_error = pose_errors(pose2_from_pose(final.pose.pose), truth)
+    odom_position_error, odom_yaw_error = pose_errors(final_odometry(office_run.bag), truth)
+    print("final pose error: SLAM %.3f m, %.2f deg; odometry alone %.3f m, %.2f deg" % (
+        position_error, math.degrees(yaw_error), odom_position_error, math.degrees(odom_yaw_error)))
+    assert odom_position_error > MIN_ODOMETRY_POSITION_ERROR and odom_yaw_error > MIN_ODOMETRY_YAW_ERROR
     assert position_error < FINAL_POSITION_TOLERANCE
+    assert position_error < MAX_FRACTION_OF_ODOMETRY * odom_position_error
     assert yaw_error < FINAL_YAW_TOLERANCE
+    assert yaw_error < MAX_FRACTION_OF_ODOMETRY * odom_yaw_error
 
 
 def test_online_and_offline_runs_agree(office_run):
@@ -232,10 +254,7 @@ def test_online_and_offline_runs_agree(office_run):
     for m in office_run.poses.messages:
         row = index.get(round(m.header.stamp.to_sec(), 3))
         if row is not None:
-            p = m.pose.pose
-            diffs.append((math.hypot(p.position.x - row[0], p.position.y - row[1]),
-                          abs(math.atan2(math.sin(yaw_of(p.orientation) - row[2]),
-                                         math.cos(yaw_of(p.orientation) - row[2])))))
+            diffs.append(pose_errors(pose2_from_pose(m.pose.pose), row))
     diffs = np.array(diffs)
     assert len(diffs) >= 0.9 * len(office_run.poses.messages)  # the same scan stamps
     print("online vs offline: median %.4f m, p95 %.4f m, max %.4f m" % (
@@ -274,13 +293,14 @@ def test_save_map_writes_what_map_server_reads(ros, office_run):
 
 
 def test_sim_launch_end_to_end(ros, office_run):
-    """sim.launch headless at 3x for 30 s of sim time: the node maps the simulator's scans and its final pose is
-    within the same tolerance of the simulator's /ground_truth."""
+    """sim.launch headless at 3x for 30 s of sim time: the node maps the simulator's scans and its final pose
+    follows the simulator's /ground_truth (compared with its /odom at the same stamp)."""
     ros.stop(office_run.proc)  # the bag run's node has the same name (the module fixture outlives this test)
     from nav_msgs.msg import Odometry
     from std_msgs.msg import Bool
     poses = ros.collect("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped)
     truth = ros.collect("/ground_truth", Odometry)
+    odom = ros.collect("/odom", Odometry)
     proc = ros.launch("slam_launch", "sim.launch", "rviz:=false", "speed:=3", "duration:=30", name="sim_launch")
     try:
         done = wait_for(lambda: rospy.wait_for_message("/simulator/done", Bool, timeout=150.0).data, 150.0,
@@ -290,15 +310,21 @@ def test_sim_launch_end_to_end(ros, office_run):
         assert len(poses) >= 0.5 * 30 * 10  # at 3x on two cores some scans may be dropped, not most
         last = poses.messages[-1]
         t = last.header.stamp.to_sec()
-        gt = min(truth.messages, key=lambda m: abs(m.header.stamp.to_sec() - t))
+        odom_at = {m.header.stamp: m for m in odom.messages}  # published with the ground truth, every step
+        gt = min((m for m in truth.messages if m.header.stamp in odom_at),
+                 key=lambda m: abs(m.header.stamp.to_sec() - t))
+        od = odom_at[gt.header.stamp]
         assert abs(gt.header.stamp.to_sec() - t) < 0.25  # ~0.1 m at 0.4 m/s, well inside the tolerance
-        p, g = last.pose.pose.position, gt.pose.pose.position
-        error = math.hypot(p.x - g.x, p.y - g.y)
-        print("sim.launch final pose error: %.3f m after %d poses" % (error, len(poses)))
-        assert error < FINAL_POSITION_TOLERANCE
+        p, g, o = last.pose.pose.position, gt.pose.pose.position, od.pose.pose.position
+        error, odom_error = math.hypot(p.x - g.x, p.y - g.y), math.hypot(o.x - g.x, o.y - g.y)
+        print("sim.launch final pose error: SLAM %.3f m, odometry alone %.3f m, after %d poses" % (
+            error, odom_error, len(poses)))
+        assert error < SIM_FINAL_POSITION_TOLERANCE
+        assert error < odom_error + SIM_MAX_EXCESS_OVER_ODOMETRY
         assert math.hypot(g.x, g.y) > 2.0  # the robot did drive away from the start
         assert rospy.ServiceProxy("/dynamic_map", GetMap)().map.info.width > 0
     finally:
         poses.unregister()
         truth.unregister()
+        odom.unregister()
         ros.stop(proc)
