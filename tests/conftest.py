@@ -22,6 +22,13 @@ def shared_data():
     return SHARED_DATA
 
 
+@pytest.fixture(scope="session")
+def intel_carmen_log(shared_data):
+    """The Intel lab CARMEN log, parsed once for the session (carmen.read_log)."""
+    from ekf_rgbd_slam import carmen
+    return carmen.read_log(str(shared_data / "carmen" / "intel-lab.openloop.log"))
+
+
 # --- ROS-level tests (tests/test_ros_*.py): one roscore and one rospy node for the whole session ---------------------
 # rospy can init once per process, so every ROS test shares `ros`. The master has /use_sim_time set before anything
 # starts: every run plays a bag with --clock (or runs the simulator), and each run starts its own SLAM node.
@@ -147,10 +154,11 @@ def record_sim_bag(path, *options):
     return path
 
 
-def rewrite_bag(src, dst, edit=None, tail=None):
+def rewrite_bag(src, dst, edit=None, tail=None, duration=None):
     """Copy bag `src` to `dst` through edit(topic, t_ns, msg) -> [(topic, t_ns, msg), ...] (rosbags messages of
     the simulator's typestore), then append tail() -> [(topic, t_ns, msg)], called after the copy. Messages are
-    written in time order, on the simulator's topics and those of `src`."""
+    written in time order, on the simulator's topics and those of `src`. duration [s]: copy only the messages of
+    the bag's first `duration` seconds (a test that reads part of a long bag need not convert all of it)."""
     from rosbags.rosbag1 import Reader, Writer
     from ekf_rgbd_slam.bagio import ros1_typestore
     from ekf_rgbd_slam.sim.recorder import CALLER_ID, TOPICS
@@ -158,7 +166,8 @@ def rewrite_bag(src, dst, edit=None, tail=None):
     out = []
     with Reader(str(src)) as reader:
         topics = dict(TOPICS, **{c.topic: c.msgtype for c in reader.connections})
-        for conn, t_ns, raw in reader.messages():
+        stop = None if duration is None else reader.start_time + int(duration * 1e9)
+        for conn, t_ns, raw in reader.messages(stop=stop):
             msg = store.deserialize_ros1(raw, conn.msgtype)
             out.extend(edit(conn.topic, t_ns, msg) if edit else [(conn.topic, t_ns, msg)])
     out.extend(tail() if tail else [])

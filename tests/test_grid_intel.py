@@ -5,22 +5,11 @@ scan) that land within one cell of an occupied cell of the final map."""
 import numpy as np
 import pytest
 
-from ekf_rgbd_slam import carmen
 from ekf_rgbd_slam.trajectory import read_tum
 from slam_core.grid import GridConfig, OccupancyGrid
 
 MAX_URANGE = 25.0  # [m]
 RANGE_MAX = 50.0  # [m] the SICK's max_range; the log's ~81 m readings are no-returns
-
-
-def read_log(path):
-    """(angle_min, angle_increment, ranges float32, odometry pose) per ROBOTLASER1 record."""
-    return [(rec.start_angle, rec.angular_res, np.array(rec.ranges, dtype=np.float32), tuple(rec.robot_pose))
-            for rec in carmen.read_log(str(path)).lasers]
-
-
-def read_reference(path):
-    return read_tum(str(path)).poses
 
 
 def build_and_score(records, poses):
@@ -48,9 +37,11 @@ def build_and_score(records, poses):
 
 
 @pytest.fixture(scope="module")
-def intel(shared_data):
-    records = read_log(shared_data / "carmen" / "intel-lab.openloop.log")
-    reference = read_reference(shared_data / "reference" / "intel-lab.tum")
+def intel(shared_data, intel_carmen_log):
+    """(angle_min, angle_increment, ranges float32, odometry pose) per ROBOTLASER1 record; the reference poses."""
+    records = [(rec.start_angle, rec.angular_res, np.array(rec.ranges, dtype=np.float32), tuple(rec.robot_pose))
+               for rec in intel_carmen_log.lasers]
+    reference = read_tum(str(shared_data / "reference" / "intel-lab.tum")).poses
     assert len(records) == len(reference) == 2672
     return records, reference
 

@@ -10,7 +10,6 @@ import math
 import numpy as np
 import pytest
 
-from ekf_rgbd_slam import carmen
 from slam_core.lines import LineExtractor, LineExtractorConfig
 
 INTEL_RECORDS = (0, 400, 800, 1200, 1600, 2000, 2400)  # record numbers (ROBOTLASER1 lines) to test
@@ -26,21 +25,15 @@ def load_json_scan(path):
     return ranges, float(bearings[0]), increment
 
 
-def load_intel_records(path, wanted):
-    """{record number: (ranges, start_angle, angular_res, max_range)} for ROBOTLASER1 records."""
-    lasers = carmen.read_log(str(path)).lasers
-    return {k: (np.array(lasers[k].ranges), lasers[k].start_angle, lasers[k].angular_res, lasers[k].max_range)
-            for k in wanted if k < len(lasers)}
-
-
-def real_scans(shared_data):
+def real_scans(shared_data, intel_log):
     scans = []
     for k in range(1, 7):
         ranges, angle_min, increment = load_json_scan(shared_data / "scans" / ("laser_scan_%d.json" % k))
         scans.append(("laser_scan_%d" % k, ranges, angle_min, increment, 0.05, 30.0))
-    intel = load_intel_records(shared_data / "carmen" / "intel-lab.openloop.log", INTEL_RECORDS)
-    assert sorted(intel) == list(INTEL_RECORDS)
-    for record, (ranges, start, res, max_range) in sorted(intel.items()):
+    lasers = intel_log.lasers
+    for record in INTEL_RECORDS:
+        rec = lasers[record]
+        ranges, start, res, max_range = np.array(rec.ranges), rec.start_angle, rec.angular_res, rec.max_range
         assert ranges.size == 180 and start == pytest.approx(-math.pi / 2, abs=1e-5)
         assert res == pytest.approx(math.radians(1.0), abs=1e-5)
         # no-returns are >= ~81 m, beyond the 50 m max_range: they are dropped as r > range_max
@@ -57,11 +50,11 @@ def supporting_points(ranges, angle_min, increment, range_min, range_max, first,
 
 
 @pytest.mark.parametrize("method", ["split_and_merge", "ransac"])
-def test_real_scans_lines_are_supported_by_their_points(shared_data, method):
+def test_real_scans_lines_are_supported_by_their_points(shared_data, intel_carmen_log, method):
     config = LineExtractorConfig(method=method)
     extractor = LineExtractor(config)
     counts = {}
-    for name, ranges, angle_min, increment, range_min, range_max in real_scans(shared_data):
+    for name, ranges, angle_min, increment, range_min, range_max in real_scans(shared_data, intel_carmen_log):
         lines = extractor.extract(ranges, angle_min, increment, range_min, range_max)
         counts[name] = len(lines)
         assert len(lines) >= 3, name

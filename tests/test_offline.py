@@ -197,7 +197,7 @@ def test_an_odometry_outage_skips_the_scans_inside_it(office_bag, tmp_path):
         first.append(t_ns) if not first else None
         inside = cut[0] <= (t_ns - first[0]) * 1e-9 <= cut[1]
         return [] if inside and topic in ("/tf", "/odom") else [(topic, t_ns, msg)]
-    bag = rewrite_bag(office_bag, tmp_path / "outage.bag", edit)
+    bag = rewrite_bag(office_bag, tmp_path / "outage.bag", edit, duration=46.0)  # the runs end at 45 s
     runs = {}
     for name, gap in (("guarded", 0.5), ("interpolated", 1e9)):
         config, _ = load_config({"input": {"max_odometry_gap": gap}}, KINECT)
@@ -230,7 +230,7 @@ def test_the_map_covers_the_data_not_the_odometry_origin(office_bag, tmp_path):
             msg = dc.replace(msg, transforms=[shifted(t) if t.header.frame_id == "odom" else t
                                               for t in msg.transforms])
         return [(topic, t_ns, msg)]
-    bag = rewrite_bag(office_bag, tmp_path / "far.bag", edit)
+    bag = rewrite_bag(office_bag, tmp_path / "far.bag", edit, duration=61.0)  # the run ends at 60 s
     config, _ = load_config({}, KINECT)
     out = offline.run_bag(str(bag), config, str(tmp_path / "run"), end=60.0, progress=False)["out_dir"]
     data, width, height, resolution, origin = mapio.load_map_as_map_server(os.path.join(out, "map.yaml"))

@@ -36,6 +36,7 @@ from slam_core.geometry import between, wrap_angle
 
 from . import bagio, outdir
 from .mapio import atomic_path
+from .pipeline import ScanInput, SensorMount
 from .rosbags_msgs import BagMessages
 from .trajectory import Trajectory2D
 
@@ -232,10 +233,16 @@ def monotonic_stamps(stamps_ns, min_step_ns=MIN_STAMP_STEP_NS):
 
 # --- bag writing ---------------------------------------------------------------------------------------------------
 
-def scan_msg(msgs, seq, ns, frame, rec):
-    """sensor_msgs/LaserScan (rosbags) of a LaserRecord: readings at or beyond max_range are +inf (REP 117)."""
+def scan_ranges(rec):
+    """A LaserRecord's ranges as float32 [m], readings at or beyond max_range = +inf (no return, REP 117)."""
     r = np.asarray(rec.ranges, dtype=np.float32)
     r[np.asarray(rec.ranges) >= rec.max_range] = np.inf
+    return r
+
+
+def scan_msg(msgs, seq, ns, frame, rec):
+    """sensor_msgs/LaserScan (rosbags) of a LaserRecord."""
+    r = scan_ranges(rec)
     intensities = rec.remissions if len(rec.remissions) == len(rec.ranges) else ()
     return msgs.laser_scan(ns, frame, rec.start_angle, rec.start_angle + (len(r) - 1) * rec.angular_res,
                            rec.angular_res, 0.0, rec.max_range, r, intensities, seq=seq)
@@ -324,6 +331,17 @@ def restamped_to_original(traj, bag_path):
     keep = np.array([k in mapping for k in keys], dtype=bool)
     stamps = np.array([mapping[k] * 1e-9 for k in keys[keep]])
     return Trajectory2D(stamps, traj.poses[keep])
+
+
+def pipeline_inputs(lasers, min_step_ns=MIN_STAMP_STEP_NS):
+    """What SlamPipeline.process_scan takes for each LaserRecord, in-process (no bag): yields (ScanInput on a
+    monotonic clock (monotonic_stamps), odometry pose (x, y, theta), SensorMount, the record's original
+    ipc_timestamp [s])."""
+    stamps, _ = monotonic_stamps([rec.ipc_stamp_ns for rec in lasers], min_step_ns)
+    for rec, ns in zip(lasers, stamps):
+        mount = rec.robot_pose.inverse_compose(rec.laser_pose)
+        scan = ScanInput(ns * 1e-9, scan_ranges(rec), rec.start_angle, rec.angular_res, 0.0, rec.max_range)
+        yield scan, tuple(rec.robot_pose), SensorMount(mount.x, mount.y, mount.theta, False), rec.ipc_stamp_ns * 1e-9
 
 
 def odometry_trajectory(log):
