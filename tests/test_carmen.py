@@ -154,9 +154,9 @@ def test_estimate_restamped_to_the_original_stamps(small_log, small_bag, tmp_pat
 
 
 def _expected_ranges(rec):
-    r = np.asarray(rec.ranges, dtype=np.float32)
-    r[np.asarray(rec.ranges) >= rec.max_range] = np.inf
-    return r
+    """REP 117, restated here (not carmen.scan_ranges): a reading at or beyond max_range is +inf."""
+    logged = np.array(rec.ranges)
+    return np.where(logged >= rec.max_range, np.inf, logged).astype(np.float32)
 
 
 def test_round_trip_with_rosbags(small_log, small_bag):

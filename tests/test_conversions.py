@@ -197,3 +197,33 @@ def test_occupancy_grid_msg_is_byte_identical_to_the_plain_message():
     back = OccupancyGrid()
     back.deserialize(fast.getvalue())
     assert list(back.data) == data.tolist() and back.info.origin.position.y == 2.0
+
+
+def test_one_yaw_quaternion_pair_and_one_angle_convention():
+    from ekf_rgbd_slam.yaw_quaternion import quaternion_from_yaw, yaw_from_quaternion
+    from slam_core.geometry import between, wrap_angle
+    for yaw in (0.0, 0.3, -2.0, math.pi, 3.0 * math.pi):
+        assert yaw_from_quaternion(*quaternion_from_yaw(yaw)) == pytest.approx(wrap_angle(yaw), abs=1e-12)
+    yaws = np.array([0.3, -2.0, 3.0])
+    np.testing.assert_array_equal(np.array(quaternion_from_yaw(yaws)).T, [quaternion_from_yaw(y) for y in yaws])
+    # (-pi, pi]: +pi stays, -pi becomes +pi; arrays get the core's function element by element
+    assert wrap_angle(math.pi) == math.pi and wrap_angle(-math.pi) == math.pi
+    angles = np.array([[-math.pi, 0.5], [7.0, -7.0]])
+    np.testing.assert_array_equal(wrap_angle(angles), [[wrap_angle(a) for a in row] for row in angles])
+    a, b = np.array([[1.0, 2.0, 0.5], [0.0, -1.0, 3.0]]), np.array([[2.0, 2.0, -0.5], [1.0, 1.0, -3.0]])
+    np.testing.assert_array_equal(between(a, b), [between(p, q) for p, q in zip(a, b)])
+
+
+def test_message_builders():
+    stamp = rospy.Time(3, 5)
+    tf = conversions.transform_msg("base_link", "camera", (0.1, 0.2, 0.0), stamp, z=0.3,
+                                   quaternion=(-0.5, 0.5, -0.5, 0.5))
+    assert (tf.header.frame_id, tf.child_frame_id, tf.header.stamp) == ("base_link", "camera", stamp)
+    assert (tf.transform.translation.z, tf.transform.rotation.w) == (0.3, 0.5)
+    planar = conversions.transform_msg("odom", "base", (1.0, 2.0, 0.7), stamp)
+    np.testing.assert_allclose(conversions.pose2_from_transform(planar.transform), (1.0, 2.0, 0.7))
+    odom = conversions.odometry_msg("odom", "base", (1.0, 2.0, -0.7), (0.4, 0.1), stamp)
+    np.testing.assert_allclose(conversions.pose2_from_pose(odom.pose.pose), (1.0, 2.0, -0.7))
+    assert (odom.twist.twist.linear.x, odom.twist.twist.angular.z) == (0.4, 0.1)
+    scan = conversions.laser_scan_msg("laser", stamp, -1.0, 0.5, [1.0, 2.0, 3.0], 0.1, 5.0)
+    assert scan.angle_max == 0.0 and conversions.scan_from_msg(scan).ranges.tolist() == [1.0, 2.0, 3.0]

@@ -9,16 +9,13 @@ import pytest
 from line_oracle import simulate_scan
 from slam_core import _core
 from slam_core._cpp import cpp_field_names
+from slam_core.geometry import wrap_angle
 from slam_core.lines import LineExtractor, LineExtractorConfig, fit_line_tls
 
 DEG = math.pi / 180.0
 LDS = dict(angle_min=0.0, angle_increment=1.0 * DEG, num=360)  # 360-beam LDS-like
 LIDAR = dict(angle_min=-135 * DEG, angle_increment=0.25 * DEG, num=1081)
 ROOM = np.array([[-2.0, -1.5, 4.0, -1.5], [4.0, -1.5, 4.0, 2.5], [4.0, 2.5, -2.0, 2.5], [-2.0, 2.5, -2.0, -1.5]])
-
-
-def wrap(a):
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def segment_line(segment, frame=(0.0, 0.0, 0.0)):
@@ -46,7 +43,7 @@ def extract(ranges, geometry, config=LineExtractorConfig(), **kwargs):
 def match(lines, rho, alpha, tol_rho=0.01, tol_alpha=0.5 * DEG):
     """Indices of the lines within tolerance of (rho, alpha)."""
     return [i for i in range(len(lines))
-            if abs(lines.rho[i] - rho) <= tol_rho and abs(wrap(lines.alpha[i] - alpha)) <= tol_alpha]
+            if abs(lines.rho[i] - rho) <= tol_rho and abs(wrap_angle(lines.alpha[i] - alpha)) <= tol_alpha]
 
 
 def assert_walls(lines, walls, frame=(0.0, 0.0, 0.0), tol_rho=0.01, tol_alpha=0.5 * DEG):
@@ -103,7 +100,7 @@ def test_covariance_matches_spread_of_noisy_trials(wall, pose):
         lines = extractor.extract(clean + rng.normal(0.0, sigma, clean.size), geometry["angle_min"],
                                   geometry["angle_increment"], 0.05, 30.0)
         assert len(lines) == 1
-        errors.append([lines.rho[0] - rho_true, wrap(lines.alpha[0] - alpha_true)])
+        errors.append([lines.rho[0] - rho_true, wrap_angle(lines.alpha[0] - alpha_true)])
         covariances.append(lines.covariance[0])
     errors, covariances = np.array(errors), np.array(covariances)
     empirical = np.cov(errors.T)
@@ -213,10 +210,10 @@ def test_clockwise_scan_with_negative_increment():
     last = LIDAR["angle_min"] + (LIDAR["num"] - 1) * LIDAR["angle_increment"]
     cw = LineExtractor().extract(forward[::-1], last, -LIDAR["angle_increment"], 0.05, 30.0)
     assert len(cw) == len(ccw) == 4
-    order = [int(np.argmin(np.abs(ccw.rho - r) + np.abs(wrap(ccw.alpha - a)))) for r, a in zip(cw.rho, cw.alpha)]
+    order = [int(np.argmin(np.abs(ccw.rho - r) + np.abs(wrap_angle(ccw.alpha - a)))) for r, a in zip(cw.rho, cw.alpha)]
     assert sorted(order) == [0, 1, 2, 3]
     assert np.allclose(cw.rho, ccw.rho[order], atol=1e-6)
-    assert np.allclose(wrap(cw.alpha - ccw.alpha[order]), 0.0, atol=1e-6)
+    assert np.allclose(wrap_angle(cw.alpha - ccw.alpha[order]), 0.0, atol=1e-6)
     assert np.all(cw.index_span[:, 0] <= cw.index_span[:, 1])
 
 

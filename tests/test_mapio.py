@@ -1,10 +1,12 @@
 """map_saver-format output: exact bytes and the map_server reading rule."""
 import os
+import stat
 
 import numpy as np
+import pytest
 import yaml
 
-from ekf_rgbd_slam import mapio
+from ekf_rgbd_slam import mapio, saveset
 
 
 def test_pgm_and_yaml_are_map_saver_format(tmp_path):
@@ -41,3 +43,17 @@ def test_atomic_write_replaces_and_leaves_no_temp(tmp_path):
     mapio.atomic_write(str(path), b"new")
     assert path.read_bytes() == b"new"
     assert os.listdir(tmp_path) == ["f.txt"]
+
+
+def test_atomic_path_failure_keeps_the_old_file_and_no_temp(tmp_path):
+    path = tmp_path / "f.bag"
+    mapio.atomic_write(str(path), b"old")
+    with pytest.raises(RuntimeError):
+        with mapio.atomic_path(str(path), reserve=False) as tmp:
+            assert not os.path.exists(tmp)  # only named: a writer that refuses an existing file can take it
+            with open(tmp, "wb") as f:
+                f.write(b"half")
+            raise RuntimeError("killed half-way")
+    assert path.read_bytes() == b"old"
+    assert os.listdir(tmp_path) == ["f.bag"]
+    assert stat.S_IMODE(os.stat(str(path)).st_mode) == saveset.file_mode()  # as open() gives, not mkstemp's 0600

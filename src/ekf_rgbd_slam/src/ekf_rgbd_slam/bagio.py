@@ -76,8 +76,16 @@ def ros1_typestore():
     return store
 
 
+class _Stamped:
+    """Events stamped in integer nanoseconds (`stamp_ns`); `.stamp` in seconds."""
+
+    @property
+    def stamp(self):
+        return self.stamp_ns * 1e-9
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
-class ScanEvent:
+class ScanEvent(_Stamped):
     stamp_ns: int  # [ns] header.stamp
     bag_time_ns: int  # [ns]
     topic: str
@@ -89,17 +97,13 @@ class ScanEvent:
     ranges: np.ndarray  # [m] float32, +inf = no return (REP 117)
     intensities: np.ndarray  # float32, empty if none
 
-    @property
-    def stamp(self):
-        return self.stamp_ns * 1e-9
-
     def bearings(self):
         """Beam bearings [rad] in the scan frame."""
         return self.angle_min + self.angle_increment * np.arange(len(self.ranges), dtype=np.float64)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class CameraEvent:
+class CameraEvent(_Stamped):
     """A depth camera's input, serialized as recorded (ROS 1 wire format, what a subscriber receives): kind "depth",
     a sensor_msgs/Image and the sensor_msgs/CameraInfo of the same stamp; kind "points", a sensor_msgs/PointCloud2."""
 
@@ -111,10 +115,6 @@ class CameraEvent:
     raw: bytes  # the Image or PointCloud2
     info_raw: bytes = b""  # the CameraInfo (kind "depth")
 
-    @property
-    def stamp(self):
-        return self.stamp_ns * 1e-9
-
 
 # The scan topic's message type -> the kind of input (the node's input/source).
 SCAN_KINDS = {"sensor_msgs/LaserScan": "scan", "sensor_msgs/Image": "depth", "sensor_msgs/PointCloud2": "points"}
@@ -122,7 +122,7 @@ PAIR_QUEUE = 5  # images / camera_infos held back waiting for their partner (the
 
 
 @dataclasses.dataclass(frozen=True)
-class OdomEvent:
+class OdomEvent(_Stamped):
     stamp_ns: int  # [ns]
     bag_time_ns: int  # [ns]
     frame_id: str  # odom frame
@@ -132,13 +132,9 @@ class OdomEvent:
     theta: float  # [rad]
     source: str  # "topic" or "tf"
 
-    @property
-    def stamp(self):
-        return self.stamp_ns * 1e-9
-
 
 @dataclasses.dataclass(frozen=True)
-class TfEvent:
+class TfEvent(_Stamped):
     stamp_ns: int  # [ns]
     bag_time_ns: int  # [ns]
     parent: str
@@ -148,26 +144,18 @@ class TfEvent:
     static: bool  # from /tf_static
 
     @property
-    def stamp(self):
-        return self.stamp_ns * 1e-9
-
-    @property
     def yaw(self):
         return yaw_from_quaternion(*self.rotation)
 
 
 @dataclasses.dataclass(frozen=True)
-class GroundTruthEvent:
+class GroundTruthEvent(_Stamped):
     stamp_ns: int  # [ns]
     bag_time_ns: int  # [ns]
     frame_id: str
     x: float  # [m]
     y: float  # [m]
     theta: float  # [rad]
-
-    @property
-    def stamp(self):
-        return self.stamp_ns * 1e-9
 
 
 @dataclasses.dataclass(frozen=True)

@@ -32,11 +32,7 @@ def atomic_path(path, reserve=True):
         os.unlink(tmp)
     try:
         yield tmp
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        saveset.fsync_path(tmp)
         os.chmod(tmp, saveset.file_mode())
         os.replace(tmp, path)
     except BaseException:

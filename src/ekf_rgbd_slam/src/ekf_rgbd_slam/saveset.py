@@ -41,7 +41,8 @@ def _sha256(path):
     return digest.hexdigest()
 
 
-def _fsync(path):
+def fsync_path(path):
+    """fsync a file or folder by path: its data (or its entries) are on disk when this returns."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -58,7 +59,7 @@ def _replace_all(pairs, journal):
     for temp, target in pairs:
         if os.path.exists(temp):
             os.replace(temp, target)
-    _fsync(os.path.dirname(journal))
+    fsync_path(os.path.dirname(journal))
     try:
         os.unlink(journal)
     except FileNotFoundError:  # another process's recover() finished this set first
@@ -76,7 +77,7 @@ def write_set(prefix, writers):
             pairs.append((temp, prefix + suffix))
             write(temp)
             os.chmod(temp, file_mode())
-            _fsync(temp)
+            fsync_path(temp)
         manifest = {"files": {os.path.basename(target): _sha256(temp) for temp, target in pairs}}
         temp = temp_path(prefix + MANIFEST_SUFFIX)
         pairs.append((temp, prefix + MANIFEST_SUFFIX))
