@@ -211,6 +211,15 @@ def tf_pose_errors(buf, messages, base_frame="base_footprint"):
     return found, errors
 
 
+def bag_odometry(bag, odom_topic="odom", base_frame="base_footprint"):
+    """(stamps [s], (N, 3) poses x, y, yaw) of a bag's odometry topic, in bag order."""
+    import numpy as np
+    from ekf_rgbd_slam import bagio
+    with bagio.open_bag(str(bag), odom_topic=odom_topic, base_frame=base_frame) as b:
+        events = [ev for ev in b.messages() if isinstance(ev, bagio.OdomEvent) and ev.source == "topic"]
+    return np.array([ev.stamp for ev in events]), np.array([(ev.x, ev.y, ev.theta) for ev in events])
+
+
 def read_tum(path):
     """TUM file -> (N, 4) array of t [s], x, y, yaw [rad] (the package's reader, as an array)."""
     import numpy as np

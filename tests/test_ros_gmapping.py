@@ -10,7 +10,7 @@ import math
 
 import pytest
 
-from conftest import read_tum
+from conftest import bag_odometry, read_tum
 from ekf_rgbd_slam.config import GMAPPING_IGNORED
 
 rospy = pytest.importorskip("rospy")
@@ -32,6 +32,11 @@ TURTLEBOT_GMAPPING = [
     ("llsamplerange", "0.01"), ("llsamplestep", "0.01"), ("lasamplerange", "0.005"), ("lasamplestep", "0.005"),
 ]
 RATE = 3.0
+# Final pose vs ground truth, with the bag's odometry at the same stamp. Measured: 0.045 m, odometry alone 0.133 m
+# (the test accepted 0.5 m before). Tolerance ~2.2x measured, 0.75x the odometry's.
+MAX_FINAL_POSITION_ERROR = 0.1  # [m]
+MIN_ODOMETRY_ERROR = 0.1  # [m] the bag's odometry drifts at least this
+MAX_FRACTION_OF_ODOMETRY = 0.6  # SLAM's error / odometry's (measured 0.34)
 
 
 def gmapping_launch(path, params, name="slam_gmapping"):
@@ -56,6 +61,7 @@ def gmapping_run(ros, office_bag, tmp_path_factory):
     params = TURTLEBOT_GMAPPING + [("inverted_laser", "true")]
     assert len(params) == 33
     run = Run()
+    run.bag = bag
     run.ground_truth = read_tum(tum)
     run.poses = ros.collect(NODE + "/pose", PoseWithCovarianceStamped)
     run.maps = ros.collect("/map", OccupancyGrid)
@@ -102,11 +108,18 @@ def test_mapped_parameters_take_effect(gmapping_run):
 
 
 def test_maps_the_office_under_the_gmapping_name(gmapping_run):
+    """The final pose beats the bag's odometry at the same stamp (odom = map = the start pose here)."""
     final = gmapping_run.poses.messages[-1]
     t = final.header.stamp.to_sec()
     truth = gmapping_run.ground_truth[abs(gmapping_run.ground_truth[:, 0] - t).argmin()]
+    stamps, odometry = bag_odometry(gmapping_run.bag)
+    odom = odometry[abs(stamps - t).argmin()]
     p = final.pose.pose
-    assert math.hypot(p.position.x - truth[1], p.position.y - truth[2]) < 0.5
+    error = math.hypot(p.position.x - truth[1], p.position.y - truth[2])
+    odom_error = math.hypot(odom[0] - truth[1], odom[1] - truth[2])
+    print("gmapping drop-in final pose error %.3f m, odometry alone %.3f m" % (error, odom_error))
+    assert odom_error > MIN_ODOMETRY_ERROR
+    assert error < MAX_FINAL_POSITION_ERROR and error < MAX_FRACTION_OF_ODOMETRY * odom_error
 
 
 def test_entropy_is_latched(gmapping_run):

@@ -12,7 +12,7 @@ import stat
 import numpy as np
 import pytest
 
-from conftest import SLAM_NODE, read_tum, restamp, rewrite_bag, tf_pose_errors
+from conftest import SLAM_NODE, bag_odometry, read_tum, restamp, rewrite_bag, tf_pose_errors
 
 rospy = pytest.importorskip("rospy")
 import tf2_ros  # noqa: E402
@@ -211,14 +211,6 @@ def test_map_to_odom_at_scan_stamps(office_run):
     assert np.median(errors) < 0.02 and np.percentile(errors, 95) < 0.1
 
 
-def final_odometry(bag):
-    """The bag's last odom -> base_footprint pose (x, y, yaw) (odom = map = the start pose here)."""
-    from ekf_rgbd_slam import bagio
-    with bagio.open_bag(str(bag), odom_topic="odom", base_frame="base_footprint") as b:
-        last = [ev for ev in b.messages() if isinstance(ev, bagio.OdomEvent) and ev.source == "topic"][-1]
-    return last.x, last.y, last.theta
-
-
 def pose_errors(pose, reference):
     """(position [m], |yaw| [rad]) of (x, y, yaw) against (x, y, yaw)."""
     return math.hypot(pose[0] - reference[0], pose[1] - reference[1]), abs(wrap_angle(pose[2] - reference[2]))
@@ -231,7 +223,8 @@ def test_final_pose_beats_odometry_against_ground_truth(office_run):
     assert t > gt[-1, 0]  # in the stationary tail: the robot is at the last ground-truth pose
     truth = gt[-1, 1:]
     position_error, yaw_error = pose_errors(pose2_from_pose(final.pose.pose), truth)
-    odom_position_error, odom_yaw_error = pose_errors(final_odometry(office_run.bag), truth)
+    odometry = bag_odometry(office_run.bag)[1][-1]  # odom = map (the start pose) in the simulator's bags
+    odom_position_error, odom_yaw_error = pose_errors(odometry, truth)
     print("final pose error: SLAM %.3f m, %.2f deg; odometry alone %.3f m, %.2f deg" % (
         position_error, math.degrees(yaw_error), odom_position_error, math.degrees(odom_yaw_error)))
     assert odom_position_error > MIN_ODOMETRY_POSITION_ERROR and odom_yaw_error > MIN_ODOMETRY_YAW_ERROR
