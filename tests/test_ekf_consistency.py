@@ -8,6 +8,7 @@ from scipy.stats import chi2
 
 from slam_core import LineSet
 from slam_core.ekf import EkfConfig, EkfSlam, ViewCone, motion_noise
+from slam_core.geometry import compose, wrap_angle
 
 # Walls (x0, y0, x1, y1) [m]: a 12 x 10 m room with two interior walls at distinct orientations.
 WALLS = np.array([
@@ -21,15 +22,6 @@ CONFIG = EkfConfig(motion_k_d=0.0005, motion_k_theta=0.0005, motion_k_d_theta=0.
                    var_floor_alpha=0.0, prune_miss_limit=0)
 STEP = 0.2  # [m] per scan
 STEPS_PER_LOOP = 60  # a circle of radius STEP * 60 / (2 pi) ~ 1.9 m
-
-
-def wrap(a):
-    return (a + np.pi) % (2 * np.pi) - np.pi
-
-
-def compose(a, b):
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap(a[2] + b[2])])
 
 
 def line_noise(distance):
@@ -59,7 +51,7 @@ def simulate_lines(pose, rng):
         if z[0] < 0:
             z = np.array([-z[0], z[1] + np.pi])
         rho.append(z[0])
-        alpha.append(wrap(z[1]))
+        alpha.append(wrap_angle(z[1]))
         cov.append(R)
         ends.append([p0, p1])
     k = len(rho)
@@ -94,7 +86,7 @@ def test_average_pose_nees_inside_95_percent_bounds():
     for k in range(num_runs):
         for t, (truth, est, P, _) in enumerate(run(seed=k, steps=steps)):
             e = est - truth
-            e[2] = wrap(e[2])
+            e[2] = wrap_angle(e[2])
             nees[k, t] = e @ np.linalg.solve(P, e)
     anees = nees.mean(axis=0)
     lo, hi = chi2.ppf([0.025, 0.975], 3 * num_runs) / num_runs
@@ -138,5 +130,6 @@ def test_map_has_one_feature_per_wall(association):
             r = n.dot(w[:2])
             if r < 0:
                 n, r = -n, -r
-            errs.append(max(abs(rho - r) / 0.05, abs(wrap(alpha - math.atan2(n[1], n[0]))) / math.radians(1)))
+            alpha_error = abs(wrap_angle(alpha - math.atan2(n[1], n[0])))
+            errs.append(max(abs(rho - r) / 0.05, alpha_error / math.radians(1)))
         assert min(errs) < 1.0

@@ -7,6 +7,7 @@ import pytest
 
 from slam_core import LineSet
 from slam_core.ekf import EkfConfig, EkfSlam, ViewCone
+from slam_core.geometry import wrap_angle
 
 R_DEFAULT = np.diag([1e-4, 1e-4])  # [m^2], [rad^2]
 
@@ -22,10 +23,6 @@ def lines(rows, R=R_DEFAULT):
 def wall_x(rho, y0=-1.0, y1=1.0):
     """Wall x = rho ahead (alpha = 0) in the robot frame."""
     return (rho, 0.0, [[rho, y0], [rho, y1]])
-
-
-def wrap(a):
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 def immediate(**kw):
@@ -140,7 +137,7 @@ def test_feature_at_alpha_near_pi_matches_from_both_sides_of_the_cut(association
         assert len(res.matched_lines) == 1 and res.mahalanobis_sq[0] < 1.0
     f = slam.features()
     assert len(f) == 1 and -math.pi < f.alpha[0] <= math.pi
-    assert abs(wrap(f.alpha[0] - math.pi)) < 1e-3
+    assert abs(wrap_angle(f.alpha[0] - math.pi)) < 1e-3
 
 
 def test_collinear_wall_beyond_the_extent_margin_is_a_new_feature():
@@ -358,11 +355,11 @@ def test_covariance_symmetric_psd_after_10000_updates():
     for k in range(10000):
         if k:
             slam.predict([0.0, 0.0, 0.01])
-            pose[2] = wrap(pose[2] + 0.01)
+            pose[2] = wrap_angle(pose[2] + 0.01)
         obs = []
         for rho, alpha in walls:
-            a = wrap(alpha - pose[2])
-            obs.append((rho + 0.01 * rng.standard_normal(), wrap(a + 0.01 * rng.standard_normal()),
+            a = wrap_angle(alpha - pose[2])
+            obs.append((rho + 0.01 * rng.standard_normal(), wrap_angle(a + 0.01 * rng.standard_normal()),
                         [[rho * math.cos(a) + 5 * math.sin(a), rho * math.sin(a) - 5 * math.cos(a)],
                          [rho * math.cos(a) - 5 * math.sin(a), rho * math.sin(a) + 5 * math.cos(a)]]))
         slam.observe(lines(obs), view=view)
@@ -404,7 +401,7 @@ def test_reset():
     slam = EkfSlam(immediate())
     slam.observe(lines([wall_x(2.0)]))
     slam.reset((1.0, 2.0, 4.0))
-    np.testing.assert_allclose(slam.pose, [1.0, 2.0, wrap(4.0)])
+    np.testing.assert_allclose(slam.pose, [1.0, 2.0, wrap_angle(4.0)])
     assert slam.num_features == 0 and slam.state.shape == (3,)
 
 
@@ -412,9 +409,9 @@ def noisy_walls(walls, pose, rng, sigma=0.01):
     """Robot-frame lines of map walls (rho, alpha) seen from pose (x = y = 0), 10 m long, with noise."""
     obs = []
     for rho, alpha in walls:
-        a = wrap(alpha - pose[2])
+        a = wrap_angle(alpha - pose[2])
         r = rho + sigma * rng.standard_normal()
-        a = wrap(a + sigma * rng.standard_normal())
+        a = wrap_angle(a + sigma * rng.standard_normal())
         obs.append((r, a, [[r * math.cos(a) + 5 * math.sin(a), r * math.sin(a) - 5 * math.cos(a)],
                            [r * math.cos(a) - 5 * math.sin(a), r * math.sin(a) + 5 * math.cos(a)]]))
     return lines(obs)
@@ -433,7 +430,7 @@ def test_observe_in_two_halves_is_observe():
         if k:
             for slam in (whole, halves):
                 slam.predict([0.0, 0.0, 0.02])
-            pose[2] = wrap(pose[2] + 0.02)
+            pose[2] = wrap_angle(pose[2] + 0.02)
         seen = walls if k % 50 < 40 else walls[:2]  # the others go missing for a while: pruned, added again
         if k == 150:  # a second, uncorrelated copy of a wall 2 cm away (a missed loop closure): merged
             snap = whole.get_snapshot()
@@ -463,7 +460,7 @@ def test_observe_in_two_halves_is_observe():
         after = halves.features()
         if before is not None:
             same = np.intersect1d(before.ids, after.ids)
-            da = wrap(after.alpha[np.isin(after.ids, same)] - before.alpha[np.isin(before.ids, same)])
+            da = wrap_angle(after.alpha[np.isin(after.ids, same)] - before.alpha[np.isin(before.ids, same)])
             flips += int(np.sum(np.abs(da) > 2.0))
     s_whole, s_halves = whole.get_snapshot(), halves.get_snapshot()
     for name in s_whole:
@@ -518,14 +515,14 @@ def test_the_two_halves_are_the_dense_kalman_update():
         r = 3 + 2 * ids.index(fid)
         zh, J_h_xr, J_h_mj = measurement_model(x[:3], x[r:r + 2])
         H[2 * k:2 * k + 2, :3], H[2 * k:2 * k + 2, r:r + 2] = J_h_xr, J_h_mj
-        v[2 * k:2 * k + 2] = z[0] - zh[0], wrap(z[1] - zh[1])
+        v[2 * k:2 * k + 2] = z[0] - zh[0], wrap_angle(z[1] - zh[1])
     R = np.zeros((v.size, v.size))
     for k, Rk in enumerate(res.matched_covariance):
         R[2 * k:2 * k + 2, 2 * k:2 * k + 2] = Rk
     S = H @ P @ H.T + R
     K = P @ H.T @ np.linalg.inv(S)
     x_post, P_post = x + K @ v, P - K @ S @ K.T
-    x_post[2::2] = wrap(x_post[2::2])
+    x_post[2::2] = wrap_angle(x_post[2::2])
     np.testing.assert_allclose(slam.state, x_post, atol=1e-12)
     np.testing.assert_allclose(slam.covariance, P_post, atol=1e-12)
     np.testing.assert_allclose(pose_between, x_post[:3], atol=1e-12)

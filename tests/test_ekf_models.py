@@ -10,12 +10,9 @@ from slam_core import _core
 from slam_core._cpp import cpp_field_names
 from slam_core.ekf import (EkfConfig, augmentation_model, chi2_quantile_even, measurement_model, motion_model,
                            motion_noise)
+from slam_core.geometry import wrap_angle
 
 EPS = 1e-6
-
-
-def wrap(a):
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 def numeric_jacobian(f, x0, angle_rows):
@@ -28,7 +25,7 @@ def numeric_jacobian(f, x0, angle_rows):
         dx[k] = EPS
         d = np.asarray(f(x0 + dx)) - np.asarray(f(x0 - dx))
         for r in angle_rows:
-            d[r] = wrap(d[r])
+            d[r] = wrap_angle(d[r])
         J[:, k] = d / (2 * EPS)
     return J
 
@@ -78,7 +75,7 @@ def test_augmentation_jacobians_match_finite_differences(x_r, z):
     np.testing.assert_allclose(J_g_z, numeric_jacobian(lambda v: augmentation_model(x_r, v)[0], z, [1]), atol=1e-6)
     # g inverts h.
     z_back = measurement_model(x_r, m)[0]
-    np.testing.assert_allclose([z_back[0], wrap(z_back[1] - z[1])], [z[0], 0.0], atol=1e-9)
+    np.testing.assert_allclose([z_back[0], wrap_angle(z_back[1] - z[1])], [z[0], 0.0], atol=1e-9)
 
 
 def test_augmentation_flip_when_the_map_rho_is_negative():

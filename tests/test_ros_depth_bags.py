@@ -24,6 +24,7 @@ from ekf_rgbd_slam.config import config_dir, load_config  # noqa: E402
 from ekf_rgbd_slam.conversions import pose2_from_pose  # noqa: E402
 from ekf_rgbd_slam.rosprocess import wait_for  # noqa: E402
 from ekf_rgbd_slam.sim.simulator import sim_config_path  # noqa: E402
+from slam_core.geometry import wrap_angle  # noqa: E402
 
 DURATION = 20.0  # [s] sim time
 RATE = 2.0  # playback speed
@@ -102,10 +103,6 @@ def camera_run(request, ros, camera_bags, tmp_path_factory):
     return run
 
 
-def wrap(a):
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def at_stamps(trajectory, stamps):
     """Rows of an (N, 4) t x y yaw array at `stamps` (each present to the millisecond)."""
     index = {round(t, 3): row for t, row in zip(trajectory[:, 0], trajectory[:, 1:4])}
@@ -123,7 +120,7 @@ def test_node_and_offline_runner_agree_and_beat_odometry(camera_run):
     assert len(stamps) >= 0.95 * frames  # queue size 1: a frame may be dropped while one is processed
     offline_rows = at_stamps(run.offline, stamps)
     position = np.hypot(*(node[:, :2] - offline_rows[:, :2]).T)
-    yaw = np.abs(wrap(node[:, 2] - offline_rows[:, 2]))
+    yaw = np.abs(wrap_angle(node[:, 2] - offline_rows[:, 2]))
     truth = at_stamps(run.ground_truth, stamps)
     odometry = at_stamps(run.odometry, stamps)
     ate = math.sqrt(np.mean(np.sum((node[:, :2] - truth[:, :2]) ** 2, axis=1)))
