@@ -69,7 +69,10 @@ void init_ekf(py::module_& m) {
       .def_readwrite("noise_inflation", &EkfConfig::noise_inflation)
       .def_readwrite("var_floor_rho", &EkfConfig::var_floor_rho)
       .def_readwrite("var_floor_alpha", &EkfConfig::var_floor_alpha)
-      .def_readwrite("max_features", &EkfConfig::max_features);
+      .def_readwrite("max_features", &EkfConfig::max_features)
+      .def_readwrite("window_radius", &EkfConfig::window_radius)
+      .def_readwrite("window_keep_scans", &EkfConfig::window_keep_scans)
+      .def_readwrite("window_reentry_inflation", &EkfConfig::window_reentry_inflation);
 
   py::class_<ViewCone>(m, "ViewCone")
       .def(py::init([](double ox, double oy, double heading, double half_fov, double max_range,
@@ -92,7 +95,9 @@ void init_ekf(py::module_& m) {
       .def_readonly("promoted_ids", &ObserveResult::promoted_ids)
       .def_readonly("rejected_lines", &ObserveResult::rejected_lines)
       .def_readonly("num_merged", &ObserveResult::num_merged)
-      .def_readonly("num_pruned", &ObserveResult::num_pruned);
+      .def_readonly("num_pruned", &ObserveResult::num_pruned)
+      .def_readonly("num_deactivated", &ObserveResult::num_deactivated)
+      .def_readonly("num_reactivated", &ObserveResult::num_reactivated);
 
   py::class_<EkfSnapshot>(m, "EkfSnapshot")
       .def(py::init<>())
@@ -188,6 +193,15 @@ void init_ekf(py::module_& m) {
           "Same layout as features().")
       .def_property_readonly("num_features", &EkfSlam::num_features)
       .def_property_readonly("num_tentative", &EkfSlam::num_tentative)
+      .def_property_readonly("num_dormant", &EkfSlam::num_dormant)
+      .def(
+          "dormant_ids",
+          [](const EkfSlam& s) {
+            std::vector<std::int64_t> ids;
+            for (const auto& kv : s.dormant()) ids.push_back(kv.first);
+            return ids;
+          },
+          "Ids of the features outside the active window (ascending).")
       .def_property_readonly("num_matched_last", &EkfSlam::num_matched_last)
       .def_property_readonly("entropy", py::cpp_function(&EkfSlam::entropy, kReleaseGil))
       .def("snapshot", &EkfSlam::snapshot, kReleaseGil)

@@ -151,6 +151,11 @@ EkfSlam::EkfSlam(const EkfConfig& c, const Pose2& initial_pose) : config_(c) {
   require(nonneg(c.var_floor_rho), "var_floor_rho must be finite and >= 0");
   require(nonneg(c.var_floor_alpha), "var_floor_alpha must be finite and >= 0");
   require(c.max_features >= 0, "max_features must be >= 0");
+  require(nonneg(c.window_radius), "window_radius must be finite and >= 0");
+  require(c.window_keep_scans >= 0, "window_keep_scans must be >= 0");
+  require(std::isfinite(c.window_reentry_inflation) && c.window_reentry_inflation >= 1.0 &&
+              c.window_reentry_inflation <= 1e6,
+          "window_reentry_inflation must be in [1, 1e6]");
   gate_ = chi2_quantile_even(2, c.gate_confidence);
   new_gate_ = chi2_quantile_even(2, c.new_feature_confidence);
   merge_gate_ = chi2_quantile_even(2, c.merge_confidence);
@@ -166,6 +171,8 @@ void EkfSlam::reset(const Pose2& pose) {
   P_ = Eigen::Vector3d(vxy, vxy, config_.initial_sigma_theta * config_.initial_sigma_theta).asDiagonal();
   features_.clear();
   tentative_.clear();
+  dormant_.clear();
+  dormant_cells_.clear();
   next_id_ = 0;
   scan_count_ = 0;
   num_matched_last_ = 0;
@@ -336,6 +343,7 @@ void EkfSlam::augment(const std::vector<NewFeature>& news) {
     grow_extent(&f.end0, &f.end1, m[a], f.end0, f.end1);
     f.hits = news[a].hits;
     f.misses = 0;
+    f.last_seen = scan_count_;
     features_.push_back(f);
   }
 }
@@ -374,16 +382,31 @@ void EkfSlam::remove_features(std::vector<int> indices) {
 EkfSnapshot EkfSlam::snapshot() const {
   require_not_pending("snapshot");
   EkfSnapshot s;
-  s.state = x_;
-  s.covariance = P_;
-  const int n = num_features();
-  s.feature_extents.resize(n, 4);
+  const int n = num_features(), N = n_state();
+  const int n_all = n + num_dormant();
+  s.state.resize(3 + 2 * n_all);
+  s.state.head(N) = x_;
+  s.covariance = Eigen::MatrixXd::Zero(3 + 2 * n_all, 3 + 2 * n_all);
+  s.covariance.topLeftCorner(N, N) = P_;
+  s.feature_extents.resize(n_all, 4);
   for (int j = 0; j < n; ++j) {
     const Feature& f = features_[j];
     s.feature_ids.push_back(f.id);
     s.feature_extents.row(j) << f.end0(0), f.end0(1), f.end1(0), f.end1(1);
     s.feature_hits.push_back(f.hits);
     s.feature_misses.push_back(f.misses);
+  }
+  int j = n;
+  for (const auto& kv : dormant_) {
+    const Dormant& d = kv.second;
+    const int r = 3 + 2 * j;
+    s.state.segment<2>(r) = d.m;
+    s.covariance.block<2, 2>(r, r) = d.C;
+    s.feature_ids.push_back(kv.first);
+    s.feature_extents.row(j) << d.end0(0), d.end0(1), d.end1(0), d.end1(1);
+    s.feature_hits.push_back(d.hits);
+    s.feature_misses.push_back(0);
+    ++j;
   }
   const int t = num_tentative();
   s.tentative_lines.resize(t, 5);
@@ -459,8 +482,11 @@ void EkfSlam::restore(const EkfSnapshot& s) {
     f.end1 = s.feature_extents.row(j).tail<2>().transpose();
     f.hits = s.feature_hits[j];
     f.misses = s.feature_misses[j];
+    f.last_seen = s.scan_count;
     features_.push_back(f);
   }
+  dormant_.clear();
+  dormant_cells_.clear();
   x_(2) = wrap_angle(x_(2));
   for (int j = 0; j < n; ++j) normalise_feature(j);
   tentative_.clear();

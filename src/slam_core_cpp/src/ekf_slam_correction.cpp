@@ -35,13 +35,34 @@ void EkfSlam::apply_correction(const Pose2& delta, const std::vector<std::pair<s
   }
   for (const auto& mg : merges) {
     const int removed = index_of(mg.first);
-    if (removed < 0) continue;
+    const auto removed_dormant = dormant_.find(mg.first);
     const int kept = index_of(mg.second);
-    if (kept >= 0) {
-      features_[kept].hits += features_[removed].hits;
-      remove_features({removed});
-    } else {
+    const auto kept_dormant = dormant_.find(mg.second);
+    if (removed >= 0) {
+      if (kept >= 0) {
+        features_[kept].hits += features_[removed].hits;
+        remove_features({removed});
+        continue;
+      }
+      // The kept landmark waits outside the window: the active feature (in view) carries its id on.
+      if (kept_dormant != dormant_.end()) {
+        features_[removed].hits += kept_dormant->second.hits;
+        unindex_dormant(mg.second, kept_dormant->second);
+        dormant_.erase(kept_dormant);
+      }
       features_[removed].id = mg.second;
+    } else if (removed_dormant != dormant_.end()) {
+      Dormant d = removed_dormant->second;
+      unindex_dormant(mg.first, d);
+      dormant_.erase(removed_dormant);
+      if (kept >= 0) {
+        features_[kept].hits += d.hits;
+      } else if (kept_dormant != dormant_.end()) {
+        kept_dormant->second.hits += d.hits;
+      } else {
+        Dormant& renamed = dormant_[mg.second] = d;
+        if (cell_size_ > 0.0) index_dormant(mg.second, &renamed);
+      }
     }
   }
   // Pose and P: x_r <- delta (+) x_r is a rotation of (x, y) by delta_theta plus a shift.
@@ -80,6 +101,21 @@ void EkfSlam::apply_correction(const Pose2& delta, const std::vector<std::pair<s
     }
     normalise_feature(j);
   }
+  for (auto& kv : dormant_) {
+    Dormant& d = kv.second;
+    const auto it = by_id.find(kv.first);
+    Eigen::Vector2d e0 = transform_point(delta, d.end0), e1 = transform_point(delta, d.end1);
+    const Eigen::Vector2d old_m = d.m;
+    d.m = it != by_id.end() ? same_representation(it->second->m, old_m) : move_line(delta, d.m);
+    if (it != by_id.end()) grow_extent(&e0, &e1, d.m, it->second->end0, it->second->end1);
+    if (d.m(0) < 0.0) {
+      d.m << -d.m(0), wrap_angle(d.m(1) + kPi);
+      d.C(0, 1) = d.C(1, 0) = -d.C(0, 1);
+    }
+    d.end0 = e0;
+    d.end1 = e1;
+  }
+  rebuild_dormant_index();
   for (Tentative& t : tentative_) {
     t.m = move_line(delta, t.m);
     if (t.m(0) < 0.0) {

@@ -135,37 +135,44 @@ std::vector<EkfSlam::Candidate> EkfSlam::nearest_neighbour(std::vector<Candidate
   return out;
 }
 
-double EkfSlam::joint_d2(const std::vector<const Candidate*>& pairs, const std::vector<Obs>& obs) const {
-  const int p = static_cast<int>(pairs.size());
-  Eigen::MatrixXd S(2 * p, 2 * p);
-  Eigen::VectorXd v(2 * p);
-  auto H_of = [](const Candidate& c) {
-    Eigen::Matrix<double, 2, 5> H;
-    H << c.J_h_xr, c.J_h_mj;
-    return H;
-  };
-  auto cols_of = [](const Candidate& c) {
-    return std::array<int, 5>{{0, 1, 2, 3 + 2 * c.feature, 4 + 2 * c.feature}};
-  };
-  for (int a = 0; a < p; ++a) {
-    const auto Ha = H_of(*pairs[a]);
-    const auto ca = cols_of(*pairs[a]);
-    v.segment<2>(2 * a) = pairs[a]->v;
-    for (int b = 0; b <= a; ++b) {
-      const auto Hb = H_of(*pairs[b]);
-      const auto cb = cols_of(*pairs[b]);
-      Eigen::Matrix<double, 5, 5> Pab;
-      for (int i = 0; i < 5; ++i)
-        for (int k = 0; k < 5; ++k) Pab(i, k) = P_(ca[i], cb[k]);
-      Eigen::Matrix2d Sab = Ha * Pab * Hb.transpose();
-      if (a == b) Sab += obs[pairs[a]->obs].R;
-      S.block<2, 2>(2 * a, 2 * b) = Sab;
-      S.block<2, 2>(2 * b, 2 * a) = Sab.transpose();
+double EkfSlam::extend_joint_d2(const std::vector<const Candidate*>& pairs, const std::vector<Obs>& obs,
+                                double d2_prev, Eigen::MatrixXd* L, Eigen::VectorXd* y) const {
+  const int k = static_cast<int>(pairs.size()) - 1;  // the new pairing's index
+  const Candidate& c = *pairs[k];
+  Eigen::Matrix<double, 2, 5> Hk;
+  Hk << c.J_h_xr, c.J_h_mj;
+  const std::array<int, 5> ck{{0, 1, 2, 3 + 2 * c.feature, 4 + 2 * c.feature}};
+  // The new block row of S: S_kb = H_k P(c_k, c_b) H_b^T for the earlier pairings b, S_kk = H_k P H_k^T + R_k.
+  Eigen::MatrixXd S_row(2, 2 * k);
+  Eigen::Matrix<double, 2, 5> HkP;
+  for (int b = 0; b <= k; ++b) {
+    const Candidate& cb = *pairs[b];
+    const std::array<int, 5> colb{{0, 1, 2, 3 + 2 * cb.feature, 4 + 2 * cb.feature}};
+    Eigen::Matrix<double, 5, 5> Pkb;
+    for (int i = 0; i < 5; ++i)
+      for (int j = 0; j < 5; ++j) Pkb(i, j) = P_(ck[i], colb[j]);
+    Eigen::Matrix<double, 2, 5> Hb;
+    Hb << cb.J_h_xr, cb.J_h_mj;
+    HkP.noalias() = Hk * Pkb;
+    const Eigen::Matrix2d Skb = HkP * Hb.transpose();
+    if (b < k) {
+      S_row.middleCols<2>(2 * b) = Skb;
+    } else {
+      // L_kk L_kk^T = S_kk - L_k L_k^T, with L_k = S_row L^-T (rows of L below the earlier block).
+      Eigen::MatrixXd L_kT = S_row.transpose();  // L_k^T = L^-1 S_row^T
+      if (k > 0) L->topLeftCorner(2 * k, 2 * k).triangularView<Eigen::Lower>().solveInPlace(L_kT);
+      const Eigen::MatrixXd L_k = L_kT.transpose();
+      L->block(2 * k, 0, 2, 2 * k) = L_k;
+      const Eigen::Matrix2d S_kk = 0.5 * (Skb + Skb.transpose()) + obs[c.obs].R;
+      const Eigen::Matrix2d Schur = S_kk - L_k * L_k.transpose();
+      const Eigen::LLT<Eigen::Matrix2d> llt(Schur);
+      if (llt.info() != Eigen::Success) return std::numeric_limits<double>::infinity();
+      L->block<2, 2>(2 * k, 2 * k) = llt.matrixL();
+      const Eigen::Vector2d rhs = c.v - L_k * y->head(2 * k);
+      y->segment<2>(2 * k) = llt.matrixL().solve(rhs);
     }
   }
-  const Eigen::LLT<Eigen::MatrixXd> llt(S);
-  if (llt.info() != Eigen::Success) return std::numeric_limits<double>::infinity();
-  return v.dot(llt.solve(v));
+  return d2_prev + y->segment<2>(2 * k).squaredNorm();
 }
 
 std::vector<EkfSlam::Candidate> EkfSlam::jcbb(const std::vector<Candidate>& gated, const std::vector<Obs>& obs) const {
@@ -179,6 +186,9 @@ std::vector<EkfSlam::Candidate> EkfSlam::jcbb(const std::vector<Candidate>& gate
 
   std::vector<const Candidate*> current, best;
   double best_d2 = std::numeric_limits<double>::infinity();
+  // The Cholesky factor of the current path's joint innovation covariance and L^-1 v, grown one pairing per level.
+  Eigen::MatrixXd L = Eigen::MatrixXd::Zero(2 * num_obs, 2 * num_obs);
+  Eigen::VectorXd y = Eigen::VectorXd::Zero(2 * num_obs);
   std::vector<char> feat_used(features_.size(), 0);
   int nodes = 0;
   // Depth-first over observations; branch: each compatible unused feature, then "no match".
@@ -194,7 +204,7 @@ std::vector<EkfSlam::Candidate> EkfSlam::jcbb(const std::vector<Candidate>& gate
     for (const Candidate* c : options[i]) {
       if (feat_used[c->feature]) continue;
       current.push_back(c);
-      const double jd2 = joint_d2(current, obs);
+      const double jd2 = extend_joint_d2(current, obs, d2, &L, &y);
       if (jd2 < joint_gate[current.size()]) {
         feat_used[c->feature] = 1;
         search(i + 1, jd2);
@@ -382,131 +392,154 @@ ObserveResult EkfSlam::observe_end() {
   const PendingObserve begun = std::move(pending_);
   pending_ = PendingObserve();
   update_covariance(begun.update);
-  const std::vector<Obs>& obs = begun.obs;
-  const std::vector<Candidate>& pairs = begun.pairs;
-  const std::vector<char>& near_feature = begun.near_feature;
-  const ViewCone* view = begun.has_view ? &begun.view : nullptr;
-  const int num_obs = static_cast<int>(obs.size());
   ObserveResult res;
+  const std::vector<std::int64_t> matched_ids = record_matches(begun, &res);
+  // Merge features that became compatible, then prune those seen as missing (not on an empty scan: dropout).
+  if (config_.merge_enabled) res.num_merged = merge_features(matched_ids, &res.merged_ids);
+  const ViewCone* view = begun.has_view ? &begun.view : nullptr;
+  if (view && config_.prune_miss_limit > 0 && !begun.obs.empty()) res.num_pruned = prune_missed(*view, matched_ids);
+  // Lines far from every feature: tentative candidates (map frame), promoted after min_observations sightings.
+  const std::vector<FreeLine> lines = free_lines(begun, &res);
+  std::vector<char> promoted;
+  augment(update_tentatives(begun, lines, associate_tentative(lines), &promoted, &res));
+  expire_tentatives(promoted);
+  update_window(view, &res);
+  std::sort(res.rejected_lines.begin(), res.rejected_lines.end());
+  return res;
+}
+
+std::vector<std::int64_t> EkfSlam::record_matches(const PendingObserve& begun, ObserveResult* res) {
   const Pose2 pose = x_.head<3>();
-  std::vector<char> matched(static_cast<std::size_t>(num_obs), 0);
   std::vector<std::int64_t> matched_ids;
-  for (const Candidate& c : pairs) {
+  for (const Candidate& c : begun.pairs) {
+    const Obs& o = begun.obs[c.obs];
     Feature& f = features_[c.feature];
-    grow_extent(&f.end0, &f.end1, x_.segment<2>(3 + 2 * c.feature), transform_point(pose, obs[c.obs].end0),
-                transform_point(pose, obs[c.obs].end1));
+    grow_extent(&f.end0, &f.end1, x_.segment<2>(3 + 2 * c.feature), transform_point(pose, o.end0),
+                transform_point(pose, o.end1));
     ++f.hits;
     f.misses = 0;
-    matched[c.obs] = 1;
+    f.last_seen = scan_count_;
     matched_ids.push_back(f.id);
-    res.matched_lines.push_back(c.obs);
-    res.matched_feature_ids.push_back(f.id);
-    res.mahalanobis_sq.push_back(c.d2);
-    const Obs& o = obs[c.obs];
-    res.matched_z.insert(res.matched_z.end(), {o.z(0), o.z(1)});
-    res.matched_R.insert(res.matched_R.end(), {o.R(0, 0), o.R(0, 1), o.R(1, 1)});
+    res->matched_lines.push_back(c.obs);
+    res->matched_feature_ids.push_back(f.id);
+    res->mahalanobis_sq.push_back(c.d2);
+    res->matched_z.insert(res->matched_z.end(), {o.z(0), o.z(1)});
+    res->matched_R.insert(res->matched_R.end(), {o.R(0, 0), o.R(0, 1), o.R(1, 1)});
   }
+  return matched_ids;
+}
 
-  // 3. Merge features that became compatible, then prune those seen as missing (not on an empty scan: dropout).
-  if (config_.merge_enabled) res.num_merged = merge_features(matched_ids, &res.merged_ids);
-  if (view && config_.prune_miss_limit > 0 && num_obs > 0) {
-    std::vector<int> prune;
-    for (int j = 0; j < num_features(); ++j) {
-      Feature& f = features_[j];
-      if (std::find(matched_ids.begin(), matched_ids.end(), f.id) != matched_ids.end()) continue;
-      if (!predicted_visible(f, *view)) continue;
-      if (++f.misses >= config_.prune_miss_limit) prune.push_back(j);
-    }
-    res.num_pruned = static_cast<int>(prune.size());
-    remove_features(prune);
+int EkfSlam::prune_missed(const ViewCone& view, const std::vector<std::int64_t>& matched_ids) {
+  std::vector<int> prune;
+  for (int j = 0; j < num_features(); ++j) {
+    Feature& f = features_[j];
+    if (std::find(matched_ids.begin(), matched_ids.end(), f.id) != matched_ids.end()) continue;
+    if (!predicted_visible(f, view)) continue;
+    if (++f.misses >= config_.prune_miss_limit) prune.push_back(j);
   }
+  remove_features(prune);
+  return static_cast<int>(prune.size());
+}
 
-  // 4. Lines far from every feature: tentative candidates (map frame), promoted after min_observations sightings.
-  std::vector<NewFeature> news;
-  std::vector<int> free_lines;
-  for (int i = 0; i < num_obs; ++i) {
+std::vector<EkfSlam::FreeLine> EkfSlam::free_lines(const PendingObserve& begun, ObserveResult* res) const {
+  const Pose2 pose = x_.head<3>();
+  std::vector<char> matched(begun.obs.size(), 0);
+  for (const Candidate& c : begun.pairs) matched[c.obs] = 1;
+  std::vector<FreeLine> out;
+  for (std::size_t i = 0; i < begun.obs.size(); ++i) {
     if (matched[i]) continue;
-    if (near_feature[i]) {
-      res.rejected_lines.push_back(i);
-    } else {
-      free_lines.push_back(i);
+    if (begun.near_feature[i]) {
+      res->rejected_lines.push_back(static_cast<int>(i));
+      continue;
     }
+    const Obs& o = begun.obs[i];
+    FreeLine l;
+    l.obs = static_cast<int>(i);
+    Eigen::Matrix<double, 2, 3> J_g_xr;
+    Eigen::Matrix2d J_g_z;
+    l.m = augmentation_model(pose, o.z, &J_g_xr, &J_g_z);
+    l.C = J_g_xr * P_.topLeftCorner<3, 3>() * J_g_xr.transpose() + J_g_z * o.R * J_g_z.transpose();
+    l.a = transform_point(pose, o.end0);
+    l.b = transform_point(pose, o.end1);
+    out.push_back(l);
   }
-  struct FreeLine {
-    Eigen::Vector2d m, a, b;
-    Eigen::Matrix2d C;
-  };
-  std::vector<FreeLine> fl(free_lines.size());
+  return out;
+}
+
+std::vector<int> EkfSlam::associate_tentative(const std::vector<FreeLine>& lines) const {
   struct TentativePair {
     int f, t;
     double d2;
   };
   std::vector<TentativePair> tpairs;
-  for (std::size_t k = 0; k < free_lines.size(); ++k) {
-    const Obs& o = obs[free_lines[k]];
-    Eigen::Matrix<double, 2, 3> J_g_xr;
-    Eigen::Matrix2d J_g_z;
-    fl[k].m = augmentation_model(pose, o.z, &J_g_xr, &J_g_z);
-    fl[k].C = J_g_xr * P_.topLeftCorner<3, 3>() * J_g_xr.transpose() + J_g_z * o.R * J_g_z.transpose();
-    fl[k].a = transform_point(pose, o.end0);
-    fl[k].b = transform_point(pose, o.end1);
+  for (std::size_t k = 0; k < lines.size(); ++k) {
+    const FreeLine& l = lines[k];
     for (std::size_t t = 0; t < tentative_.size(); ++t) {
       const Tentative& c = tentative_[t];
-      Eigen::Vector2d d(fl[k].m(0) - c.m(0), wrap_angle(fl[k].m(1) - c.m(1)));
-      if (std::abs(d(1)) > 0.5 * kPi) d << fl[k].m(0) + c.m(0), wrap_angle(fl[k].m(1) - c.m(1) - kPi);
-      const double d2 = mahalanobis_sq(d, fl[k].C + c.C);
-      if (d2 < gate_ && overlaps(fl[k].a, fl[k].b, c.m, c.end0, c.end1)) {
+      Eigen::Vector2d d(l.m(0) - c.m(0), wrap_angle(l.m(1) - c.m(1)));
+      if (std::abs(d(1)) > 0.5 * kPi) d << l.m(0) + c.m(0), wrap_angle(l.m(1) - c.m(1) - kPi);
+      const double d2 = mahalanobis_sq(d, l.C + c.C);
+      if (d2 < gate_ && overlaps(l.a, l.b, c.m, c.end0, c.end1)) {
         tpairs.push_back({static_cast<int>(k), static_cast<int>(t), d2});
       }
     }
   }
   std::sort(tpairs.begin(), tpairs.end(), [](const TentativePair& a, const TentativePair& b) { return a.d2 < b.d2; });
-  std::vector<int> free_to_tentative(free_lines.size(), -1);
+  std::vector<int> to_tentative(lines.size(), -1);
   std::vector<char> t_used(tentative_.size(), 0);
   for (const TentativePair& p : tpairs) {
-    if (free_to_tentative[p.f] >= 0 || t_used[p.t]) continue;
-    free_to_tentative[p.f] = p.t;
+    if (to_tentative[p.f] >= 0 || t_used[p.t]) continue;
+    to_tentative[p.f] = p.t;
     t_used[p.t] = 1;
   }
-  std::vector<char> t_drop(tentative_.size(), 0);
-  const std::size_t n_tentative_before = tentative_.size();
-  for (std::size_t k = 0; k < free_lines.size(); ++k) {
-    const Obs& o = obs[free_lines[k]];
-    const int t = free_to_tentative[k];
+  return to_tentative;
+}
+
+std::vector<EkfSlam::NewFeature> EkfSlam::update_tentatives(const PendingObserve& begun,
+                                                            const std::vector<FreeLine>& lines,
+                                                            const std::vector<int>& to_tentative,
+                                                            std::vector<char>* promoted, ObserveResult* res) {
+  std::vector<NewFeature> news;
+  promoted->assign(tentative_.size(), 0);
+  for (std::size_t k = 0; k < lines.size(); ++k) {
+    const FreeLine& l = lines[k];
+    const Obs& o = begun.obs[l.obs];
+    const int t = to_tentative[k];
     const bool room = num_features() + static_cast<int>(news.size()) < config_.max_features;
     if (t >= 0) {
       Tentative& c = tentative_[t];
       ++c.count;
       c.last_seen = scan_count_;
-      grow_extent(&c.end0, &c.end1, fl[k].m, c.end0, c.end1);
-      grow_extent(&c.end0, &c.end1, fl[k].m, fl[k].a, fl[k].b);
-      c.m = fl[k].m;
-      c.C = fl[k].C;
+      grow_extent(&c.end0, &c.end1, l.m, c.end0, c.end1);
+      grow_extent(&c.end0, &c.end1, l.m, l.a, l.b);
+      c.m = l.m;
+      c.C = l.C;
       if (c.count >= config_.min_observations && room) {
         news.push_back({c.id, o.z, o.R, c.end0, c.end1, c.count});
-        res.promoted_ids.push_back(c.id);
-        t_drop[t] = 1;
+        res->promoted_ids.push_back(c.id);
+        (*promoted)[t] = 1;
       }
     } else if (config_.min_observations <= 1 && room) {
-      news.push_back({next_id_, o.z, o.R, fl[k].a, fl[k].b, 1});
-      res.promoted_ids.push_back(next_id_++);
+      news.push_back({next_id_, o.z, o.R, l.a, l.b, 1});
+      res->promoted_ids.push_back(next_id_++);
     } else if (config_.min_observations > 1 && static_cast<int>(tentative_.size()) < config_.max_tentative) {
-      tentative_.push_back({next_id_++, fl[k].m, fl[k].C, fl[k].a, fl[k].b, 1, scan_count_});
-      ++res.num_new_tentative;
+      tentative_.push_back({next_id_++, l.m, l.C, l.a, l.b, 1, scan_count_});
+      ++res->num_new_tentative;
     } else {
-      res.rejected_lines.push_back(free_lines[k]);
+      res->rejected_lines.push_back(l.obs);
     }
   }
-  augment(news);
+  return news;
+}
+
+void EkfSlam::expire_tentatives(const std::vector<char>& promoted) {
   std::vector<Tentative> kept;
   for (std::size_t t = 0; t < tentative_.size(); ++t) {
-    if (t < n_tentative_before && t_drop[t]) continue;
+    if (t < promoted.size() && promoted[t]) continue;
     if (scan_count_ - tentative_[t].last_seen >= config_.tentative_timeout) continue;
     kept.push_back(tentative_[t]);
   }
   tentative_.swap(kept);
-  std::sort(res.rejected_lines.begin(), res.rejected_lines.end());
-  return res;
 }
 
 }  // namespace slam_core

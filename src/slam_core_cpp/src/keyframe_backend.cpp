@@ -549,11 +549,13 @@ void KeyframeBackend::correct_filter(EkfSlam* ekf, const BackendCorrection& c) {
   const Pose2 delta = compose(corrected, inverse(filter_now));
   std::vector<EkfSlam::FeatureCorrection> corrections;
   corrections.reserve(landmarks_.size());
-  for (const auto& f : ekf->features()) {
-    const auto it = landmarks_.find(resolve(f.id));
-    if (it == landmarks_.end() || it->second.end0 == it->second.end1) continue;
+  auto correct = [&](std::int64_t id) {
+    const auto it = landmarks_.find(resolve(id));
+    if (it == landmarks_.end() || it->second.end0 == it->second.end1) return;
     corrections.push_back(EkfSlam::FeatureCorrection{it->first, it->second.m, it->second.end0, it->second.end1});
-  }
+  };
+  for (const auto& f : ekf->features()) correct(f.id);
+  for (const auto& d : ekf->dormant()) correct(d.first);  // outside the filter's window, in the back end's map
   ekf->apply_correction(delta, c.merges, corrections);
   // The filter's frame is the back end's again: scans after this are recorded relative to the corrected pose.
   for (Keyframe& kf : keyframes_) kf.filter_pose = compose(delta, kf.filter_pose);

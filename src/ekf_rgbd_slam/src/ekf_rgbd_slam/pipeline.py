@@ -202,9 +202,9 @@ class SlamPipeline:
 
     def localization_ekf_config(self, num_features):
         """The filter's config while localizing: no line can be added (max_features = the map's), no merging,
-        no pruning; the rest as configured."""
+        no pruning, no active window (restore_map puts back every feature); the rest as configured."""
         return dataclasses.replace(self.config.ekf, max_features=num_features, merge_enabled=False,
-                                   prune_miss_limit=0)
+                                   prune_miss_limit=0, window_radius=0.0)
 
     @property
     def localizing(self):
@@ -627,7 +627,8 @@ class SlamPipeline:
                   "output/path_max_poses": self.poses_dropped_path_max}
         if self.backend is not None:
             counts["backend/max_keyframes"] = self.backend.counters.keyframes_dropped
-        out = {"dropped_by_cap": counts}
+        out = {"dropped_by_cap": counts, "ekf_features_active": self.slam.num_features,
+               "ekf_features_dormant": self.slam.num_dormant}
         if self.grid is not None:  # memory of the sparse grid: 8 bytes per cell of the tiles scans touched
             out["grid_cells_allocated"] = self.grid.allocated_cells()
             out["grid_cells_published"] = self.grid.info.width * self.grid.info.height

@@ -9,6 +9,8 @@
 
 #include <Eigen/Core>
 #include <cstdint>
+#include <map>
+#include <unordered_map>
 #include <string>
 #include <vector>
 
@@ -50,7 +52,14 @@ struct EkfConfig {
   double noise_inflation = 1.0;      // R is multiplied by this (model error on real data), >= 1 ...
   double var_floor_rho = 1e-4;       // [m^2] ... and its rho variance raised to at least this ((1 cm)^2) ...
   double var_floor_alpha = 3e-5;     // [rad^2] ... and its alpha variance to at least this (~(0.3 deg)^2)
-  int max_features = 1000;           // state size cap: no feature is added beyond it
+  int max_features = 1000;           // state size cap (active features): no feature is added beyond it
+  // Active window: a feature leaves the state (its marginal kept in a dormant store) once its extent is farther
+  // than 1.25 * radius from the robot and it went unmatched for window_keep_scans scans; a dormant
+  // feature re-enters (same id) when its extent comes within the radius. radius = max(window_radius, the
+  // observe's view max_range): a feature the sensor can see is in the state. 0: every feature stays.
+  double window_radius = 0.0;        // [m]
+  int window_keep_scans = 50;        // [scans]
+  double window_reentry_inflation = 2.0;  // a re-entering feature's stored marginal is multiplied by this (>= 1)
 };
 
 /// A field of view in the robot frame used to predict which features should have been seen (for pruning).
@@ -80,6 +89,8 @@ struct ObserveResult {
   std::vector<int> rejected_lines;         // near a feature but not matched (gate, exclusion, JCBB), or caps
   int num_merged = 0;
   int num_pruned = 0;
+  int num_deactivated = 0;                 // features that left the state for the dormant store (active window)
+  int num_reactivated = 0;                 // dormant features that re-entered it
 };
 
 /// The whole filter as plain arrays (save/load, tests). Rows of the per-feature arrays follow the state order.
@@ -147,7 +158,9 @@ class EkfSlam {
   const Eigen::MatrixXd& covariance() const;
   /// P_rr, the posterior one also between observe_begin and observe_end.
   Eigen::Matrix3d pose_covariance() const;
+  /// Features in the state (the active window); num_dormant() more wait outside it.
   int num_features() const { return static_cast<int>(features_.size()); }
+  int num_dormant() const { return static_cast<int>(dormant_.size()); }
   int num_tentative() const { return static_cast<int>(tentative_.size()); }
   int num_matched_last() const { return num_matched_last_; }
   /// 1/2 ln((2 pi e)^3 det P_rr) [nats]; -inf when P_rr is singular (e.g. at the start with zero initial sigma).
@@ -159,6 +172,15 @@ class EkfSlam {
     Eigen::Vector2d end0, end1;  // extent endpoints in the map frame [m]
     int hits;
     int misses;
+    std::int64_t last_seen;  // scan count of its last match (or entry)
+  };
+  /// A feature outside the active window: its marginal when it left (moved with every correction since).
+  struct Dormant {
+    Eigen::Vector2d m;  // (rho, alpha) map frame
+    Eigen::Matrix2d C;
+    Eigen::Vector2d end0, end1;
+    int hits;
+    std::vector<std::int64_t> cells;  // its keys in the window's spatial index
   };
   /// A candidate line outside the state.
   struct Tentative {
@@ -171,6 +193,8 @@ class EkfSlam {
   };
   const std::vector<Feature>& features() const { return features_; }
   const std::vector<Tentative>& tentatives() const { return tentative_; }
+  /// By id (ascending).
+  const std::map<std::int64_t, Dormant>& dormant() const { return dormant_; }
 
   /// A back end's correction of a feature: its mean and extent (map frame).
   struct FeatureCorrection {
@@ -180,7 +204,8 @@ class EkfSlam {
   };
   /// Continue from a back end's solution: first merges (removed id, kept id): a feature of the removed id is
   /// dropped when the kept one is in the state, else renamed; then the pose and every feature and tentative line
-  /// move rigidly by `delta` (map frame: x <- delta (+) x, P rotated with it), and the corrected features take the
+  /// move rigidly by `delta` (map frame: x <- delta (+) x, P rotated with it; dormant ones too), and the corrected
+  /// features (active or dormant) take the
   /// back end's means and extents. P is kept otherwise (first-order valid around the new means).
   void apply_correction(const Pose2& delta, const std::vector<std::pair<std::int64_t, std::int64_t>>& merges,
                         const std::vector<FeatureCorrection>& corrections);
@@ -189,12 +214,15 @@ class EkfSlam {
   /// an initial guess, a relocalization); the map is kept. Throws std::invalid_argument for a non-finite pose or a
   /// covariance that is not symmetric positive definite.
   void set_pose(const Pose2& pose, const Eigen::Matrix3d& pose_covariance);
-  /// Localization on a fixed map: every feature's mean, covariance, extent and counts back to those of `map` (the
+  /// Localization on a fixed map (window off: every feature in the state): every feature's mean, covariance,
+  /// extent and counts back to those of `map` (the
   /// same feature ids in the same order), the pose-map cross-covariance zero, tentative lines dropped. The next
   /// update is then the pose-only EKF update with the map's uncertainty in the innovation covariance.
   /// Throws std::invalid_argument when the features are not those of `map` (nothing changed).
   void restore_map(const EkfSnapshot& map);
 
+  /// The dormant features are in it as ordinary features after the active ones, with zero cross-covariance (a
+  /// restored filter holds them all in its state until its next observe_end).
   EkfSnapshot snapshot() const;
   /// Throws std::invalid_argument if the snapshot is inconsistent (sizes, non-finite values, asymmetric P).
   void restore(const EkfSnapshot& s);
@@ -245,7 +273,12 @@ class EkfSlam {
                 const Eigen::Vector2d& e0, const Eigen::Vector2d& e1) const;
   std::vector<Candidate> nearest_neighbour(std::vector<Candidate> gated, int num_obs) const;
   std::vector<Candidate> jcbb(const std::vector<Candidate>& gated, const std::vector<Obs>& obs) const;
-  double joint_d2(const std::vector<const Candidate*>& pairs, const std::vector<Obs>& obs) const;
+  /// JCBB's joint test grown by one pairing: with L (rows 0..2k-1) the Cholesky factor of the joint innovation
+  /// covariance of pairs[0..k-1] and y = L^-1 v, fills rows 2k, 2k+1 for pairs[k] (the last) and returns the joint
+  /// D^2 of all k+1 (d2_prev + |y_k|^2), +inf when the grown S is not positive definite. O(k^2) instead of the
+  /// O(k^3) of refactoring S.
+  double extend_joint_d2(const std::vector<const Candidate*>& pairs, const std::vector<Obs>& obs, double d2_prev,
+                         Eigen::MatrixXd* L, Eigen::VectorXd* y) const;
   // What P's update needs once the mean is updated: W^T = L^-1 (P H^T)^T (m x N, L L^T = S) and the features whose
   // (rho, alpha) the mean update flipped to rho >= 0.
   struct CovarianceUpdate {
@@ -295,6 +328,43 @@ class EkfSlam {
     ViewCone view;
   };
   PendingObserve pending_;
+
+  // observe_end's steps, in order.
+  /// Extents, hits and the result's match arrays of the pairs begun; the matched feature ids.
+  std::vector<std::int64_t> record_matches(const PendingObserve& begun, ObserveResult* res);
+  /// Counts a miss for each feature predicted visible and unmatched; removes those at prune_miss_limit.
+  int prune_missed(const ViewCone& view, const std::vector<std::int64_t>& matched_ids);
+  // An unmatched line far from every feature, in the map frame at the posterior pose.
+  struct FreeLine {
+    int obs;
+    Eigen::Vector2d m, a, b;  // line, segment endpoints
+    Eigen::Matrix2d C;
+  };
+  /// The unmatched lines: those near a feature go to res->rejected_lines, the others come back as free lines.
+  std::vector<FreeLine> free_lines(const PendingObserve& begun, ObserveResult* res) const;
+  /// Each free line's tentative candidate (index, -1: none): mutual exclusion by increasing D^2.
+  std::vector<int> associate_tentative(const std::vector<FreeLine>& lines) const;
+  /// Tentative counts and extents, new candidates, promotions (the features to add) and rejections (caps).
+  std::vector<NewFeature> update_tentatives(const PendingObserve& begun, const std::vector<FreeLine>& lines,
+                                            const std::vector<int>& to_tentative, std::vector<char>* promoted,
+                                            ObserveResult* res);
+  /// Drops promoted candidates and those unseen for tentative_timeout scans.
+  void expire_tentatives(const std::vector<char>& promoted);
+
+  // The active window.
+  double window_radius(const ViewCone* view) const;
+  /// Features out of the window leave the state, dormant ones inside it re-enter.
+  void update_window(const ViewCone* view, ObserveResult* res);
+  void deactivate(const std::vector<int>& indices);
+  void reactivate(const std::vector<std::int64_t>& ids);
+  std::vector<std::int64_t> index_cells(const Eigen::Vector2d& a, const Eigen::Vector2d& b) const;
+  void index_dormant(std::int64_t id, Dormant* d);
+  void unindex_dormant(std::int64_t id, const Dormant& d);
+  void rebuild_dormant_index();
+
+  std::map<std::int64_t, Dormant> dormant_;
+  std::unordered_map<std::int64_t, std::vector<std::int64_t>> dormant_cells_;  // cell key -> dormant ids
+  double cell_size_ = 0.0;  // [m] of dormant_cells_ (the window radius it was built with)
   std::int64_t next_id_ = 0;
   std::int64_t scan_count_ = 0;
   int num_matched_last_ = 0;

@@ -1,0 +1,155 @@
+// EKF: the active window (see EkfConfig::window_radius). Features far from the robot leave the state for a dormant
+// store (their 2x2 marginal, mean and extent; the cross-covariance with the pose and the other features is dropped)
+// and re-enter with the same id when the robot comes back within the radius. The dormant store is indexed by a
+// hash grid of cells of the radius' size, so a scan's window costs what the robot sees, not the map's size.
+//
+// Re-entry: mean and extent as stored (moved with every back-end correction since), covariance the stored marginal
+// times window_reentry_inflation, zero cross-covariance with the pose and the active features — the approximation of
+// submap-based EKF SLAM (a local map joined to a global one without the correlations). Without the cross terms the
+// innovation covariance H P H^T + R overstates the pose-vs-landmark uncertainty when they were positively correlated
+// (conservative gating), but the update takes the landmark as independent information about the pose; the
+// inflation (2: the covariance-intersection weight 1/2 on the landmark's side) bounds that double counting.
+#include <algorithm>
+#include <cmath>
+
+#include "slam_core/ekf_slam.hpp"
+
+namespace slam_core {
+namespace {
+
+constexpr double kWindowHysteresis = 1.25;  // leave beyond this times the radius, re-enter within the radius
+
+/// Distance [m] from point p to segment (a, b).
+double segment_distance(const Eigen::Vector2d& p, const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
+  const Eigen::Vector2d ab = b - a;
+  const double len2 = ab.squaredNorm();
+  const double t = len2 > 0.0 ? std::min(1.0, std::max(0.0, (p - a).dot(ab) / len2)) : 0.0;
+  return (a + t * ab - p).norm();
+}
+
+std::int64_t cell_key(std::int64_t ix, std::int64_t iy) {
+  return (ix << 32) ^ (iy & 0xffffffffLL);
+}
+
+}  // namespace
+
+double EkfSlam::window_radius(const ViewCone* view) const {
+  if (config_.window_radius <= 0.0) return 0.0;
+  return view ? std::max(config_.window_radius, view->max_range) : config_.window_radius;
+}
+
+std::vector<std::int64_t> EkfSlam::index_cells(const Eigen::Vector2d& a, const Eigen::Vector2d& b) const {
+  // Cells along the segment, sampled at half a cell (a point within the radius of the robot is then in one of
+  // the 3 x 3 cells around it).
+  const int steps = static_cast<int>(std::min(1e5, std::ceil(2.0 * (b - a).norm() / cell_size_))) + 1;
+  std::vector<std::int64_t> keys;
+  for (int k = 0; k <= steps; ++k) {
+    const Eigen::Vector2d p = a + (b - a) * (static_cast<double>(k) / steps);
+    keys.push_back(cell_key(static_cast<std::int64_t>(std::floor(p(0) / cell_size_)),
+                            static_cast<std::int64_t>(std::floor(p(1) / cell_size_))));
+  }
+  std::sort(keys.begin(), keys.end());
+  keys.erase(std::unique(keys.begin(), keys.end()), keys.end());
+  return keys;
+}
+
+void EkfSlam::index_dormant(std::int64_t id, Dormant* d) {
+  d->cells = index_cells(d->end0, d->end1);
+  for (std::int64_t key : d->cells) dormant_cells_[key].push_back(id);
+}
+
+void EkfSlam::unindex_dormant(std::int64_t id, const Dormant& d) {
+  for (std::int64_t key : d.cells) {
+    auto it = dormant_cells_.find(key);
+    if (it == dormant_cells_.end()) continue;
+    std::vector<std::int64_t>& ids = it->second;
+    ids.erase(std::remove(ids.begin(), ids.end(), id), ids.end());
+    if (ids.empty()) dormant_cells_.erase(it);
+  }
+}
+
+void EkfSlam::rebuild_dormant_index() {
+  dormant_cells_.clear();
+  if (cell_size_ <= 0.0) return;
+  for (auto& kv : dormant_) index_dormant(kv.first, &kv.second);
+}
+
+void EkfSlam::update_window(const ViewCone* view, ObserveResult* res) {
+  const double radius = window_radius(view);
+  if (radius <= 0.0) return;
+  if (radius != cell_size_) {  // the first window, or a sensor of another range
+    cell_size_ = radius;
+    rebuild_dormant_index();
+  }
+  const Eigen::Vector2d p = x_.head<2>();
+  std::vector<int> leaving;
+  for (int j = 0; j < num_features(); ++j) {
+    const Feature& f = features_[j];
+    if (scan_count_ - f.last_seen <= config_.window_keep_scans) continue;
+    if (segment_distance(p, f.end0, f.end1) > kWindowHysteresis * radius) leaving.push_back(j);
+  }
+  std::vector<std::int64_t> entering;
+  const std::int64_t cx = static_cast<std::int64_t>(std::floor(p(0) / cell_size_));
+  const std::int64_t cy = static_cast<std::int64_t>(std::floor(p(1) / cell_size_));
+  for (std::int64_t dx = -1; dx <= 1; ++dx) {
+    for (std::int64_t dy = -1; dy <= 1; ++dy) {
+      const auto it = dormant_cells_.find(cell_key(cx + dx, cy + dy));
+      if (it == dormant_cells_.end()) continue;
+      for (std::int64_t id : it->second) {
+        const Dormant& d = dormant_.at(id);
+        if (segment_distance(p, d.end0, d.end1) <= radius) entering.push_back(id);
+      }
+    }
+  }
+  std::sort(entering.begin(), entering.end());  // deterministic state order
+  entering.erase(std::unique(entering.begin(), entering.end()), entering.end());
+  deactivate(leaving);
+  reactivate(entering);
+  res->num_deactivated = static_cast<int>(leaving.size());
+  res->num_reactivated = static_cast<int>(entering.size());
+}
+
+void EkfSlam::deactivate(const std::vector<int>& indices) {
+  for (int j : indices) {
+    const Feature& f = features_[j];
+    const int r = 3 + 2 * j;
+    Dormant d;
+    d.m = x_.segment<2>(r);
+    d.C = P_.block<2, 2>(r, r);
+    d.end0 = f.end0;
+    d.end1 = f.end1;
+    d.hits = f.hits;
+    Dormant& stored = dormant_[f.id] = d;
+    if (cell_size_ > 0.0) index_dormant(f.id, &stored);
+  }
+  remove_features(indices);
+}
+
+void EkfSlam::reactivate(const std::vector<std::int64_t>& ids) {
+  if (ids.empty()) return;
+  const int N0 = n_state();
+  const int N1 = N0 + 2 * static_cast<int>(ids.size());
+  x_.conservativeResize(N1);
+  P_.conservativeResize(N1, N1);
+  P_.rightCols(N1 - N0).setZero();
+  P_.bottomRows(N1 - N0).setZero();
+  for (std::size_t a = 0; a < ids.size(); ++a) {
+    const auto it = dormant_.find(ids[a]);
+    const Dormant& d = it->second;
+    const int r = N0 + 2 * static_cast<int>(a);
+    x_.segment<2>(r) = d.m;
+    P_.block<2, 2>(r, r) = config_.window_reentry_inflation * 0.5 * (d.C + d.C.transpose());
+    Feature f;
+    f.id = ids[a];
+    f.end0 = d.end0;
+    f.end1 = d.end1;
+    f.hits = d.hits;
+    f.misses = 0;
+    f.last_seen = scan_count_;
+    features_.push_back(f);
+    unindex_dormant(ids[a], d);
+    dormant_.erase(it);
+  }
+}
+
+}  // namespace slam_core
