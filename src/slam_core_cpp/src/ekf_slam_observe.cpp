@@ -333,6 +333,9 @@ void EkfSlam::observe_begin(const std::vector<LineSegment>& lines, const ViewCon
   obs.reserve(lines.size());
   for (std::size_t i = 0; i < lines.size(); ++i) obs.push_back(prepare(lines[i], static_cast<int>(i)));
   const int num_obs = static_cast<int>(obs.size());
+  // 0. The active window at the prior pose: features that come back are in the state for this scan's gating.
+  int num_deactivated = 0, num_reactivated = 0;
+  update_window(view, &num_deactivated, &num_reactivated);
 
   // 1. Gating against the state features with the prior.
   const Pose2 prior_pose = x_.head<3>();
@@ -382,6 +385,8 @@ void EkfSlam::observe_begin(const std::vector<LineSegment>& lines, const ViewCon
   pending_.pairs = std::move(pairs);
   pending_.near_feature = std::move(near_feature);
   pending_.update = std::move(update);
+  pending_.num_deactivated = num_deactivated;
+  pending_.num_reactivated = num_reactivated;
   pending_.has_view = view != nullptr;
   if (view) pending_.view = *view;
   pending_.active = true;
@@ -393,6 +398,8 @@ ObserveResult EkfSlam::observe_end() {
   pending_ = PendingObserve();
   update_covariance(begun.update);
   ObserveResult res;
+  res.num_deactivated = begun.num_deactivated;
+  res.num_reactivated = begun.num_reactivated;
   const std::vector<std::int64_t> matched_ids = record_matches(begun, &res);
   // Merge features that became compatible, then prune those seen as missing (not on an empty scan: dropout).
   if (config_.merge_enabled) res.num_merged = merge_features(matched_ids, &res.merged_ids);
@@ -403,7 +410,6 @@ ObserveResult EkfSlam::observe_end() {
   std::vector<char> promoted;
   augment(update_tentatives(begun, lines, associate_tentative(lines), &promoted, &res));
   expire_tentatives(promoted);
-  update_window(view, &res);
   std::sort(res.rejected_lines.begin(), res.rejected_lines.end());
   return res;
 }

@@ -74,7 +74,7 @@ void EkfSlam::rebuild_dormant_index() {
   for (auto& kv : dormant_) index_dormant(kv.first, &kv.second);
 }
 
-void EkfSlam::update_window(const ViewCone* view, ObserveResult* res) {
+void EkfSlam::update_window(const ViewCone* view, int* num_deactivated, int* num_reactivated) {
   const double radius = window_radius(view);
   if (radius <= 0.0) return;
   if (radius != cell_size_) {  // the first window, or a sensor of another range
@@ -105,8 +105,8 @@ void EkfSlam::update_window(const ViewCone* view, ObserveResult* res) {
   entering.erase(std::unique(entering.begin(), entering.end()), entering.end());
   deactivate(leaving);
   reactivate(entering);
-  res->num_deactivated = static_cast<int>(leaving.size());
-  res->num_reactivated = static_cast<int>(entering.size());
+  *num_deactivated = static_cast<int>(leaving.size());
+  *num_reactivated = static_cast<int>(entering.size());
 }
 
 void EkfSlam::deactivate(const std::vector<int>& indices) {

@@ -57,7 +57,7 @@ struct EkfConfig {
   // than 1.25 * radius from the robot and it went unmatched for window_keep_scans scans; a dormant
   // feature re-enters (same id) when its extent comes within the radius. radius = max(window_radius, the
   // observe's view max_range): a feature the sensor can see is in the state. 0: every feature stays.
-  double window_radius = 0.0;        // [m]
+  double window_radius = 20.0;       // [m]
   int window_keep_scans = 50;        // [scans]
   double window_reentry_inflation = 2.0;  // a re-entering feature's stored marginal is multiplied by this (>= 1)
 };
@@ -138,8 +138,9 @@ class EkfSlam {
   void predict(const Eigen::Vector3d& u);
   /// lines in the robot frame; view (robot frame) enables pruning when given. observe_begin + observe_end.
   ObserveResult observe(const std::vector<LineSegment>& lines, const ViewCone* view);
-  /// The first half of observe, all the pose estimate needs: gating, association and the mean update x += K v, in
-  /// O(N m + N m^2) for m matched rows. Bad lines or view throw std::invalid_argument before any change. Afterwards
+  /// The first half of observe, all the pose estimate needs: the active window at the prior pose, gating,
+  /// association and the mean update x += K v, in O(N m + N m^2) for m matched rows. Bad lines or view throw
+  /// std::invalid_argument before any change. Afterwards
   /// state() and pose_covariance() are the posterior; covariance(), snapshot(), predict() and observe*() throw
   /// std::logic_error until observe_end(). A caller publishes the estimate in between (the node: its latency is the
   /// first half alone).
@@ -324,6 +325,7 @@ class EkfSlam {
     std::vector<char> near_feature;  // per observation: within new_gate_ of some feature
     CovarianceUpdate update;
     Eigen::Matrix3d P_rr = Eigen::Matrix3d::Zero();  // posterior
+    int num_deactivated = 0, num_reactivated = 0;
     bool has_view = false;
     ViewCone view;
   };
@@ -353,8 +355,8 @@ class EkfSlam {
 
   // The active window.
   double window_radius(const ViewCone* view) const;
-  /// Features out of the window leave the state, dormant ones inside it re-enter.
-  void update_window(const ViewCone* view, ObserveResult* res);
+  /// Features out of the window leave the state, dormant ones inside it re-enter (at observe_begin, before gating).
+  void update_window(const ViewCone* view, int* num_deactivated, int* num_reactivated);
   void deactivate(const std::vector<int>& indices);
   void reactivate(const std::vector<std::int64_t>& ids);
   std::vector<std::int64_t> index_cells(const Eigen::Vector2d& a, const Eigen::Vector2d& b) const;
