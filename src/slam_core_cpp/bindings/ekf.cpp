@@ -195,13 +195,25 @@ void init_ekf(py::module_& m) {
       .def_property_readonly("num_tentative", &EkfSlam::num_tentative)
       .def_property_readonly("num_dormant", &EkfSlam::num_dormant)
       .def(
-          "dormant_ids",
+          "dormant_features",
           [](const EkfSlam& s) {
-            std::vector<std::int64_t> ids;
-            for (const auto& kv : s.dormant()) ids.push_back(kv.first);
-            return ids;
+            const int n = s.num_dormant();
+            Eigen::Matrix<std::int64_t, Eigen::Dynamic, 1> ids(n);
+            Eigen::VectorXd rho(n), alpha(n);
+            RowMatrixXd cov(n, 4), ext(n, 4);
+            int j = 0;
+            for (const auto& kv : s.dormant()) {
+              const auto& d = kv.second;
+              ids(j) = kv.first;
+              rho(j) = d.m(0);
+              alpha(j) = d.m(1);
+              cov.row(j) << d.C(0, 0), d.C(0, 1), d.C(1, 0), d.C(1, 1);
+              ext.row(j) << d.end0(0), d.end0(1), d.end1(0), d.end1(1);
+              ++j;
+            }
+            return py::make_tuple(ids, rho, alpha, cov, ext);
           },
-          "Ids of the features outside the active window (ascending).")
+          "The features outside the active window (ids ascending), their stored marginals; features()' layout.")
       .def_property_readonly("num_matched_last", &EkfSlam::num_matched_last)
       .def_property_readonly("entropy", py::cpp_function(&EkfSlam::entropy, kReleaseGil))
       .def("snapshot", &EkfSlam::snapshot, kReleaseGil)

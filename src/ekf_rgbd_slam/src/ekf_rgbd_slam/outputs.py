@@ -117,10 +117,10 @@ def write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, me
     (os.replace), so a failure leaves out_dir as it was. slam: an EkfSlam (its features and state are saved);
     optimized: the bundle-adjusted trajectory (offline runs with the back end), written next to the estimate;
     map_arrays: the saved map's arrays (SlamPipeline.map_arrays), written with the grid as the set map.*."""
-    features = slam.features()
+    features = slam.map_features()
     metrics = dict(metrics)
     failed = list(metrics.get("failed", []))
-    metrics.update({"features": int(slam.num_features), "tentative_features": int(slam.num_tentative),
+    metrics.update({"features": len(features), "tentative_features": int(slam.num_tentative),
                     "final_entropy": float(slam.entropy)})
     if ground_truth is not None and len(ground_truth) >= 3 and len(estimate) >= 3:
         attempt(failed, "accuracy metrics", lambda: metrics.update(

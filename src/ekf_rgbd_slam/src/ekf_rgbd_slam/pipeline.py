@@ -384,7 +384,8 @@ class SlamPipeline:
     def _hold_map(self):
         """Continue mode after set_pose: the map fixed until the robot is found on it again."""
         self.finish_background()
-        localizer = EkfSlam(self.localization_ekf_config(self.slam.num_features))
+        num_features = self.slam.num_features + self.slam.num_dormant
+        localizer = EkfSlam(self.localization_ekf_config(num_features))
         localizer.set_snapshot(self.slam.get_snapshot())
         self.slam = localizer
         self.map_reference = localizer.map_reference()

@@ -249,8 +249,18 @@ class EkfSlam:
         return self._impl.num_dormant
 
     @serialized
+    def dormant_features(self) -> FeatureSet:
+        """The features outside the active window (ids ascending), with the marginal each one left with."""
+        return _feature_set(self._impl.dormant_features())
+
     def dormant_ids(self) -> np.ndarray:
-        return np.asarray(self._impl.dormant_ids(), dtype=np.int64)
+        return self.dormant_features().ids
+
+    @serialized
+    def map_features(self) -> FeatureSet:
+        """Every feature of the map: those in the state (features()), then the dormant ones."""
+        active, dormant = (_feature_set(f) for f in (self._impl.features(), self._impl.dormant_features()))
+        return FeatureSet(*(np.concatenate([a, d]) for a, d in zip(active, dormant)))
 
     @property
     @serialized
