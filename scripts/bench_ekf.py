@@ -2,8 +2,13 @@
 """Benchmark of one EKF scan step (association + sparse update) against the number of map features.
 
 n features on a ring of walls, 10 observed lines that match 10 of them; median of repeated observe() calls (Python
-call included) with min/max, and the log-log growth exponent. Writes bench_results/ekf.json and prints a table.
+call included) with min/max, and the log-log growth exponent. Then the active window
+(ekf/window_radius): maps of 100, 1 000 and 10 000 landmarks built by visiting rooms 50 m apart,
+the robot back in the first room seeing the same 6 walls; p99 of the scan step (predict +
+observe) side by side, target within 1.5x of each other and <= 2 ms. Writes
+bench_results/ekf.json and prints tables.
 """
+import gc
 import json
 import math
 import pathlib
@@ -13,11 +18,17 @@ import numpy as np
 
 from slam_core import LineSet
 from slam_core.ekf import EkfConfig, EkfSlam, measurement_model
+from slam_core.geometry import between, compose
 
 SIZES = (25, 50, 100, 200, 400, 800)
 NUM_LINES = 10
 REPEATS = 50
 TARGET_MS_AT_200 = 0.5
+WINDOW_SIZES = (100, 1000, 10000)  # landmarks in the map
+WINDOW_STEPS = 500  # measured scan steps in the same view
+WINDOW_P99_RATIO = 1.5
+WINDOW_P99_MS = 2.0
+ROOM_SPACING = 50.0  # [m]
 
 
 def build(n, rng):
@@ -52,6 +63,107 @@ def scan(slam, foot, t, idx):
                    np.array([[r[1], r[2]] for r in rows]), np.full(k, 50), np.zeros(k))
 
 
+def room_lines(centre):
+    """Six map-frame lines (rho, alpha) of a room at `centre` with their extents: four walls of
+    8 x 6 m and two slanted partitions."""
+    cx, cy = centre
+    ends = [((-4, -3), (4, -3)), ((4, -3), (4, 3)), ((4, 3), (-4, 3)), ((-4, 3), (-4, -3)),
+            ((-2, -2), (0, 1.5)), ((1.5, -2.5), (3, 0.5))]
+    out = []
+    for a, b in ends:
+        a, b = np.add(a, (cx, cy)), np.add(b, (cx, cy))
+        t = (b - a) / np.linalg.norm(b - a)
+        n = np.array([t[1], -t[0]])
+        if n @ a < 0:
+            n = -n
+        out.append((np.array([n @ a, math.atan2(n[1], n[0])]), a, b))
+    return out
+
+
+def room_scan(room, pose, rng, sigma=(0.01, 0.005)):
+    """The room's lines seen from `pose` (robot frame, noisy), segments at their true endpoints."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    rot = np.array([[c, s], [-s, c]])
+    z = [measurement_model(pose, m)[0] + rng.normal(0.0, sigma) for m, _, _ in room]
+    ends = [[rot @ (a - pose[:2]), rot @ (b - pose[:2])] for _, a, b in room]
+    k = len(room)
+    return LineSet(np.array([v[0] for v in z]), np.array([v[1] for v in z]),
+                   np.tile(np.diag(np.square(sigma)), (k, 1, 1)), np.array(ends), np.full(k, 50),
+                   np.zeros(k))
+
+
+def mapped_filter(num_landmarks, window_radius, rng):
+    """A filter that mapped num_landmarks in rooms on a square grid, back in the first room (the
+    pose given, so that every map size starts from the same uncertainty); (filter, the first
+    room's lines)."""
+    config = EkfConfig(min_observations=1, window_radius=window_radius, window_keep_scans=2,
+                       max_features=num_landmarks + 10, motion_k_d=1e-4, motion_k_theta=1e-4,
+                       motion_k_d_theta=1e-6)
+    slam = EkfSlam(config)
+    rooms = int(math.ceil(num_landmarks / 6.0))
+    side = int(math.ceil(math.sqrt(rooms)))
+    centres = [(ROOM_SPACING * (k % side), ROOM_SPACING * (k // side)) for k in range(rooms)]
+    pose = np.zeros(3)
+    for centre in centres:
+        target = np.array([centre[0], centre[1], 0.0])
+        slam.predict(between(pose, target))
+        pose = target
+        for _ in range(3):
+            slam.observe(room_scan(room_lines(centre), pose, rng))
+    slam.set_pose(np.zeros(3), np.diag([1e-4, 1e-4, 1e-5]))
+    return slam, room_lines(centres[0])
+
+
+def window_bench(rng):
+    """Scan steps of every case interleaved (step k of each case back to back), so that the
+    machine's load falls on all of them alike; the first 20 steps take the first room's features
+    back into the state."""
+    # Without the window too, but not at 10 000 (a 20 003^2 P).
+    cases = [(n, 10.0) for n in WINDOW_SIZES] + [(n, 0.0) for n in WINDOW_SIZES[:2]]
+    filters = [mapped_filter(n, w, rng) for n, w in cases]
+    totals = [slam.num_features + slam.num_dormant for slam, _ in filters]
+    times = np.zeros((len(cases), WINDOW_STEPS + 20))
+    pose = np.zeros(3)
+    gc.disable()
+    try:
+        for k in range(WINDOW_STEPS + 20):
+            u = np.array([0.05 if (k // 20) % 2 == 0 else -0.05, 0.0, 0.01])
+            pose = compose(pose, u)
+            for c, (slam, first) in enumerate(filters):
+                lines = room_scan(first, pose, rng)
+                t0 = time.perf_counter()
+                slam.predict(u)
+                res = slam.observe(lines)
+                times[c, k] = 1e3 * (time.perf_counter() - t0)
+                assert len(res.matched_lines) == len(first), (cases[c], res)
+    finally:
+        gc.enable()
+    times = times[:, 20:]
+    rows = [dict(landmarks=int(total), window_radius=w, state_size=int(len(slam.state)),
+                 dormant=int(slam.num_dormant), p50_ms=float(np.percentile(t, 50)),
+                 p99_ms=float(np.percentile(t, 99)),
+                 max_ms=float(t.max()))
+            for (n, w), (slam, _), total, t in zip(cases, filters, totals, times)]
+    on = [r for r in rows if r["window_radius"] > 0]
+    p99 = [r["p99_ms"] for r in on]
+    ratio = max(p99) / min(p99)
+    out = dict(benchmark="ekf scan step (predict + observe) vs map size, active window",
+               steps=WINDOW_STEPS,
+               rows=rows, p99_ratio_max_over_min=ratio, target_p99_ratio=WINDOW_P99_RATIO,
+               target_p99_ms=WINDOW_P99_MS,
+               meets_target=bool(ratio <= WINDOW_P99_RATIO and max(p99) <= WINDOW_P99_MS))
+    print("\n%10s %8s %8s %8s %9s %9s %9s" % ("landmarks", "window", "state N", "dormant", "p50 ms",
+                                             "p99 ms", "max ms"))
+    for r in rows:
+        print("%10d %8s %8d %8d %9.3f %9.3f %9.3f" % (
+            r["landmarks"], "%.0f m" % r["window_radius"] if r["window_radius"] else "off",
+            r["state_size"], r["dormant"], r["p50_ms"], r["p99_ms"], r["max_ms"]))
+    print("window on: p99 %s ms, max/min %.2f (target <= %.1f, <= %.1f ms): %s" % (
+        " / ".join("%.3f" % v for v in p99), ratio, WINDOW_P99_RATIO, WINDOW_P99_MS,
+        "met" if out["meets_target"] else "NOT met"))
+    return out
+
+
 def main():
     rng = np.random.default_rng(0)
     rows = []
@@ -77,7 +189,6 @@ def main():
                meets_target=bool(at_200 <= TARGET_MS_AT_200))
     path = pathlib.Path(__file__).resolve().parents[1] / "bench_results" / "ekf.json"
     path.parent.mkdir(exist_ok=True)
-    path.write_text(json.dumps(out, indent=2) + "\n")
     print("%6s %6s %10s %10s %10s %8s" % ("n", "N", "median ms", "min ms", "max ms", "vs n=25"))
     for r in rows:
         print("%6d %6d %10.3f %10.3f %10.3f %8.1f" % (r["n"], r["state_size"], r["median_ms"], r["min_ms"],
@@ -85,6 +196,8 @@ def main():
     print("growth exponent (log-log slope, n >= 100): %.2f (O(n^2) update -> 2)" % exponent)
     print("n = 200: %.3f ms, target <= %.1f ms: %s" % (at_200, TARGET_MS_AT_200, "met" if out["meets_target"] else
                                                        "NOT met"))
+    out["window"] = window_bench(rng)
+    path.write_text(json.dumps(out, indent=2) + "\n")
     print("wrote", path)
 
 

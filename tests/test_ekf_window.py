@@ -1,12 +1,14 @@
-"""The EKF's active window (features far from the robot leave the state and come back with the same id) and JCBB's
-incremental joint test against a dense NumPy oracle of the search it replaced."""
+"""The EKF's active window (features far from the robot leave the state and come back with the
+same id) and JCBB's incremental joint test against a dense NumPy oracle of the search it
+replaced."""
 import math
 
 import numpy as np
 import pytest
 
 from slam_core import LineSet
-from slam_core.ekf import EkfConfig, EkfSlam, chi2_quantile_even, measurement_model, motion_model, motion_noise
+from slam_core.ekf import (EkfConfig, EkfSlam, chi2_quantile_even, measurement_model, motion_model,
+                           motion_noise)
 from slam_core.geometry import between
 
 R_LINE = np.diag([4e-4, 3e-4])  # [m^2], [rad^2] observation noise (above the default floors)
@@ -14,14 +16,17 @@ ROOM_SPACING = 50.0  # [m]
 
 
 def room_walls(cx):
-    """Six map-frame segments of a room centred at (cx, 0): four walls of 8 x 6 m and two slanted partitions."""
+    """Six map-frame segments of a room centred at (cx, 0): four walls of 8 x 6 m and two slanted
+    partitions."""
     pts = [((cx - 4, -3), (cx + 4, -3)), ((cx + 4, -3), (cx + 4, 3)), ((cx + 4, 3), (cx - 4, 3)),
-           ((cx - 4, 3), (cx - 4, -3)), ((cx - 2, -2), (cx, 1.5)), ((cx + 1.5, -2.5), (cx + 3, 0.5))]
+           ((cx - 4, 3), (cx - 4, -3)), ((cx - 2, -2), (cx, 1.5)),
+           ((cx + 1.5, -2.5), (cx + 3, 0.5))]
     return [(np.array(a, float), np.array(b, float)) for a, b in pts]
 
 
 def observe_segments(segments, pose, rng, R=R_LINE):
-    """The segments seen from `pose` as robot-frame lines with noise R (rho >= 0, the exact endpoints)."""
+    """The segments seen from `pose` as robot-frame lines with noise R (rho >= 0, the exact
+    endpoints)."""
     c, s = math.cos(pose[2]), math.sin(pose[2])
     rot = np.array([[c, s], [-s, c]])
     rows = []
@@ -36,8 +41,9 @@ def observe_segments(segments, pose, rng, R=R_LINE):
         noise = rng.multivariate_normal(np.zeros(2), R)
         rows.append((rho + noise[0], alpha + noise[1], [ra, rb]))
     k = len(rows)
-    return LineSet(np.array([r[0] for r in rows]), np.array([r[1] for r in rows]), np.array([R] * k),
-                   np.array([r[2] for r in rows]).reshape(k, 2, 2), np.full(k, 50), np.zeros(k))
+    return LineSet(np.array([r[0] for r in rows]), np.array([r[1] for r in rows]),
+                   np.array([R] * k), np.array([r[2] for r in rows]).reshape(k, 2, 2),
+                   np.full(k, 50), np.zeros(k))
 
 
 def window_config(**kw):
@@ -46,7 +52,8 @@ def window_config(**kw):
 
 
 def drive(slam, truth, u, rng):
-    """Move the true pose by u and predict with odometry drawn from the filter's own motion noise."""
+    """Move the true pose by u and predict with odometry drawn from the filter's own motion
+    noise."""
     u = np.asarray(u, float)
     noisy = u + rng.multivariate_normal(np.zeros(3), motion_noise(slam.config, u))
     slam.predict(noisy)
@@ -71,7 +78,8 @@ def test_features_leave_the_window_and_come_back_with_their_ids_and_marginals():
         res = slam.observe(observe_segments(room_b, truth, rng))
     np.testing.assert_array_equal(slam.dormant_ids(), np.sort(ids_a))
     assert slam.num_features == len(room_b) and len(slam.state) == 3 + 2 * len(room_b)
-    # The stored marginals are in the snapshot (zero cross-covariance), and go on unchanged while dormant.
+    # The stored marginals are in the snapshot (zero cross-covariance), and go on unchanged while
+    # dormant.
     snap = slam.get_snapshot()
     rows = {int(i): 3 + 2 * k for k, i in enumerate(snap["feature_ids"])}
     stored = {i: snap["covariance"][rows[i]:rows[i] + 2, rows[i]:rows[i] + 2].copy() for i in ids_a}
@@ -86,8 +94,10 @@ def test_features_leave_the_window_and_come_back_with_their_ids_and_marginals():
     for i in ids_a:
         k = back[int(i)]
         r = 3 + 2 * k
-        # Re-entered with its stored marginal inflated (not more confident than when it left), uncorrelated.
-        np.testing.assert_allclose(f.covariance[k], slam.config.window_reentry_inflation * stored[int(i)], rtol=1e-12)
+        # Re-entered with its stored marginal inflated (not more confident than when it left),
+        # uncorrelated.
+        inflation = slam.config.window_reentry_inflation
+        np.testing.assert_allclose(f.covariance[k], inflation * stored[int(i)], rtol=1e-12)
         assert not np.any(P[r:r + 2, :3])
     eig = np.linalg.eigvalsh(P)
     assert eig.min() > 0.0
@@ -96,8 +106,9 @@ def test_features_leave_the_window_and_come_back_with_their_ids_and_marginals():
 
 
 def test_pose_after_returning_to_dormant_features_is_not_overconfident():
-    """NEES of the pose after a trip away and back (the room's features re-enter from the dormant store): the mean
-    over seeded runs stays below the 97.5 % chi^2 bound (3 dof). Measured: 2.91 (the window off: 4.13)."""
+    """NEES of the pose after a trip away and back (the room's features re-enter from the dormant
+    store): the mean over seeded runs stays below the 97.5 % chi^2 bound (3 dof). Measured: 2.91
+    (the window off: 4.13)."""
     runs = 20
     nees = []
     unmatched = 0
@@ -121,7 +132,7 @@ def test_pose_after_returning_to_dormant_features_is_not_overconfident():
         nees.append(float(e @ np.linalg.solve(slam.pose_covariance, e)))
     assert unmatched <= 0.1 * runs * len(room_walls(0.0))  # measured 5 of 120
     assert np.mean(nees) <= chi2_quantile_even(3 * runs, 0.975) / runs  # 4.16
-    assert np.mean(nees) >= 0.2  # and not absurdly conservative (a filter that ignored its map would be ~0)
+    assert np.mean(nees) >= 0.2  # and not absurdly conservative
 
 
 def test_state_size_stays_bounded_while_the_map_grows():
@@ -137,12 +148,13 @@ def test_state_size_stays_bounded_while_the_map_grows():
             slam.observe(observe_segments(room_walls(k * ROOM_SPACING), truth, rng))
             max_state = max(max_state, len(slam.state))
     walls = len(room_walls(0.0))
-    assert max_state <= 3 + 2 * 2 * walls  # this room's features and, for window_keep_scans, the last room's
+    # This room's features and, for window_keep_scans, the last room's.
+    assert max_state <= 3 + 2 * 2 * walls
     assert slam.num_features + slam.num_dormant == rooms * walls
     all_ids = np.concatenate([slam.features().ids, slam.dormant_ids()])
     assert len(np.unique(all_ids)) == rooms * walls
-    # A saved filter holds every feature (the dormant ones uncorrelated); restored (every feature counting as seen
-    # then), the window applies again after window_keep_scans.
+    # A saved filter holds every feature (the dormant ones uncorrelated); restored (every feature
+    # counting as seen then), the window applies again after window_keep_scans.
     restored = EkfSlam(slam.config)
     restored.set_snapshot(slam.get_snapshot())
     assert restored.num_features == rooms * walls and restored.num_dormant == 0
@@ -151,11 +163,12 @@ def test_state_size_stays_bounded_while_the_map_grows():
     assert restored.num_features == walls and restored.num_dormant == (rooms - 1) * walls
 
 
-# -- JCBB: the incremental joint test against a dense oracle of the search ------------------------------------------
+# -- JCBB: the incremental joint test against a dense oracle of the search
+# ------------------------------------------
 
 def _gated(slam, obs, gate):
-    """Individually compatible (obs, feature, d2, v, H (2 x N)) as the filter gates them (every extent overlaps in
-    these scenes)."""
+    """Individually compatible (obs, feature, d2, v, H (2 x N)) as the filter gates them (every
+    extent overlaps in these scenes)."""
     x, P = slam.state, slam.covariance
     n = (len(x) - 3) // 2
     out = []
@@ -164,7 +177,7 @@ def _gated(slam, obs, gate):
         for j in range(n):
             zh, J_xr, J_m = measurement_model(x[:3], x[3 + 2 * j:5 + 2 * j])
             v = np.array([z[0] - zh[0], wrap(z[1] - zh[1])])
-            if abs(v[1]) > 0.5 * math.pi:  # the opposite-normal form: rho_z + rho_h ~ 6 m, far outside the gate
+            if abs(v[1]) > 0.5 * math.pi:  # opposite-normal form: rho_z + rho_h ~ 6 m, far outside
                 continue
             H = np.zeros((2, len(x)))
             H[:, :3], H[:, 3 + 2 * j:5 + 2 * j] = J_xr, J_m
@@ -192,7 +205,8 @@ def _jcbb_oracle(slam, obs, confidence=0.95):
 
     def search(i, current, d2):
         if i == len(options):
-            if len(current) > len(best["pairs"]) or (len(current) == len(best["pairs"]) and d2 < best["d2"]):
+            more = len(current) > len(best["pairs"])
+            if more or (len(current) == len(best["pairs"]) and d2 < best["d2"]):
                 best["pairs"], best["d2"] = list(current), d2
             return
         used = {c[1] for c in current}
@@ -210,8 +224,8 @@ def _jcbb_oracle(slam, obs, confidence=0.95):
 
 
 def _parallel_walls_filter(rng):
-    """Twelve features: six pairs of parallel walls 0.35 m apart, a correlated P with a loose pose, and the filter's
-    pose off the truth; the truth sees the first wall of each pair."""
+    """Twelve features: six pairs of parallel walls 0.35 m apart, a correlated P with a loose pose,
+    and the filter's pose off the truth; the truth sees the first wall of each pair."""
     alphas = np.arange(6) * math.pi / 3 + rng.uniform(-0.1, 0.1, 6)
     rho = np.ravel(np.c_[np.full(6, 3.0), np.full(6, 3.35)])
     alpha = np.repeat(alphas, 2)
@@ -224,11 +238,13 @@ def _parallel_walls_filter(rng):
     t = np.c_[-np.sin(alpha), np.cos(alpha)]
     foot = rho[:, None] * np.c_[np.cos(alpha), np.sin(alpha)]
     slam = EkfSlam(EkfConfig(association="jcbb", window_radius=0.0))
-    slam.set_snapshot(dict(state=state, covariance=P, feature_ids=np.arange(n), feature_extents=np.c_[
-        foot - 20 * t, foot + 20 * t], feature_hits=np.ones(n, int), feature_misses=np.zeros(n, int),
-        tentative_ids=np.zeros(0, int), tentative_lines=np.zeros((0, 5)), tentative_extents=np.zeros((0, 4)),
-        tentative_counts=np.zeros(0, int), tentative_last_seen=np.zeros(0, int), next_id=np.array(n),
-        scan_count=np.array(0), num_matched_last=np.array(0)))
+    slam.set_snapshot(dict(
+        state=state, covariance=P, feature_ids=np.arange(n),
+        feature_extents=np.c_[foot - 20 * t, foot + 20 * t], feature_hits=np.ones(n, int),
+        feature_misses=np.zeros(n, int), tentative_ids=np.zeros(0, int),
+        tentative_lines=np.zeros((0, 5)), tentative_extents=np.zeros((0, 4)),
+        tentative_counts=np.zeros(0, int), tentative_last_seen=np.zeros(0, int),
+        next_id=np.array(n), scan_count=np.array(0), num_matched_last=np.array(0)))
     segments = [(foot[j] - 1.0 * t[j], foot[j] + 1.0 * t[j]) for j in range(0, n, 2)]
     return slam, observe_segments(segments, np.zeros(3), rng)
 

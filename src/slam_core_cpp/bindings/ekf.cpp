@@ -213,7 +213,8 @@ void init_ekf(py::module_& m) {
             }
             return py::make_tuple(ids, rho, alpha, cov, ext);
           },
-          "The features outside the active window (ids ascending), their stored marginals; features()' layout.")
+          "The features outside the active window (ids ascending), their stored marginals; "
+          "features()' layout.")
       .def_property_readonly("num_matched_last", &EkfSlam::num_matched_last)
       .def_property_readonly("entropy", py::cpp_function(&EkfSlam::entropy, kReleaseGil))
       .def("snapshot", &EkfSlam::snapshot, kReleaseGil)

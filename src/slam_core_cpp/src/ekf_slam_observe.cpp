@@ -135,14 +135,16 @@ std::vector<EkfSlam::Candidate> EkfSlam::nearest_neighbour(std::vector<Candidate
   return out;
 }
 
-double EkfSlam::extend_joint_d2(const std::vector<const Candidate*>& pairs, const std::vector<Obs>& obs,
-                                double d2_prev, Eigen::MatrixXd* L, Eigen::VectorXd* y) const {
+double EkfSlam::extend_joint_d2(const std::vector<const Candidate*>& pairs,
+                                const std::vector<Obs>& obs, double d2_prev, Eigen::MatrixXd* L,
+                                Eigen::VectorXd* y) const {
   const int k = static_cast<int>(pairs.size()) - 1;  // the new pairing's index
   const Candidate& c = *pairs[k];
   Eigen::Matrix<double, 2, 5> Hk;
   Hk << c.J_h_xr, c.J_h_mj;
   const std::array<int, 5> ck{{0, 1, 2, 3 + 2 * c.feature, 4 + 2 * c.feature}};
-  // The new block row of S: S_kb = H_k P(c_k, c_b) H_b^T for the earlier pairings b, S_kk = H_k P H_k^T + R_k.
+  // The new block row of S: S_kb = H_k P(c_k, c_b) H_b^T for the earlier pairings b, S_kk = H_k P
+  // H_k^T + R_k.
   Eigen::MatrixXd S_row(2, 2 * k);
   Eigen::Matrix<double, 2, 5> HkP;
   for (int b = 0; b <= k; ++b) {
@@ -186,7 +188,8 @@ std::vector<EkfSlam::Candidate> EkfSlam::jcbb(const std::vector<Candidate>& gate
 
   std::vector<const Candidate*> current, best;
   double best_d2 = std::numeric_limits<double>::infinity();
-  // The Cholesky factor of the current path's joint innovation covariance and L^-1 v, grown one pairing per level.
+  // The Cholesky factor of the current path's joint innovation covariance and L^-1 v, grown one
+  // pairing per level.
   Eigen::MatrixXd L = Eigen::MatrixXd::Zero(2 * num_obs, 2 * num_obs);
   Eigen::VectorXd y = Eigen::VectorXd::Zero(2 * num_obs);
   std::vector<char> feat_used(features_.size(), 0);
@@ -333,7 +336,8 @@ void EkfSlam::observe_begin(const std::vector<LineSegment>& lines, const ViewCon
   obs.reserve(lines.size());
   for (std::size_t i = 0; i < lines.size(); ++i) obs.push_back(prepare(lines[i], static_cast<int>(i)));
   const int num_obs = static_cast<int>(obs.size());
-  // 0. The active window at the prior pose: features that come back are in the state for this scan's gating.
+  // 0. The active window at the prior pose: features that come back are in the state for this
+  // scan's gating.
   int num_deactivated = 0, num_reactivated = 0;
   update_window(view, &num_deactivated, &num_reactivated);
 
@@ -401,11 +405,15 @@ ObserveResult EkfSlam::observe_end() {
   res.num_deactivated = begun.num_deactivated;
   res.num_reactivated = begun.num_reactivated;
   const std::vector<std::int64_t> matched_ids = record_matches(begun, &res);
-  // Merge features that became compatible, then prune those seen as missing (not on an empty scan: dropout).
+  // Merge features that became compatible, then prune those seen as missing (not on an empty scan:
+  // dropout).
   if (config_.merge_enabled) res.num_merged = merge_features(matched_ids, &res.merged_ids);
   const ViewCone* view = begun.has_view ? &begun.view : nullptr;
-  if (view && config_.prune_miss_limit > 0 && !begun.obs.empty()) res.num_pruned = prune_missed(*view, matched_ids);
-  // Lines far from every feature: tentative candidates (map frame), promoted after min_observations sightings.
+  if (view && config_.prune_miss_limit > 0 && !begun.obs.empty()) {
+    res.num_pruned = prune_missed(*view, matched_ids);
+  }
+  // Lines far from every feature: tentative candidates (map frame), promoted after min_observations
+  // sightings.
   const std::vector<FreeLine> lines = free_lines(begun, &res);
   std::vector<char> promoted;
   augment(update_tentatives(begun, lines, associate_tentative(lines), &promoted, &res));
@@ -447,7 +455,8 @@ int EkfSlam::prune_missed(const ViewCone& view, const std::vector<std::int64_t>&
   return static_cast<int>(prune.size());
 }
 
-std::vector<EkfSlam::FreeLine> EkfSlam::free_lines(const PendingObserve& begun, ObserveResult* res) const {
+std::vector<EkfSlam::FreeLine> EkfSlam::free_lines(const PendingObserve& begun,
+                                                   ObserveResult* res) const {
   const Pose2 pose = x_.head<3>();
   std::vector<char> matched(begun.obs.size(), 0);
   for (const Candidate& c : begun.pairs) matched[c.obs] = 1;
@@ -501,10 +510,9 @@ std::vector<int> EkfSlam::associate_tentative(const std::vector<FreeLine>& lines
   return to_tentative;
 }
 
-std::vector<EkfSlam::NewFeature> EkfSlam::update_tentatives(const PendingObserve& begun,
-                                                            const std::vector<FreeLine>& lines,
-                                                            const std::vector<int>& to_tentative,
-                                                            std::vector<char>* promoted, ObserveResult* res) {
+std::vector<EkfSlam::NewFeature> EkfSlam::update_tentatives(
+    const PendingObserve& begun, const std::vector<FreeLine>& lines,
+    const std::vector<int>& to_tentative, std::vector<char>* promoted, ObserveResult* res) {
   std::vector<NewFeature> news;
   promoted->assign(tentative_.size(), 0);
   for (std::size_t k = 0; k < lines.size(); ++k) {

@@ -1,14 +1,17 @@
-// EKF: the active window (see EkfConfig::window_radius). Features far from the robot leave the state for a dormant
-// store (their 2x2 marginal, mean and extent; the cross-covariance with the pose and the other features is dropped)
-// and re-enter with the same id when the robot comes back within the radius. The dormant store is indexed by a
-// hash grid of cells of the radius' size, so a scan's window costs what the robot sees, not the map's size.
+// EKF: the active window (see EkfConfig::window_radius). Features far from the robot leave the
+// state for a dormant store (their 2x2 marginal, mean and extent; the cross-covariance with the
+// pose and the other features is dropped) and re-enter with the same id when the robot comes back
+// within the radius. The dormant store is indexed by a hash grid of cells of the radius' size, so a
+// scan's window costs what the robot sees, not the map's size.
 //
-// Re-entry: mean and extent as stored (moved with every back-end correction since), covariance the stored marginal
-// times window_reentry_inflation, zero cross-covariance with the pose and the active features — the approximation of
-// submap-based EKF SLAM (a local map joined to a global one without the correlations). Without the cross terms the
-// innovation covariance H P H^T + R overstates the pose-vs-landmark uncertainty when they were positively correlated
-// (conservative gating), but the update takes the landmark as independent information about the pose; the
-// inflation (2: the covariance-intersection weight 1/2 on the landmark's side) bounds that double counting.
+// Re-entry: mean and extent as stored (moved with every back-end correction since), covariance the
+// stored marginal times window_reentry_inflation, zero cross-covariance with the pose and the
+// active features — the approximation of submap-based EKF SLAM (a local map joined to a global one
+// without the correlations). Without the cross terms the innovation covariance H P H^T + R
+// overstates the pose-vs-landmark uncertainty when they were positively correlated (conservative
+// gating), but the update takes the landmark as independent information about the pose; the
+// inflation (2: the covariance-intersection weight 1/2 on the landmark's side) bounds that double
+// counting.
 #include <algorithm>
 #include <cmath>
 
@@ -17,10 +20,11 @@
 namespace slam_core {
 namespace {
 
-constexpr double kWindowHysteresis = 1.25;  // leave beyond this times the radius, re-enter within the radius
+constexpr double kWindowHysteresis = 1.25;  // leave beyond this times the radius, re-enter inside
 
 /// Distance [m] from point p to segment (a, b).
-double segment_distance(const Eigen::Vector2d& p, const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
+double segment_distance(const Eigen::Vector2d& p, const Eigen::Vector2d& a,
+                        const Eigen::Vector2d& b) {
   const Eigen::Vector2d ab = b - a;
   const double len2 = ab.squaredNorm();
   const double t = len2 > 0.0 ? std::min(1.0, std::max(0.0, (p - a).dot(ab) / len2)) : 0.0;
@@ -38,10 +42,12 @@ double EkfSlam::window_radius(const ViewCone* view) const {
   return view ? std::max(config_.window_radius, view->max_range) : config_.window_radius;
 }
 
-std::vector<std::int64_t> EkfSlam::index_cells(const Eigen::Vector2d& a, const Eigen::Vector2d& b) const {
-  // Cells along the segment, sampled at half a cell (a point within the radius of the robot is then in one of
-  // the 3 x 3 cells around it).
-  const int steps = static_cast<int>(std::min(1e5, std::ceil(2.0 * (b - a).norm() / cell_size_))) + 1;
+std::vector<std::int64_t> EkfSlam::index_cells(const Eigen::Vector2d& a,
+                                               const Eigen::Vector2d& b) const {
+  // Cells along the segment, sampled at half a cell (a point within the radius of the robot is then
+  // in one of the 3 x 3 cells around it).
+  const double length = (b - a).norm();
+  const int steps = static_cast<int>(std::min(1e5, std::ceil(2.0 * length / cell_size_))) + 1;
   std::vector<std::int64_t> keys;
   for (int k = 0; k <= steps; ++k) {
     const Eigen::Vector2d p = a + (b - a) * (static_cast<double>(k) / steps);

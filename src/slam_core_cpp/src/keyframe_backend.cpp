@@ -555,7 +555,8 @@ void KeyframeBackend::correct_filter(EkfSlam* ekf, const BackendCorrection& c) {
     corrections.push_back(EkfSlam::FeatureCorrection{it->first, it->second.m, it->second.end0, it->second.end1});
   };
   for (const auto& f : ekf->features()) correct(f.id);
-  for (const auto& d : ekf->dormant()) correct(d.first);  // outside the filter's window, in the back end's map
+  // Outside the filter's window, in the back end's map.
+  for (const auto& d : ekf->dormant()) correct(d.first);
   ekf->apply_correction(delta, c.merges, corrections);
   // The filter's frame is the back end's again: scans after this are recorded relative to the corrected pose.
   for (Keyframe& kf : keyframes_) kf.filter_pose = compose(delta, kf.filter_pose);

@@ -267,8 +267,8 @@ class SlamNode:
         if c.output.marker_publish_period > 0 and abs(wall - self.last_marker_wall) >= c.output.marker_publish_period:
             self.last_marker_wall = wall
             self.marker_pub.publish(conversions.slam_markers(
-                slam.map_features(), slam.tentative_features(), result.lines, result.pose, slam.pose_covariance,
-                c.map_frame, c.base_frame, stamp))
+                slam.map_features(), slam.tentative_features(), result.lines, result.pose,
+                slam.pose_covariance, c.map_frame, c.base_frame, stamp))
         self.path.poses.append(conversions.pose_stamped_msg(result.pose, c.map_frame, stamp))
         if len(self.path.poses) > c.output.path_max_poses:
             del self.path.poses[:len(self.path.poses) - c.output.path_max_poses]

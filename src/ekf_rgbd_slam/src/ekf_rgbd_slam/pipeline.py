@@ -202,7 +202,8 @@ class SlamPipeline:
 
     def localization_ekf_config(self, num_features):
         """The filter's config while localizing: no line can be added (max_features = the map's), no merging,
-        no pruning, no active window (restore_map puts back every feature); the rest as configured."""
+        no pruning, no active window (restore_map puts back every feature); the rest as
+        configured."""
         return dataclasses.replace(self.config.ekf, max_features=num_features, merge_enabled=False,
                                    prune_miss_limit=0, window_radius=0.0)
 

@@ -52,14 +52,15 @@ struct EkfConfig {
   double noise_inflation = 1.0;      // R is multiplied by this (model error on real data), >= 1 ...
   double var_floor_rho = 1e-4;       // [m^2] ... and its rho variance raised to at least this ((1 cm)^2) ...
   double var_floor_alpha = 3e-5;     // [rad^2] ... and its alpha variance to at least this (~(0.3 deg)^2)
-  int max_features = 1000;           // state size cap (active features): no feature is added beyond it
-  // Active window: a feature leaves the state (its marginal kept in a dormant store) once its extent is farther
-  // than 1.25 * radius from the robot and it went unmatched for window_keep_scans scans; a dormant
-  // feature re-enters (same id) when its extent comes within the radius. radius = max(window_radius, the
-  // observe's view max_range): a feature the sensor can see is in the state. 0: every feature stays.
+  int max_features = 1000;  // state size cap (active features): no feature is added beyond it
+  // Active window: a feature leaves the state (its marginal kept in a dormant store) once its
+  // extent is farther than 1.25 * radius from the robot and it went unmatched for window_keep_scans
+  // scans; a dormant feature re-enters (same id) when its extent comes within the radius. radius =
+  // max(window_radius, the observe's view max_range): a feature the sensor can see is in the state.
+  // 0: every feature stays.
   double window_radius = 20.0;       // [m]
   int window_keep_scans = 50;        // [scans]
-  double window_reentry_inflation = 2.0;  // a re-entering feature's stored marginal is multiplied by this (>= 1)
+  double window_reentry_inflation = 2.0;  // a re-entering feature's stored marginal times this
 };
 
 /// A field of view in the robot frame used to predict which features should have been seen (for pruning).
@@ -89,7 +90,7 @@ struct ObserveResult {
   std::vector<int> rejected_lines;         // near a feature but not matched (gate, exclusion, JCBB), or caps
   int num_merged = 0;
   int num_pruned = 0;
-  int num_deactivated = 0;                 // features that left the state for the dormant store (active window)
+  int num_deactivated = 0;  // features that left the state for the dormant store (active window)
   int num_reactivated = 0;                 // dormant features that re-entered it
 };
 
@@ -138,9 +139,9 @@ class EkfSlam {
   void predict(const Eigen::Vector3d& u);
   /// lines in the robot frame; view (robot frame) enables pruning when given. observe_begin + observe_end.
   ObserveResult observe(const std::vector<LineSegment>& lines, const ViewCone* view);
-  /// The first half of observe, all the pose estimate needs: the active window at the prior pose, gating,
-  /// association and the mean update x += K v, in O(N m + N m^2) for m matched rows. Bad lines or view throw
-  /// std::invalid_argument before any change. Afterwards
+  /// The first half of observe, all the pose estimate needs: the active window at the prior
+  /// pose, gating, association and the mean update x += K v, in O(N m + N m^2) for m matched
+  /// rows. Bad lines or view throw std::invalid_argument before any change. Afterwards
   /// state() and pose_covariance() are the posterior; covariance(), snapshot(), predict() and observe*() throw
   /// std::logic_error until observe_end(). A caller publishes the estimate in between (the node: its latency is the
   /// first half alone).
@@ -175,7 +176,8 @@ class EkfSlam {
     int misses;
     std::int64_t last_seen;  // scan count of its last match (or entry)
   };
-  /// A feature outside the active window: its marginal when it left (moved with every correction since).
+  /// A feature outside the active window: its marginal when it left (moved with every correction
+  /// since).
   struct Dormant {
     Eigen::Vector2d m;  // (rho, alpha) map frame
     Eigen::Matrix2d C;
@@ -205,8 +207,8 @@ class EkfSlam {
   };
   /// Continue from a back end's solution: first merges (removed id, kept id): a feature of the removed id is
   /// dropped when the kept one is in the state, else renamed; then the pose and every feature and tentative line
-  /// move rigidly by `delta` (map frame: x <- delta (+) x, P rotated with it; dormant ones too), and the corrected
-  /// features (active or dormant) take the
+  /// move rigidly by `delta` (map frame: x <- delta (+) x, P rotated with it; dormant ones
+  /// too), and the corrected features (active or dormant) take the
   /// back end's means and extents. P is kept otherwise (first-order valid around the new means).
   void apply_correction(const Pose2& delta, const std::vector<std::pair<std::int64_t, std::int64_t>>& merges,
                         const std::vector<FeatureCorrection>& corrections);
@@ -215,15 +217,15 @@ class EkfSlam {
   /// an initial guess, a relocalization); the map is kept. Throws std::invalid_argument for a non-finite pose or a
   /// covariance that is not symmetric positive definite.
   void set_pose(const Pose2& pose, const Eigen::Matrix3d& pose_covariance);
-  /// Localization on a fixed map (window off: every feature in the state): every feature's mean, covariance,
-  /// extent and counts back to those of `map` (the
+  /// Localization on a fixed map (window off: every feature in the state): every feature's
+  /// mean, covariance, extent and counts back to those of `map` (the
   /// same feature ids in the same order), the pose-map cross-covariance zero, tentative lines dropped. The next
   /// update is then the pose-only EKF update with the map's uncertainty in the innovation covariance.
   /// Throws std::invalid_argument when the features are not those of `map` (nothing changed).
   void restore_map(const EkfSnapshot& map);
 
-  /// The dormant features are in it as ordinary features after the active ones, with zero cross-covariance (a
-  /// restored filter holds them all in its state until its next observe_end).
+  /// The dormant features are in it as ordinary features after the active ones, with zero
+  /// cross-covariance (a restored filter holds them all in its state until its next observe_end).
   EkfSnapshot snapshot() const;
   /// Throws std::invalid_argument if the snapshot is inconsistent (sizes, non-finite values, asymmetric P).
   void restore(const EkfSnapshot& s);
@@ -274,12 +276,12 @@ class EkfSlam {
                 const Eigen::Vector2d& e0, const Eigen::Vector2d& e1) const;
   std::vector<Candidate> nearest_neighbour(std::vector<Candidate> gated, int num_obs) const;
   std::vector<Candidate> jcbb(const std::vector<Candidate>& gated, const std::vector<Obs>& obs) const;
-  /// JCBB's joint test grown by one pairing: with L (rows 0..2k-1) the Cholesky factor of the joint innovation
-  /// covariance of pairs[0..k-1] and y = L^-1 v, fills rows 2k, 2k+1 for pairs[k] (the last) and returns the joint
-  /// D^2 of all k+1 (d2_prev + |y_k|^2), +inf when the grown S is not positive definite. O(k^2) instead of the
-  /// O(k^3) of refactoring S.
-  double extend_joint_d2(const std::vector<const Candidate*>& pairs, const std::vector<Obs>& obs, double d2_prev,
-                         Eigen::MatrixXd* L, Eigen::VectorXd* y) const;
+  /// JCBB's joint test grown by one pairing: with L (rows 0..2k-1) the Cholesky factor of the joint
+  /// innovation covariance of pairs[0..k-1] and y = L^-1 v, fills rows 2k, 2k+1 for pairs[k] (the
+  /// last) and returns the joint D^2 of all k+1 (d2_prev + |y_k|^2), +inf when the grown S is not
+  /// positive definite. O(k^2) instead of the O(k^3) of refactoring S.
+  double extend_joint_d2(const std::vector<const Candidate*>& pairs, const std::vector<Obs>& obs,
+                         double d2_prev, Eigen::MatrixXd* L, Eigen::VectorXd* y) const;
   // What P's update needs once the mean is updated: W^T = L^-1 (P H^T)^T (m x N, L L^T = S) and the features whose
   // (rho, alpha) the mean update flipped to rho >= 0.
   struct CovarianceUpdate {
@@ -334,7 +336,8 @@ class EkfSlam {
   // observe_end's steps, in order.
   /// Extents, hits and the result's match arrays of the pairs begun; the matched feature ids.
   std::vector<std::int64_t> record_matches(const PendingObserve& begun, ObserveResult* res);
-  /// Counts a miss for each feature predicted visible and unmatched; removes those at prune_miss_limit.
+  /// Counts a miss for each feature predicted visible and unmatched; removes those at
+  /// prune_miss_limit.
   int prune_missed(const ViewCone& view, const std::vector<std::int64_t>& matched_ids);
   // An unmatched line far from every feature, in the map frame at the posterior pose.
   struct FreeLine {
@@ -342,20 +345,24 @@ class EkfSlam {
     Eigen::Vector2d m, a, b;  // line, segment endpoints
     Eigen::Matrix2d C;
   };
-  /// The unmatched lines: those near a feature go to res->rejected_lines, the others come back as free lines.
+  /// The unmatched lines: those near a feature go to res->rejected_lines, the others come back as
+  /// free lines.
   std::vector<FreeLine> free_lines(const PendingObserve& begun, ObserveResult* res) const;
   /// Each free line's tentative candidate (index, -1: none): mutual exclusion by increasing D^2.
   std::vector<int> associate_tentative(const std::vector<FreeLine>& lines) const;
-  /// Tentative counts and extents, new candidates, promotions (the features to add) and rejections (caps).
-  std::vector<NewFeature> update_tentatives(const PendingObserve& begun, const std::vector<FreeLine>& lines,
-                                            const std::vector<int>& to_tentative, std::vector<char>* promoted,
-                                            ObserveResult* res);
+  /// Tentative counts and extents, new candidates, promotions (the features to add) and rejections
+  /// (caps).
+  std::vector<NewFeature> update_tentatives(const PendingObserve& begun,
+                                            const std::vector<FreeLine>& lines,
+                                            const std::vector<int>& to_tentative,
+                                            std::vector<char>* promoted, ObserveResult* res);
   /// Drops promoted candidates and those unseen for tentative_timeout scans.
   void expire_tentatives(const std::vector<char>& promoted);
 
   // The active window.
   double window_radius(const ViewCone* view) const;
-  /// Features out of the window leave the state, dormant ones inside it re-enter (at observe_begin, before gating).
+  /// Features out of the window leave the state, dormant ones inside it re-enter (at observe_begin,
+  /// before gating).
   void update_window(const ViewCone* view, int* num_deactivated, int* num_reactivated);
   void deactivate(const std::vector<int>& indices);
   void reactivate(const std::vector<std::int64_t>& ids);
@@ -365,7 +372,8 @@ class EkfSlam {
   void rebuild_dormant_index();
 
   std::map<std::int64_t, Dormant> dormant_;
-  std::unordered_map<std::int64_t, std::vector<std::int64_t>> dormant_cells_;  // cell key -> dormant ids
+  // Cell key -> dormant ids.
+  std::unordered_map<std::int64_t, std::vector<std::int64_t>> dormant_cells_;
   double cell_size_ = 0.0;  // [m] of dormant_cells_ (the window radius it was built with)
   std::int64_t next_id_ = 0;
   std::int64_t scan_count_ = 0;

@@ -54,11 +54,12 @@ class EkfConfig:
     noise_inflation: float = 1.0  # R is multiplied by this (model error on real data) ...
     var_floor_rho: float = 1e-4  # [m^2] ... then its rho variance raised to at least this ((1 cm)^2) ...
     var_floor_alpha: float = 3e-5  # [rad^2] ... and its alpha variance to at least this (~(0.3 deg)^2)
-    max_features: int = 1000  # state size cap (features in the active window): no feature is added beyond it
-    window_radius: float = 20.0  # [m] active window radius, at least the sensor's range (0: off; see README)
-    # a feature farther than 1.25 x this from the robot leaves the state (its marginal kept), re-enters within it
+    max_features: int = 1000  # state size cap (features in the window): none is added beyond it
+    window_radius: float = 20.0  # [m] active window radius, at least the sensor's range (0: off)
+    # a feature farther than 1.25 x this from the robot leaves the state (its marginal kept); it
+    # re-enters, same id, within it
     window_keep_scans: int = 50  # [scans] ... unless matched within this many scans
-    window_reentry_inflation: float = 2.0  # a re-entering feature's stored marginal is multiplied by this (>= 1)
+    window_reentry_inflation: float = 2.0  # a re-entering feature's stored marginal times this
 
     def to_cpp(self):
         return to_cpp(self, _core.EkfConfig, enums={"association": _ASSOCIATION, "measurement_noise": _NOISE})
@@ -245,12 +246,14 @@ class EkfSlam:
     @property
     @serialized
     def num_dormant(self) -> int:
-        """Features outside the active window (not in the state; they re-enter when the robot comes back)."""
+        """Features outside the active window (not in the state; they re-enter when the robot comes
+        back)."""
         return self._impl.num_dormant
 
     @serialized
     def dormant_features(self) -> FeatureSet:
-        """The features outside the active window (ids ascending), with the marginal each one left with."""
+        """The features outside the active window (ids ascending), with the marginal each one left
+        with."""
         return _feature_set(self._impl.dormant_features())
 
     def dormant_ids(self) -> np.ndarray:
@@ -259,7 +262,8 @@ class EkfSlam:
     @serialized
     def map_features(self) -> FeatureSet:
         """Every feature of the map: those in the state (features()), then the dormant ones."""
-        active, dormant = (_feature_set(f) for f in (self._impl.features(), self._impl.dormant_features()))
+        active = _feature_set(self._impl.features())
+        dormant = _feature_set(self._impl.dormant_features())
         return FeatureSet(*(np.concatenate([a, d]) for a, d in zip(active, dormant)))
 
     @property
