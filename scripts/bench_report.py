@@ -120,6 +120,18 @@ def markdown(result):
                                                                  row["min_ms"], row["max_ms"],
                                                                  row["median_ms"] / e["rows"][0]["median_ms"]))
         md += ["", "Log-log growth exponent (n >= 100): %.2f." % e["growth_exponent_n_ge_100"]]
+        w = e.get("window")
+        if w:
+            md += ["", "## EKF scan step (predict + observe) vs map size, the same view, active window",
+                   "", "| landmarks | window | state N | p50 ms | p99 ms | CPU p99 ms |",
+                   "|---|---|---|---|---|---|"]
+            for row in w["rows"]:
+                md.append("| %d | %s | %d | %.3f | %.3f | %.3f |" % (
+                    row["landmarks"], "%.0f m" % row["window_radius"] if row["window_radius"] else "off",
+                    row["state_size"], row["p50_ms"], row["p99_ms"], row["cpu_p99_ms"]))
+            md += ["", "Window on: p99 max/min %.2f wall, %.2f thread CPU (target <= %.1f and <= %.1f "
+                   "ms)." % (w["p99_ratio_max_over_min"], w["cpu_p99_ratio_max_over_min"],
+                             w["target_p99_ratio"], w["target_p99_ms"])]
     if r.get("node"):
         md += ["", "## Node, bag.launch through a roscore (wall-clock probe)", "",
                "Latency = probe receives the scan -> probe receives `~pose` of that scan (to estimate) or the next "
