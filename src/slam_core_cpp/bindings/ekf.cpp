@@ -31,6 +31,36 @@ std::vector<LineSegment> unpack_lines(const Eigen::VectorXd& rho, const Eigen::V
   return lines;
 }
 
+namespace {
+
+// One row of the map-line arrays below.
+struct LineRow {
+  std::int64_t id;
+  Eigen::Vector2d m;  // (rho, alpha)
+  Eigen::Matrix2d C;
+  Eigen::Vector2d end0, end1;
+};
+
+/// (ids, rho, alpha, covariance (n, 4), extents (n, 4)) of n lines; row(j, &line) gives line j.
+template <class Row>
+py::tuple line_arrays(int n, const Row& row) {
+  Eigen::Matrix<std::int64_t, Eigen::Dynamic, 1> ids(n);
+  Eigen::VectorXd rho(n), alpha(n);
+  RowMatrixXd cov(n, 4), ext(n, 4);
+  for (int j = 0; j < n; ++j) {
+    LineRow l;
+    row(j, &l);
+    ids(j) = l.id;
+    rho(j) = l.m(0);
+    alpha(j) = l.m(1);
+    cov.row(j) << l.C(0, 0), l.C(0, 1), l.C(1, 0), l.C(1, 1);
+    ext.row(j) << l.end0(0), l.end0(1), l.end1(0), l.end1(1);
+  }
+  return py::make_tuple(ids, rho, alpha, cov, ext);
+}
+
+}  // namespace
+
 void init_ekf(py::module_& m) {
   // The long calls (predict, observe, P's copies, entropy, snapshots) run with the GIL released: pure C++ on
   // arguments already converted (Eigen, std::vector, C++ objects). The Python wrapper's lock keeps one filter to one
@@ -156,39 +186,20 @@ void init_ekf(py::module_& m) {
       .def(
           "features",
           [](const EkfSlam& s) {
-            const int n = s.num_features();
-            Eigen::Matrix<std::int64_t, Eigen::Dynamic, 1> ids(n);
-            Eigen::VectorXd rho(n), alpha(n);
-            RowMatrixXd cov(n, 4), ext(n, 4);
-            for (int j = 0; j < n; ++j) {
+            return line_arrays(s.num_features(), [&s](int j, LineRow* row) {
               const auto& f = s.features()[static_cast<std::size_t>(j)];
               const int r = 3 + 2 * j;
-              ids(j) = f.id;
-              rho(j) = s.state()(r);
-              alpha(j) = s.state()(r + 1);
-              cov.row(j) << s.covariance()(r, r), s.covariance()(r, r + 1), s.covariance()(r + 1, r),
-                  s.covariance()(r + 1, r + 1);
-              ext.row(j) << f.end0(0), f.end0(1), f.end1(0), f.end1(1);
-            }
-            return py::make_tuple(ids, rho, alpha, cov, ext);
+              *row = LineRow{f.id, s.state().segment<2>(r), s.covariance().block<2, 2>(r, r), f.end0, f.end1};
+            });
           },
           "(ids, rho, alpha, covariance (n, 4), extents (n, 4)) in the map frame.")
       .def(
           "tentative_features",
           [](const EkfSlam& s) {
-            const int n = s.num_tentative();
-            Eigen::Matrix<std::int64_t, Eigen::Dynamic, 1> ids(n);
-            Eigen::VectorXd rho(n), alpha(n);
-            RowMatrixXd cov(n, 4), ext(n, 4);
-            for (int j = 0; j < n; ++j) {
+            return line_arrays(s.num_tentative(), [&s](int j, LineRow* row) {
               const auto& t = s.tentatives()[static_cast<std::size_t>(j)];
-              ids(j) = t.id;
-              rho(j) = t.m(0);
-              alpha(j) = t.m(1);
-              cov.row(j) << t.C(0, 0), t.C(0, 1), t.C(1, 0), t.C(1, 1);
-              ext.row(j) << t.end0(0), t.end0(1), t.end1(0), t.end1(1);
-            }
-            return py::make_tuple(ids, rho, alpha, cov, ext);
+              *row = LineRow{t.id, t.m, t.C, t.end0, t.end1};
+            });
           },
           "Same layout as features().")
       .def_property_readonly("num_features", &EkfSlam::num_features)
@@ -197,21 +208,11 @@ void init_ekf(py::module_& m) {
       .def(
           "dormant_features",
           [](const EkfSlam& s) {
-            const int n = s.num_dormant();
-            Eigen::Matrix<std::int64_t, Eigen::Dynamic, 1> ids(n);
-            Eigen::VectorXd rho(n), alpha(n);
-            RowMatrixXd cov(n, 4), ext(n, 4);
-            int j = 0;
-            for (const auto& kv : s.dormant()) {
-              const auto& d = kv.second;
-              ids(j) = kv.first;
-              rho(j) = d.m(0);
-              alpha(j) = d.m(1);
-              cov.row(j) << d.C(0, 0), d.C(0, 1), d.C(1, 0), d.C(1, 1);
-              ext.row(j) << d.end0(0), d.end0(1), d.end1(0), d.end1(1);
-              ++j;
-            }
-            return py::make_tuple(ids, rho, alpha, cov, ext);
+            auto it = s.dormant().begin();
+            return line_arrays(s.num_dormant(), [&it](int, LineRow* row) {
+              const auto& kv = *it++;
+              *row = LineRow{kv.first, kv.second.m, kv.second.C, kv.second.end0, kv.second.end1};
+            });
           },
           "The features outside the active window (ids ascending), their stored marginals; "
           "features()' layout.")

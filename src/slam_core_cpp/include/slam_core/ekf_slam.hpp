@@ -5,6 +5,8 @@
 // robot frame with their own 2x2 covariance of (rho, alpha). A line enters the state only after min_observations
 // sightings (tentative candidates live outside the state). Every public mutator validates its input first and throws
 // std::invalid_argument (ValueError in Python) without touching the filter when the input is bad.
+// The n features in the state are those near the robot (the active window, window_radius); the
+// others wait outside it with their marginal (dormant(), ekf_slam_window.cpp).
 #pragma once
 
 #include <Eigen/Core>

@@ -4,6 +4,8 @@ State x = [x, y, theta, rho_1, alpha_1, ..., rho_n, alpha_n] in the map frame ([
 feature, rho >= 0, angles in (-pi, pi]) with covariance P (3+2n)^2. predict(u) takes the odometry increment
 u = [u_x, u_y, u_theta] expressed in the previous robot frame; observe(lines) takes lines in the robot frame with
 their own (rho, alpha) covariance. New lines stay tentative (outside the state) until seen min_observations times.
+The state holds the features near the robot (the active window, window_radius); the others are dormant (their
+marginal kept, dormant_features()) and re-enter with the same id; map_features() is all of them.
 Bad input raises ValueError and leaves the filter unchanged.
 """
 import dataclasses
