@@ -39,7 +39,9 @@ std::int64_t cell_key(std::int64_t ix, std::int64_t iy) {
 
 double EkfSlam::window_radius(const ViewCone* view) const {
   if (config_.window_radius <= 0.0) return 0.0;
-  return view ? std::max(config_.window_radius, view->max_range) : config_.window_radius;
+  if (view) return std::max(config_.window_radius, view->max_range);
+  // A scan without its view (lines refused) keeps the last radius: no feature in sensor range leaves.
+  return cell_size_ > 0.0 ? cell_size_ : config_.window_radius;
 }
 
 std::vector<std::int64_t> EkfSlam::index_cells(const Eigen::Vector2d& a,

@@ -58,8 +58,8 @@ struct EkfConfig {
   // Active window: a feature leaves the state (its marginal kept in a dormant store) once its
   // extent is farther than 1.25 * radius from the robot and it went unmatched for window_keep_scans
   // scans; a dormant feature re-enters (same id) when its extent comes within the radius. radius =
-  // max(window_radius, the observe's view max_range): a feature the sensor can see is in the state.
-  // 0: every feature stays.
+  // max(window_radius, the observe's view max_range; without a view the last radius): a feature the
+  // sensor can see is in the state. 0: every feature stays.
   double window_radius = 20.0;       // [m]
   int window_keep_scans = 50;        // [scans]
   double window_reentry_inflation = 2.0;  // a re-entering feature's stored marginal times this
