@@ -4,6 +4,8 @@ State x = [x, y, theta, rho_1, alpha_1, ..., rho_n, alpha_n] in the map frame ([
 feature, rho >= 0, angles in (-pi, pi]) with covariance P (3+2n)^2. predict(u) takes the odometry increment
 u = [u_x, u_y, u_theta] expressed in the previous robot frame; observe(lines) takes lines in the robot frame with
 their own (rho, alpha) covariance. New lines stay tentative (outside the state) until seen min_observations times.
+The state holds the features near the robot (the active window, window_radius); the others are dormant (their
+marginal kept, dormant_features()) and re-enter with the same id; map_features() is all of them.
 Bad input raises ValueError and leaves the filter unchanged.
 """
 import dataclasses
@@ -54,7 +56,12 @@ class EkfConfig:
     noise_inflation: float = 1.0  # R is multiplied by this (model error on real data) ...
     var_floor_rho: float = 1e-4  # [m^2] ... then its rho variance raised to at least this ((1 cm)^2) ...
     var_floor_alpha: float = 3e-5  # [rad^2] ... and its alpha variance to at least this (~(0.3 deg)^2)
-    max_features: int = 1000  # state size cap: no feature is added beyond it
+    max_features: int = 1000  # state size cap (features in the window): none is added beyond it
+    window_radius: float = 20.0  # [m] active window radius, at least the sensor's range (0: off)
+    # a feature farther than 1.25 x this from the robot leaves the state (its marginal kept); it
+    # re-enters, same id, within it
+    window_keep_scans: int = 50  # [scans] ... unless matched within this many scans
+    window_reentry_inflation: float = 2.0  # a re-entering feature's stored marginal times this
 
     def to_cpp(self):
         return to_cpp(self, _core.EkfConfig, enums={"association": _ASSOCIATION, "measurement_noise": _NOISE})
@@ -237,6 +244,29 @@ class EkfSlam:
     @serialized
     def num_tentative(self) -> int:
         return self._impl.num_tentative
+
+    @property
+    @serialized
+    def num_dormant(self) -> int:
+        """Features outside the active window (not in the state; they re-enter when the robot comes
+        back)."""
+        return self._impl.num_dormant
+
+    @serialized
+    def dormant_features(self) -> FeatureSet:
+        """The features outside the active window (ids ascending), with the marginal each one left
+        with."""
+        return _feature_set(self._impl.dormant_features())
+
+    def dormant_ids(self) -> np.ndarray:
+        return self.dormant_features().ids
+
+    @serialized
+    def map_features(self) -> FeatureSet:
+        """Every feature of the map: those in the state (features()), then the dormant ones."""
+        active = _feature_set(self._impl.features())
+        dormant = _feature_set(self._impl.dormant_features())
+        return FeatureSet(*(np.concatenate([a, d]) for a, d in zip(active, dormant)))
 
     @property
     @serialized
