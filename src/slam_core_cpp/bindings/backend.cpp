@@ -145,7 +145,8 @@ void init_backend(py::module_& m) {
       .def(
           "add_scan",
           [](KeyframeBackend& b, double stamp, const Eigen::Vector3d& u, const EkfSlam& ekf, const Eigen::VectorXd& rho,
-             const Eigen::VectorXd& alpha, const RowMatrixXd& cov3, const RowMatrixXd& ends,
+             const Eigen::VectorXd& alpha, const DoubleArray& covariance,
+             const DoubleArray& endpoints,
              const std::vector<int>& matched_lines, const std::vector<std::int64_t>& matched_ids,
              const std::vector<std::int64_t>& merged_ids, const std::vector<std::int64_t>& promoted_ids,
              py::array_t<float, py::array::c_style | py::array::forcecast> ranges,
@@ -161,7 +162,7 @@ void init_backend(py::module_& m) {
             observed.merged_ids = merged_ids;
             observed.promoted_ids = promoted_ids;
             const std::vector<float> r = copy_1d(ranges);
-            const std::vector<LineSegment> lines = unpack_lines(rho, alpha, cov3, ends);
+            const std::vector<LineSegment> lines = unpack_lines(rho, alpha, covariance, endpoints);
             py::gil_scoped_release release;  // pure C++ below; the result is a bool
             return b.add_scan(stamp, u, ekf, lines, observed, r.data(), r.size(),
                               ScanGeometry{angle_min, angle_increment, range_min, range_max},
@@ -203,17 +204,20 @@ void init_backend(py::module_& m) {
           [](const KeyframeBackend& b) {
             const Eigen::Index n = static_cast<Eigen::Index>(b.landmarks().size());
             Eigen::Matrix<std::int64_t, Eigen::Dynamic, 1> ids(n);
-            RowMatrixXd m(n, 2), ext(n, 4);
+            RowMatrixXd m(n, 2);
+            std::vector<Eigen::Matrix2d> ends;
+            ends.reserve(static_cast<std::size_t>(n));
             Eigen::Index i = 0;
             for (const auto& kv : b.landmarks()) {
               ids(i) = kv.first;
               m.row(i) << kv.second.m(0), kv.second.m(1);
-              ext.row(i) << kv.second.end0(0), kv.second.end0(1), kv.second.end1(0), kv.second.end1(1);
+              ends.push_back(segment_rows(kv.second.end0, kv.second.end1));
               ++i;
             }
+            const auto ext = stack_2x2(ends.size(), [&](std::size_t k) { return ends[k]; });
             return py::make_tuple(ids, m, ext);
           },
-          "(ids (n,), (rho, alpha) (n, 2), extents (n, 4)) [map]")
+          "(ids (n,), (rho, alpha) (n, 2), extents (n, 2, 2)) [map]")
       .def("resolve", &KeyframeBackend::resolve, py::arg("id"))
       .def_property_readonly("scan_bytes", &KeyframeBackend::scan_bytes)
       .def(

@@ -19,11 +19,41 @@ using module_ = module;
 
 namespace slam_core_bindings {
 using RowMatrixXd = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using DoubleArray =
+    pybind11::array_t<double, pybind11::array::c_style | pybind11::array::forcecast>;
 
-/// Lines packed like slam_core.lines: rho (n), alpha (n), covariance (n, 3) = [var_rho, cov, var_alpha],
-/// endpoints (n, 4) = [x0, y0, x1, y1] (robot frame).
-std::vector<slam_core::LineSegment> unpack_lines(const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha,
-                                                 const RowMatrixXd& cov3, const RowMatrixXd& ends);
+// Every 2x2 block crosses the binding as an (n, 2, 2) array: covariances of (rho, alpha)
+// (symmetric) and segments [[x0, y0], [x1, y1]].
+
+/// Lines packed like slam_core.lines.LineSet: rho (n), alpha (n), covariance (n, 2, 2), endpoints
+/// (n, 2, 2) (robot frame). std::invalid_argument for other shapes or a covariance that is not
+/// symmetric. Needs the GIL.
+std::vector<slam_core::LineSegment> unpack_lines(const Eigen::VectorXd& rho,
+                                                 const Eigen::VectorXd& alpha,
+                                                 const DoubleArray& covariance,
+                                                 const DoubleArray& endpoints);
+
+/// The (n, 2, 2) array of block(0) .. block(n - 1) (each an Eigen::Matrix2d).
+template <typename F>
+pybind11::array_t<double> stack_2x2(std::size_t n, F block) {
+  const pybind11::ssize_t two = 2;
+  pybind11::array_t<double> out({static_cast<pybind11::ssize_t>(n), two, two});
+  auto o = out.mutable_unchecked<3>();
+  for (std::size_t i = 0; i < n; ++i) {
+    const Eigen::Matrix2d b = block(i);
+    const auto k = static_cast<pybind11::ssize_t>(i);
+    o(k, 0, 0) = b(0, 0);
+    o(k, 0, 1) = b(0, 1);
+    o(k, 1, 0) = b(1, 0);
+    o(k, 1, 1) = b(1, 1);
+  }
+  return out;
+}
+
+/// The 2x2 block [[a0, a1], [b0, b1]] of two points a, b (a segment's endpoints as rows).
+inline Eigen::Matrix2d segment_rows(const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
+  return (Eigen::Matrix2d() << a(0), a(1), b(0), b(1)).finished();
+}
 /// A 1-D array's elements copied out, so that the C++ work that follows may run with the GIL released.
 template <typename T>
 std::vector<T> copy_1d(const pybind11::array_t<T, pybind11::array::c_style | pybind11::array::forcecast>& a) {

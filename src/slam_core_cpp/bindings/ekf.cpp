@@ -3,6 +3,7 @@
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
+#include <cmath>
 #include <stdexcept>
 
 #include "bindings.hpp"
@@ -13,20 +14,44 @@ using namespace slam_core;
 
 namespace slam_core_bindings {
 
-std::vector<LineSegment> unpack_lines(const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha, const RowMatrixXd& cov3,
-                                      const RowMatrixXd& ends) {
+namespace {
+/// A flat vector of pairs as an (n, 2) array.
+template <typename T>
+Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> pairs(
+    const std::vector<T>& flat) {
+  using Rows = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  return Rows(Eigen::Map<const Rows>(flat.data(), static_cast<Eigen::Index>(flat.size() / 2), 2));
+}
+
+bool is_stack_2x2(const DoubleArray& a, Eigen::Index n) {
+  if (n == 0 && a.size() == 0) return true;
+  return a.ndim() == 3 && a.shape(0) == n && a.shape(1) == 2 && a.shape(2) == 2;
+}
+}  // namespace
+
+std::vector<LineSegment> unpack_lines(const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha,
+                                      const DoubleArray& covariance, const DoubleArray& endpoints) {
   const Eigen::Index n = rho.size();
-  if (alpha.size() != n || cov3.rows() != n || ends.rows() != n || (n > 0 && (cov3.cols() != 3 || ends.cols() != 4))) {
-    throw std::invalid_argument("observe: lines must be rho (n), alpha (n), covariance (n, 3), endpoints (n, 4)");
+  if (alpha.size() != n || !is_stack_2x2(covariance, n) || !is_stack_2x2(endpoints, n)) {
+    throw std::invalid_argument(
+        "observe: lines must be rho (n), alpha (n), covariance (n, 2, 2), endpoints (n, 2, 2)");
   }
   std::vector<LineSegment> lines(static_cast<std::size_t>(n));
+  if (n == 0) return lines;
+  const auto c = covariance.unchecked<3>();
+  const auto e = endpoints.unchecked<3>();
   for (Eigen::Index i = 0; i < n; ++i) {
+    const double c01 = c(i, 0, 1), c10 = c(i, 1, 0);
+    // numpy.allclose's test (rtol 1e-9, atol 1e-15); the upper triangle is used.
+    if (!(c01 == c10 || std::abs(c01 - c10) <= 1e-15 + 1e-9 * std::abs(c10))) {
+      throw std::invalid_argument("observe: line covariances must be symmetric");
+    }
     LineSegment& l = lines[static_cast<std::size_t>(i)];
     l.rho = rho(i);
     l.alpha = alpha(i);
-    l.covariance << cov3(i, 0), cov3(i, 1), cov3(i, 1), cov3(i, 2);
-    l.start << ends(i, 0), ends(i, 1);
-    l.end << ends(i, 2), ends(i, 3);
+    l.covariance << c(i, 0, 0), c01, c01, c(i, 1, 1);
+    l.start << e(i, 0, 0), e(i, 0, 1);
+    l.end << e(i, 1, 0), e(i, 1, 1);
   }
   return lines;
 }
@@ -85,9 +110,17 @@ void init_ekf(py::module_& m) {
       .def_readonly("matched_lines", &ObserveResult::matched_lines)
       .def_readonly("matched_feature_ids", &ObserveResult::matched_feature_ids)
       .def_readonly("mahalanobis_sq", &ObserveResult::mahalanobis_sq)
-      .def_readonly("matched_z", &ObserveResult::matched_z)
-      .def_readonly("matched_R", &ObserveResult::matched_R)
-      .def_readonly("merged_ids", &ObserveResult::merged_ids)
+      .def_property_readonly("matched_z", [](const ObserveResult& r) { return pairs(r.matched_z); })
+      .def_property_readonly(
+          "matched_covariance",
+          [](const ObserveResult& r) {
+            return stack_2x2(r.matched_R.size() / 3, [&](std::size_t k) {
+              const double* R = &r.matched_R[3 * k];  // r00, r01, r11
+              return (Eigen::Matrix2d() << R[0], R[1], R[1], R[2]).finished();
+            });
+          })
+      .def_property_readonly("merged_ids",
+                             [](const ObserveResult& r) { return pairs(r.merged_ids); })
       .def_readonly("num_new_tentative", &ObserveResult::num_new_tentative)
       .def_readonly("promoted_ids", &ObserveResult::promoted_ids)
       .def_readonly("rejected_lines", &ObserveResult::rejected_lines)
@@ -126,16 +159,24 @@ void init_ekf(py::module_& m) {
            "Odometry increment [u_x, u_y, u_theta] in the previous frame.")
       .def(
           "observe",
-          [](EkfSlam& s, const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha, const RowMatrixXd& cov3,
-             const RowMatrixXd& ends, const ViewCone* view) { return s.observe(unpack_lines(rho, alpha, cov3, ends), view); },
+          [](EkfSlam& s, const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha,
+             const DoubleArray& covariance, const DoubleArray& endpoints, const ViewCone* view) {
+            const std::vector<LineSegment> lines = unpack_lines(rho, alpha, covariance, endpoints);
+            py::gil_scoped_release release;
+            return s.observe(lines, view);
+          },
           py::arg("rho"), py::arg("alpha"), py::arg("covariance"), py::arg("endpoints"), py::arg("view") = nullptr,
-          kReleaseGil, "Associate, update and augment with robot-frame lines; view (robot frame) enables pruning.")
+          "Associate, update and augment with robot-frame lines (covariance, endpoints (n, 2, 2)); "
+          "view (robot frame) enables pruning.")
       .def(
           "observe_begin",
-          [](EkfSlam& s, const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha, const RowMatrixXd& cov3,
-             const RowMatrixXd& ends, const ViewCone* view) { s.observe_begin(unpack_lines(rho, alpha, cov3, ends), view); },
+          [](EkfSlam& s, const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha,
+             const DoubleArray& covariance, const DoubleArray& endpoints, const ViewCone* view) {
+            const std::vector<LineSegment> lines = unpack_lines(rho, alpha, covariance, endpoints);
+            py::gil_scoped_release release;
+            s.observe_begin(lines, view);
+          },
           py::arg("rho"), py::arg("alpha"), py::arg("covariance"), py::arg("endpoints"), py::arg("view") = nullptr,
-          kReleaseGil,
           "Gating, association and the mean update: the pose is the posterior afterwards; observe_end completes.")
       .def("observe_end", &EkfSlam::observe_end, kReleaseGil,
            "P's update, extents, merging, pruning (observe_begin's view), tentative lines and augmentation.")
@@ -154,35 +195,38 @@ void init_ekf(py::module_& m) {
             const int n = s.num_features();
             Eigen::Matrix<std::int64_t, Eigen::Dynamic, 1> ids(n);
             Eigen::VectorXd rho(n), alpha(n);
-            RowMatrixXd cov(n, 4), ext(n, 4);
             for (int j = 0; j < n; ++j) {
-              const auto& f = s.features()[static_cast<std::size_t>(j)];
-              const int r = 3 + 2 * j;
-              ids(j) = f.id;
-              rho(j) = s.state()(r);
-              alpha(j) = s.state()(r + 1);
-              cov.row(j) << s.covariance()(r, r), s.covariance()(r, r + 1), s.covariance()(r + 1, r),
-                  s.covariance()(r + 1, r + 1);
-              ext.row(j) << f.end0(0), f.end0(1), f.end1(0), f.end1(1);
+              ids(j) = s.features()[static_cast<std::size_t>(j)].id;
+              rho(j) = s.state()(3 + 2 * j);
+              alpha(j) = s.state()(4 + 2 * j);
             }
+            const std::size_t count = static_cast<std::size_t>(n);
+            const auto cov = stack_2x2(count, [&](std::size_t j) {
+              const Eigen::Index r = 3 + 2 * static_cast<Eigen::Index>(j);
+              return Eigen::Matrix2d(s.covariance().block<2, 2>(r, r));
+            });
+            const auto ext = stack_2x2(count, [&](std::size_t j) {
+              return segment_rows(s.features()[j].end0, s.features()[j].end1);
+            });
             return py::make_tuple(ids, rho, alpha, cov, ext);
           },
-          "(ids, rho, alpha, covariance (n, 4), extents (n, 4)) in the map frame.")
+          "(ids, rho, alpha, covariance (n, 2, 2), extents (n, 2, 2)) in the map frame.")
       .def(
           "tentative_features",
           [](const EkfSlam& s) {
             const int n = s.num_tentative();
             Eigen::Matrix<std::int64_t, Eigen::Dynamic, 1> ids(n);
             Eigen::VectorXd rho(n), alpha(n);
-            RowMatrixXd cov(n, 4), ext(n, 4);
             for (int j = 0; j < n; ++j) {
               const auto& t = s.tentatives()[static_cast<std::size_t>(j)];
               ids(j) = t.id;
               rho(j) = t.m(0);
               alpha(j) = t.m(1);
-              cov.row(j) << t.C(0, 0), t.C(0, 1), t.C(1, 0), t.C(1, 1);
-              ext.row(j) << t.end0(0), t.end0(1), t.end1(0), t.end1(1);
             }
+            const auto& tl = s.tentatives();
+            const auto cov = stack_2x2(tl.size(), [&](std::size_t j) { return tl[j].C; });
+            const auto ext = stack_2x2(
+                tl.size(), [&](std::size_t j) { return segment_rows(tl[j].end0, tl[j].end1); });
             return py::make_tuple(ids, rho, alpha, cov, ext);
           },
           "Same layout as features().")

@@ -18,37 +18,30 @@ namespace {
 using RowMatrixXd = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
 /// Lines packed as arrays: rho (n), alpha (n), covariance (n, 2, 2), endpoints (n, 2, 2) = [[x0, y0], [x1, y1]],
-/// num_points (n), residual_rms (n), index_span (n, 2) = [first, last].
+/// num_points (n), residual_rms (n), index_span (n, 2) = [first, last]; unpack_lines reads the
+/// first four.
 py::tuple pack(const std::vector<LineSegment>& lines) {
   // Built in their final shapes here, so the Python wrapper does no per-call reshaping.
   const py::ssize_t n = static_cast<py::ssize_t>(lines.size());
   py::array_t<double> rho(n), alpha(n), rms(n);
-  py::array_t<double> cov({n, py::ssize_t(2), py::ssize_t(2)}), ends({n, py::ssize_t(2), py::ssize_t(2)});
   py::array_t<int> support(n), span({n, py::ssize_t(2)});
   auto r = rho.mutable_unchecked<1>();
   auto a = alpha.mutable_unchecked<1>();
   auto q = rms.mutable_unchecked<1>();
-  auto c = cov.mutable_unchecked<3>();
-  auto e = ends.mutable_unchecked<3>();
   auto k = support.mutable_unchecked<1>();
   auto f = span.mutable_unchecked<2>();
   for (py::ssize_t i = 0; i < n; ++i) {
     const auto& l = lines[static_cast<std::size_t>(i)];
     r(i) = l.rho;
     a(i) = l.alpha;
-    c(i, 0, 0) = l.covariance(0, 0);
-    c(i, 0, 1) = l.covariance(0, 1);
-    c(i, 1, 0) = l.covariance(1, 0);
-    c(i, 1, 1) = l.covariance(1, 1);
-    e(i, 0, 0) = l.start(0);
-    e(i, 0, 1) = l.start(1);
-    e(i, 1, 0) = l.end(0);
-    e(i, 1, 1) = l.end(1);
     k(i) = l.num_points;
     q(i) = l.residual_rms;
     f(i, 0) = l.first_index;
     f(i, 1) = l.last_index;
   }
+  const auto cov = stack_2x2(lines.size(), [&](std::size_t i) { return lines[i].covariance; });
+  const auto ends = stack_2x2(
+      lines.size(), [&](std::size_t i) { return segment_rows(lines[i].start, lines[i].end); });
   return py::make_tuple(rho, alpha, cov, ends, support, rms, span);
 }
 
@@ -94,8 +87,8 @@ void init_lines(py::module_& m) {
           py::arg("ranges"), py::arg("angle_min"), py::arg("angle_increment"), py::arg("range_min"),
           py::arg("range_max"), py::arg("mount_x") = 0.0, py::arg("mount_y") = 0.0, py::arg("mount_theta") = 0.0,
           py::arg("upside_down") = false,
-          "Extract lines; returns (rho, alpha, covariance[n,3], endpoints[n,4], num_points, residual_rms, "
-          "index_span[n,2]).")
+          "Extract lines; returns (rho, alpha, covariance (n, 2, 2), endpoints (n, 2, 2), "
+          "num_points, residual_rms, index_span (n, 2)).")
       .def(
           "extract_from_points",
           [](const LineExtractor& self, const RowMatrixXd& points, double origin_x, double origin_y) {

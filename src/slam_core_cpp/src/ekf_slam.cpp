@@ -59,8 +59,7 @@ Eigen::Vector2d measurement_model(const Pose2& x_r, const Eigen::Vector2d& m, Ei
   Eigen::Matrix2d Jm;
   Jxr << -c, -s, 0.0, 0.0, 0.0, -1.0;
   Jm << 1.0, x_r(0) * s - x_r(1) * c, 0.0, 1.0;
-  if (z(0) < 0.0) {  // the robot is on the other side of the line: same line, opposite normal
-    z << -z(0), wrap_angle(z(1) + kPi);
+  if (make_rho_non_negative(&z)) {  // the robot is on the other side of the line
     Jxr.row(0) *= -1.0;
     Jm.row(0) *= -1.0;
   }
@@ -79,8 +78,7 @@ Eigen::Vector2d augmentation_model(const Pose2& x_r, const Eigen::Vector2d& z, E
   Eigen::Matrix2d Jz;
   Jxr << c, s, drho_dalpha, 0.0, 0.0, 1.0;
   Jz << 1.0, drho_dalpha, 0.0, 1.0;
-  if (m(0) < 0.0) {
-    m << -m(0), wrap_angle(m(1) + kPi);
+  if (make_rho_non_negative(&m)) {
     Jxr.row(0) *= -1.0;
     Jz.row(0) *= -1.0;
   }
@@ -271,10 +269,9 @@ void EkfSlam::sparse_update(const std::vector<SparseBlock>& blocks, const Eigen:
 bool EkfSlam::normalise_feature_mean(int j) {
   const int r = 3 + 2 * j;
   x_(r + 1) = wrap_angle(x_(r + 1));
-  if (x_(r) >= 0.0) return false;
-  // (-rho, alpha) is (rho, alpha + pi): d rho' / d rho = -1
-  x_(r) = -x_(r);
-  x_(r + 1) = wrap_angle(x_(r + 1) + kPi);
+  Eigen::Vector2d m = x_.segment<2>(r);
+  if (!make_rho_non_negative(&m)) return false;
+  x_.segment<2>(r) = m;
   return true;
 }
 

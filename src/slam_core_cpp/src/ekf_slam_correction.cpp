@@ -19,7 +19,7 @@ Eigen::Vector2d move_line(const Pose2& delta, const Eigen::Vector2d& m) {
 /// m in the representation nearest `like` ((rho, alpha) or (-rho, alpha + pi)), so that P stays valid.
 Eigen::Vector2d same_representation(const Eigen::Vector2d& m, const Eigen::Vector2d& like) {
   if (std::abs(wrap_angle(m(1) - like(1))) <= 0.5 * kPi) return m;
-  return Eigen::Vector2d(-m(0), wrap_angle(m(1) + kPi));
+  return opposite_normal(m);
 }
 
 }  // namespace
@@ -82,10 +82,7 @@ void EkfSlam::apply_correction(const Pose2& delta, const std::vector<std::pair<s
   }
   for (Tentative& t : tentative_) {
     t.m = move_line(delta, t.m);
-    if (t.m(0) < 0.0) {
-      t.m << -t.m(0), wrap_angle(t.m(1) + kPi);
-      t.C(0, 1) = t.C(1, 0) = -t.C(0, 1);
-    }
+    if (make_rho_non_negative(&t.m)) t.C(0, 1) = t.C(1, 0) = -t.C(0, 1);
     t.end0 = transform_point(delta, t.end0);
     t.end1 = transform_point(delta, t.end1);
   }

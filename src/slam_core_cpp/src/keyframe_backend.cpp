@@ -28,7 +28,7 @@ constexpr double kSessionLinkSigmaTheta = 3.0;
 
 Eigen::Vector2d normalised_line(Eigen::Vector2d m) {
   m(1) = wrap_angle(m(1));
-  if (m(0) < 0.0) m << -m(0), wrap_angle(m(1) + kPi);
+  make_rho_non_negative(&m);
   return m;
 }
 

@@ -29,6 +29,84 @@ double orientation_difference(double alpha_a, double alpha_b) {
   return std::min(d, kPi - d);
 }
 
+using PointRange = std::pair<int, int>;  // inclusive point indices [first, last]
+
+/// Runs of points broken where consecutive points are farther apart than inter_thres.
+std::vector<PointRange> clusters_by_gap(const std::vector<Eigen::Vector2d>& points,
+                                        double inter_thres) {
+  const int n = static_cast<int>(points.size());
+  std::vector<PointRange> clusters;
+  int first = 0;
+  const double inter_thres_sq = inter_thres * inter_thres;
+  for (int i = 1; i <= n; ++i) {
+    if (i == n || (points[i] - points[i - 1]).squaredNorm() > inter_thres_sq) {
+      clusters.emplace_back(first, i - 1);
+      first = i;
+    }
+  }
+  return clusters;
+}
+
+/// The interior point of r farthest from its chord (index -1 when r has none) and that distance.
+std::pair<int, double> farthest_from_chord(const std::vector<Eigen::Vector2d>& points,
+                                           const PointRange& r) {
+  // Compare |ab x (p - a)| and divide by |ab| once (chord_distance's formula).
+  const Eigen::Vector2d& a = points[r.first];
+  const Eigen::Vector2d ab = points[r.second] - a;
+  const double chord_length = ab.norm();
+  double worst = -1.0;
+  int worst_index = -1;
+  for (int i = r.first + 1; i < r.second; ++i) {
+    const Eigen::Vector2d& p = points[i];
+    const double cross = std::abs(ab(0) * (p(1) - a(1)) - ab(1) * (p(0) - a(0)));
+    const double d = chord_length < 1e-12 ? (p - a).norm() : cross;
+    if (d > worst) {
+      worst = d;
+      worst_index = i;
+    }
+  }
+  if (chord_length >= 1e-12) worst /= chord_length;
+  return {worst_index, worst};
+}
+
+/// Each cluster split at its farthest point k from the chord while that is farther than
+/// split_thres, into [first, k] and [k + 1, last] or [first, k - 1] and [k, last]: k goes with the
+/// side whose chord it is nearer (a corner point of the other wall would bias a short piece's fit).
+/// Explicit stack: no recursion depth limit; pieces come out in scan order.
+std::vector<PointRange> split_at_farthest_points(const std::vector<Eigen::Vector2d>& points,
+                                                 const std::vector<PointRange>& clusters,
+                                                 double split_thres) {
+  std::vector<PointRange> pieces;
+  std::vector<PointRange> stack;
+  for (const PointRange& cluster : clusters) {
+    stack.push_back(cluster);
+    while (!stack.empty()) {
+      const PointRange r = stack.back();
+      stack.pop_back();
+      const std::pair<int, double> farthest = farthest_from_chord(points, r);
+      const int k = farthest.first;
+      if (k >= 0 && farthest.second > split_thres) {
+        const double left = chord_distance(points[k], points[r.first], points[k - 1]);
+        const double right = chord_distance(points[k], points[k + 1], points[r.second]);
+        const int split = left <= right ? k : k - 1;  // last index of the left part
+        stack.emplace_back(split + 1, r.second);
+        stack.emplace_back(r.first, split);
+      } else {
+        pieces.push_back(r);
+      }
+    }
+  }
+  return pieces;
+}
+
+/// Largest distance of pts[0..n) from the line.
+double max_line_residual(const Eigen::Vector2d* pts, int n, const LineSegment& line) {
+  const Eigen::Vector2d normal(std::cos(line.alpha), std::sin(line.alpha));
+  double worst = 0.0;
+  for (int i = 0; i < n; ++i) worst = std::max(worst, std::abs(normal.dot(pts[i]) - line.rho));
+  return worst;
+}
+
 }  // namespace
 
 std::vector<Eigen::Vector2d> scan_to_points(const float* ranges, std::size_t num_ranges,
@@ -114,13 +192,11 @@ LineSegment fit_line_tls(const Eigen::Vector2d* pts, int n, const Eigen::Vector2
     sxy += d(0) * d(1);
   }
   // Minimiser of sum((n . (p - c))^2) over unit normals n = [cos alpha, sin alpha].
-  double alpha = 0.5 * std::atan2(-2.0 * sxy, syy - sxx);
-  double rho = centroid(0) * std::cos(alpha) + centroid(1) * std::sin(alpha);
-  if (rho < 0.0) {
-    rho = -rho;
-    alpha += kPi;
-  }
-  alpha = wrap_angle(alpha);
+  const double alpha_fit = 0.5 * std::atan2(-2.0 * sxy, syy - sxx);
+  Eigen::Vector2d m(centroid(0) * std::cos(alpha_fit) + centroid(1) * std::sin(alpha_fit),
+                    alpha_fit);
+  if (!make_rho_non_negative(&m)) m(1) = wrap_angle(m(1));
+  const double rho = m(0), alpha = m(1);
   const Eigen::Vector2d normal(std::cos(alpha), std::sin(alpha));
   const Eigen::Vector2d direction(-normal(1), normal(0));
 
@@ -234,119 +310,74 @@ bool LineExtractor::keep(const LineSegment& line) const {
 
 std::vector<LineSegment> LineExtractor::split_and_merge(const std::vector<Eigen::Vector2d>& points,
                                                         const Eigen::Vector2d& sensor_origin, bool closed) const {
-  const int n = static_cast<int>(points.size());
-  using Range = std::pair<int, int>;  // inclusive point indices [first, last]
-
-  // 1. Clusters: break where consecutive points are farther apart than inter_thres.
-  std::vector<Range> clusters;
-  int first = 0;
-  const double inter_thres_sq = config_.inter_thres * config_.inter_thres;
-  for (int i = 1; i <= n; ++i) {
-    if (i == n || (points[i] - points[i - 1]).squaredNorm() > inter_thres_sq) {
-      clusters.emplace_back(first, i - 1);
-      first = i;
-    }
-  }
-
-  // 2. Split each cluster at its farthest point k from the chord while that is farther than split_thres, into
-  // [first, k] and [k + 1, last] or [first, k - 1] and [k, last]: k goes with the side whose chord it is nearer
-  // (a corner point of the other wall would bias a short piece's fit). Explicit stack: no recursion depth limit;
-  // pieces come out in scan order.
-  std::vector<Range> pieces;
-  std::vector<Range> stack;
-  for (const Range& cluster : clusters) {
-    stack.push_back(cluster);
-    while (!stack.empty()) {
-      const Range r = stack.back();
-      stack.pop_back();
-      // Farthest point: compare |ab x (p - a)| and divide by |ab| once (chord_distance's formula).
-      const Eigen::Vector2d& a = points[r.first];
-      const Eigen::Vector2d ab = points[r.second] - a;
-      const double chord_length = ab.norm();
-      double worst = -1.0;
-      int worst_index = -1;
-      for (int i = r.first + 1; i < r.second; ++i) {
-        const Eigen::Vector2d& p = points[i];
-        const double d = chord_length < 1e-12 ? (p - a).norm() : std::abs(ab(0) * (p(1) - a(1)) - ab(1) * (p(0) - a(0)));
-        if (d > worst) {
-          worst = d;
-          worst_index = i;
-        }
-      }
-      if (chord_length >= 1e-12) worst /= chord_length;
-      if (worst_index >= 0 && worst > config_.split_thres) {
-        const Eigen::Vector2d& p = points[worst_index];
-        const double left = chord_distance(p, points[r.first], points[worst_index - 1]);
-        const double right = chord_distance(p, points[worst_index + 1], points[r.second]);
-        const int split = left <= right ? worst_index : worst_index - 1;  // last index of the left part
-        stack.emplace_back(split + 1, r.second);
-        stack.emplace_back(r.first, split);
-      } else {
-        pieces.push_back(r);
-      }
-    }
-  }
-
-  // 3. Merge consecutive pieces whose gap is below dist_thres and whose directions differ by less than ang_thres,
-  // when the joined fit still holds every point within split_thres (single points have no direction: never merged).
-  auto fit = [&](const Range& r) {
-    LineSegment line = fit_line_tls(points.data() + r.first, r.second - r.first + 1, sensor_origin,
-                                    config_.range_sigma);
-    line.first_index = r.first;
-    line.last_index = r.second;
-    return line;
-  };
-  auto max_residual = [&](const Range& r, const LineSegment& line) {
-    const Eigen::Vector2d normal(std::cos(line.alpha), std::sin(line.alpha));
-    double worst = 0.0;
-    for (int i = r.first; i <= r.second; ++i) worst = std::max(worst, std::abs(normal.dot(points[i]) - line.rho));
-    return worst;
-  };
-  std::vector<std::pair<Range, LineSegment>> merged;
-  for (const Range& piece : pieces) {
-    LineSegment line = fit(piece);
-    if (!merged.empty() && line.num_points >= 2 && merged.back().second.num_points >= 2) {
-      auto& previous = merged.back();
-      const double gap = (points[piece.first] - points[previous.first.second]).norm();
-      if (gap < config_.dist_thres &&
-          orientation_difference(previous.second.alpha, line.alpha) < config_.ang_thres) {
-        const Range joined(previous.first.first, piece.second);
-        const LineSegment joined_line = fit(joined);
-        if (max_residual(joined, joined_line) <= config_.split_thres) {
-          previous = {joined, joined_line};
-          continue;
-        }
-      }
-    }
-    merged.emplace_back(piece, line);
-  }
-  if (closed && merged.size() >= 2) {  // the same test across the seam, from the last point to the first
-    auto& head = merged.front();
-    const auto& tail = merged.back();
-    if (head.second.num_points >= 2 && tail.second.num_points >= 2 &&
-        (points[0] - points[n - 1]).norm() < config_.dist_thres &&
-        orientation_difference(head.second.alpha, tail.second.alpha) < config_.ang_thres) {
-      std::vector<Eigen::Vector2d> joined(points.begin() + tail.first.first, points.end());
-      joined.insert(joined.end(), points.begin(), points.begin() + head.first.second + 1);
-      LineSegment line = fit_line_tls(joined.data(), static_cast<int>(joined.size()), sensor_origin,
-                                      config_.range_sigma);
-      const Eigen::Vector2d normal(std::cos(line.alpha), std::sin(line.alpha));
-      double worst = 0.0;
-      for (const auto& p : joined) worst = std::max(worst, std::abs(normal.dot(p) - line.rho));
-      if (worst <= config_.split_thres) {
-        line.first_index = tail.first.first;
-        line.last_index = head.first.second;
-        head = {Range(tail.first.first, head.first.second), line};
-        merged.pop_back();
-      }
-    }
-  }
-
+  const auto pieces = split_at_farthest_points(points, clusters_by_gap(points, config_.inter_thres),
+                                               config_.split_thres);
+  auto merged = merge_collinear_pieces(points, pieces, sensor_origin);
+  if (closed) merge_across_seam(points, sensor_origin, &merged);
   std::vector<LineSegment> lines;
-  for (const auto& m : merged) {
-    if (keep(m.second)) lines.push_back(m.second);
+  for (const auto& line : merged) {
+    if (keep(line)) lines.push_back(line);
   }
   return lines;
+}
+
+bool LineExtractor::mergeable(const LineSegment& a, const LineSegment& b, double gap) const {
+  return a.num_points >= 2 && b.num_points >= 2 && gap < config_.dist_thres &&
+         orientation_difference(a.alpha, b.alpha) < config_.ang_thres;
+}
+
+bool LineExtractor::fit_within_split_thres(const Eigen::Vector2d* pts, int n,
+                                           const Eigen::Vector2d& sensor_origin,
+                                           LineSegment* line) const {
+  *line = fit_line_tls(pts, n, sensor_origin, config_.range_sigma);
+  return max_line_residual(pts, n, *line) <= config_.split_thres;
+}
+
+std::vector<LineSegment> LineExtractor::merge_collinear_pieces(
+    const std::vector<Eigen::Vector2d>& points, const std::vector<std::pair<int, int>>& pieces,
+    const Eigen::Vector2d& sensor_origin) const {
+  std::vector<LineSegment> merged;
+  for (const auto& piece : pieces) {
+    LineSegment line = fit_line_tls(points.data() + piece.first, piece.second - piece.first + 1,
+                                    sensor_origin, config_.range_sigma);
+    line.first_index = piece.first;
+    line.last_index = piece.second;
+    if (!merged.empty()) {
+      LineSegment& previous = merged.back();
+      const double gap = (points[piece.first] - points[previous.last_index]).norm();
+      LineSegment joined;
+      const int joined_count = piece.second - previous.first_index + 1;
+      if (mergeable(previous, line, gap) &&
+          fit_within_split_thres(points.data() + previous.first_index, joined_count, sensor_origin,
+                                 &joined)) {
+        joined.first_index = previous.first_index;
+        joined.last_index = piece.second;
+        previous = joined;
+        continue;
+      }
+    }
+    merged.push_back(line);
+  }
+  return merged;
+}
+
+void LineExtractor::merge_across_seam(const std::vector<Eigen::Vector2d>& points,
+                                      const Eigen::Vector2d& sensor_origin,
+                                      std::vector<LineSegment>* lines) const {
+  if (lines->size() < 2) return;
+  LineSegment& head = lines->front();
+  const LineSegment& tail = lines->back();
+  if (!mergeable(head, tail, (points.front() - points.back()).norm())) return;
+  // From the tail's first point round the seam to the head's last.
+  std::vector<Eigen::Vector2d> joined(points.begin() + tail.first_index, points.end());
+  joined.insert(joined.end(), points.begin(), points.begin() + head.last_index + 1);
+  LineSegment line;
+  const int count = static_cast<int>(joined.size());
+  if (!fit_within_split_thres(joined.data(), count, sensor_origin, &line)) return;
+  line.first_index = tail.first_index;
+  line.last_index = head.last_index;
+  head = line;
+  lines->pop_back();
 }
 
 }  // namespace slam_core

@@ -16,11 +16,6 @@ void require(bool ok, const std::string& what) {
 constexpr double kMaxAbsCoordinate = 1e9;  // [m] keeps cell indices far from int64 overflow
 constexpr double kMaxCellIndex = 4.0e18;   // |cell index| saturates here, below int64's 9.2e18
 
-struct Beam {
-  double end_x, end_y;  // end point in cell units (cell (i, j) spans [i, i + 1) x [j, j + 1))
-  bool hit;
-};
-
 /// Saturating: an end point far outside the grid must not overflow the cast (undefined behaviour).
 std::int64_t floor_cell(double c) {
   return static_cast<std::int64_t>(std::floor(std::max(-kMaxCellIndex, std::min(kMaxCellIndex, c))));
@@ -181,10 +176,10 @@ bool OccupancyGrid::grow_to_cover(std::int64_t min_cx, std::int64_t min_cy, std:
   return true;
 }
 
-IntegrateResult OccupancyGrid::integrate_scan(const Pose2& robot_pose, const float* ranges,
-                                              std::size_t num_ranges, const ScanGeometry& geometry,
-                                              const SensorMount& mount) {
-  const auto& c = config_;
+namespace {
+
+void require_valid_scan(const Pose2& robot_pose, const ScanGeometry& geometry,
+                        const SensorMount& mount) {
   require(robot_pose.allFinite(), "robot pose must be finite");
   require(std::abs(robot_pose(0)) < kMaxAbsCoordinate && std::abs(robot_pose(1)) < kMaxAbsCoordinate,
           "robot pose must lie within 1e9 m of the origin");
@@ -195,144 +190,210 @@ IntegrateResult OccupancyGrid::integrate_scan(const Pose2& robot_pose, const flo
               geometry.range_min >= 0.0 && geometry.range_max > geometry.range_min,
           "need finite 0 <= range_min < range_max, got range_min=" + std::to_string(geometry.range_min) +
               " range_max=" + std::to_string(geometry.range_max));
+}
 
-  // Each beam as the length it is integrated with (NaN = ignored), so scan_to_points does the geometry.
+/// Each beam as the length it is integrated with: the range up to max_urange (a hit when within
+/// it), a no-return as no_return_clear_range of free space (when > 0), NaN for a beam ignored.
+struct IntegrationLengths {
+  std::vector<float> length;  // [m], NaN = ignored
+  std::vector<bool> is_hit;
+};
+
+IntegrationLengths integration_lengths(const GridConfig& c, const float* ranges,
+                                       std::size_t num_ranges, const ScanGeometry& geometry) {
   const float nan = std::numeric_limits<float>::quiet_NaN();
   const bool clear_no_return = c.no_return_clear_range > 0.0;
-  std::vector<float> length(num_ranges);
-  std::vector<bool> is_hit(num_ranges);
+  IntegrationLengths out{std::vector<float>(num_ranges), std::vector<bool>(num_ranges)};
   for (std::size_t i = 0; i < num_ranges; ++i) {
     const double r = ranges[i];
     const bool no_return = std::isnan(r) || r > geometry.range_max;  // +inf included
     if (no_return) {
-      length[i] = clear_no_return ? static_cast<float>(std::min(c.no_return_clear_range, kMaxAbsCoordinate)) : nan;
-      is_hit[i] = false;
+      const double clear = std::min(c.no_return_clear_range, kMaxAbsCoordinate);
+      out.length[i] = clear_no_return ? static_cast<float>(clear) : nan;
+      out.is_hit[i] = false;
     } else if (r < geometry.range_min) {  // -inf included
-      length[i] = nan;
-      is_hit[i] = false;
+      out.length[i] = nan;
+      out.is_hit[i] = false;
     } else {
-      is_hit[i] = r <= std::min(c.max_urange, kMaxAbsCoordinate);
+      out.is_hit[i] = r <= std::min(c.max_urange, kMaxAbsCoordinate);
       // Beyond kMaxAbsCoordinate a beam cannot end in any grid this config allows.
-      length[i] = static_cast<float>(std::min({r, c.max_urange, kMaxAbsCoordinate}));
+      out.length[i] = static_cast<float>(std::min({r, c.max_urange, kMaxAbsCoordinate}));
     }
   }
+  return out;
+}
+
+/// The sensor ([0]) and the end of every integrated beam ([1..]) in the map frame [m], with each
+/// beam's hit flag.
+struct MapBeamEnds {
+  std::vector<Eigen::Vector2d> points;
+  std::vector<bool> hit;  // per beam (points[b + 1])
+};
+
+MapBeamEnds beam_ends_in_map(const GridConfig& c, const Pose2& robot_pose,
+                             const IntegrationLengths& lengths, const ScanGeometry& geometry,
+                             const SensorMount& mount) {
+  const std::size_t num_ranges = lengths.length.size();
   // The margin covers the float rounding of the lengths: every finite length must pass.
   const ScanGeometry lengths_geometry{
       geometry.angle_min, geometry.angle_increment, 0.0,
       std::min(std::max(c.max_urange, c.no_return_clear_range), kMaxAbsCoordinate) * (1.0 + 1e-6) + 1e-6};
-  const auto points = scan_to_points(length.data(), num_ranges, lengths_geometry, mount, c.max_beams);
+  const auto points =
+      scan_to_points(lengths.length.data(), num_ranges, lengths_geometry, mount, c.max_beams);
+  // Points are in beam order over the beams with a finite length.
+  const std::size_t num_finite = static_cast<std::size_t>(std::count_if(
+      lengths.length.begin(), lengths.length.end(), [](float l) { return !std::isnan(l); }));
+  if (num_finite != points.size()) {
+    throw std::logic_error("occupancy grid: beam/point bookkeeping mismatch");
+  }
 
   const Pose2 sensor = compose(robot_pose, Pose2(mount.x, mount.y, 0.0));
   const double cos_t = std::cos(robot_pose(2)), sin_t = std::sin(robot_pose(2));
-  const double inv_res = 1.0 / c.resolution;
-
-  // Points are in beam order over the beams with a finite length.
-  const std::size_t num_finite = static_cast<std::size_t>(
-      std::count_if(length.begin(), length.end(), [](float l) { return !std::isnan(l); }));
-  if (num_finite != points.size()) throw std::logic_error("occupancy grid: beam/point bookkeeping mismatch");
-  std::vector<Beam> beams;
-  beams.reserve(points.size());
-  std::vector<Eigen::Vector2d> ends_map;
-  ends_map.reserve(points.size() + 1);
-  ends_map.push_back(sensor.head<2>());
+  MapBeamEnds out;
+  out.points.reserve(points.size() + 1);
+  out.hit.reserve(points.size());
+  out.points.push_back(sensor.head<2>());
   std::size_t k = 0;
   for (std::size_t i = 0; i < num_ranges; ++i) {
-    if (std::isnan(length[i])) continue;
+    if (std::isnan(lengths.length[i])) continue;
     const Eigen::Vector2d& p = points[k++];
-    ends_map.emplace_back(robot_pose(0) + cos_t * p(0) - sin_t * p(1), robot_pose(1) + sin_t * p(0) + cos_t * p(1));
-    beams.push_back(Beam{0, 0, is_hit[i]});
+    out.points.emplace_back(robot_pose(0) + cos_t * p(0) - sin_t * p(1),
+                            robot_pose(1) + sin_t * p(0) + cos_t * p(1));
+    out.hit.push_back(lengths.is_hit[i]);
   }
+  return out;
+}
 
-  // Lattice cells (cell k spans [k, k + 1) * resolution in the map frame).
-  IntegrateResult result;
-  std::int64_t min_cx = std::numeric_limits<std::int64_t>::max(), min_cy = min_cx;
-  std::int64_t max_cx = std::numeric_limits<std::int64_t>::min(), max_cy = max_cx;
-  for (const auto& e : ends_map) {
+/// The lattice cells [min_x, max_x] x [min_y, max_y] holding every point (cell k spans
+/// [k, k + 1) * resolution).
+struct CellBounds {
+  std::int64_t min_x = std::numeric_limits<std::int64_t>::max(), min_y = min_x;
+  std::int64_t max_x = std::numeric_limits<std::int64_t>::min(), max_y = max_x;
+};
+
+CellBounds cell_bounds(const std::vector<Eigen::Vector2d>& points, double inv_res) {
+  CellBounds b;
+  for (const auto& e : points) {
     const std::int64_t cx = floor_cell(e(0) * inv_res), cy = floor_cell(e(1) * inv_res);
-    min_cx = std::min(min_cx, cx);
-    max_cx = std::max(max_cx, cx);
-    min_cy = std::min(min_cy, cy);
-    max_cy = std::max(max_cy, cy);
+    b.min_x = std::min(b.min_x, cx);
+    b.max_x = std::max(b.max_x, cx);
+    b.min_y = std::min(b.min_y, cy);
+    b.max_y = std::max(b.max_y, cy);
   }
-  if (!has_data_ || min_cx < min_cx_ || min_cy < min_cy_ || max_cx >= min_cx_ + width_ ||
-      max_cy >= min_cy_ + height_) {
-    result.grown = grow_to_cover(min_cx, min_cy, max_cx, max_cy);
-    result.growth_refused = !result.grown;
-    if (!has_data_) {
-      // Refused at the first scan: the configured extent (on the lattice) is the box the beams are clipped to.
-      has_data_ = true;
-      min_cx_ = floor_cell(c.xmin * inv_res + 1e-6);
-      min_cy_ = floor_cell(c.ymin * inv_res + 1e-6);
-      origin_x_ = static_cast<double>(min_cx_) * c.resolution;
-      origin_y_ = static_cast<double>(min_cy_) * c.resolution;
-    }
-  }
-  // Cell units of the box.
+  return b;
+}
+
+}  // namespace
+
+IntegrateResult OccupancyGrid::integrate_scan(const Pose2& robot_pose, const float* ranges,
+                                              std::size_t num_ranges, const ScanGeometry& geometry,
+                                              const SensorMount& mount) {
+  require_valid_scan(robot_pose, geometry, mount);
+  const IntegrationLengths lengths = integration_lengths(config_, ranges, num_ranges, geometry);
+  const MapBeamEnds ends = beam_ends_in_map(config_, robot_pose, lengths, geometry, mount);
+  const double inv_res = 1.0 / config_.resolution;
+  const CellBounds cells = cell_bounds(ends.points, inv_res);
+  const IntegrateResult result = cover_cells(cells.min_x, cells.min_y, cells.max_x, cells.max_y);
+  // Sensor and beam ends in cell units of the box.
   const double box_x = static_cast<double>(min_cx_), box_y = static_cast<double>(min_cy_);
-  const double sx = ends_map[0](0) * inv_res - box_x, sy = ends_map[0](1) * inv_res - box_y;
-  for (std::size_t b = 0; b < beams.size(); ++b) {
-    beams[b].end_x = ends_map[b + 1](0) * inv_res - box_x;
-    beams[b].end_y = ends_map[b + 1](1) * inv_res - box_y;
+  std::vector<Eigen::Vector2d> in_box;
+  in_box.reserve(ends.points.size());
+  for (const auto& p : ends.points) {
+    in_box.emplace_back(p(0) * inv_res - box_x, p(1) * inv_res - box_y);
   }
 
   next_scan_stamp();
-  const std::uint32_t free_mark = scan_stamp_ << 1, hit_mark = free_mark | 1u;
-  const float hit = static_cast<float>(c.log_odds_hit), miss = static_cast<float>(c.log_odds_miss);
-  const float lo = static_cast<float>(c.log_odds_min), hi = static_cast<float>(c.log_odds_max);
-  const std::int64_t w = width_, h = height_;
-
   // Hits first, so that no beam of this scan frees a cell another beam of it hit.
-  for (const Beam& beam : beams) {
-    const std::int64_t ex = floor_cell(beam.end_x), ey = floor_cell(beam.end_y);
-    if (!beam.hit || ex < 0 || ey < 0 || ex >= w || ey >= h) continue;
-    std::size_t idx;
-    Tile* tile = tile_of(min_cx_ + ex, min_cy_ + ey, true, &idx);
-    if (tile->touched[idx] == hit_mark) continue;
-    tile->touched[idx] = hit_mark;
-    tile->log_odds[idx] = std::min(hi, tile->log_odds[idx] + hit);
+  for (std::size_t b = 0; b < ends.hit.size(); ++b) {
+    if (ends.hit[b]) add_hit(in_box[b + 1]);
   }
-  const double inf = std::numeric_limits<double>::infinity();
-  for (const Beam& beam : beams) {
-    // Only the part inside the grid is walked: the work per beam is bounded by the grid's size, not the beam's
-    // length (a refused growth leaves long beams mostly outside).
-    // The box is one cell wider than the grid all round: a clipped end then lies in an outside cell, so the
-    // end-cell exclusion never drops an inside one.
-    double t0, t1;
-    if (!clip_to_box(sx, sy, beam.end_x, beam.end_y, -1.0, w + 1.0, h + 1.0, &t0, &t1)) continue;
-    const double bx = t0 > 0.0 ? sx + t0 * (beam.end_x - sx) : sx, by = t0 > 0.0 ? sy + t0 * (beam.end_y - sy) : sy;
-    const double ex = t1 < 1.0 ? sx + t1 * (beam.end_x - sx) : beam.end_x;
-    const double ey = t1 < 1.0 ? sy + t1 * (beam.end_y - sy) : beam.end_y;
-    // Every cell the segment crosses (Amanatides-Woo), end cell excluded: unlike Bresenham, a dense fan of
-    // beams leaves no holes.
-    const double dx = ex - bx, dy = ey - by;
-    const std::int64_t step_x = dx > 0.0 ? 1 : -1, step_y = dy > 0.0 ? 1 : -1;
-    std::int64_t x = floor_cell(bx), y = floor_cell(by);
-    const double t_delta_x = dx != 0.0 ? 1.0 / std::abs(dx) : inf;
-    const double t_delta_y = dy != 0.0 ? 1.0 / std::abs(dy) : inf;
-    double t_max_x = dx > 0.0 ? (x + 1 - bx) * t_delta_x : dx < 0.0 ? (bx - x) * t_delta_x : inf;
-    double t_max_y = dy > 0.0 ? (y + 1 - by) * t_delta_y : dy < 0.0 ? (by - y) * t_delta_y : inf;
-    // A fixed number of cell steps always ends in the end cell, whatever the rounding at cell corners; never more
-    // than the clip box's perimeter.
-    std::int64_t steps = std::min(std::abs(floor_cell(ex) - x) + std::abs(floor_cell(ey) - y), w + h + 4);
-    for (; steps > 0; --steps) {
-      if (x >= 0 && y >= 0 && x < w && y < h) {
-        std::size_t idx;
-        Tile* tile = tile_of(min_cx_ + x, min_cy_ + y, true, &idx);
-        if ((tile->touched[idx] >> 1) != scan_stamp_) {
-          tile->touched[idx] = free_mark;
-          tile->log_odds[idx] = std::max(lo, tile->log_odds[idx] + miss);
-        }
-      }
-      if (t_max_x < t_max_y) {
-        t_max_x += t_delta_x;
-        x += step_x;
-      } else {
-        t_max_y += t_delta_y;
-        y += step_y;
-      }
-    }
+  for (std::size_t b = 1; b < in_box.size(); ++b) add_free_cells(in_box[0], in_box[b]);
+  return result;
+}
+
+IntegrateResult OccupancyGrid::cover_cells(std::int64_t min_cx, std::int64_t min_cy,
+                                           std::int64_t max_cx, std::int64_t max_cy) {
+  IntegrateResult result;
+  if (has_data_ && min_cx >= min_cx_ && min_cy >= min_cy_ && max_cx < min_cx_ + width_ &&
+      max_cy < min_cy_ + height_) {
+    return result;
+  }
+  result.grown = grow_to_cover(min_cx, min_cy, max_cx, max_cy);
+  result.growth_refused = !result.grown;
+  if (!has_data_) {
+    // Refused at the first scan: the configured extent (on the lattice) is the box the beams are
+    // clipped to.
+    const double inv_res = 1.0 / config_.resolution;
+    has_data_ = true;
+    min_cx_ = floor_cell(config_.xmin * inv_res + 1e-6);
+    min_cy_ = floor_cell(config_.ymin * inv_res + 1e-6);
+    origin_x_ = static_cast<double>(min_cx_) * config_.resolution;
+    origin_y_ = static_cast<double>(min_cy_) * config_.resolution;
   }
   return result;
+}
+
+void OccupancyGrid::add_hit(const Eigen::Vector2d& end) {
+  const std::int64_t ex = floor_cell(end(0)), ey = floor_cell(end(1));
+  if (ex < 0 || ey < 0 || ex >= width_ || ey >= height_) return;
+  const std::uint32_t hit_mark = (scan_stamp_ << 1) | 1u;
+  std::size_t idx;
+  Tile* tile = tile_of(min_cx_ + ex, min_cy_ + ey, true, &idx);
+  if (tile->touched[idx] == hit_mark) return;
+  tile->touched[idx] = hit_mark;
+  const float hit = static_cast<float>(config_.log_odds_hit);
+  const float upper = static_cast<float>(config_.log_odds_max);
+  tile->log_odds[idx] = std::min(upper, tile->log_odds[idx] + hit);
+}
+
+void OccupancyGrid::add_miss(std::int64_t x, std::int64_t y) {
+  if (x < 0 || y < 0 || x >= width_ || y >= height_) return;
+  std::size_t idx;
+  Tile* tile = tile_of(min_cx_ + x, min_cy_ + y, true, &idx);
+  if ((tile->touched[idx] >> 1) == scan_stamp_) return;  // this scan already hit or freed it
+  tile->touched[idx] = scan_stamp_ << 1;
+  const float miss = static_cast<float>(config_.log_odds_miss);
+  const float lower = static_cast<float>(config_.log_odds_min);
+  tile->log_odds[idx] = std::max(lower, tile->log_odds[idx] + miss);
+}
+
+void OccupancyGrid::add_free_cells(const Eigen::Vector2d& start, const Eigen::Vector2d& end) {
+  // Only the part inside the grid is walked: the work per beam is bounded by the grid's size, not
+  // the beam's length (a refused growth leaves long beams mostly outside).
+  // The box is one cell wider than the grid all round: a clipped end then lies in an outside cell,
+  // so the end-cell exclusion never drops an inside one.
+  const double sx = start(0), sy = start(1);
+  const std::int64_t w = width_, h = height_;
+  double t0, t1;
+  if (!clip_to_box(sx, sy, end(0), end(1), -1.0, w + 1.0, h + 1.0, &t0, &t1)) return;
+  const double bx = t0 > 0.0 ? sx + t0 * (end(0) - sx) : sx;
+  const double by = t0 > 0.0 ? sy + t0 * (end(1) - sy) : sy;
+  const double ex = t1 < 1.0 ? sx + t1 * (end(0) - sx) : end(0);
+  const double ey = t1 < 1.0 ? sy + t1 * (end(1) - sy) : end(1);
+  // Every cell the segment crosses (Amanatides-Woo), end cell excluded: unlike Bresenham, a dense
+  // fan of beams leaves no holes.
+  const double inf = std::numeric_limits<double>::infinity();
+  const double dx = ex - bx, dy = ey - by;
+  const std::int64_t step_x = dx > 0.0 ? 1 : -1, step_y = dy > 0.0 ? 1 : -1;
+  std::int64_t x = floor_cell(bx), y = floor_cell(by);
+  const double t_delta_x = dx != 0.0 ? 1.0 / std::abs(dx) : inf;
+  const double t_delta_y = dy != 0.0 ? 1.0 / std::abs(dy) : inf;
+  double t_max_x = dx > 0.0 ? (x + 1 - bx) * t_delta_x : dx < 0.0 ? (bx - x) * t_delta_x : inf;
+  double t_max_y = dy > 0.0 ? (y + 1 - by) * t_delta_y : dy < 0.0 ? (by - y) * t_delta_y : inf;
+  // A fixed number of cell steps always ends in the end cell, whatever the rounding at cell
+  // corners; never more than the clip box's perimeter.
+  std::int64_t steps =
+      std::min(std::abs(floor_cell(ex) - x) + std::abs(floor_cell(ey) - y), w + h + 4);
+  for (; steps > 0; --steps) {
+    add_miss(x, y);
+    if (t_max_x < t_max_y) {
+      t_max_x += t_delta_x;
+      x += step_x;
+    } else {
+      t_max_y += t_delta_y;
+      y += step_y;
+    }
+  }
 }
 
 template <typename T, typename F>

@@ -44,4 +44,18 @@ inline double along_line(const Eigen::Vector2d& m, const Eigen::Vector2d& p) {
 /// ⊖a ⊕ b: the motion from a to b expressed in a's frame.
 inline Pose2 between(const Pose2& a, const Pose2& b) { return compose(inverse(a), b); }
 
+/// Line m = (rho, alpha) with the opposite normal: (-rho, alpha + pi) is the same line.
+inline Eigen::Vector2d opposite_normal(const Eigen::Vector2d& m) {
+  return Eigen::Vector2d(-m(0), wrap_angle(m(1) + kPi));
+}
+
+/// Line m in the form with rho >= 0: its opposite normal when rho < 0. True when it flipped: then
+/// d rho' / d rho = -1, and the caller negates rho's row of a Jacobian (rho's row and column of a
+/// covariance).
+inline bool make_rho_non_negative(Eigen::Vector2d* m) {
+  if (!((*m)(0) < 0.0)) return false;
+  *m = opposite_normal(*m);
+  return true;
+}
+
 }  // namespace slam_core

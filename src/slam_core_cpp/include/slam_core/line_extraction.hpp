@@ -12,6 +12,7 @@
 #include <Eigen/Core>
 #include <cstddef>
 #include <string>
+#include <utility>
 #include <vector>
 
 namespace slam_core {
@@ -98,8 +99,26 @@ class LineExtractor {
   /// closed: the points go round a full circle, the last one next to the first.
   std::vector<LineSegment> extract_valid(const std::vector<Eigen::Vector2d>& points, const std::vector<int>& indices,
                                          const Eigen::Vector2d& sensor_origin, bool closed) const;
+  /// Clusters by gap (inter_thres), split at the farthest point from the chord
+  /// (split_thres), consecutive pieces merged (merge_collinear_pieces), across the seam too when
+  /// closed, short ones dropped (keep).
   std::vector<LineSegment> split_and_merge(const std::vector<Eigen::Vector2d>& points,
                                            const Eigen::Vector2d& sensor_origin, bool closed) const;
+  /// Neighbouring lines gap [m] apart may be one: both have a direction (2+ points), the gap is
+  /// below dist_thres and their directions differ by less than ang_thres.
+  bool mergeable(const LineSegment& a, const LineSegment& b, double gap) const;
+  /// The TLS fit of pts[0..n) into *line; true when it holds every point within split_thres.
+  bool fit_within_split_thres(const Eigen::Vector2d* pts, int n,
+                              const Eigen::Vector2d& sensor_origin, LineSegment* line) const;
+  /// The fit of each piece (inclusive point ranges, in scan order), each joined to the one before
+  /// when mergeable and the joined fit holds every point within split_thres.
+  std::vector<LineSegment> merge_collinear_pieces(const std::vector<Eigen::Vector2d>& points,
+                                                  const std::vector<std::pair<int, int>>& pieces,
+                                                  const Eigen::Vector2d& sensor_origin) const;
+  /// The last line joined to the first across the seam of a full circle, by the same test.
+  void merge_across_seam(const std::vector<Eigen::Vector2d>& points,
+                         const Eigen::Vector2d& sensor_origin,
+                         std::vector<LineSegment>* lines) const;
   std::vector<LineSegment> ransac(const std::vector<Eigen::Vector2d>& points, const Eigen::Vector2d& sensor_origin,
                                   bool closed) const;
   bool keep(const LineSegment& line) const;

@@ -107,6 +107,18 @@ class OccupancyGrid {
   /// The box [min_cx, max_cx] x [min_cy, max_cy] (lattice cells) joined to the data's box plus the margin;
   /// false (box unchanged) if that would exceed max_cells.
   bool grow_to_cover(std::int64_t min_cx, std::int64_t min_cy, std::int64_t max_cx, std::int64_t max_cy);
+  /// The box made to hold lattice cells [min_cx, max_cx] x [min_cy, max_cy] (grown, or growth
+  /// refused).
+  IntegrateResult cover_cells(std::int64_t min_cx, std::int64_t min_cy, std::int64_t max_cx,
+                              std::int64_t max_cy);
+  // Log-odds updates of this scan (scan_stamp_), points in cell units of the box (cell (i, j) spans
+  // [i, i + 1) x [j, j + 1)); outside the box nothing changes.
+  /// The cell holding a beam's end: hit, once per scan.
+  void add_hit(const Eigen::Vector2d& end);
+  /// Cell (x, y) seen free, unless this scan already hit or freed it.
+  void add_miss(std::int64_t x, std::int64_t y);
+  /// Every cell the beam from start to end crosses, its end cell excluded.
+  void add_free_cells(const Eigen::Vector2d& start, const Eigen::Vector2d& end);
   /// The tile holding lattice cell (cx, cy) (nullptr if absent and !create), and the cell's index in it.
   Tile* tile_of(std::int64_t cx, std::int64_t cy, bool create, std::size_t* index);
   const Tile* find_tile(std::int64_t cx, std::int64_t cy, std::size_t* index) const;

@@ -201,7 +201,7 @@ class KeyframeBackend:
     def landmarks(self):
         """(ids (n,), (rho, alpha) (n, 2), extents (n, 2, 2)) in the map frame."""
         ids, m, ext = self._impl.landmarks()
-        return np.asarray(ids, dtype=np.int64), np.asarray(m), np.asarray(ext).reshape(-1, 2, 2)
+        return np.asarray(ids, dtype=np.int64), np.asarray(m), ext
 
     @serialized
     def resolve(self, feature_id: int) -> int:

@@ -101,27 +101,20 @@ class FeatureSet(NamedTuple):
         return int(self.ids.shape[0])
 
 
-def _symmetric_2x2(r3):
-    """(n, 3) rows r00, r01, r11 -> (n, 2, 2)."""
-    return np.stack([r3[:, [0, 1]], r3[:, [1, 2]]], axis=1)
-
-
 def _feature_set(packed):
-    ids, rho, alpha, cov4, ext = packed
-    n = ids.shape[0]
-    return FeatureSet(ids.astype(np.int64), rho, alpha, cov4.reshape(n, 2, 2), ext.reshape(n, 2, 2))
+    ids, rho, alpha, cov, ext = packed
+    return FeatureSet(ids.astype(np.int64), rho, alpha, cov, ext)
 
 
 def _line_arrays(lines: LineSet):
+    """The LineSet as the core takes it: rho (n), alpha (n), covariance and endpoints (n, 2, 2);
+    the core refuses a covariance that is not symmetric (ValueError)."""
     rho = np.ascontiguousarray(lines.rho, dtype=np.float64).ravel()
     n = rho.shape[0]
     alpha = np.ascontiguousarray(lines.alpha, dtype=np.float64).ravel()
     cov = np.asarray(lines.covariance, dtype=np.float64).reshape(n, 2, 2)
-    if n and not np.allclose(cov[:, 0, 1], cov[:, 1, 0], rtol=1e-9, atol=1e-15):
-        raise ValueError("observe: line covariances must be symmetric")
-    cov3 = np.stack([cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]], axis=1).reshape(n, 3)
-    ends = np.asarray(lines.endpoints, dtype=np.float64).reshape(n, 4)
-    return rho, alpha, np.ascontiguousarray(cov3), np.ascontiguousarray(ends)
+    ends = np.asarray(lines.endpoints, dtype=np.float64).reshape(n, 2, 2)
+    return rho, alpha, cov, ends
 
 
 def _view_cone(view: Optional[ViewCone]):
@@ -136,9 +129,8 @@ def _observe_result(r) -> ObserveResult:
     return ObserveResult(np.asarray(r.matched_lines, dtype=np.int64), np.asarray(r.matched_feature_ids, dtype=np.int64),
                          np.asarray(r.mahalanobis_sq, dtype=np.float64), int(r.num_new_tentative),
                          np.asarray(r.promoted_ids, dtype=np.int64), np.asarray(r.rejected_lines, dtype=np.int64),
-                         int(r.num_merged), int(r.num_pruned), np.asarray(r.matched_z, dtype=np.float64).reshape(-1, 2),
-                         _symmetric_2x2(np.asarray(r.matched_R, dtype=np.float64).reshape(-1, 3)),
-                         np.asarray(r.merged_ids, dtype=np.int64).reshape(-1, 2))
+                         int(r.num_merged), int(r.num_pruned), r.matched_z, r.matched_covariance,
+                         np.asarray(r.merged_ids, dtype=np.int64))
 
 
 _SNAPSHOT_FIELDS = ("state", "covariance", "feature_ids", "feature_extents", "feature_hits", "feature_misses",
