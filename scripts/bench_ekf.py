@@ -31,11 +31,12 @@ def build(n, rng):
     P = B @ B.T + np.diag(np.full(N, 1e-4))
     t = np.c_[-np.sin(alpha), np.cos(alpha)]
     foot = rho[:, None] * np.c_[np.cos(alpha), np.sin(alpha)]
-    ext = np.c_[foot - 2 * t, foot + 2 * t]
+    ext = np.stack([foot - 2 * t, foot + 2 * t], axis=1)  # (n, 2, 2)
     slam.set_snapshot(dict(state=state, covariance=P, feature_ids=np.arange(n), feature_extents=ext,
                            feature_hits=np.ones(n, int), feature_misses=np.zeros(n, int),
-                           tentative_ids=np.zeros(0, int), tentative_lines=np.zeros((0, 5)),
-                           tentative_extents=np.zeros((0, 4)), tentative_counts=np.zeros(0, int),
+                           tentative_ids=np.zeros(0, int), tentative_lines=np.zeros((0, 2)),
+                           tentative_covariance=np.zeros((0, 2, 2)), tentative_extents=np.zeros((0, 2, 2)),
+                           tentative_counts=np.zeros(0, int),
                            tentative_last_seen=np.zeros(0, int), next_id=np.array(n), scan_count=np.array(0),
                            num_matched_last=np.array(0)))
     return slam, foot, t

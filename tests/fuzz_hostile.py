@@ -218,7 +218,8 @@ def fuzz_ekf(tally, examples, seed):
         st.tuples(st.just(1e-4), st.just(0.0), st.just(1e-4)), st.tuples(f, f, f)), st.tuples(f, f, f, f))
     observe = st.tuples(st.just("observe"), st.lists(line, max_size=5), st.booleans())
     fields = ("state", "covariance", "feature_ids", "feature_extents", "feature_hits", "feature_misses",
-              "tentative_ids", "tentative_lines", "tentative_counts", "tentative_last_seen", "next_id",
+              "tentative_ids", "tentative_lines", "tentative_covariance", "tentative_counts",
+              "tentative_last_seen", "next_id",
               "scan_count", "num_matched_last")
     mutation = st.sampled_from(["negate", "asymmetric", "nan", "huge", "duplicate", "negative", "complex",
                                 "float", "next_id_max", "shrink", "scale", "none"])

@@ -1,5 +1,7 @@
 """EKF line-SLAM behaviour: prediction, data association cases, bookkeeping (tentative, extents, pruning, merging),
 bad input, long-run covariance health, save/load."""
+import dataclasses
+import json
 import math
 
 import numpy as np
@@ -388,6 +390,33 @@ def test_save_load_roundtrip(tmp_path):
     r1, r2 = slam.observe(scan), loaded.observe(scan)
     np.testing.assert_array_equal(r1.matched_feature_ids, r2.matched_feature_ids)
     np.testing.assert_array_equal(slam.state, loaded.state)
+
+
+def test_version_1_snapshot_layout_loads(tmp_path):
+    """A filter saved before the (n, 2, 2) layout: tentative_lines (t, 5) = rho, alpha, var_rho, cov, var_alpha,
+    extents (n, 4). It loads into the same filter, and a tentative line's covariance keeps its sign."""
+    slam = EkfSlam(EkfConfig(min_observations=3))
+    R = [[1e-3, -8e-6], [-8e-6, 4e-4]]
+    slam.observe(lines([wall_x(2.0)], R))
+    slam.observe(lines([wall_x(2.0)], R))
+    snap = slam.get_snapshot()
+    c = snap["tentative_covariance"]
+    assert c.shape == (1, 2, 2) and c[0, 0, 1] == c[0, 1, 0] != 0.0
+    v1 = {k: v for k, v in snap.items() if k != "tentative_covariance"}
+    v1.update(tentative_lines=np.c_[snap["tentative_lines"], c[:, 0, 0], c[:, 0, 1], c[:, 1, 1]],
+              feature_extents=snap["feature_extents"].reshape(-1, 4),
+              tentative_extents=snap["tentative_extents"].reshape(-1, 4))
+    path = tmp_path / "v1.npz"
+    np.savez(path, config_json=np.array(json.dumps(dataclasses.asdict(slam.config))), **v1)
+    for restored in (EkfSlam.load(path), EkfSlam()):
+        if restored.num_tentative == 0:
+            restored.set_snapshot(v1)
+        b = restored.get_snapshot()
+        for k in snap:
+            np.testing.assert_array_equal(snap[k], b[k], err_msg=k)
+    asymmetric = dict(snap, tentative_covariance=c + np.array([[0.0, 1e-3], [0.0, 0.0]]))
+    with pytest.raises(ValueError, match="tentative_covariance must be symmetric"):
+        EkfSlam().set_snapshot(asymmetric)
 
 
 def test_set_snapshot_rejects_inconsistent_arrays():

@@ -120,6 +120,31 @@ def test_load_then_save_is_bit_identical_in_landmarks_and_keyframes(whole):
     assert np.array_equal(grid.to_ros_data(), saved.occupancy[0])
 
 
+def test_a_version_1_file_loads_into_the_same_filter_and_store(whole, tmp_path):
+    """Version 1 stored the same numbers as rows ((n, 4), (n, 9)) and tentative_lines (t, 5)."""
+    prefix = os.path.join(whole["out_dir"], "map")
+    arrays = loaded_arrays(prefix)
+    v1 = {k: v for k, v in arrays.items() if k != "ekf/tentative_covariance"}
+    for name in ("ekf/feature_extents", "ekf/tentative_extents", "kf/line_R", "kf/line_ends", "kf/landmark_ends",
+                 "kf/kf_odometry_covariance"):
+        v1[name] = arrays[name].reshape(arrays[name].shape[0], int(np.prod(arrays[name].shape[1:])))
+    c = arrays["ekf/tentative_covariance"]
+    v1["ekf/tentative_lines"] = np.c_[arrays["ekf/tentative_lines"], c[:, 0, 0], c[:, 0, 1], c[:, 1, 1]]
+    v1["format_version"] = np.array(1, dtype=np.int64)
+    old = copy_set(prefix, str(tmp_path / "v1"))
+    saveset.write_set(old, {mapfile.SUFFIX: lambda path: np.savez(open(path, "wb"), **v1)})
+    cfg = config()
+    states = []
+    for saved in (mapfile.load(old), mapfile.load(prefix)):
+        slam, store = EkfSlam(cfg.ekf), kf_backend.KeyframeBackend(cfg.backend, cfg.ekf)
+        slam.set_snapshot(saved.ekf)
+        store.import_state(saved.backend)
+        states.append(dict(slam.get_snapshot(), **{"kf/" + k: v for k, v in store.export_state().items()}))
+    assert states[0].keys() == states[1].keys()
+    for name in states[0]:
+        assert states[0][name].tobytes() == states[1][name].tobytes(), name
+
+
 def test_a_bad_import_leaves_the_keyframe_store_as_it_was(whole):
     saved = mapfile.load(os.path.join(whole["out_dir"], "map"))
     cfg = config()

@@ -54,13 +54,18 @@ void init_backend(py::module_& m) {
       .def_readwrite("rerender_theta", &BackendConfig::rerender_theta)
       .def_readwrite("max_keyframes", &BackendConfig::max_keyframes);
 
-  py::class_<BackendState>(m, "BackendState")
-      .def(py::init<>())
+  py::class_<BackendState> state(m, "BackendState");
+  def_row_blocks(state, "kf_odometry_covariance", &BackendState::kf_odometry_covariance, 3, 3,
+                 "(K, 3, 3)");
+  def_row_blocks(state, "line_R", &BackendState::line_R, 2, 2, "(L, 2, 2)");
+  def_row_blocks(state, "line_ends", &BackendState::line_ends, 2, 2, "(L, 2, 2) robot frame [m]");
+  def_row_blocks(state, "landmark_ends", &BackendState::landmark_ends, 2, 2, "(N, 2, 2) map frame [m]");
+  state.def(py::init<>())
       .def_readwrite("kf_stamp", &BackendState::kf_stamp)
       .def_readwrite("kf_pose", &BackendState::kf_pose)
       .def_readwrite("kf_filter_pose", &BackendState::kf_filter_pose)
       .def_readwrite("kf_odometry", &BackendState::kf_odometry)
-      .def_readwrite("kf_odometry_covariance", &BackendState::kf_odometry_covariance)
+
       .def_readwrite("kf_path_length", &BackendState::kf_path_length)
       .def_readwrite("kf_num_lines", &BackendState::kf_num_lines)
       .def_readwrite("kf_num_ranges", &BackendState::kf_num_ranges)
@@ -68,13 +73,13 @@ void init_backend(py::module_& m) {
       .def_readwrite("kf_scan_mount", &BackendState::kf_scan_mount)
       .def_readwrite("line_landmark", &BackendState::line_landmark)
       .def_readwrite("line_z", &BackendState::line_z)
-      .def_readwrite("line_R", &BackendState::line_R)
-      .def_readwrite("line_ends", &BackendState::line_ends)
+
+
       .def_readwrite("line_loop", &BackendState::line_loop)
       .def_readwrite("scan_ranges_mm", &BackendState::scan_ranges_mm)
       .def_readwrite("landmark_id", &BackendState::landmark_id)
       .def_readwrite("landmark_m", &BackendState::landmark_m)
-      .def_readwrite("landmark_ends", &BackendState::landmark_ends)
+
       .def_readwrite("landmark_keyframes", &BackendState::landmark_keyframes)
       .def_readwrite("alias", &BackendState::alias)
       .def_readwrite("record_stamp", &BackendState::record_stamp)

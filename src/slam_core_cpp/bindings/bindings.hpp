@@ -5,7 +5,9 @@
 #include <pybind11/pybind11.h>
 
 #include <Eigen/Core>
+#include <cmath>
 #include <stdexcept>
+#include <string>
 #include <vector>
 
 #include "slam_core/line_extraction.hpp"
@@ -48,6 +50,44 @@ pybind11::array_t<double> stack_2x2(std::size_t n, F block) {
     o(k, 1, 1) = b(1, 1);
   }
   return out;
+}
+
+/// The rows of m, each a row-major r x c block, as an (n, r, c) array (the same numbers).
+template <typename Matrix>
+pybind11::array_t<double> row_blocks(const Matrix& m, pybind11::ssize_t r, pybind11::ssize_t c) {
+  const pybind11::ssize_t n = static_cast<pybind11::ssize_t>(m.rows());
+  if (n > 0 && static_cast<pybind11::ssize_t>(m.cols()) != r * c) {
+    throw std::logic_error("row_blocks: rows are not r x c blocks");
+  }
+  pybind11::array_t<double> out({n, r, c});
+  double* o = out.mutable_data();
+  for (pybind11::ssize_t i = 0; i < n; ++i) {
+    for (pybind11::ssize_t k = 0; k < r * c; ++k) *o++ = m(i, k);
+  }
+  return out;
+}
+
+/// An (n, r, c) array as n rows of r * c (row-major blocks); std::invalid_argument naming the field
+/// for another shape. Needs the GIL.
+RowMatrixXd rows_of_blocks(const DoubleArray& a, pybind11::ssize_t r, pybind11::ssize_t c,
+                           const char* name);
+
+/// Property `name` of cls over a matrix member whose rows are row-major r x c blocks: Python reads
+/// and writes (n, r, c) arrays.
+template <typename Class, typename Matrix>
+void def_row_blocks(pybind11::class_<Class>& cls, const char* name, Matrix Class::*member,
+                    pybind11::ssize_t r, pybind11::ssize_t c, const char* doc) {
+  cls.def_property(
+      name, [member, r, c](const Class& s) { return row_blocks(s.*member, r, c); },
+      [member, r, c, name](Class& s, const DoubleArray& a) {
+        s.*member = rows_of_blocks(a, r, c, name);
+      },
+      doc);
+}
+
+/// numpy.allclose(c01, c10) (rtol 1e-9, atol 1e-15): a covariance's off-diagonal pair agrees.
+inline bool symmetric_pair(double c01, double c10) {
+  return c01 == c10 || std::abs(c01 - c10) <= 1e-15 + 1e-9 * std::abs(c10);
 }
 
 /// The 2x2 block [[a0, a1], [b0, b1]] of two points a, b (a segment's endpoints as rows).

@@ -3,8 +3,10 @@
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
+#include <algorithm>
 #include <cmath>
 #include <stdexcept>
+#include <string>
 
 #include "bindings.hpp"
 #include "slam_core/ekf_slam.hpp"
@@ -41,9 +43,8 @@ std::vector<LineSegment> unpack_lines(const Eigen::VectorXd& rho, const Eigen::V
   const auto c = covariance.unchecked<3>();
   const auto e = endpoints.unchecked<3>();
   for (Eigen::Index i = 0; i < n; ++i) {
-    const double c01 = c(i, 0, 1), c10 = c(i, 1, 0);
-    // numpy.allclose's test (rtol 1e-9, atol 1e-15); the upper triangle is used.
-    if (!(c01 == c10 || std::abs(c01 - c10) <= 1e-15 + 1e-9 * std::abs(c10))) {
+    const double c01 = c(i, 0, 1);  // the upper triangle is used
+    if (!symmetric_pair(c01, c(i, 1, 0))) {
       throw std::invalid_argument("observe: line covariances must be symmetric");
     }
     LineSegment& l = lines[static_cast<std::size_t>(i)];
@@ -55,6 +56,69 @@ std::vector<LineSegment> unpack_lines(const Eigen::VectorXd& rho, const Eigen::V
   }
   return lines;
 }
+
+RowMatrixXd rows_of_blocks(const DoubleArray& a, py::ssize_t r, py::ssize_t c, const char* name) {
+  if (a.size() == 0) return RowMatrixXd(0, r * c);
+  if (a.ndim() != 3 || a.shape(1) != r || a.shape(2) != c) {
+    throw std::invalid_argument(std::string(name) + " must have shape (n, " + std::to_string(r) + ", " +
+                                std::to_string(c) + ")");
+  }
+  RowMatrixXd out(a.shape(0), r * c);
+  std::copy(a.data(), a.data() + a.size(), out.data());
+  return out;
+}
+
+namespace {
+// EkfSnapshot::tentative_lines holds (t, 5) rows rho, alpha, var_rho, cov_rho_alpha, var_alpha;
+// Python sees tentative_lines (t, 2) and tentative_covariance (t, 2, 2). Each setter sizes the rows
+// to its own array (set_snapshot gives both the same t; restore checks them against the ids).
+constexpr Eigen::Index kTentativeColumns = 5;
+
+void set_tentative_columns(Eigen::MatrixXd* rows, Eigen::Index first, const Eigen::MatrixXd& cols) {
+  if (rows->rows() != cols.rows() || rows->cols() != kTentativeColumns) {
+    Eigen::MatrixXd resized = Eigen::MatrixXd::Zero(cols.rows(), kTentativeColumns);
+    if (rows->cols() == kTentativeColumns) {
+      const Eigen::Index k = std::min(rows->rows(), cols.rows());
+      resized.topRows(k) = rows->topRows(k);
+    }
+    *rows = resized;
+  }
+  rows->middleCols(first, cols.cols()) = cols;
+}
+
+RowMatrixXd tentative_lines(const EkfSnapshot& s) {
+  if (s.tentative_lines.cols() != kTentativeColumns) return RowMatrixXd(0, 2);
+  return s.tentative_lines.leftCols(2);
+}
+
+py::array_t<double> tentative_covariance(const EkfSnapshot& s) {
+  const Eigen::MatrixXd& t = s.tentative_lines;
+  const std::size_t n = t.cols() == kTentativeColumns ? static_cast<std::size_t>(t.rows()) : 0;
+  return stack_2x2(n, [&](std::size_t i) {
+    const Eigen::Index r = static_cast<Eigen::Index>(i);
+    return (Eigen::Matrix2d() << t(r, 2), t(r, 3), t(r, 3), t(r, 4)).finished();
+  });
+}
+
+void set_tentative_lines(EkfSnapshot* s, const RowMatrixXd& lines) {
+  if (lines.rows() > 0 && lines.cols() != 2) {
+    throw std::invalid_argument("tentative_lines must have shape (t, 2)");
+  }
+  set_tentative_columns(&s->tentative_lines, 0, lines.leftCols(lines.rows() > 0 ? 2 : 0));
+}
+
+void set_tentative_covariance(EkfSnapshot* s, const DoubleArray& covariance) {
+  const RowMatrixXd c = rows_of_blocks(covariance, 2, 2, "tentative_covariance");
+  Eigen::MatrixXd upper(c.rows(), 3);  // c00, c01, c11
+  for (Eigen::Index i = 0; i < c.rows(); ++i) {
+    if (!symmetric_pair(c(i, 1), c(i, 2))) {
+      throw std::invalid_argument("tentative_covariance must be symmetric");
+    }
+    upper.row(i) << c(i, 0), c(i, 1), c(i, 3);
+  }
+  set_tentative_columns(&s->tentative_lines, 2, upper);
+}
+}  // namespace
 
 void init_ekf(py::module_& m) {
   // The long calls (predict, observe, P's copies, entropy, snapshots) run with the GIL released: pure C++ on
@@ -127,17 +191,24 @@ void init_ekf(py::module_& m) {
       .def_readonly("num_merged", &ObserveResult::num_merged)
       .def_readonly("num_pruned", &ObserveResult::num_pruned);
 
-  py::class_<EkfSnapshot>(m, "EkfSnapshot")
-      .def(py::init<>())
+  py::class_<EkfSnapshot> snapshot(m, "EkfSnapshot");
+  def_row_blocks(snapshot, "feature_extents", &EkfSnapshot::feature_extents, 2, 2,
+                 "(n, 2, 2): each feature's visible endpoints [[x0, y0], [x1, y1]] (map frame) [m]");
+  def_row_blocks(snapshot, "tentative_extents", &EkfSnapshot::tentative_extents, 2, 2,
+                 "(t, 2, 2) endpoints [m]");
+  snapshot.def(py::init<>())
       .def_readwrite("state", &EkfSnapshot::state)
       .def_readwrite("covariance", &EkfSnapshot::covariance)
       .def_readwrite("feature_ids", &EkfSnapshot::feature_ids)
-      .def_readwrite("feature_extents", &EkfSnapshot::feature_extents)
       .def_readwrite("feature_hits", &EkfSnapshot::feature_hits)
       .def_readwrite("feature_misses", &EkfSnapshot::feature_misses)
       .def_readwrite("tentative_ids", &EkfSnapshot::tentative_ids)
-      .def_readwrite("tentative_lines", &EkfSnapshot::tentative_lines)
-      .def_readwrite("tentative_extents", &EkfSnapshot::tentative_extents)
+      .def_property("tentative_lines", &tentative_lines,
+                    [](EkfSnapshot& s, const RowMatrixXd& a) { set_tentative_lines(&s, a); },
+                    "(t, 2): rho, alpha (map frame)")
+      .def_property("tentative_covariance", &tentative_covariance,
+                    [](EkfSnapshot& s, const DoubleArray& a) { set_tentative_covariance(&s, a); },
+                    "(t, 2, 2): the covariance of each tentative line's (rho, alpha)")
       .def_readwrite("tentative_counts", &EkfSnapshot::tentative_counts)
       .def_readwrite("tentative_last_seen", &EkfSnapshot::tentative_last_seen)
       .def_readwrite("next_id", &EkfSnapshot::next_id)

@@ -134,8 +134,19 @@ def _observe_result(r) -> ObserveResult:
 
 
 _SNAPSHOT_FIELDS = ("state", "covariance", "feature_ids", "feature_extents", "feature_hits", "feature_misses",
-                    "tentative_ids", "tentative_lines", "tentative_extents", "tentative_counts",
-                    "tentative_last_seen", "next_id", "scan_count", "num_matched_last")
+                    "tentative_ids", "tentative_lines", "tentative_covariance", "tentative_extents",
+                    "tentative_counts", "tentative_last_seen", "next_id", "scan_count", "num_matched_last")
+
+
+def _upgraded(snapshot):
+    """A snapshot saved before tentative_covariance had tentative_lines (t, 5) = rho, alpha, var_rho,
+    cov_rho_alpha, var_alpha (and extents (n, 4), which reshape as they are): split it."""
+    if "tentative_covariance" in snapshot or "tentative_lines" not in snapshot:
+        return snapshot
+    lines = _real_array("tentative_lines", snapshot["tentative_lines"]).reshape(-1, 5)
+    c00, c01, c11 = lines[:, 2], lines[:, 3], lines[:, 4]
+    covariance = np.stack([np.stack([c00, c01], axis=1), np.stack([c01, c11], axis=1)], axis=1)
+    return dict(snapshot, tentative_lines=lines[:, :2], tentative_covariance=covariance)
 
 
 class EkfSlam:
@@ -243,7 +254,8 @@ class EkfSlam:
 
     @serialized
     def get_snapshot(self) -> dict:
-        """The whole filter as a dict of arrays (what save() writes)."""
+        """The whole filter as a dict of arrays (what save() writes): feature_extents (n, 2, 2),
+        tentative_lines (t, 2) with tentative_covariance (t, 2, 2), tentative_extents (t, 2, 2)."""
         s = self._impl.snapshot()
         return {name: np.asarray(getattr(s, name)) for name in _SNAPSHOT_FIELDS}
 
@@ -252,8 +264,10 @@ class EkfSlam:
         """Replace the whole filter; ValueError (filter unchanged) if the arrays are inconsistent."""
         s = _core.EkfSnapshot()
         try:
+            snapshot = _upgraded(snapshot)
             n_tent = np.asarray(snapshot["tentative_ids"]).size
-            shapes = {"feature_extents": (-1, 4), "tentative_lines": (n_tent, 5), "tentative_extents": (n_tent, 4)}
+            shapes = {"feature_extents": (-1, 2, 2), "tentative_lines": (n_tent, 2),
+                      "tentative_covariance": (n_tent, 2, 2), "tentative_extents": (n_tent, 2, 2)}
             for name in _SNAPSHOT_FIELDS:
                 value = _real_array(name, snapshot[name])
                 if name in shapes:
@@ -316,7 +330,9 @@ class EkfSlam:
         try:
             with np.load(path, allow_pickle=False) as data:
                 config = EkfConfig(**json.loads(str(data["config_json"])))
-                arrays = {name: data[name] for name in _SNAPSHOT_FIELDS}
+                # Files saved before tentative_covariance have tentative_lines (t, 5) (_upgraded).
+                arrays = {name: data[name] for name in _SNAPSHOT_FIELDS
+                          if name != "tentative_covariance" or name in data.files}
         except (KeyError, TypeError, ValueError, EOFError, zipfile.BadZipFile) as err:
             raise ValueError("%s: not a saved EkfSlam filter (%s)" % (path, err)) from None
         slam = cls(config)
