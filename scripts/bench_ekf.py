@@ -35,8 +35,8 @@ def build(n, rng):
     slam.set_snapshot(dict(state=state, covariance=P, feature_ids=np.arange(n), feature_extents=ext,
                            feature_hits=np.ones(n, int), feature_misses=np.zeros(n, int),
                            tentative_ids=np.zeros(0, int), tentative_lines=np.zeros((0, 2)),
-                           tentative_covariance=np.zeros((0, 2, 2)), tentative_extents=np.zeros((0, 2, 2)),
-                           tentative_counts=np.zeros(0, int),
+                           tentative_covariance=np.zeros((0, 2, 2)),
+                           tentative_extents=np.zeros((0, 2, 2)), tentative_counts=np.zeros(0, int),
                            tentative_last_seen=np.zeros(0, int), next_id=np.array(n), scan_count=np.array(0),
                            num_matched_last=np.array(0)))
     return slam, foot, t

@@ -393,8 +393,8 @@ def test_save_load_roundtrip(tmp_path):
 
 
 def test_version_1_snapshot_layout_loads(tmp_path):
-    """A filter saved before the (n, 2, 2) layout: tentative_lines (t, 5) = rho, alpha, var_rho, cov, var_alpha,
-    extents (n, 4). It loads into the same filter, and a tentative line's covariance keeps its sign."""
+    """A filter saved before the (n, 2, 2) layout: tentative_lines (t, 5) = rho, alpha, var_rho,
+    cov, var_alpha, extents (n, 4). It loads into the same filter, the covariance's sign kept."""
     slam = EkfSlam(EkfConfig(min_observations=3))
     R = [[1e-3, -8e-6], [-8e-6, 4e-4]]
     slam.observe(lines([wall_x(2.0)], R))

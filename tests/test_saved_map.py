@@ -125,11 +125,12 @@ def test_a_version_1_file_loads_into_the_same_filter_and_store(whole, tmp_path):
     prefix = os.path.join(whole["out_dir"], "map")
     arrays = loaded_arrays(prefix)
     v1 = {k: v for k, v in arrays.items() if k != "ekf/tentative_covariance"}
-    for name in ("ekf/feature_extents", "ekf/tentative_extents", "kf/line_R", "kf/line_ends", "kf/landmark_ends",
-                 "kf/kf_odometry_covariance"):
+    for name in ("ekf/feature_extents", "ekf/tentative_extents", "kf/line_R", "kf/line_ends",
+                 "kf/landmark_ends", "kf/kf_odometry_covariance"):
         v1[name] = arrays[name].reshape(arrays[name].shape[0], int(np.prod(arrays[name].shape[1:])))
     c = arrays["ekf/tentative_covariance"]
-    v1["ekf/tentative_lines"] = np.c_[arrays["ekf/tentative_lines"], c[:, 0, 0], c[:, 0, 1], c[:, 1, 1]]
+    lines = arrays["ekf/tentative_lines"]
+    v1["ekf/tentative_lines"] = np.c_[lines, c[:, 0, 0], c[:, 0, 1], c[:, 1, 1]]
     v1["format_version"] = np.array(1, dtype=np.int64)
     old = copy_set(prefix, str(tmp_path / "v1"))
     saveset.write_set(old, {mapfile.SUFFIX: lambda path: np.savez(open(path, "wb"), **v1)})
@@ -139,7 +140,8 @@ def test_a_version_1_file_loads_into_the_same_filter_and_store(whole, tmp_path):
         slam, store = EkfSlam(cfg.ekf), kf_backend.KeyframeBackend(cfg.backend, cfg.ekf)
         slam.set_snapshot(saved.ekf)
         store.import_state(saved.backend)
-        states.append(dict(slam.get_snapshot(), **{"kf/" + k: v for k, v in store.export_state().items()}))
+        kf = {"kf/" + k: v for k, v in store.export_state().items()}
+        states.append(dict(slam.get_snapshot(), **kf))
     assert states[0].keys() == states[1].keys()
     for name in states[0]:
         assert states[0][name].tobytes() == states[1][name].tobytes(), name

@@ -59,7 +59,8 @@ void init_backend(py::module_& m) {
                  "(K, 3, 3)");
   def_row_blocks(state, "line_R", &BackendState::line_R, 2, 2, "(L, 2, 2)");
   def_row_blocks(state, "line_ends", &BackendState::line_ends, 2, 2, "(L, 2, 2) robot frame [m]");
-  def_row_blocks(state, "landmark_ends", &BackendState::landmark_ends, 2, 2, "(N, 2, 2) map frame [m]");
+  def_row_blocks(state, "landmark_ends", &BackendState::landmark_ends, 2, 2,
+                 "(N, 2, 2) map frame [m]");
   state.def(py::init<>())
       .def_readwrite("kf_stamp", &BackendState::kf_stamp)
       .def_readwrite("kf_pose", &BackendState::kf_pose)

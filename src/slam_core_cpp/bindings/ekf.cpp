@@ -60,8 +60,8 @@ std::vector<LineSegment> unpack_lines(const Eigen::VectorXd& rho, const Eigen::V
 RowMatrixXd rows_of_blocks(const DoubleArray& a, py::ssize_t r, py::ssize_t c, const char* name) {
   if (a.size() == 0) return RowMatrixXd(0, r * c);
   if (a.ndim() != 3 || a.shape(1) != r || a.shape(2) != c) {
-    throw std::invalid_argument(std::string(name) + " must have shape (n, " + std::to_string(r) + ", " +
-                                std::to_string(c) + ")");
+    throw std::invalid_argument(std::string(name) + " must have shape (n, " + std::to_string(r) +
+                                ", " + std::to_string(c) + ")");
   }
   RowMatrixXd out(a.shape(0), r * c);
   std::copy(a.data(), a.data() + a.size(), out.data());
@@ -193,7 +193,7 @@ void init_ekf(py::module_& m) {
 
   py::class_<EkfSnapshot> snapshot(m, "EkfSnapshot");
   def_row_blocks(snapshot, "feature_extents", &EkfSnapshot::feature_extents, 2, 2,
-                 "(n, 2, 2): each feature's visible endpoints [[x0, y0], [x1, y1]] (map frame) [m]");
+                 "(n, 2, 2): each feature's visible ends [[x0, y0], [x1, y1]] (map frame) [m]");
   def_row_blocks(snapshot, "tentative_extents", &EkfSnapshot::tentative_extents, 2, 2,
                  "(t, 2, 2) endpoints [m]");
   snapshot.def(py::init<>())

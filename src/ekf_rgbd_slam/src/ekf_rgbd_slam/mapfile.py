@@ -10,10 +10,11 @@ PREFIX.slam.npz (numpy .npz, no pickles), format_version FORMAT_VERSION:
   grid_config_json the grid's GridConfig (resolution, extent, max_urange, ...)
   grid/data, grid/info  the published occupancy (int8 row-major; width, height, resolution, origin_x, origin_y)
 
-Version 2 stores 2x2 blocks as (n, 2, 2) (ekf/feature_extents, ekf/tentative_extents, ekf/tentative_covariance,
-kf/line_R, kf/line_ends, kf/landmark_ends; kf/kf_odometry_covariance (n, 3, 3)) and ekf/tentative_lines as (t, 2).
-Version 1 files (the same numbers as (n, 4) / (n, 9) rows, ekf/tentative_lines (t, 5) = rho, alpha, var_rho,
-cov_rho_alpha, var_alpha) still load: set_snapshot and import_state take them.
+Version 2 stores 2x2 blocks as (n, 2, 2) (ekf/feature_extents, ekf/tentative_extents,
+ekf/tentative_covariance, kf/line_R, kf/line_ends, kf/landmark_ends; kf/kf_odometry_covariance
+(n, 3, 3)) and ekf/tentative_lines as (t, 2). Version 1 files (the same numbers as (n, 4) / (n, 9)
+rows, ekf/tentative_lines (t, 5) = rho, alpha, var_rho, cov_rho_alpha, var_alpha) still load:
+set_snapshot and import_state take them.
 
 load() checks the manifest (when present), the version and every field before anything is built; any problem is
 a MapFileError "PATH: what is wrong". The caller replaces its state only with a complete load.
@@ -139,7 +140,9 @@ def load(path):
     if "format_version" not in arrays:
         raise MapFileError("%s: not a saved map (no format_version)" % npz)
     version = arrays["format_version"]
-    if version.shape != () or version.dtype.kind not in "iu" or int(version) not in READABLE_VERSIONS:
+    readable = (version.shape == () and version.dtype.kind in "iu"
+                and int(version) in READABLE_VERSIONS)
+    if not readable:
         raise MapFileError("%s: format version %s, this build reads version %d (and 1)" % (
             npz, version.tolist() if version.dtype.kind in "biuf" else version.dtype, FORMAT_VERSION))
     try:

@@ -217,7 +217,8 @@ class KeyframeBackend:
         """The whole keyframe store as a dict of arrays (STATE_FIELDS); import_state() gives it back bit for bit.
         RuntimeError while a loop closure is being checked."""
         s = self._impl.export_state()
-        return {name: np.array(getattr(s, name), dtype=dtype) for name, (dtype, _shape) in STATE_FIELDS.items()}
+        return {name: np.array(getattr(s, name), dtype=dtype)
+                for name, (dtype, _shape) in STATE_FIELDS.items()}
 
     @serialized
     def import_state(self, arrays: dict) -> None:
@@ -234,7 +235,8 @@ class KeyframeBackend:
             try:
                 value = value.astype(dtype, casting="same_kind" if np.dtype(dtype).kind == value.dtype.kind
                                      else "unsafe")
-                value = value.reshape((-1,) + shape)  # (n, 4) blocks of older files reshape to (n, 2, 2)
+                # Older files' (n, 4) rows reshape to their (n, 2, 2) blocks.
+                value = value.reshape((-1,) + shape)
                 setattr(s, name, value)
             except (ValueError, TypeError) as err:
                 raise ValueError("import_state: %s: %s" % (name, err)) from None
@@ -246,18 +248,21 @@ class KeyframeBackend:
         self._impl.start_session()
 
 
-# BackendState's arrays: name -> (dtype, shape of one row; () for a vector). Covariances and segments are
-# (n, 2, 2) / (n, 3, 3) blocks.
+# BackendState's arrays: name -> (dtype, shape of one row; () for a vector). Covariances and
+# segments are (n, 2, 2) / (n, 3, 3) blocks.
 STATE_FIELDS = {
-    "kf_stamp": (np.float64, ()), "kf_pose": (np.float64, (3,)), "kf_filter_pose": (np.float64, (3,)),
-    "kf_odometry": (np.float64, (3,)), "kf_odometry_covariance": (np.float64, (3, 3)),
-    "kf_path_length": (np.float64, ()), "kf_num_lines": (np.int64, ()), "kf_num_ranges": (np.int64, ()),
+    "kf_stamp": (np.float64, ()), "kf_pose": (np.float64, (3,)),
+    "kf_filter_pose": (np.float64, (3,)), "kf_odometry": (np.float64, (3,)),
+    "kf_odometry_covariance": (np.float64, (3, 3)), "kf_path_length": (np.float64, ()),
+    "kf_num_lines": (np.int64, ()), "kf_num_ranges": (np.int64, ()),
     "kf_scan_geometry": (np.float64, (4,)), "kf_scan_mount": (np.float64, (4,)),
     "line_landmark": (np.int64, ()), "line_z": (np.float64, (2,)), "line_R": (np.float64, (2, 2)),
-    "line_ends": (np.float64, (2, 2)), "line_loop": (np.int64, ()), "scan_ranges_mm": (np.uint16, ()),
-    "landmark_id": (np.int64, ()), "landmark_m": (np.float64, (2,)), "landmark_ends": (np.float64, (2, 2)),
-    "landmark_keyframes": (np.int64, (2,)), "alias": (np.int64, (2,)), "record_stamp": (np.float64, ()),
-    "record_keyframe": (np.int64, ()), "record_relative": (np.float64, (3,)), "since": (np.float64, ()),
+    "line_ends": (np.float64, (2, 2)), "line_loop": (np.int64, ()),
+    "scan_ranges_mm": (np.uint16, ()), "landmark_id": (np.int64, ()),
+    "landmark_m": (np.float64, (2,)), "landmark_ends": (np.float64, (2, 2)),
+    "landmark_keyframes": (np.int64, (2,)), "alias": (np.int64, (2,)),
+    "record_stamp": (np.float64, ()), "record_keyframe": (np.int64, ()),
+    "record_relative": (np.float64, (3,)), "since": (np.float64, ()),
     "since_covariance": (np.float64, ()), "scalars": (np.float64, ()), "flags": (np.int64, ()),
 }
 

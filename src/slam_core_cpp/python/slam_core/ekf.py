@@ -133,14 +133,15 @@ def _observe_result(r) -> ObserveResult:
                          np.asarray(r.merged_ids, dtype=np.int64))
 
 
-_SNAPSHOT_FIELDS = ("state", "covariance", "feature_ids", "feature_extents", "feature_hits", "feature_misses",
-                    "tentative_ids", "tentative_lines", "tentative_covariance", "tentative_extents",
-                    "tentative_counts", "tentative_last_seen", "next_id", "scan_count", "num_matched_last")
+_SNAPSHOT_FIELDS = ("state", "covariance", "feature_ids", "feature_extents", "feature_hits",
+                    "feature_misses", "tentative_ids", "tentative_lines", "tentative_covariance",
+                    "tentative_extents", "tentative_counts", "tentative_last_seen", "next_id",
+                    "scan_count", "num_matched_last")
 
 
 def _upgraded(snapshot):
-    """A snapshot saved before tentative_covariance had tentative_lines (t, 5) = rho, alpha, var_rho,
-    cov_rho_alpha, var_alpha (and extents (n, 4), which reshape as they are): split it."""
+    """A snapshot saved before tentative_covariance had tentative_lines (t, 5) = rho, alpha,
+    var_rho, cov_rho_alpha, var_alpha (and extents (n, 4), which reshape as they are): split it."""
     if "tentative_covariance" in snapshot or "tentative_lines" not in snapshot:
         return snapshot
     lines = _real_array("tentative_lines", snapshot["tentative_lines"]).reshape(-1, 5)
