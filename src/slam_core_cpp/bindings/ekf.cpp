@@ -118,6 +118,16 @@ void set_tentative_covariance(EkfSnapshot* s, const DoubleArray& covariance) {
   }
   set_tentative_columns(&s->tentative_lines, 2, upper);
 }
+/// The binding of f(filter, lines, view): the lines unpacked with the GIL held, f run without it.
+template <typename F>
+auto on_lines(F f) {
+  return [f](EkfSlam& s, const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha,
+             const DoubleArray& covariance, const DoubleArray& endpoints, const ViewCone* view) {
+    const std::vector<LineSegment> lines = unpack_lines(rho, alpha, covariance, endpoints);
+    py::gil_scoped_release release;
+    return f(s, lines, view);
+  };
+}
 }  // namespace
 
 void init_ekf(py::module_& m) {
@@ -230,23 +240,17 @@ void init_ekf(py::module_& m) {
            "Odometry increment [u_x, u_y, u_theta] in the previous frame.")
       .def(
           "observe",
-          [](EkfSlam& s, const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha,
-             const DoubleArray& covariance, const DoubleArray& endpoints, const ViewCone* view) {
-            const std::vector<LineSegment> lines = unpack_lines(rho, alpha, covariance, endpoints);
-            py::gil_scoped_release release;
+          on_lines([](EkfSlam& s, const std::vector<LineSegment>& lines, const ViewCone* view) {
             return s.observe(lines, view);
-          },
+          }),
           py::arg("rho"), py::arg("alpha"), py::arg("covariance"), py::arg("endpoints"), py::arg("view") = nullptr,
           "Associate, update and augment with robot-frame lines (covariance, endpoints (n, 2, 2)); "
           "view (robot frame) enables pruning.")
       .def(
           "observe_begin",
-          [](EkfSlam& s, const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha,
-             const DoubleArray& covariance, const DoubleArray& endpoints, const ViewCone* view) {
-            const std::vector<LineSegment> lines = unpack_lines(rho, alpha, covariance, endpoints);
-            py::gil_scoped_release release;
+          on_lines([](EkfSlam& s, const std::vector<LineSegment>& lines, const ViewCone* view) {
             s.observe_begin(lines, view);
-          },
+          }),
           py::arg("rho"), py::arg("alpha"), py::arg("covariance"), py::arg("endpoints"), py::arg("view") = nullptr,
           "Gating, association and the mean update: the pose is the posterior afterwards; observe_end completes.")
       .def("observe_end", &EkfSlam::observe_end, kReleaseGil,
