@@ -54,13 +54,19 @@ void init_backend(py::module_& m) {
       .def_readwrite("rerender_theta", &BackendConfig::rerender_theta)
       .def_readwrite("max_keyframes", &BackendConfig::max_keyframes);
 
-  py::class_<BackendState>(m, "BackendState")
-      .def(py::init<>())
+  py::class_<BackendState> state(m, "BackendState");
+  def_row_blocks(state, "kf_odometry_covariance", &BackendState::kf_odometry_covariance, 3, 3,
+                 "(K, 3, 3)");
+  def_row_blocks(state, "line_R", &BackendState::line_R, 2, 2, "(L, 2, 2)");
+  def_row_blocks(state, "line_ends", &BackendState::line_ends, 2, 2, "(L, 2, 2) robot frame [m]");
+  def_row_blocks(state, "landmark_ends", &BackendState::landmark_ends, 2, 2,
+                 "(N, 2, 2) map frame [m]");
+  state.def(py::init<>())
       .def_readwrite("kf_stamp", &BackendState::kf_stamp)
       .def_readwrite("kf_pose", &BackendState::kf_pose)
       .def_readwrite("kf_filter_pose", &BackendState::kf_filter_pose)
       .def_readwrite("kf_odometry", &BackendState::kf_odometry)
-      .def_readwrite("kf_odometry_covariance", &BackendState::kf_odometry_covariance)
+
       .def_readwrite("kf_path_length", &BackendState::kf_path_length)
       .def_readwrite("kf_num_lines", &BackendState::kf_num_lines)
       .def_readwrite("kf_num_ranges", &BackendState::kf_num_ranges)
@@ -68,13 +74,13 @@ void init_backend(py::module_& m) {
       .def_readwrite("kf_scan_mount", &BackendState::kf_scan_mount)
       .def_readwrite("line_landmark", &BackendState::line_landmark)
       .def_readwrite("line_z", &BackendState::line_z)
-      .def_readwrite("line_R", &BackendState::line_R)
-      .def_readwrite("line_ends", &BackendState::line_ends)
+
+
       .def_readwrite("line_loop", &BackendState::line_loop)
       .def_readwrite("scan_ranges_mm", &BackendState::scan_ranges_mm)
       .def_readwrite("landmark_id", &BackendState::landmark_id)
       .def_readwrite("landmark_m", &BackendState::landmark_m)
-      .def_readwrite("landmark_ends", &BackendState::landmark_ends)
+
       .def_readwrite("landmark_keyframes", &BackendState::landmark_keyframes)
       .def_readwrite("alias", &BackendState::alias)
       .def_readwrite("record_stamp", &BackendState::record_stamp)
@@ -145,7 +151,8 @@ void init_backend(py::module_& m) {
       .def(
           "add_scan",
           [](KeyframeBackend& b, double stamp, const Eigen::Vector3d& u, const EkfSlam& ekf, const Eigen::VectorXd& rho,
-             const Eigen::VectorXd& alpha, const RowMatrixXd& cov3, const RowMatrixXd& ends,
+             const Eigen::VectorXd& alpha, const DoubleArray& covariance,
+             const DoubleArray& endpoints,
              const std::vector<int>& matched_lines, const std::vector<std::int64_t>& matched_ids,
              const std::vector<std::int64_t>& merged_ids, const std::vector<std::int64_t>& promoted_ids,
              py::array_t<float, py::array::c_style | py::array::forcecast> ranges,
@@ -161,7 +168,7 @@ void init_backend(py::module_& m) {
             observed.merged_ids = merged_ids;
             observed.promoted_ids = promoted_ids;
             const std::vector<float> r = copy_1d(ranges);
-            const std::vector<LineSegment> lines = unpack_lines(rho, alpha, cov3, ends);
+            const std::vector<LineSegment> lines = unpack_lines(rho, alpha, covariance, endpoints);
             py::gil_scoped_release release;  // pure C++ below; the result is a bool
             return b.add_scan(stamp, u, ekf, lines, observed, r.data(), r.size(),
                               ScanGeometry{angle_min, angle_increment, range_min, range_max},
@@ -206,17 +213,20 @@ void init_backend(py::module_& m) {
           [](const KeyframeBackend& b) {
             const Eigen::Index n = static_cast<Eigen::Index>(b.landmarks().size());
             Eigen::Matrix<std::int64_t, Eigen::Dynamic, 1> ids(n);
-            RowMatrixXd m(n, 2), ext(n, 4);
+            RowMatrixXd m(n, 2);
+            std::vector<Eigen::Matrix2d> ends;
+            ends.reserve(static_cast<std::size_t>(n));
             Eigen::Index i = 0;
             for (const auto& kv : b.landmarks()) {
               ids(i) = kv.first;
               m.row(i) << kv.second.m(0), kv.second.m(1);
-              ext.row(i) << kv.second.end0(0), kv.second.end0(1), kv.second.end1(0), kv.second.end1(1);
+              ends.push_back(segment_rows(kv.second.end0, kv.second.end1));
               ++i;
             }
+            const auto ext = stack_2x2(ends.size(), [&](std::size_t k) { return ends[k]; });
             return py::make_tuple(ids, m, ext);
           },
-          "(ids (n,), (rho, alpha) (n, 2), extents (n, 4)) [map]")
+          "(ids (n,), (rho, alpha) (n, 2), extents (n, 2, 2)) [map]")
       .def("resolve", &KeyframeBackend::resolve, py::arg("id"))
       .def_property_readonly("scan_bytes", &KeyframeBackend::scan_bytes)
       .def(

@@ -3,7 +3,10 @@
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
+#include <algorithm>
+#include <cmath>
 #include <stdexcept>
+#include <string>
 
 #include "bindings.hpp"
 #include "slam_core/ekf_slam.hpp"
@@ -13,25 +16,118 @@ using namespace slam_core;
 
 namespace slam_core_bindings {
 
-std::vector<LineSegment> unpack_lines(const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha, const RowMatrixXd& cov3,
-                                      const RowMatrixXd& ends) {
+namespace {
+/// A flat vector of pairs as an (n, 2) array.
+template <typename T>
+Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> pairs(
+    const std::vector<T>& flat) {
+  using Rows = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  return Rows(Eigen::Map<const Rows>(flat.data(), static_cast<Eigen::Index>(flat.size() / 2), 2));
+}
+
+bool is_stack_2x2(const DoubleArray& a, Eigen::Index n) {
+  if (n == 0 && a.size() == 0) return true;
+  return a.ndim() == 3 && a.shape(0) == n && a.shape(1) == 2 && a.shape(2) == 2;
+}
+}  // namespace
+
+std::vector<LineSegment> unpack_lines(const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha,
+                                      const DoubleArray& covariance, const DoubleArray& endpoints) {
   const Eigen::Index n = rho.size();
-  if (alpha.size() != n || cov3.rows() != n || ends.rows() != n || (n > 0 && (cov3.cols() != 3 || ends.cols() != 4))) {
-    throw std::invalid_argument("observe: lines must be rho (n), alpha (n), covariance (n, 3), endpoints (n, 4)");
+  if (alpha.size() != n || !is_stack_2x2(covariance, n) || !is_stack_2x2(endpoints, n)) {
+    throw std::invalid_argument(
+        "observe: lines must be rho (n), alpha (n), covariance (n, 2, 2), endpoints (n, 2, 2)");
   }
   std::vector<LineSegment> lines(static_cast<std::size_t>(n));
+  if (n == 0) return lines;
+  const auto c = covariance.unchecked<3>();
+  const auto e = endpoints.unchecked<3>();
   for (Eigen::Index i = 0; i < n; ++i) {
+    const double c01 = c(i, 0, 1);  // the upper triangle is used
+    if (!symmetric_pair(c01, c(i, 1, 0))) {
+      throw std::invalid_argument("observe: line covariances must be symmetric");
+    }
     LineSegment& l = lines[static_cast<std::size_t>(i)];
     l.rho = rho(i);
     l.alpha = alpha(i);
-    l.covariance << cov3(i, 0), cov3(i, 1), cov3(i, 1), cov3(i, 2);
-    l.start << ends(i, 0), ends(i, 1);
-    l.end << ends(i, 2), ends(i, 3);
+    l.covariance << c(i, 0, 0), c01, c01, c(i, 1, 1);
+    l.start << e(i, 0, 0), e(i, 0, 1);
+    l.end << e(i, 1, 0), e(i, 1, 1);
   }
   return lines;
 }
 
+RowMatrixXd rows_of_blocks(const DoubleArray& a, py::ssize_t r, py::ssize_t c, const char* name) {
+  if (a.size() == 0) return RowMatrixXd(0, r * c);
+  if (a.ndim() != 3 || a.shape(1) != r || a.shape(2) != c) {
+    throw std::invalid_argument(std::string(name) + " must have shape (n, " + std::to_string(r) +
+                                ", " + std::to_string(c) + ")");
+  }
+  RowMatrixXd out(a.shape(0), r * c);
+  std::copy(a.data(), a.data() + a.size(), out.data());
+  return out;
+}
+
 namespace {
+// EkfSnapshot::tentative_lines holds (t, 5) rows rho, alpha, var_rho, cov_rho_alpha, var_alpha;
+// Python sees tentative_lines (t, 2) and tentative_covariance (t, 2, 2). Each setter sizes the rows
+// to its own array (set_snapshot gives both the same t; restore checks them against the ids).
+constexpr Eigen::Index kTentativeColumns = 5;
+
+void set_tentative_columns(Eigen::MatrixXd* rows, Eigen::Index first, const Eigen::MatrixXd& cols) {
+  if (rows->rows() != cols.rows() || rows->cols() != kTentativeColumns) {
+    Eigen::MatrixXd resized = Eigen::MatrixXd::Zero(cols.rows(), kTentativeColumns);
+    if (rows->cols() == kTentativeColumns) {
+      const Eigen::Index k = std::min(rows->rows(), cols.rows());
+      resized.topRows(k) = rows->topRows(k);
+    }
+    *rows = resized;
+  }
+  rows->middleCols(first, cols.cols()) = cols;
+}
+
+RowMatrixXd tentative_lines(const EkfSnapshot& s) {
+  if (s.tentative_lines.cols() != kTentativeColumns) return RowMatrixXd(0, 2);
+  return s.tentative_lines.leftCols(2);
+}
+
+py::array_t<double> tentative_covariance(const EkfSnapshot& s) {
+  const Eigen::MatrixXd& t = s.tentative_lines;
+  const std::size_t n = t.cols() == kTentativeColumns ? static_cast<std::size_t>(t.rows()) : 0;
+  return stack_2x2(n, [&](std::size_t i) {
+    const Eigen::Index r = static_cast<Eigen::Index>(i);
+    return (Eigen::Matrix2d() << t(r, 2), t(r, 3), t(r, 3), t(r, 4)).finished();
+  });
+}
+
+void set_tentative_lines(EkfSnapshot* s, const RowMatrixXd& lines) {
+  if (lines.rows() > 0 && lines.cols() != 2) {
+    throw std::invalid_argument("tentative_lines must have shape (t, 2)");
+  }
+  set_tentative_columns(&s->tentative_lines, 0, lines.leftCols(lines.rows() > 0 ? 2 : 0));
+}
+
+void set_tentative_covariance(EkfSnapshot* s, const DoubleArray& covariance) {
+  const RowMatrixXd c = rows_of_blocks(covariance, 2, 2, "tentative_covariance");
+  Eigen::MatrixXd upper(c.rows(), 3);  // c00, c01, c11
+  for (Eigen::Index i = 0; i < c.rows(); ++i) {
+    if (!symmetric_pair(c(i, 1), c(i, 2))) {
+      throw std::invalid_argument("tentative_covariance must be symmetric");
+    }
+    upper.row(i) << c(i, 0), c(i, 1), c(i, 3);
+  }
+  set_tentative_columns(&s->tentative_lines, 2, upper);
+}
+/// The binding of f(filter, lines, view): the lines unpacked with the GIL held, f run without it.
+template <typename F>
+auto on_lines(F f) {
+  return [f](EkfSlam& s, const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha,
+             const DoubleArray& covariance, const DoubleArray& endpoints, const ViewCone* view) {
+    const std::vector<LineSegment> lines = unpack_lines(rho, alpha, covariance, endpoints);
+    py::gil_scoped_release release;
+    return f(s, lines, view);
+  };
+}
 
 // One row of the map-line arrays below.
 struct LineRow {
@@ -41,24 +137,24 @@ struct LineRow {
   Eigen::Vector2d end0, end1;
 };
 
-/// (ids, rho, alpha, covariance (n, 4), extents (n, 4)) of n lines; row(j, &line) gives line j.
+/// (ids, rho, alpha, covariance (n, 2, 2), extents (n, 2, 2)) of n lines; row(j, &line) gives line j (called once
+/// per j, in order).
 template <class Row>
 py::tuple line_arrays(int n, const Row& row) {
+  std::vector<LineRow> rows(static_cast<std::size_t>(n));
   Eigen::Matrix<std::int64_t, Eigen::Dynamic, 1> ids(n);
   Eigen::VectorXd rho(n), alpha(n);
-  RowMatrixXd cov(n, 4), ext(n, 4);
   for (int j = 0; j < n; ++j) {
-    LineRow l;
+    LineRow& l = rows[static_cast<std::size_t>(j)];
     row(j, &l);
     ids(j) = l.id;
     rho(j) = l.m(0);
     alpha(j) = l.m(1);
-    cov.row(j) << l.C(0, 0), l.C(0, 1), l.C(1, 0), l.C(1, 1);
-    ext.row(j) << l.end0(0), l.end0(1), l.end1(0), l.end1(1);
   }
+  const auto cov = stack_2x2(rows.size(), [&](std::size_t j) { return rows[j].C; });
+  const auto ext = stack_2x2(rows.size(), [&](std::size_t j) { return segment_rows(rows[j].end0, rows[j].end1); });
   return py::make_tuple(ids, rho, alpha, cov, ext);
 }
-
 }  // namespace
 
 void init_ekf(py::module_& m) {
@@ -118,9 +214,17 @@ void init_ekf(py::module_& m) {
       .def_readonly("matched_lines", &ObserveResult::matched_lines)
       .def_readonly("matched_feature_ids", &ObserveResult::matched_feature_ids)
       .def_readonly("mahalanobis_sq", &ObserveResult::mahalanobis_sq)
-      .def_readonly("matched_z", &ObserveResult::matched_z)
-      .def_readonly("matched_R", &ObserveResult::matched_R)
-      .def_readonly("merged_ids", &ObserveResult::merged_ids)
+      .def_property_readonly("matched_z", [](const ObserveResult& r) { return pairs(r.matched_z); })
+      .def_property_readonly(
+          "matched_covariance",
+          [](const ObserveResult& r) {
+            return stack_2x2(r.matched_R.size() / 3, [&](std::size_t k) {
+              const double* R = &r.matched_R[3 * k];  // r00, r01, r11
+              return (Eigen::Matrix2d() << R[0], R[1], R[1], R[2]).finished();
+            });
+          })
+      .def_property_readonly("merged_ids",
+                             [](const ObserveResult& r) { return pairs(r.merged_ids); })
       .def_readonly("num_new_tentative", &ObserveResult::num_new_tentative)
       .def_readonly("promoted_ids", &ObserveResult::promoted_ids)
       .def_readonly("rejected_lines", &ObserveResult::rejected_lines)
@@ -129,17 +233,24 @@ void init_ekf(py::module_& m) {
       .def_readonly("num_deactivated", &ObserveResult::num_deactivated)
       .def_readonly("num_reactivated", &ObserveResult::num_reactivated);
 
-  py::class_<EkfSnapshot>(m, "EkfSnapshot")
-      .def(py::init<>())
+  py::class_<EkfSnapshot> snapshot(m, "EkfSnapshot");
+  def_row_blocks(snapshot, "feature_extents", &EkfSnapshot::feature_extents, 2, 2,
+                 "(n, 2, 2): each feature's visible ends [[x0, y0], [x1, y1]] (map frame) [m]");
+  def_row_blocks(snapshot, "tentative_extents", &EkfSnapshot::tentative_extents, 2, 2,
+                 "(t, 2, 2) endpoints [m]");
+  snapshot.def(py::init<>())
       .def_readwrite("state", &EkfSnapshot::state)
       .def_readwrite("covariance", &EkfSnapshot::covariance)
       .def_readwrite("feature_ids", &EkfSnapshot::feature_ids)
-      .def_readwrite("feature_extents", &EkfSnapshot::feature_extents)
       .def_readwrite("feature_hits", &EkfSnapshot::feature_hits)
       .def_readwrite("feature_misses", &EkfSnapshot::feature_misses)
       .def_readwrite("tentative_ids", &EkfSnapshot::tentative_ids)
-      .def_readwrite("tentative_lines", &EkfSnapshot::tentative_lines)
-      .def_readwrite("tentative_extents", &EkfSnapshot::tentative_extents)
+      .def_property("tentative_lines", &tentative_lines,
+                    [](EkfSnapshot& s, const RowMatrixXd& a) { set_tentative_lines(&s, a); },
+                    "(t, 2): rho, alpha (map frame)")
+      .def_property("tentative_covariance", &tentative_covariance,
+                    [](EkfSnapshot& s, const DoubleArray& a) { set_tentative_covariance(&s, a); },
+                    "(t, 2, 2): the covariance of each tentative line's (rho, alpha)")
       .def_readwrite("tentative_counts", &EkfSnapshot::tentative_counts)
       .def_readwrite("tentative_last_seen", &EkfSnapshot::tentative_last_seen)
       .def_readwrite("next_id", &EkfSnapshot::next_id)
@@ -161,16 +272,18 @@ void init_ekf(py::module_& m) {
            "Odometry increment [u_x, u_y, u_theta] in the previous frame.")
       .def(
           "observe",
-          [](EkfSlam& s, const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha, const RowMatrixXd& cov3,
-             const RowMatrixXd& ends, const ViewCone* view) { return s.observe(unpack_lines(rho, alpha, cov3, ends), view); },
+          on_lines([](EkfSlam& s, const std::vector<LineSegment>& lines, const ViewCone* view) {
+            return s.observe(lines, view);
+          }),
           py::arg("rho"), py::arg("alpha"), py::arg("covariance"), py::arg("endpoints"), py::arg("view") = nullptr,
-          kReleaseGil, "Associate, update and augment with robot-frame lines; view (robot frame) enables pruning.")
+          "Associate, update and augment with robot-frame lines (covariance, endpoints (n, 2, 2)); "
+          "view (robot frame) enables pruning.")
       .def(
           "observe_begin",
-          [](EkfSlam& s, const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha, const RowMatrixXd& cov3,
-             const RowMatrixXd& ends, const ViewCone* view) { s.observe_begin(unpack_lines(rho, alpha, cov3, ends), view); },
+          on_lines([](EkfSlam& s, const std::vector<LineSegment>& lines, const ViewCone* view) {
+            s.observe_begin(lines, view);
+          }),
           py::arg("rho"), py::arg("alpha"), py::arg("covariance"), py::arg("endpoints"), py::arg("view") = nullptr,
-          kReleaseGil,
           "Gating, association and the mean update: the pose is the posterior afterwards; observe_end completes.")
       .def("observe_end", &EkfSlam::observe_end, kReleaseGil,
            "P's update, extents, merging, pruning (observe_begin's view), tentative lines and augmentation.")
@@ -192,7 +305,7 @@ void init_ekf(py::module_& m) {
               *row = LineRow{f.id, s.state().segment<2>(r), s.covariance().block<2, 2>(r, r), f.end0, f.end1};
             });
           },
-          "(ids, rho, alpha, covariance (n, 4), extents (n, 4)) in the map frame.")
+          "(ids, rho, alpha, covariance (n, 2, 2), extents (n, 2, 2)) in the map frame.")
       .def(
           "tentative_features",
           [](const EkfSlam& s) {

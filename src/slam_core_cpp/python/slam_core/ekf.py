@@ -108,27 +108,20 @@ class FeatureSet(NamedTuple):
         return int(self.ids.shape[0])
 
 
-def _symmetric_2x2(r3):
-    """(n, 3) rows r00, r01, r11 -> (n, 2, 2)."""
-    return np.stack([r3[:, [0, 1]], r3[:, [1, 2]]], axis=1)
-
-
 def _feature_set(packed):
-    ids, rho, alpha, cov4, ext = packed
-    n = ids.shape[0]
-    return FeatureSet(ids.astype(np.int64), rho, alpha, cov4.reshape(n, 2, 2), ext.reshape(n, 2, 2))
+    ids, rho, alpha, cov, ext = packed
+    return FeatureSet(ids.astype(np.int64), rho, alpha, cov, ext)
 
 
 def _line_arrays(lines: LineSet):
+    """The LineSet as the core takes it: rho (n), alpha (n), covariance and endpoints (n, 2, 2);
+    the core refuses a covariance that is not symmetric (ValueError)."""
     rho = np.ascontiguousarray(lines.rho, dtype=np.float64).ravel()
     n = rho.shape[0]
     alpha = np.ascontiguousarray(lines.alpha, dtype=np.float64).ravel()
     cov = np.asarray(lines.covariance, dtype=np.float64).reshape(n, 2, 2)
-    if n and not np.allclose(cov[:, 0, 1], cov[:, 1, 0], rtol=1e-9, atol=1e-15):
-        raise ValueError("observe: line covariances must be symmetric")
-    cov3 = np.stack([cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]], axis=1).reshape(n, 3)
-    ends = np.asarray(lines.endpoints, dtype=np.float64).reshape(n, 4)
-    return rho, alpha, np.ascontiguousarray(cov3), np.ascontiguousarray(ends)
+    ends = np.asarray(lines.endpoints, dtype=np.float64).reshape(n, 2, 2)
+    return rho, alpha, cov, ends
 
 
 def _view_cone(view: Optional[ViewCone]):
@@ -143,14 +136,25 @@ def _observe_result(r) -> ObserveResult:
     return ObserveResult(np.asarray(r.matched_lines, dtype=np.int64), np.asarray(r.matched_feature_ids, dtype=np.int64),
                          np.asarray(r.mahalanobis_sq, dtype=np.float64), int(r.num_new_tentative),
                          np.asarray(r.promoted_ids, dtype=np.int64), np.asarray(r.rejected_lines, dtype=np.int64),
-                         int(r.num_merged), int(r.num_pruned), np.asarray(r.matched_z, dtype=np.float64).reshape(-1, 2),
-                         _symmetric_2x2(np.asarray(r.matched_R, dtype=np.float64).reshape(-1, 3)),
-                         np.asarray(r.merged_ids, dtype=np.int64).reshape(-1, 2))
+                         int(r.num_merged), int(r.num_pruned), r.matched_z, r.matched_covariance,
+                         np.asarray(r.merged_ids, dtype=np.int64))
 
 
-_SNAPSHOT_FIELDS = ("state", "covariance", "feature_ids", "feature_extents", "feature_hits", "feature_misses",
-                    "tentative_ids", "tentative_lines", "tentative_extents", "tentative_counts",
-                    "tentative_last_seen", "next_id", "scan_count", "num_matched_last")
+_SNAPSHOT_FIELDS = ("state", "covariance", "feature_ids", "feature_extents", "feature_hits",
+                    "feature_misses", "tentative_ids", "tentative_lines", "tentative_covariance",
+                    "tentative_extents", "tentative_counts", "tentative_last_seen", "next_id",
+                    "scan_count", "num_matched_last")
+
+
+def _upgraded(snapshot):
+    """A snapshot saved before tentative_covariance had tentative_lines (t, 5) = rho, alpha,
+    var_rho, cov_rho_alpha, var_alpha (and extents (n, 4), which reshape as they are): split it."""
+    if "tentative_covariance" in snapshot or "tentative_lines" not in snapshot:
+        return snapshot
+    lines = _real_array("tentative_lines", snapshot["tentative_lines"]).reshape(-1, 5)
+    c00, c01, c11 = lines[:, 2], lines[:, 3], lines[:, 4]
+    covariance = np.stack([np.stack([c00, c01], axis=1), np.stack([c01, c11], axis=1)], axis=1)
+    return dict(snapshot, tentative_lines=lines[:, :2], tentative_covariance=covariance)
 
 
 class EkfSlam:
@@ -281,7 +285,8 @@ class EkfSlam:
 
     @serialized
     def get_snapshot(self) -> dict:
-        """The whole filter as a dict of arrays (what save() writes)."""
+        """The whole filter as a dict of arrays (what save() writes): feature_extents (n, 2, 2),
+        tentative_lines (t, 2) with tentative_covariance (t, 2, 2), tentative_extents (t, 2, 2)."""
         s = self._impl.snapshot()
         return {name: np.asarray(getattr(s, name)) for name in _SNAPSHOT_FIELDS}
 
@@ -290,8 +295,10 @@ class EkfSlam:
         """Replace the whole filter; ValueError (filter unchanged) if the arrays are inconsistent."""
         s = _core.EkfSnapshot()
         try:
+            snapshot = _upgraded(snapshot)
             n_tent = np.asarray(snapshot["tentative_ids"]).size
-            shapes = {"feature_extents": (-1, 4), "tentative_lines": (n_tent, 5), "tentative_extents": (n_tent, 4)}
+            shapes = {"feature_extents": (-1, 2, 2), "tentative_lines": (n_tent, 2),
+                      "tentative_covariance": (n_tent, 2, 2), "tentative_extents": (n_tent, 2, 2)}
             for name in _SNAPSHOT_FIELDS:
                 value = _real_array(name, snapshot[name])
                 if name in shapes:
@@ -354,7 +361,9 @@ class EkfSlam:
         try:
             with np.load(path, allow_pickle=False) as data:
                 config = EkfConfig(**json.loads(str(data["config_json"])))
-                arrays = {name: data[name] for name in _SNAPSHOT_FIELDS}
+                # Files saved before tentative_covariance have tentative_lines (t, 5) (_upgraded).
+                arrays = {name: data[name] for name in _SNAPSHOT_FIELDS
+                          if name != "tentative_covariance" or name in data.files}
         except (KeyError, TypeError, ValueError, EOFError, zipfile.BadZipFile) as err:
             raise ValueError("%s: not a saved EkfSlam filter (%s)" % (path, err)) from None
         slam = cls(config)
