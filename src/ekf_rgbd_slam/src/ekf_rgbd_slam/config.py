@@ -98,7 +98,18 @@ class MapConfig:
     localized_sigma_xy: float = 0.05  # [m] continue: the robot is on the map when its position standard deviation (largest axis) is below this ...
     localized_sigma_theta: float = 0.02  # [rad] ... and its heading's below this ...
     localized_scans: int = 5  # ... for this many scans in a row; mapping resumes then (no new landmark before)
-    lost_scans: int = 30  # localizing: warn that the robot is lost when this many scans in a row had lines but matched none of the map's (0: off)
+    lost_scans: int = 30  # localizing: the robot is lost (warning, then a global search) after this many scans in a row that had lines and matched none of the map's, or whose beams scored below lost_grid_score (0: off)
+    lost_grid_score: float = 0.15  # [0-1] ... mean likelihood field of a scan's beam endpoints on the loaded grid at the estimate (0: off)
+    global_localization: bool = False  # start without a pose: find the robot on the map by a global search (initial_pose unused until ~set_pose)
+    global_window_scans: int = 40  # global search: the last scans (linked by odometry) that a pose hypothesis must explain
+    global_min_window: int = 10  # ... searched once the window holds this many scans ...
+    global_search_every: int = 5  # ... and then every this many scans until it answers
+    global_min_score: float = 0.5  # [0-1] ... answers when the best hypothesis's mean likelihood of the window's beams is at least this ...
+    global_margin: float = 20.0  # [nats] ... and its log likelihood over the window's beams beats every distinct hypothesis's by this (else: ambiguous, keep driving)
+    global_distinct_xy: float = 0.5  # [m] hypotheses farther apart than this (or global_distinct_theta) are distinct
+    global_distinct_theta: float = 0.35  # [rad]
+    global_sigma_xy: float = 0.1  # [m] standard deviation of the pose the search hands to the filter ...
+    global_sigma_theta: float = 0.05  # [rad] ... and of its heading
 
     def __post_init__(self):
         if min(self.initial_sigma_xy, self.initial_sigma_theta, self.localized_sigma_xy,
@@ -106,6 +117,14 @@ class MapConfig:
             raise ValueError("map.initial_sigma_* and map.localized_sigma_* must be > 0")
         if self.localized_scans < 1 or self.lost_scans < 0:
             raise ValueError("map.localized_scans must be >= 1 and map.lost_scans >= 0")
+        if min(self.global_window_scans, self.global_min_window, self.global_search_every) < 1 or (
+                self.global_min_window > self.global_window_scans):
+            raise ValueError("map.global_window_scans, _min_window (<= _window_scans) and _search_every must be >= 1")
+        if min(self.global_distinct_xy, self.global_distinct_theta, self.global_sigma_xy,
+               self.global_sigma_theta) <= 0.0 or min(self.global_min_score, self.global_margin,
+                                                      self.lost_grid_score) < 0.0:
+            raise ValueError("map.global_distinct_*, _sigma_* must be > 0; global_min_score, global_margin and "
+                             "lost_grid_score >= 0")
 
 
 @dataclasses.dataclass(frozen=True)

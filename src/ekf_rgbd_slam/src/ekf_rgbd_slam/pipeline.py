@@ -23,7 +23,11 @@ each update is the pose-only EKF update in which the map's own covariance enters
 S = H_x P_xx H_x^T + H_m P_mm H_m^T + R (the map as a known, uncertain, fixed input, as a map for AMCL is;
 correlations the pose builds up with the map over scans are not kept). No line is added (ekf max_features = the
 map's, merging and pruning off), no keyframe, no grid update: the published grid is the saved one. The pose on
-the map comes from `map/initial_pose`, or from set_pose() (the node's ~set_pose and /initialpose).
+the map comes from `map/initial_pose`, or from set_pose() (the node's ~set_pose and /initialpose), or with
+`map/global_localization` from a global search (global_search.py) over the last scans, repeated while driving
+until it answers unambiguously. While localizing, map/lost_scans scans in a row that match no line of the map or
+whose beams miss the grid's walls (map/lost_grid_score) mean the robot is lost (a kidnap): a warning, then the
+global search again, which hands its pose to the filter.
 """
 import collections
 import dataclasses
@@ -39,7 +43,7 @@ from slam_core.geometry import between, compose, inverse
 from slam_core.grid import OccupancyGrid
 from slam_core.lines import LineExtractor, LineSet
 
-from ekf_rgbd_slam import mapfile
+from ekf_rgbd_slam import global_search, mapfile
 from ekf_rgbd_slam.ratelimit import cause_of
 
 
@@ -108,6 +112,7 @@ class SlamPipeline:
 
     # A scan older than the previous one by more than this is a restart (bag loop), not jitter.
     TIME_JUMP_BACK = 1.0  # [s]
+    BEAM_STEP = 4  # every n-th beam's endpoint goes into the global search's window and the lost check
 
     def __init__(self, config, notice=None, background=False):
         """notice(key, message): told when a scan is only partly used (grid growth refused, map full, lines
@@ -162,9 +167,19 @@ class SlamPipeline:
         self.lost_count = 0  # times the robot was reported lost
         c = self.config.map
         self.pose_request = None  # (pose, covariance) the filter takes at the next scan
+        self.map_search = None  # localizing: the GlobalSearch on the loaded map
+        self.window = global_search.ScanWindow(c.global_window_scans)  # localizing: the last scans, for it
+        self.searching = False  # localizing: no pose on the map; the global search runs
+        self.scans_since_search = 0
+        self.searches = 0
+        self.search_seconds = 0.0
+        self.last_search = None  # the latest SearchResult
         if self.saved_map is not None:
             self._start_from(self.saved_map)
-            self.pose_request = (np.asarray(c.initial_pose, dtype=float), self._pose_covariance(None))
+            if c.global_localization:
+                self.searching = True
+            else:
+                self.pose_request = (np.asarray(c.initial_pose, dtype=float), self._pose_covariance(None))
 
     def _pose_covariance(self, covariance):
         """A given pose's covariance, or map/initial_sigma_* when none is given."""
@@ -197,6 +212,8 @@ class SlamPipeline:
         self.max_urange = saved.grid_config.max_urange
         self.slam = localizer
         self.map_reference = localizer.map_reference()
+        self.map_search = global_search.GlobalSearch.from_saved(self.config.map, localizer.features,
+                                                                saved.occupancy)
         if self.config.mode == "localization":
             self.fixed_occupancy = saved.occupancy
 
@@ -222,6 +239,7 @@ class SlamPipeline:
         if eig[0] <= 0.0 or not np.allclose(covariance, covariance.T, atol=1e-12):
             raise ValueError("set_pose: covariance must be symmetric positive definite (eigenvalues %s)" % eig)
         self.pose_request = (pose, covariance)
+        self.searching = False
 
     @property
     def pose(self):
@@ -289,6 +307,14 @@ class SlamPipeline:
                                  "dropped, odometry re-anchored" % (increment[0], increment[1], increment[2], err))
         self.last_odom = odom_pose
         self.last_stamp = scan.stamp
+        if self.localizing and self.map_search is not None:
+            self.window.add(odom_pose, lines.rho, lines.alpha, lines.endpoints, global_search.beam_points(
+                scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max, mount,
+                self.BEAM_STEP))
+            if self.searching:
+                self._search(scan.stamp)
+        if self.searching:
+            lines, view = NO_LINES, None  # no pose on the map to match them from
         if self.pose_request is not None:
             pose, covariance = self.pose_request
             self.pose_request = None
@@ -350,7 +376,8 @@ class SlamPipeline:
         if self.localizing:
             self.slam.restore_map(self.map_reference)
             grid_due = False
-            self._check_lost(step, observation)
+            if not self.searching:
+                self._check_lost(step, observation)
             if self.config.mode == "continue":
                 c = self.config.map
                 pose_covariance = self.slam.pose_covariance
@@ -390,23 +417,58 @@ class SlamPipeline:
         self.map_reference = localizer.map_reference()
 
     def _check_lost(self, step, observation):
-        """Localizing: map/lost_scans scans in a row with lines and no match on the map -> one warning (and a mode
-        event) per loss; a match ends it."""
-        lost_scans = self.config.map.lost_scans
-        if len(observation.matched_lines):
-            self.unmatched_count = 0
+        """Localizing: map/lost_scans scans in a row that had lines and matched none to the map, or whose beam
+        endpoints at the estimate score below map/lost_grid_score on the grid -> one warning (and a mode event)
+        per loss, then the global search; a good scan ends it."""
+        c = self.config.map
+        if c.lost_scans == 0:
             return
-        if len(step.lines) == 0 or lost_scans == 0:
+        no_match = len(step.lines) > 0 and len(observation.matched_lines) == 0
+        points = self.window.scans[-1][4] if len(self.window) else np.zeros((0, 2))
+        off_walls = (c.lost_grid_score > 0.0 and len(points) > 0 and
+                     self.map_search.score_poses(step.pose, points)[0] < c.lost_grid_score)
+        if not (no_match or off_walls):
+            if len(step.lines) or len(points):
+                self.unmatched_count = 0
             return
         self.unmatched_count += 1
-        if self.unmatched_count == lost_scans:
+        if self.unmatched_count == c.lost_scans:
             self.lost_count += 1
             sigma = np.sqrt(np.diag(self.slam.pose_covariance))
-            what = ("lost: %d scans in a row matched none of their lines to the map (pose (%.2f, %.2f, %.2f), sigma "
-                    "%.2f m, %.2f rad); give the pose with ~set_pose or /initialpose" % (
-                        lost_scans, step.pose[0], step.pose[1], step.pose[2], max(sigma[0], sigma[1]), sigma[2]))
+            what = ("lost: %d scans in a row did not match the map (no line matched, or beams off its walls: "
+                    "map/lost_grid_score) at pose (%.2f, %.2f, %.2f), sigma %.2f m, %.2f rad; searching the map "
+                    "globally (or give the pose with ~set_pose or /initialpose)" % (
+                        c.lost_scans, step.pose[0], step.pose[1], step.pose[2], max(sigma[0], sigma[1]), sigma[2]))
             self.mode_events.append((step.scan.stamp, what))
             self.notice("lost", "scan at %.3f: %s" % (step.scan.stamp, what))
+            self.window.keep_last(c.lost_scans)  # the scans since the kidnap agree with each other
+            self.searching = True
+            self.scans_since_search = 0
+            self.unmatched_count = 0
+
+    def _search(self, stamp):
+        """Searching: every map/global_search_every scans once the window holds map/global_min_window, the global
+        search; its answer is the pose the filter takes at this scan."""
+        c = self.config.map
+        self.scans_since_search += 1
+        if len(self.window) < c.global_min_window or self.scans_since_search < c.global_search_every:
+            return
+        self.scans_since_search = 0
+        t0 = time.perf_counter()
+        result = self.map_search.search(self.window)
+        self.search_seconds += time.perf_counter() - t0
+        self.searches += 1
+        self.last_search = result
+        if result.pose is None:
+            return
+        self.searching = False
+        self.pose_request = (result.pose, np.diag([c.global_sigma_xy ** 2, c.global_sigma_xy ** 2,
+                                                   c.global_sigma_theta ** 2]))
+        what = ("found on the map by the global search: (%.3f, %.3f, %.3f), score %.2f (log likelihood %.1f above the next) over "
+                "%d scans, %d hypotheses, search %d" % (result.pose[0], result.pose[1], result.pose[2],
+                                                        result.score, result.evidence, result.window_scans,
+                                                        result.hypotheses, self.searches))
+        self.mode_events.append((stamp, what))
 
     def _resume_mapping(self, stamp):
         """Continue mode: the robot is on the map; the mapping filter from here, a new back end session."""
@@ -635,7 +697,8 @@ class SlamPipeline:
 
     def backend_metrics(self):
         """The back end's counts and times for metrics.json ({} without it)."""
-        modes = ({"mode_events": ["%.3f %s" % e for e in self.mode_events], "times_lost": self.lost_count}
+        modes = ({"mode_events": ["%.3f %s" % e for e in self.mode_events], "times_lost": self.lost_count,
+                  "global_searches": self.searches, "global_search_s": self.search_seconds}
                  if self.config.mode != "mapping" else {})
         if self.backend is None:
             return modes
