@@ -212,7 +212,7 @@ class SlamPipeline:
         self.max_urange = saved.grid_config.max_urange
         self.slam = localizer
         self.map_reference = localizer.map_reference()
-        self.map_search = global_search.GlobalSearch.from_saved(self.config.map, localizer.features,
+        self.map_search = global_search.GlobalSearch.from_saved(self.config.map, localizer.features(),
                                                                 saved.occupancy)
         if self.config.mode == "localization":
             self.fixed_occupancy = saved.occupancy
