@@ -297,16 +297,17 @@ def test_set_pose_is_checked_and_taken_at_the_next_scan(whole):
     assert pipeline.occupancy() is not None  # the loaded map, before any scan
 
 
-def test_a_kidnapped_robot_is_reported_lost_and_recovers_from_a_given_pose(office_bag, whole):
-    """Localization; at scan 400 the pose is set 2.9 m / 34 deg off with a small covariance (as a wrong
-    /initialpose would, or a robot carried away): after map/lost_scans scans without a match the loss is reported once, by name; a pose
-    given again (the true one) is taken and the error is back to centimetres."""
+def test_a_kidnapped_robot_is_reported_lost_and_found_again_by_the_global_search(office_bag, whole):
+    """Localization; at scan 400 the pose jumps 2.9 m / 34 deg (set with a small covariance, as a wrong
+    /initialpose would, or as a robot carried away looks to the filter): after map/lost_scans scans that match
+    nothing the loss is reported once, by name; the global search then finds the robot on its own (no pose given)
+    and the error is back to centimetres."""
     from ekf_rgbd_slam import bagio
     cfg = config(mode="localization", map={"load_path": os.path.join(whole["out_dir"], "map"), "lost_scans": 20})
     notices = []
     run = offline.OfflineRun(cfg, lambda key, message: notices.append((key, message)))
     pipeline = run.frontend.pipeline
-    kidnapped_at = recovered_at = None
+    kidnapped_at = None
     with bagio.open_bag(office_bag, ground_truth_topic="/ground_truth", odom_frame=cfg.odom_frame,
                         base_frame=cfg.base_frame) as bag:
         for ev in bag.messages():
@@ -315,23 +316,21 @@ def test_a_kidnapped_robot_is_reported_lost_and_recovers_from_a_given_pose(offic
                 kidnapped_at = pipeline.last_stamp
                 x, y, theta = pipeline.pose
                 pipeline.set_pose((x + 2.3, y + 1.7, theta + 0.6), np.diag([0.01 ** 2, 0.01 ** 2, 0.005 ** 2]))
-            if recovered_at is None and pipeline.lost_count == 1:
-                recovered_at = pipeline.last_stamp
-                pipeline.set_pose(run.ground_truth[-1][1:], None)
-            if recovered_at is not None and pipeline.last_stamp > recovered_at + 30.0:
+            if kidnapped_at is not None and pipeline.last_stamp > kidnapped_at + 40.0:
                 break
-    assert kidnapped_at is not None and recovered_at is not None
     lost = [m for k, m in notices if k == "lost"]
-    assert len(lost) == 1 and "lost: 20 scans in a row matched none of their lines to the map" in lost[0]
-    assert pipeline.lost_count == 1
-    assert recovered_at - kidnapped_at < 5.0  # 20 scans at 10 Hz (with lines in view) after the kidnap
+    assert len(lost) == 1 and "lost: 20 scans in a row did not match the map" in lost[0]
+    assert "searching the map globally" in lost[0] and pipeline.lost_count == 1
+    found = [t for t, what in pipeline.mode_events if what.startswith("found on the map by the global search")]
+    assert len(found) == 1 and not pipeline.searching
+    assert found[0] - kidnapped_at < 10.0
     truth = dict((round(t, 3), p) for t, *p in run.ground_truth)
-    late = [(t, x, y) for t, x, y, _ in pipeline.trajectory if t > recovered_at + 10.0]
+    late = [(t, x, y) for t, x, y, _ in pipeline.trajectory if t > found[0] + 2.0]
     errors = [math.hypot(x - truth[round(t, 3)][0], y - truth[round(t, 3)][1]) for t, x, y in late
               if round(t, 3) in truth]
     rmse = math.sqrt(np.mean(np.square(errors)))
-    print("kidnap: reported lost %.1f s after; 10-30 s after the pose was given again RMSE %.4f m, max %.4f m" % (
-        recovered_at - kidnapped_at, rmse, max(errors)))
+    print("kidnap: found again %.1f s after (%d searches); from 2 s after that RMSE %.4f m, max %.4f m" % (
+        found[0] - kidnapped_at, pipeline.searches, rmse, max(errors)))
     assert len(errors) > 100 and rmse <= 0.05 and max(errors) <= 0.1
 
 

@@ -107,7 +107,7 @@ class MapConfig:
     global_min_score: float = 0.5  # [0-1] ... answers when the best hypothesis's mean likelihood of the window's beams is at least this ...
     global_margin: float = 20.0  # [nats] ... and its log likelihood over the window's beams beats every distinct hypothesis's by this (else: ambiguous, keep driving)
     global_distinct_xy: float = 0.5  # [m] hypotheses farther apart than this (or global_distinct_theta) are distinct
-    global_distinct_theta: float = 0.35  # [rad]
+    global_distinct_theta: float = 0.35  # [rad] ... or whose headings differ by more than this
     global_sigma_xy: float = 0.1  # [m] standard deviation of the pose the search hands to the filter ...
     global_sigma_theta: float = 0.05  # [rad] ... and of its heading
 
