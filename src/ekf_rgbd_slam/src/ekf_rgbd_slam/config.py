@@ -104,8 +104,9 @@ class MapConfig:
     global_window_scans: int = 40  # global search: the last scans (linked by odometry) that a pose hypothesis must explain
     global_min_window: int = 10  # ... searched once the window holds this many scans ...
     global_search_every: int = 5  # ... and then every this many scans until it answers
-    global_min_score: float = 0.5  # [0-1] ... answers when the best hypothesis's mean likelihood of the window's beams is at least this ...
+    global_min_score: float = 0.8  # [0-1] ... answers when the best hypothesis's mean likelihood of the window's beams is at least this ...
     global_margin: float = 20.0  # [nats] ... and its log likelihood over the window's beams beats every distinct hypothesis's by this (else: ambiguous, keep driving)
+    global_confirmations: int = 2  # ... in this many searches in a row whose answers agree through the odometry between them
     global_distinct_xy: float = 0.5  # [m] hypotheses farther apart than this (or global_distinct_theta) are distinct
     global_distinct_theta: float = 0.35  # [rad] ... or whose headings differ by more than this
     global_sigma_xy: float = 0.1  # [m] standard deviation of the pose the search hands to the filter ...
@@ -117,9 +118,11 @@ class MapConfig:
             raise ValueError("map.initial_sigma_* and map.localized_sigma_* must be > 0")
         if self.localized_scans < 1 or self.lost_scans < 0:
             raise ValueError("map.localized_scans must be >= 1 and map.lost_scans >= 0")
-        if min(self.global_window_scans, self.global_min_window, self.global_search_every) < 1 or (
+        if min(self.global_window_scans, self.global_min_window, self.global_search_every,
+               self.global_confirmations) < 1 or (
                 self.global_min_window > self.global_window_scans):
-            raise ValueError("map.global_window_scans, _min_window (<= _window_scans) and _search_every must be >= 1")
+            raise ValueError("map.global_window_scans, _min_window (<= _window_scans), _search_every and "
+                             "_confirmations must be >= 1")
         if min(self.global_distinct_xy, self.global_distinct_theta, self.global_sigma_xy,
                self.global_sigma_theta) <= 0.0 or min(self.global_min_score, self.global_margin,
                                                       self.lost_grid_score) < 0.0:

@@ -25,7 +25,7 @@ import math
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
-from slam_core.geometry import between
+from slam_core.geometry import between, compose
 
 OCCUPIED = 100
 FREE = 0
@@ -298,6 +298,17 @@ class GlobalSearch:
                 pose, score = trial[k], s[k]
             step_xy, step_theta = 0.5 * step_xy, 0.5 * step_theta
         return np.array([pose[0], pose[1], pose[2], score])
+
+
+def agrees(candidate, pose, odom_pose, config):
+    """(pose, answers in a row): candidate (pose, odometry pose, count) of an earlier answer or None, carried to
+    now by the odometry since; the count goes on when the new answer is within global_distinct_xy / _theta of it."""
+    if candidate is not None:
+        carried = compose(candidate[0], between(candidate[1], odom_pose))
+        if (math.hypot(carried[0] - pose[0], carried[1] - pose[1]) <= config.global_distinct_xy and
+                abs(float(wrap(carried[2] - pose[2]))) <= config.global_distinct_theta):
+            return pose, candidate[2] + 1
+    return pose, 1
 
 
 def beam_points(ranges, angle_min, angle_increment, range_min, range_max, mount, step):

@@ -171,6 +171,7 @@ class SlamPipeline:
         self.window = global_search.ScanWindow(c.global_window_scans)  # localizing: the last scans, for it
         self.searching = False  # localizing: no pose on the map; the global search runs
         self.scans_since_search = 0
+        self.search_candidate = None  # (pose, odometry pose, answers in a row agreeing with it)
         self.searches = 0
         self.search_seconds = 0.0
         self.last_search = None  # the latest SearchResult
@@ -444,6 +445,7 @@ class SlamPipeline:
             self.window.keep_last(c.lost_scans)  # the scans since the kidnap agree with each other
             self.searching = True
             self.scans_since_search = 0
+            self.search_candidate = None
             self.unmatched_count = 0
 
     def _search(self, stamp):
@@ -460,6 +462,12 @@ class SlamPipeline:
         self.searches += 1
         self.last_search = result
         if result.pose is None:
+            self.search_candidate = None
+            return
+        # Confirmed by map/global_confirmations answers in a row that agree through the odometry between them.
+        confirmed = global_search.agrees(self.search_candidate, result.pose, self.last_odom, c)
+        self.search_candidate = (result.pose, self.last_odom, confirmed[1])
+        if confirmed[1] < c.global_confirmations:
             return
         self.searching = False
         self.pose_request = (result.pose, np.diag([c.global_sigma_xy ** 2, c.global_sigma_xy ** 2,
