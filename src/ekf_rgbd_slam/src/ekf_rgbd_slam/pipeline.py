@@ -164,12 +164,14 @@ class SlamPipeline:
         self.fixed_occupancy = None  # localization: the saved grid, published as it is
         self.localized_count = 0  # continue: scans in a row on the map
         self.unmatched_count = 0  # localizing: scans in a row whose lines matched nothing on the map
+        self.matched_count = 0  # searching after a loss: scans in a row that fit the map again
         self.lost_count = 0  # times the robot was reported lost
         c = self.config.map
         self.pose_request = None  # (pose, covariance) the filter takes at the next scan
         self.map_search = None  # localizing: the GlobalSearch on the loaded map
         self.window = global_search.ScanWindow(c.global_window_scans)  # localizing: the last scans, for it
         self.searching = False  # localizing: no pose on the map; the global search runs
+        self.tracking_while_searching = False  # ... after a loss: the filter goes on matching meanwhile
         self.scans_since_search = 0
         self.search_candidate = None  # (pose, odometry pose, answers in a row agreeing with it)
         self.searches = 0
@@ -314,7 +316,7 @@ class SlamPipeline:
                 self.BEAM_STEP))
             if self.searching:
                 self._search(scan.stamp)
-        if self.searching:
+        if self.searching and not self.tracking_while_searching:
             lines, view = NO_LINES, None  # no pose on the map to match them from
         if self.pose_request is not None:
             pose, covariance = self.pose_request
@@ -377,7 +379,7 @@ class SlamPipeline:
         if self.localizing:
             self.slam.restore_map(self.map_reference)
             grid_due = False
-            if not self.searching:
+            if self.tracking_while_searching or not self.searching:
                 self._check_lost(step, observation)
             if self.config.mode == "continue":
                 c = self.config.map
@@ -420,7 +422,8 @@ class SlamPipeline:
     def _check_lost(self, step, observation):
         """Localizing: map/lost_scans scans in a row that had lines and matched none to the map, or whose beam
         endpoints at the estimate score below map/lost_grid_score on the grid -> one warning (and a mode event)
-        per loss, then the global search; a good scan ends it."""
+        per loss, then the global search while the filter goes on tracking; map/localized_scans good scans in a
+        row end the search (back on the map by tracking, e.g. after a stretch the map does not cover)."""
         c = self.config.map
         if c.lost_scans == 0:
             return
@@ -429,8 +432,18 @@ class SlamPipeline:
         off_walls = (c.lost_grid_score > 0.0 and len(points) > 0 and
                      self.map_search.score_poses(step.pose, points)[0] < c.lost_grid_score)
         if not (no_match or off_walls):
-            if len(step.lines) or len(points):
-                self.unmatched_count = 0
+            if not (len(step.lines) or len(points)):
+                return  # nothing seen: no evidence either way
+            self.unmatched_count = 0
+            if self.searching:
+                self.matched_count += 1
+                if self.matched_count >= c.localized_scans:
+                    self.searching = False
+                    self.mode_events.append((step.scan.stamp, "back on the map by tracking (%d scans matched "
+                                             "in a row): the search ends" % self.matched_count))
+            return
+        self.matched_count = 0
+        if self.searching:
             return
         self.unmatched_count += 1
         if self.unmatched_count == c.lost_scans:
@@ -443,7 +456,7 @@ class SlamPipeline:
             self.mode_events.append((step.scan.stamp, what))
             self.notice("lost", "scan at %.3f: %s" % (step.scan.stamp, what))
             self.window.keep_last(c.lost_scans)  # the scans since the kidnap agree with each other
-            self.searching = True
+            self.searching = self.tracking_while_searching = True
             self.scans_since_search = 0
             self.search_candidate = None
             self.unmatched_count = 0
@@ -484,6 +497,7 @@ class SlamPipeline:
         slam.set_snapshot(self.slam.get_snapshot())
         self.slam = slam
         self.map_reference = None
+        self.searching = False
         self.backend.start_session()
         sigma = np.sqrt(np.diag(self.slam.pose_covariance))
         self.mode_events.append((stamp, "on the map (pose sigma %.3f m, %.3f m, %.4f rad for %d scans): mapping "
