@@ -3,7 +3,8 @@
 map the whole route (seed 0) and save; then for seeds 1..N a fresh bag (other odometry and range noise), entered
 at a different point of the route each, localized on the saved map from no guess (map/global_localization) for
 WINDOW seconds. Per run: time from the first scan to the search's answer, pose error after it (RMSE, max), CPU
-per scan while tracking and while searching. Prints a table next to the targets; writes
+time per scan message while tracking (x 10 Hz = CPU %), the pipeline step's wall time (mean, p99: an upper bound
+of scan -> ~pose, which the node publishes after the step's first half) while tracking and while searching. Prints a table next to the targets; writes
 bench_results/global_loc.json. Run from the repo root after `source scripts/env.sh`:
   python3 scripts/bench_global_loc.py [--runs 10] [--work DIR]"""
 import argparse
@@ -45,7 +46,7 @@ def localize(bag_path, prefix, start):
     cfg = config(mode="localization", map={"load_path": prefix, "global_localization": True})
     run = offline.OfflineRun(cfg, lambda key, message: None)
     pipeline = run.frontend.pipeline
-    search_steps, track_steps = [], []
+    search_steps, track_steps, track_cpu = [], [], []  # [s] wall per step; CPU per scan (message to pose)
     first = None
     with bagio.open_bag(bag_path, ground_truth_topic="/ground_truth", odom_frame=cfg.odom_frame,
                         base_frame=cfg.base_frame) as bag:
@@ -55,10 +56,13 @@ def localize(bag_path, prefix, start):
                 run.feed(ev)
         for ev in bag.messages(start=t0 + start, end=t0 + start + WINDOW):
             searching, count = pipeline.searching, pipeline.processed_count
+            cpu0 = time.process_time()
             run.feed(ev)
             if pipeline.processed_count > count:
                 first = pipeline.last_stamp if first is None else first
                 (search_steps if searching else track_steps).append(pipeline.step_seconds[-1])
+                if not searching:
+                    track_cpu.append(time.process_time() - cpu0)
     found = [float(e[0]) for e in pipeline.mode_events if "found on the map" in e[1]]
     truth = {round(t, 3): p for t, *p in run.ground_truth}
     rows = [(t, x, y, th) + tuple(truth[round(t, 3)]) for t, x, y, th in pipeline.trajectory
@@ -67,7 +71,8 @@ def localize(bag_path, prefix, start):
            "searches": pipeline.searches, "search_s": pipeline.search_seconds,
            "search_step_ms_mean": 1e3 * float(np.mean(search_steps)) if search_steps else None,
            "track_step_ms_mean": 1e3 * float(np.mean(track_steps)) if track_steps else None,
-           "track_step_ms_p99": 1e3 * float(np.percentile(track_steps, 99)) if track_steps else None}
+           "track_step_ms_p99": 1e3 * float(np.percentile(track_steps, 99)) if track_steps else None,
+           "track_cpu_ms_mean": 1e3 * float(np.mean(track_cpu)) if track_cpu else None}
     if found:
         late = np.array([r for r in rows if r[0] >= found[0] + SETTLE])
         err = np.hypot(late[:, 1] - late[:, 4], late[:, 2] - late[:, 5])
@@ -112,7 +117,7 @@ def main(argv=None):
               flush=True)
     converged = [r for r in runs if r["found_after_s"] is not None and r["found_after_s"] <= TARGET_CONVERGE_S
                  and r["rmse_after_m"] <= TARGET_ERROR_M]
-    track = [r["track_step_ms_mean"] for r in runs if r["track_step_ms_mean"]]
+    track = [r["track_cpu_ms_mean"] for r in runs if r["track_cpu_ms_mean"]]
     p99 = [r["track_step_ms_p99"] for r in runs if r["track_step_ms_p99"]]
     summary = {"runs": len(runs), "converged": len(converged),
                "found_after_s_median": _median([r["found_after_s"] for r in runs]),
@@ -120,6 +125,7 @@ def main(argv=None):
                                         [None]),
                "rmse_after_m_median": _median([r.get("rmse_after_m") for r in runs]),
                "rmse_after_m_max": max([r["rmse_after_m"] for r in runs if "rmse_after_m" in r] or [None]),
+               # CPU time of a scan message (conversion + pipeline) x 10 Hz
                "cpu_percent_10hz_tracking": float(np.mean(track)) * 1e-3 * 10.0 * 100.0 if track else None,
                "step_ms_p99_tracking_max": max(p99) if p99 else None,
                "search_step_ms_mean": _median([r["search_step_ms_mean"] for r in runs])}

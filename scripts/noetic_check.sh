@@ -15,7 +15,7 @@ tests=(tests/test_depth.py tests/test_ekf_consistency.py tests/test_ekf_filter.p
        tests/test_ekf_property.py tests/test_grid.py tests/test_grid_intel.py tests/test_lines_oracle.py
        tests/test_lines_properties.py tests/test_lines_real.py tests/test_lines_synthetic.py
        tests/test_pipeline.py tests/test_typed_config.py tests/test_sim.py tests/test_sim_depth.py
-       tests/test_backend.py tests/test_mapio.py tests/test_core_threads.py)
+       tests/test_backend.py tests/test_mapio.py tests/test_core_threads.py tests/test_global_search.py)
 
 if [ ! -f "$build/CMakeCache.txt" ]; then
   cmake -S src/slam_core_cpp -B "$build" -DSLAM_CORE_STANDALONE=ON -DCMAKE_BUILD_TYPE=Release \

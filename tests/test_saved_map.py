@@ -256,6 +256,24 @@ def pose_errors(result):
     return est[:, 0] - est[0, 0], xy, yaw
 
 
+def test_continue_from_no_guess_finds_the_robot_before_adding_landmarks(office_bag, halfway, tmp_path):
+    """Continue on the halfway map with map/global_localization (20 s of the second half): the global search finds
+    the robot, then the filter is on the map, then mapping resumes; the pose is centimetres from the truth."""
+    result = run(office_bag, tmp_path / "continued_global", start=HALF, end=HALF + 20.0, params={
+        "mode": "continue", "map": {"load_path": os.path.join(halfway["out_dir"], "map"),
+                                    "global_localization": True}})
+    events = result["metrics"]["mode_events"]
+    assert len(events) == 3 and "found on the map by the global search" in events[0], events
+    assert "pose set to" in events[1] and "mapping continues" in events[2]
+    found = float(events[0].split()[0])
+    t, xy, _ = pose_errors(result)
+    first = float(read_tum(os.path.join(result["out_dir"], "trajectory_estimate.tum"))[0, 0])
+    after = t + first > found + 2.0
+    print("continue from no guess: found after %.1f s, then RMSE %.4f m, max %.4f m" % (
+        found - first, math.sqrt(np.mean(xy[after] ** 2)), xy[after].max()))
+    assert after.sum() > 100 and math.sqrt(np.mean(xy[after] ** 2)) <= 0.05
+
+
 def test_localization_from_a_wrong_guess_converges(localized):
     """1 m / 20 deg off at the start: within 10 s of driving the error is below 5 cm and stays there (RMSE, p95;
     the map itself is good to about 2 cm)."""
