@@ -37,7 +37,8 @@ OVERLAP_MARGIN = 0.3  # [m] an observed segment may reach this far past its map 
 HYPOTHESIS_LINES = 8  # the window's longest lines used to make hypotheses
 PRESCORED = 300  # hypotheses scored on the whole window after a first score on PRESCORE_POINTS of its beams
 PRESCORE_POINTS = 150
-REFINED = 20  # best hypotheses refined locally
+REFINED = 20  # best hypotheses refined locally ...
+REFINE_POINTS = 600  # ... on this many of the window's beams
 BIN_XY, BIN_THETA = 0.1, math.radians(2.0)  # [m], [rad] hypotheses in one bin are one
 
 
@@ -123,9 +124,12 @@ class GlobalSearch:
         data, info = occupancy
         cells = np.asarray(data, dtype=np.int8).reshape(info.height, info.width)
         self.info = info
-        self.free = cells == FREE
+        # Padded by one cell of "unknown" all round: a point off the grid reads the border (field 0, not free).
+        self.free = np.pad(cells == FREE, 1, mode="constant", constant_values=False).ravel()
         distance = distance_transform_edt(cells != OCCUPIED) * info.resolution
-        self.field = np.exp(-0.5 * (distance / LIKELIHOOD_SIGMA) ** 2).astype(np.float32)
+        field = np.pad(np.exp(-0.5 * (distance / LIKELIHOOD_SIGMA) ** 2), 1, mode="constant")
+        self.field = field.astype(np.float32).ravel()
+        self.log_field = np.log(FLOOR + (1.0 - FLOOR) * field).astype(np.float32).ravel()
 
     @classmethod
     def from_saved(cls, config, features, occupancy):
@@ -133,21 +137,19 @@ class GlobalSearch:
         return cls(config, features.rho, features.alpha, features.extents, occupancy)
 
     # -- the grid ---------------------------------------------------------------------------------------------
-    def _cells(self, xy):
-        """(valid mask, row, col) of map points (..., 2)."""
+    def _cells(self, x, y):
+        """Flat indices into the padded grids of map points x, y (same shapes) [m]."""
         info = self.info
-        col = np.floor((xy[..., 0] - info.origin_x) / info.resolution).astype(np.int64)
-        row = np.floor((xy[..., 1] - info.origin_y) / info.resolution).astype(np.int64)
-        valid = (col >= 0) & (col < info.width) & (row >= 0) & (row < info.height)
-        return valid, np.where(valid, row, 0), np.where(valid, col, 0)
+        col = np.clip(np.floor((x - info.origin_x) / info.resolution) + 1.0, 0, info.width + 1).astype(np.int64)
+        row = np.clip(np.floor((y - info.origin_y) / info.resolution) + 1.0, 0, info.height + 1).astype(np.int64)
+        return row * (info.width + 2) + col
 
-    def field_at(self, xy):
-        valid, row, col = self._cells(xy)
-        return np.where(valid, self.field[row, col], 0.0)
+    def field_at(self, xy, log=False):
+        """The likelihood field (log: log(FLOOR + (1 - FLOOR) f)) at map points (..., 2)."""
+        return np.take(self.log_field if log else self.field, self._cells(xy[..., 0], xy[..., 1]))
 
     def free_at(self, xy):
-        valid, row, col = self._cells(xy)
-        return valid & self.free[row, col]
+        return np.take(self.free, self._cells(xy[..., 0], xy[..., 1]))
 
     def score_poses(self, poses, points, window_poses=None, log=False):
         """Mean likelihood of points (N, 2, newest robot frame) at each pose (H, 3), times the fraction of
@@ -163,8 +165,8 @@ class GlobalSearch:
             c, s = np.cos(p[:, 2])[:, None], np.sin(p[:, 2])[:, None]
             xy = np.stack([p[:, 0:1] + c * points[:, 0] - s * points[:, 1],
                            p[:, 1:2] + s * points[:, 0] + c * points[:, 1]], axis=-1)
-            field = self.field_at(xy)
-            score = np.log(FLOOR + (1.0 - FLOOR) * field).sum(axis=1) if log else field.mean(axis=1)
+            field = self.field_at(xy, log)
+            score = field.sum(axis=1, dtype=np.float64) if log else field.mean(axis=1, dtype=np.float64)
             if window_poses is not None and len(window_poses):
                 w = window_poses
                 wxy = np.stack([p[:, 0:1] + c * w[:, 0] - s * w[:, 1], p[:, 1:2] + s * w[:, 0] + c * w[:, 1]],
@@ -191,15 +193,17 @@ class GlobalSearch:
                 if abs(math.sin(alpha[i1] - alpha[i2])) < math.sin(MIN_CROSSING):
                     continue
                 th1, th2 = wrap(alpha_sj - alpha[i1]), wrap(alpha_sj - alpha[i2])
-                dth = wrap(th1[:, None] - th2[None, :])
                 fits1 = self.length[j_of] + 2.0 * OVERLAP_MARGIN >= lengths[i1]
                 fits2 = self.length[j_of] + 2.0 * OVERLAP_MARGIN >= lengths[i2]
-                ok = (np.abs(dth) < HEADING_TOLERANCE) & (j_of[:, None] != j_of[None, :])
-                ok &= fits1[:, None] & fits2[None, :]
-                k1, k2 = np.nonzero(ok)
+                th1, th2 = np.where(fits1, th1, np.nan), np.where(fits2, th2, np.nan)
+                with np.errstate(invalid="ignore"):
+                    d = np.abs(th1[:, None] - th2[None, :])  # both in [-pi, pi): wrapped near 0 or 2 pi
+                    k1, k2 = np.nonzero((d < HEADING_TOLERANCE) | (d > 2.0 * math.pi - HEADING_TOLERANCE))
+                keep = j_of[k1] != j_of[k2]
+                k1, k2 = k1[keep], k2[keep]
                 if not len(k1):
                     continue
-                theta = wrap(th1[k1] - 0.5 * dth[k1, k2])
+                theta = wrap(th1[k1] - 0.5 * wrap(th1[k1] - th2[k2]))
                 j1, j2 = j_of[k1], j_of[k2]
                 n1, n2 = self.normal[j1], self.normal[j2]
                 c1 = self.rho[j1] - sign[k1] * rho[i1]
@@ -273,8 +277,8 @@ class GlobalSearch:
             hyps = hyps[np.argsort(-self.score_poses(hyps, sample, poses, log=True))[:PRESCORED]]
         log_l = self.score_poses(hyps, points, poses, log=True)
         best = np.argsort(-log_l)[:REFINED]
-        refined = np.array([self._refine(hyps[b], log_l[b], points, poses) for b in best])
-        hyps[best], log_l[best] = refined[:, :3], refined[:, 3]
+        hyps[best] = self._refine(hyps[best], points[::max(1, len(points) // REFINE_POINTS)], poses)
+        log_l[best] = self.score_poses(hyps[best], points, poses, log=True)
         b = int(np.argmax(log_l))
         d_xy = np.hypot(hyps[:, 0] - hyps[b, 0], hyps[:, 1] - hyps[b, 1])
         distinct = (d_xy > c.global_distinct_xy) | (np.abs(wrap(hyps[:, 2] - hyps[b, 2])) > c.global_distinct_theta)
@@ -285,19 +289,18 @@ class GlobalSearch:
         pose[2] = float(wrap(pose[2]))
         return SearchResult(pose if answer else None, score, evidence, len(hyps), len(window))
 
-    def _refine(self, pose, score, points, window_poses):
-        """(x, y, theta, score) after a shrinking 3 x 3 x 3 local search around pose."""
+    def _refine(self, poses, points, window_poses):
+        """The poses (K, 3) after a shrinking 3 x 3 x 3 local search around each (log likelihood of points)."""
         step_xy, step_theta = 0.5 * BIN_XY, 0.5 * BIN_THETA
-        offsets = np.array([(dx, dy, dt) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dt in (-1, 0, 1)],
-                           dtype=float)
+        offsets = np.array([(dx, dy, dt) for dx in (0, -1, 1) for dy in (0, -1, 1) for dt in (0, -1, 1)],
+                           dtype=float)  # offset 0 first: a tie keeps the pose
+        poses = np.array(poses, dtype=float)
         for _ in range(3):
-            trial = pose + offsets * (step_xy, step_xy, step_theta)
-            s = self.score_poses(trial, points, window_poses, log=True)
-            k = int(np.argmax(s))
-            if s[k] > score:
-                pose, score = trial[k], s[k]
+            trial = poses[:, None, :] + offsets[None] * (step_xy, step_xy, step_theta)
+            s = self.score_poses(trial.reshape(-1, 3), points, window_poses, log=True).reshape(len(poses), -1)
+            poses = trial[np.arange(len(poses)), np.argmax(s, axis=1)]
             step_xy, step_theta = 0.5 * step_xy, 0.5 * step_theta
-        return np.array([pose[0], pose[1], pose[2], score])
+        return poses
 
 
 def agrees(candidate, pose, odom_pose, config):
