@@ -96,8 +96,8 @@ def test_refuses_to_answer_in_a_room_symmetric_under_a_half_turn():
     assert result.pose is None
     assert result.score >= MapConfig().global_min_score  # it saw the room well: both hypotheses fit
     assert result.evidence < MapConfig().global_margin
-    # a third pillar breaks the symmetry: now it answers, and right
-    broken = np.vstack([room, [[3.0, 0.0, 3.0, 0.5]]])
+    # a cabinet against the south wall breaks the symmetry: now it answers, and right
+    broken = np.vstack([room, [[3.0, 0.0, 3.0, 0.6], [3.0, 0.6, 3.6, 0.6], [3.6, 0.6, 3.6, 0.0]]])
     result = search_for(broken, (0.0, 0.0, 6.0, 3.0), path)
     print("broken symmetry: score %.2f, evidence %.1f" % (result.score, result.evidence))
     assert result.pose is not None

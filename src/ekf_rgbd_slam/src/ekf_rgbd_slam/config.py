@@ -105,7 +105,7 @@ class MapConfig:
     global_min_window: int = 10  # ... searched once the window holds this many scans ...
     global_search_every: int = 5  # ... and then every this many scans until it answers
     global_min_score: float = 0.8  # [0-1] ... answers when the best hypothesis's mean likelihood of the window's beams is at least this ...
-    global_margin: float = 20.0  # [nats] ... and its log likelihood over the window's beams beats every distinct hypothesis's by this (else: ambiguous, keep driving)
+    global_margin: float = 50.0  # [nats] ... and its log likelihood over the window's beams beats every distinct hypothesis's by this (else: ambiguous, keep driving)
     global_confirmations: int = 2  # ... in this many searches in a row whose answers agree through the odometry between them
     global_distinct_xy: float = 0.5  # [m] hypotheses farther apart than this (or global_distinct_theta) are distinct
     global_distinct_theta: float = 0.35  # [rad] ... or whose headings differ by more than this

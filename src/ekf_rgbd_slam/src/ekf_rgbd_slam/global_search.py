@@ -260,8 +260,9 @@ class GlobalSearch:
         return overlap >= 0.5 * length
 
     # -- the search -------------------------------------------------------------------------------------------
-    def search(self, window):
-        """SearchResult for the newest scan of window (ScanWindow)."""
+    def search(self, window, tracked=None):
+        """SearchResult for the newest scan of window (ScanWindow). tracked: the filter's pose (map frame), a
+        hypothesis of its own: the answer must beat it too, or is it (after a stretch off the map)."""
         c = self.config
         if not len(window):
             return SearchResult(None, 0.0, 0.0, 0, 0)
@@ -270,11 +271,16 @@ class GlobalSearch:
         # only repeat the same hypotheses.
         use = np.isin(line_scan, np.unique([len(window) - 1, len(window) // 2, 0]))
         hyps = self.hypotheses(rho[use], alpha[use], ends[use])
+        if tracked is not None:
+            hyps = np.vstack([np.asarray(tracked, dtype=float).reshape(1, 3), hyps])
         if not len(hyps):
             return SearchResult(None, 0.0, 0.0, 0, len(window))
         if len(hyps) > PRESCORED:  # a first score on a subsample of the window's beams
             sample = points[::max(1, len(points) // PRESCORE_POINTS)]
-            hyps = hyps[np.argsort(-self.score_poses(hyps, sample, poses, log=True))[:PRESCORED]]
+            order = np.argsort(-self.score_poses(hyps, sample, poses, log=True))[:PRESCORED]
+            if tracked is not None and 0 not in order:
+                order = np.concatenate([[0], order[:-1]])
+            hyps = hyps[order]
         log_l = self.score_poses(hyps, points, poses, log=True)
         best = np.argsort(-log_l)[:REFINED]
         hyps[best] = self._refine(hyps[best], points[::max(1, len(points) // REFINE_POINTS)], poses)
@@ -303,14 +309,17 @@ class GlobalSearch:
         return poses
 
 
+def near(a, b, config):
+    """Poses a and b within global_distinct_xy / _theta of each other."""
+    return (math.hypot(a[0] - b[0], a[1] - b[1]) <= config.global_distinct_xy and
+            abs(float(wrap(a[2] - b[2]))) <= config.global_distinct_theta)
+
+
 def agrees(candidate, pose, odom_pose, config):
     """(pose, answers in a row): candidate (pose, odometry pose, count) of an earlier answer or None, carried to
-    now by the odometry since; the count goes on when the new answer is within global_distinct_xy / _theta of it."""
-    if candidate is not None:
-        carried = compose(candidate[0], between(candidate[1], odom_pose))
-        if (math.hypot(carried[0] - pose[0], carried[1] - pose[1]) <= config.global_distinct_xy and
-                abs(float(wrap(carried[2] - pose[2]))) <= config.global_distinct_theta):
-            return pose, candidate[2] + 1
+    now by the odometry since; the count goes on when the new answer is near it."""
+    if candidate is not None and near(compose(candidate[0], between(candidate[1], odom_pose)), pose, config):
+        return pose, candidate[2] + 1
     return pose, 1
 
 

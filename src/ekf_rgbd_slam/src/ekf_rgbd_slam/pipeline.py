@@ -164,7 +164,6 @@ class SlamPipeline:
         self.fixed_occupancy = None  # localization: the saved grid, published as it is
         self.localized_count = 0  # continue: scans in a row on the map
         self.unmatched_count = 0  # localizing: scans in a row whose lines matched nothing on the map
-        self.matched_count = 0  # searching after a loss: scans in a row that fit the map again
         self.lost_count = 0  # times the robot was reported lost
         c = self.config.map
         self.pose_request = None  # (pose, covariance) the filter takes at the next scan
@@ -422,8 +421,9 @@ class SlamPipeline:
     def _check_lost(self, step, observation):
         """Localizing: map/lost_scans scans in a row that had lines and matched none to the map, or whose beam
         endpoints at the estimate score below map/lost_grid_score on the grid -> one warning (and a mode event)
-        per loss, then the global search while the filter goes on tracking; map/localized_scans good scans in a
-        row end the search (back on the map by tracking, e.g. after a stretch the map does not cover)."""
+        per loss, then the global search while the filter goes on tracking: the tracked pose is one of the search's
+        hypotheses, so an answer at it ends the search (back on the map after a stretch the map does not cover)
+        and any other answer must beat it."""
         c = self.config.map
         if c.lost_scans == 0:
             return
@@ -435,14 +435,7 @@ class SlamPipeline:
             if not (len(step.lines) or len(points)):
                 return  # nothing seen: no evidence either way
             self.unmatched_count = 0
-            if self.searching:
-                self.matched_count += 1
-                if self.matched_count >= c.localized_scans:
-                    self.searching = False
-                    self.mode_events.append((step.scan.stamp, "back on the map by tracking (%d scans matched "
-                                             "in a row): the search ends" % self.matched_count))
             return
-        self.matched_count = 0
         if self.searching:
             return
         self.unmatched_count += 1
@@ -470,7 +463,7 @@ class SlamPipeline:
             return
         self.scans_since_search = 0
         t0 = time.perf_counter()
-        result = self.map_search.search(self.window)
+        result = self.map_search.search(self.window, self.pose if self.tracking_while_searching else None)
         self.search_seconds += time.perf_counter() - t0
         self.searches += 1
         self.last_search = result
@@ -483,6 +476,10 @@ class SlamPipeline:
         if confirmed[1] < c.global_confirmations:
             return
         self.searching = False
+        if self.tracking_while_searching and global_search.near(self.pose, result.pose, c):
+            self.mode_events.append((stamp, "back on the map: the global search agrees with the tracked pose "
+                                     "(score %.2f)" % result.score))
+            return
         self.pose_request = (result.pose, np.diag([c.global_sigma_xy ** 2, c.global_sigma_xy ** 2,
                                                    c.global_sigma_theta ** 2]))
         what = ("found on the map by the global search: (%.3f, %.3f, %.3f), score %.2f (log likelihood %.1f above the next) over "
