@@ -1,11 +1,13 @@
 #!/usr/bin/env python3
-"""Benchmark of global localization (issue 18) in the simulated office, LDS lidar (5 Hz, 3.5 m):
-map the whole route (seed 0) and save; then for seeds 1..N a fresh bag (other odometry and range noise), entered
-at a different point of the route each, localized on the saved map from no guess (map/global_localization) for
-WINDOW seconds. Per run: time from the first scan to the search's answer, pose error after it (RMSE, max), CPU
-time per scan message while tracking (x 10 Hz = CPU %), the pipeline step's wall time (mean, p99: an upper bound
-of scan -> ~pose, which the node publishes after the step's first half) while tracking and while searching. Prints a table next to the targets; writes
-bench_results/global_loc.json. Run from the repo root after `source scripts/env.sh`:
+"""Benchmark of global localization (issue 18) in the simulated office, LDS lidar (5 Hz, 3.5 m): map
+the whole route (seed 0) and save; then for seeds 1..N a fresh bag (other odometry and range
+noise), entered at a different point of the route each, localized on the saved map from no guess
+(map/global_localization) for WINDOW seconds. Per run: time from the first scan to the search's
+answer, pose error after it (RMSE, max), CPU time per scan message while tracking (x 10 Hz = CPU
+%), the pipeline step's wall time (mean, p99: an upper bound of scan -> ~pose, which the node
+publishes after the step's first half) while tracking and while searching. Prints a table next to
+the targets; writes bench_results/global_loc.json. Run from the repo root after `source
+scripts/env.sh`:
   python3 scripts/bench_global_loc.py [--runs 10] [--work DIR]"""
 import argparse
 import json
@@ -32,7 +34,7 @@ TARGET_ERROR_M = 0.05  # [m] RMSE after convergence
 TARGET_CPU_PERCENT = 5.0  # [% of one core] tracking at 10 Hz
 TARGET_LATENCY_P99_MS = 5.0  # [ms] scan -> ~pose
 WINDOW = 40.0  # [s] of each localization run
-SETTLE = 2.0  # [s] after the answer before the error is counted (the filter absorbs the search's sigma)
+SETTLE = 2.0  # [s] after the answer before the error counts (the filter absorbs the search's sigma)
 LDS = os.path.join(config_dir(), "lds.yaml")
 
 
@@ -46,7 +48,8 @@ def localize(bag_path, prefix, start):
     cfg = config(mode="localization", map={"load_path": prefix, "global_localization": True})
     run = offline.OfflineRun(cfg, lambda key, message: None)
     pipeline = run.frontend.pipeline
-    search_steps, track_steps, track_cpu = [], [], []  # [s] wall per step; CPU per scan (message to pose)
+    # [s] wall time per step; CPU time per scan message (message to pose)
+    search_steps, track_steps, track_cpu = [], [], []
     first = None
     with bagio.open_bag(bag_path, ground_truth_topic="/ground_truth", odom_frame=cfg.odom_frame,
                         base_frame=cfg.base_frame) as bag:

@@ -1,14 +1,16 @@
 #!/usr/bin/env python3
-"""Intel lab log: map the first half, localize the second half on that map, against mapping the whole log.
+"""Intel lab log: map the first half, localize the second half on that map, against mapping the
+whole log.
 
   python3 scripts/bench_intel_halves.py [--bag INTEL.bag] [--work DIR]
 
-Runs the offline runner (sick_lms.yaml): the first half (to HALF s) mapped and saved; the second half in mode
-localization on it (a) from the first session's last optimized pose carried by the odometry to the second half's
-first scan (the last mapped scan is 0.5 s and 0.32 rad of turning before it: given as it is, that pose is off by
-18 deg at the first scan), sigma 2 cm / 0.01 rad; (b) the same with map/lost_scans 0 (no loss detection, no
-global search); (c) from no guess (map/global_localization). Scored on the relations (Kuemmerle et al. 2009)
-whose both poses are in the second half, next to the whole log mapped in one go cut to the same poses. Writes
+Runs the offline runner (sick_lms.yaml): the first half (to HALF s) mapped and saved; the second
+half in mode localization on it (a) from the first session's last optimized pose carried by the
+odometry to the second half's first scan (the last mapped scan is 0.5 s and 0.32 rad of turning
+before it: given as it is, that pose is off by 18 deg at the first scan), sigma 2 cm / 0.01 rad;
+(b) the same with map/lost_scans 0 (no loss detection, no global search); (c) from no guess
+(map/global_localization). Scored on the relations (Kuemmerle et al. 2009) whose both poses are
+in the second half, next to the whole log mapped in one go cut to the same poses. Writes
 bench_results/intel_halves.json. Run from the repo root after `source scripts/env.sh`.
 """
 import argparse
@@ -46,7 +48,8 @@ def first_row(path):
 
 
 def score(bag, tum, relations, after):
-    """{section: [trans_mean, trans_std, rot_mean_deg, count]} on the poses of tum from stamp `after` on."""
+    """{section: [trans_mean, trans_std, rot_mean_deg, count]} on the poses of tum from stamp
+    `after` on."""
     est = restamped_to_original(read_tum(tum), bag)
     keep = est.stamps >= after
     est = type(est)(est.stamps[keep], est.poses[keep])

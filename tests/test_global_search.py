@@ -1,7 +1,8 @@
-"""The global search (global_search.py) on synthetic maps: the office world's walls as the landmark map (one line
-per wall segment, its extent the segment) and as the grid, LDS-class scans cast in it (the simulator's sensor,
-seeded noise), odometry exact. It finds the pose from no guess; in a room symmetric under a half turn it does not
-answer (either answer may be the wrong one) until a scan breaks the symmetry.
+"""The global search (global_search.py) on synthetic maps: the office world's walls as the landmark
+map (one line per wall segment, its extent the segment) and as the grid, LDS-class scans cast in
+it (the simulator's sensor, seeded noise), odometry exact. It finds the pose from no guess; in a
+room symmetric under a half turn it does not answer (either answer may be the wrong one) until a
+scan breaks the symmetry.
 """
 import math
 import os
@@ -35,7 +36,8 @@ def line_map(segments):
 
 
 def occupancy(segments, inside):
-    """The walls' cells occupied, cells inside the box (x0, y0, x1, y1) free, the rest unknown."""
+    """The walls' cells occupied, cells inside the box (x0, y0, x1, y1) free, the rest unknown.
+    """
     raster = segments_raster(segments, 0.05)
     h, w = raster.mask.shape
     x = raster.origin_x + (np.arange(w) + 0.5) * 0.05
@@ -58,7 +60,8 @@ def search_for(segments, inside, path, seed=0, **config):
                                   scan.range_max, sensor_pose=MOUNT[:3])
         points = global_search.beam_points(scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
                                            scan.range_max, MOUNT, 4)
-        window.add(pose, lines.rho, lines.alpha, lines.endpoints, points)  # odometry = the true poses here
+        # odometry = the true poses here
+        window.add(pose, lines.rho, lines.alpha, lines.endpoints, points)
     return search.search(window)
 
 
@@ -87,8 +90,8 @@ def rectangle(w, h):
 
 
 def test_refuses_to_answer_in_a_room_symmetric_under_a_half_turn():
-    """A 6 m x 3 m room with two pillars placed point-symmetrically: the pose and its half turn about the centre
-    explain every beam equally; an answer would be a coin toss."""
+    """A 6 m x 3 m room with two pillars placed point-symmetrically: the pose and its half turn
+    about the centre explain every beam equally; an answer would be a coin toss."""
     room = np.vstack([rectangle(6.0, 3.0), [[1.0, 0.0, 1.0, 0.6]], [[5.0, 3.0, 5.0, 2.4]]])
     path = straight(2.0, 1.5, 0.3, n=12)
     result = search_for(room, (0.0, 0.0, 6.0, 3.0), path)

@@ -256,9 +256,11 @@ def pose_errors(result):
     return est[:, 0] - est[0, 0], xy, yaw
 
 
-def test_continue_from_no_guess_finds_the_robot_before_adding_landmarks(office_bag, halfway, tmp_path):
-    """Continue on the halfway map with map/global_localization (20 s of the second half): the global search finds
-    the robot, then the filter is on the map, then mapping resumes; the pose is centimetres from the truth."""
+def test_continue_from_no_guess_finds_the_robot_before_adding_landmarks(office_bag, halfway,
+                                                                      tmp_path):
+    """Continue on the halfway map with map/global_localization (20 s of the second half): the
+    global search finds the robot, then the filter is on the map, then mapping resumes; the pose is
+    centimetres from the truth."""
     result = run(office_bag, tmp_path / "continued_global", start=HALF, end=HALF + 20.0, params={
         "mode": "continue", "map": {"load_path": os.path.join(halfway["out_dir"], "map"),
                                     "global_localization": True}})
@@ -316,10 +318,10 @@ def test_set_pose_is_checked_and_taken_at_the_next_scan(whole):
 
 
 def test_a_kidnapped_robot_is_reported_lost_and_found_again_by_the_global_search(office_bag, whole):
-    """Localization; at scan 400 the pose jumps 2.9 m / 34 deg (set with a small covariance, as a wrong
-    /initialpose would, or as a robot carried away looks to the filter): after map/lost_scans scans that match
-    nothing the loss is reported once, by name; the global search then finds the robot on its own (no pose given)
-    and the error is back to centimetres."""
+    """Localization; at scan 400 the pose jumps 2.9 m / 34 deg (set with a small covariance, as a
+    wrong /initialpose would, or as a robot carried away looks to the filter): after map/lost_scans
+    scans that match nothing the loss is reported once, by name; the global search then finds the
+    robot on its own (no pose given) and the error is back to centimetres."""
     from ekf_rgbd_slam import bagio
     cfg = config(mode="localization", map={"load_path": os.path.join(whole["out_dir"], "map"), "lost_scans": 20})
     notices = []
@@ -339,7 +341,8 @@ def test_a_kidnapped_robot_is_reported_lost_and_found_again_by_the_global_search
     lost = [m for k, m in notices if k == "lost"]
     assert len(lost) == 1 and "lost: 20 scans in a row did not match the map" in lost[0]
     assert "searching the map globally" in lost[0] and pipeline.lost_count == 1
-    found = [t for t, what in pipeline.mode_events if what.startswith("found on the map by the global search")]
+    found = [t for t, what in pipeline.mode_events
+             if what.startswith("found on the map by the global search")]
     assert len(found) == 1 and not pipeline.searching
     assert found[0] - kidnapped_at < 10.0
     truth = dict((round(t, 3), p) for t, *p in run.ground_truth)
@@ -347,7 +350,8 @@ def test_a_kidnapped_robot_is_reported_lost_and_found_again_by_the_global_search
     errors = [math.hypot(x - truth[round(t, 3)][0], y - truth[round(t, 3)][1]) for t, x, y in late
               if round(t, 3) in truth]
     rmse = math.sqrt(np.mean(np.square(errors)))
-    print("kidnap: found again %.1f s after (%d searches); from 2 s after that RMSE %.4f m, max %.4f m" % (
+    print("kidnap: found again %.1f s after (%d searches); from 2 s after that RMSE %.4f m, "
+          "max %.4f m" % (
         found[0] - kidnapped_at, pipeline.searches, rmse, max(errors)))
     assert len(errors) > 100 and rmse <= 0.05 and max(errors) <= 0.1
 

@@ -1,23 +1,26 @@
-"""Global localization on a saved map: the robot's pose from its recent scans, with no guess (ROS-free).
+"""Global localization on a saved map: the robot's pose from its recent scans, with no guess
+(ROS-free).
 
-Inputs: the map's lines (map frame; Hessian form rho >= 0, alpha [rad], and the visible extent of each, as the
-filter keeps them), its occupancy grid (int8 -1 / 0 / 100), and a window of the last scans linked by odometry,
-each as its lines and a subsample of its beam endpoints (robot frame [m]), all moved into the newest scan's
-robot frame by the odometry between them.
+Inputs: the map's lines (map frame; Hessian form rho >= 0, alpha [rad], and the visible extent of
+each, as the filter keeps them), its occupancy grid (int8 -1 / 0 / 100), and a window of the last
+scans linked by odometry, each as its lines and a subsample of its beam endpoints (robot frame
+[m]), all moved into the newest scan's robot frame by the odometry between them.
 
-1. Hypotheses: an observed line i matched to map line j with orientation s = +-1 (the observed normal rotated onto
-   s n_j) fixes the heading theta = alpha_j - alpha_i (+ pi when s = -1) and one linear equation
-   n_j . t = rho_j - s rho_i on the position t; two non-parallel lines whose headings agree fix the pose. Every
-   pair of the window's longest non-parallel lines is tried against every pair of map lines; a hypothesis is kept
-   when the robot stands on a free cell and both observed segments overlap their map lines' extents.
-2. Score: the grid's likelihood field f = exp(-d^2 / (2 sigma^2)) (d: distance to the nearest occupied cell) at the
-   window's beam endpoints placed by the hypothesis (each scan's at its pose by odometry from it): the log
-   likelihood sum log(FLOOR + (1 - FLOOR) f), the window's poses off the free cells penalized, ranks the
-   hypotheses; the best few are refined by a shrinking local search.
-3. Answer: the best hypothesis when its mean f is >= global_min_score (the scans fit the map) and its log
-   likelihood beats every hypothesis farther than global_distinct_xy / _theta from it by global_margin (a
-   likelihood ratio); otherwise None (ambiguous, e.g. a symmetric building or a corridor: drive on, the window
-   grows along the odometry and the next search decides).
+1. Hypotheses: an observed line i matched to map line j with orientation s = +-1 (the observed
+   normal rotated onto s n_j) fixes the heading theta = alpha_j - alpha_i (+ pi when s = -1) and
+   one linear equation n_j . t = rho_j - s rho_i on the position t; two non-parallel lines whose
+   headings agree fix the pose. Every pair of the window's longest non-parallel lines is tried
+   against every pair of map lines; a hypothesis is kept when the robot stands on a free cell and
+   both observed segments overlap their map lines' extents.
+2. Score: the grid's likelihood field f = exp(-d^2 / (2 sigma^2)) (d: distance to the nearest
+   occupied cell) at the window's beam endpoints placed by the hypothesis (each scan's at its
+   pose by odometry from it): the log likelihood sum log(FLOOR + (1 - FLOOR) f), the window's
+   poses off the free cells penalized, ranks the hypotheses; the best few are refined by a
+   shrinking local search.
+3. Answer: the best hypothesis when its mean f is >= global_min_score (the scans fit the map) and
+   its log likelihood beats every hypothesis farther than global_distinct_xy / _theta from it by
+   global_margin (a likelihood ratio); otherwise None (ambiguous, e.g. a symmetric building or a
+   corridor: drive on, the window grows along the odometry and the next search decides).
 """
 import collections
 import math
@@ -30,12 +33,14 @@ from slam_core.geometry import between, compose
 OCCUPIED = 100
 FREE = 0
 LIKELIHOOD_SIGMA = 0.1  # [m] of the likelihood field (2 cells of a 0.05 m grid)
-FLOOR = 0.05  # a beam endpoint far from every wall: unexplained (clutter, moved furniture), not impossible
+# A beam endpoint far from every wall: unexplained (clutter, moved furniture), not impossible.
+FLOOR = 0.05
 MIN_CROSSING = math.radians(30.0)  # two lines closer to parallel than this do not fix a pose
 HEADING_TOLERANCE = math.radians(4.0)  # two matched lines' headings agree within this
 OVERLAP_MARGIN = 0.3  # [m] an observed segment may reach this far past its map line's extent
 HYPOTHESIS_LINES = 8  # the window's longest lines used to make hypotheses
-PRESCORED = 300  # hypotheses scored on the whole window after a first score on PRESCORE_POINTS of its beams
+# Hypotheses scored on the whole window after a first score on PRESCORE_POINTS of its beams.
+PRESCORED = 300
 PRESCORE_POINTS = 150
 REFINED = 20  # best hypotheses refined locally ...
 REFINE_POINTS = 600  # ... on this many of the window's beams
@@ -43,9 +48,9 @@ BIN_XY, BIN_THETA = 0.1, math.radians(2.0)  # [m], [rad] hypotheses in one bin a
 
 
 class SearchResult(collections.namedtuple("SearchResult", "pose score evidence hypotheses window_scans")):
-    """pose (x, y, theta) on the map, or None when the search does not answer; score: the best hypothesis's mean
-    likelihood of the window's beams; evidence: its log likelihood minus the best distinct one's (inf when none);
-    how many hypotheses were scored, the window's length."""
+    """pose (x, y, theta) on the map, or None when the search does not answer; score: the best
+    hypothesis's mean likelihood of the window's beams; evidence: its log likelihood minus the
+    best distinct one's (inf when none); how many hypotheses were scored, the window's length."""
 
 
 def wrap(a):
@@ -60,7 +65,9 @@ def transform_points(pose, points):
 
 
 def transform_lines(pose, rho, alpha, endpoints):
-    """Lines (rho, alpha, endpoints (n, 2, 2)) in the frame of pose -> its parent frame, rho kept >= 0."""
+    """Lines (rho, alpha, endpoints (n, 2, 2)) in the frame of pose -> its parent frame, rho kept >=
+    0.
+"""
     alpha_out = alpha + pose[2]
     rho_out = rho + np.cos(alpha_out) * pose[0] + np.sin(alpha_out) * pose[1]
     flip = rho_out < 0.0
@@ -89,8 +96,8 @@ class ScanWindow:
                            np.asarray(points, dtype=float).reshape(-1, 2)))
 
     def in_newest_frame(self):
-        """(poses (W, 3), points (N, 2), point_scan (N,), rho, alpha, endpoints, line_scan) in the newest scan's
-        robot frame; poses are each scan's robot pose in that frame."""
+        """(poses (W, 3), points (N, 2), point_scan (N,), rho, alpha, endpoints, line_scan) in the
+        newest scan's robot frame; poses are each scan's robot pose in that frame."""
         newest = self.scans[-1][0]
         poses, points, point_scan, rho, alpha, ends, line_scan = [], [], [], [], [], [], []
         for k, (odom, r, a, e, p) in enumerate(self.scans):
@@ -108,10 +115,12 @@ class ScanWindow:
 
 
 class GlobalSearch:
-    """Pose hypotheses from line pairs against the map's lines, decided by the grid. config: MapConfig (global_*)."""
+    """Pose hypotheses from line pairs against the map's lines, decided by the grid. config:
+    MapConfig (global_*)."""
 
     def __init__(self, config, rho, alpha, extents, occupancy):
-        """rho, alpha (n,) the map's lines, extents (n, 2, 2) their visible endpoints; occupancy (data, GridInfo)."""
+        """rho, alpha (n,) the map's lines, extents (n, 2, 2) their visible endpoints; occupancy
+        (data, GridInfo)."""
         self.config = config
         self.rho = np.asarray(rho, dtype=float)
         self.alpha = np.asarray(alpha, dtype=float)
@@ -124,7 +133,8 @@ class GlobalSearch:
         data, info = occupancy
         cells = np.asarray(data, dtype=np.int8).reshape(info.height, info.width)
         self.info = info
-        # Padded by one cell of "unknown" all round: a point off the grid reads the border (field 0, not free).
+        # Padded by one cell of "unknown" all round: a point off the grid reads the border (field 0,
+        # not free).
         self.free = np.pad(cells == FREE, 1, mode="constant", constant_values=False).ravel()
         distance = distance_transform_edt(cells != OCCUPIED) * info.resolution
         field = np.pad(np.exp(-0.5 * (distance / LIKELIHOOD_SIGMA) ** 2), 1, mode="constant")
@@ -136,7 +146,7 @@ class GlobalSearch:
         """From the filter's FeatureSet of a loaded map and its occupancy."""
         return cls(config, features.rho, features.alpha, features.extents, occupancy)
 
-    # -- the grid ---------------------------------------------------------------------------------------------
+    # -- the grid ----------------------------------------------------------------------------------
     def _cells(self, x, y):
         """Flat indices into the padded grids of map points x, y (same shapes) [m]."""
         info = self.info
@@ -152,9 +162,10 @@ class GlobalSearch:
         return np.take(self.free, self._cells(xy[..., 0], xy[..., 1]))
 
     def score_poses(self, poses, points, window_poses=None, log=False):
-        """Mean likelihood of points (N, 2, newest robot frame) at each pose (H, 3), times the fraction of
-        window_poses (W, 3, same frame) that land on free cells; log: the log likelihood instead, each point's
-        log(FLOOR + (1 - FLOOR) field) summed, each pose off the free cells counting as N / W points at FLOOR."""
+        """Mean likelihood of points (N, 2, newest robot frame) at each pose (H, 3), times the
+        fraction of window_poses (W, 3, same frame) that land on free cells; log: the log
+        likelihood instead, each point's log(FLOOR + (1 - FLOOR) field) summed, each pose off the
+        free cells counting as N / W points at FLOOR."""
         poses = np.asarray(poses, dtype=float).reshape(-1, 3)
         out = np.zeros(len(poses))
         if not len(points):
@@ -176,9 +187,10 @@ class GlobalSearch:
             out[lo:lo + chunk] = score
         return out
 
-    # -- hypotheses -------------------------------------------------------------------------------------------
+    # -- hypotheses --------------------------------------------------------------------------------
     def hypotheses(self, rho, alpha, endpoints):
-        """(H, 3) poses (newest robot frame -> map) from pairs of the observed lines (robot frame)."""
+        """(H, 3) poses (newest robot frame -> map) from pairs of the observed lines (robot frame).
+"""
         lengths = np.linalg.norm(endpoints[:, 1] - endpoints[:, 0], axis=1)
         order = np.argsort(-lengths)[:HYPOTHESIS_LINES]
         m = len(self.rho)
@@ -197,7 +209,8 @@ class GlobalSearch:
                 fits2 = self.length[j_of] + 2.0 * OVERLAP_MARGIN >= lengths[i2]
                 th1, th2 = np.where(fits1, th1, np.nan), np.where(fits2, th2, np.nan)
                 with np.errstate(invalid="ignore"):
-                    d = np.abs(th1[:, None] - th2[None, :])  # both in [-pi, pi): wrapped near 0 or 2 pi
+                    # both in [-pi, pi): wrapped, the difference is near 0 or near 2 pi
+                    d = np.abs(th1[:, None] - th2[None, :])
                     k1, k2 = np.nonzero((d < HEADING_TOLERANCE) | (d > 2.0 * math.pi - HEADING_TOLERANCE))
                 keep = j_of[k1] != j_of[k2]
                 k1, k2 = k1[keep], k2[keep]
@@ -225,8 +238,9 @@ class GlobalSearch:
         return poses[np.sort(first)]
 
     def _single_line_hypotheses(self, rho, alpha, endpoints, lengths):
-        """Only parallel lines in view (a corridor): each line against each map line fixes the heading and the
-        offset across it; the position along it is sampled every BIN_XY over the map line's extent."""
+        """Only parallel lines in view (a corridor): each line against each map line fixes the
+        heading and the offset across it; the position along it is sampled every BIN_XY over the
+        map line's extent."""
         out = []
         for i in range(len(rho)):
             for s in (1.0, -1.0):
@@ -236,7 +250,8 @@ class GlobalSearch:
                 for j in fits:
                     u = np.arange(self.extent_lo[j] - OVERLAP_MARGIN, self.extent_hi[j] + OVERLAP_MARGIN, BIN_XY)
                     t = offset[j] * self.normal[j] + u[:, None] * self.direction[j]
-                    # u is where the observed segment's foot lands: t moves by the segment's own along-offset
+                    # u is where the observed segment's foot lands: t moves by the segment's own
+                    # along-offset
                     c, sn = math.cos(theta[j]), math.sin(theta[j])
                     mid = 0.5 * (endpoints[i, 0] + endpoints[i, 1])
                     mid_along = (c * mid[0] - sn * mid[1]) * self.direction[j, 0] + (
@@ -247,7 +262,9 @@ class GlobalSearch:
         return np.vstack(out) if out else np.zeros((0, 3))
 
     def _overlaps(self, poses, ends, length, j):
-        """Whether the observed segment ends (2, 2) placed by each pose overlaps map line j's extent."""
+        """Whether the observed segment ends (2, 2) placed by each pose overlaps map line j's
+        extent.
+"""
         c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
         u = []
         for e in ends:
@@ -259,16 +276,17 @@ class GlobalSearch:
                                                                                  OVERLAP_MARGIN)
         return overlap >= 0.5 * length
 
-    # -- the search -------------------------------------------------------------------------------------------
+    # -- the search --------------------------------------------------------------------------------
     def search(self, window, tracked=None):
-        """SearchResult for the newest scan of window (ScanWindow). tracked: the filter's pose (map frame), a
-        hypothesis of its own: the answer must beat it too, or is it (after a stretch off the map)."""
+        """SearchResult for the newest scan of window (ScanWindow). tracked: the filter's pose (map
+        frame), a hypothesis of its own: the answer must beat it too, or is it (after a stretch
+        off the map)."""
         c = self.config
         if not len(window):
             return SearchResult(None, 0.0, 0.0, 0, 0)
         poses, points, _, rho, alpha, ends, line_scan = window.in_newest_frame()
-        # Lines of three scans of the window (newest, middle, oldest): the same walls seen by every scan would
-        # only repeat the same hypotheses.
+        # Lines of three scans of the window (newest, middle, oldest): the same walls seen by every
+        # scan would only repeat the same hypotheses.
         use = np.isin(line_scan, np.unique([len(window) - 1, len(window) // 2, 0]))
         hyps = self.hypotheses(rho[use], alpha[use], ends[use])
         if tracked is not None:
@@ -296,7 +314,8 @@ class GlobalSearch:
         return SearchResult(pose if answer else None, score, evidence, len(hyps), len(window))
 
     def _refine(self, poses, points, window_poses):
-        """The poses (K, 3) after a shrinking 3 x 3 x 3 local search around each (log likelihood of points)."""
+        """The poses (K, 3) after a shrinking 3 x 3 x 3 local search around each (log likelihood of
+        points)."""
         step_xy, step_theta = 0.5 * BIN_XY, 0.5 * BIN_THETA
         offsets = np.array([(dx, dy, dt) for dx in (0, -1, 1) for dy in (0, -1, 1) for dt in (0, -1, 1)],
                            dtype=float)  # offset 0 first: a tie keeps the pose
@@ -316,15 +335,18 @@ def near(a, b, config):
 
 
 def agrees(candidate, pose, odom_pose, config):
-    """(pose, answers in a row): candidate (pose, odometry pose, count) of an earlier answer or None, carried to
-    now by the odometry since; the count goes on when the new answer is near it."""
+    """(pose, answers in a row): candidate (pose, odometry pose, count) of an earlier answer or
+    None, carried to now by the odometry since; the count goes on when the new answer is near it.
+    """
     if candidate is not None and near(compose(candidate[0], between(candidate[1], odom_pose)), pose, config):
         return pose, candidate[2] + 1
     return pose, 1
 
 
 def beam_points(ranges, angle_min, angle_increment, range_min, range_max, mount, step):
-    """Every step-th valid beam endpoint (N, 2) in the robot frame; mount (x, y, theta, upside_down)."""
+    """Every step-th valid beam endpoint (N, 2) in the robot frame; mount (x, y, theta,
+    upside_down).
+"""
     r = np.asarray(ranges, dtype=float)[::step]
     sign = -1.0 if mount[3] else 1.0
     angles = mount[2] + sign * (angle_min + angle_increment * step * np.arange(len(r)))

@@ -23,11 +23,13 @@ each update is the pose-only EKF update in which the map's own covariance enters
 S = H_x P_xx H_x^T + H_m P_mm H_m^T + R (the map as a known, uncertain, fixed input, as a map for AMCL is;
 correlations the pose builds up with the map over scans are not kept). No line is added (ekf max_features = the
 map's, merging and pruning off), no keyframe, no grid update: the published grid is the saved one. The pose on
-the map comes from `map/initial_pose`, or from set_pose() (the node's ~set_pose and /initialpose), or with
-`map/global_localization` from a global search (global_search.py) over the last scans, repeated while driving
-until it answers unambiguously. While localizing, map/lost_scans scans in a row that match no line of the map or
-whose beams miss the grid's walls (map/lost_grid_score) mean the robot is lost (a kidnap): a warning, then the
-global search again, which hands its pose to the filter.
+the map comes from `map/initial_pose`, or from set_pose() (the node's ~set_pose and /initialpose),
+or with `map/global_localization` from a global search (global_search.py) over the last scans,
+repeated while driving until it answers unambiguously. While localizing, map/lost_scans scans in a
+row that match no line of the map or whose beams miss the grid's walls (map/lost_grid_score) mean
+the robot is lost (a kidnap): a warning, then the global search again while the filter goes on
+tracking, with the tracked pose as one of its hypotheses (an answer there ends the search; any
+other answer is handed to the filter).
 """
 import collections
 import dataclasses
@@ -112,7 +114,7 @@ class SlamPipeline:
 
     # A scan older than the previous one by more than this is a restart (bag loop), not jitter.
     TIME_JUMP_BACK = 1.0  # [s]
-    BEAM_STEP = 4  # every n-th beam's endpoint goes into the global search's window and the lost check
+    BEAM_STEP = 4  # every n-th beam's endpoint: the global search's window and the lost check
 
     def __init__(self, config, notice=None, background=False):
         """notice(key, message): told when a scan is only partly used (grid growth refused, map full, lines
@@ -168,9 +170,10 @@ class SlamPipeline:
         c = self.config.map
         self.pose_request = None  # (pose, covariance) the filter takes at the next scan
         self.map_search = None  # localizing: the GlobalSearch on the loaded map
-        self.window = global_search.ScanWindow(c.global_window_scans)  # localizing: the last scans, for it
+        # localizing: the last scans, for the global search
+        self.window = global_search.ScanWindow(c.global_window_scans)
         self.searching = False  # localizing: no pose on the map; the global search runs
-        self.tracking_while_searching = False  # ... after a loss: the filter goes on matching meanwhile
+        self.tracking_while_searching = False  # ... after a loss: the filter goes on matching
         self.scans_since_search = 0
         self.search_candidate = None  # (pose, odometry pose, answers in a row agreeing with it)
         self.searches = 0
@@ -419,11 +422,12 @@ class SlamPipeline:
         self.map_reference = localizer.map_reference()
 
     def _check_lost(self, step, observation):
-        """Localizing: map/lost_scans scans in a row that had lines and matched none to the map, or whose beam
-        endpoints at the estimate score below map/lost_grid_score on the grid -> one warning (and a mode event)
-        per loss, then the global search while the filter goes on tracking: the tracked pose is one of the search's
-        hypotheses, so an answer at it ends the search (back on the map after a stretch the map does not cover)
-        and any other answer must beat it."""
+        """Localizing: map/lost_scans scans in a row that had lines and matched none to the map, or
+        whose beam endpoints at the estimate score below map/lost_grid_score on the grid -> one
+        warning (and a mode event) per loss, then the global search while the filter goes on
+        tracking: the tracked pose is one of the search's hypotheses, so an answer at it ends the
+        search (back on the map after a stretch the map does not cover) and any other must beat
+        it."""
         c = self.config.map
         if c.lost_scans == 0:
             return
@@ -442,10 +446,11 @@ class SlamPipeline:
         if self.unmatched_count == c.lost_scans:
             self.lost_count += 1
             sigma = np.sqrt(np.diag(self.slam.pose_covariance))
-            what = ("lost: %d scans in a row did not match the map (no line matched, or beams off its walls: "
-                    "map/lost_grid_score) at pose (%.2f, %.2f, %.2f), sigma %.2f m, %.2f rad; searching the map "
-                    "globally (or give the pose with ~set_pose or /initialpose)" % (
-                        c.lost_scans, step.pose[0], step.pose[1], step.pose[2], max(sigma[0], sigma[1]), sigma[2]))
+            what = ("lost: %d scans in a row did not match the map (no line matched, or beams off "
+                    "its walls: map/lost_grid_score) at pose (%.2f, %.2f, %.2f), sigma %.2f m, "
+                    "%.2f rad; searching the map globally (or give the pose with ~set_pose or "
+                    "/initialpose)" % (c.lost_scans, step.pose[0], step.pose[1], step.pose[2],
+                                       max(sigma[0], sigma[1]), sigma[2]))
             self.mode_events.append((step.scan.stamp, what))
             self.notice("lost", "scan at %.3f: %s" % (step.scan.stamp, what))
             self.window.keep_last(c.lost_scans)  # the scans since the kidnap agree with each other
@@ -455,37 +460,40 @@ class SlamPipeline:
             self.unmatched_count = 0
 
     def _search(self, stamp):
-        """Searching: every map/global_search_every scans once the window holds map/global_min_window, the global
-        search; its answer is the pose the filter takes at this scan."""
+        """Searching: every map/global_search_every scans once the window holds
+        map/global_min_window, the global search; its answer is the pose the filter takes at this
+        scan."""
         c = self.config.map
         self.scans_since_search += 1
-        if len(self.window) < c.global_min_window or self.scans_since_search < c.global_search_every:
+        if (len(self.window) < c.global_min_window or
+                self.scans_since_search < c.global_search_every):
             return
         self.scans_since_search = 0
         t0 = time.perf_counter()
-        result = self.map_search.search(self.window, self.pose if self.tracking_while_searching else None)
+        tracked = self.pose if self.tracking_while_searching else None
+        result = self.map_search.search(self.window, tracked)
         self.search_seconds += time.perf_counter() - t0
         self.searches += 1
         self.last_search = result
         if result.pose is None:
             self.search_candidate = None
             return
-        # Confirmed by map/global_confirmations answers in a row that agree through the odometry between them.
+        # Confirmed by map/global_confirmations answers in a row that agree through the odometry.
         confirmed = global_search.agrees(self.search_candidate, result.pose, self.last_odom, c)
         self.search_candidate = (result.pose, self.last_odom, confirmed[1])
         if confirmed[1] < c.global_confirmations:
             return
         self.searching = False
         if self.tracking_while_searching and global_search.near(self.pose, result.pose, c):
-            self.mode_events.append((stamp, "back on the map: the global search agrees with the tracked pose "
-                                     "(score %.2f)" % result.score))
+            self.mode_events.append((stamp, "back on the map: the global search agrees with the "
+                                     "tracked pose (score %.2f)" % result.score))
             return
         self.pose_request = (result.pose, np.diag([c.global_sigma_xy ** 2, c.global_sigma_xy ** 2,
                                                    c.global_sigma_theta ** 2]))
-        what = ("found on the map by the global search: (%.3f, %.3f, %.3f), score %.2f (log likelihood %.1f above the next) over "
-                "%d scans, %d hypotheses, search %d" % (result.pose[0], result.pose[1], result.pose[2],
-                                                        result.score, result.evidence, result.window_scans,
-                                                        result.hypotheses, self.searches))
+        what = ("found on the map by the global search: (%.3f, %.3f, %.3f), score %.2f (log "
+                "likelihood %.1f above the next) over %d scans, %d hypotheses, search %d" % (
+                    result.pose[0], result.pose[1], result.pose[2], result.score, result.evidence,
+                    result.window_scans, result.hypotheses, self.searches))
         self.mode_events.append((stamp, what))
 
     def _resume_mapping(self, stamp):
@@ -716,8 +724,9 @@ class SlamPipeline:
 
     def backend_metrics(self):
         """The back end's counts and times for metrics.json ({} without it)."""
-        modes = ({"mode_events": ["%.3f %s" % e for e in self.mode_events], "times_lost": self.lost_count,
-                  "global_searches": self.searches, "global_search_s": self.search_seconds}
+        modes = ({"mode_events": ["%.3f %s" % e for e in self.mode_events],
+                  "times_lost": self.lost_count, "global_searches": self.searches,
+                  "global_search_s": self.search_seconds}
                  if self.config.mode != "mapping" else {})
         if self.backend is None:
             return modes
