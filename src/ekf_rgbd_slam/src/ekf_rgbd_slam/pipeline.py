@@ -420,6 +420,9 @@ class SlamPipeline:
         localizer.set_snapshot(self.slam.get_snapshot())
         self.slam = localizer
         self.map_reference = localizer.map_reference()
+        # the map as it is now (the session's lines and grid), for the loss check and the search
+        self.map_search = global_search.GlobalSearch.from_saved(
+            self.config.map, localizer.features(), (self.grid.to_ros_data(), self.grid.info))
 
     def _check_lost(self, step, observation):
         """Localizing: map/lost_scans scans in a row that had lines and matched none to the map, or
