@@ -10,6 +10,7 @@ import os
 import numpy as np
 import pytest
 
+from slam_core.geometry import wrap_angle
 from slam_core.grid import GridInfo
 from slam_core.lines import LineExtractor
 
@@ -79,9 +80,9 @@ def test_finds_the_pose_in_the_office_from_no_guess(start, n):
     assert result.pose is not None, result
     error = np.hypot(*(result.pose[:2] - path[-1, :2]))
     print("office from %s: error %.3f m, %.4f rad, score %.2f, evidence %.1f, %d hypotheses" % (
-        start, error, global_search.wrap(result.pose[2] - path[-1, 2]), result.score, result.evidence,
+        start, error, wrap_angle(result.pose[2] - path[-1, 2]), result.score, result.evidence,
         result.hypotheses))
-    assert error < 0.1 and abs(global_search.wrap(result.pose[2] - path[-1, 2])) < 0.05
+    assert error < 0.1 and abs(wrap_angle(result.pose[2] - path[-1, 2])) < 0.05
     assert result.evidence >= MapConfig().global_margin
 
 

@@ -28,7 +28,7 @@ import math
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
-from slam_core.geometry import between, compose
+from slam_core.geometry import between, compose, wrap_angle
 
 OCCUPIED = 100
 FREE = 0
@@ -45,16 +45,13 @@ PRESCORE_POINTS = 150
 REFINED = 20  # best hypotheses refined locally ...
 REFINE_POINTS = 600  # ... on this many of the window's beams
 BIN_XY, BIN_THETA = 0.1, math.radians(2.0)  # [m], [rad] hypotheses in one bin are one
+THETA_BINS = 180  # 2 pi / BIN_THETA
 
 
 class SearchResult(collections.namedtuple("SearchResult", "pose score evidence hypotheses window_scans")):
     """pose (x, y, theta) on the map, or None when the search does not answer; score: the best
     hypothesis's mean likelihood of the window's beams; evidence: its log likelihood minus the
     best distinct one's (inf when none); how many hypotheses were scored, the window's length."""
-
-
-def wrap(a):
-    return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def transform_points(pose, points):
@@ -72,7 +69,7 @@ def transform_lines(pose, rho, alpha, endpoints):
     rho_out = rho + np.cos(alpha_out) * pose[0] + np.sin(alpha_out) * pose[1]
     flip = rho_out < 0.0
     rho_out = np.where(flip, -rho_out, rho_out)
-    alpha_out = wrap(np.where(flip, alpha_out + math.pi, alpha_out))
+    alpha_out = wrap_angle(np.where(flip, alpha_out + math.pi, alpha_out))
     ends = transform_points(pose, endpoints.reshape(-1, 2)).reshape(-1, 2, 2)
     return rho_out, alpha_out, ends
 
@@ -204,19 +201,22 @@ class GlobalSearch:
             for i2 in order[a_pos + 1:]:
                 if abs(math.sin(alpha[i1] - alpha[i2])) < math.sin(MIN_CROSSING):
                     continue
-                th1, th2 = wrap(alpha_sj - alpha[i1]), wrap(alpha_sj - alpha[i2])
+                # headings reduced to [0, 2 pi) for comparing them (wrapped only once averaged)
+                th1 = np.mod(alpha_sj - alpha[i1], 2.0 * math.pi)
+                th2 = np.mod(alpha_sj - alpha[i2], 2.0 * math.pi)
                 fits1 = self.length[j_of] + 2.0 * OVERLAP_MARGIN >= lengths[i1]
                 fits2 = self.length[j_of] + 2.0 * OVERLAP_MARGIN >= lengths[i2]
                 th1, th2 = np.where(fits1, th1, np.nan), np.where(fits2, th2, np.nan)
                 with np.errstate(invalid="ignore"):
-                    # both in [-pi, pi): wrapped, the difference is near 0 or near 2 pi
+                    # both in [0, 2 pi): agreeing headings differ by about 0 or 2 pi
                     d = np.abs(th1[:, None] - th2[None, :])
                     k1, k2 = np.nonzero((d < HEADING_TOLERANCE) | (d > 2.0 * math.pi - HEADING_TOLERANCE))
                 keep = j_of[k1] != j_of[k2]
                 k1, k2 = k1[keep], k2[keep]
                 if not len(k1):
                     continue
-                theta = wrap(th1[k1] - 0.5 * wrap(th1[k1] - th2[k2]))
+                theta = np.arctan2(np.sin(th1[k1]) + np.sin(th2[k2]),
+                                   np.cos(th1[k1]) + np.cos(th2[k2]))  # their mean direction
                 j1, j2 = j_of[k1], j_of[k2]
                 n1, n2 = self.normal[j1], self.normal[j2]
                 c1 = self.rho[j1] - sign[k1] * rho[i1]
@@ -233,7 +233,7 @@ class GlobalSearch:
             out = [self._single_line_hypotheses(rho[order], alpha[order], endpoints[order], lengths[order])]
         poses = np.vstack(out)
         bins = np.column_stack([np.round(poses[:, 0] / BIN_XY), np.round(poses[:, 1] / BIN_XY),
-                                np.round(wrap(poses[:, 2]) / BIN_THETA)]).astype(np.int64)
+                                np.mod(np.round(poses[:, 2] / BIN_THETA), THETA_BINS)]).astype(np.int64)
         _, first = np.unique(bins, axis=0, return_index=True)
         return poses[np.sort(first)]
 
@@ -244,7 +244,7 @@ class GlobalSearch:
         out = []
         for i in range(len(rho)):
             for s in (1.0, -1.0):
-                theta = wrap(self.alpha + (0.0 if s > 0 else math.pi) - alpha[i])
+                theta = wrap_angle(self.alpha + (0.0 if s > 0 else math.pi) - alpha[i])
                 offset = self.rho - s * rho[i]  # n_j . t
                 fits = np.nonzero(self.length + 2.0 * OVERLAP_MARGIN >= lengths[i])[0]
                 for j in fits:
@@ -305,12 +305,13 @@ class GlobalSearch:
         log_l[best] = self.score_poses(hyps[best], points, poses, log=True)
         b = int(np.argmax(log_l))
         d_xy = np.hypot(hyps[:, 0] - hyps[b, 0], hyps[:, 1] - hyps[b, 1])
-        distinct = (d_xy > c.global_distinct_xy) | (np.abs(wrap(hyps[:, 2] - hyps[b, 2])) > c.global_distinct_theta)
+        distinct = (d_xy > c.global_distinct_xy) | (
+            np.cos(hyps[:, 2] - hyps[b, 2]) < math.cos(c.global_distinct_theta))
         evidence = float(log_l[b] - log_l[distinct].max()) if np.any(distinct) else math.inf
         score = float(self.score_poses(hyps[b], points, poses)[0])
         answer = score >= c.global_min_score and evidence >= c.global_margin
         pose = hyps[b].copy()
-        pose[2] = float(wrap(pose[2]))
+        pose[2] = wrap_angle(pose[2])
         return SearchResult(pose if answer else None, score, evidence, len(hyps), len(window))
 
     def _refine(self, poses, points, window_poses):
@@ -331,7 +332,7 @@ class GlobalSearch:
 def near(a, b, config):
     """Poses a and b within global_distinct_xy / _theta of each other."""
     return (math.hypot(a[0] - b[0], a[1] - b[1]) <= config.global_distinct_xy and
-            abs(float(wrap(a[2] - b[2]))) <= config.global_distinct_theta)
+            abs(wrap_angle(a[2] - b[2])) <= config.global_distinct_theta)
 
 
 def agrees(candidate, pose, odom_pose, config):
