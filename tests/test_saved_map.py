@@ -337,7 +337,8 @@ def test_a_kidnapped_robot_is_reported_lost_and_found_again_by_the_global_search
                 x, y, theta = pipeline.pose
                 pipeline.set_pose((x + 2.3, y + 1.7, theta + 0.6), np.diag([0.01 ** 2, 0.01 ** 2, 0.005 ** 2]))
             found = [t for t, what in pipeline.mode_events if what.startswith("found on the map")]
-            if kidnapped_at is not None and pipeline.last_stamp > min(found + [kidnapped_at + 10.0]) + 30.0:
+            until = min(found + [kidnapped_at + 10.0]) + 30.0 if kidnapped_at is not None else None
+            if until is not None and pipeline.last_stamp > until:
                 break
     lost = [m for k, m in notices if k == "lost"]
     assert len(lost) == 1 and "lost: 20 scans in a row did not match the map" in lost[0]
