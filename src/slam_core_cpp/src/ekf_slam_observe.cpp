@@ -57,10 +57,8 @@ void effective_measurement(const EkfConfig& config, const LineSegment& line, con
   } else {
     R = Eigen::Vector2d(config.constant_var_rho, config.constant_var_alpha).asDiagonal();
   }
-  if (z(0) < 0.0) {  // same line with a non-negative rho; cov(rho, alpha) changes sign with rho
-    z << -z(0), wrap_angle(z(1) + kPi);
-    R(0, 1) = R(1, 0) = -R(0, 1);
-  }
+  // The same line with a non-negative rho; cov(rho, alpha) changes sign with rho.
+  if (make_rho_non_negative(&z)) R(0, 1) = R(1, 0) = -R(0, 1);
   R *= config.noise_inflation;
   R(0, 0) = std::max(R(0, 0), config.var_floor_rho);
   R(1, 1) = std::max(R(1, 1), config.var_floor_alpha);
@@ -106,9 +104,9 @@ EkfSlam::Candidate EkfSlam::linearize(const Obs& o, int obs_index, int j, const 
   c.J_h_xr = p.J_h_xr;
   c.J_h_mj = p.J_h_mj;
   Eigen::Matrix2d HPHt = p.HPHt;
-  c.v << o.z(0) - p.zh(0), wrap_angle(o.z(1) - p.zh(1));
-  if (std::abs(c.v(1)) > 0.5 * kPi) {  // line through (near) the robot: compare with the opposite-normal form
-    c.v << o.z(0) + p.zh(0), wrap_angle(o.z(1) - p.zh(1) - kPi);
+  bool flipped = false;  // a line through (near) the robot: compared with the opposite-normal form
+  c.v = line_difference(o.z, p.zh, &flipped);
+  if (flipped) {
     c.J_h_xr.row(0) *= -1.0;
     c.J_h_mj.row(0) *= -1.0;
     HPHt(0, 1) = HPHt(1, 0) = -HPHt(0, 1);  // H' = diag(-1, 1) H
@@ -269,9 +267,8 @@ int EkfSlam::merge_features(const std::vector<std::int64_t>& touched, std::vecto
       const int ri = 3 + 2 * i, rj = 3 + 2 * j;
       const Eigen::Vector2d mi = x_.segment<2>(ri), mj = x_.segment<2>(rj);
       // h = m_i - f(m_j), f the identity or the opposite-normal form (-rho, alpha + pi) for lines near the origin.
-      const bool flip = std::abs(wrap_angle(mi(1) - mj(1))) > 0.5 * kPi;
-      const Eigen::Vector2d d = flip ? Eigen::Vector2d(mi(0) + mj(0), wrap_angle(mi(1) - mj(1) - kPi))
-                                     : Eigen::Vector2d(mi(0) - mj(0), wrap_angle(mi(1) - mj(1)));
+      bool flip = false;
+      const Eigen::Vector2d d = line_difference(mi, mj, &flip);
       // Cheap necessary condition first: D^2 >= d_k^2 / S_kk for each component.
       const double sgn = flip ? 1.0 : -1.0;
       const double S00 = P_(ri, ri) + P_(rj, rj) + 2.0 * sgn * P_(ri, rj);
@@ -491,8 +488,7 @@ std::vector<int> EkfSlam::associate_tentative(const std::vector<FreeLine>& lines
     const FreeLine& l = lines[k];
     for (std::size_t t = 0; t < tentative_.size(); ++t) {
       const Tentative& c = tentative_[t];
-      Eigen::Vector2d d(l.m(0) - c.m(0), wrap_angle(l.m(1) - c.m(1)));
-      if (std::abs(d(1)) > 0.5 * kPi) d << l.m(0) + c.m(0), wrap_angle(l.m(1) - c.m(1) - kPi);
+      const Eigen::Vector2d d = line_difference(l.m, c.m);
       const double d2 = mahalanobis_sq(d, l.C + c.C);
       if (d2 < gate_ && overlaps(l.a, l.b, c.m, c.end0, c.end1)) {
         tpairs.push_back({static_cast<int>(k), static_cast<int>(t), d2});
