@@ -10,6 +10,7 @@ maps its first corridor twice. CARMEN rows: Kümmerle relations (loop and local 
 optimized and odometry, with one config for every log (sick_lms.yaml); the Intel map scored against the reference
 grid. Writes OUT.json and OUT.md.
 """
+
 import argparse
 import dataclasses
 import json
@@ -48,6 +49,7 @@ def run_sim(case, tmp):
     from ekf_rgbd_slam.sim.simulator import load_sim_config
     from ekf_rgbd_slam.sim.world import load_world
     from ekf_rgbd_slam.trajectory import read_tum
+
     name, world, sensor, slam_yaml, seed, overrides = case
     bag = os.path.join(tmp, "%s_%s_%d.bag" % (world, sensor, seed))
     if not os.path.exists(bag):
@@ -56,16 +58,34 @@ def run_sim(case, tmp):
     out = os.path.join(tmp, name)
     result = offline.run_bag(bag, config, out, ground_truth_topic="/ground_truth", progress=False)
     m = result["metrics"]
-    row = {k: m.get(k) for k in ("ate_rmse_estimate", "ate_rmse_optimized", "ate_rmse_odometry",
-                                 "ground_truth_length", "loops_closed", "loops_rolled_back", "keyframes",
-                                 "real_time_factor", "mean_step_ms", "grid_cells_allocated", "grid_cells_published",
-                                 "dropped_by_cap")}
-    row["keyframe_scan_bytes_per_keyframe"] = m["keyframe_scan_bytes"] / max(m["keyframes"], 1) \
-        if m.get("keyframes") else None
+    row = {
+        k: m.get(k)
+        for k in (
+            "ate_rmse_estimate",
+            "ate_rmse_optimized",
+            "ate_rmse_odometry",
+            "ground_truth_length",
+            "loops_closed",
+            "loops_rolled_back",
+            "keyframes",
+            "real_time_factor",
+            "mean_step_ms",
+            "grid_cells_allocated",
+            "grid_cells_published",
+            "dropped_by_cap",
+        )
+    }
+    row["keyframe_scan_bytes_per_keyframe"] = (
+        m["keyframe_scan_bytes"] / max(m["keyframes"], 1) if m.get("keyframes") else None
+    )
     best = "optimized" if os.path.exists(os.path.join(out, "trajectory_optimized.tum")) else "estimate"
     reference = map_scoring.world_reference(load_world(world), config.delta)
-    score = map_scoring.score_map(os.path.join(out, "map.yaml"), read_tum(os.path.join(out, "trajectory_%s.tum" % best)),
-                                  read_tum(os.path.join(out, "trajectory_ground_truth.tum")), reference)
+    score = map_scoring.score_map(
+        os.path.join(out, "map.yaml"),
+        read_tum(os.path.join(out, "trajectory_%s.tum" % best)),
+        read_tum(os.path.join(out, "trajectory_ground_truth.tum")),
+        reference,
+    )
     row["map"] = {"mean_m": score.mean, "p95_m": score.p95, "ghost_fraction": score.ghost_fraction}
     return name, row
 
@@ -76,31 +96,48 @@ def run_carmen(case, tmp):
     from ekf_rgbd_slam.carmen import read_log, restamped_to_original
     from ekf_rgbd_slam.config import load_config
     from ekf_rgbd_slam.trajectory import read_tum
+
     name, log, ref, options = case
     bag = os.path.join(tmp, name + ".bag")
-    subprocess.run([sys.executable, str(REPO / "scripts" / "carmen_to_bag"), "--no-progress"] + options +
-                   [str(DATA / "carmen" / log), bag], check=True, stdout=subprocess.DEVNULL)
+    subprocess.run(
+        [sys.executable, str(REPO / "scripts" / "carmen_to_bag"), "--no-progress"]
+        + options
+        + [str(DATA / "carmen" / log), bag],
+        check=True,
+        stdout=subprocess.DEVNULL,
+    )
     config, _ = load_config({}, str(CONFIGS / "sick_lms.yaml"))
     out = os.path.join(tmp, name)
     result = offline.run_bag(bag, config, out, progress=False)
     relations = scoring.read_relations(str(DATA / "reference" / (ref + ".relations")))
-    row = {"loops_closed": result["metrics"].get("loops_closed"),
-           "loops_rolled_back": result["metrics"].get("loops_rolled_back"),
-           "real_time_factor": result["metrics"]["real_time_factor"]}
+    row = {
+        "loops_closed": result["metrics"].get("loops_closed"),
+        "loops_rolled_back": result["metrics"].get("loops_rolled_back"),
+        "real_time_factor": result["metrics"]["real_time_factor"],
+    }
     for trajectory in ("estimate", "optimized", "odometry"):
         est = restamped_to_original(read_tum(os.path.join(out, "trajectory_%s.tum" % trajectory)), bag)
         row[trajectory] = {s.section: s.trans_mean for s in scoring.score_relations(est, relations)}
     if name == "intel":
         reference_traj = read_tum(str(DATA / "reference" / (ref + ".tum")))
-        reference = map_scoring.carmen_reference(read_log(str(DATA / "carmen" / log)), reference_traj,
-                                                 config.grid_config(50.0), progress=False)
+        reference = map_scoring.carmen_reference(
+            read_log(str(DATA / "carmen" / log)), reference_traj, config.grid_config(50.0), progress=False
+        )
         est = restamped_to_original(read_tum(os.path.join(out, "trajectory_optimized.tum")), bag)
         score = map_scoring.score_map(os.path.join(out, "map.yaml"), est, reference_traj, reference)
         ref_score = map_scoring.score_reference_grid(reference)
-        row["map"] = {"mean_m": score.mean, "p95_m": score.p95, "ghost_fraction": score.ghost_fraction,
-                      "coverage": score.coverage}
-        row["reference_grid_map"] = {"mean_m": ref_score.mean, "p95_m": ref_score.p95,
-                                     "ghost_fraction": ref_score.ghost_fraction, "coverage": ref_score.coverage}
+        row["map"] = {
+            "mean_m": score.mean,
+            "p95_m": score.p95,
+            "ghost_fraction": score.ghost_fraction,
+            "coverage": score.coverage,
+        }
+        row["reference_grid_map"] = {
+            "mean_m": ref_score.mean,
+            "p95_m": ref_score.p95,
+            "ghost_fraction": ref_score.ghost_fraction,
+            "coverage": ref_score.coverage,
+        }
     return name, row
 
 
@@ -111,44 +148,79 @@ def loops(row):
 
 
 def markdown(results):
-    md = ["# Filter and keyframe back end, side by side", "",
-          "Simulator: ATE RMSE [m] of the filtered estimate (what the node publishes), the optimized trajectory and "
-          "odometry; the map (at the optimized poses) against the world's true walls.", "",
-          "| run | estimate | optimized | odometry | loops closed by the back end (rolled back) | map mean [m] | "
-          "map p95 [m] | ghost cells | grid memory / map box | scan bytes per keyframe | x real time |",
-          "|---|---|---|---|---|---|---|---|---|---|---|"]
+    md = [
+        "# Filter and keyframe back end, side by side",
+        "",
+        "Simulator: ATE RMSE [m] of the filtered estimate (what the node publishes), the optimized trajectory and "
+        "odometry; the map (at the optimized poses) against the world's true walls.",
+        "",
+        "| run | estimate | optimized | odometry | loops closed by the back end (rolled back) | map mean [m] | "
+        "map p95 [m] | ghost cells | grid memory / map box | scan bytes per keyframe | x real time |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     fmt = lambda v: "-" if v is None else "%.3f" % v  # noqa: E731
     for name, r in results.items():
         if "ate_rmse_estimate" not in r:
             continue
-        memory = "-" if not r.get("grid_cells_published") else "%.0f %%" % (
-            100.0 * r["grid_cells_allocated"] / r["grid_cells_published"])
-        per_kf = "-" if r.get("keyframe_scan_bytes_per_keyframe") is None else "%.0f" % r["keyframe_scan_bytes_per_keyframe"]
-        md.append("| %s | %s | %s | %s | %s | %.3f | %.3f | %.1f %% | %s | %s | %.0f |" % (
-            name, fmt(r["ate_rmse_estimate"]), fmt(r["ate_rmse_optimized"]), fmt(r["ate_rmse_odometry"]),
-            loops(r), r["map"]["mean_m"], r["map"]["p95_m"],
-            100 * r["map"]["ghost_fraction"], memory, per_kf, r["real_time_factor"]))
-    md += ["", "CARMEN logs, `sick_lms.yaml` for all: Kümmerle relations, translational mean [m], loop (local).", "",
-           "| log | estimate | optimized | odometry | loops closed by the back end (rolled back) | x real time |",
-           "|---|---|---|---|---|---|"]
+        memory = (
+            "-"
+            if not r.get("grid_cells_published")
+            else "%.0f %%" % (100.0 * r["grid_cells_allocated"] / r["grid_cells_published"])
+        )
+        per_kf = (
+            "-" if r.get("keyframe_scan_bytes_per_keyframe") is None else "%.0f" % r["keyframe_scan_bytes_per_keyframe"]
+        )
+        md.append(
+            "| %s | %s | %s | %s | %s | %.3f | %.3f | %.1f %% | %s | %s | %.0f |"
+            % (
+                name,
+                fmt(r["ate_rmse_estimate"]),
+                fmt(r["ate_rmse_optimized"]),
+                fmt(r["ate_rmse_odometry"]),
+                loops(r),
+                r["map"]["mean_m"],
+                r["map"]["p95_m"],
+                100 * r["map"]["ghost_fraction"],
+                memory,
+                per_kf,
+                r["real_time_factor"],
+            )
+        )
+    md += [
+        "",
+        "CARMEN logs, `sick_lms.yaml` for all: Kümmerle relations, translational mean [m], loop (local).",
+        "",
+        "| log | estimate | optimized | odometry | loops closed by the back end (rolled back) | x real time |",
+        "|---|---|---|---|---|---|",
+    ]
     for name, r in results.items():
         if "estimate" not in r:
             continue
         cell = lambda t: "%.3f (%.3f)" % (r[t]["loop"], r[t]["local"])  # noqa: E731
-        md.append("| %s | %s | %s | %s | %s | %.0f |" % (name, cell("estimate"), cell("optimized"), cell("odometry"),
-                                                        loops(r), r["real_time_factor"]))
+        md.append(
+            "| %s | %s | %s | %s | %s | %.0f |"
+            % (name, cell("estimate"), cell("optimized"), cell("odometry"), loops(r), r["real_time_factor"])
+        )
     if "intel" in results and "map" in results["intel"]:
-        md += ["", "Intel map against the reference walls (endpoints of >= 2 scans at the reference poses):", "",
-               "| map | mean [m] | p95 [m] | ghosts > 0.25 m | coverage |", "|---|---|---|---|---|"]
+        md += [
+            "",
+            "Intel map against the reference walls (endpoints of >= 2 scans at the reference poses):",
+            "",
+            "| map | mean [m] | p95 [m] | ghosts > 0.25 m | coverage |",
+            "|---|---|---|---|---|",
+        ]
         for label, key in (("ours (optimized poses)", "map"), ("reference grid", "reference_grid_map")):
             s = results["intel"][key]
-            md.append("| %s | %.4f | %.3f | %.2f %% | %.1f %% |" % (label, s["mean_m"], s["p95_m"],
-                                                                   100 * s["ghost_fraction"], 100 * s["coverage"]))
+            md.append(
+                "| %s | %.4f | %.3f | %.2f %% | %.1f %% |"
+                % (label, s["mean_m"], s["p95_m"], 100 * s["ghost_fraction"], 100 * s["coverage"])
+            )
     return "\n".join(md) + "\n"
 
 
 def main(argv=None):
     from tqdm import tqdm
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", help="comma-separated row names")
     parser.add_argument("--out", default=str(REPO / "bench_results" / "backend"))

@@ -8,6 +8,7 @@ bench_results/depth.json. Run from the repo root after `source scripts/env.sh` (
 numpy_depth_to_scan below is a NumPy ORACLE used only by this benchmark (the algorithm lives in C++); the run
 also reports how far it is from the C++ result.
 """
+
 import json
 import math
 import pathlib
@@ -77,8 +78,13 @@ def numpy_depth_to_scan(depth, T, config, angle_min, angle_increment, num_bins):
     r = np.hypot(xs, ys)
     a = np.mod(np.arctan2(ys, xs) - (angle_min - 0.5 * angle_increment), 2 * math.pi)
     b = (a / angle_increment).astype(np.int64)
-    keep = ((points[:, 2] >= config.min_height) & (points[:, 2] <= config.max_height) & (r >= config.range_min) &
-            (r <= config.range_max) & (b < num_bins))
+    keep = (
+        (points[:, 2] >= config.min_height)
+        & (points[:, 2] <= config.max_height)
+        & (r >= config.range_min)
+        & (r <= config.range_max)
+        & (b < num_bins)
+    )
     nearest = np.full(num_bins, np.inf)
     np.minimum.at(nearest, b[keep], r[keep])
     return np.where(np.isfinite(nearest), nearest, np.nan).astype(np.float32), (t[0], t[1], yaw)
@@ -90,8 +96,12 @@ def timed_ms(fn, repeats):
         start = time.perf_counter()
         fn()
         times.append((time.perf_counter() - start) * 1e3)
-    return {"median_ms": float(np.median(times)), "min_ms": float(np.min(times)), "max_ms": float(np.max(times)),
-            "runs": repeats}
+    return {
+        "median_ms": float(np.median(times)),
+        "min_ms": float(np.min(times)),
+        "max_ms": float(np.max(times)),
+        "runs": repeats,
+    }
 
 
 def main():
@@ -112,9 +122,10 @@ def main():
     # A camera whose pose changes every frame rebuilds the per-pixel ray cache on every call.
     T_other = camera_pose(0.1, 0.0, 0.5, yaw=0.21, pitch=0.15)
     poses = [T, T_other]
-    moving_calls = iter(range(10 ** 9))
-    cpp_moving = timed_ms(lambda: conv.from_depth_image(depth_m, FX, FY, CX, CY, poses[next(moving_calls) % 2]),
-                          REPEATS_CPP)
+    moving_calls = iter(range(10**9))
+    cpp_moving = timed_ms(
+        lambda: conv.from_depth_image(depth_m, FX, FY, CX, CY, poses[next(moving_calls) % 2]), REPEATS_CPP
+    )
     num_bins = len(vs.ranges)
     oracle = lambda: numpy_depth_to_scan(depth_m, T, config, vs.angle_min, vs.angle_increment, num_bins)  # noqa
     numpy_m = timed_ms(oracle, REPEATS_NUMPY)
@@ -132,8 +143,9 @@ def main():
     beams = 640
     scan = np.full(beams, 5.0, np.float32)
     scan[::7] = np.nan
-    grid_cpp = timed_ms(lambda: grid.integrate_scan((0.3, -0.2, 0.1), scan, -math.pi, 2 * math.pi / beams, 0.1,
-                                                    10.0), REPEATS_CPP)
+    grid_cpp = timed_ms(
+        lambda: grid.integrate_scan((0.3, -0.2, 0.1), scan, -math.pi, 2 * math.pi / beams, 0.1, 10.0), REPEATS_CPP
+    )
 
     results = {
         "image": "%dx%d" % (W, H),
@@ -150,15 +162,27 @@ def main():
         "grid_target_median_ms": TARGET_GRID_MS,
     }
     print("%-34s %9s %9s %9s" % ("depth 640x480 -> scan", "median", "min", "max"))
-    for name, r in (("C++ 32FC1 (Python call incl.)", cpp_m), ("C++ 16UC1 (Python call incl.)", cpp_mm),
-                    ("C++ 32FC1, pose changes per call", cpp_moving),
-                    ("NumPy oracle 32FC1", numpy_m), ("grid integrate 640 beams", grid_cpp)):
+    for name, r in (
+        ("C++ 32FC1 (Python call incl.)", cpp_m),
+        ("C++ 16UC1 (Python call incl.)", cpp_mm),
+        ("C++ 32FC1, pose changes per call", cpp_moving),
+        ("NumPy oracle 32FC1", numpy_m),
+        ("grid integrate 640 beams", grid_cpp),
+    ):
         print("%-34s %7.3fms %7.3fms %7.3fms" % (name, r["median_ms"], r["min_ms"], r["max_ms"]))
-    print("C++ first call (ray cache) %.2f ms; NumPy / C++ median = %.1fx; target C++ <= %.1f ms: %s"
-          % (first_call_ms, results["ratio_numpy_over_cpp_median"], TARGET_DEPTH_MS,
-             "met" if results["cpp_meets_target"] else "MISSED"))
-    print("C++ vs NumPy: %(finite_bins_cpp)d / %(finite_bins_numpy)d finite bins of %(bins)d, max range difference "
-          "%(max_abs_range_difference_m).2e m" % agreement)
+    print(
+        "C++ first call (ray cache) %.2f ms; NumPy / C++ median = %.1fx; target C++ <= %.1f ms: %s"
+        % (
+            first_call_ms,
+            results["ratio_numpy_over_cpp_median"],
+            TARGET_DEPTH_MS,
+            "met" if results["cpp_meets_target"] else "MISSED",
+        )
+    )
+    print(
+        "C++ vs NumPy: %(finite_bins_cpp)d / %(finite_bins_numpy)d finite bins of %(bins)d, max range difference "
+        "%(max_abs_range_difference_m).2e m" % agreement
+    )
     out = REPO / "bench_results" / "depth.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(results, indent=2) + "\n")

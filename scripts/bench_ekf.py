@@ -8,6 +8,7 @@ the robot back in the first room seeing the same 6 walls; p99 of the scan step (
 observe) side by side, target within 1.5x of each other and <= 2 ms. Writes
 bench_results/ekf.json and prints tables.
 """
+
 import gc
 import json
 import math
@@ -43,33 +44,56 @@ def build(n, rng):
     t = np.c_[-np.sin(alpha), np.cos(alpha)]
     foot = rho[:, None] * np.c_[np.cos(alpha), np.sin(alpha)]
     ext = np.stack([foot - 2 * t, foot + 2 * t], axis=1)  # (n, 2, 2)
-    slam.set_snapshot(dict(state=state, covariance=P, feature_ids=np.arange(n), feature_extents=ext,
-                           feature_hits=np.ones(n, int), feature_misses=np.zeros(n, int),
-                           tentative_ids=np.zeros(0, int), tentative_lines=np.zeros((0, 2)),
-                           tentative_covariance=np.zeros((0, 2, 2)),
-                           tentative_extents=np.zeros((0, 2, 2)), tentative_counts=np.zeros(0, int),
-                           tentative_last_seen=np.zeros(0, int), next_id=np.array(n), scan_count=np.array(0),
-                           num_matched_last=np.array(0)))
+    slam.set_snapshot(
+        dict(
+            state=state,
+            covariance=P,
+            feature_ids=np.arange(n),
+            feature_extents=ext,
+            feature_hits=np.ones(n, int),
+            feature_misses=np.zeros(n, int),
+            tentative_ids=np.zeros(0, int),
+            tentative_lines=np.zeros((0, 2)),
+            tentative_covariance=np.zeros((0, 2, 2)),
+            tentative_extents=np.zeros((0, 2, 2)),
+            tentative_counts=np.zeros(0, int),
+            tentative_last_seen=np.zeros(0, int),
+            next_id=np.array(n),
+            scan_count=np.array(0),
+            num_matched_last=np.array(0),
+        )
+    )
     return slam, foot, t
 
 
 def scan(slam, foot, t, idx):
     rows = []
     for j in idx:
-        z, _, _ = measurement_model(slam.pose, slam.state[3 + 2 * j:5 + 2 * j])
+        z, _, _ = measurement_model(slam.pose, slam.state[3 + 2 * j : 5 + 2 * j])
         rows.append((z, foot[j] - t[j], foot[j] + t[j]))
     k = len(rows)
-    return LineSet(np.array([r[0][0] for r in rows]), np.array([r[0][1] for r in rows]),
-                   np.tile(np.diag([1e-4, 1e-4]), (k, 1, 1)),
-                   np.array([[r[1], r[2]] for r in rows]), np.full(k, 50), np.zeros(k))
+    return LineSet(
+        np.array([r[0][0] for r in rows]),
+        np.array([r[0][1] for r in rows]),
+        np.tile(np.diag([1e-4, 1e-4]), (k, 1, 1)),
+        np.array([[r[1], r[2]] for r in rows]),
+        np.full(k, 50),
+        np.zeros(k),
+    )
 
 
 def room_lines(centre):
     """Six map-frame lines (rho, alpha) of a room at `centre` with their extents: four walls of
     8 x 6 m and two slanted partitions."""
     cx, cy = centre
-    ends = [((-4, -3), (4, -3)), ((4, -3), (4, 3)), ((4, 3), (-4, 3)), ((-4, 3), (-4, -3)),
-            ((-2, -2), (0, 1.5)), ((1.5, -2.5), (3, 0.5))]
+    ends = [
+        ((-4, -3), (4, -3)),
+        ((4, -3), (4, 3)),
+        ((4, 3), (-4, 3)),
+        ((-4, 3), (-4, -3)),
+        ((-2, -2), (0, 1.5)),
+        ((1.5, -2.5), (3, 0.5)),
+    ]
     out = []
     for a, b in ends:
         a, b = np.add(a, (cx, cy)), np.add(b, (cx, cy))
@@ -88,18 +112,29 @@ def room_scan(room, pose, rng, sigma=(0.01, 0.005)):
     z = [measurement_model(pose, m)[0] + rng.normal(0.0, sigma) for m, _, _ in room]
     ends = [[rot @ (a - pose[:2]), rot @ (b - pose[:2])] for _, a, b in room]
     k = len(room)
-    return LineSet(np.array([v[0] for v in z]), np.array([v[1] for v in z]),
-                   np.tile(np.diag(np.square(sigma)), (k, 1, 1)), np.array(ends), np.full(k, 50),
-                   np.zeros(k))
+    return LineSet(
+        np.array([v[0] for v in z]),
+        np.array([v[1] for v in z]),
+        np.tile(np.diag(np.square(sigma)), (k, 1, 1)),
+        np.array(ends),
+        np.full(k, 50),
+        np.zeros(k),
+    )
 
 
 def mapped_filter(num_landmarks, window_radius, rng):
     """A filter that mapped num_landmarks in rooms on a square grid, back in the first room (the
     pose given, so that every map size starts from the same uncertainty); (filter, the first
     room's lines)."""
-    config = EkfConfig(min_observations=1, window_radius=window_radius, window_keep_scans=2,
-                       max_features=num_landmarks + 10, motion_k_d=1e-4, motion_k_theta=1e-4,
-                       motion_k_d_theta=1e-6)
+    config = EkfConfig(
+        min_observations=1,
+        window_radius=window_radius,
+        window_keep_scans=2,
+        max_features=num_landmarks + 10,
+        motion_k_d=1e-4,
+        motion_k_theta=1e-4,
+        motion_k_d_theta=1e-6,
+    )
     slam = EkfSlam(config)
     rooms = int(math.ceil(num_landmarks / 6.0))
     side = int(math.ceil(math.sqrt(rooms)))
@@ -145,35 +180,70 @@ def window_bench(rng):
     times, cpu = times[:, 20:], cpu[:, 20:]
     matched /= (WINDOW_STEPS + 20) * len(filters[0][1])
     assert np.all(matched > 0.9), matched  # the same view: the walls are matched (the 95 % gate)
-    rows = [dict(landmarks=int(total), window_radius=w, state_size=int(len(slam.state)),
-                 dormant=int(slam.num_dormant), p50_ms=float(np.percentile(t, 50)),
-                 p99_ms=float(np.percentile(t, 99)),
-                 max_ms=float(t.max()), cpu_p50_ms=float(np.percentile(tc, 50)),
-                 cpu_p99_ms=float(np.percentile(tc, 99)), matched_fraction=float(f))
-            for (n, w), (slam, _), total, t, tc, f in zip(cases, filters, totals, times, cpu, matched)]
+    rows = [
+        dict(
+            landmarks=int(total),
+            window_radius=w,
+            state_size=int(len(slam.state)),
+            dormant=int(slam.num_dormant),
+            p50_ms=float(np.percentile(t, 50)),
+            p99_ms=float(np.percentile(t, 99)),
+            max_ms=float(t.max()),
+            cpu_p50_ms=float(np.percentile(tc, 50)),
+            cpu_p99_ms=float(np.percentile(tc, 99)),
+            matched_fraction=float(f),
+        )
+        for (n, w), (slam, _), total, t, tc, f in zip(cases, filters, totals, times, cpu, matched)
+    ]
     on = [r for r in rows if r["window_radius"] > 0]
     p99 = [r["p99_ms"] for r in on]
     ratio = max(p99) / min(p99)
     cpu_p99 = [r["cpu_p99_ms"] for r in on]
     cpu_ratio = max(cpu_p99) / min(cpu_p99)
-    out = dict(benchmark="ekf scan step (predict + observe) vs map size, active window",
-               steps=WINDOW_STEPS,
-               rows=rows, p99_ratio_max_over_min=ratio, cpu_p99_ratio_max_over_min=cpu_ratio,
-               target_p99_ratio=WINDOW_P99_RATIO, target_p99_ms=WINDOW_P99_MS,
-               meets_target=bool(ratio <= WINDOW_P99_RATIO and max(p99) <= WINDOW_P99_MS),
-               meets_target_cpu=bool(cpu_ratio <= WINDOW_P99_RATIO and max(cpu_p99) <= WINDOW_P99_MS))
-    print("\n%10s %7s %7s %7s %8s %8s %8s %8s %8s" % ("landmarks", "window", "state N", "dormant",
-                                                     "p50 ms", "p99 ms", "max ms", "cpu p50", "cpu p99"))
+    out = dict(
+        benchmark="ekf scan step (predict + observe) vs map size, active window",
+        steps=WINDOW_STEPS,
+        rows=rows,
+        p99_ratio_max_over_min=ratio,
+        cpu_p99_ratio_max_over_min=cpu_ratio,
+        target_p99_ratio=WINDOW_P99_RATIO,
+        target_p99_ms=WINDOW_P99_MS,
+        meets_target=bool(ratio <= WINDOW_P99_RATIO and max(p99) <= WINDOW_P99_MS),
+        meets_target_cpu=bool(cpu_ratio <= WINDOW_P99_RATIO and max(cpu_p99) <= WINDOW_P99_MS),
+    )
+    print(
+        "\n%10s %7s %7s %7s %8s %8s %8s %8s %8s"
+        % ("landmarks", "window", "state N", "dormant", "p50 ms", "p99 ms", "max ms", "cpu p50", "cpu p99")
+    )
     for r in rows:
-        print("%10d %7s %7d %7d %8.3f %8.3f %8.3f %8.3f %8.3f" % (
-            r["landmarks"], "%.0f m" % r["window_radius"] if r["window_radius"] else "off",
-            r["state_size"], r["dormant"], r["p50_ms"], r["p99_ms"], r["max_ms"], r["cpu_p50_ms"],
-            r["cpu_p99_ms"]))
-    print("window on: p99 %s ms, max/min %.2f (target <= %.1f, <= %.1f ms): %s" % (
-        " / ".join("%.3f" % v for v in p99), ratio, WINDOW_P99_RATIO, WINDOW_P99_MS,
-        "met" if out["meets_target"] else "NOT met"))
-    print("window on, thread CPU time: p99 %s ms, max/min %.2f: %s" % (
-        " / ".join("%.3f" % v for v in cpu_p99), cpu_ratio, "met" if out["meets_target_cpu"] else "NOT met"))
+        print(
+            "%10d %7s %7d %7d %8.3f %8.3f %8.3f %8.3f %8.3f"
+            % (
+                r["landmarks"],
+                "%.0f m" % r["window_radius"] if r["window_radius"] else "off",
+                r["state_size"],
+                r["dormant"],
+                r["p50_ms"],
+                r["p99_ms"],
+                r["max_ms"],
+                r["cpu_p50_ms"],
+                r["cpu_p99_ms"],
+            )
+        )
+    print(
+        "window on: p99 %s ms, max/min %.2f (target <= %.1f, <= %.1f ms): %s"
+        % (
+            " / ".join("%.3f" % v for v in p99),
+            ratio,
+            WINDOW_P99_RATIO,
+            WINDOW_P99_MS,
+            "met" if out["meets_target"] else "NOT met",
+        )
+    )
+    print(
+        "window on, thread CPU time: p99 %s ms, max/min %.2f: %s"
+        % (" / ".join("%.3f" % v for v in cpu_p99), cpu_ratio, "met" if out["meets_target_cpu"] else "NOT met")
+    )
     return out
 
 
@@ -190,25 +260,43 @@ def main():
             res = slam.observe(lines)
             times.append(1e3 * (time.perf_counter() - t0))
         assert len(res.matched_lines) == NUM_LINES, res
-        rows.append(dict(n=n, state_size=3 + 2 * n, median_ms=float(np.median(times)), min_ms=float(np.min(times)),
-                         max_ms=float(np.max(times))))
+        rows.append(
+            dict(
+                n=n,
+                state_size=3 + 2 * n,
+                median_ms=float(np.median(times)),
+                min_ms=float(np.min(times)),
+                max_ms=float(np.max(times)),
+            )
+        )
     ns = np.array([r["n"] for r in rows], float)
     med = np.array([r["median_ms"] for r in rows])
     big = ns >= 100  # the O(n^2) update dominates there
     exponent = float(np.polyfit(np.log(ns[big]), np.log(med[big]), 1)[0])
     at_200 = next(r["median_ms"] for r in rows if r["n"] == 200)
-    out = dict(benchmark="ekf scan step (associate + update)", num_lines=NUM_LINES, repeats=REPEATS, rows=rows,
-               growth_exponent_n_ge_100=exponent, target_ms_at_200=TARGET_MS_AT_200, median_ms_at_200=at_200,
-               meets_target=bool(at_200 <= TARGET_MS_AT_200))
+    out = dict(
+        benchmark="ekf scan step (associate + update)",
+        num_lines=NUM_LINES,
+        repeats=REPEATS,
+        rows=rows,
+        growth_exponent_n_ge_100=exponent,
+        target_ms_at_200=TARGET_MS_AT_200,
+        median_ms_at_200=at_200,
+        meets_target=bool(at_200 <= TARGET_MS_AT_200),
+    )
     path = pathlib.Path(__file__).resolve().parents[1] / "bench_results" / "ekf.json"
     path.parent.mkdir(exist_ok=True)
     print("%6s %6s %10s %10s %10s %8s" % ("n", "N", "median ms", "min ms", "max ms", "vs n=25"))
     for r in rows:
-        print("%6d %6d %10.3f %10.3f %10.3f %8.1f" % (r["n"], r["state_size"], r["median_ms"], r["min_ms"],
-                                                      r["max_ms"], r["median_ms"] / rows[0]["median_ms"]))
+        print(
+            "%6d %6d %10.3f %10.3f %10.3f %8.1f"
+            % (r["n"], r["state_size"], r["median_ms"], r["min_ms"], r["max_ms"], r["median_ms"] / rows[0]["median_ms"])
+        )
     print("growth exponent (log-log slope, n >= 100): %.2f (O(n^2) update -> 2)" % exponent)
-    print("n = 200: %.3f ms, target <= %.1f ms: %s" % (at_200, TARGET_MS_AT_200, "met" if out["meets_target"] else
-                                                       "NOT met"))
+    print(
+        "n = 200: %.3f ms, target <= %.1f ms: %s"
+        % (at_200, TARGET_MS_AT_200, "met" if out["meets_target"] else "NOT met")
+    )
     out["window"] = window_bench(rng)
     path.write_text(json.dumps(out, indent=2) + "\n")
     print("wrote", path)

@@ -13,6 +13,7 @@ before it: given as it is, that pose is off by 18 deg at the first scan), sigma 
 in the second half, next to the whole log mapped in one go cut to the same poses. Writes
 bench_results/intel_halves.json. Run from the repo root after `source scripts/env.sh`.
 """
+
 import argparse
 import json
 import os
@@ -53,8 +54,10 @@ def score(bag, tum, relations, after):
     est = restamped_to_original(read_tum(tum), bag)
     keep = est.stamps >= after
     est = type(est)(est.stamps[keep], est.poses[keep])
-    return {s.section: [s.trans_mean, s.trans_std, float(np.degrees(s.rot_mean)), s.used]
-            for s in scoring.score_relations(est, relations)}
+    return {
+        s.section: [s.trans_mean, s.trans_std, float(np.degrees(s.rot_mean)), s.used]
+        for s in scoring.score_relations(est, relations)
+    }
 
 
 def main(argv=None):
@@ -67,9 +70,17 @@ def main(argv=None):
     bag = args.bag
     if not bag:
         bag = os.path.join(work, "intel.bag")
-        subprocess.run([sys.executable, str(REPO / "scripts" / "carmen_to_bag"),
-                        str(DATA / "carmen" / "intel-lab.openloop.log"), bag], check=True,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        subprocess.run(
+            [
+                sys.executable,
+                str(REPO / "scripts" / "carmen_to_bag"),
+                str(DATA / "carmen" / "intel-lab.openloop.log"),
+                bag,
+            ],
+            check=True,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
     relations = scoring.read_relations(args.relations)
 
     def run(name, end=None, start=None, **params):
@@ -87,38 +98,56 @@ def main(argv=None):
     carried = compose(pose_end, between(odom_end, odom_first))
     turned = float(between(odom_end, odom_first)[2])
     given = {"initial_pose": [float(v) for v in carried], "initial_sigma_xy": 0.02, "initial_sigma_theta": 0.01}
-    runs = {"localized, last pose carried to the first scan": run(
-                "carried", start=HALF, mode="localization", map=dict(given, load_path=prefix)),
-            "localized, same, no loss detection (lost_scans 0)": run(
-                "carried_nolost", start=HALF, mode="localization", map=dict(given, load_path=prefix, lost_scans=0)),
-            "localized, last pose as it is (0.5 s before the first scan)": run(
-                "as_is", start=HALF, mode="localization", map=dict(
-                    given, load_path=prefix, initial_pose=[float(v) for v in pose_end])),
-            "localized, from no guess (global search)": run(
-                "global", start=HALF, mode="localization", map={"load_path": prefix, "global_localization": True})}
+    runs = {
+        "localized, last pose carried to the first scan": run(
+            "carried", start=HALF, mode="localization", map=dict(given, load_path=prefix)
+        ),
+        "localized, same, no loss detection (lost_scans 0)": run(
+            "carried_nolost", start=HALF, mode="localization", map=dict(given, load_path=prefix, lost_scans=0)
+        ),
+        "localized, last pose as it is (0.5 s before the first scan)": run(
+            "as_is",
+            start=HALF,
+            mode="localization",
+            map=dict(given, load_path=prefix, initial_pose=[float(v) for v in pose_end]),
+        ),
+        "localized, from no guess (global search)": run(
+            "global", start=HALF, mode="localization", map={"load_path": prefix, "global_localization": True}
+        ),
+    }
     # The relations of the second half: both poses at or after its first scan (ipc stamps).
-    after = restamped_to_original(read_tum(os.path.join(runs["localized, from no guess (global search)"],
-                                                        "trajectory_estimate.tum")), bag).stamps[0]
-    rows = {"whole log mapped (filtered)": score(bag, os.path.join(whole, "trajectory_estimate.tum"), relations,
-                                                 after),
-            "whole log mapped (optimized)": score(bag, os.path.join(whole, "trajectory_optimized.tum"), relations,
-                                                  after)}
+    after = restamped_to_original(
+        read_tum(os.path.join(runs["localized, from no guess (global search)"], "trajectory_estimate.tum")), bag
+    ).stamps[0]
+    rows = {
+        "whole log mapped (filtered)": score(bag, os.path.join(whole, "trajectory_estimate.tum"), relations, after),
+        "whole log mapped (optimized)": score(bag, os.path.join(whole, "trajectory_optimized.tum"), relations, after),
+    }
     for name, out in runs.items():
         rows[name] = score(bag, os.path.join(out, "trajectory_estimate.tum"), relations, after)
         metrics = json.load(open(os.path.join(out, "metrics.json")))
         rows[name]["times_lost"] = metrics.get("times_lost")
         rows[name]["found"] = sum("found on the map" in e for e in metrics.get("mode_events", []))
-    print("second half from %.1f s (bag stamp %.3f); the odometry turned %.3f rad between the last mapped and the "
-          "first localized scan" % (HALF, second_start, turned))
+    print(
+        "second half from %.1f s (bag stamp %.3f); the odometry turned %.3f rad between the last mapped and the "
+        "first localized scan" % (HALF, second_start, turned)
+    )
     print("%-62s %26s %26s" % ("second half of the Intel log", "loop [m] (deg, n)", "local [m] (deg, n)"))
     for name, r in rows.items():
-        print("%-62s %8.3f +- %.3f (%.2f, %d) %8.3f +- %.3f (%.2f, %d)%s" % (
-            name, *r["loop"], *r["local"], "  lost %s, found %s" % (r["times_lost"], r["found"])
-            if "found" in r else ""))
+        print(
+            "%-62s %8.3f +- %.3f (%.2f, %d) %8.3f +- %.3f (%.2f, %d)%s"
+            % (
+                name,
+                *r["loop"],
+                *r["local"],
+                "  lost %s, found %s" % (r["times_lost"], r["found"]) if "found" in r else "",
+            )
+        )
     out = REPO / "bench_results"
     out.mkdir(exist_ok=True)
-    (out / "intel_halves.json").write_text(json.dumps({"half_s": HALF, "odometry_turn_rad": turned,
-                                                       "rows": rows}, indent=1) + "\n")
+    (out / "intel_halves.json").write_text(
+        json.dumps({"half_s": HALF, "odometry_turn_rad": turned, "rows": rows}, indent=1) + "\n"
+    )
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ CPU = (utime + stime of the node process from /proc/<pid>/stat) / wall time, bet
 seen by the probe, in % of one core.
 Writes bench_results/node.json.
 """
+
 import argparse
 import json
 import os
@@ -56,15 +57,18 @@ class Probe:
         from geometry_msgs.msg import PoseWithCovarianceStamped
         from std_msgs.msg import Float64
         from tf2_msgs.msg import TFMessage
+
         self.lock = threading.Lock()
         self.reset()
         # Raw bytes: the stamp is read from the header without deserializing the ranges, so that the probe keeps up
         # with the fastest playback (a LaserScan subscriber fell behind there, and its scans arrived after their poses).
         rospy.Subscriber("/scan", rospy.AnyMsg, self.on_scan, queue_size=1000, buff_size=1 << 24, tcp_nodelay=True)
-        rospy.Subscriber("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped, self.on_pose, queue_size=1000,
-                         tcp_nodelay=True)
-        rospy.Subscriber("/ekf_rgbd_slam/processing_time", Float64, self.on_processing_time, queue_size=1000,
-                         tcp_nodelay=True)
+        rospy.Subscriber(
+            "/ekf_rgbd_slam/pose", PoseWithCovarianceStamped, self.on_pose, queue_size=1000, tcp_nodelay=True
+        )
+        rospy.Subscriber(
+            "/ekf_rgbd_slam/processing_time", Float64, self.on_processing_time, queue_size=1000, tcp_nodelay=True
+        )
         rospy.Subscriber("/tf", TFMessage, self.on_tf, queue_size=10000, tcp_nodelay=True)
 
     def reset(self):
@@ -92,8 +96,9 @@ class Probe:
 
     def on_tf(self, msg):
         now = time.perf_counter()
-        if any(t.header.frame_id.lstrip("/") == "map" and t.child_frame_id.lstrip("/") == "odom"
-               for t in msg.transforms):
+        if any(
+            t.header.frame_id.lstrip("/") == "map" and t.child_frame_id.lstrip("/") == "odom" for t in msg.transforms
+        ):
             with self.lock:
                 for key in self.waiting_for_tf:
                     self.tf_after[key] = now
@@ -102,6 +107,7 @@ class Probe:
 
 def node_pid(master_uri, name="/ekf_rgbd_slam"):
     import rosgraph
+
     uri = rosgraph.Master("/bench_probe", master_uri=master_uri).lookupNode(name)
     return xmlrpc.client.ServerProxy(uri).getPid("/bench_probe")[2]
 
@@ -110,16 +116,33 @@ def percentiles_ms(seconds):
     ms = np.asarray(seconds) * 1e3
     if len(ms) == 0:
         return None
-    return {"median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)), "min_ms": float(ms.min()),
-            "max_ms": float(ms.max()), "n": int(len(ms))}
+    return {
+        "median_ms": float(np.median(ms)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "min_ms": float(ms.min()),
+        "max_ms": float(ms.max()),
+        "n": int(len(ms)),
+    }
 
 
 def play(master, probe, bag, rate, launch_args, idle_s=2.0, first_scan_timeout=60.0):
     """One roslaunch bag.launch run; per-scan latencies and CPU of the node."""
     from ekf_rgbd_slam.rosprocess import wait_for
+
     probe.reset()
-    launch = master.spawn(["roslaunch", "slam_launch", "bag.launch", "bag:=%s" % os.path.abspath(bag),
-                           "rate:=%g" % rate, "rviz:=false", "delay:=3.0"] + launch_args, "bench_launch")
+    launch = master.spawn(
+        [
+            "roslaunch",
+            "slam_launch",
+            "bag.launch",
+            "bag:=%s" % os.path.abspath(bag),
+            "rate:=%g" % rate,
+            "rviz:=false",
+            "delay:=3.0",
+        ]
+        + launch_args,
+        "bench_launch",
+    )
     try:
         pid = wait_for(lambda: _try_pid(master), 90.0, 0.2, "the node to register")
         cpu_samples = []  # (wall, cpu seconds)
@@ -152,14 +175,21 @@ def summarize(probe, cpu_samples, rate):
     cpu = 100.0 * (window[-1][1] - window[0][1]) / (window[-1][0] - window[0][0]) if len(window) > 1 else None
     to_pose = [poses[k] - t for k, t in scans.items() if k in poses]
     to_tf = [tf_after[k] - t for k, t in scans.items() if k in tf_after]
-    return {"rate": rate, "scans_seen": len(scans), "scans_processed": len(to_pose),
-            # the probe received the pose before the scan: it was behind, and those latencies are too short
-            "probe_behind": int(sum(1 for d in to_pose if d < 0.0)),
-            "processed_fraction": len(to_pose) / len(scans), "wall_s": last - first,
-            "scan_rate_hz": (len(scans) - 1) / (last - first) if last > first else None,
-            "cpu_percent_one_core": cpu, "latency_to_estimate": percentiles_ms(to_pose),
-            "latency_to_tf": percentiles_ms(to_tf), "processing_time": percentiles_ms(processing),
-            "per_scan": per_scan(scans, poses)}
+    return {
+        "rate": rate,
+        "scans_seen": len(scans),
+        "scans_processed": len(to_pose),
+        # the probe received the pose before the scan: it was behind, and those latencies are too short
+        "probe_behind": int(sum(1 for d in to_pose if d < 0.0)),
+        "processed_fraction": len(to_pose) / len(scans),
+        "wall_s": last - first,
+        "scan_rate_hz": (len(scans) - 1) / (last - first) if last > first else None,
+        "cpu_percent_one_core": cpu,
+        "latency_to_estimate": percentiles_ms(to_pose),
+        "latency_to_tf": percentiles_ms(to_tf),
+        "processing_time": percentiles_ms(processing),
+        "per_scan": per_scan(scans, poses),
+    }
 
 
 def per_scan(scans, poses):
@@ -167,8 +197,11 @@ def per_scan(scans, poses):
     keys = sorted(scans)
     gaps = {k: (scans[k] - scans[keys[i - 1]] if i else float("inf")) for i, k in enumerate(keys)}
     done = [k for k in keys if k in poses]
-    return {"stamp_ns": done, "to_estimate_ms": [round(1e3 * (poses[k] - scans[k]), 4) for k in done],
-            "arrival_gap_ms": [round(1e3 * gaps[k], 3) if gaps[k] != float("inf") else None for k in done]}
+    return {
+        "stamp_ns": done,
+        "to_estimate_ms": [round(1e3 * (poses[k] - scans[k]), 4) for k in done],
+        "arrival_gap_ms": [round(1e3 * gaps[k], 3) if gaps[k] != float("inf") else None for k in done],
+    }
 
 
 def play_warm_then_1x(master, probe, bag, warm_until, measure_for, warm_rate, launch_args):
@@ -176,19 +209,34 @@ def play_warm_then_1x(master, probe, bag, warm_until, measure_for, warm_rate, la
     on) gets the next `measure_for` seconds at 1x, where the latencies are taken: the per-scan cost at the map
     size reached, without the queueing that fast playback adds."""
     from ekf_rgbd_slam.rosprocess import wait_for
+
     probe.reset()
     master.set_param("/use_sim_time", True)
     node = master.spawn(["roslaunch", "ekf_rgbd_slam", "ekf_rgbd_slam.launch"] + launch_args, "bench_node")
     try:
         pid = wait_for(lambda: _try_pid(master), 90.0, 0.2, "the node to register")
         time.sleep(2.0)  # subscribed
-        warm = master.spawn(["rosbag", "play", "--clock", "-q", "-r", "%g" % warm_rate, "-u", "%g" % warm_until,
-                             os.path.abspath(bag)], "bench_warm")
+        warm = master.spawn(
+            ["rosbag", "play", "--clock", "-q", "-r", "%g" % warm_rate, "-u", "%g" % warm_until, os.path.abspath(bag)],
+            "bench_warm",
+        )
         warm.wait(timeout=3.0 * warm_until / warm_rate + 60.0)
         time.sleep(1.0)
         probe.reset()
-        measure = master.spawn(["rosbag", "play", "--clock", "-q", "-s", "%g" % warm_until, "-u", "%g" % measure_for,
-                                os.path.abspath(bag)], "bench_measure")
+        measure = master.spawn(
+            [
+                "rosbag",
+                "play",
+                "--clock",
+                "-q",
+                "-s",
+                "%g" % warm_until,
+                "-u",
+                "%g" % measure_for,
+                os.path.abspath(bag),
+            ],
+            "bench_measure",
+        )
         cpu_samples = []
         while measure.poll() is None:
             cpu_samples.append((time.perf_counter(), process_cpu_seconds(pid)))
@@ -226,14 +274,28 @@ def combine(runs):
 
 
 def print_row(name, c):
-    median, p99, tf_p99 = (c["latency_to_estimate_median_ms"], c["latency_to_estimate_p99_ms"],
-                           c.get("latency_to_tf_p99_ms"))
-    print("  %-22s %4d run(s) %6.1f Hz: to estimate median %6.2f ms p99 %6.2f ms (%.2f-%.2f), to tf p99 %6.2f ms,"
-          " CPU %5.1f %%, processed %3.0f %%%s" % (
-              name, c["runs"], c["scan_rate_hz"]["median"], median["median"], p99["median"], p99["min"], p99["max"],
-              tf_p99["median"] if tf_p99 else float("nan"), c["cpu_percent_one_core"]["median"],
-              100 * c["processed_fraction"]["median"],
-              ", probe behind %d times" % c["probe_behind"] if c["probe_behind"] else ""))
+    median, p99, tf_p99 = (
+        c["latency_to_estimate_median_ms"],
+        c["latency_to_estimate_p99_ms"],
+        c.get("latency_to_tf_p99_ms"),
+    )
+    print(
+        "  %-22s %4d run(s) %6.1f Hz: to estimate median %6.2f ms p99 %6.2f ms (%.2f-%.2f), to tf p99 %6.2f ms,"
+        " CPU %5.1f %%, processed %3.0f %%%s"
+        % (
+            name,
+            c["runs"],
+            c["scan_rate_hz"]["median"],
+            median["median"],
+            p99["median"],
+            p99["min"],
+            p99["max"],
+            tf_p99["median"] if tf_p99 else float("nan"),
+            c["cpu_percent_one_core"]["median"],
+            100 * c["processed_fraction"]["median"],
+            ", probe behind %d times" % c["probe_behind"] if c["probe_behind"] else "",
+        )
+    )
 
 
 def main(argv=None):
@@ -244,28 +306,40 @@ def main(argv=None):
     parser.add_argument("--intel-rate", type=float, default=20.0)
     parser.add_argument("--intel-duration", type=float, default=0.0, help="[s] of the Intel bag to play; 0 = all")
     parser.add_argument("--intel-features", help="pipeline.json with the offline per-scan feature counts")
-    parser.add_argument("--intel-warm-until", type=float, default=750.0,
-                        help="[s] of the Intel bag mapped at --intel-rate before the 1x latency window")
+    parser.add_argument(
+        "--intel-warm-until",
+        type=float,
+        default=750.0,
+        help="[s] of the Intel bag mapped at --intel-rate before the 1x latency window",
+    )
     parser.add_argument("--intel-measure-for", type=float, default=90.0, help="[s] of the 1x latency window")
     parser.add_argument("--repeats", type=int, default=3, help="runs of the 10x, fastest and Intel 1x playback")
     parser.add_argument("--out", default=str(REPO / "bench_results" / "node.json"))
     args = parser.parse_args(argv)
 
     from ekf_rgbd_slam.rosprocess import RosMaster, init_test_node
+
     # The probe's own threads (/scan, /tf, ~pose receivers) hand the GIL over every 0.5 ms instead of Python's 5 ms,
     # so that its receive stamps do not add up to 5 ms of its own to the node's latency.
     sys.setswitchinterval(PROBE_GIL_SWITCH_INTERVAL)
     master = RosMaster()
-    results = {"targets": {"latency_p99_ms_max": TARGET_P99_MS, "cpu_percent_10hz_max": TARGET_CPU_PERCENT_10HZ},
-               "definition": __doc__.split("\n\n", 2)[2].split("Writes")[0].strip(), "runs": {}}
+    results = {
+        "targets": {"latency_p99_ms_max": TARGET_P99_MS, "cpu_percent_10hz_max": TARGET_CPU_PERCENT_10HZ},
+        "definition": __doc__.split("\n\n", 2)[2].split("Writes")[0].strip(),
+        "runs": {},
+    }
     try:
         rospy = init_test_node(master, "bench_probe")  # before bag.launch sets /use_sim_time: the probe uses wall time
         probe = Probe(rospy)
         time.sleep(0.5)
-        plan = [("sim10_1x", args.bag10, 1.0, 1), ("sim10_10x", args.bag10, 10.0, args.repeats),
-                ("sim10_fastest", args.bag10, FAST_RATE, args.repeats), ("sim30_1x", args.bag30, 1.0, 1),
-                # diagnosis: the same 1x run with /clock at 1 kHz instead of rosbag's 100 Hz (see the report)
-                ("sim10_1x_clock1khz", args.bag10, 1.0, 1, ["player_args:=--hz=1000"])]
+        plan = [
+            ("sim10_1x", args.bag10, 1.0, 1),
+            ("sim10_10x", args.bag10, 10.0, args.repeats),
+            ("sim10_fastest", args.bag10, FAST_RATE, args.repeats),
+            ("sim30_1x", args.bag30, 1.0, 1),
+            # diagnosis: the same 1x run with /clock at 1 kHz instead of rosbag's 100 Hz (see the report)
+            ("sim10_1x_clock1khz", args.bag10, 1.0, 1, ["player_args:=--hz=1000"]),
+        ]
         if args.intel_bag:
             extra = ["config:=%s" % (REPO / "src/ekf_rgbd_slam/config/sick_lms.yaml"), "base_frame:=base_link"]
             if args.intel_duration > 0:
@@ -278,8 +352,12 @@ def main(argv=None):
         for item in plan:
             name, bag, rate, repeats = item[:4]
             if len(item) > 5 and item[5] == "warm":
-                runs = [play_warm_then_1x(master, probe, bag, args.intel_warm_until, args.intel_measure_for,
-                                          args.intel_rate, item[4]) for _ in range(repeats)]
+                runs = [
+                    play_warm_then_1x(
+                        master, probe, bag, args.intel_warm_until, args.intel_measure_for, args.intel_rate, item[4]
+                    )
+                    for _ in range(repeats)
+                ]
             else:
                 runs = [play(master, probe, bag, rate, item[4] if len(item) > 4 else []) for _ in range(repeats)]
             c = combine(runs)
@@ -304,12 +382,18 @@ def intel_200(run, pipeline_json):
     and those that arrived with the node idle (>= IDLE_GAP_S after the previous scan)."""
     steps = json.loads(pathlib.Path(pipeline_json).read_text())["step_vs_features"]["per_scan"]
     features = dict(zip(steps["stamp_ns"], steps["features"]))
-    rows = [(ms / 1e3, gap) for k, ms, gap in zip(run["per_scan"]["stamp_ns"], run["per_scan"]["to_estimate_ms"],
-                                                  run["per_scan"]["arrival_gap_ms"]) if features.get(k, 0) >= 200]
+    rows = [
+        (ms / 1e3, gap)
+        for k, ms, gap in zip(
+            run["per_scan"]["stamp_ns"], run["per_scan"]["to_estimate_ms"], run["per_scan"]["arrival_gap_ms"]
+        )
+        if features.get(k, 0) >= 200
+    ]
     out = percentiles_ms([seconds for seconds, _ in rows])
     if out is not None:
-        out["idle_arrivals"] = percentiles_ms([seconds for seconds, gap in rows
-                                               if gap is None or gap >= 1e3 * IDLE_GAP_S])
+        out["idle_arrivals"] = percentiles_ms(
+            [seconds for seconds, gap in rows if gap is None or gap >= 1e3 * IDLE_GAP_S]
+        )
     return out
 
 
@@ -319,12 +403,16 @@ def combine_200(per_run):
     if not per_run:
         return None
     idle = [r["idle_arrivals"] for r in per_run]
-    return {"runs": len(per_run), "n": int(np.median([r["n"] for r in per_run])),
-            "n_idle": int(np.median([r["n"] for r in idle])),
-            "median_ms": median_min_max([r["median_ms"] for r in per_run]),
-            "p99_ms": median_min_max([r["p99_ms"] for r in per_run]),
-            "idle_median_ms": median_min_max([r["median_ms"] for r in idle]),
-            "idle_p99_ms": median_min_max([r["p99_ms"] for r in idle]), "per_run": per_run}
+    return {
+        "runs": len(per_run),
+        "n": int(np.median([r["n"] for r in per_run])),
+        "n_idle": int(np.median([r["n"] for r in idle])),
+        "median_ms": median_min_max([r["median_ms"] for r in per_run]),
+        "p99_ms": median_min_max([r["p99_ms"] for r in per_run]),
+        "idle_median_ms": median_min_max([r["median_ms"] for r in idle]),
+        "idle_p99_ms": median_min_max([r["p99_ms"] for r in idle]),
+        "per_run": per_run,
+    }
 
 
 def targets_line(results):
@@ -332,17 +420,25 @@ def targets_line(results):
     intel = runs.get("intel_1x_after_warmup") or next((v for k, v in runs.items() if k.startswith("intel")), None)
     at_200 = intel.get("with_200_features") if intel else None
     p99 = at_200["idle_p99_ms"]["median"] if at_200 else runs["sim10_1x"]["latency_to_estimate_p99_ms"]["median"]
-    where = ("Intel log at 1x after a 20x warm-up, scans with >= 200 features arriving >= %.0f ms after the "
-             "previous one" % (1e3 * IDLE_GAP_S) if at_200 else "sim 10 Hz 1x")
+    where = (
+        "Intel log at 1x after a 20x warm-up, scans with >= 200 features arriving >= %.0f ms after the "
+        "previous one" % (1e3 * IDLE_GAP_S)
+        if at_200
+        else "sim 10 Hz 1x"
+    )
     cpu = runs["sim10_1x"]["cpu_percent_one_core"]["median"]
     results["meets_targets"] = {"latency_p99": p99 <= TARGET_P99_MS, "cpu_10hz": cpu <= TARGET_CPU_PERCENT_10HZ}
     results["target_values"] = {"latency_p99_ms": p99, "latency_p99_where": where, "cpu_percent_10hz": cpu}
     if at_200:
         results["target_values"]["latency_p99_ms_all_scans"] = at_200["p99_ms"]["median"]
-    print("  target: latency p99 <= %.0f ms at 200 features (%s): %.2f ms -> %s" % (
-        TARGET_P99_MS, where, p99, "met" if p99 <= TARGET_P99_MS else "MISSED"))
-    print("  target: CPU <= %.0f %% of one core at 10 Hz: %.1f %% -> %s" % (
-        TARGET_CPU_PERCENT_10HZ, cpu, "met" if cpu <= TARGET_CPU_PERCENT_10HZ else "MISSED"))
+    print(
+        "  target: latency p99 <= %.0f ms at 200 features (%s): %.2f ms -> %s"
+        % (TARGET_P99_MS, where, p99, "met" if p99 <= TARGET_P99_MS else "MISSED")
+    )
+    print(
+        "  target: CPU <= %.0f %% of one core at 10 Hz: %.1f %% -> %s"
+        % (TARGET_CPU_PERCENT_10HZ, cpu, "met" if cpu <= TARGET_CPU_PERCENT_10HZ else "MISSED")
+    )
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@
    uint32 last-update stamp per cell).
 Writes bench_results/pipeline.json. Run from the repo root after `source scripts/env.sh`.
 """
+
 import argparse
 import dataclasses
 import json
@@ -35,12 +36,17 @@ FEATURE_BANDS = ((0, 50), (50, 100), (100, 150), (150, 200), (200, 250), (250, 3
 
 def summary(values):
     values = np.asarray(values, float)
-    return {"median": float(np.median(values)), "min": float(values.min()), "max": float(values.max()),
-            "runs": int(len(values))}
+    return {
+        "median": float(np.median(values)),
+        "min": float(values.min()),
+        "max": float(values.max()),
+        "runs": int(len(values)),
+    }
 
 
 def load_node_config(yaml_name, base_frame=None):
     from ekf_rgbd_slam.config import config_dir, load_config
+
     params = {"base_frame": base_frame} if base_frame else {}
     config, _ = load_config(params, os.path.join(config_dir(), yaml_name))
     return config
@@ -49,6 +55,7 @@ def load_node_config(yaml_name, base_frame=None):
 def throughput(bag, yaml_name, base_frame, runs):
     """run_bag `runs` times; scans/s and real-time factor per run."""
     from ekf_rgbd_slam.offline import run_bag
+
     config = load_node_config(yaml_name, base_frame)
     rtf, rate, last = [], [], None
     for _ in range(runs):
@@ -59,9 +66,15 @@ def throughput(bag, yaml_name, base_frame, runs):
             shutil.rmtree(out, ignore_errors=True)
         rtf.append(last["real_time_factor"])
         rate.append(last["scans_processed"] / last["wall_time_s"])
-    return {"bag": os.path.basename(bag), "config": yaml_name, "bag_duration_s": last["bag_duration_s"],
-            "scans": last["scans_processed"], "features_at_end": last["features"],
-            "x_real_time": summary(rtf), "scans_per_s": summary(rate)}
+    return {
+        "bag": os.path.basename(bag),
+        "config": yaml_name,
+        "bag_duration_s": last["bag_duration_s"],
+        "scans": last["scans_processed"],
+        "features_at_end": last["features"],
+        "x_real_time": summary(rtf),
+        "scans_per_s": summary(rate),
+    }
 
 
 def step_time_vs_features(bag, yaml_name, base_frame):
@@ -69,6 +82,7 @@ def step_time_vs_features(bag, yaml_name, base_frame):
     from ekf_rgbd_slam import bagio
     from ekf_rgbd_slam.ratelimit import RateLimitedLog
     from ekf_rgbd_slam.offline import OfflineRun
+
     config = load_node_config(yaml_name, base_frame)
     run = OfflineRun(config, RateLimitedLog(lambda message: None))
     frontend = run.frontend
@@ -93,11 +107,26 @@ def step_time_vs_features(bag, yaml_name, base_frame):
         sel = (features >= lo) & (features < hi)
         if sel.sum() >= 5:
             ms = seconds[sel] * 1e3
-            bands.append({"features": [lo, hi], "scans": int(sel.sum()), "median_ms": float(np.median(ms)),
-                          "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max())})
-    return {"bag": os.path.basename(bag), "scans": len(samples), "max_features": int(features.max()),
-            "bands": bands, "per_scan": {"stamp_ns": [s[2] for s in samples], "features": features.tolist(),
-                                         "step_ms": (seconds * 1e3).round(4).tolist()}}
+            bands.append(
+                {
+                    "features": [lo, hi],
+                    "scans": int(sel.sum()),
+                    "median_ms": float(np.median(ms)),
+                    "p99_ms": float(np.percentile(ms, 99)),
+                    "max_ms": float(ms.max()),
+                }
+            )
+    return {
+        "bag": os.path.basename(bag),
+        "scans": len(samples),
+        "max_features": int(features.max()),
+        "bands": bands,
+        "per_scan": {
+            "stamp_ns": [s[2] for s in samples],
+            "features": features.tolist(),
+            "step_ms": (seconds * 1e3).round(4).tolist(),
+        },
+    }
 
 
 def profile_intel(bag, yaml_name, base_frame, top=12):
@@ -105,6 +134,7 @@ def profile_intel(bag, yaml_name, base_frame, top=12):
     import cProfile
     import pstats
     from ekf_rgbd_slam.offline import run_bag
+
     config = load_node_config(yaml_name, base_frame)
     out = tempfile.mkdtemp(prefix="bench_profile_")
     profiler = cProfile.Profile()
@@ -116,9 +146,21 @@ def profile_intel(bag, yaml_name, base_frame, top=12):
     total = stats.total_tt
     rows = []
     for (filename, line, name), (_, calls, own, cumulative, _) in stats.stats.items():
-        rows.append({"function": "%s:%d(%s)" % (os.path.relpath(filename, str(REPO)) if filename.startswith(
-            str(REPO)) else os.path.basename(filename), line, name), "calls": calls, "own_s": own,
-            "cumulative_s": cumulative})
+        rows.append(
+            {
+                "function": "%s:%d(%s)"
+                % (
+                    os.path.relpath(filename, str(REPO))
+                    if filename.startswith(str(REPO))
+                    else os.path.basename(filename),
+                    line,
+                    name,
+                ),
+                "calls": calls,
+                "own_s": own,
+                "cumulative_s": cumulative,
+            }
+        )
     rows.sort(key=lambda r: -r["own_s"])
     return {"total_s": total, "top_own_time": rows[:top]}
 
@@ -135,6 +177,7 @@ def memory_run(hours, sample_every=100):
     """The simulator's office route for `hours` of sim time through SlamPipeline; RSS samples and bounds."""
     from ekf_rgbd_slam.pipeline import ScanInput, SensorMount, SlamPipeline
     from ekf_rgbd_slam.sim import Simulator, load_sim_config
+
     one_lap = Simulator(dataclasses.replace(load_sim_config("kinect"), laps=1, duration=0.0))
     for _ in one_lap.run():
         pass
@@ -152,13 +195,23 @@ def memory_run(hours, sample_every=100):
         if frame.scan is None:
             continue
         s = frame.scan
-        pipeline.process_scan(ScanInput(frame.stamp, s.ranges, s.angle_min, s.angle_increment, s.range_min,
-                                        s.range_max), frame.odom_pose, mount)
+        pipeline.process_scan(
+            ScanInput(frame.stamp, s.ranges, s.angle_min, s.angle_increment, s.range_min, s.range_max),
+            frame.odom_pose,
+            mount,
+        )
         scans += 1
         if scans % sample_every == 1:
             info = pipeline.grid.info
-            samples.append((frame.stamp - sim_config.start_time, rss_bytes(), info.width * info.height,
-                            pipeline.slam.num_features, len(pipeline.trajectory)))
+            samples.append(
+                (
+                    frame.stamp - sim_config.start_time,
+                    rss_bytes(),
+                    info.width * info.height,
+                    pipeline.slam.num_features,
+                    len(pipeline.trajectory),
+                )
+            )
     wall = time.perf_counter() - wall0
     t = np.array([s[0] for s in samples])
     rss = np.array([s[1] for s in samples], float)
@@ -169,21 +222,34 @@ def memory_run(hours, sample_every=100):
     grid_growth = float(cells[peak] - cells[0]) * GRID_BYTES_PER_CELL
     state_size = 3 + 2 * int(features.max())
     return {
-        "sim_hours": hours, "lap_s": lap_s, "scans": scans, "wall_s": wall, "sample_every_scans": sample_every,
-        "rss_first_scan_mb": rss[0] / 1e6, "rss_after_first_lap_mb": rss[min(int(np.searchsorted(t, lap_s)),
-                                                                             len(rss) - 1)] / 1e6,
-        "rss_peak_mb": rss[peak] / 1e6, "rss_end_mb": rss[-1] / 1e6, "rss_growth_mb": growth / 1e6,
-        "grid_cells": int(cells[-1]), "grid_mb": int(cells[-1]) * GRID_BYTES_PER_CELL / 1e6,
+        "sim_hours": hours,
+        "lap_s": lap_s,
+        "scans": scans,
+        "wall_s": wall,
+        "sample_every_scans": sample_every,
+        "rss_first_scan_mb": rss[0] / 1e6,
+        "rss_after_first_lap_mb": rss[min(int(np.searchsorted(t, lap_s)), len(rss) - 1)] / 1e6,
+        "rss_peak_mb": rss[peak] / 1e6,
+        "rss_end_mb": rss[-1] / 1e6,
+        "rss_growth_mb": growth / 1e6,
+        "grid_cells": int(cells[-1]),
+        "grid_mb": int(cells[-1]) * GRID_BYTES_PER_CELL / 1e6,
         "grid_growth_to_peak_mb": grid_growth / 1e6,
         "rss_growth_beyond_grid_mb": (growth - grid_growth) / 1e6,
         "max_features_seen": int(features.max()),
-        "covariance_mb_at_max_features_seen": state_size ** 2 * 8 / 1e6,
+        "covariance_mb_at_max_features_seen": state_size**2 * 8 / 1e6,
         "covariance_mb_at_cap": (3 + 2 * config.ekf.max_features) ** 2 * 8 / 1e6,
-        "features_at_end": int(samples[-1][3]), "trajectory_poses_at_end": int(samples[-1][4]),
-        "path_max_poses": config.output.path_max_poses, "max_features": config.ekf.max_features,
+        "features_at_end": int(samples[-1][3]),
+        "trajectory_poses_at_end": int(samples[-1][4]),
+        "path_max_poses": config.output.path_max_poses,
+        "max_features": config.ekf.max_features,
         "grid_max_cells": config.grid_config(sim_config.sensor.range_max).max_cells,
-        "series": {"sim_s": t.round(1).tolist(), "rss_mb": (rss / 1e6).round(2).tolist(),
-                   "grid_cells": cells.tolist(), "features": [int(s[3]) for s in samples]},
+        "series": {
+            "sim_s": t.round(1).tolist(),
+            "rss_mb": (rss / 1e6).round(2).tolist(),
+            "grid_cells": cells.tolist(),
+            "features": [int(s[3]) for s in samples],
+        },
     }
 
 
@@ -200,50 +266,86 @@ def main(argv=None):
         pathlib.Path(args.memory_only).write_text(json.dumps(memory_run(args.hours)))
         return
 
-    results = {"targets": {"intel_x_real_time_min": TARGET_INTEL_X_REAL_TIME,
-                           "rss_growth_beyond_grid_mb_max": TARGET_RSS_GROWTH_MB}}
+    results = {
+        "targets": {
+            "intel_x_real_time_min": TARGET_INTEL_X_REAL_TIME,
+            "rss_growth_beyond_grid_mb_max": TARGET_RSS_GROWTH_MB,
+        }
+    }
     print("offline runner throughput (%d runs each)" % args.runs)
     results["throughput"] = {
         "sim_kinect": throughput(args.sim_bag, "kinect.yaml", None, args.runs),
-        "intel": throughput(args.intel_bag, "sick_lms.yaml", "base_link", args.runs)}
+        "intel": throughput(args.intel_bag, "sick_lms.yaml", "base_link", args.runs),
+    }
     for name, r in results["throughput"].items():
         x, s = r["x_real_time"], r["scans_per_s"]
-        print("  %-11s %5d scans %7.1f s: %7.0f scans/s (%.0f-%.0f), %6.0fx real time (%.0f-%.0f)" % (
-            name, r["scans"], r["bag_duration_s"], s["median"], s["min"], s["max"], x["median"], x["min"],
-            x["max"]))
+        print(
+            "  %-11s %5d scans %7.1f s: %7.0f scans/s (%.0f-%.0f), %6.0fx real time (%.0f-%.0f)"
+            % (name, r["scans"], r["bag_duration_s"], s["median"], s["min"], s["max"], x["median"], x["min"], x["max"])
+        )
     intel_x = results["throughput"]["intel"]["x_real_time"]["median"]
-    print("  target: Intel log >= %.0fx real time: %.0fx -> %s" % (
-        TARGET_INTEL_X_REAL_TIME, intel_x, "met" if intel_x >= TARGET_INTEL_X_REAL_TIME else "MISSED"))
+    print(
+        "  target: Intel log >= %.0fx real time: %.0fx -> %s"
+        % (TARGET_INTEL_X_REAL_TIME, intel_x, "met" if intel_x >= TARGET_INTEL_X_REAL_TIME else "MISSED")
+    )
 
     print("pipeline step vs features (Intel log, one run)")
     results["step_vs_features"] = step_time_vs_features(args.intel_bag, "sick_lms.yaml", "base_link")
     for b in results["step_vs_features"]["bands"]:
-        print("  features %3d-%-5d %5d scans: median %6.2f ms, p99 %6.2f ms, max %6.2f ms" % (
-            b["features"][0], b["features"][1], b["scans"], b["median_ms"], b["p99_ms"], b["max_ms"]))
+        print(
+            "  features %3d-%-5d %5d scans: median %6.2f ms, p99 %6.2f ms, max %6.2f ms"
+            % (b["features"][0], b["features"][1], b["scans"], b["median_ms"], b["p99_ms"], b["max_ms"])
+        )
     if intel_x < TARGET_INTEL_X_REAL_TIME:
         results["intel_profile"] = profile_intel(args.intel_bag, "sick_lms.yaml", "base_link")
-        print("  cProfile of one Intel run (%.1f s under the profiler), most own time:" % (
-            results["intel_profile"]["total_s"]))
+        print(
+            "  cProfile of one Intel run (%.1f s under the profiler), most own time:"
+            % (results["intel_profile"]["total_s"])
+        )
         for r in results["intel_profile"]["top_own_time"][:8]:
-            print("    %6.2f s own %6.2f s cum %8d calls  %s" % (r["own_s"], r["cumulative_s"], r["calls"],
-                                                               r["function"]))
+            print(
+                "    %6.2f s own %6.2f s cum %8d calls  %s" % (r["own_s"], r["cumulative_s"], r["calls"], r["function"])
+            )
 
     print("memory: %.1f h simulated (office route, 640 beams at 10 Hz) in-process" % args.hours)
     # In a fresh interpreter, so the throughput runs' heap does not hide or inflate the growth.
     with tempfile.NamedTemporaryFile(suffix=".json") as tmp:
         subprocess.run([sys.executable, __file__, "--memory-only", tmp.name, "--hours", str(args.hours)], check=True)
         m = results["memory"] = json.load(open(tmp.name))
-    print("  %d scans in %.0f s wall; RSS first scan %.1f MB, after lap 1 %.1f MB, peak %.1f MB, end %.1f MB" % (
-        m["scans"], m["wall_s"], m["rss_first_scan_mb"], m["rss_after_first_lap_mb"], m["rss_peak_mb"],
-        m["rss_end_mb"]))
-    print("  grid %d cells = %.2f MB (grew %.2f MB to the peak); features max %d (cap %d: covariance %.1f MB, "
-          "at the cap %.1f MB); path %d poses (cap %d)" % (
-              m["grid_cells"], m["grid_mb"], m["grid_growth_to_peak_mb"], m["max_features_seen"], m["max_features"],
-              m["covariance_mb_at_max_features_seen"], m["covariance_mb_at_cap"], m["trajectory_poses_at_end"],
-              m["path_max_poses"]))
-    print("  target: RSS growth beyond the grid <= %.0f MB: %.1f MB -> %s" % (
-        TARGET_RSS_GROWTH_MB, m["rss_growth_beyond_grid_mb"],
-        "met" if m["rss_growth_beyond_grid_mb"] <= TARGET_RSS_GROWTH_MB else "MISSED"))
+    print(
+        "  %d scans in %.0f s wall; RSS first scan %.1f MB, after lap 1 %.1f MB, peak %.1f MB, end %.1f MB"
+        % (
+            m["scans"],
+            m["wall_s"],
+            m["rss_first_scan_mb"],
+            m["rss_after_first_lap_mb"],
+            m["rss_peak_mb"],
+            m["rss_end_mb"],
+        )
+    )
+    print(
+        "  grid %d cells = %.2f MB (grew %.2f MB to the peak); features max %d (cap %d: covariance %.1f MB, "
+        "at the cap %.1f MB); path %d poses (cap %d)"
+        % (
+            m["grid_cells"],
+            m["grid_mb"],
+            m["grid_growth_to_peak_mb"],
+            m["max_features_seen"],
+            m["max_features"],
+            m["covariance_mb_at_max_features_seen"],
+            m["covariance_mb_at_cap"],
+            m["trajectory_poses_at_end"],
+            m["path_max_poses"],
+        )
+    )
+    print(
+        "  target: RSS growth beyond the grid <= %.0f MB: %.1f MB -> %s"
+        % (
+            TARGET_RSS_GROWTH_MB,
+            m["rss_growth_beyond_grid_mb"],
+            "met" if m["rss_growth_beyond_grid_mb"] <= TARGET_RSS_GROWTH_MB else "MISSED",
+        )
+    )
     out = pathlib.Path(args.out)
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(results, indent=1) + "\n")

@@ -9,6 +9,7 @@ in a temporary folder unless --bag is given), scored like scripts/score_intel. W
 bench_results/intel_sensitivity.{json,md}: per setting the loop and local translational errors, then how many of the
 settings meet the issue's 0.10 m mark.
 """
+
 import argparse
 import json
 import multiprocessing
@@ -24,11 +25,18 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data"
 TARGET_M = 0.10
 # (parameter, values): the continuous settings at about x0.7 and x1.4, the discrete ones one step either side.
-VARIATIONS = [("ekf.motion_k_d", (0.0007, 0.0014)), ("ekf.motion_k_theta", (7e-5, 1.4e-4)),
-              ("ekf.motion_k_d_theta", (7e-5, 1.4e-4)), ("ekf.noise_inflation", (2.8, 5.6)),
-              ("ekf.var_floor_rho", (1.75e-4, 3.5e-4)), ("ekf.var_floor_alpha", (7e-5, 1.4e-4)),
-              ("ekf.gate_confidence", (0.9, 0.99)), ("ekf.prune_miss_limit", (3, 10)),
-              ("ekf.extent_margin", (0.1, 0.4)), ("extractor.split_thres", (0.07, 0.14))]
+VARIATIONS = [
+    ("ekf.motion_k_d", (0.0007, 0.0014)),
+    ("ekf.motion_k_theta", (7e-5, 1.4e-4)),
+    ("ekf.motion_k_d_theta", (7e-5, 1.4e-4)),
+    ("ekf.noise_inflation", (2.8, 5.6)),
+    ("ekf.var_floor_rho", (1.75e-4, 3.5e-4)),
+    ("ekf.var_floor_alpha", (7e-5, 1.4e-4)),
+    ("ekf.gate_confidence", (0.9, 0.99)),
+    ("ekf.prune_miss_limit", (3, 10)),
+    ("ekf.extent_margin", (0.1, 0.4)),
+    ("extractor.split_thres", (0.07, 0.14)),
+]
 
 
 def run_one(job):
@@ -38,6 +46,7 @@ def run_one(job):
     from ekf_rgbd_slam.carmen import restamped_to_original
     from ekf_rgbd_slam.config import load_config
     from ekf_rgbd_slam.trajectory import read_tum
+
     config, _ = load_config(params, config_path)
     relations = scoring.read_relations(relations_path)
     out = {}
@@ -45,14 +54,17 @@ def run_one(job):
         offline.run_bag(bag, config, tmp, progress=False)
         for trajectory in ("estimate", "optimized"):
             est = restamped_to_original(read_tum(os.path.join(tmp, "trajectory_%s.tum" % trajectory)), bag)
-            out[trajectory] = {s.section: (s.trans_mean, float(np.degrees(s.rot_mean)))
-                               for s in scoring.score_relations(est, relations)}
+            out[trajectory] = {
+                s.section: (s.trans_mean, float(np.degrees(s.rot_mean)))
+                for s in scoring.score_relations(est, relations)
+            }
     return name, out
 
 
 def main(argv=None):
     from tqdm import tqdm
     from ekf_rgbd_slam.config import set_dotted
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--bag", help="the Intel log converted by carmen_to_bag (default: converted here)")
     parser.add_argument("--log", default=str(DATA / "carmen" / "intel-lab.openloop.log"))
@@ -65,39 +77,74 @@ def main(argv=None):
         bag = args.bag
         if not bag:
             bag = os.path.join(tmp, "intel.bag")
-            subprocess.run([sys.executable, str(REPO / "scripts" / "carmen_to_bag"), args.log, bag], check=True,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            subprocess.run(
+                [sys.executable, str(REPO / "scripts" / "carmen_to_bag"), args.log, bag],
+                check=True,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
         jobs = [("sick_lms.yaml", {}, bag, args.relations, args.config)]
-        jobs += [("%s = %g" % (key, value), set_dotted({}, key, value), bag, args.relations, args.config)
-                 for key, values in VARIATIONS for value in values]
+        jobs += [
+            ("%s = %g" % (key, value), set_dotted({}, key, value), bag, args.relations, args.config)
+            for key, values in VARIATIONS
+            for value in values
+        ]
         with multiprocessing.Pool(args.jobs) as pool:
             results = dict(tqdm(pool.imap(run_one, jobs), total=len(jobs), unit="run", desc="intel sensitivity"))
     names = [job[0] for job in jobs]
     summary = {}
     for trajectory in ("estimate", "optimized"):
         loops = np.array([results[n][trajectory]["loop"][0] for n in names])
-        summary[trajectory] = {"loop_median_m": float(np.median(loops)), "loop_min_m": float(loops.min()),
-                               "loop_max_m": float(loops.max()), "meets_target": int(np.sum(loops <= TARGET_M)),
-                               "settings": len(loops)}
+        summary[trajectory] = {
+            "loop_median_m": float(np.median(loops)),
+            "loop_min_m": float(loops.min()),
+            "loop_max_m": float(loops.max()),
+            "meets_target": int(np.sum(loops <= TARGET_M)),
+            "settings": len(loops),
+        }
     out = pathlib.Path(args.out)
     out.parent.mkdir(exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps({"target_m": TARGET_M, "summary": summary, "runs": results},
-                                                   indent=1) + "\n")
-    md = ["# Intel lab log: sensitivity of the relation errors to the tuning", "",
-          "Offline runner on the converted log, `sick_lms.yaml` and each setting changed on its own; translational "
-          "relation error mean [m] (rotational [deg]). *Estimate*: the filtered poses (what the node publishes); "
-          "*optimized*: `trajectory_optimized.tum` (keyframe bundle adjustment).", "",
-          "| setting | loop, estimate | loop, optimized | local, estimate | local, optimized |", "|---|---|---|---|---|"]
+    out.with_suffix(".json").write_text(
+        json.dumps({"target_m": TARGET_M, "summary": summary, "runs": results}, indent=1) + "\n"
+    )
+    md = [
+        "# Intel lab log: sensitivity of the relation errors to the tuning",
+        "",
+        "Offline runner on the converted log, `sick_lms.yaml` and each setting changed on its own; translational "
+        "relation error mean [m] (rotational [deg]). *Estimate*: the filtered poses (what the node publishes); "
+        "*optimized*: `trajectory_optimized.tum` (keyframe bundle adjustment).",
+        "",
+        "| setting | loop, estimate | loop, optimized | local, estimate | local, optimized |",
+        "|---|---|---|---|---|",
+    ]
     for n in names:
         r = results[n]
-        md.append("| %s | %.3f (%.2f) | %.3f (%.2f) | %.3f | %.3f |" % (
-            n, r["estimate"]["loop"][0], r["estimate"]["loop"][1], r["optimized"]["loop"][0],
-            r["optimized"]["loop"][1], r["estimate"]["local"][0], r["optimized"]["local"][0]))
+        md.append(
+            "| %s | %.3f (%.2f) | %.3f (%.2f) | %.3f | %.3f |"
+            % (
+                n,
+                r["estimate"]["loop"][0],
+                r["estimate"]["loop"][1],
+                r["optimized"]["loop"][0],
+                r["optimized"]["loop"][1],
+                r["estimate"]["local"][0],
+                r["optimized"]["local"][0],
+            )
+        )
     md.append("")
     for trajectory, s in summary.items():
-        md.append("- %s: loop error median %.3f m (%.3f-%.3f); <= %.2f m in %d of %d settings" % (
-            trajectory, s["loop_median_m"], s["loop_min_m"], s["loop_max_m"], TARGET_M, s["meets_target"],
-            s["settings"]))
+        md.append(
+            "- %s: loop error median %.3f m (%.3f-%.3f); <= %.2f m in %d of %d settings"
+            % (
+                trajectory,
+                s["loop_median_m"],
+                s["loop_min_m"],
+                s["loop_max_m"],
+                TARGET_M,
+                s["meets_target"],
+                s["settings"],
+            )
+        )
     out.with_suffix(".md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
     return 0

@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
 """Regenerate the README's generated parts (run under `source scripts/env.sh`): the parameter tables from the
 config tree, and the performance section from bench_results/results.md (written by `make bench`)."""
+
 import pathlib
 import re
 import sys
@@ -47,22 +48,34 @@ def performance():
     load = re.search(r"^Load average.*$", text, flags=re.M)
     load = load.group(0).rstrip(".") if load else "load not recorded"
     parts = [PERFORMANCE_INTRO.format(load=load[0].lower() + load[1:])]
-    for title in ("Targets", "Line extraction", "EKF scan step", "Node,", "Pipeline step after idling", "Offline runner",
-                  "Memory"):
+    for title in (
+        "Targets",
+        "Line extraction",
+        "EKF scan step",
+        "Node,",
+        "Pipeline step after idling",
+        "Offline runner",
+        "Memory",
+    ):
         parts.append(section(text, title))
     parts.append("![benchmarks](bench_results/results.png)\n")
     return "\n".join(p.rstrip() + "\n" for p in parts if p)
 
 
 def replace(text, begin, end, body):
-    return re.sub(r"(%s\n).*?(%s)" % (re.escape(begin), re.escape(end)), lambda m: m.group(1) + body + m.group(2),
-                  text, flags=re.S)
+    return re.sub(
+        r"(%s\n).*?(%s)" % (re.escape(begin), re.escape(end)),
+        lambda m: m.group(1) + body + m.group(2),
+        text,
+        flags=re.S,
+    )
 
 
 def main():
     text = README.read_text()
-    new = replace(text, "<!-- BEGIN PARAMETER TABLES (generated) -->", "<!-- END PARAMETER TABLES -->",
-                  markdown_tables() + "\n")
+    new = replace(
+        text, "<!-- BEGIN PARAMETER TABLES (generated) -->", "<!-- END PARAMETER TABLES -->", markdown_tables() + "\n"
+    )
     if RESULTS.exists():
         new = replace(new, "<!-- BEGIN PERFORMANCE -->", "<!-- END PERFORMANCE -->", performance())
     if new != text:

@@ -1,4 +1,5 @@
 """Shared fixtures: paths to the repo and to the real data in ../shared/data."""
+
 import os
 import pathlib
 
@@ -11,6 +12,7 @@ SHARED_DATA = pathlib.Path(os.environ.get("EKF_RGBD_SLAM_DATA", REPO.parent / "s
 def array_equal_nan(a, b):
     """np.array_equal(a, b, equal_nan=True), which needs numpy >= 1.19 (Noetic's is 1.17)."""
     import numpy as np
+
     a, b = np.asarray(a), np.asarray(b)
     return a.shape == b.shape and bool(np.all((a == b) | (np.isnan(a) & np.isnan(b))))
 
@@ -26,6 +28,7 @@ def shared_data():
 def intel_carmen_log(shared_data):
     """The Intel lab CARMEN log, parsed once for the session (carmen.read_log)."""
     from ekf_rgbd_slam import carmen
+
     return carmen.read_log(str(shared_data / "carmen" / "intel-lab.openloop.log"))
 
 
@@ -49,6 +52,7 @@ class RosKit:
         if env is None:
             return self.master.spawn(argv, name)
         import subprocess
+
         log_path = os.path.join(self.home, "%s.%d.log" % (name, len(self.master.processes)))
         log = open(log_path, "w")
         proc = subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
@@ -66,6 +70,7 @@ class RosKit:
         self.master.stop(proc, timeout=20.0)
         # A killed node may stay registered (until the next one of that name replaces it) but no longer answers.
         from ekf_rgbd_slam.rosprocess import wait_for
+
         wait_for(lambda: not self.node_alive(SLAM_NODE), 20.0, what="%s to stop" % SLAM_NODE)
 
     @staticmethod
@@ -75,10 +80,12 @@ class RosKit:
 
     def _master_api(self):
         import rosgraph
+
         return rosgraph.Master("/pytest_kit", master_uri=self.master.env["ROS_MASTER_URI"])
 
     def node_registered(self, node):
         import rosgraph
+
         try:
             self._master_api().lookupNode(node)
             return True
@@ -89,6 +96,7 @@ class RosKit:
         """The node is registered and answers its XML-RPC getPid (a dead process would not)."""
         import xmlrpc.client
         import rosgraph
+
         try:
             uri = self._master_api().lookupNode(node)
             code, _msg, pid = xmlrpc.client.ServerProxy(uri).getPid("/pytest_kit")
@@ -103,12 +111,17 @@ class RosKit:
     def wait_slam_ready(self, node=SLAM_NODE, timeout=60.0):
         """The SLAM node is up: subscribed to /scan and serving dynamic_map."""
         from ekf_rgbd_slam.rosprocess import wait_for
-        wait_for(lambda: self.node_alive(node) and node in self.subscribers("/scan"), timeout,
-                 what="%s up and subscribed to /scan" % node)
+
+        wait_for(
+            lambda: self.node_alive(node) and node in self.subscribers("/scan"),
+            timeout,
+            what="%s up and subscribed to /scan" % node,
+        )
         self.rospy.wait_for_service("/dynamic_map", timeout=timeout)
 
     def unpause(self, player="/player", timeout=30.0):
         from std_srvs.srv import SetBool
+
         self.rospy.wait_for_service(player + "/pause_playback", timeout=timeout)
         self.rospy.ServiceProxy(player + "/pause_playback", SetBool)(False)
 
@@ -137,6 +150,7 @@ class TopicLog:
 @pytest.fixture(scope="session")
 def ros():
     from ekf_rgbd_slam.rosprocess import RosMaster, init_test_node
+
     master = RosMaster()
     master.set_param("/use_sim_time", True)
     rospy = init_test_node(master)
@@ -149,8 +163,13 @@ def record_sim_bag(path, *options):
     """scripts/sim_record (deterministic) into `path`; returns the path."""
     import subprocess
     import sys
-    subprocess.run([sys.executable, str(REPO / "scripts" / "sim_record"), "-o", str(path)] + list(options),
-                   check=True, stdout=subprocess.DEVNULL, timeout=300)
+
+    subprocess.run(
+        [sys.executable, str(REPO / "scripts" / "sim_record"), "-o", str(path)] + list(options),
+        check=True,
+        stdout=subprocess.DEVNULL,
+        timeout=300,
+    )
     return path
 
 
@@ -162,6 +181,7 @@ def rewrite_bag(src, dst, edit=None, tail=None, duration=None):
     from rosbags.rosbag1 import Reader, Writer
     from ekf_rgbd_slam.bagio import ros1_typestore
     from ekf_rgbd_slam.sim.recorder import CALLER_ID, TOPICS
+
     store = ros1_typestore()
     out = []
     with Reader(str(src)) as reader:
@@ -175,9 +195,12 @@ def rewrite_bag(src, dst, edit=None, tail=None, duration=None):
     if os.path.exists(str(dst)):
         os.remove(str(dst))
     with Writer(str(dst)) as writer:
-        conns = {topic: writer.add_connection(topic, msgtype, typestore=store, callerid=CALLER_ID,
-                                              latching=1 if topic == "/tf_static" else None)
-                 for topic, msgtype in topics.items()}
+        conns = {
+            topic: writer.add_connection(
+                topic, msgtype, typestore=store, callerid=CALLER_ID, latching=1 if topic == "/tf_static" else None
+            )
+            for topic, msgtype in topics.items()
+        }
         for topic, t_ns, msg in out:
             writer.write(conns[topic], t_ns, store.serialize_ros1(msg, topics[topic]))
     return dst
@@ -186,12 +209,18 @@ def rewrite_bag(src, dst, edit=None, tail=None, duration=None):
 def restamp(msg, t_ns):
     """A copy of a stamped rosbags message (or TFMessage: every transform) with header.stamp = t_ns."""
     import dataclasses
-    stamp = dataclasses.replace(msg.header.stamp if hasattr(msg, "header") else msg.transforms[0].header.stamp,
-                                sec=t_ns // 1000000000, nanosec=t_ns % 1000000000)
+
+    stamp = dataclasses.replace(
+        msg.header.stamp if hasattr(msg, "header") else msg.transforms[0].header.stamp,
+        sec=t_ns // 1000000000,
+        nanosec=t_ns % 1000000000,
+    )
     if hasattr(msg, "header"):
         return dataclasses.replace(msg, header=dataclasses.replace(msg.header, stamp=stamp))
-    return dataclasses.replace(msg, transforms=[
-        dataclasses.replace(t, header=dataclasses.replace(t.header, stamp=stamp)) for t in msg.transforms])
+    return dataclasses.replace(
+        msg,
+        transforms=[dataclasses.replace(t, header=dataclasses.replace(t.header, stamp=stamp)) for t in msg.transforms],
+    )
 
 
 def tf_pose_errors(buf, messages, base_frame="base_footprint"):
@@ -199,6 +228,7 @@ def tf_pose_errors(buf, messages, base_frame="base_footprint"):
     the two. Returns (resolved count, errors)."""
     import math
     import tf2_ros
+
     found, errors = 0, []
     for msg in messages:
         try:
@@ -215,6 +245,7 @@ def bag_odometry(bag, odom_topic="odom", base_frame="base_footprint"):
     """(stamps [s], (N, 3) poses x, y, yaw) of a bag's odometry topic, in bag order."""
     import numpy as np
     from ekf_rgbd_slam import bagio
+
     with bagio.open_bag(str(bag), odom_topic=odom_topic, base_frame=base_frame) as b:
         events = [ev for ev in b.messages() if isinstance(ev, bagio.OdomEvent) and ev.source == "topic"]
     return np.array([ev.stamp for ev in events]), np.array([(ev.x, ev.y, ev.theta) for ev in events])
@@ -224,6 +255,7 @@ def read_tum(path):
     """TUM file -> (N, 4) array of t [s], x, y, yaw [rad] (the package's reader, as an array)."""
     import numpy as np
     from ekf_rgbd_slam.trajectory import read_tum as read_trajectory
+
     trajectory = read_trajectory(str(path))
     return np.column_stack([trajectory.stamps, trajectory.poses])
 
@@ -232,6 +264,17 @@ def read_tum(path):
 def office_bag(tmp_path_factory):
     """60 s of the simulated office with the Kinect-class scan, plus its ground truth (TUM, map frame)."""
     folder = tmp_path_factory.mktemp("office_bag")
-    bag = record_sim_bag(folder / "office60.bag", "--sensor", "kinect", "--world", "office", "--seed", "0",
-                         "--duration", "60", "--tum", str(folder / "office60.tum"))
+    bag = record_sim_bag(
+        folder / "office60.bag",
+        "--sensor",
+        "kinect",
+        "--world",
+        "office",
+        "--seed",
+        "0",
+        "--duration",
+        "60",
+        "--tum",
+        str(folder / "office60.tum"),
+    )
     return bag, folder / "office60.tum"

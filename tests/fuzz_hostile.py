@@ -21,6 +21,7 @@ seed and index, its time and description (.txt) and, for the bag family, the mut
     python3 tests/fuzz_hostile.py --family bag --inputs 50000 --seed 1   # one family alone: all --inputs go to it
     python3 tests/fuzz_hostile.py --replay output/fuzz/slow/bag-seed1000-00123.bag
 """
+
 import argparse
 import json
 import math
@@ -51,6 +52,7 @@ DEFAULT_SLOW_DIR = os.path.join(os.path.dirname(HERE), "output", "fuzz", "slow")
 
 # --- the child: one family ------------------------------------------------------------------------------------------
 
+
 class Tally:
     def __init__(self, family, seed=0):
         self.family = family
@@ -64,8 +66,11 @@ class Tally:
         self.slow_wall = 0  # inputs over PER_INPUT_LIMIT in wall time but not in CPU time
         self.last_beat = 0.0
         # The input being tried, rewritten before each one: what the parent reports when the child hangs or dies.
-        self.current_fd = os.open(os.environ["FUZZ_CURRENT_INPUT"], os.O_WRONLY | os.O_CREAT) \
-            if os.environ.get("FUZZ_CURRENT_INPUT") else None
+        self.current_fd = (
+            os.open(os.environ["FUZZ_CURRENT_INPUT"], os.O_WRONLY | os.O_CREAT)
+            if os.environ.get("FUZZ_CURRENT_INPUT")
+            else None
+        )
 
     def problem(self, kind, text):
         self.counts[kind] += 1
@@ -112,8 +117,10 @@ class Tally:
         os.makedirs(self.slow_dir, exist_ok=True)
         stem = os.path.join(self.slow_dir, "%s-seed%d-%05d" % (self.family, self.seed, self.counts["inputs"]))
         with open(stem + ".txt", "w") as f:
-            f.write("family %s, child seed %d, input %d: %.3f s (CPU %.3f s)\n%s\n" % (
-                self.family, self.seed, self.counts["inputs"], seconds, cpu, describe()))
+            f.write(
+                "family %s, child seed %d, input %d: %.3f s (CPU %.3f s)\n%s\n"
+                % (self.family, self.seed, self.counts["inputs"], seconds, cpu, describe())
+            )
         if payload is not None:
             with open(stem + ".bag", "wb") as f:
                 f.write(payload())
@@ -123,14 +130,20 @@ def _hypothesis_run(strategy, body, examples, seed):
     """body(value) for `examples` values of `strategy`, generation only (no shrinking, no database)."""
     from hypothesis import HealthCheck, Phase, given, settings
     from hypothesis import seed as hypothesis_seed
+
     done = 0
     batch = 0
     while done < examples:
         n = min(BATCH, examples - done)
 
         @hypothesis_seed(seed * 100003 + batch)
-        @settings(max_examples=n, database=None, deadline=None, phases=[Phase.generate],
-                  suppress_health_check=list(HealthCheck))
+        @settings(
+            max_examples=n,
+            database=None,
+            deadline=None,
+            phases=[Phase.generate],
+            suppress_health_check=list(HealthCheck),
+        )
         @given(strategy)
         def one(value):
             body(value)
@@ -140,7 +153,7 @@ def _hypothesis_run(strategy, body, examples, seed):
         batch += 1
 
 
-EXTREME = [0.0, -0.0, 1e-300, 1e154, 1e200, 1e300, 2e9, 5e17, -1e30, 2 ** 63, math.nan, math.inf, -math.inf]
+EXTREME = [0.0, -0.0, 1e-300, 1e154, 1e200, 1e300, 2e9, 5e17, -1e30, 2**63, math.nan, math.inf, -math.inf]
 
 
 def _hostile(st, plausible):
@@ -153,21 +166,25 @@ def _hostile(st, plausible):
         base = list(base)
         for i, j, v in overrides:
             if isinstance(base[i], tuple):  # one float of a pose
-                base[i] = base[i][:j % len(base[i])] + (v,) + base[i][j % len(base[i]) + 1:]
+                base[i] = base[i][: j % len(base[i])] + (v,) + base[i][j % len(base[i]) + 1 :]
             elif isinstance(base[i], float):  # ints and flags keep their type: a wrong type is a TypeError
                 base[i] = v
         return tuple(base)
+
     return st.tuples(st.tuples(*plausible), st.one_of(st.just([]), st.lists(override, max_size=2))).map(apply)
 
 
 def _floats(st, scale=1e3):
     """Mostly plausible values, some extreme: what a damaged message or a bad caller gives."""
-    return st.one_of(st.floats(-scale, scale, allow_nan=False, allow_infinity=False),
-                     st.floats(allow_nan=True, allow_infinity=True),
-                     st.sampled_from([0.0, -0.0, 1e-300, 1e154, 1e200, 1e300, 2e9, 5e17, -1e30, math.pi, 2 ** 63]))
+    return st.one_of(
+        st.floats(-scale, scale, allow_nan=False, allow_infinity=False),
+        st.floats(allow_nan=True, allow_infinity=True),
+        st.sampled_from([0.0, -0.0, 1e-300, 1e154, 1e200, 1e300, 2e9, 5e17, -1e30, math.pi, 2**63]),
+    )
 
 
 # -- ekf --
+
 
 def psd_problems(name, P):
     out = []
@@ -183,6 +200,7 @@ def psd_problems(name, P):
 
 def filter_problems(slam, folder, check_file=False):
     from slam_core.ekf import EkfSlam
+
     out = psd_problems("P", slam.covariance)
     x = slam.state
     if not np.all(np.isfinite(x)):
@@ -214,18 +232,50 @@ def fuzz_ekf(tally, examples, seed):
     f = _floats(st, 10.0)
     small = st.floats(-0.3, 0.3, allow_nan=False, allow_infinity=False)
     predict = st.tuples(st.just("predict"), st.one_of(st.tuples(small, small, small), st.tuples(f, f, f)))
-    line = st.tuples(st.one_of(st.integers(-1, 40), st.just(-1)), small, small, st.one_of(
-        st.tuples(st.just(1e-4), st.just(0.0), st.just(1e-4)), st.tuples(f, f, f)), st.tuples(f, f, f, f))
+    line = st.tuples(
+        st.one_of(st.integers(-1, 40), st.just(-1)),
+        small,
+        small,
+        st.one_of(st.tuples(st.just(1e-4), st.just(0.0), st.just(1e-4)), st.tuples(f, f, f)),
+        st.tuples(f, f, f, f),
+    )
     observe = st.tuples(st.just("observe"), st.lists(line, max_size=5), st.booleans())
-    fields = ("state", "covariance", "feature_ids", "feature_extents", "feature_hits", "feature_misses",
-              "tentative_ids", "tentative_lines", "tentative_covariance", "tentative_counts",
-              "tentative_last_seen", "next_id",
-              "scan_count", "num_matched_last")
-    mutation = st.sampled_from(["negate", "asymmetric", "nan", "huge", "duplicate", "negative", "complex",
-                                "float", "next_id_max", "shrink", "scale", "none"])
+    fields = (
+        "state",
+        "covariance",
+        "feature_ids",
+        "feature_extents",
+        "feature_hits",
+        "feature_misses",
+        "tentative_ids",
+        "tentative_lines",
+        "tentative_covariance",
+        "tentative_counts",
+        "tentative_last_seen",
+        "next_id",
+        "scan_count",
+        "num_matched_last",
+    )
+    mutation = st.sampled_from(
+        [
+            "negate",
+            "asymmetric",
+            "nan",
+            "huge",
+            "duplicate",
+            "negative",
+            "complex",
+            "float",
+            "next_id_max",
+            "shrink",
+            "scale",
+            "none",
+        ]
+    )
     snapshot = st.tuples(st.just("snapshot"), st.sampled_from(fields), mutation, f)
-    action = st.one_of(predict, observe, snapshot, st.tuples(st.just("reset"), st.tuples(f, f, f)),
-                       st.tuples(st.just("save_load")))
+    action = st.one_of(
+        predict, observe, snapshot, st.tuples(st.just("reset"), st.tuples(f, f, f)), st.tuples(st.just("save_load"))
+    )
 
     def lines_near_features(slam, rows):
         """Lines the filter can match: the feature's predicted line plus noise (index -1: a random line)."""
@@ -244,8 +294,11 @@ def fuzz_ekf(tally, examples, seed):
             normal = np.array([math.cos(alpha[i]), math.sin(alpha[i])])
             tangent = np.array([-normal[1], normal[0]])
             finite_ends = all(map(math.isfinite, (ax, ay))) and abs(ax) < 1e3 and abs(ay) < 1e3
-            ends[i] = ([rho[i] * normal - tangent, rho[i] * normal + tangent] if finite_ends or not len(feats)
-                       else [[ax, ay], [bx, by]])
+            ends[i] = (
+                [rho[i] * normal - tangent, rho[i] * normal + tangent]
+                if finite_ends or not len(feats)
+                else [[ax, ay], [bx, by]]
+            )
         return LineSet(rho, alpha, cov, ends, np.full(n, 10), np.zeros(n))
 
     def mutate(snap, field, how, value):
@@ -260,7 +313,7 @@ def fuzz_ekf(tally, examples, seed):
             a = a.copy()
             a.flat[0] = np.nan
         elif how == "huge":
-            a = a * 1e300 if a.dtype.kind == "f" else np.full_like(a, 2 ** 62)
+            a = a * 1e300 if a.dtype.kind == "f" else np.full_like(a, 2**62)
         elif how == "duplicate" and a.size >= 1:
             a = np.concatenate([a.ravel(), a.ravel()[:1]]) if a.ndim == 1 else a
         elif how == "negative":
@@ -270,7 +323,7 @@ def fuzz_ekf(tally, examples, seed):
         elif how == "float":
             a = a.astype(np.float64) + 0.5
         elif how == "next_id_max":
-            snap["next_id"] = np.array(2 ** 63 - 1)
+            snap["next_id"] = np.array(2**63 - 1)
             return snap
         elif how == "shrink" and a.size:
             a = a.ravel()[:-1]
@@ -287,8 +340,10 @@ def fuzz_ekf(tally, examples, seed):
             tally.run(lambda: (slam.predict(np.array(act[1])), filter_problems(slam, folder))[1], describe)
         elif kind == "observe":
             view = ViewCone(0.0, 0.0, 0.0, 2.0, 8.0) if act[2] else None
-            tally.run(lambda: (slam.observe(lines_near_features(slam, act[1]), view),
-                               filter_problems(slam, folder))[1], describe)
+            tally.run(
+                lambda: (slam.observe(lines_near_features(slam, act[1]), view), filter_problems(slam, folder))[1],
+                describe,
+            )
         elif kind == "snapshot":
             other = EkfSlam(slam.config)
             snap = mutate(slam.get_snapshot(), act[1], act[2], act[3])
@@ -306,22 +361,49 @@ def fuzz_ekf(tally, examples, seed):
 
 # -- grid --
 
+
 def fuzz_grid(tally, examples, seed):
     from hypothesis import strategies as st
     from slam_core.grid import GridConfig, OccupancyGrid
 
     def p(lo, hi):
         return st.floats(lo, hi, allow_nan=False, allow_infinity=False)
+
     ranges = st.lists(st.one_of(p(0.0, 20.0), _floats(st, 1e9)), max_size=400)
-    config = _hostile(st, [st.sampled_from([0.05, 0.1, 0.5]), st.sampled_from([8.0, 50.0, 1e9, 1e30]), p(0.0, 10.0),
-                           p(0.0, 10.0), st.integers(1, 1 << 20)]).map(lambda c: dict(
-                               resolution=c[0], max_urange=c[1], no_return_clear_range=c[2], grow_margin=c[3],
-                               max_cells=c[4],
-                               xmin=-2.0, ymin=-2.0, xmax=2.0, ymax=2.0))
-    geometry = _hostile(st, [st.tuples(p(-20.0, 20.0), p(-20.0, 20.0), p(-4.0, 4.0)), p(-3.2, 3.2),
-                             st.sampled_from([0.0175, -0.0087, 0.001]), st.sampled_from([0.0, 0.1]),
-                             st.sampled_from([30.0, 1e9, 1e30]), st.tuples(p(-1.0, 1.0), p(-1.0, 1.0), p(-3.2, 3.2)),
-                             st.booleans()])
+    config = _hostile(
+        st,
+        [
+            st.sampled_from([0.05, 0.1, 0.5]),
+            st.sampled_from([8.0, 50.0, 1e9, 1e30]),
+            p(0.0, 10.0),
+            p(0.0, 10.0),
+            st.integers(1, 1 << 20),
+        ],
+    ).map(
+        lambda c: dict(
+            resolution=c[0],
+            max_urange=c[1],
+            no_return_clear_range=c[2],
+            grow_margin=c[3],
+            max_cells=c[4],
+            xmin=-2.0,
+            ymin=-2.0,
+            xmax=2.0,
+            ymax=2.0,
+        )
+    )
+    geometry = _hostile(
+        st,
+        [
+            st.tuples(p(-20.0, 20.0), p(-20.0, 20.0), p(-4.0, 4.0)),
+            p(-3.2, 3.2),
+            st.sampled_from([0.0175, -0.0087, 0.001]),
+            st.sampled_from([0.0, 0.1]),
+            st.sampled_from([30.0, 1e9, 1e30]),
+            st.tuples(p(-1.0, 1.0), p(-1.0, 1.0), p(-3.2, 3.2)),
+            st.booleans(),
+        ],
+    )
     scan = st.tuples(config, ranges, geometry).map(lambda v: (v[0], v[2][0], v[1]) + tuple(v[2][1:]))
 
     def body(value):
@@ -344,12 +426,14 @@ def fuzz_grid(tally, examples, seed):
             if not np.all(np.isfinite(lo)) or lo.min() < -4.0 or lo.max() > 4.0:
                 out.append("log odds outside the clamp")
             return out
+
         tally.run(call, describe)
 
     _hypothesis_run(scan, body, examples, seed)
 
 
 # -- lines --
+
 
 def line_problems(lines):
     out = []
@@ -371,13 +455,26 @@ def fuzz_lines(tally, examples, seed):
     extractors = [LineExtractor(LineExtractorConfig()), LineExtractor(LineExtractorConfig(method="ransac"))]
     f = _floats(st, 20.0)
     wall = st.tuples(st.floats(0.5, 10.0), st.floats(-3.0, 3.0), st.floats(0.0, 0.05))
-    rest = _hostile(st, [st.just(-1.57), st.just(0.0087), st.just(0.05), st.sampled_from([30.0, 1e9]),
-                         st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-3, 3))])
-    scan = st.tuples(st.just("extract"), st.integers(0, 1), st.one_of(
-        wall, st.lists(st.one_of(st.floats(0.0, 30.0), f), max_size=700)), rest).map(lambda v: v[:3] + v[3])
+    rest = _hostile(
+        st,
+        [
+            st.just(-1.57),
+            st.just(0.0087),
+            st.just(0.05),
+            st.sampled_from([30.0, 1e9]),
+            st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-3, 3)),
+        ],
+    )
+    scan = st.tuples(
+        st.just("extract"),
+        st.integers(0, 1),
+        st.one_of(wall, st.lists(st.one_of(st.floats(0.0, 30.0), f), max_size=700)),
+        rest,
+    ).map(lambda v: v[:3] + v[3])
     point = _hostile(st, [st.floats(-10, 10), st.floats(-10, 10)])
-    points = st.tuples(st.just("fit"), st.lists(point, min_size=0, max_size=50),
-                       st.tuples(f, f), st.one_of(st.just(0.01), f))
+    points = st.tuples(
+        st.just("fit"), st.lists(point, min_size=0, max_size=50), st.tuples(f, f), st.one_of(st.just(0.01), f)
+    )
     action = st.one_of(scan, points)
 
     def body(act):
@@ -390,17 +487,24 @@ def fuzz_lines(tally, examples, seed):
                 with np.errstate(all="ignore"):
                     rr = d / np.cos(bearings - a) + s * np.sin(37.0 * bearings)
                 rr = np.where(rr > 0, rr, np.inf)
-            tally.run(lambda: line_problems(extractors[which].extract(np.array(rr, dtype=np.float64), angle_min, inc,
-                                                                      rmin, rmax, mount)), describe)
+            tally.run(
+                lambda: line_problems(
+                    extractors[which].extract(np.array(rr, dtype=np.float64), angle_min, inc, rmin, rmax, mount)
+                ),
+                describe,
+            )
         else:
             _, pts, origin, sigma = act
-            tally.run(lambda: line_problems(fit_line_tls(np.array(pts, dtype=np.float64).reshape(-1, 2), origin,
-                                                         sigma)), describe)
+            tally.run(
+                lambda: line_problems(fit_line_tls(np.array(pts, dtype=np.float64).reshape(-1, 2), origin, sigma)),
+                describe,
+            )
 
     _hypothesis_run(action, body, examples, seed)
 
 
 # -- pipeline --
+
 
 def fuzz_pipeline(tally, examples, seed):
     from hypothesis import strategies as st
@@ -412,9 +516,18 @@ def fuzz_pipeline(tally, examples, seed):
     bearings = -1.57 + 0.0087 * np.arange(361)
     with np.errstate(divide="ignore"):
         room = np.minimum(np.abs(3.0 / np.cos(bearings)), np.abs(2.0 / np.sin(bearings))).astype(np.float32)
-    step = _hostile(st, [st.tuples(st.floats(-0.2, 0.2), st.floats(-0.05, 0.05), st.floats(-0.2, 0.2)),
-                         st.floats(0.0, 0.2), st.just(-1.57), st.just(0.0087), st.just(0.05), st.just(30.0),
-                         st.tuples(st.just(0.0), st.just(0.0), st.just(0.0))])
+    step = _hostile(
+        st,
+        [
+            st.tuples(st.floats(-0.2, 0.2), st.floats(-0.05, 0.05), st.floats(-0.2, 0.2)),
+            st.floats(0.0, 0.2),
+            st.just(-1.57),
+            st.just(0.0087),
+            st.just(0.05),
+            st.just(30.0),
+            st.tuples(st.just(0.0), st.just(0.0), st.just(0.0)),
+        ],
+    )
     edit = st.tuples(st.integers(0, 360), st.integers(1, 40), st.one_of(st.sampled_from(EXTREME), st.floats()))
     scan = st.tuples(step, st.lists(edit, max_size=3), st.sampled_from(["same", "long", "short", "empty"]))
 
@@ -424,7 +537,7 @@ def fuzz_pipeline(tally, examples, seed):
         for start, n, v in edits:
             if ranges.size:
                 with np.errstate(over="ignore"):
-                    ranges[start % ranges.size:start % ranges.size + n] = np.float32(v)
+                    ranges[start % ranges.size : start % ranges.size + n] = np.float32(v)
         with np.errstate(invalid="ignore", over="ignore"):
             odom = state["odom"] + np.asarray(move, dtype=float)
         if np.all(np.isfinite(odom)) and np.all(np.abs(odom[:2]) < 1e6):  # a hostile one is tried once, not kept
@@ -446,15 +559,18 @@ def fuzz_pipeline(tally, examples, seed):
             if not np.all(np.isfinite(pipeline.map_to_odom)):
                 out.append("map -> odom not finite")
             return out
+
         tally.run(call, lambda: repr(value)[:1000])
         state["calls"] += 1
         if state["calls"] % 300 == 0:
+
             def finalize():  # the end of an offline run: global bundle adjustment and the grid re-rendered
                 pipeline.finalize()
                 trajectory = pipeline.optimized_trajectory()
                 if trajectory and not np.all(np.isfinite(np.asarray(trajectory, dtype=float))):
                     return ["optimized trajectory not finite"]
                 return psd_problems("P after finalize", pipeline.slam.covariance)
+
             tally.run(finalize, lambda: "finalize after %d scans" % state["calls"])
             state["pipeline"] = SlamPipeline(config)
             state["stamp"], state["odom"] = 0.0, np.zeros(3)
@@ -476,9 +592,31 @@ def fuzz_carmen(tally, examples, seed):
     from hypothesis import strategies as st
     from ekf_rgbd_slam import carmen
 
-    token = st.one_of(st.sampled_from(["nan", "inf", "-inf", "1e30", "-1", "0", "1e400", "0x10", "", "#", "9" * 400,
-                                       "ROBOTLASER1", "FLASER", "ODOM", "2147483648", "1e-400"]),
-                      st.text(max_size=8), st.floats().map(repr), st.integers(-2 ** 70, 2 ** 70).map(str))
+    token = st.one_of(
+        st.sampled_from(
+            [
+                "nan",
+                "inf",
+                "-inf",
+                "1e30",
+                "-1",
+                "0",
+                "1e400",
+                "0x10",
+                "",
+                "#",
+                "9" * 400,
+                "ROBOTLASER1",
+                "FLASER",
+                "ODOM",
+                "2147483648",
+                "1e-400",
+            ]
+        ),
+        st.text(max_size=8),
+        st.floats().map(repr),
+        st.integers(-(2**70), 2**70).map(str),
+    )
     edit = st.tuples(st.sampled_from(["replace", "insert", "delete"]), st.integers(0, 40), token)
     line = st.tuples(st.sampled_from(REAL_LINES), st.lists(edit, max_size=4))
 
@@ -500,7 +638,7 @@ def fuzz_carmen(tally, examples, seed):
             out = []
             if rec is None or isinstance(rec, str):
                 return out
-            if not 0 <= rec.ipc_stamp_ns < 2 ** 32 * 10 ** 9:
+            if not 0 <= rec.ipc_stamp_ns < 2**32 * 10**9:
                 out.append("ipc stamp %d outside ROS time" % rec.ipc_stamp_ns)
             numbers = [v for v in vars(rec).values() if isinstance(v, float)]
             for v in vars(rec).values():
@@ -511,6 +649,7 @@ def fuzz_carmen(tally, examples, seed):
             if not all(math.isfinite(v) for v in numbers):
                 out.append("non-finite field in %r" % (rec,))
             return out
+
         tally.run(call, lambda: repr(text)[:1000])
 
     _hypothesis_run(line, body, examples, seed)
@@ -518,9 +657,11 @@ def fuzz_carmen(tally, examples, seed):
 
 # -- bag --
 
+
 def _small_bag(folder):
     """A small real-format bag: 40 CARMEN records of the kind carmen_to_bag writes (scan, odom, tf, tf_static)."""
     from ekf_rgbd_slam import carmen
+
     path = os.path.join(folder, "small.log")
     with open(path, "w") as f:
         for k in range(40):
@@ -535,6 +676,7 @@ def _small_bag(folder):
 def read_bag(path):
     """Every event of a bag, as the offline runner reads it; the ill-formed events found (text)."""
     from ekf_rgbd_slam import bagio
+
     out = []
     with bagio.open_bag(path, scan_topic="scan", base_frame="base_link") as bag:
         for ev in bag.messages():
@@ -546,6 +688,7 @@ def read_bag(path):
 def replay(path, repeats=3):
     """Time one saved bag alone (after a warm-up import): the slowest of `repeats` reads and how it ended."""
     from ekf_rgbd_slam import bagio
+
     times, outcome = [], None
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -572,16 +715,16 @@ def declared_length_bags(raw):
         struct.pack_into("<I", data, offset, value)
         return bytes(data)
 
-    values = (10 ** 8, 2 ** 31, 2 ** 32 - 1)
+    values = (10**8, 2**31, 2**32 - 1)
     pos, messages = 13, []  # after "#ROSBAG V2.0\n"
     while pos + 4 <= len(raw):
         header_len = struct.unpack_from("<I", raw, pos)[0]
-        header, data_at = raw[pos + 4:pos + 4 + header_len], pos + 4 + header_len
+        header, data_at = raw[pos + 4 : pos + 4 + header_len], pos + 4 + header_len
         data_len = struct.unpack_from("<I", raw, data_at)[0]
         i, fields = 0, {}
         while i + 4 <= len(header):
             n = struct.unpack_from("<I", header, i)[0]
-            name = header[i + 4:i + 4 + n].partition(b"=")[0]
+            name = header[i + 4 : i + 4 + n].partition(b"=")[0]
             fields[name] = pos + 4 + i + 4 + len(name) + 1  # where the value starts
             i += 4 + n
         for value in values:
@@ -590,13 +733,13 @@ def declared_length_bags(raw):
             for name in (b"count", b"conn_count", b"chunk_count", b"size"):
                 if name in fields:
                     yield "record at %d: %s %d" % (pos, name.decode(), value), with_u32(fields[name], value)
-        if header[header.find(b"op=") + 3:header.find(b"op=") + 4] == b"\x05":  # a chunk (uncompressed): its messages
+        if header[header.find(b"op=") + 3 : header.find(b"op=") + 4] == b"\x05":  # a chunk (uncompressed): its messages
             inner = data_at + 4
             while inner < data_at + 4 + data_len:
                 hl = struct.unpack_from("<I", raw, inner)[0]
-                h = raw[inner + 4:inner + 4 + hl]
+                h = raw[inner + 4 : inner + 4 + hl]
                 dl = struct.unpack_from("<I", raw, inner + 4 + hl)[0]
-                if h[h.find(b"op=") + 3:h.find(b"op=") + 4] == b"\x02":
+                if h[h.find(b"op=") + 3 : h.find(b"op=") + 4] == b"\x02":
                     messages.append((inner + 4 + hl + 4, dl))
                 inner += 4 + hl + 4 + dl
         pos = data_at + 4 + data_len
@@ -609,6 +752,7 @@ def declared_length_bags(raw):
 def probe_declared_lengths(folder):
     """Read every declared_length_bags() case; (cases, slowest CPU [s], slowest wall [s], problems)."""
     from ekf_rgbd_slam import bagio
+
     path = os.path.join(folder, "lengths.bag")
     raw = _small_bag(folder)
     read_bag(_write(path, raw))  # warm-up: the imports
@@ -640,8 +784,11 @@ def fuzz_bag(tally, examples, seed):
 
     folder = tempfile.mkdtemp(prefix="fuzz-bag-")
     raw = _small_bag(folder)
-    edit = st.tuples(st.sampled_from(["flip", "set", "truncate", "insert", "delete"]), st.integers(0, len(raw) - 1),
-                     st.integers(0, 255))
+    edit = st.tuples(
+        st.sampled_from(["flip", "set", "truncate", "insert", "delete"]),
+        st.integers(0, len(raw) - 1),
+        st.integers(0, 255),
+    )
     mutation = st.lists(edit, min_size=1, max_size=3)
     path = os.path.join(folder, "mutated.bag")
 
@@ -660,12 +807,11 @@ def fuzz_bag(tally, examples, seed):
             elif how == "insert":
                 data[pos:pos] = bytes([byte])
             elif how == "delete":
-                del data[pos:pos + 1 + byte % 8]
+                del data[pos : pos + 1 + byte % 8]
         with open(path, "wb") as f:
             f.write(bytes(data))
 
-        tally.run(lambda: read_bag(path), lambda: repr(edits), refusals=(bagio.BagError,),
-                  payload=lambda: bytes(data))
+        tally.run(lambda: read_bag(path), lambda: repr(edits), refusals=(bagio.BagError,), payload=lambda: bytes(data))
 
     _hypothesis_run(mutation, body, examples, seed)
 
@@ -673,26 +819,50 @@ def fuzz_bag(tally, examples, seed):
 def child(family, examples, seed):
     tally = Tally(family, seed)
     globals()["fuzz_" + family](tally, examples, seed)
-    print("RESULT " + json.dumps(dict(tally.counts, examples=tally.examples, slowest_s=tally.slowest,
-                                      slowest_cpu_s=tally.slowest_cpu, slow=tally.slow, slow_wall=tally.slow_wall)),
-          flush=True)
+    print(
+        "RESULT "
+        + json.dumps(
+            dict(
+                tally.counts,
+                examples=tally.examples,
+                slowest_s=tally.slowest,
+                slowest_cpu_s=tally.slowest_cpu,
+                slow=tally.slow,
+                slow_wall=tally.slow_wall,
+            )
+        ),
+        flush=True,
+    )
 
 
 # --- the parent: one subprocess per family, restarted after a crash or hang --------------------------------------
 
+
 def run_family(family, examples, seed, python=sys.executable, slow_dir=None):
     """Totals of one family over as many children as crashes and hangs need."""
     total = dict(inputs=0, accepted=0, refused=0, crashes=0, hangs=0, violations=0, unexpected=0)
-    report = {"examples": [], "slowest_s": 0.0, "slowest_cpu_s": 0.0, "children": 0, "slow_recorded": 0,
-              "slow_wall": 0}
+    report = {"examples": [], "slowest_s": 0.0, "slowest_cpu_s": 0.0, "children": 0, "slow_recorded": 0, "slow_wall": 0}
     remaining, k = examples, 0
     current = tempfile.NamedTemporaryFile(prefix="fuzz-current-%s-" % family, delete=False)
     current.close()
     env = dict(os.environ, FUZZ_CURRENT_INPUT=current.name, FUZZ_SLOW_DIR=slow_dir or "")
     while remaining > 0:
-        proc = subprocess.Popen([python, os.path.abspath(__file__), "--child", family, "--inputs", str(remaining),
-                                 "--seed", str(seed * 1000 + k)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True, env=env)
+        proc = subprocess.Popen(
+            [
+                python,
+                os.path.abspath(__file__),
+                "--child",
+                family,
+                "--inputs",
+                str(remaining),
+                "--seed",
+                str(seed * 1000 + k),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
         report["children"] += 1
         beat, result, killed = 0, None, False
         while True:
@@ -707,7 +877,7 @@ def run_family(family, examples, seed, python=sys.executable, slow_dir=None):
             if line.startswith("beat "):
                 beat = int(line.split()[1])
             elif line.startswith("RESULT "):
-                result = json.loads(line[len("RESULT "):])
+                result = json.loads(line[len("RESULT ") :])
         proc.wait()
         stderr = proc.stderr.read()
         if result is not None and proc.returncode == 0:
@@ -727,9 +897,18 @@ def run_family(family, examples, seed, python=sys.executable, slow_dir=None):
         total["inputs"] += beat + 1
         with open(current.name, errors="replace") as f:
             last_input = f.read()
-        report["examples"].append("%s: child for %s (seed %d) %s after about %d inputs, at input %s; stderr: %s" % (
-            kind, family, seed * 1000 + k, "went silent" if killed else "exited %s" % proc.returncode, beat,
-            last_input, stderr[-1500:]))
+        report["examples"].append(
+            "%s: child for %s (seed %d) %s after about %d inputs, at input %s; stderr: %s"
+            % (
+                kind,
+                family,
+                seed * 1000 + k,
+                "went silent" if killed else "exited %s" % proc.returncode,
+                beat,
+                last_input,
+                stderr[-1500:],
+            )
+        )
         remaining -= beat + 1
         k += 1
     os.unlink(current.name)
@@ -742,11 +921,17 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--family", action="append", choices=FAMILIES)
     ap.add_argument("--json", help="write the report here")
-    ap.add_argument("--slow-dir", default=DEFAULT_SLOW_DIR,
-                    help="inputs slower than %g s are saved here for replay ('' = not saved)" % SLOW_RECORD)
+    ap.add_argument(
+        "--slow-dir",
+        default=DEFAULT_SLOW_DIR,
+        help="inputs slower than %g s are saved here for replay ('' = not saved)" % SLOW_RECORD,
+    )
     ap.add_argument("--replay", nargs="+", metavar="BAG", help="time saved bag inputs alone, then exit")
-    ap.add_argument("--probe-lengths", action="store_true",
-                    help="read the small bag with each declared size set huge (declared_length_bags), then exit")
+    ap.add_argument(
+        "--probe-lengths",
+        action="store_true",
+        help="read the small bag with each declared size set huge (declared_length_bags), then exit",
+    )
     ap.add_argument("--child", choices=FAMILIES, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
@@ -754,8 +939,10 @@ def main(argv=None):
         return 0
     if args.probe_lengths:
         cases, cpu, wall, problems = probe_declared_lengths(tempfile.mkdtemp(prefix="fuzz-lengths-"))
-        print("%d bags with a huge declared size: slowest %.3f s CPU, %.3f s wall; %d problems" % (
-            cases, cpu, wall, len(problems)))
+        print(
+            "%d bags with a huge declared size: slowest %.3f s CPU, %.3f s wall; %d problems"
+            % (cases, cpu, wall, len(problems))
+        )
         for p in problems[:10]:
             print("    " + p)
         return 1 if problems or cpu > PER_INPUT_LIMIT else 0
@@ -773,12 +960,28 @@ def main(argv=None):
         r = run_family(family, n, args.seed, slow_dir=args.slow_dir)
         r["seconds"] = time.monotonic() - t
         report["families"][family] = r
-        print("%-7s inputs %8d  accepted %8d  refused %8d  crashes %d  hangs %d  violations %d  unexpected %d  "
-              "(slowest %.3f s, CPU %.3f s; %d over %g s wall only; %d over %g s saved; %.0f s)" % (
-                  family, r["inputs"], r["accepted"], r["refused"], r["crashes"], r["hangs"], r["violations"],
-                  r["unexpected"], r["slowest_s"], r["slowest_cpu_s"], r["slow_wall"], PER_INPUT_LIMIT,
-                  r["slow_recorded"], SLOW_RECORD, r["seconds"]),
-              flush=True)
+        print(
+            "%-7s inputs %8d  accepted %8d  refused %8d  crashes %d  hangs %d  violations %d  unexpected %d  "
+            "(slowest %.3f s, CPU %.3f s; %d over %g s wall only; %d over %g s saved; %.0f s)"
+            % (
+                family,
+                r["inputs"],
+                r["accepted"],
+                r["refused"],
+                r["crashes"],
+                r["hangs"],
+                r["violations"],
+                r["unexpected"],
+                r["slowest_s"],
+                r["slowest_cpu_s"],
+                r["slow_wall"],
+                PER_INPUT_LIMIT,
+                r["slow_recorded"],
+                SLOW_RECORD,
+                r["seconds"],
+            ),
+            flush=True,
+        )
         for example in r["examples"][:5]:
             print("    " + example.replace("\n", "\n    "))
     keys = ("inputs", "crashes", "hangs", "violations", "unexpected")

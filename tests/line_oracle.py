@@ -5,13 +5,15 @@ src/slam_core_cpp/src/line_extraction.cpp step by step (clusters at gaps > inter
 [k + 1, last] at the farthest point k from the chord, merge consecutive pieces, TLS refit with the first-order
 (rho, alpha) covariance) so that the C++ output can be cross-checked. Not imported by any node.
 """
+
 import math
 
 import numpy as np
 
 
-def scan_to_points(ranges, angle_min, angle_increment, range_min, range_max, sensor_pose=(0.0, 0.0, 0.0),
-                   upside_down=False):
+def scan_to_points(
+    ranges, angle_min, angle_increment, range_min, range_max, sensor_pose=(0.0, 0.0, 0.0), upside_down=False
+):
     """Valid beams as (n, 2) robot-frame points and their beam indices (ranges are read as float32, like C++)."""
     r = np.asarray(ranges, dtype=np.float32).astype(np.float64)
     index = np.arange(r.size)
@@ -42,19 +44,23 @@ def fit_line_tls(pts, origin, range_sigma):
     beam = pts - np.asarray(origin, dtype=float)
     beam_len = np.linalg.norm(beam, axis=1)
     cos_incidence = np.where(beam_len > 1e-12, (beam @ normal) / np.maximum(beam_len, 1e-300), 1.0)
-    var = range_sigma ** 2 * cos_incidence ** 2
+    var = range_sigma**2 * cos_incidence**2
     sum_sq_along = float(np.dot(t, t))
     var_residual = float(np.dot(residual, residual)) / (n - 2) if n > 2 else 0.0
     scale = max(1.0, var_residual / max(var.sum() / n, 1e-300))
     k = float(direction @ centroid)  # d(rho)/d(alpha)
     if sum_sq_along > 1e-18:
-        var_alpha = scale * float(np.dot(var, t * t)) / sum_sq_along ** 2
+        var_alpha = scale * float(np.dot(var, t * t)) / sum_sq_along**2
         cov_e_alpha = -scale * float(np.dot(var, t)) / (n * sum_sq_along)
     else:
-        var_alpha, cov_e_alpha = math.pi ** 2 / 3.0, 0.0
-    var_e = max(scale * var.sum() / n ** 2, 1e-24)
-    cov = np.array([[var_e + 2 * k * cov_e_alpha + k * k * var_alpha, cov_e_alpha + k * var_alpha],
-                    [cov_e_alpha + k * var_alpha, var_alpha]])
+        var_alpha, cov_e_alpha = math.pi**2 / 3.0, 0.0
+    var_e = max(scale * var.sum() / n**2, 1e-24)
+    cov = np.array(
+        [
+            [var_e + 2 * k * cov_e_alpha + k * k * var_alpha, cov_e_alpha + k * var_alpha],
+            [cov_e_alpha + k * var_alpha, var_alpha],
+        ]
+    )
     start = pts[0] - residual[0] * normal
     end = pts[-1] - residual[-1] * normal
     return rho, alpha, cov, start, end, math.sqrt(float(np.dot(residual, residual)) / n)
@@ -81,8 +87,18 @@ def _chord_distance(p, a, b):
     return abs(ab[0] * (p[1] - a[1]) - ab[1] * (p[0] - a[0])) / length
 
 
-def split_and_merge(points, origin=(0.0, 0.0), split_thres=0.1, inter_thres=0.3, min_points=6, dist_thres=0.12,
-                    ang_thres=math.radians(10.0), range_sigma=0.01, min_length=0.0, closed=False):
+def split_and_merge(
+    points,
+    origin=(0.0, 0.0),
+    split_thres=0.1,
+    inter_thres=0.3,
+    min_points=6,
+    dist_thres=0.12,
+    ang_thres=math.radians(10.0),
+    range_sigma=0.01,
+    min_length=0.0,
+    closed=False,
+):
     """Lines from (n, 2) ordered points (closed: a full circle): list of dicts rho, alpha, covariance, start, end,
     num_points, residual_rms, first, last (point indices; first > last across the seam of a closed scan)."""
     n = points.shape[0]
@@ -99,7 +115,7 @@ def split_and_merge(points, origin=(0.0, 0.0), split_thres=0.1, inter_thres=0.3,
             if b - a >= 2:
                 ab = points[b] - points[a]
                 length = math.sqrt(ab[0] * ab[0] + ab[1] * ab[1])
-                inner = points[a + 1:b]
+                inner = points[a + 1 : b]
                 if length < 1e-12:
                     dist = np.linalg.norm(inner - points[a], axis=1)
                 else:
@@ -118,7 +134,7 @@ def split_and_merge(points, origin=(0.0, 0.0), split_thres=0.1, inter_thres=0.3,
     def fit(a, b):
         if b - a + 1 < 2:
             return None
-        return fit_line_tls(points[a:b + 1], origin, range_sigma)
+        return fit_line_tls(points[a : b + 1], origin, range_sigma)
 
     merged = []  # [(a, b), fit or None]
     for a, b in pieces:
@@ -129,15 +145,19 @@ def split_and_merge(points, origin=(0.0, 0.0), split_thres=0.1, inter_thres=0.3,
             if gap < dist_thres and _orientation_difference(previous[1], line[1]) < ang_thres:
                 joined = fit(pa, b)
                 normal = np.array([math.cos(joined[1]), math.sin(joined[1])])
-                if np.max(np.abs(points[pa:b + 1] @ normal - joined[0])) <= split_thres:
+                if np.max(np.abs(points[pa : b + 1] @ normal - joined[0])) <= split_thres:
                     merged[-1] = ((pa, b), joined)
                     continue
         merged.append(((a, b), line))
     if closed and len(merged) >= 2:
         ((ha, hb), head), ((ta, tb), tail) = merged[0], merged[-1]
-        if (head is not None and tail is not None and np.linalg.norm(points[0] - points[n - 1]) < dist_thres
-                and _orientation_difference(head[1], tail[1]) < ang_thres):
-            pts = np.concatenate([points[ta:], points[:hb + 1]])
+        if (
+            head is not None
+            and tail is not None
+            and np.linalg.norm(points[0] - points[n - 1]) < dist_thres
+            and _orientation_difference(head[1], tail[1]) < ang_thres
+        ):
+            pts = np.concatenate([points[ta:], points[: hb + 1]])
             joined = fit_line_tls(pts, origin, range_sigma)
             normal = np.array([math.cos(joined[1]), math.sin(joined[1])])
             if np.max(np.abs(pts @ normal - joined[0])) <= split_thres:
@@ -151,16 +171,27 @@ def split_and_merge(points, origin=(0.0, 0.0), split_thres=0.1, inter_thres=0.3,
         rho, alpha, cov, start, end, rms = line
         if np.linalg.norm(end - start) < min_length:
             continue
-        lines.append(dict(rho=rho, alpha=alpha, covariance=cov, start=start, end=end, num_points=count,
-                          residual_rms=rms, first=a, last=b))
+        lines.append(
+            dict(
+                rho=rho,
+                alpha=alpha,
+                covariance=cov,
+                start=start,
+                end=end,
+                num_points=count,
+                residual_rms=rms,
+                first=a,
+                last=b,
+            )
+        )
     return lines
 
 
-def extract(ranges, angle_min, angle_increment, range_min, range_max, sensor_pose=(0.0, 0.0, 0.0),
-            upside_down=False, **config):
+def extract(
+    ranges, angle_min, angle_increment, range_min, range_max, sensor_pose=(0.0, 0.0, 0.0), upside_down=False, **config
+):
     """Oracle of LineExtractor.extract with the split-and-merge method; first/last are beam indices."""
-    points, index = scan_to_points(ranges, angle_min, angle_increment, range_min, range_max, sensor_pose,
-                                   upside_down)
+    points, index = scan_to_points(ranges, angle_min, angle_increment, range_min, range_max, sensor_pose, upside_down)
     closed = abs(angle_increment) * (np.size(ranges) + 0.5) >= 2 * math.pi
     lines = split_and_merge(points, sensor_pose[:2], closed=closed, **config)
     for line in lines:

@@ -1,4 +1,5 @@
 """The keyframe back end (slam_core.backend): factor Jacobians, the solve on a synthetic loop, gauge, robust loss."""
+
 import math
 
 import numpy as np
@@ -22,11 +23,14 @@ def numeric_jacobian(f, x, eps=1e-6):
     return np.stack(cols, axis=1)
 
 
-@pytest.mark.parametrize("a,b,u", [
-    ((0.3, -1.2, 0.4), (1.1, -0.7, 0.9), (0.5, 0.2, 0.1)),
-    ((2.0, 1.0, 3.1), (1.5, 1.2, -3.0), (0.3, -0.1, 0.05)),  # across +-pi
-    ((-4.0, 2.0, -1.7), (-4.5, 1.1, -2.2), (0.0, 0.0, 0.0)),
-])
+@pytest.mark.parametrize(
+    "a,b,u",
+    [
+        ((0.3, -1.2, 0.4), (1.1, -0.7, 0.9), (0.5, 0.2, 0.1)),
+        ((2.0, 1.0, 3.1), (1.5, 1.2, -3.0), (0.3, -0.1, 0.05)),  # across +-pi
+        ((-4.0, 2.0, -1.7), (-4.5, 1.1, -2.2), (0.0, 0.0, 0.0)),
+    ],
+)
 def test_odometry_factor_jacobians_match_finite_differences(a, b, u):
     r, J_r_a, J_r_b = kf.odometry_residual(a, b, u)
     d = between(np.array(a), np.array(b))
@@ -36,11 +40,14 @@ def test_odometry_factor_jacobians_match_finite_differences(a, b, u):
     np.testing.assert_allclose(J_r_b, numeric_jacobian(lambda x: kf.odometry_residual(a, x, u)[0], b), atol=1e-6)
 
 
-@pytest.mark.parametrize("x,m,z", [
-    ((1.0, 2.0, 0.3), (4.0, 0.2), (2.6, -0.1)),     # the robot on the origin's side of the line
-    ((5.0, 1.0, -0.5), (2.0, 0.1), (2.9, 2.7)),     # on the far side: h flips to rho >= 0
-    ((0.2, -0.1, 3.0), (0.05, 1.4), (0.2, -1.5)),   # a line through the origin's neighbourhood
-])
+@pytest.mark.parametrize(
+    "x,m,z",
+    [
+        ((1.0, 2.0, 0.3), (4.0, 0.2), (2.6, -0.1)),  # the robot on the origin's side of the line
+        ((5.0, 1.0, -0.5), (2.0, 0.1), (2.9, 2.7)),  # on the far side: h flips to rho >= 0
+        ((0.2, -0.1, 3.0), (0.05, 1.4), (0.2, -1.5)),  # a line through the origin's neighbourhood
+    ],
+)
 def test_line_factor_is_the_ekf_model_with_its_jacobians(x, m, z):
     r, J_r_x, J_r_m = kf.line_residual(x, m, z)
     zh, J_h_xr, J_h_mj = measurement_model(x, m)
@@ -54,8 +61,17 @@ def test_line_factor_is_the_ekf_model_with_its_jacobians(x, m, z):
 
 
 # A 12 x 8 m room (map lines (rho, alpha), the room centred on the origin) and pillars' faces.
-WORLD = np.array([(6.0, 0.0), (6.0, math.pi), (4.0, math.pi / 2), (4.0, -math.pi / 2),
-                  (2.0, 0.0), (2.5, math.pi / 2), (1.5, math.pi)])
+WORLD = np.array(
+    [
+        (6.0, 0.0),
+        (6.0, math.pi),
+        (4.0, math.pi / 2),
+        (4.0, -math.pi / 2),
+        (2.0, 0.0),
+        (2.5, math.pi / 2),
+        (1.5, math.pi),
+    ]
+)
 SIGMA_Z = np.array([0.01, 0.005])  # [m], [rad]
 
 
@@ -74,9 +90,15 @@ def observe(pose, rng):
         t = np.array([-math.sin(z[1]), math.cos(z[1])])
         rows.append((z[0], z[1], np.stack([foot - 1.5 * t, foot + 1.5 * t])))
     n = len(rows)
-    cov = np.tile(np.diag(SIGMA_Z ** 2), (n, 1, 1))
-    return LineSet(np.array([r[0] for r in rows]), np.array([r[1] for r in rows]), cov,
-                   np.array([r[2] for r in rows]), np.full(n, 50), np.zeros(n))
+    cov = np.tile(np.diag(SIGMA_Z**2), (n, 1, 1))
+    return LineSet(
+        np.array([r[0] for r in rows]),
+        np.array([r[1] for r in rows]),
+        cov,
+        np.array([r[2] for r in rows]),
+        np.full(n, 50),
+        np.zeros(n),
+    )
 
 
 def run_synthetic(config=kf.BackendConfig(loop_closure=False), corrupt=None, seed=3):
@@ -84,8 +106,9 @@ def run_synthetic(config=kf.BackendConfig(loop_closure=False), corrupt=None, see
     backend, filter). corrupt(k, observed) may rewrite the filter's result handed to the back end at scan k."""
     rng = np.random.default_rng(seed)
     truth = circle_route()
-    ekf_config = EkfConfig(min_observations=1, motion_k_d=0.004, motion_k_theta=0.004, motion_k_d_theta=0.004,
-                           prune_miss_limit=0)
+    ekf_config = EkfConfig(
+        min_observations=1, motion_k_d=0.004, motion_k_theta=0.004, motion_k_d_theta=0.004, prune_miss_limit=0
+    )
     ekf = EkfSlam(ekf_config, truth[0])
     backend = kf.KeyframeBackend(config, ekf_config)
     filtered = []
@@ -200,6 +223,7 @@ def test_a_full_keyframe_store_is_named():
     from ekf_rgbd_slam.config import load_config
     from ekf_rgbd_slam.pipeline import SlamPipeline
     from test_pipeline import room_scan
+
     config, _ = load_config({"backend": {"max_keyframes": 2, "keyframe_distance": 0.01}})
     notices = []
     pipeline = SlamPipeline(config, notice=lambda key, message: notices.append((key, message)))
@@ -209,7 +233,6 @@ def test_a_full_keyframe_store_is_named():
     assert pipeline.backend.counters.keyframes_dropped == 4
     assert [key for key, _ in notices].count("backend_max_keyframes") == 4
     assert "backend/max_keyframes = 2" in notices[-1][1]
-
 
 
 def world_index(m):

@@ -1,4 +1,5 @@
 """bagio: typed, time-ordered events from ROS 1 bags, and one clear BagError for each kind of bad bag."""
+
 import math
 import shutil
 import subprocess
@@ -16,8 +17,10 @@ def _record_log(n):
     for k in range(n):
         x = 0.1 * k
         ranges = " ".join("%.2f" % (1.0 + 0.01 * (b + k)) for b in range(5))
-        lines.append("ROBOTLASER1 0 -0.5 1.0 0.25 4.0 0.1 0 5 %s 0 %.3f 0.0 0.0 %.3f 0.0 0.0 1.0 0.0 0 0 0 "
-                     "%.6f host %.6f\n" % (ranges, x + 0.2, x, 100.0 + 0.1 * k, 0.1 * k))
+        lines.append(
+            "ROBOTLASER1 0 -0.5 1.0 0.25 4.0 0.1 0 5 %s 0 %.3f 0.0 0.0 %.3f 0.0 0.0 1.0 0.0 0 0 0 "
+            "%.6f host %.6f\n" % (ranges, x + 0.2, x, 100.0 + 0.1 * k, 0.1 * k)
+        )
     return "".join(lines)
 
 
@@ -79,7 +82,7 @@ def test_truncated_bag(made_bag, tmp_path):
 def test_unindexed_bag_suggests_reindex(made_bag, tmp_path):
     data = bytearray(made_bag.read_bytes())
     at = data.index(b"index_pos=") + len(b"index_pos=")
-    data[at:at + 8] = bytes(8)
+    data[at : at + 8] = bytes(8)
     p = tmp_path / "unindexed.bag"
     p.write_bytes(bytes(data))
     with pytest.raises(bagio.BagTruncatedError, match="never indexed.*rosbag reindex"):
@@ -90,7 +93,7 @@ def test_unsupported_version(made_bag, tmp_path):
     data = made_bag.read_bytes()
     assert data.startswith(b"#ROSBAG V2.0\n")
     p = tmp_path / "old.bag"
-    p.write_bytes(b"#ROSBAG V1.2\n" + data[len(b"#ROSBAG V2.0\n"):])
+    p.write_bytes(b"#ROSBAG V1.2\n" + data[len(b"#ROSBAG V2.0\n") :])
     with pytest.raises(bagio.BagVersionError) as e:
         bagio.open_bag(str(p))
     assert str(p) in str(e.value) and "version 1.2 is not supported" in str(e.value)
@@ -103,8 +106,9 @@ def test_no_scan_topic_lists_topics(tmp_path):
     with Writer(str(p)) as w:
         c = w.add_connection("/chatter", "std_msgs/msg/String", typestore=store)
         for k in range(3):
-            w.write(c, 1000 + k, store.serialize_ros1(store.types["std_msgs/msg/String"](data="hi"),
-                                                      "std_msgs/msg/String"))
+            w.write(
+                c, 1000 + k, store.serialize_ros1(store.types["std_msgs/msg/String"](data="hi"), "std_msgs/msg/String")
+            )
     with pytest.raises(bagio.BagTopicError) as e:
         bagio.open_bag(str(p))
     assert str(e.value) == "%s: no topic 'scan'; the bag has: /chatter (std_msgs/String, 3 msgs)" % p

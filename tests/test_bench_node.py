@@ -1,5 +1,6 @@
 """scripts/bench_node.py's bookkeeping without ROS: latencies from the probe's receive times, dropped scans, a probe
 that fell behind, and the idle-arrival split the latency target is read on."""
+
 import importlib.util
 import json
 import pathlib
@@ -21,8 +22,9 @@ def bench_node():
 
 def probe(scans, poses):
     """A probe as Probe leaves it: {stamp ns: receive time [s]} of scans and poses."""
-    return types.SimpleNamespace(lock=threading.Lock(), scans=dict(scans), poses=dict(poses), tf_after={},
-                                 processing=[0.001] * len(poses))
+    return types.SimpleNamespace(
+        lock=threading.Lock(), scans=dict(scans), poses=dict(poses), tf_after={}, processing=[0.001] * len(poses)
+    )
 
 
 # Scan 3 arrives 1 ms after scan 2 (a CARMEN pair) and queues behind it; scan 4 is dropped.
@@ -50,8 +52,9 @@ def test_a_pose_received_before_its_scan_counts_the_probe_behind(bench_node):
 def test_the_target_reads_idle_arrivals_at_200_features(bench_node, tmp_path):
     run = bench_node.summarize(probe(SCANS, POSES), CPU, 1.0)
     steps = tmp_path / "pipeline.json"
-    steps.write_text(json.dumps({"step_vs_features": {"per_scan": {"stamp_ns": [1, 2, 3, 4],
-                                                                   "features": [150, 250, 250, 250]}}}))
+    steps.write_text(
+        json.dumps({"step_vs_features": {"per_scan": {"stamp_ns": [1, 2, 3, 4], "features": [150, 250, 250, 250]}}})
+    )
     at_200 = bench_node.intel_200(run, str(steps))
     assert at_200["n"] == 2 and at_200["max_ms"] == pytest.approx(5.0)  # scans 2 and 3
     assert at_200["idle_arrivals"]["n"] == 1 and at_200["idle_arrivals"]["max_ms"] == pytest.approx(3.0)

@@ -1,4 +1,5 @@
 """CARMEN log parsing and CARMEN -> ROS 1 bag conversion, read back with rosbags (bagio) and with ROS's rosbag."""
+
 import math
 import os
 import subprocess
@@ -56,10 +57,12 @@ def test_parse_intel_record_fields(small_log):
 
 def test_flaser_rlaser_odom_and_unknown_records(tmp_path):
     p = tmp_path / "old.log"
-    p.write_text("PARAM robot_front_laser_max 50.0\n"
-                 "ODOM 1.0 2.0 0.5 0.3 0.1 0.0 100.25 host 1.0\n"
-                 "FLASER 4 1.0 2.0 90.0 3.0 1.1 2.0 0.5 1.0 2.0 0.5 100.5 host 1.5\n"
-                 "RLASER 2 1.0 2.0 0.9 2.0 3.14 1.0 2.0 0.0 100.75 host 1.75\n")
+    p.write_text(
+        "PARAM robot_front_laser_max 50.0\n"
+        "ODOM 1.0 2.0 0.5 0.3 0.1 0.0 100.25 host 1.0\n"
+        "FLASER 4 1.0 2.0 90.0 3.0 1.1 2.0 0.5 1.0 2.0 0.5 100.5 host 1.5\n"
+        "RLASER 2 1.0 2.0 0.9 2.0 3.14 1.0 2.0 0.0 100.75 host 1.75\n"
+    )
     log = carmen.read_log(str(p), flaser_max_range=80.0)
     assert log.skipped == {"PARAM": 1}
     odom, front, rear = log.records
@@ -83,8 +86,10 @@ def test_flaser_rlaser_odom_and_unknown_records(tmp_path):
 
 def test_moving_mount_goes_on_tf_per_scan(tmp_path):
     p = tmp_path / "moving.log"
-    p.write_text("FLASER 2 1.0 2.0 0.1 0.0 0.0 0.0 0.0 0.0 1.0 host 1.0\n"
-                 "FLASER 2 1.0 2.0 1.3 1.0 0.2 1.0 1.0 0.0 2.0 host 2.0\n")
+    p.write_text(
+        "FLASER 2 1.0 2.0 0.1 0.0 0.0 0.0 0.0 0.0 1.0 host 1.0\n"
+        "FLASER 2 1.0 2.0 1.3 1.0 0.2 1.0 1.0 0.0 2.0 host 2.0\n"
+    )
     out = tmp_path / "moving.bag"
     assert carmen.write_bag(carmen.read_log(str(p)), str(out)).static_mounts == ()
     with bagio.open_bag(str(out)) as bag:
@@ -95,12 +100,15 @@ def test_moving_mount_goes_on_tf_per_scan(tmp_path):
     assert mounts[1].yaw == pytest.approx(0.2)
 
 
-@pytest.mark.parametrize("bad, what", [
-    ("ROBOTLASER1 0 -1.57 3.14 0.0174 50 0.1 0 3 1.0 2.0", "ends before"),
-    ("ROBOTLASER1 0 -1.57 3.14 0.0174 50 0.1 0 2 1.0 2,5 0", "'2,5'"),
-    ("ODOM 1 2 3 0 0 0 12.5 host 1.0 extra", "extra fields"),
-    ("FLASER 1 nan 0 0 0 0 0 0 1.0 host 1.0", "not finite"),
-])
+@pytest.mark.parametrize(
+    "bad, what",
+    [
+        ("ROBOTLASER1 0 -1.57 3.14 0.0174 50 0.1 0 3 1.0 2.0", "ends before"),
+        ("ROBOTLASER1 0 -1.57 3.14 0.0174 50 0.1 0 2 1.0 2,5 0", "'2,5'"),
+        ("ODOM 1 2 3 0 0 0 12.5 host 1.0 extra", "extra fields"),
+        ("FLASER 1 nan 0 0 0 0 0 0 1.0 host 1.0", "not finite"),
+    ],
+)
 def test_corrupt_line_names_file_and_line(small_log, tmp_path, bad, what):
     lines = small_log.read_text().splitlines(True)
     lines.insert(7, bad + "\n")
@@ -141,6 +149,7 @@ def test_estimate_restamped_to_the_original_stamps(small_log, small_bag, tmp_pat
     """What score_intel does: a TUM estimate stamped with bag stamps goes back to each record's ipc_timestamp
     (through a TUM file's 6 decimals); poses at stamps the bag does not know are left out."""
     from ekf_rgbd_slam.trajectory import Trajectory2D, read_tum, write_tum
+
     bag_path, _ = small_bag
     with bagio.open_bag(str(bag_path)) as bag:
         stamps = np.array([e.stamp_ns for e in bag.messages() if isinstance(e, bagio.ScanEvent)]) * 1e-9
@@ -206,14 +215,18 @@ def test_rosbag_info_reads_the_full_intel_conversion(intel_log, tmp_path):
     out = tmp_path / "intel.bag"
     out.write_text("stale")  # replaced atomically
     assert carmen.main([str(intel_log), str(out), "--no-progress"]) == 0
-    info = subprocess.run(["rosbag", "info", "--yaml", str(out)], stdout=subprocess.PIPE, check=True,
-                          universal_newlines=True).stdout
+    info = subprocess.run(
+        ["rosbag", "info", "--yaml", str(out)], stdout=subprocess.PIPE, check=True, universal_newlines=True
+    ).stdout
     info = yaml.safe_load(info)
     assert info["version"] == 2.0 and info["messages"] == 4 * 2672 + 1
     assert {t["topic"]: (t["type"], t["messages"]) for t in info["topics"]} == {
-        "/scan": ("sensor_msgs/LaserScan", 2672), "/odom": ("nav_msgs/Odometry", 2672),
-        "/tf": ("tf2_msgs/TFMessage", 2672), "/tf_static": ("tf2_msgs/TFMessage", 1),
-        "/carmen/ipc_timestamp": ("sensor_msgs/TimeReference", 2672)}
+        "/scan": ("sensor_msgs/LaserScan", 2672),
+        "/odom": ("nav_msgs/Odometry", 2672),
+        "/tf": ("tf2_msgs/TFMessage", 2672),
+        "/tf_static": ("tf2_msgs/TFMessage", 1),
+        "/carmen/ipc_timestamp": ("sensor_msgs/TimeReference", 2672),
+    }
     assert info["start"] == pytest.approx(976053557.767368) and info["duration"] == pytest.approx(1984.227272)
     assert [f for f in os.listdir(str(tmp_path)) if f.startswith(".")] == []
     mapping = carmen.original_stamps(str(out))

@@ -1,4 +1,5 @@
 """Message <-> numpy conversions with real ROS message classes (no master)."""
+
 import math
 
 import numpy as np
@@ -16,13 +17,18 @@ from slam_core import LineExtractor
 def quaternion_rpy(roll, pitch, yaw):
     cr, sr, cp, sp = math.cos(roll / 2), math.sin(roll / 2), math.cos(pitch / 2), math.sin(pitch / 2)
     cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return Quaternion(sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy,
-                      cr * cp * cy + sr * sp * sy)
+    return Quaternion(
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+        cr * cp * cy + sr * sp * sy,
+    )
 
 
 def test_scan_from_msg_keeps_invalid_values():
-    msg = LaserScan(angle_min=-1.0, angle_increment=0.5, range_min=0.1, range_max=5.0,
-                    ranges=[1.0, float("nan"), float("inf"), 7.0])
+    msg = LaserScan(
+        angle_min=-1.0, angle_increment=0.5, range_min=0.1, range_max=5.0, ranges=[1.0, float("nan"), float("inf"), 7.0]
+    )
     msg.header.stamp = rospy.Time(12, 500000000)
     scan = conversions.scan_from_msg(msg)
     assert scan.stamp == 12.5 and scan.ranges.dtype == np.float32
@@ -44,8 +50,15 @@ def test_upside_down_mount_mirrors_beams():
     angles = -math.pi / 2 + math.radians(1.0) * np.arange(181)
     with np.errstate(divide="ignore"):
         ranges = np.where(np.sin(-angles) > 0.05, 1.0 / np.sin(-angles), np.inf)  # wall y = +1 in the base frame
-    lines = LineExtractor().extract(ranges, -math.pi / 2, math.radians(1.0), 0.05, 30.0,
-                                    sensor_pose=(mount.x, mount.y, mount.theta), upside_down=mount.upside_down)
+    lines = LineExtractor().extract(
+        ranges,
+        -math.pi / 2,
+        math.radians(1.0),
+        0.05,
+        30.0,
+        sensor_pose=(mount.x, mount.y, mount.theta),
+        upside_down=mount.upside_down,
+    )
     assert len(lines) == 1
     assert lines.rho[0] == pytest.approx(1.0, abs=1e-6)
     assert lines.alpha[0] == pytest.approx(math.pi / 2, abs=1e-6)
@@ -103,10 +116,17 @@ def test_sample_times_bracket_a_stamp_between_samples():
 
 def _image(array, encoding, big_endian=False, pad=0):
     from sensor_msgs.msg import Image
+
     dt = array.dtype.newbyteorder(">" if big_endian else "<")
     rows = [np.ascontiguousarray(row.astype(dt)).tobytes() + b"\0" * pad for row in array]
-    return Image(height=array.shape[0], width=array.shape[1], encoding=encoding, is_bigendian=int(big_endian),
-                 step=array.shape[1] * array.dtype.itemsize + pad, data=b"".join(rows))
+    return Image(
+        height=array.shape[0],
+        width=array.shape[1],
+        encoding=encoding,
+        is_bigendian=int(big_endian),
+        step=array.shape[1] * array.dtype.itemsize + pad,
+        data=b"".join(rows),
+    )
 
 
 @pytest.mark.parametrize("big_endian", [False, True])
@@ -133,6 +153,7 @@ def test_depth_image_rejects_bad_input():
 def _cloud(xyz, big_endian=False, pad_row=0, order=("x", "y", "z"), step=16):
     """An organized PointCloud2 of (H, W, 3) points: fields in `order` at 4-byte offsets, then padding (rgb, ...)."""
     from sensor_msgs.msg import PointCloud2, PointField
+
     height, width, _ = xyz.shape
     f4 = ">f4" if big_endian else "<f4"
     record = np.zeros((height, width, step // 4), dtype=f4)
@@ -140,8 +161,16 @@ def _cloud(xyz, big_endian=False, pad_row=0, order=("x", "y", "z"), step=16):
         record[..., i] = xyz[..., "xyz".index(name)]
     rows = [row.tobytes() + b"\xff" * pad_row for row in record]
     fields = [PointField(name=name, offset=4 * i, datatype=PointField.FLOAT32, count=1) for i, name in enumerate(order)]
-    return PointCloud2(height=height, width=width, fields=fields, is_bigendian=big_endian, point_step=step,
-                       row_step=width * step + pad_row, data=b"".join(rows), is_dense=False)
+    return PointCloud2(
+        height=height,
+        width=width,
+        fields=fields,
+        is_bigendian=big_endian,
+        point_step=step,
+        row_step=width * step + pad_row,
+        data=b"".join(rows),
+        is_dense=False,
+    )
 
 
 @pytest.mark.parametrize("big_endian", [False, True])
@@ -157,14 +186,16 @@ def test_cloud_points_honours_offsets_steps_and_byte_order(big_endian, pad_row, 
 
 def test_cloud_points_rejects_bad_layouts():
     from sensor_msgs.msg import PointField
+
     xyz = np.zeros((2, 2, 3), np.float32)
     for edit, match in [
-            (lambda m: m.fields.pop(), "no z field"),
-            (lambda m: setattr(m.fields[0], "datatype", PointField.FLOAT64), "field x has datatype 8"),
-            (lambda m: setattr(m.fields[1], "count", 3), "field y has datatype 7 and count 3"),
-            (lambda m: setattr(m, "point_step", 10), "field z at byte 8 does not fit in point_step 10"),
-            (lambda m: setattr(m, "row_step", 16), "row_step 16"),
-            (lambda m: setattr(m, "data", m.data[:-1]), "does not hold 2x2 points")]:
+        (lambda m: m.fields.pop(), "no z field"),
+        (lambda m: setattr(m.fields[0], "datatype", PointField.FLOAT64), "field x has datatype 8"),
+        (lambda m: setattr(m.fields[1], "count", 3), "field y has datatype 7 and count 3"),
+        (lambda m: setattr(m, "point_step", 10), "field z at byte 8 does not fit in point_step 10"),
+        (lambda m: setattr(m, "row_step", 16), "row_step 16"),
+        (lambda m: setattr(m, "data", m.data[:-1]), "does not hold 2x2 points"),
+    ]:
         msg = _cloud(xyz)
         edit(msg)
         with pytest.raises(ValueError, match=match):
@@ -175,6 +206,7 @@ def test_cloud_points_rejects_bad_layouts():
 
 def test_camera_intrinsics_and_transform_matrix():
     from sensor_msgs.msg import CameraInfo
+
     info = CameraInfo(K=[525.0, 0, 319.5, 0, 526.0, 239.5, 0, 0, 1])
     assert conversions.camera_intrinsics(info) == (525.0, 526.0, 319.5, 239.5)
     with pytest.raises(ValueError, match="intrinsics"):
@@ -187,6 +219,7 @@ def test_occupancy_grid_msg_is_byte_identical_to_the_plain_message():
     import io
     from nav_msgs.msg import OccupancyGrid
     from slam_core.grid import GridInfo
+
     data = np.array([-1, 0, 100, 0, -1, 100], dtype=np.int8)
     msg = conversions.occupancy_grid_msg(data, GridInfo(3, 2, 0.05, -1.0, 2.0), "map", rospy.Time(7))
     plain = OccupancyGrid(header=msg.header, info=msg.info, data=data.tolist())
@@ -202,6 +235,7 @@ def test_occupancy_grid_msg_is_byte_identical_to_the_plain_message():
 def test_one_yaw_quaternion_pair_and_one_angle_convention():
     from ekf_rgbd_slam.yaw_quaternion import quaternion_from_yaw, yaw_from_quaternion
     from slam_core.geometry import between, wrap_angle
+
     for yaw in (0.0, 0.3, -2.0, math.pi, 3.0 * math.pi):
         assert yaw_from_quaternion(*quaternion_from_yaw(yaw)) == pytest.approx(wrap_angle(yaw), abs=1e-12)
     yaws = np.array([0.3, -2.0, 3.0])
@@ -216,8 +250,9 @@ def test_one_yaw_quaternion_pair_and_one_angle_convention():
 
 def test_message_builders():
     stamp = rospy.Time(3, 5)
-    tf = conversions.transform_msg("base_link", "camera", (0.1, 0.2, 0.0), stamp, z=0.3,
-                                   quaternion=(-0.5, 0.5, -0.5, 0.5))
+    tf = conversions.transform_msg(
+        "base_link", "camera", (0.1, 0.2, 0.0), stamp, z=0.3, quaternion=(-0.5, 0.5, -0.5, 0.5)
+    )
     assert (tf.header.frame_id, tf.child_frame_id, tf.header.stamp) == ("base_link", "camera", stamp)
     assert (tf.transform.translation.z, tf.transform.rotation.w) == (0.3, 0.5)
     planar = conversions.transform_msg("odom", "base", (1.0, 2.0, 0.7), stamp)

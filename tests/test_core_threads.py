@@ -1,5 +1,6 @@
 """The core's long calls release the GIL (other Python threads run meanwhile: the node's tf and services during a
 scan step), and each wrapper object's own lock keeps it to one thread at a time, so sharing one is still safe."""
+
 import math
 import threading
 
@@ -87,11 +88,21 @@ def test_one_grid_shared_by_an_integrating_and_an_exporting_thread():
 
 def walls(x):
     """Four walls of a 4 m square room seen from (x, 0), robot frame."""
-    rows = [(2.0 - x, 0.0, [[2.0 - x, -1.5], [2.0 - x, 1.5]]), (2.0 + x, math.pi, [[-2.0 - x, 1.5], [-2.0 - x, -1.5]]),
-            (2.0, math.pi / 2, [[-1.5, 2.0], [1.5, 2.0]]), (2.0, -math.pi / 2, [[1.5, -2.0], [-1.5, -2.0]])]
+    rows = [
+        (2.0 - x, 0.0, [[2.0 - x, -1.5], [2.0 - x, 1.5]]),
+        (2.0 + x, math.pi, [[-2.0 - x, 1.5], [-2.0 - x, -1.5]]),
+        (2.0, math.pi / 2, [[-1.5, 2.0], [1.5, 2.0]]),
+        (2.0, -math.pi / 2, [[1.5, -2.0], [-1.5, -2.0]]),
+    ]
     n = len(rows)
-    return LineSet(np.array([r[0] for r in rows]), np.array([r[1] for r in rows]), np.tile(np.diag([1e-4, 1e-4]), (n, 1, 1)),
-                   np.array([r[2] for r in rows], float), np.full(n, 50), np.zeros(n))
+    return LineSet(
+        np.array([r[0] for r in rows]),
+        np.array([r[1] for r in rows]),
+        np.tile(np.diag([1e-4, 1e-4]), (n, 1, 1)),
+        np.array([r[2] for r in rows], float),
+        np.full(n, 50),
+        np.zeros(n),
+    )
 
 
 def test_one_filter_shared_by_an_updating_and_a_reading_thread():
@@ -109,8 +120,10 @@ def test_one_filter_shared_by_an_updating_and_a_reading_thread():
                 if shared.observe_pending:
                     continue
                 snap = shared.get_snapshot()
-                reads.append(snap["covariance"].shape == (snap["state"].size,) * 2
-                             and np.array_equal(snap["covariance"], snap["covariance"].T))
+                reads.append(
+                    snap["covariance"].shape == (snap["state"].size,) * 2
+                    and np.array_equal(snap["covariance"], snap["covariance"].T)
+                )
                 shared.features()
                 _ = shared.entropy
             except RuntimeError:  # an observe_begin came between the check and the read: documented refusal

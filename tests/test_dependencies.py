@@ -5,6 +5,7 @@ Run dependencies (exec_depend / depend) come from the package's own code and lau
 is a dependency of the package that uses it (rviz: slam_launch). The tests in tests/ are the ekf_rgbd_slam
 package's (registered with catkin there): what they import beyond the run dependencies is a test_depend.
 """
+
 import ast
 import importlib.util
 import os
@@ -21,10 +22,17 @@ SRC = REPO / "src"
 
 # Python module -> rosdep key, for what is not a ROS package of the same name.
 MODULE_KEYS = {
-    "numpy": "python3-numpy", "scipy": "python3-scipy", "yaml": "python3-yaml", "matplotlib": "python3-matplotlib",
-    "rospkg": "python3-rospkg", "rosbags": "python3-rosbags-pip", "tqdm": "python3-tqdm",
+    "numpy": "python3-numpy",
+    "scipy": "python3-scipy",
+    "yaml": "python3-yaml",
+    "matplotlib": "python3-matplotlib",
+    "rospkg": "python3-rospkg",
+    "rosbags": "python3-rosbags-pip",
+    "tqdm": "python3-tqdm",
     "evo": "python3-evo-pip",  # not in rosdistro's rosdep: rosdep/ekf_rgbd_slam.yaml defines it
-    "pytest": "python3-pytest", "hypothesis": "python3-hypothesis", "catkin_pkg": "python3-catkin-pkg",
+    "pytest": "python3-pytest",
+    "hypothesis": "python3-hypothesis",
+    "catkin_pkg": "python3-catkin-pkg",
     "slam_core": "slam_core_cpp",
 }
 # CMake package -> (build keys, exec keys). PCL: only the libraries linked (no VTK/Qt of libpcl-all).
@@ -35,8 +43,11 @@ CMAKE_KEYS = {
     "Ceres": ({"libceres-dev"}, {"libceres-dev"}),
     "PCL": ({"libpcl-all-dev"}, set()),
 }
-PCL_COMPONENT_KEYS = {"common": "libpcl-common", "filters": "libpcl-filters",
-                      "sample_consensus": "libpcl-sample-consensus"}
+PCL_COMPONENT_KEYS = {
+    "common": "libpcl-common",
+    "filters": "libpcl-filters",
+    "sample_consensus": "libpcl-sample-consensus",
+}
 # Declared though no import, find_package or launch file shows it; each with the reason.
 DECLARED_WITHOUT_IMPORT = {
     "ekf_rgbd_slam": {
@@ -104,6 +115,7 @@ def is_stdlib(module):
 def module_keys(modules, own=("ekf_rgbd_slam", "conftest", "line_oracle", "fuzz_hostile")):
     """rosdep keys of the imported modules, leaving out the standard library and the modules in `own`."""
     import rospkg
+
     keys = set()
     for module in sorted(modules):
         if module in own or module.startswith("test_") or is_stdlib(module):

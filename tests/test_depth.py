@@ -1,4 +1,5 @@
 """Depth image / point cloud -> virtual scan, against depth images rendered here from the pinhole model."""
+
 import dataclasses
 import math
 
@@ -212,11 +213,14 @@ def test_from_points_organized_and_unorganized_match_the_depth_image():
     np.testing.assert_array_equal(unorganized.ranges, organized.ranges)
 
 
-@pytest.mark.parametrize("pose, num_bins", [
-    (dict(yaw=0.4, pitch=0.2, roll=0.1), 0),
-    (dict(yaw=-1.0, pitch=-0.1, roll=math.pi), 0),  # upside down: beam angles grow along a row
-    (dict(yaw=2.5, pitch=0.3, roll=-0.3), 1500),  # finer bins than columns: rows skip bins
-])
+@pytest.mark.parametrize(
+    "pose, num_bins",
+    [
+        (dict(yaw=0.4, pitch=0.2, roll=0.1), 0),
+        (dict(yaw=-1.0, pitch=-0.1, roll=math.pi), 0),  # upside down: beam angles grow along a row
+        (dict(yaw=2.5, pitch=0.3, roll=-0.3), 1500),  # finer bins than columns: rows skip bins
+    ],
+)
 def test_moving_camera_cache_matches_a_fresh_converter_and_the_point_path(pose, num_bins):
     config = DepthToScanConfig(num_bins=num_bins)
     T0 = camera_pose(0.0, 0.0, 0.5)
@@ -230,8 +234,9 @@ def test_moving_camera_cache_matches_a_fresh_converter_and_the_point_path(pose, 
     np.testing.assert_array_equal(vs.ranges, fresh.ranges)
     n = len(vs.ranges)
     assert n == (num_bins or 575)
-    points = DepthToScan(config).from_points(optical_points(depth), T, vs.angle_min,
-                                             vs.angle_min + (n - 1) * vs.angle_increment, n)
+    points = DepthToScan(config).from_points(
+        optical_points(depth), T, vs.angle_min, vs.angle_min + (n - 1) * vs.angle_increment, n
+    )
     finite = np.isfinite(vs.ranges)
     assert finite.sum() > 0.5 * n
     np.testing.assert_array_equal(np.isfinite(points.ranges), finite)
@@ -265,14 +270,16 @@ def test_virtual_scan_feeds_the_line_extractor_and_the_grid():
     T = camera_pose(0.15, 0.0, 0.4, yaw=0.1)
     psi, distance = math.radians(15.0), 2.5
     vs = convert(render(T, planes=[wall(psi, distance), FLOOR, CEILING]), T)
-    lines = LineExtractor().extract(vs.ranges, vs.angle_min, vs.angle_increment, vs.range_min, vs.range_max,
-                                    sensor_pose=vs.mount)
+    lines = LineExtractor().extract(
+        vs.ranges, vs.angle_min, vs.angle_increment, vs.range_min, vs.range_max, sensor_pose=vs.mount
+    )
     best = int(np.argmax(lines.num_points))
     assert lines.rho[best] == pytest.approx(distance, abs=0.01)
     assert lines.alpha[best] == pytest.approx(psi, abs=0.01)
     grid = OccupancyGrid(GridConfig(xmin=-1, ymin=-3, xmax=4, ymax=3))
-    grid.integrate_scan((0.0, 0.0, 0.0), vs.ranges, vs.angle_min, vs.angle_increment, vs.range_min,
-                        vs.range_max, sensor_pose=vs.mount)
+    grid.integrate_scan(
+        (0.0, 0.0, 0.0), vs.ranges, vs.angle_min, vs.angle_increment, vs.range_min, vs.range_max, sensor_pose=vs.mount
+    )
     info = grid.info
     img = grid.to_ros_data().reshape(info.height, info.width)
     iy, ix = np.nonzero(img == 100)
@@ -308,8 +315,7 @@ def test_bad_input_raises_value_error():
         conv.from_points(np.zeros((5, 3)), T, -1.0, 1.0, 1)
     with pytest.raises(ValueError, match="2\\*pi"):
         conv.from_points(np.zeros((5, 3)), T, -math.pi, math.pi, 10)
-    for bad in (dict(min_height=1.0, max_height=0.5), dict(range_min=-1.0), dict(voxel_size=-0.1),
-                dict(num_bins=1)):
+    for bad in (dict(min_height=1.0, max_height=0.5), dict(range_min=-1.0), dict(voxel_size=-0.1), dict(num_bins=1)):
         with pytest.raises(ValueError):
             DepthToScan(DepthToScanConfig(**bad))
 

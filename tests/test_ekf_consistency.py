@@ -1,5 +1,6 @@
 """EKF line-SLAM consistency on seeded simulations: a room of walls with known ground truth, lines simulated from
 the true pose with noise drawn from each line's own R, odometry with noise drawn from the filter's motion model."""
+
 import math
 
 import numpy as np
@@ -11,15 +12,27 @@ from slam_core.ekf import EkfConfig, EkfSlam, ViewCone, motion_noise
 from slam_core.geometry import compose, wrap_angle
 
 # Walls (x0, y0, x1, y1) [m]: a 12 x 10 m room with two interior walls at distinct orientations.
-WALLS = np.array([
-    [-6.0, -5.0, 6.0, -5.0], [6.0, -5.0, 6.0, 5.0], [6.0, 5.0, -6.0, 5.0], [-6.0, 5.0, -6.0, -5.0],
-    [-1.0, 3.5, 2.5, 2.0], [-4.5, -1.0, -3.0, -3.5],
-])
+WALLS = np.array(
+    [
+        [-6.0, -5.0, 6.0, -5.0],
+        [6.0, -5.0, 6.0, 5.0],
+        [6.0, 5.0, -6.0, 5.0],
+        [-6.0, 5.0, -6.0, -5.0],
+        [-1.0, 3.5, 2.5, 2.0],
+        [-4.5, -1.0, -3.0, -3.5],
+    ]
+)
 MAX_RANGE = 9.0  # [m]
 # Odometry ~5 % of distance and ~0.5 deg per step: with much noisier odometry the EKF's linearisation at the prior
 # (the known EKF-SLAM inconsistency) pushes the NEES above its bounds, which is a property of the EKF, not a bug.
-CONFIG = EkfConfig(motion_k_d=0.0005, motion_k_theta=0.0005, motion_k_d_theta=0.00005, var_floor_rho=0.0,
-                   var_floor_alpha=0.0, prune_miss_limit=0)
+CONFIG = EkfConfig(
+    motion_k_d=0.0005,
+    motion_k_theta=0.0005,
+    motion_k_d_theta=0.00005,
+    var_floor_rho=0.0,
+    var_floor_alpha=0.0,
+    prune_miss_limit=0,
+)
 STEP = 0.2  # [m] per scan
 STEPS_PER_LOOP = 60  # a circle of radius STEP * 60 / (2 pi) ~ 1.9 m
 
@@ -27,7 +40,7 @@ STEPS_PER_LOOP = 60  # a circle of radius STEP * 60 / (2 pi) ~ 1.9 m
 def line_noise(distance):
     """R of a simulated line: worse with distance (variances), slightly correlated."""
     s_rho, s_alpha = 0.01 + 0.004 * distance, 0.004 + 0.002 * distance
-    return np.array([[s_rho ** 2, 0.2 * s_rho * s_alpha], [0.2 * s_rho * s_alpha, s_alpha ** 2]])
+    return np.array([[s_rho**2, 0.2 * s_rho * s_alpha], [0.2 * s_rho * s_alpha, s_alpha**2]])
 
 
 def simulate_lines(pose, rng):
@@ -55,8 +68,14 @@ def simulate_lines(pose, rng):
         cov.append(R)
         ends.append([p0, p1])
     k = len(rho)
-    return LineSet(np.array(rho), np.array(alpha), np.array(cov).reshape(k, 2, 2), np.array(ends).reshape(k, 2, 2),
-                   np.full(k, 100), np.zeros(k))
+    return LineSet(
+        np.array(rho),
+        np.array(alpha),
+        np.array(cov).reshape(k, 2, 2),
+        np.array(ends).reshape(k, 2, 2),
+        np.full(k, 100),
+        np.zeros(k),
+    )
 
 
 def run(seed, steps, config=CONFIG):

@@ -1,5 +1,6 @@
 """EKF line-SLAM behaviour: prediction, data association cases, bookkeeping (tentative, extents, pruning, merging),
 bad input, long-run covariance health, save/load."""
+
 import dataclasses
 import json
 import math
@@ -17,9 +18,14 @@ R_DEFAULT = np.diag([1e-4, 1e-4])  # [m^2], [rad^2]
 def lines(rows, R=R_DEFAULT):
     """rows: (rho, alpha, [[x0, y0], [x1, y1]]) robot frame."""
     n = len(rows)
-    return LineSet(np.array([r[0] for r in rows], float), np.array([r[1] for r in rows], float),
-                   np.array([R] * n, float).reshape(n, 2, 2), np.array([r[2] for r in rows], float).reshape(n, 2, 2),
-                   np.full(n, 50), np.zeros(n))
+    return LineSet(
+        np.array([r[0] for r in rows], float),
+        np.array([r[1] for r in rows], float),
+        np.array([R] * n, float).reshape(n, 2, 2),
+        np.array([r[2] for r in rows], float).reshape(n, 2, 2),
+        np.full(n, 50),
+        np.zeros(n),
+    )
 
 
 def wall_x(rho, y0=-1.0, y1=1.0):
@@ -103,16 +109,22 @@ def test_two_observations_compete_for_one_feature_smallest_d2_wins():
 
 def test_corridor_seen_from_both_ends_keeps_one_feature_per_wall():
     slam = EkfSlam(immediate())
-    corridor = [(1.0, math.pi / 2, [[0.0, 1.0], [8.0, 1.0]]), (1.0, -math.pi / 2, [[0.0, -1.0], [8.0, -1.0]]),
-                (8.0, 0.0, [[8.0, -1.0], [8.0, 1.0]])]
+    corridor = [
+        (1.0, math.pi / 2, [[0.0, 1.0], [8.0, 1.0]]),
+        (1.0, -math.pi / 2, [[0.0, -1.0], [8.0, -1.0]]),
+        (8.0, 0.0, [[8.0, -1.0], [8.0, 1.0]]),
+    ]
     slam.observe(lines(corridor))
     ids = slam.features().ids.copy()
     for _ in range(7):
         slam.predict([1.0, 0.0, 0.0])
     slam.predict([0.0, 0.0, math.pi])  # at x = 7, looking back
     # Now the wall y = +1 is on the robot's right (alpha -pi/2), y = -1 on its left, the end wall x = 8 behind.
-    back = [(1.0, -math.pi / 2, [[1.0, -1.0], [-7.0, -1.0]]), (1.0, math.pi / 2, [[1.0, 1.0], [-7.0, 1.0]]),
-            (1.0, math.pi, [[-1.0, 1.0], [-1.0, -1.0]])]
+    back = [
+        (1.0, -math.pi / 2, [[1.0, -1.0], [-7.0, -1.0]]),
+        (1.0, math.pi / 2, [[1.0, 1.0], [-7.0, 1.0]]),
+        (1.0, math.pi, [[-1.0, 1.0], [-1.0, -1.0]]),
+    ]
     res = slam.observe(lines(back))
     assert dict(zip(res.matched_lines, res.matched_feature_ids)) == {0: ids[0], 1: ids[1], 2: ids[2]}
     assert slam.num_features == 3 and res.num_new_tentative == 0
@@ -183,8 +195,16 @@ def test_pruning_of_features_predicted_visible_but_never_matched():
 def _scan_view(ranges_of_bearing, half_fov=math.radians(30), n=61, max_range=5.0):
     """A view cone with n beams over +-half_fov whose ranges come from ranges_of_bearing(bearing)."""
     bearings = np.linspace(-half_fov, half_fov, n)
-    return ViewCone(0.0, 0.0, 0.0, half_fov, max_range, np.array([ranges_of_bearing(b) for b in bearings]),
-                    -half_fov, bearings[1] - bearings[0])
+    return ViewCone(
+        0.0,
+        0.0,
+        0.0,
+        half_fov,
+        max_range,
+        np.array([ranges_of_bearing(b) for b in bearings]),
+        -half_fov,
+        bearings[1] - bearings[0],
+    )
 
 
 @pytest.mark.parametrize("case, pruned", [("occluded", 0), ("through", 1), ("hit", 0), ("no_return", 0)])
@@ -193,8 +213,12 @@ def test_pruning_with_the_scan_counts_a_miss_only_where_beams_go_through(case, p
     # extracted as a line) or nothing at all: only beams passing beyond the wall are evidence that it is missing.
     slam = EkfSlam(immediate(prune_miss_limit=3, prune_range_margin=0.2))
     slam.observe(lines([wall_x(3.0)]))
-    range_at = {"occluded": lambda b: 1.0 / math.cos(b), "through": lambda b: 4.5,
-                "hit": lambda b: 3.0 / math.cos(b), "no_return": lambda b: float("nan")}[case]
+    range_at = {
+        "occluded": lambda b: 1.0 / math.cos(b),
+        "through": lambda b: 4.5,
+        "hit": lambda b: 3.0 / math.cos(b),
+        "no_return": lambda b: float("nan"),
+    }[case]
     view = _scan_view(range_at)
     unrelated = lines([(1.5, math.pi / 2, [[-1, 1.5], [1, 1.5]])])  # a non-empty scan (empty ones never prune)
     total = sum(slam.observe(unrelated, view=view).num_pruned for _ in range(3))
@@ -230,9 +254,15 @@ def test_merge_of_the_same_wall_added_twice():
     P2 = np.zeros((n + 2, n + 2))
     P2[:n, :n] = P
     P2[n:, n:] = P[3:5, 3:5]
-    snap.update(state=np.concatenate([snap["state"], [2.03, 0.0]]), covariance=P2,
-                feature_ids=np.array([0, 7]), feature_extents=np.vstack([snap["feature_extents"]] * 2),
-                feature_hits=np.array([1, 1]), feature_misses=np.array([0, 0]), next_id=np.array(8))
+    snap.update(
+        state=np.concatenate([snap["state"], [2.03, 0.0]]),
+        covariance=P2,
+        feature_ids=np.array([0, 7]),
+        feature_extents=np.vstack([snap["feature_extents"]] * 2),
+        feature_hits=np.array([1, 1]),
+        feature_misses=np.array([0, 0]),
+        next_id=np.array(8),
+    )
     slam.set_snapshot(snap)
     assert slam.num_features == 2
     res = slam.observe(lines([wall_x(2.01)]))
@@ -253,17 +283,21 @@ def test_no_merge_of_distinct_parallel_walls():
 
 def test_max_features_caps_the_state():
     slam = EkfSlam(immediate(max_features=2))
-    res = slam.observe(lines([wall_x(2.0), (1.5, math.pi / 2, [[-1, 1.5], [1, 1.5]]),
-                              (1.5, -math.pi / 2, [[-1, -1.5], [1, -1.5]])]))
+    res = slam.observe(
+        lines([wall_x(2.0), (1.5, math.pi / 2, [[-1, 1.5], [1, 1.5]]), (1.5, -math.pi / 2, [[-1, -1.5], [1, -1.5]])])
+    )
     assert slam.num_features == 2 and list(res.rejected_lines) == [2]
 
 
-@pytest.mark.parametrize("bad", [
-    lambda: lines([wall_x(2.01), (float("nan"), 0.0, [[2, -1], [2, 1]])]),
-    lambda: lines([wall_x(2.01), (2.0, float("inf"), [[2, -1], [2, 1]])]),
-    lambda: lines([wall_x(2.01), wall_x(2.0)], R=np.array([[np.nan, 0], [0, 1e-4]])),
-    lambda: lines([wall_x(2.01), (2.0, 0.0, [[np.nan, -1], [2, 1]])]),
-])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        lambda: lines([wall_x(2.01), (float("nan"), 0.0, [[2, -1], [2, 1]])]),
+        lambda: lines([wall_x(2.01), (2.0, float("inf"), [[2, -1], [2, 1]])]),
+        lambda: lines([wall_x(2.01), wall_x(2.0)], R=np.array([[np.nan, 0], [0, 1e-4]])),
+        lambda: lines([wall_x(2.01), (2.0, 0.0, [[np.nan, -1], [2, 1]])]),
+    ],
+)
 def test_bad_lines_raise_and_leave_the_filter_unchanged(bad):
     slam = EkfSlam(immediate(initial_sigma_xy=0.1))
     slam.observe(lines([wall_x(2.0)]))
@@ -304,8 +338,12 @@ def test_empty_scan_is_a_no_op_update():
 
 
 def test_bad_config_raises_naming_the_field():
-    for kw, name in [(dict(gate_confidence=1.0), "gate_confidence"), (dict(min_observations=0), "min_observations"),
-                     (dict(constant_var_rho=0.0), "constant_var_rho"), (dict(motion_k_d=-1.0), "motion_k_d")]:
+    for kw, name in [
+        (dict(gate_confidence=1.0), "gate_confidence"),
+        (dict(min_observations=0), "min_observations"),
+        (dict(constant_var_rho=0.0), "constant_var_rho"),
+        (dict(motion_k_d=-1.0), "motion_k_d"),
+    ]:
         with pytest.raises(ValueError, match=name):
             EkfSlam(EkfConfig(**kw))
     with pytest.raises(KeyError):
@@ -313,15 +351,27 @@ def test_bad_config_raises_naming_the_field():
 
 
 def test_constant_measurement_noise_uses_variances():
-    slam = EkfSlam(immediate(measurement_noise="constant", constant_var_rho=0.04, constant_var_alpha=0.01,
-                             var_floor_rho=0.0, var_floor_alpha=0.0, initial_sigma_xy=0.0, initial_sigma_theta=0.0))
+    slam = EkfSlam(
+        immediate(
+            measurement_noise="constant",
+            constant_var_rho=0.04,
+            constant_var_alpha=0.01,
+            var_floor_rho=0.0,
+            var_floor_alpha=0.0,
+            initial_sigma_xy=0.0,
+            initial_sigma_theta=0.0,
+        )
+    )
     slam.observe(lines([wall_x(2.0)], R=np.eye(2) * 1e-6))  # ignored in constant mode
     np.testing.assert_allclose(slam.features().covariance[0], np.diag([0.04, 0.01]), atol=1e-12)
 
 
 def test_floor_and_inflation_of_line_noise():
-    slam = EkfSlam(immediate(noise_inflation=4.0, var_floor_rho=1e-3, var_floor_alpha=0.0, initial_sigma_xy=0.0,
-                             initial_sigma_theta=0.0))
+    slam = EkfSlam(
+        immediate(
+            noise_inflation=4.0, var_floor_rho=1e-3, var_floor_alpha=0.0, initial_sigma_xy=0.0, initial_sigma_theta=0.0
+        )
+    )
     slam.observe(lines([wall_x(2.0)], R=np.diag([1e-5, 1e-4])))
     np.testing.assert_allclose(slam.features().covariance[0], np.diag([1e-3, 4e-4]), atol=1e-15)
 
@@ -361,9 +411,16 @@ def test_covariance_symmetric_psd_after_10000_updates():
         obs = []
         for rho, alpha in walls:
             a = wrap_angle(alpha - pose[2])
-            obs.append((rho + 0.01 * rng.standard_normal(), wrap_angle(a + 0.01 * rng.standard_normal()),
-                        [[rho * math.cos(a) + 5 * math.sin(a), rho * math.sin(a) - 5 * math.cos(a)],
-                         [rho * math.cos(a) - 5 * math.sin(a), rho * math.sin(a) + 5 * math.cos(a)]]))
+            obs.append(
+                (
+                    rho + 0.01 * rng.standard_normal(),
+                    wrap_angle(a + 0.01 * rng.standard_normal()),
+                    [
+                        [rho * math.cos(a) + 5 * math.sin(a), rho * math.sin(a) - 5 * math.cos(a)],
+                        [rho * math.cos(a) - 5 * math.sin(a), rho * math.sin(a) + 5 * math.cos(a)],
+                    ],
+                )
+            )
         slam.observe(lines(obs), view=view)
     assert len(walls) <= slam.num_features <= len(walls) + 2 and slam.num_matched_last == len(walls)
     assert_symmetric_psd(slam.covariance)
@@ -400,9 +457,11 @@ def test_version_1_snapshot_layout_loads(tmp_path):
     c = snap["tentative_covariance"]
     assert c.shape == (1, 2, 2) and c[0, 0, 1] == c[0, 1, 0] != 0.0
     v1 = {k: v for k, v in snap.items() if k != "tentative_covariance"}
-    v1.update(tentative_lines=np.c_[snap["tentative_lines"], c[:, 0, 0], c[:, 0, 1], c[:, 1, 1]],
-              feature_extents=snap["feature_extents"].reshape(-1, 4),
-              tentative_extents=snap["tentative_extents"].reshape(-1, 4))
+    v1.update(
+        tentative_lines=np.c_[snap["tentative_lines"], c[:, 0, 0], c[:, 0, 1], c[:, 1, 1]],
+        feature_extents=snap["feature_extents"].reshape(-1, 4),
+        tentative_extents=snap["tentative_extents"].reshape(-1, 4),
+    )
     path = tmp_path / "v1.npz"
     np.savez(path, config_json=np.array(json.dumps(dataclasses.asdict(slam.config))), **v1)
     for restored in (EkfSlam.load(path), EkfSlam()):
@@ -441,8 +500,16 @@ def noisy_walls(walls, pose, rng, sigma=0.01):
         a = wrap_angle(alpha - pose[2])
         r = rho + sigma * rng.standard_normal()
         a = wrap_angle(a + sigma * rng.standard_normal())
-        obs.append((r, a, [[r * math.cos(a) + 5 * math.sin(a), r * math.sin(a) - 5 * math.cos(a)],
-                           [r * math.cos(a) - 5 * math.sin(a), r * math.sin(a) + 5 * math.cos(a)]]))
+        obs.append(
+            (
+                r,
+                a,
+                [
+                    [r * math.cos(a) + 5 * math.sin(a), r * math.sin(a) - 5 * math.cos(a)],
+                    [r * math.cos(a) - 5 * math.sin(a), r * math.sin(a) + 5 * math.cos(a)],
+                ],
+            )
+        )
     return lines(obs)
 
 
@@ -466,11 +533,15 @@ def test_observe_in_two_halves_is_observe():
             n = snap["covariance"].shape[0]
             P = np.zeros((n + 2, n + 2))
             P[:n, :n], P[n:, n:] = snap["covariance"], snap["covariance"][3:5, 3:5]
-            snap.update(state=np.concatenate([snap["state"], snap["state"][3:5] + [0.02, 0.0]]), covariance=P,
-                        feature_ids=np.append(snap["feature_ids"], snap["next_id"]),
-                        feature_extents=np.vstack([snap["feature_extents"], snap["feature_extents"][:1]]),
-                        feature_hits=np.append(snap["feature_hits"], 1),
-                        feature_misses=np.append(snap["feature_misses"], 0), next_id=snap["next_id"] + 1)
+            snap.update(
+                state=np.concatenate([snap["state"], snap["state"][3:5] + [0.02, 0.0]]),
+                covariance=P,
+                feature_ids=np.append(snap["feature_ids"], snap["next_id"]),
+                feature_extents=np.vstack([snap["feature_extents"], snap["feature_extents"][:1]]),
+                feature_hits=np.append(snap["feature_hits"], 1),
+                feature_misses=np.append(snap["feature_misses"], 0),
+                next_id=snap["next_id"] + 1,
+            )
             for slam in (whole, halves):
                 slam.set_snapshot(snap)
         obs = noisy_walls(seen, pose, rng)
@@ -495,7 +566,10 @@ def test_observe_in_two_halves_is_observe():
     for name in s_whole:
         np.testing.assert_array_equal(s_whole[name], s_halves[name], err_msg=name)
     assert flips >= 1 and merged >= 1 and pruned >= 1, "not covered: flips %d, merges %d, prunes %d" % (
-        flips, merged, pruned)
+        flips,
+        merged,
+        pruned,
+    )
 
 
 def test_between_the_halves_what_needs_the_covariance_raises():
@@ -510,8 +584,14 @@ def test_between_the_halves_what_needs_the_covariance_raises():
         np.testing.assert_array_equal(value, before[name], err_msg=name)
     slam.observe_begin(lines([wall_x(1.9)]))
     assert slam.observe_pending
-    for call in (lambda: slam.covariance, slam.features, slam.get_snapshot, lambda: slam.predict(np.zeros(3)),
-                 lambda: slam.observe(lines([])), lambda: slam.observe_begin(lines([]))):
+    for call in (
+        lambda: slam.covariance,
+        slam.features,
+        slam.get_snapshot,
+        lambda: slam.predict(np.zeros(3)),
+        lambda: slam.observe(lines([])),
+        lambda: slam.observe_begin(lines([])),
+    ):
         with pytest.raises(RuntimeError, match="observe_end"):
             call()
     assert len(slam.observe_end().matched_lines) == 1 and not slam.observe_pending
@@ -526,6 +606,7 @@ def test_the_two_halves_are_the_dense_kalman_update():
     """x+ = x + K v and P+ = P - K S K^T from the prior, the reported z and R and the model's Jacobians, in NumPy;
     between the halves the pose and P_rr are already these."""
     from slam_core.ekf import measurement_model
+
     slam = EkfSlam(immediate(initial_sigma_xy=0.05, initial_sigma_theta=0.02))
     walls = [(3.0, 0.0), (2.0, math.pi / 2), (2.5, math.pi), (1.5, -2.0)]
     rng = np.random.default_rng(5)
@@ -542,12 +623,12 @@ def test_the_two_halves_are_the_dense_kalman_update():
     H, v = np.zeros((2 * m, x.size)), np.zeros(2 * m)
     for k, (fid, z) in enumerate(zip(res.matched_feature_ids, res.matched_z)):
         r = 3 + 2 * ids.index(fid)
-        zh, J_h_xr, J_h_mj = measurement_model(x[:3], x[r:r + 2])
-        H[2 * k:2 * k + 2, :3], H[2 * k:2 * k + 2, r:r + 2] = J_h_xr, J_h_mj
-        v[2 * k:2 * k + 2] = z[0] - zh[0], wrap_angle(z[1] - zh[1])
+        zh, J_h_xr, J_h_mj = measurement_model(x[:3], x[r : r + 2])
+        H[2 * k : 2 * k + 2, :3], H[2 * k : 2 * k + 2, r : r + 2] = J_h_xr, J_h_mj
+        v[2 * k : 2 * k + 2] = z[0] - zh[0], wrap_angle(z[1] - zh[1])
     R = np.zeros((v.size, v.size))
     for k, Rk in enumerate(res.matched_covariance):
-        R[2 * k:2 * k + 2, 2 * k:2 * k + 2] = Rk
+        R[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = Rk
     S = H @ P @ H.T + R
     K = P @ H.T @ np.linalg.inv(S)
     x_post, P_post = x + K @ v, P - K @ S @ K.T

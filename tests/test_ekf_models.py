@@ -1,5 +1,6 @@
 """EKF line-SLAM models: every Jacobian against central finite differences (incl. the rho < 0 flip and alpha
 near +-pi), the process noise, the chi^2 quantiles and the Python/C++ config mirror."""
+
 import dataclasses
 import math
 
@@ -8,8 +9,14 @@ import pytest
 
 from slam_core import _core
 from slam_core._cpp import cpp_field_names
-from slam_core.ekf import (EkfConfig, augmentation_model, chi2_quantile_even, measurement_model, motion_model,
-                           motion_noise)
+from slam_core.ekf import (
+    EkfConfig,
+    augmentation_model,
+    chi2_quantile_even,
+    measurement_model,
+    motion_model,
+    motion_noise,
+)
 from slam_core.geometry import wrap_angle
 
 EPS = 1e-6
@@ -87,8 +94,9 @@ def test_augmentation_flip_when_the_map_rho_is_negative():
 def test_process_noise_is_proportional_to_motion():
     cfg = EkfConfig(motion_k_d=0.02, motion_k_theta=0.05, motion_k_d_theta=0.003)
     np.testing.assert_array_equal(motion_noise(cfg, (0.0, 0.0, 0.0)), np.zeros((3, 3)))
-    np.testing.assert_allclose(np.diag(motion_noise(cfg, (0.3, 0.4, -0.2))),
-                               [0.02 * 0.5, 0.02 * 0.5, 0.05 * 0.2 + 0.003 * 0.5])
+    np.testing.assert_allclose(
+        np.diag(motion_noise(cfg, (0.3, 0.4, -0.2))), [0.02 * 0.5, 0.02 * 0.5, 0.05 * 0.2 + 0.003 * 0.5]
+    )
     np.testing.assert_allclose(motion_noise(cfg, (0.6, 0.8, 0.4)), 2 * motion_noise(cfg, (0.3, 0.4, 0.2)))
 
 

@@ -1,5 +1,6 @@
 """Property tests: long random predict/observe sequences keep the filter finite, P symmetric PSD, angles wrapped,
 rho >= 0 (bounded number of examples)."""
+
 import math
 
 import numpy as np
@@ -11,8 +12,12 @@ from slam_core.ekf import EkfConfig, EkfSlam, ViewCone
 
 finite = dict(allow_nan=False, allow_infinity=False)
 increment = st.tuples(st.floats(-0.5, 0.5, **finite), st.floats(-0.2, 0.2, **finite), st.floats(-1.0, 1.0, **finite))
-line = st.tuples(st.floats(-5.0, 8.0, **finite), st.floats(-4.0, 4.0, **finite), st.floats(-1e-3, 1e-3, **finite),
-                 st.floats(0.0, 3.0, **finite))
+line = st.tuples(
+    st.floats(-5.0, 8.0, **finite),
+    st.floats(-4.0, 4.0, **finite),
+    st.floats(-1e-3, 1e-3, **finite),
+    st.floats(0.0, 3.0, **finite),
+)
 step = st.tuples(increment, st.lists(line, max_size=6))
 
 
@@ -30,11 +35,21 @@ def make_lines(rows):
 
 
 @settings(max_examples=40, deadline=None)
-@given(steps=st.lists(step, min_size=1, max_size=40), association=st.sampled_from(["nearest_neighbour", "jcbb"]),
-       min_obs=st.integers(1, 3))
+@given(
+    steps=st.lists(step, min_size=1, max_size=40),
+    association=st.sampled_from(["nearest_neighbour", "jcbb"]),
+    min_obs=st.integers(1, 3),
+)
 def test_random_sequences_keep_the_filter_healthy(steps, association, min_obs):
-    slam = EkfSlam(EkfConfig(association=association, min_observations=min_obs, prune_miss_limit=3, max_features=20,
-                             initial_sigma_xy=0.05))
+    slam = EkfSlam(
+        EkfConfig(
+            association=association,
+            min_observations=min_obs,
+            prune_miss_limit=3,
+            max_features=20,
+            initial_sigma_xy=0.05,
+        )
+    )
     view = ViewCone(0.0, 0.0, 0.0, math.radians(120), 6.0)
     for u, rows in steps:
         slam.predict(np.array(u))

@@ -1,14 +1,14 @@
 """The EKF's active window (features far from the robot leave the state and come back with the
 same id) and JCBB's incremental joint test against a dense NumPy oracle of the search it
 replaced."""
+
 import math
 
 import numpy as np
 import pytest
 
 from slam_core import LineSet
-from slam_core.ekf import (EkfConfig, EkfSlam, chi2_quantile_even, measurement_model, motion_model,
-                           motion_noise)
+from slam_core.ekf import EkfConfig, EkfSlam, chi2_quantile_even, measurement_model, motion_model, motion_noise
 from slam_core.geometry import between
 
 R_LINE = np.diag([4e-4, 3e-4])  # [m^2], [rad^2] observation noise (above the default floors)
@@ -18,9 +18,14 @@ ROOM_SPACING = 50.0  # [m]
 def room_walls(cx):
     """Six map-frame segments of a room centred at (cx, 0): four walls of 8 x 6 m and two slanted
     partitions."""
-    pts = [((cx - 4, -3), (cx + 4, -3)), ((cx + 4, -3), (cx + 4, 3)), ((cx + 4, 3), (cx - 4, 3)),
-           ((cx - 4, 3), (cx - 4, -3)), ((cx - 2, -2), (cx, 1.5)),
-           ((cx + 1.5, -2.5), (cx + 3, 0.5))]
+    pts = [
+        ((cx - 4, -3), (cx + 4, -3)),
+        ((cx + 4, -3), (cx + 4, 3)),
+        ((cx + 4, 3), (cx - 4, 3)),
+        ((cx - 4, 3), (cx - 4, -3)),
+        ((cx - 2, -2), (cx, 1.5)),
+        ((cx + 1.5, -2.5), (cx + 3, 0.5)),
+    ]
     return [(np.array(a, float), np.array(b, float)) for a, b in pts]
 
 
@@ -41,14 +46,26 @@ def observe_segments(segments, pose, rng, R=R_LINE):
         noise = rng.multivariate_normal(np.zeros(2), R)
         rows.append((rho + noise[0], alpha + noise[1], [ra, rb]))
     k = len(rows)
-    return LineSet(np.array([r[0] for r in rows]), np.array([r[1] for r in rows]),
-                   np.array([R] * k), np.array([r[2] for r in rows]).reshape(k, 2, 2),
-                   np.full(k, 50), np.zeros(k))
+    return LineSet(
+        np.array([r[0] for r in rows]),
+        np.array([r[1] for r in rows]),
+        np.array([R] * k),
+        np.array([r[2] for r in rows]).reshape(k, 2, 2),
+        np.full(k, 50),
+        np.zeros(k),
+    )
 
 
 def window_config(**kw):
-    return EkfConfig(min_observations=1, window_radius=10.0, window_keep_scans=2, motion_k_d=1e-4,
-                     motion_k_theta=1e-4, motion_k_d_theta=1e-6, **kw)
+    return EkfConfig(
+        min_observations=1,
+        window_radius=10.0,
+        window_keep_scans=2,
+        motion_k_d=1e-4,
+        motion_k_theta=1e-4,
+        motion_k_d_theta=1e-6,
+        **kw,
+    )
 
 
 def drive(slam, truth, u, rng):
@@ -82,9 +99,9 @@ def test_features_leave_the_window_and_come_back_with_their_ids_and_marginals():
     # dormant.
     snap = slam.get_snapshot()
     rows = {int(i): 3 + 2 * k for k, i in enumerate(snap["feature_ids"])}
-    stored = {i: snap["covariance"][rows[i]:rows[i] + 2, rows[i]:rows[i] + 2].copy() for i in ids_a}
+    stored = {i: snap["covariance"][rows[i] : rows[i] + 2, rows[i] : rows[i] + 2].copy() for i in ids_a}
     for i in ids_a:
-        assert not np.any(snap["covariance"][rows[i]:rows[i] + 2, :rows[i]])
+        assert not np.any(snap["covariance"][rows[i] : rows[i] + 2, : rows[i]])
     truth = drive(slam, truth, [-ROOM_SPACING, 0.0, 0.0], rng)
     slam.observe(observe_segments([], truth, rng))  # no lines: the window alone
     f = slam.features()
@@ -98,7 +115,7 @@ def test_features_leave_the_window_and_come_back_with_their_ids_and_marginals():
         # uncorrelated.
         inflation = slam.config.window_reentry_inflation
         np.testing.assert_allclose(f.covariance[k], inflation * stored[int(i)], rtol=1e-12)
-        assert not np.any(P[r:r + 2, :3])
+        assert not np.any(P[r : r + 2, :3])
     eig = np.linalg.eigvalsh(P)
     assert eig.min() > 0.0
     res = slam.observe(observe_segments(room_a, truth, rng))
@@ -166,6 +183,7 @@ def test_state_size_stays_bounded_while_the_map_grows():
 # -- JCBB: the incremental joint test against a dense oracle of the search
 # ------------------------------------------
 
+
 def _gated(slam, obs, gate):
     """Individually compatible (obs, feature, d2, v, H (2 x N)) as the filter gates them (every
     extent overlaps in these scenes)."""
@@ -175,12 +193,12 @@ def _gated(slam, obs, gate):
     for i in range(len(obs.rho)):
         z = np.array([obs.rho[i], obs.alpha[i]])
         for j in range(n):
-            zh, J_xr, J_m = measurement_model(x[:3], x[3 + 2 * j:5 + 2 * j])
+            zh, J_xr, J_m = measurement_model(x[:3], x[3 + 2 * j : 5 + 2 * j])
             v = np.array([z[0] - zh[0], wrap(z[1] - zh[1])])
             if abs(v[1]) > 0.5 * math.pi:  # opposite-normal form: rho_z + rho_h ~ 6 m, far outside
                 continue
             H = np.zeros((2, len(x)))
-            H[:, :3], H[:, 3 + 2 * j:5 + 2 * j] = J_xr, J_m
+            H[:, :3], H[:, 3 + 2 * j : 5 + 2 * j] = J_xr, J_m
             d2 = float(v @ np.linalg.solve(H @ P @ H.T + obs.covariance[i], v))
             if d2 < gate:
                 out.append((i, j, d2, v, H))
@@ -190,8 +208,9 @@ def _gated(slam, obs, gate):
 def _jcbb_oracle(slam, obs, confidence=0.95):
     """The depth-first JCBB the filter ran before, refactoring the dense joint S at every node."""
     gate = chi2_quantile_even(2, confidence)
-    options = [sorted([c for c in _gated(slam, obs, gate) if c[0] == i], key=lambda c: c[2])
-               for i in range(len(obs.rho))]
+    options = [
+        sorted([c for c in _gated(slam, obs, gate) if c[0] == i], key=lambda c: c[2]) for i in range(len(obs.rho))
+    ]
     P = slam.covariance
     best = {"pairs": [], "d2": math.inf}
 
@@ -199,7 +218,7 @@ def _jcbb_oracle(slam, obs, confidence=0.95):
         H = np.vstack([c[4] for c in pairs])
         R = np.zeros((2 * len(pairs), 2 * len(pairs)))
         for k, c in enumerate(pairs):
-            R[2 * k:2 * k + 2, 2 * k:2 * k + 2] = obs.covariance[c[0]]
+            R[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = obs.covariance[c[0]]
         v = np.concatenate([c[3] for c in pairs])
         return float(v @ np.linalg.solve(H @ P @ H.T + R, v))
 
@@ -238,13 +257,24 @@ def _parallel_walls_filter(rng):
     t = np.c_[-np.sin(alpha), np.cos(alpha)]
     foot = rho[:, None] * np.c_[np.cos(alpha), np.sin(alpha)]
     slam = EkfSlam(EkfConfig(association="jcbb", window_radius=0.0))
-    slam.set_snapshot(dict(
-        state=state, covariance=P, feature_ids=np.arange(n),
-        feature_extents=np.c_[foot - 20 * t, foot + 20 * t], feature_hits=np.ones(n, int),
-        feature_misses=np.zeros(n, int), tentative_ids=np.zeros(0, int),
-        tentative_lines=np.zeros((0, 5)), tentative_extents=np.zeros((0, 4)),
-        tentative_counts=np.zeros(0, int), tentative_last_seen=np.zeros(0, int),
-        next_id=np.array(n), scan_count=np.array(0), num_matched_last=np.array(0)))
+    slam.set_snapshot(
+        dict(
+            state=state,
+            covariance=P,
+            feature_ids=np.arange(n),
+            feature_extents=np.c_[foot - 20 * t, foot + 20 * t],
+            feature_hits=np.ones(n, int),
+            feature_misses=np.zeros(n, int),
+            tentative_ids=np.zeros(0, int),
+            tentative_lines=np.zeros((0, 5)),
+            tentative_extents=np.zeros((0, 4)),
+            tentative_counts=np.zeros(0, int),
+            tentative_last_seen=np.zeros(0, int),
+            next_id=np.array(n),
+            scan_count=np.array(0),
+            num_matched_last=np.array(0),
+        )
+    )
     segments = [(foot[j] - 1.0 * t[j], foot[j] + 1.0 * t[j]) for j in range(0, n, 2)]
     return slam, observe_segments(segments, np.zeros(3), rng)
 

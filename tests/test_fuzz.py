@@ -1,5 +1,6 @@
 """The fuzz suite inside `make test`: >= 10 000 seeded inputs over the core's Python API and the CARMEN and bag
 readers, each family in its own subprocess (tests/fuzz_hostile.py; `make fuzz` runs 10^6)."""
+
 import json
 import subprocess
 import sys
@@ -10,8 +11,21 @@ from conftest import REPO
 
 def test_ten_thousand_fuzzed_inputs_no_crash_hang_or_violation(tmp_path):
     report_path = tmp_path / "fuzz.json"
-    proc = subprocess.run([sys.executable, str(REPO / "tests" / "fuzz_hostile.py"), "--inputs", "10000", "--seed", "15",
-                           "--json", str(report_path)], capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(REPO / "tests" / "fuzz_hostile.py"),
+            "--inputs",
+            "10000",
+            "--seed",
+            "15",
+            "--json",
+            str(report_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     report = json.loads(report_path.read_text())
     assert report["total"]["inputs"] >= 10000, proc.stdout
     assert report["total"] == dict(report["total"], crashes=0, hangs=0, violations=0, unexpected=0), proc.stdout

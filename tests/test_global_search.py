@@ -4,6 +4,7 @@ it (the simulator's sensor, seeded noise), odometry exact. It finds the pose fro
 room symmetric under a half turn it does not answer (either answer may be the wrong one) until a
 scan breaks the symmetry.
 """
+
 import math
 import os
 
@@ -37,14 +38,12 @@ def line_map(segments):
 
 
 def occupancy(segments, inside):
-    """The walls' cells occupied, cells inside the box (x0, y0, x1, y1) free, the rest unknown.
-    """
+    """The walls' cells occupied, cells inside the box (x0, y0, x1, y1) free, the rest unknown."""
     raster = segments_raster(segments, 0.05)
     h, w = raster.mask.shape
     x = raster.origin_x + (np.arange(w) + 0.5) * 0.05
     y = raster.origin_y + (np.arange(h) + 0.5) * 0.05
-    free = ((x[None, :] > inside[0]) & (x[None, :] < inside[2]) & (y[:, None] > inside[1]) &
-            (y[:, None] < inside[3]))
+    free = (x[None, :] > inside[0]) & (x[None, :] < inside[2]) & (y[:, None] > inside[1]) & (y[:, None] < inside[3])
     data = np.where(raster.mask, 100, np.where(free, 0, -1)).astype(np.int8)
     return data.ravel(), GridInfo(w, h, 0.05, raster.origin_x, raster.origin_y)
 
@@ -57,10 +56,12 @@ def search_for(segments, inside, path, seed=0, **config):
     window = global_search.ScanWindow(len(path))
     for pose in path:
         scan = sensor.measure(pose, segments)
-        lines = EXTRACTOR.extract(scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
-                                  scan.range_max, sensor_pose=MOUNT[:3])
-        points = global_search.beam_points(scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
-                                           scan.range_max, MOUNT, 4)
+        lines = EXTRACTOR.extract(
+            scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max, sensor_pose=MOUNT[:3]
+        )
+        points = global_search.beam_points(
+            scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max, MOUNT, 4
+        )
         # odometry = the true poses here
         window.add(pose, lines.rho, lines.alpha, lines.endpoints, points)
     return search.search(window)
@@ -70,8 +71,9 @@ def straight(x, y, theta, n=15, step=0.08):
     return np.array([(x + k * step * math.cos(theta), y + k * step * math.sin(theta), theta) for k in range(n)])
 
 
-@pytest.mark.parametrize("start,n", [((7.0, 4.0, 1.0), 15), ((13.0, 7.5, math.pi), 40), ((16.0, 11.0, -2.0), 15),
-                                     ((2.0, 12.0, 0.3), 15)])
+@pytest.mark.parametrize(
+    "start,n", [((7.0, 4.0, 1.0), 15), ((13.0, 7.5, math.pi), 40), ((16.0, 11.0, -2.0), 15), ((2.0, 12.0, 0.3), 15)]
+)
 def test_finds_the_pose_in_the_office_from_no_guess(start, n):
     """Rooms: 1.1 m of driving; the corridor (only its two parallel walls in view): 3 m."""
     world = load_world("office")
@@ -79,9 +81,10 @@ def test_finds_the_pose_in_the_office_from_no_guess(start, n):
     result = search_for(world.segments_at_height(LDS.mount[2]), (0.0, 0.0, 20.0, 15.0), path)
     assert result.pose is not None, result
     error = np.hypot(*(result.pose[:2] - path[-1, :2]))
-    print("office from %s: error %.3f m, %.4f rad, score %.2f, evidence %.1f, %d hypotheses" % (
-        start, error, wrap_angle(result.pose[2] - path[-1, 2]), result.score, result.evidence,
-        result.hypotheses))
+    print(
+        "office from %s: error %.3f m, %.4f rad, score %.2f, evidence %.1f, %d hypotheses"
+        % (start, error, wrap_angle(result.pose[2] - path[-1, 2]), result.score, result.evidence, result.hypotheses)
+    )
     assert error < 0.1 and abs(wrap_angle(result.pose[2] - path[-1, 2])) < 0.05
     assert result.evidence >= MapConfig().global_margin
 

@@ -1,4 +1,5 @@
 """Occupancy grid: GMapping-style export, ray casting, clipping, no-returns, growth, cell cap, thresholds."""
+
 import dataclasses
 import math
 
@@ -20,7 +21,9 @@ def cell_centres(info):
 
 
 def cell_of(info, x, y):
-    return int(math.floor((x - info.origin_x) / info.resolution)), int(math.floor((y - info.origin_y) / info.resolution))
+    return int(math.floor((x - info.origin_x) / info.resolution)), int(
+        math.floor((y - info.origin_y) / info.resolution)
+    )
 
 
 def as_image(grid):
@@ -40,8 +43,7 @@ def square_room_ranges(pose, half_size, num_beams):
 
 
 def test_square_room_walls_occupied_inside_free_outside_unknown():
-    grid = OccupancyGrid(GridConfig(resolution=RES, xmin=-5, ymin=-5, xmax=5, ymax=5, max_urange=8.0,
-                                    grow_margin=1.0))
+    grid = OccupancyGrid(GridConfig(resolution=RES, xmin=-5, ymin=-5, xmax=5, ymax=5, max_urange=8.0, grow_margin=1.0))
     pose = (0.02, -0.03, 0.3)
     ranges, angle_min, inc = square_room_ranges(pose, 3.0, 1440)
     assert grid.info == GridInfo(200, 200, RES, -5.0, -5.0)  # before any scan: the configured extent
@@ -215,14 +217,18 @@ def test_memory_follows_the_observed_area_not_the_box():
     assert (img[np.abs(x - 200.0) < 2.5] == 0).sum() > 1000
 
 
-@pytest.mark.parametrize("occ_thresh, log_odds_min, last_occupied_miss", [
-    (0.25, -10.0, 4),  # 0.9 - 0.4 k > logit(0.25) = -1.0986  <=>  k <= 4
-    (0.5, -10.0, 2),  # 0.9 - 0.4 k > 0  <=>  k <= 2
-    (0.25, -1.0, 10),  # clamped at -1.0 > logit(0.25): never exported free
-])
+@pytest.mark.parametrize(
+    "occ_thresh, log_odds_min, last_occupied_miss",
+    [
+        (0.25, -10.0, 4),  # 0.9 - 0.4 k > logit(0.25) = -1.0986  <=>  k <= 4
+        (0.5, -10.0, 2),  # 0.9 - 0.4 k > 0  <=>  k <= 2
+        (0.25, -1.0, 10),  # clamped at -1.0 > logit(0.25): never exported free
+    ],
+)
 def test_occ_thresh_on_a_cell_hit_once_then_crossed(occ_thresh, log_odds_min, last_occupied_miss):
-    config = GridConfig(log_odds_hit=0.9, log_odds_miss=-0.4, log_odds_min=log_odds_min, log_odds_max=10.0,
-                        occ_thresh=occ_thresh)
+    config = GridConfig(
+        log_odds_hit=0.9, log_odds_miss=-0.4, log_odds_min=log_odds_min, log_odds_max=10.0, occ_thresh=occ_thresh
+    )
     grid = OccupancyGrid(config)
     pose = (0.01, 0.01, 0.0)
     grid.integrate_scan(pose, [1.02], 0.0, 0.01, 0.1, 10.0)
@@ -254,8 +260,9 @@ def test_each_cell_is_updated_once_per_scan_and_hits_win():
 def test_sensor_mount_and_upside_down():
     grid = OccupancyGrid(GridConfig())
     # Sensor 0.5 m ahead of the robot, yawed by +90 deg, upside down: its beam at +0.5 rad looks at -0.5 rad.
-    grid.integrate_scan((1.0, 2.0, math.pi / 2), [1.0], 0.5, 0.01, 0.1, 10.0, sensor_pose=(0.5, 0.0, math.pi / 2),
-                        upside_down=True)
+    grid.integrate_scan(
+        (1.0, 2.0, math.pi / 2), [1.0], 0.5, 0.01, 0.1, 10.0, sensor_pose=(0.5, 0.0, math.pi / 2), upside_down=True
+    )
     sensor_xy = np.array([1.0, 2.5])
     heading = math.pi / 2 + math.pi / 2 - 0.5
     hit = sensor_xy + [math.cos(heading), math.sin(heading)]

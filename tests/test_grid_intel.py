@@ -39,8 +39,10 @@ def build_and_score(records, poses):
 @pytest.fixture(scope="module")
 def intel(shared_data, intel_carmen_log):
     """(angle_min, angle_increment, ranges float32, odometry pose) per ROBOTLASER1 record; the reference poses."""
-    records = [(rec.start_angle, rec.angular_res, np.array(rec.ranges, dtype=np.float32), tuple(rec.robot_pose))
-               for rec in intel_carmen_log.lasers]
+    records = [
+        (rec.start_angle, rec.angular_res, np.array(rec.ranges, dtype=np.float32), tuple(rec.robot_pose))
+        for rec in intel_carmen_log.lasers
+    ]
     reference = read_tum(str(shared_data / "reference" / "intel-lab.tum")).poses
     assert len(records) == len(reference) == 2672
     return records, reference

@@ -1,5 +1,6 @@
 """Hostile input below the ROS level (issue 15): bounded grid work, a core that refuses poison and stays unchanged,
 per-cause rate limiting, named one-line errors for bad files and output places, and save sets that survive kill -9."""
+
 import math
 import os
 import signal
@@ -26,6 +27,7 @@ FAN = (-math.pi / 2, math.pi / 180)  # 181 beams over 180 deg
 
 
 # --- items 1-3: the grid ---------------------------------------------------------------------------------------------
+
 
 def free_cells(grid):
     return int(np.sum(grid.to_ros_data() == 0))
@@ -73,9 +75,9 @@ def test_clipped_walk_frees_the_same_cells_as_a_grid_that_grew():
     ox, oy = int(round((-10.0 - info.origin_x) / 0.05)), int(round((-10.0 - info.origin_y) / 0.05))
     x0, y0, x1, y1 = max(ox, 0), max(oy, 0), min(ox + 400, info.width), min(oy + 400, info.height)
     assert (x1 - x0) * (y1 - y0) > 400 * 200
-    np.testing.assert_array_equal(clipped[y0 - oy:y1 - oy, x0 - ox:x1 - ox], grown[y0:y1, x0:x1])
+    np.testing.assert_array_equal(clipped[y0 - oy : y1 - oy, x0 - ox : x1 - ox], grown[y0:y1, x0:x1])
     outside = np.ones_like(clipped, dtype=bool)
-    outside[y0 - oy:y1 - oy, x0 - ox:x1 - ox] = False
+    outside[y0 - oy : y1 - oy, x0 - ox : x1 - ox] = False
     assert (clipped[outside] == -1).all()
 
 
@@ -83,16 +85,22 @@ def test_sensor_outside_a_full_grid_still_frees_what_its_beams_cross():
     grid = OccupancyGrid(GridConfig(max_cells=400 * 400, grow_margin=2.5))
     # A full box first: a 360 deg scan whose box (+-7.9 m and the 2.5 m margin) exceeds max_cells leaves the
     # configured extent of 400 x 400 cells as the box.
-    assert grid.integrate_scan((0.01, 0.02, 0.0), np.full(360, 7.9), -math.pi, math.pi / 180, 0.1, 40.0,
-                               ).growth_refused
+    assert grid.integrate_scan((0.01, 0.02, 0.0), np.full(360, 7.9), -math.pi, math.pi / 180, 0.1, 40.0).growth_refused
     before, walls = free_cells(grid), np.sum(grid.to_ros_data() == 100)
     result = grid.integrate_scan((15.0, 0.0, math.pi), np.full(181, 30.0), *FAN, 0.1, 40.0)
     assert result.growth_refused and grid.info[:2] == (400, 400)
     assert free_cells(grid) > before + 100 and np.sum(grid.to_ros_data() == 100) <= walls
 
 
-@pytest.mark.parametrize("kwargs", [dict(resolution=1e-300), dict(resolution=1.7976931348623157e308),
-                                    dict(grow_margin=1e300), dict(max_urange=math.inf)])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(resolution=1e-300),
+        dict(resolution=1.7976931348623157e308),
+        dict(grow_margin=1e300),
+        dict(max_urange=math.inf),
+    ],
+)
 def test_grid_config_extremes_are_named_errors(kwargs):
     with pytest.raises(ValueError, match=list(kwargs)[0]):
         OccupancyGrid(GridConfig(**kwargs))
@@ -100,13 +108,22 @@ def test_grid_config_extremes_are_named_errors(kwargs):
 
 # --- item 10: the core refuses poison, unchanged ---------------------------------------------------------------------
 
+
 def lines_at(rho, alpha, var=1e-4):
     n = len(rho)
     cov = np.tile(np.eye(2) * var, (n, 1, 1))
-    ends = np.array([[[r * math.cos(a) - math.sin(a), r * math.sin(a) + math.cos(a)],
-                      [r * math.cos(a) + math.sin(a), r * math.sin(a) - math.cos(a)]] for r, a in zip(rho, alpha)])
-    return LineSet(np.array(rho, float), np.array(alpha, float), cov, ends.reshape(n, 2, 2), np.full(n, 20),
-                   np.zeros(n))
+    ends = np.array(
+        [
+            [
+                [r * math.cos(a) - math.sin(a), r * math.sin(a) + math.cos(a)],
+                [r * math.cos(a) + math.sin(a), r * math.sin(a) - math.cos(a)],
+            ]
+            for r, a in zip(rho, alpha)
+        ]
+    )
+    return LineSet(
+        np.array(rho, float), np.array(alpha, float), cov, ends.reshape(n, 2, 2), np.full(n, 20), np.zeros(n)
+    )
 
 
 @pytest.fixture
@@ -152,11 +169,15 @@ def test_pipeline_keeps_the_motion_of_a_scan_whose_lines_the_filter_refuses():
     def extract(*args, **kwargs):
         lines = hopeless(*args, **kwargs)
         return LineSet(lines.rho, lines.alpha, lines.covariance * 1e12, *lines[3:])
+
     pipeline.extractor.extract = extract
     result = pipeline.process_scan(wall_scan(0.1), (0.5, 0.0, 0.0))
     assert result.status == "processed" and len(result.lines) == 0
     assert pipeline.pose[0] == pytest.approx(0.5) and pipeline.slam.num_tentative >= 1
-    assert len(warn.lines) == 1 and "lines are not used: observe: line 0: measurement covariance R beyond var" in warn.lines[0]
+    assert (
+        len(warn.lines) == 1
+        and "lines are not used: observe: line 0: measurement covariance R beyond var" in warn.lines[0]
+    )
 
 
 @pytest.mark.parametrize("var", [1e300, 1e7])
@@ -182,7 +203,7 @@ def poisoned(snapshot, how):
     elif how == "complex":
         s["state"] = s["state"] + 1j
     elif how == "next_id 2^63-1":
-        s["next_id"] = np.array(2 ** 63 - 1)
+        s["next_id"] = np.array(2**63 - 1)
     elif how == "fractional ids":
         s["feature_ids"] = s["feature_ids"] + 0.5
     elif how == "huge P":
@@ -190,8 +211,19 @@ def poisoned(snapshot, how):
     return s
 
 
-@pytest.mark.parametrize("how", ["indefinite", "duplicate ids", "negative counters", "negative scan_count", "complex",
-                                 "next_id 2^63-1", "fractional ids", "huge P"])
+@pytest.mark.parametrize(
+    "how",
+    [
+        "indefinite",
+        "duplicate ids",
+        "negative counters",
+        "negative scan_count",
+        "complex",
+        "next_id 2^63-1",
+        "fractional ids",
+        "huge P",
+    ],
+)
 def test_set_snapshot_refuses_poison_unchanged(mapped_filter, how):
     target = EkfSlam(mapped_filter.config)
     target.observe(lines_at([4.0], [0.7]))
@@ -234,10 +266,11 @@ def test_fit_line_tls_refuses_coordinates_its_sums_cannot_hold():
 def test_ransac_iterations_are_bounded():
     """2^31 - 1 iterations took 38 s per scan."""
     with pytest.raises(ValueError, match="ransac_max_iterations"):
-        LineExtractor(LineExtractorConfig(method="ransac", ransac_max_iterations=2 ** 31 - 1))
+        LineExtractor(LineExtractorConfig(method="ransac", ransac_max_iterations=2**31 - 1))
 
 
 # --- items 3, 4, 7: the pipeline and its warnings ----------------------------------------------------------------
+
 
 def wall_scan(stamp, n=181, **changes):
     bearings = FAN[0] + FAN[1] * np.arange(n)
@@ -281,8 +314,13 @@ def test_huge_odometry_jump_is_one_named_warning_and_mapping_goes_on():
 
 def test_growth_refusal_is_warned_naming_max_cells():
     warn = Collect()
-    config = load_config({"grid": {"max_cells": 400 * 400 + 1}, "temporalUpdate": 0.0,  # every scan
-                          "backend": {"enabled": False}})[0]  # (with it, only keyframes)
+    config = load_config(
+        {
+            "grid": {"max_cells": 400 * 400 + 1},
+            "temporalUpdate": 0.0,  # every scan
+            "backend": {"enabled": False},
+        }
+    )[0]  # (with it, only keyframes)
     pipeline = SlamPipeline(config, notice=warn)
     run(pipeline, [(wall_scan(0.1 * k), (0.0 if k < 3 else 1e4, 0.0, 0.0)) for k in range(8)], warn)
     refused = [line for line in warn.lines if "grid/max_cells = 160001" in line]
@@ -339,10 +377,15 @@ def test_a_full_path_is_warned_naming_path_max_poses():
 
 def test_every_kind_of_bad_scan_is_reported_with_its_own_key():
     """35 bad scans of 7 kinds gave 5 warnings; range_min > range_max, NaN angle_min, 10 000 beams never showed."""
-    kinds = {"range_min > range_max": dict(range_min=5.0, range_max=1.0), "nan angle_min": dict(angle_min=math.nan),
-             "zero increment": dict(angle_increment=0.0), "inf range_max": dict(range_max=math.inf),
-             "negative range_min": dict(range_min=-1.0), "degrees": dict(angle_increment=1.0),
-             "too many beams": dict(ranges=np.ones(200000, np.float32))}
+    kinds = {
+        "range_min > range_max": dict(range_min=5.0, range_max=1.0),
+        "nan angle_min": dict(angle_min=math.nan),
+        "zero increment": dict(angle_increment=0.0),
+        "inf range_max": dict(range_max=math.inf),
+        "negative range_min": dict(range_min=-1.0),
+        "degrees": dict(angle_increment=1.0),
+        "too many beams": dict(ranges=np.ones(200000, np.float32)),
+    }
     warn = Collect()
     pipeline = SlamPipeline(SlamConfig(), notice=warn)
     scans = [(wall_scan(0.0), (0.0, 0.0, 0.0))]
@@ -371,6 +414,7 @@ def test_rate_limited_log_counts_what_it_suppressed():
 
 def test_watchdog_names_where_a_slow_step_spent_its_time():
     from ekf_rgbd_slam.watchdog import StepWatchdog
+
     lines = []
     watchdog = StepWatchdog(0.05, RateLimitedLog(lines.append))
     step = watchdog.start(12.5, 640)
@@ -394,11 +438,12 @@ def test_no_map_when_every_scan_was_rejected():
 
 # --- items 5, 6: bad files and output places -------------------------------------------------------------------------
 
+
 def test_config_errors_name_the_key(tmp_path):
     with pytest.raises(ConfigError, match="ekf.gate_confidence: expected a finite number"):
         load_config({"ekf": {"gate_confidence": math.nan}})
     with pytest.raises(ConfigError, match="extractor: ransac_max_iterations"):
-        load_config({"extractor": {"ransac_max_iterations": 2 ** 31 - 1}})
+        load_config({"extractor": {"ransac_max_iterations": 2**31 - 1}})
     binary = tmp_path / "binary.yaml"
     binary.write_bytes(b"\x89PNG\r\n\x1a\n\x00\xff")
     with pytest.raises(ConfigError, match="binary.yaml: not a text"):
@@ -407,14 +452,21 @@ def test_config_errors_name_the_key(tmp_path):
 
 def test_offline_param_with_a_python_tag_is_a_one_line_error(capsys):
     from ekf_rgbd_slam import offline
+
     code = offline.main(["nope.bag", "--param", "ekf.gate_confidence=!!python/object:os.system x"])
     err = capsys.readouterr().err
     assert code == 2 and "--param ekf.gate_confidence" in err and "Traceback" not in err
 
 
-@pytest.mark.parametrize("where, why", [("missing/sub/o.bag", "does not exist"), ("", "is a folder"),
-                                        ("/proc/o.bag", "cannot write in /proc"),
-                                        ("afile/o.bag", "is a file, not a folder")])
+@pytest.mark.parametrize(
+    "where, why",
+    [
+        ("missing/sub/o.bag", "does not exist"),
+        ("", "is a folder"),
+        ("/proc/o.bag", "cannot write in /proc"),
+        ("afile/o.bag", "is a file, not a folder"),
+    ],
+)
 def test_converter_output_checked_before_reading(tmp_path, where, why, capsys):
     (tmp_path / "afile").write_text("x")
     log = tmp_path / "x.log"
@@ -424,15 +476,26 @@ def test_converter_output_checked_before_reading(tmp_path, where, why, capsys):
     assert why in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("content, message", [
-    (b"ODOM 0 0 0 0 0 0 1.0 h 1.0\nODOM 0 0 \xff\xfe 0 0 0 2.0 h 2.0\n", "x.log:2: not text: byte 0xff at column 10"),
-    (b"ODOM 0 0 0 0 0 0 inf h 1.0\n", "ipc_timestamp) is 'inf', outside ROS time"),
-    (b"ODOM 0 0 0 0 0 0 1e30 h 1.0\n", "ipc_timestamp) is '1e30', outside ROS time")])
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        (
+            b"ODOM 0 0 0 0 0 0 1.0 h 1.0\nODOM 0 0 \xff\xfe 0 0 0 2.0 h 2.0\n",
+            "x.log:2: not text: byte 0xff at column 10",
+        ),
+        (b"ODOM 0 0 0 0 0 0 inf h 1.0\n", "ipc_timestamp) is 'inf', outside ROS time"),
+        (b"ODOM 0 0 0 0 0 0 1e30 h 1.0\n", "ipc_timestamp) is '1e30', outside ROS time"),
+    ],
+)
 def test_bad_carmen_logs_are_one_line_errors(tmp_path, content, message):
     log = tmp_path / "x.log"
     log.write_bytes(content)
-    proc = subprocess.run([sys.executable, "-m", "ekf_rgbd_slam.carmen", str(log), str(tmp_path / "o.bag")],
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "ekf_rgbd_slam.carmen", str(log), str(tmp_path / "o.bag")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "o.bag").exists()
 
@@ -453,8 +516,10 @@ def small_bag(tmp_path):
     log = tmp_path / "small.log"
     with open(log, "w") as f:
         for k in range(20):
-            f.write("FLASER 30 %s 0 0 0 %.2f 0 0 %.3f host %.3f\n" % (" ".join(["2.0"] * 30), 0.05 * k, 1 + 0.1 * k,
-                                                                       1 + 0.1 * k))
+            f.write(
+                "FLASER 30 %s 0 0 0 %.2f 0 0 %.3f host %.3f\n"
+                % (" ".join(["2.0"] * 30), 0.05 * k, 1 + 0.1 * k, 1 + 0.1 * k)
+            )
     bag = tmp_path / "small.bag"
     carmen.write_bag(carmen.read_log(str(log)), str(bag))
     return bag
@@ -462,6 +527,7 @@ def small_bag(tmp_path):
 
 def test_empty_bag_is_called_empty(tmp_path):
     from rosbags.rosbag1 import Writer
+
     with Writer(tmp_path / "empty.bag"):
         pass
     with pytest.raises(bagio.BagEmptyError, match="a valid bag with no messages"):
@@ -482,7 +548,7 @@ def test_damaged_record_is_skipped_with_its_topic(small_bag):
     # The LaserScan's ranges length field: 30 beams of float32 -> a huge count, so the message cannot decode.
     count = (30).to_bytes(4, "little") + b"\x00\x00\x00\x40"  # 30 ranges, then the first (2.0f)
     pos = raw.index(count)
-    raw[pos + 3] = 0x7f
+    raw[pos + 3] = 0x7F
     small_bag.write_bytes(bytes(raw))
     with bagio.open_bag(str(small_bag), base_frame="base_link") as bag:
         events = list(bag.messages())
@@ -501,10 +567,12 @@ def test_the_2010_bag_is_read_through_ros_rosbag(shared_data):
     assert all(np.isfinite(ev.range_max) for ev in scans)
 
 
-@pytest.mark.parametrize("where, why", [("/proc/out", "cannot write in /proc"), ("afile/out", "is a file"),
-                                        ("afile", "is not a folder")])
+@pytest.mark.parametrize(
+    "where, why", [("/proc/out", "cannot write in /proc"), ("afile/out", "is a file"), ("afile", "is not a folder")]
+)
 def test_offline_output_checked_before_mapping(tmp_path, where, why, capsys):
     from ekf_rgbd_slam import offline
+
     (tmp_path / "afile").write_text("x")
     out = where if where.startswith("/") else str(tmp_path / where)
     t0 = time.monotonic()
@@ -516,9 +584,15 @@ def test_offline_output_checked_before_mapping(tmp_path, where, why, capsys):
 
 # --- item 8: save sets ---------------------------------------------------------------------------------------------
 
+
 def write_generation(prefix, generation):
-    return saveset.write_set(prefix, {suffix: (lambda path, s=suffix: open(path, "w").write("%s %d\n" % (s, generation)))
-                                      for suffix in (".pgm", ".yaml", ".ekf.npz")})
+    return saveset.write_set(
+        prefix,
+        {
+            suffix: (lambda path, s=suffix: open(path, "w").write("%s %d\n" % (s, generation)))
+            for suffix in (".pgm", ".yaml", ".ekf.npz")
+        },
+    )
 
 
 def generations(prefix):
@@ -528,8 +602,7 @@ def generations(prefix):
 def test_save_set_is_complete_with_a_manifest_and_0644(tmp_path):
     prefix = str(tmp_path / "map")
     written = write_generation(prefix, 1)
-    assert sorted(os.path.basename(p) for p in written) == ["map.ekf.npz", "map.manifest.json", "map.pgm",
-                                                            "map.yaml"]
+    assert sorted(os.path.basename(p) for p in written) == ["map.ekf.npz", "map.manifest.json", "map.pgm", "map.yaml"]
     assert saveset.check_set(prefix) == [] and generations(prefix) == {"1"}
     assert all(stat.S_IMODE(os.stat(p).st_mode) == saveset.file_mode() for p in written)
     assert sorted(os.listdir(tmp_path)) == sorted(os.path.basename(p) for p in written)  # no temp, no journal
@@ -546,6 +619,7 @@ def test_save_interrupted_between_renames_is_completed_by_recover(tmp_path, monk
         if len(calls) == 3:  # journal committed, then the first target renamed: the process "dies" here
             raise KeyboardInterrupt
         real_replace(src, dst)
+
     monkeypatch.setattr(os, "replace", dying_replace)
     with pytest.raises(KeyboardInterrupt):
         write_generation(prefix, 2)
@@ -590,9 +664,11 @@ def test_only_the_newest_backups_are_kept(tmp_path):
         write_generation(str(tmp_path / ("backup_2026_%03d" % k)), k)
     write_generation(str(tmp_path / "other"), 0)
     saveset.keep_newest(str(tmp_path / "backup_"), 3)
-    assert sorted(os.listdir(tmp_path)) == sorted("%s%s" % (name, suffix) for name in (
-        "backup_2026_004", "backup_2026_005", "backup_2026_006", "other")
-        for suffix in (".pgm", ".yaml", ".ekf.npz", ".manifest.json"))
+    assert sorted(os.listdir(tmp_path)) == sorted(
+        "%s%s" % (name, suffix)
+        for name in ("backup_2026_004", "backup_2026_005", "backup_2026_006", "other")
+        for suffix in (".pgm", ".yaml", ".ekf.npz", ".manifest.json")
+    )
 
 
 def test_remove_stale_spares_running_processes(tmp_path):

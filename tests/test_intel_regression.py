@@ -10,6 +10,7 @@ Local relations (consecutive scans ~1 m apart) are not asserted against odometry
 chained scan matching, locally better than a line filter; what it lacks, and what is asserted, is the loop.
 Tolerances ~1.5x measured. The whole log (make bench) takes ~5x as long.
 """
+
 import os
 
 import numpy as np
@@ -32,8 +33,10 @@ MAX_ATE = 0.12  # [m] filtered and optimized (measured 0.080, 0.081)
 MAX_LOCAL = 0.04  # [m] (measured 0.027 filtered, 0.026 optimized)
 MAX_FRACTION_OF_ODOMETRY = 0.6  # loop and ATE error / odometry's (measured 0.38-0.49)
 
-pytestmark = pytest.mark.skipif(not all(p.is_file() for p in (LOG, RELATIONS, REFERENCE)),
-                                reason="the Intel lab log and its reference are not in %s" % SHARED_DATA)
+pytestmark = pytest.mark.skipif(
+    not all(p.is_file() for p in (LOG, RELATIONS, REFERENCE)),
+    reason="the Intel lab log and its reference are not in %s" % SHARED_DATA,
+)
 
 
 @pytest.fixture(scope="module")
@@ -53,13 +56,17 @@ def segment(intel_carmen_log):
         rows = np.array(rows, dtype=float)
         return Trajectory2D([original[t] for t in rows[:, 0]], rows[:, 1:])
 
-    trajectories = {"filtered": on_original_stamps(list(pipeline.trajectory)),
-                    "optimized": on_original_stamps(pipeline.optimized_trajectory()),
-                    "odometry": Trajectory2D(odometry[:, 0], odometry[:, 1:])}
+    trajectories = {
+        "filtered": on_original_stamps(list(pipeline.trajectory)),
+        "optimized": on_original_stamps(pipeline.optimized_trajectory()),
+        "odometry": Trajectory2D(odometry[:, 0], odometry[:, 1:]),
+    }
     first, last = min(original.values()), max(original.values())
-    relations = {name: scoring.Relations(r.t_i[inside], r.t_j[inside], r.z[inside])
-                 for name, r in scoring.read_relations(str(RELATIONS)).items()
-                 for inside in [(r.t_i >= first) & (r.t_i <= last) & (r.t_j >= first) & (r.t_j <= last)]}
+    relations = {
+        name: scoring.Relations(r.t_i[inside], r.t_j[inside], r.z[inside])
+        for name, r in scoring.read_relations(str(RELATIONS)).items()
+        for inside in [(r.t_i >= first) & (r.t_i <= last) & (r.t_j >= first) & (r.t_j <= last)]
+    }
     return trajectories, relations
 
 
@@ -72,9 +79,18 @@ def test_segment_relations_beat_odometry_on_the_loop(segment):
     assert len(relations["loop"].t_i) == 22 and len(relations["local"].t_i) == 1086
     by_name = {name: scores(t, relations) for name, t in trajectories.items()}
     for name, s in by_name.items():
-        print("%-9s local %.4f m (%d/%d)  loop %.4f m (%d/%d)" % (name, s["local"].trans_mean, s["local"].used,
-                                                                 s["local"].total, s["loop"].trans_mean,
-                                                                 s["loop"].used, s["loop"].total))
+        print(
+            "%-9s local %.4f m (%d/%d)  loop %.4f m (%d/%d)"
+            % (
+                name,
+                s["local"].trans_mean,
+                s["local"].used,
+                s["local"].total,
+                s["loop"].trans_mean,
+                s["loop"].used,
+                s["loop"].total,
+            )
+        )
         assert s["local"].coverage == 1.0 and s["loop"].coverage == 1.0, name
     odometry_loop = by_name["odometry"]["loop"].trans_mean
     assert odometry_loop > 0.15  # the segment's loop is open in dead reckoning

@@ -1,5 +1,6 @@
 """Every shipped launch file resolves (roslaunch --nodes, roslaunch-check), every shipped YAML loads strictly, an
 unknown key fails naming it, and the rviz config is portable (no absolute paths, only relative topics)."""
+
 import glob
 import os
 import subprocess
@@ -35,15 +36,18 @@ LAUNCH_FILES = {
 }
 OFFBOARD_ROBOT = LAUNCH / "offboard_robot.launch"  # the robot side: no SLAM node, checked on its own
 RVIZ_INCLUDE = LAUNCH / "includes" / "rviz.launch.xml"  # rviz only, no SLAM node: checked on its own
-SLAM_CONFIGS = sorted(p for p in glob.glob(os.path.join(config_dir(), "*.yaml"))
-                      if not os.path.basename(p).startswith("sim_"))
+SLAM_CONFIGS = sorted(
+    p for p in glob.glob(os.path.join(config_dir(), "*.yaml")) if not os.path.basename(p).startswith("sim_")
+)
 SIM_CONFIGS = sorted(glob.glob(os.path.join(config_dir(), "sim_*.yaml")))
 WORLDS = sorted(glob.glob(str(PKG / "worlds" / "*.yaml")))
 
 
 def test_every_launch_file_is_listed():
-    shipped = set(glob.glob(str(REPO / "src" / "*" / "launch" / "**" / "*.launch"), recursive=True) +
-                  glob.glob(str(REPO / "src" / "*" / "launch" / "**" / "*.launch.xml"), recursive=True))
+    shipped = set(
+        glob.glob(str(REPO / "src" / "*" / "launch" / "**" / "*.launch"), recursive=True)
+        + glob.glob(str(REPO / "src" / "*" / "launch" / "**" / "*.launch.xml"), recursive=True)
+    )
     assert shipped == {str(p) for p in LAUNCH_FILES} | {str(RVIZ_INCLUDE), str(OFFBOARD_ROBOT)}
 
 
@@ -54,11 +58,13 @@ def test_offboard_robot_side_starts_the_stand_in(args, node):
     assert config.params["/use_sim_time"].value is True
 
 
-@pytest.mark.parametrize("front_end", ["robot.launch", "sim.launch", "gmapping_demo.launch",
-                                       "offboard_workstation.launch"])
+@pytest.mark.parametrize(
+    "front_end", ["robot.launch", "sim.launch", "gmapping_demo.launch", "offboard_workstation.launch"]
+)
 def test_front_ends_start_rviz_on_request(front_end):
     def packages(flag):
         return {n.package for n in load_launch(LAUNCH / front_end, ["rviz:=" + flag]).nodes}
+
     assert "rviz" in packages("true") and "rviz" not in packages("false")
 
 
@@ -66,12 +72,13 @@ def test_front_ends_start_rviz_on_request(front_end):
 def test_rviz_follows_the_slam_node_name(node_name):
     """The config's topics of the node (ekf_rgbd_slam/pose, ...) are remapped to the node actually running."""
     with open(str(RVIZ)) as f:
-        private = {v for k, v in rviz_values(yaml.safe_load(f)) if k.endswith("Topic")
-                   and str(v).startswith("ekf_rgbd_slam/")}
+        private = {
+            v for k, v in rviz_values(yaml.safe_load(f)) if k.endswith("Topic") and str(v).startswith("ekf_rgbd_slam/")
+        }
     assert {"ekf_rgbd_slam/pose", "ekf_rgbd_slam/path", "ekf_rgbd_slam/markers"} <= private
-    rviz, = [n for n in load_launch(RVIZ_INCLUDE, ["node_name:=" + node_name]).nodes if n.package == "rviz"]
+    (rviz,) = [n for n in load_launch(RVIZ_INCLUDE, ["node_name:=" + node_name]).nodes if n.package == "rviz"]
     remaps = dict(rviz.remap_args)
-    assert {remaps[t] for t in private} == {node_name + t[len("ekf_rgbd_slam"):] for t in private}
+    assert {remaps[t] for t in private} == {node_name + t[len("ekf_rgbd_slam") :] for t in private}
 
 
 def load_launch(path, args):
@@ -83,8 +90,13 @@ def load_launch(path, args):
 @pytest.mark.parametrize("path", sorted(LAUNCH_FILES), ids=lambda p: p.name)
 def test_roslaunch_nodes(path):
     args, nodes, _ = LAUNCH_FILES[path]
-    out = subprocess.run(["roslaunch", "--nodes", str(path)] + args, stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, universal_newlines=True, timeout=60)
+    out = subprocess.run(
+        ["roslaunch", "--nodes", str(path)] + args,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        universal_newlines=True,
+        timeout=60,
+    )
     assert out.returncode == 0, out.stdout
     assert sorted(out.stdout.split()) == sorted(nodes)
 
@@ -94,14 +106,20 @@ def test_roslaunch_check(path, tmp_path):
     args = LAUNCH_FILES[path][0]
     # roslaunch-check takes no launch args: files that need one are checked with -i (ignore unset args).
     cmd = ["/usr/bin/python3", ROSLAUNCH_CHECK, "-o", str(tmp_path / "result.xml")] + (["-i"] if args else [])
-    out = subprocess.run(cmd + [str(path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                         universal_newlines=True, timeout=60)
+    out = subprocess.run(
+        cmd + [str(path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, universal_newlines=True, timeout=60
+    )
     assert out.returncode == 0 and "passed" in out.stdout, out.stdout
 
 
 def test_bag_launch_needs_its_bag():
-    out = subprocess.run(["roslaunch", "--nodes", str(LAUNCH / "bag.launch")], stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, universal_newlines=True, timeout=60)
+    out = subprocess.run(
+        ["roslaunch", "--nodes", str(LAUNCH / "bag.launch")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        universal_newlines=True,
+        timeout=60,
+    )
     assert out.returncode != 0 and "bag" in out.stdout
 
 
@@ -111,7 +129,7 @@ def node_params(config, node):
     for name, param in config.params.items():
         if name.startswith(node + "/"):
             d = params
-            keys = name[len(node) + 1:].split("/")
+            keys = name[len(node) + 1 :].split("/")
             for key in keys[:-1]:
                 d = d.setdefault(key, {})
             d[keys[-1]] = param.value
@@ -147,7 +165,7 @@ def test_slam_config_loads(path):
 def test_sim_config_loads(path):
     config = load_sim_config(path)
     assert config.sensor.num_beams > 0 and config.dt > 0
-    assert os.path.basename(path)[len("sim_"):-len(".yaml")] + ".yaml" in map(os.path.basename, SLAM_CONFIGS)
+    assert os.path.basename(path)[len("sim_") : -len(".yaml")] + ".yaml" in map(os.path.basename, SLAM_CONFIGS)
 
 
 @pytest.mark.parametrize("path", WORLDS, ids=os.path.basename)
@@ -171,8 +189,9 @@ def with_extra_key(path, tmp_path, keys):
     return str(copy)
 
 
-@pytest.mark.parametrize("keys", [["no_such_param"], ["ekf", "no_such_ekf_param"], ["grid", "no_such_grid_param"]],
-                         ids=".".join)
+@pytest.mark.parametrize(
+    "keys", [["no_such_param"], ["ekf", "no_such_ekf_param"], ["grid", "no_such_grid_param"]], ids=".".join
+)
 @pytest.mark.parametrize("path", SLAM_CONFIGS, ids=os.path.basename)
 def test_unknown_key_in_slam_config_is_named(path, keys, tmp_path):
     with pytest.raises(ConfigError) as err:
@@ -224,5 +243,11 @@ def test_rviz_config_portable_and_relative():
     assert not [s for s in strings if s.startswith(("/", "~", "file:", "package:")) or "/home/" in s or "/work/" in s]
     assert config["Visualization Manager"]["Global Options"]["Fixed Frame"] == "map"
     classes = {v for k, v in values if k == "Class"}
-    assert {"rviz/Map", "rviz/LaserScan", "rviz/MarkerArray", "rviz/Path", "rviz/PoseWithCovariance", "rviz/TF"} <= \
-        classes
+    assert {
+        "rviz/Map",
+        "rviz/LaserScan",
+        "rviz/MarkerArray",
+        "rviz/Path",
+        "rviz/PoseWithCovariance",
+        "rviz/TF",
+    } <= classes

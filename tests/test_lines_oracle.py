@@ -4,6 +4,7 @@ Both run the same steps with the same float64 formulas, so they agree to roundin
 supporting beams, rho/alpha within 1e-9. A threshold decision that lands within rounding of its threshold could
 legitimately differ (a tie); random noisy scenes make that improbable, and none is tolerated here.
 """
+
 import math
 
 import numpy as np
@@ -27,7 +28,10 @@ def random_scene(rng):
     for _ in range(rng.integers(0, 5)):
         x, y = rng.uniform(0.5, w - 0.5), rng.uniform(0.5, h - 0.5)
         a, b, t = rng.uniform(0.1, 1.0), rng.uniform(0.1, 1.0), rng.uniform(-math.pi, math.pi)
-        c = np.array([[0, 0], [a, 0], [a, b], [0, b], [0, 0]]) @ [[math.cos(t), math.sin(t)], [-math.sin(t), math.cos(t)]]
+        c = np.array([[0, 0], [a, 0], [a, b], [0, b], [0, 0]]) @ [
+            [math.cos(t), math.sin(t)],
+            [-math.sin(t), math.cos(t)],
+        ]
         walls += [[x + c[i, 0], y + c[i, 1], x + c[i + 1, 0], y + c[i + 1, 1]] for i in range(4)]
     pose = (rng.uniform(0.3, w - 0.3), rng.uniform(0.3, h - 0.3), rng.uniform(-math.pi, math.pi))
     angle_min, increment, num, range_max = GEOMETRIES[rng.integers(len(GEOMETRIES))]
@@ -46,18 +50,35 @@ def test_cpp_matches_numpy_oracle_on_random_scans():
         ranges, angle_min, increment, range_max = random_scene(rng)
         config = LineExtractorConfig()
         if trial % 3 == 1:
-            config = LineExtractorConfig(split_thres=rng.uniform(0.03, 0.2), inter_thres=rng.uniform(0.1, 0.5),
-                                         min_points=int(rng.integers(2, 12)), dist_thres=rng.uniform(0.0, 0.3),
-                                         ang_thres=rng.uniform(0.0, 0.5), min_length=rng.uniform(0.0, 0.5))
+            config = LineExtractorConfig(
+                split_thres=rng.uniform(0.03, 0.2),
+                inter_thres=rng.uniform(0.1, 0.5),
+                min_points=int(rng.integers(2, 12)),
+                dist_thres=rng.uniform(0.0, 0.3),
+                ang_thres=rng.uniform(0.0, 0.5),
+                min_length=rng.uniform(0.0, 0.5),
+            )
         sensor_pose = tuple(rng.uniform(-0.3, 0.3, 3)) if trial % 2 else (0.0, 0.0, 0.0)
         upside_down = trial % 5 == 4
-        lines = LineExtractor(config).extract(ranges, angle_min, increment, 0.05, range_max, sensor_pose=sensor_pose,
-                                              upside_down=upside_down)
-        expected = line_oracle.extract(ranges, angle_min, increment, 0.05, range_max, sensor_pose=sensor_pose,
-                                       upside_down=upside_down, split_thres=config.split_thres,
-                                       inter_thres=config.inter_thres, min_points=config.min_points,
-                                       dist_thres=config.dist_thres, ang_thres=config.ang_thres,
-                                       range_sigma=config.range_sigma, min_length=config.min_length)
+        lines = LineExtractor(config).extract(
+            ranges, angle_min, increment, 0.05, range_max, sensor_pose=sensor_pose, upside_down=upside_down
+        )
+        expected = line_oracle.extract(
+            ranges,
+            angle_min,
+            increment,
+            0.05,
+            range_max,
+            sensor_pose=sensor_pose,
+            upside_down=upside_down,
+            split_thres=config.split_thres,
+            inter_thres=config.inter_thres,
+            min_points=config.min_points,
+            dist_thres=config.dist_thres,
+            ang_thres=config.ang_thres,
+            range_sigma=config.range_sigma,
+            min_length=config.min_length,
+        )
         assert len(lines) == len(expected), trial
         total_lines += len(lines)
         for i, line in enumerate(expected):

@@ -7,6 +7,7 @@ these did: 3-12 % of the hostile scans were accepted and none gave a line). So t
 sets of a room, with a drawn number of their fields replaced by hostile values, and each test counts its examples:
 enough must be accepted, and enough must give lines whose invariants were checked (Tally.check).
 """
+
 import math
 
 import numpy as np
@@ -16,8 +17,10 @@ from hypothesis import strategies as st
 from line_oracle import simulate_scan
 from slam_core.lines import LineExtractor, LineExtractorConfig
 
-EXTRACTORS = {method: LineExtractor(LineExtractorConfig(method=method, max_beams=5000))
-              for method in ("split_and_merge", "ransac")}
+EXTRACTORS = {
+    method: LineExtractor(LineExtractorConfig(method=method, max_beams=5000))
+    for method in ("split_and_merge", "ransac")
+}
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 hostile_float = st.floats(allow_nan=True, allow_infinity=True, width=64)
@@ -94,23 +97,56 @@ def test_hostile_scans_raise_value_error_or_give_valid_lines():
     tally = Tally()
 
     @SETTINGS
-    @given(method=st.sampled_from(sorted(EXTRACTORS)), seed=st.integers(0, 2 ** 32 - 1), num=st.integers(0, 400),
-           fov=st.floats(0.5, 2 * math.pi), hostile=st.permutations(SCAN_FIELDS), n_hostile=num_hostile,
-           ranges=st.lists(hostile_range, max_size=400), angle_min=hostile_float,
-           angle_increment=st.one_of(hostile_float, st.floats(-0.05, 0.05)), range_min=hostile_float,
-           range_max=hostile_float,
-           pose=st.tuples(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3), st.floats(-10, 10)), upside_down=st.booleans())
-    def check(method, seed, num, fov, hostile, n_hostile, ranges, angle_min, angle_increment, range_min, range_max,
-              pose, upside_down):
+    @given(
+        method=st.sampled_from(sorted(EXTRACTORS)),
+        seed=st.integers(0, 2**32 - 1),
+        num=st.integers(0, 400),
+        fov=st.floats(0.5, 2 * math.pi),
+        hostile=st.permutations(SCAN_FIELDS),
+        n_hostile=num_hostile,
+        ranges=st.lists(hostile_range, max_size=400),
+        angle_min=hostile_float,
+        angle_increment=st.one_of(hostile_float, st.floats(-0.05, 0.05)),
+        range_min=hostile_float,
+        range_max=hostile_float,
+        pose=st.tuples(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3), st.floats(-10, 10)),
+        upside_down=st.booleans(),
+    )
+    def check(
+        method,
+        seed,
+        num,
+        fov,
+        hostile,
+        n_hostile,
+        ranges,
+        angle_min,
+        angle_increment,
+        range_min,
+        range_max,
+        pose,
+        upside_down,
+    ):
         valid_ranges, valid_increment = room_scan(seed, num, fov)
-        drawn = dict(ranges=ranges, angle_min=angle_min, angle_increment=angle_increment, range_min=range_min,
-                     range_max=range_max)
-        scan = dict(ranges=valid_ranges, angle_min=0.0, angle_increment=valid_increment, range_min=0.05,
-                    range_max=30.0)
+        drawn = dict(
+            ranges=ranges,
+            angle_min=angle_min,
+            angle_increment=angle_increment,
+            range_min=range_min,
+            range_max=range_max,
+        )
+        scan = dict(ranges=valid_ranges, angle_min=0.0, angle_increment=valid_increment, range_min=0.05, range_max=30.0)
         scan.update({name: drawn[name] for name in hostile[:n_hostile]})
-        lines = extract_or_value_error(method, scan["ranges"], scan["angle_min"], scan["angle_increment"],
-                                       scan["range_min"], scan["range_max"], sensor_pose=pose,
-                                       upside_down=upside_down)
+        lines = extract_or_value_error(
+            method,
+            scan["ranges"],
+            scan["angle_min"],
+            scan["angle_increment"],
+            scan["range_min"],
+            scan["range_max"],
+            sensor_pose=pose,
+            upside_down=upside_down,
+        )
         tally.add(lines)
         if lines is not None:
             check_invariants(lines, EXTRACTORS[method].config, len(scan["ranges"]))
@@ -124,19 +160,27 @@ def test_corrupted_room_scans_give_valid_lines():
     tally = Tally()
 
     @SETTINGS
-    @given(method=st.sampled_from(sorted(EXTRACTORS)), seed=st.integers(0, 2 ** 32 - 1),
-           num=st.integers(0, 2000), fov=st.floats(0.1, 2 * math.pi), clockwise=st.booleans(),
-           noise=st.sampled_from([0.0, 0.001, 0.02, 0.5]), dropout=st.floats(0.0, 1.0),
-           corrupt=st.sampled_from([np.nan, np.inf, -np.inf, -1.0, 0.0, 1e30]),
-           pose=st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-4, 4)), upside_down=st.booleans())
+    @given(
+        method=st.sampled_from(sorted(EXTRACTORS)),
+        seed=st.integers(0, 2**32 - 1),
+        num=st.integers(0, 2000),
+        fov=st.floats(0.1, 2 * math.pi),
+        clockwise=st.booleans(),
+        noise=st.sampled_from([0.0, 0.001, 0.02, 0.5]),
+        dropout=st.floats(0.0, 1.0),
+        corrupt=st.sampled_from([np.nan, np.inf, -np.inf, -1.0, 0.0, 1e30]),
+        pose=st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-4, 4)),
+        upside_down=st.booleans(),
+    )
     def check(method, seed, num, fov, clockwise, noise, dropout, corrupt, pose, upside_down):
         rng = np.random.default_rng(seed)
         ranges, increment = room_scan(seed, num, fov)
         increment *= -1 if clockwise else 1
         ranges = ranges + rng.normal(0.0, noise, num)
         ranges[rng.random(num) < dropout] = corrupt
-        lines = EXTRACTORS[method].extract(ranges, 0.0, increment, 0.05, 30.0, sensor_pose=pose,
-                                           upside_down=upside_down)
+        lines = EXTRACTORS[method].extract(
+            ranges, 0.0, increment, 0.05, 30.0, sensor_pose=pose, upside_down=upside_down
+        )
         tally.add(lines)
         check_invariants(lines, EXTRACTORS[method].config, num)
 
@@ -152,11 +196,17 @@ def test_hostile_points_raise_value_error_or_give_valid_lines():
     tally = Tally()
 
     @SETTINGS
-    @given(method=st.sampled_from(sorted(EXTRACTORS)), seed=st.integers(0, 2 ** 32 - 1),
-           corruption=st.sampled_from(POINT_CORRUPTIONS),
-           points=st.lists(st.tuples(st.one_of(hostile_float, st.floats(-10, 10)),
-                                     st.one_of(hostile_float, st.floats(-10, 10))), min_size=1, max_size=300),
-           origin=st.tuples(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3)))
+    @given(
+        method=st.sampled_from(sorted(EXTRACTORS)),
+        seed=st.integers(0, 2**32 - 1),
+        corruption=st.sampled_from(POINT_CORRUPTIONS),
+        points=st.lists(
+            st.tuples(st.one_of(hostile_float, st.floats(-10, 10)), st.one_of(hostile_float, st.floats(-10, 10))),
+            min_size=1,
+            max_size=300,
+        ),
+        origin=st.tuples(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3)),
+    )
     def check(method, seed, corruption, points, origin):
         rng = np.random.default_rng(seed)
         ranges, increment = room_scan(seed, int(rng.integers(0, 400)), float(rng.uniform(0.5, 2 * math.pi)))
@@ -168,7 +218,7 @@ def test_hostile_points_raise_value_error_or_give_valid_lines():
             pts = hostile
         elif corruption == "some points" and len(pts):
             rows = rng.choice(len(pts), min(len(hostile), len(pts)), replace=False)
-            pts[rows] = hostile[:len(rows)]
+            pts[rows] = hostile[: len(rows)]
         try:
             lines = EXTRACTORS[method].extract_from_points(pts, origin)
         except ValueError:

@@ -4,6 +4,7 @@ No ground truth here: every line must be supported by the scan's own points (res
 from the supporting beams), and no line may run across a gap wider than inter_thres. Measured: split-and-merge residual RMS median ~1.3 cm, max
 4.6 cm (pieces are held within split_thres = 10 cm of their chord); RANSAC max 2 cm (3 cm inlier band).
 """
+
 import json
 import math
 
@@ -70,7 +71,7 @@ def test_real_scans_lines_are_supported_by_their_points(shared_data, intel_carme
             if method == "split_and_merge":
                 # every valid beam of the span supports the line
                 assert pts.shape[0] == lines.num_points[i]
-                assert math.sqrt(np.mean(residual ** 2)) == pytest.approx(lines.residual_rms[i], abs=1e-6)
+                assert math.sqrt(np.mean(residual**2)) == pytest.approx(lines.residual_rms[i], abs=1e-6)
                 gaps = np.linalg.norm(np.diff(pts, axis=0), axis=1)
                 assert gaps.max() <= config.inter_thres, (name, i, gaps.max())
             else:
@@ -88,9 +89,21 @@ def test_python_api_from_system_python_after_sourcing_devel(shared_data):
     Intel scan. Run in a clean environment so nothing of this test process leaks in."""
     import subprocess
     from conftest import REPO
+
     out = subprocess.run(
-        ["env", "-i", "PATH=/usr/bin:/bin", "HOME=/tmp", "bash", "-c",
-         "source devel/setup.bash && /usr/bin/python3 scripts/intel_lines.py 0"],
-        cwd=str(REPO), capture_output=True, text=True, timeout=60)
+        [
+            "env",
+            "-i",
+            "PATH=/usr/bin:/bin",
+            "HOME=/tmp",
+            "bash",
+            "-c",
+            "source devel/setup.bash && /usr/bin/python3 scripts/intel_lines.py 0",
+        ],
+        cwd=str(REPO),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 0, out.stderr
     assert "split_and_merge: 12 lines" in out.stdout and "ransac:" in out.stdout

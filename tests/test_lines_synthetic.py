@@ -1,5 +1,6 @@
 """Line extraction on synthetic scans with known walls: accuracy, covariance consistency, scene cases, frames,
 RANSAC vs split-and-merge, and the input rules (ValueError or a defined result)."""
+
 import dataclasses
 import math
 
@@ -36,14 +37,18 @@ def beams(geometry):
 
 
 def extract(ranges, geometry, config=LineExtractorConfig(), **kwargs):
-    return LineExtractor(config).extract(ranges, geometry["angle_min"], geometry["angle_increment"], 0.05, 30.0,
-                                         **kwargs)
+    return LineExtractor(config).extract(
+        ranges, geometry["angle_min"], geometry["angle_increment"], 0.05, 30.0, **kwargs
+    )
 
 
 def match(lines, rho, alpha, tol_rho=0.01, tol_alpha=0.5 * DEG):
     """Indices of the lines within tolerance of (rho, alpha)."""
-    return [i for i in range(len(lines))
-            if abs(lines.rho[i] - rho) <= tol_rho and abs(wrap_angle(lines.alpha[i] - alpha)) <= tol_alpha]
+    return [
+        i
+        for i in range(len(lines))
+        if abs(lines.rho[i] - rho) <= tol_rho and abs(wrap_angle(lines.alpha[i] - alpha)) <= tol_alpha
+    ]
 
 
 def assert_walls(lines, walls, frame=(0.0, 0.0, 0.0), tol_rho=0.01, tol_alpha=0.5 * DEG):
@@ -51,7 +56,12 @@ def assert_walls(lines, walls, frame=(0.0, 0.0, 0.0), tol_rho=0.01, tol_alpha=0.
         rho, alpha = segment_line(wall, frame)
         found = match(lines, rho, alpha, tol_rho, tol_alpha)
         assert len(found) == 1, "wall %s (rho %.3f, alpha %.2f deg): %d matches in\n%s" % (
-            wall, rho, alpha / DEG, len(found), np.c_[lines.rho, lines.alpha / DEG])
+            wall,
+            rho,
+            alpha / DEG,
+            len(found),
+            np.c_[lines.rho, lines.alpha / DEG],
+        )
 
 
 def along(lines, i):
@@ -84,10 +94,14 @@ def test_fit_line_tls_polar_form():
         fit_line_tls([[0.0, 0.0], [np.nan, 1.0]])
 
 
-@pytest.mark.parametrize("wall, pose", [
-    ((3.0, -2.0, 3.0, 2.0), (0.0, 0.0, 0.0)),  # facing the wall
-    ((0.5, 1.0, 4.5, 3.0), (0.0, 0.0, 0.3)),  # oblique wall off to the side: rho-alpha correlation
-], ids=["frontal", "oblique"])
+@pytest.mark.parametrize(
+    "wall, pose",
+    [
+        ((3.0, -2.0, 3.0, 2.0), (0.0, 0.0, 0.0)),  # facing the wall
+        ((0.5, 1.0, 4.5, 3.0), (0.0, 0.0, 0.3)),  # oblique wall off to the side: rho-alpha correlation
+    ],
+    ids=["frontal", "oblique"],
+)
 def test_covariance_matches_spread_of_noisy_trials(wall, pose):
     sigma = 0.01  # [m]
     geometry = dict(angle_min=-90 * DEG, angle_increment=1.0 * DEG, num=181)
@@ -97,8 +111,9 @@ def test_covariance_matches_spread_of_noisy_trials(wall, pose):
     rng = np.random.default_rng(7)
     errors, covariances = [], []
     for _ in range(300):
-        lines = extractor.extract(clean + rng.normal(0.0, sigma, clean.size), geometry["angle_min"],
-                                  geometry["angle_increment"], 0.05, 30.0)
+        lines = extractor.extract(
+            clean + rng.normal(0.0, sigma, clean.size), geometry["angle_min"], geometry["angle_increment"], 0.05, 30.0
+        )
         assert len(lines) == 1
         errors.append([lines.rho[0] - rho_true, wrap_angle(lines.alpha[0] - alpha_true)])
         covariances.append(lines.covariance[0])
@@ -160,8 +175,12 @@ def test_collinear_walls_split_only_at_gaps_wider_than_inter_thres(gap, expected
 def test_nan_and_inf_are_no_returns():
     extractor = LineExtractor()
     n = 541
-    for ranges in (np.full(n, np.nan), np.full(n, np.inf), np.full(n, -np.inf),
-                   np.tile([np.nan, np.inf, -np.inf, -1.0, 0.0, 1e9], 91)[:n]):
+    for ranges in (
+        np.full(n, np.nan),
+        np.full(n, np.inf),
+        np.full(n, -np.inf),
+        np.tile([np.nan, np.inf, -np.inf, -1.0, 0.0, 1e9], 91)[:n],
+    ):
         lines = extractor.extract(ranges, -135 * DEG, 0.5 * DEG, 0.05, 30.0)
         assert len(lines) == 0 and lines.covariance.shape == (0, 2, 2) and lines.endpoints.shape == (0, 2, 2)
     # a wall with every third beam lost and a few absurd values still comes out whole
@@ -219,9 +238,11 @@ def test_clockwise_scan_with_negative_increment():
 
 @pytest.mark.parametrize("scene", ["room", "room_with_box", "door"])
 def test_ransac_finds_the_same_walls_as_split_and_merge(scene):
-    walls = {"room": ROOM,
-             "room_with_box": np.vstack([ROOM, [[1.0, 0.5, 1.8, 0.5], [1.8, 0.5, 1.8, 1.2]]]),
-             "door": np.array([[2.0, -3.0, 2.0, 0.5], [2.0, 1.3, 2.0, 4.0], [5.0, -1.0, 5.0, 4.0]])}[scene]
+    walls = {
+        "room": ROOM,
+        "room_with_box": np.vstack([ROOM, [[1.0, 0.5, 1.8, 0.5], [1.8, 0.5, 1.8, 1.2]]]),
+        "door": np.array([[2.0, -3.0, 2.0, 0.5], [2.0, 1.3, 2.0, 4.0], [5.0, -1.0, 5.0, 4.0]]),
+    }[scene]
     ranges = simulate_scan(walls, beams(LIDAR), (0.2, -0.1, 0.1)) + np.random.default_rng(3).normal(0, 0.005, 1081)
     sam = extract(ranges, LIDAR)
     ransac = extract(ranges, LIDAR, LineExtractorConfig(method="ransac"))
@@ -248,21 +269,32 @@ def test_absurd_inputs_raise_value_error_or_give_a_defined_result():
     with pytest.raises(ValueError, match="1-D"):
         extractor.extract(wall.reshape(-1, 1), -2.0, 0.004, 0.05, 30.0)
     with pytest.raises(ValueError, match="max_beams"):
-        extractor.extract(np.full(10 ** 6, 3.0), -math.pi, 2 * math.pi / 10 ** 6, 0.05, 30.0)
+        extractor.extract(np.full(10**6, 3.0), -math.pi, 2 * math.pi / 10**6, 0.05, 30.0)
     assert len(extractor.extract([], -2.0, 0.01, 0.05, 30.0)) == 0
     assert len(extractor.extract_from_points(np.zeros((0, 2)))) == 0
     # a million beams are fine when max_beams allows them: a 360 deg scan of the room
-    big = LineExtractor(LineExtractorConfig(max_beams=10 ** 6))
-    angles = -math.pi + np.arange(10 ** 6) * (2 * math.pi / 10 ** 6)
-    lines = big.extract(simulate_scan(ROOM, angles, (0.5, 0.5, 0.0)), -math.pi, 2 * math.pi / 10 ** 6, 0.05, 30.0)
+    big = LineExtractor(LineExtractorConfig(max_beams=10**6))
+    angles = -math.pi + np.arange(10**6) * (2 * math.pi / 10**6)
+    lines = big.extract(simulate_scan(ROOM, angles, (0.5, 0.5, 0.0)), -math.pi, 2 * math.pi / 10**6, 0.05, 30.0)
     assert len(lines) == 4
     assert_walls(lines, ROOM, (0.5, 0.5, 0.0), tol_rho=1e-3, tol_alpha=0.05 * DEG)
 
 
-@pytest.mark.parametrize("field, value", [
-    ("split_thres", 0.0), ("inter_thres", -1.0), ("min_points", 1), ("dist_thres", -0.1),
-    ("ang_thres", 2.0), ("range_sigma", 0.0), ("max_beams", 0), ("ransac_dist_thres", 0.0), ("max_lines", 0),
-    ("method", "hough")])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("split_thres", 0.0),
+        ("inter_thres", -1.0),
+        ("min_points", 1),
+        ("dist_thres", -0.1),
+        ("ang_thres", 2.0),
+        ("range_sigma", 0.0),
+        ("max_beams", 0),
+        ("ransac_dist_thres", 0.0),
+        ("max_lines", 0),
+        ("method", "hough"),
+    ],
+)
 def test_bad_config_raises_value_error_naming_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         LineExtractor(dataclasses.replace(LineExtractorConfig(), **{field: value}))

@@ -1,4 +1,5 @@
 """Map scorer (ekf_rgbd_slam.map_scoring): synthetic rooms whose answer is known, plus the Intel reference grid."""
+
 import json
 import math
 
@@ -12,8 +13,20 @@ from ekf_rgbd_slam.trajectory import Trajectory2D, read_tum, write_tum
 
 RES = 0.05  # [m]
 # A 12 m x 8 m room with an inner wall and a pillar (segments x0, y0, x1, y1 [m]).
-ROOM = np.array([[0, 0, 12, 0], [12, 0, 12, 8], [12, 8, 0, 8], [0, 8, 0, 0], [6, 0, 6, 5],
-                 [9, 3, 10, 3], [10, 3, 10, 4], [10, 4, 9, 4], [9, 4, 9, 3]], dtype=float)
+ROOM = np.array(
+    [
+        [0, 0, 12, 0],
+        [12, 0, 12, 8],
+        [12, 8, 0, 8],
+        [0, 8, 0, 0],
+        [6, 0, 6, 5],
+        [9, 3, 10, 3],
+        [10, 3, 10, 4],
+        [10, 4, 9, 4],
+        [9, 4, 9, 3],
+    ],
+    dtype=float,
+)
 
 
 def transform(pose, xy):
@@ -45,8 +58,7 @@ def reference_path():
 def trajectory_in(pose, traj):
     """The trajectory expressed in the frame `pose` (what a SLAM run starting elsewhere writes)."""
     inv = inverse(pose)
-    return Trajectory2D(traj.stamps, np.column_stack([transform(inv, traj.poses[:, :2]),
-                                                      traj.poses[:, 2] + inv[2]]))
+    return Trajectory2D(traj.stamps, np.column_stack([transform(inv, traj.poses[:, :2]), traj.poses[:, 2] + inv[2]]))
 
 
 def save_map(prefix, segments):
@@ -121,12 +133,27 @@ def test_world_reference_is_in_the_ground_truth_frame_of_the_start_pose():
 def laser_record(stamp_ns, ranges, pose=(0.0, 0.0, 0.0), mount_x=0.2):
     robot = carmen.Pose2D(*pose)
     laser = carmen.Pose2D(pose[0] + mount_x * math.cos(pose[2]), pose[1] + mount_x * math.sin(pose[2]), pose[2])
-    return carmen.LaserRecord("ROBOTLASER1", 1, -0.5 * math.pi, math.pi, math.pi / 180.0, 50.0, tuple(ranges), (),
-                              laser, robot, 0.0, 0.0, stamp_ns, 0.0)
+    return carmen.LaserRecord(
+        "ROBOTLASER1",
+        1,
+        -0.5 * math.pi,
+        math.pi,
+        math.pi / 180.0,
+        50.0,
+        tuple(ranges),
+        (),
+        laser,
+        robot,
+        0.0,
+        0.0,
+        stamp_ns,
+        0.0,
+    )
 
 
 def test_carmen_reference_keeps_cells_hit_by_two_scans_at_the_reference_poses():
     from slam_core.grid import GridConfig
+
     # A wall 3 m ahead of the laser: scans facing +x from the reference pose (1, 2, 0); beams beyond 60 deg miss.
     bearings = -0.5 * math.pi + math.pi / 180.0 * np.arange(181)
     ranges = np.where(np.abs(bearings) < math.radians(60.0), 3.0 / np.cos(bearings), 81.9)
@@ -138,20 +165,31 @@ def test_carmen_reference_keeps_cells_hit_by_two_scans_at_the_reference_poses():
     x, y = r.walls.centers().T
     assert np.all(np.abs(x - (1.0 + 0.2 + 3.0)) < RES) and y.min() < 2.0 - 4.5 and y.max() > 2.0 + 4.5
     assert ms.score_reference_grid(r).ghost_fraction == 0.0
-    once = ms.carmen_reference(log, Trajectory2D([1.0], [[1.0, 2.0, 0.0]]), GridConfig(max_urange=50.0),
-                               progress=False)
+    once = ms.carmen_reference(log, Trajectory2D([1.0], [[1.0, 2.0, 0.0]]), GridConfig(max_urange=50.0), progress=False)
     assert once.walls.mask.sum() == 0  # one scan is not a wall (min_hits 2)
 
 
 def test_cli_world_json_and_errors(tmp_path, capsys):
     world_yaml = tmp_path / "room.yaml"
-    world_yaml.write_text("name: room\nstart: [0.0, 0.0, 0.0]\nwalls:\n%s" % "".join(
-        "  - [[%g, %g], [%g, %g]]\n" % tuple(s) for s in ROOM))
+    world_yaml.write_text(
+        "name: room\nstart: [0.0, 0.0, 0.0]\nwalls:\n%s"
+        % "".join("  - [[%g, %g], [%g, %g]]\n" % tuple(s) for s in ROOM)
+    )
     yaml_path = save_map(tmp_path / "ours", np.vstack([ROOM, [[0.0, 0.5, 12.0, 0.5]]]))
     write_tum(str(tmp_path / "ours.tum"), reference_path())
     write_tum(str(tmp_path / "gt.tum"), reference_path())
-    argv = [yaml_path, str(tmp_path / "ours.tum"), "--world", str(world_yaml), "--reference",
-            str(tmp_path / "gt.tum"), "--json", str(tmp_path / "s.json"), "--png", str(tmp_path / "s.png")]
+    argv = [
+        yaml_path,
+        str(tmp_path / "ours.tum"),
+        "--world",
+        str(world_yaml),
+        "--reference",
+        str(tmp_path / "gt.tum"),
+        "--json",
+        str(tmp_path / "s.json"),
+        "--png",
+        str(tmp_path / "s.png"),
+    ]
     assert ms.main(argv) == 0
     doc = json.loads((tmp_path / "s.json").read_text())
     assert [r["name"] for r in doc["rows"]] == [yaml_path] and doc["rows"][0]["ghost_fraction"] > 0.1
@@ -172,6 +210,7 @@ def intel():
     if not (log_path.is_file() and ref_path.is_file()):
         pytest.skip("Intel log or reference not found under %s (set EKF_RGBD_SLAM_DATA)" % SHARED_DATA)
     from ekf_rgbd_slam.config import load_config
+
     log = carmen.read_log(str(log_path))
     return log, read_tum(str(ref_path)), load_config()[0].grid_config(50.0)
 
@@ -187,8 +226,15 @@ def test_intel_reference_grid_scores_near_the_quoted_numbers_and_the_odometry_ma
     odometry = carmen.odometry_trajectory(log)
     drifted = ms.carmen_reference(log, odometry, grid_config, progress=False).grid_occupied
     data = np.where(drifted.mask, 100, 0).astype(np.int8).reshape(-1)
-    mapio.save_map(str(tmp_path / "odom"), data, drifted.mask.shape[1], drifted.mask.shape[0], RES,
-                   drifted.origin_x, drifted.origin_y)
+    mapio.save_map(
+        str(tmp_path / "odom"),
+        data,
+        drifted.mask.shape[1],
+        drifted.mask.shape[0],
+        RES,
+        drifted.origin_x,
+        drifted.origin_y,
+    )
     o = ms.score_map(str(tmp_path / "odom.yaml"), odometry, ref, reference)
     assert o.alignment.matched == 2672 and o.alignment.rmse > 0.5
     assert o.mean > 3.0 * s.mean and o.ghost_fraction > 10.0 * s.ghost_fraction and o.coverage < s.coverage - 0.1

@@ -1,4 +1,5 @@
 """map_saver-format output: exact bytes and the map_server reading rule."""
+
 import os
 import stat
 
@@ -11,19 +12,30 @@ from ekf_rgbd_slam import mapio, saveset
 
 def test_pgm_and_yaml_are_map_saver_format(tmp_path):
     width, height = 4, 3
-    cells = np.array([[-1, 0, 25, 26],     # bottom row (y = 0)
-                      [64, 65, 100, 0],
-                      [100, -1, -1, 0]], dtype=np.int8)  # top row
+    cells = np.array(
+        [
+            [-1, 0, 25, 26],  # bottom row (y = 0)
+            [64, 65, 100, 0],
+            [100, -1, -1, 0],
+        ],
+        dtype=np.int8,
+    )  # top row
     pgm, yml = mapio.save_map(str(tmp_path / "m"), cells.ravel(), width, height, 0.05, -1.5, 2.25, 0.0)
     raw = open(pgm, "rb").read()
     header = b"P5\n# CREATOR: map_saver.cpp 0.050 m/pix\n4 3\n255\n"
     assert raw.startswith(header)
-    pixels = np.frombuffer(raw[len(header):], dtype=np.uint8).reshape(height, width)
+    pixels = np.frombuffer(raw[len(header) :], dtype=np.uint8).reshape(height, width)
     # First image row is the top of the map.
     assert pixels.tolist() == [[0, 205, 205, 254], [205, 0, 0, 254], [205, 254, 254, 205]]
     meta = yaml.safe_load(open(yml))
-    assert meta == {"image": "m.pgm", "resolution": 0.05, "origin": [-1.5, 2.25, 0.0], "negate": 0,
-                    "occupied_thresh": 0.65, "free_thresh": 0.196}
+    assert meta == {
+        "image": "m.pgm",
+        "resolution": 0.05,
+        "origin": [-1.5, 2.25, 0.0],
+        "negate": 0,
+        "occupied_thresh": 0.65,
+        "free_thresh": 0.196,
+    }
     assert open(yml).read().startswith("image: m.pgm\nresolution: 0.050000\norigin: [-1.500000, 2.250000, 0.000000]")
 
 

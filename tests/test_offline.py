@@ -1,4 +1,5 @@
 """The offline runner (no roscore): outputs, accuracy on a simulator bag, and bad input."""
+
 import dataclasses
 import json
 import os
@@ -34,9 +35,18 @@ def office_run(office_bag, tmp_path_factory):
 
 def test_outputs_are_complete_and_consistent(office_run):
     out = office_run["out_dir"]
-    for name in ("map.pgm", "map.yaml", "lines.yaml", "trajectory_estimate.tum", "trajectory_odometry.tum",
-                 "trajectory_optimized.tum", "trajectory_ground_truth.tum", "map.png", "metrics.json",
-                 "filter.ekf.npz"):
+    for name in (
+        "map.pgm",
+        "map.yaml",
+        "lines.yaml",
+        "trajectory_estimate.tum",
+        "trajectory_odometry.tum",
+        "trajectory_optimized.tum",
+        "trajectory_ground_truth.tum",
+        "map.png",
+        "metrics.json",
+        "filter.ekf.npz",
+    ):
         assert os.path.getsize(os.path.join(out, name)) > 0, name
     assert not [n for n in os.listdir(out) if n.startswith(".")], "staging left behind"
     data, width, height, resolution, _ = mapio.load_map_as_map_server(os.path.join(out, "map.yaml"))
@@ -119,8 +129,7 @@ def test_no_scan_topic(office_bag, tmp_path, capsys):
 
 def test_real_bag_with_bad_index(shared_data, tmp_path, capsys):
     # rosbags refuses its index, ROS's rosbag reads it: its 360 scans are read, and refused for want of odometry
-    code, err = _main([str(shared_data / "bags" / "laser_scan_matcher_demo.bag"), "--out", str(tmp_path / "o")],
-                      capsys)
+    code, err = _main([str(shared_data / "bags" / "laser_scan_matcher_demo.bag"), "--out", str(tmp_path / "o")], capsys)
     assert code == 2 and "laser_scan_matcher_demo.bag" in err and "no scan on scan could be processed" in err
     assert "360 warnings" in err and "odom" in err
     assert not (tmp_path / "o").exists()
@@ -145,6 +154,7 @@ def test_a_failure_after_mapping_still_writes_the_map(office_bag, tmp_path, monk
 
     def broken(self):
         raise np.linalg.LinAlgError("Singular matrix")
+
     monkeypatch.setattr(SlamPipeline, "finalize", broken)
     dead = os.fork()
     if dead == 0:
@@ -177,8 +187,9 @@ def test_loop_closed_by_the_back_end_on_its_worker_thread(loop_bag, tmp_path):
     grid is re-rendered, and the optimized trajectory beats the filter alone by as much as the in-thread run does.
     Measured: filter alone 2.27 m ATE, odometry 1.81 m, back end in-thread 0.91 m."""
     config, _ = load_config({"base_frame": "base_footprint"}, os.path.join(config_dir(), "lds.yaml"))
-    m = offline.run_bag(loop_bag, config, str(tmp_path), ground_truth_topic="/ground_truth", progress=False,
-                        background=True)["metrics"]
+    m = offline.run_bag(
+        loop_bag, config, str(tmp_path), ground_truth_topic="/ground_truth", progress=False, background=True
+    )["metrics"]
     assert m["loops_closed"] >= 1 and m["grid_renders"] >= 2, m
     assert not m.get("failed"), m
     assert m["ate_rmse_optimized"] < 0.6 * m["ate_rmse_odometry"], m
@@ -190,6 +201,7 @@ def test_an_odometry_outage_skips_the_scans_inside_it(office_bag, tmp_path):
     the outage are skipped with a warning naming it, instead of being placed by interpolating the odometry over 8 s
     of turns; the first scan after it takes the whole motion, which the cumulative odometry has right."""
     from conftest import rewrite_bag
+
     first = []
     cut = (20.0, 28.0)  # [s] after the bag's start
 
@@ -197,12 +209,14 @@ def test_an_odometry_outage_skips_the_scans_inside_it(office_bag, tmp_path):
         first.append(t_ns) if not first else None
         inside = cut[0] <= (t_ns - first[0]) * 1e-9 <= cut[1]
         return [] if inside and topic in ("/tf", "/odom") else [(topic, t_ns, msg)]
+
     bag = rewrite_bag(office_bag, tmp_path / "outage.bag", edit, duration=46.0)  # the runs end at 45 s
     runs = {}
     for name, gap in (("guarded", 0.5), ("interpolated", 1e9)):
         config, _ = load_config({"input": {"max_odometry_gap": gap}}, KINECT)
-        runs[name] = offline.run_bag(str(bag), config, str(tmp_path / name), end=45.0,
-                                     ground_truth_topic="/ground_truth", progress=False)["metrics"]
+        runs[name] = offline.run_bag(
+            str(bag), config, str(tmp_path / name), end=45.0, ground_truth_topic="/ground_truth", progress=False
+        )["metrics"]
     guarded, interpolated = runs["guarded"], runs["interpolated"]
     skipped = guarded["warnings_by_cause"]["odom_gap"]
     assert 70 <= skipped <= 85, guarded["warnings_by_cause"]  # 8 s of a 10 Hz scan
@@ -222,14 +236,18 @@ def test_the_map_covers_the_data_not_the_odometry_origin(office_bag, tmp_path):
     import dataclasses as dc
 
     def shifted(t):
-        return dc.replace(t, transform=dc.replace(t.transform, translation=dc.replace(
-            t.transform.translation, x=t.transform.translation.x + 570.0)))
+        return dc.replace(
+            t,
+            transform=dc.replace(
+                t.transform, translation=dc.replace(t.transform.translation, x=t.transform.translation.x + 570.0)
+            ),
+        )
 
     def edit(topic, t_ns, msg):
         if topic == "/tf":
-            msg = dc.replace(msg, transforms=[shifted(t) if t.header.frame_id == "odom" else t
-                                              for t in msg.transforms])
+            msg = dc.replace(msg, transforms=[shifted(t) if t.header.frame_id == "odom" else t for t in msg.transforms])
         return [(topic, t_ns, msg)]
+
     bag = rewrite_bag(office_bag, tmp_path / "far.bag", edit, duration=61.0)  # the run ends at 60 s
     config, _ = load_config({}, KINECT)
     out = offline.run_bag(str(bag), config, str(tmp_path / "run"), end=60.0, progress=False)["out_dir"]

@@ -4,6 +4,7 @@ The simulator records one short bag with the camera's depth images (+ camera_inf
 frames back-projected, as a driver publishes both); the offline runner maps it from either topic through the node's
 ScanFrontend. ROS-level runs of such bags through the node are in test_ros_depth_bags.py.
 """
+
 import dataclasses
 import math
 import os
@@ -70,8 +71,10 @@ def test_the_topic_type_sets_the_input_and_the_scan_path_is_unchanged(camera_bag
     scan_config = load_config({"points": POINTS}, os.path.join(config_dir(), "kinect.yaml"))[0]
     m, detected = run(camera_bag, scan_config, tmp_path / "detected", scan_topic="/camera/depth/points")
     assert m["scans_processed"] == FRAMES
-    assert "/camera/depth/points is sensor_msgs/PointCloud2: input/source points (the config says scan)" in \
-        capsys.readouterr().err
+    assert (
+        "/camera/depth/points is sensor_msgs/PointCloud2: input/source points (the config says scan)"
+        in capsys.readouterr().err
+    )
     _, points = run(camera_bag, kinect_config("points"), tmp_path / "points")
     np.testing.assert_allclose(detected.poses, points.poses, atol=2e-6)
     # the same bag's LaserScan, as before
@@ -86,8 +89,20 @@ def test_slam_offline_cli_on_a_depth_bag(camera_bag, tmp_path, capsys):
     code = offline.main([camera_bag, "--config", depth_yaml, "--out", str(tmp_path / "o"), "--no-progress"])
     out = capsys.readouterr().out
     assert code == 0 and "scans %d," % FRAMES in out
-    code = offline.main([camera_bag, "--config", depth_yaml, "--scan-topic", "/camera/depth/image_raw",
-                         "--camera-info-topic", "/camera/info", "--out", str(tmp_path / "p"), "--no-progress"])
+    code = offline.main(
+        [
+            camera_bag,
+            "--config",
+            depth_yaml,
+            "--scan-topic",
+            "/camera/depth/image_raw",
+            "--camera-info-topic",
+            "/camera/info",
+            "--out",
+            str(tmp_path / "p"),
+            "--no-progress",
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2 and "/camera/info" in err and "/camera/depth/camera_info (sensor_msgs/CameraInfo" in err
     assert not (tmp_path / "p").exists()
@@ -96,6 +111,7 @@ def test_slam_offline_cli_on_a_depth_bag(camera_bag, tmp_path, capsys):
 def test_camera_info_is_paired_by_stamp_as_the_node_does(camera_bag, tmp_path):
     """The node's TimeSynchronizer pairs image and camera_info by exact stamp, whichever comes first; an image
     without its camera_info is not used."""
+
     def edit(topic, t_ns, msg):
         if topic != "/camera/depth/camera_info":
             return [(topic, t_ns, msg)]
@@ -103,6 +119,7 @@ def test_camera_info_is_paired_by_stamp_as_the_node_does(camera_bag, tmp_path):
         if k % 10 == 5:
             return []  # lost
         return [(topic, t_ns + 30000000 if k % 2 else t_ns, msg)]  # every other one 30 ms after its image
+
     edited = rewrite_bag(camera_bag, tmp_path / "edited.bag", edit)
     with bagio.open_bag(str(edited), scan_topic="/camera/depth/image_raw", base_frame="base_footprint") as bag:
         assert bag.scan_kind == "depth" and bag.camera_info_topic == "/camera/depth/camera_info"
@@ -173,19 +190,41 @@ def _bad(how, msg):
     return msg
 
 
-@pytest.mark.parametrize("how, warning, used", [
-    ("no z field", "point cloud at 100.000 rejected: no z field (fields: x, y)", False),
-    ("float64 field", "point cloud at 100.000 rejected: field z has datatype 8 and count 1; need one FLOAT32", False),
-    ("short point_step", "point cloud at 100.000 rejected: field z at byte 8 does not fit in point_step 8", False),
-    ("short data", "point cloud at 100.000 rejected: cloud data (307199 bytes, row_step 2560) does not hold 160x120",
-     False),
-    ("NaN only", "point cloud at 100.000 has no return between 0.05 and 1 m above the floor and 0.45 to 10 m away "
-     "(0 of 19200 points finite); used as no-returns", True),
-    ("unknown frame", "missing transform base_footprint -> camera_rgb_optical_frame (the point cloud's frame)", False),
-    ("body frame", "point cloud at 100.000 in frame camera_depth_frame rejected: camera looks within 6 deg of "
-     "straight up or down", False),
-    ("no odometry", "missing transform odom -> base_footprint at scan time 105.000", False),
-])
+@pytest.mark.parametrize(
+    "how, warning, used",
+    [
+        ("no z field", "point cloud at 100.000 rejected: no z field (fields: x, y)", False),
+        (
+            "float64 field",
+            "point cloud at 100.000 rejected: field z has datatype 8 and count 1; need one FLOAT32",
+            False,
+        ),
+        ("short point_step", "point cloud at 100.000 rejected: field z at byte 8 does not fit in point_step 8", False),
+        (
+            "short data",
+            "point cloud at 100.000 rejected: cloud data (307199 bytes, row_step 2560) does not hold 160x120",
+            False,
+        ),
+        (
+            "NaN only",
+            "point cloud at 100.000 has no return between 0.05 and 1 m above the floor and 0.45 to 10 m away "
+            "(0 of 19200 points finite); used as no-returns",
+            True,
+        ),
+        (
+            "unknown frame",
+            "missing transform base_footprint -> camera_rgb_optical_frame (the point cloud's frame)",
+            False,
+        ),
+        (
+            "body frame",
+            "point cloud at 100.000 in frame camera_depth_frame rejected: camera looks within 6 deg of "
+            "straight up or down",
+            False,
+        ),
+        ("no odometry", "missing transform odom -> base_footprint at scan time 105.000", False),
+    ],
+)
 def test_bad_clouds_are_named_rate_limited_and_survived(how, warning, used):
     f = Frontend()
     for k in range(3):

@@ -1,5 +1,6 @@
 """SlamPipeline without ROS: deferring the second half of a step (what the node does to publish the estimate first)
 changes when the covariance, the map and the grid are updated, not what they become."""
+
 import math
 
 import numpy as np

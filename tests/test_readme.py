@@ -1,4 +1,5 @@
 """The README documents every parameter, topic and service the node has (tables generated from the code)."""
+
 import re
 
 from conftest import REPO

@@ -5,6 +5,7 @@ One run (module fixture): 40 s of the office route (corridor, then room S1's loo
 headless. The SLAM's map frame starts at the first odometry pose, the simulator's ground-truth (`map` = start pose)
 frame, so ~pose and the map are compared with the ground truth and the world file directly.
 """
+
 import math
 
 import numpy as np
@@ -52,13 +53,27 @@ def depth_run(ros):
     run.processing_time = ros.collect(SLAM_NODE + "/processing_time", Float64)
     run.maps = ros.collect("/map", OccupancyGrid)
     run.done = ros.collect("/simulator/done", Bool)
-    proc = ros.launch("slam_launch", "sim.launch", "rviz:=false", "sensor:=kinect_depth", "speed:=%g" % SPEED,
-                      "duration:=%g" % DURATION, "exit_when_done:=false", name="sim_depth")
+    proc = ros.launch(
+        "slam_launch",
+        "sim.launch",
+        "rviz:=false",
+        "sensor:=kinect_depth",
+        "speed:=%g" % SPEED,
+        "duration:=%g" % DURATION,
+        "exit_when_done:=false",
+        name="sim_depth",
+    )
     try:
-        wait_for(lambda: ros.node_alive(SLAM_NODE) and SLAM_NODE in ros.subscribers(DEPTH_TOPIC), 60.0,
-                 what="%s subscribed to %s" % (SLAM_NODE, DEPTH_TOPIC))
-        wait_for(lambda: any(m.data for m in run.done.messages), 3.0 * DURATION / SPEED + 60.0,
-                 what="the simulator to finish")
+        wait_for(
+            lambda: ros.node_alive(SLAM_NODE) and SLAM_NODE in ros.subscribers(DEPTH_TOPIC),
+            60.0,
+            what="%s subscribed to %s" % (SLAM_NODE, DEPTH_TOPIC),
+        )
+        wait_for(
+            lambda: any(m.data for m in run.done.messages),
+            3.0 * DURATION / SPEED + 60.0,
+            what="the simulator to finish",
+        )
         # the robot stands still now; one more `map` (map_update_interval 5 s) holds every integrated image
         n_maps = len(run.maps)
         wait_for(lambda: len(run.maps) > n_maps, 60.0, what="a map after the end of the route")
@@ -94,12 +109,21 @@ def test_depth_images_are_mapped_and_pose_follows_ground_truth(depth_run):
     odom_error = np.hypot(*(odom[:, :2] - truth[:, :2]).T)
     position_error = np.hypot(*(estimate[:, :2] - truth[:, :2]).T)
     yaw_error = np.abs(wrap_angle(estimate[:, 2] - truth[:, 2]))
-    print("depth run: %d poses, max position error %.3f m at %.1f s (final %.3f m; odometry max %.3f m, final %.3f m),"
-          " max yaw error %.2f deg, processing %.2f ms mean, %.2f ms max" % (
-              len(stamps), position_error.max(), stamps[np.argmax(position_error)] - stamps[0], position_error[-1],
-              odom_error.max(), odom_error[-1], math.degrees(yaw_error.max()),
-              1e3 * np.mean([m.data for m in run.processing_time.messages]),
-              1e3 * np.max([m.data for m in run.processing_time.messages])))
+    print(
+        "depth run: %d poses, max position error %.3f m at %.1f s (final %.3f m; odometry max %.3f m, final %.3f m),"
+        " max yaw error %.2f deg, processing %.2f ms mean, %.2f ms max"
+        % (
+            len(stamps),
+            position_error.max(),
+            stamps[np.argmax(position_error)] - stamps[0],
+            position_error[-1],
+            odom_error.max(),
+            odom_error[-1],
+            math.degrees(yaw_error.max()),
+            1e3 * np.mean([m.data for m in run.processing_time.messages]),
+            1e3 * np.max([m.data for m in run.processing_time.messages]),
+        )
+    )
     assert np.max(np.hypot(*truth[:, :2].T)) > 5.0  # the robot did go somewhere
     assert odom_error[-1] > MIN_ODOMETRY_FINAL_ERROR
     assert position_error[-1] < MAX_FINAL_POSITION_ERROR

@@ -7,6 +7,7 @@ The bags: 20 s of the office route (7.3 m), the Kinect-class camera at 320x240 (
 of view; a quarter of the bytes: 33 MB of images, 250 MB of clouds), odometry noisier than the default (5 % track
 width, 2 % left wheel scale error) so that dead reckoning drifts 0.14 m ATE and cannot pass for SLAM.
 """
+
 import math
 import os
 
@@ -59,8 +60,15 @@ def camera_bags(tmp_path_factory):
         sim["odometry_noise"].update(ODOMETRY_NOISE)
         sim_yaml = folder / ("sim_%s.yaml" % kind)
         sim_yaml.write_text(yaml.safe_dump(sim))
-        bag = record_sim_bag(folder / ("%s.bag" % kind), "--config", str(sim_yaml), "--duration", str(DURATION),
-                             "--tum", str(folder / ("%s.tum" % kind)))
+        bag = record_sim_bag(
+            folder / ("%s.bag" % kind),
+            "--config",
+            str(sim_yaml),
+            "--duration",
+            str(DURATION),
+            "--tum",
+            str(folder / ("%s.tum" % kind)),
+        )
         node = yaml.safe_load(open(os.path.join(config_dir(), "kinect_%s.yaml" % kind)))
         node["points"] = POINTS
         node_yaml = folder / ("kinect_%s.yaml" % kind)
@@ -81,22 +89,41 @@ def camera_run(request, ros, camera_bags, tmp_path_factory):
     run.kind = kind
     run.ground_truth = read_tum(tum)
     run.poses = ros.collect(SLAM_NODE + "/pose", PoseWithCovarianceStamped)
-    proc = ros.launch("slam_launch", "bag.launch", "bag:=%s" % bag, "config:=%s" % node_yaml, "rate:=%g" % RATE,
-                      "delay:=0", "player_args:=--pause", name="bag_" + kind)
+    proc = ros.launch(
+        "slam_launch",
+        "bag.launch",
+        "bag:=%s" % bag,
+        "config:=%s" % node_yaml,
+        "rate:=%g" % RATE,
+        "delay:=0",
+        "player_args:=--pause",
+        name="bag_" + kind,
+    )
     try:
-        wait_for(lambda: ros.node_alive() and SLAM_NODE in ros.subscribers(TOPICS[kind]), 60.0,
-                 what="%s subscribed to %s" % (SLAM_NODE, TOPICS[kind]))
+        wait_for(
+            lambda: ros.node_alive() and SLAM_NODE in ros.subscribers(TOPICS[kind]),
+            60.0,
+            what="%s subscribed to %s" % (SLAM_NODE, TOPICS[kind]),
+        )
         ros.unpause()
         end = run.ground_truth[-1, 0]
-        wait_for(lambda: run.poses.messages and run.poses.messages[-1].header.stamp.to_sec() >= end - 1e-6,
-                 3.0 * DURATION / RATE + 60.0, what="poses up to the end of the bag (%.1f)" % end)
+        wait_for(
+            lambda: run.poses.messages and run.poses.messages[-1].header.stamp.to_sec() >= end - 1e-6,
+            3.0 * DURATION / RATE + 60.0,
+            what="poses up to the end of the bag (%.1f)" % end,
+        )
         run.log = ros.log(proc)
     finally:
         run.poses.unregister()
         ros.stop(proc)
     config, _ = load_config(yaml_path=str(node_yaml))
-    result = offline.run_bag(str(bag), config, str(tmp_path_factory.mktemp("offline_" + kind)),
-                             ground_truth_topic="/ground_truth", progress=False)
+    result = offline.run_bag(
+        str(bag),
+        config,
+        str(tmp_path_factory.mktemp("offline_" + kind)),
+        ground_truth_topic="/ground_truth",
+        progress=False,
+    )
     run.offline_metrics = result["metrics"]
     run.offline = read_tum(os.path.join(result["out_dir"], "trajectory_estimate.tum"))
     run.odometry = read_tum(os.path.join(result["out_dir"], "trajectory_odometry.tum"))
@@ -125,10 +152,21 @@ def test_node_and_offline_runner_agree_and_beat_odometry(camera_run):
     odometry = at_stamps(run.odometry, stamps)
     ate = math.sqrt(np.mean(np.sum((node[:, :2] - truth[:, :2]) ** 2, axis=1)))
     ate_odometry = math.sqrt(np.mean(np.sum((odometry[:, :2] - truth[:, :2]) ** 2, axis=1)))
-    print("%s: %d node poses of %d frames; node vs offline max %.5f m (median %.5f m), max %.4f deg; ATE node %.4f m, "
-          "offline (aligned) %.4f m, odometry %.4f m" % (
-              run.kind, len(stamps), frames, position.max(), np.median(position), math.degrees(yaw.max()), ate,
-              run.offline_metrics["ate_rmse_estimate"], ate_odometry))
+    print(
+        "%s: %d node poses of %d frames; node vs offline max %.5f m (median %.5f m), max %.4f deg; ATE node %.4f m, "
+        "offline (aligned) %.4f m, odometry %.4f m"
+        % (
+            run.kind,
+            len(stamps),
+            frames,
+            position.max(),
+            np.median(position),
+            math.degrees(yaw.max()),
+            ate,
+            run.offline_metrics["ate_rmse_estimate"],
+            ate_odometry,
+        )
+    )
     if len(stamps) == frames:
         assert position.max() < EXACT_POSITION and yaw.max() < EXACT_YAW
     assert position.max() < MAX_NODE_OFFLINE_POSITION
@@ -142,14 +180,25 @@ def test_node_and_offline_runner_agree_and_beat_odometry(camera_run):
 def test_sim_launch_with_the_kinect_points_sensor(ros):
     """The simulator publishes camera/depth/points live (640x480 clouds, 4.9 MB each) and the node maps them."""
     from std_msgs.msg import Bool
+
     duration = 6.0
     poses = ros.collect(SLAM_NODE + "/pose", PoseWithCovarianceStamped)
     done = ros.collect("/simulator/done", Bool)
-    proc = ros.launch("slam_launch", "sim.launch", "rviz:=false", "sensor:=kinect_points", "duration:=%g" % duration,
-                      "exit_when_done:=false", name="sim_points")
+    proc = ros.launch(
+        "slam_launch",
+        "sim.launch",
+        "rviz:=false",
+        "sensor:=kinect_points",
+        "duration:=%g" % duration,
+        "exit_when_done:=false",
+        name="sim_points",
+    )
     try:
-        wait_for(lambda: ros.node_alive() and SLAM_NODE in ros.subscribers(TOPICS["points"]), 60.0,
-                 what="%s subscribed to %s" % (SLAM_NODE, TOPICS["points"]))
+        wait_for(
+            lambda: ros.node_alive() and SLAM_NODE in ros.subscribers(TOPICS["points"]),
+            60.0,
+            what="%s subscribed to %s" % (SLAM_NODE, TOPICS["points"]),
+        )
         wait_for(lambda: any(m.data for m in done.messages), 3.0 * duration + 60.0, what="the simulator to finish")
         log = ros.log(proc)
     finally:

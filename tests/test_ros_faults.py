@@ -6,6 +6,7 @@ Faults are crafted into copies of a 30 s simulated office bag (sim time 100..130
   [122, end) 320 beams instead of 640
 and a bag restart: the same bag played twice into one node (time jumps back ~15 s).
 """
+
 import dataclasses
 import glob
 import math
@@ -45,8 +46,12 @@ def faulty(topic, t_ns, msg):
             msg = dataclasses.replace(msg, header=dataclasses.replace(msg.header, frame_id="unknown_laser"))
         elif t_ns >= FEWER_BEAMS_FROM * S:
             inc = 2.0 * msg.angle_increment
-            msg = dataclasses.replace(msg, ranges=msg.ranges[::2].copy(), angle_increment=inc,
-                                      angle_max=msg.angle_min + inc * (len(msg.ranges[::2]) - 1))
+            msg = dataclasses.replace(
+                msg,
+                ranges=msg.ranges[::2].copy(),
+                angle_increment=inc,
+                angle_max=msg.angle_min + inc * (len(msg.ranges[::2]) - 1),
+            )
     elif topic == "/tf":
         if within(t_ns, NO_TF):
             return []
@@ -141,8 +146,11 @@ def test_late_tf_within_timeout_loses_no_scan(fault_run):
     stamps = stamps_of(fault_run.poses)
     in_window = np.sum((stamps >= LATE_TF[0] + 0.2) & (stamps < LATE_TF[1]))
     assert in_window >= 0.5 * 38  # 38 scans in the window; queue_size 1 may drop some while one waits
-    late_warnings = [line for line in warnings_in(fault_run.log, "missing transform odom -> base_footprint")
-                     if LATE_TF[0] <= float(line.split("scan time ")[1].split(":")[0]) < LATE_TF[1]]
+    late_warnings = [
+        line
+        for line in warnings_in(fault_run.log, "missing transform odom -> base_footprint")
+        if LATE_TF[0] <= float(line.split("scan time ")[1].split(":")[0]) < LATE_TF[1]
+    ]
     assert late_warnings == []
 
 
@@ -168,22 +176,21 @@ def test_time_jump_warned_once_saved_and_mapping_restarts(restart_run):
     assert len(jumps) == 1, restart_run.log
     assert "ekf_rgbd_slam_before_reset_" in jumps[0] and "not saved" not in jumps[0]
     assert len(restart_run.backups) == 1  # one set, its files as its manifest lists them
-    prefix = restart_run.backups[0][:-len(saveset.MANIFEST_SUFFIX)]
+    prefix = restart_run.backups[0][: -len(saveset.MANIFEST_SUFFIX)]
     assert prefix in jumps[0] and saveset.check_set(prefix) == []
     for suffix in (".pgm", ".yaml", ".slam.npz"):
         assert os.path.getsize(prefix + suffix) > 0
     stamps = stamps_of(restart_run.poses)
     back = np.flatnonzero(np.diff(stamps) < -1.0)
     assert len(back) == 1  # one restart ...
-    first, second = stamps[:back[0] + 1], stamps[back[0] + 1:]
+    first, second = stamps[: back[0] + 1], stamps[back[0] + 1 :]
     assert first[-1] > 114.0 and second[0] < 101.0
     assert len(second) >= 0.8 * len(first)  # ... and the second play is mapped as fully as the first
     assert second[-1] > 114.0
     assert np.all(np.diff(second) > 0)
     # A map from the second play (stamp earlier than the first play's last map) was published after the reset.
     map_stamps = [m.header.stamp.to_sec() for m in restart_run.maps.messages]
-    assert any(s < map_stamps_max for s, map_stamps_max in
-               zip(map_stamps[1:], np.maximum.accumulate(map_stamps)[:-1]))
+    assert any(s < map_stamps_max for s, map_stamps_max in zip(map_stamps[1:], np.maximum.accumulate(map_stamps)[:-1]))
     assert restart_run.alive
 
 

@@ -6,6 +6,7 @@ The node must start, log the GMapping parameters that have no meaning for it onc
 with the names it maps (delta, xmin..., maxUrange, linearUpdate...) and latch ~entropy as GMapping does. Unknown
 keys in our own namespaces stay fatal.
 """
+
 import math
 
 import pytest
@@ -23,13 +24,38 @@ from ekf_rgbd_slam.rosprocess import wait_for  # noqa: E402
 NODE = "/slam_gmapping"
 # turtlebot_navigation (turtlebot_apps, indigo/kinetic) includes/gmapping/gmapping.launch.xml, values as shipped.
 TURTLEBOT_GMAPPING = [
-    ("base_frame", "base_footprint"), ("odom_frame", "odom"), ("map_update_interval", "5.0"),
-    ("maxUrange", "6.0"), ("maxRange", "8.0"), ("sigma", "0.05"), ("kernelSize", "1"), ("lstep", "0.05"),
-    ("astep", "0.05"), ("iterations", "5"), ("lsigma", "0.075"), ("ogain", "3.0"), ("lskip", "0"),
-    ("minimumScore", "200"), ("srr", "0.01"), ("srt", "0.02"), ("str", "0.01"), ("stt", "0.02"),
-    ("linearUpdate", "0.5"), ("angularUpdate", "0.436"), ("temporalUpdate", "-1.0"), ("resampleThreshold", "0.5"),
-    ("particles", "80"), ("xmin", "-1.0"), ("ymin", "-1.0"), ("xmax", "1.0"), ("ymax", "1.0"), ("delta", "0.05"),
-    ("llsamplerange", "0.01"), ("llsamplestep", "0.01"), ("lasamplerange", "0.005"), ("lasamplestep", "0.005"),
+    ("base_frame", "base_footprint"),
+    ("odom_frame", "odom"),
+    ("map_update_interval", "5.0"),
+    ("maxUrange", "6.0"),
+    ("maxRange", "8.0"),
+    ("sigma", "0.05"),
+    ("kernelSize", "1"),
+    ("lstep", "0.05"),
+    ("astep", "0.05"),
+    ("iterations", "5"),
+    ("lsigma", "0.075"),
+    ("ogain", "3.0"),
+    ("lskip", "0"),
+    ("minimumScore", "200"),
+    ("srr", "0.01"),
+    ("srt", "0.02"),
+    ("str", "0.01"),
+    ("stt", "0.02"),
+    ("linearUpdate", "0.5"),
+    ("angularUpdate", "0.436"),
+    ("temporalUpdate", "-1.0"),
+    ("resampleThreshold", "0.5"),
+    ("particles", "80"),
+    ("xmin", "-1.0"),
+    ("ymin", "-1.0"),
+    ("xmax", "1.0"),
+    ("ymax", "1.0"),
+    ("delta", "0.05"),
+    ("llsamplerange", "0.01"),
+    ("llsamplestep", "0.01"),
+    ("lasamplerange", "0.005"),
+    ("lasamplestep", "0.005"),
 ]
 RATE = 3.0
 # Final pose vs ground truth, with the bag's odometry at the same stamp. Measured: 0.045 m, odometry alone 0.133 m
@@ -42,8 +68,11 @@ MAX_FRACTION_OF_ODOMETRY = 0.6  # SLAM's error / odometry's (measured 0.34)
 def gmapping_launch(path, params, name="slam_gmapping"):
     """The GMapping include with our node, and the sensor's YAML loaded first (as includes/gmapping.launch.xml
     does): the <param>s then override it, as they would GMapping's defaults."""
-    lines = ['<launch>', '  <node pkg="ekf_rgbd_slam" type="ekf_rgbd_slam_node" name="%s" output="screen">' % name,
-             '    <rosparam command="load" file="$(find ekf_rgbd_slam)/config/kinect.yaml"/>']
+    lines = [
+        '<launch>',
+        '  <node pkg="ekf_rgbd_slam" type="ekf_rgbd_slam_node" name="%s" output="screen">' % name,
+        '    <rosparam command="load" file="$(find ekf_rgbd_slam)/config/kinect.yaml"/>',
+    ]
     lines += ['    <param name="%s" value="%s"/>' % kv for kv in params]
     lines += ['    <remap from="scan" to="scan"/>', '  </node>', '</launch>']
     path.write_text("\n".join(lines) + "\n")
@@ -126,16 +155,23 @@ def test_entropy_is_latched(gmapping_run):
     assert math.isfinite(gmapping_run.late_entropy)
 
 
-@pytest.mark.parametrize("param", [("no_such_param", "1"), ("ekf/no_such_ekf_param", "1"),
-                                   ("grid/no_such_grid_param", "1")], ids=lambda p: p[0])
+@pytest.mark.parametrize(
+    "param",
+    [("no_such_param", "1"), ("ekf/no_such_ekf_param", "1"), ("grid/no_such_grid_param", "1")],
+    ids=lambda p: p[0],
+)
 def test_unknown_keys_of_ours_stay_fatal(ros, tmp_path, param):
     # Its own node name: parameters left on the session's master by another run must not mix in.
-    launch = gmapping_launch(tmp_path / "bad.launch", TURTLEBOT_GMAPPING + [param],
-                             name="slam_gmapping_" + param[0].replace("/", "_"))
+    launch = gmapping_launch(
+        tmp_path / "bad.launch", TURTLEBOT_GMAPPING + [param], name="slam_gmapping_" + param[0].replace("/", "_")
+    )
     proc = ros.spawn(["roslaunch", "--wait", launch], "gmapping_bad")
     try:
-        wait_for(lambda: "process has died" in ros.log(proc) or "exit code" in ros.log(proc), 60.0,
-                 what="the node to refuse %s" % param[0])
+        wait_for(
+            lambda: "process has died" in ros.log(proc) or "exit code" in ros.log(proc),
+            60.0,
+            what="the node to refuse %s" % param[0],
+        )
         log = ros.log(proc)
     finally:
         ros.stop(proc)

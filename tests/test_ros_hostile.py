@@ -8,6 +8,7 @@ Faults in a copy of the 30 s simulated office bag (sim time 100..130):
   [114, end)  odom -> base_footprint moved by 2e9 m (232 tracebacks)
   [122, end)  ... and by 10 km more (growth refused silently)
 """
+
 import dataclasses
 import os
 import signal
@@ -115,14 +116,17 @@ def test_odometry_jump_is_one_warning_and_the_map_goes_on(hostile_run):
 
 def test_grid_growth_refusal_is_warned(hostile_run):
     from slam_core.grid import GridConfig
+
     refused = warnings_in(hostile_run.log, "growing it would exceed grid/max_cells = %d" % GridConfig().max_cells)
     assert 1 <= len(refused) <= 3  # rate-limited, not one per scan
 
 
 # --- item 8: kill -9 during a save loop -----------------------------------------------------------------------------
 
+
 def node_pid(ros):
     import rosgraph
+
     uri = rosgraph.Master("/pytest_kit", master_uri=ros.master.env["ROS_MASTER_URI"]).lookupNode(SLAM_NODE)
     return xmlrpc.client.ServerProxy(uri).getPid("/pytest_kit")[2]
 
@@ -131,8 +135,9 @@ def test_kill_9_during_save_loop_leaves_consistent_sets(ros, short_bag):  # noqa
     prefix = os.path.join(ros.home, "killed_save")
     rng = np.random.default_rng(8)
     for round_ in range(3):
-        proc = ros.launch("ekf_rgbd_slam", "ekf_rgbd_slam.launch", "base_frame:=base_footprint",
-                          name="kill_save_%d" % round_)
+        proc = ros.launch(
+            "ekf_rgbd_slam", "ekf_rgbd_slam.launch", "base_frame:=base_footprint", name="kill_save_%d" % round_
+        )
         try:
             ros.wait_slam_ready()
             # The previous round's kill is repaired at start: one whole set, no temp file, no journal.
@@ -151,6 +156,7 @@ def test_kill_9_during_save_loop_leaves_consistent_sets(ros, short_bag):  # noqa
                         save(String(data="killed_save"))
                     except (rospy.ServiceException, OSError):
                         return
+
             thread = threading.Thread(target=save_loop, daemon=True)
             thread.start()
             time.sleep(0.2 + 0.5 * rng.random())
@@ -172,13 +178,19 @@ def test_slow_steps_are_logged_with_their_phases(ros, short_bag, tmp_path):  # n
     """A step over input/step_budget (here 0.1 ms: every step) is one rate-limited warning naming its phases."""
     import yaml
     from ekf_rgbd_slam.config import config_dir
+
     with open(os.path.join(config_dir(), "kinect.yaml")) as f:
         params = yaml.safe_load(f)
     params.setdefault("input", {})["step_budget"] = 1e-4
     config = tmp_path / "tight_budget.yaml"
     config.write_text(yaml.safe_dump(params))
-    proc = ros.launch("ekf_rgbd_slam", "ekf_rgbd_slam.launch", "base_frame:=base_footprint", "config:=%s" % config,
-                      name="tight_budget")
+    proc = ros.launch(
+        "ekf_rgbd_slam",
+        "ekf_rgbd_slam.launch",
+        "base_frame:=base_footprint",
+        "config:=%s" % config,
+        name="tight_budget",
+    )
     try:
         ros.wait_slam_ready()
         player = ros.play(short_bag, "-r", "2", "-u", "4", name="tight_budget_play")
@@ -202,14 +214,26 @@ NEEDS = {"dynamic_map": 0.5, "save_map": 3.0, "tf lookup": 1.5}
 def long_scans(topic, t_ns, msg):
     if topic == "/scan" and LONG_STEPS[0] <= t_ns / S < LONG_STEPS[1]:
         ranges = np.full(LONG_BEAMS, min(3.9, 0.9 * msg.range_max), dtype=np.float32)
-        return [(topic, t_ns, dataclasses.replace(msg, angle_min=-np.pi, angle_increment=2 * np.pi / LONG_BEAMS,
-                                                  ranges=ranges, intensities=np.zeros(0, dtype=np.float32)))]
+        return [
+            (
+                topic,
+                t_ns,
+                dataclasses.replace(
+                    msg,
+                    angle_min=-np.pi,
+                    angle_increment=2 * np.pi / LONG_BEAMS,
+                    ranges=ranges,
+                    intensities=np.zeros(0, dtype=np.float32),
+                ),
+            )
+        ]
     return [(topic, t_ns, msg)]
 
 
 class GetMapNumpy(GetMap):
     """GetMap whose reply decodes into numpy: a 16 M-cell map as a tuple of ints held this process's GIL for
     seconds, starving its /tf subscriber (the node was not the one stalling then)."""
+
     _response_class = numpy_msg(GetMap._response_class)
 
 
@@ -221,13 +245,16 @@ class Probe:
         from geometry_msgs.msg import PoseWithCovarianceStamped
         from std_msgs.msg import Float64
         from tf2_msgs.msg import TFMessage
+
         self.tf, self.poses, self.done, self.calls = [], [], [], []
         self.lock = threading.Lock()
         self.long_pose = threading.Event()
         self.buffer = None
-        self.subs = [rospy.Subscriber("/tf", TFMessage, self._tf, queue_size=1000),
-                     rospy.Subscriber(SLAM_NODE + "/pose", PoseWithCovarianceStamped, self._pose, queue_size=100),
-                     rospy.Subscriber(SLAM_NODE + "/processing_time", Float64, self._done, queue_size=100)]
+        self.subs = [
+            rospy.Subscriber("/tf", TFMessage, self._tf, queue_size=1000),
+            rospy.Subscriber(SLAM_NODE + "/pose", PoseWithCovarianceStamped, self._pose, queue_size=100),
+            rospy.Subscriber(SLAM_NODE + "/processing_time", Float64, self._done, queue_size=100),
+        ]
 
     def _tf(self, msg):
         if any(t.header.frame_id == "map" and t.child_frame_id == "odom" for t in msg.transforms):
@@ -254,6 +281,7 @@ class Probe:
         """At each long step's ~pose: dynamic_map, ~save_map and a tf2 buffer lookup of map -> odom, each in its
         own thread (a call that hangs must not hold up the others)."""
         import tf2_ros
+
         self.buffer = tf2_ros.Buffer(cache_time=rospy.Duration(60.0))
         listener = tf2_ros.TransformListener(self.buffer)
         dynamic_map = rospy.ServiceProxy("/dynamic_map", GetMapNumpy)
@@ -274,9 +302,11 @@ class Probe:
             if not self.long_pose.wait(0.1):
                 continue
             self.long_pose.clear()
-            for name, fn in (("dynamic_map", lambda: "map %d cells" % len(dynamic_map().map.data)),
-                             ("save_map", lambda: save_map(String("long_step_map")) and "saved"),
-                             ("tf lookup", lookups)):
+            for name, fn in (
+                ("dynamic_map", lambda: "map %d cells" % len(dynamic_map().map.data)),
+                ("save_map", lambda: save_map(String("long_step_map")) and "saved"),
+                ("tf lookup", lookups),
+            ):
                 thread = threading.Thread(target=self.call, args=(name, fn), daemon=True)
                 thread.start()
                 threads.append(thread)
@@ -305,6 +335,7 @@ def test_tf_and_services_answer_while_a_long_scan_step_runs(ros, short_bag, tmp_
     GIL held in the core (before), nothing answered until the call returned."""
     import yaml
     from ekf_rgbd_slam.config import config_dir
+
     bag = rewrite_bag(short_bag, tmp_path / "long_steps.bag", long_scans)
     with open(os.path.join(config_dir(), "kinect.yaml")) as f:
         params = yaml.safe_load(f)
@@ -318,8 +349,9 @@ def test_tf_and_services_answer_while_a_long_scan_step_runs(ros, short_bag, tmp_
     probe = Probe(ros)
     stop = threading.Event()
     caller = threading.Thread(target=probe.call_services_in_long_steps, args=(stop,), daemon=True)
-    proc = ros.launch("ekf_rgbd_slam", "ekf_rgbd_slam.launch", "base_frame:=base_footprint", "config:=%s" % config,
-                      name="long_steps")
+    proc = ros.launch(
+        "ekf_rgbd_slam", "ekf_rgbd_slam.launch", "base_frame:=base_footprint", "config:=%s" % config, name="long_steps"
+    )
     try:
         ros.wait_slam_ready()
         caller.start()
@@ -341,8 +373,9 @@ def test_tf_and_services_answer_while_a_long_scan_step_runs(ros, short_bag, tmp_
     seconds = end - start
     # The watchdog names the step and its slow phase.
     slow = warnings_in(log, "over input/step_budget = 1 s")
-    assert slow and "mostly map update (EKF covariance, grid)" in slow[0] and "%d beams" % LONG_BEAMS in slow[0], \
-        log[-3000:]
+    assert slow and "mostly map update (EKF covariance, grid)" in slow[0] and "%d beams" % LONG_BEAMS in slow[0], log[
+        -3000:
+    ]
     # map -> odom went on during the longest map update: broadcasts all through it, none of the gaps a large part
     # of it (a broadcast every transform_publish_period = 0.05 s is meant).
     inside = [t for t in probe.tf if start < t < end]
@@ -361,5 +394,7 @@ def test_tf_and_services_answer_while_a_long_scan_step_runs(ros, short_bag, tmp_
     assert all(outcome.startswith("map ") for _, outcome in calls["dynamic_map"]), calls
     assert all("busy, a scan step has been running" in outcome for _, outcome in calls["save_map"]), calls
     # The tf2 buffer saw map -> odom advance during the step (the broadcasts are stamped with the advancing clock).
-    assert all(not outcome.startswith("lookups 0") and not outcome.startswith("lookups 1,")
-               for _, outcome in calls["tf lookup"]), calls
+    assert all(
+        not outcome.startswith("lookups 0") and not outcome.startswith("lookups 1,")
+        for _, outcome in calls["tf lookup"]
+    ), calls

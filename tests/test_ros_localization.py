@@ -6,6 +6,7 @@ the robot; ~pose and map -> odom then track the ground truth on the fixed map; ~
 ~set_pose answers. The SLAM map frame is the simulator's ground-truth frame (the mapping run started at the first
 odometry pose), so poses compare with the ground truth directly.
 """
+
 import math
 import os
 import time
@@ -42,8 +43,8 @@ def pose_msg(pose, frame="map", sigma_xy=0.3, sigma_theta=0.2):
     msg.header.frame_id = frame
     msg.pose.pose = conversions.pose_msg(pose)
     covariance = np.zeros((6, 6))
-    covariance[0, 0] = covariance[1, 1] = sigma_xy ** 2
-    covariance[5, 5] = sigma_theta ** 2
+    covariance[0, 0] = covariance[1, 1] = sigma_xy**2
+    covariance[5, 5] = sigma_theta**2
     msg.pose.covariance = covariance.ravel().tolist()
     return msg
 
@@ -67,9 +68,17 @@ def localization_run(ros, office_bag, tmp_path_factory):
     run.poses = ros.collect("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped)
     run.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(300.0))
     listener = tf2_ros.TransformListener(run.tf_buffer)
-    run.proc = ros.launch("slam_launch", "bag.launch", "bag:=%s" % bag, "rate:=%g" % RATE, "delay:=0",
-                          "player_args:=--pause", "mode:=localization", "map:=%s" % run.prefix,
-                          name="localization_launch")
+    run.proc = ros.launch(
+        "slam_launch",
+        "bag.launch",
+        "bag:=%s" % bag,
+        "rate:=%g" % RATE,
+        "delay:=0",
+        "player_args:=--pause",
+        "mode:=localization",
+        "map:=%s" % run.prefix,
+        name="localization_launch",
+    )
     try:
         ros.wait_slam_ready()
         # Before any scan: the loaded map, latched.
@@ -86,8 +95,11 @@ def localization_run(ros, office_bag, tmp_path_factory):
         initial.unregister()
         ros.unpause()
         end = run.ground_truth[-1, 0]
-        wait_for(lambda: run.poses.messages and run.poses.messages[-1].header.stamp.to_sec() > end - 1.0,
-                 150.0, what="poses up to the end of the bag (%.1f)" % end)
+        wait_for(
+            lambda: run.poses.messages and run.poses.messages[-1].header.stamp.to_sec() > end - 1.0,
+            150.0,
+            what="poses up to the end of the bag (%.1f)" % end,
+        )
         run.guess = guess
         yield run
     finally:
@@ -125,11 +137,13 @@ def test_initial_pose_is_taken_and_the_pose_tracks_the_ground_truth(ros, localiz
     first = run.poses.messages[0].pose.pose.position
     # The first scan starts from the guess (0.36 m off), not from the saved pose or the odometry origin.
     assert math.hypot(first.x - run.guess[0], first.y - run.guess[1]) < 0.2
-    late = errors[len(errors) // 10:]
-    print("localization (node): first %.3f m, after 10 %% of the bag RMSE %.4f m, max %.4f m (map frame: %.3f m, "
-          "%.2f deg from the ground truth's)" % (errors[0], np.sqrt(np.mean(late ** 2)), late.max(),
-                                                 math.hypot(*t), math.degrees(math.atan2(r[1, 0], r[0, 0]))))
-    assert np.sqrt(np.mean(late ** 2)) <= 0.05 and late.max() <= 0.1
+    late = errors[len(errors) // 10 :]
+    print(
+        "localization (node): first %.3f m, after 10 %% of the bag RMSE %.4f m, max %.4f m (map frame: %.3f m, "
+        "%.2f deg from the ground truth's)"
+        % (errors[0], np.sqrt(np.mean(late**2)), late.max(), math.hypot(*t), math.degrees(math.atan2(r[1, 0], r[0, 0])))
+    )
+    assert np.sqrt(np.mean(late**2)) <= 0.05 and late.max() <= 0.1
     assert "/initialpose: robot at" in ros.log(run.proc)
 
 

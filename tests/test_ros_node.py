@@ -5,6 +5,7 @@ robot stands still, so the grid stops changing and the last `map` holds every in
 and ~save_map must then agree cell for cell). The SLAM's map frame starts at the first odometry pose, which is the
 simulator's ground-truth frame here, so ~pose is compared with the bag's ground truth directly.
 """
+
 import math
 import os
 import stat
@@ -58,8 +59,10 @@ def with_stationary_tail(src, dst, seconds):
         out = []
         for topic, period in periods.items():
             t0, msg = last[topic]
-            out.extend((topic, t0 + k * period, restamp(msg, t0 + k * period))
-                       for k in range(1, int(round(seconds * 1e9 / period)) + 1))
+            out.extend(
+                (topic, t0 + k * period, restamp(msg, t0 + k * period))
+                for k in range(1, int(round(seconds * 1e9 / period)) + 1)
+            )
         return out
 
     rewrite_bag(src, dst, keep_last, tail)
@@ -87,15 +90,28 @@ def office_run(ros, office_bag, tmp_path_factory):
     run.maps = ros.collect("/map", OccupancyGrid)
     run.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(300.0))
     listener = tf2_ros.TransformListener(run.tf_buffer)
-    run.proc = ros.launch("slam_launch", "bag.launch", "bag:=%s" % tail_bag, "rate:=%g" % RATE, "delay:=0",
-                          "player_args:=--pause", name="bag_launch")
+    run.proc = ros.launch(
+        "slam_launch",
+        "bag.launch",
+        "bag:=%s" % tail_bag,
+        "rate:=%g" % RATE,
+        "delay:=0",
+        "player_args:=--pause",
+        name="bag_launch",
+    )
     try:
         ros.wait_slam_ready()
         ros.unpause()
-        wait_for(lambda: run.poses.messages and run.poses.messages[-1].header.stamp.to_sec() > end_stamp - 1.0,
-                 150.0, what="poses up to the end of the bag (%.1f)" % end_stamp)
-        wait_for(lambda: run.maps.messages and run.maps.messages[-1].header.stamp.to_sec() > end_stamp - TAIL,
-                 30.0, what="a map from the stationary tail")
+        wait_for(
+            lambda: run.poses.messages and run.poses.messages[-1].header.stamp.to_sec() > end_stamp - 1.0,
+            150.0,
+            what="poses up to the end of the bag (%.1f)" % end_stamp,
+        )
+        wait_for(
+            lambda: run.maps.messages and run.maps.messages[-1].header.stamp.to_sec() > end_stamp - TAIL,
+            30.0,
+            what="a map from the stationary tail",
+        )
         run.config, _ = load_config(yaml_path=os.path.join(config_dir(), "kinect.yaml"))
         yield run
     finally:
@@ -185,7 +201,7 @@ def test_map_and_metadata_latched_and_consistent(ros, office_run):
     assert inside.all()
     # Mapped around the robot's path: known (free or occupied) within 0.5 m of most ground-truth positions.
     r = int(0.5 / info.resolution)
-    known = [np.any(grid[max(i - r, 0):i + r + 1, max(j - r, 0):j + r + 1] >= 0) for i, j in zip(rows, cols)]
+    known = [np.any(grid[max(i - r, 0) : i + r + 1, max(j - r, 0) : j + r + 1] >= 0) for i, j in zip(rows, cols)]
     assert np.mean(known) > 0.9
     # Maps were published about every map_update_interval of sim time (5 s), not every scan.
     stamps = np.array([m.header.stamp.to_sec() for m in office_run.maps.messages])
@@ -225,8 +241,10 @@ def test_final_pose_beats_odometry_against_ground_truth(office_run):
     position_error, yaw_error = pose_errors(pose2_from_pose(final.pose.pose), truth)
     odometry = bag_odometry(office_run.bag)[1][-1]  # odom = map (the start pose) in the simulator's bags
     odom_position_error, odom_yaw_error = pose_errors(odometry, truth)
-    print("final pose error: SLAM %.3f m, %.2f deg; odometry alone %.3f m, %.2f deg" % (
-        position_error, math.degrees(yaw_error), odom_position_error, math.degrees(odom_yaw_error)))
+    print(
+        "final pose error: SLAM %.3f m, %.2f deg; odometry alone %.3f m, %.2f deg"
+        % (position_error, math.degrees(yaw_error), odom_position_error, math.degrees(odom_yaw_error))
+    )
     assert odom_position_error > MIN_ODOMETRY_POSITION_ERROR and odom_yaw_error > MIN_ODOMETRY_YAW_ERROR
     assert position_error < FINAL_POSITION_TOLERANCE
     assert position_error < MAX_FRACTION_OF_ODOMETRY * odom_position_error
@@ -239,8 +257,8 @@ def test_online_and_offline_runs_agree(office_run):
     trajectory. They share the front-end and pipeline; what differs is scheduling (the node may drop a scan while
     busy at 3x), so the poses agree to a few millimetres, not bit for bit."""
     from ekf_rgbd_slam import offline
-    result = offline.run_bag(str(office_run.bag), office_run.config, str(office_run.folder / "offline"),
-                             progress=False)
+
+    result = offline.run_bag(str(office_run.bag), office_run.config, str(office_run.folder / "offline"), progress=False)
     est = read_tum(os.path.join(result["out_dir"], "trajectory_estimate.tum"))
     index = {round(t, 3): row for t, row in zip(est[:, 0], est[:, 1:4])}
     diffs = []
@@ -250,8 +268,10 @@ def test_online_and_offline_runs_agree(office_run):
             diffs.append(pose_errors(pose2_from_pose(m.pose.pose), row))
     diffs = np.array(diffs)
     assert len(diffs) >= 0.9 * len(office_run.poses.messages)  # the same scan stamps
-    print("online vs offline: median %.4f m, p95 %.4f m, max %.4f m" % (
-        np.median(diffs[:, 0]), np.percentile(diffs[:, 0], 95), diffs[:, 0].max()))
+    print(
+        "online vs offline: median %.4f m, p95 %.4f m, max %.4f m"
+        % (np.median(diffs[:, 0]), np.percentile(diffs[:, 0], 95), diffs[:, 0].max())
+    )
     assert np.median(diffs[:, 0]) < 0.005 and np.percentile(diffs[:, 0], 95) < 0.02 and diffs[:, 0].max() < 0.05
     assert np.percentile(diffs[:, 1], 95) < math.radians(0.5)
 
@@ -276,13 +296,15 @@ def test_save_map_writes_what_map_server_reads(ros, office_run):
     assert os.path.isfile(os.path.join(ros.home, "relative_map.yaml"))
     # Nothing outside it: no '..', no absolute path (without output/allow_absolute_paths), no folder made.
     outside = str(office_run.folder / "escaped")
-    for name, why in (("../../escaped", "'..' is not allowed"), (outside, "absolute paths are refused"),
-                      ("no_such_folder/map", "does not exist")):
+    for name, why in (
+        ("../../escaped", "'..' is not allowed"),
+        (outside, "absolute paths are refused"),
+        ("no_such_folder/map", "does not exist"),
+    ):
         with pytest.raises(rospy.ServiceException, match=why):
             rospy.ServiceProxy("/ekf_rgbd_slam/save_map", SaveMap)(String(data=name))
     assert not os.path.exists(outside + ".pgm") and not os.path.exists(os.path.join(ros.home, "no_such_folder"))
     assert ros.node_alive(SLAM_NODE)
-
 
 
 def test_sim_launch_end_to_end(ros, office_run):
@@ -291,27 +313,34 @@ def test_sim_launch_end_to_end(ros, office_run):
     ros.stop(office_run.proc)  # the bag run's node has the same name (the module fixture outlives this test)
     from nav_msgs.msg import Odometry
     from std_msgs.msg import Bool
+
     poses = ros.collect("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped)
     truth = ros.collect("/ground_truth", Odometry)
     odom = ros.collect("/odom", Odometry)
     proc = ros.launch("slam_launch", "sim.launch", "rviz:=false", "speed:=3", "duration:=30", name="sim_launch")
     try:
-        done = wait_for(lambda: rospy.wait_for_message("/simulator/done", Bool, timeout=150.0).data, 150.0,
-                        what="the simulator to finish")
+        done = wait_for(
+            lambda: rospy.wait_for_message("/simulator/done", Bool, timeout=150.0).data,
+            150.0,
+            what="the simulator to finish",
+        )
         assert done
         wait_for(lambda: len(poses) > 0, 5.0, what="poses")
         assert len(poses) >= 0.5 * 30 * 10  # at 3x on two cores some scans may be dropped, not most
         last = poses.messages[-1]
         t = last.header.stamp.to_sec()
         odom_at = {m.header.stamp: m for m in odom.messages}  # published with the ground truth, every step
-        gt = min((m for m in truth.messages if m.header.stamp in odom_at),
-                 key=lambda m: abs(m.header.stamp.to_sec() - t))
+        gt = min(
+            (m for m in truth.messages if m.header.stamp in odom_at), key=lambda m: abs(m.header.stamp.to_sec() - t)
+        )
         od = odom_at[gt.header.stamp]
         assert abs(gt.header.stamp.to_sec() - t) < 0.25  # ~0.1 m at 0.4 m/s, well inside the tolerance
         p, g, o = last.pose.pose.position, gt.pose.pose.position, od.pose.pose.position
         error, odom_error = math.hypot(p.x - g.x, p.y - g.y), math.hypot(o.x - g.x, o.y - g.y)
-        print("sim.launch final pose error: SLAM %.3f m, odometry alone %.3f m, after %d poses" % (
-            error, odom_error, len(poses)))
+        print(
+            "sim.launch final pose error: SLAM %.3f m, odometry alone %.3f m, after %d poses"
+            % (error, odom_error, len(poses))
+        )
         assert error < SIM_FINAL_POSITION_TOLERANCE
         assert error < odom_error + SIM_MAX_EXCESS_OVER_ODOMETRY
         assert math.hypot(g.x, g.y) > 2.0  # the robot did drive away from the start

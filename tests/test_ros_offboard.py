@@ -5,6 +5,7 @@ offboard_workstation.launch (the SLAM node). Scans and tf cross the link one way
 other. Mid-run the link goes down for a few seconds: the node must survive, warn about the gap and map on when the
 link is back; its trajectory must still match the single-host one (the offline runner on the same bag).
 """
+
 import math
 import os
 import shutil
@@ -50,13 +51,17 @@ class Link:
         self.robot_dev, self.workstation_dev = "ekfvr%d" % tag, "ekfvw%d" % tag
         subnet = "10.217.%d" % (os.getpid() % 250)
         self.robot_ip, self.workstation_ip = subnet + ".1", subnet + ".2"
-        for cmd in (["netns", "add", self.robot], ["netns", "add", self.workstation],
-                    ["link", "add", self.robot_dev, "type", "veth", "peer", "name", self.workstation_dev],
-                    ["link", "set", self.robot_dev, "netns", self.robot],
-                    ["link", "set", self.workstation_dev, "netns", self.workstation],
-                    ["-n", self.robot, "addr", "add", self.robot_ip + "/24", "dev", self.robot_dev],
-                    ["-n", self.workstation, "addr", "add", self.workstation_ip + "/24", "dev", self.workstation_dev],
-                    ["-n", self.robot, "link", "set", "lo", "up"], ["-n", self.workstation, "link", "set", "lo", "up"]):
+        for cmd in (
+            ["netns", "add", self.robot],
+            ["netns", "add", self.workstation],
+            ["link", "add", self.robot_dev, "type", "veth", "peer", "name", self.workstation_dev],
+            ["link", "set", self.robot_dev, "netns", self.robot],
+            ["link", "set", self.workstation_dev, "netns", self.workstation],
+            ["-n", self.robot, "addr", "add", self.robot_ip + "/24", "dev", self.robot_dev],
+            ["-n", self.workstation, "addr", "add", self.workstation_ip + "/24", "dev", self.workstation_dev],
+            ["-n", self.robot, "link", "set", "lo", "up"],
+            ["-n", self.workstation, "link", "set", "lo", "up"],
+        ):
             subprocess.run(["ip"] + cmd, check=True)
         self.set_up(True)
 
@@ -75,22 +80,39 @@ class Host:
         self.ns = ns
         os.makedirs(home, exist_ok=True)
         self.home = home
-        self.env = dict(os.environ, ROS_MASTER_URI="http://%s:11311" % link.robot_ip, ROS_IP=ip, ROS_HOME=home,
-                        ROS_LOG_DIR=os.path.join(home, "log"), PYTHONUNBUFFERED="1")
+        self.env = dict(
+            os.environ,
+            ROS_MASTER_URI="http://%s:11311" % link.robot_ip,
+            ROS_IP=ip,
+            ROS_HOME=home,
+            ROS_LOG_DIR=os.path.join(home, "log"),
+            PYTHONUNBUFFERED="1",
+        )
         self.env.pop("ROS_HOSTNAME", None)
         self.processes = []
 
     def spawn(self, argv, name):
         log = open(os.path.join(self.home, name + ".log"), "w")
-        proc = subprocess.Popen(["ip", "netns", "exec", self.ns] + argv, env=self.env, stdout=log,
-                                stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen(
+            ["ip", "netns", "exec", self.ns] + argv,
+            env=self.env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         proc.log_path = log.name
         self.processes.append((proc, log))
         return proc
 
     def output(self, argv, timeout=30.0):
-        result = subprocess.run(["ip", "netns", "exec", self.ns] + argv, env=self.env, stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, universal_newlines=True, timeout=timeout)
+        result = subprocess.run(
+            ["ip", "netns", "exec", self.ns] + argv,
+            env=self.env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            universal_newlines=True,
+            timeout=timeout,
+        )
         return result.stdout if result.returncode == 0 else ""
 
     @staticmethod
@@ -123,16 +145,33 @@ def offboard_run(office_bag, tmp_path_factory):
     run.folder, run.ground_truth = folder, read_tum(tum)
     try:
         robot.spawn(["roscore", "-p", "11311"], "roscore")
-        wait_for(lambda: robot.output(["rosparam", "set", "/use_sim_time", "true"]) is not None and
-                 "true" in robot.output(["rosparam", "get", "/use_sim_time"]), 30.0, what="the robot's master")
-        slam = workstation.spawn(["roslaunch", "--wait", "slam_launch", "offboard_workstation.launch", "rviz:=false"],
-                                 "workstation")
+        wait_for(
+            lambda: robot.output(["rosparam", "set", "/use_sim_time", "true"]) is not None
+            and "true" in robot.output(["rosparam", "get", "/use_sim_time"]),
+            30.0,
+            what="the robot's master",
+        )
+        slam = workstation.spawn(
+            ["roslaunch", "--wait", "slam_launch", "offboard_workstation.launch", "rviz:=false"], "workstation"
+        )
         wait_for(lambda: subscribed(robot, "/scan", "/ekf_rgbd_slam"), 60.0, what="the SLAM node across the link")
-        recorder = robot.spawn(["rosbag", "record", "-O", str(folder / "received.bag"), "/ekf_rgbd_slam/pose",
-                                "/map", "/tf", "__name:=recorder"], "recorder")
+        recorder = robot.spawn(
+            [
+                "rosbag",
+                "record",
+                "-O",
+                str(folder / "received.bag"),
+                "/ekf_rgbd_slam/pose",
+                "/map",
+                "/tf",
+                "__name:=recorder",
+            ],
+            "recorder",
+        )
         wait_for(lambda: subscribed(robot, "/ekf_rgbd_slam/pose", "/recorder"), 30.0, what="the recorder")
-        player = robot.spawn(["roslaunch", "slam_launch", "offboard_robot.launch", "bag:=%s" % bag,
-                              "rate:=%g" % RATE], "robot")
+        player = robot.spawn(
+            ["roslaunch", "slam_launch", "offboard_robot.launch", "bag:=%s" % bag, "rate:=%g" % RATE], "robot"
+        )
         time.sleep(CUT_AFTER)
         link.set_up(False)
         time.sleep(CUT_FOR)
@@ -156,6 +195,7 @@ def offboard_run(office_bag, tmp_path_factory):
 def received(run, topic):
     from rosbags.highlevel import AnyReader
     from ekf_rgbd_slam.bagio import ros1_typestore
+
     with AnyReader([run.received], default_typestore=ros1_typestore()) as reader:
         conns = [c for c in reader.connections if c.topic == topic]
         return [reader.deserialize(raw, c.msgtype) for c, _t, raw in reader.messages(connections=conns)]
@@ -174,8 +214,12 @@ def test_node_survives_the_cut_and_warns(offboard_run):
 def test_map_tf_and_pose_arrive_across_the_link_and_mapping_resumes(offboard_run):
     poses = received(offboard_run, "/ekf_rgbd_slam/pose")
     maps = received(offboard_run, "/map")
-    tfs = [t for m in received(offboard_run, "/tf") for t in m.transforms
-           if (t.header.frame_id, t.child_frame_id) == ("map", "odom")]
+    tfs = [
+        t
+        for m in received(offboard_run, "/tf")
+        for t in m.transforms
+        if (t.header.frame_id, t.child_frame_id) == ("map", "odom")
+    ]
     assert maps and tfs and len(poses) > 200
     stamps = np.array([stamp(p) for p in poses])
     gap = np.argmax(np.diff(stamps))
@@ -196,6 +240,7 @@ def keep_processed_scans(bag, processed_stamps, out):
             dropped.append(t_ns)
             return []
         return [(topic, t_ns, msg)]
+
     rewrite_bag(bag, out, edit)
     return len(dropped)
 
@@ -205,19 +250,23 @@ def test_trajectory_matches_the_single_host_run(offboard_run, office_bag):
     the network changes what arrives, never what is computed from it."""
     from ekf_rgbd_slam import offline
     from ekf_rgbd_slam.config import config_dir, load_config
+
     poses = received(offboard_run, "/ekf_rgbd_slam/pose")
     stamps = np.array([stamp(p) for p in poses])
     same_scans = offboard_run.folder / "same_scans.bag"
     dropped = keep_processed_scans(office_bag[0], stamps, same_scans)
     assert dropped >= 20  # the cut (~8 s of a 10 Hz scan at rate 2) is in it
     config, _ = load_config(yaml_path=os.path.join(config_dir(), "kinect.yaml"))
-    result = offline.run_bag(str(same_scans), config, str(offboard_run.folder / "single_host"), progress=False,
-                             background=True)
+    result = offline.run_bag(
+        str(same_scans), config, str(offboard_run.folder / "single_host"), progress=False, background=True
+    )
     single = read_tum(os.path.join(result["out_dir"], "trajectory_estimate.tum"))
     rows = single[np.searchsorted(single[:, 0], stamps - 1e-4).clip(0, len(single) - 1)]
     assert np.abs(rows[:, 0] - stamps).max() < 1e-3  # every ~pose has its scan in the single-host run
     xy = np.array([[p.pose.pose.position.x, p.pose.pose.position.y] for p in poses])
     err = np.hypot(*(xy - rows[:, 1:3]).T)
-    print("off-board vs single host on the same scans: mean %.4f m, p95 %.4f m, max %.4f m; %d scans lost to the cut"
-          % (err.mean(), np.percentile(err, 95), err.max(), dropped))
+    print(
+        "off-board vs single host on the same scans: mean %.4f m, p95 %.4f m, max %.4f m; %d scans lost to the cut"
+        % (err.mean(), np.percentile(err, 95), err.max(), dropped)
+    )
     assert err.max() < POSITION_TOLERANCE, (err.mean(), np.percentile(err, 95), err.max())

@@ -4,6 +4,7 @@ The screenshot is kept as output/test/rviz_office.png. Pixel classes come from r
 the config's alpha 0.8 over its background (48, 48, 48): free 0 -> white, occupied 100 -> black, unknown -1 ->
 (112, 137, 134), each blended 80/20 with the background.
 """
+
 import math
 import re
 
@@ -53,8 +54,11 @@ def test_rviz_follows_a_slam_node_named_slam_gmapping(ros):
     try:
         for topic in ("/slam_gmapping/pose", "/slam_gmapping/path", "/slam_gmapping/markers"):
             wait_for(lambda: "/rviz" in ros.subscribers(topic), 90.0, what="rviz subscribed to " + topic)
-        assert not [t for t in ("/ekf_rgbd_slam/pose", "/ekf_rgbd_slam/path", "/ekf_rgbd_slam/markers")
-                    if "/rviz" in ros.subscribers(t)]
+        assert not [
+            t
+            for t in ("/ekf_rgbd_slam/pose", "/ekf_rgbd_slam/path", "/ekf_rgbd_slam/markers")
+            if "/rviz" in ros.subscribers(t)
+        ]
     finally:
         ros.master.stop(rviz)
         wait_for(lambda: not ros.node_alive("/rviz"), 20.0, what="rviz to stop")
@@ -68,19 +72,34 @@ def rviz_run(ros, office_bag):
     xvfb = Xvfb(env)
     poses = ros.collect("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped)
     markers = ros.collect("/ekf_rgbd_slam/markers", MarkerArray)
-    launch = ros.launch("slam_launch", "bag.launch", "bag:=%s" % bag, "rate:=3", "delay:=0", "player_args:=--pause",
-                        name="rviz_bag_launch")
+    launch = ros.launch(
+        "slam_launch",
+        "bag.launch",
+        "bag:=%s" % bag,
+        "rate:=3",
+        "delay:=0",
+        "player_args:=--pause",
+        name="rviz_bag_launch",
+    )
     rviz = ros.spawn(["rosrun", "rviz", "rviz", "-d", str(RVIZ_CONFIG)], "rviz", env=env)
     try:
         ros.wait_slam_ready()
-        wait_for(lambda: any(n.startswith("/rviz") for n in ros.subscribers("/map")), 90.0,
-                 what="rviz subscribed to /map")
+        wait_for(
+            lambda: any(n.startswith("/rviz") for n in ros.subscribers("/map")), 90.0, what="rviz subscribed to /map"
+        )
         ros.unpause()
-        wait_for(lambda: poses.messages and poses.messages[-1].header.stamp.to_sec() > 159.0, 150.0,
-                 what="the end of the bag")
-        wait_for(lambda: any(n.startswith("/rviz") for n in ros.subscribers("/ekf_rgbd_slam/markers")), 10.0,
-                 what="rviz subscribed to the markers")
+        wait_for(
+            lambda: poses.messages and poses.messages[-1].header.stamp.to_sec() > 159.0,
+            150.0,
+            what="the end of the bag",
+        )
+        wait_for(
+            lambda: any(n.startswith("/rviz") for n in ros.subscribers("/ekf_rgbd_slam/markers")),
+            10.0,
+            what="rviz subscribed to the markers",
+        )
         import time
+
         time.sleep(3.0)  # let rviz draw the last map (a render loop at 30 Hz; no message to wait for)
         assert rviz.poll() is None, ros.log(rviz)
         SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
@@ -96,10 +115,14 @@ def rviz_run(ros, office_bag):
 
 def test_rviz_logs_no_errors(rviz_run):
     lines = rviz_run["log"].splitlines()
-    errors = [line for i, line in enumerate(lines) if re.search(r"\[\s*ERROR\]", line)
-              # Mesa's llvmpipe fails to link rviz's 8-bit palette shader (an rviz/Mesa issue, not our config);
-              # the Map display then falls back to plain grey levels.
-              and not (line.rstrip().endswith(".vert") and "GLSL link" in "".join(lines[i:i + 4]))]
+    errors = [
+        line
+        for i, line in enumerate(lines)
+        if re.search(r"\[\s*ERROR\]", line)
+        # Mesa's llvmpipe fails to link rviz's 8-bit palette shader (an rviz/Mesa issue, not our config);
+        # the Map display then falls back to plain grey levels.
+        and not (line.rstrip().endswith(".vert") and "GLSL link" in "".join(lines[i : i + 4]))
+    ]
     assert errors == []
     # Nothing about our displays or topics failing either (rviz reports those as warnings with "Status").
     for topic in ("ekf_rgbd_slam/markers", "ekf_rgbd_slam/path", "ekf_rgbd_slam/pose", "/map", "/scan"):
@@ -108,6 +131,7 @@ def test_rviz_logs_no_errors(rviz_run):
 
 def test_screenshot_shows_the_map(rviz_run):
     import matplotlib.image
+
     rgb = (matplotlib.image.imread(str(rviz_run["screenshot"]))[..., :3] * 255.0).round()
     share = classify(rgb)
     print("screenshot pixel shares: %s" % ", ".join("%s %.3f" % kv for kv in sorted(share.items())))
@@ -127,7 +151,7 @@ def test_markers_pass_rviz_checks(rviz_run):
     for array in rviz_run["markers"][-20:]:
         for m in array.markers:
             q = m.pose.orientation
-            if abs(math.sqrt(q.x ** 2 + q.y ** 2 + q.z ** 2 + q.w ** 2) - 1.0) > 1e-3:
+            if abs(math.sqrt(q.x**2 + q.y**2 + q.z**2 + q.w**2) - 1.0) > 1e-3:
                 problems.add("%s: unnormalized quaternion" % m.ns)
             if m.type == Marker.LINE_LIST:
                 if m.scale.x <= 0:
@@ -155,6 +179,7 @@ def display_name_colours(rgb):
 
 def test_no_display_in_error(rviz_run):
     import matplotlib.image
+
     rgb = (matplotlib.image.imread(str(rviz_run["screenshot"]))[..., :3] * 255.0).round()
     red, blue = display_name_colours(rgb)
     assert blue > 200  # the (blue) display names are there: the panel is visible

@@ -5,6 +5,7 @@ then continued from there on the rest of the bag; localized on the whole-bag map
 The SLAM map frame starts at the first odometry pose, which is the simulator's ground-truth frame: poses and maps
 compare with the ground truth and the world's walls directly (no alignment).
 """
+
 import json
 import math
 import os
@@ -68,16 +69,30 @@ def continued(office_bag, halfway, tmp_path_factory):
     move in between: the pose is known to 1 cm / 0.3 deg)."""
     prefix = os.path.join(halfway["out_dir"], "map")
     start = last_pose(os.path.join(halfway["out_dir"], "trajectory_optimized.tum"))
-    return run(office_bag, tmp_path_factory.mktemp("continued"), start=HALF, params={
-        "mode": "continue", "map": {"load_path": prefix, "initial_pose": [float(v) for v in start],
-                                    "initial_sigma_xy": 0.01, "initial_sigma_theta": 0.005}})
+    return run(
+        office_bag,
+        tmp_path_factory.mktemp("continued"),
+        start=HALF,
+        params={
+            "mode": "continue",
+            "map": {
+                "load_path": prefix,
+                "initial_pose": [float(v) for v in start],
+                "initial_sigma_xy": 0.01,
+                "initial_sigma_theta": 0.005,
+            },
+        },
+    )
 
 
 @pytest.fixture(scope="module")
 def localized(office_bag, whole, tmp_path_factory):
     prefix = os.path.join(whole["out_dir"], "map")
-    return run(office_bag, tmp_path_factory.mktemp("localized"), params={
-        "mode": "localization", "map": {"load_path": prefix, "initial_pose": list(WRONG_GUESS)}})
+    return run(
+        office_bag,
+        tmp_path_factory.mktemp("localized"),
+        params={"mode": "localization", "map": {"load_path": prefix, "initial_pose": list(WRONG_GUESS)}},
+    )
 
 
 def loaded_arrays(prefix):
@@ -95,8 +110,10 @@ def test_the_saved_map_is_one_consistent_set(whole):
     assert arrays["ekf/feature_ids"].size == whole["metrics"]["features"]
     assert arrays["kf/scan_ranges_mm"].dtype == np.uint16
     size = os.path.getsize(prefix + mapfile.SUFFIX)
-    print("saved map: %d keyframes, %d landmarks, %.2f MB" % (
-        arrays["kf/kf_pose"].shape[0], arrays["ekf/feature_ids"].size, size / 1e6))
+    print(
+        "saved map: %d keyframes, %d landmarks, %.2f MB"
+        % (arrays["kf/kf_pose"].shape[0], arrays["ekf/feature_ids"].size, size / 1e6)
+    )
 
 
 def test_load_then_save_is_bit_identical_in_landmarks_and_keyframes(whole):
@@ -125,8 +142,14 @@ def test_a_version_1_file_loads_into_the_same_filter_and_store(whole, tmp_path):
     prefix = os.path.join(whole["out_dir"], "map")
     arrays = loaded_arrays(prefix)
     v1 = {k: v for k, v in arrays.items() if k != "ekf/tentative_covariance"}
-    for name in ("ekf/feature_extents", "ekf/tentative_extents", "kf/line_R", "kf/line_ends",
-                 "kf/landmark_ends", "kf/kf_odometry_covariance"):
+    for name in (
+        "ekf/feature_extents",
+        "ekf/tentative_extents",
+        "kf/line_R",
+        "kf/line_ends",
+        "kf/landmark_ends",
+        "kf/kf_odometry_covariance",
+    ):
         v1[name] = arrays[name].reshape(arrays[name].shape[0], int(np.prod(arrays[name].shape[1:])))
     c = arrays["ekf/tentative_covariance"]
     lines = arrays["ekf/tentative_lines"]
@@ -154,11 +177,12 @@ def test_a_bad_import_leaves_the_keyframe_store_as_it_was(whole):
     store.import_state(saved.backend)
     before = store.export_state()
     for field, edit, message in (
-            ("kf_num_lines", lambda a: a + 1, "line_landmark must be"),
-            ("line_R", lambda a: -a, "R is not symmetric positive definite"),
-            ("record_keyframe", lambda a: a + 10 ** 6, "keyframe index out of range"),
-            ("kf_pose", lambda a: a * np.nan, "kf_pose is not finite"),
-            ("landmark_keyframes", lambda a: a.astype(np.float64), "must hold integers")):
+        ("kf_num_lines", lambda a: a + 1, "line_landmark must be"),
+        ("line_R", lambda a: -a, "R is not symmetric positive definite"),
+        ("record_keyframe", lambda a: a + 10**6, "keyframe index out of range"),
+        ("kf_pose", lambda a: a * np.nan, "kf_pose is not finite"),
+        ("landmark_keyframes", lambda a: a.astype(np.float64), "must hold integers"),
+    ):
         bad = dict(saved.backend, **{field: edit(saved.backend[field].copy())})
         with pytest.raises(ValueError, match=message):
             store.import_state(bad)
@@ -189,7 +213,7 @@ def test_corrupt_truncated_and_old_version_files_fail_naming_the_file(whole, tmp
     truncated = copy_set(prefix, str(tmp_path / "truncated"))
     os.unlink(truncated + saveset.MANIFEST_SUFFIX)
     with open(truncated + mapfile.SUFFIX, "wb") as f:
-        f.write(original[:len(original) // 3])
+        f.write(original[: len(original) // 3])
     with pytest.raises(mapfile.MapFileError, match=r"truncated/map\.slam\.npz: truncated or not a saved map"):
         mapfile.load(truncated)
 
@@ -198,8 +222,10 @@ def test_corrupt_truncated_and_old_version_files_fail_naming_the_file(whole, tmp
     arrays = loaded_arrays(old)
     arrays["format_version"] = np.array(0, dtype=np.int64)
     saveset.write_set(old, {mapfile.SUFFIX: lambda path: np.savez(open(path, "wb"), **arrays)})
-    with pytest.raises(mapfile.MapFileError, match=r"old/map\.slam\.npz: format version 0, this build reads "
-                                                   r"version %d" % mapfile.FORMAT_VERSION):
+    with pytest.raises(
+        mapfile.MapFileError,
+        match=r"old/map\.slam\.npz: format version 0, this build reads " r"version %d" % mapfile.FORMAT_VERSION,
+    ):
         mapfile.load(old)
 
     # Consistent file, inconsistent content: the pipeline refuses it before replacing anything.
@@ -207,8 +233,10 @@ def test_corrupt_truncated_and_old_version_files_fail_naming_the_file(whole, tmp
     arrays = loaded_arrays(inconsistent)
     arrays["kf/kf_num_ranges"] = arrays["kf/kf_num_ranges"] * 2
     saveset.write_set(inconsistent, {mapfile.SUFFIX: lambda path: np.savez(open(path, "wb"), **arrays)})
-    with pytest.raises(mapfile.MapFileError, match=r"inconsistent/map\.slam\.npz: does not load: import_state: "
-                                                   r"scan_ranges_mm must hold"):
+    with pytest.raises(
+        mapfile.MapFileError,
+        match=r"inconsistent/map\.slam\.npz: does not load: import_state: " r"scan_ranges_mm must hold",
+    ):
         SlamPipeline(config(mode="continue", map={"load_path": inconsistent}))
 
     missing = str(tmp_path / "nothing_here")
@@ -223,8 +251,21 @@ def test_modes_need_a_map_and_the_offline_runner_names_a_bad_one(office_bag, tmp
         config(mode="localization")
     with pytest.raises(ConfigError, match="mode must be one of"):
         config(mode="navigate")
-    assert offline.main([office_bag, "--out", str(tmp_path / "out"), "--mode", "localization", "--map",
-                         str(tmp_path / "absent"), "--no-progress"]) == 2
+    assert (
+        offline.main(
+            [
+                office_bag,
+                "--out",
+                str(tmp_path / "out"),
+                "--mode",
+                "localization",
+                "--map",
+                str(tmp_path / "absent"),
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     assert "absent.slam.npz: no such file" in capsys.readouterr().err
     assert not os.path.exists(str(tmp_path / "out" / "map.pgm"))
 
@@ -245,8 +286,10 @@ def test_continue_on_a_map_saved_halfway_agrees_with_mapping_the_whole_bag(whole
     for name, result in (("whole", whole), ("halfway", halfway), ("continued", continued)):
         points, res = map_scoring.map_occupied_points(os.path.join(result["out_dir"], "map.yaml"))
         scores[name] = map_scoring.score_points(points, walls)
-        print("%-9s occupied %5d, mean %.4f m, ghosts %.4f, coverage %.3f" % (
-            name, scores[name].occupied, scores[name].mean, scores[name].ghost_fraction, scores[name].coverage))
+        print(
+            "%-9s occupied %5d, mean %.4f m, ghosts %.4f, coverage %.3f"
+            % (name, scores[name].occupied, scores[name].mean, scores[name].ghost_fraction, scores[name].coverage)
+        )
     w, c = scores["whole"], scores["continued"]
     assert scores["halfway"].coverage < w.coverage - 0.1  # the second half adds rooms ...
     assert abs(c.coverage - w.coverage) <= 0.01  # ... which the continued map has as the whole one does
@@ -256,13 +299,17 @@ def test_continue_on_a_map_saved_halfway_agrees_with_mapping_the_whole_bag(whole
     ours, _ = map_scoring.map_occupied_points(os.path.join(continued["out_dir"], "map.yaml"))
     theirs, _ = map_scoring.map_occupied_points(os.path.join(whole["out_dir"], "map.yaml"))
     lo = np.minimum(ours.min(axis=0), theirs.min(axis=0)) - 1.0
-    mask = np.zeros(tuple((np.ceil((np.maximum(ours.max(axis=0), theirs.max(axis=0)) + 1.0 - lo) / 0.05)
-                           .astype(int))[::-1]), dtype=bool)
+    mask = np.zeros(
+        tuple((np.ceil((np.maximum(ours.max(axis=0), theirs.max(axis=0)) + 1.0 - lo) / 0.05).astype(int))[::-1]),
+        dtype=bool,
+    )
     ij = np.floor((theirs - lo) / 0.05).astype(int)
     mask[ij[:, 1], ij[:, 0]] = True
     against_whole = map_scoring.score_points(ours, map_scoring.Raster(mask, 0.05, lo[0], lo[1]))
-    print("continued vs whole: mean %.4f m, ghosts %.4f, coverage %.3f" % (
-        against_whole.mean, against_whole.ghost_fraction, against_whole.coverage))
+    print(
+        "continued vs whole: mean %.4f m, ghosts %.4f, coverage %.3f"
+        % (against_whole.mean, against_whole.ghost_fraction, against_whole.coverage)
+    )
     assert against_whole.mean <= 0.05 and against_whole.coverage >= 0.95
     # One map: the saved keyframe store holds both sessions, the landmarks are the first session's and more.
     saved = loaded_arrays(os.path.join(continued["out_dir"], "map"))
@@ -283,14 +330,20 @@ def pose_errors(result):
     return est[:, 0] - est[0, 0], xy, yaw
 
 
-def test_continue_from_no_guess_finds_the_robot_before_adding_landmarks(office_bag, halfway,
-                                                                      tmp_path):
+def test_continue_from_no_guess_finds_the_robot_before_adding_landmarks(office_bag, halfway, tmp_path):
     """Continue on the halfway map with map/global_localization (20 s of the second half): the
     global search finds the robot, then the filter is on the map, then mapping resumes; the pose is
     centimetres from the truth."""
-    result = run(office_bag, tmp_path / "continued_global", start=HALF, end=HALF + 20.0, params={
-        "mode": "continue", "map": {"load_path": os.path.join(halfway["out_dir"], "map"),
-                                    "global_localization": True}})
+    result = run(
+        office_bag,
+        tmp_path / "continued_global",
+        start=HALF,
+        end=HALF + 20.0,
+        params={
+            "mode": "continue",
+            "map": {"load_path": os.path.join(halfway["out_dir"], "map"), "global_localization": True},
+        },
+    )
     events = result["metrics"]["mode_events"]
     assert len(events) == 3 and "found on the map by the global search" in events[0], events
     assert "pose set to" in events[1] and "mapping continues" in events[2]
@@ -298,8 +351,10 @@ def test_continue_from_no_guess_finds_the_robot_before_adding_landmarks(office_b
     t, xy, _ = pose_errors(result)
     first = float(read_tum(os.path.join(result["out_dir"], "trajectory_estimate.tum"))[0, 0])
     after = t + first > found + 2.0
-    print("continue from no guess: found after %.1f s, then RMSE %.4f m, max %.4f m" % (
-        found - first, math.sqrt(np.mean(xy[after] ** 2)), xy[after].max()))
+    print(
+        "continue from no guess: found after %.1f s, then RMSE %.4f m, max %.4f m"
+        % (found - first, math.sqrt(np.mean(xy[after] ** 2)), xy[after].max())
+    )
     assert after.sum() > 100 and math.sqrt(np.mean(xy[after] ** 2)) <= 0.05
 
 
@@ -311,9 +366,18 @@ def test_localization_from_a_wrong_guess_converges(localized):
     converged = t[np.argmax(xy <= 0.05)]
     after = t >= converged
     rmse = float(np.sqrt(np.mean(xy[after] ** 2)))
-    print("localization: converged after %.1f s; then RMSE %.4f m, p95 %.4f m, max %.4f m, yaw p95 %.4f rad; "
-          "mean step %.2f ms" % (converged, rmse, np.percentile(xy[after], 95), xy[after].max(),
-                                  np.percentile(yaw[after], 95), localized["metrics"]["mean_step_ms"]))
+    print(
+        "localization: converged after %.1f s; then RMSE %.4f m, p95 %.4f m, max %.4f m, yaw p95 %.4f rad; "
+        "mean step %.2f ms"
+        % (
+            converged,
+            rmse,
+            np.percentile(xy[after], 95),
+            xy[after].max(),
+            np.percentile(yaw[after], 95),
+            localized["metrics"]["mean_step_ms"],
+        )
+    )
     assert converged <= 10.0
     assert rmse <= 0.05 and np.percentile(xy[after], 95) <= 0.05 and np.percentile(yaw[after], 95) <= 0.02
     assert "trajectory_optimized.tum" not in localized["files"]  # no keyframes of its own
@@ -325,8 +389,10 @@ def test_localization_never_changes_the_loaded_map(whole, localized):
     assert mapfile.checksum(before) == mapfile.checksum(after)
     assert after["ekf/feature_ids"].size == before["ekf/feature_ids"].size
     for suffix in (".pgm", ".yaml"):
-        assert open(os.path.join(whole["out_dir"], "map" + suffix), "rb").read() == \
-            open(os.path.join(localized["out_dir"], "map" + suffix), "rb").read()
+        assert (
+            open(os.path.join(whole["out_dir"], "map" + suffix), "rb").read()
+            == open(os.path.join(localized["out_dir"], "map" + suffix), "rb").read()
+        )
     # ... while the pose moved over the whole route.
     assert not np.array_equal(before["ekf/state"][:3], after["ekf/state"][:3])
     metrics = json.load(open(os.path.join(localized["out_dir"], "metrics.json")))
@@ -350,19 +416,21 @@ def test_a_kidnapped_robot_is_reported_lost_and_found_again_by_the_global_search
     scans that match nothing the loss is reported once, by name; the global search then finds the
     robot on its own (no pose given) and the error is back to centimetres."""
     from ekf_rgbd_slam import bagio
+
     cfg = config(mode="localization", map={"load_path": os.path.join(whole["out_dir"], "map"), "lost_scans": 20})
     notices = []
     run = offline.OfflineRun(cfg, lambda key, message: notices.append((key, message)))
     pipeline = run.frontend.pipeline
     kidnapped_at = None
-    with bagio.open_bag(office_bag, ground_truth_topic="/ground_truth", odom_frame=cfg.odom_frame,
-                        base_frame=cfg.base_frame) as bag:
+    with bagio.open_bag(
+        office_bag, ground_truth_topic="/ground_truth", odom_frame=cfg.odom_frame, base_frame=cfg.base_frame
+    ) as bag:
         for ev in bag.messages():
             run.feed(ev)
             if kidnapped_at is None and pipeline.processed_count == 400:
                 kidnapped_at = pipeline.last_stamp
                 x, y, theta = pipeline.pose
-                pipeline.set_pose((x + 2.3, y + 1.7, theta + 0.6), np.diag([0.01 ** 2, 0.01 ** 2, 0.005 ** 2]))
+                pipeline.set_pose((x + 2.3, y + 1.7, theta + 0.6), np.diag([0.01**2, 0.01**2, 0.005**2]))
             found = [t for t, what in pipeline.mode_events if what.startswith("found on the map")]
             until = min(found + [kidnapped_at + 10.0]) + 30.0 if kidnapped_at is not None else None
             if until is not None and pipeline.last_stamp > until:
@@ -370,18 +438,19 @@ def test_a_kidnapped_robot_is_reported_lost_and_found_again_by_the_global_search
     lost = [m for k, m in notices if k == "lost"]
     assert len(lost) == 1 and "lost: 20 scans in a row did not match the map" in lost[0]
     assert "searching the map globally" in lost[0] and pipeline.lost_count == 1
-    found = [t for t, what in pipeline.mode_events
-             if what.startswith("found on the map by the global search")]
+    found = [t for t, what in pipeline.mode_events if what.startswith("found on the map by the global search")]
     assert len(found) == 1 and not pipeline.searching
     assert found[0] - kidnapped_at < 10.0
     truth = dict((round(t, 3), p) for t, *p in run.ground_truth)
     late = [(t, x, y) for t, x, y, _ in pipeline.trajectory if t > found[0] + 2.0]
-    errors = [math.hypot(x - truth[round(t, 3)][0], y - truth[round(t, 3)][1]) for t, x, y in late
-              if round(t, 3) in truth]
+    errors = [
+        math.hypot(x - truth[round(t, 3)][0], y - truth[round(t, 3)][1]) for t, x, y in late if round(t, 3) in truth
+    ]
     rmse = math.sqrt(np.mean(np.square(errors)))
-    print("kidnap: found again %.1f s after (%d searches); from 2 s after that RMSE %.4f m, "
-          "max %.4f m" % (
-        found[0] - kidnapped_at, pipeline.searches, rmse, max(errors)))
+    print(
+        "kidnap: found again %.1f s after (%d searches); from 2 s after that RMSE %.4f m, "
+        "max %.4f m" % (found[0] - kidnapped_at, pipeline.searches, rmse, max(errors))
+    )
     assert len(errors) > 100 and rmse <= 0.05 and max(errors) <= 0.1
 
 
@@ -391,9 +460,11 @@ def test_core_set_pose_and_restore_map_check_their_input(whole):
     slam.set_snapshot(saved.ekf)
     reference = slam.map_reference()
     before = slam.get_snapshot()
-    for pose, cov, message in (((np.nan, 0.0, 0.0), np.eye(3), "finite"),
-                               ((0.0, 0.0, 0.0), np.diag([1.0, -1.0, 1.0]), "positive definite"),
-                               ((0.0, 0.0, 0.0), np.array([[1.0, 0.5, 0], [0.0, 1.0, 0], [0, 0, 1.0]]), "symmetric")):
+    for pose, cov, message in (
+        ((np.nan, 0.0, 0.0), np.eye(3), "finite"),
+        ((0.0, 0.0, 0.0), np.diag([1.0, -1.0, 1.0]), "positive definite"),
+        ((0.0, 0.0, 0.0), np.array([[1.0, 0.5, 0], [0.0, 1.0, 0], [0, 0, 1.0]]), "symmetric"),
+    ):
         with pytest.raises(ValueError, match=message):
             slam.set_pose(pose, cov)
     slam.set_pose((1.0, 2.0, 3.0), np.diag([0.04, 0.04, 0.01]))

@@ -1,5 +1,6 @@
 """TUM I/O and scoring: relation metric, ATE and RPE (evo) on hand-made cases with known answers, and on the Intel
 reference (itself: zero) and the Intel log's odometry (much larger on loops)."""
+
 import json
 import math
 import re
@@ -27,8 +28,14 @@ def test_tum_round_trip_keeps_order_and_yaw(tmp_path):
     assert p.read_text().splitlines()[:2] == ["# test", "# two lines"]
 
 
-@pytest.mark.parametrize("line, what", [("1 2 3", "expected 8 fields"), ("1 2 3 0 x 0 0 1", "not a number"),
-                                        ("1 2 3 0 0.5 0 0 0.866", "rotation is not about z only")])
+@pytest.mark.parametrize(
+    "line, what",
+    [
+        ("1 2 3", "expected 8 fields"),
+        ("1 2 3 0 x 0 0 1", "not a number"),
+        ("1 2 3 0 0.5 0 0 0.866", "rotation is not about z only"),
+    ],
+)
 def test_tum_errors_name_the_line(tmp_path, line, what):
     p = tmp_path / "bad.tum"
     p.write_text("# c\n0 0 0 0 0 0 0 1\n%s\n" % line)
@@ -45,8 +52,9 @@ def test_nearest_indices_unsorted_and_missing():
 
 def test_relation_metric_hand_made(tmp_path):
     rel_path = tmp_path / "r.relations"
-    rel_path.write_text("# header\n# section: local\n0 1 1 0 0\n1 2 1 0 0\n0 5 1 0 0\n"
-                        "# section: loop\n0 2 2 0 6.2\n")
+    rel_path.write_text(
+        "# header\n# section: local\n0 1 1 0 0\n1 2 1 0 0\n0 5 1 0 0\n" "# section: loop\n0 2 2 0 6.2\n"
+    )
     rels = scoring.read_relations(str(rel_path))
     assert list(rels) == ["local", "loop"] and len(rels["local"].t_i) == 3
     # pose 0 turned by 0.1 rad; pose 2 off by 0.1 m sideways; t = 5 has no pose (missing)
@@ -106,8 +114,11 @@ def test_rpe_toy_known_answer():
 @pytest.fixture(scope="module")
 def intel(shared_data):
     ref_dir = shared_data / "reference"
-    return (read_tum(str(ref_dir / "intel-lab.tum")), scoring.read_relations(str(ref_dir / "intel-lab.relations")),
-            carmen.odometry_trajectory(carmen.read_log(str(shared_data / "carmen" / "intel-lab.openloop.log"))))
+    return (
+        read_tum(str(ref_dir / "intel-lab.tum")),
+        scoring.read_relations(str(ref_dir / "intel-lab.relations")),
+        carmen.odometry_trajectory(carmen.read_log(str(shared_data / "carmen" / "intel-lab.openloop.log"))),
+    )
 
 
 def test_intel_reference_scores_zero_against_itself(intel):
@@ -134,8 +145,20 @@ def test_intel_odometry_scores_much_worse(intel, capsys):
 def test_cli_writes_json(shared_data, tmp_path, capsys):
     ref_dir = shared_data / "reference"
     out = tmp_path / "score.json"
-    assert scoring.main([str(ref_dir / "intel-lab.tum"), "--relations", str(ref_dir / "intel-lab.relations"),
-                         "--reference", str(ref_dir / "intel-lab.tum"), "--json", str(out)]) == 0
+    assert (
+        scoring.main(
+            [
+                str(ref_dir / "intel-lab.tum"),
+                "--relations",
+                str(ref_dir / "intel-lab.relations"),
+                "--reference",
+                str(ref_dir / "intel-lab.tum"),
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     doc = json.loads(out.read_text())
     assert doc["relation_scores"]["loop"]["used"] == 2000 and doc["relation_scores"]["loop"]["coverage"] == 1.0
     assert doc["ate"]["rmse"] < 1e-9 and doc["ate"]["matched"] == 2672

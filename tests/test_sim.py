@@ -1,4 +1,5 @@
 """The simulator core: ray casting geometry, odometry error model, routes, worlds and determinism (no ROS)."""
+
 import dataclasses
 import glob
 import math
@@ -7,9 +8,21 @@ import os
 import numpy as np
 import pytest
 
-from ekf_rgbd_slam.sim import (DiffDriveRobot, OdometryNoiseConfig, RangeSensor, RobotConfig, SensorConfig,
-                               SimConfig, Simulator, World, WorldConfig, cast_rays, load_sim_config, load_world,
-                               route_length)
+from ekf_rgbd_slam.sim import (
+    DiffDriveRobot,
+    OdometryNoiseConfig,
+    RangeSensor,
+    RobotConfig,
+    SensorConfig,
+    SimConfig,
+    Simulator,
+    World,
+    WorldConfig,
+    cast_rays,
+    load_sim_config,
+    load_world,
+    route_length,
+)
 from ekf_rgbd_slam.sim.robot import noisy_wheel_distances
 from ekf_rgbd_slam.sim.sensors import mount_pose_2d
 from ekf_rgbd_slam.sim.world import package_path
@@ -53,8 +66,16 @@ def test_narrow_fan_culling_changes_no_range():
 
 def test_beam_angle_convention_and_mount():
     # three beams: right (-90 deg), forward, left (+90 deg); walls at y = 2 (left) and x = 4 (front)
-    cfg = SensorConfig(frame_id="laser", num_beams=3, angle_min=-math.pi / 2, angle_max=math.pi / 2,
-                       range_min=0.1, range_max=10.0, mount=(0.5, 0.0, 0.2, 0.0), **NOISELESS)
+    cfg = SensorConfig(
+        frame_id="laser",
+        num_beams=3,
+        angle_min=-math.pi / 2,
+        angle_max=math.pi / 2,
+        range_min=0.1,
+        range_max=10.0,
+        mount=(0.5, 0.0, 0.2, 0.0),
+        **NOISELESS,
+    )
     sensor = RangeSensor(cfg, np.random.default_rng(0))
     walls = np.array([[-10.0, 2.0, 10.0, 2.0], [4.0, -10.0, 4.0, 1.9]])
     scan = sensor.measure((0.0, 0.0, 0.0), walls)
@@ -91,21 +112,21 @@ def test_range_noise_and_dropout_statistics():
 
 
 def test_wheel_error_mean_and_variance_match_the_model():
-    noise = OdometryNoiseConfig(left_scale_error=0.02, right_scale_error=-0.01, track_width_error=0.0,
-                                slip_sigma=0.05)
+    noise = OdometryNoiseConfig(left_scale_error=0.02, right_scale_error=-0.01, track_width_error=0.0, slip_sigma=0.05)
     d = np.full(200000, 0.008)  # [m] per step
     left, right = noisy_wheel_distances(d, 2 * d, noise, np.random.default_rng(1))
     e_left = left - 1.02 * d
     e_right = right - 0.99 * 2 * d
     se = 0.05 * math.sqrt(0.008) / math.sqrt(d.size)
     assert abs(np.mean(e_left)) < 4 * se
-    assert np.var(e_left) == pytest.approx(0.05 ** 2 * 0.008, rel=0.02)
-    assert np.var(e_right) == pytest.approx(0.05 ** 2 * 0.016, rel=0.02)
+    assert np.var(e_left) == pytest.approx(0.05**2 * 0.008, rel=0.02)
+    assert np.var(e_right) == pytest.approx(0.05**2 * 0.016, rel=0.02)
 
 
 def _drive(noise, v, w, seconds, dt=0.02):
-    robot = DiffDriveRobot(RobotConfig(max_linear_accel=1e9, max_angular_accel=1e9), noise, (0.0, 0.0, 0.0),
-                           np.random.default_rng(0))
+    robot = DiffDriveRobot(
+        RobotConfig(max_linear_accel=1e9, max_angular_accel=1e9), noise, (0.0, 0.0, 0.0), np.random.default_rng(0)
+    )
     for _ in range(int(round(seconds / dt))):
         robot.step(v, w, dt)
     return robot
@@ -202,9 +223,13 @@ def test_world_unknown_key_is_named(tmp_path):
 
 
 def test_world_geometry_from_polylines_polygons_and_boxes():
-    w = World(WorldConfig(walls=(((0.0, 0.0), (1.0, 0.0), (1.0, 1.0)),), polygons=(((2.0, 0.0), (3.0, 0.0),
-                                                                                     (2.5, 1.0)),),
-                          boxes=((5.0, 5.0, 6.0, 7.0),)))
+    w = World(
+        WorldConfig(
+            walls=(((0.0, 0.0), (1.0, 0.0), (1.0, 1.0)),),
+            polygons=(((2.0, 0.0), (3.0, 0.0), (2.5, 1.0)),),
+            boxes=((5.0, 5.0, 6.0, 7.0),),
+        )
+    )
     assert w.segments.shape == (2 + 3 + 4, 4)
     np.testing.assert_allclose(w.segments[4], [2.5, 1.0, 2.0, 0.0])  # the polygon closes itself
 
@@ -232,8 +257,10 @@ def _write_map(tmp_path, occupied, negate=0):
     if negate:
         pixels = 255 - pixels
     (tmp_path / "m.pgm").write_bytes(b"P5\n# map_saver\n%d %d\n255\n" % (cols, rows) + pixels.tobytes())
-    (tmp_path / "m.yaml").write_text("image: m.pgm\nresolution: 0.05\norigin: [-1.0, -0.5, 0.0]\nnegate: %d\n"
-                                     "occupied_thresh: 0.65\nfree_thresh: 0.196\n" % negate)
+    (tmp_path / "m.yaml").write_text(
+        "image: m.pgm\nresolution: 0.05\norigin: [-1.0, -0.5, 0.0]\nnegate: %d\n"
+        "occupied_thresh: 0.65\nfree_thresh: 0.196\n" % negate
+    )
     return str(tmp_path / "m.yaml")
 
 

@@ -1,5 +1,6 @@
 """The simulator's depth camera (no ROS): pinhole geometry against walls, floor and prisms, what DepthToScan makes
 of a rendered frame versus the planar scan at the camera's height, determinism, and the 3D world file keys."""
+
 import dataclasses
 import math
 
@@ -9,9 +10,22 @@ import pytest
 from slam_core.depth import DepthToScan, DepthToScanConfig
 
 from ekf_rgbd_slam.config import config_dir, load_config
-from ekf_rgbd_slam.sim import (DepthCamera, DepthCameraConfig, PrismConfig, RangeSensor, SensorConfig, SimConfig,
-                               Simulator, TableConfig, World, WorldConfig, depth_points, depth_to_mm, load_sim_config,
-                               load_world)
+from ekf_rgbd_slam.sim import (
+    DepthCamera,
+    DepthCameraConfig,
+    PrismConfig,
+    RangeSensor,
+    SensorConfig,
+    SimConfig,
+    Simulator,
+    TableConfig,
+    World,
+    WorldConfig,
+    depth_points,
+    depth_to_mm,
+    load_sim_config,
+    load_world,
+)
 from ekf_rgbd_slam.sim.sensors import Q_BODY_OPTICAL, R_BODY_OPTICAL
 from ekf_rgbd_slam.typed_config import ConfigError
 from conftest import array_equal_nan
@@ -42,9 +56,13 @@ def test_intrinsics_and_optical_frame():
     assert CAM.intrinsics == (525.0, 525.0, 319.5, 239.5)
     assert dataclasses.replace(CAM, width=320, height=240).intrinsics == (262.5, 262.5, 159.5, 119.5)
     x, y, z, w = Q_BODY_OPTICAL  # REP 103: optical z = body x, optical x = -body y, optical y = -body z
-    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    R = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
     np.testing.assert_allclose(R, R_BODY_OPTICAL, atol=1e-12)
     T = CAM.optical_pose(BASE_LINK_Z)
     np.testing.assert_allclose(T[:3, 3], (0.1, 0.0, CAM_Z))
@@ -124,8 +142,9 @@ def test_depth_scan_sees_the_table_top_that_the_planar_scan_misses():
     world = wall_world(tables=(DESK,))
     image = camera().measure((0.0, 0.0, 0.0), world)
     config = DepthToScanConfig(min_height=0.05, max_height=1.0, range_min=0.45, range_max=10.0)
-    vs = DepthToScan(config).from_depth_image(image.depth, image.fx, image.fy, image.cx, image.cy,
-                                              CAM.optical_pose(BASE_LINK_Z))
+    vs = DepthToScan(config).from_depth_image(
+        image.depth, image.fx, image.fy, image.cx, image.cy, CAM.optical_pose(BASE_LINK_Z)
+    )
     angles = vs.mount[2] + vs.angle_min + vs.angle_increment * np.arange(len(vs.ranges))
     x = vs.mount[0] + vs.ranges * np.cos(angles)
     y = vs.mount[1] + vs.ranges * np.sin(angles)
@@ -135,7 +154,8 @@ def test_depth_scan_sees_the_table_top_that_the_planar_scan_misses():
     # the planar scan at the camera's height (0.31 m) passes under the top: the wall, or a leg
     scan_cfg = dataclasses.replace(SensorConfig(), **NOISELESS)
     scan = RangeSensor(scan_cfg, np.random.default_rng(0)).measure(
-        (0.0, 0.0, 0.0), world.segments_at_height(BASE_LINK_Z + scan_cfg.mount[2]))
+        (0.0, 0.0, 0.0), world.segments_at_height(BASE_LINK_Z + scan_cfg.mount[2])
+    )
     sx = 0.1 + scan.ranges * np.cos(scan_cfg.beam_angles())
     sy = scan.ranges * np.sin(scan_cfg.beam_angles())
     legs = (np.abs(sx - 1.5) < 0.06) | (np.abs(sx - 2.25) < 0.06)
@@ -145,8 +165,9 @@ def test_depth_scan_sees_the_table_top_that_the_planar_scan_misses():
     box = PrismConfig(footprint=((1.0, -0.2), (1.3, -0.2), (1.3, 0.2), (1.0, 0.2)), z=(0.0, 0.15))
     low = wall_world(obstacles=(box,))
     image = camera().measure((0.0, 0.0, 0.0), low)
-    vs = DepthToScan(config).from_depth_image(image.depth, image.fx, image.fy, image.cx, image.cy,
-                                              CAM.optical_pose(BASE_LINK_Z))
+    vs = DepthToScan(config).from_depth_image(
+        image.depth, image.fx, image.fy, image.cx, image.cy, CAM.optical_pose(BASE_LINK_Z)
+    )
     mid = np.argmin(np.abs(vs.angle_min + vs.angle_increment * np.arange(len(vs.ranges))))
     assert vs.mount[0] + vs.ranges[mid] == pytest.approx(1.0, abs=0.01)
     scan = RangeSensor(scan_cfg, np.random.default_rng(0)).measure((0.0, 0.0, 0.0), low.segments_at_height(0.31))
@@ -159,8 +180,9 @@ def test_camera_inside_and_under_prisms():
     depth = camera().measure((0.0, 0.0, 0.0), world).depth
     top = (0.70 - CAM_Z) / ((239.5 - 0) / 525.0)  # depth where row 0 meets the underside
     assert depth[0, 320] == pytest.approx(top, rel=1e-5)
-    inside = World(WorldConfig(obstacles=(PrismConfig(((-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)),
-                                                      (0.0, 1.0)),)))
+    inside = World(
+        WorldConfig(obstacles=(PrismConfig(((-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)), (0.0, 1.0)),))
+    )
     assert np.all(np.isnan(camera().measure((0.0, 0.0, 0.0), inside).depth))  # depth 0 < range_min
 
 
@@ -176,8 +198,9 @@ def test_deterministic_by_seed_and_scan_streams_unchanged():
     off = [f for f in Simulator(dataclasses.replace(base, depth_camera=DepthCameraConfig())).run()]
     on = list(Simulator(base).run())
     assert all(x.odom_pose == y.odom_pose for x, y in zip(off, on))
-    assert all((x.scan is None and y.scan is None) or array_equal_nan(x.scan.ranges, y.scan.ranges)
-               for x, y in zip(off, on))
+    assert all(
+        (x.scan is None and y.scan is None) or array_equal_nan(x.scan.ranges, y.scan.ranges) for x, y in zip(off, on)
+    )
     assert all(f.depth is None for f in off)
 
 
@@ -198,8 +221,9 @@ def test_depth_points_back_project_the_millimetre_image():
     convert = DepthToScan(DepthToScanConfig())
     from_image = convert.from_depth_image(mm, image.fx, image.fy, image.cx, image.cy, pose)
     n = len(from_image.ranges)
-    from_points = convert.from_points(cloud[..., :3], pose, from_image.angle_min,
-                                      from_image.angle_min + (n - 1) * from_image.angle_increment, n)
+    from_points = convert.from_points(
+        cloud[..., :3], pose, from_image.angle_min, from_image.angle_min + (n - 1) * from_image.angle_increment, n
+    )
     assert np.array_equal(np.isnan(from_points.ranges), np.isnan(from_image.ranges))
     np.testing.assert_allclose(from_points.ranges, from_image.ranges, atol=1e-5)
     assert np.isfinite(from_image.ranges).mean() > 0.9
@@ -229,11 +253,12 @@ def test_office_obstacles_and_their_heights():
 def test_bad_obstacles_are_errors(tmp_path):
     path = tmp_path / "w.yaml"
     for text, match in [
-            ("obstacles:\n  - {footprint: [[0, 0], [1, 0], [1, 1], [0.5, 0.2]], z: [0, 1]}\n", "convex"),
-            ("obstacles:\n  - {footprint: [[0, 0], [1, 0], [1, 1]], z: [1, 0.5]}\n", "z_min < z_max"),
-            ("tables:\n  - {box: [0, 0, 0.08, 1]}\n", "wider than two legs"),
-            ("tables:\n  - {box: [0, 0, 1, 1], heigth: 1}\n", "heigth"),
-            ("wall_height: 0\n", "wall_height")]:
+        ("obstacles:\n  - {footprint: [[0, 0], [1, 0], [1, 1], [0.5, 0.2]], z: [0, 1]}\n", "convex"),
+        ("obstacles:\n  - {footprint: [[0, 0], [1, 0], [1, 1]], z: [1, 0.5]}\n", "z_min < z_max"),
+        ("tables:\n  - {box: [0, 0, 0.08, 1]}\n", "wider than two legs"),
+        ("tables:\n  - {box: [0, 0, 1, 1], heigth: 1}\n", "heigth"),
+        ("wall_height: 0\n", "wall_height"),
+    ]:
         path.write_text("name: w\nwalls:\n  - [[0, 0], [1, 0]]\n" + text)
         with pytest.raises(ConfigError, match=match):
             load_world(str(path))
@@ -249,8 +274,9 @@ def test_shipped_depth_configs():
     assert (slam.depth.min_height, slam.depth.max_height) == (0.05, 1.0)
     points = load_sim_config("kinect_points")
     assert (points.depth_camera.images, points.depth_camera.points) == (False, True)
-    assert points == dataclasses.replace(sim, depth_camera=dataclasses.replace(sim.depth_camera, images=False,
-                                                                               points=True))
+    assert points == dataclasses.replace(
+        sim, depth_camera=dataclasses.replace(sim.depth_camera, images=False, points=True)
+    )
     slam_points, _ = load_config(yaml_path=str(config_dir() + "/kinect_points.yaml"))
     assert slam_points.input.source == "points" and slam_points.depth == slam.depth
     assert dataclasses.replace(slam_points, input=slam.input, points=slam.points) == slam

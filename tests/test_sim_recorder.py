@@ -1,4 +1,5 @@
 """The bag recorder: readable by rosbags and by ROS's own rosbag (API and `rosbag info`), deterministic by seed."""
+
 import dataclasses
 import math
 import pathlib
@@ -62,7 +63,7 @@ def test_readable_by_rosbags_with_frames(recorded):
             if conn.topic not in first:
                 first[conn.topic] = (t_ns, reader.deserialize(raw, conn.msgtype))
     t_ns, scan = first["/scan"]
-    assert t_ns == 100 * 10 ** 9 and scan.header.stamp.sec == 100
+    assert t_ns == 100 * 10**9 and scan.header.stamp.sec == 100
     assert scan.header.frame_id == "camera_depth_frame" and len(scan.ranges) == 640
     assert scan.angle_min == pytest.approx(-math.radians(29.0))
     assert scan.angle_min + 639 * scan.angle_increment == pytest.approx(scan.angle_max, abs=1e-6)
@@ -72,10 +73,13 @@ def test_readable_by_rosbags_with_frames(recorded):
     assert (gt.header.frame_id, gt.child_frame_id) == ("map", "base_footprint")
     tf = first["/tf"][1].transforms[0]
     assert (tf.header.frame_id, tf.child_frame_id) == ("odom", "base_footprint")
-    static = [(t.header.frame_id, t.child_frame_id, t.transform.translation.z)
-              for t in first["/tf_static"][1].transforms]
-    assert static == [("base_footprint", "base_link", pytest.approx(0.0102)),
-                      ("base_link", "camera_depth_frame", pytest.approx(0.3))]
+    static = [
+        (t.header.frame_id, t.child_frame_id, t.transform.translation.z) for t in first["/tf_static"][1].transforms
+    ]
+    assert static == [
+        ("base_footprint", "base_link", pytest.approx(0.0102)),
+        ("base_link", "camera_depth_frame", pytest.approx(0.3)),
+    ]
 
 
 def test_readable_by_ros_rosbag_api(recorded):
@@ -95,8 +99,7 @@ def test_readable_by_ros_rosbag_api(recorded):
                 static = {tr.child_frame_id: tr.transform.translation for tr in msg.transforms}
             elif topic == "/ground_truth":
                 q = msg.pose.pose.orientation
-                truth[t.to_nsec()] = (msg.pose.pose.position.x, msg.pose.pose.position.y,
-                                      2.0 * math.atan2(q.z, q.w))
+                truth[t.to_nsec()] = (msg.pose.pose.position.x, msg.pose.pose.position.y, 2.0 * math.atan2(q.z, q.w))
             else:
                 scans.append((t.to_nsec(), msg))
     assert len(scans) == EXPECTED["/scan"]
@@ -118,8 +121,14 @@ def test_readable_by_ros_rosbag_api(recorded):
 
 def test_real_rosbag_info(recorded):
     _, out, _ = recorded
-    info = yaml.safe_load(subprocess.run(["rosbag", "info", "--yaml", str(out / "a.bag")], check=True,
-                                         stdout=subprocess.PIPE, universal_newlines=True).stdout)
+    info = yaml.safe_load(
+        subprocess.run(
+            ["rosbag", "info", "--yaml", str(out / "a.bag")],
+            check=True,
+            stdout=subprocess.PIPE,
+            universal_newlines=True,
+        ).stdout
+    )
     assert info["messages"] == sum(EXPECTED.values())
     assert info["duration"] == pytest.approx(DURATION)
     assert {t["topic"]: t["messages"] for t in info["topics"]} == EXPECTED
@@ -139,6 +148,7 @@ def test_kinect_points_recording_is_what_a_ros_subscriber_reads(tmp_path):
     FLOAT32 in 16 bytes per point), the depth_points of the same frames; no image topics."""
     from ekf_rgbd_slam.conversions import cloud_points
     from ekf_rgbd_slam.sim import Simulator, depth_points
+
     config = dataclasses.replace(load_sim_config("kinect_points"), duration=0.2)
     summary = record_bag(config, str(tmp_path / "points.bag"))
     assert summary.counts["/camera/depth/points"] == 3 and "/camera/depth/image_raw" not in summary.counts
@@ -146,22 +156,51 @@ def test_kinect_points_recording_is_what_a_ros_subscriber_reads(tmp_path):
         clouds = [msg for _, msg, _ in bag.read_messages(topics=["/camera/depth/points"])]
     frames = [f.depth for f in Simulator(config).run() if f.depth is not None]
     cloud = clouds[-1]
-    assert (cloud.header.frame_id, cloud.height, cloud.width, cloud.point_step) == \
-        ("camera_depth_optical_frame", 480, 640, 16)
-    assert [(f.name, f.offset, f.datatype, f.count) for f in cloud.fields] == [("x", 0, 7, 1), ("y", 4, 7, 1),
-                                                                             ("z", 8, 7, 1)]
+    assert (cloud.header.frame_id, cloud.height, cloud.width, cloud.point_step) == (
+        "camera_depth_optical_frame",
+        480,
+        640,
+        16,
+    )
+    assert [(f.name, f.offset, f.datatype, f.count) for f in cloud.fields] == [
+        ("x", 0, 7, 1),
+        ("y", 4, 7, 1),
+        ("z", 8, 7, 1),
+    ]
     np.testing.assert_array_equal(cloud_points(cloud), depth_points(frames[-1])[..., :3].reshape(-1, 3))
 
 
 def test_sim_record_cli(tmp_path):
     script = str(pathlib.Path(__file__).resolve().parents[1] / "scripts" / "sim_record")
-    out = subprocess.run([sys.executable, script, "--world", "corridor", "--sensor", "lidar270", "--duration", "1",
-                          "--seed", "3", "-o", str(tmp_path / "c.bag"), "--tum", str(tmp_path / "c.tum")],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, universal_newlines=True)
+    out = subprocess.run(
+        [
+            sys.executable,
+            script,
+            "--world",
+            "corridor",
+            "--sensor",
+            "lidar270",
+            "--duration",
+            "1",
+            "--seed",
+            "3",
+            "-o",
+            str(tmp_path / "c.bag"),
+            "--tum",
+            str(tmp_path / "c.tum"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        universal_newlines=True,
+    )
     assert out.returncode == 0, out.stderr
     assert "/scan 26" in out.stdout  # 25 Hz over 1 s, plus the first frame
     assert len((tmp_path / "c.tum").read_text().splitlines()) == 51
-    bad = subprocess.run([sys.executable, script, "--world", "nowhere", "-o", str(tmp_path / "d.bag")],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, universal_newlines=True)
+    bad = subprocess.run(
+        [sys.executable, script, "--world", "nowhere", "-o", str(tmp_path / "d.bag")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        universal_newlines=True,
+    )
     assert bad.returncode == 2 and "nowhere" in bad.stderr
     assert not (tmp_path / "d.bag").exists()

@@ -1,5 +1,6 @@
 """The loop and campus worlds: geometry, routes in free space, ground truth, floor odometry errors, and the loop
 world's drift at closure beyond the filter's gate (no ROS)."""
+
 import dataclasses
 import math
 import os
@@ -10,8 +11,16 @@ from scipy.stats import chi2
 from slam_core.geometry import between
 
 from ekf_rgbd_slam.config import config_dir, load_config
-from ekf_rgbd_slam.sim import (FloorConfig, SimConfig, Simulator, World, WorldConfig, load_sim_config, load_world,
-                               route_length)
+from ekf_rgbd_slam.sim import (
+    FloorConfig,
+    SimConfig,
+    Simulator,
+    World,
+    WorldConfig,
+    load_sim_config,
+    load_world,
+    route_length,
+)
 from ekf_rgbd_slam.sim.recorder import record_bag
 from ekf_rgbd_slam.sim.route import closed_route
 
@@ -24,7 +33,7 @@ def route_cycles(waypoints):
         if p in path:
             i = path.index(p)
             cycles.append(lengths[-1] + math.dist(path[-1], p) - lengths[i])
-            del path[i + 1:], lengths[i + 1:]
+            del path[i + 1 :], lengths[i + 1 :]
             continue
         if path:
             lengths.append(lengths[-1] + math.dist(path[-1], p))
@@ -42,11 +51,16 @@ def test_route_stays_in_free_space(name):
     world = load_world(name)
     pts = closed_route(world.route, 1)
     # the polyline sampled every 5 cm: a wall crossing would come within 2.5 cm of a sample
-    samples = np.vstack([a + np.linspace(0.0, 1.0, max(2, int(math.dist(a, b) / 0.05)))[:, None] * (b - a)
-                         for a, b in zip(pts[:-1], pts[1:])])
+    samples = np.vstack(
+        [
+            a + np.linspace(0.0, 1.0, max(2, int(math.dist(a, b) / 0.05)))[:, None] * (b - a)
+            for a, b in zip(pts[:-1], pts[1:])
+        ]
+    )
     outlines = all_outlines(world)
-    clearance = np.concatenate([world.distance_to_walls(chunk, outlines)
-                                for chunk in np.array_split(samples, max(1, len(samples) // 500))])
+    clearance = np.concatenate(
+        [world.distance_to_walls(chunk, outlines) for chunk in np.array_split(samples, max(1, len(samples) // 500))]
+    )
     assert clearance.min() > SimConfig().robot.radius + 0.2
     assert np.allclose(world.route[0], world.start[:2])
 
@@ -70,8 +84,7 @@ def test_campus_route_has_three_loops_of_300_m():
 def test_route_cycles_of_a_figure_eight():
     square = [(0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0)]
     assert route_cycles(square) == pytest.approx([40.0])
-    eight = [(0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0), (0.0, 0.0), (-10.0, 0.0), (-10.0, -10.0),
-             (0.0, -10.0)]
+    eight = [(0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0), (0.0, 0.0), (-10.0, 0.0), (-10.0, -10.0), (0.0, -10.0)]
     assert route_cycles(eight) == pytest.approx([40.0, 40.0])
 
 
@@ -134,9 +147,13 @@ def test_same_seed_same_run_and_ground_truth_in_the_start_frame():
 def test_floor_scales_the_odometry_only_where_it_lies():
     walls = (((-5.0, -5.0), (50.0, -5.0), (50.0, 5.0), (-5.0, 5.0), (-5.0, -5.0)),)
     base = WorldConfig(name="strip", walls=walls, route=((0.0, 0.0), (20.0, 0.0)))
-    config = fast_sim_config("strip", duration=30.0,
-                             odometry_noise=dataclasses.replace(SimConfig().odometry_noise, slip_sigma=0.0,
-                                                                left_scale_error=0.0, right_scale_error=0.0))
+    config = fast_sim_config(
+        "strip",
+        duration=30.0,
+        odometry_noise=dataclasses.replace(
+            SimConfig().odometry_noise, slip_sigma=0.0, left_scale_error=0.0, right_scale_error=0.0
+        ),
+    )
 
     def odometry(floors):
         return np.array([f.odom_pose for f in Simulator(config, World(dataclasses.replace(base, floors=floors))).run()])

@@ -27,21 +27,21 @@ def test_round_trip_and_defaults():
     assert from_dict(Outer, to_dict(cfg)) == cfg
 
 
-@pytest.mark.parametrize("data, key", [
-    ({"inner": {"gian": 1.0}}, "inner.gian"),
-    ({"nmae": "x"}, "nmae"),
-])
+@pytest.mark.parametrize("data, key", [({"inner": {"gian": 1.0}}, "inner.gian"), ({"nmae": "x"}, "nmae")])
 def test_unknown_key_is_named(data, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         from_dict(Outer, data)
 
 
-@pytest.mark.parametrize("data, key", [
-    ({"inner": {"count": 1.5}}, "inner.count"),
-    ({"enabled": "yes"}, "enabled"),
-    ({"inner": {"gain": True}}, "inner.gain"),
-    ({"inner": {"size": [1.0]}}, "inner.size"),
-])
+@pytest.mark.parametrize(
+    "data, key",
+    [
+        ({"inner": {"count": 1.5}}, "inner.count"),
+        ({"enabled": "yes"}, "enabled"),
+        ({"inner": {"gain": True}}, "inner.gain"),
+        ({"inner": {"size": [1.0]}}, "inner.size"),
+    ],
+)
 def test_wrong_type_is_named(data, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         from_dict(Outer, data)

@@ -14,8 +14,8 @@ using namespace slam_core;
 namespace slam_core_bindings {
 
 void init_backend(py::module_& m) {
-  // Pure C++ calls on converted arguments run with the GIL released; the Python wrapper's lock keeps one back end
-  // (and the filter it reads or corrects) to one thread at a time.
+  // Pure C++ calls on converted arguments run with the GIL released; the Python wrapper's lock
+  // keeps one back end (and the filter it reads or corrects) to one thread at a time.
   const auto kReleaseGil = py::call_guard<py::gil_scoped_release>();
   py::class_<BackendConfig>(m, "BackendConfig")
       .def(py::init<>())
@@ -48,7 +48,8 @@ void init_backend(py::module_& m) {
       .def_readwrite("loop_confirm_xy", &BackendConfig::loop_confirm_xy)
       .def_readwrite("loop_confirm_theta", &BackendConfig::loop_confirm_theta)
       .def_readwrite("loop_confirmations", &BackendConfig::loop_confirmations)
-      .def_readwrite("closure_max_new_outlier_fraction", &BackendConfig::closure_max_new_outlier_fraction)
+      .def_readwrite("closure_max_new_outlier_fraction",
+                     &BackendConfig::closure_max_new_outlier_fraction)
       .def_readwrite("closure_max_cost_ratio", &BackendConfig::closure_max_cost_ratio)
       .def_readwrite("rerender_xy", &BackendConfig::rerender_xy)
       .def_readwrite("rerender_theta", &BackendConfig::rerender_theta)
@@ -75,7 +76,6 @@ void init_backend(py::module_& m) {
       .def_readwrite("line_landmark", &BackendState::line_landmark)
       .def_readwrite("line_z", &BackendState::line_z)
 
-
       .def_readwrite("line_loop", &BackendState::line_loop)
       .def_readwrite("scan_ranges_mm", &BackendState::scan_ranges_mm)
       .def_readwrite("landmark_id", &BackendState::landmark_id)
@@ -101,7 +101,8 @@ void init_backend(py::module_& m) {
       .def_readonly("proposed", &LoopClosure::proposed)
       .def_readonly("keyframe", &LoopClosure::keyframe)
       .def_property_readonly("pose", [](const LoopClosure& l) { return Eigen::Vector3d(l.pose); })
-      .def_property_readonly("correction", [](const LoopClosure& l) { return Eigen::Vector3d(l.correction); })
+      .def_property_readonly("correction",
+                             [](const LoopClosure& l) { return Eigen::Vector3d(l.correction); })
       .def_readonly("num_lines", &LoopClosure::num_lines)
       .def_readonly("score", &LoopClosure::score)
       .def_readonly("score_at_estimate", &LoopClosure::score_at_estimate)
@@ -147,18 +148,21 @@ void init_backend(py::module_& m) {
       .def_property_readonly("num_keyframes", [](const RenderJob& j) { return j.poses.size(); });
 
   py::class_<KeyframeBackend>(m, "KeyframeBackend")
-      .def(py::init<const BackendConfig&, const EkfConfig&>(), py::arg("config"), py::arg("ekf_config"))
+      .def(py::init<const BackendConfig&, const EkfConfig&>(), py::arg("config"),
+           py::arg("ekf_config"))
       .def(
           "add_scan",
-          [](KeyframeBackend& b, double stamp, const Eigen::Vector3d& u, const EkfSlam& ekf, const Eigen::VectorXd& rho,
-             const Eigen::VectorXd& alpha, const DoubleArray& covariance,
-             const DoubleArray& endpoints,
+          [](KeyframeBackend& b, double stamp, const Eigen::Vector3d& u, const EkfSlam& ekf,
+             const Eigen::VectorXd& rho, const Eigen::VectorXd& alpha,
+             const DoubleArray& covariance, const DoubleArray& endpoints,
              const std::vector<int>& matched_lines, const std::vector<std::int64_t>& matched_ids,
-             const std::vector<std::int64_t>& merged_ids, const std::vector<std::int64_t>& promoted_ids,
-             py::array_t<float, py::array::c_style | py::array::forcecast> ranges,
-             double angle_min, double angle_increment, double range_min, double range_max, double mount_x,
+             const std::vector<std::int64_t>& merged_ids,
+             const std::vector<std::int64_t>& promoted_ids,
+             py::array_t<float, py::array::c_style | py::array::forcecast> ranges, double angle_min,
+             double angle_increment, double range_min, double range_max, double mount_x,
              double mount_y, double mount_theta, bool upside_down) {
-            if (ranges.ndim() != 1) throw std::invalid_argument("add_scan: ranges must be a 1-D array");
+            if (ranges.ndim() != 1)
+              throw std::invalid_argument("add_scan: ranges must be a 1-D array");
             if (matched_lines.size() != matched_ids.size()) {
               throw std::invalid_argument("add_scan: one feature id per matched line");
             }
@@ -174,27 +178,36 @@ void init_backend(py::module_& m) {
                               ScanGeometry{angle_min, angle_increment, range_min, range_max},
                               SensorMount{mount_x, mount_y, mount_theta, upside_down});
           },
-          py::arg("stamp"), py::arg("u"), py::arg("ekf"), py::arg("rho"), py::arg("alpha"), py::arg("covariance"),
-          py::arg("endpoints"), py::arg("matched_lines"), py::arg("matched_feature_ids"), py::arg("merged_ids"),
-          py::arg("promoted_ids"), py::arg("ranges"), py::arg("angle_min"), py::arg("angle_increment"), py::arg("range_min"),
+          py::arg("stamp"), py::arg("u"), py::arg("ekf"), py::arg("rho"), py::arg("alpha"),
+          py::arg("covariance"), py::arg("endpoints"), py::arg("matched_lines"),
+          py::arg("matched_feature_ids"), py::arg("merged_ids"), py::arg("promoted_ids"),
+          py::arg("ranges"), py::arg("angle_min"), py::arg("angle_increment"), py::arg("range_min"),
           py::arg("range_max"), py::arg("mount_x"), py::arg("mount_y"), py::arg("mount_theta"),
-          py::arg("upside_down"), "One processed scan (after observe_end); True when it became a keyframe.")
-      .def("make_job", &KeyframeBackend::make_job, py::arg("global_"), py::arg("detect") = true, kReleaseGil)
+          py::arg("upside_down"),
+          "One processed scan (after observe_end); True when it became a keyframe.")
+      .def("make_job", &KeyframeBackend::make_job, py::arg("global_"), py::arg("detect") = true,
+           kReleaseGil)
       .def("apply", &KeyframeBackend::apply, py::arg("result"), kReleaseGil)
       .def("finish_closure", &KeyframeBackend::finish_closure, py::arg("before"), py::arg("after"),
            kReleaseGil)
-      .def("propose_closure", &KeyframeBackend::propose_closure, py::arg("keyframe"), py::arg("pose"),
-           py::arg("associations"), kReleaseGil,
-           "A loop closure from outside the detector, applied tentatively; check it as a detected one")
+      .def("propose_closure", &KeyframeBackend::propose_closure, py::arg("keyframe"),
+           py::arg("pose"), py::arg("associations"), kReleaseGil,
+           "A loop closure from outside the detector, applied tentatively; check it as a detected "
+           "one")
       .def_property_readonly("closure_pending", &KeyframeBackend::closure_pending)
       .def_property_readonly("last_closure_check", &KeyframeBackend::last_closure_check)
       .def(
-          "correct_filter", [](KeyframeBackend& b, EkfSlam& ekf, const BackendCorrection& c) { b.correct_filter(&ekf, c); },
+          "correct_filter",
+          [](KeyframeBackend& b, EkfSlam& ekf, const BackendCorrection& c) {
+            b.correct_filter(&ekf, c);
+          },
           py::arg("ekf"), py::arg("correction"), kReleaseGil)
       .def_property_readonly("global_due", &KeyframeBackend::global_due)
       .def_property_readonly("counters", &KeyframeBackend::counters)
-      .def_property_readonly("num_keyframes", [](const KeyframeBackend& b) { return b.keyframes().size(); })
-      .def_property_readonly("num_landmarks", [](const KeyframeBackend& b) { return b.landmarks().size(); })
+      .def_property_readonly("num_keyframes",
+                             [](const KeyframeBackend& b) { return b.keyframes().size(); })
+      .def_property_readonly("num_landmarks",
+                             [](const KeyframeBackend& b) { return b.landmarks().size(); })
       .def("trajectory", &KeyframeBackend::trajectory, kReleaseGil,
            "(n, 4): stamp, x, y, theta of every scan")
       .def(
@@ -243,17 +256,21 @@ void init_backend(py::module_& m) {
           py::arg("first") = 0, kReleaseGil,
           "Poses and (shared) scans of keyframes first.. for a render on another thread")
       .def("reset", &KeyframeBackend::reset, kReleaseGil)
-      .def("export_state", &KeyframeBackend::export_state, kReleaseGil, "The whole store as a BackendState (flat arrays)")
+      .def("export_state", &KeyframeBackend::export_state, kReleaseGil,
+           "The whole store as a BackendState (flat arrays)")
       .def("import_state", &KeyframeBackend::import_state, py::arg("state"), kReleaseGil,
            "Replace the whole store (ValueError naming the inconsistent field, store unchanged)")
       .def("start_session", &KeyframeBackend::start_session, kReleaseGil,
-           "The next scan is a keyframe loosely linked to the previous one (a new session on the map)");
+           "The next scan is a keyframe loosely linked to the previous one (a new session on the "
+           "map)");
 
   m.def("solve_bundle", &solve_bundle, py::arg("job"), kReleaseGil,
         "The bundle adjustment of a job (loop detection first); releases the GIL.");
   m.def(
       "render_keyframes",
-      [](const GridConfig& config, const RenderJob& job) { return render_keyframes(config, job.poses, job.scans); },
+      [](const GridConfig& config, const RenderJob& job) {
+        return render_keyframes(config, job.poses, job.scans);
+      },
       py::arg("config"), py::arg("job"), kReleaseGil,
       "A fresh grid with the job's keyframe scans integrated at their poses; releases the GIL.");
   m.def(
@@ -262,7 +279,8 @@ void init_backend(py::module_& m) {
         for (std::size_t k = 0; k < job.poses.size(); ++k) {
           if (!job.scans[k]) continue;
           const std::vector<float> r = job.scans[k]->ranges();
-          grid.integrate_scan(job.poses[k], r.data(), r.size(), job.scans[k]->geometry, job.scans[k]->mount);
+          grid.integrate_scan(job.poses[k], r.data(), r.size(), job.scans[k]->geometry,
+                              job.scans[k]->mount);
         }
       },
       py::arg("grid"), py::arg("job"), kReleaseGil,
@@ -274,7 +292,8 @@ void init_backend(py::module_& m) {
         const Eigen::Vector3d r = odometry_residual(a, b, u, &J_r_a, &J_r_b);
         return py::make_tuple(r, J_r_a, J_r_b);
       },
-      py::arg("a"), py::arg("b"), py::arg("u"), "(r, J_r_a, J_r_b) of the odometry factor (unwhitened)");
+      py::arg("a"), py::arg("b"), py::arg("u"),
+      "(r, J_r_a, J_r_b) of the odometry factor (unwhitened)");
   m.def(
       "backend_line_residual",
       [](const Eigen::Vector3d& x, const Eigen::Vector2d& mj, const Eigen::Vector2d& z) {
@@ -283,7 +302,8 @@ void init_backend(py::module_& m) {
         const Eigen::Vector2d r = line_residual(x, mj, z, &J_r_x, &J_r_m);
         return py::make_tuple(r, J_r_x, J_r_m);
       },
-      py::arg("x"), py::arg("m_j"), py::arg("z"), "(r, J_r_x, J_r_m) of the line factor (unwhitened)");
+      py::arg("x"), py::arg("m_j"), py::arg("z"),
+      "(r, J_r_x, J_r_m) of the line factor (unwhitened)");
 }
 
 }  // namespace slam_core_bindings

@@ -94,9 +94,11 @@ inline bool symmetric_pair(double c01, double c10) {
 inline Eigen::Matrix2d segment_rows(const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
   return (Eigen::Matrix2d() << a(0), a(1), b(0), b(1)).finished();
 }
-/// A 1-D array's elements copied out, so that the C++ work that follows may run with the GIL released.
+/// A 1-D array's elements copied out, so that the C++ work that follows may run with the GIL
+/// released.
 template <typename T>
-std::vector<T> copy_1d(const pybind11::array_t<T, pybind11::array::c_style | pybind11::array::forcecast>& a) {
+std::vector<T> copy_1d(
+    const pybind11::array_t<T, pybind11::array::c_style | pybind11::array::forcecast>& a) {
   if (a.ndim() != 1) throw std::invalid_argument("ranges must be a 1-D array");
   return std::vector<T>(a.data(), a.data() + a.shape(0));
 }

@@ -137,8 +137,8 @@ struct LineRow {
   Eigen::Vector2d end0, end1;
 };
 
-/// (ids, rho, alpha, covariance (n, 2, 2), extents (n, 2, 2)) of n lines; row(j, &line) gives line j (called once
-/// per j, in order).
+/// (ids, rho, alpha, covariance (n, 2, 2), extents (n, 2, 2)) of n lines; row(j, &line) gives line
+/// j (called once per j, in order).
 template <class Row>
 py::tuple line_arrays(int n, const Row& row) {
   std::vector<LineRow> rows(static_cast<std::size_t>(n));
@@ -152,15 +152,16 @@ py::tuple line_arrays(int n, const Row& row) {
     alpha(j) = l.m(1);
   }
   const auto cov = stack_2x2(rows.size(), [&](std::size_t j) { return rows[j].C; });
-  const auto ext = stack_2x2(rows.size(), [&](std::size_t j) { return segment_rows(rows[j].end0, rows[j].end1); });
+  const auto ext = stack_2x2(
+      rows.size(), [&](std::size_t j) { return segment_rows(rows[j].end0, rows[j].end1); });
   return py::make_tuple(ids, rho, alpha, cov, ext);
 }
 }  // namespace
 
 void init_ekf(py::module_& m) {
-  // The long calls (predict, observe, P's copies, entropy, snapshots) run with the GIL released: pure C++ on
-  // arguments already converted (Eigen, std::vector, C++ objects). The Python wrapper's lock keeps one filter to one
-  // thread at a time.
+  // The long calls (predict, observe, P's copies, entropy, snapshots) run with the GIL released:
+  // pure C++ on arguments already converted (Eigen, std::vector, C++ objects). The Python wrapper's
+  // lock keeps one filter to one thread at a time.
   const auto kReleaseGil = py::call_guard<py::gil_scoped_release>();
   py::enum_<Association>(m, "Association")
       .value("nearest_neighbour", Association::kNearestNeighbour)
@@ -202,27 +203,33 @@ void init_ekf(py::module_& m) {
 
   py::class_<ViewCone>(m, "ViewCone")
       .def(py::init([](double ox, double oy, double heading, double half_fov, double max_range,
-                       std::vector<double> ranges, double beam_angle_min, double beam_angle_increment) {
-             return ViewCone{ox, oy, heading, half_fov, max_range, std::move(ranges), beam_angle_min,
+                       std::vector<double> ranges, double beam_angle_min,
+                       double beam_angle_increment) {
+             return ViewCone{ox,
+                             oy,
+                             heading,
+                             half_fov,
+                             max_range,
+                             std::move(ranges),
+                             beam_angle_min,
                              beam_angle_increment};
            }),
-           py::arg("origin_x"), py::arg("origin_y"), py::arg("heading"), py::arg("half_fov"), py::arg("max_range"),
-           py::arg("ranges") = std::vector<double>(), py::arg("beam_angle_min") = 0.0,
-           py::arg("beam_angle_increment") = 0.0);
+           py::arg("origin_x"), py::arg("origin_y"), py::arg("heading"), py::arg("half_fov"),
+           py::arg("max_range"), py::arg("ranges") = std::vector<double>(),
+           py::arg("beam_angle_min") = 0.0, py::arg("beam_angle_increment") = 0.0);
 
   py::class_<ObserveResult>(m, "ObserveResult")
       .def_readonly("matched_lines", &ObserveResult::matched_lines)
       .def_readonly("matched_feature_ids", &ObserveResult::matched_feature_ids)
       .def_readonly("mahalanobis_sq", &ObserveResult::mahalanobis_sq)
       .def_property_readonly("matched_z", [](const ObserveResult& r) { return pairs(r.matched_z); })
-      .def_property_readonly(
-          "matched_covariance",
-          [](const ObserveResult& r) {
-            return stack_2x2(r.matched_R.size() / 3, [&](std::size_t k) {
-              const double* R = &r.matched_R[3 * k];  // r00, r01, r11
-              return (Eigen::Matrix2d() << R[0], R[1], R[1], R[2]).finished();
-            });
-          })
+      .def_property_readonly("matched_covariance",
+                             [](const ObserveResult& r) {
+                               return stack_2x2(r.matched_R.size() / 3, [&](std::size_t k) {
+                                 const double* R = &r.matched_R[3 * k];  // r00, r01, r11
+                                 return (Eigen::Matrix2d() << R[0], R[1], R[1], R[2]).finished();
+                               });
+                             })
       .def_property_readonly("merged_ids",
                              [](const ObserveResult& r) { return pairs(r.merged_ids); })
       .def_readonly("num_new_tentative", &ObserveResult::num_new_tentative)
@@ -245,12 +252,14 @@ void init_ekf(py::module_& m) {
       .def_readwrite("feature_hits", &EkfSnapshot::feature_hits)
       .def_readwrite("feature_misses", &EkfSnapshot::feature_misses)
       .def_readwrite("tentative_ids", &EkfSnapshot::tentative_ids)
-      .def_property("tentative_lines", &tentative_lines,
-                    [](EkfSnapshot& s, const RowMatrixXd& a) { set_tentative_lines(&s, a); },
-                    "(t, 2): rho, alpha (map frame)")
-      .def_property("tentative_covariance", &tentative_covariance,
-                    [](EkfSnapshot& s, const DoubleArray& a) { set_tentative_covariance(&s, a); },
-                    "(t, 2, 2): the covariance of each tentative line's (rho, alpha)")
+      .def_property(
+          "tentative_lines", &tentative_lines,
+          [](EkfSnapshot& s, const RowMatrixXd& a) { set_tentative_lines(&s, a); },
+          "(t, 2): rho, alpha (map frame)")
+      .def_property(
+          "tentative_covariance", &tentative_covariance,
+          [](EkfSnapshot& s, const DoubleArray& a) { set_tentative_covariance(&s, a); },
+          "(t, 2, 2): the covariance of each tentative line's (rho, alpha)")
       .def_readwrite("tentative_counts", &EkfSnapshot::tentative_counts)
       .def_readwrite("tentative_last_seen", &EkfSnapshot::tentative_last_seen)
       .def_readwrite("next_id", &EkfSnapshot::next_id)
@@ -262,12 +271,14 @@ void init_ekf(py::module_& m) {
              return EkfSlam(c, Pose2(x, y, theta));
            }),
            py::arg("config"), py::arg("x"), py::arg("y"), py::arg("theta"))
-      .def("reset", [](EkfSlam& s, double x, double y, double th) { s.reset(Pose2(x, y, th)); }, py::arg("x"),
-           py::arg("y"), py::arg("theta"), kReleaseGil)
+      .def(
+          "reset", [](EkfSlam& s, double x, double y, double th) { s.reset(Pose2(x, y, th)); },
+          py::arg("x"), py::arg("y"), py::arg("theta"), kReleaseGil)
       .def("set_pose", &EkfSlam::set_pose, py::arg("pose"), py::arg("pose_covariance"), kReleaseGil,
            "The robot at pose with this covariance, uncorrelated with the map (kept).")
       .def("restore_map", &EkfSlam::restore_map, py::arg("map"), kReleaseGil,
-           "Every feature back to the snapshot's (same ids), pose-map cross-covariance zero, tentatives dropped.")
+           "Every feature back to the snapshot's (same ids), pose-map cross-covariance zero, "
+           "tentatives dropped.")
       .def("predict", &EkfSlam::predict, py::arg("u"), kReleaseGil,
            "Odometry increment [u_x, u_y, u_theta] in the previous frame.")
       .def(
@@ -275,26 +286,33 @@ void init_ekf(py::module_& m) {
           on_lines([](EkfSlam& s, const std::vector<LineSegment>& lines, const ViewCone* view) {
             return s.observe(lines, view);
           }),
-          py::arg("rho"), py::arg("alpha"), py::arg("covariance"), py::arg("endpoints"), py::arg("view") = nullptr,
+          py::arg("rho"), py::arg("alpha"), py::arg("covariance"), py::arg("endpoints"),
+          py::arg("view") = nullptr,
           "Associate, update and augment with robot-frame lines (covariance, endpoints (n, 2, 2)); "
           "view (robot frame) enables pruning.")
-      .def(
-          "observe_begin",
-          on_lines([](EkfSlam& s, const std::vector<LineSegment>& lines, const ViewCone* view) {
-            s.observe_begin(lines, view);
-          }),
-          py::arg("rho"), py::arg("alpha"), py::arg("covariance"), py::arg("endpoints"), py::arg("view") = nullptr,
-          "Gating, association and the mean update: the pose is the posterior afterwards; observe_end completes.")
+      .def("observe_begin",
+           on_lines([](EkfSlam& s, const std::vector<LineSegment>& lines, const ViewCone* view) {
+             s.observe_begin(lines, view);
+           }),
+           py::arg("rho"), py::arg("alpha"), py::arg("covariance"), py::arg("endpoints"),
+           py::arg("view") = nullptr,
+           "Gating, association and the mean update: the pose is the posterior afterwards; "
+           "observe_end completes.")
       .def("observe_end", &EkfSlam::observe_end, kReleaseGil,
-           "P's update, extents, merging, pruning (observe_begin's view), tentative lines and augmentation.")
+           "P's update, extents, merging, pruning (observe_begin's view), tentative lines and "
+           "augmentation.")
       .def_static("validate_view", &EkfSlam::validate_view, py::arg("view"),
                   "ValueError unless observe_begin would take the view.")
       .def_property_readonly("observe_pending", &EkfSlam::observe_pending)
-      .def_property_readonly("state", py::cpp_function([](const EkfSlam& s) { return Eigen::VectorXd(s.state()); },
-                                                       kReleaseGil))
       .def_property_readonly(
-          "covariance", py::cpp_function([](const EkfSlam& s) { return Eigen::MatrixXd(s.covariance()); }, kReleaseGil))
-      .def_property_readonly("pose", [](const EkfSlam& s) { return Eigen::Vector3d(s.state().head<3>()); })
+          "state", py::cpp_function([](const EkfSlam& s) { return Eigen::VectorXd(s.state()); },
+                                    kReleaseGil))
+      .def_property_readonly(
+          "covariance",
+          py::cpp_function([](const EkfSlam& s) { return Eigen::MatrixXd(s.covariance()); },
+                           kReleaseGil))
+      .def_property_readonly("pose",
+                             [](const EkfSlam& s) { return Eigen::Vector3d(s.state().head<3>()); })
       .def_property_readonly("pose_covariance", &EkfSlam::pose_covariance)
       .def(
           "features",
@@ -302,7 +320,8 @@ void init_ekf(py::module_& m) {
             return line_arrays(s.num_features(), [&s](int j, LineRow* row) {
               const auto& f = s.features()[static_cast<std::size_t>(j)];
               const int r = 3 + 2 * j;
-              *row = LineRow{f.id, s.state().segment<2>(r), s.covariance().block<2, 2>(r, r), f.end0, f.end1};
+              *row = LineRow{f.id, s.state().segment<2>(r), s.covariance().block<2, 2>(r, r),
+                             f.end0, f.end1};
             });
           },
           "(ids, rho, alpha, covariance (n, 2, 2), extents (n, 2, 2)) in the map frame.")
@@ -360,7 +379,8 @@ void init_ekf(py::module_& m) {
         return py::make_tuple(mj, J_g_xr, J_g_z);
       },
       py::arg("x_r"), py::arg("z"), "(g(x_r, z), J_g_xr, J_g_z)");
-  m.def("ekf_motion_noise", &motion_noise, py::arg("config"), py::arg("u"), "Process noise Q of increment u.");
+  m.def("ekf_motion_noise", &motion_noise, py::arg("config"), py::arg("u"),
+        "Process noise Q of increment u.");
   m.def("chi2_quantile_even", &chi2_quantile_even, py::arg("dof"), py::arg("p"));
 }
 

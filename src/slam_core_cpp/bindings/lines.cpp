@@ -17,9 +17,9 @@ namespace {
 
 using RowMatrixXd = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
-/// Lines packed as arrays: rho (n), alpha (n), covariance (n, 2, 2), endpoints (n, 2, 2) = [[x0, y0], [x1, y1]],
-/// num_points (n), residual_rms (n), index_span (n, 2) = [first, last]; unpack_lines reads the
-/// first four.
+/// Lines packed as arrays: rho (n), alpha (n), covariance (n, 2, 2), endpoints (n, 2, 2) = [[x0,
+/// y0], [x1, y1]], num_points (n), residual_rms (n), index_span (n, 2) = [first, last];
+/// unpack_lines reads the first four.
 py::tuple pack(const std::vector<LineSegment>& lines) {
   // Built in their final shapes here, so the Python wrapper does no per-call reshaping.
   const py::ssize_t n = static_cast<py::ssize_t>(lines.size());
@@ -71,8 +71,9 @@ void init_lines(py::module_& m) {
       .def(py::init<const LineExtractorConfig&>(), py::arg("config"))
       .def(
           "extract",
-          [](const LineExtractor& self, py::array_t<float, py::array::c_style | py::array::forcecast> ranges,
-             double angle_min, double angle_increment, double range_min, double range_max, double mount_x,
+          [](const LineExtractor& self,
+             py::array_t<float, py::array::c_style | py::array::forcecast> ranges, double angle_min,
+             double angle_increment, double range_min, double range_max, double mount_x,
              double mount_y, double mount_theta, bool upside_down) {
             if (ranges.ndim() != 1) throw std::invalid_argument("ranges must be a 1-D array");
             const ScanGeometry geometry{angle_min, angle_increment, range_min, range_max};
@@ -80,21 +81,24 @@ void init_lines(py::module_& m) {
             std::vector<LineSegment> lines;
             {
               py::gil_scoped_release release;
-              lines = self.extract(ranges.data(), static_cast<std::size_t>(ranges.shape(0)), geometry, mount);
+              lines = self.extract(ranges.data(), static_cast<std::size_t>(ranges.shape(0)),
+                                   geometry, mount);
             }
             return pack(lines);
           },
           py::arg("ranges"), py::arg("angle_min"), py::arg("angle_increment"), py::arg("range_min"),
-          py::arg("range_max"), py::arg("mount_x") = 0.0, py::arg("mount_y") = 0.0, py::arg("mount_theta") = 0.0,
-          py::arg("upside_down") = false,
+          py::arg("range_max"), py::arg("mount_x") = 0.0, py::arg("mount_y") = 0.0,
+          py::arg("mount_theta") = 0.0, py::arg("upside_down") = false,
           "Extract lines; returns (rho, alpha, covariance (n, 2, 2), endpoints (n, 2, 2), "
           "num_points, residual_rms, index_span (n, 2)).")
       .def(
           "extract_from_points",
-          [](const LineExtractor& self, const RowMatrixXd& points, double origin_x, double origin_y) {
+          [](const LineExtractor& self, const RowMatrixXd& points, double origin_x,
+             double origin_y) {
             if (points.cols() != 2) throw std::invalid_argument("points must have shape (n, 2)");
             std::vector<Eigen::Vector2d> pts(static_cast<std::size_t>(points.rows()));
-            for (Eigen::Index i = 0; i < points.rows(); ++i) pts[static_cast<std::size_t>(i)] = points.row(i).transpose();
+            for (Eigen::Index i = 0; i < points.rows(); ++i)
+              pts[static_cast<std::size_t>(i)] = points.row(i).transpose();
             std::vector<LineSegment> lines;
             {
               py::gil_scoped_release release;
@@ -103,27 +107,34 @@ void init_lines(py::module_& m) {
             return pack(lines);
           },
           py::arg("points"), py::arg("origin_x") = 0.0, py::arg("origin_y") = 0.0,
-          "Extract lines from ordered points (robot frame) seen from the sensor at (origin_x, origin_y).");
+          "Extract lines from ordered points (robot frame) seen from the sensor at (origin_x, "
+          "origin_y).");
 
   m.def(
       "fit_line_tls",
       [](const RowMatrixXd& points, double origin_x, double origin_y, double range_sigma) {
-        if (points.cols() != 2 || points.rows() < 2) throw std::invalid_argument("points must have shape (n>=2, 2)");
+        if (points.cols() != 2 || points.rows() < 2)
+          throw std::invalid_argument("points must have shape (n>=2, 2)");
         if (!points.allFinite()) throw std::invalid_argument("points must be finite");
         // Beyond this the sums of squares overflow (NaN lines past ~1e154 m).
-        if (points.cwiseAbs().maxCoeff() > LineExtractor::kMaxCoordinate || !std::isfinite(origin_x) ||
-            !std::isfinite(origin_y) || std::abs(origin_x) > LineExtractor::kMaxCoordinate ||
+        if (points.cwiseAbs().maxCoeff() > LineExtractor::kMaxCoordinate ||
+            !std::isfinite(origin_x) || !std::isfinite(origin_y) ||
+            std::abs(origin_x) > LineExtractor::kMaxCoordinate ||
             std::abs(origin_y) > LineExtractor::kMaxCoordinate) {
           throw std::invalid_argument("points and origin must lie within 1e12 m");
         }
-        if (!(range_sigma > 0.0) || !(range_sigma <= 1e6)) throw std::invalid_argument("range_sigma must be in (0, 1e6]");
+        if (!(range_sigma > 0.0) || !(range_sigma <= 1e6))
+          throw std::invalid_argument("range_sigma must be in (0, 1e6]");
         std::vector<Eigen::Vector2d> pts(static_cast<std::size_t>(points.rows()));
-        for (Eigen::Index i = 0; i < points.rows(); ++i) pts[static_cast<std::size_t>(i)] = points.row(i).transpose();
-        return pack({fit_line_tls(pts.data(), static_cast<int>(pts.size()), Eigen::Vector2d(origin_x, origin_y),
-                                  range_sigma)});
+        for (Eigen::Index i = 0; i < points.rows(); ++i)
+          pts[static_cast<std::size_t>(i)] = points.row(i).transpose();
+        return pack({fit_line_tls(pts.data(), static_cast<int>(pts.size()),
+                                  Eigen::Vector2d(origin_x, origin_y), range_sigma)});
       },
-      py::arg("points"), py::arg("origin_x") = 0.0, py::arg("origin_y") = 0.0, py::arg("range_sigma") = 0.01,
-      "Total-least-squares line fit with its (rho, alpha) covariance; same packing as LineExtractor.extract.");
+      py::arg("points"), py::arg("origin_x") = 0.0, py::arg("origin_y") = 0.0,
+      py::arg("range_sigma") = 0.01,
+      "Total-least-squares line fit with its (rho, alpha) covariance; same packing as "
+      "LineExtractor.extract.");
 }
 
 }  // namespace slam_core_bindings

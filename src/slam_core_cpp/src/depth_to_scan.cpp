@@ -20,8 +20,9 @@ void require(bool ok, const std::string& what) {
   if (!ok) throw std::invalid_argument(what);
 }
 
-/// The camera pose split into the virtual scan's mount and the rotation from the optical frame into the mount
-/// frame (whose z is the robot's, so a mount-frame point's z is its height above the floor).
+/// The camera pose split into the virtual scan's mount and the rotation from the optical frame into
+/// the mount frame (whose z is the robot's, so a mount-frame point's z is its height above the
+/// floor).
 struct CameraInMount {
   Eigen::Matrix3d R_mount_camera;
   double height = 0.0;  // [m] camera z in the robot frame
@@ -37,7 +38,8 @@ CameraInMount camera_in_mount(const Eigen::Matrix4d& T_robot_camera) {
           "camera_pose's rotation must be orthonormal with determinant +1");
   const Eigen::Vector3d forward = R.col(2);  // optical axis in the robot frame
   require(std::hypot(forward(0), forward(1)) > 0.1,
-          "camera looks within 6 deg of straight up or down: its heading (the scan's yaw) is undefined");
+          "camera looks within 6 deg of straight up or down: its heading (the scan's yaw) is "
+          "undefined");
   CameraInMount c;
   const double yaw = std::atan2(forward(1), forward(0));
   c.R_mount_camera = Eigen::AngleAxisd(-yaw, Eigen::Vector3d::UnitZ()).toRotationMatrix() * R;
@@ -46,13 +48,15 @@ CameraInMount camera_in_mount(const Eigen::Matrix4d& T_robot_camera) {
   return c;
 }
 
-/// num_bins beams from angle_min, angle_increment apart; bin i takes angles within half an increment of its beam.
+/// num_bins beams from angle_min, angle_increment apart; bin i takes angles within half an
+/// increment of its beam.
 struct AngularBins {
   double angle_min = 0.0;        // [rad]
   double angle_increment = 0.0;  // [rad], > 0
   int num_bins = 0;
 
-  AngularBins(double angle_min_, double angle_max, int num_bins_) : angle_min(angle_min_), num_bins(num_bins_) {
+  AngularBins(double angle_min_, double angle_max, int num_bins_)
+      : angle_min(angle_min_), num_bins(num_bins_) {
     require(std::isfinite(angle_min_) && std::isfinite(angle_max) && angle_max > angle_min_,
             "need finite angle_min < angle_max");
     require(num_bins_ >= 2, "num_bins must be >= 2");
@@ -71,21 +75,23 @@ struct AngularBins {
   }
 };
 
-VirtualScan make_scan(std::vector<float> nearest, const AngularBins& bins, const DepthToScanConfig& config,
-                      const SensorMount& mount) {
+VirtualScan make_scan(std::vector<float> nearest, const AngularBins& bins,
+                      const DepthToScanConfig& config, const SensorMount& mount) {
   for (float& r : nearest) {
     if (std::isinf(r)) r = std::numeric_limits<float>::quiet_NaN();
   }
   VirtualScan scan;
   scan.ranges = std::move(nearest);
-  scan.geometry = ScanGeometry{bins.angle_min, bins.angle_increment, config.range_min, config.range_max};
+  scan.geometry =
+      ScanGeometry{bins.angle_min, bins.angle_increment, config.range_min, config.range_max};
   scan.mount = mount;
   return scan;
 }
 
-/// Nearest planar range per bin over in-band mount-frame points, voxel-filtered first when configured.
-std::vector<float> nearest_per_bin(const pcl::PointCloud<pcl::PointXYZ>::Ptr& in_band, const AngularBins& bins,
-                                   const DepthToScanConfig& config) {
+/// Nearest planar range per bin over in-band mount-frame points, voxel-filtered first when
+/// configured.
+std::vector<float> nearest_per_bin(const pcl::PointCloud<pcl::PointXYZ>::Ptr& in_band,
+                                   const AngularBins& bins, const DepthToScanConfig& config) {
   pcl::PointCloud<pcl::PointXYZ>::Ptr cloud = in_band;
   if (config.voxel_size > 0.0 && !in_band->empty()) {
     cloud.reset(new pcl::PointCloud<pcl::PointXYZ>);
@@ -95,7 +101,8 @@ std::vector<float> nearest_per_bin(const pcl::PointCloud<pcl::PointXYZ>::Ptr& in
     voxel_grid.setLeafSize(leaf, leaf, leaf);
     voxel_grid.filter(*cloud);
   }
-  std::vector<float> nearest(static_cast<std::size_t>(bins.num_bins), std::numeric_limits<float>::infinity());
+  std::vector<float> nearest(static_cast<std::size_t>(bins.num_bins),
+                             std::numeric_limits<float>::infinity());
   for (const auto& p : cloud->points) {
     const double r = std::hypot(p.x, p.y);
     if (r < config.range_min || r > config.range_max) continue;
@@ -135,8 +142,10 @@ void DepthToScan::update_pixel_rays(int width, int height, const PinholeIntrinsi
   r.column.resize(static_cast<std::size_t>(width));
   r.row.resize(static_cast<std::size_t>(height));
   for (int u = 0; u < width; ++u) r.column[u] = R.col(0) * static_cast<float>((u - k.cx) / k.fx);
-  for (int v = 0; v < height; ++v) r.row[v] = R.col(1) * static_cast<float>((v - k.cy) / k.fy) + R.col(2);
-  // Bin b is the wedge from edge[b] to edge[b + 1], narrower than pi: two cross products test membership.
+  for (int v = 0; v < height; ++v)
+    r.row[v] = R.col(1) * static_cast<float>((v - k.cy) / k.fy) + R.col(2);
+  // Bin b is the wedge from edge[b] to edge[b + 1], narrower than pi: two cross products test
+  // membership.
   std::vector<Eigen::Vector2d> edge(static_cast<std::size_t>(num_bins) + 1);
   for (int b = 0; b <= num_bins; ++b) {
     const double a = angle_min + (b - 0.5) * angle_increment;
@@ -150,9 +159,9 @@ void DepthToScan::update_pixel_rays(int width, int height, const PinholeIntrinsi
   for (int v = 0; v < height; ++v) {
     int b = -1;
     for (int u = 0; u < width; ++u) {
-      // The direction of a pixel's point in the mount frame does not depend on its depth. Along a row it turns
-      // monotonically (a line's direction seen from a point off it), mostly by less than a bin: try the previous
-      // pixel's bin and its neighbours before the atan2.
+      // The direction of a pixel's point in the mount frame does not depend on its depth. Along a
+      // row it turns monotonically (a line's direction seen from a point off it), mostly by less
+      // than a bin: try the previous pixel's bin and its neighbours before the atan2.
       const Eigen::Vector3f ray = r.column[u] + r.row[v];
       const double x = ray(0), y = ray(1);
       if (!in_bin(b, x, y)) {
@@ -175,28 +184,34 @@ void DepthToScan::update_pixel_rays(int width, int height, const PinholeIntrinsi
 }
 
 template <typename Depth, typename ToMetres>
-VirtualScan DepthToScan::from_depth(const Depth* depth, int width, int height, const PinholeIntrinsics& k,
+VirtualScan DepthToScan::from_depth(const Depth* depth, int width, int height,
+                                    const PinholeIntrinsics& k,
                                     const Eigen::Matrix4d& T_robot_camera, ToMetres to_metres) {
   require(width >= 2 && height >= 1, "depth image must be at least 2 pixels wide");
-  require(config_.num_bins > 0 || width <= 32767, "depth image wider than 32767 columns needs num_bins");
+  require(config_.num_bins > 0 || width <= 32767,
+          "depth image wider than 32767 columns needs num_bins");
   require(static_cast<double>(width) * height <= static_cast<double>(config_.max_points),
           "depth image has " + std::to_string(static_cast<double>(width) * height) +
               " pixels, more than max_points=" + std::to_string(config_.max_points));
-  require(std::isfinite(k.fx) && std::isfinite(k.fy) && std::isfinite(k.cx) && std::isfinite(k.cy) &&
-              k.fx > 0.0 && k.fy > 0.0,
+  require(std::isfinite(k.fx) && std::isfinite(k.fy) && std::isfinite(k.cx) &&
+              std::isfinite(k.cy) && k.fx > 0.0 && k.fy > 0.0,
           "need finite intrinsics with fx, fy > 0");
   const CameraInMount cam = camera_in_mount(T_robot_camera);
-  // Beams through the centres of the first and last columns of a level camera. By default the increment is the
-  // widest angle between neighbouring columns (at the principal point), so no bin falls between two columns.
+  // Beams through the centres of the first and last columns of a level camera. By default the
+  // increment is the widest angle between neighbouring columns (at the principal point), so no bin
+  // falls between two columns.
   const double angle_min = -std::atan2(width - 1 - k.cx, k.fx), angle_max = std::atan2(k.cx, k.fx);
   const int num_bins = config_.num_bins > 0
                            ? config_.num_bins
-                           : 1 + static_cast<int>(std::floor((angle_max - angle_min) / (2.0 * std::atan2(0.5, k.fx))));
+                           : 1 + static_cast<int>(std::floor((angle_max - angle_min) /
+                                                             (2.0 * std::atan2(0.5, k.fx))));
   const AngularBins bins(angle_min, angle_max, num_bins);
-  update_pixel_rays(width, height, k, T_robot_camera, bins.angle_min, bins.angle_increment, num_bins);
+  update_pixel_rays(width, height, k, T_robot_camera, bins.angle_min, bins.angle_increment,
+                    num_bins);
 
   const float height_offset = static_cast<float>(cam.height);
-  const float min_z = static_cast<float>(config_.min_height), max_z = static_cast<float>(config_.max_height);
+  const float min_z = static_cast<float>(config_.min_height),
+              max_z = static_cast<float>(config_.max_height);
   const float inf = std::numeric_limits<float>::infinity();
   if (config_.voxel_size > 0.0) {
     pcl::PointCloud<pcl::PointXYZ>::Ptr in_band(new pcl::PointCloud<pcl::PointXYZ>);
@@ -239,21 +254,24 @@ VirtualScan DepthToScan::from_depth(const Depth* depth, int width, int height, c
 }
 
 VirtualScan DepthToScan::from_depth_image(const std::uint16_t* depth_mm, int width, int height,
-                                          const PinholeIntrinsics& intrinsics, const Eigen::Matrix4d& T_robot_camera) {
+                                          const PinholeIntrinsics& intrinsics,
+                                          const Eigen::Matrix4d& T_robot_camera) {
   return from_depth(depth_mm, width, height, intrinsics, T_robot_camera,
                     [](std::uint16_t mm) { return 0.001f * static_cast<float>(mm); });
 }
 
 VirtualScan DepthToScan::from_depth_image(const float* depth_m, int width, int height,
-                                          const PinholeIntrinsics& intrinsics, const Eigen::Matrix4d& T_robot_camera) {
+                                          const PinholeIntrinsics& intrinsics,
+                                          const Eigen::Matrix4d& T_robot_camera) {
   return from_depth(depth_m, width, height, intrinsics, T_robot_camera, [](float m) { return m; });
 }
 
-VirtualScan DepthToScan::from_points(const float* xyz, std::size_t num_points, const Eigen::Matrix4d& T_robot_camera,
-                                     double angle_min, double angle_max, int num_bins) const {
+VirtualScan DepthToScan::from_points(const float* xyz, std::size_t num_points,
+                                     const Eigen::Matrix4d& T_robot_camera, double angle_min,
+                                     double angle_max, int num_bins) const {
   require(num_points <= static_cast<std::size_t>(config_.max_points),
-          "cloud has " + std::to_string(num_points) + " points, more than max_points=" +
-              std::to_string(config_.max_points));
+          "cloud has " + std::to_string(num_points) +
+              " points, more than max_points=" + std::to_string(config_.max_points));
   const CameraInMount cam = camera_in_mount(T_robot_camera);
   const AngularBins bins(angle_min, angle_max, num_bins);
   const Eigen::Matrix3f R = cam.R_mount_camera.cast<float>();

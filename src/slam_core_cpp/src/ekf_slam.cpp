@@ -1,4 +1,5 @@
-// EKF line-map SLAM: models, prediction, sparse update, augmentation, state bookkeeping (see ekf_slam.hpp).
+// EKF line-map SLAM: models, prediction, sparse update, augmentation, state bookkeeping (see
+// ekf_slam.hpp).
 #include "slam_core/ekf_slam.hpp"
 
 #include <Eigen/Cholesky>
@@ -19,12 +20,14 @@ void require(bool ok, const std::string& what) {
 
 bool finite_probability(double p) { return std::isfinite(p) && p > 0.0 && p < 1.0; }
 
-// Bounds that keep the filter far from overflow and from covariances too ill-conditioned to stay PSD.
+// Bounds that keep the filter far from overflow and from covariances too ill-conditioned to stay
+// PSD.
 constexpr double kMaxIncrementXy = 1e6;     // [m] one odometry increment
 constexpr double kMaxIncrementTheta = 1e3;  // [rad]
-constexpr double kMaxPosition = 1e8;        // [m] |x|, |y| of the robot (the grid refuses beyond 1e9)
-constexpr double kMaxCovariance = 1e20;    // |P| entries ([m^2] at most (1e10 m)^2): far from overflow
-constexpr double kPsdTolerance = 1e-9;      // eigenvalues of P down to -this * max|P| count as rounding
+constexpr double kMaxPosition = 1e8;  // [m] |x|, |y| of the robot (the grid refuses beyond 1e9)
+constexpr double kMaxCovariance =
+    1e20;                               // |P| entries ([m^2] at most (1e10 m)^2): far from overflow
+constexpr double kPsdTolerance = 1e-9;  // eigenvalues of P down to -this * max|P| count as rounding
 constexpr std::int64_t kMaxId = std::int64_t{1} << 62;
 
 bool is_psd(const Eigen::MatrixXd& P) {
@@ -36,23 +39,20 @@ bool is_psd(const Eigen::MatrixXd& P) {
 
 }  // namespace
 
-Pose2 motion_model(const Pose2& x_r, const Eigen::Vector3d& u, Eigen::Matrix3d* J_f_x, Eigen::Matrix3d* J_f_u) {
+Pose2 motion_model(const Pose2& x_r, const Eigen::Vector3d& u, Eigen::Matrix3d* J_f_x,
+                   Eigen::Matrix3d* J_f_u) {
   const double c = std::cos(x_r(2)), s = std::sin(x_r(2));
   if (J_f_x) {
-    *J_f_x << 1.0, 0.0, -s * u(0) - c * u(1),
-              0.0, 1.0, c * u(0) - s * u(1),
-              0.0, 0.0, 1.0;
+    *J_f_x << 1.0, 0.0, -s * u(0) - c * u(1), 0.0, 1.0, c * u(0) - s * u(1), 0.0, 0.0, 1.0;
   }
   if (J_f_u) {
-    *J_f_u << c, -s, 0.0,
-              s, c, 0.0,
-              0.0, 0.0, 1.0;
+    *J_f_u << c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0;
   }
   return compose(x_r, u);
 }
 
-Eigen::Vector2d measurement_model(const Pose2& x_r, const Eigen::Vector2d& m, Eigen::Matrix<double, 2, 3>* J_h_xr,
-                                  Eigen::Matrix2d* J_h_mj) {
+Eigen::Vector2d measurement_model(const Pose2& x_r, const Eigen::Vector2d& m,
+                                  Eigen::Matrix<double, 2, 3>* J_h_xr, Eigen::Matrix2d* J_h_mj) {
   const double c = std::cos(m(1)), s = std::sin(m(1));
   Eigen::Vector2d z(m(0) - x_r(0) * c - x_r(1) * s, wrap_angle(m(1) - x_r(2)));
   Eigen::Matrix<double, 2, 3> Jxr;
@@ -68,8 +68,8 @@ Eigen::Vector2d measurement_model(const Pose2& x_r, const Eigen::Vector2d& m, Ei
   return z;
 }
 
-Eigen::Vector2d augmentation_model(const Pose2& x_r, const Eigen::Vector2d& z, Eigen::Matrix<double, 2, 3>* J_g_xr,
-                                   Eigen::Matrix2d* J_g_z) {
+Eigen::Vector2d augmentation_model(const Pose2& x_r, const Eigen::Vector2d& z,
+                                   Eigen::Matrix<double, 2, 3>* J_g_xr, Eigen::Matrix2d* J_g_z) {
   const double alpha = wrap_angle(z(1) + x_r(2));
   const double c = std::cos(alpha), s = std::sin(alpha);
   Eigen::Vector2d m(z(0) + x_r(0) * c + x_r(1) * s, alpha);
@@ -126,8 +126,9 @@ EkfSlam::EkfSlam(const EkfConfig& c, const Pose2& initial_pose) : config_(c) {
   require(nonneg(c.initial_sigma_xy), "initial_sigma_xy must be finite and >= 0");
   require(nonneg(c.initial_sigma_theta), "initial_sigma_theta must be finite and >= 0");
   require(finite_probability(c.gate_confidence), "gate_confidence must be in (0, 1)");
-  require(finite_probability(c.new_feature_confidence) && c.new_feature_confidence >= c.gate_confidence,
-          "new_feature_confidence must be in [gate_confidence, 1)");
+  require(
+      finite_probability(c.new_feature_confidence) && c.new_feature_confidence >= c.gate_confidence,
+      "new_feature_confidence must be in [gate_confidence, 1)");
   require(c.association == Association::kNearestNeighbour || c.association == Association::kJcbb,
           "association must be nearest_neighbour or jcbb");
   require(c.jcbb_max_nodes >= 1, "jcbb_max_nodes must be >= 1");
@@ -139,9 +140,11 @@ EkfSlam::EkfSlam(const EkfConfig& c, const Pose2& initial_pose) : config_(c) {
   require(nonneg(c.extent_margin), "extent_margin must be finite and >= 0");
   require(finite_probability(c.merge_confidence), "merge_confidence must be in (0, 1)");
   require(nonneg(c.merge_max_gap), "merge_max_gap must be finite and >= 0");
-  require(c.measurement_noise == MeasurementNoise::kLine || c.measurement_noise == MeasurementNoise::kConstant,
+  require(c.measurement_noise == MeasurementNoise::kLine ||
+              c.measurement_noise == MeasurementNoise::kConstant,
           "measurement_noise must be line or constant");
-  require(std::isfinite(c.constant_var_rho) && c.constant_var_rho > 0.0, "constant_var_rho must be > 0 (a variance)");
+  require(std::isfinite(c.constant_var_rho) && c.constant_var_rho > 0.0,
+          "constant_var_rho must be > 0 (a variance)");
   require(std::isfinite(c.constant_var_alpha) && c.constant_var_alpha > 0.0,
           "constant_var_alpha must be > 0 (a variance)");
   require(std::isfinite(c.noise_inflation) && c.noise_inflation > 0.0 && c.noise_inflation <= 1e6,
@@ -161,12 +164,14 @@ EkfSlam::EkfSlam(const EkfConfig& c, const Pose2& initial_pose) : config_(c) {
 }
 
 void EkfSlam::reset(const Pose2& pose) {
-  require(pose.allFinite() && std::abs(pose(0)) <= kMaxPosition && std::abs(pose(1)) <= kMaxPosition,
-          "reset: pose must be finite, |x|, |y| <= 1e8 m");
+  require(
+      pose.allFinite() && std::abs(pose(0)) <= kMaxPosition && std::abs(pose(1)) <= kMaxPosition,
+      "reset: pose must be finite, |x|, |y| <= 1e8 m");
   x_ = Eigen::VectorXd(3);
   x_ << pose(0), pose(1), wrap_angle(pose(2));
   const double vxy = config_.initial_sigma_xy * config_.initial_sigma_xy;
-  P_ = Eigen::Vector3d(vxy, vxy, config_.initial_sigma_theta * config_.initial_sigma_theta).asDiagonal();
+  P_ = Eigen::Vector3d(vxy, vxy, config_.initial_sigma_theta * config_.initial_sigma_theta)
+           .asDiagonal();
   features_.clear();
   tentative_.clear();
   dormant_.clear();
@@ -178,7 +183,9 @@ void EkfSlam::reset(const Pose2& pose) {
 }
 
 void EkfSlam::require_not_pending(const char* what) const {
-  if (pending_.active) throw std::logic_error(std::string(what) + ": call observe_end() first (an observe is pending)");
+  if (pending_.active)
+    throw std::logic_error(std::string(what) +
+                           ": call observe_end() first (an observe is pending)");
 }
 
 const Eigen::MatrixXd& EkfSlam::covariance() const {
@@ -195,8 +202,8 @@ void EkfSlam::predict(const Eigen::Vector3d& u) {
   require(u.allFinite(), "predict: odometry increment contains NaN or inf");
   require(std::abs(u(0)) <= kMaxIncrementXy && std::abs(u(1)) <= kMaxIncrementXy &&
               std::abs(u(2)) <= kMaxIncrementTheta,
-          "predict: odometry increment (" + std::to_string(u(0)) + ", " + std::to_string(u(1)) + ", " +
-              std::to_string(u(2)) + ") is beyond 1e6 m / 1e3 rad");
+          "predict: odometry increment (" + std::to_string(u(0)) + ", " + std::to_string(u(1)) +
+              ", " + std::to_string(u(2)) + ") is beyond 1e6 m / 1e3 rad");
   Eigen::Matrix3d J_f_x, J_f_u;
   const Pose2 x_new = motion_model(x_.head<3>(), u, &J_f_x, &J_f_u);
   require(std::abs(x_new(0)) <= kMaxPosition && std::abs(x_new(1)) <= kMaxPosition,
@@ -206,7 +213,8 @@ void EkfSlam::predict(const Eigen::Vector3d& u) {
   const Eigen::Matrix3d P_rr_new = J_f_x * P_rr * J_f_x.transpose() + J_f_u * Q * J_f_u.transpose();
   const int nm = n_state() - 3;
   const Eigen::MatrixXd P_rm = J_f_x * P_.topRightCorner(3, nm);
-  require(P_rr_new.allFinite() && P_rm.allFinite() && P_rr_new.cwiseAbs().maxCoeff() <= kMaxCovariance &&
+  require(P_rr_new.allFinite() && P_rm.allFinite() &&
+              P_rr_new.cwiseAbs().maxCoeff() <= kMaxCovariance &&
               (nm == 0 || P_rm.cwiseAbs().maxCoeff() <= kMaxCovariance),
           "predict: the covariance would exceed 1e20");
   P_.topLeftCorner<3, 3>() = 0.5 * (P_rr_new + P_rr_new.transpose());
@@ -223,8 +231,8 @@ double EkfSlam::entropy() const {
   return 0.5 * (3.0 * std::log(2.0 * kPi * std::exp(1.0)) + std::log(det));
 }
 
-EkfSlam::CovarianceUpdate EkfSlam::update_mean(const std::vector<SparseBlock>& blocks, const Eigen::VectorXd& v,
-                                                const Eigen::MatrixXd& R) {
+EkfSlam::CovarianceUpdate EkfSlam::update_mean(const std::vector<SparseBlock>& blocks,
+                                               const Eigen::VectorXd& v, const Eigen::MatrixXd& R) {
   const int N = n_state();
   const int m = static_cast<int>(v.size());
   // P H^T from the few non-zero columns of each block: O(N m).
@@ -232,7 +240,8 @@ EkfSlam::CovarianceUpdate EkfSlam::update_mean(const std::vector<SparseBlock>& b
   for (std::size_t b = 0; b < blocks.size(); ++b) {
     const SparseBlock& blk = blocks[b];
     for (std::size_t k = 0; k < blk.cols.size(); ++k) {
-      PHt.middleCols(2 * b, 2).noalias() += P_.col(blk.cols[k]) * blk.coeffs.col(static_cast<Eigen::Index>(k)).transpose();
+      PHt.middleCols(2 * b, 2).noalias() +=
+          P_.col(blk.cols[k]) * blk.coeffs.col(static_cast<Eigen::Index>(k)).transpose();
     }
   }
   // S = H P H^T + R: O(m^2).
@@ -247,7 +256,8 @@ EkfSlam::CovarianceUpdate EkfSlam::update_mean(const std::vector<SparseBlock>& b
   S = 0.5 * (S + S.transpose()).eval();
   const Eigen::LLT<Eigen::MatrixXd> llt(S);
   if (llt.info() != Eigen::Success || !S.allFinite()) {
-    throw std::invalid_argument("update: innovation covariance S is not positive definite (singular S)");
+    throw std::invalid_argument(
+        "update: innovation covariance S is not positive definite (singular S)");
   }
   // K v = PHt S^-1 v = W y with W = PHt L^-T, y = L^-1 v.
   CovarianceUpdate u;
@@ -315,7 +325,8 @@ void EkfSlam::augment(const std::vector<NewFeature>& news) {
     Eigen::Matrix2d J_g_z;
     m[a] = augmentation_model(pose, news[a].z, &J_g_xr[a], &J_g_z);
     // Each new line brings its own R: the new blocks are correlated only through the pose.
-    P_new[a] = J_g_xr[a] * P_.topLeftCorner<3, 3>() * J_g_xr[a].transpose() + J_g_z * news[a].R * J_g_z.transpose();
+    P_new[a] = J_g_xr[a] * P_.topLeftCorner<3, 3>() * J_g_xr[a].transpose() +
+               J_g_z * news[a].R * J_g_z.transpose();
   }
   x_.conservativeResize(N1);
   P_.conservativeResize(N1, N1);
@@ -426,13 +437,17 @@ void EkfSlam::restore(const EkfSnapshot& s) {
   const Eigen::Index N = s.state.size();
   require(N >= 3 && (N - 3) % 2 == 0, "restore: state must have 3 + 2n entries");
   const int n = static_cast<int>((N - 3) / 2);
-  require(s.covariance.rows() == N && s.covariance.cols() == N, "restore: covariance must be (3+2n, 3+2n)");
-  require(s.state.allFinite() && s.covariance.allFinite(), "restore: state or covariance not finite");
-  require(N == 0 || s.covariance.cwiseAbs().maxCoeff() <= kMaxCovariance, "restore: covariance entries beyond 1e20");
+  require(s.covariance.rows() == N && s.covariance.cols() == N,
+          "restore: covariance must be (3+2n, 3+2n)");
+  require(s.state.allFinite() && s.covariance.allFinite(),
+          "restore: state or covariance not finite");
+  require(N == 0 || s.covariance.cwiseAbs().maxCoeff() <= kMaxCovariance,
+          "restore: covariance entries beyond 1e20");
   const double scale = std::max(1.0, s.covariance.cwiseAbs().maxCoeff());
   require((s.covariance - s.covariance.transpose()).cwiseAbs().maxCoeff() <= 1e-9 * scale,
           "restore: covariance is not symmetric");
-  require((s.covariance.diagonal().array() >= 0.0).all(), "restore: covariance has a negative variance");
+  require((s.covariance.diagonal().array() >= 0.0).all(),
+          "restore: covariance has a negative variance");
   require(is_psd(0.5 * (s.covariance + s.covariance.transpose())),
           "restore: covariance is not positive semi-definite");
   require(std::abs(s.state(0)) <= kMaxPosition && std::abs(s.state(1)) <= kMaxPosition,
@@ -443,26 +458,32 @@ void EkfSlam::restore(const EkfSnapshot& s) {
           "restore: per-feature arrays must have n rows (extents (n, 4))");
   require(s.feature_extents.allFinite(), "restore: feature extents not finite");
   const std::size_t t = s.tentative_ids.size();
-  require(s.tentative_lines.rows() == static_cast<Eigen::Index>(t) && s.tentative_lines.cols() == 5 &&
-              s.tentative_extents.rows() == static_cast<Eigen::Index>(t) && s.tentative_extents.cols() == 4 &&
-              s.tentative_counts.size() == t && s.tentative_last_seen.size() == t,
+  require(s.tentative_lines.rows() == static_cast<Eigen::Index>(t) &&
+              s.tentative_lines.cols() == 5 &&
+              s.tentative_extents.rows() == static_cast<Eigen::Index>(t) &&
+              s.tentative_extents.cols() == 4 && s.tentative_counts.size() == t &&
+              s.tentative_last_seen.size() == t,
           "restore: tentative arrays must have t rows (lines (t, 5), extents (t, 4))");
-  require(s.tentative_lines.allFinite() && s.tentative_extents.allFinite(), "restore: tentative lines not finite");
+  require(s.tentative_lines.allFinite() && s.tentative_extents.allFinite(),
+          "restore: tentative lines not finite");
   for (std::size_t i = 0; i < t; ++i) {
     const auto row = s.tentative_lines.row(static_cast<Eigen::Index>(i));
-    require(row(2) > 0.0 && row(2) * row(4) - row(3) * row(3) > 0.0,
-            "restore: tentative line " + std::to_string(i) + " covariance is not positive definite");
+    require(
+        row(2) > 0.0 && row(2) * row(4) - row(3) * row(3) > 0.0,
+        "restore: tentative line " + std::to_string(i) + " covariance is not positive definite");
   }
   const auto non_negative = [](const auto& v) {
     return std::all_of(v.begin(), v.end(), [](std::int64_t c) { return c >= 0; });
   };
-  require(non_negative(s.feature_hits) && non_negative(s.feature_misses) && non_negative(s.tentative_counts) &&
-              non_negative(s.tentative_last_seen) && s.scan_count >= 0 && s.num_matched_last >= 0,
+  require(non_negative(s.feature_hits) && non_negative(s.feature_misses) &&
+              non_negative(s.tentative_counts) && non_negative(s.tentative_last_seen) &&
+              s.scan_count >= 0 && s.num_matched_last >= 0,
           "restore: counters must be >= 0");
   std::vector<std::int64_t> ids(s.feature_ids.begin(), s.feature_ids.end());
   ids.insert(ids.end(), s.tentative_ids.begin(), s.tentative_ids.end());
   std::sort(ids.begin(), ids.end());
-  require(std::adjacent_find(ids.begin(), ids.end()) == ids.end(), "restore: duplicate feature ids");
+  require(std::adjacent_find(ids.begin(), ids.end()) == ids.end(),
+          "restore: duplicate feature ids");
   require(ids.empty() || ids.front() >= 0, "restore: feature ids must be >= 0");
   const std::int64_t max_id = ids.empty() ? -1 : ids.back();
   require(s.next_id > max_id, "restore: next_id must exceed every stored id");

@@ -9,14 +9,15 @@
 namespace slam_core {
 namespace {
 
-/// Line m (map frame) moved rigidly by delta: alpha' = alpha + delta_theta, rho' = rho + t . n(alpha'); rho' may
-/// come out negative (the caller normalises, flipping the covariance with it).
+/// Line m (map frame) moved rigidly by delta: alpha' = alpha + delta_theta, rho' = rho + t .
+/// n(alpha'); rho' may come out negative (the caller normalises, flipping the covariance with it).
 Eigen::Vector2d move_line(const Pose2& delta, const Eigen::Vector2d& m) {
   const double alpha = wrap_angle(m(1) + delta(2));
   return Eigen::Vector2d(m(0) + delta(0) * std::cos(alpha) + delta(1) * std::sin(alpha), alpha);
 }
 
-/// m in the representation nearest `like` ((rho, alpha) or (-rho, alpha + pi)), so that P stays valid.
+/// m in the representation nearest `like` ((rho, alpha) or (-rho, alpha + pi)), so that P stays
+/// valid.
 Eigen::Vector2d same_representation(const Eigen::Vector2d& m, const Eigen::Vector2d& like) {
   if (std::abs(wrap_angle(m(1) - like(1))) <= 0.5 * kPi) return m;
   return opposite_normal(m);
@@ -24,13 +25,15 @@ Eigen::Vector2d same_representation(const Eigen::Vector2d& m, const Eigen::Vecto
 
 }  // namespace
 
-void EkfSlam::apply_correction(const Pose2& delta, const std::vector<std::pair<std::int64_t, std::int64_t>>& merges,
+void EkfSlam::apply_correction(const Pose2& delta,
+                               const std::vector<std::pair<std::int64_t, std::int64_t>>& merges,
                                const std::vector<FeatureCorrection>& corrections) {
   require_not_pending("apply_correction");
   if (!delta.allFinite()) throw std::invalid_argument("apply_correction: delta must be finite");
   for (const auto& c : corrections) {
     if (!c.m.allFinite() || !c.end0.allFinite() || !c.end1.allFinite()) {
-      throw std::invalid_argument("apply_correction: feature " + std::to_string(c.id) + " is not finite");
+      throw std::invalid_argument("apply_correction: feature " + std::to_string(c.id) +
+                                  " is not finite");
     }
   }
   for (const auto& mg : merges) {
@@ -85,8 +88,8 @@ void EkfSlam::apply_correction(const Pose2& delta, const std::vector<std::pair<s
     Feature& f = features_[j];
     const auto it = by_id.find(f.id);
     if (it != by_id.end()) {
-      // The filter's extent (grown at every scan, the back end's only at keyframes) moves with the line: its
-      // endpoints projected on the corrected line, grown to cover the back end's extent.
+      // The filter's extent (grown at every scan, the back end's only at keyframes) moves with the
+      // line: its endpoints projected on the corrected line, grown to cover the back end's extent.
       const Eigen::Vector2d old_m = x_.segment<2>(r);
       Eigen::Vector2d e0 = transform_point(delta, f.end0), e1 = transform_point(delta, f.end1);
       x_.segment<2>(r) = same_representation(it->second->m, old_m);
@@ -134,7 +137,8 @@ void EkfSlam::set_pose(const Pose2& pose, const Eigen::Matrix3d& pose_covariance
     throw std::invalid_argument("set_pose: pose must be finite, |x|, |y| <= 1e8 m");
   }
   const Eigen::LLT<Eigen::Matrix3d> llt(pose_covariance);
-  if (!pose_covariance.allFinite() || (pose_covariance - pose_covariance.transpose()).cwiseAbs().maxCoeff() > 1e-12 ||
+  if (!pose_covariance.allFinite() ||
+      (pose_covariance - pose_covariance.transpose()).cwiseAbs().maxCoeff() > 1e-12 ||
       llt.info() != Eigen::Success) {
     throw std::invalid_argument("set_pose: covariance must be symmetric positive definite");
   }
@@ -150,8 +154,10 @@ void EkfSlam::restore_map(const EkfSnapshot& map) {
   require_not_pending("restore_map");
   const Eigen::Index N = x_.size();
   if (map.state.size() != N || map.covariance.rows() != N || map.covariance.cols() != N ||
-      map.feature_ids.size() != features_.size() || map.feature_extents.rows() != static_cast<Eigen::Index>(features_.size()) ||
-      map.feature_hits.size() != features_.size() || map.feature_misses.size() != features_.size()) {
+      map.feature_ids.size() != features_.size() ||
+      map.feature_extents.rows() != static_cast<Eigen::Index>(features_.size()) ||
+      map.feature_hits.size() != features_.size() ||
+      map.feature_misses.size() != features_.size()) {
     throw std::invalid_argument("restore_map: the filter has " + std::to_string(features_.size()) +
                                 " features, the map " + std::to_string(map.feature_ids.size()));
   }

@@ -1,11 +1,11 @@
-// EKF line-map SLAM: one scan = gating + association (nearest neighbour with mutual exclusion, or JCBB) + update,
-// extents, merging, pruning, tentative lines and augmentation.
+// EKF line-map SLAM: one scan = gating + association (nearest neighbour with mutual exclusion, or
+// JCBB) + update, extents, merging, pruning, tentative lines and augmentation.
 #include <Eigen/Cholesky>
 #include <Eigen/LU>
 #include <algorithm>
 #include <array>
-#include <functional>
 #include <cmath>
+#include <functional>
 #include <limits>
 #include <stdexcept>
 #include <string>
@@ -16,9 +16,10 @@ namespace slam_core {
 
 namespace {
 
-constexpr double kMaxLineCoordinate = 1e6;  // [m] rho and endpoints of an observed line (robot frame)
-constexpr double kMaxVarRho = 1e6;          // [m^2] R of an observed line
-constexpr double kMaxVarAlpha = 10.0;       // [rad^2] (a uniform alpha has pi^2 / 3)
+constexpr double kMaxLineCoordinate =
+    1e6;                               // [m] rho and endpoints of an observed line (robot frame)
+constexpr double kMaxVarRho = 1e6;     // [m^2] R of an observed line
+constexpr double kMaxVarAlpha = 10.0;  // [rad^2] (a uniform alpha has pi^2 / 3)
 
 /// v^T S^-1 v for a 2x2 S; +inf when S is not positive definite.
 double mahalanobis_sq(const Eigen::Vector2d& v, const Eigen::Matrix2d& S) {
@@ -28,7 +29,8 @@ double mahalanobis_sq(const Eigen::Vector2d& v, const Eigen::Matrix2d& S) {
 }
 
 /// The interval of a segment's endpoints along the direction of line m.
-void along(const Eigen::Vector2d& m, const Eigen::Vector2d& a, const Eigen::Vector2d& b, double* lo, double* hi) {
+void along(const Eigen::Vector2d& m, const Eigen::Vector2d& a, const Eigen::Vector2d& b, double* lo,
+           double* hi) {
   const double sa = along_line(m, a), sb = along_line(m, b);
   *lo = std::min(sa, sb);
   *hi = std::max(sa, sb);
@@ -45,10 +47,13 @@ double gap_along(const Eigen::Vector2d& m, const Eigen::Vector2d& a0, const Eige
 
 }  // namespace
 
-void effective_measurement(const EkfConfig& config, const LineSegment& line, const std::string& where,
-                           Eigen::Vector2d* z_out, Eigen::Matrix2d* R_out) {
-  if (!std::isfinite(line.rho) || !std::isfinite(line.alpha)) throw std::invalid_argument(where + "rho/alpha not finite");
-  if (std::abs(line.rho) > kMaxLineCoordinate) throw std::invalid_argument(where + "rho beyond 1e6 m");
+void effective_measurement(const EkfConfig& config, const LineSegment& line,
+                           const std::string& where, Eigen::Vector2d* z_out,
+                           Eigen::Matrix2d* R_out) {
+  if (!std::isfinite(line.rho) || !std::isfinite(line.alpha))
+    throw std::invalid_argument(where + "rho/alpha not finite");
+  if (std::abs(line.rho) > kMaxLineCoordinate)
+    throw std::invalid_argument(where + "rho beyond 1e6 m");
   Eigen::Vector2d z(line.rho, wrap_angle(line.alpha));
   Eigen::Matrix2d R;
   if (config.measurement_noise == MeasurementNoise::kLine) {
@@ -63,11 +68,14 @@ void effective_measurement(const EkfConfig& config, const LineSegment& line, con
   R(0, 0) = std::max(R(0, 0), config.var_floor_rho);
   R(1, 1) = std::max(R(1, 1), config.var_floor_alpha);
   if (!(R(0, 0) > 0.0) || !(R(0, 0) * R(1, 1) - R(0, 1) * R(1, 0) > 0.0)) {
-    throw std::invalid_argument(where + "measurement covariance R (after inflation and floor) is not positive definite");
+    throw std::invalid_argument(
+        where + "measurement covariance R (after inflation and floor) is not positive definite");
   }
-  // A feature this uncertain would, once a precise line updates it, lose P's positive definiteness to rounding.
+  // A feature this uncertain would, once a precise line updates it, lose P's positive definiteness
+  // to rounding.
   if (R(0, 0) > kMaxVarRho || R(1, 1) > kMaxVarAlpha) {
-    throw std::invalid_argument(where + "measurement covariance R beyond var(rho) 1e6 m^2 / var(alpha) 10 rad^2");
+    throw std::invalid_argument(
+        where + "measurement covariance R beyond var(rho) 1e6 m^2 / var(alpha) 10 rad^2");
   }
   *z_out = z;
   *R_out = R;
@@ -77,8 +85,10 @@ EkfSlam::Obs EkfSlam::prepare(const LineSegment& line, int index) const {
   const std::string where = "observe: line " + std::to_string(index) + ": ";
   Obs o;
   effective_measurement(config_, line, where, &o.z, &o.R);
-  if (!line.start.allFinite() || !line.end.allFinite()) throw std::invalid_argument(where + "endpoints not finite");
-  if (line.start.cwiseAbs().maxCoeff() > kMaxLineCoordinate || line.end.cwiseAbs().maxCoeff() > kMaxLineCoordinate) {
+  if (!line.start.allFinite() || !line.end.allFinite())
+    throw std::invalid_argument(where + "endpoints not finite");
+  if (line.start.cwiseAbs().maxCoeff() > kMaxLineCoordinate ||
+      line.end.cwiseAbs().maxCoeff() > kMaxLineCoordinate) {
     throw std::invalid_argument(where + "endpoints beyond 1e6 m");
   }
   o.end0 = line.start;
@@ -97,7 +107,8 @@ EkfSlam::Predicted EkfSlam::predict_measurement(int j, const Eigen::Matrix3d& P_
   return p;
 }
 
-EkfSlam::Candidate EkfSlam::linearize(const Obs& o, int obs_index, int j, const Predicted& p) const {
+EkfSlam::Candidate EkfSlam::linearize(const Obs& o, int obs_index, int j,
+                                      const Predicted& p) const {
   Candidate c;
   c.obs = obs_index;
   c.feature = j;
@@ -115,14 +126,17 @@ EkfSlam::Candidate EkfSlam::linearize(const Obs& o, int obs_index, int j, const 
   return c;
 }
 
-bool EkfSlam::overlaps(const Eigen::Vector2d& a_map, const Eigen::Vector2d& b_map, const Eigen::Vector2d& m,
-                       const Eigen::Vector2d& e0, const Eigen::Vector2d& e1) const {
+bool EkfSlam::overlaps(const Eigen::Vector2d& a_map, const Eigen::Vector2d& b_map,
+                       const Eigen::Vector2d& m, const Eigen::Vector2d& e0,
+                       const Eigen::Vector2d& e1) const {
   return gap_along(m, a_map, b_map, e0, e1) <= config_.extent_margin;
 }
 
-std::vector<EkfSlam::Candidate> EkfSlam::nearest_neighbour(std::vector<Candidate> gated, int num_obs) const {
+std::vector<EkfSlam::Candidate> EkfSlam::nearest_neighbour(std::vector<Candidate> gated,
+                                                           int num_obs) const {
   // Mutual exclusion: take pairs by increasing D^2, each observation and each feature at most once.
-  std::sort(gated.begin(), gated.end(), [](const Candidate& a, const Candidate& b) { return a.d2 < b.d2; });
+  std::sort(gated.begin(), gated.end(),
+            [](const Candidate& a, const Candidate& b) { return a.d2 < b.d2; });
   std::vector<char> obs_used(static_cast<std::size_t>(num_obs), 0), feat_used(features_.size(), 0);
   std::vector<Candidate> out;
   for (const Candidate& c : gated) {
@@ -175,14 +189,17 @@ double EkfSlam::extend_joint_d2(const std::vector<const Candidate*>& pairs,
   return d2_prev + y->segment<2>(2 * k).squaredNorm();
 }
 
-std::vector<EkfSlam::Candidate> EkfSlam::jcbb(const std::vector<Candidate>& gated, const std::vector<Obs>& obs) const {
+std::vector<EkfSlam::Candidate> EkfSlam::jcbb(const std::vector<Candidate>& gated,
+                                              const std::vector<Obs>& obs) const {
   const int num_obs = static_cast<int>(obs.size());
   std::vector<std::vector<const Candidate*>> options(static_cast<std::size_t>(num_obs));
   for (const Candidate& c : gated) options[c.obs].push_back(&c);
   for (auto& o : options)
-    std::sort(o.begin(), o.end(), [](const Candidate* a, const Candidate* b) { return a->d2 < b->d2; });
+    std::sort(o.begin(), o.end(),
+              [](const Candidate* a, const Candidate* b) { return a->d2 < b->d2; });
   std::vector<double> joint_gate(static_cast<std::size_t>(num_obs) + 1, 0.0);
-  for (int p = 1; p <= num_obs; ++p) joint_gate[p] = chi2_quantile_even(2 * p, config_.gate_confidence);
+  for (int p = 1; p <= num_obs; ++p)
+    joint_gate[p] = chi2_quantile_even(2 * p, config_.gate_confidence);
 
   std::vector<const Candidate*> current, best;
   double best_d2 = std::numeric_limits<double>::infinity();
@@ -227,12 +244,14 @@ bool EkfSlam::predicted_visible(const Feature& f, const ViewCone& view) const {
   const bool with_scan = !view.ranges.empty() && view.beam_angle_increment != 0.0;
   const int num_beams = static_cast<int>(view.ranges.size());
   // Samples about every 10 cm along the extent (2 to 33).
-  const int samples = std::min(33, std::max(2, static_cast<int>(std::ceil((f.end1 - f.end0).norm() / 0.1)) + 1));
+  const int samples =
+      std::min(33, std::max(2, static_cast<int>(std::ceil((f.end1 - f.end0).norm() / 0.1)) + 1));
   int through = 0, hit = 0;
   for (int k = 0; k < samples; ++k) {
     const Eigen::Vector2d p = f.end0 + (f.end1 - f.end0) * (static_cast<double>(k) / (samples - 1));
     const Eigen::Vector2d d = p - x_.head<2>();
-    const Eigen::Vector2d rel(c * d(0) + s * d(1) - view.origin_x, -s * d(0) + c * d(1) - view.origin_y);
+    const Eigen::Vector2d rel(c * d(0) + s * d(1) - view.origin_x,
+                              -s * d(0) + c * d(1) - view.origin_y);
     const double r_pred = rel.norm();
     if (r_pred > view.max_range) continue;
     const double bearing = std::atan2(rel(1), rel(0));
@@ -247,7 +266,7 @@ bool EkfSlam::predicted_visible(const Feature& f, const ViewCone& view) const {
       ++through;  // the beam went past where the wall should be
     } else if (r_meas >= r_pred - config_.prune_range_margin) {
       ++hit;  // something is there (the line may just not have been extracted)
-    }               // else occluded by something nearer
+    }  // else occluded by something nearer
   }
   return through >= 2 && through > hit;
 }
@@ -258,7 +277,8 @@ int EkfSlam::index_of(std::int64_t id) const {
   return -1;
 }
 
-int EkfSlam::merge_features(const std::vector<std::int64_t>& touched, std::vector<std::int64_t>* merged_ids) {
+int EkfSlam::merge_features(const std::vector<std::int64_t>& touched,
+                            std::vector<std::int64_t>* merged_ids) {
   int merged = 0;
   for (std::int64_t id : touched) {
     int i = index_of(id);
@@ -266,24 +286,27 @@ int EkfSlam::merge_features(const std::vector<std::int64_t>& touched, std::vecto
       if (j == i) continue;
       const int ri = 3 + 2 * i, rj = 3 + 2 * j;
       const Eigen::Vector2d mi = x_.segment<2>(ri), mj = x_.segment<2>(rj);
-      // h = m_i - f(m_j), f the identity or the opposite-normal form (-rho, alpha + pi) for lines near the origin.
+      // h = m_i - f(m_j), f the identity or the opposite-normal form (-rho, alpha + pi) for lines
+      // near the origin.
       bool flip = false;
       const Eigen::Vector2d d = line_difference(mi, mj, &flip);
       // Cheap necessary condition first: D^2 >= d_k^2 / S_kk for each component.
       const double sgn = flip ? 1.0 : -1.0;
       const double S00 = P_(ri, ri) + P_(rj, rj) + 2.0 * sgn * P_(ri, rj);
       const double S11 = P_(ri + 1, ri + 1) + P_(rj + 1, rj + 1) - 2.0 * P_(ri + 1, rj + 1);
-      if (d(0) * d(0) > merge_gate_ * S00 + 1e-12 || d(1) * d(1) > merge_gate_ * S11 + 1e-12) continue;
+      if (d(0) * d(0) > merge_gate_ * S00 + 1e-12 || d(1) * d(1) > merge_gate_ * S11 + 1e-12)
+        continue;
       const Eigen::Matrix2d J_h_mj = flip ? Eigen::Matrix2d(Eigen::Vector2d(1.0, -1.0).asDiagonal())
                                           : Eigen::Matrix2d(-Eigen::Matrix2d::Identity());
       const Eigen::Matrix2d P_ij = P_.block<2, 2>(ri, rj);
-      const Eigen::Matrix2d S = P_.block<2, 2>(ri, ri) + J_h_mj * P_.block<2, 2>(rj, rj) * J_h_mj.transpose() +
+      const Eigen::Matrix2d S = P_.block<2, 2>(ri, ri) +
+                                J_h_mj * P_.block<2, 2>(rj, rj) * J_h_mj.transpose() +
                                 P_ij * J_h_mj.transpose() + J_h_mj * P_ij.transpose();
       const double d2 = mahalanobis_sq(d, S);
       const bool near_in_state = S.norm() <= 1e-12;  // numerically the same line already
       if (!(d2 < merge_gate_) && !(near_in_state && d.norm() < 1e-6)) continue;
-      if (gap_along(mi, features_[i].end0, features_[i].end1, features_[j].end0, features_[j].end1) >
-          config_.merge_max_gap) {
+      if (gap_along(mi, features_[i].end0, features_[i].end1, features_[j].end0,
+                    features_[j].end1) > config_.merge_max_gap) {
         continue;
       }
       // Fuse through the constraint m_i = f(m_j) (an observation with a tiny noise), then drop m_j.
@@ -310,14 +333,17 @@ int EkfSlam::merge_features(const std::vector<std::int64_t>& touched, std::vecto
 }
 
 void EkfSlam::validate_view(const ViewCone& view) {
-  if (!std::isfinite(view.origin_x) || !std::isfinite(view.origin_y) || !std::isfinite(view.heading) ||
-      !std::isfinite(view.half_fov) || !std::isfinite(view.max_range) || view.half_fov <= 0.0 ||
-      view.max_range <= 0.0) {
-    throw std::invalid_argument("observe: view cone must be finite with half_fov > 0 and max_range > 0");
+  if (!std::isfinite(view.origin_x) || !std::isfinite(view.origin_y) ||
+      !std::isfinite(view.heading) || !std::isfinite(view.half_fov) ||
+      !std::isfinite(view.max_range) || view.half_fov <= 0.0 || view.max_range <= 0.0) {
+    throw std::invalid_argument(
+        "observe: view cone must be finite with half_fov > 0 and max_range > 0");
   }
-  if (!view.ranges.empty() && (!std::isfinite(view.beam_angle_min) || !std::isfinite(view.beam_angle_increment) ||
-                               view.beam_angle_increment == 0.0)) {
-    throw std::invalid_argument("observe: view ranges need a finite beam_angle_min and a non-zero increment");
+  if (!view.ranges.empty() &&
+      (!std::isfinite(view.beam_angle_min) || !std::isfinite(view.beam_angle_increment) ||
+       view.beam_angle_increment == 0.0)) {
+    throw std::invalid_argument(
+        "observe: view ranges need a finite beam_angle_min and a non-zero increment");
   }
 }
 
@@ -331,7 +357,8 @@ void EkfSlam::observe_begin(const std::vector<LineSegment>& lines, const ViewCon
   if (view) validate_view(*view);
   std::vector<Obs> obs;
   obs.reserve(lines.size());
-  for (std::size_t i = 0; i < lines.size(); ++i) obs.push_back(prepare(lines[i], static_cast<int>(i)));
+  for (std::size_t i = 0; i < lines.size(); ++i)
+    obs.push_back(prepare(lines[i], static_cast<int>(i)));
   const int num_obs = static_cast<int>(obs.size());
   // 0. The active window at the prior pose: features that come back are in the state for this
   // scan's gating.
@@ -347,7 +374,8 @@ void EkfSlam::observe_begin(const std::vector<LineSegment>& lines, const ViewCon
   predicted.reserve(static_cast<std::size_t>(num_features()));
   for (int j = 0; j < num_features(); ++j) predicted.push_back(predict_measurement(j, P_rr));
   for (int i = 0; i < num_obs; ++i) {
-    const Eigen::Vector2d a = transform_point(prior_pose, obs[i].end0), b = transform_point(prior_pose, obs[i].end1);
+    const Eigen::Vector2d a = transform_point(prior_pose, obs[i].end0),
+                          b = transform_point(prior_pose, obs[i].end1);
     for (int j = 0; j < num_features(); ++j) {
       Candidate c = linearize(obs[i], i, j, predicted[static_cast<std::size_t>(j)]);
       if (!(c.d2 < new_gate_)) continue;
@@ -356,8 +384,9 @@ void EkfSlam::observe_begin(const std::vector<LineSegment>& lines, const ViewCon
       if (c.d2 < gate_) gated.push_back(c);
     }
   }
-  std::vector<Candidate> pairs =
-      config_.association == Association::kJcbb ? jcbb(gated, obs) : nearest_neighbour(gated, num_obs);
+  std::vector<Candidate> pairs = config_.association == Association::kJcbb
+                                     ? jcbb(gated, obs)
+                                     : nearest_neighbour(gated, num_obs);
 
   // 2. Stacked mean update (throws, state untouched, if S is singular).
   CovarianceUpdate update;
@@ -381,7 +410,8 @@ void EkfSlam::observe_begin(const std::vector<LineSegment>& lines, const ViewCon
   num_matched_last_ = static_cast<int>(pairs.size());
   // P_rr - W_r W_r^T (W_r: W's pose rows), what update_covariance will make of P_rr.
   pending_.P_rr = P_rr;
-  if (!pairs.empty()) pending_.P_rr.noalias() -= update.Wt.leftCols<3>().transpose() * update.Wt.leftCols<3>();
+  if (!pairs.empty())
+    pending_.P_rr.noalias() -= update.Wt.leftCols<3>().transpose() * update.Wt.leftCols<3>();
   pending_.obs = std::move(obs);
   pending_.pairs = std::move(pairs);
   pending_.near_feature = std::move(near_feature);
@@ -495,7 +525,8 @@ std::vector<int> EkfSlam::associate_tentative(const std::vector<FreeLine>& lines
       }
     }
   }
-  std::sort(tpairs.begin(), tpairs.end(), [](const TentativePair& a, const TentativePair& b) { return a.d2 < b.d2; });
+  std::sort(tpairs.begin(), tpairs.end(),
+            [](const TentativePair& a, const TentativePair& b) { return a.d2 < b.d2; });
   std::vector<int> to_tentative(lines.size(), -1);
   std::vector<char> t_used(tentative_.size(), 0);
   for (const TentativePair& p : tpairs) {
@@ -506,9 +537,11 @@ std::vector<int> EkfSlam::associate_tentative(const std::vector<FreeLine>& lines
   return to_tentative;
 }
 
-std::vector<EkfSlam::NewFeature> EkfSlam::update_tentatives(
-    const PendingObserve& begun, const std::vector<FreeLine>& lines,
-    const std::vector<int>& to_tentative, std::vector<char>* promoted, ObserveResult* res) {
+std::vector<EkfSlam::NewFeature> EkfSlam::update_tentatives(const PendingObserve& begun,
+                                                            const std::vector<FreeLine>& lines,
+                                                            const std::vector<int>& to_tentative,
+                                                            std::vector<char>* promoted,
+                                                            ObserveResult* res) {
   std::vector<NewFeature> news;
   promoted->assign(tentative_.size(), 0);
   for (std::size_t k = 0; k < lines.size(); ++k) {
@@ -532,7 +565,8 @@ std::vector<EkfSlam::NewFeature> EkfSlam::update_tentatives(
     } else if (config_.min_observations <= 1 && room) {
       news.push_back({next_id_, o.z, o.R, l.a, l.b, 1});
       res->promoted_ids.push_back(next_id_++);
-    } else if (config_.min_observations > 1 && static_cast<int>(tentative_.size()) < config_.max_tentative) {
+    } else if (config_.min_observations > 1 &&
+               static_cast<int>(tentative_.size()) < config_.max_tentative) {
       tentative_.push_back({next_id_++, l.m, l.C, l.a, l.b, 1, scan_count_});
       ++res->num_new_tentative;
     } else {

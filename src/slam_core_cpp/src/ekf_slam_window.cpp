@@ -31,16 +31,15 @@ double segment_distance(const Eigen::Vector2d& p, const Eigen::Vector2d& a,
   return (a + t * ab - p).norm();
 }
 
-std::int64_t cell_key(std::int64_t ix, std::int64_t iy) {
-  return (ix << 32) ^ (iy & 0xffffffffLL);
-}
+std::int64_t cell_key(std::int64_t ix, std::int64_t iy) { return (ix << 32) ^ (iy & 0xffffffffLL); }
 
 }  // namespace
 
 double EkfSlam::window_radius(const ViewCone* view) const {
   if (config_.window_radius <= 0.0) return 0.0;
   if (view) return std::max(config_.window_radius, view->max_range);
-  // A scan without its view (lines refused) keeps the last radius: no feature in sensor range leaves.
+  // A scan without its view (lines refused) keeps the last radius: no feature in sensor range
+  // leaves.
   return cell_size_ > 0.0 ? cell_size_ : config_.window_radius;
 }
 

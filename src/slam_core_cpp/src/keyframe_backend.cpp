@@ -37,26 +37,23 @@ Eigen::Vector2d normalised_line(Eigen::Vector2d m) {
 std::vector<float> CompactScan::ranges() const {
   std::vector<float> r(ranges_mm.size());
   for (std::size_t i = 0; i < r.size(); ++i) {
-    r[i] = ranges_mm[i] == kNoReturn ? std::numeric_limits<float>::quiet_NaN() : 1e-3f * ranges_mm[i];
+    r[i] =
+        ranges_mm[i] == kNoReturn ? std::numeric_limits<float>::quiet_NaN() : 1e-3f * ranges_mm[i];
   }
   return r;
 }
 
-Eigen::Vector3d odometry_residual(const Pose2& a, const Pose2& b, const Eigen::Vector3d& u, Eigen::Matrix3d* J_r_a,
-                                  Eigen::Matrix3d* J_r_b) {
+Eigen::Vector3d odometry_residual(const Pose2& a, const Pose2& b, const Eigen::Vector3d& u,
+                                  Eigen::Matrix3d* J_r_a, Eigen::Matrix3d* J_r_b) {
   const double c = std::cos(a(2)), s = std::sin(a(2));
   const Eigen::Vector2d dp = b.head<2>() - a.head<2>();
   const Eigen::Vector2d d(c * dp(0) + s * dp(1), -s * dp(0) + c * dp(1));  // R(a)^T (p_b - p_a)
   const Eigen::Vector3d r(d(0) - u(0), d(1) - u(1), wrap_angle(b(2) - a(2) - u(2)));
   if (J_r_a) {
-    *J_r_a << -c, -s, -s * dp(0) + c * dp(1),
-              s, -c, -c * dp(0) - s * dp(1),
-              0.0, 0.0, -1.0;
+    *J_r_a << -c, -s, -s * dp(0) + c * dp(1), s, -c, -c * dp(0) - s * dp(1), 0.0, 0.0, -1.0;
   }
   if (J_r_b) {
-    *J_r_b << c, s, 0.0,
-              -s, c, 0.0,
-              0.0, 0.0, 1.0;
+    *J_r_b << c, s, 0.0, -s, c, 0.0, 0.0, 0.0, 1.0;
   }
   return r;
 }
@@ -73,14 +70,16 @@ Eigen::Vector2d line_residual(const Pose2& x, const Eigen::Vector2d& m, const Ei
 
 Eigen::MatrixXd whitening(const Eigen::MatrixXd& C) {
   const Eigen::LLT<Eigen::MatrixXd> llt(0.5 * (C + C.transpose()));
-  if (llt.info() != Eigen::Success) throw std::invalid_argument("whitening: covariance is not positive definite");
+  if (llt.info() != Eigen::Success)
+    throw std::invalid_argument("whitening: covariance is not positive definite");
   // C = L L^T -> C^-1 = L^-T L^-1: the whitening matrix is L^-1 (lower triangular).
   return llt.matrixL().solve(Eigen::MatrixXd::Identity(C.rows(), C.cols()));
 }
 
 OccupancyGrid render_keyframes(const GridConfig& config, const std::vector<Pose2>& poses,
                                const std::vector<std::shared_ptr<const CompactScan>>& scans) {
-  if (poses.size() != scans.size()) throw std::invalid_argument("render_keyframes: one scan per pose");
+  if (poses.size() != scans.size())
+    throw std::invalid_argument("render_keyframes: one scan per pose");
   OccupancyGrid grid(config);
   for (std::size_t k = 0; k < poses.size(); ++k) {
     if (!scans[k]) continue;
@@ -98,19 +97,23 @@ KeyframeBackend::KeyframeBackend(const BackendConfig& c, const EkfConfig& ekf_co
   require(pos(c.keyframe_angle), "keyframe_angle must be > 0");
   require(c.keyframe_landmark_change > 0.0 && c.keyframe_landmark_change <= 1.0,
           "keyframe_landmark_change must be in (0, 1]");
-  require(pos(c.odometry_var_floor_xy) && pos(c.odometry_var_floor_theta), "odometry variance floors must be > 0");
+  require(pos(c.odometry_var_floor_xy) && pos(c.odometry_var_floor_theta),
+          "odometry variance floors must be > 0");
   require(pos(c.huber_delta), "huber_delta must be > 0");
   require(c.local_window >= 0, "local_window must be >= 0");
   require(c.max_iterations > 0, "max_iterations must be > 0");
   require(c.global_every >= 0, "global_every must be >= 0");
   require(c.global_min_gap >= 0, "global_min_gap must be >= 0");
   require(nonneg(c.loop_min_travel), "loop_min_travel must be >= 0");
-  require(pos(c.loop_search_radius) && nonneg(c.loop_search_growth) && pos(c.loop_search_radius_max),
-          "loop search radius, growth and maximum must be > 0 (growth >= 0)");
+  require(
+      pos(c.loop_search_radius) && nonneg(c.loop_search_growth) && pos(c.loop_search_radius_max),
+      "loop search radius, growth and maximum must be > 0 (growth >= 0)");
   require(pos(c.loop_search_angle), "loop_search_angle must be > 0");
   require(c.loop_min_lines >= 2, "loop_min_lines must be >= 2");
-  require(c.loop_gate_confidence > 0.0 && c.loop_gate_confidence < 1.0, "loop_gate_confidence must be in (0, 1)");
-  require(nonneg(c.loop_pose_sigma_xy) && nonneg(c.loop_pose_sigma_theta), "loop pose sigmas must be >= 0");
+  require(c.loop_gate_confidence > 0.0 && c.loop_gate_confidence < 1.0,
+          "loop_gate_confidence must be in (0, 1)");
+  require(nonneg(c.loop_pose_sigma_xy) && nonneg(c.loop_pose_sigma_theta),
+          "loop pose sigmas must be >= 0");
   require(nonneg(c.loop_extent_margin), "loop_extent_margin must be >= 0");
   require(pos(c.loop_verify_tolerance), "loop_verify_tolerance must be > 0");
   require(c.loop_min_score > 0.0 && c.loop_min_score <= 1.0, "loop_min_score must be in (0, 1]");
@@ -155,8 +158,10 @@ std::int64_t KeyframeBackend::resolve(std::int64_t id) const {
   return id;
 }
 
-bool KeyframeBackend::keyframe_due(const Eigen::Vector3d& since, const ObserveResult& observed) const {
-  if (std::hypot(since(0), since(1)) >= config_.keyframe_distance || std::abs(since(2)) >= config_.keyframe_angle) {
+bool KeyframeBackend::keyframe_due(const Eigen::Vector3d& since,
+                                   const ObserveResult& observed) const {
+  if (std::hypot(since(0), since(1)) >= config_.keyframe_distance ||
+      std::abs(since(2)) >= config_.keyframe_angle) {
     return true;
   }
   const Keyframe& last = keyframes_.back();
@@ -173,7 +178,8 @@ bool KeyframeBackend::keyframe_due(const Eigen::Vector3d& since, const ObserveRe
 
 void KeyframeBackend::update_extent(std::int64_t id, const Pose2& pose, const KeyframeLine& line) {
   Landmark& lm = landmarks_[id];
-  const double a = along_line(lm.m, transform_point(pose, line.end0)), b = along_line(lm.m, transform_point(pose, line.end1));
+  const double a = along_line(lm.m, transform_point(pose, line.end0)),
+               b = along_line(lm.m, transform_point(pose, line.end1));
   double lo = std::min(a, b), hi = std::max(a, b);
   if (lm.end0 != lm.end1) {
     const double e0 = along_line(lm.m, lm.end0), e1 = along_line(lm.m, lm.end1);
@@ -188,21 +194,23 @@ void KeyframeBackend::recompute_extents() {
   for (auto& kv : landmarks_) kv.second.end0 = kv.second.end1 = Eigen::Vector2d::Zero();
   for (const Keyframe& kf : keyframes_) {
     for (const KeyframeLine& l : kf.lines) {
-      if (l.landmark_id >= 0 && landmarks_.count(l.landmark_id)) update_extent(l.landmark_id, kf.pose, l);
+      if (l.landmark_id >= 0 && landmarks_.count(l.landmark_id))
+        update_extent(l.landmark_id, kf.pose, l);
     }
   }
 }
 
 bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const EkfSlam& ekf,
                                const std::vector<LineSegment>& lines, const ObserveResult& observed,
-                               const float* ranges, std::size_t num_ranges, const ScanGeometry& geometry,
-                               const SensorMount& mount) {
+                               const float* ranges, std::size_t num_ranges,
+                               const ScanGeometry& geometry, const SensorMount& mount) {
   if (!u.allFinite()) throw std::invalid_argument("add_scan: odometry increment is not finite");
   if (!std::isfinite(stamp)) throw std::invalid_argument("add_scan: stamp is not finite");
   const Pose2 filter_pose = ekf.state().head<3>();
   // The filter's merges: the removed feature's observations belong to the kept one from now on.
   for (std::size_t k = 0; k + 1 < observed.merged_ids.size(); k += 2) {
-    const std::int64_t removed = resolve(observed.merged_ids[k]), kept = resolve(observed.merged_ids[k + 1]);
+    const std::int64_t removed = resolve(observed.merged_ids[k]),
+                       kept = resolve(observed.merged_ids[k + 1]);
     if (removed == kept) continue;
     alias_[removed] = kept;
     const auto it = landmarks_.find(removed);
@@ -232,7 +240,8 @@ bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const Ekf
   }
   auto record_scan = [&]() {
     const Keyframe& kf = keyframes_.back();
-    scans_.push_back(ScanRecord{stamp, static_cast<int>(keyframes_.size()) - 1, between(kf.filter_pose, filter_pose)});
+    scans_.push_back(ScanRecord{stamp, static_cast<int>(keyframes_.size()) - 1,
+                                between(kf.filter_pose, filter_pose)});
   };
   if (started_ && !session_break_ && !keyframe_due(since_, observed)) {
     record_scan();
@@ -256,12 +265,13 @@ bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const Ekf
     kf.odometry_covariance(2, 2) += config_.odometry_var_floor_theta;
     kf.path_length = prev.path_length + since_distance_;
     if (session_break_) {
-      // The robot was carried between the sessions: a loose link at the filter's estimate (it keeps the problem
-      // determined; the landmarks place the keyframe).
+      // The robot was carried between the sessions: a loose link at the filter's estimate (it keeps
+      // the problem determined; the landmarks place the keyframe).
       kf.odometry = between(prev.pose, kf.pose);
       kf.odometry_covariance = Eigen::Vector3d(kSessionLinkSigmaXy * kSessionLinkSigmaXy,
                                                kSessionLinkSigmaXy * kSessionLinkSigmaXy,
-                                               kSessionLinkSigmaTheta * kSessionLinkSigmaTheta).asDiagonal();
+                                               kSessionLinkSigmaTheta * kSessionLinkSigmaTheta)
+                                   .asDiagonal();
     }
   } else {
     kf.pose = filter_pose;
@@ -272,7 +282,8 @@ bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const Ekf
   kf.lines.resize(lines.size());
   for (std::size_t i = 0; i < lines.size(); ++i) {
     KeyframeLine& l = kf.lines[i];
-    effective_measurement(ekf_config_, lines[i], "add_scan: line " + std::to_string(i) + ": ", &l.z, &l.R);
+    effective_measurement(ekf_config_, lines[i], "add_scan: line " + std::to_string(i) + ": ", &l.z,
+                          &l.R);
     l.end0 = lines[i].start;
     l.end1 = lines[i].end;
   }
@@ -292,17 +303,20 @@ bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const Ekf
       lt = landmarks_.emplace(id, lm).first;
     } else {
       if (si != state_index.end()) lt->second.m = ekf.state().segment<2>(3 + 2 * si->second);
-      // An EKF-closed loop: an old landmark seen again far along the path; the keyframes between want a global BA.
+      // An EKF-closed loop: an old landmark seen again far along the path; the keyframes between
+      // want a global BA.
       const int last = lt->second.last_keyframe;
-      if (config_.global_on_reobservation && last >= 0 && kf.path_length - keyframes_[static_cast<std::size_t>(last)].path_length >=
-                           config_.loop_min_travel &&
+      if (config_.global_on_reobservation && last >= 0 &&
+          kf.path_length - keyframes_[static_cast<std::size_t>(last)].path_length >=
+              config_.loop_min_travel &&
           index - last_global_ >= config_.global_min_gap) {
         global_due_ = true;
       }
     }
     lt->second.last_keyframe = index;
   }
-  // Features this scan promoted came from its unmatched lines: attach each to the line it matches in the map.
+  // Features this scan promoted came from its unmatched lines: attach each to the line it matches
+  // in the map.
   for (std::int64_t pid : observed.promoted_ids) {
     const auto si = state_index.find(pid);
     if (si == state_index.end()) continue;
@@ -331,15 +345,18 @@ bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const Ekf
   scan->ranges_mm.resize(num_ranges);
   for (std::size_t i = 0; i < num_ranges; ++i) {
     const double r = ranges[i];
-    const bool valid = std::isfinite(r) && r >= geometry.range_min && r <= geometry.range_max && r < 65.5345;
-    scan->ranges_mm[i] = valid ? static_cast<std::uint16_t>(std::lround(r * 1000.0)) : CompactScan::kNoReturn;
+    const bool valid =
+        std::isfinite(r) && r >= geometry.range_min && r <= geometry.range_max && r < 65.5345;
+    scan->ranges_mm[i] =
+        valid ? static_cast<std::uint16_t>(std::lround(r * 1000.0)) : CompactScan::kNoReturn;
   }
   kf.scan = scan;
   keyframes_.push_back(std::move(kf));
   for (const KeyframeLine& l : keyframes_.back().lines) {
     if (l.landmark_id >= 0) update_extent(l.landmark_id, keyframes_.back().pose, l);
   }
-  if (config_.global_every > 0 && index > 0 && index % config_.global_every == 0) global_due_ = true;
+  if (config_.global_every > 0 && index > 0 && index % config_.global_every == 0)
+    global_due_ = true;
   started_ = true;
   session_break_ = false;
   since_.setZero();
@@ -355,10 +372,12 @@ BundleJob KeyframeBackend::make_job(bool global, bool detect) const {
   const int K = static_cast<int>(keyframes_.size());
   job.num_keyframes = K;
   job.global = global;
-  // Detection every loop_detect_spacing of travel, and at each keyframe while a hypothesis awaits confirmation.
-  job.detect_loop = detect && config_.loop_closure && K > 1 &&
-                    (pending_confirmations_ > 0 ||
-                     keyframes_.back().path_length - last_detection_path_ >= config_.loop_detect_spacing);
+  // Detection every loop_detect_spacing of travel, and at each keyframe while a hypothesis awaits
+  // confirmation.
+  job.detect_loop =
+      detect && config_.loop_closure && K > 1 &&
+      (pending_confirmations_ > 0 ||
+       keyframes_.back().path_length - last_detection_path_ >= config_.loop_detect_spacing);
   job.pending_confirmations = pending_confirmations_;
   job.pending_correction = pending_correction_;
   job.landmarks = landmarks_;
@@ -371,8 +390,8 @@ BundleJob KeyframeBackend::make_job(bool global, bool detect) const {
     job.all_scans.push_back(kf.scan);
   }
   if (K == 0) return job;
-  // Gauge: every keyframe up to the first one that observes two landmarks is held (before it the keyframes are
-  // tied to the map by odometry alone, and the whole solution could turn about them).
+  // Gauge: every keyframe up to the first one that observes two landmarks is held (before it the
+  // keyframes are tied to the map by odometry alone, and the whole solution could turn about them).
   int gauge = 0;
   while (gauge + 1 < K) {
     int observed = 0;
@@ -381,7 +400,8 @@ BundleJob KeyframeBackend::make_job(bool global, bool detect) const {
     ++gauge;
   }
   const int first_free = std::max(gauge + 1, global ? 1 : std::max(1, K - config_.local_window));
-  std::vector<char> in_job(static_cast<std::size_t>(K), 0), constant(static_cast<std::size_t>(K), 1);
+  std::vector<char> in_job(static_cast<std::size_t>(K), 0),
+      constant(static_cast<std::size_t>(K), 1);
   if (global) {
     std::fill(in_job.begin(), in_job.end(), 1);
   } else if (config_.local_window > 0) {
@@ -444,7 +464,8 @@ BackendCorrection KeyframeBackend::apply(const BundleResult& r) {
         c.merges.emplace_back(removed, kept);
         const auto it = landmarks_.find(removed);
         if (it != landmarks_.end()) {
-          landmarks_[kept].last_keyframe = std::max(landmarks_[kept].last_keyframe, it->second.last_keyframe);
+          landmarks_[kept].last_keyframe =
+              std::max(landmarks_[kept].last_keyframe, it->second.last_keyframe);
           landmarks_.erase(it);
         }
         for (Keyframe& other : keyframes_) {
@@ -455,16 +476,18 @@ BackendCorrection KeyframeBackend::apply(const BundleResult& r) {
       }
       landmarks_[kept].last_keyframe = std::max(landmarks_[kept].last_keyframe, kc);
     }
-    // Initial guess for the global BA: the correction spread along the path from the anchor to the keyframe,
-    // rotating about the anchor (so that the loop's residuals start small and robust kernels do not reject it).
+    // Initial guess for the global BA: the correction spread along the path from the anchor to the
+    // keyframe, rotating about the anchor (so that the loop's residuals start small and robust
+    // kernels do not reject it).
     const Pose2 delta = r.loop.correction;
     const Eigen::Vector2d q = keyframes_[static_cast<std::size_t>(ko)].pose.head<2>();
     const double cd = std::cos(delta(2)), sd = std::sin(delta(2));
-    const Eigen::Vector2d t_about = Eigen::Vector2d(cd * q(0) - sd * q(1), sd * q(0) + cd * q(1)) +
-                                    delta.head<2>() - q;
+    const Eigen::Vector2d t_about =
+        Eigen::Vector2d(cd * q(0) - sd * q(1), sd * q(0) + cd * q(1)) + delta.head<2>() - q;
     const double span = std::max(1e-9, keyframes_[kc].path_length - keyframes_[ko].path_length);
     for (int k = ko + 1; k < K; ++k) {
-      const double f = k >= kc ? 1.0 : (keyframes_[k].path_length - keyframes_[ko].path_length) / span;
+      const double f =
+          k >= kc ? 1.0 : (keyframes_[k].path_length - keyframes_[ko].path_length) / span;
       const double cf = std::cos(f * delta(2)), sf = std::sin(f * delta(2));
       Pose2& x = keyframes_[k].pose;
       const Eigen::Vector2d p = x.head<2>() - q;
@@ -477,8 +500,8 @@ BackendCorrection KeyframeBackend::apply(const BundleResult& r) {
       if (lm.first_keyframe <= ko || lm.last_keyframe < 0) continue;
       for (const KeyframeLine& l : keyframes_[static_cast<std::size_t>(lm.last_keyframe)].lines) {
         if (l.landmark_id == kv.first) {
-          lm.m = augmentation_model(keyframes_[static_cast<std::size_t>(lm.last_keyframe)].pose, l.z, nullptr,
-                                    nullptr);
+          lm.m = augmentation_model(keyframes_[static_cast<std::size_t>(lm.last_keyframe)].pose,
+                                    l.z, nullptr, nullptr);
           break;
         }
       }
@@ -500,10 +523,13 @@ BackendCorrection KeyframeBackend::apply(const BundleResult& r) {
   if (r.loop.proposed && !r.loop.accepted) ++counters_.loops_rejected;
   const Pose2 after = keyframes_[K - 1].pose;
   const Pose2 delta = compose(after, inverse(before));
-  for (std::size_t k = K; k < keyframes_.size(); ++k) keyframes_[k].pose = compose(delta, keyframes_[k].pose);
+  for (std::size_t k = K; k < keyframes_.size(); ++k)
+    keyframes_[k].pose = compose(delta, keyframes_[k].pose);
   for (int k = 0; k < K; ++k) {
-    c.max_shift_xy = std::max(c.max_shift_xy, (keyframes_[k].pose.head<2>() - old[k].head<2>()).norm());
-    c.max_shift_theta = std::max(c.max_shift_theta, std::abs(wrap_angle(keyframes_[k].pose(2) - old[k](2))));
+    c.max_shift_xy =
+        std::max(c.max_shift_xy, (keyframes_[k].pose.head<2>() - old[k].head<2>()).norm());
+    c.max_shift_theta =
+        std::max(c.max_shift_theta, std::abs(wrap_angle(keyframes_[k].pose(2) - old[k](2))));
   }
   c.rerender = c.max_shift_xy > config_.rerender_xy || c.max_shift_theta > config_.rerender_theta;
   recompute_extents();
@@ -512,17 +538,21 @@ BackendCorrection KeyframeBackend::apply(const BundleResult& r) {
   return c;
 }
 
-BackendCorrection KeyframeBackend::finish_closure(const BundleResult& before, const BundleResult& after) {
+BackendCorrection KeyframeBackend::finish_closure(const BundleResult& before,
+                                                  const BundleResult& after) {
   if (!snapshot_) return apply(after);
-  // A closure that holds costs about what its new constraints are worth; a wrong one strains the whole map: its
-  // solve leaves many more line residuals beyond the Huber radius, or a much larger cost.
+  // A closure that holds costs about what its new constraints are worth; a wrong one strains the
+  // whole map: its solve leaves many more line residuals beyond the Huber radius, or a much larger
+  // cost.
   const int new_outliers = after.num_outliers - before.num_outliers;
   const double cost_per_obs_before = before.final_cost / std::max(1, before.num_observations);
   const double cost_per_obs_after = after.final_cost / std::max(1, after.num_observations);
-  const double max_new = std::max(10.0, config_.closure_max_new_outlier_fraction * after.num_observations);
+  const double max_new =
+      std::max(10.0, config_.closure_max_new_outlier_fraction * after.num_observations);
   const bool holds = new_outliers <= max_new &&
                      cost_per_obs_after <= config_.closure_max_cost_ratio * cost_per_obs_before;
-  last_closure_check_ = {static_cast<double>(new_outliers), cost_per_obs_before, cost_per_obs_after};
+  last_closure_check_ = {static_cast<double>(new_outliers), cost_per_obs_before,
+                         cost_per_obs_after};
   if (!holds) {
     keyframes_ = std::move(snapshot_->keyframes);
     landmarks_ = std::move(snapshot_->landmarks);
@@ -541,13 +571,15 @@ BackendCorrection KeyframeBackend::finish_closure(const BundleResult& before, co
   return c;
 }
 
-BackendCorrection KeyframeBackend::propose_closure(int keyframe, const Pose2& pose,
-                                                  const std::vector<std::pair<int, std::int64_t>>& associations) {
+BackendCorrection KeyframeBackend::propose_closure(
+    int keyframe, const Pose2& pose,
+    const std::vector<std::pair<int, std::int64_t>>& associations) {
   const int K = static_cast<int>(keyframes_.size());
-  if (snapshot_) throw std::invalid_argument("propose_closure: a loop closure is already being checked");
+  if (snapshot_)
+    throw std::invalid_argument("propose_closure: a loop closure is already being checked");
   if (keyframe < 0 || keyframe >= K) {
-    throw std::invalid_argument("propose_closure: keyframe " + std::to_string(keyframe) + " does not exist (" +
-                                std::to_string(K) + " keyframes)");
+    throw std::invalid_argument("propose_closure: keyframe " + std::to_string(keyframe) +
+                                " does not exist (" + std::to_string(K) + " keyframes)");
   }
   if (!pose.allFinite()) throw std::invalid_argument("propose_closure: pose is not finite");
   if (associations.empty()) throw std::invalid_argument("propose_closure: no associations");
@@ -557,18 +589,21 @@ BackendCorrection KeyframeBackend::propose_closure(int keyframe, const Pose2& po
   LoopClosure& loop = r.loop;
   for (const auto& a : associations) {
     if (a.first < 0 || a.first >= static_cast<int>(kf.lines.size())) {
-      throw std::invalid_argument("propose_closure: keyframe " + std::to_string(keyframe) + " has no line " +
-                                  std::to_string(a.first));
+      throw std::invalid_argument("propose_closure: keyframe " + std::to_string(keyframe) +
+                                  " has no line " + std::to_string(a.first));
     }
     const auto it = landmarks_.find(resolve(a.second));
     if (it == landmarks_.end()) {
       throw std::invalid_argument("propose_closure: no landmark " + std::to_string(a.second));
     }
-    // The anchor: the newest keyframe before this one that saw an associated landmark (as the detector takes it).
-    const int last = it->second.last_keyframe < keyframe ? it->second.last_keyframe : it->second.first_keyframe;
+    // The anchor: the newest keyframe before this one that saw an associated landmark (as the
+    // detector takes it).
+    const int last =
+        it->second.last_keyframe < keyframe ? it->second.last_keyframe : it->second.first_keyframe;
     loop.anchor_keyframe = std::max(loop.anchor_keyframe, std::min(last, keyframe - 1));
   }
-  if (loop.anchor_keyframe < 0) throw std::invalid_argument("propose_closure: no keyframe before the closure");
+  if (loop.anchor_keyframe < 0)
+    throw std::invalid_argument("propose_closure: no keyframe before the closure");
   loop.accepted = loop.proposed = true;
   loop.keyframe = keyframe;
   loop.pose = pose;
@@ -590,13 +625,15 @@ void KeyframeBackend::correct_filter(EkfSlam* ekf, const BackendCorrection& c) {
   auto correct = [&](std::int64_t id) {
     const auto it = landmarks_.find(resolve(id));
     if (it == landmarks_.end() || it->second.end0 == it->second.end1) return;
-    corrections.push_back(EkfSlam::FeatureCorrection{it->first, it->second.m, it->second.end0, it->second.end1});
+    corrections.push_back(
+        EkfSlam::FeatureCorrection{it->first, it->second.m, it->second.end0, it->second.end1});
   };
   for (const auto& f : ekf->features()) correct(f.id);
   // Outside the filter's window, in the back end's map.
   for (const auto& d : ekf->dormant()) correct(d.first);
   ekf->apply_correction(delta, c.merges, corrections);
-  // The filter's frame is the back end's again: scans after this are recorded relative to the corrected pose.
+  // The filter's frame is the back end's again: scans after this are recorded relative to the
+  // corrected pose.
   for (Keyframe& kf : keyframes_) kf.filter_pose = compose(delta, kf.filter_pose);
 }
 

@@ -72,14 +72,16 @@ class LineFactor : public ceres::SizedCostFunction<2, 3, 2> {
   Eigen::Matrix2d L_;
 };
 
-double point_segment_distance(const Eigen::Vector2d& p, const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
+double point_segment_distance(const Eigen::Vector2d& p, const Eigen::Vector2d& a,
+                              const Eigen::Vector2d& b) {
   const Eigen::Vector2d ab = b - a;
   const double len2 = ab.squaredNorm();
   const double t = len2 > 0.0 ? std::min(1.0, std::max(0.0, (p - a).dot(ab) / len2)) : 0.0;
   return (a + t * ab - p).norm();
 }
 
-// -- loop detection ------------------------------------------------------------------------------------------------
+// -- loop detection
+// ------------------------------------------------------------------------------------------------
 
 struct Candidate {
   std::int64_t id;
@@ -93,9 +95,10 @@ struct Hypothesis {
   double cost = 0.0;                       // sum of D^2
 };
 
-/// Lines of the keyframe compatible with candidates at pose x (greedy by D^2, one candidate per line and vice versa).
-Hypothesis score_pose(const Pose2& x, const std::vector<KeyframeLine>& lines, const std::vector<Candidate>& cands,
-                      const BackendConfig& cfg, double gate) {
+/// Lines of the keyframe compatible with candidates at pose x (greedy by D^2, one candidate per
+/// line and vice versa).
+Hypothesis score_pose(const Pose2& x, const std::vector<KeyframeLine>& lines,
+                      const std::vector<Candidate>& cands, const BackendConfig& cfg, double gate) {
   struct Pair {
     double d2;
     int line, cand;
@@ -119,7 +122,8 @@ Hypothesis score_pose(const Pose2& x, const std::vector<KeyframeLine>& lines, co
       // Overlap along the line, with a margin.
       const double s0 = along_line(lm.m, lm.end0), s1 = along_line(lm.m, lm.end1);
       const double t0 = along_line(lm.m, a), t1 = along_line(lm.m, b);
-      const double lo = std::min(s0, s1) - cfg.loop_extent_margin, hi = std::max(s0, s1) + cfg.loop_extent_margin;
+      const double lo = std::min(s0, s1) - cfg.loop_extent_margin,
+                   hi = std::max(s0, s1) + cfg.loop_extent_margin;
       if (std::max(t0, t1) < lo || std::min(t0, t1) > hi) continue;
       ok.push_back(Pair{d2, i, c});
     }
@@ -147,7 +151,8 @@ Pose2 refine_pose(Pose2 x, const Hypothesis& h, const std::vector<KeyframeLine>&
     for (const auto& pc : h.pairs) {
       const KeyframeLine& l = lines[static_cast<std::size_t>(pc.first)];
       Eigen::Matrix<double, 2, 3> J;
-      const Eigen::Vector2d r = line_residual(x, cands[static_cast<std::size_t>(pc.second)].lm->m, l.z, &J, nullptr);
+      const Eigen::Vector2d r =
+          line_residual(x, cands[static_cast<std::size_t>(pc.second)].lm->m, l.z, &J, nullptr);
       const Eigen::Matrix2d W = l.R.inverse();
       H += J.transpose() * W * J;
       g += J.transpose() * W * r;
@@ -183,9 +188,11 @@ struct CellHash {
   }
 };
 
-/// Fraction of the keyframe's endpoints (at pose x) within tolerance of the old keyframes' endpoints, counted over
-/// the endpoints that lie where the old keyframes saw anything (within 1 m of an old endpoint).
-double verify(const Pose2& x, const CompactScan& scan, const std::vector<int>& old, const BundleJob& job) {
+/// Fraction of the keyframe's endpoints (at pose x) within tolerance of the old keyframes'
+/// endpoints, counted over the endpoints that lie where the old keyframes saw anything (within 1 m
+/// of an old endpoint).
+double verify(const Pose2& x, const CompactScan& scan, const std::vector<int>& old,
+              const BundleJob& job) {
   const double tol = job.config.loop_verify_tolerance;
   const double coarse = 1.0;
   std::unordered_set<std::pair<std::int64_t, std::int64_t>, CellHash> fine_cells, coarse_cells;
@@ -238,7 +245,8 @@ LoopClosure detect_loop(const BundleJob& job) {
     if (lm.last_keyframe < 0 || lm.last_keyframe >= c || seen_now.count(kv.first)) continue;
     const double travel = path_c - job.all_path_lengths[static_cast<std::size_t>(lm.last_keyframe)];
     if (travel < cfg.loop_min_travel) continue;
-    const double radius = std::min(cfg.loop_search_radius_max, cfg.loop_search_radius + cfg.loop_search_growth * travel);
+    const double radius = std::min(cfg.loop_search_radius_max,
+                                   cfg.loop_search_radius + cfg.loop_search_growth * travel);
     if (point_segment_distance(est.head<2>(), lm.end0, lm.end1) > reach + radius) continue;
     cands.push_back(Candidate{kv.first, &lm, travel});
   }
@@ -252,7 +260,8 @@ LoopClosure detect_loop(const BundleJob& job) {
   std::vector<int> order(kf->lines.size());
   for (std::size_t i = 0; i < order.size(); ++i) order[i] = static_cast<int>(i);
   std::sort(order.begin(), order.end(), [&](int a, int b) {
-    return (kf->lines[a].end1 - kf->lines[a].end0).norm() > (kf->lines[b].end1 - kf->lines[b].end0).norm();
+    return (kf->lines[a].end1 - kf->lines[a].end0).norm() >
+           (kf->lines[b].end1 - kf->lines[b].end0).norm();
   });
   if (order.size() > 6) order.resize(6);
   const double gate = chi2_quantile_even(2, cfg.loop_gate_confidence);
@@ -269,11 +278,12 @@ LoopClosure detect_loop(const BundleJob& job) {
           if (a == b) continue;
           const Eigen::Vector2d& mb = cands[b].lm->m;
           if (std::abs(std::sin(ma(1) - mb(1))) < min_sin) continue;
-          // The angle between the two lines must match (up to the normals' sides) before any pose is solved.
+          // The angle between the two lines must match (up to the normals' sides) before any pose
+          // is solved.
           if (std::abs(std::sin(mb(1) - ma(1) - lj.z(1) + li.z(1))) > 0.1) continue;
           const double travel = std::max(cands[a].travel, cands[b].travel);
-          const double radius =
-              std::min(cfg.loop_search_radius_max, cfg.loop_search_radius + cfg.loop_search_growth * travel);
+          const double radius = std::min(cfg.loop_search_radius_max,
+                                         cfg.loop_search_radius + cfg.loop_search_growth * travel);
           const double angle = cfg.loop_search_angle + cfg.loop_search_growth * travel;
           for (int flip_a = 0; flip_a < 2; ++flip_a) {
             // h: alpha_z = alpha_m - theta (+ pi when the robot sees the line from its far side).
@@ -291,7 +301,8 @@ LoopClosure detect_loop(const BundleJob& job) {
             // p . n_m = rho_m -/+ rho_z for both lines.
             Eigen::Matrix2d A;
             A << std::cos(ma(1)), std::sin(ma(1)), std::cos(mb(1)), std::sin(mb(1));
-            const Eigen::Vector2d rhs(ma(0) + (flip_a ? li.z(0) : -li.z(0)), mb(0) + (flip_b ? lj.z(0) : -lj.z(0)));
+            const Eigen::Vector2d rhs(ma(0) + (flip_a ? li.z(0) : -li.z(0)),
+                                      mb(0) + (flip_b ? lj.z(0) : -lj.z(0)));
             const Eigen::Vector2d p = A.partialPivLu().solve(rhs);
             if ((p - est.head<2>()).norm() > radius) continue;
             const Hypothesis h = score_pose(Pose2(p(0), p(1), theta), kf->lines, cands, cfg, gate);
@@ -311,10 +322,12 @@ LoopClosure detect_loop(const BundleJob& job) {
   // Verification against the raw scans of old keyframes near the hypothesis.
   std::vector<std::pair<double, int>> near;
   int anchor = -1;
-  for (const auto& pc : final_h.pairs) anchor = std::max(anchor, cands[static_cast<std::size_t>(pc.second)].lm->last_keyframe);
+  for (const auto& pc : final_h.pairs)
+    anchor = std::max(anchor, cands[static_cast<std::size_t>(pc.second)].lm->last_keyframe);
   for (int k = 0; k < c; ++k) {
     if (path_c - job.all_path_lengths[static_cast<std::size_t>(k)] < cfg.loop_min_travel) continue;
-    const double d = (job.all_poses[static_cast<std::size_t>(k)].head<2>() - refined.head<2>()).norm();
+    const double d =
+        (job.all_poses[static_cast<std::size_t>(k)].head<2>() - refined.head<2>()).norm();
     if (d < std::max(2.0, reach)) near.emplace_back(d, k);
   }
   std::sort(near.begin(), near.end());
@@ -323,23 +336,27 @@ LoopClosure detect_loop(const BundleJob& job) {
   for (const auto& dk : near) old.push_back(dk.second);
   if (old.empty() || anchor < 0) return out;
   out.score = verify(refined, *kf->scan, old, job);
-  // The hypothesis must explain the scan better than the estimate does: where the estimate already agrees with the
-  // old keyframes there is nothing to close (and self-similar corridors offer shifted look-alikes).
+  // The hypothesis must explain the scan better than the estimate does: where the estimate already
+  // agrees with the old keyframes there is nothing to close (and self-similar corridors offer
+  // shifted look-alikes).
   out.score_at_estimate = verify(est, *kf->scan, old, job);
   out.keyframe = c;
   out.pose = refined;
   out.correction = compose(refined, inverse(est));
   out.num_lines = static_cast<int>(final_h.pairs.size());
   out.anchor_keyframe = anchor;
-  for (const auto& pc : final_h.pairs) out.associations.emplace_back(pc.first, cands[static_cast<std::size_t>(pc.second)].id);
+  for (const auto& pc : final_h.pairs)
+    out.associations.emplace_back(pc.first, cands[static_cast<std::size_t>(pc.second)].id);
   if (out.score < cfg.loop_min_score || out.score - out.score_at_estimate < cfg.loop_min_gain) {
     return out;  // proposed stays false: rejected by verification
   }
   out.proposed = true;
-  // Agreement: the earlier correction applied to this keyframe's estimate lands where this hypothesis does (a
-  // difference of corrections in the map frame would grow with the distance from the map origin).
+  // Agreement: the earlier correction applied to this keyframe's estimate lands where this
+  // hypothesis does (a difference of corrections in the map frame would grow with the distance from
+  // the map origin).
   const Pose2 diff = between(compose(job.pending_correction, est), refined);
-  const bool agrees = job.pending_confirmations > 0 && std::hypot(diff(0), diff(1)) <= cfg.loop_confirm_xy &&
+  const bool agrees = job.pending_confirmations > 0 &&
+                      std::hypot(diff(0), diff(1)) <= cfg.loop_confirm_xy &&
                       std::abs(diff(2)) <= cfg.loop_confirm_theta;
   out.confirmations = agrees ? job.pending_confirmations + 1 : 1;
   out.accepted = out.confirmations > cfg.loop_confirmations;
@@ -356,7 +373,8 @@ BundleResult solve_bundle(const BundleJob& job) {
   if (job.detect_loop) {
     res.loop_detection_ran = true;
     res.loop = detect_loop(job);
-    if (res.loop.accepted) return res;  // apply() merges, spreads the correction and asks for a global BA
+    if (res.loop.accepted)
+      return res;  // apply() merges, spreads the correction and asks for a global BA
   }
   const int n = static_cast<int>(job.keyframes.size());
   std::vector<Pose2> poses(static_cast<std::size_t>(n));
@@ -381,8 +399,8 @@ BundleResult solve_bundle(const BundleJob& job) {
     if (job.indices[i] != job.indices[i - 1] + 1) continue;
     if (job.constant[i] && job.constant[i - 1]) continue;
     const Keyframe& kf = job.keyframes[i];
-    problem.AddResidualBlock(new OdometryFactor(kf.odometry, whitening(kf.odometry_covariance)), nullptr,
-                             poses[i - 1].data(), poses[i].data());
+    problem.AddResidualBlock(new OdometryFactor(kf.odometry, whitening(kf.odometry_covariance)),
+                             nullptr, poses[i - 1].data(), poses[i].data());
   }
   int observations = 0;
   struct LineTerm {
@@ -397,8 +415,9 @@ BundleResult solve_bundle(const BundleJob& job) {
       if (l.landmark_id < 0 || !free_landmarks.count(l.landmark_id)) continue;
       auto it = lms.find(l.landmark_id);
       if (it == lms.end()) continue;
-      ceres::LossFunction* loss = l.loop ? static_cast<ceres::LossFunction*>(new ceres::CauchyLoss(job.config.huber_delta))
-                                         : new ceres::HuberLoss(job.config.huber_delta);
+      ceres::LossFunction* loss =
+          l.loop ? static_cast<ceres::LossFunction*>(new ceres::CauchyLoss(job.config.huber_delta))
+                 : new ceres::HuberLoss(job.config.huber_delta);
       const Eigen::Matrix2d L = whitening(l.R);
       problem.AddResidualBlock(new LineFactor(l.z, L), loss, poses[i].data(), it->second.data());
       line_terms.push_back(LineTerm{i, &l, L, &it->second});
@@ -416,7 +435,8 @@ BundleResult solve_bundle(const BundleJob& job) {
   if (any_free && observations + n > 1) {
     ceres::Solver::Options options;
     options.linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
-    if (!ceres::IsSparseLinearAlgebraLibraryTypeAvailable(options.sparse_linear_algebra_library_type)) {
+    if (!ceres::IsSparseLinearAlgebraLibraryTypeAvailable(
+            options.sparse_linear_algebra_library_type)) {
       options.linear_solver_type = ceres::DENSE_QR;
     }
     options.max_num_iterations = job.config.max_iterations;
@@ -431,7 +451,8 @@ BundleResult solve_bundle(const BundleJob& job) {
     res.final_cost = summary.final_cost;
     const double radius2 = job.config.huber_delta * job.config.huber_delta;
     for (const LineTerm& t : line_terms) {
-      const Eigen::Vector2d r = t.L * line_residual(poses[t.keyframe], *t.m, t.line->z, nullptr, nullptr);
+      const Eigen::Vector2d r =
+          t.L * line_residual(poses[t.keyframe], *t.m, t.line->z, nullptr, nullptr);
       if (r.squaredNorm() > radius2) ++res.num_outliers;
     }
   }

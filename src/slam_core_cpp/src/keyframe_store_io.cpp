@@ -1,6 +1,7 @@
-// The keyframe store as flat arrays and back (KeyframeBackend::export_state / import_state, for saved maps).
-#include <algorithm>
+// The keyframe store as flat arrays and back (KeyframeBackend::export_state / import_state, for
+// saved maps).
 #include <Eigen/Cholesky>
+#include <algorithm>
 #include <cmath>
 #include <map>
 #include <stdexcept>
@@ -17,9 +18,9 @@ void require(bool ok, const std::string& what) {
 
 template <typename M>
 void require_shape(const M& m, Eigen::Index rows, Eigen::Index cols, const char* name) {
-  require(m.rows() == rows && m.cols() == cols, std::string(name) + " must be (" + std::to_string(rows) + ", " +
-                                                    std::to_string(cols) + "), is (" + std::to_string(m.rows()) +
-                                                    ", " + std::to_string(m.cols()) + ")");
+  require(m.rows() == rows && m.cols() == cols,
+          std::string(name) + " must be (" + std::to_string(rows) + ", " + std::to_string(cols) +
+              "), is (" + std::to_string(m.rows()) + ", " + std::to_string(m.cols()) + ")");
 }
 
 template <typename M>
@@ -37,7 +38,8 @@ void require_real(const M& m, Eigen::Index rows, Eigen::Index cols, const char* 
 }  // namespace
 
 BackendState KeyframeBackend::export_state() const {
-  if (snapshot_) throw std::logic_error("export_state: a loop closure is being checked; finish it first");
+  if (snapshot_)
+    throw std::logic_error("export_state: a loop closure is being checked; finish it first");
   BackendState s;
   const Eigen::Index K = static_cast<Eigen::Index>(keyframes_.size());
   Eigen::Index L = 0, R = 0;
@@ -68,7 +70,8 @@ BackendState KeyframeBackend::export_state() const {
     s.kf_pose.row(k) = kf.pose.transpose();
     s.kf_filter_pose.row(k) = kf.filter_pose.transpose();
     s.kf_odometry.row(k) = kf.odometry.transpose();
-    for (int i = 0; i < 9; ++i) s.kf_odometry_covariance(k, i) = kf.odometry_covariance(i / 3, i % 3);
+    for (int i = 0; i < 9; ++i)
+      s.kf_odometry_covariance(k, i) = kf.odometry_covariance(i / 3, i % 3);
     s.kf_path_length(k) = kf.path_length;
     s.kf_num_lines(k) = static_cast<std::int64_t>(kf.lines.size());
     for (const KeyframeLine& l : kf.lines) {
@@ -82,9 +85,10 @@ BackendState KeyframeBackend::export_state() const {
     if (kf.scan) {
       const CompactScan& sc = *kf.scan;
       s.kf_num_ranges(k) = static_cast<std::int64_t>(sc.ranges_mm.size());
-      s.kf_scan_geometry.row(k) << sc.geometry.angle_min, sc.geometry.angle_increment, sc.geometry.range_min,
-          sc.geometry.range_max;
-      s.kf_scan_mount.row(k) << sc.mount.x, sc.mount.y, sc.mount.theta, sc.mount.upside_down ? 1.0 : 0.0;
+      s.kf_scan_geometry.row(k) << sc.geometry.angle_min, sc.geometry.angle_increment,
+          sc.geometry.range_min, sc.geometry.range_max;
+      s.kf_scan_mount.row(k) << sc.mount.x, sc.mount.y, sc.mount.theta,
+          sc.mount.upside_down ? 1.0 : 0.0;
       for (std::uint16_t r : sc.ranges_mm) s.scan_ranges_mm(ri++) = r;
     } else {
       s.kf_num_ranges(k) = -1;
@@ -102,7 +106,8 @@ BackendState KeyframeBackend::export_state() const {
   for (const auto& kv : sorted) {
     s.landmark_id(j) = kv.first;
     s.landmark_m.row(j) = kv.second.m.transpose();
-    s.landmark_ends.row(j) << kv.second.end0(0), kv.second.end0(1), kv.second.end1(0), kv.second.end1(1);
+    s.landmark_ends.row(j) << kv.second.end0(0), kv.second.end0(1), kv.second.end1(0),
+        kv.second.end1(1);
     s.landmark_keyframes.row(j) << kv.second.first_keyframe, kv.second.last_keyframe;
     ++j;
   }
@@ -125,11 +130,12 @@ BackendState KeyframeBackend::export_state() const {
   }
   s.since = since_;
   for (int i = 0; i < 9; ++i) s.since_covariance(i) = since_cov_(i / 3, i % 3);
-  s.scalars << since_distance_, last_detection_path_, pending_correction_(0), pending_correction_(1),
-      pending_correction_(2);
-  s.flags << (started_ ? 1 : 0), (global_due_ ? 1 : 0), last_global_, pending_confirmations_, (session_break_ ? 1 : 0),
-      counters_.keyframes_dropped, counters_.loops_proposed, counters_.loops_accepted, counters_.loops_rejected,
-      counters_.loops_rolled_back, counters_.solves;
+  s.scalars << since_distance_, last_detection_path_, pending_correction_(0),
+      pending_correction_(1), pending_correction_(2);
+  s.flags << (started_ ? 1 : 0), (global_due_ ? 1 : 0), last_global_, pending_confirmations_,
+      (session_break_ ? 1 : 0), counters_.keyframes_dropped, counters_.loops_proposed,
+      counters_.loops_accepted, counters_.loops_rejected, counters_.loops_rolled_back,
+      counters_.solves;
   return s;
 }
 
@@ -157,7 +163,8 @@ void KeyframeBackend::import_state(const BackendState& s) {
   require_real(s.line_R, L, 4, "line_R");
   require_real(s.line_ends, L, 4, "line_ends");
   require_shape(s.line_loop, L, 1, "line_loop");
-  require(s.scan_ranges_mm.size() == R, "scan_ranges_mm must hold " + std::to_string(R) + " ranges, holds " +
+  require(s.scan_ranges_mm.size() == R, "scan_ranges_mm must hold " + std::to_string(R) +
+                                            " ranges, holds " +
                                             std::to_string(s.scan_ranges_mm.size()));
   const Eigen::Index N = s.landmark_id.size();
   require_real(s.landmark_m, N, 2, "landmark_m");
@@ -169,7 +176,8 @@ void KeyframeBackend::import_state(const BackendState& s) {
   require_real(s.record_relative, S, 3, "record_relative");
   require_finite(s.record_stamp, "record_stamp");
   require(s.since.size() == 3 && s.since.allFinite(), "since must be 3 finite values");
-  require(s.since_covariance.size() == 9 && s.since_covariance.allFinite(), "since_covariance must be 9 finite values");
+  require(s.since_covariance.size() == 9 && s.since_covariance.allFinite(),
+          "since_covariance must be 9 finite values");
   require(s.scalars.size() == 5 && s.scalars.allFinite(),
           "scalars must be 5 values (since_distance, last_detection_path, pending_correction)");
   require(s.flags.size() == 11 && (s.flags.array() >= 0).all(), "flags must be 11 values >= 0");
@@ -182,11 +190,14 @@ void KeyframeBackend::import_state(const BackendState& s) {
     kf.pose = s.kf_pose.row(k).transpose();
     kf.filter_pose = s.kf_filter_pose.row(k).transpose();
     kf.odometry = s.kf_odometry.row(k).transpose();
-    for (int i = 0; i < 9; ++i) kf.odometry_covariance(i / 3, i % 3) = s.kf_odometry_covariance(k, i);
+    for (int i = 0; i < 9; ++i)
+      kf.odometry_covariance(i / 3, i % 3) = s.kf_odometry_covariance(k, i);
     if (k > 0) {
       const Eigen::LLT<Eigen::Matrix3d> llt(kf.odometry_covariance);
-      require(llt.info() == Eigen::Success && kf.odometry_covariance.isApprox(kf.odometry_covariance.transpose()),
-              "keyframe " + std::to_string(k) + ": odometry covariance is not symmetric positive definite");
+      require(llt.info() == Eigen::Success &&
+                  kf.odometry_covariance.isApprox(kf.odometry_covariance.transpose()),
+              "keyframe " + std::to_string(k) +
+                  ": odometry covariance is not symmetric positive definite");
     }
     kf.path_length = s.kf_path_length(k);
     kf.lines.resize(static_cast<std::size_t>(s.kf_num_lines(k)));
@@ -205,14 +216,16 @@ void KeyframeBackend::import_state(const BackendState& s) {
     }
     if (s.kf_num_ranges(k) >= 0) {
       auto scan = std::make_shared<CompactScan>();
-      scan->geometry = ScanGeometry{s.kf_scan_geometry(k, 0), s.kf_scan_geometry(k, 1), s.kf_scan_geometry(k, 2),
-                                    s.kf_scan_geometry(k, 3)};
+      scan->geometry = ScanGeometry{s.kf_scan_geometry(k, 0), s.kf_scan_geometry(k, 1),
+                                    s.kf_scan_geometry(k, 2), s.kf_scan_geometry(k, 3)};
       scan->mount = SensorMount{s.kf_scan_mount(k, 0), s.kf_scan_mount(k, 1), s.kf_scan_mount(k, 2),
                                 s.kf_scan_mount(k, 3) != 0.0};
-      require(scan->geometry.range_min >= 0.0 && scan->geometry.range_max > scan->geometry.range_min &&
+      require(scan->geometry.range_min >= 0.0 &&
+                  scan->geometry.range_max > scan->geometry.range_min &&
                   scan->geometry.angle_increment != 0.0,
               "keyframe " + std::to_string(k) + ": bad scan geometry");
-      scan->ranges_mm.assign(s.scan_ranges_mm.data() + ri, s.scan_ranges_mm.data() + ri + s.kf_num_ranges(k));
+      scan->ranges_mm.assign(s.scan_ranges_mm.data() + ri,
+                             s.scan_ranges_mm.data() + ri + s.kf_num_ranges(k));
       ri += s.kf_num_ranges(k);
       kf.scan = scan;
     }
@@ -225,22 +238,26 @@ void KeyframeBackend::import_state(const BackendState& s) {
     lm.end1 << s.landmark_ends(j, 2), s.landmark_ends(j, 3);
     lm.first_keyframe = static_cast<int>(s.landmark_keyframes(j, 0));
     lm.last_keyframe = static_cast<int>(s.landmark_keyframes(j, 1));
-    require(lm.first_keyframe >= -1 && lm.first_keyframe < K && lm.last_keyframe >= -1 && lm.last_keyframe < K,
+    require(lm.first_keyframe >= -1 && lm.first_keyframe < K && lm.last_keyframe >= -1 &&
+                lm.last_keyframe < K,
             "landmark " + std::to_string(s.landmark_id(j)) + ": keyframe index out of range");
     require(landmarks.emplace(s.landmark_id(j), lm).second,
             "landmark id " + std::to_string(s.landmark_id(j)) + " appears twice");
   }
   std::unordered_map<std::int64_t, std::int64_t> alias;
   for (Eigen::Index j = 0; j < s.alias.rows(); ++j) {
-    require(s.alias(j, 0) != s.alias(j, 1), "alias row " + std::to_string(j) + " maps an id to itself");
-    require(alias.emplace(s.alias(j, 0), s.alias(j, 1)).second, "alias row " + std::to_string(j) + " repeats an id");
+    require(s.alias(j, 0) != s.alias(j, 1),
+            "alias row " + std::to_string(j) + " maps an id to itself");
+    require(alias.emplace(s.alias(j, 0), s.alias(j, 1)).second,
+            "alias row " + std::to_string(j) + " repeats an id");
   }
   std::vector<ScanRecord> records(static_cast<std::size_t>(S));
   for (Eigen::Index i = 0; i < S; ++i) {
     require(s.record_keyframe(i) >= 0 && s.record_keyframe(i) < K,
             "scan record " + std::to_string(i) + ": keyframe index out of range");
     records[static_cast<std::size_t>(i)] =
-        ScanRecord{s.record_stamp(i), static_cast<int>(s.record_keyframe(i)), s.record_relative.row(i).transpose()};
+        ScanRecord{s.record_stamp(i), static_cast<int>(s.record_keyframe(i)),
+                   s.record_relative.row(i).transpose()};
   }
   require(s.flags(0) == 0 || K > 0, "started without keyframes");
   // Everything checked: replace the store.

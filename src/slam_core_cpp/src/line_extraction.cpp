@@ -16,7 +16,8 @@ void require(bool ok, const std::string& what) {
 }
 
 /// Distance of p from the chord a-b (from a when the chord is degenerate).
-double chord_distance(const Eigen::Vector2d& p, const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
+double chord_distance(const Eigen::Vector2d& p, const Eigen::Vector2d& a,
+                      const Eigen::Vector2d& b) {
   const Eigen::Vector2d ab = b - a;
   const double len = ab.norm();
   if (len < 1e-12) return (p - a).norm();
@@ -110,29 +111,31 @@ double max_line_residual(const Eigen::Vector2d* pts, int n, const LineSegment& l
 }  // namespace
 
 std::vector<Eigen::Vector2d> scan_to_points(const float* ranges, std::size_t num_ranges,
-                                            const ScanGeometry& g, const SensorMount& mount, int max_beams,
-                                            std::vector<int>* beam_indices) {
+                                            const ScanGeometry& g, const SensorMount& mount,
+                                            int max_beams, std::vector<int>* beam_indices) {
   // Messages are built only on failure: this runs for every scan.
   if (num_ranges > static_cast<std::size_t>(std::max(max_beams, 0))) {
-    require(false, "scan has " + std::to_string(num_ranges) + " beams, more than max_beams=" +
-                       std::to_string(max_beams));
+    require(false, "scan has " + std::to_string(num_ranges) +
+                       " beams, more than max_beams=" + std::to_string(max_beams));
   }
   require(std::isfinite(g.angle_min) && std::isfinite(g.angle_increment),
           "angle_min and angle_increment must be finite");
   require(g.angle_increment != 0.0, "angle_increment must not be zero");
-  // The fan from the first to the last beam may close the circle (drivers differ by one increment) but no more:
-  // a wider one is an increment in the wrong unit.
-  const double fan = std::abs(g.angle_increment) * static_cast<double>(num_ranges > 0 ? num_ranges - 1 : 0);
+  // The fan from the first to the last beam may close the circle (drivers differ by one increment)
+  // but no more: a wider one is an increment in the wrong unit.
+  const double fan =
+      std::abs(g.angle_increment) * static_cast<double>(num_ranges > 0 ? num_ranges - 1 : 0);
   if (!(fan <= 2.0 * kPi + std::abs(g.angle_increment) + 1e-6)) {
-    require(false, "beams cover more than 2*pi: |angle_increment| * (len(ranges) - 1) = " + std::to_string(fan) +
-                       " rad");
+    require(false, "beams cover more than 2*pi: |angle_increment| * (len(ranges) - 1) = " +
+                       std::to_string(fan) + " rad");
   }
   if (!(std::isfinite(g.range_min) && std::isfinite(g.range_max) && g.range_min >= 0.0 &&
         g.range_max > g.range_min)) {
     // One message per way of being wrong: the node rate-limits its warnings per message kind.
-    const std::string why = !(std::isfinite(g.range_min) && g.range_min >= 0.0) ? "range_min is not finite and >= 0"
-                            : !std::isfinite(g.range_max)                       ? "range_max is not finite"
-                                                                                : "range_min >= range_max";
+    const std::string why = !(std::isfinite(g.range_min) && g.range_min >= 0.0)
+                                ? "range_min is not finite and >= 0"
+                            : !std::isfinite(g.range_max) ? "range_max is not finite"
+                                                          : "range_min >= range_max";
     require(false, "need finite 0 <= range_min < range_max (" + why + "), got range_min=" +
                        std::to_string(g.range_min) + " range_max=" + std::to_string(g.range_max));
   }
@@ -142,7 +145,8 @@ std::vector<Eigen::Vector2d> scan_to_points(const float* ranges, std::size_t num
           "sensor mount pose must be finite and within 1e12 m");
 
   const double c = std::cos(mount.theta), s = std::sin(mount.theta);
-  // Upside down = rolled by pi about x: the sensor's y axis is the robot's -y, which mirrors the bearings.
+  // Upside down = rolled by pi about x: the sensor's y axis is the robot's -y, which mirrors the
+  // bearings.
   const double mirror = mount.upside_down ? -1.0 : 1.0;
   std::vector<Eigen::Vector2d> points;
   points.reserve(num_ranges);
@@ -150,10 +154,12 @@ std::vector<Eigen::Vector2d> scan_to_points(const float* ranges, std::size_t num
     beam_indices->clear();
     beam_indices->reserve(num_ranges);
   }
-  // Beam directions by rotating the previous one by the increment (exact sin/cos every kReseed beams keeps the
-  // rounding below 1e-13 rad): the trigonometry would otherwise dominate the extraction time.
+  // Beam directions by rotating the previous one by the increment (exact sin/cos every kReseed
+  // beams keeps the rounding below 1e-13 rad): the trigonometry would otherwise dominate the
+  // extraction time.
   constexpr std::size_t kReseed = 64;
-  const double cos_step = std::cos(mirror * g.angle_increment), sin_step = std::sin(mirror * g.angle_increment);
+  const double cos_step = std::cos(mirror * g.angle_increment),
+               sin_step = std::sin(mirror * g.angle_increment);
   double cos_phi = 1.0, sin_phi = 0.0;
   for (std::size_t i = 0; i < num_ranges; ++i) {
     if (i % kReseed == 0) {
@@ -201,9 +207,11 @@ LineSegment fit_line_tls(const Eigen::Vector2d* pts, int n, const Eigen::Vector2
   const Eigen::Vector2d direction(-normal(1), normal(0));
 
   // First-order propagation: a normal offset e_i of point i moves the fit by
-  // d(alpha)/d(e_i) = -t_i / sum(t^2) and d(rho)/d(e_i) = 1/n + (direction . centroid) d(alpha)/d(e_i),
-  // t_i = direction . (p_i - centroid); e_i has variance (range_sigma cos(incidence_i))^2.
-  double sum_sq_residual = 0.0, sum_sq_along = 0.0, sum_var = 0.0, sum_var_t = 0.0, sum_var_t_sq = 0.0;
+  // d(alpha)/d(e_i) = -t_i / sum(t^2) and d(rho)/d(e_i) = 1/n + (direction . centroid)
+  // d(alpha)/d(e_i), t_i = direction . (p_i - centroid); e_i has variance (range_sigma
+  // cos(incidence_i))^2.
+  double sum_sq_residual = 0.0, sum_sq_along = 0.0, sum_var = 0.0, sum_var_t = 0.0,
+         sum_var_t_sq = 0.0;
   for (int i = 0; i < n; ++i) {
     const double residual = normal.dot(pts[i]) - rho;
     sum_sq_residual += residual * residual;
@@ -217,7 +225,8 @@ LineSegment fit_line_tls(const Eigen::Vector2d* pts, int n, const Eigen::Vector2
     sum_var_t += var * t;
     sum_var_t_sq += var * t * t;
   }
-  // Residuals wider than the range noise explains (model error, unmodelled noise) scale the covariance up.
+  // Residuals wider than the range noise explains (model error, unmodelled noise) scale the
+  // covariance up.
   const double var_residual = n > 2 ? sum_sq_residual / (n - 2) : 0.0;
   const double scale = std::max(1.0, var_residual / std::max(sum_var / n, 1e-300));
   const double drho_dalpha = direction.dot(centroid);
@@ -226,14 +235,17 @@ LineSegment fit_line_tls(const Eigen::Vector2d* pts, int n, const Eigen::Vector2
     var_alpha = scale * sum_var_t_sq / (sum_sq_along * sum_sq_along);
     cov_e_alpha = -scale * sum_var_t / (n * sum_sq_along);
   } else {
-    var_alpha = kPi * kPi / 3.0;  // all points coincide: the direction is unknown (uniform on (-pi, pi])
+    var_alpha =
+        kPi * kPi / 3.0;  // all points coincide: the direction is unknown (uniform on (-pi, pi])
     cov_e_alpha = 0.0;
   }
-  // Variance of the normal offset at the centroid, floored so that the matrix stays positive definite.
+  // Variance of the normal offset at the centroid, floored so that the matrix stays positive
+  // definite.
   const double var_e = std::max(scale * sum_var / (static_cast<double>(n) * n), 1e-24);
   line.rho = rho;
   line.alpha = alpha;
-  line.covariance << var_e + 2.0 * drho_dalpha * cov_e_alpha + drho_dalpha * drho_dalpha * var_alpha,
+  line.covariance << var_e + 2.0 * drho_dalpha * cov_e_alpha +
+                         drho_dalpha * drho_dalpha * var_alpha,
       cov_e_alpha + drho_dalpha * var_alpha, cov_e_alpha + drho_dalpha * var_alpha, var_alpha;
   line.start = pts[0] - (normal.dot(pts[0]) - rho) * normal;
   line.end = pts[n - 1] - (normal.dot(pts[n - 1]) - rho) * normal;
@@ -245,7 +257,8 @@ constexpr double LineExtractor::kMaxCoordinate;
 
 LineExtractor::LineExtractor(const LineExtractorConfig& config) : config_(config) {
   const auto& c = config_;
-  require(c.method == LineMethod::kSplitAndMerge || c.method == LineMethod::kRansac, "unknown line method");
+  require(c.method == LineMethod::kSplitAndMerge || c.method == LineMethod::kRansac,
+          "unknown line method");
   require(c.split_thres > 0.0, "split_thres must be > 0");
   require(c.inter_thres > 0.0, "inter_thres must be > 0");
   require(c.min_points >= 2, "min_points must be >= 2");
@@ -262,19 +275,23 @@ LineExtractor::LineExtractor(const LineExtractorConfig& config) : config_(config
 }
 
 std::vector<LineSegment> LineExtractor::extract(const float* ranges, std::size_t num_ranges,
-                                                const ScanGeometry& geometry, const SensorMount& mount) const {
+                                                const ScanGeometry& geometry,
+                                                const SensorMount& mount) const {
   std::vector<int> beam_indices;
-  const auto points = scan_to_points(ranges, num_ranges, geometry, mount, config_.max_beams, &beam_indices);
-  // A full circle has no ends: a wall across its seam is one line (merged across it, first_index > last_index).
-  const bool closed = std::abs(geometry.angle_increment) * (static_cast<double>(num_ranges) + 0.5) >= 2.0 * kPi;
+  const auto points =
+      scan_to_points(ranges, num_ranges, geometry, mount, config_.max_beams, &beam_indices);
+  // A full circle has no ends: a wall across its seam is one line (merged across it, first_index >
+  // last_index).
+  const bool closed =
+      std::abs(geometry.angle_increment) * (static_cast<double>(num_ranges) + 0.5) >= 2.0 * kPi;
   return extract_valid(points, beam_indices, Eigen::Vector2d(mount.x, mount.y), closed);
 }
 
-std::vector<LineSegment> LineExtractor::extract_from_points(const std::vector<Eigen::Vector2d>& points,
-                                                            const Eigen::Vector2d& sensor_origin) const {
+std::vector<LineSegment> LineExtractor::extract_from_points(
+    const std::vector<Eigen::Vector2d>& points, const Eigen::Vector2d& sensor_origin) const {
   if (points.size() > static_cast<std::size_t>(config_.max_beams)) {
-    require(false, "got " + std::to_string(points.size()) + " points, more than max_beams=" +
-                       std::to_string(config_.max_beams));
+    require(false, "got " + std::to_string(points.size()) +
+                       " points, more than max_beams=" + std::to_string(config_.max_beams));
   }
   require(sensor_origin.allFinite() && sensor_origin.cwiseAbs().maxCoeff() <= kMaxCoordinate,
           "sensor origin must be finite and within 1e12 m");
@@ -284,7 +301,8 @@ std::vector<LineSegment> LineExtractor::extract_from_points(const std::vector<Ei
   indices.reserve(points.size());
   for (std::size_t i = 0; i < points.size(); ++i) {
     if (!points[i].allFinite()) continue;
-    if (points[i].cwiseAbs().maxCoeff() > kMaxCoordinate) require(false, "point " + std::to_string(i) + " is beyond 1e12 m");
+    if (points[i].cwiseAbs().maxCoeff() > kMaxCoordinate)
+      require(false, "point " + std::to_string(i) + " is beyond 1e12 m");
     valid.push_back(points[i]);
     indices.push_back(static_cast<int>(i));
   }
@@ -293,10 +311,12 @@ std::vector<LineSegment> LineExtractor::extract_from_points(const std::vector<Ei
 
 std::vector<LineSegment> LineExtractor::extract_valid(const std::vector<Eigen::Vector2d>& points,
                                                       const std::vector<int>& indices,
-                                                      const Eigen::Vector2d& sensor_origin, bool closed) const {
+                                                      const Eigen::Vector2d& sensor_origin,
+                                                      bool closed) const {
   if (static_cast<int>(points.size()) < config_.min_points) return {};
-  auto lines = config_.method == LineMethod::kRansac ? ransac(points, sensor_origin, closed)
-                                                     : split_and_merge(points, sensor_origin, closed);
+  auto lines = config_.method == LineMethod::kRansac
+                   ? ransac(points, sensor_origin, closed)
+                   : split_and_merge(points, sensor_origin, closed);
   for (auto& line : lines) {
     line.first_index = indices[static_cast<std::size_t>(line.first_index)];
     line.last_index = indices[static_cast<std::size_t>(line.last_index)];
@@ -305,11 +325,13 @@ std::vector<LineSegment> LineExtractor::extract_valid(const std::vector<Eigen::V
 }
 
 bool LineExtractor::keep(const LineSegment& line) const {
-  return line.num_points >= config_.min_points && (line.end - line.start).norm() >= config_.min_length;
+  return line.num_points >= config_.min_points &&
+         (line.end - line.start).norm() >= config_.min_length;
 }
 
 std::vector<LineSegment> LineExtractor::split_and_merge(const std::vector<Eigen::Vector2d>& points,
-                                                        const Eigen::Vector2d& sensor_origin, bool closed) const {
+                                                        const Eigen::Vector2d& sensor_origin,
+                                                        bool closed) const {
   const auto pieces = split_at_farthest_points(points, clusters_by_gap(points, config_.inter_thres),
                                                config_.split_thres);
   auto merged = merge_collinear_pieces(points, pieces, sensor_origin);

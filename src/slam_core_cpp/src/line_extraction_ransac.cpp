@@ -1,7 +1,8 @@
 // Sequential RANSAC line extraction with PCL's sample-consensus line model.
-// Each round fits the best line to the remaining points, cuts its inliers into runs of consecutive points (no gap
-// wider than inter_thres, so collinear walls with a door between stay two lines), keeps runs of min_points or more,
-// and removes all the round's inliers. PCL's models are seeded with a fixed seed, so results are repeatable.
+// Each round fits the best line to the remaining points, cuts its inliers into runs of consecutive
+// points (no gap wider than inter_thres, so collinear walls with a door between stay two lines),
+// keeps runs of min_points or more, and removes all the round's inliers. PCL's models are seeded
+// with a fixed seed, so results are repeatable.
 #include <pcl/point_cloud.h>
 #include <pcl/point_types.h>
 #include <pcl/sample_consensus/ransac.h>
@@ -16,10 +17,12 @@
 namespace slam_core {
 
 std::vector<LineSegment> LineExtractor::ransac(const std::vector<Eigen::Vector2d>& points,
-                                               const Eigen::Vector2d& sensor_origin, bool closed) const {
+                                               const Eigen::Vector2d& sensor_origin,
+                                               bool closed) const {
   pcl::PointCloud<pcl::PointXYZ>::Ptr cloud(new pcl::PointCloud<pcl::PointXYZ>);
   cloud->points.reserve(points.size());
-  for (const auto& p : points) cloud->points.emplace_back(static_cast<float>(p(0)), static_cast<float>(p(1)), 0.0f);
+  for (const auto& p : points)
+    cloud->points.emplace_back(static_cast<float>(p(0)), static_cast<float>(p(1)), 0.0f);
   cloud->width = static_cast<std::uint32_t>(cloud->points.size());
   cloud->height = 1;
 
@@ -47,7 +50,8 @@ std::vector<LineSegment> LineExtractor::ransac(const std::vector<Eigen::Vector2d
         const auto& p = points[static_cast<std::size_t>(runs_order[k])];
         const auto& q = points[static_cast<std::size_t>(runs_order[(k + m - 1) % m])];
         if ((p - q).norm() > config_.inter_thres) {
-          std::rotate(runs_order.begin(), runs_order.begin() + static_cast<std::ptrdiff_t>(k), runs_order.end());
+          std::rotate(runs_order.begin(), runs_order.begin() + static_cast<std::ptrdiff_t>(k),
+                      runs_order.end());
           break;
         }
       }
@@ -78,9 +82,11 @@ std::vector<LineSegment> LineExtractor::ransac(const std::vector<Eigen::Vector2d
                         std::back_inserter(rest));
     remaining.swap(rest);
   }
-  // Scan order like split-and-merge, for stable output (a run across the seam of a closed scan sorts by its start).
-  std::sort(lines.begin(), lines.end(),
-            [](const LineSegment& a, const LineSegment& b) { return a.first_index < b.first_index; });
+  // Scan order like split-and-merge, for stable output (a run across the seam of a closed scan
+  // sorts by its start).
+  std::sort(lines.begin(), lines.end(), [](const LineSegment& a, const LineSegment& b) {
+    return a.first_index < b.first_index;
+  });
   return lines;
 }
 

@@ -18,14 +18,17 @@ constexpr double kMaxCellIndex = 4.0e18;   // |cell index| saturates here, below
 
 /// Saturating: an end point far outside the grid must not overflow the cast (undefined behaviour).
 std::int64_t floor_cell(double c) {
-  return static_cast<std::int64_t>(std::floor(std::max(-kMaxCellIndex, std::min(kMaxCellIndex, c))));
+  return static_cast<std::int64_t>(
+      std::floor(std::max(-kMaxCellIndex, std::min(kMaxCellIndex, c))));
 }
 
-/// Liang-Barsky: the part [t0, t1] of s + t (e - s), t in [0, 1], inside [lo, hi_x] x [lo, hi_y]; false if none.
-bool clip_to_box(double sx, double sy, double ex, double ey, double lo_xy, double hi_x, double hi_y, double* t0,
-                 double* t1) {
+/// Liang-Barsky: the part [t0, t1] of s + t (e - s), t in [0, 1], inside [lo, hi_x] x [lo, hi_y];
+/// false if none.
+bool clip_to_box(double sx, double sy, double ex, double ey, double lo_xy, double hi_x, double hi_y,
+                 double* t0, double* t1) {
   const double d[2] = {ex - sx, ey - sy};
-  const double lo[2] = {lo_xy - sx, lo_xy - sy}, hi[2] = {hi_x - sx, hi_y - sy};  // d * t must stay in [lo, hi]
+  const double lo[2] = {lo_xy - sx, lo_xy - sy},
+               hi[2] = {hi_x - sx, hi_y - sy};  // d * t must stay in [lo, hi]
   *t0 = 0.0;
   *t1 = 1.0;
   for (int k = 0; k < 2; ++k) {
@@ -46,7 +49,8 @@ bool clip_to_box(double sx, double sy, double ex, double ey, double lo_xy, doubl
 
 OccupancyGrid::OccupancyGrid(const GridConfig& config) : config_(config) {
   const auto& c = config_;
-  // Bounds that keep cell indices and the origin finite (a 1.8e308 m cell made the origin inf when growing).
+  // Bounds that keep cell indices and the origin finite (a 1.8e308 m cell made the origin inf when
+  // growing).
   require(std::isfinite(c.resolution) && c.resolution >= 1e-6 && c.resolution <= 1e3,
           "resolution must be in [1e-6, 1e3] m");
   require(std::isfinite(c.xmin) && std::isfinite(c.xmax) && c.xmax > c.xmin, "need xmin < xmax");
@@ -64,7 +68,8 @@ OccupancyGrid::OccupancyGrid(const GridConfig& config) : config_(config) {
           "need log_odds_min < 0 < log_odds_max");
   require(c.occ_thresh > 0.0 && c.occ_thresh < 1.0, "occ_thresh must be in (0, 1)");
   require(std::isfinite(c.grow_margin) && c.grow_margin >= 0.0 &&
-              c.grow_margin / c.resolution <= static_cast<double>(std::numeric_limits<std::int32_t>::max()),
+              c.grow_margin / c.resolution <=
+                  static_cast<double>(std::numeric_limits<std::int32_t>::max()),
           "grow_margin must be >= 0 and at most 2^31 - 1 cells");
   require(c.max_cells > 0 && c.max_cells <= std::numeric_limits<std::int32_t>::max(),
           "max_cells must be in [1, 2^31 - 1]");
@@ -72,8 +77,8 @@ OccupancyGrid::OccupancyGrid(const GridConfig& config) : config_(config) {
   const double w = std::ceil((c.xmax - c.xmin) / c.resolution - 1e-6);
   const double h = std::ceil((c.ymax - c.ymin) / c.resolution - 1e-6);
   require(w * h <= static_cast<double>(c.max_cells),
-          "initial extent has " + std::to_string(w * h) + " cells, more than max_cells=" +
-              std::to_string(c.max_cells));
+          "initial extent has " + std::to_string(w * h) +
+              " cells, more than max_cells=" + std::to_string(c.max_cells));
   reset();
 }
 
@@ -88,7 +93,8 @@ OccupancyGrid::OccupancyGrid(const OccupancyGrid& other)
       origin_y_(other.origin_y_),
       scan_stamp_(other.scan_stamp_) {
   tiles_.reserve(other.tiles_.size());
-  for (const auto& kv : other.tiles_) tiles_.emplace(kv.first, std::unique_ptr<Tile>(new Tile(*kv.second)));
+  for (const auto& kv : other.tiles_)
+    tiles_.emplace(kv.first, std::unique_ptr<Tile>(new Tile(*kv.second)));
 }
 
 OccupancyGrid& OccupancyGrid::operator=(const OccupancyGrid& other) {
@@ -131,9 +137,11 @@ std::int64_t tile_index(std::int64_t c) {
 }
 }  // namespace
 
-OccupancyGrid::Tile* OccupancyGrid::tile_of(std::int64_t cx, std::int64_t cy, bool create, std::size_t* index) {
+OccupancyGrid::Tile* OccupancyGrid::tile_of(std::int64_t cx, std::int64_t cy, bool create,
+                                            std::size_t* index) {
   const std::pair<std::int64_t, std::int64_t> key(tile_index(cx), tile_index(cy));
-  *index = static_cast<std::size_t>((cy - key.second * kTileSide) * kTileSide + (cx - key.first * kTileSide));
+  *index = static_cast<std::size_t>((cy - key.second * kTileSide) * kTileSide +
+                                    (cx - key.first * kTileSide));
   if (cached_tile_ != nullptr && key == cached_key_) return cached_tile_;
   auto it = tiles_.find(key);
   if (it == tiles_.end()) {
@@ -145,9 +153,11 @@ OccupancyGrid::Tile* OccupancyGrid::tile_of(std::int64_t cx, std::int64_t cy, bo
   return cached_tile_;
 }
 
-const OccupancyGrid::Tile* OccupancyGrid::find_tile(std::int64_t cx, std::int64_t cy, std::size_t* index) const {
+const OccupancyGrid::Tile* OccupancyGrid::find_tile(std::int64_t cx, std::int64_t cy,
+                                                    std::size_t* index) const {
   const std::pair<std::int64_t, std::int64_t> key(tile_index(cx), tile_index(cy));
-  *index = static_cast<std::size_t>((cy - key.second * kTileSide) * kTileSide + (cx - key.first * kTileSide));
+  *index = static_cast<std::size_t>((cy - key.second * kTileSide) * kTileSide +
+                                    (cx - key.first * kTileSide));
   const auto it = tiles_.find(key);
   return it == tiles_.end() ? nullptr : it->second.get();
 }
@@ -164,8 +174,10 @@ bool OccupancyGrid::grow_to_cover(std::int64_t min_cx, std::int64_t min_cy, std:
     hi_x = std::max(hi_x, static_cast<double>(min_cx_ + width_ - 1));
     hi_y = std::max(hi_y, static_cast<double>(min_cy_ + height_ - 1));
   }
-  if ((hi_x - lo_x + 1.0) * (hi_y - lo_y + 1.0) > static_cast<double>(config_.max_cells)) return false;
-  // Now all below max_cells <= 2^31 - 1 cells wide and high, within 1e9 m / 1e-6 m of the origin: exact in int64.
+  if ((hi_x - lo_x + 1.0) * (hi_y - lo_y + 1.0) > static_cast<double>(config_.max_cells))
+    return false;
+  // Now all below max_cells <= 2^31 - 1 cells wide and high, within 1e9 m / 1e-6 m of the origin:
+  // exact in int64.
   min_cx_ = static_cast<std::int64_t>(lo_x);
   min_cy_ = static_cast<std::int64_t>(lo_y);
   width_ = static_cast<int>(hi_x - lo_x + 1.0);
@@ -181,14 +193,16 @@ namespace {
 void require_valid_scan(const Pose2& robot_pose, const ScanGeometry& geometry,
                         const SensorMount& mount) {
   require(robot_pose.allFinite(), "robot pose must be finite");
-  require(std::abs(robot_pose(0)) < kMaxAbsCoordinate && std::abs(robot_pose(1)) < kMaxAbsCoordinate,
-          "robot pose must lie within 1e9 m of the origin");
-  require(std::isfinite(mount.x) && std::isfinite(mount.y) && std::abs(mount.x) < kMaxAbsCoordinate &&
-              std::abs(mount.y) < kMaxAbsCoordinate,
+  require(
+      std::abs(robot_pose(0)) < kMaxAbsCoordinate && std::abs(robot_pose(1)) < kMaxAbsCoordinate,
+      "robot pose must lie within 1e9 m of the origin");
+  require(std::isfinite(mount.x) && std::isfinite(mount.y) &&
+              std::abs(mount.x) < kMaxAbsCoordinate && std::abs(mount.y) < kMaxAbsCoordinate,
           "sensor mount must lie within 1e9 m of the robot");
   require(std::isfinite(geometry.range_min) && std::isfinite(geometry.range_max) &&
               geometry.range_min >= 0.0 && geometry.range_max > geometry.range_min,
-          "need finite 0 <= range_min < range_max, got range_min=" + std::to_string(geometry.range_min) +
+          "need finite 0 <= range_min < range_max, got range_min=" +
+              std::to_string(geometry.range_min) +
               " range_max=" + std::to_string(geometry.range_max));
 }
 
@@ -237,7 +251,8 @@ MapBeamEnds beam_ends_in_map(const GridConfig& c, const Pose2& robot_pose,
   // The margin covers the float rounding of the lengths: every finite length must pass.
   const ScanGeometry lengths_geometry{
       geometry.angle_min, geometry.angle_increment, 0.0,
-      std::min(std::max(c.max_urange, c.no_return_clear_range), kMaxAbsCoordinate) * (1.0 + 1e-6) + 1e-6};
+      std::min(std::max(c.max_urange, c.no_return_clear_range), kMaxAbsCoordinate) * (1.0 + 1e-6) +
+          1e-6};
   const auto points =
       scan_to_points(lengths.length.data(), num_ranges, lengths_geometry, mount, c.max_beams);
   // Points are in beam order over the beams with a finite length.
@@ -406,7 +421,8 @@ void OccupancyGrid::export_box(T* out, T unknown, F value) const {
     // One tile lookup per run of cells in the same tile.
     for (std::int64_t ix = 0; ix < width_;) {
       const std::int64_t cx = min_cx_ + ix, cy = min_cy_ + iy;
-      const std::int64_t run = std::min<std::int64_t>(width_ - ix, kTileSide - (cx - tile_index(cx) * kTileSide));
+      const std::int64_t run =
+          std::min<std::int64_t>(width_ - ix, kTileSide - (cx - tile_index(cx) * kTileSide));
       std::size_t idx;
       if (const Tile* tile = find_tile(cx, cy, &idx)) {
         for (std::int64_t k = 0; k < run; ++k) {
@@ -420,9 +436,11 @@ void OccupancyGrid::export_box(T* out, T unknown, F value) const {
 }
 
 void OccupancyGrid::to_ros_data(std::int8_t* out) const {
-  const float occ_log_odds = static_cast<float>(std::log(config_.occ_thresh / (1.0 - config_.occ_thresh)));
-  export_box(out, std::int8_t{-1},
-             [occ_log_odds](float l) { return l > occ_log_odds ? std::int8_t{100} : std::int8_t{0}; });
+  const float occ_log_odds =
+      static_cast<float>(std::log(config_.occ_thresh / (1.0 - config_.occ_thresh)));
+  export_box(out, std::int8_t{-1}, [occ_log_odds](float l) {
+    return l > occ_log_odds ? std::int8_t{100} : std::int8_t{0};
+  });
 }
 
 void OccupancyGrid::to_log_odds(float* out) const {

@@ -21,6 +21,7 @@ messages), BagIndexError (an index neither rosbags nor, where ROS is installed, 
 is tried when rosbags refuses one), BagTopicError (a topic that is not there; lists those that are), BagReadError (a
 record that fails). A message that does not decode is a BadRecordEvent in the stream, not an error.
 """
+
 import collections
 import dataclasses
 import os
@@ -32,8 +33,10 @@ import numpy as np
 from ekf_rgbd_slam.yaw_quaternion import yaw_from_quaternion
 
 TF_MESSAGE_MSG = "geometry_msgs/TransformStamped[] transforms\n"
-_REWRITE_HINT = ("rewrite it with ROS's `rosbag filter IN.bag OUT.bag True` (or `rosbag reindex IN.bag` for a bag "
-                 "that was never closed)")
+_REWRITE_HINT = (
+    "rewrite it with ROS's `rosbag filter IN.bag OUT.bag True` (or `rosbag reindex IN.bag` for a bag "
+    "that was never closed)"
+)
 
 
 class BagError(Exception):
@@ -71,6 +74,7 @@ class BagReadError(BagError):
 def ros1_typestore():
     """ROS 1 Noetic type store plus tf2_msgs/TFMessage (which the stock store lacks)."""
     from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
     store = get_typestore(Stores.ROS1_NOETIC)
     store.register(get_types_from_msg(TF_MESSAGE_MSG, "tf2_msgs/msg/TFMessage"))
     return store
@@ -183,16 +187,25 @@ def _check_header(path):
     with open(path, "rb") as f:
         magic = f.readline(64)
         if magic.startswith(b"#ROSRECORD V"):
-            raise BagVersionError("%s: a ROS bag of the old format %s (#ROSRECORD, ROS before 1.1); only format 2.0 "
-                                  "is read: convert it with ROS's `rosbag fix %s NEW.bag`"
-                                  % (path, magic[len(b"#ROSRECORD V"):].strip().decode("ascii", "replace"), path))
+            raise BagVersionError(
+                "%s: a ROS bag of the old format %s (#ROSRECORD, ROS before 1.1); only format 2.0 "
+                "is read: convert it with ROS's `rosbag fix %s NEW.bag`"
+                % (path, magic[len(b"#ROSRECORD V") :].strip().decode("ascii", "replace"), path)
+            )
         if not magic.startswith(b"#ROSBAG V"):
             raise BagVersionError("%s: not a ROS bag (first line %r)" % (path, magic[:20]))
-        version = magic[len(b"#ROSBAG V"):].strip().decode("ascii", "replace")
+        version = magic[len(b"#ROSBAG V") :].strip().decode("ascii", "replace")
         if version != "2.0":
-            raise BagVersionError("%s: bag format version %s is not supported (only 2.0); %s"
-                                  % (path, version, "convert it with ROS's `rosbag fix %s NEW.bag`" % path
-                                     if version.startswith("1.") else _REWRITE_HINT))
+            raise BagVersionError(
+                "%s: bag format version %s is not supported (only 2.0); %s"
+                % (
+                    path,
+                    version,
+                    "convert it with ROS's `rosbag fix %s NEW.bag`" % path
+                    if version.startswith("1.")
+                    else _REWRITE_HINT,
+                )
+            )
         raw = f.read(4)
         if len(raw) < 4:
             raise BagTruncatedError("%s: truncated inside the bag header (%d bytes)" % (path, size))
@@ -203,29 +216,45 @@ def _check_header(path):
     fields, i = {}, 0
     while i + 4 <= len(header):
         (n,) = struct.unpack_from("<I", header, i)
-        name, _, value = header[i + 4:i + 4 + n].partition(b"=")
+        name, _, value = header[i + 4 : i + 4 + n].partition(b"=")
         fields[name] = value
         i += 4 + n
     index_pos = struct.unpack("<Q", fields[b"index_pos"])[0] if len(fields.get(b"index_pos", b"")) == 8 else None
     if index_pos is None:
         raise BagIndexError("%s: bag header has no index_pos; %s" % (path, _REWRITE_HINT))
     if index_pos == 0:
-        raise BagTruncatedError("%s: bag was never indexed (recording cut short?); run `rosbag reindex %s`"
-                                % (path, path))
-    counts = [struct.unpack("<I", fields[k])[0] for k in (b"conn_count", b"chunk_count") if len(fields.get(k, b"")) == 4]
+        raise BagTruncatedError(
+            "%s: bag was never indexed (recording cut short?); run `rosbag reindex %s`" % (path, path)
+        )
+    counts = [
+        struct.unpack("<I", fields[k])[0] for k in (b"conn_count", b"chunk_count") if len(fields.get(k, b"")) == 4
+    ]
     if index_pos == size and counts == [0, 0]:
         raise BagEmptyError("%s: a valid bag with no messages (no connections, no chunks)" % path)
     if index_pos >= size:
-        raise BagTruncatedError("%s: truncated: %d bytes, but its index starts at byte %d; the end of the recording "
-                                "is missing (a copy cut short?)" % (path, size, index_pos))
+        raise BagTruncatedError(
+            "%s: truncated: %d bytes, but its index starts at byte %d; the end of the recording "
+            "is missing (a copy cut short?)" % (path, size, index_pos)
+        )
 
 
 class Bag:
     """An open ROS 1 bag; use open_bag(). Context manager; `.messages()` is a generator of events."""
 
-    def __init__(self, path, scan_topic="scan", odom_topic=None, tf_topic="/tf", tf_static_topic="/tf_static",
-                 ground_truth_topic=None, odom_frame="odom", base_frame="base_link", camera_info_topic=None):
+    def __init__(
+        self,
+        path,
+        scan_topic="scan",
+        odom_topic=None,
+        tf_topic="/tf",
+        tf_static_topic="/tf_static",
+        ground_truth_topic=None,
+        odom_frame="odom",
+        base_frame="base_link",
+        camera_info_topic=None,
+    ):
         from rosbags.rosbag1 import Reader, ReaderError
+
         self.path = str(path)
         if not os.path.isfile(self.path):
             raise BagNotFoundError("%s: no such bag file" % self.path)
@@ -238,14 +267,17 @@ class Bag:
             # ValueError covers UnicodeDecodeError: a damaged connection header (found by the fuzz suite).
             what = str(e) or "index size mismatch"
             if "Could not read" in what:  # rosbags' words for a short read: the file ends early
-                raise BagTruncatedError("%s: truncated: the file ends inside its index (%d bytes; %s); the end of "
-                                        "the recording is missing" % (self.path, os.path.getsize(self.path), what)) \
-                    from None
+                raise BagTruncatedError(
+                    "%s: truncated: the file ends inside its index (%d bytes; %s); the end of "
+                    "the recording is missing" % (self.path, os.path.getsize(self.path), what)
+                ) from None
             # Old bags whose index rosbags refuses but ROS's own reader takes (e.g. the 2010 scan_tools demo bag).
             self._reader = _RosbagApiReader.open(self.path)
             if self._reader is None:
-                raise BagIndexError("%s: rosbags cannot read the bag's index (%s) and ROS's rosbag Python API is not "
-                                    "installed; %s" % (self.path, what, _REWRITE_HINT)) from None
+                raise BagIndexError(
+                    "%s: rosbags cannot read the bag's index (%s) and ROS's rosbag Python API is not "
+                    "installed; %s" % (self.path, what, _REWRITE_HINT)
+                ) from None
             self.reader_name = "rosbag (ROS's Python API: rosbags refused the index: %s)" % what
         try:
             self._init_topics(scan_topic, odom_topic, tf_topic, tf_static_topic, ground_truth_topic, camera_info_topic)
@@ -262,15 +294,26 @@ class Bag:
         self.camera_info_topic = None
         if self.scan_kind == "depth":
             # image_transport's convention: the camera_info next to the image (camera/depth/image_raw -> .../camera_info)
-            self.camera_info_topic = self._topic(camera_info_topic or self.scan_topic.rsplit("/", 1)[0] + "/camera_info",
-                                                 ("sensor_msgs/CameraInfo",))
+            self.camera_info_topic = self._topic(
+                camera_info_topic or self.scan_topic.rsplit("/", 1)[0] + "/camera_info", ("sensor_msgs/CameraInfo",)
+            )
         self.odom_topic = self._topic(odom_topic, ("nav_msgs/Odometry",)) if odom_topic else None
         self.tf_topics = [t for t in (self._find(tf_topic), self._find(tf_static_topic)) if t is not None]
         for t in self.tf_topics:
             self._topic(t, ("tf2_msgs/TFMessage", "tf/tfMessage"))
-        self.ground_truth_topic = self._topic(ground_truth_topic, (
-            "nav_msgs/Odometry", "geometry_msgs/PoseStamped", "geometry_msgs/PoseWithCovarianceStamped",
-            "geometry_msgs/TransformStamped")) if ground_truth_topic else None
+        self.ground_truth_topic = (
+            self._topic(
+                ground_truth_topic,
+                (
+                    "nav_msgs/Odometry",
+                    "geometry_msgs/PoseStamped",
+                    "geometry_msgs/PoseWithCovarianceStamped",
+                    "geometry_msgs/TransformStamped",
+                ),
+            )
+            if ground_truth_topic
+            else None
+        )
         self._static_topic = self._find(tf_static_topic)
 
     def _find(self, topic):
@@ -287,24 +330,28 @@ class Bag:
             listing = ", ".join("%s (%s, %d msgs)" % (t, i.msgtype, i.count) for t, i in self.topics.items())
             raise BagTopicError("%s: no topic %r; the bag has: %s" % (self.path, topic, listing or "no topics"))
         if self.topics[name].msgtype not in msgtypes:
-            raise BagTopicError("%s: topic %s is %s, expected %s"
-                                % (self.path, name, self.topics[name].msgtype, " or ".join(msgtypes)))
+            raise BagTopicError(
+                "%s: topic %s is %s, expected %s" % (self.path, name, self.topics[name].msgtype, " or ".join(msgtypes))
+            )
         return name
 
     def _register(self, conn):
         """Make conn's type decodable: the stock definition if the md5 matches, else the bag's own text."""
         from rosbags.typesys import get_types_from_msg
+
         if conn.msgtype in self._store.fielddefs:
             if self._store.generate_msgdef(conn.msgtype)[1] == conn.digest:
                 return
-            raise BagReadError("%s: topic %s: type %s has md5 %s, not the ROS Noetic %s"
-                               % (self.path, conn.topic, conn.msgtype, conn.digest,
-                                  self._store.generate_msgdef(conn.msgtype)[1]))
+            raise BagReadError(
+                "%s: topic %s: type %s has md5 %s, not the ROS Noetic %s"
+                % (self.path, conn.topic, conn.msgtype, conn.digest, self._store.generate_msgdef(conn.msgtype)[1])
+            )
         try:
             self._store.register(get_types_from_msg(conn.msgdef.data, conn.msgtype))
         except Exception as e:
-            raise BagReadError("%s: topic %s: cannot decode type %s (%s)" % (self.path, conn.topic, conn.msgtype, e)) \
-                from None
+            raise BagReadError(
+                "%s: topic %s: cannot decode type %s (%s)" % (self.path, conn.topic, conn.msgtype, e)
+            ) from None
 
     @property
     def start_time(self):
@@ -327,8 +374,14 @@ class Bag:
     def messages(self, start=None, end=None):
         """Events with bag time in [start, end) (absolute [s]; None = open), in bag-time order."""
         from rosbags.rosbag1 import ReaderError
-        wanted = {self.scan_topic, self.camera_info_topic, self.odom_topic, self.ground_truth_topic} | set(self.tf_topics)
-        self._images, self._infos = collections.OrderedDict(), collections.OrderedDict()  # stamp -> waiting for its pair
+
+        wanted = {self.scan_topic, self.camera_info_topic, self.odom_topic, self.ground_truth_topic} | set(
+            self.tf_topics
+        )
+        self._images, self._infos = (
+            collections.OrderedDict(),
+            collections.OrderedDict(),
+        )  # stamp -> waiting for its pair
         conns = [c for c in self._reader.connections if c.topic in wanted]
         for c in conns:
             self._register(c)
@@ -341,8 +394,9 @@ class Bag:
             except StopIteration:
                 return
             except Exception as e:  # noqa: B902 (rosbags raises many kinds on a damaged file)
-                raise BagReadError("%s: a record cannot be read (%s: %s); %s"
-                                   % (self.path, type(e).__name__, e, _REWRITE_HINT)) from None
+                raise BagReadError(
+                    "%s: a record cannot be read (%s: %s); %s" % (self.path, type(e).__name__, e, _REWRITE_HINT)
+                ) from None
             try:
                 events = list(self._events(conn.topic, t_ns, self._store.deserialize_ros1(raw, conn.msgtype), raw))
             except Exception as e:  # noqa: B902 (a damaged message: SerdeError, struct.error, IndexError, ...)
@@ -358,14 +412,30 @@ class Bag:
             for ev in self._pair(topic, t_ns, msg, bytes(raw)):
                 yield ev
         elif topic == self.scan_topic:
-            yield ScanEvent(_ns(msg.header.stamp), t_ns, topic, msg.header.frame_id, float(msg.angle_min),
-                            float(msg.angle_increment), float(msg.range_min), float(msg.range_max),
-                            np.asarray(msg.ranges, dtype=np.float32), np.asarray(msg.intensities, dtype=np.float32))
+            yield ScanEvent(
+                _ns(msg.header.stamp),
+                t_ns,
+                topic,
+                msg.header.frame_id,
+                float(msg.angle_min),
+                float(msg.angle_increment),
+                float(msg.range_min),
+                float(msg.range_max),
+                np.asarray(msg.ranges, dtype=np.float32),
+                np.asarray(msg.intensities, dtype=np.float32),
+            )
         elif topic in self.tf_topics:
             for tr in msg.transforms:
                 t, q = tr.transform.translation, tr.transform.rotation
-                ev = TfEvent(_ns(tr.header.stamp), t_ns, tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/"),
-                             (t.x, t.y, t.z), (q.x, q.y, q.z, q.w), topic == self._static_topic)
+                ev = TfEvent(
+                    _ns(tr.header.stamp),
+                    t_ns,
+                    tr.header.frame_id.lstrip("/"),
+                    tr.child_frame_id.lstrip("/"),
+                    (t.x, t.y, t.z),
+                    (q.x, q.y, q.z, q.w),
+                    topic == self._static_topic,
+                )
                 yield ev
                 if self.odom_topic is None and (ev.parent, ev.child) == (self.odom_frame, self.base_frame):
                     yield OdomEvent(ev.stamp_ns, t_ns, ev.parent, ev.child, t.x, t.y, ev.yaw, "tf")
@@ -373,8 +443,16 @@ class Bag:
             # Odometry and ground truth share the pose layouts; both topics may be the same one.
             pose, frame = _pose_of(msg)
             if topic == self.odom_topic:
-                yield OdomEvent(_ns(msg.header.stamp), t_ns, frame, getattr(msg, "child_frame_id", ""), pose[0],
-                                pose[1], pose[2], "topic")
+                yield OdomEvent(
+                    _ns(msg.header.stamp),
+                    t_ns,
+                    frame,
+                    getattr(msg, "child_frame_id", ""),
+                    pose[0],
+                    pose[1],
+                    pose[2],
+                    "topic",
+                )
             if topic == self.ground_truth_topic:
                 yield GroundTruthEvent(_ns(msg.header.stamp), t_ns, frame, pose[0], pose[1], pose[2])
 
@@ -433,8 +511,10 @@ class _RosbagApiReader:
         try:
             return cls(rosbag.Bag(path, skip_index=False))
         except Exception as e:  # noqa: B902 (rosbag raises ROSBagException, struct.error, ...)
-            raise BagIndexError("%s: neither rosbags nor ROS's rosbag can read the bag's index (%s: %s); %s"
-                                % (path, type(e).__name__, e, _REWRITE_HINT)) from None
+            raise BagIndexError(
+                "%s: neither rosbags nor ROS's rosbag can read the bag's index (%s: %s); %s"
+                % (path, type(e).__name__, e, _REWRITE_HINT)
+            ) from None
 
     def __init__(self, bag):
         self._bag = bag
@@ -451,11 +531,13 @@ class _RosbagApiReader:
 
     def messages(self, connections, start=None, stop=None):
         import rospy
+
         by_topic = {c.topic: c for c in connections}
         start_time = None if start is None else rospy.Time(nsecs=start)
         end_time = None if stop is None else rospy.Time(nsecs=stop - 1)  # rosbags' stop is exclusive
-        for topic, raw, t in self._bag.read_messages(topics=list(by_topic), start_time=start_time,
-                                                     end_time=end_time, raw=True):
+        for topic, raw, t in self._bag.read_messages(
+            topics=list(by_topic), start_time=start_time, end_time=end_time, raw=True
+        ):
             yield by_topic[topic], t.to_nsec(), raw[1]
 
     def close(self):
@@ -476,18 +558,37 @@ def _pose_of(msg):
     return (p.x, p.y, yaw_from_quaternion(q.x, q.y, q.z, q.w)), msg.header.frame_id
 
 
-def open_bag(path, scan_topic="scan", odom_topic=None, tf_topic="/tf", tf_static_topic="/tf_static",
-             ground_truth_topic=None, odom_frame="odom", base_frame="base_link", camera_info_topic=None):
+def open_bag(
+    path,
+    scan_topic="scan",
+    odom_topic=None,
+    tf_topic="/tf",
+    tf_static_topic="/tf_static",
+    ground_truth_topic=None,
+    odom_frame="odom",
+    base_frame="base_link",
+    camera_info_topic=None,
+):
     """Open a ROS 1 bag for reading events; raises a BagError subclass naming the file (and topic) if it cannot.
     scan_topic: sensor_msgs/LaserScan, sensor_msgs/Image (with camera_info_topic, default: the image topic's sibling
     camera_info) or sensor_msgs/PointCloud2; `.scan_kind` says which ("scan", "depth", "points")."""
-    return Bag(path, scan_topic, odom_topic, tf_topic, tf_static_topic, ground_truth_topic, odom_frame, base_frame,
-               camera_info_topic)
+    return Bag(
+        path,
+        scan_topic,
+        odom_topic,
+        tf_topic,
+        tf_static_topic,
+        ground_truth_topic,
+        odom_frame,
+        base_frame,
+        camera_info_topic,
+    )
 
 
 def time_references(path, topic):
     """{header.stamp [ns]: time_ref [ns]} of a sensor_msgs/TimeReference topic (e.g. /carmen/ipc_timestamp)."""
     from rosbags.rosbag1 import Reader
+
     path = str(path)
     if not os.path.isfile(path):
         raise BagNotFoundError("%s: no such bag file" % path)
@@ -505,6 +606,7 @@ def time_references(path, topic):
     except BagError:
         raise
     except Exception as e:  # noqa: B902 (rosbags raises many kinds on a damaged file)
-        raise BagReadError("%s: topic %s cannot be read (%s: %s); %s" % (path, topic, type(e).__name__, e,
-                                                                         _REWRITE_HINT)) from None
+        raise BagReadError(
+            "%s: topic %s cannot be read (%s: %s); %s" % (path, topic, type(e).__name__, e, _REWRITE_HINT)
+        ) from None
     return out

@@ -22,6 +22,7 @@ Clock: real logs have ipc_timestamp running backwards (the Intel log 97 times) a
 record's bag time and header stamp is max(ipc, previous + 1 ms) over the file order (`monotonic_stamps`); scoring
 needs the original stamps back, which `original_stamps(bag)` returns as {scan stamp [ns]: ipc_timestamp [ns]}.
 """
+
 import argparse
 import collections
 import dataclasses
@@ -44,8 +45,11 @@ MIN_STAMP_STEP_NS = 1000000  # [ns] smallest step between consecutive bag stamps
 ODOM_FRAME = "odom"
 BASE_FRAME = "base_link"
 IPC_STAMP_TOPIC = "/carmen/ipc_timestamp"
-_SCAN_TOPIC_FRAME = {"FLASER": ("/scan", "laser"), "ROBOTLASER1": ("/scan", "laser"),
-                     "RLASER": ("/rear_scan", "rear_laser")}
+_SCAN_TOPIC_FRAME = {
+    "FLASER": ("/scan", "laser"),
+    "ROBOTLASER1": ("/scan", "laser"),
+    "RLASER": ("/rear_scan", "rear_laser"),
+}
 
 
 class CarmenParseError(ValueError):
@@ -112,7 +116,7 @@ class CarmenLog:
         return [r for r in self.records if isinstance(r, LaserRecord)]
 
 
-MAX_STAMP_S = 2 ** 32  # ROS time's seconds are uint32
+MAX_STAMP_S = 2**32  # ROS time's seconds are uint32
 
 
 def seconds_to_ns(token):
@@ -130,18 +134,22 @@ class _Tokens:
 
     def take(self, conv, what):
         if self.i >= len(self.tokens):
-            raise CarmenParseError("%s: %s record ends before %s (field %d)"
-                                   % (self.where, self.tokens[0], what, self.i + 1))
+            raise CarmenParseError(
+                "%s: %s record ends before %s (field %d)" % (self.where, self.tokens[0], what, self.i + 1)
+            )
         tok = self.tokens[self.i]
         self.i += 1
         try:
             value = conv(tok)
         except (ValueError, decimal.InvalidOperation) as err:
             why = str(err) if conv is seconds_to_ns and "ROS time" in str(err) else "not a number"
-            raise CarmenParseError("%s: %s field %d (%s) is %r, %s"
-                                   % (self.where, self.tokens[0], self.i, what, tok, why)) from None
+            raise CarmenParseError(
+                "%s: %s field %d (%s) is %r, %s" % (self.where, self.tokens[0], self.i, what, tok, why)
+            ) from None
         if isinstance(value, float) and not math.isfinite(value):
-            raise CarmenParseError("%s: %s field %d (%s) is %r, not finite" % (self.where, self.tokens[0], self.i, what, tok))
+            raise CarmenParseError(
+                "%s: %s field %d (%s) is %r, not finite" % (self.where, self.tokens[0], self.i, what, tok)
+            )
         return value
 
     def floats(self, n, what):
@@ -161,8 +169,10 @@ class _Tokens:
         self.take(str, "hostname")
         logger = self.take(float, "logger_timestamp")
         if self.i != len(self.tokens):
-            raise CarmenParseError("%s: %s record has %d extra fields after logger_timestamp"
-                                   % (self.where, self.tokens[0], len(self.tokens) - self.i))
+            raise CarmenParseError(
+                "%s: %s record has %d extra fields after logger_timestamp"
+                % (self.where, self.tokens[0], len(self.tokens) - self.i)
+            )
         return ipc, logger
 
 
@@ -183,16 +193,31 @@ def parse_line(line, line_no, path="<log>", flaser_max_range=80.0):
         tv, rv = t.floats(2, "velocity")
         t.floats(3, "safety/turn_axis")
         ipc, logger = t.stamps()
-        return LaserRecord(kind, line_no, start, fov, res, max_range, ranges, remissions, laser, robot, tv, rv,
-                           ipc, logger)
+        return LaserRecord(
+            kind, line_no, start, fov, res, max_range, ranges, remissions, laser, robot, tv, rv, ipc, logger
+        )
     if kind in ("FLASER", "RLASER"):
         ranges = t.floats(t.count("num_readings"), "range")
         laser, robot = t.pose("laser pose"), t.pose("robot pose")
         ipc, logger = t.stamps()
         if not ranges:
             raise CarmenParseError("%s: %s record has no readings" % (t.where, kind))
-        return LaserRecord(kind, line_no, -0.5 * math.pi, math.pi, math.pi / len(ranges), flaser_max_range, ranges,
-                           (), laser, robot, 0.0, 0.0, ipc, logger)
+        return LaserRecord(
+            kind,
+            line_no,
+            -0.5 * math.pi,
+            math.pi,
+            math.pi / len(ranges),
+            flaser_max_range,
+            ranges,
+            (),
+            laser,
+            robot,
+            0.0,
+            0.0,
+            ipc,
+            logger,
+        )
     if kind == "ODOM":
         pose = t.pose("pose")
         tv, rv, accel = t.floats(3, "velocity")
@@ -209,8 +234,10 @@ def read_log(path, flaser_max_range=80.0):
             try:
                 line = raw.decode("utf-8")
             except UnicodeDecodeError as err:
-                raise CarmenParseError("%s:%d: not text: byte 0x%02x at column %d is not UTF-8 (a binary or damaged "
-                                       "file?)" % (path, line_no, raw[err.start], err.start + 1)) from None
+                raise CarmenParseError(
+                    "%s:%d: not text: byte 0x%02x at column %d is not UTF-8 (a binary or damaged "
+                    "file?)" % (path, line_no, raw[err.start], err.start + 1)
+                ) from None
             rec = parse_line(line, line_no, path, flaser_max_range)
             if isinstance(rec, str):
                 skipped[rec] += 1
@@ -233,6 +260,7 @@ def monotonic_stamps(stamps_ns, min_step_ns=MIN_STAMP_STEP_NS):
 
 # --- bag writing ---------------------------------------------------------------------------------------------------
 
+
 def scan_ranges(rec):
     """A LaserRecord's ranges as float32 [m], readings at or beyond max_range = +inf (no return, REP 117)."""
     r = np.asarray(rec.ranges, dtype=np.float32)
@@ -244,8 +272,18 @@ def scan_msg(msgs, seq, ns, frame, rec):
     """sensor_msgs/LaserScan (rosbags) of a LaserRecord."""
     r = scan_ranges(rec)
     intensities = rec.remissions if len(rec.remissions) == len(rec.ranges) else ()
-    return msgs.laser_scan(ns, frame, rec.start_angle, rec.start_angle + (len(r) - 1) * rec.angular_res,
-                           rec.angular_res, 0.0, rec.max_range, r, intensities, seq=seq)
+    return msgs.laser_scan(
+        ns,
+        frame,
+        rec.start_angle,
+        rec.start_angle + (len(r) - 1) * rec.angular_res,
+        rec.angular_res,
+        0.0,
+        rec.max_range,
+        r,
+        intensities,
+        seq=seq,
+    )
 
 
 def laser_mounts(log):
@@ -255,7 +293,10 @@ def laser_mounts(log):
         frame = _SCAN_TOPIC_FRAME[rec.kind][1]
         m = rec.robot_pose.inverse_compose(rec.laser_pose)
         first = mounts.setdefault(frame, m)
-        if first is not None and max(abs(first.x - m.x), abs(first.y - m.y), abs(wrap_angle(first.theta - m.theta))) > 1e-6:
+        if (
+            first is not None
+            and max(abs(first.x - m.x), abs(first.y - m.y), abs(wrap_angle(first.theta - m.theta))) > 1e-6
+        ):
             mounts[frame] = None
     return mounts
 
@@ -272,6 +313,7 @@ class ConversionSummary:
 def write_bag(log, out_path, min_step_ns=MIN_STAMP_STEP_NS, progress=False):
     """Write `log` (a CarmenLog) as a ROS 1 bag at out_path, atomically (mapio.atomic_path)."""
     from rosbags.rosbag1 import Writer
+
     store = bagio.ros1_typestore()
     msgs = BagMessages(store)
     stamps, adjusted = monotonic_stamps([r.ipc_stamp_ns for r in log.records], min_step_ns)
@@ -279,6 +321,7 @@ def write_bag(log, out_path, min_step_ns=MIN_STAMP_STEP_NS, progress=False):
     records = log.records
     if progress:
         from tqdm import tqdm
+
         records = tqdm(records, desc="writing %s" % os.path.basename(out_path), unit="rec")
     with atomic_path(out_path, reserve=False) as tmp, Writer(tmp) as w:
         conns = {}
@@ -291,16 +334,23 @@ def write_bag(log, out_path, min_step_ns=MIN_STAMP_STEP_NS, progress=False):
         def write(topic, msgtype, ns, msg, latching=None):
             w.write(conn(topic, msgtype, latching), ns, store.serialize_ros1(msg, msgtype))
 
-        static = [msgs.transform(stamps[0], BASE_FRAME, frame, m) for frame, m in sorted(mounts.items())
-                  if m is not None] if stamps else []
+        static = (
+            [msgs.transform(stamps[0], BASE_FRAME, frame, m) for frame, m in sorted(mounts.items()) if m is not None]
+            if stamps
+            else []
+        )
         if static:
             write("/tf_static", "tf2_msgs/msg/TFMessage", stamps[0], msgs.tf(static), latching=1)
         n_scans = collections.Counter()
         for seq, (rec, ns) in enumerate(zip(records, stamps)):
             robot = rec.robot_pose if isinstance(rec, LaserRecord) else rec.pose
             tfs = [msgs.transform(ns, ODOM_FRAME, BASE_FRAME, robot, seq=seq)]
-            write("/odom", "nav_msgs/msg/Odometry", ns,
-                  msgs.odometry(ns, ODOM_FRAME, BASE_FRAME, robot, (rec.tv, rec.rv), seq=seq))
+            write(
+                "/odom",
+                "nav_msgs/msg/Odometry",
+                ns,
+                msgs.odometry(ns, ODOM_FRAME, BASE_FRAME, robot, (rec.tv, rec.rv), seq=seq),
+            )
             if isinstance(rec, LaserRecord):
                 topic, frame = _SCAN_TOPIC_FRAME[rec.kind]
                 if mounts[frame] is None:
@@ -309,12 +359,20 @@ def write_bag(log, out_path, min_step_ns=MIN_STAMP_STEP_NS, progress=False):
             write("/tf", "tf2_msgs/msg/TFMessage", ns, msgs.tf(tfs))
             if isinstance(rec, LaserRecord):
                 write(topic, "sensor_msgs/msg/LaserScan", ns, scan_msg(msgs, n_scans[topic], ns, frame, rec))
-                write(IPC_STAMP_TOPIC, "sensor_msgs/msg/TimeReference", ns,
-                      msgs.time_reference(ns, frame, rec.ipc_stamp_ns, "ipc_timestamp",
-                                          seq=sum(n_scans.values())))
+                write(
+                    IPC_STAMP_TOPIC,
+                    "sensor_msgs/msg/TimeReference",
+                    ns,
+                    msgs.time_reference(ns, frame, rec.ipc_stamp_ns, "ipc_timestamp", seq=sum(n_scans.values())),
+                )
                 n_scans[topic] += 1
-    return ConversionSummary(len(log.records), sum(n_scans.values()), adjusted,
-                             tuple(f for f, m in sorted(mounts.items()) if m is not None), dict(log.skipped))
+    return ConversionSummary(
+        len(log.records),
+        sum(n_scans.values()),
+        adjusted,
+        tuple(f for f, m in sorted(mounts.items()) if m is not None),
+        dict(log.skipped),
+    )
 
 
 def original_stamps(bag_path, topic=IPC_STAMP_TOPIC):
@@ -347,20 +405,33 @@ def pipeline_inputs(lasers, min_step_ns=MIN_STAMP_STEP_NS):
 def odometry_trajectory(log):
     """The robot poses of the log's laser records, stamped with their ORIGINAL ipc_timestamp [s], in file order."""
     lasers = log.lasers
-    return Trajectory2D(np.array([r.ipc_stamp_ns * 1e-9 for r in lasers]),
-                        np.array([(r.robot_pose.x, r.robot_pose.y, r.robot_pose.theta) for r in lasers]).reshape(-1, 3))
+    return Trajectory2D(
+        np.array([r.ipc_stamp_ns * 1e-9 for r in lasers]),
+        np.array([(r.robot_pose.x, r.robot_pose.y, r.robot_pose.theta) for r in lasers]).reshape(-1, 3),
+    )
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description="Convert a CARMEN log (ROBOTLASER1/FLASER/RLASER/ODOM) to a ROS 1 bag.")
     ap.add_argument("log", help="CARMEN text log")
     ap.add_argument("bag", help="output .bag (replaced atomically)")
-    ap.add_argument("--flaser-max-range", type=float, default=80.0,
-                    help="max range [m] for old FLASER/RLASER records, which do not log it (default 80)")
-    ap.add_argument("--min-step", type=float, default=MIN_STAMP_STEP_NS * 1e-9,
-                    help="smallest step [s] between consecutive bag stamps (default 0.001)")
-    ap.add_argument("--odometry-tum", help="also write the laser records' robot poses with their original "
-                    "ipc_timestamp to this TUM file (the odometry baseline for score_trajectory)")
+    ap.add_argument(
+        "--flaser-max-range",
+        type=float,
+        default=80.0,
+        help="max range [m] for old FLASER/RLASER records, which do not log it (default 80)",
+    )
+    ap.add_argument(
+        "--min-step",
+        type=float,
+        default=MIN_STAMP_STEP_NS * 1e-9,
+        help="smallest step [s] between consecutive bag stamps (default 0.001)",
+    )
+    ap.add_argument(
+        "--odometry-tum",
+        help="also write the laser records' robot poses with their original "
+        "ipc_timestamp to this TUM file (the odometry baseline for score_trajectory)",
+    )
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     try:
@@ -383,11 +454,14 @@ def main(argv=None):
         print("carmen_to_bag: error: writing %s: %s" % (args.bag, e), file=sys.stderr)
         return 2
     print("%s: %d records, %d scans -> %s" % (args.log, s.records, s.scans, args.bag))
-    print("monotonic clock: %d of %d stamps moved forward to max(ipc_timestamp, previous + %.3f s); originals on %s"
-          % (s.stamps_adjusted, s.records, args.min_step, IPC_STAMP_TOPIC))
+    print(
+        "monotonic clock: %d of %d stamps moved forward to max(ipc_timestamp, previous + %.3f s); originals on %s"
+        % (s.stamps_adjusted, s.records, args.min_step, IPC_STAMP_TOPIC)
+    )
     print("laser mount on /tf_static: %s" % (", ".join(s.static_mounts) or "none (per scan on /tf)"))
     if args.odometry_tum:
         from .trajectory import write_tum
+
         write_tum(args.odometry_tum, odometry_trajectory(log), "odometry of %s (original ipc_timestamp)" % args.log)
         print("odometry trajectory -> %s" % args.odometry_tum)
     if s.skipped:

@@ -5,6 +5,7 @@
 
 Tests check that the README holds every parameter, so the tables cannot drift from the code.
 """
+
 import dataclasses
 import inspect
 import re
@@ -57,19 +58,20 @@ def markdown_tables():
     rows = list(walk(SlamConfig))
     out = []
     groups = [("", "Top level: GMapping's names, and `mode`")] + [
-        (f.name + "/", "`%s/`" % f.name) for f in dataclasses.fields(SlamConfig)
-        if dataclasses.is_dataclass(f.default)]
+        (f.name + "/", "`%s/`" % f.name) for f in dataclasses.fields(SlamConfig) if dataclasses.is_dataclass(f.default)
+    ]
     for prefix, title in groups:
         out.append("#### %s\n" % title)
         out.append("| parameter | type | default | meaning |")
         out.append("|---|---|---|---|")
         for key, type_name, value, comment in rows:
-            inside = key.startswith(prefix) and "/" not in key[len(prefix):]
+            inside = key.startswith(prefix) and "/" not in key[len(prefix) :]
             if inside:
                 out.append("| `~%s` | %s | `%s` | %s |" % (key, type_name, _format(value), comment.replace("|", "\\|")))
         out.append("")
-    out.append("Accepted and ignored (no meaning for an EKF over lines): %s." % ", ".join(
-        "`%s`" % k for k in GMAPPING_IGNORED))
+    out.append(
+        "Accepted and ignored (no meaning for an EKF over lines): %s." % ", ".join("`%s`" % k for k in GMAPPING_IGNORED)
+    )
     return "\n".join(out)
 
 

@@ -2,6 +2,7 @@
 
 Planar poses are (x, y, theta) [m, m, rad]; a 3x3 pose covariance is over (x, y, theta).
 """
+
 import math
 
 import numpy as np
@@ -22,13 +23,20 @@ PLANAR_TOLERANCE = math.radians(10.0)
 
 def scan_from_msg(msg):
     """sensor_msgs/LaserScan -> ScanInput (ranges float32; NaN/inf stay as they are: the core treats them as no-return)."""
-    return ScanInput(msg.header.stamp.to_sec(), np.asarray(msg.ranges, dtype=np.float32), msg.angle_min,
-                     msg.angle_increment, msg.range_min, msg.range_max)
+    return ScanInput(
+        msg.header.stamp.to_sec(),
+        np.asarray(msg.ranges, dtype=np.float32),
+        msg.angle_min,
+        msg.angle_increment,
+        msg.range_min,
+        msg.range_max,
+    )
 
 
 def time_from_ns(stamp_ns):
     """Integer nanoseconds -> rospy/genpy Time (exact)."""
     import rospy
+
     secs, nsecs = divmod(int(stamp_ns), 1000000000)
     return rospy.Time(secs, nsecs)
 
@@ -45,10 +53,13 @@ def quaternion_msg(yaw):
 
 def rotation_matrix(q):
     x, y, z, w = q.x, q.y, q.z, q.w
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def pose2_from_transform(transform):
@@ -96,8 +107,10 @@ def depth_image_to_array(msg):
     dt = np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<")
     row_bytes = msg.width * dt.itemsize
     if msg.step < row_bytes or len(msg.data) < msg.step * msg.height:
-        raise ValueError("image data (%d bytes, step %d) does not hold %dx%d %s pixels" % (
-            len(msg.data), msg.step, msg.width, msg.height, msg.encoding))
+        raise ValueError(
+            "image data (%d bytes, step %d) does not hold %dx%d %s pixels"
+            % (len(msg.data), msg.step, msg.width, msg.height, msg.encoding)
+        )
     raw = np.frombuffer(msg.data, dtype=np.uint8, count=msg.step * msg.height).reshape(msg.height, msg.step)
     return np.ascontiguousarray(raw[:, :row_bytes]).view(dt).reshape(msg.height, msg.width).astype(dtype)
 
@@ -117,15 +130,19 @@ def cloud_points(msg):
         if field is None:
             raise ValueError("no %s field (fields: %s)" % (name, ", ".join(sorted(fields)) or "none"))
         if field.datatype != _FLOAT32 or field.count != 1:
-            raise ValueError("field %s has datatype %d and count %d; need one FLOAT32 (datatype 7)" % (
-                name, field.datatype, field.count))
+            raise ValueError(
+                "field %s has datatype %d and count %d; need one FLOAT32 (datatype 7)"
+                % (name, field.datatype, field.count)
+            )
         if field.offset + 4 > msg.point_step:
             raise ValueError("field %s at byte %d does not fit in point_step %d" % (name, field.offset, msg.point_step))
         offsets.append(field.offset)
     row_bytes = msg.width * msg.point_step
     if msg.row_step < row_bytes or len(msg.data) < msg.row_step * msg.height:
-        raise ValueError("cloud data (%d bytes, row_step %d) does not hold %dx%d points of %d bytes" % (
-            len(msg.data), msg.row_step, msg.width, msg.height, msg.point_step))
+        raise ValueError(
+            "cloud data (%d bytes, row_step %d) does not hold %dx%d points of %d bytes"
+            % (len(msg.data), msg.row_step, msg.width, msg.height, msg.point_step)
+        )
     f4 = ">f4" if msg.is_bigendian else "<f4"
     point = np.dtype({"names": ["x", "y", "z"], "formats": [f4] * 3, "offsets": offsets, "itemsize": msg.point_step})
     raw = np.frombuffer(msg.data, dtype=np.uint8, count=msg.row_step * msg.height).reshape(msg.height, msg.row_step)
@@ -169,8 +186,9 @@ def odometry_msg(parent, child, pose, twist, stamp):
     return msg
 
 
-def laser_scan_msg(frame_id, stamp, angle_min, angle_increment, ranges, range_min, range_max, angle_max=None,
-                   scan_time=0.0):
+def laser_scan_msg(
+    frame_id, stamp, angle_min, angle_increment, ranges, range_min, range_max, angle_max=None, scan_time=0.0
+):
     """sensor_msgs/LaserScan; angle_max defaults to the last beam's bearing. `ranges` is stored as given."""
     msg = LaserScan()
     msg.header.frame_id, msg.header.stamp = frame_id, stamp
@@ -208,8 +226,7 @@ def point_cloud_msg(frame_id, stamp, points, fields, point_step):
     msg = PointCloud2()
     msg.header.frame_id, msg.header.stamp = frame_id, stamp
     msg.height, msg.width = points.shape[:2]
-    msg.fields = [PointField(name=name, offset=offset, datatype=PointField.FLOAT32, count=1)
-                  for name, offset in fields]
+    msg.fields = [PointField(name=name, offset=offset, datatype=PointField.FLOAT32, count=1) for name, offset in fields]
     msg.is_bigendian = False
     msg.point_step = point_step
     msg.row_step = point_step * msg.width
@@ -323,12 +340,17 @@ def slam_markers(features, tentative, scan_lines, pose, pose_covariance, map_fra
     the pose uncertainty ellipse and the features' 2-sigma bands."""
     arr = MarkerArray()
     arr.markers.append(segments_marker("line_map", features.extents, map_frame, stamp, 0.05, _color(0.1, 0.4, 1.0)))
-    arr.markers.append(segments_marker("tentative_features", tentative.extents, map_frame, stamp, 0.02,
-                                       _color(0.6, 0.6, 0.6, 0.8)))
+    arr.markers.append(
+        segments_marker("tentative_features", tentative.extents, map_frame, stamp, 0.02, _color(0.6, 0.6, 0.6, 0.8))
+    )
     if scan_lines is not None:
-        arr.markers.append(segments_marker("scan_lines", scan_lines.endpoints, base_frame, stamp, 0.03,
-                                           _color(1.0, 0.5, 0.0)))
+        arr.markers.append(
+            segments_marker("scan_lines", scan_lines.endpoints, base_frame, stamp, 0.03, _color(1.0, 0.5, 0.0))
+        )
     arr.markers.append(pose_ellipse_marker(pose, pose_covariance, map_frame, stamp))
-    arr.markers.append(segments_marker("feature_uncertainty", feature_band_endpoints(features), map_frame, stamp,
-                                       0.01, _color(0.1, 0.8, 0.9, 0.7)))
+    arr.markers.append(
+        segments_marker(
+            "feature_uncertainty", feature_band_endpoints(features), map_frame, stamp, 0.01, _color(0.1, 0.8, 0.9, 0.7)
+        )
+    )
     return arr

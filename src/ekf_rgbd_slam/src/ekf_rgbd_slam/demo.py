@@ -7,6 +7,7 @@ metrics.json. Prints a summary.
 
     python3 -m ekf_rgbd_slam.demo [--sensor kinect] [--world office] [--speed 4] [--seed 0] [--out output/demo]
 """
+
 import argparse
 import os
 import signal
@@ -26,6 +27,7 @@ class TopicRecorder:
         from nav_msgs.msg import Odometry
         from std_msgs.msg import Bool, Float64
         from ekf_rgbd_slam.conversions import pose2_from_pose
+
         self.estimate, self.odometry, self.ground_truth, self.step_seconds = [], [], [], []
         self.done = False
 
@@ -36,8 +38,9 @@ class TopicRecorder:
             rospy.Subscriber(node_ns + "/pose", PoseWithCovarianceStamped, row(self.estimate), queue_size=1000),
             rospy.Subscriber("/odom", Odometry, row(self.odometry), queue_size=1000),
             rospy.Subscriber("/ground_truth", Odometry, row(self.ground_truth), queue_size=1000),
-            rospy.Subscriber(node_ns + "/processing_time", Float64, lambda m: self.step_seconds.append(m.data),
-                             queue_size=1000),
+            rospy.Subscriber(
+                node_ns + "/processing_time", Float64, lambda m: self.step_seconds.append(m.data), queue_size=1000
+            ),
             rospy.Subscriber("/simulator/done", Bool, self._on_done, queue_size=1),
         ]
 
@@ -48,13 +51,26 @@ class TopicRecorder:
 def run_demo(sensor="kinect", world="office", speed=4.0, seed=0, out_dir="output/demo", timeout=900.0):
     master = RosMaster()
     try:
-        launch = master.spawn(["roslaunch", "slam_launch", "sim.launch", "rviz:=false", "sensor:=" + sensor,
-                               "world:=" + world, "speed:=%g" % speed, "seed:=%d" % seed], "sim_launch")
+        launch = master.spawn(
+            [
+                "roslaunch",
+                "slam_launch",
+                "sim.launch",
+                "rviz:=false",
+                "sensor:=" + sensor,
+                "world:=" + world,
+                "speed:=%g" % speed,
+                "seed:=%d" % seed,
+            ],
+            "sim_launch",
+        )
         rospy = init_test_node(master, "demo_recorder")
         recorder = TopicRecorder(rospy, "/ekf_rgbd_slam")
         wall0 = time.time()
-        print("demo: simulating the %s world with the %s sensor at %gx real time (logs: %s)" % (
-            world, sensor, speed, master.home))
+        print(
+            "demo: simulating the %s world with the %s sensor at %gx real time (logs: %s)"
+            % (world, sensor, speed, master.home)
+        )
         last_report = wall0
         while not recorder.done:
             if launch.poll() is not None:
@@ -63,8 +79,10 @@ def run_demo(sensor="kinect", world="office", speed=4.0, seed=0, out_dir="output
                 raise RuntimeError("the route did not finish within %.0f s; see %s" % (timeout, launch.log_path))
             if time.time() - last_report > 15.0 and recorder.ground_truth:
                 last_report = time.time()
-                print("demo: sim time %.0f s, %d poses estimated" % (
-                    recorder.ground_truth[-1][0] - recorder.ground_truth[0][0], len(recorder.estimate)))
+                print(
+                    "demo: sim time %.0f s, %d poses estimated"
+                    % (recorder.ground_truth[-1][0] - recorder.ground_truth[0][0], len(recorder.estimate))
+                )
             time.sleep(0.5)
         time.sleep(1.0)  # let the last messages arrive
         wall = time.time() - wall0
@@ -92,29 +110,47 @@ def finish(rospy, recorder, out_dir, world, sensor, wall):
     ground_truth = outputs.trajectory_of(recorder.ground_truth)
     steps = sorted(recorder.step_seconds)
     metrics = {
-        "world": world, "sensor": sensor, "wall_time_s": wall,
+        "world": world,
+        "sensor": sensor,
+        "wall_time_s": wall,
         "sim_time_s": ground_truth.stamps[-1] - ground_truth.stamps[0],
         "scans_processed": len(recorder.estimate),
         "mean_step_ms": 1e3 * sum(steps) / len(steps) if steps else float("nan"),
         "p99_step_ms": 1e3 * steps[int(0.99 * (len(steps) - 1))] if steps else float("nan"),
     }
-    result = outputs.write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, metrics,
-                                   "ekf_rgbd_slam demo: %s world, %s sensor" % (world, sensor))
+    result = outputs.write_results(
+        out_dir,
+        occupancy,
+        slam,
+        estimate,
+        odometry,
+        ground_truth,
+        metrics,
+        "ekf_rgbd_slam demo: %s world, %s sensor" % (world, sensor),
+    )
     return result
 
 
 def print_summary(result):
     m = result["metrics"]
     print("")
-    print("ekf_rgbd_slam demo: %s world, %s sensor, %.0f s simulated in %.0f s" % (
-        m["world"], m["sensor"], m["sim_time_s"], m["wall_time_s"]))
+    print(
+        "ekf_rgbd_slam demo: %s world, %s sensor, %.0f s simulated in %.0f s"
+        % (m["world"], m["sensor"], m["sim_time_s"], m["wall_time_s"])
+    )
     print("  route            %.1f m" % m["ground_truth_length"])
-    print("  ATE RMSE         estimate %.3f m   odometry %.3f m   (ratio %.2f)" % (
-        m["ate_rmse_estimate"], m["ate_rmse_odometry"], m["ate_ratio"]))
-    print("  map              %d line features (+%d tentative), final entropy %.2f" % (
-        m["features"], m["tentative_features"], m["final_entropy"]))
-    print("  per scan         %.2f ms mean, %.2f ms p99 (%d scans)" % (
-        m["mean_step_ms"], m["p99_step_ms"], m["scans_processed"]))
+    print(
+        "  ATE RMSE         estimate %.3f m   odometry %.3f m   (ratio %.2f)"
+        % (m["ate_rmse_estimate"], m["ate_rmse_odometry"], m["ate_ratio"])
+    )
+    print(
+        "  map              %d line features (+%d tentative), final entropy %.2f"
+        % (m["features"], m["tentative_features"], m["final_entropy"])
+    )
+    print(
+        "  per scan         %.2f ms mean, %.2f ms p99 (%d scans)"
+        % (m["mean_step_ms"], m["p99_step_ms"], m["scans_processed"])
+    )
     print("  files in %s: %s" % (os.path.abspath(result["out_dir"]), ", ".join(result["files"])))
 
 

@@ -4,6 +4,7 @@ Both the rospy node and the offline bag runner hand this class the same genpy me
 the bag's raw bytes with the ROS message classes) and a tf2 BufferCore (tf2_ros.Buffer online, a plain
 tf2.BufferCore filled from the bag offline), so on the same bag they compute the same trajectory.
 """
+
 import time
 
 import numpy as np
@@ -57,21 +58,29 @@ class ScanFrontend:
         c = self.config
         around = self.odometry_samples.bracket(stamp.to_sec())
         if around is not None and around[1] - around[0] > c.input.max_odometry_gap:
-            self.warn("odom_gap", "no odometry between %.3f and %.3f (%.1f s, input/max_odometry_gap = %g s): scan "
-                      "at %.3f skipped rather than placed by interpolating over the outage" % (
-                          around[0], around[1], around[1] - around[0], c.input.max_odometry_gap, stamp.to_sec()))
+            self.warn(
+                "odom_gap",
+                "no odometry between %.3f and %.3f (%.1f s, input/max_odometry_gap = %g s): scan "
+                "at %.3f skipped rather than placed by interpolating over the outage"
+                % (around[0], around[1], around[1] - around[0], c.input.max_odometry_gap, stamp.to_sec()),
+            )
             return None
         if self.odometry_buffer is not None:
             pose = self.odometry_buffer.interpolate(stamp.to_sec())
             if pose is None:
-                self.warn("odom", "no odometry message around scan time %.3f (%s)" % (
-                    stamp.to_sec(), self.odometry_buffer.describe()))
+                self.warn(
+                    "odom",
+                    "no odometry message around scan time %.3f (%s)"
+                    % (stamp.to_sec(), self.odometry_buffer.describe()),
+                )
             return pose
         try:
             t = self.tf.lookup_transform_core(c.odom_frame, c.base_frame, stamp)
         except TF_ERRORS as err:
-            self.warn("tf_odom", "missing transform %s -> %s at scan time %.3f: %s" % (
-                c.odom_frame, c.base_frame, stamp.to_sec(), err))
+            self.warn(
+                "tf_odom",
+                "missing transform %s -> %s at scan time %.3f: %s" % (c.odom_frame, c.base_frame, stamp.to_sec(), err),
+            )
             return None
         return conversions.pose2_from_transform(t.transform)
 
@@ -80,8 +89,11 @@ class ScanFrontend:
         try:
             return self.tf.lookup_transform_core(self.config.base_frame, frame, stamp).transform
         except TF_ERRORS as err:
-            self.warn("tf_mount", "missing transform %s -> %s (the %s's frame) at %.3f: %s" % (
-                self.config.base_frame, frame or "''", what, stamp.to_sec(), err))
+            self.warn(
+                "tf_mount",
+                "missing transform %s -> %s (the %s's frame) at %.3f: %s"
+                % (self.config.base_frame, frame or "''", what, stamp.to_sec(), err),
+            )
             return None
 
     def mount_of(self, frame, stamp):
@@ -91,14 +103,19 @@ class ScanFrontend:
             return None
         mount, tilt = conversions.mount_from_transform(transform)
         if tilt > c.input.max_tilt:
-            self.warn("tilt", "scan frame %s is tilted %.1f deg from level; the scan is used as if it were "
-                      "horizontal" % (frame, np.degrees(tilt)))
+            self.warn(
+                "tilt",
+                "scan frame %s is tilted %.1f deg from level; the scan is used as if it were "
+                "horizontal" % (frame, np.degrees(tilt)),
+            )
         return mount
 
     def check_scan(self, msg, scan):
         if self.beam_count is not None and len(scan.ranges) != self.beam_count:
-            self.warn("beams", "beam count changed from %d to %d; continuing with the new scans" % (
-                self.beam_count, len(scan.ranges)))
+            self.warn(
+                "beams",
+                "beam count changed from %d to %d; continuing with the new scans" % (self.beam_count, len(scan.ranges)),
+            )
         self.beam_count = len(scan.ranges)
         if self.scan_frame is not None and msg.header.frame_id != self.scan_frame:
             self.warn("frame", "scan frame changed from %s to %s" % (self.scan_frame, msg.header.frame_id))
@@ -106,8 +123,11 @@ class ScanFrontend:
         with np.errstate(invalid="ignore"):
             valid = np.isfinite(scan.ranges) & (scan.ranges >= scan.range_min) & (scan.ranges <= scan.range_max)
         if not valid.any():
-            self.warn("no_valid", "scan at %.3f has no valid range (%d beams NaN, inf or outside [range_min, "
-                      "range_max]); used as no-returns" % (scan.stamp, len(scan.ranges)))
+            self.warn(
+                "no_valid",
+                "scan at %.3f has no valid range (%d beams NaN, inf or outside [range_min, "
+                "range_max]); used as no-returns" % (scan.stamp, len(scan.ranges)),
+            )
 
     def process(self, msg, defer=False):
         """One sensor_msgs/LaserScan; returns the pipeline's StepResult, or None when it could not be used.
@@ -131,8 +151,14 @@ class ScanFrontend:
         except ValueError as err:
             self.warn("depth_format", "depth image at %.3f rejected: %s" % (image_msg.header.stamp.to_sec(), err))
             return None
-        return self._run_camera(image_msg.header, "depth image", "depth_rejected",
-                                lambda pose: self.depth.from_depth_image(depth, fx, fy, cx, cy, pose), "", defer)
+        return self._run_camera(
+            image_msg.header,
+            "depth image",
+            "depth_rejected",
+            lambda pose: self.depth.from_depth_image(depth, fx, fy, cx, cy, pose),
+            "",
+            defer,
+        )
 
     def process_points(self, cloud_msg, defer=False):
         """A sensor_msgs/PointCloud2 (x, y, z FLOAT32 in the camera's optical frame, organized or not): binned by
@@ -145,9 +171,14 @@ class ScanFrontend:
             return None
         p = self.config.points
         finite = int(np.count_nonzero(np.isfinite(points).all(axis=1)))
-        return self._run_camera(cloud_msg.header, "point cloud", "points_rejected",
-                                lambda pose: self.depth.from_points(points, pose, p.angle_min, p.angle_max, p.num_bins),
-                                " (%d of %d points finite)" % (finite, len(points)), defer)
+        return self._run_camera(
+            cloud_msg.header,
+            "point cloud",
+            "points_rejected",
+            lambda pose: self.depth.from_points(points, pose, p.angle_min, p.angle_max, p.num_bins),
+            " (%d of %d points finite)" % (finite, len(points)),
+            defer,
+        )
 
     def _run_camera(self, header, what, rejected, to_scan, detail, defer):
         """The depth camera inputs: odometry and the camera pose at the stamp, to_scan(camera pose 4x4) -> the
@@ -168,21 +199,34 @@ class ScanFrontend:
         convert_seconds = time.perf_counter() - t0
         if not np.isfinite(virtual.ranges).any():
             d = self.config.depth
-            self.warn("no_valid", "%s at %.3f has no return between %g and %g m above the floor and %g to %g m away%s;"
-                      " used as no-returns" % (what, stamp.to_sec(), d.min_height, d.max_height, d.range_min,
-                                               d.range_max, detail))
-        scan = ScanInput(stamp.to_sec(), virtual.ranges, virtual.angle_min, virtual.angle_increment,
-                         virtual.range_min, virtual.range_max)
-        result = self._run(scan, odom_pose, SensorMount(virtual.mount[0], virtual.mount[1], virtual.mount[2], False),
-                           defer)
+            self.warn(
+                "no_valid",
+                "%s at %.3f has no return between %g and %g m above the floor and %g to %g m away%s;"
+                " used as no-returns"
+                % (what, stamp.to_sec(), d.min_height, d.max_height, d.range_min, d.range_max, detail),
+            )
+        scan = ScanInput(
+            stamp.to_sec(),
+            virtual.ranges,
+            virtual.angle_min,
+            virtual.angle_increment,
+            virtual.range_min,
+            virtual.range_max,
+        )
+        result = self._run(
+            scan, odom_pose, SensorMount(virtual.mount[0], virtual.mount[1], virtual.mount[2], False), defer
+        )
         # ~processing_time of a depth frame includes its conversion to a scan
         return result if result is None else result._replace(seconds=result.seconds + convert_seconds)
 
     def _run(self, scan, odom_pose, mount, defer=False):
         last = self.pipeline.last_stamp
         if last is not None and scan.stamp - last > SCAN_GAP_WARN:
-            self.warn("gap", "no scan for %.1f s (%.3f to %.3f): sensor, driver or network outage? Mapping goes on, "
-                      "odometry bridges the gap" % (scan.stamp - last, last, scan.stamp))
+            self.warn(
+                "gap",
+                "no scan for %.1f s (%.3f to %.3f): sensor, driver or network outage? Mapping goes on, "
+                "odometry bridges the gap" % (scan.stamp - last, last, scan.stamp),
+            )
         try:
             result = self.pipeline.process_scan(scan, odom_pose, mount, defer)
             if result.status == "time_jump":

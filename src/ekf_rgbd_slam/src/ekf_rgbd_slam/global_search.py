@@ -22,6 +22,7 @@ scans linked by odometry, each as its lines and a subsample of its beam endpoint
    global_margin (a likelihood ratio); otherwise None (ambiguous, e.g. a symmetric building or a
    corridor: drive on, the window grows along the odometry and the next search decides).
 """
+
 import collections
 import math
 
@@ -57,14 +58,15 @@ class SearchResult(collections.namedtuple("SearchResult", "pose score evidence h
 def transform_points(pose, points):
     """(N, 2) points in the frame of pose (x, y, theta) -> the pose's parent frame."""
     c, s = math.cos(pose[2]), math.sin(pose[2])
-    return np.column_stack([pose[0] + c * points[:, 0] - s * points[:, 1],
-                            pose[1] + s * points[:, 0] + c * points[:, 1]])
+    return np.column_stack(
+        [pose[0] + c * points[:, 0] - s * points[:, 1], pose[1] + s * points[:, 0] + c * points[:, 1]]
+    )
 
 
 def transform_lines(pose, rho, alpha, endpoints):
     """Lines (rho, alpha, endpoints (n, 2, 2)) in the frame of pose -> its parent frame, rho kept >=
     0.
-"""
+    """
     alpha_out = alpha + pose[2]
     rho_out = rho + np.cos(alpha_out) * pose[0] + np.sin(alpha_out) * pose[1]
     flip = rho_out < 0.0
@@ -88,9 +90,15 @@ class ScanWindow:
             self.scans.popleft()
 
     def add(self, odom_pose, rho, alpha, endpoints, points):
-        self.scans.append((np.asarray(odom_pose, dtype=float), np.asarray(rho, dtype=float),
-                           np.asarray(alpha, dtype=float), np.asarray(endpoints, dtype=float).reshape(-1, 2, 2),
-                           np.asarray(points, dtype=float).reshape(-1, 2)))
+        self.scans.append(
+            (
+                np.asarray(odom_pose, dtype=float),
+                np.asarray(rho, dtype=float),
+                np.asarray(alpha, dtype=float),
+                np.asarray(endpoints, dtype=float).reshape(-1, 2, 2),
+                np.asarray(points, dtype=float).reshape(-1, 2),
+            )
+        )
 
     def in_newest_frame(self):
         """(poses (W, 3), points (N, 2), point_scan (N,), rho, alpha, endpoints, line_scan) in the
@@ -107,8 +115,15 @@ class ScanWindow:
             alpha.append(la)
             ends.append(le)
             line_scan.append(np.full(len(r), k))
-        return (np.array(poses), np.vstack(points), np.concatenate(point_scan), np.concatenate(rho),
-                np.concatenate(alpha), np.vstack(ends), np.concatenate(line_scan))
+        return (
+            np.array(poses),
+            np.vstack(points),
+            np.concatenate(point_scan),
+            np.concatenate(rho),
+            np.concatenate(alpha),
+            np.vstack(ends),
+            np.concatenate(line_scan),
+        )
 
 
 class GlobalSearch:
@@ -169,25 +184,25 @@ class GlobalSearch:
             return out
         chunk = max(1, 2000000 // len(points))
         for lo in range(0, len(poses), chunk):
-            p = poses[lo:lo + chunk]
+            p = poses[lo : lo + chunk]
             c, s = np.cos(p[:, 2])[:, None], np.sin(p[:, 2])[:, None]
-            xy = np.stack([p[:, 0:1] + c * points[:, 0] - s * points[:, 1],
-                           p[:, 1:2] + s * points[:, 0] + c * points[:, 1]], axis=-1)
+            xy = np.stack(
+                [p[:, 0:1] + c * points[:, 0] - s * points[:, 1], p[:, 1:2] + s * points[:, 0] + c * points[:, 1]],
+                axis=-1,
+            )
             field = self.field_at(xy, log)
             score = field.sum(axis=1, dtype=np.float64) if log else field.mean(axis=1, dtype=np.float64)
             if window_poses is not None and len(window_poses):
                 w = window_poses
-                wxy = np.stack([p[:, 0:1] + c * w[:, 0] - s * w[:, 1], p[:, 1:2] + s * w[:, 0] + c * w[:, 1]],
-                               axis=-1)
+                wxy = np.stack([p[:, 0:1] + c * w[:, 0] - s * w[:, 1], p[:, 1:2] + s * w[:, 0] + c * w[:, 1]], axis=-1)
                 free = self.free_at(wxy).mean(axis=1)
                 score = score + (1.0 - free) * len(points) * math.log(FLOOR) if log else score * free
-            out[lo:lo + chunk] = score
+            out[lo : lo + chunk] = score
         return out
 
     # -- hypotheses --------------------------------------------------------------------------------
     def hypotheses(self, rho, alpha, endpoints):
-        """(H, 3) poses (newest robot frame -> map) from pairs of the observed lines (robot frame).
-"""
+        """(H, 3) poses (newest robot frame -> map) from pairs of the observed lines (robot frame)."""
         lengths = np.linalg.norm(endpoints[:, 1] - endpoints[:, 0], axis=1)
         order = np.argsort(-lengths)[:HYPOTHESIS_LINES]
         m = len(self.rho)
@@ -198,7 +213,7 @@ class GlobalSearch:
         alpha_sj = self.alpha[j_of] + np.where(sign < 0, math.pi, 0.0)
         out = []
         for a_pos, i1 in enumerate(order):
-            for i2 in order[a_pos + 1:]:
+            for i2 in order[a_pos + 1 :]:
                 if abs(math.sin(alpha[i1] - alpha[i2])) < math.sin(MIN_CROSSING):
                     continue
                 # headings reduced to [0, 2 pi) for comparing them (wrapped only once averaged)
@@ -215,8 +230,9 @@ class GlobalSearch:
                 k1, k2 = k1[keep], k2[keep]
                 if not len(k1):
                     continue
-                theta = np.arctan2(np.sin(th1[k1]) + np.sin(th2[k2]),
-                                   np.cos(th1[k1]) + np.cos(th2[k2]))  # their mean direction
+                theta = np.arctan2(
+                    np.sin(th1[k1]) + np.sin(th2[k2]), np.cos(th1[k1]) + np.cos(th2[k2])
+                )  # their mean direction
                 j1, j2 = j_of[k1], j_of[k2]
                 n1, n2 = self.normal[j1], self.normal[j2]
                 c1 = self.rho[j1] - sign[k1] * rho[i1]
@@ -232,8 +248,13 @@ class GlobalSearch:
         if not out:
             out = [self._single_line_hypotheses(rho[order], alpha[order], endpoints[order], lengths[order])]
         poses = np.vstack(out)
-        bins = np.column_stack([np.round(poses[:, 0] / BIN_XY), np.round(poses[:, 1] / BIN_XY),
-                                np.mod(np.round(poses[:, 2] / BIN_THETA), THETA_BINS)]).astype(np.int64)
+        bins = np.column_stack(
+            [
+                np.round(poses[:, 0] / BIN_XY),
+                np.round(poses[:, 1] / BIN_XY),
+                np.mod(np.round(poses[:, 2] / BIN_THETA), THETA_BINS),
+            ]
+        ).astype(np.int64)
         _, first = np.unique(bins, axis=0, return_index=True)
         return poses[np.sort(first)]
 
@@ -255,7 +276,8 @@ class GlobalSearch:
                     c, sn = math.cos(theta[j]), math.sin(theta[j])
                     mid = 0.5 * (endpoints[i, 0] + endpoints[i, 1])
                     mid_along = (c * mid[0] - sn * mid[1]) * self.direction[j, 0] + (
-                        sn * mid[0] + c * mid[1]) * self.direction[j, 1]
+                        sn * mid[0] + c * mid[1]
+                    ) * self.direction[j, 1]
                     t = t - mid_along * self.direction[j]
                     poses = np.column_stack([t, np.full(len(u), theta[j])])
                     out.append(poses[self.free_at(poses[:, :2])])
@@ -264,7 +286,7 @@ class GlobalSearch:
     def _overlaps(self, poses, ends, length, j):
         """Whether the observed segment ends (2, 2) placed by each pose overlaps map line j's
         extent.
-"""
+        """
         c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
         u = []
         for e in ends:
@@ -272,8 +294,9 @@ class GlobalSearch:
             py = poses[:, 1] + s * e[0] + c * e[1]
             u.append(px * self.direction[j, 0] + py * self.direction[j, 1])
         lo, hi = np.minimum(u[0], u[1]), np.maximum(u[0], u[1])
-        overlap = np.minimum(hi, self.extent_hi[j] + OVERLAP_MARGIN) - np.maximum(lo, self.extent_lo[j] -
-                                                                                 OVERLAP_MARGIN)
+        overlap = np.minimum(hi, self.extent_hi[j] + OVERLAP_MARGIN) - np.maximum(
+            lo, self.extent_lo[j] - OVERLAP_MARGIN
+        )
         return overlap >= 0.5 * length
 
     # -- the search --------------------------------------------------------------------------------
@@ -294,19 +317,18 @@ class GlobalSearch:
         if not len(hyps):
             return SearchResult(None, 0.0, 0.0, 0, len(window))
         if len(hyps) > PRESCORED:  # a first score on a subsample of the window's beams
-            sample = points[::max(1, len(points) // PRESCORE_POINTS)]
+            sample = points[:: max(1, len(points) // PRESCORE_POINTS)]
             order = np.argsort(-self.score_poses(hyps, sample, poses, log=True))[:PRESCORED]
             if tracked is not None and 0 not in order:
                 order = np.concatenate([[0], order[:-1]])
             hyps = hyps[order]
         log_l = self.score_poses(hyps, points, poses, log=True)
         best = np.argsort(-log_l)[:REFINED]
-        hyps[best] = self._refine(hyps[best], points[::max(1, len(points) // REFINE_POINTS)], poses)
+        hyps[best] = self._refine(hyps[best], points[:: max(1, len(points) // REFINE_POINTS)], poses)
         log_l[best] = self.score_poses(hyps[best], points, poses, log=True)
         b = int(np.argmax(log_l))
         d_xy = np.hypot(hyps[:, 0] - hyps[b, 0], hyps[:, 1] - hyps[b, 1])
-        distinct = (d_xy > c.global_distinct_xy) | (
-            np.cos(hyps[:, 2] - hyps[b, 2]) < math.cos(c.global_distinct_theta))
+        distinct = (d_xy > c.global_distinct_xy) | (np.cos(hyps[:, 2] - hyps[b, 2]) < math.cos(c.global_distinct_theta))
         evidence = float(log_l[b] - log_l[distinct].max()) if np.any(distinct) else math.inf
         score = float(self.score_poses(hyps[b], points, poses)[0])
         answer = score >= c.global_min_score and evidence >= c.global_margin
@@ -318,8 +340,9 @@ class GlobalSearch:
         """The poses (K, 3) after a shrinking 3 x 3 x 3 local search around each (log likelihood of
         points)."""
         step_xy, step_theta = 0.5 * BIN_XY, 0.5 * BIN_THETA
-        offsets = np.array([(dx, dy, dt) for dx in (0, -1, 1) for dy in (0, -1, 1) for dt in (0, -1, 1)],
-                           dtype=float)  # offset 0 first: a tie keeps the pose
+        offsets = np.array(
+            [(dx, dy, dt) for dx in (0, -1, 1) for dy in (0, -1, 1) for dt in (0, -1, 1)], dtype=float
+        )  # offset 0 first: a tie keeps the pose
         poses = np.array(poses, dtype=float)
         for _ in range(3):
             trial = poses[:, None, :] + offsets[None] * (step_xy, step_xy, step_theta)
@@ -331,8 +354,10 @@ class GlobalSearch:
 
 def near(a, b, config):
     """Poses a and b within global_distinct_xy / _theta of each other."""
-    return (math.hypot(a[0] - b[0], a[1] - b[1]) <= config.global_distinct_xy and
-            abs(wrap_angle(a[2] - b[2])) <= config.global_distinct_theta)
+    return (
+        math.hypot(a[0] - b[0], a[1] - b[1]) <= config.global_distinct_xy
+        and abs(wrap_angle(a[2] - b[2])) <= config.global_distinct_theta
+    )
 
 
 def agrees(candidate, pose, odom_pose, config):
@@ -347,7 +372,7 @@ def agrees(candidate, pose, odom_pose, config):
 def beam_points(ranges, angle_min, angle_increment, range_min, range_max, mount, step):
     """Every step-th valid beam endpoint (N, 2) in the robot frame; mount (x, y, theta,
     upside_down).
-"""
+    """
     r = np.asarray(ranges, dtype=float)[::step]
     sign = -1.0 if mount[3] else 1.0
     angles = mount[2] + sign * (angle_min + angle_increment * step * np.arange(len(r)))

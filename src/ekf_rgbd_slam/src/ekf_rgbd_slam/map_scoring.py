@@ -16,6 +16,7 @@ Metrics, with cells compared on the reference raster (cell-to-cell distances, so
   coverage: fraction of wall cells with an occupied cell within `coverage_tolerance` cells (2: a wall one
   cell thick drawn one cell off still counts, a missing wall does not).
 """
+
 import argparse
 import dataclasses
 import json
@@ -37,6 +38,7 @@ STAMP_MATCH_DT = 1e-4  # [s] record <-> reference pose (same ipc stamps; the clo
 @dataclasses.dataclass(frozen=True, eq=False)
 class Raster:
     """A boolean cell mask: mask[j, i] covers x in origin_x + [i, i + 1) * resolution, y likewise with j."""
+
     mask: np.ndarray  # (height, width) bool, row 0 = bottom
     resolution: float  # [m]
     origin_x: float  # [m] lower-left corner of cell (0, 0)
@@ -45,8 +47,9 @@ class Raster:
     def centers(self):
         """(N, 2) centres [m] of the True cells."""
         j, i = np.nonzero(self.mask)
-        return np.column_stack([self.origin_x + (i + 0.5) * self.resolution,
-                                self.origin_y + (j + 0.5) * self.resolution])
+        return np.column_stack(
+            [self.origin_x + (i + 0.5) * self.resolution, self.origin_y + (j + 0.5) * self.resolution]
+        )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -59,6 +62,7 @@ class ReferenceMap:
 @dataclasses.dataclass(frozen=True)
 class Alignment:
     """p_reference = R(theta) p_ours + (x, y)."""
+
     x: float  # [m]
     y: float  # [m]
     theta: float  # [rad]
@@ -88,12 +92,15 @@ class MapScore:
 def _cell_indices(points, raster):
     """(i, j) integer cells of the raster (possibly outside it) holding each point."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    return (np.floor((p[:, 0] - raster.origin_x) / raster.resolution).astype(np.int64),
-            np.floor((p[:, 1] - raster.origin_y) / raster.resolution).astype(np.int64))
+    return (
+        np.floor((p[:, 0] - raster.origin_x) / raster.resolution).astype(np.int64),
+        np.floor((p[:, 1] - raster.origin_y) / raster.resolution).astype(np.int64),
+    )
 
 
-def score_points(points, walls, ghost_distance=GHOST_DISTANCE, coverage_tolerance=COVERAGE_TOLERANCE,
-                 alignment=IDENTITY):
+def score_points(
+    points, walls, ghost_distance=GHOST_DISTANCE, coverage_tolerance=COVERAGE_TOLERANCE, alignment=IDENTITY
+):
     """MapScore of occupied-cell centres `points` (N, 2) [m], already in the walls' frame, against Raster `walls`."""
     n_walls = int(walls.mask.sum())
     if n_walls == 0:
@@ -104,7 +111,7 @@ def score_points(points, walls, ghost_distance=GHOST_DISTANCE, coverage_toleranc
     i0, j0 = min(0, int(i.min(initial=0))) - 1, min(0, int(j.min(initial=0))) - 1
     i1, j1 = max(w, int(i.max(initial=0)) + 1) + 1, max(h, int(j.max(initial=0)) + 1) + 1
     wall = np.zeros((j1 - j0, i1 - i0), dtype=bool)
-    wall[-j0:h - j0, -i0:w - i0] = walls.mask
+    wall[-j0 : h - j0, -i0 : w - i0] = walls.mask
     i, j = i - i0, j - j0
     ours = np.zeros_like(wall)
     ours[j, i] = True
@@ -112,17 +119,26 @@ def score_points(points, walls, ghost_distance=GHOST_DISTANCE, coverage_toleranc
         return MapScore(0, n_walls, float("nan"), float("nan"), float("nan"), 0.0, alignment)
     d = distance_transform_edt(~wall)[j, i] * walls.resolution
     covered = distance_transform_edt(~ours)[wall] <= coverage_tolerance
-    return MapScore(len(d), n_walls, float(np.mean(d)), float(np.percentile(d, 95)), float(np.mean(d > ghost_distance)),
-                    float(np.mean(covered)), alignment)
+    return MapScore(
+        len(d),
+        n_walls,
+        float(np.mean(d)),
+        float(np.percentile(d, 95)),
+        float(np.mean(d > ghost_distance)),
+        float(np.mean(covered)),
+        alignment,
+    )
 
 
 # --- references ----------------------------------------------------------------------------------------------------
+
 
 def carmen_reference(log, reference, grid_config, min_hits=MIN_HITS, max_dt=STAMP_MATCH_DT, progress=True):
     """ReferenceMap of a CarmenLog (ekf_rgbd_slam.carmen.read_log) rendered at the Trajectory2D `reference`
     (stamped with the records' original ipc_timestamp [s]). grid_config: the slam_core GridConfig of the grid the
     scans are integrated into (its resolution is the rasters'); its max_urange also limits the wall endpoints."""
     from slam_core.grid import OccupancyGrid
+
     lasers = [r for r in log.lasers if r.kind != "RLASER"]
     idx = scoring.nearest_indices(reference.stamps, np.array([r.ipc_stamp_ns * 1e-9 for r in lasers]), max_dt)
     matched = [(r, reference.poses[k]) for r, k in zip(lasers, idx) if k >= 0]
@@ -133,12 +149,14 @@ def carmen_reference(log, reference, grid_config, min_hits=MIN_HITS, max_dt=STAM
     hit_cells = []  # per scan: unique integer world cells floor(p / res) of its endpoints
     if progress:
         from tqdm import tqdm
+
         matched = tqdm(matched, desc="rendering reference", unit="scan")
     for rec, pose in matched:
         mount = rec.robot_pose.inverse_compose(rec.laser_pose)
         ranges = np.asarray(rec.ranges, dtype=np.float32)
-        grid.integrate_scan(tuple(pose), ranges, rec.start_angle, rec.angular_res, 0.0, rec.max_range,
-                            (mount.x, mount.y, mount.theta))
+        grid.integrate_scan(
+            tuple(pose), ranges, rec.start_angle, rec.angular_res, 0.0, rec.max_range, (mount.x, mount.y, mount.theta)
+        )
         x, y, th = pose
         c, s = math.cos(th), math.sin(th)
         sx, sy, sth = x + c * mount.x - s * mount.y, y + s * mount.x + c * mount.y, th + mount.theta
@@ -156,8 +174,11 @@ def carmen_reference(log, reference, grid_config, min_hits=MIN_HITS, max_dt=STAM
     inside = (i >= 0) & (i < info.width) & (j >= 0) & (j < info.height)
     counts = np.bincount(j[inside] * info.width + i[inside], minlength=info.width * info.height)
     walls = counts.reshape(info.height, info.width) >= min_hits
-    return ReferenceMap(Raster(walls, res, info.origin_x, info.origin_y),
-                        Raster(occupied, res, info.origin_x, info.origin_y), len(hit_cells))
+    return ReferenceMap(
+        Raster(walls, res, info.origin_x, info.origin_y),
+        Raster(occupied, res, info.origin_x, info.origin_y),
+        len(hit_cells),
+    )
 
 
 def segments_raster(segments, resolution, margin=1.0):
@@ -198,6 +219,7 @@ def world_reference(world, resolution, scan_height=None):
 
 # --- our map -------------------------------------------------------------------------------------------------------
 
+
 def map_occupied_points(map_yaml):
     """(centres (N, 2) [m] of the occupied cells in the map frame, resolution [m]) of a map_saver pair, read as
     map_server reads it."""
@@ -211,16 +233,25 @@ def align_trajectories(ours, reference, max_dt=0.01):
     """Alignment taking Trajectory2D `ours` onto `reference` (SE(2), no scale) on poses matched by stamp."""
     ref_m, ours_m = scoring.associate(reference, ours, max_dt)
     if len(ref_m) < 3:
-        raise ValueError("only %d poses of our trajectory are within %g s of a reference pose (stamps from a bag "
-                         "converted by carmen_to_bag need --bag)" % (len(ref_m), max_dt))
+        raise ValueError(
+            "only %d poses of our trajectory are within %g s of a reference pose (stamps from a bag "
+            "converted by carmen_to_bag need --bag)" % (len(ref_m), max_dt)
+        )
     r, t = scoring.align_se2(ref_m.poses[:, :2], ours_m.poses[:, :2])
     al = Alignment(float(t[0]), float(t[1]), math.atan2(r[1, 0], r[0, 0]), len(ref_m), 0.0)
     residual = al.apply(ours_m.poses[:, :2]) - ref_m.poses[:, :2]
-    return dataclasses.replace(al, rmse=float(np.sqrt(np.mean(np.sum(residual ** 2, axis=1)))))
+    return dataclasses.replace(al, rmse=float(np.sqrt(np.mean(np.sum(residual**2, axis=1)))))
 
 
-def score_map(map_yaml, ours, reference_trajectory, reference, max_dt=0.01, ghost_distance=GHOST_DISTANCE,
-              coverage_tolerance=COVERAGE_TOLERANCE):
+def score_map(
+    map_yaml,
+    ours,
+    reference_trajectory,
+    reference,
+    max_dt=0.01,
+    ghost_distance=GHOST_DISTANCE,
+    coverage_tolerance=COVERAGE_TOLERANCE,
+):
     """MapScore of the map_saver pair `map_yaml`, whose frame is that of Trajectory2D `ours`, against ReferenceMap
     `reference` in the frame of `reference_trajectory` (same stamps as `ours`)."""
     points, res = map_occupied_points(map_yaml)
@@ -237,24 +268,41 @@ def score_reference_grid(reference, ghost_distance=GHOST_DISTANCE, coverage_tole
 
 # --- output --------------------------------------------------------------------------------------------------------
 
+
 def format_table(rows, ghost_distance=GHOST_DISTANCE, coverage_tolerance=COVERAGE_TOLERANCE):
     """rows: [(name, MapScore)] -> text table."""
-    lines = ["%-34s %9s %9s %8s %8s %9s   %s" % ("map", "occupied", "mean [m]", "p95 [m]", "ghosts", "coverage",
-                                               "alignment (x, y [m], theta [deg], poses, rmse [m])"),
-             "%-34s %9s %9s %8s %8s %9s" % ("", "", "", "", "> %.2f m" % ghost_distance,
-                                           "<= %d cells" % coverage_tolerance)]
+    lines = [
+        "%-34s %9s %9s %8s %8s %9s   %s"
+        % (
+            "map",
+            "occupied",
+            "mean [m]",
+            "p95 [m]",
+            "ghosts",
+            "coverage",
+            "alignment (x, y [m], theta [deg], poses, rmse [m])",
+        ),
+        "%-34s %9s %9s %8s %8s %9s" % ("", "", "", "", "> %.2f m" % ghost_distance, "<= %d cells" % coverage_tolerance),
+    ]
     for name, s in rows:
         a = s.alignment
-        al = "-" if a.matched == 0 else "%.3f, %.3f, %.2f, %d, %.3f" % (a.x, a.y, math.degrees(a.theta), a.matched,
-                                                                      a.rmse)
-        lines.append("%-34s %9d %9.4f %8.3f %7.2f%% %8.1f%%   %s" % (
-            name[-34:], s.occupied, s.mean, s.p95, 100.0 * s.ghost_fraction, 100.0 * s.coverage, al))
+        al = (
+            "-"
+            if a.matched == 0
+            else "%.3f, %.3f, %.2f, %d, %.3f" % (a.x, a.y, math.degrees(a.theta), a.matched, a.rmse)
+        )
+        lines.append(
+            "%-34s %9d %9.4f %8.3f %7.2f%% %8.1f%%   %s"
+            % (name[-34:], s.occupied, s.mean, s.p95, 100.0 * s.ghost_fraction, 100.0 * s.coverage, al)
+        )
     return "\n".join(lines)
 
 
 def _finite_or_none(d):
-    return {k: (_finite_or_none(v) if isinstance(v, dict) else
-                None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+    return {
+        k: (_finite_or_none(v) if isinstance(v, dict) else None if isinstance(v, float) and not math.isfinite(v) else v)
+        for k, v in d.items()
+    }
 
 
 def write_json(path, rows, meta):
@@ -266,8 +314,10 @@ def write_overlay_png(path, walls, points, title=""):
     """PNG of the reference walls (grey) and our occupied cells `points` [m] in the walls' frame (red; dark red on
     a wall cell), on the walls' raster."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     i, j = _cell_indices(points, walls)
     h, w = walls.mask.shape
     inside = (i >= 0) & (i < w) & (j >= 0) & (j < h)
@@ -277,8 +327,12 @@ def write_overlay_png(path, walls, points, title=""):
     ours[j[inside], i[inside]] = True
     rgb[ours & ~walls.mask] = (0.9, 0.0, 0.0)
     rgb[ours & walls.mask] = (0.35, 0.0, 0.0)
-    extent = (walls.origin_x, walls.origin_x + w * walls.resolution,
-              walls.origin_y, walls.origin_y + h * walls.resolution)
+    extent = (
+        walls.origin_x,
+        walls.origin_x + w * walls.resolution,
+        walls.origin_y,
+        walls.origin_y + h * walls.resolution,
+    )
     fig, ax = plt.subplots(figsize=(10, 10 * h / max(w, 1)))
     ax.imshow(rgb, origin="lower", extent=extent, interpolation="nearest")
     ax.set_xlabel("x [m]")
@@ -291,20 +345,33 @@ def write_overlay_png(path, walls, points, title=""):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description="Score occupancy maps against reference walls (see "
-                                             "ekf_rgbd_slam.map_scoring). Run under `source scripts/env.sh`.")
-    ap.add_argument("maps", nargs="*", metavar="MAP.yaml TRAJECTORY.tum",
-                    help="pairs: a map_saver YAML and the TUM trajectory in the same map frame")
+    ap = argparse.ArgumentParser(
+        description="Score occupancy maps against reference walls (see "
+        "ekf_rgbd_slam.map_scoring). Run under `source scripts/env.sh`."
+    )
+    ap.add_argument(
+        "maps",
+        nargs="*",
+        metavar="MAP.yaml TRAJECTORY.tum",
+        help="pairs: a map_saver YAML and the TUM trajectory in the same map frame",
+    )
     src = ap.add_mutually_exclusive_group(required=True)
     src.add_argument("--carmen", metavar="LOG", help="CARMEN log: walls from its scans at --reference")
     src.add_argument("--world", metavar="WORLD", help="simulator world (name or YAML): walls from its segments")
-    ap.add_argument("--reference", required=True, metavar="TUM",
-                    help="reference trajectory: CARMEN ipc stamps (--carmen) or the simulator's ground truth")
+    ap.add_argument(
+        "--reference",
+        required=True,
+        metavar="TUM",
+        help="reference trajectory: CARMEN ipc stamps (--carmen) or the simulator's ground truth",
+    )
     ap.add_argument("--bag", help="our trajectories carry this carmen_to_bag bag's stamps: map them back to ipc")
-    ap.add_argument("--config", help="SLAM config YAML for the reference grid (default: the defaults); the "
-                                     "resolution is always our map's")
-    ap.add_argument("--resolution", type=float, help="[m] reference raster resolution when no map is given "
-                                                     "(default 0.05)")
+    ap.add_argument(
+        "--config",
+        help="SLAM config YAML for the reference grid (default: the defaults); the " "resolution is always our map's",
+    )
+    ap.add_argument(
+        "--resolution", type=float, help="[m] reference raster resolution when no map is given " "(default 0.05)"
+    )
     ap.add_argument("--flaser-max-range", type=float, default=80.0, help="max range [m] of FLASER records")
     ap.add_argument("--min-hits", type=int, default=MIN_HITS, help="scans hitting a cell to make it a wall (2)")
     ap.add_argument("--scan-height", type=float, help="world walls as a planar scan at this height [m] sees them")
@@ -328,17 +395,20 @@ def main(argv=None):
         if a.carmen:
             from .carmen import read_log
             from .config import load_config
+
             log = read_log(a.carmen, a.flaser_max_range)
             range_max = next((r.max_range for r in log.lasers if r.kind != "RLASER"), None)
             if range_max is None:
                 raise ValueError("%s has no FLASER or ROBOTLASER1 records" % a.carmen)
-            grid_config = dataclasses.replace(load_config(yaml_path=a.config)[0].grid_config(range_max),
-                                              resolution=res)
+            grid_config = dataclasses.replace(load_config(yaml_path=a.config)[0].grid_config(range_max), resolution=res)
             reference = carmen_reference(log, ref_traj, grid_config, a.min_hits, progress=not a.no_progress)
-            print("reference: %d scans of %s at %s, %d wall cells (endpoints of >= %d scans)"
-                  % (reference.scans, a.carmen, a.reference, reference.walls.mask.sum(), a.min_hits))
+            print(
+                "reference: %d scans of %s at %s, %d wall cells (endpoints of >= %d scans)"
+                % (reference.scans, a.carmen, a.reference, reference.walls.mask.sum(), a.min_hits)
+            )
         else:
             from .sim.world import load_world
+
             reference = world_reference(load_world(a.world), res, a.scan_height)
             print("reference: walls of world %s, %d cells" % (a.world, reference.walls.mask.sum()))
         rows = []
@@ -349,6 +419,7 @@ def main(argv=None):
             ours = tj.read_tum(traj_path)
             if a.bag:
                 from .carmen import restamped_to_original
+
                 ours = restamped_to_original(ours, a.bag)
             rows.append((map_yaml, score_map(map_yaml, ours, ref_traj, reference, a.max_dt, **tol)))
             last_points = rows[-1][1].alignment.apply(map_occupied_points(map_yaml)[0])
@@ -357,8 +428,19 @@ def main(argv=None):
         return 2
     print(format_table(rows, **tol))
     if a.json:
-        write_json(a.json, rows, dict(reference=a.reference, carmen=a.carmen, world=a.world, bag=a.bag,
-                                      min_hits=a.min_hits, resolution=res, **tol))
+        write_json(
+            a.json,
+            rows,
+            dict(
+                reference=a.reference,
+                carmen=a.carmen,
+                world=a.world,
+                bag=a.bag,
+                min_hits=a.min_hits,
+                resolution=res,
+                **tol,
+            ),
+        )
     if a.png:
         points = last_points if last_points is not None else reference.grid_occupied.centers()
         write_overlay_png(a.png, reference.walls, points)

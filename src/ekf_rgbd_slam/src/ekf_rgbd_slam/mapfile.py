@@ -19,6 +19,7 @@ set_snapshot and import_state take them.
 load() checks the manifest (when present), the version and every field before anything is built; any problem is
 a MapFileError "PATH: what is wrong". The caller replaces its state only with a complete load.
 """
+
 import collections
 import dataclasses
 import hashlib
@@ -51,20 +52,23 @@ def prefix_of(path):
     """The save set's prefix of PREFIX, PREFIX.slam.npz, PREFIX.yaml or PREFIX.pgm."""
     for suffix in (SUFFIX, ".yaml", ".pgm", saveset.MANIFEST_SUFFIX):
         if path.endswith(suffix):
-            return path[:-len(suffix)]
+            return path[: -len(suffix)]
     return path
 
 
 def map_arrays(slam_snapshot, ekf_config, backend_state, grid_config, occupancy):
     """The arrays of PREFIX.slam.npz."""
     data, info = occupancy
-    arrays = {"format_version": np.array(FORMAT_VERSION, dtype=np.int64),
-              "ekf_config_json": np.array(json.dumps(dataclasses.asdict(ekf_config))),
-              "has_backend": np.array(int(backend_state is not None), dtype=np.int64),
-              "grid_config_json": np.array(json.dumps(dataclasses.asdict(grid_config))),
-              "grid/data": np.asarray(data, dtype=np.int8),
-              "grid/info": np.array([info.width, info.height, info.resolution, info.origin_x, info.origin_y],
-                                    dtype=np.float64)}
+    arrays = {
+        "format_version": np.array(FORMAT_VERSION, dtype=np.int64),
+        "ekf_config_json": np.array(json.dumps(dataclasses.asdict(ekf_config))),
+        "has_backend": np.array(int(backend_state is not None), dtype=np.int64),
+        "grid_config_json": np.array(json.dumps(dataclasses.asdict(grid_config))),
+        "grid/data": np.asarray(data, dtype=np.int8),
+        "grid/info": np.array(
+            [info.width, info.height, info.resolution, info.origin_x, info.origin_y], dtype=np.float64
+        ),
+    }
     arrays.update({"ekf/" + k: np.asarray(v) for k, v in slam_snapshot.items()})
     if backend_state is not None:
         arrays.update({"kf/" + k: v for k, v in backend_state.items()})
@@ -83,9 +87,17 @@ def checksum(arrays, prefixes=("ekf/", "kf/", "grid/")):
             value = value[3:]
         elif name == "ekf/covariance":
             value = np.ascontiguousarray(value[3:, 3:])
-        elif name in ("ekf/scan_count", "ekf/num_matched_last", "ekf/next_id", "ekf/tentative_ids",
-                      "ekf/tentative_lines", "ekf/tentative_covariance", "ekf/tentative_extents",
-                      "ekf/tentative_counts", "ekf/tentative_last_seen"):
+        elif name in (
+            "ekf/scan_count",
+            "ekf/num_matched_last",
+            "ekf/next_id",
+            "ekf/tentative_ids",
+            "ekf/tentative_lines",
+            "ekf/tentative_covariance",
+            "ekf/tentative_extents",
+            "ekf/tentative_counts",
+            "ekf/tentative_last_seen",
+        ):
             continue  # bookkeeping of the scans, not the map
         digest.update(name.encode())
         digest.update(str(value.dtype).encode() + str(value.shape).encode())
@@ -96,15 +108,19 @@ def checksum(arrays, prefixes=("ekf/", "kf/", "grid/")):
 def writers(prefix, arrays, occupancy):
     """{suffix: write(path)} of the save set, for saveset.write_set."""
     data, info = occupancy
-    pgm, text = mapio.map_file_contents(prefix, data, info.width, info.height, info.resolution, info.origin_x,
-                                        info.origin_y)
+    pgm, text = mapio.map_file_contents(
+        prefix, data, info.width, info.height, info.resolution, info.origin_x, info.origin_y
+    )
 
     def write_npz(path):
         with open(path, "wb") as f:
             np.savez(f, **arrays)
 
-    return {".pgm": lambda path: _write_bytes(path, pgm), ".yaml": lambda path: _write_bytes(path, text),
-            SUFFIX: write_npz}
+    return {
+        ".pgm": lambda path: _write_bytes(path, pgm),
+        ".yaml": lambda path: _write_bytes(path, text),
+        SUFFIX: write_npz,
+    }
 
 
 def save(prefix, arrays, occupancy):
@@ -122,16 +138,19 @@ def load(path):
     prefix = prefix_of(os.path.abspath(os.path.expanduser(path)))
     npz = prefix + SUFFIX
     if not os.path.exists(npz):
-        raise MapFileError("%s: no such file (map/load_path names a map saved by ~save_map or the offline runner)"
-                           % npz)
+        raise MapFileError(
+            "%s: no such file (map/load_path names a map saved by ~save_map or the offline runner)" % npz
+        )
     if os.path.exists(prefix + saveset.MANIFEST_SUFFIX):
         try:
             bad = saveset.check_set(prefix)
         except (OSError, ValueError, KeyError, TypeError) as err:
             raise MapFileError("%s%s: unreadable manifest (%s)" % (prefix, saveset.MANIFEST_SUFFIX, err)) from None
         if bad:
-            raise MapFileError("%s: corrupt or changed since it was saved (sha256 differs from %s%s for %s)" % (
-                npz, os.path.basename(prefix), saveset.MANIFEST_SUFFIX, ", ".join(bad)))
+            raise MapFileError(
+                "%s: corrupt or changed since it was saved (sha256 differs from %s%s for %s)"
+                % (npz, os.path.basename(prefix), saveset.MANIFEST_SUFFIX, ", ".join(bad))
+            )
     try:
         with np.load(npz, allow_pickle=False) as data:
             arrays = {name: data[name] for name in data.files}
@@ -140,11 +159,12 @@ def load(path):
     if "format_version" not in arrays:
         raise MapFileError("%s: not a saved map (no format_version)" % npz)
     version = arrays["format_version"]
-    readable = (version.shape == () and version.dtype.kind in "iu"
-                and int(version) in READABLE_VERSIONS)
+    readable = version.shape == () and version.dtype.kind in "iu" and int(version) in READABLE_VERSIONS
     if not readable:
-        raise MapFileError("%s: format version %s, this build reads version %d (and 1)" % (
-            npz, version.tolist() if version.dtype.kind in "biuf" else version.dtype, FORMAT_VERSION))
+        raise MapFileError(
+            "%s: format version %s, this build reads version %d (and 1)"
+            % (npz, version.tolist() if version.dtype.kind in "biuf" else version.dtype, FORMAT_VERSION)
+        )
     try:
         ekf = {k[4:]: v for k, v in arrays.items() if k.startswith("ekf/")}
         backend = None
@@ -158,8 +178,10 @@ def load(path):
         width, height = int(info_row[0]), int(info_row[1])
         grid_data = arrays["grid/data"]
         if grid_data.dtype != np.int8 or grid_data.size != width * height:
-            raise MapFileError("%s: grid/data must be %d x %d int8 cells, is %s %s" % (
-                npz, width, height, grid_data.dtype, grid_data.shape))
+            raise MapFileError(
+                "%s: grid/data must be %d x %d int8 cells, is %s %s"
+                % (npz, width, height, grid_data.dtype, grid_data.shape)
+            )
         info = GridInfo(width, height, float(info_row[2]), float(info_row[3]), float(info_row[4]))
     except KeyError as err:
         raise MapFileError("%s: missing field %s" % (npz, err)) from None

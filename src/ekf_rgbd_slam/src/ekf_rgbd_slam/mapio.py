@@ -6,6 +6,7 @@ map_saver (map_server, noetic-devel): P5 PGM, first image row = top of the map; 
 resolution, origin [x, y, yaw], negate 0, occupied_thresh 0.65, free_thresh 0.196. We write `image` relative to
 the YAML file (map_server resolves it against the YAML's folder), so the pair can be moved together.
 """
+
 import contextlib
 import os
 
@@ -61,8 +62,9 @@ def map_file_contents(prefix, data, width, height, resolution, origin_x, origin_
     """(PREFIX.pgm bytes, PREFIX.yaml bytes) exactly as map_saver writes them."""
     pixels = occupancy_to_pgm_pixels(data, width, height)
     header = "P5\n# CREATOR: map_saver.cpp %.3f m/pix\n%d %d\n255\n" % (resolution, width, height)
-    text = ("image: %s\nresolution: %f\norigin: [%f, %f, %f]\nnegate: 0\noccupied_thresh: 0.65\n"
-            "free_thresh: 0.196\n\n") % (os.path.basename(prefix) + ".pgm", resolution, origin_x, origin_y, origin_yaw)
+    text = (
+        "image: %s\nresolution: %f\norigin: [%f, %f, %f]\nnegate: 0\noccupied_thresh: 0.65\n" "free_thresh: 0.196\n\n"
+    ) % (os.path.basename(prefix) + ".pgm", resolution, origin_x, origin_y, origin_yaw)
     return header.encode("ascii") + pixels.tobytes(), text.encode("ascii")
 
 
@@ -80,20 +82,20 @@ def read_pgm(path):
         raw = f.read()
     tokens, pos = [], 0
     while len(tokens) < 4:
-        while raw[pos:pos + 1].isspace():
+        while raw[pos : pos + 1].isspace():
             pos += 1
-        if raw[pos:pos + 1] == b"#":
+        if raw[pos : pos + 1] == b"#":
             pos = raw.index(b"\n", pos) + 1
             continue
         end = pos
-        while not raw[end:end + 1].isspace():
+        while not raw[end : end + 1].isspace():
             end += 1
         tokens.append(raw[pos:end])
         pos = end
     if tokens[0] != b"P5":
         raise ValueError("%s: not a binary PGM (P5)" % path)
     width, height, maxval = int(tokens[1]), int(tokens[2]), int(tokens[3])
-    pixels = np.frombuffer(raw[pos + 1:pos + 1 + width * height], dtype=np.uint8)
+    pixels = np.frombuffer(raw[pos + 1 : pos + 1 + width * height], dtype=np.uint8)
     if maxval != 255 or pixels.size != width * height:
         raise ValueError("%s: truncated or not 8-bit" % path)
     return pixels.reshape(height, width)
@@ -117,4 +119,3 @@ def load_map_as_map_server(yaml_path):
     cells[occ < meta["free_thresh"]] = 0
     height, width = cells.shape
     return cells[::-1].reshape(-1), width, height, float(meta["resolution"]), [float(v) for v in meta["origin"]]
-

@@ -4,6 +4,7 @@ A drop-in for slam_gmapping: same topics (scan, map, map_metadata, ~entropy), sa
 map -> odom broadcast from its own thread every transform_publish_period, stamped now + tf_delay, and the same
 parameter names where they apply. See README.md for every topic, service, frame and parameter.
 """
+
 import contextlib
 import os
 import sys
@@ -43,7 +44,6 @@ TF_POLL_PERIOD = 0.0001  # [s] wall-clock polling while a scan waits for its tra
 GIL_SWITCH_INTERVAL = 0.001
 
 
-
 class OdometrySampleBuffer(tf2_ros.Buffer):
     """tf2_ros.Buffer that also hands every transform it takes to on_transform (the front end notes the stamps of
     the odometry samples, to tell an outage from samples that are merely interpolated between)."""
@@ -56,6 +56,7 @@ class OdometrySampleBuffer(tf2_ros.Buffer):
         super().set_transform(transform, authority)
         if self._on_transform is not None:
             self._on_transform(transform)
+
 
 class SlamNode:
     def __init__(self):
@@ -78,8 +79,9 @@ class SlamNode:
             rospy.logwarn("ekf_rgbd_slam: %s", line)
         # The back end's solves and grid renders run on a worker thread (GIL released), off the scan callback.
         try:
-            self.frontend = ScanFrontend(c, self.tf_buffer, self.warn, self.odometry_buffer,
-                                         on_time_jump=self.after_time_jump, background=True)
+            self.frontend = ScanFrontend(
+                c, self.tf_buffer, self.warn, self.odometry_buffer, on_time_jump=self.after_time_jump, background=True
+            )
         except mapfile.MapFileError as err:
             rospy.logfatal("ekf_rgbd_slam: mode %s: %s", c.mode, err)
             raise SystemExit(2)
@@ -96,8 +98,10 @@ class SlamNode:
         self.map_pub = rospy.Publisher("map", conversions.OccupancyGridNumpy, queue_size=1, latch=True)
         self.metadata_pub = rospy.Publisher("map_metadata", MapMetaData, queue_size=1, latch=True)
         # Latched, as GMapping's ~entropy.
-        self.entropy_pubs = [rospy.Publisher("~entropy", Float64, queue_size=10, latch=True),
-                             rospy.Publisher("entropy", Float64, queue_size=10, latch=True)]
+        self.entropy_pubs = [
+            rospy.Publisher("~entropy", Float64, queue_size=10, latch=True),
+            rospy.Publisher("entropy", Float64, queue_size=10, latch=True),
+        ]
         # The estimate is written to the socket by the scan callback itself (queue_size None: synchronous publish),
         # not by a queue thread that waits for the GIL while the callback goes on with the map, markers and path.
         with warnings.catch_warnings():
@@ -117,17 +121,21 @@ class SlamNode:
         if c.input.source == "depth":
             import message_filters
             from sensor_msgs.msg import CameraInfo, Image
-            image_sub = message_filters.Subscriber("depth/image", Image, queue_size=1, buff_size=1 << 24,
-                                                   tcp_nodelay=True)
+
+            image_sub = message_filters.Subscriber(
+                "depth/image", Image, queue_size=1, buff_size=1 << 24, tcp_nodelay=True
+            )
             info_sub = message_filters.Subscriber("depth/camera_info", CameraInfo, queue_size=1)
             self.depth_sync = message_filters.TimeSynchronizer([image_sub, info_sub], 5)
             self.depth_sync.registerCallback(self.handle_depth)
             inputs = "depth images on %s" % rospy.resolve_name("depth/image")
         elif c.input.source == "points":
             from sensor_msgs.msg import PointCloud2
+
             # 640x480 x 16 bytes = 4.9 MB per cloud: the receive buffer holds more than one
-            rospy.Subscriber("depth/points", PointCloud2, self.handle_points, queue_size=1, buff_size=1 << 25,
-                             tcp_nodelay=True)
+            rospy.Subscriber(
+                "depth/points", PointCloud2, self.handle_points, queue_size=1, buff_size=1 << 25, tcp_nodelay=True
+            )
             inputs = "point clouds on %s" % rospy.resolve_name("depth/points")
         else:
             rospy.Subscriber("scan", LaserScan, self.handle_scan, queue_size=1, buff_size=1 << 24, tcp_nodelay=True)
@@ -135,12 +143,23 @@ class SlamNode:
         if c.transform_publish_period > 0.0:
             threading.Thread(target=self.publish_transform_loop, name="map_to_odom", daemon=True).start()
         if c.mode != "mapping":
-            rospy.loginfo("ekf_rgbd_slam: mode %s on %s (%d landmarks), robot at (%.2f, %.2f, %.2f) until ~set_pose "
-                          "or /initialpose", c.mode, self.pipeline.saved_map.path, self.pipeline.slam.num_features,
-                          *c.map.initial_pose)
+            rospy.loginfo(
+                "ekf_rgbd_slam: mode %s on %s (%d landmarks), robot at (%.2f, %.2f, %.2f) until ~set_pose "
+                "or /initialpose",
+                c.mode,
+                self.pipeline.saved_map.path,
+                self.pipeline.slam.num_features,
+                *c.map.initial_pose,
+            )
             self.publish_map(rospy.Time.now())  # the loaded map, latched, before any scan
-        rospy.loginfo("ekf_rgbd_slam: waiting for %s (frames %s -> %s -> %s, odometry from %s)",
-                      inputs, c.map_frame, c.odom_frame, c.base_frame, c.input.odometry)
+        rospy.loginfo(
+            "ekf_rgbd_slam: waiting for %s (frames %s -> %s -> %s, odometry from %s)",
+            inputs,
+            c.map_frame,
+            c.odom_frame,
+            c.base_frame,
+            c.input.odometry,
+        )
 
     # -- inputs ----------------------------------------------------------------------------------------------------
     def handle_odometry(self, msg):
@@ -173,8 +192,11 @@ class SlamNode:
         self.guarded_step(msg.header, lambda: self.frontend.process(msg, defer=True), len(msg.ranges))
 
     def handle_depth(self, image_msg, info_msg):
-        self.guarded_step(image_msg.header, lambda: self.frontend.process_depth(image_msg, info_msg, defer=True),
-                          image_msg.width * image_msg.height)
+        self.guarded_step(
+            image_msg.header,
+            lambda: self.frontend.process_depth(image_msg, info_msg, defer=True),
+            image_msg.width * image_msg.height,
+        )
 
     def handle_points(self, msg):
         self.guarded_step(msg.header, lambda: self.frontend.process_points(msg, defer=True), msg.width * msg.height)
@@ -198,8 +220,11 @@ class SlamNode:
         except Exception as err:  # noqa: B902 (the callback must survive anything; the cause is reported)
             cause = "callback: %s: %s" % (type(err).__name__, cause_of(err))
             first = cause not in self.warn.counts
-            self.warn(cause, "input at %.3f failed: %s: %s%s" % (
-                header.stamp.to_sec(), type(err).__name__, err, "\n" + traceback.format_exc() if first else ""))
+            self.warn(
+                cause,
+                "input at %.3f failed: %s: %s%s"
+                % (header.stamp.to_sec(), type(err).__name__, err, "\n" + traceback.format_exc() if first else ""),
+            )
         finally:
             self.watchdog.finish(step, "features %d, grid %s" % (self.pipeline.slam.num_features, self.grid_size()))
 
@@ -219,8 +244,10 @@ class SlamNode:
                 self.prune_backups()
             except (OSError, ValueError) as err:
                 saved = "not saved (%s)" % err
-        rospy.logwarn("ekf_rgbd_slam: time moved backwards (scan at %.3f, previous %.3f): the map so far is %s; "
-                      "filter, map and tf buffer reset" % (stamp, self.pipeline.last_stamp, saved))
+        rospy.logwarn(
+            "ekf_rgbd_slam: time moved backwards (scan at %.3f, previous %.3f): the map so far is %s; "
+            "filter, map and tf buffer reset" % (stamp, self.pipeline.last_stamp, saved)
+        )
         self.tf_buffer.clear()
         self.frontend.odometry_samples.clear()  # (the odometry buffer itself with odometry from a topic)
         self.map_msg = None
@@ -244,13 +271,15 @@ class SlamNode:
         slam = self.pipeline.slam
         # The estimate first: it is what the latency is about (map -> odom is already updated under the lock). The
         # step was deferred after the EKF's mean update; its covariance update, map management and grid come after.
-        self.pose_pub.publish(conversions.pose_with_covariance_msg(result.pose, slam.pose_covariance, c.map_frame,
-                                                                   stamp))
+        self.pose_pub.publish(
+            conversions.pose_with_covariance_msg(result.pose, slam.pose_covariance, c.map_frame, stamp)
+        )
         finish_start = time.perf_counter()
         with step.phase("map update (EKF covariance, grid)"):
             finished = self.pipeline.finish_step()
-        result = result._replace(observation=finished.observation,
-                                 seconds=result.seconds + time.perf_counter() - finish_start)
+        result = result._replace(
+            observation=finished.observation, seconds=result.seconds + time.perf_counter() - finish_start
+        )
         while self.pipeline.mode_events:
             rospy.loginfo("ekf_rgbd_slam: %s" % self.pipeline.mode_events.popleft()[1])
         while self.pipeline.backend_events:
@@ -267,12 +296,21 @@ class SlamNode:
         wall = rospy.get_time()
         if c.output.marker_publish_period > 0 and abs(wall - self.last_marker_wall) >= c.output.marker_publish_period:
             self.last_marker_wall = wall
-            self.marker_pub.publish(conversions.slam_markers(
-                slam.map_features(), slam.tentative_features(), result.lines, result.pose,
-                slam.pose_covariance, c.map_frame, c.base_frame, stamp))
+            self.marker_pub.publish(
+                conversions.slam_markers(
+                    slam.map_features(),
+                    slam.tentative_features(),
+                    result.lines,
+                    result.pose,
+                    slam.pose_covariance,
+                    c.map_frame,
+                    c.base_frame,
+                    stamp,
+                )
+            )
         self.path.poses.append(conversions.pose_stamped_msg(result.pose, c.map_frame, stamp))
         if len(self.path.poses) > c.output.path_max_poses:
-            del self.path.poses[:len(self.path.poses) - c.output.path_max_poses]
+            del self.path.poses[: len(self.path.poses) - c.output.path_max_poses]
         if c.output.path_publish_period > 0 and abs(wall - self.last_path_wall) >= c.output.path_publish_period:
             self.last_path_wall = wall
             self.path.header.stamp = stamp
@@ -296,8 +334,11 @@ class SlamNode:
             map_to_odom = self.pipeline.map_to_odom.copy()
             now = rospy.Time.now()
             if not now.is_zero():  # sim time before the first /clock
-                self.tf_broadcaster.sendTransform(conversions.transform_msg(
-                    c.map_frame, c.odom_frame, map_to_odom, now + rospy.Duration(c.effective_tf_delay)))
+                self.tf_broadcaster.sendTransform(
+                    conversions.transform_msg(
+                        c.map_frame, c.odom_frame, map_to_odom, now + rospy.Duration(c.effective_tf_delay)
+                    )
+                )
             try:
                 rospy.sleep(rate_period)
             except rospy.exceptions.ROSTimeMovedBackwardsException:
@@ -321,8 +362,9 @@ class SlamNode:
     def locked(self, service):
         """The pipeline's lock for a service; a step that holds it too long makes the service fail, not hang."""
         if not self.lock.acquire(timeout=SERVICE_LOCK_TIMEOUT):
-            raise rospy.ServiceException("%s: busy, a scan step has been running for %.1f s" % (
-                service, self.watchdog.running_seconds()))
+            raise rospy.ServiceException(
+                "%s: busy, a scan step has been running for %.1f s" % (service, self.watchdog.running_seconds())
+            )
         try:
             yield
         finally:
@@ -330,8 +372,11 @@ class SlamNode:
 
     def handle_save_map(self, request):
         try:
-            prefix = save_path(request.filename.data or self.config.output.map_file_prefix, self.map_dir,
-                               self.config.output.allow_absolute_paths)
+            prefix = save_path(
+                request.filename.data or self.config.output.map_file_prefix,
+                self.map_dir,
+                self.config.output.allow_absolute_paths,
+            )
         except ValueError as err:
             raise rospy.ServiceException("~save_map: %s" % err)
         with self.locked("~save_map"):
@@ -396,8 +441,10 @@ def save_path(name, map_dir, allow_absolute):
     if os.pardir in name.replace("\\", "/").split("/"):
         raise ValueError("%r: '..' is not allowed in a map name" % name)
     if os.path.isabs(name) and not allow_absolute:
-        raise ValueError("%r: absolute paths are refused (set output/allow_absolute_paths to allow them); relative "
-                         "names go under output/map_dir = %s" % (name, map_dir))
+        raise ValueError(
+            "%r: absolute paths are refused (set output/allow_absolute_paths to allow them); relative "
+            "names go under output/map_dir = %s" % (name, map_dir)
+        )
     prefix = os.path.normpath(os.path.join(map_dir, name))
     folder = os.path.dirname(prefix)
     if not os.path.isdir(folder):

@@ -1,5 +1,6 @@
 """Odometry poses from a nav_msgs/Odometry stream, interpolated to a scan's stamp (the seed's odometry source), and
 the stamps of the odometry samples (either source) that say whether an interpolated pose is measured or guessed."""
+
 import bisect
 import collections
 import threading

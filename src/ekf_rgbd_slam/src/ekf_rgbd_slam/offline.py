@@ -15,6 +15,7 @@ odometry newer than its stamp has been read (what the node's tf wait does online
 The result folder holds the saved map (OUT/map.pgm, .yaml, .slam.npz, .manifest.json): `--mode continue --map
 OUT/map` extends it with another bag, `--mode localization --map OUT/map` localizes on it.
 """
+
 import argparse
 import collections
 import dataclasses
@@ -48,8 +49,9 @@ class OfflineRun:
         self.config = config
         self.tf = tf2.BufferCore(rospy.Duration(120.0))
         self.odometry_buffer = OdometryBuffer() if config.input.odometry == "topic" else None
-        self.frontend = ScanFrontend(config, self.tf, warn, self.odometry_buffer, on_time_jump=self._time_jump,
-                                     background=background)
+        self.frontend = ScanFrontend(
+            config, self.tf, warn, self.odometry_buffer, on_time_jump=self._time_jump, background=background
+        )
         self.pending = collections.deque()
         self.latest_odometry = None
         self.latest_bag_time = None
@@ -65,8 +67,7 @@ class OfflineRun:
         self.latest_bag_time = ev.bag_time_ns
         if isinstance(ev, bagio.TfEvent):
             x, y, z = ev.translation
-            msg = transform_msg(ev.parent, ev.child, (x, y, 0.0), time_from_ns(ev.stamp_ns), z,
-                                ev.rotation)
+            msg = transform_msg(ev.parent, ev.child, (x, y, 0.0), time_from_ns(ev.stamp_ns), z, ev.rotation)
             if ev.static:
                 self.tf.set_transform_static(msg, "bag")
             else:
@@ -81,12 +82,19 @@ class OfflineRun:
         elif isinstance(ev, (bagio.ScanEvent, bagio.CameraEvent)):
             self.pending.append(ev)
         elif isinstance(ev, bagio.BadRecordEvent):
-            self.frontend.warn("bad_record " + ev.topic, "record on %s at bag time %.3f does not decode (%s); "
-                               "skipped" % (ev.topic, ev.bag_time_ns * 1e-9, ev.error))
+            self.frontend.warn(
+                "bad_record " + ev.topic,
+                "record on %s at bag time %.3f does not decode (%s); "
+                "skipped" % (ev.topic, ev.bag_time_ns * 1e-9, ev.error),
+            )
         # A scan waits for odometry past its stamp and for everything recorded at its own bag time (the latched
         # /tf_static of a recording's first instant may come right after the first scan).
-        while (self.pending and self.latest_odometry is not None and self.latest_odometry >= self.pending[0].stamp_ns
-               and self.latest_bag_time > self.pending[0].bag_time_ns):
+        while (
+            self.pending
+            and self.latest_odometry is not None
+            and self.latest_odometry >= self.pending[0].stamp_ns
+            and self.latest_bag_time > self.pending[0].bag_time_ns
+        ):
             self.process(self.pending.popleft())
 
     def finish(self):
@@ -96,21 +104,45 @@ class OfflineRun:
     def process(self, ev):
         """One scan, depth image or point cloud, through the node's front end."""
         if isinstance(ev, bagio.ScanEvent):
-            return self.frontend.process(laser_scan_msg(ev.frame_id, time_from_ns(ev.stamp_ns), ev.angle_min,
-                                                        ev.angle_increment, ev.ranges, ev.range_min, ev.range_max))
+            return self.frontend.process(
+                laser_scan_msg(
+                    ev.frame_id,
+                    time_from_ns(ev.stamp_ns),
+                    ev.angle_min,
+                    ev.angle_increment,
+                    ev.ranges,
+                    ev.range_min,
+                    ev.range_max,
+                )
+            )
         try:
             if ev.kind == "depth":
                 return self.frontend.process_depth(Image().deserialize(ev.raw), CameraInfo().deserialize(ev.info_raw))
             return self.frontend.process_points(PointCloud2().deserialize(ev.raw))
         except genpy.DeserializationError as err:
-            self.frontend.warn("bad_record " + ev.topic, "record on %s at bag time %.3f does not decode (%s); "
-                               "skipped" % (ev.topic, ev.bag_time_ns * 1e-9, err))
+            self.frontend.warn(
+                "bad_record " + ev.topic,
+                "record on %s at bag time %.3f does not decode (%s); "
+                "skipped" % (ev.topic, ev.bag_time_ns * 1e-9, err),
+            )
             return None
 
 
-def run_bag(bag_path, config, out_dir, scan_topic=None, odom_topic=None, start=None, end=None,
-            ground_truth_topic=None, ground_truth_tum=None, progress=True, title=None, background=False,
-            camera_info_topic=None):
+def run_bag(
+    bag_path,
+    config,
+    out_dir,
+    scan_topic=None,
+    odom_topic=None,
+    start=None,
+    end=None,
+    ground_truth_topic=None,
+    ground_truth_tum=None,
+    progress=True,
+    title=None,
+    background=False,
+    camera_info_topic=None,
+):
     """Map a bag; write the result folder (see outputs.py). Raises bagio.BagError for unreadable bags.
     scan_topic: LaserScan, depth Image or PointCloud2 (default: DEFAULT_SCAN_TOPICS[config.input.source]); its type
     sets input/source. camera_info_topic: a depth image's (default: the image topic's sibling camera_info).
@@ -131,13 +163,21 @@ def run_bag(bag_path, config, out_dir, scan_topic=None, odom_topic=None, start=N
     wall0 = time.perf_counter()
     failed = []  # what failed during or after mapping: reported, and what was mapped is written all the same
     scan_topic = scan_topic or DEFAULT_SCAN_TOPICS[config.input.source]
-    with bagio.open_bag(bag_path, scan_topic=scan_topic, odom_topic=odom_topic, ground_truth_topic=ground_truth_topic,
-                        odom_frame=config.odom_frame, base_frame=config.base_frame,
-                        camera_info_topic=camera_info_topic) as bag:
+    with bagio.open_bag(
+        bag_path,
+        scan_topic=scan_topic,
+        odom_topic=odom_topic,
+        ground_truth_topic=ground_truth_topic,
+        odom_frame=config.odom_frame,
+        base_frame=config.base_frame,
+        camera_info_topic=camera_info_topic,
+    ) as bag:
         if bag.scan_kind != config.input.source:
-            tqdm.write("%s is %s: input/source %s (the config says %s)" % (
-                bag.scan_topic, bag.topics[bag.scan_topic].msgtype, bag.scan_kind, config.input.source),
-                file=sys.stderr)
+            tqdm.write(
+                "%s is %s: input/source %s (the config says %s)"
+                % (bag.scan_topic, bag.topics[bag.scan_topic].msgtype, bag.scan_kind, config.input.source),
+                file=sys.stderr,
+            )
             config = dataclasses.replace(config, input=dataclasses.replace(config.input, source=bag.scan_kind))
         run = OfflineRun(config, limited, background=background)
         total = bag.scan_count
@@ -149,23 +189,31 @@ def run_bag(bag_path, config, out_dir, scan_topic=None, odom_topic=None, start=N
                 for ev in bag.messages(end=t0 + start):
                     if isinstance(ev, bagio.TfEvent) and ev.static:
                         run.feed(ev)
-            for ev in bag.messages(start=None if start is None else t0 + start,
-                                   end=None if end is None else t0 + end):
+            for ev in bag.messages(start=None if start is None else t0 + start, end=None if end is None else t0 + end):
                 run.feed(ev)
                 if isinstance(ev, (bagio.ScanEvent, bagio.CameraEvent)):
                     bar.update(1)
             run.finish()
         except Exception as err:  # noqa: B902 (a bad record or a bug mid-bag must not cost what was mapped)
-            failed.append("mapping stopped after %d scans: %s: %s" % (
-                run.frontend.pipeline.processed_count, type(err).__name__, err))
+            failed.append(
+                "mapping stopped after %d scans: %s: %s"
+                % (run.frontend.pipeline.processed_count, type(err).__name__, err)
+            )
         bar.close()
         duration = bag.duration
     limited.flush()
     pipeline = run.frontend.pipeline
     if pipeline.processed_count == 0:
-        raise bagio.BagError("%s: no scan on %s could be processed (%d warnings%s; first: %s)" % (
-            bag_path, scan_topic, limited.total, "; " + "; ".join(failed) if failed else "",
-            warnings[0] if warnings else "none"))
+        raise bagio.BagError(
+            "%s: no scan on %s could be processed (%d warnings%s; first: %s)"
+            % (
+                bag_path,
+                scan_topic,
+                limited.total,
+                "; " + "; ".join(failed) if failed else "",
+                warnings[0] if warnings else "none",
+            )
+        )
     mapped = time.perf_counter()
     optimized = None
     try:
@@ -177,10 +225,17 @@ def run_bag(bag_path, config, out_dir, scan_topic=None, odom_topic=None, start=N
     wall = done - wall0  # the real-time factor counts the final optimization too
     if ground_truth is None and run.ground_truth:
         ground_truth = outputs.trajectory_of(run.ground_truth)
-    metrics = {"bag": os.path.abspath(bag_path), "bag_duration_s": duration, "wall_time_s": wall,
-               "real_time_factor": duration / wall if wall > 0 else float("inf"), "time_resets": run.resets,
-               "warnings": limited.total, "warnings_by_cause": limited.table(), "final_optimization_s": done - mapped,
-               "failed": failed}
+    metrics = {
+        "bag": os.path.abspath(bag_path),
+        "bag_duration_s": duration,
+        "wall_time_s": wall,
+        "real_time_factor": duration / wall if wall > 0 else float("inf"),
+        "time_resets": run.resets,
+        "warnings": limited.total,
+        "warnings_by_cause": limited.table(),
+        "final_optimization_s": done - mapped,
+        "failed": failed,
+    }
     return outputs.write_run(out_dir, pipeline, metrics, ground_truth, title or os.path.basename(bag_path), optimized)
 
 
@@ -188,15 +243,26 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("bag")
     parser.add_argument("--config", help="YAML of the node's parameters (default: config/kinect.yaml)")
-    parser.add_argument("--param", action="append", default=[], metavar="KEY=YAML",
-                        help="override one parameter, e.g. --param base_frame=base_link --param ekf.gate_confidence=0.99")
+    parser.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="KEY=YAML",
+        help="override one parameter, e.g. --param base_frame=base_link --param ekf.gate_confidence=0.99",
+    )
     parser.add_argument("--out", default="output/offline", help="result folder")
-    parser.add_argument("--scan-topic", default=None,
-                        help="sensor_msgs/LaserScan, depth sensor_msgs/Image or sensor_msgs/PointCloud2; its type "
-                             "sets input/source (default by input/source: scan, camera/depth/image_raw, "
-                             "camera/depth/points)")
-    parser.add_argument("--camera-info-topic", default=None,
-                        help="sensor_msgs/CameraInfo of a depth image topic (default: its sibling camera_info)")
+    parser.add_argument(
+        "--scan-topic",
+        default=None,
+        help="sensor_msgs/LaserScan, depth sensor_msgs/Image or sensor_msgs/PointCloud2; its type "
+        "sets input/source (default by input/source: scan, camera/depth/image_raw, "
+        "camera/depth/points)",
+    )
+    parser.add_argument(
+        "--camera-info-topic",
+        default=None,
+        help="sensor_msgs/CameraInfo of a depth image topic (default: its sibling camera_info)",
+    )
     parser.add_argument("--odom-topic", default=None, help="nav_msgs/Odometry topic; default: odometry from /tf")
     parser.add_argument("--base-frame", default=None)
     parser.add_argument("--odom-frame", default=None)
@@ -205,20 +271,36 @@ def main(argv=None):
     gt = parser.add_mutually_exclusive_group()
     gt.add_argument("--ground-truth-topic", default=None)
     gt.add_argument("--ground-truth-tum", default=None)
-    parser.add_argument("--mode", choices=("mapping", "continue", "localization"), default=None,
-                        help="as the parameter mode (default: the config's)")
+    parser.add_argument(
+        "--mode",
+        choices=("mapping", "continue", "localization"),
+        default=None,
+        help="as the parameter mode (default: the config's)",
+    )
     parser.add_argument("--map", default=None, metavar="PREFIX", help="the saved map to load (map/load_path)")
-    parser.add_argument("--initial-pose", type=float, nargs=3, default=None, metavar=("X", "Y", "THETA"),
-                        help="the robot on the loaded map at the first scan (map/initial_pose)")
+    parser.add_argument(
+        "--initial-pose",
+        type=float,
+        nargs=3,
+        default=None,
+        metavar=("X", "Y", "THETA"),
+        help="the robot on the loaded map at the first scan (map/initial_pose)",
+    )
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
 
     from ekf_rgbd_slam.config import config_dir, set_dotted
     from ekf_rgbd_slam.mapfile import MapFileError
+
     try:
         params = parse_params(args.param)
-        for key, value in (("base_frame", args.base_frame), ("odom_frame", args.odom_frame), ("mode", args.mode),
-                           ("map.load_path", args.map), ("map.initial_pose", args.initial_pose)):
+        for key, value in (
+            ("base_frame", args.base_frame),
+            ("odom_frame", args.odom_frame),
+            ("mode", args.mode),
+            ("map.load_path", args.map),
+            ("map.initial_pose", args.initial_pose),
+        ):
             if value:
                 set_dotted(params, key, value)
         config, ignored = load_config(params, args.config or os.path.join(config_dir(), "kinect.yaml"))
@@ -229,9 +311,19 @@ def main(argv=None):
     for name in outdir.remove_stale(args.out, outdir.STAGING_DIR):
         print("removed %s, left in %s by a killed run" % (name, args.out), file=sys.stderr)
     try:
-        result = run_bag(args.bag, config, args.out, args.scan_topic, args.odom_topic, args.start, args.end,
-                         args.ground_truth_topic, args.ground_truth_tum, progress=not args.no_progress,
-                         camera_info_topic=args.camera_info_topic)
+        result = run_bag(
+            args.bag,
+            config,
+            args.out,
+            args.scan_topic,
+            args.odom_topic,
+            args.start,
+            args.end,
+            args.ground_truth_topic,
+            args.ground_truth_tum,
+            progress=not args.no_progress,
+            camera_info_topic=args.camera_info_topic,
+        )
     except (bagio.BagError, TumFormatError, OSError, MapFileError) as err:
         print("error: %s" % err, file=sys.stderr)
         return 2
@@ -247,6 +339,7 @@ def parse_params(items):
     """--param KEY=YAML items -> the nested dict load_config takes; ConfigError naming the bad item."""
     import yaml
     from ekf_rgbd_slam.config import set_dotted
+
     params = {}
     for item in items:
         key, sep, value = item.partition("=")
@@ -264,14 +357,20 @@ def parse_params(items):
 def print_summary(result):
     m = result["metrics"]
     print("wrote %s: %s" % (result["out_dir"], ", ".join(result["files"])))
-    print("scans %d, features %d, final entropy %.2f, mean step %.2f ms" % (
-        m["scans_processed"], m["features"], m["final_entropy"], m["mean_step_ms"]))
+    print(
+        "scans %d, features %d, final entropy %.2f, mean step %.2f ms"
+        % (m["scans_processed"], m["features"], m["final_entropy"], m["mean_step_ms"])
+    )
     if "real_time_factor" in m:
-        print("bag %.1f s in %.1f s wall: %.0fx real time" % (m["bag_duration_s"], m["wall_time_s"],
-                                                               m["real_time_factor"]))
+        print(
+            "bag %.1f s in %.1f s wall: %.0fx real time"
+            % (m["bag_duration_s"], m["wall_time_s"], m["real_time_factor"])
+        )
     if "ate_rmse_estimate" in m:
-        print("ATE RMSE: estimate %.3f m, odometry %.3f m (ratio %.2f) over %.1f m of ground truth" % (
-            m["ate_rmse_estimate"], m["ate_rmse_odometry"], m["ate_ratio"], m["ground_truth_length"]))
+        print(
+            "ATE RMSE: estimate %.3f m, odometry %.3f m (ratio %.2f) over %.1f m of ground truth"
+            % (m["ate_rmse_estimate"], m["ate_rmse_odometry"], m["ate_ratio"], m["ground_truth_length"])
+        )
     if "ate_rmse_optimized" in m:
         print("ATE RMSE: optimized %.3f m" % m["ate_rmse_optimized"])
 

@@ -3,6 +3,7 @@
 Temp files and folders carry the writer's pid (`.NAME.PID.XXXX.tmp`, `.staging-PID-XXXX`), so a later run
 removes those of dead processes and leaves a running one's alone.
 """
+
 import errno
 import os
 import re

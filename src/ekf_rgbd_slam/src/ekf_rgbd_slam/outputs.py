@@ -7,6 +7,7 @@ trajectories), metrics.json, and filter.ekf.npz (the whole filter state, loadabl
 Offline runs also write the saved map (mapfile.py): map.pgm, map.yaml, map.slam.npz and map.manifest.json as one
 save set, loadable with mode continue / localization (map/load_path = OUT/map).
 """
+
 import json
 import os
 import shutil
@@ -26,9 +27,13 @@ def trajectory_of(rows):
 
 
 def line_map_dict(features):
-    return {"frame": "map", "features": [
-        {"id": int(i), "rho": float(r), "alpha": float(a), "covariance": c.tolist(), "extent": e.tolist()}
-        for i, r, a, c, e in zip(features.ids, features.rho, features.alpha, features.covariance, features.extents)]}
+    return {
+        "frame": "map",
+        "features": [
+            {"id": int(i), "rho": float(r), "alpha": float(a), "covariance": c.tolist(), "extent": e.tolist()}
+            for i, r, a, c, e in zip(features.ids, features.rho, features.alpha, features.covariance, features.extents)
+        ],
+    }
 
 
 def accuracy_metrics(estimate, odometry, ground_truth, optimized=None):
@@ -51,6 +56,7 @@ def accuracy_metrics(estimate, odometry, ground_truth, optimized=None):
 
 def plot_run(path, occupancy, features, estimate, odometry, ground_truth, title, optimized=None):
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -61,9 +67,20 @@ def plot_run(path, occupancy, features, estimate, odometry, ground_truth, title,
         image = np.full(cells.shape, 0.8)
         image[cells == 0] = 1.0
         image[cells == 100] = 0.0
-        ax.imshow(image, cmap="gray", vmin=0, vmax=1, origin="lower", interpolation="nearest",
-                  extent=(info.origin_x, info.origin_x + info.width * info.resolution,
-                          info.origin_y, info.origin_y + info.height * info.resolution))
+        ax.imshow(
+            image,
+            cmap="gray",
+            vmin=0,
+            vmax=1,
+            origin="lower",
+            interpolation="nearest",
+            extent=(
+                info.origin_x,
+                info.origin_x + info.width * info.resolution,
+                info.origin_y,
+                info.origin_y + info.height * info.resolution,
+            ),
+        )
     for k, ends in enumerate(features.extents):
         ax.plot(ends[:, 0], ends[:, 1], color="tab:blue", lw=1.5, alpha=0.8, label="line features" if k == 0 else None)
     if ground_truth is not None:
@@ -71,8 +88,13 @@ def plot_run(path, occupancy, features, estimate, odometry, ground_truth, title,
     ax.plot(odometry.poses[:, 0], odometry.poses[:, 1], color="tab:orange", lw=1.0, ls="--", label="odometry")
     ax.plot(estimate.poses[:, 0], estimate.poses[:, 1], color="tab:red", lw=1.2, label="EKF estimate")
     if optimized is not None:
-        ax.plot(optimized.poses[:, 0], optimized.poses[:, 1], color="tab:purple", lw=0.8,
-                label="optimized (keyframe bundle adjustment)")
+        ax.plot(
+            optimized.poses[:, 0],
+            optimized.poses[:, 1],
+            color="tab:purple",
+            lw=0.8,
+            label="optimized (keyframe bundle adjustment)",
+        )
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -105,14 +127,23 @@ def write_run(out_dir, pipeline, metrics, ground_truth=None, title="ekf_rgbd_sla
     attempt(failed, "saved map", lambda: map_arrays.append(pipeline.map_arrays()))
     if failed:
         metrics["failed"] = failed
-    return write_results(out_dir, pipeline.occupancy(), pipeline.slam, trajectory_of(pipeline.trajectory),
-                         trajectory_of(pipeline.odometry), ground_truth, metrics, title,
-                         None if optimized is None else trajectory_of(optimized),
-                         map_arrays[0] if map_arrays else None)
+    return write_results(
+        out_dir,
+        pipeline.occupancy(),
+        pipeline.slam,
+        trajectory_of(pipeline.trajectory),
+        trajectory_of(pipeline.odometry),
+        ground_truth,
+        metrics,
+        title,
+        None if optimized is None else trajectory_of(optimized),
+        map_arrays[0] if map_arrays else None,
+    )
 
 
-def write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, metrics, title, optimized=None,
-                  map_arrays=None):
+def write_results(
+    out_dir, occupancy, slam, estimate, odometry, ground_truth, metrics, title, optimized=None, map_arrays=None
+):
     """Write the result folder: everything is produced in a temporary folder first, then moved in file by file
     (os.replace), so a failure leaves out_dir as it was. slam: an EkfSlam (its features and state are saved);
     optimized: the bundle-adjusted trajectory (offline runs with the back end), written next to the estimate;
@@ -120,11 +151,15 @@ def write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, me
     features = slam.map_features()
     metrics = dict(metrics)
     failed = list(metrics.get("failed", []))
-    metrics.update({"features": len(features), "tentative_features": int(slam.num_tentative),
-                    "final_entropy": float(slam.entropy)})
+    metrics.update(
+        {"features": len(features), "tentative_features": int(slam.num_tentative), "final_entropy": float(slam.entropy)}
+    )
     if ground_truth is not None and len(ground_truth) >= 3 and len(estimate) >= 3:
-        attempt(failed, "accuracy metrics", lambda: metrics.update(
-            accuracy_metrics(estimate, odometry, ground_truth, optimized)))
+        attempt(
+            failed,
+            "accuracy metrics",
+            lambda: metrics.update(accuracy_metrics(estimate, odometry, ground_truth, optimized)),
+        )
 
     os.makedirs(out_dir, exist_ok=True)
     staging = tempfile.mkdtemp(prefix=".staging-%d-" % os.getpid(), dir=out_dir)
@@ -134,8 +169,15 @@ def write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, me
             names += [os.path.basename(p) for p in mapfile.save(os.path.join(staging, "map"), map_arrays, occupancy)]
         elif occupancy is not None:
             data, info = occupancy
-            mapio.save_map(os.path.join(staging, "map"), data, info.width, info.height, info.resolution,
-                           info.origin_x, info.origin_y)
+            mapio.save_map(
+                os.path.join(staging, "map"),
+                data,
+                info.width,
+                info.height,
+                info.resolution,
+                info.origin_x,
+                info.origin_y,
+            )
             names += ["map.pgm", "map.yaml"]
         with open(os.path.join(staging, "lines.yaml"), "w") as f:
             yaml.safe_dump(line_map_dict(features), f, sort_keys=False)
@@ -150,8 +192,20 @@ def write_results(out_dir, occupancy, slam, estimate, odometry, ground_truth, me
             names.append("trajectory_ground_truth.tum")
         slam.save(os.path.join(staging, "filter.ekf.npz"))
         names.append("filter.ekf.npz")
-        if attempt(failed, "plot", lambda: plot_run(os.path.join(staging, "map.png"), occupancy, features, estimate,
-                                                    odometry, ground_truth, title, optimized)):
+        if attempt(
+            failed,
+            "plot",
+            lambda: plot_run(
+                os.path.join(staging, "map.png"),
+                occupancy,
+                features,
+                estimate,
+                odometry,
+                ground_truth,
+                title,
+                optimized,
+            ),
+        ):
             names.append("map.png")
         if failed:
             metrics["failed"] = failed

@@ -31,6 +31,7 @@ the robot is lost (a kidnap): a warning, then the global search again while the 
 tracking, with the tracked pose as one of its hypotheses (an answer there ends the search; any
 other answer is handed to the filter).
 """
+
 import collections
 import dataclasses
 import math
@@ -58,8 +59,15 @@ class SensorMount(collections.namedtuple("SensorMount", "x y theta upside_down")
 
 
 IDENTITY_MOUNT = SensorMount(0.0, 0.0, 0.0, False)
-NO_LINES = LineSet(np.zeros(0), np.zeros(0), np.zeros((0, 2, 2)), np.zeros((0, 2, 2)), np.zeros(0, dtype=int),
-                   np.zeros(0), np.zeros((0, 2), dtype=int))
+NO_LINES = LineSet(
+    np.zeros(0),
+    np.zeros(0),
+    np.zeros((0, 2, 2)),
+    np.zeros((0, 2, 2)),
+    np.zeros(0, dtype=int),
+    np.zeros(0),
+    np.zeros((0, 2), dtype=int),
+)
 
 
 class StepResult(collections.namedtuple("StepResult", "status pose lines observation grid_updated seconds")):
@@ -152,8 +160,9 @@ class SlamPipeline:
         self.lines_refused_max_features = 0  # lines not added because the map was full (ekf/max_features)
         self.lines_refused_max_tentative = 0  # new lines not tracked because the tentative list was full
         self.poses_dropped_path_max = 0  # oldest poses dropped from trajectory/odometry (output/path_max_poses)
-        self.backend = (kf_backend.KeyframeBackend(self.config.backend, self.config.ekf)
-                        if self.config.backend.enabled else None)
+        self.backend = (
+            kf_backend.KeyframeBackend(self.config.backend, self.config.ekf) if self.config.backend.enabled else None
+        )
         self.backend_events = collections.deque(maxlen=100)  # (stamp, what) of loop closures, for logs
         self.backend_seconds = 0.0
         self.render_seconds = 0.0
@@ -191,7 +200,7 @@ class SlamPipeline:
         if covariance is not None:
             return np.asarray(covariance, dtype=float).reshape(3, 3)
         c = self.config.map
-        return np.diag([c.initial_sigma_xy ** 2, c.initial_sigma_xy ** 2, c.initial_sigma_theta ** 2])
+        return np.diag([c.initial_sigma_xy**2, c.initial_sigma_xy**2, c.initial_sigma_theta**2])
 
     def _start_from(self, saved):
         """The filter, keyframe store and grid of a loaded map (everything built before anything is replaced, so a
@@ -217,8 +226,7 @@ class SlamPipeline:
         self.max_urange = saved.grid_config.max_urange
         self.slam = localizer
         self.map_reference = localizer.map_reference()
-        self.map_search = global_search.GlobalSearch.from_saved(self.config.map, localizer.features(),
-                                                                saved.occupancy)
+        self.map_search = global_search.GlobalSearch.from_saved(self.config.map, localizer.features(), saved.occupancy)
         if self.config.mode == "localization":
             self.fixed_occupancy = saved.occupancy
 
@@ -226,8 +234,9 @@ class SlamPipeline:
         """The filter's config while localizing: no line can be added (max_features = the map's), no merging,
         no pruning, no active window (restore_map puts back every feature); the rest as
         configured."""
-        return dataclasses.replace(self.config.ekf, max_features=num_features, merge_enabled=False,
-                                   prune_miss_limit=0, window_radius=0.0)
+        return dataclasses.replace(
+            self.config.ekf, max_features=num_features, merge_enabled=False, prune_miss_limit=0, window_radius=0.0
+        )
 
     @property
     def localizing(self):
@@ -281,9 +290,15 @@ class SlamPipeline:
         if range_max != scan.range_max:
             scan = scan._replace(range_max=range_max)
         # Before any state change: a scan the extractor refuses (bad geometry) changes nothing.
-        lines = self.extractor.extract(scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
-                                       scan.range_max, sensor_pose=(mount.x, mount.y, mount.theta),
-                                       upside_down=mount.upside_down)
+        lines = self.extractor.extract(
+            scan.ranges,
+            scan.angle_min,
+            scan.angle_increment,
+            scan.range_min,
+            scan.range_max,
+            sensor_pose=(mount.x, mount.y, mount.theta),
+            upside_down=mount.upside_down,
+        )
         grid_config = self.config.grid_config(scan.range_max) if self.grid is None else None
         # ... and so does a view cone the filter refuses (e.g. a one-beam scan: no field of view): refused before
         # the predict, so the odometry since the last used scan goes into the next scan's increment.
@@ -309,14 +324,28 @@ class SlamPipeline:
                 # An absurd jump (odometry reset or glitch): drop this scan and re-anchor, so that the next scan's
                 # increment starts from here instead of every later scan being refused too.
                 self.last_odom, self.last_stamp = odom_pose, scan.stamp
-                raise ValueError("odometry jumped by (%.3g m, %.3g m, %.3g rad) since the previous scan: %s; scan "
-                                 "dropped, odometry re-anchored" % (increment[0], increment[1], increment[2], err))
+                raise ValueError(
+                    "odometry jumped by (%.3g m, %.3g m, %.3g rad) since the previous scan: %s; scan "
+                    "dropped, odometry re-anchored" % (increment[0], increment[1], increment[2], err)
+                )
         self.last_odom = odom_pose
         self.last_stamp = scan.stamp
         if self.localizing and self.map_search is not None:
-            self.window.add(odom_pose, lines.rho, lines.alpha, lines.endpoints, global_search.beam_points(
-                scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max, mount,
-                self.BEAM_STEP))
+            self.window.add(
+                odom_pose,
+                lines.rho,
+                lines.alpha,
+                lines.endpoints,
+                global_search.beam_points(
+                    scan.ranges,
+                    scan.angle_min,
+                    scan.angle_increment,
+                    scan.range_min,
+                    scan.range_max,
+                    mount,
+                    self.BEAM_STEP,
+                ),
+            )
             if self.searching:
                 self._search(scan.stamp)
         if self.searching and not self.tracking_while_searching:
@@ -339,8 +368,10 @@ class SlamPipeline:
                 raise
             # The motion is good, the lines are not (e.g. a covariance the filter cannot hold): keep the one, drop
             # the others; no view either, or every visible feature would count as missed.
-            self.notice("lines_refused: " + cause_of(err), "scan at %.3f: its %d lines are not used: %s" % (
-                scan.stamp, len(lines), err))
+            self.notice(
+                "lines_refused: " + cause_of(err),
+                "scan at %.3f: its %d lines are not used: %s" % (scan.stamp, len(lines), err),
+            )
             lines = NO_LINES
             self.slam.observe_begin(lines)
         # The trajectory holds what the node publishes: the pose after this scan's matches. A merge in finish_step
@@ -354,10 +385,16 @@ class SlamPipeline:
             self.last_grid_odom, self.last_grid_stamp = odom_pose, scan.stamp
         if len(self.trajectory) == self.trajectory.maxlen:
             self.poses_dropped_path_max += 1
-            self.notice("path_max_poses", "output/path_max_poses = %d reached: ~path and the estimate's trajectory "
-                        "keep the newest poses (%d dropped so far%s)" % (
-                            self.trajectory.maxlen, self.poses_dropped_path_max,
-                            "; the back end's trajectory_optimized.tum has every scan" if self.backend else ""))
+            self.notice(
+                "path_max_poses",
+                "output/path_max_poses = %d reached: ~path and the estimate's trajectory "
+                "keep the newest poses (%d dropped so far%s)"
+                % (
+                    self.trajectory.maxlen,
+                    self.poses_dropped_path_max,
+                    "; the back end's trajectory_optimized.tum has every scan" if self.backend else "",
+                ),
+            )
         self.trajectory.append((scan.stamp, pose[0], pose[1], pose[2]))
         self.odometry.append((scan.stamp, odom_pose[0], odom_pose[1], odom_pose[2]))
         self.processed_count += 1
@@ -387,20 +424,36 @@ class SlamPipeline:
             if self.config.mode == "continue":
                 c = self.config.map
                 pose_covariance = self.slam.pose_covariance
-                on_map = (np.linalg.eigvalsh(pose_covariance[:2, :2])[-1] <= c.localized_sigma_xy ** 2 and
-                          pose_covariance[2, 2] <= c.localized_sigma_theta ** 2)
+                on_map = (
+                    np.linalg.eigvalsh(pose_covariance[:2, :2])[-1] <= c.localized_sigma_xy**2
+                    and pose_covariance[2, 2] <= c.localized_sigma_theta**2
+                )
                 self.localized_count = self.localized_count + 1 if on_map else 0
                 if self.localized_count >= self.config.map.localized_scans:
                     self._resume_mapping(step.scan.stamp)
         elif self.backend is not None:
             scan, mount = step.scan, step.mount
-            grid_due = self.backend.add_scan(scan.stamp, step.increment, self.slam, step.lines, observation,
-                                             scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
-                                             scan.range_max, (mount.x, mount.y, mount.theta), mount.upside_down)
+            grid_due = self.backend.add_scan(
+                scan.stamp,
+                step.increment,
+                self.slam,
+                step.lines,
+                observation,
+                scan.ranges,
+                scan.angle_min,
+                scan.angle_increment,
+                scan.range_min,
+                scan.range_max,
+                (mount.x, mount.y, mount.theta),
+                mount.upside_down,
+            )
             if not grid_due and self.backend.num_keyframes >= self.config.backend.max_keyframes:
-                self.notice("backend_max_keyframes", "the keyframe store holds backend/max_keyframes = %d keyframes: "
-                            "no keyframe is added (scans keep their poses through the last one, the grid no longer "
-                            "grows)" % self.config.backend.max_keyframes)
+                self.notice(
+                    "backend_max_keyframes",
+                    "the keyframe store holds backend/max_keyframes = %d keyframes: "
+                    "no keyframe is added (scans keep their poses through the last one, the grid no longer "
+                    "grows)" % self.config.backend.max_keyframes,
+                )
             if grid_due and self.optimize():
                 grid_due = False  # the re-render included this keyframe
             if grid_due:
@@ -424,7 +477,8 @@ class SlamPipeline:
         self.map_reference = localizer.map_reference()
         # the map as it is now (the session's lines and grid), for the loss check and the search
         self.map_search = global_search.GlobalSearch.from_saved(
-            self.config.map, localizer.features(), (self.grid.to_ros_data(), self.grid.info))
+            self.config.map, localizer.features(), (self.grid.to_ros_data(), self.grid.info)
+        )
 
     def _check_lost(self, step, observation):
         """Localizing: map/lost_scans scans in a row that had lines and matched none to the map, or
@@ -438,8 +492,11 @@ class SlamPipeline:
             return
         no_match = len(step.lines) > 0 and len(observation.matched_lines) == 0
         points = self.window.scans[-1][4] if len(self.window) else np.zeros((0, 2))
-        off_walls = (c.lost_grid_score > 0.0 and len(points) > 0 and
-                     self.map_search.score_poses(step.pose, points)[0] < c.lost_grid_score)
+        off_walls = (
+            c.lost_grid_score > 0.0
+            and len(points) > 0
+            and self.map_search.score_poses(step.pose, points)[0] < c.lost_grid_score
+        )
         if not (no_match or off_walls):
             if not (len(step.lines) or len(points)):
                 return  # nothing seen: no evidence either way
@@ -451,11 +508,13 @@ class SlamPipeline:
         if self.unmatched_count == c.lost_scans:
             self.lost_count += 1
             sigma = np.sqrt(np.diag(self.slam.pose_covariance))
-            what = ("lost: %d scans in a row did not match the map (no line matched, or beams off "
-                    "its walls: map/lost_grid_score) at pose (%.2f, %.2f, %.2f), sigma %.2f m, "
-                    "%.2f rad; searching the map globally (or give the pose with ~set_pose or "
-                    "/initialpose)" % (c.lost_scans, step.pose[0], step.pose[1], step.pose[2],
-                                       max(sigma[0], sigma[1]), sigma[2]))
+            what = (
+                "lost: %d scans in a row did not match the map (no line matched, or beams off "
+                "its walls: map/lost_grid_score) at pose (%.2f, %.2f, %.2f), sigma %.2f m, "
+                "%.2f rad; searching the map globally (or give the pose with ~set_pose or "
+                "/initialpose)"
+                % (c.lost_scans, step.pose[0], step.pose[1], step.pose[2], max(sigma[0], sigma[1]), sigma[2])
+            )
             self.mode_events.append((step.scan.stamp, what))
             self.notice("lost", "scan at %.3f: %s" % (step.scan.stamp, what))
             self.window.keep_last(c.lost_scans)  # the scans since the kidnap agree with each other
@@ -470,8 +529,7 @@ class SlamPipeline:
         scan."""
         c = self.config.map
         self.scans_since_search += 1
-        if (len(self.window) < c.global_min_window or
-                self.scans_since_search < c.global_search_every):
+        if len(self.window) < c.global_min_window or self.scans_since_search < c.global_search_every:
             return
         self.scans_since_search = 0
         t0 = time.perf_counter()
@@ -490,15 +548,31 @@ class SlamPipeline:
             return
         self.searching = False
         if self.tracking_while_searching and global_search.near(self.pose, result.pose, c):
-            self.mode_events.append((stamp, "back on the map: the global search agrees with the "
-                                     "tracked pose (score %.2f)" % result.score))
+            self.mode_events.append(
+                (
+                    stamp,
+                    "back on the map: the global search agrees with the " "tracked pose (score %.2f)" % result.score,
+                )
+            )
             return
-        self.pose_request = (result.pose, np.diag([c.global_sigma_xy ** 2, c.global_sigma_xy ** 2,
-                                                   c.global_sigma_theta ** 2]))
-        what = ("found on the map by the global search: (%.3f, %.3f, %.3f), score %.2f (log "
-                "likelihood %.1f above the next) over %d scans, %d hypotheses, search %d" % (
-                    result.pose[0], result.pose[1], result.pose[2], result.score, result.evidence,
-                    result.window_scans, result.hypotheses, self.searches))
+        self.pose_request = (
+            result.pose,
+            np.diag([c.global_sigma_xy**2, c.global_sigma_xy**2, c.global_sigma_theta**2]),
+        )
+        what = (
+            "found on the map by the global search: (%.3f, %.3f, %.3f), score %.2f (log "
+            "likelihood %.1f above the next) over %d scans, %d hypotheses, search %d"
+            % (
+                result.pose[0],
+                result.pose[1],
+                result.pose[2],
+                result.score,
+                result.evidence,
+                result.window_scans,
+                result.hypotheses,
+                self.searches,
+            )
+        )
         self.mode_events.append((stamp, what))
 
     def _resume_mapping(self, stamp):
@@ -510,8 +584,13 @@ class SlamPipeline:
         self.searching = False
         self.backend.start_session()
         sigma = np.sqrt(np.diag(self.slam.pose_covariance))
-        self.mode_events.append((stamp, "on the map (pose sigma %.3f m, %.3f m, %.4f rad for %d scans): mapping "
-                                 "continues" % (sigma[0], sigma[1], sigma[2], self.localized_count)))
+        self.mode_events.append(
+            (
+                stamp,
+                "on the map (pose sigma %.3f m, %.3f m, %.4f rad for %d scans): mapping "
+                "continues" % (sigma[0], sigma[1], sigma[2], self.localized_count),
+            )
+        )
 
     def finish_background(self):
         """Wait for the worker's tasks (a loop closure check included) and take their results."""
@@ -529,9 +608,13 @@ class SlamPipeline:
         if self.backend is not None and self.backend.closure_pending:
             raise ValueError("a loop closure is being checked; save again in a moment")
         grid_config = self.grid.config if self.grid is not None else self.saved_map.grid_config
-        return mapfile.map_arrays(self.slam.get_snapshot(), self.config.ekf,
-                                  self.backend.export_state() if self.backend is not None else None,
-                                  grid_config, occupancy)
+        return mapfile.map_arrays(
+            self.slam.get_snapshot(),
+            self.config.ekf,
+            self.backend.export_state() if self.backend is not None else None,
+            grid_config,
+            occupancy,
+        )
 
     # -- the back end ----------------------------------------------------------------------------------------------
     def optimize(self, global_=False):
@@ -564,10 +647,20 @@ class SlamPipeline:
         correction = self.backend.finish_closure(before, after)
         new_outliers, cost_without, cost_with = self.backend.last_closure_check
         loop = accepted.loop
-        what = "loop closure at keyframe %d (%d lines, score %.2f, correction %.2f m): %s (global solve: %+d " \
-               "outlying lines, cost per line %.2f -> %.2f)" % (
-                   loop.keyframe, loop.num_lines, loop.score, math.hypot(*loop.correction[:2]),
-                   "kept" if correction.applied else "rolled back", new_outliers, cost_without, cost_with)
+        what = (
+            "loop closure at keyframe %d (%d lines, score %.2f, correction %.2f m): %s (global solve: %+d "
+            "outlying lines, cost per line %.2f -> %.2f)"
+            % (
+                loop.keyframe,
+                loop.num_lines,
+                loop.score,
+                math.hypot(*loop.correction[:2]),
+                "kept" if correction.applied else "rolled back",
+                new_outliers,
+                cost_without,
+                cost_with,
+            )
+        )
         self.backend_events.append((self.last_stamp, what))
         if not correction.applied:
             return False
@@ -636,8 +729,11 @@ class SlamPipeline:
         """End of a run (offline): a global bundle adjustment and the grid at its poses."""
         self.finish_step()
         self.finish_background()
-        if self.backend is not None and self.backend.num_keyframes > 1 and not (
-                self.localizing and self.config.mode == "localization"):
+        if (
+            self.backend is not None
+            and self.backend.num_keyframes > 1
+            and not (self.localizing and self.config.mode == "localization")
+        ):
             worker, self.worker = self.worker, None
             self.optimize(global_=True)
             self.rerender()
@@ -653,20 +749,37 @@ class SlamPipeline:
 
     def _integrate(self, step, pose):
         try:
-            result = self.grid.integrate_scan(pose, step.scan.ranges, step.scan.angle_min,
-                                              step.scan.angle_increment, step.scan.range_min, step.scan.range_max,
-                                              sensor_pose=(step.mount.x, step.mount.y, step.mount.theta),
-                                              upside_down=step.mount.upside_down)
+            result = self.grid.integrate_scan(
+                pose,
+                step.scan.ranges,
+                step.scan.angle_min,
+                step.scan.angle_increment,
+                step.scan.range_min,
+                step.scan.range_max,
+                sensor_pose=(step.mount.x, step.mount.y, step.mount.theta),
+                upside_down=step.mount.upside_down,
+            )
         except ValueError as err:  # the filter has taken the scan already; only the grid misses it
             self.notice("grid_rejected", "scan at %.3f not added to the grid: %s" % (step.scan.stamp, err))
             return
         if result.growth_refused:
             self.grid_growth_refused += 1
             info = self.grid.info
-            self.notice("grid_growth_refused", "scan at %.3f leaves the grid (%d x %d cells at %.3f, %.1f) and "
-                        "growing it would exceed grid/max_cells = %d: the parts outside are dropped (%d scans so "
-                        "far)" % (step.scan.stamp, info.width, info.height, info.origin_x, info.origin_y,
-                                  self.grid.config.max_cells, self.grid_growth_refused))
+            self.notice(
+                "grid_growth_refused",
+                "scan at %.3f leaves the grid (%d x %d cells at %.3f, %.1f) and "
+                "growing it would exceed grid/max_cells = %d: the parts outside are dropped (%d scans so "
+                "far)"
+                % (
+                    step.scan.stamp,
+                    info.width,
+                    info.height,
+                    info.origin_x,
+                    info.origin_y,
+                    self.grid.config.max_cells,
+                    self.grid_growth_refused,
+                ),
+            )
 
     def _check_caps(self, observation):
         if not observation.rejected_lines.size:
@@ -674,12 +787,18 @@ class SlamPipeline:
         ekf = self.config.ekf
         if self.slam.num_features >= ekf.max_features:
             self.lines_refused_max_features += int(observation.rejected_lines.size)
-            self.notice("ekf_max_features", "the map holds ekf/max_features = %d features: new lines are refused "
-                        "(%d so far)" % (ekf.max_features, self.lines_refused_max_features))
+            self.notice(
+                "ekf_max_features",
+                "the map holds ekf/max_features = %d features: new lines are refused "
+                "(%d so far)" % (ekf.max_features, self.lines_refused_max_features),
+            )
         elif ekf.min_observations > 1 and self.slam.num_tentative >= ekf.max_tentative:
             self.lines_refused_max_tentative += int(observation.rejected_lines.size)
-            self.notice("ekf_max_tentative", "ekf/max_tentative = %d candidate lines are tracked: new lines are not "
-                        "(%d so far)" % (ekf.max_tentative, self.lines_refused_max_tentative))
+            self.notice(
+                "ekf_max_tentative",
+                "ekf/max_tentative = %d candidate lines are tracked: new lines are not "
+                "(%d so far)" % (ekf.max_tentative, self.lines_refused_max_tentative),
+            )
 
     def _grid_due(self, stamp, odom_pose):
         """GMapping's rule: integrate after linearUpdate [m] or angularUpdate [rad] of motion, or temporalUpdate [s]."""
@@ -701,8 +820,16 @@ class SlamPipeline:
         ranges = np.array(scan.ranges, dtype=np.float64)
         with np.errstate(invalid="ignore"):
             ranges[~((ranges >= scan.range_min) & (ranges <= scan.range_max))] = np.nan  # no returns
-        return ViewCone(mount.x, mount.y, mount.theta + sign * centre, half_fov, min(scan.range_max, max_urange),
-                        ranges, mount.theta + sign * scan.angle_min, sign * scan.angle_increment)
+        return ViewCone(
+            mount.x,
+            mount.y,
+            mount.theta + sign * centre,
+            half_fov,
+            min(scan.range_max, max_urange),
+            ranges,
+            mount.theta + sign * scan.angle_min,
+            sign * scan.angle_increment,
+        )
 
     # -- outputs ---------------------------------------------------------------------------------------------------
     def occupancy(self):
@@ -716,13 +843,19 @@ class SlamPipeline:
 
     def cap_metrics(self):
         """What each bound dropped, for metrics.json (each also a named, rate-limited notice when it happens)."""
-        counts = {"grid/max_cells": self.grid_growth_refused, "ekf/max_features": self.lines_refused_max_features,
-                  "ekf/max_tentative": self.lines_refused_max_tentative,
-                  "output/path_max_poses": self.poses_dropped_path_max}
+        counts = {
+            "grid/max_cells": self.grid_growth_refused,
+            "ekf/max_features": self.lines_refused_max_features,
+            "ekf/max_tentative": self.lines_refused_max_tentative,
+            "output/path_max_poses": self.poses_dropped_path_max,
+        }
         if self.backend is not None:
             counts["backend/max_keyframes"] = self.backend.counters.keyframes_dropped
-        out = {"dropped_by_cap": counts, "ekf_features_active": self.slam.num_features,
-               "ekf_features_dormant": self.slam.num_dormant}
+        out = {
+            "dropped_by_cap": counts,
+            "ekf_features_active": self.slam.num_features,
+            "ekf_features_dormant": self.slam.num_dormant,
+        }
         if self.grid is not None:  # memory of the sparse grid: 8 bytes per cell of the tiles scans touched
             out["grid_cells_allocated"] = self.grid.allocated_cells()
             out["grid_cells_published"] = self.grid.info.width * self.grid.info.height
@@ -730,21 +863,36 @@ class SlamPipeline:
 
     def backend_metrics(self):
         """The back end's counts and times for metrics.json ({} without it)."""
-        modes = ({"mode_events": ["%.3f %s" % e for e in self.mode_events],
-                  "times_lost": self.lost_count, "global_searches": self.searches,
-                  "global_search_s": self.search_seconds}
-                 if self.config.mode != "mapping" else {})
+        modes = (
+            {
+                "mode_events": ["%.3f %s" % e for e in self.mode_events],
+                "times_lost": self.lost_count,
+                "global_searches": self.searches,
+                "global_search_s": self.search_seconds,
+            }
+            if self.config.mode != "mapping"
+            else {}
+        )
         if self.backend is None:
             return modes
         c = self.backend.counters
-        return {"backend_events": ["%.3f %s" % e for e in self.backend_events], "keyframes": self.backend.num_keyframes, "landmarks": self.backend.num_landmarks,
-                "loops_closed": c.loops_accepted - c.loops_rolled_back,
-                "keyframe_scan_bytes": self.backend.scan_bytes, "loops_accepted": c.loops_accepted,
-                "loops_proposed": c.loops_proposed, "loops_unconfirmed": c.loops_rejected,
-                "loops_rolled_back": c.loops_rolled_back,
-                "keyframes_dropped": c.keyframes_dropped, "bundle_solves": c.solves,
-                "backend_s": self.backend_seconds, "grid_renders": self.renders, "grid_render_s": self.render_seconds,
-                **modes}
+        return {
+            "backend_events": ["%.3f %s" % e for e in self.backend_events],
+            "keyframes": self.backend.num_keyframes,
+            "landmarks": self.backend.num_landmarks,
+            "loops_closed": c.loops_accepted - c.loops_rolled_back,
+            "keyframe_scan_bytes": self.backend.scan_bytes,
+            "loops_accepted": c.loops_accepted,
+            "loops_proposed": c.loops_proposed,
+            "loops_unconfirmed": c.loops_rejected,
+            "loops_rolled_back": c.loops_rolled_back,
+            "keyframes_dropped": c.keyframes_dropped,
+            "bundle_solves": c.solves,
+            "backend_s": self.backend_seconds,
+            "grid_renders": self.renders,
+            "grid_render_s": self.render_seconds,
+            **modes,
+        }
 
     def mean_step_seconds(self):
         return float(np.mean(self.step_seconds)) if self.step_seconds else float("nan")

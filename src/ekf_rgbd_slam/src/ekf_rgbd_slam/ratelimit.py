@@ -1,4 +1,5 @@
 """Warnings rate-limited per cause, with the count of what was suppressed (node, offline runner, pipeline)."""
+
 import re
 import threading
 import time

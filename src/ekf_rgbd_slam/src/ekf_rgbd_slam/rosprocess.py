@@ -2,6 +2,7 @@
 
 Each RosMaster gets its own port and ROS_HOME/ROS_LOG_DIR, so test runs never share a master or logs.
 """
+
 import contextlib
 import os
 import signal
@@ -24,13 +25,15 @@ class RosMaster:
         self.port = free_port()
         self.home = log_dir or tempfile.mkdtemp(prefix="ros_home_")
         self.env = dict(os.environ)
-        self.env.update({
-            "ROS_MASTER_URI": "http://127.0.0.1:%d" % self.port,
-            "ROS_HOSTNAME": "127.0.0.1",
-            "ROS_HOME": self.home,
-            "ROS_LOG_DIR": os.path.join(self.home, "log"),
-            "PYTHONUNBUFFERED": "1",
-        })
+        self.env.update(
+            {
+                "ROS_MASTER_URI": "http://127.0.0.1:%d" % self.port,
+                "ROS_HOSTNAME": "127.0.0.1",
+                "ROS_HOME": self.home,
+                "ROS_LOG_DIR": os.path.join(self.home, "log"),
+                "PYTHONUNBUFFERED": "1",
+            }
+        )
         self.env.pop("ROS_IP", None)
         self.processes = []
         self._core = self.spawn(["roscore", "-p", str(self.port)], "roscore")
@@ -38,6 +41,7 @@ class RosMaster:
 
     def _wait_for_master(self, timeout=30.0):
         import rosgraph
+
         deadline = time.time() + timeout
         master = rosgraph.Master("/rosutil", master_uri=self.env["ROS_MASTER_URI"])
         while time.time() < deadline:
@@ -59,6 +63,7 @@ class RosMaster:
 
     def set_param(self, name, value):
         import rosgraph
+
         rosgraph.Master("/rosutil", master_uri=self.env["ROS_MASTER_URI"]).setParam(name, value)
 
     @staticmethod
@@ -89,6 +94,7 @@ def stop_process_group(proc, timeout=10.0):
 def init_test_node(master, name="pytest_probe"):
     """rospy.init_node in this (test) process against `master`. rospy allows one init per process: reuse it."""
     import rospy
+
     os.environ.update({k: master.env[k] for k in ("ROS_MASTER_URI", "ROS_HOSTNAME", "ROS_HOME", "ROS_LOG_DIR")})
     if not rospy.core.is_initialized():
         rospy.init_node(name, anonymous=True, disable_signals=True)
@@ -110,9 +116,12 @@ class Xvfb:
 
     def __init__(self, env, width=1280, height=960):
         self.display = ":%d" % (50 + free_port() % 400)
-        self.proc = subprocess.Popen(["Xvfb", self.display, "-screen", "0", "%dx%dx24" % (width, height), "-nolisten",
-                                      "tcp"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                     start_new_session=True)
+        self.proc = subprocess.Popen(
+            ["Xvfb", self.display, "-screen", "0", "%dx%dx24" % (width, height), "-nolisten", "tcp"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
         time.sleep(1.0)
         env["DISPLAY"] = self.display
         env["LIBGL_ALWAYS_SOFTWARE"] = "1"

@@ -7,6 +7,7 @@ and removes the journal. A process killed before the journal was complete leaves
 journal is there and recover() (run at start and before every save) does the remaining renames. Temp files of a
 dead process that no journal names are removed. check_set() compares a set with its manifest.
 """
+
 import glob
 import hashlib
 import json
@@ -123,8 +124,11 @@ def check_set(prefix):
     folder = os.path.dirname(os.path.abspath(prefix))
     with open(prefix + MANIFEST_SUFFIX) as f:
         manifest = json.load(f)["files"]
-    return sorted(name for name, digest in manifest.items()
-                  if not os.path.exists(os.path.join(folder, name)) or _sha256(os.path.join(folder, name)) != digest)
+    return sorted(
+        name
+        for name, digest in manifest.items()
+        if not os.path.exists(os.path.join(folder, name)) or _sha256(os.path.join(folder, name)) != digest
+    )
 
 
 def remove_set(prefix):
@@ -143,5 +147,5 @@ def remove_set(prefix):
 def keep_newest(stem, keep):
     """Of the sets named STEM* (names that sort by age, oldest first), delete all but the newest `keep`."""
     manifests = sorted(glob.glob(glob.escape(stem) + "*" + MANIFEST_SUFFIX))
-    for manifest in manifests[:max(0, len(manifests) - keep)]:
-        remove_set(manifest[:-len(MANIFEST_SUFFIX)])
+    for manifest in manifests[: max(0, len(manifests) - keep)]:
+        remove_set(manifest[: -len(MANIFEST_SUFFIX)])

@@ -9,6 +9,7 @@ reference without scale (se2: rotation about z + xy translation, Umeyama on xy; 
 APE on the translation. RPE: evo's RPE over the matched pairs in the estimate's path order, every `delta` metres
 (or frames), translation [m] and rotation [deg].
 """
+
 import argparse
 import collections
 import dataclasses
@@ -44,7 +45,7 @@ def read_relations(path):
             if s.startswith("#"):
                 body = s.lstrip("#").strip()
                 if body.startswith("section:"):
-                    section = body[len("section:"):].strip()
+                    section = body[len("section:") :].strip()
                     rows.setdefault(section, [])
                 continue
             if not s:
@@ -142,15 +143,16 @@ def associate(ref, est, max_dt=0.01):
     """(ref, est) Trajectory2D pairs matched by nearest stamp within max_dt, in the estimate's order."""
     idx = nearest_indices(ref.stamps, est.stamps, max_dt)
     keep = idx >= 0
-    return (tj.Trajectory2D(est.stamps[keep], ref.poses[idx[keep]]),
-            tj.Trajectory2D(est.stamps[keep], est.poses[keep]))
+    return (tj.Trajectory2D(est.stamps[keep], ref.poses[idx[keep]]), tj.Trajectory2D(est.stamps[keep], est.poses[keep]))
 
 
 def align_se2(ref_xy, est_xy):
     """(R 2x2, t 2) minimizing sum ||ref - (R est + t)||^2 (Umeyama without scale, via evo)."""
     from evo.core.geometry import umeyama_alignment
-    r, t, _ = umeyama_alignment(np.asarray(est_xy, dtype=np.float64).T, np.asarray(ref_xy, dtype=np.float64).T,
-                                with_scale=False)
+
+    r, t, _ = umeyama_alignment(
+        np.asarray(est_xy, dtype=np.float64).T, np.asarray(ref_xy, dtype=np.float64).T, with_scale=False
+    )
     return r, t
 
 
@@ -174,6 +176,7 @@ def _aligned_evo_pair(ref, est, max_dt, align):
 def ate(ref, est, align="se2", max_dt=0.01):
     """Absolute trajectory error (translation) after alignment without scale."""
     from evo.core import metrics
+
     ev_ref, ev_est = _aligned_evo_pair(ref, est, max_dt, align)
     ape = metrics.APE(metrics.PoseRelation.translation_part)
     ape.process_data((ev_ref, ev_est))
@@ -185,6 +188,7 @@ def rpe(ref, est, delta=1.0, delta_unit="m", max_dt=0.01):
     """Relative pose error over `delta` metres (delta_unit 'm') or frames ('frames'), translation and rotation."""
     from evo.core import metrics
     from evo.core.units import Unit
+
     unit = {"m": Unit.meters, "frames": Unit.frames}[delta_unit]
     ev_ref, ev_est = _aligned_evo_pair(ref, est, max_dt, "none")
     out = []
@@ -192,10 +196,15 @@ def rpe(ref, est, delta=1.0, delta_unit="m", max_dt=0.01):
         m = metrics.RPE(relation, delta=delta, delta_unit=unit, all_pairs=False)
         m.process_data((ev_ref, ev_est))
         out.append(m)
-    return RpeScore(delta, delta_unit, len(out[0].error), out[0].get_statistic(metrics.StatisticsType.rmse),
-                    out[0].get_statistic(metrics.StatisticsType.mean),
-                    out[1].get_statistic(metrics.StatisticsType.rmse),
-                    out[1].get_statistic(metrics.StatisticsType.mean))
+    return RpeScore(
+        delta,
+        delta_unit,
+        len(out[0].error),
+        out[0].get_statistic(metrics.StatisticsType.rmse),
+        out[0].get_statistic(metrics.StatisticsType.mean),
+        out[1].get_statistic(metrics.StatisticsType.rmse),
+        out[1].get_statistic(metrics.StatisticsType.mean),
+    )
 
 
 def format_table(relation_scores=(), ate_score=None, rpe_score=None):
@@ -203,17 +212,31 @@ def format_table(relation_scores=(), ate_score=None, rpe_score=None):
     if relation_scores:
         lines.append("%-8s %12s %19s %19s" % ("section", "coverage", "trans [m]", "rot [deg]"))
         for r in relation_scores:
-            lines.append("%-8s %5d/%-5d %6.1f%%  %.4f +- %.4f  %7.3f +- %7.3f" % (
-                r.section, r.used, r.total, 100.0 * r.coverage, r.trans_mean, r.trans_std,
-                math.degrees(r.rot_mean), math.degrees(r.rot_std)))
+            lines.append(
+                "%-8s %5d/%-5d %6.1f%%  %.4f +- %.4f  %7.3f +- %7.3f"
+                % (
+                    r.section,
+                    r.used,
+                    r.total,
+                    100.0 * r.coverage,
+                    r.trans_mean,
+                    r.trans_std,
+                    math.degrees(r.rot_mean),
+                    math.degrees(r.rot_std),
+                )
+            )
     if ate_score is not None:
         a = ate_score
-        lines.append("ATE (%s align, %d poses): rmse %.4f m  mean %.4f  median %.4f  max %.4f"
-                     % (a.align, a.matched, a.rmse, a.mean, a.median, a.max))
+        lines.append(
+            "ATE (%s align, %d poses): rmse %.4f m  mean %.4f  median %.4f  max %.4f"
+            % (a.align, a.matched, a.rmse, a.mean, a.median, a.max)
+        )
     if rpe_score is not None:
         p = rpe_score
-        lines.append("RPE (every %g %s, %d pairs): trans rmse %.4f m mean %.4f; rot rmse %.3f deg mean %.3f"
-                     % (p.delta, p.delta_unit, p.pairs, p.trans_rmse, p.trans_mean, p.rot_rmse, p.rot_mean))
+        lines.append(
+            "RPE (every %g %s, %d pairs): trans rmse %.4f m mean %.4f; rot rmse %.3f deg mean %.3f"
+            % (p.delta, p.delta_unit, p.pairs, p.trans_rmse, p.trans_mean, p.rot_rmse, p.rot_mean)
+        )
     return "\n".join(lines)
 
 
@@ -251,8 +274,14 @@ def main(argv=None):
     print("%s (%d poses)" % (args.estimate, len(est)))
     print(format_table(rel_scores, ate_s, rpe_s))
     if args.json:
-        doc = {"estimate": args.estimate, "relations": args.relations, "reference": args.reference,
-               "max_dt": args.max_dt, "relation_scores": {r.section: _json_ready(r) for r in rel_scores},
-               "ate": _json_ready(ate_s) if ate_s else None, "rpe": _json_ready(rpe_s) if rpe_s else None}
+        doc = {
+            "estimate": args.estimate,
+            "relations": args.relations,
+            "reference": args.reference,
+            "max_dt": args.max_dt,
+            "relation_scores": {r.section: _json_ready(r) for r in rel_scores},
+            "ate": _json_ready(ate_s) if ate_s else None,
+            "rpe": _json_ready(rpe_s) if rpe_s else None,
+        }
         atomic_write(args.json, json.dumps(doc, indent=2), "w")
     return 0

@@ -4,6 +4,7 @@ A Trajectory2D keeps the poses in the order given (path order), not sorted by ti
 have stamps that run backwards, and scoring looks poses up by nearest stamp, never by position in a sorted list.
 Only yaw is kept: reading a pose with roll or pitch (|qx|, |qy| > 1e-3 after normalizing) is an error.
 """
+
 import dataclasses
 import math
 
@@ -43,8 +44,9 @@ def read_tum(path):
             if not tok or tok[0].startswith("#"):
                 continue
             if len(tok) != 8:
-                raise TumFormatError("%s:%d: expected 8 fields 'timestamp x y z qx qy qz qw', got %d"
-                                     % (path, line_no, len(tok)))
+                raise TumFormatError(
+                    "%s:%d: expected 8 fields 'timestamp x y z qx qy qz qw', got %d" % (path, line_no, len(tok))
+                )
             try:
                 t, x, y, _z, qx, qy, qz, qw = (float(v) for v in tok)
             except ValueError:
@@ -73,6 +75,7 @@ def write_tum(path, traj, header=None):
 def to_evo(traj):
     """The trajectory as an evo PoseTrajectory3D (z = 0), same order."""
     from evo.core.trajectory import PoseTrajectory3D
+
     n = len(traj)
     xyz = np.column_stack([traj.poses[:, 0], traj.poses[:, 1], np.zeros(n)])
     qx, qy, qz, qw = quaternion_from_yaw(traj.poses[:, 2])

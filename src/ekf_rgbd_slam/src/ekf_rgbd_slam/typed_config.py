@@ -4,6 +4,7 @@ Every key must name a field (an unknown key is a ConfigError naming its dotted p
 field's type (int for int, float or int for float, str, bool, nested dataclass, tuple of floats), and the result
 is immutable. Dumping gives back the same dict, so a config round-trips through YAML and the parameter server.
 """
+
 import dataclasses
 import math
 import typing
@@ -64,8 +65,10 @@ def from_dict(cls, data, path=""):
     unknown = sorted(set(data) - set(fields))
     if unknown:
         where = path + "." if path else ""
-        raise ConfigError("unknown key%s %s (known: %s)" % (
-            "s" if len(unknown) > 1 else "", ", ".join(where + str(k) for k in unknown), ", ".join(sorted(fields))))
+        raise ConfigError(
+            "unknown key%s %s (known: %s)"
+            % ("s" if len(unknown) > 1 else "", ", ".join(where + str(k) for k in unknown), ", ".join(sorted(fields)))
+        )
     kwargs = {}
     for name, value in data.items():
         kwargs[name] = _coerce(value, hints[name], (path + "." if path else "") + name)

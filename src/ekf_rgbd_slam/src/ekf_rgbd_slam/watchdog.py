@@ -3,6 +3,7 @@
 A step is timed by phases (tf wait, waiting for the previous step, filter, map update, map publishing); the warning
 names the phases, the input size and the map size, so "slow" comes with its cause. ROS-free.
 """
+
 import contextlib
 import time
 
@@ -48,7 +49,18 @@ class StepWatchdog:
             return
         self.over_budget += 1
         slowest = max(step.phases, key=lambda p: p[1])[0] if step.phases else "unknown"
-        self.warn("step_budget", "input at %.3f took %.3f s, over input/step_budget = %g s (%d so far); mostly %s "
-                  "(%s); %d beams/pixels, %s" % (
-                      step.stamp, seconds, self.budget, self.over_budget, slowest,
-                      ", ".join("%s %.3f s" % p for p in step.phases), step.size, state))
+        self.warn(
+            "step_budget",
+            "input at %.3f took %.3f s, over input/step_budget = %g s (%d so far); mostly %s "
+            "(%s); %d beams/pixels, %s"
+            % (
+                step.stamp,
+                seconds,
+                self.budget,
+                self.over_budget,
+                slowest,
+                ", ".join("%s %.3f s" % p for p in step.phases),
+                step.size,
+                state,
+            ),
+        )

@@ -4,6 +4,7 @@ genpy messages (conversions.py), the rosbags messages (rosbags_msgs.py), bags re
 yaw_from_quaternion is the z-y-x Euler yaw of any unit quaternion (exact for a rotation about z only), in
 (-pi, pi] like slam_core.geometry.wrap_angle.
 """
+
 import math
 
 import numpy as np

@@ -1,19 +1,20 @@
 // EKF SLAM with a map of infinite lines (Hessian normal form), as in docs/ekf_line_slam.md.
 //
-// State x = [x, y, theta, rho_1, alpha_1, ..., rho_n, alpha_n] in the map frame ([m], [m], [rad], then [m], [rad]
-// per feature), covariance P (3+2n)^2. Features keep rho >= 0 and alpha in (-pi, pi]. Observations are lines in the
-// robot frame with their own 2x2 covariance of (rho, alpha). A line enters the state only after min_observations
-// sightings (tentative candidates live outside the state). Every public mutator validates its input first and throws
-// std::invalid_argument (ValueError in Python) without touching the filter when the input is bad.
-// The n features in the state are those near the robot (the active window, window_radius); the
-// others wait outside it with their marginal (dormant(), ekf_slam_window.cpp).
+// State x = [x, y, theta, rho_1, alpha_1, ..., rho_n, alpha_n] in the map frame ([m], [m], [rad],
+// then [m], [rad] per feature), covariance P (3+2n)^2. Features keep rho >= 0 and alpha in (-pi,
+// pi]. Observations are lines in the robot frame with their own 2x2 covariance of (rho, alpha). A
+// line enters the state only after min_observations sightings (tentative candidates live outside
+// the state). Every public mutator validates its input first and throws std::invalid_argument
+// (ValueError in Python) without touching the filter when the input is bad. The n features in the
+// state are those near the robot (the active window, window_radius); the others wait outside it
+// with their marginal (dormant(), ekf_slam_window.cpp).
 #pragma once
 
 #include <Eigen/Core>
 #include <cstdint>
 #include <map>
-#include <unordered_map>
 #include <string>
+#include <unordered_map>
 #include <vector>
 
 #include "slam_core/geometry.hpp"
@@ -25,78 +26,100 @@ enum class Association { kNearestNeighbour = 0, kJcbb = 1 };
 enum class MeasurementNoise { kLine = 0, kConstant = 1 };
 
 struct EkfConfig {
-  // Process noise of one odometry increment u = [u_x, u_y, u_theta], proportional to the motion (zero motion adds
-  // zero noise): var(u_x) = var(u_y) = motion_k_d * |d|, var(u_theta) = motion_k_theta * |u_theta| + motion_k_d_theta
+  // Process noise of one odometry increment u = [u_x, u_y, u_theta], proportional to the motion
+  // (zero motion adds zero noise): var(u_x) = var(u_y) = motion_k_d * |d|, var(u_theta) =
+  // motion_k_theta * |u_theta| + motion_k_d_theta
   // * |d|, with d = hypot(u_x, u_y).
-  double motion_k_d = 0.01;          // [m^2/m] translation variance per metre travelled
-  double motion_k_theta = 0.01;      // [rad^2/rad] heading variance per radian turned
-  double motion_k_d_theta = 0.001;   // [rad^2/m] heading variance per metre travelled
-  double initial_sigma_xy = 0.001;   // [m] standard deviation of the initial x and y (not 0: finite entropy)
+  double motion_k_d = 0.01;         // [m^2/m] translation variance per metre travelled
+  double motion_k_theta = 0.01;     // [rad^2/rad] heading variance per radian turned
+  double motion_k_d_theta = 0.001;  // [rad^2/m] heading variance per metre travelled
+  double initial_sigma_xy =
+      0.001;  // [m] standard deviation of the initial x and y (not 0: finite entropy)
   double initial_sigma_theta = 0.001;  // [rad] standard deviation of the initial heading
-  double gate_confidence = 0.95;     // chi^2 gate probability, 2 dof per line: 0.95 -> 5.991
-  double new_feature_confidence = 0.999;  // an unmatched line this close (chi^2 13.8) to a feature is rejected, not
-                                          // added: the 5 % of true matches outside the gate would duplicate walls
+  double gate_confidence = 0.95;       // chi^2 gate probability, 2 dof per line: 0.95 -> 5.991
+  double new_feature_confidence =
+      0.999;  // an unmatched line this close (chi^2 13.8) to a feature is rejected, not
+              // added: the 5 % of true matches outside the gate would duplicate walls
   Association association = Association::kNearestNeighbour;
-  int jcbb_max_nodes = 5000;         // JCBB search-tree nodes per scan (bounds the work; best so far is kept)
-  int min_observations = 3;          // sightings before a tentative line becomes a state feature (1: at once)
-  int tentative_timeout = 5;         // [scans] tentative lines not seen for this many scans are dropped
-  int max_tentative = 200;           // bound on the tentative list
-  int prune_miss_limit = 10;         // prune a feature predicted visible and unmatched this many scans in a row (0: off)
-  double prune_range_margin = 0.2;   // [m] with the scan in the view, a miss needs beams passing this far beyond the
-                                     // feature (a beam ending before it is occlusion, not absence)
-  double extent_margin = 0.5;        // [m] a match needs the observed segment to overlap the feature's extent +- this
-  bool merge_enabled = true;         // merge two features once they are compatible (the same wall added twice)
-  double merge_confidence = 0.99;    // chi^2 probability (2 dof) of the merge test on the feature difference
-  double merge_max_gap = 0.3;        // [m] ... and their extents must overlap or be at most this far apart
-  MeasurementNoise measurement_noise = MeasurementNoise::kLine;  // R from each line's fit, or the constant below
-  double constant_var_rho = 4e-4;    // [m^2] constant R variance of rho (only with measurement_noise = constant)
+  int jcbb_max_nodes =
+      5000;  // JCBB search-tree nodes per scan (bounds the work; best so far is kept)
+  int min_observations =
+      3;  // sightings before a tentative line becomes a state feature (1: at once)
+  int tentative_timeout = 5;  // [scans] tentative lines not seen for this many scans are dropped
+  int max_tentative = 200;    // bound on the tentative list
+  int prune_miss_limit =
+      10;  // prune a feature predicted visible and unmatched this many scans in a row (0: off)
+  double prune_range_margin =
+      0.2;  // [m] with the scan in the view, a miss needs beams passing this far beyond the
+            // feature (a beam ending before it is occlusion, not absence)
+  double extent_margin =
+      0.5;  // [m] a match needs the observed segment to overlap the feature's extent +- this
+  bool merge_enabled =
+      true;  // merge two features once they are compatible (the same wall added twice)
+  double merge_confidence =
+      0.99;  // chi^2 probability (2 dof) of the merge test on the feature difference
+  double merge_max_gap =
+      0.3;  // [m] ... and their extents must overlap or be at most this far apart
+  MeasurementNoise measurement_noise =
+      MeasurementNoise::kLine;  // R from each line's fit, or the constant below
+  double constant_var_rho =
+      4e-4;  // [m^2] constant R variance of rho (only with measurement_noise = constant)
   double constant_var_alpha = 3e-4;  // [rad^2] constant R variance of alpha (ditto)
   double noise_inflation = 1.0;      // R is multiplied by this (model error on real data), >= 1 ...
-  double var_floor_rho = 1e-4;       // [m^2] ... and its rho variance raised to at least this ((1 cm)^2) ...
-  double var_floor_alpha = 3e-5;     // [rad^2] ... and its alpha variance to at least this (~(0.3 deg)^2)
+  double var_floor_rho =
+      1e-4;  // [m^2] ... and its rho variance raised to at least this ((1 cm)^2) ...
+  double var_floor_alpha =
+      3e-5;                 // [rad^2] ... and its alpha variance to at least this (~(0.3 deg)^2)
   int max_features = 1000;  // state size cap (active features): no feature is added beyond it
   // Active window: a feature leaves the state (its marginal kept in a dormant store) once its
   // extent is farther than 1.25 * radius from the robot and it went unmatched for window_keep_scans
   // scans; a dormant feature re-enters (same id) when its extent comes within the radius. radius =
   // max(window_radius, the observe's view max_range; without a view the last radius): a feature the
   // sensor can see is in the state. 0: every feature stays.
-  double window_radius = 20.0;       // [m]
-  int window_keep_scans = 50;        // [scans]
+  double window_radius = 20.0;            // [m]
+  int window_keep_scans = 50;             // [scans]
   double window_reentry_inflation = 2.0;  // a re-entering feature's stored marginal times this
 };
 
-/// A field of view in the robot frame used to predict which features should have been seen (for pruning).
-/// With the scan's ranges given, a feature counts as missed only where beams went through it (occlusion-aware);
-/// without them, wherever it lies inside the cone.
+/// A field of view in the robot frame used to predict which features should have been seen (for
+/// pruning). With the scan's ranges given, a feature counts as missed only where beams went through
+/// it (occlusion-aware); without them, wherever it lies inside the cone.
 struct ViewCone {
-  double origin_x = 0.0;  // [m] sensor position in the robot frame
-  double origin_y = 0.0;  // [m]
-  double heading = 0.0;   // [rad] optical axis in the robot frame
-  double half_fov = kPi;  // [rad]
-  double max_range = 0.0; // [m]
-  std::vector<double> ranges;       // [m] beam i from the origin at beam_angle_min + i * beam_angle_increment (robot
-                                    // frame); NaN/inf or <= 0 = no return. Empty: cone only.
-  double beam_angle_min = 0.0;      // [rad]
+  double origin_x = 0.0;   // [m] sensor position in the robot frame
+  double origin_y = 0.0;   // [m]
+  double heading = 0.0;    // [rad] optical axis in the robot frame
+  double half_fov = kPi;   // [rad]
+  double max_range = 0.0;  // [m]
+  std::vector<double>
+      ranges;  // [m] beam i from the origin at beam_angle_min + i * beam_angle_increment (robot
+               // frame); NaN/inf or <= 0 = no return. Empty: cone only.
+  double beam_angle_min = 0.0;        // [rad]
   double beam_angle_increment = 0.0;  // [rad], may be negative (upside-down mount)
 };
 
 struct ObserveResult {
-  std::vector<int> matched_lines;          // indices into the observed lines
+  std::vector<int> matched_lines;  // indices into the observed lines
   std::vector<std::int64_t> matched_feature_ids;
-  std::vector<double> mahalanobis_sq;      // D^2 of each match
-  std::vector<double> matched_z;           // 2 per match: the line (rho >= 0, alpha) the update used, robot frame
-  std::vector<double> matched_R;           // 3 per match: its R (after inflation and floors) as r00, r01, r11
-  std::vector<std::int64_t> merged_ids;    // 2 per merge: the feature removed, then the one it was merged into
+  std::vector<double> mahalanobis_sq;  // D^2 of each match
+  std::vector<double>
+      matched_z;  // 2 per match: the line (rho >= 0, alpha) the update used, robot frame
+  std::vector<double>
+      matched_R;  // 3 per match: its R (after inflation and floors) as r00, r01, r11
+  std::vector<std::int64_t>
+      merged_ids;  // 2 per merge: the feature removed, then the one it was merged into
   int num_new_tentative = 0;
-  std::vector<std::int64_t> promoted_ids;  // tentative lines that entered the state this scan (their new ids)
-  std::vector<int> rejected_lines;         // near a feature but not matched (gate, exclusion, JCBB), or caps
+  std::vector<std::int64_t>
+      promoted_ids;  // tentative lines that entered the state this scan (their new ids)
+  std::vector<int>
+      rejected_lines;  // near a feature but not matched (gate, exclusion, JCBB), or caps
   int num_merged = 0;
   int num_pruned = 0;
   int num_deactivated = 0;  // features that left the state for the dormant store (active window)
-  int num_reactivated = 0;                 // dormant features that re-entered it
+  int num_reactivated = 0;  // dormant features that re-entered it
 };
 
-/// The whole filter as plain arrays (save/load, tests). Rows of the per-feature arrays follow the state order.
+/// The whole filter as plain arrays (save/load, tests). Rows of the per-feature arrays follow the
+/// state order.
 struct EkfSnapshot {
   Eigen::VectorXd state;
   Eigen::MatrixXd covariance;
@@ -105,7 +128,8 @@ struct EkfSnapshot {
   std::vector<int> feature_hits;
   std::vector<int> feature_misses;
   std::vector<std::int64_t> tentative_ids;
-  Eigen::MatrixXd tentative_lines;  // (t, 5): rho, alpha, var_rho, cov_rho_alpha, var_alpha (map frame)
+  Eigen::MatrixXd
+      tentative_lines;  // (t, 5): rho, alpha, var_rho, cov_rho_alpha, var_alpha (map frame)
   Eigen::MatrixXd tentative_extents;  // (t, 4)
   std::vector<int> tentative_counts;
   std::vector<std::int64_t> tentative_last_seen;
@@ -116,20 +140,23 @@ struct EkfSnapshot {
 
 // The models, with their Jacobians (exposed for the finite-difference tests).
 /// x_r (+) u and J_f_x, J_f_u.
-Pose2 motion_model(const Pose2& x_r, const Eigen::Vector3d& u, Eigen::Matrix3d* J_f_x, Eigen::Matrix3d* J_f_u);
+Pose2 motion_model(const Pose2& x_r, const Eigen::Vector3d& u, Eigen::Matrix3d* J_f_x,
+                   Eigen::Matrix3d* J_f_u);
 /// Expected robot-frame line of map line m from x_r, flipped to rho >= 0 (J rows flipped with it).
-Eigen::Vector2d measurement_model(const Pose2& x_r, const Eigen::Vector2d& m, Eigen::Matrix<double, 2, 3>* J_h_xr,
-                                  Eigen::Matrix2d* J_h_mj);
+Eigen::Vector2d measurement_model(const Pose2& x_r, const Eigen::Vector2d& m,
+                                  Eigen::Matrix<double, 2, 3>* J_h_xr, Eigen::Matrix2d* J_h_mj);
 /// Map line of robot-frame line z seen from x_r, flipped to rho >= 0.
-Eigen::Vector2d augmentation_model(const Pose2& x_r, const Eigen::Vector2d& z, Eigen::Matrix<double, 2, 3>* J_g_xr,
-                                   Eigen::Matrix2d* J_g_z);
+Eigen::Vector2d augmentation_model(const Pose2& x_r, const Eigen::Vector2d& z,
+                                   Eigen::Matrix<double, 2, 3>* J_g_xr, Eigen::Matrix2d* J_g_z);
 /// Process noise Q of increment u (motion-proportional).
 Eigen::Matrix3d motion_noise(const EkfConfig& config, const Eigen::Vector3d& u);
-/// The line as the filter uses it: z normalised to rho >= 0 and its R (from the fit or constant, inflated, floored).
-/// Throws std::invalid_argument (prefixed with `where`) for non-finite input or an R that is not positive definite.
-void effective_measurement(const EkfConfig& config, const LineSegment& line, const std::string& where,
-                           Eigen::Vector2d* z, Eigen::Matrix2d* R);
-/// chi^2 quantile for an even number of degrees of freedom (exact CDF, bisection); dof 2: -2 ln(1 - p).
+/// The line as the filter uses it: z normalised to rho >= 0 and its R (from the fit or constant,
+/// inflated, floored). Throws std::invalid_argument (prefixed with `where`) for non-finite input or
+/// an R that is not positive definite.
+void effective_measurement(const EkfConfig& config, const LineSegment& line,
+                           const std::string& where, Eigen::Vector2d* z, Eigen::Matrix2d* R);
+/// chi^2 quantile for an even number of degrees of freedom (exact CDF, bisection); dof 2: -2 ln(1 -
+/// p).
 double chi2_quantile_even(int dof, double p);
 
 class EkfSlam {
@@ -139,20 +166,23 @@ class EkfSlam {
 
   void reset(const Pose2& pose);
   void predict(const Eigen::Vector3d& u);
-  /// lines in the robot frame; view (robot frame) enables pruning when given. observe_begin + observe_end.
+  /// lines in the robot frame; view (robot frame) enables pruning when given. observe_begin +
+  /// observe_end.
   ObserveResult observe(const std::vector<LineSegment>& lines, const ViewCone* view);
   /// The first half of observe, all the pose estimate needs: the active window at the prior
   /// pose, gating, association and the mean update x += K v, in O(N m + N m^2) for m matched
   /// rows. Bad lines or view throw std::invalid_argument before any change. Afterwards
-  /// state() and pose_covariance() are the posterior; covariance(), snapshot(), predict() and observe*() throw
-  /// std::logic_error until observe_end(). A caller publishes the estimate in between (the node: its latency is the
-  /// first half alone).
+  /// state() and pose_covariance() are the posterior; covariance(), snapshot(), predict() and
+  /// observe*() throw std::logic_error until observe_end(). A caller publishes the estimate in
+  /// between (the node: its latency is the first half alone).
   void observe_begin(const std::vector<LineSegment>& lines, const ViewCone* view);
-  /// std::invalid_argument unless observe_begin would take `view` (finite, half_fov > 0, max_range > 0, and a
-  /// finite non-zero beam increment when it has ranges): a caller can check before its predict.
+  /// std::invalid_argument unless observe_begin would take `view` (finite, half_fov > 0, max_range
+  /// > 0, and a finite non-zero beam increment when it has ranges): a caller can check before its
+  /// predict.
   static void validate_view(const ViewCone& view);
-  /// The rest: P -= K S K^T (O(N^2 m)), extents, merging, pruning (the view given to observe_begin), tentative
-  /// lines and augmentation. Throws std::logic_error without observe_begin.
+  /// The rest: P -= K S K^T (O(N^2 m)), extents, merging, pruning (the view given to
+  /// observe_begin), tentative lines and augmentation. Throws std::logic_error without
+  /// observe_begin.
   ObserveResult observe_end();
   bool observe_pending() const { return pending_.active; }
 
@@ -167,7 +197,8 @@ class EkfSlam {
   int num_dormant() const { return static_cast<int>(dormant_.size()); }
   int num_tentative() const { return static_cast<int>(tentative_.size()); }
   int num_matched_last() const { return num_matched_last_; }
-  /// 1/2 ln((2 pi e)^3 det P_rr) [nats]; -inf when P_rr is singular (e.g. at the start with zero initial sigma).
+  /// 1/2 ln((2 pi e)^3 det P_rr) [nats]; -inf when P_rr is singular (e.g. at the start with zero
+  /// initial sigma).
   double entropy() const;
 
   /// A state feature's bookkeeping (its rho, alpha live in the state).
@@ -190,8 +221,8 @@ class EkfSlam {
   /// A candidate line outside the state.
   struct Tentative {
     std::int64_t id;
-    Eigen::Vector2d m;            // (rho, alpha) map frame
-    Eigen::Matrix2d C;            // its covariance
+    Eigen::Vector2d m;  // (rho, alpha) map frame
+    Eigen::Matrix2d C;  // its covariance
     Eigen::Vector2d end0, end1;
     int count;
     std::int64_t last_seen;
@@ -207,33 +238,38 @@ class EkfSlam {
     Eigen::Vector2d m;
     Eigen::Vector2d end0, end1;
   };
-  /// Continue from a back end's solution: first merges (removed id, kept id): a feature of the removed id is
-  /// dropped when the kept one is in the state, else renamed; then the pose and every feature and tentative line
-  /// move rigidly by `delta` (map frame: x <- delta (+) x, P rotated with it; dormant ones
-  /// too), and the corrected features (active or dormant) take the
-  /// back end's means and extents. P is kept otherwise (first-order valid around the new means).
-  void apply_correction(const Pose2& delta, const std::vector<std::pair<std::int64_t, std::int64_t>>& merges,
+  /// Continue from a back end's solution: first merges (removed id, kept id): a feature of the
+  /// removed id is dropped when the kept one is in the state, else renamed; then the pose and every
+  /// feature and tentative line move rigidly by `delta` (map frame: x <- delta (+) x, P rotated
+  /// with it; dormant ones too), and the corrected features (active or dormant) take the back end's
+  /// means and extents. P is kept otherwise (first-order valid around the new means).
+  void apply_correction(const Pose2& delta,
+                        const std::vector<std::pair<std::int64_t, std::int64_t>>& merges,
                         const std::vector<FeatureCorrection>& corrections);
 
-  /// The robot at `pose` with covariance `pose_covariance`, uncorrelated with the map (a pose given from outside:
-  /// an initial guess, a relocalization); the map is kept. Throws std::invalid_argument for a non-finite pose or a
-  /// covariance that is not symmetric positive definite.
+  /// The robot at `pose` with covariance `pose_covariance`, uncorrelated with the map (a pose given
+  /// from outside: an initial guess, a relocalization); the map is kept. Throws
+  /// std::invalid_argument for a non-finite pose or a covariance that is not symmetric positive
+  /// definite.
   void set_pose(const Pose2& pose, const Eigen::Matrix3d& pose_covariance);
   /// Localization on a fixed map (window off: every feature in the state): every feature's
   /// mean, covariance, extent and counts back to those of `map` (the
-  /// same feature ids in the same order), the pose-map cross-covariance zero, tentative lines dropped. The next
-  /// update is then the pose-only EKF update with the map's uncertainty in the innovation covariance.
-  /// Throws std::invalid_argument when the features are not those of `map` (nothing changed).
+  /// same feature ids in the same order), the pose-map cross-covariance zero, tentative lines
+  /// dropped. The next update is then the pose-only EKF update with the map's uncertainty in the
+  /// innovation covariance. Throws std::invalid_argument when the features are not those of `map`
+  /// (nothing changed).
   void restore_map(const EkfSnapshot& map);
 
   /// The dormant features are in it as ordinary features after the active ones, with zero
   /// cross-covariance (a restored filter holds them all in its state until its next observe_end).
   EkfSnapshot snapshot() const;
-  /// Throws std::invalid_argument if the snapshot is inconsistent (sizes, non-finite values, asymmetric P).
+  /// Throws std::invalid_argument if the snapshot is inconsistent (sizes, non-finite values,
+  /// asymmetric P).
   void restore(const EkfSnapshot& s);
 
  private:
-  // One observation prepared for association: normalised line (rho >= 0), effective R, robot-frame endpoints.
+  // One observation prepared for association: normalised line (rho >= 0), effective R, robot-frame
+  // endpoints.
   struct Obs {
     Eigen::Vector2d z;
     Eigen::Matrix2d R;
@@ -248,8 +284,8 @@ class EkfSlam {
     Eigen::Matrix<double, 2, 3> J_h_xr;
     Eigen::Matrix2d J_h_mj;
   };
-  // What gating needs of feature j from the prior, the same for every observed line: h_j(x), its Jacobians and
-  // H_j P H_j^T (2x2, without R). Computed once per feature and scan.
+  // What gating needs of feature j from the prior, the same for every observed line: h_j(x), its
+  // Jacobians and H_j P H_j^T (2x2, without R). Computed once per feature and scan.
   struct Predicted {
     Eigen::Vector2d zh;
     Eigen::Matrix<double, 2, 3> J_h_xr;
@@ -274,43 +310,48 @@ class EkfSlam {
   Obs prepare(const LineSegment& line, int index) const;
   Predicted predict_measurement(int feature, const Eigen::Matrix3d& P_rr) const;
   Candidate linearize(const Obs& o, int obs_index, int feature, const Predicted& p) const;
-  bool overlaps(const Eigen::Vector2d& a_map, const Eigen::Vector2d& b_map, const Eigen::Vector2d& m,
-                const Eigen::Vector2d& e0, const Eigen::Vector2d& e1) const;
+  bool overlaps(const Eigen::Vector2d& a_map, const Eigen::Vector2d& b_map,
+                const Eigen::Vector2d& m, const Eigen::Vector2d& e0,
+                const Eigen::Vector2d& e1) const;
   std::vector<Candidate> nearest_neighbour(std::vector<Candidate> gated, int num_obs) const;
-  std::vector<Candidate> jcbb(const std::vector<Candidate>& gated, const std::vector<Obs>& obs) const;
+  std::vector<Candidate> jcbb(const std::vector<Candidate>& gated,
+                              const std::vector<Obs>& obs) const;
   /// JCBB's joint test grown by one pairing: with L (rows 0..2k-1) the Cholesky factor of the joint
   /// innovation covariance of pairs[0..k-1] and y = L^-1 v, fills rows 2k, 2k+1 for pairs[k] (the
   /// last) and returns the joint D^2 of all k+1 (d2_prev + |y_k|^2), +inf when the grown S is not
   /// positive definite. O(k^2) instead of the O(k^3) of refactoring S.
   double extend_joint_d2(const std::vector<const Candidate*>& pairs, const std::vector<Obs>& obs,
                          double d2_prev, Eigen::MatrixXd* L, Eigen::VectorXd* y) const;
-  // What P's update needs once the mean is updated: W^T = L^-1 (P H^T)^T (m x N, L L^T = S) and the features whose
-  // (rho, alpha) the mean update flipped to rho >= 0.
+  // What P's update needs once the mean is updated: W^T = L^-1 (P H^T)^T (m x N, L L^T = S) and the
+  // features whose (rho, alpha) the mean update flipped to rho >= 0.
   struct CovarianceUpdate {
     Eigen::MatrixXd Wt;
     std::vector<int> flipped;
   };
-  /// x += K v with H given by sparse blocks: O(N m + N m^2). Throws before any change when S is not positive
-  /// definite.
+  /// x += K v with H given by sparse blocks: O(N m + N m^2). Throws before any change when S is not
+  /// positive definite.
   CovarianceUpdate update_mean(const std::vector<SparseBlock>& blocks, const Eigen::VectorXd& v,
                                const Eigen::MatrixXd& R);
   /// P -= K S K^T = W W^T: O(N^2 m).
   void update_covariance(const CovarianceUpdate& u);
   /// Both.
-  void sparse_update(const std::vector<SparseBlock>& blocks, const Eigen::VectorXd& v, const Eigen::MatrixXd& R);
-  /// Wraps alpha_j; returns true when rho_j < 0 was flipped to (-rho, alpha + pi) in x (P's row and column still
-  /// to be negated: flip_covariance).
+  void sparse_update(const std::vector<SparseBlock>& blocks, const Eigen::VectorXd& v,
+                     const Eigen::MatrixXd& R);
+  /// Wraps alpha_j; returns true when rho_j < 0 was flipped to (-rho, alpha + pi) in x (P's row and
+  /// column still to be negated: flip_covariance).
   bool normalise_feature_mean(int j);
   void flip_covariance(int j);
   void normalise_feature(int j);
   void require_not_pending(const char* what) const;
   /// Extent (e0, e1) grown to cover segment (a, b), all projected on line m.
-  void grow_extent(Eigen::Vector2d* e0, Eigen::Vector2d* e1, const Eigen::Vector2d& m, const Eigen::Vector2d& a,
-                   const Eigen::Vector2d& b) const;
+  void grow_extent(Eigen::Vector2d* e0, Eigen::Vector2d* e1, const Eigen::Vector2d& m,
+                   const Eigen::Vector2d& a, const Eigen::Vector2d& b) const;
   void augment(const std::vector<NewFeature>& news);
   void remove_features(std::vector<int> indices);
-  /// Merges features that became compatible with a touched one; appends (removed id, kept id) to *merged_ids.
-  int merge_features(const std::vector<std::int64_t>& touched, std::vector<std::int64_t>* merged_ids);
+  /// Merges features that became compatible with a touched one; appends (removed id, kept id) to
+  /// *merged_ids.
+  int merge_features(const std::vector<std::int64_t>& touched,
+                     std::vector<std::int64_t>* merged_ids);
   bool predicted_visible(const Feature& f, const ViewCone& view) const;
 
   EkfConfig config_;

@@ -58,10 +58,10 @@ inline bool make_rho_non_negative(Eigen::Vector2d* m) {
   return true;
 }
 
-/// a - b for two lines (rho, alpha), taken against b's opposite-normal form when the normals differ by
-/// more than pi/2 (lines through or near the origin): (a_rho + b_rho, wrap(a_alpha - b_alpha - pi)).
-/// *flipped (optional) says which form: then d/d b_rho = +1, and the caller negates b's rho row of a
-/// Jacobian (its rho row and column of a covariance).
+/// a - b for two lines (rho, alpha), taken against b's opposite-normal form when the normals differ
+/// by more than pi/2 (lines through or near the origin): (a_rho + b_rho, wrap(a_alpha - b_alpha -
+/// pi)). *flipped (optional) says which form: then d/d b_rho = +1, and the caller negates b's rho
+/// row of a Jacobian (its rho row and column of a covariance).
 inline Eigen::Vector2d line_difference(const Eigen::Vector2d& a, const Eigen::Vector2d& b,
                                        bool* flipped = nullptr) {
   Eigen::Vector2d d(a(0) - b(0), wrap_angle(a(1) - b(1)));

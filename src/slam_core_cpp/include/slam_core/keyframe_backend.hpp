@@ -1,23 +1,27 @@
 // Keyframe bundle adjustment behind the EKF (docs: ../shared/docs/keyframe_backend.md).
 //
-// Variables: keyframe poses x_k = (x, y, theta) in the map frame and line landmarks m_j = (rho, alpha), the EKF's
-// own parametrization (rho >= 0 after every solve). Factors:
-//   odometry  r = between(x_{k-1}, x_k) (-) u_k, whitened by Sigma_k (the EKF's motion noise Q(u) composed over
+// Variables: keyframe poses x_k = (x, y, theta) in the map frame and line landmarks m_j = (rho,
+// alpha), the EKF's own parametrization (rho >= 0 after every solve). Factors:
+//   odometry  r = between(x_{k-1}, x_k) (-) u_k, whitened by Sigma_k (the EKF's motion noise Q(u)
+//   composed over
 //             the scans since the previous keyframe);
-//   line      r = z - h(x_k, m_j) (alpha wrapped), h = the EKF's measurement_model (one implementation, its ρ < 0
-//             flip and Jacobians included), whitened by the R the filter used; Huber loss, Cauchy for the
-//             observations a loop closure added.
-// Gauge: the first keyframe is held constant. Solved with Ceres (sparse normal Cholesky: long walls seen from
-// many keyframes make a Schur complement on the poses dense).
+//   line      r = z - h(x_k, m_j) (alpha wrapped), h = the EKF's measurement_model (one
+//   implementation, its ρ < 0
+//             flip and Jacobians included), whitened by the R the filter used; Huber loss, Cauchy
+//             for the observations a loop closure added.
+// Gauge: the first keyframe is held constant. Solved with Ceres (sparse normal Cholesky: long walls
+// seen from many keyframes make a Schur complement on the poses dense).
 //
-// Loop closure (independent of the filter's gate): at a keyframe, landmarks last seen >= loop_min_travel ago along
-// the path and near the keyframe are candidates; pairs of non-parallel observed lines and pairs of candidates give
-// SE(2) hypotheses inside a search window (RANSAC over line pairs, scored by chi^2-compatible lines); the best is
-// verified against the raw scans of the old keyframes that saw its landmarks (fraction of beam endpoints near old
-// endpoints) and must be confirmed by the next keyframe. Accepting merges landmark identities and runs a global BA.
+// Loop closure (independent of the filter's gate): at a keyframe, landmarks last seen >=
+// loop_min_travel ago along the path and near the keyframe are candidates; pairs of non-parallel
+// observed lines and pairs of candidates give SE(2) hypotheses inside a search window (RANSAC over
+// line pairs, scored by chi^2-compatible lines); the best is verified against the raw scans of the
+// old keyframes that saw its landmarks (fraction of beam endpoints near old endpoints) and must be
+// confirmed by the next keyframe. Accepting merges landmark identities and runs a global BA.
 //
-// Thread use: make_job() copies what a solve needs (scans are shared immutably), solve() is a free function that
-// touches nothing else (run it with the GIL released), apply() writes the result back.
+// Thread use: make_job() copies what a solve needs (scans are shared immutably), solve() is a free
+// function that touches nothing else (run it with the GIL released), apply() writes the result
+// back.
 #pragma once
 
 #include <Eigen/Core>
@@ -36,40 +40,51 @@ namespace slam_core {
 struct BackendConfig {
   double keyframe_distance = 0.25;       // [m] a keyframe after this much travel ...
   double keyframe_angle = 0.1745329252;  // [rad] ... or this much rotation ...
-  double keyframe_landmark_change = 0.5; // ... or when this fraction of the last keyframe's landmarks is not seen
-  double odometry_var_floor_xy = 1e-6;   // [m^2] odometry factor variance floor (zero motion has zero Q)
+  double keyframe_landmark_change =
+      0.5;  // ... or when this fraction of the last keyframe's landmarks is not seen
+  double odometry_var_floor_xy =
+      1e-6;  // [m^2] odometry factor variance floor (zero motion has zero Q)
   double odometry_var_floor_theta = 1e-6;  // [rad^2]
-  double huber_delta = 2.447746830680816;  // whitened line residual where Huber turns linear (sqrt(chi^2_2(0.95)))
-  int local_window = 0;                  // keyframes re-optimized at each keyframe (0: none)
-  int max_iterations = 10;               // Ceres iterations per solve
-  int global_every = 0;                  // a global BA every this many keyframes (0: only after loops / at the end)
-  bool loop_closure = true;              // the back end's own loop detection ...
-  double loop_detect_spacing = 1.0;      // [m] ... tried every this much travel (and while confirming)
-  double loop_min_travel = 10.0;         // [m] candidates: landmarks last seen at least this far back on the path
-  double loop_search_radius = 1.0;       // [m] hypotheses within this of the keyframe's estimate ...
-  double loop_search_growth = 0.1;       // [m/m] ... plus this per metre travelled since the landmark was seen ...
-  double loop_search_radius_max = 8.0;   // [m] ... at most this
-  double loop_search_angle = 0.35;       // [rad] heading window (also grows, at growth / 1 m per rad)
-  int loop_min_lines = 3;                // compatible lines a hypothesis needs
-  double loop_gate_confidence = 0.99;    // chi^2 (2 dof) gate of a line against a landmark under a hypothesis
-  double loop_pose_sigma_xy = 0.05;      // [m] pose uncertainty added to R when scoring a hypothesis
-  double loop_pose_sigma_theta = 0.02;   // [rad]
-  double loop_extent_margin = 0.5;       // [m] the observed segment must overlap the landmark's extent +- this
-  double loop_verify_tolerance = 0.1;    // [m] a beam endpoint counts as explained within this of an old endpoint
-  double loop_min_score = 0.8;           // fraction of the keyframe's endpoints (in the old keyframes' area)
-                                         // explained by the old keyframes' scans
-  double loop_min_gain = 0.2;            // ... and by this much more than at the current estimate
-  double loop_confirm_xy = 0.6;          // [m] the next keyframe's hypothesis must agree to within this ...
-  double loop_confirm_theta = 0.15;      // [rad] ... and this
-  int loop_confirmations = 1;            // further keyframes that must agree before a closure is accepted
-  double closure_max_new_outlier_fraction = 0.01;  // a closure is rolled back when its global solve has more new
-                                         // outlying lines than this fraction of the lines (at least 10) ...
-  double closure_max_cost_ratio = 4.0;   // ... or a cost per observation this many times the solve without it
-  double rerender_xy = 0.05;             // [m] re-render the grid when a keyframe moved more than this ...
-  double rerender_theta = 0.0087;        // [rad] ... or turned more than this
-  bool global_on_reobservation = false;  // a global BA when the filter itself re-observes an old landmark ...
-  int global_min_gap = 25;               // [keyframes] ... at most once per this many keyframes
-  int max_keyframes = 100000;            // keyframe store bound: beyond it keyframes are no longer added
+  double huber_delta =
+      2.447746830680816;    // whitened line residual where Huber turns linear (sqrt(chi^2_2(0.95)))
+  int local_window = 0;     // keyframes re-optimized at each keyframe (0: none)
+  int max_iterations = 10;  // Ceres iterations per solve
+  int global_every = 0;  // a global BA every this many keyframes (0: only after loops / at the end)
+  bool loop_closure = true;          // the back end's own loop detection ...
+  double loop_detect_spacing = 1.0;  // [m] ... tried every this much travel (and while confirming)
+  double loop_min_travel =
+      10.0;  // [m] candidates: landmarks last seen at least this far back on the path
+  double loop_search_radius = 1.0;  // [m] hypotheses within this of the keyframe's estimate ...
+  double loop_search_growth =
+      0.1;  // [m/m] ... plus this per metre travelled since the landmark was seen ...
+  double loop_search_radius_max = 8.0;  // [m] ... at most this
+  double loop_search_angle = 0.35;  // [rad] heading window (also grows, at growth / 1 m per rad)
+  int loop_min_lines = 3;           // compatible lines a hypothesis needs
+  double loop_gate_confidence =
+      0.99;  // chi^2 (2 dof) gate of a line against a landmark under a hypothesis
+  double loop_pose_sigma_xy = 0.05;     // [m] pose uncertainty added to R when scoring a hypothesis
+  double loop_pose_sigma_theta = 0.02;  // [rad]
+  double loop_extent_margin =
+      0.5;  // [m] the observed segment must overlap the landmark's extent +- this
+  double loop_verify_tolerance =
+      0.1;  // [m] a beam endpoint counts as explained within this of an old endpoint
+  double loop_min_score = 0.8;  // fraction of the keyframe's endpoints (in the old keyframes' area)
+                                // explained by the old keyframes' scans
+  double loop_min_gain = 0.2;   // ... and by this much more than at the current estimate
+  double loop_confirm_xy = 0.6;  // [m] the next keyframe's hypothesis must agree to within this ...
+  double loop_confirm_theta = 0.15;  // [rad] ... and this
+  int loop_confirmations = 1;  // further keyframes that must agree before a closure is accepted
+  double closure_max_new_outlier_fraction =
+      0.01;  // a closure is rolled back when its global solve has more new
+             // outlying lines than this fraction of the lines (at least 10) ...
+  double closure_max_cost_ratio =
+      4.0;                    // ... or a cost per observation this many times the solve without it
+  double rerender_xy = 0.05;  // [m] re-render the grid when a keyframe moved more than this ...
+  double rerender_theta = 0.0087;  // [rad] ... or turned more than this
+  bool global_on_reobservation =
+      false;                   // a global BA when the filter itself re-observes an old landmark ...
+  int global_min_gap = 25;     // [keyframes] ... at most once per this many keyframes
+  int max_keyframes = 100000;  // keyframe store bound: beyond it keyframes are no longer added
 };
 
 /// A keyframe's scan, compact: ranges in mm (uint16; kNoReturn where no return or beyond 65.5 m).
@@ -79,11 +94,13 @@ struct CompactScan {
   ScanGeometry geometry;
   SensorMount mount;
   std::vector<float> ranges() const;  // [m], NaN for kNoReturn
-  std::size_t bytes() const { return sizeof(CompactScan) + ranges_mm.size() * sizeof(std::uint16_t); }
+  std::size_t bytes() const {
+    return sizeof(CompactScan) + ranges_mm.size() * sizeof(std::uint16_t);
+  }
 };
 
-/// One line of a keyframe: the filter's normalised observation (rho >= 0) and R, robot-frame endpoints, and the
-/// landmark it belongs to (-1: unmatched).
+/// One line of a keyframe: the filter's normalised observation (rho >= 0) and R, robot-frame
+/// endpoints, and the landmark it belongs to (-1: unmatched).
 struct KeyframeLine {
   std::int64_t landmark_id = -1;
   Eigen::Vector2d z = Eigen::Vector2d::Zero();
@@ -94,11 +111,11 @@ struct KeyframeLine {
 
 struct Keyframe {
   double stamp = 0.0;
-  Pose2 pose = Pose2::Zero();         // current estimate [map]
-  Pose2 filter_pose = Pose2::Zero();  // the filter's pose when it was taken
+  Pose2 pose = Pose2::Zero();                          // current estimate [map]
+  Pose2 filter_pose = Pose2::Zero();                   // the filter's pose when it was taken
   Eigen::Vector3d odometry = Eigen::Vector3d::Zero();  // u from the previous keyframe (its frame)
   Eigen::Matrix3d odometry_covariance = Eigen::Matrix3d::Zero();
-  double path_length = 0.0;           // [m] odometry distance from the first keyframe
+  double path_length = 0.0;  // [m] odometry distance from the first keyframe
   std::vector<KeyframeLine> lines;
   std::shared_ptr<const CompactScan> scan;
 };
@@ -110,51 +127,55 @@ struct Landmark {
   int last_keyframe = -1;
 };
 
-/// What a solve needs, copied (scans shared). The solve's keyframes are a subset (with their indices); loop
-/// detection sees every keyframe's pose, path length and scan.
+/// What a solve needs, copied (scans shared). The solve's keyframes are a subset (with their
+/// indices); loop detection sees every keyframe's pose, path length and scan.
 struct BundleJob {
   BackendConfig config;
-  int num_keyframes = 0;                 // keyframes 0 .. num_keyframes-1 existed when the job was made
-  std::vector<Keyframe> keyframes;       // those in the solve, lines with resolved landmark ids
-  std::vector<int> indices;              // their indices
-  std::vector<char> constant;            // held constant (gauge, outside the local window)
+  int num_keyframes = 0;            // keyframes 0 .. num_keyframes-1 existed when the job was made
+  std::vector<Keyframe> keyframes;  // those in the solve, lines with resolved landmark ids
+  std::vector<int> indices;         // their indices
+  std::vector<char> constant;       // held constant (gauge, outside the local window)
   std::unordered_map<std::int64_t, Landmark> landmarks;  // every landmark (resolved ids)
-  std::vector<Pose2> all_poses;          // every keyframe: pose, path length, scan
+  std::vector<Pose2> all_poses;                          // every keyframe: pose, path length, scan
   std::vector<double> all_path_lengths;
   std::vector<std::shared_ptr<const CompactScan>> all_scans;
   bool detect_loop = false;
   bool global = false;
-  int pending_confirmations = 0;         // agreeing verified hypotheses of earlier keyframes
-  Pose2 pending_correction = Pose2::Zero();  // their correction (hypothesis (+) estimate^-1, map frame)
+  int pending_confirmations = 0;  // agreeing verified hypotheses of earlier keyframes
+  Pose2 pending_correction =
+      Pose2::Zero();  // their correction (hypothesis (+) estimate^-1, map frame)
 };
 
 struct LoopClosure {
-  bool accepted = false;       // verified and confirmed: merged and optimized
-  bool proposed = false;       // a hypothesis passed verification (waits for confirmation when not accepted)
+  bool accepted = false;  // verified and confirmed: merged and optimized
+  bool proposed =
+      false;  // a hypothesis passed verification (waits for confirmation when not accepted)
   int keyframe = -1;
-  Pose2 pose = Pose2::Zero();  // the hypothesized keyframe pose
+  Pose2 pose = Pose2::Zero();        // the hypothesized keyframe pose
   Pose2 correction = Pose2::Zero();  // pose (+) estimate^-1 (map frame)
   int num_lines = 0;
-  double score = 0.0;          // verification: fraction of endpoints explained at the hypothesis ...
+  double score = 0.0;  // verification: fraction of endpoints explained at the hypothesis ...
   double score_at_estimate = 0.0;  // ... and at the current estimate
-  int confirmations = 0;       // agreeing verified hypotheses including this one
-  int anchor_keyframe = -1;    // the newest old keyframe that saw the associated landmarks
-  std::vector<std::pair<int, std::int64_t>> associations;  // (line index of the keyframe, landmark id)
+  int confirmations = 0;           // agreeing verified hypotheses including this one
+  int anchor_keyframe = -1;        // the newest old keyframe that saw the associated landmarks
+  std::vector<std::pair<int, std::int64_t>>
+      associations;  // (line index of the keyframe, landmark id)
 };
 
 struct BundleResult {
-  int num_keyframes = 0;                  // the job's num_keyframes
-  std::vector<int> indices;               // keyframes solved ...
-  std::vector<Pose2> poses;               // ... and their optimized poses
-  std::unordered_map<std::int64_t, Eigen::Vector2d> landmarks;  // optimized means of the solved landmarks
-  LoopClosure loop;                       // accepted: nothing solved, apply() merges and asks for a global BA
+  int num_keyframes = 0;     // the job's num_keyframes
+  std::vector<int> indices;  // keyframes solved ...
+  std::vector<Pose2> poses;  // ... and their optimized poses
+  std::unordered_map<std::int64_t, Eigen::Vector2d>
+      landmarks;     // optimized means of the solved landmarks
+  LoopClosure loop;  // accepted: nothing solved, apply() merges and asks for a global BA
   bool loop_detection_ran = false;
   bool global = false;
   bool converged = false;
   int iterations = 0;
   double initial_cost = 0.0, final_cost = 0.0;
   int num_observations = 0;
-  int num_outliers = 0;                   // line residuals beyond the Huber radius after the solve
+  int num_outliers = 0;  // line residuals beyond the Huber radius after the solve
 };
 
 /// What apply() changed, for the filter and the grid.
@@ -168,39 +189,40 @@ struct BackendCorrection {
   std::vector<std::pair<std::int64_t, std::int64_t>> merges;
 };
 
-/// The whole keyframe store as flat arrays (saved maps): row k of the kf_* arrays is keyframe k, its lines are rows
-/// line_offset(k) .. of the line_* arrays (kf_num_lines), its scan ranges rows .. of scan_ranges_mm (kf_num_ranges);
-/// landmarks sorted by id; alias rows (merged id, kept id) sorted. export_state() and import_state() round-trip
-/// bit for bit.
+/// The whole keyframe store as flat arrays (saved maps): row k of the kf_* arrays is keyframe k,
+/// its lines are rows line_offset(k) .. of the line_* arrays (kf_num_lines), its scan ranges rows
+/// .. of scan_ranges_mm (kf_num_ranges); landmarks sorted by id; alias rows (merged id, kept id)
+/// sorted. export_state() and import_state() round-trip bit for bit.
 struct BackendState {
   using RowMatrixXd = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
   using VectorXi64 = Eigen::Matrix<std::int64_t, Eigen::Dynamic, 1>;
-  using RowMatrixXi64 = Eigen::Matrix<std::int64_t, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-  Eigen::VectorXd kf_stamp;              // (K,)
-  RowMatrixXd kf_pose;                   // (K, 3) current estimate
-  RowMatrixXd kf_filter_pose;            // (K, 3)
-  RowMatrixXd kf_odometry;               // (K, 3)
-  RowMatrixXd kf_odometry_covariance;    // (K, 9) row-major 3x3
-  Eigen::VectorXd kf_path_length;        // (K,)
-  VectorXi64 kf_num_lines;               // (K,)
-  VectorXi64 kf_num_ranges;              // (K,), -1: no scan
-  RowMatrixXd kf_scan_geometry;          // (K, 4) angle_min, angle_increment, range_min, range_max
-  RowMatrixXd kf_scan_mount;             // (K, 4) x, y, theta, upside_down (0/1)
-  VectorXi64 line_landmark;              // (L,)
-  RowMatrixXd line_z;                    // (L, 2)
-  RowMatrixXd line_R;                    // (L, 4) row-major 2x2
-  RowMatrixXd line_ends;                 // (L, 4) end0, end1 (robot frame)
-  VectorXi64 line_loop;                  // (L,) 0/1
+  using RowMatrixXi64 =
+      Eigen::Matrix<std::int64_t, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  Eigen::VectorXd kf_stamp;            // (K,)
+  RowMatrixXd kf_pose;                 // (K, 3) current estimate
+  RowMatrixXd kf_filter_pose;          // (K, 3)
+  RowMatrixXd kf_odometry;             // (K, 3)
+  RowMatrixXd kf_odometry_covariance;  // (K, 9) row-major 3x3
+  Eigen::VectorXd kf_path_length;      // (K,)
+  VectorXi64 kf_num_lines;             // (K,)
+  VectorXi64 kf_num_ranges;            // (K,), -1: no scan
+  RowMatrixXd kf_scan_geometry;        // (K, 4) angle_min, angle_increment, range_min, range_max
+  RowMatrixXd kf_scan_mount;           // (K, 4) x, y, theta, upside_down (0/1)
+  VectorXi64 line_landmark;            // (L,)
+  RowMatrixXd line_z;                  // (L, 2)
+  RowMatrixXd line_R;                  // (L, 4) row-major 2x2
+  RowMatrixXd line_ends;               // (L, 4) end0, end1 (robot frame)
+  VectorXi64 line_loop;                // (L,) 0/1
   Eigen::Matrix<std::uint16_t, Eigen::Dynamic, 1> scan_ranges_mm;  // (sum of kf_num_ranges >= 0,)
-  VectorXi64 landmark_id;                // (N,)
-  RowMatrixXd landmark_m;                // (N, 2) rho, alpha
-  RowMatrixXd landmark_ends;             // (N, 4)
-  RowMatrixXi64 landmark_keyframes;      // (N, 2) first, last
-  RowMatrixXi64 alias;                   // (A, 2)
-  Eigen::VectorXd record_stamp;          // (S,) every scan: stamp, keyframe, pose relative to it
-  VectorXi64 record_keyframe;            // (S,)
-  RowMatrixXd record_relative;           // (S, 3)
-  Eigen::VectorXd since = Eigen::VectorXd::Zero(3);             // composed odometry since the last keyframe
+  VectorXi64 landmark_id;                                          // (N,)
+  RowMatrixXd landmark_m;                                          // (N, 2) rho, alpha
+  RowMatrixXd landmark_ends;                                       // (N, 4)
+  RowMatrixXi64 landmark_keyframes;                                // (N, 2) first, last
+  RowMatrixXi64 alias;                                             // (A, 2)
+  Eigen::VectorXd record_stamp;  // (S,) every scan: stamp, keyframe, pose relative to it
+  VectorXi64 record_keyframe;    // (S,)
+  RowMatrixXd record_relative;   // (S, 3)
+  Eigen::VectorXd since = Eigen::VectorXd::Zero(3);  // composed odometry since the last keyframe
   Eigen::VectorXd since_covariance = Eigen::VectorXd::Zero(9);  // row-major 3x3
   // since_distance, last_detection_path, pending_correction x, y, theta
   Eigen::VectorXd scalars = Eigen::VectorXd::Zero(5);
@@ -210,18 +232,18 @@ struct BackendState {
 
 /// Bounds that were hit (never silent).
 struct BackendCounters {
-  std::int64_t keyframes_dropped = 0;   // max_keyframes reached
+  std::int64_t keyframes_dropped = 0;  // max_keyframes reached
   std::int64_t loops_proposed = 0;
   std::int64_t loops_accepted = 0;
-  std::int64_t loops_rejected = 0;      // hypotheses that failed verification or confirmation
-  std::int64_t loops_rolled_back = 0;   // accepted, but the global solve with them was inconsistent
+  std::int64_t loops_rejected = 0;     // hypotheses that failed verification or confirmation
+  std::int64_t loops_rolled_back = 0;  // accepted, but the global solve with them was inconsistent
   std::int64_t solves = 0;
 };
 
 // Factor models (exposed for the finite-difference tests). r and its Jacobians, unwhitened.
 /// r = between(a, b) (-) u with the angle wrapped.
-Eigen::Vector3d odometry_residual(const Pose2& a, const Pose2& b, const Eigen::Vector3d& u, Eigen::Matrix3d* J_r_a,
-                                  Eigen::Matrix3d* J_r_b);
+Eigen::Vector3d odometry_residual(const Pose2& a, const Pose2& b, const Eigen::Vector3d& u,
+                                  Eigen::Matrix3d* J_r_a, Eigen::Matrix3d* J_r_b);
 /// r = z - h(x, m) (alpha wrapped), from the EKF's measurement_model.
 Eigen::Vector2d line_residual(const Pose2& x, const Eigen::Vector2d& m, const Eigen::Vector2d& z,
                               Eigen::Matrix<double, 2, 3>* J_r_x, Eigen::Matrix2d* J_r_m);
@@ -240,42 +262,47 @@ class KeyframeBackend {
   /// Throws std::invalid_argument naming the first bad field.
   KeyframeBackend(const BackendConfig& config, const EkfConfig& ekf_config);
 
-  /// One processed scan: the odometry increment since the previous scan (ignored for the first), the filter after
-  /// observe_end (its pose and features), the scan's lines and the filter's result for them, the raw scan. Returns
-  /// true when the scan became a keyframe. Also records the scan's pose relative to its keyframe.
+  /// One processed scan: the odometry increment since the previous scan (ignored for the first),
+  /// the filter after observe_end (its pose and features), the scan's lines and the filter's result
+  /// for them, the raw scan. Returns true when the scan became a keyframe. Also records the scan's
+  /// pose relative to its keyframe.
   bool add_scan(double stamp, const Eigen::Vector3d& odometry_increment, const EkfSlam& ekf,
-                const std::vector<LineSegment>& lines, const ObserveResult& observed, const float* ranges,
-                std::size_t num_ranges, const ScanGeometry& geometry, const SensorMount& mount);
+                const std::vector<LineSegment>& lines, const ObserveResult& observed,
+                const float* ranges, std::size_t num_ranges, const ScanGeometry& geometry,
+                const SensorMount& mount);
 
-  /// A job for the newest keyframe: local BA (global after an EKF-closed loop, every global_every keyframes, or
-  /// when global), with loop detection when enabled.
+  /// A job for the newest keyframe: local BA (global after an EKF-closed loop, every global_every
+  /// keyframes, or when global), with loop detection when enabled.
   BundleJob make_job(bool global, bool detect = true) const;
-  /// global_due() after an accepted loop closure, an EKF-closed loop (an old landmark seen again), or
-  /// global_every keyframes.
-  /// Write a result back (keyframes added since the job move rigidly with the job's newest keyframe). An
-  /// accepted loop closure is applied tentatively (merged, the correction spread): the caller solves the global
-  /// problem before (`before`, from a job made before this apply) and after it and calls finish_closure.
+  /// global_due() after an accepted loop closure, an EKF-closed loop (an old landmark seen again),
+  /// or global_every keyframes. Write a result back (keyframes added since the job move rigidly
+  /// with the job's newest keyframe). An accepted loop closure is applied tentatively (merged, the
+  /// correction spread): the caller solves the global problem before (`before`, from a job made
+  /// before this apply) and after it and calls finish_closure.
   BackendCorrection apply(const BundleResult& result);
-  /// Keep the tentative closure when the global solve with it (`after`) is consistent with the one without it
-  /// (`before`): at most closure_max_new_outlier_fraction of the lines (>= 10) more outlying and a cost per
-  /// observation at most closure_max_cost_ratio times larger. Otherwise everything is rolled back (not applied; counted). Returns the
-  /// correction for the filter, with the closure's merges.
+  /// Keep the tentative closure when the global solve with it (`after`) is consistent with the one
+  /// without it
+  /// (`before`): at most closure_max_new_outlier_fraction of the lines (>= 10) more outlying and a
+  /// cost per observation at most closure_max_cost_ratio times larger. Otherwise everything is
+  /// rolled back (not applied; counted). Returns the correction for the filter, with the closure's
+  /// merges.
   BackendCorrection finish_closure(const BundleResult& before, const BundleResult& after);
-  /// A loop closure given from outside the detector (an operator's manual closure, or a test's injected one):
-  /// keyframe `keyframe` is at `pose` [map] and its lines (index into the keyframe's lines) belong to the given
-  /// landmarks. Applied tentatively exactly as a detected, verified and confirmed closure is: the caller runs the
-  /// same consistency check (a global solve before, this, a global solve after, finish_closure), which rolls a
-  /// wrong closure back. Throws std::invalid_argument naming a bad keyframe, line or landmark, or when a closure is
-  /// already pending; the store is then unchanged.
+  /// A loop closure given from outside the detector (an operator's manual closure, or a test's
+  /// injected one): keyframe `keyframe` is at `pose` [map] and its lines (index into the keyframe's
+  /// lines) belong to the given landmarks. Applied tentatively exactly as a detected, verified and
+  /// confirmed closure is: the caller runs the same consistency check (a global solve before, this,
+  /// a global solve after, finish_closure), which rolls a wrong closure back. Throws
+  /// std::invalid_argument naming a bad keyframe, line or landmark, or when a closure is already
+  /// pending; the store is then unchanged.
   BackendCorrection propose_closure(int keyframe, const Pose2& pose,
                                     const std::vector<std::pair<int, std::int64_t>>& associations);
   bool closure_pending() const { return static_cast<bool>(snapshot_); }
   /// (new outliers, cost per observation before, after) of the last closure check.
   const std::vector<double>& last_closure_check() const { return last_closure_check_; }
 
-  /// The filter after a correction: pose = corrected keyframe (+) the filter's motion since it; landmark means and
-  /// extents from the back end; merges applied; features and tentative lines the back end does not know moved
-  /// rigidly with the pose.
+  /// The filter after a correction: pose = corrected keyframe (+) the filter's motion since it;
+  /// landmark means and extents from the back end; merges applied; features and tentative lines the
+  /// back end does not know moved rigidly with the pose.
   void correct_filter(EkfSlam* ekf, const BackendCorrection& c);
 
   const BackendConfig& config() const { return config_; }
@@ -291,11 +318,12 @@ class KeyframeBackend {
 
   /// The whole store (throws std::logic_error while a loop closure is being checked).
   BackendState export_state() const;
-  /// Replace the whole store; throws std::invalid_argument naming the first inconsistent field, the store
-  /// unchanged.
+  /// Replace the whole store; throws std::invalid_argument naming the first inconsistent field, the
+  /// store unchanged.
   void import_state(const BackendState& s);
-  /// A new session on the same map (continue mode): the next scan becomes a keyframe whose odometry link to the
-  /// previous one is loose (the robot was moved between the sessions), and the odometry since is dropped.
+  /// A new session on the same map (continue mode): the next scan becomes a keyframe whose odometry
+  /// link to the previous one is loose (the robot was moved between the sessions), and the odometry
+  /// since is dropped.
   void start_session();
 
  private:
@@ -319,9 +347,10 @@ class KeyframeBackend {
   Eigen::Matrix3d since_cov_ = Eigen::Matrix3d::Zero();
   double since_distance_ = 0.0;
   bool started_ = false;
-  bool session_break_ = false;  // start_session(): the next keyframe is loosely linked to the previous one
+  bool session_break_ =
+      false;  // start_session(): the next keyframe is loosely linked to the previous one
   bool global_due_ = false;
-  int last_global_ = 0;  // keyframe count at the last global BA
+  int last_global_ = 0;                  // keyframe count at the last global BA
   double last_detection_path_ = -1e300;  // [m] path length at the last loop detection
   struct Snapshot {
     std::vector<Keyframe> keyframes;

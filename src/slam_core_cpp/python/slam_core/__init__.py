@@ -3,6 +3,7 @@
 The compiled module ``slam_core._core`` is private; use the wrappers here. Every configuration is a frozen
 dataclass mirrored field for field by a C++ struct (units in the field comments).
 """
+
 from pkgutil import extend_path
 
 # The compiled _core lives in the build's devel space, the .py files in the source tree: one package, two dirs.

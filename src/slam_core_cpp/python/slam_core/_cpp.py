@@ -1,4 +1,5 @@
 """Conversion of the typed dataclass configs to their C++ mirrors (the private _core structs)."""
+
 import dataclasses
 import functools
 
@@ -31,10 +32,12 @@ def serialized(method):
     """The method under the object's `_lock`: the C++ calls behind it release the GIL, so this lock (not the GIL)
     keeps one object to one thread at a time. Cores shared between threads stay safe; distinct objects run in
     parallel."""
+
     @functools.wraps(method)
     def locked(self, *args, **kwargs):
         with self._lock:
             return method(self, *args, **kwargs)
+
     return locked
 
 

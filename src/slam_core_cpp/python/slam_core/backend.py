@@ -10,6 +10,7 @@ Use: add_scan() after each EkfSlam.observe_end(); when it returns True (a keyfra
 thread: the GIL is released) -> apply() -> correct_filter(); render_job() -> render() for a grid at the optimized
 poses.
 """
+
 import dataclasses
 import math
 import threading
@@ -107,20 +108,45 @@ class KeyframeBackend:
         self._lock = threading.Lock()  # then the filter's, where a call takes both
 
     @serialized
-    def add_scan(self, stamp: float, increment, ekf: EkfSlam, lines: LineSet, observed: ObserveResult, ranges,
-                 angle_min: float, angle_increment: float, range_min: float, range_max: float,
-                 sensor_pose=(0.0, 0.0, 0.0), upside_down: bool = False) -> bool:
+    def add_scan(
+        self,
+        stamp: float,
+        increment,
+        ekf: EkfSlam,
+        lines: LineSet,
+        observed: ObserveResult,
+        ranges,
+        angle_min: float,
+        angle_increment: float,
+        range_min: float,
+        range_max: float,
+        sensor_pose=(0.0, 0.0, 0.0),
+        upside_down: bool = False,
+    ) -> bool:
         """One processed scan (after observe_end): increment = odometry since the previous scan (robot frame; any
         value for the first scan). True when the scan became a keyframe."""
         u = np.zeros(3) if increment is None else np.asarray(increment, dtype=np.float64)
         mx, my, mtheta = sensor_pose
         with ekf._lock:
             return self._impl.add_scan(
-                float(stamp), u, ekf._impl, *_line_arrays(lines), [int(i) for i in observed.matched_lines],
-                [int(i) for i in observed.matched_feature_ids], [int(i) for i in np.ravel(observed.merged_ids)],
+                float(stamp),
+                u,
+                ekf._impl,
+                *_line_arrays(lines),
+                [int(i) for i in observed.matched_lines],
+                [int(i) for i in observed.matched_feature_ids],
+                [int(i) for i in np.ravel(observed.merged_ids)],
                 [int(i) for i in observed.promoted_ids],
-                np.asarray(ranges, dtype=np.float32), float(angle_min), float(angle_increment), float(range_min),
-                float(range_max), float(mx), float(my), float(mtheta), bool(upside_down))
+                np.asarray(ranges, dtype=np.float32),
+                float(angle_min),
+                float(angle_increment),
+                float(range_min),
+                float(range_max),
+                float(mx),
+                float(my),
+                float(mtheta),
+                bool(upside_down),
+            )
 
     @serialized
     def make_job(self, global_: bool = False, detect: bool = True):
@@ -179,8 +205,9 @@ class KeyframeBackend:
     @serialized
     def counters(self) -> BackendCounters:
         c = self._impl.counters
-        return BackendCounters(c.keyframes_dropped, c.loops_proposed, c.loops_accepted, c.loops_rejected,
-                               c.loops_rolled_back, c.solves)
+        return BackendCounters(
+            c.keyframes_dropped, c.loops_proposed, c.loops_accepted, c.loops_rejected, c.loops_rolled_back, c.solves
+        )
 
     @property
     @serialized
@@ -227,8 +254,7 @@ class KeyframeBackend:
         """The whole keyframe store as a dict of arrays (STATE_FIELDS); import_state() gives it back bit for bit.
         RuntimeError while a loop closure is being checked."""
         s = self._impl.export_state()
-        return {name: np.array(getattr(s, name), dtype=dtype)
-                for name, (dtype, _shape) in STATE_FIELDS.items()}
+        return {name: np.array(getattr(s, name), dtype=dtype) for name, (dtype, _shape) in STATE_FIELDS.items()}
 
     @serialized
     def import_state(self, arrays: dict) -> None:
@@ -243,8 +269,9 @@ class KeyframeBackend:
             if np.dtype(dtype).kind in "iu" and value.dtype.kind == "f":
                 raise ValueError("import_state: %s must hold integers, got dtype %s" % (name, value.dtype))
             try:
-                value = value.astype(dtype, casting="same_kind" if np.dtype(dtype).kind == value.dtype.kind
-                                     else "unsafe")
+                value = value.astype(
+                    dtype, casting="same_kind" if np.dtype(dtype).kind == value.dtype.kind else "unsafe"
+                )
                 # Older files' (n, 4) rows reshape to their (n, 2, 2) blocks.
                 value = value.reshape((-1,) + shape)
                 setattr(s, name, value)
@@ -261,19 +288,34 @@ class KeyframeBackend:
 # BackendState's arrays: name -> (dtype, shape of one row; () for a vector). Covariances and
 # segments are (n, 2, 2) / (n, 3, 3) blocks.
 STATE_FIELDS = {
-    "kf_stamp": (np.float64, ()), "kf_pose": (np.float64, (3,)),
-    "kf_filter_pose": (np.float64, (3,)), "kf_odometry": (np.float64, (3,)),
-    "kf_odometry_covariance": (np.float64, (3, 3)), "kf_path_length": (np.float64, ()),
-    "kf_num_lines": (np.int64, ()), "kf_num_ranges": (np.int64, ()),
-    "kf_scan_geometry": (np.float64, (4,)), "kf_scan_mount": (np.float64, (4,)),
-    "line_landmark": (np.int64, ()), "line_z": (np.float64, (2,)), "line_R": (np.float64, (2, 2)),
-    "line_ends": (np.float64, (2, 2)), "line_loop": (np.int64, ()),
-    "scan_ranges_mm": (np.uint16, ()), "landmark_id": (np.int64, ()),
-    "landmark_m": (np.float64, (2,)), "landmark_ends": (np.float64, (2, 2)),
-    "landmark_keyframes": (np.int64, (2,)), "alias": (np.int64, (2,)),
-    "record_stamp": (np.float64, ()), "record_keyframe": (np.int64, ()),
-    "record_relative": (np.float64, (3,)), "since": (np.float64, ()),
-    "since_covariance": (np.float64, ()), "scalars": (np.float64, ()), "flags": (np.int64, ()),
+    "kf_stamp": (np.float64, ()),
+    "kf_pose": (np.float64, (3,)),
+    "kf_filter_pose": (np.float64, (3,)),
+    "kf_odometry": (np.float64, (3,)),
+    "kf_odometry_covariance": (np.float64, (3, 3)),
+    "kf_path_length": (np.float64, ()),
+    "kf_num_lines": (np.int64, ()),
+    "kf_num_ranges": (np.int64, ()),
+    "kf_scan_geometry": (np.float64, (4,)),
+    "kf_scan_mount": (np.float64, (4,)),
+    "line_landmark": (np.int64, ()),
+    "line_z": (np.float64, (2,)),
+    "line_R": (np.float64, (2, 2)),
+    "line_ends": (np.float64, (2, 2)),
+    "line_loop": (np.int64, ()),
+    "scan_ranges_mm": (np.uint16, ()),
+    "landmark_id": (np.int64, ()),
+    "landmark_m": (np.float64, (2,)),
+    "landmark_ends": (np.float64, (2, 2)),
+    "landmark_keyframes": (np.int64, (2,)),
+    "alias": (np.int64, (2,)),
+    "record_stamp": (np.float64, ()),
+    "record_keyframe": (np.int64, ()),
+    "record_relative": (np.float64, (3,)),
+    "since": (np.float64, ()),
+    "since_covariance": (np.float64, ()),
+    "scalars": (np.float64, ()),
+    "flags": (np.int64, ()),
 }
 
 
@@ -287,5 +329,13 @@ def line_residual(x, m_j, z):
     return _core.backend_line_residual(np.asarray(x, float), np.asarray(m_j, float), np.asarray(z, float))
 
 
-__all__ = ["STATE_FIELDS", "BackendConfig", "BackendCounters", "KeyframeBackend", "solve", "render", "odometry_residual",
-           "line_residual"]
+__all__ = [
+    "STATE_FIELDS",
+    "BackendConfig",
+    "BackendCounters",
+    "KeyframeBackend",
+    "solve",
+    "render",
+    "odometry_residual",
+    "line_residual",
+]

@@ -9,6 +9,7 @@ Kept: points with robot-frame z in [min_height, max_height] and planar distance 
 angle_min + i * angle_increment, spans half an increment either side and holds the nearest kept point's planar
 range, NaN when empty. Depth 0, NaN and inf are no-returns.
 """
+
 import dataclasses
 import threading
 from typing import NamedTuple, Tuple
@@ -80,8 +81,9 @@ class DepthToScan:
             convert = self._impl.from_depth_image_m
         else:
             raise ValueError("depth must be uint16 [mm] or float32 [m], got %s" % depth.dtype)
-        return _unpack(convert(np.ascontiguousarray(depth), float(fx), float(fy), float(cx), float(cy),
-                               _pose(camera_pose)))
+        return _unpack(
+            convert(np.ascontiguousarray(depth), float(fx), float(fy), float(cx), float(cy), _pose(camera_pose))
+        )
 
     @serialized
     def from_points(self, points, camera_pose, angle_min: float, angle_max: float, num_bins: int) -> VirtualScan:
@@ -90,5 +92,8 @@ class DepthToScan:
         pts = np.asarray(points, dtype=np.float32)
         if pts.ndim == 3:
             pts = pts.reshape(-1, 3)
-        return _unpack(self._impl.from_points(np.ascontiguousarray(pts), _pose(camera_pose), float(angle_min),
-                                              float(angle_max), int(num_bins)))
+        return _unpack(
+            self._impl.from_points(
+                np.ascontiguousarray(pts), _pose(camera_pose), float(angle_min), float(angle_max), int(num_bins)
+            )
+        )

@@ -8,6 +8,7 @@ The state holds the features near the robot (the active window, window_radius); 
 marginal kept, dormant_features()) and re-enter with the same id; map_features() is all of them.
 Bad input raises ValueError and leaves the filter unchanged.
 """
+
 import dataclasses
 import json
 import os
@@ -128,22 +129,44 @@ def _view_cone(view: Optional[ViewCone]):
     if view is None:
         return None
     ranges = [] if view.ranges is None else np.asarray(view.ranges, dtype=np.float64).ravel()
-    return _core.ViewCone(*(float(v) for v in view[:5]), ranges, float(view.beam_angle_min),
-                          float(view.beam_angle_increment))
+    return _core.ViewCone(
+        *(float(v) for v in view[:5]), ranges, float(view.beam_angle_min), float(view.beam_angle_increment)
+    )
 
 
 def _observe_result(r) -> ObserveResult:
-    return ObserveResult(np.asarray(r.matched_lines, dtype=np.int64), np.asarray(r.matched_feature_ids, dtype=np.int64),
-                         np.asarray(r.mahalanobis_sq, dtype=np.float64), int(r.num_new_tentative),
-                         np.asarray(r.promoted_ids, dtype=np.int64), np.asarray(r.rejected_lines, dtype=np.int64),
-                         int(r.num_merged), int(r.num_pruned), r.matched_z, r.matched_covariance,
-                         np.asarray(r.merged_ids, dtype=np.int64))
+    return ObserveResult(
+        np.asarray(r.matched_lines, dtype=np.int64),
+        np.asarray(r.matched_feature_ids, dtype=np.int64),
+        np.asarray(r.mahalanobis_sq, dtype=np.float64),
+        int(r.num_new_tentative),
+        np.asarray(r.promoted_ids, dtype=np.int64),
+        np.asarray(r.rejected_lines, dtype=np.int64),
+        int(r.num_merged),
+        int(r.num_pruned),
+        r.matched_z,
+        r.matched_covariance,
+        np.asarray(r.merged_ids, dtype=np.int64),
+    )
 
 
-_SNAPSHOT_FIELDS = ("state", "covariance", "feature_ids", "feature_extents", "feature_hits",
-                    "feature_misses", "tentative_ids", "tentative_lines", "tentative_covariance",
-                    "tentative_extents", "tentative_counts", "tentative_last_seen", "next_id",
-                    "scan_count", "num_matched_last")
+_SNAPSHOT_FIELDS = (
+    "state",
+    "covariance",
+    "feature_ids",
+    "feature_extents",
+    "feature_hits",
+    "feature_misses",
+    "tentative_ids",
+    "tentative_lines",
+    "tentative_covariance",
+    "tentative_extents",
+    "tentative_counts",
+    "tentative_last_seen",
+    "next_id",
+    "scan_count",
+    "num_matched_last",
+)
 
 
 def _upgraded(snapshot):
@@ -297,8 +320,12 @@ class EkfSlam:
         try:
             snapshot = _upgraded(snapshot)
             n_tent = np.asarray(snapshot["tentative_ids"]).size
-            shapes = {"feature_extents": (-1, 2, 2), "tentative_lines": (n_tent, 2),
-                      "tentative_covariance": (n_tent, 2, 2), "tentative_extents": (n_tent, 2, 2)}
+            shapes = {
+                "feature_extents": (-1, 2, 2),
+                "tentative_lines": (n_tent, 2),
+                "tentative_covariance": (n_tent, 2, 2),
+                "tentative_extents": (n_tent, 2, 2),
+            }
             for name in _SNAPSHOT_FIELDS:
                 value = _real_array(name, snapshot[name])
                 if name in shapes:
@@ -341,8 +368,11 @@ class EkfSlam:
         arrays = self.get_snapshot()
         arrays["config_json"] = np.array(json.dumps(dataclasses.asdict(self.config)))
         # Named .NAME.PID.XXXX.tmp: ekf_rgbd_slam's save recovery removes those of killed processes.
-        fd, tmp = tempfile.mkstemp(prefix=".%s.%d." % (os.path.basename(path), os.getpid()), suffix=".tmp",
-                                   dir=os.path.dirname(os.path.abspath(path)))
+        fd, tmp = tempfile.mkstemp(
+            prefix=".%s.%d." % (os.path.basename(path), os.getpid()),
+            suffix=".tmp",
+            dir=os.path.dirname(os.path.abspath(path)),
+        )
         try:
             with os.fdopen(fd, "wb") as f:
                 np.savez(f, **arrays)
@@ -362,8 +392,11 @@ class EkfSlam:
             with np.load(path, allow_pickle=False) as data:
                 config = EkfConfig(**json.loads(str(data["config_json"])))
                 # Files saved before tentative_covariance have tentative_lines (t, 5) (_upgraded).
-                arrays = {name: data[name] for name in _SNAPSHOT_FIELDS
-                          if name != "tentative_covariance" or name in data.files}
+                arrays = {
+                    name: data[name]
+                    for name in _SNAPSHOT_FIELDS
+                    if name != "tentative_covariance" or name in data.files
+                }
         except (KeyError, TypeError, ValueError, EOFError, zipfile.BadZipFile) as err:
             raise ValueError("%s: not a saved EkfSlam filter (%s)" % (path, err)) from None
         slam = cls(config)
@@ -384,7 +417,7 @@ def _integers(name, array):
     flat = array.ravel()
     if flat.dtype.kind == "f" and not np.all(np.isfinite(flat) & (flat == np.round(flat))):
         raise ValueError("set_snapshot: %s must hold integers" % name)
-    if flat.dtype.kind == "f" and flat.size and np.max(np.abs(flat)) >= 2.0 ** 63:
+    if flat.dtype.kind == "f" and flat.size and np.max(np.abs(flat)) >= 2.0**63:
         raise ValueError("set_snapshot: %s beyond int64" % name)
     return [int(v) for v in flat]
 
@@ -413,5 +446,15 @@ def chi2_quantile_even(dof: int, p: float) -> float:
     return _core.chi2_quantile_even(int(dof), float(p))
 
 
-__all__ = ["EkfConfig", "EkfSlam", "ViewCone", "ObserveResult", "FeatureSet", "motion_model", "measurement_model",
-           "augmentation_model", "motion_noise", "chi2_quantile_even"]
+__all__ = [
+    "EkfConfig",
+    "EkfSlam",
+    "ViewCone",
+    "ObserveResult",
+    "FeatureSet",
+    "motion_model",
+    "measurement_model",
+    "augmentation_model",
+    "motion_noise",
+    "chi2_quantile_even",
+]

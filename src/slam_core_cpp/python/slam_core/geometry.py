@@ -4,6 +4,7 @@ One angle convention everywhere: angles are wrapped to (-pi, pi] (the core's wra
 +pi). The functions take one pose (3,) / one angle, or arrays of them (K, 3) / any shape, handled element by
 element by the same core functions (no second implementation in NumPy).
 """
+
 import numpy as np
 
 from slam_core import _core

@@ -15,6 +15,7 @@ ends) plus grow_margin, as the published map should (not the map frame's origin)
 configured extent xmin..xmax, all unknown. When a scan leaves the box, the box grows (cells keep their world
 coordinates, the origin moves) unless it would exceed max_cells: then the parts outside are dropped and reported.
 """
+
 import dataclasses
 import threading
 from typing import NamedTuple, Tuple
@@ -72,10 +73,17 @@ class OccupancyGrid:
         self._lock = threading.Lock()
 
     @serialized
-    def integrate_scan(self, pose: Tuple[float, float, float], ranges, angle_min: float, angle_increment: float,
-                       range_min: float, range_max: float,
-                       sensor_pose: Tuple[float, float, float] = (0.0, 0.0, 0.0),
-                       upside_down: bool = False) -> IntegrateResult:
+    def integrate_scan(
+        self,
+        pose: Tuple[float, float, float],
+        ranges,
+        angle_min: float,
+        angle_increment: float,
+        range_min: float,
+        range_max: float,
+        sensor_pose: Tuple[float, float, float] = (0.0, 0.0, 0.0),
+        upside_down: bool = False,
+    ) -> IntegrateResult:
         """pose (x [m], y [m], theta [rad]) of the robot in the map frame; ranges [m], beam i at
         angle_min + i * angle_increment [rad] in the sensor frame; sensor_pose (x, y, theta) in the robot frame."""
         x, y, theta = pose
@@ -83,9 +91,19 @@ class OccupancyGrid:
         with np.errstate(over="ignore"):  # beyond float32 is +-inf: a no-return
             ranges = np.asarray(ranges, dtype=np.float32)
         grown, refused = self._impl.integrate_scan(
-            float(x), float(y), float(theta), ranges, float(angle_min),
-            float(angle_increment), float(range_min), float(range_max), float(mx), float(my), float(mtheta),
-            bool(upside_down))
+            float(x),
+            float(y),
+            float(theta),
+            ranges,
+            float(angle_min),
+            float(angle_increment),
+            float(range_min),
+            float(range_max),
+            float(mx),
+            float(my),
+            float(mtheta),
+            bool(upside_down),
+        )
         return IntegrateResult(grown, refused)
 
     @property

@@ -10,6 +10,7 @@ Input rules: beam i is at angle_min + i * angle_increment (a negative increment 
 ValueError for a zero or non-finite increment, a fan of beams wider than 2*pi (e.g. an increment in degrees),
 range_min >= range_max, more than config.max_beams beams, or a non-1-D ranges array.
 """
+
 import dataclasses
 import math
 from typing import NamedTuple, Tuple
@@ -76,8 +77,16 @@ class LineExtractor:
         self.config = config
         self._impl = _core.LineExtractor(config.to_cpp())
 
-    def extract(self, ranges, angle_min: float, angle_increment: float, range_min: float, range_max: float,
-                sensor_pose: Tuple[float, float, float] = (0.0, 0.0, 0.0), upside_down: bool = False) -> LineSet:
+    def extract(
+        self,
+        ranges,
+        angle_min: float,
+        angle_increment: float,
+        range_min: float,
+        range_max: float,
+        sensor_pose: Tuple[float, float, float] = (0.0, 0.0, 0.0),
+        upside_down: bool = False,
+    ) -> LineSet:
         """ranges [m], beam i at angle_min + i * angle_increment [rad]; sensor_pose (x, y, theta) in the robot
         frame; upside_down for a sensor whose z axis points down."""
         x, y, theta = sensor_pose
@@ -86,9 +95,19 @@ class LineExtractor:
                 ranges = np.asarray(ranges, dtype=np.float32)
         if ranges.ndim != 1:
             raise ValueError("ranges must be 1-D, got shape %s" % (ranges.shape,))
-        return _unpack(self._impl.extract(ranges, float(angle_min),
-                                          float(angle_increment), float(range_min), float(range_max),
-                                          float(x), float(y), float(theta), bool(upside_down)))
+        return _unpack(
+            self._impl.extract(
+                ranges,
+                float(angle_min),
+                float(angle_increment),
+                float(range_min),
+                float(range_max),
+                float(x),
+                float(y),
+                float(theta),
+                bool(upside_down),
+            )
+        )
 
     def extract_from_points(self, points, origin=(0.0, 0.0)) -> LineSet:
         """Lines from (n, 2) points [m] in scan order, seen from the sensor at `origin` (robot frame).

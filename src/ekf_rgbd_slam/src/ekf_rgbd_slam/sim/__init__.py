@@ -6,9 +6,19 @@ Frames (REP 105, TurtleBot 2 style): `odom -> base_footprint` (wheel odometry), 
 robot's start pose (where a SLAM node's map frame starts); `world` poses are the world file's coordinates.
 `node` is the rospy bridge and `recorder` writes ROS 1 bags; neither is imported here.
 """
+
 from .robot import DiffDriveRobot, OdometryNoiseConfig, RobotConfig
 from .route import FollowerConfig, WaypointFollower, route_length
-from .sensors import (DepthCamera, DepthCameraConfig, DepthImage, RangeSensor, Scan, SensorConfig, cast_rays,
-                      depth_points, depth_to_mm)
+from .sensors import (
+    DepthCamera,
+    DepthCameraConfig,
+    DepthImage,
+    RangeSensor,
+    Scan,
+    SensorConfig,
+    cast_rays,
+    depth_points,
+    depth_to_mm,
+)
 from .simulator import Frame, SimConfig, Simulator, load_sim_config, sim_config_path
 from .world import FloorConfig, PrismConfig, TableConfig, World, WorldConfig, load_world, world_path

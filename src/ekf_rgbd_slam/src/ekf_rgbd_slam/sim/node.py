@@ -15,6 +15,7 @@ kinect_points | lds | lidar270),
 ~world, ~seed, ~use_route, ~laps, ~duration (override the YAML), ~speed (real-time factor, 0 = as fast as
 possible: only for consumers that keep up), ~exit_when_done (shut down when done; else keep running standing still).
 """
+
 import threading
 import time
 
@@ -31,22 +32,33 @@ from ekf_rgbd_slam.conversions import laser_scan_msg, odometry_msg, time_from_ns
 from ekf_rgbd_slam.typed_config import from_dict, merge, to_dict
 
 from .sensors import POINT_FIELDS, POINT_STEP, depth_points, depth_to_mm
-from .simulator import (BASE_FRAME, MAP_FRAME, ODOM_FRAME, SimConfig, Simulator, load_sim_config, stamp_ns,
-                        static_transform_specs)
+from .simulator import (
+    BASE_FRAME,
+    MAP_FRAME,
+    ODOM_FRAME,
+    SimConfig,
+    Simulator,
+    load_sim_config,
+    stamp_ns,
+    static_transform_specs,
+)
 
 OVERRIDABLE = ("world", "seed", "use_route", "laps", "duration")
 
 
 def static_transform_msgs(stamp, config):
     """The simulator's static transforms (simulator.static_transform_specs) as TransformStamped."""
-    return [transform_msg(parent, child, (x, y, yaw), stamp, z, quaternion)
-            for parent, child, x, y, z, yaw, quaternion in static_transform_specs(config)]
+    return [
+        transform_msg(parent, child, (x, y, yaw), stamp, z, quaternion)
+        for parent, child, x, y, z, yaw, quaternion in static_transform_specs(config)
+    ]
 
 
 def depth_image_msgs(stamp, image):
     """(sensor_msgs/Image 16UC1 [mm], sensor_msgs/CameraInfo) of a DepthImage, same header."""
-    return conversions.depth_image_msgs(image.frame_id, stamp, depth_to_mm(image.depth), image.fx, image.fy,
-                                        image.cx, image.cy)
+    return conversions.depth_image_msgs(
+        image.frame_id, stamp, depth_to_mm(image.depth), image.fx, image.fy, image.cx, image.cy
+    )
 
 
 def point_cloud_msg(stamp, image):
@@ -96,9 +108,19 @@ class SimNode:
         self.truth_pub.publish(odometry_msg(MAP_FRAME, BASE_FRAME, frame.ground_truth, frame.true_twist, stamp))
         scan = frame.scan
         if scan is not None:
-            self.scan_pub.publish(laser_scan_msg(scan.frame_id, stamp, scan.angle_min, scan.angle_increment,
-                                                 scan.ranges.astype("float32").tolist(), scan.range_min,
-                                                 scan.range_max, scan.angle_max, scan.scan_time))
+            self.scan_pub.publish(
+                laser_scan_msg(
+                    scan.frame_id,
+                    stamp,
+                    scan.angle_min,
+                    scan.angle_increment,
+                    scan.ranges.astype("float32").tolist(),
+                    scan.range_min,
+                    scan.range_max,
+                    scan.angle_max,
+                    scan.scan_time,
+                )
+            )
         if frame.depth is not None and self.depth_pub is not None:
             image, info = depth_image_msgs(stamp, frame.depth)
             self.depth_pub.publish(image)
@@ -139,6 +161,7 @@ def main():
     speed = float(rospy.get_param("~speed", 1.0))
     if speed <= 0.0:
         rospy.logwarn("~speed 0: running as fast as possible; slow consumers will drop messages")
-    rospy.loginfo("simulating world %s with sensor frame %s, seed %d", config.world, config.sensor.frame_id,
-                  config.seed)
+    rospy.loginfo(
+        "simulating world %s with sensor frame %s, seed %d", config.world, config.sensor.frame_id, config.seed
+    )
     SimNode(config, speed, bool(rospy.get_param("~exit_when_done", True))).spin()

@@ -11,6 +11,7 @@ per point, about 4.9 MB per 640x480 cloud).
 The bag is a pure function of the SimConfig (byte-identical for the same seed) and is written to a temporary
 file next to the target, then moved into place.
 """
+
 import argparse
 import dataclasses
 import math
@@ -26,8 +27,7 @@ from ekf_rgbd_slam.trajectory import Trajectory2D, write_tum
 from ekf_rgbd_slam.typed_config import ConfigError
 
 from .sensors import POINT_FIELDS, POINT_STEP, depth_points, depth_to_mm
-from .simulator import (BASE_FRAME, MAP_FRAME, ODOM_FRAME, Simulator, load_sim_config, stamp_ns,
-                        static_transform_specs)
+from .simulator import BASE_FRAME, MAP_FRAME, ODOM_FRAME, Simulator, load_sim_config, stamp_ns, static_transform_specs
 from .world import World, load_world
 
 CALLER_ID = "/ekf_rgbd_slam_sim"
@@ -56,8 +56,10 @@ class RecordSummary:
 
 def static_transforms(msgs, ns, config):
     """base_footprint -> base_link -> sensor frame (and the depth camera's frames): the mounts the data come from."""
-    return [msgs.transform(ns, parent, child, (x, y, yaw), z, quaternion)
-            for parent, child, x, y, z, yaw, quaternion in static_transform_specs(config)]
+    return [
+        msgs.transform(ns, parent, child, (x, y, yaw), z, quaternion)
+        for parent, child, x, y, z, yaw, quaternion in static_transform_specs(config)
+    ]
 
 
 def record_bag(config, bag_path, tum_path=None, world=None, depth=None):
@@ -77,9 +79,12 @@ def record_bag(config, bag_path, tum_path=None, world=None, depth=None):
     last = None
     truth = []  # (stamp [s], x, y, theta) of /ground_truth, for the TUM file
     with atomic_path(bag_path, reserve=False) as tmp_bag, Writer(tmp_bag) as writer:
-        conns = {topic: writer.add_connection(topic, msgtype, typestore=store, callerid=CALLER_ID,
-                                              latching=1 if topic == "/tf_static" else None)
-                 for topic, msgtype in topics.items()}
+        conns = {
+            topic: writer.add_connection(
+                topic, msgtype, typestore=store, callerid=CALLER_ID, latching=1 if topic == "/tf_static" else None
+            )
+            for topic, msgtype in topics.items()
+        }
 
         def write(topic, ns, msg):
             writer.write(conns[topic], ns, store.serialize_ros1(msg, topics[topic]))
@@ -94,27 +99,42 @@ def record_bag(config, bag_path, tum_path=None, world=None, depth=None):
             last = frame.true_pose
             write("/tf", ns, msgs.tf([msgs.transform(ns, ODOM_FRAME, BASE_FRAME, frame.odom_pose)]))
             write("/odom", ns, msgs.odometry(ns, ODOM_FRAME, BASE_FRAME, frame.odom_pose, frame.odom_twist))
-            write("/ground_truth", ns, msgs.odometry(ns, MAP_FRAME, BASE_FRAME, frame.ground_truth,
-                                                     frame.true_twist))
+            write("/ground_truth", ns, msgs.odometry(ns, MAP_FRAME, BASE_FRAME, frame.ground_truth, frame.true_twist))
             truth.append((ns * 1e-9,) + tuple(frame.ground_truth))
             scan = frame.scan
             if scan is not None:
-                write("/scan", ns, msgs.laser_scan(ns, scan.frame_id, scan.angle_min, scan.angle_max,
-                                                   scan.angle_increment, scan.range_min, scan.range_max,
-                                                   scan.ranges, scan_time=scan.scan_time))
+                write(
+                    "/scan",
+                    ns,
+                    msgs.laser_scan(
+                        ns,
+                        scan.frame_id,
+                        scan.angle_min,
+                        scan.angle_max,
+                        scan.angle_increment,
+                        scan.range_min,
+                        scan.range_max,
+                        scan.ranges,
+                        scan_time=scan.scan_time,
+                    ),
+                )
             d = frame.depth
             if d is not None and "/camera/depth/image_raw" in topics:
                 image, info = msgs.depth_image(ns, d.frame_id, depth_to_mm(d.depth), d.fx, d.fy, d.cx, d.cy)
                 write("/camera/depth/image_raw", ns, image)
                 write("/camera/depth/camera_info", ns, info)
             if d is not None and "/camera/depth/points" in topics:
-                write("/camera/depth/points", ns,
-                      msgs.point_cloud(ns, d.frame_id, depth_points(d), POINT_FIELDS, POINT_STEP))
+                write(
+                    "/camera/depth/points",
+                    ns,
+                    msgs.point_cloud(ns, d.frame_id, depth_points(d), POINT_FIELDS, POINT_STEP),
+                )
     if tum_path:
         truth = np.array(truth).reshape(-1, 4)
         write_tum(tum_path, Trajectory2D(truth[:, 0], truth[:, 1:]))
-    return RecordSummary(path=bag_path, tum_path=tum_path or "", duration=sim.time - config.start_time,
-                         distance=distance, counts=counts)
+    return RecordSummary(
+        path=bag_path, tum_path=tum_path or "", duration=sim.time - config.start_time, distance=distance, counts=counts
+    )
 
 
 def main(argv=None):
@@ -122,21 +142,30 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("-o", "--output", required=True, help="bag path to write (replaced atomically)")
     parser.add_argument("--config", help="a sim_*.yaml (default: the shipped config of --sensor)")
-    parser.add_argument("--sensor", default="kinect",
-                        help="kinect | kinect_depth (+ depth images) | kinect_points (+ PointCloud2) | lds | lidar270 "
-                             "(default kinect)")
+    parser.add_argument(
+        "--sensor",
+        default="kinect",
+        help="kinect | kinect_depth (+ depth images) | kinect_points (+ PointCloud2) | lds | lidar270 "
+        "(default kinect)",
+    )
     parser.add_argument("--world", help="world name (office, corridor, loop, campus) or YAML path")
     parser.add_argument("--seed", type=int)
     parser.add_argument("--laps", type=int)
     parser.add_argument("--duration", type=float, help="[s] sim time; 0 = until the route ends")
     parser.add_argument("--tum", help="also write the ground truth (map frame) as a TUM trajectory")
-    parser.add_argument("--no-floors", action="store_true",
-                        help="ignore the world's floor patches (e.g. the loop world's carpet): robot errors only")
+    parser.add_argument(
+        "--no-floors",
+        action="store_true",
+        help="ignore the world's floor patches (e.g. the loop world's carpet): robot errors only",
+    )
     args = parser.parse_args(argv)
     try:
         config = load_sim_config(args.config or args.sensor)
-        overrides = {k: v for k, v in (("world", args.world), ("seed", args.seed), ("laps", args.laps),
-                                       ("duration", args.duration)) if v is not None}
+        overrides = {
+            k: v
+            for k, v in (("world", args.world), ("seed", args.seed), ("laps", args.laps), ("duration", args.duration))
+            if v is not None
+        }
         config = dataclasses.replace(config, **overrides)
         world = None
         if args.no_floors:
@@ -145,8 +174,15 @@ def main(argv=None):
         summary = record_bag(config, args.output, args.tum, world=world)
     except (ConfigError, ValueError) as err:
         parser.error(str(err))
-    print("wrote %s: %.1f s, %.1f m, %s" % (summary.path, summary.duration, summary.distance,
-                                           ", ".join("%s %d" % kv for kv in sorted(summary.counts.items()))))
+    print(
+        "wrote %s: %.1f s, %.1f m, %s"
+        % (
+            summary.path,
+            summary.duration,
+            summary.distance,
+            ", ".join("%s %d" % kv for kv in sorted(summary.counts.items())),
+        )
+    )
     if summary.tum_path:
         print("wrote %s" % summary.tum_path)
     return 0

@@ -8,6 +8,7 @@ i.e. a systematic wheel-radius bias plus slip whose variance grows with the dist
 and the odometry integrates with a track width b * (1 + track_width_error). Standing still adds no error.
 A floor (World.floors, e.g. carpet) can scale both odometry readings by a further (1 + floor_scale_error).
 """
+
 import dataclasses
 import math
 

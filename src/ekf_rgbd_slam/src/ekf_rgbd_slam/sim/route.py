@@ -4,6 +4,7 @@ The robot heads for the current waypoint with omega = heading_gain * bearing err
 cruise_speed * cos(bearing error) and turns in place when the error exceeds turn_in_place_angle; a waypoint
 counts as reached within waypoint_tolerance. Every lap ends back at the first waypoint, so routes close loops.
 """
+
 import dataclasses
 import math
 

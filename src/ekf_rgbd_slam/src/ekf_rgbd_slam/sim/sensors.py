@@ -15,6 +15,7 @@ dropouts, and NaN outside [range_min, range_max] or where nothing is hit (no cei
 depth_points turns an image into the organized point cloud a driver publishes next to it (depth_image_proc's
 point_cloud_xyz, openni's depth/points): the 16UC1 depth back-projected, x y z float32 padded to 16 bytes per point.
 """
+
 import dataclasses
 import math
 from typing import Tuple
@@ -130,11 +131,18 @@ class RangeSensor:
         noise = self._rng.standard_normal(true_r.shape)
         dropped = self._rng.random(true_r.shape) < c.dropout_probability
         r_hit = np.where(finite, true_r, 0.0)
-        r = np.where(finite, r_hit + (s0 + s1 * r_hit + s2 * r_hit ** 2) * noise, np.nan)
+        r = np.where(finite, r_hit + (s0 + s1 * r_hit + s2 * r_hit**2) * noise, np.nan)
         valid = finite & ~dropped & (r >= c.range_min) & (r <= c.range_max)
-        return Scan(ranges=np.where(valid, r, np.nan), angle_min=c.angle_min, angle_max=c.angle_max,
-                    angle_increment=c.angle_increment, range_min=c.range_min, range_max=c.range_max,
-                    scan_time=1.0 / c.rate, frame_id=c.frame_id)
+        return Scan(
+            ranges=np.where(valid, r, np.nan),
+            angle_min=c.angle_min,
+            angle_max=c.angle_max,
+            angle_increment=c.angle_increment,
+            range_min=c.range_min,
+            range_max=c.range_max,
+            scan_time=1.0 / c.rate,
+            frame_id=c.frame_id,
+        )
 
 
 # optical frame axes (z forward, x right, y down) in the camera body frame (x forward, y left, z up)
@@ -305,5 +313,11 @@ class DepthCamera:
         dropped = self._rng.random(true_d.shape, dtype=np.float32) < c.dropout_probability
         d = d_hit + (s0 + s1 * d_hit + s2 * d_hit * d_hit) * noise
         valid = finite & ~dropped & (d >= c.range_min) & (d <= c.range_max)
-        return DepthImage(depth=np.where(valid, d, np.nan).astype(np.float32), fx=self.fx, fy=self.fy, cx=self.cx,
-                          cy=self.cy, frame_id=c.optical_frame_id)
+        return DepthImage(
+            depth=np.where(valid, d, np.nan).astype(np.float32),
+            fx=self.fx,
+            fy=self.fy,
+            cx=self.cx,
+            cy=self.cy,
+            frame_id=c.optical_frame_id,
+        )

@@ -6,6 +6,7 @@ Scan taken at the step's true pose, and likewise a DepthImage at the depth camer
 Sim time is start_time + k*dt (k integer, no drift). Randomness comes from streams spawned from `seed`
 (odometry, sensor, depth camera), so a run is a pure function of its config.
 """
+
 import dataclasses
 import math
 from typing import Optional, Tuple
@@ -58,8 +59,10 @@ class SimConfig:
 def static_transform_specs(config):
     """(parent, child, x, y, z, yaw, quaternion or None) of every static transform, shared with the recorder."""
     mx, my, mz, myaw = config.sensor.mount
-    specs = [(BASE_FRAME, BASE_LINK_FRAME, 0.0, 0.0, config.robot.base_link_z, 0.0, None),
-             (BASE_LINK_FRAME, config.sensor.frame_id, mx, my, mz, myaw, None)]
+    specs = [
+        (BASE_FRAME, BASE_LINK_FRAME, 0.0, 0.0, config.robot.base_link_z, 0.0, None),
+        (BASE_LINK_FRAME, config.sensor.frame_id, mx, my, mz, myaw, None),
+    ]
     cam = config.depth_camera
     if cam.enabled:
         cx, cy, cz, cyaw = cam.mount
@@ -106,16 +109,18 @@ class Simulator:
         self.world = world if world is not None else load_world(config.world)
         # spawn(3)[:2] == spawn(2): adding the camera's stream left the odometry and scan streams unchanged
         odom_seed, sensor_seed, depth_seed = np.random.SeedSequence(config.seed).spawn(3)
-        self.robot = DiffDriveRobot(config.robot, config.odometry_noise, self.world.start,
-                                    np.random.default_rng(odom_seed))
+        self.robot = DiffDriveRobot(
+            config.robot, config.odometry_noise, self.world.start, np.random.default_rng(odom_seed)
+        )
         self.sensor = RangeSensor(config.sensor, np.random.default_rng(sensor_seed))
         self.follower = WaypointFollower(self.world.route, config.follower, config.laps)
         self.scan_every = int(round(1.0 / (config.sensor.rate * config.dt)))
         self.scan_segments = self.world.segments_at_height(config.robot.base_link_z + config.sensor.mount[2])
         self.depth_camera = None
         if config.depth_camera.enabled:
-            self.depth_camera = DepthCamera(config.depth_camera, config.robot.base_link_z,
-                                            np.random.default_rng(depth_seed))
+            self.depth_camera = DepthCamera(
+                config.depth_camera, config.robot.base_link_z, np.random.default_rng(depth_seed)
+            )
             self.depth_every = int(round(1.0 / (config.depth_camera.rate * config.dt)))
         self.step_index = 0
         self._manual = None  # (v, omega, stamp) of the last cmd_vel
@@ -157,8 +162,10 @@ class Simulator:
         x, y, _ = self.robot.true_pose
         self.robot.step(v, w, self.config.dt, self.world.floor_scale_error(x, y))
         self.step_index += 1
-        return self._frame(with_scan=self.step_index % self.scan_every == 0,
-                           with_depth=self.depth_camera is not None and self.step_index % self.depth_every == 0)
+        return self._frame(
+            with_scan=self.step_index % self.scan_every == 0,
+            with_depth=self.depth_camera is not None and self.step_index % self.depth_every == 0,
+        )
 
     def run(self):
         """first_frame(), then step() until finished."""
@@ -170,5 +177,13 @@ class Simulator:
         r = self.robot
         scan = self.sensor.measure(r.true_pose, self.scan_segments) if with_scan else None
         depth = self.depth_camera.measure(r.true_pose, self.world) if with_depth and self.depth_camera else None
-        return Frame(stamp=self.time, true_pose=r.true_pose, ground_truth=tuple(between(self._start, r.true_pose)),
-                     odom_pose=r.odom_pose, odom_twist=r.odom_twist, true_twist=r.velocity, scan=scan, depth=depth)
+        return Frame(
+            stamp=self.time,
+            true_pose=r.true_pose,
+            ground_truth=tuple(between(self._start, r.true_pose)),
+            odom_pose=r.odom_pose,
+            odom_twist=r.odom_twist,
+            true_twist=r.velocity,
+            scan=scan,
+            depth=depth,
+        )

@@ -17,6 +17,7 @@ table top above it and a low box below it); the depth camera sees everything (se
 A map_server map (YAML with `image`, `resolution`, `origin`, ...) also loads: the outlines of its occupied cells
 become the walls; it has no route (drive it with cmd_vel) and starts at the map origin's (0, 0, 0).
 """
+
 import dataclasses
 import os
 from typing import Tuple
@@ -44,8 +45,9 @@ class PrismConfig:
 
     def __post_init__(self):
         if len(self.footprint) < 3 or not (_is_convex_ccw(self.footprint) or _is_convex_ccw(self.footprint[::-1])):
-            raise ValueError("an obstacle footprint must be a convex polygon of >= 3 points, got %r" % (
-                self.footprint,))
+            raise ValueError(
+                "an obstacle footprint must be a convex polygon of >= 3 points, got %r" % (self.footprint,)
+            )
         if not 0.0 <= self.z[0] < self.z[1]:
             raise ValueError("an obstacle needs 0 <= z_min < z_max, got %r" % (self.z,))
 
@@ -72,8 +74,9 @@ def table_prisms(table):
     """The top slab and the four legs of a table."""
     x0, y0, x1, y1 = table.box
     a = table.leg
-    legs = [PrismConfig(box_footprint(x, y, x + a, y + a), (0.0, table.top[0]))
-            for x in (x0, x1 - a) for y in (y0, y1 - a)]
+    legs = [
+        PrismConfig(box_footprint(x, y, x + a, y + a), (0.0, table.top[0])) for x in (x0, x1 - a) for y in (y0, y1 - a)
+    ]
     return [PrismConfig(box_footprint(x0, y0, x1, y1), table.top)] + legs
 
 
@@ -137,8 +140,8 @@ class Prisms:
             if not _is_convex_ccw(pts):
                 pts = pts[::-1]
             nxt = np.roll(pts, -1, axis=0)
-            self.a[i, :len(pts)], self.b[i, :len(pts)] = pts, nxt
-            self.a[i, len(pts):], self.b[i, len(pts):] = pts[-1], nxt[-1]
+            self.a[i, : len(pts)], self.b[i, : len(pts)] = pts, nxt
+            self.a[i, len(pts) :], self.b[i, len(pts) :] = pts[-1], nxt[-1]
             self.z[i] = prism.z
         self.footprints = [np.asarray(p.footprint, dtype=float) for p in prisms]
 
