@@ -125,7 +125,24 @@ def main():
         "",
         "Median (min-max) [us] over many reps, incl. the Python call; ratio = NumPy oracle median / median.",
         "",
-        "| scan | C++ split-and-merge | C++ RANSAC | NumPy oracle | S&M x oracle | RANSAC x oracle |",
+    ] + table(results)
+    md += [
+        "",
+        "Targets: C++ 640-beam median <= %.0f us (%s), >= %.0fx faster than the oracle (%s)."
+        % (
+            TARGET_KINECT_US,
+            "met" if results["meets_targets"]["kinect640_median_us"] else "missed",
+            TARGET_SPEEDUP,
+            "met" if results["meets_targets"]["kinect640_speedup"] else "missed",
+        ),
+    ]
+    (out / "lines.md").write_text("\n".join(md) + "\n")
+
+
+def table(results):
+    """The markdown table of the per-scan timings (this script's lines.md and bench_report's results.md)."""
+    md = [
+        "| scan | C++ split-and-merge | C++ RANSAC (PCL) | NumPy oracle | S&M x oracle | RANSAC x oracle |",
         "|---|---|---|---|---|---|",
     ]
     for name, entry in results["scans"].items():
@@ -141,17 +158,7 @@ def main():
                 entry["cpp_ransac"]["speedup_vs_oracle"],
             )
         )
-    md += [
-        "",
-        "Targets: C++ 640-beam median <= %.0f us (%s), >= %.0fx faster than the oracle (%s)."
-        % (
-            TARGET_KINECT_US,
-            "met" if results["meets_targets"]["kinect640_median_us"] else "missed",
-            TARGET_SPEEDUP,
-            "met" if results["meets_targets"]["kinect640_speedup"] else "missed",
-        ),
-    ]
-    (out / "lines.md").write_text("\n".join(md) + "\n")
+    return md
 
 
 if __name__ == "__main__":

@@ -17,6 +17,8 @@ import sys
 
 import numpy as np
 
+import bench_lines
+
 REPO = pathlib.Path(__file__).resolve().parents[1]
 OUT = REPO / "bench_results"
 TARGET_EKF_EXPONENT = 2.2
@@ -163,26 +165,7 @@ def markdown(result):
     ]
     md += ["| %s | %s | %s | %s |" % (w, t, v, verdict(ok)) for w, t, v, ok in r["targets"]]
     if r.get("lines"):
-        md += [
-            "",
-            "## Line extraction per scan [us]",
-            "",
-            "| scan | C++ split-and-merge | C++ RANSAC (PCL) | NumPy oracle | S&M x oracle | RANSAC x oracle |",
-            "|---|---|---|---|---|---|",
-        ]
-        for name, e in r["lines"]["scans"].items():
-            cell = lambda k: "%.1f (%.1f-%.1f)" % (e[k]["median_us"], e[k]["min_us"], e[k]["max_us"])  # noqa: E731
-            md.append(
-                "| %s | %s | %s | %s | %.0fx | %.1fx |"
-                % (
-                    name,
-                    cell("cpp_split_and_merge"),
-                    cell("cpp_ransac"),
-                    cell("numpy_oracle"),
-                    e["cpp_split_and_merge"]["speedup_vs_oracle"],
-                    e["cpp_ransac"]["speedup_vs_oracle"],
-                )
-            )
+        md += ["", "## Line extraction per scan [us]", ""] + bench_lines.table(r["lines"])
     if r.get("ekf"):
         e = r["ekf"]
         md += [
