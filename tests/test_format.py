@@ -1,5 +1,6 @@
 """The tree is formatted: C++ by clang-format (.clang-format, 100 columns), Python by ruff format (ruff.toml,
 120 columns), both pinned in requirements.txt. `make format` applies them."""
+
 import os
 import subprocess
 import sys
@@ -20,24 +21,39 @@ def tool(name):
 
 
 def cxx_files():
-    tracked = subprocess.run(["git", "ls-files", "*.cpp", "*.hpp", "*.h"], cwd=str(REPO), check=True,
-                             stdout=subprocess.PIPE, universal_newlines=True).stdout.split()
+    tracked = subprocess.run(
+        ["git", "ls-files", "*.cpp", "*.hpp", "*.h"],
+        cwd=str(REPO),
+        check=True,
+        stdout=subprocess.PIPE,
+        universal_newlines=True,
+    ).stdout.split()
     return [str(REPO / name) for name in tracked]
 
 
 def test_cxx_is_clang_formatted():
     files = cxx_files()
     assert len(files) > 20
-    result = subprocess.run([tool("clang-format"), "--dry-run", "-Werror", "--style=file"] + files, cwd=str(REPO),
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, universal_newlines=True)
+    result = subprocess.run(
+        [tool("clang-format"), "--dry-run", "-Werror", "--style=file"] + files,
+        cwd=str(REPO),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        universal_newlines=True,
+    )
     assert result.returncode == 0, "run `make format`:\n" + result.stdout[-3000:]
 
 
 def test_python_is_ruff_formatted():
     files = python_files()
     assert len(files) > 50
-    result = subprocess.run([tool("ruff"), "format", "--check", "--diff"] + files, cwd=str(REPO),
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, universal_newlines=True)
+    result = subprocess.run(
+        [tool("ruff"), "format", "--check", "--diff"] + files,
+        cwd=str(REPO),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        universal_newlines=True,
+    )
     assert result.returncode == 0, "run `make format`:\n" + result.stdout[-3000:]
 
 
