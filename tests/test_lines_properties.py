@@ -21,7 +21,9 @@ EXTRACTORS = {
     method: LineExtractor(LineExtractorConfig(method=method, max_beams=5000))
     for method in ("split_and_merge", "ransac")
 }
-SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# derandomize: the same examples every run (per Hypothesis version), so the outcome fractions below are
+# reproducible; tests/fuzz_hostile.py explores at random.
+SETTINGS = settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 
 hostile_float = st.floats(allow_nan=True, allow_infinity=True, width=64)
 hostile_range = st.one_of(hostile_float, st.floats(0.0, 20.0), st.sampled_from([0.0, -0.0, 1e-45, 3.4e38, 1e300]))
@@ -93,7 +95,8 @@ num_hostile = st.sampled_from([0, 0, 0, 1, 1, 2, len(SCAN_FIELDS)])
 
 
 def test_hostile_scans_raise_value_error_or_give_valid_lines():
-    # Measured over 7 runs of 150 examples: accepted 56-87 %, with lines 30-53 %, rejected 13-44 %.
+    # Measured (150 derandomized examples; Hypothesis 6.173 on Python 3.11 / 6.113 on 3.8): rejected 21 / 38 %,
+    # with lines 43 / 43 % (random seeds before: accepted 56-87 %, with lines 30-53 %, rejected 13-44 %).
     tally = Tally()
 
     @SETTINGS
@@ -156,7 +159,7 @@ def test_hostile_scans_raise_value_error_or_give_valid_lines():
 
 
 def test_corrupted_room_scans_give_valid_lines():
-    # Measured over 7 runs of 150 examples: never rejected (valid arguments), with lines 42-61 %.
+    # Measured (150 derandomized examples, Python 3.11 / 3.8): never rejected (valid arguments), with lines 43 / 55 %.
     tally = Tally()
 
     @SETTINGS
@@ -192,7 +195,8 @@ POINT_CORRUPTIONS = ("none", "none", "some points", "all points")
 
 
 def test_hostile_points_raise_value_error_or_give_valid_lines():
-    # Measured over 7 runs of 150 examples: accepted 63-84 %, with lines 44-53 %, rejected 16-37 %.
+    # Measured (150 derandomized examples, Python 3.11 / 3.8): rejected 33 / 26 %, with lines 63 / 58 %
+    # (random seeds before: one Python 3.8 run rejected 2 of 150, below the 5 % asked).
     tally = Tally()
 
     @SETTINGS

@@ -95,6 +95,19 @@ struct Hypothesis {
   double cost = 0.0;                       // sum of D^2
 };
 
+constexpr double kMaxAlphaResidual =
+    0.3;  // [rad] a line and a candidate further apart are not compared
+constexpr double kMaxRhoResidual = 1.0;  // [m]
+constexpr double kMargin = 1e-9;         // [rad]
+
+/// a wrapped to (-pi, pi] by whole turns (no fmod for an a within a few turns).
+inline double wrap_near(double a) {
+  if (!(std::abs(a) < 16.0 * kPi)) return wrap_angle(a);  // far out, inf or NaN: the general one
+  while (a > kPi) a -= 2.0 * kPi;
+  while (a <= -kPi) a += 2.0 * kPi;
+  return a;
+}
+
 /// Lines of the keyframe compatible with candidates at pose x (greedy by D^2, one candidate per
 /// line and vice versa).
 Hypothesis score_pose(const Pose2& x, const std::vector<KeyframeLine>& lines,
@@ -110,16 +123,28 @@ Hypothesis score_pose(const Pose2& x, const std::vector<KeyframeLine>& lines,
                                 .asDiagonal();
   for (int i = 0; i < static_cast<int>(lines.size()); ++i) {
     const KeyframeLine& l = lines[static_cast<std::size_t>(i)];
-    const Eigen::Vector2d a = transform_point(x, l.end0), b = transform_point(x, l.end1);
+    Eigen::Vector2d a = Eigen::Vector2d::Zero(),
+                    b = a;  // the segment [map], once a candidate passes
+    bool placed = false;
     for (int c = 0; c < static_cast<int>(cands.size()); ++c) {
       const Landmark& lm = *cands[static_cast<std::size_t>(c)].lm;
+      // A necessary condition first, without trigonometry: |r_alpha| <= kMaxAlphaResidual needs the
+      // normals that close in the same or in the opposite-normal form (the margin covers the
+      // rounding of the exact residual below, so this skips only pairs the exact test rejects).
+      const double e = std::abs(wrap_near(l.z(1) - lm.m(1) + x(2)));
+      if (e > kMaxAlphaResidual + kMargin && e < kPi - kMaxAlphaResidual - kMargin) continue;
       Eigen::Matrix<double, 2, 3> J_r_x;
       const Eigen::Vector2d r = line_residual(x, lm.m, l.z, &J_r_x, nullptr);
-      if (std::abs(r(1)) > 0.3 || std::abs(r(0)) > 1.0) continue;
+      if (std::abs(r(1)) > kMaxAlphaResidual || std::abs(r(0)) > kMaxRhoResidual) continue;
       const Eigen::Matrix2d S = l.R + J_r_x * P * J_r_x.transpose();
       const double d2 = r.dot(S.ldlt().solve(r));
       if (!(d2 < gate)) continue;
       // Overlap along the line, with a margin.
+      if (!placed) {
+        a = transform_point(x, l.end0);
+        b = transform_point(x, l.end1);
+        placed = true;
+      }
       const double s0 = along_line(lm.m, lm.end0), s1 = along_line(lm.m, lm.end1);
       const double t0 = along_line(lm.m, a), t1 = along_line(lm.m, b);
       const double lo = std::min(s0, s1) - cfg.loop_extent_margin,
