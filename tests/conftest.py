@@ -1,5 +1,6 @@
 """Shared fixtures: paths to the repo and to the real data in ../shared/data."""
 
+import contextlib
 import os
 import pathlib
 
@@ -127,6 +128,28 @@ class RosKit:
 
     def collect(self, topic, msg_type):
         return TopicLog(self.rospy, topic, msg_type)
+
+    @contextlib.contextmanager
+    def run(self, start, **topics):
+        """One run of a launched node: every topics[name] = (topic, type) is collected into run.<name> from before
+        start() (which launches and returns the process, run.proc); on leaving, the collectors are unregistered,
+        the process is stopped and its log read into run.log."""
+        run = Run()
+        for name, (topic, msg_type) in topics.items():
+            setattr(run, name, self.collect(topic, msg_type))
+        try:
+            run.proc = start()
+            yield run
+        finally:
+            for name in topics:
+                getattr(run, name).unregister()
+            if hasattr(run, "proc"):
+                self.stop(run.proc)
+                run.log = self.log(run.proc)
+
+
+class Run:
+    """What a ROS-level run collected and measured (attributes set by the run and the test)."""
 
 
 class TopicLog:

@@ -40,30 +40,26 @@ MAX_POSITION_ERROR = 0.5  # [m] over the run, 1.4x measured (the desk; worse tha
 MAX_YAW_ERROR = math.radians(4.0)  # [rad] 1.7x measured
 
 
-class Run:
-    pass
-
-
 @pytest.fixture(scope="module")
 def depth_run(ros):
-    run = Run()
-    run.poses = ros.collect(SLAM_NODE + "/pose", PoseWithCovarianceStamped)
-    run.truth = ros.collect("/ground_truth", Odometry)
-    run.odom = ros.collect("/odom", Odometry)
-    run.processing_time = ros.collect(SLAM_NODE + "/processing_time", Float64)
-    run.maps = ros.collect("/map", OccupancyGrid)
-    run.done = ros.collect("/simulator/done", Bool)
-    proc = ros.launch(
-        "slam_launch",
-        "sim.launch",
-        "rviz:=false",
-        "sensor:=kinect_depth",
-        "speed:=%g" % SPEED,
-        "duration:=%g" % DURATION,
-        "exit_when_done:=false",
-        name="sim_depth",
-    )
-    try:
+    with ros.run(
+        lambda: ros.launch(
+            "slam_launch",
+            "sim.launch",
+            "rviz:=false",
+            "sensor:=kinect_depth",
+            "speed:=%g" % SPEED,
+            "duration:=%g" % DURATION,
+            "exit_when_done:=false",
+            name="sim_depth",
+        ),
+        poses=(SLAM_NODE + "/pose", PoseWithCovarianceStamped),
+        truth=("/ground_truth", Odometry),
+        odom=("/odom", Odometry),
+        processing_time=(SLAM_NODE + "/processing_time", Float64),
+        maps=("/map", OccupancyGrid),
+        done=("/simulator/done", Bool),
+    ) as run:
         wait_for(
             lambda: ros.node_alive(SLAM_NODE) and SLAM_NODE in ros.subscribers(DEPTH_TOPIC),
             60.0,
@@ -77,11 +73,6 @@ def depth_run(ros):
         # the robot stands still now; one more `map` (map_update_interval 5 s) holds every integrated image
         n_maps = len(run.maps)
         wait_for(lambda: len(run.maps) > n_maps, 60.0, what="a map after the end of the route")
-        run.log = ros.log(proc)
-    finally:
-        ros.stop(proc)
-        for log in (run.poses, run.truth, run.odom, run.processing_time, run.maps, run.done):
-            log.unregister()
     return run
 
 

@@ -77,29 +77,25 @@ def camera_bags(tmp_path_factory):
     return out
 
 
-class Run:
-    pass
-
-
 @pytest.fixture(scope="module", params=["depth", "points"])
 def camera_run(request, ros, camera_bags, tmp_path_factory):
     kind = request.param
     bag, tum, node_yaml = camera_bags[kind]
-    run = Run()
-    run.kind = kind
-    run.ground_truth = read_tum(tum)
-    run.poses = ros.collect(SLAM_NODE + "/pose", PoseWithCovarianceStamped)
-    proc = ros.launch(
-        "slam_launch",
-        "bag.launch",
-        "bag:=%s" % bag,
-        "config:=%s" % node_yaml,
-        "rate:=%g" % RATE,
-        "delay:=0",
-        "player_args:=--pause",
-        name="bag_" + kind,
-    )
-    try:
+    with ros.run(
+        lambda: ros.launch(
+            "slam_launch",
+            "bag.launch",
+            "bag:=%s" % bag,
+            "config:=%s" % node_yaml,
+            "rate:=%g" % RATE,
+            "delay:=0",
+            "player_args:=--pause",
+            name="bag_" + kind,
+        ),
+        poses=(SLAM_NODE + "/pose", PoseWithCovarianceStamped),
+    ) as run:
+        run.kind = kind
+        run.ground_truth = read_tum(tum)
         wait_for(
             lambda: ros.node_alive() and SLAM_NODE in ros.subscribers(TOPICS[kind]),
             60.0,
@@ -112,10 +108,6 @@ def camera_run(request, ros, camera_bags, tmp_path_factory):
             3.0 * DURATION / RATE + 60.0,
             what="poses up to the end of the bag (%.1f)" % end,
         )
-        run.log = ros.log(proc)
-    finally:
-        run.poses.unregister()
-        ros.stop(proc)
     config, _ = load_config(yaml_path=str(node_yaml))
     result = offline.run_bag(
         str(bag),

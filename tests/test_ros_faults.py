@@ -70,17 +70,13 @@ def stamps_of(log):
     return np.array([m.header.stamp.to_sec() for m in log.messages])
 
 
-class Run:
-    pass
-
-
 def run_node(ros, plays, name):
     """Start the SLAM node, play each (bag, rate) in turn, collect ~pose and map; returns the Run (logs read)."""
-    run = Run()
-    run.poses = ros.collect("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped)
-    run.maps = ros.collect("/map", OccupancyGrid)
-    run.proc = ros.launch("ekf_rgbd_slam", "ekf_rgbd_slam.launch", "base_frame:=base_footprint", name=name)
-    try:
+    with ros.run(
+        lambda: ros.launch("ekf_rgbd_slam", "ekf_rgbd_slam.launch", "base_frame:=base_footprint", name=name),
+        poses=("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped),
+        maps=("/map", OccupancyGrid),
+    ) as run:
         ros.wait_slam_ready()
         for i, (bag, rate) in enumerate(plays):
             player = ros.play(bag, "-r", str(rate), name="%s_play%d" % (name, i))
@@ -89,11 +85,6 @@ def run_node(ros, plays, name):
         wait_for(lambda: len(run.poses) > 0, 10.0, what="any pose")
         run.alive = ros.node_alive(SLAM_NODE)
         run.map_response = rospy.ServiceProxy("/dynamic_map", GetMap)()  # services still answer
-    finally:
-        run.poses.unregister()
-        run.maps.unregister()
-        ros.stop(run.proc)
-        run.log = ros.log(run.proc)
     return run
 
 

@@ -79,23 +79,19 @@ def gmapping_launch(path, params, name="slam_gmapping"):
     return str(path)
 
 
-class Run:
-    pass
-
-
 @pytest.fixture(scope="module")
 def gmapping_run(ros, office_bag, tmp_path_factory):
     bag, tum = office_bag
     folder = tmp_path_factory.mktemp("gmapping")
     params = TURTLEBOT_GMAPPING + [("inverted_laser", "true")]
     assert len(params) == 33
-    run = Run()
-    run.bag = bag
-    run.ground_truth = read_tum(tum)
-    run.poses = ros.collect(NODE + "/pose", PoseWithCovarianceStamped)
-    run.maps = ros.collect("/map", OccupancyGrid)
-    run.proc = ros.spawn(["roslaunch", "--wait", gmapping_launch(folder / "gmapping.launch", params)], "gmapping")
-    try:
+    with ros.run(
+        lambda: ros.spawn(["roslaunch", "--wait", gmapping_launch(folder / "gmapping.launch", params)], "gmapping"),
+        poses=(NODE + "/pose", PoseWithCovarianceStamped),
+        maps=("/map", OccupancyGrid),
+    ) as run:
+        run.bag = bag
+        run.ground_truth = read_tum(tum)
         ros.wait_slam_ready(NODE)
         player = ros.play(bag, "-r", str(RATE), name="gmapping_play")
         wait_for(lambda: player.poll() is not None, 120.0, what="rosbag play")
@@ -108,11 +104,6 @@ def gmapping_run(ros, office_bag, tmp_path_factory):
             run.late_entropy = late.messages[0].data
         finally:
             late.unregister()
-    finally:
-        run.poses.unregister()
-        run.maps.unregister()
-        ros.stop(run.proc)
-        run.log = ros.log(run.proc)
     return run
 
 

@@ -12,6 +12,7 @@ import stat
 
 import numpy as np
 import pytest
+import yaml
 
 from conftest import SLAM_NODE, bag_odometry, read_tum, restamp, rewrite_bag, tf_pose_errors
 
@@ -39,11 +40,18 @@ FINAL_YAW_TOLERANCE = math.radians(0.25)  # [rad]
 MIN_ODOMETRY_POSITION_ERROR = 0.1  # [m] the bag's odometry drifts at least this (else the comparison proves nothing)
 MIN_ODOMETRY_YAW_ERROR = math.radians(0.3)  # [rad]
 MAX_FRACTION_OF_ODOMETRY = 0.6  # SLAM's final position / yaw error over odometry's (measured 0.26 / 0.06-0.1)
-# sim.launch, 30 s at 3x: measured SLAM 0.053 m, odometry alone 0.047 m. Over 12 m the simulator's calibrated
-# odometry is as good as SLAM, so this run checks that ~pose follows the robot (~3x measured) and is not worse
-# than dead reckoning by more than 5 cm; SLAM beating odometry is test_final_pose_beats_odometry's (60 s bag).
+# sim.launch, 30 s at 3x. With the simulator's own odometry (0.047 m off after 12 m) SLAM (0.053 m) cannot show
+# that it beats dead reckoning, so this run gives the simulated robot a worse odometry (sim_config:=; wheel scale
+# errors 20x, track error 3x the shipped ones). Measured (offline runner, the same 30 s): odometry alone 0.87 m off
+# at the end, SLAM 0.088 m (its heading error from before the map holds stays in the map).
+SIM_ODOMETRY_NOISE = {
+    "left_scale_error": 0.01,
+    "right_scale_error": 0.004,
+    "track_width_error": 0.01,
+    "slip_sigma": 0.002,
+}
 SIM_FINAL_POSITION_TOLERANCE = 0.15  # [m]
-SIM_MAX_EXCESS_OVER_ODOMETRY = 0.05  # [m]
+SIM_MIN_ODOMETRY_ERROR = 0.2  # [m] the worse odometry's final error (else the comparison proves nothing)
 
 
 def with_stationary_tail(src, dst, seconds):
@@ -69,57 +77,50 @@ def with_stationary_tail(src, dst, seconds):
     return dst, last["/scan"][0] * 1e-9 + seconds
 
 
-class Run:
-    pass
-
-
 @pytest.fixture(scope="module")
 def office_run(ros, office_bag, tmp_path_factory):
     bag, tum = office_bag
     folder = tmp_path_factory.mktemp("office_run")
     tail_bag, end_stamp = with_stationary_tail(bag, folder / "office_tail.bag", TAIL)
-    run = Run()
-    run.ground_truth = read_tum(tum)
-    run.end_stamp = end_stamp
-    run.folder = folder
-    run.bag = tail_bag
-    run.poses = ros.collect("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped)
-    run.entropy_private = ros.collect("/ekf_rgbd_slam/entropy", Float64)
-    run.entropy = ros.collect("/entropy", Float64)
-    run.processing_time = ros.collect("/ekf_rgbd_slam/processing_time", Float64)
-    run.maps = ros.collect("/map", OccupancyGrid)
-    run.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(300.0))
-    listener = tf2_ros.TransformListener(run.tf_buffer)
-    run.proc = ros.launch(
-        "slam_launch",
-        "bag.launch",
-        "bag:=%s" % tail_bag,
-        "rate:=%g" % RATE,
-        "delay:=0",
-        "player_args:=--pause",
-        name="bag_launch",
-    )
-    try:
-        ros.wait_slam_ready()
-        ros.unpause()
-        wait_for(
-            lambda: run.poses.messages and run.poses.messages[-1].header.stamp.to_sec() > end_stamp - 1.0,
-            150.0,
-            what="poses up to the end of the bag (%.1f)" % end_stamp,
-        )
-        wait_for(
-            lambda: run.maps.messages and run.maps.messages[-1].header.stamp.to_sec() > end_stamp - TAIL,
-            30.0,
-            what="a map from the stationary tail",
-        )
-        run.config, _ = load_config(yaml_path=os.path.join(config_dir(), "kinect.yaml"))
-        yield run
-    finally:
-        for log in (run.poses, run.entropy_private, run.entropy, run.processing_time, run.maps):
-            log.unregister()
-        listener.unregister()
-        run.log = ros.log(run.proc)
-        ros.stop(run.proc)
+    with ros.run(
+        lambda: ros.launch(
+            "slam_launch",
+            "bag.launch",
+            "bag:=%s" % tail_bag,
+            "rate:=%g" % RATE,
+            "delay:=0",
+            "player_args:=--pause",
+            name="bag_launch",
+        ),
+        poses=("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped),
+        entropy_private=("/ekf_rgbd_slam/entropy", Float64),
+        entropy=("/entropy", Float64),
+        processing_time=("/ekf_rgbd_slam/processing_time", Float64),
+        maps=("/map", OccupancyGrid),
+    ) as run:
+        run.ground_truth = read_tum(tum)
+        run.end_stamp = end_stamp
+        run.folder = folder
+        run.bag = tail_bag
+        run.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(300.0))
+        listener = tf2_ros.TransformListener(run.tf_buffer)  # before the paused bag plays
+        try:
+            ros.wait_slam_ready()
+            ros.unpause()
+            wait_for(
+                lambda: run.poses.messages and run.poses.messages[-1].header.stamp.to_sec() > end_stamp - 1.0,
+                150.0,
+                what="poses up to the end of the bag (%.1f)" % end_stamp,
+            )
+            wait_for(
+                lambda: run.maps.messages and run.maps.messages[-1].header.stamp.to_sec() > end_stamp - TAIL,
+                30.0,
+                what="a map from the stationary tail",
+            )
+            run.config, _ = load_config(yaml_path=os.path.join(config_dir(), "kinect.yaml"))
+            yield run
+        finally:
+            listener.unregister()
 
 
 def test_dynamic_map_before_any_scan_fails_cleanly(ros):
@@ -307,9 +308,10 @@ def test_save_map_writes_what_map_server_reads(ros, office_run):
     assert ros.node_alive(SLAM_NODE)
 
 
-def test_sim_launch_end_to_end(ros, office_run):
-    """sim.launch headless at 3x for 30 s of sim time: the node maps the simulator's scans and its final pose
-    follows the simulator's /ground_truth (compared with its /odom at the same stamp)."""
+def test_sim_launch_end_to_end(ros, office_run, tmp_path):
+    """sim.launch headless at 3x for 30 s of sim time, the simulator's robot given a worse odometry through
+    sim_config:=: the node maps the simulator's scans and its final pose follows the simulator's /ground_truth
+    better than the simulator's /odom at the same stamp does."""
     ros.stop(office_run.proc)  # the bag run's node has the same name (the module fixture outlives this test)
     from nav_msgs.msg import Odometry
     from std_msgs.msg import Bool
@@ -317,7 +319,20 @@ def test_sim_launch_end_to_end(ros, office_run):
     poses = ros.collect("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped)
     truth = ros.collect("/ground_truth", Odometry)
     odom = ros.collect("/odom", Odometry)
-    proc = ros.launch("slam_launch", "sim.launch", "rviz:=false", "speed:=3", "duration:=30", name="sim_launch")
+    with open(os.path.join(config_dir(), "sim_kinect.yaml")) as f:
+        sim_config = yaml.safe_load(f)
+    sim_config["odometry_noise"].update(SIM_ODOMETRY_NOISE)
+    sim_yaml = tmp_path / "sim_worse_odometry.yaml"
+    sim_yaml.write_text(yaml.safe_dump(sim_config))
+    proc = ros.launch(
+        "slam_launch",
+        "sim.launch",
+        "rviz:=false",
+        "speed:=3",
+        "duration:=30",
+        "sim_config:=%s" % sim_yaml,
+        name="sim_launch",
+    )
     try:
         done = wait_for(
             lambda: rospy.wait_for_message("/simulator/done", Bool, timeout=150.0).data,
@@ -341,8 +356,9 @@ def test_sim_launch_end_to_end(ros, office_run):
             "sim.launch final pose error: SLAM %.3f m, odometry alone %.3f m, after %d poses"
             % (error, odom_error, len(poses))
         )
+        assert odom_error > SIM_MIN_ODOMETRY_ERROR, odom_error
         assert error < SIM_FINAL_POSITION_TOLERANCE
-        assert error < odom_error + SIM_MAX_EXCESS_OVER_ODOMETRY
+        assert error < MAX_FRACTION_OF_ODOMETRY * odom_error, (error, odom_error)
         assert math.hypot(g.x, g.y) > 2.0  # the robot did drive away from the start
         assert rospy.ServiceProxy("/dynamic_map", GetMap)().map.info.width > 0
     finally:

@@ -12,11 +12,13 @@
   <arg name="use_route" default="true"/>
   <arg name="exit_when_done" default="false" doc="end the launch when the route ends"/>
   <arg name="config" default="$(find ekf_rgbd_slam)/config/$(arg sensor).yaml" doc="SLAM node YAML"/>
+  <arg name="sim_config" default="" doc="simulator YAML (robot, sensor, odometry noise); empty: config/sim_SENSOR.yaml"/>
   <arg name="rviz" default="true"/>
 
   <param name="/use_sim_time" value="true"/>
   <node pkg="ekf_rgbd_slam" type="ekf_rgbd_slam_sim" name="simulator" output="screen" required="$(arg exit_when_done)"
         clear_params="true">
+    <param name="config" value="$(arg sim_config)"/>
     <param name="sensor" value="$(arg sensor)"/>
     <param name="world" value="$(arg world)"/>
     <param name="seed" value="$(arg seed)"/>
