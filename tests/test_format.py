@@ -31,30 +31,21 @@ def cxx_files():
     return [str(REPO / name) for name in tracked]
 
 
-def test_cxx_is_clang_formatted():
-    files = cxx_files()
-    assert len(files) > 20
+def check_formatted(argv, files, at_least):
+    """The formatter's check mode over `files` (at least `at_least` of them) finds nothing to change."""
+    assert len(files) >= at_least, files
     result = subprocess.run(
-        [tool("clang-format"), "--dry-run", "-Werror", "--style=file"] + files,
-        cwd=str(REPO),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        universal_newlines=True,
+        argv + files, cwd=str(REPO), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, universal_newlines=True
     )
     assert result.returncode == 0, "run `make format`:\n" + result.stdout[-3000:]
+
+
+def test_cxx_is_clang_formatted():
+    check_formatted([tool("clang-format"), "--dry-run", "-Werror", "--style=file"], cxx_files(), 20)
 
 
 def test_python_is_ruff_formatted():
-    files = python_files()
-    assert len(files) > 50
-    result = subprocess.run(
-        [tool("ruff"), "format", "--check", "--diff"] + files,
-        cwd=str(REPO),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        universal_newlines=True,
-    )
-    assert result.returncode == 0, "run `make format`:\n" + result.stdout[-3000:]
+    check_formatted([tool("ruff"), "format", "--check", "--diff"], python_files(), 50)
 
 
 if __name__ == "__main__":  # `make format`: the Python files this test checks, one per line
