@@ -225,7 +225,7 @@ def filter_problems(slam, folder, check_file=False):
 def fuzz_ekf(tally, examples, seed):
     from hypothesis import strategies as st
     from slam_core import LineSet
-    from slam_core.ekf import EkfConfig, EkfSlam, ViewCone, measurement_model
+    from slam_core.ekf import SNAPSHOT_FIELDS, EkfConfig, EkfSlam, ViewCone, measurement_model
 
     folder = tempfile.mkdtemp(prefix="fuzz-ekf-")
     state = {"slam": EkfSlam(EkfConfig(min_observations=1, max_features=30)), "calls": 0}
@@ -240,22 +240,7 @@ def fuzz_ekf(tally, examples, seed):
         st.tuples(f, f, f, f),
     )
     observe = st.tuples(st.just("observe"), st.lists(line, max_size=5), st.booleans())
-    fields = (
-        "state",
-        "covariance",
-        "feature_ids",
-        "feature_extents",
-        "feature_hits",
-        "feature_misses",
-        "tentative_ids",
-        "tentative_lines",
-        "tentative_covariance",
-        "tentative_counts",
-        "tentative_last_seen",
-        "next_id",
-        "scan_count",
-        "num_matched_last",
-    )
+    fields = SNAPSHOT_FIELDS
     mutation = st.sampled_from(
         [
             "negate",

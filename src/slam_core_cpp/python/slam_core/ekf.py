@@ -150,7 +150,8 @@ def _observe_result(r) -> ObserveResult:
     )
 
 
-_SNAPSHOT_FIELDS = (
+# The arrays of get_snapshot() / set_snapshot() (and of a saved filter).
+SNAPSHOT_FIELDS = (
     "state",
     "covariance",
     "feature_ids",
@@ -311,7 +312,7 @@ class EkfSlam:
         """The whole filter as a dict of arrays (what save() writes): feature_extents (n, 2, 2),
         tentative_lines (t, 2) with tentative_covariance (t, 2, 2), tentative_extents (t, 2, 2)."""
         s = self._impl.snapshot()
-        return {name: np.asarray(getattr(s, name)) for name in _SNAPSHOT_FIELDS}
+        return {name: np.asarray(getattr(s, name)) for name in SNAPSHOT_FIELDS}
 
     @serialized
     def set_snapshot(self, snapshot: dict) -> None:
@@ -326,7 +327,7 @@ class EkfSlam:
                 "tentative_covariance": (n_tent, 2, 2),
                 "tentative_extents": (n_tent, 2, 2),
             }
-            for name in _SNAPSHOT_FIELDS:
+            for name in SNAPSHOT_FIELDS:
                 value = _real_array(name, snapshot[name])
                 if name in shapes:
                     value = value.reshape(shapes[name]).astype(np.float64)
@@ -394,7 +395,7 @@ class EkfSlam:
                 # Files saved before tentative_covariance have tentative_lines (t, 5) (_upgraded).
                 arrays = {
                     name: data[name]
-                    for name in _SNAPSHOT_FIELDS
+                    for name in SNAPSHOT_FIELDS
                     if name != "tentative_covariance" or name in data.files
                 }
         except (KeyError, TypeError, ValueError, EOFError, zipfile.BadZipFile) as err:
