@@ -394,9 +394,7 @@ class EkfSlam:
                 config = EkfConfig(**json.loads(str(data["config_json"])))
                 # Files saved before tentative_covariance have tentative_lines (t, 5) (_upgraded).
                 arrays = {
-                    name: data[name]
-                    for name in SNAPSHOT_FIELDS
-                    if name != "tentative_covariance" or name in data.files
+                    name: data[name] for name in SNAPSHOT_FIELDS if name != "tentative_covariance" or name in data.files
                 }
         except (KeyError, TypeError, ValueError, EOFError, zipfile.BadZipFile) as err:
             raise ValueError("%s: not a saved EkfSlam filter (%s)" % (path, err)) from None
