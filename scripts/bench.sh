@@ -32,5 +32,9 @@ python3 scripts/bench_node.py --bag10 "$tmp/sim10.bag" --bag30 "$tmp/sim30.bag" 
   --intel-rate 20 --intel-features bench_results/pipeline.json --repeats 3
 log "filter vs keyframe back end: simulator worlds and CARMEN logs (scripts/bench_backend.py)"
 python3 scripts/bench_backend.py
+log "global localization in the office from no guess, 10 seeds (scripts/bench_global_loc.py)"
+python3 scripts/bench_global_loc.py --runs 10
+log "Intel: first half mapped, second half localized on it (scripts/bench_intel_halves.py)"
+python3 scripts/bench_intel_halves.py --bag "$tmp/intel.bag"
 log "report (scripts/bench_report.py)"
 python3 scripts/bench_report.py
