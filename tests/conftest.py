@@ -39,6 +39,18 @@ def intel_carmen_log(shared_data):
 SLAM_NODE = "/ekf_rgbd_slam"
 
 
+def edited_yaml(source, target, edit):
+    """A copy of the YAML file `source` written to `target` after edit(data) changed its data in place (a shipped
+    config with a test's settings); returns target."""
+    import yaml
+
+    with open(str(source)) as f:
+        data = yaml.safe_load(f) or {}
+    edit(data)
+    pathlib.Path(target).write_text(yaml.safe_dump(data))
+    return target
+
+
 class RosKit:
     """Start/stop roslaunch and rosbag processes against the session master, read their logs, craft bags."""
 

@@ -8,7 +8,7 @@ import subprocess
 import pytest
 import yaml
 
-from conftest import REPO
+from conftest import REPO, edited_yaml
 
 roslaunch = pytest.importorskip("roslaunch")
 from roslaunch.config import ROSLaunchConfig  # noqa: E402
@@ -178,15 +178,12 @@ def test_shipped_files_found():
 
 
 def with_extra_key(path, tmp_path, keys):
-    with open(path) as f:
-        data = yaml.safe_load(f) or {}
-    d = data
-    for key in keys[:-1]:
-        d = d.setdefault(key, {})
-    d[keys[-1]] = 1
-    copy = tmp_path / os.path.basename(path)
-    copy.write_text(yaml.safe_dump(data))
-    return str(copy)
+    def add_key(data):
+        for key in keys[:-1]:
+            data = data.setdefault(key, {})
+        data[keys[-1]] = 1
+
+    return str(edited_yaml(path, tmp_path / os.path.basename(path), add_key))
 
 
 @pytest.mark.parametrize(

@@ -13,9 +13,8 @@ import os
 
 import numpy as np
 import pytest
-import yaml
 
-from conftest import SLAM_NODE, read_tum, record_sim_bag
+from conftest import SLAM_NODE, edited_yaml, read_tum, record_sim_bag
 
 rospy = pytest.importorskip("rospy")
 from geometry_msgs.msg import PoseWithCovarianceStamped  # noqa: E402
@@ -55,11 +54,12 @@ def camera_bags(tmp_path_factory):
     folder = tmp_path_factory.mktemp("camera_bags")
     out = {}
     for kind in ("depth", "points"):
-        sim = yaml.safe_load(open(sim_config_path("kinect_" + kind)))
-        sim["depth_camera"].update(CAMERA)
-        sim["odometry_noise"].update(ODOMETRY_NOISE)
-        sim_yaml = folder / ("sim_%s.yaml" % kind)
-        sim_yaml.write_text(yaml.safe_dump(sim))
+
+        def camera_and_odometry(sim):
+            sim["depth_camera"].update(CAMERA)
+            sim["odometry_noise"].update(ODOMETRY_NOISE)
+
+        sim_yaml = edited_yaml(sim_config_path("kinect_" + kind), folder / ("sim_%s.yaml" % kind), camera_and_odometry)
         bag = record_sim_bag(
             folder / ("%s.bag" % kind),
             "--config",
@@ -69,10 +69,11 @@ def camera_bags(tmp_path_factory):
             "--tum",
             str(folder / ("%s.tum" % kind)),
         )
-        node = yaml.safe_load(open(os.path.join(config_dir(), "kinect_%s.yaml" % kind)))
-        node["points"] = POINTS
-        node_yaml = folder / ("kinect_%s.yaml" % kind)
-        node_yaml.write_text(yaml.safe_dump(node))
+        node_yaml = edited_yaml(
+            os.path.join(config_dir(), "kinect_%s.yaml" % kind),
+            folder / ("kinect_%s.yaml" % kind),
+            lambda node: node.update(points=POINTS),
+        )
         out[kind] = (bag, folder / ("%s.tum" % kind), node_yaml)
     return out
 

@@ -19,7 +19,7 @@ import xmlrpc.client
 import numpy as np
 import pytest
 
-from conftest import SLAM_NODE, rewrite_bag
+from conftest import SLAM_NODE, edited_yaml, rewrite_bag
 from test_ros_faults import run_node, short_bag, stamps_of, warnings_in  # noqa: F401 (short_bag: a fixture)
 
 rospy = pytest.importorskip("rospy")
@@ -176,14 +176,13 @@ def test_kill_9_during_save_loop_leaves_consistent_sets(ros, short_bag):  # noqa
 
 def test_slow_steps_are_logged_with_their_phases(ros, short_bag, tmp_path):  # noqa: F811
     """A step over input/step_budget (here 0.1 ms: every step) is one rate-limited warning naming its phases."""
-    import yaml
     from ekf_rgbd_slam.config import config_dir
 
-    with open(os.path.join(config_dir(), "kinect.yaml")) as f:
-        params = yaml.safe_load(f)
-    params.setdefault("input", {})["step_budget"] = 1e-4
-    config = tmp_path / "tight_budget.yaml"
-    config.write_text(yaml.safe_dump(params))
+    config = edited_yaml(
+        os.path.join(config_dir(), "kinect.yaml"),
+        tmp_path / "tight_budget.yaml",
+        lambda params: params.setdefault("input", {}).update(step_budget=1e-4),
+    )
     proc = ros.launch(
         "ekf_rgbd_slam",
         "ekf_rgbd_slam.launch",
@@ -333,19 +332,18 @@ def test_tf_and_services_answer_while_a_long_scan_step_runs(ros, short_bag, tmp_
     keeps being broadcast (and a tf2 buffer sees new stamps), dynamic_map answers from the last map and ~save_map
     says "busy" (it needs the step's lock), before the step ends; the watchdog names the step's slow phase. With the
     GIL held in the core (before), nothing answered until the call returned."""
-    import yaml
     from ekf_rgbd_slam.config import config_dir
 
     bag = rewrite_bag(short_bag, tmp_path / "long_steps.bag", long_scans)
-    with open(os.path.join(config_dir(), "kinect.yaml")) as f:
-        params = yaml.safe_load(f)
-    params.update(delta=0.002, xmin=-4.0, xmax=4.0, ymin=-4.0, ymax=4.0, temporalUpdate=0.0)
-    params.setdefault("extractor", {})["max_beams"] = 1000000
-    params["grid"] = dict(max_beams=1000000)
-    params["backend"] = dict(enabled=False)  # every scan goes into the grid (not only keyframes)
-    params["output"] = dict(map_dir=str(tmp_path))
-    config = tmp_path / "long_steps.yaml"
-    config.write_text(yaml.safe_dump(params))
+
+    def long_steps(params):
+        params.update(delta=0.002, xmin=-4.0, xmax=4.0, ymin=-4.0, ymax=4.0, temporalUpdate=0.0)
+        params.setdefault("extractor", {})["max_beams"] = 1000000
+        params["grid"] = dict(max_beams=1000000)
+        params["backend"] = dict(enabled=False)  # every scan goes into the grid (not only keyframes)
+        params["output"] = dict(map_dir=str(tmp_path))
+
+    config = edited_yaml(os.path.join(config_dir(), "kinect.yaml"), tmp_path / "long_steps.yaml", long_steps)
     probe = Probe(ros)
     stop = threading.Event()
     caller = threading.Thread(target=probe.call_services_in_long_steps, args=(stop,), daemon=True)

@@ -12,9 +12,8 @@ import stat
 
 import numpy as np
 import pytest
-import yaml
 
-from conftest import SLAM_NODE, bag_odometry, read_tum, restamp, rewrite_bag, tf_pose_errors
+from conftest import SLAM_NODE, bag_odometry, edited_yaml, read_tum, restamp, rewrite_bag, tf_pose_errors
 
 rospy = pytest.importorskip("rospy")
 import tf2_ros  # noqa: E402
@@ -319,11 +318,11 @@ def test_sim_launch_end_to_end(ros, office_run, tmp_path):
     poses = ros.collect("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped)
     truth = ros.collect("/ground_truth", Odometry)
     odom = ros.collect("/odom", Odometry)
-    with open(os.path.join(config_dir(), "sim_kinect.yaml")) as f:
-        sim_config = yaml.safe_load(f)
-    sim_config["odometry_noise"].update(SIM_ODOMETRY_NOISE)
-    sim_yaml = tmp_path / "sim_worse_odometry.yaml"
-    sim_yaml.write_text(yaml.safe_dump(sim_config))
+    sim_yaml = edited_yaml(
+        os.path.join(config_dir(), "sim_kinect.yaml"),
+        tmp_path / "sim_worse_odometry.yaml",
+        lambda sim: sim["odometry_noise"].update(SIM_ODOMETRY_NOISE),
+    )
     proc = ros.launch(
         "slam_launch",
         "sim.launch",
