@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from slam_core import backend as kf
-from slam_core.ekf import EkfConfig, EkfSlam, ObserveResult, measurement_model
+from slam_core.ekf import EkfConfig, EkfSlam, ObserveResult, augmentation_model, measurement_model
 from slam_core.geometry import between, compose
 from slam_core.lines import LineSet
 
@@ -171,6 +171,51 @@ def test_global_bundle_adjustment_beats_the_filter_and_holds_the_gauge():
     assert len(trajectory) == len(truth)
     err = np.hypot(*(trajectory[:, 1:3] - truth[:, :2]).T)
     assert err.mean() < 1.5 * np.hypot(*(filtered[:, :2] - truth[:, :2]).T).mean()
+
+
+def odometry_start(backend):
+    """The store with every keyframe at its dead-reckoned pose (the keyframes' odometry increments chained from the
+    first) and every landmark placed from its first observation at that pose: the filter's work thrown away."""
+    state = backend.export_state()
+    poses = state["kf_pose"].copy()
+    for k in range(1, len(poses)):
+        poses[k] = compose(poses[k - 1], state["kf_odometry"][k])
+    offsets = np.concatenate([[0], np.cumsum(state["kf_num_lines"])])
+    line_keyframe = np.repeat(np.arange(len(poses)), state["kf_num_lines"])
+    m = state["landmark_m"].copy()
+    for j, landmark in enumerate(state["landmark_id"]):
+        rows = np.flatnonzero(state["line_landmark"] == landmark)
+        assert len(rows), landmark
+        first = rows[np.argmin(line_keyframe[rows])]
+        assert offsets[line_keyframe[first]] <= first < offsets[line_keyframe[first] + 1]
+        m[j] = augmentation_model(poses[line_keyframe[first]], state["line_z"][first])[0]
+    state.update(kf_pose=poses, landmark_m=m)
+    backend.import_state(state)
+
+
+def test_bundle_adjustment_recovers_the_truth_from_an_odometry_only_start():
+    """The same problem, but the solve starts from dead reckoning (keyframes up to 1.2 m off, landmarks
+    placed from it), not from the filter: only the line factors can bring it back to the truth."""
+    truth, _, backend, _ = run_synthetic()
+    odometry_start(backend)
+    odometry = odometry_errors(backend, truth)
+    before = keyframe_errors(backend, truth)
+    np.testing.assert_allclose(before, odometry, atol=1e-9)  # the start is dead reckoning, exactly
+    first = backend.keyframe_poses()[0].copy()
+    result, _ = solve_global(backend)
+    after = keyframe_errors(backend, truth)
+    np.testing.assert_array_equal(backend.keyframe_poses()[0], first)
+    # Measured (seed 3): the start 0.49 m mean (1.17 m max), optimized 0.013 m (0.022 m max) in 5 iterations;
+    # landmarks within 0.011 m / 0.0025 rad of the true walls.
+    assert odometry.mean() > 0.1 and odometry.max() > 0.2, (odometry.mean(), odometry.max())
+    assert after.mean() < 0.02 and after.max() < 0.05, (after.mean(), after.max())
+    assert result.final_cost < 0.01 * result.initial_cost, (result.initial_cost, result.final_cost)
+    _, m, _ = backend.landmarks()
+    world = WORLD[[world_index(mj) for mj in m]]
+    rho_error = np.abs(m[:, 0] - world[:, 0])
+    alpha_error = np.abs(np.angle(np.exp(1j * (m[:, 1] - world[:, 1]))))
+    print("landmarks: rho max %.4f m, alpha max %.5f rad" % (rho_error.max(), alpha_error.max()))
+    assert rho_error.max() < 0.03 and alpha_error.max() < 0.01, (rho_error.max(), alpha_error.max())
 
 
 def test_a_wrong_association_is_absorbed_by_the_robust_loss():
