@@ -4,10 +4,12 @@ import dataclasses
 import json
 import os
 import shutil
+import subprocess
 
 import numpy as np
 import pytest
 
+from conftest import REPO
 from ekf_rgbd_slam import mapio, offline
 from ekf_rgbd_slam.config import config_dir, load_config
 from ekf_rgbd_slam.sim.recorder import record_bag
@@ -95,6 +97,15 @@ def test_optimized_trajectory_is_complete_when_the_path_is_capped(office_bag, tm
 def _main(args, capsys):
     code = offline.main(args + ["--no-progress"])
     return code, capsys.readouterr().err
+
+
+def test_the_script_passes_its_options_to_the_runner_not_to_catkin():
+    """scripts/slam_offline sources the workspace's setup (env.sh): catkin's setup.bash must not see --help."""
+    done = subprocess.run(
+        [str(REPO / "scripts" / "slam_offline"), "--help"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("usage:") and "--param KEY=YAML" in done.stdout and not done.stderr
 
 
 def test_missing_bag(tmp_path, capsys):
