@@ -476,3 +476,100 @@ def test_core_set_pose_and_restore_map_check_their_input(whole):
         other.restore_map(reference)
     slam.restore_map(reference)
     assert np.array_equal(slam.state[3:], before["state"][3:])
+
+
+def continue_with_a_kidnap(bag, prefix, **map_params):
+    """Continue mode on the map at prefix from the true start pose, the first 75 s of the bag; at scan 400 the
+    mapping filter's pose jumps 2.9 m / 34 deg with a small covariance, behind the pipeline's back (so the filter is
+    sure of a wrong pose while odometry and scans go on from the true one: a robot carried off, as the filter sees
+    it). Returns (pipeline, run, kidnap stamp, feature ids at the kidnap, feature ids when the loss was reported,
+    notices)."""
+    from ekf_rgbd_slam import bagio
+
+    cfg = config(
+        mode="continue",
+        map=dict(
+            {
+                "load_path": prefix,
+                "initial_pose": [0.0, 0.0, 0.0],
+                "initial_sigma_xy": 0.01,
+                "initial_sigma_theta": 0.005,
+            },
+            **map_params,
+        ),
+    )
+    notices = []
+    run = offline.OfflineRun(cfg, lambda key, message: notices.append((key, message)))
+    pipeline = run.frontend.pipeline
+    kidnapped_at, ids_at_kidnap, ids_at_loss = None, None, None
+    with bagio.open_bag(
+        bag, ground_truth_topic="/ground_truth", odom_frame=cfg.odom_frame, base_frame=cfg.base_frame
+    ) as b:
+        for ev in b.messages(end=b.start_time + 75.0):
+            run.feed(ev)
+            if ids_at_loss is None and pipeline.lost_count:
+                ids_at_loss = set(pipeline.slam.features().ids.tolist())
+            if kidnapped_at is None and pipeline.processed_count == 400:
+                kidnapped_at = pipeline.last_stamp
+                ids_at_kidnap = set(pipeline.slam.features().ids.tolist())
+                x, y, theta = pipeline.pose
+                assert not pipeline.localizing  # mapping
+                pipeline.slam.set_pose((x + 2.3, y + 1.7, theta + 0.6), np.diag([0.01**2, 0.01**2, 0.005**2]))
+    return pipeline, run, kidnapped_at, ids_at_kidnap, ids_at_loss, notices
+
+
+def final_errors(pipeline, run, seconds=10.0):
+    truth = dict((round(t, 3), p) for t, *p in run.ground_truth)
+    end = pipeline.trajectory[-1][0]
+    return np.array(
+        [
+            math.hypot(x - truth[round(t, 3)][0], y - truth[round(t, 3)][1])
+            for t, x, y, _ in pipeline.trajectory
+            if t > end - seconds and round(t, 3) in truth
+        ]
+    )
+
+
+def test_a_kidnap_while_continuing_to_map_is_detected_the_map_held_and_mapping_resumes(office_bag, whole):
+    """Continue mode, mapping into the whole-route map, kidnapped at scan 400 (continue_with_a_kidnap): the scans
+    then see walls where the map is free; after map/lost_scans of them the loss is reported once, the map is held
+    (localizing: no landmark added), the global search finds the robot, and mapping resumes on the map (once the
+    pose's sigma is below map/localized_sigma_*: 18 s later here, the walls in view first fix it across the corridor
+    only). With the
+    check off (map/lost_free_fraction 0) the same kidnap goes unnoticed and the filter maps on metres off."""
+    prefix = os.path.join(whole["out_dir"], "map")
+    pipeline, run, kidnapped_at, at_kidnap, at_loss, notices = continue_with_a_kidnap(office_bag, prefix)
+    lost = [m for k, m in notices if k == "lost"]
+    assert len(lost) == 1 and "lost while mapping: 30 scans in a row saw walls where the map is free" in lost[0]
+    events = [(t, what) for t, what in pipeline.mode_events if t >= kidnapped_at]
+    kinds = [what.split(":")[0].split(" (")[0] for _, what in events]
+    assert kinds[:4] == [
+        "lost while mapping",
+        "found on the map by the global search",
+        "pose set to",
+        "on the map",
+    ], kinds
+    lost_at, found_at = events[0][0], events[1][0]
+    errors = final_errors(pipeline, run)
+    print(
+        "continue, kidnapped at %.1f s: lost reported %.1f s after, found %.1f s after that; %d landmarks added "
+        "before the loss was reported; last 10 s RMSE %.4f m, max %.4f m"
+        % (
+            kidnapped_at - run.ground_truth[0][0],
+            lost_at - kidnapped_at,
+            found_at - lost_at,
+            len(at_loss - at_kidnap),
+            math.sqrt(np.mean(errors**2)),
+            errors.max(),
+        )
+    )
+    assert lost_at - kidnapped_at <= 3.5 and found_at - lost_at <= 10.0
+    assert len(at_loss - at_kidnap) <= 5  # measured 3 (the kidnap seen for 3 s: a few promoted lines)
+    assert len(errors) > 50 and math.sqrt(np.mean(errors**2)) <= 0.05
+    assert pipeline.lost_count == 1 and not pipeline.localizing  # mapping again
+    # The check off: unnoticed.
+    pipeline, run, _, _, _, notices = continue_with_a_kidnap(office_bag, prefix, lost_free_fraction=0.0)
+    errors = final_errors(pipeline, run)
+    print("the check off: last 10 s RMSE %.3f m" % math.sqrt(np.mean(errors**2)))
+    assert pipeline.lost_count == 0 and not [m for k, m in notices if k == "lost"]
+    assert errors.min() > 1.0

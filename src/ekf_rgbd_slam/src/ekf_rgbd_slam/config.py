@@ -100,6 +100,7 @@ class MapConfig:
     localized_scans: int = 5  # ... for this many scans in a row; mapping resumes then (no new landmark before)
     lost_scans: int = 30  # localizing: the robot is lost (warning, then a global search) after this many scans in a row that had lines and matched none of the map's, or whose beams scored below lost_grid_score (0: off)
     lost_grid_score: float = 0.15  # [0-1] ... mean likelihood field of a scan's beam endpoints on the loaded grid at the estimate (0: off)
+    lost_free_fraction: float = 0.3  # [0-1] continue while mapping: lost (the map held, then a global search) after lost_scans scans in a row with at least this fraction of beam endpoints on cells the map has free, 0.3 m or more from its walls (0: off)
     global_localization: bool = False  # start without a pose: find the robot on the map by a global search (initial_pose unused until ~set_pose)
     global_window_scans: int = 40  # global search: the last scans (linked by odometry) that a pose hypothesis must explain
     global_min_window: int = 10  # ... searched once the window holds this many scans ...
@@ -125,9 +126,9 @@ class MapConfig:
                              "_confirmations must be >= 1")
         if min(self.global_distinct_xy, self.global_distinct_theta, self.global_sigma_xy,
                self.global_sigma_theta) <= 0.0 or min(self.global_min_score, self.global_margin,
-                                                      self.lost_grid_score) < 0.0:
-            raise ValueError("map.global_distinct_*, _sigma_* must be > 0; global_min_score, global_margin and "
-                             "lost_grid_score >= 0")
+                                                      self.lost_grid_score, self.lost_free_fraction) < 0.0:
+            raise ValueError("map.global_distinct_*, _sigma_* must be > 0; global_min_score, global_margin, "
+                             "lost_grid_score and lost_free_fraction >= 0")
 
 
 @dataclasses.dataclass(frozen=True)

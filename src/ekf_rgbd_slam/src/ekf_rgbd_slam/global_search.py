@@ -35,6 +35,8 @@ OCCUPIED = 100
 FREE = 0
 LIKELIHOOD_SIGMA = 0.1  # [m] of the likelihood field (2 cells of a 0.05 m grid)
 # A beam endpoint far from every wall: unexplained (clutter, moved furniture), not impossible.
+CONTRADICTION_DISTANCE = 0.3  # [m] a beam endpoint on a free cell this far from any wall contradicts the map
+MIN_EVIDENCE_POINTS = 10  # beam endpoints a scan needs to count as evidence of a kidnap
 FLOOR = 0.05
 MIN_CROSSING = math.radians(30.0)  # two lines closer to parallel than this do not fix a pose
 HEADING_TOLERANCE = math.radians(4.0)  # two matched lines' headings agree within this
@@ -84,6 +86,13 @@ class ScanWindow:
 
     def __len__(self):
         return len(self.scans)
+
+    def copy(self):
+        """A window of the same scans that later add() / keep_last() on this one leave as it is (the
+        scans' arrays are shared: they are never changed)."""
+        other = ScanWindow(self.scans.maxlen)
+        other.scans.extend(self.scans)
+        return other
 
     def keep_last(self, n):
         while len(self.scans) > n:
@@ -172,6 +181,18 @@ class GlobalSearch:
 
     def free_at(self, xy):
         return np.take(self.free, self._cells(xy[..., 0], xy[..., 1]))
+
+    def contradicted_fraction(self, pose, points):
+        """The fraction of points (N, 2, robot frame) that pose (3,) puts on free cells farther than
+        CONTRADICTION_DISTANCE from every occupied one: returns where the map knows free space."""
+        if not len(points):
+            return 0.0
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        xy = np.column_stack(
+            [pose[0] + c * points[:, 0] - s * points[:, 1], pose[1] + s * points[:, 0] + c * points[:, 1]]
+        )
+        far = self.field_at(xy) < math.exp(-0.5 * (CONTRADICTION_DISTANCE / LIKELIHOOD_SIGMA) ** 2)
+        return float(np.mean(self.free_at(xy) & far))
 
     def score_poses(self, poses, points, window_poses=None, log=False):
         """Mean likelihood of points (N, 2, newest robot frame) at each pose (H, 3), times the

@@ -77,7 +77,8 @@ class SlamNode:
         self.map_dir = c.output.map_dir or rospkg.get_ros_home()  # $ROS_HOME, default ~/.ros
         for line in saveset.recover(self.map_dir):
             rospy.logwarn("ekf_rgbd_slam: %s", line)
-        # The back end's solves and grid renders run on a worker thread (GIL released), off the scan callback.
+        # The back end's solves and grid renders, and the global search, run on worker threads (GIL released in
+        # the C++ and NumPy), off the scan callback.
         try:
             self.frontend = ScanFrontend(
                 c, self.tf_buffer, self.warn, self.odometry_buffer, on_time_jump=self.after_time_jump, background=True
@@ -271,9 +272,15 @@ class SlamNode:
         slam = self.pipeline.slam
         # The estimate first: it is what the latency is about (map -> odom is already updated under the lock). The
         # step was deferred after the EKF's mean update; its covariance update, map management and grid come after.
-        self.pose_pub.publish(
-            conversions.pose_with_covariance_msg(result.pose, slam.pose_covariance, c.map_frame, stamp)
-        )
+        # While the global search looks for the robot there is no pose on the map: ~pose and ~path wait, map -> odom
+        # is held (identity before the robot was ever found), and a rate-limited warning says so.
+        searching = self.pipeline.searching
+        if searching:
+            self.warn("searching", self.searching_status())
+        else:
+            self.pose_pub.publish(
+                conversions.pose_with_covariance_msg(result.pose, slam.pose_covariance, c.map_frame, stamp)
+            )
         finish_start = time.perf_counter()
         with step.phase("map update (EKF covariance, grid)"):
             finished = self.pipeline.finish_step()
@@ -308,13 +315,29 @@ class SlamNode:
                     stamp,
                 )
             )
-        self.path.poses.append(conversions.pose_stamped_msg(result.pose, c.map_frame, stamp))
+        if not searching:
+            self.path.poses.append(conversions.pose_stamped_msg(result.pose, c.map_frame, stamp))
         if len(self.path.poses) > c.output.path_max_poses:
             del self.path.poses[: len(self.path.poses) - c.output.path_max_poses]
         if c.output.path_publish_period > 0 and abs(wall - self.last_path_wall) >= c.output.path_publish_period:
             self.last_path_wall = wall
             self.path.header.stamp = stamp
             self.path_pub.publish(self.path)
+
+    def searching_status(self):
+        p = self.pipeline
+        last = p.last_search
+        return (
+            "searching for the robot on the map (global search%s): ~pose not published, map -> odom held; %d "
+            "searches so far%s"
+            % (
+                " after a loss" if p.tracking_while_searching else "",
+                p.searches,
+                ", the last: score %.2f, evidence %.1f over %d scans" % (last.score, last.evidence, last.window_scans)
+                if last is not None
+                else "",
+            )
+        )
 
     def publish_map(self, stamp):
         occupancy = self.pipeline.occupancy()

@@ -117,6 +117,12 @@ class BackendWorker:
             self.thread.join()
 
 
+def _timed(fn, *args):
+    """(fn(*args), its wall time [s])."""
+    t0 = time.perf_counter()
+    return fn(*args), time.perf_counter() - t0
+
+
 class SlamPipeline:
     """EKF line SLAM + occupancy grid over a stream of (scan, odometry pose, sensor mount)."""
 
@@ -179,6 +185,7 @@ class SlamPipeline:
         c = self.config.map
         self.pose_request = None  # (pose, covariance) the filter takes at the next scan
         self.map_search = None  # localizing: the GlobalSearch on the loaded map
+        self.suspect_grid = None  # continue while mapping: the grid before the scans that contradict the map
         # localizing: the last scans, for the global search
         self.window = global_search.ScanWindow(c.global_window_scans)
         self.searching = False  # localizing: no pose on the map; the global search runs
@@ -188,6 +195,10 @@ class SlamPipeline:
         self.searches = 0
         self.search_seconds = 0.0
         self.last_search = None  # the latest SearchResult
+        # background: the search on its own thread (the scan step only starts it and takes its result); a result
+        # of an older search generation (set_pose, a new loss, reset since it started) is dropped
+        self.search_worker = BackendWorker() if self.background else None
+        self.search_generation = 0
         if self.saved_map is not None:
             self._start_from(self.saved_map)
             if c.global_localization:
@@ -255,6 +266,7 @@ class SlamPipeline:
             raise ValueError("set_pose: covariance must be symmetric positive definite (eigenvalues %s)" % eig)
         self.pose_request = (pose, covariance)
         self.searching = False
+        self.search_generation += 1  # a search still running answers for a pose that is no longer asked
 
     @property
     def pose(self):
@@ -330,7 +342,7 @@ class SlamPipeline:
                 )
         self.last_odom = odom_pose
         self.last_stamp = scan.stamp
-        if self.localizing and self.map_search is not None:
+        if self.map_search is not None:  # (continue mode keeps it after the robot was found: the kidnap check)
             self.window.add(
                 odom_pose,
                 lines.rho,
@@ -377,7 +389,8 @@ class SlamPipeline:
         # The trajectory holds what the node publishes: the pose after this scan's matches. A merge in finish_step
         # moves the pose a little more; the next scan's pose carries that.
         pose = self.pose
-        self.map_to_odom = compose(pose, inverse(odom_pose))
+        if not self.searching:  # searching: map -> odom held (identity before the robot was ever found)
+            self.map_to_odom = compose(pose, inverse(odom_pose))
         # With the back end the grid holds the keyframes' scans (decided in finish_step), so that it can be
         # re-rendered at their optimized poses.
         grid_due = self.backend is None and not self.localizing and self._grid_due(scan.stamp, odom_pose)
@@ -416,6 +429,8 @@ class SlamPipeline:
         if self.worker is not None:
             self.collect_background()
         grid_due, grid_pose = step.grid_due, step.pose
+        if not self.localizing and self.config.mode == "continue" and self.map_search is not None:
+            self._check_lost_while_mapping(step)  # lost: the map is held from this scan on (localizing)
         if self.localizing:
             self.slam.restore_map(self.map_reference)
             grid_due = False
@@ -424,7 +439,7 @@ class SlamPipeline:
             if self.config.mode == "continue":
                 c = self.config.map
                 pose_covariance = self.slam.pose_covariance
-                on_map = (
+                on_map = not self.searching and (
                     np.linalg.eigvalsh(pose_covariance[:2, :2])[-1] <= c.localized_sigma_xy**2
                     and pose_covariance[2, 2] <= c.localized_sigma_theta**2
                 )
@@ -467,8 +482,9 @@ class SlamPipeline:
         return StepResult("processed", step.pose, step.lines, observation, step.grid_due or grid_due, seconds)
 
     # -- modes ---------------------------------------------------------------------------------------------------
-    def _hold_map(self):
-        """Continue mode after set_pose: the map fixed until the robot is found on it again."""
+    def _hold_map(self, occupancy=None):
+        """Continue mode after set_pose (or a loss): the map fixed until the robot is found on it again; the
+        loss check and the global search on occupancy (data, info), by default the grid as it is now."""
         self.finish_background()
         num_features = self.slam.num_features + self.slam.num_dormant
         localizer = EkfSlam(self.localization_ekf_config(num_features))
@@ -477,7 +493,9 @@ class SlamPipeline:
         self.map_reference = localizer.map_reference()
         # the map as it is now (the session's lines and grid), for the loss check and the search
         self.map_search = global_search.GlobalSearch.from_saved(
-            self.config.map, localizer.features(), (self.grid.to_ros_data(), self.grid.info)
+            self.config.map,
+            localizer.features(),
+            occupancy if occupancy is not None else (self.grid.to_ros_data(), self.grid.info),
         )
 
     def _check_lost(self, step, observation):
@@ -521,33 +539,103 @@ class SlamPipeline:
             self.searching = self.tracking_while_searching = True
             self.scans_since_search = 0
             self.search_candidate = None
+            self.search_generation += 1
             self.unmatched_count = 0
 
-    def _search(self, stamp):
-        """Searching: every map/global_search_every scans once the window holds
-        map/global_min_window, the global search; its answer is the pose the filter takes at this
-        scan."""
+    def _check_lost_while_mapping(self, step):
+        """Continue mode while mapping: map/lost_scans scans in a row whose beam endpoints at the estimate
+        fall on cells the map had free and far from its walls (map/lost_free_fraction of them, on the grid of
+        the last time the map was held: the loaded one, or the one of the last loss or set_pose) mean the robot was carried off (a kidnap): mapping there would draw the walls it
+        sees where the map knows free space. Then one warning, the map held (no landmark, keyframe or grid
+        update) and the global search, as after a loss in localization mode; mapping resumes once the robot
+        is on the map again. New ground (unknown cells) is no evidence either way."""
         c = self.config.map
+        if c.lost_scans == 0 or c.lost_free_fraction <= 0.0 or not len(self.window):
+            return
+        points = self.window.scans[-1][4]
+        if len(points) < global_search.MIN_EVIDENCE_POINTS:
+            return  # nothing seen: no evidence either way
+        fraction = self.map_search.contradicted_fraction(step.pose, points)
+        if fraction < c.lost_free_fraction:
+            self.unmatched_count = 0
+            return
+        self.unmatched_count += 1
+        if self.unmatched_count == 1:
+            # The grid before this stretch: after a kidnap the scans since are mapped at the wrong pose, and a
+            # search on a grid with them would confirm that pose.
+            self.suspect_grid = (self.grid.to_ros_data(), self.grid.info)
+        if self.unmatched_count < c.lost_scans:
+            return
+        self.lost_count += 1
+        what = (
+            "lost while mapping: %d scans in a row saw walls where the map is free (%.0f %% of the beams at the "
+            "last) at pose (%.2f, %.2f, %.2f); the map is held (no new landmarks) and searched globally (or give "
+            "the pose with ~set_pose or /initialpose); mapping resumes once the robot is on the map"
+            % (c.lost_scans, 100.0 * fraction, step.pose[0], step.pose[1], step.pose[2])
+        )
+        self.mode_events.append((step.scan.stamp, what))
+        self.notice("lost", "scan at %.3f: %s" % (step.scan.stamp, what))
+        self._hold_map(self.suspect_grid)
+        self.window.keep_last(c.lost_scans)
+        self.searching = self.tracking_while_searching = True
+        self.scans_since_search = 0
+        self.search_candidate = None
+        self.search_generation += 1
+        self.unmatched_count = 0
+        self.localized_count = 0
+
+    def _search(self, stamp):
+        """Searching: every map/global_search_every scans once the window holds map/global_min_window,
+        the global search. Offline (background=False) it runs in this step and its answer is the pose
+        the filter takes at this scan (deterministic). The node (background=True) starts it on the
+        search worker with a copy of the window and takes its result at the first scan that finds it
+        finished, carried to that scan by the odometry since the scan it searched for; no new search
+        starts while one runs."""
+        c = self.config.map
+        worker = self.search_worker
         self.scans_since_search += 1
+        if worker is not None and worker.thread is not None:
+            if worker.busy:
+                return
+            (generation, odom_at), output, error = worker.take()
+            if error is not None:
+                self.notice("search_failed", "scan at %.3f: the global search failed: %s" % (stamp, error))
+            elif generation == self.search_generation:
+                result, seconds = output
+                self.search_seconds += seconds
+                self._take_search(result, odom_at, stamp)
+            if not self.searching:
+                return
         if len(self.window) < c.global_min_window or self.scans_since_search < c.global_search_every:
             return
         self.scans_since_search = 0
-        t0 = time.perf_counter()
         tracked = self.pose if self.tracking_while_searching else None
-        result = self.map_search.search(self.window, tracked)
-        self.search_seconds += time.perf_counter() - t0
+        if worker is not None:
+            worker.start(
+                (self.search_generation, self.last_odom), _timed, self.map_search.search, self.window.copy(), tracked
+            )
+            return
+        result, seconds = _timed(self.map_search.search, self.window, tracked)
+        self.search_seconds += seconds
+        self._take_search(result, self.last_odom, stamp)
+
+    def _take_search(self, result, odom_at, stamp):
+        """A search's SearchResult for the scan at odometry pose odom_at, taken at the current scan."""
+        c = self.config.map
         self.searches += 1
         self.last_search = result
         if result.pose is None:
             self.search_candidate = None
             return
+        pose = compose(result.pose, between(odom_at, self.last_odom))  # carried to this scan (offline: itself)
+        pose[2] = math.atan2(math.sin(pose[2]), math.cos(pose[2]))
         # Confirmed by map/global_confirmations answers in a row that agree through the odometry.
-        confirmed = global_search.agrees(self.search_candidate, result.pose, self.last_odom, c)
-        self.search_candidate = (result.pose, self.last_odom, confirmed[1])
+        confirmed = global_search.agrees(self.search_candidate, pose, self.last_odom, c)
+        self.search_candidate = (pose, self.last_odom, confirmed[1])
         if confirmed[1] < c.global_confirmations:
             return
         self.searching = False
-        if self.tracking_while_searching and global_search.near(self.pose, result.pose, c):
+        if self.tracking_while_searching and global_search.near(self.pose, pose, c):
             self.mode_events.append(
                 (
                     stamp,
@@ -555,17 +643,14 @@ class SlamPipeline:
                 )
             )
             return
-        self.pose_request = (
-            result.pose,
-            np.diag([c.global_sigma_xy**2, c.global_sigma_xy**2, c.global_sigma_theta**2]),
-        )
+        self.pose_request = (pose, np.diag([c.global_sigma_xy**2, c.global_sigma_xy**2, c.global_sigma_theta**2]))
         what = (
             "found on the map by the global search: (%.3f, %.3f, %.3f), score %.2f (log "
             "likelihood %.1f above the next) over %d scans, %d hypotheses, search %d"
             % (
-                result.pose[0],
-                result.pose[1],
-                result.pose[2],
+                pose[0],
+                pose[1],
+                pose[2],
                 result.score,
                 result.evidence,
                 result.window_scans,
