@@ -573,3 +573,60 @@ def test_a_kidnap_while_continuing_to_map_is_detected_the_map_held_and_mapping_r
     print("the check off: last 10 s RMSE %.3f m" % math.sqrt(np.mean(errors**2)))
     assert pipeline.lost_count == 0 and not [m for k, m in notices if k == "lost"]
     assert errors.min() > 1.0
+
+
+OLD_BOX = [2.1, 2.4, 2.9, 3.4]  # room S1's big box ...
+NEW_BOX = [[2.5, 2.3], [3.1, 2.9], [2.5, 3.5], [1.9, 2.9]]  # ... turned by 45 deg (a polygon about its centre)
+
+
+@pytest.fixture(scope="module")
+def moved_furniture_bag(tmp_path_factory):
+    """The office world with room S1's box turned by 45 deg (OLD_BOX -> NEW_BOX), the route's first 60 s (room S1,
+    around the box)."""
+    import dataclasses
+
+    import yaml
+
+    from ekf_rgbd_slam.sim.world import world_path
+
+    folder = tmp_path_factory.mktemp("moved_furniture")
+    with open(world_path("office")) as f:
+        data = yaml.safe_load(f)
+    data["boxes"].remove(OLD_BOX)
+    data["polygons"].append(NEW_BOX)
+    world = folder / "office_moved.yaml"
+    world.write_text(yaml.safe_dump(data))
+    bag = str(folder / "office_moved.bag")
+    record_bag(dataclasses.replace(load_sim_config("kinect"), duration=60.0, world=str(world)), bag)
+    return bag
+
+
+def test_short_term_landmarks_absorb_moved_furniture_and_never_enter_the_map(moved_furniture_bag, whole, tmp_path):
+    """Localization on the whole-route map (the box as it was) in the world with the box turned: with
+    map/short_term_features the moved box's faces enter the filter as short-term landmarks, are tracked, expire
+    (map/short_term_seconds, _distance), and the saved map is the loaded one (checksum); tracking stays at
+    centimetres, as with the window off."""
+    prefix = os.path.join(whole["out_dir"], "map")
+    results = {}
+    for n in (0, 20):
+        results[n] = run(
+            moved_furniture_bag,
+            tmp_path / ("short_term_%d" % n),
+            params={"mode": "localization", "map": {"load_path": prefix, "short_term_features": n}},
+        )
+    rmse = {}
+    for n, result in results.items():
+        t, xy, _ = pose_errors(result)
+        rmse[n] = float(np.sqrt(np.mean(xy[t > 5.0] ** 2)))
+    m = results[20]["metrics"]
+    print(
+        "moved furniture: RMSE %.4f m with short-term landmarks (%d entered, %d dropped, %d at the end), %.4f m "
+        "without" % (rmse[20], m["short_term_entered"], m["short_term_dropped"], m["short_term_landmarks"], rmse[0])
+    )
+    # measured 2 entered, both dropped: most lines of the turned box still match the map's (see the README)
+    assert m["short_term_entered"] >= 1 and m["short_term_dropped"] >= 1
+    assert rmse[20] <= 0.05 and rmse[20] <= rmse[0] + 0.01
+    before = loaded_arrays(prefix)
+    after = loaded_arrays(os.path.join(results[20]["out_dir"], "map"))
+    assert mapfile.checksum(before) == mapfile.checksum(after)
+    assert after["ekf/feature_ids"].size == before["ekf/feature_ids"].size

@@ -279,6 +279,11 @@ void init_ekf(py::module_& m) {
       .def("restore_map", &EkfSlam::restore_map, py::arg("map"), kReleaseGil,
            "Every feature back to the snapshot's (same ids), pose-map cross-covariance zero, "
            "tentatives dropped.")
+      .def("restore_map_keep_short_term", &EkfSlam::restore_map_keep_short_term, py::arg("map"),
+           py::arg("drop_ids"), kReleaseGil,
+           "The snapshot's features (the filter's first ones) back to it, uncorrelated with the "
+           "pose and the "
+           "rest; the features after them kept (short-term) except drop_ids; tentatives kept.")
       .def("predict", &EkfSlam::predict, py::arg("u"), kReleaseGil,
            "Odometry increment [u_x, u_y, u_theta] in the previous frame.")
       .def(

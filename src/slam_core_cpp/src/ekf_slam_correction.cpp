@@ -1,5 +1,6 @@
 // EKF: continuing from a back end's solution (see EkfSlam::apply_correction).
 #include <Eigen/Cholesky>
+#include <algorithm>
 #include <cmath>
 #include <stdexcept>
 #include <unordered_map>
@@ -182,6 +183,49 @@ void EkfSlam::restore_map(const EkfSnapshot& map) {
     f.misses = map.feature_misses[j];
   }
   tentative_.clear();
+}
+
+void EkfSlam::restore_map_keep_short_term(const EkfSnapshot& map,
+                                          const std::vector<std::int64_t>& drop_ids) {
+  require_not_pending("restore_map_keep_short_term");
+  const std::size_t m = map.feature_ids.size();
+  const Eigen::Index M = 3 + 2 * static_cast<Eigen::Index>(m);
+  if (features_.size() < m || map.state.size() != M || map.covariance.rows() != M ||
+      map.covariance.cols() != M || map.feature_extents.rows() != static_cast<Eigen::Index>(m) ||
+      map.feature_hits.size() != m || map.feature_misses.size() != m) {
+    throw std::invalid_argument("restore_map_keep_short_term: the filter has " +
+                                std::to_string(features_.size()) +
+                                " features, fewer than the map's " + std::to_string(m));
+  }
+  for (std::size_t j = 0; j < m; ++j) {
+    if (features_[j].id != map.feature_ids[j]) {
+      throw std::invalid_argument("restore_map_keep_short_term: feature " + std::to_string(j) +
+                                  " is " + std::to_string(features_[j].id) + ", the map's " +
+                                  std::to_string(map.feature_ids[j]));
+    }
+  }
+  std::vector<int> drop;
+  for (std::size_t j = m; j < features_.size(); ++j) {
+    if (std::find(drop_ids.begin(), drop_ids.end(), features_[j].id) != drop_ids.end())
+      drop.push_back(static_cast<int>(j));
+  }
+  remove_features(drop);
+  const Eigen::Index n = M - 3;
+  const Eigen::Index extra = x_.size() - M;
+  x_.segment(3, n) = map.state.tail(n);
+  P_.block(3, 3, n, n) = map.covariance.bottomRightCorner(n, n);
+  P_.block(0, 3, 3, n).setZero();
+  P_.block(3, 0, n, 3).setZero();
+  P_.block(3, M, n, extra).setZero();
+  P_.block(M, 3, extra, n).setZero();
+  for (std::size_t j = 0; j < m; ++j) {
+    Feature& f = features_[j];
+    const Eigen::Index r = static_cast<Eigen::Index>(j);
+    f.end0 << map.feature_extents(r, 0), map.feature_extents(r, 1);
+    f.end1 << map.feature_extents(r, 2), map.feature_extents(r, 3);
+    f.hits = map.feature_hits[j];
+    f.misses = map.feature_misses[j];
+  }
 }
 
 }  // namespace slam_core

@@ -101,6 +101,9 @@ class MapConfig:
     lost_scans: int = 30  # localizing: the robot is lost (warning, then a global search) after this many scans in a row that had lines and matched none of the map's, or whose beams scored below lost_grid_score (0: off)
     lost_grid_score: float = 0.15  # [0-1] ... mean likelihood field of a scan's beam endpoints on the loaded grid at the estimate (0: off)
     lost_free_fraction: float = 0.3  # [0-1] continue while mapping: lost (the map held, then a global search) after lost_scans scans in a row with at least this fraction of beam endpoints on cells the map has free, 0.3 m or more from its walls (0: off)
+    short_term_features: int = 0  # localization: up to this many short-term landmarks (lines not on the map, e.g. moved furniture) enter the filter and are tracked with the map's, but never enter the map or the saved file (0: off, the filter tracks on the map's lines only)
+    short_term_seconds: float = 20.0  # [s] ... a short-term landmark is dropped this long after it was last matched ...
+    short_term_distance: float = 3.0  # [m] ... or once the robot is this far from where it entered
     global_localization: bool = False  # start without a pose: find the robot on the map by a global search (initial_pose unused until ~set_pose)
     global_window_scans: int = 40  # global search: the last scans (linked by odometry) that a pose hypothesis must explain
     global_min_window: int = 10  # ... searched once the window holds this many scans ...
@@ -117,6 +120,8 @@ class MapConfig:
         if min(self.initial_sigma_xy, self.initial_sigma_theta, self.localized_sigma_xy,
                self.localized_sigma_theta) <= 0.0:
             raise ValueError("map.initial_sigma_* and map.localized_sigma_* must be > 0")
+        if self.short_term_features < 0 or min(self.short_term_seconds, self.short_term_distance) <= 0.0:
+            raise ValueError("map.short_term_features must be >= 0, map.short_term_seconds and _distance > 0")
         if self.localized_scans < 1 or self.lost_scans < 0:
             raise ValueError("map.localized_scans must be >= 1 and map.lost_scans >= 0")
         if min(self.global_window_scans, self.global_min_window, self.global_search_every,

@@ -186,6 +186,9 @@ class SlamPipeline:
         self.pose_request = None  # (pose, covariance) the filter takes at the next scan
         self.map_search = None  # localizing: the GlobalSearch on the loaded map
         self.suspect_grid = None  # continue while mapping: the grid before the scans that contradict the map
+        self.short_term = {}  # localization: short-term landmark id -> [entered at (x, y), last matched stamp]
+        self.short_term_dropped = 0  # ... how many expired
+        self.short_term_entered = 0  # ... how many entered
         # localizing: the last scans, for the global search
         self.window = global_search.ScanWindow(c.global_window_scans)
         self.searching = False  # localizing: no pose on the map; the global search runs
@@ -245,9 +248,16 @@ class SlamPipeline:
         """The filter's config while localizing: no line can be added (max_features = the map's), no merging,
         no pruning, no active window (restore_map puts back every feature); the rest as
         configured."""
+        if self.short_term_enabled:
+            num_features += self.config.map.short_term_features
         return dataclasses.replace(
             self.config.ekf, max_features=num_features, merge_enabled=False, prune_miss_limit=0, window_radius=0.0
         )
+
+    @property
+    def short_term_enabled(self):
+        """Localization mode with a short-term window of landmarks (map/short_term_features)."""
+        return self.config.mode == "localization" and self.config.map.short_term_features > 0
 
     @property
     def localizing(self):
@@ -369,6 +379,11 @@ class SlamPipeline:
                 self._hold_map()
             if self.saved_map is None and self.processed_count == 0:
                 self.slam.reset(pose=pose)
+            if self.short_term_enabled and self.short_term:
+                # seen from the pose that was wrong: gone with it
+                self.slam.restore_map_keep_short_term(self.map_reference, list(self.short_term))
+                self.short_term_dropped += len(self.short_term)
+                self.short_term.clear()
             self.slam.set_pose(pose, covariance)
             self.localized_count = 0
             self.mode_events.append((scan.stamp, "pose set to (%.3f, %.3f, %.3f)" % tuple(pose)))
@@ -432,7 +447,10 @@ class SlamPipeline:
         if not self.localizing and self.config.mode == "continue" and self.map_search is not None:
             self._check_lost_while_mapping(step)  # lost: the map is held from this scan on (localizing)
         if self.localizing:
-            self.slam.restore_map(self.map_reference)
+            if self.short_term_enabled:
+                self._restore_keeping_short_term(step, observation)
+            else:
+                self.slam.restore_map(self.map_reference)
             grid_due = False
             if self.tracking_while_searching or not self.searching:
                 self._check_lost(step, observation)
@@ -482,6 +500,40 @@ class SlamPipeline:
         return StepResult("processed", step.pose, step.lines, observation, step.grid_due or grid_due, seconds)
 
     # -- modes ---------------------------------------------------------------------------------------------------
+    def _restore_keeping_short_term(self, step, observation):
+        """Localization with map/short_term_features: the map's lines back to the loaded ones (as restore_map), the
+        short-term landmarks (lines that entered since) kept, except those unmatched for map/short_term_seconds or
+        entered more than map/short_term_distance from the robot, which are dropped."""
+        c = self.config.map
+        stamp, xy = step.scan.stamp, step.pose[:2]
+        for feature_id in observation.promoted_ids.tolist():
+            self.short_term[feature_id] = [xy.copy(), stamp]
+            self.short_term_entered += 1
+        for feature_id in observation.matched_feature_ids.tolist():
+            if feature_id in self.short_term:
+                self.short_term[feature_id][1] = stamp
+        drop = [
+            feature_id
+            for feature_id, (entered, last) in self.short_term.items()
+            if stamp - last > c.short_term_seconds or math.hypot(*(xy - entered)) > c.short_term_distance
+        ]
+        self.slam.restore_map_keep_short_term(self.map_reference, drop)
+        for feature_id in drop:
+            del self.short_term[feature_id]
+        self.short_term_dropped += len(drop)
+
+    def map_snapshot(self):
+        """The filter's snapshot as the map to save: in localization with short-term landmarks, without them and
+        without tentative lines (the loaded map's features, the current pose)."""
+        snapshot = self.slam.get_snapshot()
+        if not (self.short_term_enabled and self.localizing):
+            return snapshot
+        clean = EkfSlam(self.localization_ekf_config(len(self.map_reference.feature_ids)))
+        clean.set_snapshot(snapshot)
+        clean.restore_map_keep_short_term(self.map_reference, list(self.short_term))
+        clean.restore_map(self.map_reference)
+        return clean.get_snapshot()
+
     def _hold_map(self, occupancy=None):
         """Continue mode after set_pose (or a loss): the map fixed until the robot is found on it again; the
         loss check and the global search on occupancy (data, info), by default the grid as it is now."""
@@ -694,7 +746,7 @@ class SlamPipeline:
             raise ValueError("a loop closure is being checked; save again in a moment")
         grid_config = self.grid.config if self.grid is not None else self.saved_map.grid_config
         return mapfile.map_arrays(
-            self.slam.get_snapshot(),
+            self.map_snapshot(),
             self.config.ekf,
             self.backend.export_state() if self.backend is not None else None,
             grid_config,
@@ -952,6 +1004,9 @@ class SlamPipeline:
             {
                 "mode_events": ["%.3f %s" % e for e in self.mode_events],
                 "times_lost": self.lost_count,
+                "short_term_landmarks": len(self.short_term),
+                "short_term_entered": self.short_term_entered,
+                "short_term_dropped": self.short_term_dropped,
                 "global_searches": self.searches,
                 "global_search_s": self.search_seconds,
             }

@@ -260,6 +260,15 @@ class EkfSlam {
   /// (nothing changed).
   void restore_map(const EkfSnapshot& map);
 
+  /// Localization with a short-term window: the filter's first features are those of `map` (same
+  /// ids, same order) and go back to it as in restore_map, uncorrelated with the pose and with the
+  /// features after them; the features after them (entered since: short-term landmarks, e.g. moved
+  /// furniture) keep their estimate and their correlation with the pose, except those whose ids are
+  /// in drop_ids, removed; tentative lines are kept (so that new ones can enter). Throws
+  /// std::invalid_argument when the first features are not those of `map` (nothing changed).
+  void restore_map_keep_short_term(const EkfSnapshot& map,
+                                   const std::vector<std::int64_t>& drop_ids);
+
   /// The dormant features are in it as ordinary features after the active ones, with zero
   /// cross-covariance (a restored filter holds them all in its state until its next observe_end).
   EkfSnapshot snapshot() const;

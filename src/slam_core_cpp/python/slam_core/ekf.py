@@ -363,6 +363,15 @@ class EkfSlam:
         are no longer the reference's."""
         self._impl.restore_map(reference)
 
+    @serialized
+    def restore_map_keep_short_term(self, reference, drop_ids=()) -> None:
+        """Localization with a short-term window: the filter's first features are map_reference()'s and go back
+        to it as in restore_map() (uncorrelated with the pose and with the features after them); the features after
+        them (entered since: short-term landmarks, e.g. moved furniture) keep their estimate and their correlation
+        with the pose, except those whose ids are in drop_ids, removed; tentative lines are kept. ValueError when
+        the first features are no longer the reference's."""
+        self._impl.restore_map_keep_short_term(reference, [int(i) for i in drop_ids])
+
     def save(self, path) -> None:
         """Write the filter and its config to a .npz atomically (temp file in the same directory + os.replace)."""
         path = os.fspath(path)
