@@ -620,11 +620,20 @@ def test_short_term_landmarks_absorb_moved_furniture_and_never_enter_the_map(mov
         rmse[n] = float(np.sqrt(np.mean(xy[t > 5.0] ** 2)))
     m = results[20]["metrics"]
     print(
-        "moved furniture: RMSE %.4f m with short-term landmarks (%d entered, %d dropped, %d at the end), %.4f m "
-        "without" % (rmse[20], m["short_term_entered"], m["short_term_dropped"], m["short_term_landmarks"], rmse[0])
+        "moved furniture: RMSE %.4f m with short-term landmarks (%d entered, %d scan lines matched to them, %d "
+        "dropped, %d at the end), %.4f m without"
+        % (
+            rmse[20],
+            m["short_term_entered"],
+            m["short_term_matches"],
+            m["short_term_dropped"],
+            m["short_term_landmarks"],
+            rmse[0],
+        )
     )
-    # measured 2 entered, both dropped: most lines of the turned box still match the map's (see the README)
-    assert m["short_term_entered"] >= 1 and m["short_term_dropped"] >= 1
+    # measured: 2 entered (the turned box's two faces in view), 86 matches to them, both dropped by the end
+    assert m["short_term_entered"] >= 1 and m["short_term_dropped"] >= 1 and m["short_term_matches"] >= 40
+    assert results[0]["metrics"]["short_term_matches"] == 0
     assert rmse[20] <= 0.05 and rmse[20] <= rmse[0] + 0.01
     before = loaded_arrays(prefix)
     after = loaded_arrays(os.path.join(results[20]["out_dir"], "map"))

@@ -189,6 +189,7 @@ class SlamPipeline:
         self.short_term = {}  # localization: short-term landmark id -> [entered at (x, y), last matched stamp]
         self.short_term_dropped = 0  # ... how many expired
         self.short_term_entered = 0  # ... how many entered
+        self.short_term_matches = 0  # ... scan lines matched to them
         # localizing: the last scans, for the global search
         self.window = global_search.ScanWindow(c.global_window_scans)
         self.searching = False  # localizing: no pose on the map; the global search runs
@@ -512,6 +513,7 @@ class SlamPipeline:
         for feature_id in observation.matched_feature_ids.tolist():
             if feature_id in self.short_term:
                 self.short_term[feature_id][1] = stamp
+                self.short_term_matches += 1
         drop = [
             feature_id
             for feature_id, (entered, last) in self.short_term.items()
@@ -1006,6 +1008,7 @@ class SlamPipeline:
                 "times_lost": self.lost_count,
                 "short_term_landmarks": len(self.short_term),
                 "short_term_entered": self.short_term_entered,
+                "short_term_matches": self.short_term_matches,
                 "short_term_dropped": self.short_term_dropped,
                 "global_searches": self.searches,
                 "global_search_s": self.search_seconds,
