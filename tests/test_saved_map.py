@@ -639,3 +639,46 @@ def test_short_term_landmarks_absorb_moved_furniture_and_never_enter_the_map(mov
     after = loaded_arrays(os.path.join(results[20]["out_dir"], "map"))
     assert mapfile.checksum(before) == mapfile.checksum(after)
     assert after["ekf/feature_ids"].size == before["ekf/feature_ids"].size
+
+
+def test_the_global_search_on_its_worker_answers_a_scan_later_carried_by_the_odometry(office_bag, whole):
+    """background=True (the node's pipeline): the search runs on its worker with a copy of the window; here each
+    search is let finish before the next scan (the worker waited for), so its answer is taken one scan after the
+    scan it searched for and carried to it by the odometry: the robot is found, map -> odom stays identity while
+    it searches (no dead-reckoned pose passed off as one on the map), and the error after is centimetres."""
+    from ekf_rgbd_slam import bagio
+
+    cfg = config(
+        mode="localization", map={"load_path": os.path.join(whole["out_dir"], "map"), "global_localization": True}
+    )
+    run = offline.OfflineRun(cfg, lambda key, message: None, background=True)
+    pipeline = run.frontend.pipeline
+    started, map_to_odom_while_searching = [], []
+    with bagio.open_bag(
+        office_bag, ground_truth_topic="/ground_truth", odom_frame=cfg.odom_frame, base_frame=cfg.base_frame
+    ) as bag:
+        for ev in bag.messages(end=bag.start_time + 20.0):
+            count = pipeline.processed_count
+            run.feed(ev)
+            if pipeline.processed_count > count:
+                if pipeline.searching:
+                    map_to_odom_while_searching.append(pipeline.map_to_odom.copy())
+                if pipeline.search_worker.busy:
+                    started.append(pipeline.last_stamp)
+                    pipeline.search_worker.wait()
+    found = [t for t, what in pipeline.mode_events if what.startswith("found on the map by the global search")]
+    assert len(found) == 1 and not pipeline.searching
+    assert found[0] > started[pipeline.searches - 1]  # taken at a later scan than the one it searched for
+    # map -> odom held (identity: never found before) while it searched
+    assert len(map_to_odom_while_searching) >= 10 and np.all(np.array(map_to_odom_while_searching) == 0.0)
+    truth = dict((round(t, 3), p) for t, *p in run.ground_truth)
+    errors = [
+        math.hypot(x - truth[round(t, 3)][0], y - truth[round(t, 3)][1])
+        for t, x, y, _ in pipeline.trajectory
+        if t > found[0] + 2.0 and round(t, 3) in truth
+    ]
+    print(
+        "search on the worker: found %.1f s after the first scan (%d searches), then RMSE %.4f m"
+        % (found[0] - pipeline.trajectory[0][0], pipeline.searches, math.sqrt(np.mean(np.square(errors))))
+    )
+    assert len(errors) > 100 and math.sqrt(np.mean(np.square(errors))) <= 0.05
