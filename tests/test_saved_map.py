@@ -476,3 +476,209 @@ def test_core_set_pose_and_restore_map_check_their_input(whole):
         other.restore_map(reference)
     slam.restore_map(reference)
     assert np.array_equal(slam.state[3:], before["state"][3:])
+
+
+def continue_with_a_kidnap(bag, prefix, **map_params):
+    """Continue mode on the map at prefix from the true start pose, the first 75 s of the bag; at scan 400 the
+    mapping filter's pose jumps 2.9 m / 34 deg with a small covariance, behind the pipeline's back (so the filter is
+    sure of a wrong pose while odometry and scans go on from the true one: a robot carried off, as the filter sees
+    it). Returns (pipeline, run, kidnap stamp, feature ids at the kidnap, feature ids when the loss was reported,
+    notices)."""
+    from ekf_rgbd_slam import bagio
+
+    cfg = config(
+        mode="continue",
+        map=dict(
+            {
+                "load_path": prefix,
+                "initial_pose": [0.0, 0.0, 0.0],
+                "initial_sigma_xy": 0.01,
+                "initial_sigma_theta": 0.005,
+            },
+            **map_params,
+        ),
+    )
+    notices = []
+    run = offline.OfflineRun(cfg, lambda key, message: notices.append((key, message)))
+    pipeline = run.frontend.pipeline
+    kidnapped_at, ids_at_kidnap, ids_at_loss = None, None, None
+    with bagio.open_bag(
+        bag, ground_truth_topic="/ground_truth", odom_frame=cfg.odom_frame, base_frame=cfg.base_frame
+    ) as b:
+        for ev in b.messages(end=b.start_time + 75.0):
+            run.feed(ev)
+            if ids_at_loss is None and pipeline.lost_count:
+                ids_at_loss = set(pipeline.slam.features().ids.tolist())
+            if kidnapped_at is None and pipeline.processed_count == 400:
+                kidnapped_at = pipeline.last_stamp
+                ids_at_kidnap = set(pipeline.slam.features().ids.tolist())
+                x, y, theta = pipeline.pose
+                assert not pipeline.localizing  # mapping
+                pipeline.slam.set_pose((x + 2.3, y + 1.7, theta + 0.6), np.diag([0.01**2, 0.01**2, 0.005**2]))
+    return pipeline, run, kidnapped_at, ids_at_kidnap, ids_at_loss, notices
+
+
+def final_errors(pipeline, run, seconds=10.0):
+    truth = dict((round(t, 3), p) for t, *p in run.ground_truth)
+    end = pipeline.trajectory[-1][0]
+    return np.array(
+        [
+            math.hypot(x - truth[round(t, 3)][0], y - truth[round(t, 3)][1])
+            for t, x, y, _ in pipeline.trajectory
+            if t > end - seconds and round(t, 3) in truth
+        ]
+    )
+
+
+def test_a_kidnap_while_continuing_to_map_is_detected_the_map_held_and_mapping_resumes(office_bag, whole):
+    """Continue mode, mapping into the whole-route map, kidnapped at scan 400 (continue_with_a_kidnap): the scans
+    then see walls where the map is free; after map/lost_scans of them the loss is reported once, the map is held
+    (localizing: no landmark added), the global search finds the robot, and mapping resumes on the map (once the
+    pose's sigma is below map/localized_sigma_*: 18 s later here, the walls in view first fix it across the corridor
+    only). With the
+    check off (map/lost_free_fraction 0) the same kidnap goes unnoticed and the filter maps on metres off."""
+    prefix = os.path.join(whole["out_dir"], "map")
+    pipeline, run, kidnapped_at, at_kidnap, at_loss, notices = continue_with_a_kidnap(office_bag, prefix)
+    lost = [m for k, m in notices if k == "lost"]
+    assert len(lost) == 1 and "lost while mapping: 30 scans in a row saw walls where the map is free" in lost[0]
+    events = [(t, what) for t, what in pipeline.mode_events if t >= kidnapped_at]
+    kinds = [what.split(":")[0].split(" (")[0] for _, what in events]
+    assert kinds[:4] == [
+        "lost while mapping",
+        "found on the map by the global search",
+        "pose set to",
+        "on the map",
+    ], kinds
+    lost_at, found_at = events[0][0], events[1][0]
+    errors = final_errors(pipeline, run)
+    print(
+        "continue, kidnapped at %.1f s: lost reported %.1f s after, found %.1f s after that; %d landmarks added "
+        "before the loss was reported; last 10 s RMSE %.4f m, max %.4f m"
+        % (
+            kidnapped_at - run.ground_truth[0][0],
+            lost_at - kidnapped_at,
+            found_at - lost_at,
+            len(at_loss - at_kidnap),
+            math.sqrt(np.mean(errors**2)),
+            errors.max(),
+        )
+    )
+    assert lost_at - kidnapped_at <= 3.5 and found_at - lost_at <= 10.0
+    assert len(at_loss - at_kidnap) <= 5  # measured 3 (the kidnap seen for 3 s: a few promoted lines)
+    assert len(errors) > 50 and math.sqrt(np.mean(errors**2)) <= 0.05
+    assert pipeline.lost_count == 1 and not pipeline.localizing  # mapping again
+    # The check off: unnoticed.
+    pipeline, run, _, _, _, notices = continue_with_a_kidnap(office_bag, prefix, lost_free_fraction=0.0)
+    errors = final_errors(pipeline, run)
+    print("the check off: last 10 s RMSE %.3f m" % math.sqrt(np.mean(errors**2)))
+    assert pipeline.lost_count == 0 and not [m for k, m in notices if k == "lost"]
+    assert errors.min() > 1.0
+
+
+OLD_BOX = [2.1, 2.4, 2.9, 3.4]  # room S1's big box ...
+NEW_BOX = [[2.5, 2.3], [3.1, 2.9], [2.5, 3.5], [1.9, 2.9]]  # ... turned by 45 deg (a polygon about its centre)
+
+
+@pytest.fixture(scope="module")
+def moved_furniture_bag(tmp_path_factory):
+    """The office world with room S1's box turned by 45 deg (OLD_BOX -> NEW_BOX), the route's first 60 s (room S1,
+    around the box)."""
+    import dataclasses
+
+    import yaml
+
+    from ekf_rgbd_slam.sim.world import world_path
+
+    folder = tmp_path_factory.mktemp("moved_furniture")
+    with open(world_path("office")) as f:
+        data = yaml.safe_load(f)
+    data["boxes"].remove(OLD_BOX)
+    data["polygons"].append(NEW_BOX)
+    world = folder / "office_moved.yaml"
+    world.write_text(yaml.safe_dump(data))
+    bag = str(folder / "office_moved.bag")
+    record_bag(dataclasses.replace(load_sim_config("kinect"), duration=60.0, world=str(world)), bag)
+    return bag
+
+
+def test_short_term_landmarks_absorb_moved_furniture_and_never_enter_the_map(moved_furniture_bag, whole, tmp_path):
+    """Localization on the whole-route map (the box as it was) in the world with the box turned: with
+    map/short_term_features the moved box's faces enter the filter as short-term landmarks, are tracked, expire
+    (map/short_term_seconds, _distance), and the saved map is the loaded one (checksum); tracking stays at
+    centimetres, as with the window off."""
+    prefix = os.path.join(whole["out_dir"], "map")
+    results = {}
+    for n in (0, 20):
+        results[n] = run(
+            moved_furniture_bag,
+            tmp_path / ("short_term_%d" % n),
+            params={"mode": "localization", "map": {"load_path": prefix, "short_term_features": n}},
+        )
+    rmse = {}
+    for n, result in results.items():
+        t, xy, _ = pose_errors(result)
+        rmse[n] = float(np.sqrt(np.mean(xy[t > 5.0] ** 2)))
+    m = results[20]["metrics"]
+    print(
+        "moved furniture: RMSE %.4f m with short-term landmarks (%d entered, %d scan lines matched to them, %d "
+        "dropped, %d at the end), %.4f m without"
+        % (
+            rmse[20],
+            m["short_term_entered"],
+            m["short_term_matches"],
+            m["short_term_dropped"],
+            m["short_term_landmarks"],
+            rmse[0],
+        )
+    )
+    # measured: 2 entered (the turned box's two faces in view), 86 matches to them, both dropped by the end
+    assert m["short_term_entered"] >= 1 and m["short_term_dropped"] >= 1 and m["short_term_matches"] >= 40
+    assert results[0]["metrics"]["short_term_matches"] == 0
+    assert rmse[20] <= 0.05 and rmse[20] <= rmse[0] + 0.01
+    before = loaded_arrays(prefix)
+    after = loaded_arrays(os.path.join(results[20]["out_dir"], "map"))
+    assert mapfile.checksum(before) == mapfile.checksum(after)
+    assert after["ekf/feature_ids"].size == before["ekf/feature_ids"].size
+
+
+def test_the_global_search_on_its_worker_answers_a_scan_later_carried_by_the_odometry(office_bag, whole):
+    """background=True (the node's pipeline): the search runs on its worker with a copy of the window; here each
+    search is let finish before the next scan (the worker waited for), so its answer is taken one scan after the
+    scan it searched for and carried to it by the odometry: the robot is found, map -> odom stays identity while
+    it searches (no dead-reckoned pose passed off as one on the map), and the error after is centimetres."""
+    from ekf_rgbd_slam import bagio
+
+    cfg = config(
+        mode="localization", map={"load_path": os.path.join(whole["out_dir"], "map"), "global_localization": True}
+    )
+    run = offline.OfflineRun(cfg, lambda key, message: None, background=True)
+    pipeline = run.frontend.pipeline
+    started, map_to_odom_while_searching = [], []
+    with bagio.open_bag(
+        office_bag, ground_truth_topic="/ground_truth", odom_frame=cfg.odom_frame, base_frame=cfg.base_frame
+    ) as bag:
+        for ev in bag.messages(end=bag.start_time + 20.0):
+            count = pipeline.processed_count
+            run.feed(ev)
+            if pipeline.processed_count > count:
+                if pipeline.searching:
+                    map_to_odom_while_searching.append(pipeline.map_to_odom.copy())
+                if pipeline.search_worker.busy:
+                    started.append(pipeline.last_stamp)
+                    pipeline.search_worker.wait()
+    found = [t for t, what in pipeline.mode_events if what.startswith("found on the map by the global search")]
+    assert len(found) == 1 and not pipeline.searching
+    assert found[0] > started[pipeline.searches - 1]  # taken at a later scan than the one it searched for
+    # map -> odom held (identity: never found before) while it searched
+    assert len(map_to_odom_while_searching) >= 10 and np.all(np.array(map_to_odom_while_searching) == 0.0)
+    truth = dict((round(t, 3), p) for t, *p in run.ground_truth)
+    errors = [
+        math.hypot(x - truth[round(t, 3)][0], y - truth[round(t, 3)][1])
+        for t, x, y, _ in pipeline.trajectory
+        if t > found[0] + 2.0 and round(t, 3) in truth
+    ]
+    print(
+        "search on the worker: found %.1f s after the first scan (%d searches), then RMSE %.4f m"
+        % (found[0] - pipeline.trajectory[0][0], pipeline.searches, math.sqrt(np.mean(np.square(errors))))
+    )
+    assert len(errors) > 100 and math.sqrt(np.mean(np.square(errors))) <= 0.05
