@@ -3,6 +3,7 @@
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
+#include <cmath>
 #include <stdexcept>
 
 #include "bindings.hpp"
@@ -53,7 +54,14 @@ void init_backend(py::module_& m) {
       .def_readwrite("closure_max_cost_ratio", &BackendConfig::closure_max_cost_ratio)
       .def_readwrite("rerender_xy", &BackendConfig::rerender_xy)
       .def_readwrite("rerender_theta", &BackendConfig::rerender_theta)
-      .def_readwrite("max_keyframes", &BackendConfig::max_keyframes);
+      .def_readwrite("max_keyframes", &BackendConfig::max_keyframes)
+      .def_readwrite("scan_link", &BackendConfig::scan_link)
+      .def_readwrite("scan_link_sigma", &BackendConfig::scan_link_sigma)
+      .def_readwrite("scan_link_resolution", &BackendConfig::scan_link_resolution)
+      .def_readwrite("scan_link_window_xy", &BackendConfig::scan_link_window_xy)
+      .def_readwrite("scan_link_window_theta", &BackendConfig::scan_link_window_theta)
+      .def_readwrite("scan_link_max_range", &BackendConfig::scan_link_max_range)
+      .def_readwrite("scan_link_min_overlap", &BackendConfig::scan_link_min_overlap);
 
   py::class_<BackendState> state(m, "BackendState");
   def_row_blocks(state, "kf_odometry_covariance", &BackendState::kf_odometry_covariance, 3, 3,
@@ -285,6 +293,33 @@ void init_backend(py::module_& m) {
       },
       py::arg("grid"), py::arg("job"), kReleaseGil,
       "The job's keyframe scans added to an existing grid; releases the GIL.");
+  m.def(
+      "match_scans",
+      [](const std::vector<float>& reference, const std::vector<float>& scan, double angle_min,
+         double angle_increment, double range_min, double range_max, const Eigen::Vector3d& guess,
+         const BackendConfig& config) {
+        // Both scans from one sensor at the robot's origin: compacted as keyframe scans are.
+        auto compact = [&](const std::vector<float>& r) {
+          CompactScan c;
+          c.geometry = ScanGeometry{angle_min, angle_increment, range_min, range_max};
+          for (float v : r) {
+            const bool ok = std::isfinite(v) && v >= range_min && v <= range_max && v < 65.5345;
+            c.ranges_mm.push_back(ok ? static_cast<std::uint16_t>(std::lround(v * 1000.0))
+                                     : CompactScan::kNoReturn);
+          }
+          return c;
+        };
+        ScanLink l;
+        {
+          py::gil_scoped_release release;
+          l = match_scans(compact(reference), compact(scan), guess, config);
+        }
+        return py::make_tuple(l.valid, Eigen::Vector3d(l.relative), Eigen::Matrix3d(l.covariance),
+                              l.overlap);
+      },
+      py::arg("reference"), py::arg("scan"), py::arg("angle_min"), py::arg("angle_increment"),
+      py::arg("range_min"), py::arg("range_max"), py::arg("guess"), py::arg("config"),
+      "Scan link: (valid, pose of scan in reference's frame, covariance, overlap).");
   m.def(
       "backend_odometry_residual",
       [](const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& u) {

@@ -127,6 +127,13 @@ KeyframeBackend::KeyframeBackend(const BackendConfig& c, const EkfConfig& ekf_co
   require(nonneg(c.rerender_xy) && nonneg(c.rerender_theta), "rerender thresholds must be >= 0");
   require(c.max_keyframes > 0, "max_keyframes must be > 0");
   require(nonneg(c.loop_detect_spacing), "loop_detect_spacing must be >= 0");
+  require(pos(c.scan_link_sigma) && pos(c.scan_link_resolution),
+          "scan_link_sigma and scan_link_resolution must be > 0");
+  require(pos(c.scan_link_window_xy) && pos(c.scan_link_window_theta),
+          "scan_link_window_xy/theta must be > 0");
+  require(pos(c.scan_link_max_range), "scan_link_max_range must be > 0");
+  require(c.scan_link_min_overlap >= 0.0 && c.scan_link_min_overlap <= 1.0,
+          "scan_link_min_overlap must be in [0, 1]");
 }
 
 void KeyframeBackend::reset() {
@@ -390,6 +397,18 @@ BundleJob KeyframeBackend::make_job(bool global, bool detect) const {
     job.all_scans.push_back(kf.scan);
   }
   if (K == 0) return job;
+  // Scan links still to compute (the newest keyframes only: a store imported without them stays so).
+  if (config_.scan_link) {
+    for (int k = K - 1; k >= std::max(1, K - 20); --k) {
+      const Keyframe& kf = keyframes_[static_cast<std::size_t>(k)];
+      const Keyframe& prev = keyframes_[static_cast<std::size_t>(k - 1)];
+      if (kf.linked || !kf.scan || !prev.scan) continue;
+      if (kf.odometry_covariance(0, 0) >= kSessionLinkSigmaXy * kSessionLinkSigmaXy)
+        continue;  // carried between two sessions: the scans need not overlap
+      job.link_needed.push_back(k);
+      job.link_guess.push_back(between(prev.filter_pose, kf.filter_pose));
+    }
+  }
   // Gauge: every keyframe up to the first one that observes two landmarks is held (before it the
   // keyframes are tied to the map by odometry alone, and the whole solution could turn about them).
   int gauge = 0;
@@ -441,6 +460,11 @@ BackendCorrection KeyframeBackend::apply(const BundleResult& r) {
   if (K <= 0 || K > static_cast<int>(keyframes_.size())) return c;
   if (r.loop_detection_ran) last_detection_path_ = keyframes_[K - 1].path_length;
   ++counters_.solves;
+  for (const auto& kl : r.links) {
+    if (kl.first <= 0 || kl.first >= K) continue;
+    keyframes_[static_cast<std::size_t>(kl.first)].link = kl.second;
+    keyframes_[static_cast<std::size_t>(kl.first)].linked = true;
+  }
   const Pose2 before = keyframes_[K - 1].pose;
   c.last_keyframe_before = before;
   std::vector<Pose2> old(static_cast<std::size_t>(K));

@@ -395,6 +395,16 @@ BundleResult solve_bundle(const BundleJob& job) {
   res.num_keyframes = job.num_keyframes;
   res.global = job.global;
   if (job.keyframes.empty()) return res;
+  // Scan links of the keyframes that have none yet (stored by apply()).
+  std::unordered_map<int, const ScanLink*> new_links;
+  res.links.reserve(job.link_needed.size());
+  for (std::size_t i = 0; i < job.link_needed.size(); ++i) {
+    const int k = job.link_needed[i];
+    const auto& a = job.all_scans[static_cast<std::size_t>(k - 1)];
+    const auto& b = job.all_scans[static_cast<std::size_t>(k)];
+    res.links.emplace_back(k, a && b ? match_scans(*a, *b, job.link_guess[i], job.config) : ScanLink());
+  }
+  for (const auto& kl : res.links) new_links[kl.first] = &kl.second;
   if (job.detect_loop) {
     res.loop_detection_ran = true;
     res.loop = detect_loop(job);
@@ -424,6 +434,18 @@ BundleResult solve_bundle(const BundleJob& job) {
     if (job.indices[i] != job.indices[i - 1] + 1) continue;
     if (job.constant[i] && job.constant[i - 1]) continue;
     const Keyframe& kf = job.keyframes[i];
+    const auto nl = new_links.find(job.indices[i]);
+    const ScanLink* link = kf.linked ? &kf.link : nl != new_links.end() ? nl->second : nullptr;
+    if (link && link->valid) {
+      // The scan match is a relative pose like odometry; Huber (3 dof, 95 %) against a wrong match.
+      problem.AddResidualBlock(new OdometryFactor(link->relative, whitening(link->covariance)),
+                               new ceres::HuberLoss(std::sqrt(7.814727903251178)),
+                               poses[i - 1].data(), poses[i].data());
+    }
+    // Wheel odometry errors are systematic (a wheel's scale, a floor): over many keyframes they do not
+    // average out as its white noise model says, so where the scans bound the motion they replace
+    // odometry (as Karto's scan-matched chain does); odometry fills what the scans leave free.
+    if (link && link->valid && link->bounded) continue;
     problem.AddResidualBlock(new OdometryFactor(kf.odometry, whitening(kf.odometry_covariance)),
                              nullptr, poses[i - 1].data(), poses[i].data());
   }

@@ -85,6 +85,25 @@ struct BackendConfig {
       false;                   // a global BA when the filter itself re-observes an old landmark ...
   int global_min_gap = 25;     // [keyframes] ... at most once per this many keyframes
   int max_keyframes = 100000;  // keyframe store bound: beyond it keyframes are no longer added
+  // Scan links: each keyframe's raw scan matched against the previous keyframe's (correlative scan
+  // matching, Olson 2009), a relative-pose factor with the covariance of the match's response (its
+  // unconstrained directions, e.g. along a featureless corridor, left free).
+  bool scan_link = true;
+  double scan_link_sigma = 0.05;       // [m] endpoint likelihood field: Gaussian of this sigma ...
+  double scan_link_resolution = 0.02;  // [m] ... on cells of this size
+  double scan_link_window_xy = 0.15;   // [m] search window around the filter's relative pose ...
+  double scan_link_window_theta = 0.05;  // [rad] ... and heading
+  double scan_link_max_range = 10.0;     // [m] beams beyond this are not matched
+  double scan_link_min_overlap = 0.5;  // fraction of the scan's endpoints the match must explain
+};
+
+/// A keyframe's scan matched against the previous keyframe's: its pose in that keyframe's frame.
+struct ScanLink {
+  bool valid = false;
+  Eigen::Vector3d relative = Eigen::Vector3d::Zero();
+  Eigen::Matrix3d covariance = Eigen::Matrix3d::Identity();
+  double overlap = 0.0;  // fraction of the matched endpoints explained at the best pose
+  bool bounded = false;  // every direction bounded by the scans (none left free)
 };
 
 /// A keyframe's scan, compact: ranges in mm (uint16; kNoReturn where no return or beyond 65.5 m).
@@ -118,6 +137,8 @@ struct Keyframe {
   double path_length = 0.0;  // [m] odometry distance from the first keyframe
   std::vector<KeyframeLine> lines;
   std::shared_ptr<const CompactScan> scan;
+  ScanLink link;          // to the previous keyframe (computed by the first solve after it)
+  bool linked = false;    // the link was computed (valid or not)
 };
 
 struct Landmark {
@@ -141,6 +162,8 @@ struct BundleJob {
   std::vector<std::shared_ptr<const CompactScan>> all_scans;
   bool detect_loop = false;
   bool global = false;
+  std::vector<int> link_needed;      // keyframes whose scan link to the previous one is computed ...
+  std::vector<Pose2> link_guess;     // ... from this relative pose (the filter's)
   int pending_confirmations = 0;  // agreeing verified hypotheses of earlier keyframes
   Pose2 pending_correction =
       Pose2::Zero();  // their correction (hypothesis (+) estimate^-1, map frame)
@@ -169,6 +192,7 @@ struct BundleResult {
   std::unordered_map<std::int64_t, Eigen::Vector2d>
       landmarks;     // optimized means of the solved landmarks
   LoopClosure loop;  // accepted: nothing solved, apply() merges and asks for a global BA
+  std::vector<std::pair<int, ScanLink>> links;  // the job's link_needed, computed
   bool loop_detection_ran = false;
   bool global = false;
   bool converged = false;
@@ -249,6 +273,11 @@ Eigen::Vector2d line_residual(const Pose2& x, const Eigen::Vector2d& m, const Ei
                               Eigen::Matrix<double, 2, 3>* J_r_x, Eigen::Matrix2d* J_r_m);
 /// Upper-triangular L with L^T L = C^-1 (C positive definite).
 Eigen::MatrixXd whitening(const Eigen::MatrixXd& C);
+
+/// Correlative scan matching of `scan` against `reference` around `guess` (scan's pose in the
+/// reference's frame): the mean and covariance of the response distribution over the window.
+ScanLink match_scans(const CompactScan& reference, const CompactScan& scan, const Pose2& guess,
+                     const BackendConfig& config);
 
 /// The solve (and loop detection when job.detect_loop): touches only the job.
 BundleResult solve_bundle(const BundleJob& job);

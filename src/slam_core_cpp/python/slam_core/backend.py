@@ -63,6 +63,16 @@ class BackendConfig:
     rerender_xy: float = 0.05  # [m] re-render the grid when a keyframe moved more than this ...
     rerender_theta: float = 0.0087  # [rad] ... or turned more than this
     max_keyframes: int = 100000  # keyframe store bound: beyond it no keyframe is added (warned, counted)
+    # Scan links: each keyframe's raw scan matched against the previous keyframe's (correlative scan matching,
+    # Olson 2009), a relative-pose factor beside odometry with the covariance of the match's response; directions
+    # the scans leave unbounded (along a corridor showing only its two walls) get no information.
+    scan_link: bool = True
+    scan_link_sigma: float = 0.05  # [m] endpoint likelihood: a Gaussian of this sigma about the reference's endpoints
+    scan_link_resolution: float = 0.02  # [m] cells of the likelihood field and translation step of the search
+    scan_link_window_xy: float = 0.15  # [m] search window about the filter's relative pose ...
+    scan_link_window_theta: float = 0.05  # [rad] ... and heading
+    scan_link_max_range: float = 10.0  # [m] endpoints farther from the sensor are not matched
+    scan_link_min_overlap: float = 0.5  # a link needs this fraction of the scan's endpoints explained
 
     def to_cpp(self):
         out = _core.BackendConfig()
