@@ -397,7 +397,8 @@ BundleJob KeyframeBackend::make_job(bool global, bool detect) const {
     job.all_scans.push_back(kf.scan);
   }
   if (K == 0) return job;
-  // Scan links still to compute (the newest keyframes only: a store imported without them stays so).
+  // Scan links still to compute (the newest keyframes only: a store imported without them stays
+  // so).
   if (config_.scan_link) {
     for (int k = K - 1; k >= std::max(1, K - 20); --k) {
       const Keyframe& kf = keyframes_[static_cast<std::size_t>(k)];

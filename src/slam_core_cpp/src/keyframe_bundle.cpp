@@ -402,7 +402,8 @@ BundleResult solve_bundle(const BundleJob& job) {
     const int k = job.link_needed[i];
     const auto& a = job.all_scans[static_cast<std::size_t>(k - 1)];
     const auto& b = job.all_scans[static_cast<std::size_t>(k)];
-    res.links.emplace_back(k, a && b ? match_scans(*a, *b, job.link_guess[i], job.config) : ScanLink());
+    res.links.emplace_back(
+        k, a && b ? match_scans(*a, *b, job.link_guess[i], job.config) : ScanLink());
   }
   for (const auto& kl : res.links) new_links[kl.first] = &kl.second;
   if (job.detect_loop) {
@@ -442,9 +443,10 @@ BundleResult solve_bundle(const BundleJob& job) {
                                new ceres::HuberLoss(std::sqrt(7.814727903251178)),
                                poses[i - 1].data(), poses[i].data());
     }
-    // Wheel odometry errors are systematic (a wheel's scale, a floor): over many keyframes they do not
-    // average out as its white noise model says, so where the scans bound the motion they replace
-    // odometry (as Karto's scan-matched chain does); odometry fills what the scans leave free.
+    // Wheel odometry errors are systematic (a wheel's scale, a floor): over many keyframes they do
+    // not average out as its white noise model says, so where the scans bound the motion they
+    // replace odometry (as Karto's scan-matched chain does); odometry fills what the scans leave
+    // free.
     if (link && link->valid && link->bounded) continue;
     problem.AddResidualBlock(new OdometryFactor(kf.odometry, whitening(kf.odometry_covariance)),
                              nullptr, poses[i - 1].data(), poses[i].data());

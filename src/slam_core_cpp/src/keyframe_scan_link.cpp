@@ -18,9 +18,10 @@
 namespace slam_core {
 namespace {
 
-constexpr double kOutlierLikelihood = 0.1;  // uniform part of an endpoint's likelihood
+constexpr double kOutlierLikelihood = 0.1;      // uniform part of an endpoint's likelihood
 constexpr double kUnconstrainedVariance = 1e4;  // [m^2], [rad^2] a direction the scans leave free
-constexpr int kMaxPoints = 400;                 // the scan's endpoints are subsampled to this
+constexpr int kMaxPoints = 240;                 // the scan's endpoints are subsampled to this
+constexpr double kMaxStepRange = 5.0;           // [m] see the heading step
 
 std::vector<Eigen::Vector2d> near_points(const CompactScan& scan, double max_range) {
   const std::vector<float> r = scan.ranges();
@@ -70,10 +71,11 @@ ScanLink match_scans(const CompactScan& reference, const CompactScan& scan, cons
   }
   const double res = cfg.scan_link_resolution, sigma = cfg.scan_link_sigma;
   const int n_xy = std::max(1, static_cast<int>(std::ceil(cfg.scan_link_window_xy / res)));
-  // Heading step: the farthest endpoint moves by about one cell.
+  // Heading step: an endpoint kMaxStepRange away moves by about one cell (farther ones by a few
+  // cells, within the field's blur).
   double r_max = 0.0;
   for (const auto& p : pts) r_max = std::max(r_max, p.norm());
-  const double d_theta = res / std::max(r_max, 1.0);
+  const double d_theta = res / std::min(std::max(r_max, 1.0), kMaxStepRange);
   const int n_theta =
       std::max(1, static_cast<int>(std::ceil(cfg.scan_link_window_theta / d_theta)));
   // The likelihood field over the reference's endpoints, with room for the window.
@@ -108,14 +110,14 @@ ScanLink match_scans(const CompactScan& reference, const CompactScan& scan, cons
     }
   }
   for (float& f : field) f = std::log(f + static_cast<float>(kOutlierLikelihood));
-  const float log_outlier = static_cast<float>(std::log(kOutlierLikelihood));
   const float log_hit = static_cast<float>(std::log(std::exp(-0.5) + kOutlierLikelihood));
-  // Exhaustive search: for each heading the scan's cells, then every translation on the grid.
+  // Exhaustive search: for each heading the scan's cells, then every translation on the grid (each
+  // endpoint adds a contiguous row of the field per row of translations). An endpoint whose window
+  // leaves the field is far from every reference endpoint at all offsets: a constant, left out.
   const int nt = 2 * n_theta + 1, nx = 2 * n_xy + 1;
-  std::vector<double> score(static_cast<std::size_t>(nt) * nx * nx);
-  std::vector<int> hits(score.size());
+  std::vector<double> score(static_cast<std::size_t>(nt) * nx * nx, 0.0);
   std::vector<int> cx(pts.size()), cy(pts.size());
-  for (int it = 0; it < nt; ++it) {
+  auto cells = [&](int it) {
     const double th = guess(2) + (it - n_theta) * d_theta;
     const double c = std::cos(th), s = std::sin(th);
     for (std::size_t i = 0; i < pts.size(); ++i) {
@@ -124,27 +126,39 @@ ScanLink match_scans(const CompactScan& reference, const CompactScan& scan, cons
       cx[i] = static_cast<int>(std::floor((x - lo(0)) / res));
       cy[i] = static_cast<int>(std::floor((y - lo(1)) / res));
     }
-    for (int iy = 0; iy < nx; ++iy) {
-      for (int ix = 0; ix < nx; ++ix) {
-        double sum = 0.0;
-        int h = 0;
-        for (std::size_t i = 0; i < pts.size(); ++i) {
-          const int x = cx[i] + ix - n_xy, y = cy[i] + iy - n_xy;
-          const float v = x >= 0 && x < W && y >= 0 && y < H
-                              ? field[static_cast<std::size_t>(y) * W + x]
-                              : log_outlier;
-          sum += v;
-          h += v >= log_hit ? 1 : 0;
-        }
-        const std::size_t idx = (static_cast<std::size_t>(it) * nx + iy) * nx + ix;
-        score[idx] = sum;
-        hits[idx] = h;
+  };
+  for (int it = 0; it < nt; ++it) {
+    cells(it);
+    double* sc = &score[static_cast<std::size_t>(it) * nx * nx];
+    for (std::size_t i = 0; i < pts.size(); ++i) {
+      const int x0 = cx[i] - n_xy, y0 = cy[i] - n_xy;
+      if (x0 < 0 || y0 < 0 || x0 + nx > W || y0 + nx > H) continue;
+      for (int iy = 0; iy < nx; ++iy) {
+        const float* row = &field[static_cast<std::size_t>(y0 + iy) * W + x0];
+        double* out_row = sc + static_cast<std::size_t>(iy) * nx;
+        for (int ix = 0; ix < nx; ++ix) out_row[ix] += row[ix];
       }
     }
   }
   const std::size_t best =
       static_cast<std::size_t>(std::max_element(score.begin(), score.end()) - score.begin());
-  out.overlap = static_cast<double>(hits[best]) / static_cast<double>(pts.size());
+  {
+    const int bt = static_cast<int>(best / (static_cast<std::size_t>(nx) * nx));
+    const int by = static_cast<int>((best / nx) % nx), bx = static_cast<int>(best % nx);
+    // A peak on the window's edge is no peak: the best match is probably outside the window (the
+    // guess was off by more than it), and what the window holds is a slope. No link.
+    if (bt == 0 || bt == nt - 1 || bx == 0 || bx == nx - 1 || by == 0 || by == nx - 1) return out;
+    // Overlap: the endpoints within one sigma of a reference endpoint at the best pose.
+    cells(bt);
+    int h = 0;
+    for (std::size_t i = 0; i < pts.size(); ++i) {
+      const int x = cx[i] + bx - n_xy, y = cy[i] + by - n_xy;
+      if (x >= 0 && x < W && y >= 0 && y < H &&
+          field[static_cast<std::size_t>(y) * W + x] >= log_hit)
+        ++h;
+    }
+    out.overlap = static_cast<double>(h) / static_cast<double>(pts.size());
+  }
   if (out.overlap < cfg.scan_link_min_overlap) return out;
   // Moments of the response distribution (offsets from the guess).
   double wsum = 0.0;

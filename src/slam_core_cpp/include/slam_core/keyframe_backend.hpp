@@ -94,7 +94,7 @@ struct BackendConfig {
   double scan_link_window_xy = 0.15;   // [m] search window around the filter's relative pose ...
   double scan_link_window_theta = 0.05;  // [rad] ... and heading
   double scan_link_max_range = 10.0;     // [m] beams beyond this are not matched
-  double scan_link_min_overlap = 0.5;  // fraction of the scan's endpoints the match must explain
+  double scan_link_min_overlap = 0.5;    // fraction of the scan's endpoints the match must explain
 };
 
 /// A keyframe's scan matched against the previous keyframe's: its pose in that keyframe's frame.
@@ -137,8 +137,8 @@ struct Keyframe {
   double path_length = 0.0;  // [m] odometry distance from the first keyframe
   std::vector<KeyframeLine> lines;
   std::shared_ptr<const CompactScan> scan;
-  ScanLink link;          // to the previous keyframe (computed by the first solve after it)
-  bool linked = false;    // the link was computed (valid or not)
+  ScanLink link;        // to the previous keyframe (computed by the first solve after it)
+  bool linked = false;  // the link was computed (valid or not)
 };
 
 struct Landmark {
@@ -162,8 +162,8 @@ struct BundleJob {
   std::vector<std::shared_ptr<const CompactScan>> all_scans;
   bool detect_loop = false;
   bool global = false;
-  std::vector<int> link_needed;      // keyframes whose scan link to the previous one is computed ...
-  std::vector<Pose2> link_guess;     // ... from this relative pose (the filter's)
+  std::vector<int> link_needed;   // keyframes whose scan link to the previous one is computed ...
+  std::vector<Pose2> link_guess;  // ... from this relative pose (the filter's)
   int pending_confirmations = 0;  // agreeing verified hypotheses of earlier keyframes
   Pose2 pending_correction =
       Pose2::Zero();  // their correction (hypothesis (+) estimate^-1, map frame)
