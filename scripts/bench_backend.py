@@ -32,6 +32,8 @@ SIM_CASES = [
     ("corridor_kinect", "corridor", "kinect", "kinect.yaml", 0, {}),
     ("loop_lds", "loop", "lds", "lds.yaml", 0, {}),
     ("loop_lds_filter_only", "loop", "lds", "lds.yaml", 0, {"backend": {"enabled": False}}),
+    # scan links between consecutive keyframes (backend/scan_link, off by default: see the README)
+    ("loop_lds_scan_links", "loop", "lds", "lds.yaml", 0, {"backend": {"scan_link": True}}),
     ("campus_lds", "campus", "lds", "lds.yaml", 0, {}),  # 1.63 km, four loops (issue: campus scale)
 ]
 # (row, log, reference name, carmen_to_bag options)
@@ -236,6 +238,11 @@ def main(argv=None):
             tqdm.write("%s: %s" % (name, json.dumps(row)))
     out = pathlib.Path(args.out)
     out.parent.mkdir(exist_ok=True)
+    if only is not None and out.with_suffix(".json").exists():
+        # --only updates those rows of the existing results and keeps the others
+        merged = json.loads(out.with_suffix(".json").read_text())
+        merged.update(results)
+        results = merged
     out.with_suffix(".json").write_text(json.dumps(results, indent=1) + "\n")
     out.with_suffix(".md").write_text(markdown(results))
     print(markdown(results))

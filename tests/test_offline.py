@@ -257,3 +257,19 @@ def test_the_map_covers_the_data_not_the_odometry_origin(office_bag, tmp_path):
     seen = (rows.max() - rows.min() + 1) * (cols.max() - cols.min() + 1)
     assert origin[0] > 540.0, origin
     assert width * height <= 1.2 * seen, (width, height, seen)
+
+
+def test_scan_links_let_the_back_end_place_the_loop_error_where_it_was_made(loop_bag, tmp_path):
+    """The loop world's drift is a 10 % odometry over-read on the carpet of one corridor. With odometry factors alone
+    the back end closes the loop but spreads the 5.1 m correction over every corridor driven along the same axis
+    (0.94 m ATE in bench_results/backend.md); scan links (backend/scan_link) see the door jambs and pillars that bound
+    the motion along a corridor and replace the biased odometry there, so the correction lands on the carpet.
+    Measured: optimized 0.144 m, filter 1.99 m, odometry 1.81 m (same run)."""
+    config, _ = load_config(
+        {"base_frame": "base_footprint", "backend": {"scan_link": True}}, os.path.join(config_dir(), "lds.yaml")
+    )
+    m = offline.run_bag(loop_bag, config, str(tmp_path), ground_truth_topic="/ground_truth", progress=False)["metrics"]
+    assert m["loops_closed"] >= 1 and not m.get("failed"), m
+    assert m["ate_rmse_optimized"] < 0.15 * m["ate_rmse_odometry"], m
+    assert m["ate_rmse_optimized"] < 0.15 * m["ate_rmse_estimate"], m
+    assert m["ate_rmse_optimized"] < 0.25, m

@@ -145,9 +145,6 @@ ScanLink match_scans(const CompactScan& reference, const CompactScan& scan, cons
   {
     const int bt = static_cast<int>(best / (static_cast<std::size_t>(nx) * nx));
     const int by = static_cast<int>((best / nx) % nx), bx = static_cast<int>(best % nx);
-    // A peak on the window's edge is no peak: the best match is probably outside the window (the
-    // guess was off by more than it), and what the window holds is a slope. No link.
-    if (bt == 0 || bt == nt - 1 || bx == 0 || bx == nx - 1 || by == 0 || by == nx - 1) return out;
     // Overlap: the endpoints within one sigma of a reference endpoint at the best pose.
     cells(bt);
     int h = 0;
@@ -198,6 +195,20 @@ ScanLink match_scans(const CompactScan& reference, const CompactScan& scan, cons
     }
   }
   if (free_xy && free_theta) return out;  // nothing left to say
+  {
+    // A peak on the window's edge in a bounded direction is no peak: the best match is probably
+    // outside the window (the guess was off by more than it), and the window holds a slope. No
+    // link.
+    const int bt = static_cast<int>(best / (static_cast<std::size_t>(nx) * nx));
+    const int by = static_cast<int>((best / nx) % nx), bx = static_cast<int>(best % nx);
+    if (!free_theta && (bt == 0 || bt == nt - 1)) return out;
+    const Eigen::Vector2d offset((bx - n_xy) * res, (by - n_xy) * res);
+    for (int i = 0; i < 2; ++i) {
+      if (ev(i) < kUnconstrainedVariance &&
+          std::abs(es.eigenvectors().col(i).dot(offset)) >= (n_xy - 1) * res)
+        return out;
+    }
+  }
   if (free_xy || free_theta) {
     // The free directions get no information; the bounded part keeps its spread (the xy-heading
     // correlation is dropped with a free direction).

@@ -88,7 +88,7 @@ struct BackendConfig {
   // Scan links: each keyframe's raw scan matched against the previous keyframe's (correlative scan
   // matching, Olson 2009), a relative-pose factor with the covariance of the match's response (its
   // unconstrained directions, e.g. along a featureless corridor, left free).
-  bool scan_link = true;
+  bool scan_link = false;
   double scan_link_sigma = 0.05;       // [m] endpoint likelihood field: Gaussian of this sigma ...
   double scan_link_resolution = 0.02;  // [m] ... on cells of this size
   double scan_link_window_xy = 0.15;   // [m] search window around the filter's relative pose ...

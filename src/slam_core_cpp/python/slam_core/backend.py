@@ -66,7 +66,7 @@ class BackendConfig:
     # Scan links: each keyframe's raw scan matched against the previous keyframe's (correlative scan matching,
     # Olson 2009), a relative-pose factor beside odometry with the covariance of the match's response; directions
     # the scans leave unbounded (along a corridor showing only its two walls) get no information.
-    scan_link: bool = True
+    scan_link: bool = False  # relative-pose factors from matching each keyframe's scan against the previous one's
     scan_link_sigma: float = 0.05  # [m] endpoint likelihood: a Gaussian of this sigma about the reference's endpoints
     scan_link_resolution: float = 0.02  # [m] cells of the likelihood field and translation step of the search
     scan_link_window_xy: float = 0.15  # [m] search window about the filter's relative pose ...
