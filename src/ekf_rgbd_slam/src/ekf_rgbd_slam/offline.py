@@ -11,6 +11,7 @@ odometry newer than its stamp has been read (what the node's tf wait does online
                              [--odom-topic odom] [--base-frame base_footprint] [--start S] [--end S]
                              [--ground-truth-topic ground_truth | --ground-truth-tum FILE]
                              [--mode mapping|continue|localization --map PREFIX] [--initial-pose X Y THETA]
+                             [--inline-backend]
 
 The result folder holds the saved map (OUT/map.pgm, .yaml, .slam.npz, .manifest.json): `--mode continue --map
 OUT/map` extends it with another bag, `--mode localization --map OUT/map` localizes on it.
@@ -34,6 +35,7 @@ from ekf_rgbd_slam.config import load_config
 from ekf_rgbd_slam.frontend import ScanFrontend
 from ekf_rgbd_slam.ratelimit import RateLimitedLog
 from ekf_rgbd_slam.odometry_buffer import OdometryBuffer
+from ekf_rgbd_slam.pipeline import LOCKSTEP
 from ekf_rgbd_slam.trajectory import TumFormatError, read_tum
 from ekf_rgbd_slam.typed_config import ConfigError
 
@@ -140,13 +142,14 @@ def run_bag(
     ground_truth_tum=None,
     progress=True,
     title=None,
-    background=False,
+    background=LOCKSTEP,
     camera_info_topic=None,
 ):
     """Map a bag; write the result folder (see outputs.py). Raises bagio.BagError for unreadable bags.
     scan_topic: LaserScan, depth Image or PointCloud2 (default: DEFAULT_SCAN_TOPICS[config.input.source]); its type
     sets input/source. camera_info_topic: a depth image's (default: the image topic's sibling camera_info).
-    background: the back end on a worker thread as in the node (results taken a scan or more later)."""
+    background: the back end on a worker thread, its results taken at the next keyframe (LOCKSTEP: deterministic,
+    the default), or as in the node when they are done (True: a scan or more later), or in this thread (False)."""
     from tqdm import tqdm
 
     warnings = []
@@ -287,6 +290,12 @@ def main(argv=None):
         help="the robot on the loaded map at the first scan (map/initial_pose)",
     )
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument(
+        "--inline-backend",
+        action="store_true",
+        help="the back end's solves and renders in the runner's thread (default: on a worker thread, each result "
+        "taken at the next keyframe: the same output whatever the timing)",
+    )
     args = parser.parse_args(argv)
 
     from ekf_rgbd_slam.config import config_dir, set_dotted
@@ -322,6 +331,7 @@ def main(argv=None):
             args.ground_truth_topic,
             args.ground_truth_tum,
             progress=not args.no_progress,
+            background=False if args.inline_backend else LOCKSTEP,
             camera_info_topic=args.camera_info_topic,
         )
     except (bagio.BagError, TumFormatError, OSError, MapFileError) as err:

@@ -7,10 +7,14 @@ map -> odom = (map -> base) (+) (odom -> base)^-1 (REP 105).
 
 With the keyframe back end (config backend/enabled), each keyframe is bundle-adjusted (slam_core.backend) and the
 filter continues from the result; the grid then holds the keyframes' scans and is re-rendered at their optimized
-poses whenever an optimization moves them. Offline (background=False) the solve and the render run in the calling
+poses whenever an optimization moves them. With background=False the solve and the render run in the calling
 thread at each keyframe (deterministic). The node passes background=True: they run on a worker thread with the GIL
 released, and their results are taken at the next step (a solve still running then is left to finish; the next
-keyframe's solve waits for it).
+keyframe's solve waits for it). The offline runner passes background=LOCKSTEP: the same worker and the same
+collect_background state machine, but a task's result is taken at fixed points only: at the next keyframe, which
+waits for it (and for the tasks its result starts: a closure check, a global solve, a render) before its own solve
+starts. The solve of keyframe k then runs on the second core while the filter processes the scans up to keyframe
+k + 1, and the results are the same whatever the timing.
 
 Modes (config `mode`, the map from `map/load_path`, see mapfile.py): `mapping` starts from scratch; `continue`
 loads a saved map and keeps mapping into it, after first localizing on it (below) until the pose's standard
@@ -74,6 +78,8 @@ class StepResult(collections.namedtuple("StepResult", "status pose lines observa
     """What one process_scan call did. status: 'processed', 'throttled', 'out_of_order', 'time_jump'."""
 
 
+LOCKSTEP = "lockstep"  # SlamPipeline(background=LOCKSTEP): the worker's results taken at fixed keyframes
+
 _PendingStep = collections.namedtuple("_PendingStep", "scan mount pose lines increment grid_due seconds")
 
 
@@ -126,11 +132,15 @@ class SlamPipeline:
 
     def __init__(self, config, notice=None, background=False):
         """notice(key, message): told when a scan is only partly used (grid growth refused, map full, lines
-        refused). background: the back end's solves and renders on a worker thread (the node)."""
+        refused). background: the back end's solves and renders on a worker thread, their results taken when they
+        are done (True: the node) or at the next keyframe, waiting for them (LOCKSTEP: deterministic, offline)."""
+        if background not in (False, True, LOCKSTEP):
+            raise ValueError("background: False, True or %r, not %r" % (LOCKSTEP, background))
         self.config = config
         self.notice = notice or (lambda key, message: None)
         self.extractor = LineExtractor(config.extractor)
         self.background = background
+        self.lockstep = background == LOCKSTEP
         self.worker = BackendWorker() if background else None
         # The loaded map (modes continue / localization): read and checked once; reset() starts from it again.
         self.saved_map = mapfile.load(config.map.load_path) if config.mode != "mapping" else None
@@ -413,7 +423,7 @@ class SlamPipeline:
         self.pending_step = None
         t0 = time.perf_counter()
         observation = self.slam.observe_end()
-        if self.worker is not None:
+        if self.worker is not None and not self.lockstep:
             self.collect_background()
         grid_due, grid_pose = step.grid_due, step.pose
         if self.localizing:
@@ -624,8 +634,13 @@ class SlamPipeline:
         if self.backend is None or self.backend.num_keyframes == 0:
             return False
         if self.worker is not None:
-            if not self.worker.busy:
+            if self.lockstep:
+                self.finish_background()  # the previous keyframe's solve and what its result started
+            elif not self.worker.busy:
                 self.collect_background()
+            # (a result just taken may have started a closure check, a global solve or a render: this keyframe
+            # then has no solve of its own)
+            if not self.worker.busy:
                 self.worker.start("solve", kf_backend.solve, self.backend.make_job(global_ or self.backend.global_due))
             return False
         t0 = time.perf_counter()
