@@ -361,15 +361,23 @@ void OccupancyGrid::add_hit(const Eigen::Vector2d& end) {
   tile->log_odds[idx] = std::min(upper, tile->log_odds[idx] + hit);
 }
 
-void OccupancyGrid::add_miss(std::int64_t x, std::int64_t y) {
-  if (x < 0 || y < 0 || x >= width_ || y >= height_) return;
-  std::size_t idx;
-  Tile* tile = tile_of(min_cx_ + x, min_cy_ + y, true, &idx);
-  if ((tile->touched[idx] >> 1) == scan_stamp_) return;  // this scan already hit or freed it
-  tile->touched[idx] = scan_stamp_ << 1;
-  const float miss = static_cast<float>(config_.log_odds_miss);
-  const float lower = static_cast<float>(config_.log_odds_min);
-  tile->log_odds[idx] = std::max(lower, tile->log_odds[idx] + miss);
+void OccupancyGrid::FreeCellWriter::add_miss(std::int64_t x, std::int64_t y) {
+  if (x < 0 || y < 0 || x >= grid_->width_ || y >= grid_->height_) return;
+  // The cell's place in the tile at hand, or (leaving it) the tile that holds it.
+  std::int64_t lx = grid_->min_cx_ + x - tile_cx_, ly = grid_->min_cy_ + y - tile_cy_;
+  if (tile_ == nullptr || lx < 0 || ly < 0 || lx >= kTileSide || ly >= kTileSide) {
+    const std::int64_t cx = grid_->min_cx_ + x, cy = grid_->min_cy_ + y;
+    std::size_t idx;
+    tile_ = grid_->tile_of(cx, cy, true, &idx);
+    lx = static_cast<std::int64_t>(idx) % kTileSide;
+    ly = static_cast<std::int64_t>(idx) / kTileSide;
+    tile_cx_ = cx - lx;
+    tile_cy_ = cy - ly;
+  }
+  const std::size_t idx = static_cast<std::size_t>(ly * kTileSide + lx);
+  if ((tile_->touched[idx] >> 1) == stamp_) return;  // this scan already hit or freed it
+  tile_->touched[idx] = stamp_ << 1;
+  tile_->log_odds[idx] = std::max(lower_, tile_->log_odds[idx] + miss_);
 }
 
 void OccupancyGrid::add_free_cells(const Eigen::Vector2d& start, const Eigen::Vector2d& end) {
@@ -399,8 +407,9 @@ void OccupancyGrid::add_free_cells(const Eigen::Vector2d& start, const Eigen::Ve
   // corners; never more than the clip box's perimeter.
   std::int64_t steps =
       std::min(std::abs(floor_cell(ex) - x) + std::abs(floor_cell(ey) - y), w + h + 4);
+  FreeCellWriter cells(this);
   for (; steps > 0; --steps) {
-    add_miss(x, y);
+    cells.add_miss(x, y);
     if (t_max_x < t_max_y) {
       t_max_x += t_delta_x;
       x += step_x;

@@ -125,8 +125,24 @@ class OccupancyGrid {
   // [i, i + 1) x [j, j + 1)); outside the box nothing changes.
   /// The cell holding a beam's end: hit, once per scan.
   void add_hit(const Eigen::Vector2d& end);
-  /// Cell (x, y) seen free, unless this scan already hit or freed it.
-  void add_miss(std::int64_t x, std::int64_t y);
+  /// The misses of one beam: cell (x, y) seen free, unless this scan already hit or freed it. Keeps
+  /// the tile of the previous cell, so that a beam looks a tile up only where it enters one.
+  class FreeCellWriter {
+   public:
+    explicit FreeCellWriter(OccupancyGrid* grid)
+        : grid_(grid),
+          stamp_(grid->scan_stamp_),
+          miss_(static_cast<float>(grid->config_.log_odds_miss)),
+          lower_(static_cast<float>(grid->config_.log_odds_min)) {}
+    void add_miss(std::int64_t x, std::int64_t y);
+
+   private:
+    OccupancyGrid* grid_;
+    std::uint32_t stamp_;
+    float miss_, lower_;
+    Tile* tile_ = nullptr;
+    std::int64_t tile_cx_ = 0, tile_cy_ = 0;  // lattice cell of the tile's first cell
+  };
   /// Every cell the beam from start to end crosses, its end cell excluded.
   void add_free_cells(const Eigen::Vector2d& start, const Eigen::Vector2d& end);
   /// The tile holding lattice cell (cx, cy) (nullptr if absent and !create), and the cell's index
