@@ -1,10 +1,14 @@
 #!/usr/bin/env python3
 """Benchmark of the ROS-free pipeline: offline-runner throughput, per-scan step time vs map size, bounded memory.
 
-  python3 scripts/bench_pipeline.py --sim-bag SIM.bag --intel-bag INTEL.bag [--hours 2] [--runs 3]
+  python3 scripts/bench_pipeline.py --sim-bag SIM.bag --intel-bag INTEL.bag [--sim-config lds.yaml]
+                                    [--hours 2] [--runs 3] [--throughput-only]
 
 1. Throughput: ekf_rgbd_slam.offline.run_bag (the runner `python3 -m ekf_rgbd_slam.offline` calls) on a simulator
-   bag and on the Intel lab log, `runs` times each: scans/s and x real time (bag duration / wall), median (min-max).
+   bag and on the Intel lab log, `runs` times each: scans/s and x real time (bag duration / wall), median (min-max);
+   the runner's default (the back end on its worker thread in lockstep) and, on Intel, the back end in the runner's
+   thread (--inline-backend), the runs of the two alternating so that the machine's load affects both alike.
+   --throughput-only stops after this part.
 2. Step time vs features: the same OfflineRun over the Intel log in-process, recording each processed scan's
    pipeline seconds (StepResult.seconds) and the map's feature count; p50/p99 per feature-count band.
 3. Memory: the simulator (office route, Kinect-like 640 beams at 10 Hz) driving SlamPipeline in-process for `hours`
@@ -28,7 +32,7 @@ import time
 import numpy as np
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-TARGET_INTEL_X_REAL_TIME = 500.0
+TARGET_INTEL_X_REAL_TIME = 1000.0  # issues 13 and 14: offline, back end included
 TARGET_RSS_GROWTH_MB = 50.0
 GRID_BYTES_PER_CELL = 8  # float32 log odds + uint32 last-update stamp (occupancy_grid.hpp)
 FEATURE_BANDS = ((0, 50), (50, 100), (100, 150), (150, 200), (200, 250), (250, 300), (300, 400), (400, 10000))
@@ -52,29 +56,36 @@ def load_node_config(yaml_name, base_frame=None):
     return config
 
 
-def throughput(bag, yaml_name, base_frame, runs):
-    """run_bag `runs` times; scans/s and real-time factor per run."""
+def throughput(bag, yaml_name, base_frame, runs, modes=("lockstep",)):
+    """run_bag `runs` times per back-end mode (alternating); scans/s and real-time factor per run, by mode."""
     from ekf_rgbd_slam.offline import run_bag
+    from ekf_rgbd_slam.pipeline import LOCKSTEP
 
+    background = {"lockstep": LOCKSTEP, "inline": False}
     config = load_node_config(yaml_name, base_frame)
-    rtf, rate, last = [], [], None
+    rtf, rate, last = {m: [] for m in modes}, {m: [] for m in modes}, None
     for _ in range(runs):
-        out = tempfile.mkdtemp(prefix="bench_offline_")
-        try:
-            last = run_bag(bag, config, out, progress=False)["metrics"]
-        finally:
-            shutil.rmtree(out, ignore_errors=True)
-        rtf.append(last["real_time_factor"])
-        rate.append(last["scans_processed"] / last["wall_time_s"])
-    return {
+        for mode in modes:
+            out = tempfile.mkdtemp(prefix="bench_offline_")
+            try:
+                last = run_bag(bag, config, out, progress=False, background=background[mode])["metrics"]
+            finally:
+                shutil.rmtree(out, ignore_errors=True)
+            rtf[mode].append(last["real_time_factor"])
+            rate[mode].append(last["scans_processed"] / last["wall_time_s"])
+    out = {
         "bag": os.path.basename(bag),
         "config": yaml_name,
         "bag_duration_s": last["bag_duration_s"],
         "scans": last["scans_processed"],
         "features_at_end": last["features"],
-        "x_real_time": summary(rtf),
-        "scans_per_s": summary(rate),
+        "backend": modes[0],
+        "x_real_time": summary(rtf[modes[0]]),
+        "scans_per_s": summary(rate[modes[0]]),
     }
+    for mode in modes[1:]:
+        out["x_real_time_backend_" + mode] = summary(rtf[mode])
+    return out
 
 
 def step_time_vs_features(bag, yaml_name, base_frame):
@@ -258,7 +269,9 @@ def main(argv=None):
     parser.add_argument("--memory-only", metavar="JSON", help="only the memory run, its result to JSON (internal)")
     parser.add_argument("--sim-bag", help="a simulator bag (scripts/sim_record)")
     parser.add_argument("--intel-bag", help="the Intel lab log as a bag (scripts/carmen_to_bag)")
+    parser.add_argument("--sim-config", default="kinect.yaml", help="the simulator bag's config (lds.yaml: LDS)")
     parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--throughput-only", action="store_true", help="stop after the throughput runs")
     parser.add_argument("--hours", type=float, default=2.0, help="[h] sim time of the memory run")
     parser.add_argument("--out", default=str(REPO / "bench_results" / "pipeline.json"))
     args = parser.parse_args(argv)
@@ -274,8 +287,10 @@ def main(argv=None):
     }
     print("offline runner throughput (%d runs each)" % args.runs)
     results["throughput"] = {
-        "sim_kinect": throughput(args.sim_bag, "kinect.yaml", None, args.runs),
-        "intel": throughput(args.intel_bag, "sick_lms.yaml", "base_link", args.runs),
+        "sim_" + args.sim_config.split(".")[0]: throughput(
+            args.sim_bag, args.sim_config, "base_footprint" if args.sim_config != "kinect.yaml" else None, args.runs
+        ),
+        "intel": throughput(args.intel_bag, "sick_lms.yaml", "base_link", args.runs, ("lockstep", "inline")),
     }
     for name, r in results["throughput"].items():
         x, s = r["x_real_time"], r["scans_per_s"]
@@ -283,11 +298,21 @@ def main(argv=None):
             "  %-11s %5d scans %7.1f s: %7.0f scans/s (%.0f-%.0f), %6.0fx real time (%.0f-%.0f)"
             % (name, r["scans"], r["bag_duration_s"], s["median"], s["min"], s["max"], x["median"], x["min"], x["max"])
         )
+        if "x_real_time_backend_inline" in r:
+            x = r["x_real_time_backend_inline"]
+            print(
+                "  %-11s back end in the runner's thread: %6.0fx real time (%.0f-%.0f)"
+                % ("", x["median"], x["min"], x["max"])
+            )
     intel_x = results["throughput"]["intel"]["x_real_time"]["median"]
     print(
         "  target: Intel log >= %.0fx real time: %.0fx -> %s"
         % (TARGET_INTEL_X_REAL_TIME, intel_x, "met" if intel_x >= TARGET_INTEL_X_REAL_TIME else "MISSED")
     )
+
+    if args.throughput_only:
+        write(results, args.out)
+        return
 
     print("pipeline step vs features (Intel log, one run)")
     results["step_vs_features"] = step_time_vs_features(args.intel_bag, "sick_lms.yaml", "base_link")
@@ -346,7 +371,11 @@ def main(argv=None):
             "met" if m["rss_growth_beyond_grid_mb"] <= TARGET_RSS_GROWTH_MB else "MISSED",
         )
     )
-    out = pathlib.Path(args.out)
+    write(results, args.out)
+
+
+def write(results, path):
+    out = pathlib.Path(path)
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(results, indent=1) + "\n")
     print("wrote", out)

@@ -102,7 +102,8 @@ def targets(lines, ekf, pipeline, node):
         )
     if pipeline:
         x = pipeline["throughput"]["intel"]["x_real_time"]["median"]
-        rows.append(("offline runner, Intel log", ">= 500x real time", "%.0fx" % x, x >= 500.0))
+        target = pipeline["targets"]["intel_x_real_time_min"]
+        rows.append(("offline runner, Intel log", ">= %.0fx real time" % target, "%.0fx" % x, x >= target))
     if ekf:
         e = ekf["growth_exponent_n_ge_100"]
         rows.append(

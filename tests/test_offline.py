@@ -197,33 +197,33 @@ def test_loop_closed_by_the_back_end_on_its_worker_thread(loop_bag, tmp_path):
     assert m["ate_rmse_optimized"] < 1.2, m
 
 
-def test_lockstep_back_end_gives_the_same_output_whatever_the_worker_timing(loop_bag, tmp_path, monkeypatch):
-    """The runner's default (the back end on its worker thread, each result taken at the next keyframe): a worker
-    made slow (every third solve sleeps, so the filter is kept waiting at the next keyframe, or a closure check's
-    global solves run late) changes not one byte of the trajectories or the map, on the loop world whose closure
-    goes through the worker's closure check. (The node's mode, results taken when done, would differ.)"""
+def test_lockstep_back_end_gives_the_in_thread_output_whatever_the_worker_timing(loop_bag, tmp_path, monkeypatch):
+    """The runner's default (each keyframe's local solve on the worker thread while the next scan is read, waited
+    for before its predict) against the back end in the runner's thread: with the worker made slow (every third
+    solve sleeps, so the runner waits for it) not one byte of the trajectories, the lines or the map differs, on
+    the loop world whose closure goes through the closure check (two global solves and a re-render)."""
     from ekf_rgbd_slam import pipeline
 
     config, _ = load_config({"base_frame": "base_footprint"}, os.path.join(config_dir(), "lds.yaml"))
     names = ("trajectory_estimate.tum", "trajectory_optimized.tum", "map.pgm", "lines.yaml")
+    solve, calls = pipeline.kf_backend.solve, [0]
+
+    def slow_solve(job):
+        calls[0] += 1
+        if calls[0] % 3 == 0:
+            time.sleep(0.004)
+        return solve(job)
+
     outputs = {}
-    for name, delay in (("prompt", 0.0), ("slow", 0.004)):
-        solve, calls = pipeline.kf_backend.solve, [0]
-
-        def slow_solve(job, solve=solve, calls=calls, delay=delay):
-            calls[0] += 1
-            if calls[0] % 3 == 0:
-                time.sleep(delay)
-            return solve(job)
-
-        monkeypatch.setattr(pipeline.kf_backend, "solve", slow_solve)
-        out = tmp_path / name
-        m = offline.run_bag(loop_bag, config, str(out), progress=False)["metrics"]
-        monkeypatch.setattr(pipeline.kf_backend, "solve", solve)
-        assert m["loops_closed"] >= 1 and calls[0] > 100 and not m.get("failed"), m
-        outputs[name] = [(out / n).read_bytes() for n in names]
-    for n, prompt, slow in zip(names, outputs["prompt"], outputs["slow"]):
-        assert prompt == slow, n
+    for background in (False, pipeline.LOCKSTEP):
+        monkeypatch.setattr(pipeline.kf_backend, "solve", slow_solve if background else solve)
+        out = tmp_path / str(background)
+        m = offline.run_bag(loop_bag, config, str(out), progress=False, background=background)["metrics"]
+        assert m["loops_closed"] >= 1 and m["grid_renders"] >= 2 and not m.get("failed"), m
+        outputs[background] = [(out / n).read_bytes() for n in names]
+    assert calls[0] > 100
+    for n, in_thread, lockstep in zip(names, outputs[False], outputs[pipeline.LOCKSTEP]):
+        assert in_thread == lockstep, n
 
 
 def test_an_odometry_outage_skips_the_scans_inside_it(office_bag, tmp_path):

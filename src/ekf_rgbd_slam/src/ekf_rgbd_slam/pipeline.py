@@ -10,11 +10,12 @@ filter continues from the result; the grid then holds the keyframes' scans and i
 poses whenever an optimization moves them. With background=False the solve and the render run in the calling
 thread at each keyframe (deterministic). The node passes background=True: they run on a worker thread with the GIL
 released, and their results are taken at the next step (a solve still running then is left to finish; the next
-keyframe's solve waits for it). The offline runner passes background=LOCKSTEP: the same worker and the same
-collect_background state machine, but a task's result is taken at fixed points only: at the next keyframe, which
-waits for it (and for the tasks its result starts: a closure check, a global solve, a render) before its own solve
-starts. The solve of keyframe k then runs on the second core while the filter processes the scans up to keyframe
-k + 1, and the results are the same whatever the timing.
+keyframe's solve waits for it). The offline runner passes background=LOCKSTEP: a keyframe's local solve (mostly
+loop detection) runs on the worker while the runner reads the next scan, converts it and extracts its lines; before
+that scan's predict (or any call that reads the map) the pipeline waits for it and continues exactly as the
+in-thread optimize() does (a closure check's global solves and a re-render in this thread, the keyframe's grid
+integration at its solved pose). Global solves run in this thread. The output is byte-identical to
+background=False whatever the timing.
 
 Modes (config `mode`, the map from `map/load_path`, see mapfile.py): `mapping` starts from scratch; `continue`
 loads a saved map and keeps mapping into it, after first localizing on it (below) until the pose's standard
@@ -78,9 +79,12 @@ class StepResult(collections.namedtuple("StepResult", "status pose lines observa
     """What one process_scan call did. status: 'processed', 'throttled', 'out_of_order', 'time_jump'."""
 
 
-LOCKSTEP = "lockstep"  # SlamPipeline(background=LOCKSTEP): the worker's results taken at fixed keyframes
+LOCKSTEP = "lockstep"  # SlamPipeline(background=LOCKSTEP): a keyframe's solve on the worker until the next predict
 
 _PendingStep = collections.namedtuple("_PendingStep", "scan mount pose lines increment grid_due seconds")
+# LOCKSTEP: a keyframe's solve on the worker; step: the _PendingStep whose scan goes into the grid after it (None:
+# not due).
+_LockstepSolve = collections.namedtuple("_LockstepSolve", "step")
 
 
 class BackendWorker:
@@ -91,6 +95,7 @@ class BackendWorker:
         self.kind = None
         self.output = None
         self.error = None
+        self.seconds = 0.0  # [s] the last task's run time
 
     @property
     def busy(self):
@@ -102,10 +107,12 @@ class BackendWorker:
 
     def start(self, kind, fn, *args):
         def run():
+            t0 = time.perf_counter()
             try:
                 self.output = fn(*args)
             except Exception as err:  # handed to the pipeline's thread, which reports it
                 self.error = err
+            self.seconds = time.perf_counter() - t0
 
         self.kind, self.output, self.error = kind, None, None
         self.thread = threading.Thread(target=run, name="ekf_rgbd_slam_backend", daemon=True)
@@ -133,7 +140,8 @@ class SlamPipeline:
     def __init__(self, config, notice=None, background=False):
         """notice(key, message): told when a scan is only partly used (grid growth refused, map full, lines
         refused). background: the back end's solves and renders on a worker thread, their results taken when they
-        are done (True: the node) or at the next keyframe, waiting for them (LOCKSTEP: deterministic, offline)."""
+        are done (True: the node), or a keyframe's local solve only, waited for before the next scan's predict
+        (LOCKSTEP: the offline runner; the same output as False)."""
         if background not in (False, True, LOCKSTEP):
             raise ValueError("background: False, True or %r, not %r" % (LOCKSTEP, background))
         self.config = config
@@ -166,6 +174,7 @@ class SlamPipeline:
         self.odometry = collections.deque(maxlen=self.config.output.path_max_poses)
         self.step_seconds = collections.deque(maxlen=1000)
         self.pending_step = None  # _PendingStep of a deferred process_scan
+        self.lockstep_solve = None  # _LockstepSolve running on the worker
         self.grid_growth_refused = 0  # scans that left the grid when it could not grow (grid/max_cells)
         self.lines_refused_max_features = 0  # lines not added because the map was full (ekf/max_features)
         self.lines_refused_max_tentative = 0  # new lines not tracked because the tentative list was full
@@ -282,7 +291,7 @@ class SlamPipeline:
         mean update), with observation None; finish_step() then does the rest (the EKF's covariance update, merging,
         pruning, new features, the grid) and returns the complete result. The node publishes the estimate in
         between. Any other call that needs the map finishes a deferred step first."""
-        self.finish_step()
+        self.finish_step(keep_lockstep=True)
         odom_pose = np.asarray(odom_pose, dtype=float)
         if not np.all(np.isfinite(odom_pose)):
             raise ValueError("odometry pose is not finite: %s" % (odom_pose,))
@@ -320,6 +329,7 @@ class SlamPipeline:
         elif grid_config is not None:
             self.grid = OccupancyGrid(grid_config)
             self.max_urange = grid_config.max_urange
+        self.finish_lockstep()  # the filter and the back end as the previous keyframe's solve left them
         increment = None
         if self.last_odom is None:
             if self.saved_map is None and self.pose_request is None:
@@ -414,9 +424,11 @@ class SlamPipeline:
             return StepResult("processed", pose, lines, None, grid_due, seconds)
         return self.finish_step()
 
-    def finish_step(self):
+    def finish_step(self, keep_lockstep=False):
         """Complete a deferred process_scan: the StepResult with its observation, seconds covering both halves;
-        None when nothing is pending."""
+        None when nothing is pending. Then (unless keep_lockstep) a LOCKSTEP solve running on the worker."""
+        if not keep_lockstep:
+            self.finish_lockstep()
         step = self.pending_step
         if step is None:
             return None
@@ -466,9 +478,13 @@ class SlamPipeline:
                 )
             if grid_due and self.optimize():
                 grid_due = False  # the re-render included this keyframe
-            if grid_due:
+            if grid_due and self.lockstep_solve is not None:
+                # integrated (or re-rendered) when the solve is taken, at its pose
+                self.lockstep_solve = self.lockstep_solve._replace(step=step)
+                grid_pose = None
+            elif grid_due:
                 grid_pose = self.backend.keyframe_poses()[-1, 1:]
-        if grid_due:
+        if grid_due and grid_pose is not None:
             self._integrate(step, grid_pose)
         if not self.localizing:
             self._check_caps(observation)
@@ -604,6 +620,7 @@ class SlamPipeline:
 
     def finish_background(self):
         """Wait for the worker's tasks (a loop closure check included) and take their results."""
+        self.finish_lockstep()
         while self.worker is not None and self.worker.thread is not None:
             self.worker.wait()
             self.collect_background()
@@ -633,10 +650,8 @@ class SlamPipeline:
         returns False. Returns True when the grid was re-rendered here."""
         if self.backend is None or self.backend.num_keyframes == 0:
             return False
-        if self.worker is not None:
-            if self.lockstep:
-                self.finish_background()  # the previous keyframe's solve and what its result started
-            elif not self.worker.busy:
+        if self.worker is not None and not self.lockstep:
+            if not self.worker.busy:
                 self.collect_background()
             # (a result just taken may have started a closure check, a global solve or a render: this keyframe
             # then has no solve of its own)
@@ -644,7 +659,30 @@ class SlamPipeline:
                 self.worker.start("solve", kf_backend.solve, self.backend.make_job(global_ or self.backend.global_due))
             return False
         t0 = time.perf_counter()
-        result = kf_backend.solve(self.backend.make_job(global_ or self.backend.global_due))
+        job = self.backend.make_job(global_ or self.backend.global_due)
+        if self.lockstep and self.worker is not None and not job.global_:
+            self.worker.start("solve", kf_backend.solve, job)
+            self.lockstep_solve = _LockstepSolve(None)
+            return False
+        return self._continue_solve(kf_backend.solve(job), t0)
+
+    def finish_lockstep(self):
+        """LOCKSTEP: wait for the keyframe's solve on the worker and continue as optimize() does in this thread."""
+        pending = self.lockstep_solve
+        if pending is None:
+            return
+        self.lockstep_solve = None
+        _, result, error = self.worker.take()
+        if error is not None:
+            raise error
+        # backend_s counts the solve's own time, not the filter's work that ran beside it
+        if self._continue_solve(result, time.perf_counter() - self.worker.seconds):
+            return  # the re-render included the keyframe
+        if pending.step is not None:
+            self._integrate(pending.step, self.backend.keyframe_poses()[-1, 1:])
+
+    def _continue_solve(self, result, t0):
+        """optimize() after its solve: a closure check (two global solves) or the write-back; the re-render."""
         if result.loop.accepted:
             # A closure is kept only if the global solve with it is consistent with the one without it.
             before = kf_backend.solve(self.backend.make_job(True, detect=False))
