@@ -94,6 +94,7 @@ void init_backend(py::module_& m) {
   py::class_<BundleJob>(m, "BundleJob")
       .def_readonly("num_keyframes", &BundleJob::num_keyframes)
       .def_readonly("global_", &BundleJob::global)
+      .def_readonly("detect_loop", &BundleJob::detect_loop)
       .def_property_readonly("num_solved", [](const BundleJob& j) { return j.keyframes.size(); });
 
   py::class_<LoopClosure>(m, "LoopClosure")

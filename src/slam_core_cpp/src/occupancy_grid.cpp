@@ -361,23 +361,14 @@ void OccupancyGrid::add_hit(const Eigen::Vector2d& end) {
   tile->log_odds[idx] = std::min(upper, tile->log_odds[idx] + hit);
 }
 
-void OccupancyGrid::FreeCellWriter::add_miss(std::int64_t x, std::int64_t y) {
-  if (x < 0 || y < 0 || x >= grid_->width_ || y >= grid_->height_) return;
-  // The cell's place in the tile at hand, or (leaving it) the tile that holds it.
-  std::int64_t lx = grid_->min_cx_ + x - tile_cx_, ly = grid_->min_cy_ + y - tile_cy_;
-  if (tile_ == nullptr || lx < 0 || ly < 0 || lx >= kTileSide || ly >= kTileSide) {
-    const std::int64_t cx = grid_->min_cx_ + x, cy = grid_->min_cy_ + y;
-    std::size_t idx;
-    tile_ = grid_->tile_of(cx, cy, true, &idx);
-    lx = static_cast<std::int64_t>(idx) % kTileSide;
-    ly = static_cast<std::int64_t>(idx) / kTileSide;
-    tile_cx_ = cx - lx;
-    tile_cy_ = cy - ly;
-  }
-  const std::size_t idx = static_cast<std::size_t>(ly * kTileSide + lx);
-  if ((tile_->touched[idx] >> 1) == stamp_) return;  // this scan already hit or freed it
-  tile_->touched[idx] = stamp_ << 1;
-  tile_->log_odds[idx] = std::max(lower_, tile_->log_odds[idx] + miss_);
+void OccupancyGrid::FreeCellWriter::enter_tile(std::int64_t cx, std::int64_t cy, std::int64_t* lx,
+                                               std::int64_t* ly) {
+  std::size_t idx;
+  tile_ = grid_->tile_of(cx, cy, true, &idx);
+  *lx = static_cast<std::int64_t>(idx) % kTileSide;
+  *ly = static_cast<std::int64_t>(idx) / kTileSide;
+  tile_cx_ = cx - *lx;
+  tile_cy_ = cy - *ly;
 }
 
 void OccupancyGrid::add_free_cells(const Eigen::Vector2d& start, const Eigen::Vector2d& end) {

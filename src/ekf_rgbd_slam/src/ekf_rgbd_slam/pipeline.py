@@ -10,8 +10,8 @@ filter continues from the result; the grid then holds the keyframes' scans and i
 poses whenever an optimization moves them. With background=False the solve and the render run in the calling
 thread at each keyframe (deterministic). The node passes background=True: they run on a worker thread with the GIL
 released, and their results are taken at the next step (a solve still running then is left to finish; the next
-keyframe's solve waits for it). The offline runner passes background=LOCKSTEP: a keyframe's local solve (mostly
-loop detection) runs on the worker while the runner reads the next scan, converts it and extracts its lines; before
+keyframe's solve waits for it). The offline runner passes background=LOCKSTEP: a keyframe's local solve with loop
+detection runs on the worker while the runner reads the next scan, converts it and extracts its lines; before
 that scan's predict (or any call that reads the map) the pipeline waits for it and continues exactly as the
 in-thread optimize() does (a closure check's global solves and a re-render in this thread, the keyframe's grid
 integration at its solved pose). Global solves run in this thread. The output is byte-identical to
@@ -660,7 +660,8 @@ class SlamPipeline:
             return False
         t0 = time.perf_counter()
         job = self.backend.make_job(global_ or self.backend.global_due)
-        if self.lockstep and self.worker is not None and not job.global_:
+        # (a solve without loop detection takes microseconds: not worth the hand-over)
+        if self.lockstep and self.worker is not None and job.detect_loop and not job.global_:
             self.worker.start("solve", kf_backend.solve, job)
             self.lockstep_solve = _LockstepSolve(None)
             return False

@@ -18,6 +18,7 @@
 // information and are ignored.
 #pragma once
 
+#include <algorithm>
 #include <array>
 #include <cstddef>
 #include <cstdint>
@@ -134,9 +135,20 @@ class OccupancyGrid {
           stamp_(grid->scan_stamp_),
           miss_(static_cast<float>(grid->config_.log_odds_miss)),
           lower_(static_cast<float>(grid->config_.log_odds_min)) {}
-    void add_miss(std::int64_t x, std::int64_t y);
+    void add_miss(std::int64_t x, std::int64_t y) {
+      if (x < 0 || y < 0 || x >= grid_->width_ || y >= grid_->height_) return;
+      std::int64_t lx = grid_->min_cx_ + x - tile_cx_, ly = grid_->min_cy_ + y - tile_cy_;
+      if (tile_ == nullptr || lx < 0 || ly < 0 || lx >= kTileSide || ly >= kTileSide)
+        enter_tile(grid_->min_cx_ + x, grid_->min_cy_ + y, &lx, &ly);
+      const std::size_t idx = static_cast<std::size_t>(ly * kTileSide + lx);
+      if ((tile_->touched[idx] >> 1) == stamp_) return;  // this scan already hit or freed it
+      tile_->touched[idx] = stamp_ << 1;
+      tile_->log_odds[idx] = std::max(lower_, tile_->log_odds[idx] + miss_);
+    }
 
    private:
+    /// The tile holding lattice cell (cx, cy) (created if absent) and the cell's place in it.
+    void enter_tile(std::int64_t cx, std::int64_t cy, std::int64_t* lx, std::int64_t* ly);
     OccupancyGrid* grid_;
     std::uint32_t stamp_;
     float miss_, lower_;
