@@ -286,6 +286,7 @@ def main(argv=None):
         }
     }
     print("offline runner throughput (%d runs each)" % args.runs)
+    results["load_average_before"] = os.getloadavg()  # the machine is shared: wall-clock ratios follow its load
     results["throughput"] = {
         "sim_" + args.sim_config.split(".")[0]: throughput(
             args.sim_bag, args.sim_config, "base_footprint" if args.sim_config != "kinect.yaml" else None, args.runs
@@ -310,6 +311,7 @@ def main(argv=None):
         % (TARGET_INTEL_X_REAL_TIME, intel_x, "met" if intel_x >= TARGET_INTEL_X_REAL_TIME else "MISSED")
     )
 
+    results["load_average_after_throughput"] = os.getloadavg()
     if args.throughput_only:
         write(results, args.out)
         return
