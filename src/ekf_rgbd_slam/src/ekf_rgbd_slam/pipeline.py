@@ -11,7 +11,8 @@ poses whenever an optimization moves them. With background=False the solve and t
 thread at each keyframe (deterministic). The node passes background=True: they run on a worker thread with the GIL
 released, and their results are taken at the next step (a solve still running then is left to finish; the next
 keyframe's solve waits for it). The offline runner passes background=LOCKSTEP: a keyframe's local solve with loop
-detection runs on the worker while the runner reads the next scan, converts it and extracts its lines; before
+detection runs on a C++ thread of its own (slam_core.backend.start_solve: no GIL needed, so it runs while Python
+does) while the runner reads the next scan, converts it and extracts its lines; before
 that scan's predict (or any call that reads the map) the pipeline waits for it and continues exactly as the
 in-thread optimize() does (a closure check's global solves and a re-render in this thread, the keyframe's grid
 integration at its solved pose). Global solves run in this thread. The output is byte-identical to
@@ -79,12 +80,12 @@ class StepResult(collections.namedtuple("StepResult", "status pose lines observa
     """What one process_scan call did. status: 'processed', 'throttled', 'out_of_order', 'time_jump'."""
 
 
-LOCKSTEP = "lockstep"  # SlamPipeline(background=LOCKSTEP): a keyframe's solve on the worker until the next predict
+LOCKSTEP = "lockstep"  # SlamPipeline(background=LOCKSTEP): a keyframe's solve on a thread until the next predict
 
 _PendingStep = collections.namedtuple("_PendingStep", "scan mount pose lines increment grid_due seconds")
-# LOCKSTEP: a keyframe's solve on the worker; step: the _PendingStep whose scan goes into the grid after it (None:
-# not due).
-_LockstepSolve = collections.namedtuple("_LockstepSolve", "step")
+# LOCKSTEP: a keyframe's solve running (task: slam_core.backend.start_solve); step: the _PendingStep whose scan goes
+# into the grid after it (None: not due).
+_LockstepSolve = collections.namedtuple("_LockstepSolve", "task step")
 
 
 class BackendWorker:
@@ -149,7 +150,7 @@ class SlamPipeline:
         self.extractor = LineExtractor(config.extractor)
         self.background = background
         self.lockstep = background == LOCKSTEP
-        self.worker = BackendWorker() if background else None
+        self.worker = BackendWorker() if background is True else None  # (LOCKSTEP: a thread per solve)
         # The loaded map (modes continue / localization): read and checked once; reset() starts from it again.
         self.saved_map = mapfile.load(config.map.load_path) if config.mode != "mapping" else None
         self.reset()
@@ -174,7 +175,7 @@ class SlamPipeline:
         self.odometry = collections.deque(maxlen=self.config.output.path_max_poses)
         self.step_seconds = collections.deque(maxlen=1000)
         self.pending_step = None  # _PendingStep of a deferred process_scan
-        self.lockstep_solve = None  # _LockstepSolve running on the worker
+        self.lockstep_solve = None  # _LockstepSolve running
         self.grid_growth_refused = 0  # scans that left the grid when it could not grow (grid/max_cells)
         self.lines_refused_max_features = 0  # lines not added because the map was full (ekf/max_features)
         self.lines_refused_max_tentative = 0  # new lines not tracked because the tentative list was full
@@ -426,7 +427,7 @@ class SlamPipeline:
 
     def finish_step(self, keep_lockstep=False):
         """Complete a deferred process_scan: the StepResult with its observation, seconds covering both halves;
-        None when nothing is pending. Then (unless keep_lockstep) a LOCKSTEP solve running on the worker."""
+        None when nothing is pending. Then (unless keep_lockstep) a LOCKSTEP solve running."""
         if not keep_lockstep:
             self.finish_lockstep()
         step = self.pending_step
@@ -661,23 +662,20 @@ class SlamPipeline:
         t0 = time.perf_counter()
         job = self.backend.make_job(global_ or self.backend.global_due)
         # (a solve without loop detection takes microseconds: not worth the hand-over)
-        if self.lockstep and self.worker is not None and job.detect_loop and not job.global_:
-            self.worker.start("solve", kf_backend.solve, job)
-            self.lockstep_solve = _LockstepSolve(None)
+        if self.lockstep and job.detect_loop and not job.global_:
+            self.lockstep_solve = _LockstepSolve(kf_backend.start_solve(job), None)
             return False
         return self._continue_solve(kf_backend.solve(job), t0)
 
     def finish_lockstep(self):
-        """LOCKSTEP: wait for the keyframe's solve on the worker and continue as optimize() does in this thread."""
+        """LOCKSTEP: wait for the keyframe's solve and continue as optimize() does in this thread."""
         pending = self.lockstep_solve
         if pending is None:
             return
         self.lockstep_solve = None
-        _, result, error = self.worker.take()
-        if error is not None:
-            raise error
+        result = pending.task.result()
         # backend_s counts the solve's own time, not the filter's work that ran beside it
-        if self._continue_solve(result, time.perf_counter() - self.worker.seconds):
+        if self._continue_solve(result, time.perf_counter() - pending.task.seconds):
             return  # the re-render included the keyframe
         if pending.step is not None:
             self._integrate(pending.step, self.backend.keyframe_poses()[-1, 1:])
