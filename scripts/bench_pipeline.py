@@ -6,8 +6,8 @@
 
 1. Throughput: ekf_rgbd_slam.offline.run_bag (the runner `python3 -m ekf_rgbd_slam.offline` calls) on a simulator
    bag and on the Intel lab log, `runs` times each: scans/s and x real time (bag duration / wall), median (min-max);
-   the runner's default (the back end on its worker thread in lockstep) and, on Intel, the back end in the runner's
-   thread (--inline-backend), the runs of the two alternating so that the machine's load affects both alike.
+   the runner's default (the back end in its thread) and, on Intel, --lockstep-backend (loop detection on a thread
+   of its own until the next scan's predict), the runs of the two alternating so that the load affects both alike.
    --throughput-only stops after this part.
 2. Step time vs features: the same OfflineRun over the Intel log in-process, recording each processed scan's
    pipeline seconds (StepResult.seconds) and the map's feature count; p50/p99 per feature-count band.
@@ -56,7 +56,7 @@ def load_node_config(yaml_name, base_frame=None):
     return config
 
 
-def throughput(bag, yaml_name, base_frame, runs, modes=("lockstep",)):
+def throughput(bag, yaml_name, base_frame, runs, modes=("inline",)):
     """run_bag `runs` times per back-end mode (alternating); scans/s and real-time factor per run, by mode."""
     from ekf_rgbd_slam.offline import run_bag
     from ekf_rgbd_slam.pipeline import LOCKSTEP
@@ -291,7 +291,7 @@ def main(argv=None):
         "sim_" + args.sim_config.split(".")[0]: throughput(
             args.sim_bag, args.sim_config, "base_footprint" if args.sim_config != "kinect.yaml" else None, args.runs
         ),
-        "intel": throughput(args.intel_bag, "sick_lms.yaml", "base_link", args.runs, ("lockstep", "inline")),
+        "intel": throughput(args.intel_bag, "sick_lms.yaml", "base_link", args.runs, ("inline", "lockstep")),
     }
     for name, r in results["throughput"].items():
         x, s = r["x_real_time"], r["scans_per_s"]
@@ -299,12 +299,9 @@ def main(argv=None):
             "  %-11s %5d scans %7.1f s: %7.0f scans/s (%.0f-%.0f), %6.0fx real time (%.0f-%.0f)"
             % (name, r["scans"], r["bag_duration_s"], s["median"], s["min"], s["max"], x["median"], x["min"], x["max"])
         )
-        if "x_real_time_backend_inline" in r:
-            x = r["x_real_time_backend_inline"]
-            print(
-                "  %-11s back end in the runner's thread: %6.0fx real time (%.0f-%.0f)"
-                % ("", x["median"], x["min"], x["max"])
-            )
+        if "x_real_time_backend_lockstep" in r:
+            x = r["x_real_time_backend_lockstep"]
+            print("  %-11s --lockstep-backend: %6.0fx real time (%.0f-%.0f)" % ("", x["median"], x["min"], x["max"]))
     intel_x = results["throughput"]["intel"]["x_real_time"]["median"]
     print(
         "  target: Intel log >= %.0fx real time: %.0fx -> %s"

@@ -11,7 +11,7 @@ odometry newer than its stamp has been read (what the node's tf wait does online
                              [--odom-topic odom] [--base-frame base_footprint] [--start S] [--end S]
                              [--ground-truth-topic ground_truth | --ground-truth-tum FILE]
                              [--mode mapping|continue|localization --map PREFIX] [--initial-pose X Y THETA]
-                             [--inline-backend]
+                             [--lockstep-backend]
 
 The result folder holds the saved map (OUT/map.pgm, .yaml, .slam.npz, .manifest.json): `--mode continue --map
 OUT/map` extends it with another bag, `--mode localization --map OUT/map` localizes on it.
@@ -142,14 +142,15 @@ def run_bag(
     ground_truth_tum=None,
     progress=True,
     title=None,
-    background=LOCKSTEP,
+    background=False,
     camera_info_topic=None,
 ):
     """Map a bag; write the result folder (see outputs.py). Raises bagio.BagError for unreadable bags.
     scan_topic: LaserScan, depth Image or PointCloud2 (default: DEFAULT_SCAN_TOPICS[config.input.source]); its type
     sets input/source. camera_info_topic: a depth image's (default: the image topic's sibling camera_info).
-    background: the back end on a worker thread, its results taken at the next keyframe (LOCKSTEP: deterministic,
-    the default), or as in the node when they are done (True: a scan or more later), or in this thread (False)."""
+    background: the back end in this thread (False, the default); LOCKSTEP: each keyframe's solve with loop
+    detection on a C++ thread while the next scan is read, waited for before its predict (the same output);
+    True: on a worker thread as in the node, results taken when they are done (a scan or more later)."""
     from tqdm import tqdm
 
     warnings = []
@@ -291,10 +292,10 @@ def main(argv=None):
     )
     parser.add_argument("--no-progress", action="store_true")
     parser.add_argument(
-        "--inline-backend",
+        "--lockstep-backend",
         action="store_true",
-        help="the back end's solves and renders in the runner's thread (default: on a worker thread, each result "
-        "taken at the next keyframe: the same output whatever the timing)",
+        help="each keyframe's loop detection on a thread of its own while the next scan is read, waited for before "
+        "its predict: the same output as in the runner's thread (the default), whatever the timing",
     )
     args = parser.parse_args(argv)
 
@@ -331,7 +332,7 @@ def main(argv=None):
             args.ground_truth_topic,
             args.ground_truth_tum,
             progress=not args.no_progress,
-            background=False if args.inline_backend else LOCKSTEP,
+            background=LOCKSTEP if args.lockstep_backend else False,
             camera_info_topic=args.camera_info_topic,
         )
     except (bagio.BagError, TumFormatError, OSError, MapFileError) as err:
