@@ -361,15 +361,14 @@ void OccupancyGrid::add_hit(const Eigen::Vector2d& end) {
   tile->log_odds[idx] = std::min(upper, tile->log_odds[idx] + hit);
 }
 
-void OccupancyGrid::add_miss(std::int64_t x, std::int64_t y) {
-  if (x < 0 || y < 0 || x >= width_ || y >= height_) return;
+void OccupancyGrid::FreeCellWriter::enter_tile(std::int64_t cx, std::int64_t cy, std::int64_t* lx,
+                                               std::int64_t* ly) {
   std::size_t idx;
-  Tile* tile = tile_of(min_cx_ + x, min_cy_ + y, true, &idx);
-  if ((tile->touched[idx] >> 1) == scan_stamp_) return;  // this scan already hit or freed it
-  tile->touched[idx] = scan_stamp_ << 1;
-  const float miss = static_cast<float>(config_.log_odds_miss);
-  const float lower = static_cast<float>(config_.log_odds_min);
-  tile->log_odds[idx] = std::max(lower, tile->log_odds[idx] + miss);
+  tile_ = grid_->tile_of(cx, cy, true, &idx);
+  *lx = static_cast<std::int64_t>(idx) % kTileSide;
+  *ly = static_cast<std::int64_t>(idx) / kTileSide;
+  tile_cx_ = cx - *lx;
+  tile_cy_ = cy - *ly;
 }
 
 void OccupancyGrid::add_free_cells(const Eigen::Vector2d& start, const Eigen::Vector2d& end) {
@@ -399,8 +398,9 @@ void OccupancyGrid::add_free_cells(const Eigen::Vector2d& start, const Eigen::Ve
   // corners; never more than the clip box's perimeter.
   std::int64_t steps =
       std::min(std::abs(floor_cell(ex) - x) + std::abs(floor_cell(ey) - y), w + h + 4);
+  FreeCellWriter cells(this);
   for (; steps > 0; --steps) {
-    add_miss(x, y);
+    cells.add_miss(x, y);
     if (t_max_x < t_max_y) {
       t_max_x += t_delta_x;
       x += step_x;
