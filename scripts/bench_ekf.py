@@ -5,7 +5,10 @@ n features on a ring of walls, 10 observed lines that match 10 of them; median o
 call included) with min/max, and the log-log growth exponent. Then the active window
 (ekf/window_radius): maps of 100, 1 000 and 10 000 landmarks built by visiting rooms 50 m apart,
 the robot back in the first room seeing the same 6 walls; p99 of the scan step (predict +
-observe) side by side, target within 1.5x of each other and <= 2 ms. Writes
+observe) side by side, target within 1.5x of each other and <= 2 ms. The view is the same in
+every map: the first room is mapped first with the same noise draws in every map (one seed), and
+each measured step hands the same lines to every filter, so the state the step works on is the
+same (checked: equal feature counts in the window) and only the dormant store's size differs. Writes
 bench_results/ekf.json and prints tables.
 """
 
@@ -27,6 +30,7 @@ REPEATS = 50
 TARGET_MS_AT_200 = 0.5
 WINDOW_SIZES = (100, 1000, 10000)  # landmarks in the map
 WINDOW_STEPS = 500  # measured scan steps in the same view
+MAP_SEED = 1  # every map's noise draws (its first room, the measured view, is mapped first: the same in all)
 WINDOW_P99_RATIO = 1.5
 WINDOW_P99_MS = 2.0
 ROOM_SPACING = 50.0  # [m]
@@ -156,30 +160,37 @@ def window_bench(rng):
     back into the state."""
     # Without the window too, but not at 10 000 (a 20 003^2 P).
     cases = [(n, 10.0) for n in WINDOW_SIZES] + [(n, 0.0) for n in WINDOW_SIZES[:2]]
-    filters = [mapped_filter(n, w, rng) for n, w in cases]
+    filters = [mapped_filter(n, w, np.random.default_rng(MAP_SEED)) for n, w in cases]
     totals = [slam.num_features + slam.num_dormant for slam, _ in filters]
     times = np.zeros((len(cases), WINDOW_STEPS + 20))
     cpu = np.zeros_like(times)  # the thread's CPU time: without the waits of a machine shared with others
     pose = np.zeros(3)
     matched = np.zeros(len(cases))
+    views = []  # features in the state after each step, per case
     gc.disable()
     try:
         for k in range(WINDOW_STEPS + 20):
             u = np.array([0.05 if (k // 20) % 2 == 0 else -0.05, 0.0, 0.01])
             pose = compose(pose, u)
+            lines = room_scan(filters[0][1], pose, rng)  # the same lines for every map
+            view = []
             for c, (slam, first) in enumerate(filters):
-                lines = room_scan(first, pose, rng)
                 t0, c0 = time.perf_counter(), time.thread_time()
                 slam.predict(u)
                 res = slam.observe(lines)
                 times[c, k] = 1e3 * (time.perf_counter() - t0)
                 cpu[c, k] = 1e3 * (time.thread_time() - c0)
                 matched[c] += len(res.matched_lines)
+                view.append(slam.num_features)
+            views.append(view)
     finally:
         gc.enable()
     times, cpu = times[:, 20:], cpu[:, 20:]
     matched /= (WINDOW_STEPS + 20) * len(filters[0][1])
     assert np.all(matched > 0.9), matched  # the same view: the walls are matched (the 95 % gate)
+    views = np.array(views)[20:]
+    on_cases = [c for c, (_, w) in enumerate(cases) if w > 0]
+    same_view = bool(np.all(views[:, on_cases] == views[:, on_cases[:1]]))
     rows = [
         dict(
             landmarks=int(total),
@@ -192,8 +203,9 @@ def window_bench(rng):
             cpu_p50_ms=float(np.percentile(tc, 50)),
             cpu_p99_ms=float(np.percentile(tc, 99)),
             matched_fraction=float(f),
+            view_features_max=int(v.max()),
         )
-        for (n, w), (slam, _), total, t, tc, f in zip(cases, filters, totals, times, cpu, matched)
+        for (n, w), (slam, _), total, t, tc, f, v in zip(cases, filters, totals, times, cpu, matched, views.T)
     ]
     on = [r for r in rows if r["window_radius"] > 0]
     p99 = [r["p99_ms"] for r in on]
@@ -204,6 +216,7 @@ def window_bench(rng):
         benchmark="ekf scan step (predict + observe) vs map size, active window",
         steps=WINDOW_STEPS,
         rows=rows,
+        same_view=same_view,
         p99_ratio_max_over_min=ratio,
         cpu_p99_ratio_max_over_min=cpu_ratio,
         target_p99_ratio=WINDOW_P99_RATIO,
@@ -244,6 +257,7 @@ def window_bench(rng):
         "window on, thread CPU time: p99 %s ms, max/min %.2f: %s"
         % (" / ".join("%.3f" % v for v in cpu_p99), cpu_ratio, "met" if out["meets_target_cpu"] else "NOT met")
     )
+    print("the same features in the window in every map at every step: %s" % ("yes" if same_view else "NO"))
     return out
 
 

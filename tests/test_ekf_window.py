@@ -2,6 +2,7 @@
 same id) and JCBB's incremental joint test against a dense NumPy oracle of the search it
 replaced."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -95,13 +96,12 @@ def test_features_leave_the_window_and_come_back_with_their_ids_and_marginals():
         res = slam.observe(observe_segments(room_b, truth, rng))
     np.testing.assert_array_equal(slam.dormant_ids(), np.sort(ids_a))
     assert slam.num_features == len(room_b) and len(slam.state) == 3 + 2 * len(room_b)
-    # The stored marginals are in the snapshot (zero cross-covariance), and go on unchanged while
-    # dormant.
+    # The stored marginals are in the snapshot as 2x2 blocks (the dense covariance holds the active
+    # features only), and go on unchanged while dormant.
     snap = slam.get_snapshot()
-    rows = {int(i): 3 + 2 * k for k, i in enumerate(snap["feature_ids"])}
-    stored = {i: snap["covariance"][rows[i] : rows[i] + 2, rows[i] : rows[i] + 2].copy() for i in ids_a}
-    for i in ids_a:
-        assert not np.any(snap["covariance"][rows[i] : rows[i] + 2, : rows[i]])
+    assert snap["covariance"].shape == (3 + 2 * len(room_b),) * 2
+    np.testing.assert_array_equal(snap["dormant_ids"], np.sort(ids_a))
+    stored = {int(i): snap["dormant_covariance"][k].copy() for k, i in enumerate(snap["dormant_ids"])}
     truth = drive(slam, truth, [-ROOM_SPACING, 0.0, 0.0], rng)
     slam.observe(observe_segments([], truth, rng))  # no lines: the window alone
     f = slam.features()
@@ -170,14 +170,105 @@ def test_state_size_stays_bounded_while_the_map_grows():
     assert slam.num_features + slam.num_dormant == rooms * walls
     all_ids = np.concatenate([slam.features().ids, slam.dormant_ids()])
     assert len(np.unique(all_ids)) == rooms * walls
-    # A saved filter holds every feature (the dormant ones uncorrelated); restored (every feature
-    # counting as seen then), the window applies again after window_keep_scans.
+    # A saved filter holds every feature: the active ones with their dense covariance, the dormant
+    # ones as 2x2 blocks (O(n) bytes, not a (3+2n)^2 matrix); restored with the window on they are
+    # dormant again, bit for bit.
+    snap = slam.get_snapshot()
+    assert snap["state"].shape == (3 + 2 * slam.num_features,)
+    assert snap["dormant_covariance"].shape == (slam.num_dormant, 2, 2)
     restored = EkfSlam(slam.config)
-    restored.set_snapshot(slam.get_snapshot())
+    restored.set_snapshot(snap)
+    assert restored.num_features == slam.num_features and restored.num_dormant == slam.num_dormant
+    for name, value in restored.get_snapshot().items():
+        assert value.tobytes() == snap[name].tobytes(), name
+    # With the window off (localization) every feature is in the state, the dormant ones uncorrelated.
+    off = EkfSlam(dataclasses.replace(slam.config, window_radius=0.0))
+    off.set_snapshot(snap)
+    assert off.num_features == rooms * walls and off.num_dormant == 0
+    P = off.covariance
+    n_active = slam.num_features
+    assert not np.any(P[3 + 2 * n_active :, : 3 + 2 * n_active])
+    # A snapshot of the older format (every feature in state and covariance, no dormant_* fields)
+    # still loads: every feature counting as seen then, the window applies after window_keep_scans.
+    old = {k: v for k, v in off.get_snapshot().items() if not k.startswith("dormant_")}
+    restored = EkfSlam(slam.config)
+    restored.set_snapshot(old)
     assert restored.num_features == rooms * walls and restored.num_dormant == 0
     for _ in range(slam.config.window_keep_scans + 2):
         restored.observe(observe_segments(room_walls((rooms - 1) * ROOM_SPACING), truth, rng))
     assert restored.num_features == walls and restored.num_dormant == (rooms - 1) * walls
+
+
+def test_a_dormant_feature_bad_block_is_refused_and_the_filter_unchanged():
+    rng = np.random.default_rng(5)
+    slam = EkfSlam(window_config())
+    truth = np.zeros(3)
+    for k in range(2):
+        if k:
+            truth = drive(slam, truth, [ROOM_SPACING, 0.0, 0.0], rng)
+        for _ in range(4):
+            slam.observe(observe_segments(room_walls(k * ROOM_SPACING), truth, rng))
+    snap = slam.get_snapshot()
+    assert len(snap["dormant_ids"]) == len(room_walls(0.0))
+    for name, edit, message in (
+        ("dormant_covariance", lambda a: -a, "not symmetric positive definite"),
+        ("dormant_lines", lambda a: a * np.nan, "not finite"),
+        ("dormant_ids", lambda a: np.r_[a[:-1], snap["feature_ids"][0]], "duplicate feature ids"),
+        ("dormant_hits", lambda a: a[:-1], "dormant arrays must have d rows"),
+    ):
+        bad = dict(snap, **{name: edit(snap[name].copy())})
+        with pytest.raises(ValueError, match=message):
+            slam.set_snapshot(bad)
+        for key, value in slam.get_snapshot().items():
+            assert value.tobytes() == snap[key].tobytes(), (name, key)
+
+
+def test_repeated_trips_do_not_compound_the_reentry_inflation():
+    """A feature re-enters with its stored marginal C times k = window_reentry_inflation; leaving
+    again without being observed it stores C again (not k C), so the k-th return is k C, not k^n C;
+    a visit with observations stores less than C."""
+    rng = np.random.default_rng(11)
+    slam = EkfSlam(window_config())
+    k = slam.config.window_reentry_inflation
+    truth = np.zeros(3)
+    room_a, room_b = room_walls(0.0), room_walls(ROOM_SPACING)
+    for _ in range(4):
+        slam.observe(observe_segments(room_a, truth, rng))
+    ids_a = np.sort(slam.features().ids)
+
+    def stored():
+        s = slam.get_snapshot()
+        rows = {int(i): j for j, i in enumerate(s["dormant_ids"])}
+        return np.array([s["dormant_covariance"][rows[int(i)]] for i in ids_a])
+
+    def away_and_back(observe_a):
+        nonlocal truth
+        truth = drive(slam, truth, [ROOM_SPACING, 0.0, 0.0], rng)
+        for _ in range(4):
+            slam.observe(observe_segments(room_b, truth, rng))
+        before = stored()
+        truth = drive(slam, truth, [-ROOM_SPACING, 0.0, 0.0], rng)
+        for _ in range(slam.config.window_keep_scans + 2):
+            slam.observe(observe_segments(room_a if observe_a else [], truth, rng))
+        f = slam.features()
+        back = {int(i): j for j, i in enumerate(f.ids)}
+        return before, np.array([f.covariance[back[int(i)]] for i in ids_a])
+
+    first, entered = away_and_back(False)
+    np.testing.assert_allclose(entered, k * first, rtol=1e-12)
+    for _ in range(3):
+        again, entered = away_and_back(False)
+        np.testing.assert_allclose(again, first, rtol=1e-9)  # not k C, k^2 C, ...
+        np.testing.assert_allclose(entered, k * first, rtol=1e-9)
+    # A visit that observes the room: the stored marginal shrinks (C - C_new positive semi-definite).
+    away_and_back(True)
+    truth = drive(slam, truth, [ROOM_SPACING, 0.0, 0.0], rng)
+    for _ in range(4):
+        slam.observe(observe_segments(room_b, truth, rng))
+    after = stored()
+    for c_old, c_new in zip(first, after):
+        assert np.linalg.eigvalsh(c_old - c_new).min() >= -1e-15
+    assert np.all(after[:, 0, 0] < first[:, 0, 0])
 
 
 # -- JCBB: the incremental joint test against a dense oracle of the search

@@ -22,6 +22,7 @@ void init_backend(py::module_& m) {
       .def_readwrite("keyframe_distance", &BackendConfig::keyframe_distance)
       .def_readwrite("keyframe_angle", &BackendConfig::keyframe_angle)
       .def_readwrite("keyframe_landmark_change", &BackendConfig::keyframe_landmark_change)
+      .def_readwrite("keyframe_cover_distance", &BackendConfig::keyframe_cover_distance)
       .def_readwrite("odometry_var_floor_xy", &BackendConfig::odometry_var_floor_xy)
       .def_readwrite("odometry_var_floor_theta", &BackendConfig::odometry_var_floor_theta)
       .def_readwrite("huber_delta", &BackendConfig::huber_delta)
@@ -131,6 +132,7 @@ void init_backend(py::module_& m) {
 
   py::class_<BackendCounters>(m, "BackendCounters")
       .def_readonly("keyframes_dropped", &BackendCounters::keyframes_dropped)
+      .def_readonly("keyframes_culled", &BackendCounters::keyframes_culled)
       .def_readonly("loops_proposed", &BackendCounters::loops_proposed)
       .def_readonly("loops_accepted", &BackendCounters::loops_accepted)
       .def_readonly("loops_rejected", &BackendCounters::loops_rejected)

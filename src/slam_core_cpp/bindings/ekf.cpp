@@ -245,6 +245,10 @@ void init_ekf(py::module_& m) {
                  "(n, 2, 2): each feature's visible ends [[x0, y0], [x1, y1]] (map frame) [m]");
   def_row_blocks(snapshot, "tentative_extents", &EkfSnapshot::tentative_extents, 2, 2,
                  "(t, 2, 2) endpoints [m]");
+  def_row_blocks(snapshot, "dormant_covariance", &EkfSnapshot::dormant_covariance, 2, 2,
+                 "(d, 2, 2): each dormant feature's marginal covariance of (rho, alpha)");
+  def_row_blocks(snapshot, "dormant_extents", &EkfSnapshot::dormant_extents, 2, 2,
+                 "(d, 2, 2) endpoints [m]");
   snapshot.def(py::init<>())
       .def_readwrite("state", &EkfSnapshot::state)
       .def_readwrite("covariance", &EkfSnapshot::covariance)
@@ -262,6 +266,21 @@ void init_ekf(py::module_& m) {
           "(t, 2, 2): the covariance of each tentative line's (rho, alpha)")
       .def_readwrite("tentative_counts", &EkfSnapshot::tentative_counts)
       .def_readwrite("tentative_last_seen", &EkfSnapshot::tentative_last_seen)
+      .def_readwrite("dormant_ids", &EkfSnapshot::dormant_ids)
+      .def_property(
+          "dormant_lines",
+          [](const EkfSnapshot& s) -> RowMatrixXd {
+            if (s.dormant_lines.cols() != 2) return RowMatrixXd(0, 2);
+            return s.dormant_lines;
+          },
+          [](EkfSnapshot& s, const RowMatrixXd& a) {
+            if (a.size() > 0 && a.cols() != 2) {
+              throw std::invalid_argument("dormant_lines must have shape (d, 2)");
+            }
+            s.dormant_lines = a.size() > 0 ? Eigen::MatrixXd(a) : Eigen::MatrixXd(0, 2);
+          },
+          "(d, 2): each dormant feature's rho, alpha (map frame)")
+      .def_readwrite("dormant_hits", &EkfSnapshot::dormant_hits)
       .def_readwrite("next_id", &EkfSnapshot::next_id)
       .def_readwrite("scan_count", &EkfSnapshot::scan_count)
       .def_readwrite("num_matched_last", &EkfSnapshot::num_matched_last);

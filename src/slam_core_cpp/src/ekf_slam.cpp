@@ -390,13 +390,10 @@ void EkfSlam::remove_features(std::vector<int> indices) {
 EkfSnapshot EkfSlam::snapshot() const {
   require_not_pending("snapshot");
   EkfSnapshot s;
-  const int n = num_features(), N = n_state();
-  const int n_all = n + num_dormant();
-  s.state.resize(3 + 2 * n_all);
-  s.state.head(N) = x_;
-  s.covariance = Eigen::MatrixXd::Zero(3 + 2 * n_all, 3 + 2 * n_all);
-  s.covariance.topLeftCorner(N, N) = P_;
-  s.feature_extents.resize(n_all, 4);
+  const int n = num_features();
+  s.state = x_;
+  s.covariance = P_;
+  s.feature_extents.resize(n, 4);
   for (int j = 0; j < n; ++j) {
     const Feature& f = features_[j];
     s.feature_ids.push_back(f.id);
@@ -404,16 +401,18 @@ EkfSnapshot EkfSlam::snapshot() const {
     s.feature_hits.push_back(f.hits);
     s.feature_misses.push_back(f.misses);
   }
-  int j = n;
+  const int d_count = num_dormant();
+  s.dormant_lines.resize(d_count, 2);
+  s.dormant_covariance.resize(d_count, 4);
+  s.dormant_extents.resize(d_count, 4);
+  int j = 0;
   for (const auto& kv : dormant_) {
     const Dormant& d = kv.second;
-    const int r = 3 + 2 * j;
-    s.state.segment<2>(r) = d.m;
-    s.covariance.block<2, 2>(r, r) = d.C;
-    s.feature_ids.push_back(kv.first);
-    s.feature_extents.row(j) << d.end0(0), d.end0(1), d.end1(0), d.end1(1);
-    s.feature_hits.push_back(d.hits);
-    s.feature_misses.push_back(0);
+    s.dormant_ids.push_back(kv.first);
+    s.dormant_lines.row(j) << d.m(0), d.m(1);
+    s.dormant_covariance.row(j) << d.C(0, 0), d.C(0, 1), d.C(1, 0), d.C(1, 1);
+    s.dormant_extents.row(j) << d.end0(0), d.end0(1), d.end1(0), d.end1(1);
+    s.dormant_hits.push_back(d.hits);
     ++j;
   }
   const int t = num_tentative();
@@ -433,7 +432,61 @@ EkfSnapshot EkfSlam::snapshot() const {
   return s;
 }
 
-void EkfSlam::restore(const EkfSnapshot& s) {
+void EkfSlam::restore(const EkfSnapshot& snapshot) {
+  const std::size_t dn = snapshot.dormant_ids.size();
+  require(snapshot.dormant_lines.rows() == static_cast<Eigen::Index>(dn) &&
+              (dn == 0 || snapshot.dormant_lines.cols() == 2) &&
+              snapshot.dormant_covariance.rows() == static_cast<Eigen::Index>(dn) &&
+              (dn == 0 || snapshot.dormant_covariance.cols() == 4) &&
+              snapshot.dormant_extents.rows() == static_cast<Eigen::Index>(dn) &&
+              (dn == 0 || snapshot.dormant_extents.cols() == 4) &&
+              snapshot.dormant_hits.size() == dn,
+          "restore: dormant arrays must have d rows (lines (d, 2), covariance and extents (d, 4))");
+  require(
+      dn == 0 || (snapshot.dormant_lines.allFinite() && snapshot.dormant_covariance.allFinite() &&
+                  snapshot.dormant_extents.allFinite()),
+      "restore: dormant features not finite");
+  std::vector<Eigen::Matrix2d> dormant_C(dn);
+  for (std::size_t i = 0; i < dn; ++i) {
+    const auto row = snapshot.dormant_covariance.row(static_cast<Eigen::Index>(i));
+    Eigen::Matrix2d C;
+    C << row(0), row(1), row(2), row(3);
+    const double scale = std::max(1.0, C.cwiseAbs().maxCoeff());
+    require(std::abs(C(0, 1) - C(1, 0)) <= 1e-9 * scale && C(0, 0) > 0.0 && C.determinant() > 0.0 &&
+                C.cwiseAbs().maxCoeff() <= kMaxCovariance,
+            "restore: dormant feature " + std::to_string(i) +
+                " covariance is not symmetric positive definite");
+    dormant_C[i] = 0.5 * (C + C.transpose());
+  }
+  require(std::all_of(snapshot.dormant_hits.begin(), snapshot.dormant_hits.end(),
+                      [](int h) { return h >= 0; }),
+          "restore: counters must be >= 0");
+  // Window off: the dormant features join the state after the active ones (zero cross-covariance).
+  const bool into_state = dn > 0 && config_.window_radius <= 0.0;
+  EkfSnapshot joined;
+  if (into_state) {
+    joined = snapshot;
+    const Eigen::Index N0 = snapshot.state.size(), N1 = N0 + 2 * static_cast<Eigen::Index>(dn);
+    require(snapshot.covariance.rows() == N0 && snapshot.covariance.cols() == N0,
+            "restore: covariance must be (3+2n, 3+2n)");
+    joined.state.conservativeResize(N1);
+    joined.covariance = Eigen::MatrixXd::Zero(N1, N1);
+    joined.covariance.topLeftCorner(N0, N0) = snapshot.covariance;
+    const Eigen::Index n0 = snapshot.feature_extents.rows();
+    joined.feature_extents.conservativeResize(n0 + static_cast<Eigen::Index>(dn), 4);
+    for (std::size_t i = 0; i < dn; ++i) {
+      const Eigen::Index r = N0 + 2 * static_cast<Eigen::Index>(i);
+      joined.state.segment<2>(r) = snapshot.dormant_lines.row(static_cast<Eigen::Index>(i));
+      joined.covariance.block<2, 2>(r, r) = dormant_C[i];
+      joined.feature_ids.push_back(snapshot.dormant_ids[i]);
+      joined.feature_extents.row(n0 + static_cast<Eigen::Index>(i)) =
+          snapshot.dormant_extents.row(static_cast<Eigen::Index>(i));
+      joined.feature_hits.push_back(snapshot.dormant_hits[i]);
+      joined.feature_misses.push_back(0);
+    }
+    joined.dormant_ids.clear();
+  }
+  const EkfSnapshot& s = into_state ? joined : snapshot;
   const Eigen::Index N = s.state.size();
   require(N >= 3 && (N - 3) % 2 == 0, "restore: state must have 3 + 2n entries");
   const int n = static_cast<int>((N - 3) / 2);
@@ -481,6 +534,7 @@ void EkfSlam::restore(const EkfSnapshot& s) {
           "restore: counters must be >= 0");
   std::vector<std::int64_t> ids(s.feature_ids.begin(), s.feature_ids.end());
   ids.insert(ids.end(), s.tentative_ids.begin(), s.tentative_ids.end());
+  ids.insert(ids.end(), s.dormant_ids.begin(), s.dormant_ids.end());
   std::sort(ids.begin(), ids.end());
   require(std::adjacent_find(ids.begin(), ids.end()) == ids.end(),
           "restore: duplicate feature ids");
@@ -505,6 +559,21 @@ void EkfSlam::restore(const EkfSnapshot& s) {
   }
   dormant_.clear();
   dormant_cells_.clear();
+  for (std::size_t i = 0; i < s.dormant_ids.size(); ++i) {
+    Dormant d;
+    d.m = s.dormant_lines.row(static_cast<Eigen::Index>(i)).transpose();
+    d.m(1) = wrap_angle(d.m(1));
+    d.C = dormant_C[i];
+    if (make_rho_non_negative(&d.m)) {
+      d.C(0, 1) = -d.C(0, 1);
+      d.C(1, 0) = -d.C(1, 0);
+    }
+    d.end0 = s.dormant_extents.row(static_cast<Eigen::Index>(i)).head<2>().transpose();
+    d.end1 = s.dormant_extents.row(static_cast<Eigen::Index>(i)).tail<2>().transpose();
+    d.hits = s.dormant_hits[i];
+    dormant_[s.dormant_ids[i]] = d;
+  }
+  rebuild_dormant_index();
   x_(2) = wrap_angle(x_(2));
   for (int j = 0; j < n; ++j) normalise_feature(j);
   tentative_.clear();

@@ -12,6 +12,14 @@
 // gating), but the update takes the landmark as independent information about the pose; the
 // inflation (2: the covariance-intersection weight 1/2 on the landmark's side) bounds that double
 // counting.
+//
+// Leaving again: the inflation is not compounded over trips. With k = window_reentry_inflation, a
+// feature re-entered with the stored marginal C as k C; its marginal M when it leaves again is, in
+// information form, (k C)^-1 plus what the visit's observations added. The stored marginal becomes
+// (M^-1 + (1 - 1/k) C^-1)^-1: the information the inflation took away is given back, so a visit
+// without observations stores C again (not k C, k^2 C, ...) and one with observations stores less
+// than C. The stored marginal never grows over repeated trips (an EKF update only shrinks M).
+#include <Eigen/LU>
 #include <algorithm>
 #include <cmath>
 
@@ -122,7 +130,13 @@ void EkfSlam::deactivate(const std::vector<int>& indices) {
     const int r = 3 + 2 * j;
     Dormant d;
     d.m = x_.segment<2>(r);
-    d.C = P_.block<2, 2>(r, r);
+    const Eigen::Matrix2d M = 0.5 * (P_.block<2, 2>(r, r) + P_.block<2, 2>(r, r).transpose());
+    d.C = M;
+    if (!f.reentry_information.isZero(0.0)) {
+      const Eigen::Matrix2d info = M.inverse() + f.reentry_information;
+      const Eigen::Matrix2d C = info.inverse();
+      if (C.allFinite() && C(0, 0) > 0.0 && C.determinant() > 0.0) d.C = 0.5 * (C + C.transpose());
+    }
     d.end0 = f.end0;
     d.end1 = f.end1;
     d.hits = f.hits;
@@ -145,8 +159,13 @@ void EkfSlam::reactivate(const std::vector<std::int64_t>& ids) {
     const Dormant& d = it->second;
     const int r = N0 + 2 * static_cast<int>(a);
     x_.segment<2>(r) = d.m;
-    P_.block<2, 2>(r, r) = config_.window_reentry_inflation * 0.5 * (d.C + d.C.transpose());
+    const Eigen::Matrix2d C = 0.5 * (d.C + d.C.transpose());
+    P_.block<2, 2>(r, r) = config_.window_reentry_inflation * C;
     Feature f;
+    const Eigen::Matrix2d C_inv = C.inverse();
+    if (config_.window_reentry_inflation > 1.0 && C_inv.allFinite()) {
+      f.reentry_information = (1.0 - 1.0 / config_.window_reentry_inflation) * C_inv;
+    }
     f.id = ids[a];
     f.end0 = d.end0;
     f.end1 = d.end1;

@@ -97,6 +97,7 @@ KeyframeBackend::KeyframeBackend(const BackendConfig& c, const EkfConfig& ekf_co
   require(pos(c.keyframe_angle), "keyframe_angle must be > 0");
   require(c.keyframe_landmark_change > 0.0 && c.keyframe_landmark_change <= 1.0,
           "keyframe_landmark_change must be in (0, 1]");
+  require(nonneg(c.keyframe_cover_distance), "keyframe_cover_distance must be >= 0");
   require(pos(c.odometry_var_floor_xy) && pos(c.odometry_var_floor_theta),
           "odometry variance floors must be > 0");
   require(pos(c.huber_delta), "huber_delta must be > 0");
@@ -176,6 +177,33 @@ bool KeyframeBackend::keyframe_due(const Eigen::Vector3d& since,
   return had > 0 && lost >= config_.keyframe_landmark_change * had;
 }
 
+int KeyframeBackend::covering_keyframe(const Pose2& filter_pose,
+                                       const ObserveResult& observed) const {
+  if (config_.keyframe_cover_distance <= 0.0 || keyframes_.empty()) return -1;
+  if (!observed.promoted_ids.empty()) return -1;  // the scan adds to the map
+  std::unordered_set<std::int64_t> seen;
+  for (std::int64_t id : observed.matched_feature_ids) seen.insert(resolve(id));
+  if (seen.empty()) return -1;
+  const Keyframe& last = keyframes_.back();
+  const Pose2 pose = compose(last.pose, between(last.filter_pose, filter_pose));
+  int best = -1;
+  double best_d = config_.keyframe_cover_distance;
+  for (std::size_t k = 0; k < keyframes_.size(); ++k) {
+    const Keyframe& kf = keyframes_[k];
+    const double d = std::hypot(kf.pose(0) - pose(0), kf.pose(1) - pose(1));
+    if (d > best_d || std::abs(wrap_angle(kf.pose(2) - pose(2))) > config_.keyframe_angle) continue;
+    std::size_t missing = seen.size();
+    for (const KeyframeLine& l : kf.lines) {
+      if (l.landmark_id >= 0 && seen.count(resolve(l.landmark_id))) --missing;
+    }
+    // (a landmark seen by two of the keyframe's lines counts twice: at worst a kept keyframe)
+    if (static_cast<double>(missing) >= config_.keyframe_landmark_change * seen.size()) continue;
+    best = static_cast<int>(k);
+    best_d = d;
+  }
+  return best;
+}
+
 void KeyframeBackend::update_extent(std::int64_t id, const Pose2& pose, const KeyframeLine& line) {
   Landmark& lm = landmarks_[id];
   const double a = along_line(lm.m, transform_point(pose, line.end0)),
@@ -246,6 +274,15 @@ bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const Ekf
   if (started_ && !session_break_ && !keyframe_due(since_, observed)) {
     record_scan();
     return false;
+  }
+  if (started_ && !session_break_) {
+    const int cover = covering_keyframe(filter_pose, observed);
+    if (cover >= 0) {
+      ++counters_.keyframes_culled;
+      const Keyframe& kf = keyframes_[static_cast<std::size_t>(cover)];
+      scans_.push_back(ScanRecord{stamp, cover, between(kf.filter_pose, filter_pose)});
+      return false;
+    }
   }
   if (started_ && static_cast<int>(keyframes_.size()) >= config_.max_keyframes) {
     ++counters_.keyframes_dropped;

@@ -4,7 +4,8 @@
 PREFIX.slam.npz (numpy .npz, no pickles), format_version FORMAT_VERSION:
   format_version   int, this module's FORMAT_VERSION
   ekf_config_json  the filter's config when saved (informative: a loading run uses its own)
-  ekf/<field>      the whole filter (slam_core.ekf.EkfSlam.get_snapshot: landmark lines, covariance, extents)
+  ekf/<field>      the whole filter (slam_core.ekf.EkfSlam.get_snapshot: landmark lines, covariance, extents;
+                   the active features' dense covariance, the dormant ones' 2x2 marginals in ekf/dormant_*)
   has_backend      1 when the keyframe store follows
   kf/<field>       the whole keyframe store (slam_core.backend.STATE_FIELDS: poses, compact scans, associations)
   grid_config_json the grid's GridConfig (resolution, extent, max_urange, ...)
@@ -15,6 +16,12 @@ ekf/tentative_covariance, kf/line_R, kf/line_ends, kf/landmark_ends; kf/kf_odome
 (n, 3, 3)) and ekf/tentative_lines as (t, 2). Version 1 files (the same numbers as (n, 4) / (n, 9)
 rows, ekf/tentative_lines (t, 5) = rho, alpha, var_rho, cov_rho_alpha, var_alpha) still load:
 set_snapshot and import_state take them.
+
+Version 3 saves the features outside the active window as ekf/dormant_ids, dormant_lines (d, 2),
+dormant_covariance (d, 2, 2), dormant_extents (d, 2, 2), dormant_hits: O(d) bytes instead of a dense
+covariance over every feature (3.2 GB at 10 000 landmarks). ekf/state and ekf/covariance hold the active
+features only. Versions 1 and 2 (every feature in ekf/state and ekf/covariance, the dormant ones uncorrelated)
+still load: set_snapshot takes them without the dormant_* fields.
 
 load() checks the manifest (when present), the version and every field before anything is built; any problem is
 a MapFileError "PATH: what is wrong". The caller replaces its state only with a complete load.
@@ -34,8 +41,8 @@ from slam_core.grid import GridConfig, GridInfo
 
 from ekf_rgbd_slam import mapio, saveset
 
-FORMAT_VERSION = 2
-READABLE_VERSIONS = (1, 2)
+FORMAT_VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)
 SUFFIX = ".slam.npz"
 
 
@@ -162,7 +169,7 @@ def load(path):
     readable = version.shape == () and version.dtype.kind in "iu" and int(version) in READABLE_VERSIONS
     if not readable:
         raise MapFileError(
-            "%s: format version %s, this build reads version %d (and 1)"
+            "%s: format version %s, this build reads version %d (and 1, 2)"
             % (npz, version.tolist() if version.dtype.kind in "biuf" else version.dtype, FORMAT_VERSION)
         )
     try:

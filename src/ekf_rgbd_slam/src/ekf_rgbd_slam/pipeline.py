@@ -160,6 +160,8 @@ class SlamPipeline:
         self.lines_refused_max_features = 0  # lines not added because the map was full (ekf/max_features)
         self.lines_refused_max_tentative = 0  # new lines not tracked because the tentative list was full
         self.poses_dropped_path_max = 0  # oldest poses dropped from trajectory/odometry (output/path_max_poses)
+        self.features_deactivated = 0  # features that left the filter for its dormant store (active window)
+        self.features_reactivated = 0  # dormant features that re-entered it
         self.backend = (
             kf_backend.KeyframeBackend(self.config.backend, self.config.ekf) if self.config.backend.enabled else None
         )
@@ -462,6 +464,8 @@ class SlamPipeline:
             self._integrate(step, grid_pose)
         if not self.localizing:
             self._check_caps(observation)
+        self.features_deactivated += observation.num_deactivated
+        self.features_reactivated += observation.num_reactivated
         seconds = step.seconds + time.perf_counter() - t0
         self.step_seconds.append(seconds)
         return StepResult("processed", step.pose, step.lines, observation, step.grid_due or grid_due, seconds)
@@ -855,6 +859,8 @@ class SlamPipeline:
             "dropped_by_cap": counts,
             "ekf_features_active": self.slam.num_features,
             "ekf_features_dormant": self.slam.num_dormant,
+            "ekf_features_deactivated": self.features_deactivated,
+            "ekf_features_reactivated": self.features_reactivated,
         }
         if self.grid is not None:  # memory of the sparse grid: 8 bytes per cell of the tiles scans touched
             out["grid_cells_allocated"] = self.grid.allocated_cells()
@@ -887,6 +893,7 @@ class SlamPipeline:
             "loops_unconfirmed": c.loops_rejected,
             "loops_rolled_back": c.loops_rolled_back,
             "keyframes_dropped": c.keyframes_dropped,
+            "keyframes_culled": c.keyframes_culled,
             "bundle_solves": c.solves,
             "backend_s": self.backend_seconds,
             "grid_renders": self.renders,

@@ -133,6 +133,13 @@ struct EkfSnapshot {
   Eigen::MatrixXd tentative_extents;  // (t, 4)
   std::vector<int> tentative_counts;
   std::vector<std::int64_t> tentative_last_seen;
+  // Dormant features (outside the active window): each its own 2x2 marginal, no cross-covariance,
+  // so a saved map costs O(n) in them (not a dense (3+2n)^2 covariance over every feature).
+  std::vector<std::int64_t> dormant_ids;
+  Eigen::MatrixXd dormant_lines;       // (d, 2): rho, alpha (map frame)
+  Eigen::MatrixXd dormant_covariance;  // (d, 4): row-major 2x2 of (rho, alpha)
+  Eigen::MatrixXd dormant_extents;     // (d, 4): x0, y0, x1, y1 [m]
+  std::vector<int> dormant_hits;
   std::int64_t next_id = 0;
   std::int64_t scan_count = 0;
   int num_matched_last = 0;
@@ -208,6 +215,9 @@ class EkfSlam {
     int hits;
     int misses;
     std::int64_t last_seen;  // scan count of its last match (or entry)
+    // (1 - 1/window_reentry_inflation) C^-1 of the stored marginal C it re-entered with (zero for a
+    // feature that never left): what the inflation took away, given back when it leaves again.
+    Eigen::Matrix2d reentry_information = Eigen::Matrix2d::Zero();
   };
   /// A feature outside the active window: its marginal when it left (moved with every correction
   /// since).
@@ -260,8 +270,9 @@ class EkfSlam {
   /// (nothing changed).
   void restore_map(const EkfSnapshot& map);
 
-  /// The dormant features are in it as ordinary features after the active ones, with zero
-  /// cross-covariance (a restored filter holds them all in its state until its next observe_end).
+  /// The state and covariance of the active features; the dormant ones as 2x2 blocks (dormant_*).
+  /// restore() puts the dormant ones back in the dormant store when the window is on, else in the
+  /// state after the active ones with zero cross-covariance.
   EkfSnapshot snapshot() const;
   /// Throws std::invalid_argument if the snapshot is inconsistent (sizes, non-finite values,
   /// asymmetric P).

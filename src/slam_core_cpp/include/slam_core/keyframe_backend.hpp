@@ -85,6 +85,13 @@ struct BackendConfig {
       false;                   // a global BA when the filter itself re-observes an old landmark ...
   int global_min_gap = 25;     // [keyframes] ... at most once per this many keyframes
   int max_keyframes = 100000;  // keyframe store bound: beyond it keyframes are no longer added
+  // A due keyframe is not stored where the store already covers the place and view: a keyframe
+  // within this distance [m] and keyframe_angle of the scan's pose that saw all but less than
+  // keyframe_landmark_change of the scan's matched landmarks, the scan adding no landmark. The
+  // scan's pose is then recorded relative to that keyframe; the odometry since the last stored
+  // keyframe goes on composing into the next one's factor. The store then grows with the explored
+  // area, not with time. 0: every due keyframe is stored.
+  double keyframe_cover_distance = 0.2;
 };
 
 /// A keyframe's scan, compact: ranges in mm (uint16; kNoReturn where no return or beyond 65.5 m).
@@ -233,6 +240,7 @@ struct BackendState {
 /// Bounds that were hit (never silent).
 struct BackendCounters {
   std::int64_t keyframes_dropped = 0;  // max_keyframes reached
+  std::int64_t keyframes_culled = 0;   // due but covered (keyframe_cover_distance; this session)
   std::int64_t loops_proposed = 0;
   std::int64_t loops_accepted = 0;
   std::int64_t loops_rejected = 0;     // hypotheses that failed verification or confirmation
@@ -333,6 +341,8 @@ class KeyframeBackend {
     Pose2 relative;  // between(keyframe filter pose, scan filter pose)
   };
   bool keyframe_due(const Eigen::Vector3d& since, const ObserveResult& observed) const;
+  /// The stored keyframe covering a due keyframe at filter_pose (keyframe_cover_distance), or -1.
+  int covering_keyframe(const Pose2& filter_pose, const ObserveResult& observed) const;
   void update_extent(std::int64_t id, const Pose2& pose, const KeyframeLine& line);
   void recompute_extents();
 

@@ -63,6 +63,9 @@ class BackendConfig:
     rerender_xy: float = 0.05  # [m] re-render the grid when a keyframe moved more than this ...
     rerender_theta: float = 0.0087  # [rad] ... or turned more than this
     max_keyframes: int = 100000  # keyframe store bound: beyond it no keyframe is added (warned, counted)
+    keyframe_cover_distance: float = 0.2  # [m] a due keyframe is not stored where a stored one within this and
+    # keyframe_angle saw all but < keyframe_landmark_change of its landmarks (it adds none): the store follows the
+    # explored area, not time; the scan's pose is kept relative to that keyframe (0: every due keyframe is stored)
 
     def to_cpp(self):
         out = _core.BackendConfig()
@@ -79,6 +82,7 @@ class BackendCounters(NamedTuple):
     loops_rejected: int  # verified but not (yet) confirmed
     loops_rolled_back: int  # accepted, then undone: the global solve with them was inconsistent
     solves: int
+    keyframes_culled: int = 0  # due but not stored: the store covered the place and view (this session)
 
 
 def solve(job):
@@ -206,7 +210,13 @@ class KeyframeBackend:
     def counters(self) -> BackendCounters:
         c = self._impl.counters
         return BackendCounters(
-            c.keyframes_dropped, c.loops_proposed, c.loops_accepted, c.loops_rejected, c.loops_rolled_back, c.solves
+            c.keyframes_dropped,
+            c.loops_proposed,
+            c.loops_accepted,
+            c.loops_rejected,
+            c.loops_rolled_back,
+            c.solves,
+            c.keyframes_culled,
         )
 
     @property

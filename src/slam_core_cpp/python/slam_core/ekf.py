@@ -94,6 +94,8 @@ class ObserveResult(NamedTuple):
     matched_z: np.ndarray  # (k, 2) the line (rho >= 0, alpha) each match's update used (robot frame)
     matched_covariance: np.ndarray  # (k, 2, 2) its R (after noise_inflation and the variance floors)
     merged_ids: np.ndarray  # (m, 2) int64: [removed feature, the feature it was merged into], in merge order
+    num_deactivated: int = 0  # features that left the state for the dormant store this scan (active window)
+    num_reactivated: int = 0  # dormant features that re-entered the state this scan
 
 
 class FeatureSet(NamedTuple):
@@ -147,6 +149,8 @@ def _observe_result(r) -> ObserveResult:
         r.matched_z,
         r.matched_covariance,
         np.asarray(r.merged_ids, dtype=np.int64),
+        int(r.num_deactivated),
+        int(r.num_reactivated),
     )
 
 
@@ -164,15 +168,35 @@ SNAPSHOT_FIELDS = (
     "tentative_extents",
     "tentative_counts",
     "tentative_last_seen",
+    "dormant_ids",
+    "dormant_lines",
+    "dormant_covariance",
+    "dormant_extents",
+    "dormant_hits",
     "next_id",
     "scan_count",
     "num_matched_last",
 )
 
 
+# Fields a snapshot saved before them lacks (their value then: nothing dormant; such a file holds
+# the dormant features in state/covariance as ordinary, uncorrelated features).
+OPTIONAL_FIELDS = {
+    "dormant_ids": np.zeros(0, dtype=np.int64),
+    "dormant_lines": np.zeros((0, 2)),
+    "dormant_covariance": np.zeros((0, 2, 2)),
+    "dormant_extents": np.zeros((0, 2, 2)),
+    "dormant_hits": np.zeros(0, dtype=np.int64),
+}
+
+
 def _upgraded(snapshot):
     """A snapshot saved before tentative_covariance had tentative_lines (t, 5) = rho, alpha,
-    var_rho, cov_rho_alpha, var_alpha (and extents (n, 4), which reshape as they are): split it."""
+    var_rho, cov_rho_alpha, var_alpha (and extents (n, 4), which reshape as they are): split it.
+    One saved before the dormant_* fields gets them empty."""
+    missing = {k: v for k, v in OPTIONAL_FIELDS.items() if k not in snapshot}
+    if missing:
+        snapshot = dict(snapshot, **missing)
     if "tentative_covariance" in snapshot or "tentative_lines" not in snapshot:
         return snapshot
     lines = _real_array("tentative_lines", snapshot["tentative_lines"]).reshape(-1, 5)
@@ -310,7 +334,9 @@ class EkfSlam:
     @serialized
     def get_snapshot(self) -> dict:
         """The whole filter as a dict of arrays (what save() writes): feature_extents (n, 2, 2),
-        tentative_lines (t, 2) with tentative_covariance (t, 2, 2), tentative_extents (t, 2, 2)."""
+        tentative_lines (t, 2) with tentative_covariance (t, 2, 2), tentative_extents (t, 2, 2); state and
+        covariance of the active features, the dormant ones as dormant_lines (d, 2) with their 2x2 marginals
+        dormant_covariance (d, 2, 2) and dormant_extents (d, 2, 2)."""
         s = self._impl.snapshot()
         return {name: np.asarray(getattr(s, name)) for name in SNAPSHOT_FIELDS}
 
@@ -321,11 +347,15 @@ class EkfSlam:
         try:
             snapshot = _upgraded(snapshot)
             n_tent = np.asarray(snapshot["tentative_ids"]).size
+            n_dormant = np.asarray(snapshot["dormant_ids"]).size
             shapes = {
                 "feature_extents": (-1, 2, 2),
                 "tentative_lines": (n_tent, 2),
                 "tentative_covariance": (n_tent, 2, 2),
                 "tentative_extents": (n_tent, 2, 2),
+                "dormant_lines": (n_dormant, 2),
+                "dormant_covariance": (n_dormant, 2, 2),
+                "dormant_extents": (n_dormant, 2, 2),
             }
             for name in SNAPSHOT_FIELDS:
                 value = _real_array(name, snapshot[name])
@@ -392,10 +422,10 @@ class EkfSlam:
         try:
             with np.load(path, allow_pickle=False) as data:
                 config = EkfConfig(**json.loads(str(data["config_json"])))
-                # Files saved before tentative_covariance have tentative_lines (t, 5) (_upgraded).
-                arrays = {
-                    name: data[name] for name in SNAPSHOT_FIELDS if name != "tentative_covariance" or name in data.files
-                }
+                # Files saved before tentative_covariance have tentative_lines (t, 5), before the dormant_*
+                # fields none (_upgraded).
+                optional = ("tentative_covariance",) + tuple(OPTIONAL_FIELDS)
+                arrays = {name: data[name] for name in SNAPSHOT_FIELDS if name not in optional or name in data.files}
         except (KeyError, TypeError, ValueError, EOFError, zipfile.BadZipFile) as err:
             raise ValueError("%s: not a saved EkfSlam filter (%s)" % (path, err)) from None
         slam = cls(config)

@@ -1,0 +1,98 @@
+"""The bounded keyframe store (backend/keyframe_cover_distance): a keyframe that falls due where the
+store already covers the place and the view is not stored, so the store follows the explored area,
+not the time; the culled scans keep their poses through the covering keyframe, and the grid
+re-rendered from the keyframes is the same."""
+
+import dataclasses
+
+import numpy as np
+
+from slam_core import backend as kf
+from slam_core.ekf import EkfConfig, EkfSlam
+from slam_core.geometry import between
+from slam_core.grid import GridConfig
+
+from test_backend import circle_route, observe
+
+LAPS = 4
+
+
+def run_laps(config, laps=LAPS, seed=3):
+    """The synthetic room route of test_backend driven `laps` times (the same poses every lap) with
+    drifting odometry: (truth, keyframe count after each lap, backend)."""
+    rng = np.random.default_rng(seed)
+    lap = circle_route()[:-1]  # the last pose is the first one again
+    truth = np.concatenate([lap] * laps)
+    ekf_config = EkfConfig(
+        min_observations=1, motion_k_d=0.004, motion_k_theta=0.004, motion_k_d_theta=0.004, prune_miss_limit=0
+    )
+    ekf = EkfSlam(ekf_config, truth[0])
+    backend = kf.KeyframeBackend(config, ekf_config)
+    counts = []
+    ranges = np.linspace(2.0, 5.0, 30)
+    for k, pose in enumerate(truth):
+        u = None
+        if k:
+            u = between(truth[k - 1], pose) + rng.normal(0.0, [0.01, 0.01, 0.01])
+            ekf.predict(u)
+        lines = observe(pose, rng)
+        observed = ekf.observe(lines)
+        backend.add_scan(0.1 * k, u, ekf, lines, observed, ranges, -0.5, 0.035, 0.1, 10.0)
+        if (k + 1) % len(lap) == 0:
+            counts.append(backend.num_keyframes)
+    return truth, counts, backend
+
+
+def test_the_store_follows_the_area_not_the_time():
+    on = kf.BackendConfig(loop_closure=False)
+    off = dataclasses.replace(on, keyframe_cover_distance=0.0)
+    truth, counts_on, culled = run_laps(on)
+    _, counts_off, kept = run_laps(off)
+    # Without culling every lap adds a lap's keyframes (measured 55 -> 215 over 4 laps); with it the later laps
+    # add almost none (measured 54 -> 55).
+    assert counts_off[-1] >= 0.9 * LAPS * counts_off[0], counts_off
+    assert counts_on[0] >= counts_off[0] - 2  # the first lap covers new ground (its end meets its start)
+    assert counts_on[-1] <= 1.5 * counts_on[0], counts_on
+    c = culled.counters
+    assert c.keyframes_culled > 0 and c.keyframes_dropped == 0
+    assert kept.counters.keyframes_culled == 0
+    # Bytes follow: the compact scans of the kept keyframes.
+    assert culled.scan_bytes <= 0.5 * kept.scan_bytes
+    # Every scan keeps its pose (through the covering keyframe for the culled ones), before and after a global BA.
+    for backend in (culled, kept):
+        trajectory = backend.trajectory()
+        assert len(trajectory) == len(truth)
+        np.testing.assert_allclose(trajectory[:, 0], 0.1 * np.arange(len(truth)))
+    errors = []
+    for backend in (culled, kept):
+        result = kf.solve(backend.make_job(global_=True))
+        backend.apply(result)
+        trajectory = backend.trajectory()
+        errors.append(np.hypot(*(trajectory[:, 1:3] - truth[:, :2]).T).mean())
+    # Measured: 0.0131 m culled, 0.0123 m kept (mean over every scan); dead reckoning drifts to ~0.3 m per lap.
+    assert errors[0] <= 1.5 * errors[1] + 0.005 and errors[0] < 0.03, errors
+
+
+def test_the_grid_rendered_from_a_culled_store_covers_the_same_cells():
+    on = kf.BackendConfig(loop_closure=False)
+    off = dataclasses.replace(on, keyframe_cover_distance=0.0)
+    grids = []
+    for config in (on, off):
+        _, _, backend = run_laps(config, laps=2)
+        grid, n = kf.render(GridConfig(resolution=0.1), backend.render_job())
+        assert n == backend.num_keyframes
+        info = grid.info
+        known = np.flatnonzero(np.asarray(grid.to_ros_data()).ravel() >= 0)
+        # known cells as map-frame cell indices (the two grids' origins may differ)
+        ox, oy = int(round(info.origin_x / info.resolution)), int(round(info.origin_y / info.resolution))
+        grids.append({(int(i % info.width) + ox, int(i // info.width) + oy) for i in known})
+    culled, kept = grids
+    # The culled store's keyframes saw the same cells (measured: all but 0.2 %).
+    assert len(culled & kept) >= 0.97 * len(kept), (len(culled & kept), len(kept))
+
+
+def test_cover_distance_is_checked():
+    import pytest
+
+    with pytest.raises(ValueError, match="keyframe_cover_distance"):
+        kf.KeyframeBackend(kf.BackendConfig(keyframe_cover_distance=-1.0), EkfConfig())
