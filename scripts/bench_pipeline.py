@@ -173,6 +173,37 @@ def rss_bytes():
     raise RuntimeError("no VmRSS in /proc/self/status")
 
 
+def keyframe_store_bytes(pipeline):
+    """The keyframe store's size by structure (the arrays of its export_state: what it holds, flat), per keyframe
+    and per m^2 of mapped area (the grid's known cells)."""
+    backend = pipeline.backend
+    if backend is None:
+        return {}
+    state = backend.export_state()
+    groups = {
+        "keyframes": "kf_",
+        "lines": "line_",
+        "scans": "scan_",
+        "landmarks": "landmark_",
+        "scan_records": "record_",
+    }
+    by = {name: int(sum(v.nbytes for k, v in state.items() if k.startswith(prefix))) for name, prefix in groups.items()}
+    keyframes = backend.num_keyframes
+    data = np.asarray(pipeline.grid.to_ros_data())
+    area = float((data >= 0).sum()) * pipeline.grid.info.resolution**2
+    per_place = by["keyframes"] + by["lines"] + by["scans"] + by["landmarks"]  # what follows the area
+    return {
+        "keyframes": int(keyframes),
+        "keyframes_culled": int(backend.counters.keyframes_culled),
+        "bytes": by,
+        "scan_bytes": int(backend.scan_bytes),
+        "bytes_per_keyframe": per_place / max(keyframes, 1),
+        "scan_bytes_per_keyframe": backend.scan_bytes / max(keyframes, 1),
+        "mapped_area_m2": area,
+        "bytes_per_m2": per_place / area if area > 0 else float("nan"),
+    }
+
+
 def memory_run(hours, sample_every=100):
     """The simulator's office route for `hours` of sim time through SlamPipeline; RSS samples and bounds."""
     from ekf_rgbd_slam.pipeline import ScanInput, SensorMount, SlamPipeline
@@ -213,6 +244,7 @@ def memory_run(hours, sample_every=100):
                 )
             )
     wall = time.perf_counter() - wall0
+    store = keyframe_store_bytes(pipeline)
     t = np.array([s[0] for s in samples])
     rss = np.array([s[1] for s in samples], float)
     cells = np.array([s[2] for s in samples])
@@ -244,6 +276,7 @@ def memory_run(hours, sample_every=100):
         "path_max_poses": config.output.path_max_poses,
         "max_features": config.ekf.max_features,
         "grid_max_cells": config.grid_config(sim_config.sensor.range_max).max_cells,
+        "keyframe_store": store,
         "series": {
             "sim_s": t.round(1).tolist(),
             "rss_mb": (rss / 1e6).round(2).tolist(),
@@ -338,6 +371,21 @@ def main(argv=None):
             m["path_max_poses"],
         )
     )
+    k = m.get("keyframe_store")
+    if k:
+        print(
+            "  keyframe store: %d keyframes (%d due ones culled), %.0f bytes per keyframe (scan %.0f), %.0f m^2 mapped: "
+            "%.0f bytes/m^2; %s"
+            % (
+                k["keyframes"],
+                k["keyframes_culled"],
+                k["bytes_per_keyframe"],
+                k["scan_bytes_per_keyframe"],
+                k["mapped_area_m2"],
+                k["bytes_per_m2"],
+                ", ".join("%s %.2f MB" % (name, b / 1e6) for name, b in k["bytes"].items()),
+            )
+        )
     print(
         "  target: RSS growth beyond the grid <= %.0f MB: %.1f MB -> %s"
         % (

@@ -92,10 +92,13 @@ def test_features_leave_the_window_and_come_back_with_their_ids_and_marginals():
     ids_a = slam.features().ids.copy()
     assert len(ids_a) == len(room_a)
     truth = drive(slam, truth, [ROOM_SPACING, 0.0, 0.0], rng)
+    left = 0
     for _ in range(4):
         res = slam.observe(observe_segments(room_b, truth, rng))
+        left += res.num_deactivated
     np.testing.assert_array_equal(slam.dormant_ids(), np.sort(ids_a))
     assert slam.num_features == len(room_b) and len(slam.state) == 3 + 2 * len(room_b)
+    assert left == len(ids_a)  # ObserveResult counts the moves
     # The stored marginals are in the snapshot as 2x2 blocks (the dense covariance holds the active
     # features only), and go on unchanged while dormant.
     snap = slam.get_snapshot()
@@ -103,7 +106,8 @@ def test_features_leave_the_window_and_come_back_with_their_ids_and_marginals():
     np.testing.assert_array_equal(snap["dormant_ids"], np.sort(ids_a))
     stored = {int(i): snap["dormant_covariance"][k].copy() for k, i in enumerate(snap["dormant_ids"])}
     truth = drive(slam, truth, [-ROOM_SPACING, 0.0, 0.0], rng)
-    slam.observe(observe_segments([], truth, rng))  # no lines: the window alone
+    res = slam.observe(observe_segments([], truth, rng))  # no lines: the window alone
+    assert res.num_reactivated == len(ids_a)
     f = slam.features()
     back = {int(i): k for k, i in enumerate(f.ids)}
     assert set(ids_a) <= set(back)
@@ -255,6 +259,7 @@ def test_repeated_trips_do_not_compound_the_reentry_inflation():
         return before, np.array([f.covariance[back[int(i)]] for i in ids_a])
 
     first, entered = away_and_back(False)
+    assert slam.num_dormant == len(room_b)
     np.testing.assert_allclose(entered, k * first, rtol=1e-12)
     for _ in range(3):
         again, entered = away_and_back(False)

@@ -96,3 +96,29 @@ def test_cover_distance_is_checked():
 
     with pytest.raises(ValueError, match="keyframe_cover_distance"):
         kf.KeyframeBackend(kf.BackendConfig(keyframe_cover_distance=-1.0), EkfConfig())
+
+
+def test_the_pipeline_counts_culled_keyframes_and_window_moves_in_its_metrics():
+    """Back and forth in one room: the keyframes of the later passes are culled (metrics keyframes_culled), and the
+    filter's window moves are summed from ObserveResult (ekf_features_deactivated / _reactivated)."""
+    from ekf_rgbd_slam.config import load_config
+    from ekf_rgbd_slam.pipeline import SlamPipeline
+    from test_pipeline import room_scan
+
+    config, _ = load_config({"linearUpdate": 0.0, "angularUpdate": 0.0, "backend": {"keyframe_distance": 0.05}})
+    pipeline = SlamPipeline(config)
+    xs = np.r_[np.linspace(0.0, 0.8, 17), np.linspace(0.8, 0.0, 17)[1:]]
+    xs = np.r_[xs, xs[1:], xs[1:]]  # three passes each way
+    moved = [0, 0]
+    for k, x in enumerate(xs):
+        result = pipeline.process_scan(room_scan(0.1 * k, x), (x, 0.0, 0.0))
+        moved[0] += result.observation.num_deactivated
+        moved[1] += result.observation.num_reactivated
+    metrics = pipeline.backend_metrics()
+    caps = pipeline.cap_metrics()
+    # The first pass out stores a keyframe every 0.05 m (measured 17); the passes after it add few.
+    assert metrics["keyframes_culled"] > 0.5 * len(xs), metrics
+    assert metrics["keyframes"] + metrics["keyframes_culled"] <= len(xs)
+    assert metrics["keyframes"] <= 25, metrics
+    assert len(pipeline.backend.trajectory()) == len(xs)
+    assert [caps["ekf_features_deactivated"], caps["ekf_features_reactivated"]] == moved
