@@ -279,8 +279,13 @@ bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const Ekf
     const int cover = covering_keyframe(filter_pose, observed);
     if (cover >= 0) {
       ++counters_.keyframes_culled;
+      // Relative to the covering keyframe's estimate (its filter pose is in the frame of its own
+      // time): the scan's pose as the store has it now, through the newest keyframe. (So
+      // ScanRecord::relative is between(covering keyframe's pose, scan pose) for these.)
+      const Keyframe& last = keyframes_.back();
+      const Pose2 pose = compose(last.pose, between(last.filter_pose, filter_pose));
       const Keyframe& kf = keyframes_[static_cast<std::size_t>(cover)];
-      scans_.push_back(ScanRecord{stamp, cover, between(kf.filter_pose, filter_pose)});
+      scans_.push_back(ScanRecord{stamp, cover, between(kf.pose, pose)});
       return false;
     }
   }

@@ -91,7 +91,7 @@ struct BackendConfig {
   // scan's pose is then recorded relative to that keyframe; the odometry since the last stored
   // keyframe goes on composing into the next one's factor. The store then grows with the explored
   // area, not with time. 0: every due keyframe is stored.
-  double keyframe_cover_distance = 0.2;
+  double keyframe_cover_distance = 0.1;
 };
 
 /// A keyframe's scan, compact: ranges in mm (uint16; kNoReturn where no return or beyond 65.5 m).

@@ -63,9 +63,9 @@ class BackendConfig:
     rerender_xy: float = 0.05  # [m] re-render the grid when a keyframe moved more than this ...
     rerender_theta: float = 0.0087  # [rad] ... or turned more than this
     max_keyframes: int = 100000  # keyframe store bound: beyond it no keyframe is added (warned, counted)
-    keyframe_cover_distance: float = 0.2  # [m] a due keyframe is not stored where a stored one within this and
-    # keyframe_angle saw all but < keyframe_landmark_change of its landmarks (it adds none): the store follows the
-    # explored area, not time; the scan's pose is kept relative to that keyframe (0: every due keyframe is stored)
+    keyframe_cover_distance: float = 0.1  # [m] a due keyframe covered by a stored one this near is not stored (0: off)
+    # (covered: within this and keyframe_angle, it saw all but < keyframe_landmark_change of the scan's landmarks and
+    # the scan adds none; the store follows the explored area, not time; the scan's pose is kept through that keyframe)
 
     def to_cpp(self):
         out = _core.BackendConfig()
