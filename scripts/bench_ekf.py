@@ -156,8 +156,8 @@ def mapped_filter(num_landmarks, window_radius, rng):
 
 def window_bench(rng):
     """Scan steps of every case interleaved (step k of each case back to back), so that the
-    machine's load falls on all of them alike; the first 20 steps take the first room's features
-    back into the state."""
+    machine's load falls on all of them alike, in an order rotated every step; the first 20 steps
+    take the first room's features back into the state."""
     # Without the window too, but not at 10 000 (a 20 003^2 P).
     cases = [(n, 10.0) for n in WINDOW_SIZES] + [(n, 0.0) for n in WINDOW_SIZES[:2]]
     filters = [mapped_filter(n, w, np.random.default_rng(MAP_SEED)) for n, w in cases]
@@ -173,15 +173,18 @@ def window_bench(rng):
             u = np.array([0.05 if (k // 20) % 2 == 0 else -0.05, 0.0, 0.01])
             pose = compose(pose, u)
             lines = room_scan(filters[0][1], pose, rng)  # the same lines for every map
-            view = []
-            for c, (slam, first) in enumerate(filters):
+            view = [0] * len(filters)
+            # Each case first in turn: the first after the lines were made pays for the caches they flushed.
+            for i in range(len(filters)):
+                c = (k + i) % len(filters)
+                slam = filters[c][0]
                 t0, c0 = time.perf_counter(), time.thread_time()
                 slam.predict(u)
                 res = slam.observe(lines)
                 times[c, k] = 1e3 * (time.perf_counter() - t0)
                 cpu[c, k] = 1e3 * (time.thread_time() - c0)
                 matched[c] += len(res.matched_lines)
-                view.append(slam.num_features)
+                view[c] = slam.num_features
             views.append(view)
     finally:
         gc.enable()
