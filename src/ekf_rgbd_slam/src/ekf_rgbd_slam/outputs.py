@@ -54,6 +54,28 @@ def accuracy_metrics(estimate, odometry, ground_truth, optimized=None):
     return out
 
 
+PLOT_MAX_CELLS = 2048  # [cells] per side of the plotted grid image (the figure is ~1100 pixels wide)
+
+
+def plot_image(cells, max_cells=PLOT_MAX_CELLS):
+    """The occupancy (rows of int8 -1/0/100) as a float32 gray image for the plot (occupied 0, free 1, unknown
+    0.8), reduced by an integer factor to at most max_cells per side: a block is occupied when any of its cells is,
+    else free when any is. A campus-size grid (15 M cells) as a float64 image cost ~300 MB in matplotlib."""
+    f = max(1, -(-max(cells.shape) // max_cells))
+    h, w = -(-cells.shape[0] // f), -(-cells.shape[1] // f)
+    occupied = np.zeros((h, w), dtype=bool)
+    free = np.zeros((h, w), dtype=bool)
+    for dy in range(f):  # one block offset at a time: no (h, f, w, f) temporaries
+        for dx in range(f):
+            block = cells[dy::f, dx::f]
+            occupied[: block.shape[0], : block.shape[1]] |= block == 100
+            free[: block.shape[0], : block.shape[1]] |= block == 0
+    image = np.full((h, w), 0.8, dtype=np.float32)
+    image[free] = 1.0
+    image[occupied] = 0.0
+    return image
+
+
 def plot_run(path, occupancy, features, estimate, odometry, ground_truth, title, optimized=None):
     import matplotlib
 
@@ -63,10 +85,7 @@ def plot_run(path, occupancy, features, estimate, odometry, ground_truth, title,
     fig, ax = plt.subplots(figsize=(10, 8), dpi=110)
     if occupancy is not None:
         data, info = occupancy
-        cells = np.asarray(data).reshape(info.height, info.width)
-        image = np.full(cells.shape, 0.8)
-        image[cells == 0] = 1.0
-        image[cells == 100] = 0.0
+        image = plot_image(np.asarray(data).reshape(info.height, info.width))
         ax.imshow(
             image,
             cmap="gray",
