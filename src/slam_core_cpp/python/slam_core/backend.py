@@ -63,6 +63,16 @@ class BackendConfig:
     rerender_xy: float = 0.05  # [m] re-render the grid when a keyframe moved more than this ...
     rerender_theta: float = 0.0087  # [rad] ... or turned more than this
     max_keyframes: int = 100000  # keyframe store bound: beyond it no keyframe is added (warned, counted)
+    # Scan links: each keyframe's raw scan matched against the previous keyframe's (correlative scan matching,
+    # Olson 2009), a relative-pose factor beside odometry with the covariance of the match's response; directions
+    # the scans leave unbounded (along a corridor showing only its two walls) get no information.
+    scan_link: bool = False  # relative-pose factors from matching each keyframe's scan against the previous one's
+    scan_link_sigma: float = 0.05  # [m] endpoint likelihood: a Gaussian of this sigma about the reference's endpoints
+    scan_link_resolution: float = 0.02  # [m] cells of the likelihood field and translation step of the search
+    scan_link_window_xy: float = 0.15  # [m] search window about the filter's relative pose ...
+    scan_link_window_theta: float = 0.05  # [rad] ... and heading
+    scan_link_max_range: float = 10.0  # [m] endpoints farther from the sensor are not matched
+    scan_link_min_overlap: float = 0.5  # a link needs this fraction of the scan's endpoints explained
     keyframe_cover_distance: float = 0.1  # [m] a due keyframe covered by a stored one this near is not stored (0: off)
     # (covered: within this and keyframe_angle, it saw all but < keyframe_landmark_change of the scan's landmarks and
     # the scan adds none; the store follows the explored area, not time; the scan's pose is kept through that keyframe)
