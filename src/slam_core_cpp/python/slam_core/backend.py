@@ -73,6 +73,9 @@ class BackendConfig:
     scan_link_window_theta: float = 0.05  # [rad] ... and heading
     scan_link_max_range: float = 10.0  # [m] endpoints farther from the sensor are not matched
     scan_link_min_overlap: float = 0.5  # a link needs this fraction of the scan's endpoints explained
+    keyframe_cover_distance: float = 0.1  # [m] a due keyframe covered by a stored one this near is not stored (0: off)
+    # (covered: within this and keyframe_angle, it saw all but < keyframe_landmark_change of the scan's landmarks and
+    # the scan adds none; the store follows the explored area, not time; the scan's pose is kept through that keyframe)
 
     def to_cpp(self):
         out = _core.BackendConfig()
@@ -89,6 +92,7 @@ class BackendCounters(NamedTuple):
     loops_rejected: int  # verified but not (yet) confirmed
     loops_rolled_back: int  # accepted, then undone: the global solve with them was inconsistent
     solves: int
+    keyframes_culled: int = 0  # due but not stored: the store covered the place and view (this session)
 
 
 def solve(job):
@@ -222,7 +226,13 @@ class KeyframeBackend:
     def counters(self) -> BackendCounters:
         c = self._impl.counters
         return BackendCounters(
-            c.keyframes_dropped, c.loops_proposed, c.loops_accepted, c.loops_rejected, c.loops_rolled_back, c.solves
+            c.keyframes_dropped,
+            c.loops_proposed,
+            c.loops_accepted,
+            c.loops_rejected,
+            c.loops_rolled_back,
+            c.solves,
+            c.keyframes_culled,
         )
 
     @property
