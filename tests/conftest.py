@@ -313,3 +313,28 @@ def office_bag(tmp_path_factory):
         str(folder / "office60.tum"),
     )
     return bag, folder / "office60.tum"
+
+
+@pytest.fixture(scope="session")
+def office_mapped(office_bag, tmp_path_factory):
+    """office_bag mapped by the offline runner (kinect.yaml): the output folder, its saved map's prefix, and
+    map_to_truth, the SE(2) alignment (r, t) of the mapping run's trajectory onto the ground truth (the map's frame
+    is the ground truth's up to the mapping run's own error). Read-only for the tests that share it."""
+    import types
+
+    from ekf_rgbd_slam import offline, scoring
+    from ekf_rgbd_slam.config import config_dir, load_config
+    from ekf_rgbd_slam.trajectory import read_tum as read_trajectory
+
+    bag, tum = office_bag
+    folder = tmp_path_factory.mktemp("office_mapped")
+    config, _ = load_config({}, os.path.join(config_dir(), "kinect.yaml"))
+    offline.run_bag(str(bag), config, str(folder), progress=False, ground_truth_tum=str(tum))
+    ref_m, ours_m = scoring.associate(
+        read_trajectory(str(tum)), read_trajectory(str(folder / "trajectory_optimized.tum")), 0.02
+    )
+    return types.SimpleNamespace(
+        folder=folder,
+        prefix=str(folder / "map"),
+        map_to_truth=scoring.align_se2(ref_m.poses[:, :2], ours_m.poses[:, :2]),
+    )

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from slam_core import backend as kf
-from slam_core.ekf import EkfConfig, EkfSlam, ObserveResult, augmentation_model, measurement_model
+from slam_core.ekf import EkfConfig, EkfSlam, augmentation_model, measurement_model
 from slam_core.geometry import between, compose
 from slam_core.lines import LineSet
 
@@ -101,11 +101,20 @@ def observe(pose, rng):
     )
 
 
-def run_synthetic(config=kf.BackendConfig(loop_closure=False), corrupt=None, seed=3):
-    """The filter and the back end over the synthetic route with drifting odometry; returns (truth, filter poses,
-    backend, filter). corrupt(k, observed) may rewrite the filter's result handed to the back end at scan k."""
+def run_synthetic(
+    config=kf.BackendConfig(loop_closure=False),
+    corrupt=None,
+    seed=3,
+    truth=None,
+    scan=(np.full(10, 3.0), -0.5, 0.1, 0.1, 10.0),
+    after_scan=None,
+):
+    """The filter and the back end over the synthetic route (truth: default circle_route()) with drifting odometry;
+    returns (truth, filter poses, backend, filter). corrupt(k, observed) may rewrite the filter's result handed to
+    the back end at scan k; scan: (ranges, angle_min, angle_increment, range_min, range_max) of every scan;
+    after_scan(k, backend) is called after each scan."""
     rng = np.random.default_rng(seed)
-    truth = circle_route()
+    truth = circle_route() if truth is None else truth
     ekf_config = EkfConfig(
         min_observations=1, motion_k_d=0.004, motion_k_theta=0.004, motion_k_d_theta=0.004, prune_miss_limit=0
     )
@@ -122,7 +131,9 @@ def run_synthetic(config=kf.BackendConfig(loop_closure=False), corrupt=None, see
         filtered.append(ekf.pose.copy())
         if corrupt is not None:
             observed = corrupt(k, observed)
-        backend.add_scan(0.1 * k, u, ekf, lines, observed, np.full(10, 3.0), -0.5, 0.1, 0.1, 10.0)
+        backend.add_scan(0.1 * k, u, ekf, lines, observed, *scan)
+        if after_scan is not None:
+            after_scan(k, backend)
     return truth, np.array(filtered), backend, ekf
 
 

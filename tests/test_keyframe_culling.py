@@ -8,11 +8,10 @@ import dataclasses
 import numpy as np
 
 from slam_core import backend as kf
-from slam_core.ekf import EkfConfig, EkfSlam
-from slam_core.geometry import between
+from slam_core.ekf import EkfConfig
 from slam_core.grid import GridConfig
 
-from test_backend import circle_route, observe
+from test_backend import circle_route, run_synthetic
 
 LAPS = 4
 
@@ -20,26 +19,17 @@ LAPS = 4
 def run_laps(config, laps=LAPS, seed=3):
     """The synthetic room route of test_backend driven `laps` times (the same poses every lap) with
     drifting odometry: (truth, keyframe count after each lap, backend)."""
-    rng = np.random.default_rng(seed)
     lap = circle_route()[:-1]  # the last pose is the first one again
-    truth = np.concatenate([lap] * laps)
-    ekf_config = EkfConfig(
-        min_observations=1, motion_k_d=0.004, motion_k_theta=0.004, motion_k_d_theta=0.004, prune_miss_limit=0
-    )
-    ekf = EkfSlam(ekf_config, truth[0])
-    backend = kf.KeyframeBackend(config, ekf_config)
     counts = []
-    ranges = np.linspace(2.0, 5.0, 30)
-    for k, pose in enumerate(truth):
-        u = None
-        if k:
-            u = between(truth[k - 1], pose) + rng.normal(0.0, [0.01, 0.01, 0.01])
-            ekf.predict(u)
-        lines = observe(pose, rng)
-        observed = ekf.observe(lines)
-        backend.add_scan(0.1 * k, u, ekf, lines, observed, ranges, -0.5, 0.035, 0.1, 10.0)
+
+    def count(k, backend):
         if (k + 1) % len(lap) == 0:
             counts.append(backend.num_keyframes)
+
+    scan = (np.linspace(2.0, 5.0, 30), -0.5, 0.035, 0.1, 10.0)
+    truth, _, backend, _ = run_synthetic(
+        config, seed=seed, truth=np.concatenate([lap] * laps), scan=scan, after_scan=count
+    )
     return truth, counts, backend
 
 

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 import rospy
 import tf2_py as tf2
-import yaml
 
 from conftest import rewrite_bag
 from ekf_rgbd_slam import bagio, offline

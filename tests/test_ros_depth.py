@@ -94,7 +94,12 @@ def test_depth_images_are_mapped_and_pose_follows_ground_truth(depth_run):
     # our subscriptions may connect a moment after the node's: compare where all three streams were received
     first = max(run.truth.messages[0].header.stamp.to_sec(), run.odom.messages[0].header.stamp.to_sec())
     assert first - stamps[0] < 5.0
-    stamps, estimate = stamps[stamps >= first], estimate[stamps >= first]
+    # ... and at the end: the simulator's last image can come with no /odom after it (a clean-clone run's last
+    # /odom was 20 ms before its last image)
+    last = min(run.truth.messages[-1].header.stamp.to_sec(), run.odom.messages[-1].header.stamp.to_sec())
+    assert stamps[-1] - last < 1.0
+    inside = (stamps >= first) & (stamps <= last + 1e-9)
+    stamps, estimate = stamps[inside], estimate[inside]
     truth = _at(run.truth.messages, stamps)
     odom = _at(run.odom.messages, stamps)  # odom frame = map frame at the start
     odom_error = np.hypot(*(odom[:, :2] - truth[:, :2]).T)

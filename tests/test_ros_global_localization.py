@@ -20,10 +20,8 @@ from conftest import edited_yaml, read_tum
 rospy = pytest.importorskip("rospy")
 from geometry_msgs.msg import PoseWithCovarianceStamped  # noqa: E402
 
-from ekf_rgbd_slam import offline, scoring  # noqa: E402
-from ekf_rgbd_slam.config import config_dir, load_config  # noqa: E402
+from ekf_rgbd_slam.config import config_dir  # noqa: E402
 from ekf_rgbd_slam.rosprocess import wait_for  # noqa: E402
-from ekf_rgbd_slam.trajectory import read_tum as read_trajectory  # noqa: E402
 
 RATE = 3.0
 BAG_SECONDS = 30.0  # of the bag played (10 s of wall time at RATE)
@@ -33,20 +31,15 @@ FOUND = "found on the map by the global search"
 
 
 @pytest.fixture(scope="module")
-def global_run(ros, office_bag, tmp_path_factory):
+def global_run(ros, office_bag, office_mapped, tmp_path_factory):
     bag, tum = office_bag
     folder = tmp_path_factory.mktemp("global_localization")
     kinect = os.path.join(config_dir(), "kinect.yaml")
-    config, _ = load_config({}, kinect)
-    offline.run_bag(str(bag), config, str(folder / "mapped"), progress=False, ground_truth_tum=str(tum))
     run = types.SimpleNamespace()
-    truth = read_trajectory(str(tum))
-    ours = read_trajectory(str(folder / "mapped" / "trajectory_optimized.tum"))
-    ref_m, ours_m = scoring.associate(truth, ours, 0.02)
-    run.map_to_truth = scoring.align_se2(ref_m.poses[:, :2], ours_m.poses[:, :2])
+    run.map_to_truth = office_mapped.map_to_truth
     run.ground_truth = read_tum(tum)
     # The mapping run's map frame is its odom frame at the start: odometry alone, in the map frame.
-    run.odometry = read_tum(folder / "mapped" / "trajectory_odometry.tum")
+    run.odometry = read_tum(office_mapped.folder / "trajectory_odometry.tum")
     yaml_path = edited_yaml(
         kinect, folder / "kinect_global.yaml", lambda data: data.setdefault("map", {}).update(global_localization=True)
     )
@@ -60,7 +53,7 @@ def global_run(ros, office_bag, tmp_path_factory):
         "player_args:=--pause -u %g" % BAG_SECONDS,
         "config:=%s" % yaml_path,
         "mode:=localization",
-        "map:=%s" % (folder / "mapped" / "map"),
+        "map:=%s" % office_mapped.prefix,
         name="global_localization_launch",
     )
     try:

@@ -25,10 +25,8 @@ from nav_msgs.msg import OccupancyGrid  # noqa: E402
 from nav_msgs.srv import SetMap  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
-from ekf_rgbd_slam import conversions, mapfile, offline, scoring  # noqa: E402
-from ekf_rgbd_slam.config import config_dir, load_config  # noqa: E402
+from ekf_rgbd_slam import conversions, mapfile  # noqa: E402
 from ekf_rgbd_slam.rosprocess import wait_for  # noqa: E402
-from ekf_rgbd_slam.trajectory import read_tum as read_trajectory  # noqa: E402
 
 RATE = 3.0
 GUESS_OFFSET = (0.3, -0.2, math.radians(8.0))  # /initialpose this far from the true start pose
@@ -50,19 +48,13 @@ def pose_msg(pose, frame="map", sigma_xy=0.3, sigma_theta=0.2):
 
 
 @pytest.fixture(scope="module")
-def localization_run(ros, office_bag, tmp_path_factory):
+def localization_run(ros, office_bag, office_mapped):
     bag, tum = office_bag
-    folder = tmp_path_factory.mktemp("localization")
-    config, _ = load_config({}, os.path.join(config_dir(), "kinect.yaml"))
-    offline.run_bag(str(bag), config, str(folder / "mapped"), progress=False, ground_truth_tum=str(tum))
     run = types.SimpleNamespace()
     # The map's frame is the ground truth's to a few cm (the mapping run's own error): poses on the map compare
     # with the ground truth moved into the map's frame, by the SE(2) alignment of the mapping run's trajectory.
-    truth = read_trajectory(str(tum))
-    ours = read_trajectory(str(folder / "mapped" / "trajectory_optimized.tum"))
-    ref_m, ours_m = scoring.associate(truth, ours, 0.02)
-    run.map_to_truth = scoring.align_se2(ref_m.poses[:, :2], ours_m.poses[:, :2])
-    run.prefix = str(folder / "mapped" / "map")
+    run.map_to_truth = office_mapped.map_to_truth
+    run.prefix = office_mapped.prefix
     run.saved = mapfile.load(run.prefix)
     run.ground_truth = read_tum(tum)
     run.poses = ros.collect("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped)

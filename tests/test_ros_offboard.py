@@ -6,7 +6,6 @@ other. Mid-run the link goes down for a few seconds: the node must survive, warn
 link is back; its trajectory must still match the single-host one (the offline runner on the same bag).
 """
 
-import math
 import os
 import shutil
 import subprocess

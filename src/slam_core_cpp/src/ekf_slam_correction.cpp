@@ -151,67 +151,30 @@ void EkfSlam::set_pose(const Pose2& pose, const Eigen::Matrix3d& pose_covariance
   P_.bottomLeftCorner(n, 3).setZero();
 }
 
-void EkfSlam::restore_map(const EkfSnapshot& map) {
-  require_not_pending("restore_map");
-  const Eigen::Index N = x_.size();
-  if (map.state.size() != N || map.covariance.rows() != N || map.covariance.cols() != N ||
-      map.feature_ids.size() != features_.size() ||
-      map.feature_extents.rows() != static_cast<Eigen::Index>(features_.size()) ||
-      map.feature_hits.size() != features_.size() ||
-      map.feature_misses.size() != features_.size()) {
-    throw std::invalid_argument("restore_map: the filter has " + std::to_string(features_.size()) +
-                                " features, the map " + std::to_string(map.feature_ids.size()));
+void EkfSlam::check_map_prefix(const EkfSnapshot& map, const char* what, bool exact) const {
+  const std::size_t m = map.feature_ids.size();
+  const Eigen::Index M = 3 + 2 * static_cast<Eigen::Index>(m);
+  const bool sizes = exact ? features_.size() == m : features_.size() >= m;
+  if (!sizes || map.state.size() != M || map.covariance.rows() != M || map.covariance.cols() != M ||
+      map.feature_extents.rows() != static_cast<Eigen::Index>(m) || map.feature_hits.size() != m ||
+      map.feature_misses.size() != m) {
+    throw std::invalid_argument(std::string(what) + ": the filter has " +
+                                std::to_string(features_.size()) + " features, " +
+                                (exact ? "the map " : "fewer than the map's ") + std::to_string(m));
   }
-  for (std::size_t j = 0; j < features_.size(); ++j) {
+  for (std::size_t j = 0; j < m; ++j) {
     if (features_[j].id != map.feature_ids[j]) {
-      throw std::invalid_argument("restore_map: feature " + std::to_string(j) + " is " +
+      throw std::invalid_argument(std::string(what) + ": feature " + std::to_string(j) + " is " +
                                   std::to_string(features_[j].id) + ", the map's " +
                                   std::to_string(map.feature_ids[j]));
     }
   }
-  const Eigen::Index n = N - 3;
-  x_.tail(n) = map.state.tail(n);
-  P_.bottomRightCorner(n, n) = map.covariance.bottomRightCorner(n, n);
-  P_.topRightCorner(3, n).setZero();
-  P_.bottomLeftCorner(n, 3).setZero();
-  for (std::size_t j = 0; j < features_.size(); ++j) {
-    Feature& f = features_[j];
-    const Eigen::Index r = static_cast<Eigen::Index>(j);
-    f.end0 << map.feature_extents(r, 0), map.feature_extents(r, 1);
-    f.end1 << map.feature_extents(r, 2), map.feature_extents(r, 3);
-    f.hits = map.feature_hits[j];
-    f.misses = map.feature_misses[j];
-  }
-  tentative_.clear();
 }
 
-void EkfSlam::restore_map_keep_short_term(const EkfSnapshot& map,
-                                          const std::vector<std::int64_t>& drop_ids) {
-  require_not_pending("restore_map_keep_short_term");
+void EkfSlam::copy_map_prefix(const EkfSnapshot& map) {
   const std::size_t m = map.feature_ids.size();
-  const Eigen::Index M = 3 + 2 * static_cast<Eigen::Index>(m);
-  if (features_.size() < m || map.state.size() != M || map.covariance.rows() != M ||
-      map.covariance.cols() != M || map.feature_extents.rows() != static_cast<Eigen::Index>(m) ||
-      map.feature_hits.size() != m || map.feature_misses.size() != m) {
-    throw std::invalid_argument("restore_map_keep_short_term: the filter has " +
-                                std::to_string(features_.size()) +
-                                " features, fewer than the map's " + std::to_string(m));
-  }
-  for (std::size_t j = 0; j < m; ++j) {
-    if (features_[j].id != map.feature_ids[j]) {
-      throw std::invalid_argument("restore_map_keep_short_term: feature " + std::to_string(j) +
-                                  " is " + std::to_string(features_[j].id) + ", the map's " +
-                                  std::to_string(map.feature_ids[j]));
-    }
-  }
-  std::vector<int> drop;
-  for (std::size_t j = m; j < features_.size(); ++j) {
-    if (std::find(drop_ids.begin(), drop_ids.end(), features_[j].id) != drop_ids.end())
-      drop.push_back(static_cast<int>(j));
-  }
-  remove_features(drop);
-  const Eigen::Index n = M - 3;
-  const Eigen::Index extra = x_.size() - M;
+  const Eigen::Index n = 2 * static_cast<Eigen::Index>(m), M = 3 + n;
+  const Eigen::Index extra = x_.size() - M;  // features after the map's (short-term)
   x_.segment(3, n) = map.state.tail(n);
   P_.block(3, 3, n, n) = map.covariance.bottomRightCorner(n, n);
   P_.block(0, 3, 3, n).setZero();
@@ -226,6 +189,26 @@ void EkfSlam::restore_map_keep_short_term(const EkfSnapshot& map,
     f.hits = map.feature_hits[j];
     f.misses = map.feature_misses[j];
   }
+}
+
+void EkfSlam::restore_map(const EkfSnapshot& map) {
+  require_not_pending("restore_map");
+  check_map_prefix(map, "restore_map", true);
+  copy_map_prefix(map);
+  tentative_.clear();
+}
+
+void EkfSlam::restore_map_keep_short_term(const EkfSnapshot& map,
+                                          const std::vector<std::int64_t>& drop_ids) {
+  require_not_pending("restore_map_keep_short_term");
+  check_map_prefix(map, "restore_map_keep_short_term", false);
+  std::vector<int> drop;
+  for (std::size_t j = map.feature_ids.size(); j < features_.size(); ++j) {
+    if (std::find(drop_ids.begin(), drop_ids.end(), features_[j].id) != drop_ids.end())
+      drop.push_back(static_cast<int>(j));
+  }
+  remove_features(drop);
+  copy_map_prefix(map);
 }
 
 }  // namespace slam_core

@@ -368,6 +368,12 @@ class EkfSlam {
                    const Eigen::Vector2d& a, const Eigen::Vector2d& b) const;
   void augment(const std::vector<NewFeature>& news);
   void remove_features(std::vector<int> indices);
+  /// Throws std::invalid_argument (named `what`) unless the filter's first features are those of
+  /// `map` (exact: and no others).
+  void check_map_prefix(const EkfSnapshot& map, const char* what, bool exact) const;
+  /// The map's features back to `map` (mean, covariance, extents, counts), uncorrelated with the
+  /// pose and with the features after them.
+  void copy_map_prefix(const EkfSnapshot& map);
   /// Merges features that became compatible with a touched one; appends (removed id, kept id) to
   /// *merged_ids.
   int merge_features(const std::vector<std::int64_t>& touched,
