@@ -96,7 +96,6 @@ class BackendWorker:
         self.kind = None
         self.output = None
         self.error = None
-        self.seconds = 0.0  # [s] the last task's run time
 
     @property
     def busy(self):
@@ -108,12 +107,10 @@ class BackendWorker:
 
     def start(self, kind, fn, *args):
         def run():
-            t0 = time.perf_counter()
             try:
                 self.output = fn(*args)
             except Exception as err:  # handed to the pipeline's thread, which reports it
                 self.error = err
-            self.seconds = time.perf_counter() - t0
 
         self.kind, self.output, self.error = kind, None, None
         self.thread = threading.Thread(target=run, name="ekf_rgbd_slam_backend", daemon=True)
@@ -609,7 +606,6 @@ class SlamPipeline:
             return
         self.unmatched_count += 1
         if self.unmatched_count == c.lost_scans:
-            self.lost_count += 1
             sigma = np.sqrt(np.diag(self.slam.pose_covariance))
             what = (
                 "lost: %d scans in a row did not match the map (no line matched, or beams off "
@@ -618,14 +614,22 @@ class SlamPipeline:
                 "/initialpose)"
                 % (c.lost_scans, step.pose[0], step.pose[1], step.pose[2], max(sigma[0], sigma[1]), sigma[2])
             )
-            self.mode_events.append((step.scan.stamp, what))
-            self.notice("lost", "scan at %.3f: %s" % (step.scan.stamp, what))
-            self.window.keep_last(c.lost_scans)  # the scans since the kidnap agree with each other
-            self.searching = self.tracking_while_searching = True
-            self.scans_since_search = 0
-            self.search_candidate = None
-            self.search_generation += 1
-            self.unmatched_count = 0
+            self._lost(step, what)
+
+    def _lost(self, step, what, hold=False):
+        """One loss: a warning and a mode event, (hold: the map held, on the grid from before the suspect scans),
+        the window cut to the scans since the kidnap (they agree with each other), and the global search."""
+        self.lost_count += 1
+        self.mode_events.append((step.scan.stamp, what))
+        self.notice("lost", "scan at %.3f: %s" % (step.scan.stamp, what))
+        if hold:
+            self._hold_map(self.suspect_grid)
+        self.window.keep_last(self.config.map.lost_scans)
+        self.searching = self.tracking_while_searching = True
+        self.scans_since_search = 0
+        self.search_candidate = None
+        self.search_generation += 1
+        self.unmatched_count = 0
 
     def _check_lost_while_mapping(self, step):
         """Continue mode while mapping: map/lost_scans scans in a row whose beam endpoints at the estimate
@@ -651,22 +655,13 @@ class SlamPipeline:
             self.suspect_grid = (self.grid.to_ros_data(), self.grid.info)
         if self.unmatched_count < c.lost_scans:
             return
-        self.lost_count += 1
         what = (
             "lost while mapping: %d scans in a row saw walls where the map is free (%.0f %% of the beams at the "
             "last) at pose (%.2f, %.2f, %.2f); the map is held (no new landmarks) and searched globally (or give "
             "the pose with ~set_pose or /initialpose); mapping resumes once the robot is on the map"
             % (c.lost_scans, 100.0 * fraction, step.pose[0], step.pose[1], step.pose[2])
         )
-        self.mode_events.append((step.scan.stamp, what))
-        self.notice("lost", "scan at %.3f: %s" % (step.scan.stamp, what))
-        self._hold_map(self.suspect_grid)
-        self.window.keep_last(c.lost_scans)
-        self.searching = self.tracking_while_searching = True
-        self.scans_since_search = 0
-        self.search_candidate = None
-        self.search_generation += 1
-        self.unmatched_count = 0
+        self._lost(step, what, hold=True)
         self.localized_count = 0
 
     def _search(self, stamp):
