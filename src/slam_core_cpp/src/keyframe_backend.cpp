@@ -184,15 +184,17 @@ bool KeyframeBackend::keyframe_due(const Eigen::Vector3d& since,
   return had > 0 && lost >= config_.keyframe_landmark_change * had;
 }
 
-int KeyframeBackend::covering_keyframe(const Pose2& filter_pose,
-                                       const ObserveResult& observed) const {
+Pose2 KeyframeBackend::store_pose(const Pose2& filter_pose) const {
+  const Keyframe& last = keyframes_.back();
+  return compose(last.pose, between(last.filter_pose, filter_pose));
+}
+
+int KeyframeBackend::covering_keyframe(const Pose2& pose, const ObserveResult& observed) const {
   if (config_.keyframe_cover_distance <= 0.0 || keyframes_.empty()) return -1;
   if (!observed.promoted_ids.empty()) return -1;  // the scan adds to the map
   std::unordered_set<std::int64_t> seen;
   for (std::int64_t id : observed.matched_feature_ids) seen.insert(resolve(id));
   if (seen.empty()) return -1;
-  const Keyframe& last = keyframes_.back();
-  const Pose2 pose = compose(last.pose, between(last.filter_pose, filter_pose));
   int best = -1;
   double best_d = config_.keyframe_cover_distance;
   for (std::size_t k = 0; k < keyframes_.size(); ++k) {
@@ -283,14 +285,13 @@ bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const Ekf
     return false;
   }
   if (started_ && !session_break_) {
-    const int cover = covering_keyframe(filter_pose, observed);
+    // Relative to the covering keyframe's estimate (its filter pose is in the frame of its own
+    // time): the scan's pose as the store has it now, through the newest keyframe. (So
+    // ScanRecord::relative is between(covering keyframe's pose, scan pose) for these.)
+    const Pose2 pose = keyframes_.empty() ? filter_pose : store_pose(filter_pose);
+    const int cover = covering_keyframe(pose, observed);
     if (cover >= 0) {
       ++counters_.keyframes_culled;
-      // Relative to the covering keyframe's estimate (its filter pose is in the frame of its own
-      // time): the scan's pose as the store has it now, through the newest keyframe. (So
-      // ScanRecord::relative is between(covering keyframe's pose, scan pose) for these.)
-      const Keyframe& last = keyframes_.back();
-      const Pose2 pose = compose(last.pose, between(last.filter_pose, filter_pose));
       const Keyframe& kf = keyframes_[static_cast<std::size_t>(cover)];
       scans_.push_back(ScanRecord{stamp, cover, between(kf.pose, pose)});
       return false;
@@ -306,7 +307,7 @@ bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const Ekf
   kf.filter_pose = filter_pose;
   if (started_) {
     const Keyframe& prev = keyframes_.back();
-    kf.pose = compose(prev.pose, between(prev.filter_pose, filter_pose));
+    kf.pose = store_pose(filter_pose);
     kf.odometry = since_;
     kf.odometry_covariance = since_cov_;
     kf.odometry_covariance(0, 0) += config_.odometry_var_floor_xy;

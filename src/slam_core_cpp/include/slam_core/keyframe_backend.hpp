@@ -370,8 +370,11 @@ class KeyframeBackend {
     Pose2 relative;  // between(keyframe filter pose, scan filter pose)
   };
   bool keyframe_due(const Eigen::Vector3d& since, const ObserveResult& observed) const;
-  /// The stored keyframe covering a due keyframe at filter_pose (keyframe_cover_distance), or -1.
-  int covering_keyframe(const Pose2& filter_pose, const ObserveResult& observed) const;
+  /// The scan at filter_pose as the store has it now: through the newest keyframe's estimate.
+  Pose2 store_pose(const Pose2& filter_pose) const;
+  /// The stored keyframe covering a due keyframe at store pose `pose` (keyframe_cover_distance), or
+  /// -1.
+  int covering_keyframe(const Pose2& pose, const ObserveResult& observed) const;
   void update_extent(std::int64_t id, const Pose2& pose, const KeyframeLine& line);
   void recompute_extents();
 
