@@ -5,6 +5,7 @@
 #include <Eigen/Cholesky>
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <stdexcept>
 #include <string>
@@ -155,6 +156,9 @@ void KeyframeBackend::reset() {
   snapshot_.reset();
   closure_merges_.clear();
   counters_ = BackendCounters();
+  extent_poses_.clear();
+  extent_m_.clear();
+  extents_all_dirty_ = true;
 }
 
 std::int64_t KeyframeBackend::resolve(std::int64_t id) const {
@@ -213,6 +217,16 @@ int KeyframeBackend::covering_keyframe(const Pose2& pose, const ObserveResult& o
   return best;
 }
 
+namespace {
+
+/// Bitwise equality (no tolerance; a NaN equals itself, -0 differs from +0).
+template <typename Vector>
+bool same_bits(const Vector& a, const Vector& b) {
+  return std::memcmp(a.data(), b.data(), sizeof(double) * static_cast<std::size_t>(a.size())) == 0;
+}
+
+}  // namespace
+
 void KeyframeBackend::update_extent(std::int64_t id, const Pose2& pose, const KeyframeLine& line) {
   Landmark& lm = landmarks_[id];
   const double a = along_line(lm.m, transform_point(pose, line.end0)),
@@ -228,13 +242,41 @@ void KeyframeBackend::update_extent(std::int64_t id, const Pose2& pose, const Ke
 }
 
 void KeyframeBackend::recompute_extents() {
-  for (auto& kv : landmarks_) kv.second.end0 = kv.second.end1 = Eigen::Vector2d::Zero();
+  // A landmark whose mean, observers and observers' poses are as at the last call keeps its extent:
+  // the same update_extent sequence would give the same bits (a keyframe added since then makes its
+  // landmarks dirty, as add_scan changed their means and extended them incrementally).
+  const bool all = extents_all_dirty_;
+  std::unordered_set<std::int64_t> dirty;
+  if (!all) {
+    for (std::size_t k = 0; k < keyframes_.size(); ++k) {
+      const Keyframe& kf = keyframes_[k];
+      if (k < extent_poses_.size() && same_bits(kf.pose, extent_poses_[k])) continue;
+      for (const KeyframeLine& l : kf.lines) {
+        if (l.landmark_id >= 0) dirty.insert(l.landmark_id);
+      }
+    }
+    for (const auto& kv : landmarks_) {
+      const auto it = extent_m_.find(kv.first);
+      if (it == extent_m_.end() || !same_bits(it->second, kv.second.m)) dirty.insert(kv.first);
+    }
+  }
+  for (auto& kv : landmarks_) {
+    if (all || dirty.count(kv.first)) kv.second.end0 = kv.second.end1 = Eigen::Vector2d::Zero();
+  }
   for (const Keyframe& kf : keyframes_) {
     for (const KeyframeLine& l : kf.lines) {
-      if (l.landmark_id >= 0 && landmarks_.count(l.landmark_id))
+      if (l.landmark_id >= 0 && (all || dirty.count(l.landmark_id)) &&
+          landmarks_.count(l.landmark_id))
         update_extent(l.landmark_id, kf.pose, l);
     }
   }
+  extent_poses_.resize(keyframes_.size());
+  for (std::size_t k = 0; k < keyframes_.size(); ++k) extent_poses_[k] = keyframes_[k].pose;
+  if (all) extent_m_.clear();
+  for (const auto& kv : landmarks_) {
+    if (all || dirty.count(kv.first)) extent_m_[kv.first] = kv.second.m;
+  }
+  extents_all_dirty_ = false;
 }
 
 bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const EkfSlam& ekf,
@@ -250,6 +292,7 @@ bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const Ekf
                        kept = resolve(observed.merged_ids[k + 1]);
     if (removed == kept) continue;
     alias_[removed] = kept;
+    extents_all_dirty_ = true;  // lines change landmark
     const auto it = landmarks_.find(removed);
     if (it != landmarks_.end()) {
       Landmark moved = it->second;
@@ -519,6 +562,7 @@ BackendCorrection KeyframeBackend::apply(const BundleResult& r) {
   if (r.loop.accepted) {
     ++counters_.loops_accepted;
     snapshot_ = std::make_unique<Snapshot>(Snapshot{keyframes_, landmarks_, alias_});
+    extents_all_dirty_ = true;  // lines change landmark
     const int kc = r.loop.keyframe, ko = r.loop.anchor_keyframe;
     Keyframe& kf = keyframes_[static_cast<std::size_t>(kc)];
     for (const auto& a : r.loop.associations) {
@@ -626,6 +670,7 @@ BackendCorrection KeyframeBackend::finish_closure(const BundleResult& before,
     landmarks_ = std::move(snapshot_->landmarks);
     alias_ = std::move(snapshot_->alias);
     snapshot_.reset();
+    extents_all_dirty_ = true;  // the extents as they were before the closure's apply
     closure_merges_.clear();
     global_due_ = false;
     ++counters_.loops_rolled_back;

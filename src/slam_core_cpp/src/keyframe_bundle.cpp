@@ -86,7 +86,8 @@ double point_segment_distance(const Eigen::Vector2d& p, const Eigen::Vector2d& a
 struct Candidate {
   std::int64_t id;
   const Landmark* lm;
-  double travel;  // [m] along the path since it was last seen
+  double travel;                // [m] along the path since it was last seen
+  double cos_alpha, sin_alpha;  // of lm->m(1), for score_pose's rho pre-check
 };
 
 struct Hypothesis {
@@ -99,6 +100,7 @@ constexpr double kMaxAlphaResidual =
     0.3;  // [rad] a line and a candidate further apart are not compared
 constexpr double kMaxRhoResidual = 1.0;  // [m]
 constexpr double kMargin = 1e-9;         // [rad]
+constexpr double kRhoMargin = 1e-9;      // [m]
 
 /// a wrapped to (-pi, pi] by whole turns (no fmod for an a within a few turns).
 inline double wrap_near(double a) {
@@ -133,6 +135,10 @@ Hypothesis score_pose(const Pose2& x, const std::vector<KeyframeLine>& lines,
       // rounding of the exact residual below, so this skips only pairs the exact test rejects).
       const double e = std::abs(wrap_near(l.z(1) - lm.m(1) + x(2)));
       if (e > kMaxAlphaResidual + kMargin && e < kPi - kMaxAlphaResidual - kMargin) continue;
+      // And for rho: |r_rho| as line_residual computes it (the same h, rho >= 0), with a margin.
+      const Candidate& cand = cands[static_cast<std::size_t>(c)];
+      const double rho_h = std::abs(lm.m(0) - x(0) * cand.cos_alpha - x(1) * cand.sin_alpha);
+      if (std::abs(l.z(0) - rho_h) > kMaxRhoResidual + kRhoMargin) continue;
       Eigen::Matrix<double, 2, 3> J_r_x;
       const Eigen::Vector2d r = line_residual(x, lm.m, l.z, &J_r_x, nullptr);
       if (std::abs(r(1)) > kMaxAlphaResidual || std::abs(r(0)) > kMaxRhoResidual) continue;
@@ -273,7 +279,7 @@ LoopClosure detect_loop(const BundleJob& job) {
     const double radius = std::min(cfg.loop_search_radius_max,
                                    cfg.loop_search_radius + cfg.loop_search_growth * travel);
     if (point_segment_distance(est.head<2>(), lm.end0, lm.end1) > reach + radius) continue;
-    cands.push_back(Candidate{kv.first, &lm, travel});
+    cands.push_back(Candidate{kv.first, &lm, travel, std::cos(lm.m(1)), std::sin(lm.m(1))});
   }
   if (static_cast<int>(cands.size()) < cfg.loop_min_lines) return out;
   std::sort(cands.begin(), cands.end(), [&](const Candidate& a, const Candidate& b) {

@@ -376,6 +376,9 @@ class KeyframeBackend {
   /// -1.
   int covering_keyframe(const Pose2& pose, const ObserveResult& observed) const;
   void update_extent(std::int64_t id, const Pose2& pose, const KeyframeLine& line);
+  /// Every landmark's extent from its observations at the keyframes' poses, as if computed from
+  /// scratch in keyframe order; only the landmarks whose mean or observers' poses changed since the
+  /// last call (or all, after a relabelling: extents_all_dirty_) are recomputed.
   void recompute_extents();
 
   BackendConfig config_;
@@ -405,6 +408,11 @@ class KeyframeBackend {
   int pending_confirmations_ = 0;  // verified hypotheses waiting for confirmation
   Pose2 pending_correction_ = Pose2::Zero();
   BackendCounters counters_;
+  // What the extents were last recomputed from (recompute_extents): the keyframes' poses, the
+  // landmarks' means; true when lines changed landmark (merges, a closure, a rollback, an import).
+  std::vector<Pose2> extent_poses_;
+  std::unordered_map<std::int64_t, Eigen::Vector2d> extent_m_;
+  bool extents_all_dirty_ = true;
   friend struct BackendAccess;
 };
 
