@@ -165,6 +165,11 @@ def window_bench(rng):
     times = np.zeros((len(cases), WINDOW_STEPS + 20))
     cpu = np.zeros_like(times)  # the thread's CPU time: without the waits of a machine shared with others
     pose = np.zeros(3)
+    groups = [[c for c, (_, w) in enumerate(cases) if (w > 0) == on] for on in (True, False)]
+
+    def order(k):
+        return [g[(k + i) % len(g)] for g in groups for i in range(len(g))]
+
     matched = np.zeros(len(cases))
     views = []  # features in the state after each step, per case
     gc.disable()
@@ -174,9 +179,11 @@ def window_bench(rng):
             pose = compose(pose, u)
             lines = room_scan(filters[0][1], pose, rng)  # the same lines for every map
             view = [0] * len(filters)
-            # Each case first in turn: the first after the lines were made pays for the caches they flushed.
-            for i in range(len(filters)):
-                c = (k + i) % len(filters)
+            # Each case first in turn: the first after the lines were made pays for the caches they flushed. The
+            # windowed cases rotate among themselves, then the unwindowed ones: rotating one cyclic order of all five
+            # ran the 100-landmark window case always right after the 1 000-landmark unwindowed one, whose 2 003^2
+            # covariance (32 MB) evicts the caches, and its median came out ~2x the other window cases'.
+            for c in order(k):
                 slam = filters[c][0]
                 t0, c0 = time.perf_counter(), time.thread_time()
                 slam.predict(u)
