@@ -241,6 +241,27 @@ std::vector<EkfSlam::Candidate> EkfSlam::jcbb(const std::vector<Candidate>& gate
 
 bool EkfSlam::predicted_visible(const Feature& f, const ViewCone& view) const {
   const double c = std::cos(x_(2)), s = std::sin(x_(2));
+  {
+    // Necessary for any sample below to count: the segment within range of the sensor and, for a
+    // field of view of at most 180 deg, not wholly behind it (the forward component is linear along
+    // the segment). Both tested with a margin, so that only features every sample would skip are
+    // skipped here.
+    constexpr double kMargin = 1e-6;  // [m]
+    auto sensor_frame = [&](const Eigen::Vector2d& p) {
+      const Eigen::Vector2d d = p - x_.head<2>();
+      return Eigen::Vector2d(c * d(0) + s * d(1) - view.origin_x,
+                             -s * d(0) + c * d(1) - view.origin_y);
+    };
+    const Eigen::Vector2d a = sensor_frame(f.end0), b = sensor_frame(f.end1);
+    const Eigen::Vector2d ab = b - a;
+    const double len2 = ab.squaredNorm();
+    const double t = len2 > 0.0 ? std::min(1.0, std::max(0.0, -a.dot(ab) / len2)) : 0.0;
+    if ((a + t * ab).norm() > view.max_range + kMargin) return false;
+    if (view.half_fov <= 0.5 * kPi) {
+      const Eigen::Vector2d h(std::cos(view.heading), std::sin(view.heading));
+      if (a.dot(h) < -kMargin && b.dot(h) < -kMargin) return false;
+    }
+  }
   const bool with_scan = !view.ranges.empty() && view.beam_angle_increment != 0.0;
   const int num_beams = static_cast<int>(view.ranges.size());
   // Samples about every 10 cm along the extent (2 to 33).

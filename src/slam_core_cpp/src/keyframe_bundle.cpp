@@ -219,23 +219,36 @@ struct CellHash {
   }
 };
 
-/// Fraction of the keyframe's endpoints (at pose x) within tolerance of the old keyframes'
-/// endpoints, counted over the endpoints that lie where the old keyframes saw anything (within 1 m
-/// of an old endpoint).
-double verify(const Pose2& x, const CompactScan& scan, const std::vector<int>& old,
-              const BundleJob& job) {
-  const double tol = job.config.loop_verify_tolerance;
-  const double coarse = 1.0;
+struct OldEndpoints {
+  double tol;
   std::unordered_set<std::pair<std::int64_t, std::int64_t>, CellHash> fine_cells, coarse_cells;
+};
+
+/// The old keyframes' endpoints in cells of loop_verify_tolerance and of 1 m, for verify().
+OldEndpoints old_endpoints(const std::vector<int>& old, const BundleJob& job) {
+  OldEndpoints o;
+  o.tol = job.config.loop_verify_tolerance;
+  const double coarse = 1.0;
   for (int k : old) {
     if (!job.all_scans[static_cast<std::size_t>(k)]) continue;
     for (const auto& p : endpoints(job.all_poses[static_cast<std::size_t>(k)], *job.all_scans[k])) {
-      fine_cells.emplace(static_cast<std::int64_t>(std::floor(p(0) / tol)),
-                         static_cast<std::int64_t>(std::floor(p(1) / tol)));
-      coarse_cells.emplace(static_cast<std::int64_t>(std::floor(p(0) / coarse)),
-                           static_cast<std::int64_t>(std::floor(p(1) / coarse)));
+      o.fine_cells.emplace(static_cast<std::int64_t>(std::floor(p(0) / o.tol)),
+                           static_cast<std::int64_t>(std::floor(p(1) / o.tol)));
+      o.coarse_cells.emplace(static_cast<std::int64_t>(std::floor(p(0) / coarse)),
+                             static_cast<std::int64_t>(std::floor(p(1) / coarse)));
     }
   }
+  return o;
+}
+
+/// Fraction of the keyframe's endpoints (at pose x) within tolerance of the old keyframes'
+/// endpoints, counted over the endpoints that lie where the old keyframes saw anything (within 1 m
+/// of an old endpoint).
+double verify(const Pose2& x, const CompactScan& scan, const OldEndpoints& old) {
+  const double tol = old.tol;
+  const double coarse = 1.0;
+  const auto& fine_cells = old.fine_cells;
+  const auto& coarse_cells = old.coarse_cells;
   int considered = 0, explained = 0;
   for (const auto& p : endpoints(x, scan)) {
     const std::int64_t cx = static_cast<std::int64_t>(std::floor(p(0) / coarse));
@@ -297,6 +310,15 @@ LoopClosure detect_loop(const BundleJob& job) {
   if (order.size() > 6) order.resize(6);
   const double gate = chi2_quantile_even(2, cfg.loop_gate_confidence);
   const double min_sin = std::sin(20.0 * kPi / 180.0);
+  // Candidate pairs far enough from parallel to fix a pose (the same for every pair of lines).
+  const std::size_t num_cands = cands.size();
+  std::vector<char> crossing(num_cands * num_cands, 0);
+  for (std::size_t a = 0; a < num_cands; ++a) {
+    for (std::size_t b = 0; b < num_cands; ++b) {
+      crossing[a * num_cands + b] =
+          a != b && !(std::abs(std::sin(cands[a].lm->m(1) - cands[b].lm->m(1))) < min_sin);
+    }
+  }
   Hypothesis best;
   for (std::size_t oi = 0; oi < order.size(); ++oi) {
     for (std::size_t oj = oi + 1; oj < order.size(); ++oj) {
@@ -306,9 +328,8 @@ LoopClosure detect_loop(const BundleJob& job) {
       for (std::size_t a = 0; a < cands.size(); ++a) {
         const Eigen::Vector2d& ma = cands[a].lm->m;
         for (std::size_t b = 0; b < cands.size(); ++b) {
-          if (a == b) continue;
+          if (!crossing[a * num_cands + b]) continue;
           const Eigen::Vector2d& mb = cands[b].lm->m;
-          if (std::abs(std::sin(ma(1) - mb(1))) < min_sin) continue;
           // The angle between the two lines must match (up to the normals' sides) before any pose
           // is solved.
           if (std::abs(std::sin(mb(1) - ma(1) - lj.z(1) + li.z(1))) > 0.1) continue;
@@ -366,11 +387,12 @@ LoopClosure detect_loop(const BundleJob& job) {
   std::vector<int> old;
   for (const auto& dk : near) old.push_back(dk.second);
   if (old.empty() || anchor < 0) return out;
-  out.score = verify(refined, *kf->scan, old, job);
+  const OldEndpoints old_cells = old_endpoints(old, job);
+  out.score = verify(refined, *kf->scan, old_cells);
   // The hypothesis must explain the scan better than the estimate does: where the estimate already
   // agrees with the old keyframes there is nothing to close (and self-similar corridors offer
   // shifted look-alikes).
-  out.score_at_estimate = verify(est, *kf->scan, old, job);
+  out.score_at_estimate = verify(est, *kf->scan, old_cells);
   out.keyframe = c;
   out.pose = refined;
   out.correction = compose(refined, inverse(est));
