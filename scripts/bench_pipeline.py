@@ -6,8 +6,7 @@
 
 1. Throughput: ekf_rgbd_slam.offline.run_bag (the runner `python3 -m ekf_rgbd_slam.offline` calls) on a simulator
    bag and on the Intel lab log, `runs` times each: scans/s and x real time (bag duration / wall), median (min-max);
-   the runner's default (the back end in its thread) and, on Intel, --lockstep-backend (loop detection on a thread
-   of its own until the next scan's predict), the runs of the two alternating so that the load affects both alike.
+   the runner's default (the back end in its thread).
    --throughput-only stops after this part.
 2. Step time vs features: the same OfflineRun over the Intel log in-process, recording each processed scan's
    pipeline seconds (StepResult.seconds) and the map's feature count; p50/p99 per feature-count band.
@@ -56,35 +55,30 @@ def load_node_config(yaml_name, base_frame=None):
     return config
 
 
-def throughput(bag, yaml_name, base_frame, runs, modes=("inline",)):
-    """run_bag `runs` times per back-end mode (alternating); scans/s and real-time factor per run, by mode."""
+def throughput(bag, yaml_name, base_frame, runs):
+    """run_bag `runs` times (the back end in the runner's thread); scans/s and real-time factor per run."""
     from ekf_rgbd_slam.offline import run_bag
-    from ekf_rgbd_slam.pipeline import LOCKSTEP
 
-    background = {"lockstep": LOCKSTEP, "inline": False}
     config = load_node_config(yaml_name, base_frame)
-    rtf, rate, last = {m: [] for m in modes}, {m: [] for m in modes}, None
+    rtf, rate, last = [], [], None
     for _ in range(runs):
-        for mode in modes:
-            out = tempfile.mkdtemp(prefix="bench_offline_")
-            try:
-                last = run_bag(bag, config, out, progress=False, background=background[mode])["metrics"]
-            finally:
-                shutil.rmtree(out, ignore_errors=True)
-            rtf[mode].append(last["real_time_factor"])
-            rate[mode].append(last["scans_processed"] / last["wall_time_s"])
+        out = tempfile.mkdtemp(prefix="bench_offline_")
+        try:
+            last = run_bag(bag, config, out, progress=False)["metrics"]
+        finally:
+            shutil.rmtree(out, ignore_errors=True)
+        rtf.append(last["real_time_factor"])
+        rate.append(last["scans_processed"] / last["wall_time_s"])
     out = {
         "bag": os.path.basename(bag),
         "config": yaml_name,
         "bag_duration_s": last["bag_duration_s"],
         "scans": last["scans_processed"],
         "features_at_end": last["features"],
-        "backend": modes[0],
-        "x_real_time": summary(rtf[modes[0]]),
-        "scans_per_s": summary(rate[modes[0]]),
+        "backend": "inline",
+        "x_real_time": summary(rtf),
+        "scans_per_s": summary(rate),
     }
-    for mode in modes[1:]:
-        out["x_real_time_backend_" + mode] = summary(rtf[mode])
     return out
 
 
@@ -324,7 +318,7 @@ def main(argv=None):
         "sim_" + args.sim_config.split(".")[0]: throughput(
             args.sim_bag, args.sim_config, "base_footprint" if args.sim_config != "kinect.yaml" else None, args.runs
         ),
-        "intel": throughput(args.intel_bag, "sick_lms.yaml", "base_link", args.runs, ("inline", "lockstep")),
+        "intel": throughput(args.intel_bag, "sick_lms.yaml", "base_link", args.runs),
     }
     for name, r in results["throughput"].items():
         x, s = r["x_real_time"], r["scans_per_s"]
@@ -332,9 +326,6 @@ def main(argv=None):
             "  %-11s %5d scans %7.1f s: %7.0f scans/s (%.0f-%.0f), %6.0fx real time (%.0f-%.0f)"
             % (name, r["scans"], r["bag_duration_s"], s["median"], s["min"], s["max"], x["median"], x["min"], x["max"])
         )
-        if "x_real_time_backend_lockstep" in r:
-            x = r["x_real_time_backend_lockstep"]
-            print("  %-11s --lockstep-backend: %6.0fx real time (%.0f-%.0f)" % ("", x["median"], x["min"], x["max"]))
     intel_x = results["throughput"]["intel"]["x_real_time"]["median"]
     print(
         "  target: Intel log >= %.0fx real time: %.0fx -> %s"

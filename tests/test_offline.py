@@ -4,7 +4,6 @@ import dataclasses
 import json
 import os
 import subprocess
-import time
 
 import numpy as np
 import pytest
@@ -205,51 +204,6 @@ def test_loop_closed_by_the_back_end_on_its_worker_thread(loop_bag, tmp_path):
     assert not m.get("failed"), m
     assert m["ate_rmse_optimized"] < 0.6 * m["ate_rmse_odometry"], m
     assert m["ate_rmse_optimized"] < 1.2, m
-
-
-def test_lockstep_back_end_gives_the_in_thread_output_whatever_the_timing(loop_bag, tmp_path, monkeypatch):
-    """--lockstep-backend (each keyframe's solve with loop detection on a thread of its own while the next scan is
-    read, waited for before its predict) against the back end in the runner's thread: with the timing varied (every
-    third time the runner is held 4 ms before it waits, so that the solve is done by then; otherwise the runner
-    waits for it) and every third in-thread solve slowed too, not one byte of the trajectories, the lines or the
-    map differs, on the loop world whose closure goes through the closure check (two global solves, a re-render)."""
-    from ekf_rgbd_slam import pipeline
-
-    config, _ = load_config({"base_frame": "base_footprint"}, os.path.join(config_dir(), "lds.yaml"))
-    names = ("trajectory_estimate.tum", "trajectory_optimized.tum", "map.pgm", "lines.yaml")
-    solve, start_solve, calls = pipeline.kf_backend.solve, pipeline.kf_backend.start_solve, [0, 0]
-
-    def slow_solve(job):
-        calls[0] += 1
-        if calls[0] % 3 == 0:
-            time.sleep(0.004)
-        return solve(job)
-
-    class HeldTask:
-        def __init__(self, job):
-            self.task = start_solve(job)
-            self.seconds = 0.0
-
-        def result(self):
-            calls[1] += 1
-            if calls[1] % 3 == 0:
-                time.sleep(0.004)
-            out = self.task.result()
-            self.seconds = self.task.seconds
-            return out
-
-    outputs = {}
-    for background in (False, pipeline.LOCKSTEP):
-        if background:
-            monkeypatch.setattr(pipeline.kf_backend, "solve", slow_solve)
-            monkeypatch.setattr(pipeline.kf_backend, "start_solve", HeldTask)
-        out = tmp_path / str(background)
-        m = offline.run_bag(loop_bag, config, str(out), progress=False, background=background)["metrics"]
-        assert m["loops_closed"] >= 1 and m["grid_renders"] >= 2 and not m.get("failed"), m
-        outputs[background] = [(out / n).read_bytes() for n in names]
-    assert calls[0] > 100 and calls[1] > 30, calls
-    for n, in_thread, lockstep in zip(names, outputs[False], outputs[pipeline.LOCKSTEP]):
-        assert in_thread == lockstep, n
 
 
 def test_an_odometry_outage_skips_the_scans_inside_it(office_bag, tmp_path):

@@ -3,12 +3,9 @@
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
-#include <chrono>
 #include <cmath>
-#include <exception>
 #include <memory>
 #include <stdexcept>
-#include <thread>
 
 #include "bindings.hpp"
 #include "slam_core/keyframe_backend.hpp"
@@ -17,48 +14,6 @@ namespace py = pybind11;
 using namespace slam_core;
 
 namespace slam_core_bindings {
-
-namespace {
-
-/// solve_bundle(job) on a thread of its own, which never needs the GIL (a Python worker thread
-/// would wait for the GIL the caller's Python holds before it could start). The job is kept
-/// alive by the task (keep_alive); result() joins with the GIL released.
-class SolveTask {
- public:
-  explicit SolveTask(const BundleJob* job) {
-    thread_ = std::thread([this, job]() {
-      const auto t0 = std::chrono::steady_clock::now();
-      try {
-        result_ = solve_bundle(*job);
-      } catch (...) {
-        error_ = std::current_exception();
-      }
-      seconds_ = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    });
-  }
-  SolveTask(const SolveTask&) = delete;
-  SolveTask& operator=(const SolveTask&) = delete;
-  ~SolveTask() {
-    if (thread_.joinable()) thread_.join();
-  }
-  void join() {
-    if (thread_.joinable()) thread_.join();
-  }
-  /// The BundleResult (once joined), or the solve's exception.
-  const BundleResult& result() const {
-    if (error_) std::rethrow_exception(error_);
-    return result_;
-  }
-  double seconds() const { return seconds_; }
-
- private:
-  std::thread thread_;
-  BundleResult result_;
-  std::exception_ptr error_;
-  double seconds_ = 0.0;
-};
-
-}  // namespace
 
 void init_backend(py::module_& m) {
   // Pure C++ calls on converted arguments run with the GIL released; the Python wrapper's lock
@@ -323,22 +278,6 @@ void init_backend(py::module_& m) {
 
   m.def("solve_bundle", &solve_bundle, py::arg("job"), kReleaseGil,
         "The bundle adjustment of a job (loop detection first); releases the GIL.");
-  py::class_<SolveTask>(m, "SolveTask")
-      .def(
-          "result",
-          [](SolveTask& task) {
-            {
-              py::gil_scoped_release release;
-              task.join();
-            }
-            return task.result();
-          },
-          "Wait for the solve (GIL released): its BundleResult, or its exception.")
-      .def_property_readonly("seconds", &SolveTask::seconds, "[s] the solve's run time");
-  m.def(
-      "start_solve", [](const BundleJob& job) { return std::make_unique<SolveTask>(&job); },
-      py::arg("job"), py::keep_alive<0, 1>(),
-      "solve_bundle(job) started on a C++ thread of its own: a SolveTask.");
   m.def(
       "render_keyframes",
       [](const GridConfig& config, const RenderJob& job) {

@@ -11,7 +11,6 @@ odometry newer than its stamp has been read (what the node's tf wait does online
                              [--odom-topic odom] [--base-frame base_footprint] [--start S] [--end S]
                              [--ground-truth-topic ground_truth | --ground-truth-tum FILE]
                              [--mode mapping|continue|localization --map PREFIX] [--initial-pose X Y THETA]
-                             [--lockstep-backend]
 
 The result folder holds the saved map (OUT/map.pgm, .yaml, .slam.npz, .manifest.json): `--mode continue --map
 OUT/map` extends it with another bag, `--mode localization --map OUT/map` localizes on it.
@@ -35,7 +34,6 @@ from ekf_rgbd_slam.config import load_config
 from ekf_rgbd_slam.frontend import ScanFrontend
 from ekf_rgbd_slam.ratelimit import RateLimitedLog
 from ekf_rgbd_slam.odometry_buffer import OdometryBuffer
-from ekf_rgbd_slam.pipeline import LOCKSTEP
 from ekf_rgbd_slam.trajectory import TumFormatError, read_tum
 from ekf_rgbd_slam.typed_config import ConfigError
 
@@ -148,9 +146,8 @@ def run_bag(
     """Map a bag; write the result folder (see outputs.py). Raises bagio.BagError for unreadable bags.
     scan_topic: LaserScan, depth Image or PointCloud2 (default: DEFAULT_SCAN_TOPICS[config.input.source]); its type
     sets input/source. camera_info_topic: a depth image's (default: the image topic's sibling camera_info).
-    background: the back end in this thread (False, the default); LOCKSTEP: each keyframe's solve with loop
-    detection on a C++ thread while the next scan is read, waited for before its predict (the same output);
-    True: on a worker thread as in the node, results taken when they are done (a scan or more later)."""
+    background: the back end in this thread (False, the default); True: on a worker thread as in the node, results
+    taken when they are done (a scan or more later)."""
     from tqdm import tqdm
 
     warnings = []
@@ -291,12 +288,6 @@ def main(argv=None):
         help="the robot on the loaded map at the first scan (map/initial_pose)",
     )
     parser.add_argument("--no-progress", action="store_true")
-    parser.add_argument(
-        "--lockstep-backend",
-        action="store_true",
-        help="each keyframe's loop detection on a thread of its own while the next scan is read, waited for before "
-        "its predict: the same output as in the runner's thread (the default), whatever the timing",
-    )
     args = parser.parse_args(argv)
 
     from ekf_rgbd_slam.config import config_dir, set_dotted
@@ -332,7 +323,6 @@ def main(argv=None):
             args.ground_truth_topic,
             args.ground_truth_tum,
             progress=not args.no_progress,
-            background=LOCKSTEP if args.lockstep_backend else False,
             camera_info_topic=args.camera_info_topic,
         )
     except (bagio.BagError, TumFormatError, OSError, MapFileError) as err:

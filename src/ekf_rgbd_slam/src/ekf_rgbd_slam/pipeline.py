@@ -10,13 +10,7 @@ filter continues from the result; the grid then holds the keyframes' scans and i
 poses whenever an optimization moves them. With background=False the solve and the render run in the calling
 thread at each keyframe (deterministic). The node passes background=True: they run on a worker thread with the GIL
 released, and their results are taken at the next step (a solve still running then is left to finish; the next
-keyframe's solve waits for it). The offline runner passes background=LOCKSTEP: a keyframe's local solve with loop
-detection runs on a C++ thread of its own (slam_core.backend.start_solve: no GIL needed, so it runs while Python
-does) while the runner reads the next scan, converts it and extracts its lines; before
-that scan's predict (or any call that reads the map) the pipeline waits for it and continues exactly as the
-in-thread optimize() does (a closure check's global solves and a re-render in this thread, the keyframe's grid
-integration at its solved pose). Global solves run in this thread. The output is byte-identical to
-background=False whatever the timing.
+keyframe's solve waits for it). The offline runner uses background=False.
 
 Modes (config `mode`, the map from `map/load_path`, see mapfile.py): `mapping` starts from scratch; `continue`
 loads a saved map and keeps mapping into it, after first localizing on it (below) until the pose's standard
@@ -80,12 +74,7 @@ class StepResult(collections.namedtuple("StepResult", "status pose lines observa
     """What one process_scan call did. status: 'processed', 'throttled', 'out_of_order', 'time_jump'."""
 
 
-LOCKSTEP = "lockstep"  # SlamPipeline(background=LOCKSTEP): a keyframe's solve on a thread until the next predict
-
 _PendingStep = collections.namedtuple("_PendingStep", "scan mount pose lines increment grid_due seconds")
-# LOCKSTEP: a keyframe's solve running (task: slam_core.backend.start_solve); step: the _PendingStep whose scan goes
-# into the grid after it (None: not due).
-_LockstepSolve = collections.namedtuple("_LockstepSolve", "task step")
 
 
 class BackendWorker:
@@ -144,16 +133,14 @@ class SlamPipeline:
     def __init__(self, config, notice=None, background=False):
         """notice(key, message): told when a scan is only partly used (grid growth refused, map full, lines
         refused). background: the back end's solves and renders on a worker thread, their results taken when they
-        are done (True: the node), or a keyframe's local solve only, waited for before the next scan's predict
-        (LOCKSTEP: the offline runner; the same output as False)."""
-        if background not in (False, True, LOCKSTEP):
-            raise ValueError("background: False, True or %r, not %r" % (LOCKSTEP, background))
+        are done (True: the node; False: in this thread, deterministic)."""
+        if background not in (False, True):
+            raise ValueError("background: False or True, not %r" % (background,))
         self.config = config
         self.notice = notice or (lambda key, message: None)
         self.extractor = LineExtractor(config.extractor)
         self.background = background
-        self.lockstep = background == LOCKSTEP
-        self.worker = BackendWorker() if background is True else None  # (LOCKSTEP: a thread per solve)
+        self.worker = BackendWorker() if background is True else None
         # The loaded map (modes continue / localization): read and checked once; reset() starts from it again.
         self.saved_map = mapfile.load(config.map.load_path) if config.mode != "mapping" else None
         self.reset()
@@ -178,7 +165,6 @@ class SlamPipeline:
         self.odometry = collections.deque(maxlen=self.config.output.path_max_poses)
         self.step_seconds = collections.deque(maxlen=1000)
         self.pending_step = None  # _PendingStep of a deferred process_scan
-        self.lockstep_solve = None  # _LockstepSolve running
         self.grid_growth_refused = 0  # scans that left the grid when it could not grow (grid/max_cells)
         self.lines_refused_max_features = 0  # lines not added because the map was full (ekf/max_features)
         self.lines_refused_max_tentative = 0  # new lines not tracked because the tentative list was full
@@ -314,7 +300,7 @@ class SlamPipeline:
         mean update), with observation None; finish_step() then does the rest (the EKF's covariance update, merging,
         pruning, new features, the grid) and returns the complete result. The node publishes the estimate in
         between. Any other call that needs the map finishes a deferred step first."""
-        self.finish_step(keep_lockstep=True)
+        self.finish_step()
         odom_pose = np.asarray(odom_pose, dtype=float)
         if not np.all(np.isfinite(odom_pose)):
             raise ValueError("odometry pose is not finite: %s" % (odom_pose,))
@@ -352,7 +338,6 @@ class SlamPipeline:
         elif grid_config is not None:
             self.grid = OccupancyGrid(grid_config)
             self.max_urange = grid_config.max_urange
-        self.finish_lockstep()  # the filter and the back end as the previous keyframe's solve left them
         increment = None
         if self.last_odom is None:
             if self.saved_map is None and self.pose_request is None:
@@ -453,18 +438,16 @@ class SlamPipeline:
             return StepResult("processed", pose, lines, None, grid_due, seconds)
         return self.finish_step()
 
-    def finish_step(self, keep_lockstep=False):
+    def finish_step(self):
         """Complete a deferred process_scan: the StepResult with its observation, seconds covering both halves;
-        None when nothing is pending. Then (unless keep_lockstep) a LOCKSTEP solve running."""
-        if not keep_lockstep:
-            self.finish_lockstep()
+        None when nothing is pending."""
         step = self.pending_step
         if step is None:
             return None
         self.pending_step = None
         t0 = time.perf_counter()
         observation = self.slam.observe_end()
-        if self.worker is not None and not self.lockstep:
+        if self.worker is not None:
             self.collect_background()
         grid_due, grid_pose = step.grid_due, step.pose
         if not self.localizing and self.config.mode == "continue" and self.map_search is not None:
@@ -512,13 +495,9 @@ class SlamPipeline:
                 )
             if grid_due and self.optimize():
                 grid_due = False  # the re-render included this keyframe
-            if grid_due and self.lockstep_solve is not None:
-                # integrated (or re-rendered) when the solve is taken, at its pose
-                self.lockstep_solve = self.lockstep_solve._replace(step=step)
-                grid_pose = None
-            elif grid_due:
+            if grid_due:
                 grid_pose = self.backend.keyframe_poses()[-1, 1:]
-        if grid_due and grid_pose is not None:
+        if grid_due:
             self._integrate(step, grid_pose)
         if not self.localizing:
             self._check_caps(observation)
@@ -759,7 +738,6 @@ class SlamPipeline:
 
     def finish_background(self):
         """Wait for the worker's tasks (a loop closure check included) and take their results."""
-        self.finish_lockstep()
         while self.worker is not None and self.worker.thread is not None:
             self.worker.wait()
             self.collect_background()
@@ -789,7 +767,7 @@ class SlamPipeline:
         returns False. Returns True when the grid was re-rendered here."""
         if self.backend is None or self.backend.num_keyframes == 0:
             return False
-        if self.worker is not None and not self.lockstep:
+        if self.worker is not None:
             if not self.worker.busy:
                 self.collect_background()
             # (a result just taken may have started a closure check, a global solve or a render: this keyframe
@@ -799,24 +777,7 @@ class SlamPipeline:
             return False
         t0 = time.perf_counter()
         job = self.backend.make_job(global_ or self.backend.global_due)
-        # (a solve without loop detection takes microseconds: not worth the hand-over)
-        if self.lockstep and job.detect_loop and not job.global_:
-            self.lockstep_solve = _LockstepSolve(kf_backend.start_solve(job), None)
-            return False
         return self._continue_solve(kf_backend.solve(job), t0)
-
-    def finish_lockstep(self):
-        """LOCKSTEP: wait for the keyframe's solve and continue as optimize() does in this thread."""
-        pending = self.lockstep_solve
-        if pending is None:
-            return
-        self.lockstep_solve = None
-        result = pending.task.result()
-        # backend_s counts the solve's own time, not the filter's work that ran beside it
-        if self._continue_solve(result, time.perf_counter() - pending.task.seconds):
-            return  # the re-render included the keyframe
-        if pending.step is not None:
-            self._integrate(pending.step, self.backend.keyframe_poses()[-1, 1:])
 
     def _continue_solve(self, result, t0):
         """optimize() after its solve: a closure check (two global solves) or the write-back; the re-render."""

@@ -100,12 +100,6 @@ def solve(job):
     return _core.solve_bundle(job)
 
 
-def start_solve(job):
-    """solve(job) on a C++ thread of its own (it needs no GIL, so it runs while the caller's Python does):
-    task.result() waits for the BundleResult (or raises the solve's error), task.seconds its run time."""
-    return _core.start_solve(job)
-
-
 def render(config: GridConfig, job):
     """(grid, n): a fresh grid with the n keyframe scans of render_job() at their poses. Releases the GIL."""
     grid = OccupancyGrid.__new__(OccupancyGrid)
