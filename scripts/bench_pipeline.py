@@ -55,12 +55,33 @@ def load_node_config(yaml_name, base_frame=None):
     return config
 
 
-def throughput(bag, yaml_name, base_frame, runs):
-    """run_bag `runs` times (the back end in the runner's thread); scans/s and real-time factor per run."""
+def baseline_run(baseline, bag, yaml_name, base_frame):
+    """The offline runner of another checkout (its own build), in a subprocess: its metrics.json."""
+    out = tempfile.mkdtemp(prefix="bench_baseline_")
+    try:
+        command = [
+            os.path.join(baseline, "scripts", "slam_offline"),
+            bag,
+            "--config",
+            os.path.join(baseline, "src", "ekf_rgbd_slam", "config", yaml_name),
+            "--out",
+            out,
+            "--no-progress",
+        ] + (["--base-frame", base_frame] if base_frame else [])
+        subprocess.run(command, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        return json.loads(pathlib.Path(out, "metrics.json").read_text())
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+
+
+def throughput(bag, yaml_name, base_frame, runs, baseline=None):
+    """run_bag `runs` times (the back end in the runner's thread); scans/s and real-time factor per run. With
+    baseline (another checkout's path), each run is followed by one of its runner, so that the load falls on both
+    alike: its real-time factors and the ratio of the medians (this tree / the baseline)."""
     from ekf_rgbd_slam.offline import run_bag
 
     config = load_node_config(yaml_name, base_frame)
-    rtf, rate, last = [], [], None
+    rtf, rate, last, base_rtf = [], [], None, []
     for _ in range(runs):
         out = tempfile.mkdtemp(prefix="bench_offline_")
         try:
@@ -69,6 +90,8 @@ def throughput(bag, yaml_name, base_frame, runs):
             shutil.rmtree(out, ignore_errors=True)
         rtf.append(last["real_time_factor"])
         rate.append(last["scans_processed"] / last["wall_time_s"])
+        if baseline:
+            base_rtf.append(baseline_run(baseline, bag, yaml_name, base_frame)["real_time_factor"])
     out = {
         "bag": os.path.basename(bag),
         "config": yaml_name,
@@ -79,6 +102,14 @@ def throughput(bag, yaml_name, base_frame, runs):
         "x_real_time": summary(rtf),
         "scans_per_s": summary(rate),
     }
+    if baseline:
+        out["baseline"] = {
+            "commit": subprocess.run(
+                ["git", "-C", baseline, "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+            ).stdout.strip(),
+            "x_real_time": summary(base_rtf),
+            "speedup_median": float(np.median(rtf) / np.median(base_rtf)),
+        }
     return out
 
 
@@ -301,6 +332,12 @@ def main(argv=None):
     parser.add_argument("--throughput-only", action="store_true", help="stop after the throughput runs")
     parser.add_argument("--hours", type=float, default=2.0, help="[h] sim time of the memory run")
     parser.add_argument("--out", default=str(REPO / "bench_results" / "pipeline.json"))
+    parser.add_argument(
+        "--baseline",
+        metavar="CHECKOUT",
+        help="another built checkout (e.g. a worktree of main): its offline runner alternates with this tree's in the "
+        "throughput runs, and the speed-up (ratio of median real-time factors) is reported",
+    )
     args = parser.parse_args(argv)
     if args.memory_only:
         pathlib.Path(args.memory_only).write_text(json.dumps(memory_run(args.hours)))
@@ -316,9 +353,13 @@ def main(argv=None):
     results["load_average_before"] = os.getloadavg()  # the machine is shared: wall-clock ratios follow its load
     results["throughput"] = {
         "sim_" + args.sim_config.split(".")[0]: throughput(
-            args.sim_bag, args.sim_config, "base_footprint" if args.sim_config != "kinect.yaml" else None, args.runs
+            args.sim_bag,
+            args.sim_config,
+            "base_footprint" if args.sim_config != "kinect.yaml" else None,
+            args.runs,
+            args.baseline,
         ),
-        "intel": throughput(args.intel_bag, "sick_lms.yaml", "base_link", args.runs),
+        "intel": throughput(args.intel_bag, "sick_lms.yaml", "base_link", args.runs, args.baseline),
     }
     for name, r in results["throughput"].items():
         x, s = r["x_real_time"], r["scans_per_s"]
@@ -326,6 +367,19 @@ def main(argv=None):
             "  %-11s %5d scans %7.1f s: %7.0f scans/s (%.0f-%.0f), %6.0fx real time (%.0f-%.0f)"
             % (name, r["scans"], r["bag_duration_s"], s["median"], s["min"], s["max"], x["median"], x["min"], x["max"])
         )
+        if "baseline" in r:
+            b = r["baseline"]
+            print(
+                "  %-11s baseline %s: %6.0fx real time (%.0f-%.0f); this tree %.2fx as fast"
+                % (
+                    "",
+                    b["commit"],
+                    b["x_real_time"]["median"],
+                    b["x_real_time"]["min"],
+                    b["x_real_time"]["max"],
+                    b["speedup_median"],
+                )
+            )
     intel_x = results["throughput"]["intel"]["x_real_time"]["median"]
     print(
         "  target: Intel log >= %.0fx real time: %.0fx -> %s"
