@@ -159,6 +159,8 @@ void KeyframeBackend::reset() {
   extent_poses_.clear();
   extent_m_.clear();
   extents_all_dirty_ = true;
+  observations_.clear();
+  observed_keyframes_ = 0;
 }
 
 std::int64_t KeyframeBackend::resolve(std::int64_t id) const {
@@ -245,7 +247,7 @@ void KeyframeBackend::recompute_extents() {
   // A landmark whose mean, observers and observers' poses are as at the last call keeps its extent:
   // the same update_extent sequence would give the same bits (a keyframe added since then makes its
   // landmarks dirty, as add_scan changed their means and extended them incrementally).
-  const bool all = extents_all_dirty_;
+  const bool all = extents_all_dirty_ || observed_keyframes_ > keyframes_.size();
   std::unordered_set<std::int64_t> dirty;
   if (!all) {
     for (std::size_t k = 0; k < keyframes_.size(); ++k) {
@@ -260,14 +262,40 @@ void KeyframeBackend::recompute_extents() {
       if (it == extent_m_.end() || !same_bits(it->second, kv.second.m)) dirty.insert(kv.first);
     }
   }
-  for (auto& kv : landmarks_) {
-    if (all || dirty.count(kv.first)) kv.second.end0 = kv.second.end1 = Eigen::Vector2d::Zero();
+  // (keyframe, line) of every landmark's observations in keyframe order: the lines of the keyframes
+  // added since the last call appended (a relabelling rebuilds it).
+  if (all) {
+    observations_.clear();
+    observed_keyframes_ = 0;
   }
-  for (const Keyframe& kf : keyframes_) {
-    for (const KeyframeLine& l : kf.lines) {
-      if (l.landmark_id >= 0 && (all || dirty.count(l.landmark_id)) &&
-          landmarks_.count(l.landmark_id))
-        update_extent(l.landmark_id, kf.pose, l);
+  for (std::size_t k = observed_keyframes_; k < keyframes_.size(); ++k) {
+    const std::vector<KeyframeLine>& lines = keyframes_[k].lines;
+    for (std::size_t i = 0; i < lines.size(); ++i) {
+      if (lines[i].landmark_id >= 0)
+        observations_[lines[i].landmark_id].emplace_back(static_cast<int>(k), static_cast<int>(i));
+    }
+  }
+  observed_keyframes_ = keyframes_.size();
+  if (all) {
+    for (auto& kv : landmarks_) kv.second.end0 = kv.second.end1 = Eigen::Vector2d::Zero();
+    for (const Keyframe& kf : keyframes_) {
+      for (const KeyframeLine& l : kf.lines) {
+        if (l.landmark_id >= 0 && landmarks_.count(l.landmark_id))
+          update_extent(l.landmark_id, kf.pose, l);
+      }
+    }
+  } else {
+    // The same update_extent sequence per landmark as the pass over all keyframes above.
+    for (std::int64_t id : dirty) {
+      const auto lt = landmarks_.find(id);
+      if (lt == landmarks_.end()) continue;
+      lt->second.end0 = lt->second.end1 = Eigen::Vector2d::Zero();
+      const auto ot = observations_.find(id);
+      if (ot == observations_.end()) continue;
+      for (const auto& kl : ot->second) {
+        const Keyframe& kf = keyframes_[static_cast<std::size_t>(kl.first)];
+        update_extent(id, kf.pose, kf.lines[static_cast<std::size_t>(kl.second)]);
+      }
     }
   }
   extent_poses_.resize(keyframes_.size());

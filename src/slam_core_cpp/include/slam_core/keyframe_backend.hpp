@@ -413,6 +413,9 @@ class KeyframeBackend {
   std::vector<Pose2> extent_poses_;
   std::unordered_map<std::int64_t, Eigen::Vector2d> extent_m_;
   bool extents_all_dirty_ = true;
+  // Each landmark id's (keyframe, line) observations, of keyframes 0 .. observed_keyframes_ - 1.
+  std::unordered_map<std::int64_t, std::vector<std::pair<int, int>>> observations_;
+  std::size_t observed_keyframes_ = 0;
   friend struct BackendAccess;
 };
 
