@@ -199,7 +199,17 @@ void init_ekf(py::module_& m) {
       .def_readwrite("max_features", &EkfConfig::max_features)
       .def_readwrite("window_radius", &EkfConfig::window_radius)
       .def_readwrite("window_keep_scans", &EkfConfig::window_keep_scans)
-      .def_readwrite("window_reentry_inflation", &EkfConfig::window_reentry_inflation);
+      .def_readwrite("window_reentry_inflation", &EkfConfig::window_reentry_inflation)
+      .def_readwrite("motion_check", &EkfConfig::motion_check)
+      .def_readwrite("motion_outlier_scale", &EkfConfig::motion_outlier_scale)
+      .def_readwrite("motion_check_min_gain", &EkfConfig::motion_check_min_gain)
+      .def_readwrite("motion_check_confidence", &EkfConfig::motion_check_confidence)
+      .def_readwrite("motion_match_resolution", &EkfConfig::motion_match_resolution)
+      .def_readwrite("motion_match_sigma", &EkfConfig::motion_match_sigma)
+      .def_readwrite("motion_match_window_xy", &EkfConfig::motion_match_window_xy)
+      .def_readwrite("motion_match_window_theta", &EkfConfig::motion_match_window_theta)
+      .def_readwrite("motion_match_max_range", &EkfConfig::motion_match_max_range)
+      .def_readwrite("motion_match_min_overlap", &EkfConfig::motion_match_min_overlap);
 
   py::class_<ViewCone>(m, "ViewCone")
       .def(py::init([](double ox, double oy, double heading, double half_fov, double max_range,
@@ -373,6 +383,8 @@ void init_ekf(py::module_& m) {
           "The features outside the active window (ids ascending), their stored marginals; "
           "features()' layout.")
       .def_property_readonly("num_matched_last", &EkfSlam::num_matched_last)
+      .def_property_readonly("num_motion_checks", &EkfSlam::num_motion_checks)
+      .def_property_readonly("num_motion_outliers", &EkfSlam::num_motion_outliers)
       .def_property_readonly("entropy", py::cpp_function(&EkfSlam::entropy, kReleaseGil))
       .def("snapshot", &EkfSlam::snapshot, kReleaseGil)
       .def("restore", &EkfSlam::restore, py::arg("snapshot"), kReleaseGil);

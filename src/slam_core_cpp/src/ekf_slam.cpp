@@ -157,6 +157,27 @@ EkfSlam::EkfSlam(const EkfConfig& c, const Pose2& initial_pose) : config_(c) {
   require(std::isfinite(c.window_reentry_inflation) && c.window_reentry_inflation >= 1.0 &&
               c.window_reentry_inflation <= 1e6,
           "window_reentry_inflation must be in [1, 1e6]");
+  require(std::isfinite(c.motion_outlier_scale) && c.motion_outlier_scale >= 1.0 &&
+              c.motion_outlier_scale <= 1e3,
+          "motion_outlier_scale must be in [1, 1000]");
+  require(c.motion_check_min_gain >= 1, "motion_check_min_gain must be >= 1");
+  require(finite_probability(c.motion_check_confidence),
+          "motion_check_confidence must be in (0, 1)");
+  require(std::isfinite(c.motion_match_resolution) && c.motion_match_resolution >= 0.005,
+          "motion_match_resolution must be >= 0.005 m");
+  require(std::isfinite(c.motion_match_sigma) && c.motion_match_sigma > 0.0,
+          "motion_match_sigma must be > 0");
+  require(std::isfinite(c.motion_match_window_xy) && c.motion_match_window_xy > 0.0 &&
+              c.motion_match_window_xy <= 5.0,
+          "motion_match_window_xy must be in (0, 5] m");
+  require(std::isfinite(c.motion_match_window_theta) && c.motion_match_window_theta > 0.0 &&
+              c.motion_match_window_theta <= kPi,
+          "motion_match_window_theta must be in (0, pi] rad");
+  require(std::isfinite(c.motion_match_max_range) && c.motion_match_max_range > 0.0,
+          "motion_match_max_range must be > 0");
+  require(std::isfinite(c.motion_match_min_overlap) && c.motion_match_min_overlap >= 0.0 &&
+              c.motion_match_min_overlap <= 1.0,
+          "motion_match_min_overlap must be in [0, 1]");
   gate_ = chi2_quantile_even(2, c.gate_confidence);
   new_gate_ = chi2_quantile_even(2, c.new_feature_confidence);
   merge_gate_ = chi2_quantile_even(2, c.merge_confidence);
@@ -180,6 +201,10 @@ void EkfSlam::reset(const Pose2& pose) {
   scan_count_ = 0;
   num_matched_last_ = 0;
   pending_ = PendingObserve();
+  last_predict_ = LastPredict();
+  last_ranges_.clear();
+  num_motion_checks_ = 0;
+  num_motion_outliers_ = 0;
 }
 
 void EkfSlam::require_not_pending(const char* what) const {
@@ -217,12 +242,20 @@ void EkfSlam::predict(const Eigen::Vector3d& u) {
               P_rr_new.cwiseAbs().maxCoeff() <= kMaxCovariance &&
               (nm == 0 || P_rm.cwiseAbs().maxCoeff() <= kMaxCovariance),
           "predict: the covariance would exceed 1e20");
+  last_predict_.count += 1;
+  last_predict_.x_before = x_.head<3>();
+  last_predict_.P_rr_before = P_rr;
+  last_predict_.J_f_x = J_f_x;
+  last_predict_.u = u;
+  last_predict_.Q = Q;
   P_.topLeftCorner<3, 3>() = 0.5 * (P_rr_new + P_rr_new.transpose());
   if (nm > 0) {
     P_.topRightCorner(3, nm) = P_rm;
     P_.bottomLeftCorner(nm, 3) = P_rm.transpose();
   }
   x_.head<3>() = x_new;
+  last_predict_.x_after = x_new;
+  last_predict_.P_rr_after = P_.topLeftCorner<3, 3>();
 }
 
 double EkfSlam::entropy() const {
@@ -592,6 +625,8 @@ void EkfSlam::restore(const EkfSnapshot& snapshot) {
   next_id_ = s.next_id;
   scan_count_ = s.scan_count;
   num_matched_last_ = s.num_matched_last;
+  last_predict_ = LastPredict();
+  last_ranges_.clear();
 }
 
 }  // namespace slam_core

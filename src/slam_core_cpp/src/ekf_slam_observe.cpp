@@ -347,6 +347,31 @@ void EkfSlam::validate_view(const ViewCone& view) {
   }
 }
 
+std::vector<EkfSlam::Candidate> EkfSlam::associate(const std::vector<Obs>& obs,
+                                                   const Eigen::Matrix3d& P_rr,
+                                                   std::vector<char>* near_feature) const {
+  const int num_obs = static_cast<int>(obs.size());
+  const Pose2 prior_pose = x_.head<3>();
+  std::vector<Candidate> gated;
+  near_feature->assign(static_cast<std::size_t>(num_obs), 0);
+  std::vector<Predicted> predicted;
+  predicted.reserve(static_cast<std::size_t>(num_features()));
+  for (int j = 0; j < num_features(); ++j) predicted.push_back(predict_measurement(j, P_rr));
+  for (int i = 0; i < num_obs; ++i) {
+    const Eigen::Vector2d a = transform_point(prior_pose, obs[i].end0),
+                          b = transform_point(prior_pose, obs[i].end1);
+    for (int j = 0; j < num_features(); ++j) {
+      Candidate c = linearize(obs[i], i, j, predicted[static_cast<std::size_t>(j)]);
+      if (!(c.d2 < new_gate_)) continue;
+      if (!overlaps(a, b, x_.segment<2>(3 + 2 * j), features_[j].end0, features_[j].end1)) continue;
+      (*near_feature)[static_cast<std::size_t>(i)] = 1;
+      if (c.d2 < gate_) gated.push_back(c);
+    }
+  }
+  return config_.association == Association::kJcbb ? jcbb(gated, obs)
+                                                   : nearest_neighbour(gated, num_obs);
+}
+
 ObserveResult EkfSlam::observe(const std::vector<LineSegment>& lines, const ViewCone* view) {
   observe_begin(lines, view);
   return observe_end();
@@ -365,28 +390,15 @@ void EkfSlam::observe_begin(const std::vector<LineSegment>& lines, const ViewCon
   int num_deactivated = 0, num_reactivated = 0;
   update_window(view, &num_deactivated, &num_reactivated);
 
-  // 1. Gating against the state features with the prior.
-  const Pose2 prior_pose = x_.head<3>();
-  const Eigen::Matrix3d P_rr = P_.topLeftCorner<3, 3>();
-  std::vector<Candidate> gated;
-  std::vector<char> near_feature(static_cast<std::size_t>(num_obs), 0);
-  std::vector<Predicted> predicted;
-  predicted.reserve(static_cast<std::size_t>(num_features()));
-  for (int j = 0; j < num_features(); ++j) predicted.push_back(predict_measurement(j, P_rr));
-  for (int i = 0; i < num_obs; ++i) {
-    const Eigen::Vector2d a = transform_point(prior_pose, obs[i].end0),
-                          b = transform_point(prior_pose, obs[i].end1);
-    for (int j = 0; j < num_features(); ++j) {
-      Candidate c = linearize(obs[i], i, j, predicted[static_cast<std::size_t>(j)]);
-      if (!(c.d2 < new_gate_)) continue;
-      if (!overlaps(a, b, x_.segment<2>(3 + 2 * j), features_[j].end0, features_[j].end1)) continue;
-      near_feature[i] = 1;
-      if (c.d2 < gate_) gated.push_back(c);
-    }
+  // 1. Gating and association at the prior; the motion check may redo the predict.
+  std::vector<char> near_feature;
+  std::vector<Candidate> pairs = associate(obs, P_.topLeftCorner<3, 3>(), &near_feature);
+  if (config_.motion_check) {
+    check_motion(obs, view, &pairs, &near_feature);
+    remember_scan(view);
   }
-  std::vector<Candidate> pairs = config_.association == Association::kJcbb
-                                     ? jcbb(gated, obs)
-                                     : nearest_neighbour(gated, num_obs);
+  last_predict_.count = 0;
+  const Eigen::Matrix3d P_rr = P_.topLeftCorner<3, 3>();
 
   // 2. Stacked mean update (throws, state untouched, if S is singular).
   CovarianceUpdate update;

@@ -1047,6 +1047,8 @@ class SlamPipeline:
             "ekf_features_dormant": self.slam.num_dormant,
             "ekf_features_deactivated": self.features_deactivated,
             "ekf_features_reactivated": self.features_reactivated,
+            "ekf_motion_checks": self.slam.num_motion_checks,  # scan matches of ekf/motion_check ...
+            "ekf_motion_outliers": self.slam.num_motion_outliers,  # ... and the increments it took as outliers
         }
         if self.grid is not None:  # memory of the sparse grid: 8 bytes per cell of the tiles scans touched
             out["grid_cells_allocated"] = self.grid.allocated_cells()

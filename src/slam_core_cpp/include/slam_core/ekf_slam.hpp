@@ -79,6 +79,26 @@ struct EkfConfig {
   double window_radius = 20.0;            // [m]
   int window_keep_scans = 50;             // [scans]
   double window_reentry_inflation = 2.0;  // a re-entering feature's stored marginal times this
+  // Motion check: a test of the odometry against an independent measurement from the laser. The
+  // odometry is modelled as a two-component mixture, nominal (Q) or an outlier (wheel slip, a fast
+  // spin: Q's standard deviations times motion_outlier_scale). When the scan's lines would pair
+  // with motion_check_min_gain more features under the outlier component than under the nominal
+  // one (a cheap screen: a wider gate also finds clutter), the scan (the view's ranges) is matched
+  // against the previous scan around the odometry increment (correlative scan matching,
+  // match_scans, in a window of 3 outlier standard deviations). Only if the match and the
+  // increment disagree beyond the chi^2 (3 dof) quantile at motion_check_confidence of their
+  // combined covariance is the odometry taken as an outlier: the predict is redone with the
+  // product of the match and the outlier component, and the lines are associated again.
+  bool motion_check = false;
+  double motion_outlier_scale = 5.0;        // outlier component: Q's standard deviations times this
+  int motion_check_min_gain = 2;            // [lines] more pairings under it that trigger a match
+  double motion_check_confidence = 0.999;   // chi^2 (3 dof) test of odometry vs scan match
+  double motion_match_resolution = 0.05;    // [m] likelihood-field cells of the match ...
+  double motion_match_sigma = 0.05;         // [m] ... and its endpoint Gaussian
+  double motion_match_window_xy = 0.3;      // [m] at most this search window ...
+  double motion_match_window_theta = 0.15;  // [rad] ... and this
+  double motion_match_max_range = 10.0;     // [m] beams beyond this are not matched
+  double motion_match_min_overlap = 0.5;    // fraction of endpoints the match must explain
 };
 
 /// A field of view in the robot frame used to predict which features should have been seen (for
@@ -204,6 +224,10 @@ class EkfSlam {
   int num_dormant() const { return static_cast<int>(dormant_.size()); }
   int num_tentative() const { return static_cast<int>(tentative_.size()); }
   int num_matched_last() const { return num_matched_last_; }
+  /// Motion check (EkfConfig::motion_check) since construction or reset(): scan matches run, and
+  /// scans whose odometry increment was taken as an outlier (the predict redone).
+  std::int64_t num_motion_checks() const { return num_motion_checks_; }
+  std::int64_t num_motion_outliers() const { return num_motion_outliers_; }
   /// 1/2 ln((2 pi e)^3 det P_rr) [nats]; -inf when P_rr is singular (e.g. at the start with zero
   /// initial sigma).
   double entropy() const;
@@ -333,6 +357,16 @@ class EkfSlam {
   bool overlaps(const Eigen::Vector2d& a_map, const Eigen::Vector2d& b_map,
                 const Eigen::Vector2d& m, const Eigen::Vector2d& e0,
                 const Eigen::Vector2d& e1) const;
+  /// Gating of obs against the state features at the prior mean with pose covariance P_rr, and
+  /// association; near_feature: per observation, within new_gate_ of a feature.
+  std::vector<Candidate> associate(const std::vector<Obs>& obs, const Eigen::Matrix3d& P_rr,
+                                   std::vector<char>* near_feature) const;
+  /// The motion check (ekf_slam_motion.cpp) for observe_begin, after the nominal association
+  /// (pairs, near_feature): true when the predict was redone and both were replaced.
+  bool check_motion(const std::vector<Obs>& obs, const ViewCone* view,
+                    std::vector<Candidate>* pairs, std::vector<char>* near_feature);
+  /// Keeps the view's ranges as the previous scan of the motion check (cleared without ranges).
+  void remember_scan(const ViewCone* view);
   std::vector<Candidate> nearest_neighbour(std::vector<Candidate> gated, int num_obs) const;
   std::vector<Candidate> jcbb(const std::vector<Candidate>& gated,
                               const std::vector<Obs>& obs) const;
@@ -447,6 +481,25 @@ class EkfSlam {
   std::int64_t next_id_ = 0;
   std::int64_t scan_count_ = 0;
   int num_matched_last_ = 0;
+
+  // The motion check's memory (transient: not in the snapshot). The one predict since the last
+  // observe, to redo it with another increment: valid only while the pose and P_rr are still
+  // those it left.
+  struct LastPredict {
+    int count = 0;  // predicts since the last observe_begin
+    Pose2 x_before = Pose2::Zero(), x_after = Pose2::Zero();
+    Eigen::Matrix3d P_rr_before = Eigen::Matrix3d::Zero(), P_rr_after = Eigen::Matrix3d::Zero();
+    Eigen::Matrix3d J_f_x = Eigen::Matrix3d::Identity();
+    Eigen::Vector3d u = Eigen::Vector3d::Zero();
+    Eigen::Matrix3d Q = Eigen::Matrix3d::Zero();
+  };
+  LastPredict last_predict_;
+  // The previous observed scan (robot frame, from its view): ranges [m] (NaN: no return).
+  std::vector<float> last_ranges_;
+  ScanGeometry last_geometry_;
+  SensorMount last_mount_;
+  std::int64_t num_motion_checks_ = 0;
+  std::int64_t num_motion_outliers_ = 0;
 };
 
 }  // namespace slam_core

@@ -63,6 +63,22 @@ class EkfConfig:
     # re-enters, same id, within it
     window_keep_scans: int = 50  # [scans] ... unless matched within this many scans
     window_reentry_inflation: float = 2.0  # a re-entering feature's stored marginal times this
+    # Motion check: odometry as a mixture, nominal (Q) or an outlier (Q's standard deviations times
+    # motion_outlier_scale: wheel slip, a fast spin). When the outlier component would pair motion_check_min_gain
+    # more lines than the nominal one, the scan is matched against the previous scan around the increment
+    # (correlative scan matching, the back end's match_scans); if match and odometry disagree beyond the chi^2
+    # (3 dof) test at motion_check_confidence, the predict is redone with the product of the match and the
+    # outlier component and the lines are associated again. Needs the view's ranges (mapping).
+    motion_check: bool = False  # test each suspicious odometry increment against a scan match
+    motion_outlier_scale: float = 5.0  # outlier component: Q's standard deviations times this
+    motion_check_min_gain: int = 2  # [lines] more pairings under the outlier component that trigger a match
+    motion_check_confidence: float = 0.999  # chi^2 (3 dof) probability of the odometry-vs-match test
+    motion_match_resolution: float = 0.05  # [m] the match's likelihood-field cells ...
+    motion_match_sigma: float = 0.05  # [m] ... and its endpoint Gaussian
+    motion_match_window_xy: float = 0.3  # [m] search window: 3 outlier standard deviations, at most this ...
+    motion_match_window_theta: float = 0.15  # [rad] ... and this
+    motion_match_max_range: float = 10.0  # [m] beams beyond this are not matched
+    motion_match_min_overlap: float = 0.5  # fraction of the scan's endpoints the match must explain
 
     def to_cpp(self):
         return to_cpp(self, _core.EkfConfig, enums={"association": _ASSOCIATION, "measurement_noise": _NOISE})
@@ -324,6 +340,18 @@ class EkfSlam:
     @serialized
     def num_matched_last(self) -> int:
         return self._impl.num_matched_last
+
+    @property
+    @serialized
+    def num_motion_checks(self) -> int:
+        """Scan matches the motion check ran since construction or reset()."""
+        return self._impl.num_motion_checks
+
+    @property
+    @serialized
+    def num_motion_outliers(self) -> int:
+        """Scans whose odometry increment the motion check took as an outlier (predict redone)."""
+        return self._impl.num_motion_outliers
 
     @property
     @serialized

@@ -1,0 +1,179 @@
+// The motion check (EkfConfig::motion_check): odometry as a two-component mixture, nominal (Q) or
+// an outlier (Q scaled by motion_outlier_scale^2), decided by an independent measurement of the
+// increment, the scan matched against the previous one (match_scans, Olson 2009).
+//
+// A scan's lines are first associated at the nominal prior. The match runs only when the outlier
+// component would pair motion_check_min_gain more lines: more pairings alone do not tell a slipped
+// wheel from clutter that a wider gate happens to catch, the match does. With the match's
+// (u_s, C_s) and the odometry's (u, Q), H0 "odometry nominal" predicts u_s - u ~ N(0, Q + C_s);
+// rejected at motion_check_confidence (chi^2, 3 dof), the increment is taken as an outlier and the
+// predict is redone with the product of N(u_s, C_s) and N(u, s^2 Q). A direction the match leaves
+// free (a corridor) has a huge C_s: the odometry keeps it.
+#include <Eigen/Cholesky>
+#include <Eigen/LU>
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+#include "slam_core/ekf_slam.hpp"
+#include "slam_core/keyframe_backend.hpp"
+
+namespace slam_core {
+
+namespace {
+
+/// chi^2 quantile for 3 degrees of freedom (CDF erf(sqrt(x/2)) - sqrt(2x/pi) exp(-x/2); bisection).
+double chi2_quantile_3(double p) {
+  double lo = 0.0, hi = 200.0;
+  for (int i = 0; i < 100; ++i) {
+    const double x = 0.5 * (lo + hi);
+    const double cdf = std::erf(std::sqrt(0.5 * x)) - std::sqrt(2.0 * x / kPi) * std::exp(-0.5 * x);
+    (cdf < p ? lo : hi) = x;
+  }
+  return 0.5 * (lo + hi);
+}
+
+CompactScan compact(const std::vector<float>& ranges, const ScanGeometry& g,
+                    const SensorMount& mount) {
+  CompactScan c;
+  c.geometry = g;
+  c.mount = mount;
+  c.ranges_mm.reserve(ranges.size());
+  for (float v : ranges) {
+    const bool ok = std::isfinite(v) && v > 0.0f && v <= g.range_max && v < 65.5345f;
+    c.ranges_mm.push_back(ok ? static_cast<std::uint16_t>(std::lround(v * 1000.0))
+                             : CompactScan::kNoReturn);
+  }
+  return c;
+}
+
+/// The reference scan with kUpsample beams per beam, ranges interpolated between neighbours on
+/// one surface (range jump within max(0.1 m, 5 %)): the matcher's likelihood field is built from
+/// the reference's endpoints, and 1-degree beams leave gaps wider than its Gaussian at a few
+/// metres, into which the other scan's endpoints (at other angles on the same walls) do not fit
+/// (the match then snaps by a cell or a heading step).
+constexpr int kUpsample = 4;
+CompactScan dense_reference(const std::vector<float>& ranges, const ScanGeometry& g,
+                            const SensorMount& mount) {
+  std::vector<float> dense;
+  dense.reserve(ranges.size() * kUpsample);
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  for (std::size_t i = 0; i < ranges.size(); ++i) {
+    const float a = ranges[i];
+    const float b = i + 1 < ranges.size() ? ranges[i + 1] : nan;
+    dense.push_back(a);
+    if (i + 1 == ranges.size()) break;
+    const bool same_surface = std::isfinite(a) && std::isfinite(b) && a > 0.0f && b > 0.0f &&
+                              std::abs(a - b) <= std::max(0.1f, 0.05f * std::min(a, b));
+    for (int k = 1; k < kUpsample; ++k) {
+      const float t = static_cast<float>(k) / kUpsample;
+      dense.push_back(same_surface ? (1.0f - t) * a + t * b : nan);
+    }
+  }
+  ScanGeometry dg = g;
+  dg.angle_increment = g.angle_increment / kUpsample;
+  return compact(dense, dg, mount);
+}
+
+}  // namespace
+
+void EkfSlam::remember_scan(const ViewCone* view) {
+  last_ranges_.clear();
+  if (!view || view->ranges.empty()) return;
+  last_ranges_.reserve(view->ranges.size());
+  for (double r : view->ranges) last_ranges_.push_back(static_cast<float>(r));
+  last_geometry_ =
+      ScanGeometry{view->beam_angle_min, view->beam_angle_increment, 0.0, view->max_range};
+  last_mount_ = SensorMount{view->origin_x, view->origin_y, 0.0, false};
+}
+
+bool EkfSlam::check_motion(const std::vector<Obs>& obs, const ViewCone* view,
+                           std::vector<Candidate>* pairs, std::vector<char>* near_feature) {
+  const LastPredict& lp = last_predict_;
+  // One predict since the previous scan, the pose and P_rr still those it left, both scans.
+  if (lp.count != 1 || last_ranges_.empty() || !view || view->ranges.empty()) return false;
+  if (pairs->size() >= obs.size() || features_.empty()) return false;
+  if (x_.head<3>() != lp.x_after || P_.topLeftCorner<3, 3>() != lp.P_rr_after) return false;
+  Eigen::Matrix3d J_f_x, J_f_u;
+  motion_model(lp.x_before, lp.u, &J_f_x, &J_f_u);
+  const double s2 = config_.motion_outlier_scale * config_.motion_outlier_scale;
+  const Eigen::Matrix3d Q_out = s2 * lp.Q;
+  // The screen: would the outlier component pair clearly more lines?
+  {
+    std::vector<char> near_wide;
+    const Eigen::Matrix3d P_rr_wide = lp.P_rr_after + (s2 - 1.0) * J_f_u * lp.Q * J_f_u.transpose();
+    const std::vector<Candidate> wide = associate(obs, P_rr_wide, &near_wide);
+    if (wide.size() < pairs->size() + static_cast<std::size_t>(config_.motion_check_min_gain))
+      return false;
+  }
+  // The independent measurement: this scan in the previous one's frame, searched within 3
+  // standard deviations of the outlier component (at least a few cells, at most the configured
+  // window).
+  BackendConfig mc;
+  mc.scan_link_sigma = config_.motion_match_sigma;
+  mc.scan_link_resolution = config_.motion_match_resolution;
+  mc.scan_link_max_range = config_.motion_match_max_range;
+  mc.scan_link_min_overlap = config_.motion_match_min_overlap;
+  mc.scan_link_window_xy = std::min(config_.motion_match_window_xy,
+                                    std::max(3.0 * std::sqrt(std::max(Q_out(0, 0), Q_out(1, 1))),
+                                             3.0 * config_.motion_match_resolution));
+  mc.scan_link_window_theta =
+      std::min(config_.motion_match_window_theta, std::max(3.0 * std::sqrt(Q_out(2, 2)), 0.02));
+  std::vector<float> ranges;
+  ranges.reserve(view->ranges.size());
+  for (double r : view->ranges) ranges.push_back(static_cast<float>(r));
+  const ScanGeometry geometry{view->beam_angle_min, view->beam_angle_increment, 0.0,
+                              view->max_range};
+  const SensorMount mount{view->origin_x, view->origin_y, 0.0, false};
+  ++num_motion_checks_;
+  const ScanLink link = match_scans(dense_reference(last_ranges_, last_geometry_, last_mount_),
+                                    compact(ranges, geometry, mount), lp.u, mc);
+  if (!link.valid || !link.bounded) return false;
+  Eigen::Vector3d d = link.relative - lp.u;
+  d(2) = wrap_angle(d(2));
+  const Eigen::Matrix3d S = lp.Q + link.covariance;
+  const Eigen::LDLT<Eigen::Matrix3d> S_ldlt(S);
+  if (S_ldlt.info() != Eigen::Success) return false;
+  const double d2 = d.dot(S_ldlt.solve(d));
+  if (!(d2 > chi2_quantile_3(config_.motion_check_confidence))) return false;
+  // The odometry is an outlier: the product of the match and the outlier component.
+  const Eigen::Matrix3d K = Q_out * (Q_out + link.covariance).inverse();
+  Eigen::Vector3d u_f = lp.u + K * d;
+  u_f(2) = wrap_angle(u_f(2));
+  Eigen::Matrix3d C_f = (Eigen::Matrix3d::Identity() - K) * Q_out;
+  C_f = 0.5 * (C_f + C_f.transpose());
+  if (!u_f.allFinite() || !C_f.allFinite()) return false;
+  // Redo the predict: x_r = x_before (+) u_f, P_rr from the one before, P_rm = F_f F^-1 P_rm.
+  Eigen::Matrix3d F_f, G_f;
+  const Pose2 x_new = motion_model(lp.x_before, u_f, &F_f, &G_f);
+  const Eigen::Matrix3d P_rr_new =
+      F_f * lp.P_rr_before * F_f.transpose() + G_f * C_f * G_f.transpose();
+  const Eigen::Matrix3d T = F_f * lp.J_f_x.inverse();
+  const int nm = n_state() - 3;
+  const Eigen::MatrixXd P_rm_nominal = P_.topRightCorner(3, nm);
+  const auto set_prior = [&](const Pose2& x_r, const Eigen::Matrix3d& P_rr,
+                             const Eigen::MatrixXd& P_rm) {
+    if (nm > 0) {
+      P_.topRightCorner(3, nm) = P_rm;
+      P_.bottomLeftCorner(nm, 3) = P_rm.transpose();
+    }
+    P_.topLeftCorner<3, 3>() = P_rr;
+    x_.head<3>() = x_r;
+  };
+  set_prior(x_new, 0.5 * (P_rr_new + P_rr_new.transpose()), T * P_rm_nominal);
+  // The lines confirm it: at the new mean with the nominal prior's spread (a wider gate would find
+  // clutter) they pair clearly more. A match misled by clutter or an ambiguous view does not pass
+  // both tests.
+  std::vector<char> near_new;
+  std::vector<Candidate> pairs_new = associate(obs, lp.P_rr_after, &near_new);
+  if (pairs_new.size() < pairs->size() + static_cast<std::size_t>(config_.motion_check_min_gain)) {
+    set_prior(lp.x_after, lp.P_rr_after, P_rm_nominal);
+    return false;
+  }
+  ++num_motion_outliers_;
+  *pairs = std::move(pairs_new);
+  *near_feature = std::move(near_new);
+  return true;
+}
+
+}  // namespace slam_core

@@ -1,0 +1,104 @@
+"""The motion check (ekf/motion_check): odometry as a nominal/outlier mixture, decided by a scan match.
+
+A SICK-like scanner (180 beams over 180 deg, 1 scan per step) in a room; the robot drives and spins ~40 deg per
+scan, as on the Orebro log. One spin step's odometry heading is off by a few degrees, ~9x the modelled sigma of
+sick_lms.yaml (k_theta 1e-4: 0.5 deg per such step): the nominal filter cannot pair the scan's lines, and its
+heading stays wrong; with the check the scan match measures the increment, the chi^2 test rejects the odometry and
+the predict is redone. Without an outlier the check changes nothing (the same trajectory, bit for bit)."""
+
+import math
+
+import numpy as np
+import pytest
+from ekf_rgbd_slam import package_path
+from ekf_rgbd_slam.config import load_config
+from ekf_rgbd_slam.pipeline import ScanInput, SlamPipeline
+from ekf_rgbd_slam.sim.sensors import cast_rays
+from slam_core.geometry import wrap_angle
+
+# A 12 x 8 m room with a partition, a pillar and a cabinet: enough walls in every direction for lines and a match.
+WORLD = np.array(
+    [
+        [-6, -4, 6, -4],
+        [6, -4, 6, 4],
+        [6, 4, -6, 4],
+        [-6, 4, -6, -4],
+        [-2, 4, -2, 1.5],
+        [2.5, -4, 2.5, -1.5],
+        [0.5, 0.5, 1.3, 0.5],
+        [1.3, 0.5, 1.3, 1.1],
+        [1.3, 1.1, 0.5, 1.1],
+        [0.5, 1.1, 0.5, 0.5],
+        [-4.5, -2.5, -3.0, -2.5],
+        [-3.0, -2.5, -3.0, -3.2],
+    ],
+    dtype=float,
+)
+N_BEAMS, ANGLE_MIN, INCREMENT, RANGE_MAX = 181, -math.pi / 2, math.pi / 180, 50.0
+
+
+def compose(a, b):
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap_angle(a[2] + b[2])])
+
+
+def route():
+    """True increments: forward, a full spin in 40 deg steps, forward again, another spin."""
+    steps = [(0.3, 0.0, 0.0)] * 4 + [(0.05, 0.0, math.radians(40))] * 9 + [(0.3, 0.0, 0.0)] * 4
+    return [np.array(s) for s in steps + [(0.05, 0.0, math.radians(-40))] * 9]
+
+
+def run(motion_check, outlier, seed=0):
+    """The filter's poses and the true ones; outlier: (step, heading error [rad]) added to that odometry step."""
+    config, _ = load_config(
+        {"backend": {"enabled": False}, "ekf": {"motion_check": motion_check}},
+        yaml_path=package_path("config", "sick_lms.yaml"),
+    )
+    pipeline = SlamPipeline(config)
+    rng = np.random.default_rng(seed)
+    truth = np.array([-3.5, 0.5, 0.2])
+    odom = truth.copy()
+    estimates, truths = [], []
+    for k, u in enumerate([np.zeros(3)] + route()):
+        truth = compose(truth, u)
+        u_odom = u + [rng.normal(0, 0.003), rng.normal(0, 0.003), rng.normal(0, 0.002)] if k else u
+        if outlier and k == outlier[0]:
+            u_odom = u_odom + [0.0, 0.0, outlier[1]]
+        odom = compose(odom, u_odom)
+        angles = truth[2] + ANGLE_MIN + INCREMENT * np.arange(N_BEAMS)
+        ranges = cast_rays(truth[:2], angles, WORLD, RANGE_MAX) + rng.normal(0, 0.01, N_BEAMS)
+        scan = ScanInput(float(k), ranges.astype(np.float32), ANGLE_MIN, INCREMENT, 0.1, RANGE_MAX)
+        result = pipeline.process_scan(scan, odom)
+        assert result.status == "processed"
+        estimates.append(np.array(result.pose))
+        truths.append(truth)
+    return np.array(estimates), np.array(truths), pipeline.slam
+
+
+def heading_errors(estimates, truths):
+    # Map frame = the first odometry pose = the first true pose.
+    return np.degrees(np.abs([wrap_angle(e[2] - t[2]) for e, t in zip(estimates, truths)]))
+
+
+@pytest.mark.parametrize("step, error_deg", [(7, 4.0), (10, -5.0)])
+def test_a_heading_outlier_is_caught_by_the_scan_match(step, error_deg):
+    outlier = (step, math.radians(error_deg))
+    nominal, truths, slam_nominal = run(False, outlier)
+    checked, _, slam_checked = run(True, outlier)
+    err_nominal, err_checked = heading_errors(nominal, truths), heading_errors(checked, truths)
+    after = slice(step, None)
+    assert slam_nominal.num_motion_outliers == 0
+    assert slam_checked.num_motion_outliers >= 1
+    assert err_nominal[after].max() > 0.5 * abs(error_deg)
+    assert err_checked[after].max() < 1.0
+    # Measured (seed 0): nominal 4.1 / 5.1 deg, checked 0.22 / 0.21 deg; position 0.020 / 0.058 m vs 0.009 m.
+    pos_checked = np.hypot(*(checked - truths)[:, :2].T)[after].max()
+    assert pos_checked < 0.03
+
+
+def test_without_an_outlier_the_check_changes_nothing():
+    nominal, truths, _ = run(False, None)
+    checked, _, slam = run(True, None)
+    np.testing.assert_array_equal(checked, nominal)
+    assert slam.num_motion_outliers == 0
+    assert heading_errors(checked, truths).max() < 1.0
