@@ -1,4 +1,5 @@
-"""The motion check (ekf/motion_check): odometry as a nominal/outlier mixture, decided by a scan match.
+"""The motion check (ekf/motion_check): odometry as a nominal/outlier mixture, decided by a scan match; and the
+heading noise estimated online from scan matches of turning scans (ekf/motion_adapt).
 
 A SICK-like scanner (180 beams over 180 deg, 1 scan per step) in a room; the robot drives and spins ~40 deg per
 scan, as on the Orebro log. One spin step's odometry heading is off by a few degrees, ~9x the modelled sigma of
@@ -48,11 +49,17 @@ def route():
     return [np.array(s) for s in steps + [(0.05, 0.0, math.radians(-40))] * 9]
 
 
-def run(motion_check, outlier, seed=0):
-    """The filter's poses and the true ones; outlier: (step, heading error [rad]) added to that odometry step."""
+def run(motion_check, outlier, seed=0, adapt_samples=0, turn_scale=1.0):
+    """The filter's poses and the true ones; outlier: (step, heading error [rad]) added to that odometry step;
+    adapt_samples > 0: ekf/motion_adapt with that many samples; turn_scale: the odometry's turns are the true ones
+    times this (a wheel-base error)."""
+    ekf = {
+        "motion_check": motion_check,
+        "motion_adapt": adapt_samples > 0,
+        "motion_adapt_samples": max(adapt_samples, 2),
+    }
     config, _ = load_config(
-        {"backend": {"enabled": False}, "ekf": {"motion_check": motion_check}},
-        yaml_path=package_path("config", "sick_lms.yaml"),
+        {"backend": {"enabled": False}, "ekf": ekf}, yaml_path=package_path("config", "sick_lms.yaml")
     )
     pipeline = SlamPipeline(config)
     rng = np.random.default_rng(seed)
@@ -62,6 +69,7 @@ def run(motion_check, outlier, seed=0):
     for k, u in enumerate([np.zeros(3)] + route()):
         truth = compose(truth, u)
         u_odom = u + [rng.normal(0, 0.003), rng.normal(0, 0.003), rng.normal(0, 0.002)] if k else u
+        u_odom = u_odom * [1.0, 1.0, turn_scale]
         if outlier and k == outlier[0]:
             u_odom = u_odom + [0.0, 0.0, outlier[1]]
         odom = compose(odom, u_odom)
@@ -102,3 +110,21 @@ def test_without_an_outlier_the_check_changes_nothing():
     np.testing.assert_array_equal(checked, nominal)
     assert slam.num_motion_outliers == 0
     assert heading_errors(checked, truths).max() < 1.0
+
+
+def test_the_heading_noise_estimate_follows_the_odometry():
+    """Odometry that over-reads every turn by 6 % (2.4 deg per 40 deg step, ~5x the modelled sigma): the estimate
+    (from 2 samples on: motion_adapt_samples 4) rises to the observed error and the filter follows the turns; with
+    the turns right it stays at the configured value and changes nothing."""
+    configured = load_config({}, yaml_path=package_path("config", "sick_lms.yaml"))[0].ekf.motion_k_theta
+    bad_off, truths, _ = run(False, None, turn_scale=1.06)
+    bad_on, _, slam = run(False, None, adapt_samples=4, turn_scale=1.06)
+    # (2.4 deg)^2 / 0.70 rad = 2.5e-3 rad^2/rad per sample, over the median of chi^2(1): ~5e-3 (measured 4.7e-3).
+    assert 2e-3 < slam.motion_k_theta_estimate < 1.5e-2 and slam.num_motion_checks >= 10
+    # Measured (seed 0): max heading error 21.8 deg without the estimate, 2.2 deg with it (before it is in).
+    assert heading_errors(bad_off, truths).max() > 10.0
+    assert heading_errors(bad_on, truths).max() < 3.0 and heading_errors(bad_on, truths)[-1] < 0.5
+    good_off, _, _ = run(False, None)
+    good_on, _, slam = run(False, None, adapt_samples=4)
+    assert slam.motion_k_theta_estimate == configured and slam.num_motion_checks >= 10
+    np.testing.assert_array_equal(good_on, good_off)

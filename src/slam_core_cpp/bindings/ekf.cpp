@@ -209,7 +209,10 @@ void init_ekf(py::module_& m) {
       .def_readwrite("motion_match_window_xy", &EkfConfig::motion_match_window_xy)
       .def_readwrite("motion_match_window_theta", &EkfConfig::motion_match_window_theta)
       .def_readwrite("motion_match_max_range", &EkfConfig::motion_match_max_range)
-      .def_readwrite("motion_match_min_overlap", &EkfConfig::motion_match_min_overlap);
+      .def_readwrite("motion_match_min_overlap", &EkfConfig::motion_match_min_overlap)
+      .def_readwrite("motion_adapt", &EkfConfig::motion_adapt)
+      .def_readwrite("motion_adapt_min_turn", &EkfConfig::motion_adapt_min_turn)
+      .def_readwrite("motion_adapt_samples", &EkfConfig::motion_adapt_samples);
 
   py::class_<ViewCone>(m, "ViewCone")
       .def(py::init([](double ox, double oy, double heading, double half_fov, double max_range,
@@ -385,6 +388,7 @@ void init_ekf(py::module_& m) {
       .def_property_readonly("num_matched_last", &EkfSlam::num_matched_last)
       .def_property_readonly("num_motion_checks", &EkfSlam::num_motion_checks)
       .def_property_readonly("num_motion_outliers", &EkfSlam::num_motion_outliers)
+      .def_property_readonly("motion_k_theta_estimate", &EkfSlam::motion_k_theta_estimate)
       .def_property_readonly("entropy", py::cpp_function(&EkfSlam::entropy, kReleaseGil))
       .def("snapshot", &EkfSlam::snapshot, kReleaseGil)
       .def("restore", &EkfSlam::restore, py::arg("snapshot"), kReleaseGil);

@@ -160,6 +160,9 @@ EkfSlam::EkfSlam(const EkfConfig& c, const Pose2& initial_pose) : config_(c) {
   require(std::isfinite(c.motion_outlier_scale) && c.motion_outlier_scale >= 1.0 &&
               c.motion_outlier_scale <= 1e3,
           "motion_outlier_scale must be in [1, 1000]");
+  require(std::isfinite(c.motion_adapt_min_turn) && c.motion_adapt_min_turn > 0.0,
+          "motion_adapt_min_turn must be > 0");
+  require(c.motion_adapt_samples >= 2, "motion_adapt_samples must be >= 2");
   require(c.motion_check_min_gain >= 1, "motion_check_min_gain must be >= 1");
   require(finite_probability(c.motion_check_confidence),
           "motion_check_confidence must be in (0, 1)");
@@ -205,6 +208,8 @@ void EkfSlam::reset(const Pose2& pose) {
   last_ranges_.clear();
   num_motion_checks_ = 0;
   num_motion_outliers_ = 0;
+  heading_samples_.clear();
+  motion_k_theta_ = config_.motion_k_theta;
 }
 
 void EkfSlam::require_not_pending(const char* what) const {
@@ -233,7 +238,7 @@ void EkfSlam::predict(const Eigen::Vector3d& u) {
   const Pose2 x_new = motion_model(x_.head<3>(), u, &J_f_x, &J_f_u);
   require(std::abs(x_new(0)) <= kMaxPosition && std::abs(x_new(1)) <= kMaxPosition,
           "predict: the increment takes the robot beyond 1e8 m from the map origin");
-  const Eigen::Matrix3d Q = motion_noise(config_, u);
+  const Eigen::Matrix3d Q = motion_noise_now(u);
   const Eigen::Matrix3d P_rr = P_.topLeftCorner<3, 3>();
   const Eigen::Matrix3d P_rr_new = J_f_x * P_rr * J_f_x.transpose() + J_f_u * Q * J_f_u.transpose();
   const int nm = n_state() - 3;

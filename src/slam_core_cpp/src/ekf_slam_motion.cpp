@@ -13,6 +13,7 @@
 #include <Eigen/LU>
 #include <algorithm>
 #include <cmath>
+#include <deque>
 #include <limits>
 
 #include "slam_core/ekf_slam.hpp"
@@ -77,6 +78,64 @@ CompactScan dense_reference(const std::vector<float>& ranges, const ScanGeometry
 
 }  // namespace
 
+ScanLink EkfSlam::match_increment(const ViewCone& view, const Eigen::Vector3d& u, double window_xy,
+                                  double window_theta) {
+  BackendConfig mc;
+  mc.scan_link_sigma = config_.motion_match_sigma;
+  mc.scan_link_resolution = config_.motion_match_resolution;
+  mc.scan_link_max_range = config_.motion_match_max_range;
+  mc.scan_link_min_overlap = config_.motion_match_min_overlap;
+  mc.scan_link_window_xy = std::min(config_.motion_match_window_xy, window_xy);
+  mc.scan_link_window_theta = std::min(config_.motion_match_window_theta, window_theta);
+  std::vector<float> ranges;
+  ranges.reserve(view.ranges.size());
+  for (double r : view.ranges) ranges.push_back(static_cast<float>(r));
+  const ScanGeometry geometry{view.beam_angle_min, view.beam_angle_increment, 0.0, view.max_range};
+  const SensorMount mount{view.origin_x, view.origin_y, 0.0, false};
+  ++num_motion_checks_;
+  return match_scans(dense_reference(last_ranges_, last_geometry_, last_mount_),
+                     compact(ranges, geometry, mount), u, mc);
+}
+
+bool EkfSlam::adapt_heading_noise(const ViewCone* view) {
+  const LastPredict& lp = last_predict_;
+  if (lp.count != 1 || last_ranges_.empty() || !view || view->ranges.empty()) return false;
+  if (std::abs(lp.u(2)) < config_.motion_adapt_min_turn) return false;
+  if (x_.head<3>() != lp.x_after || P_.topLeftCorner<3, 3>() != lp.P_rr_after) return false;
+  const ScanLink link = match_increment(*view, lp.u, config_.motion_match_window_xy,
+                                        config_.motion_match_window_theta);
+  if (!link.valid || link.covariance(2, 2) > 1.0) return false;  // heading not bounded
+  // One sample of the heading variance per radian turned, the match's own variance taken off.
+  const double d = wrap_angle(link.relative(2) - lp.u(2));
+  heading_samples_.push_back((d * d - link.covariance(2, 2)) / std::abs(lp.u(2)));
+  if (static_cast<int>(heading_samples_.size()) > config_.motion_adapt_samples)
+    heading_samples_.pop_front();
+  if (2 * static_cast<int>(heading_samples_.size()) < config_.motion_adapt_samples) return false;
+  // The median of chi^2(1) is 0.4549: k = median(d^2 / |u_theta|) / 0.4549, never below the
+  // configured one (the estimate only says where the odometry is worse than its model).
+  std::vector<double> r(heading_samples_.begin(), heading_samples_.end());
+  std::nth_element(r.begin(), r.begin() + r.size() / 2, r.end());
+  const double k = std::max(config_.motion_k_theta, r[r.size() / 2] / 0.4549);
+  if (k == motion_k_theta_) return false;
+  motion_k_theta_ = k;
+  // This scan's predict again with it.
+  Eigen::Matrix3d J_f_x, J_f_u;
+  motion_model(lp.x_before, lp.u, &J_f_x, &J_f_u);
+  const Eigen::Matrix3d Q = motion_noise_now(lp.u);
+  const Eigen::Matrix3d P_rr =
+      J_f_x * lp.P_rr_before * J_f_x.transpose() + J_f_u * Q * J_f_u.transpose();
+  P_.topLeftCorner<3, 3>() = 0.5 * (P_rr + P_rr.transpose());
+  last_predict_.Q = Q;
+  last_predict_.P_rr_after = P_.topLeftCorner<3, 3>();
+  return true;
+}
+
+Eigen::Matrix3d EkfSlam::motion_noise_now(const Eigen::Vector3d& u) const {
+  Eigen::Matrix3d Q = motion_noise(config_, u);
+  Q(2, 2) += (motion_k_theta_ - config_.motion_k_theta) * std::abs(u(2));
+  return Q;
+}
+
 void EkfSlam::remember_scan(const ViewCone* view) {
   last_ranges_.clear();
   if (!view || view->ranges.empty()) return;
@@ -109,25 +168,11 @@ bool EkfSlam::check_motion(const std::vector<Obs>& obs, const ViewCone* view,
   // The independent measurement: this scan in the previous one's frame, searched within 3
   // standard deviations of the outlier component (at least a few cells, at most the configured
   // window).
-  BackendConfig mc;
-  mc.scan_link_sigma = config_.motion_match_sigma;
-  mc.scan_link_resolution = config_.motion_match_resolution;
-  mc.scan_link_max_range = config_.motion_match_max_range;
-  mc.scan_link_min_overlap = config_.motion_match_min_overlap;
-  mc.scan_link_window_xy = std::min(config_.motion_match_window_xy,
-                                    std::max(3.0 * std::sqrt(std::max(Q_out(0, 0), Q_out(1, 1))),
-                                             3.0 * config_.motion_match_resolution));
-  mc.scan_link_window_theta =
-      std::min(config_.motion_match_window_theta, std::max(3.0 * std::sqrt(Q_out(2, 2)), 0.02));
-  std::vector<float> ranges;
-  ranges.reserve(view->ranges.size());
-  for (double r : view->ranges) ranges.push_back(static_cast<float>(r));
-  const ScanGeometry geometry{view->beam_angle_min, view->beam_angle_increment, 0.0,
-                              view->max_range};
-  const SensorMount mount{view->origin_x, view->origin_y, 0.0, false};
-  ++num_motion_checks_;
-  const ScanLink link = match_scans(dense_reference(last_ranges_, last_geometry_, last_mount_),
-                                    compact(ranges, geometry, mount), lp.u, mc);
+  const ScanLink link =
+      match_increment(*view, lp.u,
+                      std::max(3.0 * std::sqrt(std::max(Q_out(0, 0), Q_out(1, 1))),
+                               3.0 * config_.motion_match_resolution),
+                      std::max(3.0 * std::sqrt(Q_out(2, 2)), 0.02));
   if (!link.valid || !link.bounded) return false;
   Eigen::Vector3d d = link.relative - lp.u;
   d(2) = wrap_angle(d(2));

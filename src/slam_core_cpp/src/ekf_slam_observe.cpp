@@ -393,10 +393,10 @@ void EkfSlam::observe_begin(const std::vector<LineSegment>& lines, const ViewCon
   // 1. Gating and association at the prior; the motion check may redo the predict.
   std::vector<char> near_feature;
   std::vector<Candidate> pairs = associate(obs, P_.topLeftCorner<3, 3>(), &near_feature);
-  if (config_.motion_check) {
-    check_motion(obs, view, &pairs, &near_feature);
-    remember_scan(view);
-  }
+  if (config_.motion_adapt && adapt_heading_noise(view))
+    pairs = associate(obs, P_.topLeftCorner<3, 3>(), &near_feature);
+  if (config_.motion_check) check_motion(obs, view, &pairs, &near_feature);
+  if (config_.motion_check || config_.motion_adapt) remember_scan(view);
   last_predict_.count = 0;
   const Eigen::Matrix3d P_rr = P_.topLeftCorner<3, 3>();
 

@@ -1049,6 +1049,7 @@ class SlamPipeline:
             "ekf_features_reactivated": self.features_reactivated,
             "ekf_motion_checks": self.slam.num_motion_checks,  # scan matches of ekf/motion_check ...
             "ekf_motion_outliers": self.slam.num_motion_outliers,  # ... and the increments it took as outliers
+            "ekf_motion_k_theta": self.slam.motion_k_theta_estimate,  # [rad^2/rad] in use (ekf/motion_adapt)
         }
         if self.grid is not None:  # memory of the sparse grid: 8 bytes per cell of the tiles scans touched
             out["grid_cells_allocated"] = self.grid.allocated_cells()

@@ -12,6 +12,7 @@
 
 #include <Eigen/Core>
 #include <cstdint>
+#include <deque>
 #include <map>
 #include <string>
 #include <unordered_map>
@@ -21,6 +22,8 @@
 #include "slam_core/line_extraction.hpp"
 
 namespace slam_core {
+
+struct ScanLink;  // keyframe_backend.hpp
 
 enum class Association { kNearestNeighbour = 0, kJcbb = 1 };
 enum class MeasurementNoise { kLine = 0, kConstant = 1 };
@@ -99,6 +102,14 @@ struct EkfConfig {
   double motion_match_window_theta = 0.15;  // [rad] ... and this
   double motion_match_max_range = 10.0;     // [m] beams beyond this are not matched
   double motion_match_min_overlap = 0.5;    // fraction of endpoints the match must explain
+  // Heading noise estimated online: a turning scan (|u_theta| >= motion_adapt_min_turn, where the
+  // odometry's rotation noise dominates the match's error) is matched against the previous scan;
+  // motion_k_theta becomes the median over the last motion_adapt_samples of (d^2 - var_match) /
+  // |u_theta| (d: match minus odometry heading) over the median of chi^2(1), once half of them are
+  // in, never below the configured value. The quality of odometry is the robot's, not the sensor's.
+  bool motion_adapt = false;
+  double motion_adapt_min_turn = 0.2;  // [rad]
+  int motion_adapt_samples = 20;
 };
 
 /// A field of view in the robot frame used to predict which features should have been seen (for
@@ -228,6 +239,9 @@ class EkfSlam {
   /// scans whose odometry increment was taken as an outlier (the predict redone).
   std::int64_t num_motion_checks() const { return num_motion_checks_; }
   std::int64_t num_motion_outliers() const { return num_motion_outliers_; }
+  /// The heading noise the predict uses [rad^2/rad]: motion_k_theta, or its online estimate
+  /// (motion_adapt).
+  double motion_k_theta_estimate() const { return motion_k_theta_; }
   /// 1/2 ln((2 pi e)^3 det P_rr) [nats]; -inf when P_rr is singular (e.g. at the start with zero
   /// initial sigma).
   double entropy() const;
@@ -367,6 +381,15 @@ class EkfSlam {
                     std::vector<Candidate>* pairs, std::vector<char>* near_feature);
   /// Keeps the view's ranges as the previous scan of the motion check (cleared without ranges).
   void remember_scan(const ViewCone* view);
+  /// This scan (view) matched against the previous one around increment u, in a window of at most
+  /// these (and the configured) sizes.
+  ScanLink match_increment(const ViewCone& view, const Eigen::Vector3d& u, double window_xy,
+                           double window_theta);
+  /// motion_adapt: a heading sample from a turning scan's match; true when the estimated
+  /// motion_k_theta changed (this scan's P_rr redone with it).
+  bool adapt_heading_noise(const ViewCone* view);
+  /// Q(u) with the current (estimated) heading noise.
+  Eigen::Matrix3d motion_noise_now(const Eigen::Vector3d& u) const;
   std::vector<Candidate> nearest_neighbour(std::vector<Candidate> gated, int num_obs) const;
   std::vector<Candidate> jcbb(const std::vector<Candidate>& gated,
                               const std::vector<Obs>& obs) const;
@@ -500,6 +523,9 @@ class EkfSlam {
   SensorMount last_mount_;
   std::int64_t num_motion_checks_ = 0;
   std::int64_t num_motion_outliers_ = 0;
+  // motion_adapt: the last heading samples (variance per radian turned) and the estimate in use.
+  std::deque<double> heading_samples_;
+  double motion_k_theta_ = 0.0;
 };
 
 }  // namespace slam_core

@@ -79,6 +79,14 @@ class EkfConfig:
     motion_match_window_theta: float = 0.15  # [rad] ... and this
     motion_match_max_range: float = 10.0  # [m] beams beyond this are not matched
     motion_match_min_overlap: float = 0.5  # fraction of the scan's endpoints the match must explain
+    # Heading noise estimated online (the odometry's quality is the robot's, not the sensor's): each turning scan
+    # (|u_theta| >= motion_adapt_min_turn, where the odometry's rotation noise dominates the match's error) is
+    # matched against the previous one; motion_k_theta becomes median((d^2 - var_match) / |u_theta|) / 0.4549 (the
+    # median of chi^2(1)) over the last motion_adapt_samples, d = match minus odometry heading, once half of them
+    # are in; never below the configured motion_k_theta.
+    motion_adapt: bool = False  # estimate motion_k_theta online from scan matches of turning scans
+    motion_adapt_min_turn: float = 0.2  # [rad] odometry turn of a scan that gives a sample
+    motion_adapt_samples: int = 20  # samples in the running median
 
     def to_cpp(self):
         return to_cpp(self, _core.EkfConfig, enums={"association": _ASSOCIATION, "measurement_noise": _NOISE})
@@ -346,6 +354,12 @@ class EkfSlam:
     def num_motion_checks(self) -> int:
         """Scan matches the motion check ran since construction or reset()."""
         return self._impl.num_motion_checks
+
+    @property
+    @serialized
+    def motion_k_theta_estimate(self) -> float:
+        """[rad^2/rad] the heading noise the predict uses: motion_k_theta or its online estimate (motion_adapt)."""
+        return self._impl.motion_k_theta_estimate
 
     @property
     @serialized
