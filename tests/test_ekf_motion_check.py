@@ -56,7 +56,7 @@ def run(motion_check, outlier, seed=0, adapt_samples=0, turn_scale=1.0):
     ekf = {
         "motion_check": motion_check,
         "motion_adapt": adapt_samples > 0,
-        "motion_adapt_samples": max(adapt_samples, 2),
+        "motion_adapt_min_samples": max(adapt_samples, 1),
     }
     config, _ = load_config(
         {"backend": {"enabled": False}, "ekf": ekf}, yaml_path=package_path("config", "sick_lms.yaml")
@@ -114,17 +114,17 @@ def test_without_an_outlier_the_check_changes_nothing():
 
 def test_the_heading_noise_estimate_follows_the_odometry():
     """Odometry that over-reads every turn by 6 % (2.4 deg per 40 deg step, ~5x the modelled sigma): the estimate
-    (from 2 samples on: motion_adapt_samples 4) rises to the observed error and the filter follows the turns; with
+    (from 2 samples on: motion_adapt_min_samples 2) rises to the observed error and the filter follows the turns; with
     the turns right it stays at the configured value and changes nothing."""
     configured = load_config({}, yaml_path=package_path("config", "sick_lms.yaml"))[0].ekf.motion_k_theta
     bad_off, truths, _ = run(False, None, turn_scale=1.06)
-    bad_on, _, slam = run(False, None, adapt_samples=4, turn_scale=1.06)
+    bad_on, _, slam = run(False, None, adapt_samples=2, turn_scale=1.06)
     # (2.4 deg)^2 / 0.70 rad = 2.5e-3 rad^2/rad per sample, over the median of chi^2(1): ~5e-3 (measured 4.7e-3).
     assert 2e-3 < slam.motion_k_theta_estimate < 1.5e-2 and slam.num_motion_checks >= 10
     # Measured (seed 0): max heading error 21.8 deg without the estimate, 2.2 deg with it (before it is in).
     assert heading_errors(bad_off, truths).max() > 10.0
     assert heading_errors(bad_on, truths).max() < 3.0 and heading_errors(bad_on, truths)[-1] < 0.5
     good_off, _, _ = run(False, None)
-    good_on, _, slam = run(False, None, adapt_samples=4)
+    good_on, _, slam = run(False, None, adapt_samples=2)
     assert slam.motion_k_theta_estimate == configured and slam.num_motion_checks >= 10
     np.testing.assert_array_equal(good_on, good_off)

@@ -212,7 +212,8 @@ void init_ekf(py::module_& m) {
       .def_readwrite("motion_match_min_overlap", &EkfConfig::motion_match_min_overlap)
       .def_readwrite("motion_adapt", &EkfConfig::motion_adapt)
       .def_readwrite("motion_adapt_min_turn", &EkfConfig::motion_adapt_min_turn)
-      .def_readwrite("motion_adapt_samples", &EkfConfig::motion_adapt_samples);
+      .def_readwrite("motion_adapt_samples", &EkfConfig::motion_adapt_samples)
+      .def_readwrite("motion_adapt_min_samples", &EkfConfig::motion_adapt_min_samples);
 
   py::class_<ViewCone>(m, "ViewCone")
       .def(py::init([](double ox, double oy, double heading, double half_fov, double max_range,

@@ -162,7 +162,9 @@ EkfSlam::EkfSlam(const EkfConfig& c, const Pose2& initial_pose) : config_(c) {
           "motion_outlier_scale must be in [1, 1000]");
   require(std::isfinite(c.motion_adapt_min_turn) && c.motion_adapt_min_turn > 0.0,
           "motion_adapt_min_turn must be > 0");
-  require(c.motion_adapt_samples >= 2, "motion_adapt_samples must be >= 2");
+  require(c.motion_adapt_min_samples >= 1, "motion_adapt_min_samples must be >= 1");
+  require(c.motion_adapt_samples >= c.motion_adapt_min_samples,
+          "motion_adapt_samples must be >= motion_adapt_min_samples");
   require(c.motion_check_min_gain >= 1, "motion_check_min_gain must be >= 1");
   require(finite_probability(c.motion_check_confidence),
           "motion_check_confidence must be in (0, 1)");

@@ -110,7 +110,7 @@ bool EkfSlam::adapt_heading_noise(const ViewCone* view) {
   heading_samples_.push_back((d * d - link.covariance(2, 2)) / std::abs(lp.u(2)));
   if (static_cast<int>(heading_samples_.size()) > config_.motion_adapt_samples)
     heading_samples_.pop_front();
-  if (2 * static_cast<int>(heading_samples_.size()) < config_.motion_adapt_samples) return false;
+  if (static_cast<int>(heading_samples_.size()) < config_.motion_adapt_min_samples) return false;
   // The median of chi^2(1) is 0.4549: k = median(d^2 / |u_theta|) / 0.4549, never below the
   // configured one (the estimate only says where the odometry is worse than its model).
   std::vector<double> r(heading_samples_.begin(), heading_samples_.end());

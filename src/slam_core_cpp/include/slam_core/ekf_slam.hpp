@@ -104,12 +104,14 @@ struct EkfConfig {
   double motion_match_min_overlap = 0.5;    // fraction of endpoints the match must explain
   // Heading noise estimated online: a turning scan (|u_theta| >= motion_adapt_min_turn, where the
   // odometry's rotation noise dominates the match's error) is matched against the previous scan;
-  // motion_k_theta becomes the median over the last motion_adapt_samples of (d^2 - var_match) /
-  // |u_theta| (d: match minus odometry heading) over the median of chi^2(1), once half of them are
-  // in, never below the configured value. The quality of odometry is the robot's, not the sensor's.
+  // motion_k_theta becomes the median of (d^2 - var_match) / |u_theta| (d: match minus odometry
+  // heading) over the median of chi^2(1), over the last motion_adapt_samples (the robot's
+  // odometry does not change: a long memory), once motion_adapt_min_samples are in, never below
+  // the configured value. The quality of odometry is the robot's, not the sensor's.
   bool motion_adapt = false;
   double motion_adapt_min_turn = 0.2;  // [rad]
-  int motion_adapt_samples = 20;
+  int motion_adapt_samples = 1000;
+  int motion_adapt_min_samples = 10;
 };
 
 /// A field of view in the robot frame used to predict which features should have been seen (for

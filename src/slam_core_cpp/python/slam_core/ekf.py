@@ -82,11 +82,12 @@ class EkfConfig:
     # Heading noise estimated online (the odometry's quality is the robot's, not the sensor's): each turning scan
     # (|u_theta| >= motion_adapt_min_turn, where the odometry's rotation noise dominates the match's error) is
     # matched against the previous one; motion_k_theta becomes median((d^2 - var_match) / |u_theta|) / 0.4549 (the
-    # median of chi^2(1)) over the last motion_adapt_samples, d = match minus odometry heading, once half of them
-    # are in; never below the configured motion_k_theta.
+    # median of chi^2(1)) over the last motion_adapt_samples, d = match minus odometry heading, once
+    # motion_adapt_min_samples are in; never below the configured motion_k_theta.
     motion_adapt: bool = False  # estimate motion_k_theta online from scan matches of turning scans
     motion_adapt_min_turn: float = 0.2  # [rad] odometry turn of a scan that gives a sample
-    motion_adapt_samples: int = 20  # samples in the running median
+    motion_adapt_samples: int = 1000  # samples in the median (the newest; a robot's odometry does not change)
+    motion_adapt_min_samples: int = 10  # ... at least this many before the estimate is used
 
     def to_cpp(self):
         return to_cpp(self, _core.EkfConfig, enums={"association": _ASSOCIATION, "measurement_noise": _NOISE})
