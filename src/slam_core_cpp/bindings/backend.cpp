@@ -303,15 +303,9 @@ void init_backend(py::module_& m) {
          double angle_increment, double range_min, double range_max, const Eigen::Vector3d& guess,
          const BackendConfig& config) {
         // Both scans from one sensor at the robot's origin: compacted as keyframe scans are.
+        const ScanGeometry geometry{angle_min, angle_increment, range_min, range_max};
         auto compact = [&](const std::vector<float>& r) {
-          CompactScan c;
-          c.geometry = ScanGeometry{angle_min, angle_increment, range_min, range_max};
-          for (float v : r) {
-            const bool ok = std::isfinite(v) && v >= range_min && v <= range_max && v < 65.5345;
-            c.ranges_mm.push_back(ok ? static_cast<std::uint16_t>(std::lround(v * 1000.0))
-                                     : CompactScan::kNoReturn);
-          }
-          return c;
+          return CompactScan::from_ranges(r.data(), r.size(), geometry, SensorMount{});
         };
         ScanLink l;
         {

@@ -34,18 +34,10 @@ double chi2_quantile_3(double p) {
   return 0.5 * (lo + hi);
 }
 
-CompactScan compact(const std::vector<float>& ranges, const ScanGeometry& g,
-                    const SensorMount& mount) {
-  CompactScan c;
-  c.geometry = g;
-  c.mount = mount;
-  c.ranges_mm.reserve(ranges.size());
-  for (float v : ranges) {
-    const bool ok = std::isfinite(v) && v > 0.0f && v <= g.range_max && v < 65.5345f;
-    c.ranges_mm.push_back(ok ? static_cast<std::uint16_t>(std::lround(v * 1000.0))
-                             : CompactScan::kNoReturn);
-  }
-  return c;
+/// The filter's ranges compacted as keyframe scans are (range_min 0: only a positive range counts).
+CompactScan compact(const std::vector<float>& ranges, ScanGeometry g, const SensorMount& mount) {
+  g.range_min = std::max(g.range_min, static_cast<double>(std::numeric_limits<float>::min()));
+  return CompactScan::from_ranges(ranges.data(), ranges.size(), g, mount);
 }
 
 /// The reference scan with kUpsample beams per beam, ranges interpolated between neighbours on

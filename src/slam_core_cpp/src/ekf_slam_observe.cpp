@@ -405,7 +405,6 @@ void EkfSlam::observe_begin(const std::vector<LineSegment>& lines, const ViewCon
   obs.reserve(lines.size());
   for (std::size_t i = 0; i < lines.size(); ++i)
     obs.push_back(prepare(lines[i], static_cast<int>(i)));
-  const int num_obs = static_cast<int>(obs.size());
   // 0. The active window at the prior pose: features that come back are in the state for this
   // scan's gating.
   int num_deactivated = 0, num_reactivated = 0;

@@ -44,6 +44,21 @@ std::vector<float> CompactScan::ranges() const {
   return r;
 }
 
+CompactScan CompactScan::from_ranges(const float* ranges, std::size_t num_ranges,
+                                     const ScanGeometry& geometry, const SensorMount& mount) {
+  CompactScan c;
+  c.geometry = geometry;
+  c.mount = mount;
+  c.ranges_mm.resize(num_ranges);
+  for (std::size_t i = 0; i < num_ranges; ++i) {
+    const double r = ranges[i];
+    const bool valid =
+        std::isfinite(r) && r >= geometry.range_min && r <= geometry.range_max && r < 65.5345;
+    c.ranges_mm[i] = valid ? static_cast<std::uint16_t>(std::lround(r * 1000.0)) : kNoReturn;
+  }
+  return c;
+}
+
 Eigen::Vector3d odometry_residual(const Pose2& a, const Pose2& b, const Eigen::Vector3d& u,
                                   Eigen::Matrix3d* J_r_a, Eigen::Matrix3d* J_r_b) {
   const double c = std::cos(a(2)), s = std::sin(a(2));
@@ -460,18 +475,8 @@ bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const Ekf
     if (lm.first_keyframe < 0) lm.first_keyframe = index;
     lm.last_keyframe = index;
   }
-  auto scan = std::make_shared<CompactScan>();
-  scan->geometry = geometry;
-  scan->mount = mount;
-  scan->ranges_mm.resize(num_ranges);
-  for (std::size_t i = 0; i < num_ranges; ++i) {
-    const double r = ranges[i];
-    const bool valid =
-        std::isfinite(r) && r >= geometry.range_min && r <= geometry.range_max && r < 65.5345;
-    scan->ranges_mm[i] =
-        valid ? static_cast<std::uint16_t>(std::lround(r * 1000.0)) : CompactScan::kNoReturn;
-  }
-  kf.scan = scan;
+  kf.scan =
+      std::make_shared<CompactScan>(CompactScan::from_ranges(ranges, num_ranges, geometry, mount));
   keyframes_.push_back(std::move(kf));
   for (const KeyframeLine& l : keyframes_.back().lines) {
     if (l.landmark_id >= 0) update_extent(l.landmark_id, keyframes_.back().pose, l);

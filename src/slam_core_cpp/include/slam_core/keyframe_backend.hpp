@@ -120,6 +120,10 @@ struct CompactScan {
   ScanGeometry geometry;
   SensorMount mount;
   std::vector<float> ranges() const;  // [m], NaN for kNoReturn
+  /// Ranges [m] to the millimetre; one not finite, outside [range_min, range_max] or beyond
+  /// 65.5 m is kNoReturn.
+  static CompactScan from_ranges(const float* ranges, std::size_t num_ranges,
+                                 const ScanGeometry& geometry, const SensorMount& mount);
   std::size_t bytes() const {
     return sizeof(CompactScan) + ranges_mm.size() * sizeof(std::uint16_t);
   }
