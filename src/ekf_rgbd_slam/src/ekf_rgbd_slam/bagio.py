@@ -71,6 +71,70 @@ class BagReadError(BagError):
     pass
 
 
+class _IndexBlock:
+    """The entries of one connection in one chunk's index as int64 rows (time, chunk position, offset)."""
+
+    def __init__(self, seq, entries):
+        self.seq = seq  # the order it was read in
+        self.entry_type = type(entries[0])
+        self.rows = np.array(entries, dtype=np.int64).reshape(-1, 3)
+
+    def __lt__(self, other):  # (rosbags sorts each connection's list; the order is set by _CompactIndex)
+        return self.seq < other.seq
+
+
+class _CompactIndex:
+    """One connection's message index as int64 columns: 24 bytes an entry instead of rosbags' tuple of three Python
+    ints (~170 bytes; the campus route's 634 000 entries held ~107 MB, and freed Python objects do not give the
+    memory back). Entries in rosbags' order (its stable sort by time of the entries as read); iterated as rosbags'
+    own entry type, a block at a time, so its messages() reads them unchanged."""
+
+    _BLOCK = 4096
+
+    def __init__(self, blocks):
+        blocks = sorted(blocks, key=lambda b: b.seq)
+        self._type = blocks[0].entry_type if blocks else tuple
+        rows = np.concatenate([b.rows for b in blocks]) if blocks else np.zeros((0, 3), np.int64)
+        self._rows = rows[np.argsort(rows[:, 0], kind="stable")]
+
+    def __len__(self):
+        return len(self._rows)
+
+    def __iter__(self):
+        make = self._type
+        for start in range(0, len(self._rows), self._BLOCK):
+            for row in self._rows[start : start + self._BLOCK].tolist():
+                yield make(*row)
+
+
+_compact_reader = None
+
+
+def _compact_index_reader():
+    """rosbags' Reader with each chunk's index data kept as int64 rows (_CompactIndex) as it is read."""
+    global _compact_reader
+    if _compact_reader is None:
+        from rosbags.rosbag1 import Reader
+
+        class CompactIndexReader(Reader):
+            def read_index_data(self, pos, indexes):
+                part = collections.defaultdict(list)
+                super().read_index_data(pos, part)
+                for conn, entries in part.items():
+                    if entries:
+                        indexes[conn].append(_IndexBlock(self._blocks_read, entries))
+                        self._blocks_read += 1
+
+            def open(self):
+                self._blocks_read = 0
+                super().open()
+                self.indexes = {conn: _CompactIndex(blocks) for conn, blocks in self.indexes.items()}
+                self.connections = [c._replace(msgcount=len(self.indexes[c.id])) for c in self.connections]
+
+        _compact_reader = CompactIndexReader
+    return _compact_reader
+
+
 def ros1_typestore():
     """ROS 1 Noetic type store plus tf2_msgs/TFMessage (which the stock store lacks)."""
     from rosbags.typesys import Stores, get_typestore, get_types_from_msg
@@ -253,13 +317,13 @@ class Bag:
         base_frame="base_link",
         camera_info_topic=None,
     ):
-        from rosbags.rosbag1 import Reader, ReaderError
+        from rosbags.rosbag1 import ReaderError
 
         self.path = str(path)
         if not os.path.isfile(self.path):
             raise BagNotFoundError("%s: no such bag file" % self.path)
         _check_header(self.path)
-        self._reader = Reader(self.path)
+        self._reader = _compact_index_reader()(self.path)
         self.reader_name = "rosbags"
         try:
             self._reader.open()

@@ -49,23 +49,53 @@ def atomic_write(path, data, mode="wb"):
             f.write(data)
 
 
-def occupancy_to_pgm_pixels(data, width, height):
-    """OccupancyGrid data (row-major, row 0 at the bottom) -> (height, width) uint8 image, row 0 at the top."""
+def _pgm_lookup():
+    """map_saver's pixel of every int8 occupancy value, indexed by the value's byte (uint8 view)."""
+    values = np.arange(256, dtype=np.uint8).view(np.int8).astype(np.int16)
+    lut = np.full(256, 205, dtype=np.uint8)
+    lut[(values >= 0) & (values <= FREE_MAX)] = 254
+    lut[values >= OCCUPIED_MIN] = 0
+    return lut
+
+
+_PGM_LOOKUP = _pgm_lookup()
+
+
+def occupancy_to_pgm_pixels(data, width, height, out=None):
+    """OccupancyGrid data (row-major, row 0 at the bottom) -> (height, width) uint8 image, row 0 at the top.
+    int8 data (the grid's own) goes through a 256-entry table, a block of rows at a time, into `out` (a (height, width) uint8 array,
+    or a new one): no int16 copy or masks of the whole grid (a campus grid has 15 M cells)."""
+    cells = np.asarray(data)
+    if cells.dtype == np.int8:
+        cells = cells.reshape(height, width)[::-1].view(np.uint8)
+        if out is None:
+            out = np.empty((height, width), dtype=np.uint8)
+        rows = max(1, (1 << 20) // max(1, width))  # a block of rows at a time: indexing casts to intp (8 bytes)
+        for r in range(0, height, rows):
+            out[r : r + rows] = _PGM_LOOKUP[cells[r : r + rows]]
+        return out
     cells = np.asarray(data, dtype=np.int16).reshape(height, width)
     pixels = np.full(cells.shape, 205, dtype=np.uint8)
     pixels[(cells >= 0) & (cells <= FREE_MAX)] = 254
     pixels[cells >= OCCUPIED_MIN] = 0
-    return pixels[::-1]
+    if out is None:
+        return pixels[::-1]
+    out[...] = pixels[::-1]
+    return out
 
 
 def map_file_contents(prefix, data, width, height, resolution, origin_x, origin_y, origin_yaw=0.0):
-    """(PREFIX.pgm bytes, PREFIX.yaml bytes) exactly as map_saver writes them."""
-    pixels = occupancy_to_pgm_pixels(data, width, height)
-    header = "P5\n# CREATOR: map_saver.cpp %.3f m/pix\n%d %d\n255\n" % (resolution, width, height)
+    """(PREFIX.pgm bytes, PREFIX.yaml bytes) exactly as map_saver writes them. The PGM is one bytearray the pixels
+    are written into (no copies of the image beside it)."""
+    header = ("P5\n# CREATOR: map_saver.cpp %.3f m/pix\n%d %d\n255\n" % (resolution, width, height)).encode("ascii")
+    pgm = bytearray(len(header) + width * height)
+    pgm[: len(header)] = header
+    pixels = np.frombuffer(pgm, dtype=np.uint8, count=width * height, offset=len(header)).reshape(height, width)
+    occupancy_to_pgm_pixels(data, width, height, out=pixels)
     text = (
         "image: %s\nresolution: %f\norigin: [%f, %f, %f]\nnegate: 0\noccupied_thresh: 0.65\n" "free_thresh: 0.196\n\n"
     ) % (os.path.basename(prefix) + ".pgm", resolution, origin_x, origin_y, origin_yaw)
-    return header.encode("ascii") + pixels.tobytes(), text.encode("ascii")
+    return pgm, text.encode("ascii")
 
 
 def save_map(prefix, data, width, height, resolution, origin_x, origin_y, origin_yaw=0.0):

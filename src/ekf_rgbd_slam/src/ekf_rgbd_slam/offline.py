@@ -18,6 +18,7 @@ OUT/map` extends it with another bag, `--mode localization --map OUT/map` locali
 """
 
 import argparse
+import array
 import collections
 import dataclasses
 import os
@@ -25,6 +26,7 @@ import sys
 import time
 
 import genpy
+import numpy as np
 import rospy
 import tf2_py as tf2
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
@@ -57,7 +59,7 @@ class OfflineRun:
         self.pending = collections.deque()
         self.latest_odometry = None
         self.latest_bag_time = None
-        self.ground_truth = []
+        self.ground_truth = array.array("d")  # (stamp, x, y, theta) rows, flat: 32 bytes a pose (204 761 on campus)
         self.resets = 0
 
     def _time_jump(self, _stamp):
@@ -80,7 +82,7 @@ class OfflineRun:
                 self.odometry_buffer.add(ev.stamp, (ev.x, ev.y, ev.theta))
             self.latest_odometry = ev.stamp_ns
         elif isinstance(ev, bagio.GroundTruthEvent):
-            self.ground_truth.append((ev.stamp, ev.x, ev.y, ev.theta))
+            self.ground_truth.extend((ev.stamp, ev.x, ev.y, ev.theta))
         elif isinstance(ev, (bagio.ScanEvent, bagio.CameraEvent)):
             self.pending.append(ev)
         elif isinstance(ev, bagio.BadRecordEvent):
@@ -228,7 +230,7 @@ def run_bag(
     done = time.perf_counter()
     wall = done - wall0  # the real-time factor counts the final optimization too
     if ground_truth is None and run.ground_truth:
-        ground_truth = outputs.trajectory_of(run.ground_truth)
+        ground_truth = outputs.trajectory_of(np.frombuffer(run.ground_truth, dtype=np.float64).reshape(-1, 4))
     metrics = {
         "bag": os.path.abspath(bag_path),
         "bag_duration_s": duration,

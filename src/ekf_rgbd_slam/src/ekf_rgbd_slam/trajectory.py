@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from ekf_rgbd_slam.mapio import atomic_write
+from ekf_rgbd_slam.mapio import atomic_path
 from ekf_rgbd_slam.yaw_quaternion import quaternion_from_yaw, yaw_from_quaternion
 
 
@@ -65,11 +65,17 @@ def read_tum(path):
 def write_tum(path, traj, header=None):
     """Write traj as TUM (z = 0; stamps and positions to the microsecond and micrometre), atomically; `header`
     lines are written as `# ` comments."""
-    lines = ["# %s\n" % h for h in (header or "").splitlines()]
-    for t, (x, y, th) in zip(traj.stamps, traj.poses):
-        _qx, _qy, qz, qw = quaternion_from_yaw(th)
-        lines.append("%.6f %.6f %.6f 0 0 0 %.9f %.9f\n" % (t, x, y, qz, qw))
-    atomic_write(path, "".join(lines), "w")
+    with atomic_path(path) as tmp:
+        with open(tmp, "w") as f:
+            f.write("".join("# %s\n" % h for h in (header or "").splitlines()))
+            lines = []
+            for t, (x, y, th) in zip(traj.stamps, traj.poses):
+                _qx, _qy, qz, qw = quaternion_from_yaw(th)
+                lines.append("%.6f %.6f %.6f 0 0 0 %.9f %.9f\n" % (t, x, y, qz, qw))
+                if len(lines) == 4096:  # in blocks: a 200 000-pose trajectory's text is not held whole
+                    f.write("".join(lines))
+                    lines = []
+            f.write("".join(lines))
 
 
 def to_evo(traj):
