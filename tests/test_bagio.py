@@ -135,3 +135,40 @@ def test_real_bag_with_bad_index_then_rewritten(shared_data, tmp_path, monkeypat
         scans = list(bag.messages())
     assert len(scans) == 360 and all(len(s.ranges) == len(scans[0].ranges) > 0 for s in scans)
     assert scans[0].angle_increment > 0 and math.isfinite(scans[0].range_max)
+
+
+def test_compact_index_reads_as_rosbags(tmp_path):
+    """The reader's int64 index (bagio._CompactIndex) gives rosbags' own messages, in its order, at 24 bytes an
+    entry: many chunks, two topics with equal stamps, stamps out of order within a topic, a time window."""
+    from rosbags.rosbag1 import Reader
+
+    path = tmp_path / "chunks.bag"
+    rng = np.random.default_rng(3)
+    with Writer(path) as writer:
+        writer.chunk_threshold = 300  # bytes: a new chunk every few messages
+        conns = [writer.add_connection(t, "std_msgs/msg/String", typestore=bagio.ros1_typestore()) for t in "ab"]
+        for k in range(400):
+            t = 10**9 + 10**6 * int(k + rng.integers(-3, 4))  # out of order by a few ms, often equal
+            data = bytes([5, 0, 0, 0]) + ("%05d" % k).encode()
+            writer.write(conns[k % 2], t, data)
+            if k % 7 == 0:
+                writer.write(conns[1 - k % 2], t, data)  # the same stamp on the other topic
+    plain = Reader(path)
+    plain.open()
+    compact = bagio._compact_index_reader()(path)
+    compact.open()
+    try:
+        assert len(compact.chunk_infos) > 20
+        assert [c[:6] for c in compact.connections] == [c[:6] for c in plain.connections]  # with message counts
+
+        def read(reader, **window):
+            return [(c.id, t, bytes(d)) for c, t, d in reader.messages(**window)]
+
+        assert read(compact) == read(plain) and len(read(plain)) == 458
+        window = dict(start=10**9 + 10**6 * 50, stop=10**9 + 10**6 * 120)
+        assert read(compact, **window) == read(plain, **window)
+        for c in compact.connections:
+            assert compact.indexes[c.id]._rows.nbytes == 24 * c.msgcount
+    finally:
+        plain.close()
+        compact.close()

@@ -69,3 +69,17 @@ def test_atomic_path_failure_keeps_the_old_file_and_no_temp(tmp_path):
     assert path.read_bytes() == b"old"
     assert os.listdir(tmp_path) == ["f.bag"]
     assert stat.S_IMODE(os.stat(str(path)).st_mode) == saveset.file_mode()  # as open() gives, not mkstemp's 0600
+
+
+@pytest.mark.parametrize("dtype", [np.int8, np.int64])
+def test_pgm_pixels_of_every_value_and_row_blocks(dtype):
+    """Every occupancy value -128..127 (int8, through the lookup table in blocks of rows; int64 the general path)
+    gets map_saver's pixel (254 free <= 25, 0 occupied >= 65, else 205), rows flipped; the PGM is header + pixels."""
+    width, height = 255, 4120  # more rows than one block of (1 << 20) // 255; each row starts at another value
+    values = (np.arange(width * height) % 256 - 128).reshape(height, width)
+    data = values.astype(dtype).ravel()
+    expected = np.where((values >= 0) & (values <= 25), 254, np.where(values >= 65, 0, 205)).astype(np.uint8)[::-1]
+    np.testing.assert_array_equal(mapio.occupancy_to_pgm_pixels(data, width, height), expected)
+    pgm, _ = mapio.map_file_contents("/tmp/m", data, width, height, 0.05, 0.0, 0.0)
+    header = b"P5\n# CREATOR: map_saver.cpp 0.050 m/pix\n255 4120\n255\n"
+    assert bytes(pgm) == header + expected.tobytes()
