@@ -59,8 +59,14 @@ class OfflineRun:
         self.pending = collections.deque()
         self.latest_odometry = None
         self.latest_bag_time = None
-        self.ground_truth = array.array("d")  # (stamp, x, y, theta) rows, flat: 32 bytes a pose (204 761 on campus)
+        self._ground_truth = array.array("d")  # (stamp, x, y, theta) rows, flat: 32 bytes a pose (204 761 on campus)
         self.resets = 0
+
+    @property
+    def ground_truth(self):
+        """The ground truth read so far: (n, 4) rows (stamp, x, y, theta), a copy of the flat store (a view would
+        keep the store from growing)."""
+        return np.frombuffer(self._ground_truth, dtype=np.float64).reshape(-1, 4).copy()
 
     def _time_jump(self, _stamp):
         self.resets += 1
@@ -82,7 +88,7 @@ class OfflineRun:
                 self.odometry_buffer.add(ev.stamp, (ev.x, ev.y, ev.theta))
             self.latest_odometry = ev.stamp_ns
         elif isinstance(ev, bagio.GroundTruthEvent):
-            self.ground_truth.extend((ev.stamp, ev.x, ev.y, ev.theta))
+            self._ground_truth.extend((ev.stamp, ev.x, ev.y, ev.theta))
         elif isinstance(ev, (bagio.ScanEvent, bagio.CameraEvent)):
             self.pending.append(ev)
         elif isinstance(ev, bagio.BadRecordEvent):
@@ -229,8 +235,8 @@ def run_bag(
         failed.append("final optimization: %s: %s" % (type(err).__name__, err))
     done = time.perf_counter()
     wall = done - wall0  # the real-time factor counts the final optimization too
-    if ground_truth is None and run.ground_truth:
-        ground_truth = outputs.trajectory_of(np.frombuffer(run.ground_truth, dtype=np.float64).reshape(-1, 4))
+    if ground_truth is None and len(run.ground_truth):
+        ground_truth = outputs.trajectory_of(run.ground_truth)
     metrics = {
         "bag": os.path.abspath(bag_path),
         "bag_duration_s": duration,
