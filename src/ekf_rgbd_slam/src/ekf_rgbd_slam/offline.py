@@ -17,6 +17,7 @@ OUT/map` extends it with another bag, `--mode localization --map OUT/map` locali
 """
 
 import argparse
+import array
 import collections
 import dataclasses
 import os
@@ -24,6 +25,7 @@ import sys
 import time
 
 import genpy
+import numpy as np
 import rospy
 import tf2_py as tf2
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
@@ -55,8 +57,14 @@ class OfflineRun:
         self.pending = collections.deque()
         self.latest_odometry = None
         self.latest_bag_time = None
-        self.ground_truth = []
+        self._ground_truth = array.array("d")  # (stamp, x, y, theta) rows, flat: 32 bytes a pose (204 761 on campus)
         self.resets = 0
+
+    @property
+    def ground_truth(self):
+        """The ground truth read so far: (n, 4) rows (stamp, x, y, theta), a copy of the flat store (a view would
+        keep the store from growing)."""
+        return np.frombuffer(self._ground_truth, dtype=np.float64).reshape(-1, 4).copy()
 
     def _time_jump(self, _stamp):
         self.resets += 1
@@ -78,7 +86,7 @@ class OfflineRun:
                 self.odometry_buffer.add(ev.stamp, (ev.x, ev.y, ev.theta))
             self.latest_odometry = ev.stamp_ns
         elif isinstance(ev, bagio.GroundTruthEvent):
-            self.ground_truth.append((ev.stamp, ev.x, ev.y, ev.theta))
+            self._ground_truth.extend((ev.stamp, ev.x, ev.y, ev.theta))
         elif isinstance(ev, (bagio.ScanEvent, bagio.CameraEvent)):
             self.pending.append(ev)
         elif isinstance(ev, bagio.BadRecordEvent):
@@ -224,7 +232,7 @@ def run_bag(
         failed.append("final optimization: %s: %s" % (type(err).__name__, err))
     done = time.perf_counter()
     wall = done - wall0  # the real-time factor counts the final optimization too
-    if ground_truth is None and run.ground_truth:
+    if ground_truth is None and len(run.ground_truth):
         ground_truth = outputs.trajectory_of(run.ground_truth)
     metrics = {
         "bag": os.path.abspath(bag_path),
