@@ -7,3 +7,11 @@ extractor:
 ekf:
   # Extracted lines' (rho, alpha) errors are ~2.5x their TLS sigma (corners, partial views): R inflated by 2.5^2.
   noise_inflation: 6.25
+backend:
+  # Scan links (the LDS sees 360 deg; measured on the loop worlds: loop 0.936 -> 0.143 m optimized ATE, ghost
+  # cells 36.6 -> 0.3 %; loop_short 0.506 -> 0.118 m with the medoid placement below): the carpet's over-read
+  # odometry is replaced where the scans bound the motion, instead of being spread as white noise.
+  scan_link: true
+  # With the newest observation alone, loop_short's closure was rolled back (a north-corridor landmark placed
+  # from one wrongly matched segment: 167 new outliers); the medoid closes it (0 new outliers).
+  closure_landmark_medoid: true

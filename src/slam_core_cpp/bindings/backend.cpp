@@ -85,6 +85,7 @@ void init_backend(py::module_& m) {
       .def_readwrite("loop_search_growth", &BackendConfig::loop_search_growth)
       .def_readwrite("loop_search_radius_max", &BackendConfig::loop_search_radius_max)
       .def_readwrite("loop_search_angle", &BackendConfig::loop_search_angle)
+      .def_readwrite("closure_landmark_medoid", &BackendConfig::closure_landmark_medoid)
       .def_readwrite("loop_min_lines", &BackendConfig::loop_min_lines)
       .def_readwrite("loop_gate_confidence", &BackendConfig::loop_gate_confidence)
       .def_readwrite("loop_pose_sigma_xy", &BackendConfig::loop_pose_sigma_xy)

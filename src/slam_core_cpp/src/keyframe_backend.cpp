@@ -32,6 +32,32 @@ Eigen::Vector2d normalised_line(Eigen::Vector2d m) {
   return m;
 }
 
+/// The line of `lines` (non-empty) with the least summed distance to the others (at most
+/// kMedoidLines of them, evenly spaced, are compared): a robust representative of one landmark's
+/// observations. Distances are capped so that a far outlier counts as one.
+Eigen::Vector2d medoid_line(const std::vector<Eigen::Vector2d>& lines) {
+  constexpr std::size_t kMedoidLines = 25;
+  constexpr double kRhoScale = 0.05, kAlphaScale = 0.02, kCap = 9.0;  // [m], [rad], [-]
+  std::vector<Eigen::Vector2d> s;
+  const double step = std::max(1.0, static_cast<double>(lines.size()) / kMedoidLines);
+  for (double i = 0.0; i < static_cast<double>(lines.size()); i += step)
+    s.push_back(lines[static_cast<std::size_t>(i)]);
+  double best = std::numeric_limits<double>::infinity();
+  Eigen::Vector2d out = s.front();
+  for (const auto& a : s) {
+    double sum = 0.0;
+    for (const auto& b : s) {
+      const Eigen::Vector2d d = line_difference(a, b);
+      sum += std::min(kCap, std::pow(d(0) / kRhoScale, 2) + std::pow(d(1) / kAlphaScale, 2));
+    }
+    if (sum < best) {
+      best = sum;
+      out = a;
+    }
+  }
+  return out;
+}
+
 }  // namespace
 
 std::vector<float> CompactScan::ranges() const {
@@ -562,15 +588,32 @@ BackendCorrection KeyframeBackend::apply(const BundleResult& r) {
       x.head<2>() = q + Eigen::Vector2d(cf * p(0) - sf * p(1), sf * p(0) + cf * p(1)) + f * t_about;
       x(2) = wrap_angle(x(2) + f * delta(2));
     }
-    // Landmarks first seen after the anchor move with their newest observer.
-    for (auto& kv : landmarks_) {
-      Landmark& lm = kv.second;
-      if (lm.first_keyframe <= ko || lm.last_keyframe < 0) continue;
-      for (const KeyframeLine& l : keyframes_[static_cast<std::size_t>(lm.last_keyframe)].lines) {
-        if (l.landmark_id == kv.first) {
-          lm.m = augmentation_model(keyframes_[static_cast<std::size_t>(lm.last_keyframe)].pose,
-                                    l.z, nullptr, nullptr);
-          break;
+    // Landmarks first seen after the anchor move with the moved keyframes: placed again from their
+    // newest observation, or (closure_landmark_medoid) from the medoid of all their observations
+    // there (the newest alone may be a segment the filter matched to the wrong landmark, and one
+    // misplaced landmark then holds its true observations as outliers against the closure).
+    if (config_.closure_landmark_medoid) {
+      std::unordered_map<std::int64_t, std::vector<Eigen::Vector2d>> placed;
+      for (int k = std::max(ko + 1, 0); k < K; ++k) {
+        const Keyframe& kf = keyframes_[static_cast<std::size_t>(k)];
+        for (const KeyframeLine& l : kf.lines) {
+          if (l.landmark_id < 0) continue;
+          const auto it = landmarks_.find(l.landmark_id);
+          if (it == landmarks_.end() || it->second.first_keyframe <= ko) continue;
+          placed[l.landmark_id].push_back(augmentation_model(kf.pose, l.z, nullptr, nullptr));
+        }
+      }
+      for (auto& kv : placed) landmarks_[kv.first].m = medoid_line(kv.second);
+    } else {
+      for (auto& kv : landmarks_) {
+        Landmark& lm = kv.second;
+        if (lm.first_keyframe <= ko || lm.last_keyframe < 0) continue;
+        for (const KeyframeLine& l : keyframes_[static_cast<std::size_t>(lm.last_keyframe)].lines) {
+          if (l.landmark_id == kv.first) {
+            lm.m = augmentation_model(keyframes_[static_cast<std::size_t>(lm.last_keyframe)].pose,
+                                      l.z, nullptr, nullptr);
+            break;
+          }
         }
       }
     }

@@ -78,7 +78,10 @@ struct BackendConfig {
       0.01;  // a closure is rolled back when its global solve has more new
              // outlying lines than this fraction of the lines (at least 10) ...
   double closure_max_cost_ratio =
-      4.0;                    // ... or a cost per observation this many times the solve without it
+      4.0;  // ... or a cost per observation this many times the solve without it
+  // An accepted closure's landmarks first seen after its anchor are placed again from the medoid of
+  // their observations at the moved keyframes (false: from their newest observation).
+  bool closure_landmark_medoid = false;
   double rerender_xy = 0.05;  // [m] re-render the grid when a keyframe moved more than this ...
   double rerender_theta = 0.0087;  // [rad] ... or turned more than this
   bool global_on_reobservation =

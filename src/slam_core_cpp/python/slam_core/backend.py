@@ -60,6 +60,7 @@ class BackendConfig:
     closure_max_new_outlier_fraction: float = 0.01  # an accepted closure is rolled back when its global solve has
     # more new outlying lines (beyond the Huber radius) than this fraction of all lines (at least 10) ...
     closure_max_cost_ratio: float = 4.0  # ... or a cost per observation this many times the solve without it
+    closure_landmark_medoid: bool = False  # a closure's new landmarks: medoid of their observations (false: newest)
     rerender_xy: float = 0.05  # [m] re-render the grid when a keyframe moved more than this ...
     rerender_theta: float = 0.0087  # [rad] ... or turned more than this
     max_keyframes: int = 100000  # keyframe store bound: beyond it no keyframe is added (warned, counted)
