@@ -1,5 +1,5 @@
 """Issue 13's simulator loop end to end through the real node on a roscore: the world `loop_short` (a 68 m corridor
-ring whose carpeted north corridor makes the odometry over-read by 14 %: 2.8 m of drift at closure, outside the
+ring whose carpeted north corridor makes the odometry over-read by 14 %: 3.4 m of drift at closure, outside the
 filter's gate) with the LDS scan and lds.yaml, played through bag.launch. Only the back end can close this loop: the
 filter alone and odometry map the start corridor a second time (asserted on the same bag with the offline runner).
 Through the node, /map after the closure must match the world's true walls (no doubled walls), differ from the

@@ -46,7 +46,7 @@ def all_outlines(world):
     return np.vstack([world.segments, world.prisms.segments()])
 
 
-@pytest.mark.parametrize("name", ["loop", "campus"])
+@pytest.mark.parametrize("name", ["loop", "loop_short", "campus"])
 def test_route_stays_in_free_space(name):
     world = load_world(name)
     pts = closed_route(world.route, 1)
@@ -69,6 +69,14 @@ def test_loop_world_has_a_loop_of_150_m():
     world = load_world("loop")
     assert route_cycles(world.route) == pytest.approx([160.0, 24.0])  # the ring, then out along it and back
     assert route_length(world.route) == pytest.approx(184.0)
+
+
+def test_loop_short_world_is_the_loop_world_at_a_tests_size():
+    """The ROS-level loop-closure test's world (tests/test_ros_loop_closure.py): a 68 m ring, then 5 m out along
+    the start corridor and back."""
+    world = load_world("loop_short")
+    assert route_cycles(world.route) == pytest.approx([68.0, 10.0])
+    assert route_length(world.route) == pytest.approx(78.0)
 
 
 def test_campus_route_has_three_loops_of_300_m():
@@ -94,7 +102,7 @@ def fast_sim_config(world, **kw):
     return dataclasses.replace(cfg, world=world, sensor=dataclasses.replace(cfg.sensor, rate=0.5), **kw)
 
 
-def closure_drift(config, world=None):
+def closure_drift(config, world=None, min_distance=100.0):
     """Run the route to the first return to the start after 100 m. Returns (distance travelled [m], odometry pose
     error at closure (x, y, theta) in the map frame, along-track drift (2,) [m]): the sum over steps of the
     odometry's excess distance along the true heading, i.e. the drift a filter whose walls fix heading and
@@ -107,27 +115,34 @@ def closure_drift(config, world=None):
             excess = (frame.odom_twist[0] - frame.true_twist[0]) * config.dt
             along += excess * np.array([math.cos(last.true_pose[2]), math.sin(last.true_pose[2])])
         last = frame
-        if distance > 100.0 and math.hypot(*frame.ground_truth[:2]) < 0.3:
+        if distance > min_distance and math.hypot(*frame.ground_truth[:2]) < 0.3:
             return distance, np.array(between(frame.ground_truth, frame.odom_pose)), along
     raise AssertionError("the route never came back to the start")
 
 
-def test_loop_drift_at_closure_exceeds_the_filter_gate():
+# (world, loop length [m], least along-corridor drift at closure [m]: the carpet's over-read of its corridor)
+DRIFT_CASES = [("loop", 160.0, 4.5), ("loop_short", 68.0, 3.0)]  # measured 5.21, 3.37 m
+
+
+@pytest.mark.parametrize("name, length, min_drift", DRIFT_CASES)
+def test_loop_drift_at_closure_exceeds_the_filter_gate(name, length, min_drift):
     """The filter can re-identify the walls of the start only if the along-corridor drift lies within its
     new-feature gate (chi^2, 2 dof, new_feature_confidence) for a pose variance of at most motion_k_d * distance
     (dead reckoning over the whole loop, the most the filter's own motion model allows). The carpet makes the
     drift exceed that; the same run without the carpet stays inside it."""
     ekf = load_config(yaml_path=os.path.join(config_dir(), "lds.yaml"))[0].ekf
     gate = chi2.ppf(ekf.new_feature_confidence, 2)
-    config = fast_sim_config("loop", seed=0)
-    distance, _, along = closure_drift(config)
-    assert 155.0 < distance < 165.0
+    config = fast_sim_config(name, seed=0)
+    distance, _, along = closure_drift(config, min_distance=0.6 * length)
+    assert length - 5.0 < distance < length + 5.0
     d2 = float(along @ along) / (ekf.motion_k_d * distance)
-    assert np.linalg.norm(along) > 4.5  # 10 % of the 52 m north corridor, plus the wheels' own scale errors
+    print("%s: along-corridor drift %.2f m, d2 %.1f (gate %.1f)" % (name, np.linalg.norm(along), d2, gate))
+    # loop: 10 % of the 52 m north corridor, loop_short: 14 % of its 24 m one, plus the wheels' own scale errors
+    assert np.linalg.norm(along) > min_drift
     assert d2 > gate
-    world = load_world("loop")
+    world = load_world(name)
     plain = World(dataclasses.replace(world.config, floors=()))
-    _, _, along_plain = closure_drift(config, plain)
+    _, _, along_plain = closure_drift(config, plain, min_distance=0.6 * length)
     assert float(along_plain @ along_plain) / (ekf.motion_k_d * distance) < gate
 
 
