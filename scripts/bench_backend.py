@@ -32,8 +32,18 @@ SIM_CASES = [
     ("corridor_kinect", "corridor", "kinect", "kinect.yaml", 0, {}),
     ("loop_lds", "loop", "lds", "lds.yaml", 0, {}),
     ("loop_lds_filter_only", "loop", "lds", "lds.yaml", 0, {"backend": {"enabled": False}}),
-    # scan links between consecutive keyframes (backend/scan_link, off by default: see the README)
-    ("loop_lds_scan_links", "loop", "lds", "lds.yaml", 0, {"backend": {"scan_link": True}}),
+    # lds.yaml's scan links and closure medoid off (sick_lms.yaml keeps them off: see the README)
+    (
+        "loop_lds_no_scan_links",
+        "loop",
+        "lds",
+        "lds.yaml",
+        0,
+        {"backend": {"scan_link": False, "closure_landmark_medoid": False}},
+    ),
+    # the ROS test's world (tests/test_ros_loop_closure.py): 68 m ring, 3.4 m of drift at closure
+    ("loop_short_lds", "loop_short", "lds", "lds.yaml", 0, {}),
+    ("loop_short_lds_filter_only", "loop_short", "lds", "lds.yaml", 0, {"backend": {"enabled": False}}),
     ("campus_lds", "campus", "lds", "lds.yaml", 0, {}),  # 1.63 km, four loops (issue: campus scale)
 ]
 # (row, log, reference name, carmen_to_bag options)
