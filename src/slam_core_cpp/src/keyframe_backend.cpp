@@ -5,6 +5,7 @@
 #include <Eigen/Cholesky>
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <stdexcept>
 #include <string>
@@ -181,6 +182,11 @@ void KeyframeBackend::reset() {
   snapshot_.reset();
   closure_merges_.clear();
   counters_ = BackendCounters();
+  extent_poses_.clear();
+  extent_m_.clear();
+  extents_all_dirty_ = true;
+  observations_.clear();
+  observed_keyframes_ = 0;
 }
 
 std::int64_t KeyframeBackend::resolve(std::int64_t id) const {
@@ -239,6 +245,16 @@ int KeyframeBackend::covering_keyframe(const Pose2& pose, const ObserveResult& o
   return best;
 }
 
+namespace {
+
+/// Bitwise equality (no tolerance; a NaN equals itself, -0 differs from +0).
+template <typename Vector>
+bool same_bits(const Vector& a, const Vector& b) {
+  return std::memcmp(a.data(), b.data(), sizeof(double) * static_cast<std::size_t>(a.size())) == 0;
+}
+
+}  // namespace
+
 void KeyframeBackend::update_extent(std::int64_t id, const Pose2& pose, const KeyframeLine& line) {
   Landmark& lm = landmarks_[id];
   const double a = along_line(lm.m, transform_point(pose, line.end0)),
@@ -254,13 +270,67 @@ void KeyframeBackend::update_extent(std::int64_t id, const Pose2& pose, const Ke
 }
 
 void KeyframeBackend::recompute_extents() {
-  for (auto& kv : landmarks_) kv.second.end0 = kv.second.end1 = Eigen::Vector2d::Zero();
-  for (const Keyframe& kf : keyframes_) {
-    for (const KeyframeLine& l : kf.lines) {
-      if (l.landmark_id >= 0 && landmarks_.count(l.landmark_id))
-        update_extent(l.landmark_id, kf.pose, l);
+  // A landmark whose mean, observers and observers' poses are as at the last call keeps its extent:
+  // the same update_extent sequence would give the same bits (a keyframe added since then makes its
+  // landmarks dirty, as add_scan changed their means and extended them incrementally).
+  const bool all = extents_all_dirty_ || observed_keyframes_ > keyframes_.size();
+  std::unordered_set<std::int64_t> dirty;
+  if (!all) {
+    for (std::size_t k = 0; k < keyframes_.size(); ++k) {
+      const Keyframe& kf = keyframes_[k];
+      if (k < extent_poses_.size() && same_bits(kf.pose, extent_poses_[k])) continue;
+      for (const KeyframeLine& l : kf.lines) {
+        if (l.landmark_id >= 0) dirty.insert(l.landmark_id);
+      }
+    }
+    for (const auto& kv : landmarks_) {
+      const auto it = extent_m_.find(kv.first);
+      if (it == extent_m_.end() || !same_bits(it->second, kv.second.m)) dirty.insert(kv.first);
     }
   }
+  // (keyframe, line) of every landmark's observations in keyframe order: the lines of the keyframes
+  // added since the last call appended (a relabelling rebuilds it).
+  if (all) {
+    observations_.clear();
+    observed_keyframes_ = 0;
+  }
+  for (std::size_t k = observed_keyframes_; k < keyframes_.size(); ++k) {
+    const std::vector<KeyframeLine>& lines = keyframes_[k].lines;
+    for (std::size_t i = 0; i < lines.size(); ++i) {
+      if (lines[i].landmark_id >= 0)
+        observations_[lines[i].landmark_id].emplace_back(static_cast<int>(k), static_cast<int>(i));
+    }
+  }
+  observed_keyframes_ = keyframes_.size();
+  if (all) {
+    for (auto& kv : landmarks_) kv.second.end0 = kv.second.end1 = Eigen::Vector2d::Zero();
+    for (const Keyframe& kf : keyframes_) {
+      for (const KeyframeLine& l : kf.lines) {
+        if (l.landmark_id >= 0 && landmarks_.count(l.landmark_id))
+          update_extent(l.landmark_id, kf.pose, l);
+      }
+    }
+  } else {
+    // The same update_extent sequence per landmark as the pass over all keyframes above.
+    for (std::int64_t id : dirty) {
+      const auto lt = landmarks_.find(id);
+      if (lt == landmarks_.end()) continue;
+      lt->second.end0 = lt->second.end1 = Eigen::Vector2d::Zero();
+      const auto ot = observations_.find(id);
+      if (ot == observations_.end()) continue;
+      for (const auto& kl : ot->second) {
+        const Keyframe& kf = keyframes_[static_cast<std::size_t>(kl.first)];
+        update_extent(id, kf.pose, kf.lines[static_cast<std::size_t>(kl.second)]);
+      }
+    }
+  }
+  extent_poses_.resize(keyframes_.size());
+  for (std::size_t k = 0; k < keyframes_.size(); ++k) extent_poses_[k] = keyframes_[k].pose;
+  if (all) extent_m_.clear();
+  for (const auto& kv : landmarks_) {
+    if (all || dirty.count(kv.first)) extent_m_[kv.first] = kv.second.m;
+  }
+  extents_all_dirty_ = false;
 }
 
 bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const EkfSlam& ekf,
@@ -276,6 +346,7 @@ bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const Ekf
                        kept = resolve(observed.merged_ids[k + 1]);
     if (removed == kept) continue;
     alias_[removed] = kept;
+    extents_all_dirty_ = true;  // lines change landmark
     const auto it = landmarks_.find(removed);
     if (it != landmarks_.end()) {
       Landmark moved = it->second;
@@ -545,6 +616,7 @@ BackendCorrection KeyframeBackend::apply(const BundleResult& r) {
   if (r.loop.accepted) {
     ++counters_.loops_accepted;
     snapshot_ = std::make_unique<Snapshot>(Snapshot{keyframes_, landmarks_, alias_});
+    extents_all_dirty_ = true;  // lines change landmark
     const int kc = r.loop.keyframe, ko = r.loop.anchor_keyframe;
     Keyframe& kf = keyframes_[static_cast<std::size_t>(kc)];
     for (const auto& a : r.loop.associations) {
@@ -669,6 +741,7 @@ BackendCorrection KeyframeBackend::finish_closure(const BundleResult& before,
     landmarks_ = std::move(snapshot_->landmarks);
     alias_ = std::move(snapshot_->alias);
     snapshot_.reset();
+    extents_all_dirty_ = true;  // the extents as they were before the closure's apply
     closure_merges_.clear();
     global_due_ = false;
     ++counters_.loops_rolled_back;

@@ -86,7 +86,8 @@ double point_segment_distance(const Eigen::Vector2d& p, const Eigen::Vector2d& a
 struct Candidate {
   std::int64_t id;
   const Landmark* lm;
-  double travel;  // [m] along the path since it was last seen
+  double travel;                // [m] along the path since it was last seen
+  double cos_alpha, sin_alpha;  // of lm->m(1), for score_pose's rho pre-check
 };
 
 struct Hypothesis {
@@ -99,6 +100,7 @@ constexpr double kMaxAlphaResidual =
     0.3;  // [rad] a line and a candidate further apart are not compared
 constexpr double kMaxRhoResidual = 1.0;  // [m]
 constexpr double kMargin = 1e-9;         // [rad]
+constexpr double kRhoMargin = 1e-9;      // [m]
 
 /// a wrapped to (-pi, pi] by whole turns (no fmod for an a within a few turns).
 inline double wrap_near(double a) {
@@ -133,6 +135,10 @@ Hypothesis score_pose(const Pose2& x, const std::vector<KeyframeLine>& lines,
       // rounding of the exact residual below, so this skips only pairs the exact test rejects).
       const double e = std::abs(wrap_near(l.z(1) - lm.m(1) + x(2)));
       if (e > kMaxAlphaResidual + kMargin && e < kPi - kMaxAlphaResidual - kMargin) continue;
+      // And for rho: |r_rho| as line_residual computes it (the same h, rho >= 0), with a margin.
+      const Candidate& cand = cands[static_cast<std::size_t>(c)];
+      const double rho_h = std::abs(lm.m(0) - x(0) * cand.cos_alpha - x(1) * cand.sin_alpha);
+      if (std::abs(l.z(0) - rho_h) > kMaxRhoResidual + kRhoMargin) continue;
       Eigen::Matrix<double, 2, 3> J_r_x;
       const Eigen::Vector2d r = line_residual(x, lm.m, l.z, &J_r_x, nullptr);
       if (std::abs(r(1)) > kMaxAlphaResidual || std::abs(r(0)) > kMaxRhoResidual) continue;
@@ -213,23 +219,36 @@ struct CellHash {
   }
 };
 
-/// Fraction of the keyframe's endpoints (at pose x) within tolerance of the old keyframes'
-/// endpoints, counted over the endpoints that lie where the old keyframes saw anything (within 1 m
-/// of an old endpoint).
-double verify(const Pose2& x, const CompactScan& scan, const std::vector<int>& old,
-              const BundleJob& job) {
-  const double tol = job.config.loop_verify_tolerance;
-  const double coarse = 1.0;
+struct OldEndpoints {
+  double tol;
   std::unordered_set<std::pair<std::int64_t, std::int64_t>, CellHash> fine_cells, coarse_cells;
+};
+
+/// The old keyframes' endpoints in cells of loop_verify_tolerance and of 1 m, for verify().
+OldEndpoints old_endpoints(const std::vector<int>& old, const BundleJob& job) {
+  OldEndpoints o;
+  o.tol = job.config.loop_verify_tolerance;
+  const double coarse = 1.0;
   for (int k : old) {
     if (!job.all_scans[static_cast<std::size_t>(k)]) continue;
     for (const auto& p : endpoints(job.all_poses[static_cast<std::size_t>(k)], *job.all_scans[k])) {
-      fine_cells.emplace(static_cast<std::int64_t>(std::floor(p(0) / tol)),
-                         static_cast<std::int64_t>(std::floor(p(1) / tol)));
-      coarse_cells.emplace(static_cast<std::int64_t>(std::floor(p(0) / coarse)),
-                           static_cast<std::int64_t>(std::floor(p(1) / coarse)));
+      o.fine_cells.emplace(static_cast<std::int64_t>(std::floor(p(0) / o.tol)),
+                           static_cast<std::int64_t>(std::floor(p(1) / o.tol)));
+      o.coarse_cells.emplace(static_cast<std::int64_t>(std::floor(p(0) / coarse)),
+                             static_cast<std::int64_t>(std::floor(p(1) / coarse)));
     }
   }
+  return o;
+}
+
+/// Fraction of the keyframe's endpoints (at pose x) within tolerance of the old keyframes'
+/// endpoints, counted over the endpoints that lie where the old keyframes saw anything (within 1 m
+/// of an old endpoint).
+double verify(const Pose2& x, const CompactScan& scan, const OldEndpoints& old) {
+  const double tol = old.tol;
+  const double coarse = 1.0;
+  const auto& fine_cells = old.fine_cells;
+  const auto& coarse_cells = old.coarse_cells;
   int considered = 0, explained = 0;
   for (const auto& p : endpoints(x, scan)) {
     const std::int64_t cx = static_cast<std::int64_t>(std::floor(p(0) / coarse));
@@ -273,7 +292,7 @@ LoopClosure detect_loop(const BundleJob& job) {
     const double radius = std::min(cfg.loop_search_radius_max,
                                    cfg.loop_search_radius + cfg.loop_search_growth * travel);
     if (point_segment_distance(est.head<2>(), lm.end0, lm.end1) > reach + radius) continue;
-    cands.push_back(Candidate{kv.first, &lm, travel});
+    cands.push_back(Candidate{kv.first, &lm, travel, std::cos(lm.m(1)), std::sin(lm.m(1))});
   }
   if (static_cast<int>(cands.size()) < cfg.loop_min_lines) return out;
   std::sort(cands.begin(), cands.end(), [&](const Candidate& a, const Candidate& b) {
@@ -291,6 +310,15 @@ LoopClosure detect_loop(const BundleJob& job) {
   if (order.size() > 6) order.resize(6);
   const double gate = chi2_quantile_even(2, cfg.loop_gate_confidence);
   const double min_sin = std::sin(20.0 * kPi / 180.0);
+  // Candidate pairs far enough from parallel to fix a pose (the same for every pair of lines).
+  const std::size_t num_cands = cands.size();
+  std::vector<char> crossing(num_cands * num_cands, 0);
+  for (std::size_t a = 0; a < num_cands; ++a) {
+    for (std::size_t b = 0; b < num_cands; ++b) {
+      crossing[a * num_cands + b] =
+          a != b && !(std::abs(std::sin(cands[a].lm->m(1) - cands[b].lm->m(1))) < min_sin);
+    }
+  }
   Hypothesis best;
   for (std::size_t oi = 0; oi < order.size(); ++oi) {
     for (std::size_t oj = oi + 1; oj < order.size(); ++oj) {
@@ -300,9 +328,8 @@ LoopClosure detect_loop(const BundleJob& job) {
       for (std::size_t a = 0; a < cands.size(); ++a) {
         const Eigen::Vector2d& ma = cands[a].lm->m;
         for (std::size_t b = 0; b < cands.size(); ++b) {
-          if (a == b) continue;
+          if (!crossing[a * num_cands + b]) continue;
           const Eigen::Vector2d& mb = cands[b].lm->m;
-          if (std::abs(std::sin(ma(1) - mb(1))) < min_sin) continue;
           // The angle between the two lines must match (up to the normals' sides) before any pose
           // is solved.
           if (std::abs(std::sin(mb(1) - ma(1) - lj.z(1) + li.z(1))) > 0.1) continue;
@@ -360,11 +387,12 @@ LoopClosure detect_loop(const BundleJob& job) {
   std::vector<int> old;
   for (const auto& dk : near) old.push_back(dk.second);
   if (old.empty() || anchor < 0) return out;
-  out.score = verify(refined, *kf->scan, old, job);
+  const OldEndpoints old_cells = old_endpoints(old, job);
+  out.score = verify(refined, *kf->scan, old_cells);
   // The hypothesis must explain the scan better than the estimate does: where the estimate already
   // agrees with the old keyframes there is nothing to close (and self-similar corridors offer
   // shifted look-alikes).
-  out.score_at_estimate = verify(est, *kf->scan, old, job);
+  out.score_at_estimate = verify(est, *kf->scan, old_cells);
   out.keyframe = c;
   out.pose = refined;
   out.correction = compose(refined, inverse(est));
