@@ -59,12 +59,24 @@ class OfflineRun:
         self.latest_bag_time = None
         self._ground_truth = array.array("d")  # (stamp, x, y, theta) rows, flat: 32 bytes a pose (204 761 on campus)
         self.resets = 0
+        self._tf_msg = transform_msg("", "", (0.0, 0.0, 0.0), time_from_ns(0))
 
     @property
     def ground_truth(self):
         """The ground truth read so far: (n, 4) rows (stamp, x, y, theta), a copy of the flat store (a view would
         keep the store from growing)."""
         return np.frombuffer(self._ground_truth, dtype=np.float64).reshape(-1, 4).copy()
+
+    def _transform_msg(self, ev):
+        """The TfEvent as a TransformStamped: one message rewritten per event (tf2 and note_transforms copy what
+        they keep; building ~10 genpy objects per transform was a fifth of a campus run's streaming time)."""
+        msg = self._tf_msg
+        msg.header.frame_id, msg.child_frame_id = ev.parent, ev.child
+        msg.header.stamp.secs, msg.header.stamp.nsecs = divmod(int(ev.stamp_ns), 1000000000)
+        t, q = msg.transform.translation, msg.transform.rotation
+        t.x, t.y, t.z = ev.translation
+        q.x, q.y, q.z, q.w = ev.rotation
+        return msg
 
     def _time_jump(self, _stamp):
         self.resets += 1
@@ -74,8 +86,7 @@ class OfflineRun:
     def feed(self, ev):
         self.latest_bag_time = ev.bag_time_ns
         if isinstance(ev, bagio.TfEvent):
-            x, y, z = ev.translation
-            msg = transform_msg(ev.parent, ev.child, (x, y, 0.0), time_from_ns(ev.stamp_ns), z, ev.rotation)
+            msg = self._transform_msg(ev)
             if ev.static:
                 self.tf.set_transform_static(msg, "bag")
             else:
