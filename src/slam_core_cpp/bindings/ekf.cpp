@@ -200,6 +200,8 @@ void init_ekf(py::module_& m) {
       .def_readwrite("window_radius", &EkfConfig::window_radius)
       .def_readwrite("window_keep_scans", &EkfConfig::window_keep_scans)
       .def_readwrite("window_reentry_inflation", &EkfConfig::window_reentry_inflation)
+      .def_readwrite("window_reentry_check", &EkfConfig::window_reentry_check)
+      .def_readwrite("window_reentry_min_separation", &EkfConfig::window_reentry_min_separation)
       .def_readwrite("motion_check", &EkfConfig::motion_check)
       .def_readwrite("motion_outlier_scale", &EkfConfig::motion_outlier_scale)
       .def_readwrite("motion_check_min_gain", &EkfConfig::motion_check_min_gain)

@@ -157,6 +157,8 @@ EkfSlam::EkfSlam(const EkfConfig& c, const Pose2& initial_pose) : config_(c) {
   require(std::isfinite(c.window_reentry_inflation) && c.window_reentry_inflation >= 1.0 &&
               c.window_reentry_inflation <= 1e6,
           "window_reentry_inflation must be in [1, 1e6]");
+  require(nonneg(c.window_reentry_min_separation),
+          "window_reentry_min_separation must be finite and >= 0");
   require(std::isfinite(c.motion_outlier_scale) && c.motion_outlier_scale >= 1.0 &&
               c.motion_outlier_scale <= 1e3,
           "motion_outlier_scale must be in [1, 1000]");

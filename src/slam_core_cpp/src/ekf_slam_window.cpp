@@ -19,6 +19,16 @@
 // (M^-1 + (1 - 1/k) C^-1)^-1: the information the inflation took away is given back, so a visit
 // without observations stores C again (not k C, k^2 C, ...) and one with observations stores less
 // than C. The stored marginal never grows over repeated trips (an EKF update only shrinks M).
+//
+// Ambiguous re-entry (window_reentry_check): after a long trip the pose's uncertainty along a
+// wall's normal can exceed half a corridor's width; the re-entering feature's gate then also holds
+// the wall beside it, and nearest neighbour takes whichever innovation is smaller, which after
+// drift is often the wrong wall. Such a feature stays dormant while its gate's half-width along its
+// normal reaches half the offset to the nearest distinct parallel landmark (the two gates would
+// touch): the filter maps the wall afresh and the back end's verified loop closure (scan match,
+// merge) joins the two. Parallel landmarks within window_reentry_min_separation are the same wall
+// (split or doubled), not a distractor, so ordinary clutter and a wall's segments never block
+// re-entry.
 #include <Eigen/LU>
 #include <algorithm>
 #include <cmath>
@@ -103,7 +113,7 @@ void EkfSlam::update_window(const ViewCone* view, int* num_deactivated, int* num
     if (scan_count_ - f.last_seen <= config_.window_keep_scans) continue;
     if (segment_distance(p, f.end0, f.end1) > kWindowHysteresis * radius) leaving.push_back(j);
   }
-  std::vector<std::int64_t> entering;
+  std::vector<std::int64_t> entering, near;
   const std::int64_t cx = static_cast<std::int64_t>(std::floor(p(0) / cell_size_));
   const std::int64_t cy = static_cast<std::int64_t>(std::floor(p(1) / cell_size_));
   for (std::int64_t dx = -1; dx <= 1; ++dx) {
@@ -112,16 +122,68 @@ void EkfSlam::update_window(const ViewCone* view, int* num_deactivated, int* num
       if (it == dormant_cells_.end()) continue;
       for (std::int64_t id : it->second) {
         const Dormant& d = dormant_.at(id);
+        near.push_back(id);
         if (segment_distance(p, d.end0, d.end1) <= radius) entering.push_back(id);
       }
     }
   }
   std::sort(entering.begin(), entering.end());  // deterministic state order
   entering.erase(std::unique(entering.begin(), entering.end()), entering.end());
+  if (config_.window_reentry_check && !entering.empty()) {
+    std::sort(near.begin(), near.end());
+    near.erase(std::unique(near.begin(), near.end()), near.end());
+    const Eigen::Matrix3d P_rr = P_.topLeftCorner<3, 3>();
+    std::vector<std::int64_t> unambiguous;
+    for (std::int64_t id : entering) {
+      if (!reentry_ambiguous(id, dormant_.at(id), P_rr, near)) unambiguous.push_back(id);
+    }
+    entering.swap(unambiguous);
+  }
   deactivate(leaving);
   reactivate(entering);
   *num_deactivated = static_cast<int>(leaving.size());
   *num_reactivated = static_cast<int>(entering.size());
+}
+
+bool EkfSlam::reentry_ambiguous(std::int64_t id, const Dormant& d, const Eigen::Matrix3d& P_rr,
+                                const std::vector<std::int64_t>& near) const {
+  // The gate's half-width along the feature's normal: the chi^2 ellipse of the predicted (rho,
+  // alpha) projected on rho, with the pose covariance and the marginal it would re-enter with.
+  Eigen::Matrix<double, 2, 3> J_xr;
+  Eigen::Matrix2d J_m;
+  measurement_model(x_.head<3>(), d.m, &J_xr, &J_m);
+  const Eigen::Matrix2d C = config_.window_reentry_inflation * 0.5 * (d.C + d.C.transpose());
+  const double var_rho = (J_xr.row(0) * P_rr * J_xr.row(0).transpose())(0, 0) +
+                         (J_m.row(0) * C * J_m.row(0).transpose())(0, 0);
+  const double half_width = std::sqrt(gate_ * std::max(0.0, var_rho));
+  // Along its direction the pose's uncertainty widens the extent check of the match.
+  const Eigen::Vector2d n(std::cos(d.m(1)), std::sin(d.m(1)));
+  const Eigen::Vector2d t(-n(1), n(0));
+  const double var_t = t.dot(P_rr.topLeftCorner<2, 2>() * t);
+  const double margin = config_.extent_margin + std::sqrt(gate_ * std::max(0.0, var_t));
+  const double a0 = std::min(t.dot(d.end0), t.dot(d.end1)) - margin;
+  const double a1 = std::max(t.dot(d.end0), t.dot(d.end1)) + margin;
+  // A landmark whose wall is parallel (within kParallel), overlaps along it and lies beyond
+  // min_separation is a distinct wall the nearest neighbour could take for this one.
+  constexpr double kParallel = 0.1;  // [rad]
+  auto distractor = [&](const Eigen::Vector2d& m, const Eigen::Vector2d& e0,
+                        const Eigen::Vector2d& e1) {
+    if (std::abs(std::sin(m(1) - d.m(1))) > std::sin(kParallel)) return false;
+    const double b0 = std::min(t.dot(e0), t.dot(e1)), b1 = std::max(t.dot(e0), t.dot(e1));
+    if (b1 < a0 || b0 > a1) return false;
+    const double offset = std::abs(n.dot(0.5 * (e0 + e1)) - d.m(0));
+    return offset > config_.window_reentry_min_separation && offset <= 2.0 * half_width;
+  };
+  for (int j = 0; j < num_features(); ++j) {
+    const Feature& f = features_[j];
+    if (distractor(x_.segment<2>(3 + 2 * j), f.end0, f.end1)) return true;
+  }
+  for (std::int64_t other : near) {
+    if (other == id) continue;
+    const Dormant& o = dormant_.at(other);
+    if (distractor(o.m, o.end0, o.end1)) return true;
+  }
+  return false;
 }
 
 void EkfSlam::deactivate(const std::vector<int>& indices) {

@@ -82,6 +82,15 @@ struct EkfConfig {
   double window_radius = 20.0;            // [m]
   int window_keep_scans = 50;             // [scans]
   double window_reentry_inflation = 2.0;  // a re-entering feature's stored marginal times this
+  // Ambiguous re-entry: with the check on, a dormant feature re-enters only while its gate along
+  // its normal, sqrt(chi^2 gate) times the standard deviation of the predicted rho (pose and the
+  // inflated marginal), is narrower than half the distance to the nearest distinct parallel
+  // landmark (active or dormant, normals within 0.1 rad, extents overlapping, offset beyond
+  // window_reentry_min_separation): else the wall beside it could win the nearest-neighbour match
+  // and the feature stays dormant (the back end's verified closure brings it back).
+  bool window_reentry_check = false;
+  double window_reentry_min_separation =
+      1.0;  // [m] parallel landmarks closer than this are one wall (split or doubled), not distinct
   // Motion check: a test of the odometry against an independent measurement from the laser. The
   // odometry is modelled as a two-component mixture, nominal (Q) or an outlier (wheel slip, a fast
   // spin: Q's standard deviations times motion_outlier_scale). When the scan's lines would pair
@@ -494,6 +503,11 @@ class EkfSlam {
   void update_window(const ViewCone* view, int* num_deactivated, int* num_reactivated);
   void deactivate(const std::vector<int>& indices);
   void reactivate(const std::vector<std::int64_t>& ids);
+  /// window_reentry_check: true when dormant feature d (id) may not re-enter at pose covariance
+  /// P_rr, a distinct parallel landmark among `near` (dormant ids) or the active ones being within
+  /// twice its gate's half-width along its normal.
+  bool reentry_ambiguous(std::int64_t id, const Dormant& d, const Eigen::Matrix3d& P_rr,
+                         const std::vector<std::int64_t>& near) const;
   std::vector<std::int64_t> index_cells(const Eigen::Vector2d& a, const Eigen::Vector2d& b) const;
   void index_dormant(std::int64_t id, Dormant* d);
   void unindex_dormant(std::int64_t id, const Dormant& d);
