@@ -63,9 +63,10 @@ class EkfConfig:
     # re-enters, same id, within it
     window_keep_scans: int = 50  # [scans] ... unless matched within this many scans
     window_reentry_inflation: float = 2.0  # a re-entering feature's stored marginal times this
-    window_reentry_check: bool = False  # a dormant feature re-enters only while unambiguous: its gate along its
-    # normal (sqrt(chi^2 gate) x the std of the predicted rho, pose and feature) narrower than half the distance to
-    # the nearest distinct parallel landmark (normals within 0.1 rad, extents overlapping); else it stays dormant
+    window_reentry_check: bool = False  # no re-entry while a distinct parallel wall is in its gate's width
+    # i.e. a dormant feature re-enters only while its gate along its normal (sqrt(chi^2 gate) x the std of the
+    # predicted rho, pose and feature) is narrower than half the distance to the nearest distinct parallel landmark
+    # (normals within 0.1 rad, extents overlapping); else it stays dormant and the back end's closure brings it back
     window_reentry_min_separation: float = 1.0  # [m] parallel landmarks closer than this are one wall, not distinct
     # Motion check: odometry as a mixture, nominal (Q) or an outlier (Q's standard deviations times
     # motion_outlier_scale: wheel slip, a fast spin). When the outlier component would pair motion_check_min_gain
