@@ -88,7 +88,7 @@ struct EkfConfig {
   // landmark (active or dormant, normals within 0.1 rad, extents overlapping, offset beyond
   // window_reentry_min_separation): else the wall beside it could win the nearest-neighbour match
   // and the feature stays dormant (the back end's verified closure brings it back).
-  bool window_reentry_check = false;
+  bool window_reentry_check = true;
   double window_reentry_min_separation =
       1.0;  // [m] parallel landmarks closer than this are one wall (split or doubled), not distinct
   // Motion check: a test of the odometry against an independent measurement from the laser. The

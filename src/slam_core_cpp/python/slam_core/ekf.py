@@ -63,7 +63,7 @@ class EkfConfig:
     # re-enters, same id, within it
     window_keep_scans: int = 50  # [scans] ... unless matched within this many scans
     window_reentry_inflation: float = 2.0  # a re-entering feature's stored marginal times this
-    window_reentry_check: bool = False  # no re-entry while a distinct parallel wall is in its gate's width
+    window_reentry_check: bool = True  # no re-entry while a distinct parallel wall is in its gate's width
     # i.e. a dormant feature re-enters only while its gate along its normal (sqrt(chi^2 gate) x the std of the
     # predicted rho, pose and feature) is narrower than half the distance to the nearest distinct parallel landmark
     # (normals within 0.1 rad, extents overlapping); else it stays dormant and the back end's closure brings it back
