@@ -52,6 +52,9 @@ def test_a_drifted_robot_does_not_reidentify_a_corridor_wall_with_the_one_beside
             # has no parallel neighbour and comes back.
             assert res.num_reactivated == 1
             assert set(slam.dormant_ids().tolist()) == {int(ids[0]), int(ids[1])}
+            assert slam.num_reentries_held == 2  # counted (metrics.json ekf_reentries_held)
+        else:
+            assert slam.num_reentries_held == 0
     # Without the check the wall at y = 0 is re-identified as the one at y = 3 (the mechanism is real) ...
     assert matched[False].get(0) == int(ids[1])
     # ... with it no side wall is matched to a side-wall landmark, right or wrong, and the end wall is matched.
@@ -64,7 +67,7 @@ def test_a_well_localised_robot_and_a_split_wall_re_enter():
     slam, ids = map_then_leave(CORRIDOR, True, rng)
     slam.set_pose(START, np.diag([0.05**2, 0.05**2, 1e-6]))
     res = slam.observe(observe_segments(CORRIDOR, START, rng))
-    assert res.num_reactivated == 3
+    assert res.num_reactivated == 3 and slam.num_reentries_held == 0
     assert dict(zip(res.matched_lines.tolist(), res.matched_feature_ids.tolist())) == {k: int(ids[k]) for k in range(3)}
     # Two segments of one wall 0.2 m apart (< window_reentry_min_separation) are not distinct walls: even with a
     # large pose uncertainty both re-enter.

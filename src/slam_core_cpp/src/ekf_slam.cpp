@@ -212,6 +212,7 @@ void EkfSlam::reset(const Pose2& pose) {
   last_ranges_.clear();
   num_motion_checks_ = 0;
   num_motion_outliers_ = 0;
+  num_reentries_held_ = 0;
   heading_samples_.clear();
   motion_k_theta_ = config_.motion_k_theta;
 }

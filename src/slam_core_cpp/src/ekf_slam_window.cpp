@@ -137,6 +137,7 @@ void EkfSlam::update_window(const ViewCone* view, int* num_deactivated, int* num
     for (std::int64_t id : entering) {
       if (!reentry_ambiguous(id, dormant_.at(id), P_rr, near)) unambiguous.push_back(id);
     }
+    num_reentries_held_ += static_cast<std::int64_t>(entering.size() - unambiguous.size());
     entering.swap(unambiguous);
   }
   deactivate(leaving);

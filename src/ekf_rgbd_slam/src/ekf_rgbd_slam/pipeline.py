@@ -1010,6 +1010,7 @@ class SlamPipeline:
             "ekf_features_reactivated": self.features_reactivated,
             "ekf_motion_checks": self.slam.num_motion_checks,  # scan matches of ekf/motion_check ...
             "ekf_motion_outliers": self.slam.num_motion_outliers,  # ... and the increments it took as outliers
+            "ekf_reentries_held": self.slam.num_reentries_held,  # dormant features held back (ekf/window_reentry_check)
             "ekf_motion_k_theta": self.slam.motion_k_theta_estimate,  # [rad^2/rad] in use (ekf/motion_adapt)
         }
         if self.grid is not None:  # memory of the sparse grid: 8 bytes per cell of the tiles scans touched

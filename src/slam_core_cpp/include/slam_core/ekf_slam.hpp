@@ -250,6 +250,9 @@ class EkfSlam {
   /// scans whose odometry increment was taken as an outlier (the predict redone).
   std::int64_t num_motion_checks() const { return num_motion_checks_; }
   std::int64_t num_motion_outliers() const { return num_motion_outliers_; }
+  /// Re-entry check (EkfConfig::window_reentry_check) since construction or reset(): times a
+  /// dormant feature in the window's range was held back (once per scan it was held).
+  std::int64_t num_reentries_held() const { return num_reentries_held_; }
   /// The heading noise the predict uses [rad^2/rad]: motion_k_theta, or its online estimate
   /// (motion_adapt).
   double motion_k_theta_estimate() const { return motion_k_theta_; }
@@ -539,6 +542,7 @@ class EkfSlam {
   SensorMount last_mount_;
   std::int64_t num_motion_checks_ = 0;
   std::int64_t num_motion_outliers_ = 0;
+  std::int64_t num_reentries_held_ = 0;
   // motion_adapt: the last heading samples (variance per radian turned) and the estimate in use.
   std::deque<double> heading_samples_;
   double motion_k_theta_ = 0.0;

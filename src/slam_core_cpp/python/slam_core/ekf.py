@@ -375,6 +375,12 @@ class EkfSlam:
 
     @property
     @serialized
+    def num_reentries_held(self) -> int:
+        """Times a dormant feature in range was held back by ekf/window_reentry_check (once per scan held)."""
+        return self._impl.num_reentries_held
+
+    @property
+    @serialized
     def entropy(self) -> float:
         """1/2 ln((2 pi e)^3 det P_rr) [nats]; -inf while P_rr is singular."""
         return self._impl.entropy
