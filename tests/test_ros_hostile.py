@@ -199,8 +199,13 @@ def test_slow_steps_are_logged_with_their_phases(ros, short_bag, tmp_path):  # n
         ros.stop(proc)
     slow = warnings_in(ros.log(proc), "over input/step_budget = 0.0001 s")
     assert 1 <= len(slow) <= 2, ros.log(proc)[-3000:]  # rate-limited: not one per scan
-    for phase in ("tf wait", "filter", "map update (EKF covariance, grid)", "640 beams/pixels", "features"):
+    for phase in ("tf wait", "filter", "640 beams/pixels", "features"):
         assert phase in slow[0], phase
+    # A step that published has its map update named too. The first scan, when odometry is already there as it
+    # comes, only starts the filter (no pose published, no map update yet: "features 0, grid none") and can be the
+    # warned one (seen once in a clean-clone CI run); which scan is first warned is the race of tf and scans.
+    if "features 0, grid none" not in slow[0]:
+        assert "map update (EKF covariance, grid)" in slow[0], slow[0]
 
 
 # --- a long scan step: tf and services keep answering (the GIL is released in the core) ---------------------------
