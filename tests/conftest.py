@@ -76,6 +76,20 @@ class RosKit:
     def launch(self, package, launch_file, *args, name=None):
         return self.spawn(["roslaunch", "--wait", package, launch_file] + list(args), name or launch_file)
 
+    def bag_launch(self, bag, rate, *args, player_args="--pause", name="bag_launch"):
+        """slam_launch's bag.launch: the node playing BAG at RATE with no start delay, the player started with
+        PLAYER_ARGS (paused: `unpause` starts it once the node is ready); ARGS are further `name:=value` args."""
+        return self.launch(
+            "slam_launch",
+            "bag.launch",
+            "bag:=%s" % bag,
+            "rate:=%g" % rate,
+            "delay:=0",
+            "player_args:=%s" % player_args,
+            *args,
+            name=name,
+        )
+
     def play(self, bag, *options, name="rosbag_play"):
         return self.spawn(["rosbag", "play", "--clock"] + list(options) + [str(bag)], name)
 

@@ -83,16 +83,7 @@ def camera_run(request, ros, camera_bags, tmp_path_factory):
     kind = request.param
     bag, tum, node_yaml = camera_bags[kind]
     with ros.run(
-        lambda: ros.launch(
-            "slam_launch",
-            "bag.launch",
-            "bag:=%s" % bag,
-            "config:=%s" % node_yaml,
-            "rate:=%g" % RATE,
-            "delay:=0",
-            "player_args:=--pause",
-            name="bag_" + kind,
-        ),
+        lambda: ros.bag_launch(bag, RATE, "config:=%s" % node_yaml, name="bag_" + kind),
         poses=(SLAM_NODE + "/pose", PoseWithCovarianceStamped),
     ) as run:
         run.kind = kind

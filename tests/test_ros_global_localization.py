@@ -44,16 +44,13 @@ def global_run(ros, office_bag, office_mapped, tmp_path_factory):
         kinect, folder / "kinect_global.yaml", lambda data: data.setdefault("map", {}).update(global_localization=True)
     )
     run.poses = ros.collect("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped)
-    run.proc = ros.launch(
-        "slam_launch",
-        "bag.launch",
-        "bag:=%s" % bag,
-        "rate:=%g" % RATE,
-        "delay:=0",
-        "player_args:=--pause -u %g" % BAG_SECONDS,
+    run.proc = ros.bag_launch(
+        bag,
+        RATE,
         "config:=%s" % yaml_path,
         "mode:=localization",
         "map:=%s" % office_mapped.prefix,
+        player_args="--pause -u %g" % BAG_SECONDS,
         name="global_localization_launch",
     )
     try:

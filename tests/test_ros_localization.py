@@ -60,17 +60,7 @@ def localization_run(ros, office_bag, office_mapped):
     run.poses = ros.collect("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped)
     run.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(300.0))
     listener = tf2_ros.TransformListener(run.tf_buffer)
-    run.proc = ros.launch(
-        "slam_launch",
-        "bag.launch",
-        "bag:=%s" % bag,
-        "rate:=%g" % RATE,
-        "delay:=0",
-        "player_args:=--pause",
-        "mode:=localization",
-        "map:=%s" % run.prefix,
-        name="localization_launch",
-    )
+    run.proc = ros.bag_launch(bag, RATE, "mode:=localization", "map:=%s" % run.prefix, name="localization_launch")
     try:
         ros.wait_slam_ready()
         # Before any scan: the loaded map, latched.

@@ -109,16 +109,8 @@ def test_node_closes_the_loop_on_map_and_tf(ros, loop_bag):
     bag, folder = loop_bag
     tail_bag, end_stamp = with_stationary_tail(bag, folder / "loop_short_tail.bag", TAIL)
     with ros.run(
-        lambda: ros.launch(
-            "slam_launch",
-            "bag.launch",
-            "bag:=%s" % tail_bag,
-            "rate:=%g" % RATE,
-            "delay:=0",
-            "config:=%s/lds.yaml" % config_dir(),
-            "base_frame:=base_footprint",
-            "player_args:=--pause",
-            name="loop_bag_launch",
+        lambda: ros.bag_launch(
+            tail_bag, RATE, "config:=%s/lds.yaml" % config_dir(), "base_frame:=base_footprint", name="loop_bag_launch"
         ),
         maps=("/map", OccupancyGrid),
         tf=("/tf", TFMessage),

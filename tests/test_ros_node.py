@@ -84,15 +84,7 @@ def office_run(ros, office_bag, tmp_path_factory):
     folder = tmp_path_factory.mktemp("office_run")
     tail_bag, end_stamp = with_stationary_tail(bag, folder / "office_tail.bag", TAIL)
     with ros.run(
-        lambda: ros.launch(
-            "slam_launch",
-            "bag.launch",
-            "bag:=%s" % tail_bag,
-            "rate:=%g" % RATE,
-            "delay:=0",
-            "player_args:=--pause",
-            name="bag_launch",
-        ),
+        lambda: ros.bag_launch(tail_bag, RATE),
         poses=("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped),
         entropy_private=("/ekf_rgbd_slam/entropy", Float64),
         entropy=("/entropy", Float64),

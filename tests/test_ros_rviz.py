@@ -72,15 +72,7 @@ def rviz_run(ros, office_bag):
     xvfb = Xvfb(env)
     poses = ros.collect("/ekf_rgbd_slam/pose", PoseWithCovarianceStamped)
     markers = ros.collect("/ekf_rgbd_slam/markers", MarkerArray)
-    launch = ros.launch(
-        "slam_launch",
-        "bag.launch",
-        "bag:=%s" % bag,
-        "rate:=3",
-        "delay:=0",
-        "player_args:=--pause",
-        name="rviz_bag_launch",
-    )
+    launch = ros.bag_launch(bag, 3, name="rviz_bag_launch")
     rviz = ros.spawn(["rosrun", "rviz", "rviz", "-d", str(RVIZ_CONFIG)], "rviz", env=env)
     try:
         ros.wait_slam_ready()
