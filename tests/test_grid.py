@@ -245,6 +245,55 @@ def test_occ_thresh_on_a_cell_hit_once_then_crossed(occ_thresh, log_odds_min, la
         assert grid.to_ros_data()[iy * w + ix] == expected, k
 
 
+@pytest.mark.parametrize("hits", [1, 2, 3])
+def test_hit_ratio_cell_hit_then_crossed(hits):
+    """hit_ratio: a cell is occupied while hits / (hits + misses) > occ_thresh (GMapping's count model), with no
+    clamp: 2 hits survive 5 crossings, where the default log odds (2 hits clamp at +4, -1.2 per miss) free the cell
+    at the 5th (a wall at a grazing angle, crossed by the beams of later scans that end beyond it)."""
+    ratio = OccupancyGrid(GridConfig(hit_ratio=True))
+    log_odds = OccupancyGrid(GridConfig())
+    pose = (0.01, 0.01, 0.0)
+    for _ in range(hits):
+        for g in (ratio, log_odds):
+            g.integrate_scan(pose, [1.02], 0.0, 0.01, 0.1, 10.0)
+    for k in range(0, 4 * hits + 2):
+        if k:
+            for g in (ratio, log_odds):
+                g.integrate_scan(pose, [2.02], 0.0, 0.01, 0.1, 10.0)
+        ix, iy = cell_of(ratio.info, 1.03, 0.01)
+        w = ratio.info.width
+        assert ratio.info == log_odds.info
+        expected = 100 if hits / (hits + k) > 0.25 else 0
+        assert ratio.to_ros_data()[iy * w + ix] == expected, k
+        lo = math.log(hits / k) if k else 4.0
+        assert ratio.log_odds()[iy, ix] == pytest.approx(min(4.0, max(-4.0, lo)), abs=1e-5)
+        if hits == 2:  # the clamped log odds: 4 - 1.2 k > logit(0.25) = -1.10 <=> k <= 4
+            assert log_odds.to_ros_data()[iy * w + ix] == (100 if k <= 4 else 0), k
+    # The cell beyond, crossed by no beam and hit by the 2.02 m ones only: occupied; the sensor's cell: free.
+    ix2, _ = cell_of(ratio.info, 2.03, 0.01)
+    assert ratio.to_ros_data()[iy * w + ix2] == 100
+    assert ratio.to_ros_data()[iy * w + cell_of(ratio.info, 0.5, 0.01)[0]] == 0
+
+
+def test_hit_ratio_square_room_same_cells_observed_and_walls():
+    """hit_ratio changes only which observed cells are occupied: the exported box, the unknown cells and, for a
+    room seen from a few poses, the walls are the log-odds grid's."""
+    grids = [OccupancyGrid(GridConfig(max_urange=8.0, hit_ratio=h)) for h in (False, True)]
+    for pose in [(0.02, -0.03, 0.3), (0.5, 0.4, 1.0), (-0.7, 0.2, -2.0)]:
+        ranges, angle_min, inc = square_room_ranges(pose, 3.0, 1440)
+        for g in grids:
+            g.integrate_scan(pose, ranges, angle_min, inc, 0.1, 10.0)
+    a, b = (as_image(g) for g in grids)
+    assert grids[0].info == grids[1].info
+    np.testing.assert_array_equal(a == -1, b == -1)
+    assert set(np.unique(b)) == {-1, 0, 100}
+    x, y = cell_centres(grids[1].info)
+    wall_distance = np.abs(np.maximum(np.abs(x), np.abs(y)) - 3.0)
+    assert (wall_distance[b == 100] < 2 * RES).all()
+    assert (b[wall_distance > 3 * RES][a[wall_distance > 3 * RES] != -1] == 0).all()
+    assert abs(int((b == 100).sum()) - int((a == 100).sum())) <= 0.05 * (a == 100).sum()
+
+
 def test_each_cell_is_updated_once_per_scan_and_hits_win():
     config = GridConfig(log_odds_hit=0.9, log_odds_miss=-0.4)
     grid = OccupancyGrid(config)

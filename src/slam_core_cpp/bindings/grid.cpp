@@ -27,6 +27,7 @@ void init_grid(py::module_& m) {
       .def_readwrite("log_odds_min", &GridConfig::log_odds_min)
       .def_readwrite("log_odds_max", &GridConfig::log_odds_max)
       .def_readwrite("occ_thresh", &GridConfig::occ_thresh)
+      .def_readwrite("hit_ratio", &GridConfig::hit_ratio)
       .def_readwrite("grow_margin", &GridConfig::grow_margin)
       .def_readwrite("max_cells", &GridConfig::max_cells)
       .def_readwrite("max_beams", &GridConfig::max_beams);

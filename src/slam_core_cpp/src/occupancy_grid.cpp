@@ -147,6 +147,7 @@ OccupancyGrid::Tile* OccupancyGrid::tile_of(std::int64_t cx, std::int64_t cy, bo
   if (it == tiles_.end()) {
     if (!create) return nullptr;
     it = tiles_.emplace(key, std::unique_ptr<Tile>(new Tile())).first;
+    if (config_.hit_ratio) it->second->misses.assign(kTileSide * kTileSide, 0.0f);
   }
   cached_key_ = key;
   cached_tile_ = it->second.get();
@@ -356,6 +357,10 @@ void OccupancyGrid::add_hit(const Eigen::Vector2d& end) {
   Tile* tile = tile_of(min_cx_ + ex, min_cy_ + ey, true, &idx);
   if (tile->touched[idx] == hit_mark) return;
   tile->touched[idx] = hit_mark;
+  if (config_.hit_ratio) {
+    tile->log_odds[idx] += 1.0f;  // the hits
+    return;
+  }
   const float hit = static_cast<float>(config_.log_odds_hit);
   const float upper = static_cast<float>(config_.log_odds_max);
   tile->log_odds[idx] = std::min(upper, tile->log_odds[idx] + hit);
@@ -426,8 +431,9 @@ void OccupancyGrid::export_box(T* out, T unknown, F value) const {
       std::size_t idx;
       if (const Tile* tile = find_tile(cx, cy, &idx)) {
         for (std::int64_t k = 0; k < run; ++k) {
-          const std::uint32_t touched = tile->touched[idx + static_cast<std::size_t>(k)];
-          if (touched != 0u) row[ix + k] = value(tile->log_odds[idx + static_cast<std::size_t>(k)]);
+          const std::size_t c = idx + static_cast<std::size_t>(k);
+          if (tile->touched[c] != 0u)
+            row[ix + k] = value(tile->log_odds[c], tile->misses.empty() ? 0.0f : tile->misses[c]);
         }
       }
       ix += run;
@@ -436,15 +442,34 @@ void OccupancyGrid::export_box(T* out, T unknown, F value) const {
 }
 
 void OccupancyGrid::to_ros_data(std::int8_t* out) const {
-  const float occ_log_odds =
-      static_cast<float>(std::log(config_.occ_thresh / (1.0 - config_.occ_thresh)));
-  export_box(out, std::int8_t{-1}, [occ_log_odds](float l) {
+  const double p = config_.occ_thresh;
+  if (config_.hit_ratio) {
+    // hits / (hits + misses) > p, without the division: hits (1 - p) > misses p.
+    export_box(out, std::int8_t{-1}, [p](float hits, float misses) {
+      return hits * (1.0 - p) > misses * p ? std::int8_t{100} : std::int8_t{0};
+    });
+    return;
+  }
+  const float occ_log_odds = static_cast<float>(std::log(p / (1.0 - p)));
+  export_box(out, std::int8_t{-1}, [occ_log_odds](float l, float) {
     return l > occ_log_odds ? std::int8_t{100} : std::int8_t{0};
   });
 }
 
 void OccupancyGrid::to_log_odds(float* out) const {
-  export_box(out, 0.0f, [](float l) { return l; });
+  if (config_.hit_ratio) {
+    // The ratio's log odds, clamped to [log_odds_min, log_odds_max] (a cell only hit or only missed
+    // is at a clamp).
+    const double lo = config_.log_odds_min, hi = config_.log_odds_max;
+    export_box(out, 0.0f, [lo, hi](float hits, float misses) {
+      const double l = hits == 0.0f     ? lo
+                       : misses == 0.0f ? hi
+                                        : std::log(static_cast<double>(hits) / misses);
+      return static_cast<float>(std::max(lo, std::min(hi, l)));
+    });
+    return;
+  }
+  export_box(out, 0.0f, [](float l, float) { return l; });
 }
 
 }  // namespace slam_core

@@ -10,7 +10,9 @@
 // updates every cell at most once: a hit cell gets log_odds_hit, a cell a beam crosses (exact cell
 // traversal, end cell excluded as in GMapping) and no beam of this scan hit gets log_odds_miss,
 // both clamped to [log_odds_min, log_odds_max]. Export: never observed -1, P(occ) > occ_thresh 100,
-// else 0.
+// else 0. With hit_ratio, P(occ) is instead the cell's hits / (hits + misses) over the scans that
+// updated it (GMapping's estimate, unclamped; log_odds_* unused): a wall crossed by grazing beams
+// of later scans stays occupied while most of its looks hit it, where clamped log odds forget it.
 //
 // Beams: range_min <= r <= max_urange: free up to the hit, hit cell occupied. max_urange < r <=
 // range_max: free up to max_urange, no hit. NaN, +inf, r > range_max (no return): free up to
@@ -45,7 +47,8 @@ struct GridConfig {
   double log_odds_min = -4.0;   // lower clamp: 2 hits turn the freest cell occupied
   double log_odds_max = 4.0;    // upper clamp: 5 free looks clear the most certain wall
   double occ_thresh = 0.25;     // P(occ) above this exports as 100 (GMapping's occ_thresh)
-  double grow_margin = 0.5;     // [m] the exported box reaches this far beyond the data
+  bool hit_ratio = false;    // P(occ) = hits / (hits + misses) of the cell (GMapping), not log odds
+  double grow_margin = 0.5;  // [m] the exported box reaches this far beyond the data
   std::int64_t max_cells = 67108864;  // the exported box may not exceed this many cells (8192^2)
   int max_beams = 100000;             // scans with more beams are refused (error)
 };
@@ -100,7 +103,8 @@ class OccupancyGrid {
 
  private:
   struct Tile {
-    std::array<float, kTileSide * kTileSide> log_odds{};
+    std::array<float, kTileSide * kTileSide> log_odds{};  // hit_ratio: the hits
+    std::vector<float> misses;  // hit_ratio only (kTileSide^2): the scans that crossed the cell
     std::array<std::uint32_t, kTileSide * kTileSide>
         touched{};  // (stamp of the last scan that updated the
                     // cell << 1) | hit; 0 = unknown
@@ -133,6 +137,7 @@ class OccupancyGrid {
     explicit FreeCellWriter(OccupancyGrid* grid)
         : grid_(grid),
           stamp_(grid->scan_stamp_),
+          ratio_(grid->config_.hit_ratio),
           miss_(static_cast<float>(grid->config_.log_odds_miss)),
           lower_(static_cast<float>(grid->config_.log_odds_min)) {}
     void add_miss(std::int64_t x, std::int64_t y) {
@@ -143,7 +148,10 @@ class OccupancyGrid {
       const std::size_t idx = static_cast<std::size_t>(ly * kTileSide + lx);
       if ((tile_->touched[idx] >> 1) == stamp_) return;  // this scan already hit or freed it
       tile_->touched[idx] = stamp_ << 1;
-      tile_->log_odds[idx] = std::max(lower_, tile_->log_odds[idx] + miss_);
+      if (ratio_)
+        tile_->misses[idx] += 1.0f;
+      else
+        tile_->log_odds[idx] = std::max(lower_, tile_->log_odds[idx] + miss_);
     }
 
    private:
@@ -151,6 +159,7 @@ class OccupancyGrid {
     void enter_tile(std::int64_t cx, std::int64_t cy, std::int64_t* lx, std::int64_t* ly);
     OccupancyGrid* grid_;
     std::uint32_t stamp_;
+    bool ratio_;
     float miss_, lower_;
     Tile* tile_ = nullptr;
     std::int64_t tile_cx_ = 0, tile_cy_ = 0;  // lattice cell of the tile's first cell

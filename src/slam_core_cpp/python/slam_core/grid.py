@@ -5,7 +5,9 @@ row-major, index iy * width + ix, origin = lower-left corner of cell (0, 0), ide
 observed, 100 where P(occ) > occ_thresh, else 0.
 
 Each scan updates a cell at most once: hit cells by log_odds_hit, cells a beam crosses (exact traversal, end cell
-excluded) and no beam of this scan hit by log_odds_miss, clamped to [log_odds_min, log_odds_max]. Beams longer than
+excluded) and no beam of this scan hit by log_odds_miss, clamped to [log_odds_min, log_odds_max]. With hit_ratio,
+P(occ) is instead the cell's hits / (hits + misses) over those scans (GMapping's estimate, unclamped: a wall that
+later grazing beams cross stays occupied while most of its looks hit it). Beams longer than
 max_urange are free up to it without a hit; no-returns (NaN, +inf, > range_max) free up to no_return_clear_range
 (0 = ignored); -inf ("too close", REP 117) and r < range_min are ignored.
 
@@ -40,6 +42,7 @@ class GridConfig:
     log_odds_min: float = -4.0  # lower clamp: 2 hits turn the freest cell occupied
     log_odds_max: float = 4.0  # upper clamp: 5 free looks clear the most certain wall
     occ_thresh: float = 0.25  # P(occ) above this exports as 100 (GMapping's occ_thresh)
+    hit_ratio: bool = False  # P(occ) = the cell's hits / (hits + misses) over the scans (GMapping), log_odds_* unused
     grow_margin: float = 0.5  # [m] the map reaches this far beyond the data
     max_cells: int = 67108864  # cells the map's bounding box may reach (8192^2); memory: 32 KiB per touched tile
     max_beams: int = 100000  # scans with more beams are refused with ValueError
