@@ -42,7 +42,7 @@ class GridConfig:
     log_odds_min: float = -4.0  # lower clamp: 2 hits turn the freest cell occupied
     log_odds_max: float = 4.0  # upper clamp: 5 free looks clear the most certain wall
     occ_thresh: float = 0.25  # P(occ) above this exports as 100 (GMapping's occ_thresh)
-    hit_ratio: bool = False  # P(occ) = the cell's hits / (hits + misses) over the scans (GMapping), log_odds_* unused
+    hit_ratio: bool = False  # P(occ) = hits / (hits + misses) of the cell over the scans (GMapping); +16 KiB per tile
     grow_margin: float = 0.5  # [m] the map reaches this far beyond the data
     max_cells: int = 67108864  # cells the map's bounding box may reach (8192^2); memory: 32 KiB per touched tile
     max_beams: int = 100000  # scans with more beams are refused with ValueError
