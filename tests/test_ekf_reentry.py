@@ -19,11 +19,11 @@ SPLIT_WALL = [  # one wall seen as two segments 0.2 m apart (a pillar, a doubled
 START = np.array([4.0, 1.5, 0.0])
 
 
-def map_then_leave(walls, check, rng):
+def map_then_leave(walls, check, rng, growth=0.0):
     """Maps `walls` from START, travels 60 m away until they are dormant, comes back: the filter and the ids."""
     from slam_core.ekf import EkfSlam
 
-    slam = EkfSlam(window_config(window_reentry_check=check), initial_pose=START)
+    slam = EkfSlam(window_config(window_reentry_check=check, window_reentry_growth=growth), initial_pose=START)
     for _ in range(3):
         res = slam.observe(observe_segments(walls, START, rng))
     assert sorted(res.matched_lines.tolist()) == list(range(len(walls)))
@@ -76,3 +76,32 @@ def test_a_well_localised_robot_and_a_split_wall_re_enter():
     slam.set_pose(START, np.diag([1.9**2, 1.9**2, 1e-6]))
     res = slam.observe(observe_segments([], START, rng))
     assert res.num_reactivated == 2 and slam.num_dormant == 0
+
+
+def test_the_gate_widens_with_the_distance_travelled_since_the_wall_left():
+    # An overconfident filter (sigma 0.5 m: gate half-width 1.22 m < 1.5 m) drifted 2 m across the corridor after
+    # a 60 m trip since the walls left (the campus route's wrong re-identification at 367 m of path: 2.0 m of drift, a gate narrower
+    # than half the 3 m corridor). The wall at y = 0, seen at y = 2 in the map, is 1 m from the landmark of the
+    # wall at y = 3 and 2 m from its own: without the growth the check lets both side walls in, the wrong one wins.
+    believed = START + np.array([0.0, 2.0, 0.0])
+    cov = np.diag([0.5**2, 0.5**2, 1e-6])
+    matched, held = {}, {}
+    for growth in (0.0, 0.02):
+        rng = np.random.default_rng(8)
+        slam, ids = map_then_leave(CORRIDOR, True, rng, growth=growth)
+        slam.set_pose(believed, cov)
+        res = slam.observe(observe_segments(CORRIDOR, START, rng))
+        matched[growth] = dict(zip(res.matched_lines.tolist(), res.matched_feature_ids.tolist()))
+        held[growth] = slam.num_reentries_held
+    assert held[0.0] == 0 and matched[0.0].get(0) == int(ids[1])  # the wrong re-identification
+    # 0.02 m/m x 60 m: 1.2 m of drift added along the normal, half-width 3.2 m > 1.5 m: the side walls are held,
+    # the end wall (no parallel neighbour) re-enters and is matched.
+    assert held[0.02] == 2 and matched[0.02] == {2: int(ids[2])}
+    # The price: after the 60 m trip a well-localised robot's side walls are held too (the back end's verified
+    # closure joins them to the walls mapped afresh); the end wall comes back.
+    rng = np.random.default_rng(9)
+    slam, ids = map_then_leave(CORRIDOR, True, rng, growth=0.02)
+    slam.set_pose(START, np.diag([0.05**2, 0.05**2, 1e-6]))
+    res = slam.observe(observe_segments(CORRIDOR, START, rng))
+    assert res.num_reactivated == 1 and slam.num_reentries_held == 2
+    # ... while with the growth off it re-enters all three walls (test_a_well_localised_robot_and_a_split_wall_re_enter).

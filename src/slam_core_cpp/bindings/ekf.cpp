@@ -202,6 +202,7 @@ void init_ekf(py::module_& m) {
       .def_readwrite("window_reentry_inflation", &EkfConfig::window_reentry_inflation)
       .def_readwrite("window_reentry_check", &EkfConfig::window_reentry_check)
       .def_readwrite("window_reentry_min_separation", &EkfConfig::window_reentry_min_separation)
+      .def_readwrite("window_reentry_growth", &EkfConfig::window_reentry_growth)
       .def_readwrite("motion_check", &EkfConfig::motion_check)
       .def_readwrite("motion_outlier_scale", &EkfConfig::motion_outlier_scale)
       .def_readwrite("motion_check_min_gain", &EkfConfig::motion_check_min_gain)

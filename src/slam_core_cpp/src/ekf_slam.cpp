@@ -159,6 +159,8 @@ EkfSlam::EkfSlam(const EkfConfig& c, const Pose2& initial_pose) : config_(c) {
           "window_reentry_inflation must be in [1, 1e6]");
   require(nonneg(c.window_reentry_min_separation),
           "window_reentry_min_separation must be finite and >= 0");
+  require(nonneg(c.window_reentry_growth) && c.window_reentry_growth <= 10.0,
+          "window_reentry_growth must be in [0, 10]");
   require(std::isfinite(c.motion_outlier_scale) && c.motion_outlier_scale >= 1.0 &&
               c.motion_outlier_scale <= 1e3,
           "motion_outlier_scale must be in [1, 1000]");
@@ -213,6 +215,7 @@ void EkfSlam::reset(const Pose2& pose) {
   num_motion_checks_ = 0;
   num_motion_outliers_ = 0;
   num_reentries_held_ = 0;
+  path_length_ = 0.0;
   heading_samples_.clear();
   motion_k_theta_ = config_.motion_k_theta;
 }
@@ -252,6 +255,7 @@ void EkfSlam::predict(const Eigen::Vector3d& u) {
               P_rr_new.cwiseAbs().maxCoeff() <= kMaxCovariance &&
               (nm == 0 || P_rm.cwiseAbs().maxCoeff() <= kMaxCovariance),
           "predict: the covariance would exceed 1e20");
+  path_length_ += std::hypot(u(0), u(1));
   last_predict_.count += 1;
   last_predict_.x_before = x_.head<3>();
   last_predict_.P_rr_before = P_rr;
@@ -614,6 +618,7 @@ void EkfSlam::restore(const EkfSnapshot& snapshot) {
     d.end0 = s.dormant_extents.row(static_cast<Eigen::Index>(i)).head<2>().transpose();
     d.end1 = s.dormant_extents.row(static_cast<Eigen::Index>(i)).tail<2>().transpose();
     d.hits = s.dormant_hits[i];
+    d.left_path = path_length_;
     dormant_[s.dormant_ids[i]] = d;
   }
   rebuild_dormant_index();

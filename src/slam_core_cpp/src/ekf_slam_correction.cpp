@@ -63,6 +63,7 @@ void EkfSlam::apply_correction(const Pose2& delta,
         features_[kept].hits += d.hits;
       } else if (kept_dormant != dormant_.end()) {
         kept_dormant->second.hits += d.hits;
+        kept_dormant->second.left_path = std::max(kept_dormant->second.left_path, d.left_path);
       } else {
         Dormant& renamed = dormant_[mg.second] = d;
         if (cell_size_ > 0.0) index_dormant(mg.second, &renamed);

@@ -28,7 +28,10 @@
 // touch): the filter maps the wall afresh and the back end's verified loop closure (scan match,
 // merge) joins the two. Parallel landmarks within window_reentry_min_separation are the same wall
 // (split or doubled), not a distractor, so ordinary clutter and a wall's segments never block
-// re-entry.
+// re-entry. With window_reentry_growth the gate's width also grows with the distance travelled
+// since the feature left (the window drops the cross-covariance, and P_rr after a long trip
+// understates the drift relative to a landmark left long ago: on the campus route the filter
+// re-identified a corridor wall with the wall across it after 2 m of drift at sigma ~0.4 m).
 #include <Eigen/LU>
 #include <algorithm>
 #include <cmath>
@@ -154,8 +157,9 @@ bool EkfSlam::reentry_ambiguous(std::int64_t id, const Dormant& d, const Eigen::
   Eigen::Matrix2d J_m;
   measurement_model(x_.head<3>(), d.m, &J_xr, &J_m);
   const Eigen::Matrix2d C = config_.window_reentry_inflation * 0.5 * (d.C + d.C.transpose());
+  const double drift = config_.window_reentry_growth * std::max(0.0, path_length_ - d.left_path);
   const double var_rho = (J_xr.row(0) * P_rr * J_xr.row(0).transpose())(0, 0) +
-                         (J_m.row(0) * C * J_m.row(0).transpose())(0, 0);
+                         (J_m.row(0) * C * J_m.row(0).transpose())(0, 0) + drift * drift;
   const double half_width = std::sqrt(gate_ * std::max(0.0, var_rho));
   // Along its direction the pose's uncertainty widens the extent check of the match.
   const Eigen::Vector2d n(std::cos(d.m(1)), std::sin(d.m(1)));
@@ -203,6 +207,7 @@ void EkfSlam::deactivate(const std::vector<int>& indices) {
     d.end0 = f.end0;
     d.end1 = f.end1;
     d.hits = f.hits;
+    d.left_path = path_length_;
     Dormant& stored = dormant_[f.id] = d;
     if (cell_size_ > 0.0) index_dormant(f.id, &stored);
   }

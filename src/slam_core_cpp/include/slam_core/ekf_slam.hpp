@@ -91,6 +91,13 @@ struct EkfConfig {
   bool window_reentry_check = true;
   double window_reentry_min_separation =
       1.0;  // [m] parallel landmarks closer than this are one wall (split or doubled), not distinct
+  // The check's gate also widens with the odometry distance travelled since the feature went
+  // dormant: this times that distance [m/m] is added (as a standard deviation along the normal) to
+  // the predicted rho's. The window drops the pose-landmark cross-covariance, and the filter's P_rr
+  // after a long trip through other landmarks' re-entries understates the drift relative to a
+  // landmark left long ago (the back end's loop search window grows likewise). Only the check
+  // uses it, not the update. 0: the filter's covariance alone.
+  double window_reentry_growth = 0.0;
   // Motion check: a test of the odometry against an independent measurement from the laser. The
   // odometry is modelled as a two-component mixture, nominal (Q) or an outlier (wheel slip, a fast
   // spin: Q's standard deviations times motion_outlier_scale). When the scan's lines would pair
@@ -279,6 +286,7 @@ class EkfSlam {
     Eigen::Vector2d end0, end1;
     int hits;
     std::vector<std::int64_t> cells;  // its keys in the window's spatial index
+    double left_path = 0.0;  // [m] path_length_ when it left the window (import: at the import)
   };
   /// A candidate line outside the state.
   struct Tentative {
@@ -543,6 +551,7 @@ class EkfSlam {
   std::int64_t num_motion_checks_ = 0;
   std::int64_t num_motion_outliers_ = 0;
   std::int64_t num_reentries_held_ = 0;
+  double path_length_ = 0.0;  // [m] odometry distance predicted since construction or reset()
   // motion_adapt: the last heading samples (variance per radian turned) and the estimate in use.
   std::deque<double> heading_samples_;
   double motion_k_theta_ = 0.0;
