@@ -399,6 +399,7 @@ void EkfSlam::augment(const std::vector<NewFeature>& news) {
     f.hits = news[a].hits;
     f.misses = 0;
     f.last_seen = scan_count_;
+    f.seen_path = path_length_;
     features_.push_back(f);
   }
 }
@@ -602,6 +603,7 @@ void EkfSlam::restore(const EkfSnapshot& snapshot) {
     f.hits = s.feature_hits[j];
     f.misses = s.feature_misses[j];
     f.last_seen = s.scan_count;
+    f.seen_path = path_length_;
     features_.push_back(f);
   }
   dormant_.clear();
@@ -618,7 +620,7 @@ void EkfSlam::restore(const EkfSnapshot& snapshot) {
     d.end0 = s.dormant_extents.row(static_cast<Eigen::Index>(i)).head<2>().transpose();
     d.end1 = s.dormant_extents.row(static_cast<Eigen::Index>(i)).tail<2>().transpose();
     d.hits = s.dormant_hits[i];
-    d.left_path = path_length_;
+    d.seen_path = path_length_;
     dormant_[s.dormant_ids[i]] = d;
   }
   rebuild_dormant_index();

@@ -45,12 +45,16 @@ void EkfSlam::apply_correction(const Pose2& delta,
     if (removed >= 0) {
       if (kept >= 0) {
         features_[kept].hits += features_[removed].hits;
+        features_[kept].seen_path =
+            std::max(features_[kept].seen_path, features_[removed].seen_path);
         remove_features({removed});
         continue;
       }
       // The kept landmark waits outside the window: the active feature (in view) carries its id on.
       if (kept_dormant != dormant_.end()) {
         features_[removed].hits += kept_dormant->second.hits;
+        features_[removed].seen_path =
+            std::max(features_[removed].seen_path, kept_dormant->second.seen_path);
         unindex_dormant(mg.second, kept_dormant->second);
         dormant_.erase(kept_dormant);
       }
@@ -61,9 +65,10 @@ void EkfSlam::apply_correction(const Pose2& delta,
       dormant_.erase(removed_dormant);
       if (kept >= 0) {
         features_[kept].hits += d.hits;
+        features_[kept].seen_path = std::max(features_[kept].seen_path, d.seen_path);
       } else if (kept_dormant != dormant_.end()) {
         kept_dormant->second.hits += d.hits;
-        kept_dormant->second.left_path = std::max(kept_dormant->second.left_path, d.left_path);
+        kept_dormant->second.seen_path = std::max(kept_dormant->second.seen_path, d.seen_path);
       } else {
         Dormant& renamed = dormant_[mg.second] = d;
         if (cell_size_ > 0.0) index_dormant(mg.second, &renamed);

@@ -492,6 +492,7 @@ std::vector<std::int64_t> EkfSlam::record_matches(const PendingObserve& begun, O
     ++f.hits;
     f.misses = 0;
     f.last_seen = scan_count_;
+    f.seen_path = path_length_;
     matched_ids.push_back(f.id);
     res->matched_lines.push_back(c.obs);
     res->matched_feature_ids.push_back(f.id);

@@ -29,9 +29,10 @@
 // merge) joins the two. Parallel landmarks within window_reentry_min_separation are the same wall
 // (split or doubled), not a distractor, so ordinary clutter and a wall's segments never block
 // re-entry. With window_reentry_growth the gate's width also grows with the distance travelled
-// since the feature left (the window drops the cross-covariance, and P_rr after a long trip
-// understates the drift relative to a landmark left long ago: on the campus route the filter
-// re-identified a corridor wall with the wall across it after 2 m of drift at sigma ~0.4 m).
+// since the feature was last matched (a visit of the window without a match does not reset it; the
+// window drops the cross-covariance, and P_rr after a long trip understates the drift relative to a
+// landmark left long ago: on the campus route the filter re-identified a corridor wall with the
+// wall across it after 2 m of drift at sigma ~0.4 m).
 #include <Eigen/LU>
 #include <algorithm>
 #include <cmath>
@@ -157,7 +158,7 @@ bool EkfSlam::reentry_ambiguous(std::int64_t id, const Dormant& d, const Eigen::
   Eigen::Matrix2d J_m;
   measurement_model(x_.head<3>(), d.m, &J_xr, &J_m);
   const Eigen::Matrix2d C = config_.window_reentry_inflation * 0.5 * (d.C + d.C.transpose());
-  const double drift = config_.window_reentry_growth * std::max(0.0, path_length_ - d.left_path);
+  const double drift = config_.window_reentry_growth * std::max(0.0, path_length_ - d.seen_path);
   const double var_rho = (J_xr.row(0) * P_rr * J_xr.row(0).transpose())(0, 0) +
                          (J_m.row(0) * C * J_m.row(0).transpose())(0, 0) + drift * drift;
   const double half_width = std::sqrt(gate_ * std::max(0.0, var_rho));
@@ -207,7 +208,7 @@ void EkfSlam::deactivate(const std::vector<int>& indices) {
     d.end0 = f.end0;
     d.end1 = f.end1;
     d.hits = f.hits;
-    d.left_path = path_length_;
+    d.seen_path = f.seen_path;
     Dormant& stored = dormant_[f.id] = d;
     if (cell_size_ > 0.0) index_dormant(f.id, &stored);
   }
@@ -240,6 +241,7 @@ void EkfSlam::reactivate(const std::vector<std::int64_t>& ids) {
     f.hits = d.hits;
     f.misses = 0;
     f.last_seen = scan_count_;
+    f.seen_path = d.seen_path;  // an entry is not a match: the travel since the last one goes on
     features_.push_back(f);
     unindex_dormant(ids[a], d);
     dormant_.erase(it);

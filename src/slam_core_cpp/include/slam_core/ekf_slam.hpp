@@ -91,12 +91,13 @@ struct EkfConfig {
   bool window_reentry_check = true;
   double window_reentry_min_separation =
       1.0;  // [m] parallel landmarks closer than this are one wall (split or doubled), not distinct
-  // The check's gate also widens with the odometry distance travelled since the feature went
-  // dormant: this times that distance [m/m] is added (as a standard deviation along the normal) to
-  // the predicted rho's. The window drops the pose-landmark cross-covariance, and the filter's P_rr
-  // after a long trip through other landmarks' re-entries understates the drift relative to a
-  // landmark left long ago (the back end's loop search window grows likewise). Only the check
-  // uses it, not the update. 0: the filter's covariance alone.
+  // The check's gate also widens with the odometry distance travelled since the feature was last
+  // matched (entering the window unmatched does not count): this times that distance [m/m] is added
+  // (as a standard deviation along the normal) to the predicted rho's. The window drops the
+  // pose-landmark cross-covariance, and the filter's P_rr after a long trip through other
+  // landmarks' re-entries understates the drift relative to a landmark left long ago (the back
+  // end's loop search window grows likewise). Only the check uses it, not the update. 0: the
+  // filter's covariance alone.
   double window_reentry_growth = 0.0;
   // Motion check: a test of the odometry against an independent measurement from the laser. The
   // odometry is modelled as a two-component mixture, nominal (Q) or an outlier (wheel slip, a fast
@@ -274,6 +275,7 @@ class EkfSlam {
     int hits;
     int misses;
     std::int64_t last_seen;  // scan count of its last match (or entry)
+    double seen_path = 0.0;  // [m] path_length_ at its last match (re-entry keeps the dormant's)
     // (1 - 1/window_reentry_inflation) C^-1 of the stored marginal C it re-entered with (zero for a
     // feature that never left): what the inflation took away, given back when it leaves again.
     Eigen::Matrix2d reentry_information = Eigen::Matrix2d::Zero();
@@ -286,7 +288,7 @@ class EkfSlam {
     Eigen::Vector2d end0, end1;
     int hits;
     std::vector<std::int64_t> cells;  // its keys in the window's spatial index
-    double left_path = 0.0;  // [m] path_length_ when it left the window (import: at the import)
+    double seen_path = 0.0;           // [m] path_length_ at its last match (import: at the import)
   };
   /// A candidate line outside the state.
   struct Tentative {

@@ -69,7 +69,7 @@ class EkfConfig:
     # (normals within 0.1 rad, extents overlapping); else it stays dormant and the back end's closure brings it back
     window_reentry_min_separation: float = 1.0  # [m] parallel landmarks closer than this are one wall, not distinct
     window_reentry_growth: float = 0.0  # [m/m] the check's gate also widens by this per metre travelled since
-    # the feature left the window (a standard deviation along its normal; the check only, not the update): the
+    # the feature was last matched (a standard deviation along its normal; the check only, not the update): the
     # window drops the pose-landmark cross-covariance and P_rr understates the drift relative to a landmark left
     # long ago. 0: the filter's covariance alone
     # Motion check: odometry as a mixture, nominal (Q) or an outlier (Q's standard deviations times
