@@ -212,6 +212,7 @@ void init_ekf(py::module_& m) {
       .def_readwrite("motion_match_window_theta", &EkfConfig::motion_match_window_theta)
       .def_readwrite("motion_match_max_range", &EkfConfig::motion_match_max_range)
       .def_readwrite("motion_match_min_overlap", &EkfConfig::motion_match_min_overlap)
+      .def_readwrite("motion_match_refine", &EkfConfig::motion_match_refine)
       .def_readwrite("motion_adapt", &EkfConfig::motion_adapt)
       .def_readwrite("motion_adapt_min_turn", &EkfConfig::motion_adapt_min_turn)
       .def_readwrite("motion_adapt_samples", &EkfConfig::motion_adapt_samples)

@@ -77,6 +77,7 @@ ScanLink EkfSlam::match_increment(const ViewCone& view, const Eigen::Vector3d& u
   mc.scan_link_resolution = config_.motion_match_resolution;
   mc.scan_link_max_range = config_.motion_match_max_range;
   mc.scan_link_min_overlap = config_.motion_match_min_overlap;
+  mc.scan_link_refine = config_.motion_match_refine;
   mc.scan_link_window_xy = std::min(config_.motion_match_window_xy, window_xy);
   mc.scan_link_window_theta = std::min(config_.motion_match_window_theta, window_theta);
   std::vector<float> ranges;

@@ -6,7 +6,9 @@
 // covariance. Directions the distribution fills to the window's edge (a corridor seen with only its
 // two long walls: motion along it is not observed) are left free instead of being clipped to the
 // window, so the link never claims what the scans do not show.
+#include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
+#include <Eigen/LU>
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -22,22 +24,234 @@ constexpr double kOutlierLikelihood = 0.1;      // uniform part of an endpoint's
 constexpr double kUnconstrainedVariance = 1e4;  // [m^2], [rad^2] a direction the scans leave free
 constexpr int kMaxPoints = 240;                 // the scan's endpoints are subsampled to this
 constexpr double kMaxStepRange = 5.0;           // [m] see the heading step
+// Sub-cell refinement (refine_point_to_line).
+constexpr int kRefineIterations = 20;
+constexpr double kRefineMaxGap = 0.1;             // [m] neighbours farther apart: a depth edge ...
+constexpr double kRefineMaxGapRatio = 0.05;       // ... or farther than this fraction of the range
+constexpr double kRefineMinScale = 0.002;         // [m] floor of the residuals' robust scale
+constexpr double kRefineMinInlierFraction = 0.3;  // of the scan's endpoints
+constexpr double kRefineMaxCorrelation = 0.95;    // lag-1 residual correlation at most
 
-std::vector<Eigen::Vector2d> near_points(const CompactScan& scan, double max_range) {
+std::vector<Eigen::Vector2d> near_points(const CompactScan& scan, double max_range,
+                                         std::vector<int>* beams = nullptr) {
   const std::vector<float> r = scan.ranges();
   std::vector<Eigen::Vector2d> pts;
+  std::vector<int> idx;
   try {
-    pts = scan_to_points(r.data(), r.size(), scan.geometry, scan.mount, 1 << 30);
+    pts = scan_to_points(r.data(), r.size(), scan.geometry, scan.mount, 1 << 30, &idx);
   } catch (const std::invalid_argument&) {
     return {};
   }
   const Eigen::Vector2d origin(scan.mount.x, scan.mount.y);
   std::vector<Eigen::Vector2d> out;
   out.reserve(pts.size());
-  for (const auto& p : pts) {
-    if ((p - origin).norm() <= max_range) out.push_back(p);
+  if (beams) beams->clear();
+  for (std::size_t i = 0; i < pts.size(); ++i) {
+    if ((pts[i] - origin).norm() <= max_range) {
+      out.push_back(pts[i]);
+      if (beams) beams->push_back(idx[i]);
+    }
   }
   return out;
+}
+
+/// The reference's endpoints in buckets of `cell` for nearest-neighbour queries within `cell`.
+class PointIndex {
+ public:
+  PointIndex(const std::vector<Eigen::Vector2d>& pts, double cell) : pts_(pts), cell_(cell) {
+    lo_ = pts[0];
+    Eigen::Vector2d hi = pts[0];
+    for (const auto& p : pts) {
+      lo_ = lo_.cwiseMin(p);
+      hi = hi.cwiseMax(p);
+    }
+    w_ = static_cast<int>(std::floor((hi(0) - lo_(0)) / cell_)) + 1;
+    h_ = static_cast<int>(std::floor((hi(1) - lo_(1)) / cell_)) + 1;
+    start_.assign(static_cast<std::size_t>(w_) * h_ + 1, 0);
+    std::vector<int> cell_of(pts.size());
+    for (std::size_t i = 0; i < pts.size(); ++i) {
+      cell_of[i] = bucket(pts[i]);
+      ++start_[static_cast<std::size_t>(cell_of[i]) + 1];
+    }
+    for (std::size_t c = 1; c < start_.size(); ++c) start_[c] += start_[c - 1];
+    items_.resize(pts.size());
+    std::vector<int> fill(start_.begin(), start_.end() - 1);
+    for (std::size_t i = 0; i < pts.size(); ++i)
+      items_[static_cast<std::size_t>(fill[static_cast<std::size_t>(cell_of[i])]++)] =
+          static_cast<int>(i);
+  }
+  /// The nearest endpoint within `cell` of q, or -1.
+  int nearest(const Eigen::Vector2d& q) const {
+    const int cx = static_cast<int>(std::floor((q(0) - lo_(0)) / cell_));
+    const int cy = static_cast<int>(std::floor((q(1) - lo_(1)) / cell_));
+    int best = -1;
+    double best_d2 = cell_ * cell_;
+    for (int y = cy - 1; y <= cy + 1; ++y) {
+      if (y < 0 || y >= h_) continue;
+      for (int x = cx - 1; x <= cx + 1; ++x) {
+        if (x < 0 || x >= w_) continue;
+        const std::size_t c = static_cast<std::size_t>(y) * w_ + x;
+        for (int k = start_[c]; k < start_[c + 1]; ++k) {
+          const int i = items_[static_cast<std::size_t>(k)];
+          const double d2 = (pts_[static_cast<std::size_t>(i)] - q).squaredNorm();
+          if (d2 < best_d2) {
+            best_d2 = d2;
+            best = i;
+          }
+        }
+      }
+    }
+    return best;
+  }
+
+ private:
+  int bucket(const Eigen::Vector2d& p) const {
+    const int x = std::min(w_ - 1, static_cast<int>(std::floor((p(0) - lo_(0)) / cell_)));
+    const int y = std::min(h_ - 1, static_cast<int>(std::floor((p(1) - lo_(1)) / cell_)));
+    return y * w_ + x;
+  }
+  const std::vector<Eigen::Vector2d>& pts_;
+  double cell_;
+  Eigen::Vector2d lo_;
+  int w_ = 0, h_ = 0;
+  std::vector<int> start_, items_;
+};
+
+struct Refinement {
+  bool ok = false;
+  Eigen::Vector3d pose = Eigen::Vector3d::Zero();
+  Eigen::Matrix3d covariance = Eigen::Matrix3d::Zero();  // on the bounded subspace only
+  int inliers = 0;
+};
+
+/// Point-to-line ICP (Censi, "An ICP variant using a point-to-line metric", ICRA 2008) from the
+/// correlative estimate: each endpoint against the line through its nearest reference endpoint
+/// and that one's closer neighbour on the same surface (adjacent beams, no range jump),
+/// Gauss-Newton on the bounded subspace `basis` (3 x m: the directions the correlative response
+/// bounds; the free ones stay where the correlative match put them), residuals trimmed at 3 robust
+/// standard deviations. The covariance is the Gauss-Newton one, scaled by the residuals' own
+/// variance and by the variance inflation of their correlation along the scan (neighbouring
+/// endpoints on one surface share its modelling error: n of them do not carry n independent
+/// measurements).
+Refinement refine_point_to_line(const std::vector<Eigen::Vector2d>& ref,
+                                const std::vector<int>& ref_beams,
+                                const std::vector<Eigen::Vector2d>& pts,
+                                const Eigen::Vector3d& start, const Eigen::MatrixXd& basis,
+                                double gate) {
+  Refinement out;
+  const int m = static_cast<int>(basis.cols());
+  if (m == 0 || ref.size() < 20 || pts.size() < 20) return out;
+  const PointIndex index(ref, gate);
+  auto same_surface = [&](int a, int b) {
+    if (b < 0 || b >= static_cast<int>(ref.size())) return false;
+    if (std::abs(ref_beams[static_cast<std::size_t>(a)] - ref_beams[static_cast<std::size_t>(b)]) !=
+        1)
+      return false;
+    const Eigen::Vector2d& pa = ref[static_cast<std::size_t>(a)];
+    const Eigen::Vector2d& pb = ref[static_cast<std::size_t>(b)];
+    // Range jump: a depth edge between the beams, not a surface.
+    return (pa - pb).norm() <= std::max(kRefineMaxGap, kRefineMaxGapRatio * pa.norm());
+  };
+  Eigen::Vector3d x = start;
+  std::vector<double> r(pts.size());
+  std::vector<Eigen::Vector3d> J(pts.size());
+  std::vector<char> have(pts.size());
+  double scale = gate / 3.0;
+  bool converged = false;
+  Eigen::MatrixXd H_b;
+  double s2 = 0.0;
+  int n_in = 0;
+  std::vector<char> inlier(pts.size());
+  for (int iter = 0; iter < kRefineIterations; ++iter) {
+    const double c = std::cos(x(2)), s = std::sin(x(2));
+    std::vector<double> absr;
+    absr.reserve(pts.size());
+    for (std::size_t i = 0; i < pts.size(); ++i) {
+      have[i] = 0;
+      const Eigen::Vector2d q(c * pts[i](0) - s * pts[i](1), s * pts[i](0) + c * pts[i](1));
+      const Eigen::Vector2d p = q + x.head<2>();
+      const int j = index.nearest(p);
+      if (j < 0) continue;
+      const bool prev = same_surface(j, j - 1), next = same_surface(j, j + 1);
+      if (!prev && !next) continue;
+      int k = prev ? j - 1 : j + 1;
+      if (prev && next &&
+          (ref[static_cast<std::size_t>(j + 1)] - p).squaredNorm() <
+              (ref[static_cast<std::size_t>(j - 1)] - p).squaredNorm())
+        k = j + 1;
+      const Eigen::Vector2d d = ref[static_cast<std::size_t>(k)] - ref[static_cast<std::size_t>(j)];
+      const Eigen::Vector2d n = Eigen::Vector2d(-d(1), d(0)).normalized();
+      r[i] = n.dot(p - ref[static_cast<std::size_t>(j)]);
+      J[i] = Eigen::Vector3d(n(0), n(1), n.dot(Eigen::Vector2d(-q(1), q(0))));
+      have[i] = 1;
+      absr.push_back(std::abs(r[i]));
+    }
+    if (absr.size() < 20) return out;
+    // Robust scale: 1.4826 MAD, trimmed at 3 of it (never tighter than the floor).
+    std::nth_element(absr.begin(), absr.begin() + absr.size() / 2, absr.end());
+    scale = std::max(kRefineMinScale, 1.4826 * absr[absr.size() / 2]);
+    Eigen::MatrixXd H = Eigen::MatrixXd::Zero(m, m);
+    Eigen::VectorXd g = Eigen::VectorXd::Zero(m);
+    double sr2 = 0.0;
+    n_in = 0;
+    for (std::size_t i = 0; i < pts.size(); ++i) {
+      inlier[i] = have[i] && std::abs(r[i]) <= 3.0 * scale;
+      if (!inlier[i]) continue;
+      const Eigen::VectorXd Jb = basis.transpose() * J[i];
+      H += Jb * Jb.transpose();
+      g += Jb * r[i];
+      sr2 += r[i] * r[i];
+      ++n_in;
+    }
+    if (n_in < std::max(20, static_cast<int>(kRefineMinInlierFraction * pts.size()))) return out;
+    const Eigen::LDLT<Eigen::MatrixXd> ldlt(H);
+    if (ldlt.info() != Eigen::Success || ldlt.rcond() < 1e-12) return out;
+    const Eigen::Vector3d dx = basis * ldlt.solve(-g);
+    if (!dx.allFinite()) return out;
+    H_b = H;
+    s2 = sr2 / std::max(1, n_in - m);
+    x += dx;
+    // Converged: a step far below the sensor's noise (the associations can flip between two sets
+    // a micrometre apart).
+    if (dx.head<2>().norm() < 1e-4 && std::abs(dx(2)) < 3e-5) {
+      converged = true;
+      break;
+    }
+  }
+  if (!converged) return out;
+  // Lag-1 correlation of the residuals of consecutive inlier endpoints; the variance inflation of
+  // an AR(1) sequence, (1 + rho) / (1 - rho).
+  double num = 0.0, den = 0.0;
+  for (std::size_t i = 0; i < pts.size(); ++i) {
+    if (!inlier[i]) continue;
+    den += r[i] * r[i];
+    if (i + 1 < pts.size() && inlier[i + 1]) num += r[i] * r[i + 1];
+  }
+  const double rho = den > 0.0 ? std::min(kRefineMaxCorrelation, std::max(0.0, num / den)) : 0.0;
+  const double inflation = (1.0 + rho) / (1.0 - rho);
+  const Eigen::MatrixXd C_b = s2 * inflation * H_b.inverse();
+  out.covariance = basis * C_b * basis.transpose();
+  out.pose = x;
+  out.inliers = n_in;
+  out.ok = out.pose.allFinite() && out.covariance.allFinite();
+  return out;
+}
+
+/// The PSD "maximum" of A and B on the subspace spanned by basis (3 x m, orthonormal columns):
+/// B^(1/2) max(I, B^(-1/2) A B^(-1/2)) B^(1/2), never smaller than either.
+Eigen::Matrix3d psd_max(const Eigen::Matrix3d& A, const Eigen::Matrix3d& B,
+                        const Eigen::MatrixXd& basis) {
+  const Eigen::MatrixXd a = basis.transpose() * A * basis, b = basis.transpose() * B * basis;
+  const Eigen::LLT<Eigen::MatrixXd> llt(b);
+  if (llt.info() != Eigen::Success) return A;
+  const Eigen::MatrixXd L = llt.matrixL();
+  const Eigen::MatrixXd Li = L.inverse();
+  const Eigen::MatrixXd w = Li * a * Li.transpose();
+  const Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(0.5 * (w + w.transpose()));
+  const Eigen::VectorXd d = es.eigenvalues().cwiseMax(1.0);
+  const Eigen::MatrixXd c =
+      L * es.eigenvectors() * d.asDiagonal() * es.eigenvectors().transpose() * L.transpose();
+  return basis * c * basis.transpose();
 }
 
 }  // namespace
@@ -45,7 +259,9 @@ std::vector<Eigen::Vector2d> near_points(const CompactScan& scan, double max_ran
 ScanLink match_scans(const CompactScan& reference, const CompactScan& scan, const Pose2& guess,
                      const BackendConfig& cfg) {
   ScanLink out;
-  const std::vector<Eigen::Vector2d> ref = near_points(reference, cfg.scan_link_max_range);
+  std::vector<int> ref_beams;
+  const std::vector<Eigen::Vector2d> ref =
+      near_points(reference, cfg.scan_link_max_range, &ref_beams);
   std::vector<Eigen::Vector2d> pts = near_points(scan, cfg.scan_link_max_range);
   if (ref.size() < 20 || !guess.allFinite()) return out;
   // Only the scan's endpoints that the reference could have seen: beyond the reference's range the
@@ -217,7 +433,42 @@ ScanLink match_scans(const CompactScan& reference, const CompactScan& scan, cons
     c(2, 2) = free_theta ? kUnconstrainedVariance : cov(2, 2);
     cov = c;
   }
-  out.relative = Pose2(guess(0) + mean(0), guess(1) + mean(1), wrap_angle(guess(2) + mean(2)));
+  Eigen::Vector3d rel(guess(0) + mean(0), guess(1) + mean(1), guess(2) + mean(2));
+  if (cfg.scan_link_refine) {
+    // Sub-cell refinement on the directions the response bounds.
+    Eigen::MatrixXd basis(3, 3);
+    int m = 0;
+    for (int i = 0; i < 2; ++i) {
+      if (ev(i) >= kUnconstrainedVariance) continue;
+      basis.col(m++) << es.eigenvectors().col(i), 0.0;
+    }
+    if (!free_theta) basis.col(m++) = Eigen::Vector3d::UnitZ();
+    const Refinement rf =
+        refine_point_to_line(ref, ref_beams, pts, rel, basis.leftCols(m), 3.0 * sigma);
+    // Converged near the correlative peak (within its search resolution): taken; else the
+    // correlative estimate stays.
+    const Eigen::Vector3d shift = rf.pose - rel;
+    if (rf.ok && shift.head<2>().norm() <= 2.0 * std::max(res, sigma) &&
+        std::abs(shift(2)) <= 2.0 * std::max(d_theta, sigma / kMaxStepRange)) {
+      // Never more confident than the correlative response: the Gauss-Newton covariance sees only
+      // the residuals' scatter, not what makes two real scans of one surface disagree (measured on
+      // Intel and Orebro consecutive scans: the refined pose is 2-3 cm, 4 mrad from the reference
+      // while the Hessian claims 1-2 mm, 1 mrad). In the correlative covariance's whitened frame,
+      // the larger of the two on each axis of their joint eigenbasis.
+      Eigen::Matrix3d c = psd_max(rf.covariance, cov, basis.leftCols(m));
+      for (int i = 0; i < 2; ++i) {
+        if (ev(i) < kUnconstrainedVariance) continue;
+        Eigen::Vector3d v;
+        v << es.eigenvectors().col(i), 0.0;
+        c += kUnconstrainedVariance * v * v.transpose();
+      }
+      if (free_theta) c(2, 2) = kUnconstrainedVariance;
+      cov = c;
+      rel = rf.pose;
+      out.refined = true;
+    }
+  }
+  out.relative = Pose2(rel(0), rel(1), wrap_angle(rel(2)));
   out.covariance = 0.5 * (cov + cov.transpose());
   out.bounded = !free_xy && !free_theta;
   out.valid = out.relative.allFinite() && out.covariance.allFinite();

@@ -105,6 +105,7 @@ struct BackendConfig {
   double scan_link_window_theta = 0.05;  // [rad] ... and heading
   double scan_link_max_range = 10.0;     // [m] beams beyond this are not matched
   double scan_link_min_overlap = 0.5;    // fraction of the scan's endpoints the match must explain
+  bool scan_link_refine = true;  // the correlative match refined by point-to-line ICP (sub-cell)
 };
 
 /// A keyframe's scan matched against the previous keyframe's: its pose in that keyframe's frame.
@@ -114,6 +115,7 @@ struct ScanLink {
   Eigen::Matrix3d covariance = Eigen::Matrix3d::Identity();
   double overlap = 0.0;  // fraction of the matched endpoints explained at the best pose
   bool bounded = false;  // every direction bounded by the scans (none left free)
+  bool refined = false;  // the point-to-line refinement converged and was taken
 };
 
 /// A keyframe's scan, compact: ranges in mm (uint16; kNoReturn where no return or beyond 65.5 m).
