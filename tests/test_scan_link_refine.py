@@ -82,13 +82,17 @@ def test_corridor_free_direction_stays_free_when_refined():
     a, b = (0.0, 0.0, 0.0), (0.25, 0.02, 0.01)
     truth = T.between(a, b)
     guess = truth + [0.03, 0.0, 0.0]
-    ok, rel, cov, _ = T.link(T.CORRIDOR, a, b, guess)
-    assert ok and BackendConfig().scan_link_refine
+    rng = np.random.default_rng(0)
+    sa, sb = T.scan_at(a, T.CORRIDOR, rng), T.scan_at(b, T.CORRIDOR, rng)
+
+    def match(refine):
+        c = dataclasses.replace(BackendConfig(), scan_link_refine=refine).to_cpp()
+        return _core.match_scans(sa, sb, T.ANGLE_MIN, T.INCREMENT, 0.12, T.RANGE_MAX, guess, c)
+
+    ok, rel, cov, _ = match(True)
+    assert ok
     assert cov[0, 0] > 100.0
     assert abs(rel[1] - truth[1]) < 0.005 and abs(rel[2] - truth[2]) < 0.003
     # the free direction is not moved by the refinement: it stays where the correlative match put it
-    c = dataclasses.replace(BackendConfig(), scan_link_refine=False).to_cpp()
-    rng = np.random.default_rng(0)
-    sa, sb = T.scan_at(a, T.CORRIDOR, rng), T.scan_at(b, T.CORRIDOR, rng)
-    _, rel_c, _, _ = _core.match_scans(sa, sb, T.ANGLE_MIN, T.INCREMENT, 0.12, T.RANGE_MAX, guess, c)
+    _, rel_c, _, _ = match(False)
     assert abs(rel[0] - rel_c[0]) < 1e-9

@@ -105,7 +105,7 @@ struct BackendConfig {
   double scan_link_window_theta = 0.05;  // [rad] ... and heading
   double scan_link_max_range = 10.0;     // [m] beams beyond this are not matched
   double scan_link_min_overlap = 0.5;    // fraction of the scan's endpoints the match must explain
-  bool scan_link_refine = true;  // the correlative match refined by point-to-line ICP (sub-cell)
+  bool scan_link_refine = false;  // the correlative match refined by point-to-line ICP (sub-cell)
 };
 
 /// A keyframe's scan matched against the previous keyframe's: its pose in that keyframe's frame.

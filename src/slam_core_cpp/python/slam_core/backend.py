@@ -75,8 +75,9 @@ class BackendConfig:
     scan_link_max_range: float = 10.0  # [m] endpoints farther from the sensor are not matched
     scan_link_min_overlap: float = 0.5  # a link needs this fraction of the scan's endpoints explained
     # Point-to-line ICP on the directions the correlative response bounds; its covariance (residual variance, their
-    # correlation along the scan) never below the response's
-    scan_link_refine: bool = True  # the correlative match refined to sub-cell accuracy
+    # correlation along the scan) never below the response's. Off: the loop_lds row got worse with it (optimized
+    # 0.142 -> 0.154 m, map mean 0.073 -> 0.084 m; loop_short_lds 0.118 -> 0.114 m)
+    scan_link_refine: bool = False  # the correlative match refined to sub-cell accuracy
     keyframe_cover_distance: float = 0.1  # [m] a due keyframe covered by a stored one this near is not stored (0: off)
     # (covered: within this and keyframe_angle, it saw all but < keyframe_landmark_change of the scan's landmarks and
     # the scan adds none; the store follows the explored area, not time; the scan's pose is kept through that keyframe)
