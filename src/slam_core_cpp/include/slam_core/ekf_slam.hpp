@@ -111,7 +111,7 @@ struct EkfConfig {
   double motion_match_window_theta = 0.15;  // [rad] ... and this
   double motion_match_max_range = 10.0;     // [m] beams beyond this are not matched
   double motion_match_min_overlap = 0.5;    // fraction of endpoints the match must explain
-  bool motion_match_refine = true;          // point-to-line refinement of the match (sub-cell)
+  bool motion_match_refine = false;         // point-to-line refinement of the match (sub-cell)
   // Heading noise estimated online: a turning scan (|u_theta| >= motion_adapt_min_turn, where the
   // odometry's rotation noise dominates the match's error) is matched against the previous scan;
   // motion_k_theta becomes the median of (d^2 - var_match) / |u_theta| (d: match minus odometry

@@ -84,7 +84,7 @@ class EkfConfig:
     motion_match_window_theta: float = 0.15  # [rad] ... and this
     motion_match_max_range: float = 10.0  # [m] beams beyond this are not matched
     motion_match_min_overlap: float = 0.5  # fraction of the scan's endpoints the match must explain
-    motion_match_refine: bool = True  # the match refined to sub-cell accuracy (as backend/scan_link_refine)
+    motion_match_refine: bool = False  # the match refined to sub-cell accuracy (as backend/scan_link_refine)
     # Heading noise estimated online (the odometry's quality is the robot's, not the sensor's): each turning scan
     # (|u_theta| >= motion_adapt_min_turn, where the odometry's rotation noise dominates the match's error) is
     # matched against the previous one; motion_k_theta becomes median((d^2 - var_match) / |u_theta|) / 0.4549 (the
