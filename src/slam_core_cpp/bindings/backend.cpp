@@ -49,6 +49,7 @@ void init_backend(py::module_& m) {
       .def_readwrite("loop_verify_tolerance", &BackendConfig::loop_verify_tolerance)
       .def_readwrite("loop_min_score", &BackendConfig::loop_min_score)
       .def_readwrite("loop_min_gain", &BackendConfig::loop_min_gain)
+      .def_readwrite("loop_verify_free_space", &BackendConfig::loop_verify_free_space)
       .def_readwrite("loop_confirm_xy", &BackendConfig::loop_confirm_xy)
       .def_readwrite("loop_confirm_theta", &BackendConfig::loop_confirm_theta)
       .def_readwrite("loop_confirmations", &BackendConfig::loop_confirmations)
@@ -319,6 +320,26 @@ void init_backend(py::module_& m) {
       py::arg("reference"), py::arg("scan"), py::arg("angle_min"), py::arg("angle_increment"),
       py::arg("range_min"), py::arg("range_max"), py::arg("guess"), py::arg("config"),
       "Scan link: (valid, pose of scan in reference's frame, covariance, overlap).");
+  m.def(
+      "loop_verify_score",
+      [](const std::vector<float>& scan, const Eigen::Vector3d& x,
+         const std::vector<std::vector<float>>& old_scans,
+         const std::vector<Eigen::Vector3d>& old_poses, double angle_min, double angle_increment,
+         double range_min, double range_max, const BackendConfig& config) {
+        // All scans from one sensor at the robot's origin: compacted as keyframe scans are.
+        const ScanGeometry geometry{angle_min, angle_increment, range_min, range_max};
+        auto compact = [&](const std::vector<float>& r) {
+          return std::make_shared<const CompactScan>(
+              CompactScan::from_ranges(r.data(), r.size(), geometry, SensorMount{}));
+        };
+        std::vector<std::shared_ptr<const CompactScan>> olds;
+        for (const auto& r : old_scans) olds.push_back(compact(r));
+        std::vector<Pose2> poses(old_poses.begin(), old_poses.end());
+        return loop_verify_score(x, *compact(scan), poses, olds, config);
+      },
+      py::arg("scan"), py::arg("pose"), py::arg("old_scans"), py::arg("old_poses"),
+      py::arg("angle_min"), py::arg("angle_increment"), py::arg("range_min"), py::arg("range_max"),
+      py::arg("config"), "Loop verification score of a scan at a map pose against old scans.");
   m.def(
       "backend_odometry_residual",
       [](const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& u) {

@@ -6,6 +6,7 @@
 #include <Eigen/LU>
 #include <algorithm>
 #include <cmath>
+#include <stdexcept>
 #include <unordered_map>
 #include <unordered_set>
 
@@ -219,41 +220,103 @@ struct CellHash {
   }
 };
 
+struct OldScan {
+  Pose2 sensor;  // the old keyframe's sensor pose [map] (mount composed)
+  double mirror;
+  const CompactScan* scan;
+};
+
 struct OldEndpoints {
   double tol;
   std::unordered_set<std::pair<std::int64_t, std::int64_t>, CellHash> fine_cells, coarse_cells;
+  bool free_space = false;
+  std::vector<OldScan> scans;  // for the free-space check
 };
 
 /// The old keyframes' endpoints in cells of loop_verify_tolerance and of 1 m, for verify().
-OldEndpoints old_endpoints(const std::vector<int>& old, const BundleJob& job) {
+OldEndpoints old_endpoints(const std::vector<Pose2>& poses,
+                           const std::vector<const CompactScan*>& scans,
+                           const BackendConfig& config) {
   OldEndpoints o;
-  o.tol = job.config.loop_verify_tolerance;
+  o.tol = config.loop_verify_tolerance;
+  o.free_space = config.loop_verify_free_space;
   const double coarse = 1.0;
-  for (int k : old) {
-    if (!job.all_scans[static_cast<std::size_t>(k)]) continue;
-    for (const auto& p : endpoints(job.all_poses[static_cast<std::size_t>(k)], *job.all_scans[k])) {
+  for (std::size_t k = 0; k < poses.size(); ++k) {
+    if (!scans[k]) continue;
+    for (const auto& p : endpoints(poses[k], *scans[k])) {
       o.fine_cells.emplace(static_cast<std::int64_t>(std::floor(p(0) / o.tol)),
                            static_cast<std::int64_t>(std::floor(p(1) / o.tol)));
       o.coarse_cells.emplace(static_cast<std::int64_t>(std::floor(p(0) / coarse)),
                              static_cast<std::int64_t>(std::floor(p(1) / coarse)));
     }
+    const SensorMount& m = scans[k]->mount;
+    o.scans.push_back(
+        OldScan{compose(poses[k], Pose2(m.x, m.y, m.theta)), m.upside_down ? -1.0 : 1.0, scans[k]});
   }
   return o;
 }
 
+OldEndpoints old_endpoints(const std::vector<int>& old, const BundleJob& job) {
+  std::vector<Pose2> poses;
+  std::vector<const CompactScan*> scans;
+  for (int k : old) {
+    poses.push_back(job.all_poses[static_cast<std::size_t>(k)]);
+    scans.push_back(job.all_scans[static_cast<std::size_t>(k)].get());
+  }
+  return old_endpoints(poses, scans, job.config);
+}
+
+/// Whether an old scan saw through the map point p: p lies inside its field of view and the beam
+/// nearest in bearing and both its neighbours returned (valid ranges below range_max only: a
+/// no-return is not taken as free space) more than `margin` beyond p.
+bool seen_through(const OldScan& o, const Eigen::Vector2d& p, double margin) {
+  const CompactScan& s = *o.scan;
+  const Eigen::Vector2d q = transform_point(inverse(o.sensor), p);
+  const double dist = q.norm();
+  const ScanGeometry& g = s.geometry;
+  if (!(dist >= g.range_min) || !(dist + margin < g.range_max)) return false;
+  const double bearing = o.mirror * std::atan2(q(1), q(0));
+  const std::size_t n = s.ranges_mm.size();
+  double k = wrap_angle(bearing - g.angle_min) / g.angle_increment;
+  if (k < -0.5) k += 2.0 * kPi / std::abs(g.angle_increment);
+  const long i = std::lround(k);
+  if (i < 0 || i >= static_cast<long>(n)) return false;  // outside the field of view
+  for (long j = std::max(0L, i - 1); j <= std::min(static_cast<long>(n) - 1, i + 1); ++j) {
+    const std::uint16_t r = s.ranges_mm[static_cast<std::size_t>(j)];
+    // A reading at range_max (within 1 cm) is a driver's no-return, not free space either.
+    if (r == CompactScan::kNoReturn || !(1e-3 * r > dist + margin) ||
+        !(1e-3 * r < g.range_max - 0.01))
+      return false;
+  }
+  return true;
+}
+
 /// Fraction of the keyframe's endpoints (at pose x) within tolerance of the old keyframes'
 /// endpoints, counted over the endpoints that lie where the old keyframes saw anything (within 1 m
-/// of an old endpoint).
+/// of an old endpoint). With free_space, the endpoints elsewhere that an old scan saw through
+/// (seen_through, margin 3 tolerances) count too, unexplained: explained / (considered +
+/// contradicted).
 double verify(const Pose2& x, const CompactScan& scan, const OldEndpoints& old) {
   const double tol = old.tol;
   const double coarse = 1.0;
+  const double margin = 3.0 * tol;
   const auto& fine_cells = old.fine_cells;
   const auto& coarse_cells = old.coarse_cells;
   int considered = 0, explained = 0;
   for (const auto& p : endpoints(x, scan)) {
     const std::int64_t cx = static_cast<std::int64_t>(std::floor(p(0) / coarse));
     const std::int64_t cy = static_cast<std::int64_t>(std::floor(p(1) / coarse));
-    if (!coarse_cells.count({cx, cy})) continue;
+    if (!coarse_cells.count({cx, cy})) {
+      if (old.free_space) {
+        for (const OldScan& o : old.scans) {
+          if (seen_through(o, p, margin)) {
+            ++considered;
+            break;
+          }
+        }
+      }
+      continue;
+    }
     ++considered;
     const std::int64_t fx = static_cast<std::int64_t>(std::floor(p(0) / tol));
     const std::int64_t fy = static_cast<std::int64_t>(std::floor(p(1) / tol));
@@ -417,6 +480,17 @@ LoopClosure detect_loop(const BundleJob& job) {
 }
 
 }  // namespace
+
+double loop_verify_score(const Pose2& x, const CompactScan& scan,
+                         const std::vector<Pose2>& old_poses,
+                         const std::vector<std::shared_ptr<const CompactScan>>& old_scans,
+                         const BackendConfig& config) {
+  std::vector<const CompactScan*> scans;
+  for (const auto& s : old_scans) scans.push_back(s.get());
+  if (old_poses.size() != scans.size())
+    throw std::invalid_argument("loop_verify_score: one pose per old scan");
+  return verify(x, scan, old_endpoints(old_poses, scans, config));
+}
 
 BundleResult solve_bundle(const BundleJob& job) {
   BundleResult res;

@@ -71,6 +71,9 @@ struct BackendConfig {
   double loop_min_score = 0.8;  // fraction of the keyframe's endpoints (in the old keyframes' area)
                                 // explained by the old keyframes' scans
   double loop_min_gain = 0.2;   // ... and by this much more than at the current estimate
+  // Verification also counts, unexplained, the endpoints away from the old endpoints that an old
+  // scan saw through (its beams at that bearing returned beyond them by 3 tolerances).
+  bool loop_verify_free_space = false;
   double loop_confirm_xy = 0.6;  // [m] the next keyframe's hypothesis must agree to within this ...
   double loop_confirm_theta = 0.15;  // [rad] ... and this
   int loop_confirmations = 1;  // further keyframes that must agree before a closure is accepted
@@ -293,6 +296,13 @@ Eigen::MatrixXd whitening(const Eigen::MatrixXd& C);
 /// reference's frame): the mean and covariance of the response distribution over the window.
 ScanLink match_scans(const CompactScan& reference, const CompactScan& scan, const Pose2& guess,
                      const BackendConfig& config);
+
+/// Loop verification's score of `scan` at map pose x against old keyframe scans at their poses
+/// (the fraction of explained endpoints; 0 with fewer than 20 counted), as detect_loop computes it.
+double loop_verify_score(const Pose2& x, const CompactScan& scan,
+                         const std::vector<Pose2>& old_poses,
+                         const std::vector<std::shared_ptr<const CompactScan>>& old_scans,
+                         const BackendConfig& config);
 
 /// The solve (and loop detection when job.detect_loop): touches only the job.
 BundleResult solve_bundle(const BundleJob& job);

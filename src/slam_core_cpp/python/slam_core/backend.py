@@ -54,6 +54,7 @@ class BackendConfig:
     loop_verify_tolerance: float = 0.1  # [m] a beam endpoint is explained within this of an old keyframe's endpoint
     loop_min_score: float = 0.8  # fraction of endpoints (where old keyframes saw anything) that must be explained
     loop_min_gain: float = 0.2  # ... and this much more than at the current estimate (else nothing to close)
+    loop_verify_free_space: bool = False  # verification also counts, unexplained, endpoints an old scan saw through
     loop_confirm_xy: float = 0.6  # [m] the next keyframe's hypothesis must agree to within this ...
     loop_confirm_theta: float = 0.15  # [rad] ... and this
     loop_confirmations: int = 1  # further keyframes that must agree before a closure is accepted
