@@ -22,20 +22,7 @@ from ekf_rgbd_slam.carmen import read_log, scan_ranges  # noqa: E402
 from ekf_rgbd_slam.trajectory import read_tum  # noqa: E402
 from slam_core import _core  # noqa: E402
 from slam_core.backend import BackendConfig  # noqa: E402
-
-
-def compose(a, b):
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2]])
-
-
-def inverse(a):
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array([-c * a[0] - s * a[1], s * a[0] - c * a[1], -a[2]])
-
-
-def between(a, b):
-    return compose(inverse(a), b)
+from slam_core.geometry import between, compose  # noqa: E402
 
 
 def wrap(a):

@@ -24,18 +24,9 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CHI2_OFF = 13.8  # chi^2 (2 dof) at 0.999: an observation this far off its landmark's true line is a wrong one
 
 
-def compose(p, q):
-    c, s = np.cos(p[2]), np.sin(p[2])
-    return np.array([p[0] + c * q[0] - s * q[1], p[1] + s * q[0] + c * q[1], p[2] + q[2]])
-
-
-def inverse(p):
-    c, s = np.cos(p[2]), np.sin(p[2])
-    return np.array([-c * p[0] - s * p[1], s * p[0] - c * p[1], -p[2]])
-
-
 def main(argv=None):
     from slam_core import backend as kb
+    from slam_core.geometry import compose, inverse
     from slam_core.ekf import augmentation_model
 
     from ekf_rgbd_slam.config import load_config
