@@ -12,4 +12,6 @@ set -- "${_args[@]}"
 # The venv's python3 is /usr/bin/python3 plus the PyPI tools; first on PATH so `python3` sees ROS and them.
 export PATH="$_ws/.venv/bin:$PATH"
 export EKF_RGBD_SLAM_WS="$_ws"
+# The compiler cache of scripts/setup.sh, so that every build of the workspace shares it.
+export CCACHE_DIR="${CCACHE_DIR:-$_ws/build_ccache}"
 unset _ws _had_u _args

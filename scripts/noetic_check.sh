@@ -17,8 +17,14 @@ tests=(tests/test_depth.py tests/test_ekf_consistency.py tests/test_ekf_filter.p
        tests/test_pipeline.py tests/test_typed_config.py tests/test_sim.py tests/test_sim_depth.py
        tests/test_backend.py tests/test_mapio.py tests/test_core_threads.py tests/test_global_search.py)
 
+# The core's own sources compile with the same flags as in the main build: ccache (scripts/setup.sh) hits them.
+launcher=()
+if command -v ccache > /dev/null; then
+  export CCACHE_DIR="${CCACHE_DIR:-$ws/build_ccache}"
+  launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
+fi
 if [ ! -f "$build/CMakeCache.txt" ]; then
-  cmake -S src/slam_core_cpp -B "$build" -DSLAM_CORE_STANDALONE=ON -DCMAKE_BUILD_TYPE=Release \
+  cmake -S src/slam_core_cpp -B "$build" -DSLAM_CORE_STANDALONE=ON -DCMAKE_BUILD_TYPE=Release "${launcher[@]}" \
     -DPYTHON_EXECUTABLE="$py" -Dpybind11_DIR="$ws/tests/noetic" > "$ws/build_noetic/cmake.log" 2>&1 || {
     tail -n 40 "$ws/build_noetic/cmake.log"; exit 1; }
 fi
@@ -26,6 +32,11 @@ cmake --build "$build" -j2 > "$ws/build_noetic/build.log" 2>&1 || { grep -E -B2 
 "$py" -c "import sys, numpy, scipy, pybind11
 print('noetic_check: Python %d.%d.%d, numpy %s, scipy %s, pybind11 %s' % (sys.version_info[:3] + (numpy.__version__, scipy.__version__, pybind11.__version__)))"
 export PYTHONPATH="$ws/src/slam_core_cpp/python:$build/python:$ws/src/ekf_rgbd_slam/src"
-# The one test that runs /usr/bin/python3 on the main devel space by design is not a Python 3.8 check.
+# The one test that runs /usr/bin/python3 on the main devel space by design is not a Python 3.8 check; the
+# simulator's long routes (a minute of the check's time) run the same code as its short tests, on the main
+# interpreter only.
 exec "$py" -m pytest -p no:cacheprovider -q "${tests[@]}" \
-  --deselect tests/test_lines_real.py::test_python_api_from_system_python_after_sourcing_devel "$@"
+  --deselect tests/test_lines_real.py::test_python_api_from_system_python_after_sourcing_devel \
+  --deselect "tests/test_sim.py::test_route_covers_the_world_and_returns_to_start" \
+  --deselect tests/test_sim.py::test_the_depth_camera_sees_walls_along_the_office_route \
+  --deselect tests/test_sim_depth.py::test_office_obstacles_and_their_heights "$@"

@@ -17,7 +17,7 @@ if [ -f /opt/ros/noetic/setup.bash ]; then
         ros-noetic-tf2-ros ros-noetic-nav-msgs ros-noetic-sensor-msgs ros-noetic-visualization-msgs
         ros-noetic-std-srvs ros-noetic-map-msgs ros-noetic-rviz ros-noetic-message-filters
         python3-catkin-tools python3-numpy python3-yaml python3-matplotlib python3-scipy python3-venv python3-pip
-        pybind11-dev libeigen3-dev libpcl-dev libceres-dev xvfb imagemagick build-essential cmake)
+        pybind11-dev libeigen3-dev libpcl-dev libceres-dev xvfb imagemagick build-essential cmake ccache)
 else
   ros_flavour=debian
   pkgs=(ros-core-dev python3-rospy python3-roslaunch python3-rosbag python3-rostest python3-tf2-ros
@@ -26,7 +26,7 @@ else
         python3-rostopic python3-rosnode python3-rosgraph-msgs
         libtf2-ros-dev rosbash rviz
         python3-numpy python3-yaml python3-matplotlib python3-scipy python3-venv python3-pip
-        pybind11-dev libeigen3-dev libpcl-dev libceres-dev xvfb imagemagick build-essential cmake)
+        pybind11-dev libeigen3-dev libpcl-dev libceres-dev xvfb imagemagick build-essential cmake ccache)
 fi
 
 missing=()
@@ -82,7 +82,14 @@ fi
 if [ "$ros_flavour" = noetic ]; then
   set +u; source /opt/ros/noetic/setup.bash; set -u
 fi
+# ccache (a build tool, not a dependency of the packages): the test suite builds the core twice more (the install
+# space, the Noetic check) from the same sources and flags; with one cache in build_ccache/ those builds are hits.
+launcher=()
+if command -v ccache > /dev/null; then
+  export CCACHE_DIR="${CCACHE_DIR:-$ws/build_ccache}"
+  launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
+fi
 log "catkin_make (Release)"
-catkin_make -DCMAKE_BUILD_TYPE=Release -DPYTHON_EXECUTABLE=/usr/bin/python3 -j"$(nproc)" > build.log 2>&1 || {
+catkin_make -DCMAKE_BUILD_TYPE=Release -DPYTHON_EXECUTABLE=/usr/bin/python3 "${launcher[@]}" -j"$(nproc)" > build.log 2>&1 || {
   tail -n 60 build.log; log "build failed; full log in $ws/build.log"; exit 1; }
 log "built; run 'source scripts/env.sh' to use the workspace in a shell"

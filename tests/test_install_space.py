@@ -64,17 +64,21 @@ def install_space(tmp_path_factory):
     build = REPO / "build_install"
     staging = work / "staging"
     underlay = "source /opt/ros/noetic/setup.bash && " if os.path.exists("/opt/ros/noetic/setup.bash") else ""
+    # The compiler cache of scripts/setup.sh: same sources, same flags, so the core's objects are cache hits.
+    ccache = {"CCACHE_DIR": os.environ.get("CCACHE_DIR", str(REPO / "build_ccache"))} if shutil.which("ccache") else {}
+    launcher = " -DCMAKE_CXX_COMPILER_LAUNCHER=ccache" if ccache else ""
     result = subprocess.run(
         [
             "bash",
             "-c",
             underlay + 'exec catkin_make install --build "$1" -DCATKIN_DEVEL_PREFIX="$1/devel" '
-            '-DCMAKE_INSTALL_PREFIX="$1/install" -DCMAKE_BUILD_TYPE=Release -DPYTHON_EXECUTABLE=/usr/bin/python3 -j2',
+            '-DCMAKE_INSTALL_PREFIX="$1/install" -DCMAKE_BUILD_TYPE=Release -DPYTHON_EXECUTABLE=/usr/bin/python3 -j2'
+            + launcher,
             "catkin_make",
             str(build),
         ],
         cwd=str(REPO),
-        env=dict(clean_environment(work), DESTDIR=str(staging)),
+        env=dict(clean_environment(work), DESTDIR=str(staging), **ccache),
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         universal_newlines=True,

@@ -35,7 +35,7 @@ def test_every_ros_level_test_is_registered_with_catkin():
 
 def test_ctest_runs_a_registered_test():
     result = subprocess.run(
-        ["ctest", "-R", "pytest_test_ros_gmapping$", "--output-on-failure"],
+        ["ctest", "-R", "pytest_test_ros_global_localization$", "--output-on-failure"],
         cwd=str(BUILD),
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
