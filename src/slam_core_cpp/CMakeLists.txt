@@ -42,7 +42,9 @@ target_link_libraries(slam_core PUBLIC Eigen3::Eigen PRIVATE ${PCL_LIBRARIES} ${
 target_compile_options(slam_core PRIVATE -Wall -Wextra)
 
 file(GLOB SLAM_CORE_BINDINGS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bindings/*.cpp)
-pybind11_add_module(_core ${SLAM_CORE_BINDINGS})
+# NO_EXTRAS: no link-time optimization of the bindings. They are thin wrappers over the static core (compiled
+# without LTO, so there is nothing to inline across), and the serial LTO link took 30-45 s of every build.
+pybind11_add_module(_core NO_EXTRAS ${SLAM_CORE_BINDINGS})
 target_link_libraries(_core PRIVATE slam_core)
 target_compile_options(_core PRIVATE -Wall -Wextra)
 set_target_properties(_core PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${SLAM_CORE_PY_DIR})
