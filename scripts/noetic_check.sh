@@ -28,7 +28,8 @@ if [ ! -f "$build/CMakeCache.txt" ]; then
     -DPYTHON_EXECUTABLE="$py" -Dpybind11_DIR="$ws/tests/noetic" > "$ws/build_noetic/cmake.log" 2>&1 || {
     tail -n 40 "$ws/build_noetic/cmake.log"; exit 1; }
 fi
-cmake --build "$build" -j2 > "$ws/build_noetic/build.log" 2>&1 || { grep -E -B2 -A6 'error' "$ws/build_noetic/build.log" | head -n 80; exit 1; }
+cmake --build "$build" -j2 > "$ws/build_noetic/build.log" 2>&1 || {
+  grep -i -E -B2 -A6 'error' "$ws/build_noetic/build.log" | head -n 80; echo "noetic_check: build failed, see $ws/build_noetic/build.log"; exit 1; }
 "$py" -c "import sys, numpy, scipy, pybind11
 print('noetic_check: Python %d.%d.%d, numpy %s, scipy %s, pybind11 %s' % (sys.version_info[:3] + (numpy.__version__, scipy.__version__, pybind11.__version__)))"
 export PYTHONPATH="$ws/src/slam_core_cpp/python:$build/python:$ws/src/ekf_rgbd_slam/src"

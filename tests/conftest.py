@@ -10,6 +10,22 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 SHARED_DATA = pathlib.Path(os.environ.get("EKF_RGBD_SLAM_DATA", REPO.parent / "shared" / "data"))
 
 
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers",
+        "ros: runs ROS processes in real time (a roscore, roslaunch, bags played at a rate): scripts/test.sh runs "
+        "these one at a time, the others on two workers",
+    )
+
+
+def pytest_collection_modifyitems(config, items):
+    """The ROS-level tests: the test_ros_* files, every test that uses the `ros` fixture, and modules that say
+    `pytestmark = pytest.mark.ros`."""
+    for item in items:
+        if item.path.name.startswith("test_ros_") or "ros" in item.fixturenames:
+            item.add_marker(pytest.mark.ros)
+
+
 def array_equal_nan(a, b):
     """np.array_equal(a, b, equal_nan=True), which needs numpy >= 1.19 (Noetic's is 1.17)."""
     import numpy as np

@@ -18,6 +18,8 @@ import pytest
 from conftest import REPO
 from ekf_rgbd_slam.rosprocess import free_port
 
+pytestmark = pytest.mark.ros  # the install space's sim.launch, in real time
+
 
 class InstallSpace:
     def __init__(self, root, work):

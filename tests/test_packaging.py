@@ -4,6 +4,8 @@ entry is that version, and the ROS-level tests registered with catkin (`catkin_m
 import subprocess
 import xml.etree.ElementTree as ET
 
+import pytest
+
 from catkin_pkg.changelog import get_changelog_from_path
 
 from conftest import REPO
@@ -33,6 +35,7 @@ def test_every_ros_level_test_is_registered_with_catkin():
     assert registered == {p.stem for p in (REPO / "tests").glob("test_ros_*.py")}
 
 
+@pytest.mark.ros  # ctest runs a ROS-level test file
 def test_ctest_runs_a_registered_test():
     result = subprocess.run(
         ["ctest", "-R", "pytest_test_ros_global_localization$", "--output-on-failure"],

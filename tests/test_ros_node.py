@@ -217,7 +217,10 @@ def test_map_to_odom_at_scan_stamps(office_run):
     messages = office_run.poses.messages[10:]
     found, errors = tf_pose_errors(buf, messages)
     assert found >= 0.95 * len(messages)
-    assert buf.can_transform("map", "odom", messages[-1].header.stamp)
+    # map -> odom is broadcast at 20 Hz after the pose: give the last broadcast a moment to arrive (a loaded machine).
+    wait_for(
+        lambda: buf.can_transform("map", "odom", messages[-1].header.stamp), 10.0, what="map -> odom at the last scan"
+    )
     assert np.median(errors) < 0.02 and np.percentile(errors, 95) < 0.1
 
 
