@@ -152,6 +152,10 @@ KeyframeBackend::KeyframeBackend(const BackendConfig& c, const EkfConfig& ekf_co
       pos(c.loop_search_radius) && nonneg(c.loop_search_growth) && pos(c.loop_search_radius_max),
       "loop search radius, growth and maximum must be > 0 (growth >= 0)");
   require(pos(c.loop_search_angle), "loop_search_angle must be > 0");
+  require(nonneg(c.loop_search_angle_sigmas), "loop_search_angle_sigmas must be >= 0");
+  require(c.loop_verify_hypotheses >= 1, "loop_verify_hypotheses must be >= 1");
+  require(c.loop_verify_margin >= 0.0 && c.loop_verify_margin <= 1.0,
+          "loop_verify_margin must be in [0, 1]");
   require(c.loop_min_lines >= 2, "loop_min_lines must be >= 2");
   require(c.loop_gate_confidence > 0.0 && c.loop_gate_confidence < 1.0,
           "loop_gate_confidence must be in (0, 1)");
@@ -536,10 +540,14 @@ BundleJob KeyframeBackend::make_job(bool global, bool detect) const {
   job.all_poses.reserve(K);
   job.all_path_lengths.reserve(K);
   job.all_scans.reserve(K);
+  job.all_heading_variance.reserve(K);
+  double heading_variance = 0.0;
   for (const Keyframe& kf : keyframes_) {
     job.all_poses.push_back(kf.pose);
     job.all_path_lengths.push_back(kf.path_length);
     job.all_scans.push_back(kf.scan);
+    if (!job.all_heading_variance.empty()) heading_variance += kf.odometry_covariance(2, 2);
+    job.all_heading_variance.push_back(heading_variance);
   }
   if (K == 0) return job;
   // Scan links still to compute (the newest keyframes only: a store imported without them stays

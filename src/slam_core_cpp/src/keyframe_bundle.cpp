@@ -382,6 +382,10 @@ LoopClosure detect_loop(const BundleJob& job) {
           a != b && !(std::abs(std::sin(cands[a].lm->m(1) - cands[b].lm->m(1))) < min_sin);
     }
   }
+  const bool use_heading_variance =
+      cfg.loop_search_angle_sigmas > 0.0 && job.all_heading_variance.size() == job.all_poses.size();
+  const bool keep_all = cfg.loop_verify_hypotheses > 1;
+  std::vector<Hypothesis> hyps;  // every hypothesis with enough lines (keep_all)
   Hypothesis best;
   for (std::size_t oi = 0; oi < order.size(); ++oi) {
     for (std::size_t oj = oi + 1; oj < order.size(); ++oj) {
@@ -399,7 +403,14 @@ LoopClosure detect_loop(const BundleJob& job) {
           const double travel = std::max(cands[a].travel, cands[b].travel);
           const double radius = std::min(cfg.loop_search_radius_max,
                                          cfg.loop_search_radius + cfg.loop_search_growth * travel);
-          const double angle = cfg.loop_search_angle + cfg.loop_search_growth * travel;
+          double angle = cfg.loop_search_angle + cfg.loop_search_growth * travel;
+          if (use_heading_variance) {
+            const int since = std::min(cands[a].lm->last_keyframe, cands[b].lm->last_keyframe);
+            const double var = std::max(
+                0.0, job.all_heading_variance[static_cast<std::size_t>(c)] -
+                         job.all_heading_variance[static_cast<std::size_t>(std::max(since, 0))]);
+            angle = cfg.loop_search_angle + cfg.loop_search_angle_sigmas * std::sqrt(var);
+          }
           for (int flip_a = 0; flip_a < 2; ++flip_a) {
             // h: alpha_z = alpha_m - theta (+ pi when the robot sees the line from its far side).
             const double theta = wrap_angle(ma(1) + flip_a * kPi - li.z(1));
@@ -421,6 +432,8 @@ LoopClosure detect_loop(const BundleJob& job) {
             const Eigen::Vector2d p = A.partialPivLu().solve(rhs);
             if ((p - est.head<2>()).norm() > radius) continue;
             const Hypothesis h = score_pose(Pose2(p(0), p(1), theta), kf->lines, cands, cfg, gate);
+            if (keep_all && static_cast<int>(h.pairs.size()) >= cfg.loop_min_lines)
+              hyps.push_back(h);
             if (h.pairs.size() > best.pairs.size() ||
                 (h.pairs.size() == best.pairs.size() && !h.pairs.empty() && h.cost < best.cost)) {
               best = h;
@@ -431,38 +444,81 @@ LoopClosure detect_loop(const BundleJob& job) {
     }
   }
   if (static_cast<int>(best.pairs.size()) < cfg.loop_min_lines) return out;
-  const Pose2 refined = refine_pose(best.pose, best, kf->lines, cands);
-  const Hypothesis final_h = score_pose(refined, kf->lines, cands, cfg, gate);
-  if (static_cast<int>(final_h.pairs.size()) < cfg.loop_min_lines) return out;
-  // Verification against the raw scans of old keyframes near the hypothesis.
-  std::vector<std::pair<double, int>> near;
-  int anchor = -1;
-  for (const auto& pc : final_h.pairs)
-    anchor = std::max(anchor, cands[static_cast<std::size_t>(pc.second)].lm->last_keyframe);
-  for (int k = 0; k < c; ++k) {
-    if (path_c - job.all_path_lengths[static_cast<std::size_t>(k)] < cfg.loop_min_travel) continue;
-    const double d =
-        (job.all_poses[static_cast<std::size_t>(k)].head<2>() - refined.head<2>()).norm();
-    if (d < std::max(2.0, reach)) near.emplace_back(d, k);
+  // A hypothesis refined, scored again and verified against the raw scans of old keyframes near it.
+  // False when it loses its lines in the refinement or no old keyframe is near.
+  auto evaluate = [&](const Hypothesis& h, LoopClosure& lc) {
+    const Pose2 refined = refine_pose(h.pose, h, kf->lines, cands);
+    const Hypothesis final_h = score_pose(refined, kf->lines, cands, cfg, gate);
+    if (static_cast<int>(final_h.pairs.size()) < cfg.loop_min_lines) return false;
+    std::vector<std::pair<double, int>> near;
+    int anchor = -1;
+    for (const auto& pc : final_h.pairs)
+      anchor = std::max(anchor, cands[static_cast<std::size_t>(pc.second)].lm->last_keyframe);
+    for (int k = 0; k < c; ++k) {
+      if (path_c - job.all_path_lengths[static_cast<std::size_t>(k)] < cfg.loop_min_travel)
+        continue;
+      const double d =
+          (job.all_poses[static_cast<std::size_t>(k)].head<2>() - refined.head<2>()).norm();
+      if (d < std::max(2.0, reach)) near.emplace_back(d, k);
+    }
+    std::sort(near.begin(), near.end());
+    if (near.size() > 10) near.resize(10);
+    std::vector<int> old;
+    for (const auto& dk : near) old.push_back(dk.second);
+    if (old.empty() || anchor < 0) return false;
+    const OldEndpoints old_cells = old_endpoints(old, job);
+    lc.score = verify(refined, *kf->scan, old_cells);
+    // The hypothesis must explain the scan better than the estimate does: where the estimate
+    // already agrees with the old keyframes there is nothing to close (and self-similar corridors
+    // offer shifted look-alikes).
+    lc.score_at_estimate = verify(est, *kf->scan, old_cells);
+    lc.keyframe = c;
+    lc.pose = refined;
+    lc.correction = compose(refined, inverse(est));
+    lc.num_lines = static_cast<int>(final_h.pairs.size());
+    lc.anchor_keyframe = anchor;
+    lc.associations.clear();
+    for (const auto& pc : final_h.pairs)
+      lc.associations.emplace_back(pc.first, cands[static_cast<std::size_t>(pc.second)].id);
+    return true;
+  };
+  if (!keep_all) {
+    if (!evaluate(best, out)) return out;
+  } else {
+    // The best distinct hypotheses by lines (then cost); distinct: farther apart than a
+    // confirmation would accept. The one whose scan explains the old scans best is taken.
+    std::sort(hyps.begin(), hyps.end(), [](const Hypothesis& a, const Hypothesis& b) {
+      return a.pairs.size() > b.pairs.size() ||
+             (a.pairs.size() == b.pairs.size() && a.cost < b.cost);
+    });
+    std::vector<const Hypothesis*> distinct;
+    for (const Hypothesis& h : hyps) {
+      if (static_cast<int>(distinct.size()) >= cfg.loop_verify_hypotheses) break;
+      bool same = false;
+      for (const Hypothesis* d : distinct) {
+        const Pose2 diff = between(d->pose, h.pose);
+        same = same || (std::hypot(diff(0), diff(1)) <= cfg.loop_confirm_xy &&
+                        std::abs(diff(2)) <= cfg.loop_confirm_theta);
+      }
+      if (!same) distinct.push_back(&h);
+    }
+    bool any = false;
+    double runner_up = 0.0;  // the best score among the other distinct hypotheses
+    for (const Hypothesis* h : distinct) {
+      LoopClosure lc;
+      if (!evaluate(*h, lc)) continue;
+      if (!any || lc.score > out.score || (lc.score == out.score && lc.num_lines > out.num_lines)) {
+        if (any) runner_up = std::max(runner_up, out.score);
+        out = lc;
+        any = true;
+      } else {
+        runner_up = std::max(runner_up, lc.score);
+      }
+    }
+    if (!any) return out;
+    // Ambiguous (another place explains the scan about as well): nothing is proposed.
+    if (out.score - runner_up < cfg.loop_verify_margin) return out;
   }
-  std::sort(near.begin(), near.end());
-  if (near.size() > 10) near.resize(10);
-  std::vector<int> old;
-  for (const auto& dk : near) old.push_back(dk.second);
-  if (old.empty() || anchor < 0) return out;
-  const OldEndpoints old_cells = old_endpoints(old, job);
-  out.score = verify(refined, *kf->scan, old_cells);
-  // The hypothesis must explain the scan better than the estimate does: where the estimate already
-  // agrees with the old keyframes there is nothing to close (and self-similar corridors offer
-  // shifted look-alikes).
-  out.score_at_estimate = verify(est, *kf->scan, old_cells);
-  out.keyframe = c;
-  out.pose = refined;
-  out.correction = compose(refined, inverse(est));
-  out.num_lines = static_cast<int>(final_h.pairs.size());
-  out.anchor_keyframe = anchor;
-  for (const auto& pc : final_h.pairs)
-    out.associations.emplace_back(pc.first, cands[static_cast<std::size_t>(pc.second)].id);
   if (out.score < cfg.loop_min_score || out.score - out.score_at_estimate < cfg.loop_min_gain) {
     return out;  // proposed stays false: rejected by verification
   }
@@ -470,7 +526,7 @@ LoopClosure detect_loop(const BundleJob& job) {
   // Agreement: the earlier correction applied to this keyframe's estimate lands where this
   // hypothesis does (a difference of corrections in the map frame would grow with the distance from
   // the map origin).
-  const Pose2 diff = between(compose(job.pending_correction, est), refined);
+  const Pose2 diff = between(compose(job.pending_correction, est), out.pose);
   const bool agrees = job.pending_confirmations > 0 &&
                       std::hypot(diff(0), diff(1)) <= cfg.loop_confirm_xy &&
                       std::abs(diff(2)) <= cfg.loop_confirm_theta;

@@ -18,6 +18,10 @@
 // line pairs, scored by chi^2-compatible lines); the best is verified against the raw scans of the
 // old keyframes that saw its landmarks (fraction of beam endpoints near old endpoints) and must be
 // confirmed by the next keyframe. Accepting merges landmark identities and runs a global BA.
+// Options (off by default): the heading window from the odometry's own heading variance since the
+// candidates were last seen (loop_search_angle_sigmas), and the best-verified of several distinct
+// hypotheses instead of the one with most lines, when unambiguous (loop_verify_hypotheses,
+// _margin).
 //
 // Thread use: make_job() copies what a solve needs (scans are shared immutably), solve() is a free
 // function that touches nothing else (run it with the GIL released), apply() writes the result
@@ -59,6 +63,15 @@ struct BackendConfig {
       0.1;  // [m/m] ... plus this per metre travelled since the landmark was seen ...
   double loop_search_radius_max = 8.0;  // [m] ... at most this
   double loop_search_angle = 0.35;  // [rad] heading window (also grows, at growth / 1 m per rad)
+  // > 0: the heading window is loop_search_angle + this many standard deviations of the odometry's
+  // heading since the candidate landmarks were last seen (the keyframes' odometry covariances
+  // summed; an upper bound of the back end's marginal), instead of growing by
+  // loop_search_growth rad per metre.
+  double loop_search_angle_sigmas = 0.0;
+  // > 1: the this many best distinct hypotheses (by compatible lines) are verified, and the one
+  // whose verification score is highest is taken (1: the one with most lines).
+  int loop_verify_hypotheses = 1;
+  double loop_verify_margin = 0.1;  // ... and only when its score beats every other one's by this
   int loop_min_lines = 3;           // compatible lines a hypothesis needs
   double loop_gate_confidence =
       0.99;  // chi^2 (2 dof) gate of a line against a landmark under a hypothesis
@@ -179,6 +192,8 @@ struct BundleJob {
   std::vector<Pose2> all_poses;                          // every keyframe: pose, path length, scan
   std::vector<double> all_path_lengths;
   std::vector<std::shared_ptr<const CompactScan>> all_scans;
+  // Sum of the keyframes' odometry heading variances up to each keyframe [rad^2] (empty: unknown).
+  std::vector<double> all_heading_variance;
   bool detect_loop = false;
   bool global = false;
   std::vector<int> link_needed;   // keyframes whose scan link to the previous one is computed ...
