@@ -46,8 +46,8 @@ class BackendConfig:
     loop_search_growth: float = 0.1  # [m/m] ... plus this per metre travelled since the landmark was seen ...
     loop_search_radius_max: float = 8.0  # [m] ... at most this
     loop_search_angle: float = 0.35  # [rad] heading window (grows by loop_search_growth rad per m)
-    loop_search_angle_sigmas: float = 0.0  # > 0: heading window loop_search_angle + this many sigmas of the odometry
-    # heading since the candidates were last seen (keyframe odometry covariances summed), not growing per metre
+    # (the odometry's heading variance since the candidates were last seen: the keyframes' odometry covariances summed)
+    loop_search_angle_sigmas: float = 0.0  # > 0: heading window loop_search_angle + this many odometry heading sigmas
     loop_verify_hypotheses: int = 1  # verify this many best distinct hypotheses, take the best verified (1: most lines)
     loop_verify_margin: float = 0.1  # ... and only when its score beats every other verified one's by this (ambiguous)
     loop_min_lines: int = 3  # compatible lines a hypothesis needs
