@@ -56,6 +56,11 @@ void init_backend(py::module_& m) {
       .def_readwrite("closure_max_new_outlier_fraction",
                      &BackendConfig::closure_max_new_outlier_fraction)
       .def_readwrite("closure_max_cost_ratio", &BackendConfig::closure_max_cost_ratio)
+      .def_readwrite("closure_split", &BackendConfig::closure_split)
+      .def_readwrite("closure_split_min_run", &BackendConfig::closure_split_min_run)
+      .def_readwrite("closure_split_min_offset", &BackendConfig::closure_split_min_offset)
+      .def_readwrite("closure_split_max_angle", &BackendConfig::closure_split_max_angle)
+      .def_readwrite("closure_split_max_landmarks", &BackendConfig::closure_split_max_landmarks)
       .def_readwrite("rerender_xy", &BackendConfig::rerender_xy)
       .def_readwrite("rerender_theta", &BackendConfig::rerender_theta)
       .def_readwrite("max_keyframes", &BackendConfig::max_keyframes)
@@ -134,6 +139,8 @@ void init_backend(py::module_& m) {
       .def_readonly("final_cost", &BundleResult::final_cost)
       .def_readonly("num_observations", &BundleResult::num_observations)
       .def_readonly("num_outliers", &BundleResult::num_outliers)
+      .def_readonly("outlier_lines", &BundleResult::outlier_lines)
+      .def_readonly("outlier_landmarks", &BundleResult::outlier_landmarks)
       .def_property_readonly("num_solved", [](const BundleResult& r) { return r.indices.size(); });
 
   py::class_<BackendCorrection>(m, "BackendCorrection")
@@ -211,6 +218,11 @@ void init_backend(py::module_& m) {
            "one")
       .def_property_readonly("closure_pending", &KeyframeBackend::closure_pending)
       .def_property_readonly("last_closure_check", &KeyframeBackend::last_closure_check)
+      .def_property_readonly("last_closure_splits", &KeyframeBackend::last_closure_splits)
+      .def("split_landmarks", &KeyframeBackend::split_landmarks, py::arg("solved"),
+           py::arg("split"), kReleaseGil,
+           "closure_split's search on a global solve of the store: (landmark, new id, "
+           "observations) of each split; with split, made")
       .def(
           "correct_filter",
           [](KeyframeBackend& b, EkfSlam& ekf, const BackendCorrection& c) {

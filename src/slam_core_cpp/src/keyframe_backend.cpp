@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <set>
 #include <stdexcept>
 #include <string>
 #include <unordered_set>
@@ -202,6 +203,8 @@ void KeyframeBackend::reset() {
   extents_all_dirty_ = true;
   observations_.clear();
   observed_keyframes_ = 0;
+  last_closure_splits_.clear();
+  split_pairs_.clear();
 }
 
 std::int64_t KeyframeBackend::resolve(std::int64_t id) const {
@@ -628,6 +631,8 @@ BackendCorrection KeyframeBackend::apply(const BundleResult& r) {
       KeyframeLine& l = kf.lines[static_cast<std::size_t>(a.first)];
       const std::int64_t kept = resolve(a.second);
       const std::int64_t removed = l.landmark_id >= 0 ? resolve(l.landmark_id) : -1;
+      if (removed >= 0 && split_pairs_.count({std::min(removed, kept), std::max(removed, kept)}))
+        continue;  // a split separated them: the line stays with its own landmark
       l.loop = true;
       l.landmark_id = kept;
       if (removed >= 0 && removed != kept) {
@@ -729,14 +734,25 @@ BackendCorrection KeyframeBackend::apply(const BundleResult& r) {
 BackendCorrection KeyframeBackend::finish_closure(const BundleResult& before,
                                                   const BundleResult& after) {
   if (!snapshot_) return apply(after);
+  // A wrong re-identification the closure exposes (closure_split): its run split off, the problem
+  // solved again, and the closure checked on that solve.
+  last_closure_splits_.clear();
+  BundleResult resplit;
+  const BundleResult* checked = &after;
+  const auto split_pairs = split_pairs_;
+  if (config_.closure_split && !split_landmarks(after, false).empty()) {
+    last_closure_splits_ = split_landmarks(after, true);
+    resplit = solve_bundle(make_job(true, false));
+    checked = &resplit;
+  }
   // A closure that holds costs about what its new constraints are worth; a wrong one strains the
   // whole map: its solve leaves many more line residuals beyond the Huber radius, or a much larger
   // cost.
-  const int new_outliers = after.num_outliers - before.num_outliers;
+  const int new_outliers = checked->num_outliers - before.num_outliers;
   const double cost_per_obs_before = before.final_cost / std::max(1, before.num_observations);
-  const double cost_per_obs_after = after.final_cost / std::max(1, after.num_observations);
+  const double cost_per_obs_after = checked->final_cost / std::max(1, checked->num_observations);
   const double max_new =
-      std::max(10.0, config_.closure_max_new_outlier_fraction * after.num_observations);
+      std::max(10.0, config_.closure_max_new_outlier_fraction * checked->num_observations);
   const bool holds = new_outliers <= max_new &&
                      cost_per_obs_after <= config_.closure_max_cost_ratio * cost_per_obs_before;
   last_closure_check_ = {static_cast<double>(new_outliers), cost_per_obs_before,
@@ -745,6 +761,7 @@ BackendCorrection KeyframeBackend::finish_closure(const BundleResult& before,
     keyframes_ = std::move(snapshot_->keyframes);
     landmarks_ = std::move(snapshot_->landmarks);
     alias_ = std::move(snapshot_->alias);
+    split_pairs_ = split_pairs;
     snapshot_.reset();
     extents_all_dirty_ = true;  // the extents as they were before the closure's apply
     closure_merges_.clear();
@@ -753,11 +770,215 @@ BackendCorrection KeyframeBackend::finish_closure(const BundleResult& before,
     return BackendCorrection();
   }
   snapshot_.reset();
-  BackendCorrection c = apply(after);
+  BackendCorrection c = apply(*checked);
   c.merges = std::move(closure_merges_);
   closure_merges_.clear();
   c.rerender = true;
   return c;
+}
+
+std::vector<std::array<std::int64_t, 3>> KeyframeBackend::split_landmarks(
+    const BundleResult& solved, bool split) {
+  std::vector<std::array<std::int64_t, 3>> out;
+  if (solved.outlier_lines.empty()) return out;
+  const int K = static_cast<int>(keyframes_.size());
+  std::vector<Pose2> poses(static_cast<std::size_t>(K));
+  for (int k = 0; k < K; ++k) poses[k] = keyframes_[k].pose;
+  for (std::size_t i = 0; i < solved.indices.size(); ++i) {
+    if (solved.indices[i] < K) poses[solved.indices[i]] = solved.poses[i];
+  }
+  auto mean = [&](std::int64_t id) -> Eigen::Vector2d {
+    const auto it = solved.landmarks.find(id);
+    if (it != solved.landmarks.end()) return normalised_line(it->second);
+    return landmarks_.at(id).m;
+  };
+  std::set<std::pair<int, int>> outlying;
+  std::unordered_map<std::int64_t, int> count;
+  for (const auto& kl : solved.outlier_lines) {
+    if (kl.first < 0 || kl.first >= K) continue;
+    const auto& lines = keyframes_[static_cast<std::size_t>(kl.first)].lines;
+    if (kl.second < 0 || kl.second >= static_cast<int>(lines.size())) continue;
+    const std::int64_t id = lines[static_cast<std::size_t>(kl.second)].landmark_id;
+    if (id < 0 || !landmarks_.count(id)) continue;
+    outlying.insert(kl);
+    ++count[id];
+  }
+  struct Split {
+    std::int64_t id, target;
+    std::vector<std::pair<int, int>> run, rest;
+    Eigen::Vector2d m_run, m_rest;
+  };
+  std::vector<Split> found;
+  const std::size_t min_run = static_cast<std::size_t>(config_.closure_split_min_run);
+  const double half = 0.5 * config_.closure_split_min_offset;
+  auto line_at = [&](const std::pair<int, int>& kl) {
+    const Keyframe& kf = keyframes_[static_cast<std::size_t>(kl.first)];
+    return augmentation_model(poses[kl.first], kf.lines[static_cast<std::size_t>(kl.second)].z,
+                              nullptr, nullptr);
+  };
+  // Most of `obs` within half the split offset of line m (and parallel to it).
+  auto one_line = [&](const std::vector<std::pair<int, int>>& obs, const Eigen::Vector2d& m) {
+    std::size_t near = 0;
+    for (const auto& kl : obs) {
+      const Eigen::Vector2d d = line_difference(line_at(kl), m);
+      near += std::abs(d(0)) < half && std::abs(d(1)) < config_.closure_split_max_angle ? 1 : 0;
+    }
+    return near >= 0.8 * obs.size();
+  };
+  std::vector<std::int64_t> ids;
+  for (const auto& kv : count) {
+    if (kv.second >= static_cast<int>(min_run)) ids.push_back(kv.first);
+  }
+  std::sort(ids.begin(), ids.end());
+  for (std::int64_t id : ids) {
+    std::vector<std::pair<int, int>> obs;
+    for (int k = 0; k < K; ++k) {
+      const auto& lines = keyframes_[static_cast<std::size_t>(k)].lines;
+      for (std::size_t i = 0; i < lines.size(); ++i) {
+        if (lines[i].landmark_id == id) obs.emplace_back(k, static_cast<int>(i));
+      }
+    }
+    // Two parallel groups: the observations' lines at the solved poses, offset along the
+    // landmark's normal, split in two where the within-group spread is least (1-D two-means;
+    // lines not parallel to the landmark stay with it).
+    const Eigen::Vector2d m = mean(id);
+    std::vector<std::pair<double, std::size_t>> offsets;
+    for (std::size_t i = 0; i < obs.size(); ++i) {
+      const Eigen::Vector2d d = line_difference(line_at(obs[i]), m);
+      if (std::abs(d(1)) < config_.closure_split_max_angle) offsets.emplace_back(d(0), i);
+    }
+    if (offsets.size() < 2 * min_run) continue;
+    std::sort(offsets.begin(), offsets.end());
+    const std::size_t n = offsets.size();
+    std::vector<double> prefix(n + 1, 0.0), prefix2(n + 1, 0.0);
+    for (std::size_t i = 0; i < n; ++i) {
+      prefix[i + 1] = prefix[i] + offsets[i].first;
+      prefix2[i + 1] = prefix2[i] + offsets[i].first * offsets[i].first;
+    }
+    auto sse = [&](std::size_t lo, std::size_t hi) {
+      const double c = static_cast<double>(hi - lo), s1 = prefix[hi] - prefix[lo];
+      return prefix2[hi] - prefix2[lo] - s1 * s1 / c;
+    };
+    std::size_t cut = 0;
+    double best = std::numeric_limits<double>::infinity();
+    for (std::size_t c = min_run; c + min_run <= n; ++c) {
+      const double e = sse(0, c) + sse(c, n);
+      if (e < best) {
+        best = e;
+        cut = c;
+      }
+    }
+    if (cut == 0) continue;
+    // The landmark keeps the group with its first observation; the other one is the run.
+    std::vector<char> low(obs.size(), 2);  // 1: the lower group, 0: the upper, 2: neither
+    for (std::size_t i = 0; i < n; ++i) low[offsets[i].second] = i < cut ? 1 : 0;
+    std::size_t first = 0;
+    while (first < obs.size() && low[first] == 2) ++first;
+    const char kept = low[first];
+    Split sp;
+    sp.id = id;
+    sp.target = -1;
+    std::vector<Eigen::Vector2d> run_lines, rest_lines;
+    for (std::size_t i = 0; i < obs.size(); ++i) {
+      if (low[i] != 2 && low[i] != kept) {
+        sp.run.push_back(obs[i]);
+        run_lines.push_back(line_at(obs[i]));
+      } else {
+        sp.rest.push_back(obs[i]);
+        rest_lines.push_back(line_at(obs[i]));
+      }
+    }
+    // A run: the other group's keyframes form one stretch that holds few of the kept group's.
+    const int k0 = sp.run.front().first, k1 = sp.run.back().first;
+    std::size_t inside = 0;
+    for (const auto& kl : sp.rest) inside += kl.first > k0 && kl.first < k1 ? 1 : 0;
+    if (sp.run.size() < min_run || sp.rest.size() < min_run || inside > 0.2 * sp.run.size())
+      continue;
+    sp.m_run = medoid_line(run_lines);
+    sp.m_rest = medoid_line(rest_lines);
+    // Bimodal: two parallel lines, far apart for their spread.
+    const Eigen::Vector2d d = line_difference(sp.m_run, sp.m_rest);
+    if (std::abs(d(1)) > config_.closure_split_max_angle ||
+        std::abs(d(0)) < config_.closure_split_min_offset) {
+      continue;
+    }
+    if (!one_line(sp.run, sp.m_run) || !one_line(sp.rest, sp.m_rest)) continue;
+    // The wall the run saw may be mapped already: the landmark on the run's line whose extent
+    // overlaps the run's segments.
+    double lo = std::numeric_limits<double>::infinity(), hi = -lo;
+    for (const auto& kl : sp.run) {
+      const KeyframeLine& l =
+          keyframes_[static_cast<std::size_t>(kl.first)].lines[static_cast<std::size_t>(kl.second)];
+      for (const Eigen::Vector2d& e : {l.end0, l.end1}) {
+        const double a = along_line(sp.m_run, transform_point(poses[kl.first], e));
+        lo = std::min(lo, a);
+        hi = std::max(hi, a);
+      }
+    }
+    double best_d = half;
+    for (const auto& kv : landmarks_) {
+      if (kv.first == id || kv.second.end0 == kv.second.end1) continue;
+      const Eigen::Vector2d e = line_difference(mean(kv.first), sp.m_run);
+      if (std::abs(e(1)) > config_.closure_split_max_angle || std::abs(e(0)) >= best_d) continue;
+      const double a0 = along_line(sp.m_run, kv.second.end0),
+                   a1 = along_line(sp.m_run, kv.second.end1);
+      if (std::max(a0, a1) < lo - config_.loop_extent_margin ||
+          std::min(a0, a1) > hi + config_.loop_extent_margin) {
+        continue;
+      }
+      best_d = std::abs(e(0));
+      sp.target = kv.first;
+    }
+    found.push_back(std::move(sp));
+  }
+  if (found.empty() || static_cast<int>(found.size()) > config_.closure_split_max_landmarks)
+    return out;  // many landmarks torn at once: the closure is wrong, not a re-identification
+  // New ids far above the filter's (which counts up from 0).
+  constexpr std::int64_t kSplitIdBase = std::int64_t(1) << 40;
+  std::int64_t next = kSplitIdBase;
+  for (const auto& kv : landmarks_) next = std::max(next, kv.first + 1);
+  for (const auto& kv : alias_) next = std::max({next, kv.first + 1, kv.second + 1});
+  for (Split& sp : found) {
+    if (sp.target < 0) sp.target = next++;
+    out.push_back({sp.id, sp.target, static_cast<std::int64_t>(sp.run.size())});
+  }
+  if (!split) return out;
+  // The store at the solve, then relabelled.
+  const int S = std::min(solved.num_keyframes, K);
+  const Pose2 newest_before = keyframes_[static_cast<std::size_t>(S - 1)].pose;
+  for (int k = 0; k < S; ++k) keyframes_[k].pose = poses[k];
+  const Pose2 delta = compose(poses[S - 1], inverse(newest_before));
+  for (int k = S; k < K; ++k) keyframes_[k].pose = compose(delta, keyframes_[k].pose);
+  for (const auto& kv : solved.landmarks) {
+    const auto it = landmarks_.find(resolve(kv.first));
+    if (it != landmarks_.end()) it->second.m = normalised_line(kv.second);
+  }
+  for (const Split& sp : found) {
+    split_pairs_.emplace(std::min(sp.id, sp.target), std::max(sp.id, sp.target));
+    for (const auto& kl : sp.run) {
+      keyframes_[static_cast<std::size_t>(kl.first)]
+          .lines[static_cast<std::size_t>(kl.second)]
+          .landmark_id = sp.target;
+    }
+    Landmark& old = landmarks_[sp.id];
+    old.m = sp.m_rest;
+    old.first_keyframe = sp.rest.front().first;
+    old.last_keyframe = sp.rest.back().first;
+    auto it = landmarks_.find(sp.target);
+    if (it == landmarks_.end()) {
+      Landmark lm;
+      lm.m = sp.m_run;
+      lm.first_keyframe = sp.run.front().first;
+      lm.last_keyframe = sp.run.back().first;
+      landmarks_.emplace(sp.target, lm);
+    } else {
+      it->second.first_keyframe = std::min(it->second.first_keyframe, sp.run.front().first);
+      it->second.last_keyframe = std::max(it->second.last_keyframe, sp.run.back().first);
+    }
+  }
+  extents_all_dirty_ = true;  // lines changed landmark
+  recompute_extents();
+  return out;
 }
 
 BackendCorrection KeyframeBackend::propose_closure(

@@ -604,7 +604,13 @@ BundleResult solve_bundle(const BundleJob& job) {
     for (const LineTerm& t : line_terms) {
       const Eigen::Vector2d r =
           t.L * line_residual(poses[t.keyframe], *t.m, t.line->z, nullptr, nullptr);
-      if (r.squaredNorm() > radius2) ++res.num_outliers;
+      if (r.squaredNorm() > radius2) {
+        ++res.num_outliers;
+        const std::vector<KeyframeLine>& lines = job.keyframes[t.keyframe].lines;
+        res.outlier_lines.emplace_back(job.indices[t.keyframe],
+                                       static_cast<int>(t.line - lines.data()));
+        res.outlier_landmarks.push_back(t.line->landmark_id);
+      }
     }
   }
   res.indices = job.indices;

@@ -812,6 +812,18 @@ class SlamPipeline:
                 cost_with,
             )
         )
+        if after.outlier_lines:
+            # Where the solve with the closure left its outlying lines: keyframes by quartile.
+            k = np.sort([kl[0] for kl in after.outlier_lines])
+            what += "; outlying lines at keyframes %d/%d/%d/%d/%d" % tuple(
+                int(k[int(q * (len(k) - 1))]) for q in (0, 0.25, 0.5, 0.75, 1)
+            )
+            ids, counts = np.unique(after.outlier_landmarks, return_counts=True)
+            top = np.argsort(-counts)[:3]
+            what += ", most on landmarks %s" % ", ".join("%d (%d)" % (ids[i], counts[i]) for i in top)
+        splits = self.backend.last_closure_splits
+        if splits:
+            what += "; split %s" % ", ".join("%d obs of landmark %d -> %d" % (n, a, b) for a, b, n in splits)
         self.backend_events.append((self.last_stamp, what))
         if not correction.applied:
             return False

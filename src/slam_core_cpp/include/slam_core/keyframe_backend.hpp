@@ -25,8 +25,10 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <array>
 #include <cstdint>
 #include <memory>
+#include <set>
 #include <unordered_map>
 #include <vector>
 
@@ -82,6 +84,18 @@ struct BackendConfig {
              // outlying lines than this fraction of the lines (at least 10) ...
   double closure_max_cost_ratio =
       4.0;  // ... or a cost per observation this many times the solve without it
+  // A closure check's global solve (with the closure) is searched for landmarks whose outlying
+  // observations form one contiguous run of keyframes whose lines, at the solved poses, lie on a
+  // parallel line at least closure_split_min_offset from the rest: a wrong re-identification (the
+  // filter matched the wall beside it). The run is split off into its own landmark (or relabelled
+  // to an existing landmark on that line), the problem solved again and the closure checked again
+  // before it is rolled back. A split pair is never merged back by a later closure. At most
+  // closure_split_max_landmarks per check (more: a wrong closure, nothing is split).
+  bool closure_split = false;
+  int closure_split_min_run = 10;         // outlying observations a split run needs (and the rest)
+  double closure_split_min_offset = 0.5;  // [m] the run's line this far from the rest's ...
+  double closure_split_max_angle = 0.1;   // [rad] ... and parallel to it within this
+  int closure_split_max_landmarks = 2;
   // An accepted closure's landmarks first seen after its anchor are placed again from the medoid of
   // their observations at the moved keyframes (false: from their newest observation).
   bool closure_landmark_medoid = false;
@@ -218,7 +232,9 @@ struct BundleResult {
   int iterations = 0;
   double initial_cost = 0.0, final_cost = 0.0;
   int num_observations = 0;
-  int num_outliers = 0;  // line residuals beyond the Huber radius after the solve
+  int num_outliers = 0;  // line residuals beyond the Huber radius after the solve ...
+  std::vector<std::pair<int, int>> outlier_lines;  // ... as (keyframe index, line index) ...
+  std::vector<std::int64_t> outlier_landmarks;     // ... and their landmarks
 };
 
 /// What apply() changed, for the filter and the grid.
@@ -353,8 +369,18 @@ class KeyframeBackend {
   BackendCorrection propose_closure(int keyframe, const Pose2& pose,
                                     const std::vector<std::pair<int, std::int64_t>>& associations);
   bool closure_pending() const { return static_cast<bool>(snapshot_); }
-  /// (new outliers, cost per observation before, after) of the last closure check.
+  /// (new outliers, cost per observation before, after) of the last closure check (after the
+  /// splits, when closure_split split a landmark).
   const std::vector<double>& last_closure_check() const { return last_closure_check_; }
+  /// The landmarks the last closure check split (closure_split): (landmark, the id its run went
+  /// to, observations moved).
+  const std::vector<std::array<std::int64_t, 3>>& last_closure_splits() const {
+    return last_closure_splits_;
+  }
+  /// closure_split's search on a solve of the current store (a global one): the splits it would
+  /// make, as last_closure_splits(); with `split`, made (the store at the solve's poses, the runs
+  /// relabelled, the pairs never merged again; solve again). Not persisted by export_state().
+  std::vector<std::array<std::int64_t, 3>> split_landmarks(const BundleResult& solved, bool split);
 
   /// The filter after a correction: pose = corrected keyframe (+) the filter's motion since it;
   /// landmark means and extents from the back end; merges applied; features and tentative lines the
@@ -424,6 +450,9 @@ class KeyframeBackend {
   std::unique_ptr<Snapshot> snapshot_;  // the state before a tentative loop closure
   std::vector<std::pair<std::int64_t, std::int64_t>> closure_merges_;
   std::vector<double> last_closure_check_;
+  std::vector<std::array<std::int64_t, 3>> last_closure_splits_;
+  // Landmark pairs a split separated (resolved ids, smaller first): never merged again.
+  std::set<std::pair<std::int64_t, std::int64_t>> split_pairs_;
   int pending_confirmations_ = 0;  // verified hypotheses waiting for confirmation
   Pose2 pending_correction_ = Pose2::Zero();
   BackendCounters counters_;

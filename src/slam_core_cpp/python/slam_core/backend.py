@@ -62,6 +62,15 @@ class BackendConfig:
     # more new outlying lines (beyond the Huber radius) than this fraction of all lines (at least 10) ...
     closure_max_cost_ratio: float = 4.0  # ... or a cost per observation this many times the solve without it
     closure_landmark_medoid: bool = False  # a closure's new landmarks: medoid of their observations (false: newest)
+    # A closure check's solve with the closure: a landmark whose outlying observations are one contiguous run of
+    # keyframes lying on a parallel line this far from the rest (a wrong re-identification: the wall beside it) has
+    # the run split off (relabelled to a landmark on that line, or a new one), the problem solved again and the
+    # closure checked on that solve; split landmarks are never merged back by a later closure
+    closure_split: bool = False  # split wrongly re-identified runs off before rolling a closure back
+    closure_split_min_run: int = 10  # outlying observations a split run needs (and the rest of the landmark)
+    closure_split_min_offset: float = 0.5  # [m] the run's line at least this far from the rest's ...
+    closure_split_max_angle: float = 0.1  # [rad] ... and parallel to it within this
+    closure_split_max_landmarks: int = 2  # at most this many per check (more: the closure is wrong, none split)
     rerender_xy: float = 0.05  # [m] re-render the grid when a keyframe moved more than this ...
     rerender_theta: float = 0.0087  # [rad] ... or turned more than this
     max_keyframes: int = 100000  # keyframe store bound: beyond it no keyframe is added (warned, counted)
@@ -204,6 +213,18 @@ class KeyframeBackend:
     def last_closure_check(self):
         """(new outliers, cost per observation without, with) of the last closure check."""
         return tuple(self._impl.last_closure_check)
+
+    @property
+    @serialized
+    def last_closure_splits(self):
+        """[(landmark, id its run went to, observations moved)] of the last closure check (closure_split)."""
+        return [tuple(int(v) for v in s) for s in self._impl.last_closure_splits]
+
+    @serialized
+    def split_landmarks(self, solved, split: bool = False):
+        """closure_split's search on a global solve of the store (a BundleResult): [(landmark, new id,
+        observations)]; with split, the runs relabelled (the store at the solve's poses; solve again)."""
+        return [tuple(int(v) for v in s) for s in self._impl.split_landmarks(solved, bool(split))]
 
     @serialized
     def correct_filter(self, ekf: EkfSlam, correction) -> None:
