@@ -177,3 +177,26 @@ def test_a_split_pair_is_not_merged_back_by_a_closure():
     assert correction.applied and (lower, upper) not in correction.merges
     assert len(observations_of(backend, upper)) == count
     assert backend.resolve(lower) == lower
+
+
+def test_a_wrong_closure_is_still_rolled_back():
+    """test_backend's injected wrong closure (the room turned by pi, every wall taken for the opposite one) with
+    closure_split on: it tears many landmarks at once, nothing is split and it is rolled back bit for bit."""
+    import test_backend as tb
+
+    _, _, backend, _ = tb.run_synthetic(
+        config=kf.BackendConfig(loop_closure=False, closure_split=True), corrupt=tb.relabel
+    )
+    tb.solve_global(backend)
+    ids, means, _ = backend.landmarks()
+    old_id = {tb.world_index(m): int(i) for i, m in zip(ids, means) if i < tb.RELABELLED}
+    lines = tb.last_keyframe_lines(backend)
+    estimate = backend.keyframe_poses()[-1, 1:]
+    poses_before = backend.keyframe_poses().copy()
+    landmark_m = dict(zip(ids.tolist(), means))
+    turned = np.array([-estimate[0], -estimate[1], estimate[2] + math.pi])
+    wrong = [(i, old_id[tb.world_index((landmark_m[lid][0], landmark_m[lid][1] + math.pi))]) for i, lid in lines]
+    correction = tb.check_closure(backend, backend.num_keyframes - 1, turned, wrong)
+    assert not correction.applied and backend.counters.loops_rolled_back == 1
+    assert backend.last_closure_splits == []
+    np.testing.assert_array_equal(backend.keyframe_poses(), poses_before)

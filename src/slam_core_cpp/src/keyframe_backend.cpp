@@ -838,71 +838,103 @@ std::vector<std::array<std::int64_t, 3>> KeyframeBackend::split_landmarks(
         if (lines[i].landmark_id == id) obs.emplace_back(k, static_cast<int>(i));
       }
     }
-    // Two parallel groups: the observations' lines at the solved poses, offset along the
-    // landmark's normal, split in two where the within-group spread is least (1-D two-means;
-    // lines not parallel to the landmark stay with it).
-    const Eigen::Vector2d m = mean(id);
-    std::vector<std::pair<double, std::size_t>> offsets;
-    for (std::size_t i = 0; i < obs.size(); ++i) {
-      const Eigen::Vector2d d = line_difference(line_at(obs[i]), m);
-      if (std::abs(d(1)) < config_.closure_split_max_angle) offsets.emplace_back(d(0), i);
-    }
-    if (offsets.size() < 2 * min_run) continue;
-    std::sort(offsets.begin(), offsets.end());
-    const std::size_t n = offsets.size();
-    std::vector<double> prefix(n + 1, 0.0), prefix2(n + 1, 0.0);
-    for (std::size_t i = 0; i < n; ++i) {
-      prefix[i + 1] = prefix[i] + offsets[i].first;
-      prefix2[i + 1] = prefix2[i] + offsets[i].first * offsets[i].first;
-    }
-    auto sse = [&](std::size_t lo, std::size_t hi) {
-      const double c = static_cast<double>(hi - lo), s1 = prefix[hi] - prefix[lo];
-      return prefix2[hi] - prefix2[lo] - s1 * s1 / c;
-    };
-    std::size_t cut = 0;
-    double best = std::numeric_limits<double>::infinity();
-    for (std::size_t c = min_run; c + min_run <= n; ++c) {
-      const double e = sse(0, c) + sse(c, n);
-      if (e < best) {
-        best = e;
-        cut = c;
-      }
-    }
-    if (cut == 0) continue;
-    // The landmark keeps the group with its first observation; the other one is the run.
-    std::vector<char> low(obs.size(), 2);  // 1: the lower group, 0: the upper, 2: neither
-    for (std::size_t i = 0; i < n; ++i) low[offsets[i].second] = i < cut ? 1 : 0;
-    std::size_t first = 0;
-    while (first < obs.size() && low[first] == 2) ++first;
-    const char kept = low[first];
     Split sp;
     sp.id = id;
     sp.target = -1;
-    std::vector<Eigen::Vector2d> run_lines, rest_lines;
-    for (std::size_t i = 0; i < obs.size(); ++i) {
-      if (low[i] != 2 && low[i] != kept) {
-        sp.run.push_back(obs[i]);
-        run_lines.push_back(line_at(obs[i]));
-      } else {
-        sp.rest.push_back(obs[i]);
-        rest_lines.push_back(line_at(obs[i]));
+    // A re-identification: the observations after a gap of at least loop_min_travel along the
+    // path (to the next such gap) that are mostly outlying while the rest are mostly not (the
+    // filter's implicit loop closure, unverified, against the verified one).
+    std::vector<std::size_t> cuts{0};
+    for (std::size_t i = 1; i < obs.size(); ++i) {
+      if (keyframes_[static_cast<std::size_t>(obs[i].first)].path_length -
+              keyframes_[static_cast<std::size_t>(obs[i - 1].first)].path_length >=
+          config_.loop_min_travel)
+        cuts.push_back(i);
+    }
+    cuts.push_back(obs.size());
+    for (std::size_t c = 1; c < cuts.size(); ++c) {
+      const std::size_t lo = cuts[c - 1], hi = cuts[c];
+      std::size_t out_seg = 0;
+      for (std::size_t i = lo; i < hi; ++i) out_seg += outlying.count(obs[i]) ? 1 : 0;
+      const bool wrong = c > 1 && hi - lo >= min_run && 2 * out_seg > hi - lo;
+      for (std::size_t i = lo; i < hi; ++i) (wrong ? sp.run : sp.rest).push_back(obs[i]);
+    }
+    std::size_t rest_out = 0;
+    for (const auto& kl : sp.rest) rest_out += outlying.count(kl) ? 1 : 0;
+    const bool at_gap =
+        !sp.run.empty() && sp.rest.size() >= min_run && 2 * rest_out < sp.rest.size();
+    if (at_gap) {
+      std::vector<Eigen::Vector2d> run_lines, rest_lines;
+      for (const auto& kl : sp.run) run_lines.push_back(line_at(kl));
+      for (const auto& kl : sp.rest) rest_lines.push_back(line_at(kl));
+      sp.m_run = medoid_line(run_lines);
+      sp.m_rest = medoid_line(rest_lines);
+    } else {
+      sp.run.clear();
+      sp.rest.clear();
+      // Two parallel groups: the observations' lines at the solved poses, offset along the
+      // landmark's normal, split in two where the within-group spread is least (1-D two-means;
+      // lines not parallel to the landmark stay with it).
+      const Eigen::Vector2d m = mean(id);
+      std::vector<std::pair<double, std::size_t>> offsets;
+      for (std::size_t i = 0; i < obs.size(); ++i) {
+        const Eigen::Vector2d d = line_difference(line_at(obs[i]), m);
+        if (std::abs(d(1)) < config_.closure_split_max_angle) offsets.emplace_back(d(0), i);
       }
+      if (offsets.size() < 2 * min_run) continue;
+      std::sort(offsets.begin(), offsets.end());
+      const std::size_t n = offsets.size();
+      std::vector<double> prefix(n + 1, 0.0), prefix2(n + 1, 0.0);
+      for (std::size_t i = 0; i < n; ++i) {
+        prefix[i + 1] = prefix[i] + offsets[i].first;
+        prefix2[i + 1] = prefix2[i] + offsets[i].first * offsets[i].first;
+      }
+      auto sse = [&](std::size_t lo, std::size_t hi) {
+        const double c = static_cast<double>(hi - lo), s1 = prefix[hi] - prefix[lo];
+        return prefix2[hi] - prefix2[lo] - s1 * s1 / c;
+      };
+      std::size_t cut = 0;
+      double best = std::numeric_limits<double>::infinity();
+      for (std::size_t c = min_run; c + min_run <= n; ++c) {
+        const double e = sse(0, c) + sse(c, n);
+        if (e < best) {
+          best = e;
+          cut = c;
+        }
+      }
+      if (cut == 0) continue;
+      // The landmark keeps the group with its first observation; the other one is the run.
+      std::vector<char> low(obs.size(), 2);  // 1: the lower group, 0: the upper, 2: neither
+      for (std::size_t i = 0; i < n; ++i) low[offsets[i].second] = i < cut ? 1 : 0;
+      std::size_t first = 0;
+      while (first < obs.size() && low[first] == 2) ++first;
+      const char kept = low[first];
+      std::vector<Eigen::Vector2d> run_lines, rest_lines;
+      for (std::size_t i = 0; i < obs.size(); ++i) {
+        if (low[i] != 2 && low[i] != kept) {
+          sp.run.push_back(obs[i]);
+          run_lines.push_back(line_at(obs[i]));
+        } else {
+          sp.rest.push_back(obs[i]);
+          rest_lines.push_back(line_at(obs[i]));
+        }
+      }
+      // A run: the other group's keyframes form one stretch that holds few of the kept group's.
+      const int k0 = sp.run.front().first, k1 = sp.run.back().first;
+      std::size_t inside = 0;
+      for (const auto& kl : sp.rest) inside += kl.first > k0 && kl.first < k1 ? 1 : 0;
+      if (sp.run.size() < min_run || sp.rest.size() < min_run || inside > 0.2 * sp.run.size())
+        continue;
+      sp.m_run = medoid_line(run_lines);
+      sp.m_rest = medoid_line(rest_lines);
+      // Bimodal: two parallel lines, far apart for their spread.
+      const Eigen::Vector2d d = line_difference(sp.m_run, sp.m_rest);
+      if (std::abs(d(1)) > config_.closure_split_max_angle ||
+          std::abs(d(0)) < config_.closure_split_min_offset) {
+        continue;
+      }
+      if (!one_line(sp.run, sp.m_run) || !one_line(sp.rest, sp.m_rest)) continue;
     }
-    // A run: the other group's keyframes form one stretch that holds few of the kept group's.
-    const int k0 = sp.run.front().first, k1 = sp.run.back().first;
-    std::size_t inside = 0;
-    for (const auto& kl : sp.rest) inside += kl.first > k0 && kl.first < k1 ? 1 : 0;
-    if (sp.run.size() < min_run || sp.rest.size() < min_run || inside > 0.2 * sp.run.size())
-      continue;
-    sp.m_run = medoid_line(run_lines);
-    sp.m_rest = medoid_line(rest_lines);
-    // Bimodal: two parallel lines, far apart for their spread.
-    const Eigen::Vector2d d = line_difference(sp.m_run, sp.m_rest);
-    if (std::abs(d(1)) > config_.closure_split_max_angle ||
-        std::abs(d(0)) < config_.closure_split_min_offset) {
-      continue;
-    }
-    if (!one_line(sp.run, sp.m_run) || !one_line(sp.rest, sp.m_rest)) continue;
     // The wall the run saw may be mapped already: the landmark on the run's line whose extent
     // overlaps the run's segments.
     double lo = std::numeric_limits<double>::infinity(), hi = -lo;
@@ -943,15 +975,20 @@ std::vector<std::array<std::int64_t, 3>> KeyframeBackend::split_landmarks(
     out.push_back({sp.id, sp.target, static_cast<std::int64_t>(sp.run.size())});
   }
   if (!split) return out;
-  // The store at the solve, then relabelled.
-  const int S = std::min(solved.num_keyframes, K);
-  const Pose2 newest_before = keyframes_[static_cast<std::size_t>(S - 1)].pose;
-  for (int k = 0; k < S; ++k) keyframes_[k].pose = poses[k];
-  const Pose2 delta = compose(poses[S - 1], inverse(newest_before));
-  for (int k = S; k < K; ++k) keyframes_[k].pose = compose(delta, keyframes_[k].pose);
-  for (const auto& kv : solved.landmarks) {
-    const auto it = landmarks_.find(resolve(kv.first));
-    if (it != landmarks_.end()) it->second.m = normalised_line(kv.second);
+  // Relabelled; the poses stay where the solve started (its result is pulled by the wrong
+  // association), the pair's means placed again from their observations there.
+  auto medoid_at_store = [&](const std::vector<std::pair<int, int>>& obs) {
+    std::vector<Eigen::Vector2d> lines;
+    for (const auto& kl : obs) {
+      const Keyframe& kf = keyframes_[static_cast<std::size_t>(kl.first)];
+      lines.push_back(augmentation_model(kf.pose, kf.lines[static_cast<std::size_t>(kl.second)].z,
+                                         nullptr, nullptr));
+    }
+    return medoid_line(lines);
+  };
+  for (Split& sp : found) {
+    sp.m_run = medoid_at_store(sp.run);
+    sp.m_rest = medoid_at_store(sp.rest);
   }
   for (const Split& sp : found) {
     split_pairs_.emplace(std::min(sp.id, sp.target), std::max(sp.id, sp.target));
