@@ -91,7 +91,7 @@ struct BackendConfig {
   // to an existing landmark on that line), the problem solved again and the closure checked again
   // before it is rolled back. A split pair is never merged back by a later closure. At most
   // closure_split_max_landmarks per check (more: a wrong closure, nothing is split).
-  bool closure_split = false;
+  bool closure_split = true;
   int closure_split_min_run = 10;         // outlying observations a split run needs (and the rest)
   double closure_split_min_offset = 0.5;  // [m] the run's line this far from the rest's ...
   double closure_split_max_angle = 0.1;   // [rad] ... and parallel to it within this

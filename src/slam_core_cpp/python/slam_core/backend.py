@@ -66,7 +66,7 @@ class BackendConfig:
     # keyframes lying on a parallel line this far from the rest (a wrong re-identification: the wall beside it) has
     # the run split off (relabelled to a landmark on that line, or a new one), the problem solved again and the
     # closure checked on that solve; split landmarks are never merged back by a later closure
-    closure_split: bool = False  # split wrongly re-identified runs off before rolling a closure back
+    closure_split: bool = True  # split wrongly re-identified runs off before rolling a closure back
     closure_split_min_run: int = 10  # outlying observations a split run needs (and the rest of the landmark)
     closure_split_min_offset: float = 0.5  # [m] the run's line at least this far from the rest's ...
     closure_split_max_angle: float = 0.1  # [rad] ... and parallel to it within this
