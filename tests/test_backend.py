@@ -311,6 +311,8 @@ def check_closure(backend, keyframe, pose, associations):
     backend.propose_closure(keyframe, pose, associations)
     assert backend.closure_pending
     after = kf.solve(backend.make_job(global_=True, detect=False))
+    if backend.split_for_closure(after):  # closure_split (on by default), as the pipeline does
+        after = kf.solve(backend.make_job(global_=True, detect=False))
     return backend.finish_closure(before, after)
 
 

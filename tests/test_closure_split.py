@@ -14,6 +14,7 @@ from slam_core import backend as kf
 from slam_core.ekf import EkfConfig, EkfSlam, measurement_model
 from slam_core.geometry import between
 from slam_core.lines import LineSet
+from test_backend import last_keyframe_lines
 
 # (rho, alpha) map lines: the corridor's walls, its end walls, pillar faces across it.
 WORLD = np.array(
@@ -200,3 +201,27 @@ def test_a_wrong_closure_is_still_rolled_back():
     assert not correction.applied and backend.counters.loops_rolled_back == 1
     assert backend.last_closure_splits == []
     np.testing.assert_array_equal(backend.keyframe_poses(), poses_before)
+
+
+def test_a_split_made_for_a_closure_that_is_rolled_back_is_undone():
+    """split_for_closure runs between the solve with a tentative closure and finish_closure (the pipeline hands the
+    re-solve to its worker): when the closure is then rolled back, the split goes with it (store and split pairs)."""
+    backend, ids = run(swap=True)
+    upper, lower = ids[UPPER], ids[LOWER]
+    labels = backend.export_state()["line_landmark"].copy()
+    before = kf.solve(backend.make_job(global_=True, detect=False))
+    assert not backend.split_for_closure(before)  # no closure pending: nothing to split for
+    keyframe = backend.num_keyframes - 1
+    (line, landmark), *_ = last_keyframe_lines(backend)
+    backend.propose_closure(keyframe, backend.keyframe_poses()[keyframe, 1:], [(line, landmark)])
+    after = kf.solve(backend.make_job(global_=True, detect=False))
+    assert backend.split_for_closure(after)
+    assert [(a, b) for a, b, _ in backend.last_closure_splits] == [(upper, lower)]
+    resplit = kf.solve(backend.make_job(global_=True, detect=False))
+    # Judged against a solve with many more outlying lines than its own (the unsplit one): rolled back.
+    correction = backend.finish_closure(resplit, after)
+    assert not correction.applied
+    np.testing.assert_array_equal(backend.export_state()["line_landmark"], labels)
+    # The pair may be split again (the split pairs were restored too).
+    again = kf.solve(backend.make_job(global_=True, detect=False))
+    assert [(a, b) for a, b, _ in backend.split_landmarks(again, split=False)] == [(upper, lower)]

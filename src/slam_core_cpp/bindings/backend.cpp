@@ -212,6 +212,7 @@ void init_backend(py::module_& m) {
       .def("apply", &KeyframeBackend::apply, py::arg("result"), kReleaseGil)
       .def("finish_closure", &KeyframeBackend::finish_closure, py::arg("before"), py::arg("after"),
            kReleaseGil)
+      .def("split_for_closure", &KeyframeBackend::split_for_closure, py::arg("after"), kReleaseGil)
       .def("propose_closure", &KeyframeBackend::propose_closure, py::arg("keyframe"),
            py::arg("pose"), py::arg("associations"), kReleaseGil,
            "A loop closure from outside the detector, applied tentatively; check it as a detected "

@@ -623,7 +623,7 @@ BackendCorrection KeyframeBackend::apply(const BundleResult& r) {
   pending_correction_ = r.loop.correction;
   if (r.loop.accepted) {
     ++counters_.loops_accepted;
-    snapshot_ = std::make_unique<Snapshot>(Snapshot{keyframes_, landmarks_, alias_});
+    snapshot_ = std::make_unique<Snapshot>(Snapshot{keyframes_, landmarks_, alias_, split_pairs_});
     extents_all_dirty_ = true;  // lines change landmark
     const int kc = r.loop.keyframe, ko = r.loop.anchor_keyframe;
     Keyframe& kf = keyframes_[static_cast<std::size_t>(kc)];
@@ -734,25 +734,14 @@ BackendCorrection KeyframeBackend::apply(const BundleResult& r) {
 BackendCorrection KeyframeBackend::finish_closure(const BundleResult& before,
                                                   const BundleResult& after) {
   if (!snapshot_) return apply(after);
-  // A wrong re-identification the closure exposes (closure_split): its run split off, the problem
-  // solved again, and the closure checked on that solve.
-  last_closure_splits_.clear();
-  BundleResult resplit;
-  const BundleResult* checked = &after;
-  const auto split_pairs = split_pairs_;
-  if (config_.closure_split && !split_landmarks(after, false).empty()) {
-    last_closure_splits_ = split_landmarks(after, true);
-    resplit = solve_bundle(make_job(true, false));
-    checked = &resplit;
-  }
   // A closure that holds costs about what its new constraints are worth; a wrong one strains the
   // whole map: its solve leaves many more line residuals beyond the Huber radius, or a much larger
   // cost.
-  const int new_outliers = checked->num_outliers - before.num_outliers;
+  const int new_outliers = after.num_outliers - before.num_outliers;
   const double cost_per_obs_before = before.final_cost / std::max(1, before.num_observations);
-  const double cost_per_obs_after = checked->final_cost / std::max(1, checked->num_observations);
+  const double cost_per_obs_after = after.final_cost / std::max(1, after.num_observations);
   const double max_new =
-      std::max(10.0, config_.closure_max_new_outlier_fraction * checked->num_observations);
+      std::max(10.0, config_.closure_max_new_outlier_fraction * after.num_observations);
   const bool holds = new_outliers <= max_new &&
                      cost_per_obs_after <= config_.closure_max_cost_ratio * cost_per_obs_before;
   last_closure_check_ = {static_cast<double>(new_outliers), cost_per_obs_before,
@@ -761,7 +750,7 @@ BackendCorrection KeyframeBackend::finish_closure(const BundleResult& before,
     keyframes_ = std::move(snapshot_->keyframes);
     landmarks_ = std::move(snapshot_->landmarks);
     alias_ = std::move(snapshot_->alias);
-    split_pairs_ = split_pairs;
+    split_pairs_ = std::move(snapshot_->split_pairs);
     snapshot_.reset();
     extents_all_dirty_ = true;  // the extents as they were before the closure's apply
     closure_merges_.clear();
@@ -770,11 +759,18 @@ BackendCorrection KeyframeBackend::finish_closure(const BundleResult& before,
     return BackendCorrection();
   }
   snapshot_.reset();
-  BackendCorrection c = apply(*checked);
+  BackendCorrection c = apply(after);
   c.merges = std::move(closure_merges_);
   closure_merges_.clear();
   c.rerender = true;
   return c;
+}
+
+bool KeyframeBackend::split_for_closure(const BundleResult& after) {
+  last_closure_splits_.clear();
+  if (!snapshot_ || !config_.closure_split || split_landmarks(after, false).empty()) return false;
+  last_closure_splits_ = split_landmarks(after, true);
+  return true;
 }
 
 std::vector<std::array<std::int64_t, 3>> KeyframeBackend::split_landmarks(

@@ -786,6 +786,8 @@ class SlamPipeline:
             before = kf_backend.solve(self.backend.make_job(True, detect=False))
             self.backend.apply(result)
             after = kf_backend.solve(self.backend.make_job(True, detect=False))
+            if self.backend.split_for_closure(after):  # closure_split: checked on the store with the run split off
+                after = kf_backend.solve(self.backend.make_job(True, detect=False))
             rerender = self._finish_closure(result, before, after)
         else:
             rerender = self._apply_solve(result)
@@ -861,13 +863,16 @@ class SlamPipeline:
             self.closure.append(output)
             self.backend.apply(self.closure[0])
             self.worker.start("closure_after", kf_backend.solve, self.backend.make_job(True, detect=False))
-        elif kind == "closure_after":
+        elif kind == "closure_after" and self.backend.split_for_closure(output):
+            # closure_split split a landmark the closure exposed: the check is on a solve of the split store.
+            self.worker.start("closure_resplit", kf_backend.solve, self.backend.make_job(True, detect=False))
+        elif kind in ("closure_after", "closure_resplit"):
             accepted, before = self.closure
             self.closure = None
             self.render_due = self._finish_closure(accepted, before, output) or self.render_due
         elif kind == "solve":
             self.render_due = self._apply_solve(output) or self.render_due
-        if kind in ("solve", "closure_after") and not self.worker.busy:
+        if kind in ("solve", "closure_after", "closure_resplit") and not self.worker.busy:
             if self.backend.global_due:
                 self.worker.start("solve", kf_backend.solve, self.backend.make_job(True))
             elif self.render_due:

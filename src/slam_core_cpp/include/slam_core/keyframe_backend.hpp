@@ -359,6 +359,12 @@ class KeyframeBackend {
   /// rolled back (not applied; counted). Returns the correction for the filter, with the closure's
   /// merges.
   BackendCorrection finish_closure(const BundleResult& before, const BundleResult& after);
+  /// closure_split, between the global solve with a tentative closure (`after`) and
+  /// finish_closure: when that solve exposes a wrong re-identification (split_landmarks), its run
+  /// is split off (undone with the closure if it is rolled back) and true is returned: the caller
+  /// solves the global problem again and hands that solve to finish_closure as `after`. False
+  /// (nothing changed) otherwise, or with no closure pending.
+  bool split_for_closure(const BundleResult& after);
   /// A loop closure given from outside the detector (an operator's manual closure, or a test's
   /// injected one): keyframe `keyframe` is at `pose` [map] and its lines (index into the keyframe's
   /// lines) belong to the given landmarks. Applied tentatively exactly as a detected, verified and
@@ -446,6 +452,7 @@ class KeyframeBackend {
     std::vector<Keyframe> keyframes;
     std::unordered_map<std::int64_t, Landmark> landmarks;
     std::unordered_map<std::int64_t, std::int64_t> alias;
+    std::set<std::pair<std::int64_t, std::int64_t>> split_pairs;
   };
   std::unique_ptr<Snapshot> snapshot_;  // the state before a tentative loop closure
   std::vector<std::pair<std::int64_t, std::int64_t>> closure_merges_;

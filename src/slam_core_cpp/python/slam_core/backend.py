@@ -194,6 +194,13 @@ class KeyframeBackend:
         return self._impl.finish_closure(before, after)
 
     @serialized
+    def split_for_closure(self, after) -> bool:
+        """closure_split, between the global solve with a tentative closure (after) and finish_closure: True when
+        that solve exposed a wrong re-identification and its run was split off (undone with the closure if that
+        is rolled back); then solve the global problem again and hand that solve to finish_closure."""
+        return self._impl.split_for_closure(after)
+
+    @serialized
     def propose_closure(self, keyframe: int, pose, associations):
         """A loop closure from outside the detector (a manual one, or a test's): keyframe `keyframe` is at `pose`
         (x, y, theta) [map] and its lines belong to the landmarks in `associations` ((line index, landmark id)
