@@ -786,6 +786,8 @@ class SlamPipeline:
             before = kf_backend.solve(self.backend.make_job(True, detect=False))
             self.backend.apply(result)
             after = kf_backend.solve(self.backend.make_job(True, detect=False))
+            if self.backend.split_for_closure(after):  # closure_split: checked on the store with the run split off
+                after = kf_backend.solve(self.backend.make_job(True, detect=False))
             rerender = self._finish_closure(result, before, after)
         else:
             rerender = self._apply_solve(result)
@@ -812,6 +814,18 @@ class SlamPipeline:
                 cost_with,
             )
         )
+        if after.outlier_lines:
+            # Where the solve with the closure left its outlying lines: keyframes by quartile.
+            k = np.sort([kl[0] for kl in after.outlier_lines])
+            what += "; outlying lines at keyframes %d/%d/%d/%d/%d" % tuple(
+                int(k[int(q * (len(k) - 1))]) for q in (0, 0.25, 0.5, 0.75, 1)
+            )
+            ids, counts = np.unique(after.outlier_landmarks, return_counts=True)
+            top = np.argsort(-counts)[:3]
+            what += ", most on landmarks %s" % ", ".join("%d (%d)" % (ids[i], counts[i]) for i in top)
+        splits = self.backend.last_closure_splits
+        if splits:
+            what += "; split %s" % ", ".join("%d obs of landmark %d -> %d" % (n, a, b) for a, b, n in splits)
         self.backend_events.append((self.last_stamp, what))
         if not correction.applied:
             return False
@@ -849,13 +863,16 @@ class SlamPipeline:
             self.closure.append(output)
             self.backend.apply(self.closure[0])
             self.worker.start("closure_after", kf_backend.solve, self.backend.make_job(True, detect=False))
-        elif kind == "closure_after":
+        elif kind == "closure_after" and self.backend.split_for_closure(output):
+            # closure_split split a landmark the closure exposed: the check is on a solve of the split store.
+            self.worker.start("closure_resplit", kf_backend.solve, self.backend.make_job(True, detect=False))
+        elif kind in ("closure_after", "closure_resplit"):
             accepted, before = self.closure
             self.closure = None
             self.render_due = self._finish_closure(accepted, before, output) or self.render_due
         elif kind == "solve":
             self.render_due = self._apply_solve(output) or self.render_due
-        if kind in ("solve", "closure_after") and not self.worker.busy:
+        if kind in ("solve", "closure_after", "closure_resplit") and not self.worker.busy:
             if self.backend.global_due:
                 self.worker.start("solve", kf_backend.solve, self.backend.make_job(True))
             elif self.render_due:
