@@ -427,6 +427,30 @@ def test_covariance_symmetric_psd_after_10000_updates():
     assert np.all(np.isfinite(slam.state))
 
 
+@pytest.mark.parametrize("var_xy, var_theta", [(1e12, 310.0), (1e13, 1e3)])
+def test_update_from_a_prior_beyond_double_precision_keeps_P_psd(var_xy, var_theta):
+    # What absurd odometry leaves (found by the fuzzer): a position variance of 1e12 m^2 against lines of R 1e-4.
+    # P - W W^T then loses the shrunk variances to rounding (P' had negative ones); the update is redone with a
+    # noise floor, so P' stays PSD and still shrinks, and is never tighter than the measurements allow.
+    walls = [wall_x(2.0), (1.5, math.pi / 2, [[-1, 1.5], [1, 1.5]])]
+    slam = EkfSlam(immediate())
+    slam.observe(lines(walls))
+    snap = slam.get_snapshot()
+    P = snap["covariance"].copy()
+    P[:3, :] = 0.0
+    P[:, :3] = 0.0
+    P[:3, :3] = np.diag([var_xy, 3.0 * var_xy, var_theta])
+    snap.update(covariance=P)
+    slam.set_snapshot(snap)
+    slam.observe(lines(walls, R=np.diag([1e-4, 3e-5])))
+    assert slam.num_matched_last == 2
+    Q = slam.covariance
+    np.testing.assert_array_equal(Q, Q.T)
+    assert np.linalg.eigvalsh(Q).min() >= -1e-9 * max(1.0, np.abs(Q).max())
+    assert np.all(np.diag(Q)[:3] > 1e-5) and np.all(np.diag(Q)[:3] < np.diag(P)[:3])
+    EkfSlam(slam.config).set_snapshot(slam.get_snapshot())  # loadable: no negative variance
+
+
 def test_save_load_roundtrip(tmp_path):
     slam = EkfSlam(EkfConfig(min_observations=2, initial_sigma_xy=0.1), initial_pose=(1.0, -1.0, 0.3))
     slam.observe(lines([wall_x(2.0), (1.5, math.pi / 2, [[-1, 1.5], [1, 1.5]])]))

@@ -28,6 +28,14 @@ constexpr double kMaxPosition = 1e8;  // [m] |x|, |y| of the robot (the grid ref
 constexpr double kMaxCovariance =
     1e20;                               // |P| entries ([m^2] at most (1e10 m)^2): far from overflow
 constexpr double kPsdTolerance = 1e-9;  // eigenvalues of P down to -this * max|P| count as rounding
+// An update shrinks the variance P_ii to P_ii - |W_i|^2. From a prior far wider than the
+// measurement (1e12 m^2 of position after absurd odometry, against R of 1e-4 m^2) that difference
+// is lost to rounding and P' comes out with negative variances. An update that would shrink any
+// variance below this fraction of itself is redone with a noise floor on S's diagonal
+// (kMinNoiseFraction of its largest entry): R plus a diagonal is still a noise, and P stays PSD.
+// A sane state never comes near either (bit-identical on the real logs).
+constexpr double kMinShrink = 1e-10;
+constexpr double kMinNoiseFraction = 1e-6;
 constexpr std::int64_t kMaxId = std::int64_t{1} << 62;
 
 bool is_psd(const Eigen::MatrixXd& P) {
@@ -301,7 +309,7 @@ EkfSlam::CovarianceUpdate EkfSlam::update_mean(const std::vector<SparseBlock>& b
     }
   }
   S = 0.5 * (S + S.transpose()).eval();
-  const Eigen::LLT<Eigen::MatrixXd> llt(S);
+  Eigen::LLT<Eigen::MatrixXd> llt(S);
   if (llt.info() != Eigen::Success || !S.allFinite()) {
     throw std::invalid_argument(
         "update: innovation covariance S is not positive definite (singular S)");
@@ -309,6 +317,13 @@ EkfSlam::CovarianceUpdate EkfSlam::update_mean(const std::vector<SparseBlock>& b
   // K v = PHt S^-1 v = W y with W = PHt L^-T, y = L^-1 v.
   CovarianceUpdate u;
   u.Wt = llt.matrixL().solve(PHt.transpose());  // m x N
+  const Eigen::ArrayXd shrunk =
+      P_.diagonal().array() - u.Wt.colwise().squaredNorm().transpose().array();
+  if ((shrunk < kMinShrink * P_.diagonal().array()).any()) {
+    S.diagonal().array() += kMinNoiseFraction * S.diagonal().maxCoeff();
+    llt.compute(S);
+    u.Wt = llt.matrixL().solve(PHt.transpose());
+  }
   const Eigen::VectorXd y = llt.matrixL().solve(v);
   x_.noalias() += u.Wt.transpose() * y;
   x_(2) = wrap_angle(x_(2));
