@@ -427,7 +427,7 @@ def test_covariance_symmetric_psd_after_10000_updates():
     assert np.all(np.isfinite(slam.state))
 
 
-@pytest.mark.parametrize("var_xy, var_theta", [(1e12, 310.0), (1e13, 1e3)])
+@pytest.mark.parametrize("var_xy, var_theta", [(1e12, 310.0), (4.8e11, 23.0), (1e13, 1e3), (1e9, 1.0)])
 def test_update_from_a_prior_beyond_double_precision_keeps_P_psd(var_xy, var_theta):
     # What absurd odometry leaves (found by the fuzzer): a position variance of 1e12 m^2 against lines of R 1e-4.
     # P - W W^T then loses the shrunk variances to rounding (P' had negative ones); the update is redone with a

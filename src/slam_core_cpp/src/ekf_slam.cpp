@@ -28,14 +28,16 @@ constexpr double kMaxPosition = 1e8;  // [m] |x|, |y| of the robot (the grid ref
 constexpr double kMaxCovariance =
     1e20;                               // |P| entries ([m^2] at most (1e10 m)^2): far from overflow
 constexpr double kPsdTolerance = 1e-9;  // eigenvalues of P down to -this * max|P| count as rounding
-// An update shrinks the variance P_ii to P_ii - |W_i|^2. From a prior far wider than the
-// measurement (1e12 m^2 of position after absurd odometry, against R of 1e-4 m^2) that difference
-// is lost to rounding and P' comes out with negative variances. An update that would shrink any
-// variance below this fraction of itself is redone with a noise floor on S's diagonal
-// (kMinNoiseFraction of its largest entry): R plus a diagonal is still a noise, and P stays PSD.
-// A sane state never comes near either (bit-identical on the real logs).
-constexpr double kMinShrink = 1e-10;
+// An update shrinks the variance P_ii to P_ii - |W_i|^2, and P' carries rounding errors of about
+// eps * max|P|. From a prior far wider than the measurement (1e12 m^2 of position after absurd
+// odometry, against R of 1e-4 m^2) those errors are larger than P' itself: negative variances, P'
+// not PSD. An update that would shrink any variance below kMinShrink of itself is redone with a
+// noise floor on S's diagonal (kMinNoiseFraction of its largest entry, a hundred times more on
+// each retry): R plus a diagonal is still a noise, and P' stays PSD to rounding. The real logs
+// never come near it (bit-identical).
+constexpr double kMinShrink = 1e-6;
 constexpr double kMinNoiseFraction = 1e-6;
+constexpr int kNoiseFloorTries = 4;
 constexpr std::int64_t kMaxId = std::int64_t{1} << 62;
 
 bool is_psd(const Eigen::MatrixXd& P) {
@@ -317,12 +319,16 @@ EkfSlam::CovarianceUpdate EkfSlam::update_mean(const std::vector<SparseBlock>& b
   // K v = PHt S^-1 v = W y with W = PHt L^-T, y = L^-1 v.
   CovarianceUpdate u;
   u.Wt = llt.matrixL().solve(PHt.transpose());  // m x N
-  const Eigen::ArrayXd shrunk =
-      P_.diagonal().array() - u.Wt.colwise().squaredNorm().transpose().array();
-  if ((shrunk < kMinShrink * P_.diagonal().array()).any()) {
-    S.diagonal().array() += kMinNoiseFraction * S.diagonal().maxCoeff();
+  Eigen::ArrayXd shrunk = P_.diagonal().array() - u.Wt.colwise().squaredNorm().transpose().array();
+  double floor_fraction = kMinNoiseFraction;
+  const double S_max = S.diagonal().maxCoeff();
+  for (int t = 0; t < kNoiseFloorTries && (shrunk < kMinShrink * P_.diagonal().array()).any();
+       ++t) {
+    S.diagonal().array() += floor_fraction * S_max;
+    floor_fraction *= 100.0;
     llt.compute(S);
     u.Wt = llt.matrixL().solve(PHt.transpose());
+    shrunk = P_.diagonal().array() - u.Wt.colwise().squaredNorm().transpose().array();
   }
   const Eigen::VectorXd y = llt.matrixL().solve(v);
   x_.noalias() += u.Wt.transpose() * y;
