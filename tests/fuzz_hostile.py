@@ -17,6 +17,10 @@ An input slower than SLOW_RECORD s is saved for replay under --slow-dir (default
 seed and index, its time and description (.txt) and, for the bag family, the mutated file itself (.bag);
 `--replay FILE.bag` times one saved bag alone.
 
+A seed names the same inputs on every version of the code: Hypothesis (6.1xx and later) also draws constants it
+mines from the source of the local modules (ours), so that any edit of ekf_rgbd_slam would change what a seed
+generates; that source is left out (_without_local_constants). Explore with other seeds (`make fuzz`).
+
     python3 tests/fuzz_hostile.py --inputs 10000 [--seed 0] [--family ekf ...] [--json report.json]
     python3 tests/fuzz_hostile.py --family bag --inputs 50000 --seed 1   # one family alone: all --inputs go to it
     python3 tests/fuzz_hostile.py --replay output/fuzz/slow/bag-seed1000-00123.bag
@@ -126,10 +130,23 @@ class Tally:
                 f.write(payload())
 
 
+def _without_local_constants():
+    """Hypothesis's draws of constants mined from local modules off (the empty set it starts from): see above.
+    Older Hypothesis (Noetic's 6.113) has no such mining."""
+    try:
+        from hypothesis.internal.conjecture import providers
+    except ImportError:
+        return
+    if hasattr(providers, "_get_local_constants") and hasattr(providers, "_local_constants"):
+        providers._get_local_constants = lambda: providers._local_constants
+
+
 def _hypothesis_run(strategy, body, examples, seed):
     """body(value) for `examples` values of `strategy`, generation only (no shrinking, no database)."""
     from hypothesis import HealthCheck, Phase, given, settings
     from hypothesis import seed as hypothesis_seed
+
+    _without_local_constants()
 
     done = 0
     batch = 0
