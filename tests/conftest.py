@@ -74,6 +74,7 @@ class RosKit:
         self.master = master
         self.rospy = rospy
         self.home = master.home
+        self.logs = []  # the TopicLogs of collect() not yet unregistered (wait_connected)
 
     def spawn(self, argv, name, env=None):
         """A child process logging to ROS_HOME/NAME.N.log, in the master's environment (or `env`), stopped at the
@@ -162,14 +163,45 @@ class RosKit:
         )
         self.rospy.wait_for_service("/dynamic_map", timeout=timeout)
 
+    def inbound_connected(self, node, topic):
+        """The node has a live inbound (subscriber) connection on topic (its XML-RPC getBusInfo)."""
+        import xmlrpc.client
+        import rosgraph
+
+        try:
+            uri = self._master_api().lookupNode(node)
+            code, _msg, info = xmlrpc.client.ServerProxy(uri).getBusInfo("/pytest_kit")
+        except (rosgraph.MasterError, OSError):
+            return False
+        # rospy: [connection id, publisher, direction, transport, topic, connected, ...]
+        return code == 1 and any(c[2] == "i" and c[4] == topic and c[5] for c in info)
+
+    def wait_connected(self, node=SLAM_NODE, timeout=30.0):
+        """Before a paused bag starts: the node's /scan subscription is connected to the player (registered at the
+        master is not enough: the TCP connection follows), and every collector of a topic that has publishers is
+        connected, so that the first scans and the first poses are neither lost nor missed."""
+        from ekf_rgbd_slam.rosprocess import wait_for
+
+        def collectors_connected():
+            pubs, _subs, _srvs = self._master_api().getSystemState()
+            published = {name for name, nodes in pubs if nodes}
+            return all(log.sub.get_num_connections() > 0 for log in self.logs if log.topic in published)
+
+        if node in self.subscribers("/scan"):
+            wait_for(lambda: self.inbound_connected(node, "/scan"), timeout, what="%s connected to /scan" % node)
+        wait_for(collectors_connected, timeout, what="the test's subscribers connected to their publishers")
+
     def unpause(self, player="/player", timeout=30.0):
         from std_srvs.srv import SetBool
 
+        self.wait_connected(timeout=timeout)
         self.rospy.wait_for_service(player + "/pause_playback", timeout=timeout)
         self.rospy.ServiceProxy(player + "/pause_playback", SetBool)(False)
 
     def collect(self, topic, msg_type):
-        return TopicLog(self.rospy, topic, msg_type)
+        log = TopicLog(self.rospy, topic, msg_type)
+        self.logs = [other for other in self.logs if other.sub is not None] + [log]
+        return log
 
     @contextlib.contextmanager
     def run(self, start, **topics):
@@ -200,6 +232,7 @@ class TopicLog:
     def __init__(self, rospy, topic, msg_type):
         self.messages = []
         self.rospy = rospy
+        self.topic = rospy.resolve_name(topic)
         self.sub = rospy.Subscriber(topic, msg_type, self._add, queue_size=1000)
 
     def _add(self, msg):
@@ -209,7 +242,9 @@ class TopicLog:
         return len(self.messages)
 
     def unregister(self):
-        self.sub.unregister()
+        if self.sub is not None:
+            self.sub.unregister()
+            self.sub = None
 
 
 @pytest.fixture(scope="session")
