@@ -350,6 +350,32 @@ def room_scans(count, **kw):
     return [ScanInput(0.1 * k, room, FAN[0], FAN[1], 0.1, 30.0) for k in range(count)]
 
 
+def test_an_update_beyond_double_precision_is_warned_and_weakened_not_dropped():
+    # A prior of 1e12 m^2 (what absurd odometry leaves) against lines of R ~1e-4: the EKF redoes the update with a
+    # noise floor (P stays PSD) and the pipeline says so, naming the pose's variance.
+    warn = Collect()
+    config = load_config({"ekf": {"min_observations": 1}, "backend": {"enabled": False}})[0]
+    pipeline = SlamPipeline(config, notice=warn)
+    scans = room_scans(4)
+    for scan in scans[:3]:
+        pipeline.process_scan(scan, (0.0, 0.0, 0.0))
+    assert pipeline.slam.num_noise_floor_updates == 0 and pipeline.slam.num_features >= 2
+    snapshot = pipeline.slam.get_snapshot()
+    P = snapshot["covariance"].copy()
+    P[:3, :] = 0.0
+    P[:, :3] = 0.0
+    P[:3, :3] = np.diag([1e12, 3e12, 310.0])
+    snapshot.update(covariance=P)
+    pipeline.slam.set_snapshot(snapshot)
+    pipeline.process_scan(scans[3], (0.0, 0.0, 0.0))
+    assert pipeline.slam.num_noise_floor_updates == 1
+    floored = [line for line in warn.lines if "too wide for double precision" in line]
+    assert len(floored) == 1 and "3e+12 m^2" in floored[0] and warn.log.counts["ekf_noise_floor"] == 1
+    Q = pipeline.slam.covariance
+    assert np.linalg.eigvalsh(0.5 * (Q + Q.T)).min() >= -1e-9 * max(1.0, np.abs(Q).max())
+    assert pipeline.cap_metrics()["ekf_noise_floor_updates"] == 1
+
+
 def test_a_full_tentative_list_is_warned_naming_max_tentative():
     warn = Collect()
     config = load_config({"ekf": {"max_tentative": 1, "min_observations": 3}, "backend": {"enabled": False}})[0]

@@ -393,6 +393,7 @@ void init_ekf(py::module_& m) {
       .def_property_readonly("num_matched_last", &EkfSlam::num_matched_last)
       .def_property_readonly("num_motion_checks", &EkfSlam::num_motion_checks)
       .def_property_readonly("num_motion_outliers", &EkfSlam::num_motion_outliers)
+      .def_property_readonly("num_noise_floor_updates", &EkfSlam::num_noise_floor_updates)
       .def_property_readonly("num_reentries_held", &EkfSlam::num_reentries_held)
       .def_property_readonly("motion_k_theta_estimate", &EkfSlam::motion_k_theta_estimate)
       .def_property_readonly("entropy", py::cpp_function(&EkfSlam::entropy, kReleaseGil))

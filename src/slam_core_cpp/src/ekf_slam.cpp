@@ -224,6 +224,7 @@ void EkfSlam::reset(const Pose2& pose) {
   last_ranges_.clear();
   num_motion_checks_ = 0;
   num_motion_outliers_ = 0;
+  num_noise_floor_updates_ = 0;
   num_reentries_held_ = 0;
   path_length_ = 0.0;
   heading_samples_.clear();
@@ -311,8 +312,28 @@ EkfSlam::CovarianceUpdate EkfSlam::update_mean(const std::vector<SparseBlock>& b
     }
   }
   S = 0.5 * (S + S.transpose()).eval();
+  if (!S.allFinite()) {
+    throw std::invalid_argument(
+        "update: innovation covariance S is not positive definite (singular S)");
+  }
+  double floor_fraction = kMinNoiseFraction;
+  const double S_max = S.diagonal().maxCoeff();
+  int tries = 0;
+  auto add_noise_floor = [&]() {
+    if (tries++ == 0) ++num_noise_floor_updates_;
+    S.diagonal().array() += floor_fraction * S_max;
+    floor_fraction *= 100.0;
+  };
   Eigen::LLT<Eigen::MatrixXd> llt(S);
-  if (llt.info() != Eigen::Success || !S.allFinite()) {
+  // With R positive definite, S = H P H^T + R is too: a failed factorization is rounding (a prior
+  // beyond double precision), not a singular measurement.
+  if (llt.info() != Eigen::Success && Eigen::LLT<Eigen::MatrixXd>(R).info() == Eigen::Success) {
+    while (llt.info() != Eigen::Success && tries < kNoiseFloorTries) {
+      add_noise_floor();
+      llt.compute(S);
+    }
+  }
+  if (llt.info() != Eigen::Success) {
     throw std::invalid_argument(
         "update: innovation covariance S is not positive definite (singular S)");
   }
@@ -320,12 +341,8 @@ EkfSlam::CovarianceUpdate EkfSlam::update_mean(const std::vector<SparseBlock>& b
   CovarianceUpdate u;
   u.Wt = llt.matrixL().solve(PHt.transpose());  // m x N
   Eigen::ArrayXd shrunk = P_.diagonal().array() - u.Wt.colwise().squaredNorm().transpose().array();
-  double floor_fraction = kMinNoiseFraction;
-  const double S_max = S.diagonal().maxCoeff();
-  for (int t = 0; t < kNoiseFloorTries && (shrunk < kMinShrink * P_.diagonal().array()).any();
-       ++t) {
-    S.diagonal().array() += floor_fraction * S_max;
-    floor_fraction *= 100.0;
+  while (tries < kNoiseFloorTries && (shrunk < kMinShrink * P_.diagonal().array()).any()) {
+    add_noise_floor();
     llt.compute(S);
     u.Wt = llt.matrixL().solve(PHt.transpose());
     shrunk = P_.diagonal().array() - u.Wt.colwise().squaredNorm().transpose().array();

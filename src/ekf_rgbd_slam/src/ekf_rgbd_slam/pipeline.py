@@ -394,6 +394,7 @@ class SlamPipeline:
             self.localized_count = 0
             self.mode_events.append((scan.stamp, "pose set to (%.3f, %.3f, %.3f)" % tuple(pose)))
 
+        floored, prior = self.slam.num_noise_floor_updates, self.slam.pose_covariance  # (for the notice below)
         try:
             self.slam.observe_begin(lines, view=view)
         except ValueError as err:
@@ -407,6 +408,13 @@ class SlamPipeline:
             )
             lines = NO_LINES
             self.slam.observe_begin(lines)
+        if self.slam.num_noise_floor_updates > floored:
+            self.notice(
+                "ekf_noise_floor",
+                "scan at %.3f: the pose's variance (%.3g m^2, %.3g rad^2) is too wide for double precision to update "
+                "with its lines; the update was weakened (a noise floor), %d times so far: odometry far off?"
+                % (scan.stamp, max(prior[0, 0], prior[1, 1]), prior[2, 2], self.slam.num_noise_floor_updates),
+            )
         # The trajectory holds what the node publishes: the pose after this scan's matches. A merge in finish_step
         # moves the pose a little more; the next scan's pose carries that.
         pose = self.pose
@@ -1027,6 +1035,7 @@ class SlamPipeline:
             "ekf_features_reactivated": self.features_reactivated,
             "ekf_motion_checks": self.slam.num_motion_checks,  # scan matches of ekf/motion_check ...
             "ekf_motion_outliers": self.slam.num_motion_outliers,  # ... and the increments it took as outliers
+            "ekf_noise_floor_updates": self.slam.num_noise_floor_updates,  # updates weakened: prior beyond precision
             "ekf_reentries_held": self.slam.num_reentries_held,  # dormant features held back (ekf/window_reentry_check)
             "ekf_motion_k_theta": self.slam.motion_k_theta_estimate,  # [rad^2/rad] in use (ekf/motion_adapt)
         }

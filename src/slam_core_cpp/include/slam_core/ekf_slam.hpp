@@ -259,6 +259,9 @@ class EkfSlam {
   /// scans whose odometry increment was taken as an outlier (the predict redone).
   std::int64_t num_motion_checks() const { return num_motion_checks_; }
   std::int64_t num_motion_outliers() const { return num_motion_outliers_; }
+  /// Updates redone with a noise floor since construction or reset(): the prior was too wide for
+  /// double precision to update with the measurements (absurd odometry); each was weakened.
+  std::int64_t num_noise_floor_updates() const { return num_noise_floor_updates_; }
   /// Re-entry check (EkfConfig::window_reentry_check) since construction or reset(): times a
   /// dormant feature in the window's range was held back (once per scan it was held).
   std::int64_t num_reentries_held() const { return num_reentries_held_; }
@@ -553,6 +556,7 @@ class EkfSlam {
   SensorMount last_mount_;
   std::int64_t num_motion_checks_ = 0;
   std::int64_t num_motion_outliers_ = 0;
+  std::int64_t num_noise_floor_updates_ = 0;
   std::int64_t num_reentries_held_ = 0;
   double path_length_ = 0.0;  // [m] odometry distance predicted since construction or reset()
   // motion_adapt: the last heading samples (variance per radian turned) and the estimate in use.

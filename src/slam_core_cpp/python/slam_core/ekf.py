@@ -380,6 +380,13 @@ class EkfSlam:
 
     @property
     @serialized
+    def num_noise_floor_updates(self) -> int:
+        """Updates redone with a noise floor: a prior too wide (e.g. after absurd odometry) for double precision to
+        update with the lines; each update was weakened, not dropped."""
+        return self._impl.num_noise_floor_updates
+
+    @property
+    @serialized
     def num_reentries_held(self) -> int:
         """Times a dormant feature in range was held back by ekf/window_reentry_check (once per scan held)."""
         return self._impl.num_reentries_held
