@@ -776,9 +776,9 @@ BackendCorrection KeyframeBackend::finish_closure(const BundleResult& before,
 
 bool KeyframeBackend::split_for_closure(const BundleResult& after) {
   last_closure_splits_.clear();
-  if (!snapshot_ || !config_.closure_split || split_landmarks(after, false).empty()) return false;
-  last_closure_splits_ = split_landmarks(after, true);
-  return true;
+  if (!snapshot_ || !config_.closure_split) return false;
+  last_closure_splits_ = split_landmarks(after, true);  // (finding nothing, it changes nothing)
+  return !last_closure_splits_.empty();
 }
 
 std::vector<std::array<std::int64_t, 3>> KeyframeBackend::split_landmarks(
