@@ -114,6 +114,7 @@ def test_nothing_comes_from_the_workspace(install_space):
         "score_trajectory",
         "score_map",
         "sim_record",
+        "calibrate_odometry",
     } <= set(programs)
     share = install_space.root / "share"
     for folder in (

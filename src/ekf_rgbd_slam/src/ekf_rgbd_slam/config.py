@@ -52,6 +52,8 @@ class InputConfig:
     max_tilt: float = math.radians(10.0)  # [rad] warn when the sensor's z axis is further than this from vertical
     step_budget: float = 1.0  # [s] (wall) a scan step taking longer is logged with where its time went (0 = off)
     max_odometry_gap: float = 0.5  # [s] a scan between odometry samples further apart is skipped (not interpolated)
+    odometry_turn_gain: float = 1.0  # every odometry increment's heading change times this ... (scripts/calibrate_odometry measures it)
+    odometry_heading_drift: float = 0.0  # [rad/m] ... plus this per metre driven: wheel odometry's systematic heading error
 
     def __post_init__(self):
         if self.source not in INPUT_SOURCES:
@@ -60,6 +62,10 @@ class InputConfig:
             raise ValueError("input.odometry must be tf or topic, not %r" % self.odometry)
         if not self.max_odometry_gap > 0.0:
             raise ValueError("input.max_odometry_gap must be > 0, not %r" % self.max_odometry_gap)
+        if not 0.5 <= self.odometry_turn_gain <= 2.0:
+            raise ValueError("input.odometry_turn_gain must be in [0.5, 2], not %r" % self.odometry_turn_gain)
+        if not abs(self.odometry_heading_drift) <= 0.1:
+            raise ValueError("input.odometry_heading_drift must be in [-0.1, 0.1] rad/m, not %r" % self.odometry_heading_drift)
 
 
 @dataclasses.dataclass(frozen=True)

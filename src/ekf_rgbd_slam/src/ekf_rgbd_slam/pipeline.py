@@ -47,6 +47,7 @@ from slam_core.grid import OccupancyGrid
 from slam_core.lines import LineExtractor, LineSet
 
 from ekf_rgbd_slam import global_search, mapfile
+from ekf_rgbd_slam.odometry_calibration import corrected_increment
 from ekf_rgbd_slam.ratelimit import cause_of
 
 
@@ -141,6 +142,9 @@ class SlamPipeline:
         self.extractor = LineExtractor(config.extractor)
         self.background = background
         self.worker = BackendWorker() if background is True else None
+        # input/odometry_turn_gain, _heading_drift: the odometry's heading corrected before the predict (and so in
+        # the back end's odometry factors too)
+        self.odometry_corrected = (config.input.odometry_turn_gain, config.input.odometry_heading_drift) != (1.0, 0.0)
         # The loaded map (modes continue / localization): read and checked once; reset() starts from it again.
         self.saved_map = mapfile.load(config.map.load_path) if config.mode != "mapping" else None
         self.reset()
@@ -346,6 +350,10 @@ class SlamPipeline:
                 self.slam.reset(pose=odom_pose)
         else:
             increment = between(self.last_odom, odom_pose)
+            if self.odometry_corrected:
+                increment = corrected_increment(
+                    increment, self.config.input.odometry_turn_gain, self.config.input.odometry_heading_drift
+                )
             try:
                 self.slam.predict(increment)
             except ValueError as err:
