@@ -1,13 +1,14 @@
 #!/usr/bin/env python3
-"""How much the Intel result depends on the tuning: relation errors (Kümmerle et al. 2009) of the filtered and the
-optimized (keyframe bundle adjustment) trajectory for sick_lms.yaml and for each setting changed on its own.
+"""How much the results on the real logs depend on the tuning: relation errors (Kümmerle et al. 2009) of the filtered
+and the optimized (keyframe bundle adjustment) trajectory for sick_lms.yaml and for each setting changed on its own.
 
-  python3 scripts/intel_sensitivity.py [--bag INTEL.bag] [--jobs 2]
+  python3 scripts/intel_sensitivity.py [--logs intel,orebro,edmonton] [--bag INTEL.bag] [--jobs 2]
 
-Each run is the offline runner (ekf_rgbd_slam.offline.run_bag) on the Intel lab log converted by carmen_to_bag (made
-in a temporary folder unless --bag is given), scored like scripts/score_intel. Writes
-bench_results/intel_sensitivity.{json,md}: per setting the loop and local translational errors, then how many of the
-settings meet the issue's 0.10 m mark.
+Each run is the offline runner (ekf_rgbd_slam.offline.run_bag) on a CARMEN log of ../shared/data converted by
+carmen_to_bag (in a temporary folder; --bag gives Intel's), scored like scripts/score_intel. Writes
+bench_results/LOG_sensitivity.{json,md} (LOG: intel, orebro, edmonton; default: intel alone): per setting the loop
+and local translational errors, then how many of the settings meet the issue's mark (Intel 0.10 m optimized; Örebro
+and Edmonton 0.15 m).
 """
 
 import argparse
@@ -23,7 +24,12 @@ import numpy as np
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data"
-TARGET_M = 0.10
+# log: (CARMEN file, reference name, carmen_to_bag options, target [m])
+LOGS = {
+    "intel": ("intel-lab.openloop.log", "intel-lab", [], 0.10),
+    "orebro": ("orebro.log", "orebro", ["--flaser-max-range", "32.7"], 0.15),
+    "edmonton": ("edmonton.log", "edmonton", [], 0.15),
+}
 # (parameter, values): the continuous settings at about x0.7 and x1.4, the discrete ones one step either side.
 VARIATIONS = [
     ("ekf.motion_k_d", (0.0007, 0.0014)),
@@ -62,35 +68,45 @@ def run_one(job):
 
 
 def main(argv=None):
-    from tqdm import tqdm
     from ekf_rgbd_slam.config import set_dotted
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--logs", default="intel", help="comma-separated: intel, orebro, edmonton")
     parser.add_argument("--bag", help="the Intel log converted by carmen_to_bag (default: converted here)")
-    parser.add_argument("--log", default=str(DATA / "carmen" / "intel-lab.openloop.log"))
-    parser.add_argument("--relations", default=str(DATA / "reference" / "intel-lab.relations"))
     parser.add_argument("--config", default=str(REPO / "src" / "ekf_rgbd_slam" / "config" / "sick_lms.yaml"))
     parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--out", default=str(REPO / "bench_results" / "intel_sensitivity"))
+    parser.add_argument("--out-dir", default=str(REPO / "bench_results"))
     args = parser.parse_args(argv)
+    logs = [name.strip() for name in args.logs.split(",") if name.strip()]
+    unknown = sorted(set(logs) - set(LOGS))
+    if unknown:
+        parser.error("unknown log(s) %s (known: %s)" % (", ".join(unknown), ", ".join(LOGS)))
+    settings = [("sick_lms.yaml", {})] + [
+        ("%s = %g" % (key, value), set_dotted({}, key, value)) for key, values in VARIATIONS for value in values
+    ]
+    for log in logs:
+        sweep_log(log, settings, args, set_dotted)
+    return 0
+
+
+def sweep_log(log, settings, args, set_dotted):
+    from tqdm import tqdm
+
+    carmen, reference, convert_options, target = LOGS[log]
+    relations = str(DATA / "reference" / (reference + ".relations"))
     with tempfile.TemporaryDirectory() as tmp:
-        bag = args.bag
-        if not bag:
-            bag = os.path.join(tmp, "intel.bag")
+        bag = args.bag if log == "intel" and args.bag else os.path.join(tmp, log + ".bag")
+        if not os.path.exists(bag):
             subprocess.run(
-                [sys.executable, str(REPO / "scripts" / "carmen_to_bag"), args.log, bag],
+                [sys.executable, str(REPO / "scripts" / "carmen_to_bag"), *convert_options]
+                + ["--no-progress", str(DATA / "carmen" / carmen), bag],
                 check=True,
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.DEVNULL,
             )
-        jobs = [("sick_lms.yaml", {}, bag, args.relations, args.config)]
-        jobs += [
-            ("%s = %g" % (key, value), set_dotted({}, key, value), bag, args.relations, args.config)
-            for key, values in VARIATIONS
-            for value in values
-        ]
+        jobs = [(name, params, bag, relations, args.config) for name, params in settings]
         with multiprocessing.Pool(args.jobs) as pool:
-            results = dict(tqdm(pool.imap(run_one, jobs), total=len(jobs), unit="run", desc="intel sensitivity"))
+            results = dict(tqdm(pool.imap(run_one, jobs), total=len(jobs), unit="run", desc=log + " sensitivity"))
     names = [job[0] for job in jobs]
     summary = {}
     for trajectory in ("estimate", "optimized"):
@@ -99,16 +115,16 @@ def main(argv=None):
             "loop_median_m": float(np.median(loops)),
             "loop_min_m": float(loops.min()),
             "loop_max_m": float(loops.max()),
-            "meets_target": int(np.sum(loops <= TARGET_M)),
+            "meets_target": int(np.sum(loops <= target)),
             "settings": len(loops),
         }
-    out = pathlib.Path(args.out)
+    out = pathlib.Path(args.out_dir) / ("%s_sensitivity" % log)
     out.parent.mkdir(exist_ok=True)
     out.with_suffix(".json").write_text(
-        json.dumps({"target_m": TARGET_M, "summary": summary, "runs": results}, indent=1) + "\n"
+        json.dumps({"log": log, "target_m": target, "summary": summary, "runs": results}, indent=1) + "\n"
     )
     md = [
-        "# Intel lab log: sensitivity of the relation errors to the tuning",
+        "# %s log: sensitivity of the relation errors to the tuning" % log.capitalize(),
         "",
         "Offline runner on the converted log, `sick_lms.yaml` and each setting changed on its own; translational "
         "relation error mean [m] (rotational [deg]). *Estimate*: the filtered poses (what the node publishes); "
@@ -140,14 +156,13 @@ def main(argv=None):
                 s["loop_median_m"],
                 s["loop_min_m"],
                 s["loop_max_m"],
-                TARGET_M,
+                target,
                 s["meets_target"],
                 s["settings"],
             )
         )
     out.with_suffix(".md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
-    return 0
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
 """The keyframe back end (slam_core.backend): factor Jacobians, the solve on a synthetic loop, gauge, robust loss."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -381,3 +382,25 @@ def test_an_injected_closure_is_checked_for_what_it_names():
         backend.propose_closure(backend.num_keyframes - 1, pose, [(0, 123456)])
     assert not backend.closure_pending
     np.testing.assert_array_equal(backend.keyframe_poses(), poses)
+
+
+def test_a_closure_that_lowers_the_cost_per_line_holds_even_with_new_outliers():
+    """finish_closure's test, on closure checks measured on Örebro (sensitivity runs; new outlying lines, lines,
+    cost per line without -> with the closure). A closure whose global solve fits the map better than the solve
+    without it is kept however many lines it exposes (lines the filter had matched to the wrong landmark before the
+    loop closed); otherwise the outlier and cost limits decide."""
+    from slam_core import _core
+
+    config = kf.BackendConfig()
+    assert config.closure_keep_cost_ratio == 1.0
+
+    def holds(new_outliers, cost_before, cost_after, keep=1.0, lines=3000):
+        cpp = dataclasses.replace(config, closure_keep_cost_ratio=keep).to_cpp()
+        return _core.closure_holds(new_outliers, lines, cost_before, cost_after, cpp)
+
+    # the first revisit, 0.75 m (score 1.00): +33 lines (limit 30) but the cost per line halves
+    assert holds(33, 6.13, 3.07) and not holds(33, 6.13, 3.07, keep=0.0)
+    assert holds(-48, 4.62, 3.28) and holds(6, 2.24, 4.42)  # within the limits either way
+    assert not holds(515, 1.96, 120.97)  # the 21.5 m look-alike
+    assert not holds(40, 2.0, 2.01) and not holds(20, 1.0, 4.5)  # more outliers / cost, and no gain
+    assert holds(40, 2.0, 2.0) and not holds(40, 2.0, 2.0, keep=0.99)

@@ -59,6 +59,7 @@ void init_backend(py::module_& m) {
       .def_readwrite("closure_max_new_outlier_fraction",
                      &BackendConfig::closure_max_new_outlier_fraction)
       .def_readwrite("closure_max_cost_ratio", &BackendConfig::closure_max_cost_ratio)
+      .def_readwrite("closure_keep_cost_ratio", &BackendConfig::closure_keep_cost_ratio)
       .def_readwrite("closure_split", &BackendConfig::closure_split)
       .def_readwrite("closure_split_min_run", &BackendConfig::closure_split_min_run)
       .def_readwrite("closure_split_min_offset", &BackendConfig::closure_split_min_offset)
@@ -316,6 +317,10 @@ void init_backend(py::module_& m) {
       },
       py::arg("grid"), py::arg("job"), kReleaseGil,
       "The job's keyframe scans added to an existing grid; releases the GIL.");
+  m.def(
+      "closure_holds", &closure_holds, py::arg("new_outliers"), py::arg("num_observations"),
+      py::arg("cost_per_obs_before"), py::arg("cost_per_obs_after"), py::arg("config"),
+      "finish_closure's consistency test of a closure's global solve against the one without it.");
   m.def(
       "match_scans",
       [](const std::vector<float>& reference, const std::vector<float>& scan, double angle_min,

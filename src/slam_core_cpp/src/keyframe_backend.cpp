@@ -172,6 +172,9 @@ KeyframeBackend::KeyframeBackend(const BackendConfig& c, const EkfConfig& ekf_co
           "closure_max_new_outlier_fraction must be in [0, 1]");
   require(std::isfinite(c.closure_max_cost_ratio) && c.closure_max_cost_ratio >= 1.0,
           "closure_max_cost_ratio must be >= 1");
+  require(std::isfinite(c.closure_keep_cost_ratio) && c.closure_keep_cost_ratio >= 0.0 &&
+              c.closure_keep_cost_ratio <= 1.0,
+          "closure_keep_cost_ratio must be in [0, 1]");
   require(nonneg(c.rerender_xy) && nonneg(c.rerender_theta), "rerender thresholds must be >= 0");
   require(c.max_keyframes > 0, "max_keyframes must be > 0");
   require(nonneg(c.loop_detect_spacing), "loop_detect_spacing must be >= 0");
@@ -739,6 +742,14 @@ BackendCorrection KeyframeBackend::apply(const BundleResult& r) {
   return c;
 }
 
+bool closure_holds(int new_outliers, int num_observations, double cost_per_obs_before,
+                   double cost_per_obs_after, const BackendConfig& config) {
+  const double max_new = std::max(10.0, config.closure_max_new_outlier_fraction * num_observations);
+  return (new_outliers <= max_new &&
+          cost_per_obs_after <= config.closure_max_cost_ratio * cost_per_obs_before) ||
+         cost_per_obs_after <= config.closure_keep_cost_ratio * cost_per_obs_before;
+}
+
 BackendCorrection KeyframeBackend::finish_closure(const BundleResult& before,
                                                   const BundleResult& after) {
   if (!snapshot_) return apply(after);
@@ -748,10 +759,8 @@ BackendCorrection KeyframeBackend::finish_closure(const BundleResult& before,
   const int new_outliers = after.num_outliers - before.num_outliers;
   const double cost_per_obs_before = before.final_cost / std::max(1, before.num_observations);
   const double cost_per_obs_after = after.final_cost / std::max(1, after.num_observations);
-  const double max_new =
-      std::max(10.0, config_.closure_max_new_outlier_fraction * after.num_observations);
-  const bool holds = new_outliers <= max_new &&
-                     cost_per_obs_after <= config_.closure_max_cost_ratio * cost_per_obs_before;
+  const bool holds = closure_holds(new_outliers, after.num_observations, cost_per_obs_before,
+                                   cost_per_obs_after, config_);
   last_closure_check_ = {static_cast<double>(new_outliers), cost_per_obs_before,
                          cost_per_obs_after};
   if (!holds) {

@@ -96,7 +96,12 @@ struct BackendConfig {
       0.01;  // a closure is rolled back when its global solve has more new
              // outlying lines than this fraction of the lines (at least 10) ...
   double closure_max_cost_ratio =
-      4.0;  // ... or a cost per observation this many times the solve without it
+      4.0;  // ... or a cost per observation this many times the solve without it ...
+  // ... unless the cost per observation with the closure is at most this fraction of the one
+  // without it (0: never): a closure that makes the whole map more consistent is kept even when it
+  // exposes more outlying lines (observations the filter had matched to the wrong landmark before
+  // the loop closed).
+  double closure_keep_cost_ratio = 1.0;
   // A closure check's global solve (with the closure) is searched for landmarks whose outlying
   // observations form one contiguous run of keyframes whose lines, at the solved poses, lie on a
   // parallel line at least closure_split_min_offset from the rest: a wrong re-identification (the
@@ -324,6 +329,12 @@ Eigen::Vector2d line_residual(const Pose2& x, const Eigen::Vector2d& m, const Ei
                               Eigen::Matrix<double, 2, 3>* J_r_x, Eigen::Matrix2d* J_r_m);
 /// Upper-triangular L with L^T L = C^-1 (C positive definite).
 Eigen::MatrixXd whitening(const Eigen::MatrixXd& C);
+/// finish_closure's test (exposed for the tests): a closure holds when its global solve has at most
+/// closure_max_new_outlier_fraction of the lines (>= 10) more outlying and a cost per observation
+/// at most closure_max_cost_ratio times the solve without it, or in any case when its cost per
+/// observation is at most closure_keep_cost_ratio times that one.
+bool closure_holds(int new_outliers, int num_observations, double cost_per_obs_before,
+                   double cost_per_obs_after, const BackendConfig& config);
 
 /// Correlative scan matching of `scan` against `reference` around `guess` (scan's pose in the
 /// reference's frame): the mean and covariance of the response distribution over the window.
@@ -369,8 +380,9 @@ class KeyframeBackend {
   BackendCorrection apply(const BundleResult& result);
   /// Keep the tentative closure when the global solve with it (`after`) is consistent with the one
   /// without it
-  /// (`before`): at most closure_max_new_outlier_fraction of the lines (>= 10) more outlying and a
-  /// cost per observation at most closure_max_cost_ratio times larger. Otherwise everything is
+  /// (`before`): closure_holds (at most closure_max_new_outlier_fraction of the lines more outlying
+  /// and a cost per observation at most closure_max_cost_ratio times larger, or a cost per
+  /// observation at most closure_keep_cost_ratio times the one without it). Otherwise everything is
   /// rolled back (not applied; counted). Returns the correction for the filter, with the closure's
   /// merges.
   BackendCorrection finish_closure(const BundleResult& before, const BundleResult& after);
