@@ -404,3 +404,14 @@ def test_a_closure_that_lowers_the_cost_per_line_holds_even_with_new_outliers():
     assert not holds(515, 1.96, 120.97)  # the 21.5 m look-alike
     assert not holds(40, 2.0, 2.01) and not holds(20, 1.0, 4.5)  # more outliers / cost, and no gain
     assert holds(40, 2.0, 2.0) and not holds(40, 2.0, 2.0, keep=0.99)
+
+
+def test_a_job_can_carry_its_own_iteration_limit():
+    """make_job(max_iterations=n): the closure check's solves use backend/closure_max_iterations this way."""
+    _, _, backend, _ = run_synthetic()
+    capped = kf.solve(backend.make_job(global_=True, detect=False, max_iterations=1))
+    free = kf.solve(backend.make_job(global_=True, detect=False, max_iterations=50))
+    assert capped.iterations <= 2 < free.iterations  # (Ceres counts the initial evaluation as iteration 0)
+    assert free.final_cost < capped.final_cost
+    with pytest.raises(ValueError, match="closure_max_iterations"):
+        kf.BackendConfig(closure_max_iterations=0).to_cpp()

@@ -212,7 +212,7 @@ void init_backend(py::module_& m) {
           py::arg("upside_down"),
           "One processed scan (after observe_end); True when it became a keyframe.")
       .def("make_job", &KeyframeBackend::make_job, py::arg("global_"), py::arg("detect") = true,
-           kReleaseGil)
+           py::arg("max_iterations") = 0, kReleaseGil)
       .def("apply", &KeyframeBackend::apply, py::arg("result"), kReleaseGil)
       .def("finish_closure", &KeyframeBackend::finish_closure, py::arg("before"), py::arg("after"),
            kReleaseGil)

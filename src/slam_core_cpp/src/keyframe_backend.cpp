@@ -528,9 +528,10 @@ bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const Ekf
   return true;
 }
 
-BundleJob KeyframeBackend::make_job(bool global, bool detect) const {
+BundleJob KeyframeBackend::make_job(bool global, bool detect, int max_iterations) const {
   BundleJob job;
   job.config = config_;
+  if (max_iterations > 0) job.config.max_iterations = max_iterations;
   const int K = static_cast<int>(keyframes_.size());
   job.num_keyframes = K;
   job.global = global;

@@ -799,11 +799,11 @@ class SlamPipeline:
         """optimize() after its solve: a closure check (two global solves) or the write-back; the re-render."""
         if result.loop.accepted:
             # A closure is kept only if the global solve with it is consistent with the one without it.
-            before = kf_backend.solve(self.backend.make_job(True, detect=False))
+            before = kf_backend.solve(self._closure_job())
             self.backend.apply(result)
-            after = kf_backend.solve(self.backend.make_job(True, detect=False))
+            after = kf_backend.solve(self._closure_job())
             if self.backend.split_for_closure(after):  # closure_split: checked on the store with the run split off
-                after = kf_backend.solve(self.backend.make_job(True, detect=False))
+                after = kf_backend.solve(self._closure_job())
             rerender = self._finish_closure(result, before, after)
         else:
             rerender = self._apply_solve(result)
@@ -811,6 +811,10 @@ class SlamPipeline:
         if rerender:
             self.rerender()
         return rerender
+
+    def _closure_job(self):
+        """A closure check's global solve (without the closure, with it, after a split): backend/closure_max_iterations."""
+        return self.backend.make_job(True, detect=False, max_iterations=self.config.backend.closure_max_iterations)
 
     def _finish_closure(self, accepted, before, after):
         correction = self.backend.finish_closure(before, after)
@@ -839,6 +843,11 @@ class SlamPipeline:
             ids, counts = np.unique(after.outlier_landmarks, return_counts=True)
             top = np.argsort(-counts)[:3]
             what += ", most on landmarks %s" % ", ".join("%d (%d)" % (ids[i], counts[i]) for i in top)
+        # The closure's own lines the solve left outlying (a diagnostic: on the sensitivity sweeps of the three logs it
+        # does not tell true closures from wrong ones, both range from none to all)
+        closure_lines = {(loop.keyframe, line) for line, _ in loop.associations}
+        outlying = sum(1 for kl in after.outlier_lines if tuple(kl) in closure_lines)
+        what += "; closure lines outlying %d of %d" % (outlying, len(closure_lines))
         splits = self.backend.last_closure_splits
         if splits:
             what += "; split %s" % ", ".join("%d obs of landmark %d -> %d" % (n, a, b) for a, b, n in splits)
@@ -874,14 +883,14 @@ class SlamPipeline:
             return
         if kind == "solve" and output.loop.accepted:
             self.closure = [output]  # the global solve without it first, then apply, then the one with it
-            self.worker.start("closure_before", kf_backend.solve, self.backend.make_job(True, detect=False))
+            self.worker.start("closure_before", kf_backend.solve, self._closure_job())
         elif kind == "closure_before":
             self.closure.append(output)
             self.backend.apply(self.closure[0])
-            self.worker.start("closure_after", kf_backend.solve, self.backend.make_job(True, detect=False))
+            self.worker.start("closure_after", kf_backend.solve, self._closure_job())
         elif kind == "closure_after" and self.backend.split_for_closure(output):
             # closure_split split a landmark the closure exposed: the check is on a solve of the split store.
-            self.worker.start("closure_resplit", kf_backend.solve, self.backend.make_job(True, detect=False))
+            self.worker.start("closure_resplit", kf_backend.solve, self._closure_job())
         elif kind in ("closure_after", "closure_resplit"):
             accepted, before = self.closure
             self.closure = None

@@ -371,7 +371,9 @@ class KeyframeBackend {
 
   /// A job for the newest keyframe: local BA (global after an EKF-closed loop, every global_every
   /// keyframes, or when global), with loop detection when enabled.
-  BundleJob make_job(bool global, bool detect = true) const;
+  /// max_iterations > 0: the solve's Ceres iterations instead of config max_iterations (the final
+  /// solve of a run converges).
+  BundleJob make_job(bool global, bool detect = true, int max_iterations = 0) const;
   /// global_due() after an accepted loop closure, an EKF-closed loop (an old landmark seen again),
   /// or global_every keyframes. Write a result back (keyframes added since the job move rigidly
   /// with the job's newest keyframe). An accepted loop closure is applied tentatively (merged, the

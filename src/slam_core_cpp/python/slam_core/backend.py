@@ -35,7 +35,8 @@ class BackendConfig:
     odometry_var_floor_theta: float = 1e-6  # [rad^2]
     huber_delta: float = math.sqrt(5.991464547107979)  # whitened line residual where Huber turns linear (95 % chi^2)
     local_window: int = 0  # keyframes re-optimized at each keyframe (0: none; the filter is locally consistent)
-    max_iterations: int = 10  # Ceres iterations per solve
+    max_iterations: int = 10  # Ceres iterations per solve ...
+    closure_max_iterations: int = 10  # ... and per global solve of a closure check (without, with the closure)
     global_every: int = 0  # a global BA every this many keyframes (0: only after loops and at the end)
     global_on_reobservation: bool = False  # a global BA when the filter itself sees an old landmark again ...
     global_min_gap: int = 25  # [keyframes] ... at most once per this many keyframes
@@ -100,10 +101,15 @@ class BackendConfig:
 
     def to_cpp(self):
         out = _core.BackendConfig()
+        if self.closure_max_iterations < 1:
+            raise ValueError("backend.closure_max_iterations must be >= 1, not %r" % self.closure_max_iterations)
         for f in dataclasses.fields(self):
-            if f.name != "enabled":
+            if f.name not in _PYTHON_ONLY:
                 setattr(out, f.name, getattr(self, f.name))
         return out
+
+
+_PYTHON_ONLY = ("enabled", "closure_max_iterations")  # used by the pipeline, not the core
 
 
 class BackendCounters(NamedTuple):
@@ -184,9 +190,10 @@ class KeyframeBackend:
             )
 
     @serialized
-    def make_job(self, global_: bool = False, detect: bool = True):
-        """A solve of the newest keyframe's problem (global: every keyframe); detect: with loop detection."""
-        return self._impl.make_job(bool(global_), bool(detect))
+    def make_job(self, global_: bool = False, detect: bool = True, max_iterations: int = 0):
+        """A solve of the newest keyframe's problem (global: every keyframe); detect: with loop detection;
+        max_iterations > 0: instead of the config's."""
+        return self._impl.make_job(bool(global_), bool(detect), int(max_iterations))
 
     @serialized
     def apply(self, result):
