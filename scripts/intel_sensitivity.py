@@ -85,11 +85,11 @@ def main(argv=None):
         ("%s = %g" % (key, value), set_dotted({}, key, value)) for key, values in VARIATIONS for value in values
     ]
     for log in logs:
-        sweep_log(log, settings, args, set_dotted)
+        sweep_log(log, settings, args)
     return 0
 
 
-def sweep_log(log, settings, args, set_dotted):
+def sweep_log(log, settings, args):
     from tqdm import tqdm
 
     carmen, reference, convert_options, target = LOGS[log]
