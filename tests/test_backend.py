@@ -415,3 +415,172 @@ def test_a_job_can_carry_its_own_iteration_limit():
     assert free.final_cost < capped.final_cost
     with pytest.raises(ValueError, match="closure_max_iterations"):
         kf.BackendConfig(closure_max_iterations=0).to_cpp()
+
+
+def information_matrix(state, config):
+    """The Gauss-Newton information J^T W J of the store's problem at its poses and landmarks (odometry factors,
+    line factors weighted by Huber as Ceres does: rho' = delta / |r| beyond the radius), over keyframes 1.. (keyframe
+    0 is the gauge) and the landmarks in export order."""
+    poses, m = state["kf_pose"], state["landmark_m"]
+    K = len(poses)
+    column = {int(i): 3 * (K - 1) + 2 * j for j, i in enumerate(state["landmark_id"])}
+    H = np.zeros((3 * (K - 1) + 2 * len(m),) * 2)
+
+    def add(blocks, J, W):
+        for a, Ja in blocks:
+            for b, Jb in blocks:
+                if a is not None and b is not None:
+                    H[a : a + len(Ja.T), b : b + len(Jb.T)] += Ja.T @ W @ Jb
+
+    for k in range(1, K):
+        _, J_a, J_b = kf.odometry_residual(poses[k - 1], poses[k], state["kf_odometry"][k])
+        W = np.linalg.inv(state["kf_odometry_covariance"][k])
+        add([(3 * (k - 2) if k > 1 else None, J_a), (3 * (k - 1), J_b)], None, W)
+    line_keyframe = np.repeat(np.arange(K), state["kf_num_lines"])
+    for row, landmark in enumerate(state["line_landmark"]):
+        if landmark < 0:
+            continue
+        k, j = line_keyframe[row], column[int(landmark)]
+        r, J_x, J_m = kf.line_residual(poses[k], m[(j - 3 * (K - 1)) // 2], state["line_z"][row])
+        W = np.linalg.inv(state["line_R"][row])
+        whitened = math.sqrt(r @ W @ r)
+        weight = 1.0 if whitened <= config.huber_delta else config.huber_delta / whitened
+        add([(3 * (k - 1) if k > 0 else None, J_x), (j, J_m)], None, weight * W)
+    return H, column
+
+
+def test_the_solve_s_marginals_are_its_inverse_information():
+    """make_job(marginals_for=ids): the global solve's marginal covariance of the newest keyframe and the filter's
+    landmarks (Ceres) is the inverse of the problem's information, computed here independently from the factor
+    models, with the robust loss's weights."""
+    config = kf.BackendConfig(loop_closure=False)
+    _, _, backend, ekf = run_synthetic(config)
+    kf.solve(backend.make_job(global_=True, max_iterations=50))  # converge first: the check is at an optimum
+    backend.apply(kf.solve(backend.make_job(global_=True, max_iterations=50)))
+    ids = ekf.features().ids
+    result = kf.solve(backend.make_job(global_=True, max_iterations=50, marginals_for=ids))
+    backend.apply(result)
+    assert result.marginal_keyframes == [backend.num_keyframes - 1] and not result.marginal_failed
+    assert sorted(result.marginal_landmarks) == sorted(int(i) for i in ids)
+    H, column = information_matrix(backend.export_state(), config)
+    inverse = np.linalg.inv(H)
+    K = backend.num_keyframes
+    rows = [3 * (K - 2) + i for i in range(3)]
+    for landmark in result.marginal_landmarks:
+        rows += [column[landmark], column[landmark] + 1]
+    want = inverse[np.ix_(rows, rows)]
+    got = result.marginal_covariance
+    assert got.shape == want.shape == (3 + 2 * len(ids),) * 2
+    # Ceres evaluates the Jacobian at the solve's own optimum (the store keeps it, wrapped): equal to rounding.
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-12 * np.abs(want).max())
+    # and not the filter's: the two disagree by more than that
+    assert not np.allclose(ekf.pose_covariance, got[:3, :3], rtol=0.05)
+    # no marginals unless asked for
+    assert kf.solve(backend.make_job(global_=True)).marginal_keyframes == []
+
+
+def test_the_filter_continues_with_the_back_end_s_covariance():
+    """correct_filter with a solve's marginals: the filter's pose covariance is the keyframe's marginal composed with
+    the odometry's since it, the features' blocks and their cross-covariance with the pose are the back end's (rho's
+    rows negated where the filter keeps the line as (-rho, alpha + pi)), the features not in the marginals keep their
+    own block, uncorrelated with the rest; P stays positive semi-definite."""
+    _, _, backend, ekf = run_synthetic()
+    ids = ekf.features().ids[::2]  # half of them: the others keep the filter's own covariance
+    P_before = ekf.covariance.copy()
+    result = kf.solve(backend.make_job(global_=True, marginals_for=ids))
+    correction = backend.apply(result)
+    backend.correct_filter(ekf, correction)
+    assert backend.counters.marginal_feedbacks == 1 and backend.counters.marginals_failed == 0
+    P, C, x = ekf.covariance, result.marginal_covariance, ekf.state
+    index = {int(i): j for j, i in enumerate(ekf.features().ids)}
+    rows, sign = [0, 1, 2], [1.0, 1.0, 1.0]
+    for i, mean in zip(result.marginal_landmarks, result.marginal_means):
+        r = 3 + 2 * index[i]
+        rows += [r, r + 1]
+        sign += [-1.0 if abs(math.remainder(x[r + 1] - mean[1], 2 * math.pi)) > math.pi / 2 else 1.0, 1.0]
+    others = [r for r in range(3, len(P)) if r not in rows]
+    assert len(rows) >= 9 and len(others) >= 4
+    want = np.outer(sign, sign) * C
+    # the pose: keyframe (+) the motion since it (export_state's `since`), with the odometry's covariance of that
+    state = backend.export_state()
+    assert result.marginal_keyframes == [backend.num_keyframes - 1]
+    theta, (dx, dy, _) = state["kf_pose"][-1, 2], state["since"]
+    c, s = math.cos(theta), math.sin(theta)
+    J_a = np.array([[1.0, 0.0, -s * dx - c * dy], [0.0, 1.0, c * dx - s * dy], [0.0, 0.0, 1.0]])
+    J_b = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    since = state["since_covariance"].reshape(3, 3)
+    want[:3, :3] = J_a @ want[:3, :3] @ J_a.T + J_b @ since @ J_b.T
+    want[:3, 3:] = J_a @ want[:3, 3:]
+    want[3:, :3] = want[:3, 3:].T
+    np.testing.assert_allclose(P[np.ix_(rows, rows)], want, rtol=1e-9, atol=1e-15)
+    np.testing.assert_array_equal(P[np.ix_(others, rows)], 0.0)
+    np.testing.assert_allclose(np.abs(P[np.ix_(others, others)]), np.abs(P_before[np.ix_(others, others)]))
+    assert np.linalg.eigvalsh(P).min() > -1e-12
+
+
+def test_a_covariance_replacement_is_checked():
+    _, _, _, ekf = run_synthetic()
+    P = ekf.covariance.copy()
+    good = P[:5, :5]
+    with pytest.raises(ValueError, match="5 square"):
+        ekf.replace_covariance([0], P[:4, :4])
+    with pytest.raises(ValueError, match="repeated"):
+        ekf.replace_covariance([0, 0], P[:7, :7])
+    with pytest.raises(ValueError, match="out of range"):
+        ekf.replace_covariance([len(ekf.features().ids)], good)
+    for bad in (good - 2.0 * np.eye(5) * np.abs(good).max(), np.where(np.eye(5) > 0, np.nan, good)):
+        with pytest.raises(ValueError, match="positive definite"):
+            ekf.replace_covariance([0], bad)
+    np.testing.assert_array_equal(ekf.covariance, P)  # nothing changed
+    ekf.replace_covariance(list(range(len(ekf.features().ids))), P)
+    np.testing.assert_allclose(ekf.covariance, P, rtol=0, atol=1e-15)  # every block, the same: unchanged
+    ekf.replace_covariance([0], good)
+    np.testing.assert_array_equal(ekf.covariance[:5, 5:], 0.0)  # the rest uncorrelated with pose and feature 0
+
+
+def test_a_closure_is_judged_by_the_back_end_s_own_uncertainty():
+    """closure_mahalanobis: the relative pose anchor -> keyframe a closure claims, against the marginal covariance of
+    that relative pose in the solve without it (make_job(keyframes=...); checked here against the inverse information
+    computed independently). The true relative pose is within a few sigma; one 1 m off, or the room turned by pi,
+    is hundreds of sigma away."""
+    import types
+
+    config = kf.BackendConfig(loop_closure=False)
+    truth, _, backend, _ = run_synthetic(config)
+    for _ in range(2):
+        backend.apply(kf.solve(backend.make_job(global_=True, max_iterations=50)))
+    K = backend.num_keyframes
+    anchor, keyframe = 5, K - 1
+    result = kf.solve(backend.make_job(global_=True, max_iterations=50, keyframes=[keyframe, anchor]))
+    assert result.marginal_keyframes == [keyframe, anchor] and result.marginal_landmarks == []
+    relative, covariance = kf.relative_pose_covariance(result, anchor, keyframe)
+    poses = backend.keyframe_poses()[:, 1:]
+    np.testing.assert_allclose(relative, between(poses[anchor], poses[keyframe]), atol=1e-9)
+    H, _ = information_matrix(backend.export_state(), config)
+    inverse = np.linalg.inv(H)
+    rows = [3 * (anchor - 1) + i for i in range(3)] + [3 * (keyframe - 1) + i for i in range(3)]
+    eps = 1e-6
+    J = np.zeros((3, 6))
+    for i in range(6):  # the relative pose's Jacobian by central differences
+        d = np.zeros(6)
+        d[i] = eps
+        plus = between(poses[anchor] + d[:3], poses[keyframe] + d[3:])
+        minus = between(poses[anchor] - d[:3], poses[keyframe] - d[3:])
+        J[:, i] = (plus - minus) / (2 * eps)
+    np.testing.assert_allclose(covariance, J @ inverse[np.ix_(rows, rows)] @ J.T, rtol=1e-5, atol=1e-14)
+
+    stamps = backend.keyframe_poses()[:, 0]
+    true_pose = compose(poses[anchor], between(*truth[np.rint(stamps[[anchor, keyframe]] / 0.1).astype(int)]))
+    loop = types.SimpleNamespace(anchor_keyframe=anchor, keyframe=keyframe, pose=true_pose)
+    d2_true = kf.closure_mahalanobis(result, loop)
+    off = compose(true_pose, np.array([1.0, 0.0, 0.0]))
+    d2_off = kf.closure_mahalanobis(result, types.SimpleNamespace(anchor_keyframe=anchor, keyframe=keyframe, pose=off))
+    turned = np.array([-true_pose[0], -true_pose[1], true_pose[2] + math.pi])
+    d2_turned = kf.closure_mahalanobis(
+        result, types.SimpleNamespace(anchor_keyframe=anchor, keyframe=keyframe, pose=turned)
+    )
+    print("d2: true %.2f, 1 m off %.0f, turned %.0f" % (d2_true, d2_off, d2_turned))
+    assert d2_true < 16.27  # chi^2(3) at 99.9 %
+    assert d2_off > 100.0 and d2_turned > 100.0
+    # without the keyframes' marginals there is nothing to judge by
+    assert kf.closure_mahalanobis(kf.solve(backend.make_job(global_=True)), loop) is None

@@ -145,6 +145,17 @@ void init_backend(py::module_& m) {
       .def_readonly("num_outliers", &BundleResult::num_outliers)
       .def_readonly("outlier_lines", &BundleResult::outlier_lines)
       .def_readonly("outlier_landmarks", &BundleResult::outlier_landmarks)
+      .def_property_readonly("marginal_keyframes",
+                             [](const BundleResult& r) { return r.marginal.keyframes; })
+      .def_property_readonly("marginal_poses",
+                             [](const BundleResult& r) { return r.marginal.poses; })
+      .def_property_readonly("marginal_landmarks",
+                             [](const BundleResult& r) { return r.marginal.landmark_ids; })
+      .def_property_readonly("marginal_means",
+                             [](const BundleResult& r) { return r.marginal.means; })
+      .def_property_readonly("marginal_covariance",
+                             [](const BundleResult& r) { return r.marginal.covariance; })
+      .def_readonly("marginal_failed", &BundleResult::marginal_failed)
       .def_property_readonly("num_solved", [](const BundleResult& r) { return r.indices.size(); });
 
   py::class_<BackendCorrection>(m, "BackendCorrection")
@@ -161,7 +172,9 @@ void init_backend(py::module_& m) {
       .def_readonly("loops_accepted", &BackendCounters::loops_accepted)
       .def_readonly("loops_rejected", &BackendCounters::loops_rejected)
       .def_readonly("loops_rolled_back", &BackendCounters::loops_rolled_back)
-      .def_readonly("solves", &BackendCounters::solves);
+      .def_readonly("solves", &BackendCounters::solves)
+      .def_readonly("marginal_feedbacks", &BackendCounters::marginal_feedbacks)
+      .def_readonly("marginals_failed", &BackendCounters::marginals_failed);
 
   /// The keyframes' poses and scans at one instant, for a render on another thread.
   struct RenderJob {
@@ -212,7 +225,9 @@ void init_backend(py::module_& m) {
           py::arg("upside_down"),
           "One processed scan (after observe_end); True when it became a keyframe.")
       .def("make_job", &KeyframeBackend::make_job, py::arg("global_"), py::arg("detect") = true,
-           py::arg("max_iterations") = 0, kReleaseGil)
+           py::arg("max_iterations") = 0, py::arg("marginals") = false,
+           py::arg("marginal_landmarks") = std::vector<std::int64_t>(),
+           py::arg("marginal_keyframes") = std::vector<int>(), kReleaseGil)
       .def("apply", &KeyframeBackend::apply, py::arg("result"), kReleaseGil)
       .def("finish_closure", &KeyframeBackend::finish_closure, py::arg("before"), py::arg("after"),
            kReleaseGil)

@@ -313,6 +313,9 @@ void init_ekf(py::module_& m) {
           py::arg("x"), py::arg("y"), py::arg("theta"), kReleaseGil)
       .def("set_pose", &EkfSlam::set_pose, py::arg("pose"), py::arg("pose_covariance"), kReleaseGil,
            "The robot at pose with this covariance, uncorrelated with the map (kept).")
+      .def("replace_covariance", &EkfSlam::replace_covariance, py::arg("features"), py::arg("C"),
+           kReleaseGil,
+           "The pose's and these features' covariance replaced by C, uncorrelated with the rest.")
       .def("restore_map", &EkfSlam::restore_map, py::arg("map"), kReleaseGil,
            "Every feature back to the snapshot's (same ids), pose-map cross-covariance zero, "
            "tentatives dropped.")

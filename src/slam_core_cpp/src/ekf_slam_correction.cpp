@@ -138,6 +138,41 @@ void EkfSlam::apply_correction(const Pose2& delta,
 
 namespace slam_core {
 
+void EkfSlam::replace_covariance(const std::vector<int>& features, const Eigen::MatrixXd& C) {
+  require_not_pending("replace_covariance");
+  const int n = 3 + 2 * static_cast<int>(features.size());
+  if (C.rows() != n || C.cols() != n) {
+    throw std::invalid_argument("replace_covariance: C must be " + std::to_string(n) + " square");
+  }
+  const int N = n_state();
+  std::vector<char> covered(static_cast<std::size_t>(N), 0);
+  std::vector<int> rows = {0, 1, 2};
+  for (int j : features) {
+    if (j < 0 || j >= num_features() || covered[static_cast<std::size_t>(3 + 2 * j)]) {
+      throw std::invalid_argument("replace_covariance: feature index " + std::to_string(j) +
+                                  " is out of range or repeated");
+    }
+    rows.push_back(3 + 2 * j);
+    rows.push_back(4 + 2 * j);
+    covered[static_cast<std::size_t>(3 + 2 * j)] = 1;
+  }
+  const Eigen::LLT<Eigen::MatrixXd> llt(C);
+  if (!C.allFinite() ||
+      (C - C.transpose()).cwiseAbs().maxCoeff() > 1e-9 * (1.0 + C.cwiseAbs().maxCoeff()) ||
+      llt.info() != Eigen::Success) {
+    throw std::invalid_argument("replace_covariance: C must be symmetric positive definite");
+  }
+  for (int r : rows) covered[static_cast<std::size_t>(r)] = 1;
+  for (int r : rows) {
+    for (int k = 0; k < N; ++k) {
+      if (!covered[static_cast<std::size_t>(k)]) P_(r, k) = P_(k, r) = 0.0;
+    }
+  }
+  for (int a = 0; a < n; ++a) {
+    for (int b = 0; b < n; ++b) P_(rows[a], rows[b]) = 0.5 * (C(a, b) + C(b, a));
+  }
+}
+
 void EkfSlam::set_pose(const Pose2& pose, const Eigen::Matrix3d& pose_covariance) {
   require_not_pending("set_pose");
   if (!pose.allFinite() || std::abs(pose(0)) > 1e8 || std::abs(pose(1)) > 1e8) {

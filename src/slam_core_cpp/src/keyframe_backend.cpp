@@ -528,9 +528,20 @@ bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const Ekf
   return true;
 }
 
-BundleJob KeyframeBackend::make_job(bool global, bool detect, int max_iterations) const {
+BundleJob KeyframeBackend::make_job(bool global, bool detect, int max_iterations, bool marginals,
+                                    const std::vector<std::int64_t>& marginal_landmarks,
+                                    const std::vector<int>& marginal_keyframes) const {
   BundleJob job;
   job.config = config_;
+  job.marginals = marginals;
+  if (marginals) {
+    std::unordered_set<std::int64_t> seen;
+    for (std::int64_t id : marginal_landmarks) {
+      const std::int64_t r = resolve(id);
+      if (landmarks_.count(r) && seen.insert(r).second) job.marginal_landmarks.push_back(r);
+    }
+    job.marginal_keyframes = marginal_keyframes;
+  }
   if (max_iterations > 0) job.config.max_iterations = max_iterations;
   const int K = static_cast<int>(keyframes_.size());
   job.num_keyframes = K;
@@ -716,6 +727,8 @@ BackendCorrection KeyframeBackend::apply(const BundleResult& r) {
     c.merges.clear();  // handed to the filter by finish_closure, once the closure has held
   } else {
     for (std::size_t i = 0; i < r.indices.size(); ++i) keyframes_[r.indices[i]].pose = r.poses[i];
+    c.marginal = r.marginal;
+    if (r.marginal_failed) ++counters_.marginals_failed;
     for (const auto& kv : r.landmarks) {
       const auto it = landmarks_.find(resolve(kv.first));
       if (it != landmarks_.end()) it->second.m = normalised_line(kv.second);
@@ -1081,6 +1094,9 @@ void KeyframeBackend::correct_filter(EkfSlam* ekf, const BackendCorrection& c) {
   const Pose2 filter_now = ekf->state().head<3>();
   const Pose2 corrected = compose(newest.pose, between(newest.filter_pose, filter_now));
   const Pose2 delta = compose(corrected, inverse(filter_now));
+  const int km = c.marginal.keyframes.empty() ? -1 : c.marginal.keyframes.front();
+  const bool marginals = km >= 0 && km < static_cast<int>(keyframes_.size());
+  const int lm_row = 3 * static_cast<int>(c.marginal.keyframes.size());  // the landmarks' first
   std::vector<EkfSlam::FeatureCorrection> corrections;
   corrections.reserve(landmarks_.size());
   auto correct = [&](std::int64_t id) {
@@ -1096,6 +1112,57 @@ void KeyframeBackend::correct_filter(EkfSlam* ekf, const BackendCorrection& c) {
   // The filter's frame is the back end's again: scans after this are recorded relative to the
   // corrected pose.
   for (Keyframe& kf : keyframes_) kf.filter_pose = compose(delta, kf.filter_pose);
+  if (!marginals) return;
+  // The pose now = keyframe km (+) the motion since it, its covariance from the keyframe's
+  // marginal and the odometry's since (the filter's relative motion is better than odometry: this
+  // errs on the safe side).
+  Pose2 rel = Pose2::Zero();
+  Eigen::Matrix3d rel_cov = Eigen::Matrix3d::Zero(), J_a, J_b;
+  for (std::size_t k = static_cast<std::size_t>(km) + 1; k < keyframes_.size(); ++k) {
+    rel = motion_model(rel, keyframes_[k].odometry, &J_a, &J_b);
+    rel_cov =
+        J_a * rel_cov * J_a.transpose() + J_b * keyframes_[k].odometry_covariance * J_b.transpose();
+  }
+  rel = motion_model(rel, since_, &J_a, &J_b);
+  rel_cov = J_a * rel_cov * J_a.transpose() + J_b * since_cov_ * J_b.transpose();
+  motion_model(keyframes_[static_cast<std::size_t>(km)].pose, rel, &J_a, &J_b);
+  // The filter's features among the marginal's landmarks (in the representation the filter keeps).
+  std::unordered_map<std::int64_t, int> feature_of;
+  const std::vector<EkfSlam::Feature>& features = ekf->features();
+  for (std::size_t j = 0; j < features.size(); ++j)
+    feature_of.emplace(resolve(features[j].id), static_cast<int>(j));
+  std::vector<int> rows = {0, 1, 2}, feature_indices;
+  std::vector<double> sign = {1.0, 1.0, 1.0};
+  for (std::size_t i = 0; i < c.marginal.landmark_ids.size(); ++i) {
+    const auto it = feature_of.find(c.marginal.landmark_ids[i]);
+    if (it == feature_of.end()) continue;
+    const double alpha = ekf->state()(3 + 2 * it->second + 1);
+    const bool flipped = std::abs(wrap_angle(alpha - c.marginal.means[i](1))) > 0.5 * kPi;
+    feature_indices.push_back(it->second);
+    feature_of.erase(it);  // one feature per landmark
+    rows.push_back(lm_row + 2 * static_cast<int>(i));
+    rows.push_back(lm_row + 1 + 2 * static_cast<int>(i));
+    sign.push_back(flipped ? -1.0 : 1.0);  // (rho, alpha) -> (-rho, alpha + pi)
+    sign.push_back(1.0);
+  }
+  const int n = static_cast<int>(rows.size());
+  Eigen::MatrixXd C(n, n);
+  for (int a = 0; a < n; ++a) {
+    for (int b = 0; b < n; ++b)
+      C(a, b) = sign[a] * sign[b] * c.marginal.covariance(rows[a], rows[b]);
+  }
+  C.topLeftCorner<3, 3>() =
+      J_a * C.topLeftCorner<3, 3>() * J_a.transpose() + J_b * rel_cov * J_b.transpose();
+  if (n > 3) {
+    C.topRightCorner(3, n - 3) = J_a * C.topRightCorner(3, n - 3);
+    C.bottomLeftCorner(n - 3, 3) = C.topRightCorner(3, n - 3).transpose();
+  }
+  try {
+    ekf->replace_covariance(feature_indices, C);
+    ++counters_.marginal_feedbacks;
+  } catch (const std::invalid_argument&) {
+    ++counters_.marginals_failed;  // not positive definite: the filter keeps its own
+  }
 }
 
 Eigen::MatrixXd KeyframeBackend::trajectory() const {

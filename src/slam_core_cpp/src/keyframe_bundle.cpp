@@ -548,6 +548,86 @@ double loop_verify_score(const Pose2& x, const CompactScan& scan,
   return verify(x, scan, old_endpoints(old_poses, scans, config));
 }
 
+namespace {
+
+/// The joint marginal covariance of the newest keyframe's pose, the job's marginal_keyframes and
+/// its marginal_landmarks (those free in the problem) at the solve's optimum, from Ceres (the
+/// Jacobian with the robust losses' weights; sparse QR). A held keyframe (gauge) has zero rows.
+void marginal_covariance(const BundleJob& job, const std::vector<Pose2>& poses,
+                         const std::unordered_map<std::int64_t, Eigen::Vector2d>& lms,
+                         const std::unordered_set<std::int64_t>& free_landmarks,
+                         ceres::Problem* problem, BundleResult* res) {
+  std::vector<const double*> blocks = {poses.back().data()};
+  std::vector<int> sizes = {3};
+  std::vector<char> held = {0};
+  MarginalCovariance out;
+  const int n = static_cast<int>(poses.size());
+  out.keyframes.push_back(job.indices.back());
+  out.poses.push_back(poses.back());
+  for (int k : job.marginal_keyframes) {
+    const auto at = std::lower_bound(job.indices.begin(), job.indices.end(), k);
+    const int i = static_cast<int>(at - job.indices.begin());
+    if (at == job.indices.end() || *at != k || i == n - 1 ||
+        std::find(out.keyframes.begin(), out.keyframes.end(), k) != out.keyframes.end())
+      continue;
+    blocks.push_back(poses[i].data());
+    sizes.push_back(3);
+    held.push_back(job.constant[i] || !problem->HasParameterBlock(poses[i].data()) ? 1 : 0);
+    out.keyframes.push_back(k);
+    out.poses.push_back(poses[i]);
+  }
+  for (std::int64_t id : job.marginal_landmarks) {
+    const auto it = lms.find(id);
+    if (it == lms.end() || !free_landmarks.count(id) ||
+        !problem->HasParameterBlock(it->second.data()))
+      continue;
+    blocks.push_back(it->second.data());
+    sizes.push_back(2);
+    held.push_back(0);
+    out.landmark_ids.push_back(id);
+    out.means.push_back(it->second);
+  }
+  std::vector<std::pair<const double*, const double*>> pairs;
+  std::vector<int> offset(blocks.size(), 0);
+  for (std::size_t a = 0; a < blocks.size(); ++a) {
+    if (a > 0) offset[a] = offset[a - 1] + sizes[a - 1];
+    for (std::size_t b = a; b < blocks.size(); ++b) {
+      if (!held[a] && !held[b]) pairs.emplace_back(blocks[a], blocks[b]);
+    }
+  }
+  ceres::Covariance::Options options;
+  options.num_threads = 1;
+  if (ceres::IsSparseLinearAlgebraLibraryTypeAvailable(ceres::SUITE_SPARSE)) {
+    options.sparse_linear_algebra_library_type = ceres::SUITE_SPARSE;
+  } else if (ceres::IsSparseLinearAlgebraLibraryTypeAvailable(ceres::EIGEN_SPARSE)) {
+    options.sparse_linear_algebra_library_type = ceres::EIGEN_SPARSE;
+  } else {
+    options.algorithm_type = ceres::DENSE_SVD;
+  }
+  ceres::Covariance covariance(options);
+  if (!covariance.Compute(pairs, problem)) {
+    res->marginal_failed = true;  // rank deficient: the filter keeps its own
+    return;
+  }
+  const int dim = offset.back() + sizes.back();
+  out.covariance = Eigen::MatrixXd::Zero(dim, dim);
+  Eigen::Matrix<double, 3, 3, Eigen::RowMajor> block;
+  for (std::size_t a = 0; a < blocks.size(); ++a) {
+    for (std::size_t b = a; b < blocks.size(); ++b) {
+      if (held[a] || held[b]) continue;
+      covariance.GetCovarianceBlock(blocks[a], blocks[b], block.data());
+      const Eigen::Map<const Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>
+          ab(block.data(), sizes[a], sizes[b]);
+      out.covariance.block(offset[a], offset[b], sizes[a], sizes[b]) = ab;
+      out.covariance.block(offset[b], offset[a], sizes[b], sizes[a]) = ab.transpose();
+    }
+  }
+  for (Pose2& p : out.poses) p(2) = wrap_angle(p(2));
+  res->marginal = std::move(out);
+}
+
+}  // namespace
+
 BundleResult solve_bundle(const BundleJob& job) {
   BundleResult res;
   res.num_keyframes = job.num_keyframes;
@@ -657,6 +737,8 @@ BundleResult solve_bundle(const BundleJob& job) {
     res.initial_cost = summary.initial_cost;
     res.final_cost = summary.final_cost;
     const double radius2 = job.config.huber_delta * job.config.huber_delta;
+    if (job.marginals && !job.constant[n - 1])
+      marginal_covariance(job, poses, lms, free_landmarks, &problem, &res);
     for (const LineTerm& t : line_terms) {
       const Eigen::Vector2d r =
           t.L * line_residual(poses[t.keyframe], *t.m, t.line->z, nullptr, nullptr);

@@ -799,7 +799,7 @@ class SlamPipeline:
         """optimize() after its solve: a closure check (two global solves) or the write-back; the re-render."""
         if result.loop.accepted:
             # A closure is kept only if the global solve with it is consistent with the one without it.
-            before = kf_backend.solve(self._closure_job())
+            before = kf_backend.solve(self._closure_job(without=result.loop))
             self.backend.apply(result)
             after = kf_backend.solve(self._closure_job())
             if self.backend.split_for_closure(after):  # closure_split: checked on the store with the run split off
@@ -812,9 +812,19 @@ class SlamPipeline:
             self.rerender()
         return rerender
 
-    def _closure_job(self):
-        """A closure check's global solve (without the closure, with it, after a split): backend/closure_max_iterations."""
-        return self.backend.make_job(True, detect=False, max_iterations=self.config.backend.closure_max_iterations)
+    def _closure_job(self, without=None):
+        """A closure check's global solve: without the closure (`without`: its loop; with the marginals of its
+        keyframe and anchor, for closure_mahalanobis), with it, after a split. backend/closure_max_iterations; with the
+        closure and backend/marginal_feedback, with the marginals correct_filter gives the filter."""
+        marginals = self.slam.features().ids if without is None and self.config.backend.marginal_feedback else None
+        keyframes = () if without is None else (without.keyframe, without.anchor_keyframe)
+        return self.backend.make_job(
+            True,
+            detect=False,
+            max_iterations=self.config.backend.closure_max_iterations,
+            marginals_for=marginals,
+            keyframes=keyframes,
+        )
 
     def _finish_closure(self, accepted, before, after):
         correction = self.backend.finish_closure(before, after)
@@ -843,6 +853,12 @@ class SlamPipeline:
             ids, counts = np.unique(after.outlier_landmarks, return_counts=True)
             top = np.argsort(-counts)[:3]
             what += ", most on landmarks %s" % ", ".join("%d (%d)" % (ids[i], counts[i]) for i in top)
+        # The claimed relative pose anchor -> keyframe against the back end's own uncertainty of it (a diagnostic: on
+        # the three logs' sweeps true closures reach d2 ~ 4000 where wrong ones start at ~ 70: the model's confidence
+        # is not honest enough to gate on, and differently so per log)
+        d2 = kf_backend.closure_mahalanobis(before, loop)
+        if d2 is not None:
+            what += "; Mahalanobis d2 %.1f" % d2
         # The closure's own lines the solve left outlying (a diagnostic: on the sensitivity sweeps of the three logs it
         # does not tell true closures from wrong ones, both range from none to all)
         closure_lines = {(loop.keyframe, line) for line, _ in loop.associations}
@@ -883,7 +899,7 @@ class SlamPipeline:
             return
         if kind == "solve" and output.loop.accepted:
             self.closure = [output]  # the global solve without it first, then apply, then the one with it
-            self.worker.start("closure_before", kf_backend.solve, self._closure_job())
+            self.worker.start("closure_before", kf_backend.solve, self._closure_job(without=output.loop))
         elif kind == "closure_before":
             self.closure.append(output)
             self.backend.apply(self.closure[0])
@@ -1093,6 +1109,8 @@ class SlamPipeline:
             "keyframes_dropped": c.keyframes_dropped,
             "keyframes_culled": c.keyframes_culled,
             "bundle_solves": c.solves,
+            "marginal_feedbacks": c.marginal_feedbacks,
+            "marginals_failed": c.marginals_failed,
             "backend_s": self.backend_seconds,
             "grid_renders": self.renders,
             "grid_render_s": self.render_seconds,

@@ -323,6 +323,13 @@ class EkfSlam {
                         const std::vector<std::pair<std::int64_t, std::int64_t>>& merges,
                         const std::vector<FeatureCorrection>& corrections);
 
+  /// The covariance of the pose and of features `features` (state indices, distinct) replaced by
+  /// C ((3 + 2k) square: the pose, then each feature's (rho, alpha) in the state's representation),
+  /// their cross-covariance with every other feature zero (P stays positive semi-definite: block
+  /// diagonal of two). A back end's marginals after an optimization. Throws std::invalid_argument
+  /// (nothing changed) for bad indices or a C that is not finite, symmetric and positive definite.
+  void replace_covariance(const std::vector<int>& features, const Eigen::MatrixXd& C);
+
   /// The robot at `pose` with covariance `pose_covariance`, uncorrelated with the map (a pose given
   /// from outside: an initial guess, a relocalization); the map is kept. Throws
   /// std::invalid_argument for a non-finite pose or a covariance that is not symmetric positive

@@ -201,6 +201,18 @@ struct Landmark {
 
 /// What a solve needs, copied (scans shared). The solve's keyframes are a subset (with their
 /// indices); loop detection sees every keyframe's pose, path length and scan.
+/// The back end's joint marginal covariance of some keyframes' poses and landmarks at a solve's
+/// optimum (gauge: the held first keyframes): rows 3i .. 3i + 2 keyframes[i] (x, y, theta), then
+/// rows 3K + 2i, 3K + 2i + 1 landmark_ids[i] (rho, alpha) as the solve parameterised it (`means`:
+/// rho may be negative). keyframes[0] is the job's newest.
+struct MarginalCovariance {
+  std::vector<int> keyframes;  // empty: none
+  std::vector<Pose2> poses;    // their optimized poses
+  std::vector<std::int64_t> landmark_ids;
+  std::vector<Eigen::Vector2d> means;
+  Eigen::MatrixXd covariance;
+};
+
 struct BundleJob {
   BackendConfig config;
   int num_keyframes = 0;            // keyframes 0 .. num_keyframes-1 existed when the job was made
@@ -220,6 +232,11 @@ struct BundleJob {
   int pending_confirmations = 0;  // agreeing verified hypotheses of earlier keyframes
   Pose2 pending_correction =
       Pose2::Zero();  // their correction (hypothesis (+) estimate^-1, map frame)
+  // After the solve: the marginal covariance of the newest keyframe, these keyframes and these
+  // landmarks (resolved ids; those free in the solve).
+  bool marginals = false;
+  std::vector<int> marginal_keyframes;
+  std::vector<std::int64_t> marginal_landmarks;
 };
 
 struct LoopClosure {
@@ -255,6 +272,8 @@ struct BundleResult {
   int num_outliers = 0;  // line residuals beyond the Huber radius after the solve ...
   std::vector<std::pair<int, int>> outlier_lines;  // ... as (keyframe index, line index) ...
   std::vector<std::int64_t> outlier_landmarks;     // ... and their landmarks
+  MarginalCovariance marginal;   // the job asked for marginals and Ceres computed them
+  bool marginal_failed = false;  // ... asked, but the problem was rank deficient
 };
 
 /// What apply() changed, for the filter and the grid.
@@ -266,6 +285,7 @@ struct BackendCorrection {
   double max_shift_theta = 0.0;  // [rad]
   bool rerender = false;         // some keyframe moved past rerender_xy / rerender_theta
   std::vector<std::pair<std::int64_t, std::int64_t>> merges;
+  MarginalCovariance marginal;  // the solve's, for correct_filter (no keyframes: none)
 };
 
 /// The whole keyframe store as flat arrays (saved maps): row k of the kf_* arrays is keyframe k,
@@ -318,6 +338,9 @@ struct BackendCounters {
   std::int64_t loops_rejected = 0;     // hypotheses that failed verification or confirmation
   std::int64_t loops_rolled_back = 0;  // accepted, but the global solve with them was inconsistent
   std::int64_t solves = 0;
+  std::int64_t marginal_feedbacks =
+      0;                              // corrections that gave the filter the back end's covariance
+  std::int64_t marginals_failed = 0;  // ... asked for, not computable (rank deficient, not PD)
 };
 
 // Factor models (exposed for the finite-difference tests). r and its Jacobians, unwhitened.
@@ -373,7 +396,13 @@ class KeyframeBackend {
   /// keyframes, or when global), with loop detection when enabled.
   /// max_iterations > 0: the solve's Ceres iterations instead of config max_iterations (the final
   /// solve of a run converges).
-  BundleJob make_job(bool global, bool detect = true, int max_iterations = 0) const;
+  /// marginals: the solve also computes the joint marginal covariance of the newest keyframe, of
+  /// `marginal_keyframes` and of `marginal_landmarks` (the filter's features; ids resolved, unknown
+  /// ones left out), which correct_filter then gives the filter.
+  BundleJob make_job(bool global, bool detect = true, int max_iterations = 0,
+                     bool marginals = false,
+                     const std::vector<std::int64_t>& marginal_landmarks = {},
+                     const std::vector<int>& marginal_keyframes = {}) const;
   /// global_due() after an accepted loop closure, an EKF-closed loop (an old landmark seen again),
   /// or global_every keyframes. Write a result back (keyframes added since the job move rigidly
   /// with the job's newest keyframe). An accepted loop closure is applied tentatively (merged, the
@@ -419,7 +448,10 @@ class KeyframeBackend {
 
   /// The filter after a correction: pose = corrected keyframe (+) the filter's motion since it;
   /// landmark means and extents from the back end; merges applied; features and tentative lines the
-  /// back end does not know moved rigidly with the pose.
+  /// back end does not know moved rigidly with the pose. With the solve's marginals (make_job
+  /// marginals), the covariance of the pose and of those features is the back end's (the pose's:
+  /// the keyframe's marginal composed with the odometry covariance since it), uncorrelated with the
+  /// filter's other features; otherwise P is the filter's, rotated with the pose.
   void correct_filter(EkfSlam* ekf, const BackendCorrection& c);
 
   const BackendConfig& config() const { return config_; }

@@ -37,6 +37,8 @@ class BackendConfig:
     local_window: int = 0  # keyframes re-optimized at each keyframe (0: none; the filter is locally consistent)
     max_iterations: int = 10  # Ceres iterations per solve ...
     closure_max_iterations: int = 10  # ... and per global solve of a closure check (without, with the closure)
+    marginal_feedback: bool = False  # a kept closure gives the filter the back end's covariance of pose and features
+    # (their marginals from Ceres at the closure's global solve; false: the filter's own P, moved with the correction)
     global_every: int = 0  # a global BA every this many keyframes (0: only after loops and at the end)
     global_on_reobservation: bool = False  # a global BA when the filter itself sees an old landmark again ...
     global_min_gap: int = 25  # [keyframes] ... at most once per this many keyframes
@@ -109,7 +111,7 @@ class BackendConfig:
         return out
 
 
-_PYTHON_ONLY = ("enabled", "closure_max_iterations")  # used by the pipeline, not the core
+_PYTHON_ONLY = ("enabled", "closure_max_iterations", "marginal_feedback")  # used by the pipeline, not the core
 
 
 class BackendCounters(NamedTuple):
@@ -120,6 +122,46 @@ class BackendCounters(NamedTuple):
     loops_rolled_back: int  # accepted, then undone: the global solve with them was inconsistent
     solves: int
     keyframes_culled: int = 0  # due but not stored: the store covered the place and view (this session)
+    marginal_feedbacks: int = 0  # corrections that gave the filter the back end's covariance (marginal_feedback)
+    marginals_failed: int = 0  # ... asked for but not computable (rank deficient or not positive definite)
+
+
+def relative_pose_covariance(result, k_from: int, k_to: int):
+    """(between(x_from, x_to), its 3x3 covariance) from a solve's joint marginals of the two keyframes
+    (make_job(keyframes=...)); None when the solve has not got both."""
+    keyframes = list(result.marginal_keyframes)
+    if k_from not in keyframes or k_to not in keyframes:
+        return None
+    i, j = keyframes.index(k_from), keyframes.index(k_to)
+    poses = np.asarray(result.marginal_poses, dtype=float)
+    a, b = poses[i], poses[j]
+    rows = [3 * i, 3 * i + 1, 3 * i + 2, 3 * j, 3 * j + 1, 3 * j + 2]
+    joint = np.asarray(result.marginal_covariance)[np.ix_(rows, rows)]
+    c, s = math.cos(a[2]), math.sin(a[2])
+    d = b[:2] - a[:2]
+    R_T = np.array([[c, s], [-s, c]])
+    J = np.zeros((3, 6))  # d between(a, b) / d (a, b)
+    J[:2, :2], J[:2, 2] = -R_T, np.array([[-s, c], [-c, -s]]) @ d
+    J[:2, 3:5], J[2, 2], J[2, 5] = R_T, -1.0, 1.0
+    relative = np.array([*(R_T @ d), math.remainder(b[2] - a[2], 2 * math.pi)])
+    return relative, J @ joint @ J.T
+
+
+def closure_mahalanobis(result, loop):
+    """d^2 = e^T Sigma^-1 e of a loop closure against a solve without it: e the relative pose anchor -> keyframe the
+    closure claims minus the solve's, Sigma that relative pose's covariance from the solve's marginals (chi^2 with 3
+    degrees of freedom if the back end's uncertainty is honest). None without the marginals."""
+    got = relative_pose_covariance(result, loop.anchor_keyframe, loop.keyframe)
+    if got is None:
+        return None
+    relative, covariance = got
+    anchor = np.asarray(result.marginal_poses, dtype=float)[list(result.marginal_keyframes).index(loop.anchor_keyframe)]
+    e = _core.between(anchor, np.asarray(loop.pose, dtype=float)) - relative
+    e[2] = math.remainder(e[2], 2 * math.pi)
+    try:
+        return float(e @ np.linalg.solve(covariance, e))
+    except np.linalg.LinAlgError:
+        return None
 
 
 def solve(job):
@@ -190,10 +232,17 @@ class KeyframeBackend:
             )
 
     @serialized
-    def make_job(self, global_: bool = False, detect: bool = True, max_iterations: int = 0):
+    def make_job(
+        self, global_: bool = False, detect: bool = True, max_iterations: int = 0, marginals_for=None, keyframes=()
+    ):
         """A solve of the newest keyframe's problem (global: every keyframe); detect: with loop detection;
-        max_iterations > 0: instead of the config's."""
-        return self._impl.make_job(bool(global_), bool(detect), int(max_iterations))
+        max_iterations > 0: instead of the config's. marginals_for (landmark ids, may be empty) or keyframes (their
+        indices): the solve also computes the joint marginal covariance of the newest keyframe, these keyframes and
+        these landmarks (result.marginal_*), which correct_filter then gives the filter."""
+        ids = [] if marginals_for is None else [int(i) for i in marginals_for]
+        kfs = [int(k) for k in keyframes]
+        marginals = marginals_for is not None or bool(kfs)
+        return self._impl.make_job(bool(global_), bool(detect), int(max_iterations), marginals, ids, kfs)
 
     @serialized
     def apply(self, result):
@@ -274,6 +323,8 @@ class KeyframeBackend:
             c.loops_rolled_back,
             c.solves,
             c.keyframes_culled,
+            c.marginal_feedbacks,
+            c.marginals_failed,
         )
 
     @property

@@ -448,6 +448,12 @@ class EkfSlam:
         self._impl.set_pose(np.asarray(pose, dtype=np.float64), np.asarray(pose_covariance, dtype=np.float64))
 
     @serialized
+    def replace_covariance(self, features, C) -> None:
+        """The covariance of the pose and of the features at state indices `features` replaced by C ((3 + 2k)
+        square, symmetric positive definite), uncorrelated with the other features (a back end's marginals)."""
+        self._impl.replace_covariance([int(j) for j in features], np.asarray(C, dtype=np.float64))
+
+    @serialized
     def map_reference(self):
         """The filter now, as the reference restore_map() returns the features to (an opaque core snapshot)."""
         return self._impl.snapshot()
