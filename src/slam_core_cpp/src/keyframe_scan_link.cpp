@@ -308,24 +308,35 @@ ScanLink match_scans(const CompactScan& reference, const CompactScan& scan, cons
   if (static_cast<double>(W) * H > 4e7) return out;
   std::vector<float> field(static_cast<std::size_t>(W) * H, 0.0f);
   const int k = static_cast<int>(std::ceil(3.0 * sigma / res));
+  // The Gaussian is separable: exp(-(dx^2 + dy^2) / 2 sigma^2) = g(dx) g(dy), 2 (2k + 1) exp per
+  // endpoint instead of (2k + 1)^2.
+  std::vector<double> gx(static_cast<std::size_t>(2 * k + 1)), gy(gx.size());
+  const double inv_two_var = 1.0 / (2.0 * sigma * sigma);
   for (const auto& p : ref) {
     const int cx = static_cast<int>(std::floor((p(0) - lo(0)) / res));
     const int cy = static_cast<int>(std::floor((p(1) - lo(1)) / res));
+    for (int d = -k; d <= k; ++d) {
+      const double ox = lo(0) + res * (cx + d + 0.5) - p(0);
+      const double oy = lo(1) + res * (cy + d + 0.5) - p(1);
+      gx[static_cast<std::size_t>(d + k)] = std::exp(-ox * ox * inv_two_var);
+      gy[static_cast<std::size_t>(d + k)] = std::exp(-oy * oy * inv_two_var);
+    }
     for (int dy = -k; dy <= k; ++dy) {
       const int y = cy + dy;
       if (y < 0 || y >= H) continue;
+      const double g_y = gy[static_cast<std::size_t>(dy + k)];
+      float* row = &field[static_cast<std::size_t>(y) * W];
       for (int dx = -k; dx <= k; ++dx) {
         const int x = cx + dx;
         if (x < 0 || x >= W) continue;
-        const Eigen::Vector2d c = lo + res * Eigen::Vector2d(x + 0.5, y + 0.5);
-        const float v =
-            static_cast<float>(std::exp(-(c - p).squaredNorm() / (2.0 * sigma * sigma)));
-        float& f = field[static_cast<std::size_t>(y) * W + x];
-        f = std::max(f, v);
+        const float v = static_cast<float>(g_y * gx[static_cast<std::size_t>(dx + k)]);
+        row[x] = std::max(row[x], v);
       }
     }
   }
-  for (float& f : field) f = std::log(f + static_cast<float>(kOutlierLikelihood));
+  const float log_empty = std::log(0.0f + static_cast<float>(kOutlierLikelihood));
+  for (float& f : field)
+    f = f > 0.0f ? std::log(f + static_cast<float>(kOutlierLikelihood)) : log_empty;
   const float log_hit = static_cast<float>(std::log(std::exp(-0.5) + kOutlierLikelihood));
   // Exhaustive search: for each heading the scan's cells, then every translation on the grid (each
   // endpoint adds a contiguous row of the field per row of translations). An endpoint whose window
@@ -381,6 +392,7 @@ ScanLink match_scans(const CompactScan& reference, const CompactScan& scan, cons
     for (int iy = 0; iy < nx; ++iy) {
       for (int ix = 0; ix < nx; ++ix) {
         const std::size_t idx = (static_cast<std::size_t>(it) * nx + iy) * nx + ix;
+        if (score[idx] - score[best] < -27.7) continue;  // exp() < 1e-12 (ln 1e-12 = -27.63)
         const double w = std::exp(score[idx] - score[best]);
         if (w < 1e-12) continue;
         const Eigen::Vector3d d((ix - n_xy) * res, (iy - n_xy) * res, (it - n_theta) * d_theta);
