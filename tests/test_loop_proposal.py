@@ -155,6 +155,20 @@ def test_the_odometry_heading_window_proposes_the_true_pose(hypotheses):
     assert loop.score > 0.9 and loop.score - loop.score_at_estimate > 0.2
 
 
+def test_a_bounded_heading_window_proposes_the_true_pose():
+    """backend/loop_search_angle_max: however far the robot has travelled, a hypothesis turned further than this from
+    the estimate is not a candidate (the half turn is pi away; the true pose 0.02 rad)."""
+    loop = propose(dataclasses.replace(BASE, loop_search_angle_max=0.5))
+    assert loop.proposed and loop.num_lines == 4
+    xy, th = pose_error(loop, TRUTH)
+    assert xy < 0.05 and th < 0.02, loop.pose
+    # the bound applies to the sigma window too
+    loop = propose(
+        dataclasses.replace(BASE, loop_search_angle_sigmas=3.0, loop_search_angle_max=0.5), heading_sigma=1.2
+    )
+    assert loop.proposed and pose_error(loop, TRUTH)[1] < 0.02
+
+
 def test_a_large_heading_uncertainty_opens_the_window_again():
     # 1.2 rad of heading sigma since the old keyframes: the half turn is inside 3 sigmas again and wins on lines.
     config = dataclasses.replace(BASE, loop_search_angle_sigmas=3.0)
@@ -176,6 +190,12 @@ def test_two_places_that_explain_the_scan_alike_are_ambiguous():
 
 
 def test_the_proposal_options_are_checked():
-    for bad in ({"loop_search_angle_sigmas": -1.0}, {"loop_verify_hypotheses": 0}, {"loop_verify_margin": 1.5}):
+    for bad in (
+        {"loop_search_angle_sigmas": -1.0},
+        {"loop_search_angle_max": 0.0},
+        {"loop_search_angle_max": 3.5},
+        {"loop_verify_hypotheses": 0},
+        {"loop_verify_margin": 1.5},
+    ):
         with pytest.raises(ValueError, match=next(iter(bad))):
             kf.KeyframeBackend(dataclasses.replace(kf.BackendConfig(), **bad), EkfConfig())

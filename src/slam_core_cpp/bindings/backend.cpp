@@ -41,6 +41,7 @@ void init_backend(py::module_& m) {
       .def_readwrite("loop_search_radius_max", &BackendConfig::loop_search_radius_max)
       .def_readwrite("loop_search_angle", &BackendConfig::loop_search_angle)
       .def_readwrite("loop_search_angle_sigmas", &BackendConfig::loop_search_angle_sigmas)
+      .def_readwrite("loop_search_angle_max", &BackendConfig::loop_search_angle_max)
       .def_readwrite("loop_verify_hypotheses", &BackendConfig::loop_verify_hypotheses)
       .def_readwrite("loop_verify_margin", &BackendConfig::loop_verify_margin)
       .def_readwrite("closure_landmark_medoid", &BackendConfig::closure_landmark_medoid)

@@ -154,6 +154,8 @@ KeyframeBackend::KeyframeBackend(const BackendConfig& c, const EkfConfig& ekf_co
       "loop search radius, growth and maximum must be > 0 (growth >= 0)");
   require(pos(c.loop_search_angle), "loop_search_angle must be > 0");
   require(nonneg(c.loop_search_angle_sigmas), "loop_search_angle_sigmas must be >= 0");
+  require(pos(c.loop_search_angle_max) && c.loop_search_angle_max <= kPi,
+          "loop_search_angle_max must be in (0, pi]");
   require(c.loop_verify_hypotheses >= 1, "loop_verify_hypotheses must be >= 1");
   require(c.loop_verify_margin >= 0.0 && c.loop_verify_margin <= 1.0,
           "loop_verify_margin must be in [0, 1]");

@@ -411,6 +411,7 @@ LoopClosure detect_loop(const BundleJob& job) {
                          job.all_heading_variance[static_cast<std::size_t>(std::max(since, 0))]);
             angle = cfg.loop_search_angle + cfg.loop_search_angle_sigmas * std::sqrt(var);
           }
+          angle = std::min(angle, cfg.loop_search_angle_max);
           for (int flip_a = 0; flip_a < 2; ++flip_a) {
             // h: alpha_z = alpha_m - theta (+ pi when the robot sees the line from its far side).
             const double theta = wrap_angle(ma(1) + flip_a * kPi - li.z(1));

@@ -70,6 +70,9 @@ struct BackendConfig {
   // summed; an upper bound of the back end's marginal), instead of growing by
   // loop_search_growth rad per metre.
   double loop_search_angle_sigmas = 0.0;
+  // [rad] the heading window never beyond this (kPi: unbounded): a hypothesis turned further from
+  // the estimate is a place seen from another side (a corridor from its other end), not drift.
+  double loop_search_angle_max = kPi;
   // > 1: the this many best distinct hypotheses (by compatible lines) are verified, and the one
   // whose verification score is highest is taken (1: the one with most lines).
   int loop_verify_hypotheses = 1;

@@ -51,6 +51,7 @@ class BackendConfig:
     loop_search_angle: float = 0.35  # [rad] heading window (grows by loop_search_growth rad per m)
     # (the odometry's heading variance since the candidates were last seen: the keyframes' odometry covariances summed)
     loop_search_angle_sigmas: float = 0.0  # > 0: heading window loop_search_angle + this many odometry heading sigmas
+    loop_search_angle_max: float = math.pi  # [rad] the heading window at most this (a place seen from its other side)
     loop_verify_hypotheses: int = 1  # verify this many best distinct hypotheses, take the best verified (1: most lines)
     loop_verify_margin: float = 0.1  # ... and only when its score beats every other verified one's by this (ambiguous)
     loop_min_lines: int = 3  # compatible lines a hypothesis needs
