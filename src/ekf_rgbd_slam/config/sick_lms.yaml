@@ -15,3 +15,9 @@ ekf:
   # Clutter lines (chairs, desks) come and go: drop unconfirmed features sooner, and match only nearby extents.
   prune_miss_limit: 5
   extent_margin: 0.2        # [m]
+  # The heading noise estimated online from scan matches of turning scans (never below motion_k_theta): the CARMEN
+  # logs' odometry ranges from chained scan matching (Intel: the estimate rises above the configured 1e-4 only for a
+  # while; loop error 0.10105 -> 0.10099 m)
+  # to raw wheel odometry whose turns are 4 % over-read (Örebro: ~7e-4). On the 21-setting sensitivity sweep Örebro's
+  # filtered loop error median 1.68 -> 0.31 m, optimized 1.54 -> 0.14 m; Edmonton identical; Intel within its noise.
+  motion_adapt: true
