@@ -573,7 +573,7 @@ void marginal_covariance(const BundleJob& job, const std::vector<Pose2>& poses,
       continue;
     blocks.push_back(poses[i].data());
     sizes.push_back(3);
-    held.push_back(job.constant[i] || !problem->HasParameterBlock(poses[i].data()) ? 1 : 0);
+    held.push_back(job.constant[i] ? 1 : 0);  // every pose is a parameter block of the problem
     out.keyframes.push_back(k);
     out.poses.push_back(poses[i]);
   }

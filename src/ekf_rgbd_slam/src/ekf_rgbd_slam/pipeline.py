@@ -854,8 +854,8 @@ class SlamPipeline:
             top = np.argsort(-counts)[:3]
             what += ", most on landmarks %s" % ", ".join("%d (%d)" % (ids[i], counts[i]) for i in top)
         # The claimed relative pose anchor -> keyframe against the back end's own uncertainty of it (a diagnostic: on
-        # the three logs' sweeps true closures reach d2 ~ 4000 where wrong ones start at ~ 70: the model's confidence
-        # is not honest enough to gate on, and differently so per log)
+        # the three logs' sweeps true closures reach d2 ~ 3900 (Intel) and ~ 25500 (Örebro) where wrong ones start at
+        # ~ 120 and ~ 36: the model's confidence is not honest enough to gate on, and differently so per log)
         d2 = kf_backend.closure_mahalanobis(before, loop)
         if d2 is not None:
             what += "; Mahalanobis d2 %.1f" % d2
