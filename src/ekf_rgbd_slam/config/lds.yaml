@@ -9,9 +9,6 @@ ekf:
   noise_inflation: 6.25
 backend:
   # Scan links (the LDS sees 360 deg; measured on the loop worlds: loop 0.936 -> 0.143 m optimized ATE, ghost
-  # cells 36.6 -> 0.3 %; loop_short 0.506 -> 0.118 m with the medoid placement below): the carpet's over-read
-  # odometry is replaced where the scans bound the motion, instead of being spread as white noise.
+  # cells 36.6 -> 0.3 %; loop_short 0.506 -> 0.118 m with backend/closure_landmark_medoid, on by default): the
+  # carpet's over-read odometry is replaced where the scans bound the motion, instead of being spread as white noise.
   scan_link: true
-  # With the newest observation alone, loop_short's closure was rolled back (a north-corridor landmark placed
-  # from one wrongly matched segment: 167 new outliers); the medoid closes it (0 new outliers).
-  closure_landmark_medoid: true

@@ -119,7 +119,7 @@ struct BackendConfig {
   int closure_split_max_landmarks = 2;
   // An accepted closure's landmarks first seen after its anchor are placed again from the medoid of
   // their observations at the moved keyframes (false: from their newest observation).
-  bool closure_landmark_medoid = false;
+  bool closure_landmark_medoid = true;
   double rerender_xy = 0.05;  // [m] re-render the grid when a keyframe moved more than this ...
   double rerender_theta = 0.0087;  // [rad] ... or turned more than this
   bool global_on_reobservation =

@@ -71,7 +71,7 @@ class BackendConfig:
     closure_max_cost_ratio: float = 4.0  # ... or a cost per observation this many times the solve without it
     closure_keep_cost_ratio: float = 1.0  # ... unless its cost per observation is at most this fraction of the one
     # without it (0: off): a closure that makes the whole map more consistent is kept even when it exposes outliers
-    closure_landmark_medoid: bool = False  # a closure's new landmarks: medoid of their observations (false: newest)
+    closure_landmark_medoid: bool = True  # a closure's new landmarks: medoid of their observations (false: newest)
     # A closure check's solve with the closure: a landmark whose outlying observations are one contiguous run of
     # keyframes lying on a parallel line this far from the rest (a wrong re-identification: the wall beside it) has
     # the run split off (relabelled to a landmark on that line, or a new one), the problem solved again and the
