@@ -584,3 +584,51 @@ def test_a_closure_is_judged_by_the_back_end_s_own_uncertainty():
     assert d2_off > 100.0 and d2_turned > 100.0
     # without the keyframes' marginals there is nothing to judge by
     assert kf.closure_mahalanobis(kf.solve(backend.make_job(global_=True)), loop) is None
+
+
+def test_a_kept_closure_s_merge_of_two_walls_is_undone():
+    """backend/closure_undo_outlying_merges: from scan 228 on the filter hands the back end a new id for the y = 4 m
+    wall (it "lost" it). A closure kept (its check's limits opened here, so that the merge alone is judged) names
+    that line as the y = 2.5 m pillar face, parallel 1.5 m away: merged, the wall's observations are all outlying in
+    the solve with the closure. Undone, the wall keeps its own landmark on its line and the pillar face stays on its
+    own; without the undo the two walls are one landmark for good."""
+    lost = 5000
+
+    def wall_id(backend, world):
+        ids, means, _ = backend.landmarks()
+        return [int(i) for i, m in zip(ids, means) if world_index(m) == world and i < lost][0]
+
+    config = kf.BackendConfig(loop_closure=False, closure_max_cost_ratio=1e9, closure_max_new_outlier_fraction=1.0)
+    _, _, reference, _ = run_synthetic(config)
+    wall, pillar = wall_id(reference, 2), wall_id(reference, 5)
+
+    def lose_the_wall(k, observed):
+        if k < 228:
+            return observed
+        ids = np.asarray(observed.matched_feature_ids).copy()
+        ids[ids == wall] += lost
+        return observed._replace(matched_feature_ids=ids)
+
+    for undo in (True, False):
+        truth, _, backend, _ = run_synthetic(
+            dataclasses.replace(config, closure_undo_outlying_merges=undo), corrupt=lose_the_wall
+        )
+        solve_global(backend)
+        assert wall_id(backend, 2) == wall and wall_id(backend, 5) == pillar
+        keyframe = backend.num_keyframes - 1
+        line = [i for i, lid in last_keyframe_lines(backend) if lid == wall + lost][0]
+        correction = check_closure(backend, keyframe, backend.keyframe_poses()[-1, 1:], [(line, pillar)])
+        assert correction.applied, backend.last_closure_check  # kept: the limits are open
+        ids, means, _ = backend.landmarks()
+        landmark = dict(zip(ids.tolist(), means))
+        assert world_index(landmark[pillar]) == 5
+        np.testing.assert_allclose(landmark[pillar], WORLD[5], atol=0.05)
+        if undo:
+            assert backend.counters.closure_merges_undone == 1
+            assert list(correction.merges) == []  # the filter keeps both walls
+            np.testing.assert_allclose(landmark[wall + lost], WORLD[2], atol=0.05)
+        else:
+            assert backend.counters.closure_merges_undone == 0
+            assert [tuple(m) for m in correction.merges] == [(wall + lost, pillar)]
+            assert wall + lost not in landmark
+        assert keyframe_errors(backend, truth).mean() < 0.05

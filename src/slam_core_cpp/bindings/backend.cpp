@@ -45,6 +45,7 @@ void init_backend(py::module_& m) {
       .def_readwrite("loop_verify_hypotheses", &BackendConfig::loop_verify_hypotheses)
       .def_readwrite("loop_verify_margin", &BackendConfig::loop_verify_margin)
       .def_readwrite("closure_landmark_medoid", &BackendConfig::closure_landmark_medoid)
+      .def_readwrite("closure_undo_outlying_merges", &BackendConfig::closure_undo_outlying_merges)
       .def_readwrite("loop_min_lines", &BackendConfig::loop_min_lines)
       .def_readwrite("loop_gate_confidence", &BackendConfig::loop_gate_confidence)
       .def_readwrite("loop_pose_sigma_xy", &BackendConfig::loop_pose_sigma_xy)
@@ -173,6 +174,7 @@ void init_backend(py::module_& m) {
       .def_readonly("loops_accepted", &BackendCounters::loops_accepted)
       .def_readonly("loops_rejected", &BackendCounters::loops_rejected)
       .def_readonly("loops_rolled_back", &BackendCounters::loops_rolled_back)
+      .def_readonly("closure_merges_undone", &BackendCounters::closure_merges_undone)
       .def_readonly("solves", &BackendCounters::solves)
       .def_readonly("marginal_feedbacks", &BackendCounters::marginal_feedbacks)
       .def_readonly("marginals_failed", &BackendCounters::marginals_failed);

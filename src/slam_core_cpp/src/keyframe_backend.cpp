@@ -791,12 +791,88 @@ BackendCorrection KeyframeBackend::finish_closure(const BundleResult& before,
     ++counters_.loops_rolled_back;
     return BackendCorrection();
   }
+  // Each merge's lines as they were labelled before the closure (for undo_outlying_merges).
+  std::vector<std::vector<std::pair<int, int>>> merged_lines(closure_merges_.size());
+  if (config_.closure_undo_outlying_merges) {
+    for (std::size_t m = 0; m < closure_merges_.size(); ++m) {
+      const auto& kfs = snapshot_->keyframes;
+      for (std::size_t k = 0; k < kfs.size(); ++k) {
+        for (std::size_t i = 0; i < kfs[k].lines.size(); ++i) {
+          if (kfs[k].lines[i].landmark_id == closure_merges_[m].first)
+            merged_lines[m].emplace_back(static_cast<int>(k), static_cast<int>(i));
+        }
+      }
+    }
+  }
   snapshot_.reset();
   BackendCorrection c = apply(after);
+  if (config_.closure_undo_outlying_merges) undo_outlying_merges(after, merged_lines);
   c.merges = std::move(closure_merges_);
   closure_merges_.clear();
   c.rerender = true;
   return c;
+}
+
+void KeyframeBackend::undo_outlying_merges(
+    const BundleResult& after, const std::vector<std::vector<std::pair<int, int>>>& merged_lines) {
+  // A kept closure's merge whose lines (the filter's landmark, relabelled to the old one) the solve
+  // with the closure left mostly outlying joined two walls: undone, the filter's landmark restored
+  // at the medoid of its observations; the closure's other merges and its pose correction stay.
+  const std::set<std::pair<int, int>> outlying(after.outlier_lines.begin(),
+                                               after.outlier_lines.end());
+  std::vector<std::pair<std::int64_t, std::int64_t>> kept_merges;
+  for (std::size_t m = 0; m < closure_merges_.size(); ++m) {
+    const std::int64_t removed = closure_merges_[m].first, kept = closure_merges_[m].second;
+    const auto& lines = merged_lines[m];
+    std::size_t out = 0;
+    for (const auto& kl : lines) out += outlying.count(kl) ? 1 : 0;
+    if (lines.empty() || 2 * out <= lines.size() || landmarks_.count(removed)) {
+      kept_merges.push_back(closure_merges_[m]);
+      continue;
+    }
+    std::vector<Eigen::Vector2d> implied;
+    Landmark lm;
+    lm.first_keyframe = lines.front().first;
+    lm.last_keyframe = lines.back().first;
+    for (const auto& kl : lines) {
+      KeyframeLine& l =
+          keyframes_[static_cast<std::size_t>(kl.first)].lines[static_cast<std::size_t>(kl.second)];
+      if (l.landmark_id != kept) continue;  // (relabelled since: left alone)
+      l.landmark_id = removed;
+      l.loop = false;
+      implied.push_back(augmentation_model(keyframes_[static_cast<std::size_t>(kl.first)].pose, l.z,
+                                           nullptr, nullptr));
+    }
+    if (implied.empty()) {
+      kept_merges.push_back(closure_merges_[m]);
+      continue;
+    }
+    lm.m = medoid_line(implied);
+    landmarks_[removed] = lm;
+    alias_.erase(removed);
+    ++counters_.closure_merges_undone;
+    // The old landmark's own span again.
+    auto it = landmarks_.find(kept);
+    if (it != landmarks_.end()) {
+      int first = std::numeric_limits<int>::max(), last = -1;
+      for (std::size_t k = 0; k < keyframes_.size(); ++k) {
+        for (const KeyframeLine& l : keyframes_[k].lines) {
+          if (l.landmark_id != kept) continue;
+          first = std::min(first, static_cast<int>(k));
+          last = std::max(last, static_cast<int>(k));
+        }
+      }
+      if (last >= 0) {
+        it->second.first_keyframe = first;
+        it->second.last_keyframe = last;
+      }
+    }
+  }
+  if (kept_merges.size() != closure_merges_.size()) {
+    closure_merges_ = kept_merges;
+    extents_all_dirty_ = true;
+    recompute_extents();
+  }
 }
 
 bool KeyframeBackend::split_for_closure(const BundleResult& after) {

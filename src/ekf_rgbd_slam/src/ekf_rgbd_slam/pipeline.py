@@ -827,7 +827,9 @@ class SlamPipeline:
         )
 
     def _finish_closure(self, accepted, before, after):
+        undone_before = self.backend.counters.closure_merges_undone
         correction = self.backend.finish_closure(before, after)
+        undone = self.backend.counters.closure_merges_undone - undone_before
         new_outliers, cost_without, cost_with = self.backend.last_closure_check
         loop = accepted.loop
         what = (
@@ -867,6 +869,8 @@ class SlamPipeline:
         splits = self.backend.last_closure_splits
         if splits:
             what += "; split %s" % ", ".join("%d obs of landmark %d -> %d" % (n, a, b) for a, b, n in splits)
+        if undone:
+            what += "; %d merge%s undone (their lines mostly outlying)" % (undone, "" if undone == 1 else "s")
         self.backend_events.append((self.last_stamp, what))
         if not correction.applied:
             return False
@@ -1111,6 +1115,7 @@ class SlamPipeline:
             "bundle_solves": c.solves,
             "marginal_feedbacks": c.marginal_feedbacks,
             "marginals_failed": c.marginals_failed,
+            "closure_merges_undone": c.closure_merges_undone,
             "backend_s": self.backend_seconds,
             "grid_renders": self.renders,
             "grid_render_s": self.render_seconds,

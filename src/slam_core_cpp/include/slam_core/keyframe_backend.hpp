@@ -120,6 +120,9 @@ struct BackendConfig {
   // An accepted closure's landmarks first seen after its anchor are placed again from the medoid of
   // their observations at the moved keyframes (false: from their newest observation).
   bool closure_landmark_medoid = true;
+  // A kept closure's merge (the filter's landmark of a closure line joined to the old one) is
+  // undone when the solve with the closure leaves most of the merged landmark's lines outlying.
+  bool closure_undo_outlying_merges = true;
   double rerender_xy = 0.05;  // [m] re-render the grid when a keyframe moved more than this ...
   double rerender_theta = 0.0087;  // [rad] ... or turned more than this
   bool global_on_reobservation =
@@ -340,6 +343,8 @@ struct BackendCounters {
   std::int64_t loops_accepted = 0;
   std::int64_t loops_rejected = 0;     // hypotheses that failed verification or confirmation
   std::int64_t loops_rolled_back = 0;  // accepted, but the global solve with them was inconsistent
+  std::int64_t closure_merges_undone =
+      0;  // kept closures' merges undone (closure_undo_outlying_merges)
   std::int64_t solves = 0;
   std::int64_t marginal_feedbacks =
       0;                              // corrections that gave the filter the back end's covariance
@@ -495,6 +500,10 @@ class KeyframeBackend {
   /// scratch in keyframe order; only the landmarks whose mean or observers' poses changed since the
   /// last call (or all, after a relabelling: extents_all_dirty_) are recomputed.
   void recompute_extents();
+  /// finish_closure of a kept closure: undo its merges whose lines `after` left mostly outlying
+  /// (closure_undo_outlying_merges); merged_lines: each merge's lines before the closure.
+  void undo_outlying_merges(const BundleResult& after,
+                            const std::vector<std::vector<std::pair<int, int>>>& merged_lines);
 
   BackendConfig config_;
   EkfConfig ekf_config_;

@@ -72,6 +72,8 @@ class BackendConfig:
     closure_keep_cost_ratio: float = 1.0  # ... unless its cost per observation is at most this fraction of the one
     # without it (0: off): a closure that makes the whole map more consistent is kept even when it exposes outliers
     closure_landmark_medoid: bool = True  # a closure's new landmarks: medoid of their observations (false: newest)
+    closure_undo_outlying_merges: bool = True  # a kept closure's merge is undone when its solve leaves most of the
+    # merged landmark's lines outlying (two walls joined; the closure's other merges and its correction stay)
     # A closure check's solve with the closure: a landmark whose outlying observations are one contiguous run of
     # keyframes lying on a parallel line this far from the rest (a wrong re-identification: the wall beside it) has
     # the run split off (relabelled to a landmark on that line, or a new one), the problem solved again and the
@@ -125,6 +127,7 @@ class BackendCounters(NamedTuple):
     keyframes_culled: int = 0  # due but not stored: the store covered the place and view (this session)
     marginal_feedbacks: int = 0  # corrections that gave the filter the back end's covariance (marginal_feedback)
     marginals_failed: int = 0  # ... asked for but not computable (rank deficient or not positive definite)
+    closure_merges_undone: int = 0  # kept closures' merges undone (closure_undo_outlying_merges)
 
 
 def relative_pose_covariance(result, k_from: int, k_to: int):
@@ -326,6 +329,7 @@ class KeyframeBackend:
             c.keyframes_culled,
             c.marginal_feedbacks,
             c.marginals_failed,
+            c.closure_merges_undone,
         )
 
     @property
