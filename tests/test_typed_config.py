@@ -49,3 +49,19 @@ def test_wrong_type_is_named(data, key):
 
 def test_merge_overrides_nested():
     assert merge({"a": {"b": 1, "c": 2}}, {"a": {"c": 3}}) == {"a": {"b": 1, "c": 3}}
+
+
+def test_scientific_notation_yaml_reads_as_a_string_is_a_number():
+    """PyYAML (YAML 1.1, as rosparam and --param read values) takes 7e-05 and 1.0e5 for strings: a float field
+    accepts them; other strings stay an error, and an int field takes no float."""
+    import yaml
+
+    for text, want in (("7e-05", 7e-05), ("1.0e5", 1.0e5), ("-2E3", -2000.0), (".5e-1", 0.05)):
+        value = yaml.safe_load("gain: %s" % text)["gain"]
+        cfg = from_dict(Outer, {"inner": {"gain": value}})
+        assert cfg.inner.gain == want and isinstance(cfg.inner.gain, float)
+    for bad in ("7e", "e5", "1.0", "seven", "1e5x", "inf"):
+        with pytest.raises(ConfigError, match=r"inner\.gain"):
+            from_dict(Outer, {"inner": {"gain": bad}})
+    with pytest.raises(ConfigError, match=r"inner\.count"):
+        from_dict(Outer, {"inner": {"count": "7e2"}})

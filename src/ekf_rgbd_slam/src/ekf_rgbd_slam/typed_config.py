@@ -1,15 +1,20 @@
 """Strict loading of frozen dataclass trees from plain dicts (YAML files, ROS private parameters).
 
 Every key must name a field (an unknown key is a ConfigError naming its dotted path), every value must have the
-field's type (int for int, float or int for float, str, bool, nested dataclass, tuple of floats), and the result
+field's type (int for int, float or int for float, str, bool, nested dataclass, tuple of floats; for a float
+also a string in scientific notation, 7e-05 or 1.0e5, which YAML 1.1 does not read as a number), and the result
 is immutable. Dumping gives back the same dict, so a config round-trips through YAML and the parameter server.
 """
 
 import dataclasses
 import math
+import re
 import typing
 
 import yaml
+
+# A number in scientific notation without the dot or the exponent sign YAML 1.1 requires of a float.
+_EXPONENT_NUMBER = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")
 
 
 class ConfigError(ValueError):
@@ -44,6 +49,8 @@ def _coerce(value, tp, path):
             raise ConfigError("%s: expected an integer, got %r" % (path, value))
         return value
     if tp is float:
+        if isinstance(value, str) and _EXPONENT_NUMBER.match(value):
+            value = float(value)  # YAML 1.1 (PyYAML, rosparam) reads 7e-05 and 1.0e5 as strings
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError("%s: expected a number, got %r" % (path, value))
         if not math.isfinite(value):
