@@ -793,14 +793,15 @@ BackendCorrection KeyframeBackend::finish_closure(const BundleResult& before,
   }
   // Each merge's lines as they were labelled before the closure (for undo_outlying_merges).
   std::vector<std::vector<std::pair<int, int>>> merged_lines(closure_merges_.size());
-  if (config_.closure_undo_outlying_merges) {
-    for (std::size_t m = 0; m < closure_merges_.size(); ++m) {
-      const auto& kfs = snapshot_->keyframes;
-      for (std::size_t k = 0; k < kfs.size(); ++k) {
-        for (std::size_t i = 0; i < kfs[k].lines.size(); ++i) {
-          if (kfs[k].lines[i].landmark_id == closure_merges_[m].first)
-            merged_lines[m].emplace_back(static_cast<int>(k), static_cast<int>(i));
-        }
+  if (config_.closure_undo_outlying_merges && !closure_merges_.empty()) {
+    std::unordered_map<std::int64_t, std::size_t> merge_of;
+    for (std::size_t m = 0; m < closure_merges_.size(); ++m) merge_of[closure_merges_[m].first] = m;
+    const auto& kfs = snapshot_->keyframes;
+    for (std::size_t k = 0; k < kfs.size(); ++k) {
+      for (std::size_t i = 0; i < kfs[k].lines.size(); ++i) {
+        const auto it = merge_of.find(kfs[k].lines[i].landmark_id);
+        if (it != merge_of.end())
+          merged_lines[it->second].emplace_back(static_cast<int>(k), static_cast<int>(i));
       }
     }
   }
@@ -830,24 +831,23 @@ void KeyframeBackend::undo_outlying_merges(
       kept_merges.push_back(closure_merges_[m]);
       continue;
     }
-    std::vector<Eigen::Vector2d> implied;
-    Landmark lm;
-    lm.first_keyframe = lines.front().first;
-    lm.last_keyframe = lines.back().first;
+    std::vector<std::pair<int, int>> restored;
     for (const auto& kl : lines) {
       KeyframeLine& l =
           keyframes_[static_cast<std::size_t>(kl.first)].lines[static_cast<std::size_t>(kl.second)];
       if (l.landmark_id != kept) continue;  // (relabelled since: left alone)
       l.landmark_id = removed;
       l.loop = false;
-      implied.push_back(augmentation_model(keyframes_[static_cast<std::size_t>(kl.first)].pose, l.z,
-                                           nullptr, nullptr));
+      restored.push_back(kl);
     }
-    if (implied.empty()) {
+    if (restored.empty()) {
       kept_merges.push_back(closure_merges_[m]);
       continue;
     }
-    lm.m = medoid_line(implied);
+    Landmark lm;
+    lm.m = medoid_at_store(restored);
+    lm.first_keyframe = restored.front().first;
+    lm.last_keyframe = restored.back().first;
     landmarks_[removed] = lm;
     alias_.erase(removed);
     ++counters_.closure_merges_undone;
@@ -873,6 +873,17 @@ void KeyframeBackend::undo_outlying_merges(
     extents_all_dirty_ = true;
     recompute_extents();
   }
+}
+
+Eigen::Vector2d KeyframeBackend::medoid_at_store(
+    const std::vector<std::pair<int, int>>& obs) const {
+  std::vector<Eigen::Vector2d> lines;
+  for (const auto& kl : obs) {
+    const Keyframe& kf = keyframes_[static_cast<std::size_t>(kl.first)];
+    lines.push_back(augmentation_model(kf.pose, kf.lines[static_cast<std::size_t>(kl.second)].z,
+                                       nullptr, nullptr));
+  }
+  return medoid_line(lines);
 }
 
 bool KeyframeBackend::split_for_closure(const BundleResult& after) {
@@ -1082,15 +1093,6 @@ std::vector<std::array<std::int64_t, 3>> KeyframeBackend::split_landmarks(
   if (!split) return out;
   // Relabelled; the poses stay where the solve started (its result is pulled by the wrong
   // association), the pair's means placed again from their observations there.
-  auto medoid_at_store = [&](const std::vector<std::pair<int, int>>& obs) {
-    std::vector<Eigen::Vector2d> lines;
-    for (const auto& kl : obs) {
-      const Keyframe& kf = keyframes_[static_cast<std::size_t>(kl.first)];
-      lines.push_back(augmentation_model(kf.pose, kf.lines[static_cast<std::size_t>(kl.second)].z,
-                                         nullptr, nullptr));
-    }
-    return medoid_line(lines);
-  };
   for (Split& sp : found) {
     sp.m_run = medoid_at_store(sp.run);
     sp.m_rest = medoid_at_store(sp.rest);

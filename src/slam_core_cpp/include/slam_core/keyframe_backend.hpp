@@ -500,6 +500,9 @@ class KeyframeBackend {
   /// scratch in keyframe order; only the landmarks whose mean or observers' poses changed since the
   /// last call (or all, after a relabelling: extents_all_dirty_) are recomputed.
   void recompute_extents();
+  /// The medoid of the lines observations (keyframe, line) imply at the stored keyframe poses
+  /// (non-empty).
+  Eigen::Vector2d medoid_at_store(const std::vector<std::pair<int, int>>& obs) const;
   /// finish_closure of a kept closure: undo its merges whose lines `after` left mostly outlying
   /// (closure_undo_outlying_merges); merged_lines: each merge's lines before the closure.
   void undo_outlying_merges(const BundleResult& after,
