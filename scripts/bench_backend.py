@@ -45,6 +45,24 @@ SIM_CASES = [
     ("loop_short_lds", "loop_short", "lds", "lds.yaml", 0, {}),
     ("loop_short_lds_filter_only", "loop_short", "lds", "lds.yaml", 0, {"backend": {"enabled": False}}),
     ("campus_lds", "campus", "lds", "lds.yaml", 0, {}),  # 1.63 km, four loops (issue: campus scale)
+    # backend/odometry_bias (off in lds.yaml: campus gets worse), the scan links off (they add noise beside it)
+    ("loop_lds_odometry_bias", "loop", "lds", "lds.yaml", 0, {"backend": {"odometry_bias": True, "scan_link": False}}),
+    (
+        "loop_short_lds_odometry_bias",
+        "loop_short",
+        "lds",
+        "lds.yaml",
+        0,
+        {"backend": {"odometry_bias": True, "scan_link": False}},
+    ),
+    (
+        "campus_lds_odometry_bias",
+        "campus",
+        "lds",
+        "lds.yaml",
+        0,
+        {"backend": {"odometry_bias": True, "scan_link": False}},
+    ),
 ]
 # (row, log, reference name, carmen_to_bag options)
 CARMEN_CASES = [

@@ -109,11 +109,13 @@ def run_synthetic(
     truth=None,
     scan=(np.full(10, 3.0), -0.5, 0.1, 0.1, 10.0),
     after_scan=None,
+    odometry=None,
 ):
     """The filter and the back end over the synthetic route (truth: default circle_route()) with drifting odometry;
     returns (truth, filter poses, backend, filter). corrupt(k, observed) may rewrite the filter's result handed to
     the back end at scan k; scan: (ranges, angle_min, angle_increment, range_min, range_max) of every scan;
-    after_scan(k, backend) is called after each scan."""
+    after_scan(k, backend) is called after each scan; odometry(k, u) may rewrite the noisy increment read at scan
+    k (for the filter and the back end)."""
     rng = np.random.default_rng(seed)
     truth = circle_route() if truth is None else truth
     ekf_config = EkfConfig(
@@ -126,6 +128,8 @@ def run_synthetic(
         u = None
         if k:
             u = between(truth[k - 1], pose) + rng.normal(0.0, [0.01, 0.01, 0.01])
+            if odometry is not None:
+                u = odometry(k, u)
             ekf.predict(u)
         lines = observe(pose, rng)
         observed = ekf.observe(lines)
@@ -183,6 +187,37 @@ def test_global_bundle_adjustment_beats_the_filter_and_holds_the_gauge():
     assert len(trajectory) == len(truth)
     err = np.hypot(*(trajectory[:, 1:3] - truth[:, :2]).T)
     assert err.mean() < 1.5 * np.hypot(*(filtered[:, :2] - truth[:, :2]).T).mean()
+
+
+def test_odometry_biases_absorb_a_floor_s_scale_error():
+    """Over the second half of the route the odometry over-reads by 10 % (a carpet), with little white noise (1 mm
+    per step, as the simulator's wheels). With odometry_bias the solve keeps the odometry's factors tight (their
+    white part) and reads them through scale biases that hold and jump: the poses come out better than with the
+    loose factors of the filter's motion noise, and better than with the same tight factors and the biases held at
+    0 (walk and prior 1e-9), which bend the route towards the over-read."""
+    truth = circle_route()
+    rng = np.random.default_rng(5)
+    noise = rng.normal(0.0, 0.001, size=(len(truth), 3))
+
+    def carpet(k, _u):
+        return between(truth[k - 1], truth[k]) * (1.1 if k >= 120 else 1.0) + noise[k]
+
+    results = {}
+    for name, config in (
+        ("loose", kf.BackendConfig(loop_closure=False)),
+        ("biased", kf.BackendConfig(loop_closure=False, odometry_bias=True)),
+        (
+            "held",
+            kf.BackendConfig(loop_closure=False, odometry_bias=True, odometry_bias_walk=1e-9, odometry_bias_prior=1e-9),
+        ),
+    ):
+        _, _, backend, _ = run_synthetic(config, truth=truth, odometry=carpet)
+        result, _ = solve_global(backend)
+        assert result.final_cost <= result.initial_cost
+        results[name] = keyframe_errors(backend, truth).mean()
+    print("keyframe error mean [m]:", {k: round(v, 4) for k, v in results.items()})
+    # Measured: loose 0.0124, biased 0.0052, held 0.0082 m (the walls, seen from everywhere, hold much of it).
+    assert results["loose"] > 1.5 * results["biased"] and results["held"] > 1.3 * results["biased"], results
 
 
 def odometry_start(backend):
@@ -273,6 +308,8 @@ def test_config_is_checked():
         kf.KeyframeBackend(kf.BackendConfig(keyframe_distance=0.0), EkfConfig())
     with pytest.raises(ValueError, match="loop_min_score"):
         kf.KeyframeBackend(kf.BackendConfig(loop_min_score=1.5), EkfConfig())
+    with pytest.raises(ValueError, match="odometry_bias_walk"):
+        kf.KeyframeBackend(kf.BackendConfig(odometry_bias_noise_scale=0.0), EkfConfig())
 
 
 def test_a_full_keyframe_store_is_named():

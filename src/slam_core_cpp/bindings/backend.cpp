@@ -77,7 +77,11 @@ void init_backend(py::module_& m) {
       .def_readwrite("scan_link_window_theta", &BackendConfig::scan_link_window_theta)
       .def_readwrite("scan_link_max_range", &BackendConfig::scan_link_max_range)
       .def_readwrite("scan_link_min_overlap", &BackendConfig::scan_link_min_overlap)
-      .def_readwrite("scan_link_refine", &BackendConfig::scan_link_refine);
+      .def_readwrite("scan_link_refine", &BackendConfig::scan_link_refine)
+      .def_readwrite("odometry_bias", &BackendConfig::odometry_bias)
+      .def_readwrite("odometry_bias_walk", &BackendConfig::odometry_bias_walk)
+      .def_readwrite("odometry_bias_prior", &BackendConfig::odometry_bias_prior)
+      .def_readwrite("odometry_bias_noise_scale", &BackendConfig::odometry_bias_noise_scale);
 
   py::class_<BackendState> state(m, "BackendState");
   def_row_blocks(state, "kf_odometry_covariance", &BackendState::kf_odometry_covariance, 3, 3,

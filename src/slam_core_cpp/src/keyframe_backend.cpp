@@ -187,6 +187,9 @@ KeyframeBackend::KeyframeBackend(const BackendConfig& c, const EkfConfig& ekf_co
   require(pos(c.scan_link_max_range), "scan_link_max_range must be > 0");
   require(c.scan_link_min_overlap >= 0.0 && c.scan_link_min_overlap <= 1.0,
           "scan_link_min_overlap must be in [0, 1]");
+  require(
+      pos(c.odometry_bias_walk) && pos(c.odometry_bias_prior) && pos(c.odometry_bias_noise_scale),
+      "odometry_bias_walk, _prior and _noise_scale must be > 0");
 }
 
 void KeyframeBackend::reset() {

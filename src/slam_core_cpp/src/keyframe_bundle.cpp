@@ -15,27 +15,59 @@
 namespace slam_core {
 namespace {
 
+constexpr double kBiasStepFloor = 1e-3;  // [m + rad] added to an increment's length (a bias step's)
+
 using RowMatrix3d = Eigen::Matrix<double, 3, 3, Eigen::RowMajor>;
 using RowMatrix23d = Eigen::Matrix<double, 2, 3, Eigen::RowMajor>;
 using RowMatrix2d = Eigen::Matrix<double, 2, 2, Eigen::RowMajor>;
+
+/// L r and its Jacobians in a and b (Ceres' row-major blocks), r = odometry_residual(a, b, u).
+void whitened_odometry(const double* pa, const double* pb, const Eigen::Vector3d& u,
+                       const Eigen::Matrix3d& L, double* residuals, double** jacobians) {
+  const Pose2 a(pa[0], pa[1], pa[2]), b(pb[0], pb[1], pb[2]);
+  Eigen::Matrix3d J_r_a, J_r_b;
+  const Eigen::Vector3d r = odometry_residual(a, b, u, &J_r_a, &J_r_b);
+  Eigen::Map<Eigen::Vector3d> out(residuals);
+  out = L * r;
+  for (int k = 0; k < 2; ++k) {
+    if (jacobians && jacobians[k]) {
+      Eigen::Map<RowMatrix3d> J(jacobians[k]);
+      J = L * (k ? J_r_b : J_r_a);
+    }
+  }
+}
 
 /// Odometry between two keyframes, whitened by L (L^T L = Sigma^-1).
 class OdometryFactor : public ceres::SizedCostFunction<3, 3, 3> {
  public:
   OdometryFactor(const Eigen::Vector3d& u, const Eigen::Matrix3d& L) : u_(u), L_(L) {}
   bool Evaluate(double const* const* p, double* residuals, double** jacobians) const override {
-    const Pose2 a(p[0][0], p[0][1], p[0][2]), b(p[1][0], p[1][1], p[1][2]);
-    Eigen::Matrix3d J_r_a, J_r_b;
-    const Eigen::Vector3d r = odometry_residual(a, b, u_, &J_r_a, &J_r_b);
-    Eigen::Map<Eigen::Vector3d> out(residuals);
-    out = L_ * r;
-    if (jacobians && jacobians[0]) {
-      Eigen::Map<RowMatrix3d> J(jacobians[0]);
-      J = L_ * J_r_a;
-    }
-    if (jacobians && jacobians[1]) {
-      Eigen::Map<RowMatrix3d> J(jacobians[1]);
-      J = L_ * J_r_b;
+    whitened_odometry(p[0], p[1], u_, L_, residuals, jacobians);
+    return true;
+  }
+
+ private:
+  Eigen::Vector3d u_;
+  Eigen::Matrix3d L_;
+};
+
+/// Odometry read with biases b = (b_d, b_theta, b_drift) (BackendConfig::odometry_bias): the
+/// increment ((1 + b_d) u_x, (1 + b_d) u_y, (1 + b_theta) u_theta + b_drift u_x) between two
+/// keyframes, whitened by L: a differential drive's three calibration errors (the mean wheel scale,
+/// the track width, the wheels' scale difference: heading drift per metre driven), linearized.
+class BiasedOdometryFactor : public ceres::SizedCostFunction<3, 3, 3, 3> {
+ public:
+  BiasedOdometryFactor(const Eigen::Vector3d& u, const Eigen::Matrix3d& L) : u_(u), L_(L) {}
+  bool Evaluate(double const* const* p, double* residuals, double** jacobians) const override {
+    const Eigen::Vector3d u(u_(0) * (1.0 + p[2][0]), u_(1) * (1.0 + p[2][0]),
+                            u_(2) * (1.0 + p[2][1]) + p[2][2] * u_(0));
+    whitened_odometry(p[0], p[1], u, L_, residuals, jacobians);
+    if (jacobians && jacobians[2]) {
+      // r is linear in u with dr/du = -I.
+      Eigen::Matrix3d J_r_bias;
+      J_r_bias << -u_(0), 0.0, 0.0, -u_(1), 0.0, 0.0, 0.0, -u_(2), -u_(0);
+      Eigen::Map<RowMatrix3d> J(jacobians[2]);
+      J = L_ * J_r_bias;
     }
     return true;
   }
@@ -43,6 +75,42 @@ class OdometryFactor : public ceres::SizedCostFunction<3, 3, 3> {
  private:
   Eigen::Vector3d u_;
   Eigen::Matrix3d L_;
+};
+
+/// (b - b_previous) / sigma: a step of the odometry biases' random walk.
+class BiasStepFactor : public ceres::SizedCostFunction<3, 3, 3> {
+ public:
+  explicit BiasStepFactor(double sigma) : w_(1.0 / sigma) {}
+  bool Evaluate(double const* const* p, double* residuals, double** jacobians) const override {
+    for (int i = 0; i < 3; ++i) residuals[i] = w_ * (p[1][i] - p[0][i]);
+    for (int k = 0; k < 2; ++k) {
+      if (jacobians && jacobians[k]) {
+        Eigen::Map<RowMatrix3d> J(jacobians[k]);
+        J = (k ? w_ : -w_) * Eigen::Matrix3d::Identity();
+      }
+    }
+    return true;
+  }
+
+ private:
+  double w_;
+};
+
+/// b / sigma: the prior (about 0) of a chain's first odometry bias.
+class BiasPriorFactor : public ceres::SizedCostFunction<3, 3> {
+ public:
+  explicit BiasPriorFactor(double sigma) : w_(1.0 / sigma) {}
+  bool Evaluate(double const* const* p, double* residuals, double** jacobians) const override {
+    for (int i = 0; i < 3; ++i) residuals[i] = w_ * p[0][i];
+    if (jacobians && jacobians[0]) {
+      Eigen::Map<RowMatrix3d> J(jacobians[0]);
+      J = w_ * Eigen::Matrix3d::Identity();
+    }
+    return true;
+  }
+
+ private:
+  double w_;
 };
 
 /// A keyframe's line against its landmark through the EKF's h(x, m), whitened by L (L^T L = R^-1).
@@ -670,6 +738,10 @@ BundleResult solve_bundle(const BundleJob& job) {
     problem.AddParameterBlock(poses[i].data(), 3);
     if (job.constant[i]) problem.SetParameterBlockConstant(poses[i].data());
   }
+  // Odometry biases (config.odometry_bias): one per keyframe whose odometry factor is in the solve.
+  const BackendConfig& cfg = job.config;
+  std::vector<Eigen::Vector3d> biases(static_cast<std::size_t>(n), Eigen::Vector3d::Zero());
+  std::vector<char> has_bias(static_cast<std::size_t>(n), 0);
   for (int i = 1; i < n; ++i) {
     if (job.indices[i] != job.indices[i - 1] + 1) continue;
     if (job.constant[i] && job.constant[i - 1]) continue;
@@ -686,6 +758,25 @@ BundleResult solve_bundle(const BundleJob& job) {
     // not average out as its white noise model says, so where the scans bound the motion they
     // replace odometry (as Karto's scan-matched chain does); odometry fills what the scans leave
     // free.
+    if (cfg.odometry_bias) {
+      // The biases carry the systematic part: the odometry stays, with its white part alone.
+      double* b = biases[static_cast<std::size_t>(i)].data();
+      problem.AddResidualBlock(
+          new BiasedOdometryFactor(
+              kf.odometry, whitening(kf.odometry_covariance * cfg.odometry_bias_noise_scale)),
+          nullptr, poses[i - 1].data(), poses[i].data(), b);
+      if (has_bias[static_cast<std::size_t>(i - 1)]) {
+        const double length =
+            std::hypot(kf.odometry(0), kf.odometry(1)) + std::abs(kf.odometry(2)) + kBiasStepFloor;
+        problem.AddResidualBlock(new BiasStepFactor(cfg.odometry_bias_walk * std::sqrt(length)),
+                                 new ceres::CauchyLoss(1.0),
+                                 biases[static_cast<std::size_t>(i - 1)].data(), b);
+      } else {
+        problem.AddResidualBlock(new BiasPriorFactor(cfg.odometry_bias_prior), nullptr, b);
+      }
+      has_bias[static_cast<std::size_t>(i)] = 1;
+      continue;
+    }
     if (link && link->valid && link->bounded) continue;
     problem.AddResidualBlock(new OdometryFactor(kf.odometry, whitening(kf.odometry_covariance)),
                              nullptr, poses[i - 1].data(), poses[i].data());

@@ -147,6 +147,17 @@ struct BackendConfig {
   double scan_link_max_range = 10.0;     // [m] beams beyond this are not matched
   double scan_link_min_overlap = 0.5;    // fraction of the scan's endpoints the match must explain
   bool scan_link_refine = false;  // the correlative match refined by point-to-line ICP (sub-cell)
+  // Odometry biases in the bundle adjustment: each keyframe's increment is read as
+  // ((1 + b_d) u_x, (1 + b_d) u_y, (1 + b_theta) u_theta + b_drift u_x), its bias b a state of the
+  // solve (from 0 in each one): a differential drive's mean wheel scale, track width and wheels'
+  // scale difference, linearized. Consecutive biases differ by a random walk under a Cauchy loss,
+  // so a bias stays constant and jumps where the floor changes (a carpet) instead of ramping; the
+  // odometry factors then carry only the white part of the error, and they stay beside scan links.
+  bool odometry_bias = false;
+  double odometry_bias_walk = 0.001;  // [1/sqrt(m + rad)] sigma of a step per sqrt of the increment
+  double odometry_bias_prior = 0.2;   // sigma of the first bias of a chain of keyframes
+  double odometry_bias_noise_scale =
+      0.01;  // the odometry factors' covariance (the filter's motion noise) times this
 };
 
 /// A keyframe's scan matched against the previous keyframe's: its pose in that keyframe's frame.

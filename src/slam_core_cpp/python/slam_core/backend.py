@@ -100,6 +100,17 @@ class BackendConfig:
     # correlation along the scan) never below the response's. Off: the loop_lds row got worse with it (optimized
     # 0.142 -> 0.154 m, map mean 0.073 -> 0.084 m; loop_short_lds 0.118 -> 0.114 m)
     scan_link_refine: bool = False  # the correlative match refined to sub-cell accuracy
+    # Odometry biases, states of the solve: each keyframe's increment read as ((1 + b_d) u_x, (1 + b_d) u_y,
+    # (1 + b_theta) u_theta + b_drift u_x) (a differential drive's wheel scale, track width and wheels' scale
+    # difference); consecutive biases differ by a random walk under a Cauchy loss (a bias holds, then jumps where the
+    # floor changes, e.g. a carpet, instead of ramping); the odometry factors keep only the white part of the error
+    # (their covariance times odometry_bias_noise_scale) and stay beside scan links. Off: with the scan links off the
+    # simulator's loop measures 0.142 -> 0.025 m optimized ATE, loop_short 0.118 -> 0.017 m, but campus 0.835 ->
+    # 3.17 m, and the CARMEN logs' sweep gets worse (README, back end)
+    odometry_bias: bool = False  # the odometry's scale and drift biases estimated in the bundle adjustment
+    odometry_bias_walk: float = 0.001  # [1/sqrt(m + rad)] sigma of a bias step per sqrt of the increment's length
+    odometry_bias_prior: float = 0.2  # sigma of the first bias of a chain of keyframes (about 0)
+    odometry_bias_noise_scale: float = 0.01  # the odometry factors' covariance times this while biases are on
     keyframe_cover_distance: float = 0.1  # [m] a due keyframe covered by a stored one this near is not stored (0: off)
     # (covered: within this and keyframe_angle, it saw all but < keyframe_landmark_change of the scan's landmarks and
     # the scan adds none; the store follows the explored area, not time; the scan's pose is kept through that keyframe)
