@@ -193,8 +193,9 @@ def test_odometry_biases_absorb_a_floor_s_scale_error():
     """Over the second half of the route the odometry over-reads by 10 % (a carpet), with little white noise (1 mm
     per step, as the simulator's wheels). With odometry_bias the solve keeps the odometry's factors tight (their
     white part) and reads them through scale biases that hold and jump: the poses come out better than with the
-    loose factors of the filter's motion noise, and better than with the same tight factors and the biases held at
-    0 (walk and prior 1e-9), which bend the route towards the over-read."""
+    loose factors of the filter's motion noise, and better than with the same tight factors and the biases pinned
+    near 0 (walk and prior 1e-9: under the Cauchy loss a jump then costs ~40), which bend the route towards the
+    over-read."""
     truth = circle_route()
     rng = np.random.default_rng(5)
     noise = rng.normal(0.0, 0.001, size=(len(truth), 3))
