@@ -739,7 +739,6 @@ BundleResult solve_bundle(const BundleJob& job) {
     if (job.constant[i]) problem.SetParameterBlockConstant(poses[i].data());
   }
   // Odometry biases (config.odometry_bias): one per keyframe whose odometry factor is in the solve.
-  const BackendConfig& cfg = job.config;
   std::vector<Eigen::Vector3d> biases(static_cast<std::size_t>(n), Eigen::Vector3d::Zero());
   std::vector<char> has_bias(static_cast<std::size_t>(n), 0);
   for (int i = 1; i < n; ++i) {
@@ -754,29 +753,30 @@ BundleResult solve_bundle(const BundleJob& job) {
                                new ceres::HuberLoss(std::sqrt(7.814727903251178)),
                                poses[i - 1].data(), poses[i].data());
     }
-    // Wheel odometry errors are systematic (a wheel's scale, a floor): over many keyframes they do
-    // not average out as its white noise model says, so where the scans bound the motion they
-    // replace odometry (as Karto's scan-matched chain does); odometry fills what the scans leave
-    // free.
-    if (cfg.odometry_bias) {
-      // The biases carry the systematic part: the odometry stays, with its white part alone.
+    if (job.config.odometry_bias) {
+      // The biases carry the systematic part of the odometry's error (a wheel's scale, a floor), so
+      // the odometry stays, with its white part alone, beside a scan link.
       double* b = biases[static_cast<std::size_t>(i)].data();
       problem.AddResidualBlock(
-          new BiasedOdometryFactor(
-              kf.odometry, whitening(kf.odometry_covariance * cfg.odometry_bias_noise_scale)),
+          new BiasedOdometryFactor(kf.odometry, whitening(kf.odometry_covariance *
+                                                          job.config.odometry_bias_noise_scale)),
           nullptr, poses[i - 1].data(), poses[i].data(), b);
       if (has_bias[static_cast<std::size_t>(i - 1)]) {
         const double length =
             std::hypot(kf.odometry(0), kf.odometry(1)) + std::abs(kf.odometry(2)) + kBiasStepFloor;
-        problem.AddResidualBlock(new BiasStepFactor(cfg.odometry_bias_walk * std::sqrt(length)),
-                                 new ceres::CauchyLoss(1.0),
-                                 biases[static_cast<std::size_t>(i - 1)].data(), b);
+        problem.AddResidualBlock(
+            new BiasStepFactor(job.config.odometry_bias_walk * std::sqrt(length)),
+            new ceres::CauchyLoss(1.0), biases[static_cast<std::size_t>(i - 1)].data(), b);
       } else {
-        problem.AddResidualBlock(new BiasPriorFactor(cfg.odometry_bias_prior), nullptr, b);
+        problem.AddResidualBlock(new BiasPriorFactor(job.config.odometry_bias_prior), nullptr, b);
       }
       has_bias[static_cast<std::size_t>(i)] = 1;
       continue;
     }
+    // Wheel odometry errors are systematic (a wheel's scale, a floor): over many keyframes they do
+    // not average out as its white noise model says, so where the scans bound the motion they
+    // replace odometry (as Karto's scan-matched chain does); odometry fills what the scans leave
+    // free.
     if (link && link->valid && link->bounded) continue;
     problem.AddResidualBlock(new OdometryFactor(kf.odometry, whitening(kf.odometry_covariance)),
                              nullptr, poses[i - 1].data(), poses[i].data());
