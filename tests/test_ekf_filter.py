@@ -662,3 +662,26 @@ def test_the_two_halves_are_the_dense_kalman_update():
     np.testing.assert_allclose(pose_between, x_post[:3], atol=1e-12)
     np.testing.assert_allclose(pose_covariance_between, P_post[:3, :3], atol=1e-12)
     assert np.abs(x_post - x).max() > 1e-4, "the update must move the state for the test to mean anything"
+
+
+@pytest.mark.parametrize("line_sides", [False, True])
+def test_a_wall_seen_from_its_other_side_is_another_line(line_sides):
+    """ekf/line_sides: a wall mapped from its west (x = 2 ahead of the robot at the origin) and seen again from its
+    east after odometry says the robot crossed it: without sides the same (rho, alpha) matches the feature; with
+    them it is the other face, a new feature, and each face keeps matching from its own side."""
+    slam = EkfSlam(immediate(line_sides=line_sides, initial_sigma_xy=0.01))
+    slam.observe(lines([wall_x(2.0)]))
+    west = slam.features().ids[0]
+    slam.predict([4.0, 0.0, 0.0])  # at x = 4: the line x = 2 is 2 m behind
+    behind = (2.0, math.pi, [[-2.0, 1.0], [-2.0, -1.0]])
+    res = slam.observe(lines([behind]))
+    if not line_sides:
+        assert list(res.matched_feature_ids) == [west] and slam.num_features == 1
+        return
+    assert len(res.matched_lines) == 0 and list(res.rejected_lines) == [] and slam.num_features == 2
+    east = [i for i in slam.features().ids if i != west][0]
+    np.testing.assert_allclose(slam.features().rho, [2.0, 2.0], atol=1e-6)
+    assert list(slam.observe(lines([behind])).matched_feature_ids) == [east]
+    slam.predict([-4.0, 0.0, 0.0])
+    assert list(slam.observe(lines([wall_x(2.0)])).matched_feature_ids) == [west]
+    assert slam.num_features == 2  # the two faces, one line, never merged

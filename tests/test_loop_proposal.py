@@ -61,12 +61,10 @@ def ranges_at(pose, segments):
     return mm.astype(np.uint16)
 
 
-def build_store(estimate, truth, heading_sigma=0.05):
+def build_store(estimate, truth, heading_sigma=0.05, old_world=WALLS + [BOX], new_world=WALLS + [MOVED_BOX]):
     """Old keyframes 0-2 (landmarks 0-3 the walls, 4 the box) and keyframe 3 at `truth`, estimated at `estimate`,
     its lines unmatched (the filter did not recognise the place)."""
     old_poses = [(-0.8, 0.1, 0.0), (0.0, 0.0, 0.05), (0.8, -0.1, 0.1)]
-    old_world = WALLS + [BOX]
-    new_world = WALLS + [MOVED_BOX]
     kfs = []
     for k, pose in enumerate(old_poses):
         kfs.append((pose, pose, 0.8 * k, [(j, seg) for j, seg in enumerate(old_world)], ranges_at(pose, old_world)))
@@ -119,9 +117,9 @@ ESTIMATE = (0.7, 0.4, 0.06)  # drifted by 0.7 m and 0.04 rad
 BASE = kf.BackendConfig(loop_search_radius_max=2.0)
 
 
-def propose(config, **store_args):
+def propose(config, estimate=ESTIMATE, truth=TRUTH, **store_args):
     backend = kf.KeyframeBackend(config, EkfConfig())
-    backend.import_state(build_store(ESTIMATE, TRUTH, **store_args))
+    backend.import_state(build_store(estimate, truth, **store_args))
     job = backend.make_job(False)
     assert job.detect_loop
     return kf.solve(job).loop
@@ -199,3 +197,21 @@ def test_the_proposal_options_are_checked():
     ):
         with pytest.raises(ValueError, match=next(iter(bad))):
             kf.KeyframeBackend(dataclasses.replace(kf.BackendConfig(), **bad), EkfConfig())
+
+
+def test_a_wall_s_other_face_is_not_paired_with_it():
+    """backend/loop_line_sides. The newest keyframe stands east of the room, in a corridor that continues its north
+    and south walls, and sees the room's east wall from outside: its outer face, 0.2 m east of the inner face the old
+    keyframes mapped. Without sides the outer face pairs with the inner face's landmark (the same line but for the
+    0.2 m) and the proposal is the truth shifted by the wall's thickness; with them it pairs with nothing and the two
+    parallel walls left cannot fix a pose: nothing is proposed (the heading window bounded to keep out the half turn,
+    which sees the outer face as the inner one from inside the room)."""
+    corridor = [[4.2, -2.0, 9.0, -2.0], [9.0, 2.0, 4.2, 2.0], [4.2, -2.0, 4.2, 2.0]]
+    truth, estimate = (4.7, 0.0, math.pi - 0.02), (5.3, -0.2, math.pi + 0.03)
+    args = dict(estimate=estimate, truth=truth, old_world=WALLS, new_world=corridor)
+    config = dataclasses.replace(BASE, loop_search_angle_max=0.5)
+    loop = propose(config, **args)
+    assert loop.proposed and loop.num_lines == 3 and (2, 1) in list(loop.associations)  # outer face -> inner face
+    xy, th = pose_error(loop, (truth[0] - 0.2, truth[1], truth[2]))
+    assert xy < 0.02 and th < 0.01, loop.pose
+    assert not propose(dataclasses.replace(config, loop_line_sides=True), **args).proposed

@@ -21,3 +21,11 @@ ekf:
   # to raw wheel odometry whose turns are 4 % over-read (Örebro: ~7e-4). On the 21-setting sensitivity sweep Örebro's
   # filtered loop error median 1.68 -> 0.31 m, optimized 1.54 -> 0.14 m; Edmonton identical; Intel within its noise.
   motion_adapt: true
+  # A wall is seen from one side only (its two faces are two lines): a line never matches or merges with a feature
+  # seen from its other side, nor pairs with one in the back end's loop search. Without it a robot off by about a
+  # corridor's width takes a corridor's far wall for the back of the wall it mapped on the way out. On the 21-setting
+  # sensitivity sweep, geo-mean ratio of the loop error (filtered / optimized): Intel 0.76 / 0.78, Örebro 0.80 /
+  # 0.70 (worst setting 1.08 -> 0.36 m filtered, 1.06 -> 0.20 m optimized), Edmonton 1.17 / 0.99.
+  line_sides: true
+backend:
+  loop_line_sides: true

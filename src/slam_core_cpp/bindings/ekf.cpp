@@ -187,6 +187,7 @@ void init_ekf(py::module_& m) {
       .def_readwrite("prune_miss_limit", &EkfConfig::prune_miss_limit)
       .def_readwrite("prune_range_margin", &EkfConfig::prune_range_margin)
       .def_readwrite("extent_margin", &EkfConfig::extent_margin)
+      .def_readwrite("line_sides", &EkfConfig::line_sides)
       .def_readwrite("merge_enabled", &EkfConfig::merge_enabled)
       .def_readwrite("merge_confidence", &EkfConfig::merge_confidence)
       .def_readwrite("merge_max_gap", &EkfConfig::merge_max_gap)

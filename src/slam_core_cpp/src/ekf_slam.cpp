@@ -438,6 +438,7 @@ void EkfSlam::augment(const std::vector<NewFeature>& news) {
     f.misses = 0;
     f.last_seen = scan_count_;
     f.seen_path = path_length_;
+    f.facing = news[a].facing;
     features_.push_back(f);
   }
 }

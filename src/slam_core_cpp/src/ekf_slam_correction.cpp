@@ -109,6 +109,7 @@ void EkfSlam::apply_correction(const Pose2& delta,
       f.end0 = transform_point(delta, f.end0);
       f.end1 = transform_point(delta, f.end1);
     }
+    f.facing = J.topLeftCorner<2, 2>() * f.facing;
     normalise_feature(j);
   }
   for (auto& kv : dormant_) {
@@ -124,6 +125,7 @@ void EkfSlam::apply_correction(const Pose2& delta,
     }
     d.end0 = e0;
     d.end1 = e1;
+    d.facing = J.topLeftCorner<2, 2>() * d.facing;
   }
   rebuild_dormant_index();
   for (Tentative& t : tentative_) {
@@ -131,6 +133,7 @@ void EkfSlam::apply_correction(const Pose2& delta,
     if (make_rho_non_negative(&t.m)) t.C(0, 1) = t.C(1, 0) = -t.C(0, 1);
     t.end0 = transform_point(delta, t.end0);
     t.end1 = transform_point(delta, t.end1);
+    t.facing = J.topLeftCorner<2, 2>() * t.facing;
   }
 }
 

@@ -304,7 +304,7 @@ int EkfSlam::merge_features(const std::vector<std::int64_t>& touched,
   for (std::int64_t id : touched) {
     int i = index_of(id);
     for (int j = 0; i >= 0 && j < num_features(); ++j) {
-      if (j == i) continue;
+      if (j == i || !sides_agree(features_[i].facing, features_[j].facing)) continue;
       const int ri = 3 + 2 * i, rj = 3 + 2 * j;
       const Eigen::Vector2d mi = x_.segment<2>(ri), mj = x_.segment<2>(rj);
       // h = m_i - f(m_j), f the identity or the opposite-normal form (-rho, alpha + pi) for lines
@@ -381,7 +381,10 @@ std::vector<EkfSlam::Candidate> EkfSlam::associate(const std::vector<Obs>& obs,
   for (int i = 0; i < num_obs; ++i) {
     const Eigen::Vector2d a = transform_point(prior_pose, obs[i].end0),
                           b = transform_point(prior_pose, obs[i].end1);
+    const Eigen::Vector2d side = observer_side(prior_pose, obs[i].z);
     for (int j = 0; j < num_features(); ++j) {
+      // The other face of a wall is another line (a new one, not one rejected as near a feature).
+      if (!sides_agree(features_[j].facing, side)) continue;
       Candidate c = linearize(obs[i], i, j, predicted[static_cast<std::size_t>(j)]);
       if (!(c.d2 < new_gate_)) continue;
       if (!overlaps(a, b, x_.segment<2>(3 + 2 * j), features_[j].end0, features_[j].end1)) continue;
@@ -493,6 +496,7 @@ std::vector<std::int64_t> EkfSlam::record_matches(const PendingObserve& begun, O
     f.misses = 0;
     f.last_seen = scan_count_;
     f.seen_path = path_length_;
+    f.facing = observer_side(pose, o.z);
     matched_ids.push_back(f.id);
     res->matched_lines.push_back(c.obs);
     res->matched_feature_ids.push_back(f.id);
@@ -536,6 +540,7 @@ std::vector<EkfSlam::FreeLine> EkfSlam::free_lines(const PendingObserve& begun,
     l.C = J_g_xr * P_.topLeftCorner<3, 3>() * J_g_xr.transpose() + J_g_z * o.R * J_g_z.transpose();
     l.a = transform_point(pose, o.end0);
     l.b = transform_point(pose, o.end1);
+    l.side = observer_side(pose, o.z);
     out.push_back(l);
   }
   return out;
@@ -553,7 +558,7 @@ std::vector<int> EkfSlam::associate_tentative(const std::vector<FreeLine>& lines
       const Tentative& c = tentative_[t];
       const Eigen::Vector2d d = line_difference(l.m, c.m);
       const double d2 = mahalanobis_sq(d, l.C + c.C);
-      if (d2 < gate_ && overlaps(l.a, l.b, c.m, c.end0, c.end1)) {
+      if (d2 < gate_ && overlaps(l.a, l.b, c.m, c.end0, c.end1) && sides_agree(c.facing, l.side)) {
         tpairs.push_back({static_cast<int>(k), static_cast<int>(t), d2});
       }
     }
@@ -590,17 +595,18 @@ std::vector<EkfSlam::NewFeature> EkfSlam::update_tentatives(const PendingObserve
       grow_extent(&c.end0, &c.end1, l.m, l.a, l.b);
       c.m = l.m;
       c.C = l.C;
+      c.facing = l.side;
       if (c.count >= config_.min_observations && room) {
-        news.push_back({c.id, o.z, o.R, c.end0, c.end1, c.count});
+        news.push_back({c.id, o.z, o.R, c.end0, c.end1, c.count, l.side});
         res->promoted_ids.push_back(c.id);
         (*promoted)[t] = 1;
       }
     } else if (config_.min_observations <= 1 && room) {
-      news.push_back({next_id_, o.z, o.R, l.a, l.b, 1});
+      news.push_back({next_id_, o.z, o.R, l.a, l.b, 1, l.side});
       res->promoted_ids.push_back(next_id_++);
     } else if (config_.min_observations > 1 &&
                static_cast<int>(tentative_.size()) < config_.max_tentative) {
-      tentative_.push_back({next_id_++, l.m, l.C, l.a, l.b, 1, scan_count_});
+      tentative_.push_back({next_id_++, l.m, l.C, l.a, l.b, 1, scan_count_, l.side});
       ++res->num_new_tentative;
     } else {
       res->rejected_lines.push_back(l.obs);

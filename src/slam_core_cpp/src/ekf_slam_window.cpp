@@ -209,6 +209,7 @@ void EkfSlam::deactivate(const std::vector<int>& indices) {
     d.end1 = f.end1;
     d.hits = f.hits;
     d.seen_path = f.seen_path;
+    d.facing = f.facing;
     Dormant& stored = dormant_[f.id] = d;
     if (cell_size_ > 0.0) index_dormant(f.id, &stored);
   }
@@ -241,6 +242,7 @@ void EkfSlam::reactivate(const std::vector<std::int64_t>& ids) {
     f.hits = d.hits;
     f.misses = 0;
     f.last_seen = scan_count_;
+    f.facing = d.facing;
     f.seen_path = d.seen_path;  // an entry is not a match: the travel since the last one goes on
     features_.push_back(f);
     unindex_dormant(ids[a], d);

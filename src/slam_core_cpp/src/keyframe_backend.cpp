@@ -297,6 +297,7 @@ void KeyframeBackend::update_extent(std::int64_t id, const Pose2& pose, const Ke
   }
   lm.end0 = on_line(lm.m, lo);
   lm.end1 = on_line(lm.m, hi);
+  lm.facing = observer_side(pose, line.z);
 }
 
 void KeyframeBackend::recompute_extents() {

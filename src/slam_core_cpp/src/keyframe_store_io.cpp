@@ -266,6 +266,14 @@ void KeyframeBackend::import_state(const BackendState& s) {
   landmarks_ = std::move(landmarks);
   alias_ = std::move(alias);
   scans_ = std::move(records);
+  // The side each landmark faces (not stored): that of its newest observation.
+  for (const Keyframe& kf : keyframes_) {
+    for (const KeyframeLine& l : kf.lines) {
+      if (l.landmark_id < 0) continue;
+      const auto it = landmarks_.find(resolve(l.landmark_id));
+      if (it != landmarks_.end()) it->second.facing = observer_side(kf.pose, l.z);
+    }
+  }
   since_ = s.since;
   for (int i = 0; i < 9; ++i) since_cov_(i / 3, i % 3) = s.since_covariance(i);
   since_distance_ = s.scalars(0);

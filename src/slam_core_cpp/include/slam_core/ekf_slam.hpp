@@ -57,6 +57,9 @@ struct EkfConfig {
             // feature (a beam ending before it is occlusion, not absence)
   double extent_margin =
       0.5;  // [m] a match needs the observed segment to overlap the feature's extent +- this
+  bool line_sides =
+      false;  // a line seen from one side never matches (nor merges with) one seen from the other
+              // side: walls are opaque, their two faces are two lines (off: any side matches)
   bool merge_enabled =
       true;  // merge two features once they are compatible (the same wall added twice)
   double merge_confidence =
@@ -283,6 +286,8 @@ class EkfSlam {
     // (1 - 1/window_reentry_inflation) C^-1 of the stored marginal C it re-entered with (zero for a
     // feature that never left): what the inflation took away, given back when it leaves again.
     Eigen::Matrix2d reentry_information = Eigen::Matrix2d::Zero();
+    // observer_side of its last match (zero: not known, e.g. restored from a saved state)
+    Eigen::Vector2d facing = Eigen::Vector2d::Zero();
   };
   /// A feature outside the active window: its marginal when it left (moved with every correction
   /// since).
@@ -293,6 +298,7 @@ class EkfSlam {
     int hits;
     std::vector<std::int64_t> cells;  // its keys in the window's spatial index
     double seen_path = 0.0;           // [m] path_length_ at its last match (import: at the import)
+    Eigen::Vector2d facing = Eigen::Vector2d::Zero();  // as Feature::facing
   };
   /// A candidate line outside the state.
   struct Tentative {
@@ -302,6 +308,7 @@ class EkfSlam {
     Eigen::Vector2d end0, end1;
     int count;
     std::int64_t last_seen;
+    Eigen::Vector2d facing = Eigen::Vector2d::Zero();  // as Feature::facing
   };
   const std::vector<Feature>& features() const { return features_; }
   const std::vector<Tentative>& tentatives() const { return tentative_; }
@@ -396,6 +403,7 @@ class EkfSlam {
     Eigen::Matrix2d R;
     Eigen::Vector2d end0, end1;  // map frame
     int hits;
+    Eigen::Vector2d facing = Eigen::Vector2d::Zero();
   };
 
   int n_state() const { return static_cast<int>(x_.size()); }
@@ -406,6 +414,10 @@ class EkfSlam {
   bool overlaps(const Eigen::Vector2d& a_map, const Eigen::Vector2d& b_map,
                 const Eigen::Vector2d& m, const Eigen::Vector2d& e0,
                 const Eigen::Vector2d& e1) const;
+  /// same_side, or true with config line_sides off.
+  bool sides_agree(const Eigen::Vector2d& facing, const Eigen::Vector2d& side) const {
+    return !config_.line_sides || same_side(facing, side);
+  }
   /// Gating of obs against the state features at the prior mean with pose covariance P_rr, and
   /// association; near_feature: per observation, within new_gate_ of a feature.
   std::vector<Candidate> associate(const std::vector<Obs>& obs, const Eigen::Matrix3d& P_rr,
@@ -505,6 +517,7 @@ class EkfSlam {
     int obs;
     Eigen::Vector2d m, a, b;  // line, segment endpoints
     Eigen::Matrix2d C;
+    Eigen::Vector2d side;  // observer_side
   };
   /// The unmatched lines: those near a feature go to res->rejected_lines, the others come back as
   /// free lines.

@@ -71,4 +71,18 @@ inline Eigen::Vector2d line_difference(const Eigen::Vector2d& a, const Eigen::Ve
   return d;
 }
 
+/// The side a line z = (rho >= 0, alpha) observed from pose x faces: the unit normal in the map
+/// frame pointing from the line towards the observer (minus z's normal, rotated by x's heading).
+/// A wall has two faces, each seen from its own side only: a line seen from the other side is
+/// another face (or another wall).
+inline Eigen::Vector2d observer_side(const Pose2& x, const Eigen::Vector2d& z) {
+  return -Eigen::Vector2d(std::cos(z(1) + x(2)), std::sin(z(1) + x(2)));
+}
+
+/// Whether a line observed with `side` (observer_side) can be the line whose observers stood on
+/// `facing`'s side (zero: not known, anything can).
+inline bool same_side(const Eigen::Vector2d& facing, const Eigen::Vector2d& side) {
+  return !(facing.dot(side) < 0.0);
+}
+
 }  // namespace slam_core

@@ -82,6 +82,7 @@ struct BackendConfig {
       0.99;  // chi^2 (2 dof) gate of a line against a landmark under a hypothesis
   double loop_pose_sigma_xy = 0.05;     // [m] pose uncertainty added to R when scoring a hypothesis
   double loop_pose_sigma_theta = 0.02;  // [rad]
+  bool loop_line_sides = false;         // a line and a landmark seen from opposite sides never pair
   double loop_extent_margin =
       0.5;  // [m] the observed segment must overlap the landmark's extent +- this
   double loop_verify_tolerance =
@@ -214,6 +215,7 @@ struct Landmark {
   Eigen::Vector2d end0 = Eigen::Vector2d::Zero(), end1 = Eigen::Vector2d::Zero();  // extent [map]
   int first_keyframe = -1;  // the oldest and the newest keyframe that observed it
   int last_keyframe = -1;
+  Eigen::Vector2d facing = Eigen::Vector2d::Zero();  // observer_side of its newest observation
 };
 
 /// What a solve needs, copied (scans shared). The solve's keyframes are a subset (with their

@@ -58,6 +58,7 @@ class BackendConfig:
     loop_gate_confidence: float = 0.99  # chi^2 (2 dof) gate of a line against a landmark under a hypothesis
     loop_pose_sigma_xy: float = 0.05  # [m] pose uncertainty added to R when scoring a hypothesis
     loop_pose_sigma_theta: float = 0.02  # [rad]
+    loop_line_sides: bool = False  # a keyframe's line never pairs with a landmark seen from its other side
     loop_extent_margin: float = 0.5  # [m] the observed segment must overlap the landmark's extent +- this
     loop_verify_tolerance: float = 0.1  # [m] a beam endpoint is explained within this of an old keyframe's endpoint
     loop_min_score: float = 0.8  # fraction of endpoints (where old keyframes saw anything) that must be explained

@@ -48,6 +48,11 @@ class EkfConfig:
     prune_range_margin: float = 0.2  # [m] with the scan in the view, a miss needs beams passing this far beyond the
     # feature (a beam ending before it is occlusion, not absence)
     extent_margin: float = 0.5  # [m] the observed segment must overlap the feature's extent grown by this
+    line_sides: bool = False  # a line seen from one side never matches or merges with one seen from the other
+    # (walls are opaque: their two faces are two lines; a robot off by a corridor's width otherwise takes the
+    # corridor's far wall for the back of the near one). On in sick_lms.yaml; off by default: the simulator's walls
+    # have no thickness, a partition seen through doors from both sides is one line there (loop_short 0.118 -> 0.306,
+    # campus 0.835 -> 1.431 m optimized ATE with it on)
     merge_enabled: bool = True  # merge two features that became compatible (the same wall added twice)
     merge_confidence: float = 0.99  # chi^2 probability (2 dof) of the merge test on the feature difference
     merge_max_gap: float = 0.3  # [m] ... and their extents must overlap or be at most this far apart
