@@ -259,6 +259,7 @@ def test_merge_of_the_same_wall_added_twice():
         covariance=P2,
         feature_ids=np.array([0, 7]),
         feature_extents=np.vstack([snap["feature_extents"]] * 2),
+        feature_facings=np.vstack([snap["feature_facings"]] * 2),
         feature_hits=np.array([1, 1]),
         feature_misses=np.array([0, 0]),
         next_id=np.array(8),
@@ -562,6 +563,7 @@ def test_observe_in_two_halves_is_observe():
                 covariance=P,
                 feature_ids=np.append(snap["feature_ids"], snap["next_id"]),
                 feature_extents=np.vstack([snap["feature_extents"], snap["feature_extents"][:1]]),
+                feature_facings=np.vstack([snap["feature_facings"], snap["feature_facings"][:1]]),
                 feature_hits=np.append(snap["feature_hits"], 1),
                 feature_misses=np.append(snap["feature_misses"], 0),
                 next_id=snap["next_id"] + 1,
@@ -685,3 +687,26 @@ def test_a_wall_seen_from_its_other_side_is_another_line(line_sides):
     slam.predict([-4.0, 0.0, 0.0])
     assert list(slam.observe(lines([wall_x(2.0)])).matched_feature_ids) == [west]
     assert slam.num_features == 2  # the two faces, one line, never merged
+
+
+def test_the_sides_of_a_saved_filter_are_restored():
+    """The snapshot keeps each feature's side (feature_facings, dormant_facings): a restored filter still takes the
+    line behind the robot for the wall's other face. A snapshot saved before them restores with the sides not known:
+    the next match, from either side, sets it."""
+    config = immediate(line_sides=True, initial_sigma_xy=0.01)
+    slam = EkfSlam(config)
+    slam.observe(lines([wall_x(2.0)]))
+    west = slam.features().ids[0]
+    slam.predict([4.0, 0.0, 0.0])
+    snap = slam.get_snapshot()
+    np.testing.assert_allclose(snap["feature_facings"], [[-1.0, 0.0]], atol=1e-9)
+    behind = (2.0, math.pi, [[-2.0, 1.0], [-2.0, -1.0]])
+    restored = EkfSlam(config)
+    restored.set_snapshot(snap)
+    assert len(restored.observe(lines([behind])).matched_lines) == 0 and restored.num_features == 2
+    old = {k: v for k, v in snap.items() if k not in ("feature_facings", "dormant_facings")}
+    restored = EkfSlam(config)
+    restored.set_snapshot(old)
+    assert list(restored.observe(lines([behind])).matched_feature_ids) == [west]
+    with pytest.raises(ValueError, match="feature_facings"):
+        EkfSlam(config).set_snapshot(dict(snap, feature_facings=np.zeros((3, 2))))

@@ -300,6 +300,32 @@ void init_ekf(py::module_& m) {
           },
           "(d, 2): each dormant feature's rho, alpha (map frame)")
       .def_readwrite("dormant_hits", &EkfSnapshot::dormant_hits)
+      .def_property(
+          "feature_facings",
+          [](const EkfSnapshot& s) -> RowMatrixXd {
+            if (s.feature_facings.cols() != 2) return RowMatrixXd(0, 2);
+            return s.feature_facings;
+          },
+          [](EkfSnapshot& s, const RowMatrixXd& a) {
+            if (a.size() > 0 && a.cols() != 2) {
+              throw std::invalid_argument("feature_facings must have shape (n, 2)");
+            }
+            s.feature_facings = a.size() > 0 ? Eigen::MatrixXd(a) : Eigen::MatrixXd(0, 2);
+          },
+          "(n, 2) or (0, 2): the side each feature faces (a zero row or none: not known)")
+      .def_property(
+          "dormant_facings",
+          [](const EkfSnapshot& s) -> RowMatrixXd {
+            if (s.dormant_facings.cols() != 2) return RowMatrixXd(0, 2);
+            return s.dormant_facings;
+          },
+          [](EkfSnapshot& s, const RowMatrixXd& a) {
+            if (a.size() > 0 && a.cols() != 2) {
+              throw std::invalid_argument("dormant_facings must have shape (d, 2)");
+            }
+            s.dormant_facings = a.size() > 0 ? Eigen::MatrixXd(a) : Eigen::MatrixXd(0, 2);
+          },
+          "(d, 2) or (0, 2): the side each dormant feature faces")
       .def_readwrite("next_id", &EkfSnapshot::next_id)
       .def_readwrite("scan_count", &EkfSnapshot::scan_count)
       .def_readwrite("num_matched_last", &EkfSnapshot::num_matched_last);

@@ -481,10 +481,12 @@ EkfSnapshot EkfSlam::snapshot() const {
   s.state = x_;
   s.covariance = P_;
   s.feature_extents.resize(n, 4);
+  s.feature_facings.resize(n, 2);
   for (int j = 0; j < n; ++j) {
     const Feature& f = features_[j];
     s.feature_ids.push_back(f.id);
     s.feature_extents.row(j) << f.end0(0), f.end0(1), f.end1(0), f.end1(1);
+    s.feature_facings.row(j) = f.facing.transpose();
     s.feature_hits.push_back(f.hits);
     s.feature_misses.push_back(f.misses);
   }
@@ -492,6 +494,7 @@ EkfSnapshot EkfSlam::snapshot() const {
   s.dormant_lines.resize(d_count, 2);
   s.dormant_covariance.resize(d_count, 4);
   s.dormant_extents.resize(d_count, 4);
+  s.dormant_facings.resize(d_count, 2);
   int j = 0;
   for (const auto& kv : dormant_) {
     const Dormant& d = kv.second;
@@ -500,6 +503,7 @@ EkfSnapshot EkfSlam::snapshot() const {
     s.dormant_covariance.row(j) << d.C(0, 0), d.C(0, 1), d.C(1, 0), d.C(1, 1);
     s.dormant_extents.row(j) << d.end0(0), d.end0(1), d.end1(0), d.end1(1);
     s.dormant_hits.push_back(d.hits);
+    s.dormant_facings.row(j) = d.facing.transpose();
     ++j;
   }
   const int t = num_tentative();
@@ -533,6 +537,11 @@ void EkfSlam::restore(const EkfSnapshot& snapshot) {
       dn == 0 || (snapshot.dormant_lines.allFinite() && snapshot.dormant_covariance.allFinite() &&
                   snapshot.dormant_extents.allFinite()),
       "restore: dormant features not finite");
+  const bool dormant_facings = snapshot.dormant_facings.rows() > 0;
+  require(!dormant_facings ||
+              (snapshot.dormant_facings.rows() == static_cast<Eigen::Index>(dn) &&
+               snapshot.dormant_facings.cols() == 2 && snapshot.dormant_facings.allFinite()),
+          "restore: dormant_facings must be finite, (d, 2) or empty");
   std::vector<Eigen::Matrix2d> dormant_C(dn);
   for (std::size_t i = 0; i < dn; ++i) {
     const auto row = snapshot.dormant_covariance.row(static_cast<Eigen::Index>(i));
@@ -561,6 +570,12 @@ void EkfSlam::restore(const EkfSnapshot& snapshot) {
     joined.covariance.topLeftCorner(N0, N0) = snapshot.covariance;
     const Eigen::Index n0 = snapshot.feature_extents.rows();
     joined.feature_extents.conservativeResize(n0 + static_cast<Eigen::Index>(dn), 4);
+    // Facings: those given (a zero row where the active or the dormant ones are not).
+    joined.feature_facings = Eigen::MatrixXd::Zero(n0 + static_cast<Eigen::Index>(dn), 2);
+    if (snapshot.feature_facings.rows() == n0 && snapshot.feature_facings.cols() == 2)
+      joined.feature_facings.topRows(n0) = snapshot.feature_facings;
+    if (dormant_facings)
+      joined.feature_facings.bottomRows(static_cast<Eigen::Index>(dn)) = snapshot.dormant_facings;
     for (std::size_t i = 0; i < dn; ++i) {
       const Eigen::Index r = N0 + 2 * static_cast<Eigen::Index>(i);
       joined.state.segment<2>(r) = snapshot.dormant_lines.row(static_cast<Eigen::Index>(i));
@@ -597,6 +612,10 @@ void EkfSlam::restore(const EkfSnapshot& snapshot) {
               static_cast<int>(s.feature_misses.size()) == n,
           "restore: per-feature arrays must have n rows (extents (n, 4))");
   require(s.feature_extents.allFinite(), "restore: feature extents not finite");
+  const bool facings = s.feature_facings.rows() > 0;
+  require(!facings || (s.feature_facings.rows() == n && s.feature_facings.cols() == 2 &&
+                       s.feature_facings.allFinite()),
+          "restore: feature_facings must be finite, (n, 2) or empty");
   const std::size_t t = s.tentative_ids.size();
   require(s.tentative_lines.rows() == static_cast<Eigen::Index>(t) &&
               s.tentative_lines.cols() == 5 &&
@@ -643,6 +662,7 @@ void EkfSlam::restore(const EkfSnapshot& snapshot) {
     f.misses = s.feature_misses[j];
     f.last_seen = s.scan_count;
     f.seen_path = path_length_;
+    if (facings) f.facing = s.feature_facings.row(j).transpose();
     features_.push_back(f);
   }
   dormant_.clear();
@@ -660,6 +680,8 @@ void EkfSlam::restore(const EkfSnapshot& snapshot) {
     d.end1 = s.dormant_extents.row(static_cast<Eigen::Index>(i)).tail<2>().transpose();
     d.hits = s.dormant_hits[i];
     d.seen_path = path_length_;
+    if (dormant_facings && !into_state)
+      d.facing = s.dormant_facings.row(static_cast<Eigen::Index>(i)).transpose();
     dormant_[s.dormant_ids[i]] = d;
   }
   rebuild_dormant_index();

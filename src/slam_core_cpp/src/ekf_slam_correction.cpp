@@ -232,6 +232,9 @@ void EkfSlam::copy_map_prefix(const EkfSnapshot& map) {
     f.end1 << map.feature_extents(r, 2), map.feature_extents(r, 3);
     f.hits = map.feature_hits[j];
     f.misses = map.feature_misses[j];
+    if (map.feature_facings.rows() == static_cast<Eigen::Index>(m) &&
+        map.feature_facings.cols() == 2)
+      f.facing = map.feature_facings.row(r).transpose();
   }
 }
 

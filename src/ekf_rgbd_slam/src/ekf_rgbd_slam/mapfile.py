@@ -21,7 +21,9 @@ Version 3 saves the features outside the active window as ekf/dormant_ids, dorma
 dormant_covariance (d, 2, 2), dormant_extents (d, 2, 2), dormant_hits: O(d) bytes instead of a dense
 covariance over every feature (3.2 GB at 10 000 landmarks). ekf/state and ekf/covariance hold the active
 features only. Versions 1 and 2 (every feature in ekf/state and ekf/covariance, the dormant ones uncorrelated)
-still load: set_snapshot takes them without the dormant_* fields.
+still load: set_snapshot takes them without the dormant_* fields. ekf/feature_facings (n, 2) and ekf/dormant_facings
+(d, 2), the side each line was seen from (ekf/line_sides), are optional within version 3: without them the sides
+are not known and each feature's next match sets its own; the checksum leaves them out (they follow the matches).
 
 load() checks the manifest (when present), the version and every field before anything is built; any problem is
 a MapFileError "PATH: what is wrong". The caller replaces its state only with a complete load.
@@ -104,8 +106,10 @@ def checksum(arrays, prefixes=("ekf/", "kf/", "grid/")):
             "ekf/tentative_extents",
             "ekf/tentative_counts",
             "ekf/tentative_last_seen",
+            "ekf/feature_facings",
+            "ekf/dormant_facings",
         ):
-            continue  # bookkeeping of the scans, not the map
+            continue  # bookkeeping of the scans, not the map (a facing follows its feature's last match)
         digest.update(name.encode())
         digest.update(str(value.dtype).encode() + str(value.shape).encode())
         digest.update(value.tobytes())

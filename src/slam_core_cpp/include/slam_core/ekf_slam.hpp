@@ -179,6 +179,9 @@ struct EkfSnapshot {
   Eigen::MatrixXd covariance;
   std::vector<std::int64_t> feature_ids;
   Eigen::MatrixXd feature_extents;  // (n, 4): x0, y0, x1, y1 in the map frame [m]
+  // (n, 2) or (0, 2): the side each feature faces (observer_side of its last match; a zero row, or
+  // no rows: not known)
+  Eigen::MatrixXd feature_facings;
   std::vector<int> feature_hits;
   std::vector<int> feature_misses;
   std::vector<std::int64_t> tentative_ids;
@@ -194,6 +197,7 @@ struct EkfSnapshot {
   Eigen::MatrixXd dormant_covariance;  // (d, 4): row-major 2x2 of (rho, alpha)
   Eigen::MatrixXd dormant_extents;     // (d, 4): x0, y0, x1, y1 [m]
   std::vector<int> dormant_hits;
+  Eigen::MatrixXd dormant_facings;  // (d, 2) or (0, 2), as feature_facings
   std::int64_t next_id = 0;
   std::int64_t scan_count = 0;
   int num_matched_last = 0;

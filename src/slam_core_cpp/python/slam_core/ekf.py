@@ -213,6 +213,8 @@ SNAPSHOT_FIELDS = (
     "dormant_covariance",
     "dormant_extents",
     "dormant_hits",
+    "feature_facings",
+    "dormant_facings",
     "next_id",
     "scan_count",
     "num_matched_last",
@@ -227,6 +229,9 @@ OPTIONAL_FIELDS = {
     "dormant_covariance": np.zeros((0, 2, 2)),
     "dormant_extents": np.zeros((0, 2, 2)),
     "dormant_hits": np.zeros(0, dtype=np.int64),
+    # ekf/line_sides: without them every feature's side is not known (it takes that of its next match)
+    "feature_facings": np.zeros((0, 2)),
+    "dormant_facings": np.zeros((0, 2)),
 }
 
 
@@ -427,6 +432,8 @@ class EkfSlam:
                 "dormant_lines": (n_dormant, 2),
                 "dormant_covariance": (n_dormant, 2, 2),
                 "dormant_extents": (n_dormant, 2, 2),
+                "feature_facings": (-1, 2),
+                "dormant_facings": (-1, 2),
             }
             for name in SNAPSHOT_FIELDS:
                 value = _real_array(name, snapshot[name])
