@@ -156,6 +156,24 @@ py::tuple line_arrays(int n, const Row& row) {
       rows.size(), [&](std::size_t j) { return segment_rows(rows[j].end0, rows[j].end1); });
   return py::make_tuple(ids, rho, alpha, cov, ext);
 }
+
+/// Property `name` of EkfSnapshot over an (n, 2) matrix member: Python reads and writes (n, 2)
+/// arrays, an empty one as (0, 2); `shape` names n in the error ("(d, 2)").
+void def_pairs(py::class_<EkfSnapshot>& cls, const char* name, Eigen::MatrixXd EkfSnapshot::*member,
+               const char* shape, const char* doc) {
+  const std::string error = std::string(name) + " must have shape " + shape;
+  cls.def_property(
+      name,
+      [member](const EkfSnapshot& s) -> RowMatrixXd {
+        if ((s.*member).cols() != 2) return RowMatrixXd(0, 2);
+        return s.*member;
+      },
+      [member, error](EkfSnapshot& s, const RowMatrixXd& a) {
+        if (a.size() > 0 && a.cols() != 2) throw std::invalid_argument(error);
+        s.*member = a.size() > 0 ? Eigen::MatrixXd(a) : Eigen::MatrixXd(0, 2);
+      },
+      doc);
+}
 }  // namespace
 
 void init_ekf(py::module_& m) {
@@ -286,49 +304,16 @@ void init_ekf(py::module_& m) {
       .def_readwrite("tentative_counts", &EkfSnapshot::tentative_counts)
       .def_readwrite("tentative_last_seen", &EkfSnapshot::tentative_last_seen)
       .def_readwrite("dormant_ids", &EkfSnapshot::dormant_ids)
-      .def_property(
-          "dormant_lines",
-          [](const EkfSnapshot& s) -> RowMatrixXd {
-            if (s.dormant_lines.cols() != 2) return RowMatrixXd(0, 2);
-            return s.dormant_lines;
-          },
-          [](EkfSnapshot& s, const RowMatrixXd& a) {
-            if (a.size() > 0 && a.cols() != 2) {
-              throw std::invalid_argument("dormant_lines must have shape (d, 2)");
-            }
-            s.dormant_lines = a.size() > 0 ? Eigen::MatrixXd(a) : Eigen::MatrixXd(0, 2);
-          },
-          "(d, 2): each dormant feature's rho, alpha (map frame)")
       .def_readwrite("dormant_hits", &EkfSnapshot::dormant_hits)
-      .def_property(
-          "feature_facings",
-          [](const EkfSnapshot& s) -> RowMatrixXd {
-            if (s.feature_facings.cols() != 2) return RowMatrixXd(0, 2);
-            return s.feature_facings;
-          },
-          [](EkfSnapshot& s, const RowMatrixXd& a) {
-            if (a.size() > 0 && a.cols() != 2) {
-              throw std::invalid_argument("feature_facings must have shape (n, 2)");
-            }
-            s.feature_facings = a.size() > 0 ? Eigen::MatrixXd(a) : Eigen::MatrixXd(0, 2);
-          },
-          "(n, 2) or (0, 2): the side each feature faces (a zero row or none: not known)")
-      .def_property(
-          "dormant_facings",
-          [](const EkfSnapshot& s) -> RowMatrixXd {
-            if (s.dormant_facings.cols() != 2) return RowMatrixXd(0, 2);
-            return s.dormant_facings;
-          },
-          [](EkfSnapshot& s, const RowMatrixXd& a) {
-            if (a.size() > 0 && a.cols() != 2) {
-              throw std::invalid_argument("dormant_facings must have shape (d, 2)");
-            }
-            s.dormant_facings = a.size() > 0 ? Eigen::MatrixXd(a) : Eigen::MatrixXd(0, 2);
-          },
-          "(d, 2) or (0, 2): the side each dormant feature faces")
       .def_readwrite("next_id", &EkfSnapshot::next_id)
       .def_readwrite("scan_count", &EkfSnapshot::scan_count)
       .def_readwrite("num_matched_last", &EkfSnapshot::num_matched_last);
+  def_pairs(snapshot, "dormant_lines", &EkfSnapshot::dormant_lines, "(d, 2)",
+            "(d, 2): each dormant feature's rho, alpha (map frame)");
+  def_pairs(snapshot, "feature_facings", &EkfSnapshot::feature_facings, "(n, 2)",
+            "(n, 2) or (0, 2): the side each feature faces (a zero row or none: not known)");
+  def_pairs(snapshot, "dormant_facings", &EkfSnapshot::dormant_facings, "(d, 2)",
+            "(d, 2) or (0, 2): the side each dormant feature faces");
 
   py::class_<EkfSlam>(m, "EkfSlam")
       .def(py::init([](const EkfConfig& c, double x, double y, double theta) {
