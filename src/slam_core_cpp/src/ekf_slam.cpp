@@ -680,8 +680,7 @@ void EkfSlam::restore(const EkfSnapshot& snapshot) {
     d.end1 = s.dormant_extents.row(static_cast<Eigen::Index>(i)).tail<2>().transpose();
     d.hits = s.dormant_hits[i];
     d.seen_path = path_length_;
-    if (dormant_facings && !into_state)
-      d.facing = s.dormant_facings.row(static_cast<Eigen::Index>(i)).transpose();
+    if (dormant_facings) d.facing = s.dormant_facings.row(static_cast<Eigen::Index>(i)).transpose();
     dormant_[s.dormant_ids[i]] = d;
   }
   rebuild_dormant_index();

@@ -197,10 +197,12 @@ Hypothesis score_pose(const Pose2& x, const std::vector<KeyframeLine>& lines,
     Eigen::Vector2d a = Eigen::Vector2d::Zero(),
                     b = a;  // the segment [map], once a candidate passes
     bool placed = false;
-    const Eigen::Vector2d side = observer_side(x, l.z);
+    // (zero with loop_line_sides off: every side agrees, and no trigonometry on this hot path)
+    const Eigen::Vector2d side =
+        cfg.loop_line_sides ? observer_side(x, l.z) : Eigen::Vector2d::Zero().eval();
     for (int c = 0; c < static_cast<int>(cands.size()); ++c) {
       const Landmark& lm = *cands[static_cast<std::size_t>(c)].lm;
-      if (cfg.loop_line_sides && !same_side(lm.facing, side)) continue;
+      if (!same_side(lm.facing, side)) continue;
       // A necessary condition first, without trigonometry: |r_alpha| <= kMaxAlphaResidual needs the
       // normals that close in the same or in the opposite-normal form (the margin covers the
       // rounding of the exact residual below, so this skips only pairs the exact test rejects).
