@@ -234,6 +234,30 @@ def test_world_geometry_from_polylines_polygons_and_boxes():
     np.testing.assert_allclose(w.segments[4], [2.5, 1.0, 2.0, 0.0])  # the polygon closes itself
 
 
+def test_thick_walls_have_two_faces_and_closed_corners():
+    """wall_thickness: an L-shaped wall 0.2 m thick about (0, 0)-(4, 0)-(4, 3) and a free-standing one: each face
+    0.1 m from the centre line, seen from either side; the corner closed (both segments lengthened there by half the
+    thickness); the free ends not lengthened."""
+    w = World(
+        WorldConfig(walls=(((0.0, 0.0), (4.0, 0.0), (4.0, 3.0)), ((10.0, -1.0), (10.0, 1.0))), wall_thickness=0.2)
+    )
+    assert w.segments.shape == (3 * 4, 4)
+    r = cast_rays((2.0, 1.0), [-math.pi / 2], w.segments)[0]
+    assert r == pytest.approx(0.9, abs=1e-9)  # the inner face, 0.1 m above the centre line
+    assert cast_rays((2.0, -1.0), [math.pi / 2], w.segments)[0] == pytest.approx(0.9, abs=1e-9)  # the outer face
+    assert cast_rays((3.0, 1.5), [0.0], w.segments)[0] == pytest.approx(0.9, abs=1e-9)  # the second segment's face
+    # Just outside the corner, 0.05 m below the centre line: the first segment lengthened by 0.1 m closes it.
+    assert cast_rays((5.0, -0.05), [math.pi], w.segments)[0] == pytest.approx(0.9, abs=1e-9)
+    # The free end at x = 0 stays: a ray down at x = -0.05 passes it.
+    assert math.isinf(cast_rays((-0.05, 1.0), [-math.pi / 2], w.segments, 5.0)[0])
+    # The free-standing wall: its faces at x = 9.9 and 10.1, its ends at y = -1 and 1.
+    assert cast_rays((8.0, 0.0), [0.0], w.segments)[0] == pytest.approx(1.9, abs=1e-9)
+    assert cast_rays((12.0, 0.0), [math.pi], w.segments)[0] == pytest.approx(1.9, abs=1e-9)
+    assert cast_rays((10.0, 3.0), [-math.pi / 2], w.segments)[0] == pytest.approx(2.0, abs=1e-9)
+    with pytest.raises(ValueError, match="wall_thickness"):
+        WorldConfig(wall_thickness=-0.1)
+
+
 def test_every_shipped_world_and_sim_config_loads():
     worlds = sorted(glob.glob(package_path("worlds", "*.yaml")))
     configs = sorted(glob.glob(package_path("config", "sim_*.yaml")))
@@ -241,6 +265,12 @@ def test_every_shipped_world_and_sim_config_loads():
     assert {os.path.basename(p) for p in configs} >= {"sim_kinect.yaml", "sim_lds.yaml", "sim_lidar270.yaml"}
     for path in worlds:
         assert len(load_world(path).segments) > 0
+    # The back end's worlds have walls with two faces (lds.yaml's ekf/line_sides sees a wall from one side).
+    assert {n: load_world(n).config.wall_thickness for n in ("loop", "loop_short", "campus")} == {
+        "loop": 0.1,
+        "loop_short": 0.1,
+        "campus": 0.1,
+    }
     for path in configs:
         Simulator(load_yaml(SimConfig, path))
     assert load_sim_config("kinect") == SimConfig()

@@ -8,6 +8,7 @@
 name: campus
 start: [2.0, 0.0, 0.0]
 wall_height: 3.0
+wall_thickness: 0.1  # [m] walls have two faces (lds.yaml sets ekf/line_sides: a line is seen from one side)
 walls:
   # campus boundary (outdoor walls) with gates
   - [[-1.5, -1.5], [14.24, -1.5]]

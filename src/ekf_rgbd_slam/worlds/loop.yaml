@@ -11,6 +11,7 @@
 name: loop
 start: [6.0, 20.0, -1.5707963267948966]
 wall_height: 2.5
+wall_thickness: 0.1  # [m] walls have two faces (lds.yaml sets ekf/line_sides: a line is seen from one side)
 walls:
   - [[0, 0], [64, 0], [64, 40], [0, 40], [0, 0]]  # outside walls
   - [[13, 13], [51, 13], [51, 27], [13, 27], [13, 13]]  # courtyard of the inner block (closed)

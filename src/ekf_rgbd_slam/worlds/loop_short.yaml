@@ -10,6 +10,7 @@
 name: loop_short
 start: [6.0, 12.0, -1.5707963267948966]
 wall_height: 2.5
+wall_thickness: 0.1  # [m] walls have two faces (lds.yaml sets ekf/line_sides: a line is seen from one side)
 walls:
   - [[0, 0], [36, 0], [36, 22], [0, 22], [0, 0]]  # outside walls
   - [[11, 9], [25, 9], [25, 13], [11, 13], [11, 9]]  # courtyard of the inner block (closed)

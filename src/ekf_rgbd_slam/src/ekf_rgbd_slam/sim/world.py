@@ -4,6 +4,9 @@ A world file (worlds/NAME.yaml) has
   name, start [x, y, yaw] [m, m, rad], walls (open polylines, lists of [x, y] [m]),
   polygons (closed outlines: pillars, cabinets), boxes ([x_min, y_min, x_max, y_max] [m]),
   wall_height [m] (walls, polygons and boxes all stand from the floor z = 0 up to it),
+  wall_thickness [m] (0: walls are their centre lines, one line seen from both sides; > 0: every wall segment is
+  a rectangle that thick about its centre line, two faces and the end caps, lengthened by half the thickness
+  where it joins the next segment of its polyline so that corners close; polygons and boxes are outlines already),
   obstacles (vertical prisms {footprint: convex polygon [[x, y], ...], z: [z_min, z_max]} [m], e.g. a shelf),
   tables ({box: [x_min, y_min, x_max, y_max], top: [z_min, z_max], leg: side [m]}: a top slab on four square legs
   in the corners, i.e. five prisms),
@@ -11,7 +14,8 @@ A world file (worlds/NAME.yaml) has
   floors ({box: [x_min, y_min, x_max, y_max], scale_error: s}: floor patches, e.g. carpet, on which the wheel
   odometry over-reads both wheels' distances by the fraction s on top of the robot's own errors; the first box
   containing the robot counts).
-Walls end up in one (N, 4) array of segments [x0, y0, x1, y1] used by the ray caster. A planar scan at height z
+Walls end up in one (N, 4) array of segments [x0, y0, x1, y1] used by the ray caster (and by the map scorer as
+the true walls: with a thickness, the faces). A planar scan at height z
 sees the walls and the prisms whose z range contains z (like a Kinect's depthimage_to_laserscan row: it misses a
 table top above it and a low box below it); the depth camera sees everything (sensors.DepthCamera).
 A map_server map (YAML with `image`, `resolution`, `origin`, ...) also loads: the outlines of its occupied cells
@@ -100,6 +104,7 @@ class WorldConfig:
     polygons: Tuple[Tuple[Point, ...], ...] = ()  # closed outlines [m]
     boxes: Tuple[Tuple[float, float, float, float], ...] = ()  # axis-aligned [x_min, y_min, x_max, y_max] [m]
     wall_height: float = 2.5  # [m] height of walls, polygons and boxes
+    wall_thickness: float = 0.0  # [m] walls as rectangles this thick about their polylines (0: centre lines)
     obstacles: Tuple[PrismConfig, ...] = ()
     tables: Tuple[TableConfig, ...] = ()
     route: Tuple[Point, ...] = ()  # waypoints [m]
@@ -108,6 +113,8 @@ class WorldConfig:
     def __post_init__(self):
         if self.wall_height <= 0.0:
             raise ValueError("wall_height must be > 0")
+        if not 0.0 <= self.wall_thickness < 1.0:
+            raise ValueError("wall_thickness must be in [0, 1) m, got %r" % (self.wall_thickness,))
         for line in self.walls:
             if len(line) < 2:
                 raise ValueError("a wall polyline needs at least 2 points, got %r" % (line,))
@@ -124,6 +131,30 @@ def _polyline_segments(points, closed):
     if closed:
         p = np.vstack([p, p[:1]])
     return np.hstack([p[:-1], p[1:]])
+
+
+def _thick_polyline_segments(points, thickness):
+    """The outline (4 segments per wall segment) of a polyline wall `thickness` thick: each segment a rectangle
+    about it, lengthened by thickness / 2 at the ends where it joins the polyline's next or previous segment (a
+    closed polyline's first point is a joint too), so that the rectangles of a corner overlap and close it; free
+    ends (door jambs) stop at the polyline's end points. Faces inside a neighbouring rectangle stay (a ray from
+    outside never reaches them)."""
+    p = np.asarray(points, dtype=float)
+    closed = len(p) > 2 and np.allclose(p[0], p[-1])
+    half = 0.5 * thickness
+    out = []
+    for i in range(len(p) - 1):
+        a, b = p[i], p[i + 1]
+        length = np.linalg.norm(b - a)
+        if length == 0.0:
+            continue
+        d = (b - a) / length
+        n = np.array([-d[1], d[0]])
+        a = a - d * half if (i > 0 or closed) else a
+        b = b + d * half if (i < len(p) - 2 or closed) else b
+        corners = [a + n * half, b + n * half, b - n * half, a - n * half]
+        out.append(_polyline_segments(corners, True))
+    return np.vstack(out) if out else np.zeros((0, 4))
 
 
 class Prisms:
@@ -160,7 +191,10 @@ class World:
 
     def __init__(self, config):
         self.config = config
-        parts = [_polyline_segments(line, False) for line in config.walls]
+        if config.wall_thickness > 0.0:
+            parts = [_thick_polyline_segments(line, config.wall_thickness) for line in config.walls]
+        else:
+            parts = [_polyline_segments(line, False) for line in config.walls]
         parts += [_polyline_segments(poly, True) for poly in config.polygons]
         for x0, y0, x1, y1 in config.boxes:
             parts.append(_polyline_segments([(x0, y0), (x1, y0), (x1, y1), (x0, y1)], True))
