@@ -61,14 +61,19 @@ def ranges_at(pose, segments):
     return mm.astype(np.uint16)
 
 
-def build_store(estimate, truth, heading_sigma=0.05, old_world=WALLS + [BOX], new_world=WALLS + [MOVED_BOX]):
+def build_store(
+    estimate, truth, heading_sigma=0.05, old_world=WALLS + [BOX], new_world=WALLS + [MOVED_BOX], new_matches=()
+):
     """Old keyframes 0-2 (landmarks 0-3 the walls, 4 the box) and keyframe 3 at `truth`, estimated at `estimate`,
-    its lines unmatched (the filter did not recognise the place)."""
+    its lines unmatched (the filter did not recognise the place) but for new_matches: (index in new_world, landmark)
+    pairs the filter matched (the landmark then seen by keyframe 3 too)."""
     old_poses = [(-0.8, 0.1, 0.0), (0.0, 0.0, 0.05), (0.8, -0.1, 0.1)]
     kfs = []
     for k, pose in enumerate(old_poses):
         kfs.append((pose, pose, 0.8 * k, [(j, seg) for j, seg in enumerate(old_world)], ranges_at(pose, old_world)))
-    kfs.append((estimate, truth, 60.0, [(-1, seg) for seg in new_world], ranges_at(truth, new_world)))
+    matched = dict(new_matches)
+    new_lines = [(matched.get(i, -1), seg) for i, seg in enumerate(new_world)]
+    kfs.append((estimate, truth, 60.0, new_lines, ranges_at(truth, new_world)))
     a = {name: [] for name in kf.STATE_FIELDS}
     for k, (est, true_pose, path, lines, ranges) in enumerate(kfs):
         a["kf_stamp"].append(float(k))
@@ -96,7 +101,7 @@ def build_store(estimate, truth, heading_sigma=0.05, old_world=WALLS + [BOX], ne
         a["landmark_id"].append(j)
         a["landmark_m"].append(line_of(seg))
         a["landmark_ends"].append(np.array(seg).reshape(2, 2))
-        a["landmark_keyframes"].append((0, 2))
+        a["landmark_keyframes"].append((0, 3 if j in matched.values() else 2))
     out = {
         name: np.array(a[name], dtype=dtype).reshape((-1,) + shape) for name, (dtype, shape) in kf.STATE_FIELDS.items()
     }
@@ -215,3 +220,27 @@ def test_a_wall_s_other_face_is_not_paired_with_it():
     xy, th = pose_error(loop, (truth[0] - 0.2, truth[1], truth[2]))
     assert xy < 0.02 and th < 0.01, loop.pose
     assert not propose(dataclasses.replace(config, loop_line_sides=True), **args).proposed
+
+
+def test_a_line_the_filter_matched_anchors_a_corridor_revisit():
+    """backend/loop_seen_anchors. The newest keyframe is back in a mapped corridor, its estimate 0.5 m across it
+    (the drift of a loop), and sees the two walls and a cabinet's front (old landmarks, all parallel: they fix the
+    position across the corridor and the heading, not along it) and the corridor's end wall, which the filter
+    re-identified (its gate allows the error, which is along the wall). Seen now, the end wall is no candidate: no
+    crossing pair of old lines exists and nothing is proposed. As an anchor it pairs with its own line only, fixes the
+    position along the corridor, and the truth is proposed, closing on the three old lines (the anchor's pair is an
+    identity already, not an association). As on the simulator's campus and loop_short revisits."""
+    corridor = [[-10.0, -1.0, 10.0, -1.0], [10.0, 1.0, -10.0, 1.0], [1.0, -0.7, 2.5, -0.7], [10.0, -1.0, 10.0, 1.0]]
+    truth, estimate = (0.1, 0.05, 0.02), (0.1, 0.55, 0.04)
+    args = dict(estimate=estimate, truth=truth, old_world=corridor, new_world=corridor, new_matches=[(3, 3)])
+    config = dataclasses.replace(BASE, loop_search_angle_max=0.5)
+    assert not propose(config, **args).proposed
+    loop = propose(dataclasses.replace(config, loop_seen_anchors=True), **args)
+    assert loop.proposed and loop.num_lines == 3
+    assert sorted(lm for _, lm in loop.associations) == [0, 1, 2]
+    xy, th = pose_error(loop, truth)
+    assert xy < 0.02 and th < 0.01, loop.pose
+    # The anchors alone fix no closure: the same revisit with only the two walls old proposes nothing.
+    args["old_world"], args["new_world"] = corridor[:2] + corridor[3:], corridor[:2] + corridor[3:]
+    args["new_matches"] = [(2, 2)]
+    assert not propose(dataclasses.replace(config, loop_seen_anchors=True), **args).proposed

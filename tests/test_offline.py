@@ -195,23 +195,22 @@ def test_loop_closed_by_the_back_end_on_its_worker_thread(loop_bag, tmp_path):
     """The node's way of running the back end (solves, the closure check and renders on a worker thread, results
     taken at later scans) on the loop world, whose closure the filter's gate cannot see: the closure is kept, the
     grid is re-rendered, and the optimized trajectory beats the filter alone by as much as the in-thread run does.
-    Measured: filter alone 2.27 m ATE, odometry 1.81 m, back end in-thread 0.91 m.
+    Measured (10 cm walls, lds.yaml): filter alone 1.67 m ATE, odometry 1.81 m, back end in-thread 0.034 m, on the
+    worker 0.034 m (the closure at keyframe 608 kept in both).
 
     Scan links off (lds.yaml has them on): they make each keyframe's solve ~3 ms longer, and fed as fast as the
-    runner reads, the worker then lags the scans so far that the closure, proposed a few keyframes before the route
-    ends, was confirmed in only 2 of 6 runs (with links: optimized 0.49-0.51 m without the closure, 0.16 m with
-    it). The worker mechanism is what this test is about; at the bag's own rate the node keeps up (test_ros_loop_closure)."""
+    runner reads, the worker lags the scans further (with them: 0.036 m on the worker). The worker mechanism is what
+    this test is about; at the bag's own rate the node keeps up (test_ros_loop_closure)."""
     config, _ = load_config(
-        {"base_frame": "base_footprint", "backend": {"scan_link": False, "closure_landmark_medoid": False}},
-        os.path.join(config_dir(), "lds.yaml"),
+        {"base_frame": "base_footprint", "backend": {"scan_link": False}}, os.path.join(config_dir(), "lds.yaml")
     )
     m = offline.run_bag(
         loop_bag, config, str(tmp_path), ground_truth_topic="/ground_truth", progress=False, background=True
     )["metrics"]
     assert m["loops_closed"] >= 1 and m["grid_renders"] >= 2, m
     assert not m.get("failed"), m
-    assert m["ate_rmse_optimized"] < 0.6 * m["ate_rmse_odometry"], m
-    assert m["ate_rmse_optimized"] < 1.2, m
+    assert m["ate_rmse_optimized"] < 0.1 * m["ate_rmse_odometry"], m
+    assert m["ate_rmse_optimized"] < 0.2, m
 
 
 def test_an_odometry_outage_skips_the_scans_inside_it(office_bag, tmp_path):

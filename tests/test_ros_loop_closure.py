@@ -25,16 +25,16 @@ from ekf_rgbd_slam.sim.world import load_world  # noqa: E402
 
 RATE = 6.0  # playback speed (the bag holds 203 s: ~35 s of playback)
 TAIL = 6.0  # [s] stationary tail: > map_update_interval (5 s), so a map after the closure is published
-# Measured (offline runner, this bag, lds.yaml; maps aligned by trajectory as bench_backend does): back end 0.059 m
-# mean distance of occupied cells to the walls, 0.0 % ghost cells (> 0.25 m from any wall), optimized ATE 0.118 m;
-# filter alone 0.378 m, 42.9 % ghosts, ATE 1.156 m; odometry ATE 1.635 m. Through the node at 6x (two runs): one jump
-# of 2.62 m, pose after it 0.009-0.010 m from the ground truth; /map before the closure 16.5 % ghosts (0.196 m mean),
-# after it 0.4 % (0.065 m).
+# Measured (offline runner, this bag, lds.yaml, 10 cm walls; maps aligned by trajectory as bench_backend does): back
+# end optimized ATE 0.021 m; filter alone 0.168 m mean distance of occupied cells to the walls, 13.9 % ghost cells
+# (> 0.25 m from any wall), ATE 0.914 m; odometry ATE 1.635 m. Through the node at 6x: one jump of 2.08 m; /map before
+# the closure 11.2 % ghosts (0.145 m mean), after it 0.0 % (0.026 m).
 MAX_GHOST_FRACTION = 0.03  # after the closure
 MAX_MEAN_DISTANCE = 0.10  # [m] after the closure
-MIN_GHOST_FRACTION_WITHOUT_CLOSURE = 0.10  # the filter alone, its map in the ground-truth frame (measured 18.3 %)
-MIN_GHOST_FRACTION_BEFORE = 0.08  # the node's last map before the closure (measured 16.5 %)
+MIN_GHOST_FRACTION_WITHOUT_CLOSURE = 0.10  # the filter alone, its map in the ground-truth frame (measured 13.9 %)
+MIN_GHOST_FRACTION_BEFORE = 0.08  # the node's last map before the closure (measured 11.2 %)
 MIN_ODOMETRY_ATE = 1.0  # [m] the bag's odometry is this far off (else the world proves nothing)
+MIN_FILTER_ATE = 0.6  # [m] ... and the filter alone (measured 0.914 m)
 JUMP = 1.0  # [m] a change of map->odom between consecutive transforms counted as a jump
 MAX_POSE_ERROR_AFTER = 0.3  # [m] map->odom (+) odometry against the ground truth after the jump
 
@@ -102,7 +102,7 @@ def test_only_the_back_end_closes_the_loop(loop_bag, tmp_path):
     )
     assert score.ghost_fraction > MIN_GHOST_FRACTION_WITHOUT_CLOSURE
     assert result["metrics"]["ate_rmse_odometry"] > MIN_ODOMETRY_ATE
-    assert result["metrics"]["ate_rmse_estimate"] > MIN_ODOMETRY_ATE
+    assert result["metrics"]["ate_rmse_estimate"] > MIN_FILTER_ATE
 
 
 def test_node_closes_the_loop_on_map_and_tf(ros, loop_bag):

@@ -51,6 +51,7 @@ void init_backend(py::module_& m) {
       .def_readwrite("loop_pose_sigma_xy", &BackendConfig::loop_pose_sigma_xy)
       .def_readwrite("loop_pose_sigma_theta", &BackendConfig::loop_pose_sigma_theta)
       .def_readwrite("loop_line_sides", &BackendConfig::loop_line_sides)
+      .def_readwrite("loop_seen_anchors", &BackendConfig::loop_seen_anchors)
       .def_readwrite("loop_extent_margin", &BackendConfig::loop_extent_margin)
       .def_readwrite("loop_verify_tolerance", &BackendConfig::loop_verify_tolerance)
       .def_readwrite("loop_min_score", &BackendConfig::loop_min_score)

@@ -157,11 +157,14 @@ struct Candidate {
   const Landmark* lm;
   double travel;                // [m] along the path since it was last seen
   double cos_alpha, sin_alpha;  // of lm->m(1), for score_pose's rho pre-check
+  int only_line =
+      -1;  // >= 0: an anchor (loop_seen_anchors), the landmark the filter matched this line to
 };
 
 struct Hypothesis {
   Pose2 pose = Pose2::Zero();
   std::vector<std::pair<int, int>> pairs;  // (line index, candidate index)
+  int old_pairs = 0;                       // of them with old landmarks (not anchors)
   double cost = 0.0;                       // sum of D^2
 };
 
@@ -201,6 +204,8 @@ Hypothesis score_pose(const Pose2& x, const std::vector<KeyframeLine>& lines,
     const Eigen::Vector2d side =
         cfg.loop_line_sides ? observer_side(x, l.z) : Eigen::Vector2d::Zero().eval();
     for (int c = 0; c < static_cast<int>(cands.size()); ++c) {
+      const int only_line = cands[static_cast<std::size_t>(c)].only_line;
+      if (only_line >= 0 && only_line != i) continue;
       const Landmark& lm = *cands[static_cast<std::size_t>(c)].lm;
       if (!same_side(lm.facing, side)) continue;
       // A necessary condition first, without trigonometry: |r_alpha| <= kMaxAlphaResidual needs the
@@ -241,6 +246,7 @@ Hypothesis score_pose(const Pose2& x, const std::vector<KeyframeLine>& lines,
     used_line.insert(p.line);
     used_cand.insert(p.cand);
     h.pairs.emplace_back(p.line, p.cand);
+    h.old_pairs += cands[static_cast<std::size_t>(p.cand)].only_line < 0 ? 1 : 0;
     h.cost += p.d2;
   }
   return h;
@@ -435,6 +441,18 @@ LoopClosure detect_loop(const BundleJob& job) {
            point_segment_distance(est.head<2>(), b.lm->end0, b.lm->end1);
   });
   if (cands.size() > 40) cands.resize(40);
+  // Anchors: each line the filter matched to a mapped landmark pairs with that landmark only. They
+  // fix what the old candidates leave open (along a corridor whose crossing lines were seen on the
+  // way here); a hypothesis still needs loop_min_lines pairs with old landmarks.
+  if (cfg.loop_seen_anchors) {
+    for (std::size_t i = 0; i < kf->lines.size(); ++i) {
+      const auto it = job.landmarks.find(kf->lines[i].landmark_id);
+      if (it == job.landmarks.end()) continue;
+      const Landmark& lm = it->second;
+      cands.push_back(Candidate{it->first, &lm, 0.0, std::cos(lm.m(1)), std::sin(lm.m(1)),
+                                static_cast<int>(i)});
+    }
+  }
   // The longest lines make the hypotheses.
   std::vector<int> order(kf->lines.size());
   for (std::size_t i = 0; i < order.size(); ++i) order[i] = static_cast<int>(i);
@@ -465,9 +483,14 @@ LoopClosure detect_loop(const BundleJob& job) {
       const KeyframeLine& lj = kf->lines[order[oj]];
       if (std::abs(std::sin(li.z(1) - lj.z(1))) < min_sin) continue;
       for (std::size_t a = 0; a < cands.size(); ++a) {
+        if (cands[a].only_line >= 0 && cands[a].only_line != order[oi]) continue;
         const Eigen::Vector2d& ma = cands[a].lm->m;
         for (std::size_t b = 0; b < cands.size(); ++b) {
           if (!crossing[a * num_cands + b]) continue;
+          // An anchor only with its own line, and never two anchors (that pose is the estimate's).
+          if (cands[b].only_line >= 0 &&
+              (cands[b].only_line != order[oj] || cands[a].only_line >= 0))
+            continue;
           const Eigen::Vector2d& mb = cands[b].lm->m;
           // The angle between the two lines must match (up to the normals' sides) before any pose
           // is solved.
@@ -505,8 +528,8 @@ LoopClosure detect_loop(const BundleJob& job) {
             const Eigen::Vector2d p = A.partialPivLu().solve(rhs);
             if ((p - est.head<2>()).norm() > radius) continue;
             const Hypothesis h = score_pose(Pose2(p(0), p(1), theta), kf->lines, cands, cfg, gate);
-            if (keep_all && static_cast<int>(h.pairs.size()) >= cfg.loop_min_lines)
-              hyps.push_back(h);
+            if (h.old_pairs < cfg.loop_min_lines) continue;
+            if (keep_all) hyps.push_back(h);
             if (h.pairs.size() > best.pairs.size() ||
                 (h.pairs.size() == best.pairs.size() && !h.pairs.empty() && h.cost < best.cost)) {
               best = h;
@@ -516,17 +539,19 @@ LoopClosure detect_loop(const BundleJob& job) {
       }
     }
   }
-  if (static_cast<int>(best.pairs.size()) < cfg.loop_min_lines) return out;
+  if (best.old_pairs < cfg.loop_min_lines) return out;
   // A hypothesis refined, scored again and verified against the raw scans of old keyframes near it.
   // False when it loses its lines in the refinement or no old keyframe is near.
   auto evaluate = [&](const Hypothesis& h, LoopClosure& lc) {
     const Pose2 refined = refine_pose(h.pose, h, kf->lines, cands);
     const Hypothesis final_h = score_pose(refined, kf->lines, cands, cfg, gate);
-    if (static_cast<int>(final_h.pairs.size()) < cfg.loop_min_lines) return false;
+    if (final_h.old_pairs < cfg.loop_min_lines) return false;
     std::vector<std::pair<double, int>> near;
     int anchor = -1;
-    for (const auto& pc : final_h.pairs)
-      anchor = std::max(anchor, cands[static_cast<std::size_t>(pc.second)].lm->last_keyframe);
+    for (const auto& pc : final_h.pairs) {
+      const Candidate& cand = cands[static_cast<std::size_t>(pc.second)];
+      if (cand.only_line < 0) anchor = std::max(anchor, cand.lm->last_keyframe);
+    }
     for (int k = 0; k < c; ++k) {
       if (path_c - job.all_path_lengths[static_cast<std::size_t>(k)] < cfg.loop_min_travel)
         continue;
@@ -548,11 +573,13 @@ LoopClosure detect_loop(const BundleJob& job) {
     lc.keyframe = c;
     lc.pose = refined;
     lc.correction = compose(refined, inverse(est));
-    lc.num_lines = static_cast<int>(final_h.pairs.size());
+    lc.num_lines = final_h.old_pairs;  // the anchors' pairs are identities already
     lc.anchor_keyframe = anchor;
     lc.associations.clear();
-    for (const auto& pc : final_h.pairs)
-      lc.associations.emplace_back(pc.first, cands[static_cast<std::size_t>(pc.second)].id);
+    for (const auto& pc : final_h.pairs) {
+      const Candidate& cand = cands[static_cast<std::size_t>(pc.second)];
+      if (cand.only_line < 0) lc.associations.emplace_back(pc.first, cand.id);
+    }
     return true;
   };
   if (!keep_all) {

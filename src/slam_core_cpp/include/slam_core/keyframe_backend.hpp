@@ -83,6 +83,9 @@ struct BackendConfig {
   double loop_pose_sigma_xy = 0.05;     // [m] pose uncertainty added to R when scoring a hypothesis
   double loop_pose_sigma_theta = 0.02;  // [rad]
   bool loop_line_sides = false;         // a line and a landmark seen from opposite sides never pair
+  // A line the filter matched to a mapped landmark pairs with it in the loop search (an anchor:
+  // hypotheses still need loop_min_lines pairs with old landmarks).
+  bool loop_seen_anchors = false;
   double loop_extent_margin =
       0.5;  // [m] the observed segment must overlap the landmark's extent +- this
   double loop_verify_tolerance =

@@ -59,6 +59,9 @@ class BackendConfig:
     loop_pose_sigma_xy: float = 0.05  # [m] pose uncertainty added to R when scoring a hypothesis
     loop_pose_sigma_theta: float = 0.02  # [rad]
     loop_line_sides: bool = False  # a keyframe's line never pairs with a landmark seen from its other side
+    # (anchors fix what old candidates leave open, e.g. the position along a corridor whose crossing lines were seen on
+    # the way in; the anchors' pairs help rank and refine a hypothesis, the closure merges only the old pairs)
+    loop_seen_anchors: bool = False  # a line the filter matched pairs with its landmark in the loop search (anchor)
     loop_extent_margin: float = 0.5  # [m] the observed segment must overlap the landmark's extent +- this
     loop_verify_tolerance: float = 0.1  # [m] a beam endpoint is explained within this of an old keyframe's endpoint
     loop_min_score: float = 0.8  # fraction of endpoints (where old keyframes saw anything) that must be explained
