@@ -23,6 +23,15 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data"
 CONFIGS = REPO / "src" / "ekf_rgbd_slam" / "config"
 
+BEFORE_SIDES = {
+    "ekf": {"line_sides": False},
+    "backend": {
+        "loop_line_sides": False,
+        "odometry_bias": False,
+        "loop_seen_anchors": False,
+        "loop_search_angle_sigmas": 0.0,
+    },
+}
 # (row, world, sim sensor config, slam config, seed, overrides)
 SIM_CASES = [
     ("office_kinect", "office", "kinect", "kinect.yaml", 0, {}),
@@ -45,24 +54,14 @@ SIM_CASES = [
     ("loop_short_lds", "loop_short", "lds", "lds.yaml", 0, {}),
     ("loop_short_lds_filter_only", "loop_short", "lds", "lds.yaml", 0, {"backend": {"enabled": False}}),
     ("campus_lds", "campus", "lds", "lds.yaml", 0, {}),  # 1.63 km, four loops (issue: campus scale)
-    # backend/odometry_bias (off in lds.yaml: campus gets worse), the scan links off (they add noise beside it)
-    ("loop_lds_odometry_bias", "loop", "lds", "lds.yaml", 0, {"backend": {"odometry_bias": True, "scan_link": False}}),
-    (
-        "loop_short_lds_odometry_bias",
-        "loop_short",
-        "lds",
-        "lds.yaml",
-        0,
-        {"backend": {"odometry_bias": True, "scan_link": False}},
-    ),
-    (
-        "campus_lds_odometry_bias",
-        "campus",
-        "lds",
-        "lds.yaml",
-        0,
-        {"backend": {"odometry_bias": True, "scan_link": False}},
-    ),
+    # other seeds of the same routes (the robot's noise draws; the worlds' floors the same)
+    ("loop_lds_seed1", "loop", "lds", "lds.yaml", 1, {}),
+    ("loop_short_lds_seed1", "loop_short", "lds", "lds.yaml", 1, {}),
+    ("campus_lds_seed1", "campus", "lds", "lds.yaml", 1, {}),
+    # lds.yaml before the side rule, the odometry biases, the loop search's anchors and its odometry heading window
+    ("loop_lds_before_sides", "loop", "lds", "lds.yaml", 0, BEFORE_SIDES),
+    ("loop_short_lds_before_sides", "loop_short", "lds", "lds.yaml", 0, BEFORE_SIDES),
+    ("campus_lds_before_sides", "campus", "lds", "lds.yaml", 0, BEFORE_SIDES),
 ]
 # (row, log, reference name, carmen_to_bag options)
 CARMEN_CASES = [
