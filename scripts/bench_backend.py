@@ -32,10 +32,17 @@ BEFORE_SIDES = {
         "loop_search_angle_sigmas": 0.0,
     },
 }
+# Worlds recorded with other wall thickness than their file's: name -> (world, wall_thickness [m])
+WORLD_VARIANTS = {"office_thick": ("office", 0.1)}
 # (row, world, sim sensor config, slam config, seed, overrides)
 SIM_CASES = [
     ("office_kinect", "office", "kinect", "kinect.yaml", 0, {}),
     ("office_kinect_seed1", "office", "kinect", "kinect.yaml", 1, {}),
+    ("office_kinect_seed2", "office", "kinect", "kinect.yaml", 2, {}),
+    # the office with 10 cm walls (a limitation: see the README)
+    ("office_thick_kinect", "office_thick", "kinect", "kinect.yaml", 0, {}),
+    ("office_thick_kinect_seed1", "office_thick", "kinect", "kinect.yaml", 1, {}),
+    ("office_thick_kinect_seed2", "office_thick", "kinect", "kinect.yaml", 2, {}),
     ("office_lds", "office", "lds", "lds.yaml", 0, {}),
     ("office_lidar270", "office", "lidar270", "lidar270.yaml", 0, {}),
     ("corridor_kinect", "corridor", "kinect", "kinect.yaml", 0, {}),
@@ -76,13 +83,17 @@ def run_sim(case, tmp):
     from ekf_rgbd_slam.config import load_config
     from ekf_rgbd_slam.sim.recorder import record_bag
     from ekf_rgbd_slam.sim.simulator import load_sim_config
-    from ekf_rgbd_slam.sim.world import load_world
+    from ekf_rgbd_slam.sim.world import World, load_world
     from ekf_rgbd_slam.trajectory import read_tum
 
-    name, world, sensor, slam_yaml, seed, overrides = case
-    bag = os.path.join(tmp, "%s_%s_%d.bag" % (world, sensor, seed))
+    name, world_name, sensor, slam_yaml, seed, overrides = case
+    base, thickness = WORLD_VARIANTS.get(world_name, (world_name, None))
+    world = load_world(base)
+    if thickness is not None:
+        world = World(dataclasses.replace(world.config, wall_thickness=thickness))
+    bag = os.path.join(tmp, "%s_%s_%d.bag" % (world_name, sensor, seed))
     if not os.path.exists(bag):
-        record_bag(dataclasses.replace(load_sim_config(sensor), world=world, seed=seed), bag)
+        record_bag(dataclasses.replace(load_sim_config(sensor), world=base, seed=seed), bag, world=world)
     config, _ = load_config(dict(overrides, base_frame="base_footprint"), str(CONFIGS / slam_yaml))
     out = os.path.join(tmp, name)
     result = offline.run_bag(bag, config, out, ground_truth_topic="/ground_truth", progress=False)
@@ -108,7 +119,7 @@ def run_sim(case, tmp):
         m["keyframe_scan_bytes"] / max(m["keyframes"], 1) if m.get("keyframes") else None
     )
     best = "optimized" if os.path.exists(os.path.join(out, "trajectory_optimized.tum")) else "estimate"
-    reference = map_scoring.world_reference(load_world(world), config.delta)
+    reference = map_scoring.world_reference(world, config.delta)
     score = map_scoring.score_map(
         os.path.join(out, "map.yaml"),
         read_tum(os.path.join(out, "trajectory_%s.tum" % best)),

@@ -204,3 +204,24 @@ def test_sim_record_cli(tmp_path):
     )
     assert bad.returncode == 2 and "nowhere" in bad.stderr
     assert not (tmp_path / "d.bag").exists()
+
+
+def test_sim_record_wall_thickness_overrides_the_worlds(tmp_path):
+    """--wall-thickness 0.1 on the office (walls without thickness): the LDS beam to the corridor's north wall, 1 m
+    from the start, is 5 cm shorter (the wall's near face); the same seed draws the same noise. Out of range: exit 2."""
+    from ekf_rgbd_slam.sim.recorder import main
+
+    def north_range(*options):
+        bag = tmp_path / ("o%d.bag" % len(list(tmp_path.glob("*.bag"))))
+        main(["--world", "office", "--sensor", "lds", "--duration", "0.2", "-o", str(bag)] + list(options))
+        with rosbag.Bag(str(bag)) as reader:
+            _, scan, _ = next(reader.read_messages(topics=["/scan"]))
+        beam = int(round((math.pi / 2 - scan.angle_min) / scan.angle_increment))
+        return scan.ranges[beam]
+
+    thin, thick = north_range(), north_range("--wall-thickness", "0.1")
+    assert thin == pytest.approx(1.0, abs=0.05)
+    assert thin - thick == pytest.approx(0.05, abs=0.01)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--world", "office", "--wall-thickness", "2", "-o", str(tmp_path / "bad.bag")])
+    assert exit_info.value.code == 2 and not (tmp_path / "bad.bag").exists()

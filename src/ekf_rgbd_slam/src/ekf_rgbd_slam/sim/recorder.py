@@ -158,6 +158,12 @@ def main(argv=None):
         action="store_true",
         help="ignore the world's floor patches (e.g. the loop world's carpet): robot errors only",
     )
+    parser.add_argument(
+        "--wall-thickness",
+        type=float,
+        metavar="M",
+        help="[m] the world's walls this thick (each face a line; 0: infinitely thin), overriding its wall_thickness",
+    )
     args = parser.parse_args(argv)
     try:
         config = load_sim_config(args.config or args.sensor)
@@ -168,9 +174,13 @@ def main(argv=None):
         }
         config = dataclasses.replace(config, **overrides)
         world = None
-        if args.no_floors:
-            world = load_world(config.world)
-            world = World(dataclasses.replace(world.config, floors=()))
+        if args.no_floors or args.wall_thickness is not None:
+            world_config = load_world(config.world).config
+            if args.no_floors:
+                world_config = dataclasses.replace(world_config, floors=())
+            if args.wall_thickness is not None:
+                world_config = dataclasses.replace(world_config, wall_thickness=args.wall_thickness)
+            world = World(world_config)
         summary = record_bag(config, args.output, args.tum, world=world)
     except (ConfigError, ValueError) as err:
         parser.error(str(err))
