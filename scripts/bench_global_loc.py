@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Benchmark of global localization (issue 18) in the simulated office, LDS lidar (5 Hz, 3.5 m): map
+"""Benchmark of global localization (issue 18) in the simulated office (10 cm walls), LDS lidar (5 Hz, 3.5 m): map
 the whole route (seed 0) and save; then for seeds 1..N a fresh bag (other odometry and range
 noise), entered at a different point of the route each, localized on the saved map from no guess
 (map/global_localization) for WINDOW seconds. Per run: time from the first scan to the search's
@@ -27,6 +27,7 @@ from ekf_rgbd_slam import bagio, offline  # noqa: E402
 from ekf_rgbd_slam.config import config_dir, load_config  # noqa: E402
 from ekf_rgbd_slam.sim.recorder import record_bag  # noqa: E402
 from ekf_rgbd_slam.sim.simulator import load_sim_config  # noqa: E402
+from ekf_rgbd_slam.sim.world import World, load_world  # noqa: E402
 import dataclasses  # noqa: E402
 
 TARGET_CONVERGED = 9  # of 10 runs ...
@@ -37,6 +38,7 @@ TARGET_LATENCY_P99_MS = 5.0  # [ms] scan -> ~pose
 WINDOW = 40.0  # [s] of each localization run
 SETTLE = 2.0  # [s] after the answer before the error counts (the filter absorbs the search's sigma)
 LDS = os.path.join(config_dir(), "lds.yaml")
+WALL_THICKNESS = 0.1  # [m]
 
 
 def config(**params):
@@ -107,9 +109,12 @@ def main(argv=None):
     work = args.work or tempfile.mkdtemp(prefix="bench_global_loc_")
     os.makedirs(work, exist_ok=True)
     sim = load_sim_config("lds")
+    # The office with 10 cm walls (lds.yaml sees a wall from one side: ekf/line_sides)
+    base = load_world(sim.world)
+    world = World(dataclasses.replace(base.config, wall_thickness=WALL_THICKNESS))
     map_bag = os.path.join(work, "office_lds_seed0.bag")
     if not os.path.exists(map_bag):
-        record_bag(sim, map_bag)
+        record_bag(sim, map_bag, world=world)
     map_dir = os.path.join(work, "map")
     if not os.path.exists(os.path.join(map_dir, "map.slam.npz")):
         offline.run_bag(map_bag, config(), map_dir, ground_truth_topic="/ground_truth", progress=False)
@@ -118,7 +123,7 @@ def main(argv=None):
     for k in range(1, args.runs + 1):
         bag = os.path.join(work, "office_lds_seed%d.bag" % k)
         if not os.path.exists(bag):
-            record_bag(dataclasses.replace(sim, seed=k), bag)
+            record_bag(dataclasses.replace(sim, seed=k), bag, world=world)
         start = 10.0 + (k - 1) * 40.0  # [s] entered at a different place of the route each
         wall = time.perf_counter()
         row = localize(bag, prefix, start)
