@@ -83,14 +83,12 @@ def run_sim(case, tmp):
     from ekf_rgbd_slam.config import load_config
     from ekf_rgbd_slam.sim.recorder import record_bag
     from ekf_rgbd_slam.sim.simulator import load_sim_config
-    from ekf_rgbd_slam.sim.world import World, load_world
+    from ekf_rgbd_slam.sim.world import load_world
     from ekf_rgbd_slam.trajectory import read_tum
 
     name, world_name, sensor, slam_yaml, seed, overrides = case
     base, thickness = WORLD_VARIANTS.get(world_name, (world_name, None))
-    world = load_world(base)
-    if thickness is not None:
-        world = World(dataclasses.replace(world.config, wall_thickness=thickness))
+    world = load_world(base, wall_thickness=thickness)
     bag = os.path.join(tmp, "%s_%s_%d.bag" % (world_name, sensor, seed))
     if not os.path.exists(bag):
         record_bag(dataclasses.replace(load_sim_config(sensor), world=base, seed=seed), bag, world=world)

@@ -27,7 +27,7 @@ from ekf_rgbd_slam import bagio, offline  # noqa: E402
 from ekf_rgbd_slam.config import config_dir, load_config  # noqa: E402
 from ekf_rgbd_slam.sim.recorder import record_bag  # noqa: E402
 from ekf_rgbd_slam.sim.simulator import load_sim_config  # noqa: E402
-from ekf_rgbd_slam.sim.world import World, load_world  # noqa: E402
+from ekf_rgbd_slam.sim.world import load_world  # noqa: E402
 import dataclasses  # noqa: E402
 
 TARGET_CONVERGED = 9  # of 10 runs ...
@@ -110,8 +110,7 @@ def main(argv=None):
     os.makedirs(work, exist_ok=True)
     sim = load_sim_config("lds")
     # The office with 10 cm walls (lds.yaml sees a wall from one side: ekf/line_sides)
-    base = load_world(sim.world)
-    world = World(dataclasses.replace(base.config, wall_thickness=WALL_THICKNESS))
+    world = load_world(sim.world, wall_thickness=WALL_THICKNESS)
     map_bag = os.path.join(work, "office_lds_seed0.bag")
     if not os.path.exists(map_bag):
         record_bag(sim, map_bag, world=world)

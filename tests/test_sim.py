@@ -258,6 +258,19 @@ def test_thick_walls_have_two_faces_and_closed_corners():
         WorldConfig(wall_thickness=-0.1)
 
 
+def test_load_world_with_another_wall_thickness():
+    """load_world(name, wall_thickness=t): the file's world with its walls t thick (each wall segment a rectangle:
+    4 segments instead of 1), everything else as in the file; outside [0, 1) ValueError."""
+    thin = load_world("office")
+    thick = load_world("office", wall_thickness=0.1)
+    assert thin.config.wall_thickness == 0.0 and thick.config.wall_thickness == 0.1
+    num_wall_segments = sum(len(line) - 1 for line in thin.config.walls)
+    assert len(thick.segments) - len(thin.segments) == 3 * num_wall_segments
+    assert thick.config.route == thin.config.route and thick.config.boxes == thin.config.boxes
+    with pytest.raises(ValueError, match="wall_thickness"):
+        load_world("office", wall_thickness=1.5)
+
+
 def test_every_shipped_world_and_sim_config_loads():
     worlds = sorted(glob.glob(package_path("worlds", "*.yaml")))
     configs = sorted(glob.glob(package_path("config", "sim_*.yaml")))

@@ -175,12 +175,9 @@ def main(argv=None):
         config = dataclasses.replace(config, **overrides)
         world = None
         if args.no_floors or args.wall_thickness is not None:
-            world_config = load_world(config.world).config
+            world = load_world(config.world, wall_thickness=args.wall_thickness)
             if args.no_floors:
-                world_config = dataclasses.replace(world_config, floors=())
-            if args.wall_thickness is not None:
-                world_config = dataclasses.replace(world_config, wall_thickness=args.wall_thickness)
-            world = World(world_config)
+                world = World(dataclasses.replace(world.config, floors=()))
         summary = record_bag(config, args.output, args.tum, world=world)
     except (ConfigError, ValueError) as err:
         parser.error(str(err))

@@ -303,13 +303,19 @@ def load_map_server_world(path):
     return World(WorldConfig(name=name, walls=tuple(((s[0], s[1]), (s[2], s[3])) for s in segments.tolist())))
 
 
-def load_world(name_or_path):
-    """Load a World by shipped name or YAML path (world file or map_server map); unknown keys raise ConfigError."""
+def load_world(name_or_path, wall_thickness=None):
+    """Load a World by shipped name or YAML path (world file or map_server map); unknown keys raise ConfigError.
+    wall_thickness [m]: its walls this thick instead of the file's (ValueError outside [0, 1))."""
     path = world_path(name_or_path)
     if not os.path.isfile(path):
         raise ConfigError("world %r not found (looked for %s)" % (name_or_path, path))
     with open(path) as f:
         head = yaml.safe_load(f)
-    if isinstance(head, dict) and "image" in head:
-        return load_map_server_world(path)
-    return World(load_yaml(WorldConfig, path))
+    world = (
+        load_map_server_world(path)
+        if isinstance(head, dict) and "image" in head
+        else World(load_yaml(WorldConfig, path))
+    )
+    if wall_thickness is None:
+        return world
+    return World(dataclasses.replace(world.config, wall_thickness=wall_thickness))
