@@ -32,6 +32,7 @@ BEFORE_SIDES = {
         "loop_search_angle_sigmas": 0.0,
     },
 }
+GROWING_WINDOW = {"backend": {"loop_search_angle_sigmas": 0.0}}
 # Worlds recorded with other wall thickness than their file's: name -> (world, wall_thickness [m])
 WORLD_VARIANTS = {"office_thick": ("office", 0.1)}
 # (row, world, sim sensor config, slam config, seed, overrides)
@@ -69,6 +70,12 @@ SIM_CASES = [
     ("loop_lds_before_sides", "loop", "lds", "lds.yaml", 0, BEFORE_SIDES),
     ("loop_short_lds_before_sides", "loop_short", "lds", "lds.yaml", 0, BEFORE_SIDES),
     ("campus_lds_before_sides", "campus", "lds", "lds.yaml", 0, BEFORE_SIDES),
+    # the campus with a 180 deg SICK and the CARMEN logs' config: the campus-scale case of that sensor class
+    ("campus_sick_lms", "campus", "sick_lms", "sick_lms.yaml", 0, {}),
+    ("campus_sick_lms_seed1", "campus", "sick_lms", "sick_lms.yaml", 1, {}),
+    # sick_lms.yaml before 2026-12-25: the loop search's heading window grew by loop_search_growth per metre
+    ("campus_sick_lms_growing_window", "campus", "sick_lms", "sick_lms.yaml", 0, GROWING_WINDOW),
+    ("campus_sick_lms_growing_window_seed1", "campus", "sick_lms", "sick_lms.yaml", 1, GROWING_WINDOW),
 ]
 # (row, log, reference name, carmen_to_bag options)
 CARMEN_CASES = [

@@ -292,6 +292,9 @@ def test_every_shipped_world_and_sim_config_loads():
     assert lds.angle_increment == pytest.approx(math.radians(1.0))
     assert (wide.frame_id, wide.num_beams, wide.range_min, wide.range_max) == ("laser", 1081, 0.05, 30.0)
     assert wide.angle_increment == pytest.approx(math.radians(0.25))
+    sick = load_sim_config("sick_lms").sensor
+    assert (sick.frame_id, sick.num_beams, sick.range_min, sick.range_max, sick.rate) == ("laser", 181, 0.05, 50.0, 5.0)
+    assert sick.angle_increment == pytest.approx(math.radians(1.0))
 
 
 def _write_map(tmp_path, occupied, negate=0):

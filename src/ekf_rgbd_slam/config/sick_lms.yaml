@@ -29,3 +29,10 @@ ekf:
   line_sides: true
 backend:
   loop_line_sides: true
+  # The loop search's heading window: loop_search_angle plus 3 sigmas of the odometry's heading since the candidate
+  # landmarks were last seen (instead of growing by loop_search_growth rad per metre, which opens it to +-pi after
+  # ~30 m). On the simulated campus with a SICK (sim_sick_lms.yaml, 1.63 km, 54-63 m odometry drift), seeds 0 / 1:
+  # optimized ATE 0.439 / 0.771 -> 0.451 / 0.509 m, closures rolled back 34 / 45 -> 0 / 0, back end 17 / 56 -> 4 / 14 s.
+  # On the 21-setting sweep, geo-mean ratio of the loop error (filtered / optimized): Intel 0.99 / 0.96, Örebro 0.98 /
+  # 0.97, Edmonton 1.00 / 1.00, no setting more than 20 % worse.
+  loop_search_angle_sigmas: 3

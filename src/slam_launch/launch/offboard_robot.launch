@@ -5,7 +5,7 @@
 <launch>
   <arg name="bag" default="" doc="play this bag (--clock) instead of running the simulator"/>
   <arg name="rate" default="1.0" doc="bag playback rate"/>
-  <arg name="sensor" default="kinect" doc="simulator sensor: kinect | kinect_depth | lds | lidar270"/>
+  <arg name="sensor" default="kinect" doc="simulator sensor: kinect | kinect_depth | lds | lidar270 | sick_lms"/>
   <arg name="world" default="office"/>
   <arg name="speed" default="1.0" doc="simulated time per wall-clock second"/>
 

@@ -3,7 +3,7 @@
      sensor:=kinect_depth maps the camera's depth images (camera/depth/image_raw + camera_info) instead of a scan,
      sensor:=kinect_points its point cloud (camera/depth/points). -->
 <launch>
-  <arg name="sensor" default="kinect" doc="kinect | kinect_depth | kinect_points | lds | lidar270"/>
+  <arg name="sensor" default="kinect" doc="kinect | kinect_depth | kinect_points | lds | lidar270 | sick_lms"/>
   <arg name="world" default="office" doc="office | corridor | path of a world YAML"/>
   <arg name="seed" default="0"/>
   <arg name="speed" default="1.0" doc="simulated time per wall-clock second"/>

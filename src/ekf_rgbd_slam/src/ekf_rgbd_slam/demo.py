@@ -156,7 +156,7 @@ def print_summary(result):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--sensor", default="kinect", help="kinect | lds | lidar270")
+    parser.add_argument("--sensor", default="kinect", help="kinect | lds | lidar270 | sick_lms")
     parser.add_argument("--world", default="office", help="office | corridor | a world YAML")
     parser.add_argument("--speed", type=float, default=4.0, help="simulated seconds per wall-clock second")
     parser.add_argument("--seed", type=int, default=0)

@@ -11,7 +11,7 @@ depth_camera.points also (or instead, without depth_camera.images) `camera/depth
 the same frames, organized, x y z float32 in the optical frame, as depth_image_proc's point_cloud_xyz makes it).
 Subscribed: `cmd_vel` (geometry_msgs/Twist): the first one switches the route off for good.
 Private params: ~config (sim YAML path; default config/sim_<~sensor>.yaml), ~sensor (kinect | kinect_depth |
-kinect_points | lds | lidar270),
+kinect_points | lds | lidar270 | sick_lms),
 ~world, ~seed, ~use_route, ~laps, ~duration (override the YAML), ~speed (real-time factor, 0 = as fast as
 possible: only for consumers that keep up), ~exit_when_done (shut down when done; else keep running standing still).
 """

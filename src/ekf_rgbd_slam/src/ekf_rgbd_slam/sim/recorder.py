@@ -145,8 +145,8 @@ def main(argv=None):
     parser.add_argument(
         "--sensor",
         default="kinect",
-        help="kinect | kinect_depth (+ depth images) | kinect_points (+ PointCloud2) | lds | lidar270 "
-        "(default kinect)",
+        help="kinect | kinect_depth (+ depth images) | kinect_points (+ PointCloud2) | lds | lidar270 | "
+        "sick_lms (default kinect)",
     )
     parser.add_argument("--world", help="world name (office, corridor, loop, campus) or YAML path")
     parser.add_argument("--seed", type=int)

@@ -73,7 +73,7 @@ def static_transform_specs(config):
 
 
 def sim_config_path(sensor):
-    """The shipped config/sim_SENSOR.yaml (kinect, lds, lidar270)."""
+    """The shipped config/sim_SENSOR.yaml (kinect, lds, lidar270, sick_lms, ...)."""
     return package_path("config", "sim_%s.yaml" % sensor)
 
 
