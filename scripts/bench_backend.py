@@ -32,7 +32,8 @@ BEFORE_SIDES = {
         "loop_search_angle_sigmas": 0.0,
     },
 }
-GROWING_WINDOW = {"backend": {"loop_search_angle_sigmas": 0.0}}
+NO_FREE_SPACE = {"backend": {"loop_verify_free_space": False}}
+SICK_BEFORE = {"backend": {"loop_search_angle_sigmas": 0.0, "loop_verify_free_space": False}}
 # Worlds recorded with other wall thickness than their file's: name -> (world, wall_thickness [m])
 WORLD_VARIANTS = {"office_thick": ("office", 0.1)}
 # (row, world, sim sensor config, slam config, seed, overrides)
@@ -73,9 +74,14 @@ SIM_CASES = [
     # the campus with a 180 deg SICK and the CARMEN logs' config: the campus-scale case of that sensor class
     ("campus_sick_lms", "campus", "sick_lms", "sick_lms.yaml", 0, {}),
     ("campus_sick_lms_seed1", "campus", "sick_lms", "sick_lms.yaml", 1, {}),
-    # sick_lms.yaml before 2026-12-25: the loop search's heading window grew by loop_search_growth per metre
-    ("campus_sick_lms_growing_window", "campus", "sick_lms", "sick_lms.yaml", 0, GROWING_WINDOW),
-    ("campus_sick_lms_growing_window_seed1", "campus", "sick_lms", "sick_lms.yaml", 1, GROWING_WINDOW),
+    ("campus_sick_lms_seed2", "campus", "sick_lms", "sick_lms.yaml", 2, {}),
+    # without the loop verification's free-space count (on in sick_lms.yaml since 2026-12-25)
+    ("campus_sick_lms_no_free_space", "campus", "sick_lms", "sick_lms.yaml", 0, NO_FREE_SPACE),
+    ("campus_sick_lms_no_free_space_seed1", "campus", "sick_lms", "sick_lms.yaml", 1, NO_FREE_SPACE),
+    ("campus_sick_lms_no_free_space_seed2", "campus", "sick_lms", "sick_lms.yaml", 2, NO_FREE_SPACE),
+    # sick_lms.yaml before 2026-12-25: neither, the loop search's heading window grew by loop_search_growth per metre
+    ("campus_sick_lms_before", "campus", "sick_lms", "sick_lms.yaml", 0, SICK_BEFORE),
+    ("campus_sick_lms_before_seed1", "campus", "sick_lms", "sick_lms.yaml", 1, SICK_BEFORE),
 ]
 # (row, log, reference name, carmen_to_bag options)
 CARMEN_CASES = [
@@ -137,10 +143,12 @@ def run_sim(case, tmp):
 
 def run_carmen(case, tmp):
     import subprocess
+
+    import numpy as np
     from ekf_rgbd_slam import map_scoring, offline, scoring
     from ekf_rgbd_slam.carmen import read_log, restamped_to_original
     from ekf_rgbd_slam.config import load_config
-    from ekf_rgbd_slam.trajectory import read_tum
+    from ekf_rgbd_slam.trajectory import Trajectory2D, read_tum
 
     name, log, ref, options = case
     bag = os.path.join(tmp, name + ".bag")
@@ -163,6 +171,16 @@ def run_carmen(case, tmp):
     for trajectory in ("estimate", "optimized", "odometry"):
         est = restamped_to_original(read_tum(os.path.join(out, "trajectory_%s.tum" % trajectory)), bag)
         row[trajectory] = {s.section: s.trans_mean for s in scoring.score_relations(est, relations)}
+    # The filtered loop relations split by whether a kept closure corrected the filter between their two poses
+    est = restamped_to_original(read_tum(os.path.join(out, "trajectory_estimate.tum")), bag)
+    stamps = result["metrics"].get("loop_closure_stamps", [])
+    closures = restamped_to_original(Trajectory2D(stamps, np.zeros((len(stamps), 3))), bag).stamps
+    trans, _, used = scoring.relation_errors(est, relations["loop"])
+    across = scoring.straddles(relations["loop"], closures)[used]
+    row["estimate_loop_split"] = {
+        part: {"n": int(mask.sum()), "mean": float(trans[mask].mean()) if mask.any() else None}
+        for part, mask in (("across_closure", across), ("within", ~across))
+    }
     if name == "intel":
         reference_traj = read_tum(str(DATA / "reference" / (ref + ".tum")))
         reference = map_scoring.carmen_reference(
@@ -233,18 +251,25 @@ def markdown(results):
         )
     md += [
         "",
-        "CARMEN logs, `sick_lms.yaml` for all: Kümmerle relations, translational mean [m], loop (local).",
+        "CARMEN logs, `sick_lms.yaml` for all: Kümmerle relations, translational mean [m], loop (local). *Estimate's "
+        "loop relations, within / across a closure*: those whose two poses the filter published between the same kept "
+        "loop closures, and those with a closure's correction between them (a pose published before it against one "
+        "after), mean [m] (count).",
         "",
-        "| log | estimate | optimized | odometry | loops closed by the back end (rolled back) | x real time |",
-        "|---|---|---|---|---|---|",
+        "| log | estimate | optimized | odometry | loops closed by the back end (rolled back) | estimate's loop "
+        "relations, within / across a closure | x real time |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name, r in results.items():
         if "estimate" not in r:
             continue
         cell = lambda t: "%.3f (%.3f)" % (r[t]["loop"], r[t]["local"])  # noqa: E731
+        part = lambda p: "-" if p["mean"] is None else "%.3f (%d)" % (p["mean"], p["n"])  # noqa: E731
+        split = r.get("estimate_loop_split")
+        split = "-" if split is None else "%s / %s" % (part(split["within"]), part(split["across_closure"]))
         md.append(
-            "| %s | %s | %s | %s | %s | %.0f |"
-            % (name, cell("estimate"), cell("optimized"), cell("odometry"), loops(r), r["real_time_factor"])
+            "| %s | %s | %s | %s | %s | %s | %.0f |"
+            % (name, cell("estimate"), cell("optimized"), cell("odometry"), loops(r), split, r["real_time_factor"])
         )
     if "intel" in results and "map" in results["intel"]:
         md += [

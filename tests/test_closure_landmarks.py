@@ -11,6 +11,7 @@ from conftest import record_sim_bag
 from ekf_rgbd_slam import map_scoring, offline
 from ekf_rgbd_slam.config import config_dir, load_config
 from ekf_rgbd_slam.sim.world import load_world
+from ekf_rgbd_slam.trajectory import read_tum
 
 
 @pytest.fixture(scope="module")
@@ -43,5 +44,10 @@ def test_closure_landmarks_at_their_observations_medoid_keep_the_closure(bag, tm
     )
     assert newest["loops_rolled_back"] >= 1 and newest["loops_closed"] == 0
     assert medoid["loops_closed"] == 1 and medoid["loops_rolled_back"] == 0
+    # metrics.json names the scan at which each kept closure corrected the filter (a rolled-back one none)
+    assert newest["loop_closure_stamps"] == []
+    stamps = read_tum(str(tmp_path / "medoid" / "trajectory_estimate.tum")).stamps
+    (closure,) = medoid["loop_closure_stamps"]
+    assert abs(stamps - closure).min() < 1e-6 and stamps[0] < closure < stamps[-1]
     assert medoid["ate_rmse_optimized"] < 0.2 < newest["ate_rmse_optimized"]  # measured 0.118, 0.304 m
     assert medoid_ghosts < 0.02 < 0.1 < newest_ghosts  # measured 0.5 %, 15.3 %

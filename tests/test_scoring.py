@@ -76,6 +76,16 @@ def test_relation_metric_hand_made(tmp_path):
     assert scoring.score_relations(Trajectory2D([], np.zeros((0, 3))), rels)[0].coverage == 0.0
 
 
+def test_straddles_marks_pairs_with_an_event_between_their_stamps():
+    rel = scoring.Relations(np.array([1.0, 1.0, 5.0, 9.0, 4.0]), np.array([3.0, 6.0, 8.0, 12.0, 2.0]), np.zeros((5, 3)))
+    # events at 4 and 10: [1, 3) none, [1, 6) 4, [5, 8) none, [9, 12) 10, [2, 4) (t_j before t_i) none
+    assert scoring.straddles(rel, [10.0, 4.0]).tolist() == [False, True, False, True, False]
+    assert not scoring.straddles(rel, []).any()
+    # the scan of the correction published its pose before it: an event at the earlier stamp straddles, at the later not
+    assert scoring.straddles(rel, [5.0]).tolist() == [False, True, True, False, False]
+    assert scoring.straddles(rel, [8.0]).tolist() == [False, False, False, False, False]
+
+
 def test_ate_toy_known_answer():
     ref = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [2.0, 2.0, 0.0], [0.0, 2.0, 0.0]])
     delta = 0.1  # each corner pushed out from the centroid by delta: the best rigid fit leaves exactly delta

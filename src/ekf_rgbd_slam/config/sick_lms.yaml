@@ -36,3 +36,10 @@ backend:
   # On the 21-setting sweep, geo-mean ratio of the loop error (filtered / optimized): Intel 0.99 / 0.96, Örebro 0.98 /
   # 0.97, Edmonton 1.00 / 1.00, no setting more than 20 % worse.
   loop_search_angle_sigmas: 3
+  # Verification also counts, unexplained, the endpoints an old scan saw through (negative information): on the
+  # simulated campus with a SICK (seeds 0 / 1 / 2; walkways of repeated facades) a closure hypothesis that the next
+  # closure contradicted by 2.15 m passed the endpoint check at seed 0 (score 0.89) and folded the map; with free space
+  # optimized ATE 0.451 / 0.509 / 0.689 -> 0.114 / 0.509 / 0.403 m. On the sweep: Intel and Örebro the same (geo-mean
+  # 1.00 / 1.00), Edmonton optimized 0.97 (<= 0.15 m in 19 of 21 settings instead of 17), filtered 1.06 (three settings
+  # more than 20 % worse).
+  loop_verify_free_space: true

@@ -179,6 +179,7 @@ class SlamPipeline:
             kf_backend.KeyframeBackend(self.config.backend, self.config.ekf) if self.config.backend.enabled else None
         )
         self.backend_events = collections.deque(maxlen=100)  # (stamp, what) of loop closures, for logs
+        self.closure_stamps = []  # [s] scan stamps at which a kept loop closure corrected the filter
         self.backend_seconds = 0.0
         self.render_seconds = 0.0
         self.renders = 0
@@ -874,6 +875,7 @@ class SlamPipeline:
         self.backend_events.append((self.last_stamp, what))
         if not correction.applied:
             return False
+        self.closure_stamps.append(self.last_stamp)
         self.backend.correct_filter(self.slam, correction)
         self._update_map_to_odom()
         return True
@@ -1102,6 +1104,7 @@ class SlamPipeline:
         c = self.backend.counters
         return {
             "backend_events": ["%.3f %s" % e for e in self.backend_events],
+            "loop_closure_stamps": list(self.closure_stamps),
             "keyframes": self.backend.num_keyframes,
             "landmarks": self.backend.num_landmarks,
             "loops_closed": c.loops_accepted - c.loops_rolled_back,

@@ -108,6 +108,16 @@ def relation_errors(est, rel, max_dt=0.05):
     return trans, rot, used
 
 
+def straddles(rel, stamps):
+    """Mask over Relations `rel`: True where some stamp of `stamps` [s] lies in [t_i, t_j) (earlier to later). For the
+    stamps of the scans at which a loop closure corrected the filter (whose own published pose is still the one before
+    the correction), a causal estimate's error on such a pair compares a pose published before the correction with one
+    after it."""
+    lo, hi = np.minimum(rel.t_i, rel.t_j), np.maximum(rel.t_i, rel.t_j)
+    s = np.sort(np.asarray(stamps, dtype=np.float64).reshape(-1))
+    return np.searchsorted(s, hi, side="left") > np.searchsorted(s, lo, side="left")
+
+
 def score_relations(est, relations, max_dt=0.05):
     """[RelationScore] per section of `relations` (from read_relations)."""
     out = []
