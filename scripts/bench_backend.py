@@ -32,8 +32,11 @@ BEFORE_SIDES = {
         "loop_search_angle_sigmas": 0.0,
     },
 }
-NO_FREE_SPACE = {"backend": {"loop_verify_free_space": False}}
-SICK_BEFORE = {"backend": {"loop_search_angle_sigmas": 0.0, "loop_verify_free_space": False}}
+ONE_HYPOTHESIS = {"backend": {"loop_verify_hypotheses": 1}}
+NO_FREE_SPACE = {"backend": {"loop_verify_free_space": False, "loop_verify_hypotheses": 1}}
+SICK_BEFORE = {
+    "backend": {"loop_search_angle_sigmas": 0.0, "loop_verify_free_space": False, "loop_verify_hypotheses": 1}
+}
 # Worlds recorded with other wall thickness than their file's: name -> (world, wall_thickness [m])
 WORLD_VARIANTS = {"office_thick": ("office", 0.1)}
 # (row, world, sim sensor config, slam config, seed, overrides)
@@ -75,11 +78,15 @@ SIM_CASES = [
     ("campus_sick_lms", "campus", "sick_lms", "sick_lms.yaml", 0, {}),
     ("campus_sick_lms_seed1", "campus", "sick_lms", "sick_lms.yaml", 1, {}),
     ("campus_sick_lms_seed2", "campus", "sick_lms", "sick_lms.yaml", 2, {}),
-    # without the loop verification's free-space count (on in sick_lms.yaml since 2026-12-25)
+    # one hypothesis verified (no ambiguity check), and neither that nor the free-space count (both since 2026-12-25)
+    ("campus_sick_lms_one_hypothesis", "campus", "sick_lms", "sick_lms.yaml", 0, ONE_HYPOTHESIS),
+    ("campus_sick_lms_one_hypothesis_seed1", "campus", "sick_lms", "sick_lms.yaml", 1, ONE_HYPOTHESIS),
+    ("campus_sick_lms_one_hypothesis_seed2", "campus", "sick_lms", "sick_lms.yaml", 2, ONE_HYPOTHESIS),
     ("campus_sick_lms_no_free_space", "campus", "sick_lms", "sick_lms.yaml", 0, NO_FREE_SPACE),
     ("campus_sick_lms_no_free_space_seed1", "campus", "sick_lms", "sick_lms.yaml", 1, NO_FREE_SPACE),
     ("campus_sick_lms_no_free_space_seed2", "campus", "sick_lms", "sick_lms.yaml", 2, NO_FREE_SPACE),
-    # sick_lms.yaml before 2026-12-25: neither, the loop search's heading window grew by loop_search_growth per metre
+    # sick_lms.yaml before 2026-12-25: none of the three, the loop search's heading window grew by loop_search_growth
+    # per metre
     ("campus_sick_lms_before", "campus", "sick_lms", "sick_lms.yaml", 0, SICK_BEFORE),
     ("campus_sick_lms_before_seed1", "campus", "sick_lms", "sick_lms.yaml", 1, SICK_BEFORE),
 ]

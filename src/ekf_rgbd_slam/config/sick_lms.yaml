@@ -43,3 +43,8 @@ backend:
   # 1.00 / 1.00), Edmonton optimized 0.97 (<= 0.15 m in 19 of 21 settings instead of 17), filtered 1.06 (three settings
   # more than 20 % worse).
   loop_verify_free_space: true
+  # Verify the 3 best distinct hypotheses and close only when the best beats the others by loop_verify_margin (an
+  # ambiguous place, e.g. a walkway of repeated facades, closes a few keyframes later or not at all): SICK campus seeds
+  # 0 / 1 / 2 optimized ATE 0.114 / 0.509 / 0.403 -> 0.114 / 0.207 / 0.372 m. On the sweep, geo-mean ratio (filtered /
+  # optimized): Intel 1.02 / 1.00, Örebro 0.96 / 0.97, Edmonton 0.98 / 1.01.
+  loop_verify_hypotheses: 3
