@@ -175,14 +175,16 @@ def run_carmen(case, tmp):
         "loops_rolled_back": result["metrics"].get("loops_rolled_back"),
         "real_time_factor": result["metrics"]["real_time_factor"],
     }
-    for trajectory in ("estimate", "optimized", "odometry"):
-        est = restamped_to_original(read_tum(os.path.join(out, "trajectory_%s.tum" % trajectory)), bag)
+    trajectories = {
+        t: restamped_to_original(read_tum(os.path.join(out, "trajectory_%s.tum" % t)), bag)
+        for t in ("estimate", "optimized", "odometry")
+    }
+    for trajectory, est in trajectories.items():
         row[trajectory] = {s.section: s.trans_mean for s in scoring.score_relations(est, relations)}
     # The filtered loop relations split by whether a kept closure corrected the filter between their two poses
-    est = restamped_to_original(read_tum(os.path.join(out, "trajectory_estimate.tum")), bag)
     stamps = result["metrics"].get("loop_closure_stamps", [])
     closures = restamped_to_original(Trajectory2D(stamps, np.zeros((len(stamps), 3))), bag).stamps
-    trans, _, used = scoring.relation_errors(est, relations["loop"])
+    trans, _, used = scoring.relation_errors(trajectories["estimate"], relations["loop"])
     across = scoring.straddles(relations["loop"], closures)[used]
     row["estimate_loop_split"] = {
         part: {"n": int(mask.sum()), "mean": float(trans[mask].mean()) if mask.any() else None}
@@ -193,8 +195,9 @@ def run_carmen(case, tmp):
         reference = map_scoring.carmen_reference(
             read_log(str(DATA / "carmen" / log)), reference_traj, config.grid_config(50.0), progress=False
         )
-        est = restamped_to_original(read_tum(os.path.join(out, "trajectory_optimized.tum")), bag)
-        score = map_scoring.score_map(os.path.join(out, "map.yaml"), est, reference_traj, reference)
+        score = map_scoring.score_map(
+            os.path.join(out, "map.yaml"), trajectories["optimized"], reference_traj, reference
+        )
         ref_score = map_scoring.score_reference_grid(reference)
         row["map"] = {
             "mean_m": score.mean,
