@@ -32,11 +32,10 @@ BEFORE_SIDES = {
         "loop_search_angle_sigmas": 0.0,
     },
 }
+# sick_lms.yaml's loop closure undone one step at a time (2026-12-25: ambiguity check, free space, heading window)
 ONE_HYPOTHESIS = {"backend": {"loop_verify_hypotheses": 1}}
-NO_FREE_SPACE = {"backend": {"loop_verify_free_space": False, "loop_verify_hypotheses": 1}}
-SICK_BEFORE = {
-    "backend": {"loop_search_angle_sigmas": 0.0, "loop_verify_free_space": False, "loop_verify_hypotheses": 1}
-}
+NO_FREE_SPACE = {"backend": dict(ONE_HYPOTHESIS["backend"], loop_verify_free_space=False)}
+SICK_BEFORE = {"backend": dict(NO_FREE_SPACE["backend"], loop_search_angle_sigmas=0.0)}
 # Worlds recorded with other wall thickness than their file's: name -> (world, wall_thickness [m])
 WORLD_VARIANTS = {"office_thick": ("office", 0.1)}
 # (row, world, sim sensor config, slam config, seed, overrides)
