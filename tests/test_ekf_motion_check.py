@@ -49,17 +49,18 @@ def route():
     return [np.array(s) for s in steps + [(0.05, 0.0, math.radians(-40))] * 9]
 
 
-def run(motion_check, outlier, seed=0, adapt_samples=0, turn_scale=1.0):
-    """The filter's poses and the true ones; outlier: (step, heading error [rad]) added to that odometry step;
-    adapt_samples > 0: ekf/motion_adapt with that many samples; turn_scale: the odometry's turns are the true ones
-    times this (a wheel-base error)."""
+def run(motion_check, outlier, seed=0, adapt_samples=0, turn_scale=1.0, backend=False):
+    """The filter's poses, the true ones and the pipeline; outlier: (step, heading error [rad]) added to that
+    odometry step; adapt_samples > 0: ekf/motion_adapt with that many samples; turn_scale: the odometry's turns are
+    the true ones times this (a wheel-base error); backend: with the keyframe back end."""
     ekf = {
         "motion_check": motion_check,
         "motion_adapt": adapt_samples > 0,
         "motion_adapt_min_samples": max(adapt_samples, 1),
     }
     config, _ = load_config(
-        {"backend": {"enabled": False}, "ekf": ekf}, yaml_path=package_path("config", "sick_lms.yaml")
+        {"backend": {"enabled": backend, "loop_closure": False}, "ekf": ekf},
+        yaml_path=package_path("config", "sick_lms.yaml"),
     )
     pipeline = SlamPipeline(config)
     rng = np.random.default_rng(seed)
@@ -80,7 +81,7 @@ def run(motion_check, outlier, seed=0, adapt_samples=0, turn_scale=1.0):
         assert result.status == "processed"
         estimates.append(np.array(result.pose))
         truths.append(truth)
-    return np.array(estimates), np.array(truths), pipeline.slam
+    return np.array(estimates), np.array(truths), pipeline
 
 
 def heading_errors(estimates, truths):
@@ -91,8 +92,9 @@ def heading_errors(estimates, truths):
 @pytest.mark.parametrize("step, error_deg", [(7, 4.0), (10, -5.0)])
 def test_a_heading_outlier_is_caught_by_the_scan_match(step, error_deg):
     outlier = (step, math.radians(error_deg))
-    nominal, truths, slam_nominal = run(False, outlier)
-    checked, _, slam_checked = run(True, outlier)
+    nominal, truths, nominal_run = run(False, outlier)
+    checked, _, checked_run = run(True, outlier)
+    slam_nominal, slam_checked = nominal_run.slam, checked_run.slam
     err_nominal, err_checked = heading_errors(nominal, truths), heading_errors(checked, truths)
     after = slice(step, None)
     assert slam_nominal.num_motion_outliers == 0
@@ -106,9 +108,9 @@ def test_a_heading_outlier_is_caught_by_the_scan_match(step, error_deg):
 
 def test_without_an_outlier_the_check_changes_nothing():
     nominal, truths, _ = run(False, None)
-    checked, _, slam = run(True, None)
+    checked, _, checked_run = run(True, None)
     np.testing.assert_array_equal(checked, nominal)
-    assert slam.num_motion_outliers == 0
+    assert checked_run.slam.num_motion_outliers == 0
     assert heading_errors(checked, truths).max() < 1.0
 
 
@@ -118,13 +120,38 @@ def test_the_heading_noise_estimate_follows_the_odometry():
     the turns right it stays at the configured value and changes nothing."""
     configured = load_config({}, yaml_path=package_path("config", "sick_lms.yaml"))[0].ekf.motion_k_theta
     bad_off, truths, _ = run(False, None, turn_scale=1.06)
-    bad_on, _, slam = run(False, None, adapt_samples=2, turn_scale=1.06)
+    bad_on, _, bad_run = run(False, None, adapt_samples=2, turn_scale=1.06)
+    slam = bad_run.slam
     # (2.4 deg)^2 / 0.70 rad = 2.5e-3 rad^2/rad per sample, over the median of chi^2(1): ~5e-3 (measured 4.7e-3).
     assert 2e-3 < slam.motion_k_theta_estimate < 1.5e-2 and slam.num_motion_checks >= 10
     # Measured (seed 0): max heading error 21.8 deg without the estimate, 2.2 deg with it (before it is in).
     assert heading_errors(bad_off, truths).max() > 10.0
     assert heading_errors(bad_on, truths).max() < 3.0 and heading_errors(bad_on, truths)[-1] < 0.5
     good_off, _, _ = run(False, None)
-    good_on, _, slam = run(False, None, adapt_samples=2)
+    good_on, _, good_run = run(False, None, adapt_samples=2)
+    slam = good_run.slam
     assert slam.motion_k_theta_estimate == configured and slam.num_motion_checks >= 10
     np.testing.assert_array_equal(good_on, good_off)
+
+
+def heading_variance_per_radian(pipeline):
+    """The back end's odometry factors of the spins' keyframes: heading variance over |turn| [rad^2/rad]."""
+    state = pipeline.backend.export_state()
+    turn = np.abs(state["kf_odometry"][1:, 2])
+    spins = turn > math.radians(20)
+    return state["kf_odometry_covariance"][1:, 2, 2][spins] / turn[spins]
+
+
+def test_the_back_end_takes_the_estimated_heading_noise():
+    """One model of the odometry: the back end's odometry factors carry the heading noise the filter estimated
+    (ekf/motion_adapt), not the configured one the odometry disproved; with the turns right, the configured one."""
+    _, _, bad_run = run(False, None, adapt_samples=2, turn_scale=1.06, backend=True)
+    estimate = bad_run.slam.motion_k_theta_estimate
+    assert estimate > 2e-3
+    per_radian = heading_variance_per_radian(bad_run)
+    # The first spin's first keyframes come before the estimate (2 samples); the second spin's all after it.
+    assert per_radian[-5:].min() > 0.9 * estimate
+    _, _, good_run = run(False, None, adapt_samples=2, backend=True)
+    configured = good_run.slam.motion_k_theta_estimate
+    good = heading_variance_per_radian(good_run)
+    assert configured <= good.min() and good.max() < 2 * configured  # plus k_d_theta d and the floor
