@@ -77,6 +77,8 @@ SIM_CASES = [
     ("campus_sick_lms", "campus", "sick_lms", "sick_lms.yaml", 0, {}),
     ("campus_sick_lms_seed1", "campus", "sick_lms", "sick_lms.yaml", 1, {}),
     ("campus_sick_lms_seed2", "campus", "sick_lms", "sick_lms.yaml", 2, {}),
+    ("campus_sick_lms_seed3", "campus", "sick_lms", "sick_lms.yaml", 3, {}),
+    ("campus_sick_lms_seed4", "campus", "sick_lms", "sick_lms.yaml", 4, {}),
     # one hypothesis verified (no ambiguity check), and neither that nor the free-space count (both since 2026-12-25)
     ("campus_sick_lms_one_hypothesis", "campus", "sick_lms", "sick_lms.yaml", 0, ONE_HYPOTHESIS),
     ("campus_sick_lms_one_hypothesis_seed1", "campus", "sick_lms", "sick_lms.yaml", 1, ONE_HYPOTHESIS),
