@@ -400,9 +400,7 @@ bool KeyframeBackend::add_scan(double stamp, const Eigen::Vector3d& u, const Ekf
     Eigen::Matrix3d J_f_x, J_f_u;
     // The filter's motion noise, with its heading noise as estimated online (motion_adapt): one
     // model of the odometry for both.
-    EkfConfig noise = ekf_config_;
-    noise.motion_k_theta = std::max(noise.motion_k_theta, ekf.motion_k_theta_estimate());
-    const Eigen::Matrix3d Q = motion_noise(noise, u);
+    const Eigen::Matrix3d Q = ekf.motion_noise_now(u);
     since_ = motion_model(since_, u, &J_f_x, &J_f_u);
     since_cov_ = J_f_x * since_cov_ * J_f_x.transpose() + J_f_u * Q * J_f_u.transpose();
     since_distance_ += std::hypot(u(0), u(1));

@@ -275,6 +275,9 @@ class EkfSlam {
   /// The heading noise the predict uses [rad^2/rad]: motion_k_theta, or its online estimate
   /// (motion_adapt).
   double motion_k_theta_estimate() const { return motion_k_theta_; }
+  /// Q(u) with the current (estimated) heading noise: the predict's, and the back end's odometry
+  /// factors'.
+  Eigen::Matrix3d motion_noise_now(const Eigen::Vector3d& u) const;
   /// 1/2 ln((2 pi e)^3 det P_rr) [nats]; -inf when P_rr is singular (e.g. at the start with zero
   /// initial sigma).
   double entropy() const;
@@ -439,8 +442,6 @@ class EkfSlam {
   /// motion_adapt: a heading sample from a turning scan's match; true when the estimated
   /// motion_k_theta changed (this scan's P_rr redone with it).
   bool adapt_heading_noise(const ViewCone* view);
-  /// Q(u) with the current (estimated) heading noise.
-  Eigen::Matrix3d motion_noise_now(const Eigen::Vector3d& u) const;
   std::vector<Candidate> nearest_neighbour(std::vector<Candidate> gated, int num_obs) const;
   std::vector<Candidate> jcbb(const std::vector<Candidate>& gated,
                               const std::vector<Obs>& obs) const;
